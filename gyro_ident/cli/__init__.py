@@ -1,0 +1,1 @@
+"""Command-line tools: ``gyro-ident <command>``; one module per command."""

@@ -1,0 +1,59 @@
+"""``gyro-ident``: the project's tools, one sub-command per module of this package.
+
+Each command module defines ``add_parser(subparsers)`` (which registers its parser and
+sets ``func``) and keeps its own logic; this module only dispatches and turns the
+project's errors into a clear message and a non-zero exit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+
+from gyro_ident import __version__
+from gyro_ident.errors import GyroIdentError
+
+#: Command modules under ``gyro_ident.cli``, in the order ``--help`` lists them.
+COMMANDS: tuple[str, ...] = ()
+
+log = logging.getLogger("gyro_ident")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full ``gyro-ident`` parser with every command registered."""
+    parser = argparse.ArgumentParser(
+        prog="gyro-ident",
+        description="Angular-rate identification for nonlinear MEMS gyroscopes.",
+    )
+    parser.add_argument("--version", action="version", version=f"gyro-ident {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMANDS:
+        module = importlib.import_module(f"gyro_ident.cli.{name}")
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``gyro-ident``; returns the process exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING - 10 * min(args.verbose, 2),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    try:
+        code = args.func(args)
+    except GyroIdentError as err:
+        print(f"gyro-ident {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    return int(code or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""gyro-sim: the simulator node and its (pure) simulation engines."""
