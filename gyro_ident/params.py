@@ -42,6 +42,7 @@ __all__ = [
     "GyroParams",
     "PhysicalParams",
     "load_params",
+    "params_from_mapping",
     "preset",
 ]
 
@@ -247,7 +248,11 @@ def _format_validation_error(err: ValidationError, source: str) -> str:
         if e["type"] == "extra_forbidden":
             msg = "unknown key"
         got = e.get("input")
-        shown = f" (got {got!r})" if got is not None and e["type"] != "missing" else ""
+        shown = (
+            f" (got {got!r})"
+            if e["loc"] and got is not None and e["type"] != "missing"
+            else ""
+        )
         parts.append(f"{loc}: {msg}{shown}")
     return f"invalid parameters in {source}: " + "; ".join(parts)
 

@@ -1,0 +1,87 @@
+"""Parameters: presets (MODEL.md section 9), conversion (9), validation messages."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from gyro_ident.errors import ParameterError
+from gyro_ident.params import PRESETS, PhysicalParams, load_params, params_from_mapping, preset
+
+
+def test_presets_hold_the_papers_values() -> None:
+    # MODEL.md section 9 / paper SET5 (Fig. 13) and FIG3 (p, w given directly)
+    s5 = preset("set5")
+    assert (s5.f0, s5.c1, s5.c2, s5.omega_z, s5.j3) == (4.5e-6, 5e-4, 5e-4, 8e-4, 1.0)
+    fig3 = PRESETS["FIG3"]
+    assert fig3.p == pytest.approx(0.021, abs=1e-15)
+    assert fig3.w == pytest.approx(0.8, abs=1e-15)
+    s1 = PRESETS["SET1"]
+    assert s1.sigma2 == -0.00333 and s1.j1 == 0.0769 and s1.j3 == 0.923
+    # τmax = 20000 corresponds to about 1.32 s (paper, SET1)
+    assert 20000.0 / s1.omega1_rad_s == pytest.approx(1.32)
+    assert set(PRESETS) == {"FIG3", "FIG4", "SET1", "SET2", "SET3", "SET4", "SET5", "SET6"}
+
+
+def test_physical_conversion_follows_eq_9() -> None:
+    # Ix+Jx = 2, k11 = 8 -> ω1 = 2; Jy = 0.5, k21 = 2.42 -> ω2 = 2.2 -> w = 1.1
+    phys = PhysicalParams(Ix=1.5, Iy=0.7, Iz=1.2, Jx=0.5, Jy=0.5, Jz=0.9, k11=8.0, k12=0.4,
+                          k21=2.42, k22=0.1, C1=0.004, C2=0.001, M0=0.08, P=2.1, Omega_z=0.02)
+    d = phys.to_dimensionless()
+    assert d.omega1_rad_s == pytest.approx(2.0)
+    assert d.p == pytest.approx(2.1 / 2.0)
+    assert d.w == pytest.approx(1.1)
+    assert d.c1 == pytest.approx(0.004 / (2.0 * 2.0))
+    assert d.c2 == pytest.approx(0.001 / (0.5 * 2.0))
+    assert d.alpha1 == pytest.approx(0.4 / (2.0 * 4.0))
+    assert d.alpha2 == pytest.approx(0.1 / (0.5 * 4.0))
+    assert d.f0 == pytest.approx(0.08 / (2.0 * 4.0))
+    assert d.omega_z == pytest.approx(0.01)
+    assert d.j1 == pytest.approx((1.2 + 0.9 - 0.7 - 0.5) / 2.0)
+    assert d.j2 == pytest.approx((0.9 - 0.5) / 2.0)
+    assert d.j3 == pytest.approx(0.5 / 2.0)
+    assert d.j4 == pytest.approx((0.9 - 0.5) / 0.5)
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [({"c1": -1e-5}, "c1"), ({"c2": math.nan}, "c2"), ({"f0": math.inf}, "f0"),
+     ({"bogus": 1.0}, "bogus"), ({"sigma1": -2.0}, "sigma1"), ({"a10": -0.1}, "a10")],
+)
+def test_bad_values_name_the_field(change: dict[str, float], field: str) -> None:
+    with pytest.raises(ParameterError, match=field):
+        PRESETS["SET5"].replace(**change)
+
+
+def test_non_positive_inertia_is_rejected_by_name(tmp_path) -> None:
+    f = tmp_path / "dev.toml"
+    f.write_text("Ix = 0.0\nIy = 1\nIz = 1\nJx = 1\nJy = 1\nJz = 1\nk11 = 1\nk21 = 1\n"
+                 "C1 = 0\nC2 = 0\nM0 = 1\nP = 1\n")
+    with pytest.raises(ParameterError, match=r"Ix: .*greater than 0"):
+        load_params(f)
+
+
+def test_files_and_base(tmp_path) -> None:
+    toml = tmp_path / "mine.toml"
+    toml.write_text('base = "SET5"\nsigma2 = 0.0003\n')
+    p = load_params(str(toml))
+    assert p.sigma2 == 0.0003 and p.c2 == 5e-4
+    js = tmp_path / "mine.json"
+    js.write_text(json.dumps({"p": 0.5, "w": 0.8, "f0": 1e-3, "c1": 0.0, "c2": 0.0}))
+    q = load_params(js)
+    assert q.sigma1 == pytest.approx(-0.5) and q.sigma2 == pytest.approx(-0.2)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("c1 = = 3")
+    with pytest.raises(ParameterError, match="cannot parse"):
+        load_params(bad)
+    with pytest.raises(ParameterError, match="neither a parameter set"):
+        load_params(tmp_path / "missing.toml")
+    with pytest.raises(ParameterError, match="both"):
+        params_from_mapping({"p": 1.0, "sigma1": 0.0, "f0": 0, "c1": 0, "c2": 0}, "x")
+
+
+def test_params_are_frozen() -> None:
+    with pytest.raises(Exception, match="frozen"):
+        PRESETS["SET5"].c1 = 1.0  # type: ignore[misc]
