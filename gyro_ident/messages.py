@@ -1,0 +1,245 @@
+"""JSON messages exchanged by gyro-ident nodes (pydantic v2; pure: no Zenoh).
+
+Every message is frozen, forbids unknown fields, rejects NaN/Inf, and carries
+``schema_version`` (:data:`MESSAGE_SCHEMA_VERSION`). Serialise with
+``msg.model_dump_json()`` (bytes: :func:`to_json_bytes`), parse with
+``Model.model_validate_json(data)``. Topics (see :mod:`gyro_ident.wire` for the keys):
+
+=====================  ===========================  =======================================
+message                key                          publisher
+=====================  ===========================  =======================================
+:class:`TruthMessage`  ``gyro/<id>/truth``          gyro-sim, one per signal chunk
+:class:`ParamsMessage` ``gyro/<id>/params`` (query) gyro-sim queryable reply
+:class:`SimStatus`     ``gyro/sim/<node>/status``   gyro-sim, about once a second and at end
+:class:`RateMessage`   ``gyro/<id>/rate``           gyro-estimator (and ``rate/last`` query)
+:class:`EstimatorStatus` ``gyro/<id>/status``       gyro-estimator
+=====================  ===========================  =======================================
+
+The JSON schemas in ``docs/schemas/`` are generated from these models:
+``python -m gyro_ident.messages --write-schemas docs/schemas``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+
+from gyro_ident.params import GyroParams
+from gyro_ident.wire import FAULT_KINDS, validate_gyro_id
+
+__all__ = [
+    "ALL_FAULT_KINDS",
+    "MESSAGES",
+    "MESSAGE_SCHEMA_VERSION",
+    "STREAM_FAULT_KINDS",
+    "EstimatorStatus",
+    "ParamsMessage",
+    "RateMessage",
+    "RateWarning",
+    "SimStatus",
+    "TruthMessage",
+    "schema_texts",
+    "to_json_bytes",
+    "write_schemas",
+]
+
+#: Version of every JSON message below; bump on an incompatible change.
+MESSAGE_SCHEMA_VERSION = 1
+
+#: Stream-level faults an estimator counts besides the decode kinds of
+#: :data:`gyro_ident.wire.FAULT_KINDS`.
+STREAM_FAULT_KINDS: tuple[str, ...] = (
+    "gap", "duplicate", "out_of_order", "rate_change", "bad_json",
+)
+
+GyroId = Annotated[str, AfterValidator(validate_gyro_id),
+                   Field(description="gyro id: 1-64 letters, digits, '_' or '-'")]
+TimeUnit = Literal["s", "tau"]
+
+
+class _Message(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    schema_version: Literal[1] = Field(
+        MESSAGE_SCHEMA_VERSION, description="message schema version"
+    )
+
+
+class TruthMessage(_Message):
+    """Simulator ground truth for one signal chunk (same ``seq``), on ``gyro/<id>/truth``."""
+
+    gyro_id: GyroId
+    seq: int = Field(..., ge=0, description="sequence number of the signal chunk")
+    t: float = Field(..., description="time of the chunk's first sample (time_unit)")
+    time_unit: TimeUnit
+    dt: float = Field(..., gt=0.0, description="sample interval (time_unit)")
+    count: int = Field(..., ge=1, description="samples in the chunk")
+    omega_z: float = Field(..., description="true ωz = Ωz/ω1 at the first sample")
+    omega_z_mean: float = Field(..., description="true ωz averaged over the chunk")
+    omega_z_rad_s: float | None = Field(None, description="true Ωz at the first sample, rad/s")
+    omega_z_mean_rad_s: float | None = Field(None, description="chunk mean of Ωz, rad/s")
+    sigma2: float = Field(..., description="sense detuning σ2 in force at the first sample")
+    sigma2_mean: float = Field(..., description="σ2 averaged over the chunk")
+
+
+class ParamsMessage(_Message):
+    """Reply of the queryable ``gyro/<id>/params``: the device and the simulation settings."""
+
+    gyro_id: GyroId
+    params: GyroParams = Field(..., description="dimensionless parameters (9) of the device")
+    p: float = Field(..., gt=0.0, description="drive frequency ratio p = 1 + σ1 (26)")
+    omega1_rad_s: float | None = Field(None, gt=0.0, description="ω1 in rad/s if known")
+    engine: Literal["full", "msm"]
+    time_unit: TimeUnit
+    dt: float = Field(..., gt=0.0, description="sample interval (time_unit)")
+    fs_hz: float | None = Field(None, gt=0.0, description="sample rate in Hz if ω1 is known")
+    samples_per_period: float = Field(..., gt=0.0, description="samples per drive period 2π/p")
+    chunk: int = Field(..., ge=1, description="samples per signal chunk")
+    dtype: Literal["float32", "float64"]
+    seed: int | None = None
+    omega_z_profile: str = Field(..., description="ωz profile specification")
+    noise: dict[str, float | int | None] = Field(
+        default_factory=dict, description="noise settings of the simulator"
+    )
+    realtime: bool = Field(..., description="paced at real time (else as fast as possible)")
+    node: str = Field(..., description="name of the simulator node")
+
+
+class SimStatus(_Message):
+    """Simulator node health, on ``gyro/sim/<node>/status``."""
+
+    node: str
+    state: Literal["running", "finished", "stopped"]
+    gyro_ids: list[GyroId]
+    chunks_published: int = Field(..., ge=0, description="signal chunks, all gyros")
+    samples_published: int = Field(..., ge=0, description="samples per channel, all gyros")
+    last_seq: int | None = Field(None, ge=0, description="sequence number of the last chunk")
+    t_sim: float = Field(..., description="simulated time reached (time_unit)")
+    time_unit: TimeUnit
+    wall_elapsed_s: float = Field(..., ge=0.0)
+    realtime: bool
+    realtime_factor: float | None = Field(
+        None, ge=0.0, description="simulated seconds per wall second (None without ω1)"
+    )
+    lag_s: float | None = Field(None, description="realtime mode: how far behind schedule")
+
+
+class RateWarning(BaseModel):
+    """One warning attached to a rate estimate."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    code: str = Field(..., description="machine-readable code, e.g. 'sigma2_bias'")
+    severity: Literal["info", "warning", "error"]
+    message: str
+    value: float | None = Field(None, description="the value that triggered the warning")
+
+
+class RateMessage(_Message):
+    """Angular-rate estimate, on ``gyro/<id>/rate`` (issue 4 item 6)."""
+
+    gyro_id: GyroId
+    seq: int = Field(..., ge=0, description="seq of the last signal chunk in the estimate")
+    t: float = Field(..., description="time of the estimate (s, or τ when ω1 is unknown)")
+    time_unit: TimeUnit = "s"
+    omega_z: float = Field(..., description="published ωz (dimensionless)")
+    omega_z_rad_s: float | None = Field(None, description="published Ωz, rad/s, if ω1 known")
+    omega_z_std: float = Field(..., ge=0.0, description="standard deviation of omega_z")
+    a1: float = Field(..., description="drive amplitude a1")
+    a2: float = Field(..., description="sense amplitude a2")
+    psi1: float = Field(..., description="drive phase lag Ψ1 (59), rad")
+    psi2: float = Field(..., description="sense phase lag Ψ2 (59), rad")
+    sigma2_est: float | None = Field(None, description="estimated sense detuning σ2")
+    method: str = Field(..., description="what produced omega_z, e.g. '88', '87', "
+                                         "'corrected', 'kalman'")
+    warnings: list[RateWarning] = Field(default_factory=list)
+    omega_z_88: float | None = Field(None, description="ωz by (88)")
+    omega_z_87: float | None = Field(None, description="ωz by (87)")
+    omega_z_corrected: float | None = Field(None, description="ωz corrected for σ2")
+    omega_z_raw: float | None = Field(None, description="unfiltered ωz before the Kalman filter")
+    sigma2_bias: float | None = Field(None, description="omega_z_88 − omega_z_corrected")
+    domega_dsigma2: float | None = Field(None, description="∂ωz/∂σ2 at the operating point")
+    window_start_seq: int | None = Field(None, ge=0, description="first chunk in the window")
+    n_samples: int | None = Field(None, ge=0, description="samples behind this estimate")
+    kalman_reset: bool | None = Field(None, description="filter re-initialised here")
+
+
+class EstimatorStatus(_Message):
+    """Estimator health for one gyro, on ``gyro/<id>/status``."""
+
+    gyro_id: GyroId
+    node: str
+    state: str = Field(..., description="state of the per-gyro state machine")
+    chunks_ok: int = Field(..., ge=0)
+    samples_ok: int = Field(0, ge=0)
+    estimates_published: int = Field(0, ge=0)
+    last_seq: int | None = Field(None, ge=0)
+    faults: dict[str, int] = Field(
+        default_factory=dict,
+        description="count per fault kind: decode kinds of gyro_ident.wire.FAULT_KINDS "
+                    "and stream kinds of STREAM_FAULT_KINDS",
+    )
+    last_fault: str | None = Field(None, description="message of the most recent fault")
+    uptime_s: float = Field(0.0, ge=0.0)
+
+
+#: Schema file name (without .json) -> model.
+MESSAGES: dict[str, type[BaseModel]] = {
+    "truth": TruthMessage,
+    "params": ParamsMessage,
+    "sim_status": SimStatus,
+    "rate": RateMessage,
+    "estimator_status": EstimatorStatus,
+}
+
+#: Every fault kind an EstimatorStatus may count.
+ALL_FAULT_KINDS: tuple[str, ...] = FAULT_KINDS + STREAM_FAULT_KINDS
+
+
+def to_json_bytes(message: BaseModel) -> bytes:
+    """Compact UTF-8 JSON of ``message``."""
+    return message.model_dump_json().encode("utf-8")
+
+
+def schema_texts() -> dict[str, str]:
+    """File name -> JSON schema text of every message (as written by :func:`write_schemas`)."""
+    out: dict[str, str] = {}
+    for name, model in MESSAGES.items():
+        schema: dict[str, Any] = model.model_json_schema(mode="serialization")
+        schema["$id"] = f"gyro-ident/{name}.json"
+        out[f"{name}.json"] = json.dumps(schema, indent=2, sort_keys=True,
+                                         ensure_ascii=False) + "\n"
+    return out
+
+
+def write_schemas(directory: str | Path) -> list[Path]:
+    """Write one JSON schema file per message into ``directory``; returns the paths."""
+    target = Path(directory)
+    target.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, text in schema_texts().items():
+        path = target / name
+        path.write_text(text, encoding="utf-8")
+        written.append(path)
+    return written
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m gyro_ident.messages --write-schemas DIR``."""
+    parser = argparse.ArgumentParser(prog="python -m gyro_ident.messages")
+    parser.add_argument("--write-schemas", metavar="DIR", required=True,
+                        help="directory to write the JSON schemas into")
+    args = parser.parse_args(argv)
+    for path in write_schemas(args.write_schemas):
+        sys.stdout.write(f"{path}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

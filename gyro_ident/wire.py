@@ -1,0 +1,427 @@
+"""Binary wire format of the signal chunks on ``gyro/<id>/signals`` (pure: no Zenoh).
+
+A payload is a fixed little-endian header, the gyro id, zero padding to a multiple of
+8 bytes, then the drive block φ[0..n) and the sense block ϑ[0..n) as float32 or float64.
+The optional Zenoh attachment carries the publisher's wall-clock publish time (for
+latency measurements) and nothing the decoder needs. ``docs/wire-format.md`` is the
+reference; this module is its implementation.
+
+Header (``struct`` format ``<4sHHBBHIQdddd``, 56 bytes, then the id):
+
+==========  ======  =====================================================================
+offset      type    field
+==========  ======  =====================================================================
+0           4s      magic ``b"GYSG"``
+4           u16     ``schema_version`` (:data:`SCHEMA_VERSION`)
+6           u16     ``header_len``: bytes before the drive block (56 + id + padding)
+8           u8      ``itemsize``: 4 (float32) or 8 (float64)
+9           u8      ``time_unit``: 0 = seconds, 1 = τ (dimensionless time, τ = ω1 t)
+10          u16     ``id_len``: bytes of the UTF-8 gyro id
+12          u32     ``count`` n: samples per channel
+16          u64     ``seq``: chunk sequence number, 0, 1, 2, … without gaps per gyro
+24          f64     ``t0``: time of the first sample (in ``time_unit``)
+32          f64     ``dt``: sample interval (in ``time_unit``), > 0
+40          f64     ``p``: drive frequency ratio p = P/ω1 (9) (reference cos(pτ))
+48          f64     ``omega1_rad_s``: ω1 in rad/s, NaN when unknown
+56          bytes   gyro id (UTF-8), then zero padding to ``header_len``
+==========  ======  =====================================================================
+
+Samples k = 0..n-1 are at t0 + k·dt; the drive channel is φ (gimbal angle, rad) and the
+sense channel is ϑ (plate angle, rad), dimensionless angles of (10)-(11).
+
+Decoding errors are :class:`SignalDecodeError` subclasses with a machine-readable
+``kind`` (one of :data:`FAULT_KINDS`) so that a node can count each kind.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import struct
+from dataclasses import dataclass
+from typing import ClassVar, Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from gyro_ident.errors import WireFormatError
+
+__all__ = [
+    "FAULT_KINDS",
+    "HEADER_FORMAT",
+    "MAGIC",
+    "SCHEMA_VERSION",
+    "SignalChunk",
+    "SignalDecodeError",
+    "alive_key",
+    "decode_signals",
+    "encode_signals",
+    "gyro_id_from_key",
+    "params_key",
+    "rate_key",
+    "rate_last_key",
+    "signals_key",
+    "sim_status_key",
+    "status_key",
+    "truth_key",
+    "validate_gyro_id",
+]
+
+MAGIC = b"GYSG"
+SCHEMA_VERSION = 1
+HEADER_FORMAT = "<4sHHBBHIQdddd"
+_HEADER = struct.Struct(HEADER_FORMAT)
+_ATTACHMENT = struct.Struct("<4sd")
+_ATTACHMENT_MAGIC = b"GYTA"
+_UNITS: dict[int, Literal["s", "tau"]] = {0: "s", 1: "tau"}
+_UNIT_CODES = {v: k for k, v in _UNITS.items()}
+_DTYPES: dict[int, Literal["float32", "float64"]] = {4: "float32", 8: "float64"}
+_MAX_COUNT = 1 << 26  # 64 Mi samples per channel: far beyond any sane chunk
+
+TimeUnit = Literal["s", "tau"]
+Dtype = Literal["float32", "float64"]
+
+#: Gyro ids are single key-expression chunks: letters, digits, ``_`` and ``-``.
+GYRO_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+#: Ids that would collide with the project's own key expressions.
+RESERVED_IDS = frozenset({"sim"})
+
+
+# --------------------------------------------------------------------------- keys
+
+def validate_gyro_id(gyro_id: str) -> str:
+    """Return ``gyro_id`` if it is a valid gyro id, else raise ``ValueError``."""
+    if not isinstance(gyro_id, str) or not GYRO_ID_RE.match(gyro_id):
+        raise ValueError(
+            f"gyro id {gyro_id!r}: use 1-64 letters, digits, '_' or '-' (it is one "
+            "key-expression chunk)"
+        )
+    if gyro_id in RESERVED_IDS:
+        raise ValueError(f"gyro id {gyro_id!r} is reserved")
+    return gyro_id
+
+
+def signals_key(gyro_id: str) -> str:
+    """``gyro/<id>/signals``: binary signal chunks."""
+    return f"gyro/{gyro_id}/signals"
+
+
+def truth_key(gyro_id: str) -> str:
+    """``gyro/<id>/truth``: simulator ground truth (JSON :class:`TruthMessage`)."""
+    return f"gyro/{gyro_id}/truth"
+
+
+def params_key(gyro_id: str) -> str:
+    """``gyro/<id>/params``: queryable answering a JSON :class:`ParamsMessage`."""
+    return f"gyro/{gyro_id}/params"
+
+
+def alive_key(gyro_id: str) -> str:
+    """``gyro/<id>/alive``: liveliness token of the simulator serving this gyro."""
+    return f"gyro/{gyro_id}/alive"
+
+
+def rate_key(gyro_id: str) -> str:
+    """``gyro/<id>/rate``: estimator output (JSON :class:`RateMessage`)."""
+    return f"gyro/{gyro_id}/rate"
+
+
+def rate_last_key(gyro_id: str) -> str:
+    """``gyro/<id>/rate/last``: queryable answering the latest :class:`RateMessage`."""
+    return f"gyro/{gyro_id}/rate/last"
+
+
+def status_key(gyro_id: str) -> str:
+    """``gyro/<id>/status``: estimator health for one gyro (JSON :class:`EstimatorStatus`)."""
+    return f"gyro/{gyro_id}/status"
+
+
+def sim_status_key(node: str) -> str:
+    """``gyro/sim/<node>/status``: simulator node health (JSON :class:`SimStatus`)."""
+    return f"gyro/sim/{node}/status"
+
+
+def gyro_id_from_key(key: str) -> str | None:
+    """The ``<id>`` of a ``gyro/<id>/...`` key, or None if the key is not of that form."""
+    parts = str(key).split("/")
+    if len(parts) < 3 or parts[0] != "gyro" or parts[1] in RESERVED_IDS:
+        return None
+    return parts[1] if GYRO_ID_RE.match(parts[1]) else None
+
+
+# --------------------------------------------------------------------------- errors
+
+class SignalDecodeError(WireFormatError):
+    """A signal payload cannot be decoded; ``kind`` says why (see :data:`FAULT_KINDS`)."""
+
+    kind: ClassVar[str] = "bad_header"
+
+    def __init__(self, message: str) -> None:
+        super().__init__(f"{self.kind}: {message}")
+
+
+class TruncatedError(SignalDecodeError):
+    """Payload shorter than its header or than the sample blocks the header announces."""
+
+    kind = "truncated"
+
+
+class BadHeaderError(SignalDecodeError):
+    """Wrong magic, inconsistent header length, bad id, bad time fields or unit code."""
+
+    kind = "bad_header"
+
+
+class SchemaVersionError(SignalDecodeError):
+    """The header's schema version is not :data:`SCHEMA_VERSION`."""
+
+    kind = "schema_version"
+
+
+class DtypeError(SignalDecodeError):
+    """Item size other than 4 (float32) or 8 (float64)."""
+
+    kind = "dtype"
+
+
+class LengthMismatchError(SignalDecodeError):
+    """Payload longer than header + 2·count·itemsize, or an empty chunk."""
+
+    kind = "length_mismatch"
+
+
+class NonFiniteError(SignalDecodeError):
+    """A sample is NaN or infinite."""
+
+    kind = "nonfinite"
+
+
+class KeyMismatchError(SignalDecodeError):
+    """The header's gyro id differs from the ``<id>`` of the key it arrived on."""
+
+    kind = "key_mismatch"
+
+
+class BadAttachmentError(SignalDecodeError):
+    """The attachment is present but is not a publish-time attachment."""
+
+    kind = "bad_attachment"
+
+
+#: Every ``kind`` a decode error can carry.
+FAULT_KINDS: tuple[str, ...] = tuple(
+    c.kind
+    for c in (TruncatedError, BadHeaderError, SchemaVersionError, DtypeError,
+              LengthMismatchError, NonFiniteError, KeyMismatchError, BadAttachmentError)
+)
+
+
+# --------------------------------------------------------------------------- chunk
+
+@dataclass(frozen=True, eq=False)
+class SignalChunk:
+    """One decoded signal chunk (arrays are read-only).
+
+    Attributes
+    ----------
+    gyro_id, seq
+        Gyro id and chunk sequence number.
+    t0, dt, time_unit
+        First-sample time and sample interval, in seconds (``"s"``) or τ (``"tau"``).
+    p
+        Drive frequency ratio p = P/ω1 (9); the drive reference is cos(pτ).
+    omega1_rad_s
+        ω1 in rad/s (None when unknown; then ``time_unit`` is ``"tau"``).
+    drive, sense
+        φ and ϑ samples, dtype ``dtype``.
+    publish_time_unix_s
+        Publisher wall-clock time from the attachment, or None.
+    """
+
+    gyro_id: str
+    seq: int
+    t0: float
+    dt: float
+    time_unit: TimeUnit
+    p: float
+    omega1_rad_s: float | None
+    drive: npt.NDArray[np.floating]
+    sense: npt.NDArray[np.floating]
+    publish_time_unix_s: float | None = None
+
+    @property
+    def count(self) -> int:
+        """Samples per channel."""
+        return int(self.drive.shape[0])
+
+    @property
+    def dtype(self) -> Dtype:
+        """``"float32"`` or ``"float64"``."""
+        return _DTYPES[self.drive.dtype.itemsize]
+
+    def times(self) -> npt.NDArray[np.float64]:
+        """Sample times t0 + k·dt, k = 0..count-1 (in ``time_unit``)."""
+        return self.t0 + self.dt * np.arange(self.count, dtype=np.float64)
+
+
+# --------------------------------------------------------------------------- encode
+
+def encode_signals(
+    *,
+    gyro_id: str,
+    seq: int,
+    t0: float,
+    dt: float,
+    time_unit: TimeUnit,
+    drive: npt.ArrayLike,
+    sense: npt.ArrayLike,
+    p: float,
+    omega1_rad_s: float | None = None,
+    dtype: Dtype = "float32",
+    publish_time_unix_s: float | None = None,
+) -> tuple[bytes, bytes | None]:
+    """Encode one chunk; returns ``(payload, attachment)``.
+
+    The attachment is None unless ``publish_time_unix_s`` is given.
+
+    Raises
+    ------
+    ValueError
+        If an argument cannot be represented (bad id, lengths differ, empty chunk,
+        non-finite time fields or samples, unknown dtype or time unit).
+    """
+    validate_gyro_id(gyro_id)
+    if dtype not in _DTYPES.values():
+        raise ValueError(f"dtype must be float32 or float64, got {dtype!r}")
+    if time_unit not in _UNIT_CODES:
+        raise ValueError(f"time_unit must be 's' or 'tau', got {time_unit!r}")
+    np_dtype = np.dtype(dtype).newbyteorder("<")
+    d = np.ascontiguousarray(drive, dtype=np_dtype).reshape(-1)
+    s = np.ascontiguousarray(sense, dtype=np_dtype).reshape(-1)
+    if d.shape != s.shape:
+        raise ValueError(f"drive and sense lengths differ: {d.shape[0]} != {s.shape[0]}")
+    if d.shape[0] == 0 or d.shape[0] > _MAX_COUNT:
+        raise ValueError(f"chunk length must be 1..{_MAX_COUNT}, got {d.shape[0]}")
+    if not (np.isfinite(d).all() and np.isfinite(s).all()):
+        raise ValueError("samples must be finite (after conversion to the wire dtype)")
+    if seq < 0 or seq >= 1 << 64:
+        raise ValueError(f"seq must be a 64-bit unsigned integer, got {seq}")
+    if not (math.isfinite(t0) and math.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"t0 must be finite and dt finite and > 0 (got t0={t0}, dt={dt})")
+    if not (math.isfinite(p) and p > 0.0):
+        raise ValueError(f"p must be finite and > 0, got {p}")
+    if omega1_rad_s is not None and not (math.isfinite(omega1_rad_s) and omega1_rad_s > 0):
+        raise ValueError(f"omega1_rad_s must be finite and > 0, got {omega1_rad_s}")
+    gid = gyro_id.encode("utf-8")
+    header_len = -(-(_HEADER.size + len(gid)) // 8) * 8
+    header = _HEADER.pack(
+        MAGIC, SCHEMA_VERSION, header_len, np_dtype.itemsize, _UNIT_CODES[time_unit],
+        len(gid), d.shape[0], seq, float(t0), float(dt), float(p),
+        math.nan if omega1_rad_s is None else float(omega1_rad_s),
+    )
+    pad = b"\0" * (header_len - _HEADER.size - len(gid))
+    payload = b"".join((header, gid, pad, d.tobytes(), s.tobytes()))
+    attachment = (
+        None
+        if publish_time_unix_s is None
+        else _ATTACHMENT.pack(_ATTACHMENT_MAGIC, float(publish_time_unix_s))
+    )
+    return payload, attachment
+
+
+# --------------------------------------------------------------------------- decode
+
+def _decode_attachment(attachment: bytes | None) -> float | None:
+    if attachment is None:
+        return None
+    if len(attachment) != _ATTACHMENT.size:
+        raise BadAttachmentError(f"attachment of {len(attachment)} bytes, expected "
+                                 f"{_ATTACHMENT.size}")
+    magic, t_pub = _ATTACHMENT.unpack(attachment)
+    if magic != _ATTACHMENT_MAGIC or not math.isfinite(t_pub):
+        raise BadAttachmentError("attachment is not a publish-time attachment")
+    return float(t_pub)
+
+
+def decode_signals(
+    payload: bytes | bytearray | memoryview,
+    attachment: bytes | None = None,
+    *,
+    key: str | None = None,
+) -> SignalChunk:
+    """Decode one payload (and optional attachment) into a :class:`SignalChunk`.
+
+    Parameters
+    ----------
+    payload, attachment
+        The sample's payload and attachment bytes.
+    key
+        The key the sample arrived on; when given, its ``<id>`` must equal the header's.
+
+    Raises
+    ------
+    SignalDecodeError
+        A subclass whose ``kind`` names the fault (see :data:`FAULT_KINDS`).
+    """
+    buf = memoryview(payload).cast("B")
+    if len(buf) < _HEADER.size:
+        if len(buf) >= 4 and bytes(buf[:4]) != MAGIC:
+            raise BadHeaderError(f"bad magic {bytes(buf[:4])!r}")
+        raise TruncatedError(f"{len(buf)} bytes, shorter than the {_HEADER.size}-byte header")
+    (magic, version, header_len, itemsize, unit_code, id_len, count, seq, t0, dt, p,
+     omega1) = _HEADER.unpack_from(buf, 0)
+    if magic != MAGIC:
+        raise BadHeaderError(f"bad magic {magic!r}, expected {MAGIC!r}")
+    if version != SCHEMA_VERSION:
+        raise SchemaVersionError(f"schema version {version}, this decoder reads "
+                                 f"{SCHEMA_VERSION}")
+    if itemsize not in _DTYPES:
+        raise DtypeError(f"item size {itemsize}, expected 4 (float32) or 8 (float64)")
+    if unit_code not in _UNITS:
+        raise BadHeaderError(f"unknown time unit code {unit_code}")
+    expected_header = -(-(_HEADER.size + id_len) // 8) * 8
+    if header_len != expected_header:
+        raise BadHeaderError(f"header_len {header_len} inconsistent with id length "
+                             f"{id_len} (expected {expected_header})")
+    if len(buf) < header_len:
+        raise TruncatedError(f"{len(buf)} bytes, shorter than the {header_len}-byte header")
+    try:
+        gyro_id = validate_gyro_id(bytes(buf[_HEADER.size:_HEADER.size + id_len]).decode())
+    except (UnicodeDecodeError, ValueError) as err:
+        raise BadHeaderError(f"bad gyro id: {err}") from None
+    if not (math.isfinite(t0) and math.isfinite(dt) and dt > 0.0):
+        raise BadHeaderError(f"t0 must be finite and dt finite and > 0 (t0={t0}, dt={dt})")
+    if not (math.isfinite(p) and p > 0.0):
+        raise BadHeaderError(f"p must be finite and > 0 (p={p})")
+    if not (math.isnan(omega1) or (math.isfinite(omega1) and omega1 > 0.0)):
+        raise BadHeaderError(f"omega1_rad_s must be NaN or finite > 0 ({omega1})")
+    if count == 0:
+        raise LengthMismatchError("empty chunk (count = 0)")
+    body = len(buf) - header_len
+    expected_body = 2 * count * itemsize
+    if body < expected_body:
+        raise TruncatedError(f"{body} sample bytes, header announces {expected_body}")
+    if body > expected_body:
+        raise LengthMismatchError(f"{body} sample bytes, header announces {expected_body}")
+    if key is not None and gyro_id_from_key(key) != gyro_id:
+        raise KeyMismatchError(f"header gyro id {gyro_id!r} arrived on key {key!r}")
+    publish_time = _decode_attachment(attachment)
+    np_dtype = np.dtype(_DTYPES[itemsize]).newbyteorder("<")
+    samples = np.frombuffer(buf, dtype=np_dtype, count=2 * count, offset=header_len)
+    samples = samples.astype(np_dtype.newbyteorder("="), copy=True)  # aligned, native
+    if not np.isfinite(samples).all():
+        bad = int(np.count_nonzero(~np.isfinite(samples)))
+        raise NonFiniteError(f"{bad} of {2 * count} samples are NaN or infinite")
+    samples.setflags(write=False)
+    return SignalChunk(
+        gyro_id=gyro_id,
+        seq=int(seq),
+        t0=float(t0),
+        dt=float(dt),
+        time_unit=_UNITS[unit_code],
+        p=float(p),
+        omega1_rad_s=None if math.isnan(omega1) else float(omega1),
+        drive=samples[:count],
+        sense=samples[count:],
+        publish_time_unix_s=publish_time,
+    )

@@ -1,0 +1,218 @@
+"""The one place where gyro-ident opens Zenoh sessions.
+
+Every node and tool of the project (``gyro-sim``, ``gyro-estimator``, ``gyro-ident sub``)
+shares the options added by :func:`add_zenoh_args`, after the pattern of zenoh-python's
+``examples/common/common.py``:
+
+``--mode peer|client|router``
+    Zenoh session mode (default ``peer``).
+``--connect ENDPOINT`` (repeatable), ``--listen ENDPOINT`` (repeatable)
+    Explicit endpoints, e.g. ``tcp/127.0.0.1:7447``.
+``--zenoh-config FILE``
+    A Zenoh json5 configuration file, applied first; the options above override it.
+``--rendezvous ENDPOINT``
+    The loopback meeting point of the automatic scheme below (default
+    ``tcp/127.0.0.1:7447``, or the environment variable ``GYRO_IDENT_RENDEZVOUS``).
+``--multicast-scouting``
+    Opt back in to UDP multicast scouting (off by default: only loopback traffic).
+
+Automatic loopback scheme (no router needed)
+--------------------------------------------
+When none of ``--connect``, ``--listen`` and ``--zenoh-config`` is given, a ``peer``
+first tries to *listen* on the rendezvous endpoint. If that fails (the port is taken,
+normally by another gyro-ident node), it listens on an ephemeral loopback port
+``tcp/127.0.0.1:0`` and *connects* to the rendezvous endpoint instead. Gossip scouting
+(Zenoh's default, carried over the TCP links, no multicast) then tells every peer about
+the others' ephemeral listeners, and the peers connect to each other directly; so the
+mesh survives the node holding the rendezvous port going away, and the connecting peers
+keep retrying the rendezvous endpoint, so whichever node starts next and takes the
+free port joins them again. A ``router`` listens on the rendezvous endpoint, a
+``client`` connects to it.
+
+Multicast scouting is disabled unless ``--multicast-scouting`` is given (or a
+``--zenoh-config`` file sets ``scouting/multicast/enabled`` itself), and every default
+endpoint is on 127.0.0.1: nothing leaves the machine unless asked to.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import re
+from pathlib import Path
+
+import zenoh
+
+from gyro_ident.errors import GyroIdentError, UsageError
+
+__all__ = [
+    "DEFAULT_RENDEZVOUS",
+    "EPHEMERAL_LOOPBACK",
+    "ZenohSessionError",
+    "add_zenoh_args",
+    "config_from_args",
+    "open_session",
+    "validate_zenoh_args",
+]
+
+log = logging.getLogger(__name__)
+
+#: Default meeting point of the automatic loopback scheme.
+DEFAULT_RENDEZVOUS = "tcp/127.0.0.1:7447"
+#: Environment variable overriding :data:`DEFAULT_RENDEZVOUS`.
+RENDEZVOUS_ENV = "GYRO_IDENT_RENDEZVOUS"
+#: Listener used by a peer that could not take the rendezvous port.
+EPHEMERAL_LOOPBACK = "tcp/127.0.0.1:0"
+
+_ENDPOINT_RE = re.compile(r"^[a-z][a-z0-9+-]*/\S+$")
+_MODES = ("peer", "client", "router")
+
+
+class ZenohSessionError(GyroIdentError, RuntimeError):
+    """A Zenoh session could not be configured or opened."""
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
+    """Add the project's shared Zenoh session options to ``parser``."""
+    group = parser.add_argument_group("Zenoh session")
+    group.add_argument("--mode", choices=_MODES, default="peer",
+                       help="Zenoh session mode (default: peer)")
+    group.add_argument("--connect", metavar="ENDPOINT", action="append", default=None,
+                       help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    group.add_argument("--listen", metavar="ENDPOINT", action="append", default=None,
+                       help="endpoint to listen on, e.g. tcp/127.0.0.1:0 (repeatable)")
+    group.add_argument("--zenoh-config", metavar="FILE", default=None,
+                       help="Zenoh json5 configuration file (the options above override it)")
+    group.add_argument("--rendezvous", metavar="ENDPOINT",
+                       default=os.environ.get(RENDEZVOUS_ENV, DEFAULT_RENDEZVOUS),
+                       help="loopback meeting point used when no --connect/--listen/"
+                            f"--zenoh-config is given (default: ${RENDEZVOUS_ENV} or "
+                            f"{DEFAULT_RENDEZVOUS})")
+    group.add_argument("--multicast-scouting", action="store_true",
+                       help="enable UDP multicast scouting (off by default: loopback only)")
+
+
+def _check_endpoint(option: str, endpoint: str) -> None:
+    if not _ENDPOINT_RE.match(endpoint):
+        raise UsageError(
+            f"{option}: {endpoint!r} is not a Zenoh endpoint (expected PROTO/ADDRESS, "
+            "e.g. tcp/127.0.0.1:7447)"
+        )
+
+
+def validate_zenoh_args(args: argparse.Namespace) -> None:
+    """Check the Zenoh options without opening anything.
+
+    Raises
+    ------
+    UsageError
+        If an endpoint is malformed or the configuration file is missing or invalid.
+    """
+    if args.mode not in _MODES:
+        raise UsageError(f"--mode: must be one of {', '.join(_MODES)}, got {args.mode!r}")
+    for option, endpoints in (("--connect", args.connect), ("--listen", args.listen)):
+        for endpoint in endpoints or ():
+            _check_endpoint(option, endpoint)
+    _check_endpoint("--rendezvous", args.rendezvous)
+    if args.zenoh_config is not None:
+        path = Path(args.zenoh_config)
+        if not path.is_file():
+            raise UsageError(f"--zenoh-config: no such file: {path}")
+        try:
+            zenoh.Config.from_file(str(path))
+        except zenoh.ZError as err:
+            raise UsageError(
+                f"--zenoh-config: {path}: invalid Zenoh configuration: {err}"
+            ) from None
+
+
+def _automatic(args: argparse.Namespace) -> bool:
+    """True when the automatic loopback scheme applies (no explicit topology given)."""
+    return args.connect is None and args.listen is None and args.zenoh_config is None
+
+
+def config_from_args(
+    args: argparse.Namespace, *, take_rendezvous: bool = True
+) -> zenoh.Config:
+    """Build the :class:`zenoh.Config` described by the shared options.
+
+    Parameters
+    ----------
+    args
+        Parsed options of :func:`add_zenoh_args`.
+    take_rendezvous
+        Under the automatic scheme, whether a peer listens on the rendezvous endpoint
+        (first attempt) or listens on an ephemeral loopback port and connects to it
+        (fallback). Ignored when endpoints are given explicitly.
+
+    Raises
+    ------
+    UsageError
+        If the options are invalid.
+    """
+    validate_zenoh_args(args)
+    conf = (
+        zenoh.Config.from_file(str(args.zenoh_config))
+        if args.zenoh_config is not None
+        else zenoh.Config()
+    )
+    conf.insert_json5("mode", json.dumps(args.mode))
+    listen: list[str] | None = args.listen
+    connect: list[str] | None = args.connect
+    if _automatic(args):
+        if args.mode == "router":
+            listen, connect = [args.rendezvous], []
+        elif args.mode == "client":
+            listen, connect = None, [args.rendezvous]
+        elif take_rendezvous:
+            listen, connect = [args.rendezvous], []
+        else:
+            listen, connect = [EPHEMERAL_LOOPBACK], [args.rendezvous]
+    elif listen is None and args.mode == "peer" and args.zenoh_config is None:
+        listen = [EPHEMERAL_LOOPBACK]  # Zenoh's peer default tcp/[::]:0 is every interface
+    if listen is not None:
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+    if connect is not None:
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if args.multicast_scouting:
+        conf.insert_json5("scouting/multicast/enabled", "true")
+    elif args.zenoh_config is None or json.loads(
+        conf.get_json("scouting/multicast/enabled")
+    ) is None:
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+def open_session(args: argparse.Namespace) -> zenoh.Session:
+    """Open the Zenoh session described by the shared options.
+
+    Under the automatic scheme a peer first tries to take the rendezvous endpoint and
+    falls back to connecting to it (see the module docstring).
+
+    Raises
+    ------
+    UsageError
+        If the options are invalid.
+    ZenohSessionError
+        If Zenoh cannot open the session.
+    """
+    if _automatic(args) and args.mode == "peer":
+        try:
+            session = zenoh.open(config_from_args(args, take_rendezvous=True))
+        except zenoh.ZError as err:
+            log.info("rendezvous %s taken (%s); connecting to it", args.rendezvous, err)
+        else:
+            log.info("listening on rendezvous %s", args.rendezvous)
+            return session
+        try:
+            return zenoh.open(config_from_args(args, take_rendezvous=False))
+        except zenoh.ZError as err:
+            raise ZenohSessionError(
+                f"cannot open a Zenoh peer session via {args.rendezvous}: {err}"
+            ) from err
+    try:
+        return zenoh.open(config_from_args(args))
+    except zenoh.ZError as err:
+        raise ZenohSessionError(f"cannot open the Zenoh session: {err}") from err
