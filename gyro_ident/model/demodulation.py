@@ -9,7 +9,7 @@ a, Ψ        amplitude and lag behind cos(pτ) of one coordinate
 
 :func:`fit_harmonic` least-squares fits ``x ≈ a cos(pτ − Ψ) + (3rd harmonic) + const``
 over a window, :func:`envelope` returns the instantaneous amplitude from the analytic
-signal (Hilbert transform), used where the frequency is not known in advance.
+signal (Hilbert transform), :func:`demodulated_amplitude` the pointwise |x − i ẋ/p|.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.signal import hilbert
 
-__all__ = ["HarmonicFit", "envelope", "fit_harmonic"]
+__all__ = ["HarmonicFit", "demodulated_amplitude", "envelope", "fit_harmonic"]
 
 Real = NDArray[np.float64]
 
@@ -57,3 +57,8 @@ def envelope(x: ArrayLike) -> Real:
     The first and last few periods are affected by the transform's edge effects.
     """
     return np.abs(hilbert(np.asarray(x, dtype=float)))
+
+
+def demodulated_amplitude(x: ArrayLike, dx: ArrayLike, p: float) -> Real:
+    """|x − i ẋ/p|: exactly ``a`` for x = a cos(pτ + ψ), pointwise (no edge effects)."""
+    return np.hypot(np.asarray(x, dtype=float), np.asarray(dx, dtype=float) / p)
