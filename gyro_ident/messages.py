@@ -67,7 +67,7 @@ class _Message(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     schema_version: Literal[1] = Field(
-        MESSAGE_SCHEMA_VERSION, description="message schema version"
+        1, description="message schema version (MESSAGE_SCHEMA_VERSION)"
     )
 
 
