@@ -296,8 +296,9 @@ def encode_signals(
     if time_unit not in _UNIT_CODES:
         raise ValueError(f"time_unit must be 's' or 'tau', got {time_unit!r}")
     np_dtype = np.dtype(dtype).newbyteorder("<")
-    d = np.ascontiguousarray(drive, dtype=np_dtype).reshape(-1)
-    s = np.ascontiguousarray(sense, dtype=np_dtype).reshape(-1)
+    with np.errstate(over="ignore", invalid="ignore"):  # overflow is reported below
+        d = np.ascontiguousarray(drive, dtype=np_dtype).reshape(-1)
+        s = np.ascontiguousarray(sense, dtype=np_dtype).reshape(-1)
     if d.shape != s.shape:
         raise ValueError(f"drive and sense lengths differ: {d.shape[0]} != {s.shape[0]}")
     if d.shape[0] == 0 or d.shape[0] > _MAX_COUNT:
