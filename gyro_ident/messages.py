@@ -67,7 +67,7 @@ class _Message(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     schema_version: Literal[1] = Field(
-        1, description="message schema version (MESSAGE_SCHEMA_VERSION)"
+        default=1, description="message schema version (MESSAGE_SCHEMA_VERSION)"
     )
 
 
@@ -82,8 +82,8 @@ class TruthMessage(_Message):
     count: int = Field(..., ge=1, description="samples in the chunk")
     omega_z: float = Field(..., description="true ωz = Ωz/ω1 at the first sample")
     omega_z_mean: float = Field(..., description="true ωz averaged over the chunk")
-    omega_z_rad_s: float | None = Field(None, description="true Ωz at the first sample, rad/s")
-    omega_z_mean_rad_s: float | None = Field(None, description="chunk mean of Ωz, rad/s")
+    omega_z_rad_s: float | None = Field(default=None, description="true Ωz at the first sample, rad/s")
+    omega_z_mean_rad_s: float | None = Field(default=None, description="chunk mean of Ωz, rad/s")
     sigma2: float = Field(..., description="sense detuning σ2 in force at the first sample")
     sigma2_mean: float = Field(..., description="σ2 averaged over the chunk")
 
@@ -94,11 +94,11 @@ class ParamsMessage(_Message):
     gyro_id: GyroId
     params: GyroParams = Field(..., description="dimensionless parameters (9) of the device")
     p: float = Field(..., gt=0.0, description="drive frequency ratio p = 1 + σ1 (26)")
-    omega1_rad_s: float | None = Field(None, gt=0.0, description="ω1 in rad/s if known")
+    omega1_rad_s: float | None = Field(default=None, gt=0.0, description="ω1 in rad/s if known")
     engine: Literal["full", "msm"]
     time_unit: TimeUnit
     dt: float = Field(..., gt=0.0, description="sample interval (time_unit)")
-    fs_hz: float | None = Field(None, gt=0.0, description="sample rate in Hz if ω1 is known")
+    fs_hz: float | None = Field(default=None, gt=0.0, description="sample rate in Hz if ω1 is known")
     samples_per_period: float = Field(..., gt=0.0, description="samples per drive period 2π/p")
     chunk: int = Field(..., ge=1, description="samples per signal chunk")
     dtype: Literal["float32", "float64"]
@@ -119,7 +119,7 @@ class SimStatus(_Message):
     gyro_ids: list[GyroId]
     chunks_published: int = Field(..., ge=0, description="signal chunks, all gyros")
     samples_published: int = Field(..., ge=0, description="samples per channel, all gyros")
-    last_seq: int | None = Field(None, ge=0, description="sequence number of the last chunk")
+    last_seq: int | None = Field(default=None, ge=0, description="sequence number of the last chunk")
     t_sim: float = Field(..., description="simulated time reached (time_unit)")
     time_unit: TimeUnit
     wall_elapsed_s: float = Field(..., ge=0.0)
@@ -127,7 +127,7 @@ class SimStatus(_Message):
     realtime_factor: float | None = Field(
         None, ge=0.0, description="simulated seconds per wall second (None without ω1)"
     )
-    lag_s: float | None = Field(None, description="realtime mode: how far behind schedule")
+    lag_s: float | None = Field(default=None, description="realtime mode: how far behind schedule")
 
 
 class RateWarning(BaseModel):
@@ -138,7 +138,7 @@ class RateWarning(BaseModel):
     code: str = Field(..., description="machine-readable code, e.g. 'sigma2_bias'")
     severity: Literal["info", "warning", "error"]
     message: str
-    value: float | None = Field(None, description="the value that triggered the warning")
+    value: float | None = Field(default=None, description="the value that triggered the warning")
 
 
 class RateMessage(_Message):
@@ -149,25 +149,25 @@ class RateMessage(_Message):
     t: float = Field(..., description="time of the estimate (s, or τ when ω1 is unknown)")
     time_unit: TimeUnit = "s"
     omega_z: float = Field(..., description="published ωz (dimensionless)")
-    omega_z_rad_s: float | None = Field(None, description="published Ωz, rad/s, if ω1 known")
+    omega_z_rad_s: float | None = Field(default=None, description="published Ωz, rad/s, if ω1 known")
     omega_z_std: float = Field(..., ge=0.0, description="standard deviation of omega_z")
     a1: float = Field(..., description="drive amplitude a1")
     a2: float = Field(..., description="sense amplitude a2")
     psi1: float = Field(..., description="drive phase lag Ψ1 (59), rad")
     psi2: float = Field(..., description="sense phase lag Ψ2 (59), rad")
-    sigma2_est: float | None = Field(None, description="estimated sense detuning σ2")
+    sigma2_est: float | None = Field(default=None, description="estimated sense detuning σ2")
     method: str = Field(..., description="what produced omega_z, e.g. '88', '87', "
                                          "'corrected', 'kalman'")
     warnings: list[RateWarning] = Field(default_factory=list)
-    omega_z_88: float | None = Field(None, description="ωz by (88)")
-    omega_z_87: float | None = Field(None, description="ωz by (87)")
-    omega_z_corrected: float | None = Field(None, description="ωz corrected for σ2")
-    omega_z_raw: float | None = Field(None, description="unfiltered ωz before the Kalman filter")
-    sigma2_bias: float | None = Field(None, description="omega_z_88 − omega_z_corrected")
-    domega_dsigma2: float | None = Field(None, description="∂ωz/∂σ2 at the operating point")
-    window_start_seq: int | None = Field(None, ge=0, description="first chunk in the window")
-    n_samples: int | None = Field(None, ge=0, description="samples behind this estimate")
-    kalman_reset: bool | None = Field(None, description="filter re-initialised here")
+    omega_z_88: float | None = Field(default=None, description="ωz by (88)")
+    omega_z_87: float | None = Field(default=None, description="ωz by (87)")
+    omega_z_corrected: float | None = Field(default=None, description="ωz corrected for σ2")
+    omega_z_raw: float | None = Field(default=None, description="unfiltered ωz before the Kalman filter")
+    sigma2_bias: float | None = Field(default=None, description="omega_z_88 − omega_z_corrected")
+    domega_dsigma2: float | None = Field(default=None, description="∂ωz/∂σ2 at the operating point")
+    window_start_seq: int | None = Field(default=None, ge=0, description="first chunk in the window")
+    n_samples: int | None = Field(default=None, ge=0, description="samples behind this estimate")
+    kalman_reset: bool | None = Field(default=None, description="filter re-initialised here")
 
 
 class EstimatorStatus(_Message):
@@ -177,16 +177,16 @@ class EstimatorStatus(_Message):
     node: str
     state: str = Field(..., description="state of the per-gyro state machine")
     chunks_ok: int = Field(..., ge=0)
-    samples_ok: int = Field(0, ge=0)
-    estimates_published: int = Field(0, ge=0)
-    last_seq: int | None = Field(None, ge=0)
+    samples_ok: int = Field(default=0, ge=0)
+    estimates_published: int = Field(default=0, ge=0)
+    last_seq: int | None = Field(default=None, ge=0)
     faults: dict[str, int] = Field(
         default_factory=dict,
         description="count per fault kind: decode kinds of gyro_ident.wire.FAULT_KINDS "
                     "and stream kinds of STREAM_FAULT_KINDS",
     )
-    last_fault: str | None = Field(None, description="message of the most recent fault")
-    uptime_s: float = Field(0.0, ge=0.0)
+    last_fault: str | None = Field(default=None, description="message of the most recent fault")
+    uptime_s: float = Field(default=0.0, ge=0.0)
 
 
 #: Schema file name (without .json) -> model.

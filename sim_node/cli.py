@@ -1,0 +1,328 @@
+"""``gyro-sim``: simulate gyroscopes and publish their signals over Zenoh.
+
+Everything is validated (options, parameters, profile, noise, engine construction)
+before the Zenoh session is opened: bad input gives a message on stderr, exit status 2,
+and nothing is published. SIGINT/SIGTERM stop the node cleanly (exit 0): the chunk in
+progress is published, the liveliness tokens are undeclared and the session is closed.
+
+Examples
+--------
+Realtime SET1 at 20 samples per drive period, noise on both channels::
+
+    gyro-sim --params SET1 --fs 20x --sense-noise 1e-7 --drive-noise 1e-7
+
+Two gyros, a ωz step, as fast as possible for τ = 20000::
+
+    gyro-sim --params SET5 --count 2 --omega-z "steps:0=0.0008,10000=0.0004" \\
+        --duration 20000tau --as-fast-as-possible
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import re
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from pydantic import ValidationError
+
+from gyro_ident.errors import GyroIdentError, UsageError
+from gyro_ident.messages import ParamsMessage
+from gyro_ident.params import GyroParams, load_params
+from gyro_ident.wire import validate_gyro_id
+from gyro_ident.zenoh_session import add_zenoh_args, open_session, validate_zenoh_args
+
+__all__ = ["build_parser", "main"]
+
+log = logging.getLogger("sim_node")
+
+_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_DURATION_RE = re.compile(rf"^\s*({_NUMBER})\s*(s|tau|τ)?\s*$")
+_FS_RE = re.compile(rf"^\s*({_NUMBER})\s*(x|hz|khz|mhz)?\s*$", re.IGNORECASE)
+
+#: Noise options -> NoiseConfig field.
+NOISE_OPTIONS: dict[str, str] = {
+    "drive_noise": "drive_noise_density",
+    "sense_noise": "sense_noise_density",
+    "bias_instability": "bias_instability",
+    "rate_random_walk": "rate_random_walk",
+    "adc_bits": "adc_bits",
+    "adc_full_scale": "adc_full_scale",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``gyro-sim`` argument parser."""
+    parser = argparse.ArgumentParser(
+        prog="gyro-sim",
+        description="Simulate nonlinear MEMS gyroscopes (equations (10)-(11) or the slow "
+                    "flow (50)-(56)) and publish drive/sense signals over Zenoh.",
+    )
+    sim = parser.add_argument_group("simulation")
+    sim.add_argument("--params", default="SET5", metavar="NAME|FILE",
+                     help="parameter preset (FIG3, FIG4, SET1..SET6) or TOML/JSON file "
+                          "(default: SET5)")
+    sim.add_argument("--omega1", type=float, default=None, metavar="RAD_S",
+                     help="set ω1 (rad/s) on the parameters: physical units (s)")
+    ids = sim.add_mutually_exclusive_group()
+    ids.add_argument("--gyro-id", action="append", default=None, metavar="ID",
+                     help="gyro id (repeatable; default g1)")
+    ids.add_argument("--count", type=int, default=None, metavar="N",
+                     help="simulate N gyros with ids g1..gN")
+    sim.add_argument("--omega-z", default=None, metavar="SPEC",
+                     help="ωz profile: const, steps, ramp, sine or csv (see docs/README-sim.md);"
+                          " default: constant at the parameters' omega_z")
+    sim.add_argument("--duration", default=None, metavar="T",
+                     help="simulated duration: '2s', '20000tau', or a number (s when ω1 "
+                          "is known, else τ); default: until stopped")
+    rate = sim.add_mutually_exclusive_group()
+    rate.add_argument("--fs", default=None, metavar="HZ|Nx",
+                      help="sample rate in Hz (needs ω1), or 'Nx' samples per drive period")
+    rate.add_argument("--samples-per-period", type=float, default=None, metavar="N",
+                      help="samples per drive period 2π/p (default 20)")
+    sim.add_argument("--chunk", type=int, default=1024, metavar="N",
+                     help="samples per signal message (default 1024)")
+    pace = sim.add_mutually_exclusive_group()
+    pace.add_argument("--realtime", dest="realtime", action="store_const", const=True,
+                      default=None, help="pace at real time (default when ω1 is known)")
+    pace.add_argument("--as-fast-as-possible", dest="realtime", action="store_const",
+                      const=False, help="publish as fast as possible (default without ω1)")
+    sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    sim.add_argument("--engine", choices=("full", "msm"), default="full",
+                     help="full: equations (10)-(11); msm: slow flow (50)-(56)")
+    sim.add_argument("--dtype", choices=("float32", "float64"), default="float32",
+                     help="sample type on the wire (default float32)")
+    noise = parser.add_argument_group("noise (all off by default)")
+    noise.add_argument("--drive-noise", type=float, default=None, metavar="D",
+                       help="white pick-off noise density on φ, rad/√Hz (or per √τ)")
+    noise.add_argument("--sense-noise", type=float, default=None, metavar="D",
+                       help="white pick-off noise density on ϑ")
+    noise.add_argument("--bias-instability", type=float, default=None, metavar="B",
+                       help="bias instability of ωz (IEEE 952)")
+    noise.add_argument("--rate-random-walk", type=float, default=None, metavar="K",
+                       help="rate random walk of ωz (IEEE 952)")
+    noise.add_argument("--adc-bits", type=int, default=None, metavar="BITS",
+                       help="ADC quantization bits")
+    noise.add_argument("--adc-full-scale", type=float, default=None, metavar="X",
+                       help="ADC full scale (rad)")
+    noise.add_argument("--sigma2-drift", type=float, default=None, metavar="RATE",
+                       help="drift of σ2 per second (or per τ): a temperature ramp")
+    node = parser.add_argument_group("node")
+    node.add_argument("--node-name", default=None, metavar="NAME",
+                      help="node name in gyro/sim/<NAME>/status (default sim-<pid>)")
+    node.add_argument("--wait-subscriber", type=float, default=0.0, metavar="S",
+                      help="wait up to S seconds for a subscriber of every signals key "
+                           "before publishing (default 0)")
+    node.add_argument("--status-period", type=float, default=1.0, metavar="S",
+                      help="seconds between status messages (default 1)")
+    node.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
+    add_zenoh_args(parser)
+    return parser
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Everything the node needs, built and validated before any Zenoh call."""
+
+    settings: Any  # NodeSettings (import deferred to keep --help fast)
+    simulations: dict[str, Any]
+    params_messages: dict[str, ParamsMessage]
+
+
+def parse_duration(text: str, omega1_rad_s: float | None) -> tuple[float, str]:
+    """``'2s'``, ``'20000tau'`` or a bare number -> (value, ``'s'`` | ``'tau'``)."""
+    m = _DURATION_RE.match(text)
+    if not m:
+        raise UsageError(f"--duration: {text!r} is not a duration ('2s', '20000tau', '1.5')")
+    value = float(m.group(1))
+    unit = {"s": "s", "tau": "tau", "τ": "tau"}.get(m.group(2) or "",
+                                                     "s" if omega1_rad_s else "tau")
+    if not math.isfinite(value) or value <= 0.0:
+        raise UsageError(f"--duration: must be > 0, got {text!r}")
+    if unit == "s" and omega1_rad_s is None:
+        raise UsageError("--duration: seconds need omega1_rad_s (give --omega1 or a "
+                         "parameter set with it); use e.g. '20000tau'")
+    return value, unit
+
+
+def parse_fs(text: str) -> tuple[float | None, float | None]:
+    """``--fs``: ``'48000'``/``'48kHz'`` -> (fs_hz, None); ``'20x'`` -> (None, 20)."""
+    m = _FS_RE.match(text)
+    if not m:
+        raise UsageError(f"--fs: {text!r} is not a rate ('48000', '48kHz' or '20x')")
+    value = float(m.group(1))
+    if not math.isfinite(value) or value <= 0.0:
+        raise UsageError(f"--fs: must be > 0, got {text!r}")
+    suffix = (m.group(2) or "hz").lower()
+    if suffix == "x":
+        return None, value
+    return value * {"hz": 1.0, "khz": 1e3, "mhz": 1e6}[suffix], None
+
+
+def _gyro_ids(args: argparse.Namespace) -> list[str]:
+    if args.count is not None:
+        if not 1 <= args.count <= 10000:
+            raise UsageError(f"--count: must be 1..10000, got {args.count}")
+        ids = [f"g{k}" for k in range(1, args.count + 1)]
+    else:
+        ids = args.gyro_id or ["g1"]
+    for gid in ids:
+        try:
+            validate_gyro_id(gid)
+        except ValueError as err:
+            raise UsageError(f"--gyro-id: {err}") from None
+    if len(set(ids)) != len(ids):
+        raise UsageError("--gyro-id: ids must be distinct")
+    return ids
+
+
+def _noise_kwargs(args: argparse.Namespace, physical: bool) -> dict[str, Any]:
+    kw = {field: getattr(args, opt) for opt, field in NOISE_OPTIONS.items()
+          if getattr(args, opt) is not None}
+    if args.sigma2_drift is not None:
+        kw["sigma2_drift_per_s" if physical else "sigma2_drift_per_tau"] = args.sigma2_drift
+    return kw
+
+
+def _validation_message(err: ValidationError) -> str:
+    parts = []
+    for e in err.errors():
+        loc = ".".join(str(x) for x in e["loc"]) or "config"
+        parts.append(f"{loc}: {e['msg'].removeprefix('Value error, ')}")
+    return "; ".join(parts)
+
+
+def build_plan(args: argparse.Namespace) -> Plan:
+    """Validate every option and build the simulations (no Zenoh involved).
+
+    Raises
+    ------
+    GyroIdentError
+        On any invalid option, parameter file or setting.
+    """
+    from sim_node.node import NodeSettings
+    from sim_node.noise import NoiseConfig
+    from sim_node.simulation import GyroSimulation, SimConfig
+
+    validate_zenoh_args(args)
+    ids = _gyro_ids(args)
+    params: GyroParams = load_params(args.params)
+    if args.omega1 is not None:
+        if not (math.isfinite(args.omega1) and args.omega1 > 0):
+            raise UsageError(f"--omega1: must be > 0, got {args.omega1}")
+        params = params.replace(omega1_rad_s=args.omega1)
+    omega1 = params.omega1_rad_s
+    if args.chunk < 1 or args.chunk > 1 << 22:
+        raise UsageError(f"--chunk: must be 1..{1 << 22}, got {args.chunk}")
+    if args.status_period <= 0 or args.wait_subscriber < 0:
+        raise UsageError("--status-period must be > 0 and --wait-subscriber >= 0")
+    fs_hz, spp = (None, args.samples_per_period) if args.fs is None else parse_fs(args.fs)
+    if fs_hz is None and spp is None:
+        spp = 20.0
+    if spp is not None and not (math.isfinite(spp) and spp > 0):
+        raise UsageError(f"--samples-per-period: must be > 0, got {spp}")
+    if fs_hz is not None and omega1 is None:
+        raise UsageError("--fs in Hz needs omega1_rad_s (give --omega1 or a parameter set "
+                         "with it); use samples per period, e.g. --fs 20x")
+    realtime = args.realtime if args.realtime is not None else omega1 is not None
+    if realtime and omega1 is None:
+        raise UsageError("--realtime needs omega1_rad_s (give --omega1 or a parameter set "
+                         "with it), or use --as-fast-as-possible")
+    config_kwargs: dict[str, Any] = dict(
+        params=params, engine=args.engine, seed=args.seed, dtype=args.dtype,
+        omega_z=args.omega_z,
+    )
+    if fs_hz is not None:
+        config_kwargs["fs_hz"] = fs_hz
+    else:
+        config_kwargs["samples_per_period"] = spp
+    try:
+        noise = NoiseConfig(**_noise_kwargs(args, omega1 is not None))
+        config = SimConfig(**config_kwargs, noise=noise)
+        simulations = {gid: GyroSimulation(config, gid) for gid in ids}
+    except ValidationError as err:
+        raise UsageError(_validation_message(err)) from None
+    except (ValueError, TypeError) as err:
+        if isinstance(err, GyroIdentError):
+            raise
+        raise UsageError(str(err)) from None
+    if any(sim.outside_validity for sim in simulations.values()):
+        log.warning("the msm engine runs outside its validity domain for %s: prefer "
+                    "--engine full", args.params)
+    p, dt_tau = params.p, config.dt_tau
+    dt_s = config.dt if config.physical else None
+    total = None
+    if args.duration is not None:
+        value, unit = parse_duration(args.duration, omega1)
+        total = max(1, math.ceil(value / (config.dt if unit == config.time_unit else dt_tau)
+                                 - 1e-9))
+    node_name = args.node_name or f"sim-{os.getpid()}"
+    try:
+        validate_gyro_id(node_name)
+    except ValueError:
+        raise UsageError(f"--node-name: {node_name!r}: use letters, digits, '_' or '-'") from None
+    noise_dump = config.noise.model_dump(mode="json")
+    messages = {
+        gid: ParamsMessage(
+            gyro_id=gid, params=params, p=p, omega1_rad_s=omega1, engine=args.engine,
+            time_unit=config.time_unit, dt=config.dt,
+            fs_hz=None if dt_s is None else 1.0 / dt_s,
+            samples_per_period=2.0 * math.pi / (p * dt_tau), chunk=args.chunk,
+            dtype=args.dtype, seed=args.seed,
+            omega_z_profile=config.profile().spec,
+            noise={k: v for k, v in noise_dump.items() if isinstance(v, int | float) or v is None},
+            realtime=realtime, node=node_name,
+        )
+        for gid in ids
+    }
+    settings = NodeSettings(
+        node=node_name, chunk=args.chunk, total_samples=total, realtime=realtime,
+        dt_s=dt_s, dtype=args.dtype, p=p, omega1_rad_s=omega1,
+        wait_subscriber_s=args.wait_subscriber, status_period_s=args.status_period,
+    )
+    return Plan(settings=settings, simulations=simulations, params_messages=messages)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``gyro-sim``; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING - 10 * min(args.verbose, 2),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    stop = threading.Event()
+
+    def _on_signal(signum: int, _frame: Any) -> None:
+        log.info("signal %d: stopping after the current chunk", signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
+    try:
+        plan = build_plan(args)
+    except GyroIdentError as err:
+        print(f"gyro-sim: error: {err}", file=sys.stderr)
+        return 2
+    if stop.is_set():
+        return 0
+    from sim_node.node import SimNode
+
+    try:
+        session = open_session(args)
+    except GyroIdentError as err:
+        print(f"gyro-sim: error: {err}", file=sys.stderr)
+        return 1
+    node = SimNode(session, plan.settings, plan.simulations, plan.params_messages)
+    node.run(stop)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,265 @@
+"""The ``gyro-sim`` node: step the simulations, encode, publish over Zenoh.
+
+One process serves one or more gyros. For each gyro ``<id>``:
+
+==========================  ======================================================
+key                         what
+==========================  ======================================================
+``gyro/<id>/signals``       binary signal chunks (:mod:`gyro_ident.wire`), reliable,
+                            congestion control BLOCK: never dropped
+``gyro/<id>/truth``         JSON :class:`~gyro_ident.messages.TruthMessage`, one per chunk
+``gyro/<id>/params``        queryable: JSON :class:`~gyro_ident.messages.ParamsMessage`
+``gyro/<id>/alive``         liveliness token, held while the node runs
+``gyro/sim/<node>/status``  JSON :class:`~gyro_ident.messages.SimStatus`, about every
+                            ``status_period_s`` and once at the end
+==========================  ======================================================
+
+The loop is deliberately thin: everything numerical lives in
+:class:`sim_node.simulation.GyroSimulation`; everything here is transport and pacing.
+A stop request (SIGINT/SIGTERM sets ``stop``) is honoured between chunks, so the chunk in
+progress is always published completely before the token is undeclared and the session
+closed.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import zenoh
+
+from gyro_ident.messages import ParamsMessage, SimStatus, TruthMessage, to_json_bytes
+from gyro_ident.wire import (
+    alive_key,
+    encode_signals,
+    params_key,
+    signals_key,
+    sim_status_key,
+    truth_key,
+)
+
+__all__ = ["NodeSettings", "SimNode"]
+
+log = logging.getLogger(__name__)
+
+_SIGNALS_ENCODING = zenoh.Encoding("application/octet-stream;gyro-signals-v1")
+
+
+class _Simulation(Protocol):
+    def next_chunk(self, n: int) -> Any: ...
+
+
+@dataclass(frozen=True)
+class NodeSettings:
+    """How the node publishes (everything already validated).
+
+    Attributes
+    ----------
+    node
+        Node name (the ``<node>`` of the status key).
+    chunk
+        Samples per signal chunk.
+    total_samples
+        Samples per gyro to publish, or None to run until stopped.
+    realtime
+        Pace publication at real time (needs ``dt_s``); else as fast as possible.
+    dt_s
+        Sample interval in seconds (None when ω1 is unknown).
+    dtype
+        Wire sample type.
+    p, omega1_rad_s
+        Drive frequency ratio and ω1 (written into every header).
+    wait_subscriber_s
+        Wait up to this long for a subscriber of every signals key before publishing.
+    status_period_s
+        Wall-clock period of status messages.
+    """
+
+    node: str
+    chunk: int
+    total_samples: int | None
+    realtime: bool
+    dt_s: float | None
+    dtype: str
+    p: float
+    omega1_rad_s: float | None
+    wait_subscriber_s: float = 0.0
+    status_period_s: float = 1.0
+
+
+class SimNode:
+    """Publishes the chunks of several :class:`GyroSimulation` objects on one session."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        settings: NodeSettings,
+        simulations: Mapping[str, _Simulation],
+        params_messages: Mapping[str, ParamsMessage],
+    ) -> None:
+        self.session = session
+        self.settings = settings
+        self.simulations = dict(simulations)
+        self.params_json = {g: to_json_bytes(m) for g, m in params_messages.items()}
+        self.chunks_published = 0
+        self.samples_per_gyro = 0
+        self.last_seq: int | None = None
+        self.t_sim = 0.0
+        self.time_unit = "s" if settings.omega1_rad_s is not None else "tau"
+        self._declared: list[Any] = []
+        self._start = time.monotonic()
+
+    # ------------------------------------------------------------------ declarations
+    def _declare(self) -> None:
+        s = self.session
+        block = zenoh.CongestionControl.BLOCK
+        reliable = zenoh.Reliability.RELIABLE
+        self.signal_pubs = {
+            g: s.declare_publisher(signals_key(g), encoding=_SIGNALS_ENCODING,
+                                   congestion_control=block, reliability=reliable)
+            for g in self.simulations
+        }
+        self.truth_pubs = {
+            g: s.declare_publisher(truth_key(g), encoding=zenoh.Encoding.APPLICATION_JSON,
+                                   congestion_control=block, reliability=reliable)
+            for g in self.simulations
+        }
+        self.status_pub = s.declare_publisher(
+            sim_status_key(self.settings.node), encoding=zenoh.Encoding.APPLICATION_JSON,
+            congestion_control=block, reliability=reliable,
+        )
+        queryables = [
+            s.declare_queryable(params_key(g), self._params_handler(g))
+            for g in self.simulations
+        ]
+        tokens = [s.liveliness().declare_token(alive_key(g)) for g in self.simulations]
+        # undeclared in reverse: tokens first (the gyro is gone), then the rest
+        self._declared = [*self.signal_pubs.values(), *self.truth_pubs.values(),
+                          self.status_pub, *queryables, *tokens]
+
+    def _params_handler(self, gyro_id: str) -> Any:
+        payload = self.params_json[gyro_id]
+        key = params_key(gyro_id)
+
+        def reply(query: zenoh.Query) -> None:
+            try:
+                query.reply(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+            except Exception as err:  # a reply to a vanished querier must not kill us
+                log.warning("params reply for %s failed: %s", gyro_id, err)
+
+        return reply
+
+    def _undeclare(self) -> None:
+        for entity in reversed(self._declared):
+            try:
+                entity.undeclare()
+            except Exception as err:
+                log.warning("undeclare failed: %s", err)
+        self._declared = []
+
+    # ------------------------------------------------------------------ publishing
+    def _wait_for_subscribers(self, stop: threading.Event) -> None:
+        deadline = time.monotonic() + self.settings.wait_subscriber_s
+        while not stop.is_set() and time.monotonic() < deadline:
+            if all(p.matching_status for p in self.signal_pubs.values()):
+                return
+            stop.wait(0.01)
+        if not stop.is_set():
+            log.warning("no subscriber on every signals key after %.1f s; publishing anyway",
+                        self.settings.wait_subscriber_s)
+
+    def _publish_chunk(self, gyro_id: str, chunk: Any) -> None:
+        payload, attachment = encode_signals(
+            gyro_id=gyro_id, seq=int(chunk.seq), t0=float(chunk.t0), dt=float(chunk.dt),
+            time_unit=chunk.time_unit, drive=chunk.drive, sense=chunk.sense,
+            p=self.settings.p, omega1_rad_s=self.settings.omega1_rad_s,
+            dtype=self.settings.dtype,  # type: ignore[arg-type]
+            publish_time_unix_s=time.time(),
+        )
+        self.signal_pubs[gyro_id].put(payload, attachment=attachment)
+        wz = np.asarray(chunk.omega_z_true, dtype=np.float64)
+        s2 = np.asarray(chunk.sigma2_true, dtype=np.float64)
+        wz_rad = (None if chunk.omega_z_true_rad_s is None
+                  else np.asarray(chunk.omega_z_true_rad_s, dtype=np.float64))
+        truth = TruthMessage(
+            gyro_id=gyro_id, seq=int(chunk.seq), t=float(chunk.t0), time_unit=chunk.time_unit,
+            dt=float(chunk.dt), count=int(wz.shape[0]),
+            omega_z=float(wz[0]), omega_z_mean=float(wz.mean()),
+            omega_z_rad_s=None if wz_rad is None else float(wz_rad[0]),
+            omega_z_mean_rad_s=None if wz_rad is None else float(wz_rad.mean()),
+            sigma2=float(s2[0]), sigma2_mean=float(s2.mean()),
+        )
+        self.truth_pubs[gyro_id].put(to_json_bytes(truth))
+        self.last_seq = int(chunk.seq)
+        self.time_unit = chunk.time_unit
+        self.t_sim = float(chunk.t0) + float(chunk.dt) * int(wz.shape[0])
+
+    def _status(self, state: str) -> SimStatus:
+        wall = time.monotonic() - self._start
+        t_sim_s = self.samples_per_gyro * self.settings.dt_s if self.settings.dt_s else None
+        lag = None
+        if self.settings.realtime and t_sim_s is not None:
+            lag = max(0.0, wall - t_sim_s)
+        return SimStatus(
+            node=self.settings.node, state=state,  # type: ignore[arg-type]
+            gyro_ids=list(self.simulations),
+            chunks_published=self.chunks_published,
+            samples_published=self.samples_per_gyro * len(self.simulations),
+            last_seq=self.last_seq, t_sim=self.t_sim,
+            time_unit=self.time_unit,  # type: ignore[arg-type]
+            wall_elapsed_s=wall, realtime=self.settings.realtime,
+            realtime_factor=None if t_sim_s is None or wall <= 0 else t_sim_s / wall,
+            lag_s=lag,
+        )
+
+    def _put_status(self, state: str) -> None:
+        self.status_pub.put(to_json_bytes(self._status(state)))
+
+    # ------------------------------------------------------------------ main loop
+    def run(self, stop: threading.Event) -> str:
+        """Publish until ``total_samples`` are out or ``stop`` is set.
+
+        Returns the final state, ``"finished"`` or ``"stopped"``. Declarations are
+        undeclared and the session closed on every exit path.
+        """
+        st = self.settings
+        try:
+            self._declare()
+            if st.wait_subscriber_s > 0:
+                self._wait_for_subscribers(stop)
+            self._start = time.monotonic()
+            next_status = self._start
+            while not stop.is_set():
+                remaining = (None if st.total_samples is None
+                             else st.total_samples - self.samples_per_gyro)
+                if remaining is not None and remaining <= 0:
+                    break
+                n = st.chunk if remaining is None else min(st.chunk, remaining)
+                for gyro_id, sim in self.simulations.items():
+                    self._publish_chunk(gyro_id, sim.next_chunk(n))
+                    self.chunks_published += 1
+                self.samples_per_gyro += n
+                now = time.monotonic()
+                if now >= next_status:
+                    self._put_status("running")
+                    next_status = now + st.status_period_s
+                if st.realtime and st.dt_s is not None:
+                    due = self._start + self.samples_per_gyro * st.dt_s
+                    if due > now:
+                        stop.wait(due - now)
+            state = "stopped" if stop.is_set() else "finished"
+            self._put_status(state)
+            log.info("%s after %d chunks", state, self.chunks_published)
+            return state
+        finally:
+            self._undeclare()
+            # give the transmission queues a moment, then close (close drops nothing
+            # already handed to a link, but a queued batch may still be in flight)
+            time.sleep(0.05)
+            self.session.close()
+
