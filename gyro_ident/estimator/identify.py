@@ -1,0 +1,152 @@
+"""Angular rate ωz and sense detuning σ2 from measured amplitudes and phases.
+
+Symbols
+-------
+==========  ================================================================
+a1, a2      measured amplitudes of gimbal and plate
+Δ           Ψ1 − Ψ2, measured phase difference (independent of the reference)
+σ1          drive detuning (known: the drive frequency p = 1 + σ1)
+σ2          sense detuning (unknown, estimated)
+c2, α2      plate damping and cubic stiffness (known device parameters)
+j1..j4      inertia ratios (9); K = j3 − j2 + (4 + j2 − j3) j4 (53)
+P           ωz (σ2 − 2), fixed by (61) alone
+==========  ================================================================
+
+Equations
+---------
+(61) is linear in the product ωz(σ2 − 2):
+
+    P = ωz (σ2 − 2) = (j4 a1² a2 sin 2Δ − 4 a2 c2) / (2 (j4 − 1) a1 cos Δ)        (61)
+
+For the Case-3 device (j4 = 0) this is P = 2 a2 c2/(a1 cos Δ), i.e. (77)/(87).
+(63), with the sign of its last term implied by (53) (``+2(j4−1)(σ2−2)ωz a1 sin Δ``;
+for j4 = 0 this is (79) as printed), contains σ2 only through 8σ2a2 once P is known:
+
+    σ2 = σ1 + ⅜ α2 a2² − K ωz²/8 − j4 a1² (cos 2Δ − 2)/8
+         − (j4 − 1) P a1 sin Δ / (4 a2)                                       (63)
+
+and ωz = P/(σ2 − 2). The only coupling left is the tiny K ωz²/8 term, so the fixed
+point ωz ← P/(σ2 − 2), σ2 ← (63) converges to rounding in three passes (each pass
+changes σ2 by O(ωz² · ωz/2)). This is the ``corrected`` estimate. ``(88)`` is
+a2 c2/a1; ``(87)`` is 2 a2 c2 /((σ2 − 2) a1 cos Δ) with the configured σ2.
+
+Sensitivity
+-----------
+``domega88_dsigma2``: how much the (88) reading a2 c2/a1 moves per unit change of the
+device's σ2 at the operating point, holding the drive state (a1, Ψ1) and ωz fixed.
+Implicit differentiation of F = ((61), (63)) = 0 in (a2, Δ):
+
+    d(a2, Δ)/dσ2 = −J⁻¹ ∂F/∂σ2,   J = ∂F/∂(a2, Δ),   dω88/dσ2 = (c2/a1) da2/dσ2
+
+All partial derivatives are analytic. ``domega_dsigma2`` = ∂ωz/∂σ2 of the corrected
+formula at fixed measurements, −ωz/(σ2 − 2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from gyro_ident.model.identification import omega_z_87, omega_z_88
+from gyro_ident.params import GyroParams
+
+__all__ = ["Identification", "identify", "omega_z_87", "omega_z_88", "sensitivity_88"]
+
+Real = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Identification:
+    """Rate estimates for arrays of measurements (same shape as the inputs)."""
+
+    omega_z_88: Real
+    omega_z_87: Real
+    omega_z: Real  # corrected: (61) + (63) solved for (ωz, σ2)
+    sigma2: Real  # estimated σ2
+    domega_dsigma2: Real  # ∂ωz/∂σ2 of the corrected formula
+    domega88_dsigma2: Real  # d(a2 c2/a1)/dσ2 of the device at the operating point
+
+
+def _k(prm: GyroParams) -> float:
+    return prm.j3 - prm.j2 + (4.0 + prm.j2 - prm.j3) * prm.j4  # (53)
+
+
+def solve_sense(
+    a1: ArrayLike, a2: ArrayLike, dpsi: ArrayLike, prm: GyroParams, passes: int = 3
+) -> tuple[Real, Real]:
+    """Solve (61) and (63) for (ωz, σ2) given a1, a2, Δ = Ψ1 − Ψ2 and the device."""
+    a1 = np.asarray(a1, dtype=float)
+    a2 = np.asarray(a2, dtype=float)
+    d = np.asarray(dpsi, dtype=float)
+    j4 = prm.j4
+    c, s = np.cos(d), np.sin(d)
+    big_p = (j4 * a1**2 * a2 * np.sin(2.0 * d) - 4.0 * a2 * prm.c2) / (
+        2.0 * (j4 - 1.0) * a1 * c
+    )  # (61): P = ωz (σ2 − 2)
+    base = (
+        prm.sigma1
+        + 0.375 * prm.alpha2 * a2**2
+        - j4 * a1**2 * (np.cos(2.0 * d) - 2.0) / 8.0
+        - (j4 - 1.0) * big_p * a1 * s / (4.0 * a2)
+    )  # (63) without the K ωz² term
+    kk = _k(prm)
+    sigma2 = base.copy()
+    wz = big_p / (sigma2 - 2.0)
+    for _ in range(passes):
+        sigma2 = base - kk * wz**2 / 8.0  # (63)
+        wz = big_p / (sigma2 - 2.0)  # (61)
+    return wz, sigma2
+
+
+def sensitivity_88(
+    a1: ArrayLike, a2: ArrayLike, dpsi: ArrayLike, omega_z: ArrayLike, sigma2: ArrayLike,
+    prm: GyroParams,
+) -> Real:
+    """d(a2 c2/a1)/dσ2 by implicit differentiation of (61), (63) in (a2, Δ)."""
+    a1 = np.asarray(a1, dtype=float)
+    a2 = np.asarray(a2, dtype=float)
+    d = np.asarray(dpsi, dtype=float)
+    wz = np.asarray(omega_z, dtype=float)
+    s2 = np.asarray(sigma2, dtype=float)
+    j4, c2, al2, s1 = prm.j4, prm.c2, prm.alpha2, prm.sigma1
+    kk = _k(prm)
+    c, s = np.cos(d), np.sin(d)
+    c2d, s2d = np.cos(2.0 * d), np.sin(2.0 * d)
+    g = 2.0 * (j4 - 1.0) * wz * a1  # common factor of the Coriolis terms
+    # F1 = (61) = g (σ2−2) cosΔ + 4 a2 c2 − j4 a1² a2 sin2Δ
+    f1_a2 = 4.0 * c2 - j4 * a1**2 * s2d
+    f1_d = -g * (s2 - 2.0) * s - 2.0 * j4 * a1**2 * a2 * c2d
+    f1_s = g * c
+    # F2 = (63) = −8σ1a2 + 8σ2a2 − 3α2a2³ + a2Kωz² + j4a1²a2(cos2Δ−2) + g(σ2−2) sinΔ
+    f2_a2 = -8.0 * s1 + 8.0 * s2 - 9.0 * al2 * a2**2 + kk * wz**2 + j4 * a1**2 * (c2d - 2.0)
+    f2_d = -2.0 * j4 * a1**2 * a2 * s2d + g * (s2 - 2.0) * c
+    f2_s = 8.0 * a2 + g * s
+    det = f1_a2 * f2_d - f1_d * f2_a2
+    da2 = -(f2_d * f1_s - f1_d * f2_s) / det  # first row of −J⁻¹ ∂F/∂σ2
+    return c2 / a1 * da2
+
+
+def identify(
+    a1: ArrayLike, a2: ArrayLike, dpsi: ArrayLike, prm: GyroParams
+) -> Identification:
+    """All rate estimates for measured (a1, a2, Δ) on the device ``prm``.
+
+    ``prm.sigma2`` is used only by (87) (the nominal detuning); the corrected estimate
+    does not use it.
+    """
+    a1 = np.asarray(a1, dtype=float)
+    a2 = np.asarray(a2, dtype=float)
+    d = np.asarray(dpsi, dtype=float)
+    w88 = omega_z_88(a1, a2, prm.c2)  # (88)
+    w87 = omega_z_87(a1, a2, d, prm.c2, prm.sigma2)  # (87)
+    wz, s2 = solve_sense(a1, a2, d, prm)
+    return Identification(
+        omega_z_88=w88,
+        omega_z_87=w87,
+        omega_z=wz,
+        sigma2=s2,
+        domega_dsigma2=-wz / (s2 - 2.0),
+        domega88_dsigma2=sensitivity_88(a1, a2, d, wz, s2, prm),
+    )

@@ -1,0 +1,95 @@
+"""Kalman refinement of ωz: constant-velocity model with jump detection (filterpy).
+
+Symbols
+-------
+==========  ================================================================
+x           state [ωz, ω̇z] (rate and its τ-derivative)
+F           [[1, T], [0, 1]], T the τ step between blocks
+Q           white-acceleration process noise, spectral density q (per τ)
+R           measurement variance of the block estimate (from the demodulator)
+λ           tracking index q T³ / R (``tracking_index``): sets the bandwidth
+d²          normalised innovation squared y²/S, compared with ``chi2_gate``
+==========  ================================================================
+
+A rate that ramps is tracked without lag by the constant-velocity model; a step shows
+as ``jump_samples`` consecutive innovations outside the χ² gate: those samples are held
+out of the filter (no smearing) and the filter is re-initialised at their mean. Stream
+gaps re-initialise the filter from the pipeline. The state is immutable: ``kalman_step``
+returns a new :class:`KalmanState` (filterpy's functional ``predict``/``update``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from filterpy.common import Q_continuous_white_noise
+from filterpy.kalman import predict, update
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field
+
+__all__ = ["KalmanConfig", "KalmanState", "kalman_init", "kalman_step"]
+
+Real = NDArray[np.float64]
+_H = np.array([[1.0, 0.0]])
+
+
+class KalmanConfig(BaseModel):
+    """Tuning of the rate filter."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    tracking_index: float = Field(1e-3, gt=0.0, description="λ = q T³/R")
+    chi2_gate: float = Field(16.0, gt=0.0, description="innovation gate on y²/S (1 dof)")
+    jump_samples: int = Field(3, ge=1, description="consecutive gate misses = a jump")
+    r_floor_rel: float = Field(1e-7, ge=0.0, description="R ≥ (r_floor_rel·|z|)²")
+    r_floor_abs: float = Field(1e-18, gt=0.0, description="R ≥ r_floor_abs²")
+    velocity_std0: float = Field(0.0, ge=0.0, description="initial std of ω̇z (0: auto)")
+
+
+@dataclass(frozen=True)
+class KalmanState:
+    """Filter state after the last accepted measurement."""
+
+    x: Real
+    cov: Real
+    tau: float
+    n_updates: int = 1
+    held: tuple[float, ...] = field(default_factory=tuple)  # gate misses in a row
+
+
+def measurement_variance(z: float, r: float, cfg: KalmanConfig) -> float:
+    """R with the configured floors (model error of the asymptotics, rounding)."""
+    return max(r, (cfg.r_floor_rel * z) ** 2, cfg.r_floor_abs**2)
+
+
+def kalman_init(z: float, r: float, tau: float, cfg: KalmanConfig, period: float) -> KalmanState:
+    """A filter started at measurement ``z`` (variance ``r``) taken at ``tau``."""
+    rr = measurement_variance(z, r, cfg)
+    v0 = cfg.velocity_std0 if cfg.velocity_std0 > 0 else 10.0 * np.sqrt(rr) / period
+    return KalmanState(x=np.array([z, 0.0]), cov=np.diag([rr, v0**2]), tau=tau)
+
+
+def kalman_step(
+    st: KalmanState, z: float, r: float, tau: float, cfg: KalmanConfig
+) -> tuple[KalmanState, bool]:
+    """Predict to ``tau`` and update with ``z`` (variance ``r``).
+
+    Returns the new state and whether the filter was re-initialised by a jump.
+    """
+    rr = measurement_variance(z, r, cfg)
+    dt = max(tau - st.tau, 0.0)
+    f = np.array([[1.0, dt], [0.0, 1.0]])
+    q = cfg.tracking_index * rr / max(dt, 1e-300) ** 3 if dt > 0 else 0.0
+    qm = Q_continuous_white_noise(dim=2, dt=dt, spectral_density=q) if dt > 0 else np.zeros((2, 2))
+    xp, pp = predict(st.x, st.cov, f, qm)
+    s = float(pp[0, 0]) + rr
+    y = z - float(xp[0])
+    if y * y / s > cfg.chi2_gate:
+        held = (*st.held, z)
+        if len(held) >= cfg.jump_samples:
+            new = kalman_init(float(np.mean(held)), rr / len(held), tau, cfg, max(dt, 1e-300))
+            return new, True
+        return KalmanState(x=xp, cov=pp, tau=tau, n_updates=st.n_updates, held=held), False
+    xu, pu = update(xp, pp, np.array([z]), np.array([[rr]]), _H)
+    return KalmanState(x=xu, cov=pu, tau=tau, n_updates=st.n_updates + 1), False

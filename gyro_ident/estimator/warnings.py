@@ -1,0 +1,157 @@
+"""σ2-sensitivity, jump-risk, drive-collapse and saturation warnings for one estimate.
+
+Symbols
+-------
+==========  ================================================================
+σ2          estimated sense detuning (:mod:`gyro_ident.estimator.identify`)
+ω88, ωc     the (88) value and the corrected value; bias = (ω88 − ωc)/|ωc|
+k1, m       Coriolis couplings (j2−j3)(2+σ2)ωz/4 and −(j4−1)(σ2−2)ωz/4 (50)-(53)
+μ1          effective gimbal damping c1/2 + Re(k1 m/(c2/2 − iν)), ν = σ2 − σ1 + Kωz²/8
+==========  ================================================================
+
+Multi-valued resonance curve (jump risk, the paper's Case 6)
+------------------------------------------------------------
+A Duffing resonator ȧ = −μa + ..., a ψ̇ = −k a³ + ... forced with amplitude F has a
+folded amplitude–frequency curve iff |k| F² > 8μ³/(3√3) (cusp of the cubic
+u((ku + σ)² + μ²) = F², u = a²). The plate is such a resonator with k = ⅜α2, μ = c2/2,
+forced by the Coriolis term |m| a1 with a1 ≈ (f0/2)/μ1 (gimbal at the plate resonance,
+where the sense mode's back-action damping ωz²/(2c2) is largest); the gimbal itself has
+k = ⅜α1, μ = μ1, F = f0/2. The ratio |k|F²/(8μ³/(3√3)) is the *fold index*; this
+decoupled estimate ignores how a1 rises as the plate detunes, so it is optimistic: on
+SET3 it puts the single-valued limit at c ≈ 2e−5 where the paper (Fig. 9) finds
+3.4e−5. The warning threshold ``fold_index_tol`` = 0.43 is calibrated so that the index
+reproduces the paper's SET3 limit (index 0.43 at c1 = c2 = 3.4e−5). For reducible
+devices (j2 = j4 = 0) the exact fold margin of :mod:`gyro_ident.model.steady_state`
+(coexisting steady states anywhere in the resonance zone, at the *estimated* ωz and σ2)
+is used instead; it puts the SET3 limit just below 3.4e−5 like the paper, and finds the
+SET6 curves folded for c ≤ 1.2e−4 (single-valued at 2e−4). It costs ~0.2 s, so the
+pipeline caches it and recomputes only when the estimated (ωz, σ2) move.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from gyro_ident.params import GyroParams
+
+__all__ = ["EstimateWarning", "WarningConfig", "estimate_warnings", "fold_index", "jump_risk"]
+
+log = logging.getLogger(__name__)
+
+Severity = Literal["info", "warning", "error"]
+
+
+class EstimateWarning(BaseModel):
+    """One warning attached to an estimate."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    code: str
+    severity: Severity
+    message: str
+    value: float | None = None
+
+
+class WarningConfig(BaseModel):
+    """Tolerances of the warnings."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    sigma2_tol: float = Field(1e-4, gt=0.0, description="warn when |σ2| exceeds this")
+    bias_tol: float = Field(0.01, gt=0.0, description="warn when |ω88 − ωc|/|ωc| exceeds")
+    fold_index_tol: float = Field(0.43, gt=0.0, description="jump-risk threshold")
+    fold_check: Literal["exact", "index", "off"] = Field(
+        "exact", description="jump-risk test: steady-state fold margin, index, or none")
+    min_drive_amplitude: float = Field(1e-7, ge=0.0, description="a1 below: collapsed")
+    saturation_level: float | None = Field(None, gt=0.0, description="|φ|,|ϑ| limit")
+
+
+def _cusp_ratio(k: float, force: float, mu: float) -> float:
+    if mu <= 0.0:
+        return math.inf
+    return abs(k) * force**2 / (8.0 * mu**3 / (3.0 * math.sqrt(3.0)))
+
+
+def fold_index(prm: GyroParams, omega_z: float, sigma2: float) -> float:
+    """Largest Duffing fold index of gimbal and plate (see module docstring)."""
+    kk = prm.j3 - prm.j2 + (4.0 + prm.j2 - prm.j3) * prm.j4
+    k1 = (prm.j2 - prm.j3) * (2.0 + sigma2) * omega_z / 4.0  # (50)
+    m = -(prm.j4 - 1.0) * (sigma2 - 2.0) * omega_z / 4.0  # (51)
+    nu = sigma2 - prm.sigma1 + kk * omega_z**2 / 8.0
+    mu1 = 0.5 * prm.c1 + (k1 * m / complex(0.5 * prm.c2, -nu)).real
+    mu1_res = 0.5 * prm.c1 + (k1 * m / complex(0.5 * prm.c2, 0.0)).real
+    gimbal = _cusp_ratio(0.375 * prm.alpha1, 0.5 * prm.f0, mu1)
+    a1_res = 0.5 * abs(prm.f0) / mu1_res if mu1_res > 0 else math.inf
+    plate = _cusp_ratio(0.375 * prm.alpha2, abs(m) * a1_res, 0.5 * prm.c2)
+    return max(gimbal, plate)
+
+
+def jump_risk(
+    prm: GyroParams, omega_z: float, sigma2: float, tol: float, exact: bool = True
+) -> tuple[bool, float]:
+    """(multi-valued?, value): value is the fold margin of
+    :func:`gyro_ident.model.steady_state.fold_margin` (> 0: folded) over the resonance
+    zone when ``exact`` and the device is reducible (j2 = j4 = 0, ωz ≠ 0), else the
+    decoupled :func:`fold_index` compared with ``tol``."""
+    if exact and prm.j2 == 0.0 and prm.j4 == 0.0 and omega_z != 0.0:
+        try:
+            from gyro_ident.model import steady_state
+
+            here = prm.replace(omega_z=omega_z, sigma2=sigma2)
+            lo, hi = steady_state.resonance_zone(here)
+            margin = steady_state.fold_margin(here, np.linspace(lo, hi, 200))
+            return margin > 0.0, margin
+        except Exception as err:  # never fail an estimate: fall back to the index
+            log.debug("fold margin failed (%s); using the fold index", err)
+    idx = fold_index(prm, omega_z, sigma2)
+    return idx > tol, idx
+
+
+def estimate_warnings(
+    prm: GyroParams,
+    cfg: WarningConfig,
+    *,
+    a1: float,
+    sigma2: float,
+    omega_z: float,
+    omega_z_88: float,
+    peak: float,
+    multivalued: tuple[bool, float] | None = None,
+) -> list[EstimateWarning]:
+    """All warnings for one block estimate (empty list when all is well)."""
+    out: list[EstimateWarning] = []
+    if not a1 > cfg.min_drive_amplitude:
+        out.append(EstimateWarning(
+            code="drive_collapsed", severity="error", value=a1,
+            message=f"drive amplitude a1={a1:.3g} below {cfg.min_drive_amplitude:.3g}: "
+                    "no rate can be identified"))
+        return out
+    if cfg.saturation_level is not None and peak >= cfg.saturation_level:
+        out.append(EstimateWarning(
+            code="saturated", severity="error", value=peak,
+            message=f"pick-off signal reached {peak:.3g} >= saturation level "
+                    f"{cfg.saturation_level:.3g}: amplitudes are clipped"))
+    if abs(sigma2) > cfg.sigma2_tol:
+        out.append(EstimateWarning(
+            code="sigma2_large", severity="warning", value=sigma2,
+            message=f"estimated sense detuning sigma2={sigma2:.3g} exceeds "
+                    f"{cfg.sigma2_tol:.3g}: (88) is biased, the corrected value is used"))
+    bias = (omega_z_88 - omega_z) / abs(omega_z) if omega_z != 0 else math.inf
+    if abs(bias) > cfg.bias_tol:
+        out.append(EstimateWarning(
+            code="sigma2_bias", severity="warning", value=bias,
+            message=f"(88) differs from the corrected rate by {100 * bias:.3g} % "
+                    f"(tolerance {100 * cfg.bias_tol:.3g} %)"))
+    flag, idx = multivalued if multivalued is not None else jump_risk(
+        prm, omega_z, sigma2, cfg.fold_index_tol)
+    if flag:
+        out.append(EstimateWarning(
+            code="multivalued", severity="warning", value=idx,
+            message=f"resonance curve is multi-valued at this damping (fold index {idx:.3g}):"
+                    " jump risk, the amplitudes may switch branch"))
+    return out
