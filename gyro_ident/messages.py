@@ -82,7 +82,9 @@ class TruthMessage(_Message):
     count: int = Field(..., ge=1, description="samples in the chunk")
     omega_z: float = Field(..., description="true ωz = Ωz/ω1 at the first sample")
     omega_z_mean: float = Field(..., description="true ωz averaged over the chunk")
-    omega_z_rad_s: float | None = Field(default=None, description="true Ωz at the first sample, rad/s")
+    omega_z_rad_s: float | None = Field(
+        default=None, description="true Ωz at the first sample, rad/s"
+    )
     omega_z_mean_rad_s: float | None = Field(default=None, description="chunk mean of Ωz, rad/s")
     sigma2: float = Field(..., description="sense detuning σ2 in force at the first sample")
     sigma2_mean: float = Field(..., description="σ2 averaged over the chunk")
@@ -98,7 +100,9 @@ class ParamsMessage(_Message):
     engine: Literal["full", "msm"]
     time_unit: TimeUnit
     dt: float = Field(..., gt=0.0, description="sample interval (time_unit)")
-    fs_hz: float | None = Field(default=None, gt=0.0, description="sample rate in Hz if ω1 is known")
+    fs_hz: float | None = Field(
+        default=None, gt=0.0, description="sample rate in Hz if ω1 is known"
+    )
     samples_per_period: float = Field(..., gt=0.0, description="samples per drive period 2π/p")
     chunk: int = Field(..., ge=1, description="samples per signal chunk")
     dtype: Literal["float32", "float64"]
@@ -119,7 +123,9 @@ class SimStatus(_Message):
     gyro_ids: list[GyroId]
     chunks_published: int = Field(..., ge=0, description="signal chunks, all gyros")
     samples_published: int = Field(..., ge=0, description="samples per channel, all gyros")
-    last_seq: int | None = Field(default=None, ge=0, description="sequence number of the last chunk")
+    last_seq: int | None = Field(
+        default=None, ge=0, description="sequence number of the last chunk"
+    )
     t_sim: float = Field(..., description="simulated time reached (time_unit)")
     time_unit: TimeUnit
     wall_elapsed_s: float = Field(..., ge=0.0)
@@ -149,7 +155,9 @@ class RateMessage(_Message):
     t: float = Field(..., description="time of the estimate (s, or τ when ω1 is unknown)")
     time_unit: TimeUnit = "s"
     omega_z: float = Field(..., description="published ωz (dimensionless)")
-    omega_z_rad_s: float | None = Field(default=None, description="published Ωz, rad/s, if ω1 known")
+    omega_z_rad_s: float | None = Field(
+        default=None, description="published Ωz, rad/s, if ω1 known"
+    )
     omega_z_std: float = Field(..., ge=0.0, description="standard deviation of omega_z")
     a1: float = Field(..., description="drive amplitude a1")
     a2: float = Field(..., description="sense amplitude a2")
@@ -162,10 +170,14 @@ class RateMessage(_Message):
     omega_z_88: float | None = Field(default=None, description="ωz by (88)")
     omega_z_87: float | None = Field(default=None, description="ωz by (87)")
     omega_z_corrected: float | None = Field(default=None, description="ωz corrected for σ2")
-    omega_z_raw: float | None = Field(default=None, description="unfiltered ωz before the Kalman filter")
+    omega_z_raw: float | None = Field(
+        default=None, description="unfiltered ωz before the Kalman filter"
+    )
     sigma2_bias: float | None = Field(default=None, description="omega_z_88 − omega_z_corrected")
     domega_dsigma2: float | None = Field(default=None, description="∂ωz/∂σ2 at the operating point")
-    window_start_seq: int | None = Field(default=None, ge=0, description="first chunk in the window")
+    window_start_seq: int | None = Field(
+        default=None, ge=0, description="first chunk in the window"
+    )
     n_samples: int | None = Field(default=None, ge=0, description="samples behind this estimate")
     kalman_reset: bool | None = Field(default=None, description="filter re-initialised here")
 
