@@ -1,0 +1,249 @@
+"""The ``full`` engine: equations of motion (10)-(11) integrated by a compiled fixed-step RK8.
+
+Symbols
+-------
+==========  ==============================================================
+φ, ϑ        gimbal and plate angles, state ``y = [φ, φ̇, ϑ, ϑ̇]`` (10)-(11)
+τ           dimensionless time ω1 t; samples at τ_k = k·Δτ (``dt_tau``)
+p           drive frequency ratio 1 + σ1 (26); forcing f0 sin(pτ) (10)
+w           sense frequency ratio 1 + σ2 (26); σ2 may vary per sample
+ωz          dimensionless angular rate, may vary per sample
+c1, c2      damping; α1, α2 cubic stiffness; j1..j4 inertia ratios (9)
+h           integration step Δτ / S (S = ``substeps`` per sample)
+==========  ==============================================================
+
+Scheme
+------
+The 12-stage, 8th-order Dormand-Prince tableau (the one scipy's DOP853 uses, taken from
+:mod:`scipy.integrate._ivp.dop853_coefficients`) is applied with a *fixed* step
+``h = Δτ/S``. The forcing sin(pτ) at the stage times is obtained from sin/cos(pτ_k),
+computed afresh from the integer sample index k for every sample (no phase drift), rotated
+by tabulated angles p(s + c_i)h. ωz and σ2 are **piecewise constant**: the values given for
+sample k hold on [τ_k, τ_{k+1}) (a zero-order hold); the sample at τ_k is the state before
+that interval.
+
+The kernel is compiled with ``fastmath={"contract"}``: only fused multiply-adds are
+allowed. Full fastmath (reassociation, no-NaN assumptions) gains little here, would make
+the rounding depend on how LLVM vectorises a loop, and would hide a NaN from a blown-up
+integration.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+from scipy.integrate._ivp import dop853_coefficients as _dop
+
+from gyro_ident.errors import ParameterError
+from gyro_ident.model.slow_flow import msm_initial_state
+from gyro_ident.params import GyroParams
+
+__all__ = ["DEFAULT_STEPS_PER_PERIOD", "FullEngine", "FullState"]
+
+Real = NDArray[np.float64]
+
+_NS = _dop.N_STAGES  # 12
+_A = np.ascontiguousarray(_dop.A[:_NS, :_NS], dtype=np.float64)
+_B = np.ascontiguousarray(_dop.B, dtype=np.float64)
+_C = np.ascontiguousarray(_dop.C[:_NS], dtype=np.float64)
+
+#: Integration steps per drive period 2π/p used when ``substeps`` is not given. With 20
+#: steps per period the fixed-step RK8 stays near 1e-7 of the amplitude over τ = 20000 of
+#: SET1 and SET5 (bench/sim_speed.py measures it).
+DEFAULT_STEPS_PER_PERIOD = 20.0
+
+
+def params_vector(prm: GyroParams) -> Real:
+    """Constants of (10)-(11) in the order the kernels read them."""
+    return np.array(
+        [prm.p, prm.f0, prm.alpha1, prm.alpha2, prm.c1, prm.c2, prm.j1, prm.j2, prm.j3, prm.j4],
+        dtype=np.float64,
+    )
+
+
+@njit(cache=True, nogil=True, fastmath={"contract"})
+def _full_kernel(
+    y: Real,
+    k0: int,
+    n: int,
+    dt: float,
+    substeps: int,
+    omega_z: Real,
+    sigma2: Real,
+    prm: Real,
+    a: Real,
+    b: Real,
+    cos_tab: Real,
+    sin_tab: Real,
+    out_phi: Real,
+    out_theta: Real,
+) -> None:  # pragma: no cover - compiled
+    p = prm[0]
+    f0 = prm[1]
+    al1 = prm[2]
+    al2 = prm[3]
+    c1 = prm[4]
+    c2 = prm[5]
+    j1 = prm[6]
+    j2 = prm[7]
+    j3 = prm[8]
+    j4 = prm[9]
+    ns = b.shape[0]
+    h = dt / substeps
+    kq = np.empty((ns, 4))
+    x0 = y[0]
+    x1 = y[1]
+    x2 = y[2]
+    x3 = y[3]
+    for m in range(n):
+        out_phi[m] = x0
+        out_theta[m] = x2
+        tau_k = (k0 + m) * dt
+        sp = math.sin(p * tau_k)
+        cp = math.cos(p * tau_k)
+        wz = omega_z[m]
+        w = 1.0 + sigma2[m]  # w = 1 + σ2 (26)
+        kphi = 1.0 + j1 * wz * wz  # (10)
+        kth = w * w + j4 * wz * wz  # (11)
+        g1 = (j2 - j3) * wz  # (10)
+        g2 = (1.0 - j4) * wz  # (11)
+        for s in range(substeps):
+            for i in range(ns):
+                u0 = x0
+                u1 = x1
+                u2 = x2
+                u3 = x3
+                for jj in range(i):
+                    aij = a[i, jj] * h
+                    u0 += aij * kq[jj, 0]
+                    u1 += aij * kq[jj, 1]
+                    u2 += aij * kq[jj, 2]
+                    u3 += aij * kq[jj, 3]
+                # sin(p τ) at the stage time, rotated from sin/cos(p τ_k)
+                force = f0 * (sp * cos_tab[s, i] + cp * sin_tab[s, i])
+                kq[i, 0] = u1
+                kq[i, 1] = -(  # (10)
+                    kphi * u0 - al1 * u0 * u0 * u0 + (c1 + 2.0 * j2 * u2 * u3) * u1
+                    + g1 * u3 - force
+                )
+                kq[i, 2] = u3
+                kq[i, 3] = -(  # (11)
+                    (kth - j4 * u1 * u1) * u2 - al2 * u2 * u2 * u2 + c2 * u3 + g2 * u1
+                )
+            d0 = 0.0
+            d1 = 0.0
+            d2 = 0.0
+            d3 = 0.0
+            for i in range(ns):
+                bi = b[i]
+                d0 += bi * kq[i, 0]
+                d1 += bi * kq[i, 1]
+                d2 += bi * kq[i, 2]
+                d3 += bi * kq[i, 3]
+            x0 += h * d0
+            x1 += h * d1
+            x2 += h * d2
+            x3 += h * d3
+    y[0] = x0
+    y[1] = x1
+    y[2] = x2
+    y[3] = x3
+
+
+@dataclass(frozen=True)
+class FullState:
+    """Streaming state of :class:`FullEngine`: sample index k and [φ, φ̇, ϑ, ϑ̇] at τ_k."""
+
+    k: int
+    y: Real = field(repr=False)
+
+
+class FullEngine:
+    """Integrate (10)-(11) and sample φ, ϑ at τ_k = k·``dt_tau``.
+
+    Parameters
+    ----------
+    params : GyroParams
+        Parameters; ``omega_z`` and ``sigma2`` in them are only defaults; the values per
+        sample are passed to :meth:`run`.
+    dt_tau : float
+        Sample interval Δτ (dimensionless).
+    substeps : int, optional
+        Integration steps per sample. Default: enough for
+        :data:`DEFAULT_STEPS_PER_PERIOD` steps per drive period 2π/p.
+    y0 : array_like, optional
+        Initial state [φ, φ̇, ϑ, ϑ̇]; default the state compatible with (54)
+        (:func:`gyro_ident.model.slow_flow.msm_initial_state`, as the reference uses).
+    """
+
+    name = "full"
+
+    def __init__(
+        self,
+        params: GyroParams,
+        dt_tau: float,
+        substeps: int | None = None,
+        y0: Real | None = None,
+    ) -> None:
+        if not (math.isfinite(dt_tau) and dt_tau > 0.0):
+            raise ParameterError(f"dt_tau must be a finite positive interval, got {dt_tau!r}")
+        if substeps is None:
+            period = 2.0 * math.pi / params.p
+            substeps = max(1, math.ceil(DEFAULT_STEPS_PER_PERIOD * dt_tau / period - 1e-9))
+        if substeps < 1:
+            raise ParameterError(f"substeps must be >= 1, got {substeps}")
+        self.params = params
+        self.dt_tau = float(dt_tau)
+        self.substeps = int(substeps)
+        self._prm = params_vector(params)
+        self._y0 = (msm_initial_state(params) if y0 is None
+                    else np.asarray(y0, dtype=np.float64).copy())
+        h = self.dt_tau / self.substeps
+        ang = params.p * h * (np.arange(self.substeps)[:, None] + _C[None, :])
+        self._cos = np.ascontiguousarray(np.cos(ang))
+        self._sin = np.ascontiguousarray(np.sin(ang))
+
+    def initial_state(self) -> FullState:
+        """State at sample 0 (τ = 0)."""
+        return FullState(0, self._y0.copy())
+
+    def run(
+        self, state: FullState, n: int, omega_z: Real, sigma2: Real
+    ) -> tuple[FullState, Real, Real]:
+        """Advance ``n`` samples from ``state``.
+
+        Parameters
+        ----------
+        state : FullState
+            State at sample ``state.k`` (not modified).
+        n : int
+            Number of samples.
+        omega_z, sigma2 : ndarray
+            ωz and σ2 for each of the ``n`` samples (held on [τ_k, τ_{k+1})).
+
+        Returns
+        -------
+        state : FullState
+            State at sample ``state.k + n``.
+        phi, theta : ndarray
+            φ(τ_k), ϑ(τ_k) for k = state.k … state.k + n − 1.
+        """
+        wz = _per_sample(omega_z, n, "omega_z")
+        s2 = _per_sample(sigma2, n, "sigma2")
+        y = np.array(state.y, dtype=np.float64)
+        phi = np.empty(n)
+        theta = np.empty(n)
+        _full_kernel(y, state.k, n, self.dt_tau, self.substeps, wz, s2, self._prm, _A, _B,
+                     self._cos, self._sin, phi, theta)
+        return FullState(state.k + n, y), phi, theta
+
+
+def _per_sample(values: Real, n: int, name: str) -> Real:
+    arr = np.ascontiguousarray(values, dtype=np.float64)
+    if arr.shape != (n,):
+        raise ParameterError(f"{name} must have one value per sample ({n}), got shape {arr.shape}")
+    return arr

@@ -1,0 +1,367 @@
+"""The ``msm`` engine: slow flow (50)-(53) in steps of many periods, motion by (55)-(56).
+
+Symbols
+-------
+==========  ==============================================================
+B1, B2      complex amplitudes a·e^{iψ} (49) of :mod:`gyro_ident.model.slow_flow`
+A1, A2      rotating-frame amplitudes B·e^{−iσ1τ} (after (59)); autonomous flow
+Q1, Q2      third-harmonic amplitudes of (55)-(56) in the rotating frame
+p           drive frequency ratio 1 + σ1 (26); B·e^{iτ} = A·e^{ipτ}
+ωz, σ2      angular rate and sense detuning, held constant over one slow step
+H           slow step, M samples: H = M·Δτ
+==========  ==============================================================
+
+Scheme
+------
+The autonomous slow flow Ȧ = F(A) − iσ1A ((50)-(53) in complex form with (59), the same
+equations as :func:`gyro_ident.model.slow_flow.slow_flow_complex`; the compiled copy
+:func:`slow_rhs_rotating` is tested against it) is advanced by classical RK4 with a step of
+M samples. Slow steps start at global sample indices that are multiples of M, so chunking
+never moves them. ωz and σ2 are taken at the first sample of each slow step and held over
+it. Between step ends A(τ) is the cubic Hermite interpolant (values and F at both ends),
+Q = q(A) is interpolated linearly, and the samples are
+
+    φ_k = Re[A1 e^{ipτ_k} + Q1 e^{3ipτ_k}]                                        (55)
+    ϑ_k = Re[A2 e^{ipτ_k} + Q2 e^{3ipτ_k}]                                        (56)
+
+with Q1 = −α1A1³/32 − j2A1A2²/16 and Q2 = j4A1²A2/32 − α2A2³/32.
+
+The step H is chosen so that H·λ ≤ 0.05, λ the fastest rate of the slow flow (detunings,
+damping, coupling, cubic frequency shift), at most 64 drive periods. The result is only as
+good as the multiple-scales approximation itself: see :func:`msm_validity_reasons`.
+"""
+
+from __future__ import annotations
+
+import cmath
+import importlib
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from gyro_ident.errors import ParameterError
+from gyro_ident.params import GyroParams
+
+__all__ = ["MsmEngine", "MsmState", "msm_validity_reasons", "slow_rhs_rotating"]
+
+logger = logging.getLogger(__name__)
+
+Real = NDArray[np.float64]
+Complex = NDArray[np.complex128]
+
+#: Largest value of each small parameter (|σ1|, |σ2|, c1, c2, |ωz|, f0, α·a²) accepted by
+#: the fallback validity criterion.
+SMALL = 0.02
+
+
+def slow_params_vector(prm: GyroParams) -> Real:
+    """Constants of the slow flow in the order the kernels read them."""
+    return np.array(
+        [prm.sigma1, prm.f0, prm.alpha1, prm.alpha2, prm.c1, prm.c2, prm.j1, prm.j2, prm.j3,
+         prm.j4],
+        dtype=np.float64,
+    )
+
+
+@njit(cache=True, nogil=True, fastmath={"contract"})
+def slow_rhs_rotating(
+    a1: complex, a2: complex, wz: float, s2: float, prm: Real
+) -> tuple[complex, complex]:  # pragma: no cover - compiled
+    """Ȧ1, Ȧ2 of the autonomous slow flow: (50)-(53) in complex form, rotated by (59)."""
+    s1 = prm[0]
+    f0 = prm[1]
+    al1 = prm[2]
+    al2 = prm[3]
+    c1 = prm[4]
+    c2 = prm[5]
+    j1 = prm[6]
+    j2 = prm[7]
+    j3 = prm[8]
+    j4 = prm[9]
+    k1 = (j2 - j3) * (2.0 + s2) * wz / 4.0  # (50), (52)
+    m = -(j4 - 1.0) * (s2 - 2.0) * wz / 4.0  # (51), (53)
+    kk1 = (4.0 * j1 + (j2 - j3) * (j4 - 1.0)) / 8.0 * wz * wz  # (52)
+    kk2 = (j3 - j2 + (4.0 + j2 - j3) * j4) / 8.0 * wz * wz  # (53)
+    n1 = a1.real * a1.real + a1.imag * a1.imag
+    n2 = a2.real * a2.real + a2.imag * a2.imag
+    d1 = (  # (50) + i (52), times exp(iψ1), minus iσ1A1 (59)
+        -0.5 * f0
+        - k1 * a2
+        - 0.5 * c1 * a1
+        + 0.25j * j2 * a2 * a2 * a1.conjugate()
+        - 0.375j * al1 * n1 * a1
+        + 1j * kk1 * a1
+        - 1j * s1 * a1
+    )
+    d2 = (  # (51) + i (53), times exp(iψ2), minus iσ1A2 (59)
+        m * a1
+        - 0.5 * c2 * a2
+        + 1j * s2 * a2
+        - 0.375j * al2 * n2 * a2
+        + 1j * kk2 * a2
+        - 0.25j * j4 * n1 * a2
+        + 0.125j * j4 * a1 * a1 * a2.conjugate()
+        - 1j * s1 * a2
+    )
+    return d1, d2
+
+
+@njit(cache=True, nogil=True, fastmath={"contract"})
+def _msm_kernel(
+    k0: int,
+    n: int,
+    big_m: int,
+    dt: float,
+    amp: Complex,
+    coef: Complex,
+    omega_z: Real,
+    sigma2: Real,
+    prm: Real,
+    cos1: Real,
+    sin1: Real,
+    cos3: Real,
+    sin3: Real,
+    out_phi: Real,
+    out_theta: Real,
+) -> float:  # pragma: no cover - compiled
+    """Fill ``out_*``; ``amp`` (A at the next step start) and ``coef`` are updated in place.
+
+    ``coef`` rows: 0..3 Hermite coefficients of A1, 4..7 of A2, 8, 9 Q1 at both ends,
+    10, 11 Q2 at both ends. Returns the largest |A| met (for the validity guard).
+    """
+    s1 = prm[0]
+    al1 = prm[2]
+    al2 = prm[3]
+    j2 = prm[7]
+    j4 = prm[9]
+    p = 1.0 + s1  # (26)
+    hh = big_m * dt
+    inv_m = 1.0 / big_m
+    amax = 0.0
+    m = 0
+    while m < n:
+        k = k0 + m
+        j = k % big_m
+        if j == 0:
+            wz = omega_z[m]
+            s2 = sigma2[m]
+            x1 = amp[0]
+            x2 = amp[1]
+            d01, d02 = slow_rhs_rotating(x1, x2, wz, s2, prm)
+            e1, e2 = slow_rhs_rotating(x1 + 0.5 * hh * d01, x2 + 0.5 * hh * d02, wz, s2, prm)
+            f1, f2 = slow_rhs_rotating(x1 + 0.5 * hh * e1, x2 + 0.5 * hh * e2, wz, s2, prm)
+            g1, g2 = slow_rhs_rotating(x1 + hh * f1, x2 + hh * f2, wz, s2, prm)
+            y1 = x1 + hh / 6.0 * (d01 + 2.0 * e1 + 2.0 * f1 + g1)  # RK4
+            y2 = x2 + hh / 6.0 * (d02 + 2.0 * e2 + 2.0 * f2 + g2)
+            d11, d12 = slow_rhs_rotating(y1, y2, wz, s2, prm)
+            # cubic Hermite on s ∈ [0, 1]: A(s) = c0 + c1 s + c2 s² + c3 s³
+            coef[0] = x1
+            coef[1] = hh * d01
+            coef[2] = 3.0 * (y1 - x1) - hh * (2.0 * d01 + d11)
+            coef[3] = 2.0 * (x1 - y1) + hh * (d01 + d11)
+            coef[4] = x2
+            coef[5] = hh * d02
+            coef[6] = 3.0 * (y2 - x2) - hh * (2.0 * d02 + d12)
+            coef[7] = 2.0 * (x2 - y2) + hh * (d02 + d12)
+            coef[8] = -al1 / 32.0 * x1 * x1 * x1 - j2 / 16.0 * x1 * x2 * x2  # (55)
+            coef[9] = -al1 / 32.0 * y1 * y1 * y1 - j2 / 16.0 * y1 * y2 * y2  # (55)
+            coef[10] = j4 / 32.0 * x1 * x1 * x2 - al2 / 32.0 * x2 * x2 * x2  # (56)
+            coef[11] = j4 / 32.0 * y1 * y1 * y2 - al2 / 32.0 * y2 * y2 * y2  # (56)
+            amp[0] = y1
+            amp[1] = y2
+            amax = max(amax, abs(y1), abs(y2))
+        kb = k - j
+        z0 = cmath.exp(1j * (p * (kb * dt)))  # e^{ipτ} at the step start
+        z03 = z0 * z0 * z0
+        cnt = min(big_m - j, n - m)
+        # real arithmetic from here on (no complex-multiply special-case checks)
+        c10 = coef[0] * z0
+        c11 = coef[1] * z0
+        c12 = coef[2] * z0
+        c13 = coef[3] * z0
+        c20 = coef[4] * z0
+        c21 = coef[5] * z0
+        c22 = coef[6] * z0
+        c23 = coef[7] * z0
+        q10 = coef[8] * z03
+        q1d = (coef[9] - coef[8]) * z03
+        q20 = coef[10] * z03
+        q2d = (coef[11] - coef[10]) * z03
+        a0r, a1r, a2r, a3r = c10.real, c11.real, c12.real, c13.real
+        a0i, a1i, a2i, a3i = c10.imag, c11.imag, c12.imag, c13.imag
+        b0r, b1r, b2r, b3r = c20.real, c21.real, c22.real, c23.real
+        b0i, b1i, b2i, b3i = c20.imag, c21.imag, c22.imag, c23.imag
+        u0r, u1r, u0i, u1i = q10.real, q1d.real, q10.imag, q1d.imag
+        v0r, v1r, v0i, v1i = q20.real, q2d.real, q20.imag, q2d.imag
+        for i in range(cnt):
+            jj = j + i
+            s = jj * inv_m
+            cr = cos1[jj]
+            sr = sin1[jj]
+            c3 = cos3[jj]
+            s3 = sin3[jj]
+            # Re[P(s) e^{i…}] = Re P · cos − Im P · sin
+            ar = a0r + s * (a1r + s * (a2r + s * a3r))
+            ai = a0i + s * (a1i + s * (a2i + s * a3i))
+            br = b0r + s * (b1r + s * (b2r + s * b3r))
+            bi = b0i + s * (b1i + s * (b2i + s * b3i))
+            out_phi[m + i] = (  # (55)
+                ar * cr - ai * sr + (u0r + s * u1r) * c3 - (u0i + s * u1i) * s3
+            )
+            out_theta[m + i] = (  # (56)
+                br * cr - bi * sr + (v0r + s * v1r) * c3 - (v0i + s * v1i) * s3
+            )
+        m += cnt
+    return amax
+
+
+def msm_validity_reasons(prm: GyroParams) -> list[str]:
+    """Reasons why the multiple-scales solution may not hold for ``prm`` (empty: valid).
+
+    Uses ``gyro_ident.model.validity.msm_validity`` when that module exists; otherwise a
+    minimal criterion: every small parameter of the expansion (|σ1|, |σ2|, c1, c2, |ωz|,
+    f0 and the cubic frequency shifts α1a10², α2a20²) at most :data:`SMALL`.
+    """
+    try:
+        mod = importlib.import_module("gyro_ident.model.validity")
+    except ImportError:
+        mod = None
+    if mod is not None and hasattr(mod, "msm_validity"):
+        report = mod.msm_validity(prm)
+        return [] if report.ok else [str(r) for r in report.reasons]
+    checks = {
+        "|sigma1|": abs(prm.sigma1), "|sigma2|": abs(prm.sigma2), "c1": prm.c1, "c2": prm.c2,
+        "|omega_z|": abs(prm.omega_z), "f0": abs(prm.f0),
+        "alpha1*a10^2": abs(prm.alpha1) * prm.a10**2, "alpha2*a20^2": abs(prm.alpha2) * prm.a20**2,
+    }
+    return [f"{k} = {v:.3g} is not small (> {SMALL})" for k, v in checks.items() if v > SMALL]
+
+
+@dataclass(frozen=True)
+class MsmState:
+    """Streaming state of :class:`MsmEngine`.
+
+    ``k`` is the next sample index, ``amp`` = (A1, A2) at the start of the next slow step,
+    ``coef`` the interpolation coefficients of the slow step containing sample ``k`` (used
+    only when ``k`` is not a multiple of the step length).
+    """
+
+    k: int
+    amp: Complex = field(repr=False)
+    coef: Complex = field(repr=False)
+
+
+class MsmEngine:
+    """Multiple-scales engine: slow flow (50)-(53) plus reconstruction (55)-(56).
+
+    Parameters
+    ----------
+    params : GyroParams
+        Parameters (``omega_z`` and ``sigma2`` only as defaults and for the step choice).
+    dt_tau : float
+        Sample interval Δτ.
+    step_tau : float, optional
+        Slow step H (rounded to a whole number of samples, at least one).
+
+    Attributes
+    ----------
+    validity_ok : bool
+        False when the parameters, or amplitudes met while running, leave the domain where
+        the asymptotic solution holds (a warning is logged once).
+    validity_reasons : list of str
+        Why.
+    """
+
+    name = "msm"
+
+    def __init__(self, params: GyroParams, dt_tau: float, step_tau: float | None = None) -> None:
+        if not (math.isfinite(dt_tau) and dt_tau > 0.0):
+            raise ParameterError(f"dt_tau must be a finite positive interval, got {dt_tau!r}")
+        self.params = params
+        self.dt_tau = float(dt_tau)
+        if step_tau is None:
+            step_tau = self._default_step(params)
+        if not (math.isfinite(step_tau) and step_tau > 0.0):
+            raise ParameterError(f"step_tau must be finite and positive, got {step_tau!r}")
+        self.step_samples = max(1, int(step_tau / self.dt_tau))
+        self._prm = slow_params_vector(params)
+        j = np.arange(self.step_samples, dtype=np.float64)
+        self._cos1 = np.cos(params.p * j * self.dt_tau)
+        self._sin1 = np.sin(params.p * j * self.dt_tau)
+        self._cos3 = np.cos(3.0 * params.p * j * self.dt_tau)
+        self._sin3 = np.sin(3.0 * params.p * j * self.dt_tau)
+        self.validity_reasons = msm_validity_reasons(params)
+        self.validity_ok = not self.validity_reasons
+        self._warned = False
+        if not self.validity_ok:
+            self._warn()
+
+    @staticmethod
+    def _default_step(prm: GyroParams) -> float:
+        a = max(prm.a10, prm.a20, 1e-3)
+        wz = abs(prm.omega_z)
+        rates = [
+            abs(prm.sigma1), abs(prm.sigma2), abs(prm.sigma2 - prm.sigma1), prm.c1, prm.c2,
+            abs(prm.j2 - prm.j3) * wz, abs(prm.j4 - 1.0) * wz,
+            0.375 * abs(prm.alpha1) * a * a, 0.375 * abs(prm.alpha2) * a * a,
+            abs(prm.j2) * a * a, abs(prm.j4) * a * a, 1e-12,
+        ]
+        return min(0.05 / max(rates), 64 * 2.0 * math.pi / prm.p)
+
+    def _warn(self) -> None:
+        if not self._warned:
+            logger.warning("msm engine outside its validity domain: %s",
+                           "; ".join(self.validity_reasons))
+            self._warned = True
+
+    def initial_state(self) -> MsmState:
+        """State at sample 0: A = B(0) = a0·e^{iψ0} (54)."""
+        prm = self.params
+        amp = np.array([prm.a10 * cmath.exp(1j * prm.psi10),
+                        prm.a20 * cmath.exp(1j * prm.psi20)], dtype=np.complex128)
+        return MsmState(0, amp, np.zeros(12, dtype=np.complex128))
+
+    def run(
+        self, state: MsmState, n: int, omega_z: Real, sigma2: Real
+    ) -> tuple[MsmState, Real, Real]:
+        """Advance ``n`` samples from ``state``; same contract as :meth:`FullEngine.run`.
+
+        ωz and σ2 are read at the first sample of every slow step (multiples of
+        ``step_samples``) and held over that step.
+        """
+        wz = np.ascontiguousarray(omega_z, dtype=np.float64)
+        s2 = np.ascontiguousarray(sigma2, dtype=np.float64)
+        for name, arr in (("omega_z", wz), ("sigma2", s2)):
+            if arr.shape != (n,):
+                raise ParameterError(
+                    f"{name} must have one value per sample ({n}), got shape {arr.shape}")
+        amp = np.array(state.amp, dtype=np.complex128)
+        coef = np.array(state.coef, dtype=np.complex128)
+        phi = np.empty(n)
+        theta = np.empty(n)
+        amax = _msm_kernel(state.k, n, self.step_samples, self.dt_tau, amp, coef, wz, s2,
+                           self._prm, self._cos1, self._sin1, self._cos3, self._sin3, phi,
+                           theta)
+        self._check_amplitude(amax, wz, s2)
+        return MsmState(state.k + n, amp, coef), phi, theta
+
+    def _check_amplitude(self, amax: float, wz: Real, s2: Real) -> None:
+        if not self.validity_ok:
+            return
+        prm = self.params
+        shift = max(abs(prm.alpha1), abs(prm.alpha2), abs(prm.j2), abs(prm.j4)) * amax**2
+        if not math.isfinite(amax) or shift > SMALL:
+            self.validity_reasons.append(
+                f"amplitude grew to {amax:.3g} (cubic frequency shift {shift:.3g} > {SMALL})")
+        elif wz.size and max(abs(float(wz.max())), abs(float(wz.min()))) > SMALL:
+            self.validity_reasons.append(f"|omega_z| reached {np.abs(wz).max():.3g} > {SMALL}")
+        elif s2.size and np.abs(s2).max() > SMALL:
+            self.validity_reasons.append(f"|sigma2| reached {np.abs(s2).max():.3g} > {SMALL}")
+        else:
+            return
+        self.validity_ok = False
+        self._warn()

@@ -1,0 +1,344 @@
+"""One simulated gyroscope (or several): engine + ωz profile + noise, chunk by chunk.
+
+Symbols and units
+-----------------
+==================  ================================================================
+τ                   dimensionless time ω1 t; sample k is at τ_k = k·Δτ
+t                   time in the chunk's ``time_unit``: seconds when the parameters
+                    carry ``omega1_rad_s`` ("s"), else τ ("tau"); t_k = k·dt
+``fs_hz``           sample rate in Hz (needs ω1): Δτ = ω1/fs
+``samples_per_period``  samples per drive period 2π/p: Δτ = 2π/(p·N)
+φ, ϑ                drive and sense angles, rad (``drive``, ``sense``)
+ωz                  dimensionless rate Ωz/ω1; ``omega_z_true_rad_s`` = ωz·ω1
+σ2                  sense detuning (26), drifting by ``noise.sigma2_drift_*``
+==================  ================================================================
+
+Truth. ``omega_z_true`` is the measurand: the rate of the ``omega_z`` profile.
+The dynamics are driven by ``omega_z_applied`` = truth + bias instability + rate random
+walk (sensor errors in the IEEE 952 sense, so an ideal estimator shows them as its error).
+``sigma2_true`` is the σ2 in force.
+
+Random streams. The generator (by default seeded from ``SeedSequence([seed,
+stable_hash(gyro_id)])``) is split by :meth:`numpy.random.Generator.spawn` into independent
+streams: drive noise, sense noise, bias start values, one per bias process, random walk.
+Each stream draws only its own values, so chunking never changes the output.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from gyro_ident.errors import UsageError
+from gyro_ident.params import GyroParams
+from sim_node.engines import EngineProtocol, FullState, MsmState, make_engine
+from sim_node.noise import NoiseConfig, NoiseState, RateNoise, quantise, white_noise
+from sim_node.profiles import OmegaProfile
+
+__all__ = [
+    "Chunk",
+    "GyroSimulation",
+    "MultiGyroSimulation",
+    "SimConfig",
+    "SimState",
+    "make_config",
+    "simulate",
+    "stable_gyro_hash",
+]
+
+Real = NDArray[np.float64]
+
+#: Samples per drive period used when neither ``fs_hz`` nor ``samples_per_period`` is set.
+DEFAULT_SAMPLES_PER_PERIOD = 20.0
+
+
+class SimConfig(BaseModel):
+    """Everything that defines a simulated gyroscope except its id.
+
+    Give ``fs_hz`` (needs ``params.omega1_rad_s``) or ``samples_per_period``, not both;
+    with neither, :data:`DEFAULT_SAMPLES_PER_PERIOD` samples per period. ``omega_z`` is a
+    profile spec (:class:`~sim_node.profiles.OmegaProfile`) in rad/s and seconds when ω1 is
+    known, else dimensionless; ``None`` holds ``params.omega_z`` constant.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    params: GyroParams
+    engine: Literal["full", "msm"] = "full"
+    fs_hz: float | None = Field(default=None, gt=0.0)
+    samples_per_period: float | None = Field(default=None, gt=0.0)
+    omega_z: str | None = None
+    noise: NoiseConfig = Field(default_factory=lambda: NoiseConfig())
+    seed: int = 0
+    dtype: Literal["float32", "float64"] = "float32"
+    substeps: int | None = Field(default=None, ge=1, description="full engine: steps per sample")
+    msm_step_tau: float | None = Field(default=None, gt=0.0, description="msm engine: slow step")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> SimConfig:
+        if self.fs_hz is not None and self.samples_per_period is not None:
+            raise ValueError("give fs_hz or samples_per_period, not both")
+        if self.fs_hz is not None and self.params.omega1_rad_s is None:
+            raise ValueError("fs_hz needs params.omega1_rad_s (physical time scale); "
+                             "use samples_per_period for dimensionless parameters")
+        if self.noise.sigma2_drift_per_s and not self.physical:
+            raise ValueError("noise.sigma2_drift_per_s needs params.omega1_rad_s; "
+                             "use sigma2_drift_per_tau")
+        if self.noise.sigma2_drift_per_tau and self.physical:
+            raise ValueError("time is in seconds (params.omega1_rad_s is set): "
+                             "use noise.sigma2_drift_per_s")
+        if self.omega_z is not None:
+            OmegaProfile.from_spec(self.omega_z, self.physical)
+        return self
+
+    @property
+    def physical(self) -> bool:
+        """Whether time is in seconds and rates in rad/s."""
+        return self.params.omega1_rad_s is not None
+
+    @property
+    def dt_tau(self) -> float:
+        """Sample interval Δτ."""
+        if self.fs_hz is not None:
+            assert self.params.omega1_rad_s is not None
+            return self.params.omega1_rad_s / self.fs_hz
+        spp = self.samples_per_period or DEFAULT_SAMPLES_PER_PERIOD
+        return 2.0 * math.pi / (self.params.p * spp)
+
+    @property
+    def dt(self) -> float:
+        """Sample interval in :attr:`time_unit`."""
+        w1 = self.params.omega1_rad_s
+        return self.dt_tau / w1 if w1 is not None else self.dt_tau
+
+    @property
+    def time_unit(self) -> Literal["s", "tau"]:
+        """``"s"`` or ``"tau"``."""
+        return "s" if self.physical else "tau"
+
+    def profile(self) -> OmegaProfile:
+        """The ωz profile (rad/s when :attr:`physical`)."""
+        if self.omega_z is None:
+            w1 = self.params.omega1_rad_s
+            value = self.params.omega_z * w1 if w1 is not None else self.params.omega_z
+            return OmegaProfile.constant(value, self.physical)
+        return OmegaProfile.from_spec(self.omega_z, self.physical)
+
+
+def make_config(**kwargs: Any) -> SimConfig:
+    """Build a :class:`SimConfig`, turning validation errors into one clear UsageError."""
+    try:
+        return SimConfig(**kwargs)
+    except ValidationError as err:
+        parts = []
+        for e in err.errors():
+            loc = ".".join(str(x) for x in e["loc"]) or "config"
+            parts.append(f"{loc}: {e['msg'].removeprefix('Value error, ')}")
+        raise UsageError("invalid simulator settings: " + "; ".join(parts)) from None
+
+
+def stable_gyro_hash(gyro_id: str) -> int:
+    """A 64-bit hash of ``gyro_id`` that is the same in every process and Python version."""
+    return int.from_bytes(hashlib.sha256(gyro_id.encode("utf-8")).digest()[:8], "little")
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """``len(drive)`` consecutive samples of one gyroscope.
+
+    ``t0`` and ``dt`` are in ``time_unit``; ``k0`` is the global index of the first sample
+    (t0 = k0·dt). Angles in rad; ``omega_z_true`` and ``sigma2_true`` dimensionless.
+    """
+
+    seq: int
+    t0: float
+    dt: float
+    time_unit: Literal["s", "tau"]
+    drive: NDArray[Any]
+    sense: NDArray[Any]
+    omega_z_true: Real
+    omega_z_true_rad_s: Real | None
+    sigma2_true: Real
+    gyro_id: str = ""
+    k0: int = 0
+    omega_z_applied: Real | None = field(default=None, repr=False)
+
+    @property
+    def n(self) -> int:
+        """Number of samples."""
+        return int(self.drive.shape[0])
+
+    def times(self) -> Real:
+        """Sample times t0 + i·dt in ``time_unit``."""
+        return np.asarray((self.k0 + np.arange(self.n)) * self.dt, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class SimState:
+    """Everything needed to resume a :class:`GyroSimulation` exactly."""
+
+    seq: int
+    k: int
+    engine: FullState | MsmState
+    noise: NoiseState
+    rng_states: tuple[dict[str, Any], ...] = field(repr=False)
+
+
+class GyroSimulation:
+    """One simulated gyroscope producing :class:`Chunk` objects without gaps.
+
+    Parameters
+    ----------
+    config : SimConfig
+        The simulation settings.
+    gyro_id : str
+        Identifier; also seeds the default random generator.
+    rng : numpy.random.Generator, optional
+        Source of every random number (split into per-process streams). Default
+        ``default_rng(SeedSequence([config.seed, stable_gyro_hash(gyro_id)]))``.
+    """
+
+    def __init__(
+        self, config: SimConfig, gyro_id: str, rng: np.random.Generator | None = None
+    ) -> None:
+        self.config = config
+        self.gyro_id = gyro_id
+        if rng is None:
+            rng = np.random.default_rng(
+                np.random.SeedSequence([config.seed, stable_gyro_hash(gyro_id)]))
+        self.profile = config.profile()
+        self.engine: EngineProtocol = make_engine(config.engine, config.params, config.dt_tau,
+                                          config.substeps, config.msm_step_tau)
+        self.rate_noise = RateNoise(config.noise, config.dt, config.physical)
+        streams = rng.spawn(3 + self.rate_noise.streams)
+        self._rng_drive, self._rng_sense, rng_init = streams[:3]
+        self._rng_rate = list(streams[3:])
+        self._state = SimState(0, 0, self.engine.initial_state(),
+                               self.rate_noise.initial_state(rng_init), ())
+        self._out_dtype = np.dtype(config.dtype)
+
+    @property
+    def _rngs(self) -> list[np.random.Generator]:
+        return [self._rng_drive, self._rng_sense, *self._rng_rate]
+
+    @property
+    def state(self) -> SimState:
+        """A snapshot of the streaming state (including the random generators)."""
+        s = self._state
+        return SimState(s.seq, s.k, s.engine, s.noise,
+                        tuple(dict(g.bit_generator.state) for g in self._rngs))
+
+    @state.setter
+    def state(self, value: SimState) -> None:
+        if len(value.rng_states) != len(self._rngs):
+            raise UsageError("state does not belong to a simulation with this configuration")
+        for g, st in zip(self._rngs, value.rng_states, strict=True):
+            g.bit_generator.state = st
+        self._state = SimState(value.seq, value.k, value.engine, value.noise, ())
+
+    @property
+    def outside_validity(self) -> bool:
+        """True when the msm engine runs outside the domain where it holds."""
+        return not getattr(self.engine, "validity_ok", True)
+
+    def next_chunk(self, n: int) -> Chunk:
+        """Simulate the next ``n`` samples (``n`` >= 1)."""
+        if n < 1:
+            raise UsageError(f"chunk size must be at least 1 sample, got {n}")
+        cfg = self.config
+        s = self._state
+        w1 = cfg.params.omega1_rad_s
+        t = (s.k + np.arange(n)) * cfg.dt
+        wz_profile = self.profile.values(t)
+        noise_state = s.noise
+        wz_applied_unit: Real = wz_profile
+        if self.rate_noise.active:
+            noise_state, extra = self.rate_noise.run(s.noise, n, self._rng_rate)
+            wz_applied_unit = wz_profile + extra
+        scale = 1.0 if w1 is None else 1.0 / w1
+        wz_true: Real = np.asarray(wz_profile * scale, dtype=np.float64)
+        wz_applied: Real = np.asarray(wz_applied_unit * scale, dtype=np.float64)
+        drift = cfg.noise.sigma2_drift_per_s if cfg.physical else cfg.noise.sigma2_drift_per_tau
+        sigma2: Real = np.asarray(cfg.params.sigma2 + drift * t if drift
+                                  else np.full(n, cfg.params.sigma2), dtype=np.float64)
+        eng_state, phi, theta = self.engine.run(s.engine, n, wz_applied, sigma2)
+        nz = cfg.noise
+        fs = 1.0 / cfg.dt
+        if nz.drive_noise_density > 0.0:
+            phi = phi + white_noise(self._rng_drive, n, nz.drive_noise_density, fs)
+        if nz.sense_noise_density > 0.0:
+            theta = theta + white_noise(self._rng_sense, n, nz.sense_noise_density, fs)
+        if nz.adc_bits is not None and nz.adc_full_scale is not None:
+            phi = quantise(phi, nz.adc_bits, nz.adc_full_scale)
+            theta = quantise(theta, nz.adc_bits, nz.adc_full_scale)
+        chunk = Chunk(
+            seq=s.seq, t0=s.k * cfg.dt, dt=cfg.dt, time_unit=cfg.time_unit,
+            drive=phi.astype(self._out_dtype, copy=False),
+            sense=theta.astype(self._out_dtype, copy=False),
+            omega_z_true=wz_true,
+            omega_z_true_rad_s=None if w1 is None else wz_true * w1,
+            sigma2_true=sigma2, gyro_id=self.gyro_id, k0=s.k,
+            omega_z_applied=wz_applied,
+        )
+        self._state = SimState(s.seq + 1, s.k + n, eng_state, noise_state, ())
+        return chunk
+
+
+class MultiGyroSimulation:
+    """Several gyroscopes advanced together, in parallel threads.
+
+    The compiled kernels release the GIL (``nogil=True``), so ``threads`` > 1 uses several
+    cores. Each gyroscope keeps its own streams, so the output is the same as running the
+    :class:`GyroSimulation` objects one by one.
+    """
+
+    def __init__(self, config: SimConfig | Sequence[SimConfig], gyro_ids: Sequence[str],
+                 threads: int | None = None) -> None:
+        configs = [config] * len(gyro_ids) if isinstance(config, SimConfig) else list(config)
+        if len(configs) != len(gyro_ids):
+            raise UsageError("give one configuration per gyro id")
+        if len(set(gyro_ids)) != len(gyro_ids):
+            raise UsageError("gyro ids must be distinct")
+        self.sims = [GyroSimulation(c, g) for c, g in zip(configs, gyro_ids, strict=True)]
+        self.threads = max(1, threads if threads is not None else 1)
+        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+
+    def next_chunks(self, n: int) -> list[Chunk]:
+        """The next chunk of ``n`` samples of every gyroscope, in id order."""
+        if self._pool is None:
+            return [s.next_chunk(n) for s in self.sims]
+        return list(self._pool.map(lambda s: s.next_chunk(n), self.sims))
+
+    def close(self) -> None:
+        """Stop the worker threads."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+
+def simulate(config: SimConfig, gyro_id: str, n_total: int, chunk: int | None = None) -> Chunk:
+    """Simulate ``n_total`` samples in chunks of ``chunk`` and return them joined (seq 0)."""
+    sim = GyroSimulation(config, gyro_id)
+    size = n_total if chunk is None else chunk
+    parts: list[Chunk] = []
+    done = 0
+    while done < n_total:
+        parts.append(sim.next_chunk(min(size, n_total - done)))
+        done += parts[-1].n
+    first = parts[0]
+
+    def cat(name: str) -> Any:
+        vals = [getattr(p, name) for p in parts]
+        return None if vals[0] is None else np.concatenate(vals)
+
+    return Chunk(0, first.t0, first.dt, first.time_unit, cat("drive"), cat("sense"),
+                 cat("omega_z_true"), cat("omega_z_true_rad_s"), cat("sigma2_true"),
+                 gyro_id, 0, cat("omega_z_applied"))
