@@ -200,13 +200,15 @@ class ResonanceCurve:
         """True if some sweep value has more than one steady state (the curve folds)."""
         return bool(np.any(self.n_states > 1))
 
-    def branches(self, key: Literal["a1", "a2"] = "a2") -> list[NDArray[np.int64]]:
+    def branches(self, max_jump: float = 0.5) -> list[NDArray[np.int64]]:
         """Split the points into continuous branches (point indices, in sweep order).
 
-        Points at consecutive sweep values are linked greedily to the nearest point of
-        an active branch in log(``key``); unmatched points start a new branch.
+        Points at consecutive sweep values are linked greedily to the nearest end of an
+        active branch, distance |Δ ln a1| + |Δ ln a2|, if below ``max_jump``; unmatched
+        points start a new branch.
         """
-        amp = np.log(np.maximum(getattr(self, key), 1e-300))
+        la1 = np.log(np.maximum(self.a1, 1e-300))
+        la2 = np.log(np.maximum(self.a2, 1e-300))
         order = np.argsort(self.index, kind="stable")
         groups: dict[int, list[int]] = {}
         for p in order:
@@ -218,18 +220,19 @@ class ResonanceCurve:
             free = set(pts)
             nxt: list[list[int]] = []
             pairs = sorted(
-                ((abs(amp[b[-1]] - amp[p]), bi, p) for bi, b in enumerate(active) for p in pts)
+                (abs(la1[b[-1]] - la1[p]) + abs(la2[b[-1]] - la2[p]), bi, p)
+                for bi, b in enumerate(active) for p in pts
             )
             used: set[int] = set()
-            for _, bi, p in pairs:
-                if bi in used or p not in free:
+            for dist, bi, p in pairs:
+                if dist > max_jump or bi in used or p not in free:
                     continue
                 used.add(bi)
                 free.discard(p)
                 active[bi].append(p)
                 nxt.append(active[bi])
             done.extend(b for bi, b in enumerate(active) if bi not in used)
-            nxt.extend([p] for p in sorted(free, key=lambda q: amp[q]))
+            nxt.extend([p] for p in sorted(free, key=lambda q: la2[q]))
             active = nxt
         done.extend(active)
         return [np.asarray(b, dtype=np.int64) for b in done]
@@ -677,8 +680,10 @@ def resonance_zone(prm: GyroParams, margin: float = 10.0) -> tuple[float, float]
     a1b = min(a1b, 1.0)
     shift1 = 0.375 * prm.alpha1 * a1b**2
     shift2 = 0.375 * prm.alpha2 * min(a2b, 1.0) ** 2
-    k_lo = min(float(co[2][0]), prm.sigma2 + float(co[3][0]))
-    k_hi = max(float(co[2][0]), prm.sigma2 + float(co[3][0]))
+    centres = [float(co[2][0])]
+    if prm.omega_z != 0.0:  # the plate takes part only through the Coriolis coupling
+        centres.append(prm.sigma2 + float(co[3][0]))
+    k_lo, k_hi = min(centres), max(centres)
     w = margin * (prm.c1 + prm.c2 + abs(prm.omega_z))
     lo = k_lo - max(shift1, shift2, 0.0) * 1.1 - w
     hi = k_hi + max(-shift1, -shift2, 0.0) * 1.1 + w
