@@ -34,7 +34,6 @@ good as the multiple-scales approximation itself: see :func:`msm_validity_reason
 from __future__ import annotations
 
 import cmath
-import importlib
 import logging
 import math
 from dataclasses import dataclass, field
@@ -44,6 +43,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from gyro_ident.errors import ParameterError
+from gyro_ident.model.validity import LIMITS, msm_validity
 from gyro_ident.params import GyroParams
 
 __all__ = ["MsmEngine", "MsmState", "msm_validity_reasons", "slow_rhs_rotating"]
@@ -52,11 +52,6 @@ logger = logging.getLogger(__name__)
 
 Real = NDArray[np.float64]
 Complex = NDArray[np.complex128]
-
-#: Largest value of each small parameter (|σ1|, |σ2|, c1, c2, |ωz|, f0, α·a²) accepted by
-#: the fallback validity criterion.
-SMALL = 0.02
-
 
 def slow_params_vector(prm: GyroParams) -> Real:
     """Constants of the slow flow in the order the kernels read them."""
@@ -222,23 +217,11 @@ def _msm_kernel(
 def msm_validity_reasons(prm: GyroParams) -> list[str]:
     """Reasons why the multiple-scales solution may not hold for ``prm`` (empty: valid).
 
-    Uses ``gyro_ident.model.validity.msm_validity`` when that module exists; otherwise a
-    minimal criterion: every small parameter of the expansion (|σ1|, |σ2|, c1, c2, |ωz|,
-    f0 and the cubic frequency shifts α1a10², α2a20²) at most :data:`SMALL`.
+    Delegates to :func:`gyro_ident.model.validity.msm_validity` (limits
+    :data:`gyro_ident.model.validity.LIMITS`).
     """
-    try:
-        mod = importlib.import_module("gyro_ident.model.validity")
-    except ImportError:
-        mod = None
-    if mod is not None and hasattr(mod, "msm_validity"):
-        report = mod.msm_validity(prm)
-        return [] if report.ok else [str(r) for r in report.reasons]
-    checks = {
-        "|sigma1|": abs(prm.sigma1), "|sigma2|": abs(prm.sigma2), "c1": prm.c1, "c2": prm.c2,
-        "|omega_z|": abs(prm.omega_z), "f0": abs(prm.f0),
-        "alpha1*a10^2": abs(prm.alpha1) * prm.a10**2, "alpha2*a20^2": abs(prm.alpha2) * prm.a20**2,
-    }
-    return [f"{k} = {v:.3g} is not small (> {SMALL})" for k, v in checks.items() if v > SMALL]
+    report = msm_validity(prm)
+    return [] if report.ok else [str(r) for r in report.reasons]
 
 
 @dataclass(frozen=True)
@@ -350,18 +333,23 @@ class MsmEngine:
         return MsmState(state.k + n, amp, coef), phi, theta
 
     def _check_amplitude(self, amax: float, wz: Real, s2: Real) -> None:
+        """Runtime guard: amplitudes, ωz and σ2 met while running against LIMITS."""
         if not self.validity_ok:
             return
         prm = self.params
-        shift = max(abs(prm.alpha1), abs(prm.alpha2), abs(prm.j2), abs(prm.j4)) * amax**2
-        if not math.isfinite(amax) or shift > SMALL:
-            self.validity_reasons.append(
-                f"amplitude grew to {amax:.3g} (cubic frequency shift {shift:.3g} > {SMALL})")
-        elif wz.size and max(abs(float(wz.max())), abs(float(wz.min()))) > SMALL:
-            self.validity_reasons.append(f"|omega_z| reached {np.abs(wz).max():.3g} > {SMALL}")
-        elif s2.size and np.abs(s2).max() > SMALL:
-            self.validity_reasons.append(f"|sigma2| reached {np.abs(s2).max():.3g} > {SMALL}")
+        alpha_a2 = max(abs(prm.alpha1), abs(prm.alpha2)) * amax**2
+        wz_max = float(np.abs(wz).max()) if wz.size else 0.0
+        s2_max = float(np.abs(s2).max()) if s2.size else 0.0
+        if not math.isfinite(amax) or amax > LIMITS.amplitude:
+            reason = f"amplitude grew to {amax:.3g} > {LIMITS.amplitude}"
+        elif alpha_a2 > LIMITS.alpha_a2:
+            reason = f"nonlinearity α·a² reached {alpha_a2:.3g} > {LIMITS.alpha_a2}"
+        elif wz_max > LIMITS.omega_z:
+            reason = f"|omega_z| reached {wz_max:.3g} > {LIMITS.omega_z}"
+        elif s2_max > LIMITS.detuning:
+            reason = f"|sigma2| reached {s2_max:.3g} > {LIMITS.detuning}"
         else:
             return
+        self.validity_reasons.append(reason)
         self.validity_ok = False
         self._warn()

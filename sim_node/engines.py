@@ -57,7 +57,7 @@ def make_engine(
     dt_tau: float,
     substeps: int | None = None,
     msm_step_tau: float | None = None,
-) -> Engine:
+) -> EngineProtocol:
     """Build the engine ``kind`` for sample interval ``dt_tau``."""
     if kind == "full":
         return FullEngine(params, dt_tau, substeps=substeps)
