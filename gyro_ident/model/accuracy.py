@@ -35,6 +35,8 @@ The integral is a uniform-grid trapezoid rule with ``points_per_period`` samples
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -44,7 +46,7 @@ from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicHermiteSpline
 
 from gyro_ident.errors import ConvergenceError
-from gyro_ident.model.equations import residuals, rhs
+from gyro_ident.model.equations import residuals
 from gyro_ident.model.nonresonant import nonresonant_solution
 from gyro_ident.model.slow_flow import integrate_slow_flow, msm_initial_state, reconstruct
 from gyro_ident.params import GyroParams
@@ -56,6 +58,7 @@ __all__ = [
     "delta_msm_nonresonant",
     "delta_msm_resonant",
     "delta_numeric",
+    "fast_rhs",
     "integrate_interpolant",
     "quadrature_grid",
 ]
@@ -146,6 +149,28 @@ class NumericalInterpolant:
         return y[:, 0], dy[:, 0], ddy[:, 0], y[:, 2], dy[:, 2], ddy[:, 2]
 
 
+def fast_rhs(prm: GyroParams) -> Callable[[float, Real], Real]:
+    """Scalar transcription of (10)-(11) for ``solve_ivp`` (about 10× faster than
+    :func:`gyro_ident.model.equations.rhs`, which the tests check it against)."""
+    j1, j2, j3, j4 = prm.j1, prm.j2, prm.j3, prm.j4
+    wz, p, f0 = prm.omega_z, prm.p, prm.f0
+    k1 = 1.0 + j1 * wz**2
+    k2 = prm.w**2 + j4 * wz**2
+    g1 = (j2 - j3) * wz
+    g2 = (1.0 - j4) * wz
+    al1, al2, c1, c2 = prm.alpha1, prm.alpha2, prm.c1, prm.c2
+    sin = math.sin
+
+    def f(tau: float, y: Real) -> Real:
+        phi, dphi, th, dth = y.tolist()
+        ddphi = -(k1 * phi - al1 * phi**3 + (c1 + 2.0 * j2 * th * dth) * dphi  # (10)
+                  + g1 * dth - f0 * sin(p * tau))
+        ddth = -((k2 - j4 * dphi**2) * th - al2 * th**3 + c2 * dth + g2 * dphi)  # (11)
+        return np.array([dphi, ddphi, dth, ddth])
+
+    return f
+
+
 def integrate_interpolant(
     prm: GyroParams,
     tau_max: float,
@@ -163,8 +188,8 @@ def integrate_interpolant(
         If the integrator fails.
     """
     start = msm_initial_state(prm) if y0 is None else np.asarray(y0, dtype=float)
-    sol = solve_ivp(rhs, (0.0, float(tau_max)), start, method="DOP853", dense_output=True,
-                    rtol=rtol, atol=atol, args=(prm,))
+    sol = solve_ivp(fast_rhs(prm), (0.0, float(tau_max)), start, method="DOP853",
+                    dense_output=True, rtol=rtol, atol=atol)
     if not sol.success or sol.sol is None:
         raise ConvergenceError(f"integration of (10)-(11) failed: {sol.message}")
     interps = sol.sol.interpolants

@@ -27,9 +27,9 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict
 
+from gyro_ident.model.accuracy import integrate_interpolant
 from gyro_ident.model.demodulation import demodulated_amplitude
 from gyro_ident.model.nonresonant import nonresonant_initial_state, nonresonant_solution
-from gyro_ident.model.reference import integrate_full
 from gyro_ident.model.slow_flow import integrate_slow_flow, reconstruct
 from gyro_ident.params import GyroParams
 
@@ -159,24 +159,25 @@ def measure_validity(
             tau, sf.b1, sf.b2, prm, derivatives=True)
         a1, a2 = sf.a1, sf.a2
         y0 = None
-    ref = integrate_full(prm, tau, y0=y0, rtol=rtol, atol=rtol * 1e-3)
+    interp = integrate_interpolant(prm, tau_max, y0=y0, rtol=rtol, atol=rtol * 1e-3)
+    r_phi, r_dphi, _, r_theta, r_dtheta, _ = interp.evaluate(tau)
     fin = slice(max(0, n - final_periods * points_per_period), n)
     aa = max(abs(prm.alpha1) * float(np.max(a1)) ** 2, abs(prm.alpha2) * float(np.max(a2)) ** 2)
     amp: list[float | None] = [None, None, None, None]
     if not nonresonant:
         # the same demodulator |x − i ẋ/p| on both motions (= a for x = a cos(pτ + ψ))
-        e1n, e2n = demodulated_amplitude(ref.phi, ref.dphi, prm.p), demodulated_amplitude(
-            ref.theta, ref.dtheta, prm.p)
+        e1n, e2n = demodulated_amplitude(r_phi, r_dphi, prm.p), demodulated_amplitude(
+            r_theta, r_dtheta, prm.p)
         e1a, e2a = demodulated_amplitude(phi_a, dphi_a, prm.p), demodulated_amplitude(
             theta_a, dtheta_a, prm.p)
         amp = [_rel(e1a - e1n, e1n), _rel(e2a - e2n, e2n),
                _rel((e1a - e1n)[fin], e1n[fin]), _rel((e2a - e2n)[fin], e2n[fin])]
     return ValidityMeasurement(
         tau_max=tau_max,
-        phi_max_rel=_rel(phi_a - ref.phi, ref.phi),
-        phi_final_rel=_rel((phi_a - ref.phi)[fin], ref.phi[fin]),
-        theta_max_rel=_rel(theta_a - ref.theta, ref.theta),
-        theta_final_rel=_rel((theta_a - ref.theta)[fin], ref.theta[fin]),
+        phi_max_rel=_rel(phi_a - r_phi, r_phi),
+        phi_final_rel=_rel((phi_a - r_phi)[fin], r_phi[fin]),
+        theta_max_rel=_rel(theta_a - r_theta, r_theta),
+        theta_final_rel=_rel((theta_a - r_theta)[fin], r_theta[fin]),
         a1_max_rel=amp[0], a2_max_rel=amp[1], a1_final_rel=amp[2], a2_final_rel=amp[3],
         a1_max=float(np.max(a1)), a2_max=float(np.max(a2)), alpha_a2=aa,
     )

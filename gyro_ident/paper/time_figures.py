@@ -40,7 +40,6 @@ Real = NDArray[np.float64]
 
 #: Tolerances of the numerical solutions whose interpolants δ_numeric measures.
 RTOL = 1e-10
-ATOL = 1e-13
 
 
 @dataclass(frozen=True)
@@ -55,6 +54,7 @@ class TimeCase:
     zoom: float = 150.0  # length of the zoomed window at the end (start for Fig. 3)
     identify_periods: int = 0  # SET5: periods at the end used by the harmonic fit
     points_per_period: int = 64
+    rtol: float = RTOL  # of the numerical solution (atol = rtol·1e-3)
 
 
 def time_cases(quick: bool = False) -> list[TimeCase]:
@@ -94,9 +94,10 @@ def compute_case(case: TimeCase) -> CaseResult:
     prm = preset(case.preset)
     out = CaseResult(case)
     y0 = nonresonant_initial_state(prm) if case.nonresonant else None
-    interp = integrate_interpolant(prm, case.tau_max, y0=y0, rtol=RTOL, atol=ATOL)
+    interp = integrate_interpolant(prm, case.tau_max, y0=y0, rtol=case.rtol,
+                                  atol=case.rtol * 1e-3)
     n = out.numbers
-    n.update(tau_max=case.tau_max, rtol=RTOL, atol=ATOL)
+    n.update(tau_max=case.tau_max, rtol=case.rtol, atol=case.rtol * 1e-3)
     if case.identify_periods == 0:
         if case.nonresonant:
             msm = delta_msm_nonresonant(prm, case.tau_max, case.points_per_period)
