@@ -219,8 +219,13 @@ class ResonanceCurve:
             pts = groups.get(i, [])
             free = set(pts)
             nxt: list[list[int]] = []
+
+            def ahead(b: list[int], v: NDArray[np.float64]) -> float:
+                # linear extrapolation from the last two points of the branch
+                return float(2.0 * v[b[-1]] - v[b[-2]]) if len(b) > 1 else float(v[b[-1]])
+
             pairs = sorted(
-                (abs(la1[b[-1]] - la1[p]) + abs(la2[b[-1]] - la2[p]), bi, p)
+                (abs(ahead(b, la1) - la1[p]) + abs(ahead(b, la2) - la2[p]), bi, p)
                 for bi, b in enumerate(active) for p in pts
             )
             used: set[int] = set()
