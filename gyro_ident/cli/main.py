@@ -17,7 +17,7 @@ from gyro_ident import __version__
 from gyro_ident.errors import GyroIdentError
 
 #: Command modules under ``gyro_ident.cli``, in the order ``--help`` lists them.
-COMMANDS: tuple[str, ...] = ("paper", "validity", "sub", "estimate", "router")
+COMMANDS: tuple[str, ...] = ("paper", "validity", "sub", "record", "replay", "estimate", "router")
 
 log = logging.getLogger("gyro_ident")
 
