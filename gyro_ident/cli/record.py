@@ -1,0 +1,86 @@
+"""``gyro-ident record OUT.mcap``: record Zenoh samples into an MCAP file.
+
+Layout of the file: :mod:`gyro_ident.recording`; docs/recording.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from types import FrameType
+
+from gyro_ident.recording import COMPRESSIONS, format_counts
+from gyro_ident.zenoh_session import add_zenoh_args, open_session
+
+
+def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Register ``record``."""
+    p = subparsers.add_parser(
+        "record", help="record Zenoh samples (bit-exact) into an MCAP file",
+        description="Record every sample on the key expression into OUT.mcap: raw samples "
+        "bit-exact for replay, JSON messages also on JSON-schema channels for Foxglove. "
+        "Stops on SIGINT/SIGTERM, --duration or --count and prints messages per key.")
+    p.add_argument("out", type=Path, metavar="OUT.mcap", help="file to write (overwritten)")
+    p.add_argument("--key", default="gyro/**", help="key expression (default: gyro/**)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds")
+    p.add_argument("--count", type=int, default=None, metavar="N",
+                   help="stop after N samples")
+    p.add_argument("--compression", choices=sorted(COMPRESSIONS), default="zstd",
+                   help="chunk compression (default: zstd)")
+    p.add_argument("--chunk-size", type=int, default=64 * 1024, metavar="BYTES",
+                   help="MCAP chunk size (default: 65536)")
+    p.add_argument("--flush-interval", type=float, default=0.5, metavar="S",
+                   help="close and flush a chunk at least every S seconds (default: 0.5)")
+    p.add_argument("--queue-size", type=int, default=100_000, metavar="N",
+                   help="FIFO capacity between subscriber and writer (default: 100000)")
+    p.add_argument("--params-timeout", type=float, default=1.0, metavar="S",
+                   help="timeout of the gyro/<id>/params queries, 0 to skip (default: 1)")
+    add_zenoh_args(p)
+    p.set_defaults(func=run)
+
+
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[threading.Event]:
+    """An event set by SIGINT/SIGTERM while the block runs (previous handlers restored)."""
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Record until stopped; the summary goes to stderr."""
+    from gyro_ident.record_node import check_options, record
+
+    check_options(args.out, args.key, args.duration, args.count)  # before any Zenoh I/O
+    with stop_on_signals() as stop, open_session(args) as session:
+        summary = record(
+            session, args.out, key_expr=args.key, duration_s=args.duration,
+            count=args.count, stop=stop, queue_size=args.queue_size,
+            chunk_size=args.chunk_size, compression=args.compression,
+            flush_interval_s=args.flush_interval, params_timeout_s=args.params_timeout,
+            on_ready=lambda: print(f"recording {args.key} -> {args.out}", file=sys.stderr,
+                                   flush=True))
+    print(format_counts(summary.written, f"recorded {summary.total_written} of "
+                        f"{summary.received} received samples in {summary.elapsed_s:.1f} s "
+                        f"to {summary.path} (messages per key):"), file=sys.stderr)
+    if summary.json_invalid:
+        print(format_counts(summary.json_invalid, "JSON-encoded but not valid JSON (raw only):"),
+              file=sys.stderr)
+    if summary.params_keys:
+        print("parameters stored as metadata: " + ", ".join(summary.params_keys),
+              file=sys.stderr)
+    return 0

@@ -1,0 +1,65 @@
+"""``gyro-ident replay IN.mcap``: republish a recording made by ``gyro-ident record``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from gyro_ident.cli.record import stop_on_signals
+from gyro_ident.errors import UsageError
+from gyro_ident.recording import format_counts
+from gyro_ident.zenoh_session import add_zenoh_args, open_session
+
+
+def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Register ``replay``."""
+    p = subparsers.add_parser(
+        "replay", help="republish a recording bit-exact, at its pace or faster",
+        description="Republish the raw samples of IN.mcap (payload, encoding, attachment "
+        "unchanged; reliable, congestion control BLOCK) with the recorded timing scaled by "
+        "--speed, or as fast as possible with --max.")
+    p.add_argument("input", type=Path, metavar="IN.mcap", help="recording to replay")
+    pace = p.add_mutually_exclusive_group()
+    pace.add_argument("--speed", type=float, default=1.0, metavar="X",
+                      help="replay X times faster than recorded (default: 1)")
+    pace.add_argument("--max", action="store_true", help="as fast as possible")
+    p.add_argument("--key", action="append", default=None, metavar="KEYEXPR",
+                   help="replay only recorded keys intersecting KEYEXPR (repeatable)")
+    p.add_argument("--remap", action="append", default=[], metavar="OLD=NEW",
+                   help="rewrite the key prefix OLD to NEW, e.g. gyro/g1=gyro/g7 "
+                   "(repeatable; the first match wins)")
+    p.add_argument("--allow-truncated", action="store_true",
+                   help="replay the complete chunks of a truncated recording "
+                   "(a recorder killed with SIGKILL) instead of refusing it")
+    p.add_argument("--wait", type=float, default=2.0, metavar="S",
+                   help="wait up to S seconds for subscribers before starting (default: 2)")
+    p.add_argument("--no-params", action="store_true",
+                   help="do not serve the recorded gyro/<id>/params on their queryables")
+    add_zenoh_args(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Replay; the summary goes to stderr."""
+    from gyro_ident.recording import scan_recording
+    from gyro_ident.replay_node import parse_key_filters, parse_remap, replay
+
+    if not args.max and not (0 < args.speed < float("inf")):
+        raise UsageError(f"--speed must be a positive finite number, got {args.speed}")
+    if args.wait < 0:
+        raise UsageError(f"--wait must be >= 0, got {args.wait}")
+    remaps = [parse_remap(spec) for spec in args.remap]
+    parse_key_filters(args.key)
+    scan = scan_recording(args.input, allow_truncated=args.allow_truncated)  # bad: exit 2
+    with stop_on_signals() as stop, open_session(args) as session:
+        summary = replay(session, args.input, speed=None if args.max else args.speed,
+                         key_filters=args.key, remaps=remaps,
+                         allow_truncated=args.allow_truncated, wait_s=args.wait,
+                         serve_params=not args.no_params, stop=stop, scan=scan)
+    state = "interrupted" if summary.interrupted else "done"
+    print(format_counts(summary.published, f"replay {state}: {sum(summary.published.values())}"
+                        f" samples in {summary.elapsed_s:.2f} s (recorded span "
+                        f"{summary.recorded_span_s:.2f} s), {summary.skipped} filtered out "
+                        "(messages per key):"), file=sys.stderr)
+    return 0

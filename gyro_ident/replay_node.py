@@ -1,0 +1,223 @@
+"""Zenoh side of ``gyro-ident replay``: republish a recording's raw samples.
+
+Every raw sample of :mod:`gyro_ident.recording` is put again with its original payload,
+encoding, attachment, kind, priority and express flag, on a publisher declared reliable
+with congestion control BLOCK, in file (= receive) order, at the recorded pace
+(``log_time`` differences divided by ``speed``) or as fast as possible. The JSON
+duplicate channels are not republished. Parameter sets stored as ``params <key>``
+metadata are served again on their (remapped) queryable keys while the replay runs, so
+a node that asks ``gyro/<id>/params`` gets the recorded answer.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+from gyro_ident.errors import UsageError
+from gyro_ident.record_node import PRIORITIES
+from gyro_ident.recording import (
+    KIND_DELETE,
+    RawSample,
+    RecordingScan,
+    iter_recorded_samples,
+    scan_recording,
+)
+
+log = logging.getLogger(__name__)
+
+
+def parse_remap(spec: str) -> tuple[str, str]:
+    """``OLD=NEW`` -> (OLD, NEW), both validated as key expressions."""
+    old, sep, new = spec.partition("=")
+    old, new = old.strip().rstrip("/"), new.strip().rstrip("/")
+    if not sep or not old or not new:
+        raise UsageError(f"--remap {spec!r}: expected OLD=NEW, e.g. gyro/g1=gyro/g7")
+    for part in (old, new):
+        try:
+            if str(zenoh.KeyExpr(part)) != part:
+                raise UsageError(f"--remap {spec!r}: {part!r} is not a canonical key")
+        except zenoh.ZError as err:
+            raise UsageError(f"--remap {spec!r}: {part!r} is not a key: {err}") from None
+    return old, new
+
+
+def remap_key(key: str, remaps: list[tuple[str, str]]) -> str:
+    """Rewrite the first matching prefix (whole key chunks only: gyro/g1 ≠ gyro/g10)."""
+    for old, new in remaps:
+        if key == old:
+            return new
+        if key.startswith(old + "/"):
+            return new + key[len(old):]
+    return key
+
+
+def parse_key_filters(specs: list[str] | None) -> list[zenoh.KeyExpr]:
+    """Validated ``--key`` filters (empty: everything)."""
+    out = []
+    for spec in specs or ():
+        try:
+            out.append(zenoh.KeyExpr(spec))
+        except zenoh.ZError as err:
+            raise UsageError(f"--key {spec!r}: not a key expression: {err}") from None
+    return out
+
+
+@dataclass
+class ReplaySummary:
+    """Outcome of :func:`replay`."""
+
+    scan: RecordingScan
+    published: Counter[str]
+    skipped: int
+    elapsed_s: float
+    recorded_span_s: float
+    interrupted: bool
+
+
+class _Publishers:
+    """One reliable, BLOCK publisher per (key, priority, express)."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self._session = session
+        self._pubs: dict[tuple[str, int, bool], zenoh.Publisher] = {}
+
+    def get(self, key: str, priority: int, express: bool) -> zenoh.Publisher:
+        pub = self._pubs.get((key, priority, express))
+        if pub is None:
+            pub = self._session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK,
+                priority=PRIORITIES.get(priority, zenoh.Priority.DATA), express=express,
+                reliability=zenoh.Reliability.RELIABLE)
+            self._pubs[(key, priority, express)] = pub
+        return pub
+
+    def all_matched(self) -> bool:
+        # the stub says bool, zenoh 1.10 returns MatchingStatus(matching=...)
+        return all(bool(getattr(pub.matching_status, "matching", pub.matching_status))
+                   for pub in self._pubs.values())
+
+    def undeclare(self) -> None:
+        for pub in self._pubs.values():
+            pub.undeclare()
+
+
+def _wait(deadline: float, stop: threading.Event) -> None:
+    while not stop.is_set():
+        left = deadline - time.perf_counter()
+        if left <= 0:
+            return
+        if left > 0.002:
+            stop.wait(min(left - 0.001, 0.1))
+
+
+def _publish(pubs: _Publishers, key: str, sample: RawSample) -> None:
+    pub = pubs.get(key, sample.priority, sample.express)
+    if sample.kind == KIND_DELETE:
+        pub.delete(attachment=sample.attachment)
+    else:
+        pub.put(sample.payload, encoding=zenoh.Encoding(sample.encoding),
+                attachment=sample.attachment)
+
+
+def replay(session: zenoh.Session, path: Path, *, speed: float | None = 1.0,
+           key_filters: list[str] | None = None, remaps: list[tuple[str, str]] | None = None,
+           allow_truncated: bool = False, wait_s: float = 2.0, serve_params: bool = True,
+           stop: threading.Event | None = None,
+           scan: RecordingScan | None = None) -> ReplaySummary:
+    """Republish the raw samples of ``path``.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        Open session.
+    path : Path
+        The recording (read once to validate, then streamed).
+    speed : float or None
+        Pace factor on the recorded timing (2 = twice as fast); None = as fast as possible.
+    key_filters : list of str, optional
+        Key expressions; a sample is replayed when its recorded key intersects one.
+    remaps : list of (old, new)
+        Key prefix rewrites applied after filtering.
+    allow_truncated : bool
+        Replay the complete chunks of a truncated file instead of refusing it.
+    wait_s : float
+        Wait up to this long for every output key to have a matching subscriber.
+    serve_params : bool
+        Serve recorded ``params`` metadata on their (remapped) queryable keys.
+    stop : threading.Event, optional
+        Set it to stop early.
+    scan : RecordingScan, optional
+        The result of :func:`scan_recording` if the caller already has it.
+
+    Raises
+    ------
+    RecordingError
+        Missing, non-MCAP, corrupt or (unless allowed) truncated recording.
+    """
+    if speed is not None and not (speed > 0 and speed < float("inf")):
+        raise UsageError(f"--speed must be a positive finite number, got {speed}")
+    stop = stop or threading.Event()
+    remaps = remaps or []
+    filters = parse_key_filters(key_filters)
+    if scan is None:
+        scan = scan_recording(path, allow_truncated=allow_truncated)
+
+    def selected(key: str) -> bool:
+        return not filters or any(f.intersects(key) for f in filters)
+
+    pubs = _Publishers(session)
+    queryables = []
+    if serve_params:
+        for name, data in scan.metadata.items():
+            if name.startswith("params ") and "payload" in data and selected(data["key"]):
+                queryables.append(_serve(session, remap_key(data["key"], remaps), data))
+    for key in scan.raw_counts:  # declare up front so subscribers can match before we start
+        if selected(key):
+            pubs.get(remap_key(key, remaps), 5, False)
+    deadline = time.perf_counter() + wait_s
+    while not pubs.all_matched() and time.perf_counter() < deadline and not stop.is_set():
+        time.sleep(0.01)
+    published: Counter[str] = Counter()
+    skipped = 0
+    t_wall0 = time.perf_counter()
+    t_log0: int | None = None
+    last_log = 0
+    for rec in iter_recorded_samples(path, allow_truncated=allow_truncated):
+        if stop.is_set():
+            break
+        if not selected(rec.sample.key):
+            skipped += 1
+            continue
+        if t_log0 is None:
+            t_log0 = rec.log_time_ns
+        last_log = rec.log_time_ns
+        if speed is not None:
+            _wait(t_wall0 + (rec.log_time_ns - t_log0) * 1e-9 / speed, stop)
+            if stop.is_set():
+                break
+        key = remap_key(rec.sample.key, remaps)
+        _publish(pubs, key, rec.sample)
+        published[key] += 1
+    elapsed = time.perf_counter() - t_wall0
+    pubs.undeclare()
+    for q in queryables:
+        q.undeclare()
+    span = (last_log - t_log0) * 1e-9 if t_log0 is not None else 0.0
+    return ReplaySummary(scan, published, skipped, elapsed, span, stop.is_set())
+
+
+def _serve(session: zenoh.Session, key: str, data: dict[str, str]) -> zenoh.Queryable[None]:
+    payload = data["payload"].encode("utf-8")
+    encoding = zenoh.Encoding(data.get("encoding") or "application/json")
+
+    def on_query(query: zenoh.Query) -> None:
+        query.reply(key, payload, encoding=encoding)
+
+    return session.declare_queryable(key, on_query)

@@ -1,0 +1,502 @@
+"""``gyro-ident record`` / ``replay``: real subprocesses, real Zenoh sessions on 127.0.0.1.
+
+Ports 17900-17999 are reserved for this file. The MCAP files are read back with the
+``mcap`` package's own readers and the raw frames are parsed here from the layout
+documented in docs/recording.md (not with gyro_ident.recording's decoder), so a wrong
+writer and a matching wrong reader cannot cancel out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+import zenoh
+from mcap.reader import make_reader
+from mcap.records import Channel, Message
+from mcap.stream_reader import StreamReader
+
+from gyro_ident.messages import (
+    EstimatorStatus,
+    RateMessage,
+    SimStatus,
+    TruthMessage,
+    to_json_bytes,
+)
+from gyro_ident.recording import RawSample, RecordingWriter
+from gyro_ident.wire import encode_signals
+from gyro_ident.zenoh_session import add_zenoh_args, open_session
+
+ROOT = Path(__file__).resolve().parents[1]
+LOOP = "tcp/127.0.0.1:{}"
+JSON = "application/json"
+
+
+def cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "gyro_ident.cli.main", *args]
+
+
+def session_for(*opts: str) -> zenoh.Session:
+    """A test session built by the project's own session module."""
+    parser = argparse.ArgumentParser()
+    add_zenoh_args(parser)
+    return open_session(parser.parse_args(list(opts)))
+
+
+@dataclass(frozen=True)
+class Sent:
+    key: str
+    payload: bytes
+    encoding: str
+    attachment: bytes | None
+    kind: int = 0  # 0 put, 1 delete
+    priority: int = 5
+    express: bool = False
+
+
+def parse_frame(data: bytes) -> dict[str, object]:
+    """The raw frame of docs/recording.md, parsed independently of gyro_ident."""
+    magic, version, kind, prio, flags, n_enc, n_ts, n_att = struct.unpack_from("<4sBBBBHHI",
+                                                                               data)
+    assert (magic, version) == (b"ZSMP", 1)
+    pos = 16
+    enc = data[pos:pos + n_enc].decode()
+    pos += n_enc + n_ts
+    att = data[pos:pos + n_att] if flags & 1 else None
+    pos += n_att
+    return {"encoding": enc, "attachment": att, "payload": data[pos:], "kind": kind,
+            "priority": prio, "express": bool(flags & 4)}
+
+
+def start_recorder(out: Path, port: int, *extra: str) -> subprocess.Popen[str]:
+    proc = subprocess.Popen(cli("record", str(out), "--listen", LOOP.format(port), *extra),
+                            cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    assert proc.stderr is not None
+    line = proc.stderr.readline()
+    assert line.startswith("recording"), line + proc.stderr.read()
+    return proc
+
+
+def wait_matching(pub: zenoh.Publisher, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not pub.matching_status.matching:  # type: ignore[attr-defined]
+        assert time.monotonic() < deadline, "no matching subscriber"
+        time.sleep(0.01)
+
+
+class Publishers:
+    """Reliable, BLOCK publishers of a test session; ``send`` remembers what went out."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self.pubs: dict[tuple[str, int, bool], zenoh.Publisher] = {}
+        self.sent: list[Sent] = []
+
+    def send(self, msg: Sent) -> None:
+        key = (msg.key, msg.priority, msg.express)
+        if key not in self.pubs:
+            prio = {4: zenoh.Priority.DATA_HIGH, 5: zenoh.Priority.DATA}[msg.priority]
+            pub = self.session.declare_publisher(
+                msg.key, congestion_control=zenoh.CongestionControl.BLOCK, priority=prio,
+                express=msg.express, reliability=zenoh.Reliability.RELIABLE)
+            wait_matching(pub)
+            self.pubs[key] = pub
+        pub = self.pubs[key]
+        if msg.kind == 1:
+            pub.delete(attachment=msg.attachment)
+        else:
+            pub.put(msg.payload, encoding=zenoh.Encoding(msg.encoding),
+                    attachment=msg.attachment)
+        self.sent.append(msg)
+
+
+def signal_chunk(gyro: str, seq: int, n: int = 64, attach: bool = True) -> Sent:
+    rng = np.random.default_rng(seq)
+    payload, att = encode_signals(
+        gyro_id=gyro, seq=seq, t0=seq * n * 0.01, dt=0.01, time_unit="tau",
+        drive=rng.standard_normal(n), sense=rng.standard_normal(n), p=1.0,
+        publish_time_unix_s=1.7e9 + seq if attach else None)
+    return Sent(f"gyro/{gyro}/signals", payload, "zenoh/bytes", att)
+
+
+def mixed_stream() -> list[Sent]:
+    """Signals with and without attachments, every JSON message type, a delete, express."""
+    out: list[Sent] = []
+    for seq in range(120):
+        out.append(signal_chunk("g1", seq, attach=seq % 3 != 0))
+        out.append(Sent("gyro/g1/truth", to_json_bytes(TruthMessage(
+            gyro_id="g1", seq=seq, t=seq * 0.64, time_unit="tau", dt=0.01, count=64,
+            omega_z=8e-4, omega_z_mean=8e-4, sigma2=0.0, sigma2_mean=0.0)), JSON, None))
+        if seq % 4 == 3:
+            out.append(Sent("gyro/g1/rate", to_json_bytes(RateMessage(
+                gyro_id="g1", seq=seq, t=seq * 0.64, time_unit="tau", omega_z=8e-4 + seq * 1e-9,
+                omega_z_std=1e-6, a1=0.0025, a2=0.004, psi1=0.1, psi2=0.2, method="88")),
+                JSON + ";gyro-ident/rate", b"att-rate"))
+        if seq % 40 == 0:
+            out.append(Sent("gyro/g1/status", to_json_bytes(EstimatorStatus(
+                gyro_id="g1", node="est", state="tracking", chunks_ok=seq)), JSON, None))
+            out.append(Sent("gyro/sim/n1/status", to_json_bytes(SimStatus(
+                node="n1", state="running", gyro_ids=["g1"], chunks_published=seq,
+                samples_published=64 * seq, t_sim=seq * 0.64, time_unit="tau",
+                wall_elapsed_s=0.1, realtime=False, realtime_factor=None, lag_s=None)),
+                JSON, None))
+            out.append(Sent("gyro/g1/misc", json.dumps({"note": seq}).encode(), JSON, None))
+            out.append(Sent("gyro/g1/express", bytes([seq]) * 5, "application/octet-stream",
+                            b"\x00\x01", priority=4, express=True))
+    out.append(Sent("gyro/g1/misc", b"", "zenoh/bytes", b"bye", kind=1))
+    out.append(Sent("gyro/g1/misc", b"{not json", JSON, None))
+    return out
+
+
+def raw_messages(path: Path) -> list[tuple[str, Message, Channel]]:
+    """Raw-channel messages in file order, via mcap's seeking reader (complete file)."""
+    with path.open("rb") as fh:
+        reader = make_reader(fh)
+        return [(ch.metadata["zenoh_key"], msg, ch)
+                for _, ch, msg in reader.iter_messages(log_time_order=False)
+                if ch.message_encoding == "zenoh-sample/1"]
+
+
+def as_sent(key: str, data: bytes) -> Sent:
+    f = parse_frame(data)
+    return Sent(key, f["payload"], f["encoding"], f["attachment"], f["kind"],  # type: ignore[arg-type]
+                f["priority"], f["express"])  # type: ignore[arg-type]
+
+
+def by_key(items: list[Sent]) -> dict[str, list[Sent]]:
+    out: dict[str, list[Sent]] = {}
+    for s in items:
+        out.setdefault(s.key, []).append(s)
+    return out
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[Sent], str]:
+    """A real recorder subprocess records the mixed stream of an in-test publisher."""
+    out = tmp_path_factory.mktemp("rec") / "mixed.mcap"
+    stream = mixed_stream()
+    proc = start_recorder(out, 17901, "--count", str(len(stream)))
+    with session_for("--connect", LOOP.format(17901)) as session:
+        params = b'{"gyro_id": "g1", "note": "params of g1"}'
+        queryable = session.declare_queryable(
+            "gyro/g1/params", lambda q: q.reply("gyro/g1/params", params, encoding=JSON))
+        pubs = Publishers(session)
+        for msg in stream:
+            pubs.send(msg)
+        _, err = proc.communicate(timeout=60)
+        queryable.undeclare()
+    assert proc.returncode == 0, err
+    return out, pubs.sent, err
+
+
+def test_record_is_bit_exact_per_key(recorded: tuple[Path, list[Sent], str]) -> None:
+    path, sent, stderr = recorded
+    got = [as_sent(key, msg.data) for key, msg, _ in raw_messages(path)]
+    assert len(got) == len(sent)
+    # ordering is guaranteed per key (and priority), not across priorities
+    assert by_key(got) == by_key(sent)
+    assert f"recorded {len(sent)} of {len(sent)} received" in stderr
+    for key, n in ((k, len(v)) for k, v in by_key(sent).items()):
+        assert any(line.split() == [key, str(n)] for line in stderr.splitlines()), key
+
+
+def test_record_metadata_and_times(recorded: tuple[Path, list[Sent], str]) -> None:
+    path, sent, _ = recorded
+    with path.open("rb") as fh:
+        reader = make_reader(fh)
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        summary = reader.get_summary()
+    from gyro_ident import __version__
+
+    assert meta["gyro-ident"]["software_version"] == __version__
+    assert meta["gyro-ident"]["key_expr"] == "gyro/**"
+    assert json.loads(meta["params gyro/g1/params"]["payload"]) == {
+        "gyro_id": "g1", "note": "params of g1"}
+    assert meta["recording-stats"]["written"] == str(len(sent))
+    assert summary is not None and summary.statistics is not None
+    msgs = raw_messages(path)
+    seqs: dict[str, list[int]] = {}
+    for key, msg, _ in msgs:
+        seqs.setdefault(key, []).append(msg.sequence)
+        assert abs(msg.log_time - time.time_ns()) < 600e9  # receive time, ns since epoch
+    assert all(v == list(range(len(v))) for v in seqs.values())
+
+
+def test_json_channels_validate_against_their_schemas(
+        recorded: tuple[Path, list[Sent], str]) -> None:
+    path, sent, _ = recorded
+    with path.open("rb") as fh:
+        items = list(make_reader(fh).iter_messages(log_time_order=False))
+    json_items = [(s, c, m) for s, c, m in items if c.message_encoding == "json"]
+    expected = [m for m in sent if m.kind == 0 and m.encoding.startswith(JSON)
+                and m.payload != b"{not json"]
+    assert sorted((c.topic, m.data) for _, c, m in json_items) == sorted(
+        (m.key, m.payload) for m in expected)
+    names = {}
+    validators: dict[int, jsonschema.protocols.Validator] = {}
+    for schema, channel, msg in json_items:
+        assert schema is not None and schema.encoding == "jsonschema"
+        if schema.id not in validators:
+            doc = json.loads(schema.data)
+            cls = jsonschema.validators.validator_for(doc)
+            cls.check_schema(doc)
+            validators[schema.id] = cls(doc)
+        validators[schema.id].validate(json.loads(msg.data))
+        names[channel.topic] = schema.name
+    assert names["gyro/g1/rate"].endswith("RateMessage")
+    assert names["gyro/g1/truth"].endswith("TruthMessage")
+    assert names["gyro/g1/status"].endswith("EstimatorStatus")
+    assert names["gyro/sim/n1/status"].endswith("SimStatus")
+    assert names["gyro/g1/misc"] == "permissive"
+    # the typed schemas are the published ones, and they do reject a bad message
+    rate_schema = next(json.loads(s.data) for s, c, _ in json_items
+                       if s is not None and c.topic == "gyro/g1/rate")
+    assert rate_schema == json.loads((ROOT / "docs/schemas/rate.json").read_text())
+    bad = json.loads(sent[[m.key for m in sent].index("gyro/g1/rate")].payload)
+    del bad["omega_z"]
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(bad, rate_schema)
+
+
+def stream_read(path: Path) -> tuple[list[Sent], bool]:
+    """Raw messages of a possibly truncated file with mcap's StreamReader (CRCs checked):
+    everything before the first error, and whether the footer was reached."""
+    got: list[Sent] = []
+    channels: dict[int, Channel] = {}
+    complete = False
+    with path.open("rb") as fh:
+        try:
+            for rec in StreamReader(fh, validate_crcs=True).records:
+                if isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Message):
+                    ch = channels[rec.channel_id]
+                    if ch.message_encoding == "zenoh-sample/1":
+                        got.append(as_sent(ch.metadata["zenoh_key"], rec.data))
+            complete = True
+        except Exception:  # truncated tail: mcap raises whatever it trips over
+            pass
+    return got, complete
+
+
+def test_sigkill_leaves_a_readable_file(tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "killed.mcap"
+    proc = start_recorder(out, 17910, "--flush-interval", "0.2")
+    try:
+        with session_for("--connect", LOOP.format(17910)) as session:
+            pubs = Publishers(session)
+            for seq in range(300):
+                pubs.send(signal_chunk("g3", seq))
+            time.sleep(1.0)  # > flush interval: everything is in closed chunks
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(timeout=10)
+    finally:
+        proc.kill()
+    got, complete = stream_read(out)
+    assert not complete  # no footer: the recorder really died mid-file
+    assert got == pubs.sent
+    # replay refuses the truncated file unless asked, then replays every complete chunk
+    from gyro_ident.cli.main import main
+
+    assert main(["replay", str(out), "--max"]) == 2
+    assert "--allow-truncated" in capsys.readouterr().err
+    # cut a copy inside a chunk: the complete chunks before it survive
+    data = out.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    prefix, _ = stream_read(cut)
+    assert 0 < len(prefix) < len(got) and prefix == got[: len(prefix)]
+    from gyro_ident.recording import scan_recording
+
+    assert scan_recording(cut, allow_truncated=True).n_raw == len(prefix)
+
+
+def test_under_load_nothing_is_lost(tmp_path: Path) -> None:
+    """20,000 chunks as fast as possible through a 64-sample FIFO: back-pressure, no drop."""
+    n = 20_000
+    out = tmp_path / "load.mcap"
+    proc = start_recorder(out, 17920, "--count", str(n), "--queue-size", "64")
+    with session_for("--connect", LOOP.format(17920)) as session:
+        pub = session.declare_publisher("gyro/g4/signals",
+                                        congestion_control=zenoh.CongestionControl.BLOCK,
+                                        reliability=zenoh.Reliability.RELIABLE)
+        wait_matching(pub)
+        body = bytes(range(256)) * 2
+        for i in range(n):
+            pub.put(struct.pack("<Q", i) + body, attachment=struct.pack("<I", i))
+        _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    msgs = raw_messages(out)
+    assert len(msgs) == n
+    idx = [struct.unpack_from("<Q", parse_frame(m.data)["payload"])[0]  # type: ignore[arg-type]
+           for _, m, _ in msgs]
+    assert idx == list(range(n))
+    assert f"recorded {n} of {n} received" in err
+
+
+_SUB_PORTS = iter(range(17930, 17940))
+
+
+@pytest.fixture
+def subscriber() -> Iterator[tuple[list[tuple[Sent, float]], int]]:
+    """An in-test subscriber on gyro/** listening on a fixed port; collects (sample, t)."""
+    port = next(_SUB_PORTS)
+    got: list[tuple[Sent, float]] = []
+    lock = threading.Lock()
+
+    def on_sample(s: zenoh.Sample) -> None:
+        att = s.attachment
+        item = Sent(str(s.key_expr), s.payload.to_bytes(), str(s.encoding),
+                    att.to_bytes() if att is not None else None,
+                    1 if s.kind == zenoh.SampleKind.DELETE else 0,
+                    5 if s.priority == zenoh.Priority.DATA else 4, bool(s.express))
+        with lock:
+            got.append((item, time.perf_counter()))
+
+    with session_for("--listen", LOOP.format(port)) as session:
+        sub = session.declare_subscriber("gyro/**", on_sample)
+        yield got, port
+        sub.undeclare()
+
+
+def replay(path: Path, port: int, *extra: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(cli("replay", str(path), "--connect", LOOP.format(port), *extra),
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+
+
+def settle(got: list[tuple[Sent, float]], n: int, timeout_s: float = 5.0) -> list[Sent]:
+    deadline = time.monotonic() + timeout_s
+    while len(got) < n and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.1)
+    return [s for s, _ in got]
+
+
+def test_replay_max_is_identical_to_the_live_stream(
+        recorded: tuple[Path, list[Sent], str],
+        subscriber: tuple[list[tuple[Sent, float]], int]) -> None:
+    path, sent, _ = recorded
+    got_t, port = subscriber
+    res = replay(path, port, "--max")
+    assert res.returncode == 0, res.stderr
+    got = settle(got_t, len(sent))
+    assert by_key(got) == by_key(sent)
+    live_order = [as_sent(k, m.data) for k, m, _ in raw_messages(path)]
+    same_prio = [s for s in got if s.priority == 5]
+    assert same_prio == [s for s in live_order if s.priority == 5]  # file order kept
+
+
+def synthetic(path: Path, keys: list[str], n: int, dt_s: float,
+              compression: str = "zstd") -> list[RawSample]:
+    """A recording written directly with known receive times (n samples per key)."""
+    samples = []
+    with path.open("wb") as fh:
+        w = RecordingWriter(fh, compression=compression)
+        w.start({"software": "test"})
+        t0 = 1_700_000_000_000_000_000
+        for i in range(n):
+            for key in keys:
+                s = RawSample(key=key, payload=struct.pack("<I", i) + key.encode(),
+                              encoding="zenoh/bytes", attachment=struct.pack("<I", i))
+                w.write(s, t0 + int(i * dt_s * 1e9))
+                samples.append(s)
+        w.finish()
+    return samples
+
+
+def test_replay_speed_scales_the_recorded_timing(
+        tmp_path: Path, subscriber: tuple[list[tuple[Sent, float]], int]) -> None:
+    path = tmp_path / "paced.mcap"
+    synthetic(path, ["gyro/g5/signals"], 21, 0.06)  # recorded span 1.2 s
+    got_t, port = subscriber
+    res = replay(path, port, "--speed", "2")
+    assert res.returncode == 0, res.stderr
+    settle(got_t, 21)
+    times = [t for _, t in got_t]
+    assert len(times) == 21
+    span = times[-1] - times[0]
+    assert 0.6 * 0.7 < span < 0.6 * 1.5, span  # 1.2 s / 2, loose: a busy 2-core machine
+    gaps = np.diff(times)
+    assert gaps.min() > 0.005  # paced, not a burst
+
+
+def test_replay_remap_and_key_filter(
+        tmp_path: Path, subscriber: tuple[list[tuple[Sent, float]], int]) -> None:
+    path = tmp_path / "keys.mcap"
+    keys = ["gyro/g1/signals", "gyro/g1/truth", "gyro/g10/signals", "gyro/g2/signals"]
+    samples = synthetic(path, keys, 5, 0.001)
+    got_t, port = subscriber
+    res = replay(path, port, "--max", "--remap", "gyro/g1=gyro/g7",
+                 "--key", "gyro/g1/**", "--key", "gyro/g10/*")
+    assert res.returncode == 0, res.stderr
+    got = settle(got_t, 15)
+    rename = {"gyro/g1/signals": "gyro/g7/signals", "gyro/g1/truth": "gyro/g7/truth",
+              "gyro/g10/signals": "gyro/g10/signals"}
+    want = [(rename[s.key], s.payload, s.attachment) for s in samples if s.key in rename]
+    assert [(s.key, s.payload, s.attachment) for s in got] == want
+
+
+def test_bad_files_and_options_exit_2(tmp_path: Path,
+                                      capsys: pytest.CaptureFixture[str]) -> None:
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(b"this is not an mcap file at all")
+    good = tmp_path / "good.mcap"
+    synthetic(good, ["gyro/g1/signals"], 50, 0.001, compression="none")
+    corrupt = tmp_path / "corrupt.mcap"
+    data = bytearray(good.read_bytes())
+    pos = data.index(struct.pack("<I", 25) + b"gyro/g1/signals")
+    data[pos] ^= 0xFF  # one payload bit inside the chunk: its CRC no longer matches
+    corrupt.write_bytes(bytes(data))
+    # a real subprocess (exit status of the command) ...
+    proc = subprocess.Popen(cli("replay", str(tmp_path / "nope.mcap")), cwd=ROOT,
+                            stderr=subprocess.PIPE, text=True)
+    # ... and the same dispatcher in-process for the rest (all fail before any Zenoh I/O)
+    from gyro_ident.cli.main import main
+
+    expect = {"garbage": (["replay", str(garbage)], "not an MCAP file"),
+              "corrupt": (["replay", str(corrupt), "--max"], "corrupt"),
+              "remap": (["replay", str(good), "--remap", "nonsense"], "OLD=NEW"),
+              "speed": (["replay", str(good), "--speed", "0"], "--speed"),
+              "key": (["replay", str(good), "--key", "gyro//x"], "--key"),
+              "record-dir": (["record", str(tmp_path / "no" / "dir.mcap")], "no such directory"),
+              "record-key": (["record", str(tmp_path / "r.mcap"), "--key", "a//b"], "--key"),
+              "record-count": (["record", str(tmp_path / "r.mcap"), "--count", "0"], "--count")}
+    for name, (args, words) in expect.items():
+        assert main(args) == 2, name
+        err = capsys.readouterr().err
+        assert words in err and "Traceback" not in err, (name, err)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and "does not exist" in err, err
+
+
+def test_clean_stop_on_sigterm_and_duration(tmp_path: Path) -> None:
+    a, b = tmp_path / "term.mcap", tmp_path / "dur.mcap"
+    term = start_recorder(a, 17940)
+    t0 = time.monotonic()
+    dur = start_recorder(b, 17941, "--duration", "1.0")
+    time.sleep(0.3)
+    term.send_signal(signal.SIGTERM)
+    for proc in (term, dur):
+        _, err = proc.communicate(timeout=20)
+        assert proc.returncode == 0, err
+        assert "recorded 0 of 0 received" in err
+    assert time.monotonic() - t0 < 15
+    for path in (a, b):  # complete files (footer and summary)
+        with path.open("rb") as fh:
+            assert make_reader(fh).get_summary() is not None
+        assert stream_read(path)[1]
+    shutil.rmtree(tmp_path, ignore_errors=True)
