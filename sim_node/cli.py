@@ -207,12 +207,13 @@ def build_plan(args: argparse.Namespace) -> Plan:
     GyroIdentError
         On any invalid option, parameter file or setting.
     """
-    from sim_node.node import NodeSettings
-    from sim_node.noise import NoiseConfig
-    from sim_node.simulation import GyroSimulation, SimConfig
-
     validate_zenoh_args(args)
     ids = _gyro_ids(args)
+    node_name = args.node_name or f"sim-{os.getpid()}"
+    try:
+        validate_gyro_id(node_name)
+    except ValueError:
+        raise UsageError(f"--node-name: {node_name!r}: use letters, digits, '_' or '-'") from None
     params: GyroParams = load_params(args.params)
     if args.omega1 is not None:
         if not (math.isfinite(args.omega1) and args.omega1 > 0):
@@ -235,6 +236,12 @@ def build_plan(args: argparse.Namespace) -> Plan:
     if realtime and omega1 is None:
         raise UsageError("--realtime needs omega1_rad_s (give --omega1 or a parameter set "
                          "with it), or use --as-fast-as-possible")
+    duration = None if args.duration is None else parse_duration(args.duration, omega1)
+    # the numerical modules (numba) load only once the cheap checks have passed
+    from sim_node.node import NodeSettings
+    from sim_node.noise import NoiseConfig
+    from sim_node.simulation import GyroSimulation, SimConfig
+
     config_kwargs: dict[str, Any] = dict(
         params=params, engine=args.engine, seed=args.seed, dtype=args.dtype,
         omega_z=args.omega_z,
@@ -259,15 +266,10 @@ def build_plan(args: argparse.Namespace) -> Plan:
     p, dt_tau = params.p, config.dt_tau
     dt_s = config.dt if config.physical else None
     total = None
-    if args.duration is not None:
-        value, unit = parse_duration(args.duration, omega1)
+    if duration is not None:
+        value, unit = duration
         total = max(1, math.ceil(value / (config.dt if unit == config.time_unit else dt_tau)
                                  - 1e-9))
-    node_name = args.node_name or f"sim-{os.getpid()}"
-    try:
-        validate_gyro_id(node_name)
-    except ValueError:
-        raise UsageError(f"--node-name: {node_name!r}: use letters, digits, '_' or '-'") from None
     noise_dump = config.noise.model_dump(mode="json")
     messages = {
         gid: ParamsMessage(
@@ -303,15 +305,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         log.info("signal %d: stopping after the current chunk", signum)
         stop.set()
 
-    signal.signal(signal.SIGINT, _on_signal)
-    signal.signal(signal.SIGTERM, _on_signal)
     try:
         plan = build_plan(args)
     except GyroIdentError as err:
         print(f"gyro-sim: error: {err}", file=sys.stderr)
         return 2
-    if stop.is_set():
-        return 0
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
     from sim_node.node import SimNode
 
     try:

@@ -166,7 +166,7 @@ class SimNode:
     def _wait_for_subscribers(self, stop: threading.Event) -> None:
         deadline = time.monotonic() + self.settings.wait_subscriber_s
         while not stop.is_set() and time.monotonic() < deadline:
-            if all(p.matching_status for p in self.signal_pubs.values()):
+            if all(p.matching_status.matching for p in self.signal_pubs.values()):
                 return
             stop.wait(0.01)
         if not stop.is_set():
@@ -245,6 +245,10 @@ class SimNode:
                     self.chunks_published += 1
                 self.samples_per_gyro += n
                 now = time.monotonic()
+                if self.chunks_published == len(self.simulations) and st.dt_s is not None:
+                    # anchor the schedule after the first chunk (JIT compilation, start-up)
+                    self._start = now - n * st.dt_s
+                    next_status = now
                 if now >= next_status:
                     self._put_status("running")
                     next_status = now + st.status_period_s

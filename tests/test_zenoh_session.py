@@ -1,0 +1,209 @@
+"""Shared Zenoh session options and the automatic loopback rendezvous scheme.
+
+Real Zenoh sessions on 127.0.0.1 only; each test takes a free port (bound to port 0 and
+released) so tests never touch the default 7447 or each other.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from gyro_ident.errors import UsageError
+from gyro_ident.zenoh_session import (
+    EPHEMERAL_LOOPBACK,
+    add_zenoh_args,
+    config_from_args,
+    open_session,
+)
+
+BIN = Path(sys.executable).parent
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def parse(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_zenoh_args(parser)
+    return parser.parse_args(list(argv))
+
+
+def get(conf: zenoh.Config, key: str) -> object:
+    return json.loads(conf.get_json(key))
+
+
+def wait_until(cond: Callable[[], bool], timeout: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.02)
+    return cond()
+
+
+# ------------------------------------------------------------------ configuration
+
+def test_default_is_loopback_rendezvous_without_multicast() -> None:
+    args = parse("--rendezvous", "tcp/127.0.0.1:17001")
+    first = config_from_args(args, take_rendezvous=True)
+    assert get(first, "mode") == "peer"
+    assert get(first, "listen/endpoints") == ["tcp/127.0.0.1:17001"]
+    assert get(first, "connect/endpoints") == []
+    assert get(first, "scouting/multicast/enabled") is False
+    fallback = config_from_args(args, take_rendezvous=False)
+    assert get(fallback, "listen/endpoints") == [EPHEMERAL_LOOPBACK]
+    assert get(fallback, "connect/endpoints") == ["tcp/127.0.0.1:17001"]
+    assert get(fallback, "scouting/multicast/enabled") is False
+
+
+def test_default_rendezvous_is_7447_on_loopback(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("GYRO_IDENT_RENDEZVOUS", raising=False)
+    assert parse().rendezvous == "tcp/127.0.0.1:7447"
+    monkeypatch.setenv("GYRO_IDENT_RENDEZVOUS", "tcp/127.0.0.1:17002")
+    assert parse().rendezvous == "tcp/127.0.0.1:17002"
+
+
+def test_modes_and_explicit_endpoints() -> None:
+    rdv = "tcp/127.0.0.1:17003"
+    client = config_from_args(parse("--mode", "client", "--rendezvous", rdv))
+    assert get(client, "mode") == "client" and get(client, "connect/endpoints") == [rdv]
+    router = config_from_args(parse("--mode", "router", "--rendezvous", rdv))
+    assert get(router, "listen/endpoints") == [rdv]
+    explicit = config_from_args(parse("--connect", "tcp/127.0.0.1:1", "--connect",
+                                      "tcp/127.0.0.1:2"))
+    assert get(explicit, "connect/endpoints") == ["tcp/127.0.0.1:1", "tcp/127.0.0.1:2"]
+    assert get(explicit, "listen/endpoints") == [EPHEMERAL_LOOPBACK]  # not tcp/[::]:0
+    multicast = config_from_args(parse("--listen", "tcp/127.0.0.1:0", "--multicast-scouting"))
+    assert get(multicast, "scouting/multicast/enabled") is True
+
+
+def test_config_file_is_applied_then_overridden(tmp_path: Path) -> None:
+    f = tmp_path / "z.json5"
+    f.write_text('{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:17004"] },'
+                 ' scouting: { multicast: { enabled: true } } }')
+    conf = config_from_args(parse("--zenoh-config", str(f), "--mode", "peer"))
+    assert get(conf, "mode") == "peer"  # the option overrides the file
+    assert get(conf, "connect/endpoints") == ["tcp/127.0.0.1:17004"]
+    assert get(conf, "scouting/multicast/enabled") is True  # the file's explicit choice
+    f.write_text('{ connect: { endpoints: ["tcp/127.0.0.1:17004"] } }')
+    conf = config_from_args(parse("--zenoh-config", str(f)))
+    assert get(conf, "scouting/multicast/enabled") is False
+
+
+@pytest.mark.parametrize("argv", [
+    ("--connect", "127.0.0.1:7447"), ("--listen", "nonsense"), ("--rendezvous", "x"),
+    ("--zenoh-config", "/nonexistent/z.json5"),
+])
+def test_bad_options_are_usage_errors(argv: tuple[str, ...]) -> None:
+    with pytest.raises(UsageError):
+        config_from_args(parse(*argv))
+
+
+def test_invalid_config_file_is_usage_error(tmp_path: Path) -> None:
+    f = tmp_path / "bad.json5"
+    f.write_text('{ bogus_key: 1 }')
+    with pytest.raises(UsageError, match="bogus_key"):
+        config_from_args(parse("--zenoh-config", str(f)))
+
+
+# ------------------------------------------------------------------ in-process sessions
+
+@pytest.fixture
+def sessions() -> Iterator[list[zenoh.Session]]:
+    opened: list[zenoh.Session] = []
+    yield opened
+    for s in opened:
+        if not s.is_closed():
+            s.close()
+
+
+def _links_loopback(session: zenoh.Session) -> bool:
+    links = session.info.links()
+    return bool(links) and all("127.0.0.1" in ln.src and "127.0.0.1" in ln.dst
+                               for ln in links)
+
+
+def test_rendezvous_fallback_and_mesh_outlives_holder(sessions: list[zenoh.Session]) -> None:
+    args = parse("--rendezvous", f"tcp/127.0.0.1:{free_port()}")
+    holder, a, b = (open_session(args) for _ in range(3))
+    sessions.extend([holder, a, b])
+    got: list[bytes] = []
+    sub = b.declare_subscriber("t/x", lambda s: got.append(s.payload.to_bytes()))
+    pub = a.declare_publisher("t/x", congestion_control=zenoh.CongestionControl.BLOCK)
+    assert wait_until(lambda: pub.matching_status.matching)
+    pub.put(b"1")
+    assert wait_until(lambda: got == [b"1"])
+    assert _links_loopback(a) and _links_loopback(b) and _links_loopback(holder)
+    # a and b met through the holder but gossip connected them directly
+    assert wait_until(lambda: b.info.zid() in a.info.peers_zid())
+    holder.close()
+    time.sleep(0.3)
+    pub.put(b"2")
+    assert wait_until(lambda: got == [b"1", b"2"])
+    # the port is free again: the next node takes it, and a (retrying) joins it
+    late = open_session(args)
+    sessions.append(late)
+    assert wait_until(lambda: late.info.zid() in a.info.peers_zid(), timeout=10.0)
+    sub.undeclare()
+
+
+# ------------------------------------------------------------------ two processes
+
+_PUBLISHER = """
+import argparse, sys, time
+import zenoh
+from gyro_ident.zenoh_session import add_zenoh_args, open_session
+p = argparse.ArgumentParser(); add_zenoh_args(p)
+s = open_session(p.parse_args(sys.argv[1:]))
+pub = s.declare_publisher("gyrotest/ping")
+print("ready", flush=True)
+for k in range(400):
+    pub.put(('{"k": %d}' % k).encode()); time.sleep(0.025)
+s.close()
+"""
+
+
+@pytest.mark.parametrize("publisher_first", [True, False])
+def test_two_processes_find_each_other_with_no_router(publisher_first: bool) -> None:
+    env = dict(os.environ, GYRO_IDENT_RENDEZVOUS=f"tcp/127.0.0.1:{free_port()}")
+    pub_cmd = [sys.executable, "-c", _PUBLISHER]
+    sub_cmd = [str(BIN / "gyro-ident"), "sub", "gyrotest/ping", "--count", "3",
+               "--timeout", "20"]
+    first, second = (pub_cmd, sub_cmd) if publisher_first else (sub_cmd, pub_cmd)
+    p1 = subprocess.Popen(first, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          text=True)
+    procs = [p1]
+    try:
+        if publisher_first:
+            assert p1.stdout is not None and p1.stdout.readline().strip() == "ready"
+        else:
+            time.sleep(1.0)  # let the subscriber take the rendezvous port
+        procs.append(subprocess.Popen(second, env=env, stdout=subprocess.PIPE,
+                                      stderr=subprocess.PIPE, text=True))
+        sub = procs[1] if publisher_first else procs[0]
+        out, err = sub.communicate(timeout=30)
+        assert sub.returncode == 0, err
+        lines = [json.loads(x) for x in out.splitlines() if x.startswith("{")]
+        assert len(lines) == 3
+        ks = [x["k"] for x in lines]
+        assert ks == list(range(ks[0], ks[0] + 3))
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+            p.communicate(timeout=10)
+
