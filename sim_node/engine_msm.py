@@ -106,6 +106,92 @@ def slow_rhs_rotating(
 
 
 @njit(cache=True, nogil=True, fastmath={"contract"})
+def _msm_step(
+    amp: Complex, coef: Complex, wz: float, s2: float, hh: float, prm: Real
+) -> None:  # pragma: no cover - compiled
+    """One RK4 slow step of length H from ``amp``; fills ``coef``, moves ``amp`` to the end.
+
+    ``coef``: 0..3 Hermite coefficients of A1(s), 4..7 of A2(s) (s ∈ [0, 1]), 8, 9 Q1 and
+    10, 11 Q2 at both ends of the step.
+    """
+    al1 = prm[2]
+    al2 = prm[3]
+    j2 = prm[7]
+    j4 = prm[9]
+    x1 = amp[0]
+    x2 = amp[1]
+    d01, d02 = slow_rhs_rotating(x1, x2, wz, s2, prm)
+    e1, e2 = slow_rhs_rotating(x1 + 0.5 * hh * d01, x2 + 0.5 * hh * d02, wz, s2, prm)
+    f1, f2 = slow_rhs_rotating(x1 + 0.5 * hh * e1, x2 + 0.5 * hh * e2, wz, s2, prm)
+    g1, g2 = slow_rhs_rotating(x1 + hh * f1, x2 + hh * f2, wz, s2, prm)
+    y1 = x1 + hh / 6.0 * (d01 + 2.0 * e1 + 2.0 * f1 + g1)  # RK4
+    y2 = x2 + hh / 6.0 * (d02 + 2.0 * e2 + 2.0 * f2 + g2)
+    d11, d12 = slow_rhs_rotating(y1, y2, wz, s2, prm)
+    # cubic Hermite on s ∈ [0, 1]: A(s) = c0 + c1 s + c2 s² + c3 s³
+    coef[0] = x1
+    coef[1] = hh * d01
+    coef[2] = 3.0 * (y1 - x1) - hh * (2.0 * d01 + d11)
+    coef[3] = 2.0 * (x1 - y1) + hh * (d01 + d11)
+    coef[4] = x2
+    coef[5] = hh * d02
+    coef[6] = 3.0 * (y2 - x2) - hh * (2.0 * d02 + d12)
+    coef[7] = 2.0 * (x2 - y2) + hh * (d02 + d12)
+    coef[8] = -al1 / 32.0 * x1 * x1 * x1 - j2 / 16.0 * x1 * x2 * x2  # (55)
+    coef[9] = -al1 / 32.0 * y1 * y1 * y1 - j2 / 16.0 * y1 * y2 * y2  # (55)
+    coef[10] = j4 / 32.0 * x1 * x1 * x2 - al2 / 32.0 * x2 * x2 * x2  # (56)
+    coef[11] = j4 / 32.0 * y1 * y1 * y2 - al2 / 32.0 * y2 * y2 * y2  # (56)
+    amp[0] = y1
+    amp[1] = y2
+
+
+@njit(cache=True, nogil=True, fastmath={"contract"})
+def _msm_fill(
+    coef: Complex, z0: complex, tabs: Real, j: int, cnt: int, o1: Real, o2: Real
+) -> None:  # pragma: no cover - compiled
+    """Samples j … j+cnt−1 of one slow step into o1[0:cnt], o2[0:cnt] by (55)-(56).
+
+    ``tabs`` rows: s = j/M, cos(pjΔτ), sin(pjΔτ), cos(3pjΔτ), sin(3pjΔτ).
+    """
+    z03 = z0 * z0 * z0
+    c10 = coef[0] * z0
+    c11 = coef[1] * z0
+    c12 = coef[2] * z0
+    c13 = coef[3] * z0
+    c20 = coef[4] * z0
+    c21 = coef[5] * z0
+    c22 = coef[6] * z0
+    c23 = coef[7] * z0
+    q10 = coef[8] * z03
+    q1d = (coef[9] - coef[8]) * z03
+    q20 = coef[10] * z03
+    q2d = (coef[11] - coef[10]) * z03
+    # real arithmetic from here on: Re[P(s) e^{i…}] = Re P · cos − Im P · sin
+    a0r, a1r, a2r, a3r = c10.real, c11.real, c12.real, c13.real
+    a0i, a1i, a2i, a3i = c10.imag, c11.imag, c12.imag, c13.imag
+    b0r, b1r, b2r, b3r = c20.real, c21.real, c22.real, c23.real
+    b0i, b1i, b2i, b3i = c20.imag, c21.imag, c22.imag, c23.imag
+    u0r, u1r, u0i, u1i = q10.real, q1d.real, q10.imag, q1d.imag
+    v0r, v1r, v0i, v1i = q20.real, q2d.real, q20.imag, q2d.imag
+    st = tabs[0, j:j + cnt]
+    c1t = tabs[1, j:j + cnt]
+    s1t = tabs[2, j:j + cnt]
+    c3t = tabs[3, j:j + cnt]
+    s3t = tabs[4, j:j + cnt]
+    for i in range(cnt):
+        s = st[i]
+        cr = c1t[i]
+        sr = s1t[i]
+        c3 = c3t[i]
+        s3 = s3t[i]
+        ar = a0r + s * (a1r + s * (a2r + s * a3r))
+        ai = a0i + s * (a1i + s * (a2i + s * a3i))
+        br = b0r + s * (b1r + s * (b2r + s * b3r))
+        bi = b0i + s * (b1i + s * (b2i + s * b3i))
+        o1[i] = ar * cr - ai * sr + (u0r + s * u1r) * c3 - (u0i + s * u1i) * s3  # (55)
+        o2[i] = br * cr - bi * sr + (v0r + s * v1r) * c3 - (v0i + s * v1i) * s3  # (56)
+
+
+@njit(cache=True, nogil=True, fastmath={"contract"})
 def _msm_kernel(
     k0: int,
     n: int,
@@ -116,27 +202,17 @@ def _msm_kernel(
     omega_z: Real,
     sigma2: Real,
     prm: Real,
-    cos1: Real,
-    sin1: Real,
-    cos3: Real,
-    sin3: Real,
+    tabs: Real,
     out_phi: Real,
     out_theta: Real,
-) -> float:  # pragma: no cover - compiled
+    seen: Real,
+) -> None:  # pragma: no cover - compiled
     """Fill ``out_*``; ``amp`` (A at the next step start) and ``coef`` are updated in place.
 
-    ``coef`` rows: 0..3 Hermite coefficients of A1, 4..7 of A2, 8, 9 Q1 at both ends,
-    10, 11 Q2 at both ends. Returns the largest |A| met (for the validity guard).
+    ``seen`` receives the largest |A|, |ωz| and |σ2| used (for the validity guard).
     """
-    s1 = prm[0]
-    al1 = prm[2]
-    al2 = prm[3]
-    j2 = prm[7]
-    j4 = prm[9]
-    p = 1.0 + s1  # (26)
+    p = 1.0 + prm[0]  # (26)
     hh = big_m * dt
-    inv_m = 1.0 / big_m
-    amax = 0.0
     m = 0
     while m < n:
         k = k0 + m
@@ -144,74 +220,14 @@ def _msm_kernel(
         if j == 0:
             wz = omega_z[m]
             s2 = sigma2[m]
-            x1 = amp[0]
-            x2 = amp[1]
-            d01, d02 = slow_rhs_rotating(x1, x2, wz, s2, prm)
-            e1, e2 = slow_rhs_rotating(x1 + 0.5 * hh * d01, x2 + 0.5 * hh * d02, wz, s2, prm)
-            f1, f2 = slow_rhs_rotating(x1 + 0.5 * hh * e1, x2 + 0.5 * hh * e2, wz, s2, prm)
-            g1, g2 = slow_rhs_rotating(x1 + hh * f1, x2 + hh * f2, wz, s2, prm)
-            y1 = x1 + hh / 6.0 * (d01 + 2.0 * e1 + 2.0 * f1 + g1)  # RK4
-            y2 = x2 + hh / 6.0 * (d02 + 2.0 * e2 + 2.0 * f2 + g2)
-            d11, d12 = slow_rhs_rotating(y1, y2, wz, s2, prm)
-            # cubic Hermite on s ∈ [0, 1]: A(s) = c0 + c1 s + c2 s² + c3 s³
-            coef[0] = x1
-            coef[1] = hh * d01
-            coef[2] = 3.0 * (y1 - x1) - hh * (2.0 * d01 + d11)
-            coef[3] = 2.0 * (x1 - y1) + hh * (d01 + d11)
-            coef[4] = x2
-            coef[5] = hh * d02
-            coef[6] = 3.0 * (y2 - x2) - hh * (2.0 * d02 + d12)
-            coef[7] = 2.0 * (x2 - y2) + hh * (d02 + d12)
-            coef[8] = -al1 / 32.0 * x1 * x1 * x1 - j2 / 16.0 * x1 * x2 * x2  # (55)
-            coef[9] = -al1 / 32.0 * y1 * y1 * y1 - j2 / 16.0 * y1 * y2 * y2  # (55)
-            coef[10] = j4 / 32.0 * x1 * x1 * x2 - al2 / 32.0 * x2 * x2 * x2  # (56)
-            coef[11] = j4 / 32.0 * y1 * y1 * y2 - al2 / 32.0 * y2 * y2 * y2  # (56)
-            amp[0] = y1
-            amp[1] = y2
-            amax = max(amax, abs(y1), abs(y2))
-        kb = k - j
-        z0 = cmath.exp(1j * (p * (kb * dt)))  # e^{ipτ} at the step start
-        z03 = z0 * z0 * z0
+            _msm_step(amp, coef, wz, s2, hh, prm)
+            seen[0] = max(seen[0], abs(amp[0]), abs(amp[1]))
+            seen[1] = max(seen[1], abs(wz))
+            seen[2] = max(seen[2], abs(s2))
+        z0 = cmath.exp(1j * (p * ((k - j) * dt)))  # e^{ipτ} at the step start
         cnt = min(big_m - j, n - m)
-        # real arithmetic from here on (no complex-multiply special-case checks)
-        c10 = coef[0] * z0
-        c11 = coef[1] * z0
-        c12 = coef[2] * z0
-        c13 = coef[3] * z0
-        c20 = coef[4] * z0
-        c21 = coef[5] * z0
-        c22 = coef[6] * z0
-        c23 = coef[7] * z0
-        q10 = coef[8] * z03
-        q1d = (coef[9] - coef[8]) * z03
-        q20 = coef[10] * z03
-        q2d = (coef[11] - coef[10]) * z03
-        a0r, a1r, a2r, a3r = c10.real, c11.real, c12.real, c13.real
-        a0i, a1i, a2i, a3i = c10.imag, c11.imag, c12.imag, c13.imag
-        b0r, b1r, b2r, b3r = c20.real, c21.real, c22.real, c23.real
-        b0i, b1i, b2i, b3i = c20.imag, c21.imag, c22.imag, c23.imag
-        u0r, u1r, u0i, u1i = q10.real, q1d.real, q10.imag, q1d.imag
-        v0r, v1r, v0i, v1i = q20.real, q2d.real, q20.imag, q2d.imag
-        for i in range(cnt):
-            jj = j + i
-            s = jj * inv_m
-            cr = cos1[jj]
-            sr = sin1[jj]
-            c3 = cos3[jj]
-            s3 = sin3[jj]
-            # Re[P(s) e^{i…}] = Re P · cos − Im P · sin
-            ar = a0r + s * (a1r + s * (a2r + s * a3r))
-            ai = a0i + s * (a1i + s * (a2i + s * a3i))
-            br = b0r + s * (b1r + s * (b2r + s * b3r))
-            bi = b0i + s * (b1i + s * (b2i + s * b3i))
-            out_phi[m + i] = (  # (55)
-                ar * cr - ai * sr + (u0r + s * u1r) * c3 - (u0i + s * u1i) * s3
-            )
-            out_theta[m + i] = (  # (56)
-                br * cr - bi * sr + (v0r + s * v1r) * c3 - (v0i + s * v1i) * s3
-            )
+        _msm_fill(coef, z0, tabs, j, cnt, out_phi[m:m + cnt], out_theta[m:m + cnt])
         m += cnt
-    return amax
 
 
 def msm_validity_reasons(prm: GyroParams) -> list[str]:
@@ -273,10 +289,10 @@ class MsmEngine:
         self.step_samples = max(1, int(step_tau / self.dt_tau))
         self._prm = slow_params_vector(params)
         j = np.arange(self.step_samples, dtype=np.float64)
-        self._cos1 = np.cos(params.p * j * self.dt_tau)
-        self._sin1 = np.sin(params.p * j * self.dt_tau)
-        self._cos3 = np.cos(3.0 * params.p * j * self.dt_tau)
-        self._sin3 = np.sin(3.0 * params.p * j * self.dt_tau)
+        ang = params.p * j * self.dt_tau
+        self._tabs = np.ascontiguousarray(np.stack(
+            [j / self.step_samples, np.cos(ang), np.sin(ang), np.cos(3.0 * ang),
+             np.sin(3.0 * ang)]))
         self.validity_reasons = msm_validity_reasons(params)
         self.validity_ok = not self.validity_reasons
         self._warned = False
@@ -326,20 +342,18 @@ class MsmEngine:
         coef = np.array(state.coef, dtype=np.complex128)
         phi = np.empty(n)
         theta = np.empty(n)
-        amax = _msm_kernel(state.k, n, self.step_samples, self.dt_tau, amp, coef, wz, s2,
-                           self._prm, self._cos1, self._sin1, self._cos3, self._sin3, phi,
-                           theta)
-        self._check_amplitude(amax, wz, s2)
+        seen = np.zeros(3)
+        _msm_kernel(state.k, n, self.step_samples, self.dt_tau, amp, coef, wz, s2, self._prm,
+                    self._tabs, phi, theta, seen)
+        self._check_amplitude(float(seen[0]), float(seen[1]), float(seen[2]))
         return MsmState(state.k + n, amp, coef), phi, theta
 
-    def _check_amplitude(self, amax: float, wz: Real, s2: Real) -> None:
+    def _check_amplitude(self, amax: float, wz_max: float, s2_max: float) -> None:
         """Runtime guard: amplitudes, ωz and σ2 met while running against LIMITS."""
         if not self.validity_ok:
             return
         prm = self.params
         alpha_a2 = max(abs(prm.alpha1), abs(prm.alpha2)) * amax**2
-        wz_max = float(np.abs(wz).max()) if wz.size else 0.0
-        s2_max = float(np.abs(s2).max()) if s2.size else 0.0
         if not math.isfinite(amax) or amax > LIMITS.amplitude:
             reason = f"amplitude grew to {amax:.3g} > {LIMITS.amplitude}"
         elif alpha_a2 > LIMITS.alpha_a2:
