@@ -106,21 +106,24 @@ def run(args: argparse.Namespace) -> int:
     def on_signal(signum: int, frame: FrameType | None) -> None:
         stop.set()
 
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    configured = json.loads(config_from_args(args).get_json("listen/endpoints"))
-    if isinstance(configured, dict):  # per-mode form {router: [...], peer: [...]}
-        configured = configured.get("router", [])
-    session = open_session(args)
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        zid = str(session.info.zid())
-        where = locators(session, [str(e) for e in configured or []])
-        print(f"gyro-ident router: zid {zid} listening on {' '.join(where)}", flush=True)
-        log.info("router %s up (config %s)", zid, args.zenoh_config)
-        while not stop.wait(0.5):
-            continue
-        log.info("router %s stopping", zid)
+        configured = json.loads(config_from_args(args).get_json("listen/endpoints"))
+        if isinstance(configured, dict):  # per-mode form {router: [...], peer: [...]}
+            configured = configured.get("router", [])
+        session = open_session(args)
+        try:
+            zid = str(session.info.zid())
+            where = locators(session, [str(e) for e in configured or []])
+            print(f"gyro-ident router: zid {zid} listening on {' '.join(where)}", flush=True)
+            log.info("router %s up (config %s)", zid, args.zenoh_config)
+            while not stop.wait(0.5):
+                continue
+            log.info("router %s stopping", zid)
+        finally:
+            session.close()
     finally:
-        session.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     print("gyro-ident router: stopped", file=sys.stderr, flush=True)
     return 0

@@ -1,0 +1,106 @@
+"""Test helper: ``gyro-ident router`` as a real subprocess, and bounded polling.
+
+Used by tests/test_router_cli.py and tests/test_security.py (not a test module).
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+#: The line ``gyro-ident router`` prints once it routes.
+READY_RE = re.compile(r"^gyro-ident router: zid (?P<zid>[0-9a-f]+) listening on (?P<eps>.+)$")
+#: Bound on the router's start (imports are slow when the machine is shared).
+START_TIMEOUT_S = 60.0
+
+
+def gyro_ident_command() -> list[str]:
+    """The installed ``gyro-ident`` console script beside this interpreter."""
+    exe = Path(sys.executable).with_name("gyro-ident")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "gyro_ident.cli.main"]
+
+
+def wait_for(predicate: Callable[[], bool], timeout_s: float, step_s: float = 0.02) -> bool:
+    """Poll ``predicate`` until it is true or ``timeout_s`` has passed; its last value."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if predicate():
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(step_s)
+
+
+def has_match(entity: object) -> bool:
+    """A publisher's matching status (the 1.10 stub says ``bool``, the runtime returns a
+    ``MatchingStatus`` with ``.matching``)."""
+    status = entity.matching_status  # type: ignore[attr-defined]
+    return bool(getattr(status, "matching", status))
+
+
+class RouterProcess:
+    """``gyro-ident router ARGS...`` in a subprocess; stdout/stderr collected by threads."""
+
+    def __init__(self, *args: str) -> None:
+        self.proc = subprocess.Popen(
+            [*gyro_ident_command(), "router", *args], cwd=ROOT, text=True,
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        self.stdout: list[str] = []
+        self.stderr: list[str] = []
+        self._threads = [
+            threading.Thread(target=self._pump, args=(self.proc.stdout, self.stdout),
+                             daemon=True),
+            threading.Thread(target=self._pump, args=(self.proc.stderr, self.stderr),
+                             daemon=True),
+        ]
+        for t in self._threads:
+            t.start()
+        self.zid = ""
+        self.endpoints: list[str] = []
+
+    @staticmethod
+    def _pump(stream: object, sink: list[str]) -> None:
+        for line in stream:  # type: ignore[attr-defined]
+            sink.append(line.rstrip("\n"))
+
+    def wait_ready(self, timeout_s: float = START_TIMEOUT_S) -> RouterProcess:
+        """Wait for the ready line; fail with the router's output if it exits or hangs."""
+        def ready() -> bool:
+            return any(READY_RE.match(line) for line in self.stdout) or (
+                self.proc.poll() is not None)
+        wait_for(ready, timeout_s, 0.05)
+        for line in self.stdout:
+            m = READY_RE.match(line)
+            if m:
+                self.zid = m["zid"]
+                self.endpoints = m["eps"].split()
+                return self
+        self.stop()
+        raise AssertionError(f"router not ready (rc={self.proc.returncode}): "
+                             f"stdout={self.stdout} stderr={self.stderr}")
+
+    def endpoint(self, proto: str) -> str:
+        """The first actual locator of protocol ``proto`` (e.g. ``tls/127.0.0.1:41234``)."""
+        for ep in self.endpoints:
+            if ep.startswith(proto + "/"):
+                return ep
+        raise AssertionError(f"no {proto} locator in {self.endpoints}")
+
+    def stop(self, timeout_s: float = 20.0) -> int:
+        """SIGTERM, wait (SIGKILL after ``timeout_s``); the exit code."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        for t in self._threads:
+            t.join(5.0)
+        return self.proc.returncode

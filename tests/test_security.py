@@ -1,0 +1,281 @@
+"""Security of the deploy/ configuration, checked against the real router process.
+
+Certificates come from running deploy/make-dev-ca.sh once (session fixture). The router
+is ``gyro-ident router --config <deploy/router-tls.json5 with the test's certificate
+directory and port 0>`` in a subprocess; every test client is a Zenoh CLIENT built from
+deploy/client-<role>.json5 that connects only to that router, so every message crosses
+the router, which is where access control is enforced. Loopback only.
+
+Expected outcomes (zenoh 1.10.2):
+- a TLS client without the CA, without a client certificate, or with a certificate from
+  another CA, and a client with a wrong or no password: ``zenoh.open`` raises ZError
+  ("Unable to connect"), no session;
+- a put denied by the ACL is dropped by the router: the subscriber never sees it, while
+  an authorised put on the same key, sent after it, does arrive.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+from router_process import ROOT, RouterProcess, has_match, wait_for
+
+DEPLOY = ROOT / "deploy"
+#: How long a put that should NOT arrive is given to arrive anyway.
+DENIED_GRACE_S = 1.0
+#: Bound on anything that should happen (declaration propagation, delivery).
+DELIVERY_TIMEOUT_S = 10.0
+
+pytestmark = pytest.mark.timeout(120)
+
+
+@pytest.fixture(scope="session")
+def certs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Run the real deploy/make-dev-ca.sh once into a temporary directory."""
+    out = tmp_path_factory.mktemp("certs")
+    subprocess.run(["bash", str(DEPLOY / "make-dev-ca.sh"), str(out)], check=True,
+                   capture_output=True, timeout=60)
+    return out
+
+
+@pytest.fixture(scope="session")
+def rogue_certs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A second, unrelated CA with certificates carrying the same common names."""
+    out = tmp_path_factory.mktemp("rogue")
+    subprocess.run(["bash", str(DEPLOY / "make-dev-ca.sh"), str(out)], check=True,
+                   capture_output=True, timeout=60)
+    return out
+
+
+def _with_certs(text: str, certs: Path) -> str:
+    assert "deploy/certs/" in text
+    return text.replace("deploy/certs/", f"{certs}/")
+
+
+@pytest.fixture(scope="module")
+def router(certs: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[RouterProcess]:
+    """deploy/router-tls.json5 (own certs, port 0) in a real ``gyro-ident router``."""
+    text = _with_certs((DEPLOY / "router-tls.json5").read_text(), certs)
+    assert '"tls/127.0.0.1:7447"' in text
+    cfg = tmp_path_factory.mktemp("router") / "router-tls.json5"
+    cfg.write_text(text.replace('"tls/127.0.0.1:7447"', '"tls/127.0.0.1:0"'))
+    proc = RouterProcess("--config", str(cfg)).wait_ready()
+    yield proc
+    proc.stop()
+
+
+def client_config(role: str, certs: Path, endpoint: str, **overrides: object) -> zenoh.Config:
+    """deploy/client-<role>.json5 with the test's certificates and router endpoint.
+
+    ``overrides`` maps Zenoh config paths (``/`` written as ``__``) to JSON values.
+    """
+    text = _with_certs((DEPLOY / f"client-{role}.json5").read_text(), certs)
+    conf = zenoh.Config.from_json5(text)
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    for key, value in overrides.items():
+        conf.insert_json5(key.replace("__", "/"), json.dumps(value))
+    return conf
+
+
+def as_identity(certs: Path, name: str) -> dict[str, object]:
+    """Overrides that make the sim client config present identity ``gyro-<name>``."""
+    return {
+        "transport__link__tls__connect_private_key": f"{certs}/{name}.key",
+        "transport__link__tls__connect_certificate": f"{certs}/{name}.pem",
+        "transport__auth__usrpwd__user": f"gyro-{name}",
+        "transport__auth__usrpwd__password": f"dev-{name}-password",
+    }
+
+
+@pytest.fixture(scope="module")
+def clients(router: RouterProcess, certs: Path) -> Iterator[dict[str, zenoh.Session]]:
+    """One authenticated client session per identity, all through the router."""
+    ep = router.endpoint("tls")
+    sessions = {role: zenoh.open(client_config(role, certs, ep))
+                for role in ("sim", "estimator", "recorder")}
+    sessions["intruder"] = zenoh.open(client_config("sim", certs, ep,
+                                                    **as_identity(certs, "intruder")))
+    # certificate of the simulator, password of the estimator: matches no subject
+    sessions["mixed"] = zenoh.open(client_config(
+        "sim", certs, ep, transport__auth__usrpwd__user="gyro-estimator",
+        transport__auth__usrpwd__password="dev-estimator-password"))
+    for name, s in sessions.items():
+        assert [str(z) for z in s.info.routers_zid()] == [router.zid], name
+    yield sessions
+    for s in sessions.values():
+        s.close()
+
+
+class Inbox:
+    """A subscriber collecting payloads."""
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self.got: list[bytes] = []
+        self.sub = session.declare_subscriber(key, lambda s: self.got.append(
+            s.payload.to_bytes()))
+
+    def wait(self, payload: bytes, timeout_s: float = DELIVERY_TIMEOUT_S) -> bool:
+        return wait_for(lambda: payload in self.got, timeout_s)
+
+    def close(self) -> None:
+        self.sub.undeclare()
+
+
+def matched_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A declared publisher, once it sees the (remote) subscriber through the router."""
+    pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    assert wait_for(lambda: has_match(pub), DELIVERY_TIMEOUT_S), key
+    return pub
+
+
+# --- authentication: refused sessions ---------------------------------------------------
+
+def _refused(conf: zenoh.Config) -> str:
+    with pytest.raises(zenoh.ZError) as err:
+        zenoh.open(conf)
+    return str(err.value)
+
+
+def test_client_without_the_ca_is_refused(router: RouterProcess, certs: Path) -> None:
+    # no root CA: the router's certificate (from the dev CA) cannot be verified
+    msg = _refused(client_config("sim", certs, router.endpoint("tls"),
+                                 transport__link__tls__root_ca_certificate=None))
+    assert "Unable to connect" in msg
+
+
+def test_client_without_a_certificate_is_refused(router: RouterProcess, certs: Path) -> None:
+    # mutual TLS: trusts the router but presents no certificate of its own
+    msg = _refused(client_config("sim", certs, router.endpoint("tls"),
+                                 transport__link__tls__enable_mtls=False,
+                                 transport__link__tls__connect_private_key=None,
+                                 transport__link__tls__connect_certificate=None))
+    assert "Unable to connect" in msg
+
+
+def test_certificate_from_another_ca_is_refused(router: RouterProcess, certs: Path,
+                                                rogue_certs: Path) -> None:
+    # CN "gyro-sim" and the right password, but signed by an unrelated CA
+    msg = _refused(client_config(
+        "sim", certs, router.endpoint("tls"),
+        transport__link__tls__connect_private_key=f"{rogue_certs}/sim.key",
+        transport__link__tls__connect_certificate=f"{rogue_certs}/sim.pem"))
+    assert "Unable to connect" in msg
+
+
+@pytest.mark.parametrize("password", ["wrong-password", None])
+def test_wrong_or_missing_password_is_refused(router: RouterProcess, certs: Path,
+                                              password: str | None) -> None:
+    msg = _refused(client_config("sim", certs, router.endpoint("tls"),
+                                 transport__auth__usrpwd__password=password))
+    assert "Unable to connect" in msg
+
+
+def test_plain_tcp_is_not_accepted(router: RouterProcess, certs: Path) -> None:
+    tcp = router.endpoint("tls").replace("tls/", "tcp/", 1)
+    assert "Unable to connect" in _refused(client_config("sim", certs, tcp))
+
+
+# --- access control ---------------------------------------------------------------------
+
+def test_simulator_signals_reach_an_estimator(clients: dict[str, zenoh.Session]) -> None:
+    inbox = Inbox(clients["estimator"], "gyro/*/signals")
+    try:
+        pub = matched_publisher(clients["sim"], "gyro/g1/signals")
+        pub.put(b"chunk-1")
+        assert inbox.wait(b"chunk-1")
+        pub.undeclare()
+    finally:
+        inbox.close()
+
+
+def test_unauthorised_rate_puts_never_reach_a_subscriber(
+        clients: dict[str, zenoh.Session]) -> None:
+    inbox = Inbox(clients["recorder"], "gyro/g1/rate")
+    try:
+        # the simulator's declared publisher DOES see the subscriber (declarations may
+        # reach it), so its put is really sent: the router has to drop it
+        sim_pub = matched_publisher(clients["sim"], "gyro/g1/rate")
+        sim_pub.put(b"forged-by-sim")
+        clients["intruder"].put("gyro/g1/rate", b"forged-by-intruder")
+        clients["mixed"].put("gyro/g1/rate", b"forged-by-mixed-identity")
+        # an authorised put on the same key, sent afterwards, arrives
+        matched_publisher(clients["estimator"], "gyro/g1/rate").put(b"genuine")
+        assert inbox.wait(b"genuine")
+        time.sleep(DENIED_GRACE_S)
+        assert inbox.got == [b"genuine"]
+    finally:
+        inbox.close()
+
+
+def test_unauthorised_signals_are_dropped(clients: dict[str, zenoh.Session]) -> None:
+    inbox = Inbox(clients["estimator"], "gyro/g2/signals")
+    try:
+        clients["intruder"].put("gyro/g2/signals", b"forged-by-intruder")
+        clients["estimator"].put("gyro/g3/signals", b"estimator-may-not-publish")
+        clients["mixed"].put("gyro/g2/signals", b"forged-by-mixed-identity")
+        matched_publisher(clients["sim"], "gyro/g2/signals").put(b"genuine")
+        assert inbox.wait(b"genuine")
+        time.sleep(DENIED_GRACE_S)
+        assert inbox.got == [b"genuine"]
+    finally:
+        inbox.close()
+
+
+def test_only_authorised_identities_receive_signals(clients: dict[str, zenoh.Session]) -> None:
+    allowed = {r: Inbox(clients[r], "gyro/g4/signals") for r in ("estimator", "recorder")}
+    recorder_all = Inbox(clients["recorder"], "gyro/**")
+    spy = Inbox(clients["intruder"], "gyro/g4/signals")
+    try:
+        pub = matched_publisher(clients["sim"], "gyro/g4/signals")
+        pub.put(b"chunk")
+        for role, inbox in allowed.items():
+            assert inbox.wait(b"chunk"), role
+        assert recorder_all.wait(b"chunk")
+        time.sleep(DENIED_GRACE_S)
+        assert spy.got == []
+    finally:
+        for inbox in (*allowed.values(), recorder_all, spy):
+            inbox.close()
+
+
+def test_params_queryable_answers_estimator_not_intruder(
+        clients: dict[str, zenoh.Session]) -> None:
+    answer = b'{"schema": "params"}'
+    queryable = clients["sim"].declare_queryable(
+        "gyro/g5/params", lambda q: q.reply("gyro/g5/params", answer))
+    try:
+        def replies(role: str) -> list[bytes]:
+            return [r.ok.payload.to_bytes()
+                    for r in clients[role].get("gyro/g5/params", timeout=2.0)
+                    if r.ok is not None]
+        got: list[bytes] = []
+
+        def answered() -> bool:
+            got[:] = replies("estimator")
+            return bool(got)
+        assert wait_for(answered, DELIVERY_TIMEOUT_S, 0.2)
+        assert got == [answer]
+        assert replies("intruder") == []
+    finally:
+        queryable.undeclare()
+
+
+def test_liveliness_seen_by_estimator_not_by_intruder(
+        clients: dict[str, zenoh.Session]) -> None:
+    token = clients["sim"].liveliness().declare_token("gyro/g6/alive")
+    try:
+        def alive(role: str) -> list[str]:
+            return [str(r.ok.key_expr)
+                    for r in clients[role].liveliness().get("gyro/*/alive", timeout=2.0)
+                    if r.ok is not None]
+        assert wait_for(lambda: "gyro/g6/alive" in alive("estimator"),
+                        DELIVERY_TIMEOUT_S, 0.2)
+        assert alive("intruder") == []
+    finally:
+        token.undeclare()
