@@ -50,6 +50,16 @@ log = logging.getLogger(__name__)
 _SIGNALS_ENCODING = zenoh.Encoding("application/octet-stream;gyro-signals-v1")
 
 
+def _matching(publisher: zenoh.Publisher) -> bool:
+    """Whether a subscriber matches ``publisher``.
+
+    zenoh-python 1.10 returns a ``MatchingStatus`` object (always truthy) although its
+    stub says ``bool``: read its ``matching`` attribute.
+    """
+    status: Any = publisher.matching_status
+    return bool(getattr(status, "matching", status))
+
+
 class _Simulation(Protocol):
     def next_chunk(self, n: int) -> Any: ...
 
@@ -166,7 +176,7 @@ class SimNode:
     def _wait_for_subscribers(self, stop: threading.Event) -> None:
         deadline = time.monotonic() + self.settings.wait_subscriber_s
         while not stop.is_set() and time.monotonic() < deadline:
-            if all(p.matching_status.matching for p in self.signal_pubs.values()):
+            if all(_matching(p) for p in self.signal_pubs.values()):
                 return
             stop.wait(0.01)
         if not stop.is_set():

@@ -101,7 +101,8 @@ def listener() -> Iterator[Listener]:
     session.close()
 
 
-def run_sim(listener: Listener, *argv: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+def run_sim(listener: Listener, *argv: str,
+            timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
     return subprocess.run([GYRO_SIM, "--connect", listener.endpoint, *argv],
                           capture_output=True, text=True, timeout=timeout)
 
