@@ -194,35 +194,44 @@ def test_simulator_signals_reach_an_estimator(clients: dict[str, zenoh.Session])
         inbox.close()
 
 
+def only_genuine_arrives(inbox: Inbox, forged: list[tuple[zenoh.Session, bytes]],
+                         genuine: zenoh.Publisher) -> None:
+    """Send the forged puts, then the genuine one; once it arrived, allow the forged ones
+    :data:`DENIED_GRACE_S` more, then require that the inbox holds the genuine put only."""
+    key = str(inbox.sub.key_expr)
+    for session, payload in forged:
+        session.put(key, payload)  # session.put is sent whatever the client knows
+    genuine.put(b"genuine")
+    assert inbox.wait(b"genuine")
+    time.sleep(DENIED_GRACE_S)
+    assert inbox.got == [b"genuine"]
+
+
 def test_unauthorised_rate_puts_never_reach_a_subscriber(
         clients: dict[str, zenoh.Session]) -> None:
     inbox = Inbox(clients["recorder"], "gyro/g1/rate")
     try:
         # the simulator's declared publisher DOES see the subscriber (declarations may
         # reach it), so its put is really sent: the router has to drop it
-        sim_pub = matched_publisher(clients["sim"], "gyro/g1/rate")
-        sim_pub.put(b"forged-by-sim")
-        clients["intruder"].put("gyro/g1/rate", b"forged-by-intruder")
-        clients["mixed"].put("gyro/g1/rate", b"forged-by-mixed-identity")
-        # an authorised put on the same key, sent afterwards, arrives
-        matched_publisher(clients["estimator"], "gyro/g1/rate").put(b"genuine")
-        assert inbox.wait(b"genuine")
-        time.sleep(DENIED_GRACE_S)
-        assert inbox.got == [b"genuine"]
+        matched_publisher(clients["sim"], "gyro/g1/rate").put(b"forged-by-sim-publisher")
+        only_genuine_arrives(
+            inbox,
+            [(clients["sim"], b"forged-by-sim"), (clients["intruder"], b"forged-by-intruder"),
+             (clients["mixed"], b"forged-by-mixed-identity")],
+            matched_publisher(clients["estimator"], "gyro/g1/rate"))
     finally:
         inbox.close()
 
 
 def test_unauthorised_signals_are_dropped(clients: dict[str, zenoh.Session]) -> None:
-    inbox = Inbox(clients["estimator"], "gyro/g2/signals")
+    inbox = Inbox(clients["recorder"], "gyro/g2/signals")
     try:
-        clients["intruder"].put("gyro/g2/signals", b"forged-by-intruder")
-        clients["estimator"].put("gyro/g3/signals", b"estimator-may-not-publish")
-        clients["mixed"].put("gyro/g2/signals", b"forged-by-mixed-identity")
-        matched_publisher(clients["sim"], "gyro/g2/signals").put(b"genuine")
-        assert inbox.wait(b"genuine")
-        time.sleep(DENIED_GRACE_S)
-        assert inbox.got == [b"genuine"]
+        only_genuine_arrives(
+            inbox,
+            [(clients["estimator"], b"forged-by-estimator"),
+             (clients["intruder"], b"forged-by-intruder"),
+             (clients["mixed"], b"forged-by-mixed-identity")],
+            matched_publisher(clients["sim"], "gyro/g2/signals"))
     finally:
         inbox.close()
 
