@@ -11,7 +11,8 @@ A recording holds every Zenoh sample seen on the recorded key expression twice o
   encoding ``json``, schema encoding ``jsonschema``) carrying the payload as is, with the
   JSON schema of the matching :mod:`gyro_ident.messages` model when the key's last segment
   names a known message (``rate``, ``truth``, ``status``) and the message validates against
-  it, else a permissive schema. Foxglove opens these directly.
+  it, else a permissive schema (``{"type": "object"}``). Foxglove opens these directly.
+  A JSON-encoded payload that is not a JSON object stays on the raw channel only.
 
 Message timestamps: ``log_time`` is the receive time (ns since the Unix epoch),
 ``publish_time`` the Zenoh source timestamp when the sample had one (else the receive
@@ -94,9 +95,10 @@ KEY_MESSAGE_HINTS: Mapping[str, tuple[str, ...]] = {
     "last": ("RateMessage",),
 }
 PERMISSIVE_SCHEMA: Mapping[str, Any] = {
-    "$schema": "http://json-schema.org/draft-07/schema#",
-    "title": "any JSON value",
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "any JSON object",
     "description": "No gyro-ident message model matched this key or message.",
+    "type": "object",
 }
 COMPRESSIONS = {"none": CompressionType.NONE, "lz4": CompressionType.LZ4,
                 "zstd": CompressionType.ZSTD}
@@ -331,10 +333,13 @@ class RecordingWriter:
         return cid
 
     def _json_target(self, key: str, payload: bytes) -> int | None:
-        """JSON channel for a JSON payload, or None when the payload is not valid JSON."""
+        """JSON channel for a JSON payload; None when it is not a JSON object (Foxglove
+        needs objects), which then stays on the raw channel only."""
         try:
-            json.loads(payload)
+            is_object = isinstance(json.loads(payload), dict)
         except ValueError:
+            is_object = False
+        if not is_object:
             self.stats.json_invalid[key] += 1
             return None
         if key not in self._json_model:  # first JSON message on this key picks the schema

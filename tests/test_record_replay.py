@@ -158,6 +158,7 @@ def mixed_stream() -> list[Sent]:
                             b"\x00\x01", priority=4, express=True))
     out.append(Sent("gyro/g1/misc", b"", "zenoh/bytes", b"bye", kind=1))
     out.append(Sent("gyro/g1/misc", b"{not json", JSON, None))
+    out.append(Sent("gyro/g1/misc", b"[1, 2]", JSON, None))  # JSON, but not an object
     return out
 
 
@@ -242,7 +243,7 @@ def test_json_channels_validate_against_their_schemas(
         items = list(make_reader(fh).iter_messages(log_time_order=False))
     json_items = [(s, c, m) for s, c, m in items if c.message_encoding == "json"]
     expected = [m for m in sent if m.kind == 0 and m.encoding.startswith(JSON)
-                and m.payload != b"{not json"]
+                and m.payload not in (b"{not json", b"[1, 2]")]
     assert sorted((c.topic, m.data) for _, c, m in json_items) == sorted(
         (m.key, m.payload) for m in expected)
     names = {}

@@ -78,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
                         f"{summary.received} received samples in {summary.elapsed_s:.1f} s "
                         f"to {summary.path} (messages per key):"), file=sys.stderr)
     if summary.json_invalid:
-        print(format_counts(summary.json_invalid, "JSON-encoded but not valid JSON (raw only):"),
+        print(format_counts(summary.json_invalid,
+                            "JSON-encoded but not a JSON object (raw channel only):"),
               file=sys.stderr)
     if summary.params_keys:
         print("parameters stored as metadata: " + ", ".join(summary.params_keys),
