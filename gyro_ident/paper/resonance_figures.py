@@ -85,6 +85,7 @@ def figure_specs() -> dict[str, tuple[str, list[CurveSpec]]]:
                       [CurveSpec(f"f0 = {p.f0:.2g}", p, "sigma1", v10) for p in p10])
     p11 = [set3.replace(c1=2.5e-6, c2=2.5e-6, alpha1=a, alpha2=a) for a in (1.0, 2.0, 2.5, 3.0)]
     v11 = _zone_values(p11, 2500, margin=30.0)
+    v11 = np.unique(np.concatenate([v11, np.linspace(-0.01, 0.001, 4000)]))  # thin plate peaks
     specs["fig11"] = ("Fig. 11: SET3, c = 2.5e-6, α1 = α2 varied",
                       [CurveSpec(f"α = {p.alpha1:g}", p, "sigma1", v11) for p in p11])
 
