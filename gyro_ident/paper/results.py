@@ -5,12 +5,14 @@ Paper values (MODEL.md §7-8): δ of (24), (25), (57), (58), (64), (65); SET5 re
 a2 ≈ 0.004, ωz ≈ 0.0008032).
 
 The time-history cases run in a process pool while the resonance figures
-(:mod:`gyro_ident.paper.resonance_figures`, another module) run in this process.
+(:mod:`gyro_ident.paper.resonance_figures`, another module) run in this process;
+``quick`` is passed on to it when its ``make_resonance_figures`` accepts that keyword.
 """
 
 from __future__ import annotations
 
 import importlib
+import inspect
 import json
 import logging
 import multiprocessing
@@ -95,7 +97,12 @@ def run_paper(outdir: Path, quick: bool = False, progress: bool = True, jobs: in
     MissingComponentError
         If the resonance-figure module is absent or a required result is missing.
     """
-    make_resonance = _resonance_maker()  # fail before the long runs
+    maker = _resonance_maker()  # fail before the long runs
+    takes_quick = "quick" in inspect.signature(maker).parameters
+
+    def make_resonance(out: Path, prog: bool) -> dict[str, Any]:
+        return maker(out, prog, quick=quick) if takes_quick else maker(out, prog)
+
     cases = time_cases(quick)
     bar = tqdm(total=len(cases), desc="time histories", disable=not progress, leave=True)
     done: list[CaseResult] = []
