@@ -207,3 +207,23 @@ def test_two_processes_find_each_other_with_no_router(publisher_first: bool) -> 
                 p.kill()
             p.communicate(timeout=10)
 
+
+
+def test_sub_formats_signal_chunks_json_and_garbage() -> None:
+    import numpy as np
+
+    from gyro_ident.cli.sub import format_sample
+    from gyro_ident.wire import encode_signals
+
+    payload, att = encode_signals(gyro_id="g1", seq=4, t0=0.0, dt=0.5, time_unit="tau",
+                                  drive=np.array([3.0, -3.0]), sense=np.array([0.0, 0.0]),
+                                  p=1.0, publish_time_unix_s=2.0)
+    line = format_sample("gyro/g1/signals", payload, att)
+    assert line["seq"] == 4 and line["count"] == 2 and line["drive_rms"] == 3.0
+    assert line["sense_rms"] == 0.0 and line["publish_time_unix_s"] == 2.0
+    bad = format_sample("gyro/g2/signals", payload, att)
+    assert bad["kind"] == "key_mismatch"
+    assert format_sample("k", b'{"a": 1}', None) == {"a": 1}
+    assert format_sample("k", b'{"a": 1}', None, with_key=True) == {"key": "k",
+                                                                    "value": {"a": 1}}
+    assert format_sample("k", b"\xff\x00", None)["kind"] == "unknown_payload"

@@ -5,7 +5,8 @@ chunks as one line of their header fields (``{"key", "gyro_id", "seq", "t0", "dt
 "time_unit", "count", "dtype", "p", "omega1_rad_s", "drive_rms", "sense_rms"}``), and
 anything undecodable as ``{"key", "error", "kind"}``. ``--with-key`` wraps JSON payloads
 as ``{"key": ..., "value": ...}``. ``--table`` shows rate messages as a live table (one
-row per gyro); ``--liveliness`` watches liveliness tokens instead (``{"key", "alive"}``).
+row per gyro); ``--liveliness`` watches liveliness tokens instead (``{"key", "alive"}``);
+``--query`` sends one query (``gyro/g1/params``, ``gyro/*/rate/last``) and prints the replies.
 Stops after ``--count N`` samples or ``--timeout S`` seconds (exit 0), or on Ctrl-C.
 """
 
@@ -52,6 +53,9 @@ def add_parser(subparsers: Any) -> None:
                         help="wrap JSON payloads as {\"key\": ..., \"value\": ...}")
     parser.add_argument("--liveliness", action="store_true",
                         help="watch liveliness tokens (present ones first)")
+    parser.add_argument("--query", action="store_true",
+                        help="query KEYEXPR once (e.g. gyro/g1/params, gyro/*/rate/last), "
+                             "print the replies and exit")
     add_zenoh_args(parser)
     parser.set_defaults(func=run)
 
@@ -111,6 +115,29 @@ def _draw_table(rows: dict[str, str], out: TextIO, live: bool) -> None:
     out.flush()
 
 
+def _query(session: Any, args: argparse.Namespace) -> int:
+    """One ``get`` on ``args.keyexpr``; prints each reply; exit 1 when none arrived."""
+    n = 0
+    try:
+        for reply in session.get(args.keyexpr, timeout=args.timeout or 5.0):
+            if reply.ok is not None:
+                s = reply.ok
+                att = None if s.attachment is None else s.attachment.to_bytes()
+                obj = format_sample(str(s.key_expr), s.payload.to_bytes(), att, args.with_key)
+            else:
+                obj = {"error": reply.err.payload.to_string(), "kind": "reply_error"}
+            sys.stdout.write(json.dumps(obj, separators=(",", ":")) + "\n")
+            n += 1
+            if args.count is not None and n >= args.count:
+                break
+    finally:
+        session.close()
+    if n == 0:
+        sys.stderr.write(f"gyro-ident sub: no reply to {args.keyexpr}\n")
+        return 1
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     """Subscribe and print until ``--count``/``--timeout``/Ctrl-C."""
     if args.count is not None and args.count < 1:
@@ -119,6 +146,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--timeout: must be > 0, got {args.timeout}")
     validate_zenoh_args(args)
     session = open_session(args)
+    if args.query:
+        return _query(session, args)
     inbox: queue.Queue[tuple[str, bytes, bytes | None, str]] = queue.Queue()
 
     def on_sample(sample: Any) -> None:
