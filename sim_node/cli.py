@@ -31,8 +31,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from pydantic import ValidationError
-
 from gyro_ident.errors import GyroIdentError, UsageError
 from gyro_ident.messages import ParamsMessage
 from gyro_ident.params import GyroParams, load_params
@@ -191,14 +189,6 @@ def _noise_kwargs(args: argparse.Namespace, physical: bool) -> dict[str, Any]:
     return kw
 
 
-def _validation_message(err: ValidationError) -> str:
-    parts = []
-    for e in err.errors():
-        loc = ".".join(str(x) for x in e["loc"]) or "config"
-        parts.append(f"{loc}: {e['msg'].removeprefix('Value error, ')}")
-    return "; ".join(parts)
-
-
 def build_plan(args: argparse.Namespace) -> Plan:
     """Validate every option and build the simulations (no Zenoh involved).
 
@@ -239,8 +229,7 @@ def build_plan(args: argparse.Namespace) -> Plan:
     duration = None if args.duration is None else parse_duration(args.duration, omega1)
     # the numerical modules (numba) load only once the cheap checks have passed
     from sim_node.node import NodeSettings
-    from sim_node.noise import NoiseConfig
-    from sim_node.simulation import GyroSimulation, SimConfig
+    from sim_node.simulation import GyroSimulation, make_config
 
     config_kwargs: dict[str, Any] = dict(
         params=params, engine=args.engine, seed=args.seed, dtype=args.dtype,
@@ -250,12 +239,9 @@ def build_plan(args: argparse.Namespace) -> Plan:
         config_kwargs["fs_hz"] = fs_hz
     else:
         config_kwargs["samples_per_period"] = spp
+    config = make_config(**config_kwargs, noise=_noise_kwargs(args, omega1 is not None))
     try:
-        noise = NoiseConfig(**_noise_kwargs(args, omega1 is not None))
-        config = SimConfig(**config_kwargs, noise=noise)
         simulations = {gid: GyroSimulation(config, gid) for gid in ids}
-    except ValidationError as err:
-        raise UsageError(_validation_message(err)) from None
     except (ValueError, TypeError) as err:
         if isinstance(err, GyroIdentError):
             raise
