@@ -105,6 +105,7 @@ class RecordSummary:
     json_invalid: Counter[str]
     params_keys: list[str] = field(default_factory=list)
     elapsed_s: float = 0.0
+    discarded: int = 0  # received after --count was reached
 
     @property
     def total_written(self) -> int:
@@ -220,6 +221,7 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = "gyro/**",
     t_start = time.monotonic()
     params = _ParamsFetcher(session, params_timeout_s)
     params_keys: list[str] = []
+    discarded = 0
     with fh:
         writer = RecordingWriter(fh, chunk_size=chunk_size, compression=compression,
                                  flush_interval_s=flush_interval_s)
@@ -257,18 +259,33 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = "gyro/**",
                 pass
             drain_params()
             writer.maybe_flush()
-        subscriber.undeclare()
-        while not done():
+        # Undeclare in a helper thread while this one keeps draining: a callback blocked
+        # on a full FIFO can then finish, and nothing it received is lost.
+        undeclared = threading.Event()
+
+        def undeclare() -> None:
+            subscriber.undeclare()
+            undeclared.set()
+
+        threading.Thread(target=undeclare, name="record-undeclare", daemon=True).start()
+        while True:
             try:
-                write_one(fifo.get_nowait())
+                item = fifo.get(timeout=0.05)
             except queue.Empty:
-                break
+                if undeclared.is_set() and fifo.empty():
+                    break
+                continue
+            if done():
+                discarded += 1  # beyond --count
+            else:
+                write_one(item)
         params.join(min(params_timeout_s, 2.0))
         drain_params()
         stats = writer.stats
         writer.add_metadata("recording-stats", {
             "received": str(received[0]), "written": str(stats.total),
+            "discarded_after_count": str(discarded),
             **{f"count.{k}": str(v) for k, v in stats.raw.items()}})
         writer.finish()
     return RecordSummary(out_path, received[0], stats.raw, stats.json, stats.json_invalid,
-                         params_keys, time.monotonic() - t_start)
+                         params_keys, time.monotonic() - t_start, discarded)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import signal
 import struct
 import subprocess
@@ -296,7 +295,7 @@ def stream_read(path: Path) -> tuple[list[Sent], bool]:
 def test_sigkill_leaves_a_readable_file(tmp_path: Path,
                                         capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "killed.mcap"
-    proc = start_recorder(out, 17910, "--flush-interval", "0.2")
+    proc = start_recorder(out, 17910, "--flush-interval", "0.2", "--params-timeout", "0")
     try:
         with session_for("--connect", LOOP.format(17910)) as session:
             pubs = Publishers(session)
@@ -330,7 +329,8 @@ def test_under_load_nothing_is_lost(tmp_path: Path) -> None:
     """20,000 chunks as fast as possible through a 64-sample FIFO: back-pressure, no drop."""
     n = 20_000
     out = tmp_path / "load.mcap"
-    proc = start_recorder(out, 17920, "--count", str(n), "--queue-size", "64")
+    proc = start_recorder(out, 17920, "--count", str(n), "--queue-size", "64",
+                          "--params-timeout", "0")
     with session_for("--connect", LOOP.format(17920)) as session:
         pub = session.declare_publisher("gyro/g4/signals",
                                         congestion_control=zenoh.CongestionControl.BLOCK,
@@ -350,6 +350,42 @@ def test_under_load_nothing_is_lost(tmp_path: Path) -> None:
 
 
 _SUB_PORTS = iter(range(17930, 17940))
+
+
+def test_sigterm_under_back_pressure_loses_nothing_received(tmp_path: Path) -> None:
+    """Stop while the subscriber callback is blocked on a full FIFO: no deadlock, and
+    every received sample is written (an exact prefix of what was published)."""
+    out = tmp_path / "term_load.mcap"
+    proc = start_recorder(out, 17925, "--queue-size", "8", "--params-timeout", "0")
+    with session_for("--connect", LOOP.format(17925)) as session:
+        pub = session.declare_publisher("gyro/g6/signals",
+                                        congestion_control=zenoh.CongestionControl.BLOCK,
+                                        reliability=zenoh.Reliability.RELIABLE)
+        wait_matching(pub)
+
+        stopped = threading.Event()
+
+        def flood() -> None:
+            for i in range(200_000):
+                if stopped.is_set():
+                    return
+                pub.put(struct.pack("<Q", i) + bytes(200))
+
+        thread = threading.Thread(target=flood, daemon=True)
+        thread.start()
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+        stopped.set()
+        thread.join(timeout=60)
+    assert proc.returncode == 0, err
+    msgs = raw_messages(out)
+    idx = [struct.unpack_from("<Q", parse_frame(m.data)["payload"])[0]  # type: ignore[arg-type]
+           for _, m, _ in msgs]
+    assert 0 < len(idx) < 200_000
+    assert idx == list(range(len(idx)))
+    assert f"recorded {len(idx)} of {len(idx)} received" in err
+    assert stream_read(out)[1]  # a clean stop: complete file with footer
 
 
 @pytest.fixture
@@ -484,20 +520,14 @@ def test_bad_files_and_options_exit_2(tmp_path: Path,
     assert proc.returncode == 2 and "does not exist" in err, err
 
 
-def test_clean_stop_on_sigterm_and_duration(tmp_path: Path) -> None:
-    a, b = tmp_path / "term.mcap", tmp_path / "dur.mcap"
-    term = start_recorder(a, 17940)
+def test_clean_stop_on_duration_writes_a_complete_file(tmp_path: Path) -> None:
+    path = tmp_path / "dur.mcap"
     t0 = time.monotonic()
-    dur = start_recorder(b, 17941, "--duration", "1.0")
-    time.sleep(0.3)
-    term.send_signal(signal.SIGTERM)
-    for proc in (term, dur):
-        _, err = proc.communicate(timeout=20)
-        assert proc.returncode == 0, err
-        assert "recorded 0 of 0 received" in err
-    assert time.monotonic() - t0 < 15
-    for path in (a, b):  # complete files (footer and summary)
-        with path.open("rb") as fh:
-            assert make_reader(fh).get_summary() is not None
-        assert stream_read(path)[1]
-    shutil.rmtree(tmp_path, ignore_errors=True)
+    proc = start_recorder(path, 17941, "--duration", "1.0", "--params-timeout", "0")
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert "recorded 0 of 0 received" in err
+    assert time.monotonic() - t0 < 20
+    with path.open("rb") as fh:  # footer and summary present
+        assert make_reader(fh).get_summary() is not None
+    assert stream_read(path)[1]

@@ -77,6 +77,9 @@ def run(args: argparse.Namespace) -> int:
     print(format_counts(summary.written, f"recorded {summary.total_written} of "
                         f"{summary.received} received samples in {summary.elapsed_s:.1f} s "
                         f"to {summary.path} (messages per key):"), file=sys.stderr)
+    if summary.discarded:
+        print(f"{summary.discarded} samples received after --count was reached were not "
+              "written", file=sys.stderr)
     if summary.json_invalid:
         print(format_counts(summary.json_invalid,
                             "JSON-encoded but not a JSON object (raw channel only):"),
