@@ -118,6 +118,8 @@ def build_parser() -> argparse.ArgumentParser:
     node.add_argument("--wait-subscriber", type=float, default=0.0, metavar="S",
                       help="wait up to S seconds for a subscriber of every signals key "
                            "before publishing (default 0)")
+    node.add_argument("--threads", type=int, default=1, metavar="N",
+                      help="threads stepping several gyros in parallel (default 1)")
     node.add_argument("--status-period", type=float, default=1.0, metavar="S",
                       help="seconds between status messages (default 1)")
     node.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
@@ -214,6 +216,8 @@ def build_plan(args: argparse.Namespace) -> Plan:
         raise UsageError(f"--chunk: must be 1..{1 << 22}, got {args.chunk}")
     if args.status_period <= 0 or args.wait_subscriber < 0:
         raise UsageError("--status-period must be > 0 and --wait-subscriber >= 0")
+    if not 1 <= args.threads <= 256:
+        raise UsageError(f"--threads: must be 1..256, got {args.threads}")
     fs_hz, spp = (None, args.samples_per_period) if args.fs is None else parse_fs(args.fs)
     if fs_hz is None and spp is None:
         spp = 20.0
@@ -274,6 +278,7 @@ def build_plan(args: argparse.Namespace) -> Plan:
         node=node_name, chunk=args.chunk, total_samples=total, realtime=realtime,
         dt_s=dt_s, dtype=args.dtype, p=p, omega1_rad_s=omega1,
         wait_subscriber_s=args.wait_subscriber, status_period_s=args.status_period,
+        threads=args.threads,
     )
     return Plan(settings=settings, simulations=simulations, params_messages=messages)
 

@@ -27,7 +27,9 @@ import logging
 import threading
 import time
 from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from operator import methodcaller
 from typing import Any, Protocol
 
 import numpy as np
@@ -88,6 +90,9 @@ class NodeSettings:
         Wait up to this long for a subscriber of every signals key before publishing.
     status_period_s
         Wall-clock period of status messages.
+    threads
+        Worker threads stepping the gyros of one chunk in parallel (the compiled
+        kernels release the GIL); publication stays in gyro order.
     """
 
     node: str
@@ -100,6 +105,7 @@ class NodeSettings:
     omega1_rad_s: float | None
     wait_subscriber_s: float = 0.0
     status_period_s: float = 1.0
+    threads: int = 1
 
 
 class SimNode:
@@ -238,6 +244,8 @@ class SimNode:
         undeclared and the session closed on every exit path.
         """
         st = self.settings
+        pool = (ThreadPoolExecutor(min(st.threads, len(self.simulations)))
+                if st.threads > 1 and len(self.simulations) > 1 else None)
         try:
             self._declare()
             if st.wait_subscriber_s > 0:
@@ -250,8 +258,13 @@ class SimNode:
                 if remaining is not None and remaining <= 0:
                     break
                 n = st.chunk if remaining is None else min(st.chunk, remaining)
-                for gyro_id, sim in self.simulations.items():
-                    self._publish_chunk(gyro_id, sim.next_chunk(n))
+                if pool is None:
+                    chunks = [sim.next_chunk(n) for sim in self.simulations.values()]
+                else:
+                    chunks = list(pool.map(methodcaller("next_chunk", n),
+                                           self.simulations.values()))
+                for gyro_id, chunk in zip(self.simulations, chunks, strict=True):
+                    self._publish_chunk(gyro_id, chunk)
                     self.chunks_published += 1
                 self.samples_per_gyro += n
                 now = time.monotonic()
@@ -271,6 +284,8 @@ class SimNode:
             log.info("%s after %d chunks", state, self.chunks_published)
             return state
         finally:
+            if pool is not None:
+                pool.shutdown()
             self._undeclare()
             # give the transmission queues a moment, then close (close drops nothing
             # already handed to a link, but a queued batch may still be in flight)

@@ -119,6 +119,7 @@ def direct(config: SimConfig, gyro_id: str, total: int, chunk: int) -> list[Any]
 def test_two_process_stream_equals_in_process_simulation(listener: Listener) -> None:
     chunk, seed = 256, 7
     res = run_sim(listener, "--params", "SET5", "--count", "2", "--duration", "1500tau",
+                  "--threads", "2",
                   "--fs", "20x", "--chunk", str(chunk), "--seed", str(seed),
                   "--sense-noise", "1e-6", "--as-fast-as-possible", "--wait-subscriber", "10",
                   "--node-name", "simtest")
