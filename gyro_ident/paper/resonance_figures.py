@@ -57,17 +57,18 @@ def _zone_values(prms: list[GyroParams], n: int, margin: float = 10.0) -> Real:
     return np.linspace(min(z[0] for z in zones), max(z[1] for z in zones), n)
 
 
-def figure_specs() -> dict[str, tuple[str, list[CurveSpec]]]:
-    """Figure key → (title, curves)."""
+def figure_specs(quick: bool = False) -> dict[str, tuple[str, list[CurveSpec]]]:
+    """Figure key → (title, curves). ``quick`` uses a quarter of the sweep points."""
+    k = 4 if quick else 1
     specs: dict[str, tuple[str, list[CurveSpec]]] = {}
     set1 = preset("SET1")
-    s5 = np.arange(-0.0065, 0.0035 + 1e-12, 0.000015)  # MODEL.md §9: from −0.0065, step 1.5e-5
+    s5 = np.arange(-0.0065, 0.0035 + 1e-12, 0.000015 * k)  # MODEL.md §9: from −0.0065, step 1.5e-5
     specs["fig05"] = ("Fig. 5: SET1", [CurveSpec("SET1", set1, "sigma1", s5)])
 
     set2 = preset("SET2")
-    s7 = np.linspace(-6e-6, 6e-6, 1601)
+    s7 = np.linspace(-6e-6, 6e-6, 1601 // k)
     specs["fig07"] = ("Fig. 7: SET2 (linear, σ2 = 0)", [CurveSpec("SET2", set2, "sigma1", s7)])
-    s8 = np.linspace(-1.2e-5, 1.2e-5, 2001)
+    s8 = np.linspace(-1.2e-5, 1.2e-5, 2001 // k)
     c8 = [CurveSpec(f"ωz = {wz:.0e}, σ2 = 0", set2.replace(omega_z=wz), "sigma1", s8)
           for wz in (3e-6, 6e-6, 9e-6)]
     c8 += [CurveSpec(f"ωz = 3e-06, σ2 = {s2:.0e}", set2.replace(sigma2=s2), "sigma1", s8)
@@ -76,22 +77,22 @@ def figure_specs() -> dict[str, tuple[str, list[CurveSpec]]]:
 
     set3 = preset("SET3")
     p9 = [set3.replace(c1=c, c2=c) for c in (1e-5, 2e-5, 3e-5, 4e-5)]
-    v9 = _zone_values(p9, 1500)
+    v9 = _zone_values(p9, 1500 // k)
     specs["fig09"] = ("Fig. 9: SET3, c1 = c2 varied",
                       [CurveSpec(f"c = {p.c1:.2g}", p, "sigma1", v9) for p in p9])
     p10 = [set3.replace(c1=4e-5, c2=4e-5, f0=f) for f in (4e-7, 6e-7, 8e-7, 9e-7)]
-    v10 = _zone_values(p10, 1500)
+    v10 = _zone_values(p10, 1500 // k)
     specs["fig10"] = ("Fig. 10: SET3, c = 4e-5, f0 varied",
                       [CurveSpec(f"f0 = {p.f0:.2g}", p, "sigma1", v10) for p in p10])
     p11 = [set3.replace(c1=2.5e-6, c2=2.5e-6, alpha1=a, alpha2=a) for a in (1.0, 2.0, 2.5, 3.0)]
-    v11 = _zone_values(p11, 2500, margin=30.0)
-    v11 = np.unique(np.concatenate([v11, np.linspace(-0.01, 0.001, 4000)]))  # thin plate peaks
+    v11 = _zone_values(p11, 2500 // k, margin=30.0)
+    v11 = np.unique(np.concatenate([v11, np.linspace(-0.01, 0.001, 4000 // k)]))  # thin plate peaks
     specs["fig11"] = ("Fig. 11: SET3, c = 2.5e-6, α1 = α2 varied",
                       [CurveSpec(f"α = {p.alpha1:g}", p, "sigma1", v11) for p in p11])
 
     set4 = preset("SET4")
     p12 = [set4.replace(c1=c) for c in (5e-5, 1e-4, 2e-4, 4e-4)]
-    v12 = _zone_values(p12, 2000)
+    v12 = _zone_values(p12, 2000 // k)
     specs["fig12"] = ("Fig. 12: SET4 (ωz = 0, Duffing (86))",
                       [CurveSpec(f"c1 = {p.c1:.2g}", p, "sigma1", v12) for p in p12])
 
@@ -99,7 +100,7 @@ def figure_specs() -> dict[str, tuple[str, list[CurveSpec]]]:
     p14 = [set6.replace(c1=c, c2=c) for c in (3e-5, 6e-5, 8e-5, 12e-5, 20e-5)]
     lo = set6.sigma1 - 2e-3
     hi = set6.sigma1 + 0.375 * set6.alpha2 * (set6.f0 / (2 * 3e-5)) ** 2 * 1.1 + 1e-3
-    v14 = np.linspace(lo, hi, 1500)
+    v14 = np.linspace(lo, hi, 1500 // k)
     specs["fig14"] = ("Fig. 14: SET6, a1, a2 versus σ2 (σ1 = −1e-5)",
                       [CurveSpec(f"c = {p.c1:.2g}", p, "sigma2", v14) for p in p14])
     return specs
@@ -141,8 +142,12 @@ def _summary(curve: ResonanceCurve) -> dict[str, Any]:
     return out
 
 
-def make_resonance_figures(outdir: Path, progress: bool = True) -> dict[str, Any]:
+def make_resonance_figures(outdir: Path, progress: bool = True, quick: bool = False
+                           ) -> dict[str, Any]:
     """Write fig05, fig07-fig12, fig14 (PNG) into ``outdir``; return results.json sections.
+
+    ``quick`` draws every curve with a quarter of the points and finds ``c_unique`` to a
+    relative 1e-3 instead of 1e-4.
 
     The result holds, per figure, the peak amplitudes (stable branches), the sweep value
     of each peak, the number of branches and of coexisting states per curve; ``set3``
@@ -156,7 +161,7 @@ def make_resonance_figures(outdir: Path, progress: bool = True) -> dict[str, Any
 
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
-    specs = figure_specs()
+    specs = figure_specs(quick)
     total = sum(len(c) for _, c in specs.values())
     bar = tqdm(total=total + 1, desc="resonance curves", disable=not progress, leave=True)
     results: dict[str, Any] = {}
@@ -193,7 +198,8 @@ def make_resonance_figures(outdir: Path, progress: bool = True) -> dict[str, Any
         plt.close(fig)
         section["figure"] = f"{key}.png"
         results[key.replace("fig0", "fig")] = section
-    c_unique = critical_damping(preset("SET3"), c_bracket=(1e-5, 1e-4))
+    c_unique = critical_damping(preset("SET3"), c_bracket=(1e-5, 1e-4),
+                                rtol=1e-3 if quick else 1e-4)
     bar.update()
     bar.close()
     results["set3"] = {"c_unique": c_unique, "c_unique_paper": C_UNIQUE_PAPER,
