@@ -101,8 +101,9 @@ def run(args: argparse.Namespace) -> int:
                          f"{args.params!r} give no omega1_rad_s; add it or use a 'tau' column")
     if args.chunk < 1 or args.every < 1:
         raise UsageError("--chunk and --every must be positive")
-    cfg = EstimatorConfig(params=prm, window_periods=args.window_periods,
-                          output_decimation=args.every, method=args.method)
+    cfg = EstimatorConfig.model_validate(dict(
+        params=prm, window_periods=args.window_periods, output_decimation=args.every,
+        method=args.method))
     state = initial_state(args.gyro_id)
     n = 0
     for seq, start in enumerate(range(0, phi.size, args.chunk)):

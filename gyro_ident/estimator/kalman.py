@@ -23,7 +23,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import predict, update
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
@@ -81,7 +80,8 @@ def kalman_step(
     dt = max(tau - st.tau, 0.0)
     f = np.array([[1.0, dt], [0.0, 1.0]])
     q = cfg.tracking_index * rr / max(dt, 1e-300) ** 3 if dt > 0 else 0.0
-    qm = Q_continuous_white_noise(dim=2, dt=dt, spectral_density=q) if dt > 0 else np.zeros((2, 2))
+    # white acceleration of spectral density q (filterpy's Q_continuous_white_noise, dim 2)
+    qm = q * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
     xp, pp = predict(st.x, st.cov, f, qm)
     s = float(pp[0, 0]) + rr
     y = z - float(xp[0])

@@ -1,0 +1,51 @@
+"""``gyro-ident estimate`` as a real subprocess on small CSV files."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from gyro_ident.estimator.signals import steady_signals
+from gyro_ident.params import preset
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "gyro_ident.cli.main", "estimate", *args],
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_estimate_csv_tau(tmp_path):
+    prm = preset("SET5")
+    dtau = 2 * np.pi / 40
+    tau = dtau * np.arange(4000)
+    phi, theta = steady_signals(prm, tau)
+    path = tmp_path / "s.csv"
+    np.savetxt(path, np.column_stack([tau, phi, theta]), delimiter=",", header="tau,phi,theta",
+               comments="", fmt="%.17g")
+    res = _run(str(path), "--params", "SET5", "--window-periods", "10", "--chunk", "333")
+    assert res.returncode == 0, res.stderr
+    lines = [json.loads(x) for x in res.stdout.splitlines()]
+    assert len(lines) == 10
+    last = lines[-1]
+    assert abs(last["omega_z"] / 0.0008 - 1) < 1e-6
+    assert last["gyro_id"] == "offline" and last["time_unit"] == "tau"
+    assert last["method"] == "kalman(corrected)" and last["warnings"] == []
+
+
+def test_seconds_need_omega1_and_bad_csv(tmp_path):
+    good = tmp_path / "t.csv"
+    good.write_text("t,phi,theta\n0,0.1,0.2\n0.001,0.1,0.2\n")
+    res = _run(str(good), "--params", "SET5")
+    assert res.returncode == 2 and "omega1_rad_s" in res.stderr
+    bad = tmp_path / "b.csv"
+    bad.write_text("tau,phi,theta\n0,0.1,0.2\n0.1,abc,0.2\n")
+    res = _run(str(bad), "--params", "SET5")
+    assert res.returncode == 2
+    assert "b.csv:3" in res.stderr and "'phi'" in res.stderr
+    hdr = tmp_path / "h.csv"
+    hdr.write_text("time,x,y\n0,1,2\n")
+    res = _run(str(hdr), "--params", "SET5")
+    assert res.returncode == 2 and "header" in res.stderr

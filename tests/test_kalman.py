@@ -1,0 +1,51 @@
+"""Kalman refinement: step (re-initialised, not smeared), ramp, measurement noise."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gyro_ident.estimator.kalman import KalmanConfig, kalman_init, kalman_step
+
+CFG = KalmanConfig.model_validate({})
+
+
+def _run(z, r, period=100.0):
+    st = kalman_init(float(z[0]), r, 0.0, CFG, period)
+    xs, resets = [float(st.x[0])], []
+    for k in range(1, z.size):
+        st, jumped = kalman_step(st, float(z[k]), r, k * period, CFG)
+        xs.append(float(st.x[0]))
+        resets.append(jumped)
+    return np.array(xs), np.array(resets), st
+
+
+def test_step_is_reinitialised_not_smeared():
+    rng = np.random.default_rng(3)
+    sd = 1e-9
+    z = np.where(np.arange(200) < 100, 8e-4, 9e-4) + sd * rng.standard_normal(200)
+    xs, resets, _ = _run(z, sd**2)
+    assert resets.sum() == 1  # exactly one jump detected
+    # no estimate between the levels: every output is within 20 sd of 8e-4 or 9e-4
+    near = np.minimum(np.abs(xs - 8e-4), np.abs(xs - 9e-4))
+    assert np.max(near) < 20 * sd
+    assert abs(xs[-1] - 9e-4) < 3 * sd
+
+
+def test_ramp_is_tracked_without_lag():
+    rng = np.random.default_rng(4)
+    sd = 1e-9
+    k = np.arange(300)
+    truth = 8e-4 + 2e-10 * k
+    xs, resets, st = _run(truth + sd * rng.standard_normal(k.size), sd**2)
+    assert not resets.any()
+    assert np.max(np.abs(xs[100:] - truth[100:])) < 3 * sd
+    assert abs(st.x[1] * 100.0 - 2e-10) < 2e-11  # rate of change per step
+
+
+def test_std_shrinks_below_measurement_noise():
+    rng = np.random.default_rng(5)
+    sd = 1e-8
+    z = 8e-4 + sd * rng.standard_normal(400)
+    xs, _, st = _run(z, sd**2)
+    assert np.sqrt(st.cov[0, 0]) < 0.6 * sd
+    assert np.std(xs[200:] - 8e-4) < 0.6 * sd

@@ -1,0 +1,159 @@
+"""The per-gyro state machine: accuracy on steady signals, gaps, warnings, bad input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import strategies as st
+
+from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
+from gyro_ident.estimator.signals import steady_signals
+from gyro_ident.estimator.warnings import WarningConfig, estimate_warnings, jump_risk
+from gyro_ident.params import preset
+
+DTAU = 2 * np.pi / 40
+
+
+def _cfg(prm, **kw):
+    return EstimatorConfig.model_validate(dict(params=prm, **kw))
+
+
+@pytest.fixture(scope="session")
+def set5_signals():
+    out = {}
+    for s2 in (0.0, 5e-4):
+        prm = preset("SET5").replace(sigma2=s2)
+        tau = DTAU * np.arange(60_000)
+        out[s2] = (prm, tau, *steady_signals(prm, tau))
+    return out
+
+
+def _feed(cfg, tau, phi, theta, n=5000, skip=()):
+    state = initial_state("g")
+    ests = []
+    for seq, a in enumerate(range(0, tau.size, n)):
+        if seq in skip:
+            continue
+        state, e = step(state, Chunk(gyro_id="g", seq=seq, t0=tau[a], dt=DTAU, time_unit="tau",
+                                     drive=phi[a:a + n], sense=theta[a:a + n]), cfg)
+        ests += e
+    return state, ests
+
+
+def test_set5_recovered_and_quiet(set5_signals):
+    prm, tau, phi, theta = set5_signals[0.0]
+    state, ests = _feed(_cfg(prm), tau, phi, theta)
+    assert len(ests) == 60_000 // 2000
+    assert abs(ests[-1].omega_z / prm.omega_z - 1) < 1e-6
+    assert all(not e.warnings for e in ests)  # σ2 = 0, single-valued: no warning
+    assert state.counters.accepted == 12 and state.counters.gaps == 0
+
+
+def test_sigma2_warning_fires_and_rate_corrected(set5_signals):
+    prm, tau, phi, theta = set5_signals[5e-4]
+    _, ests = _feed(_cfg(prm.replace(sigma2=0.0)), tau, phi, theta)
+    last = ests[-1]
+    codes = {w.code for w in last.warnings}
+    assert {"sigma2_large", "sigma2_bias"} <= codes
+    assert abs(last.sigma2_est - 5e-4) < 1e-8
+    assert abs(last.omega_z / prm.omega_z - 1) < 1e-6
+    assert abs(last.omega_z_88 / prm.omega_z - 1) > 0.3
+
+
+def test_gap_resets_window_and_filter(set5_signals):
+    prm, tau, phi, theta = set5_signals[0.0]
+    state, ests = _feed(_cfg(prm), tau, phi, theta, n=3000, skip=(7,))
+    assert state.counters.gaps == 1 and state.counters.missing == 1
+    assert state.counters.resets == 1
+    for e in ests:
+        assert not (e.window_start_seq <= 7 <= e.seq)
+        assert not (e.segment_seq_first <= 7 <= e.seq)
+    after = [e for e in ests if e.seq > 7]
+    assert after and after[0].kalman_reset and after[0].segment_seq_first == 8
+    assert abs(after[-1].omega_z / prm.omega_z - 1) < 1e-6
+
+
+def test_multivalued_warning_small_damping():
+    # paper, SET3 (Fig. 9): single-valued above c1 = c2 = 3.4e-5
+    cfg = WarningConfig.model_validate({})
+    folded, _ = jump_risk(preset("SET3").replace(c1=1e-5, c2=1e-5), 6e-5, 0.0, 0.43)
+    single, _ = jump_risk(preset("SET3").replace(c1=4e-5, c2=4e-5), 6e-5, 0.0, 0.43)
+    assert folded and not single
+    w = estimate_warnings(preset("SET3").replace(c1=1e-5, c2=1e-5), cfg, a1=1e-3, sigma2=0.0,
+                          omega_z=6e-5, omega_z_88=6e-5, peak=1e-3)
+    assert [x.code for x in w] == ["multivalued"]
+
+
+def test_drive_collapse_and_saturation_warnings():
+    prm = preset("SET5")
+    tau = DTAU * np.arange(8000)
+    phi, theta = steady_signals(prm, tau)
+    cfg = _cfg(prm, warnings=dict(saturation_level=0.003))
+    _, e1 = _feed(cfg, tau, np.clip(phi, -0.003, 0.003), np.clip(theta, -0.003, 0.003))
+    assert all("saturated" in {w.code for w in e.warnings} for e in e1)
+    _, e2 = _feed(_cfg(prm), tau, 1e-9 * phi, theta)
+    assert all(e.method == "none" and e.warnings[0].code == "drive_collapsed" for e in e2)
+
+
+# ---------------------------------------------------------------- property test
+_PRM = preset("SET5")
+_CFG = _cfg(_PRM, window_periods=1.0, warnings=dict(fold_check="off"))
+_X = 2.5e-3 * np.cos(DTAU * np.arange(400))
+_Y = -4e-3 * np.cos(DTAU * np.arange(400))
+
+_chunk = st.tuples(
+    st.sampled_from(["next", "next", "next", "next", "dup", "skip", "back", "zero"]),
+    st.integers(0, 90),  # length
+    st.sampled_from(["ok", "ok", "ok", "ok", "nan", "inf", "short_sense"]),
+    st.sampled_from([DTAU, DTAU, DTAU, DTAU, 2 * DTAU, -1.0, math.nan]),
+    st.sampled_from(["tau", "tau", "tau", "tau", "s", "furlong"]),
+)
+
+
+def _check_contiguous(sent, first):
+    """Chunks that advanced the seq since the segment's first chunk: consecutive, valid,
+    one dt (stale/duplicate seqs in between are dropped by the machine and ignored here)."""
+    k0 = max(i for i, (s, ok, _) in enumerate(sent) if s == first and ok)
+    top, dt = first, sent[k0][2]
+    for s, ok, d in sent[k0 + 1:]:
+        if s > top:
+            assert s == top + 1 and ok and d == dt, (first, sent[k0:])
+            top = s
+    assert top == sent[-1][0]
+
+
+@settings(max_examples=110, phases=[Phase.explicit, Phase.generate], deadline=None,
+          derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(_chunk, min_size=92, max_size=100))
+def test_state_machine_never_raises(chunks):
+    state = initial_state("g")
+    sent: list[tuple[int, bool, float]] = []  # (seq, valid, dt)
+    seq, tau = 0, 0.0
+    n_est = 0
+    for kind, n, content, dt, unit in chunks:
+        seq = {"next": seq + 1, "dup": seq, "skip": seq + 3, "back": max(seq - 2, 1),
+               "zero": 0}[kind]
+        x, y = _X[:n].copy(), _Y[:n].copy()
+        if content in ("nan", "inf") and n:
+            x[n // 2] = math.nan if content == "nan" else math.inf
+        if content == "short_sense":
+            y = y[: max(n - 1, 0)]
+        state, ests = step(state, Chunk(gyro_id="g", seq=seq, t0=tau, dt=dt, time_unit=unit,
+                                        drive=x, sense=y), _CFG)
+        valid = (n > 0 and content == "ok" and math.isfinite(dt) and dt > 0 and unit == "tau")
+        sent.append((seq, valid, dt))
+        if math.isfinite(dt) and dt > 0:
+            tau += n * dt
+        n_est += len(ests)
+        for e in ests:
+            assert e.seq == seq and valid
+            _check_contiguous(sent, e.segment_seq_first)
+            assert e.window_start_seq >= e.segment_seq_first
+            assert math.isfinite(e.omega_z) and math.isfinite(e.omega_z_std)
+    c = state.counters
+    assert c.received == len(chunks)
+    assert c.accepted + c.rejected == c.received
+    assert c.estimates == n_est
