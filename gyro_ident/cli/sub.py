@@ -107,11 +107,16 @@ def _table_row(msg: dict[str, Any]) -> str:
     return " ".join(_cell(row.get(name), width, fmt) for name, width, fmt in _TABLE_COLUMNS)
 
 
-def _draw_table(rows: dict[str, str], out: TextIO, live: bool) -> None:
-    header = " ".join(name[:w].rjust(w) for name, w, _ in _TABLE_COLUMNS)
+_TABLE_HEADER = " ".join(name[:w].rjust(w) for name, w, _ in _TABLE_COLUMNS)
+
+
+def _draw_table(rows: dict[str, str], out: TextIO, live: bool, row: str) -> None:
+    """Live (a terminal): redraw one row per gyro. Otherwise: header once, then rows."""
     if live:
-        out.write("\x1b[H\x1b[J")
-    out.write(header + "\n" + "\n".join(rows[k] for k in sorted(rows)) + "\n")
+        out.write("\x1b[H\x1b[J" + _TABLE_HEADER + "\n")
+        out.write("\n".join(rows[k] for k in sorted(rows)) + "\n")
+    else:
+        out.write(row + "\n")
     out.flush()
 
 
@@ -180,8 +185,10 @@ def run(args: argparse.Namespace) -> int:
             else:
                 obj = format_sample(key, payload, attachment, args.with_key)
             if args.table and "omega_z" in obj and "gyro_id" in obj:
-                rows[str(obj["gyro_id"])] = _table_row(obj)
-                _draw_table(rows, out, live)
+                if not rows and not live:
+                    out.write(_TABLE_HEADER + "\n")
+                rows[str(obj["gyro_id"])] = row = _table_row(obj)
+                _draw_table(rows, out, live, row)
             else:
                 out.write(json.dumps(obj, separators=(",", ":")) + "\n")
                 out.flush()
