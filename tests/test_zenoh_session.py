@@ -171,7 +171,7 @@ p = argparse.ArgumentParser(); add_zenoh_args(p)
 s = open_session(p.parse_args(sys.argv[1:]))
 pub = s.declare_publisher("gyrotest/ping")
 print("ready", flush=True)
-for k in range(400):
+for k in range(1200):
     pub.put(('{"k": %d}' % k).encode()); time.sleep(0.025)
 s.close()
 """
