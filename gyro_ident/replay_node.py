@@ -130,7 +130,7 @@ def replay(session: zenoh.Session, path: Path, *, speed: float | None = 1.0,
            key_filters: list[str] | None = None, remaps: list[tuple[str, str]] | None = None,
            allow_truncated: bool = False, wait_s: float = 2.0, serve_params: bool = True,
            stop: threading.Event | None = None,
-           scan: RecordingScan | None = None) -> ReplaySummary:
+           scan: RecordingScan | None = None, linger_s: float = 1.0) -> ReplaySummary:
     """Republish the raw samples of ``path``.
 
     Parameters
@@ -155,6 +155,9 @@ def replay(session: zenoh.Session, path: Path, *, speed: float | None = 1.0,
         Set it to stop early.
     scan : RecordingScan, optional
         The result of :func:`scan_recording` if the caller already has it.
+    linger_s : float
+        Keep serving the recorded parameters this long after the last sample (a node
+        that asks for them on its first chunk still gets an answer after a fast replay).
 
     Raises
     ------
@@ -207,6 +210,8 @@ def replay(session: zenoh.Session, path: Path, *, speed: float | None = 1.0,
         published[key] += 1
     elapsed = time.perf_counter() - t_wall0
     pubs.undeclare()
+    if queryables and linger_s > 0:
+        stop.wait(linger_s)
     for q in queryables:
         q.undeclare()
     span = (last_log - t_log0) * 1e-9 if t_log0 is not None else 0.0

@@ -36,6 +36,9 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
                    help="wait up to S seconds for subscribers before starting (default: 2)")
     p.add_argument("--no-params", action="store_true",
                    help="do not serve the recorded gyro/<id>/params on their queryables")
+    p.add_argument("--linger", type=float, default=1.0, metavar="S",
+                   help="keep serving the recorded params S seconds after the last sample "
+                   "(default: 1)")
     add_zenoh_args(p)
     p.set_defaults(func=run)
 
@@ -47,8 +50,8 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.max and not (0 < args.speed < float("inf")):
         raise UsageError(f"--speed must be a positive finite number, got {args.speed}")
-    if args.wait < 0:
-        raise UsageError(f"--wait must be >= 0, got {args.wait}")
+    if args.wait < 0 or args.linger < 0:
+        raise UsageError(f"--wait and --linger must be >= 0, got {args.wait}, {args.linger}")
     remaps = [parse_remap(spec) for spec in args.remap]
     parse_key_filters(args.key)
     scan = scan_recording(args.input, allow_truncated=args.allow_truncated)  # bad: exit 2
@@ -56,7 +59,8 @@ def run(args: argparse.Namespace) -> int:
         summary = replay(session, args.input, speed=None if args.max else args.speed,
                          key_filters=args.key, remaps=remaps,
                          allow_truncated=args.allow_truncated, wait_s=args.wait,
-                         serve_params=not args.no_params, stop=stop, scan=scan)
+                         serve_params=not args.no_params, stop=stop, scan=scan,
+                         linger_s=args.linger)
     state = "interrupted" if summary.interrupted else "done"
     print(format_counts(summary.published, f"replay {state}: {sum(summary.published.values())}"
                         f" samples in {summary.elapsed_s:.2f} s (recorded span "
