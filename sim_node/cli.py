@@ -250,9 +250,6 @@ def build_plan(args: argparse.Namespace) -> Plan:
         if isinstance(err, GyroIdentError):
             raise
         raise UsageError(str(err)) from None
-    if any(sim.outside_validity for sim in simulations.values()):
-        log.warning("the msm engine runs outside its validity domain for %s: prefer "
-                    "--engine full", args.params)
     p, dt_tau = params.p, config.dt_tau
     dt_s = config.dt if config.physical else None
     total = None

@@ -252,6 +252,28 @@ def test_bad_option_messages_name_the_problem(capsys: pytest.CaptureFixture[str]
     assert "NOSUCHSET" in capsys.readouterr().err
 
 
+def test_plan_physical_units_closed_form() -> None:
+    """dt = 1/fs, total = duration·fs, τ step = ω1/fs: by hand, before any Zenoh call."""
+    args = sim_cli.build_parser().parse_args(
+        ["--params", "SET5", "--omega1", "10000", "--fs", "50kHz", "--duration", "0.01s",
+         "--chunk", "64", "--gyro-id", "a", "--gyro-id", "b"])
+    plan = sim_cli.build_plan(args)
+    st = plan.settings
+    assert st.dt_s == pytest.approx(2e-5, rel=1e-14) and st.total_samples == 500
+    assert st.realtime and st.p == 1.0 and st.omega1_rad_s == 10000.0
+    msg = plan.params_messages["b"]
+    assert msg.time_unit == "s" and msg.fs_hz == pytest.approx(5e4, rel=1e-12)
+    assert msg.samples_per_period == pytest.approx(5e4 * 2 * np.pi / 1e4, rel=1e-12)
+    assert msg.params == preset("SET5").replace(omega1_rad_s=10000.0)
+    chunk = plan.simulations["a"].next_chunk(3)
+    assert chunk.time_unit == "s" and chunk.dt == pytest.approx(2e-5, rel=1e-14)
+    args = sim_cli.build_parser().parse_args(["--params", "SET5", "--duration", "100tau",
+                                              "--samples-per-period", "25"])
+    st = sim_cli.build_plan(args).settings
+    assert st.dt_s is None and not st.realtime
+    assert st.total_samples == int(np.ceil(100 / (2 * np.pi / 25)))
+
+
 def test_option_parsers() -> None:
     assert parse_duration("2s", 1e4) == (2.0, "s")
     assert parse_duration("20000tau", None) == (20000.0, "tau")
