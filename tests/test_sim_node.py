@@ -159,7 +159,8 @@ def test_two_process_stream_equals_in_process_simulation(listener: Listener) -> 
     assert ("gyro/g1/alive", True) in listener.alive
 
 
-def test_sigterm_mid_stream_is_clean(listener: Listener) -> None:
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["TERM", "INT"])
+def test_signal_mid_stream_is_clean(listener: Listener, signum: int) -> None:
     proc = subprocess.Popen(
         [GYRO_SIM, "--connect", listener.endpoint, "--params", "SET1", "--fs", "20x",
          "--chunk", "500", "--realtime", "--gyro-id", "unit-7", "--node-name", "rt",
@@ -180,7 +181,7 @@ def test_sigterm_mid_stream_is_clean(listener: Listener) -> None:
         time.sleep(0.5)
         advanced = listener.signals[-1].t0 - t_before
         assert advanced <= time.monotonic() - wall_before + 0.1
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(signum)
         _, err = proc.communicate(timeout=15)
     finally:
         if proc.poll() is None:
