@@ -59,7 +59,7 @@ def test_bad_jobs_is_a_clear_error(tmp_path: Path) -> None:
 @pytest.fixture(scope="session")
 def set5_case() -> CaseResult:
     case = next(c for c in time_cases(quick=False) if c.key == "set5")
-    return compute_case(case)  # τ = 30000, fit over the last 300 periods
+    return compute_case(case)  # τ = 40000, fit over the last 300 periods
 
 
 def test_set5_identification_by_88(set5_case: CaseResult) -> None:

@@ -29,6 +29,18 @@ def test_detuning_and_damping_limits_are_reported() -> None:
     assert any("damping" in r for r in rep.reasons)
 
 
+def test_free_lightly_damped_motion_is_limited_by_accumulated_drift() -> None:
+    """docs/validity.md: free SET5 (f0 = 0, c = 1e-5) drifts 8 % at a0 = 0.08 over 20000."""
+    free = preset("SET5").replace(f0=0.0, c1=1e-5, c2=1e-5)
+    assert msm_validity(free.replace(a10=0.02, a20=0.02)).ok
+    rep = msm_validity(free.replace(a10=0.08, a20=0.08))
+    assert not rep.ok
+    assert any("drift" in r for r in rep.reasons)
+    assert rep.nonlinearity < LIMITS.nonlinearity  # the drift rule is what catches it
+    # over a short span the same motion is fine
+    assert msm_validity(free.replace(a10=0.08, a20=0.08), tau_max=500.0).ok
+
+
 @pytest.mark.parametrize("name", ["SET5", "FIG4"])
 def test_check_agrees_with_measured_drift(name: str) -> None:
     """The cheap check and the reference integration of (10)-(11) tell the same story."""
@@ -44,4 +56,4 @@ def test_check_agrees_with_measured_drift(name: str) -> None:
 
 def test_limits_model_is_frozen() -> None:
     with pytest.raises(ValueError):
-        LIMITS.model_validate({"alpha_a2": 1.0, "bogus": 2.0})
+        LIMITS.model_validate({"nonlinearity": 1.0, "bogus": 2.0})

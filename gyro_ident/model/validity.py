@@ -46,15 +46,33 @@ Real = NDArray[np.float64]
 
 
 class MsmLimits(BaseModel):
-    """Domain in which (55)-(56) with (50)-(53) is trusted (about 1% over τ = 20000)."""
+    """Domain in which (55)-(56) with (50)-(53) stays within about 1 % of (10)-(11).
+
+    Calibrated by the scans of ``gyro-ident validity`` (docs/validity.md):
+
+    * ``nonlinearity``: ν = max(α1a1², α2a2², |j2|a2², |j4|a1²). The forced, phase-locked
+      SET5 scan crosses 1 % between ν = 0.011 (0.9 %) and 0.019 (2.3 %).
+    * ``drift``: a lightly damped (free or transient) motion accumulates the neglected
+      second-order frequency shift; the free scan fits an error ≈ 0.05·ν²·τ, and a damped
+      motion relaxes to the drive after about 1/c, so the estimate is
+      ``drift_coefficient``·ν²·min(τmax, 1/c_min) ≤ ``drift``.
+    * ``sigma1``: SET5 with σ1 = 0.05 deviates by 1.4 % (of its small off-resonance
+      response), σ1 = −0.004 (SET1) by 0.01 %; ``sigma2``: σ2 = 0.05 stays at 0.05 %.
+    * ``omega_z``: ωz = 0.004 deviates by 1.07 %, 0.0008 by 0.02 %.
+    * ``damping``: c = 0.01 stays at 0.1 % (largest tested); ``amplitude``: a guard
+      (φ, ϑ of order 0.1 rad stretch the cubic truncation (10)-(11) of (7)-(8) itself).
+    """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    alpha_a2: float = 2.0e-3  # max αi·ai² (nonlinear frequency shift ⅜αa² ≲ 1e-3)
-    amplitude: float = 0.05  # max ai (the cubic gyroscopic terms scale as a²)
-    damping: float = 5.0e-3  # max ci
-    detuning: float = 0.05  # max |σ1|, |σ2| (largest tested: SET4, FIG4)
-    omega_z: float = 5.0e-3  # max |ωz|
+    nonlinearity: float = 0.01
+    drift: float = 0.01
+    drift_coefficient: float = 0.05
+    amplitude: float = 0.1
+    damping: float = 0.01
+    sigma1: float = 0.02
+    sigma2: float = 0.05
+    omega_z: float = 0.003
 
 
 #: The calibrated limits (docs/validity.md).
@@ -69,13 +87,14 @@ class ValidityReport:
     reasons: list[str] = field(default_factory=list)
     amplitude1: float = 0.0
     amplitude2: float = 0.0
-    alpha_a2: float = 0.0
+    nonlinearity: float = 0.0
+    drift: float = 0.0
 
 
 def msm_validity(
     prm: GyroParams, tau_max: float = 20000.0, limits: MsmLimits = LIMITS
 ) -> ValidityReport:
-    """Say whether the multiple-scales solution can be trusted for ``prm``.
+    """Say whether the multiple-scales solution can be trusted for ``prm`` over τmax.
 
     The amplitudes are estimated as the maxima over [0, τmax] of the slow flow
     (50)-(53) started from (54) (cheap: no fast oscillation is integrated).
@@ -84,22 +103,30 @@ def msm_validity(
     sf = integrate_slow_flow(prm, tau, rtol=1e-8, atol=1e-12)
     a1 = float(np.max(sf.a1))
     a2 = float(np.max(sf.a2))
-    aa = max(abs(prm.alpha1) * a1**2, abs(prm.alpha2) * a2**2)
+    nu = max(abs(prm.alpha1) * a1**2, abs(prm.alpha2) * a2**2,
+             abs(prm.j2) * a2**2, abs(prm.j4) * a1**2)
+    c_min = min(prm.c1, prm.c2)
+    span = tau_max if c_min <= 0.0 else min(tau_max, 1.0 / c_min)
+    drift = limits.drift_coefficient * nu**2 * span
     reasons = []
     if not (math.isfinite(a1) and math.isfinite(a2)):
         reasons.append("slow flow diverges")
-    if aa > limits.alpha_a2:
-        reasons.append(f"nonlinearity α·a² = {aa:.3g} > {limits.alpha_a2:g}")
+    if nu > limits.nonlinearity:
+        reasons.append(f"nonlinearity α·a² = {nu:.3g} > {limits.nonlinearity:g}")
+    if drift > limits.drift:
+        reasons.append(f"accumulated drift {limits.drift_coefficient:g}·(α·a²)²·τ = "
+                       f"{drift:.3g} > {limits.drift:g}")
     if max(a1, a2) > limits.amplitude:
         reasons.append(f"amplitude a = {max(a1, a2):.3g} > {limits.amplitude:g}")
     if max(prm.c1, prm.c2) > limits.damping:
         reasons.append(f"damping c = {max(prm.c1, prm.c2):.3g} > {limits.damping:g}")
-    if max(abs(prm.sigma1), abs(prm.sigma2)) > limits.detuning:
-        det = max(abs(prm.sigma1), abs(prm.sigma2))
-        reasons.append(f"detuning |σ| = {det:.3g} > {limits.detuning:g} (not near p = w = 1)")
+    if abs(prm.sigma1) > limits.sigma1:
+        reasons.append(f"detuning |σ1| = {abs(prm.sigma1):.3g} > {limits.sigma1:g}")
+    if abs(prm.sigma2) > limits.sigma2:
+        reasons.append(f"detuning |σ2| = {abs(prm.sigma2):.3g} > {limits.sigma2:g}")
     if abs(prm.omega_z) > limits.omega_z:
         reasons.append(f"angular rate |ωz| = {abs(prm.omega_z):.3g} > {limits.omega_z:g}")
-    return ValidityReport(not reasons, reasons, a1, a2, aa)
+    return ValidityReport(not reasons, reasons, a1, a2, nu, drift)
 
 
 @dataclass(frozen=True)
@@ -128,8 +155,9 @@ class ValidityMeasurement:
 
     @property
     def worst(self) -> float:
-        """The largest of the max relative deviations of φ and ϑ."""
-        return max(self.phi_max_rel, self.theta_max_rel)
+        """The largest relative deviation of φ and ϑ (over the span and at the end)."""
+        return max(self.phi_max_rel, self.theta_max_rel, self.phi_final_rel,
+                   self.theta_final_rel)
 
 
 def _rel(err: Real, ref: Real) -> float:

@@ -66,7 +66,7 @@ def time_cases(quick: bool = False) -> list[TimeCase]:
                  zoom=300.0),
         TimeCase("fig4", "fig04", "FIG4", 20000.0 * scale),  # τmax = 20000 (Sect. 5)
         TimeCase("set1", "fig06", "SET1", 20000.0 * scale),  # τmax = 20000 (Fig. 6)
-        TimeCase("set5", "fig13", "SET5", 6000.0 if quick else 30000.0, zoom=60.0,
+        TimeCase("set5", "fig13", "SET5", 6000.0 if quick else 40000.0, zoom=60.0,
                  identify_periods=60 if quick else 300, points_per_period=32),
     ]
 

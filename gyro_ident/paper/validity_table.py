@@ -29,8 +29,10 @@ class ValidityCase:
     scan: bool = False
 
 
-#: SET5 drive scaling factors of the amplitude scan.
-F0_SCALES = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)
+#: SET5 drive scaling factors of the forced amplitude scan.
+F0_SCALES = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0)
+#: Initial amplitudes of the free, lightly damped scan (SET5 with f0 = 0, c = 1e-5).
+FREE_AMPLITUDES = (0.005, 0.01, 0.02, 0.04, 0.08)
 
 
 def validity_cases(quick: bool = False) -> list[ValidityCase]:
@@ -51,6 +53,18 @@ def validity_cases(quick: bool = False) -> list[ValidityCase]:
     s5 = preset("SET5")
     for k in (F0_SCALES[1], F0_SCALES[-1]) if quick else F0_SCALES[1:]:
         cases.append(ValidityCase(f"SET5 f0×{k:g}", s5.replace(f0=s5.f0 * k), scan=True))
+    if not quick:  # detuning, damping and rate scans of SET5
+        for s1, s2 in ((0.0, 0.02), (0.0, 0.05), (0.05, 0.05), (0.1, 0.1)):
+            cases.append(ValidityCase(f"SET5 σ1={s1:g} σ2={s2:g}",
+                                      s5.replace(sigma1=s1, sigma2=s2), scan=True))
+        for c in (2e-3, 1e-2):
+            cases.append(ValidityCase(f"SET5 c={c:g}", s5.replace(c1=c, c2=c), scan=True))
+        for wz in (4e-3, 1.6e-2):
+            cases.append(ValidityCase(f"SET5 ωz={wz:g}", s5.replace(omega_z=wz), scan=True))
+    free = s5.replace(f0=0.0, c1=1e-5, c2=1e-5)
+    for a0 in (FREE_AMPLITUDES[-1],) if quick else FREE_AMPLITUDES:
+        cases.append(ValidityCase(f"free a0={a0:g} c=1e-5", free.replace(a10=a0, a20=a0),
+                                  scan=True))
     return cases
 
 
