@@ -437,6 +437,33 @@ def test_replay_max_is_identical_to_the_live_stream(
     assert same_prio == [s for s in live_order if s.priority == 5]  # file order kept
 
 
+def test_replay_serves_recorded_params_and_stops_on_sigterm(
+        recorded: tuple[Path, list[Sent], str]) -> None:
+    path, _, _ = recorded
+    port = 17945
+    first = threading.Event()
+    with session_for("--listen", LOOP.format(port)) as session:
+        sub = session.declare_subscriber("gyro/g8/**", lambda _s: first.set())
+        proc = subprocess.Popen(cli("replay", str(path), "--max", "--linger", "30",
+                                    "--remap", "gyro/g1=gyro/g8", "--connect",
+                                    LOOP.format(port)),
+                                cwd=ROOT, stderr=subprocess.PIPE, text=True)
+        try:
+            assert first.wait(30), "replay never published"
+            replies = [r.ok for r in session.get("gyro/g8/params", timeout=5)
+                       if r.ok is not None]
+            assert [(str(r.key_expr), r.payload.to_bytes()) for r in replies] == [
+                ("gyro/g8/params", b'{"gyro_id": "g1", "note": "params of g1"}')]
+            t0 = time.monotonic()
+            proc.send_signal(signal.SIGTERM)
+            _, err = proc.communicate(timeout=20)
+        finally:
+            proc.kill()
+        sub.undeclare()
+    assert proc.returncode == 0, err
+    assert time.monotonic() - t0 < 10  # did not sit out the 30 s linger
+
+
 def synthetic(path: Path, keys: list[str], n: int, dt_s: float,
               compression: str = "zstd") -> list[RawSample]:
     """A recording written directly with known receive times (n samples per key)."""
