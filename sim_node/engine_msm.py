@@ -353,17 +353,26 @@ class MsmEngine:
         if not self.validity_ok:
             return
         prm = self.params
-        alpha_a2 = max(abs(prm.alpha1), abs(prm.alpha2)) * amax**2
-        if not math.isfinite(amax) or amax > LIMITS.amplitude:
-            reason = f"amplitude grew to {amax:.3g} > {LIMITS.amplitude}"
-        elif alpha_a2 > LIMITS.alpha_a2:
-            reason = f"nonlinearity α·a² reached {alpha_a2:.3g} > {LIMITS.alpha_a2}"
-        elif wz_max > LIMITS.omega_z:
-            reason = f"|omega_z| reached {wz_max:.3g} > {LIMITS.omega_z}"
-        elif s2_max > LIMITS.detuning:
-            reason = f"|sigma2| reached {s2_max:.3g} > {LIMITS.detuning}"
+        nu = max(abs(prm.alpha1), abs(prm.alpha2), abs(prm.j2), abs(prm.j4)) * amax**2
+        lim_a = _limit("amplitude", 0.1)
+        lim_nu = _limit("nonlinearity", 0.01)
+        lim_wz = _limit("omega_z", 0.003)
+        lim_s2 = _limit("sigma2", 0.05)
+        if not math.isfinite(amax) or amax > lim_a:
+            reason = f"amplitude grew to {amax:.3g} > {lim_a}"
+        elif nu > lim_nu:
+            reason = f"nonlinearity α·a² reached {nu:.3g} > {lim_nu}"
+        elif wz_max > lim_wz:
+            reason = f"|omega_z| reached {wz_max:.3g} > {lim_wz}"
+        elif s2_max > lim_s2:
+            reason = f"|sigma2| reached {s2_max:.3g} > {lim_s2}"
         else:
             return
         self.validity_reasons.append(reason)
         self.validity_ok = False
         self._warn()
+
+
+def _limit(name: str, default: float) -> float:
+    """A limit of :data:`gyro_ident.model.validity.LIMITS` (``default`` if it has none)."""
+    return float(getattr(LIMITS, name, default))
