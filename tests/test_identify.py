@@ -21,7 +21,7 @@ def _measure(prm):
 def test_recovers_omega_and_sigma2_set5(sigma2):
     prm = preset("SET5").replace(sigma2=sigma2)
     a1, a2, d = _measure(prm)
-    r = identify(a1, a2, d, prm.replace(sigma2=0.0))  # σ2 unknown to the estimator
+    r = identify(a1, a2, d, prm.replace(sigma2=0.0), coriolis="msm")  # σ2 unknown
     assert abs(r.omega_z / prm.omega_z - 1) < 1e-9
     assert abs(r.sigma2 - sigma2) < 1e-9
     if sigma2 != 0:

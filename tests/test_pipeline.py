@@ -54,7 +54,8 @@ def test_set5_recovered_and_quiet(set5_signals):
 
 def test_sigma2_warning_fires_and_rate_corrected(set5_signals):
     prm, tau, phi, theta = set5_signals[5e-4]
-    _, ests = _feed(_cfg(prm.replace(sigma2=0.0)), tau, phi, theta)
+    # slow-flow signals: the (61) factor (σ2 − 2) is exact for them
+    _, ests = _feed(_cfg(prm.replace(sigma2=0.0), coriolis="msm"), tau, phi, theta)
     last = ests[-1]
     codes = {w.code for w in last.warnings}
     assert {"sigma2_large", "sigma2_bias"} <= codes
@@ -157,3 +158,42 @@ def test_state_machine_never_raises(chunks):
     assert c.received == len(chunks)
     assert c.accepted + c.rejected == c.received
     assert c.estimates == n_est
+
+
+# ------------------------------------------------- against the equations of motion
+def _full_equation_estimates(prm, coriolis, settle=6e4, measure=2e3):
+    from gyro_ident.model.slow_flow import reconstruct
+    from gyro_ident.estimator.signals import steady_amplitudes
+    from sim_node.engine_full import FullState
+    from sim_node.simulation import GyroSimulation, SimConfig, SimState
+
+    sim = GyroSimulation(SimConfig(params=prm, engine="full", samples_per_period=20,
+                                   dtype="float64"), "t")
+    a1c, a2c = steady_amplitudes(prm)  # start near the steady state: short settling
+    y = reconstruct(np.zeros(1), np.array([a1c]), np.array([a2c]), prm, derivatives=True)
+    s = sim.state
+    sim.state = SimState(s.seq, s.k, FullState(0, np.array([y[0][0], y[1][0], y[3][0],
+                                                            y[4][0]])), s.noise, s.rng_states)
+    cfg = _cfg(prm.replace(sigma2=0.0), coriolis=coriolis, warnings=dict(fold_check="off"))
+    state, out = initial_state("t"), []
+    n = int((settle + measure) / sim.config.dt_tau)
+    for _ in range(0, n, 50_000):
+        state, e = step(state, sim.next_chunk(50_000), cfg)
+        out += e
+    return out
+
+
+@pytest.fixture(scope="session")
+def set6_full():
+    prm = preset("SET6").replace(c1=2e-4, c2=2e-4, sigma2=5e-4)
+    return prm, {c: _full_equation_estimates(prm, c)[-1] for c in ("linear", "msm")}
+
+
+def test_corrected_rate_on_equations_of_motion(set6_full):
+    # (10)-(11) integrated by the simulator: the linear Coriolis factor is exact, the
+    # (σ2 − 2) factor of (61) leaves an error of σ2/2 (module docstring of identify)
+    prm, est = set6_full
+    assert abs(est["linear"].omega_z / prm.omega_z - 1) < 5e-5
+    assert abs(est["msm"].omega_z / prm.omega_z - 1) == pytest.approx(prm.sigma2 / 2, rel=0.1)
+    assert abs(est["linear"].sigma2_est - prm.sigma2) < 2e-6
+    assert abs(est["linear"].omega_z_88 / prm.omega_z - 1) > 0.5

@@ -19,8 +19,6 @@ from typing import Any
 import numpy as np
 
 from gyro_ident.errors import UsageError
-from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
-from gyro_ident.messages import RateMessage
 from gyro_ident.params import load_params
 
 __all__ = ["add_parser", "read_signal_csv", "run"]
@@ -101,6 +99,10 @@ def run(args: argparse.Namespace) -> int:
                          f"{args.params!r} give no omega1_rad_s; add it or use a 'tau' column")
     if args.chunk < 1 or args.every < 1:
         raise UsageError("--chunk and --every must be positive")
+    # imported here: the input checks above answer fast, without compiling the kernels
+    from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
+    from gyro_ident.messages import RateMessage
+
     cfg = EstimatorConfig.model_validate(dict(
         params=prm, window_periods=args.window_periods, output_decimation=args.every,
         method=args.method))

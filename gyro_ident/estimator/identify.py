@@ -30,6 +30,17 @@ point ωz ← P/(σ2 − 2), σ2 ← (63) converges to rounding in three passes 
 changes σ2 by O(ωz² · ωz/2)). This is the ``corrected`` estimate. ``(88)`` is
 a2 c2/a1; ``(87)`` is 2 a2 c2 /((σ2 − 2) a1 cos Δ) with the configured σ2.
 
+Coriolis factor: full equations versus (61)
+--------------------------------------------
+For the linear sense oscillator ϑ̈ + c2ϑ̇ + w²ϑ = −(1 − j4)ωz φ̇ forced by
+φ = Re(Φ e^{ipτ}), Θ(w² − p² + i c2 p) = −i(1 − j4)ωz p Φ exactly; its imaginary part
+gives (1 − j4)ωz = −c2 a2/(a1 cos Δ), i.e. −P/2 with P of (61) for j4 = 0: the factor
+(σ2 − 2) of (61)/(87) is an O(ε²) artefact of the expansion (it makes (87) wrong by
+σ2/2). ``bench/accuracy.py`` confirms it on (10)-(11): with ωz = P/(σ2 − 2) the SET6
+error is |σ2|/2 (5e−4 at |σ2| = 1e−3); with −P/2 it drops to ≤ 2e−5 (what is left
+of the settling and of the higher-order terms). The default (``coriolis="linear"``) publishes −P/2; ``"msm"`` keeps (61) as
+printed and is exact on the slow flow's own steady states (tests use both).
+
 Sensitivity
 -----------
 ``domega88_dsigma2``: how much the (88) reading a2 c2/a1 moves per unit change of the
@@ -39,12 +50,13 @@ Implicit differentiation of F = ((61), (63)) = 0 in (a2, Δ):
     d(a2, Δ)/dσ2 = −J⁻¹ ∂F/∂σ2,   J = ∂F/∂(a2, Δ),   dω88/dσ2 = (c2/a1) da2/dσ2
 
 All partial derivatives are analytic. ``domega_dsigma2`` = ∂ωz/∂σ2 of the corrected
-formula at fixed measurements, −ωz/(σ2 − 2).
+formula at fixed measurements: −ωz/(σ2 − 2) for ``msm``, 0 for ``linear``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -55,6 +67,7 @@ from gyro_ident.params import GyroParams
 __all__ = ["Identification", "identify", "omega_z_87", "omega_z_88", "sensitivity_88"]
 
 Real = NDArray[np.float64]
+Coriolis = Literal["linear", "msm"]
 
 
 @dataclass(frozen=True)
@@ -74,9 +87,14 @@ def _k(prm: GyroParams) -> float:
 
 
 def solve_sense(
-    a1: ArrayLike, a2: ArrayLike, dpsi: ArrayLike, prm: GyroParams, passes: int = 3
+    a1: ArrayLike, a2: ArrayLike, dpsi: ArrayLike, prm: GyroParams, passes: int = 3,
+    coriolis: Coriolis = "msm",
 ) -> tuple[Real, Real]:
-    """Solve (61) and (63) for (ωz, σ2) given a1, a2, Δ = Ψ1 − Ψ2 and the device."""
+    """Solve (61) and (63) for (ωz, σ2) given a1, a2, Δ = Ψ1 − Ψ2 and the device.
+
+    ``coriolis="msm"`` returns ωz = P/(σ2 − 2) as (61) says; ``"linear"`` returns
+    ωz = −P/2, the exact value for the linear sense oscillator (see module docstring).
+    """
     a1 = np.asarray(a1, dtype=float)
     a2 = np.asarray(a2, dtype=float)
     d = np.asarray(dpsi, dtype=float)
@@ -97,6 +115,8 @@ def solve_sense(
     for _ in range(passes):
         sigma2 = base - kk * wz**2 / 8.0  # (63)
         wz = big_p / (sigma2 - 2.0)  # (61)
+    if coriolis == "linear":
+        wz = -0.5 * big_p  # exact linear forced response: no (σ2 − 2) factor
     return wz, sigma2
 
 
@@ -129,7 +149,8 @@ def sensitivity_88(
 
 
 def identify(
-    a1: ArrayLike, a2: ArrayLike, dpsi: ArrayLike, prm: GyroParams
+    a1: ArrayLike, a2: ArrayLike, dpsi: ArrayLike, prm: GyroParams,
+    coriolis: Coriolis = "linear",
 ) -> Identification:
     """All rate estimates for measured (a1, a2, Δ) on the device ``prm``.
 
@@ -141,12 +162,12 @@ def identify(
     d = np.asarray(dpsi, dtype=float)
     w88 = omega_z_88(a1, a2, prm.c2)  # (88)
     w87 = omega_z_87(a1, a2, d, prm.c2, prm.sigma2)  # (87)
-    wz, s2 = solve_sense(a1, a2, d, prm)
+    wz, s2 = solve_sense(a1, a2, d, prm, coriolis=coriolis)
     return Identification(
         omega_z_88=w88,
         omega_z_87=w87,
         omega_z=wz,
         sigma2=s2,
-        domega_dsigma2=-wz / (s2 - 2.0),
+        domega_dsigma2=-wz / (s2 - 2.0) if coriolis == "msm" else np.zeros_like(wz),
         domega88_dsigma2=sensitivity_88(a1, a2, d, wz, s2, prm),
     )

@@ -65,6 +65,8 @@ class EstimatorConfig(BaseModel):
     window_periods: float = Field(50.0, gt=0.0, description="boxcar length N, drive periods")
     output_decimation: int = Field(1, ge=1, description="publish every k-th block")
     method: Method = Field("corrected", description="rate formula fed to the filter")
+    coriolis: Literal["linear", "msm"] = Field(
+        "linear", description="corrected ωz: −P/2 (exact linear) or P/(σ2−2) as in (61)")
     kalman: KalmanConfig = KalmanConfig.model_validate({})
     warnings: WarningConfig = WarningConfig.model_validate({})
     max_chunk_samples: int = Field(50_000_000, ge=1)
@@ -337,7 +339,7 @@ def _estimates(
     prm = seg.prm
     dpsi = b.psi1 - b.psi2
     with np.errstate(all="ignore"):
-        ident = identify(b.a1, b.a2, dpsi, prm)
+        ident = identify(b.a1, b.a2, dpsi, prm, coriolis=cfg.coriolis)
     omega1 = prm.omega1_rad_s
     period = b.tau_mid[1] - b.tau_mid[0] if b.size > 1 else seg.demod.block_len * seg.dtau
     out: list[Estimate] = []
