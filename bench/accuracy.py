@@ -38,13 +38,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from gyro_ident.estimator.pipeline import Estimate, EstimatorConfig, initial_state, step  # noqa: E402
-from gyro_ident.estimator.signals import steady_amplitudes  # noqa: E402
-from gyro_ident.model.slow_flow import reconstruct  # noqa: E402
-from gyro_ident.model.steady_state import steady_states  # noqa: E402
-from gyro_ident.params import GyroParams, preset  # noqa: E402
-from sim_node.engine_full import FullState  # noqa: E402
-from sim_node.simulation import GyroSimulation, SimConfig, SimState  # noqa: E402
+from gyro_ident.estimator.pipeline import Estimate, EstimatorConfig, initial_state, step
+from gyro_ident.estimator.signals import steady_amplitudes
+from gyro_ident.model.slow_flow import reconstruct
+from gyro_ident.model.steady_state import steady_states
+from gyro_ident.params import GyroParams, preset
+from sim_node.engine_full import FullState
+from sim_node.simulation import GyroSimulation, SimConfig, SimState
 
 SPP = 20.0  # samples per drive period
 

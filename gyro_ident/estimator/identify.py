@@ -38,8 +38,9 @@ gives (1 − j4)ωz = −c2 a2/(a1 cos Δ), i.e. −P/2 with P of (61) for j4 = 
 (σ2 − 2) of (61)/(87) is an O(ε²) artefact of the expansion (it makes (87) wrong by
 σ2/2). ``bench/accuracy.py`` confirms it on (10)-(11): with ωz = P/(σ2 − 2) the SET6
 error is |σ2|/2 (5e−4 at |σ2| = 1e−3); with −P/2 it drops to ≤ 2e−5 (what is left
-of the settling and of the higher-order terms). The default (``coriolis="linear"``) publishes −P/2; ``"msm"`` keeps (61) as
-printed and is exact on the slow flow's own steady states (tests use both).
+of the settling and of the higher-order terms). The default (``coriolis="linear"``)
+publishes −P/2; ``"msm"`` keeps (61) as printed and is exact on the slow flow's own
+steady states (tests use both).
 
 Sensitivity
 -----------
