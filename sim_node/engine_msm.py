@@ -34,6 +34,7 @@ good as the multiple-scales approximation itself: see :func:`msm_validity_reason
 from __future__ import annotations
 
 import cmath
+import functools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -234,10 +235,15 @@ def msm_validity_reasons(prm: GyroParams) -> list[str]:
     """Reasons why the multiple-scales solution may not hold for ``prm`` (empty: valid).
 
     Delegates to :func:`gyro_ident.model.validity.msm_validity` (limits
-    :data:`gyro_ident.model.validity.LIMITS`).
+    :data:`gyro_ident.model.validity.LIMITS`); cached per parameter set.
     """
+    return list(_validity_cached(prm))
+
+
+@functools.lru_cache(maxsize=64)
+def _validity_cached(prm: GyroParams) -> tuple[str, ...]:
     report = msm_validity(prm)
-    return [] if report.ok else [str(r) for r in report.reasons]
+    return () if report.ok else tuple(str(r) for r in report.reasons)
 
 
 @dataclass(frozen=True)

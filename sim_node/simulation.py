@@ -116,6 +116,8 @@ class SimConfig(BaseModel):
     @property
     def dt(self) -> float:
         """Sample interval in :attr:`time_unit`."""
+        if self.fs_hz is not None:
+            return 1.0 / self.fs_hz
         w1 = self.params.omega1_rad_s
         return self.dt_tau / w1 if w1 is not None else self.dt_tau
 

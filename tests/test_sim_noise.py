@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import allantools
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pydantic import ValidationError
 from scipy.signal import welch
 
@@ -141,3 +144,39 @@ def test_sigma2_drift() -> None:
 def test_noise_config_rejects_bad_values(kwargs: dict, match: str) -> None:
     with pytest.raises(ValidationError, match=match):
         NoiseConfig(**kwargs)
+
+
+_ALL_NOISE = NoiseConfig(drive_noise_density=1e-8, sense_noise_density=2e-8,
+                         bias_instability=20.0, rate_random_walk=50.0, adc_bits=18,
+                         adc_full_scale=0.05, sigma2_drift_per_s=1e-3)
+
+
+@pytest.fixture(scope="module")
+def unchunked() -> dict[str, np.ndarray]:
+    out = {}
+    for engine in ("full", "msm"):
+        cfg = SimConfig(params=preset("SET1"), fs_hz=FS, engine=engine,
+                        noise=_ALL_NOISE)
+        out[engine] = simulate(cfg, "h", 3000).sense
+    return out
+
+
+@settings(max_examples=12, deadline=None)
+@given(sizes=st.lists(st.integers(1, 900), min_size=1, max_size=8),
+       engine=st.sampled_from(["full", "msm"]))
+def test_random_chunking_with_all_noise(unchunked: dict[str, np.ndarray], sizes: list[int],
+                                        engine: Literal["full", "msm"]) -> None:
+    """Any chunking of a run with every noise term on gives the same samples."""
+    cfg = SimConfig(params=preset("SET1"), fs_hz=FS, engine=engine, noise=_ALL_NOISE)
+    sim = GyroSimulation(cfg, "h")
+    parts: list[np.ndarray] = []
+    done = i = 0
+    while done < 3000:
+        n = min(sizes[i % len(sizes)], 3000 - done)
+        c = sim.next_chunk(n)
+        assert c.seq == len(parts)
+        assert c.k0 == done
+        parts.append(c.sense)
+        done += n
+        i += 1
+    np.testing.assert_array_equal(np.concatenate(parts), unchunked[engine])
