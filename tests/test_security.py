@@ -288,3 +288,61 @@ def test_liveliness_seen_by_estimator_not_by_intruder(
         assert alive("intruder") == []
     finally:
         token.undeclare()
+
+
+# --- the other subject kinds (zenoh feature checks; router in this process) -------------
+
+def _variant_router(kind: str, certs: Path) -> tuple[zenoh.Session, str]:
+    """router-tls.json5 with the subjects matched by ``kind`` alone; port 0."""
+    conf = zenoh.Config.from_json5(_with_certs((DEPLOY / "router-tls.json5").read_text(),
+                                               certs))
+    roles = {"simulators": "sim", "estimators": "estimator", "recorders": "recorder"}
+    if kind == "usernames":  # plain TCP, no TLS at all: identity = user name
+        conf.insert_json5("transport/link/protocols", '["tcp"]')
+        conf.insert_json5("transport/link/tls", "{}")
+        conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+        subjects = [{"id": s, "usernames": [f"gyro-{r}"]} for s, r in roles.items()]
+    elif kind == "cert_common_names":  # mutual TLS, no passwords: identity = CN
+        conf.insert_json5("transport/auth/usrpwd/dictionary_file", "null")
+        conf.insert_json5("listen/endpoints", '["tls/127.0.0.1:0"]')
+        subjects = [{"id": s, "cert_common_names": [f"gyro-{r}"]} for s, r in roles.items()]
+    else:  # interfaces AND user names; the simulators only on an interface that is not lo
+        conf.insert_json5("listen/endpoints", '["tls/127.0.0.1:0"]')
+        subjects = [{"id": s, "usernames": [f"gyro-{r}"],
+                     "interfaces": ["lo" if r != "sim" else "gyro-none0"]}
+                    for s, r in roles.items()]
+    conf.insert_json5("access_control/subjects", json.dumps(subjects))
+    router = zenoh.open(conf)
+    locator = next(
+        json.loads(r.ok.payload.to_bytes())["locators"][0]
+        for r in router.get(f"@/{router.info.zid()}/router", timeout=5.0) if r.ok is not None)
+    return router, locator
+
+
+@pytest.mark.parametrize("kind", ["usernames", "cert_common_names", "interfaces"])
+def test_acl_subjects_by_each_kind(kind: str, certs: Path) -> None:
+    router, endpoint = _variant_router(kind, certs)
+    no_password = ({"transport__auth__usrpwd__user": None,
+                    "transport__auth__usrpwd__password": None}
+                   if kind == "cert_common_names" else {})
+    sessions = {r: zenoh.open(client_config(r, certs, endpoint, **no_password))
+                for r in ("sim", "estimator", "recorder")}
+    signals = Inbox(sessions["estimator"], "gyro/g1/signals")
+    rate = Inbox(sessions["recorder"], "gyro/g1/rate")
+    try:
+        only_genuine_arrives(rate, [(sessions["sim"], b"forged-by-sim")],
+                             matched_publisher(sessions["estimator"], "gyro/g1/rate"))
+        if kind == "interfaces":  # the simulators' subject requires another interface
+            for _ in range(10):  # declarations have propagated (above); keep trying 1 s
+                sessions["sim"].put("gyro/g1/signals", b"sim-signals")
+                time.sleep(0.1)
+            assert signals.got == []
+        else:
+            matched_publisher(sessions["sim"], "gyro/g1/signals").put(b"sim-signals")
+            assert signals.wait(b"sim-signals")
+    finally:
+        for inbox in (signals, rate):
+            inbox.close()
+        for s in sessions.values():
+            s.close()
+        router.close()
