@@ -90,12 +90,18 @@ class Chunk(BaseModel):
 class SignalLike(Protocol):
     """What :func:`step` reads from a chunk (``gyro_ident.wire.SignalChunk`` fits)."""
 
-    seq: int
-    t0: float
-    dt: float
-    time_unit: str
-    drive: Any
-    sense: Any
+    @property
+    def seq(self) -> int: ...
+    @property
+    def t0(self) -> float: ...
+    @property
+    def dt(self) -> float: ...
+    @property
+    def time_unit(self) -> str: ...
+    @property
+    def drive(self) -> Any: ...
+    @property
+    def sense(self) -> Any: ...
 
 
 class FaultCounters(BaseModel):
