@@ -14,6 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+DEPLOY = ROOT / "deploy"
 #: The line ``gyro-ident router`` prints once it routes.
 READY_RE = re.compile(r"^gyro-ident router: zid (?P<zid>[0-9a-f]+) listening on (?P<eps>.+)$")
 #: Bound on the router's start (imports are slow when the machine is shared).
@@ -24,6 +25,26 @@ def gyro_ident_command() -> list[str]:
     """The installed ``gyro-ident`` console script beside this interpreter."""
     exe = Path(sys.executable).with_name("gyro-ident")
     return [str(exe)] if exe.exists() else [sys.executable, "-m", "gyro_ident.cli.main"]
+
+
+def deploy_text(name: str, certs: Path) -> str:
+    """deploy/<name> with its ``deploy/certs/`` paths pointing into ``certs``."""
+    text = (DEPLOY / name).read_text()
+    assert "deploy/certs/" in text, name
+    return text.replace("deploy/certs/", f"{certs}/")
+
+
+def deploy_config(name: str, certs: Path, out_dir: Path,
+                  replace: dict[str, str] | None = None) -> Path:
+    """Write deploy/<name> into ``out_dir`` with ``certs`` and text replacements, e.g.
+    ``{'"tls/127.0.0.1:7447"': '"tls/127.0.0.1:0"'}`` (each must occur)."""
+    text = deploy_text(name, certs)
+    for old, new in (replace or {}).items():
+        assert old in text, (name, old)
+        text = text.replace(old, new)
+    out = out_dir / name
+    out.write_text(text)
+    return out
 
 
 def wait_for(predicate: Callable[[], bool], timeout_s: float, step_s: float = 0.02) -> bool:

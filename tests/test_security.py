@@ -24,9 +24,15 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from router_process import ROOT, RouterProcess, has_match, wait_for
+from router_process import (
+    DEPLOY,
+    RouterProcess,
+    deploy_config,
+    deploy_text,
+    has_match,
+    wait_for,
+)
 
-DEPLOY = ROOT / "deploy"
 #: How long a put that should NOT arrive is given to arrive anyway.
 DENIED_GRACE_S = 1.0
 #: Bound on anything that should happen (declaration propagation, delivery).
@@ -53,18 +59,11 @@ def rogue_certs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-def _with_certs(text: str, certs: Path) -> str:
-    assert "deploy/certs/" in text
-    return text.replace("deploy/certs/", f"{certs}/")
-
-
 @pytest.fixture(scope="module")
 def router(certs: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[RouterProcess]:
     """deploy/router-tls.json5 (own certs, port 0) in a real ``gyro-ident router``."""
-    text = _with_certs((DEPLOY / "router-tls.json5").read_text(), certs)
-    assert '"tls/127.0.0.1:7447"' in text
-    cfg = tmp_path_factory.mktemp("router") / "router-tls.json5"
-    cfg.write_text(text.replace('"tls/127.0.0.1:7447"', '"tls/127.0.0.1:0"'))
+    cfg = deploy_config("router-tls.json5", certs, tmp_path_factory.mktemp("router"),
+                        {'"tls/127.0.0.1:7447"': '"tls/127.0.0.1:0"'})
     proc = RouterProcess("--config", str(cfg)).wait_ready()
     yield proc
     proc.stop()
@@ -75,8 +74,7 @@ def client_config(role: str, certs: Path, endpoint: str, **overrides: object) ->
 
     ``overrides`` maps Zenoh config paths (``/`` written as ``__``) to JSON values.
     """
-    text = _with_certs((DEPLOY / f"client-{role}.json5").read_text(), certs)
-    conf = zenoh.Config.from_json5(text)
+    conf = zenoh.Config.from_json5(deploy_text(f"client-{role}.json5", certs))
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
     for key, value in overrides.items():
         conf.insert_json5(key.replace("__", "/"), json.dumps(value))
@@ -294,8 +292,7 @@ def test_liveliness_seen_by_estimator_not_by_intruder(
 
 def _variant_router(kind: str, certs: Path) -> tuple[zenoh.Session, str]:
     """router-tls.json5 with the subjects matched by ``kind`` alone; port 0."""
-    conf = zenoh.Config.from_json5(_with_certs((DEPLOY / "router-tls.json5").read_text(),
-                                               certs))
+    conf = zenoh.Config.from_json5(deploy_text("router-tls.json5", certs))
     roles = {"simulators": "sim", "estimators": "estimator", "recorders": "recorder"}
     if kind == "usernames":  # plain TCP, no TLS at all: identity = user name
         conf.insert_json5("transport/link/protocols", '["tcp"]')
