@@ -25,12 +25,14 @@ Gauss-Markov processes x_i with correlation times T_i spaced log-uniformly, ``pe
 per decade, from ``bias_corr_time_min`` to ``bias_corr_time_max`` (ratio r between
 neighbours), each of variance q² = B²·ln(r)/π, so that the summed one-sided PSD
 Σ 4q²T_i/(1 + (2πfT_i)²) ≈ q²/(f ln r) = B²/(πf) between 1/(2πT_max) and 1/(2πT_min).
-Every process is discretised exactly, x_{k+1} = e^{−Δt/T}x_k + q·√(1 − e^{−2Δt/T})·n_k, and
-starts in its stationary distribution. The rate random walk starts at 0.
+The processes are updated every D samples (D·Δt ≤ T_min/20) and held in between; each is
+discretised exactly at that interval, x_{j+1} = e^{−DΔt/T}x_j + q·√(1 − e^{−2DΔt/T})·n_j,
+and starts in its stationary distribution. The rate random walk is updated every sample and
+starts at 0.
 
-Streaming: :class:`NoiseState` holds every process's value for the next sample; each
-process draws from its own :class:`numpy.random.Generator`, so chunk sizes never change the
-noise.
+Streaming: :class:`NoiseState` holds every process's value and the sample index; the
+Gauss-Markov processes (one row of normals per update) and the random walk draw from their
+own :class:`numpy.random.Generator`, so chunk sizes never change the noise.
 """
 
 from __future__ import annotations
@@ -106,16 +108,46 @@ def _ar1(x: float, a: float, b: float, noise: Real, out: Real) -> float:  # prag
     return x
 
 
+@njit(cache=True, nogil=True)
+def _gm_held(
+    x: Real, a: Real, b: Real, k0: int, decim: int, noise: Real, out: Real
+) -> None:  # pragma: no cover - compiled
+    """Sum of Gauss-Markov processes updated every ``decim`` samples, held in between.
+
+    Sample k uses the values of block k // decim; at every k = j·decim (j ≥ 1) each process
+    steps x ← a·x + b·n with the next row of ``noise``. ``x`` is updated in place.
+    """
+    row = 0
+    for m in range(out.shape[0]):
+        k = k0 + m
+        if k > 0 and k % decim == 0:
+            if row >= noise.shape[0]:
+                raise IndexError("Gauss-Markov noise rows exhausted")
+            for i in range(x.shape[0]):
+                x[i] = a[i] * x[i] + b[i] * noise[row, i]
+            row += 1
+        acc = 0.0
+        for i in range(x.shape[0]):
+            acc += x[i]
+        out[m] = acc
+
+
 @dataclass(frozen=True)
 class NoiseState:
-    """Values of the rate-noise processes for the next sample."""
+    """Rate-noise processes: Gauss-Markov values of the current block, random walk for the
+    next sample, and the next sample index ``k``."""
 
     gauss_markov: Real = field(repr=False)
     random_walk: float = 0.0
+    k: int = 0
 
 
 class RateNoise:
     """Bias instability plus rate random walk on ωz, sampled every ``dt``.
+
+    The Gauss-Markov processes are updated every ``decimation`` samples (the largest
+    whole number of samples not above T_min/20, at least 1) and held in between; their
+    discretisation is exact at that interval. The random walk is updated every sample.
 
     Parameters
     ----------
@@ -138,11 +170,14 @@ class RateNoise:
             ratio = 10.0 ** (1.0 / per)
             self.corr_times: Real = lo * ratio ** np.arange(count)
             self.sigma = b * math.sqrt(math.log(ratio) / math.pi)  # q, per process
+            self.decimation = max(1, int(lo / (20.0 * self.dt)))
         else:
             self.corr_times = np.zeros(0)
             self.sigma = 0.0
-        self._a = np.exp(-self.dt / self.corr_times)
-        self._b = self.sigma * np.sqrt(-np.expm1(-2.0 * self.dt / self.corr_times))
+            self.decimation = 1
+        step = self.decimation * self.dt
+        self._a = np.exp(-step / self.corr_times)
+        self._b = self.sigma * np.sqrt(-np.expm1(-2.0 * step / self.corr_times))
         self._rw_b = config.rate_random_walk * math.sqrt(self.dt)
 
     @property
@@ -153,33 +188,37 @@ class RateNoise:
     def initial_state(self, rng: np.random.Generator) -> NoiseState:
         """Stationary Gauss-Markov start values (drawn from ``rng``), random walk at 0."""
         gm = self.sigma * rng.standard_normal(self.corr_times.size)
-        return NoiseState(gm, 0.0)
+        return NoiseState(gm, 0.0, 0)
 
     def run(
         self, state: NoiseState, n: int, rngs: list[np.random.Generator]
     ) -> tuple[NoiseState, Real]:
         """Return the next ``n`` samples of bias + random walk (rate unit).
 
-        ``rngs`` holds one generator per Gauss-Markov process followed by one for the
-        random walk (see :meth:`streams`).
+        ``rngs``: one generator for all Gauss-Markov processes (drawn row by row, one row
+        per update) and one for the random walk (see :attr:`streams`).
         """
         total = np.zeros(n)
-        buf = np.empty(n)
         gm = np.array(state.gauss_markov, dtype=np.float64)
-        for i in range(self.corr_times.size):
-            gm[i] = _ar1(float(gm[i]), float(self._a[i]), float(self._b[i]),
-                         rngs[i].standard_normal(n), buf)
-            total += buf
+        k0 = state.k
+        if self.corr_times.size:
+            d = self.decimation
+            first = max(1, -(-k0 // d))  # first update index j with j·d >= k0, j >= 1
+            last = (k0 + n - 1) // d
+            rows = max(0, last - first + 1)
+            noise = rngs[0].standard_normal((rows, self.corr_times.size))
+            _gm_held(gm, self._a, self._b, k0, d, noise, total)
         rw = state.random_walk
         if self._rw_b > 0.0:
-            rw = _ar1(rw, 1.0, self._rw_b, rngs[self.corr_times.size].standard_normal(n), buf)
+            buf = np.empty(n)
+            rw = _ar1(rw, 1.0, self._rw_b, rngs[1].standard_normal(n), buf)
             total += buf
-        return NoiseState(gm, rw), total
+        return NoiseState(gm, rw, k0 + n), total
 
     @property
     def streams(self) -> int:
-        """Number of random streams :meth:`run` needs."""
-        return self.corr_times.size + 1
+        """Number of random streams :meth:`run` needs (Gauss-Markov, random walk)."""
+        return 2
 
 
 def white_noise(rng: np.random.Generator, n: int, density: float, fs: float) -> Real:

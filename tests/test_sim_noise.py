@@ -62,20 +62,26 @@ def _gm_avar(var: float, corr: float, tau: np.ndarray) -> np.ndarray:
     return var / x**2 * (2.0 * x - 3.0 + 4.0 * np.exp(-x) - np.exp(-2.0 * x))
 
 
-def test_bias_instability_flat_floor() -> None:
+@pytest.mark.parametrize(("dt", "n", "taus", "decimation"), [
+    (0.1, 1_000_000, [10.0, 30.0, 100.0, 300.0], 1),
+    (0.01, 3_000_000, [10.0, 30.0, 100.0], 5),  # processes updated every 5 samples
+])
+def test_bias_instability_flat_floor(dt: float, n: int, taus: list[float],
+                                     decimation: int) -> None:
     """Flicker floor B·√(2 ln2/π) ≈ 0.664 B for averaging times well inside [T_min, T_max]."""
     b = 1e-3
     cfg = NoiseConfig(bias_instability=b, bias_corr_time_min=1.0, bias_corr_time_max=1e4)
-    rn = RateNoise(cfg, dt=0.1, physical=True)
+    rn = RateNoise(cfg, dt=dt, physical=True)
+    assert rn.decimation == decimation
     rngs = np.random.default_rng(5).spawn(rn.streams)
     st = rn.initial_state(np.random.default_rng(6))
-    _, x = rn.run(st, 1_000_000, rngs)
-    taus, ad = _adev(x, 0.1, np.array([10.0, 30.0, 100.0, 300.0]))
+    _, x = rn.run(st, n, rngs)
+    t_avg, ad = _adev(x, dt, np.array(taus))
     floor = b * math.sqrt(2.0 * math.log(2.0) / math.pi)
     np.testing.assert_allclose(ad, floor, rtol=0.2)
     assert ad.max() / ad.min() < 1.3  # flat (white: ratio 5.5, random walk: 5.5)
     # and the model's own closed form (sum of Gauss-Markov processes) within 12 %
-    expected = np.sqrt(sum(_gm_avar(rn.sigma**2, tc, taus) for tc in rn.corr_times))
+    expected = np.sqrt(sum(_gm_avar(rn.sigma**2, tc, t_avg) for tc in rn.corr_times))
     np.testing.assert_allclose(ad, expected, rtol=0.12)
 
 
