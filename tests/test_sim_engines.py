@@ -86,31 +86,44 @@ def test_chunked_equals_unchunked(kind: str, sizes: list[int]) -> None:
     np.testing.assert_array_equal(np.concatenate(parts_theta), theta_all)
 
 
-def test_full_engine_follows_a_changing_rate() -> None:
-    """A step in ωz inside a run equals restarting the reference from the state at the step."""
+@pytest.mark.parametrize("engine", ["full", "msm"])
+@pytest.mark.parametrize(("field", "value"), [("omega_z", 0.0016), ("sigma2", 0.002)])
+def test_engines_follow_a_step_in_omega_z_or_sigma2(engine: str, field: str,
+                                                    value: float) -> None:
+    """A step of ωz or σ2 inside a run equals restarting the reference at the step.
+
+    The step is at sample n1 = 1000 (a multiple of the msm slow step here).
+    """
     prm = preset("SET5")
     dt = _dt(prm)
     n1, n2 = 1000, 1000
-    wz = np.r_[np.full(n1, prm.omega_z), np.full(n2, 2 * prm.omega_z)]
-    eng = FullEngine(prm, dt)
-    _, phi, _ = eng.run(eng.initial_state(), n1 + n2, wz, np.full(n1 + n2, prm.sigma2))
+    inputs = {"omega_z": np.full(n1 + n2, prm.omega_z), "sigma2": np.full(n1 + n2, prm.sigma2)}
+    inputs[field][n1:] = value
+    eng = make_engine(engine, prm, dt, msm_step_tau=100 * dt)  # type: ignore[arg-type]
+    _, phi, theta = eng.run(eng.initial_state(), n1 + n2, inputs["omega_z"], inputs["sigma2"])
     ref1 = integrate_full(prm, np.arange(n1 + 1) * dt)
     y1 = [ref1.phi[-1], ref1.dphi[-1], ref1.theta[-1], ref1.dtheta[-1]]
-    tau1 = n1 * dt
-    ref2 = _integrate_from(prm.replace(omega_z=2 * prm.omega_z), tau1, y1, np.arange(n2) * dt)
-    assert _rel(phi[n1:], ref2) < 1e-7
+    ref2 = _integrate_from(prm.replace(**{field: value}), n1 * dt, y1, np.arange(n2) * dt)
+    tol = 1e-7 if engine == "full" else 2e-3  # msm: its asymptotic error (SET5, ~2e-4)
+    assert _rel(phi[n1:], ref2[0]) < tol
+    assert _rel(theta[n1:], ref2[1]) < tol
+    if engine == "full":  # and not close to the run without the step
+        eng0 = FullEngine(prm, dt)
+        _, _, theta0 = eng0.run(eng0.initial_state(), n1 + n2, np.full(n1 + n2, prm.omega_z),
+                                   np.full(n1 + n2, prm.sigma2))
+        assert _rel(theta0[n1:], ref2[1]) > 0.05  # the step matters (0.14, 0.53)
 
 
 def _integrate_from(
     prm: GyroParams, tau0: float, y0: list[float], rel_tau: np.ndarray
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     from scipy.integrate import solve_ivp
 
     from gyro_ident.model.equations import rhs
 
     sol = solve_ivp(rhs, (tau0, tau0 + rel_tau[-1]), y0, method="DOP853", t_eval=tau0 + rel_tau,
                     rtol=1e-12, atol=1e-15, args=(prm,))
-    return np.asarray(sol.y[0])
+    return np.asarray(sol.y[0]), np.asarray(sol.y[2])
 
 
 def test_msm_matches_full_inside_validity_domain() -> None:
