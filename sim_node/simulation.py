@@ -19,9 +19,10 @@ walk (sensor errors in the IEEE 952 sense, so an ideal estimator shows them as i
 ``sigma2_true`` is the σ2 in force.
 
 Random streams. The generator (by default seeded from ``SeedSequence([seed,
-stable_hash(gyro_id)])``) is split by :meth:`numpy.random.Generator.spawn` into independent
-streams: drive noise, sense noise, bias start values, one per bias process, random walk.
-Each stream draws only its own values, so chunking never changes the output.
+stable_hash(gyro_id)])``) is split by :meth:`numpy.random.Generator.spawn` into five
+independent streams: drive noise, sense noise, bias start values, bias (Gauss-Markov)
+updates, random walk. Each stream draws only its own values in sample order, so chunking
+never changes the output.
 """
 
 from __future__ import annotations
