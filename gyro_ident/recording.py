@@ -297,6 +297,7 @@ class RecordingWriter:
         self._json_channels: dict[tuple[str, str], int] = {}
         self._json_model: dict[str, Any | None] = {}
         self._schemas: dict[str, int] = {}
+        self._schema_cache: dict[Any, tuple[str, bytes]] = {}
         self._models = _message_models()
         self.stats = WriterStats()
 
@@ -320,7 +321,10 @@ class RecordingWriter:
         return cid
 
     def _json_channel(self, key: str, model: Any | None) -> int:
-        name, data = schema_of(model)
+        cached = self._schema_cache.get(model)
+        if cached is None:  # schema_of regenerates every schema: once per model only
+            cached = self._schema_cache[model] = schema_of(model)
+        name, data = cached
         cid = self._json_channels.get((key, name))
         if cid is None:
             sid = self._schemas.get(name)
