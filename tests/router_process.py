@@ -27,6 +27,13 @@ def gyro_ident_command() -> list[str]:
     return [str(exe)] if exe.exists() else [sys.executable, "-m", "gyro_ident.cli.main"]
 
 
+def gyro_node_command(script: str) -> list[str]:
+    """An installed console script of the project (``gyro-sim``, ``gyro-estimator``)."""
+    exe = Path(sys.executable).with_name(script)
+    assert exe.exists(), exe
+    return [str(exe)]
+
+
 def deploy_text(name: str, certs: Path) -> str:
     """deploy/<name> with its ``deploy/certs/`` paths pointing into ``certs``."""
     text = (DEPLOY / name).read_text()

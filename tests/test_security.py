@@ -343,3 +343,40 @@ def test_acl_subjects_by_each_kind(kind: str, certs: Path) -> None:
         for s in sessions.values():
             s.close()
         router.close()
+
+
+# --- the real nodes with the deploy files ----------------------------------------------
+
+def test_real_nodes_through_the_secured_router(router: RouterProcess, certs: Path,
+                                               clients: dict[str, zenoh.Session],
+                                               tmp_path: Path) -> None:
+    """gyro-estimator and gyro-sim as subprocesses with deploy/client-*.json5: the
+    estimator gets the signals and the parameters (queried from the simulator) through
+    the router, and its rate messages reach the recorder identity. Real-time pacing: a
+    simulator publishing as fast as possible can starve its own params queryable for
+    longer than the estimator's 2 s query timeout on a loaded machine."""
+    from router_process import gyro_node_command
+
+    ep = router.endpoint("tls")
+    rates = Inbox(clients["recorder"], "gyro/g7/rate")
+    est_cfg = deploy_config("client-estimator.json5", certs, tmp_path)
+    sim_cfg = deploy_config("client-sim.json5", certs, tmp_path)
+    common = ["--mode", "client", "--connect", ep]
+    estimator = subprocess.Popen(
+        [*gyro_node_command("gyro-estimator"), *common, "--zenoh-config", str(est_cfg),
+         "--gyro-id", "g7"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        sim = subprocess.run(
+            [*gyro_node_command("gyro-sim"), *common, "--zenoh-config", str(sim_cfg),
+             "--params", "SET5", "--gyro-id", "g7", "--omega1", "1000", "--duration", "4s",
+             "--realtime", "--wait-subscriber", "30"],
+            capture_output=True, text=True, timeout=90)
+        assert sim.returncode == 0, sim.stderr
+        got_rate = wait_for(lambda: bool(rates.got), 30.0)
+    finally:
+        rates.close()
+        estimator.terminate()
+        _, err = estimator.communicate(timeout=30)
+    assert got_rate, f"no rate message; estimator: {err}; sim: {sim.stderr}"
+    assert json.loads(rates.got[0])["gyro_id"] == "g7"
+    assert estimator.returncode == 0, err
