@@ -1,0 +1,474 @@
+"""Offline report of a recording: estimate vs truth, error histogram, Allan deviation.
+
+Pure (no Zenoh): reads an MCAP recording through :mod:`gyro_ident.recording`, collects
+per gyro the rate messages (``gyro/<id>/rate``, :class:`~gyro_ident.messages.RateMessage`)
+and the simulator's truth (``gyro/<id>/truth``, :class:`~gyro_ident.messages.TruthMessage`),
+and computes the figures a gyro engineer expects (``gyro-ident report``).
+
+Symbols
+-------
+==============  ==============================================================
+t               time of an estimate / of a truth chunk's first sample (s, or τ)
+ω̂z, σ̂          published estimate ``omega_z`` (or ``omega_z_rad_s``) and its std
+ωz              truth, linearly interpolated at the estimate times
+e = ω̂z − ωz     estimation error
+Δt              output interval of the estimates (median of the time differences)
+σ_A(τ)          overlapping Allan deviation (allantools ``oadev``, frequency data)
+N (ARW)         angle random walk: σ_A on the −1/2 slope line at τ = 1 (s, or τ-unit)
+B               bias instability: min over τ of σ_A(τ), divided by 0.664 (IEEE 952)
+==============  ==============================================================
+
+Units. When every rate message carries ``omega_z_rad_s`` (ω1 known, time in seconds),
+rates are in rad/s and N is in rad/s·√s = rad/√s (multiply by 60·180/π for °/√h).
+Otherwise rates are the dimensionless ωz = Ωz/ω1 and times are in the recording's time
+unit (τ, or s); N is then read at τ-unit 1, i.e. N = σ_A(1) in that unit, and its unit
+is "ωz·√unit".
+
+Angle random walk. For white rate noise of standard deviation σ per estimate at
+interval Δt, σ_A(τ) = σ √(Δt/τ) (IEEE 952, −1/2 slope), so N = σ √Δt. It is read off by
+fitting a line of slope −1/2 in log–log to the *white region*: the averaging times whose
+local log–log slope is within ±0.25 of −1/2 (each point weighted by its number of
+terms); when no such region exists (e.g. a heavily filtered output), the shortest
+averaging time is used, and ``arw_method`` says which.
+
+Bias instability. B = min σ_A / 0.664 (the flicker floor of IEEE 952 reads 0.664 B).
+For pure white noise the curve has no floor: its minimum is at the largest τ computed
+and B is then only an upper bound; ``bias_instability_at_largest_tau`` says so.
+
+Lost estimates. Estimates normally arrive every Δt; a time difference d > 1.5 Δt counts
+round(d/Δt) − 1 estimates as lost (a stream gap makes the estimator restart its window,
+so the lost estimates show as holes in time; the rate ``seq`` counts signal chunks, not
+estimates).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from collections import Counter
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import ValidationError
+
+from gyro_ident.errors import GyroIdentError
+from gyro_ident.messages import RateMessage, TruthMessage
+from gyro_ident.recording import KIND_PUT, iter_recorded_samples
+
+__all__ = [
+    "AllanResult",
+    "GyroReport",
+    "GyroSeries",
+    "ReportError",
+    "allan",
+    "analyse",
+    "load_series",
+    "write_figures",
+    "write_report",
+]
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+
+#: IEEE 952: the flicker floor of the Allan deviation is 0.664 × bias instability.
+FLICKER_FACTOR = 0.664
+#: Local log–log slopes within this distance of −1/2 belong to the white region.
+WHITE_SLOPE_TOL = 0.25
+
+
+class ReportError(GyroIdentError, ValueError):
+    """The recording cannot be reported on (no rate messages, unknown gyro, ...)."""
+
+
+@dataclass
+class GyroSeries:
+    """Rate and truth messages of one gyro, in file order, as arrays.
+
+    Attributes
+    ----------
+    gyro_id : str
+        The gyro.
+    physical : bool
+        Rates in rad/s (every rate message had ``omega_z_rad_s``), else dimensionless.
+    time_unit : str
+        ``"s"`` or ``"tau"``.
+    t, omega, omega_std : ndarray
+        Estimate times, estimates and their std (unit of ``physical``).
+    warnings : Counter
+        Rate-message warnings by code (every occurrence).
+    warning_t : dict
+        Code -> times of the estimates carrying it.
+    truth_t, truth_omega : ndarray
+        Truth chunk start times and the truth at those times (same unit as the rates).
+    truth_end : float or None
+        End of the last truth chunk.
+    bad_messages : int
+        Rate/truth payloads that did not validate.
+    """
+
+    gyro_id: str
+    physical: bool
+    time_unit: str
+    t: FloatArray
+    omega: FloatArray
+    omega_std: FloatArray
+    warnings: Counter[str] = field(default_factory=Counter)
+    warning_t: dict[str, list[float]] = field(default_factory=dict)
+    truth_t: FloatArray = field(default_factory=lambda: np.zeros(0))
+    truth_omega: FloatArray = field(default_factory=lambda: np.zeros(0))
+    truth_end: float | None = None
+    bad_messages: int = 0
+
+    @property
+    def rate_unit(self) -> str:
+        """Unit label of the rates."""
+        return "rad/s" if self.physical else "ωz (dimensionless)"
+
+    def truth_at(self, t: FloatArray) -> FloatArray:
+        """Truth linearly interpolated at ``t`` (NaN outside the recorded truth span)."""
+        if self.truth_t.size == 0:
+            return np.full(np.shape(t), np.nan)
+        out = np.interp(t, self.truth_t, self.truth_omega)
+        end = self.truth_end if self.truth_end is not None else float(self.truth_t[-1])
+        return np.where((t >= self.truth_t[0]) & (t <= end), out, np.nan)
+
+
+@dataclass
+class _Collect:
+    rates: list[RateMessage] = field(default_factory=list)
+    truths: list[TruthMessage] = field(default_factory=list)
+    bad: int = 0
+
+
+def _split_key(key: str) -> tuple[str, str] | None:
+    parts = key.split("/")
+    if len(parts) == 3 and parts[0] == "gyro" and parts[2] in ("rate", "truth"):
+        return parts[1], parts[2]
+    return None
+
+
+def load_series(path: str | Path, *, allow_truncated: bool = False) -> dict[str, GyroSeries]:
+    """Per gyro, the rate and truth series of a recording.
+
+    Raises
+    ------
+    RecordingError
+        Missing, non-MCAP, corrupt or (unless allowed) truncated file.
+    ReportError
+        No rate message in the recording.
+    """
+    found: dict[str, _Collect] = {}
+    for rec in iter_recorded_samples(path, allow_truncated=allow_truncated):
+        s = rec.sample
+        where = _split_key(s.key)
+        if where is None or s.kind != KIND_PUT:
+            continue
+        gid, what = where
+        col = found.setdefault(gid, _Collect())
+        try:
+            if what == "rate":
+                col.rates.append(RateMessage.model_validate_json(s.payload))
+            else:
+                col.truths.append(TruthMessage.model_validate_json(s.payload))
+        except (ValidationError, ValueError):
+            col.bad += 1
+    out = {gid: _series(gid, col) for gid, col in sorted(found.items()) if col.rates}
+    if not out:
+        raise ReportError(f"{path}: no rate messages (gyro/<id>/rate) in the recording")
+    return out
+
+
+def _series(gid: str, col: _Collect) -> GyroSeries:
+    rates = sorted(col.rates, key=lambda m: m.t)
+    physical = all(m.omega_z_rad_s is not None for m in rates)
+    unit = rates[0].time_unit
+    if physical:
+        omega = np.array([m.omega_z_rad_s for m in rates], dtype=float)
+        pairs = [(m.omega_z_rad_s, m.omega_z) for m in rates]
+        pairs += [(m.omega_z_rad_s, m.omega_z) for m in col.truths]
+        scale = np.array([a / b if a is not None and b else math.nan for a, b in pairs]
+                         + [math.nan], dtype=float)  # ω1 = Ωz/ωz (9)
+        w1 = float(np.nanmedian(scale)) if np.isfinite(scale).any() else math.nan
+        std = np.array([m.omega_z_std for m in rates], dtype=float) * abs(w1)
+    else:
+        omega = np.array([m.omega_z for m in rates], dtype=float)
+        std = np.array([m.omega_z_std for m in rates], dtype=float)
+    warn: Counter[str] = Counter()
+    warn_t: dict[str, list[float]] = {}
+    for m in rates:
+        for w in m.warnings:
+            warn[w.code] += 1
+            warn_t.setdefault(w.code, []).append(m.t)
+    truths = sorted((m for m in col.truths if m.time_unit == unit), key=lambda m: m.t)
+    if physical:
+        truths = [m for m in truths if m.omega_z_rad_s is not None]
+        tv = [float(m.omega_z_rad_s) for m in truths if m.omega_z_rad_s is not None]
+    else:
+        tv = [m.omega_z for m in truths]
+    truth_end = truths[-1].t + truths[-1].count * truths[-1].dt if truths else None
+    return GyroSeries(
+        gyro_id=gid, physical=physical, time_unit=unit,
+        t=np.array([m.t for m in rates], dtype=float), omega=omega, omega_std=std,
+        warnings=warn, warning_t=warn_t,
+        truth_t=np.array([m.t for m in truths], dtype=float),
+        truth_omega=np.array(tv, dtype=float), truth_end=truth_end, bad_messages=col.bad)
+
+
+@dataclass(frozen=True)
+class AllanResult:
+    """Overlapping Allan deviation of a rate sequence and what is read off it."""
+
+    taus: FloatArray
+    adev: FloatArray
+    n_terms: FloatArray
+    arw: float
+    arw_method: str
+    bias_instability: float
+    tau_min: float
+    bias_instability_at_largest_tau: bool
+
+
+def allan(rate: FloatArray, dt: float) -> AllanResult:
+    """Overlapping ADEV of ``rate`` sampled every ``dt``; ARW and bias instability.
+
+    Parameters
+    ----------
+    rate : ndarray
+        Rate samples (rad/s or dimensionless), uniformly spaced.
+    dt : float
+        Sample interval Δt (s, or τ-unit).
+
+    Raises
+    ------
+    ReportError
+        Fewer than 8 samples or a non-positive interval.
+    """
+    import allantools
+
+    x = np.asarray(rate, dtype=float)
+    n = x.size
+    if n < 8 or not dt > 0:
+        raise ReportError(f"Allan deviation needs at least 8 samples at dt > 0 "
+                          f"(got {n} at dt={dt})")
+    m = np.unique(np.round(np.logspace(0, math.log10(max(n // 4, 1)), 48)).astype(int))
+    taus, adev, _err, ns = allantools.oadev(x, rate=1.0 / dt, data_type="freq",
+                                            taus=m * dt)
+    taus = np.asarray(taus, dtype=float)
+    adev = np.asarray(adev, dtype=float)
+    ns = np.asarray(ns, dtype=float)
+    keep = np.isfinite(adev) & (adev > 0)
+    taus, adev, ns = taus[keep], adev[keep], ns[keep]
+    if taus.size == 0:
+        raise ReportError("Allan deviation: the rate sequence is constant")
+    arw, method = _arw(taus, adev, ns)
+    i_min = int(np.argmin(adev))
+    return AllanResult(taus=taus, adev=adev, n_terms=ns, arw=arw, arw_method=method,
+                       bias_instability=float(adev[i_min]) / FLICKER_FACTOR,
+                       tau_min=float(taus[i_min]),
+                       bias_instability_at_largest_tau=i_min == taus.size - 1)
+
+
+def _arw(taus: FloatArray, adev: FloatArray, ns: FloatArray) -> tuple[float, str]:
+    """N of the −1/2 line through the white region (see the module docstring)."""
+    if taus.size >= 3:
+        lt, la = np.log(taus), np.log(adev)
+        slope = np.gradient(la, lt)
+        white = np.abs(slope + 0.5) <= WHITE_SLOPE_TOL
+        if white.any():
+            # log N = log σ_A + ½ log τ on the −1/2 line; weighted mean over the region
+            log_n = la[white] + 0.5 * lt[white]
+            return float(np.exp(np.average(log_n, weights=ns[white]))), "white-region fit"
+    return float(adev[0] * math.sqrt(taus[0])), "shortest tau"
+
+
+@dataclass
+class GyroReport:
+    """Everything ``summary.json`` says about one gyro (plus arrays for the figures)."""
+
+    series: GyroSeries
+    error: FloatArray
+    dt: float
+    lost_estimates: int
+    allan: AllanResult | None
+    allan_note: str | None = None
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready summary."""
+        s = self.series
+        e = self.error[np.isfinite(self.error)]
+        a = self.allan
+        unit = "rad/s" if s.physical else "dimensionless"
+        tu = s.time_unit
+        return {
+            "gyro_id": s.gyro_id,
+            "count": int(s.t.size),
+            "compared": int(e.size),
+            "truth_count": int(s.truth_t.size),
+            "rate_unit": unit,
+            "time_unit": tu,
+            "t_first": float(s.t[0]),
+            "t_last": float(s.t[-1]),
+            "output_interval": self.dt,
+            "rms_error": _num(np.sqrt(np.mean(e**2))) if e.size else None,
+            "mean_error": _num(np.mean(e)) if e.size else None,
+            "max_abs_error": _num(np.max(np.abs(e))) if e.size else None,
+            "mean_std": _num(np.mean(s.omega_std)),
+            "arw": _num(a.arw) if a else None,
+            "arw_unit": (f"{unit}*sqrt({tu})" if a else None),
+            "arw_method": a.arw_method if a else None,
+            "bias_instability": _num(a.bias_instability) if a else None,
+            "bias_instability_unit": unit if a else None,
+            "bias_instability_tau": _num(a.tau_min) if a else None,
+            "bias_instability_at_largest_tau": a.bias_instability_at_largest_tau if a else None,
+            "allan_note": self.allan_note,
+            "warnings": dict(sorted(s.warnings.items())),
+            "lost_estimates": self.lost_estimates,
+            "bad_messages": s.bad_messages,
+        }
+
+
+def _num(x: Any) -> float | None:
+    v = float(x)
+    return v if math.isfinite(v) else None
+
+
+def analyse(series: GyroSeries) -> GyroReport:
+    """Errors against the truth, lost estimates and the Allan deviation of one gyro."""
+    err = series.omega - series.truth_at(series.t)
+    d = np.diff(series.t)
+    d = d[d > 0]
+    dt = float(np.median(d)) if d.size else math.nan
+    lost = 0
+    if d.size:
+        big = d[d > 1.5 * dt]
+        lost = int(np.sum(np.round(big / dt) - 1))
+    result: AllanResult | None = None
+    note: str | None = None
+    try:
+        result = allan(series.omega, dt)
+        if lost:
+            note = f"{lost} lost estimates: the sequence was treated as uniform"
+    except ReportError as e:
+        note = str(e)
+    return GyroReport(series=series, error=err, dt=dt, lost_estimates=lost, allan=result,
+                      allan_note=note)
+
+
+def write_figures(rep: GyroReport, out: Path) -> list[Path]:
+    """``estimate_vs_truth_<id>.png``, ``error_hist_<id>.png``, ``allan_<id>.png``."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    s = rep.series
+    gid = s.gyro_id
+    tl = "t [s]" if s.time_unit == "s" else "τ"
+    paths = []
+
+    fig = Figure(figsize=(9, 4.5))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    ax.fill_between(s.t, s.omega - s.omega_std, s.omega + s.omega_std, color="C0",
+                    alpha=0.3, lw=0, label="±std")
+    ax.plot(s.t, s.omega, "C0", lw=1, label="estimate")
+    if s.truth_t.size:
+        tt = np.append(s.truth_t, s.truth_end) if s.truth_end is not None else s.truth_t
+        tv = np.append(s.truth_omega, s.truth_omega[-1]) if s.truth_end is not None \
+            else s.truth_omega
+        ax.plot(tt, tv, "k--", lw=1, label="truth")
+    ax.set_xlabel(tl)
+    ax.set_ylabel(f"ωz [{s.rate_unit}]")
+    ax.set_title(f"gyro {gid}: estimate vs truth")
+    ax.legend(loc="best")
+    ax.grid(alpha=0.3)
+    paths.append(_save(fig, out / f"estimate_vs_truth_{gid}.png"))
+
+    fig = Figure(figsize=(7, 4.5))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    e = rep.error[np.isfinite(rep.error)]
+    if e.size:
+        ax.hist(e, bins=min(60, max(10, int(math.sqrt(e.size)))), color="C1")
+        ax.axvline(float(np.mean(e)), color="k", ls="--", label=f"mean {np.mean(e):.3g}")
+        ax.legend(loc="best")
+    else:
+        ax.text(0.5, 0.5, "no truth in the recording", ha="center", transform=ax.transAxes)
+    ax.set_xlabel(f"estimate − truth [{s.rate_unit}]")
+    ax.set_ylabel("count")
+    ax.set_title(f"gyro {gid}: error histogram ({e.size} estimates)")
+    paths.append(_save(fig, out / f"error_hist_{gid}.png"))
+
+    fig = Figure(figsize=(7, 5))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    a = rep.allan
+    if a is not None:
+        ax.loglog(a.taus, a.adev, "o-", ms=3, label="overlapping ADEV")
+        ax.loglog(a.taus, a.arw / np.sqrt(a.taus), "k--", lw=1,
+                  label=f"ARW line N = {a.arw:.3g}")
+        ax.axhline(FLICKER_FACTOR * a.bias_instability, color="C3", ls=":",
+                   label=f"0.664·B, B = {a.bias_instability:.3g}")
+        ax.legend(loc="best")
+    else:
+        ax.text(0.5, 0.5, rep.allan_note or "no Allan deviation", ha="center",
+                transform=ax.transAxes)
+    ax.set_xlabel(f"averaging time [{s.time_unit}]")
+    ax.set_ylabel(f"σ_A [{s.rate_unit}]")
+    ax.set_title(f"gyro {gid}: Allan deviation of the rate output")
+    ax.grid(alpha=0.3, which="both")
+    paths.append(_save(fig, out / f"allan_{gid}.png"))
+    return paths
+
+
+def _save(fig: Any, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def write_report(path: str | Path, out: str | Path, *, gyros: Iterable[str] | None = None,
+                 allow_truncated: bool = False) -> dict[str, Any]:
+    """Read ``path``, write the PNGs and ``summary.json`` into ``out``; return the summary.
+
+    Raises
+    ------
+    RecordingError, ReportError
+        Bad file, no rate messages, or a requested gyro without rate messages.
+    """
+    series = load_series(path, allow_truncated=allow_truncated)
+    wanted = list(gyros) if gyros else list(series)
+    missing = [g for g in wanted if g not in series]
+    if missing:
+        raise ReportError(f"{path}: no rate messages for gyro(s) {', '.join(missing)} "
+                          f"(recorded: {', '.join(series)})")
+    target = Path(out)
+    target.mkdir(parents=True, exist_ok=True)
+    per_gyro: dict[str, Any] = {}
+    files: list[str] = []
+    for gid in wanted:
+        rep = analyse(series[gid])
+        per_gyro[gid] = rep.summary()
+        files += [p.name for p in write_figures(rep, target)]
+    summary: dict[str, Any] = {"recording": str(path), "gyros": per_gyro, "files": files}
+    (target / "summary.json").write_text(json.dumps(summary, indent=2) + "\n",
+                                         encoding="utf-8")
+    return summary
+
+
+def format_summary(summary: Mapping[str, Any]) -> str:
+    """A short human-readable table of :func:`write_report`'s summary."""
+    lines = [f"{'gyro':<8} {'count':>6} {'rms err':>10} {'mean err':>10} {'ARW':>10} "
+             f"{'bias inst':>10} {'lost':>5}  warnings"]
+    for gid, s in summary["gyros"].items():
+        def f(v: Any) -> str:
+            return f"{v:10.3g}" if isinstance(v, float) else f"{'-':>10}"
+        warn = ", ".join(f"{k}×{v}" for k, v in s["warnings"].items()) or "-"
+        lines.append(f"{gid:<8} {s['count']:>6d} {f(s['rms_error'])} {f(s['mean_error'])} "
+                     f"{f(s['arw'])} {f(s['bias_instability'])} {s['lost_estimates']:>5d}  "
+                     f"{warn}")
+    return "\n".join(lines)

@@ -1,0 +1,206 @@
+"""``gyro-ident report``: recordings built here with the project's recording writer from a
+KNOWN process (white rate noise of known σ at a known output interval, a known bias, a
+known truth), checked against closed forms (IEEE 952: σ_A(τ) = σ √(Δt/τ), so the angle
+random walk is N = σ √Δt) and against an Allan deviation computed here by hand from its
+definition (not with allantools)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.image import imread
+
+from gyro_ident.cli.main import main
+from gyro_ident.messages import RateMessage, RateWarning, TruthMessage, to_json_bytes
+from gyro_ident.recording import RawSample, RecordingWriter
+
+JSON = "application/json"
+W1 = 2.0 * math.pi * 5000.0  # ω1 rad/s (physical recordings)
+
+
+def _rate(gid: str, i: int, t: float, omega: float, std: float, *, physical: bool,
+          warnings: list[RateWarning] | None = None) -> RawSample:
+    w = omega / W1 if physical else omega
+    msg = RateMessage(gyro_id=gid, seq=i, t=t, time_unit="s" if physical else "tau",
+                      omega_z=w, omega_z_rad_s=omega if physical else None,
+                      omega_z_std=std / W1 if physical else std, a1=0.0025, a2=0.004,
+                      psi1=0.1, psi2=0.2, sigma2_est=0.0, method="kalman",
+                      warnings=warnings or [])
+    return RawSample(key=f"gyro/{gid}/rate", payload=to_json_bytes(msg), encoding=JSON)
+
+
+def _truth(gid: str, i: int, t: float, dt: float, count: int, omega: float, *,
+           physical: bool) -> RawSample:
+    w = omega / W1 if physical else omega
+    msg = TruthMessage(gyro_id=gid, seq=i, t=t, time_unit="s" if physical else "tau",
+                       dt=dt, count=count, omega_z=w, omega_z_mean=w,
+                       omega_z_rad_s=omega if physical else None,
+                       omega_z_mean_rad_s=omega if physical else None,
+                       sigma2=0.0, sigma2_mean=0.0)
+    return RawSample(key=f"gyro/{gid}/truth", payload=to_json_bytes(msg), encoding=JSON)
+
+
+def write_recording(path: Path, samples: list[RawSample]) -> Path:
+    with path.open("wb") as fh:
+        w = RecordingWriter(fh)
+        w.start({"software": "test_report"})
+        for i, s in enumerate(samples):
+            w.write(s, log_time_ns=1_000_000_000 + i * 1000)
+        w.finish()
+    return path
+
+
+def synthetic(path: Path, *, n: int, dt: float, sigma: float, bias: float, truth: float,
+              seed: int, physical: bool = True, gid: str = "g1", drop: range = range(0),
+              rrw: float = 0.0) -> tuple[Path, np.ndarray]:
+    """Estimates truth + bias + white noise σ (+ an optional random walk of the rate of
+    step rrw per sample) every dt; truth chunks of 10 estimate intervals."""
+    rng = np.random.default_rng(seed)
+    noise = sigma * rng.standard_normal(n) + rrw * np.cumsum(rng.standard_normal(n))
+    est = truth + bias + noise
+    chunk_dt = 10 * dt
+    samples = []
+    for j in range(n // 10 + 1):
+        samples.append(_truth(gid, j, j * chunk_dt, dt / 10, 100, truth, physical=physical))
+    for i in range(n):
+        if i in drop:
+            continue
+        warn = ([RateWarning(code="sigma2_tol", severity="warning", message="|σ2| large",
+                             value=2e-4)] if i % 100 == 0 else [])
+        samples.append(_rate(gid, i, (i + 0.5) * dt, float(est[i]), sigma, physical=physical,
+                             warnings=warn))
+    return write_recording(path, samples), est
+
+
+def hand_oadev(x: np.ndarray, m: int) -> float:
+    """Overlapping Allan deviation of frequency data at τ = m Δt, from IEEE 952 /
+    NIST SP1065 eq. (11) with phase = cumulative sum (Δt cancels for rate data)."""
+    phase = np.concatenate(([0.0], np.cumsum(x)))
+    d = phase[2 * m:] - 2.0 * phase[m:-m] + phase[:-2 * m]
+    return float(np.sqrt(np.mean(d**2) / (2.0 * m * m)))
+
+
+@pytest.fixture(scope="module")
+def white(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, np.ndarray]:
+    tmp = tmp_path_factory.mktemp("white")
+    rec, est = synthetic(tmp / "white.mcap", n=8000, dt=0.01, sigma=2e-3, bias=5e-4,
+                         truth=0.5, seed=1, drop=range(3000, 3005))
+    assert main(["report", str(rec), "--out", str(tmp / "out")]) == 0
+    summary = json.loads((tmp / "out" / "summary.json").read_text())
+    return tmp / "out", summary, est
+
+
+def test_arw_equals_sigma_sqrt_dt(white: tuple[Path, dict, np.ndarray]) -> None:
+    _, summary, _ = white
+    g = summary["gyros"]["g1"]
+    assert g["rate_unit"] == "rad/s" and g["time_unit"] == "s"
+    expected = 2e-3 * math.sqrt(0.01)  # IEEE 952 white rate noise: N = σ √Δt
+    assert g["arw"] == pytest.approx(expected, rel=0.05)
+    assert g["arw_method"] == "white-region fit"
+
+
+def test_bias_instability_consistent_with_adev_minimum(
+        white: tuple[Path, dict, np.ndarray]) -> None:
+    _, summary, est = white
+    g = summary["gyros"]["g1"]
+    # pure white noise: no floor, the minimum sits at the largest τ computed
+    assert g["bias_instability_at_largest_tau"] is True
+    m = round(g["bias_instability_tau"] / g["output_interval"])
+    kept = np.delete(est, range(3000, 3005))  # the report sees the 5 lost ones missing
+    assert 0.664 * g["bias_instability"] == pytest.approx(hand_oadev(kept, m), rel=1e-6)
+    # and that minimum lies on the white line within the large-τ statistical spread
+    line = 2e-3 * math.sqrt(0.01 / g["bias_instability_tau"])
+    assert 0.5 * line < 0.664 * g["bias_instability"] < 1.5 * line
+
+
+def test_bias_instability_interior_minimum(tmp_path: Path) -> None:
+    """White noise plus a rate random walk: the ADEV curve has an interior minimum."""
+    rec, est = synthetic(tmp_path / "rrw.mcap", n=6000, dt=0.01, sigma=2e-3, bias=0.0,
+                         truth=0.1, seed=2, rrw=2e-5)
+    assert main(["report", str(rec), "--out", str(tmp_path / "o")]) == 0
+    g = json.loads((tmp_path / "o" / "summary.json").read_text())["gyros"]["g1"]
+    assert g["bias_instability_at_largest_tau"] is False
+    m = round(g["bias_instability_tau"] / g["output_interval"])
+    assert 0.664 * g["bias_instability"] == pytest.approx(hand_oadev(est, m), rel=1e-6)
+    # white + random walk (IEEE 952): σ_A² = σ²Δt/τ + K²τ/3, K² = rrw²/Δt; the minimum
+    # of that closed form: (2/√3) σ K^(1/2)... compared loosely (curve is flat there)
+    k2 = (2e-5) ** 2 / 0.01
+    taus = np.logspace(-2, 2, 2000)
+    floor = float(np.min(np.sqrt((2e-3) ** 2 * 0.01 / taus + k2 * taus / 3.0)))
+    assert 0.7 * floor < 0.664 * g["bias_instability"] < 1.3 * floor
+
+
+def test_bias_is_mean_error_and_other_summary_fields(
+        white: tuple[Path, dict, np.ndarray]) -> None:
+    _, summary, _ = white
+    g = summary["gyros"]["g1"]
+    n = 8000 - 5
+    assert g["count"] == n and g["compared"] == n
+    assert g["mean_error"] == pytest.approx(5e-4, abs=4 * 2e-3 / math.sqrt(n))
+    assert g["rms_error"] == pytest.approx(math.hypot(5e-4, 2e-3), rel=0.05)
+    assert 3 * 2e-3 < g["max_abs_error"] < 6 * 2e-3
+    assert g["lost_estimates"] == 5
+    assert g["warnings"] == {"sigma2_tol": 79}  # every 100th, 3000 lost
+    assert g["mean_std"] == pytest.approx(2e-3, rel=1e-9)
+    assert set(g) >= {"count", "rms_error", "mean_error", "max_abs_error", "arw",
+                      "bias_instability", "warnings", "lost_estimates"}
+
+
+def test_pngs_exist_and_are_not_blank(white: tuple[Path, dict, np.ndarray]) -> None:
+    out, summary, _ = white
+    names = ["estimate_vs_truth_g1.png", "error_hist_g1.png", "allan_g1.png"]
+    assert summary["files"] == names
+    for name in names:
+        path = out / name
+        assert path.stat().st_size > 10_000
+        img = imread(path)
+        assert img.shape[0] > 300 and img.shape[1] > 500
+        assert float(np.std(img[..., :3])) > 0.05  # lines and text, not a blank canvas
+
+
+def test_dimensionless_arw_at_tau_unit_one(tmp_path: Path) -> None:
+    dtau = 50 * 2 * math.pi  # one estimate per 50 drive periods
+    rec, _ = synthetic(tmp_path / "tau.mcap", n=4000, dt=dtau, sigma=1e-6, bias=0.0,
+                       truth=8e-4, seed=3, physical=False, gid="a7")
+    assert main(["report", str(rec), "--out", str(tmp_path / "o"), "--gyro", "a7"]) == 0
+    g = json.loads((tmp_path / "o" / "summary.json").read_text())["gyros"]["a7"]
+    assert g["rate_unit"] == "dimensionless" and g["time_unit"] == "tau"
+    assert g["arw"] == pytest.approx(1e-6 * math.sqrt(dtau), rel=0.06)
+    assert abs(g["mean_error"]) < 4e-6 / math.sqrt(4000)
+
+
+def test_bad_inputs_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["report", str(tmp_path / "missing.mcap")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"this is not an mcap file at all" * 10)
+    assert main(["report", str(junk)]) == 2
+    assert "not an MCAP file" in capsys.readouterr().err
+    only_truth = write_recording(tmp_path / "truth.mcap",
+                                 [_truth("g1", 0, 0.0, 0.1, 10, 1.0, physical=True)])
+    assert main(["report", str(only_truth), "--out", str(tmp_path / "o")]) == 2
+    assert "no rate messages" in capsys.readouterr().err
+    rec, _ = synthetic(tmp_path / "ok.mcap", n=50, dt=0.1, sigma=1e-3, bias=0.0, truth=0.0,
+                       seed=4)
+    assert main(["report", str(rec), "--gyro", "g9", "--out", str(tmp_path / "o")]) == 2
+    assert "g9" in capsys.readouterr().err
+
+
+def test_cli_subprocess(tmp_path: Path) -> None:
+    rec, _ = synthetic(tmp_path / "s.mcap", n=400, dt=0.05, sigma=1e-3, bias=0.0,
+                       truth=0.2, seed=5)
+    out = tmp_path / "rep"
+    proc = subprocess.run([sys.executable, "-m", "gyro_ident.cli.main", "report", str(rec),
+                           "--out", str(out)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "g1" in proc.stdout and (out / "summary.json").is_file()
+    bad = subprocess.run([sys.executable, "-m", "gyro_ident.cli.main", "report",
+                          str(tmp_path / "nope.mcap")], capture_output=True, text=True,
+                         timeout=60)
+    assert bad.returncode == 2 and "nope.mcap" in bad.stderr
