@@ -17,7 +17,8 @@ from gyro_ident import __version__
 from gyro_ident.errors import GyroIdentError
 
 #: Command modules under ``gyro_ident.cli``, in the order ``--help`` lists them.
-COMMANDS: tuple[str, ...] = ("paper", "validity", "sub", "record", "replay", "estimate", "router")
+COMMANDS: tuple[str, ...] = ("paper", "validity", "sub", "record", "replay", "estimate", "router",
+                              "report")
 
 log = logging.getLogger("gyro_ident")
 
