@@ -50,6 +50,9 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
                    help="print the effective configuration as JSON and exit")
     add_zenoh_args(p)
     # --zenoh-config is an alias of --config; the mode of this command is always router.
+    for action in p._actions:
+        if action.dest == "mode":
+            action.help = "must be router, the default here"
     p.set_defaults(func=run, mode="router")
 
 
