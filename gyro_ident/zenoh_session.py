@@ -77,8 +77,9 @@ class ZenohSessionError(GyroIdentError, RuntimeError):
 def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
     """Add the project's shared Zenoh session options to ``parser``."""
     group = parser.add_argument_group("Zenoh session")
-    group.add_argument("--mode", choices=_MODES, default="peer",
-                       help="Zenoh session mode (default: peer)")
+    group.add_argument("--mode", choices=_MODES, default=None,
+                       help="Zenoh session mode (default: the --zenoh-config file's mode, "
+                            "else peer)")
     group.add_argument("--connect", metavar="ENDPOINT", action="append", default=None,
                        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
     group.add_argument("--listen", metavar="ENDPOINT", action="append", default=None,
@@ -110,7 +111,7 @@ def validate_zenoh_args(args: argparse.Namespace) -> None:
     UsageError
         If an endpoint is malformed or the configuration file is missing or invalid.
     """
-    if args.mode not in _MODES:
+    if args.mode is not None and args.mode not in _MODES:
         raise UsageError(f"--mode: must be one of {', '.join(_MODES)}, got {args.mode!r}")
     for option, endpoints in (("--connect", args.connect), ("--listen", args.listen)):
         for endpoint in endpoints or ():
@@ -126,6 +127,20 @@ def validate_zenoh_args(args: argparse.Namespace) -> None:
             raise UsageError(
                 f"--zenoh-config: {path}: invalid Zenoh configuration: {err}"
             ) from None
+
+
+def effective_mode(args: argparse.Namespace) -> str:
+    """The session mode: ``--mode`` if given, else the config file's ``mode``, else peer."""
+    if args.mode is not None:
+        return str(args.mode)
+    if args.zenoh_config is not None:
+        try:
+            mode = json.loads(zenoh.Config.from_file(str(args.zenoh_config)).get_json("mode"))
+        except (zenoh.ZError, ValueError):
+            mode = None
+        if mode in _MODES:
+            return str(mode)
+    return "peer"
 
 
 def _automatic(args: argparse.Namespace) -> bool:
@@ -158,19 +173,20 @@ def config_from_args(
         if args.zenoh_config is not None
         else zenoh.Config()
     )
-    conf.insert_json5("mode", json.dumps(args.mode))
+    mode = effective_mode(args)
+    conf.insert_json5("mode", json.dumps(mode))
     listen: list[str] | None = args.listen
     connect: list[str] | None = args.connect
     if _automatic(args):
-        if args.mode == "router":
+        if mode == "router":
             listen, connect = [args.rendezvous], []
-        elif args.mode == "client":
+        elif mode == "client":
             listen, connect = None, [args.rendezvous]
         elif take_rendezvous:
             listen, connect = [args.rendezvous], []
         else:
             listen, connect = [EPHEMERAL_LOOPBACK], [args.rendezvous]
-    elif listen is None and args.mode == "peer" and args.zenoh_config is None:
+    elif listen is None and mode == "peer" and args.zenoh_config is None:
         listen = [EPHEMERAL_LOOPBACK]  # Zenoh's peer default tcp/[::]:0 is every interface
     if listen is not None:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
@@ -198,7 +214,7 @@ def open_session(args: argparse.Namespace) -> zenoh.Session:
     ZenohSessionError
         If Zenoh cannot open the session.
     """
-    if _automatic(args) and args.mode == "peer":
+    if _automatic(args) and effective_mode(args) == "peer":
         try:
             session = zenoh.open(config_from_args(args, take_rendezvous=True))
         except zenoh.ZError as err:

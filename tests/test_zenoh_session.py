@@ -99,6 +99,8 @@ def test_config_file_is_applied_then_overridden(tmp_path: Path) -> None:
     assert get(conf, "mode") == "peer"  # the option overrides the file
     assert get(conf, "connect/endpoints") == ["tcp/127.0.0.1:17004"]
     assert get(conf, "scouting/multicast/enabled") is True  # the file's explicit choice
+    conf = config_from_args(parse("--zenoh-config", str(f)))
+    assert get(conf, "mode") == "client"  # without --mode the file's mode stands
     f.write_text('{ connect: { endpoints: ["tcp/127.0.0.1:17004"] } }')
     conf = config_from_args(parse("--zenoh-config", str(f)))
     assert get(conf, "scouting/multicast/enabled") is False
