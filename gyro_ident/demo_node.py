@@ -1,0 +1,346 @@
+"""``gyro-ident demo``: simulator and estimator as real subprocesses on a private port.
+
+The demo process opens its own Zenoh peer listening on a free loopback port
+(``tcp/127.0.0.1:<free>``, so it never meets a user's running nodes on the default
+rendezvous 7447), then starts ``gyro-estimator`` and ``gyro-sim`` (our own console
+scripts, or ``python -m`` of their modules when the scripts are not beside the
+interpreter) connecting to it. It subscribes to ``gyro/g1/rate``, ``gyro/g1/truth`` and
+``gyro/g1/status``, shows the live estimate, and when the simulator has finished the
+scenario (:mod:`gyro_ident.demo_scenario`) stops the estimator and writes into the
+output directory:
+
+* ``demo.png``: estimate vs truth with the std band, warnings and σ2;
+* ``summary.json``: the phase table and counts;
+* ``demo.mcap``: the rate/truth/status messages (:mod:`gyro_ident.recording` layout),
+  for ``gyro-ident report``;
+* ``gyro-sim.log``, ``gyro-estimator.log``: the subprocesses' output.
+
+Every path out of :func:`run_demo` (end of scenario, deadline, Ctrl-C, SIGTERM, an
+error) stops both subprocesses (SIGTERM, then SIGKILL after a grace period).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import queue
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any, TextIO
+
+import zenoh
+from pydantic import ValidationError
+
+from gyro_ident.demo_scenario import (
+    DemoScenario,
+    Trace,
+    format_phase_table,
+    phase_summary,
+    plot_demo,
+)
+from gyro_ident.errors import GyroIdentError
+from gyro_ident.messages import RateMessage, TruthMessage
+from gyro_ident.record_node import sample_from_zenoh, software_metadata
+from gyro_ident.recording import RawSample, RecordingWriter
+from gyro_ident.zenoh_session import add_zenoh_args, open_session
+
+__all__ = ["DemoResult", "run_demo"]
+
+log = logging.getLogger(__name__)
+
+#: Extra wall time allowed beyond the scenario (start-up, JIT, draining).
+START_ALLOWANCE_S = 20.0
+#: Grace period between SIGTERM and SIGKILL of a subprocess.
+KILL_GRACE_S = 5.0
+
+
+@dataclass
+class DemoResult:
+    """Outcome of :func:`run_demo`."""
+
+    code: int
+    trace: Trace
+    summary: dict[str, Any] | None = None
+
+
+def free_port() -> int:
+    """A free TCP port on 127.0.0.1 (bound and released: taken again at once)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def command(script: str, module: str) -> list[str]:
+    """Our console script beside the interpreter, else ``python -m module``."""
+    exe = Path(sys.executable).parent / script
+    if exe.is_file() and os.access(exe, os.X_OK):
+        return [str(exe)]
+    return [sys.executable, "-m", module]
+
+
+def _session_args(*opts: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(add_help=False)
+    add_zenoh_args(parser)
+    return parser.parse_args(list(opts))
+
+
+def open_private_session(attempts: int = 5) -> tuple[zenoh.Session, str]:
+    """A peer listening on a free loopback port; returns (session, endpoint)."""
+    last: Exception | None = None
+    for _ in range(attempts):
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        try:
+            return open_session(_session_args("--listen", endpoint)), endpoint
+        except GyroIdentError as err:  # the port was taken in between: try another
+            last = err
+    raise GyroIdentError(f"could not open a loopback Zenoh session: {last}")
+
+
+class _Children:
+    """The subprocesses of the demo; :meth:`stop_all` ends every one of them."""
+
+    def __init__(self) -> None:
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.logs: list[IO[bytes]] = []
+
+    def start(self, name: str, cmd: list[str], log_path: Path) -> subprocess.Popen[bytes]:
+        fh = log_path.open("wb")
+        self.logs.append(fh)
+        log.info("starting %s", " ".join(cmd))
+        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=fh,
+                                stderr=subprocess.STDOUT)
+        self.procs[name] = proc
+        return proc
+
+    def stop(self, name: str) -> int | None:
+        proc = self.procs.get(name)
+        if proc is None:
+            return None
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(KILL_GRACE_S)
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop on SIGTERM: killing it", name)
+                proc.kill()
+                proc.wait()
+        return proc.returncode
+
+    def stop_all(self) -> None:
+        for name in reversed(list(self.procs)):
+            self.stop(name)
+        for fh in self.logs:
+            fh.close()
+
+
+@contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt in the main thread (same cleanup as Ctrl-C)."""
+    def handler(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+class _Live:
+    """Live view: one status line rewritten in place (``\\r``) a few times a second on a
+    terminal, else a plain line per simulated second."""
+
+    def __init__(self, sc: DemoScenario, stream: TextIO, tty: bool) -> None:
+        self.sc = sc
+        self.stream = stream
+        self.tty = tty
+        self.next_line_t = 0.0
+        self.width = max(40, shutil.get_terminal_size((120, 24)).columns or 120) - 1
+        self.drawn = False
+
+    def line(self, trace: Trace) -> str | None:
+        """The status text of the latest estimate (None before the first one)."""
+        if not trace.rates:
+            return None
+        m = trace.rates[-1]
+        w1 = self.sc.omega1_rad_s
+        est = m.omega_z_rad_s if m.omega_z_rad_s is not None else m.omega_z * w1
+        truth = float(trace.truth_rad_s(_arr(m.t))[0]) if trace.truths else float("nan")
+        err = 100.0 * (est - truth) / abs(truth) if truth else float("nan")
+        warn = ",".join(w.code for w in m.warnings) or "-"
+        s2 = f"{m.sigma2_est:.2e}" if m.sigma2_est is not None else "-"
+        return (f"{self.sc.phase_at(m.t):<8} truth {truth:7.4f}  est {est:7.4f} "
+                f"± {m.omega_z_std * w1:.1e} rad/s  err {err:+6.2f}%  σ2 {s2}  warn {warn}")
+
+    def update(self, trace: Trace) -> None:
+        """Redraw (terminal) or print a line when a simulated second has passed."""
+        text = self.line(trace)
+        t = trace.rates[-1].t if trace.rates else 0.0
+        if self.tty:
+            frac = min(1.0, t / self.sc.duration_s)
+            bar = "#" * round(12 * frac) + "." * (12 - round(12 * frac))
+            full = f"[{bar}] {t:5.1f}/{self.sc.duration_s:.1f} s  {text or 'waiting...'}"
+            self.stream.write("\r" + full[:self.width].ljust(self.width))
+            self.stream.flush()
+            self.drawn = True
+        elif text and t >= self.next_line_t:
+            self.stream.write(f"t={t:6.2f} s  {text}\n")
+            self.stream.flush()
+            self.next_line_t = t + 1.0
+
+    def close(self) -> None:
+        """End the live line."""
+        if self.drawn:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _arr(x: float) -> Any:
+    import numpy as np
+
+    return np.array([x])
+
+
+def _receive(fifo: queue.Queue[tuple[RawSample, int]]) -> Callable[[zenoh.Sample], None]:
+    def on_sample(sample: zenoh.Sample) -> None:
+        fifo.put((sample_from_zenoh(sample), time.time_ns()))
+    return on_sample
+
+
+def _drain(fifo: queue.Queue[tuple[RawSample, int]], trace: Trace,
+           writer: RecordingWriter) -> int:
+    n = 0
+    while True:
+        try:
+            raw, t_ns = fifo.get_nowait()
+        except queue.Empty:
+            return n
+        writer.write(raw, t_ns)
+        n += 1
+        try:
+            if raw.key.endswith("/rate"):
+                trace.rates.append(RateMessage.model_validate_json(raw.payload))
+            elif raw.key.endswith("/truth"):
+                trace.truths.append(TruthMessage.model_validate_json(raw.payload))
+        except (ValidationError, ValueError) as err:
+            log.warning("undecodable message on %s: %s", raw.key, err)
+
+
+def _tail(path: Path, n: int = 15) -> str:
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    return "\n".join("    " + ln for ln in lines[-n:])
+
+
+def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
+             tty: bool | None = None) -> DemoResult:
+    """Run the scenario live; write the PNG, summary and recording into ``out``.
+
+    Returns a :class:`DemoResult` whose ``code`` is 0 on success, 1 when the estimator
+    produced no estimate (or a node failed, or the deadline passed), 130 on Ctrl-C.
+    """
+    stream = stream or sys.stdout
+    tty = stream.isatty() if tty is None else tty
+    out.mkdir(parents=True, exist_ok=True)
+    trace = Trace()
+    fifo: queue.Queue[tuple[RawSample, int]] = queue.Queue()
+    children = _Children()
+    session: zenoh.Session | None = None
+    live: _Live | None = None
+    rec_fh = (out / "demo.mcap").open("wb")
+    writer = RecordingWriter(rec_fh)
+    writer.start(software_metadata("gyro/g1/{rate,truth,status}"))
+    code = 0
+    problem: str | None = None
+    t0 = time.monotonic()
+    deadline = t0 + sc.duration_s + START_ALLOWANCE_S
+    try:
+        with _sigterm_as_interrupt():
+            session, endpoint = open_private_session()
+            for what in ("rate", "truth", "status"):
+                session.declare_subscriber(f"gyro/g1/{what}", _receive(fifo))
+            zopts = ["--connect", endpoint, "--listen", "tcp/127.0.0.1:0"]
+            stream.write(f"gyro-ident demo: {sc.params} at ω1 = {sc.omega1_rad_s:.1f} rad/s, "
+                         f"{sc.duration_s:.1f} s scenario (constant, step, σ2 drift); "
+                         f"private Zenoh peer {endpoint}\n")
+            stream.flush()
+            children.start("gyro-estimator",
+                           command("gyro-estimator", "gyro_ident.estimator_node")
+                           + sc.estimator_args() + zopts, out / "gyro-estimator.log")
+            sim = children.start("gyro-sim", command("gyro-sim", "sim_node.cli")
+                                 + sc.sim_args() + ["--wait-subscriber", "15"] + zopts,
+                                 out / "gyro-sim.log")
+            live = _Live(sc, stream, tty)
+            while sim.poll() is None:
+                if time.monotonic() > deadline:
+                    problem = (f"the scenario did not finish within "
+                               f"{sc.duration_s + START_ALLOWANCE_S:.0f} s")
+                    break
+                est = children.procs["gyro-estimator"]
+                if est.poll() is not None:
+                    problem = f"gyro-estimator exited early with status {est.returncode}"
+                    break
+                time.sleep(0.25)
+                _drain(fifo, trace, writer)
+                writer.maybe_flush()
+                live.update(trace)
+            if problem is None and sim.returncode != 0:
+                problem = f"gyro-sim exited with status {sim.returncode}"
+            # the last chunks: wait until the estimates stop coming (bounded)
+            quiet_since = time.monotonic()
+            while time.monotonic() - quiet_since < 0.6 and time.monotonic() < deadline + 5:
+                time.sleep(0.1)
+                if _drain(fifo, trace, writer):
+                    quiet_since = time.monotonic()
+            live.update(trace)
+    except KeyboardInterrupt:
+        problem, code = "interrupted", 130
+    finally:
+        if live is not None:
+            live.close()
+        children.stop_all()
+        if session is not None:
+            session.close()
+        _drain(fifo, trace, writer)
+        writer.finish()
+        rec_fh.close()
+    if problem is not None:
+        stream.write(f"gyro-ident demo: {problem}\n")
+        for name in ("gyro-sim", "gyro-estimator"):
+            tail = _tail(out / f"{name}.log")
+            if tail and code != 130:
+                stream.write(f"  last lines of {out / (name + '.log')}:\n{tail}\n")
+        code = code or 1
+    if not trace.rates:
+        stream.write("gyro-ident demo: the estimator produced no estimate\n")
+        return DemoResult(code or 1, trace)
+    stats = phase_summary(sc, trace)
+    png = plot_demo(sc, trace, out / "demo.png")
+    summary = {
+        "scenario": sc.model_dump(mode="json"),
+        "omega1_rad_s": sc.omega1_rad_s,
+        "estimates": len(trace.rates),
+        "truth_messages": len(trace.truths),
+        "completed": problem is None,
+        "wall_s": time.monotonic() - t0,
+        "phases": [s.as_dict() for s in stats],
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    stream.write("\n" + format_phase_table(stats) + "\n")
+    stream.write(f"\nwrote {png}, {out / 'summary.json'} and {out / 'demo.mcap'} "
+                 f"({len(trace.rates)} estimates in {summary['wall_s']:.1f} s); "
+                 f"see also: gyro-ident report {out / 'demo.mcap'}\n")
+    stream.flush()
+    return DemoResult(code, trace, summary)
