@@ -150,7 +150,7 @@ class NumericalInterpolant:
 
 
 def fast_rhs(prm: GyroParams) -> Callable[[float, Real], Real]:
-    """Scalar transcription of (10)-(11) for ``solve_ivp`` (about 10× faster than
+    """Scalar transcription of (10)-(11) for ``solve_ivp`` (10-25× faster per call than
     :func:`gyro_ident.model.equations.rhs`, which the tests check it against)."""
     j1, j2, j3, j4 = prm.j1, prm.j2, prm.j3, prm.j4
     wz, p, f0 = prm.omega_z, prm.p, prm.f0
