@@ -1,0 +1,132 @@
+"""``gyro-ident demo``: a real subprocess running real ``gyro-sim`` and ``gyro-estimator``
+subprocesses over Zenoh on a private loopback port.
+
+Expected values are the scenario's own inputs (the truth Ωz = ωz ω1 of (9) at the
+scenario's levels, the σ2 ramp crossing the estimator's tolerance only in the drift
+phase), never the estimator's output."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from matplotlib.image import imread
+
+from gyro_ident.demo_scenario import DemoScenario
+
+
+def demo_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "gyro_ident.cli.main", "demo", *args]
+
+
+def processes_using(endpoint: str) -> list[int]:
+    """Pids whose command line names the demo's private endpoint (its subprocesses)."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if endpoint in cmdline:
+            pids.append(int(entry.name))
+    return pids
+
+
+def endpoint_of(text: str) -> str:
+    m = re.search(r"private Zenoh peer (tcp/127\.0\.0\.1:\d+)", text)
+    assert m, text
+    return m.group(1)
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[subprocess.CompletedProcess[str],
+                                                                 Path, float]:
+    out = tmp_path_factory.mktemp("demo") / "out"
+    t0 = time.monotonic()
+    proc = subprocess.run(demo_cmd("--quick", "--out", str(out)), capture_output=True,
+                          text=True, timeout=85, env=dict(os.environ, MPLBACKEND="Agg"))
+    return proc, out, time.monotonic() - t0
+
+
+def test_quick_demo_exits_0_with_png_and_table(
+        quick_run: tuple[subprocess.CompletedProcess[str], Path, float]) -> None:
+    proc, out, wall = quick_run
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert wall < 60.0
+    png = out / "demo.png"
+    assert png.stat().st_size > 20_000
+    img = imread(png)
+    assert img.shape[0] > 500 and float(img[..., :3].std()) > 0.05
+    assert "phase" in proc.stdout and "mean est" in proc.stdout
+    # not a terminal: plain progress lines, one per simulated second or so
+    assert len(re.findall(r"^t=\s*\d+\.\d\d s ", proc.stdout, re.M)) >= 10
+    assert (out / "demo.mcap").stat().st_size > 1000
+    # every subprocess is gone
+    assert processes_using(endpoint_of(proc.stdout)) == []
+
+
+def test_quick_demo_tracks_truth_and_warns_in_drift_phase_only(
+        quick_run: tuple[subprocess.CompletedProcess[str], Path, float]) -> None:
+    proc, out, _ = quick_run
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] is True
+    sc = DemoScenario.model_validate({"scale": 0.6})
+    w1 = 2 * math.pi * 1000.0 / 0.6
+    assert summary["omega1_rad_s"] == pytest.approx(w1, rel=1e-12)
+    phases = {p["name"]: p for p in summary["phases"]}
+    assert list(phases) == ["constant", "step", "drift"]
+    # truth = the scenario's ωz levels times ω1 (9)
+    assert phases["constant"]["truth_rad_s"] == pytest.approx(0.0008 * w1, rel=1e-6)
+    assert phases["step"]["truth_rad_s"] == pytest.approx(0.0004 * w1, rel=1e-6)
+    for name in ("constant", "step"):
+        p = phases[name]
+        assert p["n_settled"] >= 50
+        assert abs(p["mean_estimate_rad_s"] - p["truth_rad_s"]) <= 0.005 * p["truth_rad_s"]
+        assert abs(p["error_pct"]) <= 0.5
+        assert 0.0 < p["std_reported_rad_s"] < 0.01 * p["truth_rad_s"]
+    # σ2 ramps from 0 to 0.8e-4 by the drift phase start: quiet before, warning after
+    assert phases["constant"]["warnings"].get("sigma2_large", 0) == 0
+    assert phases["drift"]["warnings"].get("sigma2_large", 0) >= 10
+    assert phases["drift"]["sigma2_true_end"] == pytest.approx(
+        sc.sigma2_drift_per_s * sc.duration_s, rel=0.02)
+    assert phases["drift"]["sigma2_true_end"] > sc.sigma2_tol
+
+
+def test_ctrl_c_stops_demo_and_its_subprocesses(tmp_path: Path) -> None:
+    proc = subprocess.Popen(demo_cmd("--quick", "--out", str(tmp_path / "o")),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=dict(os.environ, MPLBACKEND="Agg"))
+    assert proc.stdout is not None
+    seen = ""
+    endpoint = None
+    deadline = time.monotonic() + 40
+    try:
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            seen += line
+            if endpoint is None and "private Zenoh peer" in line:
+                endpoint = endpoint_of(line)
+            if line.startswith("t=") and endpoint and len(processes_using(endpoint)) >= 2:
+                break  # estimates are flowing: both subprocesses are up
+        assert endpoint is not None, seen
+        assert len(processes_using(endpoint)) >= 2, seen
+        proc.send_signal(signal.SIGINT)  # to the demo only, not its process group
+        rest, _ = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, seen + rest
+    assert "interrupted" in rest
+    assert processes_using(endpoint) == []
