@@ -49,3 +49,28 @@ def test_std_shrinks_below_measurement_noise():
     xs, _, st = _run(z, sd**2)
     assert np.sqrt(st.cov[0, 0]) < 0.6 * sd
     assert np.std(xs[200:] - 8e-4) < 0.6 * sd
+
+
+def test_steps_equal_filterpy_kalman_filter():
+    from filterpy.common import Q_continuous_white_noise
+    from filterpy.kalman import KalmanFilter
+
+    rng = np.random.default_rng(9)
+    sd, period = 1e-8, 100.0
+    z = 8e-4 + sd * rng.standard_normal(50)
+    st = kalman_init(float(z[0]), sd**2, 0.0, CFG, period)
+    kf = KalmanFilter(dim_x=2, dim_z=1)
+    kf.x = st.x.copy()
+    kf.P = st.cov.copy()
+    kf.F = np.array([[1.0, period], [0.0, 1.0]])
+    kf.H = np.array([[1.0, 0.0]])
+    kf.R = np.array([[sd**2]])
+    kf.Q = Q_continuous_white_noise(dim=2, dt=period,
+                                    spectral_density=CFG.tracking_index * sd**2 / period**3)
+    for k in range(1, z.size):
+        st, jumped = kalman_step(st, float(z[k]), sd**2, k * period, CFG)
+        kf.predict()
+        kf.update(z[k])
+        assert not jumped
+        np.testing.assert_allclose(st.x, kf.x, rtol=1e-12, atol=1e-22)
+        np.testing.assert_allclose(st.cov, kf.P, rtol=1e-9, atol=1e-40)

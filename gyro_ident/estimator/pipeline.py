@@ -209,7 +209,8 @@ class GyroEstimatorState:
     counters: FaultCounters = field(default_factory=FaultCounters)
     last: Estimate | None = None
     logged: frozenset[str] = frozenset()
-    fold_cache: tuple[tuple[float, int], tuple[bool, float]] | None = None
+    # (ωz, σ2) of the last jump-risk computation, its result, blocks since
+    fold_cache: tuple[tuple[float, float], tuple[bool, float], int] | None = None
 
 
 def initial_state(gyro_id: str) -> GyroEstimatorState:
@@ -366,14 +367,16 @@ def _estimates(
             a1 > 0 and a2 > 0) else math.inf
         s2 = float(ident.sigma2[i]) if math.isfinite(ident.sigma2[i]) else 0.0
         wcfg = cfg.warnings
-        key = (float(f"{z:.2g}"), round(s2 / 2e-5))
-        if wcfg.fold_check == "off":
+        if wcfg.fold_check == "off" or not (math.isfinite(z) and z != 0.0) or not (
+                a1 > wcfg.min_drive_amplitude):
             fold = (False, 0.0)
-        elif fold_cache is not None and fold_cache[0] == key:
+        elif fold_cache is not None and (_near(fold_cache[0], z, s2)
+                                         or fold_cache[2] < _FOLD_MIN_BLOCKS):
             fold = fold_cache[1]
+            fold_cache = (fold_cache[0], fold, fold_cache[2] + 1)
         else:
             fold = jump_risk(prm, z, s2, wcfg.fold_index_tol, wcfg.fold_check == "exact")
-            fold_cache = (key, fold)
+            fold_cache = ((z, s2), fold, 0)
         warns = estimate_warnings(
             prm, cfg.warnings, a1=a1, sigma2=s2, omega_z=z,
             omega_z_88=float(ident.omega_z_88[i]),
@@ -418,6 +421,17 @@ def _estimates(
             segment_seq_first=seg.seq_first,
         ))
     return replace(seg, kalman=kal), counters, out, fold_cache
+
+
+#: The exact jump-risk test (~0.2 s) runs at most once per this many blocks per gyro.
+_FOLD_MIN_BLOCKS = 200
+
+
+def _near(cached: tuple[float, float], omega_z: float, sigma2: float) -> bool:
+    """Whether the jump-risk result computed at ``cached`` (ωz, σ2) still applies:
+    within 5 % in ωz and 2e−5 in σ2 (no recomputation on estimation jitter)."""
+    wz0, s20 = cached
+    return abs(omega_z - wz0) <= 0.05 * abs(wz0) and abs(sigma2 - s20) <= 2e-5
 
 
 def _finite(x: Any) -> float:
