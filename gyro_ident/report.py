@@ -68,6 +68,7 @@ __all__ = [
     "allan",
     "analyse",
     "load_series",
+    "skip_start",
     "write_figures",
     "write_report",
 ]
@@ -431,9 +432,30 @@ def _save(fig: Any, path: Path) -> Path:
     return path
 
 
+def skip_start(series: GyroSeries, skip: float) -> GyroSeries:
+    """``series`` without the estimates before ``t_first + skip`` (a start-up transient)."""
+    if skip <= 0:
+        return series
+    keep = series.t >= series.t[0] + skip
+    if not keep.any():
+        raise ReportError(f"gyro {series.gyro_id}: --skip {skip:g} leaves no estimate "
+                          f"(recorded span {series.t[-1] - series.t[0]:g} {series.time_unit})")
+    kept = {k: [t for t in v if t >= series.t[0] + skip] for k, v in series.warning_t.items()}
+    return GyroSeries(
+        gyro_id=series.gyro_id, physical=series.physical, time_unit=series.time_unit,
+        t=series.t[keep], omega=series.omega[keep], omega_std=series.omega_std[keep],
+        warnings=Counter({k: len(v) for k, v in kept.items() if v}),
+        warning_t={k: v for k, v in kept.items() if v}, truth_t=series.truth_t,
+        truth_omega=series.truth_omega, truth_end=series.truth_end,
+        bad_messages=series.bad_messages)
+
+
 def write_report(path: str | Path, out: str | Path, *, gyros: Iterable[str] | None = None,
-                 allow_truncated: bool = False) -> dict[str, Any]:
+                 allow_truncated: bool = False, skip: float = 0.0) -> dict[str, Any]:
     """Read ``path``, write the PNGs and ``summary.json`` into ``out``; return the summary.
+
+    ``skip`` drops the estimates of the first ``skip`` time units of each gyro (from its
+    first estimate) before any statistic: a start-up transient.
 
     Raises
     ------
@@ -451,10 +473,11 @@ def write_report(path: str | Path, out: str | Path, *, gyros: Iterable[str] | No
     per_gyro: dict[str, Any] = {}
     files: list[str] = []
     for gid in wanted:
-        rep = analyse(series[gid])
+        rep = analyse(skip_start(series[gid], skip))
         per_gyro[gid] = rep.summary()
         files += [p.name for p in write_figures(rep, target)]
-    summary: dict[str, Any] = {"recording": str(path), "gyros": per_gyro, "files": files}
+    summary: dict[str, Any] = {"recording": str(path), "skip": skip, "gyros": per_gyro,
+                               "files": files}
     (target / "summary.json").write_text(json.dumps(summary, indent=2) + "\n",
                                          encoding="utf-8")
     return summary

@@ -204,3 +204,25 @@ def test_cli_subprocess(tmp_path: Path) -> None:
                           str(tmp_path / "nope.mcap")], capture_output=True, text=True,
                          timeout=60)
     assert bad.returncode == 2 and "nope.mcap" in bad.stderr
+
+
+def test_skip_drops_the_start_up_transient(tmp_path: Path) -> None:
+    """The first 2 s of estimates are off by 1 rad/s; --skip 2 leaves only the bias."""
+    rng = np.random.default_rng(6)
+    dt, n = 0.1, 300
+    samples = [_truth("g1", j, j * 1.0, 0.01, 100, 0.3, physical=True) for j in range(31)]
+    for i in range(n):
+        t = (i + 0.5) * dt
+        off = 1.0 if t < 2.0 else 0.0
+        samples.append(_rate("g1", i, t, 0.3 + 1e-3 + off + 1e-4 * rng.standard_normal(),
+                             1e-4, physical=True))
+    rec = write_recording(tmp_path / "skip.mcap", samples)
+    assert main(["report", str(rec), "--out", str(tmp_path / "a")]) == 0
+    full = json.loads((tmp_path / "a" / "summary.json").read_text())["gyros"]["g1"]
+    assert full["max_abs_error"] > 0.9
+    assert main(["report", str(rec), "--out", str(tmp_path / "b"), "--skip", "2"]) == 0
+    cut = json.loads((tmp_path / "b" / "summary.json").read_text())["gyros"]["g1"]
+    assert cut["count"] == n - 20
+    assert cut["mean_error"] == pytest.approx(1e-3, abs=4e-4 / math.sqrt(n - 20) * 4)
+    assert cut["max_abs_error"] < 1e-3 + 6e-4
+    assert main(["report", str(rec), "--out", str(tmp_path / "c"), "--skip", "-1"]) == 2
