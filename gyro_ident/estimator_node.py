@@ -1,0 +1,206 @@
+"""``gyro-estimator``: identify the angular rate of every gyro publishing signal chunks.
+
+Subscribes to ``gyro/*/signals`` (or ``gyro/<id>/signals`` for each ``--gyro-id``),
+runs the pure estimator core (:mod:`gyro_ident.estimator.pipeline`) per gyro and
+publishes ``gyro/<id>/rate``, ``gyro/<id>/status`` and the queryable
+``gyro/<id>/rate/last`` (see :mod:`gyro_ident.estimator_node_loop`). The device model
+comes from ``--params NAME|FILE`` or, when omitted, from the simulator's queryable
+``gyro/<id>/params`` (a bounded query; failures are counted as ``params_unavailable``
+on the status topic and retried, the chunks meanwhile counted as ``no_params``).
+
+Every option is validated before the Zenoh session is opened: bad options give a
+message on stderr and exit status 2. SIGINT/SIGTERM stop the node cleanly (exit 0).
+
+Examples
+--------
+With the simulator's parameters (asked over Zenoh)::
+
+    gyro-sim --params SET5 --as-fast-as-possible &
+    gyro-estimator
+
+A fixed device model, one gyro, the (88) formula fed to the filter::
+
+    gyro-estimator --params SET5 --gyro-id g1 --method 88 --window-periods 100
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from typing import Any
+
+from pydantic import ValidationError
+
+from gyro_ident.errors import GyroIdentError, UsageError
+from gyro_ident.params import GyroParams, load_params, preset
+from gyro_ident.wire import validate_gyro_id
+from gyro_ident.zenoh_session import add_zenoh_args, open_session, validate_zenoh_args
+
+__all__ = ["build_parser", "build_settings", "main"]
+
+log = logging.getLogger("gyro_ident.estimator_node")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``gyro-estimator`` argument parser."""
+    parser = argparse.ArgumentParser(
+        prog="gyro-estimator",
+        description="Identify the angular rate ωz of MEMS gyroscopes from their drive and "
+                    "sense signals on Zenoh (lock-in demodulation, (87)/(88)/σ2-corrected "
+                    "identification, Kalman filter, σ2-sensitivity warnings).",
+    )
+    dev = parser.add_argument_group("device and gyros")
+    dev.add_argument("--params", default=None, metavar="NAME|FILE",
+                     help="device model: preset (SET5, ...) or TOML/JSON file; default: "
+                          "ask the simulator's gyro/<id>/params queryable")
+    dev.add_argument("--params-timeout", type=float, default=2.0, metavar="S",
+                     help="bound of one params query (default 2 s)")
+    dev.add_argument("--params-retry", type=float, default=5.0, metavar="S",
+                     help="wait before asking again after a failed query (default 5 s)")
+    dev.add_argument("--gyro-id", action="append", default=None, metavar="ID",
+                     help="serve only this gyro (repeatable; default: every gyro)")
+    est = parser.add_argument_group("estimator")
+    est.add_argument("--window-periods", type=float, default=50.0, metavar="N",
+                     help="demodulation window, drive periods (default 50)")
+    est.add_argument("--every", type=int, default=1, metavar="K",
+                     help="publish every K-th window estimate (default 1)")
+    est.add_argument("--method", choices=("corrected", "87", "88"), default="corrected",
+                     help="formula fed to the Kalman filter (default corrected)")
+    est.add_argument("--tracking-index", type=float, default=None, metavar="L",
+                     help="Kalman tracking index q T³/R (default 1e-3)")
+    est.add_argument("--chi2-gate", type=float, default=None, metavar="G",
+                     help="Kalman jump gate on the normalised innovation (default 16)")
+    est.add_argument("--sigma2-tol", type=float, default=None, metavar="X",
+                     help="warn when |σ2| exceeds X (default 1e-4)")
+    est.add_argument("--bias-tol", type=float, default=None, metavar="X",
+                     help="warn when |ω88 − ωcorrected|/|ωcorrected| exceeds X (default 0.01)")
+    est.add_argument("--fold-check", choices=("exact", "index", "off"), default=None,
+                     help="jump-risk test (default exact; 'index' is much cheaper)")
+    est.add_argument("--min-drive-amplitude", type=float, default=None, metavar="A",
+                     help="a1 below A: drive collapsed (default 1e-7)")
+    est.add_argument("--saturation-level", type=float, default=None, metavar="X",
+                     help="warn when |φ| or |ϑ| reaches X (default: off)")
+    node = parser.add_argument_group("node")
+    node.add_argument("--node-name", default=None, metavar="NAME",
+                      help="node name in the status messages (default est-<pid>)")
+    node.add_argument("--status-period", type=float, default=1.0, metavar="S",
+                      help="seconds between status messages (default 1)")
+    node.add_argument("--queue-size", type=int, default=4096, metavar="N",
+                      help="chunks buffered between Zenoh and the worker (default 4096)")
+    node.add_argument("--overflow-wait", type=float, default=1.0, metavar="S",
+                      help="how long a full buffer holds up the sender before a chunk is "
+                           "dropped and counted as overflow (default 1 s)")
+    node.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
+    add_zenoh_args(parser)
+    return parser
+
+
+def _estimator_fields(args: argparse.Namespace) -> dict[str, Any]:
+    """The EstimatorConfig fields given on the command line (without params)."""
+    kalman = {k: v for k, v in (("tracking_index", args.tracking_index),
+                                ("chi2_gate", args.chi2_gate)) if v is not None}
+    warn = {k: v for k, v in (("sigma2_tol", args.sigma2_tol), ("bias_tol", args.bias_tol),
+                              ("fold_check", args.fold_check),
+                              ("min_drive_amplitude", args.min_drive_amplitude),
+                              ("saturation_level", args.saturation_level)) if v is not None}
+    out: dict[str, Any] = {"window_periods": args.window_periods,
+                           "output_decimation": args.every, "method": args.method}
+    if kalman:
+        out["kalman"] = kalman
+    if warn:
+        out["warnings"] = warn
+    return out
+
+
+def _validation_message(err: ValidationError) -> str:
+    parts = []
+    for e in err.errors():
+        loc = ".".join(str(x) for x in e["loc"]) or "config"
+        parts.append(f"{loc}: {e['msg'].removeprefix('Value error, ')}")
+    return "; ".join(parts)
+
+
+def build_settings(args: argparse.Namespace) -> Any:
+    """Validate every option (no Zenoh involved); return the node's settings.
+
+    Raises
+    ------
+    GyroIdentError
+        On any invalid option or parameter file.
+    """
+    from gyro_ident.estimator.pipeline import EstimatorConfig
+    from gyro_ident.estimator_node_loop import NodeSettings
+
+    validate_zenoh_args(args)
+    params: GyroParams | None = load_params(args.params) if args.params is not None else None
+    fields = _estimator_fields(args)
+    try:  # check the estimator options now, against the real or a stand-in device
+        cfg = EstimatorConfig.model_validate({**fields, "params": params or preset("SET5")})
+    except ValidationError as err:
+        raise UsageError(_validation_message(err)) from None
+    ids = None
+    if args.gyro_id:
+        for gid in args.gyro_id:
+            try:
+                validate_gyro_id(gid)
+            except ValueError as err:
+                raise UsageError(f"--gyro-id: {err}") from None
+        ids = tuple(dict.fromkeys(args.gyro_id))
+    for name in ("params_timeout", "params_retry", "status_period", "overflow_wait"):
+        value = getattr(args, name)
+        if not value > 0 or value == float("inf"):
+            raise UsageError(f"--{name.replace('_', '-')}: must be > 0 and finite, got {value}")
+    if not 1 <= args.queue_size <= 1 << 20:
+        raise UsageError(f"--queue-size: must be 1..{1 << 20}, got {args.queue_size}")
+    node_name = args.node_name or f"est-{os.getpid()}"
+    if not node_name or len(node_name) > 64:
+        raise UsageError("--node-name: 1-64 characters")
+    config = cfg.model_dump(exclude={"params"})
+    return NodeSettings(
+        node=node_name, config=config, params=params, gyro_ids=ids,
+        params_timeout_s=args.params_timeout, params_retry_s=args.params_retry,
+        status_period_s=args.status_period, queue_size=args.queue_size,
+        overflow_wait_s=args.overflow_wait,
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``gyro-estimator``; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING - 10 * min(args.verbose, 2),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    stop = threading.Event()
+
+    def _on_signal(signum: int, _frame: Any) -> None:
+        log.info("signal %d: stopping", signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
+    try:
+        settings = build_settings(args)
+    except GyroIdentError as err:
+        print(f"gyro-estimator: error: {err}", file=sys.stderr)
+        return 2
+    if stop.is_set():
+        return 0
+    from gyro_ident.estimator_node_loop import EstimatorNode
+
+    try:
+        session = open_session(args)
+    except GyroIdentError as err:
+        print(f"gyro-estimator: error: {err}", file=sys.stderr)
+        return 1
+    EstimatorNode(session, settings).run(stop)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

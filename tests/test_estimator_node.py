@@ -1,0 +1,479 @@
+"""``gyro-estimator`` against ``gyro-sim``: separate real processes over Zenoh on 127.0.0.1.
+
+Ports 17700-17799 are reserved for this file. One estimator process (no ``--params``:
+it asks each simulator's ``gyro/<id>/params`` queryable) serves every gyro of the
+module; four simulator processes (constant, step, ramp, σ2-detuned) and the test's own
+publisher (bad payloads, a gyro without a params source) feed it at the same time.
+
+Device: SET5 (c1 = c2 = 5e-4, the paper's Fig. 13 identification set), engine ``full``
+(the equations of motion (10)-(11), the ground truth), started on the steady state of
+the slow flow (a10, ψ10, a20, ψ20 from the fixed point of (59),
+:func:`gyro_ident.estimator.signals.steady_amplitudes`), so a constant rate needs no
+settling beyond the O(ε) difference between (10)-(11) and (50)-(56) (a transient of
+~1e-6 relative, measured), and a change of rate relaxes with the device's own time
+constant 2/c = 4000 τ. Reference values: the simulator's ωz profile (the truth), not
+the estimator. 20 samples per drive period, 50-period windows: 1000 samples per window.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cmath
+import math
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+
+from gyro_ident.estimator.signals import steady_amplitudes
+from gyro_ident.estimator_node_loop import decode_rate_attachment
+from gyro_ident.messages import EstimatorStatus, ParamsMessage, RateMessage
+from gyro_ident.params import GyroParams, preset
+from gyro_ident.wire import encode_signals
+from gyro_ident.zenoh_session import add_zenoh_args, open_session
+from sim_node.noise import NoiseConfig
+from sim_node.simulation import SimConfig, simulate
+
+BIN = Path(sys.executable).parent
+PORT = 17710
+ENDPOINT = f"tcp/127.0.0.1:{PORT}"
+WINDOW = 1000  # samples per 50-period window at 20 samples per period (Δτ = 2π/20)
+DT = 2.0 * math.pi / 20.0
+W0, W1 = 0.0008, 0.0004  # SET5's ωz and the value after the step / ramp
+TAU_C = 2.0 / 5e-4  # amplitude relaxation time 2/c of SET5 (c1 = c2 = 5e-4)
+SIGMA2_DETUNED = 5e-4  # 5× the default warning tolerance sigma2_tol = 1e-4
+
+
+def settled(prm: GyroParams) -> GyroParams:
+    """``prm`` started on the fixed point of the autonomous slow flow (59)."""
+    a1, a2 = steady_amplitudes(prm)
+    return prm.replace(a10=abs(a1), psi10=cmath.phase(a1), a20=abs(a2), psi20=cmath.phase(a2))
+
+
+def n_samples(duration_tau: float) -> int:
+    return math.ceil(duration_tau / DT - 1e-9)  # as gyro-sim --duration does
+
+
+def wait_until(cond: Callable[[], bool], timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return cond()
+
+
+@dataclass
+class Sim:
+    gyro: str
+    params: Path
+    duration_tau: float
+    profile: str | None = None
+    noise: float | None = None
+    seed: int = 5
+    chunk: int = 1024
+    proc: subprocess.Popen[str] | None = None
+
+    def argv(self) -> list[str]:
+        out = [str(BIN / "gyro-sim"), "--connect", ENDPOINT, "--params", str(self.params),
+               "--gyro-id", self.gyro, "--engine", "full", "--fs", "20x",
+               "--duration", f"{self.duration_tau}tau", "--as-fast-as-possible",
+               "--chunk", str(self.chunk), "--seed", str(self.seed),
+               "--wait-subscriber", "30", "--node-name", f"sim-{self.gyro}"]
+        if self.profile:
+            out += ["--omega-z", self.profile]
+        if self.noise:
+            out += ["--drive-noise", str(self.noise), "--sense-noise", str(self.noise)]
+        return out
+
+    def config(self) -> SimConfig:
+        from gyro_ident.params import load_params
+
+        noise = (NoiseConfig(drive_noise_density=self.noise, sense_noise_density=self.noise)
+                 if self.noise else NoiseConfig())
+        return SimConfig(params=load_params(self.params), engine="full",
+                         samples_per_period=20.0, omega_z=self.profile, noise=noise,
+                         seed=self.seed, dtype="float32")
+
+
+@dataclass
+class World:
+    tmp: Path
+    est: subprocess.Popen[str]
+    session: zenoh.Session
+    sims: dict[str, Sim]
+    rates: dict[str, list[tuple[RateMessage, bytes | None]]] = field(default_factory=dict)
+    status: dict[str, list[EstimatorStatus]] = field(default_factory=dict)
+    errors: list[str] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    subs: list[Any] = field(default_factory=list)
+    sent_bad: list[int] = field(default_factory=list)
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        att = None if sample.attachment is None else sample.attachment.to_bytes()
+        with self.lock:
+            try:
+                gid = key.split("/")[1]
+                if key.endswith("/rate"):
+                    self.rates.setdefault(gid, []).append(
+                        (RateMessage.model_validate_json(data), att))
+                elif key.endswith("/status") and not key.startswith("gyro/sim/"):
+                    self.status.setdefault(gid, []).append(
+                        EstimatorStatus.model_validate_json(data))
+            except Exception as err:  # asserted empty
+                self.errors.append(f"{key}: {err}")
+
+    def rate_list(self, gid: str) -> list[RateMessage]:
+        with self.lock:
+            return [r for r, _ in self.rates.get(gid, [])]
+
+    def last_status(self, gid: str) -> EstimatorStatus | None:
+        with self.lock:
+            got = self.status.get(gid)
+            return got[-1] if got else None
+
+    def stop_estimator(self) -> int:
+        if self.est.poll() is None:
+            self.est.send_signal(signal.SIGTERM)
+        return self.est.wait(timeout=20)
+
+
+def _session() -> zenoh.Session:
+    parser = argparse.ArgumentParser()
+    add_zenoh_args(parser)
+    return open_session(parser.parse_args(["--connect", ENDPOINT]))
+
+
+def bad_params_message(prm: GyroParams, gyro: str) -> bytes:
+    msg = ParamsMessage(gyro_id=gyro, params=prm, p=prm.p, engine="full", time_unit="tau",
+                        dt=DT, samples_per_period=20.0, chunk=WINDOW, dtype="float64",
+                        omega_z_profile=f"const:{prm.omega_z}", realtime=False, node="test")
+    return msg.model_dump_json().encode()
+
+
+def good_chunks(prm: GyroParams, n: int) -> list[tuple[bytes, bytes | None]]:
+    """n in-process chunks ((10)-(11)) of one window each, float64, encoded for the wire."""
+    cfg = SimConfig(params=prm, engine="full", samples_per_period=20.0, dtype="float64")
+    c = simulate(cfg, "bad", n * WINDOW)
+    out = []
+    for k in range(n):
+        s = slice(k * WINDOW, (k + 1) * WINDOW)
+        out.append(encode_signals(gyro_id="bad", seq=k, t0=k * WINDOW * c.dt, dt=c.dt,
+                                  time_unit="tau", drive=c.drive[s], sense=c.sense[s],
+                                  p=prm.p, dtype="float64", publish_time_unix_s=time.time()))
+    return out
+
+
+def send_bad_stream(session: zenoh.Session, prm: GyroParams) -> list[int]:
+    """Good chunks with every kind of fault between them; returns the good seqs sent."""
+    chunks = good_chunks(prm, 11)
+    pub = session.declare_publisher("gyro/bad/signals",
+                                    congestion_control=zenoh.CongestionControl.BLOCK,
+                                    reliability=zenoh.Reliability.RELIABLE)
+    assert wait_until(lambda: pub.matching_status.matching, 20)
+    sent: list[int] = []
+
+    def good(k: int) -> None:
+        pub.put(chunks[k][0], attachment=chunks[k][1])
+        sent.append(k)
+
+    for k in range(4):
+        good(k)
+    p4 = chunks[4][0]
+    header_len = struct.unpack_from("<H", p4, 6)[0]
+    pub.put(p4[:100])  # truncated
+    pub.put(p4[:4] + struct.pack("<H", 99) + p4[6:])  # schema version 99
+    pub.put(p4[:header_len] + struct.pack("<d", math.nan) + p4[header_len + 8:])  # NaN
+    pub.put(p4 + b"\0" * 8)  # longer than the header announces
+    pub.put(b"GYSG")  # 4 bytes: shorter than any header
+    good(4)
+    pub.put(chunks[4][0])  # duplicate seq 4
+    good(6)  # seq 5 missing: a gap
+    pub.put(chunks[5][0])  # seq 5 now: out of order
+    for k in (7, 8, 9):
+        good(k)
+    # seq 10 with the sample interval halved: a rate change
+    payload10 = bytearray(chunks[10][0])
+    struct.pack_into("<d", payload10, 32, DT / 2)
+    pub.put(bytes(payload10))
+    pub.undeclare()
+    return sent
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[World]:
+    tmp = tmp_path_factory.mktemp("estimator_node")
+    nominal, detuned = tmp / "set5_settled.json", tmp / "set5_detuned.json"
+    nominal.write_text(settled(preset("SET5")).model_dump_json())
+    detuned.write_text(settled(preset("SET5").replace(sigma2=SIGMA2_DETUNED)).model_dump_json())
+    est = subprocess.Popen(
+        [str(BIN / "gyro-estimator"), "--listen", ENDPOINT, "--fold-check", "index",
+         "--params-timeout", "0.5", "--params-retry", "0.5", "--status-period", "0.5",
+         "--node-name", "est-test"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    session = None
+    for _ in range(100):  # the estimator takes the port after its imports
+        try:
+            session = _session()
+            break
+        except Exception:
+            if est.poll() is not None:
+                pytest.fail(f"gyro-estimator exited: {est.communicate()[1]}")
+            time.sleep(0.2)
+    assert session is not None
+    sims = {
+        "const": Sim("const", nominal, 30000.0, noise=1e-8, seed=11),
+        # step at τ = 20000; 40000 τ = 10 relaxation times follow
+        "step": Sim("step", nominal, 60000.0, profile=f"steps:0={W0},20000={W1}"),
+        # ramp τ = 10000 → 30000, then 40000 τ at the final value
+        "ramp": Sim("ramp", nominal, 70000.0, profile=f"ramp:10000,{W0},30000,{W1}"),
+        # started on the slow flow's fixed point, which differs from the attractor of
+        # (10)-(11) in a2 by the Coriolis factor (σ2 − 2)/(−2) (docs/estimator.md):
+        # 2.5e-4 relative, relaxing with 2/c = 4000 τ; 40000 τ leaves 30000 τ settled
+        "detuned": Sim("detuned", detuned, 40000.0),
+    }
+    w = World(tmp=tmp, est=est, session=session, sims=sims)
+    w.subs.append(session.declare_subscriber("gyro/**", w.on_sample))
+    # the whole path is up once the estimator reports a fault on a probe key
+    probe = session.declare_publisher("gyro/probe/signals")
+    assert wait_until(lambda: (probe.put(b"junk"), w.last_status("probe"))[1] is not None, 30)
+    probe.undeclare()
+    for sim in sims.values():
+        sim.proc = subprocess.Popen(sim.argv(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                    text=True)
+    prm = settled(preset("SET5"))
+    params_reply = bad_params_message(prm, "bad")
+    w.subs.append(session.declare_queryable(
+        "gyro/bad/params", lambda q: q.reply("gyro/bad/params", params_reply)))
+    w.sent_bad = send_bad_stream(session, prm)
+    # a gyro nobody serves parameters for
+    orphan, _ = encode_signals(gyro_id="orphan", seq=0, t0=0.0, dt=DT, time_unit="tau",
+                               drive=np.zeros(8), sense=np.zeros(8), p=1.0)
+    session.put("gyro/orphan/signals", orphan)
+    for sim in sims.values():
+        assert sim.proc is not None
+        _, err = sim.proc.communicate(timeout=120)
+        assert sim.proc.returncode == 0, err
+    for gid, sim in sims.items():
+        expected = n_samples(sim.duration_tau) // WINDOW
+        assert wait_until(lambda g=gid, e=expected: len(w.rate_list(g)) >= e, 60), (
+            gid, len(w.rate_list(gid)), expected)
+    yield w
+    for s in w.subs:
+        s.undeclare()
+    w.stop_estimator()
+    session.close()
+
+
+def truth_at(sim: Sim, t: np.ndarray) -> np.ndarray:
+    from sim_node.profiles import OmegaProfile
+
+    if sim.profile is None:
+        return np.full_like(t, W0)
+    return np.asarray(OmegaProfile.from_spec(sim.profile, False)(t), dtype=float)
+
+
+def series(w: World, gid: str) -> tuple[np.ndarray, np.ndarray]:
+    rates = w.rate_list(gid)
+    return np.array([r.t for r in rates]), np.array([r.omega_z for r in rates])
+
+
+def test_constant_rate_recovered(world: World) -> None:
+    t, wz = series(world, "const")
+    assert t.size == n_samples(30000.0) // WINDOW  # every window, once, in order
+    assert np.all(np.diff(t) > 0)
+    # Start-up transient (10)-(11) vs (50)-(56): ~1e-6. White pick-off noise 1e-8/√τ on
+    # both channels: per-sample noise 1e-8/√Δτ = 1.8e-8 rad against a1 ≈ 2.5e-3,
+    # averaged over 1000 samples, ~4e-7 relative per window. 1e-5 is > 5× both, far
+    # below the 0.1 % SET5 target of issue 4.
+    assert np.max(np.abs(wz / W0 - 1.0)) < 1e-5
+    assert not world.errors
+
+
+def test_step_rate_recovered(world: World) -> None:
+    t, wz = series(world, "step")
+    before = t < 20000.0 - 0.5 * WINDOW * DT  # windows ending before the step
+    # Before the step the device sits on its fixed point: as for the constant case
+    # (noise-free here, so only float32 rounding ~1e-7 remains).
+    assert np.max(np.abs(wz[before] / W0 - 1.0)) < 1e-5
+    # The amplitudes relax towards the new fixed point like exp(-τ/(2/c)) (c = 5e-4)
+    # from a 50 % jump: after 35000 τ (8.75 time constants) the envelope is
+    # 0.5·e^-8.75 ≈ 8e-5; 5e-4 allows for the ringing of the coupled modes.
+    late = t > 20000.0 + 35000.0
+    assert late.sum() >= 10
+    assert np.max(np.abs(wz[late] / W1 - 1.0)) < 5e-4
+    # and the estimate really moved: mid-way it is far from the old value
+    mid = (t > 30000.0) & (t < 40000.0)
+    assert np.all(wz[mid] < 0.5 * (W0 + W1) + 0.1 * (W0 - W1))
+
+
+def test_ramp_rate_tracked(world: World) -> None:
+    sim = world.sims["ramp"]
+    t, wz = series(world, "ramp")
+    truth = truth_at(sim, t)
+    assert np.max(np.abs(wz[t < 10000.0 - WINDOW * DT] / W0 - 1.0)) < 1e-5
+    # During the ramp the device lags by about its time constant 2/c = 4000 τ, i.e.
+    # 4000 τ · 2e-8/τ = 8e-5 = 10-20 % of the value: the estimate stays within the
+    # truth's range over the last 2·2/c and falls with it.
+    ramp = (t > 12000.0) & (t < 30000.0)
+    lo = truth_at(sim, t[ramp]) - 0.05 * W1
+    hi = truth_at(sim, t[ramp] - 2 * TAU_C) + 0.05 * W1
+    assert np.all((wz[ramp] >= lo) & (wz[ramp] <= hi))
+    first, second = wz[ramp][: ramp.sum() // 2].mean(), wz[ramp][ramp.sum() // 2:].mean()
+    assert first - second > 0.3 * (W0 - W1)
+    # 35000 τ after the ramp's end, as for the step
+    late = t > 30000.0 + 35000.0
+    assert late.sum() >= 10
+    assert np.max(np.abs(wz[late] / truth[late] - 1.0)) < 5e-4
+
+
+def test_sigma2_warning_fires_when_detuned_and_quiet_otherwise(world: World) -> None:
+    detuned = world.rate_list("detuned")
+    assert detuned
+    for r in detuned:
+        codes = {x.code for x in r.warnings}
+        assert "sigma2_large" in codes, r
+        # the σ2 estimate is the simulator's σ2 (steady state of (61), (63)); 1e-3
+        # relative allows the O(ε) difference of (10)-(11) from the slow flow
+        assert r.sigma2_est == pytest.approx(SIGMA2_DETUNED, rel=1e-3)
+        # (88) ignores σ2 and is far off, the corrected value is not
+        assert r.omega_z_88 is not None and abs(r.omega_z_88 / W0 - 1.0) > 0.1
+        assert "sigma2_bias" in codes
+        # the corrected value is right once the start-up offset (2.5e-4 · e^(-τ c/2))
+        # has decayed below 1e-6: 2.5e-4 · e^(-7.5) = 1.4e-7 at τ = 30000
+        if r.t > 30000.0:
+            assert abs(r.omega_z / W0 - 1.0) < 1e-5
+        else:
+            assert abs(r.omega_z / W0 - 1.0) < 5e-4
+    for gid in ("const", "step"):
+        for r in world.rate_list(gid):
+            codes = {x.code for x in r.warnings}
+            assert not codes & {"sigma2_large", "sigma2_bias"}, (gid, r)
+            assert r.sigma2_est is not None and abs(r.sigma2_est) < 1e-4
+
+
+def test_params_taken_from_the_simulator_queryable(world: World) -> None:
+    # the estimator was started without --params: every sim gyro got estimates, and
+    # never lacked parameters
+    for gid in world.sims:
+        st = world.last_status(gid)
+        assert st is not None and st.node == "est-test"
+        assert st.faults.get("params_unavailable", 0) == 0
+        assert st.faults.get("no_params", 0) == 0
+    # a gyro nobody serves parameters for: counted, retried, never crashes the node
+    assert wait_until(lambda: (world.last_status("orphan") or EstimatorStatus(
+        gyro_id="orphan", node="x", state="x", chunks_ok=0)).faults.get("no_params", 0) >= 1,
+        10)
+    st = world.last_status("orphan")
+    assert st is not None and st.faults["params_unavailable"] >= 1
+    assert st.state == "waiting_params" and st.chunks_ok == 0
+    assert world.est.poll() is None
+
+
+def test_bad_payloads_counted_and_recovered(world: World) -> None:
+    expected_estimates = len(world.sent_bad)  # one window per good chunk
+    assert wait_until(lambda: len(world.rate_list("bad")) >= expected_estimates, 10)
+
+    def faults() -> dict[str, int]:
+        st = world.last_status("bad")
+        return {} if st is None else st.faults
+
+    assert wait_until(lambda: faults().get("rate_change", 0) >= 1, 10)
+    f = faults()
+    for kind, n in (("truncated", 2), ("schema_version", 1), ("nonfinite", 1),
+                    ("length_mismatch", 1), ("duplicate", 1), ("gap", 1), ("missing", 1),
+                    ("out_of_order", 1), ("rate_change", 1)):
+        assert f.get(kind) == n, (kind, f)
+    rates = world.rate_list("bad")[:expected_estimates]
+    assert [r.seq for r in rates] == world.sent_bad
+    for r in rates:
+        assert abs(r.omega_z / W0 - 1.0) < 1e-5
+    after_gap = rates[world.sent_bad.index(6)]
+    assert after_gap.window_start_seq == 6 and after_gap.kalman_reset  # not across the gap
+    # the probe key's junk was counted too (4 bytes "junk": bad magic)
+    st = world.last_status("probe")
+    assert st is not None and st.faults.get("bad_header", 0) >= 1
+    assert world.est.poll() is None
+
+
+def test_offline_estimate_matches_node(world: World) -> None:
+    sim = world.sims["const"]
+    c = simulate(sim.config(), sim.gyro, n_samples(sim.duration_tau))
+    csv = world.tmp / "const.csv"
+    with csv.open("w") as fh:
+        fh.write("tau,phi,theta\n")
+        for tk, x, y in zip(c.times().tolist(), c.drive.astype(float).tolist(),
+                            c.sense.astype(float).tolist(), strict=True):
+            fh.write(f"{tk!r},{x!r},{y!r}\n")
+    res = subprocess.run([str(BIN / "gyro-ident"), "estimate", str(csv), "--params",
+                          str(sim.params), "--window-periods", "50", "--chunk", "4096",
+                          "--gyro-id", "const"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    offline = [RateMessage.model_validate_json(line) for line in res.stdout.splitlines()]
+    node = world.rate_list("const")
+    assert len(offline) == len(node)
+    # Same samples (float32 on the wire, written exactly into the CSV), same pipeline,
+    # other chunking (1024 vs 4096): the only difference is the time base, the node's
+    # dt from the header, the offline dt = (t[-1]-t[0])/(n-1) from the CSV (last bits):
+    # that moves the reference table by ~1e-16, the estimate by ~1e-13.
+    for a, b in zip(node, offline, strict=True):
+        assert a.t == pytest.approx(b.t, rel=1e-12)
+        assert a.omega_z == pytest.approx(b.omega_z, rel=1e-12)
+        assert a.omega_z_raw == pytest.approx(b.omega_z_raw, rel=1e-12)
+    assert node[-1].omega_z_std == pytest.approx(offline[-1].omega_z_std, rel=1e-9)
+    assert node[-1].sigma2_est == pytest.approx(offline[-1].sigma2_est, rel=1e-6, abs=1e-15)
+
+
+def test_rate_last_queryable(world: World) -> None:
+    got = {}
+    for reply in world.session.get("gyro/*/rate/last", timeout=5.0):
+        assert reply.ok is not None
+        got[str(reply.ok.key_expr)] = RateMessage.model_validate_json(
+            reply.ok.payload.to_bytes())
+    for gid in world.sims:
+        assert got[f"gyro/{gid}/rate/last"] == world.rate_list(gid)[-1]
+    one = list(world.session.get("gyro/step/rate/last", timeout=5.0))
+    assert len(one) == 1 and one[0].ok is not None
+    assert str(one[0].ok.key_expr) == "gyro/step/rate/last"
+
+
+def test_every_rate_carries_its_chunk_publish_time(world: World) -> None:
+    with world.lock:
+        atts = [a for gid in world.sims for _, a in world.rates[gid]]
+    for a in atts:
+        times = decode_rate_attachment(a)
+        assert times is not None
+        t_chunk, t_est = times
+        assert 0.0 <= t_est - t_chunk < 60.0
+        assert abs(t_est - time.time()) < 600.0
+
+
+def test_bad_options_exit_2_before_any_session() -> None:
+    for argv in (["--window-periods", "-1"], ["--params", "NO_SUCH_SET"],
+                 ["--connect", "not-an-endpoint"], ["--gyro-id", "a/b"],
+                 ["--sigma2-tol", "0"]):
+        res = subprocess.run([str(BIN / "gyro-estimator"), "--listen",
+                              f"tcp/127.0.0.1:{PORT + 1}", *argv],
+                             capture_output=True, text=True, timeout=60)
+        assert res.returncode == 2, (argv, res.stderr)
+        assert "gyro-estimator: error" in res.stderr
+
+
+def test_sigterm_exits_0_with_a_final_status(world: World) -> None:
+    assert world.stop_estimator() == 0
+    assert wait_until(lambda: (world.last_status("const") or EstimatorStatus(
+        gyro_id="const", node="x", state="x", chunks_ok=0)).state == "stopped", 5)
+    st = world.last_status("const")
+    assert st is not None and st.chunks_ok == st.chunks_ok and st.samples_ok == n_samples(30000)
