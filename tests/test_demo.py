@@ -130,3 +130,20 @@ def test_ctrl_c_stops_demo_and_its_subprocesses(tmp_path: Path) -> None:
     assert proc.returncode == 130, seen + rest
     assert "interrupted" in rest
     assert processes_using(endpoint) == []
+
+
+def test_no_estimates_is_a_failure(tmp_path: Path) -> None:
+    """Nodes that cannot start (unknown device) give no estimate: status 1, their
+    messages shown, no PNG."""
+    import io
+
+    from gyro_ident.demo_node import run_demo
+
+    buf = io.StringIO()
+    result = run_demo(DemoScenario.model_validate({"params": "NOPE", "scale": 0.5}),
+                      tmp_path / "o", stream=buf)
+    text = buf.getvalue()
+    assert result.code == 1, text
+    assert "produced no estimate" in text and "NOPE" in text
+    assert not (tmp_path / "o" / "demo.png").exists()
+    assert processes_using(endpoint_of(text)) == []
