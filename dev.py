@@ -56,7 +56,7 @@ def main(argv: list[str]) -> int:
         return subprocess.run([str(PY), "-m", "pytest", *rest], cwd=ROOT, env=env).returncode
     ensure_env("dev")
     exe = BIN / "gyro-ident"
-    return subprocess.run([str(exe), "paper", "paper-out", *rest], cwd=ROOT, env=env).returncode
+    return subprocess.run([str(exe), "demo", *rest], cwd=ROOT, env=env).returncode
 
 
 if __name__ == "__main__":
