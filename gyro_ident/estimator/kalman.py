@@ -15,10 +15,9 @@ A rate that ramps is tracked without lag by the constant-velocity model; a step 
 as ``jump_samples`` consecutive innovations outside the χ² gate: those samples are held
 out of the filter (no smearing) and the filter is re-initialised at their mean. Stream
 gaps re-initialise the filter from the pipeline. The state is immutable: ``kalman_step``
-returns a new :class:`KalmanState`. The equations are filterpy's (``predict``, Joseph-form
-``update``), written out for the 2-state, scalar-measurement case because the generic
-matrix code costs ~60 µs per block; the tests check every step against a
-``filterpy.kalman.KalmanFilter`` fed the same data.
+returns a new :class:`KalmanState`. Prediction and update are filterpy's own
+``filterpy.kalman.predict`` and ``filterpy.kalman.update`` (Joseph form) on the state's
+arrays; Q is filterpy's ``Q_continuous_white_noise(2, T, q)`` in closed form.
 """
 
 from __future__ import annotations
@@ -26,6 +25,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from filterpy.kalman import predict as kf_predict
+from filterpy.kalman import update as kf_update
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -70,14 +71,16 @@ def kalman_init(z: float, r: float, tau: float, cfg: KalmanConfig, period: float
     return KalmanState(x=np.array([z, 0.0]), cov=np.diag([rr, v0**2]), tau=tau)
 
 
-def _predict(st: KalmanState, dt: float, q: float) -> tuple[float, float, float, float, float]:
-    """x ← F x, P ← F P Fᵀ + Q (filterpy ``predict``), in scalars: (x0, x1, p00, p01, p11)."""
-    x0, x1 = float(st.x[0]), float(st.x[1])
-    p00, p01, p11 = float(st.cov[0, 0]), float(st.cov[0, 1]), float(st.cov[1, 1])
-    return (x0 + dt * x1, x1,
-            p00 + 2.0 * dt * p01 + dt * dt * p11 + q * dt**3 / 3.0,
-            p01 + dt * p11 + q * dt * dt / 2.0,
-            p11 + q * dt)
+_F_TEMPLATE = np.eye(2)
+_H = np.array([[1.0, 0.0]])
+
+
+def _transition(dt: float, q: float) -> tuple[Real, Real]:
+    """F = [[1, T], [0, 1]] and Q = q [[T³/3, T²/2], [T²/2, T]] (white acceleration)."""
+    f = _F_TEMPLATE.copy()
+    f[0, 1] = dt
+    qm = q * np.array([[dt**3 / 3.0, dt * dt / 2.0], [dt * dt / 2.0, dt]])
+    return f, qm
 
 
 def kalman_step(
@@ -91,32 +94,15 @@ def kalman_step(
     dt = max(tau - st.tau, 0.0)
     # white acceleration of spectral density q (filterpy's Q_continuous_white_noise, dim 2)
     q = cfg.tracking_index * rr / dt**3 if dt > 0 else 0.0
-    x0, x1, p00, p01, p11 = _predict(st, dt, q)
-    s = p00 + rr
-    y = z - x0
+    f, qm = _transition(dt, q)
+    xp, pp = kf_predict(st.x, st.cov, f, qm)  # filterpy predict: x ← F x, P ← F P Fᵀ + Q
+    s = float(pp[0, 0]) + rr
+    y = z - float(xp[0])
     if y * y / s > cfg.chi2_gate:
         held = (*st.held, z)
         if len(held) >= cfg.jump_samples:
             new = kalman_init(float(np.mean(held)), rr / len(held), tau, cfg, max(dt, 1e-300))
             return new, True
-        return KalmanState(x=np.array([x0, x1]), cov=np.array([[p00, p01], [p01, p11]]),
-                           tau=tau, n_updates=st.n_updates, held=held), False
-    xu, pu = scalar_update(x0, x1, p00, p01, p11, z, rr)
+        return KalmanState(x=xp, cov=pp, tau=tau, n_updates=st.n_updates, held=held), False
+    xu, pu = kf_update(xp, pp, z, rr, _H)  # filterpy update, Joseph form
     return KalmanState(x=xu, cov=pu, tau=tau, n_updates=st.n_updates + 1), False
-
-
-def scalar_update(
-    x0: float, x1: float, p00: float, p01: float, p11: float, z: float, r: float
-) -> tuple[Real, Real]:
-    """filterpy's ``update`` (Joseph form) for H = [1, 0], written out for one scalar.
-
-    K = P Hᵀ/S, x + K y, P ← (I − KH) P (I − KH)ᵀ + K R Kᵀ; the same numbers as
-    ``filterpy.kalman.update(x, P, z, R, H)`` (test) without its overhead.
-    """
-    s = p00 + r
-    k0, k1 = p00 / s, p01 / s
-    y = z - x0
-    n00 = (1.0 - k0) ** 2 * p00 + r * k0 * k0
-    n01 = (1.0 - k0) * (p01 - k1 * p00) + r * k0 * k1
-    n11 = k1 * k1 * p00 - 2.0 * k1 * p01 + p11 + r * k1 * k1
-    return np.array([x0 + k0 * y, x1 + k1 * y]), np.array([[n00, n01], [n01, n11]])
