@@ -1,0 +1,406 @@
+"""Recorded signals through a real ``gyro-estimator``: replay-driven tests (issue 5 item 3).
+
+For each recording in ``tests/data/recordings/`` (made by ``tests/data/make_recordings.py``)
+a REAL ``gyro-estimator`` subprocess and a REAL ``gyro-ident replay --max`` subprocess run
+on a private loopback port; an in-test Zenoh session collects ``gyro/g1/rate``,
+``gyro/g1/status`` and the replayed ``gyro/g1/truth``, and the messages are checked
+against ``<name>.expected.json`` (values and tolerances derived from the simulator's truth
+and from theory, see tests/data/README.md). The offline ``gyro-ident estimate`` is run on
+the same samples (extracted from the MCAP with the recording reader and
+``wire.decode_signals`` into a CSV) and must give the node's final estimate.
+
+Ports 17600-17699 are reserved for this file (estimator i listens on 17610 + i). The
+estimator gets ``--params`` with the device model stored in the recording's ``params
+gyro/g1/params`` metadata (what the replay serves on the queryable). It is not left to
+fetch it: with the node of 2026-12-14 a chunk that arrives after the query's reply but
+before the worker applies it is dropped as ``no_params`` (a race reported to the
+estimator's author), which would make these exact-count tests flaky. All four pipelines
+run at once to keep the wall time down.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+
+from gyro_ident.messages import EstimatorStatus, ParamsMessage, RateMessage, TruthMessage
+from gyro_ident.recording import iter_recorded_samples, scan_recording
+from gyro_ident.wire import SignalDecodeError, decode_signals
+from gyro_ident.zenoh_session import add_zenoh_args, open_session
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "tests" / "data" / "recordings"
+BIN = Path(sys.executable).parent
+PORT_BASE = 17610
+NAMES = ("set5_const", "set5_step_noisy", "set5_sigma2_detuned", "set5_faults")
+GYRO = "g1"
+TIMEOUT_S = 60.0  # bound on every wait (a loaded 2-core machine is slow to start processes)
+
+
+def expected(name: str) -> dict[str, Any]:
+    return json.loads((DATA / f"{name}.expected.json").read_text())
+
+
+def wait_until(cond: Callable[[], bool], timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return cond()
+
+
+@dataclass
+class Run:
+    """One recording's pipeline: estimator, replay, and what the test session heard."""
+
+    name: str
+    port: int
+    est: subprocess.Popen[str] | None = None
+    replay: subprocess.Popen[str] | None = None
+    session: zenoh.Session | None = None
+    subs: list[Any] = field(default_factory=list)
+    rates: list[RateMessage] = field(default_factory=list)
+    status: list[EstimatorStatus] = field(default_factory=list)
+    truth: list[TruthMessage] = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    replay_rc: int | None = None
+    replay_err: str = ""
+    est_rc: int | None = None
+    est_err: str = ""
+    offline: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.port}"
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        with self.lock:
+            try:
+                if key == f"gyro/{GYRO}/rate":
+                    self.rates.append(RateMessage.model_validate_json(data))
+                elif key == f"gyro/{GYRO}/status":
+                    self.status.append(EstimatorStatus.model_validate_json(data))
+                elif key == f"gyro/{GYRO}/truth":
+                    self.truth.append(TruthMessage.model_validate_json(data))
+            except Exception as err:  # asserted empty
+                self.errors.append(f"{key}: {err}")
+
+    def last_status(self) -> EstimatorStatus | None:
+        with self.lock:
+            return self.status[-1] if self.status else None
+
+
+def connect(endpoint: str) -> zenoh.Session:
+    parser = argparse.ArgumentParser()
+    add_zenoh_args(parser)
+    return open_session(parser.parse_args(["--connect", endpoint]))
+
+
+# --------------------------------------------------------------------------- offline
+
+def signal_chunks(name: str) -> list[Any]:
+    """Decodable signal chunks of a recording, in file order (duplicates dropped)."""
+    out: list[Any] = []
+    seen: set[int] = set()
+    for rec in iter_recorded_samples(DATA / f"{name}.mcap"):
+        if not rec.sample.key.endswith("/signals"):
+            continue
+        try:
+            chunk = decode_signals(rec.sample.payload, rec.sample.attachment,
+                                   key=rec.sample.key)
+        except SignalDecodeError:
+            continue
+        if chunk.seq not in seen:
+            seen.add(chunk.seq)
+            out.append(chunk)
+    return out
+
+
+def write_csv(chunks: list[Any], path: Path) -> None:
+    """``tau,phi,theta`` rows; float32 samples written exactly (repr of their float64)."""
+    lines = ["tau,phi,theta"]
+    for c in chunks:
+        for t, d, s in zip(c.times(), c.drive.astype(float), c.sense.astype(float),
+                           strict=True):
+            lines.append(f"{float(t)!r},{float(d)!r},{float(s)!r}")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def served_params(name: str, path: Path) -> None:
+    """The device model the replay serves on gyro/g1/params, as a parameter file."""
+    meta = scan_recording(DATA / f"{name}.mcap").metadata[f"params gyro/{GYRO}/params"]
+    msg = ParamsMessage.model_validate_json(meta["payload"])
+    path.write_text(msg.params.model_dump_json())
+
+
+def start_offline(name: str, tmp: Path) -> subprocess.Popen[str]:
+    chunks = signal_chunks(name)
+    holes = expected(name)["checks"].get("faults", {}).get("holes", [])
+    if holes:  # only the last contiguous segment: the node's final estimate sees no more
+        chunks = [c for c in chunks if c.seq > max(holes)]
+    csv, prm = tmp / f"{name}.csv", tmp / f"{name}.params.json"
+    write_csv(chunks, csv)
+    served_params(name, prm)
+    return subprocess.Popen(
+        [sys.executable, "-m", "gyro_ident.cli.main", "estimate", str(csv), "--params",
+         str(prm), "--gyro-id", GYRO], cwd=ROOT, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True)
+
+
+# --------------------------------------------------------------------------- fixture
+
+def _stop(proc: subprocess.Popen[str] | None) -> tuple[int | None, str]:
+    if proc is None:
+        return None, ""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        _, err = proc.communicate(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate()
+    return proc.returncode, err
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Run]]:
+    tmp = tmp_path_factory.mktemp("replay_recordings")
+    runs = {name: Run(name, PORT_BASE + i) for i, name in enumerate(NAMES)}
+    offline = {name: start_offline(name, tmp) for name in NAMES}
+    try:
+        for r in runs.values():
+            r.est = subprocess.Popen(
+                [str(BIN / "gyro-estimator"), "--listen", r.endpoint, "--fold-check", "index",
+                 "--params", str(tmp / f"{r.name}.params.json"), "--status-period", "0.5",
+                 "--node-name", f"est-{r.name.replace('_', '-')}"],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for r in runs.values():
+            def _open(r: Run = r) -> bool:
+                assert r.est is not None
+                if r.est.poll() is not None:
+                    pytest.fail(f"gyro-estimator exited: {r.est.communicate()[1]}")
+                try:
+                    r.session = connect(r.endpoint)
+                except Exception:
+                    return False
+                return True
+            assert wait_until(_open, TIMEOUT_S), f"{r.name}: estimator never listened"
+            assert r.session is not None
+            r.subs.append(r.session.declare_subscriber(f"gyro/{GYRO}/**", r.on_sample))
+        for r in runs.values():  # --wait: the signals publisher waits for the estimator
+            r.replay = subprocess.Popen(
+                [sys.executable, "-m", "gyro_ident.cli.main", "replay",
+                 str(DATA / f"{r.name}.mcap"), "--max", "--connect", r.endpoint,
+                 "--wait", str(TIMEOUT_S), "--linger", "0"],
+                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for r in runs.values():
+            n_est = expected(r.name)["checks"]["estimates_published"]["value"]
+            last = expected(r.name)["generator"]["chunks"] - 1
+
+            def done(r: Run = r, n_est: int = n_est, last: int = last) -> bool:
+                st = r.last_status()
+                return (st is not None and st.last_seq == last
+                        and st.estimates_published >= n_est and len(r.rates) >= n_est)
+            if not wait_until(done, TIMEOUT_S):
+                st = r.last_status()
+                r.errors.append(
+                    f"timeout: {len(r.rates)} rates, seqs {[m.seq for m in r.rates][:5]}..., "
+                    f"status faults {st and st.faults}, last fault {st and st.last_fault}, "
+                    f"chunks_ok {st and st.chunks_ok}, last_seq {st and st.last_seq}")
+        for r in runs.values():
+            assert r.replay is not None
+            try:  # the replay ends by itself once every sample is out
+                _, r.replay_err = r.replay.communicate(timeout=TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                r.errors.append("replay did not finish")
+            r.replay_rc = r.replay.poll()
+            r.est_rc, r.est_err = _stop(r.est)
+        for r in runs.values():  # the final ("stopped") status
+
+            def stopped(r: Run = r) -> bool:
+                st = r.last_status()
+                return st is not None and st.state == "stopped"
+            wait_until(stopped, 5.0)
+        for name, proc in offline.items():
+            out, err = proc.communicate(timeout=TIMEOUT_S)
+            assert proc.returncode == 0, f"{name}: gyro-ident estimate failed: {err}"
+            runs[name].offline = [json.loads(line) for line in out.splitlines() if line]
+        yield runs
+    finally:
+        for r in runs.values():
+            for sub in r.subs:
+                sub.undeclare()
+            if r.session is not None:
+                r.session.close()
+            _stop(r.replay)
+            _stop(r.est)
+        for proc in offline.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+
+
+# --------------------------------------------------------------------------- tests
+
+@pytest.mark.parametrize("name", NAMES)
+def test_processes_ran_cleanly(runs: dict[str, Run], name: str) -> None:
+    r = runs[name]
+    assert r.errors == []
+    assert r.replay_rc == 0, r.replay_err
+    assert r.est_rc == 0, r.est_err
+    assert "replay done" in r.replay_err, r.replay_err
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_truth_stream_matches_expected(runs: dict[str, Run], name: str) -> None:
+    """The replayed truth (one message per chunk) is what the expected values assume."""
+    r, exp = runs[name], expected(name)
+    assert len(r.truth) == exp["generator"]["chunks"]
+    assert sorted({t.omega_z for t in r.truth}) == exp["checks"]["truth"]["omega_z_values"]
+    assert sorted({t.sigma2 for t in r.truth}) == exp["checks"]["truth"]["sigma2_values"]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_estimate_count_and_params(runs: dict[str, Run], name: str) -> None:
+    r, checks = runs[name], expected(name)["checks"]
+    assert len(r.rates) == checks["estimates_published"]["value"]
+    st = r.last_status()
+    assert st is not None
+    assert st.estimates_published == checks["estimates_published"]["value"]
+    assert st.faults.get("no_params", 0) == 0 and st.faults.get("params_unavailable", 0) == 0
+    assert st.state == "stopped"
+    if checks.get("status_faults_zero"):
+        assert st.faults.get("gap", 0) == 0 and st.faults.get("duplicate", 0) == 0
+        assert {k: v for k, v in st.faults.items() if v and k != "kalman_jumps"} == {}
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_omega_z_against_truth(runs: dict[str, Run], name: str) -> None:
+    """Every published ωz in each checked time span is within its derived tolerance."""
+    r = runs[name]
+    for span in expected(name)["checks"]["omega_z"]:
+        lo, hi = span["tau_from"], span.get("tau_to", math.inf)
+        sel = [m for m in r.rates if lo <= m.t <= hi]
+        assert len(sel) >= 3, f"{name}: too few estimates in [{lo}, {hi}]"
+        worst = max(abs(m.omega_z / span["value"] - 1.0) for m in sel)
+        assert worst <= span["rel_tol"], (name, lo, hi, worst, span["rel_tol"])
+        assert all(m.time_unit == "tau" and m.method.startswith("kalman") for m in sel)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_warnings(runs: dict[str, Run], name: str) -> None:
+    r, checks = runs[name], expected(name)["checks"]
+    absent = checks.get("warnings_absent", {}).get("codes", [])
+    present = checks.get("warnings_present", {}).get("codes", [])
+    for m in r.rates:
+        codes = {w.code for w in m.warnings}
+        assert not codes & set(absent), (m.seq, codes)
+        assert set(present) <= codes, (m.seq, codes)
+
+
+@pytest.mark.parametrize("name", ["set5_const", "set5_sigma2_detuned"])
+def test_sigma2_estimate(runs: dict[str, Run], name: str) -> None:
+    r, chk = runs[name], expected(name)["checks"]["sigma2_est"]
+    assert r.rates
+    for m in r.rates:
+        assert m.sigma2_est is not None
+        assert abs(m.sigma2_est - chk["value"]) <= chk["abs_tol"], (m.seq, m.sigma2_est)
+
+
+def test_detuned_88_is_biased_as_theory_says(runs: dict[str, Run]) -> None:
+    """(88) alone reads ωz·c2/|w² − p² + i c2 p| (linear sense oscillator): far off."""
+    r = runs["set5_sigma2_detuned"]
+    chk = expected("set5_sigma2_detuned")["checks"]["omega_z_88_ratio"]
+    truth = r.truth[0].omega_z
+    for m in r.rates:
+        assert m.omega_z_88 is not None
+        assert abs(m.omega_z_88 / truth - chk["value"]) <= chk["abs_tol"], m.omega_z_88
+        bias = next(w for w in m.warnings if w.code == "sigma2_bias")
+        assert bias.value is not None and bias.value < -0.5  # (88) ~55 % low
+
+
+def test_step_is_tracked_not_smeared(runs: dict[str, Run]) -> None:
+    """After the step the estimate leaves 0.0008 and ends at 0.0004 (checked spans above);
+    the filter re-initialises on the jump instead of averaging across it."""
+    r = runs["set5_step_noisy"]
+    step = expected("set5_step_noisy")["checks"]["step"]
+    after = [m for m in r.rates if m.t > step["tau_step"]]
+    assert after and min(m.omega_z for m in after) < 0.5 * (step["before"] + step["after"])
+    st = r.last_status()
+    assert st is not None and st.faults.get("kalman_jumps", 0) >= 1
+
+
+def test_faults_counted_exactly(runs: dict[str, Run]) -> None:
+    r = runs["set5_faults"]
+    chk = expected("set5_faults")["checks"]["faults"]
+    st = r.last_status()
+    assert st is not None
+    for kind, n in chk["status_faults"].items():
+        assert st.faults.get(kind, 0) == n, (kind, st.faults)
+    assert st.chunks_ok == chk["chunks_ok"]
+    assert st.samples_ok == chk["samples_ok"]
+    assert st.last_seq == chk["last_seq"]
+
+
+def test_no_estimate_spans_a_hole_and_estimates_resume(runs: dict[str, Run]) -> None:
+    r = runs["set5_faults"]
+    chk = expected("set5_faults")["checks"]["faults"]
+    holes, segments = chk["holes"], chk["segments"]
+    for m in r.rates:
+        assert m.window_start_seq is not None
+        assert not any(m.window_start_seq <= h <= m.seq for h in holes), m
+        # the window lies inside one segment
+        assert any(a <= m.window_start_seq <= m.seq <= b for a, b in segments), m
+    for a, b in segments:  # every segment yields estimates, the first after a restart
+        inside = [m for m in r.rates if a <= m.seq <= b]
+        assert len(inside) == (b - a + 1) * 500 // 1000, (a, b, len(inside))
+        assert inside[0].kalman_reset is True and inside[0].window_start_seq == a
+        assert all(m.kalman_reset is False for m in inside[1:])
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_offline_estimate_equals_node(runs: dict[str, Run], name: str) -> None:
+    """``gyro-ident estimate`` on the same samples gives the node's final estimate."""
+    r = runs[name]
+    tol = expected(name)["checks"]["offline_vs_node"]["rel_tol"]
+    assert r.offline and r.rates
+    node, off = r.rates[-1].model_dump(), r.offline[-1]
+    assert abs(off["t"] - node["t"]) <= tol * abs(node["t"])
+    for key in ("omega_z", "omega_z_raw", "omega_z_88", "omega_z_87", "omega_z_corrected",
+                "a1", "a2", "omega_z_std"):
+        assert abs(off[key] - node[key]) <= tol * abs(node[key]), (key, off[key], node[key])
+    for key in ("psi1", "psi2", "sigma2_est"):
+        assert abs(off[key] - node[key]) <= tol * max(abs(node[key]), 1e-3), key
+    assert off["n_samples"] == node["n_samples"] and off["method"] == node["method"]
+
+
+def test_recordings_regenerate_bit_for_bit() -> None:
+    """``make_recordings.py --check`` rebuilds the fault recording byte for byte (same
+    seeds, same library versions, same CPU: see tests/data/README.md)."""
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "tests" / "data" / "make_recordings.py"), "--check",
+         "--only", "set5_faults"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "set5_faults: mcap identical, expected.json identical" in proc.stdout
+
+
+def test_recordings_are_small() -> None:
+    total = sum(p.stat().st_size for p in DATA.glob("*.mcap"))
+    assert 0 < total < 3_000_000
