@@ -52,6 +52,7 @@ from pydantic import ValidationError
 from gyro_ident.estimator.pipeline import (
     Estimate,
     EstimatorConfig,
+    FaultCounters,
     GyroEstimatorState,
     initial_state,
     step,
@@ -156,7 +157,7 @@ class _Gyro:
     params_error: str | None = None
     backlog: list[tuple[SignalChunk, float]] = field(default_factory=list)
     published: int = 0
-    last_status_faults: dict[str, int] | None = None
+    dirty: bool = True  # a fault count changed since the last status
     next_status: float = 0.0
 
     def faults(self) -> dict[str, int]:
@@ -208,6 +209,7 @@ class EstimatorNode:
         self._status_pubs: dict[str, Any] = {}
         self._declared: list[Any] = []
         self._start = time.monotonic()
+        self._next_status = 0.0
 
     # ------------------------------------------------------------------ Zenoh side
     def _on_sample(self, sample: zenoh.Sample) -> None:
@@ -345,6 +347,7 @@ class EstimatorNode:
     def _fault(self, g: _Gyro, kind: str, message: str, n: int = 1) -> None:
         g.node_faults[kind] = g.node_faults.get(kind, 0) + n
         g.last_fault = message
+        g.dirty = True
         if kind not in g.logged:
             g.logged.add(kind)
             log.warning("gyro %s: %s (further %s are counted, not logged)", g.gyro_id,
@@ -417,9 +420,11 @@ class EstimatorNode:
             g.state = replace_counters(initial_state(gid), g.state)
             self._fault(g, "internal_error", f"estimator failed on seq {chunk.seq}: {err!r}")
             return
-        if g.state.counters.rejected != before.rejected or g.state.counters.resets != \
-                before.resets:
-            g.last_fault = f"seq {chunk.seq}: stream fault (see faults)"
+        after = g.state.counters
+        if _fault_signature(after) != _fault_signature(before):
+            g.dirty = True
+            if after.rejected != before.rejected or after.resets != before.resets:
+                g.last_fault = f"seq {chunk.seq}: stream fault (see faults)"
         if estimates:
             self._publish(g, estimates, t_chunk)
 
@@ -459,21 +464,27 @@ class EstimatorNode:
             status_pub.put(to_json_bytes(self.status(g, state)))
         except Exception as err:
             log.warning("status publish for %s failed: %s", g.gyro_id, err)
-        g.last_status_faults = g.faults()
+        g.dirty = False
         g.next_status = time.monotonic() + self.settings.status_period_s
+        self._next_status = min(self._next_status, g.next_status)
 
     def _statuses(self) -> None:
-        with self._lock:
-            overflow, self._overflow = self._overflow, {}
-        for gid, n in overflow.items():
-            if gid != "?":
-                self._fault(self._gyro(gid), "overflow",
-                            f"FIFO full for {self.settings.overflow_wait_s:g} s: chunk dropped",
-                            n)
+        """Publish the statuses that are due or whose fault counts changed."""
+        if self._overflow:
+            with self._lock:
+                overflow, self._overflow = self._overflow, {}
+            for gid, n in overflow.items():
+                if gid != "?":
+                    self._fault(self._gyro(gid), "overflow", "FIFO full for "
+                                f"{self.settings.overflow_wait_s:g} s: chunk dropped", n)
         now = time.monotonic()
+        if now < self._next_status and not any(g.dirty for g in self.gyros.values()):
+            return
+        self._next_status = now + self.settings.status_period_s
         for g in self.gyros.values():
-            if now >= g.next_status or g.faults() != g.last_status_faults:
+            if now >= g.next_status or g.dirty:
                 self._put_status(g)
+            self._next_status = min(self._next_status, g.next_status)
 
     def _drain_events(self) -> None:
         while True:
@@ -497,20 +508,19 @@ class EstimatorNode:
                     self._statuses()
                     continue
                 self._handle(item)
-                # drain what is already queued before looking at the clock again
-                for _ in range(64):
-                    self._drain_events()
-                    try:
-                        self._handle(self.fifo.get_nowait())
-                    except queue.Empty:
-                        break
-                self._statuses()
+                self._statuses()  # cheap unless one is due or a fault count changed
             for g in self.gyros.values():
                 self._put_status(g, "stopped")
         finally:
             self._undeclare()
             time.sleep(0.05)
             self.session.close()
+
+
+def _fault_signature(c: FaultCounters) -> tuple[int, ...]:
+    """Every counter that appears in ``faults`` (changes trigger a status)."""
+    return (c.received - c.accepted, c.gaps, c.missing, c.time_jumps, c.rate_changes,
+            c.restarts, c.resets, c.kalman_jumps)
 
 
 def replace_counters(fresh: GyroEstimatorState, old: GyroEstimatorState) -> GyroEstimatorState:
