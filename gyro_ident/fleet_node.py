@@ -1,0 +1,213 @@
+"""Fleet membership of one ``gyro-estimator --fleet`` process, over Zenoh liveliness.
+
+The member declares the liveliness token ``gyro/estimator/<node>/alive``, declares a
+liveliness subscriber on ``gyro/estimator/*/alive`` and then asks a liveliness get on the
+same key expression (bounded by ``settle_s``) for the tokens that existed before it
+joined. Until that get has ended the member owns nothing (so a starting estimator never
+claims gyros another member serves); afterwards :meth:`FleetMember.owns` answers with the
+rendezvous assignment of :mod:`gyro_ident.fleet` over the live set (itself included).
+
+A member that dies (SIGKILL, crash, lost link) loses its token when its session's link
+to the router or peers closes (at once for a killed process on the same host; after the
+Zenoh lease, 10 s by default, for a silent network partition); every survivor then
+computes the new owners of its gyros and takes them over. The estimator loop
+(:mod:`gyro_ident.estimator_node_loop`) starts a fresh segment for a gyro it takes over.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import replace
+from typing import Any
+
+import zenoh
+
+from gyro_ident.estimator.pipeline import initial_state
+from gyro_ident.estimator_node_loop import EstimatorNode, NodeSettings
+from gyro_ident.fleet import ESTIMATOR_ALIVE_PATTERN, estimator_alive_key, member_from_alive_key
+from gyro_ident.fleet import owner as hrw_owner
+from gyro_ident.wire import gyro_id_from_key
+
+__all__ = ["FleetEstimatorNode", "FleetMember"]
+
+log = logging.getLogger(__name__)
+
+
+class FleetMember:
+    """This process's view of the estimator fleet (thread-safe).
+
+    Parameters
+    ----------
+    session
+        Open Zenoh session of the estimator.
+    node
+        This member's name (unique in the fleet): its token is
+        ``gyro/estimator/<node>/alive``.
+    settle_s
+        Bound of the initial liveliness get.
+    """
+
+    def __init__(self, session: zenoh.Session, node: str, settle_s: float = 1.0) -> None:
+        self.node = node
+        self._lock = threading.Lock()
+        self._members: set[str] = {node}
+        self._ready = False
+        self._cache: dict[str, str | None] = {}
+        #: Incremented on every membership change.
+        self.generation = 0
+        self._entities: list[Any] = []
+        lv = session.liveliness()
+        self._entities.append(lv.declare_token(estimator_alive_key(node)))
+        self._entities.append(lv.declare_subscriber(ESTIMATOR_ALIVE_PATTERN, self._on_token))
+        done = threading.Event()
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                self._change(str(reply.ok.key_expr), True)
+
+        try:
+            lv.get(ESTIMATOR_ALIVE_PATTERN, zenoh.handlers.Callback(on_reply, done.set),
+                   timeout=settle_s)
+        except Exception as err:  # no answer is the same as an empty fleet
+            log.warning("fleet: initial liveliness get failed: %s", err)
+            done.set()
+        done.wait(settle_s + 1.0)
+        with self._lock:
+            self._ready = True
+            self._cache.clear()
+        log.info("fleet: %s joined; members %s", node, sorted(self._members))
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        self._change(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+    def _change(self, key: str, alive: bool) -> None:
+        member = member_from_alive_key(key)
+        if member is None or member == self.node:
+            return
+        with self._lock:
+            before = set(self._members)
+            if alive:
+                self._members.add(member)
+            else:
+                self._members.discard(member)
+            if self._members != before:
+                self.generation += 1
+                self._cache.clear()
+                members = sorted(self._members)
+            else:
+                return
+        log.info("fleet: member %s %s; members %s", member, "joined" if alive else "left",
+                 members)
+
+    @property
+    def ready(self) -> bool:
+        """True once the initial liveliness get has ended."""
+        with self._lock:
+            return self._ready
+
+    def members(self) -> list[str]:
+        """The live members as this process sees them (sorted, itself included)."""
+        with self._lock:
+            return sorted(self._members)
+
+    def owner(self, gyro_id: str) -> str | None:
+        """The member that serves ``gyro_id`` in this process's view."""
+        with self._lock:
+            if gyro_id not in self._cache:
+                self._cache[gyro_id] = hrw_owner(gyro_id, self._members)
+            return self._cache[gyro_id]
+
+    def owns(self, gyro_id: str) -> bool:
+        """True when this process serves ``gyro_id`` (False until the initial get ended)."""
+        with self._lock:
+            if not self._ready:
+                return False
+        return self.owner(gyro_id) == self.node
+
+    def close(self) -> None:
+        """Undeclare the token and the subscriber (the session's close does it as well)."""
+        for entity in self._entities:
+            try:
+                entity.undeclare()
+            except Exception as err:
+                log.warning("fleet: undeclare failed: %s", err)
+        self._entities = []
+        time.sleep(0.01)
+
+
+class FleetEstimatorNode(EstimatorNode):
+    """An :class:`EstimatorNode` that serves only the gyros the fleet assigns to it.
+
+    The fleet filter sits in front of the node's chunk handling (no change to the loop
+    itself): a chunk of a gyro this member does not own is dropped before decoding (and
+    counted in :attr:`not_owned`); no parameters are asked for it. When a gyro this
+    member served moves to another member, its bookkeeping is *parked* (a last status
+    with state ``released``, its ``rate/last`` withdrawn, no more periodic statuses).
+    When a gyro is taken over (first owned chunk after having been parked, or after a
+    membership change), its pipeline state is re-initialised, so the first owned chunk
+    starts a new segment and no estimate spans the handover; the fault count
+    ``takeover`` on its status records it.
+    """
+
+    def __init__(self, session: zenoh.Session, settings: NodeSettings,
+                 settle_s: float = 1.0) -> None:
+        super().__init__(session, settings)
+        self.fleet = FleetMember(session, settings.node, settle_s)
+        self._parked: dict[str, Any] = {}
+        #: Chunks dropped because another member owns their gyro, per gyro.
+        self.not_owned: dict[str, int] = {}
+
+    def _request_params(self, gid: str) -> None:
+        if self.fleet.owns(gid):
+            super()._request_params(gid)
+
+    def _on_params(self, ev: Any) -> None:
+        g = self._parked.pop(ev.gyro_id, None)
+        if g is None:
+            super()._on_params(ev)
+            return
+        self.gyros[ev.gyro_id] = g  # apply the reply to the parked bookkeeping
+        try:
+            super()._on_params(ev)
+        finally:
+            self._parked[ev.gyro_id] = self.gyros.pop(ev.gyro_id)
+
+    def _handle(self, item: Any) -> None:
+        gid = gyro_id_from_key(item.key)
+        if gid is None or not self._wanted(gid):
+            super()._handle(item)
+            return
+        if not self.fleet.ready:  # joining: serve nothing until the fleet is known
+            return
+        if not self.fleet.owns(gid):
+            self.not_owned[gid] = self.not_owned.get(gid, 0) + 1
+            self._park(gid)
+            return
+        g = self._parked.pop(gid, None)
+        if g is not None:  # taken over: a fresh segment, faults kept
+            g.state = replace(initial_state(gid), counters=g.state.counters,
+                              logged=g.state.logged)
+            g.backlog = []
+            self.gyros[gid] = g
+            self._fault(g, "takeover", f"gyro {gid} taken over by {self.settings.node} "
+                        f"(members {self.fleet.members()})")
+            super()._request_params(gid)
+        super()._handle(item)
+
+    def _park(self, gid: str) -> None:
+        """Stop serving ``gid`` (another member owns it)."""
+        if gid in self._parked:
+            return
+        g = self.gyros.pop(gid, None)
+        if g is None:  # never served here: park a fresh entry (counts a takeover later)
+            g = self._gyro(gid)
+            self.gyros.pop(gid)
+        else:
+            log.info("fleet: gyro %s released to %s", gid, self.fleet.owner(gid))
+            self._put_status(g, "released")
+        self._last_rate.pop(gid, None)
+        g.state = initial_state(gid) if g.state.segment is None and g.state.last_seq is None \
+            else replace(initial_state(gid), counters=g.state.counters, logged=g.state.logged)
+        self._parked[gid] = g
