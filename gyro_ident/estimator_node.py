@@ -95,6 +95,11 @@ def build_parser() -> argparse.ArgumentParser:
     node.add_argument("--overflow-wait", type=float, default=1.0, metavar="S",
                       help="how long a full buffer holds up the sender before a chunk is "
                            "dropped and counted as overflow (default 1 s)")
+    node.add_argument("--fleet", action="store_true",
+                      help="share the gyros with the other --fleet estimators: serve only "
+                           "those the rendezvous assignment over the live members gives "
+                           "this node, take over a dead member's (gyro_ident.fleet_node; "
+                           "--node-name must be unique in the fleet)")
     node.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
     add_zenoh_args(parser)
     return parser
@@ -198,6 +203,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except GyroIdentError as err:
         print(f"gyro-estimator: error: {err}", file=sys.stderr)
         return 1
+    if args.fleet:  # fleet membership hook: filters the gyros this node serves
+        from gyro_ident.fleet_node import FleetEstimatorNode
+        FleetEstimatorNode(session, settings).run(stop)
+        return 0
     EstimatorNode(session, settings).run(stop)
     return 0
 
