@@ -336,13 +336,17 @@ def test_detuned_88_is_biased_as_theory_says(runs: dict[str, Run]) -> None:
         assert bias.value is not None and bias.value < -0.5  # (88) ~55 % low
 
 
-def test_step_is_tracked_not_smeared(runs: dict[str, Run]) -> None:
-    """After the step the estimate leaves 0.0008 and ends at 0.0004 (checked spans above);
-    the filter re-initialises on the jump instead of averaging across it."""
+def test_step_follows_the_device_transient(runs: dict[str, Run]) -> None:
+    """After the step the block estimates follow the device's own transient (the undershoot
+    the slow flow predicts) instead of smearing 0.0008 into 0.0004; the filter reports a
+    jump. (The filtered output is held to the settled spans only, see expected.json.)"""
     r = runs["set5_step_noisy"]
     step = expected("set5_step_noisy")["checks"]["step"]
     after = [m for m in r.rates if m.t > step["tau_step"]]
-    assert after and min(m.omega_z for m in after) < 0.5 * (step["before"] + step["after"])
+    assert after
+    assert all(m.omega_z_raw is not None for m in after)
+    low = min(float(m.omega_z_raw or 0.0) for m in after)
+    assert abs(low - step["undershoot_min"]) <= step["undershoot_abs_tol"], low
     st = r.last_status()
     assert st is not None and st.faults.get("kalman_jumps", 0) >= 1
 

@@ -42,6 +42,7 @@ from the estimator.
 from __future__ import annotations
 
 import argparse
+import cmath
 import hashlib
 import io
 import itertools
@@ -61,7 +62,8 @@ sys.path.insert(0, str(ROOT))
 
 from gyro_ident.estimator.signals import steady_amplitudes  # noqa: E402
 from gyro_ident.messages import ParamsMessage, TruthMessage, to_json_bytes  # noqa: E402
-from gyro_ident.model.slow_flow import reconstruct  # noqa: E402
+from gyro_ident.model.identification import omega_z_87  # noqa: E402
+from gyro_ident.model.slow_flow import integrate_slow_flow, reconstruct  # noqa: E402
 from gyro_ident.params import GyroParams, preset  # noqa: E402
 from gyro_ident.recording import RawSample, RecordingWriter, params_metadata  # noqa: E402
 from gyro_ident.wire import encode_signals, params_key, signals_key, truth_key  # noqa: E402
@@ -273,16 +275,32 @@ def _crlb_rel(prm: GyroParams, sigma: float) -> tuple[float, float, float]:
     return a1, a2, rel
 
 
+def slow_flow_step_reading(prm: GyroParams, span_tau: float) -> tuple[Any, Any]:
+    """(τ after the step, quasi-static ωz reading) of the slow flow (50)-(53) for the step.
+
+    Independent of the estimator: the modulation equations integrated by
+    :func:`gyro_ident.model.slow_flow.integrate_slow_flow` from the W0 steady state with
+    ωz = W1, read through (87) (σ2 = 0) on their own amplitudes and phases.
+    """
+    a1c, a2c = steady_amplitudes(prm)
+    start = prm.replace(omega_z=W1, a10=abs(a1c), psi10=cmath.phase(a1c), a20=abs(a2c),
+                        psi20=cmath.phase(a2c))
+    tau = np.arange(0.0, span_tau + 25.0, 25.0)
+    sol = integrate_slow_flow(start, tau)
+    return tau, omega_z_87(sol.a1, sol.a2, sol.psi1 - sol.psi2, prm.c2, 0.0)
+
+
 def expected_step(spec: Spec, truths: list[Any]) -> dict[str, Any]:
     out = _common(truths, spec.n_chunks)
     prm = spec.params
     a1_0, a2_0, crlb0 = _crlb_rel(prm, spec.noise_std)
     a1_1, a2_1, crlb1 = _crlb_rel(prm.replace(omega_z=W1), spec.noise_std)
-    tau_c = 2.0 / prm.c2  # sense-amplitude relaxation time 2/c2 (envelope e^{-c2 tau/2})
-    n_tc = 5.0
     window_tau = WINDOW * DTAU
-    settle = n_tc * tau_c + window_tau
-    resid1 = math.exp(-n_tc) * abs(W0 - W1) / W1
+    tau, reading = slow_flow_step_reading(prm, spec.n_chunks * CHUNK * DTAU - TAU_STEP)
+    eps = 2.5e-3  # settled: the slow-flow reading stays within 0.25 % of W1
+    off = np.nonzero(np.abs(reading / W1 - 1.0) > eps)[0]
+    t_settle = float(tau[off[-1] + 1])
+    settle = t_settle + 2.0 * window_tau  # + one averaging window + one filter update
     crlb_doc = ("Cramer-Rao bound of a sinusoid's amplitude in white noise sigma per sample "
                 f"over M = {WINDOW} samples: var(a) >= 2 sigma^2/M; through wz = c2 a2/a1: "
                 "std(wz)/wz >= sqrt(2 sigma^2/M (1/a1^2 + 1/a2^2)), a1, a2 at the steady "
@@ -290,6 +308,7 @@ def expected_step(spec: Spec, truths: list[Any]) -> dict[str, Any]:
     out["noise"] = {"sigma_per_sample": spec.noise_std,
                     "crlb_rel_before": crlb0, "crlb_rel_after": crlb1,
                     "a_before": [a1_0, a2_0], "a_after": [a1_1, a2_1], "derivation": crlb_doc}
+    i_min = int(np.argmin(reading))
     out["omega_z"] = [
         {"tau_from": 2.0 * window_tau, "tau_to": TAU_STEP, "value": W0,
          "rel_tol": 5.0 * crlb0 + 1e-3,
@@ -298,15 +317,28 @@ def expected_step(spec: Spec, truths: list[Any]) -> dict[str, Any]:
                        "0.1 % noise-free method error; the first two blocks are left out "
                        "while the filter initialises"},
         {"tau_from": TAU_STEP + settle, "value": W1,
-         "rel_tol": 5.0 * crlb1 + 1e-3 + resid1,
-         "derivation": f"truth 0.0004 from tau = {TAU_STEP:g}; settling time = "
-                       f"{n_tc:g} sense relaxation times 2/c2 = {n_tc * tau_c:g} tau (the "
-                       "device's own response e^{-c2 tau/2} dominates) + one 50-period window"
-                       f" ({window_tau:.1f} tau); tolerance = 5 x CRLB std + 0.1 % method "
-                       f"error + the residual e^-{n_tc:g} |dW|/W1 = {resid1:.2e} of the "
-                       "relaxation"},
+         "rel_tol": 5.0 * crlb1 + 1e-3 + eps,
+         "derivation": f"truth 0.0004 from tau = {TAU_STEP:g}. The device does not follow "
+                       "at once: the slow flow (50)-(53) integrated from the W0 steady state "
+                       "with wz = W1 and read through (87) undershoots (to "
+                       f"{reading[i_min]:.4g} at {tau[i_min]:g} tau after the step; c1 = c2 "
+                       "gives a double root, t e^{-c t/2} terms) and settles within "
+                       f"{100 * eps:g} % of W1 after {t_settle:g} tau. Settling time = that + "
+                       f"two 50-period windows ({2 * window_tau:.0f} tau: the averaging "
+                       "window and one filter update). Tolerance = 5 x CRLB std + 0.1 % "
+                       f"method error + the {100 * eps:g} % left of the transient"},
     ]
-    out["step"] = {"tau_step": TAU_STEP, "settling_tau": settle, "before": W0, "after": W1}
+    out["step"] = {
+        "tau_step": TAU_STEP, "settling_tau": settle, "before": W0, "after": W1,
+        "undershoot_min": float(reading[i_min]),
+        "undershoot_tau_after_step": float(tau[i_min]),
+        "undershoot_abs_tol": (5.0 * crlb1 + 1e-3) * W1,
+        "derivation": "the minimum of the unfiltered block estimates (omega_z_raw) after the "
+                      "step must match the slow-flow reading's minimum within (5 x CRLB std + "
+                      "0.1 % method error) of W1. The Kalman output is not held to it: its "
+                      "constant-velocity extrapolation and the 3-block jump hold-out "
+                      "(gyro_ident/estimator/kalman.py) lag and overshoot a transient this "
+                      "fast by design; only the settled spans above apply to it"}
     out["status_faults_zero"] = True
     return out
 
