@@ -1,0 +1,216 @@
+"""Test helper for the fleet, fault and deploy tests (not a test module).
+
+* :class:`Node`: one of our console scripts (``gyro-sim``, ``gyro-estimator``,
+  ``gyro-ident router``) as a real subprocess, output to a log file, SIGKILL-able.
+* :class:`Observer`: a Zenoh client session that records what the nodes publish:
+  rate messages, estimator statuses and the seq of every signal chunk.
+* :func:`settled_params`: SET5 starting at its slow-flow steady state, computed with the
+  slow-flow integrator (independent of the simulator and the estimator).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from gyro_ident.model.slow_flow import integrate_slow_flow
+from gyro_ident.params import preset
+from gyro_ident.wire import decode_signals, gyro_id_from_key
+from tests.router_process import ROOT, gyro_ident_command, gyro_node_command, wait_for
+
+#: ω1 of every fleet test: 1 kHz drive, 20 samples per period → ≈ 20 kS/s per gyro.
+OMEGA1_RAD_S = 2 * np.pi * 1000.0
+#: ωz of SET5 (constant profile).
+OMEGA_Z = 0.0008
+#: "Accurate": relative error of the published ωz below this (the demo's settled error
+#: is ≈ 1e-3, docs/demo.md).
+ACCURATE_REL = 0.01
+
+
+def settled_params(path: Path) -> Path:
+    """SET5 with (a10, ψ10, a20, ψ20) at the steady state of the slow flow (50)-(53).
+
+    A simulator restarted from these starts where the running device was (no start-up
+    transient of ≈ 4000 τ), so what a fault test measures is the estimator's recovery.
+    """
+    prm = preset("SET5")
+    sol = integrate_slow_flow(prm, np.array([0.0, 80000.0]))
+    settled = prm.replace(a10=float(sol.a1[-1]), a20=float(sol.a2[-1]),
+                          psi10=float(sol.psi1[-1]), psi20=float(sol.psi2[-1]))
+    path.write_text(json.dumps(settled.model_dump()))
+    return path
+
+
+class Node:
+    """A console script of the project in a subprocess (stdout+stderr to ``log``)."""
+
+    def __init__(self, name: str, argv: Sequence[str], log_dir: Path) -> None:
+        self.name = name
+        self.argv = list(argv)
+        self.log = log_dir / f"{name}.log"
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.start()
+
+    def start(self) -> Node:
+        with open(self.log, "ab") as out:
+            out.write(f"--- start {time.time():.3f}: {' '.join(self.argv)}\n".encode())
+            out.flush()
+            self.proc = subprocess.Popen(self.argv, cwd=ROOT, stdout=out,
+                                         stderr=subprocess.STDOUT,
+                                         env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        return self
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def kill(self) -> None:
+        """SIGKILL and reap."""
+        assert self.proc is not None
+        self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(10)
+
+    def stop(self, timeout_s: float = 10.0) -> int | None:
+        """SIGTERM (SIGKILL after ``timeout_s``); the exit code."""
+        if self.proc is None:
+            return None
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        return self.proc.returncode
+
+    def output(self) -> str:
+        return self.log.read_text(errors="replace")[-4000:]
+
+
+def sim_command(*args: str) -> list[str]:
+    return [*gyro_node_command("gyro-sim"), *args]
+
+
+def estimator_command(*args: str) -> list[str]:
+    return [*gyro_node_command("gyro-estimator"), *args]
+
+
+def router_command(*args: str) -> list[str]:
+    return [*gyro_ident_command(), "router", *args]
+
+
+@dataclass(frozen=True)
+class Rate:
+    """One received rate message."""
+
+    t_recv: float
+    gyro: str
+    seq: int
+    window_start_seq: int
+    omega_z: float
+
+    @property
+    def accurate(self) -> bool:
+        return abs(self.omega_z / OMEGA_Z - 1.0) < ACCURATE_REL
+
+
+class Observer:
+    """Records rate, status and signal seqs through one Zenoh client session."""
+
+    def __init__(self, config: zenoh.Config, signals: bool = True) -> None:
+        self.lock = threading.Lock()
+        self.rates: list[Rate] = []
+        self.statuses: list[tuple[float, dict[str, object]]] = []
+        self.signals: dict[str, list[tuple[float, int]]] = {}
+        self.session = zenoh.open(config)
+        self._subs = [
+            self.session.declare_subscriber("gyro/*/rate", self._on_rate),
+            self.session.declare_subscriber("gyro/*/status", self._on_status),
+        ]
+        if signals:
+            self._subs.append(self.session.declare_subscriber("gyro/*/signals",
+                                                              self._on_signals))
+
+    def _on_rate(self, s: zenoh.Sample) -> None:
+        m = json.loads(s.payload.to_bytes())
+        r = Rate(time.time(), m["gyro_id"], m["seq"], m["window_start_seq"], m["omega_z"])
+        with self.lock:
+            self.rates.append(r)
+
+    def _on_status(self, s: zenoh.Sample) -> None:
+        m = json.loads(s.payload.to_bytes())
+        with self.lock:
+            self.statuses.append((time.time(), m))
+
+    def _on_signals(self, s: zenoh.Sample) -> None:
+        att = s.attachment
+        chunk = decode_signals(s.payload.to_bytes(), None if att is None else att.to_bytes())
+        gid = gyro_id_from_key(str(s.key_expr)) or "?"
+        with self.lock:
+            self.signals.setdefault(gid, []).append((time.time(), chunk.seq))
+
+    def rates_since(self, t: float, gyro: str | None = None) -> list[Rate]:
+        with self.lock:
+            return [r for r in self.rates if r.t_recv >= t and (gyro is None or r.gyro == gyro)]
+
+    def statuses_since(self, t: float) -> list[dict[str, object]]:
+        with self.lock:
+            return [m for (tr, m) in self.statuses if tr >= t]
+
+    def signals_of(self, gyro: str) -> list[tuple[float, int]]:
+        with self.lock:
+            return list(self.signals.get(gyro, []))
+
+    def serving(self, t: float) -> dict[str, set[str]]:
+        """Gyro -> estimator nodes that published a 'running' status for it since ``t``."""
+        out: dict[str, set[str]] = {}
+        for m in self.statuses_since(t):
+            if m.get("state") == "running":
+                out.setdefault(str(m["gyro_id"]), set()).add(str(m["node"]))
+        return out
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        self.session.close()
+
+
+def client_config(endpoint: str, config_file: Path | None = None) -> zenoh.Config:
+    """A client session config: ``config_file`` (or empty) connecting to ``endpoint``."""
+    conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+def first_accurate_run(rates: Sequence[Rate]) -> Rate | None:
+    """The first rate after which every rate (in order of arrival) is accurate."""
+    good: Rate | None = None
+    for r in rates:
+        if r.accurate:
+            good = good or r
+        else:
+            good = None
+    return good
+
+
+def spanning(rates: Sequence[Rate], last_before: int, first_after: int) -> list[Rate]:
+    """Rates whose window covers the hole between seq ``last_before`` and ``first_after``."""
+    return [r for r in rates if r.window_start_seq <= last_before and r.seq >= first_after]
+
+
+def wait_until(predicate: object, timeout_s: float, what: str, nodes: Sequence[Node]) -> None:
+    """``wait_for`` that fails with the nodes' logs."""
+    if not wait_for(predicate, timeout_s, 0.05):  # type: ignore[arg-type]
+        logs = "\n".join(f"== {n.name} (alive={n.alive()}):\n{n.output()}" for n in nodes)
+        raise AssertionError(f"timed out after {timeout_s} s: {what}\n{logs}")

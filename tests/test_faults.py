@@ -1,0 +1,217 @@
+"""Faults mid-stream (issue 6 item 4): SIGKILL and restart of a simulator, an estimator
+and the router, with real subprocesses of our commands on loopback (ports 17510-17519).
+
+Topology (one for the module, restored by each test): ``gyro-ident router`` (deploy/
+router.json5, plain TCP), two ``gyro-estimator --fleet`` clients ``fa`` and ``fb``, one
+``gyro-sim`` client with 4 gyros (SET5 starting settled, ω1 = 2π·1 kHz, 20 kS/s each,
+real time, 256-sample chunks), and an observer client. Each test checks: the fault is
+flagged on the status topic, no estimate comes from a window spanning the hole, accurate
+estimates (|ωz/ωz_true − 1| < 1 %) are back within 2 s of the stream's return, each gyro
+is served by exactly one estimator afterwards, and no process needed a manual restart
+(every process still runs; only the killed one was started again, by the test, as
+systemd's Restart= would).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from gyro_ident.fleet import assign
+from tests.fleet_harness import (
+    OMEGA1_RAD_S,
+    Node,
+    Observer,
+    client_config,
+    estimator_command,
+    first_accurate_run,
+    router_command,
+    settled_params,
+    sim_command,
+    spanning,
+    wait_until,
+)
+from tests.router_process import DEPLOY, READY_RE
+
+PORT = 17510
+ENDPOINT = f"tcp/127.0.0.1:{PORT}"
+GYROS = ("g1", "g2", "g3", "g4")
+MEMBERS = ("fa", "fb")
+OWNERS = assign(GYROS, MEMBERS)
+#: Bound on the return of accurate estimates after the stream is back (issue 6).
+RECOVERY_S = 2.0
+#: Bound on a survivor's take-over after SIGKILL of a member (token loss + new segment).
+TAKEOVER_S = 3.0
+CLIENT = ("--mode", "client", "--connect", ENDPOINT)
+
+
+class Fleet:
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        prm = settled_params(tmp / "set5-settled.json")
+        self.router = Node("router", router_command(
+            "--config", str(DEPLOY / "router.json5"), "--listen", ENDPOINT), tmp)
+        self.wait_router()
+        self.est = {m: Node(m, estimator_command(
+            "--fleet", "--params", "SET5", "--node-name", m, "--status-period", "0.25",
+            *CLIENT), tmp) for m in MEMBERS}
+        self.sim = Node("sim", sim_command(
+            "--params", str(prm), "--omega1", repr(OMEGA1_RAD_S), "--realtime", "--count",
+            str(len(GYROS)), "--chunk", "256", "--node-name", "sim-a", *CLIENT), tmp)
+        self.obs = Observer(client_config(ENDPOINT))
+        self.nodes = [self.router, *self.est.values(), self.sim]
+
+    def wait_router(self) -> None:
+        def ready() -> bool:
+            text = self.router.log.read_text(errors="replace").split("--- start")[-1]
+            return any(READY_RE.match(line) for line in text.splitlines())
+        wait_until(ready, 60.0, "router ready", [self.router])
+
+    def steady(self, timeout_s: float = 60.0) -> float:
+        """Wait until every gyro has accurate estimates from exactly its owner; the time."""
+        def ok() -> bool:
+            t = time.time() - 1.0
+            serving = self.obs.serving(t)
+            for g in GYROS:
+                rates = self.obs.rates_since(t, g)
+                if not rates or not all(r.accurate for r in rates):
+                    return False
+                if serving.get(g) != {OWNERS[g]}:
+                    return False
+            return True
+        wait_until(ok, timeout_s, "steady fleet (accurate, one owner per gyro)", self.nodes)
+        return time.time()
+
+    def check_all_alive(self) -> None:
+        for n in self.nodes:
+            assert n.alive(), f"{n.name} exited:\n{n.output()}"
+
+    def close(self) -> None:
+        self.obs.close()
+        for n in [self.sim, *self.est.values(), self.router]:
+            n.stop()
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
+    assert set(OWNERS.values()) == set(MEMBERS)  # both members serve some gyros
+    f = Fleet(tmp_path_factory.mktemp("faults"))
+    try:
+        f.steady()
+        yield f
+    finally:
+        f.close()
+
+
+def _faults_since(obs: Observer, t: float, gyro: str, kind: str) -> int:
+    counts = [int(m["faults"].get(kind, 0)) for m in obs.statuses_since(t)  # type: ignore
+              if m["gyro_id"] == gyro]
+    return max(counts, default=0)
+
+
+def test_simulator_sigkill_and_restart(fleet: Fleet) -> None:
+    fleet.steady()
+    t_kill = time.time()
+    fleet.sim.kill()
+    time.sleep(1.0)
+    fleet.sim.start()
+
+    def returned() -> bool:
+        return all(any(tr > t_kill + 1.0 for tr, _ in fleet.obs.signals_of(g)) for g in GYROS)
+    wait_until(returned, 60.0, "simulator stream back", fleet.nodes)
+    t_back = {g: min(tr for tr, _ in fleet.obs.signals_of(g) if tr > t_kill + 1.0)
+              for g in GYROS}
+    time.sleep(RECOVERY_S + 1.0)
+    for g in GYROS:
+        after = fleet.obs.rates_since(t_back[g], g)
+        assert after, g
+        # a window spanning the restart would start in the old stream (high seq) and
+        # end in the new one (seq from 0)
+        assert all(r.window_start_seq <= r.seq for r in fleet.obs.rates_since(t_kill, g))
+        good = first_accurate_run(after)
+        assert good is not None and good.t_recv - t_back[g] <= RECOVERY_S, (g, good)
+        assert _faults_since(fleet.obs, t_back[g], g, "restarts") >= 1, g
+        print(f"sim restart {g}: accurate {good.t_recv - t_back[g]:.3f} s after return")
+    fleet.check_all_alive()
+    fleet.steady(10.0)
+
+
+def test_estimator_sigkill_takeover_and_rejoin(fleet: Fleet) -> None:
+    fleet.steady()
+    victim = "fb"
+    survivor = "fa"
+    moved = [g for g in GYROS if OWNERS[g] == victim]
+    t_kill = time.time()
+    fleet.est[victim].kill()
+
+    def taken_over() -> bool:
+        serving = fleet.obs.serving(t_kill + 0.3)
+        return all(serving.get(g) == {survivor} and
+                   first_accurate_run(fleet.obs.rates_since(t_kill, g)) for g in moved)
+    wait_until(taken_over, 20.0, "survivor takes over", fleet.nodes)
+    for g in moved:
+        good = first_accurate_run(fleet.obs.rates_since(t_kill, g))
+        assert good is not None and good.t_recv - t_kill <= TAKEOVER_S, (g, good)
+        assert _faults_since(fleet.obs, t_kill, g, "takeover") >= 1, g
+        print(f"estimator kill {g}: accurate from {survivor} {good.t_recv - t_kill:.3f} s "
+              "after SIGKILL")
+    # the restarted member gets its gyros back (same name, same assignment)
+    t_restart = time.time()
+    fleet.est[victim].start()
+    wait_until(lambda: all(fleet.obs.serving(time.time() - 0.5).get(g) == {victim}
+                           for g in moved), 60.0, "rejoined member serves again", fleet.nodes)
+    t_join = min(t for t, m in fleet.obs.statuses
+                 if t > t_restart and m["node"] == victim and m["state"] == "running")
+    time.sleep(RECOVERY_S + 0.5)
+    for g in moved:
+        good = first_accurate_run(fleet.obs.rates_since(t_join, g))
+        assert good is not None and good.t_recv - t_join <= RECOVERY_S, (g, good)
+        print(f"estimator rejoin {g}: accurate {good.t_recv - t_join:.3f} s after it runs")
+        released = [m for m in fleet.obs.statuses_since(t_restart)
+                    if m["gyro_id"] == g and m["node"] == survivor
+                    and m["state"] == "released"]
+        assert released, g
+    # exactly once again: no chunk estimated twice in the last second
+    t = time.time() - 1.0
+    for g in GYROS:
+        seqs = [r.seq for r in fleet.obs.rates_since(t, g)]
+        assert seqs and len(seqs) == len(set(seqs)), (g, seqs)
+    fleet.check_all_alive()
+    fleet.steady(10.0)
+
+
+def test_router_sigkill_and_restart(fleet: Fleet) -> None:
+    fleet.steady()
+    t_kill = time.time()
+    last_before = {g: fleet.obs.signals_of(g)[-1][1] for g in GYROS}
+    gaps_before = {g: _faults_since(fleet.obs, t_kill - 1.0, g, "gap") for g in GYROS}
+    fleet.router.kill()
+    time.sleep(1.0)
+    fleet.router.start()
+    fleet.wait_router()
+    t_router = time.time()
+
+    def returned() -> bool:
+        return all(any(tr > t_router for tr, _ in fleet.obs.signals_of(g)) for g in GYROS)
+    wait_until(returned, 30.0, "clients reconnected by themselves", fleet.nodes)
+    first_after = {}
+    t_back = {}
+    for g in GYROS:
+        tr, seq = min((tr, s) for tr, s in fleet.obs.signals_of(g) if tr > t_router)
+        first_after[g], t_back[g] = seq, tr
+    time.sleep(RECOVERY_S + 1.0)
+    for g in GYROS:
+        assert first_after[g] > last_before[g] + 1, (g, last_before[g], first_after[g])
+        rates = fleet.obs.rates_since(t_kill, g)
+        assert not spanning(rates, last_before[g], first_after[g]), g
+        good = first_accurate_run(fleet.obs.rates_since(t_back[g], g))
+        assert good is not None and good.t_recv - t_back[g] <= RECOVERY_S, (g, good)
+        assert _faults_since(fleet.obs, t_back[g], g, "gap") > gaps_before[g], g
+        print(f"router restart {g}: stream back {t_back[g] - t_router:.3f} s after the "
+              f"router, accurate {good.t_recv - t_back[g]:.3f} s after that; hole "
+              f"{last_before[g]}..{first_after[g]}")
+    fleet.check_all_alive()
+    fleet.steady(15.0)
