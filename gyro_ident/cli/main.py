@@ -18,7 +18,7 @@ from gyro_ident.errors import GyroIdentError
 
 #: Command modules under ``gyro_ident.cli``, in the order ``--help`` lists them.
 COMMANDS: tuple[str, ...] = ("paper", "validity", "sub", "record", "replay", "estimate", "router",
-                              "report", "demo")
+                              "report", "demo", "fleet")
 
 log = logging.getLogger("gyro_ident")
 
