@@ -14,6 +14,8 @@ systemd's Restart= would).
 
 from __future__ import annotations
 
+import json
+import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -22,7 +24,9 @@ import pytest
 
 from gyro_ident.fleet import assign
 from tests.fleet_harness import (
+    ACCURATE_REL,
     OMEGA1_RAD_S,
+    OMEGA_Z,
     Node,
     Observer,
     client_config,
@@ -34,7 +38,7 @@ from tests.fleet_harness import (
     spanning,
     wait_until,
 )
-from tests.router_process import DEPLOY, READY_RE
+from tests.router_process import DEPLOY, READY_RE, ROOT, gyro_ident_command
 
 PORT = 17510
 ENDPOINT = f"tcp/127.0.0.1:{PORT}"
@@ -110,6 +114,29 @@ def _faults_since(obs: Observer, t: float, gyro: str, kind: str) -> int:
     counts = [int(m["faults"].get(kind, 0)) for m in obs.statuses_since(t)  # type: ignore
               if m["gyro_id"] == gyro]
     return max(counts, default=0)
+
+
+def test_fleet_status_lists_nodes_owners_and_last_estimates(fleet: Fleet) -> None:
+    fleet.steady()
+    cmd = [*gyro_ident_command(), "fleet", "status", "--timeout", "2", *CLIENT]
+    out = subprocess.run([*cmd, "--json"], cwd=ROOT, capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    status = json.loads(out.stdout.splitlines()[-1])
+    assert len(status["routers"]) == 1
+    assert {"role": "estimator", "node": "fa"} in status["nodes"]
+    assert {"role": "estimator", "node": "fb"} in status["nodes"]
+    by_id = {g["gyro_id"]: g for g in status["gyros"]}
+    assert sorted(by_id) == sorted(GYROS)
+    for g in GYROS:
+        assert by_id[g]["alive"] and by_id[g]["owner"] == OWNERS[g]
+        assert by_id[g]["served_by"] == [OWNERS[g]]
+        assert abs(by_id[g]["last"]["omega_z"] / OMEGA_Z - 1) < ACCURATE_REL
+    table = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert table.returncode == 0, table.stderr
+    rows = [r for r in (line.split() for line in table.stdout.splitlines()) if r and r[0] in GYROS]
+    assert sorted((r[0], r[2], r[3]) for r in rows) == sorted(
+        (g, OWNERS[g], OWNERS[g]) for g in GYROS)
 
 
 def test_simulator_sigkill_and_restart(fleet: Fleet) -> None:
