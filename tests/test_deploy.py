@@ -1,0 +1,93 @@
+"""deploy/ works as documented (issue 6, "What done looks like"): router + 2 estimators +
+simulators as separate processes FROM THE DEPLOY CONFIGS, TLS + mutual TLS + user/password
++ access control (default deny) on, certificates made by deploy/make-dev-ca.sh; every
+gyroscope gets accurate estimates (within 1 % of ωz), each from exactly one estimator
+(one status source per gyro, no chunk estimated twice). Port 17520.
+
+The configs are the files of deploy/ with only their certificate directory and the port
+rewritten (tests/router_process.py ``deploy_config``). The estimators run with
+``--fleet`` and no ``--params`` (they ask each simulator's ``gyro/<id>/params`` through
+the ACL); the observer uses the read-only recorder identity.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import time
+from pathlib import Path
+
+from gyro_ident.fleet import assign
+from tests.fleet_harness import (
+    OMEGA1_RAD_S,
+    Node,
+    Observer,
+    client_config,
+    estimator_command,
+    router_command,
+    settled_params,
+    sim_command,
+    wait_until,
+)
+from tests.router_process import DEPLOY, READY_RE, deploy_config
+
+PORT = 17520
+ENDPOINT = f"tls/127.0.0.1:{PORT}"
+PORT_FIX = {'"tls/127.0.0.1:7447"': f'"{ENDPOINT}"'}
+MEMBERS = ("e1", "e2")
+SIMS = {"rack-a": ("a1", "a2", "a3"), "rack-b": ("b1", "b2", "b3")}
+GYROS = tuple(g for ids in SIMS.values() for g in ids)
+
+
+def test_deploy_configs_tls_acl_fleet(tmp_path: Path) -> None:
+    certs = tmp_path / "certs"
+    subprocess.run(["bash", str(DEPLOY / "make-dev-ca.sh"), str(certs)], check=True,
+                   capture_output=True, timeout=60)
+    cfg = {name: deploy_config(name, certs, tmp_path, PORT_FIX)
+           for name in ("router-tls.json5", "client-estimator.json5", "client-sim.json5",
+                        "client-recorder.json5")}
+    owners = assign(GYROS, MEMBERS)
+    prm = settled_params(tmp_path / "set5-settled.json")  # no start-up transient
+    assert set(owners.values()) == set(MEMBERS)  # both estimators have work
+    router = Node("router", router_command("--config", str(cfg["router-tls.json5"])),
+                  tmp_path)
+    nodes = [router]
+    obs = None
+    try:
+        wait_until(lambda: any(READY_RE.match(line) for line in
+                               router.log.read_text(errors="replace").splitlines()),
+                   60.0, "router ready", nodes)
+        nodes += [Node(m, estimator_command(
+            "--fleet", "--node-name", m, "--status-period", "0.25", "--mode", "client",
+            "--zenoh-config", str(cfg["client-estimator.json5"])), tmp_path)
+            for m in MEMBERS]
+        for name, ids in SIMS.items():
+            gyro_args = [a for g in ids for a in ("--gyro-id", g)]
+            nodes.append(Node(name, sim_command(
+                "--params", str(prm), "--omega1", repr(OMEGA1_RAD_S), "--realtime",
+                *gyro_args, "--node-name", name, "--mode", "client",
+                "--zenoh-config", str(cfg["client-sim.json5"])), tmp_path))
+        obs = Observer(client_config(ENDPOINT, cfg["client-recorder.json5"]), signals=False)
+
+        def served_once() -> bool:
+            t = time.time() - 1.0
+            serving = obs.serving(t)
+            return all(obs.rates_since(t, g) and serving.get(g) == {owners[g]}
+                       for g in GYROS)
+        wait_until(served_once, 45.0, "every gyro estimated by exactly its owner", nodes)
+        time.sleep(1.0)
+        t = time.time() - 2.0
+        serving = obs.serving(t)
+        for g in GYROS:
+            rates = obs.rates_since(t, g)
+            seqs = [r.seq for r in rates]
+            assert len(seqs) >= 10, (g, seqs)
+            assert len(seqs) == len(set(seqs)), (g, "a chunk estimated twice", seqs)
+            assert serving[g] == {owners[g]}, (g, serving[g])
+            assert all(r.accurate for r in rates[-5:]), (g, rates[-5:])
+        for n in nodes:
+            assert n.alive(), f"{n.name} exited:\n{n.output()}"
+    finally:
+        if obs is not None:
+            obs.close()
+        for n in reversed(nodes):
+            n.stop()
