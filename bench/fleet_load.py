@@ -1,0 +1,211 @@
+"""Fleet load: many simulated gyros at 20 kS/s through a router to two fleet estimators.
+
+Starts, as separate processes of our own commands on loopback (port 17530 by default):
+``gyro-ident router --config deploy/router.json5``, two ``gyro-estimator --fleet``
+clients and ``--sims`` ``gyro-sim`` clients sharing ``--gyros`` gyros (SET5 at
+ω1 = 2π·1 kHz, 20 samples per drive period = 20 kS/s per gyro, real-time pacing,
+1000-sample chunks = exactly one 50-period estimator window, so every chunk completes
+exactly one estimate whose ``seq`` is the chunk's). After a warm-up (every gyro
+estimated), it measures for ``--measure`` seconds (``--quick``: 20 s; ``--minutes M``:
+M minutes) and prints, as its LAST line, one JSON object:
+
+``gyros``, ``samples_per_s`` (samples behind the received estimates per second),
+``lost_estimates`` (chunk seqs inside each gyro's received range without an estimate),
+``duplicate_estimates`` (a chunk estimated twice: two owners), ``latency_p99_ms`` /
+``latency_p50_ms`` (publish time of the chunk → publish time of its estimate, from the
+rate attachment), ``cpu_per_msps`` (CPU seconds of router + simulators + estimators per
+million samples, from /proc/<pid>/stat), the CPU per role, ``gyros_per_core`` (gyros one
+fully used core sustains, whole chain, at 20 kS/s each: gyros·window / CPU seconds) and
+``estimator_gyros_per_core`` (the estimators alone), ``engine``, ``wall_s``.
+
+Usage::
+
+    python bench/fleet_load.py --quick            # < 60 s
+    python bench/fleet_load.py --minutes 10       # the long mode
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from gyro_ident.estimator_node_loop import decode_rate_attachment
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+OMEGA1_RAD_S = 2 * math.pi * 1000.0
+CHUNK = 1000  # samples = 50 drive periods at 20 samples per period: one window
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_seconds(pid: int) -> float:
+    """utime + stime of process ``pid`` (s)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / TICK
+
+
+class Proc:
+    def __init__(self, role: str, argv: list[str], log: Path) -> None:
+        self.role = role
+        self.log = log
+        with open(log, "wb") as out:
+            self.p = subprocess.Popen(argv, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
+
+    def stop(self) -> None:
+        if self.p.poll() is None:
+            self.p.send_signal(signal.SIGTERM)
+            try:
+                self.p.wait(15)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait()
+
+
+class RateTap:
+    """Subscriber of gyro/*/rate keeping what the summary needs, per measurement phase."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.lock = threading.Lock()
+        self.measuring = False
+        self.seen: set[str] = set()
+        self.seqs: dict[str, list[int]] = {}
+        self.samples = 0
+        self.latency_s: list[float] = []
+        self.sub = session.declare_subscriber("gyro/*/rate", self.on_rate)
+
+    def on_rate(self, s: zenoh.Sample) -> None:
+        m = json.loads(s.payload.to_bytes())
+        att = decode_rate_attachment(None if s.attachment is None else s.attachment.to_bytes())
+        with self.lock:
+            self.seen.add(m["gyro_id"])
+            if not self.measuring:
+                return
+            self.seqs.setdefault(m["gyro_id"], []).append(int(m["seq"]))
+            self.samples += int(m.get("n_samples") or 0)
+            if att is not None:
+                self.latency_s.append(att[1] - att[0])
+
+
+def parse_args() -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="20 s measurement (< 60 s total)")
+    ap.add_argument("--minutes", type=float, default=None, help="measure this many minutes")
+    ap.add_argument("--measure", type=float, default=None, metavar="S",
+                    help="measurement seconds (overrides --quick/--minutes)")
+    ap.add_argument("--gyros", type=int, default=50)
+    ap.add_argument("--sims", type=int, default=2, help="simulator processes")
+    ap.add_argument("--engine", choices=("full", "msm"), default="full")
+    ap.add_argument("--port", type=int, default=17530)
+    ap.add_argument("--warmup-timeout", type=float, default=40.0)
+    return ap.parse_args()
+
+
+def main() -> int:
+    args = parse_args()
+    measure_s = args.measure or (60.0 * args.minutes if args.minutes else 20.0)
+    ep = f"tcp/127.0.0.1:{args.port}"
+    client = ["--mode", "client", "--connect", ep]
+    logs = Path(tempfile.mkdtemp(prefix="fleet_load-"))
+    t_start = time.monotonic()
+    procs = [Proc("router", [str(BIN / "gyro-ident"), "router", "--config",
+                             str(ROOT / "deploy" / "router.json5"), "--listen", ep],
+                  logs / "router.log")]
+    session = None
+    try:
+        deadline = time.monotonic() + 60
+        while "listening on" not in (logs / "router.log").read_text():
+            if time.monotonic() > deadline or procs[0].p.poll() is not None:
+                raise SystemExit(f"router did not start: {(logs / 'router.log').read_text()}")
+            time.sleep(0.1)
+        for name in ("load-e1", "load-e2"):
+            procs.append(Proc("estimator", [
+                str(BIN / "gyro-estimator"), "--fleet", "--params", "SET5", "--node-name",
+                name, "--fold-check", "index", *client], logs / f"{name}.log"))
+        ids = [f"L{i:03d}" for i in range(args.gyros)]
+        for k in range(args.sims):
+            mine = ids[k::args.sims]
+            procs.append(Proc("sim", [
+                str(BIN / "gyro-sim"), "--params", "SET5", "--omega1", repr(OMEGA1_RAD_S),
+                "--realtime", "--chunk", str(CHUNK), "--engine", args.engine,
+                "--node-name", f"load-sim{k}", *[a for g in mine for a in ("--gyro-id", g)],
+                *client], logs / f"sim{k}.log"))
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"client"')
+        conf.insert_json5("connect/endpoints", json.dumps([ep]))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        session = zenoh.open(conf)
+        tap = RateTap(session)
+        deadline = time.monotonic() + args.warmup_timeout
+        while len(tap.seen) < args.gyros:
+            dead = [p.role for p in procs if p.p.poll() is not None]
+            if time.monotonic() > deadline or dead:
+                raise SystemExit(f"warm-up failed: {len(tap.seen)}/{args.gyros} gyros, "
+                                 f"exited: {dead}; logs in {logs}")
+            time.sleep(0.2)
+        time.sleep(2.0)  # let the fleet settle (both members joined, segments started)
+        cpu0 = {p.p.pid: cpu_seconds(p.p.pid) for p in procs}
+        t0 = time.monotonic()
+        with tap.lock:
+            tap.measuring = True
+        time.sleep(measure_s)
+        with tap.lock:
+            tap.measuring = False
+        window = time.monotonic() - t0
+        cpu = {p.p.pid: cpu_seconds(p.p.pid) - cpu0[p.p.pid] for p in procs}
+        alive = all(p.p.poll() is None for p in procs)
+    finally:
+        if session is not None:
+            session.close()
+        for p in reversed(procs):
+            p.stop()
+    lost = dup = 0
+    for seqs in tap.seqs.values():
+        got = np.asarray(sorted(seqs))
+        uniq = np.unique(got)
+        dup += int(got.size - uniq.size)
+        lost += int(uniq[-1] - uniq[0] + 1 - uniq.size)
+    lost += args.gyros - len(tap.seqs)  # a gyro without any estimate in the window
+    by_role: dict[str, float] = {}
+    for p in procs:
+        by_role[p.role] = by_role.get(p.role, 0.0) + cpu[p.p.pid]
+    total_cpu = sum(by_role.values())
+    msamples = tap.samples / 1e6
+    lat = np.asarray(tap.latency_s) * 1e3
+    result = {
+        "gyros": args.gyros,
+        "sims": args.sims,
+        "engine": args.engine,
+        "measure_s": round(window, 2),
+        "samples_per_s": round(tap.samples / window),
+        "estimates": sum(len(s) for s in tap.seqs.values()),
+        "lost_estimates": lost,
+        "duplicate_estimates": dup,
+        "latency_p50_ms": round(float(np.percentile(lat, 50)), 2) if lat.size else None,
+        "latency_p99_ms": round(float(np.percentile(lat, 99)), 2) if lat.size else None,
+        "cpu_per_msps": round(total_cpu / msamples, 3) if msamples else None,
+        "cpu_s_by_role": {k: round(v, 2) for k, v in by_role.items()},
+        "cpu_cores_used": round(total_cpu / window, 3),
+        "gyros_per_core": round(args.gyros * window / total_cpu, 1) if total_cpu else None,
+        "estimator_gyros_per_core": (round(args.gyros * window / by_role["estimator"], 1)
+                                     if by_role.get("estimator") else None),
+        "all_processes_alive": alive,
+        "wall_s": round(time.monotonic() - t_start, 1),
+    }
+    print(json.dumps(result))
+    return 0 if alive else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
