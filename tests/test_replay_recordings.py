@@ -14,8 +14,10 @@ estimator gets ``--params`` with the device model stored in the recording's ``pa
 gyro/g1/params`` metadata (what the replay serves on the queryable). It is not left to
 fetch it: with the node of 2026-12-14 a chunk that arrives after the query's reply but
 before the worker applies it is dropped as ``no_params`` (a race reported to the
-estimator's author), which would make these exact-count tests flaky. All four pipelines
-run at once to keep the wall time down.
+estimator's author; about 1 run in 3), which would make these exact-count tests flaky.
+One extra pipeline (``set5_const`` again, port 17614) does fetch the parameters from the
+replay, with checks that tolerate that one dropped chunk but not a silent loss. All five
+pipelines run at once to keep the wall time down.
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ DATA = ROOT / "tests" / "data" / "recordings"
 BIN = Path(sys.executable).parent
 PORT_BASE = 17610
 NAMES = ("set5_const", "set5_step_noisy", "set5_sigma2_detuned", "set5_faults")
+FETCH = "set5_const_fetch"  # the same as set5_const, the estimator asking for its params
 GYRO = "g1"
 TIMEOUT_S = 60.0  # bound on every wait (a loaded 2-core machine is slow to start processes)
 
@@ -69,6 +72,8 @@ class Run:
 
     name: str
     port: int
+    recording: str = ""
+    fetch: bool = False  # no --params: ask gyro/g1/params (served by the replay)
     est: subprocess.Popen[str] | None = None
     replay: subprocess.Popen[str] | None = None
     session: zenoh.Session | None = None
@@ -182,13 +187,16 @@ def _stop(proc: subprocess.Popen[str] | None) -> tuple[int | None, str]:
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Run]]:
     tmp = tmp_path_factory.mktemp("replay_recordings")
-    runs = {name: Run(name, PORT_BASE + i) for i, name in enumerate(NAMES)}
+    runs = {name: Run(name, PORT_BASE + i, name) for i, name in enumerate(NAMES)}
+    runs[FETCH] = Run(FETCH, PORT_BASE + len(NAMES), "set5_const", fetch=True)
     offline = {name: start_offline(name, tmp) for name in NAMES}
     try:
         for r in runs.values():
+            params = (["--params-timeout", "5", "--params-retry", "0.5"] if r.fetch else
+                      ["--params", str(tmp / f"{r.recording}.params.json")])
             r.est = subprocess.Popen(
                 [str(BIN / "gyro-estimator"), "--listen", r.endpoint, "--fold-check", "index",
-                 "--params", str(tmp / f"{r.name}.params.json"), "--status-period", "0.5",
+                 *params, "--status-period", "0.5",
                  "--node-name", f"est-{r.name.replace('_', '-')}"],
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for r in runs.values():
@@ -207,12 +215,14 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Run]]:
         for r in runs.values():  # --wait: the signals publisher waits for the estimator
             r.replay = subprocess.Popen(
                 [sys.executable, "-m", "gyro_ident.cli.main", "replay",
-                 str(DATA / f"{r.name}.mcap"), "--max", "--connect", r.endpoint,
+                 str(DATA / f"{r.recording}.mcap"), "--max", "--connect", r.endpoint,
                  "--wait", str(TIMEOUT_S), "--linger", "0"],
                 cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for r in runs.values():
-            n_est = expected(r.name)["checks"]["estimates_published"]["value"]
-            last = expected(r.name)["generator"]["chunks"] - 1
+            n_est = expected(r.recording)["checks"]["estimates_published"]["value"]
+            last = expected(r.recording)["generator"]["chunks"] - 1
+            if r.fetch:  # a chunk may be lost to the race (module docstring): fewer blocks
+                n_est -= 1
 
             def done(r: Run = r, n_est: int = n_est, last: int = last) -> bool:
                 st = r.last_status()
@@ -259,7 +269,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Run]]:
 
 # --------------------------------------------------------------------------- tests
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", [*NAMES, FETCH])
 def test_processes_ran_cleanly(runs: dict[str, Run], name: str) -> None:
     r = runs[name]
     assert r.errors == []
@@ -349,6 +359,25 @@ def test_step_follows_the_device_transient(runs: dict[str, Run]) -> None:
     assert abs(low - step["undershoot_min"]) <= step["undershoot_abs_tol"], low
     st = r.last_status()
     assert st is not None and st.faults.get("kalman_jumps", 0) >= 1
+
+
+def test_params_fetched_from_the_replay(runs: dict[str, Run]) -> None:
+    """Without --params the estimator gets the device from the replay's queryable (the
+    recording's metadata) and estimates as well as with it; every chunk is accounted for.
+
+    ``no_params`` should be 0; it is allowed to be 1 (and then one block fewer) because of
+    the race described in the module docstring, but never silent: chunks_ok + no_params
+    must equal the chunks sent."""
+    r, exp = runs[FETCH], expected("set5_const")
+    st = r.last_status()
+    assert st is not None
+    n_chunks = exp["generator"]["chunks"]
+    assert st.faults.get("params_unavailable", 0) == 0
+    assert st.faults.get("no_params", 0) <= 1
+    assert st.chunks_ok + st.faults.get("no_params", 0) == n_chunks
+    assert len(r.rates) >= exp["checks"]["estimates_published"]["value"] - 1
+    span = exp["checks"]["omega_z"][0]
+    assert all(abs(m.omega_z / span["value"] - 1) <= span["rel_tol"] for m in r.rates)
 
 
 def test_faults_counted_exactly(runs: dict[str, Run]) -> None:
