@@ -211,7 +211,9 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Run]]:
                 return True
             assert wait_until(_open, TIMEOUT_S), f"{r.name}: estimator never listened"
             assert r.session is not None
-            r.subs.append(r.session.declare_subscriber(f"gyro/{GYRO}/**", r.on_sample))
+            # not gyro/g1/** : the replay's --wait must see the ESTIMATOR match the signals
+            r.subs += [r.session.declare_subscriber(f"gyro/{GYRO}/{leaf}", r.on_sample)
+                       for leaf in ("rate", "status", "truth")]
         for r in runs.values():  # --wait: the signals publisher waits for the estimator
             r.replay = subprocess.Popen(
                 [sys.executable, "-m", "gyro_ident.cli.main", "replay",
