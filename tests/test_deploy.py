@@ -2,7 +2,8 @@
 simulators as separate processes FROM THE DEPLOY CONFIGS, TLS + mutual TLS + user/password
 + access control (default deny) on, certificates made by deploy/make-dev-ca.sh; every
 gyroscope gets accurate estimates (within 1 % of ωz), each from exactly one estimator
-(one status source per gyro, no chunk estimated twice). Port 17520.
+(one status source per gyro, no chunk estimated twice); after SIGKILL of one
+estimator the other serves every gyro. Port 17520.
 
 The configs are the files of deploy/ with only their certificate directory and the port
 rewritten (tests/router_process.py ``deploy_config``). The estimators run with
@@ -86,6 +87,18 @@ def test_deploy_configs_tls_acl_fleet(tmp_path: Path) -> None:
             assert all(r.accurate for r in rates[-5:]), (g, rates[-5:])
         for n in nodes:
             assert n.alive(), f"{n.name} exited:\n{n.output()}"
+        # take-over through the ACL: the survivor asks the dead member's gyros' params
+        victim = next(n for n in nodes if n.name == "e2")
+        t_kill = time.time()
+        victim.kill()
+
+        def e1_serves_all() -> bool:
+            t = time.time() - 0.5
+            serving = obs.serving(t)
+            return all(serving.get(g) == {"e1"} and obs.rates_since(t, g)
+                       and all(r.accurate for r in obs.rates_since(t, g)) for g in GYROS)
+        wait_until(e1_serves_all, 10.0, "e1 took over every gyro", nodes[:2] + nodes[3:])
+        print(f"deploy take-over: {time.time() - t_kill:.2f} s")
     finally:
         if obs is not None:
             obs.close()
