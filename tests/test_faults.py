@@ -14,6 +14,7 @@ systemd's Restart= would).
 
 from __future__ import annotations
 
+import itertools
 import json
 import subprocess
 import time
@@ -196,7 +197,10 @@ def test_estimator_sigkill_takeover_and_rejoin(fleet: Fleet) -> None:
     for g in moved:
         good = first_accurate_run(fleet.obs.rates_since(t_join, g))
         assert good is not None and good.t_recv - t_join <= RECOVERY_S, (g, good)
-        print(f"estimator rejoin {g}: accurate {good.t_recv - t_join:.3f} s after it runs")
+        arrivals = [r.t_recv for r in fleet.obs.rates_since(t_restart, g)]
+        handover = max(b - a for a, b in itertools.pairwise(arrivals))
+        print(f"estimator rejoin {g}: accurate {good.t_recv - t_join:.3f} s after it runs; "
+              f"longest pause between estimates {handover:.3f} s")
         released = [m for m in fleet.obs.statuses_since(t_restart)
                     if m["gyro_id"] == g and m["node"] == survivor
                     and m["state"] == "released"]
