@@ -471,6 +471,79 @@ def test_bad_options_exit_2_before_any_session() -> None:
         assert "gyro-estimator: error" in res.stderr
 
 
+def test_full_buffer_drops_are_counted_and_the_gyro_filter_holds() -> None:
+    """A one-chunk FIFO that never waits: overflow is counted, nothing goes missing."""
+    port = PORT + 10
+    est = subprocess.Popen(
+        [str(BIN / "gyro-estimator"), "--listen", f"tcp/127.0.0.1:{port}", "--params", "SET5",
+         "--gyro-id", "keep", "--queue-size", "1", "--overflow-wait", "0.001",
+         "--fold-check", "index", "--status-period", "0.2"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    parser = argparse.ArgumentParser()
+    add_zenoh_args(parser)
+    session = open_session(parser.parse_args(["--connect", f"tcp/127.0.0.1:{port}"]))
+    status: list[EstimatorStatus] = []
+    other: list[str] = []
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        if key == "gyro/keep/status":
+            status.append(EstimatorStatus.model_validate_json(sample.payload.to_bytes()))
+        elif key.startswith("gyro/other/") and not key.endswith("/signals"):
+            other.append(key)
+
+    sub = session.declare_subscriber("gyro/**", on_sample)
+    try:
+        n = 1 << 18  # 262144 samples: ~262 windows of work per chunk for the node
+        k = np.arange(n)
+        payload, _ = encode_signals(gyro_id="keep", seq=0, t0=0.0, dt=DT, time_unit="tau",
+                                    drive=2.5e-3 * np.cos(DT * k),
+                                    sense=-4e-3 * np.cos(DT * k), p=1.0)  # Δ = π
+        buf = bytearray(payload)
+        pub = session.declare_publisher("gyro/keep/signals",
+                                        congestion_control=zenoh.CongestionControl.BLOCK)
+        junk = 0
+
+        def probe() -> bool:  # matching_status also counts our own gyro/** subscriber
+            nonlocal junk
+            pub.put(b"junk")
+            junk += 1
+            return bool(status)
+
+        assert wait_until(probe, 30)
+        time.sleep(0.5)  # the junk still in flight is counted by now
+        ov0 = status[-1].faults.get("overflow", 0)
+        sent = 30
+        for seq in range(sent):
+            struct.pack_into("<Qd", buf, 16, seq, seq * n * DT)  # seq, t0: wire.py layout
+            pub.put(bytes(buf))
+        other_payload, _ = encode_signals(gyro_id="other", seq=0, t0=0.0, dt=DT,
+                                          time_unit="tau", drive=np.ones(8),
+                                          sense=np.ones(8), p=1.0)
+        session.put("gyro/other/signals", other_payload)
+
+        def accounted(n: int) -> bool:
+            st = status[-1] if status else None
+            return st is not None and st.chunks_ok + st.faults.get("overflow", 0) - ov0 == n
+
+        assert wait_until(lambda: accounted(sent), 30), (status[-1:], est.poll())
+        # one more chunk once the node is idle: every drop before it shows as a gap
+        struct.pack_into("<Qd", buf, 16, sent, sent * n * DT)
+        pub.put(bytes(buf))
+        assert wait_until(lambda: accounted(sent + 1), 30), (status[-1:], est.poll())
+        st = status[-1]
+        dropped = st.faults["overflow"] - ov0
+        assert dropped >= 1  # the node cannot keep up with a one-chunk buffer
+        assert st.faults["missing"] == dropped  # each drop is a hole the pipeline saw
+        time.sleep(0.5)
+        assert not other  # --gyro-id keep: nothing about 'other'
+    finally:
+        sub.undeclare()
+        est.send_signal(signal.SIGTERM)
+        assert est.wait(timeout=20) == 0
+        session.close()
+
+
 def test_sigterm_exits_0_with_a_final_status(world: World) -> None:
     assert world.stop_estimator() == 0
     assert wait_until(lambda: (world.last_status("const") or EstimatorStatus(
