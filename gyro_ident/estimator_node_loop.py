@@ -38,6 +38,7 @@ Zenoh sample timestamp, else the time the callback received it.
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import struct
 import threading
@@ -431,11 +432,20 @@ class EstimatorNode:
     def _publish(self, g: _Gyro, estimates: list[Estimate], t_chunk: float) -> None:
         rate_pub, _ = self._publishers(g.gyro_id)
         for est in estimates:
+            fields = est.rate_fields()
             try:
-                payload = to_json_bytes(RateMessage(**est.rate_fields()))
-            except (ValidationError, ValueError) as err:
-                self._fault(g, "encode_error", f"estimate at seq {est.seq} not encodable: {err}")
-                continue
+                payload = to_json_bytes(RateMessage(**fields))
+            except (ValidationError, ValueError):
+                # JSON has no Inf/NaN: an optional field or a warning value that is not
+                # finite goes out as null (counted); a non-finite required one cannot
+                try:
+                    payload = to_json_bytes(RateMessage(**_nonfinite_to_none(fields)))
+                except (ValidationError, ValueError) as err:
+                    self._fault(g, "encode_error",
+                                f"estimate at seq {est.seq} not encodable: {err}")
+                    continue
+                self._fault(g, "nonfinite_output", f"estimate at seq {est.seq}: non-finite "
+                            "optional values published as null")
             try:
                 rate_pub.put(payload, attachment=encode_rate_attachment(t_chunk, time.time()))
             except Exception as err:
@@ -515,6 +525,17 @@ class EstimatorNode:
             self._undeclare()
             time.sleep(0.05)
             self.session.close()
+
+
+def _nonfinite_to_none(data: Any) -> Any:
+    """``data`` with every non-finite float replaced by None (recursively)."""
+    if isinstance(data, float):
+        return data if math.isfinite(data) else None
+    if isinstance(data, dict):
+        return {k: _nonfinite_to_none(v) for k, v in data.items()}
+    if isinstance(data, list):
+        return [_nonfinite_to_none(v) for v in data]
+    return data
 
 
 def _fault_signature(c: FaultCounters) -> tuple[int, ...]:

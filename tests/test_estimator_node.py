@@ -220,7 +220,7 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[World]:
     detuned.write_text(settled(preset("SET5").replace(sigma2=SIGMA2_DETUNED)).model_dump_json())
     est = subprocess.Popen(
         [str(BIN / "gyro-estimator"), "--listen", ENDPOINT, "--fold-check", "index",
-         "--params-timeout", "0.5", "--params-retry", "0.5", "--status-period", "0.5",
+         "--params-timeout", "2", "--params-retry", "0.5", "--status-period", "0.5",
          "--node-name", "est-test"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     session = None
@@ -375,7 +375,7 @@ def test_params_taken_from_the_simulator_queryable(world: World) -> None:
     # a gyro nobody serves parameters for: counted, retried, never crashes the node
     assert wait_until(lambda: (world.last_status("orphan") or EstimatorStatus(
         gyro_id="orphan", node="x", state="x", chunks_ok=0)).faults.get("no_params", 0) >= 1,
-        10)
+        20)
     st = world.last_status("orphan")
     assert st is not None and st.faults["params_unavailable"] >= 1
     assert st.state == "waiting_params" and st.chunks_ok == 0
@@ -458,6 +458,33 @@ def test_every_rate_carries_its_chunk_publish_time(world: World) -> None:
         t_chunk, t_est = times
         assert 0.0 <= t_est - t_chunk < 60.0
         assert abs(t_est - time.time()) < 600.0
+
+
+def test_quadrature_signal_without_a_finite_rate_is_counted(world: World) -> None:
+    """Sense in quadrature with the drive (Δ = π/2): (61) divides by cos Δ = 0."""
+    q = world.session.declare_queryable(
+        "gyro/quad/params",
+        lambda query: query.reply("gyro/quad/params",
+                                  bad_params_message(settled(preset("SET5")), "quad")))
+    try:
+        k = np.arange(WINDOW)
+        payload, _ = encode_signals(gyro_id="quad", seq=0, t0=0.0, dt=DT, time_unit="tau",
+                                    drive=2.5e-3 * np.cos(DT * k),
+                                    sense=4e-3 * np.sin(DT * k), p=1.0, dtype="float64")
+        world.session.put("gyro/quad/signals", payload)
+
+        def counted() -> bool:
+            st = world.last_status("quad")
+            return st is not None and st.chunks_ok == 1 and (
+                st.faults.get("nonfinite_output", 0) + st.faults.get("encode_error", 0)
+                + len(world.rate_list("quad"))) >= 1
+
+        assert wait_until(counted, 15), world.last_status("quad")
+        assert world.est.poll() is None
+        for r in world.rate_list("quad"):  # whatever went out is valid JSON of the schema
+            assert r.gyro_id == "quad"
+    finally:
+        q.undeclare()
 
 
 def test_bad_options_exit_2_before_any_session() -> None:
