@@ -23,7 +23,7 @@ its last line:
     completed it), wall clock, both from the rate sample's attachment. Nothing is
     subtracted; the averaging window itself is reported as ``window_ms``.
 
-Run ``python bench/estimator_throughput.py --source ...`` is the source process (used
+``python bench/estimator_throughput.py --source ...`` is the source process (used
 internally). Ports: 17780-17789.
 """
 
