@@ -402,6 +402,9 @@ class EstimatorNode:
         if t_chunk is None:
             t_chunk = item.zenoh_time_s if item.zenoh_time_s is not None else item.received_s
         if g.config is None:
+            # a reply may have landed between the last drain and this chunk: apply it first
+            self._drain_events()
+        if g.config is None:
             with self._lock:
                 pending = g.gyro_id in self._in_flight
             if pending and len(g.backlog) < self.settings.queue_size:

@@ -11,13 +11,11 @@ the same samples (extracted from the MCAP with the recording reader and
 
 Ports 17600-17699 are reserved for this file (estimator i listens on 17610 + i). The
 estimator gets ``--params`` with the device model stored in the recording's ``params
-gyro/g1/params`` metadata (what the replay serves on the queryable). It is not left to
-fetch it: with the node of 2026-12-14 a chunk that arrives after the query's reply but
-before the worker applies it is dropped as ``no_params`` (a race reported to the
-estimator's author; about 1 run in 3), which would make these exact-count tests flaky.
-One extra pipeline (``set5_const`` again, port 17614) does fetch the parameters from the
-replay, with checks that tolerate that one dropped chunk but not a silent loss. All five
-pipelines run at once to keep the wall time down.
+gyro/g1/params`` metadata (what the replay serves on the queryable). One extra pipeline
+(``set5_const`` again, port 17614) fetches the parameters from the replay instead; it
+must lose no chunk (a race that once dropped the chunk arriving between the query's
+reply and the worker applying it is fixed in the node). All five pipelines run at once
+to keep the wall time down.
 """
 
 from __future__ import annotations
@@ -365,19 +363,15 @@ def test_step_follows_the_device_transient(runs: dict[str, Run]) -> None:
 
 def test_params_fetched_from_the_replay(runs: dict[str, Run]) -> None:
     """Without --params the estimator gets the device from the replay's queryable (the
-    recording's metadata) and estimates as well as with it; every chunk is accounted for.
-
-    ``no_params`` should be 0; it is allowed to be 1 (and then one block fewer) because of
-    the race described in the module docstring, but never silent: chunks_ok + no_params
-    must equal the chunks sent."""
+    recording's metadata) and estimates as well as with it; no chunk is lost."""
     r, exp = runs[FETCH], expected("set5_const")
     st = r.last_status()
     assert st is not None
     n_chunks = exp["generator"]["chunks"]
     assert st.faults.get("params_unavailable", 0) == 0
-    assert st.faults.get("no_params", 0) <= 1
-    assert st.chunks_ok + st.faults.get("no_params", 0) == n_chunks
-    assert len(r.rates) >= exp["checks"]["estimates_published"]["value"] - 1
+    assert st.faults.get("no_params", 0) == 0
+    assert st.chunks_ok == n_chunks
+    assert len(r.rates) >= exp["checks"]["estimates_published"]["value"]
     span = exp["checks"]["omega_z"][0]
     assert all(abs(m.omega_z / span["value"] - 1) <= span["rel_tol"] for m in r.rates)
 
