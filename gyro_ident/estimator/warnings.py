@@ -35,7 +35,7 @@ import math
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from gyro_ident.params import GyroParams
 
@@ -55,6 +55,12 @@ class EstimateWarning(BaseModel):
     severity: Severity
     message: str
     value: float | None = None
+
+    @field_validator("value")
+    @classmethod
+    def _finite_or_none(cls, v: float | None) -> float | None:
+        """An unbounded indicator (e.g. a fold index at zero damping) has no value."""
+        return v if v is None or math.isfinite(v) else None
 
 
 class WarningConfig(BaseModel):
