@@ -3,9 +3,11 @@
 The member declares the liveliness token ``gyro/estimator/<node>/alive``, declares a
 liveliness subscriber on ``gyro/estimator/*/alive`` and then asks a liveliness get on the
 same key expression (bounded by ``settle_s``) for the tokens that existed before it
-joined. Until that get has ended the member owns nothing (so a starting estimator never
-claims gyros another member serves); afterwards :meth:`FleetMember.owns` answers with the
-rendezvous assignment of :mod:`gyro_ident.fleet` over the live set (itself included).
+joined. Until that get has ended, and a grace period after it (0.3 s: time for the
+others to see the new token and release its gyros), the member owns nothing (so a starting
+estimator does not claim gyros another member still serves); afterwards
+:meth:`FleetMember.owns` answers with the rendezvous assignment of
+:mod:`gyro_ident.fleet` over the live set (itself included).
 
 A member that dies (SIGKILL, crash, lost link) loses its token when its session's link
 to the router or peers closes (at once for a killed process on the same host; after the
@@ -47,9 +49,14 @@ class FleetMember:
         ``gyro/estimator/<node>/alive``.
     settle_s
         Bound of the initial liveliness get.
+    grace_s
+        Wait after the get before serving, so that the members that served this
+        member's gyros until now have seen its token and released them (the handover
+        is a short pause in the estimates rather than a double).
     """
 
-    def __init__(self, session: zenoh.Session, node: str, settle_s: float = 1.0) -> None:
+    def __init__(self, session: zenoh.Session, node: str, settle_s: float = 1.0,
+                 grace_s: float = 0.3) -> None:
         self.node = node
         self._lock = threading.Lock()
         self._members: set[str] = {node}
@@ -74,6 +81,7 @@ class FleetMember:
             log.warning("fleet: initial liveliness get failed: %s", err)
             done.set()
         done.wait(settle_s + 1.0)
+        time.sleep(grace_s)
         with self._lock:
             self._ready = True
             self._cache.clear()

@@ -181,11 +181,18 @@ def test_estimator_sigkill_takeover_and_rejoin(fleet: Fleet) -> None:
                    first_accurate_run(fleet.obs.rates_since(t_kill, g)) for g in moved)
     wait_until(taken_over, 20.0, "survivor takes over", fleet.nodes)
     for g in moved:
-        good = first_accurate_run(fleet.obs.rates_since(t_kill, g))
-        assert good is not None and good.t_recv - t_kill <= TAKEOVER_S, (g, good)
+        # rates carry no node name: the survivor's first estimate is the one after the
+        # longest pause in the arrivals (the victim's in-flight estimates come before it)
+        rates = fleet.obs.rates_since(t_kill - 0.2, g)
+        pause, resume = max((b.t_recv - a.t_recv, i + 1) for i, (a, b) in
+                            enumerate(itertools.pairwise(rates)) if b.t_recv > t_kill)
+        t_resume = rates[resume].t_recv
+        good = first_accurate_run(rates[resume:])
+        assert t_resume - t_kill <= TAKEOVER_S, (g, t_resume - t_kill)
+        assert good is not None and good.t_recv - t_resume <= RECOVERY_S, (g, good)
         assert _faults_since(fleet.obs, t_kill, g, "takeover") >= 1, g
-        print(f"estimator kill {g}: accurate from {survivor} {good.t_recv - t_kill:.3f} s "
-              "after SIGKILL")
+        print(f"estimator kill {g}: {survivor} estimates {t_resume - t_kill:.3f} s after "
+              f"SIGKILL (pause {pause:.3f} s), accurate {good.t_recv - t_resume:.3f} s later")
     # the restarted member gets its gyros back (same name, same assignment)
     t_restart = time.time()
     fleet.est[victim].start()
