@@ -6,7 +6,8 @@ import numpy as np
 
 from gyro_ident.estimator.kalman import KalmanConfig, kalman_init, kalman_step
 
-CFG = KalmanConfig.model_validate({})
+# the filter's own behaviour, without the systematic floor on R (tested separately)
+CFG = KalmanConfig(r_floor_rel=0.0)
 
 
 def _run(z, r, period=100.0):
@@ -74,3 +75,18 @@ def test_steps_equal_filterpy_kalman_filter():
         assert not jumped
         np.testing.assert_allclose(st.x, kf.x, rtol=1e-12, atol=1e-22)
         np.testing.assert_allclose(st.cov, kf.P, rtol=1e-9, atol=1e-40)
+
+
+def test_std_never_below_the_methods_own_accuracy():
+    """Noise-free input: R is floored at (r_floor_rel·ωz)², so the published std does not
+    claim more than the identification delivers (bench/accuracy.py: ≤ 1.7e-5 relative)."""
+    cfg = KalmanConfig.model_validate({})
+    z = np.full(400, 8e-4)
+    st = kalman_init(float(z[0]), 0.0, 0.0, cfg, 100.0)
+    for k in range(1, z.size):
+        st, _ = kalman_step(st, float(z[k]), 0.0, k * 100.0, cfg)
+    std = float(np.sqrt(st.cov[0, 0]))
+    floor = cfg.r_floor_rel * 8e-4
+    # the filter averages the floor down by at most its effective memory (λ = 1e-3:
+    # a few tens of blocks), never to the rounding level of a noise-free input
+    assert floor / 20 < std < floor

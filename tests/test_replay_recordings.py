@@ -216,13 +216,14 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Run]]:
             r.replay = subprocess.Popen(
                 [sys.executable, "-m", "gyro_ident.cli.main", "replay",
                  str(DATA / f"{r.recording}.mcap"), "--max", "--connect", r.endpoint,
-                 "--wait", str(TIMEOUT_S), "--linger", "0"],
+                 "--wait", str(TIMEOUT_S),
+                 # the fetching estimator asks for the params when the first chunk comes:
+                 # the replay keeps answering for a while after its (fast) last sample
+                 "--linger", "5" if r.fetch else "0"],
                 cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for r in runs.values():
             n_est = expected(r.recording)["checks"]["estimates_published"]["value"]
             last = expected(r.recording)["generator"]["chunks"] - 1
-            if r.fetch:  # a chunk may be lost to the race (module docstring): fewer blocks
-                n_est -= 1
 
             def done(r: Run = r, n_est: int = n_est, last: int = last) -> bool:
                 st = r.last_status()
@@ -311,7 +312,10 @@ def test_omega_z_against_truth(runs: dict[str, Run], name: str) -> None:
         assert len(sel) >= 3, f"{name}: too few estimates in [{lo}, {hi}]"
         worst = max(abs(m.omega_z / span["value"] - 1.0) for m in sel)
         assert worst <= span["rel_tol"], (name, lo, hi, worst, span["rel_tol"])
-        assert all(m.time_unit == "tau" and m.method.startswith("kalman") for m in sel)
+        # filtered, or (while a suspected jump is held out of the filter) the block's own
+        # corrected value, named as such
+        assert all(m.time_unit == "tau" and m.method in ("kalman(corrected)", "corrected")
+                   for m in sel)
 
 
 @pytest.mark.parametrize("name", NAMES)

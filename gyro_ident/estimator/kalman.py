@@ -43,7 +43,11 @@ class KalmanConfig(BaseModel):
     tracking_index: float = Field(1e-3, gt=0.0, description="λ = q T³/R")
     chi2_gate: float = Field(16.0, gt=0.0, description="innovation gate on y²/S (1 dof)")
     jump_samples: int = Field(3, ge=1, description="consecutive gate misses = a jump")
-    r_floor_rel: float = Field(1e-7, ge=0.0, description="R ≥ (r_floor_rel·|z|)²")
+    r_floor_rel: float = Field(
+        2e-5, ge=0.0,
+        description="R ≥ (r_floor_rel·|z|)²: the identification's own accuracy on settled "
+                    "noise-free signals (bench/accuracy.py: ≤ 1.7e-5), so the std is never "
+                    "below what the method can deliver")
     r_floor_abs: float = Field(1e-18, gt=0.0, description="R ≥ r_floor_abs²")
     velocity_std0: float = Field(0.0, ge=0.0, description="initial std of ω̇z (0: auto)")
 

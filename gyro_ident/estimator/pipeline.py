@@ -32,7 +32,13 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from gyro_ident.estimator.demod import DemodBlocks, DemodState, demod_init, demod_step
 from gyro_ident.estimator.identify import identify
-from gyro_ident.estimator.kalman import KalmanConfig, KalmanState, kalman_init, kalman_step
+from gyro_ident.estimator.kalman import (
+    KalmanConfig,
+    KalmanState,
+    kalman_init,
+    kalman_step,
+    measurement_variance,
+)
 from gyro_ident.estimator.warnings import (
     EstimateWarning,
     WarningConfig,
@@ -401,6 +407,11 @@ def _estimates(
             continue
         wz = float(kal.x[0]) if kal is not None else 0.0
         std = math.sqrt(max(float(kal.cov[0, 0]), 0.0)) if kal is not None else math.inf
+        if kal is not None and kal.held and method != "none":
+            # a suspected jump is held out of the filter: publish the block's own value
+            # with its own variance rather than the stale filtered level
+            method = method.removeprefix("kalman(").removesuffix(")")
+            wz, std = z, math.sqrt(measurement_variance(z, r, cfg.kalman))
         if method == "none":
             std = math.inf if kal is None else std
         out.append(Estimate(

@@ -310,12 +310,14 @@ def expected_step(spec: Spec, truths: list[Any]) -> dict[str, Any]:
                     "a_before": [a1_0, a2_0], "a_after": [a1_1, a2_1], "derivation": crlb_doc}
     i_min = int(np.argmin(reading))
     out["omega_z"] = [
-        {"tau_from": 2.0 * window_tau, "tau_to": TAU_STEP, "value": W0,
+        {"tau_from": 2.0 * window_tau, "tau_to": TAU_STEP - 0.5 * window_tau, "value": W0,
          "rel_tol": 5.0 * crlb0 + 1e-3,
          "derivation": "truth 0.0008 before the step; 5 x the per-block CRLB std (the Kalman "
                        "output averages blocks, so its spread is at most a block's) + the "
                        "0.1 % noise-free method error; the first two blocks are left out "
-                       "while the filter initialises"},
+                       "while the filter initialises, and the span ends half a window before "
+                       "the step (estimates are stamped at their window's centre: a window "
+                       "reaching past the step measures a mixture of both rates)"},
         {"tau_from": TAU_STEP + settle, "value": W1,
          "rel_tol": 5.0 * crlb1 + 1e-3 + eps,
          "derivation": f"truth 0.0004 from tau = {TAU_STEP:g}. The device does not follow "
