@@ -36,6 +36,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from gyro_ident.errors import ParameterError
+from gyro_ident.validation import format_validation_error
 
 __all__ = [
     "PRESETS",
@@ -240,28 +241,13 @@ def preset(name: str) -> GyroParams:
         raise ParameterError(f"unknown parameter set {name!r}; known sets: {known}") from None
 
 
-def _format_validation_error(err: ValidationError, source: str) -> str:
-    parts = []
-    for e in err.errors():
-        loc = ".".join(str(x) for x in e["loc"]) or "(set)"
-        msg = e["msg"].removeprefix("Value error, ")
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key"
-        got = e.get("input")
-        shown = (
-            f" (got {got!r})"
-            if e["loc"] and got is not None and e["type"] != "missing"
-            else ""
-        )
-        parts.append(f"{loc}: {msg}{shown}")
-    return f"invalid parameters in {source}: " + "; ".join(parts)
-
-
 def _validate(model: type[BaseModel], data: dict[str, Any], source: str) -> Any:
     try:
         return model.model_validate(data)
     except ValidationError as err:
-        raise ParameterError(_format_validation_error(err, source)) from None
+        raise ParameterError(
+            f"invalid parameters in {source}: {format_validation_error(err)}"
+        ) from None
 
 
 def params_from_mapping(data: dict[str, Any], source: str = "mapping") -> GyroParams:

@@ -40,6 +40,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from gyro_ident.errors import UsageError
 from gyro_ident.params import GyroParams
+from gyro_ident.validation import format_validation_error
 from sim_node.engines import EngineProtocol, FullState, MsmState, make_engine
 from sim_node.noise import NoiseConfig, NoiseState, RateNoise, quantise, white_noise
 from sim_node.profiles import OmegaProfile
@@ -141,11 +142,9 @@ def make_config(**kwargs: Any) -> SimConfig:
     try:
         return SimConfig(**kwargs)
     except ValidationError as err:
-        parts = []
-        for e in err.errors():
-            loc = ".".join(str(x) for x in e["loc"]) or "config"
-            parts.append(f"{loc}: {e['msg'].removeprefix('Value error, ')}")
-        raise UsageError("invalid simulator settings: " + "; ".join(parts)) from None
+        raise UsageError(
+            "invalid simulator settings: " + format_validation_error(err, "config")
+        ) from None
 
 
 def stable_gyro_hash(gyro_id: str) -> int:
