@@ -75,8 +75,8 @@ def test_deploy_configs_tls_acl_fleet(tmp_path: Path) -> None:
             return all(obs.rates_since(t, g) and serving.get(g) == {owners[g]}
                        for g in GYROS)
         wait_until(served_once, 45.0, "every gyro estimated by exactly its owner", nodes)
-        time.sleep(1.0)
-        t = time.time() - 2.0
+        t = time.time()  # steady state from here (a join may double a chunk before)
+        time.sleep(2.0)
         serving = obs.serving(t)
         for g in GYROS:
             rates = obs.rates_since(t, g)
