@@ -37,6 +37,11 @@ PORT_FIX = {'"tls/127.0.0.1:7447"': f'"{ENDPOINT}"'}
 MEMBERS = ("e1", "e2")
 SIMS = {"rack-a": ("a1", "a2", "a3"), "rack-b": ("b1", "b2", "b3")}
 GYROS = tuple(g for ids in SIMS.values() for g in ids)
+#: Samples per chunk = one 50-period estimator window (20 samples per period): every chunk
+#: completes exactly one estimate, so an estimate seq seen twice means two estimators
+#: served the gyro. (With 1024-sample chunks one chunk in ~42 completes two windows, both
+#: published with that chunk's seq by the same estimator.)
+CHUNK = 1000
 
 
 def test_deploy_configs_tls_acl_fleet(tmp_path: Path) -> None:
@@ -65,6 +70,7 @@ def test_deploy_configs_tls_acl_fleet(tmp_path: Path) -> None:
             gyro_args = [a for g in ids for a in ("--gyro-id", g)]
             nodes.append(Node(name, sim_command(
                 "--params", str(prm), "--omega1", repr(OMEGA1_RAD_S), "--realtime",
+                "--chunk", str(CHUNK),
                 *gyro_args, "--node-name", name, "--mode", "client",
                 "--zenoh-config", str(cfg["client-sim.json5"])), tmp_path))
         obs = Observer(client_config(ENDPOINT, cfg["client-recorder.json5"]), signals=False)
@@ -75,7 +81,7 @@ def test_deploy_configs_tls_acl_fleet(tmp_path: Path) -> None:
             return all(obs.rates_since(t, g) and serving.get(g) == {owners[g]}
                        for g in GYROS)
         wait_until(served_once, 45.0, "every gyro estimated by exactly its owner", nodes)
-        t = time.time()  # steady state from here (a join may double a chunk before)
+        t = time.time()  # steady state from here
         time.sleep(2.0)
         serving = obs.serving(t)
         for g in GYROS:
