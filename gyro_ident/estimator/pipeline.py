@@ -284,6 +284,12 @@ def step(
     if scale is None or not (math.isfinite(dt) and dt > 0 and math.isfinite(t0)):
         return _reject(st, "bad_time", f"unusable time base (unit={unit!r}, dt={dt!r})", seq), []
     tau0, dtau = t0 * scale, dt * scale
+    p_drive = _stream_params(prm, chunk).p
+    window = 2.0 * math.pi * cfg.window_periods / (p_drive * dtau)  # samples per block
+    if not (p_drive * dtau < math.pi and window <= cfg.max_chunk_samples):
+        why = ("below the Nyquist rate of the drive" if p_drive * dtau >= math.pi
+               else f"{window:.3g} samples per averaging window")
+        return _reject(st, "bad_time", f"unusable sample interval dt={dt!r}: {why}", seq), []
     drive, sense = _as_1d(chunk.drive), _as_1d(chunk.sense)
     if (drive is None or sense is None or drive.size != sense.size or drive.size == 0
             or drive.size > cfg.max_chunk_samples):
