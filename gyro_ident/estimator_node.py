@@ -38,6 +38,7 @@ from pydantic import ValidationError
 
 from gyro_ident.errors import GyroIdentError, UsageError
 from gyro_ident.params import GyroParams, load_params, preset
+from gyro_ident.validation import format_validation_error
 from gyro_ident.wire import validate_gyro_id
 from gyro_ident.zenoh_session import add_zenoh_args, open_session, validate_zenoh_args
 
@@ -122,14 +123,6 @@ def _estimator_fields(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
-def _validation_message(err: ValidationError) -> str:
-    parts = []
-    for e in err.errors():
-        loc = ".".join(str(x) for x in e["loc"]) or "config"
-        parts.append(f"{loc}: {e['msg'].removeprefix('Value error, ')}")
-    return "; ".join(parts)
-
-
 def build_settings(args: argparse.Namespace) -> Any:
     """Validate every option (no Zenoh involved); return the node's settings.
 
@@ -147,7 +140,7 @@ def build_settings(args: argparse.Namespace) -> Any:
     try:  # check the estimator options now, against the real or a stand-in device
         cfg = EstimatorConfig.model_validate({**fields, "params": params or preset("SET5")})
     except ValidationError as err:
-        raise UsageError(_validation_message(err)) from None
+        raise UsageError(format_validation_error(err, "config")) from None
     ids = None
     if args.gyro_id:
         for gid in args.gyro_id:
