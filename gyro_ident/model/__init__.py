@@ -9,6 +9,18 @@ reference
 slow_flow
     The modulation equations (50)-(53) in complex-amplitude form, their autonomous
     form after (59), and the reconstruction (55)-(56) with exact derivatives.
+nonresonant
+    The non-resonant solution (17)-(22) with exact derivatives.
+steady_state
+    The steady states (60)-(63): every branch, its stability, folds, critical damping.
+special_cases
+    Cases 2, 3 and 5: (74)-(75), (76)-(81), (86).
+accuracy
+    The accuracy measure (23) for approximate and numerical solutions.
+demodulation
+    Harmonic least-squares amplitude and phase of a sampled motion.
+validity
+    Where the multiple-scales solution holds, measured against (10)-(11).
 identification
     The angular-rate formulas (87) and (88).
 """
