@@ -28,15 +28,14 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import signal
 import sys
-import threading
 from collections.abc import Sequence
 from typing import Any
 
 from pydantic import ValidationError
 
 from gyro_ident.errors import GyroIdentError, UsageError
+from gyro_ident.node_runtime import configure_logging, stop_on_signals
 from gyro_ident.params import GyroParams, load_params, preset
 from gyro_ident.validation import format_validation_error
 from gyro_ident.wire import validate_gyro_id
@@ -170,18 +169,8 @@ def build_settings(args: argparse.Namespace) -> Any:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``gyro-estimator``; returns the exit status."""
     args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.WARNING - 10 * min(args.verbose, 2),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
-    stop = threading.Event()
-
-    def _on_signal(signum: int, _frame: Any) -> None:
-        log.info("signal %d: stopping", signum)
-        stop.set()
-
-    signal.signal(signal.SIGINT, _on_signal)
-    signal.signal(signal.SIGTERM, _on_signal)
+    configure_logging(args.verbose)
+    stop = stop_on_signals(log)
     try:
         settings = build_settings(args)
     except GyroIdentError as err:

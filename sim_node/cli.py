@@ -24,15 +24,14 @@ import logging
 import math
 import os
 import re
-import signal
 import sys
-import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from gyro_ident.errors import GyroIdentError, UsageError
 from gyro_ident.messages import ParamsMessage
+from gyro_ident.node_runtime import configure_logging, stop_on_signals
 from gyro_ident.params import GyroParams, load_params
 from gyro_ident.wire import validate_gyro_id
 from gyro_ident.zenoh_session import add_zenoh_args, open_session, validate_zenoh_args
@@ -283,23 +282,13 @@ def build_plan(args: argparse.Namespace) -> Plan:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``gyro-sim``; returns the exit status."""
     args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.WARNING - 10 * min(args.verbose, 2),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
-    stop = threading.Event()
-
-    def _on_signal(signum: int, _frame: Any) -> None:
-        log.info("signal %d: stopping after the current chunk", signum)
-        stop.set()
-
+    configure_logging(args.verbose)
     try:
         plan = build_plan(args)
     except GyroIdentError as err:
         print(f"gyro-sim: error: {err}", file=sys.stderr)
         return 2
-    signal.signal(signal.SIGINT, _on_signal)
-    signal.signal(signal.SIGTERM, _on_signal)
+    stop = stop_on_signals(log, "stopping after the current chunk")
     from sim_node.node import SimNode
 
     try:

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 
 from gyro_ident import __version__
 from gyro_ident.errors import GyroIdentError
+from gyro_ident.node_runtime import configure_logging
 
 #: Command modules under ``gyro_ident.cli``, in the order ``--help`` lists them.
 COMMANDS: tuple[str, ...] = ("paper", "validity", "sub", "record", "replay", "estimate", "router",
@@ -42,10 +43,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``gyro-ident``; returns the process exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=logging.WARNING - 10 * min(args.verbose, 2),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
+    configure_logging(args.verbose)
     try:
         code = args.func(args)
     except GyroIdentError as err:
