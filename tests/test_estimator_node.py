@@ -26,7 +26,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
+from router_process import wait_for
 
 from gyro_ident.estimator.signals import steady_amplitudes
 from gyro_ident.estimator_node_loop import decode_rate_attachment
@@ -63,14 +64,6 @@ def settled(prm: GyroParams) -> GyroParams:
 def n_samples(duration_tau: float) -> int:
     return math.ceil(duration_tau / DT - 1e-9)  # as gyro-sim --duration does
 
-
-def wait_until(cond: Callable[[], bool], timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return cond()
 
 
 @dataclass
@@ -182,7 +175,7 @@ def send_bad_stream(session: zenoh.Session, prm: GyroParams) -> list[int]:
     pub = session.declare_publisher("gyro/bad/signals",
                                     congestion_control=zenoh.CongestionControl.BLOCK,
                                     reliability=zenoh.Reliability.RELIABLE)
-    assert wait_until(lambda: pub.matching_status.matching, 20)
+    assert wait_for(lambda: pub.matching_status.matching, 20)
     sent: list[int] = []
 
     def good(k: int) -> None:
@@ -248,7 +241,7 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[World]:
     w.subs.append(session.declare_subscriber("gyro/**", w.on_sample))
     # the whole path is up once the estimator reports a fault on a probe key
     probe = session.declare_publisher("gyro/probe/signals")
-    assert wait_until(lambda: (probe.put(b"junk"), w.last_status("probe"))[1] is not None, 30)
+    assert wait_for(lambda: (probe.put(b"junk"), w.last_status("probe"))[1] is not None, 30)
     probe.undeclare()
     for sim in sims.values():
         sim.proc = subprocess.Popen(sim.argv(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -268,7 +261,7 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[World]:
         assert sim.proc.returncode == 0, err
     for gid, sim in sims.items():
         expected = n_samples(sim.duration_tau) // WINDOW
-        assert wait_until(lambda g=gid, e=expected: len(w.rate_list(g)) >= e, 60), (
+        assert wait_for(lambda g=gid, e=expected: len(w.rate_list(g)) >= e, 60), (
             gid, len(w.rate_list(gid)), expected)
     yield w
     for s in w.subs:
@@ -373,7 +366,7 @@ def test_params_taken_from_the_simulator_queryable(world: World) -> None:
         assert st.faults.get("params_unavailable", 0) == 0
         assert st.faults.get("no_params", 0) == 0
     # a gyro nobody serves parameters for: counted, retried, never crashes the node
-    assert wait_until(lambda: (world.last_status("orphan") or EstimatorStatus(
+    assert wait_for(lambda: (world.last_status("orphan") or EstimatorStatus(
         gyro_id="orphan", node="x", state="x", chunks_ok=0)).faults.get("no_params", 0) >= 1,
         20)
     st = world.last_status("orphan")
@@ -384,13 +377,13 @@ def test_params_taken_from_the_simulator_queryable(world: World) -> None:
 
 def test_bad_payloads_counted_and_recovered(world: World) -> None:
     expected_estimates = len(world.sent_bad)  # one window per good chunk
-    assert wait_until(lambda: len(world.rate_list("bad")) >= expected_estimates, 10)
+    assert wait_for(lambda: len(world.rate_list("bad")) >= expected_estimates, 10)
 
     def faults() -> dict[str, int]:
         st = world.last_status("bad")
         return {} if st is None else st.faults
 
-    assert wait_until(lambda: faults().get("rate_change", 0) >= 1, 10)
+    assert wait_for(lambda: faults().get("rate_change", 0) >= 1, 10)
     f = faults()
     for kind, n in (("truncated", 2), ("schema_version", 1), ("nonfinite", 1),
                     ("length_mismatch", 1), ("duplicate", 1), ("gap", 1), ("missing", 1),
@@ -479,7 +472,7 @@ def test_quadrature_signal_without_a_finite_rate_is_counted(world: World) -> Non
                 st.faults.get("nonfinite_output", 0) + st.faults.get("encode_error", 0)
                 + len(world.rate_list("quad"))) >= 1
 
-        assert wait_until(counted, 15), world.last_status("quad")
+        assert wait_for(counted, 15), world.last_status("quad")
         assert world.est.poll() is None
         for r in world.rate_list("quad"):  # whatever went out is valid JSON of the schema
             assert r.gyro_id == "quad"
@@ -537,7 +530,7 @@ def test_full_buffer_drops_are_counted_and_the_gyro_filter_holds() -> None:
             junk += 1
             return bool(status)
 
-        assert wait_until(probe, 30)
+        assert wait_for(probe, 30)
         time.sleep(0.5)  # the junk still in flight is counted by now
         ov0 = status[-1].faults.get("overflow", 0)
         sent = 30
@@ -553,11 +546,11 @@ def test_full_buffer_drops_are_counted_and_the_gyro_filter_holds() -> None:
             st = status[-1] if status else None
             return st is not None and st.chunks_ok + st.faults.get("overflow", 0) - ov0 == n
 
-        assert wait_until(lambda: accounted(sent), 30), (status[-1:], est.poll())
+        assert wait_for(lambda: accounted(sent), 30), (status[-1:], est.poll())
         # one more chunk once the node is idle: every drop before it shows as a gap
         struct.pack_into("<Qd", buf, 16, sent, sent * n * DT)
         pub.put(bytes(buf))
-        assert wait_until(lambda: accounted(sent + 1), 30), (status[-1:], est.poll())
+        assert wait_for(lambda: accounted(sent + 1), 30), (status[-1:], est.poll())
         st = status[-1]
         dropped = st.faults["overflow"] - ov0
         assert dropped >= 1  # the node cannot keep up with a one-chunk buffer
@@ -573,7 +566,7 @@ def test_full_buffer_drops_are_counted_and_the_gyro_filter_holds() -> None:
 
 def test_sigterm_exits_0_with_a_final_status(world: World) -> None:
     assert world.stop_estimator() == 0
-    assert wait_until(lambda: (world.last_status("const") or EstimatorStatus(
+    assert wait_for(lambda: (world.last_status("const") or EstimatorStatus(
         gyro_id="const", node="x", state="x", chunks_ok=0)).state == "stopped", 5)
     st = world.last_status("const")
     assert st is not None and st.chunks_ok == st.chunks_ok and st.samples_ok == n_samples(30000)

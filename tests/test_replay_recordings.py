@@ -27,14 +27,14 @@ import signal
 import subprocess
 import sys
 import threading
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pytest
 import zenoh
+from router_process import wait_for
 
 from gyro_ident.messages import EstimatorStatus, ParamsMessage, RateMessage, TruthMessage
 from gyro_ident.recording import iter_recorded_samples, scan_recording
@@ -54,14 +54,6 @@ TIMEOUT_S = 60.0  # bound on every wait (a loaded 2-core machine is slow to star
 def expected(name: str) -> dict[str, Any]:
     return json.loads((DATA / f"{name}.expected.json").read_text())
 
-
-def wait_until(cond: Callable[[], bool], timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return cond()
 
 
 @dataclass
@@ -207,7 +199,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Run]]:
                 except Exception:
                     return False
                 return True
-            assert wait_until(_open, TIMEOUT_S), f"{r.name}: estimator never listened"
+            assert wait_for(_open, TIMEOUT_S), f"{r.name}: estimator never listened"
             assert r.session is not None
             # not gyro/g1/** : the replay's --wait must see the ESTIMATOR match the signals
             r.subs += [r.session.declare_subscriber(f"gyro/{GYRO}/{leaf}", r.on_sample)
@@ -229,7 +221,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Run]]:
                 st = r.last_status()
                 return (st is not None and st.last_seq == last
                         and st.estimates_published >= n_est and len(r.rates) >= n_est)
-            if not wait_until(done, TIMEOUT_S):
+            if not wait_for(done, TIMEOUT_S):
                 st = r.last_status()
                 r.errors.append(
                     f"timeout: {len(r.rates)} rates, seqs {[m.seq for m in r.rates][:5]}..., "
@@ -248,7 +240,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Run]]:
             def stopped(r: Run = r) -> bool:
                 st = r.last_status()
                 return st is not None and st.state == "stopped"
-            wait_until(stopped, 5.0)
+            wait_for(stopped, 5.0)
         for name, proc in offline.items():
             out, err = proc.communicate(timeout=TIMEOUT_S)
             assert proc.returncode == 0, f"{name}: gyro-ident estimate failed: {err}"

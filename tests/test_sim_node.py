@@ -9,7 +9,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
+from router_process import wait_for
 
 from gyro_ident.messages import ParamsMessage, SimStatus, TruthMessage
 from gyro_ident.params import preset
@@ -35,14 +36,6 @@ def free_port() -> int:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
 
-
-def wait_until(cond: Callable[[], bool], timeout: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.02)
-    return cond()
 
 
 @dataclass
@@ -129,9 +122,9 @@ def test_two_process_stream_equals_in_process_simulation(listener: Listener) -> 
                        dtype="float32")
     total = int(np.ceil(1500.0 / config.dt - 1e-9))
     n_chunks = -(-total // chunk)
-    assert wait_until(lambda: any(s.state == "finished" for s in listener.status))
-    assert wait_until(lambda: len(listener.signals) == 2 * n_chunks and
-                      len(listener.truth) == 2 * n_chunks, timeout=5)
+    assert wait_for(lambda: any(s.state == "finished" for s in listener.status), 10.0)
+    assert wait_for(lambda: len(listener.signals) == 2 * n_chunks and
+                      len(listener.truth) == 2 * n_chunks, 5)
     assert not listener.errors and not listener.other
     for gid in ("g1", "g2"):
         got = [c for c in listener.signals if c.gyro_id == gid]
@@ -154,8 +147,8 @@ def test_two_process_stream_equals_in_process_simulation(listener: Listener) -> 
     assert final.node == "simtest" and final.chunks_published == 2 * n_chunks
     assert final.samples_published == 2 * total and final.gyro_ids == ["g1", "g2"]
     # tokens were there while running and are gone now
-    assert wait_until(lambda: {("gyro/g1/alive", False), ("gyro/g2/alive", False)}
-                      <= set(listener.alive), timeout=5)
+    assert wait_for(lambda: {("gyro/g1/alive", False), ("gyro/g2/alive", False)}
+                      <= set(listener.alive), 5)
     assert ("gyro/g1/alive", True) in listener.alive
 
 
@@ -167,7 +160,7 @@ def test_signal_mid_stream_is_clean(listener: Listener, signum: int) -> None:
          "--drive-noise", "1e-8", "--status-period", "0.2"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        assert wait_until(lambda: len(listener.signals) >= 3, timeout=20)
+        assert wait_for(lambda: len(listener.signals) >= 3, 20)
         assert ("gyro/unit-7/alive", True) in listener.alive
         replies = list(listener.session.get("gyro/unit-7/params", timeout=5))
         assert len(replies) == 1 and replies[0].ok is not None
@@ -188,8 +181,8 @@ def test_signal_mid_stream_is_clean(listener: Listener, signum: int) -> None:
             proc.kill()
             proc.communicate()
     assert proc.returncode == 0, err
-    assert wait_until(lambda: any(s.state == "stopped" for s in listener.status), timeout=5)
-    assert wait_until(lambda: ("gyro/unit-7/alive", False) in listener.alive, timeout=5)
+    assert wait_for(lambda: any(s.state == "stopped" for s in listener.status), 5)
+    assert wait_for(lambda: ("gyro/unit-7/alive", False) in listener.alive, 5)
     final = [s for s in listener.status if s.state == "stopped"][-1]
     seqs = [c.seq for c in listener.signals]
     assert seqs == list(range(len(seqs)))

@@ -13,11 +13,12 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 import zenoh
+from router_process import wait_for
 
 from gyro_ident.errors import UsageError
 from gyro_ident.zenoh_session import (
@@ -45,14 +46,6 @@ def parse(*argv: str) -> argparse.Namespace:
 def get(conf: zenoh.Config, key: str) -> object:
     return json.loads(conf.get_json(key))
 
-
-def wait_until(cond: Callable[[], bool], timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.02)
-    return cond()
 
 
 # ------------------------------------------------------------------ configuration
@@ -146,20 +139,20 @@ def test_rendezvous_fallback_and_mesh_outlives_holder(sessions: list[zenoh.Sessi
     got: list[bytes] = []
     sub = b.declare_subscriber("t/x", lambda s: got.append(s.payload.to_bytes()))
     pub = a.declare_publisher("t/x", congestion_control=zenoh.CongestionControl.BLOCK)
-    assert wait_until(lambda: pub.matching_status.matching)
+    assert wait_for(lambda: pub.matching_status.matching, 5.0)
     pub.put(b"1")
-    assert wait_until(lambda: got == [b"1"])
+    assert wait_for(lambda: got == [b"1"], 5.0)
     assert _links_loopback(a) and _links_loopback(b) and _links_loopback(holder)
     # a and b met through the holder but gossip connected them directly
-    assert wait_until(lambda: b.info.zid() in a.info.peers_zid())
+    assert wait_for(lambda: b.info.zid() in a.info.peers_zid(), 5.0)
     holder.close()
     time.sleep(0.3)
     pub.put(b"2")
-    assert wait_until(lambda: got == [b"1", b"2"])
+    assert wait_for(lambda: got == [b"1", b"2"], 5.0)
     # the port is free again: the next node takes it, and a (retrying) joins it
     late = open_session(args)
     sessions.append(late)
-    assert wait_until(lambda: late.info.zid() in a.info.peers_zid(), timeout=10.0)
+    assert wait_for(lambda: late.info.zid() in a.info.peers_zid(), 10.0)
     sub.undeclare()
 
 
