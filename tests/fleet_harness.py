@@ -26,7 +26,13 @@ import zenoh
 from gyro_ident.model.slow_flow import integrate_slow_flow
 from gyro_ident.params import preset
 from gyro_ident.wire import decode_signals, gyro_id_from_key
-from tests.router_process import ROOT, gyro_ident_command, gyro_node_command, wait_for
+from tests.router_process import (
+    ROOT,
+    gyro_ident_command,
+    gyro_node_command,
+    stop_process,
+    wait_for,
+)
 
 #: ω1 of every fleet test: 1 kHz drive, 20 samples per period → ≈ 20 kS/s per gyro.
 OMEGA1_RAD_S = 2 * np.pi * 1000.0
@@ -83,14 +89,7 @@ class Node:
         """SIGTERM (SIGKILL after ``timeout_s``); the exit code."""
         if self.proc is None:
             return None
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        return self.proc.returncode
+        return stop_process(self.proc, timeout_s)
 
     def output(self) -> str:
         return self.log.read_text(errors="replace")[-4000:]

@@ -12,6 +12,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"
@@ -63,6 +64,18 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float, step_s: float = 0.
         if time.monotonic() >= deadline:
             return False
         time.sleep(step_s)
+
+
+def stop_process(proc: subprocess.Popen[Any], timeout_s: float) -> int:
+    """SIGTERM a running process, SIGKILL it after ``timeout_s``; its exit code."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return int(proc.returncode)
 
 
 def has_match(entity: object) -> bool:
@@ -122,13 +135,7 @@ class RouterProcess:
 
     def stop(self, timeout_s: float = 20.0) -> int:
         """SIGTERM, wait (SIGKILL after ``timeout_s``); the exit code."""
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        stop_process(self.proc, timeout_s)
         for t in self._threads:
             t.join(5.0)
         return self.proc.returncode
