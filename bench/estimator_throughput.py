@@ -108,8 +108,8 @@ def source(argv: list[str]) -> int:
     """The source process: publish pre-generated chunks, patched seq/t0 only."""
     import zenoh
 
-    from gyro_ident.wire import encode_signals
-    from gyro_ident.zenoh_session import add_zenoh_args, open_session
+    from gyro_ident.nodes.session import add_zenoh_args, open_session
+    from gyro_ident.protocol.wire import encode_signals
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--gyro-id", required=True)
@@ -159,7 +159,7 @@ class Watch:
     """Collects the estimator's status and rate samples for one gyro."""
 
     def __init__(self, session: Any, gyro_id: str) -> None:
-        from gyro_ident.estimator_node_loop import decode_rate_attachment
+        from gyro_ident.nodes.estimator import decode_rate_attachment
 
         self._decode = decode_rate_attachment
         self.status: list[tuple[float, int]] = []  # (uptime_s, samples_ok)
@@ -232,7 +232,7 @@ def start_estimator(window: float) -> subprocess.Popen[str]:
 
 
 def connect() -> Any:
-    from gyro_ident.zenoh_session import add_zenoh_args, open_session
+    from gyro_ident.nodes.session import add_zenoh_args, open_session
 
     ap = argparse.ArgumentParser()
     add_zenoh_args(ap)

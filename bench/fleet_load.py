@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from gyro_ident.estimator_node_loop import decode_rate_attachment
+from gyro_ident.nodes.estimator import decode_rate_attachment
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent

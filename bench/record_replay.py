@@ -36,8 +36,8 @@ import numpy as np
 import zenoh
 from mcap.reader import make_reader
 
-from gyro_ident.wire import encode_signals
-from gyro_ident.zenoh_session import add_zenoh_args, open_session
+from gyro_ident.nodes.session import add_zenoh_args, open_session
+from gyro_ident.protocol.wire import encode_signals
 
 ROOT = Path(__file__).resolve().parents[1]
 

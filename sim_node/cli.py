@@ -30,11 +30,11 @@ from dataclasses import dataclass
 from typing import Any
 
 from gyro_ident.errors import GyroIdentError, UsageError
-from gyro_ident.messages import ParamsMessage
-from gyro_ident.node_runtime import configure_logging, stop_on_signals
+from gyro_ident.nodes.runtime import configure_logging, stop_on_signals
+from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
 from gyro_ident.params import GyroParams, load_params
-from gyro_ident.wire import validate_gyro_id
-from gyro_ident.zenoh_session import add_zenoh_args, open_session, validate_zenoh_args
+from gyro_ident.protocol.keys import validate_gyro_id
+from gyro_ident.protocol.messages import ParamsMessage
 
 __all__ = ["build_parser", "main"]
 

@@ -5,12 +5,12 @@ One process serves one or more gyros. For each gyro ``<id>``:
 ==========================  ======================================================
 key                         what
 ==========================  ======================================================
-``gyro/<id>/signals``       binary signal chunks (:mod:`gyro_ident.wire`), reliable,
+``gyro/<id>/signals``       binary signal chunks (:mod:`gyro_ident.protocol.wire`), reliable,
                             congestion control BLOCK: never dropped
-``gyro/<id>/truth``         JSON :class:`~gyro_ident.messages.TruthMessage`, one per chunk
-``gyro/<id>/params``        queryable: JSON :class:`~gyro_ident.messages.ParamsMessage`
+``gyro/<id>/truth``         JSON :class:`~gyro_ident.protocol.messages.TruthMessage`, one per chunk
+``gyro/<id>/params``        queryable: JSON :class:`~gyro_ident.protocol.messages.ParamsMessage`
 ``gyro/<id>/alive``         liveliness token, held while the node runs
-``gyro/sim/<node>/status``  JSON :class:`~gyro_ident.messages.SimStatus`, about every
+``gyro/sim/<node>/status``  JSON :class:`~gyro_ident.protocol.messages.SimStatus`, about every
                             ``status_period_s`` and once at the end
 ==========================  ======================================================
 
@@ -35,15 +35,9 @@ from typing import Any, Protocol
 import numpy as np
 import zenoh
 
-from gyro_ident.messages import ParamsMessage, SimStatus, TruthMessage, to_json_bytes
-from gyro_ident.wire import (
-    alive_key,
-    encode_signals,
-    params_key,
-    signals_key,
-    sim_status_key,
-    truth_key,
-)
+from gyro_ident.protocol.keys import alive_key, params_key, signals_key, sim_status_key, truth_key
+from gyro_ident.protocol.messages import ParamsMessage, SimStatus, TruthMessage, to_json_bytes
+from gyro_ident.protocol.wire import encode_signals
 
 __all__ = ["NodeSettings", "SimNode"]
 

@@ -25,7 +25,8 @@ import zenoh
 
 from gyro_ident.model.slow_flow import integrate_slow_flow
 from gyro_ident.params import preset
-from gyro_ident.wire import decode_signals, gyro_id_from_key
+from gyro_ident.protocol.keys import gyro_id_from_key
+from gyro_ident.protocol.wire import decode_signals
 from tests.router_process import (
     ROOT,
     gyro_ident_command,

@@ -1,9 +1,11 @@
-"""The numerical core imports no Zenoh.
+"""Only the Zenoh shells import Zenoh; the pure packages never import a shell.
 
-Only modules whose dotted name contains one of :data:`TRANSPORT_WORDS` may import
-zenoh (COMMON brief). Checked twice: statically (every import statement of every module,
-by the ``ast``), and dynamically (the pure modules imported in a fresh interpreter leave
-``zenoh`` out of ``sys.modules``, so no indirect import pulls it in either).
+The rule is on package paths: :data:`SHELLS` (``gyro_ident.nodes``, ``gyro_ident.cli`` and
+the simulator's node and command) may import zenoh; every other module of
+:data:`PACKAGES` may not, nor may it import a shell module (which would pull Zenoh in
+indirectly). Checked twice: statically (every import statement of every module, by the
+``ast``), and dynamically (the pure modules imported in a fresh interpreter leave
+``zenoh`` out of ``sys.modules``).
 """
 
 from __future__ import annotations
@@ -16,13 +18,11 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("gyro_ident", "sim_node")
-TRANSPORT_WORDS = ("node", "zenoh_io", "session", "transport", "cli", "router", "record",
-                   "replay", "fleet", "demo")
-#: Modules the brief names explicitly as pure: they must exist and be checked.
-REQUIRED_PURE = ("gyro_ident.wire", "gyro_ident.messages", "gyro_ident.params",
-                 "gyro_ident.model.equations", "gyro_ident.model.slow_flow",
-                 "sim_node.simulation", "sim_node.engines", "sim_node.noise",
-                 "sim_node.profiles")
+#: The Zenoh shells: packages (and the simulator's two shell modules) allowed to import zenoh.
+SHELLS = ("gyro_ident.nodes", "gyro_ident.cli", "sim_node.node", "sim_node.cli")
+#: Packages that must exist and be pure, whatever their module names.
+PURE_PACKAGES = ("gyro_ident.model", "gyro_ident.estimator", "gyro_ident.protocol",
+                 "gyro_ident.offline", "gyro_ident.paper")
 
 
 def module_name(path: Path) -> str:
@@ -37,20 +37,17 @@ def all_modules() -> dict[str, Path]:
     return {module_name(p): p for pkg in PACKAGES for p in sorted((ROOT / pkg).rglob("*.py"))}
 
 
-def is_transport(name: str) -> bool:
-    """Judged word by word below the top package.
+def in_package(name: str, package: str) -> bool:
+    return name == package or name.startswith(package + ".")
 
-    ``sim_node`` itself contains "node" and ``demod`` contains "demo": the words of the
-    rule are matched against the ``.``/``_``-separated parts of the name below the top
-    package (``estimator_node`` -> estimator, node), ``zenoh_io`` as a whole.
-    """
-    inner = name.partition(".")[2]
-    parts = set(inner.replace(".", "_").split("_"))
-    return "zenoh_io" in inner or any(word in parts for word in TRANSPORT_WORDS)
+
+def is_shell(name: str) -> bool:
+    """Whether ``name`` lies in one of the :data:`SHELLS` (by dotted path, not by words)."""
+    return any(in_package(name, shell) for shell in SHELLS)
 
 
 def pure_modules() -> list[str]:
-    return sorted(n for n in all_modules() if not is_transport(n))
+    return sorted(n for n in all_modules() if not is_shell(n))
 
 
 def imports_of(path: Path) -> set[str]:
@@ -68,16 +65,31 @@ def imports_of(path: Path) -> set[str]:
     return found
 
 
-def test_required_pure_modules_exist_and_are_pure() -> None:
+def test_shell_rule_is_by_package_path() -> None:
+    assert is_shell("sim_node.node") and is_shell("gyro_ident.cli.sub")
+    assert is_shell("gyro_ident.nodes.session") and is_shell("gyro_ident.nodes")
+    # names that merely contain a shell word are pure
+    assert not is_shell("gyro_ident.offline.assignment") and not is_shell("sim_node.noise")
+    assert not is_shell("gyro_ident.nodesx") and not is_shell("gyro_ident.estimator.demod")
+
+
+def test_pure_packages_exist_and_are_pure() -> None:
+    names = set(all_modules())
     pure = set(pure_modules())
-    assert is_transport("sim_node.node") and is_transport("gyro_ident.cli.sub")
-    assert is_transport("gyro_ident.zenoh_session") and not is_transport("sim_node.noise")
-    assert is_transport("gyro_ident.estimator_node") and not is_transport("gyro_ident.x.demod")
-    for name in REQUIRED_PURE:
-        assert name in pure, f"{name} missing or named like a transport module"
-    for name in all_modules():
-        if name.startswith(("gyro_ident.model", "gyro_ident.estimator.")):
-            assert name in pure, name
+    for pkg in PURE_PACKAGES:
+        members = {n for n in names if in_package(n, pkg)}
+        assert len(members) >= 2, f"{pkg} missing"
+        assert members <= pure, f"{pkg} holds shell modules: {sorted(members - pure)}"
+
+
+def test_pure_modules_import_no_shell() -> None:
+    offenders = {}
+    mods = all_modules()
+    for name in pure_modules():
+        bad = {m for m in imports_of(mods[name]) if m.startswith(PACKAGES) and is_shell(m)}
+        if bad:
+            offenders[name] = sorted(bad)
+    assert offenders == {}, f"pure modules importing a Zenoh shell: {offenders}"
 
 
 def test_static_no_zenoh_import_in_pure_modules() -> None:
@@ -114,7 +126,7 @@ def test_fresh_interpreter_importing_pure_modules_loads_no_zenoh() -> None:
 
 def test_transport_modules_do_load_zenoh() -> None:
     """The dynamic check can fail: importing a transport module does load zenoh."""
-    code = ("import sys, gyro_ident.zenoh_session\n"
+    code = ("import sys, gyro_ident.nodes.session\n"
             "print('zenoh' in sys.modules)\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60, cwd=ROOT)

@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 from matplotlib.image import imread
 
-from gyro_ident.demo_scenario import DemoScenario
+from gyro_ident.offline.scenario import DemoScenario
 
 
 def demo_cmd(*args: str) -> list[str]:
@@ -137,7 +137,7 @@ def test_no_estimates_is_a_failure(tmp_path: Path) -> None:
     messages shown, no PNG."""
     import io
 
-    from gyro_ident.demo_node import run_demo
+    from gyro_ident.nodes.demo import run_demo
 
     buf = io.StringIO()
     result = run_demo(DemoScenario.model_validate({"params": "NOPE", "scale": 0.5}),

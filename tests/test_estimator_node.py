@@ -37,11 +37,11 @@ import zenoh
 from router_process import wait_for
 
 from gyro_ident.estimator.signals import steady_amplitudes
-from gyro_ident.estimator_node_loop import decode_rate_attachment
-from gyro_ident.messages import EstimatorStatus, ParamsMessage, RateMessage
+from gyro_ident.nodes.estimator import decode_rate_attachment
+from gyro_ident.nodes.session import add_zenoh_args, open_session
 from gyro_ident.params import GyroParams, preset
-from gyro_ident.wire import encode_signals
-from gyro_ident.zenoh_session import add_zenoh_args, open_session
+from gyro_ident.protocol.messages import EstimatorStatus, ParamsMessage, RateMessage
+from gyro_ident.protocol.wire import encode_signals
 from sim_node.noise import NoiseConfig
 from sim_node.simulation import SimConfig, simulate
 

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from gyro_ident.fleet import assign
+from gyro_ident.offline.assignment import assign
 from tests.fleet_harness import (
     ACCURATE_REL,
     OMEGA1_RAD_S,

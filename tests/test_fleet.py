@@ -1,4 +1,4 @@
-"""Properties of the fleet assignment (gyro_ident.fleet), against brute-force definitions."""
+"""Properties of the fleet assignment (gyro_ident.offline.assignment), by brute force."""
 
 from __future__ import annotations
 
@@ -7,15 +7,8 @@ import hashlib
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gyro_ident.fleet import (
-    assign,
-    estimator_alive_key,
-    gyro_from_alive_key,
-    member_from_alive_key,
-    moved,
-    owner,
-    weight,
-)
+from gyro_ident.offline.assignment import assign, moved, owner, weight
+from gyro_ident.protocol.keys import estimator_alive_key, gyro_from_alive_key, member_from_alive_key
 
 names = st.text(alphabet="abcdefghijklmnopqrstuvwxyz0123456789_-", min_size=1, max_size=12)
 gyro_sets = st.sets(names, min_size=1, max_size=60)

@@ -2,7 +2,7 @@
 
 Ports 17900-17999 are reserved for this file. The MCAP files are read back with the
 ``mcap`` package's own readers and the raw frames are parsed here from the layout
-documented in docs/recording.md (not with gyro_ident.recording's decoder), so a wrong
+documented in docs/recording.md (not with gyro_ident.offline.recording's decoder), so a wrong
 writer and a matching wrong reader cannot cancel out.
 """
 
@@ -28,16 +28,16 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 
-from gyro_ident.messages import (
+from gyro_ident.nodes.session import add_zenoh_args, open_session
+from gyro_ident.offline.recording import RawSample, RecordingWriter
+from gyro_ident.protocol.messages import (
     EstimatorStatus,
     RateMessage,
     SimStatus,
     TruthMessage,
     to_json_bytes,
 )
-from gyro_ident.recording import RawSample, RecordingWriter
-from gyro_ident.wire import encode_signals
-from gyro_ident.zenoh_session import add_zenoh_args, open_session
+from gyro_ident.protocol.wire import encode_signals
 
 ROOT = Path(__file__).resolve().parents[1]
 LOOP = "tcp/127.0.0.1:{}"
@@ -320,7 +320,7 @@ def test_sigkill_leaves_a_readable_file(tmp_path: Path,
     cut.write_bytes(data[: len(data) * 2 // 3])
     prefix, _ = stream_read(cut)
     assert 0 < len(prefix) < len(got) and prefix == got[: len(prefix)]
-    from gyro_ident.recording import scan_recording
+    from gyro_ident.offline.recording import scan_recording
 
     assert scan_recording(cut, allow_truncated=True).n_raw == len(prefix)
 

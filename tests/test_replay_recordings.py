@@ -36,10 +36,10 @@ import pytest
 import zenoh
 from router_process import wait_for
 
-from gyro_ident.messages import EstimatorStatus, ParamsMessage, RateMessage, TruthMessage
-from gyro_ident.recording import iter_recorded_samples, scan_recording
-from gyro_ident.wire import SignalDecodeError, decode_signals
-from gyro_ident.zenoh_session import add_zenoh_args, open_session
+from gyro_ident.nodes.session import add_zenoh_args, open_session
+from gyro_ident.offline.recording import iter_recorded_samples, scan_recording
+from gyro_ident.protocol.messages import EstimatorStatus, ParamsMessage, RateMessage, TruthMessage
+from gyro_ident.protocol.wire import SignalDecodeError, decode_signals
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data" / "recordings"

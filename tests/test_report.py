@@ -17,8 +17,8 @@ import pytest
 from matplotlib.image import imread
 
 from gyro_ident.cli.main import main
-from gyro_ident.messages import RateMessage, RateWarning, TruthMessage, to_json_bytes
-from gyro_ident.recording import RawSample, RecordingWriter
+from gyro_ident.offline.recording import RawSample, RecordingWriter
+from gyro_ident.protocol.messages import RateMessage, RateWarning, TruthMessage, to_json_bytes
 
 JSON = "application/json"
 W1 = 2.0 * math.pi * 5000.0  # ω1 rad/s (physical recordings)

@@ -19,10 +19,10 @@ import pytest
 import zenoh
 from router_process import wait_for
 
-from gyro_ident.messages import ParamsMessage, SimStatus, TruthMessage
+from gyro_ident.nodes.session import add_zenoh_args, open_session
 from gyro_ident.params import preset
-from gyro_ident.wire import SignalChunk, decode_signals
-from gyro_ident.zenoh_session import add_zenoh_args, open_session
+from gyro_ident.protocol.messages import ParamsMessage, SimStatus, TruthMessage
+from gyro_ident.protocol.wire import SignalChunk, decode_signals
 from sim_node import cli as sim_cli
 from sim_node.cli import parse_duration, parse_fs
 from sim_node.noise import NoiseConfig

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from gyro_ident import wire
-from gyro_ident.messages import (
+from gyro_ident.params import preset
+from gyro_ident.protocol import keys, wire
+from gyro_ident.protocol.messages import (
     ALL_FAULT_KINDS,
     MESSAGES,
     EstimatorStatus,
@@ -21,8 +22,7 @@ from gyro_ident.messages import (
     TruthMessage,
     schema_texts,
 )
-from gyro_ident.params import preset
-from gyro_ident.wire import decode_signals, encode_signals
+from gyro_ident.protocol.wire import decode_signals, encode_signals
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -162,12 +162,12 @@ def test_encoder_refuses_unrepresentable(kw: dict[str, object]) -> None:
 
 
 def test_keys() -> None:
-    assert wire.signals_key("g1") == "gyro/g1/signals"
-    assert wire.rate_last_key("g1") == "gyro/g1/rate/last"
-    assert wire.sim_status_key("n1") == "gyro/sim/n1/status"
-    assert wire.gyro_id_from_key("gyro/g-1/rate/last") == "g-1"
-    assert wire.gyro_id_from_key("gyro/sim/n1/status") is None
-    assert wire.gyro_id_from_key("other/g1/signals") is None
+    assert keys.signals_key("g1") == "gyro/g1/signals"
+    assert keys.rate_last_key("g1") == "gyro/g1/rate/last"
+    assert keys.sim_status_key("n1") == "gyro/sim/n1/status"
+    assert keys.gyro_id_from_key("gyro/g-1/rate/last") == "g-1"
+    assert keys.gyro_id_from_key("gyro/sim/n1/status") is None
+    assert keys.gyro_id_from_key("other/g1/signals") is None
 
 
 # ------------------------------------------------------------------ JSON messages
@@ -224,12 +224,12 @@ def test_params_schema_embeds_gyro_params() -> None:
 def test_committed_schemas_equal_generated(tmp_path: Path) -> None:
     import subprocess
 
-    subprocess.run([sys.executable, "-m", "gyro_ident.messages", "--write-schemas",
+    subprocess.run([sys.executable, "-m", "gyro_ident.protocol.messages", "--write-schemas",
                     str(tmp_path)], check=True, capture_output=True, timeout=60)
     generated = sorted(p.name for p in tmp_path.iterdir())
     assert generated == sorted(f"{name}.json" for name in MESSAGES)
     for name in generated:
         committed = ROOT / "docs" / "schemas" / name
         assert committed.read_text() == (tmp_path / name).read_text(), (
-            f"docs/schemas/{name} is stale: run python -m gyro_ident.messages "
+            f"docs/schemas/{name} is stale: run python -m gyro_ident.protocol.messages "
             "--write-schemas docs/schemas")

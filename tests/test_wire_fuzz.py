@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 from gyro_ident.estimator.pipeline import EstimatorConfig, initial_state, step
 from gyro_ident.params import preset
-from gyro_ident.wire import FAULT_KINDS, SignalDecodeError, decode_signals, encode_signals
+from gyro_ident.protocol.wire import FAULT_KINDS, SignalDecodeError, decode_signals, encode_signals
 
 CFG = EstimatorConfig(params=preset("SET5"), window_periods=2.0,
                       warnings={"fold_check": "index"})  # the state machine, not the fold

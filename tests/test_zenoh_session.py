@@ -21,7 +21,7 @@ import zenoh
 from router_process import wait_for
 
 from gyro_ident.errors import UsageError
-from gyro_ident.zenoh_session import (
+from gyro_ident.nodes.session import (
     EPHEMERAL_LOOPBACK,
     add_zenoh_args,
     config_from_args,
@@ -161,7 +161,7 @@ def test_rendezvous_fallback_and_mesh_outlives_holder(sessions: list[zenoh.Sessi
 _PUBLISHER = """
 import argparse, sys, time
 import zenoh
-from gyro_ident.zenoh_session import add_zenoh_args, open_session
+from gyro_ident.nodes.session import add_zenoh_args, open_session
 p = argparse.ArgumentParser(); add_zenoh_args(p)
 s = open_session(p.parse_args(sys.argv[1:]))
 pub = s.declare_publisher("gyrotest/ping")
@@ -208,7 +208,7 @@ def test_sub_formats_signal_chunks_json_and_garbage() -> None:
     import numpy as np
 
     from gyro_ident.cli.sub import format_sample
-    from gyro_ident.wire import encode_signals
+    from gyro_ident.protocol.wire import encode_signals
 
     payload, att = encode_signals(gyro_id="g1", seq=4, t0=0.0, dt=0.5, time_unit="tau",
                                   drive=np.array([3.0, -3.0]), sense=np.array([0.0, 0.0]),

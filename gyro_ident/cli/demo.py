@@ -2,9 +2,9 @@
 
 Starts ``gyro-sim`` and ``gyro-estimator`` as subprocesses on a private loopback port,
 shows the live ωz estimate against the truth, runs the scripted scenario of
-:mod:`gyro_ident.demo_scenario` (constant rate, a step, a σ2 drift raising the
+:mod:`gyro_ident.offline.scenario` (constant rate, a step, a σ2 drift raising the
 ``sigma2_large`` warning) and ends with a phase table and ``demo.png``
-(:mod:`gyro_ident.demo_node`).
+(:mod:`gyro_ident.nodes.demo`).
 """
 
 from __future__ import annotations
@@ -38,8 +38,8 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
 
 def run(args: argparse.Namespace) -> int:
     """Run the demo; exit status 0 on success, 1 without estimates, 130 on Ctrl-C."""
-    from gyro_ident.demo_node import run_demo
-    from gyro_ident.demo_scenario import DemoScenario
+    from gyro_ident.nodes.demo import run_demo
+    from gyro_ident.offline.scenario import DemoScenario
 
     scale = 0.6 if args.quick else (args.duration_scale or 1.0)
     if not 0.3 <= scale <= 3.0:

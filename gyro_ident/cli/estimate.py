@@ -101,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--chunk and --every must be positive")
     # imported here: the input checks above answer fast, without compiling the kernels
     from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
-    from gyro_ident.messages import RateMessage
+    from gyro_ident.protocol.messages import RateMessage
 
     cfg = EstimatorConfig.model_validate(dict(
         params=prm, window_periods=args.window_periods, output_decimation=args.every,

@@ -11,7 +11,7 @@ Asks, all within ``--timeout`` seconds (default 2):
 * ``gyro/*/status`` (listened to for the whole timeout): which estimator node publishes
   ``running`` statuses for each gyro (``served_by``).
 
-The ``owner`` column is the fleet assignment (:func:`gyro_ident.fleet.assign`) over the
+The ``owner`` column is the fleet assignment (:func:`gyro_ident.offline.assignment.assign`) over the
 live estimator tokens: with a healthy fleet ``served_by`` equals ``owner``. Output: a table,
 or one JSON object with ``--json`` (keys ``routers``, ``nodes``, ``gyros``).
 """
@@ -28,9 +28,9 @@ from typing import Any
 import zenoh
 
 from gyro_ident.errors import UsageError
-from gyro_ident.fleet import assign
-from gyro_ident.wire import gyro_id_from_key, validate_gyro_id
-from gyro_ident.zenoh_session import add_zenoh_args, open_session, validate_zenoh_args
+from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
+from gyro_ident.offline.assignment import assign
+from gyro_ident.protocol.keys import gyro_id_from_key, validate_gyro_id
 
 __all__ = ["add_parser", "collect", "format_table", "run"]
 

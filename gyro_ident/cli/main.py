@@ -15,7 +15,7 @@ from collections.abc import Sequence
 
 from gyro_ident import __version__
 from gyro_ident.errors import GyroIdentError
-from gyro_ident.node_runtime import configure_logging
+from gyro_ident.nodes.runtime import configure_logging
 
 #: Command modules under ``gyro_ident.cli``, in the order ``--help`` lists them.
 COMMANDS: tuple[str, ...] = ("paper", "validity", "sub", "record", "replay", "estimate", "router",

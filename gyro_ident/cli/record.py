@@ -1,6 +1,6 @@
 """``gyro-ident record OUT.mcap``: record Zenoh samples into an MCAP file.
 
-Layout of the file: :mod:`gyro_ident.recording`; docs/recording.md.
+Layout of the file: :mod:`gyro_ident.offline.recording`; docs/recording.md.
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from types import FrameType
 
-from gyro_ident.recording import COMPRESSIONS, format_counts
-from gyro_ident.zenoh_session import add_zenoh_args, open_session
+from gyro_ident.nodes.session import add_zenoh_args, open_session
+from gyro_ident.offline.recording import COMPRESSIONS, format_counts
 
 
 def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -63,7 +63,7 @@ def stop_on_signals() -> Iterator[threading.Event]:
 
 def run(args: argparse.Namespace) -> int:
     """Record until stopped; the summary goes to stderr."""
-    from gyro_ident.record_node import check_options, record
+    from gyro_ident.nodes.recorder import check_options, record
 
     check_options(args.out, args.key, args.duration, args.count)  # before any Zenoh I/O
     with stop_on_signals() as stop, open_session(args) as session:

@@ -8,8 +8,8 @@ from pathlib import Path
 
 from gyro_ident.cli.record import stop_on_signals
 from gyro_ident.errors import UsageError
-from gyro_ident.recording import format_counts
-from gyro_ident.zenoh_session import add_zenoh_args, open_session
+from gyro_ident.nodes.session import add_zenoh_args, open_session
+from gyro_ident.offline.recording import format_counts
 
 
 def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -45,8 +45,8 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
 
 def run(args: argparse.Namespace) -> int:
     """Replay; the summary goes to stderr."""
-    from gyro_ident.recording import scan_recording
-    from gyro_ident.replay_node import parse_key_filters, parse_remap, replay
+    from gyro_ident.nodes.replayer import parse_key_filters, parse_remap, replay
+    from gyro_ident.offline.recording import scan_recording
 
     if not args.max and not (0 < args.speed < float("inf")):
         raise UsageError(f"--speed must be a positive finite number, got {args.speed}")

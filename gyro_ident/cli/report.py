@@ -1,6 +1,6 @@
 """``gyro-ident report IN.mcap``: figures and a JSON summary from a recording.
 
-The analysis lives in :mod:`gyro_ident.report` (pure); this module only parses the
+The analysis lives in :mod:`gyro_ident.offline.report` (pure); this module only parses the
 options and prints the summary table.
 """
 
@@ -10,7 +10,7 @@ import argparse
 from pathlib import Path
 
 from gyro_ident.errors import UsageError
-from gyro_ident.report import format_summary, write_report
+from gyro_ident.offline.report import format_summary, write_report
 
 
 def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

@@ -28,7 +28,7 @@ from types import FrameType
 import zenoh
 
 from gyro_ident.errors import UsageError
-from gyro_ident.zenoh_session import add_zenoh_args, config_from_args, open_session
+from gyro_ident.nodes.session import add_zenoh_args, config_from_args, open_session
 
 log = logging.getLogger(__name__)
 

@@ -23,8 +23,8 @@ from typing import Any, TextIO
 import numpy as np
 
 from gyro_ident.errors import UsageError
-from gyro_ident.wire import MAGIC, SignalDecodeError, decode_signals
-from gyro_ident.zenoh_session import add_zenoh_args, open_session, validate_zenoh_args
+from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
+from gyro_ident.protocol.wire import MAGIC, SignalDecodeError, decode_signals
 
 __all__ = ["add_parser", "format_sample", "run"]
 

@@ -94,7 +94,7 @@ class Chunk(BaseModel):
 
 
 class SignalLike(Protocol):
-    """What :func:`step` reads from a chunk (``gyro_ident.wire.SignalChunk`` fits)."""
+    """What :func:`step` reads from a chunk (``gyro_ident.protocol.wire.SignalChunk`` fits)."""
 
     @property
     def seq(self) -> int: ...

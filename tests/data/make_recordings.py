@@ -11,12 +11,12 @@ Not by recording a live ``gyro-sim`` through Zenoh: a live recording carries wal
 receive times, Zenoh source timestamps and publish-time attachments, so it is never the
 same twice. Instead the script runs the simulator's own in-process
 :class:`sim_node.simulation.GyroSimulation` (``full`` engine: the equations of motion
-(10)-(11)), encodes every chunk with :func:`gyro_ident.wire.encode_signals` exactly as the
-``gyro-sim`` node does, builds the ``gyro/<id>/truth`` :class:`~gyro_ident.messages.
+(10)-(11)), encodes every chunk with :func:`gyro_ident.protocol.wire.encode_signals` exactly as the
+``gyro-sim`` node does, builds the ``gyro/<id>/truth`` :class:`~gyro_ident.protocol.messages.
 TruthMessage` of each chunk the same way, and writes them with the project's recording
-writer (:class:`gyro_ident.recording.RecordingWriter`, zstd chunks) in the layout that
+writer (:class:`gyro_ident.offline.recording.RecordingWriter`, zstd chunks) in the layout that
 ``gyro-ident record`` produces and ``gyro-ident replay`` republishes. A ``params
-gyro/<id>/params`` metadata record holds the :class:`~gyro_ident.messages.ParamsMessage`
+gyro/<id>/params`` metadata record holds the :class:`~gyro_ident.protocol.messages.ParamsMessage`
 the replay serves on the queryable, as the simulator would.
 
 Timestamps are synthetic and deterministic: chunk i of a recording has
@@ -61,12 +61,13 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from gyro_ident.estimator.signals import steady_amplitudes  # noqa: E402
-from gyro_ident.messages import ParamsMessage, TruthMessage, to_json_bytes  # noqa: E402
 from gyro_ident.model.identification import omega_z_87  # noqa: E402
 from gyro_ident.model.slow_flow import integrate_slow_flow, reconstruct  # noqa: E402
+from gyro_ident.offline.recording import RawSample, RecordingWriter, params_metadata  # noqa: E402
 from gyro_ident.params import GyroParams, preset  # noqa: E402
-from gyro_ident.recording import RawSample, RecordingWriter, params_metadata  # noqa: E402
-from gyro_ident.wire import encode_signals, params_key, signals_key, truth_key  # noqa: E402
+from gyro_ident.protocol.keys import params_key, signals_key, truth_key  # noqa: E402
+from gyro_ident.protocol.messages import ParamsMessage, TruthMessage, to_json_bytes  # noqa: E402
+from gyro_ident.protocol.wire import encode_signals  # noqa: E402
 from sim_node.engine_full import FullState  # noqa: E402
 from sim_node.noise import NoiseConfig  # noqa: E402
 from sim_node.simulation import GyroSimulation, SimConfig, SimState  # noqa: E402
@@ -426,7 +427,7 @@ def expected_faults(spec: Spec, truths: list[Any]) -> dict[str, Any]:
                       "magic XXXX (bad_header), 1 with a NaN drive sample (nonfinite). The "
                       "node cannot decode the last three, so each also leaves a hole in seq "
                       "that the pipeline counts as a gap of one missing chunk "
-                      f"(gyro_ident/estimator_node_loop.py docstring): gap = missing = "
+                      f"(gyro_ident/nodes/estimator.py docstring): gap = missing = "
                       f"{n_missing} + {n_undecodable}. The duplicate is not a hole. "
                       "chunks_ok = chunks decoded and accepted (duplicate excluded)",
     }

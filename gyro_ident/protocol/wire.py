@@ -36,7 +36,6 @@ Decoding errors are :class:`SignalDecodeError` subclasses with a machine-readabl
 from __future__ import annotations
 
 import math
-import re
 import struct
 from dataclasses import dataclass
 from typing import ClassVar, Literal
@@ -45,6 +44,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gyro_ident.errors import WireFormatError
+from gyro_ident.protocol.keys import gyro_id_from_key, validate_gyro_id
 
 __all__ = [
     "FAULT_KINDS",
@@ -53,18 +53,8 @@ __all__ = [
     "SCHEMA_VERSION",
     "SignalChunk",
     "SignalDecodeError",
-    "alive_key",
     "decode_signals",
     "encode_signals",
-    "gyro_id_from_key",
-    "params_key",
-    "rate_key",
-    "rate_last_key",
-    "signals_key",
-    "sim_status_key",
-    "status_key",
-    "truth_key",
-    "validate_gyro_id",
 ]
 
 MAGIC = b"GYSG"
@@ -80,74 +70,6 @@ _MAX_COUNT = 1 << 26  # 64 Mi samples per channel: far beyond any sane chunk
 
 TimeUnit = Literal["s", "tau"]
 Dtype = Literal["float32", "float64"]
-
-#: Gyro ids are single key-expression chunks: letters, digits, ``_`` and ``-``.
-GYRO_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
-#: Ids that would collide with the project's own key expressions.
-RESERVED_IDS = frozenset({"sim"})
-
-
-# --------------------------------------------------------------------------- keys
-
-def validate_gyro_id(gyro_id: str) -> str:
-    """Return ``gyro_id`` if it is a valid gyro id, else raise ``ValueError``."""
-    if not isinstance(gyro_id, str) or not GYRO_ID_RE.match(gyro_id):
-        raise ValueError(
-            f"gyro id {gyro_id!r}: use 1-64 letters, digits, '_' or '-' (it is one "
-            "key-expression chunk)"
-        )
-    if gyro_id in RESERVED_IDS:
-        raise ValueError(f"gyro id {gyro_id!r} is reserved")
-    return gyro_id
-
-
-def signals_key(gyro_id: str) -> str:
-    """``gyro/<id>/signals``: binary signal chunks."""
-    return f"gyro/{gyro_id}/signals"
-
-
-def truth_key(gyro_id: str) -> str:
-    """``gyro/<id>/truth``: simulator ground truth (JSON :class:`TruthMessage`)."""
-    return f"gyro/{gyro_id}/truth"
-
-
-def params_key(gyro_id: str) -> str:
-    """``gyro/<id>/params``: queryable answering a JSON :class:`ParamsMessage`."""
-    return f"gyro/{gyro_id}/params"
-
-
-def alive_key(gyro_id: str) -> str:
-    """``gyro/<id>/alive``: liveliness token of the simulator serving this gyro."""
-    return f"gyro/{gyro_id}/alive"
-
-
-def rate_key(gyro_id: str) -> str:
-    """``gyro/<id>/rate``: estimator output (JSON :class:`RateMessage`)."""
-    return f"gyro/{gyro_id}/rate"
-
-
-def rate_last_key(gyro_id: str) -> str:
-    """``gyro/<id>/rate/last``: queryable answering the latest :class:`RateMessage`."""
-    return f"gyro/{gyro_id}/rate/last"
-
-
-def status_key(gyro_id: str) -> str:
-    """``gyro/<id>/status``: estimator health for one gyro (JSON :class:`EstimatorStatus`)."""
-    return f"gyro/{gyro_id}/status"
-
-
-def sim_status_key(node: str) -> str:
-    """``gyro/sim/<node>/status``: simulator node health (JSON :class:`SimStatus`)."""
-    return f"gyro/sim/{node}/status"
-
-
-def gyro_id_from_key(key: str) -> str | None:
-    """The ``<id>`` of a ``gyro/<id>/...`` key, or None if the key is not of that form."""
-    parts = str(key).split("/")
-    if len(parts) < 3 or parts[0] != "gyro" or parts[1] in RESERVED_IDS:
-        return None
-    return parts[1] if GYRO_ID_RE.match(parts[1]) else None
-
 
 # --------------------------------------------------------------------------- errors
 

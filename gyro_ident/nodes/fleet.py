@@ -7,13 +7,13 @@ joined. Until that get has ended, and a grace period after it (0.3 s: time for t
 others to see the new token and release its gyros), the member owns nothing (so a starting
 estimator does not claim gyros another member still serves); afterwards
 :meth:`FleetMember.owns` answers with the rendezvous assignment of
-:mod:`gyro_ident.fleet` over the live set (itself included).
+:mod:`gyro_ident.offline.assignment` over the live set (itself included).
 
 A member that dies (SIGKILL, crash, lost link) loses its token when its session's link
 to the router or peers closes (at once for a killed process on the same host; after the
 Zenoh lease, 10 s by default, for a silent network partition); every survivor then
 computes the new owners of its gyros and takes them over. The estimator loop
-(:mod:`gyro_ident.estimator_node_loop`) starts a fresh segment for a gyro it takes over.
+(:mod:`gyro_ident.nodes.estimator`) starts a fresh segment for a gyro it takes over.
 """
 
 from __future__ import annotations
@@ -27,10 +27,14 @@ from typing import Any
 import zenoh
 
 from gyro_ident.estimator.pipeline import initial_state
-from gyro_ident.estimator_node_loop import EstimatorNode, NodeSettings
-from gyro_ident.fleet import ESTIMATOR_ALIVE_PATTERN, estimator_alive_key, member_from_alive_key
-from gyro_ident.fleet import owner as hrw_owner
-from gyro_ident.wire import gyro_id_from_key
+from gyro_ident.nodes.estimator import EstimatorNode, NodeSettings
+from gyro_ident.offline.assignment import owner as hrw_owner
+from gyro_ident.protocol.keys import (
+    ESTIMATOR_ALIVE_PATTERN,
+    estimator_alive_key,
+    gyro_id_from_key,
+    member_from_alive_key,
+)
 
 __all__ = ["FleetEstimatorNode", "FleetMember"]
 

@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from gyro_ident.messages import RateMessage, TruthMessage
+from gyro_ident.protocol.messages import RateMessage, TruthMessage
 
 __all__ = [
     "DemoScenario",

@@ -2,7 +2,7 @@
 
 Several ``gyro-estimator --fleet`` processes share the gyros. Each declares a liveliness
 token ``gyro/estimator/<node>/alive`` and watches the others' (see
-:mod:`gyro_ident.fleet_node`); every member then evaluates the same pure function of
+:mod:`gyro_ident.nodes.fleet`); every member then evaluates the same pure function of
 (gyro id, live member set) below, so all members agree on the owner of each gyro without
 talking to each other.
 
@@ -29,53 +29,12 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Iterable, Mapping
 
-from gyro_ident.wire import validate_gyro_id
-
 __all__ = [
-    "ESTIMATOR_ALIVE_PATTERN",
-    "GYRO_ALIVE_PATTERN",
     "assign",
-    "estimator_alive_key",
-    "gyro_from_alive_key",
-    "member_from_alive_key",
     "moved",
     "owner",
     "weight",
 ]
-
-#: Liveliness key expression of every fleet estimator.
-ESTIMATOR_ALIVE_PATTERN = "gyro/estimator/*/alive"
-#: Liveliness key expression of every simulated gyro (``gyro/<id>/alive``).
-GYRO_ALIVE_PATTERN = "gyro/*/alive"
-
-
-def estimator_alive_key(member: str) -> str:
-    """``gyro/estimator/<member>/alive`` (the member name must be a valid key chunk)."""
-    validate_gyro_id(member)
-    return f"gyro/estimator/{member}/alive"
-
-
-def member_from_alive_key(key: str) -> str | None:
-    """The member of ``gyro/estimator/<member>/alive``, or None for any other key."""
-    parts = key.split("/")
-    if len(parts) != 4 or parts[0] != "gyro" or parts[1] != "estimator" or parts[3] != "alive":
-        return None
-    try:
-        return validate_gyro_id(parts[2])
-    except ValueError:
-        return None
-
-
-def gyro_from_alive_key(key: str) -> str | None:
-    """The gyro of a simulator's ``gyro/<id>/alive``, or None for any other key."""
-    parts = key.split("/")
-    if len(parts) != 3 or parts[0] != "gyro" or parts[2] != "alive":
-        return None
-    try:
-        return validate_gyro_id(parts[1])
-    except ValueError:
-        return None
-
 
 def weight(member: str, gyro: str) -> int:
     """Rendezvous weight of ``member`` for ``gyro``: 64-bit BLAKE2b of ``member NUL gyro``."""

@@ -9,7 +9,7 @@ A recording holds every Zenoh sample seen on the recorded key expression twice o
   timestamp, all bit-exact. This is what ``gyro-ident replay`` republishes;
 * for samples whose encoding is JSON, a **JSON channel** (topic ``<key>``, message
   encoding ``json``, schema encoding ``jsonschema``) carrying the payload as is, with the
-  JSON schema of the matching :mod:`gyro_ident.messages` model when the key's last segment
+  JSON schema of the matching :mod:`gyro_ident.protocol.messages` model when the key's last segment
   names a known message (``rate``, ``truth``, ``status``) and the message validates against
   it, else a permissive schema (``{"type": "object"}``). Foxglove opens these directly.
   A JSON-encoded payload that is not a JSON object stays on the raw channel only.
@@ -86,7 +86,7 @@ KIND_PUT = 0
 KIND_DELETE = 1
 PRIORITY_DATA = 5
 
-#: Key segment -> names of the :mod:`gyro_ident.messages` models it may carry.
+#: Key segment -> names of the :mod:`gyro_ident.protocol.messages` models it may carry.
 KEY_MESSAGE_HINTS: Mapping[str, tuple[str, ...]] = {
     "rate": ("RateMessage",),
     "truth": ("TruthMessage",),
@@ -203,9 +203,9 @@ def is_json_encoding(encoding: str) -> bool:
 
 
 def _message_models() -> dict[str, Any]:
-    """The models of :data:`gyro_ident.messages.MESSAGES` by class name ({} if absent)."""
+    """The models of :data:`gyro_ident.protocol.messages.MESSAGES` by class name ({} if absent)."""
     try:
-        from gyro_ident.messages import MESSAGES
+        from gyro_ident.protocol.messages import MESSAGES
     except ImportError:
         return {}
     return {model.__name__: model for model in MESSAGES.values()}
@@ -213,7 +213,7 @@ def _message_models() -> dict[str, Any]:
 
 def match_message_model(key: str, payload: bytes,
                         models: Mapping[str, Any] | None = None) -> Any | None:
-    """The :mod:`gyro_ident.messages` model a JSON payload on ``key`` validates against.
+    """The :mod:`gyro_ident.protocol.messages` model a JSON payload on ``key`` validates against.
 
     Candidates come from the key's last segment (:data:`KEY_MESSAGE_HINTS`); returns
     ``None`` when no candidate exists or none validates.
@@ -235,18 +235,18 @@ def schema_of(model: Any | None) -> tuple[str, bytes]:
     """(schema name, JSON schema bytes) of a message model, or of the permissive schema.
 
     A model's schema is the text of ``docs/schemas/<name>.json``
-    (:func:`gyro_ident.messages.schema_texts`).
+    (:func:`gyro_ident.protocol.messages.schema_texts`).
     """
     if model is None:
         return "permissive", json.dumps(PERMISSIVE_SCHEMA).encode()
-    from gyro_ident.messages import MESSAGES, schema_texts
+    from gyro_ident.protocol.messages import MESSAGES, schema_texts
 
     for file_stem, candidate in MESSAGES.items():
         if candidate is model:
             text = schema_texts()[f"{file_stem}.json"]
-            return f"gyro_ident.messages.{model.__name__}", text.encode("utf-8")
+            return f"gyro_ident.protocol.messages.{model.__name__}", text.encode("utf-8")
     schema = model.model_json_schema(mode="serialization")
-    return f"gyro_ident.messages.{model.__name__}", json.dumps(schema).encode()
+    return f"gyro_ident.protocol.messages.{model.__name__}", json.dumps(schema).encode()
 
 
 @dataclass
@@ -316,7 +316,7 @@ class RecordingWriter:
         if cid is None:
             cid = self._writer.register_channel(
                 topic=RAW_TOPIC_PREFIX + key, message_encoding=RAW_MESSAGE_ENCODING,
-                schema_id=0, metadata={"zenoh_key": key, "layout": "gyro_ident.recording"})
+                schema_id=0, metadata={"zenoh_key": key, "layout": "gyro_ident.offline.recording"})
             self._raw_channels[key] = cid
         return cid
 

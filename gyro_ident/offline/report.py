@@ -1,9 +1,10 @@
 """Offline report of a recording: estimate vs truth, error histogram, Allan deviation.
 
-Pure (no Zenoh): reads an MCAP recording through :mod:`gyro_ident.recording`, collects
-per gyro the rate messages (``gyro/<id>/rate``, :class:`~gyro_ident.messages.RateMessage`)
-and the simulator's truth (``gyro/<id>/truth``, :class:`~gyro_ident.messages.TruthMessage`),
-and computes the figures a gyro engineer expects (``gyro-ident report``).
+Pure (no Zenoh): reads an MCAP recording through :mod:`gyro_ident.offline.recording`,
+collects per gyro the rate messages (``gyro/<id>/rate``,
+:class:`~gyro_ident.protocol.messages.RateMessage`) and the simulator's truth
+(``gyro/<id>/truth``, :class:`~gyro_ident.protocol.messages.TruthMessage`), and
+computes the figures a gyro engineer expects (``gyro-ident report``).
 
 Symbols
 -------
@@ -57,8 +58,8 @@ from numpy.typing import NDArray
 from pydantic import ValidationError
 
 from gyro_ident.errors import GyroIdentError
-from gyro_ident.messages import RateMessage, TruthMessage
-from gyro_ident.recording import KIND_PUT, iter_recorded_samples
+from gyro_ident.offline.recording import KIND_PUT, iter_recorded_samples
+from gyro_ident.protocol.messages import RateMessage, TruthMessage
 
 __all__ = [
     "AllanResult",

@@ -3,7 +3,7 @@
 Subscribes to ``gyro/*/signals`` (or ``gyro/<id>/signals`` for each ``--gyro-id``),
 runs the pure estimator core (:mod:`gyro_ident.estimator.pipeline`) per gyro and
 publishes ``gyro/<id>/rate``, ``gyro/<id>/status`` and the queryable
-``gyro/<id>/rate/last`` (see :mod:`gyro_ident.estimator_node_loop`). The device model
+``gyro/<id>/rate/last`` (see :mod:`gyro_ident.nodes.estimator`). The device model
 comes from ``--params NAME|FILE`` or, when omitted, from the simulator's queryable
 ``gyro/<id>/params`` (a bounded query; failures are counted as ``params_unavailable``
 on the status topic and retried, the chunks meanwhile counted as ``no_params``).
@@ -35,15 +35,15 @@ from typing import Any
 from pydantic import ValidationError
 
 from gyro_ident.errors import GyroIdentError, UsageError
-from gyro_ident.node_runtime import configure_logging, stop_on_signals
+from gyro_ident.nodes.runtime import configure_logging, stop_on_signals
+from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
 from gyro_ident.params import GyroParams, load_params, preset
+from gyro_ident.protocol.keys import validate_gyro_id
 from gyro_ident.validation import format_validation_error
-from gyro_ident.wire import validate_gyro_id
-from gyro_ident.zenoh_session import add_zenoh_args, open_session, validate_zenoh_args
 
 __all__ = ["build_parser", "build_settings", "main"]
 
-log = logging.getLogger("gyro_ident.estimator_node")
+log = logging.getLogger("gyro_ident.cli.estimator")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -98,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     node.add_argument("--fleet", action="store_true",
                       help="share the gyros with the other --fleet estimators: serve only "
                            "those the rendezvous assignment over the live members gives "
-                           "this node, take over a dead member's (gyro_ident.fleet_node; "
+                           "this node, take over a dead member's (gyro_ident.nodes.fleet; "
                            "--node-name must be unique in the fleet)")
     node.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
     add_zenoh_args(parser)
@@ -131,7 +131,7 @@ def build_settings(args: argparse.Namespace) -> Any:
         On any invalid option or parameter file.
     """
     from gyro_ident.estimator.pipeline import EstimatorConfig
-    from gyro_ident.estimator_node_loop import NodeSettings
+    from gyro_ident.nodes.estimator import NodeSettings
 
     validate_zenoh_args(args)
     params: GyroParams | None = load_params(args.params) if args.params is not None else None
@@ -178,7 +178,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if stop.is_set():
         return 0
-    from gyro_ident.estimator_node_loop import EstimatorNode
+    from gyro_ident.nodes.estimator import EstimatorNode
 
     try:
         session = open_session(args)
@@ -186,7 +186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"gyro-estimator: error: {err}", file=sys.stderr)
         return 1
     if args.fleet:  # fleet membership hook: filters the gyros this node serves
-        from gyro_ident.fleet_node import FleetEstimatorNode
+        from gyro_ident.nodes.fleet import FleetEstimatorNode
         FleetEstimatorNode(session, settings).run(stop)
         return 0
     EstimatorNode(session, settings).run(stop)

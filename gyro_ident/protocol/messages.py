@@ -3,7 +3,7 @@
 Every message is frozen, forbids unknown fields, rejects NaN/Inf, and carries
 ``schema_version`` (:data:`MESSAGE_SCHEMA_VERSION`). Serialise with
 ``msg.model_dump_json()`` (bytes: :func:`to_json_bytes`), parse with
-``Model.model_validate_json(data)``. Topics (see :mod:`gyro_ident.wire` for the keys):
+``Model.model_validate_json(data)``. Topics (see :mod:`gyro_ident.protocol.wire` for the keys):
 
 =====================  ===========================  =======================================
 message                key                          publisher
@@ -16,7 +16,7 @@ message                key                          publisher
 =====================  ===========================  =======================================
 
 The JSON schemas in ``docs/schemas/`` are generated from these models:
-``python -m gyro_ident.messages --write-schemas docs/schemas``.
+``python -m gyro_ident.protocol.messages --write-schemas docs/schemas``.
 """
 
 from __future__ import annotations
@@ -31,7 +31,8 @@ from typing import Annotated, Any, Literal
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from gyro_ident.params import GyroParams
-from gyro_ident.wire import FAULT_KINDS, validate_gyro_id
+from gyro_ident.protocol.keys import validate_gyro_id
+from gyro_ident.protocol.wire import FAULT_KINDS
 
 __all__ = [
     "ALL_FAULT_KINDS",
@@ -53,7 +54,7 @@ __all__ = [
 MESSAGE_SCHEMA_VERSION = 1
 
 #: Stream-level faults an estimator counts besides the decode kinds of
-#: :data:`gyro_ident.wire.FAULT_KINDS`.
+#: :data:`gyro_ident.protocol.wire.FAULT_KINDS`.
 STREAM_FAULT_KINDS: tuple[str, ...] = (
     "gap", "duplicate", "out_of_order", "rate_change", "bad_json",
 )
@@ -194,7 +195,7 @@ class EstimatorStatus(_Message):
     last_seq: int | None = Field(default=None, ge=0)
     faults: dict[str, int] = Field(
         default_factory=dict,
-        description="count per fault kind: decode kinds of gyro_ident.wire.FAULT_KINDS "
+        description="count per fault kind: decode kinds of gyro_ident.protocol.wire.FAULT_KINDS "
                     "and stream kinds of STREAM_FAULT_KINDS",
     )
     last_fault: str | None = Field(default=None, description="message of the most recent fault")
@@ -243,8 +244,8 @@ def write_schemas(directory: str | Path) -> list[Path]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m gyro_ident.messages --write-schemas DIR``."""
-    parser = argparse.ArgumentParser(prog="python -m gyro_ident.messages")
+    """``python -m gyro_ident.protocol.messages --write-schemas DIR``."""
+    parser = argparse.ArgumentParser(prog="python -m gyro_ident.protocol.messages")
     parser.add_argument("--write-schemas", metavar="DIR", required=True,
                         help="directory to write the JSON schemas into")
     args = parser.parse_args(argv)

@@ -1,6 +1,6 @@
 """Zenoh side of ``gyro-ident replay``: republish a recording's raw samples.
 
-Every raw sample of :mod:`gyro_ident.recording` is put again with its original payload,
+Every raw sample of :mod:`gyro_ident.offline.recording` is put again with its original payload,
 encoding, attachment, kind, priority and express flag, on a publisher declared reliable
 with congestion control BLOCK, in file (= receive) order, at the recorded pace
 (``log_time`` differences divided by ``speed``) or as fast as possible. The JSON
@@ -21,8 +21,8 @@ from pathlib import Path
 import zenoh
 
 from gyro_ident.errors import UsageError
-from gyro_ident.record_node import PRIORITIES
-from gyro_ident.recording import (
+from gyro_ident.nodes.recorder import PRIORITIES
+from gyro_ident.offline.recording import (
     KIND_DELETE,
     RawSample,
     RecordingScan,

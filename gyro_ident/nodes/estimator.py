@@ -6,10 +6,10 @@ One process serves every gyro whose chunks arrive on ``gyro/*/signals`` (or the 
 ==========================  ==========================================================
 key                         what
 ==========================  ==========================================================
-``gyro/<id>/signals``       subscribed: binary signal chunks (:mod:`gyro_ident.wire`)
-``gyro/<id>/rate``          JSON :class:`~gyro_ident.messages.RateMessage`, one per
+``gyro/<id>/signals``       subscribed: binary signal chunks (:mod:`gyro_ident.protocol.wire`)
+``gyro/<id>/rate``          JSON :class:`~gyro_ident.protocol.messages.RateMessage`, one per
                             estimate; attachment :data:`RATE_ATTACHMENT` (latency)
-``gyro/<id>/status``        JSON :class:`~gyro_ident.messages.EstimatorStatus`, every
+``gyro/<id>/status``        JSON :class:`~gyro_ident.protocol.messages.EstimatorStatus`, every
                             ``status_period_s``, at once when a fault count changes,
                             and once at shutdown
 ``gyro/<id>/rate/last``     queryable (one on ``gyro/*/rate/last``): latest RateMessage
@@ -22,7 +22,7 @@ Threads. The Zenoh callback only copies the payload and attachment into a bounde
 ``overflow_wait_s`` (back-pressure: with reliable BLOCK publishers nothing is lost), and
 only then drops the chunk and counts it as ``overflow`` on the gyro's status.
 
-Faults. Decode errors are counted per ``kind`` (:data:`gyro_ident.wire.FAULT_KINDS`),
+Faults. Decode errors are counted per ``kind`` (:data:`gyro_ident.protocol.wire.FAULT_KINDS`),
 logged once per gyro and kind; the pipeline's own classes and events
 (:class:`~gyro_ident.estimator.pipeline.FaultCounters`) are merged into the same
 ``faults`` mapping (``gaps`` is also reported as ``gap``, ``rate_changes`` as
@@ -58,13 +58,9 @@ from gyro_ident.estimator.pipeline import (
     initial_state,
     step,
 )
-from gyro_ident.messages import EstimatorStatus, ParamsMessage, RateMessage, to_json_bytes
 from gyro_ident.params import GyroParams
-from gyro_ident.wire import (
-    SignalChunk,
-    SignalDecodeError,
+from gyro_ident.protocol.keys import (
     alive_key,
-    decode_signals,
     gyro_id_from_key,
     params_key,
     rate_key,
@@ -72,6 +68,8 @@ from gyro_ident.wire import (
     signals_key,
     status_key,
 )
+from gyro_ident.protocol.messages import EstimatorStatus, ParamsMessage, RateMessage, to_json_bytes
+from gyro_ident.protocol.wire import SignalChunk, SignalDecodeError, decode_signals
 
 __all__ = [
     "RATE_ATTACHMENT",

@@ -1,7 +1,7 @@
 """Zenoh side of ``gyro-ident record``: subscribe, queue, write MCAP (layout in
-:mod:`gyro_ident.recording`).
+:mod:`gyro_ident.offline.recording`).
 
-The subscriber callback converts each sample to a :class:`~gyro_ident.recording.RawSample`
+The subscriber callback converts each sample to a :class:`~gyro_ident.offline.recording.RawSample`
 and puts it in a bounded FIFO; when the FIFO is full the callback blocks, which pushes
 back on the (reliable, congestion-control BLOCK) publishers instead of dropping. One
 writer thread (the caller's) drains the FIFO into the file, closing a small chunk at least
@@ -27,7 +27,7 @@ from pathlib import Path
 import zenoh
 
 from gyro_ident import __version__
-from gyro_ident.recording import (
+from gyro_ident.offline.recording import (
     KIND_DELETE,
     KIND_PUT,
     PRIORITY_DATA,
@@ -36,7 +36,7 @@ from gyro_ident.recording import (
     RecordingWriter,
     params_metadata,
 )
-from gyro_ident.wire import gyro_id_from_key, params_key
+from gyro_ident.protocol.keys import gyro_id_from_key, params_key
 
 log = logging.getLogger(__name__)
 
@@ -184,7 +184,7 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = "gyro/**",
     Parameters
     ----------
     session : zenoh.Session
-        Open session (from :func:`gyro_ident.zenoh_session.open_session`).
+        Open session (from :func:`gyro_ident.nodes.session.open_session`).
     out_path : Path
         MCAP file to create (overwritten).
     key_expr : str
@@ -196,7 +196,7 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = "gyro/**",
     queue_size : int
         Capacity of the FIFO between the subscriber and the writer (samples).
     chunk_size, compression, flush_interval_s
-        See :class:`~gyro_ident.recording.RecordingWriter`.
+        See :class:`~gyro_ident.offline.recording.RecordingWriter`.
     params_timeout_s : float
         Timeout of each ``gyro/<id>/params`` query (0 disables the queries).
     on_ready : callable, optional

@@ -6,12 +6,12 @@ rendezvous 7447), then starts ``gyro-estimator`` and ``gyro-sim`` (our own conso
 scripts, or ``python -m`` of their modules when the scripts are not beside the
 interpreter) connecting to it. It subscribes to ``gyro/g1/rate``, ``gyro/g1/truth`` and
 ``gyro/g1/status``, shows the live estimate, and when the simulator has finished the
-scenario (:mod:`gyro_ident.demo_scenario`) stops the estimator and writes into the
+scenario (:mod:`gyro_ident.offline.scenario`) stops the estimator and writes into the
 output directory:
 
 * ``demo.png``: estimate vs truth with the std band, warnings and σ2;
 * ``summary.json``: the phase table and counts;
-* ``demo.mcap``: the rate/truth/status messages (:mod:`gyro_ident.recording` layout),
+* ``demo.mcap``: the rate/truth/status messages (:mod:`gyro_ident.offline.recording` layout),
   for ``gyro-ident report``;
 * ``gyro-sim.log``, ``gyro-estimator.log``: the subprocesses' output.
 
@@ -41,18 +41,18 @@ from typing import IO, Any, TextIO
 import zenoh
 from pydantic import ValidationError
 
-from gyro_ident.demo_scenario import (
+from gyro_ident.errors import GyroIdentError
+from gyro_ident.nodes.recorder import sample_from_zenoh, software_metadata
+from gyro_ident.nodes.session import add_zenoh_args, open_session
+from gyro_ident.offline.recording import RawSample, RecordingWriter
+from gyro_ident.offline.scenario import (
     DemoScenario,
     Trace,
     format_phase_table,
     phase_summary,
     plot_demo,
 )
-from gyro_ident.errors import GyroIdentError
-from gyro_ident.messages import RateMessage, TruthMessage
-from gyro_ident.record_node import sample_from_zenoh, software_metadata
-from gyro_ident.recording import RawSample, RecordingWriter
-from gyro_ident.zenoh_session import add_zenoh_args, open_session
+from gyro_ident.protocol.messages import RateMessage, TruthMessage
 
 __all__ = ["DemoResult", "run_demo"]
 
@@ -277,7 +277,7 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
                          f"private Zenoh peer {endpoint}\n")
             stream.flush()
             children.start("gyro-estimator",
-                           command("gyro-estimator", "gyro_ident.estimator_node")
+                           command("gyro-estimator", "gyro_ident.cli.estimator")
                            + sc.estimator_args() + zopts, out / "gyro-estimator.log")
             sim = children.start("gyro-sim", command("gyro-sim", "sim_node.cli")
                                  + sc.sim_args() + ["--wait-subscriber", "15"] + zopts,

@@ -1,0 +1,143 @@
+"""Every key expression of gyro-ident: builders and parsers (pure; no Zenoh).
+
+One owner per key layout: nodes, tools and tests build and parse keys only here.
+
+==================================  ====================================================
+key                                 what
+==================================  ====================================================
+``gyro/<id>/signals``               binary signal chunks (:mod:`gyro_ident.protocol.wire`)
+``gyro/<id>/truth``                 simulator ground truth (``TruthMessage``)
+``gyro/<id>/params``                queryable: the device parameters (``ParamsMessage``)
+``gyro/<id>/alive``                 liveliness token of the simulator serving the gyro
+``gyro/<id>/rate``                  estimator output (``RateMessage``)
+``gyro/<id>/rate/last``             queryable: the latest ``RateMessage``
+``gyro/<id>/status``                estimator health per gyro (``EstimatorStatus``)
+``gyro/sim/<node>/status``          simulator node health (``SimStatus``)
+``gyro/estimator/<node>/alive``     liveliness token of a fleet estimator
+==================================  ====================================================
+"""
+
+from __future__ import annotations
+
+import re
+
+__all__ = [
+    "ESTIMATOR_ALIVE_PATTERN",
+    "GYRO_ALIVE_PATTERN",
+    "GYRO_ID_RE",
+    "RESERVED_IDS",
+    "alive_key",
+    "estimator_alive_key",
+    "gyro_from_alive_key",
+    "gyro_id_from_key",
+    "member_from_alive_key",
+    "params_key",
+    "rate_key",
+    "rate_last_key",
+    "signals_key",
+    "sim_status_key",
+    "status_key",
+    "truth_key",
+    "validate_gyro_id",
+]
+
+#: Gyro ids are single key-expression chunks: letters, digits, ``_`` and ``-``.
+GYRO_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+#: Ids that would collide with the project's own key expressions.
+RESERVED_IDS = frozenset({"sim"})
+
+
+# --------------------------------------------------------------------------- keys
+
+def validate_gyro_id(gyro_id: str) -> str:
+    """Return ``gyro_id`` if it is a valid gyro id, else raise ``ValueError``."""
+    if not isinstance(gyro_id, str) or not GYRO_ID_RE.match(gyro_id):
+        raise ValueError(
+            f"gyro id {gyro_id!r}: use 1-64 letters, digits, '_' or '-' (it is one "
+            "key-expression chunk)"
+        )
+    if gyro_id in RESERVED_IDS:
+        raise ValueError(f"gyro id {gyro_id!r} is reserved")
+    return gyro_id
+
+
+def signals_key(gyro_id: str) -> str:
+    """``gyro/<id>/signals``: binary signal chunks."""
+    return f"gyro/{gyro_id}/signals"
+
+
+def truth_key(gyro_id: str) -> str:
+    """``gyro/<id>/truth``: simulator ground truth (JSON :class:`TruthMessage`)."""
+    return f"gyro/{gyro_id}/truth"
+
+
+def params_key(gyro_id: str) -> str:
+    """``gyro/<id>/params``: queryable answering a JSON :class:`ParamsMessage`."""
+    return f"gyro/{gyro_id}/params"
+
+
+def alive_key(gyro_id: str) -> str:
+    """``gyro/<id>/alive``: liveliness token of the simulator serving this gyro."""
+    return f"gyro/{gyro_id}/alive"
+
+
+def rate_key(gyro_id: str) -> str:
+    """``gyro/<id>/rate``: estimator output (JSON :class:`RateMessage`)."""
+    return f"gyro/{gyro_id}/rate"
+
+
+def rate_last_key(gyro_id: str) -> str:
+    """``gyro/<id>/rate/last``: queryable answering the latest :class:`RateMessage`."""
+    return f"gyro/{gyro_id}/rate/last"
+
+
+def status_key(gyro_id: str) -> str:
+    """``gyro/<id>/status``: estimator health for one gyro (JSON :class:`EstimatorStatus`)."""
+    return f"gyro/{gyro_id}/status"
+
+
+def sim_status_key(node: str) -> str:
+    """``gyro/sim/<node>/status``: simulator node health (JSON :class:`SimStatus`)."""
+    return f"gyro/sim/{node}/status"
+
+
+def gyro_id_from_key(key: str) -> str | None:
+    """The ``<id>`` of a ``gyro/<id>/...`` key, or None if the key is not of that form."""
+    parts = str(key).split("/")
+    if len(parts) < 3 or parts[0] != "gyro" or parts[1] in RESERVED_IDS:
+        return None
+    return parts[1] if GYRO_ID_RE.match(parts[1]) else None
+
+
+#: Liveliness key expression of every fleet estimator.
+ESTIMATOR_ALIVE_PATTERN = "gyro/estimator/*/alive"
+#: Liveliness key expression of every simulated gyro (``gyro/<id>/alive``).
+GYRO_ALIVE_PATTERN = "gyro/*/alive"
+
+
+def estimator_alive_key(member: str) -> str:
+    """``gyro/estimator/<member>/alive`` (the member name must be a valid key chunk)."""
+    validate_gyro_id(member)
+    return f"gyro/estimator/{member}/alive"
+
+
+def member_from_alive_key(key: str) -> str | None:
+    """The member of ``gyro/estimator/<member>/alive``, or None for any other key."""
+    parts = key.split("/")
+    if len(parts) != 4 or parts[0] != "gyro" or parts[1] != "estimator" or parts[3] != "alive":
+        return None
+    try:
+        return validate_gyro_id(parts[2])
+    except ValueError:
+        return None
+
+
+def gyro_from_alive_key(key: str) -> str | None:
+    """The gyro of a simulator's ``gyro/<id>/alive``, or None for any other key."""
+    parts = key.split("/")
+    if len(parts) != 3 or parts[0] != "gyro" or parts[2] != "alive":
+        return None
+    try:
+        return validate_gyro_id(parts[1])
+    except ValueError:
+        return None
