@@ -2,7 +2,8 @@
 """Set up and run gyro-ident from a fresh clone with nothing but Python installed.
 
     python3 dev.py demo     # create/refresh .venv, install, run the main job
-    python3 dev.py test     # create/refresh .venv, install with dev extras, run all tests
+    python3 dev.py test     # create/refresh .venv, install with dev extras, then
+                            # ruff check ., mypy, pytest (each must pass before the next)
 
 Any further arguments are passed on (to ``gyro-ident demo`` or to ``pytest``).
 """
@@ -44,6 +45,26 @@ def ensure_env(extras: str) -> None:
     marker.write_text(want)
 
 
+def run_checks(env: dict[str, str], pytest_args: list[str]) -> int:
+    """``ruff check .``, ``mypy`` (files and strictness from pyproject.toml), then pytest.
+
+    Stops at the first failing step with a one-line message naming it; its exit code.
+    """
+    steps = [
+        ("ruff check .", [str(PY), "-m", "ruff", "check", "."]),
+        ("mypy", [str(PY), "-m", "mypy"]),
+        ("pytest", [str(PY), "-m", "pytest", *pytest_args]),
+    ]
+    for name, cmd in steps:
+        print(f"dev.py: {name}", flush=True)
+        code = subprocess.run(cmd, cwd=ROOT, env=env).returncode
+        if code != 0:
+            print(f"dev.py: {name} failed (exit {code}); fix it before the next step runs",
+                  file=sys.stderr, flush=True)
+            return code
+    return 0
+
+
 def main(argv: list[str]) -> int:
     if not argv or argv[0] not in {"demo", "test"}:
         print(__doc__)
@@ -53,7 +74,7 @@ def main(argv: list[str]) -> int:
     env.setdefault("MPLBACKEND", "Agg")
     if cmd == "test":
         ensure_env("dev")
-        return subprocess.run([str(PY), "-m", "pytest", *rest], cwd=ROOT, env=env).returncode
+        return run_checks(env, rest)
     ensure_env("dev")
     exe = BIN / "gyro-ident"
     return subprocess.run([str(exe), "demo", *rest], cwd=ROOT, env=env).returncode

@@ -164,7 +164,7 @@ def case3_solve(prm: GyroParams) -> list[tuple[float, float]]:
     _case3(prm)
     s1, s2, wz, f0 = prm.sigma1, prm.sigma2, prm.omega_z, prm.f0
     _require(wz != 0.0, "omega_z != 0 (Case 3 with a moving substrate)")
-    scale = (f0 / np.sqrt(max(prm.c1 * prm.c2, 1e-300))) ** 2  # energy-bound scale of a2²
+    scale: float = (f0 / np.sqrt(max(prm.c1 * prm.c2, 1e-300))) ** 2  # energy-bound scale of a2²
     t = Polynomial([0.0, scale])  # u = scale·t
     gpol = -3.0 * prm.alpha2 * t + (8.0 * s2 - 8.0 * s1 + wz**2)  # (80), (81)
     v = t * (16.0 * prm.c2**2 + gpol**2) / (4.0 * (s2 - 2.0) ** 2 * wz**2)  # (80)

@@ -288,7 +288,8 @@ def _q_grid(x: Real, prm: GyroParams, co: tuple[Real, ...]) -> Real:
     """Q = 2 a2 |h| / f0 − 1 on a grid of x = ln a2 (rows: parameter points)."""
     a2 = np.exp(x)
     _, h = _h_of_a2(a2, prm, co)
-    return 2.0 * a2 * np.abs(h) / abs(prm.f0) - 1.0
+    q: Real = 2.0 * a2 * np.abs(h) / abs(prm.f0) - 1.0
+    return q
 
 
 def _q_scalar_factory(prm: GyroParams, s1: float, s2: float) -> Callable[[float], float]:
@@ -512,7 +513,8 @@ def _iter_progress(it: Iterable[int], total: int, progress: bool, desc: str) -> 
         return it
     from tqdm import tqdm
 
-    return tqdm(it, total=total, desc=desc, leave=False)
+    bar: Iterable[int] = tqdm(it, total=total, desc=desc, leave=False)
+    return bar
 
 
 def _solve_states(prm: GyroParams, param: str, values: Real,
