@@ -4,8 +4,11 @@
   ``gyro-ident router``) as a real subprocess, output to a log file, SIGKILL-able.
 * :class:`Observer`: a Zenoh client session that records what the nodes publish:
   rate messages, estimator statuses and the seq of every signal chunk.
-* :func:`settled_params`: SET5 starting at its slow-flow steady state, computed with the
-  slow-flow integrator (independent of the simulator and the estimator).
+* :func:`settled` / :func:`settled_params`: parameters (SET5 by default) starting at
+  the steady state of the slow flow, computed with the slow-flow integrator of
+  gyro_ident.model (independent of the simulator and the estimator).
+
+Import style, everywhere: ``from tests.fleet_harness import ...``.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ import signal
 import subprocess
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,7 +27,7 @@ import numpy as np
 import zenoh
 
 from gyro_ident.model.slow_flow import integrate_slow_flow
-from gyro_ident.params import preset
+from gyro_ident.params import GyroParams, preset
 from gyro_ident.protocol.keys import gyro_id_from_key
 from gyro_ident.protocol.wire import decode_signals
 from tests.router_process import (
@@ -44,17 +47,26 @@ OMEGA_Z = 0.0008
 ACCURATE_REL = 0.01
 
 
-def settled_params(path: Path) -> Path:
-    """SET5 with (a10, ψ10, a20, ψ20) at the steady state of the slow flow (50)-(53).
+#: Slow-flow time integrated to reach the steady state: 20 relaxation times 2/c of SET5
+#: (c = 5e-4): what is left of the start-up transient is e^-20 ≈ 2e-9 relative (measured:
+#: the fixed point of (59) found by root finding agrees to 5e-9).
+SETTLE_TAU = 80000.0
 
-    A simulator restarted from these starts where the running device was (no start-up
-    transient of ≈ 4000 τ), so what a fault test measures is the estimator's recovery.
+
+def settled(prm: GyroParams) -> GyroParams:
+    """``prm`` with (a10, ψ10, a20, ψ20) at the steady state of the slow flow (50)-(53).
+
+    A simulator started (or restarted) from these starts where the running device was
+    (no start-up transient of ≈ 4000 τ), so what a test measures is the estimator.
     """
-    prm = preset("SET5")
-    sol = integrate_slow_flow(prm, np.array([0.0, 80000.0]))
-    settled = prm.replace(a10=float(sol.a1[-1]), a20=float(sol.a2[-1]),
-                          psi10=float(sol.psi1[-1]), psi20=float(sol.psi2[-1]))
-    path.write_text(json.dumps(settled.model_dump()))
+    sol = integrate_slow_flow(prm, np.array([0.0, SETTLE_TAU]))
+    return prm.replace(a10=float(sol.a1[-1]), a20=float(sol.a2[-1]),
+                       psi10=float(sol.psi1[-1]), psi20=float(sol.psi2[-1]))
+
+
+def settled_params(path: Path, prm: GyroParams | None = None) -> Path:
+    """:func:`settled` of ``prm`` (default SET5) written to ``path`` as a params file."""
+    path.write_text(json.dumps(settled(prm or preset("SET5")).model_dump()))
     return path
 
 
@@ -184,15 +196,6 @@ class Observer:
         self.session.close()
 
 
-def client_config(endpoint: str, config_file: Path | None = None) -> zenoh.Config:
-    """A client session config: ``config_file`` (or empty) connecting to ``endpoint``."""
-    conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return conf
-
-
 def first_accurate_run(rates: Sequence[Rate]) -> Rate | None:
     """The first rate after which every rate (in order of arrival) is accurate."""
     good: Rate | None = None
@@ -204,13 +207,20 @@ def first_accurate_run(rates: Sequence[Rate]) -> Rate | None:
     return good
 
 
+def accurate_for(rates: Sequence[Rate], hold_s: float) -> bool:
+    """An accurate run (:func:`first_accurate_run`) has started and lasted ``hold_s``."""
+    good = first_accurate_run(rates)
+    return good is not None and rates[-1].t_recv - good.t_recv >= hold_s
+
+
 def spanning(rates: Sequence[Rate], last_before: int, first_after: int) -> list[Rate]:
     """Rates whose window covers the hole between seq ``last_before`` and ``first_after``."""
     return [r for r in rates if r.window_start_seq <= last_before and r.seq >= first_after]
 
 
-def wait_until(predicate: object, timeout_s: float, what: str, nodes: Sequence[Node]) -> None:
+def wait_until(predicate: Callable[[], object], timeout_s: float, what: str,
+               nodes: Sequence[Node]) -> None:
     """``wait_for`` that fails with the nodes' logs."""
-    if not wait_for(predicate, timeout_s, 0.05):  # type: ignore[arg-type]
+    if not wait_for(lambda: bool(predicate()), timeout_s, 0.05):
         logs = "\n".join(f"== {n.name} (alive={n.alive()}):\n{n.output()}" for n in nodes)
         raise AssertionError(f"timed out after {timeout_s} s: {what}\n{logs}")

@@ -1,11 +1,25 @@
-"""Test helper: ``gyro-ident router`` as a real subprocess, and bounded polling.
+"""Test helpers shared by the suite (not a test module; tests/conftest.py wraps them in
+fixtures):
 
-Used by tests/test_router_cli.py and tests/test_security.py (not a test module).
+* bounded polling: :func:`wait_for` (until true, with a deadline) and :func:`holds`
+  (stays true for a while: the check of something that must not happen);
+* ports: :func:`free_port` / :func:`loopback_endpoint`, the one source of test ports
+  (never a hard-coded port: concurrent runs on one machine would collide);
+* Zenoh sessions on loopback: :func:`session_for` (the project's own session options),
+  :func:`client_config` / :func:`client_session` (a plain client of one endpoint);
+* our console scripts: :func:`gyro_ident_command`, :func:`gyro_node_command`,
+  :class:`RouterProcess` (``gyro-ident router`` in a subprocess), :func:`stop_process`;
+* the deploy/ files with their certificate directory rewritten: :func:`deploy_config`.
+
+Import style, everywhere: ``from tests.router_process import ...``.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import re
+import socket
 import subprocess
 import sys
 import threading
@@ -13,6 +27,12 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+import zenoh
+
+# the project's one free-port function (bound to port 0 and released), for the tests too
+from gyro_ident.nodes.demo import free_port as free_port
+from gyro_ident.nodes.session import add_zenoh_args, open_session
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"
@@ -64,6 +84,54 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float, step_s: float = 0.
         if time.monotonic() >= deadline:
             return False
         time.sleep(step_s)
+
+
+def holds(predicate: Callable[[], bool], duration_s: float, step_s: float = 0.02) -> bool:
+    """Poll ``predicate`` for ``duration_s``: False at the first poll where it is false,
+    True if it held throughout (for "X must not arrive": fails as soon as X shows)."""
+    deadline = time.monotonic() + duration_s
+    while True:
+        if not predicate():
+            return False
+        if time.monotonic() >= deadline:
+            return True
+        time.sleep(step_s)
+
+
+def loopback_endpoint(proto: str = "tcp") -> str:
+    """``<proto>/127.0.0.1:<free port>`` (see :func:`free_port`)."""
+    return f"{proto}/127.0.0.1:{free_port()}"
+
+
+def is_listening(port: int) -> bool:
+    """Something accepts TCP connections on 127.0.0.1:``port``."""
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+            return True
+    except OSError:
+        return False
+
+
+def session_for(*opts: str) -> zenoh.Session:
+    """A session opened by the project's session module from command-line options, e.g.
+    ``session_for("--listen", endpoint)`` or ``session_for("--connect", endpoint)``."""
+    parser = argparse.ArgumentParser()
+    add_zenoh_args(parser)
+    return open_session(parser.parse_args(list(opts)))
+
+
+def client_config(endpoint: str, config_file: Path | None = None) -> zenoh.Config:
+    """A client session config: ``config_file`` (or empty) connecting to ``endpoint``."""
+    conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+def client_session(endpoint: str, config_file: Path | None = None) -> zenoh.Session:
+    """A Zenoh client of ``endpoint`` only (no scouting), built with plain zenoh."""
+    return zenoh.open(client_config(endpoint, config_file))
 
 
 def stop_process(proc: subprocess.Popen[Any], timeout_s: float) -> int:

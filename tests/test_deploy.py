@@ -3,7 +3,7 @@ simulators as separate processes FROM THE DEPLOY CONFIGS, TLS + mutual TLS + use
 + access control (default deny) on, certificates made by deploy/make-dev-ca.sh; every
 gyroscope gets accurate estimates (within 1 % of ωz), each from exactly one estimator
 (one status source per gyro, no chunk estimated twice); after SIGKILL of one
-estimator the other serves every gyro. Port 17520.
+estimator the other serves every gyro. The router's port comes from the free-port helper.
 
 The configs are the files of deploy/ with only their certificate directory and the port
 rewritten (tests/router_process.py ``deploy_config``). The estimators run with
@@ -22,16 +22,14 @@ from tests.fleet_harness import (
     OMEGA1_RAD_S,
     Node,
     Observer,
-    client_config,
     estimator_command,
     router_command,
-    settled_params,
     sim_command,
     wait_until,
 )
-from tests.router_process import DEPLOY, READY_RE, deploy_config
+from tests.router_process import DEPLOY, READY_RE, client_config, deploy_config, free_port
 
-PORT = 17520
+PORT = free_port()
 ENDPOINT = f"tls/127.0.0.1:{PORT}"
 PORT_FIX = {'"tls/127.0.0.1:7447"': f'"{ENDPOINT}"'}
 MEMBERS = ("e1", "e2")
@@ -44,7 +42,7 @@ GYROS = tuple(g for ids in SIMS.values() for g in ids)
 CHUNK = 1000
 
 
-def test_deploy_configs_tls_acl_fleet(tmp_path: Path) -> None:
+def test_deploy_configs_tls_acl_fleet(tmp_path: Path, settled_set5_file: Path) -> None:
     certs = tmp_path / "certs"
     subprocess.run(["bash", str(DEPLOY / "make-dev-ca.sh"), str(certs)], check=True,
                    capture_output=True, timeout=60)
@@ -52,7 +50,7 @@ def test_deploy_configs_tls_acl_fleet(tmp_path: Path) -> None:
            for name in ("router-tls.json5", "client-estimator.json5", "client-sim.json5",
                         "client-recorder.json5")}
     owners = assign(GYROS, MEMBERS)
-    prm = settled_params(tmp_path / "set5-settled.json")  # no start-up transient
+    prm = settled_set5_file  # no start-up transient
     assert set(owners.values()) == set(MEMBERS)  # both estimators have work
     router = Node("router", router_command("--config", str(cfg["router-tls.json5"])),
                   tmp_path)
@@ -81,8 +79,9 @@ def test_deploy_configs_tls_acl_fleet(tmp_path: Path) -> None:
             return all(obs.rates_since(t, g) and serving.get(g) == {owners[g]}
                        for g in GYROS)
         wait_until(served_once, 45.0, "every gyro estimated by exactly its owner", nodes)
-        t = time.time()  # steady state from here
-        time.sleep(2.0)
+        t = time.time()  # steady state from here: ≈ 20 estimates per second and gyro
+        wait_until(lambda: all(len(obs.rates_since(t, g)) >= 20 for g in GYROS), 30.0,
+                   "20 estimates of every gyro", nodes)
         serving = obs.serving(t)
         for g in GYROS:
             rates = obs.rates_since(t, g)

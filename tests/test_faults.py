@@ -1,5 +1,5 @@
 """Faults mid-stream (issue 6 item 4): SIGKILL and restart of a simulator, an estimator
-and the router, with real subprocesses of our commands on loopback (ports 17510-17519).
+and the router, with real subprocesses of our commands on loopback (a free port).
 
 Topology (one for the module, restored by each test): ``gyro-ident router`` (deploy/
 router.json5, plain TCP), two ``gyro-estimator --fleet`` clients ``fa`` and ``fb``, one
@@ -30,18 +30,24 @@ from tests.fleet_harness import (
     OMEGA_Z,
     Node,
     Observer,
-    client_config,
+    accurate_for,
     estimator_command,
     first_accurate_run,
     router_command,
-    settled_params,
     sim_command,
     spanning,
     wait_until,
 )
-from tests.router_process import DEPLOY, READY_RE, ROOT, gyro_ident_command
+from tests.router_process import (
+    DEPLOY,
+    READY_RE,
+    ROOT,
+    client_config,
+    free_port,
+    gyro_ident_command,
+)
 
-PORT = 17510
+PORT = free_port()
 ENDPOINT = f"tcp/127.0.0.1:{PORT}"
 GYROS = ("g1", "g2", "g3", "g4")
 MEMBERS = ("fa", "fb")
@@ -54,9 +60,8 @@ CLIENT = ("--mode", "client", "--connect", ENDPOINT)
 
 
 class Fleet:
-    def __init__(self, tmp: Path) -> None:
+    def __init__(self, tmp: Path, prm: Path) -> None:
         self.tmp = tmp
-        prm = settled_params(tmp / "set5-settled.json")
         self.router = Node("router", router_command(
             "--config", str(DEPLOY / "router.json5"), "--listen", ENDPOINT), tmp)
         self.wait_router()
@@ -101,9 +106,9 @@ class Fleet:
 
 
 @pytest.fixture(scope="module")
-def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
+def fleet(tmp_path_factory: pytest.TempPathFactory, settled_set5_file: Path) -> Iterator[Fleet]:
     assert set(OWNERS.values()) == set(MEMBERS)  # both members serve some gyros
-    f = Fleet(tmp_path_factory.mktemp("faults"))
+    f = Fleet(tmp_path_factory.mktemp("faults"), settled_set5_file)
     try:
         f.steady()
         yield f
@@ -152,7 +157,8 @@ def test_simulator_sigkill_and_restart(fleet: Fleet) -> None:
     wait_until(returned, 60.0, "simulator stream back", fleet.nodes)
     t_back = {g: min(tr for tr, _ in fleet.obs.signals_of(g) if tr > t_kill + 1.0)
               for g in GYROS}
-    time.sleep(RECOVERY_S + 1.0)
+    wait_until(lambda: all(accurate_for(fleet.obs.rates_since(t_back[g], g), 1.0)
+                           for g in GYROS), 30.0, "accurate again for 1 s", fleet.nodes)
     for g in GYROS:
         after = fleet.obs.rates_since(t_back[g], g)
         assert after, g
@@ -200,7 +206,8 @@ def test_estimator_sigkill_takeover_and_rejoin(fleet: Fleet) -> None:
                            for g in moved), 60.0, "rejoined member serves again", fleet.nodes)
     t_join = min(t for t, m in fleet.obs.statuses
                  if t > t_restart and m["node"] == victim and m["state"] == "running")
-    time.sleep(RECOVERY_S + 0.5)
+    wait_until(lambda: all(accurate_for(fleet.obs.rates_since(t_join, g), 0.5)
+                           for g in moved), 30.0, "accurate again for 0.5 s", fleet.nodes)
     for g in moved:
         good = first_accurate_run(fleet.obs.rates_since(t_join, g))
         assert good is not None and good.t_recv - t_join <= RECOVERY_S, (g, good)
@@ -240,7 +247,8 @@ def test_router_sigkill_and_restart(fleet: Fleet) -> None:
     for g in GYROS:
         tr, seq = min((tr, s) for tr, s in fleet.obs.signals_of(g) if tr > t_router)
         first_after[g], t_back[g] = seq, tr
-    time.sleep(RECOVERY_S + 1.0)
+    wait_until(lambda: all(accurate_for(fleet.obs.rates_since(t_back[g], g), 1.0)
+                           for g in GYROS), 30.0, "accurate again for 1 s", fleet.nodes)
     for g in GYROS:
         assert first_after[g] > last_before[g] + 1, (g, last_before[g], first_after[g])
         rates = fleet.obs.rates_since(t_kill, g)

@@ -10,54 +10,50 @@ from __future__ import annotations
 
 import json
 import signal
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-import zenoh
-from router_process import ROOT, RouterProcess, has_match, wait_for
 
 from gyro_ident.cli.main import main
+from tests.router_process import (
+    ROOT,
+    RouterProcess,
+    client_session,
+    free_port,
+    has_match,
+)
 
 pytestmark = pytest.mark.timeout(120)
 
 
-def _client(endpoint: str) -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(conf)
-
-
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
-def test_router_routes_and_exits_0_on_signal(signum: signal.Signals) -> None:
-    router = RouterProcess("--config", "deploy/router.json5", "--listen", "tcp/127.0.0.1:0")
+def test_router_routes_and_exits_0_on_signal(
+        signum: signal.Signals, start_router: Callable[..., RouterProcess],
+        poll: Callable[[Callable[[], object], float, str], None]) -> None:
+    router = start_router("--config", "deploy/router.json5", "--listen", "tcp/127.0.0.1:0")
+    endpoint = router.endpoint("tcp")
+    assert endpoint.startswith("tcp/127.0.0.1:")
+    assert not endpoint.endswith(":0")  # the actual port, from the admin space
+    assert endpoint != "tcp/127.0.0.1:7447"  # --listen replaced the config's endpoint
+    a, b = client_session(endpoint), client_session(endpoint)
     try:
-        router.wait_ready()
-        endpoint = router.endpoint("tcp")
-        assert endpoint.startswith("tcp/127.0.0.1:")
-        assert not endpoint.endswith(":0")  # the actual port, from the admin space
-        assert endpoint != "tcp/127.0.0.1:7447"  # --listen replaced the config's endpoint
-        a, b = _client(endpoint), _client(endpoint)
-        try:
-            assert [str(z) for z in a.info.routers_zid()] == [router.zid]
-            got: list[bytes] = []
-            sub = b.declare_subscriber("gyro/g1/rate", lambda s: got.append(
-                s.payload.to_bytes()))
-            pub = a.declare_publisher("gyro/g1/rate")
-            assert wait_for(lambda: has_match(pub), 10.0)
-            pub.put(b"through the router")
-            assert wait_for(lambda: got == [b"through the router"], 10.0)
-            sub.undeclare()
-        finally:
-            a.close()
-            b.close()
-        router.proc.send_signal(signum)
-        assert router.proc.wait(20.0) == 0
-        router.stop()
-        assert "gyro-ident router: stopped" in router.stderr
+        assert [str(z) for z in a.info.routers_zid()] == [router.zid]
+        got: list[bytes] = []
+        sub = b.declare_subscriber("gyro/g1/rate", lambda s: got.append(
+            s.payload.to_bytes()))
+        pub = a.declare_publisher("gyro/g1/rate")
+        poll(lambda: has_match(pub), 10.0, "the publisher sees the subscriber")
+        pub.put(b"through the router")
+        poll(lambda: got == [b"through the router"], 10.0, "the sample came through")
+        sub.undeclare()
     finally:
-        router.stop()
+        a.close()
+        b.close()
+    router.proc.send_signal(signum)
+    assert router.proc.wait(20.0) == 0
+    router.stop()
+    assert "gyro-ident router: stopped" in router.stderr
 
 
 def _run(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str]:
@@ -133,10 +129,11 @@ def test_missing_tls_key_exits_2(capsys: pytest.CaptureFixture[str], tmp_path: P
 
 
 def test_print_config_applies_listen_override(capsys: pytest.CaptureFixture[str]) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     code = main(["router", "--config", str(ROOT / "deploy" / "router.json5"),
-                 "--listen", "tcp/127.0.0.1:17899", "--print-config"])
+                 "--listen", endpoint, "--print-config"])
     out = json.loads(capsys.readouterr().out)
     assert code == 0
     assert out["mode"] == "router"
-    assert out["listen"]["endpoints"] == ["tcp/127.0.0.1:17899"]
+    assert out["listen"]["endpoints"] == [endpoint]
     assert out["scouting"]["multicast"]["enabled"] is False
