@@ -1,14 +1,14 @@
 """``gyro-estimator`` against ``gyro-sim``: separate real processes over Zenoh on 127.0.0.1.
 
-Ports 17700-17799 are reserved for this file. One estimator process (no ``--params``:
+Ports come from the free-port helper. One estimator process (no ``--params``:
 it asks each simulator's ``gyro/<id>/params`` queryable) serves every gyro of the
 module; four simulator processes (constant, step, ramp, σ2-detuned) and the test's own
 publisher (bad payloads, a gyro without a params source) feed it at the same time.
 
 Device: SET5 (c1 = c2 = 5e-4, the paper's Fig. 13 identification set), engine ``full``
 (the equations of motion (10)-(11), the ground truth), started on the steady state of
-the slow flow (a10, ψ10, a20, ψ20 from the fixed point of (59),
-:func:`gyro_ident.estimator.signals.steady_amplitudes`), so a constant rate needs no
+the slow flow (a10, ψ10, a20, ψ20 from the slow-flow integration of
+:func:`tests.fleet_harness.settled`), so a constant rate needs no
 settling beyond the O(ε) difference between (10)-(11) and (50)-(56) (a transient of
 ~1e-6 relative, measured), and a change of rate relaxes with the device's own time
 constant 2/c = 4000 τ. Reference values: the simulator's ωz profile (the truth), not
@@ -17,8 +17,6 @@ the estimator. 20 samples per drive period, 50-period windows: 1000 samples per 
 
 from __future__ import annotations
 
-import argparse
-import cmath
 import math
 import signal
 import struct
@@ -34,31 +32,24 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
-from router_process import wait_for
 
-from gyro_ident.estimator.signals import steady_amplitudes
 from gyro_ident.nodes.estimator import decode_rate_attachment
-from gyro_ident.nodes.session import add_zenoh_args, open_session
 from gyro_ident.params import GyroParams, preset
 from gyro_ident.protocol.messages import EstimatorStatus, ParamsMessage, RateMessage
 from gyro_ident.protocol.wire import encode_signals
 from sim_node.noise import NoiseConfig
 from sim_node.simulation import SimConfig, simulate
+from tests.fleet_harness import settled
+from tests.router_process import free_port, holds, session_for, wait_for
 
 BIN = Path(sys.executable).parent
-PORT = 17710
+PORT = free_port()
 ENDPOINT = f"tcp/127.0.0.1:{PORT}"
 WINDOW = 1000  # samples per 50-period window at 20 samples per period (Δτ = 2π/20)
 DT = 2.0 * math.pi / 20.0
 W0, W1 = 0.0008, 0.0004  # SET5's ωz and the value after the step / ramp
 TAU_C = 2.0 / 5e-4  # amplitude relaxation time 2/c of SET5 (c1 = c2 = 5e-4)
 SIGMA2_DETUNED = 5e-4  # 5× the default warning tolerance sigma2_tol = 1e-4
-
-
-def settled(prm: GyroParams) -> GyroParams:
-    """``prm`` started on the fixed point of the autonomous slow flow (59)."""
-    a1, a2 = steady_amplitudes(prm)
-    return prm.replace(a10=abs(a1), psi10=cmath.phase(a1), a20=abs(a2), psi20=cmath.phase(a2))
 
 
 def n_samples(duration_tau: float) -> int:
@@ -143,12 +134,6 @@ class World:
         return self.est.wait(timeout=20)
 
 
-def _session() -> zenoh.Session:
-    parser = argparse.ArgumentParser()
-    add_zenoh_args(parser)
-    return open_session(parser.parse_args(["--connect", ENDPOINT]))
-
-
 def bad_params_message(prm: GyroParams, gyro: str) -> bytes:
     msg = ParamsMessage(gyro_id=gyro, params=prm, p=prm.p, engine="full", time_unit="tau",
                         dt=DT, samples_per_period=20.0, chunk=WINDOW, dtype="float64",
@@ -206,26 +191,30 @@ def send_bad_stream(session: zenoh.Session, prm: GyroParams) -> list[int]:
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[World]:
+def world(tmp_path_factory: pytest.TempPathFactory,
+          settled_set5: GyroParams) -> Iterator[World]:
     tmp = tmp_path_factory.mktemp("estimator_node")
     nominal, detuned = tmp / "set5_settled.json", tmp / "set5_detuned.json"
-    nominal.write_text(settled(preset("SET5")).model_dump_json())
+    nominal.write_text(settled_set5.model_dump_json())
     detuned.write_text(settled(preset("SET5").replace(sigma2=SIGMA2_DETUNED)).model_dump_json())
     est = subprocess.Popen(
         [str(BIN / "gyro-estimator"), "--listen", ENDPOINT, "--fold-check", "index",
          "--params-timeout", "2", "--params-retry", "0.5", "--status-period", "0.5",
          "--node-name", "est-test"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    session = None
-    for _ in range(100):  # the estimator takes the port after its imports
+    opened: list[zenoh.Session] = []
+
+    def connected() -> bool:  # the estimator takes the port after its imports
+        if est.poll() is not None:
+            pytest.fail(f"gyro-estimator exited: {est.communicate()[1]}")
         try:
-            session = _session()
-            break
+            opened.append(session_for("--connect", ENDPOINT))
         except Exception:
-            if est.poll() is not None:
-                pytest.fail(f"gyro-estimator exited: {est.communicate()[1]}")
-            time.sleep(0.2)
-    assert session is not None
+            return False
+        return True
+
+    assert wait_for(connected, 20.0, 0.2), "no session to gyro-estimator"
+    session = opened[0]
     sims = {
         "const": Sim("const", nominal, 30000.0, noise=1e-8, seed=11),
         # step at τ = 20000; 40000 τ = 10 relaxation times follow
@@ -246,7 +235,7 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[World]:
     for sim in sims.values():
         sim.proc = subprocess.Popen(sim.argv(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                     text=True)
-    prm = settled(preset("SET5"))
+    prm = settled_set5
     params_reply = bad_params_message(prm, "bad")
     w.subs.append(session.declare_queryable(
         "gyro/bad/params", lambda q: q.reply("gyro/bad/params", params_reply)))
@@ -453,12 +442,13 @@ def test_every_rate_carries_its_chunk_publish_time(world: World) -> None:
         assert abs(t_est - time.time()) < 600.0
 
 
-def test_quadrature_signal_without_a_finite_rate_is_counted(world: World) -> None:
+def test_quadrature_signal_without_a_finite_rate_is_counted(
+        world: World, settled_set5: GyroParams) -> None:
     """Sense in quadrature with the drive (Δ = π/2): (61) divides by cos Δ = 0."""
     q = world.session.declare_queryable(
         "gyro/quad/params",
         lambda query: query.reply("gyro/quad/params",
-                                  bad_params_message(settled(preset("SET5")), "quad")))
+                                  bad_params_message(settled_set5, "quad")))
     try:
         k = np.arange(WINDOW)
         payload, _ = encode_signals(gyro_id="quad", seq=0, t0=0.0, dt=DT, time_unit="tau",
@@ -485,7 +475,7 @@ def test_bad_options_exit_2_before_any_session() -> None:
                  ["--connect", "not-an-endpoint"], ["--gyro-id", "a/b"],
                  ["--sigma2-tol", "0"]):
         res = subprocess.run([str(BIN / "gyro-estimator"), "--listen",
-                              f"tcp/127.0.0.1:{PORT + 1}", *argv],
+                              f"tcp/127.0.0.1:{free_port()}", *argv],
                              capture_output=True, text=True, timeout=60)
         assert res.returncode == 2, (argv, res.stderr)
         assert "gyro-estimator: error" in res.stderr
@@ -493,15 +483,13 @@ def test_bad_options_exit_2_before_any_session() -> None:
 
 def test_full_buffer_drops_are_counted_and_the_gyro_filter_holds() -> None:
     """A one-chunk FIFO that never waits: overflow is counted, nothing goes missing."""
-    port = PORT + 10
+    port = free_port()
     est = subprocess.Popen(
         [str(BIN / "gyro-estimator"), "--listen", f"tcp/127.0.0.1:{port}", "--params", "SET5",
          "--gyro-id", "keep", "--queue-size", "1", "--overflow-wait", "0.001",
          "--fold-check", "index", "--status-period", "0.2"],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    parser = argparse.ArgumentParser()
-    add_zenoh_args(parser)
-    session = open_session(parser.parse_args(["--connect", f"tcp/127.0.0.1:{port}"]))
+    session = session_for("--connect", f"tcp/127.0.0.1:{port}")
     status: list[EstimatorStatus] = []
     other: list[str] = []
 
@@ -531,7 +519,12 @@ def test_full_buffer_drops_are_counted_and_the_gyro_filter_holds() -> None:
             return bool(status)
 
         assert wait_for(probe, 30)
-        time.sleep(0.5)  # the junk still in flight is counted by now
+        n0 = len(status)
+
+        def junk_counted() -> bool:  # the counts held over a status period after the probe
+            return len(status) >= n0 + 2 and status[-1].faults == status[-2].faults
+
+        assert wait_for(junk_counted, 10), status[-2:]
         ov0 = status[-1].faults.get("overflow", 0)
         sent = 30
         for seq in range(sent):
@@ -555,8 +548,7 @@ def test_full_buffer_drops_are_counted_and_the_gyro_filter_holds() -> None:
         dropped = st.faults["overflow"] - ov0
         assert dropped >= 1  # the node cannot keep up with a one-chunk buffer
         assert st.faults["missing"] == dropped  # each drop is a hole the pipeline saw
-        time.sleep(0.5)
-        assert not other  # --gyro-id keep: nothing about 'other'
+        assert holds(lambda: not other, 0.5), other  # --gyro-id keep: nothing about 'other'
     finally:
         sub.undeclare()
         est.send_signal(signal.SIGTERM)
@@ -569,4 +561,7 @@ def test_sigterm_exits_0_with_a_final_status(world: World) -> None:
     assert wait_for(lambda: (world.last_status("const") or EstimatorStatus(
         gyro_id="const", node="x", state="x", chunks_ok=0)).state == "stopped", 5)
     st = world.last_status("const")
-    assert st is not None and st.chunks_ok == st.chunks_ok and st.samples_ok == n_samples(30000)
+    const = world.sims["const"]
+    n = n_samples(const.duration_tau)
+    assert st is not None and st.samples_ok == n
+    assert st.chunks_ok == math.ceil(n / const.chunk)  # every chunk gyro-sim published

@@ -1,6 +1,6 @@
 """``gyro-ident record`` / ``replay``: real subprocesses, real Zenoh sessions on 127.0.0.1.
 
-Ports 17900-17999 are reserved for this file. The MCAP files are read back with the
+Ports come from the free-port helper. The MCAP files are read back with the
 ``mcap`` package's own readers and the raw frames are parsed here from the layout
 documented in docs/recording.md (not with gyro_ident.offline.recording's decoder), so a wrong
 writer and a matching wrong reader cannot cancel out.
@@ -8,7 +8,6 @@ writer and a matching wrong reader cannot cancel out.
 
 from __future__ import annotations
 
-import argparse
 import json
 import signal
 import struct
@@ -28,7 +27,6 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 
-from gyro_ident.nodes.session import add_zenoh_args, open_session
 from gyro_ident.offline.recording import RawSample, RecordingWriter
 from gyro_ident.protocol.messages import (
     EstimatorStatus,
@@ -38,6 +36,7 @@ from gyro_ident.protocol.messages import (
     to_json_bytes,
 )
 from gyro_ident.protocol.wire import encode_signals
+from tests.router_process import free_port, has_match, holds, session_for, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 LOOP = "tcp/127.0.0.1:{}"
@@ -46,13 +45,6 @@ JSON = "application/json"
 
 def cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "gyro_ident.cli.main", *args]
-
-
-def session_for(*opts: str) -> zenoh.Session:
-    """A test session built by the project's own session module."""
-    parser = argparse.ArgumentParser()
-    add_zenoh_args(parser)
-    return open_session(parser.parse_args(list(opts)))
 
 
 @dataclass(frozen=True)
@@ -90,10 +82,7 @@ def start_recorder(out: Path, port: int, *extra: str) -> subprocess.Popen[str]:
 
 
 def wait_matching(pub: zenoh.Publisher, timeout_s: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not pub.matching_status.matching:  # type: ignore[attr-defined]
-        assert time.monotonic() < deadline, "no matching subscriber"
-        time.sleep(0.01)
+    assert wait_for(lambda: has_match(pub), timeout_s, 0.01), "no matching subscriber"
 
 
 class Publishers:
@@ -188,8 +177,9 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[Sent]
     """A real recorder subprocess records the mixed stream of an in-test publisher."""
     out = tmp_path_factory.mktemp("rec") / "mixed.mcap"
     stream = mixed_stream()
-    proc = start_recorder(out, 17901, "--count", str(len(stream)))
-    with session_for("--connect", LOOP.format(17901)) as session:
+    port = free_port()
+    proc = start_recorder(out, port, "--count", str(len(stream)))
+    with session_for("--connect", LOOP.format(port)) as session:
         params = b'{"gyro_id": "g1", "note": "params of g1"}'
         queryable = session.declare_queryable(
             "gyro/g1/params", lambda q: q.reply("gyro/g1/params", params, encoding=JSON))
@@ -295,13 +285,15 @@ def stream_read(path: Path) -> tuple[list[Sent], bool]:
 def test_sigkill_leaves_a_readable_file(tmp_path: Path,
                                         capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "killed.mcap"
-    proc = start_recorder(out, 17910, "--flush-interval", "0.2", "--params-timeout", "0")
+    port = free_port()
+    proc = start_recorder(out, port, "--flush-interval", "0.2", "--params-timeout", "0")
     try:
-        with session_for("--connect", LOOP.format(17910)) as session:
+        with session_for("--connect", LOOP.format(port)) as session:
             pubs = Publishers(session)
             for seq in range(300):
                 pubs.send(signal_chunk("g3", seq))
-            time.sleep(1.0)  # > flush interval: everything is in closed chunks
+            # every sample in closed chunks on disk (the flush interval is 0.2 s)
+            assert wait_for(lambda: stream_read(out)[0] == pubs.sent, 10.0, 0.1)
             proc.send_signal(signal.SIGKILL)
             proc.wait(timeout=10)
     finally:
@@ -329,9 +321,10 @@ def test_under_load_nothing_is_lost(tmp_path: Path) -> None:
     """20,000 chunks as fast as possible through a 64-sample FIFO: back-pressure, no drop."""
     n = 20_000
     out = tmp_path / "load.mcap"
-    proc = start_recorder(out, 17920, "--count", str(n), "--queue-size", "64",
+    port = free_port()
+    proc = start_recorder(out, port, "--count", str(n), "--queue-size", "64",
                           "--params-timeout", "0")
-    with session_for("--connect", LOOP.format(17920)) as session:
+    with session_for("--connect", LOOP.format(port)) as session:
         pub = session.declare_publisher("gyro/g4/signals",
                                         congestion_control=zenoh.CongestionControl.BLOCK,
                                         reliability=zenoh.Reliability.RELIABLE)
@@ -349,15 +342,13 @@ def test_under_load_nothing_is_lost(tmp_path: Path) -> None:
     assert f"recorded {n} of {n} received" in err
 
 
-_SUB_PORTS = iter(range(17930, 17940))
-
-
 def test_sigterm_under_back_pressure_loses_nothing_received(tmp_path: Path) -> None:
     """Stop while the subscriber callback is blocked on a full FIFO: no deadlock, and
     every received sample is written (an exact prefix of what was published)."""
     out = tmp_path / "term_load.mcap"
-    proc = start_recorder(out, 17925, "--queue-size", "8", "--params-timeout", "0")
-    with session_for("--connect", LOOP.format(17925)) as session:
+    port = free_port()
+    proc = start_recorder(out, port, "--queue-size", "8", "--params-timeout", "0")
+    with session_for("--connect", LOOP.format(port)) as session:
         pub = session.declare_publisher("gyro/g6/signals",
                                         congestion_control=zenoh.CongestionControl.BLOCK,
                                         reliability=zenoh.Reliability.RELIABLE)
@@ -365,15 +356,19 @@ def test_sigterm_under_back_pressure_loses_nothing_received(tmp_path: Path) -> N
 
         stopped = threading.Event()
 
+        published = [0]
+
         def flood() -> None:
             for i in range(200_000):
                 if stopped.is_set():
                     return
                 pub.put(struct.pack("<Q", i) + bytes(200))
+                published[0] = i + 1
 
         thread = threading.Thread(target=flood, daemon=True)
         thread.start()
-        time.sleep(0.5)
+        # far more than the 8-sample FIFO holds: the callback is blocked on it by now
+        assert wait_for(lambda: published[0] >= 500, 30.0), published
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=60)
         stopped.set()
@@ -390,8 +385,8 @@ def test_sigterm_under_back_pressure_loses_nothing_received(tmp_path: Path) -> N
 
 @pytest.fixture
 def subscriber() -> Iterator[tuple[list[tuple[Sent, float]], int]]:
-    """An in-test subscriber on gyro/** listening on a fixed port; collects (sample, t)."""
-    port = next(_SUB_PORTS)
+    """An in-test subscriber on gyro/** listening on a free port; collects (sample, t)."""
+    port = free_port()
     got: list[tuple[Sent, float]] = []
     lock = threading.Lock()
 
@@ -416,10 +411,9 @@ def replay(path: Path, port: int, *extra: str) -> subprocess.CompletedProcess[st
 
 
 def settle(got: list[tuple[Sent, float]], n: int, timeout_s: float = 5.0) -> list[Sent]:
-    deadline = time.monotonic() + timeout_s
-    while len(got) < n and time.monotonic() < deadline:
-        time.sleep(0.01)
-    time.sleep(0.1)
+    """The samples once ``n`` arrived; none more may follow within 0.1 s."""
+    assert wait_for(lambda: len(got) >= n, timeout_s, 0.01), (len(got), n)
+    assert holds(lambda: len(got) <= n, 0.1), (len(got), n)
     return [s for s, _ in got]
 
 
@@ -440,7 +434,7 @@ def test_replay_max_is_identical_to_the_live_stream(
 def test_replay_serves_recorded_params_and_stops_on_sigterm(
         recorded: tuple[Path, list[Sent], str]) -> None:
     path, _, _ = recorded
-    port = 17945
+    port = free_port()
     first = threading.Event()
     with session_for("--listen", LOOP.format(port)) as session:
         sub = session.declare_subscriber("gyro/g8/**", lambda _s: first.set())
@@ -550,7 +544,8 @@ def test_bad_files_and_options_exit_2(tmp_path: Path,
 def test_clean_stop_on_duration_writes_a_complete_file(tmp_path: Path) -> None:
     path = tmp_path / "dur.mcap"
     t0 = time.monotonic()
-    proc = start_recorder(path, 17941, "--duration", "1.0", "--params-timeout", "0")
+    port = free_port()
+    proc = start_recorder(path, port, "--duration", "1.0", "--params-timeout", "0")
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err
     assert "recorded 0 of 0 received" in err

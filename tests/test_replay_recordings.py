@@ -9,10 +9,10 @@ and from theory, see tests/data/README.md). The offline ``gyro-ident estimate`` 
 the same samples (extracted from the MCAP with the recording reader and
 ``wire.decode_signals`` into a CSV) and must give the node's final estimate.
 
-Ports 17600-17699 are reserved for this file (estimator i listens on 17610 + i). The
+Each estimator listens on its own port from the free-port helper. The
 estimator gets ``--params`` with the device model stored in the recording's ``params
 gyro/g1/params`` metadata (what the replay serves on the queryable). One extra pipeline
-(``set5_const`` again, port 17614) fetches the parameters from the replay instead; it
+(``set5_const`` again) fetches the parameters from the replay instead; it
 must lose no chunk (a race that once dropped the chunk arriving between the query's
 reply and the worker applying it is fixed in the node). All five pipelines run at once
 to keep the wall time down.
@@ -20,7 +20,6 @@ to keep the wall time down.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import signal
@@ -34,17 +33,15 @@ from typing import Any
 
 import pytest
 import zenoh
-from router_process import wait_for
 
-from gyro_ident.nodes.session import add_zenoh_args, open_session
 from gyro_ident.offline.recording import iter_recorded_samples, scan_recording
 from gyro_ident.protocol.messages import EstimatorStatus, ParamsMessage, RateMessage, TruthMessage
 from gyro_ident.protocol.wire import SignalDecodeError, decode_signals
+from tests.router_process import free_port, session_for, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data" / "recordings"
 BIN = Path(sys.executable).parent
-PORT_BASE = 17610
 NAMES = ("set5_const", "set5_step_noisy", "set5_sigma2_detuned", "set5_faults")
 FETCH = "set5_const_fetch"  # the same as set5_const, the estimator asking for its params
 GYRO = "g1"
@@ -100,12 +97,6 @@ class Run:
     def last_status(self) -> EstimatorStatus | None:
         with self.lock:
             return self.status[-1] if self.status else None
-
-
-def connect(endpoint: str) -> zenoh.Session:
-    parser = argparse.ArgumentParser()
-    add_zenoh_args(parser)
-    return open_session(parser.parse_args(["--connect", endpoint]))
 
 
 # --------------------------------------------------------------------------- offline
@@ -177,8 +168,8 @@ def _stop(proc: subprocess.Popen[str] | None) -> tuple[int | None, str]:
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Run]]:
     tmp = tmp_path_factory.mktemp("replay_recordings")
-    runs = {name: Run(name, PORT_BASE + i, name) for i, name in enumerate(NAMES)}
-    runs[FETCH] = Run(FETCH, PORT_BASE + len(NAMES), "set5_const", fetch=True)
+    runs = {name: Run(name, free_port(), name) for name in NAMES}
+    runs[FETCH] = Run(FETCH, free_port(), "set5_const", fetch=True)
     offline = {name: start_offline(name, tmp) for name in NAMES}
     try:
         for r in runs.values():
@@ -195,7 +186,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Run]]:
                 if r.est.poll() is not None:
                     pytest.fail(f"gyro-estimator exited: {r.est.communicate()[1]}")
                 try:
-                    r.session = connect(r.endpoint)
+                    r.session = session_for("--connect", r.endpoint)
                 except Exception:
                     return False
                 return True

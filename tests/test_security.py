@@ -18,18 +18,20 @@ from __future__ import annotations
 
 import json
 import subprocess
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 import zenoh
-from router_process import (
+
+from tests.router_process import (
     DEPLOY,
     RouterProcess,
     deploy_config,
     deploy_text,
+    gyro_node_command,
     has_match,
+    holds,
     wait_for,
 )
 
@@ -194,15 +196,14 @@ def test_simulator_signals_reach_an_estimator(clients: dict[str, zenoh.Session])
 
 def only_genuine_arrives(inbox: Inbox, forged: list[tuple[zenoh.Session, bytes]],
                          genuine: zenoh.Publisher) -> None:
-    """Send the forged puts, then the genuine one; once it arrived, allow the forged ones
-    :data:`DENIED_GRACE_S` more, then require that the inbox holds the genuine put only."""
+    """Send the forged puts, then the genuine one; once it arrived, the inbox must hold
+    the genuine put only for :data:`DENIED_GRACE_S` more (fails at a forged arrival)."""
     key = str(inbox.sub.key_expr)
     for session, payload in forged:
         session.put(key, payload)  # session.put is sent whatever the client knows
     genuine.put(b"genuine")
     assert inbox.wait(b"genuine")
-    time.sleep(DENIED_GRACE_S)
-    assert inbox.got == [b"genuine"]
+    assert holds(lambda: inbox.got == [b"genuine"], DENIED_GRACE_S), inbox.got
 
 
 def test_unauthorised_rate_puts_never_reach_a_subscriber(
@@ -244,8 +245,7 @@ def test_only_authorised_identities_receive_signals(clients: dict[str, zenoh.Ses
         for role, inbox in allowed.items():
             assert inbox.wait(b"chunk"), role
         assert recorder_all.wait(b"chunk")
-        time.sleep(DENIED_GRACE_S)
-        assert spy.got == []
+        assert holds(lambda: spy.got == [], DENIED_GRACE_S), spy.got
     finally:
         for inbox in (*allowed.values(), recorder_all, spy):
             inbox.close()
@@ -330,10 +330,10 @@ def test_acl_subjects_by_each_kind(kind: str, certs: Path) -> None:
         only_genuine_arrives(rate, [(sessions["sim"], b"forged-by-sim")],
                              matched_publisher(sessions["estimator"], "gyro/g1/rate"))
         if kind == "interfaces":  # the simulators' subject requires another interface
-            for _ in range(10):  # declarations have propagated (above); keep trying 1 s
+            def refused() -> bool:  # declarations have propagated (above); put for 1 s
                 sessions["sim"].put("gyro/g1/signals", b"sim-signals")
-                time.sleep(0.1)
-            assert signals.got == []
+                return signals.got == []
+            assert holds(refused, 1.0, 0.1), signals.got
         else:
             matched_publisher(sessions["sim"], "gyro/g1/signals").put(b"sim-signals")
             assert signals.wait(b"sim-signals")
@@ -355,8 +355,6 @@ def test_real_nodes_through_the_secured_router(router: RouterProcess, certs: Pat
     the router, and its rate messages reach the recorder identity. Real-time pacing: a
     simulator publishing as fast as possible can starve its own params queryable for
     longer than the estimator's 2 s query timeout on a loaded machine."""
-    from router_process import gyro_node_command
-
     ep = router.endpoint("tls")
     rates = Inbox(clients["recorder"], "gyro/g7/rate")
     est_cfg = deploy_config("client-estimator.json5", certs, tmp_path)

@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import argparse
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,9 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
-from router_process import wait_for
 
-from gyro_ident.nodes.session import add_zenoh_args, open_session
 from gyro_ident.params import preset
 from gyro_ident.protocol.messages import ParamsMessage, SimStatus, TruthMessage
 from gyro_ident.protocol.wire import SignalChunk, decode_signals
@@ -27,14 +23,10 @@ from sim_node import cli as sim_cli
 from sim_node.cli import parse_duration, parse_fs
 from sim_node.noise import NoiseConfig
 from sim_node.simulation import GyroSimulation, SimConfig
+from tests.router_process import holds, wait_for
 
 GYRO_SIM = str(Path(sys.executable).parent / "gyro-sim")
 
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 
@@ -79,19 +71,16 @@ class Listener:
 
 
 @pytest.fixture
-def listener() -> Iterator[Listener]:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    parser = argparse.ArgumentParser()
-    add_zenoh_args(parser)
-    session = open_session(parser.parse_args(["--listen", endpoint]))
-    lst = Listener(endpoint, session)
+def listener(zenoh_session: Callable[..., zenoh.Session],
+             loopback_endpoint: str) -> Iterator[Listener]:
+    session = zenoh_session("--listen", loopback_endpoint)  # closed by the fixture
+    lst = Listener(loopback_endpoint, session)
     subs = [session.declare_subscriber("gyro/**", lst.on_sample),
             session.liveliness().declare_subscriber("gyro/*/alive", lst.on_alive,
                                                     history=True)]
     yield lst
     for s in subs:
         s.undeclare()
-    session.close()
 
 
 def run_sim(listener: Listener, *argv: str,
@@ -171,7 +160,7 @@ def test_signal_mid_stream_is_clean(listener: Listener, signum: int) -> None:
         assert msg.noise["drive_noise_density"] == 1e-8
         # realtime: about 1 chunk per 500·dt seconds of wall time, not as fast as possible
         t_before, wall_before = listener.signals[-1].t0, time.monotonic()
-        time.sleep(0.5)
+        assert wait_for(lambda: listener.signals[-1].t0 - t_before >= 0.5, 20)
         advanced = listener.signals[-1].t0 - t_before
         assert advanced <= time.monotonic() - wall_before + 0.1
         proc.send_signal(signum)
@@ -223,8 +212,7 @@ def test_bad_options_exit_2_and_publish_nothing(
     assert code == 2, (bad, out, err)
     assert err.strip().splitlines()[-1].startswith("gyro-sim: error: "), (bad, err)
     assert out == ""
-    time.sleep(0.1)
-    assert listener.count() == 0 and listener.alive == []
+    assert holds(lambda: listener.count() == 0 and listener.alive == [], 0.1)
 
 
 def test_bad_options_console_script_exit_2(listener: Listener) -> None:
@@ -234,8 +222,7 @@ def test_bad_options_console_script_exit_2(listener: Listener) -> None:
     for p in procs:
         out, err = p.communicate(timeout=60)
         assert p.returncode == 2 and "gyro-sim: error: " in err and out == ""
-    time.sleep(0.3)
-    assert listener.count() == 0 and listener.alive == []
+    assert holds(lambda: listener.count() == 0 and listener.alive == [], 0.3)
 
 
 def test_bad_option_messages_name_the_problem(capsys: pytest.CaptureFixture[str]) -> None:

@@ -9,32 +9,23 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
-import time
-from collections.abc import Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 import zenoh
-from router_process import wait_for
 
 from gyro_ident.errors import UsageError
 from gyro_ident.nodes.session import (
     EPHEMERAL_LOOPBACK,
     add_zenoh_args,
     config_from_args,
-    open_session,
 )
+from tests.router_process import free_port, is_listening, wait_for
 
 BIN = Path(sys.executable).parent
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def parse(*argv: str) -> argparse.Namespace:
@@ -117,25 +108,16 @@ def test_invalid_config_file_is_usage_error(tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------ in-process sessions
 
-@pytest.fixture
-def sessions() -> Iterator[list[zenoh.Session]]:
-    opened: list[zenoh.Session] = []
-    yield opened
-    for s in opened:
-        if not s.is_closed():
-            s.close()
-
-
 def _links_loopback(session: zenoh.Session) -> bool:
     links = session.info.links()
     return bool(links) and all("127.0.0.1" in ln.src and "127.0.0.1" in ln.dst
                                for ln in links)
 
 
-def test_rendezvous_fallback_and_mesh_outlives_holder(sessions: list[zenoh.Session]) -> None:
-    args = parse("--rendezvous", f"tcp/127.0.0.1:{free_port()}")
-    holder, a, b = (open_session(args) for _ in range(3))
-    sessions.extend([holder, a, b])
+def test_rendezvous_fallback_and_mesh_outlives_holder(
+        zenoh_session: Callable[..., zenoh.Session]) -> None:
+    opts = ("--rendezvous", f"tcp/127.0.0.1:{free_port()}")
+    holder, a, b = (zenoh_session(*opts) for _ in range(3))
     got: list[bytes] = []
     sub = b.declare_subscriber("t/x", lambda s: got.append(s.payload.to_bytes()))
     pub = a.declare_publisher("t/x", congestion_control=zenoh.CongestionControl.BLOCK)
@@ -145,13 +127,13 @@ def test_rendezvous_fallback_and_mesh_outlives_holder(sessions: list[zenoh.Sessi
     assert _links_loopback(a) and _links_loopback(b) and _links_loopback(holder)
     # a and b met through the holder but gossip connected them directly
     assert wait_for(lambda: b.info.zid() in a.info.peers_zid(), 5.0)
+    holder_zid = holder.info.zid()
     holder.close()
-    time.sleep(0.3)
+    assert wait_for(lambda: holder_zid not in a.info.peers_zid(), 5.0)
     pub.put(b"2")
     assert wait_for(lambda: got == [b"1", b"2"], 5.0)
     # the port is free again: the next node takes it, and a (retrying) joins it
-    late = open_session(args)
-    sessions.append(late)
+    late = zenoh_session(*opts)
     assert wait_for(lambda: late.info.zid() in a.info.peers_zid(), 10.0)
     sub.undeclare()
 
@@ -174,7 +156,8 @@ s.close()
 
 @pytest.mark.parametrize("publisher_first", [True, False])
 def test_two_processes_find_each_other_with_no_router(publisher_first: bool) -> None:
-    env = dict(os.environ, GYRO_IDENT_RENDEZVOUS=f"tcp/127.0.0.1:{free_port()}")
+    port = free_port()
+    env = dict(os.environ, GYRO_IDENT_RENDEZVOUS=f"tcp/127.0.0.1:{port}")
     pub_cmd = [sys.executable, "-c", _PUBLISHER]
     sub_cmd = [str(BIN / "gyro-ident"), "sub", "gyrotest/ping", "--count", "3",
                "--timeout", "20"]
@@ -186,7 +169,8 @@ def test_two_processes_find_each_other_with_no_router(publisher_first: bool) -> 
         if publisher_first:
             assert p1.stdout is not None and p1.stdout.readline().strip() == "ready"
         else:
-            time.sleep(1.0)  # let the subscriber take the rendezvous port
+            assert wait_for(lambda: is_listening(port), 20.0, 0.05), (  # took the port
+                p1.poll(), p1.stderr.read() if p1.poll() is not None else "")
         procs.append(subprocess.Popen(second, env=env, stdout=subprocess.PIPE,
                                       stderr=subprocess.PIPE, text=True))
         sub = procs[1] if publisher_first else procs[0]
