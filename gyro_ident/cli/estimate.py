@@ -101,21 +101,30 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--chunk and --every must be positive")
     # imported here: the input checks above answer fast, without compiling the kernels
     from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
-    from gyro_ident.protocol.messages import RateMessage
+    from gyro_ident.protocol.rates import rate_message
 
     cfg = EstimatorConfig.model_validate(dict(
         params=prm, window_periods=args.window_periods, output_decimation=args.every,
         method=args.method))
     state = initial_state(args.gyro_id)
-    n = 0
+    n = nulled = unpublishable = 0
     for seq, start in enumerate(range(0, phi.size, args.chunk)):
         stop = min(start + args.chunk, phi.size)
         chunk = Chunk(gyro_id=args.gyro_id, seq=seq, t0=t0 + start * dt, dt=dt,
                       time_unit=unit, drive=phi[start:stop], sense=theta[start:stop])
         state, estimates = step(state, chunk, cfg)
         for est in estimates:
-            sys.stdout.write(RateMessage(**est.rate_fields()).model_dump_json() + "\n")
+            conv = rate_message(est)
+            if conv.payload is None:
+                unpublishable += 1
+                continue
+            nulled += bool(conv.nulled)
+            sys.stdout.write(conv.payload.decode("utf-8") + "\n")
             n += 1
+    if nulled or unpublishable:
+        print(f"gyro-ident estimate: {nulled} estimate(s) with non-finite optional values "
+              f"printed as null, {unpublishable} with a non-finite required value left out",
+              file=sys.stderr)
     if n == 0:
         raise UsageError(f"{args.file}: too short for one {args.window_periods}-period window "
                          f"({phi.size} samples)")

@@ -185,9 +185,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except GyroIdentError as err:
         print(f"gyro-estimator: error: {err}", file=sys.stderr)
         return 1
-    if args.fleet:  # fleet membership hook: filters the gyros this node serves
-        from gyro_ident.nodes.fleet import FleetEstimatorNode
-        FleetEstimatorNode(session, settings).run(stop)
+    if args.fleet:  # fleet membership gate: which gyros this node serves
+        from gyro_ident.nodes.fleet import fleet_estimator
+        fleet_estimator(session, settings).run(stop)
         return 0
     EstimatorNode(session, settings).run(stop)
     return 0

@@ -13,7 +13,8 @@ A member that dies (SIGKILL, crash, lost link) loses its token when its session'
 to the router or peers closes (at once for a killed process on the same host; after the
 Zenoh lease, 10 s by default, for a silent network partition); every survivor then
 computes the new owners of its gyros and takes them over. The estimator loop
-(:mod:`gyro_ident.nodes.estimator`) starts a fresh segment for a gyro it takes over.
+(:mod:`gyro_ident.nodes.estimator`) consults the member through :class:`FleetGate` and
+starts a fresh segment for a gyro it takes over.
 """
 
 from __future__ import annotations
@@ -21,22 +22,19 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import replace
 from typing import Any
 
 import zenoh
 
-from gyro_ident.estimator.pipeline import initial_state
 from gyro_ident.nodes.estimator import EstimatorNode, NodeSettings
 from gyro_ident.offline.assignment import owner as hrw_owner
 from gyro_ident.protocol.keys import (
     ESTIMATOR_ALIVE_PATTERN,
     estimator_alive_key,
-    gyro_id_from_key,
     member_from_alive_key,
 )
 
-__all__ = ["FleetEstimatorNode", "FleetMember"]
+__all__ = ["FleetGate", "FleetMember", "fleet_estimator"]
 
 log = logging.getLogger(__name__)
 
@@ -149,77 +147,41 @@ class FleetMember:
         time.sleep(0.01)
 
 
-class FleetEstimatorNode(EstimatorNode):
-    """An :class:`EstimatorNode` that serves only the gyros the fleet assigns to it.
+class FleetGate:
+    """The :class:`~gyro_ident.nodes.estimator.GyroGate` of a fleet member.
 
-    The fleet filter sits in front of the node's chunk handling (no change to the loop
-    itself): a chunk of a gyro this member does not own is dropped before decoding (and
-    counted in :attr:`not_owned`); no parameters are asked for it. When a gyro this
-    member served moves to another member, its bookkeeping is *parked* (a last status
-    with state ``released``, its ``rate/last`` withdrawn, no more periodic statuses).
-    When a gyro is taken over (first owned chunk after having been parked, or after a
-    membership change), its pipeline state is re-initialised, so the first owned chunk
-    starts a new segment and no estimate spans the handover; the fault count
-    ``takeover`` on its status records it.
+    Ready once the member's initial liveliness get has ended; serves the gyros the
+    rendezvous assignment over the live members gives this member. The node does the
+    rest through the gate (see :class:`~gyro_ident.nodes.estimator.GyroGate`): a chunk of
+    a gyro this member does not serve is dropped before decoding (counted in
+    ``not_served``) and no parameters are asked for it; a gyro that moves to another
+    member is released (a last status ``released``, ``rate/last`` withdrawn); a gyro
+    taken over starts a fresh segment, so no estimate spans the handover, and counts
+    ``takeover`` on its status.
     """
 
-    def __init__(self, session: zenoh.Session, settings: NodeSettings,
-                 settle_s: float = 1.0) -> None:
-        super().__init__(session, settings)
-        self.fleet = FleetMember(session, settings.node, settle_s)
-        self._parked: dict[str, Any] = {}
-        #: Chunks dropped because another member owns their gyro, per gyro.
-        self.not_owned: dict[str, int] = {}
+    def __init__(self, member: FleetMember) -> None:
+        self.member = member
 
-    def _request_params(self, gid: str) -> None:
-        if self.fleet.owns(gid):
-            super()._request_params(gid)
+    def ready(self) -> bool:
+        """True once the fleet is known."""
+        return self.member.ready
 
-    def _on_params(self, ev: Any) -> None:
-        g = self._parked.pop(ev.gyro_id, None)
-        if g is None:
-            super()._on_params(ev)
-            return
-        self.gyros[ev.gyro_id] = g  # apply the reply to the parked bookkeeping
-        try:
-            super()._on_params(ev)
-        finally:
-            self._parked[ev.gyro_id] = self.gyros.pop(ev.gyro_id)
+    def serves(self, gyro_id: str) -> bool:
+        """True when the assignment gives ``gyro_id`` to this member."""
+        return self.member.owns(gyro_id)
 
-    def _handle(self, item: Any) -> None:
-        gid = gyro_id_from_key(item.key)
-        if gid is None or not self._wanted(gid):
-            super()._handle(item)
-            return
-        if not self.fleet.ready:  # joining: serve nothing until the fleet is known
-            return
-        if not self.fleet.owns(gid):
-            self.not_owned[gid] = self.not_owned.get(gid, 0) + 1
-            self._park(gid)
-            return
-        g = self._parked.pop(gid, None)
-        if g is not None:  # taken over: a fresh segment, faults kept
-            g.state = replace(initial_state(gid), counters=g.state.counters,
-                              logged=g.state.logged)
-            g.backlog = []
-            self.gyros[gid] = g
-            self._fault(g, "takeover", f"gyro {gid} taken over by {self.settings.node} "
-                        f"(members {self.fleet.members()})")
-            super()._request_params(gid)
-        super()._handle(item)
+    def describe(self, gyro_id: str) -> str:
+        """The owner of ``gyro_id`` and the live members."""
+        return f"owner {self.member.owner(gyro_id)}, members {self.member.members()}"
 
-    def _park(self, gid: str) -> None:
-        """Stop serving ``gid`` (another member owns it)."""
-        if gid in self._parked:
-            return
-        g = self.gyros.pop(gid, None)
-        if g is None:  # never served here: park a fresh entry (counts a takeover later)
-            g = self._gyro(gid)
-            self.gyros.pop(gid)
-        else:
-            log.info("fleet: gyro %s released to %s", gid, self.fleet.owner(gid))
-            self._put_status(g, "released")
-        self._last_rate.pop(gid, None)
-        g.state = initial_state(gid) if g.state.segment is None and g.state.last_seq is None \
-            else replace(initial_state(gid), counters=g.state.counters, logged=g.state.logged)
-        self._parked[gid] = g
+    def close(self) -> None:
+        """Withdraw the member's token."""
+        self.member.close()
+
+
+def fleet_estimator(session: zenoh.Session, settings: NodeSettings,
+                    settle_s: float = 1.0) -> EstimatorNode:
+    """An :class:`EstimatorNode` that serves only the gyros the fleet assigns to it."""
+    return EstimatorNode(session, settings, FleetGate(FleetMember(session, settings.node,
+                                                                  settle_s)))

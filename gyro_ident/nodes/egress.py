@@ -1,0 +1,115 @@
+"""What the estimator node sends: rate samples, statuses and the ``rate/last`` replies.
+
+:class:`Egress` owns the per-gyro publishers of ``gyro/<id>/rate`` and
+``gyro/<id>/status`` (reliable, congestion control BLOCK), converts each estimate with
+the one conversion :func:`gyro_ident.protocol.rates.rate_message` (non-finite optional
+values go out as null and are counted as ``nonfinite_output``; an estimate that cannot
+be encoded is counted as ``encode_error``, a failed put as ``publish_error``) and keeps
+the latest rate payload of each gyro for the ``gyro/<id>/rate/last`` queryable.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import zenoh
+
+from gyro_ident.estimator.pipeline import Estimate
+from gyro_ident.nodes.stepping import GyroBook
+from gyro_ident.protocol.keys import rate_key, rate_last_key, status_key
+from gyro_ident.protocol.messages import EstimatorStatus, to_json_bytes
+from gyro_ident.protocol.rates import encode_rate_attachment, rate_message
+
+__all__ = ["Egress"]
+
+log = logging.getLogger("gyro_ident.nodes.estimator")
+
+_JSON = zenoh.Encoding.APPLICATION_JSON
+
+
+class Egress:
+    """Publishers, the rate conversion and the ``rate/last`` store of one node."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self._rate: dict[str, Any] = {}
+        self._status: dict[str, Any] = {}
+        self._lock = threading.Lock()
+        #: gyro id -> (JSON payload of its latest rate message, monotonic time it went out)
+        self._last: dict[str, tuple[bytes, float]] = {}
+
+    def _publishers(self, gyro_id: str) -> tuple[Any, Any]:
+        pubs = self._rate.get(gyro_id)
+        if pubs is None:
+            block = zenoh.CongestionControl.BLOCK
+            rel = zenoh.Reliability.RELIABLE
+            self._rate[gyro_id] = self.session.declare_publisher(
+                rate_key(gyro_id), encoding=_JSON, congestion_control=block, reliability=rel)
+            self._status[gyro_id] = self.session.declare_publisher(
+                status_key(gyro_id), encoding=_JSON, congestion_control=block,
+                reliability=rel)
+        return self._rate[gyro_id], self._status[gyro_id]
+
+    def publish_rates(self, g: GyroBook, estimates: Sequence[Estimate], t_chunk: float) -> None:
+        """Publish ``estimates`` of gyro ``g``; every refusal is counted on ``g``."""
+        rate_pub, _ = self._publishers(g.gyro_id)
+        for est in estimates:
+            conv = rate_message(est)
+            if conv.payload is None:
+                g.fault("encode_error", f"estimate at seq {est.seq} not encodable: "
+                        f"{conv.error}")
+                continue
+            if conv.nulled:
+                g.fault("nonfinite_output", f"estimate at seq {est.seq}: non-finite "
+                        f"{', '.join(conv.nulled)} published as null")
+            try:
+                rate_pub.put(conv.payload,
+                             attachment=encode_rate_attachment(t_chunk, time.time()))
+            except Exception as err:
+                g.fault("publish_error", f"publish failed: {err}")
+                continue
+            with self._lock:
+                self._last[g.gyro_id] = (conv.payload, time.monotonic())
+            g.published += 1
+
+    def publish_status(self, gyro_id: str, status: EstimatorStatus) -> None:
+        """Publish one status message (a failure is logged, not raised)."""
+        _, status_pub = self._publishers(gyro_id)
+        try:
+            status_pub.put(to_json_bytes(status))
+        except Exception as err:
+            log.warning("status publish for %s failed: %s", gyro_id, err)
+
+    def withdraw(self, gyro_id: str) -> None:
+        """Stop answering ``rate/last`` for ``gyro_id``."""
+        with self._lock:
+            self._last.pop(gyro_id, None)
+
+    def last_payloads(self) -> list[tuple[str, bytes, float]]:
+        """(gyro id, latest rate payload, monotonic publish time) of every gyro served."""
+        with self._lock:
+            return [(g, p, t) for g, (p, t) in self._last.items()]
+
+    def on_query(self, query: zenoh.Query) -> None:
+        """Answer ``gyro/<id>/rate/last`` for every gyro the query's key matches."""
+        try:
+            wanted = query.key_expr
+            for gid, payload, _ in self.last_payloads():
+                key = rate_last_key(gid)
+                if wanted.intersects(zenoh.KeyExpr(key)):
+                    query.reply(key, payload, encoding=_JSON)
+        except Exception as err:  # a vanished querier must not kill the node
+            log.warning("rate/last reply failed: %s", err)
+
+    def close(self) -> None:
+        """Undeclare every publisher."""
+        for entity in [*self._rate.values(), *self._status.values()]:
+            try:
+                entity.undeclare()
+            except Exception as err:
+                log.warning("undeclare failed: %s", err)
+        self._rate, self._status = {}, {}

@@ -1,0 +1,170 @@
+"""Where the estimator node gets each gyro's device parameters.
+
+With ``--params`` every gyro uses the given model. Otherwise the node asks the
+simulator's queryable ``gyro/<id>/params``: at most one bounded query per gyro in flight,
+none once the gyro has a model, none before ``retry_s`` after a failed one. Replies and
+the end of each query reach the worker thread through :attr:`ParamsResolver.events`, in
+order; :meth:`ParamsResolver.apply` turns them into the gyro's
+:class:`~gyro_ident.estimator.pipeline.EstimatorConfig` or into the faults
+``params_unavailable`` (query failed or unusable) and ``no_params`` (chunks dropped
+meanwhile).
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+from pydantic import ValidationError
+
+from gyro_ident.estimator.pipeline import EstimatorConfig
+from gyro_ident.nodes.stepping import GyroBook
+from gyro_ident.params import GyroParams
+from gyro_ident.protocol.keys import params_key
+from gyro_ident.protocol.messages import ParamsMessage
+
+__all__ = ["ParamsEvent", "ParamsResolver"]
+
+log = logging.getLogger("gyro_ident.nodes.estimator")
+
+
+@dataclass(frozen=True)
+class ParamsEvent:
+    """A params reply (``message`` or ``error``) or the end of a query (``done``)."""
+
+    gyro_id: str
+    message: ParamsMessage | None = None
+    error: str | None = None
+    done: bool = False
+    replier: str | None = None
+
+
+class ParamsResolver:
+    """Asks for, checks and applies the device parameters of each gyro.
+
+    Parameters
+    ----------
+    session
+        The node's Zenoh session (used only for the queries).
+    config
+        Estimator options without ``params``.
+    fixed
+        The ``--params`` model of every gyro, or None to ask the simulators.
+    timeout_s, retry_s
+        Bound of one query; wait after a failed one.
+    may_ask
+        Whether a query for this gyro may start now (the node's gate).
+    """
+
+    def __init__(self, session: zenoh.Session, config: Mapping[str, Any],
+                 fixed: GyroParams | None, timeout_s: float, retry_s: float,
+                 may_ask: Callable[[str], bool]) -> None:
+        self.session = session
+        self.config_fields = dict(config)
+        self.fixed = fixed
+        self.timeout_s = timeout_s
+        self.retry_s = retry_s
+        self.may_ask = may_ask
+        self.events: queue.SimpleQueue[ParamsEvent] = queue.SimpleQueue()
+        self._lock = threading.Lock()
+        self._configured: set[str] = set()
+        self._in_flight: set[str] = set()
+        self._retry_at: dict[str, float] = {}
+
+    def config(self, prm: GyroParams) -> EstimatorConfig:
+        """The estimator configuration of a device (raises on invalid values)."""
+        return EstimatorConfig.model_validate({**self.config_fields, "params": prm})
+
+    def initial_config(self) -> EstimatorConfig | None:
+        """The configuration of a new gyro: from ``--params``, else None (ask)."""
+        return None if self.fixed is None else self.config(self.fixed)
+
+    def pending(self, gyro_id: str) -> bool:
+        """Whether a query for ``gyro_id`` is in flight."""
+        with self._lock:
+            return gyro_id in self._in_flight
+
+    def forget(self, gyro_id: str) -> None:
+        """Drop what is known about ``gyro_id`` (evicted: a later chunk asks again)."""
+        with self._lock:
+            self._configured.discard(gyro_id)
+            self._retry_at.pop(gyro_id, None)
+
+    def request(self, gid: str) -> None:
+        """Start an asynchronous, bounded query of ``gyro/<id>/params`` (any thread)."""
+        if self.fixed is not None or not self.may_ask(gid):
+            return
+        now = time.monotonic()
+        with self._lock:
+            if gid in self._configured or gid in self._in_flight:
+                return
+            if now < self._retry_at.get(gid, 0.0):
+                return
+            self._in_flight.add(gid)
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            replier = None if reply.replier_id is None else str(reply.replier_id)
+            ok = reply.ok
+            if ok is None:
+                err = reply.err
+                text = "error reply" if err is None else err.payload.to_string()
+                self.events.put(ParamsEvent(gid, error=f"error reply: {text}",
+                                            replier=replier))
+                return
+            try:
+                msg = ParamsMessage.model_validate_json(ok.payload.to_bytes())
+            except (ValidationError, ValueError) as e:
+                self.events.put(ParamsEvent(gid, error=f"bad reply: {e}", replier=replier))
+                return
+            self.events.put(ParamsEvent(gid, message=msg, replier=replier))
+
+        def on_done() -> None:
+            with self._lock:
+                self._in_flight.discard(gid)
+            self.events.put(ParamsEvent(gid, done=True))
+
+        try:
+            self.session.get(params_key(gid), zenoh.handlers.Callback(on_reply, on_done),
+                             timeout=self.timeout_s)
+        except Exception as err:  # a failed query must not kill the node
+            self.events.put(ParamsEvent(gid, error=f"params query failed: {err}"))
+            on_done()
+
+    def apply(self, ev: ParamsEvent, g: GyroBook) -> bool:
+        """Apply one event to ``g`` (worker thread); True when ``g`` just got its model.
+
+        The caller then replays ``g.backlog``. At the end of a query without a usable
+        reply the failure is counted and the backlog dropped (counted ``no_params``).
+        """
+        configured = False
+        if ev.message is not None and g.config is None:
+            try:
+                g.config = self.config(ev.message.params)
+            except (ValidationError, ValueError) as err:
+                g.params_error = f"parameters from {params_key(g.gyro_id)} unusable: {err}"
+            else:
+                with self._lock:
+                    self._configured.add(g.gyro_id)
+                log.info("gyro %s: device parameters from %s", g.gyro_id,
+                         params_key(g.gyro_id))
+                configured = True
+        elif ev.error is not None:
+            g.params_error = ev.error
+        if ev.done and g.config is None:
+            reason = g.params_error or (f"no reply from {params_key(g.gyro_id)} within "
+                                        f"{self.timeout_s:g} s")
+            g.params_error = None
+            with self._lock:
+                self._retry_at[g.gyro_id] = time.monotonic() + self.retry_s
+            g.fault("params_unavailable", reason)
+            if g.backlog:
+                g.fault("no_params", f"{len(g.backlog)} chunk(s) dropped: no device "
+                        "parameters", len(g.backlog))
+                g.backlog = []
+        return configured

@@ -1,0 +1,110 @@
+"""Per-gyro bookkeeping of the estimator node: one pipeline step and its fault counts.
+
+:class:`GyroBook` holds what the node keeps about one gyro beside the pure pipeline
+state (:class:`~gyro_ident.estimator.pipeline.GyroEstimatorState`): its estimator
+configuration, the faults the node itself counts (decode kinds, ``overflow``,
+``no_params`` …), the chunks waiting for parameters, the status schedule marks.
+:func:`step_chunk` runs one chunk through the pipeline and records what changed; it
+never raises.
+
+``faults()`` merges the pipeline's :class:`~gyro_ident.estimator.pipeline.FaultCounters`
+with the node's own counts; ``gaps`` is reported as ``gap`` and ``rate_changes`` as
+``rate_change`` as well (:data:`ALIASES`).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field, replace
+from typing import Any, cast
+
+from gyro_ident.estimator.pipeline import (
+    Estimate,
+    EstimatorConfig,
+    FaultCounters,
+    GyroEstimatorState,
+    initial_state,
+    step,
+)
+from gyro_ident.protocol.wire import SignalChunk
+
+__all__ = ["ALIASES", "NOT_FAULTS", "GyroBook", "fresh_segment", "step_chunk"]
+
+log = logging.getLogger("gyro_ident.nodes.estimator")
+
+#: Pipeline counters reported under the shared stream-fault names as well.
+ALIASES = {"gaps": "gap", "rate_changes": "rate_change"}
+#: Pipeline counters that are not faults (reported in their own status fields).
+NOT_FAULTS = ("received", "accepted", "estimates", "samples")
+
+
+@dataclass
+class GyroBook:
+    """Node-side bookkeeping of one gyro (the pipeline state lives in ``state``)."""
+
+    gyro_id: str
+    state: GyroEstimatorState
+    config: EstimatorConfig | None = None
+    node_faults: dict[str, int] = field(default_factory=dict)
+    logged: set[str] = field(default_factory=set)
+    last_fault: str | None = None
+    params_error: str | None = None
+    backlog: list[tuple[SignalChunk, float]] = field(default_factory=list)
+    published: int = 0
+    dirty: bool = True  # a fault count changed since the last status
+    next_status: float = 0.0
+
+    def faults(self) -> dict[str, int]:
+        """Count per fault kind: the pipeline's and the node's, merged."""
+        data = self.state.counters.model_dump()
+        out = {k: v for k, v in data.items() if k not in NOT_FAULTS}
+        for src, alias in ALIASES.items():
+            out[alias] = data[src]
+        for k, v in self.node_faults.items():
+            out[k] = out.get(k, 0) + v
+        return out
+
+    def fault(self, kind: str, message: str, n: int = 1) -> None:
+        """Count ``n`` faults of ``kind``; log the first of each kind."""
+        self.node_faults[kind] = self.node_faults.get(kind, 0) + n
+        self.last_fault = message
+        self.dirty = True
+        if kind not in self.logged:
+            self.logged.add(kind)
+            log.warning("gyro %s: %s (further %s are counted, not logged)", self.gyro_id,
+                        message, kind)
+
+
+def _fault_signature(c: FaultCounters) -> tuple[int, ...]:
+    """Every counter that appears in ``faults`` (changes trigger a status)."""
+    return (c.received - c.accepted, c.gaps, c.missing, c.time_jumps, c.rate_changes,
+            c.restarts, c.resets, c.kalman_jumps)
+
+
+def fresh_segment(state: GyroEstimatorState, resets: int = 0) -> GyroEstimatorState:
+    """A new pipeline state for the same gyro, carrying the old counters and log marks.
+
+    Used after a failure of the core (``resets=1``), on a takeover and on a new stream
+    epoch: the next chunk starts a new segment, no estimate spans the break.
+    """
+    counters = state.counters.bump(resets=resets) if resets else state.counters
+    return replace(initial_state(state.gyro_id), counters=counters, logged=state.logged)
+
+
+def step_chunk(g: GyroBook, chunk: SignalChunk) -> list[Estimate]:
+    """Run ``chunk`` through ``g``'s pipeline (``g.config`` must be set); never raises."""
+    assert g.config is not None
+    before = g.state.counters
+    try:
+        g.state, estimates = step(g.state, cast(Any, chunk), g.config)
+    except Exception as err:  # the core promises not to raise; keep serving anyway
+        g.state = replace(fresh_segment(g.state, resets=1), last_seq=g.state.last_seq,
+                          last=g.state.last)
+        g.fault("internal_error", f"estimator failed on seq {chunk.seq}: {err!r}")
+        return []
+    after = g.state.counters
+    if _fault_signature(after) != _fault_signature(before):
+        g.dirty = True
+        if after.rejected != before.rejected or after.resets != before.resets:
+            g.last_fault = f"seq {chunk.seq}: stream fault (see faults)"
+    return estimates
