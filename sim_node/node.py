@@ -10,6 +10,7 @@ key                         what
 ``gyro/<id>/truth``         JSON :class:`~gyro_ident.protocol.messages.TruthMessage`, one per chunk
 ``gyro/<id>/params``        queryable: JSON :class:`~gyro_ident.protocol.messages.ParamsMessage`
 ``gyro/<id>/alive``         liveliness token, held while the node runs
+``gyro/sim/<node>/alive``   liveliness token of the node itself
 ``gyro/sim/<node>/status``  JSON :class:`~gyro_ident.protocol.messages.SimStatus`, about every
                             ``status_period_s`` and once at the end
 ==========================  ======================================================
@@ -35,7 +36,14 @@ from typing import Any, Protocol
 import numpy as np
 import zenoh
 
-from gyro_ident.protocol.keys import alive_key, params_key, signals_key, sim_status_key, truth_key
+from gyro_ident.protocol.keys import (
+    alive_key,
+    node_alive_key,
+    params_key,
+    signals_key,
+    sim_status_key,
+    truth_key,
+)
 from gyro_ident.protocol.messages import ParamsMessage, SimStatus, TruthMessage, to_json_bytes
 from gyro_ident.protocol.wire import encode_signals
 
@@ -147,7 +155,8 @@ class SimNode:
             s.declare_queryable(params_key(g), self._params_handler(g))
             for g in self.simulations
         ]
-        tokens = [s.liveliness().declare_token(alive_key(g)) for g in self.simulations]
+        tokens = [s.liveliness().declare_token(node_alive_key("sim", self.settings.node))]
+        tokens += [s.liveliness().declare_token(alive_key(g)) for g in self.simulations]
         # undeclared in reverse: tokens first (the gyro is gone), then the rest
         self._declared = [*self.signal_pubs.values(), *self.truth_pubs.values(),
                           self.status_pub, *queryables, *tokens]

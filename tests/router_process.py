@@ -6,6 +6,7 @@ Used by tests/test_router_cli.py and tests/test_security.py (not a test module).
 from __future__ import annotations
 
 import re
+import socket
 import subprocess
 import sys
 import threading
@@ -53,6 +54,13 @@ def deploy_config(name: str, certs: Path, out_dir: Path,
     out = out_dir / name
     out.write_text(text)
     return out
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (bind to port 0)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 def wait_for(predicate: Callable[[], bool], timeout_s: float, step_s: float = 0.02) -> bool:

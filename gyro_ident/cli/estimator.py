@@ -155,8 +155,10 @@ def build_settings(args: argparse.Namespace) -> Any:
     if not 1 <= args.queue_size <= 1 << 20:
         raise UsageError(f"--queue-size: must be 1..{1 << 20}, got {args.queue_size}")
     node_name = args.node_name or f"est-{os.getpid()}"
-    if not node_name or len(node_name) > 64:
-        raise UsageError("--node-name: 1-64 characters")
+    try:  # the name is a key chunk: gyro/estimator/<node>/status and .../alive
+        validate_gyro_id(node_name)
+    except ValueError as err:
+        raise UsageError(f"--node-name: {err}".replace("gyro id", "node name")) from None
     config = cfg.model_dump(exclude={"params"})
     return NodeSettings(
         node=node_name, config=config, params=params, gyro_ids=ids,

@@ -30,7 +30,7 @@ import zenoh
 from gyro_ident.errors import UsageError
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
 from gyro_ident.offline.assignment import assign
-from gyro_ident.protocol.keys import gyro_id_from_key, validate_gyro_id
+from gyro_ident.protocol.keys import gyro_from_alive_key, gyro_id_from_key, node_from_alive_key
 
 __all__ = ["add_parser", "collect", "format_table", "run"]
 
@@ -50,16 +50,13 @@ def add_parser(subparsers: Any) -> None:
 
 
 def _classify(key: str, gyros: set[str], nodes: set[tuple[str, str]]) -> None:
-    parts = key.split("/")
-    if parts[0] != "gyro" or parts[-1] != "alive":
+    gyro = gyro_from_alive_key(key)
+    if gyro is not None:
+        gyros.add(gyro)
         return
-    try:
-        if len(parts) == 3:
-            gyros.add(validate_gyro_id(parts[1]))
-        elif len(parts) == 4:
-            nodes.add((parts[1], validate_gyro_id(parts[2])))
-    except ValueError:
-        return
+    node = node_from_alive_key(key)
+    if node is not None:
+        nodes.add(node)
 
 
 def collect(session: zenoh.Session, timeout_s: float) -> dict[str, Any]:

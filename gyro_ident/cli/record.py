@@ -41,6 +41,9 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
                    help="FIFO capacity between subscriber and writer (default: 100000)")
     p.add_argument("--params-timeout", type=float, default=1.0, metavar="S",
                    help="timeout of the gyro/<id>/params queries, 0 to skip (default: 1)")
+    p.add_argument("--node-name", default=None, metavar="NAME",
+                   help="recorder name of the liveliness token gyro/recorder/<NAME>/alive "
+                        "(default rec-<pid>)")
     add_zenoh_args(p)
     p.set_defaults(func=run)
 
@@ -72,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
             count=args.count, stop=stop, queue_size=args.queue_size,
             chunk_size=args.chunk_size, compression=args.compression,
             flush_interval_s=args.flush_interval, params_timeout_s=args.params_timeout,
+            node=args.node_name,
             on_ready=lambda: print(f"recording {args.key} -> {args.out}", file=sys.stderr,
                                    flush=True))
     print(format_counts(summary.written, f"recorded {summary.total_written} of "

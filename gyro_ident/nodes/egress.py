@@ -5,7 +5,8 @@
 the one conversion :func:`gyro_ident.protocol.rates.rate_message` (non-finite optional
 values go out as null and are counted as ``nonfinite_output``; an estimate that cannot
 be encoded is counted as ``encode_error``, a failed put as ``publish_error``) and keeps
-the latest rate payload of each gyro for the ``gyro/<id>/rate/last`` queryable.
+the latest rate payload of each gyro for the ``gyro/<id>/rate/last`` queryable, and
+publishes the per-gyro and the node-level statuses.
 """
 
 from __future__ import annotations
@@ -20,8 +21,8 @@ import zenoh
 
 from gyro_ident.estimator.pipeline import Estimate
 from gyro_ident.nodes.stepping import GyroBook
-from gyro_ident.protocol.keys import rate_key, rate_last_key, status_key
-from gyro_ident.protocol.messages import EstimatorStatus, to_json_bytes
+from gyro_ident.protocol.keys import node_status_key, rate_key, rate_last_key, status_key
+from gyro_ident.protocol.messages import EstimatorNodeStatus, EstimatorStatus, to_json_bytes
 from gyro_ident.protocol.rates import encode_rate_attachment, rate_message
 
 __all__ = ["Egress"]
@@ -41,6 +42,7 @@ class Egress:
         self._lock = threading.Lock()
         #: gyro id -> (JSON payload of its latest rate message, monotonic time it went out)
         self._last: dict[str, tuple[bytes, float]] = {}
+        self._node_pub: Any = None
 
     def _publishers(self, gyro_id: str) -> tuple[Any, Any]:
         pubs = self._rate.get(gyro_id)
@@ -84,6 +86,18 @@ class Egress:
         except Exception as err:
             log.warning("status publish for %s failed: %s", gyro_id, err)
 
+    def publish_node_status(self, status: EstimatorNodeStatus) -> None:
+        """Publish the node-level status on ``gyro/estimator/<node>/status``."""
+        try:
+            if self._node_pub is None:
+                self._node_pub = self.session.declare_publisher(
+                    node_status_key("estimator", status.node), encoding=_JSON,
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                    reliability=zenoh.Reliability.RELIABLE)
+            self._node_pub.put(to_json_bytes(status))
+        except Exception as err:
+            log.warning("node status publish failed: %s", err)
+
     def withdraw(self, gyro_id: str) -> None:
         """Stop answering ``rate/last`` for ``gyro_id``."""
         with self._lock:
@@ -107,9 +121,10 @@ class Egress:
 
     def close(self) -> None:
         """Undeclare every publisher."""
-        for entity in [*self._rate.values(), *self._status.values()]:
+        node = [] if self._node_pub is None else [self._node_pub]
+        for entity in [*self._rate.values(), *self._status.values(), *node]:
             try:
                 entity.undeclare()
             except Exception as err:
                 log.warning("undeclare failed: %s", err)
-        self._rate, self._status = {}, {}
+        self._rate, self._status, self._node_pub = {}, {}, None

@@ -15,6 +15,8 @@ key                         what
 ``gyro/<id>/rate/last``     queryable (one on ``gyro/*/rate/last``): latest RateMessage
 ``gyro/<id>/params``        queried (bounded) when no ``--params`` is given
                             (:mod:`gyro_ident.nodes.params_resolution`)
+``gyro/estimator/<node>/    JSON :class:`~gyro_ident.protocol.messages.EstimatorNodeStatus`:
+status``                    refusals that belong to no gyro (``bad_key``, …)
 ==========================  ==========================================================
 
 The jobs are split: :mod:`~gyro_ident.nodes.params_resolution` (device parameters),
@@ -195,9 +197,8 @@ class EstimatorNode:
         self.fifo: queue.Queue[_Item] = queue.Queue(maxsize=settings.queue_size)
         self.gyros: dict[str, GyroBook] = {}
         self.parked: dict[str, GyroBook] = {}
-        self.unknown_faults: dict[str, int] = {}
-        #: Chunks dropped because the gate does not serve their gyro.
-        self.not_served = 0
+        #: Refusals that belong to no served gyro (``EstimatorNodeStatus.faults``).
+        self.node_faults: dict[str, int] = {}
         self._overflow: dict[str, int] = {}  # written by the callback thread
         self._lock = threading.Lock()
         self.params = ParamsResolver(session, settings.config, settings.params,
@@ -207,6 +208,7 @@ class EstimatorNode:
         self.schedule = StatusSchedule(settings.node, settings.status_period_s)
         self._declared: list[Any] = []
         self._next_status_check = 0.0
+        self._next_node_status = 0.0
 
     # ------------------------------------------------------------------ Zenoh side
     def _wanted(self, gid: str) -> bool:
@@ -267,6 +269,10 @@ class EstimatorNode:
         self.egress.close()
 
     # ------------------------------------------------------------------ per gyro
+    def _count_node(self, kind: str, n: int = 1) -> None:
+        """Count a refusal that belongs to no served gyro (see NODE_LEVEL_FAULT_KINDS)."""
+        self.node_faults[kind] = self.node_faults.get(kind, 0) + n
+
     def _book(self, gyro_id: str) -> GyroBook:
         g = self.gyros.get(gyro_id)
         if g is None:
@@ -320,13 +326,13 @@ class EstimatorNode:
     def _handle(self, item: _Item) -> None:
         gid = gyro_id_from_key(item.key)
         if gid is None or not self._wanted(gid):
-            self.unknown_faults["bad_key"] = self.unknown_faults.get("bad_key", 0) + 1
+            self._count_node("bad_key")
             return
         if not self.gate.ready():
-            self.not_served += 1
+            self._count_node("not_served")
             return
         if not self.gate.serves(gid):
-            self.not_served += 1
+            self._count_node("not_served")
             self._release(gid)
             return
         if gid in self.parked:
@@ -372,11 +378,17 @@ class EstimatorNode:
                                           f"{self.settings.overflow_wait_s:g} s: chunk "
                                           "dropped", n)
                 else:
-                    self.unknown_faults["overflow"] = self.unknown_faults.get(
-                        "overflow", 0) + n
+                    self._count_node("overflow", n)
         now = time.monotonic()
         for g in self.schedule.due(self.gyros.values(), now):
             self._put_status(g)
+        if now >= self._next_node_status:
+            self._put_node_status("running")
+
+    def _put_node_status(self, state: str) -> None:
+        self.egress.publish_node_status(self.schedule.node_message(
+            state, len(self.gyros), len(self.parked), self.node_faults))
+        self._next_node_status = time.monotonic() + self.settings.status_period_s
 
     # ------------------------------------------------------------------ main loop
     def run(self, stop: threading.Event) -> None:
@@ -398,6 +410,7 @@ class EstimatorNode:
                     self._statuses()
             for g in self.gyros.values():
                 self._put_status(g, "stopped")
+            self._put_node_status("stopped")
         finally:
             self._undeclare()
             self.gate.close()

@@ -5,14 +5,16 @@ The subscriber callback converts each sample to a :class:`~gyro_ident.offline.re
 and puts it in a bounded FIFO; when the FIFO is full the callback blocks, which pushes
 back on the (reliable, congestion-control BLOCK) publishers instead of dropping. One
 writer thread (the caller's) drains the FIFO into the file, closing a small chunk at least
-every ``flush_interval_s``. On stop the subscriber is undeclared first and the FIFO is
-drained, so every received sample is written (``received == written`` unless ``count``
-capped the recording).
+every ``flush_interval_s``. While recording it holds the liveliness token
+``gyro/recorder/<node>/alive`` (``gyro-ident fleet status`` lists it). On stop the
+subscriber is undeclared first and the FIFO is drained, so every received sample is
+written (``received == written`` unless ``count`` capped the recording).
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import platform
 import queue
 import sys
@@ -36,7 +38,7 @@ from gyro_ident.offline.recording import (
     RecordingWriter,
     params_metadata,
 )
-from gyro_ident.protocol.keys import gyro_id_from_key, params_key
+from gyro_ident.protocol.keys import gyro_id_from_key, node_alive_key, params_key
 
 log = logging.getLogger(__name__)
 
@@ -178,7 +180,8 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = "gyro/**",
            stop: threading.Event | None = None, queue_size: int = 100_000,
            chunk_size: int = 64 * 1024, compression: str = "zstd",
            flush_interval_s: float = 0.5, params_timeout_s: float = 1.0,
-           on_ready: Callable[[], None] | None = None) -> RecordSummary:
+           on_ready: Callable[[], None] | None = None,
+           node: str | None = None) -> RecordSummary:
     """Record every sample on ``key_expr`` into ``out_path`` until a stop condition.
 
     Parameters
@@ -201,6 +204,9 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = "gyro/**",
         Timeout of each ``gyro/<id>/params`` query (0 disables the queries).
     on_ready : callable, optional
         Called once the subscriber is declared.
+    node : str, optional
+        Recorder name of the liveliness token ``gyro/recorder/<node>/alive`` held while
+        recording (default ``rec-<pid>``).
     """
     canonical = check_options(out_path, key_expr, duration_s, count)
     stop = stop or threading.Event()
@@ -227,6 +233,8 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = "gyro/**",
                                  flush_interval_s=flush_interval_s)
         writer.start(software_metadata(canonical))
         subscriber = session.declare_subscriber(canonical, on_sample)
+        token = session.liveliness().declare_token(
+            node_alive_key("recorder", node or f"rec-{os.getpid()}"))
         if canonical.startswith("gyro/"):
             params.ask("gyro/*/params")
         if on_ready is not None:
@@ -265,6 +273,7 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = "gyro/**",
 
         def undeclare() -> None:
             subscriber.undeclare()
+            token.undeclare()
             undeclared.set()
 
         threading.Thread(target=undeclare, name="record-undeclare", daemon=True).start()

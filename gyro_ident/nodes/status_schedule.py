@@ -4,7 +4,9 @@ A gyro's :class:`~gyro_ident.protocol.messages.EstimatorStatus` goes out every
 ``period_s``, at once when one of its fault counts changed (``GyroBook.dirty``), but
 never more often than ``min_interval_s`` per gyro (a flood of faults on one gyro gives
 at most ``1/min_interval_s`` statuses per second), and once at shutdown (state
-``stopped``) or at a handover (``released``).
+``stopped``) or at a handover (``released``). The node's own
+:class:`~gyro_ident.protocol.messages.EstimatorNodeStatus` (refusals that belong to no
+gyro) goes out every ``period_s`` and at shutdown.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import time
 from collections.abc import Iterable
 
 from gyro_ident.nodes.stepping import GyroBook
-from gyro_ident.protocol.messages import EstimatorStatus
+from gyro_ident.protocol.messages import EstimatorNodeStatus, EstimatorStatus
 
 __all__ = ["StatusSchedule"]
 
@@ -55,6 +57,14 @@ class StatusSchedule:
             faults=g.faults(), last_fault=g.last_fault,
             uptime_s=time.monotonic() - self.start,
         )
+
+    def node_message(self, state: str, served: int, parked: int,
+                     faults: dict[str, int]) -> EstimatorNodeStatus:
+        """The node-level status now."""
+        return EstimatorNodeStatus(
+            node=self.node, state=state,  # type: ignore[arg-type]
+            gyros_served=served, gyros_parked=parked, faults=dict(faults),
+            uptime_s=time.monotonic() - self.start)
 
     def due(self, gyros: Iterable[GyroBook], now: float) -> list[GyroBook]:
         """The gyros whose status is due at ``now`` (periodic, or dirty and not too soon)."""

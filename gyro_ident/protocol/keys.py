@@ -13,7 +13,10 @@ key                                 what
 ``gyro/<id>/rate/last``             queryable: the latest ``RateMessage``
 ``gyro/<id>/status``                estimator health per gyro (``EstimatorStatus``)
 ``gyro/sim/<node>/status``          simulator node health (``SimStatus``)
+``gyro/sim/<node>/alive``           liveliness token of a simulator node
+``gyro/estimator/<node>/status``    estimator node health (``EstimatorNodeStatus``)
 ``gyro/estimator/<node>/alive``     liveliness token of a fleet estimator
+``gyro/recorder/<node>/alive``      liveliness token of a recorder
 ==================================  ====================================================
 """
 
@@ -25,12 +28,17 @@ __all__ = [
     "ESTIMATOR_ALIVE_PATTERN",
     "GYRO_ALIVE_PATTERN",
     "GYRO_ID_RE",
+    "NODE_ALIVE_PATTERN",
+    "NODE_ROLES",
     "RESERVED_IDS",
     "alive_key",
     "estimator_alive_key",
     "gyro_from_alive_key",
     "gyro_id_from_key",
     "member_from_alive_key",
+    "node_alive_key",
+    "node_from_alive_key",
+    "node_status_key",
     "params_key",
     "rate_key",
     "rate_last_key",
@@ -43,8 +51,10 @@ __all__ = [
 
 #: Gyro ids are single key-expression chunks: letters, digits, ``_`` and ``-``.
 GYRO_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
-#: Ids that would collide with the project's own key expressions.
-RESERVED_IDS = frozenset({"sim"})
+#: Roles of the node-level keys ``gyro/<role>/<node>/...``.
+NODE_ROLES: tuple[str, ...] = ("sim", "estimator", "recorder")
+#: Ids that would collide with the project's own key expressions (the node roles).
+RESERVED_IDS = frozenset(NODE_ROLES)
 
 
 # --------------------------------------------------------------------------- keys
@@ -96,9 +106,37 @@ def status_key(gyro_id: str) -> str:
     return f"gyro/{gyro_id}/status"
 
 
+def _role(role: str) -> str:
+    if role not in NODE_ROLES:
+        raise ValueError(f"node role {role!r}: expected one of {', '.join(NODE_ROLES)}")
+    return role
+
+
+def node_status_key(role: str, node: str) -> str:
+    """``gyro/<role>/<node>/status``: node-level health (the node name is a key chunk)."""
+    return f"gyro/{_role(role)}/{validate_gyro_id(node)}/status"
+
+
+def node_alive_key(role: str, node: str) -> str:
+    """``gyro/<role>/<node>/alive``: liveliness token of a node of ``role``."""
+    return f"gyro/{_role(role)}/{validate_gyro_id(node)}/alive"
+
+
+def node_from_alive_key(key: str) -> tuple[str, str] | None:
+    """``(role, node)`` of ``gyro/<role>/<node>/alive``, or None for any other key."""
+    parts = str(key).split("/")
+    if len(parts) != 4 or parts[0] != "gyro" or parts[1] not in NODE_ROLES or (
+            parts[3] != "alive"):
+        return None
+    try:
+        return parts[1], validate_gyro_id(parts[2])
+    except ValueError:
+        return None
+
+
 def sim_status_key(node: str) -> str:
     """``gyro/sim/<node>/status``: simulator node health (JSON :class:`SimStatus`)."""
-    return f"gyro/sim/{node}/status"
+    return node_status_key("sim", node)
 
 
 def gyro_id_from_key(key: str) -> str | None:
@@ -111,25 +149,21 @@ def gyro_id_from_key(key: str) -> str | None:
 
 #: Liveliness key expression of every fleet estimator.
 ESTIMATOR_ALIVE_PATTERN = "gyro/estimator/*/alive"
+#: Liveliness key expression of every node token (``gyro/<role>/<node>/alive``).
+NODE_ALIVE_PATTERN = "gyro/*/*/alive"
 #: Liveliness key expression of every simulated gyro (``gyro/<id>/alive``).
 GYRO_ALIVE_PATTERN = "gyro/*/alive"
 
 
 def estimator_alive_key(member: str) -> str:
     """``gyro/estimator/<member>/alive`` (the member name must be a valid key chunk)."""
-    validate_gyro_id(member)
-    return f"gyro/estimator/{member}/alive"
+    return node_alive_key("estimator", member)
 
 
 def member_from_alive_key(key: str) -> str | None:
     """The member of ``gyro/estimator/<member>/alive``, or None for any other key."""
-    parts = key.split("/")
-    if len(parts) != 4 or parts[0] != "gyro" or parts[1] != "estimator" or parts[3] != "alive":
-        return None
-    try:
-        return validate_gyro_id(parts[2])
-    except ValueError:
-        return None
+    found = node_from_alive_key(key)
+    return found[1] if found is not None and found[0] == "estimator" else None
 
 
 def gyro_from_alive_key(key: str) -> str | None:

@@ -13,6 +13,7 @@ message                key                          publisher
 :class:`SimStatus`     ``gyro/sim/<node>/status``   gyro-sim, about once a second and at end
 :class:`RateMessage`   ``gyro/<id>/rate``           gyro-estimator (and ``rate/last`` query)
 :class:`EstimatorStatus` ``gyro/<id>/status``       gyro-estimator
+:class:`EstimatorNodeStatus` ``gyro/estimator/<node>/status`` gyro-estimator
 =====================  ===========================  =======================================
 
 The JSON schemas in ``docs/schemas/`` are generated from these models:
@@ -38,7 +39,10 @@ __all__ = [
     "ALL_FAULT_KINDS",
     "MESSAGES",
     "MESSAGE_SCHEMA_VERSION",
+    "NODE_FAULT_KINDS",
+    "NODE_LEVEL_FAULT_KINDS",
     "STREAM_FAULT_KINDS",
+    "EstimatorNodeStatus",
     "EstimatorStatus",
     "ParamsMessage",
     "RateMessage",
@@ -53,11 +57,29 @@ __all__ = [
 #: Version of every JSON message below; bump on an incompatible change.
 MESSAGE_SCHEMA_VERSION = 1
 
-#: Stream-level faults an estimator counts besides the decode kinds of
-#: :data:`gyro_ident.protocol.wire.FAULT_KINDS`.
+#: Stream-level faults and events the estimator's per-gyro state machine counts
+#: (:class:`gyro_ident.estimator.pipeline.FaultCounters` without ``received``,
+#: ``accepted``, ``estimates``, ``samples``; ``gap`` and ``rate_change`` repeat
+#: ``gaps`` and ``rate_changes``). Every status carries all of them, zeros included.
 STREAM_FAULT_KINDS: tuple[str, ...] = (
-    "gap", "duplicate", "out_of_order", "rate_change", "bad_json",
+    "duplicate", "out_of_order", "nonfinite", "bad_length", "bad_time", "gaps", "missing",
+    "time_jumps", "rate_changes", "restarts", "resets", "kalman_jumps", "gap", "rate_change",
 )
+
+#: Faults the estimator node counts per gyro (present once they happened): see
+#: ``docs/wire-format.md`` for the meaning of each.
+NODE_FAULT_KINDS: tuple[str, ...] = (
+    "overflow", "params_unavailable", "no_params", "internal_error", "encode_error",
+    "nonfinite_output", "publish_error", "takeover",
+)
+
+#: Refusals the estimator node counts for no particular gyro, on its node status
+#: (:class:`EstimatorNodeStatus` on ``gyro/estimator/<node>/status``).
+NODE_LEVEL_FAULT_KINDS: tuple[str, ...] = ("bad_key", "overflow", "not_served")
+
+#: Every fault kind an EstimatorStatus may count (decode kinds, stream kinds, node kinds).
+ALL_FAULT_KINDS: tuple[str, ...] = tuple(dict.fromkeys(
+    FAULT_KINDS + STREAM_FAULT_KINDS + NODE_FAULT_KINDS))
 
 GyroId = Annotated[str, AfterValidator(validate_gyro_id),
                    Field(description="gyro id: 1-64 letters, digits, '_' or '-'")]
@@ -195,10 +217,27 @@ class EstimatorStatus(_Message):
     last_seq: int | None = Field(default=None, ge=0)
     faults: dict[str, int] = Field(
         default_factory=dict,
-        description="count per fault kind: decode kinds of gyro_ident.protocol.wire.FAULT_KINDS "
-                    "and stream kinds of STREAM_FAULT_KINDS",
+        description="count per fault kind (ALL_FAULT_KINDS, listed in x-fault-kinds): "
+                    "decode kinds, stream kinds (always present) and node kinds",
+        json_schema_extra={"x-fault-kinds": list(ALL_FAULT_KINDS)},
     )
     last_fault: str | None = Field(default=None, description="message of the most recent fault")
+    uptime_s: float = Field(default=0.0, ge=0.0)
+
+
+class EstimatorNodeStatus(_Message):
+    """Estimator node health, on ``gyro/estimator/<node>/status`` (every status period)."""
+
+    node: str
+    state: Literal["running", "stopped"]
+    gyros_served: int = Field(..., ge=0, description="gyros with per-gyro state")
+    gyros_parked: int = Field(default=0, ge=0, description="gyros released to another node")
+    faults: dict[str, int] = Field(
+        default_factory=dict,
+        description="refusals for no particular gyro (NODE_LEVEL_FAULT_KINDS, listed in "
+                    "x-fault-kinds)",
+        json_schema_extra={"x-fault-kinds": list(NODE_LEVEL_FAULT_KINDS)},
+    )
     uptime_s: float = Field(default=0.0, ge=0.0)
 
 
@@ -209,10 +248,9 @@ MESSAGES: dict[str, type[BaseModel]] = {
     "sim_status": SimStatus,
     "rate": RateMessage,
     "estimator_status": EstimatorStatus,
+    "estimator_node_status": EstimatorNodeStatus,
 }
 
-#: Every fault kind an EstimatorStatus may count.
-ALL_FAULT_KINDS: tuple[str, ...] = FAULT_KINDS + STREAM_FAULT_KINDS
 
 
 def to_json_bytes(message: BaseModel) -> bytes:
