@@ -35,6 +35,7 @@ from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zeno
 from gyro_ident.params import GyroParams, load_params
 from gyro_ident.protocol.keys import validate_gyro_id
 from gyro_ident.protocol.messages import ParamsMessage
+from gyro_ident.protocol.wire import MAX_CHUNK_SAMPLES
 
 __all__ = ["build_parser", "main"]
 
@@ -199,6 +200,9 @@ def build_plan(args: argparse.Namespace) -> Plan:
         On any invalid option, parameter file or setting.
     """
     validate_zenoh_args(args)
+    for name, value in sorted(vars(args).items()):  # every numeric option, NaN/inf first
+        if isinstance(value, float) and not math.isfinite(value):
+            raise UsageError(f"--{name.replace('_', '-')}: must be finite, got {value}")
     ids = _gyro_ids(args)
     node_name = args.node_name or f"sim-{os.getpid()}"
     try:
@@ -211,9 +215,9 @@ def build_plan(args: argparse.Namespace) -> Plan:
             raise UsageError(f"--omega1: must be > 0, got {args.omega1}")
         params = params.replace(omega1_rad_s=args.omega1)
     omega1 = params.omega1_rad_s
-    if args.chunk < 1 or args.chunk > 1 << 22:
-        raise UsageError(f"--chunk: must be 1..{1 << 22}, got {args.chunk}")
-    if args.status_period <= 0 or args.wait_subscriber < 0:
+    if not 1 <= args.chunk <= MAX_CHUNK_SAMPLES:  # the estimator's decoder limit too
+        raise UsageError(f"--chunk: must be 1..{MAX_CHUNK_SAMPLES}, got {args.chunk}")
+    if not args.status_period > 0 or not args.wait_subscriber >= 0:
         raise UsageError("--status-period must be > 0 and --wait-subscriber >= 0")
     if not 1 <= args.threads <= 256:
         raise UsageError(f"--threads: must be 1..256, got {args.threads}")

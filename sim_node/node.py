@@ -15,7 +15,9 @@ key                         what
                             ``status_period_s`` and once at the end
 ==========================  ======================================================
 
-The loop is deliberately thin: everything numerical lives in
+Every chunk carries the node's random ``stream_epoch`` (wire v2), also announced in the
+params reply, so that a restarted simulator is a new stream to the estimators. The loop
+is deliberately thin: everything numerical lives in
 :class:`sim_node.simulation.GyroSimulation`; everything here is transport and pacing.
 A stop request (SIGINT/SIGTERM sets ``stop``) is honoured between chunks, so the chunk in
 progress is always published completely before the token is undeclared and the session
@@ -25,6 +27,7 @@ closed.
 from __future__ import annotations
 
 import logging
+import secrets
 import threading
 import time
 from collections.abc import Mapping
@@ -51,7 +54,7 @@ __all__ = ["NodeSettings", "SimNode"]
 
 log = logging.getLogger(__name__)
 
-_SIGNALS_ENCODING = zenoh.Encoding("application/octet-stream;gyro-signals-v1")
+_SIGNALS_ENCODING = zenoh.Encoding("application/octet-stream;gyro-signals-v2")
 
 
 def _matching(publisher: zenoh.Publisher) -> bool:
@@ -123,7 +126,11 @@ class SimNode:
         self.session = session
         self.settings = settings
         self.simulations = dict(simulations)
-        self.params_json = {g: to_json_bytes(m) for g, m in params_messages.items()}
+        #: Stream epoch of this run (wire v2): a restarted node is a new stream.
+        self.stream_epoch = secrets.randbits(64) or 1
+        self.params_json = {
+            g: to_json_bytes(m.model_copy(update={"stream_epoch": self.stream_epoch}))
+            for g, m in params_messages.items()}
         self.chunks_published = 0
         self.samples_per_gyro = 0
         self.last_seq: int | None = None
@@ -198,7 +205,8 @@ class SimNode:
             time_unit=chunk.time_unit, drive=chunk.drive, sense=chunk.sense,
             p=self.settings.p, omega1_rad_s=self.settings.omega1_rad_s,
             dtype=self.settings.dtype,  # type: ignore[arg-type]
-            publish_time_unix_s=time.time(),
+            publish_time_unix_s=time.time(), stream_epoch=self.stream_epoch,
+            drive_effort=getattr(chunk, "drive_effort", None),
         )
         self.signal_pubs[gyro_id].put(payload, attachment=attachment)
         wz = np.asarray(chunk.omega_z_true, dtype=np.float64)

@@ -37,16 +37,21 @@ def _encode(**kw: object) -> tuple[bytes, bytes | None]:
     return encode_signals(**args)  # type: ignore[arg-type]
 
 
-def _manual_payload(gid: bytes = b"gyro-7", version: int = 1, itemsize: int = 8,
+def _manual_payload(gid: bytes = b"gyro-7", version: int = 2, itemsize: int = 8,
                     unit: int = 1, count: int = 2, body: bytes | None = None,
                     header_len: int | None = None, magic: bytes = b"GYSG",
                     t0: float = 3.0, dt: float = 0.5, p: float = 1.01,
-                    omega1: float = math.nan) -> bytes:
-    """A payload built from docs/wire-format.md's table, independently of encode_signals."""
-    hl = header_len if header_len is not None else 56 + len(gid) + (-(56 + len(gid)) % 8)
+                    omega1: float = math.nan, epoch: int = 0,
+                    effort: float = math.nan) -> bytes:
+    """A payload built from docs/wire-format.md's table, independently of encode_signals
+    (version 2: 72-byte fixed header; version 1: 56 bytes, no epoch and drive effort)."""
+    fixed = 72 if version == 2 else 56
+    hl = header_len if header_len is not None else fixed + len(gid) + (-(fixed + len(gid)) % 8)
     head = (magic + struct.pack("<H", version) + struct.pack("<H", hl)
             + bytes([itemsize, unit]) + struct.pack("<H", len(gid)) + struct.pack("<I", count)
             + struct.pack("<Q", 42) + struct.pack("<dddd", t0, dt, p, omega1))
+    if version == 2:
+        head += struct.pack("<Q", epoch) + struct.pack("<d", effort)
     head += gid
     head += b"\0" * (hl - len(head))
     if body is None:
@@ -65,6 +70,42 @@ def test_manual_payload_decodes_per_documented_layout() -> None:
     np.testing.assert_array_equal(c.sense, [-1.0, -2.0])
     np.testing.assert_array_equal(c.times(), [3.0, 3.5])
     assert c.publish_time_unix_s is None
+    assert c.stream_epoch is None and c.drive_effort is None and c.version == 2
+
+
+def test_version_1_payloads_still_decode() -> None:
+    c = decode_signals(_manual_payload(version=1))
+    assert (c.gyro_id, c.seq, c.t0, c.dt, c.version) == ("gyro-7", 42, 3.0, 0.5, 1)
+    assert c.stream_epoch is None and c.drive_effort is None
+    np.testing.assert_array_equal(c.sense, [-1.0, -2.0])
+
+
+def test_epoch_and_drive_effort_per_documented_layout() -> None:
+    payload = _manual_payload(epoch=2**63 + 5, effort=0.25)
+    c = decode_signals(payload)
+    assert c.stream_epoch == 2**63 + 5 and c.drive_effort == 0.25
+    mine, _ = encode_signals(gyro_id="gyro-7", seq=42, t0=3.0, dt=0.5, time_unit="tau",
+                             drive=np.array([1.0, 2.0]), sense=np.array([-1.0, -2.0]),
+                             p=1.01, dtype="float64", stream_epoch=2**63 + 5,
+                             drive_effort=0.25)
+    assert mine == payload
+    with pytest.raises(ValueError, match="stream_epoch"):
+        _encode(stream_epoch=0)
+    with pytest.raises(ValueError, match="drive_effort"):
+        _encode(drive_effort=math.nan)
+
+
+def test_count_limit_is_checked_before_the_samples() -> None:
+    huge = _manual_payload(count=wire.MAX_CHUNK_SAMPLES + 1, body=b"")
+    with pytest.raises(wire.SignalDecodeError) as info:
+        decode_signals(huge)
+    assert info.value.kind == "too_large"
+    with pytest.raises(wire.SignalDecodeError) as info:
+        decode_signals(_manual_payload(count=3, body=b"\0" * 48), max_count=2)
+    assert info.value.kind == "too_large"
+    with pytest.raises(ValueError, match="chunk length"):
+        _encode(drive=np.zeros(wire.MAX_CHUNK_SAMPLES + 1),
+                sense=np.zeros(wire.MAX_CHUNK_SAMPLES + 1))
 
 
 def test_encode_matches_documented_layout_byte_for_byte() -> None:
@@ -92,7 +133,7 @@ def test_round_trip(dtype: str) -> None:
     assert c.publish_time_unix_s == 1.7e9
     np.testing.assert_array_equal(c.drive, d.astype(dtype))
     np.testing.assert_array_equal(c.sense, s.astype(dtype))
-    assert len(payload) == 56 + 8 + 2 * 1000 * np.dtype(dtype).itemsize
+    assert len(payload) == 72 + 8 + 2 * 1000 * np.dtype(dtype).itemsize
     assert not c.drive.flags.writeable
 
 
@@ -106,7 +147,8 @@ GOOD, GOOD_ATT = _encode(publish_time_unix_s=5.0)
 FAULTS: list[tuple[str, bytes, bytes | None, str | None]] = [
     ("truncated", b"", None, None),
     ("truncated", GOOD[:30], None, None),
-    ("truncated", GOOD[:60], None, None),                 # inside the id
+    ("truncated", GOOD[:76], None, None),                 # inside the id
+    ("truncated", GOOD[:60], None, None),                 # inside the v2 header
     ("truncated", GOOD[:-1], None, None),                 # body one byte short
     ("bad_header", b"XXXX" + GOOD[4:], None, None),
     ("bad_header", b"JUNK", None, None),
@@ -116,13 +158,16 @@ FAULTS: list[tuple[str, bytes, bytes | None, str | None]] = [
     ("bad_header", _replace(GOOD, 24, "<d", math.inf), None, None),  # t0 = inf
     ("bad_header", _replace(GOOD, 40, "<d", -1.0), None, None),  # p < 0
     ("bad_header", _replace(GOOD, 48, "<d", -3.0), None, None),  # omega1 < 0
-    ("bad_header", _replace(GOOD, 56, "<B", ord("/")), None, None),  # id not a chunk
-    ("schema_version", _replace(GOOD, 4, "<H", 2), None, None),
+    ("bad_header", _replace(GOOD, 72, "<B", ord("/")), None, None),  # id not a chunk
+    ("bad_header", _replace(GOOD, 64, "<d", math.inf), None, None),  # drive_effort inf
+    ("schema_version", _replace(GOOD, 4, "<H", 3), None, None),
+    ("schema_version", _replace(GOOD, 4, "<H", 0), None, None),
+    ("too_large", _replace(GOOD, 12, "<I", wire.MAX_CHUNK_SAMPLES + 1), None, None),
     ("dtype", _replace(GOOD, 8, "<B", 2), None, None),
     ("length_mismatch", GOOD + b"\0" * 8, None, None),
-    ("length_mismatch", _replace(GOOD, 12, "<I", 0)[:64], None, None),  # empty chunk
-    ("nonfinite", _replace(GOOD, 64 + 8, "<d", math.nan), None, None),
-    ("nonfinite", _replace(GOOD, 64 + 3 * 8 + 16, "<d", -math.inf), None, None),
+    ("length_mismatch", _replace(GOOD, 12, "<I", 0)[:80], None, None),  # empty chunk
+    ("nonfinite", _replace(GOOD, 80 + 8, "<d", math.nan), None, None),
+    ("nonfinite", _replace(GOOD, 80 + 3 * 8 + 16, "<d", -math.inf), None, None),
     ("key_mismatch", GOOD, None, "gyro/g2/signals"),
     ("bad_attachment", GOOD, b"abc", None),
     ("bad_attachment", GOOD, b"XXXX" + GOOD_ATT[4:], None),  # type: ignore[index]

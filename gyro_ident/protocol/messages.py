@@ -136,6 +136,9 @@ class ParamsMessage(_Message):
     )
     realtime: bool = Field(..., description="paced at real time (else as fast as possible)")
     node: str = Field(..., description="name of the simulator node")
+    stream_epoch: int | None = Field(
+        default=None, ge=1, lt=1 << 64,
+        description="stream_epoch of the signal chunks this publisher sends (wire v2)")
 
 
 class SimStatus(_Message):

@@ -4,9 +4,11 @@ A payload is a fixed little-endian header, the gyro id, zero padding to a multip
 8 bytes, then the drive block φ[0..n) and the sense block ϑ[0..n) as float32 or float64.
 The optional Zenoh attachment carries the publisher's wall-clock publish time (for
 latency measurements) and nothing the decoder needs. ``docs/wire-format.md`` is the
-reference; this module is its implementation.
+reference; this module is its implementation. :func:`encode_signals` writes version 2;
+:func:`decode_signals` reads versions 1 and 2.
 
-Header (``struct`` format ``<4sHHBBHIQdddd``, 56 bytes, then the id):
+Header of version 2 (``struct`` format ``<4sHHBBHIQddddQd``, 72 bytes, then the id);
+version 1 is the same without the last two fields (``<4sHHBBHIQdddd``, 56 bytes):
 
 ==========  ======  =====================================================================
 offset      type    field
@@ -23,8 +25,16 @@ offset      type    field
 32          f64     ``dt``: sample interval (in ``time_unit``), > 0
 40          f64     ``p``: drive frequency ratio p = P/ω1 (9) (reference cos(pτ))
 48          f64     ``omega1_rad_s``: ω1 in rad/s, NaN when unknown
-56          bytes   gyro id (UTF-8), then zero padding to ``header_len``
+56          u64     ``stream_epoch``: publisher stream id, random per publisher start;
+                    0 = none (v2 only)
+64          f64     ``drive_effort``: drive-force amplitude of the AGC for this chunk,
+                    NaN when absent (v2 only)
+72          bytes   gyro id (UTF-8), then zero padding to ``header_len``
 ==========  ======  =====================================================================
+
+Limits: at most :data:`MAX_CHUNK_SAMPLES` samples per channel (a payload of at most
+:data:`MAX_PAYLOAD_BYTES`); the decoder checks the announced count against its limit
+before it touches the samples (kind ``too_large``), and the encoder refuses more.
 
 Samples k = 0..n-1 are at t0 + k·dt; the drive channel is φ (gimbal angle, rad) and the
 sense channel is ϑ (plate angle, rad), dimensionless angles of (10)-(11).
@@ -49,7 +59,11 @@ from gyro_ident.protocol.keys import gyro_id_from_key, validate_gyro_id
 __all__ = [
     "FAULT_KINDS",
     "HEADER_FORMAT",
+    "HEADER_FORMAT_V1",
     "MAGIC",
+    "MAX_CHUNK_SAMPLES",
+    "MAX_PAYLOAD_BYTES",
+    "READ_VERSIONS",
     "SCHEMA_VERSION",
     "SignalChunk",
     "SignalDecodeError",
@@ -58,15 +72,24 @@ __all__ = [
 ]
 
 MAGIC = b"GYSG"
-SCHEMA_VERSION = 1
-HEADER_FORMAT = "<4sHHBBHIQdddd"
+#: Version written by :func:`encode_signals`.
+SCHEMA_VERSION = 2
+#: Versions :func:`decode_signals` reads.
+READ_VERSIONS = (1, 2)
+HEADER_FORMAT = "<4sHHBBHIQddddQd"
+HEADER_FORMAT_V1 = "<4sHHBBHIQdddd"
 _HEADER = struct.Struct(HEADER_FORMAT)
+_HEADER_V1 = struct.Struct(HEADER_FORMAT_V1)
+_HEADERS = {1: _HEADER_V1, 2: _HEADER}
+#: Most samples per channel in one chunk (the simulator's ``--chunk`` limit too).
+MAX_CHUNK_SAMPLES = 1 << 20
+#: Largest payload a valid chunk can have (float64, longest id).
+MAX_PAYLOAD_BYTES = _HEADER.size + 64 + 2 * 8 * MAX_CHUNK_SAMPLES
 _ATTACHMENT = struct.Struct("<4sd")
 _ATTACHMENT_MAGIC = b"GYTA"
 _UNITS: dict[int, Literal["s", "tau"]] = {0: "s", 1: "tau"}
 _UNIT_CODES = {v: k for k, v in _UNITS.items()}
 _DTYPES: dict[int, Literal["float32", "float64"]] = {4: "float32", 8: "float64"}
-_MAX_COUNT = 1 << 26  # 64 Mi samples per channel: far beyond any sane chunk
 
 TimeUnit = Literal["s", "tau"]
 Dtype = Literal["float32", "float64"]
@@ -95,9 +118,15 @@ class BadHeaderError(SignalDecodeError):
 
 
 class SchemaVersionError(SignalDecodeError):
-    """The header's schema version is not :data:`SCHEMA_VERSION`."""
+    """The header's schema version is not one of :data:`READ_VERSIONS`."""
 
     kind = "schema_version"
+
+
+class TooLargeError(SignalDecodeError):
+    """The header announces more samples than the decoder's limit."""
+
+    kind = "too_large"
 
 
 class DtypeError(SignalDecodeError):
@@ -133,7 +162,7 @@ class BadAttachmentError(SignalDecodeError):
 #: Every ``kind`` a decode error can carry.
 FAULT_KINDS: tuple[str, ...] = tuple(
     c.kind
-    for c in (TruncatedError, BadHeaderError, SchemaVersionError, DtypeError,
+    for c in (TruncatedError, BadHeaderError, SchemaVersionError, DtypeError, TooLargeError,
               LengthMismatchError, NonFiniteError, KeyMismatchError, BadAttachmentError)
 )
 
@@ -158,6 +187,12 @@ class SignalChunk:
         φ and ϑ samples, dtype ``dtype``.
     publish_time_unix_s
         Publisher wall-clock time from the attachment, or None.
+    stream_epoch
+        The publisher's stream id (version 2; None for version 1 or 0 on the wire).
+    drive_effort
+        Drive-force amplitude of the AGC for this chunk (version 2), or None.
+    version
+        Schema version of the payload.
     """
 
     gyro_id: str
@@ -170,6 +205,9 @@ class SignalChunk:
     drive: npt.NDArray[np.floating]
     sense: npt.NDArray[np.floating]
     publish_time_unix_s: float | None = None
+    stream_epoch: int | None = None
+    drive_effort: float | None = None
+    version: int = SCHEMA_VERSION
 
     @property
     def count(self) -> int:
@@ -201,10 +239,14 @@ def encode_signals(
     omega1_rad_s: float | None = None,
     dtype: Dtype = "float32",
     publish_time_unix_s: float | None = None,
+    stream_epoch: int | None = None,
+    drive_effort: float | None = None,
 ) -> tuple[bytes, bytes | None]:
-    """Encode one chunk; returns ``(payload, attachment)``.
+    """Encode one chunk (schema version 2); returns ``(payload, attachment)``.
 
-    The attachment is None unless ``publish_time_unix_s`` is given.
+    The attachment is None unless ``publish_time_unix_s`` is given. ``stream_epoch``
+    (1 … 2⁶⁴−1) names the publisher's stream (None: 0 on the wire, no epoch);
+    ``drive_effort`` is the AGC's drive-force amplitude (None: NaN on the wire).
 
     Raises
     ------
@@ -223,8 +265,8 @@ def encode_signals(
         s = np.ascontiguousarray(sense, dtype=np_dtype).reshape(-1)
     if d.shape != s.shape:
         raise ValueError(f"drive and sense lengths differ: {d.shape[0]} != {s.shape[0]}")
-    if d.shape[0] == 0 or d.shape[0] > _MAX_COUNT:
-        raise ValueError(f"chunk length must be 1..{_MAX_COUNT}, got {d.shape[0]}")
+    if d.shape[0] == 0 or d.shape[0] > MAX_CHUNK_SAMPLES:
+        raise ValueError(f"chunk length must be 1..{MAX_CHUNK_SAMPLES}, got {d.shape[0]}")
     if not (np.isfinite(d).all() and np.isfinite(s).all()):
         raise ValueError("samples must be finite (after conversion to the wire dtype)")
     if seq < 0 or seq >= 1 << 64:
@@ -235,12 +277,18 @@ def encode_signals(
         raise ValueError(f"p must be finite and > 0, got {p}")
     if omega1_rad_s is not None and not (math.isfinite(omega1_rad_s) and omega1_rad_s > 0):
         raise ValueError(f"omega1_rad_s must be finite and > 0, got {omega1_rad_s}")
+    if stream_epoch is not None and not 0 < stream_epoch < 1 << 64:
+        raise ValueError(f"stream_epoch must be 1..2**64-1, got {stream_epoch}")
+    if drive_effort is not None and not math.isfinite(drive_effort):
+        raise ValueError(f"drive_effort must be finite, got {drive_effort}")
     gid = gyro_id.encode("utf-8")
     header_len = -(-(_HEADER.size + len(gid)) // 8) * 8
     header = _HEADER.pack(
         MAGIC, SCHEMA_VERSION, header_len, np_dtype.itemsize, _UNIT_CODES[time_unit],
         len(gid), d.shape[0], seq, float(t0), float(dt), float(p),
         math.nan if omega1_rad_s is None else float(omega1_rad_s),
+        0 if stream_epoch is None else int(stream_epoch),
+        math.nan if drive_effort is None else float(drive_effort),
     )
     pad = b"\0" * (header_len - _HEADER.size - len(gid))
     payload = b"".join((header, gid, pad, d.tobytes(), s.tobytes()))
@@ -271,6 +319,7 @@ def decode_signals(
     attachment: bytes | None = None,
     *,
     key: str | None = None,
+    max_count: int = MAX_CHUNK_SAMPLES,
 ) -> SignalChunk:
     """Decode one payload (and optional attachment) into a :class:`SignalChunk`.
 
@@ -280,6 +329,8 @@ def decode_signals(
         The sample's payload and attachment bytes.
     key
         The key the sample arrived on; when given, its ``<id>`` must equal the header's.
+    max_count
+        Most samples per channel accepted (checked before the samples are read).
 
     Raises
     ------
@@ -287,29 +338,35 @@ def decode_signals(
         A subclass whose ``kind`` names the fault (see :data:`FAULT_KINDS`).
     """
     buf = memoryview(payload).cast("B")
-    if len(buf) < _HEADER.size:
+    if len(buf) < 6:
         if len(buf) >= 4 and bytes(buf[:4]) != MAGIC:
             raise BadHeaderError(f"bad magic {bytes(buf[:4])!r}")
-        raise TruncatedError(f"{len(buf)} bytes, shorter than the {_HEADER.size}-byte header")
-    (magic, version, header_len, itemsize, unit_code, id_len, count, seq, t0, dt, p,
-     omega1) = _HEADER.unpack_from(buf, 0)
-    if magic != MAGIC:
-        raise BadHeaderError(f"bad magic {magic!r}, expected {MAGIC!r}")
-    if version != SCHEMA_VERSION:
+        raise TruncatedError(f"{len(buf)} bytes, shorter than the header")
+    if bytes(buf[:4]) != MAGIC:
+        raise BadHeaderError(f"bad magic {bytes(buf[:4])!r}, expected {MAGIC!r}")
+    version = int.from_bytes(buf[4:6], "little")
+    head = _HEADERS.get(version)
+    if head is None:
         raise SchemaVersionError(f"schema version {version}, this decoder reads "
-                                 f"{SCHEMA_VERSION}")
+                                 f"{', '.join(map(str, READ_VERSIONS))}")
+    if len(buf) < head.size:
+        raise TruncatedError(f"{len(buf)} bytes, shorter than the {head.size}-byte header")
+    fields = head.unpack_from(buf, 0)
+    (_, _, header_len, itemsize, unit_code, id_len, count, seq, t0, dt, p,
+     omega1) = fields[:12]
+    epoch, effort = (fields[12], fields[13]) if version >= 2 else (0, math.nan)
     if itemsize not in _DTYPES:
         raise DtypeError(f"item size {itemsize}, expected 4 (float32) or 8 (float64)")
     if unit_code not in _UNITS:
         raise BadHeaderError(f"unknown time unit code {unit_code}")
-    expected_header = -(-(_HEADER.size + id_len) // 8) * 8
+    expected_header = -(-(head.size + id_len) // 8) * 8
     if header_len != expected_header:
         raise BadHeaderError(f"header_len {header_len} inconsistent with id length "
                              f"{id_len} (expected {expected_header})")
     if len(buf) < header_len:
         raise TruncatedError(f"{len(buf)} bytes, shorter than the {header_len}-byte header")
     try:
-        gyro_id = validate_gyro_id(bytes(buf[_HEADER.size:_HEADER.size + id_len]).decode())
+        gyro_id = validate_gyro_id(bytes(buf[head.size:head.size + id_len]).decode())
     except (UnicodeDecodeError, ValueError) as err:
         raise BadHeaderError(f"bad gyro id: {err}") from None
     if not (math.isfinite(t0) and math.isfinite(dt) and dt > 0.0):
@@ -318,8 +375,12 @@ def decode_signals(
         raise BadHeaderError(f"p must be finite and > 0 (p={p})")
     if not (math.isnan(omega1) or (math.isfinite(omega1) and omega1 > 0.0)):
         raise BadHeaderError(f"omega1_rad_s must be NaN or finite > 0 ({omega1})")
+    if not (math.isnan(effort) or math.isfinite(effort)):
+        raise BadHeaderError(f"drive_effort must be NaN or finite ({effort})")
     if count == 0:
         raise LengthMismatchError("empty chunk (count = 0)")
+    if count > max_count:
+        raise TooLargeError(f"{count} samples per channel, the limit is {max_count}")
     body = len(buf) - header_len
     expected_body = 2 * count * itemsize
     if body < expected_body:
@@ -347,4 +408,7 @@ def decode_signals(
         drive=samples[:count],
         sense=samples[count:],
         publish_time_unix_s=publish_time,
+        stream_epoch=int(epoch) or None,
+        drive_effort=None if math.isnan(effort) else float(effort),
+        version=version,
     )
