@@ -10,11 +10,14 @@ key                         what
 ``gyro/<id>/truth``         JSON :class:`~gyro_ident.protocol.messages.TruthMessage`, one per chunk
 ``gyro/<id>/params``        queryable: JSON :class:`~gyro_ident.protocol.messages.ParamsMessage`
 ``gyro/<id>/alive``         liveliness token, held while the node runs
+``gyro/sim/<node>/alive``   liveliness token of the node itself
 ``gyro/sim/<node>/status``  JSON :class:`~gyro_ident.protocol.messages.SimStatus`, about every
                             ``status_period_s`` and once at the end
 ==========================  ======================================================
 
-The loop is deliberately thin: everything numerical lives in
+Every chunk carries the node's random ``stream_epoch`` (wire v2), also announced in the
+params reply, so that a restarted simulator is a new stream to the estimators. The loop
+is deliberately thin: everything numerical lives in
 :class:`sim_node.simulation.GyroSimulation`; everything here is transport and pacing.
 A stop request (SIGINT/SIGTERM sets ``stop``) is honoured between chunks, so the chunk in
 progress is always published completely before the token is undeclared and the session
@@ -24,6 +27,7 @@ closed.
 from __future__ import annotations
 
 import logging
+import secrets
 import threading
 import time
 from collections.abc import Mapping
@@ -35,7 +39,14 @@ from typing import Any, Protocol
 import numpy as np
 import zenoh
 
-from gyro_ident.protocol.keys import alive_key, params_key, signals_key, sim_status_key, truth_key
+from gyro_ident.protocol.keys import (
+    alive_key,
+    node_alive_key,
+    params_key,
+    signals_key,
+    sim_status_key,
+    truth_key,
+)
 from gyro_ident.protocol.messages import ParamsMessage, SimStatus, TruthMessage, to_json_bytes
 from gyro_ident.protocol.wire import encode_signals
 
@@ -43,7 +54,7 @@ __all__ = ["NodeSettings", "SimNode"]
 
 log = logging.getLogger(__name__)
 
-_SIGNALS_ENCODING = zenoh.Encoding("application/octet-stream;gyro-signals-v1")
+_SIGNALS_ENCODING = zenoh.Encoding("application/octet-stream;gyro-signals-v2")
 
 
 def _matching(publisher: zenoh.Publisher) -> bool:
@@ -115,7 +126,11 @@ class SimNode:
         self.session = session
         self.settings = settings
         self.simulations = dict(simulations)
-        self.params_json = {g: to_json_bytes(m) for g, m in params_messages.items()}
+        #: Stream epoch of this run (wire v2): a restarted node is a new stream.
+        self.stream_epoch = secrets.randbits(64) or 1
+        self.params_json = {
+            g: to_json_bytes(m.model_copy(update={"stream_epoch": self.stream_epoch}))
+            for g, m in params_messages.items()}
         self.chunks_published = 0
         self.samples_per_gyro = 0
         self.last_seq: int | None = None
@@ -147,7 +162,8 @@ class SimNode:
             s.declare_queryable(params_key(g), self._params_handler(g))
             for g in self.simulations
         ]
-        tokens = [s.liveliness().declare_token(alive_key(g)) for g in self.simulations]
+        tokens = [s.liveliness().declare_token(node_alive_key("sim", self.settings.node))]
+        tokens += [s.liveliness().declare_token(alive_key(g)) for g in self.simulations]
         # undeclared in reverse: tokens first (the gyro is gone), then the rest
         self._declared = [*self.signal_pubs.values(), *self.truth_pubs.values(),
                           self.status_pub, *queryables, *tokens]
@@ -189,7 +205,8 @@ class SimNode:
             time_unit=chunk.time_unit, drive=chunk.drive, sense=chunk.sense,
             p=self.settings.p, omega1_rad_s=self.settings.omega1_rad_s,
             dtype=self.settings.dtype,  # type: ignore[arg-type]
-            publish_time_unix_s=time.time(),
+            publish_time_unix_s=time.time(), stream_epoch=self.stream_epoch,
+            drive_effort=getattr(chunk, "drive_effort", None),
         )
         self.signal_pubs[gyro_id].put(payload, attachment=attachment)
         wz = np.asarray(chunk.omega_z_true, dtype=np.float64)

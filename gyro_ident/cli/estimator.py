@@ -155,8 +155,10 @@ def build_settings(args: argparse.Namespace) -> Any:
     if not 1 <= args.queue_size <= 1 << 20:
         raise UsageError(f"--queue-size: must be 1..{1 << 20}, got {args.queue_size}")
     node_name = args.node_name or f"est-{os.getpid()}"
-    if not node_name or len(node_name) > 64:
-        raise UsageError("--node-name: 1-64 characters")
+    try:  # the name is a key chunk: gyro/estimator/<node>/status and .../alive
+        validate_gyro_id(node_name)
+    except ValueError as err:
+        raise UsageError(f"--node-name: {err}".replace("gyro id", "node name")) from None
     config = cfg.model_dump(exclude={"params"})
     return NodeSettings(
         node=node_name, config=config, params=params, gyro_ids=ids,
@@ -185,9 +187,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except GyroIdentError as err:
         print(f"gyro-estimator: error: {err}", file=sys.stderr)
         return 1
-    if args.fleet:  # fleet membership hook: filters the gyros this node serves
-        from gyro_ident.nodes.fleet import FleetEstimatorNode
-        FleetEstimatorNode(session, settings).run(stop)
+    if args.fleet:  # fleet membership gate: which gyros this node serves
+        from gyro_ident.nodes.fleet import fleet_estimator
+        fleet_estimator(session, settings).run(stop)
         return 0
     EstimatorNode(session, settings).run(stop)
     return 0
