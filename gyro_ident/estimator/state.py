@@ -1,0 +1,194 @@
+"""The estimator's records: configuration, chunk, counters, estimate and per-gyro state.
+
+Everything :func:`gyro_ident.estimator.pipeline.step` takes and returns; all immutable
+(frozen pydantic models or frozen dataclasses), so a state object can be kept, compared
+and replayed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal, Protocol
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from gyro_ident.estimator.demod import DemodState
+from gyro_ident.estimator.kalman import KalmanConfig, KalmanState
+from gyro_ident.estimator.warnings import EstimateWarning, WarningConfig
+from gyro_ident.params import GyroParams
+
+__all__ = [
+    "Chunk",
+    "Estimate",
+    "EstimatorConfig",
+    "FaultCounters",
+    "GyroEstimatorState",
+    "Method",
+    "Segment",
+    "SignalLike",
+    "initial_state",
+]
+
+Method = Literal["corrected", "87", "88"]
+
+
+class EstimatorConfig(BaseModel):
+    """Everything the estimator needs for one device."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    params: GyroParams
+    window_periods: float = Field(50.0, gt=0.0, description="boxcar length N, drive periods")
+    output_decimation: int = Field(1, ge=1, description="publish every k-th block")
+    method: Method = Field("corrected", description="rate formula fed to the filter")
+    coriolis: Literal["linear", "msm"] = Field(
+        "linear", description="corrected ωz: −P/2 (exact linear) or P/(σ2−2) as in (61)")
+    kalman: KalmanConfig = KalmanConfig.model_validate({})
+    warnings: WarningConfig = WarningConfig.model_validate({})
+    max_chunk_samples: int = Field(50_000_000, ge=1)
+    time_tolerance: float = Field(1e-3, gt=0.0, description="t0 continuity, in samples")
+
+
+class Chunk(BaseModel):
+    """A chunk of samples (the offline form of the wire's ``SignalChunk``)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=True)
+
+    gyro_id: str
+    seq: int
+    t0: float
+    dt: float
+    time_unit: str
+    drive: Any
+    sense: Any
+
+
+class SignalLike(Protocol):
+    """What :func:`step` reads from a chunk (``gyro_ident.protocol.wire.SignalChunk`` fits)."""
+
+    @property
+    def seq(self) -> int: ...
+    @property
+    def t0(self) -> float: ...
+    @property
+    def dt(self) -> float: ...
+    @property
+    def time_unit(self) -> str: ...
+    @property
+    def drive(self) -> Any: ...
+    @property
+    def sense(self) -> Any: ...
+
+
+class FaultCounters(BaseModel):
+    """Chunk classes (each received chunk counted once) and stream events."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    received: int = 0
+    accepted: int = 0
+    duplicate: int = 0
+    out_of_order: int = 0
+    nonfinite: int = 0
+    bad_length: int = 0
+    bad_time: int = 0
+    gaps: int = 0
+    missing: int = 0
+    time_jumps: int = 0
+    rate_changes: int = 0
+    restarts: int = 0
+    resets: int = 0
+    kalman_jumps: int = 0
+    estimates: int = 0
+    samples: int = 0
+
+    def bump(self, **inc: int) -> FaultCounters:
+        """A copy with the named counters increased."""
+        data = self.model_dump()
+        for k, v in inc.items():
+            data[k] += v
+        return FaultCounters(**data)
+
+    @property
+    def rejected(self) -> int:
+        """Chunks dropped for bad content or order."""
+        return self.duplicate + self.out_of_order + self.nonfinite + self.bad_length + self.bad_time
+
+
+class Estimate(BaseModel):
+    """One published estimate; the first fields map 1:1 to ``RateMessage``."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    gyro_id: str
+    seq: int
+    t: float
+    omega_z: float
+    omega_z_rad_s: float | None
+    omega_z_std: float
+    a1: float
+    a2: float
+    psi1: float
+    psi2: float
+    sigma2_est: float
+    method: str
+    warnings: list[EstimateWarning]
+    time_unit: Literal["s", "tau"]
+    omega_z_88: float
+    omega_z_87: float
+    omega_z_corrected: float
+    omega_z_raw: float
+    sigma2_bias: float  # ω88 − ωcorrected
+    domega_dsigma2: float  # d(ω88)/dσ2 of the device at the operating point
+    window_start_seq: int
+    n_samples: int
+    kalman_reset: bool
+    # not in RateMessage
+    tau: float
+    bias_88_rel: float  # (ω88 − ωcorrected)/|ωcorrected|
+    domega_corr_dsigma2: float  # ∂ωcorrected/∂σ2 at fixed measurements
+    segment_seq_first: int
+
+    def rate_fields(self) -> dict[str, Any]:
+        """The ``RateMessage`` fields as a JSON-ready mapping."""
+        data = self.model_dump(mode="json")
+        for k in _NOT_IN_MESSAGE:
+            data.pop(k)
+        return data
+
+
+_NOT_IN_MESSAGE = ("tau", "bias_88_rel", "domega_corr_dsigma2", "segment_seq_first")
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A contiguous run of accepted chunks."""
+
+    seq_first: int
+    dtau: float
+    prm: GyroParams  # device with the stream's p and ω1
+    demod: DemodState
+    window_seq_first: int  # chunk in which the pending block started
+    kalman: KalmanState | None = None
+    blocks_seen: int = 0
+
+
+@dataclass(frozen=True)
+class GyroEstimatorState:
+    """Everything one gyro's estimator carries between chunks."""
+
+    gyro_id: str
+    last_seq: int | None = None
+    next_tau: float | None = None
+    dtau: float | None = None
+    segment: Segment | None = None
+    counters: FaultCounters = field(default_factory=FaultCounters)
+    last: Estimate | None = None
+    logged: frozenset[str] = frozenset()
+    # (ωz, σ2) of the last jump-risk computation, its result, blocks since
+    fold_cache: tuple[tuple[float, float], tuple[bool, float], int] | None = None
+
+
+def initial_state(gyro_id: str) -> GyroEstimatorState:
+    """The state before any chunk."""
+    return GyroEstimatorState(gyro_id=gyro_id)
