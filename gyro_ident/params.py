@@ -130,7 +130,8 @@ class GyroParams(BaseModel):
         if "w" in changes:
             data.pop("sigma2")
         data.update(changes)
-        return _validate(GyroParams, data, "parameters")
+        result: GyroParams = _validate(GyroParams, data, "parameters")
+        return result
 
 
 class PhysicalParams(BaseModel):

@@ -44,6 +44,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from gyro_ident.errors import ParameterError
+from gyro_ident.model.coefficients import coefficients_kernel
 from gyro_ident.model.validity import LIMITS, msm_validity
 from gyro_ident.params import GyroParams
 
@@ -53,6 +54,11 @@ logger = logging.getLogger(__name__)
 
 Real = NDArray[np.float64]
 Complex = NDArray[np.complex128]
+
+#: k1, m, K1, K2 of (50)-(53), compiled from the one Python definition.
+_coefficients = njit(inline="always", cache=True, nogil=True,
+                     fastmath={"contract"})(coefficients_kernel)
+
 
 def slow_params_vector(prm: GyroParams) -> Real:
     """Constants of the slow flow in the order the kernels read them."""
@@ -78,10 +84,7 @@ def slow_rhs_rotating(
     j2 = prm[7]
     j3 = prm[8]
     j4 = prm[9]
-    k1 = (j2 - j3) * (2.0 + s2) * wz / 4.0  # (50), (52)
-    m = -(j4 - 1.0) * (s2 - 2.0) * wz / 4.0  # (51), (53)
-    kk1 = (4.0 * j1 + (j2 - j3) * (j4 - 1.0)) / 8.0 * wz * wz  # (52)
-    kk2 = (j3 - j2 + (4.0 + j2 - j3) * j4) / 8.0 * wz * wz  # (53)
+    k1, m, kk1, kk2 = _coefficients(j1, j2, j3, j4, s2, wz)  # (50)-(53)
     n1 = a1.real * a1.real + a1.imag * a1.imag
     n2 = a2.real * a2.real + a2.imag * a2.imag
     d1 = (  # (50) + i (52), times exp(iψ1), minus iσ1A1 (59)

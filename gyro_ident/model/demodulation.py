@@ -56,9 +56,10 @@ def envelope(x: ArrayLike) -> Real:
 
     The first and last few periods are affected by the transform's edge effects.
     """
-    return np.abs(hilbert(np.asarray(x, dtype=float)))
+    return np.asarray(np.abs(hilbert(np.asarray(x, dtype=float))), dtype=np.float64)
 
 
 def demodulated_amplitude(x: ArrayLike, dx: ArrayLike, p: float) -> Real:
     """|x − i ẋ/p|: exactly ``a`` for x = a cos(pτ + ψ), pointwise (no edge effects)."""
-    return np.hypot(np.asarray(x, dtype=float), np.asarray(dx, dtype=float) / p)
+    return np.asarray(np.hypot(np.asarray(x, dtype=float), np.asarray(dx, dtype=float) / p),
+                      dtype=np.float64)

@@ -15,13 +15,14 @@ The paper writes the slow flow in polar form (50)-(53). Multiplying
 ``ȧ + i a ψ̇`` by ``exp(iψ)`` turns it into a polynomial in B1, B2 and their conjugates,
 
     Ḃ1 = −(f0/2) e^{iσ1τ} − k1 B2 − ½c1 B1 + i(j2/4) B2² B̄1 − ⅜ iα1 |B1|² B1
-         + i K1 ωz² B1                                                 (50)+i(52)
-    Ḃ2 = m B1 − ½c2 B2 + iσ2 B2 − ⅜ iα2 |B2|² B2 + i K2 ωz² B2
+         + i K1 B1                                                     (50)+i(52)
+    Ḃ2 = m B1 − ½c2 B2 + iσ2 B2 − ⅜ iα2 |B2|² B2 + i K2 B2
          − i(j4/4)|B1|² B2 + i(j4/8) B1² B̄2                            (51)+i(53)
 
-with k1 = (j2−j3)(2+σ2)ωz/4, m = −(j4−1)(σ2−2)ωz/4, K1 = (4j1+(j2−j3)(j4−1))/8,
-K2 = (j3−j2+(4+j2−j3)j4)/8. This form has no singularity at a = 0 and is what the
-integrators use; :func:`modulation_polar` keeps (50)-(53) literally for cross-checks.
+with k1, m, K1, K2 (K1, K2 include ωz²) from
+:func:`gyro_ident.model.coefficients.slow_flow_coefficients`. This form has no singularity
+at a = 0 and is what the integrators use; :func:`modulation_polar` keeps (50)-(53)
+literally for cross-checks.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import solve_ivp
 
 from gyro_ident.errors import ConvergenceError
+from gyro_ident.model.coefficients import slow_flow_coefficients
 from gyro_ident.params import GyroParams
 
 __all__ = [
@@ -48,25 +50,6 @@ __all__ = [
 
 Complex = NDArray[np.complex128]
 Real = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class _Coefficients:
-    """Constant coefficients of the complex slow flow for one parameter set."""
-
-    k1: float
-    m: float
-    K1: float
-    K2: float
-
-
-def _coefficients(prm: GyroParams, omega_z: float | Real) -> tuple[float | Real, ...]:
-    s2 = prm.sigma2
-    k1 = (prm.j2 - prm.j3) * (2.0 + s2) * omega_z / 4.0  # (50), (52)
-    m = -(prm.j4 - 1.0) * (s2 - 2.0) * omega_z / 4.0  # (51), (53)
-    kk1 = (4.0 * prm.j1 + (prm.j2 - prm.j3) * (prm.j4 - 1.0)) / 8.0 * omega_z**2  # (52)
-    kk2 = (prm.j3 - prm.j2 + (4.0 + prm.j2 - prm.j3) * prm.j4) / 8.0 * omega_z**2  # (53)
-    return k1, m, kk1, kk2
 
 
 def modulation_polar(
@@ -131,7 +114,7 @@ def slow_flow_complex(
     wz = prm.omega_z if omega_z is None else np.asarray(omega_z, dtype=float)
     b1 = np.asarray(b1, dtype=complex)
     b2 = np.asarray(b2, dtype=complex)
-    k1, m, kk1, kk2 = _coefficients(prm, wz)
+    k1, m, kk1, kk2 = slow_flow_coefficients(prm, omega_z=wz)
     n1 = (b1 * b1.conj()).real
     n2 = (b2 * b2.conj()).real
     db1 = (  # (50) + i (52), times exp(iψ1)
@@ -169,7 +152,7 @@ def _wirtinger(
     b1: Complex, b2: Complex, prm: GyroParams
 ) -> tuple[Complex, Complex, Complex, Complex, Complex, Complex, Complex, Complex]:
     """∂F/∂B and ∂F/∂B̄ of the complex slow flow (constant ωz)."""
-    k1, m, kk1, kk2 = _coefficients(prm, prm.omega_z)
+    k1, m, kk1, kk2 = slow_flow_coefficients(prm)
     n1 = (b1 * b1.conj()).real
     n2 = (b2 * b2.conj()).real
     zero = np.zeros_like(b1)

@@ -33,6 +33,7 @@ from numpy.polynomial import Polynomial
 from numpy.typing import ArrayLike, NDArray
 
 from gyro_ident.errors import ParameterError
+from gyro_ident.model.coefficients import slow_flow_coefficients
 from gyro_ident.params import GyroParams
 
 __all__ = [
@@ -91,11 +92,8 @@ def case2_solve(prm: GyroParams) -> tuple[complex, complex]:
     """
     _require(prm.alpha1 == 0.0 and prm.alpha2 == 0.0 and prm.j2 == 0.0 and prm.j4 == 0.0,
              "alpha1 = alpha2 = 0 and j2 = j4 = 0 (Case 2)")
-    s1, s2, wz = prm.sigma1, prm.sigma2, prm.omega_z
-    k1 = -prm.j3 * (2.0 + s2) * wz / 4.0  # (70)
-    m = (s2 - 2.0) * wz / 4.0  # (71)
-    kk1 = (4.0 * prm.j1 + prm.j3) * wz**2 / 8.0  # (72)
-    kk2 = prm.j3 * wz**2 / 8.0  # (73)
+    s1, s2 = prm.sigma1, prm.sigma2
+    k1, m, kk1, kk2 = (float(c) for c in slow_flow_coefficients(prm))  # (70)-(73)
     mat = np.array([[-0.5 * prm.c1 + 1j * (kk1 - s1), -k1],
                     [m, -0.5 * prm.c2 + 1j * (s2 + kk2 - s1)]])
     sol = np.linalg.solve(mat, np.array([prm.f0 / 2.0, 0.0], dtype=complex))
@@ -179,7 +177,7 @@ def case3_solve(prm: GyroParams) -> list[tuple[float, float]]:
         gg = float(gpol(x))
         fst = (s2 - 2.0) * vv * (-3.0 * prm.alpha1 * vv - 8.0 * s1 + wz**2) + (2.0 + s2) * uu * gg
         snd = 16.0 * (prm.c1 * (s2 - 2.0) * vv - prm.c2 * (2.0 + s2) * uu) ** 2
-        return (fst**2 + snd) / (16.0 * f0**2 * (s2 - 2.0) ** 2 * vv) - 1.0
+        return float((fst**2 + snd) / (16.0 * f0**2 * (s2 - 2.0) ** 2 * vv) - 1.0)
 
     found: list[float] = []
     for r in poly.roots():  # seeds; polished on the direct form, spurious seeds rejected
