@@ -1,0 +1,266 @@
+"""Overlapping Allan deviation of a rate sequence and the IEEE 952 noise coefficients.
+
+One module for every Allan analysis of the project (``gyro-ident report`` and
+``gyro-ident characterize``): :func:`allan_fit` computes the overlapping Allan deviation
+(allantools ``oadev``, frequency data) and reads off angle random walk, bias instability
+and rate random walk, each on the slope that belongs to it, each with a confidence
+interval; :func:`noise_json` expresses them in rad/s and in datasheet units.
+
+Symbols
+-------
+==========  ==================================================================
+Δt          sample interval of the rate sequence (s, or τ-unit)
+τ           averaging time (cluster length m·Δt)
+σ_A(τ)      overlapping Allan deviation
+N           angle random walk: σ_A = N/√τ on the −1/2 slope (IEEE 952, white rate)
+B           bias instability: the flicker floor σ_A = B·√(2 ln 2/π) ≈ 0.664 B (flat)
+K           rate random walk: σ_A = K·√(τ/3) on the +1/2 slope
+edf         equivalent degrees of freedom of σ_A(τ) (Greenhall's algorithm)
+==========  ==================================================================
+
+Regions. The local log–log slope s(τ) = d ln σ_A / d ln τ is computed on the τ grid
+(cluster sizes m = 1 … n/4, log-spaced). Only *reliable* points (edf ≥ 8, i.e. ±1σ within
+about ±25 %) are fitted; the others are shown. N is fitted on the *white region*: the τ
+at or below the curve's minimum whose slope is within ±0.2 of −1/2; ln N = mean over the
+region of (ln σ_A + ½ ln τ), weighted by each point's edf. K is fitted the same way on
+the τ *above* the minimum with slope within ±0.2 of +1/2 and m ≥ 8
+(ln K = ln σ_A − ½ ln τ + ½ ln 3). B is the minimum of σ_A divided by 0.664.
+
+Bounds. When a region is missing the coefficient is not resolved by the data and the
+value given is an upper bound read at one end of the curve (``bound = "upper"``): N from
+the shortest τ (σ_A(τ_min)·√τ_min, e.g. a filtered output whose white region lies below
+the shortest τ computed), K from the longest τ, and B when the minimum sits at the
+longest τ (no floor reached: white noise only). An upper bound is never presented as a
+measurement: its interval is [0, value].
+
+Confidence intervals (68.3 %, i.e. ±1σ). σ_A(τ) has a chi-square distribution with edf
+degrees of freedom (Greenhall's edf for the noise type of the region: white FM α = 0
+for N, flicker FM α = −1 for B, random-walk FM α = −2 for K; d = 2, overlapping). The
+interval of a coefficient is that of its best-determined point (largest edf) in its
+region: the overlapping estimates of neighbouring τ are strongly correlated, so the fit
+over the region is not credited with more information than that point carries.
+
+Units. Rates in rad/s (time in s) convert to datasheet units by :data:`DEG_H`
+(rad/s → °/h), N by :data:`DEG_SQRT_H` (rad/√s → °/√h) and K by :data:`DEG_H_SQRT_H`
+(rad/s/√s → °/h/√h). Dimensionless sequences (time in τ) are reported without them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gyro_ident.errors import GyroIdentError
+
+__all__ = [
+    "DEG_H",
+    "DEG_H_SQRT_H",
+    "DEG_SQRT_H",
+    "FLICKER_FACTOR",
+    "AllanError",
+    "AllanFit",
+    "Coefficient",
+    "allan_fit",
+    "noise_json",
+]
+
+FloatArray = NDArray[np.float64]
+
+#: IEEE 952: the flicker floor of the Allan deviation is √(2 ln 2/π) B ≈ 0.664 B.
+FLICKER_FACTOR = math.sqrt(2.0 * math.log(2.0) / math.pi)
+#: Local log–log slopes within this distance of ∓1/2 belong to the white / random-walk region.
+SLOPE_TOL = 0.2
+#: Points with fewer equivalent degrees of freedom (±1σ ≈ ±25 %) are shown, not fitted.
+MIN_EDF = 8.0
+#: Shortest cluster size fitted for K (discretisation bias of σ_A below 0.4 %).
+MIN_WALK_M = 8
+#: rad/s → °/h.
+DEG_H = 180.0 / math.pi * 3600.0
+#: rad/√s (rad/s·√s) → °/√h.
+DEG_SQRT_H = 180.0 / math.pi * 60.0
+#: rad/s/√s → °/h/√h.
+DEG_H_SQRT_H = 180.0 / math.pi * 3600.0 * 60.0
+#: Confidence level of the intervals (±1σ of a normal).
+CONFIDENCE = 0.6826894921370859
+
+
+class AllanError(GyroIdentError, ValueError):
+    """The sequence cannot be analysed (too short, constant, bad interval)."""
+
+
+@dataclass(frozen=True)
+class Coefficient:
+    """One noise coefficient read off the Allan deviation.
+
+    Attributes
+    ----------
+    value : float
+        N, B or K in the sequence's rate unit (per √time for N, per √time·... see module).
+    low, high : float
+        68.3 % confidence interval; ``[0, value]`` for an upper bound.
+    tau : float
+        Averaging time of the point that carries it (best-determined point of the region).
+    bound : {"measured", "upper"}
+        Whether the data resolve the coefficient or only bound it.
+    method : str
+        How it was read (region fit, floor, end of the curve).
+    """
+
+    value: float
+    low: float
+    high: float
+    tau: float
+    bound: Literal["measured", "upper"]
+    method: str
+
+
+@dataclass(frozen=True)
+class AllanFit:
+    """Overlapping Allan deviation and the three coefficients."""
+
+    taus: FloatArray
+    adev: FloatArray
+    n_terms: FloatArray
+    slopes: FloatArray
+    edf: FloatArray
+    arw: Coefficient
+    bias_instability: Coefficient
+    rate_random_walk: Coefficient
+    dt: float
+    n_samples: int
+
+
+def _edf(alpha: int, m: int, n: int) -> float:
+    """Greenhall's edf of the overlapping ADEV at cluster size ``m`` of ``n`` samples."""
+    import allantools
+
+    return float(allantools.edf_greenhall(alpha=alpha, d=2, m=m, N=n, overlapping=True))
+
+
+def _tau_grid(n: int, points: int = 60) -> FloatArray:
+    """Cluster sizes m from 1 to n/4, log-spaced (integers, unique)."""
+    top = max(n // 4, 1)
+    return np.unique(np.round(np.logspace(0, math.log10(top), points)).astype(float))
+
+
+def allan_fit(rate: FloatArray, dt: float) -> AllanFit:
+    """Overlapping ADEV of ``rate`` (sampled every ``dt``) and N, B, K with intervals.
+
+    Parameters
+    ----------
+    rate : ndarray
+        Uniformly spaced rate samples (rad/s, or dimensionless).
+    dt : float
+        Sample interval (s, or τ-unit).
+
+    Raises
+    ------
+    AllanError
+        Fewer than 16 samples, a non-finite sample, ``dt`` not positive, or a constant
+        sequence.
+    """
+    import allantools
+
+    x = np.asarray(rate, dtype=float)
+    n = int(x.size)
+    if n < 16 or not (math.isfinite(dt) and dt > 0):
+        raise AllanError(f"Allan deviation needs at least 16 samples at a positive interval "
+                         f"(got {n} samples at dt = {dt:g})")
+    if not np.isfinite(x).all():
+        raise AllanError("Allan deviation: the rate sequence contains NaN or Inf")
+    m = _tau_grid(n)
+    taus, adev, _err, ns = allantools.oadev(x, rate=1.0 / dt, data_type="freq", taus=m * dt)
+    taus = np.asarray(taus, dtype=float)
+    adev = np.asarray(adev, dtype=float)
+    ns = np.asarray(ns, dtype=float)
+    keep = np.isfinite(adev) & (adev > 0)
+    taus, adev, ns = taus[keep], adev[keep], ns[keep]
+    if taus.size < 3:
+        raise AllanError("Allan deviation: the rate sequence is (nearly) constant")
+    lt, la = np.log(taus), np.log(adev)
+    slopes = np.gradient(la, lt)
+    # Greenhall edf of every point, for the noise type its local slope indicates
+    alphas = np.clip(np.rint(-2.0 * slopes - 1.0), -2, 0).astype(int)
+    edfs = np.array([_edf(int(a), round(float(t) / dt), n) for a, t in zip(alphas, taus,
+                                                                       strict=True)])
+    reliable = edfs >= MIN_EDF
+    if not reliable.any():
+        raise AllanError(f"Allan deviation: {n} samples are too few for any reliable point")
+    i_min = int(np.argmin(np.where(reliable, adev, np.inf)))
+    idx = np.arange(taus.size)
+    white = (np.abs(slopes + 0.5) <= SLOPE_TOL) & (idx <= i_min) & reliable
+    # the random-walk formula holds for τ ≫ Δt (at m = 1 the discrete σ_A is 22 % above it)
+    walk = ((np.abs(slopes - 0.5) <= SLOPE_TOL) & (idx > i_min) & reliable
+            & (taus >= MIN_WALK_M * dt * (1 - 1e-9)))
+    last = int(idx[reliable][-1])
+
+    def interval(value: float, alpha: int, i: int) -> tuple[float, float]:
+        e = _edf(alpha, round(float(taus[i]) / dt), n)
+        lo, hi = allantools.confidence_interval(1.0, e, ci=CONFIDENCE)
+        return value * float(lo), value * float(hi)
+
+    # N: white region (τ ≤ τ at the minimum), else an upper bound from the shortest τ
+    if white.any():
+        value = float(np.exp(np.average(la[white] + 0.5 * lt[white], weights=edfs[white])))
+        best = int(idx[white][0])  # shortest τ: most terms, most edf
+        lo, hi = interval(value, 0, best)
+        arw = Coefficient(value, lo, hi, float(taus[best]), "measured",
+                          "fit of the -1/2 slope region")
+    else:
+        value = float(adev[0] * math.sqrt(taus[0]))
+        arw = Coefficient(value, 0.0, value, float(taus[0]), "upper",
+                          "no -1/2 slope region: sigma_A(tau_min)*sqrt(tau_min)")
+    # B: the floor
+    b = float(adev[i_min]) / FLICKER_FACTOR
+    if i_min == last:
+        bias = Coefficient(b, 0.0, b, float(taus[i_min]), "upper",
+                           "no floor reached: minimum at the longest tau")
+    else:
+        lo, hi = interval(b, -1, i_min)
+        bias = Coefficient(b, lo, hi, float(taus[i_min]), "measured",
+                           "minimum of sigma_A / 0.664")
+    # K: random-walk region above the minimum, else an upper bound from the longest τ
+    if walk.any():
+        value = float(np.exp(np.average(la[walk] - 0.5 * lt[walk] + 0.5 * math.log(3.0),
+                                        weights=edfs[walk])))
+        best = int(idx[walk][0])
+        lo, hi = interval(value, -2, best)
+        rrw = Coefficient(value, lo, hi, float(taus[best]), "measured",
+                          "fit of the +1/2 slope region")
+    else:
+        value = float(adev[last] * math.sqrt(3.0 / taus[last]))
+        rrw = Coefficient(value, 0.0, value, float(taus[last]), "upper",
+                          "no +1/2 slope region: sigma_A(tau_max)*sqrt(3/tau_max)")
+    return AllanFit(taus=taus, adev=adev, n_terms=ns, slopes=slopes, edf=edfs, arw=arw,
+                    bias_instability=bias, rate_random_walk=rrw, dt=float(dt), n_samples=n)
+
+
+def _coef_json(c: Coefficient, unit: str, scale: float | None, ds_unit: str) -> dict[str, Any]:
+    out: dict[str, Any] = {"value": c.value, "ci68": [c.low, c.high], "unit": unit,
+                           "tau": c.tau, "bound": c.bound, "method": c.method}
+    if scale is not None:
+        out["datasheet"] = {"value": c.value * scale, "ci68": [c.low * scale, c.high * scale],
+                            "unit": ds_unit}
+    return out
+
+
+def noise_json(fit: AllanFit, physical: bool) -> dict[str, Any]:
+    """JSON-ready coefficients; in rad/s and °/h, °/√h, °/h/√h when ``physical``."""
+    if physical:
+        return {
+            "arw": _coef_json(fit.arw, "rad/sqrt(s)", DEG_SQRT_H, "deg/sqrt(h)"),
+            "bias_instability": _coef_json(fit.bias_instability, "rad/s", DEG_H, "deg/h"),
+            "rate_random_walk": _coef_json(fit.rate_random_walk, "rad/s/sqrt(s)",
+                                           DEG_H_SQRT_H, "deg/h/sqrt(h)"),
+            "samples": fit.n_samples, "dt": fit.dt, "time_unit": "s",
+        }
+    return {
+        "arw": _coef_json(fit.arw, "omega_z*sqrt(tau)", None, ""),
+        "bias_instability": _coef_json(fit.bias_instability, "omega_z", None, ""),
+        "rate_random_walk": _coef_json(fit.rate_random_walk, "omega_z/sqrt(tau)", None, ""),
+        "samples": fit.n_samples, "dt": fit.dt, "time_unit": "tau",
+    }
