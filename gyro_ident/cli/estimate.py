@@ -1,122 +1,224 @@
-"""``gyro-ident estimate FILE --params NAME|FILE``: the estimator offline on a CSV.
+"""``gyro-ident estimate FILE``: the estimator offline on a CSV or an MCAP recording.
 
-The CSV has the header ``tau,phi,theta`` (dimensionless time) or ``t,phi,theta``
-(seconds; needs ``omega1_rad_s`` in the parameters) and uniformly spaced rows. The
-samples go through the same pipeline as the node (:func:`gyro_ident.estimator.pipeline.
-step`) in chunks; each estimate is printed as one JSON line (``RateMessage``), the final
-estimate last.
+CSV: header ``tau,phi,theta`` (dimensionless time) or ``t,phi,theta`` (seconds; needs
+``omega1_rad_s`` in the parameters), one sample per row, as data loggers write it: the
+time column may be rounded, quantised to a clock tick or jittered; it is fitted to a
+regular grid (fitted rate and largest residual are reported on stderr) and split into
+segments at gaps (see :mod:`gyro_ident.offline.csv_input`). MCAP: the ``gyro/<id>/
+signals`` of a recording (``gyro-ident record``), every gyro or those given by
+``--gyro``, with the parameters the recording stored unless ``--params`` is given.
+
+The samples go through the same pipeline as the node (:func:`gyro_ident.estimator.
+pipeline.step`) in chunks; each estimate is written as one JSON line (``RateMessage``)
+or one CSV row (``--format csv``), the final estimate last.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import math
+import json
 import sys
+from collections import Counter
+from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
-import numpy as np
+from pydantic import ValidationError
 
 from gyro_ident.errors import UsageError
-from gyro_ident.params import load_params
+from gyro_ident.params import GyroParams, load_params
+from gyro_ident.validation import format_validation_error
 
-__all__ = ["add_parser", "read_signal_csv", "run"]
+__all__ = ["CSV_COLUMNS", "add_parser", "run"]
+
+#: Columns of ``--format csv`` (RateMessage fields; ``warnings`` as codes joined by ';').
+CSV_COLUMNS = ("gyro_id", "seq", "t", "time_unit", "omega_z", "omega_z_rad_s", "omega_z_std",
+               "method", "sigma2_est", "a1", "a2", "psi1", "psi2", "omega_z_88",
+               "omega_z_87", "omega_z_corrected", "warnings")
+_MCAP_MAGIC = b"\x89MCAP"
 
 
 def add_parser(subparsers: Any) -> None:
     """Register ``estimate``."""
-    p = subparsers.add_parser("estimate", help="run the rate estimator on a CSV of samples",
+    p = subparsers.add_parser("estimate", help="run the rate estimator on a CSV or MCAP file",
                               description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("file", type=Path, help="CSV with header tau,phi,theta or t,phi,theta")
-    p.add_argument("--params", required=True, help="parameter set name or file")
+    p.add_argument("file", type=Path, help="CSV (tau,phi,theta or t,phi,theta) or .mcap")
+    p.add_argument("--params", default=None,
+                   help="parameter set name or file (required for CSV; MCAP: default the "
+                        "recorded parameters)")
     p.add_argument("--window-periods", type=float, default=50.0,
                    help="demodulation window in drive periods (default 50)")
     p.add_argument("--chunk", type=int, default=4096, help="samples per chunk (default 4096)")
     p.add_argument("--every", type=int, default=1, help="print every k-th estimate")
-    p.add_argument("--gyro-id", default="offline", help="gyro id in the output")
-    p.add_argument("--method", choices=("corrected", "87", "88"), default="corrected")
+    p.add_argument("--gyro-id", default="offline", help="gyro id in the output (CSV)")
+    p.add_argument("--gyro", action="append", default=None, metavar="ID",
+                   help="MCAP: estimate only this gyro (repeatable; default every gyro)")
+    p.add_argument("--method", default=None,
+                   help="rate formula (default: the estimator's default)")
+    p.add_argument("--format", choices=("jsonl", "csv"), default="jsonl",
+                   help="output: JSON lines (default) or CSV")
+    p.add_argument("--output", "-o", type=Path, default=None, metavar="PATH",
+                   help="write the estimates to PATH instead of stdout")
+    p.add_argument("--allow-truncated", action="store_true",
+                   help="MCAP: read the complete chunks of a file left by a killed recorder")
     p.set_defaults(func=run)
 
 
-def read_signal_csv(path: Path) -> tuple[str, float, float, np.ndarray, np.ndarray]:
-    """Read ``path``; return (time unit, t0, dt, φ, ϑ).
+def _config(prm: GyroParams, args: argparse.Namespace) -> Any:
+    from gyro_ident.estimator.pipeline import EstimatorConfig
 
-    Raises
-    ------
-    UsageError
-        Naming the line and column of the first problem.
-    """
+    fields: dict[str, Any] = dict(params=prm, window_periods=args.window_periods,
+                                  output_decimation=args.every)
+    if args.method is not None:
+        fields["method"] = args.method
     try:
-        fh = path.open(newline="", encoding="utf-8")
+        return EstimatorConfig.model_validate(fields)
+    except ValidationError as err:
+        raise UsageError("invalid estimator settings: "
+                         + format_validation_error(err, "option")) from None
+
+
+def to_message_fields(est: Any) -> dict[str, Any]:
+    """The JSON-ready ``RateMessage`` of one pipeline estimate (the one conversion here)."""
+    from gyro_ident.protocol.messages import RateMessage
+
+    return RateMessage(**est.rate_fields()).model_dump(mode="json")
+
+
+class _Writer:
+    """JSON lines or CSV rows of rate messages on one stream."""
+
+    def __init__(self, stream: IO[str], fmt: str) -> None:
+        self.stream = stream
+        self.count = 0
+        self._csv = csv.writer(stream, lineterminator="\n") if fmt == "csv" else None
+        if self._csv is not None:
+            self._csv.writerow(CSV_COLUMNS)
+
+    def write(self, msg: dict[str, Any]) -> None:
+        if self._csv is None:
+            self.stream.write(json.dumps(msg, separators=(",", ":"), ensure_ascii=False) + "\n")
+        else:
+            row = {**msg, "warnings": ";".join(w["code"] for w in msg["warnings"])}
+            self._csv.writerow(["" if row.get(c) is None else row[c] for c in CSV_COLUMNS])
+        self.count += 1
+
+
+def _csv_chunks(args: argparse.Namespace, prm: GyroParams) -> Iterator[Any]:
+    """Read the CSV now (errors before any output); its chunks on the fitted grid, one
+    segment after the other."""
+    from gyro_ident.estimator.pipeline import Chunk
+    from gyro_ident.offline.csv_input import read_signal_csv
+
+    table = read_signal_csv(args.file)
+    if table.time_unit == "s" and prm.omega1_rad_s is None:
+        raise UsageError(f"{args.file}: time column 't' is in seconds but the parameters "
+                         f"{args.params!r} give no omega1_rad_s; add it or use a 'tau' column")
+    print(f"gyro-ident estimate: {table.describe(args.file)}", file=sys.stderr)
+
+    def chunks() -> Iterator[Any]:
+        seq = 0
+        for seg in table.segments:
+            for start in range(0, seg.count, args.chunk):
+                stop = min(start + args.chunk, seg.count)
+                a, b = seg.start + start, seg.start + stop
+                yield Chunk(gyro_id=args.gyro_id, seq=seq, t0=seg.t0 + start * table.dt,
+                            dt=table.dt, time_unit=table.time_unit, drive=table.phi[a:b],
+                            sense=table.theta[a:b])
+                seq += 1
+
+    return chunks()
+
+
+def _estimates(chunks: Iterable[Any], configs: dict[str, Any]) -> Iterator[Any]:
+    """Run one pipeline per gyro over ``chunks``; yield the estimates in order."""
+    from gyro_ident.estimator.pipeline import initial_state, step
+
+    states: dict[str, Any] = {}
+    for chunk in chunks:
+        cfg = configs.get(chunk.gyro_id)
+        if cfg is None:
+            continue
+        st = states.get(chunk.gyro_id) or initial_state(chunk.gyro_id)
+        st, estimates = step(st, chunk, cfg)
+        states[chunk.gyro_id] = st
+        yield from estimates
+    for gid, st in states.items():
+        c = st.counters
+        if c.rejected or c.gaps:
+            print(f"gyro-ident estimate: gyro {gid}: {c.accepted} chunks accepted, "
+                  f"{c.rejected} rejected, {c.gaps} gaps ({c.missing} chunks missing)",
+                  file=sys.stderr)
+
+
+def _is_mcap(path: Path) -> bool:
+    try:
+        with path.open("rb") as fh:
+            return fh.read(5) == _MCAP_MAGIC
     except OSError as err:
         raise UsageError(f"cannot read {path}: {err.strerror}") from None
-    with fh:
-        reader = csv.reader(fh)
-        header = [h.strip() for h in next(reader, [])]
-        if header not in (["tau", "phi", "theta"], ["t", "phi", "theta"]):
-            raise UsageError(f"{path}:1: header must be 'tau,phi,theta' or 't,phi,theta', "
-                             f"got {','.join(header)!r}")
-        rows: list[tuple[float, float, float]] = []
-        for lineno, row in enumerate(reader, start=2):
-            if not row or all(not c.strip() for c in row):
-                continue
-            if len(row) != 3:
-                raise UsageError(f"{path}:{lineno}: expected 3 columns, got {len(row)}")
-            vals = []
-            for col, cell in zip(header, row, strict=True):
-                try:
-                    v = float(cell)
-                except ValueError:
-                    raise UsageError(f"{path}:{lineno}: column {col!r}: not a number: "
-                                     f"{cell.strip()!r}") from None
-                if not math.isfinite(v):
-                    raise UsageError(f"{path}:{lineno}: column {col!r}: not finite: {v}")
-                vals.append(v)
-            rows.append((vals[0], vals[1], vals[2]))
-    if len(rows) < 2:
-        raise UsageError(f"{path}: need at least two sample rows")
-    data = np.array(rows)
-    t = data[:, 0]
-    steps = np.diff(t)
-    dt = (t[-1] - t[0]) / (t.size - 1)
-    bad = np.nonzero(~(np.abs(steps - dt) <= 1e-6 * abs(dt)) | (steps <= 0))[0]
-    if bad.size:
-        k = int(bad[0])
-        raise UsageError(f"{path}:{k + 3}: column {header[0]!r}: samples must be uniformly "
-                         f"spaced and increasing (step {steps[k]!r}, expected {dt!r})")
-    unit = "tau" if header[0] == "tau" else "s"
-    return unit, float(t[0]), float(dt), data[:, 1].copy(), data[:, 2].copy()
+
+
+def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any]]:
+    from gyro_ident.offline.mcap_signals import iter_signal_chunks, recorded_params
+
+    if args.params is not None:
+        given = load_params(args.params)
+        found = {g: given for g in (args.gyro or [])}
+    else:
+        found = recorded_params(args.file, allow_truncated=args.allow_truncated)
+    if args.gyro:
+        missing = [g for g in args.gyro if g not in found]
+        if missing:
+            raise UsageError(f"{args.file}: no parameters recorded for gyro(s) "
+                             f"{', '.join(missing)}; give --params")
+        found = {g: found[g] for g in args.gyro}
+    if not found:
+        raise UsageError(f"{args.file}: no parameter sets recorded; give --params "
+                         "(and --gyro ID)")
+    configs = {g: _config(p, args) for g, p in found.items()}
+    bad: Counter[str] = Counter()
+    chunks = iter_signal_chunks(args.file, allow_truncated=args.allow_truncated, bad=bad)
+
+    def counted() -> Iterator[Any]:
+        yield from chunks
+        if bad:
+            print(f"gyro-ident estimate: {sum(bad.values())} signal payloads did not decode "
+                  f"({', '.join(f'{k} {v}' for k, v in sorted(bad.items()))})",
+                  file=sys.stderr)
+
+    return counted(), configs
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the pipeline over the file and print one JSON line per estimate."""
-    prm = load_params(args.params)
-    unit, t0, dt, phi, theta = read_signal_csv(args.file)
-    if unit == "s" and prm.omega1_rad_s is None:
-        raise UsageError(f"{args.file}: time column 't' is in seconds but the parameters "
-                         f"{args.params!r} give no omega1_rad_s; add it or use a 'tau' column")
+    """Run the pipeline over the file and write one record per estimate."""
     if args.chunk < 1 or args.every < 1:
         raise UsageError("--chunk and --every must be positive")
-    # imported here: the input checks above answer fast, without compiling the kernels
-    from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
-    from gyro_ident.protocol.messages import RateMessage
-
-    cfg = EstimatorConfig.model_validate(dict(
-        params=prm, window_periods=args.window_periods, output_decimation=args.every,
-        method=args.method))
-    state = initial_state(args.gyro_id)
-    n = 0
-    for seq, start in enumerate(range(0, phi.size, args.chunk)):
-        stop = min(start + args.chunk, phi.size)
-        chunk = Chunk(gyro_id=args.gyro_id, seq=seq, t0=t0 + start * dt, dt=dt,
-                      time_unit=unit, drive=phi[start:stop], sense=theta[start:stop])
-        state, estimates = step(state, chunk, cfg)
-        for est in estimates:
-            sys.stdout.write(RateMessage(**est.rate_fields()).model_dump_json() + "\n")
-            n += 1
-    if n == 0:
-        raise UsageError(f"{args.file}: too short for one {args.window_periods}-period window "
-                         f"({phi.size} samples)")
+    if _is_mcap(args.file):
+        chunks, configs = _mcap_inputs(args)
+    else:
+        if args.params is None:
+            raise UsageError(f"{args.file}: a CSV needs --params NAME|FILE")
+        prm = load_params(args.params)
+        configs = {args.gyro_id: _config(prm, args)}
+        chunks = _csv_chunks(args, prm)
+    out: IO[str]
+    if args.output is None:
+        out = sys.stdout
+    else:
+        try:
+            out = args.output.open("w", encoding="utf-8", newline="")
+        except OSError as err:
+            raise UsageError(f"cannot write {args.output}: {err.strerror}") from None
+    try:
+        writer = _Writer(out, args.format)
+        for est in _estimates(chunks, configs):
+            writer.write(to_message_fields(est))
+    finally:
+        if out is not sys.stdout:
+            out.close()
+    if writer.count == 0:
+        raise UsageError(f"{args.file}: too short for one {args.window_periods}-period window")
     return 0
