@@ -75,13 +75,6 @@ def deploy_config(name: str, certs: Path, out_dir: Path,
     return out
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago (bind to port 0)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def wait_for(predicate: Callable[[], bool], timeout_s: float, step_s: float = 0.02) -> bool:
     """Poll ``predicate`` until it is true or ``timeout_s`` has passed; its last value."""
     deadline = time.monotonic() + timeout_s
