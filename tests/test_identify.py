@@ -13,7 +13,7 @@ from gyro_ident.params import preset
 
 
 def _measure(prm):
-    a1c, a2c = steady_amplitudes(prm)  # A = a exp(−iΨ): fixed point of the lead's slow flow
+    a1c, a2c = steady_amplitudes(prm)  # A = a exp(−iΨ): fixed point of the slow flow (59)
     return abs(a1c), abs(a2c), np.angle(a2c) - np.angle(a1c)  # Δ = Ψ1 − Ψ2
 
 

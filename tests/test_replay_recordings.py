@@ -13,8 +13,8 @@ Each estimator listens on its own port from the free-port helper. The
 estimator gets ``--params`` with the device model stored in the recording's ``params
 gyro/g1/params`` metadata (what the replay serves on the queryable). One extra pipeline
 (``set5_const`` again) fetches the parameters from the replay instead; it
-must lose no chunk (a race that once dropped the chunk arriving between the query's
-reply and the worker applying it is fixed in the node). All five pipelines run at once
+must lose no chunk (including the one arriving between the query's reply and the worker
+applying it). All five pipelines run at once
 to keep the wall time down.
 """
 

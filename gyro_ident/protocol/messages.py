@@ -149,7 +149,7 @@ class RateWarning(BaseModel):
 
 
 class RateMessage(_Message):
-    """Angular-rate estimate, on ``gyro/<id>/rate`` (issue 4 item 6)."""
+    """Angular-rate estimate, on ``gyro/<id>/rate``."""
 
     gyro_id: GyroId
     seq: int = Field(..., ge=0, description="seq of the last signal chunk in the estimate")
