@@ -55,11 +55,12 @@ def run_checks(env: dict[str, str], pytest_args: list[str]) -> int:
         ("mypy", [str(PY), "-m", "mypy"]),
         ("pytest", [str(PY), "-m", "pytest", *pytest_args]),
     ]
-    for name, cmd in steps:
+    for i, (name, cmd) in enumerate(steps):
         print(f"dev.py: {name}", flush=True)
         code = subprocess.run(cmd, cwd=ROOT, env=env).returncode
         if code != 0:
-            print(f"dev.py: {name} failed (exit {code}); fix it before the next step runs",
+            skipped = ", ".join(n for n, _ in steps[i + 1:]) or "nothing"
+            print(f"dev.py: {name} failed (exit {code}); not run: {skipped}",
                   file=sys.stderr, flush=True)
             return code
     return 0
