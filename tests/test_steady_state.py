@@ -101,7 +101,9 @@ def test_settled_full_integration_matches_stable_branch(
 def test_residual_60_63_vanishes_on_fixed_points_of_the_slow_flow() -> None:
     for prm in (preset("SET1"), preset("SET5").replace(j2=0.05, j4=0.1),
                 preset("SET3").replace(c1=1e-5, c2=1e-5, sigma1=-1e-4)):
-        for s in ss.steady_states(prm):
+        states = ss.steady_states(prm)
+        assert states  # the checks below are not vacuous
+        for s in states:
             f1, f2 = autonomous_rhs(s.a1c, s.a2c, prm)
             scale = abs(prm.f0) + prm.alpha1 * s.a1**3 + prm.alpha2 * s.a2**3  # largest terms
             assert abs(complex(f1)) + abs(complex(f2)) < 1e-9 * scale
