@@ -237,8 +237,8 @@ def _reject(st: GyroEstimatorState, kind: str, msg: str, seq: int | None) -> Gyr
     if kind in ("nonfinite", "bad_length", "bad_time"):  # a hole in the stream
         if st.segment is not None:
             counters = counters.bump(resets=1)
-        last = st.last_seq if seq is None else seq
-        return replace(st, counters=counters, segment=None, next_tau=None, last_seq=last)
+        # the stream state (last_seq) stays: a rejected chunk moves nothing
+        return replace(st, counters=counters, segment=None, next_tau=None)
     return replace(st, counters=counters)
 
 

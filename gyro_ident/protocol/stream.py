@@ -1,0 +1,224 @@
+"""Stream guard: which signal chunks of one gyro id belong to the stream being estimated.
+
+Pure (no Zenoh), explicit state in and out: ``state, verdict = guard(state, chunk,
+now_s, owner_epoch, config)``. The estimator node calls it on every decoded chunk
+*before* the estimator pipeline. Only an accepted chunk moves the current chain, and
+the node keeps the state of an accepted chunk only when the pipeline accepted it too,
+so a rejected chunk never moves the stream state (a refused chunk may start or extend
+a candidate chain, below).
+
+A *chain* is a run of chunks that continue each other: same ``stream_epoch`` (wire v2;
+None for version 1), ``seq`` one more than the last or a *plausible* jump. A forward jump
+of Δ = seq − next_seq > 0 chunks is plausible when the time base allows it: the chunk
+starts at least Δ·dt and at most Δ·``MAX_CHUNK_SAMPLES``·dt after the expected t0 (each
+missing chunk held between 1 and the maximum number of samples), in the same time unit.
+
+A chunk that does not continue the current chain (an implausible jump, a lower or equal
+seq, another epoch) is not believed on its own. It starts or continues a *candidate*
+chain, which replaces the current one only when
+
+* the current chain has been silent for at least ``silence_s`` (no chunk of it since
+  the candidate began and none for ``silence_s``), and
+* the candidate is corroborated: ``corroborate`` consecutive chunks, or a single one when
+  it carries a new ``stream_epoch`` (a restarted publisher or a replay of a v2 recording);
+
+or at once when the gyro's owner epoch (from the liveliness owner's params reply) is
+known and the candidate carries it. While the current chain is alive a second source
+on the same gyro id is refused as ``conflicting_sources`` (never mixed in); a chunk of
+an epoch other than the known owner's is always ``conflicting_sources``.
+
+Refusal kinds (counted by the node): ``duplicate`` (seq equal to the last one),
+``out_of_order`` (lower seq), ``implausible_seq`` (a jump the time base does not allow),
+``conflicting_sources``. Acceptance events: ``stream_switch`` (a candidate took over; the
+pipeline starts afresh, ``new_stream``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Literal, Protocol
+
+from gyro_ident.protocol.wire import MAX_CHUNK_SAMPLES
+
+__all__ = [
+    "GUARD_FAULT_KINDS",
+    "Chain",
+    "ChunkHeader",
+    "GuardConfig",
+    "StreamState",
+    "Verdict",
+    "guard",
+]
+
+#: Every kind :func:`guard` refuses a chunk for, and its acceptance event.
+GUARD_FAULT_KINDS: tuple[str, ...] = (
+    "duplicate", "out_of_order", "implausible_seq", "conflicting_sources", "stream_switch",
+)
+
+Fit = Literal["next", "gap", "duplicate", "out_of_order", "implausible_seq", "epoch"]
+
+
+class ChunkHeader(Protocol):
+    """What the guard reads of a chunk (a decoded ``SignalChunk``)."""
+
+    @property
+    def seq(self) -> int: ...
+    @property
+    def t0(self) -> float: ...
+    @property
+    def dt(self) -> float: ...
+    @property
+    def time_unit(self) -> str: ...
+    @property
+    def count(self) -> int: ...
+    @property
+    def stream_epoch(self) -> int | None: ...
+
+
+@dataclass(frozen=True)
+class GuardConfig:
+    """Guard settings.
+
+    Attributes
+    ----------
+    corroborate
+        Consecutive chunks a candidate chain of the same (or no) epoch needs.
+    silence_s
+        How long the current chain must have been silent before a candidate may
+        replace it (wall-clock seconds of the caller's ``now_s``).
+    time_tolerance
+        Slack of the t0 checks, in samples.
+    """
+
+    corroborate: int = 3
+    silence_s: float = 0.5
+    time_tolerance: float = 1e-3
+
+
+@dataclass(frozen=True)
+class Chain:
+    """A run of chunks that continue each other."""
+
+    epoch: int | None
+    next_seq: int
+    next_t0: float
+    dt: float
+    unit: str
+    first_s: float
+    last_s: float
+    count: int = 1
+
+    def advanced(self, chunk: ChunkHeader, now_s: float) -> Chain:
+        """This chain continued by ``chunk``."""
+        return replace(self, next_seq=chunk.seq + 1, next_t0=chunk.t0 + chunk.count * chunk.dt,
+                       dt=chunk.dt, unit=chunk.time_unit, last_s=now_s, count=self.count + 1)
+
+
+def _chain(chunk: ChunkHeader, now_s: float) -> Chain:
+    return Chain(epoch=chunk.stream_epoch, next_seq=chunk.seq + 1,
+                 next_t0=chunk.t0 + chunk.count * chunk.dt, dt=chunk.dt,
+                 unit=chunk.time_unit, first_s=now_s, last_s=now_s)
+
+
+@dataclass(frozen=True)
+class StreamState:
+    """The guard's state for one gyro id (None fields: nothing seen yet)."""
+
+    current: Chain | None = None
+    candidate: Chain | None = None
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """What to do with one chunk.
+
+    Attributes
+    ----------
+    accept
+        Feed the chunk to the pipeline.
+    kind
+        Refusal kind, or the acceptance event ``stream_switch`` (None: a plain accept).
+    new_stream
+        The pipeline must start afresh before this chunk (a new stream took over).
+    message
+        One line for the log and ``last_fault``.
+    """
+
+    accept: bool
+    kind: str | None = None
+    new_stream: bool = False
+    message: str = ""
+
+
+def _fit(chain: Chain, chunk: ChunkHeader, tol: float) -> Fit:
+    """How ``chunk`` relates to ``chain``."""
+    if chunk.stream_epoch != chain.epoch:
+        return "epoch"
+    seq = chunk.seq
+    if seq == chain.next_seq:
+        return "next"  # t0 or dt breaks are the pipeline's (time_jumps, rate_changes)
+    if seq == chain.next_seq - 1:
+        return "duplicate"
+    if seq < chain.next_seq:
+        return "out_of_order"
+    jump = seq - chain.next_seq
+    if chunk.time_unit != chain.unit:
+        return "implausible_seq"
+    elapsed = chunk.t0 - chain.next_t0
+    slack = tol * chain.dt + 1e-12 * abs(chunk.t0)
+    if jump * chain.dt - slack <= elapsed <= jump * MAX_CHUNK_SAMPLES * chain.dt + slack:
+        return "gap"
+    return "implausible_seq"
+
+
+def guard(state: StreamState, chunk: ChunkHeader, now_s: float,
+          owner_epoch: int | None = None,
+          config: GuardConfig = GuardConfig()) -> tuple[StreamState, Verdict]:
+    """Classify one chunk against the gyro's stream; return the new state and the verdict.
+
+    Parameters
+    ----------
+    state
+        The guard state of the chunk's gyro.
+    chunk
+        The decoded chunk (its header fields).
+    now_s
+        The caller's clock (monotonic seconds) at arrival.
+    owner_epoch
+        The stream epoch of the gyro's liveliness owner, when known.
+    config
+        Guard settings.
+    """
+    epoch = chunk.stream_epoch
+    if owner_epoch is not None and epoch is not None and epoch != owner_epoch:
+        return state, Verdict(False, "conflicting_sources",
+                              message=f"seq {chunk.seq}: stream epoch {epoch:#x} is not the "
+                                      f"owner's {owner_epoch:#x}")
+    cur = state.current
+    if cur is None:
+        return StreamState(_chain(chunk, now_s)), Verdict(True)
+    tol = config.time_tolerance
+    fit = _fit(cur, chunk, tol)
+    if fit in ("next", "gap"):
+        return replace(state, current=cur.advanced(chunk, now_s)), Verdict(True)
+    if owner_epoch is not None and epoch == owner_epoch:  # the owner's stream, at once
+        return StreamState(_chain(chunk, now_s)), Verdict(
+            True, "stream_switch", True, f"seq {chunk.seq}: the owner's stream epoch "
+            f"{epoch:#x} replaces {cur.epoch!r}")
+    cand = state.candidate
+    if cand is not None and _fit(cand, chunk, tol) in ("next", "gap"):
+        cand = cand.advanced(chunk, now_s)
+    else:
+        cand = _chain(chunk, now_s)
+    new_epoch = epoch is not None and epoch != cur.epoch
+    needed = 1 if new_epoch else config.corroborate
+    alive = cur.last_s >= cand.first_s or now_s - cur.last_s < config.silence_s
+    if cand.count >= needed and not alive:
+        return StreamState(replace(cand, count=1)), Verdict(
+            True, "stream_switch", True,
+            f"seq {chunk.seq}: new stream (epoch {epoch!r}, {cand.count} chunk(s)) after "
+            f"{now_s - cur.last_s:.3g} s of silence of the last one")
+    kind = "conflicting_sources" if (new_epoch or cand.count >= needed) else fit
+    return replace(state, candidate=cand), Verdict(
+        False, kind, message=f"seq {chunk.seq} ({fit}) does not continue the stream "
+                             f"(next seq {cur.next_seq}, epoch {cur.epoch!r})")

@@ -1,0 +1,107 @@
+"""The stream guard (gyro_ident.protocol.stream): forged, replayed and restarted streams."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from gyro_ident.protocol.stream import GuardConfig, StreamState, Verdict, guard
+
+N, DT = 1000, 0.01  # samples per chunk, sample interval (s): a chunk lasts 10 s of t0
+
+
+@dataclass(frozen=True)
+class H:
+    seq: int
+    t0: float
+    stream_epoch: int | None = 7
+    dt: float = DT
+    time_unit: str = "s"
+    count: int = N
+
+
+def real(seq: int, epoch: int | None = 7) -> H:
+    return H(seq, seq * N * DT, epoch)
+
+
+def feed(chunks: list[tuple[H, float]], owner: int | None = None,
+         state: StreamState | None = None) -> tuple[StreamState, list[Verdict]]:
+    st = state or StreamState()
+    out = []
+    for h, now in chunks:
+        st, v = guard(st, h, now, owner, GuardConfig())
+        out.append(v)
+    return st, out
+
+
+def test_a_contiguous_stream_is_accepted() -> None:
+    st, vs = feed([(real(k), 0.1 * k) for k in range(5)])
+    assert all(v.accept and v.kind is None for v in vs)
+    assert st.current is not None and st.current.next_seq == 5
+
+
+def test_a_plausible_gap_is_accepted_an_implausible_jump_is_not() -> None:
+    st, _ = feed([(real(0), 0.0), (real(1), 0.1)])
+    _, (gap,) = feed([(real(5), 0.2)], state=st)
+    assert gap.accept  # 3 chunks missing, t0 moved by 4 chunks: the time base allows it
+    forged = H(2**63, real(2).t0)  # the seq of the attack, t0 of the next real chunk
+    st2, (v,) = feed([(forged, 0.2)], state=st)
+    assert not v.accept and v.kind == "implausible_seq"
+    assert st2.current == st.current  # refused: the stream state did not move
+    _, vs = feed([(real(k), 0.2 + 0.1 * k) for k in range(2, 6)], state=st2)
+    assert all(v.accept for v in vs)  # the real stream goes on undisturbed
+
+
+def test_replayed_chunks_with_shifted_seq_are_not_believed() -> None:
+    st, _ = feed([(real(k), 0.1 * k) for k in range(3)])
+    shifted = H(3 + 1000, real(3).t0)  # seq + 1000, time base of the real chunk
+    _, (v,) = feed([(shifted, 0.35)], state=st)
+    assert not v.accept and v.kind == "implausible_seq"
+
+
+def test_interleaved_second_source_is_conflicting_never_mixed() -> None:
+    st, _ = feed([(real(0), 0.0)])
+    kinds = []
+    for k in range(1, 10):
+        st, (v,) = feed([(real(k), 0.1 * k)], state=st)
+        assert v.accept
+        st, (f,) = feed([(H(k, real(k).t0, stream_epoch=99), 0.1 * k + 0.01)], state=st)
+        assert not f.accept
+        kinds.append(f.kind)
+    assert set(kinds) == {"conflicting_sources"}
+
+
+def test_restarted_publisher_with_new_epoch_is_a_new_stream_after_silence() -> None:
+    st, _ = feed([(real(k), 0.1 * k) for k in range(5)])
+    st, (v,) = feed([(real(0, epoch=8), 0.4 + 2.0)], state=st)  # 2 s later, epoch 8, seq 0
+    assert v.accept and v.new_stream and v.kind == "stream_switch"
+    st, (v2,) = feed([(real(1, epoch=8), 2.5)], state=st)
+    assert v2.accept and not v2.new_stream
+
+
+def test_version1_replay_after_silence_needs_corroboration() -> None:
+    st, _ = feed([(real(k, None), 0.1 * (k - 200)) for k in range(200, 205)])
+    vs = []
+    for k in range(3):  # the recording from seq 0, 5 s after the stream stopped
+        st, v = guard(st, real(k, None), 5.0 + 0.1 * k)
+        vs.append(v)
+    assert [v.accept for v in vs] == [False, False, True]
+    assert vs[0].kind == "out_of_order" and vs[2].new_stream
+    st, v = guard(st, real(3, None), 5.3)
+    assert v.accept and not v.new_stream
+
+
+def test_owner_epoch_wins_at_once_and_others_are_refused() -> None:
+    st, _ = feed([(real(0, epoch=99), 0.0)])  # a forger got in first
+    st, (v,) = feed([(real(0, epoch=7), 0.01)], owner=7, state=st)
+    assert v.accept and v.new_stream
+    st, (f,) = feed([(real(1, epoch=99), 0.02)], owner=7, state=st)
+    assert not f.accept and f.kind == "conflicting_sources"
+    _, (ok,) = feed([(real(1, epoch=7), 0.03)], owner=7, state=st)
+    assert ok.accept
+
+
+def test_duplicates_and_out_of_order_are_classified() -> None:
+    st, _ = feed([(real(k), 0.1 * k) for k in range(4)])
+    _, (d,) = feed([(real(3), 0.5)], state=st)
+    _, (o,) = feed([(real(1), 0.5)], state=st)
+    assert (d.kind, o.kind) == ("duplicate", "out_of_order")
