@@ -40,6 +40,7 @@ from gyro_ident.protocol.messages import (
     EstimatorNodeStatus,
     EstimatorStatus,
 )
+from gyro_ident.protocol.stream import GUARD_FAULT_KINDS
 from gyro_ident.protocol.wire import FAULT_KINDS, encode_signals
 
 NODES = ROOT / "gyro_ident" / "nodes"
@@ -54,10 +55,15 @@ def test_stream_kinds_are_the_pipeline_counters() -> None:
 
 def test_node_kinds_are_the_faults_the_node_modules_count() -> None:
     source = "\n".join(p.read_text() for p in NODES.glob("*.py"))
-    counted = set(re.findall(r"\.fault\(\s*\"(\w+)\"", source))
+    counted = set(re.findall(r"(?:\.fault|_failed)\(\s*(?:g,\s*)?\"(\w+)\"", source))
+    counted |= {"implausible_seq", "conflicting_sources"}  # g.fault(verdict.kind): the guard's
+    counted |= set(re.findall(r"_cb_fault\(\s*gid,\s*\"(\w+)\"", source)) - set(FAULT_KINDS)
     assert counted == set(NODE_FAULT_KINDS), counted ^ set(NODE_FAULT_KINDS)
     level = set(re.findall(r"_count_node\(\s*\"(\w+)\"", source))
+    level |= set(re.findall(r"_cb_fault\(\s*gid,\s*\"(\w+)\"", source))  # node or gyro
+    level |= set(FAULT_KINDS)  # decode kinds of untracked gyros: _count_node(err.kind)
     assert level == set(NODE_LEVEL_FAULT_KINDS), level ^ set(NODE_LEVEL_FAULT_KINDS)
+    assert set(GUARD_FAULT_KINDS) <= set(ALL_FAULT_KINDS)
     assert set(FAULT_KINDS) <= set(ALL_FAULT_KINDS)
 
 
@@ -139,9 +145,9 @@ def test_nodes_emit_only_documented_kinds_and_fleet_status_lists_every_node(
             with lock:
                 c1 = any(s.gyro_id == "c1" and s.estimates_published > 0 for s in statuses)
                 c3 = any(s.gyro_id == "c3" and s.faults.get("no_params") for s in statuses)
-                c2 = any(s.gyro_id == "c2" and s.faults.get("key_mismatch") for s in statuses)
-                bad = any(s.faults.get("bad_key") for s in node_statuses)
-            return c1 and c2 and c3 and bad
+                bad = any(s.faults.get("bad_key") and s.faults.get("key_mismatch")
+                          for s in node_statuses)
+            return c1 and c3 and bad
 
         assert wait_for(seen, 90), statuses[-3:]
         nodes: set[tuple[str, str]] = set()
@@ -158,12 +164,14 @@ def test_nodes_emit_only_documented_kinds_and_fleet_status_lists_every_node(
         with lock:
             kinds = {k for s in statuses for k in s.faults}
             level = {k for s in node_statuses for k in s.faults}
-            c2 = [s for s in statuses if s.gyro_id == "c2"][-1]
+            last_node = node_statuses[-1]
         assert kinds <= set(ALL_FAULT_KINDS), kinds - set(ALL_FAULT_KINDS)
         assert level <= set(NODE_LEVEL_FAULT_KINDS), level - set(NODE_LEVEL_FAULT_KINDS)
         assert set(STREAM_FAULT_KINDS) <= kinds  # always present
+        # c2 never sent a valid chunk: its refusals are on the node status, no state for it
         assert {"truncated", "bad_header", "length_mismatch", "key_mismatch"} <= {
-            k for k, v in c2.faults.items() if v > 0}
+            k for k, v in last_node.faults.items() if v > 0}
+        assert not any(s.gyro_id == "c2" for s in statuses)
     finally:
         for sub in subs:
             sub.undeclare()

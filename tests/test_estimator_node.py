@@ -40,7 +40,12 @@ from gyro_ident.estimator.signals import steady_amplitudes
 from gyro_ident.nodes.estimator import decode_rate_attachment
 from gyro_ident.nodes.session import add_zenoh_args, open_session
 from gyro_ident.params import GyroParams, preset
-from gyro_ident.protocol.messages import EstimatorStatus, ParamsMessage, RateMessage
+from gyro_ident.protocol.messages import (
+    EstimatorNodeStatus,
+    EstimatorStatus,
+    ParamsMessage,
+    RateMessage,
+)
 from gyro_ident.protocol.wire import encode_signals
 from sim_node.noise import NoiseConfig
 from sim_node.simulation import SimConfig, simulate
@@ -111,6 +116,12 @@ class World:
     lock: threading.Lock = field(default_factory=threading.Lock)
     subs: list[Any] = field(default_factory=list)
     sent_bad: list[int] = field(default_factory=list)
+    node_status: list[EstimatorNodeStatus] = field(default_factory=list)
+    rate_received: dict[str, float] = field(default_factory=dict)
+
+    def node_faults(self) -> dict[str, int]:
+        with self.lock:
+            return dict(self.node_status[-1].faults) if self.node_status else {}
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -122,11 +133,19 @@ class World:
                 if key.endswith("/rate"):
                     self.rates.setdefault(gid, []).append(
                         (RateMessage.model_validate_json(data), att))
+                    self.rate_received[gid] = time.monotonic()
+                elif key.startswith("gyro/estimator/") and key.endswith("/status"):
+                    self.node_status.append(EstimatorNodeStatus.model_validate_json(data))
                 elif key.endswith("/status") and not key.startswith("gyro/sim/"):
                     self.status.setdefault(gid, []).append(
                         EstimatorStatus.model_validate_json(data))
             except Exception as err:  # asserted empty
                 self.errors.append(f"{key}: {err}")
+
+    def received_at(self, gid: str) -> float:
+        """Monotonic time the last rate sample of ``gid`` arrived here."""
+        with self.lock:
+            return self.rate_received[gid]
 
     def rate_list(self, gid: str) -> list[RateMessage]:
         with self.lock:
@@ -239,9 +258,11 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[World]:
     }
     w = World(tmp=tmp, est=est, session=session, sims=sims)
     w.subs.append(session.declare_subscriber("gyro/**", w.on_sample))
-    # the whole path is up once the estimator reports a fault on a probe key
+    # the whole path is up once the estimator reports a fault on a probe key (on its node
+    # status: a gyro that never sent a valid chunk gets no per-gyro state)
     probe = session.declare_publisher("gyro/probe/signals")
-    assert wait_for(lambda: (probe.put(b"junk"), w.last_status("probe"))[1] is not None, 30)
+    assert wait_for(lambda: (probe.put(b"junk"), w.node_faults().get("bad_header", 0))[1]
+                    > 0, 30)
     probe.undeclare()
     for sim in sims.values():
         sim.proc = subprocess.Popen(sim.argv(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -395,9 +416,9 @@ def test_bad_payloads_counted_and_recovered(world: World) -> None:
         assert abs(r.omega_z / W0 - 1.0) < 1e-5
     after_gap = rates[world.sent_bad.index(6)]
     assert after_gap.window_start_seq == 6 and after_gap.kalman_reset  # not across the gap
-    # the probe key's junk was counted too (4 bytes "junk": bad magic)
-    st = world.last_status("probe")
-    assert st is not None and st.faults.get("bad_header", 0) >= 1
+    # the probe key's junk was counted too (4 bytes "junk": bad magic), on the node status
+    assert world.node_faults().get("bad_header", 0) >= 1
+    assert world.last_status("probe") is None  # no per-gyro state for junk
     assert world.est.poll() is None
 
 
@@ -431,12 +452,20 @@ def test_offline_estimate_matches_node(world: World) -> None:
 
 def test_rate_last_queryable(world: World) -> None:
     got = {}
+    t_ask = time.monotonic()
     for reply in world.session.get("gyro/*/rate/last", timeout=5.0):
         assert reply.ok is not None
         got[str(reply.ok.key_expr)] = RateMessage.model_validate_json(
             reply.ok.payload.to_bytes())
+    t_answered = time.monotonic()
     for gid in world.sims:
-        assert got[f"gyro/{gid}/rate/last"] == world.rate_list(gid)[-1]
+        last = got[f"gyro/{gid}/rate/last"]
+        assert last.model_copy(update={"age_s": None}) == world.rate_list(gid)[-1]
+        # age_s: the reply is as old as the estimate; the sims finished before this test
+        # and the last estimate was received before we asked
+        received = world.received_at(gid)
+        assert last.age_s is not None
+        assert t_ask - received - 0.5 <= last.age_s <= t_answered - received + 0.5
     one = list(world.session.get("gyro/step/rate/last", timeout=5.0))
     assert len(one) == 1 and one[0].ok is not None
     assert str(one[0].ok.key_expr) == "gyro/step/rate/last"
@@ -503,11 +532,14 @@ def test_full_buffer_drops_are_counted_and_the_gyro_filter_holds() -> None:
     add_zenoh_args(parser)
     session = open_session(parser.parse_args(["--connect", f"tcp/127.0.0.1:{port}"]))
     status: list[EstimatorStatus] = []
+    node: list[EstimatorNodeStatus] = []
     other: list[str] = []
 
     def on_sample(sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
-        if key == "gyro/keep/status":
+        if key.startswith("gyro/estimator/") and key.endswith("/status"):
+            node.append(EstimatorNodeStatus.model_validate_json(sample.payload.to_bytes()))
+        elif key == "gyro/keep/status":
             status.append(EstimatorStatus.model_validate_json(sample.payload.to_bytes()))
         elif key.startswith("gyro/other/") and not key.endswith("/signals"):
             other.append(key)
@@ -528,11 +560,10 @@ def test_full_buffer_drops_are_counted_and_the_gyro_filter_holds() -> None:
             nonlocal junk
             pub.put(b"junk")
             junk += 1
-            return bool(status)
+            return bool(node) and node[-1].faults.get("bad_header", 0) > 0
 
         assert wait_for(probe, 30)
-        time.sleep(0.5)  # the junk still in flight is counted by now
-        ov0 = status[-1].faults.get("overflow", 0)
+        ov0 = 0  # junk makes no per-gyro state: keep's faults start at zero
         sent = 30
         for seq in range(sent):
             struct.pack_into("<Qd", buf, 16, seq, seq * n * DT)  # seq, t0: wire.py layout

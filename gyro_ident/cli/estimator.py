@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -39,6 +40,8 @@ from gyro_ident.nodes.runtime import configure_logging, stop_on_signals
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
 from gyro_ident.params import GyroParams, load_params, preset
 from gyro_ident.protocol.keys import validate_gyro_id
+from gyro_ident.protocol.params_check import check_physical
+from gyro_ident.protocol.wire import MAX_PAYLOAD_BYTES
 from gyro_ident.validation import format_validation_error
 
 __all__ = ["build_parser", "build_settings", "main"]
@@ -95,6 +98,16 @@ def build_parser() -> argparse.ArgumentParser:
     node.add_argument("--overflow-wait", type=float, default=1.0, metavar="S",
                       help="how long a full buffer holds up the sender before a chunk is "
                            "dropped and counted as overflow (default 1 s)")
+    node.add_argument("--queue-bytes", type=int, default=256 << 20, metavar="BYTES",
+                      help="payload bytes buffered between Zenoh and the worker (default "
+                           "256 MiB); the buffer is shared fairly between the gyros")
+    node.add_argument("--max-gyros", type=int, default=1000, metavar="N",
+                      help="most gyros served at once; chunks of further ids are refused and "
+                           "counted as gyro_limit (default 1000)")
+    node.add_argument("--gyro-ttl", type=float, default=60.0, metavar="S",
+                      help="drop a gyro's state after S s without a chunk (default 60)")
+    node.add_argument("--stale-after", type=float, default=3.0, metavar="S",
+                      help="status 'stale' after S s without a chunk (default 3)")
     node.add_argument("--fleet", action="store_true",
                       help="share the gyros with the other --fleet estimators: serve only "
                            "those the rendezvous assignment over the live members gives "
@@ -134,7 +147,16 @@ def build_settings(args: argparse.Namespace) -> Any:
     from gyro_ident.nodes.estimator import NodeSettings
 
     validate_zenoh_args(args)
+    for name, value in sorted(vars(args).items()):  # NaN and inf never pass
+        if isinstance(value, float) and not math.isfinite(value):
+            raise UsageError(f"--{name.replace('_', '-')}: must be finite, got {value}")
     params: GyroParams | None = load_params(args.params) if args.params is not None else None
+    if params is not None:
+        try:
+            check_physical(params)
+        except ValueError as err:
+            raise UsageError(f"--params {args.params}: not usable for estimation: {err}") \
+                from None
     fields = _estimator_fields(args)
     try:  # check the estimator options now, against the real or a stand-in device
         cfg = EstimatorConfig.model_validate({**fields, "params": params or preset("SET5")})
@@ -148,12 +170,18 @@ def build_settings(args: argparse.Namespace) -> Any:
             except ValueError as err:
                 raise UsageError(f"--gyro-id: {err}") from None
         ids = tuple(dict.fromkeys(args.gyro_id))
-    for name in ("params_timeout", "params_retry", "status_period", "overflow_wait"):
+    for name in ("params_timeout", "params_retry", "status_period", "overflow_wait",
+                 "gyro_ttl", "stale_after"):
         value = getattr(args, name)
         if not value > 0 or value == float("inf"):
             raise UsageError(f"--{name.replace('_', '-')}: must be > 0 and finite, got {value}")
     if not 1 <= args.queue_size <= 1 << 20:
         raise UsageError(f"--queue-size: must be 1..{1 << 20}, got {args.queue_size}")
+    if not MAX_PAYLOAD_BYTES <= args.queue_bytes <= 1 << 36:
+        raise UsageError(f"--queue-bytes: must be {MAX_PAYLOAD_BYTES}..{1 << 36} (at least "
+                         f"one largest chunk), got {args.queue_bytes}")
+    if not 1 <= args.max_gyros <= 100_000:
+        raise UsageError(f"--max-gyros: must be 1..100000, got {args.max_gyros}")
     node_name = args.node_name or f"est-{os.getpid()}"
     try:  # the name is a key chunk: gyro/estimator/<node>/status and .../alive
         validate_gyro_id(node_name)
@@ -164,7 +192,8 @@ def build_settings(args: argparse.Namespace) -> Any:
         node=node_name, config=config, params=params, gyro_ids=ids,
         params_timeout_s=args.params_timeout, params_retry_s=args.params_retry,
         status_period_s=args.status_period, queue_size=args.queue_size,
-        overflow_wait_s=args.overflow_wait,
+        queue_bytes=args.queue_bytes, overflow_wait_s=args.overflow_wait,
+        max_gyros=args.max_gyros, gyro_ttl_s=args.gyro_ttl, stale_after_s=args.stale_after,
     )
 
 

@@ -22,7 +22,12 @@ import zenoh
 from gyro_ident.estimator.pipeline import Estimate
 from gyro_ident.nodes.stepping import GyroBook
 from gyro_ident.protocol.keys import node_status_key, rate_key, rate_last_key, status_key
-from gyro_ident.protocol.messages import EstimatorNodeStatus, EstimatorStatus, to_json_bytes
+from gyro_ident.protocol.messages import (
+    EstimatorNodeStatus,
+    EstimatorStatus,
+    RateMessage,
+    to_json_bytes,
+)
 from gyro_ident.protocol.rates import encode_rate_attachment, rate_message
 
 __all__ = ["Egress"]
@@ -40,8 +45,8 @@ class Egress:
         self._rate: dict[str, Any] = {}
         self._status: dict[str, Any] = {}
         self._lock = threading.Lock()
-        #: gyro id -> (JSON payload of its latest rate message, monotonic time it went out)
-        self._last: dict[str, tuple[bytes, float]] = {}
+        #: gyro id -> (its latest rate message, monotonic time it went out)
+        self._last: dict[str, tuple[RateMessage, float]] = {}
         self._node_pub: Any = None
 
     def _publishers(self, gyro_id: str) -> tuple[Any, Any]:
@@ -61,7 +66,7 @@ class Egress:
         rate_pub, _ = self._publishers(g.gyro_id)
         for est in estimates:
             conv = rate_message(est)
-            if conv.payload is None:
+            if conv.payload is None or conv.message is None:
                 g.fault("encode_error", f"estimate at seq {est.seq} not encodable: "
                         f"{conv.error}")
                 continue
@@ -75,7 +80,7 @@ class Egress:
                 g.fault("publish_error", f"publish failed: {err}")
                 continue
             with self._lock:
-                self._last[g.gyro_id] = (conv.payload, time.monotonic())
+                self._last[g.gyro_id] = (conv.message, time.monotonic())
             g.published += 1
 
     def publish_status(self, gyro_id: str, status: EstimatorStatus) -> None:
@@ -103,19 +108,21 @@ class Egress:
         with self._lock:
             self._last.pop(gyro_id, None)
 
-    def last_payloads(self) -> list[tuple[str, bytes, float]]:
-        """(gyro id, latest rate payload, monotonic publish time) of every gyro served."""
+    def last_messages(self) -> list[tuple[str, RateMessage, float]]:
+        """(gyro id, latest rate message, monotonic publish time) of every gyro served."""
         with self._lock:
-            return [(g, p, t) for g, (p, t) in self._last.items()]
+            return [(g, m, t) for g, (m, t) in self._last.items()]
 
     def on_query(self, query: zenoh.Query) -> None:
-        """Answer ``gyro/<id>/rate/last`` for every gyro the query's key matches."""
+        """Answer ``gyro/<id>/rate/last`` for every gyro the query's key matches; each
+        reply carries ``age_s``, the seconds since the estimate was published."""
         try:
             wanted = query.key_expr
-            for gid, payload, _ in self.last_payloads():
+            for gid, msg, t_pub in self.last_messages():
                 key = rate_last_key(gid)
                 if wanted.intersects(zenoh.KeyExpr(key)):
-                    query.reply(key, payload, encoding=_JSON)
+                    aged = msg.model_copy(update={"age_s": time.monotonic() - t_pub})
+                    query.reply(key, to_json_bytes(aged), encoding=_JSON)
         except Exception as err:  # a vanished querier must not kill the node
             log.warning("rate/last reply failed: %s", err)
 

@@ -26,17 +26,31 @@ The jobs are split: :mod:`~gyro_ident.nodes.params_resolution` (device parameter
 callbacks and the loop that ties them together, and the :class:`GyroGate` hook through
 which a fleet member (:mod:`gyro_ident.nodes.fleet`) says which gyros it serves.
 
-Threads. The Zenoh callback only copies the payload and attachment into a bounded FIFO
-(:class:`queue.Queue`); all decoding and numerical work runs in the thread that called
-:meth:`EstimatorNode.run`. When the FIFO is full the callback waits up to
-``overflow_wait_s`` (back-pressure: with reliable BLOCK publishers nothing is lost), and
-only then drops the chunk and counts it as ``overflow`` on the gyro's status.
+Threads. The Zenoh callback only copies the payload and attachment into a
+:class:`~gyro_ident.nodes.ingress.FairQueue` (bounded in chunks and bytes, round-robin
+over the gyros); a payload larger than :data:`~gyro_ident.protocol.wire.MAX_PAYLOAD_BYTES`
+is refused before it is copied (``too_large``). All decoding and numerical work runs in
+the thread that called :meth:`EstimatorNode.run`. When the queue has no room the callback
+waits up to ``overflow_wait_s`` (back-pressure: with reliable BLOCK publishers the sender
+slows down), and only then drops the chunk and counts it as ``overflow``.
+
+Per chunk, in the worker: key → gate → decode (limits enforced) → per-gyro state (created
+only now, at most ``max_gyros``, beyond: ``gyro_limit``) → stream guard
+(:mod:`gyro_ident.protocol.stream`: forged, replayed, restarted and second sources) →
+pipeline step → publish. Every refusal is counted: on the gyro's status when the gyro is
+served, else on the node status (``bad_key`` is also logged once per key, a bounded set).
 
 Faults. Decode errors are counted per ``kind`` (:data:`gyro_ident.protocol.wire.FAULT_KINDS`),
 logged once per gyro and kind; the pipeline's own classes and events
 (:class:`~gyro_ident.estimator.pipeline.FaultCounters`) are merged into the same
 ``faults`` mapping. A dropped or undecodable chunk leaves a hole in ``seq``; the pipeline
-sees the gap and restarts its window, so no estimate spans it.
+sees the gap and restarts its window, so no estimate spans it. A new stream taking over
+(restarted simulator, replay) counts ``restarts``.
+
+Staleness and bounds. A gyro without a chunk for ``stale_after_s`` reports ``stale`` once
+and then publishes no periodic status until it revives; after ``gyro_ttl_s`` without a
+chunk its state is dropped (a last status ``evicted``, ``rate/last`` withdrawn, counted
+``evicted`` on the node status). ``rate/last`` replies carry ``age_s``.
 
 Latency. The chunk's publish time is the signal attachment's when present, else the
 Zenoh sample timestamp, else the time the callback received it.
@@ -49,13 +63,14 @@ import queue
 import threading
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import zenoh
 
 from gyro_ident.estimator.pipeline import initial_state
 from gyro_ident.nodes.egress import Egress
+from gyro_ident.nodes.ingress import FairQueue
 from gyro_ident.nodes.params_resolution import ParamsResolver
 from gyro_ident.nodes.status_schedule import StatusSchedule
 from gyro_ident.nodes.stepping import GyroBook, fresh_segment, step_chunk
@@ -66,7 +81,14 @@ from gyro_ident.protocol.rates import (
     decode_rate_attachment,
     encode_rate_attachment,
 )
-from gyro_ident.protocol.wire import SignalChunk, SignalDecodeError, decode_signals
+from gyro_ident.protocol.stream import GuardConfig, StreamState, guard
+from gyro_ident.protocol.wire import (
+    MAX_CHUNK_SAMPLES,
+    MAX_PAYLOAD_BYTES,
+    SignalChunk,
+    SignalDecodeError,
+    decode_signals,
+)
 
 __all__ = [
     "RATE_ATTACHMENT",
@@ -79,6 +101,11 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+#: Most distinct keys whose bad_key is logged (the rest are counted only).
+_LOGGED_KEYS = 256
+#: Most chunks waiting for a gyro's parameters.
+_BACKLOG = 256
 
 
 @dataclass(frozen=True)
@@ -102,9 +129,19 @@ class NodeSettings:
     status_period_s
         Period of the status messages.
     queue_size
-        Capacity of the FIFO between the Zenoh callback and the worker, in chunks.
+        Capacity of the queue between the Zenoh callback and the worker, in chunks.
+    queue_bytes
+        Capacity of that queue in payload bytes.
     overflow_wait_s
         How long the callback waits for room before dropping a chunk.
+    max_gyros
+        Most gyros with per-gyro state; chunks of further ids are refused (``gyro_limit``).
+    gyro_ttl_s
+        A gyro without a chunk for this long is evicted.
+    stale_after_s
+        A gyro without a chunk for this long reports ``stale``.
+    guard
+        Stream guard settings.
     """
 
     node: str
@@ -115,7 +152,12 @@ class NodeSettings:
     params_retry_s: float = 5.0
     status_period_s: float = 1.0
     queue_size: int = 4096
+    queue_bytes: int = 256 << 20
     overflow_wait_s: float = 1.0
+    max_gyros: int = 1000
+    gyro_ttl_s: float = 60.0
+    stale_after_s: float = 3.0
+    guard: GuardConfig = field(default_factory=GuardConfig)
 
 
 class GyroGate(Protocol):
@@ -194,20 +236,25 @@ class EstimatorNode:
         self.session = session
         self.settings = settings
         self.gate: GyroGate = gate if gate is not None else AllGyros(settings.gyro_ids)
-        self.fifo: queue.Queue[_Item] = queue.Queue(maxsize=settings.queue_size)
+        self.fifo: FairQueue[_Item] = FairQueue(settings.queue_size, settings.queue_bytes)
         self.gyros: dict[str, GyroBook] = {}
         self.parked: dict[str, GyroBook] = {}
         #: Refusals that belong to no served gyro (``EstimatorNodeStatus.faults``).
         self.node_faults: dict[str, int] = {}
-        self._overflow: dict[str, int] = {}  # written by the callback thread
+        self._logged_keys: set[str] = set()
+        self._logged_kinds: set[str] = set()
+        self._cb_faults: dict[tuple[str | None, str], int] = {}  # callback thread
         self._lock = threading.Lock()
+        self._alive: queue.SimpleQueue[tuple[str, bool]] = queue.SimpleQueue()
         self.params = ParamsResolver(session, settings.config, settings.params,
                                      settings.params_timeout_s, settings.params_retry_s,
                                      self._may_ask)
         self.egress = Egress(session)
         self.schedule = StatusSchedule(settings.node, settings.status_period_s)
+        cfg_max = int(settings.config.get("max_chunk_samples", MAX_CHUNK_SAMPLES))
+        self.max_count = min(MAX_CHUNK_SAMPLES, cfg_max)
         self._declared: list[Any] = []
-        self._next_status_check = 0.0
+        self._next_check = 0.0
         self._next_node_status = 0.0
 
     # ------------------------------------------------------------------ Zenoh side
@@ -218,9 +265,20 @@ class EstimatorNode:
     def _may_ask(self, gid: str) -> bool:
         return self._wanted(gid) and self.gate.ready() and self.gate.serves(gid)
 
+    def _cb_fault(self, gid: str | None, kind: str) -> None:
+        """Count a refusal in the callback thread (merged by the worker)."""
+        with self._lock:
+            k = (gid, kind) if len(self._cb_faults) < 4096 else (None, kind)
+            self._cb_faults[k] = self._cb_faults.get(k, 0) + 1
+
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        """Zenoh callback: copy and enqueue, nothing else."""
+        """Zenoh callback: size check, copy and enqueue, nothing else."""
         key = str(sample.key_expr)
+        gid = gyro_id_from_key(key)
+        size = len(sample.payload)
+        if size > MAX_PAYLOAD_BYTES:  # refused before it is copied
+            self._cb_fault(gid, "too_large")
+            return
         att = sample.attachment
         ts = sample.timestamp
         zt = None
@@ -231,20 +289,14 @@ class EstimatorNode:
                 zt = None
         item = _Item(key, sample.payload.to_bytes(), None if att is None else att.to_bytes(),
                      time.time(), zt)
-        gid = gyro_id_from_key(key)
-        if gid is not None:
-            self.params.request(gid)
-        try:
-            self.fifo.put(item, timeout=self.settings.overflow_wait_s)
-        except queue.Full:
-            with self._lock:
-                self._overflow[gid or "?"] = self._overflow.get(gid or "?", 0) + 1
+        if not self.fifo.put(key, item, size, self.settings.overflow_wait_s):
+            self._cb_fault(gid, "overflow")
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
-        """A simulator's liveliness token appeared: ask its parameters right away."""
+        """A simulator's liveliness token appeared or went away (worker applies it)."""
         gid = gyro_id_from_key(str(sample.key_expr))
-        if gid is not None and sample.kind == zenoh.SampleKind.PUT:
-            self.params.request(gid)
+        if gid is not None:
+            self._alive.put((gid, sample.kind == zenoh.SampleKind.PUT))
 
     def _declare(self) -> None:
         s = self.session
@@ -277,27 +329,42 @@ class EstimatorNode:
         g = self.gyros.get(gyro_id)
         if g is None:
             g = GyroBook(gyro_id=gyro_id, state=initial_state(gyro_id),
-                         config=self.params.initial_config())
+                         config=self.params.initial_config(), last_chunk_s=time.monotonic())
             self.gyros[gyro_id] = g
         return g
 
     def _on_params(self, ev: Any) -> None:
         """Apply a params event in the worker thread (to a served or parked gyro)."""
-        if not self._wanted(ev.gyro_id):
+        g = self.gyros.get(ev.gyro_id) or self.parked.get(ev.gyro_id)
+        if g is None:  # evicted meanwhile, or never served: nothing to configure
+            if ev.done:
+                self.params.forget(ev.gyro_id)
             return
-        g = self.parked.get(ev.gyro_id) or self._book(ev.gyro_id)
         if self.params.apply(ev, g) and ev.gyro_id in self.gyros:
             backlog, g.backlog = g.backlog, []
             for chunk, t_chunk in backlog:
-                self._step(g, chunk, t_chunk)
+                self._step(g, chunk, t_chunk, None)
 
     def _drain_events(self) -> None:
-        while True:
+        for _ in range(1024):  # bounded per loop turn
             try:
                 ev = self.params.events.get_nowait()
             except queue.Empty:
-                return
+                break
             self._on_params(ev)
+        for _ in range(1024):
+            try:
+                gid, alive = self._alive.get_nowait()
+            except queue.Empty:
+                break
+            g = self.gyros.get(gid)
+            if not alive:
+                if g is not None:
+                    g.owner_epoch = None  # the owner is gone; a new one must announce itself
+            elif g is not None:
+                self.params.refresh(gid)
+            elif len(self.gyros) < self.settings.max_gyros:
+                self.params.request(gid)  # ask ahead of the first chunk
 
     def _release(self, gid: str) -> None:
         """Stop serving ``gid`` (the gate gives it to another node)."""
@@ -313,20 +380,32 @@ class EstimatorNode:
             g.state = fresh_segment(g.state)
         self.egress.withdraw(gid)
         g.backlog = []
+        g.stream = StreamState()
         self.parked[gid] = g
+        while len(self.parked) > self.settings.max_gyros:  # bounded: forget the oldest
+            self.parked.pop(next(iter(self.parked)))
 
-    def _take_over(self, gid: str) -> None:
+    def _take_over(self, gid: str) -> GyroBook:
         g = self.parked.pop(gid)
         g.state = fresh_segment(g.state)
+        g.stream = StreamState()
         self.gyros[gid] = g
         g.fault("takeover", f"gyro {gid} taken over by {self.settings.node} "
                 f"({self.gate.describe(gid)})")
         self.params.request(gid)
+        return g
+
+    def _bad_key(self, key: str) -> None:
+        self._count_node("bad_key")
+        if key not in self._logged_keys and len(self._logged_keys) < _LOGGED_KEYS:
+            self._logged_keys.add(key)
+            log.warning("chunk on %r: not gyro/<id>/signals of a served gyro id (counted as "
+                        "bad_key; further chunks on this key are counted, not logged)", key)
 
     def _handle(self, item: _Item) -> None:
         gid = gyro_id_from_key(item.key)
         if gid is None or not self._wanted(gid):
-            self._count_node("bad_key")
+            self._bad_key(item.key)
             return
         if not self.gate.ready():
             self._count_node("not_served")
@@ -335,14 +414,45 @@ class EstimatorNode:
             self._count_node("not_served")
             self._release(gid)
             return
-        if gid in self.parked:
-            self._take_over(gid)
-        g = self._book(gid)
+        g = self.gyros.get(gid)
         try:
-            chunk = decode_signals(item.payload, item.attachment, key=item.key)
+            chunk = decode_signals(item.payload, item.attachment, key=item.key,
+                                   max_count=self.max_count)
         except SignalDecodeError as err:
-            g.fault(err.kind, str(err))
+            if g is not None:
+                g.fault(err.kind, str(err))
+            else:  # no state for a gyro that never sent a valid chunk
+                self._count_node(err.kind)
+                if err.kind not in self._logged_kinds:
+                    self._logged_kinds.add(err.kind)
+                    log.warning("%s: %s (untracked gyro; further %s are counted on the node "
+                                "status, not logged)", item.key, err, err.kind)
             return
+        if g is None:
+            if gid in self.parked:
+                g = self._take_over(gid)
+            elif len(self.gyros) >= self.settings.max_gyros:
+                self._count_node("gyro_limit")
+                return
+            else:
+                g = self._book(gid)
+                self.params.request(gid)
+        now = time.monotonic()
+        g.last_chunk_s = now
+        if g.stale_reported:
+            g.stale_reported = False
+            g.dirty = True
+        stream, verdict = guard(g.stream, chunk, now, g.owner_epoch, self.settings.guard)
+        if not verdict.accept:
+            g.stream = stream  # only the candidate chain moved
+            g.fault(verdict.kind or "out_of_order", verdict.message)
+            return
+        if verdict.new_stream:
+            log.info("gyro %s: %s", gid, verdict.message)
+            g.state = fresh_segment(g.state)
+            g.state = replace(g.state, counters=g.state.counters.bump(restarts=1))
+            g.backlog = []
+            g.dirty = True
         t_chunk = chunk.publish_time_unix_s
         if t_chunk is None:
             t_chunk = item.zenoh_time_s if item.zenoh_time_s is not None else item.received_s
@@ -350,38 +460,73 @@ class EstimatorNode:
             # a reply may have landed between the last drain and this chunk: apply it first
             self._drain_events()
         if g.config is None:
-            if self.params.pending(gid) and len(g.backlog) < self.settings.queue_size:
+            if self.params.pending(gid) and len(g.backlog) < _BACKLOG:
                 g.backlog.append((chunk, t_chunk))  # replayed when the parameters arrive
+                g.stream = stream
             else:
                 g.fault("no_params", f"chunk {chunk.seq} dropped: no device parameters")
             return
-        self._step(g, chunk, t_chunk)
+        self._step(g, chunk, t_chunk, stream)
 
-    def _step(self, g: GyroBook, chunk: SignalChunk, t_chunk: float) -> None:
+    def _step(self, g: GyroBook, chunk: SignalChunk, t_chunk: float,
+              stream: StreamState | None) -> None:
+        accepted = g.state.counters.accepted
         estimates = step_chunk(g, chunk)
+        if stream is not None and g.state.counters.accepted > accepted:
+            g.stream = stream  # a chunk the pipeline rejected moves nothing
         if estimates:
             self.egress.publish_rates(g, estimates, t_chunk)
 
+    def _evict(self, now: float) -> None:
+        ttl = self.settings.gyro_ttl_s
+        for gid in [gid for gid, g in self.gyros.items() if now - g.last_chunk_s > ttl]:
+            g = self.gyros.pop(gid)
+            self._put_status(g, "evicted")
+            self.egress.withdraw(gid)
+            self.params.forget(gid)
+            self._count_node("evicted")
+            log.info("gyro %s evicted: no chunk for %.3g s", gid, now - g.last_chunk_s)
+
     # ------------------------------------------------------------------ status
+    def _state(self, g: GyroBook, now: float) -> str:
+        if g.config is None:
+            return "waiting_params"
+        if now - g.last_chunk_s > self.settings.stale_after_s:
+            return "stale"
+        return "running" if g.state.segment is not None else "idle"
+
     def _put_status(self, g: GyroBook, state: str | None = None) -> None:
-        self.egress.publish_status(g.gyro_id, self.schedule.message(g, state))
-        self.schedule.sent(g, time.monotonic())
+        now = time.monotonic()
+        self.egress.publish_status(g.gyro_id, self.schedule.message(
+            g, state or self._state(g, now)))
+        self.schedule.sent(g, now)
+
+    def _merge_callback_faults(self) -> None:
+        if not self._cb_faults:
+            return
+        with self._lock:
+            counts, self._cb_faults = self._cb_faults, {}
+        for (gid, kind), n in counts.items():
+            g = None if gid is None else self.gyros.get(gid)
+            if g is not None:
+                g.fault(kind, f"{n} chunk(s) dropped: " + (
+                    f"queue full for {self.settings.overflow_wait_s:g} s" if kind == "overflow"
+                    else f"payload above {MAX_PAYLOAD_BYTES} bytes"), n)
+            else:
+                self._count_node(kind, n)
 
     def _statuses(self) -> None:
         """Publish the statuses that are due or whose fault counts changed."""
-        if self._overflow:
-            with self._lock:
-                overflow, self._overflow = self._overflow, {}
-            for gid, n in overflow.items():
-                if gid != "?" and gid in self.gyros:
-                    self.gyros[gid].fault("overflow", "FIFO full for "
-                                          f"{self.settings.overflow_wait_s:g} s: chunk "
-                                          "dropped", n)
-                else:
-                    self._count_node("overflow", n)
+        self._merge_callback_faults()
         now = time.monotonic()
         for g in self.schedule.due(self.gyros.values(), now):
-            self._put_status(g)
+            state = self._state(g, now)
+            if state == "stale":
+                if g.stale_reported and not g.dirty:
+                    g.next_status = now + self.settings.status_period_s
+                    continue  # reported once; quiet until it revives or is evicted
+                g.stale_reported = True
+            self._put_status(g, state)
         if now >= self._next_node_status:
             self._put_node_status("running")
 
@@ -398,20 +543,21 @@ class EstimatorNode:
             self.schedule.restart()
             while not stop.is_set():
                 self._drain_events()
-                try:
-                    item = self.fifo.get(timeout=0.05)
-                except queue.Empty:
-                    self._statuses()
-                    continue
-                self._handle(item)
+                item = self.fifo.get(0.05)
+                if item is not None:
+                    self._handle(item)
                 now = time.monotonic()
-                if now >= self._next_status_check:  # bounded cost per chunk
-                    self._next_status_check = now + 0.02
+                if now >= self._next_check:  # bounded cost per chunk
+                    self._next_check = now + 0.02
                     self._statuses()
+                    self._evict(now)
+            self.fifo.close()  # wakes callbacks waiting for room: undeclare is prompt
+            self._merge_callback_faults()
             for g in self.gyros.values():
                 self._put_status(g, "stopped")
             self._put_node_status("stopped")
         finally:
+            self.fifo.close()
             self._undeclare()
             self.gate.close()
             time.sleep(0.05)

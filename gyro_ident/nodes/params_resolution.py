@@ -1,13 +1,24 @@
-"""Where the estimator node gets each gyro's device parameters.
+"""Where the estimator node gets each gyro's device parameters, and whom it trusts.
 
 With ``--params`` every gyro uses the given model. Otherwise the node asks the
 simulator's queryable ``gyro/<id>/params``: at most one bounded query per gyro in flight,
-none once the gyro has a model, none before ``retry_s`` after a failed one. Replies and
-the end of each query reach the worker thread through :attr:`ParamsResolver.events`, in
-order; :meth:`ParamsResolver.apply` turns them into the gyro's
-:class:`~gyro_ident.estimator.pipeline.EstimatorConfig` or into the faults
-``params_unavailable`` (query failed or unusable) and ``no_params`` (chunks dropped
-meanwhile).
+none once the gyro has a model, none before ``retry_s`` after a failed one. Every reply
+of a query is collected (worker thread, through :attr:`ParamsResolver.events`) and
+judged when the query ends:
+
+* replies that disagree (two sources answering for one gyro) are all refused:
+  ``params_conflict``, retried after ``retry_s``;
+* a model that fails the physical checks (:func:`gyro_ident.protocol.params_check.
+  physical_problems`: damping > 0, f0 ≠ 0, …) or the estimator options is refused:
+  ``params_unavailable``;
+* otherwise the model is applied, and its ``stream_epoch`` becomes the gyro's *owner
+  epoch*: the stream guard then refuses chunks of any other epoch
+  (``conflicting_sources``).
+
+When the gyro's liveliness token ``gyro/<id>/alive`` goes away the owner epoch is
+forgotten; when it comes back (a restarted simulator) the parameters are asked again
+(:meth:`ParamsResolver.refresh`). Chunks that arrive before a model is known wait in a
+bounded backlog, dropped and counted as ``no_params`` when the query fails.
 """
 
 from __future__ import annotations
@@ -28,6 +39,7 @@ from gyro_ident.nodes.stepping import GyroBook
 from gyro_ident.params import GyroParams
 from gyro_ident.protocol.keys import params_key
 from gyro_ident.protocol.messages import ParamsMessage
+from gyro_ident.protocol.params_check import check_physical
 
 __all__ = ["ParamsEvent", "ParamsResolver"]
 
@@ -76,9 +88,11 @@ class ParamsResolver:
         self._configured: set[str] = set()
         self._in_flight: set[str] = set()
         self._retry_at: dict[str, float] = {}
+        self._replies: dict[str, list[ParamsEvent]] = {}  # worker thread only
 
     def config(self, prm: GyroParams) -> EstimatorConfig:
-        """The estimator configuration of a device (raises on invalid values)."""
+        """The estimator configuration of a device (raises ``ValueError`` if unusable)."""
+        check_physical(prm)
         return EstimatorConfig.model_validate({**self.config_fields, "params": prm})
 
     def initial_config(self) -> EstimatorConfig | None:
@@ -95,6 +109,14 @@ class ParamsResolver:
         with self._lock:
             self._configured.discard(gyro_id)
             self._retry_at.pop(gyro_id, None)
+        self._replies.pop(gyro_id, None)
+
+    def refresh(self, gyro_id: str) -> None:
+        """Ask again now (the gyro's liveliness token came back: maybe a new owner)."""
+        with self._lock:
+            self._configured.discard(gyro_id)
+            self._retry_at.pop(gyro_id, None)
+        self.request(gyro_id)
 
     def request(self, gid: str) -> None:
         """Start an asynchronous, bounded query of ``gyro/<id>/params`` (any thread)."""
@@ -136,35 +158,57 @@ class ParamsResolver:
             self.events.put(ParamsEvent(gid, error=f"params query failed: {err}"))
             on_done()
 
+    def _failed(self, g: GyroBook, kind: str, reason: str) -> None:
+        with self._lock:
+            self._retry_at[g.gyro_id] = time.monotonic() + self.retry_s
+        g.fault(kind, reason)
+        if g.backlog:
+            g.fault("no_params", f"{len(g.backlog)} chunk(s) dropped: no device "
+                    "parameters", len(g.backlog))
+            g.backlog = []
+
     def apply(self, ev: ParamsEvent, g: GyroBook) -> bool:
         """Apply one event to ``g`` (worker thread); True when ``g`` just got its model.
 
-        The caller then replays ``g.backlog``. At the end of a query without a usable
-        reply the failure is counted and the backlog dropped (counted ``no_params``).
+        Replies are collected until the query's end; then they are judged (see the
+        module docstring). The caller replays ``g.backlog`` on True.
         """
-        configured = False
-        if ev.message is not None and g.config is None:
-            try:
-                g.config = self.config(ev.message.params)
-            except (ValidationError, ValueError) as err:
-                g.params_error = f"parameters from {params_key(g.gyro_id)} unusable: {err}"
-            else:
-                with self._lock:
-                    self._configured.add(g.gyro_id)
-                log.info("gyro %s: device parameters from %s", g.gyro_id,
-                         params_key(g.gyro_id))
-                configured = True
-        elif ev.error is not None:
-            g.params_error = ev.error
-        if ev.done and g.config is None:
-            reason = g.params_error or (f"no reply from {params_key(g.gyro_id)} within "
-                                        f"{self.timeout_s:g} s")
-            g.params_error = None
-            with self._lock:
-                self._retry_at[g.gyro_id] = time.monotonic() + self.retry_s
-            g.fault("params_unavailable", reason)
-            if g.backlog:
-                g.fault("no_params", f"{len(g.backlog)} chunk(s) dropped: no device "
-                        "parameters", len(g.backlog))
-                g.backlog = []
-        return configured
+        if not ev.done:
+            replies = self._replies.setdefault(g.gyro_id, [])
+            if len(replies) < 16:  # bounded: more repliers than this is a conflict anyway
+                replies.append(ev)
+            return False
+        replies = self._replies.pop(g.gyro_id, [])
+        messages = [r for r in replies if r.message is not None]
+        errors = [r.error for r in replies if r.error is not None]
+        key = params_key(g.gyro_id)
+        if not messages:
+            if g.config is None:
+                reason = errors[0] if errors else (f"no reply from {key} within "
+                                                   f"{self.timeout_s:g} s")
+                self._failed(g, "params_unavailable", reason)
+            return False
+        distinct = {m.message.model_dump_json(exclude={"node"}) for m in messages
+                    if m.message is not None}
+        if len(distinct) > 1:
+            repliers = sorted({str(m.replier) for m in messages})
+            self._failed(g, "params_conflict", f"{len(messages)} different replies on {key} "
+                         f"(from {', '.join(repliers)}): all refused")
+            g.owner_epoch = None
+            return False
+        msg = messages[0].message
+        assert msg is not None
+        try:
+            config = self.config(msg.params)
+        except (ValidationError, ValueError) as err:
+            self._failed(g, "params_unavailable", f"parameters from {key} unusable: {err}")
+            return False
+        first = g.config is None
+        g.config = config
+        g.owner_epoch = msg.stream_epoch
+        with self._lock:
+            self._configured.add(g.gyro_id)
+        log.info("gyro %s: device parameters from %s (replier %s, stream epoch %s)",
+                 g.gyro_id, key, messages[0].replier,
+                 "none" if msg.stream_epoch is None else f"{msg.stream_epoch:#x}")
+        return first

@@ -26,6 +26,7 @@ from gyro_ident.estimator.pipeline import (
     initial_state,
     step,
 )
+from gyro_ident.protocol.stream import StreamState
 from gyro_ident.protocol.wire import SignalChunk
 
 __all__ = ["ALIASES", "NOT_FAULTS", "GyroBook", "fresh_segment", "step_chunk"]
@@ -53,6 +54,14 @@ class GyroBook:
     published: int = 0
     dirty: bool = True  # a fault count changed since the last status
     next_status: float = 0.0
+    #: Stream guard state (:mod:`gyro_ident.protocol.stream`).
+    stream: StreamState = field(default_factory=StreamState)
+    #: Stream epoch of the gyro's liveliness owner (from its params reply), if known.
+    owner_epoch: int | None = None
+    #: Monotonic time of the last chunk that decoded (staleness, eviction).
+    last_chunk_s: float = 0.0
+    #: A ``stale`` status went out since the last chunk.
+    stale_reported: bool = False
 
     def faults(self) -> dict[str, int]:
         """Count per fault kind: the pipeline's and the node's, merged."""

@@ -69,13 +69,15 @@ STREAM_FAULT_KINDS: tuple[str, ...] = (
 #: Faults the estimator node counts per gyro (present once they happened): see
 #: ``docs/wire-format.md`` for the meaning of each.
 NODE_FAULT_KINDS: tuple[str, ...] = (
-    "overflow", "params_unavailable", "no_params", "internal_error", "encode_error",
-    "nonfinite_output", "publish_error", "takeover",
+    "overflow", "params_unavailable", "params_conflict", "no_params", "internal_error",
+    "encode_error", "nonfinite_output", "publish_error", "takeover", "implausible_seq",
+    "conflicting_sources",
 )
 
 #: Refusals the estimator node counts for no particular gyro, on its node status
 #: (:class:`EstimatorNodeStatus` on ``gyro/estimator/<node>/status``).
-NODE_LEVEL_FAULT_KINDS: tuple[str, ...] = ("bad_key", "overflow", "not_served")
+NODE_LEVEL_FAULT_KINDS: tuple[str, ...] = (
+    "bad_key", "overflow", "not_served", "gyro_limit", "evicted", *FAULT_KINDS)
 
 #: Every fault kind an EstimatorStatus may count (decode kinds, stream kinds, node kinds).
 ALL_FAULT_KINDS: tuple[str, ...] = tuple(dict.fromkeys(
@@ -206,6 +208,9 @@ class RateMessage(_Message):
     )
     n_samples: int | None = Field(default=None, ge=0, description="samples behind this estimate")
     kalman_reset: bool | None = Field(default=None, description="filter re-initialised here")
+    age_s: float | None = Field(
+        default=None, ge=0.0,
+        description="only in gyro/<id>/rate/last replies: seconds since it was published")
 
 
 class EstimatorStatus(_Message):

@@ -50,9 +50,10 @@ __all__ = [
     "guard",
 ]
 
-#: Every kind :func:`guard` refuses a chunk for, and its acceptance event.
+#: Every kind :func:`guard` refuses a chunk for (its acceptance event ``stream_switch``
+#: is counted by the node as a restart).
 GUARD_FAULT_KINDS: tuple[str, ...] = (
-    "duplicate", "out_of_order", "implausible_seq", "conflicting_sources", "stream_switch",
+    "duplicate", "out_of_order", "implausible_seq", "conflicting_sources",
 )
 
 Fit = Literal["next", "gap", "duplicate", "out_of_order", "implausible_seq", "epoch"]
