@@ -24,9 +24,10 @@ import jsonschema
 import numpy as np
 import pytest
 import zenoh
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
+from router_process import free_port
 
 from gyro_ident.nodes.session import add_zenoh_args, open_session
 from gyro_ident.offline.recording import RawSample, RecordingWriter
@@ -292,6 +293,19 @@ def stream_read(path: Path) -> tuple[list[Sent], bool]:
     return got, complete
 
 
+def standard_read(path: Path) -> tuple[list[Sent], list[Sent]]:
+    """Raw messages as the standard mcap readers see them: the seeking reader (needs the
+    summary and footer) and the non-seeking one."""
+    out = []
+    for seeking in (True, False):
+        with path.open("rb") as fh:
+            reader = make_reader(fh) if seeking else NonSeekingReader(fh, validate_crcs=True)
+            out.append([as_sent(ch.metadata["zenoh_key"], msg.data)
+                        for _, ch, msg in reader.iter_messages()
+                        if ch.message_encoding == "zenoh-sample/1"])
+    return out[0], out[1]
+
+
 def test_sigkill_leaves_a_readable_file(tmp_path: Path,
                                         capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "killed.mcap"
@@ -323,6 +337,29 @@ def test_sigkill_leaves_a_readable_file(tmp_path: Path,
     from gyro_ident.offline.recording import scan_recording
 
     assert scan_recording(cut, allow_truncated=True).n_raw == len(prefix)
+    # record --repair: a new, valid file every standard reader accepts; never overwrites
+    assert main(["record", "--repair", str(out)]) == 0
+    fixed = tmp_path / "killed.repaired.mcap"
+    assert standard_read(fixed) == (got, got)
+    assert main(["record", "--repair", str(out)]) == 2  # the output exists
+    assert main(["record", "--repair", str(cut), "--output", str(tmp_path / "c.mcap")]) == 0
+    assert standard_read(tmp_path / "c.mcap") == (prefix, prefix)
+
+
+@pytest.mark.parametrize("bad", [
+    ["--chunk-size", "0"], ["--queue-size", "0"], ["--queue-size", "-3"],
+    ["--flush-interval", "nan"], ["--params-timeout", "nan"], ["--duration", "nan"],
+    ["--count", "0"], ["--node-name", "a/b"], ["--output", "x.mcap"],
+])
+def test_bad_record_options_never_touch_the_recording(tmp_path: Path, bad: list[str]) -> None:
+    precious = tmp_path / "good.mcap"
+    precious.write_bytes(b"an existing recording")
+    res = subprocess.run(cli("record", str(precious), "--connect", LOOP.format(free_port()),
+                             *bad), cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2, res.stderr
+    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    assert bad[0] in res.stderr
+    assert precious.read_bytes() == b"an existing recording"
 
 
 def test_under_load_nothing_is_lost(tmp_path: Path) -> None:
