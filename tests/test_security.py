@@ -17,6 +17,7 @@ Expected outcomes (zenoh 1.10.2):
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import time
 from collections.abc import Iterator
@@ -380,3 +381,79 @@ def test_real_nodes_through_the_secured_router(router: RouterProcess, certs: Pat
     assert got_rate, f"no rate message; estimator: {err}; sim: {sim.stderr}"
     assert json.loads(rates.got[0])["gyro_id"] == "g7"
     assert estimator.returncode == 0, err
+
+
+# --- per-gyro authorisation (deploy/router-tls-per-gyro.json5) ---------------------------
+
+@pytest.fixture(scope="module")
+def per_gyro(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, zenoh.Session]]:
+    """The per-gyro router with identities sim-g1, sim-g2, estimator, recorder."""
+    certs = tmp_path_factory.mktemp("certs-per-gyro")
+    subprocess.run(["bash", str(DEPLOY / "make-dev-ca.sh"), str(certs)], check=True,
+                   capture_output=True, timeout=60,
+                   env={**os.environ, "EXTRA_IDS": "sim-g1 sim-g2"})
+    cfg = deploy_config("router-tls-per-gyro.json5", certs, tmp_path_factory.mktemp("r"),
+                        {'"tls/127.0.0.1:7447"': '"tls/127.0.0.1:0"'})
+    router = RouterProcess("--config", str(cfg)).wait_ready()
+    ep = router.endpoint("tls")
+    sessions = {name: zenoh.open(client_config("sim", certs, ep, **as_identity(certs, name)))
+                for name in ("sim-g1", "sim-g2")}
+    sessions.update({role: zenoh.open(client_config(role, certs, ep))
+                     for role in ("estimator", "recorder")})
+    yield sessions
+    for s in sessions.values():
+        s.close()
+    router.stop()
+
+
+def test_per_gyro_acl_each_simulator_only_its_own_gyro(
+        per_gyro: dict[str, zenoh.Session]) -> None:
+    inbox = Inbox(per_gyro["recorder"], "gyro/g2/signals")
+    try:
+        only_genuine_arrives(
+            inbox, [(per_gyro["sim-g1"], b"forged-by-sim-g1"),
+                    (per_gyro["estimator"], b"forged-by-estimator")],
+            matched_publisher(per_gyro["sim-g2"], "gyro/g2/signals"))
+    finally:
+        inbox.close()
+    mine = Inbox(per_gyro["estimator"], "gyro/g1/signals")
+    try:
+        only_genuine_arrives(mine, [(per_gyro["sim-g2"], b"forged-by-sim-g2")],
+                             matched_publisher(per_gyro["sim-g1"], "gyro/g1/signals"))
+    finally:
+        mine.close()
+
+
+def test_per_gyro_acl_params_only_from_the_owner(per_gyro: dict[str, zenoh.Session]) -> None:
+    rogue = per_gyro["sim-g1"].declare_queryable(
+        "gyro/g2/params", lambda q: q.reply("gyro/g2/params", b"rogue"))
+    real = per_gyro["sim-g2"].declare_queryable(
+        "gyro/g2/params", lambda q: q.reply("gyro/g2/params", b"real"))
+    try:
+        def replies() -> list[bytes]:
+            return [r.ok.payload.to_bytes() for r in
+                    per_gyro["estimator"].get("gyro/g2/params", timeout=2.0)
+                    if r.ok is not None]
+
+        assert wait_for(lambda: replies() == [b"real"], DELIVERY_TIMEOUT_S)
+        time.sleep(DENIED_GRACE_S)
+        assert replies() == [b"real"]  # the rogue queryable is never reached
+    finally:
+        rogue.undeclare()
+        real.undeclare()
+
+
+def test_per_gyro_acl_estimators_publish_only_rate_and_status(
+        per_gyro: dict[str, zenoh.Session]) -> None:
+    inbox = Inbox(per_gyro["recorder"], "gyro/g1/truth")
+    try:
+        only_genuine_arrives(inbox, [(per_gyro["estimator"], b"forged-truth")],
+                             matched_publisher(per_gyro["sim-g1"], "gyro/g1/truth"))
+    finally:
+        inbox.close()
+    rate = Inbox(per_gyro["recorder"], "gyro/g1/rate")
+    try:
+        only_genuine_arrives(rate, [(per_gyro["sim-g1"], b"forged-rate")],
+                             matched_publisher(per_gyro["estimator"], "gyro/g1/rate"))
+    finally:
+        rate.close()

@@ -99,6 +99,23 @@ def test_config_file_is_applied_then_overridden(tmp_path: Path) -> None:
     assert get(conf, "scouting/multicast/enabled") is False
 
 
+def test_peer_or_router_with_a_config_without_listen_stays_on_loopback(
+        tmp_path: Path) -> None:
+    f = tmp_path / "client.json5"  # a client config used with --mode peer (issue 13)
+    f.write_text('{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:17004"] } }')
+    peer = config_from_args(parse("--zenoh-config", str(f), "--mode", "peer"))
+    assert get(peer, "listen/endpoints") == [EPHEMERAL_LOOPBACK]  # not tcp/[::]:0
+    rdv = "tcp/127.0.0.1:17005"
+    router = config_from_args(parse("--zenoh-config", str(f), "--mode", "router",
+                                    "--rendezvous", rdv))
+    assert get(router, "listen/endpoints") == [rdv]  # not tcp/[::]:7447
+    client = config_from_args(parse("--zenoh-config", str(f)))
+    assert not isinstance(get(client, "listen/endpoints"), list)  # a client: untouched
+    f.write_text('{ listen: { endpoints: ["tcp/127.0.0.1:17006"] } }')  # the file decides
+    own = config_from_args(parse("--zenoh-config", str(f), "--mode", "peer"))
+    assert get(own, "listen/endpoints") == ["tcp/127.0.0.1:17006"]
+
+
 @pytest.mark.parametrize("argv", [
     ("--connect", "127.0.0.1:7447"), ("--listen", "nonsense"), ("--rendezvous", "x"),
     ("--zenoh-config", "/nonexistent/z.json5"),

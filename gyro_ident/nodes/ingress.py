@@ -6,8 +6,13 @@ one huge chunk) cannot stall the others: each key has its own FIFO, and a key ma
 most ``share`` of the item and byte budgets (but always one item, so that the largest
 valid chunk still gets in). When a put finds no room it waits up to ``timeout_s``
 (back-pressure on reliable BLOCK publishers) and then reports the drop to the caller,
-which counts it as ``overflow``. :meth:`FairQueue.close` wakes every waiting put at once
-(shutdown within its bound under any flood).
+which counts it as ``overflow``. After such a drop the key *sheds*: its further puts do
+not wait while it has no room, so a persistent flood is dropped (and counted) at full
+speed instead of holding the Zenoh receive path for ``timeout_s`` per sample, and the
+router never sees the estimator's link blocked for long (Zenoh closes a transport whose
+BLOCK messages cannot be pushed for ``wait_before_close``, 5 s by default).
+:meth:`FairQueue.close` wakes every waiting put at once (shutdown within its bound under
+any flood).
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ class FairQueue(Generic[T]):
         self._cond = threading.Condition()
         self._queues: OrderedDict[str, deque[tuple[T, int]]] = OrderedDict()
         self._key_bytes: dict[str, int] = {}
+        self._shedding: set[str] = set()
         self.items = 0
         self.bytes = 0
         self._closed = False
@@ -60,11 +66,14 @@ class FairQueue(Generic[T]):
         with self._cond:
             while not self._room(key, nbytes):
                 remaining = deadline - time.monotonic()
-                if self._closed or remaining <= 0:
+                if self._closed or remaining <= 0 or key in self._shedding:
+                    if len(self._shedding) < 4096:
+                        self._shedding.add(key)
                     return False
                 self._cond.wait(remaining)
             if self._closed:
                 return False
+            self._shedding.discard(key)
             q = self._queues.get(key)
             if q is None:
                 q = self._queues[key] = deque()

@@ -31,7 +31,10 @@ free port joins them again. A ``router`` listens on the rendezvous endpoint, a
 
 Multicast scouting is disabled unless ``--multicast-scouting`` is given (or a
 ``--zenoh-config`` file sets ``scouting/multicast/enabled`` itself), and every default
-endpoint is on 127.0.0.1: nothing leaves the machine unless asked to.
+endpoint is on 127.0.0.1: nothing leaves the machine unless asked to. In particular a
+peer or router whose listen endpoints are given neither by ``--listen`` nor by its
+``--zenoh-config`` file listens on loopback (peer ``tcp/127.0.0.1:0``, router the
+rendezvous endpoint), never on Zenoh's every-interface default ``tcp/[::]``.
 """
 
 from __future__ import annotations
@@ -148,6 +151,15 @@ def _automatic(args: argparse.Namespace) -> bool:
     return args.connect is None and args.listen is None and args.zenoh_config is None
 
 
+def _config_listens(conf: zenoh.Config) -> bool:
+    """Whether ``conf`` names its listen endpoints (Zenoh's own default is a per-mode map)."""
+    try:
+        value = json.loads(conf.get_json("listen/endpoints"))
+    except (zenoh.ZError, ValueError):
+        return False
+    return isinstance(value, list)
+
+
 def config_from_args(
     args: argparse.Namespace, *, take_rendezvous: bool = True
 ) -> zenoh.Config:
@@ -186,8 +198,10 @@ def config_from_args(
             listen, connect = [args.rendezvous], []
         else:
             listen, connect = [EPHEMERAL_LOOPBACK], [args.rendezvous]
-    elif listen is None and mode == "peer" and args.zenoh_config is None:
-        listen = [EPHEMERAL_LOOPBACK]  # Zenoh's peer default tcp/[::]:0 is every interface
+    elif listen is None and mode in ("peer", "router") and not _config_listens(conf):
+        # Zenoh's defaults (peer tcp/[::]:0, router tcp/[::]:7447) bind every interface:
+        # listen on loopback unless the options or the config file say otherwise
+        listen = [EPHEMERAL_LOOPBACK] if mode == "peer" else [args.rendezvous]
     if listen is not None:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
     if connect is not None:
