@@ -105,3 +105,12 @@ def test_duplicates_and_out_of_order_are_classified() -> None:
     _, (d,) = feed([(real(3), 0.5)], state=st)
     _, (o,) = feed([(real(1), 0.5)], state=st)
     assert (d.kind, o.kind) == ("duplicate", "out_of_order")
+
+
+def test_a_copied_owner_epoch_gets_no_shortcut() -> None:
+    st, _ = feed([(real(k), 0.1 * k) for k in range(3)], owner=7)
+    forged = H(2**63, real(3).t0)  # epoch 7 copied from the real chunks
+    st, (v,) = feed([(forged, 0.35)], owner=7, state=st)
+    assert not v.accept and v.kind == "implausible_seq"
+    _, (ok,) = feed([(real(3), 0.4)], owner=7, state=st)
+    assert ok.accept and not ok.new_stream

@@ -219,10 +219,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.fleet:  # fleet membership gate: which gyros this node serves
         from gyro_ident.nodes.fleet import fleet_estimator
         fleet_estimator(session, settings).run(stop)
-        return 0
-    EstimatorNode(session, settings).run(stop)
+    else:
+        EstimatorNode(session, settings).run(stop)
     return 0
 
 
+def _exit_now(code: int) -> None:
+    """Leave at once: the node has published its last statuses and closed its session.
+
+    Tearing down the interpreter (the Zenoh runtime's threads, thousands of per-gyro
+    objects after a flood) can take seconds; SIGTERM must be honoured within 2 s.
+    """
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
+def console_main() -> None:
+    """The ``gyro-estimator`` console script: :func:`main`, then an immediate exit."""
+    _exit_now(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

@@ -243,6 +243,7 @@ class EstimatorNode:
         self.node_faults: dict[str, int] = {}
         self._logged_keys: set[str] = set()
         self._logged_kinds: set[str] = set()
+        self._log_budget: dict[str, int] = {}  # kind -> gyros that logged it
         self._cb_faults: dict[tuple[str | None, str], int] = {}  # callback thread
         self._lock = threading.Lock()
         self._alive: queue.SimpleQueue[tuple[str, bool]] = queue.SimpleQueue()
@@ -329,7 +330,8 @@ class EstimatorNode:
         g = self.gyros.get(gyro_id)
         if g is None:
             g = GyroBook(gyro_id=gyro_id, state=initial_state(gyro_id),
-                         config=self.params.initial_config(), last_chunk_s=time.monotonic())
+                         config=self.params.initial_config(), last_chunk_s=time.monotonic(),
+                         log_budget=self._log_budget)
             self.gyros[gyro_id] = g
         return g
 
@@ -373,7 +375,7 @@ class EstimatorNode:
         g = self.gyros.pop(gid, None)
         if g is None:  # never served here: park a fresh entry (counts a takeover later)
             g = GyroBook(gyro_id=gid, state=initial_state(gid),
-                         config=self.params.initial_config())
+                         config=self.params.initial_config(), log_budget=self._log_budget)
         else:
             log.info("gyro %s released to %s", gid, self.gate.describe(gid))
             self._put_status(g, "released")
@@ -551,14 +553,20 @@ class EstimatorNode:
                     self._next_check = now + 0.02
                     self._statuses()
                     self._evict(now)
+            log.info("stopping: final statuses")
             self.fifo.close()  # wakes callbacks waiting for room: undeclare is prompt
             self._merge_callback_faults()
-            for g in self.gyros.values():
-                self._put_status(g, "stopped")
+            now = time.monotonic()
+            for g in self.gyros.values():  # the active ones: bounded work under a flood
+                if now - g.last_chunk_s <= self.settings.stale_after_s or g.published:
+                    self._put_status(g, "stopped")
             self._put_node_status("stopped")
         finally:
             self.fifo.close()
+            log.info("undeclaring")
             self._undeclare()
             self.gate.close()
             time.sleep(0.05)
+            log.info("closing the session")
             self.session.close()
+            log.info("session closed")

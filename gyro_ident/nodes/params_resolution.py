@@ -152,7 +152,11 @@ class ParamsResolver:
             self.events.put(ParamsEvent(gid, done=True))
 
         try:
+            # every queryable must answer (the default target asks only the best match,
+            # and consolidation would merge same-key replies): a second source shows up
             self.session.get(params_key(gid), zenoh.handlers.Callback(on_reply, on_done),
+                             target=zenoh.QueryTarget.ALL,
+                             consolidation=zenoh.ConsolidationMode.NONE,
                              timeout=self.timeout_s)
         except Exception as err:  # a failed query must not kill the node
             self.events.put(ParamsEvent(gid, error=f"params query failed: {err}"))

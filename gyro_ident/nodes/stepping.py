@@ -37,6 +37,8 @@ log = logging.getLogger("gyro_ident.nodes.estimator")
 ALIASES = {"gaps": "gap", "rate_changes": "rate_change"}
 #: Pipeline counters that are not faults (reported in their own status fields).
 NOT_FAULTS = ("received", "accepted", "estimates", "samples")
+#: Gyros whose first fault of a kind is logged; beyond, the kind is counted only.
+_LOG_GYROS_PER_KIND = 20
 
 
 @dataclass
@@ -62,6 +64,8 @@ class GyroBook:
     last_chunk_s: float = 0.0
     #: A ``stale`` status went out since the last chunk.
     stale_reported: bool = False
+    #: kind -> gyros that logged it; the node shares one mapping between its gyros.
+    log_budget: dict[str, int] = field(default_factory=dict)
 
     def faults(self) -> dict[str, int]:
         """Count per fault kind: the pipeline's and the node's, merged."""
@@ -80,8 +84,14 @@ class GyroBook:
         self.dirty = True
         if kind not in self.logged:
             self.logged.add(kind)
-            log.warning("gyro %s: %s (further %s are counted, not logged)", self.gyro_id,
-                        message, kind)
+            seen = self.log_budget.get(kind, 0)
+            self.log_budget[kind] = seen + 1
+            if seen < _LOG_GYROS_PER_KIND:
+                log.warning("gyro %s: %s (further %s are counted, not logged)", self.gyro_id,
+                            message, kind)
+            elif seen == _LOG_GYROS_PER_KIND:
+                log.warning("%s on more than %d gyros: further gyros' %s are counted on "
+                            "their status, not logged", kind, _LOG_GYROS_PER_KIND, kind)
 
 
 def _fault_signature(c: FaultCounters) -> tuple[int, ...]:

@@ -23,9 +23,11 @@ chain, which replaces the current one only when
   it carries a new ``stream_epoch`` (a restarted publisher or a replay of a v2 recording);
 
 or at once when the gyro's owner epoch (from the liveliness owner's params reply) is
-known and the candidate carries it. While the current chain is alive a second source
-on the same gyro id is refused as ``conflicting_sources`` (never mixed in); a chunk of
-an epoch other than the known owner's is always ``conflicting_sources``.
+known, the candidate carries it and the current chain does not (an epoch can be copied:
+chunks carrying the owner's epoch that do not continue its chain get no shortcut).
+While the current chain is alive a second source on the same gyro id is refused as
+``conflicting_sources`` (never mixed in); a chunk of an epoch other than the known
+owner's is always ``conflicting_sources``.
 
 Refusal kinds (counted by the node): ``duplicate`` (seq equal to the last one),
 ``out_of_order`` (lower seq), ``implausible_seq`` (a jump the time base does not allow),
@@ -202,7 +204,9 @@ def guard(state: StreamState, chunk: ChunkHeader, now_s: float,
     fit = _fit(cur, chunk, tol)
     if fit in ("next", "gap"):
         return replace(state, current=cur.advanced(chunk, now_s)), Verdict(True)
-    if owner_epoch is not None and epoch == owner_epoch:  # the owner's stream, at once
+    if owner_epoch is not None and epoch == owner_epoch != cur.epoch:
+        # the owner's stream replaces a stream of another epoch at once (a forger got in
+        # first); chunks with the owner's epoch that do not fit are judged like any other
         return StreamState(_chain(chunk, now_s)), Verdict(
             True, "stream_switch", True, f"seq {chunk.seq}: the owner's stream epoch "
             f"{epoch:#x} replaces {cur.epoch!r}")
@@ -219,7 +223,8 @@ def guard(state: StreamState, chunk: ChunkHeader, now_s: float,
             True, "stream_switch", True,
             f"seq {chunk.seq}: new stream (epoch {epoch!r}, {cand.count} chunk(s)) after "
             f"{now_s - cur.last_s:.3g} s of silence of the last one")
-    kind = "conflicting_sources" if (new_epoch or cand.count >= needed) else fit
+    kind = ("conflicting_sources" if fit == "epoch" or new_epoch or cand.count >= needed
+            else fit)
     return replace(state, candidate=cand), Verdict(
         False, kind, message=f"seq {chunk.seq} ({fit}) does not continue the stream "
                              f"(next seq {cur.next_seq}, epoch {cur.epoch!r})")

@@ -1,0 +1,63 @@
+"""The adversarial suite (issue 13): real estimator and simulator processes on loopback,
+attacked by an independent publisher that packs chunks with ``struct``.
+
+The attacks and their measurement are bench/attack.py's (run here in its --quick mode,
+as a subprocess); this test asserts its JSON line: the good gyro keeps ≥ 95 % of its
+estimates within 1e-3 of the truth (SET5's constant ωz) and none is biased, every attack
+is counted on a status topic, RSS growth stays within the stated bound, and SIGTERM
+under a flood is honoured within 2 s. The pure pieces are tested beside:
+tests/test_stream_guard.py (the guard) and the queue below.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+from gyro_ident.nodes.ingress import FairQueue
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_attack_suite() -> None:
+    res = subprocess.run([sys.executable, str(ROOT / "bench" / "attack.py"), "--quick"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["good_fraction"] >= 0.95, out
+    assert out["biased"] == 0, out
+    for attack, c in out["counted"].items():
+        assert c["increase"] > 0, (attack, c)
+    assert set(out["counted"]) == {"forged_seq", "shifted", "second_source", "replay_v1",
+                                   "rogue_params", "id_flood", "huge"}
+    assert out["counted"]["rogue_params"]["estimates_published"] == 0  # refused, not used
+    assert out["rss_growth_mb"] <= out["rss_bound_mb"], out
+    assert out["estimator_exit"] == 0 and out["shutdown_s"] <= 2.0, out
+
+
+def test_fair_queue_is_round_robin_and_bounded() -> None:
+    q: FairQueue[str] = FairQueue(max_items=8, max_bytes=1000, share=0.5)
+    for i in range(4):
+        assert q.put("flood", f"f{i}", 10, 0.0)
+    assert not q.put("flood", "f4", 10, 0.0)  # its share (4 of 8 items) is full
+    assert not q.put("flood", "f5", 10, 1.0)  # shedding: no wait once it dropped
+    assert q.put("good", "g0", 10, 0.0) and q.put("good", "g1", 10, 0.0)
+    got = [q.get(0.0) for _ in range(6)]
+    assert got == ["f0", "g0", "f1", "g1", "f2", "f3"]  # alternating while both have items
+    assert q.get(0.0) is None and q.items == 0 and q.bytes == 0
+    assert q.put("big", "b", 2000, 0.0)  # one item above the byte budget: an empty queue
+    assert not q.put("small", "s", 10, 0.0)  # ... fills it
+
+
+def test_fair_queue_close_wakes_a_waiting_put() -> None:
+    q: FairQueue[int] = FairQueue(max_items=1, max_bytes=100)
+    assert q.put("k", 1, 1, 0.0)
+    result: list[bool] = []
+    t = threading.Thread(target=lambda: result.append(q.put("j", 2, 1, 30.0)))
+    t.start()
+    q.close()
+    t.join(5)
+    assert not t.is_alive() and result == [False]
