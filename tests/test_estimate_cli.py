@@ -28,11 +28,18 @@ def test_estimate_csv_tau(tmp_path):
     res = _run(str(path), "--params", "SET5", "--window-periods", "10", "--chunk", "333")
     assert res.returncode == 0, res.stderr
     lines = [json.loads(x) for x in res.stdout.splitlines()]
-    assert len(lines) == 10
+    assert len(lines) == 5  # 10 blocks, every 2nd printed by default
     last = lines[-1]
+    # the dynamic filter's fixed point is the exact linear relation: settled input, exact rate
     assert abs(last["omega_z"] / 0.0008 - 1) < 1e-6
     assert last["gyro_id"] == "offline" and last["time_unit"] == "tau"
-    assert last["method"] == "kalman(corrected)" and last["warnings"] == []
+    assert last["method"] == "dynamic" and last["warnings"] == []
+    assert [w["code"] for w in lines[0]["warnings"]] == ["settling"]  # first block: a prior
+    res = _run(str(path), "--params", "SET5", "--window-periods", "10", "--chunk", "333",
+               "--method", "corrected", "--every", "1")
+    lines = [json.loads(x) for x in res.stdout.splitlines()]
+    assert len(lines) == 10 and lines[-1]["method"] == "kalman(corrected)"
+    assert abs(lines[-1]["omega_z"] / 0.0008 - 1) < 1e-6
 
 
 def test_seconds_need_omega1_and_bad_csv(tmp_path):

@@ -18,7 +18,9 @@ DTAU = 2 * np.pi / 40
 
 
 def _cfg(prm, **kw):
-    return EstimatorConfig.model_validate(dict(params=prm, **kw))
+    """The quasi-static estimator on 50-period blocks (these tests are about it)."""
+    base = {"window_periods": 50.0, "output_decimation": 1, "method": "corrected"}
+    return EstimatorConfig.model_validate({"params": prm, **base, **kw})
 
 
 @pytest.fixture(scope="session")

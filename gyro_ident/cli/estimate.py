@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from gyro_ident.errors import UsageError
+from gyro_ident.estimator.methods import DEFAULT_OUTPUT_DECIMATION, DEFAULT_WINDOW_PERIODS, METHODS
 from gyro_ident.params import load_params
 
 __all__ = ["add_parser", "read_signal_csv", "run"]
@@ -31,12 +32,15 @@ def add_parser(subparsers: Any) -> None:
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("file", type=Path, help="CSV with header tau,phi,theta or t,phi,theta")
     p.add_argument("--params", required=True, help="parameter set name or file")
-    p.add_argument("--window-periods", type=float, default=50.0,
-                   help="demodulation window in drive periods (default 50)")
+    p.add_argument("--window-periods", type=float, default=DEFAULT_WINDOW_PERIODS,
+                   help="demodulation window in drive periods "
+                        f"(default {DEFAULT_WINDOW_PERIODS:g})")
     p.add_argument("--chunk", type=int, default=4096, help="samples per chunk (default 4096)")
-    p.add_argument("--every", type=int, default=1, help="print every k-th estimate")
+    p.add_argument("--every", type=int, default=DEFAULT_OUTPUT_DECIMATION,
+                   help=f"print every k-th block's estimate (default {DEFAULT_OUTPUT_DECIMATION})")
     p.add_argument("--gyro-id", default="offline", help="gyro id in the output")
-    p.add_argument("--method", choices=("corrected", "87", "88"), default="corrected")
+    p.add_argument("--method", choices=METHODS, default=METHODS[0],
+                   help=f"what is printed as omega_z (default {METHODS[0]})")
     p.set_defaults(func=run)
 
 

@@ -35,6 +35,13 @@ from typing import Any
 from pydantic import ValidationError
 
 from gyro_ident.errors import GyroIdentError, UsageError
+from gyro_ident.estimator.methods import (
+    DEFAULT_OUTPUT_DECIMATION,
+    DEFAULT_RATE_BANDWIDTHS,
+    DEFAULT_WINDOW_PERIODS,
+    METHODS,
+    parse_bandwidths,
+)
 from gyro_ident.nodes.runtime import configure_logging, stop_on_signals
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
 from gyro_ident.params import GyroParams, load_params, preset
@@ -65,12 +72,19 @@ def build_parser() -> argparse.ArgumentParser:
     dev.add_argument("--gyro-id", action="append", default=None, metavar="ID",
                      help="serve only this gyro (repeatable; default: every gyro)")
     est = parser.add_argument_group("estimator")
-    est.add_argument("--window-periods", type=float, default=50.0, metavar="N",
-                     help="demodulation window, drive periods (default 50)")
-    est.add_argument("--every", type=int, default=1, metavar="K",
-                     help="publish every K-th window estimate (default 1)")
-    est.add_argument("--method", choices=("corrected", "87", "88"), default="corrected",
-                     help="formula fed to the Kalman filter (default corrected)")
+    est.add_argument("--window-periods", type=float, default=DEFAULT_WINDOW_PERIODS,
+                     metavar="N", help="demodulation window, drive periods "
+                                       f"(default {DEFAULT_WINDOW_PERIODS:g})")
+    est.add_argument("--every", type=int, default=DEFAULT_OUTPUT_DECIMATION, metavar="K",
+                     help="publish every K-th window estimate "
+                          f"(default {DEFAULT_OUTPUT_DECIMATION})")
+    est.add_argument("--method", choices=METHODS, default=METHODS[0],
+                     help="what is published as omega_z: the dynamic filter or a "
+                          f"quasi-static formula (default {METHODS[0]})")
+    est.add_argument("--rate-bandwidths", type=_bandwidths, default=None, metavar="B,B,..",
+                     help="rate bandwidths of the dynamic filter's models in units of the "
+                          "mechanical bandwidth c2/2 (default "
+                          f"{','.join(f'{b:g}' for b in DEFAULT_RATE_BANDWIDTHS)})")
     est.add_argument("--tracking-index", type=float, default=None, metavar="L",
                      help="Kalman tracking index q T³/R (default 1e-3)")
     est.add_argument("--chi2-gate", type=float, default=None, metavar="G",
@@ -105,6 +119,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _bandwidths(text: str) -> tuple[float, ...]:
+    try:
+        return parse_bandwidths(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
 def _estimator_fields(args: argparse.Namespace) -> dict[str, Any]:
     """The EstimatorConfig fields given on the command line (without params)."""
     kalman = {k: v for k, v in (("tracking_index", args.tracking_index),
@@ -117,6 +138,8 @@ def _estimator_fields(args: argparse.Namespace) -> dict[str, Any]:
                            "output_decimation": args.every, "method": args.method}
     if kalman:
         out["kalman"] = kalman
+    if args.rate_bandwidths is not None:
+        out["dynamic"] = {"bandwidths_over_mech": args.rate_bandwidths}
     if warn:
         out["warnings"] = warn
     return out

@@ -146,7 +146,7 @@ def sensitivity_88(
     f2_s = 8.0 * a2 + g * s
     det = f1_a2 * f2_d - f1_d * f2_a2
     da2 = -(f2_d * f1_s - f1_d * f2_s) / det  # first row of −J⁻¹ ∂F/∂σ2
-    return c2 / a1 * da2
+    return np.asarray(c2 / a1 * da2, dtype=np.float64)
 
 
 def identify(

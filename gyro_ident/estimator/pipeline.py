@@ -30,8 +30,11 @@ from typing import Any
 import numpy as np
 
 from gyro_ident.estimator.demod import demod_init, demod_step
+from gyro_ident.estimator.dynamic_blocks import dynamic_estimates, run_filter, transient_warning
+from gyro_ident.estimator.identify import identify
 from gyro_ident.estimator.quasistatic import block_estimates
 from gyro_ident.estimator.state import (
+    METHODS,
     Chunk,
     Estimate,
     EstimatorConfig,
@@ -45,6 +48,7 @@ from gyro_ident.estimator.state import (
 from gyro_ident.params import GyroParams
 
 __all__ = [
+    "METHODS",
     "Chunk",
     "Estimate",
     "EstimatorConfig",
@@ -217,8 +221,18 @@ def _feed(
     st = replace(st, last_seq=seq, next_tau=tau0 + drive.size * dtau, dtau=dtau)
     estimates: list[Estimate] = []
     if blocks.size:
-        seg, counters, estimates, fold = block_estimates(st, seg, counters, blocks, seq,
-                                                         window_first, cfg)
+        with np.errstate(all="ignore"):
+            ident = identify(blocks.a1, blocks.a2, blocks.psi1 - blocks.psi2, seg.prm,
+                             coriolis=cfg.coriolis)
+        seg, rows = run_filter(seg, blocks, ident, cfg)
+        if cfg.method == "dynamic":
+            estimates, fold = dynamic_estimates(st, seg, blocks, ident, rows, seq, window_first,
+                                                cfg, seg.blocks_seen, st.fold_cache)
+            seg = replace(seg, blocks_seen=seg.blocks_seen + blocks.size)
+        else:
+            extra = [[w] if (w := transient_warning(row, cfg)) else [] for row in rows]
+            seg, counters, estimates, fold = block_estimates(st, seg, counters, blocks, ident,
+                                                             seq, window_first, cfg, extra)
         st = replace(st, fold_cache=fold)
     st = replace(st, segment=seg, counters=counters.bump(estimates=len(estimates)))
     if estimates:

@@ -9,10 +9,11 @@ z, r        the block's rate by the configured formula and its variance
             r = z² (var(a1)/a1² + var(a2)/a2²)
 ==========  ================================================================
 
-Each block goes through four small steps: :func:`block_rate` (the block's own ωz by
-(88), (87) or (61)+(63) and its variance), :func:`fold_status` (the jump-risk test,
-cached), :func:`filter_block` (the Kalman filter of :mod:`gyro_ident.estimator.kalman`)
-and :func:`make_estimate` (the published record).
+The identification of all blocks (:func:`gyro_ident.estimator.identify.identify`) is
+done once by the caller. Each block goes through four small steps:
+:func:`block_rate` (the block's own ωz by (88), (87) or (61)+(63) and its variance),
+:func:`fold_status` (the jump-risk test, cached), :func:`filter_block` (the Kalman
+filter of :mod:`gyro_ident.estimator.kalman`) and :func:`make_estimate` (the published record).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from gyro_ident.estimator.demod import DemodBlocks
-from gyro_ident.estimator.identify import Identification, identify
+from gyro_ident.estimator.identify import Identification
 from gyro_ident.estimator.kalman import (
     KalmanState,
     kalman_init,
@@ -41,8 +42,8 @@ from gyro_ident.estimator.state import (
 from gyro_ident.estimator.warnings import EstimateWarning, estimate_warnings, jump_risk
 from gyro_ident.params import GyroParams
 
-__all__ = ["BlockRate", "block_estimates", "block_rate", "filter_block", "fold_status",
-           "make_estimate"]
+__all__ = ["BlockRate", "block_columns", "block_estimates", "block_rate", "filter_block",
+           "fold_status", "make_estimate"]
 
 #: The exact jump-risk test (~0.2 s) runs at most once per this many blocks per gyro.
 FOLD_MIN_BLOCKS = 200
@@ -119,47 +120,60 @@ def published_rate(
     return wz, std, method
 
 
+#: Per-block columns a published record reads (Python lists, converted once per batch).
+_COLUMNS = ("tau_mid", "a1", "a2", "psi1", "psi2")
+_IDENT_COLUMNS = ("omega_z_88", "omega_z_87", "omega_z", "domega_dsigma2", "domega88_dsigma2")
+
+
+def block_columns(b: DemodBlocks, ident: Identification) -> dict[str, list[float]]:
+    """The columns of :data:`_COLUMNS` and :data:`_IDENT_COLUMNS` as lists of floats."""
+    cols = {k: getattr(b, k).tolist() for k in _COLUMNS}
+    cols.update({k: np.asarray(getattr(ident, k), dtype=float).tolist() for k in _IDENT_COLUMNS})
+    return cols
+
+
 def make_estimate(
-    st: GyroEstimatorState, seg: Segment, b: DemodBlocks, i: int, ident: Identification,
+    st: GyroEstimatorState, seg: Segment, cols: dict[str, list[float]], i: int,
     rate: BlockRate, published: tuple[float, float, str], warns: list[EstimateWarning],
     seq: int, first: int, jumped: bool,
 ) -> Estimate:
-    """The published record of block ``i``."""
+    """The published record of block ``i`` (``cols`` from :func:`block_columns`)."""
     omega1 = seg.prm.omega1_rad_s
-    tau = float(b.tau_mid[i])
+    tau = cols["tau_mid"][i]
     wz, std, method = published
-    w88, wc = float(ident.omega_z_88[i]), float(ident.omega_z[i])
+    w88, wc = cols["omega_z_88"][i], cols["omega_z"][i]
     return Estimate(
         gyro_id=st.gyro_id, seq=seq,
         t=tau / omega1 if omega1 else tau,
         omega_z=wz, omega_z_rad_s=wz * omega1 if omega1 else None,
         omega_z_std=std if math.isfinite(std) else 1.0,
-        a1=float(b.a1[i]), a2=float(b.a2[i]), psi1=float(b.psi1[i]), psi2=float(b.psi2[i]),
+        a1=cols["a1"][i], a2=cols["a2"][i], psi1=cols["psi1"][i], psi2=cols["psi2"][i],
         sigma2_est=rate.sigma2, method=method, warnings=warns, tau=tau,
         time_unit="s" if omega1 else "tau",
-        omega_z_88=_finite(w88), omega_z_87=_finite(ident.omega_z_87[i]),
+        omega_z_88=_finite(w88), omega_z_87=_finite(cols["omega_z_87"][i]),
         omega_z_corrected=_finite(wc), omega_z_raw=_finite(rate.z),
         sigma2_bias=_finite(w88 - wc),
-        domega_dsigma2=_finite(ident.domega88_dsigma2[i]),
+        domega_dsigma2=_finite(cols["domega88_dsigma2"][i]),
         window_start_seq=first, n_samples=seg.demod.block_len, kalman_reset=jumped,
         bias_88_rel=_finite((w88 - wc) / abs(wc)) if wc else 0.0,
-        domega_corr_dsigma2=_finite(ident.domega_dsigma2[i]),
+        domega_corr_dsigma2=_finite(cols["domega_dsigma2"][i]),
         segment_seq_first=seg.seq_first,
     )
 
 
 def block_estimates(
     st: GyroEstimatorState, seg: Segment, counters: FaultCounters, b: DemodBlocks,
-    seq: int, window_first: int, cfg: EstimatorConfig,
+    ident: Identification, seq: int, window_first: int, cfg: EstimatorConfig,
+    extra: list[list[EstimateWarning]] | None = None,
 ) -> tuple[Segment, FaultCounters, list[Estimate], FoldCache | None]:
-    """Estimates of the completed blocks ``b`` (every ``output_decimation``-th is kept)."""
+    """Estimates of the completed blocks ``b`` (every ``output_decimation``-th is kept);
+    ``extra`` holds further warnings per block (the dynamic filter's ``transient``)."""
     prm = seg.prm
-    with np.errstate(all="ignore"):
-        ident = identify(b.a1, b.a2, b.psi1 - b.psi2, prm, coriolis=cfg.coriolis)
     period = b.tau_mid[1] - b.tau_mid[0] if b.size > 1 else seg.demod.block_len * seg.dtau
     out: list[Estimate] = []
     kal = seg.kalman
     fold_cache = st.fold_cache
+    cols = block_columns(b, ident)
     for i in range(b.size):
         a1 = float(b.a1[i])
         rate = block_rate(ident, b, i, cfg.method)
@@ -168,6 +182,8 @@ def block_estimates(
             prm, cfg.warnings, a1=a1, sigma2=rate.sigma2, omega_z=rate.z,
             omega_z_88=float(ident.omega_z_88[i]),
             peak=max(float(b.peak_phi[i]), float(b.peak_theta[i])), multivalued=fold)
+        if extra is not None:
+            warns += extra[i]
         collapsed = any(w.code == "drive_collapsed" for w in warns)
         usable = not collapsed and math.isfinite(rate.z) and math.isfinite(rate.r)
         kal_before = kal
@@ -182,8 +198,7 @@ def block_estimates(
             continue
         published = published_rate(kal, rate, method, cfg)
         first = window_first if i == 0 else seq
-        out.append(make_estimate(st, seg, b, i, ident, rate, published, warns, seq, first,
-                                 jumped))
+        out.append(make_estimate(st, seg, cols, i, rate, published, warns, seq, first, jumped))
     return replace(seg, kalman=kal), counters, out, fold_cache
 
 

@@ -13,11 +13,18 @@ from typing import Any, Literal, Protocol
 from pydantic import BaseModel, ConfigDict, Field
 
 from gyro_ident.estimator.demod import DemodState
+from gyro_ident.estimator.dynamic import DynamicConfig, DynamicState
 from gyro_ident.estimator.kalman import KalmanConfig, KalmanState
+from gyro_ident.estimator.methods import (
+    DEFAULT_OUTPUT_DECIMATION,
+    DEFAULT_WINDOW_PERIODS,
+    METHODS,
+)
 from gyro_ident.estimator.warnings import EstimateWarning, WarningConfig
 from gyro_ident.params import GyroParams
 
 __all__ = [
+    "METHODS",
     "Chunk",
     "Estimate",
     "EstimatorConfig",
@@ -29,7 +36,7 @@ __all__ = [
     "initial_state",
 ]
 
-Method = Literal["corrected", "87", "88"]
+Method = Literal["dynamic", "corrected", "87", "88"]  # = METHODS (test)
 
 
 class EstimatorConfig(BaseModel):
@@ -38,12 +45,15 @@ class EstimatorConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     params: GyroParams
-    window_periods: float = Field(50.0, gt=0.0, description="boxcar length N, drive periods")
-    output_decimation: int = Field(1, ge=1, description="publish every k-th block")
-    method: Method = Field("corrected", description="rate formula fed to the filter")
+    window_periods: float = Field(DEFAULT_WINDOW_PERIODS, gt=0.0,
+                                  description="boxcar length N, drive periods")
+    output_decimation: int = Field(DEFAULT_OUTPUT_DECIMATION, ge=1,
+                                   description="publish every k-th block")
+    method: Method = Field("dynamic", description="what is published as omega_z")
     coriolis: Literal["linear", "msm"] = Field(
         "linear", description="corrected ωz: −P/2 (exact linear) or P/(σ2−2) as in (61)")
     kalman: KalmanConfig = KalmanConfig.model_validate({})
+    dynamic: DynamicConfig = DynamicConfig.model_validate({})
     warnings: WarningConfig = WarningConfig.model_validate({})
     max_chunk_samples: int = Field(50_000_000, ge=1)
     time_tolerance: float = Field(1e-3, gt=0.0, description="t0 continuity, in samples")
@@ -104,10 +114,7 @@ class FaultCounters(BaseModel):
 
     def bump(self, **inc: int) -> FaultCounters:
         """A copy with the named counters increased."""
-        data = self.model_dump()
-        for k, v in inc.items():
-            data[k] += v
-        return FaultCounters(**data)
+        return self.model_copy(update={k: getattr(self, k) + v for k, v in inc.items()})
 
     @property
     def rejected(self) -> int:
@@ -115,10 +122,14 @@ class FaultCounters(BaseModel):
         return self.duplicate + self.out_of_order + self.nonfinite + self.bad_length + self.bad_time
 
 
-class Estimate(BaseModel):
-    """One published estimate; the first fields map 1:1 to ``RateMessage``."""
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """One published estimate; the first fields map 1:1 to ``RateMessage``.
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    A plain frozen dataclass, not a pydantic model: one is made per output block, and
+    every field is computed by the estimator as a value of its declared type, so
+    validation would only cost time (the wire message, ``RateMessage``, validates).
+    """
 
     gyro_id: str
     seq: int
@@ -151,13 +162,13 @@ class Estimate(BaseModel):
 
     def rate_fields(self) -> dict[str, Any]:
         """The ``RateMessage`` fields as a JSON-ready mapping."""
-        data = self.model_dump(mode="json")
-        for k in _NOT_IN_MESSAGE:
-            data.pop(k)
+        data = {k: getattr(self, k) for k in _MESSAGE_FIELDS}
+        data["warnings"] = [w.as_dict() for w in self.warnings]
         return data
 
 
 _NOT_IN_MESSAGE = ("tau", "bias_88_rel", "domega_corr_dsigma2", "segment_seq_first")
+_MESSAGE_FIELDS = tuple(k for k in Estimate.__dataclass_fields__ if k not in _NOT_IN_MESSAGE)
 
 
 @dataclass(frozen=True)
@@ -170,6 +181,7 @@ class Segment:
     demod: DemodState
     window_seq_first: int  # chunk in which the pending block started
     kalman: KalmanState | None = None
+    dynamic: DynamicState | None = None
     blocks_seen: int = 0
 
 

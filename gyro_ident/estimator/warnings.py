@@ -32,35 +32,47 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import Literal
+from dataclasses import dataclass
+from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field
 
 from gyro_ident.params import GyroParams
 
-__all__ = ["EstimateWarning", "WarningConfig", "estimate_warnings", "fold_index", "jump_risk"]
+__all__ = ["EstimateWarning", "WarningConfig", "estimate_warnings", "fold_index", "jump_risk",
+           "make_warning"]
 
 log = logging.getLogger(__name__)
 
 Severity = Literal["info", "warning", "error"]
 
 
-class EstimateWarning(BaseModel):
-    """One warning attached to an estimate."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
+@dataclass(frozen=True, slots=True)
+class EstimateWarning:
+    """One warning attached to an estimate (``RateWarning`` on the wire)."""
 
     code: str
     severity: Severity
     message: str
     value: float | None = None
 
-    @field_validator("value")
-    @classmethod
-    def _finite_or_none(cls, v: float | None) -> float | None:
-        """An unbounded indicator (e.g. a fold index at zero damping) has no value."""
-        return v if v is None or math.isfinite(v) else None
+    def __post_init__(self) -> None:
+        # an unbounded indicator (e.g. a fold index at zero damping) has no value
+        if self.value is not None:
+            v = float(self.value)
+            object.__setattr__(self, "value", v if math.isfinite(v) else None)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The ``RateWarning`` fields."""
+        return {"code": self.code, "severity": self.severity, "message": self.message,
+                "value": self.value}
+
+
+def make_warning(code: str, severity: Severity, message: str,
+                 value: float | None = None) -> EstimateWarning:
+    """An :class:`EstimateWarning` (a non-finite value becomes None)."""
+    return EstimateWarning(code=code, severity=severity, message=message, value=value)
 
 
 class WarningConfig(BaseModel):
@@ -132,31 +144,31 @@ def estimate_warnings(
     """All warnings for one block estimate (empty list when all is well)."""
     out: list[EstimateWarning] = []
     if not a1 > cfg.min_drive_amplitude:
-        out.append(EstimateWarning(
+        out.append(make_warning(
             code="drive_collapsed", severity="error", value=a1,
             message=f"drive amplitude a1={a1:.3g} below {cfg.min_drive_amplitude:.3g}: "
                     "no rate can be identified"))
         return out
     if cfg.saturation_level is not None and peak >= cfg.saturation_level:
-        out.append(EstimateWarning(
+        out.append(make_warning(
             code="saturated", severity="error", value=peak,
             message=f"pick-off signal reached {peak:.3g} >= saturation level "
                     f"{cfg.saturation_level:.3g}: amplitudes are clipped"))
     if abs(sigma2) > cfg.sigma2_tol:
-        out.append(EstimateWarning(
+        out.append(make_warning(
             code="sigma2_large", severity="warning", value=sigma2,
             message=f"estimated sense detuning sigma2={sigma2:.3g} exceeds "
                     f"{cfg.sigma2_tol:.3g}: (88) is biased, the corrected value is used"))
     bias = (omega_z_88 - omega_z) / abs(omega_z) if omega_z != 0 else math.inf
     if abs(bias) > cfg.bias_tol:
-        out.append(EstimateWarning(
+        out.append(make_warning(
             code="sigma2_bias", severity="warning", value=bias,
             message=f"(88) differs from the corrected rate by {100 * bias:.3g} % "
                     f"(tolerance {100 * cfg.bias_tol:.3g} %)"))
     flag, idx = multivalued if multivalued is not None else jump_risk(
         prm, omega_z, sigma2, cfg.fold_index_tol)
     if flag:
-        out.append(EstimateWarning(
+        out.append(make_warning(
             code="multivalued", severity="warning", value=idx,
             message=f"resonance curve is multi-valued at this damping (fold index {idx:.3g}):"
                     " jump risk, the amplitudes may switch branch"))

@@ -1,0 +1,346 @@
+"""Dynamic rate estimator: an interacting-multiple-model extended Kalman filter on (E1).
+
+Symbols
+-------
+==========  ================================================================
+x, P        state [Re Θ, Im Θ, ωz, ω̇z, σ2, kq, c2] and covariance
+            (:mod:`gyro_ident.estimator.envelope`)
+y, R        measured block sense envelope Θ (2 real) and its variance per
+            component (the demodulator's residual variance, floored)
+Φ           measured block drive envelope, the input of (E1)
+T           τ between two blocks
+b           |∂Θ'/∂ωz| = g p |Φ|/|κ| ≈ (1 − j4) a1/2, the rate's gain into Θ'
+ωb          rate bandwidth of one model (rad per unit τ); c2/2 is the mechanical one
+q           spectral density of the white ω̈z of a model, q = ωb⁶ R T/b² (E7)
+μ           model probabilities; Π the Markov switching matrix per step
+==========  ================================================================
+
+Why an IMM of extended Kalman filters
+-------------------------------------
+(E1) is bilinear in the state (σ2·Θ, ωz·Φ), smooth and only mildly nonlinear, so the
+EKF's first-order linearisation at the estimate is accurate to the noise level (a UKF
+would spend 15 sigma points per model for no gain). A single fixed process noise
+cannot be quiet in a constant-rate segment *and* follow a moving rate at tens of times
+the mechanical bandwidth; an IMM runs several copies of the same EKF that differ only in
+the rate bandwidth ωb (default 0.5, 4 and 40 × c2/2), mixes them by their likelihoods
+and publishes the mixture mean and covariance (which includes the spread between the
+models, so the std widens by itself while the models disagree, e.g. right after a step).
+
+Tuning in physical terms (E7): for the chain ωz → Θ' with measurement noise density
+R T on Θ, a white ω̈z of density q gives a steady-state filter whose rate bandwidth is
+ωb = (q b²/(R T))^{1/6} (a third-order Butterworth loop); so q follows from the chosen
+ωb and the noise the demodulator measures, block by block.
+
+The algebra is filterpy's ``IMMEstimator`` with its ``KalmanFilter`` update (Joseph
+form); it runs here as one numba kernel per chunk (a test checks it against filterpy
+step by step), because the Python objects cost ~1 ms per block.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from gyro_ident.estimator import envelope as env
+from gyro_ident.estimator.methods import DEFAULT_RATE_BANDWIDTHS
+from gyro_ident.params import GyroParams
+
+__all__ = ["OUT", "DynamicConfig", "DynamicState", "dynamic_init", "dynamic_run"]
+
+Real = NDArray[np.float64]
+
+
+class DynamicConfig(BaseModel):
+    """Tuning of the dynamic estimator, in units of the mechanical bandwidth c2/2."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    bandwidths_over_mech: tuple[float, ...] = Field(
+        DEFAULT_RATE_BANDWIDTHS, min_length=1, max_length=6,
+        description="rate bandwidth ωb of each IMM model, in units of c2/2 (E7)")
+    dwell_over_sense_tc: float = Field(
+        2.0, gt=0.0, description="mean stay in a model, in sense time constants 2/c2")
+    sigma2_std0: float = Field(1e-3, ge=0.0, description="prior std of σ2 around the "
+                                                         "parameters' value")
+    sigma2_drift: float = Field(1e-5, ge=0.0, description="σ2 random walk: std per 2/c2")
+    quadrature_std0: float = Field(0.0, ge=0.0, description="prior std of kq (0: held)")
+    damping_std0_rel: float = Field(0.0, ge=0.0, description="prior std of c2 / c2 (0: held)")
+    model_noise_rel: float = Field(
+        1e-5, ge=0.0, description="process noise on Θ, relative to |Θ|, per √(2/c2): "
+                                  "what (E1) omits on the full equations")
+    r_floor_rel: float = Field(1e-6, ge=0.0, description="R ≥ (r_floor_rel·|Θ|)²")
+    omega_std0_rel: float = Field(1.0, gt=0.0, description="prior std of ωz / |first value|")
+    settle_std_rel: float = Field(
+        0.05, gt=0.0, description="'settling' while std(ωz) exceeds this × |ωz|")
+    transient_ratio: float = Field(
+        0.01, gt=0.0, description="'transient' when |Θ'| > this × (c2/2)|Θ| and significant")
+
+    @field_validator("bandwidths_over_mech")
+    @classmethod
+    def _positive(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if not all(math.isfinite(b) and b > 0 for b in v):
+            raise ValueError("every bandwidth must be finite and > 0")
+        return tuple(sorted(v))
+
+
+#: Output columns of :func:`dynamic_run` (one row per block).
+OUT = {name: i for i, name in enumerate((
+    "omega_z", "var_omega_z", "sigma2", "var_sigma2", "omega_z_dot", "transient_ratio",
+    "transient_nis", "nis", "kq", "c2", "mu_quiet", "theta_re", "theta_im"))}
+_N_OUT = len(OUT)
+
+#: Configuration vector layout passed to the kernel.
+_K_DWELL, _K_S2DRIFT, _K_MODEL, _K_RFLOOR, _K_C2REF = range(5)
+
+
+@dataclass(frozen=True)
+class DynamicState:
+    """IMM state after the last block: per-model means and covariances, probabilities,
+    and the last block's time and drive envelope."""
+
+    xs: Real  # (M, 7)
+    ps: Real  # (M, 7, 7)
+    mu: Real  # (M,)
+    prev: Real  # [τ, Re Φ, Im Φ, var Φ per component] of the last block
+    n_blocks: int = 1
+
+
+def model_constants(prm: GyroParams) -> Real:
+    """Constants of (E1) for the device."""
+    return np.asarray(env.constants(prm.p, prm.j4, prm.alpha2), dtype=np.float64)
+
+
+def config_vector(cfg: DynamicConfig, prm: GyroParams) -> Real:
+    """The kernel's tuning vector (see ``_K_*``)."""
+    tc = 2.0 / prm.c2 if prm.c2 > 0 else 1e12
+    return np.array([cfg.dwell_over_sense_tc * tc, cfg.sigma2_drift**2 / tc,
+                     cfg.model_noise_rel**2 / tc, cfg.r_floor_rel, prm.c2], dtype=np.float64)
+
+
+def bandwidths(cfg: DynamicConfig, prm: GyroParams) -> Real:
+    """ωb of each model in rad per unit τ."""
+    return np.array(cfg.bandwidths_over_mech, dtype=np.float64) * (0.5 * prm.c2)
+
+
+def dynamic_init(
+    cfg: DynamicConfig, prm: GyroParams, tau: float, phi: complex, var_phi: float,
+    theta: complex, var_theta: float, omega_z0: float,
+) -> DynamicState:
+    """A filter started at the first block of a segment."""
+    n = env.N_STATE
+    m = len(cfg.bandwidths_over_mech)
+    x = np.zeros(n)
+    x[0], x[1] = theta.real, theta.imag
+    wz0 = omega_z0 if math.isfinite(omega_z0) else 0.0
+    x[env.I_OMEGA] = wz0
+    x[env.I_SIGMA2] = prm.sigma2
+    x[env.I_C2] = prm.c2
+    s_wz = cfg.omega_std0_rel * max(abs(wz0), 1e-12)
+    wb = float(bandwidths(cfg, prm)[-1])
+    p0 = np.zeros((n, n))
+    r = max(var_theta, (cfg.r_floor_rel * abs(theta)) ** 2, 1e-300)
+    p0[0, 0] = p0[1, 1] = r
+    p0[env.I_OMEGA, env.I_OMEGA] = s_wz**2
+    p0[env.I_OMEGA_DOT, env.I_OMEGA_DOT] = (s_wz * wb) ** 2
+    p0[env.I_SIGMA2, env.I_SIGMA2] = cfg.sigma2_std0**2
+    p0[env.I_KQ, env.I_KQ] = cfg.quadrature_std0**2
+    p0[env.I_C2, env.I_C2] = (cfg.damping_std0_rel * prm.c2) ** 2
+    return DynamicState(
+        xs=np.repeat(x[None, :], m, axis=0), ps=np.repeat(p0[None, :, :], m, axis=0),
+        mu=np.full(m, 1.0 / m), prev=np.array([tau, phi.real, phi.imag, var_phi]))
+
+
+def dynamic_run(
+    st: DynamicState, blocks: Real, consts: Real, kcfg: Real, wb: Real,
+) -> tuple[DynamicState, Real]:
+    """Run the IMM over ``blocks`` (rows: τ, Re Φ, Im Φ, Re Θ, Im Θ, var Φ, var Θ).
+
+    Returns the new state and one output row per block (columns :data:`OUT`).
+    The state passed in is not modified.
+    """
+    xs, ps, mu, prev = st.xs.copy(), st.ps.copy(), st.mu.copy(), st.prev.copy()
+    out = np.empty((blocks.shape[0], _N_OUT))
+    _imm_kernel(xs, ps, mu, prev, np.ascontiguousarray(blocks), consts, kcfg, wb, out)
+    return DynamicState(xs=xs, ps=ps, mu=mu, prev=prev,
+                        n_blocks=st.n_blocks + blocks.shape[0]), out
+
+
+@numba.njit(cache=True, nogil=True)
+def _combine(xs: Real, ps: Real, w: Real, x: Real, p: Real) -> None:  # pragma: no cover
+    """Mixture mean and covariance Σ w_i (P_i + (x_i − x)(x_i − x)ᵀ)."""
+    m, n = xs.shape
+    x[:] = 0.0
+    for i in range(m):
+        for a in range(n):
+            x[a] += w[i] * xs[i, a]
+    p[:, :] = 0.0
+    for i in range(m):
+        for a in range(n):
+            da = xs[i, a] - x[a]
+            for b in range(n):
+                p[a, b] += w[i] * (ps[i, a, b] + da * (xs[i, b] - x[b]))
+
+
+@numba.njit(cache=True, nogil=True)
+def _imm_kernel(
+    xs: Real, ps: Real, mu: Real, prev: Real, blocks: Real, consts: Real, kcfg: Real,
+    wb: Real, out: Real,
+) -> None:  # pragma: no cover - jitted
+    m, n = xs.shape
+    p_drive = consts[0]
+    j4 = consts[1]
+    g = 1.0 - j4
+    x0 = np.empty((m, n))
+    p0 = np.empty((m, n, n))
+    xm = np.empty(n)
+    pm = np.empty((n, n))
+    fmat = np.empty((n, n))
+    qmat = np.empty((n, n))
+    qc = np.zeros(n)
+    tmp = np.empty((n, n))
+    work = np.empty((5, n, n))
+    fh = np.empty((n, n))
+    phi1 = np.empty((n, n))
+    xp = np.empty(n)
+    pp = np.empty((n, n))
+    gain = np.empty((n, 2))
+    loglik = np.empty(m)
+    wmix = np.empty(m)
+    cbar = np.empty(m)
+    f = np.empty(n)
+    jac = np.empty((n, n))
+    for k in range(blocks.shape[0]):
+        tau = blocks[k, 0]
+        phi = complex(blocks[k, 1], blocks[k, 2])
+        y0 = blocks[k, 3]
+        y1 = blocks[k, 4]
+        var_phi = blocks[k, 5]
+        dt = tau - prev[0]
+        if dt <= 0.0:
+            dt = 1e-9
+        phim = 0.5 * (phi + complex(prev[1], prev[2]))
+        var_phim = 0.25 * (var_phi + prev[3])
+        th_mag2 = y0 * y0 + y1 * y1
+        r = max(blocks[k, 6], kcfg[_K_RFLOOR] ** 2 * th_mag2, 1e-300)
+        # --- IMM mixing: Π_ii = 1 − s, Π_ij = s/(m − 1)
+        s = 1.0 - math.exp(-dt / kcfg[_K_DWELL]) if m > 1 else 0.0
+        for j in range(m):
+            c = 0.0
+            for i in range(m):
+                pij = (1.0 - s) if i == j else s / (m - 1)
+                c += pij * mu[i]
+            cbar[j] = c
+        for j in range(m):
+            for i in range(m):
+                pij = (1.0 - s) if i == j else s / (m - 1)
+                wmix[i] = pij * mu[i] / cbar[j] if cbar[j] > 0.0 else 1.0 / m
+            _combine(xs, ps, wmix, x0[j], p0[j])
+        # --- one linearisation per block, at the combined estimate of the last block
+        _combine(xs, ps, mu, xm, pm)
+        env.linearise(xm, phim, consts, dt, fmat, fh, phi1, work)
+        c2 = xm[env.I_C2] if xm[env.I_C2] > 0.0 else kcfg[_K_C2REF]
+        kmag2 = c2 * c2 + 4.0 * p_drive * p_drive
+        b2 = g * g * p_drive * p_drive * (phim.real**2 + phim.imag**2) / kmag2
+        # --- per model: predict (E5)-(E6), update with the block's Θ
+        for j in range(m):
+            xj = x0[j]
+            env.predict_mean(xj, phim, consts, dt, phi1, xp, f)
+            wz = xj[env.I_OMEGA]
+            q_theta = (g * g * p_drive * p_drive * wz * wz / kmag2) * var_phim * dt + (
+                kcfg[_K_MODEL] * th_mag2)
+            qc[0] = q_theta
+            qc[1] = q_theta
+            q = wb[j] ** 6 * r * dt / max(b2, 1e-300)  # (E7)
+            qc[env.I_OMEGA_DOT] = min(q, 1.0 / dt**3)
+            qc[env.I_SIGMA2] = kcfg[_K_S2DRIFT]
+            env.process_noise(fh, fmat, qc, dt, qmat)
+            env._matmul(fmat, p0[j], tmp)
+            for a in range(n):  # P⁻ = F P Fᵀ + Q
+                for b in range(a, n):
+                    v = qmat[a, b]
+                    for c in range(n):
+                        v += tmp[a, c] * fmat[b, c]
+                    pp[a, b] = v
+                    pp[b, a] = v
+            # update with H = [I2 0]: S = P⁻₂₂ + R, K = P⁻Hᵀ S⁻¹
+            v0 = y0 - xp[0]
+            v1 = y1 - xp[1]
+            s00 = pp[0, 0] + r
+            s11 = pp[1, 1] + r
+            s01 = pp[0, 1]
+            det = s00 * s11 - s01 * s01
+            i00 = s11 / det
+            i11 = s00 / det
+            i01 = -s01 / det
+            nis = v0 * (i00 * v0 + i01 * v1) + v1 * (i01 * v0 + i11 * v1)
+            loglik[j] = -0.5 * nis - 0.5 * math.log(det)
+            for a in range(n):
+                k0 = pp[a, 0] * i00 + pp[a, 1] * i01
+                k1 = pp[a, 0] * i01 + pp[a, 1] * i11
+                xs[j, a] = xp[a] + k0 * v0 + k1 * v1
+                gain[a, 0] = k0
+                gain[a, 1] = k1
+            # Joseph form (I − KH)P⁻(I − KH)ᵀ + K R Kᵀ
+            #   = P⁻ − K H P⁻ − P⁻Hᵀ Kᵀ + K (H P⁻ Hᵀ + R) Kᵀ
+            for a in range(n):
+                ka0 = gain[a, 0]
+                ka1 = gain[a, 1]
+                for b in range(a, n):
+                    kb0 = gain[b, 0]
+                    kb1 = gain[b, 1]
+                    v = (pp[a, b] - ka0 * pp[0, b] - ka1 * pp[1, b]
+                         - pp[a, 0] * kb0 - pp[a, 1] * kb1
+                         + ka0 * (s00 * kb0 + s01 * kb1) + ka1 * (s01 * kb0 + s11 * kb1))
+                    ps[j, a, b] = v
+                    ps[j, b, a] = v
+        # --- model probabilities
+        lmax = -1e308
+        for j in range(m):
+            if loglik[j] > lmax:
+                lmax = loglik[j]
+        tot = 0.0
+        for j in range(m):
+            mu[j] = cbar[j] * math.exp(loglik[j] - lmax)
+            tot += mu[j]
+        for j in range(m):
+            mu[j] = mu[j] / tot if tot > 0.0 else 1.0 / m
+            mu[j] = max(mu[j], 1e-12)
+        _combine(xs, ps, mu, xm, pm)
+        # --- outputs; transient test on Θ' of (E1) at the combined estimate
+        env.rhs_jacobian(xm, phi, consts, f, jac)
+        d0, d1 = f[0], f[1]
+        c00 = 0.0
+        c01 = 0.0
+        c11 = 0.0
+        for a in range(n):
+            for b in range(n):
+                c00 += jac[0, a] * pm[a, b] * jac[0, b]
+                c01 += jac[0, a] * pm[a, b] * jac[1, b]
+                c11 += jac[1, a] * pm[a, b] * jac[1, b]
+        cdet = c00 * c11 - c01 * c01
+        tnis = (d0 * d0 * c11 - 2.0 * d0 * d1 * c01 + d1 * d1 * c00) / cdet if cdet > 0 else 0.0
+        c2m = xm[env.I_C2] if xm[env.I_C2] > 0.0 else kcfg[_K_C2REF]
+        th = math.sqrt(xm[0] ** 2 + xm[1] ** 2)
+        out[k, 0] = xm[env.I_OMEGA]
+        out[k, 1] = pm[env.I_OMEGA, env.I_OMEGA]
+        out[k, 2] = xm[env.I_SIGMA2]
+        out[k, 3] = pm[env.I_SIGMA2, env.I_SIGMA2]
+        out[k, 4] = xm[env.I_OMEGA_DOT]
+        out[k, 5] = math.sqrt(d0 * d0 + d1 * d1) / (0.5 * c2m * th) if th > 0 else 0.0
+        out[k, 6] = tnis
+        out[k, 7] = 0.0
+        out[k, 8] = xm[env.I_KQ]
+        out[k, 9] = xm[env.I_C2]
+        out[k, 10] = mu[0]
+        out[k, 11] = xm[0]
+        out[k, 12] = xm[1]
+        prev[0] = tau
+        prev[1] = phi.real
+        prev[2] = phi.imag
+        prev[3] = var_phi
+

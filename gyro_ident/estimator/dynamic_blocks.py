@@ -1,0 +1,163 @@
+"""Completed blocks through the dynamic filter: envelopes in, estimates and warnings out.
+
+Symbols
+-------
+==========  ================================================================
+Φ, Θ        block envelopes a1 e^{−iΨ1}, a2 e^{−iΨ2} (demodulator convention (59))
+ωz, σ2      the filter's mixture estimates (:mod:`gyro_ident.estimator.dynamic`)
+ρ           |Θ'|/((c2/2)|Θ|) of (E1) at the estimate: how far the sense envelope is
+            from a fixed point, in units of its own relaxation rate
+==========  ================================================================
+
+:func:`run_filter` steps the filter over the blocks (it runs whatever ``method`` is
+published, because it also decides the ``transient`` warning of the quasi-static values);
+:func:`settling_warning` and :func:`transient_warning` add
+``settling`` (ωz not identified yet: fewer than two blocks in the segment, or a std
+above ``settle_std_rel``·|ωz|) and ``transient`` (ρ above
+``transient_ratio`` and Θ' significant: its χ² against its own covariance above
+:data:`TRANSIENT_CHI2`); :func:`dynamic_estimates` makes the published records.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from gyro_ident.estimator import dynamic as dyn
+from gyro_ident.estimator.demod import DemodBlocks
+from gyro_ident.estimator.identify import Identification
+from gyro_ident.estimator.quasistatic import (
+    BlockRate,
+    FoldCache,
+    block_columns,
+    block_rate,
+    fold_status,
+    make_estimate,
+)
+from gyro_ident.estimator.state import (
+    Estimate,
+    EstimatorConfig,
+    GyroEstimatorState,
+    Segment,
+)
+from gyro_ident.estimator.warnings import EstimateWarning, estimate_warnings, make_warning
+
+__all__ = ["TRANSIENT_CHI2", "dynamic_estimates", "run_filter", "settling_warning",
+           "transient_warning"]
+
+#: χ² (2 dof) above which Θ' is significant: 99.7 % (3σ) of a Gaussian stays below.
+TRANSIENT_CHI2 = 11.6
+
+Real = np.ndarray
+
+
+def _block_matrix(b: DemodBlocks) -> Real:
+    """Rows τ, Re Φ, Im Φ, Re Θ, Im Θ, var Φ, var Θ per block."""
+    phi = b.a1 * np.exp(-1j * b.psi1)
+    th = b.a2 * np.exp(-1j * b.psi2)
+    return np.column_stack([b.tau_mid, phi.real, phi.imag, th.real, th.imag, b.var_a1,
+                            b.var_a2])
+
+
+def run_filter(
+    seg: Segment, b: DemodBlocks, ident: Identification, cfg: EstimatorConfig,
+) -> tuple[Segment, Real]:
+    """Step the dynamic filter over the blocks; one output row per block (``dyn.OUT``)."""
+    prm = seg.prm
+    rows = _block_matrix(b)
+    out = np.empty((b.size, len(dyn.OUT)))
+    st = seg.dynamic
+    start = 0
+    if st is None:
+        r0 = rows[0]
+        st = dyn.dynamic_init(cfg.dynamic, prm, float(r0[0]), complex(r0[1], r0[2]),
+                              float(r0[5]), complex(r0[3], r0[4]), float(r0[6]),
+                              float(ident.omega_z[0]))
+        out[0] = _initial_row(st)
+        start = 1
+    if start < b.size:
+        st, out[start:] = dyn.dynamic_run(st, rows[start:], dyn.model_constants(prm),
+                                          dyn.config_vector(cfg.dynamic, prm),
+                                          dyn.bandwidths(cfg.dynamic, prm))
+    return replace(seg, dynamic=st), out
+
+
+def _initial_row(st: dyn.DynamicState) -> Real:
+    """Output row of a freshly started filter (its prior)."""
+    from gyro_ident.estimator import envelope as env
+
+    row = np.zeros(len(dyn.OUT))
+    x, p = st.xs[0], st.ps[0]
+    row[dyn.OUT["omega_z"]] = x[env.I_OMEGA]
+    row[dyn.OUT["var_omega_z"]] = p[env.I_OMEGA, env.I_OMEGA]
+    row[dyn.OUT["sigma2"]] = x[env.I_SIGMA2]
+    row[dyn.OUT["var_sigma2"]] = p[env.I_SIGMA2, env.I_SIGMA2]
+    row[dyn.OUT["kq"]] = x[env.I_KQ]
+    row[dyn.OUT["c2"]] = x[env.I_C2]
+    row[dyn.OUT["mu_quiet"]] = st.mu[0]
+    row[dyn.OUT["theta_re"]], row[dyn.OUT["theta_im"]] = x[0], x[1]
+    return row
+
+
+def settling_warning(row: Real, block_in_segment: int, cfg: EstimatorConfig,
+                     ) -> EstimateWarning | None:
+    """``settling`` while ωz is not identified yet (see the module docstring)."""
+    wz = float(row[dyn.OUT["omega_z"]])
+    std = math.sqrt(max(float(row[dyn.OUT["var_omega_z"]]), 0.0))
+    rel = std / abs(wz) if wz != 0.0 else math.inf
+    if block_in_segment >= 2 and rel <= cfg.dynamic.settle_std_rel:
+        return None
+    return make_warning(
+        code="settling", severity="warning", value=rel,
+        message=f"rate not identified yet (std {std:.3g}, {100 * rel:.3g} % of the "
+                "estimate): start-up, collapsed drive or a restart after a gap")
+
+
+def transient_warning(row: Real, cfg: EstimatorConfig) -> EstimateWarning | None:
+    """``transient`` when the sense envelope is measurably away from a fixed point."""
+    ratio = float(row[dyn.OUT["transient_ratio"]])
+    if not (ratio > cfg.dynamic.transient_ratio
+            and row[dyn.OUT["transient_nis"]] > TRANSIENT_CHI2):
+        return None
+    return make_warning(
+        code="transient", severity="info", value=ratio,
+        message=f"sense envelope not at a fixed point (|dΘ/dτ| = {ratio:.3g} × "
+                "(c2/2)|Θ|): the quasi-static values omega_z_88/87/corrected lag")
+
+
+def dynamic_estimates(
+    st: GyroEstimatorState, seg: Segment, b: DemodBlocks, ident: Identification,
+    rows: Real, seq: int, window_first: int, cfg: EstimatorConfig,
+    blocks_before: int, fold_cache: FoldCache | None,
+) -> tuple[list[Estimate], FoldCache | None]:
+    """Published records of the blocks (every ``output_decimation``-th) from the filter."""
+    prm = seg.prm
+    out: list[Estimate] = []
+    cols = block_columns(b, ident)
+    peaks = np.maximum(b.peak_phi, b.peak_theta).tolist()
+    i_wz, i_var, i_s2 = dyn.OUT["omega_z"], dyn.OUT["var_omega_z"], dyn.OUT["sigma2"]
+    for i in range(b.size):
+        n_block = blocks_before + i
+        if n_block % cfg.output_decimation:
+            continue
+        row = rows[i]
+        vals = row.tolist()
+        wz, s2 = vals[i_wz], vals[i_s2]
+        a1 = cols["a1"][i]
+        fold, fold_cache = fold_status(prm, cfg, a1, wz, s2, fold_cache)
+        warns = estimate_warnings(
+            prm, cfg.warnings, a1=a1, sigma2=s2, omega_z=wz,
+            omega_z_88=cols["omega_z_88"][i], peak=peaks[i], multivalued=fold)
+        warns += [w for w in (settling_warning(row, n_block, cfg), transient_warning(row, cfg))
+                  if w is not None]
+        collapsed = any(w.code == "drive_collapsed" for w in warns)
+        std = math.sqrt(max(vals[i_var], 0.0))
+        quasi = block_rate(ident, b, i, "corrected")
+        rate = BlockRate(method="dynamic", z=quasi.z, r=quasi.r, sigma2=s2)
+        published = (wz, std, "none" if collapsed or not math.isfinite(wz) else "dynamic")
+        first = window_first if i == 0 else seq
+        out.append(make_estimate(st, seg, cols, i, rate, published, warns, seq, first,
+                                 n_block == 0))
+    return out, fold_cache

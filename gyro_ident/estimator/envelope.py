@@ -1,0 +1,248 @@
+"""Envelope dynamics of the sense coordinate, driven by the measured drive envelope.
+
+Symbols
+-------
+==========  ================================================================
+Φ, Θ        complex envelopes: φ ≈ Re(Φ e^{ipτ}), ϑ ≈ Re(Θ e^{ipτ}); Φ = a1 e^{−iΨ1},
+            Θ = a2 e^{−iΨ2} in the demodulator's convention (59)
+p           drive frequency 1 + σ1 (26); w = 1 + σ2 (26)
+κ           2ip + c2, the envelope's inertia (E1)
+kq          quadrature stiffness: a sense force kq·φ in phase with the drive
+            displacement (0 unless a device model gives it)
+g           1 − j4, Coriolis gain of (11)
+x           filter state [Re Θ, Im Θ, ωz, ω̇z, σ2, kq, c2] (indices below)
+==========  ================================================================
+
+Equations
+---------
+Writing (11) with a quadrature term, ϑ̈ + c2ϑ̇ + (w² + j4ωz² − j4φ̇²)ϑ − α2ϑ³ + kqφ
+= −g ωz φ̇, for ϑ = Re(Θ e^{ipτ}) and keeping the fundamental of every product
+(ϑ³ → ¾|Θ|²ϑ, φ̇²ϑ → p²(2|Φ|²Θ − Φ²Θ̄)/4), the envelope obeys, without dropping any
+term of first order in d/dτ,
+
+    κ Θ' = −[(w² + j4ωz² − ¾α2|Θ|² − p² + i c2 p) Θ
+             − j4 p² (2|Φ|²Θ − Φ²Θ̄)/4 + (kq + i g p ωz) Φ]                    (E1)
+
+(only Θ'' is dropped: its relative size is |Θ'/Θ|/(2p), below 1e−2 even at 100× the
+mechanical bandwidth). At a fixed point (Θ' = 0) with α2 = j4 = kq = 0, (E1) is exactly
+the linear forced response Θ(w² − p² + i c2 p) = −i g p ωz Φ of
+:mod:`gyro_ident.estimator.identify`, whose imaginary part gives
+(1 − j4) ωz = −c2 a2/(a1 cos Δ): no (σ2 − 2) factor, whatever σ2 is. For small
+detunings, κ ≈ 2i and (E1) becomes Θ' ≈ −(c2/2 − i(σ2 − σ1))Θ − (g/2)ωz Φ, i.e. the
+slow flow (51), (53) with the exact Coriolis factor.
+
+The rate model is an integrated random walk, ωz' = ω̇z, ω̇z' = white noise (E2);
+σ2' = white noise of small density (drift, E3); kq' = c2' = 0 (E4), held at known values
+unless the configuration makes them states with a prior variance.
+
+Discretisation (local linearisation): with J = ∂f/∂x at the current estimate and the
+drive envelope held at the mean of the two blocks' values over the step T,
+
+    x⁺ = x + T φ1(JT) f(x),   F = exp(JT),   φ1(z) = (e^z − 1)/z                (E5)
+
+(Taylor series to the fifth power; JT is small or nilpotent). A fixed point of (E1)
+(f = 0) is a fixed point of (E5) exactly, so the steady state of the filter is the exact
+linear relation above, independent of the step. Process noise: Simpson's rule on
+∫ F(s) Qc F(s)ᵀ ds over the step (E6).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["I_C2", "I_KQ", "I_OMEGA", "I_OMEGA_DOT", "I_SIGMA2", "N_STATE", "linearise",
+           "predict_mean", "process_noise", "rhs", "rhs_jacobian", "transition"]
+
+Real = NDArray[np.floating[Any]]
+
+N_STATE = 7
+I_OMEGA = 2
+I_OMEGA_DOT = 3
+I_SIGMA2 = 4
+I_KQ = 5
+I_C2 = 6
+
+#: Constants vector layout: p, j4, α2 (see :func:`constants`).
+C_P, C_J4, C_ALPHA2 = 0, 1, 2
+
+
+def constants(p: float, j4: float, alpha2: float) -> Real:
+    """The model constants vector ``[p, j4, α2]``."""
+    return np.array([p, j4, alpha2], dtype=np.float64)
+
+
+@numba.njit(cache=True, nogil=True)
+def _n_terms(x: Real, phi: complex, c: Real) -> tuple[complex, complex, complex, complex,
+                                                      complex, complex, complex, complex]:
+    """N of (E1) (κΘ' = −N), κ and the partial derivatives of N."""
+    p, j4, al2 = c[0], c[1], c[2]
+    th = complex(x[0], x[1])
+    wz, s2, kq, c2 = x[I_OMEGA], x[I_SIGMA2], x[I_KQ], x[I_C2]
+    g = 1.0 - j4
+    w = 1.0 + s2
+    aa = complex(w * w + j4 * wz * wz - 0.75 * al2 * (th.real**2 + th.imag**2) - p * p, c2 * p)
+    ph2 = phi * phi
+    mag2 = phi.real**2 + phi.imag**2
+    drive = complex(kq, g * p * wz) * phi
+    big_n = aa * th - j4 * p * p * (2.0 * mag2 * th - ph2 * th.conjugate()) / 4.0 + drive  # (E1)
+    kappa = complex(c2, 2.0 * p)
+    dn_re = aa - 1.5 * al2 * th.real * th - j4 * p * p * (2.0 * mag2 - ph2) / 4.0
+    dn_im = aa * 1j - 1.5 * al2 * th.imag * th - j4 * p * p * 1j * (2.0 * mag2 + ph2) / 4.0
+    dn_wz = 2.0 * j4 * wz * th + 1j * g * p * phi
+    dn_s2 = 2.0 * w * th
+    dn_c2 = 1j * p * th
+    return big_n, kappa, dn_re, dn_im, dn_wz, dn_s2, phi, dn_c2
+
+
+@numba.njit(cache=True, nogil=True)
+def rhs(x: Real, phi: complex, c: Real, out: Real) -> None:  # pragma: no cover - jitted
+    """f(x): (E1)-(E4) into ``out``."""
+    big_n, kappa = _n_terms(x, phi, c)[:2]
+    d = -big_n / kappa  # (E1)
+    out[:] = 0.0
+    out[0] = d.real
+    out[1] = d.imag
+    out[I_OMEGA] = x[I_OMEGA_DOT]  # (E2)
+
+
+@numba.njit(cache=True, nogil=True)
+def rhs_jacobian(x: Real, phi: complex, c: Real, f: Real, jac: Real) -> None:  # pragma: no cover
+    """f(x) into ``f`` and J = ∂f/∂x into ``jac``."""
+    big_n, kappa, dn_re, dn_im, dn_wz, dn_s2, dn_kq, dn_c2 = _n_terms(x, phi, c)
+    d = -big_n / kappa
+    f[:] = 0.0
+    f[0] = d.real
+    f[1] = d.imag
+    f[I_OMEGA] = x[I_OMEGA_DOT]
+    jac[:, :] = 0.0
+    inv = -1.0 / kappa
+    cols = (dn_re * inv, dn_im * inv, dn_wz * inv, dn_s2 * inv, dn_kq * inv,
+            dn_c2 * inv + big_n / (kappa * kappa))
+    idx = (0, 1, I_OMEGA, I_SIGMA2, I_KQ, I_C2)
+    for k in range(6):
+        jac[0, idx[k]] = cols[k].real
+        jac[1, idx[k]] = cols[k].imag
+    jac[I_OMEGA, I_OMEGA_DOT] = 1.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _matmul(a: Real, b: Real, out: Real) -> None:  # pragma: no cover - jitted
+    n = a.shape[0]
+    m = b.shape[1]
+    kk = a.shape[1]
+    for i in range(n):
+        for j in range(m):
+            s = 0.0
+            for k in range(kk):
+                s += a[i, k] * b[k, j]
+            out[i, j] = s
+
+
+@numba.njit(cache=True, nogil=True)
+def _expm_phi(jt: Real, fmat: Real, phi1: Real, term: Real, tmp: Real) -> None:  # pragma: no cover
+    """F = exp(JT) and φ1(JT) by their Taylor series to the fifth power."""
+    n = jt.shape[0]
+    for i in range(n):
+        for j in range(n):
+            e = 1.0 if i == j else 0.0
+            term[i, j] = e
+            fmat[i, j] = e
+            phi1[i, j] = e
+    fact = 1.0
+    for k in range(1, 6):
+        _matmul(term, jt, tmp)
+        fact *= k
+        for i in range(n):
+            for j in range(n):
+                v = tmp[i, j]
+                term[i, j] = v
+                fmat[i, j] += v / fact
+                phi1[i, j] += v / (fact * (k + 1))
+
+
+@numba.njit(cache=True, nogil=True)
+def linearise(
+    x: Real, phi: complex, c: Real, dt: float, fmat: Real, fh: Real, phi1: Real, work: Real,
+) -> None:  # pragma: no cover - jitted
+    """F = exp(JT), exp(JT/2) and φ1(JT) at the state ``x`` (J = ∂f/∂x of (E1)-(E4)).
+
+    ``work`` is scratch space of shape (5, n, n).
+    """
+    n = x.shape[0]
+    jac = work[0]
+    ph = work[1]
+    term = work[2]
+    tmp = work[3]
+    f = work[4, 0]
+    rhs_jacobian(x, phi, c, f, jac)
+    for i in range(n):
+        for j in range(n):
+            jac[i, j] *= 0.5 * dt
+    _expm_phi(jac, fh, ph, term, tmp)  # exp(JT/2), φ1(JT/2)
+    _matmul(fh, fh, fmat)  # F = exp(JT/2)²
+    for i in range(n):  # φ1(JT) = φ1(JT/2)(I + exp(JT/2))/2
+        for k in range(n):
+            acc = 0.5 * ph[i, k]
+            for m in range(n):
+                acc += 0.5 * ph[i, m] * fh[m, k]
+            phi1[i, k] = acc
+
+
+@numba.njit(cache=True, nogil=True)
+def predict_mean(
+    x: Real, phi: complex, c: Real, dt: float, phi1: Real, x_out: Real, f: Real,
+) -> None:  # pragma: no cover - jitted
+    """(E5): x⁺ = x + T φ1(JT) f(x); ``f`` is scratch of length n."""
+    n = x.shape[0]
+    rhs(x, phi, c, f)
+    for i in range(n):
+        s = 0.0
+        for k in range(n):
+            s += phi1[i, k] * f[k]
+        x_out[i] = x[i] + dt * s
+
+
+@numba.njit(cache=True, nogil=True)
+def process_noise(
+    fh: Real, fmat: Real, qc_diag: Real, dt: float, qmat: Real,
+) -> None:  # pragma: no cover - jitted
+    """(E6) Simpson: Q = T/6 (Qc + 4 Fh Qc Fhᵀ + F Qc Fᵀ), Qc diagonal, Fh = exp(JT/2)."""
+    n = fh.shape[0]
+    for i in range(n):
+        for j in range(i, n):
+            v = qc_diag[i] if i == j else 0.0
+            for k in range(n):
+                q = qc_diag[k]
+                if q != 0.0:
+                    v += q * (4.0 * fh[i, k] * fh[j, k] + fmat[i, k] * fmat[j, k])
+            v *= dt / 6.0
+            qmat[i, j] = v
+            qmat[j, i] = v
+
+
+def transition(
+    x: Real, phi: complex, c: Real, dt: float, qc_diag: Real,
+) -> tuple[Real, Real, Real]:
+    """(E5), (E6) at ``x``: predicted mean, F and Q (one call; the filter kernel uses the
+    parts)."""
+    n = N_STATE
+    x = np.asarray(x, dtype=np.float64)
+    fmat, fh, phi1 = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+    linearise(x, complex(phi), c, float(dt), fmat, fh, phi1, np.empty((5, n, n)))
+    x_out = np.empty(n)
+    predict_mean(x, complex(phi), c, float(dt), phi1, x_out, np.empty(n))
+    qmat = np.empty((n, n))
+    process_noise(fh, fmat, np.asarray(qc_diag, dtype=np.float64), float(dt), qmat)
+    return x_out, fmat, qmat
+
+
+def envelope_rate(x: Real, phi: complex, c: Real) -> tuple[float, float]:
+    """Θ' of (E1) at state ``x`` (for tests and documentation)."""
+    out = np.empty(N_STATE)
+    rhs(np.asarray(x, dtype=np.float64), complex(phi), c, out)
+    return float(out[0]), float(out[1])
+

@@ -1,0 +1,66 @@
+"""Signals of the full equations (10)-(11) for the dynamic-estimator tests and bench.
+
+The compiled ``full`` engine of the simulator (fixed-step RK8, sim_node/engine_full.py)
+integrates (10)-(11) with ωz(τ) and σ2(τ) given per sample (zero-order hold); white
+Gaussian pick-off noise of std ``noise`` per sample is added to φ and ϑ from a seeded
+generator. The devices used are outside the paper's Case 3 (j1, j2, j4 ≠ 0, j3 ≠ 1).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gyro_ident.params import GyroParams, preset
+from sim_node.engine_full import FullEngine
+
+Real = NDArray[np.float64]
+
+#: SET5 with inertia ratios outside Case 3 (gimbal inertia, anisotropic plate).
+NON_CASE3 = {"j1": 0.05, "j2": 0.1, "j3": 0.9, "j4": 0.3}
+
+
+def device(sigma2: float = 3e-4, **changes: float) -> GyroParams:
+    """The simulated device: SET5 with :data:`NON_CASE3` and a sense detuning σ2."""
+    return preset("SET5").replace(sigma2=sigma2, **{**NON_CASE3, **changes})
+
+
+@dataclass(frozen=True)
+class Signals:
+    """Sampled φ, ϑ with the truth ωz(τ), σ2(τ) per sample."""
+
+    prm: GyroParams
+    dtau: float
+    tau: Real
+    phi: Real
+    theta: Real
+    omega_z: Real
+    sigma2: Real
+
+    def truth_at(self, tau: Real) -> Real:
+        """ωz at the given τ (the held value of the sample interval containing it)."""
+        idx = np.clip(np.floor(np.asarray(tau) / self.dtau).astype(int), 0, self.tau.size - 1)
+        return self.omega_z[idx]
+
+
+def full_signals(
+    prm: GyroParams, tau_end: float, omega_z: Callable[[Real], Real],
+    sigma2: Callable[[Real], Real] | None = None, noise: float = 2e-5, seed: int = 0,
+    samples_per_period: int = 16,
+) -> Signals:
+    """Integrate (10)-(11) from the state (54) of ``prm`` up to ``tau_end``."""
+    dtau = 2.0 * np.pi / prm.p / samples_per_period
+    n = int(tau_end / dtau)
+    tau = dtau * np.arange(n)
+    wz = np.asarray(omega_z(tau), dtype=float) * np.ones(n)
+    s2 = np.full(n, prm.sigma2) if sigma2 is None else np.asarray(sigma2(tau), dtype=float)
+    eng = FullEngine(prm, dtau)
+    _, phi, theta = eng.run(eng.initial_state(), n, wz, s2)
+    rng = np.random.default_rng(seed)
+    if noise > 0:
+        phi = phi + noise * rng.standard_normal(n)
+        theta = theta + noise * rng.standard_normal(n)
+    return Signals(prm=prm, dtau=dtau, tau=tau, phi=phi, theta=theta, omega_z=wz, sigma2=s2)
