@@ -213,6 +213,8 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[World]:
     detuned.write_text(settled(preset("SET5").replace(sigma2=SIGMA2_DETUNED)).model_dump_json())
     est = subprocess.Popen(
         [str(BIN / "gyro-estimator"), "--listen", ENDPOINT, "--fold-check", "index",
+         # node mechanics on the quasi-static 50-period windows (one estimate per window)
+         "--method", "corrected", "--window-periods", "50", "--every", "1",
          "--params-timeout", "2", "--params-retry", "0.5", "--status-period", "0.5",
          "--node-name", "est-test"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -412,6 +414,7 @@ def test_offline_estimate_matches_node(world: World) -> None:
             fh.write(f"{tk!r},{x!r},{y!r}\n")
     res = subprocess.run([str(BIN / "gyro-ident"), "estimate", str(csv), "--params",
                           str(sim.params), "--window-periods", "50", "--chunk", "4096",
+                          "--method", "corrected", "--every", "1",
                           "--gyro-id", "const"], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
     offline = [RateMessage.model_validate_json(line) for line in res.stdout.splitlines()]
