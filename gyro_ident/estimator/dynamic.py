@@ -75,6 +75,8 @@ class DynamicConfig(BaseModel):
                                   "what (E1) omits on the full equations")
     r_floor_rel: float = Field(1e-6, ge=0.0, description="R ≥ (r_floor_rel·|Θ|)²")
     omega_std0_rel: float = Field(1.0, gt=0.0, description="prior std of ωz / |first value|")
+    nis_memory_blocks: float = Field(
+        5.0, ge=1.0, description="memory of the innovation consistency λ (E8), blocks")
     settle_std_rel: float = Field(
         0.05, gt=0.0, description="'settling' while std(ωz) exceeds this × |ωz|")
     transient_ratio: float = Field(
@@ -91,11 +93,11 @@ class DynamicConfig(BaseModel):
 #: Output columns of :func:`dynamic_run` (one row per block).
 OUT = {name: i for i, name in enumerate((
     "omega_z", "var_omega_z", "sigma2", "var_sigma2", "omega_z_dot", "transient_ratio",
-    "transient_nis", "nis", "kq", "c2", "mu_quiet", "theta_re", "theta_im"))}
+    "transient_nis", "nis_lambda", "kq", "c2", "mu_quiet", "theta_re", "theta_im"))}
 _N_OUT = len(OUT)
 
 #: Configuration vector layout passed to the kernel.
-_K_DWELL, _K_S2DRIFT, _K_MODEL, _K_RFLOOR, _K_C2REF = range(5)
+_K_DWELL, _K_S2DRIFT, _K_MODEL, _K_RFLOOR, _K_C2REF, _K_NISMEM = range(6)
 
 
 @dataclass(frozen=True)
@@ -106,7 +108,7 @@ class DynamicState:
     xs: Real  # (M, 7)
     ps: Real  # (M, 7, 7)
     mu: Real  # (M,)
-    prev: Real  # [τ, Re Φ, Im Φ, var Φ per component] of the last block
+    prev: Real  # [τ, Re Φ, Im Φ, var Φ per component] of the last block, λ of (E8)
     n_blocks: int = 1
 
 
@@ -119,7 +121,8 @@ def config_vector(cfg: DynamicConfig, prm: GyroParams) -> Real:
     """The kernel's tuning vector (see ``_K_*``)."""
     tc = 2.0 / prm.c2 if prm.c2 > 0 else 1e12
     return np.array([cfg.dwell_over_sense_tc * tc, cfg.sigma2_drift**2 / tc,
-                     cfg.model_noise_rel**2 / tc, cfg.r_floor_rel, prm.c2], dtype=np.float64)
+                     cfg.model_noise_rel**2 / tc, cfg.r_floor_rel, prm.c2,
+                     1.0 / cfg.nis_memory_blocks], dtype=np.float64)
 
 
 def bandwidths(cfg: DynamicConfig, prm: GyroParams) -> Real:
@@ -152,7 +155,7 @@ def dynamic_init(
     p0[env.I_C2, env.I_C2] = (cfg.damping_std0_rel * prm.c2) ** 2
     return DynamicState(
         xs=np.repeat(x[None, :], m, axis=0), ps=np.repeat(p0[None, :, :], m, axis=0),
-        mu=np.full(m, 1.0 / m), prev=np.array([tau, phi.real, phi.imag, var_phi]))
+        mu=np.full(m, 1.0 / m), prev=np.array([tau, phi.real, phi.imag, var_phi, 1.0]))
 
 
 def dynamic_run(
@@ -209,6 +212,7 @@ def _imm_kernel(
     xp = np.empty(n)
     pp = np.empty((n, n))
     gain = np.empty((n, 2))
+    pri = np.empty((m, 5))  # per model: prior Θ (2) and its covariance (3)
     loglik = np.empty(m)
     wmix = np.empty(m)
     cbar = np.empty(m)
@@ -268,6 +272,11 @@ def _imm_kernel(
                     pp[a, b] = v
                     pp[b, a] = v
             # update with H = [I2 0]: S = P⁻₂₂ + R, K = P⁻Hᵀ S⁻¹
+            pri[j, 0] = xp[0]
+            pri[j, 1] = xp[1]
+            pri[j, 2] = pp[0, 0]
+            pri[j, 3] = pp[0, 1]
+            pri[j, 4] = pp[1, 1]
             v0 = y0 - xp[0]
             v1 = y1 - xp[1]
             s00 = pp[0, 0] + r
@@ -298,6 +307,27 @@ def _imm_kernel(
                          + ka0 * (s00 * kb0 + s01 * kb1) + ka1 * (s01 * kb0 + s11 * kb1))
                     ps[j, a, b] = v
                     ps[j, b, a] = v
+        # --- innovation of the mixture prior (weights cbar): covariance matching (E8)
+        e0 = 0.0
+        e1 = 0.0
+        for j in range(m):
+            e0 += cbar[j] * pri[j, 0]
+            e1 += cbar[j] * pri[j, 1]
+        a00 = r
+        a01 = 0.0
+        a11 = r
+        for j in range(m):
+            d0 = pri[j, 0] - e0
+            d1 = pri[j, 1] - e1
+            a00 += cbar[j] * (pri[j, 2] + d0 * d0)
+            a01 += cbar[j] * (pri[j, 3] + d0 * d1)
+            a11 += cbar[j] * (pri[j, 4] + d1 * d1)
+        n0 = y0 - e0
+        n1 = y1 - e1
+        adet = a00 * a11 - a01 * a01
+        nis_mix = (n0 * n0 * a11 - 2.0 * n0 * n1 * a01 + n1 * n1 * a00) / adet
+        alpha = kcfg[_K_NISMEM]
+        prev[4] = (1.0 - alpha) * prev[4] + alpha * 0.5 * nis_mix
         # --- model probabilities
         lmax = -1e308
         for j in range(m):
@@ -327,13 +357,13 @@ def _imm_kernel(
         c2m = xm[env.I_C2] if xm[env.I_C2] > 0.0 else kcfg[_K_C2REF]
         th = math.sqrt(xm[0] ** 2 + xm[1] ** 2)
         out[k, 0] = xm[env.I_OMEGA]
-        out[k, 1] = pm[env.I_OMEGA, env.I_OMEGA]
+        out[k, 1] = pm[env.I_OMEGA, env.I_OMEGA] * max(1.0, prev[4])
         out[k, 2] = xm[env.I_SIGMA2]
         out[k, 3] = pm[env.I_SIGMA2, env.I_SIGMA2]
         out[k, 4] = xm[env.I_OMEGA_DOT]
         out[k, 5] = math.sqrt(d0 * d0 + d1 * d1) / (0.5 * c2m * th) if th > 0 else 0.0
         out[k, 6] = tnis
-        out[k, 7] = 0.0
+        out[k, 7] = prev[4]
         out[k, 8] = xm[env.I_KQ]
         out[k, 9] = xm[env.I_C2]
         out[k, 10] = mu[0]
