@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from gyro_ident.estimator.signals import steady_amplitudes
+from gyro_ident.model.slow_flow import reconstruct
 from gyro_ident.params import GyroParams, preset
 from sim_node.engine_full import FullEngine
 
@@ -49,15 +51,25 @@ class Signals:
 def full_signals(
     prm: GyroParams, tau_end: float, omega_z: Callable[[Real], Real],
     sigma2: Callable[[Real], Real] | None = None, noise: float = 2e-5, seed: int = 0,
-    samples_per_period: int = 16,
+    samples_per_period: int = 16, settled: bool = False,
 ) -> Signals:
-    """Integrate (10)-(11) from the state (54) of ``prm`` up to ``tau_end``."""
+    """Integrate (10)-(11) up to ``tau_end`` from the state (54) of ``prm`` (a start-up),
+    or with ``settled`` from the slow flow's fixed point at the initial ωz, σ2 (polished by
+    Newton, reconstructed with exact derivatives by (55)-(56)): only the small mismatch
+    between the asymptotic and the true steady state is left to decay."""
     dtau = 2.0 * np.pi / prm.p / samples_per_period
     n = int(tau_end / dtau)
     tau = dtau * np.arange(n)
     wz = np.asarray(omega_z(tau), dtype=float) * np.ones(n)
     s2 = np.full(n, prm.sigma2) if sigma2 is None else np.asarray(sigma2(tau), dtype=float)
-    eng = FullEngine(prm, dtau)
+    y0 = None
+    if settled:
+        start = prm.replace(omega_z=float(wz[0]), sigma2=float(s2[0]))
+        a1c, a2c = steady_amplitudes(start)
+        ph, dph, _, th, dth, _ = reconstruct(np.zeros(1), np.array([a1c]), np.array([a2c]),
+                                             start, derivatives=True)
+        y0 = np.array([ph[0], dph[0], th[0], dth[0]])
+    eng = FullEngine(prm, dtau, y0=y0)
     _, phi, theta = eng.run(eng.initial_state(), n, wz, s2)
     rng = np.random.default_rng(seed)
     if noise > 0:

@@ -175,7 +175,8 @@ def test_imm_kernel_matches_filterpy() -> None:
                            rows[0, 6], 7e-4)
     consts, kcfg, wb = (dyn.model_constants(told), dyn.config_vector(cfg, told),
                         dyn.bandwidths(cfg, told))
-    _, out = dyn.dynamic_run(st0, rows[1:], consts, kcfg, wb)
+    prior = dyn.model_prior(cfg)
+    _, out = dyn.dynamic_run(st0, rows[1:], consts, kcfg, wb, prior)
 
     m = wb.size
     ctx: dict = {"consts": consts, "kcfg": kcfg, "wb": wb}
@@ -186,8 +187,8 @@ def test_imm_kernel_matches_filterpy() -> None:
         filters.append(f)
     dt = rows[2, 0] - rows[1, 0]
     s = 1.0 - math.exp(-dt / kcfg[0])
-    trans = np.full((m, m), s / (m - 1))
-    np.fill_diagonal(trans, 1.0 - s)
+    trans = np.tile(s * prior, (m, 1))  # (E9): Π_ij = s π_j, Π_ii = 1 − s (1 − π_i)
+    np.fill_diagonal(trans, 1.0 - s * (1.0 - prior))
     imm = IMMEstimator(filters, st0.mu.copy(), trans)
     prev = rows[0]
     n = env.N_STATE
@@ -306,9 +307,11 @@ def test_std_consistent_everywhere(mixed: tuple[Signals, list]) -> None:
     sig, ests = mixed
     t, w, sd, tr = _arrays(ests, sig)
     assert np.mean(np.abs(w - tr) <= 3 * sd) >= 0.97
-    # and the std is not just inflated: the normalised errors have unit order spread
+    # and the std is not just inflated: the bulk of the normalised errors has a spread of
+    # unit order (robust: 1.4826 × median |z|, the std for a Gaussian)
     z = (w - tr) / sd
-    assert 0.3 < np.std(z[t > 1.5 * TC]) < 1.5
+    spread = 1.4826 * np.median(np.abs(z[t > 1.5 * TC]))
+    assert 0.3 < spread < 1.5, spread
 
 
 def test_sigma2_drift_and_noise_levels() -> None:

@@ -44,7 +44,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from gyro_ident.estimator import envelope as env
 from gyro_ident.estimator.methods import DEFAULT_RATE_BANDWIDTHS
@@ -63,8 +63,12 @@ class DynamicConfig(BaseModel):
     bandwidths_over_mech: tuple[float, ...] = Field(
         DEFAULT_RATE_BANDWIDTHS, min_length=1, max_length=6,
         description="rate bandwidth ωb of each IMM model, in units of c2/2 (E7)")
+    model_prior: tuple[float, ...] = Field(
+        (0.97, 0.025, 0.005), min_length=1, max_length=6,
+        description="stationary probability π of each model (E9): where the mixture "
+                    "returns when the data do not tell the models apart")
     dwell_over_sense_tc: float = Field(
-        2.0, gt=0.0, description="mean stay in a model, in sense time constants 2/c2")
+        8.0, gt=0.0, description="time scale of the switching (E9), in units of 2/c2")
     sigma2_std0: float = Field(1e-3, ge=0.0, description="prior std of σ2 around the "
                                                          "parameters' value")
     sigma2_drift: float = Field(1e-5, ge=0.0, description="σ2 random walk: std per 2/c2")
@@ -88,6 +92,20 @@ class DynamicConfig(BaseModel):
         if not all(math.isfinite(b) and b > 0 for b in v):
             raise ValueError("every bandwidth must be finite and > 0")
         return tuple(sorted(v))
+
+    @field_validator("model_prior")
+    @classmethod
+    def _weights(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if not all(math.isfinite(b) and b > 0 for b in v):
+            raise ValueError("every prior weight must be finite and > 0")
+        return v
+
+    @model_validator(mode="after")
+    def _same_length(self) -> DynamicConfig:
+        if len(self.model_prior) != len(self.bandwidths_over_mech):
+            raise ValueError("model_prior needs one weight per bandwidth "
+                             f"({len(self.bandwidths_over_mech)})")
+        return self
 
 
 #: Output columns of :func:`dynamic_run` (one row per block).
@@ -125,6 +143,12 @@ def config_vector(cfg: DynamicConfig, prm: GyroParams) -> Real:
                      1.0 / cfg.nis_memory_blocks], dtype=np.float64)
 
 
+def model_prior(cfg: DynamicConfig) -> Real:
+    """Stationary model probabilities π of (E9), normalised."""
+    w = np.array(cfg.model_prior, dtype=np.float64)
+    return w / w.sum()
+
+
 def bandwidths(cfg: DynamicConfig, prm: GyroParams) -> Real:
     """ωb of each model in rad per unit τ."""
     return np.array(cfg.bandwidths_over_mech, dtype=np.float64) * (0.5 * prm.c2)
@@ -159,7 +183,7 @@ def dynamic_init(
 
 
 def dynamic_run(
-    st: DynamicState, blocks: Real, consts: Real, kcfg: Real, wb: Real,
+    st: DynamicState, blocks: Real, consts: Real, kcfg: Real, wb: Real, prior: Real,
 ) -> tuple[DynamicState, Real]:
     """Run the IMM over ``blocks`` (rows: τ, Re Φ, Im Φ, Re Θ, Im Θ, var Φ, var Θ).
 
@@ -168,7 +192,7 @@ def dynamic_run(
     """
     xs, ps, mu, prev = st.xs.copy(), st.ps.copy(), st.mu.copy(), st.prev.copy()
     out = np.empty((blocks.shape[0], _N_OUT))
-    _imm_kernel(xs, ps, mu, prev, np.ascontiguousarray(blocks), consts, kcfg, wb, out)
+    _imm_kernel(xs, ps, mu, prev, np.ascontiguousarray(blocks), consts, kcfg, wb, prior, out)
     return DynamicState(xs=xs, ps=ps, mu=mu, prev=prev,
                         n_blocks=st.n_blocks + blocks.shape[0]), out
 
@@ -192,7 +216,7 @@ def _combine(xs: Real, ps: Real, w: Real, x: Real, p: Real) -> None:  # pragma: 
 @numba.njit(cache=True, nogil=True)
 def _imm_kernel(
     xs: Real, ps: Real, mu: Real, prev: Real, blocks: Real, consts: Real, kcfg: Real,
-    wb: Real, out: Real,
+    wb: Real, prior: Real, out: Real,
 ) -> None:  # pragma: no cover - jitted
     m, n = xs.shape
     p_drive = consts[0]
@@ -231,17 +255,17 @@ def _imm_kernel(
         var_phim = 0.25 * (var_phi + prev[3])
         th_mag2 = y0 * y0 + y1 * y1
         r = max(blocks[k, 6], kcfg[_K_RFLOOR] ** 2 * th_mag2, 1e-300)
-        # --- IMM mixing: Π_ii = 1 − s, Π_ij = s/(m − 1)
+        # --- IMM mixing (E9): Π_ij = s π_j (i ≠ j), Π_ii = 1 − s (1 − π_i)
         s = 1.0 - math.exp(-dt / kcfg[_K_DWELL]) if m > 1 else 0.0
         for j in range(m):
             c = 0.0
             for i in range(m):
-                pij = (1.0 - s) if i == j else s / (m - 1)
+                pij = (1.0 - s * (1.0 - prior[i])) if i == j else s * prior[j]
                 c += pij * mu[i]
             cbar[j] = c
         for j in range(m):
             for i in range(m):
-                pij = (1.0 - s) if i == j else s / (m - 1)
+                pij = (1.0 - s * (1.0 - prior[i])) if i == j else s * prior[j]
                 wmix[i] = pij * mu[i] / cbar[j] if cbar[j] > 0.0 else 1.0 / m
             _combine(xs, ps, wmix, x0[j], p0[j])
         # --- one linearisation per block, at the combined estimate of the last block

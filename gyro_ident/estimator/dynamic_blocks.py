@@ -80,7 +80,8 @@ def run_filter(
     if start < b.size:
         st, out[start:] = dyn.dynamic_run(st, rows[start:], dyn.model_constants(prm),
                                           dyn.config_vector(cfg.dynamic, prm),
-                                          dyn.bandwidths(cfg.dynamic, prm))
+                                          dyn.bandwidths(cfg.dynamic, prm),
+                                          dyn.model_prior(cfg.dynamic))
     return replace(seg, dynamic=st), out
 
 

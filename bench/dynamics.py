@@ -1,0 +1,232 @@
+"""Rate estimation during transients: the dynamic estimator against the quasi-static one.
+
+    python bench/dynamics.py --quick      # < 60 s; last line: JSON
+
+Signals are the full equations (10)-(11) from the simulator's compiled ``full`` engine
+(tests/full_signals.py): SET5 with inertia ratios outside Case 3 (j1 = 0.05, j2 = 0.1,
+j3 = 0.9, j4 = 0.3), a sense detuning σ2 = 3e−4 that the estimator is not told (it is
+given σ2 = 0), white pick-off noise 2e−5 per sample on φ and ϑ, 16 samples per drive
+period. Both methods run the same pipeline defaults (5-period blocks, one estimate per
+10 drive periods): ``dynamic`` (the default) and ``corrected`` (the quasi-static
+(61)+(63) through the Kalman filter of kalman.py, today's published value).
+
+Keys (times in units of the sense time constant 2/c2, frequencies of the mechanical
+bandwidth c2/2, both in τ):
+
+* ``bandwidth_3db_over_mech`` / ``..._quasistatic``: ωz = ω0 + A sin(Ωτ), A = ω0/4,
+  Ω from 0.1 to 100 × c2/2; gain = fitted amplitude of the estimate at Ω over A (least
+  squares on sin, cos, constant, after a settling time); the −3 dB point is where the gain
+  first falls below 1/√2 (log interpolation). The Bode plot goes to ``--plot``.
+* ``settle_1pct_over_sense_tc``: steps of ±50 % after 3 (2/c2) at constant rate from the
+  settled state; the time until the estimate stays within 1 % of the new rate, the WORST
+  of the steps.
+* ``z3_frac``: mixed scenario (start-up, step, ramp, sine at 10 × c2/2, σ2 drifting by
+  3e−4): the fraction of all estimates with |error| > 3 published std.
+* ``noise_over_quasistatic``: std of the estimate over the constant segment 8-12 (2/c2)
+  after the start-up, dynamic over quasi-static (same samples, same output rate).
+* ``noise_over_crlb``: the same std over the Cramér–Rao bound of an estimate made from
+  one output interval's samples alone (M samples, var ≥ ωz²(2σ²/M)(1/a1² + 1/a2²), as in
+  bench/accuracy.py); the filter remembers more than one interval, so it may go below 1.
+* ``us_per_estimate``: process CPU time of ``pipeline.step`` per published estimate
+  (dynamic, constant segment, 4000-sample chunks), everything included.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
+from tests.full_signals import Signals, device, full_signals
+
+NOISE = 2e-5
+SPP = 16
+W0 = 8e-4
+PRM = device(sigma2=3e-4)
+TOLD = PRM.replace(sigma2=0.0)
+MECH = 0.5 * PRM.c2  # rad per unit τ
+TC = 2.0 / PRM.c2
+#: DynamicConfig overrides (``--dynamic JSON``), e.g. for tuning studies.
+DYNAMIC: dict[str, object] = {}
+
+
+def run(sig: Signals, method: str, chunk: int = 4000) -> tuple[np.ndarray, ...]:
+    """(τ, ωz, std) of every estimate and the CPU seconds spent in ``step``."""
+    cfg = EstimatorConfig(params=TOLD, method=method, dynamic=DYNAMIC)
+    st = initial_state("bench")
+    tau, w, sd = [], [], []
+    cpu = 0.0
+    for seq, a in enumerate(range(0, sig.tau.size, chunk)):
+        c = Chunk(gyro_id="bench", seq=seq, t0=float(sig.tau[a]), dt=sig.dtau,
+                  time_unit="tau", drive=sig.phi[a:a + chunk], sense=sig.theta[a:a + chunk])
+        t0 = time.process_time()
+        st, ests = step(st, c, cfg)
+        cpu += time.process_time() - t0
+        for e in ests:
+            tau.append(e.tau)
+            w.append(e.omega_z)
+            sd.append(e.omega_z_std)
+    return np.array(tau), np.array(w), np.array(sd), np.array(cpu)
+
+
+def frequency_response(ratios: list[float], seed: int) -> dict[str, list[float]]:
+    """Gain and phase of estimate/truth for sinusoidal ωz at Ω = ratio · c2/2."""
+    out: dict[str, list[float]] = {"ratio": [], "gain_dyn": [], "phase_dyn": [],
+                                   "gain_qs": [], "phase_qs": []}
+    amp = 0.25 * W0
+    for k, ratio in enumerate(ratios):
+        om = ratio * MECH
+        settle = 3.0 * TC
+        span = max(2.0 * 2 * math.pi / om, 2.0 * TC)
+        sig = full_signals(PRM, settle + span, lambda t, om=om, s=settle: W0 + amp * np.sin(
+            om * np.maximum(t - s, 0.0)), noise=NOISE, seed=seed + k, samples_per_period=SPP,
+            settled=True)
+        out["ratio"].append(ratio)
+        for key, method in (("dyn", "dynamic"), ("qs", "corrected")):
+            tau, w, _, _ = run(sig, method)
+            m = tau > settle + min(0.5 * TC, 0.5 * span)
+            x = om * (tau[m] - settle)
+            a = np.column_stack([np.sin(x), np.cos(x), np.ones(x.size)])
+            coef, *_ = np.linalg.lstsq(a, w[m], rcond=None)
+            out[f"gain_{key}"].append(float(math.hypot(coef[0], coef[1]) / amp))
+            out[f"phase_{key}"].append(float(math.degrees(math.atan2(coef[1], coef[0]))))
+    return out
+
+
+def bandwidth_3db(ratios: list[float], gains: list[float]) -> float:
+    """First crossing of 1/√2, interpolated in log-log; the last ratio if never crossed."""
+    lim = 1.0 / math.sqrt(2.0)
+    for i in range(1, len(ratios)):
+        if gains[i] < lim <= gains[i - 1]:
+            lr = np.log([ratios[i - 1], ratios[i]])
+            lg = np.log([gains[i - 1], gains[i]])
+            return float(np.exp(lr[0] + (math.log(lim) - lg[0]) * (lr[1] - lr[0])
+                                / (lg[1] - lg[0])))
+    return float(ratios[-1]) if gains[-1] >= lim else float(ratios[0])
+
+
+def settle_times(seeds: list[int]) -> list[float]:
+    """Time (in 2/c2) after each step until the estimate stays within 1 %."""
+    t_step = 3.0 * TC
+    out = []
+    for seed in seeds:
+        for factor in (1.5, 1.0 / 1.5):
+            sig = full_signals(PRM, t_step + 2.5 * TC, lambda t, f=factor: np.where(
+                t < t_step, W0, f * W0), noise=NOISE, seed=seed, samples_per_period=SPP,
+                settled=True)
+            tau, w, _, _ = run(sig, "dynamic")
+            tr = sig.truth_at(tau)
+            m = tau > t_step
+            bad = np.abs(w[m] / tr[m] - 1.0) > 0.01
+            last = tau[m][np.where(bad)[0][-1]] if bad.any() else t_step
+            out.append(float((last - t_step) / TC))
+    return out
+
+
+def mixed(seed: int) -> tuple[float, float, float, float, float]:
+    """z3 fraction on the mixed scenario; constant-segment noise of both methods, the CRLB
+    and the CPU cost per estimate (dynamic)."""
+    t1, t2, t3, t4, end = 12 * TC, 14 * TC, 16 * TC, 18 * TC, 21 * TC
+    om = 10.0 * MECH
+
+    def wz(t: np.ndarray) -> np.ndarray:
+        w = np.where(t < t1, W0, 1.5 * W0)
+        w = np.where((t >= t2) & (t < t3), 1.5 * W0 - 0.5 * W0 * (t - t2) / (t3 - t2), w)
+        w = np.where(t >= t3, W0, w)
+        return np.where(t >= t4, W0 + 0.25 * W0 * np.sin(om * (t - t4)), w)
+
+    sig = full_signals(PRM, end, wz, sigma2=lambda t: 3e-4 + 3e-4 * t / end, noise=NOISE,
+                       seed=seed, samples_per_period=SPP)
+    tau, w, sd, cpu = run(sig, "dynamic")
+    tr = sig.truth_at(tau)
+    z3 = float(np.mean(np.abs(w - tr) > 3.0 * sd))
+    const = (tau > 8 * TC) & (tau < t1)  # the start-up (a10 = 0.005) has decayed
+    noise_dyn = float(np.std(w[const]))
+    tq, wq, _, _ = run(sig, "corrected")
+    cq = (tq > 8 * TC) & (tq < t1)
+    noise_qs = float(np.std(wq[cq]))
+    # CRLB of one output interval (2 blocks of M samples) on the settled amplitudes
+    from gyro_ident.estimator.demod import block_length, demod_init, demod_step
+
+    m_blk = block_length(PRM.p, sig.dtau, 5.0)
+    sel = (sig.tau > 8 * TC) & (sig.tau < t1)
+    _, b = demod_step(demod_init(PRM.p, sig.dtau, 0.0, 5.0), sig.phi[sel], sig.theta[sel])
+    a1, a2 = float(np.mean(b.a1)), float(np.mean(b.a2))
+    crlb = W0 * math.sqrt(2 * NOISE**2 / (2 * m_blk) * (1 / a1**2 + 1 / a2**2))
+    return z3, noise_dyn / noise_qs, noise_dyn / crlb, float(cpu) / tau.size * 1e6, crlb
+
+
+def bode_plot(fr: dict[str, list[float]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    for key, label in (("dyn", "dynamic (default)"), ("qs", "quasi-static kalman(corrected)")):
+        ax1.loglog(fr["ratio"], fr[f"gain_{key}"], "o-", label=label)
+        ax2.semilogx(fr["ratio"], fr[f"phase_{key}"], "o-", label=label)
+    ax1.axhline(1 / math.sqrt(2), color="grey", ls=":", lw=1)
+    ax1.set_ylabel("gain |estimate/truth|")
+    ax1.legend()
+    ax2.set_ylabel("phase [deg]")
+    ax2.set_xlabel("rate frequency / mechanical bandwidth c2/2")
+    fig.suptitle("Rate frequency response on (10)-(11), SET5 non-Case-3, noise 2e-5, 16 S/period",
+                 fontsize=9)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer frequencies and seeds (< 60 s)")
+    ap.add_argument("--plot", type=Path, default=ROOT / "docs" / "img" / "dynamics_bode.png")
+    ap.add_argument("--dynamic", type=json.loads, default={},
+                    help="DynamicConfig overrides as JSON (default: none)")
+    args = ap.parse_args(argv)
+    DYNAMIC.update(args.dynamic)
+    t_start = time.time()
+    ratios = ([0.1, 1.0, 3.0, 10.0, 20.0, 40.0, 100.0] if args.quick
+              else [0.1, 0.3, 1.0, 2.0, 5.0, 10.0, 20.0, 30.0, 50.0, 70.0, 100.0])
+    fr = frequency_response(ratios, seed=100)
+    for i, r in enumerate(fr["ratio"]):
+        print(f"Ω = {r:6.1f} c2/2: gain dyn {fr['gain_dyn'][i]:.3f} ({fr['phase_dyn'][i]:6.1f}°)"
+              f"  quasi-static {fr['gain_qs'][i]:.3f} ({fr['phase_qs'][i]:6.1f}°)")
+    bode_plot(fr, args.plot)
+    settles = settle_times([1] if args.quick else [1, 2, 3])
+    print("settle to 1 % after ±50 % steps [2/c2]:", [round(s, 3) for s in settles])
+    z3s, nq, nc, us = [], [], [], []
+    for seed in ([7] if args.quick else [7, 8, 9]):
+        z3, a, b, c, crlb = mixed(seed)
+        z3s.append(z3)
+        nq.append(a)
+        nc.append(b)
+        us.append(c)
+        print(f"mixed seed {seed}: z3 {z3:.4f}, noise/quasi-static {a:.3f}, noise/CRLB {b:.3f}"
+              f" (CRLB {crlb:.3g}), {c:.1f} µs/estimate")
+    result = {
+        "bandwidth_3db_over_mech": bandwidth_3db(fr["ratio"], fr["gain_dyn"]),
+        "bandwidth_3db_over_mech_quasistatic": bandwidth_3db(fr["ratio"], fr["gain_qs"]),
+        "settle_1pct_over_sense_tc": max(settles),
+        "z3_frac": max(z3s),
+        "noise_over_quasistatic": max(nq),
+        "noise_over_crlb": max(nc),
+        "us_per_estimate": float(np.median(us)),
+    }
+    print(f"wall {time.time() - t_start:.1f} s; Bode plot: {args.plot}")
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
