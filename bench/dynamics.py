@@ -42,11 +42,12 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
 from tests.full_signals import Signals, device, full_signals
+
+ROOT = Path(__file__).resolve().parents[1]
 
 NOISE = 2e-5
 SPP = 16
