@@ -47,6 +47,12 @@ BIN = Path(sys.executable).parent
 PORT_BASE = 17610
 NAMES = ("set5_const", "set5_step_noisy", "set5_sigma2_detuned", "set5_faults")
 FETCH = "set5_const_fetch"  # the same as set5_const, the estimator asking for its params
+DEFAULT = "set5_step_noisy_default"  # the noisy step through the estimator's defaults
+#: The expected.json values are derived for the quasi-static estimator on 50-period windows
+#: (one estimate per window); these pipelines run it explicitly. DEFAULT runs the defaults
+#: (the dynamic filter, one estimate per 10 drive periods) and is checked against theory
+#: in test_default_dynamic_estimator_follows_the_step.
+QUASI = ("--method", "corrected", "--window-periods", "50", "--every", "1")
 GYRO = "g1"
 TIMEOUT_S = 60.0  # bound on every wait (a loaded 2-core machine is slow to start processes)
 
@@ -64,6 +70,8 @@ class Run:
     port: int
     recording: str = ""
     fetch: bool = False  # no --params: ask gyro/g1/params (served by the replay)
+    options: tuple[str, ...] = QUASI
+    n_est: int | None = None  # estimates to wait for (default: the expected.json count)
     est: subprocess.Popen[str] | None = None
     replay: subprocess.Popen[str] | None = None
     session: zenoh.Session | None = None
@@ -155,7 +163,7 @@ def start_offline(name: str, tmp: Path) -> subprocess.Popen[str]:
     served_params(name, prm)
     return subprocess.Popen(
         [sys.executable, "-m", "gyro_ident.cli.main", "estimate", str(csv), "--params",
-         str(prm), "--gyro-id", GYRO], cwd=ROOT, stdout=subprocess.PIPE,
+         str(prm), "--gyro-id", GYRO, *QUASI], cwd=ROOT, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True)
 
 
@@ -179,6 +187,9 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Run]]:
     tmp = tmp_path_factory.mktemp("replay_recordings")
     runs = {name: Run(name, PORT_BASE + i, name) for i, name in enumerate(NAMES)}
     runs[FETCH] = Run(FETCH, PORT_BASE + len(NAMES), "set5_const", fetch=True)
+    n_blocks = expected("set5_step_noisy")["generator"]["chunks"] * 500 // 100  # 5 periods
+    runs[DEFAULT] = Run(DEFAULT, PORT_BASE + len(NAMES) + 1, "set5_step_noisy", options=(),
+                        n_est=(n_blocks + 1) // 2)  # every 2nd block, from the first
     offline = {name: start_offline(name, tmp) for name in NAMES}
     try:
         for r in runs.values():
@@ -186,7 +197,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Run]]:
                       ["--params", str(tmp / f"{r.recording}.params.json")])
             r.est = subprocess.Popen(
                 [str(BIN / "gyro-estimator"), "--listen", r.endpoint, "--fold-check", "index",
-                 *params, "--status-period", "0.5",
+                 *params, *r.options, "--status-period", "0.5",
                  "--node-name", f"est-{r.name.replace('_', '-')}"],
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for r in runs.values():
@@ -214,7 +225,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Run]]:
                  "--linger", "5" if r.fetch else "0"],
                 cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for r in runs.values():
-            n_est = expected(r.recording)["checks"]["estimates_published"]["value"]
+            n_est = r.n_est or expected(r.recording)["checks"]["estimates_published"]["value"]
             last = expected(r.recording)["generator"]["chunks"] - 1
 
             def done(r: Run = r, n_est: int = n_est, last: int = last) -> bool:
@@ -414,6 +425,36 @@ def test_offline_estimate_equals_node(runs: dict[str, Run], name: str) -> None:
     for key in ("psi1", "psi2", "sigma2_est"):
         assert abs(off[key] - node[key]) <= tol * max(abs(node[key]), 1e-3), key
     assert off["n_samples"] == node["n_samples"] and off["method"] == node["method"]
+
+
+def test_default_dynamic_estimator_follows_the_step(runs: dict[str, Run]) -> None:
+    """The default estimator (dynamic filter) on the noisy step W0 → W1 = W0/2 at τ = 3000:
+    every chunk served, one estimate per 10 drive periods; from 0.6 sense time constants
+    (2/c2 = 4000 τ) after its own start (the filter starts from a 100 % prior on ωz) to the
+    step, and from 1.5 sense time constants after the step, within the tolerance of the
+    quasi-static checks (5 × CRLB std of a 50-period window + 0.1 % method error), within
+    1 % from 0.9 (2/c2) after the step; ≥ 97 % of
+    all estimates within 3 published std of the truth stream (the std is honest during the
+    transient too). Measured on this recording: within 1 % 0.8·(2/c2) after the step."""
+    r, exp = runs[DEFAULT], expected("set5_step_noisy")
+    assert not r.errors, r.errors
+    assert len(r.rates) == r.n_est and all(m.method == "dynamic" for m in r.rates)
+    tol0 = 5.0 * exp["checks"]["noise"]["crlb_rel_before"] + 1e-3
+    tol1 = 5.0 * exp["checks"]["noise"]["crlb_rel_after"] + 1e-3
+    w0, w1, t_step = exp["checks"]["step"]["before"], exp["checks"]["step"]["after"], 3000.0
+    tc = 2.0 / 5e-4
+    before = [m for m in r.rates if 0.6 * tc <= m.t <= t_step - 16.0]  # block half-width
+    within_1pct = [m for m in r.rates if m.t >= t_step + 0.9 * tc]
+    after = [m for m in r.rates if m.t >= t_step + 1.5 * tc]
+    assert len(before) > 5 and len(after) > 200
+    assert max(abs(m.omega_z / w0 - 1) for m in before) <= tol0
+    assert max(abs(m.omega_z / w1 - 1) for m in within_1pct) <= 0.01
+    assert max(abs(m.omega_z / w1 - 1) for m in after) <= tol1
+
+    def truth(t: float) -> float:
+        return w0 if t < t_step else w1
+    inside = [abs(m.omega_z - truth(m.t)) <= 3.0 * m.omega_z_std for m in r.rates]
+    assert sum(inside) / len(inside) >= 0.97
 
 
 def test_recordings_regenerate_bit_for_bit() -> None:
