@@ -303,6 +303,23 @@ def test_step_ramp_sine_tracked(mixed: tuple[Signals, list]) -> None:
     assert flagged[(t > 20000) & (t < 20000 + 0.25 * TC)].mean() > 0.5
 
 
+def test_transient_flag_only_while_the_envelope_moves() -> None:
+    """From rest the drive's free oscillation decays at c1/2 (a10 = 0.005, twice the forced
+    amplitude): the envelope moves and the quasi-static values are flagged; started on the
+    steady state at a constant rate, they are not."""
+    def flags(settled: bool) -> tuple[np.ndarray, np.ndarray]:
+        sig = full_signals(device(), 3.0 * TC, lambda t: W0 + 0 * t, noise=2e-5, seed=4,
+                           settled=settled)
+        ests = _feed(sig, EstimatorConfig(params=device(sigma2=0.0)))
+        return (np.array([e.tau for e in ests]),
+                np.array(["transient" in {x.code for x in e.warnings} for e in ests]))
+
+    t, f = flags(settled=False)
+    assert f[t < TC].mean() > 0.9
+    t, f = flags(settled=True)
+    assert f.mean() < 0.02
+
+
 def test_std_consistent_everywhere(mixed: tuple[Signals, list]) -> None:
     sig, ests = mixed
     t, w, sd, tr = _arrays(ests, sig)

@@ -376,9 +376,14 @@ def _imm_kernel(
                 c00 += jac[0, a] * pm[a, b] * jac[0, b]
                 c01 += jac[0, a] * pm[a, b] * jac[1, b]
                 c11 += jac[1, a] * pm[a, b] * jac[1, b]
+        # the block's drive envelope enters Θ' of (E1) directly: its noise too
+        wzm = xm[env.I_OMEGA]
+        c2m = xm[env.I_C2] if xm[env.I_C2] > 0.0 else kcfg[_K_C2REF]
+        vphi = g * g * p_drive * p_drive * wzm * wzm / (c2m * c2m + 4.0 * p_drive * p_drive)
+        c00 += vphi * var_phi
+        c11 += vphi * var_phi
         cdet = c00 * c11 - c01 * c01
         tnis = (d0 * d0 * c11 - 2.0 * d0 * d1 * c01 + d1 * d1 * c00) / cdet if cdet > 0 else 0.0
-        c2m = xm[env.I_C2] if xm[env.I_C2] > 0.0 else kcfg[_K_C2REF]
         th = math.sqrt(xm[0] ** 2 + xm[1] ** 2)
         out[k, 0] = xm[env.I_OMEGA]
         out[k, 1] = pm[env.I_OMEGA, env.I_OMEGA] * max(1.0, prev[4])

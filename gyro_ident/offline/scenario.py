@@ -90,6 +90,22 @@ class DemoScenario(BaseModel):
     sigma2_at_drift_start: float = Field(0.8e-4, description="σ2 at the drift phase start")
     sigma2_tol: float = Field(1e-4, gt=0.0, description="estimator's σ2 tolerance")
     settled_fraction: float = Field(0.5, gt=0.0, le=1.0)
+    pickoff_noise_std: float = Field(
+        2e-5, ge=0.0, description="white pick-off noise on φ and ϑ, rad (std per sample)")
+
+    @property
+    def noise_density(self) -> float:
+        """The simulator's one-sided noise density giving ``pickoff_noise_std`` per sample:
+        std = ρ √(fs/2), fs = samples_per_period · p ω1/2π (p = 1 + σ1 of the preset)."""
+        from gyro_ident.errors import ParameterError
+        from gyro_ident.params import preset
+
+        try:
+            p = preset(self.params).p
+        except ParameterError:  # gyro-sim refuses the name with its own message
+            p = 1.0
+        fs = self.samples_per_period * p * self.omega1_rad_s / (2 * math.pi)
+        return self.pickoff_noise_std / math.sqrt(fs / 2.0)
 
     @property
     def omega1_rad_s(self) -> float:
@@ -125,7 +141,9 @@ class DemoScenario(BaseModel):
         return ["--params", self.params, "--omega1", repr(self.omega1_rad_s),
                 "--omega-z", self.omega_z_spec(), "--duration", repr(self.duration_s),
                 "--samples-per-period", str(self.samples_per_period), "--realtime",
-                "--sigma2-drift", repr(self.sigma2_drift_per_s), "--gyro-id", "g1"]
+                "--sigma2-drift", repr(self.sigma2_drift_per_s), "--gyro-id", "g1",
+                *(["--drive-noise", repr(self.noise_density), "--sense-noise",
+                   repr(self.noise_density)] if self.pickoff_noise_std > 0 else [])]
 
     def estimator_args(self) -> list[str]:
         """``gyro-estimator`` options (without the Zenoh options)."""
@@ -176,6 +194,7 @@ class PhaseStats:
     sigma2_true_end: float | None
     sigma2_est_end: float | None
     warnings: dict[str, int]
+    settle_1pct_s: float | None = None  # after the phase's change, until within 1 % for good
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
@@ -216,9 +235,13 @@ def phase_summary(sc: DemoScenario, trace: Trace) -> list[PhaseStats]:
                      _f(np.std(est[settled])))
         else:
             stats = (None, None, None, None, None)
+        settle = None
+        if whole.any() and ph is not sc.phases[0]:
+            off = np.nonzero(np.abs(est[whole] - truth[whole]) > 0.01 * np.abs(truth[whole]))[0]
+            settle = float(t[whole][off[-1]] - a) if off.size else 0.0
         out.append(PhaseStats(ph.name, a, b, int(whole.sum()), int(settled.sum()), *stats,
                               sigma2_true_end=s2_true, sigma2_est_end=s2_est,
-                              warnings=dict(sorted(warn.items()))))
+                              warnings=dict(sorted(warn.items())), settle_1pct_s=settle))
     return out
 
 
@@ -238,6 +261,10 @@ def format_phase_table(stats: Sequence[PhaseStats]) -> str:
             f"{g(s.mean_estimate_rad_s, '9.4f')} {g(s.error_pct, '+7.3f')}% "
             f"{g(s.std_reported_rad_s, '8.1e')} {g(s.spread_rad_s, '8.1e')} "
             f"{g(s.sigma2_true_end, '9.2e')} {g(s.sigma2_est_end, '9.2e')}  {warn}")
+    for s in stats:
+        if s.name == "step" and s.settle_1pct_s is not None:
+            lines.append(f"step followed: the estimate stays within 1 % of the truth from "
+                         f"{s.settle_1pct_s:.3g} s after the change")
     lines.append("rates in rad/s; truth, mean estimate, error and spread over the last "
                  "half of each phase; std = mean reported std; σ2 at the phase end; "
                  "warnings over the whole phase")
