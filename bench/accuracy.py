@@ -60,9 +60,9 @@ def run_case(prm: GyroParams, settle: float, measure: float, window: float = 50.
     s = sim.state
     sim.state = SimState(s.seq, s.k, FullState(0, np.array([phi[0], dphi[0], th[0], dth[0]])),
                          s.noise, s.rng_states)
-    cfg = EstimatorConfig.model_validate(dict(
-        params=prm.replace(sigma2=0.0), window_periods=window,
-        warnings=dict(fold_check="off")))
+    cfg = EstimatorConfig.model_validate(dict(  # the quasi-static identification, every block
+        params=prm.replace(sigma2=0.0), window_periods=window, method="corrected",
+        output_decimation=1, warnings=dict(fold_check="off")))
     rng = np.random.default_rng(seed)
     state = initial_state("bench")
     out: list[Estimate] = []
