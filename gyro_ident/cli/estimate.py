@@ -27,6 +27,7 @@ from typing import IO, Any
 from pydantic import ValidationError
 
 from gyro_ident.errors import UsageError
+from gyro_ident.estimator.methods import DEFAULT_OUTPUT_DECIMATION, DEFAULT_WINDOW_PERIODS, METHODS
 from gyro_ident.params import GyroParams, load_params
 from gyro_ident.validation import format_validation_error
 
@@ -48,15 +49,17 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--params", default=None,
                    help="parameter set name or file (required for CSV; MCAP: default the "
                         "recorded parameters)")
-    p.add_argument("--window-periods", type=float, default=50.0,
-                   help="demodulation window in drive periods (default 50)")
+    p.add_argument("--window-periods", type=float, default=DEFAULT_WINDOW_PERIODS,
+                   help="demodulation window in drive periods "
+                        f"(default {DEFAULT_WINDOW_PERIODS:g})")
     p.add_argument("--chunk", type=int, default=4096, help="samples per chunk (default 4096)")
-    p.add_argument("--every", type=int, default=1, help="print every k-th estimate")
+    p.add_argument("--every", type=int, default=DEFAULT_OUTPUT_DECIMATION,
+                   help=f"print every k-th block's estimate (default {DEFAULT_OUTPUT_DECIMATION})")
     p.add_argument("--gyro-id", default="offline", help="gyro id in the output (CSV)")
     p.add_argument("--gyro", action="append", default=None, metavar="ID",
                    help="MCAP: estimate only this gyro (repeatable; default every gyro)")
-    p.add_argument("--method", default=None,
-                   help="rate formula (default: the estimator's default)")
+    p.add_argument("--method", choices=METHODS, default=None,
+                   help=f"what is printed as omega_z (default {METHODS[0]})")
     p.add_argument("--format", choices=("jsonl", "csv"), default="jsonl",
                    help="output: JSON lines (default) or CSV")
     p.add_argument("--output", "-o", type=Path, default=None, metavar="PATH",
