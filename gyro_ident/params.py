@@ -14,6 +14,8 @@ field         paper       meaning
 ``c2``        c2          plate damping C2/(Jy ω1)
 ``omega_z``   ωz          substrate angular rate Ωz/ω1 (the measurand)
 ``j1..j4``    j1..j4      inertia ratios of (9)
+``kq``        kq (E1)     quadrature stiffness Kq/(Jy ω1²) of the coupling potential
+                          Kq·Φ·Θ: kq φ in (11), j3 kq ϑ in (10) (docs/device-errors.md)
 ``omega1_rad_s`` ω1      physical time scale sqrt(k11/(Ix+Jx)) in rad/s (optional)
 ``a10, a20``  a10, a20    initial amplitudes (54)
 ``psi10, psi20`` ψ10, ψ20 initial phases (54)
@@ -71,6 +73,7 @@ class GyroParams(BaseModel):
     j2: float = Field(0.0, description="(Jz-Jx)/(Ix+Jx) (9)")
     j3: float = Field(0.0, description="Jy/(Ix+Jx) (9)")
     j4: float = Field(0.0, description="(Jz-Jx)/Jy (9)")
+    kq: float = Field(0.0, description="quadrature stiffness kq = Kq/(Jy ω1²) (E1)-(E2)")
     omega1_rad_s: float | None = Field(None, gt=0.0, description="time scale ω1 in rad/s")
     a10: float = Field(0.0, ge=0.0, description="initial gimbal amplitude a1(0) (54)")
     a20: float = Field(0.0, ge=0.0, description="initial plate amplitude a2(0) (54)")
@@ -138,7 +141,8 @@ class PhysicalParams(BaseModel):
     """Physical parameters of the device, converted to :class:`GyroParams` by (9).
 
     Inertias in kg m², stiffnesses in N m/rad (``k11``, ``k21``) and N m/rad³
-    (``k12``, ``k22``), damping in N m s/rad, torque ``M0`` in N m, drive frequency
+    (``k12``, ``k22``), the quadrature coupling ``Kq`` in N m/rad² (potential Kq·Φ·Θ),
+    damping in N m s/rad, torque ``M0`` in N m, drive frequency
     ``P`` and rate ``Omega_z`` in rad/s.
     """
 
@@ -154,6 +158,7 @@ class PhysicalParams(BaseModel):
     k12: float = 0.0
     k21: float = Field(..., gt=0.0)
     k22: float = 0.0
+    Kq: float = 0.0
     C1: float = Field(..., ge=0.0)
     C2: float = Field(..., ge=0.0)
     M0: float
@@ -182,6 +187,7 @@ class PhysicalParams(BaseModel):
             j2=(self.Jz - self.Jx) / m1,
             j3=self.Jy / m1,
             j4=(self.Jz - self.Jx) / self.Jy,
+            kq=self.Kq / (self.Jy * omega1**2),  # (E1)-(E2)
             omega1_rad_s=omega1,
             a10=self.a10,
             a20=self.a20,

@@ -111,6 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="ADC full scale (rad)")
     noise.add_argument("--sigma2-drift", type=float, default=None, metavar="RATE",
                        help="drift of σ2 per second (or per τ): a temperature ramp")
+    add_device_error_args(parser)
     node = parser.add_argument_group("node")
     node.add_argument("--node-name", default=None, metavar="NAME",
                       help="node name in gyro/sim/<NAME>/status (default sim-<pid>)")
@@ -124,6 +125,120 @@ def build_parser() -> argparse.ArgumentParser:
     node.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
     add_zenoh_args(parser)
     return parser
+
+
+def add_device_error_args(parser: argparse.ArgumentParser) -> None:
+    """Options of the device-error terms of docs/device-errors.md (all off by default)."""
+    dev = parser.add_argument_group("device errors (docs/device-errors.md; all off by default)")
+    quad = dev.add_mutually_exclusive_group()
+    quad.add_argument("--kq", type=float, default=None, metavar="KQ",
+                      help="quadrature stiffness kq = Kq/(Jy ω1²) (E3), dimensionless")
+    quad.add_argument("--quadrature-rate", type=float, default=None, metavar="RATE",
+                      help="quadrature as an equivalent rate (E8): rad/s when ω1 is known, "
+                           "else dimensionless")
+    brown = dev.add_mutually_exclusive_group()
+    brown.add_argument("--thermal-variance", type=float, default=None, metavar="RAD2",
+                       help="Brownian force noise (E5): θ1 = kB·T/k11 in rad² at --temperature")
+    brown.add_argument("--k11", type=float, default=None, metavar="N_M_RAD",
+                       help="Brownian force noise (E5) from the drive stiffness k11, N m/rad")
+    dev.add_argument("--temperature", type=float, default=None, metavar="K",
+                     help="absolute temperature of the Brownian noise, K (default 300)")
+    dev.add_argument("--pilot-amplitude", type=float, default=None, metavar="FP",
+                     help="sense pilot tone fp sin(pp τ + ψp) on (11) (E4), fp as f0")
+    dev.add_argument("--pilot-frequency", default=None, metavar="PP|HZ",
+                     help="pilot frequency: ratio pp = Pp/ω1, or e.g. '2950Hz' (needs ω1); "
+                          "default p + 3·c2")
+    dev.add_argument("--pilot-phase", type=float, default=None, metavar="RAD",
+                     help="pilot phase ψp, rad (default 0)")
+    dev.add_argument("--drive", choices=("open-loop", "pll-agc"), default=None,
+                     help="drive electronics (E7): open-loop (the paper, default) or pll-agc")
+    dev.add_argument("--agc-setpoint", type=float, default=None, metavar="A1",
+                     help="pll-agc: drive amplitude set point a1, rad (default f0/(2μ1))")
+    dev.add_argument("--control-periods", type=int, default=None, metavar="N",
+                     help="pll-agc: drive periods per control update (default ≈ 0.05/μ1)")
+    dev.add_argument("--temperature-profile", default=None, metavar="SPEC",
+                     help="temperature offset ΔT(t) in K (E9), profile syntax of --omega-z, "
+                          "e.g. 'ramp:0,0,2,40'")
+    for opt, what in (("--dsigma2-dT", "∂σ2/∂T, 1/K"), ("--dc1-dT", "relative ∂c1/∂T, 1/K"),
+                      ("--dc2-dT", "relative ∂c2/∂T, 1/K"),
+                      ("--ddrive-dT", "∂ε1/∂T of the drive resonance, 1/K")):
+        dev.add_argument(opt, type=float, default=None, metavar="X",
+                         help=f"temperature coefficient {what} (with --temperature-profile)")
+
+
+def _pilot_frequency(text: str, params: GyroParams) -> float:
+    m = _FS_RE.match(text)
+    if not m:
+        raise UsageError(f"--pilot-frequency: {text!r} is not a ratio or a frequency in Hz")
+    value = float(m.group(1))
+    unit = (m.group(2) or "").lower()
+    if not math.isfinite(value) or value <= 0.0 or unit == "x":
+        raise UsageError(f"--pilot-frequency: must be a ratio > 0 or e.g. '2950Hz', got {text!r}")
+    if not unit:
+        return value
+    if params.omega1_rad_s is None:
+        raise UsageError("--pilot-frequency in Hz needs omega1_rad_s (give --omega1); "
+                         "or give the ratio pp = Pp/ω1")
+    hz = value * {"hz": 1.0, "khz": 1e3, "mhz": 1e6}[unit]
+    return 2.0 * math.pi * hz / params.omega1_rad_s
+
+
+def device_error_settings(args: argparse.Namespace, params: GyroParams
+                          ) -> tuple[GyroParams, dict[str, Any]]:
+    """Parameters with the quadrature applied, and the SimConfig keyword arguments of the
+    device-error options (validated later by the SimConfig model)."""
+    from sim_node.device_errors import kq_from_quadrature_rate
+
+    def finite(name: str, value: float | None) -> float | None:
+        if value is not None and not math.isfinite(value):
+            raise UsageError(f"--{name}: must be a finite number, got {value}")
+        return value
+
+    kw: dict[str, Any] = {}
+    if finite("kq", args.kq) is not None:
+        params = params.replace(kq=args.kq)
+    if finite("quadrature-rate", args.quadrature_rate) is not None:
+        w1 = params.omega1_rad_s
+        rate = args.quadrature_rate / w1 if w1 is not None else args.quadrature_rate
+        params = params.replace(kq=kq_from_quadrature_rate(params, rate))
+    if args.thermal_variance is not None or args.k11 is not None:
+        brown: dict[str, Any] = {}
+        if args.thermal_variance is not None:
+            brown["thermal_variance_rad2"] = finite("thermal-variance", args.thermal_variance)
+        else:
+            brown["k11_n_m_rad"] = finite("k11", args.k11)
+        if args.temperature is not None:
+            brown["temperature_k"] = finite("temperature", args.temperature)
+        kw["brownian"] = brown
+    elif args.temperature is not None:
+        raise UsageError("--temperature needs --thermal-variance or --k11 (Brownian noise)")
+    if args.pilot_amplitude is not None:
+        freq = (params.p + 3.0 * params.c2 if args.pilot_frequency is None
+                else _pilot_frequency(args.pilot_frequency, params))
+        kw["pilot"] = dict(amplitude=finite("pilot-amplitude", args.pilot_amplitude),
+                           frequency=freq, phase_rad=finite("pilot-phase", args.pilot_phase)
+                           or 0.0)
+    elif args.pilot_frequency is not None or args.pilot_phase is not None:
+        raise UsageError("--pilot-frequency/--pilot-phase need --pilot-amplitude")
+    drive: dict[str, Any] = {}
+    if args.drive is not None:
+        drive["mode"] = args.drive
+    if args.agc_setpoint is not None:
+        drive["amplitude_setpoint"] = finite("agc-setpoint", args.agc_setpoint)
+    if args.control_periods is not None:
+        drive["control_periods"] = args.control_periods
+    if drive:
+        if drive.get("mode", "open-loop") == "open-loop":
+            raise UsageError("--agc-setpoint/--control-periods need --drive pll-agc")
+        kw["drive"] = drive
+    coeffs = {"sigma2_per_k": args.dsigma2_dT, "c1_per_k": args.dc1_dT,
+              "c2_per_k": args.dc2_dT, "drive_detuning_per_k": args.ddrive_dT}
+    if args.temperature_profile is not None:
+        kw["temperature"] = dict(profile=args.temperature_profile,
+                                 **{k: v for k, v in coeffs.items() if v is not None})
+    elif any(v is not None for v in coeffs.values()):
+        raise UsageError("temperature coefficients need --temperature-profile")
+    return params, kw
 
 
 @dataclass(frozen=True)
@@ -211,6 +326,7 @@ def build_plan(args: argparse.Namespace) -> Plan:
             raise UsageError(f"--omega1: must be > 0, got {args.omega1}")
         params = params.replace(omega1_rad_s=args.omega1)
     omega1 = params.omega1_rad_s
+    params, device_kwargs = device_error_settings(args, params)
     if args.chunk < 1 or args.chunk > 1 << 22:
         raise UsageError(f"--chunk: must be 1..{1 << 22}, got {args.chunk}")
     if args.status_period <= 0 or args.wait_subscriber < 0:
@@ -242,7 +358,8 @@ def build_plan(args: argparse.Namespace) -> Plan:
         config_kwargs["fs_hz"] = fs_hz
     else:
         config_kwargs["samples_per_period"] = spp
-    config = make_config(**config_kwargs, noise=_noise_kwargs(args, omega1 is not None))
+    config = make_config(**config_kwargs, **device_kwargs,
+                         noise=_noise_kwargs(args, omega1 is not None))
     try:
         simulations = {gid: GyroSimulation(config, gid) for gid in ids}
     except (ValueError, TypeError) as err:

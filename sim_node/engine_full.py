@@ -41,6 +41,7 @@ from scipy.integrate._ivp import dop853_coefficients as _dop
 from gyro_ident.errors import ParameterError
 from gyro_ident.model.slow_flow import msm_initial_state
 from gyro_ident.params import GyroParams
+from sim_node.inputs import NO_INPUTS, EngineInputs
 
 __all__ = ["DEFAULT_STEPS_PER_PERIOD", "FullEngine", "FullState"]
 
@@ -60,7 +61,8 @@ DEFAULT_STEPS_PER_PERIOD = 20.0
 def params_vector(prm: GyroParams) -> Real:
     """Constants of (10)-(11) in the order the kernels read them."""
     return np.array(
-        [prm.p, prm.f0, prm.alpha1, prm.alpha2, prm.c1, prm.c2, prm.j1, prm.j2, prm.j3, prm.j4],
+        [prm.p, prm.f0, prm.alpha1, prm.alpha2, prm.c1, prm.c2, prm.j1, prm.j2, prm.j3, prm.j4,
+         prm.kq],
         dtype=np.float64,
     )
 
@@ -74,24 +76,51 @@ def _full_kernel(
     substeps: int,
     omega_z: Real,
     sigma2: Real,
+    c1a: Real,
+    c2a: Real,
+    w1sq: Real,
     prm: Real,
     a: Real,
     b: Real,
     cos_tab: Real,
     sin_tab: Real,
+    drive: Real,
+    pilot: Real,
+    pcos_tab: Real,
+    psin_tab: Real,
+    xi: Real,
     out_phi: Real,
     out_theta: Real,
 ) -> None:  # pragma: no cover - compiled
+    """Fill ``out_*`` and advance ``y`` by ``n`` samples.
+
+    ``drive`` = (closed, freq, amp, phase0, kb): with closed = 0 the paper's open-loop
+    f0 sin(pτ) from the sample index; else amp·sin(phase0 + freq·(τ − τ_kb)) (E1).
+    ``pilot`` = (fp, pp, ψp) (E2) (fp = 0: off); ``xi`` holds the Brownian forces
+    (n, substeps, 2) held over each substep (E5), or has zero length (off).
+    """
     p = prm[0]
     f0 = prm[1]
     al1 = prm[2]
     al2 = prm[3]
-    c1 = prm[4]
-    c2 = prm[5]
     j1 = prm[6]
     j2 = prm[7]
     j3 = prm[8]
     j4 = prm[9]
+    kqs = prm[10]  # kq in (E2)
+    kqd = j3 * kqs  # j3 kq in (E1)
+    closed = drive[0] != 0.0
+    freq = drive[1]
+    phase0 = drive[3]
+    kb = int(drive[4])
+    if closed:
+        f0 = drive[2]
+    fp = pilot[0]
+    pp = pilot[1]
+    psi_p = pilot[2]
+    has_pilot = fp != 0.0
+    has_xi = xi.shape[0] > 0
+    extra = kqs != 0.0 or has_pilot or has_xi
     ns = b.shape[0]
     h = dt / substeps
     kq = np.empty((ns, 4))
@@ -99,19 +128,36 @@ def _full_kernel(
     x1 = y[1]
     x2 = y[2]
     x3 = y[3]
+    spp = 0.0
+    cpp = 0.0
+    xi1 = 0.0
+    xi2 = 0.0
     for m in range(n):
         out_phi[m] = x0
         out_theta[m] = x2
         tau_k = (k0 + m) * dt
-        sp = math.sin(p * tau_k)
-        cp = math.cos(p * tau_k)
+        if closed:
+            th = phase0 + freq * ((k0 + m - kb) * dt)
+            sp = math.sin(th)
+            cp = math.cos(th)
+        else:
+            sp = math.sin(p * tau_k)
+            cp = math.cos(p * tau_k)
+        if has_pilot:
+            spp = math.sin(pp * tau_k + psi_p)
+            cpp = math.cos(pp * tau_k + psi_p)
         wz = omega_z[m]
+        c1 = c1a[m]
+        c2 = c2a[m]
         w = 1.0 + sigma2[m]  # w = 1 + σ2 (26)
-        kphi = 1.0 + j1 * wz * wz  # (10)
+        kphi = w1sq[m] + j1 * wz * wz  # (10); (1 + ε1)² + j1ωz² in (E1)
         kth = w * w + j4 * wz * wz  # (11)
         g1 = (j2 - j3) * wz  # (10)
         g2 = (1.0 - j4) * wz  # (11)
         for s in range(substeps):
+            if has_xi:
+                xi1 = xi[m, s, 0]
+                xi2 = xi[m, s, 1]
             for i in range(ns):
                 u0 = x0
                 u1 = x1
@@ -123,17 +169,23 @@ def _full_kernel(
                     u1 += aij * kq[jj, 1]
                     u2 += aij * kq[jj, 2]
                     u3 += aij * kq[jj, 3]
-                # sin(p τ) at the stage time, rotated from sin/cos(p τ_k)
+                # sin of the drive phase at the stage time, rotated from its value at τ_k
                 force = f0 * (sp * cos_tab[s, i] + cp * sin_tab[s, i])
-                kq[i, 0] = u1
-                kq[i, 1] = -(  # (10)
+                e1 = (  # (10)
                     kphi * u0 - al1 * u0 * u0 * u0 + (c1 + 2.0 * j2 * u2 * u3) * u1
                     + g1 * u3 - force
                 )
-                kq[i, 2] = u3
-                kq[i, 3] = -(  # (11)
+                e2 = (  # (11)
                     (kth - j4 * u1 * u1) * u2 - al2 * u2 * u2 * u2 + c2 * u3 + g2 * u1
                 )
+                if extra:
+                    ptone = fp * (spp * pcos_tab[s, i] + cpp * psin_tab[s, i])
+                    e1 = e1 + kqd * u2 - xi1  # (E1)
+                    e2 = e2 + kqs * u0 - ptone - xi2  # (E2)
+                kq[i, 0] = u1
+                kq[i, 1] = -e1
+                kq[i, 2] = u3
+                kq[i, 3] = -e2
             d0 = 0.0
             d1 = 0.0
             d2 = 0.0
@@ -178,6 +230,8 @@ class FullEngine:
     y0 : array_like, optional
         Initial state [φ, φ̇, ϑ, ϑ̇]; default the state compatible with (54)
         (:func:`gyro_ident.model.slow_flow.msm_initial_state`, as the reference uses).
+    pilot : (fp, pp, ψp), optional
+        Sense pilot tone fp sin(pp τ + ψp) on the right of (11) (E2).
     """
 
     name = "full"
@@ -188,6 +242,7 @@ class FullEngine:
         dt_tau: float,
         substeps: int | None = None,
         y0: Real | None = None,
+        pilot: tuple[float, float, float] | None = None,
     ) -> None:
         if not (math.isfinite(dt_tau) and dt_tau > 0.0):
             raise ParameterError(f"dt_tau must be a finite positive interval, got {dt_tau!r}")
@@ -206,13 +261,32 @@ class FullEngine:
         ang = params.p * h * (np.arange(self.substeps)[:, None] + _C[None, :])
         self._cos = np.ascontiguousarray(np.cos(ang))
         self._sin = np.ascontiguousarray(np.sin(ang))
+        self._tables: dict[float, tuple[Real, Real]] = {params.p: (self._cos, self._sin)}
+        self._pilot = np.array(pilot if pilot is not None else (0.0, 0.0, 0.0),
+                               dtype=np.float64)
+        pang = self._pilot[1] * h * (np.arange(self.substeps)[:, None] + _C[None, :])
+        self._pcos = np.ascontiguousarray(np.cos(pang))
+        self._psin = np.ascontiguousarray(np.sin(pang))
+
+    def _stage_tables(self, freq: float) -> tuple[Real, Real]:
+        """cos/sin of freq·(s + c_i)·h (stage offsets within a sample), cached by freq."""
+        tab = self._tables.get(freq)
+        if tab is None:
+            h = self.dt_tau / self.substeps
+            ang = freq * h * (np.arange(self.substeps)[:, None] + _C[None, :])
+            tab = (np.ascontiguousarray(np.cos(ang)), np.ascontiguousarray(np.sin(ang)))
+            if len(self._tables) > 64:
+                self._tables = {self.params.p: self._tables[self.params.p]}
+            self._tables[freq] = tab
+        return tab
 
     def initial_state(self) -> FullState:
         """State at sample 0 (τ = 0)."""
         return FullState(0, self._y0.copy())
 
     def run(
-        self, state: FullState, n: int, omega_z: Real, sigma2: Real
+        self, state: FullState, n: int, omega_z: Real, sigma2: Real,
+        inputs: EngineInputs | None = None,
     ) -> tuple[FullState, Real, Real]:
         """Advance ``n`` samples from ``state``.
 
@@ -224,6 +298,10 @@ class FullEngine:
             Number of samples.
         omega_z, sigma2 : ndarray
             ωz and σ2 for each of the ``n`` samples (held on [τ_k, τ_{k+1})).
+        inputs : EngineInputs, optional
+            c1, c2, ε1 per sample (held likewise), a closed-loop drive segment, Brownian
+            force densities and the generator they are drawn from (n·substeps·2 normals,
+            in sample order, so chunking never changes them).
 
         Returns
         -------
@@ -234,11 +312,29 @@ class FullEngine:
         """
         wz = _per_sample(omega_z, n, "omega_z")
         s2 = _per_sample(sigma2, n, "sigma2")
+        inp = NO_INPUTS if inputs is None else inputs
+        prm = self.params
+        c1, c2, eps1 = inp.damping_and_detuning(n, prm.c1, prm.c2)
+        w1sq = (1.0 + eps1) * (1.0 + eps1) if inp.eps1 is not None else np.ones(n)
+        cos_tab, sin_tab = self._cos, self._sin
+        drive = np.zeros(5)
+        if inp.drive is not None:
+            seg = inp.drive
+            drive[:] = (1.0, seg.freq, seg.amp, seg.phase0, float(seg.k_start))
+            cos_tab, sin_tab = self._stage_tables(float(seg.freq))
+        xi = np.zeros((0, self.substeps, 2))
+        brown = inp.densities(n)
+        if brown is not None:
+            dens, rng = brown
+            h = self.dt_tau / self.substeps
+            xi = rng.standard_normal((n, self.substeps, 2))
+            xi *= np.sqrt(2.0 * dens / h)[:, None, :]  # (E5): variance 2D/h over a substep
         y = np.array(state.y, dtype=np.float64)
         phi = np.empty(n)
         theta = np.empty(n)
-        _full_kernel(y, state.k, n, self.dt_tau, self.substeps, wz, s2, self._prm, _A, _B,
-                     self._cos, self._sin, phi, theta)
+        _full_kernel(y, state.k, n, self.dt_tau, self.substeps, wz, s2, c1, c2, w1sq,
+                     self._prm, _A, _B, cos_tab, sin_tab, drive, self._pilot, self._pcos,
+                     self._psin, np.ascontiguousarray(xi), phi, theta)
         return FullState(state.k + n, y), phi, theta
 
 

@@ -47,6 +47,7 @@ from gyro_ident.errors import ParameterError
 from gyro_ident.model.coefficients import coefficients_kernel
 from gyro_ident.model.validity import LIMITS, msm_validity
 from gyro_ident.params import GyroParams
+from sim_node.inputs import NO_INPUTS, EngineInputs
 
 __all__ = ["MsmEngine", "MsmState", "msm_validity_reasons", "slow_rhs_rotating"]
 
@@ -64,7 +65,7 @@ def slow_params_vector(prm: GyroParams) -> Real:
     """Constants of the slow flow in the order the kernels read them."""
     return np.array(
         [prm.sigma1, prm.f0, prm.alpha1, prm.alpha2, prm.c1, prm.c2, prm.j1, prm.j2, prm.j3,
-         prm.j4],
+         prm.j4, prm.kq, 0.0],
         dtype=np.float64,
     )
 
@@ -73,7 +74,11 @@ def slow_params_vector(prm: GyroParams) -> Real:
 def slow_rhs_rotating(
     a1: complex, a2: complex, wz: float, s2: float, prm: Real
 ) -> tuple[complex, complex]:  # pragma: no cover - compiled
-    """Ȧ1, Ȧ2 of the autonomous slow flow: (50)-(53) in complex form, rotated by (59)."""
+    """Ȧ1, Ȧ2 of the autonomous slow flow: (50)-(53) in complex form, rotated by (59).
+
+    ``prm[10]`` = kq and ``prm[11]`` = ε1 add the quadrature and drive-detuning terms of
+    (E6) when non-zero.
+    """
     s1 = prm[0]
     f0 = prm[1]
     al1 = prm[2]
@@ -106,15 +111,26 @@ def slow_rhs_rotating(
         + 0.125j * j4 * a1 * a1 * a2.conjugate()
         - 1j * s1 * a2
     )
+    kq = prm[10]
+    eps1 = prm[11]
+    if kq != 0.0:
+        d1 = d1 + 0.5j * j3 * kq * a2  # (E6)
+        d2 = d2 + 0.5j * kq * a1  # (E6)
+    if eps1 != 0.0:
+        d1 = d1 + 1j * eps1 * a1  # (E6)
     return d1, d2
 
 
 @njit(cache=True, nogil=True, fastmath={"contract"})
 def _msm_step(
-    amp: Complex, coef: Complex, wz: float, s2: float, hh: float, prm: Real
+    amp: Complex, coef: Complex, wz: float, s2: float, hh: float, prm: Real,
+    pil: complex, rot: complex, kick1: complex, kick2: complex,
 ) -> None:  # pragma: no cover - compiled
     """One RK4 slow step of length H from ``amp``; fills ``coef``, moves ``amp`` to the end.
 
+    ``pil`` is the pilot forcing −(fp/2)e^{iψp}e^{i(pp τ − θ)} of (E6) at the step start
+    and ``rot`` its rotation over half a step; ``kick1``, ``kick2`` the Brownian increments
+    of A1, A2 over the step (E6), added to the RK4 end value.
     ``coef``: 0..3 Hermite coefficients of A1(s), 4..7 of A2(s) (s ∈ [0, 1]), 8, 9 Q1 and
     10, 11 Q2 at both ends of the step.
     """
@@ -124,13 +140,27 @@ def _msm_step(
     j4 = prm[9]
     x1 = amp[0]
     x2 = amp[1]
+    has_pil = pil != 0.0
     d01, d02 = slow_rhs_rotating(x1, x2, wz, s2, prm)
+    if has_pil:
+        d02 = d02 + pil
     e1, e2 = slow_rhs_rotating(x1 + 0.5 * hh * d01, x2 + 0.5 * hh * d02, wz, s2, prm)
+    if has_pil:
+        e2 = e2 + pil * rot
     f1, f2 = slow_rhs_rotating(x1 + 0.5 * hh * e1, x2 + 0.5 * hh * e2, wz, s2, prm)
+    if has_pil:
+        f2 = f2 + pil * rot
     g1, g2 = slow_rhs_rotating(x1 + hh * f1, x2 + hh * f2, wz, s2, prm)
+    if has_pil:
+        g2 = g2 + pil * rot * rot
     y1 = x1 + hh / 6.0 * (d01 + 2.0 * e1 + 2.0 * f1 + g1)  # RK4
     y2 = x2 + hh / 6.0 * (d02 + 2.0 * e2 + 2.0 * f2 + g2)
+    if kick1 != 0.0 or kick2 != 0.0:
+        y1 = y1 + kick1
+        y2 = y2 + kick2
     d11, d12 = slow_rhs_rotating(y1, y2, wz, s2, prm)
+    if has_pil:
+        d12 = d12 + pil * rot * rot
     # cubic Hermite on s ∈ [0, 1]: A(s) = c0 + c1 s + c2 s² + c3 s³
     coef[0] = x1
     coef[1] = hh * d01
@@ -205,7 +235,14 @@ def _msm_kernel(
     coef: Complex,
     omega_z: Real,
     sigma2: Real,
-    prm: Real,
+    c1a: Real,
+    c2a: Real,
+    eps1a: Real,
+    prm_in: Real,
+    drive: Real,
+    pilot: Real,
+    kicks: Real,
+    dens: Real,
     tabs: Real,
     out_phi: Real,
     out_theta: Real,
@@ -213,10 +250,26 @@ def _msm_kernel(
 ) -> None:  # pragma: no cover - compiled
     """Fill ``out_*``; ``amp`` (A at the next step start) and ``coef`` are updated in place.
 
-    ``seen`` receives the largest |A|, |ωz| and |σ2| used (for the validity guard).
+    ``drive`` = (closed, freq, amp, phase0, kb): with closed ≠ 0 the rotating frame follows
+    the drive phase θ(τ) = phase0 + freq·(τ − τ_kb) (σ1 → freq − 1, f0 → amp, (E7));
+    ``pilot`` = (fp, pp, ψp); ``kicks`` one row of four normals per slow step started here
+    and ``dens`` (n, 2) the Brownian densities D1, D2 (zero rows: off). ``seen`` receives
+    the largest |A|, |ωz| and |σ2| used (for the validity guard).
     """
+    prm = prm_in.copy()
+    off = 0.0
+    if drive[0] != 0.0:
+        prm[0] = drive[1] - 1.0
+        prm[1] = drive[2]
+        off = drive[3] - drive[1] * (drive[4] * dt)
     p = 1.0 + prm[0]  # (26)
     hh = big_m * dt
+    fp = pilot[0]
+    pilot0 = -0.5 * fp * cmath.exp(1j * pilot[2])  # (E6)
+    dpil = pilot[1] - p
+    rot = cmath.exp(0.5j * dpil * hh)
+    has_kicks = kicks.shape[0] > 0
+    row = 0
     m = 0
     while m < n:
         k = k0 + m
@@ -224,11 +277,25 @@ def _msm_kernel(
         if j == 0:
             wz = omega_z[m]
             s2 = sigma2[m]
-            _msm_step(amp, coef, wz, s2, hh, prm)
+            prm[4] = c1a[m]
+            prm[5] = c2a[m]
+            prm[11] = eps1a[m]
+            pil = 0j
+            if fp != 0.0:
+                pil = pilot0 * cmath.exp(1j * (dpil * (k * dt) - off))
+            kick1 = 0j
+            kick2 = 0j
+            if has_kicks:
+                g1 = math.sqrt(dens[m, 0] * hh)  # (E6): Re, Im variance D·H each
+                g2 = math.sqrt(dens[m, 1] * hh)
+                kick1 = g1 * complex(kicks[row, 0], kicks[row, 1])
+                kick2 = g2 * complex(kicks[row, 2], kicks[row, 3])
+                row += 1
+            _msm_step(amp, coef, wz, s2, hh, prm, pil, rot, kick1, kick2)
             seen[0] = max(seen[0], abs(amp[0]), abs(amp[1]))
             seen[1] = max(seen[1], abs(wz))
             seen[2] = max(seen[2], abs(s2))
-        z0 = cmath.exp(1j * (p * ((k - j) * dt)))  # e^{ipτ} at the step start
+        z0 = cmath.exp(1j * (p * ((k - j) * dt) + off))  # e^{iθ} at the step start
         cnt = min(big_m - j, n - m)
         _msm_fill(coef, z0, tabs, j, cnt, out_phi[m:m + cnt], out_theta[m:m + cnt])
         m += cnt
@@ -286,37 +353,62 @@ class MsmEngine:
 
     name = "msm"
 
-    def __init__(self, params: GyroParams, dt_tau: float, step_tau: float | None = None) -> None:
+    def __init__(self, params: GyroParams, dt_tau: float, step_tau: float | None = None,
+                 pilot: tuple[float, float, float] | None = None,
+                 rate_hint: float = 0.0) -> None:
         if not (math.isfinite(dt_tau) and dt_tau > 0.0):
             raise ParameterError(f"dt_tau must be a finite positive interval, got {dt_tau!r}")
         self.params = params
         self.dt_tau = float(dt_tau)
+        self._pilot = np.array(pilot if pilot is not None else (0.0, 0.0, 0.0),
+                               dtype=np.float64)
+        if self._pilot[0] != 0.0 and abs(self._pilot[1] - params.p) > 0.05:
+            raise ParameterError(
+                f"msm engine: the pilot frequency {self._pilot[1]:.6g} is "
+                f"{abs(self._pilot[1] - params.p):.3g} from the drive; the slow flow holds "
+                "the pilot only within 0.05 of it "
+                "(use the full engine)")
+        extra = [abs(rate_hint), 0.5 * abs(params.kq) * max(1.0, abs(params.j3))]
+        if self._pilot[0] != 0.0:
+            extra.append(abs(self._pilot[1] - params.p))
         if step_tau is None:
-            step_tau = self._default_step(params)
+            step_tau = self._default_step(params, max(extra))
         if not (math.isfinite(step_tau) and step_tau > 0.0):
             raise ParameterError(f"step_tau must be finite and positive, got {step_tau!r}")
         self.step_samples = max(1, int(step_tau / self.dt_tau))
         self._prm = slow_params_vector(params)
-        j = np.arange(self.step_samples, dtype=np.float64)
-        ang = params.p * j * self.dt_tau
-        self._tabs = np.ascontiguousarray(np.stack(
-            [j / self.step_samples, np.cos(ang), np.sin(ang), np.cos(3.0 * ang),
-             np.sin(3.0 * ang)]))
+        self._tabs = self._make_tabs(params.p)
+        self._tab_cache: dict[float, Real] = {params.p: self._tabs}
         self.validity_reasons = msm_validity_reasons(params)
         self.validity_ok = not self.validity_reasons
         self._warned = False
         if not self.validity_ok:
             self._warn()
 
+    def _make_tabs(self, freq: float) -> Real:
+        j = np.arange(self.step_samples, dtype=np.float64)
+        ang = freq * j * self.dt_tau
+        return np.ascontiguousarray(np.stack(
+            [j / self.step_samples, np.cos(ang), np.sin(ang), np.cos(3.0 * ang),
+             np.sin(3.0 * ang)]))
+
+    def _tabs_for(self, freq: float) -> Real:
+        tab = self._tab_cache.get(freq)
+        if tab is None:
+            if len(self._tab_cache) > 64:
+                self._tab_cache = {self.params.p: self._tabs}
+            tab = self._tab_cache[freq] = self._make_tabs(freq)
+        return tab
+
     @staticmethod
-    def _default_step(prm: GyroParams) -> float:
+    def _default_step(prm: GyroParams, extra_rate: float = 0.0) -> float:
         a = max(prm.a10, prm.a20, 1e-3)
         wz = abs(prm.omega_z)
         rates = [
             abs(prm.sigma1), abs(prm.sigma2), abs(prm.sigma2 - prm.sigma1), prm.c1, prm.c2,
             abs(prm.j2 - prm.j3) * wz, abs(prm.j4 - 1.0) * wz,
             0.375 * abs(prm.alpha1) * a * a, 0.375 * abs(prm.alpha2) * a * a,
-            abs(prm.j2) * a * a, abs(prm.j4) * a * a, 1e-12,
+            abs(prm.j2) * a * a, abs(prm.j4) * a * a, 1e-12, extra_rate,
         ]
         return min(0.05 / max(rates), 64 * 2.0 * math.pi / prm.p)
 
@@ -334,12 +426,15 @@ class MsmEngine:
         return MsmState(0, amp, np.zeros(12, dtype=np.complex128))
 
     def run(
-        self, state: MsmState, n: int, omega_z: Real, sigma2: Real
+        self, state: MsmState, n: int, omega_z: Real, sigma2: Real,
+        inputs: EngineInputs | None = None,
     ) -> tuple[MsmState, Real, Real]:
         """Advance ``n`` samples from ``state``; same contract as :meth:`FullEngine.run`.
 
-        ωz and σ2 are read at the first sample of every slow step (multiples of
-        ``step_samples``) and held over that step.
+        ωz, σ2 (and c1, c2, ε1 of ``inputs``) are read at the first sample of every slow
+        step (multiples of ``step_samples``) and held over that step. A closed-loop drive
+        segment must start on a slow-step boundary. Brownian forces enter as one complex
+        increment per mode and slow step (four normals per step, drawn in order).
         """
         wz = np.ascontiguousarray(omega_z, dtype=np.float64)
         s2 = np.ascontiguousarray(sigma2, dtype=np.float64)
@@ -347,13 +442,33 @@ class MsmEngine:
             if arr.shape != (n,):
                 raise ParameterError(
                     f"{name} must have one value per sample ({n}), got shape {arr.shape}")
+        inp = NO_INPUTS if inputs is None else inputs
+        prm = self.params
+        c1, c2, eps1 = inp.damping_and_detuning(n, prm.c1, prm.c2)
+        drive = np.zeros(5)
+        tabs = self._tabs
+        if inp.drive is not None:
+            seg = inp.drive
+            if seg.k_start % self.step_samples or seg.k_start > state.k:
+                raise ParameterError("msm engine: a drive segment must start on a slow step "
+                                     f"(multiples of {self.step_samples} samples)")
+            drive[:] = (1.0, seg.freq, seg.amp, seg.phase0, float(seg.k_start))
+            tabs = self._tabs_for(float(seg.freq))
+        kicks = np.zeros((0, 4))
+        dens = np.zeros((0, 2))
+        brown = inp.densities(n)
+        if brown is not None:
+            dens, rng = brown
+            big_m = self.step_samples
+            rows = (state.k + n - 1) // big_m - (state.k - 1) // big_m  # step starts in run
+            kicks = rng.standard_normal((rows, 4))
         amp = np.array(state.amp, dtype=np.complex128)
         coef = np.array(state.coef, dtype=np.complex128)
         phi = np.empty(n)
         theta = np.empty(n)
         seen = np.zeros(3)
-        _msm_kernel(state.k, n, self.step_samples, self.dt_tau, amp, coef, wz, s2, self._prm,
-                    self._tabs, phi, theta, seen)
+        _msm_kernel(state.k, n, self.step_samples, self.dt_tau, amp, coef, wz, s2, c1, c2,
+                    eps1, self._prm, drive, self._pilot, kicks, dens, tabs, phi, theta, seen)
         self._check_amplitude(float(seen[0]), float(seen[1]), float(seen[2]))
         return MsmState(state.k + n, amp, coef), phi, theta
 

@@ -5,10 +5,12 @@
 (50)-(53) and reconstructs (55)-(56). Both::
 
     state = engine.initial_state()
-    state, phi, theta = engine.run(state, n, omega_z, sigma2)
+    state, phi, theta = engine.run(state, n, omega_z, sigma2, inputs=None)
 
 with ``omega_z`` and ``sigma2`` one value per sample, samples at τ_k = k·Δτ for the global
 sample index k kept in the state, and results independent of how a run is chunked.
+``inputs`` (:class:`~sim_node.inputs.EngineInputs`) carries the device-error inputs of
+docs/device-errors.md: c1, c2, ε1 per sample, a closed-loop drive segment, Brownian forces.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from numpy.typing import NDArray
 from gyro_ident.params import GyroParams
 from sim_node.engine_full import FullEngine, FullState
 from sim_node.engine_msm import MsmEngine, MsmState, msm_validity_reasons
+from sim_node.inputs import EngineInputs
 
 __all__ = [
     "Engine",
@@ -46,7 +49,8 @@ class EngineProtocol(Protocol):
         """State at sample 0."""
 
     def run(
-        self, state: Any, n: int, omega_z: NDArray[np.float64], sigma2: NDArray[np.float64]
+        self, state: Any, n: int, omega_z: NDArray[np.float64], sigma2: NDArray[np.float64],
+        inputs: EngineInputs | None = None,
     ) -> tuple[Any, NDArray[np.float64], NDArray[np.float64]]:
         """Advance ``n`` samples."""
 
@@ -57,8 +61,9 @@ def make_engine(
     dt_tau: float,
     substeps: int | None = None,
     msm_step_tau: float | None = None,
+    pilot: tuple[float, float, float] | None = None,
 ) -> EngineProtocol:
-    """Build the engine ``kind`` for sample interval ``dt_tau``."""
+    """Build the engine ``kind`` for sample interval ``dt_tau`` (``pilot`` = (fp, pp, ψp))."""
     if kind == "full":
-        return FullEngine(params, dt_tau, substeps=substeps)
-    return MsmEngine(params, dt_tau, step_tau=msm_step_tau)
+        return FullEngine(params, dt_tau, substeps=substeps, pilot=pilot)
+    return MsmEngine(params, dt_tau, step_tau=msm_step_tau, pilot=pilot)

@@ -38,6 +38,7 @@ import zenoh
 from gyro_ident.protocol.keys import alive_key, params_key, signals_key, sim_status_key, truth_key
 from gyro_ident.protocol.messages import ParamsMessage, SimStatus, TruthMessage, to_json_bytes
 from gyro_ident.protocol.wire import encode_signals
+from sim_node.device_errors import quadrature_rate
 
 __all__ = ["NodeSettings", "SimNode"]
 
@@ -54,6 +55,51 @@ def _matching(publisher: zenoh.Publisher) -> bool:
     """
     status: Any = publisher.matching_status
     return bool(getattr(status, "matching", status))
+
+
+def _drive_frequency(chunk: Any, default: float) -> float:
+    """The chunk's mean drive frequency ratio (PLL), else the nominal ``p``."""
+    value = getattr(chunk, "drive_frequency", None)
+    return default if value is None else float(value)
+
+
+def _quadrature(message: ParamsMessage) -> tuple[float, float | None] | None:
+    """(ωq, Ωq in rad/s or None) of the device (E8), None without quadrature."""
+    prm = message.params
+    if prm.kq == 0.0 or prm.j4 == 1.0:
+        return None
+    wq = quadrature_rate(prm)
+    return wq, None if prm.omega1_rad_s is None else wq * prm.omega1_rad_s
+
+
+def truth_message(gyro_id: str, chunk: Any, q: tuple[float, float | None] | None
+                  ) -> TruthMessage:
+    """The :class:`TruthMessage` of ``chunk``, device-error truth included (E1)-(E9)."""
+    def mean(name: str) -> float | None:
+        arr = getattr(chunk, name, None)
+        return None if arr is None else float(np.mean(arr))
+
+    wz = np.asarray(chunk.omega_z_true, dtype=np.float64)
+    s2 = np.asarray(chunk.sigma2_true, dtype=np.float64)
+    wz_rad = (None if chunk.omega_z_true_rad_s is None
+              else np.asarray(chunk.omega_z_true_rad_s, dtype=np.float64))
+    c2 = mean("c2_true")
+    effort = getattr(chunk, "drive_effort", None)
+    freq = getattr(chunk, "drive_frequency", None)
+    return TruthMessage(
+        gyro_id=gyro_id, seq=int(chunk.seq), t=float(chunk.t0), time_unit=chunk.time_unit,
+        dt=float(chunk.dt), count=int(wz.shape[0]),
+        omega_z=float(wz[0]), omega_z_mean=float(wz.mean()),
+        omega_z_rad_s=None if wz_rad is None else float(wz_rad[0]),
+        omega_z_mean_rad_s=None if wz_rad is None else float(wz_rad.mean()),
+        sigma2=float(s2[0]), sigma2_mean=float(s2.mean()),
+        drive_frequency=None if freq is None else float(freq),
+        drive_effort=None if effort is None else float(effort),
+        c1=mean("c1_true"), c2=c2,
+        q_factor=None if not c2 else float(np.mean(1.0 + s2)) / c2,
+        drive_detuning=mean("drive_detuning_true"), temperature_k=mean("temperature_k"),
+        quadrature=None if q is None else q[0], quadrature_rad_s=None if q is None else q[1],
+    )
 
 
 class _Simulation(Protocol):
@@ -116,6 +162,7 @@ class SimNode:
         self.settings = settings
         self.simulations = dict(simulations)
         self.params_json = {g: to_json_bytes(m) for g, m in params_messages.items()}
+        self.quadrature = {g: _quadrature(m) for g, m in params_messages.items()}
         self.chunks_published = 0
         self.samples_per_gyro = 0
         self.last_seq: int | None = None
@@ -187,27 +234,18 @@ class SimNode:
         payload, attachment = encode_signals(
             gyro_id=gyro_id, seq=int(chunk.seq), t0=float(chunk.t0), dt=float(chunk.dt),
             time_unit=chunk.time_unit, drive=chunk.drive, sense=chunk.sense,
-            p=self.settings.p, omega1_rad_s=self.settings.omega1_rad_s,
+            p=_drive_frequency(chunk, self.settings.p),
+            omega1_rad_s=self.settings.omega1_rad_s,
             dtype=self.settings.dtype,  # type: ignore[arg-type]
             publish_time_unix_s=time.time(),
         )
         self.signal_pubs[gyro_id].put(payload, attachment=attachment)
-        wz = np.asarray(chunk.omega_z_true, dtype=np.float64)
-        s2 = np.asarray(chunk.sigma2_true, dtype=np.float64)
-        wz_rad = (None if chunk.omega_z_true_rad_s is None
-                  else np.asarray(chunk.omega_z_true_rad_s, dtype=np.float64))
-        truth = TruthMessage(
-            gyro_id=gyro_id, seq=int(chunk.seq), t=float(chunk.t0), time_unit=chunk.time_unit,
-            dt=float(chunk.dt), count=int(wz.shape[0]),
-            omega_z=float(wz[0]), omega_z_mean=float(wz.mean()),
-            omega_z_rad_s=None if wz_rad is None else float(wz_rad[0]),
-            omega_z_mean_rad_s=None if wz_rad is None else float(wz_rad.mean()),
-            sigma2=float(s2[0]), sigma2_mean=float(s2.mean()),
-        )
+        truth = truth_message(gyro_id, chunk, self.quadrature[gyro_id])
+        count = truth.count
         self.truth_pubs[gyro_id].put(to_json_bytes(truth))
         self.last_seq = int(chunk.seq)
         self.time_unit = chunk.time_unit
-        self.t_sim = float(chunk.t0) + float(chunk.dt) * int(wz.shape[0])
+        self.t_sim = float(chunk.t0) + float(chunk.dt) * count
 
     def _status(self, state: str) -> SimStatus:
         wall = time.monotonic() - self._start

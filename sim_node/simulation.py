@@ -41,7 +41,15 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from gyro_ident.errors import UsageError
 from gyro_ident.params import GyroParams
 from gyro_ident.validation import format_validation_error
+from sim_node.device_errors import (
+    BrownianConfig,
+    PilotConfig,
+    TemperatureConfig,
+    TemperatureSamples,
+)
+from sim_node.drive import DriveConfig, DriveController, DriveState
 from sim_node.engines import EngineProtocol, FullState, MsmState, make_engine
+from sim_node.inputs import EngineInputs
 from sim_node.noise import NoiseConfig, NoiseState, RateNoise, quantise, white_noise
 from sim_node.profiles import OmegaProfile
 
@@ -83,6 +91,11 @@ class SimConfig(BaseModel):
     dtype: Literal["float32", "float64"] = "float32"
     substeps: int | None = Field(default=None, ge=1, description="full engine: steps per sample")
     msm_step_tau: float | None = Field(default=None, gt=0.0, description="msm engine: slow step")
+    pilot: PilotConfig | None = Field(default=None, description="sense pilot tone (E4)")
+    brownian: BrownianConfig | None = Field(default=None, description="force noise (E5)")
+    drive: DriveConfig = Field(default_factory=lambda: DriveConfig(), description="(E7)")
+    temperature: TemperatureConfig | None = Field(
+        default=None, description="temperature scenario (E9)")
 
     @model_validator(mode="after")
     def _consistent(self) -> SimConfig:
@@ -99,6 +112,8 @@ class SimConfig(BaseModel):
                              "use noise.sigma2_drift_per_s")
         if self.omega_z is not None:
             OmegaProfile.from_spec(self.omega_z, self.physical)
+        if self.temperature is not None:
+            self.temperature.parsed(self.physical)
         return self
 
     @property
@@ -158,6 +173,11 @@ class Chunk:
 
     ``t0`` and ``dt`` are in ``time_unit``; ``k0`` is the global index of the first sample
     (t0 = k0·dt). Angles in rad; ``omega_z_true`` and ``sigma2_true`` dimensionless.
+    ``drive_frequency`` is the mean drive frequency ratio over the chunk (the wire's
+    ``p``: θ advanced by ``drive_frequency·n·Δτ``), ``drive_effort`` the mean drive
+    amplitude f (the AGC effort, f0 in the open loop); ``c1_true``, ``c2_true``,
+    ``drive_detuning_true`` (ε1) and ``temperature_k`` are set under a temperature
+    scenario.
     """
 
     seq: int
@@ -172,6 +192,12 @@ class Chunk:
     gyro_id: str = ""
     k0: int = 0
     omega_z_applied: Real | None = field(default=None, repr=False)
+    drive_frequency: float | None = None
+    drive_effort: float | None = None
+    c1_true: Real | None = field(default=None, repr=False)
+    c2_true: Real | None = field(default=None, repr=False)
+    drive_detuning_true: Real | None = field(default=None, repr=False)
+    temperature_k: Real | None = field(default=None, repr=False)
 
     @property
     def n(self) -> int:
@@ -192,6 +218,7 @@ class SimState:
     engine: FullState | MsmState
     noise: NoiseState
     rng_states: tuple[dict[str, Any], ...] = field(repr=False)
+    drive: DriveState | None = None
 
 
 class GyroSimulation:
@@ -217,26 +244,36 @@ class GyroSimulation:
             rng = np.random.default_rng(
                 np.random.SeedSequence([config.seed, stable_gyro_hash(gyro_id)]))
         self.profile = config.profile()
-        self.engine: EngineProtocol = make_engine(config.engine, config.params, config.dt_tau,
-                                          config.substeps, config.msm_step_tau)
+        self.engine: EngineProtocol = make_engine(
+            config.engine, config.params, config.dt_tau, config.substeps, config.msm_step_tau,
+            pilot=None if config.pilot is None else config.pilot.as_tuple())
         self.rate_noise = RateNoise(config.noise, config.dt, config.physical)
         streams = rng.spawn(3 + self.rate_noise.streams)
         self._rng_drive, self._rng_sense, rng_init = streams[:3]
         self._rng_rate = list(streams[3:])
+        self._rng_brownian = rng.spawn(1)[0] if config.brownian is not None else None
+        self.temperature = TemperatureSamples(config.temperature, config.params,
+                                              config.physical)
+        self.controller = (None if config.drive.mode == "open-loop" else DriveController(
+            config.drive, config.params, config.dt_tau,
+            multiple=int(getattr(self.engine, "step_samples", 1))))
         self._state = SimState(0, 0, self.engine.initial_state(),
-                               self.rate_noise.initial_state(rng_init), ())
+                               self.rate_noise.initial_state(rng_init), (),
+                               None if self.controller is None
+                               else self.controller.initial_state())
         self._out_dtype = np.dtype(config.dtype)
 
     @property
     def _rngs(self) -> list[np.random.Generator]:
-        return [self._rng_drive, self._rng_sense, *self._rng_rate]
+        extra = [] if self._rng_brownian is None else [self._rng_brownian]
+        return [self._rng_drive, self._rng_sense, *self._rng_rate, *extra]
 
     @property
     def state(self) -> SimState:
         """A snapshot of the streaming state (including the random generators)."""
         s = self._state
         return SimState(s.seq, s.k, s.engine, s.noise,
-                        tuple(dict(g.bit_generator.state) for g in self._rngs))
+                        tuple(dict(g.bit_generator.state) for g in self._rngs), s.drive)
 
     @state.setter
     def state(self, value: SimState) -> None:
@@ -244,7 +281,7 @@ class GyroSimulation:
             raise UsageError("state does not belong to a simulation with this configuration")
         for g, st in zip(self._rngs, value.rng_states, strict=True):
             g.bit_generator.state = st
-        self._state = SimState(value.seq, value.k, value.engine, value.noise, ())
+        self._state = SimState(value.seq, value.k, value.engine, value.noise, (), value.drive)
 
     @property
     def outside_validity(self) -> bool:
@@ -271,11 +308,33 @@ class GyroSimulation:
         drift = cfg.noise.sigma2_drift_per_s if cfg.physical else cfg.noise.sigma2_drift_per_tau
         sigma2: Real = np.asarray(cfg.params.sigma2 + drift * t if drift
                                   else np.full(n, cfg.params.sigma2), dtype=np.float64)
-        eng_state, phi, theta = self.engine.run(s.engine, n, wz_applied, sigma2)
+        temp = self.temperature
+        s2, c1, c2, eps1, temp_k = temp.at(np.asarray(t, dtype=np.float64), sigma2)
+        dens = None
+        if cfg.brownian is not None:
+            tk = temp_k if temp.active else np.full(n, cfg.brownian.temperature_k)
+            dens = cfg.brownian.densities(cfg.params, tk, c1, c2)
         nz = cfg.noise
         fs = 1.0 / cfg.dt
-        if nz.drive_noise_density > 0.0:
-            phi = phi + white_noise(self._rng_drive, n, nz.drive_noise_density, fs)
+        drive_noise = (white_noise(self._rng_drive, n, nz.drive_noise_density, fs)
+                       if nz.drive_noise_density > 0.0 else None)
+        drive_state = s.drive
+        if self.controller is None:
+            inputs = None
+            if temp.active or dens is not None:
+                inputs = EngineInputs(
+                    c1=c1 if temp.active else None, c2=c2 if temp.active else None,
+                    eps1=eps1 if temp.active else None, brownian_d=dens,
+                    rng=self._rng_brownian)
+            eng_state, phi, theta = self.engine.run(s.engine, n, wz_applied, s2, inputs)
+            if drive_noise is not None:
+                phi = phi + drive_noise
+            p_used, effort = cfg.params.p, cfg.params.f0
+        else:
+            eng_state, phi, theta, drive_state, p_used, effort = self._run_closed_loop(
+                s, n, wz_applied, s2, c1, c2, eps1, dens, drive_noise)
+        sigma2 = s2
+        active = temp.active
         if nz.sense_noise_density > 0.0:
             theta = theta + white_noise(self._rng_sense, n, nz.sense_noise_density, fs)
         if nz.adc_bits is not None and nz.adc_full_scale is not None:
@@ -288,10 +347,47 @@ class GyroSimulation:
             omega_z_true=wz_true,
             omega_z_true_rad_s=None if w1 is None else wz_true * w1,
             sigma2_true=sigma2, gyro_id=self.gyro_id, k0=s.k,
-            omega_z_applied=wz_applied,
+            omega_z_applied=wz_applied, drive_frequency=p_used, drive_effort=effort,
+            c1_true=c1 if active else None, c2_true=c2 if active else None,
+            drive_detuning_true=eps1 if active else None,
+            temperature_k=temp_k if active else None,
         )
-        self._state = SimState(s.seq + 1, s.k + n, eng_state, noise_state, ())
+        self._state = SimState(s.seq + 1, s.k + n, eng_state, noise_state, (), drive_state)
         return chunk
+
+    def _run_closed_loop(
+        self, s: SimState, n: int, wz: Real, s2: Real, c1: Real, c2: Real, eps1: Real,
+        dens: Real | None, drive_noise: Real | None,
+    ) -> tuple[Any, Real, Real, DriveState, float, float]:
+        """Advance ``n`` samples block by block under the PLL/AGC of (E7)."""
+        ctrl = self.controller
+        assert ctrl is not None and s.drive is not None
+        temp = self.temperature.active
+        dstate = s.drive
+        eng_state: Any = s.engine
+        phi = np.empty(n)
+        theta = np.empty(n)
+        freq_sum = 0.0
+        amp_sum = 0.0
+        pos = 0
+        while pos < n:
+            k = s.k + pos
+            length = min(ctrl.remaining(dstate, k), n - pos)
+            sl = slice(pos, pos + length)
+            inputs = EngineInputs(
+                c1=c1[sl] if temp else None, c2=c2[sl] if temp else None,
+                eps1=eps1[sl] if temp else None, drive=ctrl.segment(dstate),
+                brownian_d=None if dens is None else dens[sl], rng=self._rng_brownian)
+            eng_state, ph, th = self.engine.run(eng_state, length, wz[sl], s2[sl], inputs)
+            if drive_noise is not None:
+                ph = ph + drive_noise[sl]
+            phi[sl] = ph
+            theta[sl] = th
+            freq_sum += dstate.freq * length
+            amp_sum += dstate.amp * length
+            dstate = ctrl.step(dstate, k, ph)
+            pos += length
+        return eng_state, phi, theta, dstate, freq_sum / n, amp_sum / n
 
 
 class MultiGyroSimulation:
@@ -341,6 +437,14 @@ def simulate(config: SimConfig, gyro_id: str, n_total: int, chunk: int | None = 
         vals = [getattr(p, name) for p in parts]
         return None if vals[0] is None else np.concatenate(vals)
 
+    weights = np.array([p.n for p in parts], dtype=np.float64)
+
+    def mean(name: str) -> float | None:
+        vals = [getattr(p, name) for p in parts]
+        return None if vals[0] is None else float(np.dot(vals, weights) / weights.sum())
+
     return Chunk(0, first.t0, first.dt, first.time_unit, cat("drive"), cat("sense"),
                  cat("omega_z_true"), cat("omega_z_true_rad_s"), cat("sigma2_true"),
-                 gyro_id, 0, cat("omega_z_applied"))
+                 gyro_id, 0, cat("omega_z_applied"), mean("drive_frequency"),
+                 mean("drive_effort"), cat("c1_true"), cat("c2_true"),
+                 cat("drive_detuning_true"), cat("temperature_k"))

@@ -9,7 +9,11 @@ p, w      drive frequency ratio and plate/gimbal frequency ratio (9), (26)
 ωz        dimensionless angular rate ``omega_z``
 c1, c2    damping; α1, α2 cubic (soft) stiffness; j1..j4 inertia ratios
 f0        drive amplitude
+kq        quadrature stiffness (E1)-(E2) of docs/device-errors.md (``prm.kq``)
+fp, pp    sense pilot tone fp sin(pp τ + ψp) on the right of (11), (E4) (optional)
 ========  =========================================================
+
+With ``prm.kq`` = 0 and no pilot these are exactly the paper's (10)-(11).
 
 The state vector is ``y = [φ, φ̇, ϑ, ϑ̇]``.
 """
@@ -32,6 +36,7 @@ def accelerations(
     dtheta: ArrayLike,
     prm: GyroParams,
     omega_z: ArrayLike | None = None,
+    pilot: tuple[float, float, float] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Return (φ̈, ϑ̈) from (10)-(11) solved for the second derivatives.
 
@@ -43,6 +48,8 @@ def accelerations(
         Parameters.
     omega_z : array_like, optional
         Angular rate ωz(τ); defaults to ``prm.omega_z``.
+    pilot : (fp, pp, ψp), optional
+        Sense pilot tone fp sin(pp τ + ψp) on the right of (11), (E4).
     """
     wz = prm.omega_z if omega_z is None else np.asarray(omega_z, dtype=float)
     tau = np.asarray(tau, dtype=float)
@@ -64,6 +71,12 @@ def accelerations(
         + prm.c2 * dtheta
         + (1.0 - j4) * wz * dphi
     )
+    if prm.kq != 0.0:
+        ddphi = ddphi - j3 * prm.kq * theta  # (E1)
+        ddtheta = ddtheta - prm.kq * phi  # (E2)
+    if pilot is not None:
+        fp, pp, psi_p = pilot
+        ddtheta = ddtheta + fp * np.sin(pp * tau + psi_p)  # (E4)
     return ddphi, ddtheta
 
 

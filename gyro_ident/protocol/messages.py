@@ -89,6 +89,20 @@ class TruthMessage(_Message):
     omega_z_mean_rad_s: float | None = Field(default=None, description="chunk mean of Ωz, rad/s")
     sigma2: float = Field(..., description="sense detuning σ2 in force at the first sample")
     sigma2_mean: float = Field(..., description="σ2 averaged over the chunk")
+    drive_frequency: float | None = Field(
+        default=None, description="drive frequency ratio p in force, chunk mean (the wire's p)")
+    drive_effort: float | None = Field(
+        default=None, description="drive amplitude f, chunk mean: the AGC effort (f0 open loop)")
+    c1: float | None = Field(default=None, description="gimbal damping c1 in force, chunk mean")
+    c2: float | None = Field(default=None, description="plate damping c2 in force, chunk mean")
+    q_factor: float | None = Field(default=None, description="sense quality factor w/c2")
+    drive_detuning: float | None = Field(
+        default=None, description="drive-mode detuning ε1 (E1) in force, chunk mean")
+    temperature_k: float | None = Field(default=None, description="temperature, K, chunk mean")
+    quadrature: float | None = Field(
+        default=None, description="equivalent quadrature rate kq/((1−j4)p) (E8), dimensionless")
+    quadrature_rad_s: float | None = Field(
+        default=None, description="equivalent quadrature rate (E8), rad/s")
 
 
 class ParamsMessage(_Message):
