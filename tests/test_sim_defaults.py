@@ -33,3 +33,20 @@ def test_defaults_reproduce_the_reference_signals_bit_for_bit() -> None:
         assert a.dtype == b.dtype, key
         diff = float(np.max(np.abs(a.astype(float) - b.astype(float))))
         assert np.array_equal(a, b), f"{key}: differs by up to {diff:.3g}"
+
+
+def test_explicit_defaults_equal_omitted_options() -> None:
+    """The new settings spelled out at their defaults change nothing, in both engines."""
+    from gyro_ident.params import preset
+    from sim_node.simulation import GyroSimulation, make_config
+
+    for engine in ("full", "msm"):
+        base = dict(engine=engine, dtype="float64")
+        plain = GyroSimulation(make_config(params=preset("SET5"), **base), "g1").next_chunk(1500)
+        spelled = GyroSimulation(make_config(
+            params=preset("SET5").replace(kq=0.0), drive=dict(mode="open-loop"), pilot=None,
+            brownian=None, temperature=None, **base), "g1").next_chunk(1500)
+        assert np.array_equal(plain.drive, spelled.drive)
+        assert np.array_equal(plain.sense, spelled.sense)
+        assert spelled.drive_frequency == preset("SET5").p
+        assert spelled.drive_effort == preset("SET5").f0
