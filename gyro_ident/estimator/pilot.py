@@ -1,0 +1,309 @@
+"""Sense transfer function from a pilot tone: σ2 and c2 (so Q) online, with their std.
+
+Symbols (dimensionless, τ = ω1 t; docs/device-errors.md)
+--------------------------------------------------------
+==========  ================================================================
+θ           drive phase: θ_{k+1} = θ_k + p Δτ, p the chunk's drive frequency
+pp, fp, ψp  pilot frequency, amplitude and phase: fp sin(pp τ + ψp) on (11) (E4)
+Bφ, Bϑ      phasors at the drive: φ ≈ Re[Bφ e^{iθ}], ϑ ≈ Re[Bϑ e^{iθ}]
+Z           sense phasor at the pilot: ϑ ⊃ Re[Z e^{i pp τ}]
+F           pilot force phasor −i fp e^{iψp}: fp sin(pp τ + ψp) = Re[F e^{i pp τ}]
+H           sense transfer function Z/F = 1/(w_eff² − pp² + i c2 pp) (E10)
+w_eff²      (1 + σ2)² − (3/2) α2 |Bϑ|² − ¾ α2 |Z|²: harmonic balance of −α2 ϑ³ at pp
+            (the drive-frequency motion and the pilot's own soften the sense spring)
+N           samples per block (``block_samples``)
+==========  ================================================================
+
+Block fit. Within a block of N samples (blocks start at global sample indices that are
+multiples of N) both channels are fitted by least squares to
+
+    x ≈ x0 + C cos θ + S sin θ + Cp cos(pp τ) + Sp sin(pp τ),
+
+the Gram matrix and right-hand sides being summed sample by sample in a compiled kernel
+(a fixed order, so chunking never changes a bit). Then B = C − iS and Z = Cp − iSp, the
+joint fit rejecting the large drive-frequency tone (quadrature, Coriolis) from Z exactly
+for pure tones. Uncertainty: the fit also carries sideband regressors at ±2 and ±3
+frequency bins 2π/(NΔτ) from each tone, which hold noise only; the mean square of a
+tone's eight sideband coefficients estimates the variance of each of its own two
+coefficients. This follows the local noise density at the tone, which matters: the
+Brownian noise is resonant and piles up exactly there (a white-residual estimate would be
+several times too small). cov(C, S) = s² I, s² from the sidebands.
+
+Identification (E10): with Y = F/Z = w_eff² − pp² + i c2 pp,
+
+    σ2 = sqrt(Re Y + pp² + (3/2) α2 |Bϑ|² + ¾ α2 |Z|²) − 1,   c2 = Im Y / pp,
+    Q = (1 + σ2)/c2,
+
+and their std by linear propagation of cov(Z) through Y = F/Z. The gain of the pilot
+actuator (fp per unit forcing) is taken as known: a single tone then fixes both unknowns.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field
+
+from gyro_ident.errors import ParameterError
+
+__all__ = [
+    "MIN_BEATS",
+    "BlockPhasors",
+    "LockinState",
+    "PilotTone",
+    "SenseEstimate",
+    "default_block_samples",
+    "identify_sense",
+    "initial_lockin_state",
+    "lockin_step",
+]
+
+Real = NDArray[np.float64]
+
+#: Fewest drive–pilot beats per block: the probes at ±2, ±3 bins of the two tones then
+#: never coincide.
+MIN_BEATS = 7.0
+
+#: Sideband offsets in frequency bins 2π/(N Δτ) around each tone (noise probes).
+_BINS = (-3.0, -2.0, 2.0, 3.0)
+_NREG = 5 + 4 * len(_BINS)  # 1, cos θ, sin θ, cos pp τ, sin pp τ, then the sidebands
+
+
+class PilotTone(BaseModel):
+    """The pilot tone the readout injects, as the estimator knows it (E4)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    amplitude: float = Field(gt=0.0, description="fp, dimensionless torque (as f0)")
+    frequency: float = Field(gt=0.0, description="pp = Pp/ω1")
+    phase_rad: float = Field(default=0.0, description="ψp, rad")
+
+    @property
+    def force(self) -> complex:
+        """F = −i fp e^{iψp}: fp sin(pp τ + ψp) = Re[F e^{i pp τ}]."""
+        return complex(-1j * self.amplitude * np.exp(1j * self.phase_rad))
+
+
+@dataclass(frozen=True)
+class LockinState:
+    """Streaming state: next sample index ``k``, drive phase there, the partial block sums."""
+
+    k: int
+    theta: float
+    block_samples: int
+    pilot_frequency: float
+    dt_tau: float
+    gram: Real = field(repr=False)
+    rhs: Real = field(repr=False)
+    sumsq: Real = field(repr=False)
+
+
+@dataclass(frozen=True)
+class BlockPhasors:
+    """One block's fit: phasors of drive and sense at the drive and at the pilot.
+
+    ``cov_sense`` is the 4×4 covariance of (C, S, Cp, Sp) of the sense channel (from the
+    sideband noise probes), ``cov_drive`` the same for the drive channel.
+    """
+
+    k_start: int
+    n: int
+    tau_mid: float
+    b_phi: complex
+    b_theta: complex
+    z_phi: complex
+    z_theta: complex
+    cov_drive: Real = field(repr=False)
+    cov_sense: Real = field(repr=False)
+
+
+def initial_lockin_state(block_samples: int, pilot_frequency: float, dt_tau: float,
+                         k0: int = 0, theta0: float = 0.0, p: float | None = None
+                         ) -> LockinState:
+    """Empty state at global sample ``k0`` (a block boundary), drive phase ``theta0``.
+
+    With the drive frequency ``p`` given, the block is checked to hold at least
+    :data:`MIN_BEATS` drive–pilot beats (the two tones and their noise probes then sit on
+    distinct frequencies).
+
+    Raises
+    ------
+    ParameterError
+        If the block is shorter than 64 samples, ``k0`` is not a block boundary, or a
+        frequency or interval is not finite and positive.
+    """
+    if block_samples < 64:
+        raise ParameterError(f"block_samples must be >= 64, got {block_samples}")
+    if k0 % block_samples:
+        raise ParameterError("k0 must be a multiple of block_samples")
+    for name, v in (("pilot_frequency", pilot_frequency), ("dt_tau", dt_tau)):
+        if not (math.isfinite(v) and v > 0.0):
+            raise ParameterError(f"{name} must be finite and > 0, got {v!r}")
+    if p is not None:
+        beats = abs(pilot_frequency - p) * block_samples * dt_tau / (2.0 * math.pi)
+        if beats < MIN_BEATS - 1e-9:
+            raise ParameterError(
+                f"a block of {block_samples} samples holds {beats:.3g} drive-pilot beats; "
+                f"at least {MIN_BEATS} are needed (longer blocks or a pilot further from p)")
+    return LockinState(k0, float(theta0), int(block_samples), float(pilot_frequency),
+                       float(dt_tau), np.zeros((_NREG, _NREG)), np.zeros((_NREG, 2)),
+                       np.zeros(2))
+
+
+_BINS_ARR = np.array(_BINS)
+
+
+@njit(cache=True, nogil=True)
+def _accumulate(gram: Real, rhs: Real, sumsq: Real, phi: Real, theta_ch: Real, start: int,
+                count: int, theta: float, dth: float, k: int, dt: float, pp: float,
+                nblk: int, bins: Real) -> float:  # pragma: no cover - compiled
+    r = np.empty(_NREG)
+    nb = bins.shape[0]
+    for m in range(start, start + count):
+        kk = k + m - start
+        arg = pp * (kk * dt)
+        r[0] = 1.0
+        r[1] = math.cos(theta)
+        r[2] = math.sin(theta)
+        r[3] = math.cos(arg)
+        r[4] = math.sin(arg)
+        frac = 2.0 * math.pi * (kk % nblk) / nblk
+        for q in range(nb):
+            r[5 + 2 * q] = math.cos(theta + bins[q] * frac)
+            r[6 + 2 * q] = math.sin(theta + bins[q] * frac)
+            r[5 + 2 * nb + 2 * q] = math.cos(arg + bins[q] * frac)
+            r[6 + 2 * nb + 2 * q] = math.sin(arg + bins[q] * frac)
+        x0 = phi[m]
+        x1 = theta_ch[m]
+        for i in range(_NREG):
+            for j in range(_NREG):
+                gram[i, j] += r[i] * r[j]
+            rhs[i, 0] += r[i] * x0
+            rhs[i, 1] += r[i] * x1
+        sumsq[0] += x0 * x0
+        sumsq[1] += x1 * x1
+        theta += dth
+    return theta
+
+
+def _finish(st: LockinState) -> BlockPhasors:
+    n = st.block_samples
+    sol = np.linalg.solve(st.gram, st.rhs)
+    nb = len(_BINS)
+    covs: list[Real] = []
+    for ch in range(2):
+        s_drive = float(np.mean(sol[5:5 + 2 * nb, ch] ** 2))
+        s_pilot = float(np.mean(sol[5 + 2 * nb:5 + 4 * nb, ch] ** 2))
+        covs.append(np.diag([s_drive, s_drive, s_pilot, s_pilot]).astype(np.float64))
+    k_start = st.k - n
+    return BlockPhasors(
+        k_start=k_start, n=n, tau_mid=(k_start + 0.5 * (n - 1)) * st.dt_tau,
+        b_phi=complex(sol[1, 0], -sol[2, 0]), b_theta=complex(sol[1, 1], -sol[2, 1]),
+        z_phi=complex(sol[3, 0], -sol[4, 0]), z_theta=complex(sol[3, 1], -sol[4, 1]),
+        cov_drive=covs[0], cov_sense=covs[1])
+
+
+def lockin_step(state: LockinState, drive: Real, sense: Real, p: float
+                ) -> tuple[LockinState, list[BlockPhasors]]:
+    """Feed one chunk (drive and sense samples, drive frequency ``p``); return the new
+    state and the blocks completed in it (state in, state out: chunking never changes the
+    output)."""
+    phi = np.ascontiguousarray(drive, dtype=np.float64)
+    sense_arr = np.ascontiguousarray(sense, dtype=np.float64)
+    if phi.shape != sense_arr.shape or phi.ndim != 1:
+        raise ParameterError("drive and sense must be 1-d arrays of the same length")
+    if not (math.isfinite(p) and p > 0.0):
+        raise ParameterError(f"p must be finite and > 0, got {p!r}")
+    gram, rhs, sumsq = state.gram.copy(), state.rhs.copy(), state.sumsq.copy()
+    k, theta = state.k, state.theta
+    n_blk = state.block_samples
+    done: list[BlockPhasors] = []
+    pos = 0
+    total = phi.shape[0]
+    while pos < total:
+        take = min(n_blk - k % n_blk, total - pos)
+        theta = _accumulate(gram, rhs, sumsq, phi, sense_arr, pos, take, theta,
+                            p * state.dt_tau, k, state.dt_tau, state.pilot_frequency, n_blk,
+                            _BINS_ARR)
+        k += take
+        pos += take
+        if k % n_blk == 0:
+            full = LockinState(k, theta, n_blk, state.pilot_frequency, state.dt_tau,
+                               gram, rhs, sumsq)
+            done.append(_finish(full))
+            gram, rhs, sumsq = np.zeros_like(gram), np.zeros_like(rhs), np.zeros_like(sumsq)
+            theta = math.fmod(theta, 2.0 * math.pi)
+    return (LockinState(k, theta, n_blk, state.pilot_frequency, state.dt_tau, gram, rhs,
+                        sumsq), done)
+
+
+@dataclass(frozen=True)
+class SenseEstimate:
+    """σ2, c2 and Q identified from one block's pilot response, with standard deviations."""
+
+    sigma2: float
+    sigma2_std: float
+    c2: float
+    c2_std: float
+    q_factor: float
+    q_factor_std: float
+
+
+def identify_sense(block: BlockPhasors, tone: PilotTone, alpha2: float = 0.0,
+                   coupling: complex = 0j) -> SenseEstimate:
+    """σ2, c2, Q from the pilot phasor Z of ``block`` (E10); see the module docstring.
+
+    ``coupling`` is G12(pp) = kq + i pp (1 − j4) ωz, the drive's forcing of the sense
+    mode at the pilot frequency (current estimates): the pilot also moves the gimbal
+    (through j3 kq ϑ and the Coriolis term of (10)), and that motion (the drive phasor at
+    pp, ``z_phi``) forces the sense back. The sense equation at pp is then
+
+        D2(pp) Z = F − G12 z_phi,
+
+    so Y = (F − G12 z_phi)/Z (E10). Without it σ2 is biased by about
+    −Re(j3 kq²/D1(pp))/2, D1 the drive mode's dynamic stiffness at pp.
+
+    Raises
+    ------
+    ParameterError
+        If the pilot response is zero or implies w_eff² <= 0 or c2 <= 0 (no pilot in the
+        signal, or the wrong tone).
+    """
+    z = block.z_theta
+    if z == 0:
+        raise ParameterError("no pilot response in the sense signal")
+    f = tone.force - coupling * block.z_phi
+    pp = tone.frequency
+    y = f / z  # (E10): Y = w_eff² − pp² + i c2 pp
+    wsq = y.real + pp * pp + alpha2 * (1.5 * abs(block.b_theta) ** 2 + 0.75 * abs(z) ** 2)
+    c2 = y.imag / pp
+    if wsq <= 0.0 or c2 <= 0.0:
+        raise ParameterError(f"pilot response implies w² = {wsq:.3g}, c2 = {c2:.3g}: "
+                             "no usable pilot tone in the sense signal")
+    w = math.sqrt(wsq)
+    # dY = −(F/Z²) dZ, Z = Cp − i Sp: Jacobian of (Re Y, Im Y) in (Cp, Sp)
+    g = -f / (z * z)
+    jac = np.array([[g.real, g.imag], [g.imag, -g.real]])
+    cov_y = jac @ block.cov_sense[2:, 2:] @ jac.T
+    var_s2 = cov_y[0, 0] / (4.0 * wsq)  # σ2 = sqrt(Re Y + …) − 1
+    var_c2 = cov_y[1, 1] / (pp * pp)
+    q = w / c2
+    # Q = w/c2: ∂Q/∂σ2 = 1/c2, ∂Q/∂c2 = −w/c2², cov(σ2, c2) = cov_y[0,1]/(2w pp)
+    cov_sc = cov_y[0, 1] / (2.0 * w * pp)
+    var_q = var_s2 / c2**2 + var_c2 * w**2 / c2**4 - 2.0 * cov_sc * w / c2**3
+    return SenseEstimate(sigma2=w - 1.0, sigma2_std=math.sqrt(max(var_s2, 0.0)), c2=c2,
+                         c2_std=math.sqrt(max(var_c2, 0.0)), q_factor=q,
+                         q_factor_std=math.sqrt(max(var_q, 0.0)))
+
+
+def default_block_samples(p: float, pilot_frequency: float, dt_tau: float,
+                          beats: float = 8.0) -> int:
+    """``beats`` periods of the drive–pilot beat 2π/|pp − p|, in samples (at least 64)."""
+    delta = abs(pilot_frequency - p)
+    if delta == 0.0:
+        raise ParameterError("the pilot must not sit on the drive frequency")
+    return max(64, math.ceil(beats * 2.0 * math.pi / (delta * dt_tau)))

@@ -1,0 +1,155 @@
+"""Quadrature and Coriolis separated by phase: ωz and the quadrature rate ωq, with std.
+
+Symbols (dimensionless; × ω1 for rad/s; docs/device-errors.md)
+--------------------------------------------------------------
+==========  ================================================================
+Bφ, Bϑ      drive and sense phasors at the drive frequency p (φ ≈ Re[Bφ e^{iθ}])
+R           Bϑ/Bφ = (a2/a1) e^{i(Ψ1 − Ψ2)} in the lags of (59)
+D           sense dynamic stiffness at p: (1 + σ2)² − ¾ α2 |Bϑ|² − (3/2) α2 |Z|² − p²
+            + i c2 p (Z the pilot's sense phasor, if any)
+kq, ωq      quadrature stiffness (E3) and its equivalent rate kq/((1 − j4) p) (E8)
+==========  ================================================================
+
+The sense equation (E2) at the drive frequency, by harmonic balance (the cubic −α2 ϑ³ as
+the describing-function stiffness −¾α2|Bϑ|²; j4 = 0 assumed), is
+
+    D Bϑ = −(kq + i p (1 − j4) ωz) Bφ,                                              (E12)
+
+so with RD = R·D:  ωz = −Im(RD)/((1 − j4) p),  ωq = −Re(RD)/((1 − j4) p).
+Coriolis and quadrature are the two quadratures of one complex number; D decides which
+is which. Its real part 2(σ2 − σ1) + … is small and uncertain without a pilot tone: an
+error δσ2 moves −Im(R·2(1 + σ2)δσ2)/((1 − j4)p) ≈ 2 ωq δσ2/c2 of quadrature into the
+rate. :func:`quadrature_ambiguous` reports when that bias exceeds a tolerance. With
+σ2 = 0, kq = 0 and Ψ1 − Ψ2 = π this is ωz = a2 c2/a1, the paper's (88).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gyro_ident.errors import ParameterError
+from gyro_ident.estimator.pilot import BlockPhasors, PilotTone, SenseEstimate, identify_sense
+from gyro_ident.params import GyroParams
+
+__all__ = [
+    "RateSeparation",
+    "identify_block",
+    "quadrature_ambiguous",
+    "rate_bias_per_sigma2",
+    "separate",
+]
+
+Real = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class RateSeparation:
+    """ωz and the equivalent quadrature rate ωq (dimensionless) with standard deviations."""
+
+    omega_z: float
+    omega_z_std: float
+    quadrature: float
+    quadrature_std: float
+
+
+def _stiffness(b_theta: complex, p: float, sigma2: float, c2: float, alpha2: float,
+               z_theta: complex) -> complex:
+    soft = alpha2 * (0.75 * abs(b_theta) ** 2 + 1.5 * abs(z_theta) ** 2)
+    return complex((1.0 + sigma2) ** 2 - soft - p * p, c2 * p)  # D of (E12)
+
+
+def separate(b_phi: complex, b_theta: complex, p: float, sigma2: float, c2: float,
+             prm: GyroParams, sigma2_std: float = 0.0, c2_std: float = 0.0,
+             cov_ratio: Real | None = None, z_theta: complex = 0j) -> RateSeparation:
+    """Solve (E12) for ωz and ωq.
+
+    Parameters
+    ----------
+    b_phi, b_theta : complex
+        Drive and sense phasors at the drive frequency.
+    p : float
+        Drive frequency ratio.
+    sigma2, c2 : float
+        The sense detuning and damping to use (pilot estimates, or nominal values).
+    prm : GyroParams
+        The device (α2, j4).
+    sigma2_std, c2_std : float
+        Their standard deviations (independent).
+    cov_ratio : ndarray, optional
+        2×2 covariance of (Re R, Im R) from the demodulation.
+    z_theta : complex
+        The pilot's sense phasor (its cubic cross-softening of the sense spring).
+
+    Raises
+    ------
+    ParameterError
+        If the drive phasor is zero or j4 = 1 (no Coriolis coupling).
+    """
+    if b_phi == 0:
+        raise ParameterError("zero drive amplitude: the rate is not observable")
+    g = (1.0 - prm.j4) * p
+    if g == 0.0:
+        raise ParameterError("j4 = 1: no Coriolis coupling")
+    r = b_theta / b_phi
+    d = _stiffness(b_theta, p, sigma2, c2, prm.alpha2, z_theta)
+    rd = r * d  # (E12): R D = −kq − i p (1 − j4) ωz
+    wz = -rd.imag / g
+    wq = -rd.real / g
+    # d(RD) = D dR + R (2(1+σ2) dσ2 + i p dc2)
+    d_s2 = r * 2.0 * (1.0 + sigma2)
+    d_c2 = r * 1j * p
+    var_z = (d_s2.imag * sigma2_std) ** 2 + (d_c2.imag * c2_std) ** 2
+    var_q = (d_s2.real * sigma2_std) ** 2 + (d_c2.real * c2_std) ** 2
+    if cov_ratio is not None:
+        jac = np.array([[d.real, -d.imag], [d.imag, d.real]])  # (Re, Im) of D·dR
+        cov = jac @ np.asarray(cov_ratio, dtype=np.float64) @ jac.T
+        var_q += float(cov[0, 0])
+        var_z += float(cov[1, 1])
+    return RateSeparation(omega_z=wz, omega_z_std=math.sqrt(var_z) / abs(g), quadrature=wq,
+                          quadrature_std=math.sqrt(var_q) / abs(g))
+
+
+def rate_bias_per_sigma2(b_phi: complex, b_theta: complex, p: float, sigma2: float,
+                         prm: GyroParams) -> float:
+    """|∂ωz/∂σ2| of (E12): the rate error per unit error of the assumed σ2."""
+    r = b_theta / b_phi
+    return abs((r * 2.0 * (1.0 + sigma2)).imag / ((1.0 - prm.j4) * p))
+
+
+def quadrature_ambiguous(b_phi: complex, b_theta: complex, p: float, sigma2: float,
+                         prm: GyroParams, sigma2_uncertainty: float, tolerance: float,
+                         pilot: bool) -> tuple[bool, float]:
+    """(ambiguous?, bias): without a pilot, is the assumed σ2 the only thing separating
+    rate from quadrature?
+
+    ``bias`` is the rate error a σ2 error of ``sigma2_uncertainty`` causes through (E12);
+    ambiguous when there is no pilot and it exceeds ``tolerance`` (both dimensionless).
+    """
+    bias = rate_bias_per_sigma2(b_phi, b_theta, p, sigma2, prm) * abs(sigma2_uncertainty)
+    return (not pilot) and bias > tolerance, bias
+
+
+def identify_block(block: BlockPhasors, tone: PilotTone, p: float, prm: GyroParams,
+                   passes: int = 3) -> tuple[SenseEstimate, RateSeparation]:
+    """σ2, c2 from the pilot and ωz, ωq by (E12), iterated ``passes`` times.
+
+    Each pass feeds the rate and quadrature of the previous one into the pilot's coupling
+    correction G12 = kq + i pp (1 − j4) ωz (see :func:`identify_sense`); the first pass
+    assumes none. The drive-frequency separation uses the pilot's σ2 and c2 and their std.
+    """
+    coupling = 0j
+    sense = identify_sense(block, tone, prm.alpha2)
+    sep = separate(block.b_phi, block.b_theta, p, sense.sigma2, sense.c2, prm,
+                   sense.sigma2_std, sense.c2_std, z_theta=block.z_theta)
+    g = 1.0 - prm.j4
+    for _ in range(max(passes, 1) - 1):
+        kq = sep.quadrature * g * p  # (E8)
+        coupling = complex(kq, tone.frequency * g * sep.omega_z)
+        sense = identify_sense(block, tone, prm.alpha2, coupling)
+        sep = separate(block.b_phi, block.b_theta, p, sense.sigma2, sense.c2, prm,
+                       sense.sigma2_std, sense.c2_std, z_theta=block.z_theta)
+    return sense, sep

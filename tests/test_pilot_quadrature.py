@@ -1,0 +1,160 @@
+"""Pilot-tone sense identification, quadrature/Coriolis separation and c1 from the AGC
+effort (gyro_ident/estimator/pilot.py, quadrature.py, agc.py) on full-equation signals.
+
+The truth is the simulated device's parameters (the simulator integrates (E1)-(E2) and
+is itself checked against solve_ivp in tests/test_device_errors.py).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gyro_ident.errors import ParameterError
+from gyro_ident.estimator.agc import C1Tracker, C1TrackerState, c1_from_effort
+from gyro_ident.estimator.pilot import (
+    BlockPhasors,
+    PilotTone,
+    default_block_samples,
+    identify_sense,
+    initial_lockin_state,
+    lockin_step,
+)
+from gyro_ident.estimator.quadrature import (
+    identify_block,
+    quadrature_ambiguous,
+    rate_bias_per_sigma2,
+    separate,
+)
+from gyro_ident.params import GyroParams, preset
+from sim_node.simulation import GyroSimulation, make_config
+
+DEVICE = GyroParams(sigma1=0.0, sigma2=3e-4, f0=1e-5, alpha1=0.5, alpha2=0.5, c1=2e-3,
+                    c2=2e-3, omega_z=2e-6, j3=1.0, kq=2e-4)
+DT = 2.0 * math.pi / 20.0
+TONE = PilotTone(amplitude=5e-6, frequency=1.006, phase_rad=0.4)
+
+
+def _blocks(prm: GyroParams, n_chunks: int, chunk: int = 4000, pilot: bool = True,
+            **kw: object) -> tuple[list[BlockPhasors], list[float], list[float]]:
+    extra = dict(pilot=TONE.model_dump()) if pilot else {}
+    sim = GyroSimulation(make_config(params=prm, dtype="float64", samples_per_period=20,
+                                     **extra, **kw), "g1")
+    st = initial_lockin_state(default_block_samples(prm.p, TONE.frequency, DT),
+                              TONE.frequency, DT, p=prm.p)
+    out: list[BlockPhasors] = []
+    efforts: list[float] = []
+    freqs: list[float] = []
+    for _ in range(n_chunks):
+        c = sim.next_chunk(chunk)
+        assert c.drive_frequency is not None and c.drive_effort is not None
+        st, done = lockin_step(st, c.drive, c.sense, c.drive_frequency)
+        out.extend(done)
+        efforts += [c.drive_effort] * len(done)
+        freqs += [c.drive_frequency] * len(done)
+    return out, efforts, freqs
+
+
+def test_lockin_is_chunking_invariant() -> None:
+    sim = GyroSimulation(make_config(params=DEVICE, dtype="float64", samples_per_period=20,
+                                     pilot=TONE.model_dump()), "g1")
+    c = sim.next_chunk(120000)
+    results = []
+    for sizes in ([120000], [1, 26666, 2, 93331], [14001] * 8 + [8000 - 8]):
+        st = initial_lockin_state(26668, TONE.frequency, DT, p=1.0)
+        blocks: list[BlockPhasors] = []
+        pos = 0
+        for s in sizes:
+            st, done = lockin_step(st, c.drive[pos:pos + s], c.sense[pos:pos + s], 1.0)
+            blocks += done
+            pos += s
+        results.append([(b.b_phi, b.b_theta, b.z_phi, b.z_theta) for b in blocks])
+    assert len(results[0]) == 4
+    with pytest.raises(ParameterError, match="beats"):
+        initial_lockin_state(5000, TONE.frequency, DT, p=1.0)
+    assert results[0] == results[1] == results[2]
+
+
+def test_pilot_identifies_sigma2_c2_and_separates_rate_from_quadrature() -> None:
+    blocks, _, _ = _blocks(DEVICE, 40)
+    sense, sep = identify_block(blocks[-1], TONE, 1.0, DEVICE)
+    assert abs(sense.sigma2 - DEVICE.sigma2) < 1e-8
+    assert sense.c2 == pytest.approx(DEVICE.c2, rel=1e-5)
+    assert sense.q_factor == pytest.approx((1 + DEVICE.sigma2) / DEVICE.c2, rel=1e-5)
+    wq = DEVICE.kq / ((1 - DEVICE.j4) * DEVICE.p)  # (E8)
+    assert sep.quadrature == pytest.approx(wq, rel=1e-5)
+    assert sep.omega_z == pytest.approx(DEVICE.omega_z, rel=1e-4)  # quadrature is 100×
+
+
+def test_stds_cover_the_errors_with_noise() -> None:
+    blocks, _, _ = _blocks(DEVICE, 60, noise=dict(sense_noise_density=2e-6,
+                                                  drive_noise_density=2e-6),
+                           brownian=dict(thermal_variance_rad2=1e-12))
+    wq = DEVICE.kq / DEVICE.p
+    errs = []
+    for b in blocks[3:]:
+        sense, sep = identify_block(b, TONE, 1.0, DEVICE)
+        assert sense.sigma2_std > 0 and sense.c2_std > 0 and sep.omega_z_std > 0
+        errs.append(((sense.sigma2 - DEVICE.sigma2) / sense.sigma2_std,
+                     (sense.c2 - DEVICE.c2) / sense.c2_std,
+                     (sep.omega_z - DEVICE.omega_z) / sep.omega_z_std,
+                     (sep.quadrature - wq) / sep.quadrature_std))
+        assert abs(sense.sigma2 - DEVICE.sigma2) < 1e-5
+    assert np.max(np.abs(errs)) < 6.0
+
+
+def test_without_pilot_a_wrong_sigma2_biases_the_rate_as_predicted() -> None:
+    blocks, _, _ = _blocks(DEVICE, 40, pilot=False)
+    b = blocks[-1]
+    delta = 1e-5
+    good = separate(b.b_phi, b.b_theta, 1.0, DEVICE.sigma2, DEVICE.c2, DEVICE)
+    bad = separate(b.b_phi, b.b_theta, 1.0, DEVICE.sigma2 + delta, DEVICE.c2, DEVICE)
+    # true σ2, c2: within 1e-3 of the rate, i.e. 1e-5 of the quadrature (E12's
+    # harmonic balance neglects higher harmonics of the cubic)
+    assert good.omega_z == pytest.approx(DEVICE.omega_z, rel=1e-3)
+    predicted = rate_bias_per_sigma2(b.b_phi, b.b_theta, 1.0, DEVICE.sigma2, DEVICE) * delta
+    assert abs(bad.omega_z - good.omega_z) == pytest.approx(predicted, rel=0.02)
+    # the tuned-device estimate 2 ωq δσ2/c2 (docs/device-errors.md); σ2 − σ1 = 0.15 c2 here
+    assert predicted == pytest.approx(2 * (DEVICE.kq / DEVICE.p) * delta / DEVICE.c2, rel=0.15)
+    amb, bias = quadrature_ambiguous(b.b_phi, b.b_theta, 1.0, DEVICE.sigma2, DEVICE,
+                                     sigma2_uncertainty=delta, tolerance=0.01 * DEVICE.omega_z,
+                                     pilot=False)
+    assert amb and bias == pytest.approx(predicted)
+    assert not quadrature_ambiguous(b.b_phi, b.b_theta, 1.0, DEVICE.sigma2, DEVICE, delta,
+                                    0.01 * DEVICE.omega_z, pilot=True)[0]
+
+
+def test_separation_reduces_to_88_on_the_paper_device() -> None:
+    """σ2 = 0, kq = 0, Ψ1 − Ψ2 = π: ωz = a2 c2/a1 (88)."""
+    prm = preset("SET5").replace(alpha2=0.0)
+    a1, a2 = 2.49e-4, 4.0e-3
+    sep = separate(complex(a1, 0.0), complex(-a2, 0.0), 1.0, 0.0, prm.c2, prm)
+    assert sep.omega_z == pytest.approx(a2 * prm.c2 / a1, rel=1e-14)
+    assert sep.quadrature == pytest.approx(0.0, abs=1e-18)
+
+
+def test_c1_tracked_from_the_agc_effort() -> None:
+    blocks, efforts, freqs = _blocks(DEVICE, 50, drive=dict(mode="pll-agc"))
+    tracker = C1Tracker(horizon=4)
+    st = C1TrackerState()
+    for b, f, p in zip(blocks[-4:], efforts[-4:], freqs[-4:], strict=True):
+        _, sep = identify_block(b, TONE, p, DEVICE)
+        kq = sep.quadrature * p
+        st = tracker.step(st, c1_from_effort(f, b.b_phi, b.b_theta, p, sep.omega_z, kq,
+                                             DEVICE))
+    assert st.mean == pytest.approx(DEVICE.c1, rel=1e-3)
+
+
+def test_bad_input_is_refused() -> None:
+    with pytest.raises(ParameterError, match="block_samples"):
+        initial_lockin_state(40, 1.0, DT)
+    st = initial_lockin_state(100, 1.0, DT)
+    with pytest.raises(ParameterError, match="same length"):
+        lockin_step(st, np.zeros(3), np.zeros(4), 1.0)
+    with pytest.raises(ParameterError, match="p must be"):
+        lockin_step(st, np.zeros(3), np.zeros(3), math.nan)
+    blk = BlockPhasors(0, 100, 0.0, 1j, 0j, 0j, 0j, np.eye(4), np.eye(4))
+    with pytest.raises(ParameterError, match="no pilot"):
+        identify_sense(blk, TONE)
