@@ -1,0 +1,211 @@
+#!/usr/bin/env python3
+"""Realism bench: a temperature ramp on the full equations, estimator with pilot vs nominal.
+
+    python bench/realism.py --quick      # < 60 s; last line: JSON
+
+Device and scenario (docs/device-errors.md)
+-------------------------------------------
+A mode-matched gyroscope at ω1 = 1e5 rad/s (drive ≈ 15.9 kHz, 20 samples per period),
+c1 = c2 = 1e-3 (Q ≈ 1000), α1 = α2 = 0.5, driven by the ``pll-agc`` drive at a1* = 0.01 rad,
+integrated by the ``full`` engine ((E1)-(E2): the equations of motion (10)-(11) with the
+extensions). Along the run a temperature ramp of 40 K moves σ2 by 5e-4, raises Q by 20 %
+(c2 × 1/1.2) and c1 by 10 %, and detunes the drive mode by 2e-4. The quadrature is 100×
+the Coriolis signal of the lowest test rate (1 °/s); Brownian force noise (θ1 = 1e-14
+rad²) and pick-off noise (1e-9 rad/√Hz on both channels) are on; a pilot tone sits at
+p + 3 c2 on the sense mode.
+
+Two runs with the same seed differ only in the rate, 1 °/s and 10 °/s. The sense response
+is demodulated block by block (:mod:`gyro_ident.estimator.pilot`, 8 drive–pilot beats per
+block) and the rate separated from the quadrature by (E12)
+(:mod:`gyro_ident.estimator.quadrature`) twice:
+
+* **pilot**: with σ2, c2 identified from the pilot tone in the same block;
+* **nominal**: with the σ2, c2 of the device at the start of the ramp (what an estimator
+  with fixed parameters does).
+
+Keys
+----
+``scale_factor_error_ppm``   max over blocks of |SF − 1|·1e6, SF = (ω̂(10°/s) − ω̂(1°/s))/(9 °/s)
+``bias_error_deg_h``         max over blocks of |ω̂(1 °/s) − 1 °/s|, °/h
+``quadrature_rel_err``       max |ω̂q − ωq|/ωq (equivalent quadrature rate (E8))
+``q_rel_err``                max |Q̂ − Q|/Q, Q = (1 + σ2)/c2 of the block's mean truth
+``sigma2_abs_err``           max |σ̂2 − σ2|
+``c1_rel_err``               max |ĉ1 − c1|/c1 from the AGC effort (E11)
+``*_nominal``                the same for the nominal-parameter estimate
+Blocks during the first 3 (settling) are excluded. Targets (issue 12): scale factor within
+300 ppm, bias within 1 % of the lowest rate (36 °/h), Q within 2 %, quadrature within 5 %,
+σ2 within 1e-5; ``targets_met`` lists each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from gyro_ident.estimator.agc import c1_from_effort
+from gyro_ident.estimator.pilot import (
+    PilotTone,
+    default_block_samples,
+    initial_lockin_state,
+    lockin_step,
+)
+from gyro_ident.estimator.quadrature import identify_block, separate
+from gyro_ident.params import GyroParams
+from sim_node.device_errors import kq_from_quadrature_rate
+from sim_node.simulation import GyroSimulation, make_config
+
+OMEGA1 = 1e5  # rad/s
+DEG = math.pi / 180.0
+RATES_DEG_S = (1.0, 10.0)
+SPP = 20
+SETTLE_BLOCKS = 3
+RAMP_K = 40.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What varies between bench runs."""
+
+    blocks: int
+    drive: str = "pll-agc"
+    noise: bool = True
+    drift: bool = True
+
+
+def device() -> GyroParams:
+    """The bench device with the quadrature of 100 °/s (100× the lowest rate)."""
+    prm = GyroParams(sigma1=0.0, sigma2=0.0, f0=1e-5, alpha1=0.5, alpha2=0.5, c1=1e-3,
+                     c2=1e-3, omega_z=0.0, j3=1.0, omega1_rad_s=OMEGA1)
+    return prm.replace(kq=kq_from_quadrature_rate(prm, 100.0 * RATES_DEG_S[0] * DEG / OMEGA1))
+
+
+def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[float]]:
+    """Simulate and estimate; per-block estimates and truths."""
+    dt_tau = 2.0 * math.pi / (prm.p * SPP)
+    fs = OMEGA1 / dt_tau
+    tone = PilotTone(amplitude=2e-6, frequency=prm.p + 3.0 * prm.c2, phase_rad=0.0)
+    nblk = default_block_samples(prm.p, tone.frequency, dt_tau)
+    span_s = (sc.blocks + 1) * nblk / fs
+    drift = 1.0 if sc.drift else 0.0
+    ramp_k = RAMP_K
+    temperature = dict(profile=f"ramp:{2 * nblk / fs},0,{span_s},{ramp_k}",
+                       sigma2_per_k=drift * 5e-4 / ramp_k,
+                       c2_per_k=drift * (1.0 / 1.2 - 1.0) / ramp_k,
+                       c1_per_k=drift * 0.1 / ramp_k,
+                       drive_detuning_per_k=drift * 2e-4 / ramp_k)
+    cfg = make_config(
+        params=prm, engine="full", dtype="float64", fs_hz=fs,
+        omega_z=f"const:{rate_deg_s * DEG}", pilot=tone.model_dump(),
+        brownian=dict(thermal_variance_rad2=1e-14) if sc.noise else None,
+        drive=dict(mode=sc.drive, amplitude_setpoint=0.01) if sc.drive == "pll-agc"
+        else dict(mode=sc.drive),
+        temperature=temperature,
+        noise=dict(drive_noise_density=1e-9, sense_noise_density=1e-9) if sc.noise else {})
+    sim = GyroSimulation(cfg, "bench")
+    st = initial_lockin_state(nblk, tone.frequency, dt_tau, p=prm.p)
+    out: dict[str, list[float]] = {k: [] for k in (
+        "wz", "wz_nom", "wq", "wq_nom", "s2", "q", "c1", "s2_true", "q_true", "c1_true",
+        "wq_true")}
+    truth = {"s2": np.zeros(0), "c2": np.zeros(0), "c1": np.zeros(0)}
+    truth_k0 = 0  # global index of truth[...][0]
+    chunk = 20000
+    wq_true = prm.kq / ((1.0 - prm.j4) * prm.p)
+    while len(out["wz"]) < sc.blocks:
+        c = sim.next_chunk(chunk)
+        assert c.c2_true is not None and c.c1_true is not None
+        assert c.drive_frequency is not None and c.drive_effort is not None
+        for key, new in (("s2", c.sigma2_true), ("c2", c.c2_true), ("c1", c.c1_true)):
+            truth[key] = np.concatenate([truth[key], new])
+        st, finished = lockin_step(st, c.drive, c.sense, c.drive_frequency)
+        for b in finished:
+            p, effort = c.drive_frequency, c.drive_effort
+            sl = slice(b.k_start - truth_k0, b.k_start - truth_k0 + b.n)
+            sense, sep = identify_block(b, tone, p, prm)
+            nom = separate(b.b_phi, b.b_theta, p, prm.sigma2, prm.c2, prm,
+                           z_theta=b.z_theta)
+            c1 = c1_from_effort(effort, b.b_phi, b.b_theta, p, sep.omega_z,
+                                sep.quadrature * (1.0 - prm.j4) * p, prm)
+            s2_t, c2_t = truth["s2"][sl], truth["c2"][sl]
+            for key, value in (
+                    ("wz", sep.omega_z * OMEGA1), ("wz_nom", nom.omega_z * OMEGA1),
+                    ("wq", sep.quadrature), ("wq_nom", nom.quadrature), ("s2", sense.sigma2),
+                    ("q", sense.q_factor), ("c1", c1), ("s2_true", float(s2_t.mean())),
+                    ("q_true", float(np.mean((1.0 + s2_t) / c2_t))),
+                    ("c1_true", float(truth["c1"][sl].mean())), ("wq_true", wq_true)):
+                out[key].append(value)
+            drop = b.k_start + b.n - truth_k0
+            truth = {k: v[drop:] for k, v in truth.items()}
+            truth_k0 += drop
+    return out
+
+
+def summarise(lo: dict[str, list[float]], hi: dict[str, list[float]]) -> dict[str, Any]:
+    """The bench keys from the two runs."""
+    sl = slice(SETTLE_BLOCKS, None)
+    r_lo, r_hi = (r * DEG for r in RATES_DEG_S)
+
+    def arr(d: dict[str, list[float]], k: str) -> np.ndarray:
+        return np.asarray(d[k][sl], dtype=np.float64)
+
+    res: dict[str, Any] = {}
+    for tag, key in (("", "wz"), ("_nominal", "wz_nom")):
+        sf = (arr(hi, key) - arr(lo, key)) / (r_hi - r_lo)
+        res[f"scale_factor_error_ppm{tag}"] = float(np.max(np.abs(sf - 1.0)) * 1e6)
+        res[f"bias_error_deg_h{tag}"] = float(np.max(np.abs(arr(lo, key) - r_lo)) / DEG * 3600)
+    for tag, key in (("", "wq"), ("_nominal", "wq_nom")):
+        res[f"quadrature_rel_err{tag}"] = float(np.max(
+            np.abs(arr(lo, key) - arr(lo, "wq_true")) / arr(lo, "wq_true")))
+    res["q_rel_err"] = float(np.max(np.abs(arr(lo, "q") - arr(lo, "q_true")) / arr(lo, "q_true")))
+    res["sigma2_abs_err"] = float(np.max(np.abs(arr(lo, "s2") - arr(lo, "s2_true"))))
+    res["c1_rel_err"] = float(np.max(np.abs(arr(lo, "c1") - arr(lo, "c1_true"))
+                                     / arr(lo, "c1_true")))
+    qt = arr(lo, "q_true")
+    res["q_change"] = float(qt[-1] / qt[0] - 1.0)
+    res["sigma2_change"] = float(arr(lo, "s2_true")[-1] - arr(lo, "s2_true")[0])
+    lowest_deg_h = RATES_DEG_S[0] * 3600.0
+    res["targets_met"] = {
+        "scale_factor_300ppm": res["scale_factor_error_ppm"] <= 300.0,
+        "bias_1pct_lowest_rate": res["bias_error_deg_h"] <= 0.01 * lowest_deg_h,
+        "q_2pct": res["q_rel_err"] <= 0.02,
+        "quadrature_5pct": res["quadrature_rel_err"] <= 0.05,
+        "sigma2_1e-5": res["sigma2_abs_err"] <= 1e-5,
+    }
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the bench; the last line printed is a JSON object."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="short ramp (< 60 s)")
+    ap.add_argument("--blocks", type=int, default=None,
+                    help="blocks over the ramp (default 14 quick, 60 full): more is slower")
+    ap.add_argument("--drive", choices=("pll-agc", "open-loop"), default="pll-agc")
+    ap.add_argument("--no-noise", action="store_true", help="Brownian and pick-off noise off")
+    ap.add_argument("--no-drift", action="store_true", help="temperature constant")
+    args = ap.parse_args(argv)
+    blocks = args.blocks or (14 if args.quick else 60)
+    if blocks <= SETTLE_BLOCKS + 1:
+        ap.error(f"--blocks must exceed {SETTLE_BLOCKS + 1}")
+    sc = Scenario(blocks, args.drive, not args.no_noise, not args.no_drift)
+    prm = device()
+    t0 = time.perf_counter()
+    lo = run(RATES_DEG_S[0], sc, prm)
+    hi = run(RATES_DEG_S[1], sc, prm)
+    res = summarise(lo, hi)
+    res.update(quick=args.quick, blocks=blocks, drive=sc.drive, noise=sc.noise,
+               drift=sc.drift, engine="full", omega1_rad_s=OMEGA1,
+               quadrature_deg_s=100.0 * RATES_DEG_S[0], rates_deg_s=list(RATES_DEG_S),
+               wall_s=time.perf_counter() - t0)
+    sys.stdout.write(json.dumps(res) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
