@@ -134,6 +134,26 @@ class TemperatureConfig(BaseModel):
         """The ΔT profile (raises UsageError on a bad spec)."""
         return OmegaProfile.from_spec(self.profile, physical)
 
+    def check_range(self, prm: GyroParams, physical: bool) -> None:
+        """Refuse a scenario that drives c1 or c2 below 0 or w = 1 + σ2 to <= 0 anywhere.
+
+        Raises
+        ------
+        ValueError
+            Naming the quantity (the profile's extremes are exact for every kind).
+        """
+        prof = self.parsed(physical)
+        lv = prof.levels
+        lo, hi = ((lv[0] - abs(lv[1]), lv[0] + abs(lv[1])) if prof.kind == "sine"
+                  else (min(lv), max(lv)))
+        for dt_k in (lo, hi):
+            if prm.c1 * (1.0 + self.c1_per_k * dt_k) < 0.0:
+                raise ValueError(f"temperature: c1 < 0 at ΔT = {dt_k:g} K")
+            if prm.c2 * (1.0 + self.c2_per_k * dt_k) < 0.0:
+                raise ValueError(f"temperature: c2 < 0 at ΔT = {dt_k:g} K")
+            if 1.0 + prm.sigma2 + self.sigma2_per_k * dt_k <= 0.0:
+                raise ValueError(f"temperature: w = 1 + σ2 <= 0 at ΔT = {dt_k:g} K")
+
 
 class TemperatureSamples:
     """σ2, c1, c2, ε1 and the absolute temperature per sample for a scenario (E9)."""

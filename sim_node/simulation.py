@@ -113,7 +113,9 @@ class SimConfig(BaseModel):
         if self.omega_z is not None:
             OmegaProfile.from_spec(self.omega_z, self.physical)
         if self.temperature is not None:
-            self.temperature.parsed(self.physical)
+            self.temperature.check_range(self.params, self.physical)
+        if self.brownian is not None and not self.params.j3 > 0.0:
+            raise ValueError("brownian: needs j3 = Jy/(Ix+Jx) > 0 (the plate's inertia, (E5))")
         return self
 
     @property

@@ -1,0 +1,75 @@
+"""gyro-sim's device-error options (docs/device-errors.md): plan building and refusals."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from gyro_ident.params import preset
+from sim_node import cli
+from sim_node.device_errors import quadrature_rate
+from sim_node.node import truth_message
+
+
+def _plan(*argv: str) -> cli.Plan:
+    return cli.build_plan(cli.build_parser().parse_args(["--listen", "tcp/127.0.0.1:0", *argv]))
+
+
+def test_options_reach_the_simulation_settings() -> None:
+    plan = _plan("--params", "SET1", "--fs", "20x", "--quadrature-rate", "1.745",
+                 "--k11", "2e-6", "--temperature", "320", "--pilot-amplitude", "2e-7",
+                 "--pilot-frequency", "1.003", "--drive", "pll-agc", "--agc-setpoint", "0.01",
+                 "--temperature-profile", "ramp:0,0,1,10", "--dc2-dT=-4e-3",
+                 "--ddrive-dT", "1e-6")
+    sim = plan.simulations["g1"]
+    cfg = sim.config
+    prm = cfg.params
+    assert quadrature_rate(prm) * prm.omega1_rad_s == pytest.approx(1.745, rel=1e-12)  # (E8)
+    assert cfg.brownian is not None and cfg.brownian.k11_n_m_rad == 2e-6
+    assert cfg.brownian.temperature_k == 320.0
+    assert cfg.pilot is not None and cfg.pilot.frequency == 1.003
+    assert cfg.drive.mode == "pll-agc" and cfg.drive.amplitude_setpoint == 0.01
+    assert cfg.temperature is not None and cfg.temperature.c2_per_k == -4e-3
+    chunk = sim.next_chunk(500)
+    q = (quadrature_rate(prm), quadrature_rate(prm) * prm.omega1_rad_s)
+    truth = truth_message("g1", chunk, q)
+    assert truth.quadrature_rad_s == pytest.approx(1.745, rel=1e-12)
+    assert truth.c2 is not None and truth.q_factor is not None and truth.temperature_k
+    assert truth.drive_frequency == chunk.drive_frequency
+    assert truth.drive_effort == chunk.drive_effort
+
+
+def test_pilot_frequency_in_hz_and_default() -> None:
+    prm = preset("SET1")
+    plan = _plan("--params", "SET1", "--pilot-amplitude", "1e-7", "--pilot-frequency", "2500Hz")
+    pilot = plan.simulations["g1"].config.pilot
+    assert pilot is not None
+    assert pilot.frequency == pytest.approx(2 * math.pi * 2500 / prm.omega1_rad_s, rel=1e-14)
+    plan = _plan("--params", "SET5", "--pilot-amplitude", "1e-7")
+    pilot = plan.simulations["g1"].config.pilot
+    assert pilot is not None
+    assert pilot.frequency == pytest.approx(preset("SET5").p + 3 * preset("SET5").c2)
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--kq", "nan"], "--kq: must be a finite number"),
+    (["--pilot-frequency", "1.01"], "need --pilot-amplitude"),
+    (["--pilot-amplitude", "1e-7", "--pilot-frequency", "2500Hz"], "needs omega1_rad_s"),
+    (["--temperature", "300"], "needs --thermal-variance or --k11"),
+    (["--agc-setpoint", "0.01"], "need --drive pll-agc"),
+    (["--dc2-dT", "0.01"], "need --temperature-profile"),
+    (["--temperature-profile", "ramp:1,2"], "ramp needs"),
+    (["--pilot-amplitude", "-1"], "pilot"),
+    (["--engine", "msm", "--pilot-amplitude", "1e-7", "--pilot-frequency", "1.5"],
+     "within 0.05"),
+    (["--thermal-variance", "1e-12", "--params", "SET4"], "j3"),
+    (["--temperature-profile", "sine:0,50,1", "--dc2-dT", "0.03"], "c2 < 0"),
+])
+def test_bad_device_options_exit_2_with_one_line(argv: list[str], message: str,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    rc = cli.main(["--listen", "tcp/127.0.0.1:0", "--duration", "100tau", *argv])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert message in err
+    assert err.count("\n") == 1
