@@ -13,6 +13,8 @@ the dimensionless τ; "rate unit" is rad/s or the dimensionless ωz accordingly.
                            B²/(π f); Allan-deviation floor B·√(2 ln 2/π) ≈ 0.664 B
 ``rate_random_walk``       K (IEEE 952): ωz increments with variance K²·Δt; Allan
                            deviation K·√(T/3); rate unit per √(time unit)
+``angle_random_walk``      N (IEEE 952): white noise on ωz, sample std N/√Δt, i.e.
+                           two-sided PSD N²; Allan deviation N/√T; rate unit·√(time unit)
 ``adc_bits``, ``adc_full_scale``
                            mid-tread quantiser, step q = 2·FS/2^bits, codes clipped to
                            [−2^(bits−1), 2^(bits−1) − 1]: outputs in [−FS, FS − q]
@@ -70,6 +72,8 @@ class NoiseConfig(BaseModel):
         default=None, gt=0.0, description="longest Gauss-Markov time (default 100 s or 1e7 τ)")
     bias_components_per_decade: int = Field(default=2, ge=1, le=10)
     rate_random_walk: float = Field(default=0.0, ge=0.0, description="IEEE 952 K on ωz")
+    angle_random_walk: float = Field(default=0.0, ge=0.0,
+                                     description="IEEE 952 N: white noise on ωz")
     adc_bits: int | None = Field(default=None, ge=2, le=32, description="None: no quantisation")
     adc_full_scale: float | None = Field(default=None, gt=0.0, description="ADC full scale, rad")
     sigma2_drift_per_s: float = Field(default=0.0, description="dσ2/dt, physical time")
@@ -143,7 +147,7 @@ class NoiseState:
 
 
 class RateNoise:
-    """Bias instability plus rate random walk on ωz, sampled every ``dt``.
+    """Bias instability, rate random walk and white rate noise on ωz, sampled every ``dt``.
 
     The Gauss-Markov processes are updated every ``decimation`` samples (the largest
     whole number of samples not above T_min/20, at least 1) and held in between; their
@@ -179,11 +183,12 @@ class RateNoise:
         self._a = np.exp(-step / self.corr_times)
         self._b = self.sigma * np.sqrt(-np.expm1(-2.0 * step / self.corr_times))
         self._rw_b = config.rate_random_walk * math.sqrt(self.dt)
+        self._white = config.angle_random_walk / math.sqrt(self.dt)
 
     @property
     def active(self) -> bool:
         """Whether any rate-noise term is on."""
-        return bool(self.corr_times.size) or self._rw_b > 0.0
+        return bool(self.corr_times.size) or self._rw_b > 0.0 or self._white > 0.0
 
     def initial_state(self, rng: np.random.Generator) -> NoiseState:
         """Stationary Gauss-Markov start values (drawn from ``rng``), random walk at 0."""
@@ -196,7 +201,8 @@ class RateNoise:
         """Return the next ``n`` samples of bias + random walk (rate unit).
 
         ``rngs``: one generator for all Gauss-Markov processes (drawn row by row, one row
-        per update) and one for the random walk (see :attr:`streams`).
+        per update), one for the random walk and one for the white rate noise (see
+        :attr:`streams`).
         """
         total = np.zeros(n)
         gm = np.array(state.gauss_markov, dtype=np.float64)
@@ -213,12 +219,14 @@ class RateNoise:
             buf = np.empty(n)
             rw = _ar1(rw, 1.0, self._rw_b, rngs[1].standard_normal(n), buf)
             total += buf
+        if self._white > 0.0:
+            total += self._white * rngs[2].standard_normal(n)
         return NoiseState(gm, rw, k0 + n), total
 
     @property
     def streams(self) -> int:
-        """Number of random streams :meth:`run` needs (Gauss-Markov, random walk)."""
-        return 2
+        """Number of random streams :meth:`run` needs (Gauss-Markov, random walk, white)."""
+        return 3
 
 
 def white_noise(rng: np.random.Generator, n: int, density: float, fs: float) -> Real:

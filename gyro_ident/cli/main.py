@@ -19,7 +19,7 @@ from gyro_ident.nodes.runtime import configure_logging
 
 #: Command modules under ``gyro_ident.cli``, in the order ``--help`` lists them.
 COMMANDS: tuple[str, ...] = ("paper", "validity", "sub", "record", "replay", "estimate", "router",
-                              "report", "demo", "fleet")
+                              "report", "demo", "fleet", "characterize")
 
 log = logging.getLogger("gyro_ident")
 
