@@ -71,6 +71,8 @@ def add_parser(subparsers: Any) -> None:
     camp = p.add_argument_group("campaign")
     camp.add_argument("--static-duration", type=float, default=None, metavar="S",
                       help="static (Allan) run, seconds (default 1800; --quick 60)")
+    camp.add_argument("--static-rate", type=float, default=None, metavar="RAD_S",
+                      help="input rate of the static run (default 0, as IEEE 952)")
     camp.add_argument("--sigma2-span", type=float, default=None, metavar="DS2",
                       help="σ2 half-range of the sensitivity test (default c2/5)")
     camp.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -93,6 +95,7 @@ def build_config(args: argparse.Namespace) -> Any:
     from gyro_ident.offline.characterize import CampaignConfig
 
     for name in ("omega1", "fs", "samples_per_period", "static_duration", "sigma2_span",
+                 "static_rate",
                  "window_periods", *NOISE):
         _finite(name, getattr(args, name, None))
     prm = load_params(args.params)
@@ -119,6 +122,8 @@ def build_config(args: argparse.Namespace) -> Any:
         fields["samples_per_period"] = args.samples_per_period
     if args.static_duration is not None:
         fields["static_s"] = args.static_duration
+    if args.static_rate is not None:
+        fields["static_rate"] = args.static_rate
     if args.sigma2_span is not None:
         fields["sigma2_span"] = args.sigma2_span
     try:

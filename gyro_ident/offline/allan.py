@@ -18,13 +18,14 @@ K           rate random walk: σ_A = K·√(τ/3) on the +1/2 slope
 edf         equivalent degrees of freedom of σ_A(τ) (Greenhall's algorithm)
 ==========  ==================================================================
 
-Regions. The local log–log slope s(τ) = d ln σ_A / d ln τ is computed on the τ grid
-(cluster sizes m = 1 … n/4, log-spaced). Only *reliable* points (edf ≥ 8, i.e. ±1σ within
-about ±25 %) are fitted; the others are shown. N is fitted on the *white region*: the τ
-at or below the curve's minimum whose slope is within ±0.2 of −1/2; ln N = mean over the
-region of (ln σ_A + ½ ln τ), weighted by each point's edf. K is fitted the same way on
-the τ *above* the minimum with slope within ±0.2 of +1/2 and m ≥ 8
-(ln K = ln σ_A − ½ ln τ + ½ ln 3). B is the minimum of σ_A divided by 0.664.
+Regions. The local log–log slope s(τ) = d ln σ_A / d ln τ is taken between τ/2 and 2τ
+(interpolated on the τ grid of cluster sizes m = 1 … n/4, log-spaced). Only *reliable*
+points (edf ≥ 8, i.e. ±1σ within about ±25 %) are fitted; the others are shown. N is
+fitted on the *white region*: the τ at or below the curve's minimum whose slope is
+within ±0.1 of −1/2; ln N = mean over the region of (ln σ_A + ½ ln τ), weighted by each
+point's edf. K is fitted the same way on the τ *above* the minimum with slope within
+±0.1 of +1/2 and m ≥ 8 (ln K = ln σ_A − ½ ln τ + ½ ln 3). B is the minimum of σ_A
+divided by 0.664.
 
 Bounds. When a region is missing the coefficient is not resolved by the data and the
 value given is an upper bound read at one end of the curve (``bound = "upper"``): N from
@@ -73,7 +74,8 @@ FloatArray = NDArray[np.float64]
 #: IEEE 952: the flicker floor of the Allan deviation is √(2 ln 2/π) B ≈ 0.664 B.
 FLICKER_FACTOR = math.sqrt(2.0 * math.log(2.0) / math.pi)
 #: Local log–log slopes within this distance of ∓1/2 belong to the white / random-walk region.
-SLOPE_TOL = 0.2
+SLOPE_TOL = 0.1
+_HALF_BASE = math.log(2.0)
 #: Points with fewer equivalent degrees of freedom (±1σ ≈ ±25 %) are shown, not fitted.
 MIN_EDF = 8.0
 #: Shortest cluster size fitted for K (discretisation bias of σ_A below 0.4 %).
@@ -134,6 +136,14 @@ class AllanFit:
     n_samples: int
 
 
+def _slopes(lt: FloatArray, la: FloatArray) -> FloatArray:
+    """Local slope d ln σ_A / d ln τ over a factor-4 baseline (τ/2 … 2τ, clipped to the
+    curve): point-to-point slopes of overlapping estimates are too noisy to tell regions."""
+    lo = np.clip(lt - _HALF_BASE, lt[0], lt[-1])
+    hi = np.clip(lt + _HALF_BASE, lt[0], lt[-1])
+    return np.asarray((np.interp(hi, lt, la) - np.interp(lo, lt, la)) / (hi - lo), float)
+
+
 def _edf(alpha: int, m: int, n: int) -> float:
     """Greenhall's edf of the overlapping ADEV at cluster size ``m`` of ``n`` samples."""
     import allantools
@@ -182,7 +192,7 @@ def allan_fit(rate: FloatArray, dt: float) -> AllanFit:
     if taus.size < 3:
         raise AllanError("Allan deviation: the rate sequence is (nearly) constant")
     lt, la = np.log(taus), np.log(adev)
-    slopes = np.gradient(la, lt)
+    slopes = _slopes(lt, la)
     # Greenhall edf of every point, for the noise type its local slope indicates
     alphas = np.clip(np.rint(-2.0 * slopes - 1.0), -2, 0).astype(int)
     edfs = np.array([_edf(int(a), round(float(t) / dt), n) for a, t in zip(alphas, taus,

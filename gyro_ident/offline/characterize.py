@@ -25,7 +25,7 @@ factor) test                settled estimate per rate; least-squares line → sc
                             k and bias; nonlinearity = max |residual| / (k·FS) in ppm of
                             full scale; asymmetry = |k₊ − k₋| / k in ppm (lines fitted to
                             x ≥ 0 and x ≤ 0)
-static drift (Allan         zero rate for ``static_s``; overlapping Allan deviation of the
+static drift (Allan         zero rate (or ``static_rate``) for ``static_s``; overlapping ADEV of the
 variance) test              estimate − truth after start-up (:mod:`gyro_ident.offline.allan`)
                             → ARW, bias instability, RRW with 68 % intervals; bias = mean
 frequency response test     Ωz = r + ½ r·sin(2πft) at the small-signal operating rate r
@@ -110,6 +110,7 @@ class CampaignConfig(BaseModel):
     method: str | None = Field(None, description="estimator method (None: its default)")
     window_periods: float = Field(50.0, gt=0.0)
     static_s: float = Field(1800.0, gt=0.0, description="static (Allan) run length, s")
+    static_rate: float = Field(0.0, description="input rate of the static run, rad/s")
     settle_tc: float = Field(20.0, gt=0.0, description="start-up excluded, time constants")
     measure_tc: float = Field(10.0, gt=0.0, description="averaging per rate point, T")
     rate_fractions: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 1.0)
@@ -277,9 +278,9 @@ def scale_factor_result(results: dict[str, RunResult], fs_rad_s: float) -> dict[
 # ----------------------------------------------------------------------------- static
 
 def static_run(cfg: CampaignConfig) -> Run:
-    """Zero rate for ``settle`` + ``static_s``; start-up dropped."""
-    return Run("static", cfg.sim("const:0.0"), cfg.estimator(), cfg.settle_s + cfg.static_s,
-               cfg.settle_s)
+    """``static_rate`` (default zero) for ``settle`` + ``static_s``; start-up dropped."""
+    return Run("static", cfg.sim(f"const:{cfg.static_rate!r}"), cfg.estimator(),
+               cfg.settle_s + cfg.static_s, cfg.settle_s)
 
 
 def static_result(r: RunResult, cfg: CampaignConfig) -> tuple[dict[str, Any], AllanFit]:
@@ -289,6 +290,7 @@ def static_result(r: RunResult, cfg: CampaignConfig) -> tuple[dict[str, Any], Al
     warn = Counter(c for cs in r.codes for c in cs)
     return {
         "duration_s": cfg.static_s, "excluded_s": cfg.settle_s,
+        "input_rate_rad_s": cfg.static_rate,
         "start_up_criterion": f"first {cfg.settle_tc:g} time constants 2/min(c1, c2) "
                               f"({cfg.settle_s:.4g} s) excluded",
         "estimates": int(err.size),

@@ -71,8 +71,9 @@ def datasheet_table(sheet: dict[str, Any]) -> list[list[str]]:
                  "largest residual of the LS line", "–", "rate transfer test"])
     rows.append(["Scale-factor asymmetry", _g(sf["asymmetry_ppm"]), "ppm",
                  "(k₊ − k₋)/k, lines on x ≥ 0 and x ≤ 0", "–", "rate transfer test"])
-    rows.append(["Bias (zero-rate output, in-run mean)", _g(st["bias_deg_h"]), "°/h",
-                 f"over {_g(st['duration_s'])} s", f"{_g(st['bias_rad_s'] / w1)} ωz",
+    rows.append(["Bias (in-run mean error, static run)", _g(st["bias_deg_h"]), "°/h",
+                 f"over {_g(st['duration_s'])} s at {_g(st['input_rate_rad_s'])} rad/s input",
+                 f"{_g(st['bias_rad_s'] / w1)} ωz",
                  "static drift test"])
     rows.append(_coef_row("Angle random walk", nz["arw"], DEG_SQRT_H, "°/√h",
                           1.0 / math.sqrt(w1), "ωz·√τ"))
