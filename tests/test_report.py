@@ -17,11 +17,19 @@ import pytest
 from matplotlib.image import imread
 
 from gyro_ident.cli.main import main
-from gyro_ident.offline.recording import RawSample, RecordingWriter
-from gyro_ident.protocol.messages import RateMessage, RateWarning, TruthMessage, to_json_bytes
+from gyro_ident.offline.recording import RawSample, RecordingWriter, params_metadata
+from gyro_ident.params import preset
+from gyro_ident.protocol.messages import (
+    ParamsMessage,
+    RateMessage,
+    RateWarning,
+    TruthMessage,
+    to_json_bytes,
+)
 
 JSON = "application/json"
 W1 = 2.0 * math.pi * 5000.0  # ω1 rad/s (physical recordings)
+FLICKER = math.sqrt(2 * math.log(2) / math.pi)  # IEEE 952 flicker floor factor, 0.6643
 
 
 def _rate(gid: str, i: int, t: float, omega: float, std: float, *, physical: bool,
@@ -102,7 +110,13 @@ def test_arw_equals_sigma_sqrt_dt(white: tuple[Path, dict, np.ndarray]) -> None:
     assert g["rate_unit"] == "rad/s" and g["time_unit"] == "s"
     expected = 2e-3 * math.sqrt(0.01)  # IEEE 952 white rate noise: N = σ √Δt
     assert g["arw"] == pytest.approx(expected, rel=0.05)
-    assert g["arw_method"] == "white-region fit"
+    assert g["arw_method"] == "fit of the -1/2 slope region"
+    # datasheet units beside: 1 rad/√s = 3437.75 °/√h
+    assert g["arw_deg_sqrt_h"] == pytest.approx(g["arw"] * 180 / math.pi * 60)
+    assert g["allan"]["source"] == "error" and g["allan"]["stationary"] is True
+    assert g["allan"]["arw"]["datasheet"]["unit"] == "deg/sqrt(h)"
+    lo, hi = g["allan"]["arw"]["ci68"]
+    assert lo < g["arw"] < hi
 
 
 def test_bias_instability_consistent_with_adev_minimum(
@@ -113,7 +127,7 @@ def test_bias_instability_consistent_with_adev_minimum(
     assert g["bias_instability_at_largest_tau"] is True
     m = round(g["bias_instability_tau"] / g["output_interval"])
     kept = np.delete(est, range(3000, 3005))  # the report sees the 5 lost ones missing
-    assert 0.664 * g["bias_instability"] == pytest.approx(hand_oadev(kept, m), rel=1e-6)
+    assert FLICKER * g["bias_instability"] == pytest.approx(hand_oadev(kept, m), rel=1e-6)
     # and that minimum lies on the white line within the large-τ statistical spread
     line = 2e-3 * math.sqrt(0.01 / g["bias_instability_tau"])
     assert 0.5 * line < 0.664 * g["bias_instability"] < 1.5 * line
@@ -127,7 +141,7 @@ def test_bias_instability_interior_minimum(tmp_path: Path) -> None:
     g = json.loads((tmp_path / "o" / "summary.json").read_text())["gyros"]["g1"]
     assert g["bias_instability_at_largest_tau"] is False
     m = round(g["bias_instability_tau"] / g["output_interval"])
-    assert 0.664 * g["bias_instability"] == pytest.approx(hand_oadev(est, m), rel=1e-6)
+    assert FLICKER * g["bias_instability"] == pytest.approx(hand_oadev(est, m), rel=1e-6)
     # white + random walk (IEEE 952): σ_A² = σ²Δt/τ + K²τ/3, K² = rrw²/Δt; the minimum
     # of that closed form: (2/√3) σ K^(1/2)... compared loosely (curve is flat there)
     k2 = (2e-5) ** 2 / 0.01
@@ -226,3 +240,83 @@ def test_skip_drops_the_start_up_transient(tmp_path: Path) -> None:
     assert cut["mean_error"] == pytest.approx(1e-3, abs=4e-4 / math.sqrt(n - 20) * 4)
     assert cut["max_abs_error"] < 1e-3 + 6e-4
     assert main(["report", str(rec), "--out", str(tmp_path / "c"), "--skip", "-1"]) == 2
+
+
+def _estimates_only(path: Path, est: np.ndarray, dt: float, *, params: bool = False,
+                    truth: np.ndarray | None = None) -> Path:
+    samples = [_rate("g1", i, (i + 0.5) * dt, float(v), 1e-3, physical=True)
+               for i, v in enumerate(est)]
+    if truth is not None:
+        samples += [_truth("g1", j, (j + 0.5) * dt, dt / 10, 10, float(truth[j]),
+                           physical=True) for j in range(truth.size)]
+    with path.open("wb") as fh:
+        w = RecordingWriter(fh)
+        w.start({"software": "test_report"})
+        if params:
+            prm = preset("SET5").replace(omega1_rad_s=W1)
+            pm = ParamsMessage(gyro_id="g1", params=prm, p=prm.p, omega1_rad_s=W1,
+                               engine="full", time_unit="s", dt=dt / 10, fs_hz=10 / dt,
+                               samples_per_period=20.0, chunk=10, dtype="float32", seed=0,
+                               omega_z_profile="const", realtime=False, node="t")
+            w.add_metadata("params gyro/g1/params", params_metadata(
+                "gyro/g1/params", JSON, pm.model_dump_json().encode()))
+        for i, sm in enumerate(samples):
+            w.write(sm, log_time_ns=1_000_000_000 + i * 1000)
+        w.finish()
+    return path
+
+
+def _summary(rec: Path, out: Path, *extra: str) -> dict:
+    assert main(["report", str(rec), "--out", str(out), *extra]) == 0
+    return json.loads((out / "summary.json").read_text())["gyros"]["g1"]
+
+
+def test_scripted_step_without_truth_is_not_analysed_as_noise(tmp_path: Path) -> None:
+    """The demo's case: a rate step in the output and no truth. The curve of the whole
+    output would describe the step; the report analyses the longest stationary stretch,
+    says so, and gets the white noise's N = σ√Δt."""
+    rng = np.random.default_rng(8)
+    dt, n, sigma = 0.05, 6000, 1e-3
+    est = np.where(np.arange(n) < 2000, 5.0, 2.5) + sigma * rng.standard_normal(n)
+    g = _summary(_estimates_only(tmp_path / "step.mcap", est, dt), tmp_path / "o")
+    assert g["allan"]["source"] == "estimate" and g["allan"]["stationary"] is False
+    assert "not stationary" in g["allan_note"] and "change" in g["allan_note"]
+    t0, t1 = g["allan"]["segment"]
+    assert t0 >= 2000 * dt and t1 == pytest.approx((n - 0.5) * dt)
+    assert g["arw"] == pytest.approx(sigma * math.sqrt(dt), rel=0.05)
+    # --segment overrides the detection
+    g2 = _summary(_estimates_only(tmp_path / "step2.mcap", est, dt), tmp_path / "o2",
+                  "--segment", "10:90")
+    assert g2["allan"]["segment_from"] == "user"
+    assert 10 <= g2["allan"]["segment"][0] and g2["allan"]["segment"][1] <= 90
+    assert g2["arw"] == pytest.approx(sigma * math.sqrt(dt), rel=0.08)
+
+
+def test_ramp_without_truth_is_flagged(tmp_path: Path) -> None:
+    rng = np.random.default_rng(9)
+    dt, n = 0.05, 4000
+    est = 1.0 + 1e-4 * np.arange(n) + 1e-3 * rng.standard_normal(n)
+    g = _summary(_estimates_only(tmp_path / "ramp.mcap", est, dt), tmp_path / "o")
+    assert g["allan"]["stationary"] is False and "trend" in g["allan_note"]
+
+
+def test_error_against_truth_and_recorded_startup(tmp_path: Path) -> None:
+    """With truth and device parameters recorded: the error is analysed, the first 20
+    time constants 2/min(c1, c2) (SET5: 4e4 τ = 1.27 s at ω1 = 2π·5 kHz) are excluded."""
+    rng = np.random.default_rng(10)
+    dt, n, sigma = 0.01, 6000, 2e-3
+    t = (np.arange(n) + 0.5) * dt
+    truth = np.where(t < 30.0, 0.5, 1.5)  # a scripted step the error does not see
+    start = 3.0 * np.exp(-t / 0.2)  # device start-up transient
+    est = truth + start + sigma * rng.standard_normal(n)
+    rec = _estimates_only(tmp_path / "truth.mcap", est, dt, params=True,
+                          truth=np.append(truth, truth[-1]))
+    g = _summary(rec, tmp_path / "o")
+    a = g["allan"]
+    assert a["source"] == "error" and a["stationary"] is True, g["allan_note"]
+    assert a["startup_excluded_until"] == pytest.approx(0.5 * dt + 20 * 2 / 5e-4 / W1,
+                                                         rel=1e-9)
+    assert "time constants" in a["startup_criterion"]
+    assert g["arw"] == pytest.approx(sigma * math.sqrt(dt), rel=0.05)
+    assert g["bias_instability_deg_h"] == pytest.approx(g["bias_instability"] * 206264.806,
+                                                        rel=1e-6)

@@ -7,6 +7,7 @@ options and prints the summary table.
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from gyro_ident.errors import UsageError
@@ -19,8 +20,10 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         "report", help="estimate vs truth, error histogram and Allan deviation of a recording",
         description="From an MCAP recording (gyro-ident record) write, per gyro, "
         "estimate_vs_truth_<id>.png, error_hist_<id>.png, allan_<id>.png and a "
-        "summary.json (errors, angle random walk, bias instability, warnings, lost "
-        "estimates) into --out.")
+        "summary.json (errors, angle random walk, bias instability and rate random walk "
+        "in rad/s and °/h, °/√h, warnings, lost estimates) into --out. The Allan analysis "
+        "uses estimate − truth when the truth is recorded, else the estimate, after the "
+        "start-up and on the longest stationary stretch (or --segment); see docs/report.md.")
     p.add_argument("recording", type=Path, metavar="IN.mcap", help="recording to read")
     p.add_argument("--out", type=Path, default=Path("report-out"), metavar="DIR",
                    help="output directory (default: report-out)")
@@ -29,9 +32,28 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     p.add_argument("--skip", type=float, default=0.0, metavar="T",
                    help="ignore each gyro's first T time units (s, or τ) of estimates: "
                         "a start-up transient (default 0)")
+    p.add_argument("--segment", default=None, metavar="T0:T1",
+                   help="Allan analysis on this stretch only (time unit of the recording); "
+                        "default: the longest stationary stretch after the start-up")
     p.add_argument("--allow-truncated", action="store_true",
                    help="read the complete chunks of a file left by a killed recorder")
     p.set_defaults(func=run)
+
+
+def parse_segment(text: str | None) -> tuple[float, float] | None:
+    """``"T0:T1"`` as (t0, t1) with t0 < t1, both finite; None for None."""
+    if text is None:
+        return None
+    parts = text.split(":")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        t0, t1 = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise UsageError(f"--segment: expected T0:T1 (two numbers), got {text!r}") from None
+    if not (math.isfinite(t0) and math.isfinite(t1) and t0 < t1):
+        raise UsageError(f"--segment: need finite T0 < T1, got {text!r}")
+    return t0, t1
 
 
 def run(args: argparse.Namespace) -> int:
@@ -39,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.skip >= 0 or args.skip == float("inf"):
         raise UsageError(f"--skip: must be >= 0 and finite, got {args.skip}")
     summary = write_report(args.recording, args.out, gyros=args.gyro,
-                           allow_truncated=args.allow_truncated, skip=args.skip)
+                           allow_truncated=args.allow_truncated, skip=args.skip,
+                           segment=parse_segment(args.segment))
     print(format_summary(summary))
     print(f"wrote {', '.join(summary['files'])} and summary.json to {args.out}")
     return 0

@@ -23,6 +23,7 @@ its window, as after a gap in a live stream).
 from __future__ import annotations
 
 import io
+import itertools
 import logging
 import math
 from dataclasses import dataclass
@@ -98,7 +99,7 @@ class SignalTable:
                 f"{self.max_residual_samples:.3g} samples, {len(self.segments)} segment(s)")
         if len(self.segments) > 1:
             gaps = []
-            for a, b in zip(self.segments, self.segments[1:], strict=False):
+            for a, b in itertools.pairwise(self.segments):
                 missing = (b.t0 - a.t0) / self.dt - a.count
                 gaps.append(f"{missing:.0f} samples missing before row {b.start + 1}")
             text += " (" + "; ".join(gaps[:3]) + ("; ..." if len(gaps) > 3 else "") + ")"

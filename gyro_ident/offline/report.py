@@ -19,22 +19,23 @@ N (ARW)         angle random walk: σ_A on the −1/2 slope line at τ = 1 (s, o
 B               bias instability: min over τ of σ_A(τ), divided by 0.664 (IEEE 952)
 ==============  ==============================================================
 
-Units. When every rate message carries ``omega_z_rad_s`` (ω1 known, time in seconds),
-rates are in rad/s and N is in rad/s·√s = rad/√s (multiply by 60·180/π for °/√h).
-Otherwise rates are the dimensionless ωz = Ωz/ω1 and times are in the recording's time
-unit (τ, or s); N is then read at τ-unit 1, i.e. N = σ_A(1) in that unit, and its unit
-is "ωz·√unit".
+Allan analysis (:mod:`gyro_ident.offline.allan`, one module for ``report`` and
+``characterize``). The sequence analysed is the *error* e = ω̂z − ωz when the truth is
+recorded (the sensor's noise, whatever the input did), else the estimate itself. From it
+are removed, in this order:
 
-Angle random walk. For white rate noise of standard deviation σ per estimate at
-interval Δt, σ_A(τ) = σ √(Δt/τ) (IEEE 952, −1/2 slope), so N = σ √Δt. It is read off by
-fitting a line of slope −1/2 in log–log to the *white region*: the averaging times whose
-local log–log slope is within ±0.25 of −1/2 (each point weighted by its number of
-terms); when no such region exists (e.g. a heavily filtered output), the shortest
-averaging time is used, and ``arw_method`` says which.
+1. the start-up: when the recording holds the device's parameters (``params`` metadata of
+   a simulator), the estimates before ``STARTUP_TC`` = 20 time constants 2/min(c1, c2)
+   after the first truth sample (or the first estimate): the transient of drive and sense
+   has decayed to e^(−20) of its initial size by then; ``--skip`` removes more;
+2. everything outside the user's ``--segment t0:t1``, or else outside the longest
+   stationary stretch found by :func:`gyro_ident.offline.segments.stationary_segment`
+   (steps, transients settling after them; without recorded parameters this is also what
+   removes a visible start-up transient).
 
-Bias instability. B = min σ_A / 0.664 (the flicker floor of IEEE 952 reads 0.664 B).
-For pure white noise the curve has no floor: its minimum is at the largest τ computed
-and B is then only an upper bound; ``bias_instability_at_largest_tau`` says so.
+A note says when the input was not stationary (changes found, a trend left). Units: rates
+in rad/s and °/h, N in rad/√s and °/√h, K in rad/s/√s and °/h/√h when ω1 is known;
+otherwise the dimensionless ωz with time in τ.
 
 Lost estimates. Estimates normally arrive every Δt; a time difference d > 1.5 Δt counts
 round(d/Δt) − 1 estimates as lost (a stream gap makes the estimator restart its window,
@@ -58,15 +59,25 @@ from numpy.typing import NDArray
 from pydantic import ValidationError
 
 from gyro_ident.errors import GyroIdentError
+from gyro_ident.offline.allan import (
+    DEG_H,
+    DEG_SQRT_H,
+    FLICKER_FACTOR,
+    AllanError,
+    AllanFit,
+    allan_fit,
+    noise_json,
+)
 from gyro_ident.offline.recording import KIND_PUT, iter_recorded_samples
+from gyro_ident.offline.segments import stationary_segment
+from gyro_ident.params import GyroParams
 from gyro_ident.protocol.messages import RateMessage, TruthMessage
 
 __all__ = [
-    "AllanResult",
+    "AllanSelection",
     "GyroReport",
     "GyroSeries",
     "ReportError",
-    "allan",
     "analyse",
     "load_series",
     "skip_start",
@@ -78,10 +89,8 @@ log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 
-#: IEEE 952: the flicker floor of the Allan deviation is 0.664 × bias instability.
-FLICKER_FACTOR = 0.664
-#: Local log–log slopes within this distance of −1/2 belong to the white region.
-WHITE_SLOPE_TOL = 0.25
+#: Start-up excluded when the device parameters are recorded: this many 2/min(c1, c2).
+STARTUP_TC = 20.0
 
 
 class ReportError(GyroIdentError, ValueError):
@@ -223,70 +232,24 @@ def _series(gid: str, col: _Collect) -> GyroSeries:
 
 
 @dataclass(frozen=True)
-class AllanResult:
-    """Overlapping Allan deviation of a rate sequence and what is read off it."""
+class AllanSelection:
+    """What the Allan analysis of one gyro used, and why."""
 
-    taus: FloatArray
-    adev: FloatArray
-    n_terms: FloatArray
-    arw: float
-    arw_method: str
-    bias_instability: float
-    tau_min: float
-    bias_instability_at_largest_tau: bool
+    source: str  # "error" (estimate − truth) or "estimate"
+    t_start: float
+    t_stop: float
+    startup_until: float | None
+    startup_criterion: str
+    segment_from: str  # "whole", "auto" or "user"
+    stationary: bool
+    note: str | None
 
-
-def allan(rate: FloatArray, dt: float) -> AllanResult:
-    """Overlapping ADEV of ``rate`` sampled every ``dt``; ARW and bias instability.
-
-    Parameters
-    ----------
-    rate : ndarray
-        Rate samples (rad/s or dimensionless), uniformly spaced.
-    dt : float
-        Sample interval Δt (s, or τ-unit).
-
-    Raises
-    ------
-    ReportError
-        Fewer than 8 samples or a non-positive interval.
-    """
-    import allantools
-
-    x = np.asarray(rate, dtype=float)
-    n = x.size
-    if n < 8 or not dt > 0:
-        raise ReportError(f"Allan deviation needs at least 8 samples at dt > 0 "
-                          f"(got {n} at dt={dt})")
-    m = np.unique(np.round(np.logspace(0, math.log10(max(n // 4, 1)), 48)).astype(int))
-    taus, adev, _err, ns = allantools.oadev(x, rate=1.0 / dt, data_type="freq",
-                                            taus=m * dt)
-    taus = np.asarray(taus, dtype=float)
-    adev = np.asarray(adev, dtype=float)
-    ns = np.asarray(ns, dtype=float)
-    keep = np.isfinite(adev) & (adev > 0)
-    taus, adev, ns = taus[keep], adev[keep], ns[keep]
-    if taus.size == 0:
-        raise ReportError("Allan deviation: the rate sequence is constant")
-    arw, method = _arw(taus, adev, ns)
-    i_min = int(np.argmin(adev))
-    return AllanResult(taus=taus, adev=adev, n_terms=ns, arw=arw, arw_method=method,
-                       bias_instability=float(adev[i_min]) / FLICKER_FACTOR,
-                       tau_min=float(taus[i_min]),
-                       bias_instability_at_largest_tau=i_min == taus.size - 1)
-
-
-def _arw(taus: FloatArray, adev: FloatArray, ns: FloatArray) -> tuple[float, str]:
-    """N of the −1/2 line through the white region (see the module docstring)."""
-    if taus.size >= 3:
-        lt, la = np.log(taus), np.log(adev)
-        slope = np.gradient(la, lt)
-        white = np.abs(slope + 0.5) <= WHITE_SLOPE_TOL
-        if white.any():
-            # log N = log σ_A + ½ log τ on the −1/2 line; weighted mean over the region
-            log_n = la[white] + 0.5 * lt[white]
-            return float(np.exp(np.average(log_n, weights=ns[white]))), "white-region fit"
-    return float(adev[0] * math.sqrt(taus[0])), "shortest tau"
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready."""
+        return {"source": self.source, "segment": [self.t_start, self.t_stop],
+                "segment_from": self.segment_from, "startup_excluded_until": self.startup_until,
+                "startup_criterion": self.startup_criterion, "stationary": self.stationary,
+                "note": self.note}
 
 
 @dataclass
@@ -297,8 +260,9 @@ class GyroReport:
     error: FloatArray
     dt: float
     lost_estimates: int
-    allan: AllanResult | None
+    allan: AllanFit | None
     allan_note: str | None = None
+    selection: AllanSelection | None = None
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready summary."""
@@ -307,6 +271,7 @@ class GyroReport:
         a = self.allan
         unit = "rad/s" if s.physical else "dimensionless"
         tu = s.time_unit
+        sel = self.selection
         return {
             "gyro_id": s.gyro_id,
             "count": int(s.t.size),
@@ -321,13 +286,19 @@ class GyroReport:
             "mean_error": _num(np.mean(e)) if e.size else None,
             "max_abs_error": _num(np.max(np.abs(e))) if e.size else None,
             "mean_std": _num(np.mean(s.omega_std)),
-            "arw": _num(a.arw) if a else None,
+            "arw": _num(a.arw.value) if a else None,
             "arw_unit": (f"{unit}*sqrt({tu})" if a else None),
-            "arw_method": a.arw_method if a else None,
-            "bias_instability": _num(a.bias_instability) if a else None,
+            "arw_method": a.arw.method if a else None,
+            "arw_deg_sqrt_h": _num(a.arw.value * DEG_SQRT_H) if a and s.physical else None,
+            "bias_instability": _num(a.bias_instability.value) if a else None,
             "bias_instability_unit": unit if a else None,
-            "bias_instability_tau": _num(a.tau_min) if a else None,
-            "bias_instability_at_largest_tau": a.bias_instability_at_largest_tau if a else None,
+            "bias_instability_deg_h": (_num(a.bias_instability.value * DEG_H)
+                                       if a and s.physical else None),
+            "bias_instability_tau": _num(a.bias_instability.tau) if a else None,
+            "bias_instability_at_largest_tau": (a.bias_instability.bound == "upper"
+                                                if a else None),
+            "allan": ({**sel.summary(), **noise_json(a, s.physical)} if a and sel else
+                      sel.summary() if sel else None),
             "allan_note": self.allan_note,
             "warnings": dict(sorted(s.warnings.items())),
             "lost_estimates": self.lost_estimates,
@@ -340,8 +311,78 @@ def _num(x: Any) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def analyse(series: GyroSeries) -> GyroReport:
-    """Errors against the truth, lost estimates and the Allan deviation of one gyro."""
+def startup_end(series: GyroSeries, params: GyroParams | None) -> tuple[float | None, str]:
+    """End of the start-up transient (time unit of the series) and the criterion used."""
+    if params is None or min(params.c1, params.c2) <= 0:
+        return None, ("no device parameters recorded: no fixed start-up exclusion (a "
+                      "visible transient is left out as a non-stationary stretch)")
+    tc_tau = 2.0 / min(params.c1, params.c2)
+    w1 = params.omega1_rad_s
+    if series.time_unit == "s":
+        if w1 is None:
+            return None, "device parameters without omega1_rad_s: no fixed exclusion"
+        tc = tc_tau / w1
+    else:
+        tc = tc_tau
+    t0 = float(series.truth_t[0]) if series.truth_t.size else float(series.t[0])
+    return t0 + STARTUP_TC * tc, (f"{STARTUP_TC:g} time constants 2/min(c1, c2) = "
+                                  f"{STARTUP_TC * tc:.4g} {series.time_unit} after the "
+                                  f"first sample")
+
+
+def _select(series: GyroSeries, err: FloatArray, params: GyroParams | None,
+            segment: tuple[float, float] | None) -> tuple[FloatArray, AllanSelection]:
+    """The sequence the Allan analysis uses (see the module docstring)."""
+    has_truth = bool(np.isfinite(err).any())
+    y = err if has_truth else series.omega
+    t = series.t
+    ok = np.isfinite(y)
+    until, criterion = startup_end(series, params)
+    if until is not None:
+        ok &= t >= until
+    if segment is not None:
+        ok &= (t >= segment[0]) & (t <= segment[1])
+        idx = np.flatnonzero(ok)
+        if idx.size == 0:
+            raise ReportError(f"gyro {series.gyro_id}: --segment {segment[0]:g}:{segment[1]:g}"
+                              f" holds no estimate after the start-up")
+        sel = y[idx]
+        seg = stationary_segment(sel)
+        note = None if seg.stationary else (
+            "the --segment given is not stationary (" + _why(seg, t[idx], series) + ")")
+        return sel, AllanSelection("error" if has_truth else "estimate", float(t[idx[0]]),
+                                   float(t[idx[-1]]), until, criterion, "user",
+                                   seg.stationary, note)
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        raise ReportError(f"gyro {series.gyro_id}: no estimate after the start-up "
+                          f"({criterion})")
+    seg = stationary_segment(y[idx])
+    part = idx[seg.start:seg.stop]
+    note = None
+    if not seg.stationary:
+        note = ("input not stationary (" + _why(seg, t[idx], series) + "); Allan analysis "
+                f"on the longest stationary stretch t = {t[part[0]]:.6g} … {t[part[-1]]:.6g} "
+                f"{series.time_unit}")
+    return y[part], AllanSelection("error" if has_truth else "estimate",
+                                   float(t[part[0]]), float(t[part[-1]]), until, criterion,
+                                   "whole" if part.size == idx.size else "auto",
+                                   seg.stationary, note)
+
+
+def _why(seg: Any, t: FloatArray, series: GyroSeries) -> str:
+    parts = []
+    if seg.changes:
+        at = ", ".join(f"{t[i]:.4g}" for i in seg.changes[:5])
+        parts.append(f"{len(seg.changes)} change(s) at t ≈ {at} {series.time_unit}")
+    if seg.trend_per_sample is not None:
+        parts.append("a trend in the stretch analysed")
+    return "; ".join(parts)
+
+
+def analyse(series: GyroSeries, params: GyroParams | None = None,
+            segment: tuple[float, float] | None = None) -> GyroReport:
+    """Errors against the truth, lost estimates and the Allan analysis of one gyro."""
     err = series.omega - series.truth_at(series.t)
     d = np.diff(series.t)
     d = d[d > 0]
@@ -350,16 +391,22 @@ def analyse(series: GyroSeries) -> GyroReport:
     if d.size:
         big = d[d > 1.5 * dt]
         lost = int(np.sum(np.round(big / dt) - 1))
-    result: AllanResult | None = None
+    result: AllanFit | None = None
     note: str | None = None
+    sel: AllanSelection | None = None
     try:
-        result = allan(series.omega, dt)
+        y, sel = _select(series, err, params, segment)
+        note = sel.note
+        result = allan_fit(y, dt)
         if lost:
-            note = f"{lost} lost estimates: the sequence was treated as uniform"
-    except ReportError as e:
+            note = ((note + "; ") if note else "") + (
+                f"{lost} lost estimates: the sequence was treated as uniform")
+    except (AllanError, ReportError) as e:
+        if segment is not None and isinstance(e, ReportError):
+            raise
         note = str(e)
     return GyroReport(series=series, error=err, dt=dt, lost_estimates=lost, allan=result,
-                      allan_note=note)
+                      allan_note=note, selection=sel)
 
 
 def write_figures(rep: GyroReport, out: Path) -> list[Path]:
@@ -385,6 +432,9 @@ def write_figures(rep: GyroReport, out: Path) -> list[Path]:
         ax.plot(tt, tv, "k--", lw=1, label="truth")
     ax.set_xlabel(tl)
     ax.set_ylabel(f"ωz [{s.rate_unit}]")
+    if rep.selection is not None:
+        ax.axvspan(rep.selection.t_start, rep.selection.t_stop, color="C2", alpha=0.08,
+                   label="Allan segment")
     ax.set_title(f"gyro {gid}: estimate vs truth")
     ax.legend(loc="best")
     ax.grid(alpha=0.3)
@@ -410,18 +460,27 @@ def write_figures(rep: GyroReport, out: Path) -> list[Path]:
     ax = fig.add_subplot()
     a = rep.allan
     if a is not None:
-        ax.loglog(a.taus, a.adev, "o-", ms=3, label="overlapping ADEV")
-        ax.loglog(a.taus, a.arw / np.sqrt(a.taus), "k--", lw=1,
-                  label=f"ARW line N = {a.arw:.3g}")
-        ax.axhline(FLICKER_FACTOR * a.bias_instability, color="C3", ls=":",
-                   label=f"0.664·B, B = {a.bias_instability:.3g}")
-        ax.legend(loc="best")
+        lab = "estimate − truth" if rep.selection and rep.selection.source == "error" \
+            else "estimate"
+        ax.loglog(a.taus, a.adev, "o-", ms=3, label=f"overlapping ADEV of {lab}")
+        ax.loglog(a.taus, a.arw.value / np.sqrt(a.taus), "k--", lw=1,
+                  label=f"N/√τ, N = {a.arw.value:.3g}" + (" (bound)" if a.arw.bound ==
+                                                          "upper" else ""))
+        ax.axhline(FLICKER_FACTOR * a.bias_instability.value, color="C3", ls=":",
+                   label=f"0.664·B, B = {a.bias_instability.value:.3g}"
+                   + (" (bound)" if a.bias_instability.bound == "upper" else ""))
+        k = a.rate_random_walk
+        ax.loglog(a.taus, k.value * np.sqrt(a.taus / 3.0), "C2-.", lw=1,
+                  label=f"K√(τ/3), K = {k.value:.3g}" + (" (bound)" if k.bound == "upper"
+                                                         else ""))
+        ax.set_ylim(a.adev.min() / 3, a.adev.max() * 3)
+        ax.legend(loc="best", fontsize=8)
     else:
         ax.text(0.5, 0.5, rep.allan_note or "no Allan deviation", ha="center",
                 transform=ax.transAxes)
     ax.set_xlabel(f"averaging time [{s.time_unit}]")
     ax.set_ylabel(f"σ_A [{s.rate_unit}]")
-    ax.set_title(f"gyro {gid}: Allan deviation of the rate output")
+    ax.set_title(f"gyro {gid}: Allan deviation")
     ax.grid(alpha=0.3, which="both")
     paths.append(_save(fig, out / f"allan_{gid}.png"))
     return paths
@@ -452,11 +511,13 @@ def skip_start(series: GyroSeries, skip: float) -> GyroSeries:
 
 
 def write_report(path: str | Path, out: str | Path, *, gyros: Iterable[str] | None = None,
-                 allow_truncated: bool = False, skip: float = 0.0) -> dict[str, Any]:
+                 allow_truncated: bool = False, skip: float = 0.0,
+                 segment: tuple[float, float] | None = None) -> dict[str, Any]:
     """Read ``path``, write the PNGs and ``summary.json`` into ``out``; return the summary.
 
     ``skip`` drops the estimates of the first ``skip`` time units of each gyro (from its
-    first estimate) before any statistic: a start-up transient.
+    first estimate) before any statistic: a start-up transient. ``segment`` (t0, t1)
+    restricts the Allan analysis to that stretch.
 
     Raises
     ------
@@ -473,11 +534,16 @@ def write_report(path: str | Path, out: str | Path, *, gyros: Iterable[str] | No
     target.mkdir(parents=True, exist_ok=True)
     per_gyro: dict[str, Any] = {}
     files: list[str] = []
+    from gyro_ident.offline.mcap_signals import recorded_params
+
+    params = recorded_params(path, allow_truncated=allow_truncated)
     for gid in wanted:
-        rep = analyse(skip_start(series[gid], skip))
+        rep = analyse(skip_start(series[gid], skip), params.get(gid), segment)
         per_gyro[gid] = rep.summary()
         files += [p.name for p in write_figures(rep, target)]
-    summary: dict[str, Any] = {"recording": str(path), "skip": skip, "gyros": per_gyro,
+    summary: dict[str, Any] = {"recording": str(path), "skip": skip,
+                               "segment": list(segment) if segment else None,
+                               "gyros": per_gyro,
                                "files": files}
     (target / "summary.json").write_text(json.dumps(summary, indent=2) + "\n",
                                          encoding="utf-8")
