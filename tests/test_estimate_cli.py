@@ -49,3 +49,23 @@ def test_seconds_need_omega1_and_bad_csv(tmp_path):
     hdr.write_text("time,x,y\n0,1,2\n")
     res = _run(str(hdr), "--params", "SET5")
     assert res.returncode == 2 and "header" in res.stderr
+
+
+def test_bad_method_and_missing_params_exit_2(tmp_path):
+    good = tmp_path / "t.csv"
+    good.write_text("tau,phi,theta\n0,0.1,0.2\n0.1,0.1,0.2\n")
+    res = _run(str(good), "--params", "SET5", "--method", "bogus")
+    assert res.returncode == 2 and "method" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+    res = _run(str(good))
+    assert res.returncode == 2 and "--params" in res.stderr
+    out = tmp_path / "keep.jsonl"
+    out.write_text("precious\n")
+    res = _run(str(tmp_path / "missing.csv"), "--params", "SET5", "-o", str(out))
+    assert res.returncode == 2 and "cannot read" in res.stderr
+    assert out.read_text() == "precious\n"  # a failed run never truncates the output
+    short = tmp_path / "short.csv"
+    short.write_text("tau,phi,theta\n0,0.1,0.2\n0.1,0.1,0.2\n")
+    res = _run(str(short), "--params", "SET5", "-o", str(out))
+    assert res.returncode == 2 and "too short" in res.stderr
+    assert out.read_text() == "precious\n" and not (tmp_path / "keep.jsonl.part").exists()

@@ -205,20 +205,28 @@ def run(args: argparse.Namespace) -> int:
         configs = {args.gyro_id: _config(prm, args)}
         chunks = _csv_chunks(args, prm)
     out: IO[str]
+    part: Path | None = None
     if args.output is None:
         out = sys.stdout
-    else:
+    else:  # written beside and renamed on success: a failed run never clobbers PATH
+        part = args.output.with_name(args.output.name + ".part")
         try:
-            out = args.output.open("w", encoding="utf-8", newline="")
+            out = part.open("w", encoding="utf-8", newline="")
         except OSError as err:
             raise UsageError(f"cannot write {args.output}: {err.strerror}") from None
+    ok = False
     try:
         writer = _Writer(out, args.format)
         for est in _estimates(chunks, configs):
             writer.write(to_message_fields(est))
+        ok = writer.count > 0
     finally:
-        if out is not sys.stdout:
+        if part is not None:
             out.close()
+            if ok:
+                part.replace(args.output)
+            else:
+                part.unlink(missing_ok=True)
     if writer.count == 0:
         raise UsageError(f"{args.file}: too short for one {args.window_periods}-period window")
     return 0
