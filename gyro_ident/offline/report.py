@@ -271,7 +271,6 @@ class GyroReport:
         a = self.allan
         unit = "rad/s" if s.physical else "dimensionless"
         tu = s.time_unit
-        sel = self.selection
         return {
             "gyro_id": s.gyro_id,
             "count": int(s.t.size),
@@ -297,13 +296,28 @@ class GyroReport:
             "bias_instability_tau": _num(a.bias_instability.tau) if a else None,
             "bias_instability_at_largest_tau": (a.bias_instability.bound == "upper"
                                                 if a else None),
-            "allan": ({**sel.summary(), **noise_json(a, s.physical)} if a and sel else
-                      sel.summary() if sel else None),
+            "allan": self._allan_summary(),
             "allan_note": self.allan_note,
             "warnings": dict(sorted(s.warnings.items())),
             "lost_estimates": self.lost_estimates,
             "bad_messages": s.bad_messages,
         }
+
+
+    def _allan_summary(self) -> dict[str, Any] | None:
+        sel = self.selection
+        if sel is None:
+            return None
+        out = sel.summary()
+        if sel.source == "error":  # the error over the analysed stretch: settled accuracy
+            t = self.series.t
+            e = self.error[(t >= sel.t_start) & (t <= sel.t_stop)]
+            e = e[np.isfinite(e)]
+            out.update(error_rms=_num(np.sqrt(np.mean(e**2))), error_mean=_num(np.mean(e)),
+                       error_max_abs=_num(np.max(np.abs(e))))
+        if self.allan is not None:
+            out.update(noise_json(self.allan, self.series.physical))
+        return out
 
 
 def _num(x: Any) -> float | None:
