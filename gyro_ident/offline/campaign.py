@@ -22,6 +22,7 @@ x              truth: the rate profile (the measurand) at the estimate time
 from __future__ import annotations
 
 import math
+import multiprocessing as mp
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -125,8 +126,14 @@ def run_one(run: Run) -> RunResult:
 
 
 def make_pool(workers: int) -> Executor | None:
-    """A process pool of ``workers`` (None for one worker: run in this process)."""
-    return ProcessPoolExecutor(max_workers=workers) if workers > 1 else None
+    """A process pool of ``workers`` (None for one worker: run in this process).
+
+    Workers are started with ``spawn``: forking a process that runs threads (a progress
+    bar's monitor, numba's) can deadlock the child.
+    """
+    if workers <= 1:
+        return None
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
 
 
 def submit(pool: Executor | None, run: Run) -> Future[RunResult]:
