@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from gyro_ident.offline.allan import allan_fit
-from gyro_ident.offline.campaign import Run, run_all, run_one
+from gyro_ident.offline.campaign import Run, make_pool, run_all, run_one
 from gyro_ident.offline.characterize import (
     CampaignConfig,
     scale_factor_result,
@@ -155,3 +155,52 @@ def test_characterize_bad_options(args: list[str], msg: str) -> None:
     assert res.returncode == 2
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and msg in lines[0], res.stderr
+
+
+def test_results_do_not_depend_on_the_worker_count() -> None:
+    dev = preset("SET5").replace(omega1_rad_s=OMEGA1)
+    cfg = CampaignConfig(params=dev, noise=NoiseConfig(sense_noise_density=1e-7),
+                         settle_tc=4.0, measure_tc=2.0, rate_fractions=(1.0,))
+    runs = scale_factor_runs(cfg, 2.0)
+    one = run_all(runs)
+    pool = make_pool(2)
+    assert pool is not None
+    try:
+        two = run_all(runs, pool)
+    finally:
+        pool.shutdown()
+    assert list(one) != [] and sorted(one) == sorted(two)
+    for name in one:
+        assert np.array_equal(one[name].y, two[name].y) and one[name].codes == two[name].codes
+
+
+def test_progress_bar_on_a_terminal(tmp_path: Path) -> None:
+    """On a terminal stderr carries the tqdm bar; piped, nothing (test above)."""
+    import fcntl
+    import os
+    import pty
+    import struct
+    import termios
+
+    leader, follower = pty.openpty()
+    fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gyro_ident.cli.main", "characterize", "--omega1",
+         str(OMEGA1), "--quick", "--static-duration", "20", "--out", str(tmp_path / "o")],
+        stdout=subprocess.PIPE, stderr=follower, text=True)
+    os.close(follower)
+    chunks: list[bytes] = []
+    while True:
+        try:
+            data = os.read(leader, 4096)
+        except OSError:  # the child closed the terminal
+            break
+        if not data:
+            break
+        chunks.append(data)
+    out, _ = proc.communicate(timeout=600)
+    os.close(leader)
+    assert proc.returncode == 0
+    err = b"".join(chunks).decode("utf-8", "replace")
+    assert "run/s" in err or "s/run" in err, err[-500:]
+    assert "wrote datasheet.md" in out
