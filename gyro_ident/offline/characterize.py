@@ -361,6 +361,7 @@ def frequency_result(results: dict[str, RunResult], cfg: CampaignConfig,
     method = next((r.method for r in results.values() if r.t.size), "")
     return {
         "bandwidth_3db_hz": bw, "bandwidth_bound": bound,
+        "frequency_step_ratio": float(f[1] / f[0]) if f.size > 1 else None,
         "bandwidth_over_mech": bw / f_mech, "mechanical_bandwidth_hz": f_mech,
         "group_delay_s": delay, "group_delay_tau": delay * cfg.omega1,
         "estimator_method": method,

@@ -81,7 +81,8 @@ def datasheet_table(sheet: dict[str, Any]) -> list[list[str]]:
                           1.0 / w1, "ωz"))
     rows.append(_coef_row("Rate random walk", nz["rate_random_walk"], DEG_H_SQRT_H,
                           "°/h/√h", w1**-1.5, "ωz/√τ"))
-    bw_note = {"measured": "interpolated in dB over log f",
+    step = fr.get("frequency_step_ratio")
+    bw_note = {"measured": f"interpolated in dB over log f (grid step ×{_g(step, 3)})",
                "lower": "lower bound: gain above −3 dB up to the highest test frequency",
                "upper": "upper bound: below −3 dB at the lowest test frequency"}
     rows.append(["Bandwidth (−3 dB)", _g(fr["bandwidth_3db_hz"]), "Hz",
@@ -93,7 +94,7 @@ def datasheet_table(sheet: dict[str, Any]) -> list[list[str]]:
     rows.append(["Turn-on time to 1 %", _g(on["time_s"]), "s",
                  f"resolution {_g(on['resolution_s'], 3)} s (output interval)",
                  f"{_g(on['over_sense_tc'])} × (2/c2)", "turn-on time"])
-    step = 1e-4
+    step = 1e-4  # σ2 step of the sensitivity rows
     for label, key in (("with σ2 correction", "corrected"), ("without, (88)", "uncorrected_88")):
         d = s2[key]
         rows.append([f"Bias sensitivity to σ2, {label}",

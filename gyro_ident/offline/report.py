@@ -565,14 +565,26 @@ def write_report(path: str | Path, out: str | Path, *, gyros: Iterable[str] | No
 
 
 def format_summary(summary: Mapping[str, Any]) -> str:
-    """A short human-readable table of :func:`write_report`'s summary."""
+    """A short human-readable table of :func:`write_report`'s summary (rates in the
+    recording's unit; ARW in °/√h and bias instability in °/h when ω1 is known; "≤" marks
+    an upper bound) followed by each gyro's Allan note."""
     lines = [f"{'gyro':<8} {'count':>6} {'rms err':>10} {'mean err':>10} {'ARW':>10} "
-             f"{'bias inst':>10} {'lost':>5}  warnings"]
+             f"{'°/√h':>9} {'bias inst':>10} {'°/h':>9} {'lost':>5}  warnings"]
+    notes = []
     for gid, s in summary["gyros"].items():
-        def f(v: Any) -> str:
-            return f"{v:10.3g}" if isinstance(v, float) else f"{'-':>10}"
+        def f(v: Any, width: int = 10, bound: bool = False) -> str:
+            if not isinstance(v, float):
+                return f"{'-':>{width}}"
+            return f"{('≤' if bound else '') + format(v, '.3g'):>{width}}"
+        a = s.get("allan") or {}
+        arw_b = (a.get("arw") or {}).get("bound") == "upper"
+        bi_b = (a.get("bias_instability") or {}).get("bound") == "upper"
         warn = ", ".join(f"{k}×{v}" for k, v in s["warnings"].items()) or "-"
         lines.append(f"{gid:<8} {s['count']:>6d} {f(s['rms_error'])} {f(s['mean_error'])} "
-                     f"{f(s['arw'])} {f(s['bias_instability'])} {s['lost_estimates']:>5d}  "
-                     f"{warn}")
-    return "\n".join(lines)
+                     f"{f(s['arw'], bound=arw_b)} {f(s.get('arw_deg_sqrt_h'), 9, arw_b)} "
+                     f"{f(s['bias_instability'], bound=bi_b)} "
+                     f"{f(s.get('bias_instability_deg_h'), 9, bi_b)} "
+                     f"{s['lost_estimates']:>5d}  {warn}")
+        if s.get("allan_note"):
+            notes.append(f"{gid}: {s['allan_note']}")
+    return "\n".join(lines + notes)
