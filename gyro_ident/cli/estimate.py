@@ -216,23 +216,31 @@ def run(args: argparse.Namespace) -> int:
         configs = {args.gyro_id: _config(prm, args)}
         chunks = _csv_chunks(args, prm)
     out: IO[str]
+    part: Path | None = None
     if args.output is None:
         out = sys.stdout
-    else:
+    else:  # written beside and renamed on success: a failed run never clobbers PATH
+        part = args.output.with_name(args.output.name + ".part")
         try:
-            out = args.output.open("w", encoding="utf-8", newline="")
+            out = part.open("w", encoding="utf-8", newline="")
         except OSError as err:
             raise UsageError(f"cannot write {args.output}: {err.strerror}") from None
     tally = {"nulled": 0, "unpublishable": 0}
+    ok = False
     try:
         writer = _Writer(out, args.format)
         for est in _estimates(chunks, configs):
             msg = to_message_fields(est, tally)
             if msg is not None:
                 writer.write(msg)
+        ok = writer.count > 0
     finally:
-        if out is not sys.stdout:
+        if part is not None:
             out.close()
+            if ok:
+                part.replace(args.output)
+            else:
+                part.unlink(missing_ok=True)
     if tally["nulled"] or tally["unpublishable"]:
         print(f"gyro-ident estimate: {tally['nulled']} estimate(s) with non-finite optional "
               f"values written as null, {tally['unpublishable']} with a non-finite required "
