@@ -26,7 +26,6 @@ import zenoh
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
-from router_process import free_port
 
 from gyro_ident.offline.recording import RawSample, RecordingWriter
 from gyro_ident.protocol.messages import (

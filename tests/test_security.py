@@ -434,8 +434,8 @@ def test_per_gyro_acl_params_only_from_the_owner(per_gyro: dict[str, zenoh.Sessi
                     if r.ok is not None]
 
         assert wait_for(lambda: replies() == [b"real"], DELIVERY_TIMEOUT_S)
-        time.sleep(DENIED_GRACE_S)
-        assert replies() == [b"real"]  # the rogue queryable is never reached
+        # the rogue queryable is never reached, query after query
+        assert holds(lambda: replies() == [b"real"], DENIED_GRACE_S)
     finally:
         rogue.undeclare()
         real.undeclare()
