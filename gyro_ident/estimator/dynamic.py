@@ -145,8 +145,9 @@ def config_vector(cfg: DynamicConfig, prm: GyroParams) -> Real:
 
 def model_prior(cfg: DynamicConfig) -> Real:
     """Stationary model probabilities π of (E9), normalised."""
-    w = np.array(cfg.model_prior, dtype=np.float64)
-    return w / w.sum()
+    w: Real = np.array(cfg.model_prior, dtype=np.float64)
+    out: Real = w / w.sum()
+    return out
 
 
 def bandwidths(cfg: DynamicConfig, prm: GyroParams) -> Real:
