@@ -54,7 +54,7 @@ def test_static_chain_recovers_band_limited_white_rate_noise(tmp_path: Path) -> 
     coefficient N on a constant rate; σ_A of the published estimate is N/√τ."""
     prm = preset("SET5").replace(omega1_rad_s=OMEGA1, c1=5e-3, c2=5e-3, f0=4.5e-5)
     n_coef, rate, step = 1e-3, 0.5, 0.005  # rad/√s (3.44 °/√h), rad/s, s
-    cfg = CampaignConfig(params=prm, static_s=120.0, window_periods=20.0)
+    cfg = CampaignConfig(params=prm, static_s=120.0, window_periods=20.0, method="corrected")
     duration = cfg.settle_s + cfg.static_s
     t = np.arange(0.0, duration + 1.0, step)
     w = rate + n_coef / math.sqrt(step) * np.random.default_rng(21).standard_normal(t.size)

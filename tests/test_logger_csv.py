@@ -140,7 +140,9 @@ def test_irregular_sampling_refused_in_one_plain_line(tmp_path: Path) -> None:
 def test_csv_output_format(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     t, phi, theta = exact_rows()
     src = write(tmp_path / "in.csv", t, phi, theta, ".10e")
+    # the quasi-static readout, one estimate per window: the test is about the file format
     code = main(["estimate", str(src), "--params", "params.json", "--window-periods", "10",
+                 "--every", "1", "--method", "corrected",
                  "--format", "csv", "-o", str(tmp_path / "out.csv")])
     assert code == 0
     rows = np.genfromtxt(tmp_path / "out.csv", delimiter=",", names=True, dtype=None,
@@ -171,7 +173,8 @@ def test_mcap_recording(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
                               attachment=att), log_time_ns=seq)
         w.finish()
     del buf
-    code = main(["estimate", str(path), "--window-periods", "10"])
+    code = main(["estimate", str(path), "--window-periods", "10", "--every", "1",
+                 "--method", "corrected"])
     out = capsys.readouterr()
     assert code == 0, out.err
     got = [json.loads(x) for x in out.out.splitlines()]

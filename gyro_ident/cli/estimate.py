@@ -58,7 +58,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--gyro-id", default="offline", help="gyro id in the output (CSV)")
     p.add_argument("--gyro", action="append", default=None, metavar="ID",
                    help="MCAP: estimate only this gyro (repeatable; default every gyro)")
-    p.add_argument("--method", choices=METHODS, default=None,
+    p.add_argument("--method", default=None, metavar="|".join(METHODS),
                    help=f"what is printed as omega_z (default {METHODS[0]})")
     p.add_argument("--format", choices=("jsonl", "csv"), default="jsonl",
                    help="output: JSON lines (default) or CSV")

@@ -163,9 +163,11 @@ class CampaignConfig(BaseModel):
         return EstimatorConfig.model_validate(fields)
 
     def output_interval_s(self) -> float:
-        """Time between estimates."""
+        """Time between published estimates: ``output_decimation`` blocks of
+        ``window_periods`` drive periods each."""
         p = self.params.p
-        return self.window_periods * 2.0 * math.pi / p / self.omega1
+        blocks = self.estimator().output_decimation
+        return blocks * self.window_periods * 2.0 * math.pi / p / self.omega1
 
 
 def operating_rate(cfg: CampaignConfig, fs_rad_s: float) -> float:
