@@ -53,7 +53,7 @@ def test_pilot_frequency_in_hz_and_default() -> None:
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["--kq", "nan"], "--kq: must be a finite number"),
+    (["--kq", "nan"], "--kq: must be finite"),
     (["--pilot-frequency", "1.01"], "need --pilot-amplitude"),
     (["--pilot-amplitude", "1e-7", "--pilot-frequency", "2500Hz"], "needs omega1_rad_s"),
     (["--temperature", "300"], "needs --thermal-variance or --k11"),
