@@ -129,6 +129,7 @@ class Rate:
     seq: int
     window_start_seq: int
     omega_z: float
+    t: float  # the instant the estimate describes: one estimate per instant and gyro
 
     @property
     def accurate(self) -> bool:
@@ -154,7 +155,8 @@ class Observer:
 
     def _on_rate(self, s: zenoh.Sample) -> None:
         m = json.loads(s.payload.to_bytes())
-        r = Rate(time.time(), m["gyro_id"], m["seq"], m["window_start_seq"], m["omega_z"])
+        r = Rate(time.time(), m["gyro_id"], m["seq"], m["window_start_seq"], m["omega_z"],
+                 m["t"])
         with self.lock:
             self.rates.append(r)
 

@@ -2,7 +2,7 @@
 simulators as separate processes FROM THE DEPLOY CONFIGS, TLS + mutual TLS + user/password
 + access control (default deny) on, certificates made by deploy/make-dev-ca.sh; every
 gyroscope gets accurate estimates (within 1 % of ωz), each from exactly one estimator
-(one status source per gyro, no chunk estimated twice); after SIGKILL of one
+(one status source per gyro, no instant estimated twice); after SIGKILL of one
 estimator the other serves every gyro. The router's port comes from the free-port helper.
 
 The configs are the files of deploy/ with only their certificate directory and the port
@@ -85,9 +85,9 @@ def test_deploy_configs_tls_acl_fleet(tmp_path: Path, settled_set5_file: Path) -
         serving = obs.serving(t)
         for g in GYROS:
             rates = obs.rates_since(t, g)
-            seqs = [r.seq for r in rates]
-            assert len(seqs) >= 10, (g, seqs)
-            assert len(seqs) == len(set(seqs)), (g, "a chunk estimated twice", seqs)
+            stamps = [r.t for r in rates]  # the instants estimated (several per chunk)
+            assert len(stamps) >= 10, (g, stamps)
+            assert len(stamps) == len(set(stamps)), (g, "an instant estimated twice", stamps)
             assert serving[g] == {owners[g]}, (g, serving[g])
             assert all(r.accurate for r in rates[-5:]), (g, rates[-5:])
         for n in nodes:

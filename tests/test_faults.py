@@ -219,11 +219,12 @@ def test_estimator_sigkill_takeover_and_rejoin(fleet: Fleet) -> None:
                     if m["gyro_id"] == g and m["node"] == survivor
                     and m["state"] == "released"]
         assert released, g
-    # exactly once again: no chunk estimated twice in the last second
+    # exactly once again: no instant estimated twice in the last second (a chunk may
+    # complete several estimates, each stamped with the time it describes)
     t = time.time() - 1.0
     for g in GYROS:
-        seqs = [r.seq for r in fleet.obs.rates_since(t, g)]
-        assert seqs and len(seqs) == len(set(seqs)), (g, seqs)
+        stamps = [r.t for r in fleet.obs.rates_since(t, g)]
+        assert stamps and len(stamps) == len(set(stamps)), (g, stamps)
     fleet.check_all_alive()
     fleet.steady(10.0)
 
