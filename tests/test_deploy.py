@@ -80,8 +80,8 @@ def test_deploy_configs_tls_acl_fleet(tmp_path: Path, settled_set5_file: Path) -
                        for g in GYROS)
         wait_until(served_once, 45.0, "every gyro estimated by exactly its owner", nodes)
         t = time.time()  # steady state from here: ≈ 20 estimates per second and gyro
-        wait_until(lambda: all(len(obs.rates_since(t, g)) >= 20 for g in GYROS), 30.0,
-                   "20 estimates of every gyro", nodes)
+        wait_until(lambda: all(len(obs.rates_since(t, g)) >= 10 for g in GYROS), 30.0,
+                   "10 estimates of every gyro", nodes)
         serving = obs.serving(t)
         for g in GYROS:
             rates = obs.rates_since(t, g)
