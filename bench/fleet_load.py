@@ -10,13 +10,18 @@ estimated), it measures for ``--measure`` seconds (``--quick``: 20 s; ``--minute
 M minutes) and prints, as its LAST line, one JSON object:
 
 ``gyros``, ``samples_per_s`` (samples behind the received estimates per second),
-``lost_estimates`` (chunk seqs inside each gyro's received range without an estimate),
-``duplicate_estimates`` (a chunk estimated twice: two owners), ``latency_p99_ms`` /
-``latency_p50_ms`` (publish time of the chunk → publish time of its estimate, from the
-rate attachment), ``cpu_per_msps`` (CPU seconds of router + simulators + estimators per
-million samples, from /proc/<pid>/stat), the CPU per role, ``gyros_per_core`` (gyros one
-fully used core sustains, whole chain, at 20 kS/s each: gyros·window / CPU seconds) and
-``estimator_gyros_per_core`` (the estimators alone), ``engine``, ``wall_s``.
+``window_periods`` (``--window-periods``, passed to the estimators; 10 gives five
+estimates per chunk, five times the default rate), ``estimates_per_s``,
+``lost_estimates`` (estimates missing inside each gyro's received seq range: every chunk
+must give ``1000 / (20·window_periods)`` of them), ``duplicate_estimates`` (an estimate
+received twice: two owners), ``overflow`` (chunks the estimators dropped and counted,
+from their statuses), ``latency_p99_ms`` / ``latency_p50_ms`` (publish time of the chunk
+→ publish time of its estimate, from the rate attachment), ``estimator_us_per_chunk``
+(estimator CPU per chunk, all of its estimates included), ``cpu_per_msps`` (CPU seconds
+of router + simulators + estimators per million samples, from /proc/<pid>/stat), the CPU
+per role, ``gyros_per_core`` (gyros one fully used core sustains, whole chain, at
+20 kS/s each: gyros·window / CPU seconds) and ``estimator_gyros_per_core`` (the
+estimators alone), ``engine``, ``wall_s``.
 
 Usage::
 
@@ -80,10 +85,18 @@ class RateTap:
         self.lock = threading.Lock()
         self.measuring = False
         self.seen: set[str] = set()
-        self.seqs: dict[str, list[int]] = {}
+        self.seqs: dict[str, list[tuple[int, float]]] = {}
         self.samples = 0
         self.latency_s: list[float] = []
+        self.overflow: dict[tuple[str, str], int] = {}
         self.sub = session.declare_subscriber("gyro/*/rate", self.on_rate)
+        self.status_sub = session.declare_subscriber("gyro/*/status", self.on_status)
+
+    def on_status(self, s: zenoh.Sample) -> None:
+        m = json.loads(s.payload.to_bytes())
+        with self.lock:
+            key = (str(m["node"]), str(m["gyro_id"]))
+            self.overflow[key] = int(m.get("faults", {}).get("overflow", 0))
 
     def on_rate(self, s: zenoh.Sample) -> None:
         m = json.loads(s.payload.to_bytes())
@@ -92,7 +105,7 @@ class RateTap:
             self.seen.add(m["gyro_id"])
             if not self.measuring:
                 return
-            self.seqs.setdefault(m["gyro_id"], []).append(int(m["seq"]))
+            self.seqs.setdefault(m["gyro_id"], []).append((int(m["seq"]), float(m["t"])))
             self.samples += int(m.get("n_samples") or 0)
             if att is not None:
                 self.latency_s.append(att[1] - att[0])
@@ -108,6 +121,9 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--sims", type=int, default=2, help="simulator processes")
     ap.add_argument("--engine", choices=("full", "msm"), default="full")
     ap.add_argument("--port", type=int, default=17530)
+    ap.add_argument("--window-periods", type=float, default=50.0, metavar="N",
+                    help="estimator window in drive periods (default 50: one estimate "
+                         "per chunk; 10: five)")
     ap.add_argument("--warmup-timeout", type=float, default=40.0)
     return ap.parse_args()
 
@@ -132,7 +148,8 @@ def main() -> int:
         for name in ("load-e1", "load-e2"):
             procs.append(Proc("estimator", [
                 str(BIN / "gyro-estimator"), "--fleet", "--params", "SET5", "--node-name",
-                name, "--fold-check", "index", *client], logs / f"{name}.log"))
+                name, "--fold-check", "index", "--window-periods", repr(args.window_periods),
+                *client], logs / f"{name}.log"))
         ids = [f"L{i:03d}" for i in range(args.gyros)]
         for k in range(args.sims):
             mine = ids[k::args.sims]
@@ -159,6 +176,7 @@ def main() -> int:
         t0 = time.monotonic()
         with tap.lock:
             tap.measuring = True
+            overflow0_snapshot = sum(tap.overflow.values())
         time.sleep(measure_s)
         with tap.lock:
             tap.measuring = False
@@ -170,12 +188,13 @@ def main() -> int:
             session.close()
         for p in reversed(procs):
             p.stop()
+    per_chunk = max(1, round(CHUNK / (20 * args.window_periods)))
     lost = dup = 0
-    for seqs in tap.seqs.values():
-        got = np.asarray(sorted(seqs))
-        uniq = np.unique(got)
-        dup += int(got.size - uniq.size)
-        lost += int(uniq[-1] - uniq[0] + 1 - uniq.size)
+    for pairs in tap.seqs.values():
+        uniq = set(pairs)
+        dup += len(pairs) - len(uniq)
+        seqs = [q for q, _ in uniq]
+        lost += (max(seqs) - min(seqs) + 1) * per_chunk - len(uniq)
     lost += args.gyros - len(tap.seqs)  # a gyro without any estimate in the window
     by_role: dict[str, float] = {}
     for p in procs:
@@ -190,8 +209,13 @@ def main() -> int:
         "measure_s": round(window, 2),
         "samples_per_s": round(tap.samples / window),
         "estimates": sum(len(s) for s in tap.seqs.values()),
+        "window_periods": args.window_periods,
+        "estimates_per_s": round(sum(len(s) for s in tap.seqs.values()) / window, 1),
         "lost_estimates": lost,
         "duplicate_estimates": dup,
+        "overflow": sum(tap.overflow.values()) - overflow0_snapshot,
+        "estimator_us_per_chunk": (round(1e6 * by_role["estimator"] / (tap.samples / CHUNK),
+                                         1) if tap.samples else None),
         "latency_p50_ms": round(float(np.percentile(lat, 50)), 2) if lat.size else None,
         "latency_p99_ms": round(float(np.percentile(lat, 99)), 2) if lat.size else None,
         "cpu_per_msps": round(total_cpu / msamples, 3) if msamples else None,

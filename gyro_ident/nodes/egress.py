@@ -64,6 +64,7 @@ class Egress:
     def publish_rates(self, g: GyroBook, estimates: Sequence[Estimate], t_chunk: float) -> None:
         """Publish ``estimates`` of gyro ``g``; every refusal is counted on ``g``."""
         rate_pub, _ = self._publishers(g.gyro_id)
+        last: RateMessage | None = None
         for est in estimates:
             conv = rate_message(est)
             if conv.payload is None or conv.message is None:
@@ -79,9 +80,11 @@ class Egress:
             except Exception as err:
                 g.fault("publish_error", f"publish failed: {err}")
                 continue
-            with self._lock:
-                self._last[g.gyro_id] = (conv.message, time.monotonic())
+            last = conv.message
             g.published += 1
+        if last is not None:  # one store per chunk, not per estimate
+            with self._lock:
+                self._last[g.gyro_id] = (last, time.monotonic())
 
     def publish_status(self, gyro_id: str, status: EstimatorStatus) -> None:
         """Publish one status message (a failure is logged, not raised)."""

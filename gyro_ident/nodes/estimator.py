@@ -215,7 +215,17 @@ class _Item:
     payload: bytes
     attachment: bytes | None
     received_s: float
-    zenoh_time_s: float | None
+    zenoh_timestamp: Any = None  # zenoh.Timestamp, kept only when there is no attachment
+    release_only: bool = False  # no chunk: the gate gave the gyro away, release it
+
+    def zenoh_time_s(self) -> float | None:
+        """The Zenoh timestamp in Unix seconds, if any and readable."""
+        if self.zenoh_timestamp is None:
+            return None
+        try:
+            return float(self.zenoh_timestamp.get_time().timestamp())
+        except Exception:  # a malformed timestamp is no reason to lose the chunk
+            return None
 
 
 class EstimatorNode:
@@ -276,22 +286,32 @@ class EstimatorNode:
         """Zenoh callback: size check, copy and enqueue, nothing else."""
         key = str(sample.key_expr)
         gid = gyro_id_from_key(key)
+        if gid is not None and not self._served_here(gid):
+            return  # another node's gyro: counted, not copied (the worker releases it)
         size = len(sample.payload)
         if size > MAX_PAYLOAD_BYTES:  # refused before it is copied
             self._cb_fault(gid, "too_large")
             return
         att = sample.attachment
-        ts = sample.timestamp
-        zt = None
-        if ts is not None:
-            try:
-                zt = ts.get_time().timestamp()
-            except Exception:  # a malformed timestamp is no reason to lose the chunk
-                zt = None
+        # the Zenoh timestamp is read (in the worker) only when no attachment has the time
         item = _Item(key, sample.payload.to_bytes(), None if att is None else att.to_bytes(),
-                     time.time(), zt)
+                     time.time(), sample.timestamp if att is None else None)
         if not self.fifo.put(key, item, size, self.settings.overflow_wait_s):
             self._cb_fault(gid, "overflow")
+
+    def _served_here(self, gid: str) -> bool:
+        """Callback thread: whether a chunk of ``gid`` is worth copying. A gyro the gate
+        gives to another node is counted ``not_served`` here, and until the worker has
+        parked it (releasing its state, if any; a takeover later counts ``takeover``) an
+        empty item asks the worker to."""
+        gate = self.gate
+        if gate.ready() and gate.serves(gid):
+            return True
+        self._cb_fault(None, "not_served")
+        if gid not in self.parked and gate.ready() and self._wanted(gid):
+            self.fifo.put(gid, _Item(signals_key(gid), b"", None, time.time(),
+                                     release_only=True), 0, 0.0)
+        return False
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         """A simulator's liveliness token appeared or went away (worker applies it)."""
@@ -409,6 +429,10 @@ class EstimatorNode:
         if gid is None or not self._wanted(gid):
             self._bad_key(item.key)
             return
+        if item.release_only:  # counted by the callback already
+            if self.gate.ready() and not self.gate.serves(gid):
+                self._release(gid)
+            return
         if not self.gate.ready():
             self._count_node("not_served")
             return
@@ -457,7 +481,8 @@ class EstimatorNode:
             g.dirty = True
         t_chunk = chunk.publish_time_unix_s
         if t_chunk is None:
-            t_chunk = item.zenoh_time_s if item.zenoh_time_s is not None else item.received_s
+            zt = item.zenoh_time_s()
+            t_chunk = zt if zt is not None else item.received_s
         if g.config is None:
             # a reply may have landed between the last drain and this chunk: apply it first
             self._drain_events()
