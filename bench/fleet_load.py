@@ -12,16 +12,16 @@ M minutes) and prints, as its LAST line, one JSON object:
 ``gyros``, ``samples_per_s`` (samples behind the received estimates per second),
 ``window_periods`` (``--window-periods``, passed to the estimators; 10 gives five
 estimates per chunk, five times the default rate), ``estimates_per_s``,
-``lost_estimates`` (estimates missing inside each gyro's received seq range: every chunk
-must give ``1000 / (20·window_periods)`` of them), ``duplicate_estimates`` (an estimate
-received twice: two owners), ``overflow`` (chunks the estimators dropped and counted,
-from their statuses), ``latency_p99_ms`` / ``latency_p50_ms`` (publish time of the chunk
-→ publish time of its estimate, from the rate attachment), ``estimator_us_per_chunk``
-(estimator CPU per chunk, all of its estimates included), ``cpu_per_msps`` (CPU seconds
-of router + simulators + estimators per million samples, from /proc/<pid>/stat), the CPU
-per role, ``gyros_per_core`` (gyros one fully used core sustains, whole chain, at
-20 kS/s each: gyros·window / CPU seconds) and ``estimator_gyros_per_core`` (the
-estimators alone), ``engine``, ``wall_s``.
+``lost_estimates`` (estimates missing inside each gyro's received seq range, its two end
+chunks excluded: every chunk must give ``1000 / (20·window_periods)`` of them),
+``duplicate_estimates`` (an estimate received twice: two owners), ``overflow`` (chunks
+the estimators dropped and counted, from their statuses), ``latency_p99_ms`` /
+``latency_p50_ms`` (publish time of the chunk → publish time of its estimate, from the
+rate attachment), ``estimator_us_per_chunk`` (estimator CPU per chunk, all of its
+estimates included), ``cpu_per_msps`` (CPU seconds of router + simulators + estimators
+per million samples, from /proc/<pid>/stat), the CPU per role, ``gyros_per_core`` (gyros
+one fully used core sustains, whole chain, at 20 kS/s each: gyros·window / CPU seconds)
+and ``estimator_gyros_per_core`` (the estimators alone), ``engine``, ``wall_s``.
 
 Usage::
 
@@ -193,8 +193,10 @@ def main() -> int:
     for pairs in tap.seqs.values():
         uniq = set(pairs)
         dup += len(pairs) - len(uniq)
-        seqs = [q for q, _ in uniq]
-        lost += (max(seqs) - min(seqs) + 1) * per_chunk - len(uniq)
+        first, last = min(q for q, _ in uniq), max(q for q, _ in uniq)
+        # the chunks at the two ends may have estimates outside the measured span
+        inner = [q for q, _ in uniq if first < q < last]
+        lost += max(0, (last - first - 1) * per_chunk - len(inner))
     lost += args.gyros - len(tap.seqs)  # a gyro without any estimate in the window
     by_role: dict[str, float] = {}
     for p in procs:

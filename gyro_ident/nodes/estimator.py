@@ -368,6 +368,8 @@ class EstimatorNode:
                 self._step(g, chunk, t_chunk, None)
 
     def _drain_events(self) -> None:
+        if self.params.events.empty() and self._alive.empty():
+            return  # the common case, without raising queue.Empty twice per chunk
         for _ in range(1024):  # bounded per loop turn
             try:
                 ev = self.params.events.get_nowait()

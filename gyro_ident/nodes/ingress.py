@@ -43,7 +43,10 @@ class FairQueue(Generic[T]):
         self.max_bytes = max_bytes
         self.key_items = max(1, int(max_items * share))
         self.key_bytes = max(1, int(max_bytes * share))
-        self._cond = threading.Condition()
+        self._lock = threading.Lock()
+        self._not_empty = threading.Condition(self._lock)  # the worker waits here
+        self._room = threading.Condition(self._lock)  # callbacks wait here
+        self._putters = 0  # callbacks waiting for room
         self._queues: OrderedDict[str, deque[tuple[T, int]]] = OrderedDict()
         self._key_bytes: dict[str, int] = {}
         self._shedding: set[str] = set()
@@ -51,7 +54,7 @@ class FairQueue(Generic[T]):
         self.bytes = 0
         self._closed = False
 
-    def _room(self, key: str, nbytes: int) -> bool:
+    def _has_room(self, key: str, nbytes: int) -> bool:
         q = self._queues.get(key)
         if not q:  # an empty key always gets one item if the totals allow it
             return self.items < self.max_items and (
@@ -63,14 +66,16 @@ class FairQueue(Generic[T]):
     def put(self, key: str, item: T, nbytes: int, timeout_s: float) -> bool:
         """Queue ``item`` under ``key``; False if no room came within ``timeout_s``."""
         deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while not self._room(key, nbytes):
+        with self._lock:
+            while not self._has_room(key, nbytes):
                 remaining = deadline - time.monotonic()
                 if self._closed or remaining <= 0 or key in self._shedding:
                     if len(self._shedding) < 4096:
                         self._shedding.add(key)
                     return False
-                self._cond.wait(remaining)
+                self._putters += 1
+                self._room.wait(remaining)
+                self._putters -= 1
             if self._closed:
                 return False
             self._shedding.discard(key)
@@ -82,18 +87,18 @@ class FairQueue(Generic[T]):
             self._key_bytes[key] += nbytes
             self.items += 1
             self.bytes += nbytes
-            self._cond.notify_all()
+            self._not_empty.notify()  # one worker; no wake-up of the other callbacks
             return True
 
     def get(self, timeout_s: float) -> T | None:
         """The next item, round-robin over the keys; None after ``timeout_s`` or on close."""
         deadline = time.monotonic() + timeout_s
-        with self._cond:
+        with self._lock:
             while not self._queues:
                 remaining = deadline - time.monotonic()
                 if self._closed or remaining <= 0:
                     return None
-                self._cond.wait(remaining)
+                self._not_empty.wait(remaining)
             key, q = next(iter(self._queues.items()))
             item, nbytes = q.popleft()
             self._key_bytes[key] -= nbytes
@@ -104,11 +109,13 @@ class FairQueue(Generic[T]):
                 del self._key_bytes[key]
             self.items -= 1
             self.bytes -= nbytes
-            self._cond.notify_all()
+            if self._putters:  # only when a callback waits for room
+                self._room.notify_all()
             return item
 
     def close(self) -> None:
         """Refuse further puts and wake every waiting put and get."""
-        with self._cond:
+        with self._lock:
             self._closed = True
-            self._cond.notify_all()
+            self._not_empty.notify_all()
+            self._room.notify_all()

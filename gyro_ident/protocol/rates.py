@@ -83,25 +83,6 @@ def _finite_or_none(data: Any, path: str, nulled: list[str]) -> Any:
     return data
 
 
-def _any_nonfinite(fields: Mapping[str, Any]) -> bool:
-    """Whether any float in the (flat, or warnings-nested) fields is NaN or infinite; the
-    common all-finite case is answered without rebuilding the mapping."""
-    for value in fields.values():
-        if type(value) is float:
-            if not math.isfinite(value):
-                return True
-        elif isinstance(value, list):
-            for item in value:
-                if isinstance(item, dict):
-                    if _any_nonfinite(item):
-                        return True
-                elif type(item) is float and not math.isfinite(item):
-                    return True
-        elif isinstance(value, dict) and _any_nonfinite(value):
-            return True
-    return False
-
-
 def rate_message(estimate: EstimateLike | Mapping[str, Any]) -> RateConversion:
     """Convert one estimate (or its field mapping) into a publishable :class:`RateMessage`.
 
@@ -117,8 +98,14 @@ def rate_message(estimate: EstimateLike | Mapping[str, Any]) -> RateConversion:
         The message and its JSON bytes, the fields published as null, or the error.
     """
     fields = dict(estimate) if isinstance(estimate, Mapping) else estimate.rate_fields()
+    try:  # the common case: every value finite and valid, validated once
+        msg = RateMessage.model_validate(fields)
+    except ValidationError:
+        pass
+    else:
+        return RateConversion(msg, msg.model_dump_json().encode("utf-8"))
     nulled: list[str] = []
-    clean = _finite_or_none(fields, "", nulled) if _any_nonfinite(fields) else fields
+    clean = _finite_or_none(fields, "", nulled)
     try:
         msg = RateMessage.model_validate(clean)
     except ValidationError as err:
