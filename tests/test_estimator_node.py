@@ -509,15 +509,20 @@ def test_quadrature_signal_without_a_finite_rate_is_counted(world: World) -> Non
         q.undeclare()
 
 
-def test_bad_options_exit_2_before_any_session() -> None:
+def test_bad_options_exit_2_before_any_session(tmp_path: Path) -> None:
+    no_damping = tmp_path / "c2-zero.json"  # valid for the integrator, useless for (87)
+    no_damping.write_text(preset("SET5").replace(c2=0.0).model_dump_json())
     for argv in (["--window-periods", "-1"], ["--params", "NO_SUCH_SET"],
                  ["--connect", "not-an-endpoint"], ["--gyro-id", "a/b"],
-                 ["--sigma2-tol", "0"]):
+                 ["--sigma2-tol", "0"], ["--fleet", "--node-name", "a/b"],
+                 ["--node-name", "sim"], ["--params-timeout", "nan"],
+                 ["--stale-after", "inf"], ["--max-gyros", "0"], ["--queue-bytes", "1"],
+                 ["--gyro-ttl", "-1"], ["--params", str(no_damping)]):
         res = subprocess.run([str(BIN / "gyro-estimator"), "--listen",
                               f"tcp/127.0.0.1:{PORT + 1}", *argv],
                              capture_output=True, text=True, timeout=60)
         assert res.returncode == 2, (argv, res.stderr)
-        assert "gyro-estimator: error" in res.stderr
+        assert "gyro-estimator: error" in res.stderr and "Traceback" not in res.stderr
 
 
 def test_full_buffer_drops_are_counted_and_the_gyro_filter_holds() -> None:

@@ -205,6 +205,12 @@ BAD = [
     ("--chunk", "0"),
     ("--omega-z", "bogus:1"),                # rejected by the profile parser
     ("--drive-noise", "-1"),                 # rejected by NoiseConfig
+    ("--chunk", str(2**20 + 1)),             # above the estimator's decoder limit
+    ("--omega1", "nan"),                     # NaN options never pass
+    ("--status-period", "nan"),
+    ("--wait-subscriber", "nan"),
+    ("--sense-noise", "nan"),
+    ("--node-name", "estimator"),            # a reserved key chunk
 ]
 
 

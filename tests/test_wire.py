@@ -74,6 +74,12 @@ def test_manual_payload_decodes_per_documented_layout() -> None:
 
 
 def test_version_1_payloads_still_decode() -> None:
+    assert _encode(version=1, dtype="float64")[0][4:6] == b"\x01\x00"
+    assert encode_signals(gyro_id="gyro-7", seq=42, t0=3.0, dt=0.5, time_unit="tau",
+                          drive=np.array([1.0, 2.0]), sense=np.array([-1.0, -2.0]), p=1.01,
+                          dtype="float64", version=1)[0] == _manual_payload(version=1)
+    with pytest.raises(ValueError, match="version 1"):
+        _encode(version=1, stream_epoch=5)
     c = decode_signals(_manual_payload(version=1))
     assert (c.gyro_id, c.seq, c.t0, c.dt, c.version) == ("gyro-7", 42, 3.0, 0.5, 1)
     assert c.stream_epoch is None and c.drive_effort is None

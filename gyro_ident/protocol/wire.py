@@ -241,12 +241,15 @@ def encode_signals(
     publish_time_unix_s: float | None = None,
     stream_epoch: int | None = None,
     drive_effort: float | None = None,
+    version: int = SCHEMA_VERSION,
 ) -> tuple[bytes, bytes | None]:
     """Encode one chunk (schema version 2); returns ``(payload, attachment)``.
 
     The attachment is None unless ``publish_time_unix_s`` is given. ``stream_epoch``
     (1 … 2⁶⁴−1) names the publisher's stream (None: 0 on the wire, no epoch);
     ``drive_effort`` is the AGC's drive-force amplitude (None: NaN on the wire).
+    ``version=1`` writes the old layout (for consumers and recordings of version 1;
+    then neither of the two may be given).
 
     Raises
     ------
@@ -277,20 +280,26 @@ def encode_signals(
         raise ValueError(f"p must be finite and > 0, got {p}")
     if omega1_rad_s is not None and not (math.isfinite(omega1_rad_s) and omega1_rad_s > 0):
         raise ValueError(f"omega1_rad_s must be finite and > 0, got {omega1_rad_s}")
+    if version not in READ_VERSIONS:
+        raise ValueError(f"version must be one of {READ_VERSIONS}, got {version}")
+    if version == 1 and (stream_epoch is not None or drive_effort is not None):
+        raise ValueError("version 1 has no stream_epoch and no drive_effort")
     if stream_epoch is not None and not 0 < stream_epoch < 1 << 64:
         raise ValueError(f"stream_epoch must be 1..2**64-1, got {stream_epoch}")
     if drive_effort is not None and not math.isfinite(drive_effort):
         raise ValueError(f"drive_effort must be finite, got {drive_effort}")
     gid = gyro_id.encode("utf-8")
-    header_len = -(-(_HEADER.size + len(gid)) // 8) * 8
-    header = _HEADER.pack(
-        MAGIC, SCHEMA_VERSION, header_len, np_dtype.itemsize, _UNIT_CODES[time_unit],
+    head = _HEADERS[version]
+    header_len = -(-(head.size + len(gid)) // 8) * 8
+    fields: tuple[object, ...] = (
+        MAGIC, version, header_len, np_dtype.itemsize, _UNIT_CODES[time_unit],
         len(gid), d.shape[0], seq, float(t0), float(dt), float(p),
-        math.nan if omega1_rad_s is None else float(omega1_rad_s),
-        0 if stream_epoch is None else int(stream_epoch),
-        math.nan if drive_effort is None else float(drive_effort),
-    )
-    pad = b"\0" * (header_len - _HEADER.size - len(gid))
+        math.nan if omega1_rad_s is None else float(omega1_rad_s))
+    if version >= 2:
+        fields += (0 if stream_epoch is None else int(stream_epoch),
+                   math.nan if drive_effort is None else float(drive_effort))
+    header = head.pack(*fields)
+    pad = b"\0" * (header_len - head.size - len(gid))
     payload = b"".join((header, gid, pad, d.tobytes(), s.tobytes()))
     attachment = (
         None

@@ -171,7 +171,8 @@ def build(spec: Spec) -> tuple[bytes, dict[str, Any]]:
         t_ns = BASE_NS + i * CHUNK_NS
         payload, att = encode_signals(
             gyro_id=GYRO, seq=ch.seq, t0=ch.t0, dt=ch.dt, time_unit="tau", drive=ch.drive,
-            sense=ch.sense, p=spec.params.p, dtype="float32", publish_time_unix_s=t_ns / 1e9)
+            sense=ch.sense, p=spec.params.p, dtype="float32", publish_time_unix_s=t_ns / 1e9,
+            version=1)  # the committed recordings are wire version 1 (still read)
         fault = spec.faults.get(ch.seq)
         sig = RawSample(key=signals_key(GYRO), payload=payload, encoding=SIGNALS_ENCODING,
                         attachment=att, congestion_block=True)
