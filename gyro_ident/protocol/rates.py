@@ -98,6 +98,12 @@ def rate_message(estimate: EstimateLike | Mapping[str, Any]) -> RateConversion:
         The message and its JSON bytes, the fields published as null, or the error.
     """
     fields = dict(estimate) if isinstance(estimate, Mapping) else estimate.rate_fields()
+    try:  # the common case: every value finite and valid, validated once
+        msg = RateMessage.model_validate(fields)
+    except ValidationError:
+        pass
+    else:
+        return RateConversion(msg, msg.model_dump_json().encode("utf-8"))
     nulled: list[str] = []
     clean = _finite_or_none(fields, "", nulled)
     try:
