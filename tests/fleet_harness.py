@@ -100,8 +100,13 @@ def sim_command(*args: str) -> list[str]:
     return [*gyro_node_command("gyro-sim"), *args]
 
 
+#: The fleet tests check node mechanics on one estimate per 1000-sample chunk (a repeated
+#: seq means two owners): the quasi-static 50-period window, every block.
+ONE_ESTIMATE_PER_WINDOW = ("--method", "corrected", "--window-periods", "50", "--every", "1")
+
+
 def estimator_command(*args: str) -> list[str]:
-    return [*gyro_node_command("gyro-estimator"), *args]
+    return [*gyro_node_command("gyro-estimator"), *ONE_ESTIMATE_PER_WINDOW, *args]
 
 
 def router_command(*args: str) -> list[str]:
