@@ -63,10 +63,12 @@ class DynamicConfig(BaseModel):
     bandwidths_over_mech: tuple[float, ...] = Field(
         DEFAULT_RATE_BANDWIDTHS, min_length=1, max_length=6,
         description="rate bandwidth ωb of each IMM model, in units of c2/2 (E7)")
-    model_prior: tuple[float, ...] = Field(
-        (0.97, 0.025, 0.005), min_length=1, max_length=6,
+    model_prior: tuple[float, ...] | None = Field(
+        None, min_length=1, max_length=6,
         description="stationary probability π of each model (E9): where the mixture "
-                    "returns when the data do not tell the models apart")
+                    "returns when the data do not tell the models apart; default 0.97 for "
+                    "the quietest, the other 0.03 falling by 5× per model "
+                    "((0.97, 0.025, 0.005) for three)")
     dwell_over_sense_tc: float = Field(
         8.0, gt=0.0, description="time scale of the switching (E9), in units of 2/c2")
     sigma2_std0: float = Field(1e-3, ge=0.0, description="prior std of σ2 around the "
@@ -95,14 +97,15 @@ class DynamicConfig(BaseModel):
 
     @field_validator("model_prior")
     @classmethod
-    def _weights(cls, v: tuple[float, ...]) -> tuple[float, ...]:
-        if not all(math.isfinite(b) and b > 0 for b in v):
+    def _weights(cls, v: tuple[float, ...] | None) -> tuple[float, ...] | None:
+        if v is not None and not all(math.isfinite(b) and b > 0 for b in v):
             raise ValueError("every prior weight must be finite and > 0")
         return v
 
     @model_validator(mode="after")
     def _same_length(self) -> DynamicConfig:
-        if len(self.model_prior) != len(self.bandwidths_over_mech):
+        if self.model_prior is not None and len(self.model_prior) != len(
+                self.bandwidths_over_mech):
             raise ValueError("model_prior needs one weight per bandwidth "
                              f"({len(self.bandwidths_over_mech)})")
         return self
@@ -145,7 +148,14 @@ def config_vector(cfg: DynamicConfig, prm: GyroParams) -> Real:
 
 def model_prior(cfg: DynamicConfig) -> Real:
     """Stationary model probabilities π of (E9), normalised."""
-    w = np.array(cfg.model_prior, dtype=np.float64)
+    m = len(cfg.bandwidths_over_mech)
+    if cfg.model_prior is not None:
+        w = np.array(cfg.model_prior, dtype=np.float64)
+    elif m == 1:
+        w = np.ones(1)
+    else:
+        rest = 0.2 ** np.arange(m - 1)
+        w = np.concatenate(([0.97], 0.03 * rest / rest.sum()))
     return w / w.sum()
 
 

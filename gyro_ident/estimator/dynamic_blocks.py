@@ -21,7 +21,7 @@ above ``settle_std_rel``·|ωz|) and ``transient`` (ρ above
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -32,7 +32,6 @@ from gyro_ident.estimator.quasistatic import (
     BlockRate,
     FoldCache,
     block_columns,
-    block_rate,
     fold_status,
     make_estimate,
 )
@@ -63,8 +62,9 @@ def _block_matrix(b: DemodBlocks) -> Real:
 
 def run_filter(
     seg: Segment, b: DemodBlocks, ident: Identification, cfg: EstimatorConfig,
-) -> tuple[Segment, Real]:
-    """Step the dynamic filter over the blocks; one output row per block (``dyn.OUT``)."""
+) -> tuple[dyn.DynamicState, Real]:
+    """Step the segment's dynamic filter over the blocks: its new state and one output row
+    per block (``dyn.OUT``)."""
     prm = seg.prm
     rows = _block_matrix(b)
     out = np.empty((b.size, len(dyn.OUT)))
@@ -82,7 +82,7 @@ def run_filter(
                                           dyn.config_vector(cfg.dynamic, prm),
                                           dyn.bandwidths(cfg.dynamic, prm),
                                           dyn.model_prior(cfg.dynamic))
-    return replace(seg, dynamic=st), out
+    return st, out
 
 
 def _initial_row(st: dyn.DynamicState) -> Real:
@@ -102,7 +102,7 @@ def _initial_row(st: dyn.DynamicState) -> Real:
     return row
 
 
-def settling_warning(row: Real, block_in_segment: int, cfg: EstimatorConfig,
+def settling_warning(row: Sequence[float], block_in_segment: int, cfg: EstimatorConfig,
                      ) -> EstimateWarning | None:
     """``settling`` while ωz is not identified yet (see the module docstring)."""
     wz = float(row[dyn.OUT["omega_z"]])
@@ -116,7 +116,7 @@ def settling_warning(row: Real, block_in_segment: int, cfg: EstimatorConfig,
                 "estimate): start-up, collapsed drive or a restart after a gap")
 
 
-def transient_warning(row: Real, cfg: EstimatorConfig) -> EstimateWarning | None:
+def transient_warning(row: Sequence[float], cfg: EstimatorConfig) -> EstimateWarning | None:
     """``transient`` when the sense envelope is measurably away from a fixed point."""
     ratio = float(row[dyn.OUT["transient_ratio"]])
     if not (ratio > cfg.dynamic.transient_ratio
@@ -143,20 +143,18 @@ def dynamic_estimates(
         n_block = blocks_before + i
         if n_block % cfg.output_decimation:
             continue
-        row = rows[i]
-        vals = row.tolist()
+        vals = rows[i].tolist()
         wz, s2 = vals[i_wz], vals[i_s2]
         a1 = cols["a1"][i]
         fold, fold_cache = fold_status(prm, cfg, a1, wz, s2, fold_cache)
         warns = estimate_warnings(
             prm, cfg.warnings, a1=a1, sigma2=s2, omega_z=wz,
             omega_z_88=cols["omega_z_88"][i], peak=peaks[i], multivalued=fold)
-        warns += [w for w in (settling_warning(row, n_block, cfg), transient_warning(row, cfg))
-                  if w is not None]
+        warns += [w for w in (settling_warning(vals, n_block, cfg),
+                              transient_warning(vals, cfg)) if w is not None]
         collapsed = any(w.code == "drive_collapsed" for w in warns)
         std = math.sqrt(max(vals[i_var], 0.0))
-        quasi = block_rate(ident, b, i, "corrected")
-        rate = BlockRate(method="dynamic", z=quasi.z, r=quasi.r, sigma2=s2)
+        rate = BlockRate(method="dynamic", z=cols["omega_z"][i], r=math.nan, sigma2=s2)
         published = (wz, std, "none" if collapsed or not math.isfinite(wz) else "dynamic")
         first = window_first if i == 0 else seq
         out.append(make_estimate(st, seg, cols, i, rate, published, warns, seq, first,

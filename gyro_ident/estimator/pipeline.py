@@ -217,26 +217,28 @@ def _feed(
     demod, blocks = demod_step(seg.demod, drive, sense,
                                peaks=cfg.warnings.saturation_level is not None)
     pending_first = seq if (blocks.size or not seg.demod.n_pending) else seg.window_seq_first
-    seg = replace(seg, demod=demod, window_seq_first=pending_first)
-    st = replace(st, last_seq=seq, next_tau=tau0 + drive.size * dtau, dtau=dtau)
     estimates: list[Estimate] = []
-    if blocks.size:
+    fold = st.fold_cache
+    if not blocks.size:
+        seg = replace(seg, demod=demod, window_seq_first=pending_first)
+    else:
         with np.errstate(all="ignore"):
             ident = identify(blocks.a1, blocks.a2, blocks.psi1 - blocks.psi2, seg.prm,
                              coriolis=cfg.coriolis)
-        seg, rows = run_filter(seg, blocks, ident, cfg)
+        dyn_state, rows = run_filter(seg, blocks, ident, cfg)
         if cfg.method == "dynamic":
             estimates, fold = dynamic_estimates(st, seg, blocks, ident, rows, seq, window_first,
-                                                cfg, seg.blocks_seen, st.fold_cache)
-            seg = replace(seg, blocks_seen=seg.blocks_seen + blocks.size)
+                                                cfg, seg.blocks_seen, fold)
+            seg = replace(seg, demod=demod, window_seq_first=pending_first, dynamic=dyn_state,
+                          blocks_seen=seg.blocks_seen + blocks.size)
         else:
+            seg = replace(seg, demod=demod, window_seq_first=pending_first, dynamic=dyn_state)
             extra = [[w] if (w := transient_warning(row, cfg)) else [] for row in rows]
             seg, counters, estimates, fold = block_estimates(st, seg, counters, blocks, ident,
                                                              seq, window_first, cfg, extra)
-        st = replace(st, fold_cache=fold)
-    st = replace(st, segment=seg, counters=counters.bump(estimates=len(estimates)))
-    if estimates:
-        st = replace(st, last=estimates[-1])
+    st = replace(st, last_seq=seq, next_tau=tau0 + drive.size * dtau, dtau=dtau, segment=seg,
+                 counters=counters.bump(estimates=len(estimates)) if estimates else counters,
+                 fold_cache=fold, last=estimates[-1] if estimates else st.last)
     return st, estimates
 
 
