@@ -19,7 +19,13 @@ from typing import Any
 import numpy as np
 
 from gyro_ident.errors import UsageError
-from gyro_ident.estimator.methods import DEFAULT_OUTPUT_DECIMATION, DEFAULT_WINDOW_PERIODS, METHODS
+from gyro_ident.estimator.methods import (
+    DEFAULT_OUTPUT_DECIMATION,
+    DEFAULT_WINDOW_PERIODS,
+    METHODS,
+    RATE_BANDWIDTHS_HELP,
+    bandwidths_arg,
+)
 from gyro_ident.params import load_params
 
 __all__ = ["add_parser", "read_signal_csv", "run"]
@@ -41,6 +47,8 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--gyro-id", default="offline", help="gyro id in the output")
     p.add_argument("--method", choices=METHODS, default=METHODS[0],
                    help=f"what is printed as omega_z (default {METHODS[0]})")
+    p.add_argument("--rate-bandwidths", type=bandwidths_arg, default=None, metavar="B,B,..",
+                   help=RATE_BANDWIDTHS_HELP)
     p.set_defaults(func=run)
 
 
@@ -107,9 +115,11 @@ def run(args: argparse.Namespace) -> int:
     from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
     from gyro_ident.protocol.messages import RateMessage
 
-    cfg = EstimatorConfig.model_validate(dict(
-        params=prm, window_periods=args.window_periods, output_decimation=args.every,
-        method=args.method))
+    fields: dict[str, Any] = {"params": prm, "window_periods": args.window_periods,
+                              "output_decimation": args.every, "method": args.method}
+    if args.rate_bandwidths is not None:
+        fields["dynamic"] = {"bandwidths_over_mech": args.rate_bandwidths}
+    cfg = EstimatorConfig.model_validate(fields)
     state = initial_state(args.gyro_id)
     n = 0
     for seq, start in enumerate(range(0, phi.size, args.chunk)):

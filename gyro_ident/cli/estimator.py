@@ -37,10 +37,10 @@ from pydantic import ValidationError
 from gyro_ident.errors import GyroIdentError, UsageError
 from gyro_ident.estimator.methods import (
     DEFAULT_OUTPUT_DECIMATION,
-    DEFAULT_RATE_BANDWIDTHS,
     DEFAULT_WINDOW_PERIODS,
     METHODS,
-    parse_bandwidths,
+    RATE_BANDWIDTHS_HELP,
+    bandwidths_arg,
 )
 from gyro_ident.nodes.runtime import configure_logging, stop_on_signals
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
@@ -81,10 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     est.add_argument("--method", choices=METHODS, default=METHODS[0],
                      help="what is published as omega_z: the dynamic filter or a "
                           f"quasi-static formula (default {METHODS[0]})")
-    est.add_argument("--rate-bandwidths", type=_bandwidths, default=None, metavar="B,B,..",
-                     help="rate bandwidths of the dynamic filter's models in units of the "
-                          "mechanical bandwidth c2/2 (default "
-                          f"{','.join(f'{b:g}' for b in DEFAULT_RATE_BANDWIDTHS)})")
+    est.add_argument("--rate-bandwidths", type=bandwidths_arg, default=None, metavar="B,B,..",
+                     help=RATE_BANDWIDTHS_HELP)
     est.add_argument("--tracking-index", type=float, default=None, metavar="L",
                      help="Kalman tracking index q T³/R (default 1e-3)")
     est.add_argument("--chi2-gate", type=float, default=None, metavar="G",
@@ -117,13 +115,6 @@ def build_parser() -> argparse.ArgumentParser:
     node.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
     add_zenoh_args(parser)
     return parser
-
-
-def _bandwidths(text: str) -> tuple[float, ...]:
-    try:
-        return parse_bandwidths(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def _estimator_fields(args: argparse.Namespace) -> dict[str, Any]:

@@ -6,8 +6,10 @@ default options from here, so the choices and defaults have one owner.
 
 from __future__ import annotations
 
+import argparse
+
 __all__ = ["DEFAULT_OUTPUT_DECIMATION", "DEFAULT_RATE_BANDWIDTHS", "DEFAULT_WINDOW_PERIODS",
-           "METHODS", "parse_bandwidths"]
+           "METHODS", "RATE_BANDWIDTHS_HELP", "bandwidths_arg", "parse_bandwidths"]
 
 #: What can be published as ``omega_z``, the default first: ``dynamic`` is the IMM filter
 #: on the envelope dynamics (:mod:`gyro_ident.estimator.dynamic`); the others are the
@@ -40,3 +42,17 @@ def parse_bandwidths(text: str) -> tuple[float, ...]:
     if not 1 <= len(out) <= 6:
         raise ValueError(f"give 1 to 6 bandwidths, got {len(out)}")
     return tuple(out)
+
+
+def bandwidths_arg(text: str) -> tuple[float, ...]:
+    """:func:`parse_bandwidths` as an argparse ``type`` (a bad list exits 2 with the reason)."""
+    try:
+        return parse_bandwidths(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+#: ``--rate-bandwidths`` help text of the commands.
+RATE_BANDWIDTHS_HELP = ("rate bandwidths of the dynamic filter's models in units of the "
+                        "mechanical bandwidth c2/2 (default "
+                        f"{','.join(f'{b:g}' for b in DEFAULT_RATE_BANDWIDTHS)})")
