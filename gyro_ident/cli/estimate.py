@@ -27,7 +27,13 @@ from typing import IO, Any
 from pydantic import ValidationError
 
 from gyro_ident.errors import UsageError
-from gyro_ident.estimator.methods import DEFAULT_OUTPUT_DECIMATION, DEFAULT_WINDOW_PERIODS, METHODS
+from gyro_ident.estimator.methods import (
+    DEFAULT_OUTPUT_DECIMATION,
+    DEFAULT_WINDOW_PERIODS,
+    METHODS,
+    RATE_BANDWIDTHS_HELP,
+    bandwidths_arg,
+)
 from gyro_ident.params import GyroParams, load_params
 from gyro_ident.validation import format_validation_error
 
@@ -66,6 +72,8 @@ def add_parser(subparsers: Any) -> None:
                    help="write the estimates to PATH instead of stdout")
     p.add_argument("--allow-truncated", action="store_true",
                    help="MCAP: read the complete chunks of a file left by a killed recorder")
+    p.add_argument("--rate-bandwidths", type=bandwidths_arg, default=None, metavar="B,B,..",
+                   help=RATE_BANDWIDTHS_HELP)
     p.set_defaults(func=run)
 
 
@@ -76,6 +84,8 @@ def _config(prm: GyroParams, args: argparse.Namespace) -> Any:
                                   output_decimation=args.every)
     if args.method is not None:
         fields["method"] = args.method
+    if args.rate_bandwidths is not None:
+        fields["dynamic"] = {"bandwidths_over_mech": args.rate_bandwidths}
     try:
         return EstimatorConfig.model_validate(fields)
     except ValidationError as err:
