@@ -40,7 +40,7 @@ from numba import njit
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
-from gyro_ident.model.coefficients import slow_flow_coefficients
+from gyro_ident.model.coefficients import loaded_gimbal_rate
 from gyro_ident.params import GyroParams
 from sim_node.inputs import DriveSegment
 
@@ -67,12 +67,8 @@ class DriveConfig(BaseModel):
 
 
 def gimbal_rate(prm: GyroParams) -> float:
-    """μ1 = c1/2 + Re(k1 m/(c2/2 − iν)), ν = σ2 + K2 − σ1 (from (50)-(53), plate slaved)."""
-    k1, m, _, kk2 = (float(c) for c in slow_flow_coefficients(prm))
-    nu = prm.sigma2 + kk2 - prm.sigma1
-    den = complex(0.5 * prm.c2, -nu)
-    load = (k1 * m / den).real if den != 0 else 0.0
-    return 0.5 * prm.c1 + load
+    """μ1 of the nominal device (:func:`gyro_ident.model.coefficients.loaded_gimbal_rate`)."""
+    return loaded_gimbal_rate(prm)
 
 
 def resonant_amplitude(prm: GyroParams) -> float:

@@ -85,3 +85,17 @@ def test_case2_solve_uses_the_same_coefficients() -> None:
     r1 = (-0.5 * prm.c1 + 1j * (kk1 - prm.sigma1)) * a1c - k1 * a2c - prm.f0 / 2
     r2 = m * a1c + (-0.5 * prm.c2 + 1j * (prm.sigma2 + kk2 - prm.sigma1)) * a2c
     assert abs(r1) < 1e-12 * prm.f0 and abs(r2) < 1e-12 * prm.f0
+
+
+def test_loaded_gimbal_rate_is_the_slowest_eigenvalue_of_the_linear_slow_flow() -> None:
+    """With a well-damped plate (c2 ≫ coupling), −μ1 ≈ the gimbal-like eigenvalue's real
+    part of the linear autonomous slow flow (α = 0, f0 = 0)."""
+    from gyro_ident.model.coefficients import loaded_gimbal_rate
+    from gyro_ident.model.slow_flow import autonomous_jacobian
+
+    prm = GyroParams(sigma1=0.0, sigma2=1e-4, f0=0.0, alpha1=0.0, alpha2=0.0, c1=1e-4,
+                     c2=2e-3, omega_z=1e-4, j3=1.0)
+    eig = np.linalg.eigvals(autonomous_jacobian(0j, 0j, prm))
+    slow = max(eig.real)
+    # first order in the coupling: the next term is ~ |k1 m|/(c2/2)² = 2.5e-3 relative here
+    assert -slow == pytest.approx(loaded_gimbal_rate(prm), rel=5e-3)

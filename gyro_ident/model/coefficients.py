@@ -29,7 +29,12 @@ from numpy.typing import NDArray
 
 from gyro_ident.params import GyroParams
 
-__all__ = ["SlowFlowCoefficients", "coefficients_kernel", "slow_flow_coefficients"]
+__all__ = [
+    "SlowFlowCoefficients",
+    "coefficients_kernel",
+    "loaded_gimbal_rate",
+    "slow_flow_coefficients",
+]
 
 Real = NDArray[np.float64]
 Value = float | Real
@@ -77,3 +82,18 @@ def slow_flow_coefficients(
         wz = np.asarray(wz, dtype=np.float64)
         s2 = np.asarray(s2, dtype=np.float64)
     return SlowFlowCoefficients(*coefficients_kernel(prm.j1, prm.j2, prm.j3, prm.j4, s2, wz))
+
+
+def loaded_gimbal_rate(prm: GyroParams, omega_z: float | None = None,
+                       sigma2: float | None = None) -> float:
+    """μ1 = c1/2 + Re(k1 m/(c2/2 − iν)), ν = σ2 + K2 − σ1: the gimbal's amplitude rate.
+
+    With the plate slaved to the gimbal (Ȧ2 = 0 in the linear part of (51), (53):
+    A2 = m A1/(c2/2 − iν)), the Coriolis coupling −k1 A2 of (50) adds k1 m/(c2/2 − iν) to
+    the gimbal's damping c1/2. Cubic terms are left out (small amplitudes).
+    """
+    s2 = prm.sigma2 if sigma2 is None else sigma2
+    k1, m, _, kk2 = (float(c) for c in slow_flow_coefficients(prm, omega_z=omega_z,
+                                                                sigma2=s2))
+    den = complex(0.5 * prm.c2, -(s2 + kk2 - prm.sigma1))
+    return 0.5 * prm.c1 + ((k1 * m / den).real if den != 0 else 0.0)
