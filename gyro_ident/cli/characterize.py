@@ -56,13 +56,20 @@ def add_parser(subparsers: Any) -> None:
                       help="samples per drive period (default 20)")
     rate.add_argument("--fs", type=float, default=None, metavar="HZ", help="sample rate, Hz")
     noise = p.add_argument_group("noise (as gyro-sim; all off by default)")
-    noise.add_argument("--drive-noise", type=float, help="white φ noise, rad/√Hz (one-sided)")
-    noise.add_argument("--sense-noise", type=float, help="white ϑ noise, rad/√Hz (one-sided)")
-    noise.add_argument("--bias-instability", type=float, help="B on Ωz, rad/s (IEEE 952)")
-    noise.add_argument("--rate-random-walk", type=float, help="K on Ωz, rad/s/√s")
-    noise.add_argument("--angle-random-walk", type=float, help="N on Ωz, rad/√s (white rate)")
-    noise.add_argument("--adc-bits", type=int, help="ADC bits")
-    noise.add_argument("--adc-full-scale", type=float, help="ADC full scale, rad")
+    noise.add_argument("--drive-noise", metavar="D", type=float,
+                       help="white φ noise, rad/√Hz (one-sided)")
+    noise.add_argument("--sense-noise", metavar="D", type=float,
+                       help="white ϑ noise, rad/√Hz (one-sided)")
+    noise.add_argument("--bias-instability", metavar="B", type=float,
+                       help="B on Ωz, rad/s (IEEE 952)")
+    noise.add_argument("--rate-random-walk", metavar="K", type=float,
+                       help="K on Ωz, rad/s/√s")
+    noise.add_argument("--angle-random-walk", metavar="N", type=float,
+                       help="N on Ωz, rad/√s (white rate)")
+    noise.add_argument("--adc-bits", metavar="BITS", type=int,
+                       help="ADC bits")
+    noise.add_argument("--adc-full-scale", metavar="X", type=float,
+                       help="ADC full scale, rad")
     est = p.add_argument_group("readout")
     est.add_argument("--method", default=None,
                      help="estimator method (default: the estimator's default)")
