@@ -269,6 +269,7 @@ def _msm_kernel(
     dpil = pilot[1] - p
     rot = cmath.exp(0.5j * dpil * hh)
     has_kicks = kicks.shape[0] > 0
+    has_temp = c1a.shape[0] > 0
     row = 0
     m = 0
     while m < n:
@@ -277,9 +278,10 @@ def _msm_kernel(
         if j == 0:
             wz = omega_z[m]
             s2 = sigma2[m]
-            prm[4] = c1a[m]
-            prm[5] = c2a[m]
-            prm[11] = eps1a[m]
+            if has_temp:
+                prm[4] = c1a[m]
+                prm[5] = c2a[m]
+                prm[11] = eps1a[m]
             pil = 0j
             if fp != 0.0:
                 pil = pilot0 * cmath.exp(1j * (dpil * (k * dt) - off))
@@ -444,7 +446,10 @@ class MsmEngine:
                     f"{name} must have one value per sample ({n}), got shape {arr.shape}")
         inp = NO_INPUTS if inputs is None else inputs
         prm = self.params
-        c1, c2, eps1 = inp.damping_and_detuning(n, prm.c1, prm.c2)
+        if inp.c1 is None and inp.c2 is None and inp.eps1 is None:
+            c1 = c2 = eps1 = np.zeros(0)  # constants of the parameters: nothing to update
+        else:
+            c1, c2, eps1 = inp.damping_and_detuning(n, prm.c1, prm.c2)
         drive = np.zeros(5)
         tabs = self._tabs
         if inp.drive is not None:
