@@ -1,4 +1,4 @@
-"""The dynamic rate estimator: model (E1), its IMM kernel, and tracking on (10)-(11).
+"""The dynamic rate estimator: model (D1), its IMM kernel, and tracking on (10)-(11).
 
 References: the exact linear forced response (closed form), scipy's solve_ivp (an
 independent integrator of (10)-(11)), filterpy's IMMEstimator/KalmanFilter (the filter
@@ -61,7 +61,7 @@ def test_method_choices_have_one_owner() -> None:
 @pytest.mark.parametrize("sigma2,c2,p", [(0.0, 5e-4, 1.0), (3e-4, 2e-4, 1.0 - 1e-5),
                                          (-1e-3, 6e-5, 1.0 + 2e-4)])
 def test_fixed_point_is_the_exact_linear_relation(sigma2: float, c2: float, p: float) -> None:
-    """(E1) at Θ(w² − p² + i c2 p) = −i g p ωz Φ: Θ' = 0 to rounding, (E5) keeps it, and the
+    """(D1) at Θ(w² − p² + i c2 p) = −i g p ωz Φ: Θ' = 0 to rounding, (D5) keeps it, and the
     linear identification −P/2 of identify.py reads ωz back from that Θ."""
     wz, phi = 8e-4, 2.5e-4 * np.exp(-0.3j)
     w = 1.0 + sigma2
@@ -81,9 +81,9 @@ def test_fixed_point_is_the_exact_linear_relation(sigma2: float, c2: float, p: f
 
 
 def test_envelope_model_against_solve_ivp() -> None:
-    """(E1) against solve_ivp of the sense equation (11) (with j4, α2 and a quadrature kq φ)
+    """(D1) against solve_ivp of the sense equation (11) (with j4, α2 and a quadrature kq φ)
     forced by a prescribed drive φ = Re(Φ e^{ipτ}), through a step of ωz: the envelope of
-    the integrated ϑ follows (E1) to 5e−4 of its size (the neglected Θ'' and the
+    the integrated ϑ follows (D1) to 5e−4 of its size (the neglected Θ'' and the
     harmonics)."""
     p, c2, s2, j4, al2, kq = 1.0, 5e-4, 3e-4, 0.3, 1.0, 2e-6
     phi_c = 2.5e-4 * np.exp(-0.4j)
@@ -106,7 +106,7 @@ def test_envelope_model_against_solve_ivp() -> None:
         x = np.array([y[0], y[1], wz_at(t), 0.0, s2, kq, c2])
         return list(env.envelope_rate(x, phi_c, consts))
 
-    # both start at the fixed point of (E1) (relaxed over 8 sense time constants)
+    # both start at the fixed point of (D1) (relaxed over 8 sense time constants)
     th0 = -1j * p * (1 - j4) * W0 * phi_c / ((1 + s2) ** 2 - p * p + 1j * c2 * p)
     pre = solve_ivp(envelope, (-8 * TC, 0.0), [th0.real, th0.imag], rtol=1e-11, atol=1e-16)
     th_fix = complex(pre.y[0, -1], pre.y[1, -1])
@@ -132,7 +132,7 @@ def test_envelope_model_against_solve_ivp() -> None:
 
 
 class _EnvelopeKF(KalmanFilter):  # type: ignore[misc]
-    """filterpy KalmanFilter whose predict is (E5)-(E6), linearised where the context says."""
+    """filterpy KalmanFilter whose predict is (D5)-(D6), linearised where the context says."""
 
     def __init__(self, ctx: dict, j: int) -> None:
         super().__init__(dim_x=env.N_STATE, dim_z=2)
@@ -187,7 +187,7 @@ def test_imm_kernel_matches_filterpy() -> None:
         filters.append(f)
     dt = rows[2, 0] - rows[1, 0]
     s = 1.0 - math.exp(-dt / kcfg[0])
-    trans = np.tile(s * prior, (m, 1))  # (E9): Π_ij = s π_j, Π_ii = 1 − s (1 − π_i)
+    trans = np.tile(s * prior, (m, 1))  # (D9): Π_ij = s π_j, Π_ii = 1 − s (1 − π_i)
     np.fill_diagonal(trans, 1.0 - s * (1.0 - prior))
     imm = IMMEstimator(filters, st0.mu.copy(), trans)
     prev = rows[0]
@@ -209,7 +209,7 @@ def test_imm_kernel_matches_filterpy() -> None:
         imm.predict()
         imm.update(row[3:5].copy())
         assert imm.x[2] == pytest.approx(out[k, dyn.OUT["omega_z"]], rel=1e-9)
-        inflation = max(1.0, out[k, dyn.OUT["nis_lambda"]])  # (E8), outside filterpy's IMM
+        inflation = max(1.0, out[k, dyn.OUT["nis_lambda"]])  # (D8), outside filterpy's IMM
         assert imm.P[2, 2] == pytest.approx(out[k, dyn.OUT["var_omega_z"]] / inflation,
                                             rel=1e-7)
         assert imm.mu[0] == pytest.approx(out[k, dyn.OUT["mu_quiet"]], rel=1e-7, abs=1e-12)

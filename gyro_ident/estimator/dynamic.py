@@ -1,4 +1,4 @@
-"""Dynamic rate estimator: an interacting-multiple-model extended Kalman filter on (E1).
+"""Dynamic rate estimator: an interacting-multiple-model extended Kalman filter on (D1).
 
 Symbols
 -------
@@ -7,17 +7,17 @@ x, P        state [Re Θ, Im Θ, ωz, ω̇z, σ2, kq, c2] and covariance
             (:mod:`gyro_ident.estimator.envelope`)
 y, R        measured block sense envelope Θ (2 real) and its variance per
             component (the demodulator's residual variance, floored)
-Φ           measured block drive envelope, the input of (E1)
+Φ           measured block drive envelope, the input of (D1)
 T           τ between two blocks
 b           |∂Θ'/∂ωz| = g p |Φ|/|κ| ≈ (1 − j4) a1/2, the rate's gain into Θ'
 ωb          rate bandwidth of one model (rad per unit τ); c2/2 is the mechanical one
-q           spectral density of the white ω̈z of a model, q = ωb⁶ R T/b² (E7)
+q           spectral density of the white ω̈z of a model, q = ωb⁶ R T/b² (D7)
 μ           model probabilities; Π the Markov switching matrix per step
 ==========  ================================================================
 
 Why an IMM of extended Kalman filters
 -------------------------------------
-(E1) is bilinear in the state (σ2·Θ, ωz·Φ), smooth and only mildly nonlinear, so the
+(D1) is bilinear in the state (σ2·Θ, ωz·Φ), smooth and only mildly nonlinear, so the
 EKF's first-order linearisation at the estimate is accurate to the noise level (a UKF
 would spend 15 sigma points per model for no gain). A single fixed process noise
 cannot be quiet in a constant-rate segment *and* follow a moving rate at tens of times
@@ -26,7 +26,7 @@ the rate bandwidth ωb (default 0.5, 4 and 40 × c2/2), mixes them by their like
 and publishes the mixture mean and covariance (which includes the spread between the
 models, so the std widens by itself while the models disagree, e.g. right after a step).
 
-Tuning in physical terms (E7): for the chain ωz → Θ' with measurement noise density
+Tuning in physical terms (D7): for the chain ωz → Θ' with measurement noise density
 R T on Θ, a white ω̈z of density q gives a steady-state filter whose rate bandwidth is
 ωb = (q b²/(R T))^{1/6} (a third-order Butterworth loop); so q follows from the chosen
 ωb and the noise the demodulator measures, block by block.
@@ -62,15 +62,15 @@ class DynamicConfig(BaseModel):
 
     bandwidths_over_mech: tuple[float, ...] = Field(
         DEFAULT_RATE_BANDWIDTHS, min_length=1, max_length=6,
-        description="rate bandwidth ωb of each IMM model, in units of c2/2 (E7)")
+        description="rate bandwidth ωb of each IMM model, in units of c2/2 (D7)")
     model_prior: tuple[float, ...] | None = Field(
         None, min_length=1, max_length=6,
-        description="stationary probability π of each model (E9): where the mixture "
+        description="stationary probability π of each model (D9): where the mixture "
                     "returns when the data do not tell the models apart; default 0.97 for "
                     "the quietest, the other 0.03 falling by 5× per model "
                     "((0.97, 0.025, 0.005) for three)")
     dwell_over_sense_tc: float = Field(
-        8.0, gt=0.0, description="time scale of the switching (E9), in units of 2/c2")
+        8.0, gt=0.0, description="time scale of the switching (D9), in units of 2/c2")
     sigma2_std0: float = Field(1e-3, ge=0.0, description="prior std of σ2 around the "
                                                          "parameters' value")
     sigma2_drift: float = Field(1e-5, ge=0.0, description="σ2 random walk: std per 2/c2")
@@ -78,11 +78,11 @@ class DynamicConfig(BaseModel):
     damping_std0_rel: float = Field(0.0, ge=0.0, description="prior std of c2 / c2 (0: held)")
     model_noise_rel: float = Field(
         1e-5, ge=0.0, description="process noise on Θ, relative to |Θ|, per √(2/c2): "
-                                  "what (E1) omits on the full equations")
+                                  "what (D1) omits on the full equations")
     r_floor_rel: float = Field(1e-6, ge=0.0, description="R ≥ (r_floor_rel·|Θ|)²")
     omega_std0_rel: float = Field(1.0, gt=0.0, description="prior std of ωz / |first value|")
     nis_memory_blocks: float = Field(
-        5.0, ge=1.0, description="memory of the innovation consistency λ (E8), blocks")
+        5.0, ge=1.0, description="memory of the innovation consistency λ (D8), blocks")
     settle_std_rel: float = Field(
         0.05, gt=0.0, description="'settling' while std(ωz) exceeds this × |ωz|")
     transient_ratio: float = Field(
@@ -129,12 +129,12 @@ class DynamicState:
     xs: Real  # (M, 7)
     ps: Real  # (M, 7, 7)
     mu: Real  # (M,)
-    prev: Real  # [τ, Re Φ, Im Φ, var Φ per component] of the last block, λ of (E8)
+    prev: Real  # [τ, Re Φ, Im Φ, var Φ per component] of the last block, λ of (D8)
     n_blocks: int = 1
 
 
 def model_constants(prm: GyroParams) -> Real:
-    """Constants of (E1) for the device."""
+    """Constants of (D1) for the device."""
     return np.asarray(env.constants(prm.p, prm.j4, prm.alpha2), dtype=np.float64)
 
 
@@ -147,7 +147,7 @@ def config_vector(cfg: DynamicConfig, prm: GyroParams) -> Real:
 
 
 def model_prior(cfg: DynamicConfig) -> Real:
-    """Stationary model probabilities π of (E9), normalised."""
+    """Stationary model probabilities π of (D9), normalised."""
     m = len(cfg.bandwidths_over_mech)
     if cfg.model_prior is not None:
         w: Real = np.array(cfg.model_prior, dtype=np.float64)
@@ -266,7 +266,7 @@ def _imm_kernel(
         var_phim = 0.25 * (var_phi + prev[3])
         th_mag2 = y0 * y0 + y1 * y1
         r = max(blocks[k, 6], kcfg[_K_RFLOOR] ** 2 * th_mag2, 1e-300)
-        # --- IMM mixing (E9): Π_ij = s π_j (i ≠ j), Π_ii = 1 − s (1 − π_i)
+        # --- IMM mixing (D9): Π_ij = s π_j (i ≠ j), Π_ii = 1 − s (1 − π_i)
         s = 1.0 - math.exp(-dt / kcfg[_K_DWELL]) if m > 1 else 0.0
         for j in range(m):
             c = 0.0
@@ -285,7 +285,7 @@ def _imm_kernel(
         c2 = xm[env.I_C2] if xm[env.I_C2] > 0.0 else kcfg[_K_C2REF]
         kmag2 = c2 * c2 + 4.0 * p_drive * p_drive
         b2 = g * g * p_drive * p_drive * (phim.real**2 + phim.imag**2) / kmag2
-        # --- per model: predict (E5)-(E6), update with the block's Θ
+        # --- per model: predict (D5)-(D6), update with the block's Θ
         for j in range(m):
             xj = x0[j]
             env.predict_mean(xj, phim, consts, dt, phi1, xp, f)
@@ -294,7 +294,7 @@ def _imm_kernel(
                 kcfg[_K_MODEL] * th_mag2)
             qc[0] = q_theta
             qc[1] = q_theta
-            q = wb[j] ** 6 * r * dt / max(b2, 1e-300)  # (E7)
+            q = wb[j] ** 6 * r * dt / max(b2, 1e-300)  # (D7)
             qc[env.I_OMEGA_DOT] = min(q, 1.0 / dt**3)
             qc[env.I_SIGMA2] = kcfg[_K_S2DRIFT]
             env.process_noise(fh, fmat, qc, dt, qmat)
@@ -342,7 +342,7 @@ def _imm_kernel(
                          + ka0 * (s00 * kb0 + s01 * kb1) + ka1 * (s01 * kb0 + s11 * kb1))
                     ps[j, a, b] = v
                     ps[j, b, a] = v
-        # --- innovation of the mixture prior (weights cbar): covariance matching (E8)
+        # --- innovation of the mixture prior (weights cbar): covariance matching (D8)
         e0 = 0.0
         e1 = 0.0
         for j in range(m):
@@ -376,7 +376,7 @@ def _imm_kernel(
             mu[j] = mu[j] / tot if tot > 0.0 else 1.0 / m
             mu[j] = max(mu[j], 1e-12)
         _combine(xs, ps, mu, xm, pm)
-        # --- outputs; transient test on Θ' of (E1) at the combined estimate
+        # --- outputs; transient test on Θ' of (D1) at the combined estimate
         env.rhs_jacobian(xm, phi, consts, f, jac)
         d0, d1 = f[0], f[1]
         c00 = 0.0
@@ -387,7 +387,7 @@ def _imm_kernel(
                 c00 += jac[0, a] * pm[a, b] * jac[0, b]
                 c01 += jac[0, a] * pm[a, b] * jac[1, b]
                 c11 += jac[1, a] * pm[a, b] * jac[1, b]
-        # the block's drive envelope enters Θ' of (E1) directly: its noise too
+        # the block's drive envelope enters Θ' of (D1) directly: its noise too
         wzm = xm[env.I_OMEGA]
         c2m = xm[env.I_C2] if xm[env.I_C2] > 0.0 else kcfg[_K_C2REF]
         vphi = g * g * p_drive * p_drive * wzm * wzm / (c2m * c2m + 4.0 * p_drive * p_drive)

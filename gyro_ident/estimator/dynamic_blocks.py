@@ -5,7 +5,7 @@ Symbols
 ==========  ================================================================
 Φ, Θ        block envelopes a1 e^{−iΨ1}, a2 e^{−iΨ2} (demodulator convention (59))
 ωz, σ2      the filter's mixture estimates (:mod:`gyro_ident.estimator.dynamic`)
-ρ           |Θ'|/((c2/2)|Θ|) of (E1) at the estimate: how far the sense envelope is
+ρ           |Θ'|/((c2/2)|Θ|) of (D1) at the estimate: how far the sense envelope is
             from a fixed point, in units of its own relaxation rate
 ==========  ================================================================
 

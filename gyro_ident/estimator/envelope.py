@@ -6,7 +6,7 @@ Symbols
 Φ, Θ        complex envelopes: φ ≈ Re(Φ e^{ipτ}), ϑ ≈ Re(Θ e^{ipτ}); Φ = a1 e^{−iΨ1},
             Θ = a2 e^{−iΨ2} in the demodulator's convention (59)
 p           drive frequency 1 + σ1 (26); w = 1 + σ2 (26)
-κ           2ip + c2, the envelope's inertia (E1)
+κ           2ip + c2, the envelope's inertia (D1)
 kq          quadrature stiffness: a sense force kq·φ in phase with the drive
             displacement (0 unless a device model gives it)
 g           1 − j4, Coriolis gain of (11)
@@ -21,29 +21,29 @@ Writing (11) with a quadrature term, ϑ̈ + c2ϑ̇ + (w² + j4ωz² − j4φ̇²
 term of first order in d/dτ,
 
     κ Θ' = −[(w² + j4ωz² − ¾α2|Θ|² − p² + i c2 p) Θ
-             − j4 p² (2|Φ|²Θ − Φ²Θ̄)/4 + (kq + i g p ωz) Φ]                    (E1)
+             − j4 p² (2|Φ|²Θ − Φ²Θ̄)/4 + (kq + i g p ωz) Φ]                    (D1)
 
 (only Θ'' is dropped: its relative size is |Θ'/Θ|/(2p), below 1e−2 even at 100× the
-mechanical bandwidth). At a fixed point (Θ' = 0) with α2 = j4 = kq = 0, (E1) is exactly
+mechanical bandwidth). At a fixed point (Θ' = 0) with α2 = j4 = kq = 0, (D1) is exactly
 the linear forced response Θ(w² − p² + i c2 p) = −i g p ωz Φ of
 :mod:`gyro_ident.estimator.identify`, whose imaginary part gives
 (1 − j4) ωz = −c2 a2/(a1 cos Δ): no (σ2 − 2) factor, whatever σ2 is. For small
-detunings, κ ≈ 2i and (E1) becomes Θ' ≈ −(c2/2 − i(σ2 − σ1))Θ − (g/2)ωz Φ, i.e. the
+detunings, κ ≈ 2i and (D1) becomes Θ' ≈ −(c2/2 − i(σ2 − σ1))Θ − (g/2)ωz Φ, i.e. the
 slow flow (51), (53) with the exact Coriolis factor.
 
-The rate model is an integrated random walk, ωz' = ω̇z, ω̇z' = white noise (E2);
-σ2' = white noise of small density (drift, E3); kq' = c2' = 0 (E4), held at known values
+The rate model is an integrated random walk, ωz' = ω̇z, ω̇z' = white noise (D2);
+σ2' = white noise of small density (drift, D3); kq' = c2' = 0 (D4), held at known values
 unless the configuration makes them states with a prior variance.
 
 Discretisation (local linearisation): with J = ∂f/∂x at the current estimate and the
 drive envelope held at the mean of the two blocks' values over the step T,
 
-    x⁺ = x + T φ1(JT) f(x),   F = exp(JT),   φ1(z) = (e^z − 1)/z                (E5)
+    x⁺ = x + T φ1(JT) f(x),   F = exp(JT),   φ1(z) = (e^z − 1)/z                (D5)
 
-(Taylor series to the fifth power; JT is small or nilpotent). A fixed point of (E1)
-(f = 0) is a fixed point of (E5) exactly, so the steady state of the filter is the exact
+(Taylor series to the fifth power; JT is small or nilpotent). A fixed point of (D1)
+(f = 0) is a fixed point of (D5) exactly, so the steady state of the filter is the exact
 linear relation above, independent of the step. Process noise: Simpson's rule on
-∫ F(s) Qc F(s)ᵀ ds over the step (E6).
+∫ F(s) Qc F(s)ᵀ ds over the step (D6).
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ def constants(p: float, j4: float, alpha2: float) -> Real:
 @numba.njit(cache=True, nogil=True)
 def _n_terms(x: Real, phi: complex, c: Real) -> tuple[complex, complex, complex, complex,
                                                       complex, complex, complex, complex]:
-    """N of (E1) (κΘ' = −N), κ and the partial derivatives of N."""
+    """N of (D1) (κΘ' = −N), κ and the partial derivatives of N."""
     p, j4, al2 = c[0], c[1], c[2]
     th = complex(x[0], x[1])
     wz, s2, kq, c2 = x[I_OMEGA], x[I_SIGMA2], x[I_KQ], x[I_C2]
@@ -88,7 +88,7 @@ def _n_terms(x: Real, phi: complex, c: Real) -> tuple[complex, complex, complex,
     ph2 = phi * phi
     mag2 = phi.real**2 + phi.imag**2
     drive = complex(kq, g * p * wz) * phi
-    big_n = aa * th - j4 * p * p * (2.0 * mag2 * th - ph2 * th.conjugate()) / 4.0 + drive  # (E1)
+    big_n = aa * th - j4 * p * p * (2.0 * mag2 * th - ph2 * th.conjugate()) / 4.0 + drive  # (D1)
     kappa = complex(c2, 2.0 * p)
     dn_re = aa - 1.5 * al2 * th.real * th - j4 * p * p * (2.0 * mag2 - ph2) / 4.0
     dn_im = aa * 1j - 1.5 * al2 * th.imag * th - j4 * p * p * 1j * (2.0 * mag2 + ph2) / 4.0
@@ -100,13 +100,13 @@ def _n_terms(x: Real, phi: complex, c: Real) -> tuple[complex, complex, complex,
 
 @numba.njit(cache=True, nogil=True)
 def rhs(x: Real, phi: complex, c: Real, out: Real) -> None:  # pragma: no cover - jitted
-    """f(x): (E1)-(E4) into ``out``."""
+    """f(x): (D1)-(D4) into ``out``."""
     big_n, kappa = _n_terms(x, phi, c)[:2]
-    d = -big_n / kappa  # (E1)
+    d = -big_n / kappa  # (D1)
     out[:] = 0.0
     out[0] = d.real
     out[1] = d.imag
-    out[I_OMEGA] = x[I_OMEGA_DOT]  # (E2)
+    out[I_OMEGA] = x[I_OMEGA_DOT]  # (D2)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -168,7 +168,7 @@ def _expm_phi(jt: Real, fmat: Real, phi1: Real, term: Real, tmp: Real) -> None: 
 def linearise(
     x: Real, phi: complex, c: Real, dt: float, fmat: Real, fh: Real, phi1: Real, work: Real,
 ) -> None:  # pragma: no cover - jitted
-    """F = exp(JT), exp(JT/2) and φ1(JT) at the state ``x`` (J = ∂f/∂x of (E1)-(E4)).
+    """F = exp(JT), exp(JT/2) and φ1(JT) at the state ``x`` (J = ∂f/∂x of (D1)-(D4)).
 
     ``work`` is scratch space of shape (5, n, n).
     """
@@ -196,7 +196,7 @@ def linearise(
 def predict_mean(
     x: Real, phi: complex, c: Real, dt: float, phi1: Real, x_out: Real, f: Real,
 ) -> None:  # pragma: no cover - jitted
-    """(E5): x⁺ = x + T φ1(JT) f(x); ``f`` is scratch of length n."""
+    """(D5): x⁺ = x + T φ1(JT) f(x); ``f`` is scratch of length n."""
     n = x.shape[0]
     rhs(x, phi, c, f)
     for i in range(n):
@@ -210,7 +210,7 @@ def predict_mean(
 def process_noise(
     fh: Real, fmat: Real, qc_diag: Real, dt: float, qmat: Real,
 ) -> None:  # pragma: no cover - jitted
-    """(E6) Simpson: Q = T/6 (Qc + 4 Fh Qc Fhᵀ + F Qc Fᵀ), Qc diagonal, Fh = exp(JT/2)."""
+    """(D6) Simpson: Q = T/6 (Qc + 4 Fh Qc Fhᵀ + F Qc Fᵀ), Qc diagonal, Fh = exp(JT/2)."""
     n = fh.shape[0]
     for i in range(n):
         for j in range(i, n):
@@ -227,7 +227,7 @@ def process_noise(
 def transition(
     x: Real, phi: complex, c: Real, dt: float, qc_diag: Real,
 ) -> tuple[Real, Real, Real]:
-    """(E5), (E6) at ``x``: predicted mean, F and Q (one call; the filter kernel uses the
+    """(D5), (D6) at ``x``: predicted mean, F and Q (one call; the filter kernel uses the
     parts)."""
     n = N_STATE
     x = np.asarray(x, dtype=np.float64)
@@ -241,7 +241,7 @@ def transition(
 
 
 def envelope_rate(x: Real, phi: complex, c: Real) -> tuple[float, float]:
-    """Θ' of (E1) at state ``x`` (for tests and documentation)."""
+    """Θ' of (D1) at state ``x`` (for tests and documentation)."""
     out = np.empty(N_STATE)
     rhs(np.asarray(x, dtype=np.float64), complex(phi), c, out)
     return float(out[0]), float(out[1])
