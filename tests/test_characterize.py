@@ -48,13 +48,20 @@ def test_white_rate_noise_stream_has_allan_n() -> None:
     assert allan_fit(x, dt).arw.value == pytest.approx(n_coef, rel=0.02)
 
 
-def test_static_chain_recovers_band_limited_white_rate_noise(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("method", "tol"), [("corrected", 0.04), ("dynamic", 0.15)])
+def test_static_chain_recovers_band_limited_white_rate_noise(
+        tmp_path: Path, method: str, tol: float) -> None:
     """ARW through device + readout: white rate noise below the drive frequency (a 200 Hz
     sequence, linearly interpolated: no content near 2p, see docs/characterize.md) of
-    coefficient N on a constant rate; σ_A of the published estimate is N/√τ."""
+    coefficient N on a constant rate; σ_A of the published estimate is N/√τ.
+
+    The quasi-static readout passes it within 4 %. The dynamic readout (bandwidth capped
+    at half the output Nyquist frequency) reads 3-15 % high for τ ≥ 40 time constants on
+    this wide-band input and its fitted ARW 20 % high: measured, documented in
+    docs/estimator.md, bounded here."""
     prm = preset("SET5").replace(omega1_rad_s=OMEGA1, c1=5e-3, c2=5e-3, f0=4.5e-5)
     n_coef, rate, step = 1e-3, 0.5, 0.005  # rad/√s (3.44 °/√h), rad/s, s
-    cfg = CampaignConfig(params=prm, static_s=120.0, window_periods=20.0, method="corrected")
+    cfg = CampaignConfig(params=prm, static_s=120.0, window_periods=20.0, method=method)
     duration = cfg.settle_s + cfg.static_s
     t = np.arange(0.0, duration + 1.0, step)
     w = rate + n_coef / math.sqrt(step) * np.random.default_rng(21).standard_normal(t.size)
@@ -71,10 +78,13 @@ def test_static_chain_recovers_band_limited_white_rate_noise(tmp_path: Path) -> 
     ratio = fit.adev / np.interp(fit.taus, ti, ai)
     band = (fit.taus >= 40 * cfg.tc_s) & (fit.taus <= cfg.static_s / 10)
     assert band.sum() >= 5
-    assert np.all(np.abs(ratio[band] - 1) < 0.04), ratio[band]  # the readout passes it 1:1
+    assert np.all(np.abs(ratio[band] - 1) < tol), ratio[band]  # the readout passes it 1:1
     assert fit.arw.bound == "measured"
     half = (fit.arw.high - fit.arw.low) / 2
-    assert abs(fit.arw.value - n_coef) < 3 * half, (fit.arw, n_coef)
+    if method == "corrected":
+        assert abs(fit.arw.value - n_coef) < 3 * half, (fit.arw, n_coef)
+    else:  # the dynamic readout's known excess on this input (fitted at its shortest τ)
+        assert abs(fit.arw.value / n_coef - 1) < 0.25, (fit.arw, n_coef)
 
 
 def test_static_result_units_and_startup() -> None:

@@ -160,9 +160,23 @@ def model_prior(cfg: DynamicConfig) -> Real:
     return out
 
 
-def bandwidths(cfg: DynamicConfig, prm: GyroParams) -> Real:
-    """ωb of each model in rad per unit τ."""
-    return np.array(cfg.bandwidths_over_mech, dtype=np.float64) * (0.5 * prm.c2)
+#: A model's rate bandwidth is capped at this fraction of the output's Nyquist frequency.
+ANTI_ALIAS_FRACTION = 0.5
+
+
+def bandwidths(cfg: DynamicConfig, prm: GyroParams, output_interval_tau: float | None = None,
+               ) -> Real:
+    """ωb of each model in rad per unit τ.
+
+    With ``output_interval_tau`` (τ between two published estimates) every ωb is capped at
+    ``ANTI_ALIAS_FRACTION`` × π/``output_interval_tau``: the published samples of a wider
+    filter would alias rate and pick-off noise above the output's Nyquist frequency into
+    the band (a 200 Hz white rate input read out every 40 ms had 1.9× its Allan deviation).
+    """
+    wb: Real = np.array(cfg.bandwidths_over_mech, dtype=np.float64) * (0.5 * prm.c2)
+    if output_interval_tau is not None and output_interval_tau > 0:
+        wb = np.minimum(wb, ANTI_ALIAS_FRACTION * math.pi / output_interval_tau)
+    return wb
 
 
 def dynamic_init(

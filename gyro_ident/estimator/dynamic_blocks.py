@@ -66,6 +66,7 @@ def run_filter(
     """Step the segment's dynamic filter over the blocks: its new state and one output row
     per block (``dyn.OUT``)."""
     prm = seg.prm
+    t_out = seg.demod.block_len * seg.dtau * cfg.output_decimation  # τ between outputs
     rows = _block_matrix(b)
     out = np.empty((b.size, len(dyn.OUT)))
     st = seg.dynamic
@@ -80,7 +81,7 @@ def run_filter(
     if start < b.size:
         st, out[start:] = dyn.dynamic_run(st, rows[start:], dyn.model_constants(prm),
                                           dyn.config_vector(cfg.dynamic, prm),
-                                          dyn.bandwidths(cfg.dynamic, prm),
+                                          dyn.bandwidths(cfg.dynamic, prm, t_out),
                                           dyn.model_prior(cfg.dynamic))
     return st, out
 
