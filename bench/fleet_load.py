@@ -4,16 +4,16 @@ Starts, as separate processes of our own commands on loopback (port 17530 by def
 ``gyro-ident router --config deploy/router.json5``, two ``gyro-estimator --fleet``
 clients and ``--sims`` ``gyro-sim`` clients sharing ``--gyros`` gyros (SET5 at
 ω1 = 2π·1 kHz, 20 samples per drive period = 20 kS/s per gyro, real-time pacing,
-1000-sample chunks = exactly one 50-period estimator window, so every chunk completes
-exactly one estimate whose ``seq`` is the chunk's). After a warm-up (every gyro
+1000-sample chunks = 50 drive periods; with the estimator's defaults (5-period blocks,
+every 2nd published) every chunk completes five estimates carrying the chunk's ``seq``;
+``--window-periods 50 --every 1`` gives one). After a warm-up (every gyro
 estimated), it measures for ``--measure`` seconds (``--quick``: 20 s; ``--minutes M``:
 M minutes) and prints, as its LAST line, one JSON object:
 
 ``gyros``, ``samples_per_s`` (samples behind the received estimates per second),
-``window_periods`` (``--window-periods``, passed to the estimators; 10 gives five
-estimates per chunk, five times the default rate), ``estimates_per_s``,
+``window_periods`` and ``every`` (passed to the estimators), ``estimates_per_s``,
 ``lost_estimates`` (estimates missing inside each gyro's received seq range, its two end
-chunks excluded: every chunk must give ``1000 / (20·window_periods)`` of them),
+chunks excluded: every chunk must give ``1000 / (20·window_periods·every)`` of them),
 ``duplicate_estimates`` (an estimate received twice: two owners), ``overflow`` (chunks
 the estimators dropped and counted, from their statuses), ``latency_p99_ms`` /
 ``latency_p50_ms`` (publish time of the chunk → publish time of its estimate, from the
@@ -46,6 +46,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from gyro_ident.estimator.methods import DEFAULT_OUTPUT_DECIMATION, DEFAULT_WINDOW_PERIODS
 from gyro_ident.nodes.estimator import decode_rate_attachment
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -81,7 +82,8 @@ class Proc:
 class RateTap:
     """Subscriber of gyro/*/rate keeping what the summary needs, per measurement phase."""
 
-    def __init__(self, session: zenoh.Session) -> None:
+    def __init__(self, session: zenoh.Session, every: int) -> None:
+        self.every = every  # blocks per published estimate
         self.lock = threading.Lock()
         self.measuring = False
         self.seen: set[str] = set()
@@ -106,7 +108,7 @@ class RateTap:
             if not self.measuring:
                 return
             self.seqs.setdefault(m["gyro_id"], []).append((int(m["seq"]), float(m["t"])))
-            self.samples += int(m.get("n_samples") or 0)
+            self.samples += int(m.get("n_samples") or 0) * self.every
             if att is not None:
                 self.latency_s.append(att[1] - att[0])
 
@@ -121,9 +123,15 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--sims", type=int, default=2, help="simulator processes")
     ap.add_argument("--engine", choices=("full", "msm"), default="full")
     ap.add_argument("--port", type=int, default=17530)
-    ap.add_argument("--window-periods", type=float, default=50.0, metavar="N",
-                    help="estimator window in drive periods (default 50: one estimate "
-                         "per chunk; 10: five)")
+    ap.add_argument("--window-periods", type=float, default=DEFAULT_WINDOW_PERIODS,
+                    metavar="N", help="estimator block in drive periods (default "
+                    f"{DEFAULT_WINDOW_PERIODS:g}, the estimator's)")
+    ap.add_argument("--every", type=int, default=DEFAULT_OUTPUT_DECIMATION, metavar="K",
+                    help="publish every K-th block (default "
+                    f"{DEFAULT_OUTPUT_DECIMATION}, the estimator's: with the default block, "
+                    "five estimates per 1000-sample chunk; --window-periods 50 --every 1 "
+                    "gives one)")
+    ap.add_argument("--method", default=None, help="estimator method (default its own)")
     ap.add_argument("--warmup-timeout", type=float, default=40.0)
     return ap.parse_args()
 
@@ -149,6 +157,8 @@ def main() -> int:
             procs.append(Proc("estimator", [
                 str(BIN / "gyro-estimator"), "--fleet", "--params", "SET5", "--node-name",
                 name, "--fold-check", "index", "--window-periods", repr(args.window_periods),
+                "--every", str(args.every),
+                *(["--method", args.method] if args.method else []),
                 *client], logs / f"{name}.log"))
         ids = [f"L{i:03d}" for i in range(args.gyros)]
         for k in range(args.sims):
@@ -163,7 +173,7 @@ def main() -> int:
         conf.insert_json5("connect/endpoints", json.dumps([ep]))
         conf.insert_json5("scouting/multicast/enabled", "false")
         session = zenoh.open(conf)
-        tap = RateTap(session)
+        tap = RateTap(session, args.every)
         deadline = time.monotonic() + args.warmup_timeout
         while len(tap.seen) < args.gyros:
             dead = [p.role for p in procs if p.p.poll() is not None]
@@ -188,7 +198,7 @@ def main() -> int:
             session.close()
         for p in reversed(procs):
             p.stop()
-    per_chunk = max(1, round(CHUNK / (20 * args.window_periods)))
+    per_chunk = max(1, round(CHUNK / (20 * args.window_periods * args.every)))
     lost = dup = 0
     for pairs in tap.seqs.values():
         uniq = set(pairs)
@@ -212,6 +222,7 @@ def main() -> int:
         "samples_per_s": round(tap.samples / window),
         "estimates": sum(len(s) for s in tap.seqs.values()),
         "window_periods": args.window_periods,
+        "every": args.every,
         "estimates_per_s": round(sum(len(s) for s in tap.seqs.values()) / window, 1),
         "lost_estimates": lost,
         "duplicate_estimates": dup,
