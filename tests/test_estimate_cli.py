@@ -76,3 +76,12 @@ def test_bad_method_and_missing_params_exit_2(tmp_path):
     res = _run(str(short), "--params", "SET5", "-o", str(out))
     assert res.returncode == 2 and "too short" in res.stderr
     assert out.read_text() == "precious\n" and not (tmp_path / "keep.jsonl.part").exists()
+
+
+def test_binary_file_is_refused_in_one_line(tmp_path):
+    blob = tmp_path / "blob.dat"
+    blob.write_bytes(bytes(range(256)) * 8)  # NUL bytes: not a text file
+    res = _run(str(blob), "--params", "SET5")
+    assert res.returncode == 2 and "binary data, not a CSV" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in res.stderr

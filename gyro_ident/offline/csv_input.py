@@ -194,13 +194,17 @@ def read_signal_csv(path: Path) -> SignalTable:
         raise UsageError(f"cannot read {path}: {err.strerror}") from None
     if data.startswith(b"\xef\xbb\xbf"):
         data = data[3:]
+    if b"\x00" in data[:65536]:
+        raise UsageError(f"{path}: binary data, not a CSV (expected a header 'tau,phi,theta' "
+                         "or 't,phi,theta'; an MCAP recording starts with its magic bytes)")
     nl = data.find(b"\n")
     first = (data if nl < 0 else data[:nl]).decode("utf-8", "replace").strip()
     header = [h.strip() for h in first.split(",")]
     unit = _HEADERS.get(tuple(header))  # type: ignore[arg-type]
     if unit is None:
+        shown = first if len(first) <= 60 else first[:57] + "..."
         raise UsageError(f"{path}:1: header must be 'tau,phi,theta' or 't,phi,theta', "
-                         f"got {first!r}")
+                         f"got {shown!r}")
     body = b"" if nl < 0 else data[nl + 1:]
     dropped = False
     if body and not body.endswith(b"\n"):
