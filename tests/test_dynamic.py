@@ -372,3 +372,31 @@ def test_bad_chunk_counted_and_settling_after_the_hole() -> None:
     assert st.counters.nonfinite == 1 and st.counters.resets == 1
     first_after = out[11][0]
     assert first_after.kalman_reset and "settling" in {x.code for x in first_after.warnings}
+
+
+def test_noise_free_zero_rate_input_never_raises() -> None:
+    """A perfect device at rest (ωz = 0, no noise): the sense envelope is ~0 and its block
+    variance 0: the innovation covariance must never become singular (no exception, finite
+    estimates of ωz = 0)."""
+    import math as _m
+
+    from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
+    from gyro_ident.params import preset
+
+    prm = preset("SET5")
+    cfg = EstimatorConfig(params=prm)
+    dtau = 2 * _m.pi / prm.p / 20
+    n = 4000
+    tau = np.arange(n * 5) * dtau
+    phi = 0.0025 * np.cos(prm.p * tau)
+    theta = np.zeros_like(phi)
+    st = initial_state("g")
+    got = []
+    for k in range(5):
+        st, est = step(st, Chunk(gyro_id="g", seq=k, t0=float(tau[k * n]), dt=dtau,
+                                 time_unit="tau", drive=phi[k * n:(k + 1) * n],
+                                 sense=theta[k * n:(k + 1) * n]), cfg)
+        got += est
+    assert got and st.counters.accepted == 5
+    assert all(_m.isfinite(e.omega_z) for e in got)
+    assert abs(got[-1].omega_z) < 1e-9

@@ -21,6 +21,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from gyro_ident.errors import UsageError
+from gyro_ident.estimator.methods import DEFAULT_WINDOW_PERIODS
 from gyro_ident.params import load_params
 from gyro_ident.validation import format_validation_error
 
@@ -73,8 +74,9 @@ def add_parser(subparsers: Any) -> None:
     est = p.add_argument_group("readout")
     est.add_argument("--method", default=None,
                      help="estimator method (default: the estimator's default)")
-    est.add_argument("--window-periods", type=float, default=50.0,
-                     help="demodulation window in drive periods (default 50)")
+    est.add_argument("--window-periods", type=float, default=DEFAULT_WINDOW_PERIODS,
+                     help="demodulation block in drive periods (default "
+                          f"{DEFAULT_WINDOW_PERIODS:g}, the estimator's)")
     camp = p.add_argument_group("campaign")
     camp.add_argument("--static-duration", type=float, default=None, metavar="S",
                       help="static (Allan) run, seconds (default 1800; --quick 60)")

@@ -195,7 +195,7 @@ def dynamic_init(
     s_wz = cfg.omega_std0_rel * max(abs(wz0), 1e-12)
     wb = float(bandwidths(cfg, prm)[-1])
     p0 = np.zeros((n, n))
-    r = max(var_theta, (cfg.r_floor_rel * abs(theta)) ** 2, 1e-300)
+    r = max(var_theta, (cfg.r_floor_rel * abs(theta)) ** 2, 1e-150)
     p0[0, 0] = p0[1, 1] = r
     p0[env.I_OMEGA, env.I_OMEGA] = s_wz**2
     p0[env.I_OMEGA_DOT, env.I_OMEGA_DOT] = (s_wz * wb) ** 2
@@ -238,7 +238,7 @@ def _combine(xs: Real, ps: Real, w: Real, x: Real, p: Real) -> None:  # pragma: 
                 p[a, b] += w[i] * (ps[i, a, b] + da * (xs[i, b] - x[b]))
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _imm_kernel(
     xs: Real, ps: Real, mu: Real, prev: Real, blocks: Real, consts: Real, kcfg: Real,
     wb: Real, prior: Real, out: Real,
@@ -279,7 +279,9 @@ def _imm_kernel(
         phim = 0.5 * (phi + complex(prev[1], prev[2]))
         var_phim = 0.25 * (var_phi + prev[3])
         th_mag2 = y0 * y0 + y1 * y1
-        r = max(blocks[k, 6], kcfg[_K_RFLOOR] ** 2 * th_mag2, 1e-300)
+        # floors: relative to |Θ|, and absolute (1e-150: its square stays a normal
+        # double, so det(S) below never underflows to 0 on a noise-free, zero-rate input)
+        r = max(blocks[k, 6], kcfg[_K_RFLOOR] ** 2 * th_mag2, 1e-150)
         # --- IMM mixing (D9): Π_ij = s π_j (i ≠ j), Π_ii = 1 − s (1 − π_i)
         s = 1.0 - math.exp(-dt / kcfg[_K_DWELL]) if m > 1 else 0.0
         for j in range(m):

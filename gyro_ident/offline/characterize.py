@@ -70,6 +70,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from gyro_ident.errors import UsageError
+from gyro_ident.estimator.methods import DEFAULT_WINDOW_PERIODS
 from gyro_ident.estimator.pipeline import EstimatorConfig
 from gyro_ident.estimator.warnings import WarningConfig
 from gyro_ident.offline.allan import DEG_H, AllanFit, allan_fit, noise_json
@@ -108,7 +109,8 @@ class CampaignConfig(BaseModel):
     samples_per_period: float = Field(20.0, gt=2.0)
     noise: NoiseConfig = Field(default_factory=lambda: NoiseConfig())
     method: str | None = Field(None, description="estimator method (None: its default)")
-    window_periods: float = Field(50.0, gt=0.0)
+    window_periods: float = Field(DEFAULT_WINDOW_PERIODS, gt=0.0,
+                                  description="demodulation block, drive periods")
     static_s: float = Field(1800.0, gt=0.0, description="static (Allan) run length, s")
     static_rate: float = Field(0.0, description="input rate of the static run, rad/s")
     settle_tc: float = Field(20.0, gt=0.0, description="start-up excluded, time constants")
