@@ -31,6 +31,7 @@ integration.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -67,143 +68,165 @@ def params_vector(prm: GyroParams) -> Real:
     )
 
 
-@njit(cache=True, nogil=True, fastmath={"contract"})
-def _full_kernel(
-    y: Real,
-    k0: int,
-    n: int,
-    dt: float,
-    substeps: int,
-    omega_z: Real,
-    sigma2: Real,
-    c1a: Real,
-    c2a: Real,
-    w1sq: Real,
-    prm: Real,
-    a: Real,
-    b: Real,
-    cos_tab: Real,
-    sin_tab: Real,
-    drive: Real,
-    pilot: Real,
-    pcos_tab: Real,
-    psin_tab: Real,
-    xi: Real,
-    out_phi: Real,
-    out_theta: Real,
-) -> None:  # pragma: no cover - compiled
-    """Fill ``out_*`` and advance ``y`` by ``n`` samples.
+def _build_kernel(closed: bool, quad: bool, pilot: bool, brown: bool) -> Callable[..., None]:
+    """The kernel of :meth:`FullEngine.run` with the device-error terms fixed at compile time.
 
-    ``drive`` = (closed, freq, amp, phase0, kb): with closed = 0 the paper's open-loop
-    f0 sin(pτ) from the sample index; else amp·sin(phase0 + freq·(τ − τ_kb)) (E1).
-    ``pilot`` = (fp, pp, ψp) (E2) (fp = 0: off); ``xi`` holds the Brownian forces
-    (n, substeps, 2) held over each substep (E5), or has zero length (off).
+    A term that is switched off is absent from the compiled loop (it would add an exact
+    zero), so the paper's device runs the loop of (10)-(11) alone. The flags are closure
+    constants: numba specialises on them and caches each variant on disk.
     """
-    p = prm[0]
-    f0 = prm[1]
-    al1 = prm[2]
-    al2 = prm[3]
-    j1 = prm[6]
-    j2 = prm[7]
-    j3 = prm[8]
-    j4 = prm[9]
-    kqs = prm[10]  # kq in (E2)
-    kqd = j3 * kqs  # j3 kq in (E1)
-    closed = drive[0] != 0.0
-    freq = drive[1]
-    phase0 = drive[3]
-    kb = int(drive[4])
-    if closed:
-        f0 = drive[2]
-    fp = pilot[0]
-    pp = pilot[1]
-    psi_p = pilot[2]
-    has_pilot = fp != 0.0
-    has_xi = xi.shape[0] > 0
-    extra = kqs != 0.0 or has_pilot or has_xi
-    ns = b.shape[0]
-    h = dt / substeps
-    kq = np.empty((ns, 4))
-    x0 = y[0]
-    x1 = y[1]
-    x2 = y[2]
-    x3 = y[3]
-    spp = 0.0
-    cpp = 0.0
-    xi1 = 0.0
-    xi2 = 0.0
-    for m in range(n):
-        out_phi[m] = x0
-        out_theta[m] = x2
-        tau_k = (k0 + m) * dt
+
+    @njit(cache=True, nogil=True, fastmath={"contract"})
+    def kernel(
+        y: Real,
+        k0: int,
+        n: int,
+        dt: float,
+        substeps: int,
+        omega_z: Real,
+        sigma2: Real,
+        c1a: Real,
+        c2a: Real,
+        w1sq: Real,
+        prm: Real,
+        a: Real,
+        b: Real,
+        cos_tab: Real,
+        sin_tab: Real,
+        drive: Real,
+        pilot_v: Real,
+        pcos_tab: Real,
+        psin_tab: Real,
+        xi: Real,
+        out_phi: Real,
+        out_theta: Real,
+    ) -> None:  # pragma: no cover - compiled
+        """Fill ``out_*`` and advance ``y`` by ``n`` samples.
+
+        ``drive`` = (closed, freq, amp, phase0, kb): open loop, the paper's f0 sin(pτ) from
+        the sample index; closed, amp·sin(phase0 + freq·(τ − τ_kb)) (E1).
+        ``pilot_v`` = (fp, pp, ψp) (E2); ``xi`` the Brownian forces (n, substeps, 2) held
+        over each substep (E5).
+        """
+        p = prm[0]
+        f0 = prm[1]
+        al1 = prm[2]
+        al2 = prm[3]
+        j1 = prm[6]
+        j2 = prm[7]
+        j3 = prm[8]
+        j4 = prm[9]
+        kqs = prm[10]  # kq in (E2)
+        kqd = j3 * kqs  # j3 kq in (E1)
+        freq = drive[1]
+        phase0 = drive[3]
+        kb = int(drive[4])
         if closed:
-            th = phase0 + freq * ((k0 + m - kb) * dt)
-            sp = math.sin(th)
-            cp = math.cos(th)
-        else:
-            sp = math.sin(p * tau_k)
-            cp = math.cos(p * tau_k)
-        if has_pilot:
-            spp = math.sin(pp * tau_k + psi_p)
-            cpp = math.cos(pp * tau_k + psi_p)
-        wz = omega_z[m]
-        c1 = c1a[m]
-        c2 = c2a[m]
-        w = 1.0 + sigma2[m]  # w = 1 + σ2 (26)
-        kphi = w1sq[m] + j1 * wz * wz  # (10); (1 + ε1)² + j1ωz² in (E1)
-        kth = w * w + j4 * wz * wz  # (11)
-        g1 = (j2 - j3) * wz  # (10)
-        g2 = (1.0 - j4) * wz  # (11)
-        for s in range(substeps):
-            if has_xi:
-                xi1 = xi[m, s, 0]
-                xi2 = xi[m, s, 1]
-            for i in range(ns):
-                u0 = x0
-                u1 = x1
-                u2 = x2
-                u3 = x3
-                for jj in range(i):
-                    aij = a[i, jj] * h
-                    u0 += aij * kq[jj, 0]
-                    u1 += aij * kq[jj, 1]
-                    u2 += aij * kq[jj, 2]
-                    u3 += aij * kq[jj, 3]
-                # sin of the drive phase at the stage time, rotated from its value at τ_k
-                force = f0 * (sp * cos_tab[s, i] + cp * sin_tab[s, i])
-                e1 = (  # (10)
-                    kphi * u0 - al1 * u0 * u0 * u0 + (c1 + 2.0 * j2 * u2 * u3) * u1
-                    + g1 * u3 - force
-                )
-                e2 = (  # (11)
-                    (kth - j4 * u1 * u1) * u2 - al2 * u2 * u2 * u2 + c2 * u3 + g2 * u1
-                )
-                if extra:
-                    ptone = fp * (spp * pcos_tab[s, i] + cpp * psin_tab[s, i])
-                    e1 = e1 + kqd * u2 - xi1  # (E1)
-                    e2 = e2 + kqs * u0 - ptone - xi2  # (E2)
-                kq[i, 0] = u1
-                kq[i, 1] = -e1
-                kq[i, 2] = u3
-                kq[i, 3] = -e2
-            d0 = 0.0
-            d1 = 0.0
-            d2 = 0.0
-            d3 = 0.0
-            for i in range(ns):
-                bi = b[i]
-                d0 += bi * kq[i, 0]
-                d1 += bi * kq[i, 1]
-                d2 += bi * kq[i, 2]
-                d3 += bi * kq[i, 3]
-            x0 += h * d0
-            x1 += h * d1
-            x2 += h * d2
-            x3 += h * d3
-    y[0] = x0
-    y[1] = x1
-    y[2] = x2
-    y[3] = x3
+            f0 = drive[2]
+        fp = pilot_v[0]
+        pp = pilot_v[1]
+        psi_p = pilot_v[2]
+        ns = b.shape[0]
+        h = dt / substeps
+        kq = np.empty((ns, 4))
+        x0 = y[0]
+        x1 = y[1]
+        x2 = y[2]
+        x3 = y[3]
+        spp = 0.0
+        cpp = 0.0
+        xi1 = 0.0
+        xi2 = 0.0
+        for m in range(n):
+            out_phi[m] = x0
+            out_theta[m] = x2
+            tau_k = (k0 + m) * dt
+            if closed:
+                th = phase0 + freq * ((k0 + m - kb) * dt)
+                sp = math.sin(th)
+                cp = math.cos(th)
+            else:
+                sp = math.sin(p * tau_k)
+                cp = math.cos(p * tau_k)
+            if pilot:
+                spp = math.sin(pp * tau_k + psi_p)
+                cpp = math.cos(pp * tau_k + psi_p)
+            wz = omega_z[m]
+            c1 = c1a[m]
+            c2 = c2a[m]
+            w = 1.0 + sigma2[m]  # w = 1 + σ2 (26)
+            kphi = w1sq[m] + j1 * wz * wz  # (10); (1 + ε1)² + j1ωz² in (E1)
+            kth = w * w + j4 * wz * wz  # (11)
+            g1 = (j2 - j3) * wz  # (10)
+            g2 = (1.0 - j4) * wz  # (11)
+            for s in range(substeps):
+                if brown:
+                    xi1 = xi[m, s, 0]
+                    xi2 = xi[m, s, 1]
+                for i in range(ns):
+                    u0 = x0
+                    u1 = x1
+                    u2 = x2
+                    u3 = x3
+                    for jj in range(i):
+                        aij = a[i, jj] * h
+                        u0 += aij * kq[jj, 0]
+                        u1 += aij * kq[jj, 1]
+                        u2 += aij * kq[jj, 2]
+                        u3 += aij * kq[jj, 3]
+                    # sin of the drive phase at the stage time, rotated from its value at τ_k
+                    force = f0 * (sp * cos_tab[s, i] + cp * sin_tab[s, i])
+                    e1 = (  # (10)
+                        kphi * u0 - al1 * u0 * u0 * u0 + (c1 + 2.0 * j2 * u2 * u3) * u1
+                        + g1 * u3 - force
+                    )
+                    e2 = (  # (11)
+                        (kth - j4 * u1 * u1) * u2 - al2 * u2 * u2 * u2 + c2 * u3 + g2 * u1
+                    )
+                    if quad:
+                        e1 = e1 + kqd * u2  # (E1)
+                        e2 = e2 + kqs * u0  # (E2)
+                    if pilot:
+                        e2 = e2 - fp * (spp * pcos_tab[s, i] + cpp * psin_tab[s, i])  # (E2)
+                    if brown:
+                        e1 = e1 - xi1  # (E1)
+                        e2 = e2 - xi2  # (E2)
+                    kq[i, 0] = u1
+                    kq[i, 1] = -e1
+                    kq[i, 2] = u3
+                    kq[i, 3] = -e2
+                d0 = 0.0
+                d1 = 0.0
+                d2 = 0.0
+                d3 = 0.0
+                for i in range(ns):
+                    bi = b[i]
+                    d0 += bi * kq[i, 0]
+                    d1 += bi * kq[i, 1]
+                    d2 += bi * kq[i, 2]
+                    d3 += bi * kq[i, 3]
+                x0 += h * d0
+                x1 += h * d1
+                x2 += h * d2
+                x3 += h * d3
+        y[0] = x0
+        y[1] = x1
+        y[2] = x2
+        y[3] = x3
+
+    return kernel
+
+
+_KERNELS: dict[tuple[bool, bool, bool, bool], Callable[..., None]] = {}
+
+
+def _kernel(closed: bool, quad: bool, pilot: bool, brown: bool) -> Callable[..., None]:
+    """The compiled kernel variant for these switched-on terms (built once per process)."""
+    key = (closed, quad, pilot, brown)
+    fn = _KERNELS.get(key)
+    if fn is None:
+        fn = _KERNELS[key] = _build_kernel(*key)
+    return fn
 
 
 @dataclass(frozen=True)
@@ -318,11 +341,12 @@ class FullEngine:
         w1sq = (1.0 + eps1) * (1.0 + eps1) if inp.eps1 is not None else np.ones(n)
         cos_tab, sin_tab = self._cos, self._sin
         drive = np.zeros(5)
+        closed = inp.drive is not None
         if inp.drive is not None:
             seg = inp.drive
             drive[:] = (1.0, seg.freq, seg.amp, seg.phase0, float(seg.k_start))
             cos_tab, sin_tab = self._stage_tables(float(seg.freq))
-        xi = np.zeros((0, self.substeps, 2))
+        xi = _NO_XI
         brown = inp.densities(n)
         if brown is not None:
             dens, rng = brown
@@ -332,10 +356,15 @@ class FullEngine:
         y = np.array(state.y, dtype=np.float64)
         phi = np.empty(n)
         theta = np.empty(n)
-        _full_kernel(y, state.k, n, self.dt_tau, self.substeps, wz, s2, c1, c2, w1sq,
-                     self._prm, _A, _B, cos_tab, sin_tab, drive, self._pilot, self._pcos,
-                     self._psin, np.ascontiguousarray(xi), phi, theta)
+        kernel = _kernel(closed, self._prm[10] != 0.0, self._pilot[0] != 0.0,
+                         brown is not None)
+        kernel(y, state.k, n, self.dt_tau, self.substeps, wz, s2, c1, c2, w1sq, self._prm,
+               _A, _B, cos_tab, sin_tab, drive, self._pilot,
+               self._pcos, self._psin, np.ascontiguousarray(xi), phi, theta)
         return FullState(state.k + n, y), phi, theta
+
+
+_NO_XI = np.zeros((0, 1, 2))  # the Brownian forces when off (never read)
 
 
 def _per_sample(values: Real, n: int, name: str) -> Real:
