@@ -22,6 +22,13 @@ Measures
     ``realtime_factor_with_noise`` with every noise term on.
 ``msm_realtime_factor``
     The same for the ``msm`` engine.
+``realtime_factor_default``, ``msm_realtime_factor_default``
+    Each engine through :class:`sim_node.simulation.GyroSimulation` in the default
+    configuration (the paper's device: none of the device-error terms on).
+``realtime_factor_all_terms``, ``msm_realtime_factor_all_terms``
+    The same with every device-error term on (``all_terms`` in the JSON lists them):
+    quadrature 100 °/s, Brownian force noise, a sense pilot tone, the PLL + AGC drive and
+    a temperature ramp of σ2, c1, c2 and the drive resonance.
 ``gyros_x_samples_per_s``
     :class:`sim_node.simulation.MultiGyroSimulation` with 1, 2, 4, 8 gyroscopes (threads =
     min(gyros, CPUs)): gyros × samples per wall second.
@@ -52,6 +59,13 @@ import scipy
 
 from gyro_ident.model.reference import integrate_full
 from gyro_ident.params import GyroParams, preset
+from sim_node.device_errors import (
+    BrownianConfig,
+    PilotConfig,
+    TemperatureConfig,
+    kq_from_quadrature_rate,
+)
+from sim_node.drive import DriveConfig
 from sim_node.engines import FullEngine, MsmEngine
 from sim_node.noise import NoiseConfig
 from sim_node.simulation import GyroSimulation, MultiGyroSimulation, SimConfig
@@ -175,9 +189,43 @@ def _sim_config(engine: str = "full", noise: NoiseConfig | None = None) -> SimCo
     return SimConfig(params=prm, engine=engine, fs_hz=fs, noise=noise or NoiseConfig())  # type: ignore[arg-type]
 
 
+QUADRATURE_DEG_S = 100.0
+THERMAL_VARIANCE_RAD2 = 1e-14
+RAMP_K = 40.0
+#: The device-error terms of :func:`_all_terms_config` (reported as ``all_terms``).
+ALL_TERMS = {
+    "quadrature_deg_s": QUADRATURE_DEG_S,
+    "brownian_thermal_variance_rad2": THERMAL_VARIANCE_RAD2,
+    "pilot": "amplitude 0.1 f0 at p + 3 c2",
+    "drive": "pll-agc",
+    "temperature": f"ramp 0 -> {RAMP_K:g} K over 4 s: sigma2 +5e-4, c1 +10 %, Q +20 %, "
+                   "eps1 2e-4",
+}
+
+
+def _all_terms_config(engine: str) -> SimConfig:
+    """SET1 at 20 samples per period with every device-error term on (:data:`ALL_TERMS`)."""
+    base = _sim_config(engine)
+    prm = base.params
+    assert prm.omega1_rad_s is not None
+    prm = prm.replace(kq=kq_from_quadrature_rate(
+        prm, math.radians(QUADRATURE_DEG_S) / prm.omega1_rad_s))
+    return SimConfig.model_validate({
+        **dict(base),
+        "params": prm,
+        "pilot": PilotConfig(amplitude=0.1 * prm.f0, frequency=prm.p + 3.0 * prm.c2),
+        "brownian": BrownianConfig(thermal_variance_rad2=THERMAL_VARIANCE_RAD2),
+        "drive": DriveConfig(mode="pll-agc"),
+        "temperature": TemperatureConfig(
+            profile=f"ramp:0,0,4,{RAMP_K}", sigma2_per_k=5e-4 / RAMP_K,
+            c1_per_k=0.1 / RAMP_K, c2_per_k=(1.0 / 1.2 - 1.0) / RAMP_K,
+            drive_detuning_per_k=2e-4 / RAMP_K),
+    })
+
+
 def realtime_simulation(seconds: float, noise: NoiseConfig | None = None,
-                        label: str = "sim") -> float:
-    cfg = _sim_config(noise=noise)
+                        label: str = "sim", config: SimConfig | None = None) -> float:
+    cfg = config if config is not None else _sim_config(noise=noise)
     n = int(0.1 / cfg.dt)
     chunks = round(seconds / 0.1)
 
@@ -230,6 +278,8 @@ def main(argv: list[str] | None = None) -> int:
     run_full(preset("SET5"), 50)
     realtime("msm", 0.01, 0.005)
     realtime_simulation(0.2, NoiseConfig(bias_instability=1.0, rate_random_walk=1.0), "warm")
+    for engine in ("full", "msm"):
+        realtime_simulation(0.2, label="warm", config=_all_terms_config(engine))
 
     result: dict[str, object] = {"quick": args.quick, "samples_per_period": SPP}
     spans, devs, speedups, scipy_info = {}, {}, {}, {}
@@ -264,9 +314,15 @@ def main(argv: list[str] | None = None) -> int:
                         bias_instability=0.01, rate_random_walk=0.01, adc_bits=20,
                         adc_full_scale=0.05, sigma2_drift_per_s=1e-5)
     rt_noise = realtime_simulation(2.0, noisy, label="noise")
+    rt_all = realtime_simulation(2.0, label="all_terms", config=_all_terms_config("full"))
+    rt_msm_default = realtime_simulation(20.0, label="msm_default", config=_sim_config("msm"))
+    rt_msm_all = realtime_simulation(20.0, label="msm_all_terms",
+                                     config=_all_terms_config("msm"))
     gyros, gyros_cpu = multi_gyro((1, 2, 4, 8), chunks=3 if args.quick else 10)
     print(f"realtime: full {rt:.0f}x, simulation {rt_sim:.0f}x, with noise {rt_noise:.0f}x, "
           f"msm {rt_msm:.0f}x", file=sys.stderr)
+    print(f"simulation, default vs all device-error terms: full {rt_sim:.0f}x vs "
+          f"{rt_all:.0f}x, msm {rt_msm_default:.0f}x vs {rt_msm_all:.0f}x", file=sys.stderr)
 
     result.update(
         speedup_vs_scipy=min(speedups.values()),
@@ -278,9 +334,18 @@ def main(argv: list[str] | None = None) -> int:
         clock="CPU time of the simulating thread(s); wall-clock figures under 'wall'",
         wall={"realtime_factor": WALL["realtime_full"], "msm_realtime_factor":
               WALL["realtime_msm"], "realtime_factor_simulation": WALL["sim"],
-              "realtime_factor_with_noise": WALL["noise"]},
+              "realtime_factor_with_noise": WALL["noise"],
+              "realtime_factor_default": WALL["sim"],
+              "realtime_factor_all_terms": WALL["all_terms"],
+              "msm_realtime_factor_default": WALL["msm_default"],
+              "msm_realtime_factor_all_terms": WALL["msm_all_terms"]},
         realtime_factor_simulation=rt_sim,
         realtime_factor_with_noise=rt_noise,
+        realtime_factor_default=rt_sim,
+        realtime_factor_all_terms=rt_all,
+        msm_realtime_factor_default=rt_msm_default,
+        msm_realtime_factor_all_terms=rt_msm_all,
+        all_terms=ALL_TERMS,
         rel_dev_by_set=devs,
         reference_span_tau=spans,
         speedup_by_set=speedups,
