@@ -73,7 +73,8 @@ def _build_kernel(closed: bool, quad: bool, pilot: bool, brown: bool) -> Callabl
 
     A term that is switched off is absent from the compiled loop (it would add an exact
     zero), so the paper's device runs the loop of (10)-(11) alone. The flags are closure
-    constants: numba specialises on them and caches each variant on disk.
+    constants: numba specialises on them and caches each variant on disk. The tableau
+    (``_A``, ``_B``, 12 stages) is compiled in as constants, A·h formed once per call.
     """
 
     @njit(cache=True, nogil=True, fastmath={"contract"})
@@ -89,8 +90,6 @@ def _build_kernel(closed: bool, quad: bool, pilot: bool, brown: bool) -> Callabl
         c2a: Real,
         w1sq: Real,
         prm: Real,
-        a: Real,
-        b: Real,
         cos_tab: Real,
         sin_tab: Real,
         drive: Real,
@@ -126,8 +125,12 @@ def _build_kernel(closed: bool, quad: bool, pilot: bool, brown: bool) -> Callabl
         fp = pilot_v[0]
         pp = pilot_v[1]
         psi_p = pilot_v[2]
-        ns = b.shape[0]
+        ns = _NS
         h = dt / substeps
+        ah = np.empty((ns, ns))
+        for i in range(ns):
+            for jj in range(i):
+                ah[i, jj] = _A[i, jj] * h  # A·h: the stage weights, hoisted out of the loop
         kq = np.empty((ns, 4))
         x0 = y[0]
         x1 = y[1]
@@ -169,7 +172,7 @@ def _build_kernel(closed: bool, quad: bool, pilot: bool, brown: bool) -> Callabl
                     u2 = x2
                     u3 = x3
                     for jj in range(i):
-                        aij = a[i, jj] * h
+                        aij = ah[i, jj]
                         u0 += aij * kq[jj, 0]
                         u1 += aij * kq[jj, 1]
                         u2 += aij * kq[jj, 2]
@@ -200,7 +203,7 @@ def _build_kernel(closed: bool, quad: bool, pilot: bool, brown: bool) -> Callabl
                 d2 = 0.0
                 d3 = 0.0
                 for i in range(ns):
-                    bi = b[i]
+                    bi = _B[i]
                     d0 += bi * kq[i, 0]
                     d1 += bi * kq[i, 1]
                     d2 += bi * kq[i, 2]
@@ -359,7 +362,7 @@ class FullEngine:
         kernel = _kernel(closed, self._prm[10] != 0.0, self._pilot[0] != 0.0,
                          brown is not None)
         kernel(y, state.k, n, self.dt_tau, self.substeps, wz, s2, c1, c2, w1sq, self._prm,
-               _A, _B, cos_tab, sin_tab, drive, self._pilot,
+               cos_tab, sin_tab, drive, self._pilot,
                self._pcos, self._psin, np.ascontiguousarray(xi), phi, theta)
         return FullState(state.k + n, y), phi, theta
 
