@@ -163,6 +163,18 @@ class TemperatureSamples:
         self.config = config
         self.prm = prm
         self.profile = None if config is None else config.parsed(physical)
+        self._constant: tuple[int, tuple[Real, Real, Real, Real]] | None = None
+
+    def _constants(self, n: int) -> tuple[Real, Real, Real, Real]:
+        """c1, c2, ε1 = 0 and T = NaN for ``n`` samples without a scenario (read-only,
+        kept for the last ``n``: chunks mostly have one size)."""
+        if self._constant is None or self._constant[0] != n:
+            arrays = (np.full(n, self.prm.c1), np.full(n, self.prm.c2), np.zeros(n),
+                      np.full(n, math.nan))
+            for arr in arrays:
+                arr.setflags(write=False)
+            self._constant = (n, arrays)
+        return self._constant[1]
 
     @property
     def active(self) -> bool:
@@ -174,14 +186,14 @@ class TemperatureSamples:
         prm, cfg = self.prm, self.config
         n = t.shape[0]
         if cfg is None or self.profile is None:
-            return (sigma2_base, np.full(n, prm.c1), np.full(n, prm.c2), np.zeros(n),
-                    np.full(n, math.nan))
+            return (sigma2_base, *self._constants(n))
         dt_k = self.profile.values(t)
         s2 = sigma2_base + cfg.sigma2_per_k * dt_k  # (E9)
         c1 = prm.c1 * (1.0 + cfg.c1_per_k * dt_k)  # (E9)
         c2 = prm.c2 * (1.0 + cfg.c2_per_k * dt_k)  # (E9)
         eps1 = cfg.drive_detuning_per_k * dt_k  # (E9)
-        if np.any(c1 < 0.0) or np.any(c2 < 0.0) or np.any(1.0 + s2 <= 0.0):
+        # on the minima (1 + x rounds monotonically; a NaN compares false as in np.any)
+        if n and (c1.min() < 0.0 or c2.min() < 0.0 or 1.0 + s2.min() <= 0.0):
             raise ParameterError("temperature scenario drives c1, c2 below 0 or w = 1 + σ2 "
                                  "to <= 0: check the coefficients and the profile")
         return s2, c1, c2, eps1, cfg.reference_k + dt_k
