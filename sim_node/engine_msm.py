@@ -37,6 +37,7 @@ import cmath
 import functools
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -225,82 +226,111 @@ def _msm_fill(
         o2[i] = br * cr - bi * sr + (v0r + s * v1r) * c3 - (v0i + s * v1i) * s3  # (56)
 
 
-@njit(cache=True, nogil=True, fastmath={"contract"})
-def _msm_kernel(
-    k0: int,
-    n: int,
-    big_m: int,
-    dt: float,
-    amp: Complex,
-    coef: Complex,
-    omega_z: Real,
-    sigma2: Real,
-    c1a: Real,
-    c2a: Real,
-    eps1a: Real,
-    prm_in: Real,
-    drive: Real,
-    pilot: Real,
-    kicks: Real,
-    dens: Real,
-    tabs: Real,
-    out_phi: Real,
-    out_theta: Real,
-    seen: Real,
-) -> None:  # pragma: no cover - compiled
-    """Fill ``out_*``; ``amp`` (A at the next step start) and ``coef`` are updated in place.
-
-    ``drive`` = (closed, freq, amp, phase0, kb): with closed ≠ 0 the rotating frame follows
-    the drive phase θ(τ) = phase0 + freq·(τ − τ_kb) (σ1 → freq − 1, f0 → amp, (E7));
-    ``pilot`` = (fp, pp, ψp); ``kicks`` one row of four normals per slow step started here
-    and ``dens`` (n, 2) the Brownian densities D1, D2 (zero rows: off). ``seen`` receives
-    the largest |A|, |ωz| and |σ2| used (for the validity guard).
+def _build_msm_kernel(closed: bool, temp: bool, pilot: bool, brown: bool
+                      ) -> Callable[..., None]:
+    """The kernel of :meth:`MsmEngine.run` with the switched-on terms fixed at compile time
+    (closure constants, one cached variant each): what is off is not in the loop.
     """
-    prm = prm_in.copy()
-    off = 0.0
-    if drive[0] != 0.0:
-        prm[0] = drive[1] - 1.0
-        prm[1] = drive[2]
-        off = drive[3] - drive[1] * (drive[4] * dt)
-    p = 1.0 + prm[0]  # (26)
-    hh = big_m * dt
-    fp = pilot[0]
-    pilot0 = -0.5 * fp * cmath.exp(1j * pilot[2])  # (E6)
-    dpil = pilot[1] - p
-    rot = cmath.exp(0.5j * dpil * hh)
-    has_kicks = kicks.shape[0] > 0
-    has_temp = c1a.shape[0] > 0
-    row = 0
-    m = 0
-    while m < n:
-        k = k0 + m
-        j = k % big_m
-        if j == 0:
-            wz = omega_z[m]
-            s2 = sigma2[m]
-            if has_temp:
-                prm[4] = c1a[m]
-                prm[5] = c2a[m]
-                prm[11] = eps1a[m]
-            pil = 0j
-            if fp != 0.0:
-                pil = pilot0 * cmath.exp(1j * (dpil * (k * dt) - off))
-            kick1 = 0j
-            kick2 = 0j
-            if has_kicks:
-                g1 = math.sqrt(dens[m, 0] * hh)  # (E6): Re, Im variance D·H each
-                g2 = math.sqrt(dens[m, 1] * hh)
-                kick1 = g1 * complex(kicks[row, 0], kicks[row, 1])
-                kick2 = g2 * complex(kicks[row, 2], kicks[row, 3])
-                row += 1
-            _msm_step(amp, coef, wz, s2, hh, prm, pil, rot, kick1, kick2)
-            seen[0] = max(seen[0], abs(amp[0]), abs(amp[1]))
-            seen[1] = max(seen[1], abs(wz))
-            seen[2] = max(seen[2], abs(s2))
-        z0 = cmath.exp(1j * (p * ((k - j) * dt) + off))  # e^{iθ} at the step start
-        cnt = min(big_m - j, n - m)
-        _msm_fill(coef, z0, tabs, j, cnt, out_phi[m:m + cnt], out_theta[m:m + cnt])
-        m += cnt
+
+    @njit(cache=True, nogil=True, fastmath={"contract"})
+    def kernel(
+        k0: int,
+        n: int,
+        big_m: int,
+        dt: float,
+        amp: Complex,
+        coef: Complex,
+        omega_z: Real,
+        sigma2: Real,
+        c1a: Real,
+        c2a: Real,
+        eps1a: Real,
+        prm_in: Real,
+        drive: Real,
+        pilot_v: Real,
+        kicks: Real,
+        dens: Real,
+        tabs: Real,
+        out_phi: Real,
+        out_theta: Real,
+        seen: Real,
+    ) -> None:  # pragma: no cover - compiled
+        """Fill ``out_*``; ``amp`` (A at the next step start) and ``coef`` are updated in place.
+
+        ``drive`` = (closed, freq, amp, phase0, kb): with closed ≠ 0 the rotating frame follows
+        the drive phase θ(τ) = phase0 + freq·(τ − τ_kb) (σ1 → freq − 1, f0 → amp, (E7));
+        ``pilot_v`` = (fp, pp, ψp); ``kicks`` one row of four normals per slow step started here
+        and ``dens`` (n, 2) the Brownian densities D1, D2 (zero rows: off). ``seen`` receives
+        the largest |A|, |ωz| and |σ2| used (for the validity guard).
+        """
+        prm = prm_in.copy() if closed or temp else prm_in  # written below only then
+        off = 0.0
+        if closed:
+            prm[0] = drive[1] - 1.0
+            prm[1] = drive[2]
+            off = drive[3] - drive[1] * (drive[4] * dt)
+        p = 1.0 + prm[0]  # (26)
+        hh = big_m * dt
+        fp = pilot_v[0]
+        pilot0 = 0j
+        dpil = 0.0
+        rot = 1.0 + 0j
+        if pilot:
+            pilot0 = -0.5 * fp * cmath.exp(1j * pilot_v[2])  # (E6)
+            dpil = pilot_v[1] - p
+            rot = cmath.exp(0.5j * dpil * hh)
+        row = 0
+        m = 0
+        while m < n:
+            k = k0 + m
+            j = k % big_m
+            if j == 0:
+                wz = omega_z[m]
+                s2 = sigma2[m]
+                if temp:
+                    prm[4] = c1a[m]
+                    prm[5] = c2a[m]
+                    prm[11] = eps1a[m]
+                pil = 0j
+                if pilot:
+                    pil = pilot0 * cmath.exp(1j * (dpil * (k * dt) - off))
+                kick1 = 0j
+                kick2 = 0j
+                if brown:
+                    g1 = math.sqrt(dens[m, 0] * hh)  # (E6): Re, Im variance D·H each
+                    g2 = math.sqrt(dens[m, 1] * hh)
+                    kick1 = g1 * complex(kicks[row, 0], kicks[row, 1])
+                    kick2 = g2 * complex(kicks[row, 2], kicks[row, 3])
+                    row += 1
+                _msm_step(amp, coef, wz, s2, hh, prm, pil, rot, kick1, kick2)
+                seen[0] = max(seen[0], abs(amp[0]), abs(amp[1]))
+                seen[1] = max(seen[1], abs(wz))
+                seen[2] = max(seen[2], abs(s2))
+            z0 = cmath.exp(1j * (p * ((k - j) * dt) + off))  # e^{iθ} at the step start
+            cnt = min(big_m - j, n - m)
+            _msm_fill(coef, z0, tabs, j, cnt, out_phi[m:m + cnt], out_theta[m:m + cnt])
+            m += cnt
+
+    return kernel
+
+
+_KERNELS: dict[tuple[bool, bool, bool, bool], Callable[..., None]] = {}
+
+
+def _msm_kernel(closed: bool, temp: bool, pilot: bool, brown: bool) -> Callable[..., None]:
+    """The compiled kernel variant for these switched-on terms (built once per process)."""
+    key = (closed, temp, pilot, brown)
+    fn = _KERNELS.get(key)
+    if fn is None:
+        fn = _KERNELS[key] = _build_msm_kernel(*key)
+    return fn
+
+
+# the inputs of :func:`_msm_kernel` for terms that are off (the kernel never writes them)
+_NONE_1D = np.zeros(0)
+_OPEN_LOOP = np.zeros(5)
+_NO_KICKS = np.zeros((0, 4))
+_NO_DENSITIES = np.zeros((0, 2))
 
 
 def msm_validity_reasons(prm: GyroParams) -> list[str]:
@@ -364,6 +394,7 @@ class MsmEngine:
         self.dt_tau = float(dt_tau)
         self._pilot = np.array(pilot if pilot is not None else (0.0, 0.0, 0.0),
                                dtype=np.float64)
+        self._has_pilot = bool(self._pilot[0] != 0.0)
         if self._pilot[0] != 0.0 and abs(self._pilot[1] - params.p) > 0.05:
             raise ParameterError(
                 f"msm engine: the pilot frequency {self._pilot[1]:.6g} is "
@@ -447,21 +478,21 @@ class MsmEngine:
         inp = NO_INPUTS if inputs is None else inputs
         prm = self.params
         if inp.c1 is None and inp.c2 is None and inp.eps1 is None:
-            c1 = c2 = eps1 = np.zeros(0)  # constants of the parameters: nothing to update
+            c1 = c2 = eps1 = _NONE_1D  # constants of the parameters: nothing to update
         else:
             c1, c2, eps1 = inp.damping_and_detuning(n, prm.c1, prm.c2)
-        drive = np.zeros(5)
+        drive = _OPEN_LOOP
         tabs = self._tabs
         if inp.drive is not None:
             seg = inp.drive
             if seg.k_start % self.step_samples or seg.k_start > state.k:
                 raise ParameterError("msm engine: a drive segment must start on a slow step "
                                      f"(multiples of {self.step_samples} samples)")
-            drive[:] = (1.0, seg.freq, seg.amp, seg.phase0, float(seg.k_start))
+            drive = np.array((1.0, seg.freq, seg.amp, seg.phase0, float(seg.k_start)))
             tabs = self._tabs_for(float(seg.freq))
-        kicks = np.zeros((0, 4))
-        dens = np.zeros((0, 2))
-        brown = inp.densities(n)
+        kicks = _NO_KICKS
+        dens = _NO_DENSITIES
+        brown = None if inp.brownian_d is None else inp.densities(n)
         if brown is not None:
             dens, rng = brown
             big_m = self.step_samples
@@ -472,8 +503,10 @@ class MsmEngine:
         phi = np.empty(n)
         theta = np.empty(n)
         seen = np.zeros(3)
-        _msm_kernel(state.k, n, self.step_samples, self.dt_tau, amp, coef, wz, s2, c1, c2,
-                    eps1, self._prm, drive, self._pilot, kicks, dens, tabs, phi, theta, seen)
+        kernel = _msm_kernel(inp.drive is not None, c1.shape[0] > 0, self._has_pilot,
+                             brown is not None)
+        kernel(state.k, n, self.step_samples, self.dt_tau, amp, coef, wz, s2, c1, c2, eps1,
+               self._prm, drive, self._pilot, kicks, dens, tabs, phi, theta, seen)
         self._check_amplitude(float(seen[0]), float(seen[1]), float(seen[2]))
         return MsmState(state.k + n, amp, coef), phi, theta
 
