@@ -30,6 +30,7 @@ integration.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -68,13 +69,15 @@ def params_vector(prm: GyroParams) -> Real:
     )
 
 
-def _build_kernel(closed: bool, quad: bool, pilot: bool, brown: bool) -> Callable[..., None]:
+@functools.cache
+def _kernel(closed: bool, quad: bool, pilot: bool, brown: bool) -> Callable[..., None]:
     """The kernel of :meth:`FullEngine.run` with the device-error terms fixed at compile time.
 
     A term that is switched off is absent from the compiled loop (it would add an exact
     zero), so the paper's device runs the loop of (10)-(11) alone. The flags are closure
-    constants: numba specialises on them and caches each variant on disk. The tableau
-    (``_A``, ``_B``, 12 stages) is compiled in as constants, A·h formed once per call.
+    constants: numba specialises on them; each variant is built once per process and cached
+    on disk. The tableau (``_A``, ``_B``, 12 stages) is compiled in as constants, A·h formed
+    once per call.
     """
 
     @njit(cache=True, nogil=True, fastmath={"contract"})
@@ -218,18 +221,6 @@ def _build_kernel(closed: bool, quad: bool, pilot: bool, brown: bool) -> Callabl
         y[3] = x3
 
     return kernel
-
-
-_KERNELS: dict[tuple[bool, bool, bool, bool], Callable[..., None]] = {}
-
-
-def _kernel(closed: bool, quad: bool, pilot: bool, brown: bool) -> Callable[..., None]:
-    """The compiled kernel variant for these switched-on terms (built once per process)."""
-    key = (closed, quad, pilot, brown)
-    fn = _KERNELS.get(key)
-    if fn is None:
-        fn = _KERNELS[key] = _build_kernel(*key)
-    return fn
 
 
 @dataclass(frozen=True)

@@ -226,10 +226,11 @@ def _msm_fill(
         o2[i] = br * cr - bi * sr + (v0r + s * v1r) * c3 - (v0i + s * v1i) * s3  # (56)
 
 
-def _build_msm_kernel(closed: bool, temp: bool, pilot: bool, brown: bool
-                      ) -> Callable[..., None]:
+@functools.cache
+def _msm_kernel(closed: bool, temp: bool, pilot: bool, brown: bool) -> Callable[..., None]:
     """The kernel of :meth:`MsmEngine.run` with the switched-on terms fixed at compile time
-    (closure constants, one cached variant each): what is off is not in the loop.
+    (closure constants; each variant built once per process and cached on disk): what is
+    off is not in the loop.
     """
 
     @njit(cache=True, nogil=True, fastmath={"contract"})
@@ -312,18 +313,6 @@ def _build_msm_kernel(closed: bool, temp: bool, pilot: bool, brown: bool
             m += cnt
 
     return kernel
-
-
-_KERNELS: dict[tuple[bool, bool, bool, bool], Callable[..., None]] = {}
-
-
-def _msm_kernel(closed: bool, temp: bool, pilot: bool, brown: bool) -> Callable[..., None]:
-    """The compiled kernel variant for these switched-on terms (built once per process)."""
-    key = (closed, temp, pilot, brown)
-    fn = _KERNELS.get(key)
-    if fn is None:
-        fn = _KERNELS[key] = _build_msm_kernel(*key)
-    return fn
 
 
 # the inputs of :func:`_msm_kernel` for terms that are off (the kernel never writes them)
