@@ -384,6 +384,7 @@ class MsmEngine:
         self._pilot = np.array(pilot if pilot is not None else (0.0, 0.0, 0.0),
                                dtype=np.float64)
         self._has_pilot = bool(self._pilot[0] != 0.0)
+        self._paper_kernel = _msm_kernel(False, False, self._has_pilot, False)  # no inputs
         if self._pilot[0] != 0.0 and abs(self._pilot[1] - params.p) > 0.05:
             raise ParameterError(
                 f"msm engine: the pilot frequency {self._pilot[1]:.6g} is "
@@ -466,7 +467,7 @@ class MsmEngine:
                     f"{name} must have one value per sample ({n}), got shape {arr.shape}")
         inp = NO_INPUTS if inputs is None else inputs
         prm = self.params
-        if inp.c1 is None and inp.c2 is None and inp.eps1 is None:
+        if inputs is None or (inp.c1 is None and inp.c2 is None and inp.eps1 is None):
             c1 = c2 = eps1 = _NONE_1D  # constants of the parameters: nothing to update
         else:
             c1, c2, eps1 = inp.damping_and_detuning(n, prm.c1, prm.c2)
@@ -492,8 +493,9 @@ class MsmEngine:
         phi = np.empty(n)
         theta = np.empty(n)
         seen = np.zeros(3)
-        kernel = _msm_kernel(inp.drive is not None, c1.shape[0] > 0, self._has_pilot,
-                             brown is not None)
+        kernel = (self._paper_kernel if inputs is None else
+                  _msm_kernel(inp.drive is not None, c1.shape[0] > 0, self._has_pilot,
+                              brown is not None))
         kernel(state.k, n, self.step_samples, self.dt_tau, amp, coef, wz, s2, c1, c2, eps1,
                self._prm, drive, self._pilot, kicks, dens, tabs, phi, theta, seen)
         self._check_amplitude(float(seen[0]), float(seen[1]), float(seen[2]))
