@@ -169,7 +169,7 @@ def test_imm_kernel_matches_filterpy() -> None:
     th = b.a2 * np.exp(-1j * b.psi2)
     rows = np.column_stack([b.tau_mid, phi.real, phi.imag, th.real, th.imag, b.var_a1,
                             b.var_a2])
-    cfg = dyn.DynamicConfig(dwell_over_sense_tc=0.05)
+    cfg = dyn.DynamicConfig(dwell_over_sense_tc=0.05, change_mu=0.3, change_arm_mu=0.6)
     told = prm.replace(sigma2=0.0)
     st0 = dyn.dynamic_init(cfg, told, rows[0, 0], complex(phi[0]), rows[0, 5], complex(th[0]),
                            rows[0, 6], 7e-4)
@@ -192,6 +192,8 @@ def test_imm_kernel_matches_filterpy() -> None:
     imm = IMMEstimator(filters, st0.mu.copy(), trans)
     prev = rows[0]
     n = env.N_STATE
+    restarts = 0
+    left = 0
     for k, row in enumerate(rows[1:]):
         ctx["dt"] = row[0] - prev[0]
         ctx["phim"] = 0.5 * (complex(row[1], row[2]) + complex(prev[1], prev[2]))
@@ -208,12 +210,31 @@ def test_imm_kernel_matches_filterpy() -> None:
             f.R = np.eye(2) * ctx["r"]
         imm.predict()
         imm.update(row[3:5].copy())
+        # (D10), outside filterpy's IMM: computed here with numpy
+        left = cfg.change_restarts if imm.mu[0] > cfg.change_arm_mu else left
+        if (left >= 1 and imm.mu[0] < cfg.change_mu
+                and out[k, dyn.OUT["nis_lambda"]] < cfg.change_lambda_max):
+            left -= 1
+            restarts += 1
+            w = 1 + int(np.argmax(imm.mu[1:]))
+            p_new = filters[w].P.copy()
+            p_new[3, :] = p_new[:, 3] = 0.0
+            p_new[3, 3] = filters[0].P[3, 3]
+            x_new = filters[w].x.copy()
+            x_new[3] = 0.0
+            filters[0].x, filters[0].P = x_new, p_new
+            moved = cfg.change_share * imm.mu[w]
+            imm.mu[0] += moved
+            imm.mu[w] -= moved
+            imm._compute_mixing_probabilities()
+            imm._compute_state_estimate()
         assert imm.x[2] == pytest.approx(out[k, dyn.OUT["omega_z"]], rel=1e-9)
         inflation = max(1.0, out[k, dyn.OUT["nis_lambda"]])  # (D8), outside filterpy's IMM
         assert imm.P[2, 2] == pytest.approx(out[k, dyn.OUT["var_omega_z"]] / inflation,
                                             rel=1e-7)
         assert imm.mu[0] == pytest.approx(out[k, dyn.OUT["mu_quiet"]], rel=1e-7, abs=1e-12)
         prev = row
+    assert 1 <= restarts < len(rows) // 2, restarts  # (D10) was exercised
 
 
 def test_solve_ivp_step_tracked() -> None:
@@ -372,3 +393,65 @@ def test_bad_chunk_counted_and_settling_after_the_hole() -> None:
     assert st.counters.nonfinite == 1 and st.counters.resets == 1
     first_after = out[11][0]
     assert first_after.kalman_reset and "settling" in {x.code for x in first_after.warnings}
+
+
+def test_change_detector_restart_against_numpy() -> None:
+    """(D10) on given model states: armed while μ_0 > arm; nothing above the threshold or
+    unarmed; armed and below it the quiet model takes the most probable model's mean and
+    covariance with ω̇z = 0 (its own variance, uncorrelated) and ``share`` of its
+    probability, and disarms (expected values computed here with numpy)."""
+    rng = np.random.default_rng(1)
+    n = env.N_STATE
+    xs = rng.standard_normal((3, n))
+    a = rng.standard_normal((3, n, n))
+    ps = np.einsum("kij,klj->kil", a, a) + np.eye(n)
+    armed = np.zeros(1)
+    mu = np.array([0.2, 0.3, 0.5])
+    x1, p1, m1 = xs.copy(), ps.copy(), mu.copy()
+    assert not dyn.restart_quiet(x1, p1, m1, 0.1, 0.5, 0.6, 1.0, armed, True)
+    assert np.array_equal(x1, xs) and np.array_equal(p1, ps) and np.array_equal(m1, mu)
+    assert armed[0] == 0.0
+    mu = np.array([1e-4, 0.7 - 1e-4, 0.3])
+    x1, p1, m1 = xs.copy(), ps.copy(), mu.copy()
+    assert not dyn.restart_quiet(x1, p1, m1, 1e-3, 0.25, 0.6, 1.0, armed, True)  # not armed
+    assert np.array_equal(x1, xs) and np.array_equal(m1, mu)
+    assert not dyn.restart_quiet(x1, p1, np.array([0.7, 0.2, 0.1]), 1e-3, 0.25, 0.6, 1.0,
+                                 armed, True)
+    assert armed[0] == 1.0
+    # armed but the innovations inconsistent (λ large): no restart, the count kept
+    assert not dyn.restart_quiet(x1, p1, m1, 1e-3, 0.25, 0.6, 1.0, armed, False)
+    assert armed[0] == 1.0 and np.array_equal(x1, xs) and np.array_equal(m1, mu)
+    assert dyn.restart_quiet(x1, p1, m1, 1e-3, 0.25, 0.6, 1.0, armed, True)
+    assert armed[0] == 0.0
+    want_x = xs[1].copy()
+    want_x[3] = 0.0
+    want_p = ps[1].copy()
+    want_p[3, :] = 0.0
+    want_p[:, 3] = 0.0
+    want_p[3, 3] = ps[0, 3, 3]
+    assert np.array_equal(x1[0], want_x) and np.array_equal(p1[0], want_p)
+    assert np.array_equal(x1[1:], xs[1:]) and np.array_equal(p1[1:], ps[1:])
+    assert m1 == pytest.approx([1e-4 + 0.25 * mu[1], 0.75 * mu[1], 0.3], rel=1e-15)
+    # the count spent: a second low μ_0 does nothing; with n_max = 2 a second one restarts
+    x2, p2, m2 = x1.copy(), p1.copy(), np.array([1e-4, 0.2, 0.8 - 1e-4])
+    assert not dyn.restart_quiet(x2, p2, m2, 1e-3, 1.0, 0.6, 1.0, armed, True)
+    armed[0] = 0.0
+    m2 = np.array([0.7, 0.2, 0.1])
+    assert not dyn.restart_quiet(x2, p2, m2, 1e-3, 1.0, 0.6, 2.0, armed, True)
+    assert armed[0] == 2.0
+    for left in (1.0, 0.0):
+        m2 = np.array([1e-4, 0.2, 0.8 - 1e-4])
+        assert dyn.restart_quiet(x2, p2, m2, 1e-3, 1.0, 0.6, 2.0, armed, True)
+        assert armed[0] == left
+    assert not dyn.restart_quiet(x2, p2, np.array([1e-4, 0.2, 0.8 - 1e-4]), 1e-3, 1.0, 0.6,
+                                 2.0, armed, True)
+    # the most probable of the others is the source, whichever index it has
+    armed[0] = 1.0
+    x1, p1, m1 = xs.copy(), ps.copy(), np.array([1e-4, 0.2, 0.8 - 1e-4])
+    assert dyn.restart_quiet(x1, p1, m1, 1e-3, 1.0, 0.6, 1.0, armed, True)
+    assert np.array_equal(x1[0, :3], xs[2, :3]) and m1[2] == 0.0
+
+
+def test_change_detector_config_checked() -> None:
+    with pytest.raises(ValueError, match="change_mu must be below change_arm_mu"):
+        dyn.DynamicConfig(change_mu=0.3, change_arm_mu=0.2)

@@ -87,6 +87,24 @@ class DynamicConfig(BaseModel):
         0.05, gt=0.0, description="'settling' while std(ωz) exceeds this × |ωz|")
     transient_ratio: float = Field(
         0.01, gt=0.0, description="'transient' when |Θ'| > this × (c2/2)|Θ| and significant")
+    change_mu: float = Field(
+        0.01, ge=0.0, lt=0.5,
+        description="change detector (D10): when the quiet model's probability falls below "
+                    "this, it restarts from the most probable model's mean and covariance "
+                    "(0: off)")
+    change_arm_mu: float = Field(
+        0.2, gt=0.0, lt=1.0,
+        description="(D10) is armed while the quiet model's probability exceeds this")
+    change_restarts: int = Field(
+        3, ge=1, le=100, description="(D10): restarts allowed per departure from a "
+                                     "constant rate (re-armed when the quiet model wins)")
+    change_lambda_max: float = Field(
+        3.0, gt=0.0, description="(D10) restarts only while λ of (D8) is below this (the "
+                                 "winning model explains the innovations)")
+    change_share: float = Field(
+        0.5, ge=0.0, le=1.0,
+        description="(D10): the fraction of the winning model's probability handed to the "
+                    "restarted quiet model")
 
     @field_validator("bandwidths_over_mech")
     @classmethod
@@ -108,6 +126,8 @@ class DynamicConfig(BaseModel):
                 self.bandwidths_over_mech):
             raise ValueError("model_prior needs one weight per bandwidth "
                              f"({len(self.bandwidths_over_mech)})")
+        if self.change_mu >= self.change_arm_mu:
+            raise ValueError("change_mu must be below change_arm_mu")
         return self
 
 
@@ -118,7 +138,8 @@ OUT = {name: i for i, name in enumerate((
 _N_OUT = len(OUT)
 
 #: Configuration vector layout passed to the kernel.
-_K_DWELL, _K_S2DRIFT, _K_MODEL, _K_RFLOOR, _K_C2REF, _K_NISMEM = range(6)
+(_K_DWELL, _K_S2DRIFT, _K_MODEL, _K_RFLOOR, _K_C2REF, _K_NISMEM, _K_CHMU, _K_CHSHARE, _K_CHARM,
+ _K_CHN, _K_CHLAM) = range(11)
 
 
 @dataclass(frozen=True)
@@ -129,7 +150,8 @@ class DynamicState:
     xs: Real  # (M, 7)
     ps: Real  # (M, 7, 7)
     mu: Real  # (M,)
-    prev: Real  # [τ, Re Φ, Im Φ, var Φ per component] of the last block, λ of (D8)
+    prev: Real  # [τ, Re Φ, Im Φ, var Φ per component] of the last block, λ of (D8),
+    #             the change detector's arming (D10)
     n_blocks: int = 1
 
 
@@ -143,7 +165,10 @@ def config_vector(cfg: DynamicConfig, prm: GyroParams) -> Real:
     tc = 2.0 / prm.c2 if prm.c2 > 0 else 1e12
     return np.array([cfg.dwell_over_sense_tc * tc, cfg.sigma2_drift**2 / tc,
                      cfg.model_noise_rel**2 / tc, cfg.r_floor_rel, prm.c2,
-                     1.0 / cfg.nis_memory_blocks], dtype=np.float64)
+                     1.0 / cfg.nis_memory_blocks, cfg.change_mu, cfg.change_share,
+                     cfg.change_arm_mu, float(cfg.change_restarts),
+                     cfg.change_lambda_max],
+                    dtype=np.float64)
 
 
 def model_prior(cfg: DynamicConfig) -> Real:
@@ -204,7 +229,7 @@ def dynamic_init(
     p0[env.I_C2, env.I_C2] = (cfg.damping_std0_rel * prm.c2) ** 2
     return DynamicState(
         xs=np.repeat(x[None, :], m, axis=0), ps=np.repeat(p0[None, :, :], m, axis=0),
-        mu=np.full(m, 1.0 / m), prev=np.array([tau, phi.real, phi.imag, var_phi, 1.0]))
+        mu=np.full(m, 1.0 / m), prev=np.array([tau, phi.real, phi.imag, var_phi, 1.0, 0.0]))
 
 
 def dynamic_run(
@@ -236,6 +261,43 @@ def _combine(xs: Real, ps: Real, w: Real, x: Real, p: Real) -> None:  # pragma: 
             da = xs[i, a] - x[a]
             for b in range(n):
                 p[a, b] += w[i] * (ps[i, a, b] + da * (xs[i, b] - x[b]))
+
+
+@numba.njit(cache=True, nogil=True)
+def restart_quiet(xs: Real, ps: Real, mu: Real, threshold: float, share: float, arm: float,
+                  n_max: float, armed: Real, consistent: bool) -> bool:  # pragma: no cover - jitted
+    """Change detector (D10) on the model probabilities ``mu`` (after the update).
+
+    While the quiet model 0 wins (μ_0 > ``arm``) the detector is armed with ``n_max``
+    restarts (``armed[0]``, the count left). If one is left, μ_0 < ``threshold`` and the
+    innovations are ``consistent`` (λ of (D8) small: the winner explains the data), it is
+    spent and model 0 restarts from the most probable model w:
+    x_0 = x_w and P_0 = P_w, except that ω̇z = 0 with the quiet model's own variance and no
+    correlation (the hypothesis of a new constant-rate segment); it takes
+    ``share`` of w's probability (μ_0 += share μ_w, μ_w −= share μ_w). Returns whether it
+    restarted.
+    """
+    m = mu.shape[0]
+    if mu[0] > arm:
+        armed[0] = n_max
+    if m < 2 or armed[0] < 1.0 or not mu[0] < threshold or not consistent:
+        return False
+    armed[0] -= 1.0
+    w = 1
+    for j in range(2, m):
+        if mu[j] > mu[w]:
+            w = j
+    hold = ps[0, env.I_OMEGA_DOT, env.I_OMEGA_DOT]
+    xs[0, :] = xs[w, :]
+    ps[0, :, :] = ps[w, :, :]
+    xs[0, env.I_OMEGA_DOT] = 0.0
+    ps[0, env.I_OMEGA_DOT, :] = 0.0
+    ps[0, :, env.I_OMEGA_DOT] = 0.0
+    ps[0, env.I_OMEGA_DOT, env.I_OMEGA_DOT] = hold
+    moved = share * mu[w]
+    mu[0] += moved
+    mu[w] -= moved
+    return True
 
 
 @numba.njit(cache=True, nogil=True)
@@ -389,6 +451,8 @@ def _imm_kernel(
         for j in range(m):
             mu[j] = mu[j] / tot if tot > 0.0 else 1.0 / m
             mu[j] = max(mu[j], 1e-12)
+        restart_quiet(xs, ps, mu, kcfg[_K_CHMU], kcfg[_K_CHSHARE], kcfg[_K_CHARM],
+                      kcfg[_K_CHN], prev[5:6], prev[4] < kcfg[_K_CHLAM])  # (D10)
         _combine(xs, ps, mu, xm, pm)
         # --- outputs; transient test on Θ' of (D1) at the combined estimate
         env.rhs_jacobian(xm, phi, consts, f, jac)
