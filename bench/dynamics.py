@@ -17,9 +17,12 @@ bandwidth c2/2, both in τ):
   Ω from 0.1 to 100 × c2/2; gain = fitted amplitude of the estimate at Ω over A (least
   squares on sin, cos, constant, after a settling time); the −3 dB point is where the gain
   first falls below 1/√2 (log interpolation). The Bode plot goes to ``--plot``.
-* ``settle_1pct_over_sense_tc``: steps of ±50 % after 3 (2/c2) at constant rate from the
-  settled state; the time until the estimate stays within 1 % of the new rate, the WORST
-  of the steps.
+* ``settle_1pct_over_sense_tc``: steps of ωz by ×1.5 and ×1/1.5 ("±50 %") after 3 (2/c2)
+  at constant rate from the settled state; the time until the estimate stays within 1 %
+  of the new rate, the WORST of the two steps (and seeds). ``..._by_step``: the same for
+  every factor of ``STEPS`` (+50 %, −33 %, +100 %, −50 %, +10 %, −9 %);
+  ``..._no_change_detector``: the ±50 % key with the change detector (D10) off
+  (``change_mu`` = 0), in the same run.
 * ``z3_frac``: mixed scenario (start-up, step, ramp, sine at 10 × c2/2, σ2 drifting by
   3e−4): the fraction of all estimates with |error| > 3 published std.
 * ``noise_over_quasistatic``: std of the estimate over the constant segment 8-12 (2/c2)
@@ -28,7 +31,8 @@ bandwidth c2/2, both in τ):
   one output interval's samples alone (M samples, var ≥ ωz²(2σ²/M)(1/a1² + 1/a2²), as in
   bench/accuracy.py); the filter remembers more than one interval, so it may go below 1.
 * ``us_per_estimate``: process CPU time of ``pipeline.step`` per published estimate
-  (dynamic, constant segment, 4000-sample chunks), everything included.
+  (dynamic, mixed scenario, 4000-sample chunks), everything included;
+  ``..._no_change_detector``: the same run with (D10) off, side by side.
 """
 
 from __future__ import annotations
@@ -60,9 +64,12 @@ TC = 2.0 / PRM.c2
 DYNAMIC: dict[str, object] = {}
 
 
-def run(sig: Signals, method: str, chunk: int = 4000) -> tuple[np.ndarray, ...]:
-    """(τ, ωz, std) of every estimate and the CPU seconds spent in ``step``."""
-    cfg = EstimatorConfig(params=TOLD, method=method, dynamic=DYNAMIC)
+def run(sig: Signals, method: str, chunk: int = 4000, dynamic: dict[str, object] | None = None,
+        ) -> tuple[np.ndarray, ...]:
+    """(τ, ωz, std) of every estimate and the CPU seconds spent in ``step``; ``dynamic``
+    overrides :data:`DYNAMIC`."""
+    cfg = EstimatorConfig(params=TOLD, method=method,
+                          dynamic=DYNAMIC if dynamic is None else {**DYNAMIC, **dynamic})
     st = initial_state("bench")
     tau, w, sd = [], [], []
     cpu = 0.0
@@ -115,27 +122,41 @@ def bandwidth_3db(ratios: list[float], gains: list[float]) -> float:
     return float(ratios[-1]) if gains[-1] >= lim else float(ratios[0])
 
 
-def settle_times(seeds: list[int]) -> list[float]:
-    """Time (in 2/c2) after each step until the estimate stays within 1 %."""
+#: Step factors of the settling test: the first two are the ±50 % steps of the key.
+STEPS = (1.5, 1.0 / 1.5, 2.0, 0.5, 1.1, 1.0 / 1.1)
+
+#: The change detector (D10) switched off: the filter as it was without it.
+NO_CHANGE_DETECTOR: dict[str, object] = {"change_mu": 0.0}
+
+
+def settle_times(seeds: list[int], factors: tuple[float, ...],
+                 dynamic: dict[str, object] | None = None) -> dict[float, float]:
+    """Time (in 2/c2) after each step until the estimate stays within 1 %, worst of the
+    seeds, per step factor."""
     t_step = 3.0 * TC
-    out = []
-    for seed in seeds:
-        for factor in (1.5, 1.0 / 1.5):
+    out: dict[float, float] = {}
+    for factor in factors:
+        for seed in seeds:
             sig = full_signals(PRM, t_step + 2.5 * TC, lambda t, f=factor: np.where(
                 t < t_step, W0, f * W0), noise=NOISE, seed=seed, samples_per_period=SPP,
                 settled=True)
-            tau, w, _, _ = run(sig, "dynamic")
+            tau, w, _, _ = run(sig, "dynamic", dynamic=dynamic)
             tr = sig.truth_at(tau)
             m = tau > t_step
             bad = np.abs(w[m] / tr[m] - 1.0) > 0.01
             last = tau[m][np.where(bad)[0][-1]] if bad.any() else t_step
-            out.append(float((last - t_step) / TC))
+            out[factor] = max(out.get(factor, 0.0), float((last - t_step) / TC))
     return out
 
 
-def mixed(seed: int) -> tuple[float, float, float, float, float]:
+def step_label(factor: float) -> str:
+    """``+50%`` for 1.5, ``-33%`` for 1/1.5."""
+    return f"{100 * (factor - 1):+.0f}%"
+
+
+def mixed(seed: int) -> tuple[float, float, float, float, float, float]:
     """z3 fraction on the mixed scenario; constant-segment noise of both methods, the CRLB
-    and the CPU cost per estimate (dynamic)."""
+    and the CPU cost per estimate (dynamic, and without the change detector (D10))."""
     t1, t2, t3, t4, end = 12 * TC, 14 * TC, 16 * TC, 18 * TC, 21 * TC
     om = 10.0 * MECH
 
@@ -148,6 +169,7 @@ def mixed(seed: int) -> tuple[float, float, float, float, float]:
     sig = full_signals(PRM, end, wz, sigma2=lambda t: 3e-4 + 3e-4 * t / end, noise=NOISE,
                        seed=seed, samples_per_period=SPP)
     tau, w, sd, cpu = run(sig, "dynamic")
+    cpu_before = float(run(sig, "dynamic", dynamic=NO_CHANGE_DETECTOR)[3])  # side by side
     tr = sig.truth_at(tau)
     z3 = float(np.mean(np.abs(w - tr) > 3.0 * sd))
     const = (tau > 8 * TC) & (tau < t1)  # the start-up (a10 = 0.005) has decayed
@@ -163,7 +185,8 @@ def mixed(seed: int) -> tuple[float, float, float, float, float]:
     _, b = demod_step(demod_init(PRM.p, sig.dtau, 0.0, 5.0), sig.phi[sel], sig.theta[sel])
     a1, a2 = float(np.mean(b.a1)), float(np.mean(b.a2))
     crlb = W0 * math.sqrt(2 * NOISE**2 / (2 * m_blk) * (1 / a1**2 + 1 / a2**2))
-    return z3, noise_dyn / noise_qs, noise_dyn / crlb, float(cpu) / tau.size * 1e6, crlb
+    return (z3, noise_dyn / noise_qs, noise_dyn / crlb, float(cpu) / tau.size * 1e6, crlb,
+            cpu_before / tau.size * 1e6)
 
 
 def bode_plot(fr: dict[str, list[float]], path: Path) -> None:
@@ -204,25 +227,33 @@ def main(argv: list[str] | None = None) -> int:
         print(f"Ω = {r:6.1f} c2/2: gain dyn {fr['gain_dyn'][i]:.3f} ({fr['phase_dyn'][i]:6.1f}°)"
               f"  quasi-static {fr['gain_qs'][i]:.3f} ({fr['phase_qs'][i]:6.1f}°)")
     bode_plot(fr, args.plot)
-    settles = settle_times([1] if args.quick else [1, 2, 3])
-    print("settle to 1 % after ±50 % steps [2/c2]:", [round(s, 3) for s in settles])
-    z3s, nq, nc, us = [], [], [], []
+    seeds = [1] if args.quick else [1, 2, 3]
+    settles = settle_times(seeds, STEPS)
+    before = settle_times(seeds, STEPS[:2], NO_CHANGE_DETECTOR)
+    for f, v in settles.items():
+        was = f" (without the change detector (D10): {before[f]:.3f})" if f in before else ""
+        print(f"settle to 1 % after a {step_label(f)} step [2/c2]: {v:.3f}{was}")
+    z3s, nq, nc, us, us0 = [], [], [], [], []
     for seed in ([7] if args.quick else [7, 8, 9]):
-        z3, a, b, c, crlb = mixed(seed)
+        z3, a, b, c, crlb, c0 = mixed(seed)
+        us0.append(c0)
         z3s.append(z3)
         nq.append(a)
         nc.append(b)
         us.append(c)
         print(f"mixed seed {seed}: z3 {z3:.4f}, noise/quasi-static {a:.3f}, noise/CRLB {b:.3f}"
-              f" (CRLB {crlb:.3g}), {c:.1f} µs/estimate")
+              f" (CRLB {crlb:.3g}), {c:.1f} µs/estimate ({c0:.1f} without (D10))")
     result = {
         "bandwidth_3db_over_mech": bandwidth_3db(fr["ratio"], fr["gain_dyn"]),
         "bandwidth_3db_over_mech_quasistatic": bandwidth_3db(fr["ratio"], fr["gain_qs"]),
-        "settle_1pct_over_sense_tc": max(settles),
+        "settle_1pct_over_sense_tc": max(settles[f] for f in STEPS[:2]),
+        "settle_1pct_over_sense_tc_by_step": {step_label(f): v for f, v in settles.items()},
+        "settle_1pct_over_sense_tc_no_change_detector": max(before.values()),
         "z3_frac": max(z3s),
         "noise_over_quasistatic": max(nq),
         "noise_over_crlb": max(nc),
         "us_per_estimate": float(np.median(us)),
+        "us_per_estimate_no_change_detector": float(np.median(us0)),
     }
     print(f"wall {time.time() - t_start:.1f} s; Bode plot: {args.plot}")
     print(json.dumps(result))
