@@ -309,8 +309,9 @@ def test_startup_settling_then_constant(mixed: tuple[Signals, list]) -> None:
 def test_step_ramp_sine_tracked(mixed: tuple[Signals, list]) -> None:
     sig, ests = mixed
     t, w, _sd, tr = _arrays(ests, sig)
-    # settled to 1 % within 0.75·(2/c2) (bench/dynamics.py measures ~0.6-0.8; issue target 0.5)
-    after = (t > 20000 + 0.75 * TC) & (t < 30000)
+    # settled to 1 % within the issue's 0.5·(2/c2) (measured 0.19 with the change detector
+    # (D10), 0.60 without)
+    after = (t > 20000 + 0.5 * TC) & (t < 30000)
     assert np.max(np.abs(w[after] / tr[after] - 1)) < 0.01
     ramp = (t > 31000) & (t < 40000)
     assert np.sqrt(np.mean((w[ramp] / tr[ramp] - 1) ** 2)) < 0.02

@@ -13,6 +13,8 @@ b           |∂Θ'/∂ωz| = g p |Φ|/|κ| ≈ (1 − j4) a1/2, the rate's gain
 ωb          rate bandwidth of one model (rad per unit τ); c2/2 is the mechanical one
 q           spectral density of the white ω̈z of a model, q = ωb⁶ R T/b² (D7)
 μ           model probabilities; Π the Markov switching matrix per step
+λ           innovation consistency of the mixture (D8)
+μ_c, s_c    change detector (D10): restart threshold of μ_0 and probability share
 ==========  ================================================================
 
 Why an IMM of extended Kalman filters
@@ -31,9 +33,15 @@ R T on Θ, a white ω̈z of density q gives a steady-state filter whose rate ban
 ωb = (q b²/(R T))^{1/6} (a third-order Butterworth loop); so q follows from the chosen
 ωb and the noise the demodulator measures, block by block.
 
+After a step the mixing alone returns to the quiet model slowly (while μ_0 is small its
+prior is re-mixed from the agile models every block): the change detector (D10)
+(:func:`restart_quiet`) restarts the quiet model from the winning model's mean and
+covariance, with ω̇z = 0, when it loses decisively while the winner explains the
+innovations (λ small), and hands it half the winner's probability.
+
 The algebra is filterpy's ``IMMEstimator`` with its ``KalmanFilter`` update (Joseph
-form); it runs here as one numba kernel per chunk (a test checks it against filterpy
-step by step), because the Python objects cost ~1 ms per block.
+form), plus (D8) and (D10); it runs here as one numba kernel per chunk (a test checks it
+against filterpy step by step), because the Python objects cost ~1 ms per block.
 """
 
 from __future__ import annotations
@@ -50,7 +58,8 @@ from gyro_ident.estimator import envelope as env
 from gyro_ident.estimator.methods import DEFAULT_RATE_BANDWIDTHS
 from gyro_ident.params import GyroParams
 
-__all__ = ["OUT", "DynamicConfig", "DynamicState", "dynamic_init", "dynamic_run"]
+__all__ = ["OUT", "DynamicConfig", "DynamicState", "dynamic_init", "dynamic_run",
+           "restart_quiet"]
 
 Real = NDArray[np.float64]
 
@@ -88,7 +97,7 @@ class DynamicConfig(BaseModel):
     transient_ratio: float = Field(
         0.01, gt=0.0, description="'transient' when |Θ'| > this × (c2/2)|Θ| and significant")
     change_mu: float = Field(
-        0.01, ge=0.0, lt=0.5,
+        0.05, ge=0.0, lt=0.5,
         description="change detector (D10): when the quiet model's probability falls below "
                     "this, it restarts from the most probable model's mean and covariance "
                     "(0: off)")
