@@ -99,3 +99,25 @@ def test_loaded_gimbal_rate_is_the_slowest_eigenvalue_of_the_linear_slow_flow() 
     slow = max(eig.real)
     # first order in the coupling: the next term is ~ |k1 m|/(c2/2)² = 2.5e-3 relative here
     assert -slow == pytest.approx(loaded_gimbal_rate(prm), rel=5e-3)
+
+
+def test_estimator_users_agree() -> None:
+    """identify's K of (53) and the fold index's ν and μ1 come from the same coefficients."""
+    import math
+
+    from gyro_ident.estimator import identify, warnings
+
+    prm = DEVICE
+    k1, m, _, kk2 = _printed(prm.j1, prm.j2, prm.j3, prm.j4, prm.sigma2, prm.omega_z)
+    assert identify._k(prm) * prm.omega_z**2 / 8 == pytest.approx(kk2, rel=1e-14)
+    # the fold index recomputed from the printed coefficients (module docstring's formula)
+    nu = prm.sigma2 - prm.sigma1 + kk2
+    mu1 = 0.5 * prm.c1 + (k1 * m / complex(0.5 * prm.c2, -nu)).real
+    mu1_res = 0.5 * prm.c1 + k1 * m / (0.5 * prm.c2)
+
+    def cusp(k: float, force: float, mu: float) -> float:
+        return abs(k) * force**2 / (8 * mu**3 / (3 * math.sqrt(3)))
+
+    want = max(cusp(0.375 * prm.alpha1, 0.5 * prm.f0, mu1),
+               cusp(0.375 * prm.alpha2, abs(m) * 0.5 * abs(prm.f0) / mu1_res, 0.5 * prm.c2))
+    assert warnings.fold_index(prm, prm.omega_z, prm.sigma2) == pytest.approx(want, rel=1e-12)

@@ -62,6 +62,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gyro_ident.model.coefficients import slow_flow_coefficients
 from gyro_ident.model.identification import omega_z_87, omega_z_88
 from gyro_ident.params import GyroParams
 
@@ -84,7 +85,8 @@ class Identification:
 
 
 def _k(prm: GyroParams) -> float:
-    return prm.j3 - prm.j2 + (4.0 + prm.j2 - prm.j3) * prm.j4  # (53)
+    """K of (53), K2 = K ωz²/8, from the one owner of the slow-flow coefficients."""
+    return 8.0 * float(slow_flow_coefficients(prm, omega_z=1.0, sigma2=0.0).K2)
 
 
 def solve_sense(

@@ -38,6 +38,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from gyro_ident.model.coefficients import loaded_gimbal_rate, slow_flow_coefficients
 from gyro_ident.params import GyroParams
 
 __all__ = ["EstimateWarning", "WarningConfig", "estimate_warnings", "fold_index", "jump_risk",
@@ -97,12 +98,10 @@ def _cusp_ratio(k: float, force: float, mu: float) -> float:
 
 def fold_index(prm: GyroParams, omega_z: float, sigma2: float) -> float:
     """Largest Duffing fold index of gimbal and plate (see module docstring)."""
-    kk = prm.j3 - prm.j2 + (4.0 + prm.j2 - prm.j3) * prm.j4
-    k1 = (prm.j2 - prm.j3) * (2.0 + sigma2) * omega_z / 4.0  # (50)
-    m = -(prm.j4 - 1.0) * (sigma2 - 2.0) * omega_z / 4.0  # (51)
-    nu = sigma2 - prm.sigma1 + kk * omega_z**2 / 8.0
-    mu1 = 0.5 * prm.c1 + (k1 * m / complex(0.5 * prm.c2, -nu)).real
-    mu1_res = 0.5 * prm.c1 + (k1 * m / complex(0.5 * prm.c2, 0.0)).real
+    k1, m, _, _ = (float(c) for c in slow_flow_coefficients(prm, omega_z=omega_z,
+                                                            sigma2=sigma2))  # (50)-(53)
+    mu1 = loaded_gimbal_rate(prm, omega_z=omega_z, sigma2=sigma2)
+    mu1_res = 0.5 * prm.c1 + k1 * m / (0.5 * prm.c2)  # the same, at ν = 0
     gimbal = _cusp_ratio(0.375 * prm.alpha1, 0.5 * prm.f0, mu1)
     a1_res = 0.5 * abs(prm.f0) / mu1_res if mu1_res > 0 else math.inf
     plate = _cusp_ratio(0.375 * prm.alpha2, abs(m) * a1_res, 0.5 * prm.c2)
