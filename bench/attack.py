@@ -21,8 +21,9 @@ attack              what the attacker does
 ==================  =====================================================================
 
 Measured and printed as the LAST line, one JSON object: ``good_fraction`` (accurate g1
-estimates, |ωz/ωz_true − 1| ≤ 1e-3, over the expected 20 per second of the attacked
-span; target ≥ 0.95), ``biased`` (g1 estimates off by more than 1 %: must be 0),
+estimates, |ωz/ωz_true − 1| ≤ 1e-3, over the expected ones: 20 chunks per second times
+the estimates per chunk of the estimator's defaults, over the attacked span; target
+≥ 0.95), ``biased`` (g1 estimates off by more than 1 %: must be 0),
 ``counted`` (per attack, the status counter that recorded it, and its increase),
 ``rss_growth_mb`` (estimator RSS growth from the start of the attacks to its maximum;
 bound: ``--queue-bytes`` 64 MiB + 1000 gyros of state, stated as ``rss_bound_mb``),
@@ -54,6 +55,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from gyro_ident.estimator.methods import DEFAULT_OUTPUT_DECIMATION, DEFAULT_WINDOW_PERIODS
 from gyro_ident.model.slow_flow import integrate_slow_flow
 from gyro_ident.params import preset
 
@@ -61,7 +63,9 @@ ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 OMEGA1 = 2 * math.pi * 1000.0
 CHUNK = 1000
-RATE_HZ = 20.0  # estimates per second of g1
+RATE_HZ = 20.0  # chunks per second of g1
+#: Estimates per chunk with the estimator's defaults (20 samples per drive period).
+PER_CHUNK = CHUNK / (20 * DEFAULT_WINDOW_PERIODS * DEFAULT_OUTPUT_DECIMATION)
 ACCURATE = 1e-3
 QUEUE_BYTES = 64 << 20
 RSS_BOUND_MB = 64 + 150  # queue bytes + per-gyro state of 1000 gyros + slack
@@ -357,7 +361,7 @@ def main() -> int:
             during = [w for t, w in obs.rates if t_attack <= t <= t_end]
         accurate = sum(abs(w / truth - 1.0) <= ACCURATE for w in during)
         biased = sum(abs(w / truth - 1.0) > 0.01 for w in during)
-        expected = (t_end - t_attack) * RATE_HZ
+        expected = (t_end - t_attack) * RATE_HZ * PER_CHUNK
         # 8. SIGTERM during a flood of fake ids and big chunks
         flooding = threading.Event()
         flooder: threading.Thread
