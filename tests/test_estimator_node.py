@@ -560,6 +560,9 @@ def test_full_buffer_drops_are_counted_and_the_gyro_filter_holds() -> None:
 
         assert wait_for(probe, 30)
         ov0 = 0  # junk makes no per-gyro state: keep's faults start at zero
+        # a drop before keep's state exists (its first chunk not yet decoded) is counted on
+        # the node's status, not keep's
+        node_ov0 = node[-1].faults.get("overflow", 0)
         sent = 30
         for seq in range(sent):
             struct.pack_into("<Qd", buf, 16, seq, seq * n * DT)  # seq, t0: wire.py layout
@@ -569,9 +572,13 @@ def test_full_buffer_drops_are_counted_and_the_gyro_filter_holds() -> None:
                                           sense=np.ones(8), p=1.0)
         session.put("gyro/other/signals", other_payload)
 
+        def node_dropped() -> int:
+            return int(node[-1].faults.get("overflow", 0)) - node_ov0
+
         def accounted(n: int) -> bool:
             st = status[-1] if status else None
-            return st is not None and st.chunks_ok + st.faults.get("overflow", 0) - ov0 == n
+            return st is not None and (st.chunks_ok + st.faults.get("overflow", 0) - ov0
+                                       + node_dropped() == n)
 
         assert wait_for(lambda: accounted(sent), 30), (status[-1:], est.poll())
         # one more chunk once the node is idle: every drop before it shows as a gap
@@ -580,8 +587,8 @@ def test_full_buffer_drops_are_counted_and_the_gyro_filter_holds() -> None:
         assert wait_for(lambda: accounted(sent + 1), 30), (status[-1:], est.poll())
         st = status[-1]
         dropped = st.faults["overflow"] - ov0
-        assert dropped >= 1  # the node cannot keep up with a one-chunk buffer
-        assert st.faults["missing"] == dropped  # each drop is a hole the pipeline saw
+        assert dropped + node_dropped() >= 1  # the node cannot keep up with a one-chunk buffer
+        assert st.faults["missing"] == dropped  # each drop of keep's is a hole the pipeline saw
         assert holds(lambda: not other, 0.5), other  # --gyro-id keep: nothing about 'other'
     finally:
         sub.undeclare()
