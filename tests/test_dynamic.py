@@ -484,3 +484,15 @@ def test_change_detector_restart_against_numpy() -> None:
 def test_change_detector_config_checked() -> None:
     with pytest.raises(ValueError, match="change_mu must be below change_arm_mu"):
         dyn.DynamicConfig(change_mu=0.3, change_arm_mu=0.2)
+
+
+def test_warm_up_steps_the_configured_pipeline() -> None:
+    """The node's warm-up runs the real pipeline on a synthetic stream: its configuration is
+    honoured (quasi-static and dynamic alike) and it returns the time it took."""
+    from gyro_ident.estimator.pipeline import EstimatorConfig
+    from gyro_ident.estimator.warmup import warm_up
+    from gyro_ident.params import preset
+
+    for fields in ({}, {"method": "corrected", "window_periods": 50.0, "output_decimation": 1}):
+        took = warm_up(EstimatorConfig.model_validate({"params": preset("SET5"), **fields}))
+        assert 0.0 < took < 600.0

@@ -69,12 +69,13 @@ from typing import Any, Protocol
 import zenoh
 
 from gyro_ident.estimator.pipeline import initial_state
+from gyro_ident.estimator.warmup import warm_up
 from gyro_ident.nodes.egress import Egress
 from gyro_ident.nodes.ingress import FairQueue
 from gyro_ident.nodes.params_resolution import ParamsResolver
 from gyro_ident.nodes.status_schedule import StatusSchedule
 from gyro_ident.nodes.stepping import GyroBook, fresh_segment, step_chunk
-from gyro_ident.params import GyroParams
+from gyro_ident.params import GyroParams, preset
 from gyro_ident.protocol.keys import alive_key, gyro_id_from_key, rate_last_key, signals_key
 from gyro_ident.protocol.rates import (
     RATE_ATTACHMENT,
@@ -565,9 +566,16 @@ class EstimatorNode:
         self._next_node_status = time.monotonic() + self.settings.status_period_s
 
     # ------------------------------------------------------------------ main loop
+    def _warm_up(self) -> None:
+        """Compile the estimator kernels before subscribing (first chunks not held)."""
+        cfg = self.params.initial_config() or self.params.config(preset("SET5"))
+        took = warm_up(cfg)
+        log.info("estimator kernels ready in %.2f s", took)
+
     def run(self, stop: threading.Event) -> None:
         """Serve until ``stop`` is set; then a final status per gyro, undeclare, close."""
         try:
+            self._warm_up()
             self._declare()
             self.schedule.restart()
             while not stop.is_set():
