@@ -226,8 +226,9 @@ def spanning(rates: Sequence[Rate], last_before: int, first_after: int) -> list[
 
 
 def wait_until(predicate: Callable[[], object], timeout_s: float, what: str,
-               nodes: Sequence[Node]) -> None:
-    """``wait_for`` that fails with the nodes' logs."""
+               nodes: Sequence[Node], view: Callable[[], str] | None = None) -> None:
+    """``wait_for`` that fails with the nodes' logs (and ``view()``, what was observed)."""
     if not wait_for(lambda: bool(predicate()), timeout_s, 0.05):
         logs = "\n".join(f"== {n.name} (alive={n.alive()}):\n{n.output()}" for n in nodes)
-        raise AssertionError(f"timed out after {timeout_s} s: {what}\n{logs}")
+        seen = "" if view is None else f"\n== observed:\n{view()}"
+        raise AssertionError(f"timed out after {timeout_s} s: {what}{seen}\n{logs}")

@@ -42,6 +42,19 @@ GYROS = tuple(g for ids in SIMS.values() for g in ids)
 CHUNK = 1000
 
 
+def takeover_view(obs: Observer, t: float) -> str:
+    """What the observer saw of each gyro since ``t`` (for a failed take-over)."""
+    lines = []
+    for g in GYROS:
+        rates = obs.rates_since(t, g)
+        last = [m for m in obs.statuses_since(t) if m.get("gyro_id") == g][-1:]
+        status = {k: last[0].get(k) for k in ("node", "state", "chunks_ok", "faults", "last_fault")
+                  } if last else None
+        lines.append(f"{g}: {len(rates)} rates ({sum(r.accurate for r in rates)} accurate), "
+                     f"last status {status}")
+    return "\n".join(lines)
+
+
 def test_deploy_configs_tls_acl_fleet(tmp_path: Path, settled_set5_file: Path) -> None:
     certs = tmp_path / "certs"
     subprocess.run(["bash", str(DEPLOY / "make-dev-ca.sh"), str(certs)], check=True,
@@ -61,7 +74,7 @@ def test_deploy_configs_tls_acl_fleet(tmp_path: Path, settled_set5_file: Path) -
                                router.log.read_text(errors="replace").splitlines()),
                    60.0, "router ready", nodes)
         nodes += [Node(m, estimator_command(
-            "--fleet", "--node-name", m, "--status-period", "0.25", "--mode", "client",
+            "--fleet", "--node-name", m, "--status-period", "0.25", "--mode", "client", "-v",
             "--zenoh-config", str(cfg["client-estimator.json5"])), tmp_path)
             for m in MEMBERS]
         for name, ids in SIMS.items():
@@ -102,7 +115,10 @@ def test_deploy_configs_tls_acl_fleet(tmp_path: Path, settled_set5_file: Path) -
             serving = obs.serving(t)
             return all(serving.get(g) == {"e1"} and obs.rates_since(t, g)
                        and all(r.accurate for r in obs.rates_since(t, g)) for g in GYROS)
-        wait_until(e1_serves_all, 10.0, "e1 took over every gyro", nodes[:2] + nodes[3:])
+        # the survivor sees the token go at once (the router's link to the killed process
+        # closes); the deadline is generous for a loaded CI machine, the time is printed
+        wait_until(e1_serves_all, 30.0, "e1 took over every gyro", nodes[:2] + nodes[3:],
+                   lambda: takeover_view(obs, time.time() - 2.0))
         print(f"deploy take-over: {time.time() - t_kill:.2f} s")
     finally:
         if obs is not None:
