@@ -125,11 +125,11 @@ def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[floa
             truth[key] = np.concatenate([truth[key], new])
         st, finished = lockin_step(st, c.drive, c.sense, c.drive_frequency)
         for b in finished:
-            p, effort = c.drive_frequency, c.drive_effort
+            p, effort = b.p, c.drive_effort
             sl = slice(b.k_start - truth_k0, b.k_start - truth_k0 + b.n)
             sense, sep = identify_block(b, tone, p, prm)
             nom = separate(b.b_phi, b.b_theta, p, prm.sigma2, prm.c2, prm,
-                           z_theta=b.z_theta)
+                           z_theta=b.z_theta, b_theta_rate=b.b_theta_rate)
             c1 = c1_from_effort(effort, b.b_phi, b.b_theta, p, sep.omega_z,
                                 sep.quadrature * (1.0 - prm.j4) * p, prm)
             s2_t, c2_t = truth["s2"][sl], truth["c2"][sl]

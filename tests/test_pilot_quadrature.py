@@ -158,3 +158,45 @@ def test_bad_input_is_refused() -> None:
     blk = BlockPhasors(0, 100, 0.0, 1j, 0j, 0j, 0j, np.eye(4), np.eye(4))
     with pytest.raises(ParameterError, match="no pilot"):
         identify_sense(blk, TONE)
+
+
+def test_envelope_rate_term_removes_the_lag_of_a_drifting_sense_mode() -> None:
+    """A linear sense oscillator whose σ2 ramps (a temperature ramp), driven by a known
+    drive motion φ = a1 cos τ with quadrature kq and Coriolis, integrated by scipy's
+    solve_ivp (not our engine): the block fit's Ḃϑ in (E12) recovers ωz and ωq at the
+    block centre; without it the lag of the sense phasor behind its fixed point, through
+    the 100× larger quadrature, is a rate error of several % (the bias of bench/realism.py
+    before the envelope term; here −78 %)."""
+    from scipy.integrate import solve_ivp
+
+    a1, c2, kq, wz = 0.01, 1e-3, 2e-5, 2e-7  # ωq = kq/p = 100 ωz
+    s2_0, ramp = 0.0, 2e-9  # dσ2/dτ: 3.4e-5 per block, as the quick realism ramp
+    prm = GyroParams(sigma1=0.0, sigma2=s2_0, f0=1e-5, alpha1=0.0, alpha2=0.0, c1=1e-3,
+                     c2=c2, omega_z=wz, kq=kq)
+
+    def rhs(tau: float, y: np.ndarray) -> list[float]:
+        s2 = s2_0 + ramp * tau
+        phi, dphi = a1 * math.cos(tau), -a1 * math.sin(tau)
+        return [y[1], -c2 * y[1] - (1.0 + s2) ** 2 * y[0] - kq * phi - wz * dphi]  # (E2)
+
+    nblk = 20 * 800  # 800 drive periods per block, pilot-free
+    t_end = 5 * nblk * DT
+    t_eval = np.arange(round(t_end / DT)) * DT
+    # start at the fixed point of the initial σ2 (no start-up transient)
+    d0 = complex((1.0 + s2_0) ** 2 - 1.0, c2)
+    b0 = -complex(kq, wz) * a1 / d0
+    sol = solve_ivp(rhs, (0.0, t_eval[-1]), [b0.real, -b0.imag], t_eval=t_eval,
+                    method="DOP853", rtol=1e-11, atol=1e-15)
+    drive = a1 * np.cos(t_eval)
+    st = initial_lockin_state(nblk, 1.5, DT, p=1.0)  # a far, absent pilot regressor
+    st, blocks = lockin_step(st, drive, sol.y[0], 1.0)
+    assert len(blocks) == 5
+    for b in blocks[2:]:  # the lag builds up over ~2/c2 after the ramp starts
+        s2_mid = s2_0 + ramp * b.tau_mid
+        with_rate = separate(b.b_phi, b.b_theta, b.p, s2_mid, c2, prm,
+                             b_theta_rate=b.b_theta_rate)
+        without = separate(b.b_phi, b.b_theta, b.p, s2_mid, c2, prm)
+        # what is left is of second order in the drift: (Δσ2 per block/c2)²/12 ≈ 3e-5 of ωq
+        assert abs(with_rate.omega_z / wz - 1.0) < 1e-3, with_rate
+        assert abs(with_rate.quadrature / kq - 1.0) < 1e-4, with_rate
+        assert abs(without.omega_z / wz - 1.0) > 0.5, without

@@ -17,19 +17,30 @@ N           samples per block (``block_samples``)
 Block fit. Within a block of N samples (blocks start at global sample indices that are
 multiples of N) both channels are fitted by least squares to
 
-    x ≈ x0 + C cos θ + S sin θ + Cp cos(pp τ) + Sp sin(pp τ),
+    x ≈ x0 + (C + C' u) cos θ + (S + S' u) sin θ + (Cp + Cp' u) cos(pp τ)
+           + (Sp + Sp' u) sin(pp τ),     u = (k mod N − (N − 1)/2)/N ∈ [−½, ½],
 
 the Gram matrix and right-hand sides being summed sample by sample in a compiled kernel
-(a fixed order, so chunking never changes a bit). Then B = C − iS and Z = Cp − iSp, the
-joint fit rejecting the large drive-frequency tone (quadrature, Coriolis) from Z exactly
-for pure tones. Uncertainty: the fit also carries sideband regressors at ±2 and ±3
+(a fixed order, so chunking never changes a bit). Then B = C − iS and Z = Cp − iSp are
+the phasors at the block's centre and Ḃ = (C' − iS')/T, Ż = (Cp' − iSp')/T (T = NΔτ)
+their rates of change there: a phasor that drifts within the block (a temperature ramp
+moving σ2 and c2, an AGC settling) is then neither smeared nor lagging, and the envelope
+equations of :mod:`gyro_ident.estimator.quadrature` use the rates (E12), (E10). The joint
+fit rejects the large drive-frequency tone (quadrature, Coriolis) from Z exactly for pure
+tones. The u-regressors are orthogonal to the constant ones over a block, so the centre
+phasors keep their noise; a rate coefficient has 12× the variance of a centre one.
+
+Uncertainty: the fit also carries sideband regressors at ±2 and ±3
 frequency bins 2π/(NΔτ) from each tone, which hold noise only; the mean square of a
 tone's eight sideband coefficients estimates the variance of each of its own two
 coefficients. This follows the local noise density at the tone, which matters: the
 Brownian noise is resonant and piles up exactly there (a white-residual estimate would be
 several times too small). cov(C, S) = s² I, s² from the sidebands.
 
-Identification (E10): with Y = F/Z = w_eff² − pp² + i c2 pp,
+Identification (E10): the sense equation at pp, with the phasor's rate of change Ż (the
+envelope equation of a linear oscillator: ϑ = Re[Z e^{i pp τ}] gives
+ϑ'' = Re[(Z̈ + 2i pp Ż − pp² Z) e^{i pp τ}], Z̈ neglected), is
+(2i pp + c2) Ż + D2(pp) Z = F, so with Y = (F − (2i pp + c2) Ż)/Z = w_eff² − pp² + i c2 pp,
 
     σ2 = sqrt(Re Y + pp² + (3/2) α2 |Bϑ|² + ¾ α2 |Z|²) − 1,   c2 = Im Y / pp,
     Q = (1 + σ2)/c2,
@@ -70,7 +81,9 @@ MIN_BEATS = 7.0
 
 #: Sideband offsets in frequency bins 2π/(N Δτ) around each tone (noise probes).
 _BINS = (-3.0, -2.0, 2.0, 3.0)
-_NREG = 5 + 4 * len(_BINS)  # 1, cos θ, sin θ, cos pp τ, sin pp τ, then the sidebands
+#: Regressors: 1, cos θ, sin θ, cos pp τ, sin pp τ, the same four times u, the sidebands.
+_NREG = 9 + 4 * len(_BINS)
+_SB = 9  # index of the first sideband regressor
 
 
 class PilotTone(BaseModel):
@@ -90,7 +103,8 @@ class PilotTone(BaseModel):
 
 @dataclass(frozen=True)
 class LockinState:
-    """Streaming state: next sample index ``k``, drive phase there, the partial block sums."""
+    """Streaming state: next sample index ``k``, drive phase there, the partial block sums
+    (``p_sum``: the drive frequency summed over the block's samples so far)."""
 
     k: int
     theta: float
@@ -100,6 +114,7 @@ class LockinState:
     gram: Real = field(repr=False)
     rhs: Real = field(repr=False)
     sumsq: Real = field(repr=False)
+    p_sum: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -107,7 +122,12 @@ class BlockPhasors:
     """One block's fit: phasors of drive and sense at the drive and at the pilot.
 
     ``cov_sense`` is the 4×4 covariance of (C, S, Cp, Sp) of the sense channel (from the
-    sideband noise probes), ``cov_drive`` the same for the drive channel.
+    sideband noise probes), ``cov_drive`` the same for the drive channel. The ``*_rate``
+    phasors are d/dτ at ``tau_mid`` (a component's variance is
+    ``RATE_VARIANCE_FACTOR / span_tau**2`` times its centre coefficient's). ``p`` is the
+    block's mean drive frequency: the one at its centre under a PLL that moves it (the
+    frequency of the last chunk would put the block's drift into D's real part, which the
+    quadrature turns into a rate error as a σ2 error does).
     """
 
     k_start: int
@@ -119,6 +139,18 @@ class BlockPhasors:
     z_theta: complex
     cov_drive: Real = field(repr=False)
     cov_sense: Real = field(repr=False)
+    b_phi_rate: complex = 0j
+    b_theta_rate: complex = 0j
+    z_phi_rate: complex = 0j
+    z_theta_rate: complex = 0j
+    span_tau: float = math.inf
+    p: float = math.nan
+
+    def rate_variance(self, tone: int, channel: int) -> float:
+        """Variance of each component of a phasor rate: ``tone`` 0 drive, 1 pilot;
+        ``channel`` 0 drive (φ), 1 sense (ϑ)."""
+        cov = self.cov_drive if channel == 0 else self.cov_sense
+        return float(cov[2 * tone, 2 * tone]) * RATE_VARIANCE_FACTOR / self.span_tau**2
 
 
 def initial_lockin_state(block_samples: int, pilot_frequency: float, dt_tau: float,
@@ -156,6 +188,10 @@ def initial_lockin_state(block_samples: int, pilot_frequency: float, dt_tau: flo
 
 _BINS_ARR = np.array(_BINS)
 
+#: Variance of a u-coefficient over that of a centre one: 1/mean(u²) = 12 (u uniform on
+#: [−½, ½]).
+RATE_VARIANCE_FACTOR = 12.0
+
 
 @njit(cache=True, nogil=True)
 def _accumulate(gram: Real, rhs: Real, sumsq: Real, phi: Real, theta_ch: Real, start: int,
@@ -171,16 +207,22 @@ def _accumulate(gram: Real, rhs: Real, sumsq: Real, phi: Real, theta_ch: Real, s
         r[2] = math.sin(theta)
         r[3] = math.cos(arg)
         r[4] = math.sin(arg)
-        frac = 2.0 * math.pi * (kk % nblk) / nblk
+        pos = kk % nblk
+        u = (pos - 0.5 * (nblk - 1)) / nblk
+        r[5] = u * r[1]
+        r[6] = u * r[2]
+        r[7] = u * r[3]
+        r[8] = u * r[4]
+        frac = 2.0 * math.pi * pos / nblk
         for q in range(nb):
-            r[5 + 2 * q] = math.cos(theta + bins[q] * frac)
-            r[6 + 2 * q] = math.sin(theta + bins[q] * frac)
-            r[5 + 2 * nb + 2 * q] = math.cos(arg + bins[q] * frac)
-            r[6 + 2 * nb + 2 * q] = math.sin(arg + bins[q] * frac)
+            r[9 + 2 * q] = math.cos(theta + bins[q] * frac)
+            r[10 + 2 * q] = math.sin(theta + bins[q] * frac)
+            r[9 + 2 * nb + 2 * q] = math.cos(arg + bins[q] * frac)
+            r[10 + 2 * nb + 2 * q] = math.sin(arg + bins[q] * frac)
         x0 = phi[m]
         x1 = theta_ch[m]
         for i in range(_NREG):
-            for j in range(_NREG):
+            for j in range(i, _NREG):  # the upper triangle (mirrored in _finish)
                 gram[i, j] += r[i] * r[j]
             rhs[i, 0] += r[i] * x0
             rhs[i, 1] += r[i] * x1
@@ -192,19 +234,28 @@ def _accumulate(gram: Real, rhs: Real, sumsq: Real, phi: Real, theta_ch: Real, s
 
 def _finish(st: LockinState) -> BlockPhasors:
     n = st.block_samples
-    sol = np.linalg.solve(st.gram, st.rhs)
+    upper = np.triu(st.gram)
+    gram = upper + np.triu(upper, 1).T
+    sol = np.linalg.solve(gram, st.rhs)
     nb = len(_BINS)
     covs: list[Real] = []
     for ch in range(2):
-        s_drive = float(np.mean(sol[5:5 + 2 * nb, ch] ** 2))
-        s_pilot = float(np.mean(sol[5 + 2 * nb:5 + 4 * nb, ch] ** 2))
+        s_drive = float(np.mean(sol[_SB:_SB + 2 * nb, ch] ** 2))
+        s_pilot = float(np.mean(sol[_SB + 2 * nb:_SB + 4 * nb, ch] ** 2))
         covs.append(np.diag([s_drive, s_drive, s_pilot, s_pilot]).astype(np.float64))
     k_start = st.k - n
+    span = n * st.dt_tau
+
+    def phasor(row: int, ch: int, scale: float = 1.0) -> complex:
+        return complex(sol[row, ch], -sol[row + 1, ch]) * scale
+
     return BlockPhasors(
         k_start=k_start, n=n, tau_mid=(k_start + 0.5 * (n - 1)) * st.dt_tau,
-        b_phi=complex(sol[1, 0], -sol[2, 0]), b_theta=complex(sol[1, 1], -sol[2, 1]),
-        z_phi=complex(sol[3, 0], -sol[4, 0]), z_theta=complex(sol[3, 1], -sol[4, 1]),
-        cov_drive=covs[0], cov_sense=covs[1])
+        b_phi=phasor(1, 0), b_theta=phasor(1, 1), z_phi=phasor(3, 0), z_theta=phasor(3, 1),
+        cov_drive=covs[0], cov_sense=covs[1], p=st.p_sum / n,
+        b_phi_rate=phasor(5, 0, 1.0 / span), b_theta_rate=phasor(5, 1, 1.0 / span),
+        z_phi_rate=phasor(7, 0, 1.0 / span), z_theta_rate=phasor(7, 1, 1.0 / span),
+        span_tau=span)
 
 
 def lockin_step(state: LockinState, drive: Real, sense: Real, p: float
@@ -219,7 +270,7 @@ def lockin_step(state: LockinState, drive: Real, sense: Real, p: float
     if not (math.isfinite(p) and p > 0.0):
         raise ParameterError(f"p must be finite and > 0, got {p!r}")
     gram, rhs, sumsq = state.gram.copy(), state.rhs.copy(), state.sumsq.copy()
-    k, theta = state.k, state.theta
+    k, theta, p_sum = state.k, state.theta, state.p_sum
     n_blk = state.block_samples
     done: list[BlockPhasors] = []
     pos = 0
@@ -231,14 +282,16 @@ def lockin_step(state: LockinState, drive: Real, sense: Real, p: float
                             _BINS_ARR)
         k += take
         pos += take
+        p_sum += p * take
         if k % n_blk == 0:
             full = LockinState(k, theta, n_blk, state.pilot_frequency, state.dt_tau,
-                               gram, rhs, sumsq)
+                               gram, rhs, sumsq, p_sum)
             done.append(_finish(full))
             gram, rhs, sumsq = np.zeros_like(gram), np.zeros_like(rhs), np.zeros_like(sumsq)
             theta = math.fmod(theta, 2.0 * math.pi)
+            p_sum = 0.0
     return (LockinState(k, theta, n_blk, state.pilot_frequency, state.dt_tau, gram, rhs,
-                        sumsq), done)
+                        sumsq, p_sum), done)
 
 
 @dataclass(frozen=True)
@@ -262,9 +315,9 @@ def identify_sense(block: BlockPhasors, tone: PilotTone, alpha2: float = 0.0,
     (through j3 kq ϑ and the Coriolis term of (10)), and that motion (the drive phasor at
     pp, ``z_phi``) forces the sense back. The sense equation at pp is then
 
-        D2(pp) Z = F − G12 z_phi,
+        (2i pp + c2) Ż + D2(pp) Z = F − G12 z_phi,
 
-    so Y = (F − G12 z_phi)/Z (E10). Without it σ2 is biased by about
+    so Y = (F − G12 z_phi − (2i pp + c2) Ż)/Z (E10). Without it σ2 is biased by about
     −Re(j3 kq²/D1(pp))/2, D1 the drive mode's dynamic stiffness at pp.
 
     Raises
@@ -276,8 +329,11 @@ def identify_sense(block: BlockPhasors, tone: PilotTone, alpha2: float = 0.0,
     z = block.z_theta
     if z == 0:
         raise ParameterError("no pilot response in the sense signal")
-    f = tone.force - coupling * block.z_phi
     pp = tone.frequency
+    f0 = tone.force - coupling * block.z_phi
+    # the envelope term (2i pp + c2) Ż: c2 from the pass without it (c2 ≪ 2 pp)
+    c2_0 = ((f0 - 2j * pp * block.z_theta_rate) / z).imag / pp
+    f = f0 - (2j * pp + c2_0) * block.z_theta_rate
     y = f / z  # (E10): Y = w_eff² − pp² + i c2 pp
     wsq = y.real + pp * pp + alpha2 * (1.5 * abs(block.b_theta) ** 2 + 0.75 * abs(z) ** 2)
     c2 = y.imag / pp
@@ -289,6 +345,8 @@ def identify_sense(block: BlockPhasors, tone: PilotTone, alpha2: float = 0.0,
     g = -f / (z * z)
     jac = np.array([[g.real, g.imag], [g.imag, -g.real]])
     cov_y = jac @ block.cov_sense[2:, 2:] @ jac.T
+    if math.isfinite(block.span_tau):  # the noise of Ż through −(2i pp + c2) Ż/Z
+        cov_y += np.eye(2) * abs((2j * pp + c2_0) / z) ** 2 * block.rate_variance(1, 1)
     var_s2 = cov_y[0, 0] / (4.0 * wsq)  # σ2 = sqrt(Re Y + …) − 1
     var_c2 = cov_y[1, 1] / (pp * pp)
     q = w / c2

@@ -13,9 +13,14 @@ kq, ωq      quadrature stiffness (E3) and its equivalent rate kq/((1 − j4) p)
 The sense equation (E2) at the drive frequency, by harmonic balance (the cubic −α2 ϑ³ as
 the describing-function stiffness −¾α2|Bϑ|²; j4 = 0 assumed), is
 
-    D Bϑ = −(kq + i p (1 − j4) ωz) Bφ,                                              (E12)
+    (2i p + c2) Ḃϑ + D Bϑ = −(kq + i p (1 − j4) ωz) Bφ,                             (E12)
 
-so with RD = R·D:  ωz = −Im(RD)/((1 − j4) p),  ωq = −Re(RD)/((1 − j4) p).
+the envelope equation of the sense oscillator (ϑ = Re[Bϑ e^{iθ}] with a slowly moving
+Bϑ: ϑ'' = Re[(B̈ϑ + 2i p Ḃϑ − p² Bϑ) e^{iθ}], B̈ϑ neglected), so with
+RD = (D Bϑ + (2i p + c2) Ḃϑ)/Bφ:  ωz = −Im(RD)/((1 − j4) p),  ωq = −Re(RD)/((1 − j4) p).
+In a steady state Ḃϑ = 0 and RD = R·D; while σ2 or c2 drift (a temperature ramp) or the
+AGC moves a1, the sense phasor lags its fixed point by ≈ (2/c2) Ḃϑ, and dropping the term
+turns that lag, through the large quadrature, into a rate error.
 Coriolis and quadrature are the two quadratures of one complex number; D decides which
 is which. Its real part 2(σ2 − σ1) + … is small and uncertain without a pilot tone: an
 error δσ2 moves −Im(R·2(1 + σ2)δσ2)/((1 − j4)p) ≈ 2 ωq δσ2/c2 of quadrature into the
@@ -64,7 +69,8 @@ def _stiffness(b_theta: complex, p: float, sigma2: float, c2: float, alpha2: flo
 
 def separate(b_phi: complex, b_theta: complex, p: float, sigma2: float, c2: float,
              prm: GyroParams, sigma2_std: float = 0.0, c2_std: float = 0.0,
-             cov_ratio: Real | None = None, z_theta: complex = 0j) -> RateSeparation:
+             cov_ratio: Real | None = None, z_theta: complex = 0j,
+             b_theta_rate: complex = 0j, b_theta_rate_var: float = 0.0) -> RateSeparation:
     """Solve (E12) for ωz and ωq.
 
     Parameters
@@ -83,6 +89,8 @@ def separate(b_phi: complex, b_theta: complex, p: float, sigma2: float, c2: floa
         2×2 covariance of (Re R, Im R) from the demodulation.
     z_theta : complex
         The pilot's sense phasor (its cubic cross-softening of the sense spring).
+    b_theta_rate, b_theta_rate_var : complex, float
+        dBϑ/dτ (the block fit's rate) and the variance of each of its components.
 
     Raises
     ------
@@ -96,7 +104,8 @@ def separate(b_phi: complex, b_theta: complex, p: float, sigma2: float, c2: floa
         raise ParameterError("j4 = 1: no Coriolis coupling")
     r = b_theta / b_phi
     d = _stiffness(b_theta, p, sigma2, c2, prm.alpha2, z_theta)
-    rd = r * d  # (E12): R D = −kq − i p (1 − j4) ωz
+    lag = (2j * p + c2) * b_theta_rate / b_phi
+    rd = r * d + lag  # (E12): RD = −kq − i p (1 − j4) ωz
     wz = -rd.imag / g
     wq = -rd.real / g
     # d(RD) = D dR + R (2(1+σ2) dσ2 + i p dc2)
@@ -104,6 +113,9 @@ def separate(b_phi: complex, b_theta: complex, p: float, sigma2: float, c2: floa
     d_c2 = r * 1j * p
     var_z = (d_s2.imag * sigma2_std) ** 2 + (d_c2.imag * c2_std) ** 2
     var_q = (d_s2.real * sigma2_std) ** 2 + (d_c2.real * c2_std) ** 2
+    var_lag = abs((2j * p + c2) / b_phi) ** 2 * b_theta_rate_var  # each component
+    var_z += var_lag
+    var_q += var_lag
     if cov_ratio is not None:
         jac = np.array([[d.real, -d.imag], [d.imag, d.real]])  # (Re, Im) of D·dR
         cov = jac @ np.asarray(cov_ratio, dtype=np.float64) @ jac.T
@@ -142,14 +154,17 @@ def identify_block(block: BlockPhasors, tone: PilotTone, p: float, prm: GyroPara
     assumes none. The drive-frequency separation uses the pilot's σ2 and c2 and their std.
     """
     coupling = 0j
-    sense = identify_sense(block, tone, prm.alpha2)
-    sep = separate(block.b_phi, block.b_theta, p, sense.sigma2, sense.c2, prm,
-                   sense.sigma2_std, sense.c2_std, z_theta=block.z_theta)
+    rate_var = block.rate_variance(0, 1) if math.isfinite(block.span_tau) else 0.0
     g = 1.0 - prm.j4
-    for _ in range(max(passes, 1) - 1):
-        kq = sep.quadrature * g * p  # (E8)
-        coupling = complex(kq, tone.frequency * g * sep.omega_z)
-        sense = identify_sense(block, tone, prm.alpha2, coupling)
+    sense = identify_sense(block, tone, prm.alpha2)
+    sep: RateSeparation | None = None
+    for _ in range(max(passes, 1)):
+        if sep is not None:
+            kq = sep.quadrature * g * p  # (E8)
+            coupling = complex(kq, tone.frequency * g * sep.omega_z)
+            sense = identify_sense(block, tone, prm.alpha2, coupling)
         sep = separate(block.b_phi, block.b_theta, p, sense.sigma2, sense.c2, prm,
-                       sense.sigma2_std, sense.c2_std, z_theta=block.z_theta)
+                       sense.sigma2_std, sense.c2_std, z_theta=block.z_theta,
+                       b_theta_rate=block.b_theta_rate, b_theta_rate_var=rate_var)
+    assert sep is not None
     return sense, sep
