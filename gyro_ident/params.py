@@ -44,6 +44,7 @@ __all__ = [
     "PRESETS",
     "GyroParams",
     "PhysicalParams",
+    "PilotTone",
     "load_params",
     "params_from_mapping",
     "preset",
@@ -321,3 +322,20 @@ def load_params(spec: str | Path) -> GyroParams:
     if not isinstance(data, dict):
         raise ParameterError(f"parameter file {path} must hold a table of keys")
     return params_from_mapping(data, str(path))
+
+
+class PilotTone(BaseModel):
+    """A sense pilot tone fp sin(pp τ + ψp) on the right of (11) (E4): what the readout
+    injects and the estimator knows (docs/device-errors.md)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    amplitude: float = Field(gt=0.0, description="fp, dimensionless torque (as f0)")
+    frequency: float = Field(gt=0.0, description="pp = Pp/ω1")
+    phase_rad: float = Field(default=0.0, description="ψp, rad")
+
+    @property
+    def force(self) -> complex:
+        """F = −i fp e^{iψp}: fp sin(pp τ + ψp) = Re[F e^{i pp τ}]."""
+        return -1j * self.amplitude * complex(math.cos(self.phase_rad),
+                                              math.sin(self.phase_rad))

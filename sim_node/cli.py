@@ -32,7 +32,7 @@ from typing import Any
 from gyro_ident.errors import GyroIdentError, UsageError
 from gyro_ident.nodes.runtime import configure_logging, stop_on_signals
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
-from gyro_ident.params import GyroParams, load_params
+from gyro_ident.params import GyroParams, PilotTone, load_params
 from gyro_ident.protocol.keys import validate_gyro_id
 from gyro_ident.protocol.messages import ParamsMessage
 from gyro_ident.protocol.wire import MAX_CHUNK_SAMPLES
@@ -388,6 +388,8 @@ def build_plan(args: argparse.Namespace) -> Plan:
             omega_z_profile=config.profile().spec,
             noise={k: v for k, v in noise_dump.items() if isinstance(v, int | float) or v is None},
             realtime=realtime, node=node_name,
+            pilot=None if config.pilot is None else PilotTone.model_validate(
+                config.pilot.model_dump()),
         )
         for gid in ids
     }

@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from gyro_ident.errors import ParameterError
-from gyro_ident.params import GyroParams
+from gyro_ident.params import GyroParams, PilotTone
 from sim_node.profiles import OmegaProfile
 
 __all__ = [
@@ -62,14 +62,9 @@ def kq_from_quadrature_rate(prm: GyroParams, omega_q: float) -> float:
     return (1.0 - prm.j4) * prm.p * omega_q  # (E8)
 
 
-class PilotConfig(BaseModel):
-    """A known sense forcing fp sin(pp τ + ψp) on the right of (11) (E4)."""
-
-    model_config = _FROZEN
-
-    amplitude: float = Field(gt=0.0, description="fp, dimensionless torque (as f0)")
-    frequency: float = Field(gt=0.0, description="pp = Pp/ω1 (ratio, like p)")
-    phase_rad: float = Field(default=0.0, description="ψp, rad")
+class PilotConfig(PilotTone):
+    """A known sense forcing fp sin(pp τ + ψp) on the right of (11) (E4): the fields of
+    :class:`gyro_ident.params.PilotTone`, which the estimator is told."""
 
     def as_tuple(self) -> tuple[float, float, float]:
         """(fp, pp, ψp) as the engines take it."""

@@ -55,6 +55,12 @@ DT = 2.0 * math.pi / 20.0
 W0, W1 = 0.0008, 0.0004  # SET5's ωz and the value after the step / ramp
 TAU_C = 2.0 / 5e-4  # amplitude relaxation time 2/c of SET5 (c1 = c2 = 5e-4)
 SIGMA2_DETUNED = 5e-4  # 5× the default warning tolerance sigma2_tol = 1e-4
+#: The pilot tone's device: weakly coupled (ωz ≪ c2; on SET5, where ωz > c2, the pilot's
+#: c2 reads 3 % low, docs/device-errors.md), Q = 1000.
+PILOT_DEVICE = GyroParams(sigma1=0.0, sigma2=0.0, f0=1e-5, alpha1=0.5, alpha2=0.5, c1=1e-3,
+                          c2=1e-3, omega_z=2e-6, j3=1.0)
+PILOT_PP = 1.0 + 3e-3  # pilot frequency: 3 c2 above the drive
+PILOT_TAU = 80000.0  # 4.8 lock-in blocks of 8 drive-pilot beats (2π·8/(3 c2) τ each)
 
 
 def n_samples(duration_tau: float) -> int:
@@ -71,6 +77,7 @@ class Sim:
     noise: float | None = None
     seed: int = 5
     chunk: int = 1024
+    extra: tuple[str, ...] = ()
     proc: subprocess.Popen[str] | None = None
 
     def argv(self) -> list[str]:
@@ -83,7 +90,7 @@ class Sim:
             out += ["--omega-z", self.profile]
         if self.noise:
             out += ["--drive-noise", str(self.noise), "--sense-noise", str(self.noise)]
-        return out
+        return [*out, *self.extra]
 
     def config(self) -> SimConfig:
         from gyro_ident.params import load_params
@@ -216,6 +223,8 @@ def world(tmp_path_factory: pytest.TempPathFactory,
     nominal, detuned = tmp / "set5_settled.json", tmp / "set5_detuned.json"
     nominal.write_text(settled_set5.model_dump_json())
     detuned.write_text(settled(preset("SET5").replace(sigma2=SIGMA2_DETUNED)).model_dump_json())
+    pilot_dev = tmp / "pilot_device.json"
+    pilot_dev.write_text(PILOT_DEVICE.model_dump_json())
     est = subprocess.Popen(
         [str(BIN / "gyro-estimator"), "--listen", ENDPOINT, "--fold-check", "index",
          # node mechanics on the quasi-static 50-period windows (one estimate per window)
@@ -246,6 +255,9 @@ def world(tmp_path_factory: pytest.TempPathFactory,
         # (10)-(11) in a2 by the Coriolis factor (σ2 − 2)/(−2) (docs/estimator.md):
         # 2.5e-4 relative, relaxing with 2/c = 4000 τ; 40000 τ leaves 30000 τ settled
         "detuned": Sim("detuned", detuned, 40000.0),
+        # a sense pilot tone 3 c2 above p (E4), announced in the simulator's params reply
+        "pilot": Sim("pilot", pilot_dev, PILOT_TAU, extra=(
+            "--pilot-amplitude", "2e-6", "--pilot-frequency", repr(PILOT_PP))),
     }
     w = World(tmp=tmp, est=est, session=session, sims=sims)
     w.subs.append(session.declare_subscriber("gyro/**", w.on_sample))
@@ -606,3 +618,24 @@ def test_sigterm_exits_0_with_a_final_status(world: World) -> None:
     n = n_samples(const.duration_tau)
     assert st is not None and st.samples_ok == n
     assert st.chunks_ok == math.ceil(n / const.chunk)  # every chunk gyro-sim published
+
+
+def test_pilot_tone_identified_and_subtracted(world: World) -> None:
+    """The simulator announces its pilot (``ParamsMessage.pilot``); the estimator
+    identifies c2 and Q from it (the device's c2 = 1e-3, Q = (1 + σ2)/c2 = 1000) and
+    reads no quadrature (kq = 0), and the rate stays right: the tone, 0.9 beat cycles per
+    50-period window and 160× the Coriolis response, is subtracted before the rate
+    demodulation (left in, it modulates the quasi-static ωz by its full size)."""
+    rates = world.rate_list("pilot")
+    wz = PILOT_DEVICE.omega_z
+    assert len(rates) == n_samples(PILOT_TAU) // WINDOW
+    assert rates[0].sense_model == "assumed"  # no lock-in block yet
+    assert any(w.code == "settling" for w in rates[0].warnings)
+    known = [r for r in rates if r.sense_model == "pilot"]
+    assert len(known) > len(rates) // 2
+    last = known[-1]
+    assert last.c2_est == pytest.approx(1e-3, rel=2e-3)
+    assert last.q_factor == pytest.approx(1000.0, rel=2e-3)
+    assert last.quadrature is not None and abs(last.quadrature) < 1e-2 * wz
+    late = known[len(known) // 2:]
+    assert all(abs(r.omega_z / wz - 1.0) < 1e-2 for r in late), [r.omega_z for r in late]

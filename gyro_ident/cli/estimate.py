@@ -26,6 +26,7 @@ from typing import IO, Any
 
 from pydantic import ValidationError
 
+from gyro_ident.cli.pilot_args import add_pilot_args, pilot_field
 from gyro_ident.errors import UsageError
 from gyro_ident.estimator.methods import (
     DEFAULT_OUTPUT_DECIMATION,
@@ -34,7 +35,7 @@ from gyro_ident.estimator.methods import (
     RATE_BANDWIDTHS_HELP,
     bandwidths_arg,
 )
-from gyro_ident.params import GyroParams, load_params
+from gyro_ident.params import GyroParams, PilotTone, load_params
 from gyro_ident.validation import format_validation_error
 
 __all__ = ["CSV_COLUMNS", "add_parser", "run"]
@@ -74,14 +75,21 @@ def add_parser(subparsers: Any) -> None:
                    help="MCAP: read the complete chunks of a file left by a killed recorder")
     p.add_argument("--rate-bandwidths", type=bandwidths_arg, default=None, metavar="B,B,..",
                    help=RATE_BANDWIDTHS_HELP)
+    add_pilot_args(p)
     p.set_defaults(func=run)
 
 
-def _config(prm: GyroParams, args: argparse.Namespace) -> Any:
+def _config(prm: GyroParams, args: argparse.Namespace,
+            recorded_pilot: PilotTone | None = None) -> Any:
     from gyro_ident.estimator.pipeline import EstimatorConfig
 
     fields: dict[str, Any] = dict(params=prm, window_periods=args.window_periods,
                                   output_decimation=args.every)
+    pilot = pilot_field(args)
+    if pilot is None and recorded_pilot is not None:
+        pilot = {"tone": recorded_pilot}
+    if pilot is not None:
+        fields["pilot"] = pilot
     if args.method is not None:
         fields["method"] = args.method
     if args.rate_bandwidths is not None:
@@ -183,8 +191,14 @@ def _is_mcap(path: Path) -> bool:
 
 
 def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any]]:
-    from gyro_ident.offline.mcap_signals import iter_signal_chunks, recorded_params
+    from gyro_ident.offline.mcap_signals import (
+        iter_signal_chunks,
+        recorded_params,
+        recorded_params_messages,
+    )
 
+    pilots = {g: m.pilot for g, m in recorded_params_messages(
+        args.file, allow_truncated=args.allow_truncated).items()}
     if args.params is not None:
         given = load_params(args.params)
         found = {g: given for g in (args.gyro or [])}
@@ -199,7 +213,7 @@ def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any
     if not found:
         raise UsageError(f"{args.file}: no parameter sets recorded; give --params "
                          "(and --gyro ID)")
-    configs = {g: _config(p, args) for g, p in found.items()}
+    configs = {g: _config(p, args, pilots.get(g)) for g, p in found.items()}
     bad: Counter[str] = Counter()
     chunks = iter_signal_chunks(args.file, allow_truncated=args.allow_truncated, bad=bad)
 

@@ -35,6 +35,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from gyro_ident.cli.pilot_args import add_pilot_args, pilot_field
 from gyro_ident.errors import GyroIdentError, UsageError
 from gyro_ident.estimator.methods import (
     DEFAULT_OUTPUT_DECIMATION,
@@ -126,6 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
                            "this node, take over a dead member's (gyro_ident.nodes.fleet; "
                            "--node-name must be unique in the fleet)")
     node.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
+    add_pilot_args(parser)
     add_zenoh_args(parser)
     return parser
 
@@ -146,6 +148,9 @@ def _estimator_fields(args: argparse.Namespace) -> dict[str, Any]:
         out["dynamic"] = {"bandwidths_over_mech": args.rate_bandwidths}
     if warn:
         out["warnings"] = warn
+    pilot = pilot_field(args)
+    if pilot is not None:
+        out["pilot"] = pilot
     return out
 
 

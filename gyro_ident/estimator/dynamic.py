@@ -147,7 +147,7 @@ OUT = {name: i for i, name in enumerate((
 _N_OUT = len(OUT)
 
 #: Configuration vector layout passed to the kernel.
-(_K_DWELL, _K_S2DRIFT, _K_MODEL, _K_RFLOOR, _K_C2REF, _K_NISMEM, _K_CHMU, _K_CHSHARE, _K_CHARM,
+(_K_DWELL, K_S2DRIFT, _K_MODEL, _K_RFLOOR, _K_C2REF, _K_NISMEM, _K_CHMU, _K_CHSHARE, _K_CHARM,
  _K_CHN, _K_CHLAM) = range(11)
 
 
@@ -225,6 +225,7 @@ def dynamic_init(
     wz0 = omega_z0 if math.isfinite(omega_z0) else 0.0
     x[env.I_OMEGA] = wz0
     x[env.I_SIGMA2] = prm.sigma2
+    x[env.I_KQ] = prm.kq  # the device's quadrature stiffness, if the parameters give it
     x[env.I_C2] = prm.c2
     s_wz = cfg.omega_std0_rel * max(abs(wz0), 1e-12)
     wb = float(bandwidths(cfg, prm)[-1])
@@ -386,7 +387,7 @@ def _imm_kernel(
             qc[1] = q_theta
             q = wb[j] ** 6 * r * dt / max(b2, 1e-300)  # (D7)
             qc[env.I_OMEGA_DOT] = min(q, 1.0 / dt**3)
-            qc[env.I_SIGMA2] = kcfg[_K_S2DRIFT]
+            qc[env.I_SIGMA2] = kcfg[K_S2DRIFT]
             env.process_noise(fh, fmat, qc, dt, qmat)
             env._matmul(fmat, p0[j], tmp)
             for a in range(n):  # P⁻ = F P Fᵀ + Q

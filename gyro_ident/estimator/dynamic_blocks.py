@@ -79,8 +79,11 @@ def run_filter(
         out[0] = _initial_row(st)
         start = 1
     if start < b.size:
+        kcfg = dyn.config_vector(cfg.dynamic, prm)
+        if cfg.pilot is not None:
+            kcfg[dyn.K_S2DRIFT] = 0.0  # σ2 follows the pilot (D11), not a random walk
         st, out[start:] = dyn.dynamic_run(st, rows[start:], dyn.model_constants(prm),
-                                          dyn.config_vector(cfg.dynamic, prm),
+                                          kcfg,
                                           dyn.bandwidths(cfg.dynamic, prm, t_out),
                                           dyn.model_prior(cfg.dynamic))
     return st, out

@@ -57,9 +57,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field
 
 from gyro_ident.errors import ParameterError
+from gyro_ident.params import PilotTone
 
 __all__ = [
     "MIN_BEATS",
@@ -84,21 +84,6 @@ _BINS = (-3.0, -2.0, 2.0, 3.0)
 #: Regressors: 1, cos θ, sin θ, cos pp τ, sin pp τ, the same four times u, the sidebands.
 _NREG = 9 + 4 * len(_BINS)
 _SB = 9  # index of the first sideband regressor
-
-
-class PilotTone(BaseModel):
-    """The pilot tone the readout injects, as the estimator knows it (E4)."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
-
-    amplitude: float = Field(gt=0.0, description="fp, dimensionless torque (as f0)")
-    frequency: float = Field(gt=0.0, description="pp = Pp/ω1")
-    phase_rad: float = Field(default=0.0, description="ψp, rad")
-
-    @property
-    def force(self) -> complex:
-        """F = −i fp e^{iψp}: fp sin(pp τ + ψp) = Re[F e^{i pp τ}]."""
-        return complex(-1j * self.amplitude * np.exp(1j * self.phase_rad))
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,10 @@ from typing import Any
 
 import numpy as np
 
+from gyro_ident.errors import ParameterError
 from gyro_ident.estimator.demod import demod_init, demod_step
+from gyro_ident.estimator.device_fields import attach_device_fields
+from gyro_ident.estimator.device_id import device_init, device_step, inject_sense, sense_at
 from gyro_ident.estimator.dynamic_blocks import dynamic_estimates, run_filter, transient_warning
 from gyro_ident.estimator.identify import identify
 from gyro_ident.estimator.quasistatic import block_estimates
@@ -117,6 +120,11 @@ def step(
         seg_prm = _stream_params(cfg.params, chunk)
         seg = Segment(seq_first=seq, dtau=dtau, window_seq_first=seq, prm=seg_prm,
                       demod=demod_init(seg_prm.p, dtau, tau0, cfg.window_periods))
+        if cfg.pilot is not None:
+            try:
+                seg = replace(seg, device=device_init(cfg.pilot, seg_prm, dtau, tau0))
+            except ParameterError as err:
+                st = _log_once(st, "pilot", f"pilot tone not used: {err}")
     return _feed(st, seg, counters, drive, sense, seq, tau0, dtau, cfg)
 
 
@@ -213,6 +221,15 @@ def _feed(
     sense: np.ndarray, seq: int, tau0: float, dtau: float, cfg: EstimatorConfig,
 ) -> tuple[GyroEstimatorState, list[Estimate]]:
     """Demodulate the accepted samples and estimate every completed block."""
+    if seg.device is not None and cfg.pilot is not None:
+        # the pilot's lock-in; the rate demodulator gets the samples without the pilot
+        dev, drive, sense, _ = device_step(seg.device, cfg.pilot, seg.prm, drive, sense)
+        seg = replace(seg, device=dev)
+        if dev.last is not None and seg.dynamic is not None:
+            g = (1.0 - seg.prm.j4) * seg.prm.p
+            s2, s2_std, c2, c2_std, wq, wq_std = sense_at(dev, tau0 + 0.5 * drive.size * dtau)
+            seg = replace(seg, dynamic=inject_sense(seg.dynamic, s2, s2_std, c2, c2_std,
+                                                    wq * g, wq_std * g))  # (D11), (E8)
     window_first = seg.window_seq_first if seg.demod.n_pending else seq
     demod, blocks = demod_step(seg.demod, drive, sense,
                                peaks=cfg.warnings.saturation_level is not None)
@@ -236,6 +253,8 @@ def _feed(
             extra = [[w] if (w := transient_warning(row, cfg)) else [] for row in rows]
             seg, counters, estimates, fold = block_estimates(st, seg, counters, blocks, ident,
                                                              seq, window_first, cfg, extra)
+    if estimates:
+        estimates = attach_device_fields(estimates, seg, blocks, cfg)
     st = replace(st, last_seq=seq, next_tau=tau0 + drive.size * dtau, dtau=dtau, segment=seg,
                  counters=counters.bump(estimates=len(estimates)) if estimates else counters,
                  fold_cache=fold, last=estimates[-1] if estimates else st.last)

@@ -13,6 +13,7 @@ from typing import Any, Literal, Protocol
 from pydantic import BaseModel, ConfigDict, Field
 
 from gyro_ident.estimator.demod import DemodState
+from gyro_ident.estimator.device_id import DeviceIdState, PilotConfig
 from gyro_ident.estimator.dynamic import DynamicConfig, DynamicState
 from gyro_ident.estimator.kalman import KalmanConfig, KalmanState
 from gyro_ident.estimator.methods import (
@@ -55,6 +56,15 @@ class EstimatorConfig(BaseModel):
     kalman: KalmanConfig = KalmanConfig.model_validate({})
     dynamic: DynamicConfig = DynamicConfig.model_validate({})
     warnings: WarningConfig = WarningConfig.model_validate({})
+    pilot: PilotConfig | None = Field(
+        None, description="the readout's sense pilot tone: σ2, c2 (Q) and quadrature "
+                          "identified online (docs/device-errors.md); None: assumed")
+    sigma2_assumed_std: float = Field(
+        1e-5, ge=0.0, description="without a pilot: the std of the parameters' σ2 that the "
+                                  "quadrature_ambiguous test assumes")
+    quadrature_tol_rel: float = Field(
+        0.01, gt=0.0, description="quadrature_ambiguous when that σ2 error moves more than "
+                                  "this × |ωz| (and more than 3 std) of quadrature into ωz")
     max_chunk_samples: int = Field(50_000_000, ge=1)
     time_tolerance: float = Field(1e-3, gt=0.0, description="t0 continuity, in samples")
 
@@ -159,6 +169,14 @@ class Estimate:
     bias_88_rel: float  # (ω88 − ωcorrected)/|ωcorrected|
     domega_corr_dsigma2: float  # ∂ωcorrected/∂σ2 at fixed measurements
     segment_seq_first: int
+    # device errors (RateMessage; estimator/device_id.py), set after the estimate is made
+    quadrature: float | None = None
+    quadrature_std: float | None = None
+    c2_est: float | None = None
+    c2_std: float | None = None
+    q_factor: float | None = None
+    q_factor_std: float | None = None
+    sense_model: Literal["pilot", "assumed"] | None = None
 
     def rate_fields(self) -> dict[str, Any]:
         """The ``RateMessage`` fields as a JSON-ready mapping."""
@@ -183,6 +201,7 @@ class Segment:
     kalman: KalmanState | None = None
     dynamic: DynamicState | None = None
     blocks_seen: int = 0
+    device: DeviceIdState | None = None  # the pilot stage (EstimatorConfig.pilot)
 
 
 @dataclass(frozen=True)

@@ -36,7 +36,7 @@ from pydantic import ValidationError
 
 from gyro_ident.estimator.pipeline import EstimatorConfig
 from gyro_ident.nodes.stepping import GyroBook
-from gyro_ident.params import GyroParams
+from gyro_ident.params import GyroParams, PilotTone
 from gyro_ident.protocol.keys import params_key
 from gyro_ident.protocol.messages import ParamsMessage
 from gyro_ident.protocol.params_check import check_physical
@@ -90,10 +90,14 @@ class ParamsResolver:
         self._retry_at: dict[str, float] = {}
         self._replies: dict[str, list[ParamsEvent]] = {}  # worker thread only
 
-    def config(self, prm: GyroParams) -> EstimatorConfig:
-        """The estimator configuration of a device (raises ``ValueError`` if unusable)."""
+    def config(self, prm: GyroParams, pilot: PilotTone | None = None) -> EstimatorConfig:
+        """The estimator configuration of a device (raises ``ValueError`` if unusable);
+        with the simulator's ``pilot`` tone unless the options give one."""
         check_physical(prm)
-        return EstimatorConfig.model_validate({**self.config_fields, "params": prm})
+        fields = {**self.config_fields, "params": prm}
+        if pilot is not None and fields.get("pilot") is None:
+            fields["pilot"] = {"tone": pilot}
+        return EstimatorConfig.model_validate(fields)
 
     def initial_config(self) -> EstimatorConfig | None:
         """The configuration of a new gyro: from ``--params``, else None (ask)."""
@@ -203,7 +207,7 @@ class ParamsResolver:
         msg = messages[0].message
         assert msg is not None
         try:
-            config = self.config(msg.params)
+            config = self.config(msg.params, msg.pilot)
         except (ValidationError, ValueError) as err:
             self._failed(g, "params_unavailable", f"parameters from {key} unusable: {err}")
             return False

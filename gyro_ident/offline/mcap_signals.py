@@ -27,10 +27,11 @@ __all__ = ["iter_signal_chunks", "recorded_params"]
 log = logging.getLogger(__name__)
 
 
-def recorded_params(path: str | Path, *, allow_truncated: bool = False) -> dict[str, GyroParams]:
-    """Per gyro, the device stored in the recording's ``params`` metadata (with ω1)."""
+def recorded_params_messages(path: str | Path, *, allow_truncated: bool = False
+                             ) -> dict[str, ParamsMessage]:
+    """Per gyro, the ``ParamsMessage`` stored in the recording's ``params`` metadata."""
     scan = scan_recording(path, allow_truncated=allow_truncated)
-    out: dict[str, GyroParams] = {}
+    out: dict[str, ParamsMessage] = {}
     for name, data in scan.metadata.items():
         if not name.startswith("params ") or "payload" not in data:
             continue
@@ -39,10 +40,18 @@ def recorded_params(path: str | Path, *, allow_truncated: bool = False) -> dict[
         except (ValidationError, ValueError):
             log.warning("%s: metadata %r is not a valid parameter set; ignored", path, name)
             continue
+        out[msg.gyro_id] = msg
+    return out
+
+
+def recorded_params(path: str | Path, *, allow_truncated: bool = False) -> dict[str, GyroParams]:
+    """Per gyro, the device stored in the recording's ``params`` metadata (with ω1)."""
+    out: dict[str, GyroParams] = {}
+    for gid, msg in recorded_params_messages(path, allow_truncated=allow_truncated).items():
         prm = msg.params
         if msg.omega1_rad_s is not None and prm.omega1_rad_s != msg.omega1_rad_s:
             prm = prm.replace(omega1_rad_s=msg.omega1_rad_s)
-        out[msg.gyro_id] = prm
+        out[gid] = prm
     return out
 
 

@@ -31,7 +31,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
-from gyro_ident.params import GyroParams
+from gyro_ident.params import GyroParams, PilotTone
 from gyro_ident.protocol.keys import validate_gyro_id
 from gyro_ident.protocol.wire import FAULT_KINDS
 
@@ -155,6 +155,9 @@ class ParamsMessage(_Message):
     stream_epoch: int | None = Field(
         default=None, ge=1, lt=1 << 64,
         description="stream_epoch of the signal chunks this publisher sends (wire v2)")
+    pilot: PilotTone | None = Field(
+        default=None, description="the sense pilot tone fp sin(pp τ + ψp) on (11) (E4), "
+                                  "τ from the stream's t = 0; None: no pilot")
 
 
 class SimStatus(_Message):
@@ -222,6 +225,20 @@ class RateMessage(_Message):
     )
     n_samples: int | None = Field(default=None, ge=0, description="samples behind this estimate")
     kalman_reset: bool | None = Field(default=None, description="filter re-initialised here")
+    quadrature: float | None = Field(
+        default=None, description="quadrature separated by phase (E12): the equivalent rate "
+                                  "kq/((1−j4)p) (E8), dimensionless (× ω1 for rad/s)")
+    quadrature_std: float | None = Field(default=None, ge=0.0,
+                                         description="standard deviation of quadrature")
+    c2_est: float | None = Field(default=None, description="sense damping c2 in use: from the "
+                                 "pilot tone (E10), or the parameters' (sense_model)")
+    c2_std: float | None = Field(default=None, ge=0.0, description="standard deviation of c2_est")
+    q_factor: float | None = Field(default=None, description="sense quality factor (1+σ2)/c2")
+    q_factor_std: float | None = Field(default=None, ge=0.0,
+                                       description="standard deviation of q_factor")
+    sense_model: Literal["pilot", "assumed"] | None = Field(
+        default=None, description="how σ2, c2 (and so quadrature vs rate) are known: "
+                                  "identified from a pilot tone, or assumed from the parameters")
     age_s: float | None = Field(
         default=None, ge=0.0,
         description="only in gyro/<id>/rate/last replies: seconds since it was published")

@@ -1,0 +1,49 @@
+"""The ``--pilot-*`` options shared by ``gyro-estimator`` and ``gyro-ident estimate``: the
+sense pilot tone the readout injects, so that σ2, c2 (Q) and the quadrature are identified
+from it (docs/device-errors.md). The simulator reports its own tone in
+``ParamsMessage.pilot`` and recordings keep it; these options override it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Any
+
+from gyro_ident.errors import UsageError
+
+__all__ = ["add_pilot_args", "pilot_field"]
+
+
+def add_pilot_args(parser: argparse.ArgumentParser) -> None:
+    """Add ``--pilot-amplitude``, ``--pilot-frequency`` and ``--pilot-phase``."""
+    g = parser.add_argument_group("sense pilot tone (default: the simulator's or the "
+                                  "recording's, else none)")
+    g.add_argument("--pilot-amplitude", type=float, default=None, metavar="FP",
+                   help="pilot amplitude fp of fp sin(pp τ + ψp) on (11), as f0")
+    g.add_argument("--pilot-frequency", type=float, default=None, metavar="PP",
+                   help="pilot frequency ratio pp = Pp/ω1 (a few c2 from p)")
+    g.add_argument("--pilot-phase", type=float, default=0.0, metavar="RAD",
+                   help="pilot phase ψp, rad, at the stream's t = 0 (default 0)")
+
+
+def pilot_field(args: argparse.Namespace) -> dict[str, Any] | None:
+    """The ``EstimatorConfig.pilot`` mapping of the options, or None when not given.
+
+    Raises
+    ------
+    UsageError
+        If only one of amplitude and frequency is given, or a value is not finite and
+        positive.
+    """
+    amp, freq = args.pilot_amplitude, args.pilot_frequency
+    if amp is None and freq is None:
+        return None
+    if amp is None or freq is None:
+        raise UsageError("--pilot-amplitude and --pilot-frequency go together")
+    for name, v in (("--pilot-amplitude", amp), ("--pilot-frequency", freq)):
+        if not (math.isfinite(v) and v > 0.0):
+            raise UsageError(f"{name} must be finite and > 0, got {v!r}")
+    if not math.isfinite(args.pilot_phase):
+        raise UsageError(f"--pilot-phase must be finite, got {args.pilot_phase!r}")
+    return {"tone": {"amplitude": amp, "frequency": freq, "phase_rad": args.pilot_phase}}

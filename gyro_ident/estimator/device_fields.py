@@ -1,0 +1,95 @@
+"""The device-error fields of the published estimates: quadrature, c2, Q and how they are
+known (a pilot tone, or assumed from the parameters), and the ``quadrature_ambiguous``
+warning. The numbers come from :mod:`gyro_ident.estimator.device_id`; this module only
+attaches them to the :class:`~gyro_ident.estimator.state.Estimate` records of one chunk.
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_left
+from dataclasses import replace
+
+from gyro_ident.estimator.demod import DemodBlocks
+from gyro_ident.estimator.device_id import quadrature_of_block, smoothed_sense
+from gyro_ident.estimator.state import Estimate, EstimatorConfig, Segment
+from gyro_ident.estimator.warnings import make_warning
+
+__all__ = ["attach_device_fields"]
+
+#: (E12) is a steady-state relation: while these are set its quadrature is not judged.
+_NOT_STEADY = ("transient", "settling")
+
+
+def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodBlocks,
+                         cfg: EstimatorConfig) -> list[Estimate]:
+    """``estimates`` (of ``blocks``) with quadrature, c2, Q and their provenance.
+
+    With a pilot: the smoothed σ2, c2 of its lock-in and the last block's quadrature;
+    before its first block the parameters' values, with a ``settling`` warning. Without:
+    quadrature by (E12) per block with the estimate's σ2 and the parameters' c2 (the
+    dynamic filter explains the in-phase envelope by σ2 given the parameters' kq, so this
+    is the quadrature it assumes), and ``quadrature_ambiguous``
+    when an error of ``sigma2_assumed_std`` would move more than ``quadrature_tol_rel`` ×
+    |ωz| (and 3 std) of it into ωz, judged only where the estimate is not ``transient``
+    or ``settling``.
+    """
+    if not estimates:
+        return estimates
+    prm = seg.prm
+    dev = seg.device
+    known = smoothed_sense(dev) if dev is not None else None
+    if dev is not None and known is not None and dev.last is not None:
+        s2, s2_std, c2, c2_std = known
+        q = (1.0 + s2) / c2
+        q_std = math.hypot(s2_std / c2, q * c2_std / c2)
+        last = dev.last
+        # the pilot the subtraction left in the last block moves the sense envelope by up
+        # to that much: through (E12) a rate error of |δΘ|·|D|/((1 − j4) p a1)
+        d_abs = abs(complex((1.0 + s2) ** 2 - prm.p**2, c2 * prm.p))
+        g = abs((1.0 - prm.j4) * prm.p)
+        out = []
+        for e in estimates:
+            leak = last.pilot_residual * d_abs / (g * e.a1) if e.a1 > 0 else math.inf
+            warns = e.warnings
+            if leak > cfg.dynamic.settle_std_rel * abs(e.omega_z) and not any(
+                    w.code == "settling" for w in warns):
+                warns = [*warns, make_warning(
+                    "settling", "warning", f"pilot tone not yet removed from the signal: "
+                    f"its residual {last.pilot_residual:.3g} may move ωz by {leak:.3g}",
+                    leak)]
+            out.append(replace(e, omega_z_std=math.hypot(e.omega_z_std, leak),
+                               warnings=warns, quadrature=last.rate.quadrature,
+                               quadrature_std=last.rate.quadrature_std, c2_est=c2, c2_std=c2_std,
+                               q_factor=q, q_factor_std=q_std, sense_model="pilot"))
+        return out
+    q_nom = (1.0 + prm.sigma2) / prm.c2
+    tau_mid = blocks.tau_mid.tolist()
+    a1s, p1s, a2s, p2s = (x.tolist() for x in (blocks.a1, blocks.psi1, blocks.a2,
+                                                blocks.psi2))
+    var_a2 = blocks.var_a2.tolist()
+    out = []
+    for e in estimates:
+        i = min(bisect_left(tau_mid, e.tau), len(tau_mid) - 1)
+        # σ2 as the published estimate has it (the dynamic filter's state, which explains
+        # the in-phase envelope with the parameters' kq): its quadrature is the assumed one
+        s2 = e.sigma2_est if math.isfinite(e.sigma2_est) else prm.sigma2
+        tol = max(cfg.quadrature_tol_rel * abs(e.omega_z), 3.0 * e.omega_z_std)
+        qb = quadrature_of_block(a1s[i], p1s[i], a2s[i], p2s[i], var_a2[i], prm, s2, prm.c2,
+                                cfg.sigma2_assumed_std, tol)
+        warns = e.warnings
+        if dev is not None:  # a pilot is configured but not identified yet
+            if not any(w.code == "settling" for w in warns):
+                warns = [*warns, make_warning(
+                    "settling", "warning", "pilot tone: σ2, c2 not identified yet (first "
+                    "lock-in block pending); quadrature, c2 and Q are the parameters' values")]
+        elif qb.ambiguous and not any(w.code in _NOT_STEADY for w in warns):
+            warns = [*warns, make_warning(
+                "quadrature_ambiguous", "warning",
+                f"no pilot tone: a σ2 error of {cfg.sigma2_assumed_std:.2g} moves "
+                f"{qb.bias:.3g} of the quadrature {qb.quadrature:.3g} into ωz (the "
+                "parameters' σ2 and kq are what separate them)", qb.bias)]
+        out.append(replace(e, warnings=warns, quadrature=qb.quadrature,
+                           quadrature_std=qb.quadrature_std, c2_est=prm.c2, c2_std=0.0,
+                           q_factor=q_nom, q_factor_std=0.0, sense_model="assumed"))
+    return out
