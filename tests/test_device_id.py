@@ -101,3 +101,33 @@ def test_no_quadrature_no_ambiguity_warning() -> None:
     late = ests[-10:]
     assert all(e.quadrature is not None and abs(e.quadrature) < 1e-3 * abs(e.omega_z)
                for e in late)
+
+
+def test_pilot_stage_output_does_not_depend_on_the_chunking() -> None:
+    """The lock-in, the pilot subtraction (switching at block ends) and the hand-over to
+    the dynamic filter (D11) (at block ends too) give the same estimates, bit for bit,
+    for any chunking of the same samples."""
+    prm = _device().replace(kq=0.0, omega_z=2e-6)
+    tone = PilotTone(amplitude=2e-6, frequency=1.0 + 3e-3)
+    sim = GyroSimulation(make_config(params=prm, engine="full", dtype="float64",
+                                     samples_per_period=20, pilot=tone.model_dump()), "g")
+    whole = sim.next_chunk(200_000)
+    cfg = EstimatorConfig(params=prm, pilot={"tone": tone})
+    results = []
+    for sizes in ([200_000], [20_000] * 10, [1, 53_333, 7, 90_000, 56_659]):
+        assert sum(sizes) == 200_000
+        st = initial_state("g")
+        out: list[Estimate] = []
+        pos = 0
+        for i, n in enumerate(sizes):
+            sl = slice(pos, pos + n)
+            st, ests = step(st, Chunk(gyro_id="g", seq=i, t0=whole.t0 + pos * whole.dt,
+                                      dt=whole.dt, time_unit=whole.time_unit,
+                                      drive=whole.drive[sl], sense=whole.sense[sl]), cfg)
+            out += ests
+            pos += n
+        results.append([(e.tau, e.omega_z, e.omega_z_std, e.quadrature, e.c2_est,
+                         e.sense_model) for e in out])
+    assert len(results[0]) > 100
+    assert any(r[5] == "pilot" for r in results[0])
+    assert results[0] == results[1] == results[2]

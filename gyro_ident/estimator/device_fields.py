@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_left
+from collections.abc import Sequence
 from dataclasses import replace
 
 from gyro_ident.estimator.demod import DemodBlocks
-from gyro_ident.estimator.device_id import quadrature_of_block, smoothed_sense
+from gyro_ident.estimator.device_id import DeviceBlock, quadrature_of_block
 from gyro_ident.estimator.state import Estimate, EstimatorConfig, Segment
 from gyro_ident.estimator.warnings import make_warning
+from gyro_ident.params import GyroParams
 
 __all__ = ["attach_device_fields"]
 
@@ -22,47 +24,25 @@ _NOT_STEADY = ("transient", "settling")
 
 
 def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodBlocks,
-                         cfg: EstimatorConfig) -> list[Estimate]:
+                         cfg: EstimatorConfig, known: DeviceBlock | None = None,
+                         done: Sequence[DeviceBlock] = ()) -> list[Estimate]:
     """``estimates`` (of ``blocks``) with quadrature, c2, Q and their provenance.
 
-    With a pilot: the smoothed σ2, c2 of its lock-in and the last block's quadrature;
-    before its first block the parameters' values, with a ``settling`` warning. Without:
+    With a pilot (``seg.device``): each estimate takes the last lock-in block that ended
+    before it (``known``, the last before the chunk, or one of ``done``, those of the
+    chunk, so that the chunking does not matter): its smoothed σ2, c2 and its quadrature;
+    before the first block the parameters' values, with a ``settling`` warning. Without:
     quadrature by (E12) per block with the estimate's σ2 and the parameters' c2 (the
     dynamic filter explains the in-phase envelope by σ2 given the parameters' kq, so this
-    is the quadrature it assumes), and ``quadrature_ambiguous``
-    when an error of ``sigma2_assumed_std`` would move more than ``quadrature_tol_rel`` ×
-    |ωz| (and 3 std) of it into ωz, judged only where the estimate is not ``transient``
-    or ``settling``.
+    is the quadrature it assumes), and ``quadrature_ambiguous`` when an error of
+    ``sigma2_assumed_std`` would move more than ``quadrature_tol_rel`` × |ωz| (and 3 std)
+    of it into ωz, judged only where the estimate is not ``transient`` or ``settling``.
     """
     if not estimates:
         return estimates
     prm = seg.prm
-    dev = seg.device
-    known = smoothed_sense(dev) if dev is not None else None
-    if dev is not None and known is not None and dev.last is not None:
-        s2, s2_std, c2, c2_std = known
-        q = (1.0 + s2) / c2
-        q_std = math.hypot(s2_std / c2, q * c2_std / c2)
-        last = dev.last
-        # the pilot the subtraction left in the last block moves the sense envelope by up
-        # to that much: through (E12) a rate error of |δΘ|·|D|/((1 − j4) p a1)
-        d_abs = abs(complex((1.0 + s2) ** 2 - prm.p**2, c2 * prm.p))
-        g = abs((1.0 - prm.j4) * prm.p)
-        out = []
-        for e in estimates:
-            leak = last.pilot_residual * d_abs / (g * e.a1) if e.a1 > 0 else math.inf
-            warns = e.warnings
-            if leak > cfg.dynamic.settle_std_rel * abs(e.omega_z) and not any(
-                    w.code == "settling" for w in warns):
-                warns = [*warns, make_warning(
-                    "settling", "warning", f"pilot tone not yet removed from the signal: "
-                    f"its residual {last.pilot_residual:.3g} may move ωz by {leak:.3g}",
-                    leak)]
-            out.append(replace(e, omega_z_std=math.hypot(e.omega_z_std, leak),
-                               warnings=warns, quadrature=last.rate.quadrature,
-                               quadrature_std=last.rate.quadrature_std, c2_est=c2, c2_std=c2_std,
-                               q_factor=q, q_factor_std=q_std, sense_model="pilot"))
-        return out
+    if seg.device is not None:
+        return [_with_pilot(e, _block_before(e.tau, known, done), prm, cfg) for e in estimates]
     q_nom = (1.0 + prm.sigma2) / prm.c2
     tau_mid = blocks.tau_mid.tolist()
     a1s, p1s, a2s, p2s = (x.tolist() for x in (blocks.a1, blocks.psi1, blocks.a2,
@@ -78,12 +58,7 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
         qb = quadrature_of_block(a1s[i], p1s[i], a2s[i], p2s[i], var_a2[i], prm, s2, prm.c2,
                                 cfg.sigma2_assumed_std, tol)
         warns = e.warnings
-        if dev is not None:  # a pilot is configured but not identified yet
-            if not any(w.code == "settling" for w in warns):
-                warns = [*warns, make_warning(
-                    "settling", "warning", "pilot tone: σ2, c2 not identified yet (first "
-                    "lock-in block pending); quadrature, c2 and Q are the parameters' values")]
-        elif qb.ambiguous and not any(w.code in _NOT_STEADY for w in warns):
+        if qb.ambiguous and not any(w.code in _NOT_STEADY for w in warns):
             warns = [*warns, make_warning(
                 "quadrature_ambiguous", "warning",
                 f"no pilot tone: a σ2 error of {cfg.sigma2_assumed_std:.2g} moves "
@@ -93,3 +68,44 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
                            quadrature_std=qb.quadrature_std, c2_est=prm.c2, c2_std=0.0,
                            q_factor=q_nom, q_factor_std=0.0, sense_model="assumed"))
     return out
+
+
+def _block_before(tau: float, known: DeviceBlock | None, done: Sequence[DeviceBlock]
+                  ) -> DeviceBlock | None:
+    best = known
+    for b in done:
+        if b.end_tau <= tau:
+            best = b
+    return best
+
+
+def _with_pilot(e: Estimate, b: DeviceBlock | None, prm: GyroParams,
+                cfg: EstimatorConfig) -> Estimate:
+    """``e`` with the pilot stage's values of block ``b`` (None: none identified yet)."""
+    if b is None or b.smoothed is None:
+        warns = e.warnings
+        if not any(w.code == "settling" for w in warns):
+            warns = [*warns, make_warning(
+                "settling", "warning", "pilot tone: σ2, c2 not identified yet (first "
+                "lock-in block pending): no quadrature yet, c2 and Q are the parameters' values")]
+        return replace(e, warnings=warns, c2_est=prm.c2, c2_std=0.0,
+                       q_factor=(1.0 + prm.sigma2) / prm.c2, q_factor_std=0.0,
+                       sense_model="assumed")
+    s2, s2_std, c2, c2_std = b.smoothed
+    q = (1.0 + s2) / c2
+    q_std = math.hypot(s2_std / c2, q * c2_std / c2)
+    # the pilot the subtraction left in the block moves the sense envelope by up to that
+    # much: through (E12) a rate error of |δΘ|·|D|/((1 − j4) p a1)
+    d_abs = abs(complex((1.0 + s2) ** 2 - prm.p**2, c2 * prm.p))
+    g = abs((1.0 - prm.j4) * prm.p)
+    leak = b.pilot_residual * d_abs / (g * e.a1) if e.a1 > 0 else math.inf
+    warns = e.warnings
+    if leak > cfg.dynamic.settle_std_rel * abs(e.omega_z) and not any(
+            w.code == "settling" for w in warns):
+        warns = [*warns, make_warning(
+            "settling", "warning", f"pilot tone not yet removed from the signal: its "
+            f"residual {b.pilot_residual:.3g} may move ωz by {leak:.3g}", leak)]
+    return replace(e, omega_z_std=math.hypot(e.omega_z_std, leak), warnings=warns,
+                   quadrature=b.rate.quadrature, quadrature_std=b.rate.quadrature_std,
+                   c2_est=c2, c2_std=c2_std, q_factor=q, q_factor_std=q_std,
+                   sense_model="pilot")

@@ -23,7 +23,7 @@ and :mod:`~gyro_ident.estimator.quadrature`, state in, state out:
   p, inside the dynamic estimator's rate band, where it would read as a rate oscillation.
   The estimates carry the identified quadrature, c2 and Q (c2, Q smoothed over
   ``horizon_blocks``); before every chunk the pipeline hands σ2, c2 and kq
-  (:func:`sense_at`) to the dynamic filter (:func:`inject_sense`, (D11));
+  (:func:`injections`) to the dynamic filter (:func:`inject_sense`, (D11));
 * **without a pilot** :func:`quadrature_of_block` separates ωq from the block envelopes
   by (E12) with the *assumed* σ2, c2 of the parameters, and reports whether that
   assumption, at ``sigma2_assumed_std``, is what separates rate from quadrature
@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import cmath
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -64,8 +64,8 @@ __all__ = [
     "device_init",
     "device_step",
     "inject_sense",
+    "injections",
     "quadrature_of_block",
-    "sense_at",
     "smoothed_sense",
 ]
 
@@ -96,6 +96,9 @@ class DeviceBlock:
     tau: float
     sense: SenseEstimate  # σ2, c2, Q by (E10)
     rate: RateSeparation  # ωz, ωq by (E12)
+    end_tau: float = math.nan  # τ of the first sample after the block
+    #: σ2, std, c2, std smoothed over the blocks up to this one (:func:`smoothed_sense`)
+    smoothed: tuple[float, float, float, float] | None = None
     #: |Z − Z predicted| at the block centre: the pilot the subtraction left in the sense
     #: signal during this block (what the rate demodulator saw of it)
     pilot_residual: float = 0.0
@@ -185,69 +188,83 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
                 sense: Real) -> tuple[DeviceIdState, Real, Real, list[DeviceBlock]]:
     """One accepted chunk: (new state, drive and sense without the pilot, blocks done).
 
-    ``prm`` carries the stream's p. Non-identifiable blocks (no pilot in the signal) are
-    skipped; the subtraction then keeps its last prediction.
+    ``prm`` carries the stream's p. The chunk is worked through in pieces that end at the
+    lock-in's block boundaries, so a block's prediction takes over at its end whatever
+    the chunking (the output does not depend on it). Non-identifiable blocks (no pilot in
+    the signal) are skipped; the subtraction then keeps its last prediction.
     """
     lock = st.lockin
     dtau = lock.dt_tau
     pp = st.tone.frequency
-    k = np.arange(lock.k, lock.k + drive.size, dtype=np.float64)
-    tau = k * dtau  # segment τ
-    carrier = np.exp(1j * pp * tau)
-    span = lock.block_samples * dtau
-    zs, zp = _prediction(st.old, st.new, st.blend_start, span, tau)
-    sense_clean = sense - (zs * carrier).real
-    drive_clean = drive - (zp * carrier).real
-    lock, done = lockin_step(lock, drive, sense, prm.p)
+    n_blk = lock.block_samples
+    span = n_blk * dtau
+    sense_clean = np.empty_like(sense, dtype=np.float64)
+    drive_clean = np.empty_like(drive, dtype=np.float64)
     blocks: list[DeviceBlock] = []
     smooth, old, new, blend = st.smooth, st.old, st.new, st.blend_start
     last, prev, n_blocks = st.last, st.prev, st.n_blocks
-    for b in done:
-        try:
-            sense_id, sep = identify_block(b, st.tone, b.p, prm)
-        except ParameterError:
-            continue
-        predicted, _ = _prediction(old, new, blend, span, np.array([b.tau_mid]))
-        db = DeviceBlock(tau=st.tau0 + b.tau_mid, sense=sense_id, rate=sep,
-                         pilot_residual=abs(b.z_theta - complex(predicted[0])))
-        smooth = _smooth(smooth, db, cfg.horizon_blocks)
-        blocks.append(db)
-        prev, last = last, db
-        n_blocks += 1
-        if math.sqrt(float(b.cov_sense[2, 2])) > cfg.adopt_rel * abs(b.z_theta):
-            continue  # a block with a transient in it (start-up): its line would mislead
-        end = (b.k_start + b.n) * dtau  # this block's end: the new line takes over from here
-        # blend from what was subtracted at this instant, held (the old line's slope is
-        # not extrapolated)
-        zs_end, zp_end = _prediction(old, new, blend, span, np.array([end]))
-        old = (complex(zs_end[0]), 0j, complex(zp_end[0]), 0j, end)
-        new = (b.z_theta, b.z_theta_rate, b.z_phi, b.z_phi_rate, b.tau_mid)
-        blend = end
+    pos = 0
+    while pos < drive.size:
+        take = min(n_blk - lock.k % n_blk, drive.size - pos)
+        piece = slice(pos, pos + take)
+        tau = np.arange(lock.k, lock.k + take, dtype=np.float64) * dtau  # segment τ
+        carrier = np.exp(1j * pp * tau)
+        zs, zp = _prediction(old, new, blend, span, tau)
+        sense_clean[piece] = sense[piece] - (zs * carrier).real
+        drive_clean[piece] = drive[piece] - (zp * carrier).real
+        lock, done = lockin_step(lock, drive[piece], sense[piece], prm.p)
+        pos += take
+        for b in done:
+            try:
+                sense_id, sep = identify_block(b, st.tone, b.p, prm)
+            except ParameterError:
+                continue
+            predicted, _ = _prediction(old, new, blend, span, np.array([b.tau_mid]))
+            db = DeviceBlock(tau=st.tau0 + b.tau_mid, sense=sense_id, rate=sep,
+                             end_tau=st.tau0 + (b.k_start + b.n) * dtau,
+                             pilot_residual=abs(b.z_theta - complex(predicted[0])))
+            smooth = _smooth(smooth, db, cfg.horizon_blocks)
+            db = replace(db, smoothed=_smoothed(smooth))
+            blocks.append(db)
+            prev, last = last, db
+            n_blocks += 1
+            if math.sqrt(float(b.cov_sense[2, 2])) > cfg.adopt_rel * abs(b.z_theta):
+                continue  # a block with a transient in it (start-up): its line would mislead
+            end = (b.k_start + b.n) * dtau  # the block's end: the new line takes over here
+            # blend from what was subtracted at this instant, held (the old line's slope
+            # is not extrapolated)
+            zs_end, zp_end = _prediction(old, new, blend, span, np.array([end]))
+            old = (complex(zs_end[0]), 0j, complex(zp_end[0]), 0j, end)
+            new = (b.z_theta, b.z_theta_rate, b.z_phi, b.z_phi_rate, b.tau_mid)
+            blend = end
     return (DeviceIdState(lockin=lock, tone=st.tone, tau0=st.tau0, old=old, new=new,
                           blend_start=blend, smooth=smooth, last=last, prev=prev,
                           n_blocks=n_blocks), drive_clean, sense_clean, blocks)
 
 
-def sense_at(st: DeviceIdState, tau: float) -> tuple[float, float, float, float, float, float]:
-    """(σ2, std, c2, std, ωq, std) at ``tau`` (the simulator's τ) for the dynamic filter:
-    the last block's values, extrapolated along the last two blocks (a temperature ramp
-    moves them between blocks; a smoothed value would lag the ramp).
-
-    Raises
-    ------
-    ValueError
-        Before the first block.
-    """
-    b, a = st.last, st.prev
-    if b is None:
-        raise ValueError("no pilot block identified yet")
-    x, r = b.sense, b.rate
-    if a is None or b.tau <= a.tau:
+def _sense_values(last: DeviceBlock, prev: DeviceBlock | None, tau: float
+                  ) -> tuple[float, float, float, float, float, float]:
+    x, r = last.sense, last.rate
+    if prev is None or last.tau <= prev.tau:
         return x.sigma2, x.sigma2_std, x.c2, x.c2_std, r.quadrature, r.quadrature_std
-    f = (tau - b.tau) / (b.tau - a.tau)
-    y, q = a.sense, a.rate
+    f = (tau - last.tau) / (last.tau - prev.tau)
+    y, q = prev.sense, prev.rate
     return (x.sigma2 + f * (x.sigma2 - y.sigma2), x.sigma2_std, x.c2 + f * (x.c2 - y.c2),
             x.c2_std, r.quadrature + f * (r.quadrature - q.quadrature), r.quadrature_std)
+
+
+def injections(st_before: DeviceIdState, blocks: list[DeviceBlock]
+               ) -> list[tuple[float, tuple[float, float, float, float, float, float]]]:
+    """For each block just identified: (τ of its end, the σ2, std, c2, std, ωq, std that
+    the dynamic filter takes there by (D11)): the block's values extrapolated along it
+    and the block before to the middle of the next block (held until the next one)."""
+    out = []
+    prev = st_before.last
+    for b in blocks:
+        half = b.end_tau - b.tau  # half a block
+        out.append((b.end_tau, _sense_values(b, prev, b.end_tau + half)))
+        prev = b
+    return out
 
 
 def inject_sense(dyn: DynamicState, sigma2: float, sigma2_std: float, c2: float,
@@ -270,14 +287,18 @@ def inject_sense(dyn: DynamicState, sigma2: float, sigma2_std: float, c2: float,
     return DynamicState(xs=xs, ps=ps, mu=dyn.mu, prev=dyn.prev, n_blocks=dyn.n_blocks)
 
 
+def _smoothed(s: tuple[float, float, float, float, int]
+              ) -> tuple[float, float, float, float] | None:
+    if s[4] == 0 or s[1] <= 0.0 or s[3] <= 0.0:
+        return None
+    return s[0] / s[1], 1.0 / math.sqrt(s[1]), s[2] / s[3], 1.0 / math.sqrt(s[3])
+
+
 def smoothed_sense(st: DeviceIdState) -> tuple[float, float, float, float] | None:
     """(σ2, std, c2, std) smoothed over the last blocks, or None before the first (the std
     of a weighted mean of blocks with independent noise; forgetting keeps it near that of
     ``horizon_blocks`` blocks)."""
-    s = st.smooth
-    if s[4] == 0 or s[1] <= 0.0 or s[3] <= 0.0:
-        return None
-    return s[0] / s[1], 1.0 / math.sqrt(s[1]), s[2] / s[3], 1.0 / math.sqrt(s[3])
+    return _smoothed(st.smooth)
 
 
 @dataclass(frozen=True)

@@ -24,17 +24,24 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import replace
-from typing import Any
+from dataclasses import fields, replace
+from typing import Any, TypeVar
 
 import numpy as np
 
 from gyro_ident.errors import ParameterError
-from gyro_ident.estimator.demod import demod_init, demod_step
+from gyro_ident.estimator.demod import DemodBlocks, demod_init, demod_step
 from gyro_ident.estimator.device_fields import attach_device_fields
-from gyro_ident.estimator.device_id import device_init, device_step, inject_sense, sense_at
+from gyro_ident.estimator.device_id import (
+    DeviceBlock,
+    device_init,
+    device_step,
+    inject_sense,
+    injections,
+)
+from gyro_ident.estimator.dynamic import OUT, DynamicState
 from gyro_ident.estimator.dynamic_blocks import dynamic_estimates, run_filter, transient_warning
-from gyro_ident.estimator.identify import identify
+from gyro_ident.estimator.identify import Identification, identify
 from gyro_ident.estimator.quasistatic import block_estimates
 from gyro_ident.estimator.state import (
     METHODS,
@@ -221,15 +228,15 @@ def _feed(
     sense: np.ndarray, seq: int, tau0: float, dtau: float, cfg: EstimatorConfig,
 ) -> tuple[GyroEstimatorState, list[Estimate]]:
     """Demodulate the accepted samples and estimate every completed block."""
+    inject: list[tuple[float, tuple[float, float, float, float, float, float]]] = []
+    known: DeviceBlock | None = None
+    done: list[DeviceBlock] = []
     if seg.device is not None and cfg.pilot is not None:
         # the pilot's lock-in; the rate demodulator gets the samples without the pilot
-        dev, drive, sense, _ = device_step(seg.device, cfg.pilot, seg.prm, drive, sense)
+        known = seg.device.last
+        dev, drive, sense, done = device_step(seg.device, cfg.pilot, seg.prm, drive, sense)
+        inject = injections(seg.device, done)
         seg = replace(seg, device=dev)
-        if dev.last is not None and seg.dynamic is not None:
-            g = (1.0 - seg.prm.j4) * seg.prm.p
-            s2, s2_std, c2, c2_std, wq, wq_std = sense_at(dev, tau0 + 0.5 * drive.size * dtau)
-            seg = replace(seg, dynamic=inject_sense(seg.dynamic, s2, s2_std, c2, c2_std,
-                                                    wq * g, wq_std * g))  # (D11), (E8)
     window_first = seg.window_seq_first if seg.demod.n_pending else seq
     demod, blocks = demod_step(seg.demod, drive, sense,
                                peaks=cfg.warnings.saturation_level is not None)
@@ -242,7 +249,7 @@ def _feed(
         with np.errstate(all="ignore"):
             ident = identify(blocks.a1, blocks.a2, blocks.psi1 - blocks.psi2, seg.prm,
                              coriolis=cfg.coriolis)
-        dyn_state, rows = run_filter(seg, blocks, ident, cfg)
+        dyn_state, rows = _run_filter(seg, blocks, ident, cfg, inject)
         if cfg.method == "dynamic":
             estimates, fold = dynamic_estimates(st, seg, blocks, ident, rows, seq, window_first,
                                                 cfg, seg.blocks_seen, fold)
@@ -254,11 +261,51 @@ def _feed(
             seg, counters, estimates, fold = block_estimates(st, seg, counters, blocks, ident,
                                                              seq, window_first, cfg, extra)
     if estimates:
-        estimates = attach_device_fields(estimates, seg, blocks, cfg)
+        estimates = attach_device_fields(estimates, seg, blocks, cfg, known, done)
     st = replace(st, last_seq=seq, next_tau=tau0 + drive.size * dtau, dtau=dtau, segment=seg,
                  counters=counters.bump(estimates=len(estimates)) if estimates else counters,
                  fold_cache=fold, last=estimates[-1] if estimates else st.last)
     return st, estimates
+
+
+_Rows = TypeVar("_Rows", DemodBlocks, Identification)
+
+
+def _take(rows: _Rows, start: int, stop: int) -> _Rows:
+    """Rows ``start:stop`` of a record of equal-length arrays."""
+    return replace(rows, **{f.name: getattr(rows, f.name)[start:stop] for f in fields(rows)})
+
+
+def _run_filter(seg: Segment, blocks: DemodBlocks, ident: Identification,
+                cfg: EstimatorConfig,
+                inject: list[tuple[float, tuple[float, float, float, float, float, float]]],
+                ) -> tuple[DynamicState, np.ndarray]:
+    """:func:`run_filter` over the chunk's blocks, with the pilot's σ2, c2, kq handed to
+    the filter (D11) at the end of each lock-in block: between the demodulator blocks
+    that end before it and those after, so the instants do not depend on the chunking."""
+    if not inject:
+        return run_filter(seg, blocks, ident, cfg)
+    g = (1.0 - seg.prm.j4) * seg.prm.p
+    rows: list[np.ndarray] = []
+    start = 0
+    for tau_end, (s2, s2_std, c2, c2_std, wq, wq_std) in inject:
+        stop = int(np.searchsorted(blocks.tau_end, tau_end - 0.5 * seg.dtau))
+        if stop > start:
+            dyn, out = run_filter(seg, _take(blocks, start, stop),
+                                  _take(ident, start, stop), cfg)
+            seg = replace(seg, dynamic=dyn)
+            rows.append(out)
+            start = stop
+        if seg.dynamic is not None:
+            seg = replace(seg, dynamic=inject_sense(seg.dynamic, s2, s2_std, c2, c2_std,
+                                                    wq * g, wq_std * g))  # (D11), (E8)
+    if start < blocks.size:
+        dyn, out = run_filter(seg, _take(blocks, start, blocks.size),
+                              _take(ident, start, blocks.size), cfg)
+        seg = replace(seg, dynamic=dyn)
+        rows.append(out)
+    assert seg.dynamic is not None
+    return seg.dynamic, np.concatenate(rows) if rows else np.empty((0, len(OUT)))
 
 
 def _stream_params(prm: GyroParams, chunk: SignalLike) -> GyroParams:
