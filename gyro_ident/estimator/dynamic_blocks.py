@@ -20,6 +20,7 @@ above ``settle_std_rel``·|ωz|) and ``transient`` (ρ above
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 
@@ -42,6 +43,7 @@ from gyro_ident.estimator.state import (
     Segment,
 )
 from gyro_ident.estimator.warnings import EstimateWarning, estimate_warnings, make_warning
+from gyro_ident.params import GyroParams
 
 __all__ = ["TRANSIENT_CHI2", "dynamic_estimates", "run_filter", "settling_warning",
            "transient_warning"]
@@ -79,11 +81,19 @@ def run_filter(
         out[0] = _initial_row(st)
         start = 1
     if start < b.size:
-        st, out[start:] = dyn.dynamic_run(st, rows[start:], dyn.model_constants(prm),
-                                          dyn.config_vector(cfg.dynamic, prm),
-                                          dyn.bandwidths(cfg.dynamic, prm, t_out),
-                                          dyn.model_prior(cfg.dynamic))
+        st, out[start:] = dyn.dynamic_run(st, rows[start:], *_kernel_inputs(cfg.dynamic, prm,
+                                                                           t_out))
     return st, out
+
+
+@functools.lru_cache(maxsize=256)
+def _kernel_inputs(dcfg: dyn.DynamicConfig, prm: GyroParams, t_out: float,
+                   ) -> tuple[Real, Real, Real, Real]:
+    """The kernel's constant inputs of one device and configuration: (D1)'s constants, the
+    tuning vector, the bandwidths ωb and the prior π (computed once, not per chunk; the
+    kernel only reads them)."""
+    return (dyn.model_constants(prm), dyn.config_vector(dcfg, prm),
+            dyn.bandwidths(dcfg, prm, t_out), dyn.model_prior(dcfg))
 
 
 def _initial_row(st: dyn.DynamicState) -> Real:

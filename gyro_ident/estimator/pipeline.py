@@ -73,8 +73,9 @@ def _log_once(st: GyroEstimatorState, kind: str, msg: str) -> GyroEstimatorState
 
 
 def _reject(st: GyroEstimatorState, kind: str, msg: str, seq: int | None) -> GyroEstimatorState:
+    """The state after refusing the current chunk (counted as received and as ``kind``)."""
     st = _log_once(st, kind, msg)
-    counters = st.counters.bump(**{kind: 1})
+    counters = st.counters.bump(received=1, **{kind: 1})
     if kind in ("nonfinite", "bad_length", "bad_time"):  # a hole in the stream
         if st.segment is not None:
             counters = counters.bump(resets=1)
@@ -94,8 +95,13 @@ def _as_1d(x: Any) -> np.ndarray | None:
 def step(
     state: GyroEstimatorState, chunk: SignalLike, cfg: EstimatorConfig
 ) -> tuple[GyroEstimatorState, list[Estimate]]:
-    """Consume one chunk; return the new state and the estimates it completed."""
-    st = replace(state, counters=state.counters.bump(received=1))
+    """Consume one chunk; return the new state and the estimates it completed.
+
+    The chunk is counted as ``received`` once: by :func:`_reject` when it is refused, else
+    with ``accepted``, ``samples`` and ``estimates`` in one update at the end of
+    :func:`_feed`.
+    """
+    st = state
     head = _read_header(chunk)
     if head is None:
         return _reject(st, "bad_time", "chunk header unreadable", None), []
@@ -112,7 +118,6 @@ def step(
         return arrays, []
     drive, sense = arrays
     st, seg, counters = _continue_segment(st, cfg, seq, tau0, dtau)
-    counters = counters.bump(accepted=1, samples=int(drive.size))
     if seg is None:
         seg_prm = _stream_params(cfg.params, chunk)
         seg = Segment(seq_first=seq, dtau=dtau, window_seq_first=seq, prm=seg_prm,
@@ -158,7 +163,7 @@ def _time_base(
     if scale is None or not (math.isfinite(dt) and dt > 0 and math.isfinite(t0)):
         return _reject(st, "bad_time", f"unusable time base (unit={unit!r}, dt={dt!r})", seq)
     tau0, dtau = t0 * scale, dt * scale
-    p_drive = _stream_params(prm, chunk).p
+    p_drive = _stream_p(prm, chunk)
     window = 2.0 * math.pi * cfg.window_periods / (p_drive * dtau)  # samples per block
     if not (p_drive * dtau < math.pi and window <= cfg.max_chunk_samples):
         why = ("below the Nyquist rate of the drive" if p_drive * dtau >= math.pi
@@ -236,18 +241,33 @@ def _feed(
             extra = [[w] if (w := transient_warning(row, cfg)) else [] for row in rows]
             seg, counters, estimates, fold = block_estimates(st, seg, counters, blocks, ident,
                                                              seq, window_first, cfg, extra)
+    counters = counters.bump(received=1, accepted=1, samples=int(drive.size),
+                             estimates=len(estimates))
     st = replace(st, last_seq=seq, next_tau=tau0 + drive.size * dtau, dtau=dtau, segment=seg,
-                 counters=counters.bump(estimates=len(estimates)) if estimates else counters,
-                 fold_cache=fold, last=estimates[-1] if estimates else st.last)
+                 counters=counters, fold_cache=fold, last=estimates[-1] if estimates else st.last)
     return st, estimates
+
+
+def _stream_sigma1(prm: GyroParams, chunk: SignalLike) -> float | None:
+    """σ1 = p − 1 of the stream's drive frequency p, when the chunk gives another one."""
+    p = getattr(chunk, "p", None)
+    if p is not None and math.isfinite(float(p)) and float(p) > 0 and abs(p - prm.p) > 1e-15:
+        return float(p) - 1.0
+    return None
+
+
+def _stream_p(prm: GyroParams, chunk: SignalLike) -> float:
+    """``_stream_params(prm, chunk).p`` without building the parameter set (per chunk)."""
+    sigma1 = _stream_sigma1(prm, chunk)
+    return prm.p if sigma1 is None else 1.0 + sigma1  # p = 1 + σ1 (26), as GyroParams.p
 
 
 def _stream_params(prm: GyroParams, chunk: SignalLike) -> GyroParams:
     """The device with the stream's drive frequency p and ω1 when the chunk gives them."""
     change: dict[str, float] = {}
-    p = getattr(chunk, "p", None)
-    if p is not None and math.isfinite(float(p)) and float(p) > 0 and abs(p - prm.p) > 1e-15:
-        change["sigma1"] = float(p) - 1.0
+    sigma1 = _stream_sigma1(prm, chunk)
+    if sigma1 is not None:
+        change["sigma1"] = sigma1
     om = getattr(chunk, "omega1_rad_s", None)
     if om is not None and om != prm.omega1_rad_s and math.isfinite(float(om)) and om > 0:
         change["omega1_rad_s"] = float(om)
