@@ -63,3 +63,57 @@ def test_sensitivity_by_implicit_differentiation():
     d = np.angle(a2c) - np.angle(a1c)
     an = sensitivity_88(abs(a1c), abs(a2c), d, prm.omega_z, prm.sigma2, prm)
     assert an == pytest.approx(fd, rel=1e-4)
+
+
+def _array_form(a1, a2, d, prm, coriolis):
+    """(61), (63) and the sensitivity as numpy array expressions (the compiled kernel's
+    documented equivalent), written out independently of gyro_ident.estimator.identify."""
+    from gyro_ident.model.coefficients import slow_flow_coefficients
+
+    j4, c2, al2, s1 = prm.j4, prm.c2, prm.alpha2, prm.sigma1
+    kk = 8.0 * float(slow_flow_coefficients(prm, omega_z=1.0, sigma2=0.0).K2)
+    c, s = np.cos(d), np.sin(d)
+    c2d, s2d = np.cos(2.0 * d), np.sin(2.0 * d)
+    big_p = (j4 * a1**2 * a2 * s2d - 4.0 * a2 * c2) / (2.0 * (j4 - 1.0) * a1 * c)
+    base = (s1 + 0.375 * al2 * a2**2 - j4 * a1**2 * (c2d - 2.0) / 8.0
+            - (j4 - 1.0) * big_p * a1 * s / (4.0 * a2))
+    sig = base.copy()
+    wz = big_p / (sig - 2.0)
+    for _ in range(3):
+        sig = base - kk * wz**2 / 8.0
+        wz = big_p / (sig - 2.0)
+    dwz = -wz / (sig - 2.0)
+    if coriolis == "linear":
+        wz, dwz = -0.5 * big_p, np.zeros_like(wz)
+    g = 2.0 * (j4 - 1.0) * wz * a1
+    f1_a2 = 4.0 * c2 - j4 * a1**2 * s2d
+    f1_d = -g * (sig - 2.0) * s - 2.0 * j4 * a1**2 * a2 * c2d
+    f1_s = g * c
+    f2_a2 = -8.0 * s1 + 8.0 * sig - 9.0 * al2 * a2**2 + kk * wz**2 + j4 * a1**2 * (c2d - 2.0)
+    f2_d = -2.0 * j4 * a1**2 * a2 * s2d + g * (sig - 2.0) * c
+    f2_s = 8.0 * a2 + g * s
+    det = f1_a2 * f2_d - f1_d * f2_a2
+    d88 = c2 / a1 * (-(f2_d * f1_s - f1_d * f2_s) / det)
+    return wz, sig, dwz, d88
+
+
+@pytest.mark.parametrize("coriolis", ["linear", "msm"])
+def test_compiled_identification_equals_the_array_form_bit_for_bit(coriolis):
+    """The per-measurement kernel reproduces the numpy array expressions exactly (same
+    operations, same order), on random measurements of a device with every term on."""
+    rng = np.random.default_rng(11)
+    prm = preset("SET5").replace(j1=0.05, j2=0.1, j3=0.9, j4=0.3, sigma1=1e-3, alpha2=0.7,
+                                 c2=7.3e-4)
+    n = 5000
+    a1, a2 = rng.uniform(1e-4, 0.05, n), rng.uniform(1e-5, 0.05, n)
+    d = rng.uniform(-7.0, 7.0, n)
+    with np.errstate(all="ignore"):
+        want = _array_form(a1, a2, d, prm, coriolis)
+        r = identify(a1, a2, d, prm, coriolis=coriolis)
+        wz, s2 = solve_sense(a1, a2, d, prm, coriolis=coriolis)
+        sens = sensitivity_88(a1, a2, d, want[0], want[1], prm)
+    got = (r.omega_z, r.sigma2, r.domega_dsigma2, r.domega88_dsigma2)
+    for w, g in zip(want, got, strict=True):
+        assert np.array_equal(w, g)
+    assert np.array_equal(wz, want[0]) and np.array_equal(s2, want[1])
+    assert np.array_equal(sens, want[3])

@@ -52,6 +52,15 @@ Implicit differentiation of F = ((61), (63)) = 0 in (a2, Δ):
 
 All partial derivatives are analytic. ``domega_dsigma2`` = ∂ωz/∂σ2 of the corrected
 formula at fixed measurements: −ωz/(σ2 − 2) for ``msm``, 0 for ``linear``.
+
+Implementation
+--------------
+(61), (63) and the sensitivity are evaluated per measurement in compiled scalar
+functions (:func:`_sense_point`, :func:`_sensitivity_point`; one fused loop in
+:func:`identify`), which perform the arithmetic in the order numpy evaluates the same
+array expressions: a handful of blocks per chunk made the ~80 numpy calls of the array
+form cost more than the numbers. cos Δ, sin Δ, cos 2Δ, sin 2Δ come from numpy
+(:func:`_trig`), so the results are those of the array form, bit for bit.
 """
 
 from __future__ import annotations
@@ -59,6 +68,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -89,6 +99,95 @@ def _k(prm: GyroParams) -> float:
     return 8.0 * float(slow_flow_coefficients(prm, omega_z=1.0, sigma2=0.0).K2)
 
 
+def _trig(dpsi: Real) -> tuple[Real, Real, Real, Real]:
+    """cos Δ, sin Δ, cos 2Δ, sin 2Δ (numpy's, so that every caller sees the same values)."""
+    d2 = 2.0 * dpsi
+    return np.cos(dpsi), np.sin(dpsi), np.cos(d2), np.sin(d2)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _sense_point(a1: float, a2: float, c: float, s: float, c2d: float, s2d: float, j4: float,
+                 c2: float, alpha2: float, sigma1: float, kk: float, passes: int,
+                 ) -> tuple[float, float, float]:  # pragma: no cover - jitted
+    """(P, ωz = P/(σ2 − 2), σ2) of one measurement by (61) and (63) (see the module
+    docstring); the operations in the order numpy evaluates the array expressions."""
+    big_p = (j4 * (a1 * a1) * a2 * s2d - 4.0 * a2 * c2) / (
+        2.0 * (j4 - 1.0) * a1 * c)  # (61): P = ωz (σ2 − 2)
+    base = (sigma1 + (0.375 * alpha2) * (a2 * a2) - j4 * (a1 * a1) * (c2d - 2.0) / 8.0
+            - (j4 - 1.0) * big_p * a1 * s / (4.0 * a2))  # (63) without the K ωz² term
+    sigma2 = base
+    wz = big_p / (sigma2 - 2.0)
+    for _ in range(passes):
+        sigma2 = base - kk * (wz * wz) / 8.0  # (63)
+        wz = big_p / (sigma2 - 2.0)  # (61)
+    return big_p, wz, sigma2
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _sensitivity_point(a1: float, a2: float, c: float, s: float, c2d: float, s2d: float,
+                       wz: float, s2: float, j4: float, c2: float, al2: float, s1: float,
+                       kk: float) -> float:  # pragma: no cover - jitted
+    """d(a2 c2/a1)/dσ2 of one measurement (see :func:`sensitivity_88`)."""
+    g = (2.0 * (j4 - 1.0)) * wz * a1  # common factor of the Coriolis terms
+    a1sq = a1 * a1
+    # F1 = (61) = g (σ2−2) cosΔ + 4 a2 c2 − j4 a1² a2 sin2Δ
+    f1_a2 = 4.0 * c2 - j4 * a1sq * s2d
+    f1_d = -g * (s2 - 2.0) * s - (2.0 * j4) * a1sq * a2 * c2d
+    f1_s = g * c
+    # F2 = (63) = −8σ1a2 + 8σ2a2 − 3α2a2³ + a2Kωz² + j4a1²a2(cos2Δ−2) + g(σ2−2) sinΔ
+    f2_a2 = ((-8.0 * s1) + 8.0 * s2 - (9.0 * al2) * (a2 * a2) + kk * (wz * wz)
+             + j4 * a1sq * (c2d - 2.0))
+    f2_d = (-2.0 * j4) * a1sq * a2 * s2d + g * (s2 - 2.0) * c
+    f2_s = 8.0 * a2 + g * s
+    det = f1_a2 * f2_d - f1_d * f2_a2
+    da2 = -(f2_d * f1_s - f1_d * f2_s) / det  # first row of −J⁻¹ ∂F/∂σ2
+    return c2 / a1 * da2
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _sensitivity_kernel(a1: Real, a2: Real, c: Real, s: Real, c2d: Real, s2d: Real, wz: Real,
+                        s2: Real, j4: float, c2: float, al2: float, s1: float, kk: float,
+                        out: Real) -> None:  # pragma: no cover - jitted
+    """:func:`_sensitivity_point` over 1-D inputs."""
+    for i in range(a1.shape[0]):
+        out[i] = _sensitivity_point(a1[i], a2[i], c[i], s[i], c2d[i], s2d[i], wz[i], s2[i],
+                                    j4, c2, al2, s1, kk)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _identify_kernel(a1: Real, a2: Real, c: Real, s: Real, c2d: Real, s2d: Real, j4: float,
+                     c2: float, alpha2: float, sigma1: float, kk: float, passes: int,
+                     linear: bool, out: Real) -> None:  # pragma: no cover - jitted
+    """Rows of ``out``: ωz, σ2, ∂ωz/∂σ2 of the corrected formula, dω88/dσ2 (1-D inputs)."""
+    for i in range(a1.shape[0]):
+        big_p, wz, s2 = _sense_point(a1[i], a2[i], c[i], s[i], c2d[i], s2d[i], j4, c2,
+                                     alpha2, sigma1, kk, passes)
+        if linear:
+            wz = -0.5 * big_p  # exact linear forced response: no (σ2 − 2) factor
+            out[2, i] = 0.0
+        else:
+            out[2, i] = -wz / (s2 - 2.0)
+        out[0, i] = wz
+        out[1, i] = s2
+        # the sensitivity of the device at the operating point (ωz as published)
+        out[3, i] = _sensitivity_point(a1[i], a2[i], c[i], s[i], c2d[i], s2d[i], wz, s2, j4,
+                                       c2, alpha2, sigma1, kk)
+
+
+def _run_kernel(a1: ArrayLike, a2: ArrayLike, dpsi: ArrayLike, prm: GyroParams, passes: int,
+                coriolis: Coriolis) -> tuple[Real, tuple[int, ...]]:
+    """:func:`_identify_kernel` on the broadcast inputs: (rows, shape)."""
+    b1, b2, bd = (np.asarray(x, dtype=float) for x in (a1, a2, dpsi))
+    if not (b1.ndim == 1 and b1.shape == b2.shape == bd.shape):  # the pipeline's case
+        b1, b2, bd = np.broadcast_arrays(b1, b2, bd)
+    shape = b1.shape
+    f1, f2, fd = (np.ascontiguousarray(x).reshape(-1) for x in (b1, b2, bd))
+    out = np.empty((4, f1.size))
+    _identify_kernel(f1, f2, *_trig(fd), prm.j4, prm.c2, prm.alpha2, prm.sigma1, _k(prm),
+                     passes, coriolis == "linear", out)
+    return out, shape
+
+
 def solve_sense(
     a1: ArrayLike, a2: ArrayLike, dpsi: ArrayLike, prm: GyroParams, passes: int = 3,
     coriolis: Coriolis = "msm",
@@ -98,29 +197,8 @@ def solve_sense(
     ``coriolis="msm"`` returns ωz = P/(σ2 − 2) as (61) says; ``"linear"`` returns
     ωz = −P/2, the exact value for the linear sense oscillator (see module docstring).
     """
-    a1 = np.asarray(a1, dtype=float)
-    a2 = np.asarray(a2, dtype=float)
-    d = np.asarray(dpsi, dtype=float)
-    j4 = prm.j4
-    c, s = np.cos(d), np.sin(d)
-    big_p = (j4 * a1**2 * a2 * np.sin(2.0 * d) - 4.0 * a2 * prm.c2) / (
-        2.0 * (j4 - 1.0) * a1 * c
-    )  # (61): P = ωz (σ2 − 2)
-    base = (
-        prm.sigma1
-        + 0.375 * prm.alpha2 * a2**2
-        - j4 * a1**2 * (np.cos(2.0 * d) - 2.0) / 8.0
-        - (j4 - 1.0) * big_p * a1 * s / (4.0 * a2)
-    )  # (63) without the K ωz² term
-    kk = _k(prm)
-    sigma2 = base.copy()
-    wz = big_p / (sigma2 - 2.0)
-    for _ in range(passes):
-        sigma2 = base - kk * wz**2 / 8.0  # (63)
-        wz = big_p / (sigma2 - 2.0)  # (61)
-    if coriolis == "linear":
-        wz = -0.5 * big_p  # exact linear forced response: no (σ2 − 2) factor
-    return wz, sigma2
+    out, shape = _run_kernel(a1, a2, dpsi, prm, passes, coriolis)
+    return out[0].reshape(shape), out[1].reshape(shape)
 
 
 def sensitivity_88(
@@ -128,27 +206,13 @@ def sensitivity_88(
     prm: GyroParams,
 ) -> Real:
     """d(a2 c2/a1)/dσ2 by implicit differentiation of (61), (63) in (a2, Δ)."""
-    a1 = np.asarray(a1, dtype=float)
-    a2 = np.asarray(a2, dtype=float)
-    d = np.asarray(dpsi, dtype=float)
-    wz = np.asarray(omega_z, dtype=float)
-    s2 = np.asarray(sigma2, dtype=float)
-    j4, c2, al2, s1 = prm.j4, prm.c2, prm.alpha2, prm.sigma1
-    kk = _k(prm)
-    c, s = np.cos(d), np.sin(d)
-    c2d, s2d = np.cos(2.0 * d), np.sin(2.0 * d)
-    g = 2.0 * (j4 - 1.0) * wz * a1  # common factor of the Coriolis terms
-    # F1 = (61) = g (σ2−2) cosΔ + 4 a2 c2 − j4 a1² a2 sin2Δ
-    f1_a2 = 4.0 * c2 - j4 * a1**2 * s2d
-    f1_d = -g * (s2 - 2.0) * s - 2.0 * j4 * a1**2 * a2 * c2d
-    f1_s = g * c
-    # F2 = (63) = −8σ1a2 + 8σ2a2 − 3α2a2³ + a2Kωz² + j4a1²a2(cos2Δ−2) + g(σ2−2) sinΔ
-    f2_a2 = -8.0 * s1 + 8.0 * s2 - 9.0 * al2 * a2**2 + kk * wz**2 + j4 * a1**2 * (c2d - 2.0)
-    f2_d = -2.0 * j4 * a1**2 * a2 * s2d + g * (s2 - 2.0) * c
-    f2_s = 8.0 * a2 + g * s
-    det = f1_a2 * f2_d - f1_d * f2_a2
-    da2 = -(f2_d * f1_s - f1_d * f2_s) / det  # first row of −J⁻¹ ∂F/∂σ2
-    return np.asarray(c2 / a1 * da2, dtype=np.float64)
+    arrays = np.broadcast_arrays(*(np.asarray(x, dtype=float)
+                                   for x in (a1, a2, dpsi, omega_z, sigma2)))
+    f1, f2, fd, fw, fs = (np.ascontiguousarray(x).reshape(-1) for x in arrays)
+    out = np.empty(f1.size)
+    _sensitivity_kernel(f1, f2, *_trig(fd), fw, fs, prm.j4, prm.c2, prm.alpha2, prm.sigma1,
+                        _k(prm), out)
+    return out.reshape(arrays[0].shape)
 
 
 def identify(
@@ -165,12 +229,7 @@ def identify(
     d = np.asarray(dpsi, dtype=float)
     w88 = omega_z_88(a1, a2, prm.c2)  # (88)
     w87 = omega_z_87(a1, a2, d, prm.c2, prm.sigma2)  # (87)
-    wz, s2 = solve_sense(a1, a2, d, prm, coriolis=coriolis)
-    return Identification(
-        omega_z_88=w88,
-        omega_z_87=w87,
-        omega_z=wz,
-        sigma2=s2,
-        domega_dsigma2=-wz / (s2 - 2.0) if coriolis == "msm" else np.zeros_like(wz),
-        domega88_dsigma2=sensitivity_88(a1, a2, d, wz, s2, prm),
-    )
+    out, shape = _run_kernel(a1, a2, d, prm, 3, coriolis)
+    wz, s2, dwz, d88 = (row.reshape(shape) for row in out)
+    return Identification(omega_z_88=w88, omega_z_87=w87, omega_z=wz, sigma2=s2,
+                          domega_dsigma2=dwz, domega88_dsigma2=d88)
