@@ -53,11 +53,17 @@ chunk its state is dropped (a last status ``evicted``, ``rate/last`` withdrawn, 
 ``evicted`` on the node status). ``rate/last`` replies carry ``age_s``.
 
 Latency. The chunk's publish time is the signal attachment's when present, else the
-Zenoh sample timestamp, else the time the callback received it.
+Zenoh sample timestamp, else the time the callback received it. After the warm-up the
+objects that exist (modules, numba's compiled kernels and type caches, the Zenoh
+bindings: 1.5·10⁵) are moved out of the garbage collector's view (``gc.freeze``):
+they live as long as the process, and every full collection walked all of them, a pause
+of 35-50 ms on a 2-core machine (0.1 s beside a simulator's objects) during which every
+gyro's chunks wait in the queue; after the freeze a full collection takes < 0.1 ms.
 """
 
 from __future__ import annotations
 
+import gc
 import logging
 import queue
 import threading
@@ -577,6 +583,8 @@ class EstimatorNode:
         try:
             self._warm_up()
             self._declare()
+            gc.collect()
+            gc.freeze()  # the long-lived objects: no full collection walks them again
             self.schedule.restart()
             while not stop.is_set():
                 self._drain_events()
