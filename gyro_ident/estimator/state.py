@@ -7,6 +7,7 @@ and replayed.
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
@@ -162,13 +163,14 @@ class Estimate:
 
     def rate_fields(self) -> dict[str, Any]:
         """The ``RateMessage`` fields as a JSON-ready mapping."""
-        data = {k: getattr(self, k) for k in _MESSAGE_FIELDS}
+        data = dict(zip(_MESSAGE_FIELDS, _message_values(self), strict=True))
         data["warnings"] = [w.as_dict() for w in self.warnings]
         return data
 
 
 _NOT_IN_MESSAGE = ("tau", "bias_88_rel", "domega_corr_dsigma2", "segment_seq_first")
 _MESSAGE_FIELDS = tuple(k for k in Estimate.__dataclass_fields__ if k not in _NOT_IN_MESSAGE)
+_message_values = operator.attrgetter(*_MESSAGE_FIELDS)
 
 
 @dataclass(frozen=True)

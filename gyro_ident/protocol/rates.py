@@ -83,6 +83,13 @@ def _finite_or_none(data: Any, path: str, nulled: list[str]) -> Any:
     return data
 
 
+#: ``RateMessage.model_validate`` and ``model_dump_json().encode()`` without their Python
+#: wrappers (the same validator and serializer; the JSON comes out as bytes directly): one
+#: message per estimate, thousands per second on a fleet node.
+_validate = RateMessage.__pydantic_validator__.validate_python
+_to_json = RateMessage.__pydantic_serializer__.to_json
+
+
 def rate_message(estimate: EstimateLike | Mapping[str, Any]) -> RateConversion:
     """Convert one estimate (or its field mapping) into a publishable :class:`RateMessage`.
 
@@ -99,11 +106,11 @@ def rate_message(estimate: EstimateLike | Mapping[str, Any]) -> RateConversion:
     """
     fields = dict(estimate) if isinstance(estimate, Mapping) else estimate.rate_fields()
     try:  # the common case: every value finite and valid, validated once
-        msg = RateMessage.model_validate(fields)
+        msg = _validate(fields)
     except ValidationError:
         pass
     else:
-        return RateConversion(msg, msg.model_dump_json().encode("utf-8"))
+        return RateConversion(msg, _to_json(msg))
     nulled: list[str] = []
     clean = _finite_or_none(fields, "", nulled)
     try:
