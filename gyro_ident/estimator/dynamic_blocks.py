@@ -113,11 +113,16 @@ def _initial_row(st: dyn.DynamicState) -> Real:
     return row
 
 
+#: Columns of a filter output row (:data:`dyn.OUT`) read per estimate.
+_I_WZ, _I_VAR, _I_S2 = dyn.OUT["omega_z"], dyn.OUT["var_omega_z"], dyn.OUT["sigma2"]
+_I_RATIO, _I_NIS = dyn.OUT["transient_ratio"], dyn.OUT["transient_nis"]
+
+
 def settling_warning(row: Sequence[float], block_in_segment: int, cfg: EstimatorConfig,
                      ) -> EstimateWarning | None:
     """``settling`` while ωz is not identified yet (see the module docstring)."""
-    wz = float(row[dyn.OUT["omega_z"]])
-    std = math.sqrt(max(float(row[dyn.OUT["var_omega_z"]]), 0.0))
+    wz = float(row[_I_WZ])
+    std = math.sqrt(max(float(row[_I_VAR]), 0.0))
     rel = std / abs(wz) if wz != 0.0 else math.inf
     if block_in_segment >= 2 and rel <= cfg.dynamic.settle_std_rel:
         return None
@@ -129,9 +134,8 @@ def settling_warning(row: Sequence[float], block_in_segment: int, cfg: Estimator
 
 def transient_warning(row: Sequence[float], cfg: EstimatorConfig) -> EstimateWarning | None:
     """``transient`` when the sense envelope is measurably away from a fixed point."""
-    ratio = float(row[dyn.OUT["transient_ratio"]])
-    if not (ratio > cfg.dynamic.transient_ratio
-            and row[dyn.OUT["transient_nis"]] > TRANSIENT_CHI2):
+    ratio = float(row[_I_RATIO])
+    if not (ratio > cfg.dynamic.transient_ratio and row[_I_NIS] > TRANSIENT_CHI2):
         return None
     return make_warning(
         code="transient", severity="info", value=ratio,
@@ -147,25 +151,27 @@ def dynamic_estimates(
     """Published records of the blocks (every ``output_decimation``-th) from the filter."""
     prm = seg.prm
     out: list[Estimate] = []
+    first_out = -blocks_before % cfg.output_decimation  # first block i with n_block % k == 0
+    if first_out >= b.size:
+        return out, fold_cache
     cols = block_columns(b, ident)
     peaks = np.maximum(b.peak_phi, b.peak_theta).tolist()
-    i_wz, i_var, i_s2 = dyn.OUT["omega_z"], dyn.OUT["var_omega_z"], dyn.OUT["sigma2"]
-    for i in range(b.size):
+    table = rows.tolist()
+    a1s, w88s, wcs = cols["a1"], cols["omega_z_88"], cols["omega_z"]
+    for i in range(first_out, b.size, cfg.output_decimation):
         n_block = blocks_before + i
-        if n_block % cfg.output_decimation:
-            continue
-        vals = rows[i].tolist()
-        wz, s2 = vals[i_wz], vals[i_s2]
-        a1 = cols["a1"][i]
+        vals = table[i]
+        wz, s2 = vals[_I_WZ], vals[_I_S2]
+        a1 = a1s[i]
         fold, fold_cache = fold_status(prm, cfg, a1, wz, s2, fold_cache)
-        warns = estimate_warnings(
-            prm, cfg.warnings, a1=a1, sigma2=s2, omega_z=wz,
-            omega_z_88=cols["omega_z_88"][i], peak=peaks[i], multivalued=fold)
-        warns += [w for w in (settling_warning(vals, n_block, cfg),
-                              transient_warning(vals, cfg)) if w is not None]
+        warns = estimate_warnings(prm, cfg.warnings, a1=a1, sigma2=s2, omega_z=wz,
+                                  omega_z_88=w88s[i], peak=peaks[i], multivalued=fold)
         collapsed = any(w.code == "drive_collapsed" for w in warns)
-        std = math.sqrt(max(vals[i_var], 0.0))
-        rate = BlockRate(method="dynamic", z=cols["omega_z"][i], r=math.nan, sigma2=s2)
+        for w in (settling_warning(vals, n_block, cfg), transient_warning(vals, cfg)):
+            if w is not None:
+                warns.append(w)
+        std = math.sqrt(max(vals[_I_VAR], 0.0))
+        rate = BlockRate(method="dynamic", z=wcs[i], r=math.nan, sigma2=s2)
         published = (wz, std, "none" if collapsed or not math.isfinite(wz) else "dynamic")
         first = window_first if i == 0 else seq
         out.append(make_estimate(st, seg, cols, i, rate, published, warns, seq, first,

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 
@@ -142,6 +141,7 @@ def make_estimate(
     tau = cols["tau_mid"][i]
     wz, std, method = published
     w88, wc = cols["omega_z_88"][i], cols["omega_z"][i]
+    bias = w88 - wc
     return Estimate(
         gyro_id=st.gyro_id, seq=seq,
         t=tau / omega1 if omega1 else tau,
@@ -152,10 +152,10 @@ def make_estimate(
         time_unit="s" if omega1 else "tau",
         omega_z_88=_finite(w88), omega_z_87=_finite(cols["omega_z_87"][i]),
         omega_z_corrected=_finite(wc), omega_z_raw=_finite(rate.z),
-        sigma2_bias=_finite(w88 - wc),
+        sigma2_bias=_finite(bias),
         domega_dsigma2=_finite(cols["domega88_dsigma2"][i]),
         window_start_seq=first, n_samples=seg.demod.block_len, kalman_reset=jumped,
-        bias_88_rel=_finite((w88 - wc) / abs(wc)) if wc else 0.0,
+        bias_88_rel=_finite(bias / abs(wc)) if wc else 0.0,
         domega_corr_dsigma2=_finite(cols["domega_dsigma2"][i]),
         segment_seq_first=seg.seq_first,
     )
@@ -209,6 +209,5 @@ def _near(cached: tuple[float, float], omega_z: float, sigma2: float) -> bool:
     return abs(omega_z - wz0) <= 0.05 * abs(wz0) and abs(sigma2 - s20) <= 2e-5
 
 
-def _finite(x: Any) -> float:
-    v = float(x)
-    return v if math.isfinite(v) else 0.0
+def _finite(x: float) -> float:
+    return x if math.isfinite(x) else 0.0
