@@ -62,9 +62,14 @@ class Egress:
         return self._rate[gyro_id], self._status[gyro_id]
 
     def publish_rates(self, g: GyroBook, estimates: Sequence[Estimate], t_chunk: float) -> None:
-        """Publish ``estimates`` of gyro ``g``; every refusal is counted on ``g``."""
+        """Publish ``estimates`` of gyro ``g``; every refusal is counted on ``g``.
+
+        All of a chunk's estimates are converted first and then put back to back: each put
+        wakes the session's transmit thread, which on a busy machine preempts this one;
+        consecutive puts let it find several messages per wake-up.
+        """
         rate_pub, _ = self._publishers(g.gyro_id)
-        last: RateMessage | None = None
+        ready: list[tuple[bytes, RateMessage]] = []
         for est in estimates:
             conv = rate_message(est)
             if conv.payload is None or conv.message is None:
@@ -74,13 +79,15 @@ class Egress:
             if conv.nulled:
                 g.fault("nonfinite_output", f"estimate at seq {est.seq}: non-finite "
                         f"{', '.join(conv.nulled)} published as null")
+            ready.append((conv.payload, conv.message))
+        last: RateMessage | None = None
+        for payload, message in ready:
             try:
-                rate_pub.put(conv.payload,
-                             attachment=encode_rate_attachment(t_chunk, time.time()))
+                rate_pub.put(payload, attachment=encode_rate_attachment(t_chunk, time.time()))
             except Exception as err:
                 g.fault("publish_error", f"publish failed: {err}")
                 continue
-            last = conv.message
+            last = message
             g.published += 1
         if last is not None:  # one store per chunk, not per estimate
             with self._lock:
