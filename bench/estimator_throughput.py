@@ -9,6 +9,13 @@ its last line:
     channel: million samples (per channel) per second per core. ``pipeline_msps`` is
     the whole per-gyro :func:`step` (Kalman, warnings with ``fold_check="index"``,
     messages models) on the same chunks, at the e2e window.
+``pipeline_us_per_chunk``
+    The fleet's case (``bench/fleet_load.py``): SET5 at 20 samples per drive period in
+    1000-sample chunks, the estimator's defaults (dynamic method, 5-period blocks, every
+    2nd published: five estimates per chunk, ``fold_check="index"``); µs per chunk of
+    :func:`step` alone (best of three passes over 400 chunks), and ``node_path_us_per_chunk``
+    of what the node does per chunk without Zenoh: wire decode, stream guard, the step
+    and the JSON rate message of every estimate (``rate_message``), publishing excluded.
 ``e2e_msps``
     A source process publishes pre-generated float32 chunks (reliable, congestion
     control BLOCK, as fast as possible) to a ``gyro-estimator`` process over loopback
@@ -100,6 +107,50 @@ def pipeline(drive: np.ndarray, sense: np.ndarray, chunk: int, window: float) ->
                                    sense=sense[i:i + chunk]), cfg)
         best = min(best, time.perf_counter() - t)
     return drive.size / best / 1e6
+
+
+def per_chunk(drive: np.ndarray, sense: np.ndarray, chunk: int = 1000,
+              n_chunks: int = 400) -> dict[str, float]:
+    """µs per chunk of the pure step and of the node's path without Zenoh (defaults)."""
+    from gyro_ident.estimator.pipeline import EstimatorConfig, initial_state, step
+    from gyro_ident.params import preset
+    from gyro_ident.protocol.rates import rate_message
+    from gyro_ident.protocol.stream import StreamState, guard
+    from gyro_ident.protocol.wire import decode_signals, encode_signals
+
+    cfg = EstimatorConfig.model_validate({"params": preset("SET5"),
+                                          "warnings": {"fold_check": "index"}})
+    payloads = [encode_signals(gyro_id="bench", seq=k, t0=k * chunk * DTAU, dt=DTAU,
+                               time_unit="tau", drive=drive[k * chunk:(k + 1) * chunk],
+                               sense=sense[k * chunk:(k + 1) * chunk], p=1.0,
+                               dtype="float32", publish_time_unix_s=1.0)
+                for k in range(n_chunks)]
+    decoded = [decode_signals(pl, att) for pl, att in payloads]
+
+    def pure() -> None:
+        st = initial_state("bench")
+        for c in decoded:
+            st, _ = step(st, c, cfg)
+
+    def node_path() -> None:
+        st, stream = initial_state("bench"), StreamState()
+        for pl, att in payloads:
+            c = decode_signals(pl, att, key="gyro/bench/signals")
+            stream, _ = guard(stream, c, time.monotonic())
+            st, estimates = step(st, c, cfg)
+            for est in estimates:
+                rate_message(est)
+
+    out = {}
+    for name, fn in (("pipeline_us_per_chunk", pure), ("node_path_us_per_chunk", node_path)):
+        fn()  # compiles / warms caches
+        best = math.inf
+        for _ in range(3):
+            t = time.perf_counter()
+            fn()
+            best = min(best, time.perf_counter() - t)
+        out[name] = round(best / n_chunks * 1e6, 1)
+    return out
 
 
 # --------------------------------------------------------------------------- source
@@ -291,6 +342,7 @@ def main() -> int:
     res["kernel_msps_chunk65536"] = kernel(drive, sense, 65536, 50.0, 2)
     res["pipeline_msps"] = pipeline(drive, sense, e2e_chunk, e2e_window)
     res["pipeline_msps_window50"] = pipeline(drive[: 1 << 20], sense[: 1 << 20], e2e_chunk, 50.0)
+    res.update(per_chunk(drive, sense))
     # paced latency: f_drive = 10 kHz (ω1 = 2π·1e4 rad/s, p = 1), 20 samples per period;
     # one 50-period window = 1000 samples = 5 ms per chunk
     omega1 = 2.0 * math.pi * 1e4

@@ -112,9 +112,11 @@ class Chain:
     count: int = 1
 
     def advanced(self, chunk: ChunkHeader, now_s: float) -> Chain:
-        """This chain continued by ``chunk``."""
-        return replace(self, next_seq=chunk.seq + 1, next_t0=chunk.t0 + chunk.count * chunk.dt,
-                       dt=chunk.dt, unit=chunk.time_unit, last_s=now_s, count=self.count + 1)
+        """This chain continued by ``chunk`` (every field named: once per chunk)."""
+        return Chain(epoch=self.epoch, next_seq=chunk.seq + 1,
+                     next_t0=chunk.t0 + chunk.count * chunk.dt, dt=chunk.dt,
+                     unit=chunk.time_unit, first_s=self.first_s, last_s=now_s,
+                     count=self.count + 1)
 
 
 def _chain(chunk: ChunkHeader, now_s: float) -> Chain:
@@ -151,6 +153,10 @@ class Verdict:
     kind: str | None = None
     new_stream: bool = False
     message: str = ""
+
+
+#: The verdict of a plain accept (immutable, shared).
+_ACCEPT = Verdict(True)
 
 
 def _fit(chain: Chain, chunk: ChunkHeader, tol: float) -> Fit:
@@ -199,11 +205,11 @@ def guard(state: StreamState, chunk: ChunkHeader, now_s: float,
                                       f"owner's {owner_epoch:#x}")
     cur = state.current
     if cur is None:
-        return StreamState(_chain(chunk, now_s)), Verdict(True)
+        return StreamState(_chain(chunk, now_s)), _ACCEPT
     tol = config.time_tolerance
     fit = _fit(cur, chunk, tol)
     if fit in ("next", "gap"):
-        return replace(state, current=cur.advanced(chunk, now_s)), Verdict(True)
+        return StreamState(cur.advanced(chunk, now_s), state.candidate), _ACCEPT
     if owner_epoch is not None and epoch == owner_epoch != cur.epoch:
         # the owner's stream replaces a stream of another epoch at once (a forger got in
         # first); chunks with the owner's epoch that do not fit are judged like any other
