@@ -58,8 +58,11 @@ def _block_matrix(b: DemodBlocks) -> Real:
     """Rows τ, Re Φ, Im Φ, Re Θ, Im Θ, var Φ, var Θ per block."""
     phi = b.a1 * np.exp(-1j * b.psi1)
     th = b.a2 * np.exp(-1j * b.psi2)
-    return np.column_stack([b.tau_mid, phi.real, phi.imag, th.real, th.imag, b.var_a1,
-                            b.var_a2])
+    out = np.empty((b.size, 7))
+    for k, col in enumerate((b.tau_mid, phi.real, phi.imag, th.real, th.imag, b.var_a1,
+                             b.var_a2)):
+        out[:, k] = col
+    return out
 
 
 def run_filter(
@@ -166,7 +169,7 @@ def dynamic_estimates(
         fold, fold_cache = fold_status(prm, cfg, a1, wz, s2, fold_cache)
         warns = estimate_warnings(prm, cfg.warnings, a1=a1, sigma2=s2, omega_z=wz,
                                   omega_z_88=w88s[i], peak=peaks[i], multivalued=fold)
-        collapsed = any(w.code == "drive_collapsed" for w in warns)
+        collapsed = bool(warns) and any(w.code == "drive_collapsed" for w in warns)
         for w in (settling_warning(vals, n_block, cfg), transient_warning(vals, cfg)):
             if w is not None:
                 warns.append(w)

@@ -90,6 +90,9 @@ _ATTACHMENT_MAGIC = b"GYTA"
 _UNITS: dict[int, Literal["s", "tau"]] = {0: "s", 1: "tau"}
 _UNIT_CODES = {v: k for k, v in _UNITS.items()}
 _DTYPES: dict[int, Literal["float32", "float64"]] = {4: "float32", 8: "float64"}
+#: item size -> (little-endian wire dtype, native dtype) of the samples.
+_SAMPLE_DTYPES = {k: (np.dtype(v).newbyteorder("<"), np.dtype(v).newbyteorder("="))
+                  for k, v in _DTYPES.items()}
 
 TimeUnit = Literal["s", "tau"]
 Dtype = Literal["float32", "float64"]
@@ -399,9 +402,9 @@ def decode_signals(
     if key is not None and gyro_id_from_key(key) != gyro_id:
         raise KeyMismatchError(f"header gyro id {gyro_id!r} arrived on key {key!r}")
     publish_time = _decode_attachment(attachment)
-    np_dtype = np.dtype(_DTYPES[itemsize]).newbyteorder("<")
-    samples = np.frombuffer(buf, dtype=np_dtype, count=2 * count, offset=header_len)
-    samples = samples.astype(np_dtype.newbyteorder("="), copy=True)  # aligned, native
+    wire_dtype, native_dtype = _SAMPLE_DTYPES[itemsize]
+    samples = np.frombuffer(buf, dtype=wire_dtype, count=2 * count, offset=header_len)
+    samples = samples.astype(native_dtype, copy=True)  # aligned, native
     if not np.isfinite(samples).all():
         bad = int(np.count_nonzero(~np.isfinite(samples)))
         raise NonFiniteError(f"{bad} of {2 * count} samples are NaN or infinite")
