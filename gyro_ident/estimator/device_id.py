@@ -185,10 +185,13 @@ def _smooth(s: tuple[float, float, float, float, int], b: DeviceBlock, horizon: 
 
 
 def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Real,
-                sense: Real) -> tuple[DeviceIdState, Real, Real, list[DeviceBlock]]:
+                sense: Real, p: float | None = None
+                ) -> tuple[DeviceIdState, Real, Real, list[DeviceBlock]]:
     """One accepted chunk: (new state, drive and sense without the pilot, blocks done).
 
-    ``prm`` carries the stream's p. The chunk is worked through in pieces that end at the
+    ``p`` is the chunk's drive frequency (default ``prm.p``): under a PLL it moves from
+    chunk to chunk, and the lock-in's drive phase and each block's mean p follow it. The
+    chunk is worked through in pieces that end at the
     lock-in's block boundaries, so a block's prediction takes over at its end whatever
     the chunking (the output does not depend on it). Non-identifiable blocks (no pilot in
     the signal) are skipped; the subtraction then keeps its last prediction.
@@ -197,6 +200,7 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
     dtau = lock.dt_tau
     pp = st.tone.frequency
     n_blk = lock.block_samples
+    p_chunk = prm.p if p is None else p
     span = n_blk * dtau
     sense_clean = np.empty_like(sense, dtype=np.float64)
     drive_clean = np.empty_like(drive, dtype=np.float64)
@@ -212,7 +216,7 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
         zs, zp = _prediction(old, new, blend, span, tau)
         sense_clean[piece] = sense[piece] - (zs * carrier).real
         drive_clean[piece] = drive[piece] - (zp * carrier).real
-        lock, done = lockin_step(lock, drive[piece], sense[piece], prm.p)
+        lock, done = lockin_step(lock, drive[piece], sense[piece], p_chunk)
         pos += take
         for b in done:
             try:

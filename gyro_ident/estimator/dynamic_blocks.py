@@ -20,6 +20,7 @@ above ``settle_std_rel``·|ωz|) and ``transient`` (ρ above
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 
@@ -42,6 +43,7 @@ from gyro_ident.estimator.state import (
     Segment,
 )
 from gyro_ident.estimator.warnings import EstimateWarning, estimate_warnings, make_warning
+from gyro_ident.params import GyroParams
 
 __all__ = ["TRANSIENT_CHI2", "dynamic_estimates", "run_filter", "settling_warning",
            "transient_warning"]
@@ -56,8 +58,11 @@ def _block_matrix(b: DemodBlocks) -> Real:
     """Rows τ, Re Φ, Im Φ, Re Θ, Im Θ, var Φ, var Θ per block."""
     phi = b.a1 * np.exp(-1j * b.psi1)
     th = b.a2 * np.exp(-1j * b.psi2)
-    return np.column_stack([b.tau_mid, phi.real, phi.imag, th.real, th.imag, b.var_a1,
-                            b.var_a2])
+    out = np.empty((b.size, 7))
+    for k, col in enumerate((b.tau_mid, phi.real, phi.imag, th.real, th.imag, b.var_a1,
+                             b.var_a2)):
+        out[:, k] = col
+    return out
 
 
 def run_filter(
@@ -79,14 +84,23 @@ def run_filter(
         out[0] = _initial_row(st)
         start = 1
     if start < b.size:
-        kcfg = dyn.config_vector(cfg.dynamic, prm)
-        if cfg.pilot is not None:
-            kcfg[dyn.K_S2DRIFT] = 0.0  # σ2 follows the pilot (D11), not a random walk
-        st, out[start:] = dyn.dynamic_run(st, rows[start:], dyn.model_constants(prm),
-                                          kcfg,
-                                          dyn.bandwidths(cfg.dynamic, prm, t_out),
-                                          dyn.model_prior(cfg.dynamic))
+        st, out[start:] = dyn.dynamic_run(
+            st, rows[start:], *_kernel_inputs(cfg.dynamic, prm, t_out, cfg.pilot is not None))
     return st, out
+
+
+@functools.lru_cache(maxsize=256)
+def _kernel_inputs(dcfg: dyn.DynamicConfig, prm: GyroParams, t_out: float,
+                   pilot: bool = False) -> tuple[Real, Real, Real, Real]:
+    """The kernel's constant inputs of one device and configuration: (D1)'s constants, the
+    tuning vector, the bandwidths ωb and the prior π (computed once, not per chunk; the
+    kernel only reads them). With a ``pilot`` σ2 has no random walk: it follows the
+    pilot (D11)."""
+    kcfg = dyn.config_vector(dcfg, prm)
+    if pilot:
+        kcfg[dyn.K_S2DRIFT] = 0.0
+    return (dyn.model_constants(prm), kcfg, dyn.bandwidths(dcfg, prm, t_out),
+            dyn.model_prior(dcfg))
 
 
 def _initial_row(st: dyn.DynamicState) -> Real:
@@ -106,11 +120,16 @@ def _initial_row(st: dyn.DynamicState) -> Real:
     return row
 
 
+#: Columns of a filter output row (:data:`dyn.OUT`) read per estimate.
+_I_WZ, _I_VAR, _I_S2 = dyn.OUT["omega_z"], dyn.OUT["var_omega_z"], dyn.OUT["sigma2"]
+_I_RATIO, _I_NIS = dyn.OUT["transient_ratio"], dyn.OUT["transient_nis"]
+
+
 def settling_warning(row: Sequence[float], block_in_segment: int, cfg: EstimatorConfig,
                      ) -> EstimateWarning | None:
     """``settling`` while ωz is not identified yet (see the module docstring)."""
-    wz = float(row[dyn.OUT["omega_z"]])
-    std = math.sqrt(max(float(row[dyn.OUT["var_omega_z"]]), 0.0))
+    wz = float(row[_I_WZ])
+    std = math.sqrt(max(float(row[_I_VAR]), 0.0))
     rel = std / abs(wz) if wz != 0.0 else math.inf
     if block_in_segment >= 2 and rel <= cfg.dynamic.settle_std_rel:
         return None
@@ -122,9 +141,8 @@ def settling_warning(row: Sequence[float], block_in_segment: int, cfg: Estimator
 
 def transient_warning(row: Sequence[float], cfg: EstimatorConfig) -> EstimateWarning | None:
     """``transient`` when the sense envelope is measurably away from a fixed point."""
-    ratio = float(row[dyn.OUT["transient_ratio"]])
-    if not (ratio > cfg.dynamic.transient_ratio
-            and row[dyn.OUT["transient_nis"]] > TRANSIENT_CHI2):
+    ratio = float(row[_I_RATIO])
+    if not (ratio > cfg.dynamic.transient_ratio and row[_I_NIS] > TRANSIENT_CHI2):
         return None
     return make_warning(
         code="transient", severity="info", value=ratio,
@@ -140,25 +158,27 @@ def dynamic_estimates(
     """Published records of the blocks (every ``output_decimation``-th) from the filter."""
     prm = seg.prm
     out: list[Estimate] = []
+    first_out = -blocks_before % cfg.output_decimation  # first block i with n_block % k == 0
+    if first_out >= b.size:
+        return out, fold_cache
     cols = block_columns(b, ident)
     peaks = np.maximum(b.peak_phi, b.peak_theta).tolist()
-    i_wz, i_var, i_s2 = dyn.OUT["omega_z"], dyn.OUT["var_omega_z"], dyn.OUT["sigma2"]
-    for i in range(b.size):
+    table = rows.tolist()
+    a1s, w88s, wcs = cols["a1"], cols["omega_z_88"], cols["omega_z"]
+    for i in range(first_out, b.size, cfg.output_decimation):
         n_block = blocks_before + i
-        if n_block % cfg.output_decimation:
-            continue
-        vals = rows[i].tolist()
-        wz, s2 = vals[i_wz], vals[i_s2]
-        a1 = cols["a1"][i]
+        vals = table[i]
+        wz, s2 = vals[_I_WZ], vals[_I_S2]
+        a1 = a1s[i]
         fold, fold_cache = fold_status(prm, cfg, a1, wz, s2, fold_cache)
-        warns = estimate_warnings(
-            prm, cfg.warnings, a1=a1, sigma2=s2, omega_z=wz,
-            omega_z_88=cols["omega_z_88"][i], peak=peaks[i], multivalued=fold)
-        warns += [w for w in (settling_warning(vals, n_block, cfg),
-                              transient_warning(vals, cfg)) if w is not None]
-        collapsed = any(w.code == "drive_collapsed" for w in warns)
-        std = math.sqrt(max(vals[i_var], 0.0))
-        rate = BlockRate(method="dynamic", z=cols["omega_z"][i], r=math.nan, sigma2=s2)
+        warns = estimate_warnings(prm, cfg.warnings, a1=a1, sigma2=s2, omega_z=wz,
+                                  omega_z_88=w88s[i], peak=peaks[i], multivalued=fold)
+        collapsed = bool(warns) and any(w.code == "drive_collapsed" for w in warns)
+        for w in (settling_warning(vals, n_block, cfg), transient_warning(vals, cfg)):
+            if w is not None:
+                warns.append(w)
+        std = math.sqrt(max(vals[_I_VAR], 0.0))
+        rate = BlockRate(method="dynamic", z=wcs[i], r=math.nan, sigma2=s2)
         published = (wz, std, "none" if collapsed or not math.isfinite(wz) else "dynamic")
         first = window_first if i == 0 else seq
         out.append(make_estimate(st, seg, cols, i, rate, published, warns, seq, first,

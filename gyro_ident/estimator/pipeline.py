@@ -83,8 +83,9 @@ def _log_once(st: GyroEstimatorState, kind: str, msg: str) -> GyroEstimatorState
 
 
 def _reject(st: GyroEstimatorState, kind: str, msg: str, seq: int | None) -> GyroEstimatorState:
+    """The state after refusing the current chunk (counted as received and as ``kind``)."""
     st = _log_once(st, kind, msg)
-    counters = st.counters.bump(**{kind: 1})
+    counters = st.counters.bump(received=1, **{kind: 1})
     if kind in ("nonfinite", "bad_length", "bad_time"):  # a hole in the stream
         if st.segment is not None:
             counters = counters.bump(resets=1)
@@ -104,8 +105,13 @@ def _as_1d(x: Any) -> np.ndarray | None:
 def step(
     state: GyroEstimatorState, chunk: SignalLike, cfg: EstimatorConfig
 ) -> tuple[GyroEstimatorState, list[Estimate]]:
-    """Consume one chunk; return the new state and the estimates it completed."""
-    st = replace(state, counters=state.counters.bump(received=1))
+    """Consume one chunk; return the new state and the estimates it completed.
+
+    The chunk is counted as ``received`` once: by :func:`_reject` when it is refused, else
+    with ``accepted``, ``samples`` and ``estimates`` in one update at the end of
+    :func:`_feed`.
+    """
+    st = state
     head = _read_header(chunk)
     if head is None:
         return _reject(st, "bad_time", "chunk header unreadable", None), []
@@ -122,7 +128,6 @@ def step(
         return arrays, []
     drive, sense = arrays
     st, seg, counters = _continue_segment(st, cfg, seq, tau0, dtau)
-    counters = counters.bump(accepted=1, samples=int(drive.size))
     if seg is None:
         seg_prm = _stream_params(cfg.params, chunk)
         seg = Segment(seq_first=seq, dtau=dtau, window_seq_first=seq, prm=seg_prm,
@@ -132,7 +137,8 @@ def step(
                 seg = replace(seg, device=device_init(cfg.pilot, seg_prm, dtau, tau0))
             except ParameterError as err:
                 st = _log_once(st, "pilot", f"pilot tone not used: {err}")
-    return _feed(st, seg, counters, drive, sense, seq, tau0, dtau, cfg)
+    return _feed(st, seg, counters, drive, sense, seq, tau0, dtau, cfg,
+                 _stream_p(seg.prm, chunk))
 
 
 def _read_header(chunk: SignalLike) -> Header | None:
@@ -173,7 +179,7 @@ def _time_base(
     if scale is None or not (math.isfinite(dt) and dt > 0 and math.isfinite(t0)):
         return _reject(st, "bad_time", f"unusable time base (unit={unit!r}, dt={dt!r})", seq)
     tau0, dtau = t0 * scale, dt * scale
-    p_drive = _stream_params(prm, chunk).p
+    p_drive = _stream_p(prm, chunk)
     window = 2.0 * math.pi * cfg.window_periods / (p_drive * dtau)  # samples per block
     if not (p_drive * dtau < math.pi and window <= cfg.max_chunk_samples):
         why = ("below the Nyquist rate of the drive" if p_drive * dtau >= math.pi
@@ -226,15 +232,18 @@ def _continue_segment(
 def _feed(
     st: GyroEstimatorState, seg: Segment, counters: FaultCounters, drive: np.ndarray,
     sense: np.ndarray, seq: int, tau0: float, dtau: float, cfg: EstimatorConfig,
+    p_chunk: float | None = None,
 ) -> tuple[GyroEstimatorState, list[Estimate]]:
-    """Demodulate the accepted samples and estimate every completed block."""
+    """Demodulate the accepted samples and estimate every completed block (``p_chunk``:
+    the chunk's drive frequency, which the pilot's lock-in follows)."""
     inject: list[tuple[float, tuple[float, float, float, float, float, float]]] = []
     known: DeviceBlock | None = None
     done: list[DeviceBlock] = []
     if seg.device is not None and cfg.pilot is not None:
         # the pilot's lock-in; the rate demodulator gets the samples without the pilot
         known = seg.device.last
-        dev, drive, sense, done = device_step(seg.device, cfg.pilot, seg.prm, drive, sense)
+        dev, drive, sense, done = device_step(seg.device, cfg.pilot, seg.prm, drive, sense,
+                                              p_chunk)
         inject = injections(seg.device, done)
         seg = replace(seg, device=dev)
     window_first = seg.window_seq_first if seg.demod.n_pending else seq
@@ -262,9 +271,10 @@ def _feed(
                                                              seq, window_first, cfg, extra)
     if estimates:
         estimates = attach_device_fields(estimates, seg, blocks, cfg, known, done)
+    counters = counters.bump(received=1, accepted=1, samples=int(drive.size),
+                             estimates=len(estimates))
     st = replace(st, last_seq=seq, next_tau=tau0 + drive.size * dtau, dtau=dtau, segment=seg,
-                 counters=counters.bump(estimates=len(estimates)) if estimates else counters,
-                 fold_cache=fold, last=estimates[-1] if estimates else st.last)
+                 counters=counters, fold_cache=fold, last=estimates[-1] if estimates else st.last)
     return st, estimates
 
 
@@ -308,12 +318,26 @@ def _run_filter(seg: Segment, blocks: DemodBlocks, ident: Identification,
     return seg.dynamic, np.concatenate(rows) if rows else np.empty((0, len(OUT)))
 
 
+def _stream_sigma1(prm: GyroParams, chunk: SignalLike) -> float | None:
+    """σ1 = p − 1 of the stream's drive frequency p, when the chunk gives another one."""
+    p = getattr(chunk, "p", None)
+    if p is not None and math.isfinite(float(p)) and float(p) > 0 and abs(p - prm.p) > 1e-15:
+        return float(p) - 1.0
+    return None
+
+
+def _stream_p(prm: GyroParams, chunk: SignalLike) -> float:
+    """``_stream_params(prm, chunk).p`` without building the parameter set (per chunk)."""
+    sigma1 = _stream_sigma1(prm, chunk)
+    return prm.p if sigma1 is None else 1.0 + sigma1  # p = 1 + σ1 (26), as GyroParams.p
+
+
 def _stream_params(prm: GyroParams, chunk: SignalLike) -> GyroParams:
     """The device with the stream's drive frequency p and ω1 when the chunk gives them."""
     change: dict[str, float] = {}
-    p = getattr(chunk, "p", None)
-    if p is not None and math.isfinite(float(p)) and float(p) > 0 and abs(p - prm.p) > 1e-15:
-        change["sigma1"] = float(p) - 1.0
+    sigma1 = _stream_sigma1(prm, chunk)
+    if sigma1 is not None:
+        change["sigma1"] = sigma1
     om = getattr(chunk, "omega1_rad_s", None)
     if om is not None and om != prm.omega1_rad_s and math.isfinite(float(om)) and om > 0:
         change["omega1_rad_s"] = float(om)
