@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from bisect import bisect_left
 from collections.abc import Sequence
-from dataclasses import replace
+from typing import Any
 
 from gyro_ident.estimator.demod import DemodBlocks
 from gyro_ident.estimator.device_id import DeviceBlock, quadrature_of_block
@@ -64,10 +64,20 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
                 f"no pilot tone: a σ2 error of {cfg.sigma2_assumed_std:.2g} moves "
                 f"{qb.bias:.3g} of the quadrature {qb.quadrature:.3g} into ωz (the "
                 "parameters' σ2 and kq are what separate them)", qb.bias)]
-        out.append(replace(e, warnings=warns, quadrature=qb.quadrature,
-                           quadrature_std=qb.quadrature_std, c2_est=prm.c2, c2_std=0.0,
-                           q_factor=q_nom, q_factor_std=0.0, sense_model="assumed"))
+        out.append(_complete(e, warnings=warns, quadrature=qb.quadrature,
+                             quadrature_std=qb.quadrature_std, c2_est=prm.c2, c2_std=0.0,
+                             q_factor=q_nom, q_factor_std=0.0, sense_model="assumed"))
     return out
+
+
+def _complete(e: Estimate, **values: Any) -> Estimate:
+    """``e`` with ``values`` set. The records of this chunk were made by the pipeline a
+    moment ago and nobody holds them yet, so they are completed in place rather than
+    copied (``dataclasses.replace`` of the 35-field record cost 8 µs per estimate, half
+    the pipeline's per-estimate budget)."""
+    for name, value in values.items():
+        object.__setattr__(e, name, value)
+    return e
 
 
 def _block_before(tau: float, known: DeviceBlock | None, done: Sequence[DeviceBlock]
@@ -88,9 +98,9 @@ def _with_pilot(e: Estimate, b: DeviceBlock | None, prm: GyroParams,
             warns = [*warns, make_warning(
                 "settling", "warning", "pilot tone: σ2, c2 not identified yet (first "
                 "lock-in block pending): no quadrature yet, c2 and Q are the parameters' values")]
-        return replace(e, warnings=warns, c2_est=prm.c2, c2_std=0.0,
-                       q_factor=(1.0 + prm.sigma2) / prm.c2, q_factor_std=0.0,
-                       sense_model="assumed")
+        return _complete(e, warnings=warns, c2_est=prm.c2, c2_std=0.0,
+                         q_factor=(1.0 + prm.sigma2) / prm.c2, q_factor_std=0.0,
+                         sense_model="assumed")
     s2, s2_std, c2, c2_std = b.smoothed
     q = (1.0 + s2) / c2
     q_std = math.hypot(s2_std / c2, q * c2_std / c2)
@@ -105,7 +115,7 @@ def _with_pilot(e: Estimate, b: DeviceBlock | None, prm: GyroParams,
         warns = [*warns, make_warning(
             "settling", "warning", f"pilot tone not yet removed from the signal: its "
             f"residual {b.pilot_residual:.3g} may move ωz by {leak:.3g}", leak)]
-    return replace(e, omega_z_std=math.hypot(e.omega_z_std, leak), warnings=warns,
-                   quadrature=b.rate.quadrature, quadrature_std=b.rate.quadrature_std,
-                   c2_est=c2, c2_std=c2_std, q_factor=q, q_factor_std=q_std,
-                   sense_model="pilot")
+    return _complete(e, omega_z_std=math.hypot(e.omega_z_std, leak), warnings=warns,
+                     quadrature=b.rate.quadrature, quadrature_std=b.rate.quadrature_std,
+                     c2_est=c2, c2_std=c2_std, q_factor=q, q_factor_std=q_std,
+                     sense_model="pilot")

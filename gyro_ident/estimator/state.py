@@ -82,8 +82,9 @@ class Chunk(BaseModel):
     time_unit: str
     drive: Any
     sense: Any
-    p: float | None = Field(None, gt=0.0, description="the chunk's drive frequency ratio "
-                                                       "(a PLL moves it; None: the parameters')")
+    p: float | None = Field(default=None, gt=0.0,
+                            description="the chunk's drive frequency ratio (a PLL moves it; "
+                                        "None: the parameters')")
 
 
 class SignalLike(Protocol):
