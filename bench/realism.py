@@ -32,6 +32,10 @@ Keys
 ``sigma2_abs_err``           max |σ̂2 − σ2|
 ``c1_rel_err``               max |ĉ1 − c1|/c1 from the AGC effort (E11)
 ``*_nominal``                the same for the nominal-parameter estimate
+``published_*_{lo,hi}``      the estimator pipeline's published ωz (dynamic method, pilot
+                             stage, (D11)) at 1 and 10 °/s after the settling blocks: median
+                             |relative error| and the fraction more than 3 published std
+                             from the truth
 Blocks during the first 3 (settling) are excluded. Targets (issue 12): scale factor within
 300 ppm, bias within 1 % of the lowest rate (36 °/h), Q within 2 %, quadrature within 5 %,
 σ2 within 1e-5; ``targets_met`` lists each.
@@ -56,6 +60,7 @@ from gyro_ident.estimator.pilot import (
     initial_lockin_state,
     lockin_step,
 )
+from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
 from gyro_ident.estimator.quadrature import identify_block, separate
 from gyro_ident.params import GyroParams
 from sim_node.device_errors import kq_from_quadrature_rate
@@ -110,6 +115,10 @@ def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[floa
         noise=dict(drive_noise_density=1e-9, sense_noise_density=1e-9) if sc.noise else {})
     sim = GyroSimulation(cfg, "bench")
     st = initial_lockin_state(nblk, tone.frequency, dt_tau, p=prm.p)
+    # the estimator pipeline beside the bare identifiers: what gyro-estimator publishes
+    ecfg = EstimatorConfig(params=prm, pilot={"tone": tone})
+    est = initial_state("bench")
+    published: list[tuple[float, float, float]] = []  # τ, ωz, std (dimensionless)
     out: dict[str, list[float]] = {k: [] for k in (
         "wz", "wz_nom", "wq", "wq_nom", "s2", "q", "c1", "s2_true", "q_true", "c1_true",
         "wq_true")}
@@ -124,6 +133,10 @@ def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[floa
         for key, new in (("s2", c.sigma2_true), ("c2", c.c2_true), ("c1", c.c1_true)):
             truth[key] = np.concatenate([truth[key], new])
         st, finished = lockin_step(st, c.drive, c.sense, c.drive_frequency)
+        est, ests = step(est, Chunk(gyro_id="bench", seq=c.seq,
+                                    t0=c.t0, dt=c.dt, time_unit=c.time_unit, drive=c.drive,
+                                    sense=c.sense, p=c.drive_frequency), ecfg)
+        published += [(e.tau, e.omega_z, e.omega_z_std) for e in ests]
         for b in finished:
             p, effort = b.p, c.drive_effort
             sl = slice(b.k_start - truth_k0, b.k_start - truth_k0 + b.n)
@@ -143,6 +156,11 @@ def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[floa
             drop = b.k_start + b.n - truth_k0
             truth = {k: v[drop:] for k, v in truth.items()}
             truth_k0 += drop
+    settle_tau = (SETTLE_BLOCKS * nblk) * dt_tau
+    late = [(w, sd) for tau, w, sd in published if tau >= settle_tau]
+    out["pub_err"] = [w * OMEGA1 / (rate_deg_s * DEG) - 1.0 for w, _ in late]
+    out["pub_z"] = [abs(w * OMEGA1 - rate_deg_s * DEG) / (sd * OMEGA1) if sd > 0 else math.inf
+                    for w, sd in late]
     return out
 
 
@@ -166,6 +184,11 @@ def summarise(lo: dict[str, list[float]], hi: dict[str, list[float]]) -> dict[st
     res["sigma2_abs_err"] = float(np.max(np.abs(arr(lo, "s2") - arr(lo, "s2_true"))))
     res["c1_rel_err"] = float(np.max(np.abs(arr(lo, "c1") - arr(lo, "c1_true"))
                                      / arr(lo, "c1_true")))
+    for tag, d in (("lo", lo), ("hi", hi)):
+        err = np.abs(np.asarray(d["pub_err"]))
+        res[f"published_median_rel_err_{tag}"] = float(np.median(err)) if err.size else None
+        res[f"published_z3_frac_{tag}"] = (float(np.mean(np.asarray(d["pub_z"]) > 3.0))
+                                           if err.size else None)
     qt = arr(lo, "q_true")
     res["q_change"] = float(qt[-1] / qt[0] - 1.0)
     res["sigma2_change"] = float(arr(lo, "s2_true")[-1] - arr(lo, "s2_true")[0])
