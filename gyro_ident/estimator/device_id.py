@@ -32,7 +32,6 @@ and :mod:`~gyro_ident.estimator.quadrature`, state in, state out:
 
 from __future__ import annotations
 
-import cmath
 import math
 from dataclasses import dataclass, replace
 from typing import Any
@@ -316,26 +315,27 @@ class BlockQuadrature:
 
 
 def quadrature_of_block(a1: float, psi1: float, a2: float, psi2: float, var_a2: float,
-                        prm: GyroParams, sigma2: float, c2: float, sigma2_std: float,
-                        tolerance: float) -> BlockQuadrature:
+                        p: float, g: float, alpha2: float, sigma2: float, c2: float,
+                        sigma2_std: float, tolerance: float) -> BlockQuadrature:
     """(E12) for one block's envelopes (Φ = a1 e^{−iΨ1}, Θ = a2 e^{−iΨ2}), in plain
-    Python (a few estimates per chunk: cheaper than arrays).
+    Python (a few estimates per chunk: cheaper than arrays); ``p`` the drive frequency,
+    ``g`` = (1 − j4) p, ``alpha2`` the sense cubic.
 
     ``tolerance`` (dimensionless rate) is what a σ2 error of ``sigma2_std`` may move into
     the rate before the block is ``ambiguous``.
     """
-    g = (1.0 - prm.j4) * prm.p
-    if a1 == 0.0 or not math.isfinite(a1 + a2 + psi1 + psi2):
+    if a1 == 0.0 or g == 0.0 or not math.isfinite(a1 + a2 + psi1 + psi2):
         return BlockQuadrature(math.nan, math.nan, False, 0.0)
-    r = (a2 / a1) * cmath.exp(1j * (psi1 - psi2))  # Bϑ/Bφ
-    d = complex((1.0 + sigma2) ** 2 - 0.75 * prm.alpha2 * a2 * a2 - prm.p**2, c2 * prm.p)
+    dpsi = psi1 - psi2
+    rho = a2 / a1
+    r = complex(rho * math.cos(dpsi), rho * math.sin(dpsi))  # Bϑ/Bφ
+    w = 1.0 + sigma2
+    d = complex(w * w - 0.75 * alpha2 * a2 * a2 - p * p, c2 * p)
     rd = r * d  # (E12): R D = −kq − i p (1 − j4) ωz
-    d_s2 = r * 2.0 * (1.0 + sigma2)
-    var_q = (d_s2.real * sigma2_std) ** 2 + abs(d / a1) ** 2 * max(var_a2, 0.0)
+    d_s2_re = 2.0 * w * r.real
+    var_q = (d_s2_re * sigma2_std) ** 2 + (abs(d) / a1) ** 2 * max(var_a2, 0.0)
     # the part of ∂ωz/∂σ2 that comes from the quadrature: R = −(kq + i g ωz)/D, so
     # δωz = −Im(R 2(1+σ2) δσ2)/g holds −2(1+σ2) δσ2 Im(−kq/D)/g (the rest is the rate's
     # own σ2 sensitivity, which the sigma2 warnings report)
-    bias = abs(2.0 * (1.0 + sigma2) * (-rd.real / d).imag / g) * sigma2_std if d else 0.0
+    bias = abs(2.0 * w * (-rd.real / d).imag / g) * sigma2_std if d else 0.0
     return BlockQuadrature(-rd.real / g, math.sqrt(var_q) / abs(g), bias > tolerance, bias)
-
-
