@@ -43,7 +43,8 @@ __all__ = ["CSV_COLUMNS", "add_parser", "run"]
 #: Columns of ``--format csv`` (RateMessage fields; ``warnings`` as codes joined by ';').
 CSV_COLUMNS = ("gyro_id", "seq", "t", "time_unit", "omega_z", "omega_z_rad_s", "omega_z_std",
                "method", "sigma2_est", "a1", "a2", "psi1", "psi2", "omega_z_88",
-               "omega_z_87", "omega_z_corrected", "warnings")
+               "omega_z_87", "omega_z_corrected", "quadrature", "c2_est", "q_factor",
+               "sense_model", "warnings")
 _MCAP_MAGIC = b"\x89MCAP"
 
 
