@@ -4,7 +4,7 @@ lock-in (σ2, c2, Q), quadrature separated by phase, and the pilot removed from 
 Symbols (dimensionless; docs/device-errors.md)
 ----------------------------------------------
 ==========  ================================================================
-pp, F       pilot frequency and force phasor (:class:`~gyro_ident.estimator.pilot.PilotTone`)
+pp, F       pilot frequency and force phasor (:class:`gyro_ident.params.PilotTone`)
 Z, zφ       sense and drive phasors at the pilot: ϑ ⊃ Re[Z e^{i pp τ}]
 Bφ, Bϑ      drive and sense phasors at the drive frequency (block envelopes Φ, Θ)
 D           sense dynamic stiffness at p of (E12), D2 the same at pp (E10)
@@ -22,10 +22,12 @@ and :mod:`~gyro_ident.estimator.quadrature`, state in, state out:
   from the nominal transfer function Z = F/D2(pp) (E10) — the pilot sits a few c2 from
   p, inside the dynamic estimator's rate band, where it would read as a rate oscillation.
   The estimates carry the identified quadrature, c2 and Q (c2, Q smoothed over
-  ``horizon_blocks``); before every chunk the pipeline hands σ2, c2 and kq
-  (:func:`injections`) to the dynamic filter (:func:`inject_sense`, (D11));
+  ``horizon_blocks``); at the end of every lock-in block the pipeline hands σ2, c2 and
+  kq (:func:`injections`) to the dynamic filter (:func:`inject_sense`, (D11)). The
+  chunk is worked through in pieces ending at block boundaries, so nothing depends on
+  the chunking;
 * **without a pilot** :func:`quadrature_of_block` separates ωq from the block envelopes
-  by (E12) with the *assumed* σ2, c2 of the parameters, and reports whether that
+  by (E12) with the estimate's σ2 and the parameters' c2, and reports whether that
   assumption, at ``sigma2_assumed_std``, is what separates rate from quadrature
   (``quadrature_ambiguous``).
 """
