@@ -390,6 +390,7 @@ def build_plan(args: argparse.Namespace) -> Plan:
             realtime=realtime, node=node_name,
             pilot=None if config.pilot is None else PilotTone.model_validate(
                 config.pilot.model_dump()),
+            drive_mode=config.drive.mode,
         )
         for gid in ids
     }

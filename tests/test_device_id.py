@@ -131,3 +131,38 @@ def test_pilot_stage_output_does_not_depend_on_the_chunking() -> None:
     assert len(results[0]) > 100
     assert any(r[5] == "pilot" for r in results[0])
     assert results[0] == results[1] == results[2]
+
+
+def test_c1_follows_the_agc_effort_under_a_pll() -> None:
+    """PLL/AGC drive with the gimbal damping c1 ramped by 10 % (a temperature ramp): with
+    ``drive_locked`` each estimate's c1 by (E11) from the chunk's AGC effort follows the
+    simulator's c1 (its truth, per chunk) to 1 %; without it there is no c1."""
+    prm = _device()
+    span_s = 40 * 20000 / (OMEGA1 * 20 / (2 * math.pi))  # the 40 chunks, in s
+    sim = GyroSimulation(make_config(
+        params=prm.replace(omega1_rad_s=OMEGA1), engine="full", dtype="float64",
+        samples_per_period=20, omega_z=f"const:{10 * DEG}",
+        drive=dict(mode="pll-agc", amplitude_setpoint=0.01),
+        temperature=dict(profile=f"ramp:{0.2 * span_s},0,{span_s},10", c1_per_k=0.01)), "g")
+    cfgs = {locked: EstimatorConfig(params=prm.replace(omega1_rad_s=OMEGA1),
+                                    drive_locked=locked) for locked in (True, False)}
+    states = {locked: initial_state("g") for locked in cfgs}
+    worst = 0.0
+    first_c1 = c1 = math.nan
+    for i in range(40):
+        c = sim.next_chunk(20000)
+        assert c.c1_true is not None and c.drive_effort is not None
+        chunk = Chunk(gyro_id="g", seq=i, t0=c.t0, dt=c.dt, time_unit=c.time_unit,
+                      drive=c.drive, sense=c.sense, p=c.drive_frequency,
+                      drive_effort=c.drive_effort)
+        for locked, cfg in cfgs.items():
+            states[locked], ests = step(states[locked], chunk, cfg)
+            if not locked:
+                assert all(e.c1_est is None for e in ests)
+            elif i >= 10:  # past the drive's start-up
+                c1 = float(c.c1_true.mean())
+                first_c1 = c1 if math.isnan(first_c1) else first_c1
+                assert ests and all(e.c1_est is not None for e in ests)
+                worst = max(worst, max(abs(float(e.c1_est or 0.0) / c1 - 1.0) for e in ests))
+    assert c1 / first_c1 - 1.0 > 0.05  # the ramp moved c1 (by 9 % over the checked chunks)
+    assert worst < 0.01, worst  # measured: 0.08 %

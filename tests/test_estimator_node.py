@@ -256,6 +256,9 @@ def world(tmp_path_factory: pytest.TempPathFactory,
         # 2.5e-4 relative, relaxing with 2/c = 4000 τ; 40000 τ leaves 30000 τ settled
         "detuned": Sim("detuned", detuned, 40000.0),
         # a sense pilot tone 3 c2 above p (E4), announced in the simulator's params reply
+        # the PLL/AGC drive (E7): the params reply says so, and the estimator follows c1
+        # (the AGC's own transient from SET5's state to its set point lasts ~75000 τ)
+        "pll": Sim("pll", nominal, 120000.0, extra=("--drive", "pll-agc")),
         "pilot": Sim("pilot", pilot_dev, PILOT_TAU, extra=(
             "--pilot-amplitude", "2e-6", "--pilot-frequency", repr(PILOT_PP))),
     }
@@ -639,3 +642,17 @@ def test_pilot_tone_identified_and_subtracted(world: World) -> None:
     assert last.quadrature is not None and abs(last.quadrature) < 1e-2 * wz
     late = known[len(known) // 2:]
     assert all(abs(r.omega_z / wz - 1.0) < 1e-2 for r in late), [r.omega_z for r in late]
+
+
+def test_c1_from_the_agc_effort_of_a_pll_drive(world: World) -> None:
+    """``gyro-sim --drive pll-agc`` announces its drive (``ParamsMessage.drive_mode``) and
+    sends the AGC effort with each chunk; the estimator publishes c1 by (E11), the plate's
+    Coriolis loading of SET5 (ωz = 8e-4 > c2) included: SET5's c1 = 5e-4. The open-loop
+    simulators' estimates carry none."""
+    rates = world.rate_list("pll")
+    assert rates and all(r.c1_est is None for r in world.rate_list("const"))
+    late = [r for r in rates if r.t > 90000.0]  # past the AGC's transient (τ)
+    assert len(late) > 50 and all(r.c1_est is not None for r in late)
+    worst = max(abs(float(r.c1_est or 0.0) / 5e-4 - 1.0) for r in late)
+    assert worst < 0.01, worst
+

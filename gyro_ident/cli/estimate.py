@@ -81,7 +81,7 @@ def add_parser(subparsers: Any) -> None:
 
 
 def _config(prm: GyroParams, args: argparse.Namespace,
-            recorded_pilot: PilotTone | None = None) -> Any:
+            recorded_pilot: PilotTone | None = None, drive_locked: bool = False) -> Any:
     from gyro_ident.estimator.pipeline import EstimatorConfig
 
     fields: dict[str, Any] = dict(params=prm, window_periods=args.window_periods,
@@ -91,6 +91,8 @@ def _config(prm: GyroParams, args: argparse.Namespace,
         pilot = {"tone": recorded_pilot}
     if pilot is not None:
         fields["pilot"] = pilot
+    if drive_locked:
+        fields["drive_locked"] = True
     if args.method is not None:
         fields["method"] = args.method
     if args.rate_bandwidths is not None:
@@ -198,8 +200,9 @@ def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any
         recorded_params_messages,
     )
 
-    pilots = {g: m.pilot for g, m in recorded_params_messages(
-        args.file, allow_truncated=args.allow_truncated).items()}
+    recorded = recorded_params_messages(args.file, allow_truncated=args.allow_truncated)
+    pilots = {g: m.pilot for g, m in recorded.items()}
+    locked = {g for g, m in recorded.items() if m.drive_mode == "pll-agc"}
     if args.params is not None:
         given = load_params(args.params)
         found = {g: given for g in (args.gyro or [])}
@@ -214,7 +217,7 @@ def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any
     if not found:
         raise UsageError(f"{args.file}: no parameter sets recorded; give --params "
                          "(and --gyro ID)")
-    configs = {g: _config(p, args, pilots.get(g)) for g, p in found.items()}
+    configs = {g: _config(p, args, pilots.get(g), g in locked) for g, p in found.items()}
     bad: Counter[str] = Counter()
     chunks = iter_signal_chunks(args.file, allow_truncated=args.allow_truncated, bad=bad)
 

@@ -11,6 +11,8 @@ from bisect import bisect_left
 from collections.abc import Sequence
 from typing import Any
 
+from gyro_ident.errors import ParameterError
+from gyro_ident.estimator.agc import c1_from_effort
 from gyro_ident.estimator.demod import DemodBlocks
 from gyro_ident.estimator.device_id import DeviceBlock, quadrature_of_block
 from gyro_ident.estimator.state import Estimate, EstimatorConfig, Segment
@@ -25,7 +27,8 @@ _NOT_STEADY = ("transient", "settling")
 
 def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodBlocks,
                          cfg: EstimatorConfig, known: DeviceBlock | None = None,
-                         done: Sequence[DeviceBlock] = ()) -> list[Estimate]:
+                         done: Sequence[DeviceBlock] = (), effort: float | None = None,
+                         ) -> list[Estimate]:
     """``estimates`` (of ``blocks``) with quadrature, c2, Q and their provenance.
 
     With a pilot (``seg.device``): each estimate takes the last lock-in block that ended
@@ -37,10 +40,13 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
     is the quadrature it assumes), and ``quadrature_ambiguous`` when an error of
     ``sigma2_assumed_std`` would move more than ``quadrature_tol_rel`` × |ωz| (and 3 std)
     of it into ωz, judged only where the estimate is not ``transient`` or ``settling``.
+    With ``cfg.drive_locked`` and the chunk's AGC ``effort``, c1 by (E11) as well.
     """
     if not estimates:
         return estimates
     prm = seg.prm
+    if cfg.drive_locked and effort is not None and math.isfinite(effort):
+        _with_c1(estimates, effort, prm)
     if seg.device is not None:
         return [_with_pilot(e, _block_before(e.tau, known, done), prm, cfg) for e in estimates]
     q_nom = (1.0 + prm.sigma2) / prm.c2
@@ -81,6 +87,24 @@ def _complete(e: Estimate, **values: Any) -> Estimate:
     for name, value in values.items():
         object.__setattr__(e, name, value)
     return e
+
+
+def _with_c1(estimates: list[Estimate], effort: float, prm: GyroParams) -> None:
+    """c1 of each estimate by (E11) from the AGC effort f. At PLL lock the displacement
+    lags the force by π/2, so relative to the force Bφ = −a1 and Bϑ = Bφ·Θ/Φ; the plate's
+    loading uses the estimate's ωz and the parameters' kq."""
+    p = prm.p
+    for e in estimates:
+        if not (e.a1 > 0.0 and math.isfinite(e.psi1 - e.psi2)):
+            continue
+        dpsi = e.psi1 - e.psi2  # Θ/Φ = (a2/a1) e^{i(Ψ1 − Ψ2)}
+        b_theta = -e.a2 * complex(math.cos(dpsi), math.sin(dpsi))
+        try:
+            c1 = c1_from_effort(effort, complex(-e.a1, 0.0), b_theta, p, e.omega_z, prm.kq,
+                                prm)  # (E11)
+        except ParameterError:
+            continue
+        object.__setattr__(e, "c1_est", c1)
 
 
 def _block_before(tau: float, known: DeviceBlock | None, done: Sequence[DeviceBlock]

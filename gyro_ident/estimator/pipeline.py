@@ -137,8 +137,9 @@ def step(
                 seg = replace(seg, device=device_init(cfg.pilot, seg_prm, dtau, tau0))
             except ParameterError as err:
                 st = _log_once(st, "pilot", f"pilot tone not used: {err}")
+    effort = getattr(chunk, "drive_effort", None)
     return _feed(st, seg, counters, drive, sense, seq, tau0, dtau, cfg,
-                 _stream_p(seg.prm, chunk))
+                 _stream_p(seg.prm, chunk), effort)
 
 
 def _read_header(chunk: SignalLike) -> Header | None:
@@ -232,10 +233,11 @@ def _continue_segment(
 def _feed(
     st: GyroEstimatorState, seg: Segment, counters: FaultCounters, drive: np.ndarray,
     sense: np.ndarray, seq: int, tau0: float, dtau: float, cfg: EstimatorConfig,
-    p_chunk: float | None = None,
+    p_chunk: float | None = None, effort: float | None = None,
 ) -> tuple[GyroEstimatorState, list[Estimate]]:
     """Demodulate the accepted samples and estimate every completed block (``p_chunk``:
-    the chunk's drive frequency, which the pilot's lock-in follows)."""
+    the chunk's drive frequency, which the pilot's lock-in follows; ``effort``: its AGC
+    drive force, for c1)."""
     inject: list[tuple[float, tuple[float, float, float, float, float, float]]] = []
     known: DeviceBlock | None = None
     done: list[DeviceBlock] = []
@@ -270,7 +272,7 @@ def _feed(
             seg, counters, estimates, fold = block_estimates(st, seg, counters, blocks, ident,
                                                              seq, window_first, cfg, extra)
     if estimates:
-        estimates = attach_device_fields(estimates, seg, blocks, cfg, known, done)
+        estimates = attach_device_fields(estimates, seg, blocks, cfg, known, done, effort)
     counters = counters.bump(received=1, accepted=1, samples=int(drive.size),
                              estimates=len(estimates))
     st = replace(st, last_seq=seq, next_tau=tau0 + drive.size * dtau, dtau=dtau, segment=seg,

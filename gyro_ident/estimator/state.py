@@ -60,6 +60,9 @@ class EstimatorConfig(BaseModel):
     pilot: PilotConfig | None = Field(
         None, description="the readout's sense pilot tone: σ2, c2 (Q) and quadrature "
                           "identified online (docs/device-errors.md); None: assumed")
+    drive_locked: bool = Field(
+        False, description="the drive is PLL-locked to the gimbal's resonance (pll-agc): the "
+                           "chunks' drive_effort gives c1 by (E11)")
     sigma2_assumed_std: float = Field(
         1e-5, ge=0.0, description="without a pilot: the std of the parameters' σ2 that the "
                                   "quadrature_ambiguous test assumes")
@@ -85,6 +88,8 @@ class Chunk(BaseModel):
     p: float | None = Field(default=None, gt=0.0,
                             description="the chunk's drive frequency ratio (a PLL moves it; "
                                         "None: the parameters')")
+    drive_effort: float | None = Field(default=None,
+                                       description="the AGC's drive-force amplitude f")
 
 
 class SignalLike(Protocol):
@@ -181,6 +186,7 @@ class Estimate:
     q_factor: float | None = None
     q_factor_std: float | None = None
     sense_model: Literal["pilot", "assumed"] | None = None
+    c1_est: float | None = None
 
     def rate_fields(self) -> dict[str, Any]:
         """The ``RateMessage`` fields as a JSON-ready mapping."""

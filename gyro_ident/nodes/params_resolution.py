@@ -90,13 +90,17 @@ class ParamsResolver:
         self._retry_at: dict[str, float] = {}
         self._replies: dict[str, list[ParamsEvent]] = {}  # worker thread only
 
-    def config(self, prm: GyroParams, pilot: PilotTone | None = None) -> EstimatorConfig:
+    def config(self, prm: GyroParams, pilot: PilotTone | None = None,
+               drive_locked: bool = False) -> EstimatorConfig:
         """The estimator configuration of a device (raises ``ValueError`` if unusable);
-        with the simulator's ``pilot`` tone unless the options give one."""
+        with the simulator's ``pilot`` tone unless the options give one, and its drive
+        electronics."""
         check_physical(prm)
         fields = {**self.config_fields, "params": prm}
         if pilot is not None and fields.get("pilot") is None:
             fields["pilot"] = {"tone": pilot}
+        if drive_locked:
+            fields["drive_locked"] = True
         return EstimatorConfig.model_validate(fields)
 
     def initial_config(self) -> EstimatorConfig | None:
@@ -207,7 +211,7 @@ class ParamsResolver:
         msg = messages[0].message
         assert msg is not None
         try:
-            config = self.config(msg.params, msg.pilot)
+            config = self.config(msg.params, msg.pilot, msg.drive_mode == "pll-agc")
         except (ValidationError, ValueError) as err:
             self._failed(g, "params_unavailable", f"parameters from {key} unusable: {err}")
             return False

@@ -158,6 +158,10 @@ class ParamsMessage(_Message):
     pilot: PilotTone | None = Field(
         default=None, description="the sense pilot tone fp sin(pp τ + ψp) on (11) (E4), "
                                   "τ from the stream's t = 0; None: no pilot")
+    drive_mode: Literal["open-loop", "pll-agc"] | None = Field(
+        default=None, description="the drive electronics (E7): with pll-agc the chunks' "
+                                  "drive_effort is the AGC's force at PLL lock, so the "
+                                  "estimator follows c1 by (E11)")
 
 
 class SimStatus(_Message):
@@ -236,6 +240,9 @@ class RateMessage(_Message):
     q_factor: float | None = Field(default=None, description="sense quality factor (1+σ2)/c2")
     q_factor_std: float | None = Field(default=None, ge=0.0,
                                        description="standard deviation of q_factor")
+    c1_est: float | None = Field(
+        default=None, description="gimbal damping c1 from the AGC effort at PLL lock (E11); "
+                                  "null without a PLL/AGC drive")
     sense_model: Literal["pilot", "assumed"] | None = Field(
         default=None, description="how σ2, c2 (and so quadrature vs rate) are known: "
                                   "identified from a pilot tone, or assumed from the parameters")
