@@ -196,10 +196,11 @@ def _is_mcap(path: Path) -> bool:
 def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any]]:
     from gyro_ident.offline.mcap_signals import (
         iter_signal_chunks,
-        recorded_params,
+        message_device,
         recorded_params_messages,
     )
 
+    # one scan of the recording's metadata: devices, pilot tones, drive modes
     recorded = recorded_params_messages(args.file, allow_truncated=args.allow_truncated)
     pilots = {g: m.pilot for g, m in recorded.items()}
     locked = {g for g, m in recorded.items() if m.drive_mode == "pll-agc"}
@@ -207,7 +208,7 @@ def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any
         given = load_params(args.params)
         found = {g: given for g in (args.gyro or [])}
     else:
-        found = recorded_params(args.file, allow_truncated=args.allow_truncated)
+        found = {g: message_device(m) for g, m in recorded.items()}
     if args.gyro:
         missing = [g for g in args.gyro if g not in found]
         if missing:
