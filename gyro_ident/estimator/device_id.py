@@ -61,13 +61,14 @@ __all__ = [
     "BlockQuadrature",
     "DeviceBlock",
     "DeviceIdState",
+    "Injection",
     "PilotConfig",
+    "SenseValues",
     "device_init",
     "device_step",
     "inject_sense",
     "injections",
     "quadrature_of_block",
-    "smoothed_sense",
 ]
 
 Real = NDArray[np.float64]
@@ -98,12 +99,17 @@ class DeviceBlock:
     sense: SenseEstimate  # σ2, c2, Q by (E10)
     rate: RateSeparation  # ωz, ωq by (E12)
     end_tau: float = math.nan  # τ of the first sample after the block
-    #: σ2, std, c2, std smoothed over the blocks up to this one (:func:`smoothed_sense`)
+    #: σ2, std, c2, std smoothed over the blocks up to this one (:func:`_smooth`)
     smoothed: tuple[float, float, float, float] | None = None
     #: |Z − Z predicted| at the block centre: the pilot the subtraction left in the sense
     #: signal during this block (what the rate demodulator saw of it)
     pilot_residual: float = 0.0
 
+
+#: σ2, std, c2, std, ωq, std: what the dynamic filter takes from the stage (D11).
+SenseValues = tuple[float, float, float, float, float, float]
+#: (τ at which the filter takes them, the values).
+Injection = tuple[float, SenseValues]
 
 #: A pilot prediction line: (Z, Ż, zφ, żφ) at τ_ref (segment τ).
 Line = tuple[complex, complex, complex, complex, float]
@@ -248,7 +254,7 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
 
 
 def _sense_values(last: DeviceBlock, prev: DeviceBlock | None, tau: float
-                  ) -> tuple[float, float, float, float, float, float]:
+                  ) -> SenseValues:
     x, r = last.sense, last.rate
     if prev is None or last.tau <= prev.tau:
         return x.sigma2, x.sigma2_std, x.c2, x.c2_std, r.quadrature, r.quadrature_std
@@ -259,7 +265,7 @@ def _sense_values(last: DeviceBlock, prev: DeviceBlock | None, tau: float
 
 
 def injections(st_before: DeviceIdState, blocks: list[DeviceBlock]
-               ) -> list[tuple[float, tuple[float, float, float, float, float, float]]]:
+               ) -> list[Injection]:
     """For each block just identified: (τ of its end, the σ2, std, c2, std, ωq, std that
     the dynamic filter takes there by (D11)): the block's values extrapolated along it
     and the block before to the middle of the next block (held until the next one)."""
@@ -294,16 +300,12 @@ def inject_sense(dyn: DynamicState, sigma2: float, sigma2_std: float, c2: float,
 
 def _smoothed(s: tuple[float, float, float, float, int]
               ) -> tuple[float, float, float, float] | None:
+    """(σ2, std, c2, std) of the weighted means, or None before the first block (the std
+    of a weighted mean of blocks with independent noise; the forgetting keeps it near
+    that of ``horizon_blocks`` blocks)."""
     if s[4] == 0 or s[1] <= 0.0 or s[3] <= 0.0:
         return None
     return s[0] / s[1], 1.0 / math.sqrt(s[1]), s[2] / s[3], 1.0 / math.sqrt(s[3])
-
-
-def smoothed_sense(st: DeviceIdState) -> tuple[float, float, float, float] | None:
-    """(σ2, std, c2, std) smoothed over the last blocks, or None before the first (the std
-    of a weighted mean of blocks with independent noise; forgetting keeps it near that of
-    ``horizon_blocks`` blocks)."""
-    return _smoothed(st.smooth)
 
 
 @dataclass(frozen=True)

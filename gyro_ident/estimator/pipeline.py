@@ -34,6 +34,7 @@ from gyro_ident.estimator.demod import DemodBlocks, demod_init, demod_step
 from gyro_ident.estimator.device_fields import attach_device_fields
 from gyro_ident.estimator.device_id import (
     DeviceBlock,
+    Injection,
     device_init,
     device_step,
     inject_sense,
@@ -238,7 +239,7 @@ def _feed(
     """Demodulate the accepted samples and estimate every completed block (``p_chunk``:
     the chunk's drive frequency, which the pilot's lock-in follows; ``effort``: its AGC
     drive force, for c1)."""
-    inject: list[tuple[float, tuple[float, float, float, float, float, float]]] = []
+    inject: list[Injection] = []
     known: DeviceBlock | None = None
     done: list[DeviceBlock] = []
     if seg.device is not None and cfg.pilot is not None:
@@ -290,7 +291,7 @@ def _take(rows: _Rows, start: int, stop: int) -> _Rows:
 
 def _run_filter(seg: Segment, blocks: DemodBlocks, ident: Identification,
                 cfg: EstimatorConfig,
-                inject: list[tuple[float, tuple[float, float, float, float, float, float]]],
+                inject: list[Injection],
                 ) -> tuple[DynamicState, np.ndarray]:
     """:func:`run_filter` over the chunk's blocks, with the pilot's σ2, c2, kq handed to
     the filter (D11) at the end of each lock-in block: between the demodulator blocks
