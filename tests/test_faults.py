@@ -145,11 +145,20 @@ def test_fleet_status_lists_nodes_owners_and_last_estimates(fleet: Fleet) -> Non
         (g, OWNERS[g], OWNERS[g]) for g in GYROS)
 
 
+def _hold_outage(fleet: Fleet, silent_s: float) -> None:
+    """Wait (with a deadline) until the observer has seen no signal chunk for
+    ``silent_s``: the outage under test has happened, whatever the machine's load."""
+    def silent() -> bool:
+        last = max((tr for g in GYROS for tr, _ in fleet.obs.signals_of(g)), default=0.0)
+        return time.time() - last >= silent_s
+    wait_until(silent, 30.0, f"no signal chunk for {silent_s:g} s after the kill", fleet.nodes)
+
+
 def test_simulator_sigkill_and_restart(fleet: Fleet) -> None:
     fleet.steady()
     t_kill = time.time()
     fleet.sim.kill()
-    time.sleep(1.0)
+    _hold_outage(fleet, 1.0)
     fleet.sim.start()
 
     def returned() -> bool:
@@ -235,7 +244,7 @@ def test_router_sigkill_and_restart(fleet: Fleet) -> None:
     last_before = {g: fleet.obs.signals_of(g)[-1][1] for g in GYROS}
     gaps_before = {g: _faults_since(fleet.obs, t_kill - 1.0, g, "gap") for g in GYROS}
     fleet.router.kill()
-    time.sleep(1.0)
+    _hold_outage(fleet, 1.0)
     fleet.router.start()
     fleet.wait_router()
     t_router = time.time()
