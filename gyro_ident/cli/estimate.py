@@ -196,7 +196,6 @@ def _is_mcap(path: Path) -> bool:
 def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any]]:
     from gyro_ident.offline.mcap_signals import (
         iter_signal_chunks,
-        message_device,
         recorded_params_messages,
     )
 
@@ -208,7 +207,7 @@ def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any
         given = load_params(args.params)
         found = {g: given for g in (args.gyro or [])}
     else:
-        found = {g: message_device(m) for g, m in recorded.items()}
+        found = {g: m.device() for g, m in recorded.items()}
     if args.gyro:
         missing = [g for g in args.gyro if g not in found]
         if missing:

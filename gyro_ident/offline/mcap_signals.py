@@ -22,8 +22,7 @@ from gyro_ident.protocol.keys import gyro_id_from_key
 from gyro_ident.protocol.messages import ParamsMessage
 from gyro_ident.protocol.wire import SignalChunk, SignalDecodeError, decode_signals
 
-__all__ = ["iter_signal_chunks", "message_device", "recorded_params",
-           "recorded_params_messages"]
+__all__ = ["iter_signal_chunks", "recorded_params", "recorded_params_messages"]
 
 log = logging.getLogger(__name__)
 
@@ -45,17 +44,9 @@ def recorded_params_messages(path: str | Path, *, allow_truncated: bool = False
     return out
 
 
-def message_device(msg: ParamsMessage) -> GyroParams:
-    """The device of a parameters message, with the message's ω1."""
-    prm = msg.params
-    if msg.omega1_rad_s is not None and prm.omega1_rad_s != msg.omega1_rad_s:
-        prm = prm.replace(omega1_rad_s=msg.omega1_rad_s)
-    return prm
-
-
 def recorded_params(path: str | Path, *, allow_truncated: bool = False) -> dict[str, GyroParams]:
     """Per gyro, the device stored in the recording's ``params`` metadata (with ω1)."""
-    return {gid: message_device(msg) for gid, msg in
+    return {gid: msg.device() for gid, msg in
             recorded_params_messages(path, allow_truncated=allow_truncated).items()}
 
 

@@ -163,6 +163,13 @@ class ParamsMessage(_Message):
                                   "drive_effort is the AGC's force at PLL lock, so the "
                                   "estimator follows c1 by (E11)")
 
+    def device(self) -> GyroParams:
+        """The device, with the message's ω1."""
+        prm = self.params
+        if self.omega1_rad_s is not None and prm.omega1_rad_s != self.omega1_rad_s:
+            prm = prm.replace(omega1_rad_s=self.omega1_rad_s)
+        return prm
+
 
 class SimStatus(_Message):
     """Simulator node health, on ``gyro/sim/<node>/status``."""
