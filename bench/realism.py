@@ -14,7 +14,9 @@ the Coriolis signal of the lowest test rate (1 °/s); Brownian force noise (θ1 
 rad²) and pick-off noise (1e-9 rad/√Hz on both channels) are on; a pilot tone sits at
 p + 3 c2 on the sense mode.
 
-Two runs with the same seed differ only in the rate, 1 °/s and 10 °/s. The sense response
+Two runs with the same seed differ only in the rate, 1 °/s and 10 °/s, in chunks of
+1,024 samples (what ``gyro-sim`` publishes by default; the lock-in advances the drive
+phase by each chunk's mean p, so longer chunks under the PLL cost accuracy). The sense response
 is demodulated block by block (:mod:`gyro_ident.estimator.pilot`, 8 drive–pilot beats per
 block) and the rate separated from the quadrature by (E12)
 (:mod:`gyro_ident.estimator.quadrature`) twice:
@@ -124,7 +126,7 @@ def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[floa
         "wq_true")}
     truth = {"s2": np.zeros(0), "c2": np.zeros(0), "c1": np.zeros(0)}
     truth_k0 = 0  # global index of truth[...][0]
-    chunk = 20000
+    chunk = 1024  # what gyro-sim publishes by default
     wq_true = prm.kq / ((1.0 - prm.j4) * prm.p)
     while len(out["wz"]) < sc.blocks:
         c = sim.next_chunk(chunk)

@@ -14,7 +14,7 @@ from typing import Any
 from gyro_ident.errors import ParameterError
 from gyro_ident.estimator.agc import c1_from_effort
 from gyro_ident.estimator.demod import DemodBlocks
-from gyro_ident.estimator.device_id import DeviceBlock, quadrature_of_block
+from gyro_ident.estimator.device_id import DeviceBlock, quadrature_of_block, trend_values
 from gyro_ident.estimator.state import Estimate, EstimatorConfig, Segment
 from gyro_ident.estimator.warnings import make_warning
 from gyro_ident.params import GyroParams
@@ -128,7 +128,8 @@ def _with_pilot(e: Estimate, b: DeviceBlock | None, prm: GyroParams,
         return _complete(e, warnings=warns, c2_est=prm.c2, c2_std=0.0,
                          q_factor=(1.0 + prm.sigma2) / prm.c2, q_factor_std=0.0,
                          sense_model="assumed")
-    s2, s2_std, c2, c2_std = b.smoothed
+    s2, s2_std, c2, c2_std, wq, wq_std = (b.smoothed if b.trends is None
+                                        else trend_values(b.trends, e.tau))
     q = (1.0 + s2) / c2
     q_std = math.hypot(s2_std / c2, q * c2_std / c2)
     # the pilot the subtraction left in the block moves the sense envelope by up to that
@@ -136,13 +137,22 @@ def _with_pilot(e: Estimate, b: DeviceBlock | None, prm: GyroParams,
     d_abs = abs(complex((1.0 + s2) ** 2 - prm.p**2, c2 * prm.p))
     g = abs((1.0 - prm.j4) * prm.p)
     leak = b.pilot_residual * d_abs / (g * e.a1) if e.a1 > 0 else math.inf
+    # the σ2 and c2 the filter holds are the trends' (D11): their uncertainty, with the
+    # blocks' scatter (E13), moves ωz by (E12) d(RD) = R (2(1 + σ2) dσ2 + i p dc2)
+    rho = e.a2 / e.a1 if e.a1 > 0 else math.inf
+    dpsi = e.psi1 - e.psi2
+    consider = math.hypot(rho * math.sin(dpsi) * 2.0 * (1.0 + s2) * s2_std,
+                          rho * math.cos(dpsi) * prm.p * c2_std) / g
+    if not math.isfinite(consider):
+        consider = 0.0
     warns = e.warnings
     if leak > cfg.dynamic.settle_std_rel * abs(e.omega_z) and not any(
             w.code == "settling" for w in warns):
         warns = [*warns, make_warning(
             "settling", "warning", f"pilot tone not yet removed from the signal: its "
             f"residual {b.pilot_residual:.3g} may move ωz by {leak:.3g}", leak)]
-    return _complete(e, omega_z_std=math.hypot(e.omega_z_std, leak), warnings=warns,
-                     quadrature=b.rate.quadrature, quadrature_std=b.rate.quadrature_std,
+    return _complete(e, omega_z_std=math.hypot(e.omega_z_std, leak, consider),
+                     warnings=warns,
+                     quadrature=wq, quadrature_std=wq_std,
                      c2_est=c2, c2_std=c2_std, q_factor=q, q_factor_std=q_std,
                      sense_model="pilot")

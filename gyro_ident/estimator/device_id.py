@@ -21,9 +21,12 @@ and :mod:`~gyro_ident.estimator.quadrature`, state in, state out:
   the last block's phasors and their rates (Z + Ż(τ − τ_mid)), or before the first block
   from the nominal transfer function Z = F/D2(pp) (E10) — the pilot sits a few c2 from
   p, inside the dynamic estimator's rate band, where it would read as a rate oscillation.
-  The estimates carry the identified quadrature, c2 and Q (c2, Q smoothed over
-  ``horizon_blocks``); at the end of every lock-in block the pipeline hands σ2, c2 and
-  kq (:func:`injections`) to the dynamic filter (:func:`inject_sense`, (D11)). The
+  σ2, c2 and ωq each follow a local linear trend over the blocks (E13)
+  (:mod:`~gyro_ident.estimator.trend`, memory ``horizon_blocks``); the estimates carry
+  the trends' quadrature, c2 and Q, and at the end of every lock-in block the pipeline
+  hands σ2, c2 and kq, predicted along their trends, and their rates of change
+  (:func:`injections`) to the dynamic filter (:func:`inject_sense`, (D11)), which
+  drifts them on until the next block. The
   chunk is worked through in pieces ending at block boundaries, so nothing depends on
   the chunking;
 * **without a pilot** :func:`quadrature_of_block` separates ωq from the block envelopes
@@ -35,7 +38,7 @@ and :mod:`~gyro_ident.estimator.quadrature`, state in, state out:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -55,6 +58,7 @@ from gyro_ident.estimator.pilot import (
     lockin_step,
 )
 from gyro_ident.estimator.quadrature import RateSeparation, identify_block
+from gyro_ident.estimator.trend import Trend, trend_at, trend_update
 from gyro_ident.params import GyroParams
 
 __all__ = [
@@ -63,12 +67,12 @@ __all__ = [
     "DeviceIdState",
     "Injection",
     "PilotConfig",
-    "SenseValues",
     "device_init",
     "device_step",
     "inject_sense",
     "injections",
     "quadrature_of_block",
+    "trend_values",
 ]
 
 Real = NDArray[np.float64]
@@ -87,8 +91,9 @@ class PilotConfig(BaseModel):
                                   "when its std is below this × |Z| (else the prediction "
                                   "before it stays: a start-up block)")
     horizon_blocks: int = Field(
-        4, ge=1, le=1000, description="σ2, c2 published as inverse-variance weighted means "
-                                      "with this many blocks' memory")
+        4, ge=1, le=1000, description="memory of the σ2, c2, ωq trends (E13) in lock-in "
+                                      "blocks: a constant value is averaged over about "
+                                      "this many, a drift followed without lag")
 
 
 @dataclass(frozen=True)
@@ -99,19 +104,35 @@ class DeviceBlock:
     sense: SenseEstimate  # σ2, c2, Q by (E10)
     rate: RateSeparation  # ωz, ωq by (E12)
     end_tau: float = math.nan  # τ of the first sample after the block
-    #: σ2, std, c2, std smoothed over the blocks up to this one (:func:`_smooth`)
-    smoothed: tuple[float, float, float, float] | None = None
+    #: σ2, std, c2, std, ωq, std of the trends (E13) at the block centre, after it
+    smoothed: tuple[float, float, float, float, float, float] | None = None
+    #: the trends (σ2, c2, ωq) after this block
+    trends: tuple[Trend, Trend, Trend] | None = field(default=None, repr=False)
     #: |Z − Z predicted| at the block centre: the pilot the subtraction left in the sense
     #: signal during this block (what the rate demodulator saw of it)
     pilot_residual: float = 0.0
 
 
-#: σ2, std, c2, std, ωq, std: what the dynamic filter takes from the stage (D11).
-SenseValues = tuple[float, float, float, float, float, float]
-#: (τ at which the filter takes them, the values).
-Injection = tuple[float, SenseValues]
 
-#: A pilot prediction line: (Z, Ż, zφ, żφ) at τ_ref (segment τ).
+
+@dataclass(frozen=True)
+class Injection:
+    """What the dynamic filter takes from the stage at ``tau`` (D11): σ2, c2 and ωq
+    with their std, and their rates of change d/dτ, which it follows until the next."""
+
+    tau: float
+    sigma2: float
+    sigma2_std: float
+    c2: float
+    c2_std: float
+    quadrature: float
+    quadrature_std: float
+    sigma2_rate: float = 0.0
+    c2_rate: float = 0.0
+    quadrature_rate: float = 0.0
+
+
+#: A pilot prediction line: (Z, Ż, zφ, żφ) at τ_ref (segment τ; −∞: no block yet).
 Line = tuple[complex, complex, complex, complex, float]
 
 
@@ -119,8 +140,8 @@ Line = tuple[complex, complex, complex, complex, float]
 class DeviceIdState:
     """Lock-in state, the pilot prediction used for the subtraction (the value subtracted
     when the last block ended, held, blended into the last block's line over one block
-    from ``blend_start``), the smoothed σ2, c2 (mean, variance of the mean), the last block
-    and the number of blocks identified."""
+    from ``blend_start``), the trends of σ2, c2 and ωq (E13), the last block and the
+    number of blocks identified."""
 
     lockin: LockinState
     tone: PilotTone  # phase referred to the segment's first sample
@@ -128,9 +149,8 @@ class DeviceIdState:
     old: Line
     new: Line
     blend_start: float
-    smooth: tuple[float, float, float, float, int]  # Σwσ2, Σw, Σwc2, Σw, count (_smooth)
+    trends: tuple[Trend, Trend, Trend] | None = None  # σ2, c2, ωq
     last: DeviceBlock | None = None
-    prev: DeviceBlock | None = None  # the block before ``last``
     n_blocks: int = 0
 
 
@@ -154,15 +174,27 @@ def device_init(cfg: PilotConfig, prm: GyroParams, dtau: float, tau0: float) -> 
     tone = cfg.tone.model_copy(update={"phase_rad": math.fmod(
         cfg.tone.phase_rad + pp * tau0, 2.0 * math.pi)})
     z0 = tone.force / _stiffness_pp(prm, pp, prm.sigma2, prm.c2)  # (E10), nominal
-    line: Line = (z0, 0j, 0j, 0j, 0.0)
+    line: Line = (z0, 0j, 0j, 0j, -math.inf)
     return DeviceIdState(lockin=lock, tone=tone, tau0=tau0, old=line, new=line,
-                         blend_start=-math.inf, smooth=(0.0, 0.0, 0.0, 0.0, 0))
+                         blend_start=-math.inf)
 
 
 def _line(line: Line, tau: Real) -> tuple[Complex, Complex]:
     z, zr, zp, zpr, ref = line
+    if not math.isfinite(ref):  # the nominal prediction before the first block
+        return z + 0.0 * tau, zp + 0.0 * tau
     d = tau - ref
     return z + zr * d, zp + zpr * d
+
+
+def _shrink(rate: complex, rate_var: float) -> complex:
+    """A pilot phasor's fitted rate, shrunk towards 0 by the Wiener factor
+    |Ż|²/(|Ż|² + 2 E|noise|²): the prediction reaches 1.5 blocks ahead, where a rate that
+    is only noise (a constant pilot response) would add √12 · 1.5 ≈ 5× the phasor's own
+    noise to what is subtracted, while a drift well above the noise is kept."""
+    m2 = abs(rate) ** 2
+    noise2 = 2.0 * rate_var
+    return rate * (m2 / (m2 + 2.0 * noise2)) if m2 > 0.0 else rate
 
 
 def _prediction(old: Line, new: Line, blend_start: float, span: float, tau: Real
@@ -178,17 +210,14 @@ def _prediction(old: Line, new: Line, blend_start: float, span: float, tau: Real
     return zs_old + w * (zs_new - zs_old), zp_old + w * (zp_new - zp_old)
 
 
-def _smooth(s: tuple[float, float, float, float, int], b: DeviceBlock, horizon: int
-            ) -> tuple[float, float, float, float, int]:
-    """Inverse-variance weighted means of σ2 and c2 with exponential forgetting
-    (1 − 1/``horizon`` per block): a block whose fit carries a transient (the start-up)
-    has a large std and little weight. State: Σw·σ2, Σw (σ2), Σw·c2, Σw (c2), count."""
-    keep = 1.0 - 1.0 / horizon if s[4] else 0.0
-    e = b.sense
-    w_s = 1.0 / max(e.sigma2_std, 1e-300) ** 2
-    w_c = 1.0 / max(e.c2_std, 1e-300) ** 2
-    return (keep * s[0] + w_s * e.sigma2, keep * s[1] + w_s,
-            keep * s[2] + w_c * e.c2, keep * s[3] + w_c, s[4] + 1)
+def _trends(t: tuple[Trend, Trend, Trend] | None, b: DeviceBlock, horizon: int
+            ) -> tuple[Trend, Trend, Trend]:
+    """The σ2, c2, ωq trends (E13) with block ``b`` taken in."""
+    e, r = b.sense, b.rate
+    vals = ((e.sigma2, e.sigma2_std), (e.c2, e.c2_std), (r.quadrature, r.quadrature_std))
+    s2, c2, wq = (trend_update(None if t is None else t[i], b.tau, v, sd * sd, horizon)
+                  for i, (v, sd) in enumerate(vals))
+    return s2, c2, wq
 
 
 def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Real,
@@ -212,8 +241,8 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
     sense_clean = np.empty_like(sense, dtype=np.float64)
     drive_clean = np.empty_like(drive, dtype=np.float64)
     blocks: list[DeviceBlock] = []
-    smooth, old, new, blend = st.smooth, st.old, st.new, st.blend_start
-    last, prev, n_blocks = st.last, st.prev, st.n_blocks
+    trends, old, new, blend = st.trends, st.old, st.new, st.blend_start
+    last, n_blocks = st.last, st.n_blocks
     pos = 0
     while pos < drive.size:
         take = min(n_blk - lock.k % n_blk, drive.size - pos)
@@ -234,78 +263,80 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
             db = DeviceBlock(tau=st.tau0 + b.tau_mid, sense=sense_id, rate=sep,
                              end_tau=st.tau0 + (b.k_start + b.n) * dtau,
                              pilot_residual=abs(b.z_theta - complex(predicted[0])))
-            smooth = _smooth(smooth, db, cfg.horizon_blocks)
-            db = replace(db, smoothed=_smoothed(smooth))
+            trends = _trends(trends, db, cfg.horizon_blocks)
+            db = replace(db, smoothed=trend_values(trends, db.tau), trends=trends)
             blocks.append(db)
-            prev, last = last, db
+            last = db
             n_blocks += 1
             if math.sqrt(float(b.cov_sense[2, 2])) > cfg.adopt_rel * abs(b.z_theta):
                 continue  # a block with a transient in it (start-up): its line would mislead
             end = (b.k_start + b.n) * dtau  # the block's end: the new line takes over here
-            # blend from what was subtracted at this instant, held (the old line's slope
-            # is not extrapolated)
+            # blend from what was subtracted at this instant, moving on at the slope in
+            # effect then (a drifting pilot response, a temperature ramp, is not held)
             zs_end, zp_end = _prediction(old, new, blend, span, np.array([end]))
-            old = (complex(zs_end[0]), 0j, complex(zp_end[0]), 0j, end)
-            new = (b.z_theta, b.z_theta_rate, b.z_phi, b.z_phi_rate, b.tau_mid)
+            w_end = min(max((end - blend) / span, 0.0), 1.0)
+            old = (complex(zs_end[0]), old[1] + w_end * (new[1] - old[1]),
+                   complex(zp_end[0]), old[3] + w_end * (new[3] - old[3]), end)
+            new = (b.z_theta, _shrink(b.z_theta_rate, b.rate_variance(1, 1)), b.z_phi,
+                   _shrink(b.z_phi_rate, b.rate_variance(1, 0)), b.tau_mid)
             blend = end
     return (DeviceIdState(lockin=lock, tone=st.tone, tau0=st.tau0, old=old, new=new,
-                          blend_start=blend, smooth=smooth, last=last, prev=prev,
+                          blend_start=blend, trends=trends, last=last,
                           n_blocks=n_blocks), drive_clean, sense_clean, blocks)
 
 
-def _sense_values(last: DeviceBlock, prev: DeviceBlock | None, tau: float
-                  ) -> SenseValues:
-    x, r = last.sense, last.rate
-    if prev is None or last.tau <= prev.tau:
-        return x.sigma2, x.sigma2_std, x.c2, x.c2_std, r.quadrature, r.quadrature_std
-    f = (tau - last.tau) / (last.tau - prev.tau)
-    y, q = prev.sense, prev.rate
-    return (x.sigma2 + f * (x.sigma2 - y.sigma2), x.sigma2_std, x.c2 + f * (x.c2 - y.c2),
-            x.c2_std, r.quadrature + f * (r.quadrature - q.quadrature), r.quadrature_std)
-
-
-def injections(st_before: DeviceIdState, blocks: list[DeviceBlock]
-               ) -> list[Injection]:
-    """For each block just identified: (τ of its end, the σ2, std, c2, std, ωq, std that
-    the dynamic filter takes there by (D11)): the block's values extrapolated along it
-    and the block before to the middle of the next block (held until the next one)."""
+def injections(blocks: list[DeviceBlock]) -> list[Injection]:
+    """For each block just identified: at τ of its end, σ2, c2 and ωq predicted along
+    their trends (E13) to that instant, with their rates of change, for the dynamic
+    filter (D11). The std is the trend's own (not scaled by λ_ν: a wider σ2 would let
+    the filter explain the envelope by σ2 again) in the middle of the next block: the
+    filter moves the values along the rates until then. What the scatter of the blocks
+    adds is in the published std (:mod:`~gyro_ident.estimator.device_fields`)."""
     out = []
-    prev = st_before.last
     for b in blocks:
-        half = b.end_tau - b.tau  # half a block
-        out.append((b.end_tau, _sense_values(b, prev, b.end_tau + half)))
-        prev = b
+        if b.trends is None:
+            continue
+        t_mid = 2.0 * b.end_tau - b.tau  # half a block after its end
+        vals = []
+        for tr in b.trends:
+            v, _, rate, _ = trend_at(tr, b.end_tau)
+            vals.append((v, math.sqrt(trend_at(tr, t_mid, matched=False)[1]), rate))
+        (s2, s2_sd, s2_r), (c2, c2_sd, c2_r), (wq, wq_sd, wq_r) = vals
+        out.append(Injection(b.end_tau, s2, s2_sd, c2, c2_sd, wq, wq_sd, s2_r, c2_r, wq_r))
     return out
 
 
-def inject_sense(dyn: DynamicState, sigma2: float, sigma2_std: float, c2: float,
-                 c2_std: float, kq: float, kq_std: float) -> DynamicState:
-    """The pilot stage's σ2, c2 and kq replace those of every model of the dynamic filter
-    (D11).
+def inject_sense(dyn: DynamicState, inj: Injection, g: float) -> DynamicState:
+    """The pilot stage's σ2, c2 and kq = ωq g (E8) (``g`` = (1 − j4) p) replace those of
+    every model of the dynamic filter, and their rates of change become its drift (D11).
 
     Their values become the stage's, their variances its variances, and their
     covariances with the other states are cleared: the pilot, not the envelope's
     in-phase part, then decides σ2 and kq (what separates rate from quadrature) and c2
-    (the scale factor); the filter keeps following ωz at its bandwidth.
+    (the scale factor); the filter keeps following ωz at its bandwidth and moves the
+    three along their rates until the next injection.
     """
     xs, ps = dyn.xs.copy(), dyn.ps.copy()
-    for i, value, std in ((env.I_SIGMA2, sigma2, sigma2_std), (env.I_C2, c2, c2_std),
-                          (env.I_KQ, kq, kq_std)):
+    for i, value, std in ((env.I_SIGMA2, inj.sigma2, inj.sigma2_std),
+                          (env.I_C2, inj.c2, inj.c2_std),
+                          (env.I_KQ, inj.quadrature * g, inj.quadrature_std * abs(g))):
         xs[:, i] = value
         ps[:, i, :] = 0.0
         ps[:, :, i] = 0.0
         ps[:, i, i] = std * std
-    return DynamicState(xs=xs, ps=ps, mu=dyn.mu, prev=dyn.prev, n_blocks=dyn.n_blocks)
+    drift = np.array([inj.sigma2_rate, inj.quadrature_rate * g, inj.c2_rate])
+    return DynamicState(xs=xs, ps=ps, mu=dyn.mu, prev=dyn.prev, n_blocks=dyn.n_blocks,
+                        drift=drift)
 
 
-def _smoothed(s: tuple[float, float, float, float, int]
-              ) -> tuple[float, float, float, float] | None:
-    """(σ2, std, c2, std) of the weighted means, or None before the first block (the std
-    of a weighted mean of blocks with independent noise; the forgetting keeps it near
-    that of ``horizon_blocks`` blocks)."""
-    if s[4] == 0 or s[1] <= 0.0 or s[3] <= 0.0:
-        return None
-    return s[0] / s[1], 1.0 / math.sqrt(s[1]), s[2] / s[3], 1.0 / math.sqrt(s[3])
+def trend_values(t: tuple[Trend, Trend, Trend], tau: float
+                 ) -> tuple[float, float, float, float, float, float]:
+    """(σ2, std, c2, std, ωq, std) of the trends (E13) predicted to ``tau``."""
+    out: list[float] = []
+    for tr in t:
+        v, var, _, _ = trend_at(tr, tau)
+        out += [v, math.sqrt(var)]
+    return out[0], out[1], out[2], out[3], out[4], out[5]
 
 
 @dataclass(frozen=True)

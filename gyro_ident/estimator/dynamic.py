@@ -47,7 +47,7 @@ against filterpy step by step), because the Python objects cost ~1 ms per block.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
@@ -162,6 +162,8 @@ class DynamicState:
     prev: Real  # [τ, Re Φ, Im Φ, var Φ per component] of the last block, λ of (D8),
     #             the change detector's arming (D10)
     n_blocks: int = 1
+    #: d/dτ of σ2, kq, c2 between pilot injections (D11): the kernel moves them on
+    drift: Real = field(default_factory=lambda: np.zeros(3))
 
 
 def model_constants(prm: GyroParams) -> Real:
@@ -252,9 +254,11 @@ def dynamic_run(
     """
     xs, ps, mu, prev = st.xs.copy(), st.ps.copy(), st.mu.copy(), st.prev.copy()
     out = np.empty((blocks.shape[0], _N_OUT))
-    _imm_kernel(xs, ps, mu, prev, np.ascontiguousarray(blocks), consts, kcfg, wb, prior, out)
+    drift = np.ascontiguousarray(st.drift, dtype=np.float64)
+    _imm_kernel(xs, ps, mu, prev, np.ascontiguousarray(blocks), consts, kcfg, wb, prior,
+                drift, out)
     return DynamicState(xs=xs, ps=ps, mu=mu, prev=prev,
-                        n_blocks=st.n_blocks + blocks.shape[0]), out
+                        n_blocks=st.n_blocks + blocks.shape[0], drift=st.drift), out
 
 
 @numba.njit(cache=True, nogil=True)
@@ -313,7 +317,7 @@ def restart_quiet(xs: Real, ps: Real, mu: Real, threshold: float, share: float, 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _imm_kernel(
     xs: Real, ps: Real, mu: Real, prev: Real, blocks: Real, consts: Real, kcfg: Real,
-    wb: Real, prior: Real, out: Real,
+    wb: Real, prior: Real, drift: Real, out: Real,
 ) -> None:  # pragma: no cover - jitted
     m, n = xs.shape
     p_drive = consts[0]
@@ -380,6 +384,9 @@ def _imm_kernel(
         for j in range(m):
             xj = x0[j]
             env.predict_mean(xj, phim, consts, dt, phi1, xp, f)
+            xp[env.I_SIGMA2] += drift[0] * dt  # (D11): the pilot's drift rates
+            xp[env.I_KQ] += drift[1] * dt
+            xp[env.I_C2] += drift[2] * dt
             wz = xj[env.I_OMEGA]
             q_theta = (g * g * p_drive * p_drive * wz * wz / kmag2) * var_phim * dt + (
                 kcfg[_K_MODEL] * th_mag2)

@@ -247,7 +247,7 @@ def _feed(
         known = seg.device.last
         dev, drive, sense, done = device_step(seg.device, cfg.pilot, seg.prm, drive, sense,
                                               p_chunk)
-        inject = injections(seg.device, done)
+        inject = injections(done)
         seg = replace(seg, device=dev)
     window_first = seg.window_seq_first if seg.demod.n_pending else seq
     demod, blocks = demod_step(seg.demod, drive, sense,
@@ -301,8 +301,8 @@ def _run_filter(seg: Segment, blocks: DemodBlocks, ident: Identification,
     g = (1.0 - seg.prm.j4) * seg.prm.p
     rows: list[np.ndarray] = []
     start = 0
-    for tau_end, (s2, s2_std, c2, c2_std, wq, wq_std) in inject:
-        stop = int(np.searchsorted(blocks.tau_end, tau_end - 0.5 * seg.dtau))
+    for inj in inject:
+        stop = int(np.searchsorted(blocks.tau_end, inj.tau - 0.5 * seg.dtau))
         if stop > start:
             dyn, out = run_filter(seg, _take(blocks, start, stop),
                                   _take(ident, start, stop), cfg)
@@ -310,8 +310,7 @@ def _run_filter(seg: Segment, blocks: DemodBlocks, ident: Identification,
             rows.append(out)
             start = stop
         if seg.dynamic is not None:
-            seg = replace(seg, dynamic=inject_sense(seg.dynamic, s2, s2_std, c2, c2_std,
-                                                    wq * g, wq_std * g))  # (D11), (E8)
+            seg = replace(seg, dynamic=inject_sense(seg.dynamic, inj, g))  # (D11), (E8)
     if start < blocks.size:
         dyn, out = run_filter(seg, _take(blocks, start, blocks.size),
                               _take(ident, start, blocks.size), cfg)

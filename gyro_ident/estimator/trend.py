@@ -1,0 +1,109 @@
+"""A local linear trend of one slowly drifting device parameter (σ2, c2 or ωq) from its
+per-block pilot estimates: level, slope and their covariance, state in, state out.
+
+Symbols (dimensionless, τ = ω1 t; docs/device-errors.md)
+--------------------------------------------------------
+==========  ================================================================
+x, ẋ        the parameter's level and rate of change d/dτ at ``tau``
+y_k, r_k    block k's estimate and its variance (the lock-in's std squared)
+Δ           τ between two block centres
+qa          spectral density of the white acceleration ẍ (E13)
+λ           maneuvering index √(qa Δ³/r) = 1/H², H = ``horizon_blocks``
+==========  ================================================================
+
+Model (E13): x(τ + Δ) = x + ẋ Δ, ẋ(τ + Δ) = ẋ + w, with the white-acceleration process
+noise Q = qa [[Δ³/3, Δ²/2], [Δ²/2, Δ]] and the measurement y_k = x(τ_k) + v_k,
+var v_k = r_k. A constant drift (a temperature ramp) is then followed without lag, a
+constant parameter is averaged over about H blocks (the steady-state gain of the level
+is ≈ 0.3 for H = 4), and a change of the drift rate (the start or end of a ramp) is
+taken up within a few blocks. qa is set from the measurement noise: qa = λ² r_ref/Δ³
+with r_ref the smallest block variance seen (a start-up block, whose fit holds a
+transient and has a large std, neither moves the trend nor widens its bandwidth).
+
+The blocks' own std is that of their noise; a block estimate also carries model errors
+(a drift within the block, the lock-in's leakage) that it does not know of. The mean
+normalised innovation ν²/S over the last H blocks (ν = y_k − x⁻, S = P⁻₀₀ + r_k),
+λ_ν, measures how far the trend's scatter exceeds what the std claim, and every
+variance the trend reports is scaled by max(1, λ_ν) (covariance matching, as (D8)).
+
+The prediction to τ, x(τ) = x + ẋ (τ − τ_k) with variance
+max(1, λ_ν) [1, τ − τ_k] P [1, τ − τ_k]ᵀ, is what the dynamic filter takes between two
+lock-in blocks (D11): the held parameter
+of the last block would be stale by up to a block's drift, which the large quadrature
+turns into a rate error (2 ωq δσ2/c2).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+__all__ = ["Trend", "trend_at", "trend_update"]
+
+
+@dataclass(frozen=True)
+class Trend:
+    """Level ``x`` and slope ``x_dot`` (per unit τ) at ``tau``; covariance (p00, p01,
+    p11); ``r_ref`` the smallest measurement variance seen; ``count`` blocks taken;
+    ``nis`` the mean normalised innovation λ_ν."""
+
+    tau: float
+    x: float
+    x_dot: float
+    p00: float
+    p01: float
+    p11: float
+    r_ref: float
+    count: int = 1
+    nis: float = 1.0  # λ_ν: mean ν²/S over about H blocks
+
+
+def trend_update(t: Trend | None, tau: float, y: float, var: float, horizon_blocks: float
+                 ) -> Trend:
+    """Take block estimate ``y`` (variance ``var``) at ``tau`` into the trend (E13).
+
+    The first block starts the trend with its value, zero slope and a slope variance
+    that lets the second block set the slope on its own. A non-finite ``y`` or ``var``
+    leaves the trend as it was.
+    """
+    var = max(var, 1e-300)
+    if not (math.isfinite(y) and math.isfinite(var)):
+        if t is None:
+            raise ValueError("the first block of a trend must be finite")
+        return t
+    if t is None:
+        return Trend(tau, y, 0.0, var, 0.0, math.inf, var)
+    dt = tau - t.tau
+    if not dt > 0.0:
+        return t
+    lam = 1.0 / (horizon_blocks * horizon_blocks)
+    r_ref = min(t.r_ref, var)
+    qa = lam * lam * r_ref / dt**3  # (E13): λ² = qa Δ³/r
+    if math.isinf(t.p11):  # the second block: the slope from two points
+        slope = (y - t.x) / dt
+        p11 = (var + t.p00) / dt**2
+        return Trend(tau, y, slope, var, var / dt, p11, r_ref, t.count + 1)
+    # predict
+    x = t.x + t.x_dot * dt
+    p00 = t.p00 + 2.0 * dt * t.p01 + dt * dt * t.p11 + qa * dt**3 / 3.0
+    p01 = t.p01 + dt * t.p11 + qa * dt * dt / 2.0
+    p11 = t.p11 + qa * dt
+    # update
+    s = p00 + var
+    k0, k1 = p00 / s, p01 / s
+    nu = y - x
+    keep = 1.0 - 1.0 / max(horizon_blocks, 1.0)
+    nis = keep * t.nis + (1.0 - keep) * nu * nu / s
+    return Trend(tau, x + k0 * nu, t.x_dot + k1 * nu, (1.0 - k0) * p00, (1.0 - k0) * p01,
+                 p11 - k1 * p01, r_ref, t.count + 1, nis)
+
+
+def trend_at(t: Trend, tau: float, matched: bool = True
+             ) -> tuple[float, float, float, float]:
+    """(value, variance, slope, slope variance) of the trend predicted to ``tau``; the
+    variances scaled by max(1, λ_ν) unless ``matched`` is False (the filter's own)."""
+    d = tau - t.tau
+    p11 = t.p11 if math.isfinite(t.p11) else 0.0
+    scale = max(1.0, t.nis) if matched else 1.0
+    var = (t.p00 + 2.0 * d * t.p01 + d * d * p11) * scale
+    return t.x + t.x_dot * d, max(var, 0.0), t.x_dot, p11 * scale

@@ -1,0 +1,82 @@
+"""The local linear trend of the pilot stage (gyro_ident/estimator/trend.py, (E13)):
+exact on a line, the same numbers as filterpy's KalmanFilter with the same model (an
+independent implementation), and a reported std that covers the scatter when the blocks
+understate their own."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from filterpy.common import Q_continuous_white_noise
+from filterpy.kalman import KalmanFilter
+
+from gyro_ident.estimator.trend import trend_at, trend_update
+
+
+def test_a_line_is_followed_without_lag() -> None:
+    """y = 3e-5 + 2e-9 τ, noise-free: from the second block on, level, slope and the
+    prediction to any τ are the line's (closed form)."""
+    t = None
+    for k in range(12):
+        tau = 16750.0 * k
+        t = trend_update(t, tau, 3e-5 + 2e-9 * tau, 1e-16, 4)
+        if k >= 1:
+            assert t.x == pytest.approx(3e-5 + 2e-9 * tau, rel=1e-9, abs=1e-15)
+            assert t.x_dot == pytest.approx(2e-9, rel=1e-6)
+    assert t is not None
+    v, var, slope, _ = trend_at(t, 16750.0 * 12.5)
+    assert v == pytest.approx(3e-5 + 2e-9 * 16750.0 * 12.5, rel=1e-9)
+    assert slope == pytest.approx(2e-9, rel=1e-6) and var >= 0.0
+
+
+def test_matches_filterpy_kalman_filter_with_the_same_model() -> None:
+    """From the third block on the trend is a Kalman filter with F = [[1, Δ], [0, 1]],
+    Q = qa [[Δ³/3, Δ²/2], [Δ²/2, Δ]], qa = λ² r/Δ³ (λ = 1/H²): filterpy's, started from
+    the same two-point state, gives the same level, slope and covariance."""
+    rng = np.random.default_rng(7)
+    dt, r, h = 100.0, 1e-14, 4.0
+    ys = 1e-4 + 1e-9 * dt * np.arange(40) + rng.normal(0.0, math.sqrt(r), 40)
+    t = None
+    for k in range(2):
+        t = trend_update(t, dt * k, float(ys[k]), r, h)
+    assert t is not None
+    kf = KalmanFilter(dim_x=2, dim_z=1)
+    kf.x = np.array([t.x, t.x_dot])
+    kf.P = np.array([[t.p00, t.p01], [t.p01, t.p11]])
+    kf.F = np.array([[1.0, dt], [0.0, 1.0]])
+    kf.H = np.array([[1.0, 0.0]])
+    kf.R = np.array([[r]])
+    lam = 1.0 / h**2
+    kf.Q = Q_continuous_white_noise(dim=2, dt=dt, spectral_density=lam**2 * r / dt**3)
+    for k in range(2, 40):
+        t = trend_update(t, dt * k, float(ys[k]), r, h)
+        kf.predict()
+        kf.update(np.array([ys[k]]))
+        assert t.x == pytest.approx(kf.x[0], rel=1e-9)
+        assert t.x_dot == pytest.approx(kf.x[1], rel=1e-7, abs=1e-20)
+        assert t.p00 == pytest.approx(kf.P[0, 0], rel=1e-7)
+        assert t.p11 == pytest.approx(kf.P[1, 1], rel=1e-7)
+
+
+def _level_z(matched: bool, seed: int) -> np.ndarray:
+    """|level − truth|/std of a trend fed blocks scattered 10× more than they claim."""
+    rng = np.random.default_rng(seed)
+    t = None
+    z = []
+    for k in range(400):
+        y = 2e-4 + rng.normal(0.0, 1e-7)
+        if t is not None and k > 20:
+            v, var, _, _ = trend_at(t, float(k), matched=matched)
+            z.append(abs(v - 2e-4) / math.sqrt(var))
+        t = trend_update(t, float(k), y, 1e-8**2, 4)
+    return np.asarray(z)
+
+
+def test_reported_std_covers_blocks_that_understate_their_noise() -> None:
+    """Blocks scattered 10× more than their std claims: the matched std (λ_ν of (E13))
+    keeps ≥ 97 % of the predicted levels within 3 std of the truth; the filter's own
+    variance (what it hands to the dynamic filter) keeps fewer than half."""
+    assert np.mean(_level_z(True, 3) <= 3.0) >= 0.97
+    assert np.mean(_level_z(False, 3) <= 3.0) < 0.5
