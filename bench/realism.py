@@ -11,8 +11,9 @@ integrated by the ``full`` engine ((E1)-(E2): the equations of motion (10)-(11) 
 extensions). Along the run a temperature ramp of 40 K moves σ2 by 5e-4, raises Q by 20 %
 (c2 × 1/1.2) and c1 by 10 %, and detunes the drive mode by 2e-4. The quadrature is 100×
 the Coriolis signal of the lowest test rate (1 °/s); Brownian force noise (θ1 = 1e-14
-rad²) and pick-off noise (1e-9 rad/√Hz on both channels) are on; a pilot tone sits at
-p + 3 c2 on the sense mode.
+rad², told to the estimator as gyro-sim's ParamsMessage tells gyro-estimator, (D12)) and
+pick-off noise (1e-9 rad/√Hz on both channels) are on; a pilot tone sits at p + 3 c2 on
+the sense mode.
 
 Two runs with the same seed differ only in the rate, 1 °/s and 10 °/s, in chunks of
 1,024 samples (what ``gyro-sim`` publishes by default; the lock-in advances the drive
@@ -74,6 +75,7 @@ RATES_DEG_S = (1.0, 10.0)
 SPP = 20
 SETTLE_BLOCKS = 3
 RAMP_K = 40.0
+THERMAL_RAD2 = 1e-14  # θ1 of (E5): Brownian ARW ≈ 1.6 °/√h on this device
 
 
 @dataclass(frozen=True)
@@ -110,7 +112,7 @@ def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[floa
     cfg = make_config(
         params=prm, engine="full", dtype="float64", fs_hz=fs,
         omega_z=f"const:{rate_deg_s * DEG}", pilot=tone.model_dump(),
-        brownian=dict(thermal_variance_rad2=1e-14) if sc.noise else None,
+        brownian=dict(thermal_variance_rad2=THERMAL_RAD2) if sc.noise else None,
         drive=dict(mode=sc.drive, amplitude_setpoint=0.01) if sc.drive == "pll-agc"
         else dict(mode=sc.drive),
         temperature=temperature,
@@ -118,7 +120,9 @@ def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[floa
     sim = GyroSimulation(cfg, "bench")
     st = initial_lockin_state(nblk, tone.frequency, dt_tau, p=prm.p)
     # the estimator pipeline beside the bare identifiers: what gyro-estimator publishes
-    ecfg = EstimatorConfig(params=prm, pilot={"tone": tone})
+    # told the pilot tone and the Brownian θ1, as gyro-sim's ParamsMessage tells gyro-estimator
+    ecfg = EstimatorConfig(params=prm, pilot={"tone": tone}, dynamic={
+        "thermal_variance_rad2": THERMAL_RAD2 if sc.noise else 0.0})
     est = initial_state("bench")
     published: list[tuple[float, float, float]] = []  # τ, ωz, std (dimensionless)
     out: dict[str, list[float]] = {k: [] for k in (

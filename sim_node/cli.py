@@ -391,6 +391,8 @@ def build_plan(args: argparse.Namespace) -> Plan:
             pilot=None if config.pilot is None else PilotTone.model_validate(
                 config.pilot.model_dump()),
             drive_mode=config.drive.mode,
+            thermal_variance_rad2=None if config.brownian is None else float(
+                config.brownian.theta1(config.brownian.temperature_k)),
         )
         for gid in ids
     }

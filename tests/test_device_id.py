@@ -208,3 +208,40 @@ def test_pilot_follows_a_temperature_ramp_of_sigma2_and_c2() -> None:
     z3 = sum(abs(r[1] - 10 * DEG) > 3 * r[2] for r in late) / len(late)
     assert errs[len(errs) // 2] < 0.08, errs  # measured 4.9 % (a held σ2: ≈ 30 %)
     assert z3 <= 0.03, z3  # measured 0
+
+
+def _thermal_run(told: float) -> tuple[float, float]:
+    """A device without quadrature or pilot, 10 °/s, Brownian θ1 = 1e-14 and pick-off
+    noise; the estimator told θ1 = ``told``: (fraction beyond 3 published std, median
+    |relative error|) of the estimates after ``settling``."""
+    prm = _device().replace(kq=0.0)
+    sim = GyroSimulation(make_config(
+        params=prm, engine="full", dtype="float64", samples_per_period=20,
+        omega_z=f"const:{10 * DEG}", brownian=dict(thermal_variance_rad2=1e-14),
+        noise=dict(drive_noise_density=1e-9, sense_noise_density=1e-9)), "g")
+    cfg = EstimatorConfig(params=prm, dynamic={"thermal_variance_rad2": told})
+    st = initial_state("g")
+    z: list[float] = []
+    err: list[float] = []
+    for i in range(300):
+        c = sim.next_chunk(1024)
+        st, ests = step(st, Chunk(gyro_id="g", seq=i, t0=c.t0, dt=c.dt,
+                                  time_unit=c.time_unit, drive=c.drive, sense=c.sense), cfg)
+        for e in ests:
+            if i < 60 or any(w.code == "settling" for w in e.warnings):
+                continue
+            z.append(abs(e.omega_z * OMEGA1 - 10 * DEG) / (e.omega_z_std * OMEGA1))
+            err.append(abs(e.omega_z * OMEGA1 / (10 * DEG) - 1.0))
+    assert len(z) > 1000
+    return sum(v > 3.0 for v in z) / len(z), sorted(err)[len(err) // 2]
+
+
+def test_brownian_noise_told_to_the_filter_makes_its_std_honest() -> None:
+    """The Brownian force noise moves the sense envelope as a rate noise does (E5); told
+    θ1 (D12: process noise c2 θ1/(j3 p²) on each component of Θ) the dynamic filter's
+    std covers ≥ 97 % of its errors against the simulator's constant rate; not told, it
+    believes the envelope's thermal wander is rate and is overconfident."""
+    z3_told, med_told = _thermal_run(1e-14)
+    z3_not, med_not = _thermal_run(0.0)
+    assert z3_told <= 0.03, (z3_told, med_told)  # measured 0 (median error 0.7 %)
+    assert z3_not > 0.05, (z3_not, med_not)  # measured 0.18 (median error 1.4 %)

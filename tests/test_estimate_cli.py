@@ -85,3 +85,12 @@ def test_binary_file_is_refused_in_one_line(tmp_path):
     assert res.returncode == 2 and "binary data, not a CSV" in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
     assert "Traceback" not in res.stderr
+
+
+def test_bad_thermal_variance_exits_2_with_one_line(tmp_path):
+    good = tmp_path / "t.csv"
+    good.write_text("tau,phi,theta\n0,0.1,0.2\n0.1,0.1,0.2\n")
+    for value in ("nan", "-1e-14", "inf"):
+        res = _run(str(good), "--params", "SET5", f"--thermal-variance={value}")
+        assert res.returncode == 2 and "--thermal-variance" in res.stderr, res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1

@@ -28,6 +28,10 @@ def test_options_reach_the_simulation_settings() -> None:
     assert quadrature_rate(prm) * prm.omega1_rad_s == pytest.approx(1.745, rel=1e-12)  # (E8)
     assert cfg.brownian is not None and cfg.brownian.k11_n_m_rad == 2e-6
     assert cfg.brownian.temperature_k == 320.0
+    # the estimator is told θ1 = kB T/k11 (E5) (its process noise (D12))
+    msg = plan.params_messages["g1"]
+    assert msg.thermal_variance_rad2 == pytest.approx(1.380649e-23 * 320.0 / 2e-6, rel=1e-12)
+    assert _plan("--params", "SET1").params_messages["g1"].thermal_variance_rad2 is None
     assert cfg.pilot is not None and cfg.pilot.frequency == 1.003
     assert cfg.drive.mode == "pll-agc" and cfg.drive.amplitude_setpoint == 0.01
     assert cfg.temperature is not None and cfg.temperature.c2_per_k == -4e-3

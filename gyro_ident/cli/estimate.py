@@ -26,7 +26,7 @@ from typing import IO, Any
 
 from pydantic import ValidationError
 
-from gyro_ident.cli.pilot_args import add_pilot_args, pilot_field
+from gyro_ident.cli.pilot_args import add_pilot_args, pilot_field, thermal_field
 from gyro_ident.errors import UsageError
 from gyro_ident.estimator.methods import (
     DEFAULT_OUTPUT_DECIMATION,
@@ -81,7 +81,9 @@ def add_parser(subparsers: Any) -> None:
 
 
 def _config(prm: GyroParams, args: argparse.Namespace,
-            recorded_pilot: PilotTone | None = None, drive_locked: bool = False) -> Any:
+            recorded_pilot: PilotTone | None = None, drive_locked: bool = False,
+            recorded_thermal: float | None = None) -> Any:
+    from gyro_ident.estimator.dynamic import with_thermal
     from gyro_ident.estimator.pipeline import EstimatorConfig
 
     fields: dict[str, Any] = dict(params=prm, window_periods=args.window_periods,
@@ -97,6 +99,11 @@ def _config(prm: GyroParams, args: argparse.Namespace,
         fields["method"] = args.method
     if args.rate_bandwidths is not None:
         fields["dynamic"] = {"bandwidths_over_mech": args.rate_bandwidths}
+    thermal = thermal_field(args)
+    dynamic = with_thermal(fields.get("dynamic"),
+                           recorded_thermal if thermal is None else thermal)
+    if dynamic is not None:
+        fields["dynamic"] = dynamic
     try:
         return EstimatorConfig.model_validate(fields)
     except ValidationError as err:
@@ -203,6 +210,7 @@ def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any
     recorded = recorded_params_messages(args.file, allow_truncated=args.allow_truncated)
     pilots = {g: m.pilot for g, m in recorded.items()}
     locked = {g for g, m in recorded.items() if m.drive_mode == "pll-agc"}
+    thermal = {g: m.thermal_variance_rad2 for g, m in recorded.items()}
     if args.params is not None:
         given = load_params(args.params)
         found = {g: given for g in (args.gyro or [])}
@@ -217,7 +225,8 @@ def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any
     if not found:
         raise UsageError(f"{args.file}: no parameter sets recorded; give --params "
                          "(and --gyro ID)")
-    configs = {g: _config(p, args, pilots.get(g), g in locked) for g, p in found.items()}
+    configs = {g: _config(p, args, pilots.get(g), g in locked, thermal.get(g))
+               for g, p in found.items()}
     bad: Counter[str] = Counter()
     chunks = iter_signal_chunks(args.file, allow_truncated=args.allow_truncated, bad=bad)
 

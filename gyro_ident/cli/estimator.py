@@ -35,7 +35,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from gyro_ident.cli.pilot_args import add_pilot_args, pilot_field
+from gyro_ident.cli.pilot_args import add_pilot_args, pilot_field, thermal_field
 from gyro_ident.errors import GyroIdentError, UsageError
 from gyro_ident.estimator.methods import (
     DEFAULT_OUTPUT_DECIMATION,
@@ -151,6 +151,9 @@ def _estimator_fields(args: argparse.Namespace) -> dict[str, Any]:
     pilot = pilot_field(args)
     if pilot is not None:
         out["pilot"] = pilot
+    thermal = thermal_field(args)
+    if thermal is not None:
+        out["dynamic"] = {**out.get("dynamic", {}), "thermal_variance_rad2": thermal}
     return out
 
 

@@ -1,7 +1,9 @@
-"""The ``--pilot-*`` options shared by ``gyro-estimator`` and ``gyro-ident estimate``: the
-sense pilot tone the readout injects, so that σ2, c2 (Q) and the quadrature are identified
-from it (docs/device-errors.md). The simulator reports its own tone in
-``ParamsMessage.pilot`` and recordings keep it; these options override it.
+"""The device-error options shared by ``gyro-estimator`` and ``gyro-ident estimate``: the
+sense pilot tone the readout injects (``--pilot-*``), so that σ2, c2 (Q) and the
+quadrature are identified from it, and the device's Brownian θ1 (``--thermal-variance``),
+process noise of the dynamic filter (D12) (docs/device-errors.md). The simulator reports
+its own in ``ParamsMessage.pilot`` and ``ParamsMessage.thermal_variance_rad2`` and
+recordings keep them; these options override them.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from typing import Any
 
 from gyro_ident.errors import UsageError
 
-__all__ = ["add_pilot_args", "pilot_field"]
+__all__ = ["add_pilot_args", "pilot_field", "thermal_field"]
 
 
 def add_pilot_args(parser: argparse.ArgumentParser) -> None:
@@ -25,6 +27,11 @@ def add_pilot_args(parser: argparse.ArgumentParser) -> None:
                    help="pilot frequency ratio pp = Pp/ω1 (a few c2 from p)")
     g.add_argument("--pilot-phase", type=float, default=0.0, metavar="RAD",
                    help="pilot phase ψp, rad, at the stream's t = 0 (default 0)")
+    parser.add_argument(
+        "--thermal-variance", type=float, default=None, metavar="RAD2",
+        help="the device's Brownian θ1 = kB T/k11 (E5), rad²: process noise of the dynamic "
+             "filter (D12), so that its std holds the thermal rate noise (default: the "
+             "simulator's or the recording's, else 0)")
 
 
 def pilot_field(args: argparse.Namespace) -> dict[str, Any] | None:
@@ -47,3 +54,19 @@ def pilot_field(args: argparse.Namespace) -> dict[str, Any] | None:
     if not math.isfinite(args.pilot_phase):
         raise UsageError(f"--pilot-phase must be finite, got {args.pilot_phase!r}")
     return {"tone": {"amplitude": amp, "frequency": freq, "phase_rad": args.pilot_phase}}
+
+
+def thermal_field(args: argparse.Namespace) -> float | None:
+    """``--thermal-variance`` checked (None when not given).
+
+    Raises
+    ------
+    UsageError
+        If it is not finite or negative.
+    """
+    v = args.thermal_variance
+    if v is None:
+        return None
+    if not (math.isfinite(v) and v >= 0.0):
+        raise UsageError(f"--thermal-variance must be finite and >= 0, got {v!r}")
+    return float(v)

@@ -47,7 +47,9 @@ against filterpy step by step), because the Python objects cost ~1 ms per block.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numba
 import numpy as np
@@ -59,7 +61,7 @@ from gyro_ident.estimator.methods import DEFAULT_RATE_BANDWIDTHS
 from gyro_ident.params import GyroParams
 
 __all__ = ["OUT", "DynamicConfig", "DynamicState", "dynamic_init", "dynamic_run",
-           "restart_quiet"]
+           "restart_quiet", "with_thermal"]
 
 Real = NDArray[np.float64]
 
@@ -88,6 +90,11 @@ class DynamicConfig(BaseModel):
     model_noise_rel: float = Field(
         1e-5, ge=0.0, description="process noise on Θ, relative to |Θ|, per √(2/c2): "
                                   "what (D1) omits on the full equations")
+    thermal_variance_rad2: float = Field(
+        0.0, ge=0.0, allow_inf_nan=False,
+        description="θ1 of (E5) (kB T/k11, rad²): the device's Brownian force noise "
+                    "enters (D1) as process noise c2 θ1/(j3 p²) on each component of Θ "
+                    "(D12); 0: none. gyro-sim reports its own (ParamsMessage)")
     r_floor_rel: float = Field(1e-6, ge=0.0, description="R ≥ (r_floor_rel·|Θ|)²")
     omega_std0_rel: float = Field(1.0, gt=0.0, description="prior std of ωz / |first value|")
     nis_memory_blocks: float = Field(
@@ -140,6 +147,17 @@ class DynamicConfig(BaseModel):
         return self
 
 
+def with_thermal(fields: Mapping[str, Any] | None, thermal_variance_rad2: float | None
+                 ) -> dict[str, Any] | None:
+    """The ``EstimatorConfig.dynamic`` fields with the device's Brownian θ1 (E5) (the
+    simulator's or the recording's) unless they give one already; unchanged for None."""
+    if thermal_variance_rad2 is None:
+        return None if fields is None else dict(fields)
+    out = dict(fields or {})
+    out.setdefault("thermal_variance_rad2", float(thermal_variance_rad2))
+    return out
+
+
 #: Output columns of :func:`dynamic_run` (one row per block).
 OUT = {name: i for i, name in enumerate((
     "omega_z", "var_omega_z", "sigma2", "var_sigma2", "omega_z_dot", "transient_ratio",
@@ -148,7 +166,7 @@ _N_OUT = len(OUT)
 
 #: Configuration vector layout passed to the kernel.
 (_K_DWELL, K_S2DRIFT, _K_MODEL, _K_RFLOOR, _K_C2REF, _K_NISMEM, _K_CHMU, _K_CHSHARE, _K_CHARM,
- _K_CHN, _K_CHLAM) = range(11)
+ _K_CHN, _K_CHLAM, _K_THERMAL) = range(12)
 
 
 @dataclass(frozen=True)
@@ -174,11 +192,14 @@ def model_constants(prm: GyroParams) -> Real:
 def config_vector(cfg: DynamicConfig, prm: GyroParams) -> Real:
     """The kernel's tuning vector (see ``_K_*``)."""
     tc = 2.0 / prm.c2 if prm.c2 > 0 else 1e12
+    # (D12): θ2/p² = θ1/(j3 p²), multiplied by the filter's c2 in the kernel
+    thermal = (cfg.thermal_variance_rad2 / (prm.j3 * prm.p * prm.p)
+               if prm.j3 > 0.0 and prm.p > 0.0 else 0.0)
     return np.array([cfg.dwell_over_sense_tc * tc, cfg.sigma2_drift**2 / tc,
                      cfg.model_noise_rel**2 / tc, cfg.r_floor_rel, prm.c2,
                      1.0 / cfg.nis_memory_blocks, cfg.change_mu, cfg.change_share,
                      cfg.change_arm_mu, float(cfg.change_restarts),
-                     cfg.change_lambda_max],
+                     cfg.change_lambda_max, thermal],
                     dtype=np.float64)
 
 
@@ -389,7 +410,7 @@ def _imm_kernel(
             xp[env.I_C2] += drift[2] * dt
             wz = xj[env.I_OMEGA]
             q_theta = (g * g * p_drive * p_drive * wz * wz / kmag2) * var_phim * dt + (
-                kcfg[_K_MODEL] * th_mag2)
+                kcfg[_K_MODEL] * th_mag2) + c2 * kcfg[_K_THERMAL]  # (D12)
             qc[0] = q_theta
             qc[1] = q_theta
             q = wb[j] ** 6 * r * dt / max(b2, 1e-300)  # (D7)

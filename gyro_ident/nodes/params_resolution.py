@@ -34,6 +34,7 @@ from typing import Any
 import zenoh
 from pydantic import ValidationError
 
+from gyro_ident.estimator.dynamic import with_thermal
 from gyro_ident.estimator.pipeline import EstimatorConfig
 from gyro_ident.nodes.stepping import GyroBook
 from gyro_ident.params import GyroParams, PilotTone
@@ -91,16 +92,20 @@ class ParamsResolver:
         self._replies: dict[str, list[ParamsEvent]] = {}  # worker thread only
 
     def config(self, prm: GyroParams, pilot: PilotTone | None = None,
-               drive_locked: bool = False) -> EstimatorConfig:
+               drive_locked: bool = False, thermal_variance_rad2: float | None = None,
+               ) -> EstimatorConfig:
         """The estimator configuration of a device (raises ``ValueError`` if unusable);
-        with the simulator's ``pilot`` tone unless the options give one, and its drive
-        electronics."""
+        with the simulator's ``pilot`` tone and Brownian θ1 unless the options give them,
+        and its drive electronics."""
         check_physical(prm)
         fields = {**self.config_fields, "params": prm}
         if pilot is not None and fields.get("pilot") is None:
             fields["pilot"] = {"tone": pilot}
         if drive_locked:
             fields["drive_locked"] = True
+        dynamic = with_thermal(fields.get("dynamic"), thermal_variance_rad2)
+        if dynamic is not None:
+            fields["dynamic"] = dynamic
         return EstimatorConfig.model_validate(fields)
 
     def initial_config(self) -> EstimatorConfig | None:
@@ -211,7 +216,8 @@ class ParamsResolver:
         msg = messages[0].message
         assert msg is not None
         try:
-            config = self.config(msg.params, msg.pilot, msg.drive_mode == "pll-agc")
+            config = self.config(msg.params, msg.pilot, msg.drive_mode == "pll-agc",
+                                 msg.thermal_variance_rad2)
         except (ValidationError, ValueError) as err:
             self._failed(g, "params_unavailable", f"parameters from {key} unusable: {err}")
             return False
