@@ -171,14 +171,16 @@ def test_c1_follows_the_agc_effort_under_a_pll() -> None:
 def test_pilot_follows_a_temperature_ramp_of_sigma2_and_c2() -> None:
     """A temperature ramp moves σ2 by 3e-4 and c2 by −15 % in 1.3 s against a quadrature
     of 100 °/s (noise-free, so what is left is systematic): the pilot's trends (E13)
-    hand σ2, c2 and kq with their rates to the dynamic filter (D11), which then holds σ2
-    to the simulator's truth within 3e-6 (a held σ2 would lag by up to a lock-in block's
-    drift, 4e-5, which the quadrature turns into 8 °/s of rate error), the published c2
-    follows within 0.5 %, and the published 10 °/s rate has a median error below 8 % and
-    stays within 3 published std. Checked from 3.6 lock-in blocks after the ramp starts:
-    the trends take up a new drift rate over about ``horizon_blocks`` blocks, and the
-    pilot subtraction lags that change (a known limit: there the rate is off by up to
-    8× its value, more than 3 std). Truth: the simulator's σ2, c2 per chunk."""
+    hand σ2, c2 and kq with their rates to the dynamic filter (D11), where they are
+    consider states. From two lock-in blocks after the ramp starts the filter holds σ2
+    to the simulator's truth within 1e-6 (a held σ2 would lag by up to a block's drift,
+    4e-5, which the quadrature turns into 8 °/s of rate error), the published c2 follows
+    within 0.5 % and the 10 °/s rate within 10 %; through the start of the ramp, where
+    the trends take up the new drift rate over about ``horizon_blocks`` blocks, the rate
+    stays within 3× its value (with σ2 updated by the envelope it was 12×). Truth: the
+    simulator's σ2, c2 per chunk. (Noise-free, the published std is set by the filter's
+    floors, so consistency is checked on noisy signals: the Brownian test below and
+    bench/realism.py.)"""
     prm = _device()
     tone = PilotTone(amplitude=2e-6, frequency=1.0 + 3e-3)
     fs = OMEGA1 * 20 / (2 * math.pi)
@@ -200,14 +202,13 @@ def test_pilot_follows_a_temperature_ramp_of_sigma2_and_c2() -> None:
         s2_t, c2_t = float(c.sigma2_true.mean()), float(c.c2_true.mean())
         rows += [(c.t0 * 1.0, e.omega_z * OMEGA1, e.omega_z_std * OMEGA1, e.sigma2_est - s2_t,
                   float(e.c2_est or math.nan) / c2_t - 1.0, s2_t) for e in ests]
-    late = [r for r in rows if 0.9 < r[0] < span_s]  # 3.6 lock-in blocks into the ramp
+    late = [r for r in rows if 0.7 < r[0] < span_s]  # 2.4 lock-in blocks into the ramp
     assert late and late[-1][5] > 2e-4  # the ramp did move σ2
-    assert max(abs(r[3]) for r in late) < 3e-6
-    assert max(abs(r[4]) for r in late) < 5e-3
-    errs = sorted(abs(r[1] / (10 * DEG) - 1.0) for r in late)
-    z3 = sum(abs(r[1] - 10 * DEG) > 3 * r[2] for r in late) / len(late)
-    assert errs[len(errs) // 2] < 0.08, errs  # measured 4.9 % (a held σ2: ≈ 30 %)
-    assert z3 <= 0.03, z3  # measured 0
+    assert max(abs(r[3]) for r in late) < 1e-6  # measured 4.7e-7
+    assert max(abs(r[4]) for r in late) < 5e-3  # measured 2.7e-4
+    assert max(abs(r[1] / (10 * DEG) - 1.0) for r in late) < 0.10  # measured 7.8 %
+    ramp = [r for r in rows if 0.3 < r[0] < span_s]
+    assert max(abs(r[1] / (10 * DEG) - 1.0) for r in ramp) < 3.0  # measured 2.3
 
 
 def _thermal_run(told: float) -> tuple[float, float]:

@@ -288,10 +288,10 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
 def injections(blocks: list[DeviceBlock]) -> list[Injection]:
     """For each block just identified: at τ of its end, σ2, c2 and ωq predicted along
     their trends (E13) to that instant, with their rates of change, for the dynamic
-    filter (D11). The std is the trend's own (not scaled by λ_ν: a wider σ2 would let
-    the filter explain the envelope by σ2 again) in the middle of the next block: the
-    filter moves the values along the rates until then. What the scatter of the blocks
-    adds is in the published std (:mod:`~gyro_ident.estimator.device_fields`)."""
+    filter (D11), where they are consider states (its updates do not move them). The std
+    is the trend's own (not scaled by λ_ν) in the middle of the next block: the filter
+    moves the values along the rates until then. What the scatter of the blocks adds is
+    in the published std (:mod:`~gyro_ident.estimator.device_fields`)."""
     out = []
     for b in blocks:
         if b.trends is None:

@@ -166,7 +166,7 @@ _N_OUT = len(OUT)
 
 #: Configuration vector layout passed to the kernel.
 (_K_DWELL, K_S2DRIFT, _K_MODEL, _K_RFLOOR, _K_C2REF, _K_NISMEM, _K_CHMU, _K_CHSHARE, _K_CHARM,
- _K_CHN, _K_CHLAM, _K_THERMAL) = range(12)
+ _K_CHN, _K_CHLAM, _K_THERMAL, K_CONSIDER) = range(13)
 
 
 @dataclass(frozen=True)
@@ -199,7 +199,7 @@ def config_vector(cfg: DynamicConfig, prm: GyroParams) -> Real:
                      cfg.model_noise_rel**2 / tc, cfg.r_floor_rel, prm.c2,
                      1.0 / cfg.nis_memory_blocks, cfg.change_mu, cfg.change_share,
                      cfg.change_arm_mu, float(cfg.change_restarts),
-                     cfg.change_lambda_max, thermal],
+                     cfg.change_lambda_max, thermal, 0.0],
                     dtype=np.float64)
 
 
@@ -341,6 +341,7 @@ def _imm_kernel(
     wb: Real, prior: Real, drift: Real, out: Real,
 ) -> None:  # pragma: no cover - jitted
     m, n = xs.shape
+    consider = kcfg[K_CONSIDER] != 0.0
     p_drive = consts[0]
     j4 = consts[1]
     g = 1.0 - j4
@@ -446,6 +447,9 @@ def _imm_kernel(
             for a in range(n):
                 k0 = pp[a, 0] * i00 + pp[a, 1] * i01
                 k1 = pp[a, 0] * i01 + pp[a, 1] * i11
+                if consider and a >= env.I_SIGMA2:  # (D11): σ2, kq, c2 are not updated
+                    k0 = 0.0
+                    k1 = 0.0
                 xs[j, a] = xp[a] + k0 * v0 + k1 * v1
                 gain[a, 0] = k0
                 gain[a, 1] = k1

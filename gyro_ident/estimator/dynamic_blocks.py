@@ -94,11 +94,13 @@ def _kernel_inputs(dcfg: dyn.DynamicConfig, prm: GyroParams, t_out: float,
                    pilot: bool = False) -> tuple[Real, Real, Real, Real]:
     """The kernel's constant inputs of one device and configuration: (D1)'s constants, the
     tuning vector, the bandwidths ωb and the prior π (computed once, not per chunk; the
-    kernel only reads them). With a ``pilot`` σ2 has no random walk: it follows the
-    pilot (D11)."""
+    kernel only reads them). With a ``pilot`` σ2 has no random walk and σ2, kq, c2 are
+    consider states (D11): the pilot sets them, the envelope's updates do not move them
+    (a pilot residual would), and their variance still widens the others'."""
     kcfg = dyn.config_vector(dcfg, prm)
     if pilot:
         kcfg[dyn.K_S2DRIFT] = 0.0
+        kcfg[dyn.K_CONSIDER] = 1.0
     return (dyn.model_constants(prm), kcfg, dyn.bandwidths(dcfg, prm, t_out),
             dyn.model_prior(dcfg))
 
