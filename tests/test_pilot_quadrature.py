@@ -200,3 +200,23 @@ def test_envelope_rate_term_removes_the_lag_of_a_drifting_sense_mode() -> None:
         assert abs(with_rate.omega_z / wz - 1.0) < 1e-3, with_rate
         assert abs(with_rate.quadrature / kq - 1.0) < 1e-4, with_rate
         assert abs(without.omega_z / wz - 1.0) > 0.5, without
+
+
+def test_block_centre_from_the_curvature_of_a_drifting_response() -> None:
+    """A sense phasor f(u) = carrier(u) · K/D(u) with D and the carrier linear over the
+    block (u ∈ [−½, ½]), fitted by least squares to a line (numpy's lstsq, independent
+    of the lock-in): the fit's constant is off the centre value f(0) by ≈ (ΔD/D)²/12
+    (8e-4 for a 10 % change), the curvature correction recovers f(0) to 1e-5."""
+    from gyro_ident.estimator.pilot import _centre
+
+    u = (np.arange(4000) - 1999.5) / 4000
+    k, d0, d1 = 3e-6 + 1e-6j, 6e-3 + 1e-3j, 6e-4 - 1e-4j
+    b0, b1 = 0.01 + 0j, 2e-4 + 1e-4j
+    for carrier0, carrier1 in ((1.0 + 0j, 0j), (b0, b1)):
+        f = (carrier0 + carrier1 * u) * k / (d0 + d1 * u)
+        a = np.stack([np.ones_like(u), u], axis=1)
+        (c0, c1), *_ = np.linalg.lstsq(a.astype(complex), f, rcond=None)
+        exact = carrier0 * k / d0
+        assert abs(c0 / exact - 1.0) > 5e-4  # the block mean is biased
+        centred = _centre(complex(c0), complex(c1), carrier0, carrier1)
+        assert abs(centred / exact - 1.0) < 1e-5

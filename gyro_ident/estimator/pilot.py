@@ -22,9 +22,12 @@ multiples of N) both channels are fitted by least squares to
 
 the Gram matrix and right-hand sides being summed sample by sample in a compiled kernel
 (a fixed order, so chunking never changes a bit). Then B = C − iS and Z = Cp − iSp are
-the phasors at the block's centre and Ḃ = (C' − iS')/T, Ż = (Cp' − iSp')/T (T = NΔτ)
-their rates of change there: a phasor that drifts within the block (a temperature ramp
-moving σ2 and c2, an AGC settling) is then neither smeared nor lagging, and the envelope
+the phasors' block means and Ḃ = (C' − iS')/T, Ż = (Cp' − iSp')/T (T = NΔτ) their rates
+of change at the centre; the sense phasors Bϑ and Z are referred to the centre by their
+curvature (:func:`_centre`: a response K/D(τ) to a drifting dynamic stiffness curves, and
+its block mean exceeds its centre value by (ΔD/D)²/12): a phasor that drifts within the
+block (a temperature ramp moving σ2 and c2, an AGC settling) is then neither smeared nor
+lagging, and the envelope
 equations of :mod:`gyro_ident.estimator.quadrature` use the rates (E12), (E10). The joint
 fit rejects the large drive-frequency tone (quadrature, Coriolis) from Z exactly for pure
 tones. The u-regressors are orthogonal to the constant ones over a block, so the centre
@@ -234,13 +237,42 @@ def _finish(st: LockinState) -> BlockPhasors:
     def phasor(row: int, ch: int, scale: float = 1.0) -> complex:
         return complex(sol[row, ch], -sol[row + 1, ch]) * scale
 
+    b_phi, b_theta, z_theta = phasor(1, 0), phasor(1, 1), phasor(3, 1)
+    db_phi, db_theta, dz_theta = phasor(5, 0), phasor(5, 1), phasor(7, 1)
     return BlockPhasors(
         k_start=k_start, n=n, tau_mid=(k_start + 0.5 * (n - 1)) * st.dt_tau,
-        b_phi=phasor(1, 0), b_theta=phasor(1, 1), z_phi=phasor(3, 0), z_theta=phasor(3, 1),
+        b_phi=b_phi, b_theta=_centre(b_theta, db_theta, b_phi, db_phi),
+        z_phi=phasor(3, 0), z_theta=_centre(z_theta, dz_theta),
         cov_drive=covs[0], cov_sense=covs[1], p=st.p_sum / n,
         b_phi_rate=phasor(5, 0, 1.0 / span), b_theta_rate=phasor(5, 1, 1.0 / span),
         z_phi_rate=phasor(7, 0, 1.0 / span), z_theta_rate=phasor(7, 1, 1.0 / span),
         span_tau=span)
+
+
+#: The curvature correction is applied only while a phasor moves by less than this
+#: fraction of itself over a block (the quadratic expansion of (E10), (E12) holds).
+_CURVE_MAX_REL = 0.2
+
+
+def _centre(c0: complex, c1: complex, carrier: complex = 1.0 + 0j,
+            carrier_c1: complex = 0j) -> complex:
+    """A sense phasor at the block centre from the fit's block mean ``c0`` and change
+    over the block ``c1`` (the u-coefficient), by its curvature (E10), (E12).
+
+    The sense response is f = carrier · h with h = K/D(τ) (a dynamic stiffness D that
+    drifts linearly: σ2, c2 or p moving) and a carrier (the drive phasor Bφ for Bϑ, the
+    pilot force, constant, for Z). Over u ∈ [−½, ½] the linear fit's constant is the
+    block mean f0 + f''/24, its u-coefficient f' (u² is orthogonal to u), and
+    h'' = 2 h'²/h, so f'' = carrier·2h'²/h + 2 carrier' h': subtracting f''/24 leaves
+    the value at the centre (a (ΔD/D)²/12 bias otherwise, which the large quadrature
+    turns into a rate error under a temperature ramp).
+    """
+    if c0 == 0 or carrier == 0 or abs(c1) > _CURVE_MAX_REL * abs(c0):
+        return c0
+    h0 = c0 / carrier
+    h1 = (c1 - carrier_c1 * h0) / carrier
+    f2 = carrier * 2.0 * h1 * h1 / h0 + 2.0 * carrier_c1 * h1
+    return c0 - f2 / 24.0
 
 
 def lockin_step(state: LockinState, drive: Real, sense: Real, p: float
