@@ -35,6 +35,11 @@ Keys
 ``sigma2_abs_err``           max |σ̂2 − σ2|
 ``c1_rel_err``               max |ĉ1 − c1|/c1 from the AGC effort (E11)
 ``*_nominal``                the same for the nominal-parameter estimate
+``*_noise_free``             scale factor and bias of the same ramp without noise (the
+                             systematic part; ``targets_met_noise_free``)
+``bias_noise_floor_deg_h``   the std of one block's rate from the Brownian noise alone,
+                             closed form ((D12) through (D1)): the worst of ~11 blocks
+                             is ≈ 2× it
 ``published_*_{lo,hi}``      the estimator pipeline's published ωz (dynamic method, pilot
                              stage, (D11)) at 1 and 10 °/s after the settling blocks: median
                              |relative error| and the fraction more than 3 published std
@@ -76,6 +81,7 @@ SPP = 20
 SETTLE_BLOCKS = 3
 RAMP_K = 40.0
 THERMAL_RAD2 = 1e-14  # θ1 of (E5): Brownian ARW ≈ 1.6 °/√h on this device
+A1_SETPOINT = 0.01  # the AGC's a1*, rad
 
 
 @dataclass(frozen=True)
@@ -113,7 +119,7 @@ def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[floa
         params=prm, engine="full", dtype="float64", fs_hz=fs,
         omega_z=f"const:{rate_deg_s * DEG}", pilot=tone.model_dump(),
         brownian=dict(thermal_variance_rad2=THERMAL_RAD2) if sc.noise else None,
-        drive=dict(mode=sc.drive, amplitude_setpoint=0.01) if sc.drive == "pll-agc"
+        drive=dict(mode=sc.drive, amplitude_setpoint=A1_SETPOINT) if sc.drive == "pll-agc"
         else dict(mode=sc.drive),
         temperature=temperature,
         noise=dict(drive_noise_density=1e-9, sense_noise_density=1e-9) if sc.noise else {})
@@ -168,6 +174,20 @@ def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[floa
     out["pub_z"] = [abs(w * OMEGA1 - rate_deg_s * DEG) / (sd * OMEGA1) if sd > 0 else math.inf
                     for w, sd in late]
     return out
+
+
+def bias_noise_floor_deg_h(prm: GyroParams, blocks: int) -> float:
+    """The std of one block's rate from the Brownian noise alone, closed form: (D12)
+    puts q = c2 θ1/(j3 p²) per component on Θ', which the Coriolis forcing
+    g p ωz Φ/(2ip + c2) of (D1) matches for a white rate of density
+    S_ω = q |2ip + c2|²/(g p a1)²; over a block of T: σ = √(S_ω/T) (× ω1, in °/h)."""
+    dt_tau = 2.0 * math.pi / (prm.p * SPP)
+    pp = prm.p + 3.0 * prm.c2
+    t_blk = default_block_samples(prm.p, pp, dt_tau) * dt_tau
+    g = (1.0 - prm.j4) * prm.p
+    q = prm.c2 * THERMAL_RAD2 / (prm.j3 * prm.p**2)  # (D12)
+    s_w = q * abs(2j * prm.p + prm.c2) ** 2 / (g * prm.p * A1_SETPOINT) ** 2
+    return math.sqrt(s_w / t_blk) * OMEGA1 / DEG * 3600.0
 
 
 def summarise(lo: dict[str, list[float]], hi: dict[str, list[float]]) -> dict[str, Any]:
@@ -228,6 +248,17 @@ def main(argv: list[str] | None = None) -> int:
     lo = run(RATES_DEG_S[0], sc, prm)
     hi = run(RATES_DEG_S[1], sc, prm)
     res = summarise(lo, hi)
+    if sc.noise:
+        # the same ramp without noise: what is systematic (the issue's targets are on
+        # the drift), beside the noise floor of one block
+        quiet = Scenario(blocks, sc.drive, False, sc.drift)
+        free = summarise(run(RATES_DEG_S[0], quiet, prm), run(RATES_DEG_S[1], quiet, prm))
+        for key in ("scale_factor_error_ppm", "bias_error_deg_h"):
+            res[f"{key}_noise_free"] = free[key]
+        res["targets_met_noise_free"] = {
+            "scale_factor_300ppm": free["scale_factor_error_ppm"] <= 300.0,
+            "bias_1pct_lowest_rate": free["bias_error_deg_h"] <= 0.01 * RATES_DEG_S[0] * 3600}
+        res["bias_noise_floor_deg_h"] = bias_noise_floor_deg_h(prm, blocks)
     res.update(quick=args.quick, blocks=blocks, drive=sc.drive, noise=sc.noise,
                drift=sc.drift, engine="full", omega1_rad_s=OMEGA1,
                quadrature_deg_s=100.0 * RATES_DEG_S[0], rates_deg_s=list(RATES_DEG_S),
