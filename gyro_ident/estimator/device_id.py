@@ -113,8 +113,6 @@ class DeviceBlock:
     pilot_residual: float = 0.0
 
 
-
-
 @dataclass(frozen=True)
 class Injection:
     """What the dynamic filter takes from the stage at ``tau`` (D11): σ2, c2 and ωq
@@ -132,16 +130,16 @@ class Injection:
     quadrature_rate: float = 0.0
 
 
-#: A pilot prediction line: (Z, Ż, zφ, żφ) at τ_ref (segment τ; −∞: no block yet).
+#: A pilot prediction line: (Z, Ż, zφ, żφ) at τ_ref (segment τ).
 Line = tuple[complex, complex, complex, complex, float]
 
 
 @dataclass(frozen=True)
 class DeviceIdState:
     """Lock-in state, the pilot prediction used for the subtraction (the value subtracted
-    when the last block ended, held, blended into the last block's line over one block
-    from ``blend_start``), the trends of σ2, c2 and ωq (E13), the last block and the
-    number of blocks identified."""
+    when the last block ended, moving on at the slope then in effect, blended into the
+    last block's line over one block from ``blend_start``), the trends of σ2, c2 and ωq
+    (E13), the last block and the number of blocks identified."""
 
     lockin: LockinState
     tone: PilotTone  # phase referred to the segment's first sample
@@ -174,15 +172,13 @@ def device_init(cfg: PilotConfig, prm: GyroParams, dtau: float, tau0: float) -> 
     tone = cfg.tone.model_copy(update={"phase_rad": math.fmod(
         cfg.tone.phase_rad + pp * tau0, 2.0 * math.pi)})
     z0 = tone.force / _stiffness_pp(prm, pp, prm.sigma2, prm.c2)  # (E10), nominal
-    line: Line = (z0, 0j, 0j, 0j, -math.inf)
+    line: Line = (z0, 0j, 0j, 0j, 0.0)
     return DeviceIdState(lockin=lock, tone=tone, tau0=tau0, old=line, new=line,
                          blend_start=-math.inf)
 
 
 def _line(line: Line, tau: Real) -> tuple[Complex, Complex]:
     z, zr, zp, zpr, ref = line
-    if not math.isfinite(ref):  # the nominal prediction before the first block
-        return z + 0.0 * tau, zp + 0.0 * tau
     d = tau - ref
     return z + zr * d, zp + zpr * d
 
@@ -211,10 +207,13 @@ def _prediction(old: Line, new: Line, blend_start: float, span: float, tau: Real
 
 
 def _trends(t: tuple[Trend, Trend, Trend] | None, b: DeviceBlock, horizon: int
-            ) -> tuple[Trend, Trend, Trend]:
-    """The σ2, c2, ωq trends (E13) with block ``b`` taken in."""
+            ) -> tuple[Trend, Trend, Trend] | None:
+    """The σ2, c2, ωq trends (E13) with block ``b`` taken in (a block with a non-finite
+    value or std leaves them as they were)."""
     e, r = b.sense, b.rate
     vals = ((e.sigma2, e.sigma2_std), (e.c2, e.c2_std), (r.quadrature, r.quadrature_std))
+    if not all(math.isfinite(v) and math.isfinite(sd) for v, sd in vals):
+        return t
     s2, c2, wq = (trend_update(None if t is None else t[i], b.tau, v, sd * sd, horizon)
                   for i, (v, sd) in enumerate(vals))
     return s2, c2, wq
@@ -264,7 +263,8 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
                              end_tau=st.tau0 + (b.k_start + b.n) * dtau,
                              pilot_residual=abs(b.z_theta - complex(predicted[0])))
             trends = _trends(trends, db, cfg.horizon_blocks)
-            db = replace(db, smoothed=trend_values(trends, db.tau), trends=trends)
+            if trends is not None:
+                db = replace(db, smoothed=trend_values(trends, db.tau), trends=trends)
             blocks.append(db)
             last = db
             n_blocks += 1
