@@ -5,8 +5,8 @@ Symbols (dimensionless, τ = ω1 t)
 ==========  ==============================================================
 θ(τ)        drive phase; the force on (10) is f sin θ, θ̇ = p_b over a block
 p_b, f_b    drive frequency and amplitude (the AGC effort) over block b
-I, Q        lock-in sums (2/N) Σ φ_k sin θ_k, (2/N) Σ φ_k cos θ_k over a block:
-            φ ≈ I sin θ + Q cos θ
+I, Q        lock-in sums (2/N) Σ w_k φ_k sin θ_k, (2/N) Σ w_k φ_k cos θ_k over a block,
+            w_k = 1 − cos(2π (k + ½)/N) (Hann, mean 1): φ ≈ I sin θ + Q cos θ
 e           phase error atan2(I, −Q): zero at resonance, where the displacement lags
             the force by π/2 (φ ≈ −a1 cos θ, Ψ1 = π in (59))
 μ1          gimbal amplitude rate c1/2 + Re(k1 m/(c2/2 − iν)) (the plate's Coriolis
@@ -24,7 +24,12 @@ Linearised about resonance the phase obeys ė = Δ − μ1 e and the amplitude
 steady state e = 0 (the drive sits on the gimbal's actual resonance, Duffing shift
 included) and a = a*, so f = 2 μ1 a*: the effort measures the damping (E11).
 
-The controller sees the drive pick-off (noise included). Blocks start at global sample
+The controller sees the drive pick-off (noise included). Its phase detector is
+windowed, as a real PLL's loop filter rejects the 2p ripple of the mixing products: with
+plain block sums, a block that is no longer a whole number of drive periods (the PLL
+has moved p) left a ripple in e that made the drive frequency jitter (2.4e−8 per chunk,
+noise-free), and the jitter's skirt reached a pilot tone 3 c2 away (1.3e−8 of the drive
+phasor in its bin; 1.2e−11 with the window). Blocks start at global sample
 indices that are multiples of the block length; its sums run sample by sample, so
 chunking never changes the result.
 """
@@ -91,11 +96,13 @@ class DriveState:
 
 @njit(cache=True, nogil=True)
 def _lockin(acc_i: float, acc_q: float, x: Real, phase0: float, freq: float, kb: int, k0: int,
-            dt: float) -> tuple[float, float]:  # pragma: no cover - compiled
+            dt: float, nblock: int) -> tuple[float, float]:  # pragma: no cover - compiled
     for m in range(x.shape[0]):
-        th = phase0 + freq * ((k0 + m - kb) * dt)
-        acc_i += x[m] * math.sin(th)
-        acc_q += x[m] * math.cos(th)
+        pos = k0 + m - kb
+        th = phase0 + freq * (pos * dt)
+        w = 1.0 - math.cos(2.0 * math.pi * (pos + 0.5) / nblock)  # Hann, mean 1
+        acc_i += w * x[m] * math.sin(th)
+        acc_q += w * x[m] * math.cos(th)
     return acc_i, acc_q
 
 
@@ -144,7 +151,8 @@ class DriveController:
         """Accumulate the pick-off samples from index ``k``; close the block at its end."""
         acc_i, acc_q = _lockin(state.acc_i, state.acc_q,
                                np.ascontiguousarray(drive_samples, dtype=np.float64),
-                               state.phase0, state.freq, state.block_start, k, self.dt_tau)
+                               state.phase0, state.freq, state.block_start, k, self.dt_tau,
+                               self.block)
         end = k + drive_samples.shape[0]
         if end < state.block_start + self.block:
             return DriveState(state.block_start, state.freq, state.amp, state.phase0,
