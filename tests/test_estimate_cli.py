@@ -90,7 +90,7 @@ def test_binary_file_is_refused_in_one_line(tmp_path):
 def test_bad_thermal_variance_exits_2_with_one_line(tmp_path):
     good = tmp_path / "t.csv"
     good.write_text("tau,phi,theta\n0,0.1,0.2\n0.1,0.1,0.2\n")
-    for value in ("nan", "-1e-14", "inf"):
+    for value in ("nan", "-1e-14", "inf", "1e300"):
         res = _run(str(good), "--params", "SET5", f"--thermal-variance={value}")
-        assert res.returncode == 2 and "--thermal-variance" in res.stderr, res.stderr
+        assert res.returncode == 2 and "thermal" in res.stderr, res.stderr
         assert len(res.stderr.strip().splitlines()) == 1

@@ -91,7 +91,7 @@ class DynamicConfig(BaseModel):
         1e-5, ge=0.0, description="process noise on Θ, relative to |Θ|, per √(2/c2): "
                                   "what (D1) omits on the full equations")
     thermal_variance_rad2: float = Field(
-        0.0, ge=0.0, allow_inf_nan=False,
+        0.0, ge=0.0, le=1.0, allow_inf_nan=False,
         description="θ1 of (E5) (kB T/k11, rad²): the device's Brownian force noise "
                     "enters (D1) as process noise c2 θ1/(j3 p²) on each component of Θ "
                     "(D12); 0: none. gyro-sim reports its own (ParamsMessage)")

@@ -163,7 +163,7 @@ class ParamsMessage(_Message):
                                   "drive_effort is the AGC's force at PLL lock, so the "
                                   "estimator follows c1 by (E11)")
     thermal_variance_rad2: float | None = Field(
-        default=None, ge=0.0, allow_inf_nan=False,
+        default=None, ge=0.0, le=1.0, allow_inf_nan=False,
         description="θ1 = kB T/k11 of the simulated Brownian force noise (E5), rad², at "
                     "its reference temperature: the dynamic estimator takes it as process "
                     "noise on the sense envelope (D12); None: no Brownian noise")
