@@ -21,7 +21,10 @@ rate attachment), ``estimator_us_per_chunk`` (estimator CPU per chunk, all of it
 estimates included), ``cpu_per_msps`` (CPU seconds of router + simulators + estimators
 per million samples, from /proc/<pid>/stat), the CPU per role, ``gyros_per_core`` (gyros
 one fully used core sustains, whole chain, at 20 kS/s each: gyros·window / CPU seconds)
-and ``estimator_gyros_per_core`` (the estimators alone), ``engine``, ``wall_s``.
+and ``estimator_gyros_per_core`` (the estimators alone), ``tap_cpu_s`` (CPU of this
+process, the measuring tap, over the window: it shares the cores with what it measures),
+``load_avg_1m`` (the machine's 1-minute load average at the start and the end of the
+window: other work on the machine shows there), ``engine``, ``wall_s``.
 
 Usage::
 
@@ -80,19 +83,34 @@ class Proc:
 
 
 class RateTap:
-    """Subscriber of gyro/*/rate keeping what the summary needs, per measurement phase."""
+    """Subscriber of gyro/*/rate keeping what the summary needs, per measurement phase.
+
+    The tap is the instrument, and it shares the two cores with what it measures: at
+    ~5,000 rate samples per second a JSON parse per sample in a callback thread cost
+    ~0.19 core (more than the router). So the samples wait in a Zenoh FIFO channel (no
+    Python callback per sample), a drain thread moves them out every ``DRAIN_S`` keeping
+    only the raw payload and attachment bytes, and :meth:`summary` parses them after the
+    measurement window. The latencies come from the attachments' publish times, so the
+    deferred parse changes no figure.
+    """
+
+    DRAIN_S = 0.01
+    #: Rate samples the channel holds: 13 s of the --quick load (never blocks the router).
+    CAPACITY = 1 << 16
 
     def __init__(self, session: zenoh.Session, every: int) -> None:
         self.every = every  # blocks per published estimate
         self.lock = threading.Lock()
         self.measuring = False
         self.seen: set[str] = set()
-        self.seqs: dict[str, list[tuple[int, float]]] = {}
-        self.samples = 0
-        self.latency_s: list[float] = []
+        self.raw: list[tuple[bytes, bytes | None]] = []
         self.overflow: dict[tuple[str, str], int] = {}
-        self.sub = session.declare_subscriber("gyro/*/rate", self.on_rate)
+        self.sub = session.declare_subscriber("gyro/*/rate",
+                                              zenoh.handlers.FifoChannel(self.CAPACITY))
         self.status_sub = session.declare_subscriber("gyro/*/status", self.on_status)
+        self._stop = threading.Event()
+        self._drainer = threading.Thread(target=self._drain, name="tap-drain", daemon=True)
+        self._drainer.start()
 
     def on_status(self, s: zenoh.Sample) -> None:
         m = json.loads(s.payload.to_bytes())
@@ -100,17 +118,35 @@ class RateTap:
             key = (str(m["node"]), str(m["gyro_id"]))
             self.overflow[key] = int(m.get("faults", {}).get("overflow", 0))
 
-    def on_rate(self, s: zenoh.Sample) -> None:
-        m = json.loads(s.payload.to_bytes())
-        att = decode_rate_attachment(None if s.attachment is None else s.attachment.to_bytes())
-        with self.lock:
-            self.seen.add(m["gyro_id"])
-            if not self.measuring:
-                return
-            self.seqs.setdefault(m["gyro_id"], []).append((int(m["seq"]), float(m["t"])))
-            self.samples += int(m.get("n_samples") or 0) * self.every
+    def _drain(self) -> None:
+        recv = self.sub.try_recv
+        while not self._stop.wait(self.DRAIN_S):
+            while (s := recv()) is not None:
+                if self.measuring:
+                    att = s.attachment
+                    self.raw.append((s.payload.to_bytes(),
+                                     None if att is None else att.to_bytes()))
+                elif len(self.seen) < 1 << 16:  # warm-up: which gyros have estimates
+                    self.seen.add(str(s.key_expr).split("/")[1])
+
+    def close(self) -> None:
+        """Stop the drain thread."""
+        self._stop.set()
+        self._drainer.join(5.0)
+
+    def summary(self) -> tuple[dict[str, list[tuple[int, float]]], int, list[float]]:
+        """Per gyro (seq, t) of every estimate, samples behind them, latencies (s)."""
+        seqs: dict[str, list[tuple[int, float]]] = {}
+        samples = 0
+        latency_s: list[float] = []
+        for payload, attachment in self.raw:
+            m = json.loads(payload)
+            seqs.setdefault(m["gyro_id"], []).append((int(m["seq"]), float(m["t"])))
+            samples += int(m.get("n_samples") or 0) * self.every
+            att = decode_rate_attachment(attachment)
             if att is not None:
-                self.latency_s.append(att[1] - att[0])
+                latency_s.append(att[1] - att[0])
+        return seqs, samples, latency_s
 
 
 def parse_args() -> argparse.Namespace:
@@ -147,6 +183,7 @@ def main() -> int:
                              str(ROOT / "deploy" / "router.json5"), "--listen", ep],
                   logs / "router.log")]
     session = None
+    tap: RateTap | None = None
     try:
         deadline = time.monotonic() + 60
         while "listening on" not in (logs / "router.log").read_text():
@@ -183,6 +220,8 @@ def main() -> int:
             time.sleep(0.2)
         time.sleep(2.0)  # let the fleet settle (both members joined, segments started)
         cpu0 = {p.p.pid: cpu_seconds(p.p.pid) for p in procs}
+        tap_cpu0 = cpu_seconds(os.getpid())
+        load0 = os.getloadavg()[0]
         t0 = time.monotonic()
         with tap.lock:
             tap.measuring = True
@@ -192,43 +231,48 @@ def main() -> int:
             tap.measuring = False
         window = time.monotonic() - t0
         cpu = {p.p.pid: cpu_seconds(p.p.pid) - cpu0[p.p.pid] for p in procs}
+        tap_cpu = cpu_seconds(os.getpid()) - tap_cpu0
+        load1 = os.getloadavg()[0]
         alive = all(p.p.poll() is None for p in procs)
     finally:
+        if tap is not None:
+            tap.close()
         if session is not None:
             session.close()
         for p in reversed(procs):
             p.stop()
     per_chunk = max(1, round(CHUNK / (20 * args.window_periods * args.every)))
+    seqs, samples, latency_s = tap.summary()
     lost = dup = 0
-    for pairs in tap.seqs.values():
+    for pairs in seqs.values():
         uniq = set(pairs)
         dup += len(pairs) - len(uniq)
         first, last = min(q for q, _ in uniq), max(q for q, _ in uniq)
         # the chunks at the two ends may have estimates outside the measured span
         inner = [q for q, _ in uniq if first < q < last]
         lost += max(0, (last - first - 1) * per_chunk - len(inner))
-    lost += args.gyros - len(tap.seqs)  # a gyro without any estimate in the window
+    lost += args.gyros - len(seqs)  # a gyro without any estimate in the window
     by_role: dict[str, float] = {}
     for p in procs:
         by_role[p.role] = by_role.get(p.role, 0.0) + cpu[p.p.pid]
     total_cpu = sum(by_role.values())
-    msamples = tap.samples / 1e6
-    lat = np.asarray(tap.latency_s) * 1e3
+    msamples = samples / 1e6
+    lat = np.asarray(latency_s) * 1e3
     result = {
         "gyros": args.gyros,
         "sims": args.sims,
         "engine": args.engine,
         "measure_s": round(window, 2),
-        "samples_per_s": round(tap.samples / window),
-        "estimates": sum(len(s) for s in tap.seqs.values()),
+        "samples_per_s": round(samples / window),
+        "estimates": sum(len(s) for s in seqs.values()),
         "window_periods": args.window_periods,
         "every": args.every,
-        "estimates_per_s": round(sum(len(s) for s in tap.seqs.values()) / window, 1),
+        "estimates_per_s": round(sum(len(s) for s in seqs.values()) / window, 1),
         "lost_estimates": lost,
         "duplicate_estimates": dup,
         "overflow": sum(tap.overflow.values()) - overflow0_snapshot,
-        "estimator_us_per_chunk": (round(1e6 * by_role["estimator"] / (tap.samples / CHUNK),
-                                         1) if tap.samples else None),
+        "estimator_us_per_chunk": (round(1e6 * by_role["estimator"] / (samples / CHUNK),
+                                         1) if samples else None),
         "latency_p50_ms": round(float(np.percentile(lat, 50)), 2) if lat.size else None,
         "latency_p99_ms": round(float(np.percentile(lat, 99)), 2) if lat.size else None,
         "cpu_per_msps": round(total_cpu / msamples, 3) if msamples else None,
@@ -237,6 +281,8 @@ def main() -> int:
         "gyros_per_core": round(args.gyros * window / total_cpu, 1) if total_cpu else None,
         "estimator_gyros_per_core": (round(args.gyros * window / by_role["estimator"], 1)
                                      if by_role.get("estimator") else None),
+        "tap_cpu_s": round(tap_cpu, 2),
+        "load_avg_1m": [round(load0, 2), round(load1, 2)],
         "all_processes_alive": alive,
         "wall_s": round(time.monotonic() - t_start, 1),
     }
