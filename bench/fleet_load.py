@@ -24,12 +24,22 @@ one fully used core sustains, whole chain, at 20 kS/s each: gyros·window / CPU 
 and ``estimator_gyros_per_core`` (the estimators alone), ``tap_cpu_s`` (CPU of this
 process, the measuring tap, over the window: it shares the cores with what it measures),
 ``load_avg_1m`` (the machine's 1-minute load average at the start and the end of the
-window: other work on the machine shows there), ``engine``, ``wall_s``.
+window: other work on the machine shows there), ``per_estimator`` (per member: its gyros
+by the fleet's assignment, its ``estimator_us_per_chunk`` and latency percentiles, the
+source tree it ran from), ``engine``, ``wall_s``.
+
+Paired comparison. The machine is shared and noisy: two runs a minute apart differ more
+than most changes do. ``--compare-tree DIR`` runs one member (``--compare-as e1``, the
+default, or ``e2``) from another source tree (``PYTHONPATH=DIR``, e.g. ``git worktree add
+/tmp/old <commit>``) and the other from this one, in the same run, under the same load;
+their ``per_estimator`` entries are the comparison. The assignment gives the two members
+about, not exactly, half the gyros each: run both ``--compare-as`` values.
 
 Usage::
 
     python bench/fleet_load.py --quick            # < 60 s
     python bench/fleet_load.py --minutes 10       # the long mode
+    python bench/fleet_load.py --quick --compare-tree /tmp/old --compare-as e2
 """
 
 from __future__ import annotations
@@ -51,10 +61,12 @@ import zenoh
 
 from gyro_ident.estimator.methods import DEFAULT_OUTPUT_DECIMATION, DEFAULT_WINDOW_PERIODS
 from gyro_ident.nodes.estimator import decode_rate_attachment
+from gyro_ident.offline.assignment import owner as hrw_owner
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 OMEGA1_RAD_S = 2 * math.pi * 1000.0
+MEMBERS = ("load-e1", "load-e2")
 CHUNK = 1000  # samples = 50 drive periods at 20 samples per period: one window
 TICK = os.sysconf("SC_CLK_TCK")
 
@@ -66,11 +78,14 @@ def cpu_seconds(pid: int) -> float:
 
 
 class Proc:
-    def __init__(self, role: str, argv: list[str], log: Path) -> None:
+    def __init__(self, role: str, argv: list[str], log: Path,
+                 env: dict[str, str] | None = None, name: str | None = None) -> None:
         self.role = role
+        self.name = name or role
         self.log = log
         with open(log, "wb") as out:
-            self.p = subprocess.Popen(argv, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
+            self.p = subprocess.Popen(argv, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT,
+                                      env=env)
 
     def stop(self) -> None:
         if self.p.poll() is None:
@@ -134,19 +149,29 @@ class RateTap:
         self._stop.set()
         self._drainer.join(5.0)
 
-    def summary(self) -> tuple[dict[str, list[tuple[int, float]]], int, list[float]]:
-        """Per gyro (seq, t) of every estimate, samples behind them, latencies (s)."""
+    def summary(self) -> tuple[dict[str, list[tuple[int, float]]], int,
+                               dict[str, list[float]]]:
+        """Per gyro (seq, t) of every estimate, samples behind them, per gyro latencies (s)."""
         seqs: dict[str, list[tuple[int, float]]] = {}
         samples = 0
-        latency_s: list[float] = []
+        latency_s: dict[str, list[float]] = {}
         for payload, attachment in self.raw:
             m = json.loads(payload)
-            seqs.setdefault(m["gyro_id"], []).append((int(m["seq"]), float(m["t"])))
+            gid = m["gyro_id"]
+            seqs.setdefault(gid, []).append((int(m["seq"]), float(m["t"])))
             samples += int(m.get("n_samples") or 0) * self.every
             att = decode_rate_attachment(attachment)
             if att is not None:
-                latency_s.append(att[1] - att[0])
+                latency_s.setdefault(gid, []).append(att[1] - att[0])
         return seqs, samples, latency_s
+
+
+def percentiles_ms(latency_s: list[float]) -> tuple[float | None, float | None]:
+    """(p50, p99) in ms, rounded, or Nones without samples."""
+    if not latency_s:
+        return None, None
+    p50, p99 = np.percentile(np.asarray(latency_s) * 1e3, [50, 99])
+    return round(float(p50), 2), round(float(p99), 2)
 
 
 def parse_args() -> argparse.Namespace:
@@ -169,7 +194,25 @@ def parse_args() -> argparse.Namespace:
                     "gives one)")
     ap.add_argument("--method", default=None, help="estimator method (default its own)")
     ap.add_argument("--warmup-timeout", type=float, default=40.0)
+    ap.add_argument("--compare-tree", type=Path, default=None, metavar="DIR",
+                    help="paired comparison: run the estimator load-e1 from the source tree "
+                    "DIR (e.g. a `git worktree` of an older commit; PYTHONPATH=DIR) and "
+                    "load-e2 from this one, in the same run; compare their entries in "
+                    "per_estimator (swap with --compare-as e2 to cancel the assignment's "
+                    "asymmetry)")
+    ap.add_argument("--compare-as", choices=("e1", "e2"), default="e1",
+                    help="which estimator runs --compare-tree (default e1)")
     return ap.parse_args()
+
+
+def estimator_env(args: argparse.Namespace, name: str) -> tuple[dict[str, str] | None, str]:
+    """Environment and source tree of estimator ``name`` (``--compare-tree``)."""
+    if args.compare_tree is None or name != f"load-{args.compare_as}":
+        return None, str(ROOT)
+    tree = args.compare_tree.resolve()
+    if not (tree / "gyro_ident" / "nodes" / "estimator.py").is_file():
+        raise SystemExit(f"--compare-tree: {tree} holds no gyro_ident source tree")
+    return {**os.environ, "PYTHONPATH": str(tree)}, str(tree)
 
 
 def main() -> int:
@@ -184,19 +227,21 @@ def main() -> int:
                   logs / "router.log")]
     session = None
     tap: RateTap | None = None
+    trees: dict[str, str] = {}
     try:
         deadline = time.monotonic() + 60
         while "listening on" not in (logs / "router.log").read_text():
             if time.monotonic() > deadline or procs[0].p.poll() is not None:
                 raise SystemExit(f"router did not start: {(logs / 'router.log').read_text()}")
             time.sleep(0.1)
-        for name in ("load-e1", "load-e2"):
+        for name in MEMBERS:
+            env, trees[name] = estimator_env(args, name)
             procs.append(Proc("estimator", [
                 str(BIN / "gyro-estimator"), "--fleet", "--params", "SET5", "--node-name",
                 name, "--fold-check", "index", "--window-periods", repr(args.window_periods),
                 "--every", str(args.every),
                 *(["--method", args.method] if args.method else []),
-                *client], logs / f"{name}.log"))
+                *client], logs / f"{name}.log", env, name))
         ids = [f"L{i:03d}" for i in range(args.gyros)]
         for k in range(args.sims):
             mine = ids[k::args.sims]
@@ -242,7 +287,7 @@ def main() -> int:
         for p in reversed(procs):
             p.stop()
     per_chunk = max(1, round(CHUNK / (20 * args.window_periods * args.every)))
-    seqs, samples, latency_s = tap.summary()
+    seqs, samples, latency_by_gyro = tap.summary()
     lost = dup = 0
     for pairs in seqs.values():
         uniq = set(pairs)
@@ -257,7 +302,18 @@ def main() -> int:
         by_role[p.role] = by_role.get(p.role, 0.0) + cpu[p.p.pid]
     total_cpu = sum(by_role.values())
     msamples = samples / 1e6
-    lat = np.asarray(latency_s) * 1e3
+    p50, p99 = percentiles_ms([x for v in latency_by_gyro.values() for x in v])
+    cpu_by_name = {p.name: cpu[p.p.pid] for p in procs}
+    per_estimator = []
+    for name in MEMBERS:  # each member's gyros by the fleet's assignment
+        mine = [g for g in seqs if hrw_owner(g, MEMBERS) == name]
+        chunks = sum(len(seqs[g]) for g in mine) / per_chunk
+        m50, m99 = percentiles_ms([x for g in mine for x in latency_by_gyro.get(g, [])])
+        per_estimator.append({
+            "node": name, "tree": trees.get(name), "gyros": len(mine),
+            "estimator_us_per_chunk": (round(1e6 * cpu_by_name[name] / chunks, 1)
+                                       if chunks else None),
+            "latency_p50_ms": m50, "latency_p99_ms": m99})
     result = {
         "gyros": args.gyros,
         "sims": args.sims,
@@ -273,14 +329,15 @@ def main() -> int:
         "overflow": sum(tap.overflow.values()) - overflow0_snapshot,
         "estimator_us_per_chunk": (round(1e6 * by_role["estimator"] / (samples / CHUNK),
                                          1) if samples else None),
-        "latency_p50_ms": round(float(np.percentile(lat, 50)), 2) if lat.size else None,
-        "latency_p99_ms": round(float(np.percentile(lat, 99)), 2) if lat.size else None,
+        "latency_p50_ms": p50,
+        "latency_p99_ms": p99,
         "cpu_per_msps": round(total_cpu / msamples, 3) if msamples else None,
         "cpu_s_by_role": {k: round(v, 2) for k, v in by_role.items()},
         "cpu_cores_used": round(total_cpu / window, 3),
         "gyros_per_core": round(args.gyros * window / total_cpu, 1) if total_cpu else None,
         "estimator_gyros_per_core": (round(args.gyros * window / by_role["estimator"], 1)
                                      if by_role.get("estimator") else None),
+        "per_estimator": per_estimator,
         "tap_cpu_s": round(tap_cpu, 2),
         "load_avg_1m": [round(load0, 2), round(load1, 2)],
         "all_processes_alive": alive,
