@@ -216,14 +216,24 @@ class AllGyros:
         """Nothing to release."""
 
 
-@dataclass(frozen=True)
 class _Item:
-    key: str
-    payload: bytes
-    attachment: bytes | None
-    received_s: float
-    zenoh_timestamp: Any = None  # zenoh.Timestamp, kept only when there is no attachment
-    release_only: bool = False  # no chunk: the gate gave the gyro away, release it
+    """One copied sample waiting in the queue (a plain slotted class: one is made per
+    sample in the Zenoh callback, where a frozen dataclass's ``__init__`` costs 4×)."""
+
+    __slots__ = ("attachment", "gyro_id", "key", "payload", "received_s", "release_only",
+                 "zenoh_timestamp")
+
+    def __init__(self, key: str, gyro_id: str | None, payload: bytes,
+                 attachment: bytes | None, received_s: float, zenoh_timestamp: Any = None,
+                 release_only: bool = False) -> None:
+        self.key = key
+        self.gyro_id = gyro_id  # gyro_id_from_key(key), computed once in the callback
+        self.payload = payload
+        self.attachment = attachment
+        self.received_s = received_s
+        # zenoh.Timestamp, kept only when there is no attachment
+        self.zenoh_timestamp = zenoh_timestamp
+        self.release_only = release_only  # no chunk: the gate gave the gyro away
 
     def zenoh_time_s(self) -> float | None:
         """The Zenoh timestamp in Unix seconds, if any and readable."""
@@ -301,8 +311,9 @@ class EstimatorNode:
             return
         att = sample.attachment
         # the Zenoh timestamp is read (in the worker) only when no attachment has the time
-        item = _Item(key, sample.payload.to_bytes(), None if att is None else att.to_bytes(),
-                     time.time(), sample.timestamp if att is None else None)
+        item = _Item(key, gid, sample.payload.to_bytes(),
+                     None if att is None else att.to_bytes(), time.time(),
+                     sample.timestamp if att is None else None)
         if not self.fifo.put(key, item, size, self.settings.overflow_wait_s):
             self._cb_fault(gid, "overflow")
 
@@ -316,7 +327,7 @@ class EstimatorNode:
             return True
         self._cb_fault(None, "not_served")
         if gid not in self.parked and gate.ready() and self._wanted(gid):
-            self.fifo.put(gid, _Item(signals_key(gid), b"", None, time.time(),
+            self.fifo.put(gid, _Item(signals_key(gid), gid, b"", None, time.time(),
                                      release_only=True), 0, 0.0)
         return False
 
@@ -434,7 +445,7 @@ class EstimatorNode:
                         "bad_key; further chunks on this key are counted, not logged)", key)
 
     def _handle(self, item: _Item) -> None:
-        gid = gyro_id_from_key(item.key)
+        gid = item.gyro_id
         if gid is None or not self._wanted(gid):
             self._bad_key(item.key)
             return

@@ -38,6 +38,9 @@ __all__ = ["FleetGate", "FleetMember", "fleet_estimator"]
 
 log = logging.getLogger(__name__)
 
+#: Most gyro ids whose owner is cached per membership view.
+_CACHE_MAX = 1 << 16
+
 
 class FleetMember:
     """This process's view of the estimator fleet (thread-safe).
@@ -63,7 +66,8 @@ class FleetMember:
         self._lock = threading.Lock()
         self._members: set[str] = {node}
         self._ready = False
-        self._cache: dict[str, str | None] = {}
+        #: (live members, gyro id -> owner, "" for none): replaced whole on a change.
+        self._view: tuple[frozenset[str], dict[str, str]] = (frozenset(self._members), {})
         #: Incremented on every membership change.
         self.generation = 0
         self._entities: list[Any] = []
@@ -85,8 +89,8 @@ class FleetMember:
         done.wait(settle_s + 1.0)
         time.sleep(grace_s)
         with self._lock:
+            self._view = (frozenset(self._members), {})
             self._ready = True
-            self._cache.clear()
         log.info("fleet: %s joined; members %s", node, sorted(self._members))
 
     def _on_token(self, sample: zenoh.Sample) -> None:
@@ -104,7 +108,7 @@ class FleetMember:
                 self._members.discard(member)
             if self._members != before:
                 self.generation += 1
-                self._cache.clear()
+                self._view = (frozenset(self._members), {})
                 members = sorted(self._members)
             else:
                 return
@@ -114,8 +118,7 @@ class FleetMember:
     @property
     def ready(self) -> bool:
         """True once the initial liveliness get has ended."""
-        with self._lock:
-            return self._ready
+        return self._ready
 
     def members(self) -> list[str]:
         """The live members as this process sees them (sorted, itself included)."""
@@ -123,18 +126,23 @@ class FleetMember:
             return sorted(self._members)
 
     def owner(self, gyro_id: str) -> str | None:
-        """The member that serves ``gyro_id`` in this process's view."""
-        with self._lock:
-            if gyro_id not in self._cache:
-                self._cache[gyro_id] = hrw_owner(gyro_id, self._members)
-            return self._cache[gyro_id]
+        """The member that serves ``gyro_id`` in this process's view.
+
+        Read without the lock (the callback and the worker ask for every chunk): a change
+        of the membership replaces ``_view`` (members and their owner cache) by a new
+        pair in one assignment, so a reader sees the old or the new view, never a mix.
+        """
+        members, cache = self._view
+        found = cache.get(gyro_id)
+        if found is None:
+            found = hrw_owner(gyro_id, members) or ""
+            if len(cache) < _CACHE_MAX:  # bounded under a flood of ids
+                cache[gyro_id] = found
+        return found or None
 
     def owns(self, gyro_id: str) -> bool:
         """True when this process serves ``gyro_id`` (False until the initial get ended)."""
-        with self._lock:
-            if not self._ready:
-                return False
-        return self.owner(gyro_id) == self.node
+        return self._ready and self.owner(gyro_id) == self.node
 
     def close(self) -> None:
         """Undeclare the token and the subscriber (the session's close does it as well)."""
