@@ -25,8 +25,10 @@ and ``estimator_gyros_per_core`` (the estimators alone), ``tap_cpu_s`` (CPU of t
 process, the measuring tap, over the window: it shares the cores with what it measures),
 ``load_avg_1m`` (the machine's 1-minute load average at the start and the end of the
 window: other work on the machine shows there), ``per_estimator`` (per member: its gyros
-by the fleet's assignment, its ``estimator_us_per_chunk`` and latency percentiles, the
-source tree it ran from), ``engine``, ``wall_s``.
+by the fleet's assignment, its ``estimator_us_per_chunk``, ``worker_us_per_chunk`` (its
+main thread alone: decode, the estimator step, the rate messages and puts; the rest of
+the process's CPU is Zenoh's threads and the subscriber callback thread), latency
+percentiles, the source tree it ran from), ``engine``, ``wall_s``.
 
 Paired comparison. The machine is shared and noisy: two runs a minute apart differ more
 than most changes do. ``--compare-tree DIR`` runs one member (``--compare-as e1``, the
@@ -71,10 +73,16 @@ CHUNK = 1000  # samples = 50 drive periods at 20 samples per period: one window
 TICK = os.sysconf("SC_CLK_TCK")
 
 
-def cpu_seconds(pid: int) -> float:
-    """utime + stime of process ``pid`` (s)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+def cpu_seconds(pid: int, tid: int | None = None) -> float:
+    """utime + stime of process ``pid`` (s), or of its thread ``tid`` alone."""
+    path = f"/proc/{pid}/stat" if tid is None else f"/proc/{pid}/task/{tid}/stat"
+    fields = Path(path).read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / TICK
+
+
+def worker_seconds(pid: int) -> float:
+    """CPU of the main thread of ``pid``: the estimator's worker (EstimatorNode.run)."""
+    return cpu_seconds(pid, pid)
 
 
 class Proc:
@@ -265,6 +273,7 @@ def main() -> int:
             time.sleep(0.2)
         time.sleep(2.0)  # let the fleet settle (both members joined, segments started)
         cpu0 = {p.p.pid: cpu_seconds(p.p.pid) for p in procs}
+        worker0 = {p.name: worker_seconds(p.p.pid) for p in procs if p.role == "estimator"}
         tap_cpu0 = cpu_seconds(os.getpid())
         load0 = os.getloadavg()[0]
         t0 = time.monotonic()
@@ -276,6 +285,8 @@ def main() -> int:
             tap.measuring = False
         window = time.monotonic() - t0
         cpu = {p.p.pid: cpu_seconds(p.p.pid) - cpu0[p.p.pid] for p in procs}
+        worker = {p.name: worker_seconds(p.p.pid) - worker0[p.name]
+                  for p in procs if p.role == "estimator"}
         tap_cpu = cpu_seconds(os.getpid()) - tap_cpu0
         load1 = os.getloadavg()[0]
         alive = all(p.p.poll() is None for p in procs)
@@ -313,6 +324,8 @@ def main() -> int:
             "node": name, "tree": trees.get(name), "gyros": len(mine),
             "estimator_us_per_chunk": (round(1e6 * cpu_by_name[name] / chunks, 1)
                                        if chunks else None),
+            "worker_us_per_chunk": (round(1e6 * worker[name] / chunks, 1)
+                                    if chunks else None),
             "latency_p50_ms": m50, "latency_p99_ms": m99})
     result = {
         "gyros": args.gyros,
