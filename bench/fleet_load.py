@@ -21,12 +21,27 @@ rate attachment), ``estimator_us_per_chunk`` (estimator CPU per chunk, all of it
 estimates included), ``cpu_per_msps`` (CPU seconds of router + simulators + estimators
 per million samples, from /proc/<pid>/stat), the CPU per role, ``gyros_per_core`` (gyros
 one fully used core sustains, whole chain, at 20 kS/s each: gyros·window / CPU seconds)
-and ``estimator_gyros_per_core`` (the estimators alone), ``engine``, ``wall_s``.
+and ``estimator_gyros_per_core`` (the estimators alone), ``tap_cpu_s`` (CPU of this
+process, the measuring tap, over the window: it shares the cores with what it measures),
+``load_avg_1m`` (the machine's 1-minute load average at the start and the end of the
+window: other work on the machine shows there), ``per_estimator`` (per member: its gyros
+by the fleet's assignment, its ``estimator_us_per_chunk``, ``worker_us_per_chunk`` (its
+main thread alone: decode, the estimator step, the rate messages and puts; the rest of
+the process's CPU is Zenoh's threads and the subscriber callback thread), latency
+percentiles, the source tree it ran from), ``engine``, ``wall_s``.
+
+Paired comparison. The machine is shared and noisy: two runs a minute apart differ more
+than most changes do. ``--compare-tree DIR`` runs one member (``--compare-as e1``, the
+default, or ``e2``) from another source tree (``PYTHONPATH=DIR``, e.g. ``git worktree add
+/tmp/old <commit>``) and the other from this one, in the same run, under the same load;
+their ``per_estimator`` entries are the comparison. The assignment gives the two members
+about, not exactly, half the gyros each: run both ``--compare-as`` values.
 
 Usage::
 
     python bench/fleet_load.py --quick            # < 60 s
     python bench/fleet_load.py --minutes 10       # the long mode
+    python bench/fleet_load.py --quick --compare-tree /tmp/old --compare-as e2
 """
 
 from __future__ import annotations
@@ -48,26 +63,37 @@ import zenoh
 
 from gyro_ident.estimator.methods import DEFAULT_OUTPUT_DECIMATION, DEFAULT_WINDOW_PERIODS
 from gyro_ident.nodes.estimator import decode_rate_attachment
+from gyro_ident.offline.assignment import owner as hrw_owner
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 OMEGA1_RAD_S = 2 * math.pi * 1000.0
+MEMBERS = ("load-e1", "load-e2")
 CHUNK = 1000  # samples = 50 drive periods at 20 samples per period: one window
 TICK = os.sysconf("SC_CLK_TCK")
 
 
-def cpu_seconds(pid: int) -> float:
-    """utime + stime of process ``pid`` (s)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+def cpu_seconds(pid: int, tid: int | None = None) -> float:
+    """utime + stime of process ``pid`` (s), or of its thread ``tid`` alone."""
+    path = f"/proc/{pid}/stat" if tid is None else f"/proc/{pid}/task/{tid}/stat"
+    fields = Path(path).read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / TICK
 
 
+def worker_seconds(pid: int) -> float:
+    """CPU of the main thread of ``pid``: the estimator's worker (EstimatorNode.run)."""
+    return cpu_seconds(pid, pid)
+
+
 class Proc:
-    def __init__(self, role: str, argv: list[str], log: Path) -> None:
+    def __init__(self, role: str, argv: list[str], log: Path,
+                 env: dict[str, str] | None = None, name: str | None = None) -> None:
         self.role = role
+        self.name = name or role
         self.log = log
         with open(log, "wb") as out:
-            self.p = subprocess.Popen(argv, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
+            self.p = subprocess.Popen(argv, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT,
+                                      env=env)
 
     def stop(self) -> None:
         if self.p.poll() is None:
@@ -80,19 +106,34 @@ class Proc:
 
 
 class RateTap:
-    """Subscriber of gyro/*/rate keeping what the summary needs, per measurement phase."""
+    """Subscriber of gyro/*/rate keeping what the summary needs, per measurement phase.
+
+    The tap is the instrument, and it shares the two cores with what it measures: at
+    ~5,000 rate samples per second a JSON parse per sample in a callback thread cost
+    ~0.19 core (more than the router). So the samples wait in a Zenoh FIFO channel (no
+    Python callback per sample), a drain thread moves them out every ``DRAIN_S`` keeping
+    only the raw payload and attachment bytes, and :meth:`summary` parses them after the
+    measurement window. The latencies come from the attachments' publish times, so the
+    deferred parse changes no figure.
+    """
+
+    DRAIN_S = 0.01
+    #: Rate samples the channel holds: 13 s of the --quick load (never blocks the router).
+    CAPACITY = 1 << 16
 
     def __init__(self, session: zenoh.Session, every: int) -> None:
         self.every = every  # blocks per published estimate
         self.lock = threading.Lock()
         self.measuring = False
         self.seen: set[str] = set()
-        self.seqs: dict[str, list[tuple[int, float]]] = {}
-        self.samples = 0
-        self.latency_s: list[float] = []
+        self.raw: list[tuple[bytes, bytes | None]] = []
         self.overflow: dict[tuple[str, str], int] = {}
-        self.sub = session.declare_subscriber("gyro/*/rate", self.on_rate)
+        self.sub = session.declare_subscriber("gyro/*/rate",
+                                              zenoh.handlers.FifoChannel(self.CAPACITY))
         self.status_sub = session.declare_subscriber("gyro/*/status", self.on_status)
+        self._stop = threading.Event()
+        self._drainer = threading.Thread(target=self._drain, name="tap-drain", daemon=True)
+        self._drainer.start()
 
     def on_status(self, s: zenoh.Sample) -> None:
         m = json.loads(s.payload.to_bytes())
@@ -100,17 +141,45 @@ class RateTap:
             key = (str(m["node"]), str(m["gyro_id"]))
             self.overflow[key] = int(m.get("faults", {}).get("overflow", 0))
 
-    def on_rate(self, s: zenoh.Sample) -> None:
-        m = json.loads(s.payload.to_bytes())
-        att = decode_rate_attachment(None if s.attachment is None else s.attachment.to_bytes())
-        with self.lock:
-            self.seen.add(m["gyro_id"])
-            if not self.measuring:
-                return
-            self.seqs.setdefault(m["gyro_id"], []).append((int(m["seq"]), float(m["t"])))
-            self.samples += int(m.get("n_samples") or 0) * self.every
+    def _drain(self) -> None:
+        recv = self.sub.try_recv
+        while not self._stop.wait(self.DRAIN_S):
+            while (s := recv()) is not None:
+                if self.measuring:
+                    att = s.attachment
+                    self.raw.append((s.payload.to_bytes(),
+                                     None if att is None else att.to_bytes()))
+                elif len(self.seen) < 1 << 16:  # warm-up: which gyros have estimates
+                    self.seen.add(str(s.key_expr).split("/")[1])
+
+    def close(self) -> None:
+        """Stop the drain thread."""
+        self._stop.set()
+        self._drainer.join(5.0)
+
+    def summary(self) -> tuple[dict[str, list[tuple[int, float]]], int,
+                               dict[str, list[float]]]:
+        """Per gyro (seq, t) of every estimate, samples behind them, per gyro latencies (s)."""
+        seqs: dict[str, list[tuple[int, float]]] = {}
+        samples = 0
+        latency_s: dict[str, list[float]] = {}
+        for payload, attachment in self.raw:
+            m = json.loads(payload)
+            gid = m["gyro_id"]
+            seqs.setdefault(gid, []).append((int(m["seq"]), float(m["t"])))
+            samples += int(m.get("n_samples") or 0) * self.every
+            att = decode_rate_attachment(attachment)
             if att is not None:
-                self.latency_s.append(att[1] - att[0])
+                latency_s.setdefault(gid, []).append(att[1] - att[0])
+        return seqs, samples, latency_s
+
+
+def percentiles_ms(latency_s: list[float]) -> tuple[float | None, float | None]:
+    """(p50, p99) in ms, rounded, or Nones without samples."""
+    if not latency_s:
+        return None, None
+    p50, p99 = np.percentile(np.asarray(latency_s) * 1e3, [50, 99])
+    return round(float(p50), 2), round(float(p99), 2)
 
 
 def parse_args() -> argparse.Namespace:
@@ -133,7 +202,25 @@ def parse_args() -> argparse.Namespace:
                     "gives one)")
     ap.add_argument("--method", default=None, help="estimator method (default its own)")
     ap.add_argument("--warmup-timeout", type=float, default=40.0)
+    ap.add_argument("--compare-tree", type=Path, default=None, metavar="DIR",
+                    help="paired comparison: run the estimator load-e1 from the source tree "
+                    "DIR (e.g. a `git worktree` of an older commit; PYTHONPATH=DIR) and "
+                    "load-e2 from this one, in the same run; compare their entries in "
+                    "per_estimator (swap with --compare-as e2 to cancel the assignment's "
+                    "asymmetry)")
+    ap.add_argument("--compare-as", choices=("e1", "e2"), default="e1",
+                    help="which estimator runs --compare-tree (default e1)")
     return ap.parse_args()
+
+
+def estimator_env(args: argparse.Namespace, name: str) -> tuple[dict[str, str] | None, str]:
+    """Environment and source tree of estimator ``name`` (``--compare-tree``)."""
+    if args.compare_tree is None or name != f"load-{args.compare_as}":
+        return None, str(ROOT)
+    tree = args.compare_tree.resolve()
+    if not (tree / "gyro_ident" / "nodes" / "estimator.py").is_file():
+        raise SystemExit(f"--compare-tree: {tree} holds no gyro_ident source tree")
+    return {**os.environ, "PYTHONPATH": str(tree)}, str(tree)
 
 
 def main() -> int:
@@ -147,19 +234,22 @@ def main() -> int:
                              str(ROOT / "deploy" / "router.json5"), "--listen", ep],
                   logs / "router.log")]
     session = None
+    tap: RateTap | None = None
+    trees: dict[str, str] = {}
     try:
         deadline = time.monotonic() + 60
         while "listening on" not in (logs / "router.log").read_text():
             if time.monotonic() > deadline or procs[0].p.poll() is not None:
                 raise SystemExit(f"router did not start: {(logs / 'router.log').read_text()}")
             time.sleep(0.1)
-        for name in ("load-e1", "load-e2"):
+        for name in MEMBERS:
+            env, trees[name] = estimator_env(args, name)
             procs.append(Proc("estimator", [
                 str(BIN / "gyro-estimator"), "--fleet", "--params", "SET5", "--node-name",
                 name, "--fold-check", "index", "--window-periods", repr(args.window_periods),
                 "--every", str(args.every),
                 *(["--method", args.method] if args.method else []),
-                *client], logs / f"{name}.log"))
+                *client], logs / f"{name}.log", env, name))
         ids = [f"L{i:03d}" for i in range(args.gyros)]
         for k in range(args.sims):
             mine = ids[k::args.sims]
@@ -183,6 +273,9 @@ def main() -> int:
             time.sleep(0.2)
         time.sleep(2.0)  # let the fleet settle (both members joined, segments started)
         cpu0 = {p.p.pid: cpu_seconds(p.p.pid) for p in procs}
+        worker0 = {p.name: worker_seconds(p.p.pid) for p in procs if p.role == "estimator"}
+        tap_cpu0 = cpu_seconds(os.getpid())
+        load0 = os.getloadavg()[0]
         t0 = time.monotonic()
         with tap.lock:
             tap.measuring = True
@@ -192,51 +285,74 @@ def main() -> int:
             tap.measuring = False
         window = time.monotonic() - t0
         cpu = {p.p.pid: cpu_seconds(p.p.pid) - cpu0[p.p.pid] for p in procs}
+        worker = {p.name: worker_seconds(p.p.pid) - worker0[p.name]
+                  for p in procs if p.role == "estimator"}
+        tap_cpu = cpu_seconds(os.getpid()) - tap_cpu0
+        load1 = os.getloadavg()[0]
         alive = all(p.p.poll() is None for p in procs)
     finally:
+        if tap is not None:
+            tap.close()
         if session is not None:
             session.close()
         for p in reversed(procs):
             p.stop()
     per_chunk = max(1, round(CHUNK / (20 * args.window_periods * args.every)))
+    seqs, samples, latency_by_gyro = tap.summary()
     lost = dup = 0
-    for pairs in tap.seqs.values():
+    for pairs in seqs.values():
         uniq = set(pairs)
         dup += len(pairs) - len(uniq)
         first, last = min(q for q, _ in uniq), max(q for q, _ in uniq)
         # the chunks at the two ends may have estimates outside the measured span
         inner = [q for q, _ in uniq if first < q < last]
         lost += max(0, (last - first - 1) * per_chunk - len(inner))
-    lost += args.gyros - len(tap.seqs)  # a gyro without any estimate in the window
+    lost += args.gyros - len(seqs)  # a gyro without any estimate in the window
     by_role: dict[str, float] = {}
     for p in procs:
         by_role[p.role] = by_role.get(p.role, 0.0) + cpu[p.p.pid]
     total_cpu = sum(by_role.values())
-    msamples = tap.samples / 1e6
-    lat = np.asarray(tap.latency_s) * 1e3
+    msamples = samples / 1e6
+    p50, p99 = percentiles_ms([x for v in latency_by_gyro.values() for x in v])
+    cpu_by_name = {p.name: cpu[p.p.pid] for p in procs}
+    per_estimator = []
+    for name in MEMBERS:  # each member's gyros by the fleet's assignment
+        mine = [g for g in seqs if hrw_owner(g, MEMBERS) == name]
+        chunks = sum(len(seqs[g]) for g in mine) / per_chunk
+        m50, m99 = percentiles_ms([x for g in mine for x in latency_by_gyro.get(g, [])])
+        per_estimator.append({
+            "node": name, "tree": trees.get(name), "gyros": len(mine),
+            "estimator_us_per_chunk": (round(1e6 * cpu_by_name[name] / chunks, 1)
+                                       if chunks else None),
+            "worker_us_per_chunk": (round(1e6 * worker[name] / chunks, 1)
+                                    if chunks else None),
+            "latency_p50_ms": m50, "latency_p99_ms": m99})
     result = {
         "gyros": args.gyros,
         "sims": args.sims,
         "engine": args.engine,
         "measure_s": round(window, 2),
-        "samples_per_s": round(tap.samples / window),
-        "estimates": sum(len(s) for s in tap.seqs.values()),
+        "samples_per_s": round(samples / window),
+        "estimates": sum(len(s) for s in seqs.values()),
         "window_periods": args.window_periods,
         "every": args.every,
-        "estimates_per_s": round(sum(len(s) for s in tap.seqs.values()) / window, 1),
+        "estimates_per_s": round(sum(len(s) for s in seqs.values()) / window, 1),
         "lost_estimates": lost,
         "duplicate_estimates": dup,
         "overflow": sum(tap.overflow.values()) - overflow0_snapshot,
-        "estimator_us_per_chunk": (round(1e6 * by_role["estimator"] / (tap.samples / CHUNK),
-                                         1) if tap.samples else None),
-        "latency_p50_ms": round(float(np.percentile(lat, 50)), 2) if lat.size else None,
-        "latency_p99_ms": round(float(np.percentile(lat, 99)), 2) if lat.size else None,
+        "estimator_us_per_chunk": (round(1e6 * by_role["estimator"] / (samples / CHUNK),
+                                         1) if samples else None),
+        "latency_p50_ms": p50,
+        "latency_p99_ms": p99,
         "cpu_per_msps": round(total_cpu / msamples, 3) if msamples else None,
         "cpu_s_by_role": {k: round(v, 2) for k, v in by_role.items()},
         "cpu_cores_used": round(total_cpu / window, 3),
         "gyros_per_core": round(args.gyros * window / total_cpu, 1) if total_cpu else None,
         "estimator_gyros_per_core": (round(args.gyros * window / by_role["estimator"], 1)
                                      if by_role.get("estimator") else None),
+        "per_estimator": per_estimator,
+        "tap_cpu_s": round(tap_cpu, 2),
+        "load_avg_1m": [round(load0, 2), round(load1, 2)],
         "all_processes_alive": alive,
         "wall_s": round(time.monotonic() - t_start, 1),
     }
