@@ -192,8 +192,9 @@ def model_constants(prm: GyroParams) -> Real:
 def config_vector(cfg: DynamicConfig, prm: GyroParams) -> Real:
     """The kernel's tuning vector (see ``_K_*``)."""
     tc = 2.0 / prm.c2 if prm.c2 > 0 else 1e12
-    # (D12): θ2/p² = θ1/(j3 p²), multiplied by the filter's c2 in the kernel
-    thermal = (cfg.thermal_variance_rad2 / (prm.j3 * prm.p * prm.p)
+    # (D12): θ2/p² = θ1/(j3 p²), multiplied by the filter's c2 in the kernel; ⟨ϑ²⟩ ≤ 1 rad²
+    # (a hostile j3 → 0 must not overflow the process noise)
+    thermal = (min(cfg.thermal_variance_rad2 / (prm.j3 * prm.p * prm.p), 1.0)
                if prm.j3 > 0.0 and prm.p > 0.0 else 0.0)
     return np.array([cfg.dwell_over_sense_tc * tc, cfg.sigma2_drift**2 / tc,
                      cfg.model_noise_rel**2 / tc, cfg.r_floor_rel, prm.c2,
