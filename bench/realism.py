@@ -62,6 +62,7 @@ from typing import Any
 import numpy as np
 
 from gyro_ident.estimator.agc import c1_from_effort
+from gyro_ident.estimator.dynamic import thermal_noise_per_c2
 from gyro_ident.estimator.pilot import (
     PilotTone,
     default_block_samples,
@@ -185,7 +186,7 @@ def bias_noise_floor_deg_h(prm: GyroParams, blocks: int) -> float:
     pp = prm.p + 3.0 * prm.c2
     t_blk = default_block_samples(prm.p, pp, dt_tau) * dt_tau
     g = (1.0 - prm.j4) * prm.p
-    q = prm.c2 * THERMAL_RAD2 / (prm.j3 * prm.p**2)  # (D12)
+    q = prm.c2 * thermal_noise_per_c2(THERMAL_RAD2, prm)  # (D12)
     s_w = q * abs(2j * prm.p + prm.c2) ** 2 / (g * prm.p * A1_SETPOINT) ** 2
     return math.sqrt(s_w / t_blk) * OMEGA1 / DEG * 3600.0
 

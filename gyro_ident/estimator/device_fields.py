@@ -15,6 +15,7 @@ from gyro_ident.errors import ParameterError
 from gyro_ident.estimator.agc import c1_from_effort
 from gyro_ident.estimator.demod import DemodBlocks
 from gyro_ident.estimator.device_id import DeviceBlock, quadrature_of_block, trend_values
+from gyro_ident.estimator.quadrature import sense_sensitivity
 from gyro_ident.estimator.state import Estimate, EstimatorConfig, Segment
 from gyro_ident.estimator.warnings import make_warning
 from gyro_ident.params import GyroParams
@@ -138,13 +139,15 @@ def _with_pilot(e: Estimate, b: DeviceBlock | None, prm: GyroParams,
     g = abs((1.0 - prm.j4) * prm.p)
     leak = b.pilot_residual * d_abs / (g * e.a1) if e.a1 > 0 else math.inf
     # the σ2 and c2 the filter holds are the trends' (D11): their uncertainty, with the
-    # blocks' scatter (E13), moves ωz by (E12) d(RD) = R (2(1 + σ2) dσ2 + i p dc2)
-    rho = e.a2 / e.a1 if e.a1 > 0 else math.inf
-    dpsi = e.psi1 - e.psi2
-    consider = math.hypot(rho * math.sin(dpsi) * 2.0 * (1.0 + s2) * s2_std,
-                          rho * math.cos(dpsi) * prm.p * c2_std) / g
-    if not math.isfinite(consider):
-        consider = 0.0
+    # blocks' scatter (E13), moves ωz through (E12)
+    consider = 0.0
+    if e.a1 > 0:
+        dpsi = e.psi1 - e.psi2
+        r = (e.a2 / e.a1) * complex(math.cos(dpsi), math.sin(dpsi))  # Bϑ/Bφ
+        d_s2, d_c2 = sense_sensitivity(r, prm.p, s2)
+        consider = math.hypot(d_s2.imag * s2_std, d_c2.imag * c2_std) / g
+        if not math.isfinite(consider):
+            consider = 0.0
     warns = e.warnings
     if leak > cfg.dynamic.settle_std_rel * abs(e.omega_z) and not any(
             w.code == "settling" for w in warns):

@@ -57,7 +57,12 @@ from gyro_ident.estimator.pilot import (
     initial_lockin_state,
     lockin_step,
 )
-from gyro_ident.estimator.quadrature import RateSeparation, identify_block
+from gyro_ident.estimator.quadrature import (
+    RateSeparation,
+    identify_block,
+    sense_sensitivity,
+    sense_stiffness,
+)
 from gyro_ident.estimator.trend import Trend, trend_at, trend_update
 from gyro_ident.params import GyroParams
 
@@ -364,13 +369,12 @@ def quadrature_of_block(a1: float, psi1: float, a2: float, psi2: float, var_a2: 
     dpsi = psi1 - psi2
     rho = a2 / a1
     r = complex(rho * math.cos(dpsi), rho * math.sin(dpsi))  # Bϑ/Bφ
-    w = 1.0 + sigma2
-    d = complex(w * w - 0.75 * alpha2 * a2 * a2 - p * p, c2 * p)
+    d = sense_stiffness(complex(a2), p, sigma2, c2, alpha2, 0j)  # |Bϑ| = a2
     rd = r * d  # (E12): R D = −kq − i p (1 − j4) ωz
-    d_s2_re = 2.0 * w * r.real
-    var_q = (d_s2_re * sigma2_std) ** 2 + (abs(d) / a1) ** 2 * max(var_a2, 0.0)
+    d_s2, _ = sense_sensitivity(r, p, sigma2)
+    var_q = (d_s2.real * sigma2_std) ** 2 + (abs(d) / a1) ** 2 * max(var_a2, 0.0)
     # the part of ∂ωz/∂σ2 that comes from the quadrature: R = −(kq + i g ωz)/D, so
     # δωz = −Im(R 2(1+σ2) δσ2)/g holds −2(1+σ2) δσ2 Im(−kq/D)/g (the rest is the rate's
     # own σ2 sensitivity, which the sigma2 warnings report)
-    bias = abs(2.0 * w * (-rd.real / d).imag / g) * sigma2_std if d else 0.0
+    bias = abs(2.0 * (1.0 + sigma2) * (-rd.real / d).imag / g) * sigma2_std if d else 0.0
     return BlockQuadrature(-rd.real / g, math.sqrt(var_q) / abs(g), bias > tolerance, bias)

@@ -61,7 +61,7 @@ from gyro_ident.estimator.methods import DEFAULT_RATE_BANDWIDTHS
 from gyro_ident.params import GyroParams
 
 __all__ = ["OUT", "DynamicConfig", "DynamicState", "dynamic_init", "dynamic_run",
-           "restart_quiet", "with_thermal"]
+           "restart_quiet", "thermal_noise_per_c2", "with_thermal"]
 
 Real = NDArray[np.float64]
 
@@ -189,13 +189,18 @@ def model_constants(prm: GyroParams) -> Real:
     return np.asarray(env.constants(prm.p, prm.j4, prm.alpha2), dtype=np.float64)
 
 
+def thermal_noise_per_c2(thermal_variance_rad2: float, prm: GyroParams) -> float:
+    """The Brownian process noise of (D12) on each component of Θ, per unit c2:
+    θ1/(j3 p²), capped at 1 rad² (⟨ϑ²⟩; a hostile j3 → 0 must not overflow the filter)."""
+    if not (prm.j3 > 0.0 and prm.p > 0.0):
+        return 0.0
+    return min(thermal_variance_rad2 / (prm.j3 * prm.p * prm.p), 1.0)  # (D12)
+
+
 def config_vector(cfg: DynamicConfig, prm: GyroParams) -> Real:
     """The kernel's tuning vector (see ``_K_*``)."""
     tc = 2.0 / prm.c2 if prm.c2 > 0 else 1e12
-    # (D12): θ2/p² = θ1/(j3 p²), multiplied by the filter's c2 in the kernel; ⟨ϑ²⟩ ≤ 1 rad²
-    # (a hostile j3 → 0 must not overflow the process noise)
-    thermal = (min(cfg.thermal_variance_rad2 / (prm.j3 * prm.p * prm.p), 1.0)
-               if prm.j3 > 0.0 and prm.p > 0.0 else 0.0)
+    thermal = thermal_noise_per_c2(cfg.thermal_variance_rad2, prm)  # × the filter's c2
     return np.array([cfg.dwell_over_sense_tc * tc, cfg.sigma2_drift**2 / tc,
                      cfg.model_noise_rel**2 / tc, cfg.r_floor_rel, prm.c2,
                      1.0 / cfg.nis_memory_blocks, cfg.change_mu, cfg.change_share,

@@ -244,8 +244,8 @@ def _finish(st: LockinState) -> BlockPhasors:
         b_phi=b_phi, b_theta=_centre(b_theta, db_theta, b_phi, db_phi),
         z_phi=phasor(3, 0), z_theta=_centre(z_theta, dz_theta),
         cov_drive=covs[0], cov_sense=covs[1], p=st.p_sum / n,
-        b_phi_rate=phasor(5, 0, 1.0 / span), b_theta_rate=phasor(5, 1, 1.0 / span),
-        z_phi_rate=phasor(7, 0, 1.0 / span), z_theta_rate=phasor(7, 1, 1.0 / span),
+        b_phi_rate=db_phi * (1.0 / span), b_theta_rate=db_theta * (1.0 / span),
+        z_phi_rate=phasor(7, 0, 1.0 / span), z_theta_rate=dz_theta * (1.0 / span),
         span_tau=span)
 
 

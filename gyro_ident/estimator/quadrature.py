@@ -45,6 +45,8 @@ __all__ = [
     "identify_block",
     "quadrature_ambiguous",
     "rate_bias_per_sigma2",
+    "sense_sensitivity",
+    "sense_stiffness",
     "separate",
 ]
 
@@ -61,10 +63,18 @@ class RateSeparation:
     quadrature_std: float
 
 
-def _stiffness(b_theta: complex, p: float, sigma2: float, c2: float, alpha2: float,
-               z_theta: complex) -> complex:
+def sense_stiffness(b_theta: complex, p: float, sigma2: float, c2: float, alpha2: float,
+                    z_theta: complex) -> complex:
+    """D of (E12): the sense dynamic stiffness at p, the cubic's describing-function
+    softening by the drive-frequency phasor Bϑ and the pilot's Z included."""
     soft = alpha2 * (0.75 * abs(b_theta) ** 2 + 1.5 * abs(z_theta) ** 2)
     return complex((1.0 + sigma2) ** 2 - soft - p * p, c2 * p)  # D of (E12)
+
+
+def sense_sensitivity(r: complex, p: float, sigma2: float) -> tuple[complex, complex]:
+    """∂(RD)/∂σ2 and ∂(RD)/∂c2 of (E12) at R = Bϑ/Bφ: d(RD) = R (2(1+σ2) dσ2 + i p dc2)
+    (ωz = −Im(RD)/((1 − j4) p), ωq = −Re(RD)/((1 − j4) p))."""
+    return r * 2.0 * (1.0 + sigma2), r * 1j * p
 
 
 def separate(b_phi: complex, b_theta: complex, p: float, sigma2: float, c2: float,
@@ -103,14 +113,13 @@ def separate(b_phi: complex, b_theta: complex, p: float, sigma2: float, c2: floa
     if g == 0.0:
         raise ParameterError("j4 = 1: no Coriolis coupling")
     r = b_theta / b_phi
-    d = _stiffness(b_theta, p, sigma2, c2, prm.alpha2, z_theta)
+    d = sense_stiffness(b_theta, p, sigma2, c2, prm.alpha2, z_theta)
     lag = (2j * p + c2) * b_theta_rate / b_phi
     rd = r * d + lag  # (E12): RD = −kq − i p (1 − j4) ωz
     wz = -rd.imag / g
     wq = -rd.real / g
     # d(RD) = D dR + R (2(1+σ2) dσ2 + i p dc2)
-    d_s2 = r * 2.0 * (1.0 + sigma2)
-    d_c2 = r * 1j * p
+    d_s2, d_c2 = sense_sensitivity(r, p, sigma2)
     var_z = (d_s2.imag * sigma2_std) ** 2 + (d_c2.imag * c2_std) ** 2
     var_q = (d_s2.real * sigma2_std) ** 2 + (d_c2.real * c2_std) ** 2
     var_lag = abs((2j * p + c2) / b_phi) ** 2 * b_theta_rate_var  # each component
@@ -128,8 +137,8 @@ def separate(b_phi: complex, b_theta: complex, p: float, sigma2: float, c2: floa
 def rate_bias_per_sigma2(b_phi: complex, b_theta: complex, p: float, sigma2: float,
                          prm: GyroParams) -> float:
     """|∂ωz/∂σ2| of (E12): the rate error per unit error of the assumed σ2."""
-    r = b_theta / b_phi
-    return abs((r * 2.0 * (1.0 + sigma2)).imag / ((1.0 - prm.j4) * p))
+    d_s2, _ = sense_sensitivity(b_theta / b_phi, p, sigma2)
+    return abs(d_s2.imag / ((1.0 - prm.j4) * p))
 
 
 def quadrature_ambiguous(b_phi: complex, b_theta: complex, p: float, sigma2: float,
