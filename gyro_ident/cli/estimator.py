@@ -151,9 +151,11 @@ def _estimator_fields(args: argparse.Namespace) -> dict[str, Any]:
     pilot = pilot_field(args)
     if pilot is not None:
         out["pilot"] = pilot
-    thermal = thermal_field(args)
-    if thermal is not None:
-        out["dynamic"] = {**out.get("dynamic", {}), "thermal_variance_rad2": thermal}
+    from gyro_ident.estimator.dynamic import with_thermal
+
+    dynamic = with_thermal(out.get("dynamic"), thermal_field(args))
+    if dynamic is not None:
+        out["dynamic"] = dynamic
     return out
 
 
