@@ -42,8 +42,9 @@ Keys
                              is ≈ 2× it
 ``published_*_{lo,hi}``      the estimator pipeline's published ωz (dynamic method, pilot
                              stage, (D11)) at 1 and 10 °/s after the settling blocks: median
-                             |relative error| and the fraction more than 3 published std
-                             from the truth
+                             |relative error|, the fraction more than 3 published std
+                             from the truth and the rms of |error|/std (1 for a std that
+                             is neither too small nor too large)
 Blocks during the first 3 (settling) are excluded. Targets (issue 12): scale factor within
 300 ppm, bias within 1 % of the lowest rate (36 °/h), Q within 2 %, quadrature within 5 %,
 σ2 within 1e-5; ``targets_met`` lists each.
@@ -216,6 +217,8 @@ def summarise(lo: dict[str, list[float]], hi: dict[str, list[float]]) -> dict[st
         res[f"published_median_rel_err_{tag}"] = float(np.median(err)) if err.size else None
         res[f"published_z3_frac_{tag}"] = (float(np.mean(np.asarray(d["pub_z"]) > 3.0))
                                            if err.size else None)
+        res[f"published_rms_z_{tag}"] = (float(np.sqrt(np.mean(np.asarray(d["pub_z"]) ** 2)))
+                                         if err.size else None)
     qt = arr(lo, "q_true")
     res["q_change"] = float(qt[-1] / qt[0] - 1.0)
     res["sigma2_change"] = float(arr(lo, "s2_true")[-1] - arr(lo, "s2_true")[0])

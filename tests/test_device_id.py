@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from gyro_ident.estimator.pipeline import step
@@ -175,12 +176,13 @@ def test_pilot_follows_a_temperature_ramp_of_sigma2_and_c2() -> None:
     consider states. From two lock-in blocks after the ramp starts the filter holds σ2
     to the simulator's truth within 1e-6 (a held σ2 would lag by up to a block's drift,
     4e-5, which the quadrature turns into 8 °/s of rate error), the published c2 follows
-    within 0.5 % and the 10 °/s rate within 10 %; through the start of the ramp, where
-    the trends take up the new drift rate over about ``horizon_blocks`` blocks, the rate
-    stays within 3× its value (with σ2 updated by the envelope it was 12×). Truth: the
-    simulator's σ2, c2 per chunk. (Noise-free, the published std is set by the filter's
-    floors, so consistency is checked on noisy signals: the Brownian test below and
-    bench/realism.py.)"""
+    within 0.5 % and the 10 °/s rate within 5 %; through the start of the ramp, where
+    the trends take up the new drift rate, the rate stays within 3× its value (with σ2
+    updated by the envelope it was 12×). Noise-free, what is left is the pilot the
+    subtraction (E14) missed, which beats at pp − p through the rate: the published std
+    counts it through the sense operator at pp, so ≤ 3 % of those estimates lie beyond
+    3 std (with the straight-line prediction and |D| at p: 8 % rate error, 6.4 % beyond
+    3 std). Truth: the simulator's σ2, c2 per chunk."""
     prm = _device()
     tone = PilotTone(amplitude=2e-6, frequency=1.0 + 3e-3)
     fs = OMEGA1 * 20 / (2 * math.pi)
@@ -204,9 +206,11 @@ def test_pilot_follows_a_temperature_ramp_of_sigma2_and_c2() -> None:
                   float(e.c2_est or math.nan) / c2_t - 1.0, s2_t) for e in ests]
     late = [r for r in rows if 0.7 < r[0] < span_s]  # 2.4 lock-in blocks into the ramp
     assert late and late[-1][5] > 2e-4  # the ramp did move σ2
-    assert max(abs(r[3]) for r in late) < 1e-6  # measured 4.7e-7
-    assert max(abs(r[4]) for r in late) < 5e-3  # measured 2.7e-4
-    assert max(abs(r[1] / (10 * DEG) - 1.0) for r in late) < 0.10  # measured 7.8 %
+    assert max(abs(r[3]) for r in late) < 1e-6  # measured 4.6e-7
+    assert max(abs(r[4]) for r in late) < 5e-3  # measured 3.0e-4
+    assert max(abs(r[1] / (10 * DEG) - 1.0) for r in late) < 0.05  # measured 3.2 %
+    beyond = sum(abs(r[1] - 10 * DEG) > 3.0 * r[2] for r in late) / len(late)
+    assert beyond <= 0.03, beyond  # measured 0
     ramp = [r for r in rows if 0.3 < r[0] < span_s]
     assert max(abs(r[1] / (10 * DEG) - 1.0) for r in ramp) < 3.0  # measured 2.3
 
@@ -246,3 +250,22 @@ def test_brownian_noise_told_to_the_filter_makes_its_std_honest() -> None:
     z3_not, med_not = _thermal_run(0.0)
     assert z3_told <= 0.03, (z3_told, med_told)  # measured 0 (median error 0.7 %)
     assert z3_not > 0.05, (z3_not, med_not)  # measured 0.18 (median error 1.4 %)
+
+
+def test_pilot_prediction_is_exact_for_a_linearly_drifting_stiffness() -> None:
+    """(E14): the pilot response Z(τ) = F/D2(τ) to a sense stiffness that drifts linearly
+    (a temperature ramp) is predicted from Z and Ż at τ_ref exactly, closed form, up to
+    the reach where the straight line is used; the straight line Z + Ż d would be off by
+    |Z| (Ż d/Z)² (1.6e-4 of |Z| here, a block ahead)."""
+    from gyro_ident.estimator.device_id import _line
+
+    force, d0, d_rate = 2e-6 + 0j, complex(-6e-3, 1e-3), complex(-4.6e-9, -5e-11)
+    z0, z_rate = force / d0, -force * d_rate / d0**2
+    line = (z0, z_rate, 0.5 * z0, 0.5 * z_rate, 1000.0)
+    d = np.linspace(-16750.0, 25000.0, 7)  # up to 1.5 lock-in blocks ahead
+    exact = force / (d0 + d_rate * d)
+    zs, zp = _line(line, 1000.0 + d)
+    assert np.max(np.abs(zs / exact - 1.0)) < 1e-12
+    assert np.max(np.abs(zp / (0.5 * exact) - 1.0)) < 1e-12
+    straight = z0 + z_rate * d
+    assert np.max(np.abs(straight / exact - 1.0)) > 1e-5  # what (E14) removes

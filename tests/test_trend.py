@@ -33,11 +33,15 @@ def test_a_line_is_followed_without_lag() -> None:
 
 def test_matches_filterpy_kalman_filter_with_the_same_model() -> None:
     """From the third block on the trend is a Kalman filter with F = [[1, Δ], [0, 1]],
-    Q = qa [[Δ³/3, Δ²/2], [Δ²/2, Δ]], qa = λ² r/Δ³ (λ = 1/H²): filterpy's, started from
-    the same two-point state, gives the same level, slope and covariance."""
+    Q = qa [[Δ³/3, Δ²/2], [Δ²/2, Δ]], qa = λ² r max(1, λ_ν)/Δ³ (λ = 1/H², λ_ν the mean
+    ν²/S of the last H updates): filterpy's, started from the same two-point state and
+    with λ_ν from its own innovations, gives the same level, slope and covariance. The
+    line has a kink at block 20 (the start of a ramp), where λ_ν and qa grow."""
     rng = np.random.default_rng(7)
-    dt, r, h = 100.0, 1e-14, 4.0
-    ys = 1e-4 + 1e-9 * dt * np.arange(40) + rng.normal(0.0, math.sqrt(r), 40)
+    dt, r, h = 100.0, 1e-14, 4
+    k_all = np.arange(40)
+    ys = (1e-4 + 1e-9 * dt * k_all + 3e-6 * np.maximum(k_all - 20, 0)
+          + rng.normal(0.0, math.sqrt(r), 40))
     t = None
     for k in range(2):
         t = trend_update(t, dt * k, float(ys[k]), r, h)
@@ -49,15 +53,37 @@ def test_matches_filterpy_kalman_filter_with_the_same_model() -> None:
     kf.H = np.array([[1.0, 0.0]])
     kf.R = np.array([[r]])
     lam = 1.0 / h**2
-    kf.Q = Q_continuous_white_noise(dim=2, dt=dt, spectral_density=lam**2 * r / dt**3)
+    recent: list[float] = []
     for k in range(2, 40):
+        lam_nu = float(np.mean(recent[-h:])) if recent else 1.0
+        kf.Q = Q_continuous_white_noise(dim=2, dt=dt,
+                                        spectral_density=lam**2 * r * max(1.0, lam_nu) / dt**3)
         t = trend_update(t, dt * k, float(ys[k]), r, h)
         kf.predict()
         kf.update(np.array([ys[k]]))
+        recent.append(float(kf.y[0] ** 2 / kf.S[0, 0]))
         assert t.x == pytest.approx(kf.x[0], rel=1e-9)
         assert t.x_dot == pytest.approx(kf.x[1], rel=1e-7, abs=1e-20)
         assert t.p00 == pytest.approx(kf.P[0, 0], rel=1e-7)
         assert t.p11 == pytest.approx(kf.P[1, 1], rel=1e-7)
+        assert t.nis == pytest.approx(float(np.mean(recent[-h:])), rel=1e-9)
+    assert max(recent) > 100.0  # the kink was a surprise: the adaptive qa was exercised
+
+
+def test_a_change_of_drift_rate_is_taken_up_within_a_few_blocks() -> None:
+    """A parameter constant for 8 blocks, then ramping at 770× the blocks' std per block
+    (σ2 in bench/realism.py's 40 K ramp): 3 blocks after the kink the level is within
+    5 std of the truth and stays there (with a fixed qa it lagged by ~1000 std for ten
+    blocks: the slope gain of λ = 1/16 is ≈ 0.05)."""
+    rng = np.random.default_rng(5)
+    sd, slope = 5e-8, 3.85e-5
+    t = None
+    for k in range(40):
+        truth = 1e-3 + slope * max(k - 8, 0)
+        t = trend_update(t, 100.0 * k, truth + rng.normal(0.0, sd), sd * sd, 4)
+        if k >= 8 + 3:
+            assert abs(t.x - truth) <= 5.0 * sd, k
+    assert t is not None and t.nis < 3.0  # the surprise is forgotten
 
 
 def _level_z(matched: bool, seed: int) -> np.ndarray:

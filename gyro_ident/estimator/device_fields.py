@@ -15,7 +15,7 @@ from gyro_ident.errors import ParameterError
 from gyro_ident.estimator.agc import c1_from_effort
 from gyro_ident.estimator.demod import DemodBlocks
 from gyro_ident.estimator.device_id import DeviceBlock, quadrature_of_block, trend_values
-from gyro_ident.estimator.quadrature import sense_sensitivity
+from gyro_ident.estimator.quadrature import sense_sensitivity, sense_stiffness
 from gyro_ident.estimator.state import Estimate, EstimatorConfig, Segment
 from gyro_ident.estimator.warnings import make_warning
 from gyro_ident.params import GyroParams
@@ -49,7 +49,9 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
     if cfg.drive_locked and effort is not None and math.isfinite(effort):
         _with_c1(estimates, effort, prm)
     if seg.device is not None:
-        return [_with_pilot(e, _block_before(e.tau, known, done), prm, cfg) for e in estimates]
+        pp = seg.device.tone.frequency
+        return [_with_pilot(e, _block_before(e.tau, known, done), prm, cfg, pp)
+                for e in estimates]
     q_nom = (1.0 + prm.sigma2) / prm.c2
     tau_mid = blocks.tau_mid.tolist()
     a1s, p1s, a2s, p2s = (x.tolist() for x in (blocks.a1, blocks.psi1, blocks.a2,
@@ -118,8 +120,9 @@ def _block_before(tau: float, known: DeviceBlock | None, done: Sequence[DeviceBl
 
 
 def _with_pilot(e: Estimate, b: DeviceBlock | None, prm: GyroParams,
-                cfg: EstimatorConfig) -> Estimate:
-    """``e`` with the pilot stage's values of block ``b`` (None: none identified yet)."""
+                cfg: EstimatorConfig, pp: float) -> Estimate:
+    """``e`` with the pilot stage's values of block ``b`` (None: none identified yet;
+    ``pp`` the pilot frequency)."""
     if b is None or b.smoothed is None:
         warns = e.warnings
         if not any(w.code == "settling" for w in warns):
@@ -133,11 +136,17 @@ def _with_pilot(e: Estimate, b: DeviceBlock | None, prm: GyroParams,
                                         else trend_values(b.trends, e.tau))
     q = (1.0 + s2) / c2
     q_std = math.hypot(s2_std / c2, q * c2_std / c2)
-    # the pilot the subtraction left in the block moves the sense envelope by up to that
-    # much: through (E12) a rate error of |δΘ|·|D|/((1 − j4) p a1)
-    d_abs = abs(complex((1.0 + s2) ** 2 - prm.p**2, c2 * prm.p))
+    # the pilot the subtraction left, δZ at pp, is a sense envelope δZ e^{i(pp − p)τ}
+    # at p. The quasi-static value reads it by (E12): a rate error of
+    # |δZ|·|D|/((1 − j4) p a1). The dynamic filter inverts the envelope's motion as well
+    # ((D1) at the beat pp − p, inside its band): the sense operator at pp, |D2(pp)|,
+    # ≈ √(1 + (2(pp − p)/c2)²) × |D| (6× for a pilot 3 c2 away). That is the amplitude
+    # of a beat at pp − p: its rms, amplitude/√2, is what the std takes
+    freq = pp if e.method == "dynamic" else prm.p
+    d_abs = abs(sense_stiffness(0j, freq, s2, c2, 0.0, 0j))
     g = abs((1.0 - prm.j4) * prm.p)
     leak = b.pilot_residual * d_abs / (g * e.a1) if e.a1 > 0 else math.inf
+    leak_rms = leak / math.sqrt(2.0)
     # the σ2 and c2 the filter holds are the trends' (D11): their uncertainty, with the
     # blocks' scatter (E13), moves ωz through (E12)
     consider = 0.0
@@ -154,7 +163,7 @@ def _with_pilot(e: Estimate, b: DeviceBlock | None, prm: GyroParams,
         warns = [*warns, make_warning(
             "settling", "warning", f"pilot tone not yet removed from the signal: its "
             f"residual {b.pilot_residual:.3g} may move ωz by {leak:.3g}", leak)]
-    return _complete(e, omega_z_std=math.hypot(e.omega_z_std, leak, consider),
+    return _complete(e, omega_z_std=math.hypot(e.omega_z_std, leak_rms, consider),
                      warnings=warns,
                      quadrature=wq, quadrature_std=wq_std,
                      c2_est=c2, c2_std=c2_std, q_factor=q, q_factor_std=q_std,

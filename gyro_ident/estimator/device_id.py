@@ -18,7 +18,8 @@ and :mod:`~gyro_ident.estimator.quadrature`, state in, state out:
   over every accepted chunk; each completed lock-in block (8 drive–pilot beats) gives
   σ2, c2, Q by (E10) and ωz, ωq by (E12) with their std. Before the rate demodulator
   sees the samples the pilot's response is subtracted from both channels, predicted from
-  the last block's phasors and their rates (Z + Ż(τ − τ_mid)), or before the first block
+  the last block's phasors and their rates (Z/(1 − (Ż/Z)(τ − τ_mid)) (E14), exact for a
+  sense stiffness drifting linearly), or before the first block
   from the nominal transfer function Z = F/D2(pp) (E10) — the pilot sits a few c2 from
   p, inside the dynamic estimator's rate band, where it would read as a rate oscillation.
   σ2, c2 and ωq each follow a local linear trend over the blocks (E13)
@@ -183,9 +184,36 @@ def device_init(cfg: PilotConfig, prm: GyroParams, dtau: float, tau0: float) -> 
 
 
 def _line(line: Line, tau: Real) -> tuple[Complex, Complex]:
+    """The sense and drive phasors of ``line`` at ``tau`` by (E14)."""
     z, zr, zp, zpr, ref = line
     d = tau - ref
-    return z + zr * d, zp + zpr * d
+    return _hyperbola(z, zr, d)[0], _hyperbola(zp, zpr, d)[0]
+
+
+def _line_rates(line: Line, tau: float) -> tuple[complex, complex]:
+    """d/dτ of the sense and drive phasors of ``line`` at ``tau`` by (E14)."""
+    z, zr, zp, zpr, ref = line
+    d = np.array([tau - ref])
+    return complex(_hyperbola(z, zr, d)[1][0]), complex(_hyperbola(zp, zpr, d)[1][0])
+
+
+#: (E14) is used while the relative change |Ż/Z|·|τ − τ_ref| stays below this; beyond
+#: (a phasor near 0, a rate that is mostly noise) the straight line is the safer guess.
+_HYPERBOLA_MAX_CHANGE = 0.3
+
+
+def _hyperbola(z: complex, rate: complex, d: Real) -> tuple[Complex, Complex]:
+    """(value, d/dτ) at offsets ``d`` of a pilot phasor Z = F/D2(pp) whose stiffness D2
+    moves linearly in τ (a temperature ramp): Z(τ_ref + d) = Z / (1 − (Ż/Z) d)   (E14),
+    exact for linear D2, where the straight line Z + Ż d is off by Z (Ż d/Z)²."""
+    if z == 0:
+        return z + rate * d, np.full(np.shape(d), rate)
+    u = (rate / z) * d
+    # sample by sample (the same for any chunking), the line where |u| is too large
+    ok = np.abs(u) <= _HYPERBOLA_MAX_CHANGE
+    inv = np.where(ok, 1.0 / (1.0 - np.where(ok, u, 0.0)), 1.0 + u)
+    rate_at = np.where(ok, rate * inv * inv, rate)
+    return z * inv, rate_at  # (E14)
 
 
 def _shrink(rate: complex, rate_var: float) -> complex:
@@ -280,8 +308,9 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
             # effect then (a drifting pilot response, a temperature ramp, is not held)
             zs_end, zp_end = _prediction(old, new, blend, span, np.array([end]))
             w_end = min(max((end - blend) / span, 0.0), 1.0)
-            old = (complex(zs_end[0]), old[1] + w_end * (new[1] - old[1]),
-                   complex(zp_end[0]), old[3] + w_end * (new[3] - old[3]), end)
+            (rs_old, rp_old), (rs_new, rp_new) = _line_rates(old, end), _line_rates(new, end)
+            old = (complex(zs_end[0]), rs_old + w_end * (rs_new - rs_old),
+                   complex(zp_end[0]), rp_old + w_end * (rp_new - rp_old), end)
             new = (b.z_theta, _shrink(b.z_theta_rate, b.rate_variance(1, 1)), b.z_phi,
                    _shrink(b.z_phi_rate, b.rate_variance(1, 0)), b.tau_mid)
             blend = end

@@ -13,18 +13,23 @@ qa          spectral density of the white acceleration ẍ (E13)
 
 Model (E13): x(τ + Δ) = x + ẋ Δ, ẋ(τ + Δ) = ẋ + w, with the white-acceleration process
 noise Q = qa [[Δ³/3, Δ²/2], [Δ²/2, Δ]] and the measurement y_k = x(τ_k) + v_k,
-var v_k = r_k. A constant drift (a temperature ramp) is then followed without lag, a
-constant parameter is averaged over about H blocks (the steady-state gain of the level
-is ≈ 0.3 for H = 4), and a change of the drift rate (the start or end of a ramp) is
-taken up within a few blocks. qa is set from the measurement noise: qa = λ² r_ref/Δ³
-with r_ref the smallest block variance seen (a start-up block, whose fit holds a
-transient and has a large std, neither moves the trend nor widens its bandwidth).
+var v_k = r_k. qa = λ² r_ref max(1, λ_ν)/Δ³ with r_ref the smallest block variance seen
+(a start-up block, whose fit holds a transient and has a large std, neither moves the
+trend nor widens its bandwidth) and λ_ν below. A constant drift (a temperature ramp) is
+then followed without lag, a constant parameter is averaged over about H blocks (the
+steady-state gain of the level is ≈ 0.3 for H = 4), and a change of the drift rate (the
+start or end of a ramp) is taken up within a few blocks.
 
 The blocks' own std is that of their noise; a block estimate also carries model errors
-(a drift within the block, the lock-in's leakage) that it does not know of. The mean
-normalised innovation ν²/S over the last H blocks (ν = y_k − x⁻, S = P⁻₀₀ + r_k),
-λ_ν, measures how far the trend's scatter exceeds what the std claim, and every
-variance the trend reports is scaled by max(1, λ_ν) (covariance matching, as (D8)).
+(a drift within the block, the lock-in's leakage) that it does not know of, and the
+drift rate itself changes. The mean normalised innovation ν²/S over the last H blocks
+(ν = y_k − x⁻, S = P⁻₀₀ + r_k; a sliding window, so that one block's surprise is
+forgotten H blocks later), λ_ν, measures how far the trend's scatter exceeds what the
+model claims. Every variance the trend reports is scaled by max(1, λ_ν) (covariance
+matching, as (D8)), and so is qa (adaptive process noise): where the drift rate changes
+by far more than the blocks' noise the trend widens its bandwidth until its innovations
+are back to their std. With qa fixed, the σ2 trend of ``bench/realism.py``'s 40 K ramp
+(open loop) lagged the blocks by 4e-6 for ten blocks, 100× the blocks' own error.
 
 The prediction to τ, x(τ) = x + ẋ (τ − τ_k) with variance
 max(1, λ_ν) [1, τ − τ_k] P [1, τ − τ_k]ᵀ, is what the dynamic filter takes between two
@@ -45,7 +50,8 @@ __all__ = ["Trend", "trend_at", "trend_update"]
 class Trend:
     """Level ``x`` and slope ``x_dot`` (per unit τ) at ``tau``; covariance (p00, p01,
     p11); ``r_ref`` the smallest measurement variance seen; ``count`` blocks taken;
-    ``nis`` the mean normalised innovation λ_ν."""
+    ``recent`` the normalised innovations ν²/S of the last H blocks, ``nis`` their mean
+    λ_ν (1 before the first)."""
 
     tau: float
     x: float
@@ -55,7 +61,12 @@ class Trend:
     p11: float
     r_ref: float
     count: int = 1
-    nis: float = 1.0  # λ_ν: mean ν²/S over about H blocks
+    recent: tuple[float, ...] = ()
+
+    @property
+    def nis(self) -> float:
+        """λ_ν: the mean ν²/S of the last H blocks (1 before the first)."""
+        return sum(self.recent) / len(self.recent) if self.recent else 1.0
 
 
 def trend_update(t: Trend | None, tau: float, y: float, var: float, horizon_blocks: float
@@ -78,7 +89,7 @@ def trend_update(t: Trend | None, tau: float, y: float, var: float, horizon_bloc
         return t
     lam = 1.0 / (horizon_blocks * horizon_blocks)
     r_ref = min(t.r_ref, var)
-    qa = lam * lam * r_ref / dt**3  # (E13): λ² = qa Δ³/r
+    qa = lam * lam * r_ref / dt**3 * max(1.0, t.nis)  # (E13): λ² = qa Δ³/r, × λ_ν
     if math.isinf(t.p11):  # the second block: the slope from two points
         slope = (y - t.x) / dt
         p11 = (var + t.p00) / dt**2
@@ -92,10 +103,9 @@ def trend_update(t: Trend | None, tau: float, y: float, var: float, horizon_bloc
     s = p00 + var
     k0, k1 = p00 / s, p01 / s
     nu = y - x
-    keep = 1.0 - 1.0 / max(horizon_blocks, 1.0)
-    nis = keep * t.nis + (1.0 - keep) * nu * nu / s
+    recent = (*t.recent, nu * nu / s)[-max(int(horizon_blocks), 1):]
     return Trend(tau, x + k0 * nu, t.x_dot + k1 * nu, (1.0 - k0) * p00, (1.0 - k0) * p01,
-                 p11 - k1 * p01, r_ref, t.count + 1, nis)
+                 p11 - k1 * p01, r_ref, t.count + 1, recent)
 
 
 def trend_at(t: Trend, tau: float, matched: bool = True
