@@ -30,6 +30,11 @@ bandwidth c2/2, both in τ):
 * ``noise_over_crlb``: the same std over the Cramér–Rao bound of an estimate made from
   one output interval's samples alone (M samples, var ≥ ωz²(2σ²/M)(1/a1² + 1/a2²), as in
   bench/accuracy.py); the filter remembers more than one interval, so it may go below 1.
+* ``z3_frac_by_noise``: ``z3`` of the mixed scenario at the pick-off noise and at 0.1 and
+  0.01 of it (seed 7), over all estimates and in the sine segment (``z3_sine``), with the
+  adaptive q of (D7) and without it (``_fixed_q``), same signals.
+* ``gain_peak_db``: the largest gain of the frequency response, dB (the rate estimate of
+  a third-order loop peaks: +1 dB at a quarter of a model's bandwidth).
 * ``us_per_estimate``: process CPU time of ``pipeline.step`` per published estimate
   (dynamic, mixed scenario, 4000-sample chunks), everything included;
   ``..._no_change_detector``: the same run with (D10) off, side by side.
@@ -154,10 +159,14 @@ def step_label(factor: float) -> str:
     return f"{100 * (factor - 1):+.0f}%"
 
 
-def mixed(seed: int) -> tuple[float, float, float, float, float, float]:
-    """z3 fraction on the mixed scenario; constant-segment noise of both methods, the CRLB
-    and the CPU cost per estimate (dynamic, and without the change detector (D10))."""
-    t1, t2, t3, t4, end = 12 * TC, 14 * TC, 16 * TC, 18 * TC, 21 * TC
+#: Segment boundaries of the mixed scenario, in 2/c2: start-up, constant, step, ramp,
+#: constant, sine at 10 × c2/2 from the last on, end.
+MIXED_TC = (12.0, 14.0, 16.0, 18.0, 21.0)
+
+
+def mixed_signals(seed: int, noise: float = NOISE) -> Signals:
+    """The mixed scenario (start-up, step, ramp, sine, σ2 drifting by 3e−4) at ``noise``."""
+    t1, t2, t3, t4, end = (k * TC for k in MIXED_TC)
     om = 10.0 * MECH
 
     def wz(t: np.ndarray) -> np.ndarray:
@@ -166,8 +175,22 @@ def mixed(seed: int) -> tuple[float, float, float, float, float, float]:
         w = np.where(t >= t3, W0, w)
         return np.where(t >= t4, W0 + 0.25 * W0 * np.sin(om * (t - t4)), w)
 
-    sig = full_signals(PRM, end, wz, sigma2=lambda t: 3e-4 + 3e-4 * t / end, noise=NOISE,
-                       seed=seed, samples_per_period=SPP)
+    return full_signals(PRM, end, wz, sigma2=lambda t: 3e-4 + 3e-4 * t / end, noise=noise,
+                        seed=seed, samples_per_period=SPP)
+
+
+def z3_of(sig: Signals, dynamic: dict[str, object] | None = None) -> tuple[float, float]:
+    """(fraction of all estimates beyond 3 std, the same in the sine segment)."""
+    tau, w, sd, _ = run(sig, "dynamic", dynamic=dynamic)
+    beyond = np.abs(w - sig.truth_at(tau)) > 3.0 * sd
+    return float(np.mean(beyond)), float(np.mean(beyond[tau >= MIXED_TC[3] * TC]))
+
+
+def mixed(seed: int) -> tuple[float, float, float, float, float, float]:
+    """z3 fraction on the mixed scenario; constant-segment noise of both methods, the CRLB
+    and the CPU cost per estimate (dynamic, and without the change detector (D10))."""
+    t1 = MIXED_TC[0] * TC
+    sig = mixed_signals(seed)
     tau, w, sd, cpu = run(sig, "dynamic")
     cpu_before = float(run(sig, "dynamic", dynamic=NO_CHANGE_DETECTOR)[3])  # side by side
     tr = sig.truth_at(tau)
@@ -254,7 +277,20 @@ def main(argv: list[str] | None = None) -> int:
         "noise_over_crlb": max(nc),
         "us_per_estimate": float(np.median(us)),
         "us_per_estimate_no_change_detector": float(np.median(us0)),
+        "gain_peak_db": float(20.0 * np.log10(max(fr["gain_dyn"]))),
     }
+    # consistency at lower pick-off noise, and without the adaptive q of (D7), same signals
+    by_noise: dict[str, dict[str, float]] = {}
+    for scale in (1.0, 0.1, 0.01):
+        sig = mixed_signals(7, NOISE * scale)
+        row = {}
+        for tag, over in (("", None), ("_fixed_q", {"adaptive_q": False})):
+            z3, z3_sine = z3_of(sig, over)
+            row[f"z3{tag}"], row[f"z3_sine{tag}"] = z3, z3_sine
+        by_noise[f"{NOISE * scale:g}"] = row
+        print(f"mixed at noise {NOISE * scale:g}: z3 {row['z3']:.4f} (sine {row['z3_sine']:.3f});"
+              f" fixed q {row['z3_fixed_q']:.4f} (sine {row['z3_sine_fixed_q']:.3f})")
+    result["z3_frac_by_noise"] = by_noise
     print(f"wall {time.time() - t_start:.1f} s; Bode plot: {args.plot}")
     print(json.dumps(result))
     return 0

@@ -149,7 +149,10 @@ class _EnvelopeKF(KalmanFilter):  # type: ignore[misc]
         qc = np.zeros(n)
         qc[0] = qc[1] = (g2p2 * self.x[2] ** 2 / c["kmag2"]) * c["var_phim"] * c["dt"] + (
             c["kcfg"][2] * c["th_mag2"])
-        qc[3] = min(c["wb"][self.j] ** 6 * c["r"] * c["dt"] / c["b2"], 1.0 / c["dt"] ** 3)
+        # (D7) with adaptive q: ωb⁶ × λ of (D8) before this block (no cap without an
+        # output interval)
+        wb6 = c["wb"][self.j] ** 6 * max(1.0, c["lam"])
+        qc[3] = min(wb6 * c["r"] * c["dt"] / c["b2"], 1.0 / c["dt"] ** 3)
         qc[4] = c["kcfg"][1]
         q = np.empty((n, n))
         env.process_noise(c["fh"], c["fmat"], qc, c["dt"], q)
@@ -159,7 +162,7 @@ class _EnvelopeKF(KalmanFilter):  # type: ignore[misc]
 
 def test_imm_kernel_matches_filterpy() -> None:
     """The numba IMM kernel equals filterpy's IMMEstimator (mixing, Joseph-form update,
-    mode probabilities) step by step, to 1e−9 relative."""
+    mode probabilities, the adaptive q of (D7)) step by step, to 1e−9 relative."""
     prm = device()
     sig = full_signals(prm, 3000.0, lambda t: W0 + 2e-4 * (t > 1500), noise=2e-5, seed=3)
     from gyro_ident.estimator.demod import demod_init, demod_step
@@ -196,6 +199,7 @@ def test_imm_kernel_matches_filterpy() -> None:
     left = 0
     for k, row in enumerate(rows[1:]):
         ctx["dt"] = row[0] - prev[0]
+        ctx["lam"] = st0.prev[4] if k == 0 else out[k - 1, dyn.OUT["nis_lambda"]]
         ctx["phim"] = 0.5 * (complex(row[1], row[2]) + complex(prev[1], prev[2]))
         ctx["var_phim"] = 0.25 * (row[5] + prev[5])
         ctx["th_mag2"] = row[3] ** 2 + row[4] ** 2
@@ -235,6 +239,7 @@ def test_imm_kernel_matches_filterpy() -> None:
         assert imm.mu[0] == pytest.approx(out[k, dyn.OUT["mu_quiet"]], rel=1e-7, abs=1e-12)
         prev = row
     assert 1 <= restarts < len(rows) // 2, restarts  # (D10) was exercised
+    assert out[:, dyn.OUT["nis_lambda"]].max() > 1.5  # the adaptive q was exercised (λ > 1)
 
 
 def test_solve_ivp_step_tracked() -> None:
@@ -496,3 +501,28 @@ def test_warm_up_steps_the_configured_pipeline() -> None:
     for fields in ({}, {"method": "corrected", "window_periods": 50.0, "output_decimation": 1}):
         took = warm_up(EstimatorConfig.model_validate({"params": preset("SET5"), **fields}))
         assert 0.0 < took < 600.0
+
+
+def test_adaptive_q_widens_the_std_on_a_quiet_device() -> None:
+    """At pick-off noise 2e−7 (100× below the bench's) the models' noise-derived q (D7)
+    allow ωz far less motion than a 10 × c2/2 sine has; the rate estimate of the fastest
+    model, a third-order loop, then overshoots it by ~12 % (closed form:
+    (2ωb² s + ωb³)/(s³ + 2ωb s² + 2ωb² s + ωb³) at s = iωb/4), which the std did not
+    count. With q scaled by λ of (D8) the fraction of the sine's estimates beyond 3 std
+    falls by more than a third (measured 55 % → 27 %; still far above 3 %: the known
+    limit of docs/estimator.md §7), and the rest of the scenario stays consistent."""
+    def wz(t: np.ndarray) -> np.ndarray:
+        w = np.where(t < 20000, W0, 1.5 * W0)
+        w = np.where((t >= 30000) & (t < 40000), 1.5 * W0 + 0.5 * W0 * (t - 30000) / 1e4, w)
+        return np.where(t >= 40000, 2 * W0 + 0.25 * W0 * np.sin(2.5e-3 * (t - 40000)), w)
+
+    sig = full_signals(device(), 60000.0, wz, noise=2e-7, seed=11)
+    beyond = {}
+    for adaptive in (True, False):
+        ests = _feed(sig, EstimatorConfig(params=device(sigma2=0.0),
+                                          dynamic={"adaptive_q": adaptive}))
+        t, w, sd, tr = _arrays(ests, sig)
+        z = np.abs(w - tr) / sd
+        beyond[adaptive] = (float(np.mean(z[t >= 40000] > 3)), float(np.mean(z[t < 40000] > 3)))
+    assert beyond[True][0] < 0.65 * beyond[False][0], beyond  # measured 0.27 vs 0.55
+    assert beyond[True][1] <= 0.03, beyond  # start-up, step, ramp: measured 0.006

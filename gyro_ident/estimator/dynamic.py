@@ -31,7 +31,13 @@ models, so the std widens by itself while the models disagree, e.g. right after 
 Tuning in physical terms (D7): for the chain ωz → Θ' with measurement noise density
 R T on Θ, a white ω̈z of density q gives a steady-state filter whose rate bandwidth is
 ωb = (q b²/(R T))^{1/6} (a third-order Butterworth loop); so q follows from the chosen
-ωb and the noise the demodulator measures, block by block.
+ωb and the noise the demodulator measures, block by block. That makes the assumed
+motion of ωz scale with the pick-off noise, which it does not: on a quiet device a
+sine well inside the fastest model's band moved more than its q allowed, and the rate
+estimate's response of a third-order loop, (2ωb² s + ωb³)/(s³ + 2ωb s² + 2ωb² s + ωb³),
+peaks by +12 % at ωb/4, which the std did not count. With ``adaptive_q`` each q is
+scaled by max(1, λ) of (D8) (each ωb by λ^{1/6}, up to the anti-alias cap): the filter
+widens where its innovations say the rate moves faster than assumed.
 
 After a step the mixing alone returns to the quiet model slowly (while μ_0 is small its
 prior is re-mixed from the agile models every block): the change detector (D10)
@@ -60,8 +66,8 @@ from gyro_ident.estimator import envelope as env
 from gyro_ident.estimator.methods import DEFAULT_RATE_BANDWIDTHS
 from gyro_ident.params import GyroParams
 
-__all__ = ["OUT", "DynamicConfig", "DynamicState", "dynamic_init", "dynamic_run",
-           "restart_quiet", "thermal_noise_per_c2", "with_thermal"]
+__all__ = ["OUT", "DynamicConfig", "DynamicState", "bandwidth_cap", "dynamic_init",
+           "dynamic_run", "restart_quiet", "thermal_noise_per_c2", "with_thermal"]
 
 Real = NDArray[np.float64]
 
@@ -121,6 +127,12 @@ class DynamicConfig(BaseModel):
         0.5, ge=0.0, le=1.0,
         description="(D10): the fraction of the winning model's probability handed to the "
                     "restarted quiet model")
+    adaptive_q: bool = Field(
+        True, description="(D7): scale each model's q by max(1, λ) of (D8), its bandwidth "
+                          "by λ^(1/6) up to the anti-alias cap: where the rate moves faster "
+                          "than the models' noise-derived q says (a sine near a model's "
+                          "bandwidth, a noise-free device) the filter widens and its std "
+                          "with it")
 
     @field_validator("bandwidths_over_mech")
     @classmethod
@@ -166,7 +178,7 @@ _N_OUT = len(OUT)
 
 #: Configuration vector layout passed to the kernel.
 (_K_DWELL, K_S2DRIFT, _K_MODEL, _K_RFLOOR, _K_C2REF, _K_NISMEM, _K_CHMU, _K_CHSHARE, _K_CHARM,
- _K_CHN, _K_CHLAM, _K_THERMAL, K_CONSIDER) = range(13)
+ _K_CHN, _K_CHLAM, _K_THERMAL, K_CONSIDER, _K_ADAPT, K_WBMAX) = range(15)
 
 
 @dataclass(frozen=True)
@@ -205,7 +217,7 @@ def config_vector(cfg: DynamicConfig, prm: GyroParams) -> Real:
                      cfg.model_noise_rel**2 / tc, cfg.r_floor_rel, prm.c2,
                      1.0 / cfg.nis_memory_blocks, cfg.change_mu, cfg.change_share,
                      cfg.change_arm_mu, float(cfg.change_restarts),
-                     cfg.change_lambda_max, thermal, 0.0],
+                     cfg.change_lambda_max, thermal, 0.0, float(cfg.adaptive_q), math.inf],
                     dtype=np.float64)
 
 
@@ -237,9 +249,16 @@ def bandwidths(cfg: DynamicConfig, prm: GyroParams, output_interval_tau: float |
     the band (a 200 Hz white rate input read out every 40 ms had 1.9× its Allan deviation).
     """
     wb: Real = np.array(cfg.bandwidths_over_mech, dtype=np.float64) * (0.5 * prm.c2)
-    if output_interval_tau is not None and output_interval_tau > 0:
-        wb = np.minimum(wb, ANTI_ALIAS_FRACTION * math.pi / output_interval_tau)
-    return wb
+    return np.minimum(wb, bandwidth_cap(output_interval_tau))
+
+
+def bandwidth_cap(output_interval_tau: float | None) -> float:
+    """The largest rate bandwidth, rad per unit τ, that published samples
+    ``output_interval_tau`` apart carry without aliasing: ``ANTI_ALIAS_FRACTION`` × their
+    Nyquist frequency (inf without an interval). The adaptive q of (D7) stays below it."""
+    if output_interval_tau is None or not output_interval_tau > 0:
+        return math.inf
+    return ANTI_ALIAS_FRACTION * math.pi / output_interval_tau
 
 
 def dynamic_init(
@@ -420,7 +439,10 @@ def _imm_kernel(
                 kcfg[_K_MODEL] * th_mag2) + c2 * kcfg[_K_THERMAL]  # (D12)
             qc[0] = q_theta
             qc[1] = q_theta
-            q = wb[j] ** 6 * r * dt / max(b2, 1e-300)  # (D7)
+            wb6 = wb[j] ** 6
+            if kcfg[_K_ADAPT] != 0.0 and prev[4] > 1.0:  # adaptive: ωb⁶ × λ, up to the cap
+                wb6 = max(min(wb6 * prev[4], kcfg[K_WBMAX] ** 6), wb6)
+            q = wb6 * r * dt / max(b2, 1e-300)  # (D7)
             qc[env.I_OMEGA_DOT] = min(q, 1.0 / dt**3)
             qc[env.I_SIGMA2] = kcfg[K_S2DRIFT]
             env.process_noise(fh, fmat, qc, dt, qmat)

@@ -98,6 +98,7 @@ def _kernel_inputs(dcfg: dyn.DynamicConfig, prm: GyroParams, t_out: float,
     consider states (D11): the pilot sets them, the envelope's updates do not move them
     (a pilot residual would), and their variance still widens the others'."""
     kcfg = dyn.config_vector(dcfg, prm)
+    kcfg[dyn.K_WBMAX] = dyn.bandwidth_cap(t_out)
     if pilot:
         kcfg[dyn.K_S2DRIFT] = 0.0
         kcfg[dyn.K_CONSIDER] = 1.0
