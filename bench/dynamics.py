@@ -31,8 +31,9 @@ bandwidth c2/2, both in τ):
   one output interval's samples alone (M samples, var ≥ ωz²(2σ²/M)(1/a1² + 1/a2²), as in
   bench/accuracy.py); the filter remembers more than one interval, so it may go below 1.
 * ``z3_frac_by_noise``: ``z3`` of the mixed scenario at the pick-off noise and at 0.1 and
-  0.01 of it (seed 7), over all estimates and in the sine segment (``z3_sine``), with the
-  adaptive q of (D7) and without it (``_fixed_q``), same signals.
+  0.01 of it (seed 7), over all estimates and in the sine segment (``z3_sine``), and the
+  same without the adaptive q of (D7) and the tracking error of (D13) (``_plain``), same
+  signals.
 * ``gain_peak_db``: the largest gain of the frequency response, dB (the rate estimate of
   a third-order loop peaks: +1 dB at a quarter of a model's bandwidth).
 * ``us_per_estimate``: process CPU time of ``pipeline.step`` per published estimate
@@ -132,6 +133,9 @@ STEPS = (1.5, 1.0 / 1.5, 2.0, 0.5, 1.1, 1.0 / 1.1)
 
 #: The change detector (D10) switched off: the filter as it was without it.
 NO_CHANGE_DETECTOR: dict[str, object] = {"change_mu": 0.0}
+
+#: The adaptive q of (D7) and the tracking error of (D13) switched off.
+PLAIN: dict[str, object] = {"adaptive_q": False, "tracking_error": False}
 
 
 def settle_times(seeds: list[int], factors: tuple[float, ...],
@@ -279,17 +283,17 @@ def main(argv: list[str] | None = None) -> int:
         "us_per_estimate_no_change_detector": float(np.median(us0)),
         "gain_peak_db": float(20.0 * np.log10(max(fr["gain_dyn"]))),
     }
-    # consistency at lower pick-off noise, and without the adaptive q of (D7), same signals
+    # consistency at lower pick-off noise, and without (D7)'s adaptive q and (D13), same signals
     by_noise: dict[str, dict[str, float]] = {}
     for scale in (1.0, 0.1, 0.01):
         sig = mixed_signals(7, NOISE * scale)
         row = {}
-        for tag, over in (("", None), ("_fixed_q", {"adaptive_q": False})):
+        for tag, over in (("", None), ("_plain", PLAIN)):
             z3, z3_sine = z3_of(sig, over)
             row[f"z3{tag}"], row[f"z3_sine{tag}"] = z3, z3_sine
         by_noise[f"{NOISE * scale:g}"] = row
         print(f"mixed at noise {NOISE * scale:g}: z3 {row['z3']:.4f} (sine {row['z3_sine']:.3f});"
-              f" fixed q {row['z3_fixed_q']:.4f} (sine {row['z3_sine_fixed_q']:.3f})")
+              f" plain {row['z3_plain']:.4f} (sine {row['z3_sine_plain']:.3f})")
     result["z3_frac_by_noise"] = by_noise
     print(f"wall {time.time() - t_start:.1f} s; Bode plot: {args.plot}")
     print(json.dumps(result))

@@ -162,7 +162,8 @@ class _EnvelopeKF(KalmanFilter):  # type: ignore[misc]
 
 def test_imm_kernel_matches_filterpy() -> None:
     """The numba IMM kernel equals filterpy's IMMEstimator (mixing, Joseph-form update,
-    mode probabilities, the adaptive q of (D7)) step by step, to 1e−9 relative."""
+    mode probabilities, the adaptive q of (D7), the tracking error of (D13)) step by step,
+    to 1e−9 relative."""
     prm = device()
     sig = full_signals(prm, 3000.0, lambda t: W0 + 2e-4 * (t > 1500), noise=2e-5, seed=3)
     from gyro_ident.estimator.demod import demod_init, demod_step
@@ -197,6 +198,8 @@ def test_imm_kernel_matches_filterpy() -> None:
     n = env.N_STATE
     restarts = 0
     left = 0
+    wdot, wdd = 0.0, 0.0  # the mixture's ω̇z before the first block, ω̈z smoothed (D13)
+    track_max = 0.0  # the largest tracking std over the filter's own
     for k, row in enumerate(rows[1:]):
         ctx["dt"] = row[0] - prev[0]
         ctx["lam"] = st0.prev[4] if k == 0 else out[k - 1, dyn.OUT["nis_lambda"]]
@@ -233,13 +236,20 @@ def test_imm_kernel_matches_filterpy() -> None:
             imm._compute_mixing_probabilities()
             imm._compute_state_estimate()
         assert imm.x[2] == pytest.approx(out[k, dyn.OUT["omega_z"]], rel=1e-9)
+        # (D13), outside filterpy's IMM: the tracking error from its ω̇z and covariance
+        wdd += (1.0 / cfg.nis_memory_blocks) * ((imm.x[3] - wdot) / ctx["dt"] - wdd)
+        wdot = imm.x[3]
+        track = 4.0 / 3.0 * abs(wdd) * imm.P[2, 2] / imm.P[3, 3]
+        track_max = max(track_max, track / math.sqrt(imm.P[2, 2]))
+        assert out[k, dyn.OUT["tracking_std"]] == pytest.approx(track, rel=1e-6, abs=1e-300)
         inflation = max(1.0, out[k, dyn.OUT["nis_lambda"]])  # (D8), outside filterpy's IMM
-        assert imm.P[2, 2] == pytest.approx(out[k, dyn.OUT["var_omega_z"]] / inflation,
-                                            rel=1e-7)
+        assert imm.P[2, 2] == pytest.approx(
+            (out[k, dyn.OUT["var_omega_z"]] - track**2) / inflation, rel=1e-7)
         assert imm.mu[0] == pytest.approx(out[k, dyn.OUT["mu_quiet"]], rel=1e-7, abs=1e-12)
         prev = row
     assert 1 <= restarts < len(rows) // 2, restarts  # (D10) was exercised
     assert out[:, dyn.OUT["nis_lambda"]].max() > 1.5  # the adaptive q was exercised (λ > 1)
+    assert track_max > 0.3  # and (D13) mattered
 
 
 def test_solve_ivp_step_tracked() -> None:
@@ -503,14 +513,14 @@ def test_warm_up_steps_the_configured_pipeline() -> None:
         assert 0.0 < took < 600.0
 
 
-def test_adaptive_q_widens_the_std_on_a_quiet_device() -> None:
+def test_std_honest_on_a_quiet_device() -> None:
     """At pick-off noise 2e−7 (100× below the bench's) the models' noise-derived q (D7)
-    allow ωz far less motion than a 10 × c2/2 sine has; the rate estimate of the fastest
-    model, a third-order loop, then overshoots it by ~12 % (closed form:
-    (2ωb² s + ωb³)/(s³ + 2ωb s² + 2ωb² s + ωb³) at s = iωb/4), which the std did not
-    count. With q scaled by λ of (D8) the fraction of the sine's estimates beyond 3 std
-    falls by more than a third (measured 55 % → 27 %; still far above 3 %: the known
-    limit of docs/estimator.md §7), and the rest of the scenario stays consistent."""
+    allow ωz far less motion than a 10 × c2/2 sine has, and the rate estimate of the
+    fastest model, a third-order loop, overshoots the sine by ~12 % (closed form:
+    (2ωb² s + ωb³)/(s³ + 2ωb s² + 2ωb² s + ωb³) at s = iωb/4). With the adaptive q of
+    (D7) and the tracking error of (D13) in the std, ≥ 97 % of all estimates (start-up,
+    step, ramp, sine) are within 3 std of the truth, and ≥ 95 % of the sine's (measured
+    98.7 % and 97.5 %); with both off, 55 % of the sine's are beyond 3 std."""
     def wz(t: np.ndarray) -> np.ndarray:
         w = np.where(t < 20000, W0, 1.5 * W0)
         w = np.where((t >= 30000) & (t < 40000), 1.5 * W0 + 0.5 * W0 * (t - 30000) / 1e4, w)
@@ -518,11 +528,11 @@ def test_adaptive_q_widens_the_std_on_a_quiet_device() -> None:
 
     sig = full_signals(device(), 60000.0, wz, noise=2e-7, seed=11)
     beyond = {}
-    for adaptive in (True, False):
-        ests = _feed(sig, EstimatorConfig(params=device(sigma2=0.0),
-                                          dynamic={"adaptive_q": adaptive}))
+    for tag, over in (("default", {}), ("off", {"adaptive_q": False, "tracking_error": False})):
+        ests = _feed(sig, EstimatorConfig(params=device(sigma2=0.0), dynamic=over))
         t, w, sd, tr = _arrays(ests, sig)
         z = np.abs(w - tr) / sd
-        beyond[adaptive] = (float(np.mean(z[t >= 40000] > 3)), float(np.mean(z[t < 40000] > 3)))
-    assert beyond[True][0] < 0.65 * beyond[False][0], beyond  # measured 0.27 vs 0.55
-    assert beyond[True][1] <= 0.03, beyond  # start-up, step, ramp: measured 0.006
+        beyond[tag] = (float(np.mean(z > 3)), float(np.mean(z[t >= 40000] > 3)))
+    assert beyond["default"][0] <= 0.03, beyond  # measured 0.013
+    assert beyond["default"][1] <= 0.05, beyond  # measured 0.025
+    assert beyond["off"][1] > 0.3, beyond  # measured 0.55

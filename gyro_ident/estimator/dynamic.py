@@ -15,6 +15,7 @@ q           spectral density of the white ω̈z of a model, q = ωb⁶ R T/b² (
 μ           model probabilities; Π the Markov switching matrix per step
 λ           innovation consistency of the mixture (D8)
 μ_c, s_c    change detector (D10): restart threshold of μ_0 and probability share
+ω̈z          the mixture's ω̇z differenced block to block, smoothed (D13)
 ==========  ================================================================
 
 Why an IMM of extended Kalman filters
@@ -33,11 +34,16 @@ R T on Θ, a white ω̈z of density q gives a steady-state filter whose rate ban
 ωb = (q b²/(R T))^{1/6} (a third-order Butterworth loop); so q follows from the chosen
 ωb and the noise the demodulator measures, block by block. That makes the assumed
 motion of ωz scale with the pick-off noise, which it does not: on a quiet device a
-sine well inside the fastest model's band moved more than its q allowed, and the rate
-estimate's response of a third-order loop, (2ωb² s + ωb³)/(s³ + 2ωb s² + 2ωb² s + ωb³),
-peaks by +12 % at ωb/4, which the std did not count. With ``adaptive_q`` each q is
-scaled by max(1, λ) of (D8) (each ωb by λ^{1/6}, up to the anti-alias cap): the filter
-widens where its innovations say the rate moves faster than assumed.
+sine well inside the fastest model's band moved more than its q allowed. With
+``adaptive_q`` each q is scaled by max(1, λ) of (D8) (each ωb by λ^{1/6}, up to the
+anti-alias cap): the filter widens where its innovations say the rate moves faster
+than assumed. Even so the loop's rate estimate H = (2ωb² s + ωb³)/(s³ + 2ωb s² +
+2ωb² s + ωb³) overshoots a sine, by +12 % at ωb/4 (its error 1 − H = −s²(s + 2ωb)/(…)
+is ≈ −2 ω̈z/ωb² well inside the band), and the innovations reveal only part of that:
+with ``tracking_error`` the published variance adds (2 ω̈z/ωb²)² (D13), ω̈z from the
+mixture's ω̇z block to block, smoothed over ``nis_memory_blocks``, and ωb² =
+(3/2) P_ω̇ω̇/P_ωω (the steady-state covariance of the third-order loop:
+P_ωω = 3 ωb³ r, P_ω̇ω̇ = 2 ωb⁵ r in units of its measurement noise).
 
 After a step the mixing alone returns to the quiet model slowly (while μ_0 is small its
 prior is re-mixed from the agile models every block): the change detector (D10)
@@ -133,6 +139,10 @@ class DynamicConfig(BaseModel):
                           "than the models' noise-derived q says (a sine near a model's "
                           "bandwidth, a noise-free device) the filter widens and its std "
                           "with it")
+    tracking_error: bool = Field(
+        True, description="(D13): add the rate estimate's own tracking error, 2 ω̈z/ωb² "
+                          "of a third-order loop, to its published variance (a sine near "
+                          "the fastest model's bandwidth is overshot by it)")
 
     @field_validator("bandwidths_over_mech")
     @classmethod
@@ -173,12 +183,13 @@ def with_thermal(fields: Mapping[str, Any] | None, thermal_variance_rad2: float 
 #: Output columns of :func:`dynamic_run` (one row per block).
 OUT = {name: i for i, name in enumerate((
     "omega_z", "var_omega_z", "sigma2", "var_sigma2", "omega_z_dot", "transient_ratio",
-    "transient_nis", "nis_lambda", "kq", "c2", "mu_quiet", "theta_re", "theta_im"))}
+    "transient_nis", "nis_lambda", "kq", "c2", "mu_quiet", "theta_re", "theta_im",
+    "omega_z_ddot", "tracking_std"))}
 _N_OUT = len(OUT)
 
 #: Configuration vector layout passed to the kernel.
 (_K_DWELL, K_S2DRIFT, _K_MODEL, _K_RFLOOR, _K_C2REF, _K_NISMEM, _K_CHMU, _K_CHSHARE, _K_CHARM,
- _K_CHN, _K_CHLAM, _K_THERMAL, K_CONSIDER, _K_ADAPT, K_WBMAX) = range(15)
+ _K_CHN, _K_CHLAM, _K_THERMAL, K_CONSIDER, _K_ADAPT, K_WBMAX, _K_TRACK) = range(16)
 
 
 @dataclass(frozen=True)
@@ -190,7 +201,8 @@ class DynamicState:
     ps: Real  # (M, 7, 7)
     mu: Real  # (M,)
     prev: Real  # [τ, Re Φ, Im Φ, var Φ per component] of the last block, λ of (D8),
-    #             the change detector's arming (D10)
+    #             the change detector's arming (D10), the mixture's ω̇z after the last
+    #             block and its smoothed rate of change ω̈z (D13)
     n_blocks: int = 1
     #: d/dτ of σ2, kq, c2 between pilot injections (D11): the kernel moves them on
     drift: Real = field(default_factory=lambda: np.zeros(3))
@@ -217,7 +229,8 @@ def config_vector(cfg: DynamicConfig, prm: GyroParams) -> Real:
                      cfg.model_noise_rel**2 / tc, cfg.r_floor_rel, prm.c2,
                      1.0 / cfg.nis_memory_blocks, cfg.change_mu, cfg.change_share,
                      cfg.change_arm_mu, float(cfg.change_restarts),
-                     cfg.change_lambda_max, thermal, 0.0, float(cfg.adaptive_q), math.inf],
+                     cfg.change_lambda_max, thermal, 0.0, float(cfg.adaptive_q), math.inf,
+                     float(cfg.tracking_error)],
                     dtype=np.float64)
 
 
@@ -287,7 +300,8 @@ def dynamic_init(
     p0[env.I_C2, env.I_C2] = (cfg.damping_std0_rel * prm.c2) ** 2
     return DynamicState(
         xs=np.repeat(x[None, :], m, axis=0), ps=np.repeat(p0[None, :, :], m, axis=0),
-        mu=np.full(m, 1.0 / m), prev=np.array([tau, phi.real, phi.imag, var_phi, 1.0, 0.0]))
+        mu=np.full(m, 1.0 / m),
+        prev=np.array([tau, phi.real, phi.imag, var_phi, 1.0, 0.0, 0.0, 0.0]))
 
 
 def dynamic_run(
@@ -551,8 +565,19 @@ def _imm_kernel(
         cdet = c00 * c11 - c01 * c01
         tnis = (d0 * d0 * c11 - 2.0 * d0 * d1 * c01 + d1 * d1 * c00) / cdet if cdet > 0 else 0.0
         th = math.sqrt(xm[0] ** 2 + xm[1] ** 2)
+        # (D13): the tracking error of the rate estimate, 2 ω̈z/ωb² for a third-order
+        # loop, with ωb² = (3/2) P_ω̇ω̇/P_ωω of its steady state and ω̈z the mixture's ω̇z
+        # differenced block to block, smoothed over the memory of (D8)
+        wdot = xm[env.I_OMEGA_DOT]
+        prev[7] += alpha * ((wdot - prev[6]) / dt - prev[7])
+        prev[6] = wdot
+        p_ww = pm[env.I_OMEGA, env.I_OMEGA]
+        p_dd = pm[env.I_OMEGA_DOT, env.I_OMEGA_DOT]
+        track = (4.0 / 3.0) * abs(prev[7]) * p_ww / p_dd if p_dd > 0.0 else 0.0  # (D13)
+        if kcfg[_K_TRACK] == 0.0 or not math.isfinite(track):
+            track = 0.0
         out[k, 0] = xm[env.I_OMEGA]
-        out[k, 1] = pm[env.I_OMEGA, env.I_OMEGA] * max(1.0, prev[4])
+        out[k, 1] = p_ww * max(1.0, prev[4]) + track * track
         out[k, 2] = xm[env.I_SIGMA2]
         out[k, 3] = pm[env.I_SIGMA2, env.I_SIGMA2]
         out[k, 4] = xm[env.I_OMEGA_DOT]
@@ -564,6 +589,8 @@ def _imm_kernel(
         out[k, 10] = mu[0]
         out[k, 11] = xm[0]
         out[k, 12] = xm[1]
+        out[k, 13] = prev[7]
+        out[k, 14] = track
         prev[0] = tau
         prev[1] = phi.real
         prev[2] = phi.imag
