@@ -130,7 +130,7 @@ class DynamicConfig(BaseModel):
         3.0, gt=0.0, description="(D10) restarts only while λ of (D8) is below this (the "
                                  "winning model explains the innovations)")
     change_share: float = Field(
-        0.5, ge=0.0, le=1.0,
+        0.65, ge=0.0, le=1.0,
         description="(D10): the fraction of the winning model's probability handed to the "
                     "restarted quiet model")
     adaptive_q: bool = Field(
