@@ -31,7 +31,12 @@ Streaming: samples that do not fill a block are carried in :class:`DemodState`; 
 reference is tabulated once per (p, Δτ, M) and each block's phase comes from its
 absolute index in the segment. The mixing sums run in a numba kernel with a fixed
 summation order per block (BLAS would change its order with the number of rows), so
-the output is bit-identical for any chunking.
+the output is bit-identical for any chunking. The fit of every block of a chunk (the 2×2
+solve, residual, amplitude and phase, its time stamps) runs in the same compiled pass
+(:func:`_fit_kernel`); only arctan2 is numpy's (its SIMD form, which a compiled loop
+would not reproduce bit for bit). The 2×2 solve (X, Y) = (ΣxC, ΣxS) G⁻¹ is written as
+the fused multiply-add the BLAS product of the former array form used, so the values
+are those of that form to the last bit.
 
 Reference phase: τ comes from the sample times (τ = ω1 t, or τ directly). If the time
 base has an unknown offset, Ψ1 and Ψ2 shift by the same angle: the identification uses
@@ -46,11 +51,15 @@ a sinusoid's amplitude in white noise, attained by the least-squares fit).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, cast
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba.core import types
+from numba.extending import intrinsic
 from numpy.typing import NDArray
 
 __all__ = ["DemodBlocks", "DemodState", "block_length", "demod_init", "demod_step"]
@@ -178,11 +187,68 @@ def _sums(x1: Real, x2: Real, c: Real, s: Real) -> Real:  # pragma: no cover - j
     return out
 
 
-def _fit(proj: Real, energy: Real, tab: _Table, m: int) -> tuple[Real, Real, Real]:
-    """Least-squares (X, Y) and residual variance from the block sums."""
-    coef = proj @ tab.ginv  # Gram inverse (symmetric)
-    rss = np.maximum(energy - np.einsum("ij,ij->i", coef, proj), 0.0)
-    return coef[:, 0], coef[:, 1], rss / max(m - 2, 1)
+def _fma_intrinsic(typingctx: Any, a: Any, b: Any, c: Any) -> Any:  # pragma: no cover
+    """a·b + c rounded once (LLVM's fma; a compiled helper of :func:`_fit_kernel`)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        dbl = ir.DoubleType()
+        fn = builder.module.declare_intrinsic("llvm.fma", [dbl],
+                                              ir.FunctionType(dbl, [dbl, dbl, dbl]))
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+_fma = cast(Callable[[float, float, float], float], intrinsic(_fma_intrinsic))
+
+
+#: Rows of the work array of :func:`_blocks`, one column per block: the
+#: :class:`DemodBlocks` columns, then scratch (p τb mod 2π, X and Y of φ and ϑ).
+(_W_TAU_MID, _W_TAU_END, _W_A1, _W_A2, _W_PSI1, _W_PSI2, _W_VAR1, _W_VAR2, _W_PK1, _W_PK2,
+ _W_ROT, _W_X, _W_Y) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 13)
+_W_ROWS = 15
+
+
+@numba.njit(cache=True, nogil=True)
+def _fit_kernel(x1: Real, x2: Real, c: Real, s: Real, ginv: Real, block0: int,
+                tau_start: float, block_tau: float, half: float, end: float, p: float,
+                col0: int, w: Real) -> None:  # pragma: no cover - jitted
+    """Blocks (rows of ``x1``, ``x2``) ``block0``, ... into columns ``col0``, ... of ``w``:
+    the least-squares fit x ≈ X c + Y s of each coordinate, a = hypot(X, Y), var(a), the
+    peaks, the block's time stamps (τb + ``half``, τb + ``end``) and p τb mod 2π (59)."""
+    nb, m = x1.shape
+    sums = _sums(x1, x2, c, s)
+    dof = max(m - 2, 1)
+    gain = ginv[0, 0]  # var(X) = σ̂² (G⁻¹)₀₀ ≈ 2σ̂²/M
+    for b in range(nb):
+        j = col0 + b
+        tau_b = tau_start + float(block0 + b) * block_tau  # block start τb
+        w[_W_TAU_MID, j] = tau_b + half
+        w[_W_TAU_END, j] = tau_b + end
+        w[_W_ROT, j] = (p * tau_b) % TWO_PI
+        for ch in range(2):
+            k = 3 * ch
+            p0 = sums[b, k]
+            p1 = sums[b, k + 1]
+            x = _fma(p1, ginv[1, 0], p0 * ginv[0, 0])  # (X, Y) = (Σxc, Σxs) G⁻¹
+            y = _fma(p1, ginv[1, 1], p0 * ginv[0, 1])
+            rss = sums[b, k + 2] - (x * p0 + y * p1)  # residual sum of squares
+            if rss < 0.0:
+                rss = 0.0
+            w[_W_X + ch, j] = x
+            w[_W_Y + ch, j] = y
+            w[_W_A1 + ch, j] = math.hypot(x, y)
+            w[_W_VAR1 + ch, j] = rss / dof * gain
+            w[_W_PK1 + ch, j] = sums[b, 6 + ch]
+
+
+@numba.njit(cache=True, nogil=True)
+def _wrap_phases(angle: Real, w: Real) -> None:  # pragma: no cover - jitted
+    """Ψ = atan2(Y, X) + p τb (mod 2π) (59) of both coordinates, into ``w``."""
+    for ch in range(2):
+        for j in range(angle.shape[1]):
+            w[_W_PSI1 + ch, j] = (angle[ch, j] + w[_W_ROT, j]) % TWO_PI  # (59)
 
 
 def _empty_blocks() -> DemodBlocks:
@@ -190,32 +256,25 @@ def _empty_blocks() -> DemodBlocks:
     return DemodBlocks(np.empty(0, dtype=np.int64), e, e, e, e, e, e, e, e, e, e)
 
 
-def _concat_blocks(parts: list[DemodBlocks]) -> DemodBlocks:
-    if len(parts) == 1:
-        return parts[0]
-    return DemodBlocks(*(np.concatenate([getattr(b, f) for b in parts])
-                         for f in DemodBlocks.__dataclass_fields__))
-
-
-def _blocks(state: DemodState, tab: _Table, x1: Real, x2: Real, first: int,
-            peaks: bool) -> DemodBlocks:
-    """Demodulate whole blocks: rows of ``x1``, ``x2`` are blocks ``first``, ..."""
-    nb, m = x1.shape
-    blocks = np.arange(first, first + nb, dtype=np.int64)
-    tau_b = state.tau_start + blocks * (m * state.dtau)  # block start τb
-    rot = np.mod(state.p * tau_b, TWO_PI)
-    gain = tab.ginv[0, 0]  # var(X) = σ̂² (G⁻¹)₀₀ ≈ 2σ̂²/M
-    sums = _sums(np.ascontiguousarray(x1), np.ascontiguousarray(x2), tab.ref_t[0], tab.ref_t[1])
-    out = []
-    for k in (0, 3):
-        cx, sy, var = _fit(sums[:, k:k + 2], sums[:, k + 2], tab, m)
-        psi = np.mod(np.arctan2(sy, cx) + rot, TWO_PI)  # (59)
-        out.append((np.hypot(cx, sy), psi, var * gain, sums[:, 6 + k // 3]))
-    (a1, psi1, v1, pk1), (a2, psi2, v2, pk2) = out
+def _blocks(state: DemodState, tab: _Table, rows: list[tuple[Real, Real]], first: int,
+            ) -> DemodBlocks:
+    """Demodulate whole blocks: the rows of each (``x1``, ``x2``) pair of ``rows`` are
+    consecutive blocks, the first of them block ``first``."""
+    m = state.block_len
+    nb = sum(x1.shape[0] for x1, _ in rows)
+    w = np.empty((_W_ROWS, nb))
+    col = 0
+    half, end = 0.5 * (m - 1) * state.dtau, (m - 1) * state.dtau
+    for x1, x2 in rows:
+        _fit_kernel(np.ascontiguousarray(x1), np.ascontiguousarray(x2), tab.ref_t[0],
+                    tab.ref_t[1], tab.ginv, first + col, state.tau_start, m * state.dtau,
+                    half, end, state.p, col, w)
+        col += x1.shape[0]
+    _wrap_phases(np.arctan2(w[_W_Y:_W_Y + 2], w[_W_X:_W_X + 2]), w)
     return DemodBlocks(
-        block=blocks, tau_mid=tau_b + 0.5 * (m - 1) * state.dtau,
-        tau_end=tau_b + (m - 1) * state.dtau,
-        a1=a1, psi1=psi1, a2=a2, psi2=psi2, var_a1=v1, var_a2=v2, peak_phi=pk1, peak_theta=pk2,
+        block=np.arange(first, first + nb, dtype=np.int64), tau_mid=w[_W_TAU_MID],
+        tau_end=w[_W_TAU_END], a1=w[_W_A1], psi1=w[_W_PSI1], a2=w[_W_A2], psi2=w[_W_PSI2],
+        var_a1=w[_W_VAR1], var_a2=w[_W_VAR2], peak_phi=w[_W_PK1], peak_theta=w[_W_PK2],
     )
 
 
@@ -234,8 +293,7 @@ def demod_step(
     m = state.block_len
     phi = np.asarray(phi, dtype=float)
     theta = np.asarray(theta, dtype=float)
-    parts: list[DemodBlocks] = []
-    nxt = state.next_block
+    rows: list[tuple[Real, Real]] = []
     start = 0
     if state.n_pending:
         need = m - state.n_pending
@@ -243,17 +301,18 @@ def demod_step(
             return replace(state, pending_phi=np.concatenate((state.pending_phi, phi)),
                            pending_theta=np.concatenate((state.pending_theta, theta)),
                            table=tab), _empty_blocks()
-        x1 = np.concatenate((state.pending_phi, phi[:need]))[None, :]
-        x2 = np.concatenate((state.pending_theta, theta[:need]))[None, :]
-        parts.append(_blocks(state, tab, x1, x2, nxt, peaks))
-        nxt += 1
+        rows.append((np.concatenate((state.pending_phi, phi[:need]))[None, :],
+                     np.concatenate((state.pending_theta, theta[:need]))[None, :]))
         start = need
     nb = (phi.size - start) // m
     stop = start + nb * m
     if nb:
-        parts.append(_blocks(state, tab, phi[start:stop].reshape(nb, m),
-                             theta[start:stop].reshape(nb, m), nxt, peaks))
-        nxt += nb
-    new_state = replace(state, next_block=nxt, pending_phi=phi[stop:].copy(),
-                        pending_theta=theta[stop:].copy(), table=tab)
-    return new_state, _concat_blocks(parts) if parts else _empty_blocks()
+        rows.append((phi[start:stop].reshape(nb, m), theta[start:stop].reshape(nb, m)))
+    if not rows:
+        return replace(state, pending_phi=phi[stop:].copy(),
+                       pending_theta=theta[stop:].copy(), table=tab), _empty_blocks()
+    blocks = _blocks(state, tab, rows, state.next_block)
+    new_state = replace(state, next_block=state.next_block + blocks.size,
+                        pending_phi=phi[stop:].copy(), pending_theta=theta[stop:].copy(),
+                        table=tab)
+    return new_state, blocks

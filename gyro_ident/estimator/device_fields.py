@@ -84,9 +84,8 @@ def _complete(e: Estimate, **values: Any) -> Estimate:
     """``e`` with ``values`` set. The records of this chunk were made by the pipeline a
     moment ago and nobody holds them yet, so they are completed in place rather than
     copied (``dataclasses.replace`` of the 35-field record cost 8 µs per estimate, half
-    the pipeline's per-estimate budget)."""
-    for name, value in values.items():
-        object.__setattr__(e, name, value)
+    the pipeline's per-estimate budget), in their storage (:meth:`Estimate.from_values`)."""
+    e.__dict__.update(values)
     return e
 
 
@@ -105,7 +104,7 @@ def _with_c1(estimates: list[Estimate], effort: float, prm: GyroParams) -> None:
                                 prm)  # (E11)
         except ParameterError:
             continue
-        object.__setattr__(e, "c1_est", c1)
+        e.__dict__["c1_est"] = c1
 
 
 def _block_before(tau: float, known: DeviceBlock | None, done: Sequence[DeviceBlock]

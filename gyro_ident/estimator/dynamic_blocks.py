@@ -24,6 +24,7 @@ import functools
 import math
 from collections.abc import Sequence
 
+import numba
 import numpy as np
 
 from gyro_ident.estimator import dynamic as dyn
@@ -56,13 +57,26 @@ Real = np.ndarray
 
 def _block_matrix(b: DemodBlocks) -> Real:
     """Rows τ, Re Φ, Im Φ, Re Θ, Im Θ, var Φ, var Θ per block."""
-    phi = b.a1 * np.exp(-1j * b.psi1)
-    th = b.a2 * np.exp(-1j * b.psi2)
     out = np.empty((b.size, 7))
-    for k, col in enumerate((b.tau_mid, phi.real, phi.imag, th.real, th.imag, b.var_a1,
-                             b.var_a2)):
-        out[:, k] = col
+    _envelope_rows(b.tau_mid, b.a1, b.psi1, b.a2, b.psi2, b.var_a1, b.var_a2, out)
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _envelope_rows(tau: Real, a1: Real, psi1: Real, a2: Real, psi2: Real, var1: Real,
+                   var2: Real, out: Real) -> None:  # pragma: no cover - jitted
+    """:func:`_block_matrix`: Φ = a1 e^{−iΨ1}, Θ = a2 e^{−iΨ2} (59) as the complex product
+    of the real amplitude (imaginary part 0) and e^{−iΨ}, the terms in numpy's order."""
+    for i in range(a1.shape[0]):
+        c1, s1 = math.cos(-psi1[i]), math.sin(-psi1[i])
+        c2, s2 = math.cos(-psi2[i]), math.sin(-psi2[i])
+        out[i, 0] = tau[i]
+        out[i, 1] = a1[i] * c1 - 0.0 * s1  # Φ (59)
+        out[i, 2] = a1[i] * s1 + 0.0 * c1
+        out[i, 3] = a2[i] * c2 - 0.0 * s2  # Θ (59)
+        out[i, 4] = a2[i] * s2 + 0.0 * c2
+        out[i, 5] = var1[i]
+        out[i, 6] = var2[i]
 
 
 def run_filter(

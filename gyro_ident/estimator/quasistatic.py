@@ -19,7 +19,8 @@ filter of :mod:`gyro_ident.estimator.kalman`) and :func:`make_estimate` (the pub
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import MISSING, dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -142,23 +143,33 @@ def make_estimate(
     wz, std, method = published
     w88, wc = cols["omega_z_88"][i], cols["omega_z"][i]
     bias = w88 - wc
-    return Estimate(
-        gyro_id=st.gyro_id, seq=seq,
-        t=tau / omega1 if omega1 else tau,
-        omega_z=wz, omega_z_rad_s=wz * omega1 if omega1 else None,
-        omega_z_std=std if math.isfinite(std) else 1.0,
-        a1=cols["a1"][i], a2=cols["a2"][i], psi1=cols["psi1"][i], psi2=cols["psi2"][i],
-        sigma2_est=rate.sigma2, method=method, warnings=warns, tau=tau,
-        time_unit="s" if omega1 else "tau",
-        omega_z_88=_finite(w88), omega_z_87=_finite(cols["omega_z_87"][i]),
-        omega_z_corrected=_finite(wc), omega_z_raw=_finite(rate.z),
-        sigma2_bias=_finite(bias),
-        domega_dsigma2=_finite(cols["domega88_dsigma2"][i]),
-        window_start_seq=first, n_samples=seg.demod.block_len, kalman_reset=jumped,
-        bias_88_rel=_finite(bias / abs(wc)) if wc else 0.0,
-        domega_corr_dsigma2=_finite(cols["domega_dsigma2"][i]),
-        segment_seq_first=seg.seq_first,
-    )
+    isfinite = math.isfinite
+    return Estimate.from_values({  # the fields in their declared order
+        "gyro_id": st.gyro_id, "seq": seq,
+        "t": tau / omega1 if omega1 else tau,
+        "omega_z": wz, "omega_z_rad_s": wz * omega1 if omega1 else None,
+        "omega_z_std": std if isfinite(std) else 1.0,
+        "a1": cols["a1"][i], "a2": cols["a2"][i], "psi1": cols["psi1"][i],
+        "psi2": cols["psi2"][i], "sigma2_est": rate.sigma2, "method": method,
+        "warnings": warns, "time_unit": "s" if omega1 else "tau",
+        "omega_z_88": w88 if isfinite(w88) else 0.0,
+        "omega_z_87": _finite(cols["omega_z_87"][i]),
+        "omega_z_corrected": wc if isfinite(wc) else 0.0,
+        "omega_z_raw": _finite(rate.z), "sigma2_bias": _finite(bias),
+        "domega_dsigma2": _finite(cols["domega88_dsigma2"][i]),
+        "window_start_seq": first, "n_samples": seg.demod.block_len, "kalman_reset": jumped,
+        "tau": tau, "bias_88_rel": _finite(bias / abs(wc)) if wc else 0.0,
+        "domega_corr_dsigma2": _finite(cols["domega_dsigma2"][i]),
+        "segment_seq_first": seg.seq_first,
+        **_DEVICE_DEFAULTS,
+    })
+
+
+#: The fields with a default (the device errors, which
+#: :mod:`gyro_ident.estimator.device_fields` sets afterwards), at that default.
+_DEVICE_DEFAULTS: dict[str, Any] = {
+    name: f.default for name, f in Estimate.__dataclass_fields__.items()
+    if f.default is not MISSING}
 
 
 def block_estimates(

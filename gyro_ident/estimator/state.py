@@ -7,7 +7,6 @@ and replayed.
 
 from __future__ import annotations
 
-import operator
 from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
@@ -141,13 +140,15 @@ class FaultCounters(BaseModel):
         return self.duplicate + self.out_of_order + self.nonfinite + self.bad_length + self.bad_time
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)
 class Estimate:
     """One published estimate; the first fields map 1:1 to ``RateMessage``.
 
     A plain frozen dataclass, not a pydantic model: one is made per output block, and
     every field is computed by the estimator as a value of its declared type, so
     validation would only cost time (the wire message, ``RateMessage``, validates).
+    The estimator makes its records with :meth:`from_values` (one mapping, no per-field
+    ``__init__`` work); its fields live in the instance ``__dict__`` for that reason.
     """
 
     gyro_id: str
@@ -188,16 +189,26 @@ class Estimate:
     sense_model: Literal["pilot", "assumed"] | None = None
     c1_est: float | None = None
 
+    @classmethod
+    def from_values(cls, values: dict[str, Any]) -> Estimate:
+        """The record holding ``values``: every field, each of its declared type (not
+        checked: the estimator's own records; ``values`` becomes the record's storage)."""
+        est = _new(cls)
+        _set(est, "__dict__", values)
+        return est
+
     def rate_fields(self) -> dict[str, Any]:
         """The ``RateMessage`` fields as a JSON-ready mapping."""
-        data = dict(zip(_MESSAGE_FIELDS, _message_values(self), strict=True))
+        data = self.__dict__.copy()
+        for name in _NOT_IN_MESSAGE:
+            del data[name]
         data["warnings"] = [w.as_dict() for w in self.warnings]
         return data
 
 
 _NOT_IN_MESSAGE = ("tau", "bias_88_rel", "domega_corr_dsigma2", "segment_seq_first")
-_MESSAGE_FIELDS = tuple(k for k in Estimate.__dataclass_fields__ if k not in _NOT_IN_MESSAGE)
-_message_values = operator.attrgetter(*_MESSAGE_FIELDS)
+_new = object.__new__
+_set = object.__setattr__
 
 
 @dataclass(frozen=True)
