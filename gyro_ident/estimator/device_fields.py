@@ -52,20 +52,18 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
         return [_with_pilot(e, _block_before(e.tau, known, done), prm, cfg) for e in estimates]
     q_nom = (1.0 + prm.sigma2) / prm.c2
     tau_mid = blocks.tau_mid.tolist()
-    a1s, p1s, a2s, p2s = (x.tolist() for x in (blocks.a1, blocks.psi1, blocks.a2,
-                                                blocks.psi2))
     var_a2 = blocks.var_a2.tolist()
     p, alpha2, c2 = prm.p, prm.alpha2, prm.c2
     g = (1.0 - prm.j4) * p
     s2_assumed, s2_std, tol_rel = prm.sigma2, cfg.sigma2_assumed_std, cfg.quadrature_tol_rel
     out = []
-    for e in estimates:
+    for e in estimates:  # e.a1, e.psi1, ... are its block's envelopes; var(a2) comes from it
         i = min(bisect_left(tau_mid, e.tau), len(tau_mid) - 1)
         # σ2 as the published estimate has it (the dynamic filter's state, which explains
         # the in-phase envelope with the parameters' kq): its quadrature is the assumed one
         s2 = e.sigma2_est if math.isfinite(e.sigma2_est) else s2_assumed
         tol = max(tol_rel * abs(e.omega_z), 3.0 * e.omega_z_std)
-        qb = quadrature_of_block(a1s[i], p1s[i], a2s[i], p2s[i], var_a2[i], p, g, alpha2,
+        qb = quadrature_of_block(e.a1, e.psi1, e.a2, e.psi2, var_a2[i], p, g, alpha2,
                                  s2, c2, s2_std, tol)
         warns = e.warnings
         if qb.ambiguous and not any(w.code in _NOT_STEADY for w in warns):

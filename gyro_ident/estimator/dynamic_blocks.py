@@ -30,13 +30,7 @@ import numpy as np
 from gyro_ident.estimator import dynamic as dyn
 from gyro_ident.estimator.demod import DemodBlocks
 from gyro_ident.estimator.identify import Identification
-from gyro_ident.estimator.quasistatic import (
-    BlockRate,
-    FoldCache,
-    block_columns,
-    fold_status,
-    make_estimate,
-)
+from gyro_ident.estimator.quasistatic import FoldCache, block_rows, fold_status, make_estimate
 from gyro_ident.estimator.state import (
     Estimate,
     EstimatorConfig,
@@ -172,31 +166,29 @@ def dynamic_estimates(
     blocks_before: int, fold_cache: FoldCache | None,
 ) -> tuple[list[Estimate], FoldCache | None]:
     """Published records of the blocks (every ``output_decimation``-th) from the filter."""
-    prm = seg.prm
+    prm, wcfg, k = seg.prm, cfg.warnings, cfg.output_decimation
     out: list[Estimate] = []
-    first_out = -blocks_before % cfg.output_decimation  # first block i with n_block % k == 0
+    first_out = -blocks_before % k  # first block i with n_block % k == 0
     if first_out >= b.size:
         return out, fold_cache
-    cols = block_columns(b, ident)
-    peaks = np.maximum(b.peak_phi, b.peak_theta).tolist()
-    table = rows.tolist()
-    a1s, w88s, wcs = cols["a1"], cols["omega_z_88"], cols["omega_z"]
-    for i in range(first_out, b.size, cfg.output_decimation):
-        n_block = blocks_before + i
-        vals = table[i]
+    sel = slice(first_out, None, k)  # the published blocks
+    peaks = np.maximum(b.peak_phi[sel], b.peak_theta[sel]).tolist()
+    n_block = blocks_before + first_out
+    for row, vals, peak in zip(block_rows(b, ident, sel), rows[sel].tolist(), peaks,
+                               strict=True):
         wz, s2 = vals[_I_WZ], vals[_I_S2]
-        a1 = a1s[i]
+        a1 = row[1]
         fold, fold_cache = fold_status(prm, cfg, a1, wz, s2, fold_cache)
-        warns = estimate_warnings(prm, cfg.warnings, a1=a1, sigma2=s2, omega_z=wz,
-                                  omega_z_88=w88s[i], peak=peaks[i], multivalued=fold)
+        warns = estimate_warnings(prm, wcfg, a1=a1, sigma2=s2, omega_z=wz,
+                                  omega_z_88=row[5], peak=peak, multivalued=fold)
         collapsed = bool(warns) and any(w.code == "drive_collapsed" for w in warns)
         for w in (settling_warning(vals, n_block, cfg), transient_warning(vals, cfg)):
             if w is not None:
                 warns.append(w)
         std = math.sqrt(max(vals[_I_VAR], 0.0))
-        rate = BlockRate(method="dynamic", z=wcs[i], r=math.nan, sigma2=s2)
         published = (wz, std, "none" if collapsed or not math.isfinite(wz) else "dynamic")
-        first = window_first if i == 0 else seq
-        out.append(make_estimate(st, seg, cols, i, rate, published, warns, seq, first,
+        first = window_first if n_block == blocks_before else seq
+        out.append(make_estimate(st, seg, row, row[7], s2, published, warns, seq, first,
                                  n_block == 0))
+        n_block += k
     return out, fold_cache

@@ -42,8 +42,8 @@ from gyro_ident.estimator.state import (
 from gyro_ident.estimator.warnings import EstimateWarning, estimate_warnings, jump_risk
 from gyro_ident.params import GyroParams
 
-__all__ = ["BlockRate", "block_columns", "block_estimates", "block_rate", "filter_block",
-           "fold_status", "make_estimate"]
+__all__ = ["BlockRate", "BlockRow", "block_estimates", "block_rate", "block_rows",
+           "filter_block", "fold_status", "make_estimate"]
 
 #: The exact jump-risk test (~0.2 s) runs at most once per this many blocks per gyro.
 FOLD_MIN_BLOCKS = 200
@@ -120,28 +120,33 @@ def published_rate(
     return wz, std, method
 
 
-#: Per-block columns a published record reads (Python lists, converted once per batch).
+#: Per-block values a published record reads (:func:`block_rows`), in this order.
 _COLUMNS = ("tau_mid", "a1", "a2", "psi1", "psi2")
 _IDENT_COLUMNS = ("omega_z_88", "omega_z_87", "omega_z", "domega_dsigma2", "domega88_dsigma2")
 
+#: One block's values of :data:`_COLUMNS` and :data:`_IDENT_COLUMNS` (Python floats).
+BlockRow = tuple[float, float, float, float, float, float, float, float, float, float]
 
-def block_columns(b: DemodBlocks, ident: Identification) -> dict[str, list[float]]:
-    """The columns of :data:`_COLUMNS` and :data:`_IDENT_COLUMNS` as lists of floats."""
-    cols = {k: getattr(b, k).tolist() for k in _COLUMNS}
-    cols.update({k: np.asarray(getattr(ident, k), dtype=float).tolist() for k in _IDENT_COLUMNS})
-    return cols
+
+def block_rows(b: DemodBlocks, ident: Identification, rows: slice = slice(None),
+               ) -> list[BlockRow]:
+    """The values of :data:`_COLUMNS` and :data:`_IDENT_COLUMNS` of the blocks ``rows``,
+    one tuple of floats per block (converted once per batch, not per record)."""
+    cols = [getattr(b, k)[rows].tolist() for k in _COLUMNS]
+    cols += [np.asarray(getattr(ident, k), dtype=float)[rows].tolist() for k in _IDENT_COLUMNS]
+    return list(zip(*cols, strict=True))
 
 
 def make_estimate(
-    st: GyroEstimatorState, seg: Segment, cols: dict[str, list[float]], i: int,
-    rate: BlockRate, published: tuple[float, float, str], warns: list[EstimateWarning],
-    seq: int, first: int, jumped: bool,
+    st: GyroEstimatorState, seg: Segment, row: BlockRow, raw: float, sigma2: float,
+    published: tuple[float, float, str], warns: list[EstimateWarning], seq: int, first: int,
+    jumped: bool,
 ) -> Estimate:
-    """The published record of block ``i`` (``cols`` from :func:`block_columns`)."""
+    """The published record of a block (``row`` from :func:`block_rows`; ``raw`` its own
+    rate, ``sigma2`` its σ2)."""
     omega1 = seg.prm.omega1_rad_s
-    tau = cols["tau_mid"][i]
+    tau, a1, a2, psi1, psi2, w88, w87, wc, dwc, d88 = row
     wz, std, method = published
-    w88, wc = cols["omega_z_88"][i], cols["omega_z"][i]
     bias = w88 - wc
     isfinite = math.isfinite
     return Estimate.from_values({  # the fields in their declared order
@@ -149,17 +154,17 @@ def make_estimate(
         "t": tau / omega1 if omega1 else tau,
         "omega_z": wz, "omega_z_rad_s": wz * omega1 if omega1 else None,
         "omega_z_std": std if isfinite(std) else 1.0,
-        "a1": cols["a1"][i], "a2": cols["a2"][i], "psi1": cols["psi1"][i],
-        "psi2": cols["psi2"][i], "sigma2_est": rate.sigma2, "method": method,
-        "warnings": warns, "time_unit": "s" if omega1 else "tau",
+        "a1": a1, "a2": a2, "psi1": psi1, "psi2": psi2, "sigma2_est": sigma2,
+        "method": method, "warnings": warns, "time_unit": "s" if omega1 else "tau",
         "omega_z_88": w88 if isfinite(w88) else 0.0,
-        "omega_z_87": _finite(cols["omega_z_87"][i]),
+        "omega_z_87": w87 if isfinite(w87) else 0.0,
         "omega_z_corrected": wc if isfinite(wc) else 0.0,
-        "omega_z_raw": _finite(rate.z), "sigma2_bias": _finite(bias),
-        "domega_dsigma2": _finite(cols["domega88_dsigma2"][i]),
+        "omega_z_raw": raw if isfinite(raw) else 0.0,
+        "sigma2_bias": bias if isfinite(bias) else 0.0,
+        "domega_dsigma2": d88 if isfinite(d88) else 0.0,
         "window_start_seq": first, "n_samples": seg.demod.block_len, "kalman_reset": jumped,
         "tau": tau, "bias_88_rel": _finite(bias / abs(wc)) if wc else 0.0,
-        "domega_corr_dsigma2": _finite(cols["domega_dsigma2"][i]),
+        "domega_corr_dsigma2": dwc if isfinite(dwc) else 0.0,
         "segment_seq_first": seg.seq_first,
         **_DEVICE_DEFAULTS,
     })
@@ -184,7 +189,7 @@ def block_estimates(
     out: list[Estimate] = []
     kal = seg.kalman
     fold_cache = st.fold_cache
-    cols = block_columns(b, ident)
+    rows = block_rows(b, ident)
     for i in range(b.size):
         a1 = float(b.a1[i])
         rate = block_rate(ident, b, i, cfg.method)
@@ -209,7 +214,8 @@ def block_estimates(
             continue
         published = published_rate(kal, rate, method, cfg)
         first = window_first if i == 0 else seq
-        out.append(make_estimate(st, seg, cols, i, rate, published, warns, seq, first, jumped))
+        out.append(make_estimate(st, seg, rows[i], rate.z, rate.sigma2, published, warns, seq,
+                                 first, jumped))
     return replace(seg, kalman=kal), counters, out, fold_cache
 
 
