@@ -55,16 +55,17 @@ formula at fixed measurements: −ωz/(σ2 − 2) for ``msm``, 0 for ``linear``.
 
 Implementation
 --------------
-(61), (63) and the sensitivity are evaluated per measurement in compiled scalar
-functions (:func:`_sense_point`, :func:`_sensitivity_point`; one fused loop in
-:func:`identify`), which perform the arithmetic in the order numpy evaluates the same
-array expressions: a handful of blocks per chunk made the ~80 numpy calls of the array
-form cost more than the numbers. cos Δ, sin Δ, cos 2Δ, sin 2Δ come from numpy
-(:func:`_trig`), so the results are those of the array form, bit for bit.
+(61), (63), the sensitivity, (88) and (87) (:func:`~gyro_ident.model.identification.rate_88`,
+:func:`~gyro_ident.model.identification.rate_87`, compiled) are evaluated per
+measurement in one compiled loop (:func:`_identify_kernel`), whose arithmetic is in the
+order numpy evaluates the same array expressions: a handful of blocks per chunk made
+the ~80 numpy calls of the array form cost more than the numbers. cos Δ, sin Δ, cos 2Δ,
+sin 2Δ are the C library's (:func:`_trig`), as numpy's float64 cos and sin are.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -73,7 +74,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gyro_ident.model.coefficients import slow_flow_coefficients
-from gyro_ident.model.identification import omega_z_87, omega_z_88
+from gyro_ident.model.identification import omega_z_87, omega_z_88, rate_87, rate_88
 from gyro_ident.params import GyroParams
 
 __all__ = ["Identification", "identify", "omega_z_87", "omega_z_88", "sensitivity_88"]
@@ -99,10 +100,16 @@ def _k(prm: GyroParams) -> float:
     return 8.0 * float(slow_flow_coefficients(prm, omega_z=1.0, sigma2=0.0).K2)
 
 
-def _trig(dpsi: Real) -> tuple[Real, Real, Real, Real]:
-    """cos Δ, sin Δ, cos 2Δ, sin 2Δ (numpy's, so that every caller sees the same values)."""
+#: (88) and (87) of :mod:`gyro_ident.model.identification`, compiled for the kernel.
+_rate_88 = numba.njit(cache=True, nogil=True, error_model="numpy")(rate_88)
+_rate_87 = numba.njit(cache=True, nogil=True, error_model="numpy")(rate_87)
+
+
+@numba.njit(cache=True, nogil=True)
+def _trig(dpsi: float) -> tuple[float, float, float, float]:  # pragma: no cover - jitted
+    """cos Δ, sin Δ, cos 2Δ, sin 2Δ."""
     d2 = 2.0 * dpsi
-    return np.cos(dpsi), np.sin(dpsi), np.cos(d2), np.sin(d2)
+    return math.cos(dpsi), math.sin(dpsi), math.cos(d2), math.sin(d2)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -145,33 +152,42 @@ def _sensitivity_point(a1: float, a2: float, c: float, s: float, c2d: float, s2d
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _sensitivity_kernel(a1: Real, a2: Real, c: Real, s: Real, c2d: Real, s2d: Real, wz: Real,
-                        s2: Real, j4: float, c2: float, al2: float, s1: float, kk: float,
+def _sensitivity_kernel(a1: Real, a2: Real, dpsi: Real, wz: Real, s2: Real, j4: float,
+                        c2: float, al2: float, s1: float, kk: float,
                         out: Real) -> None:  # pragma: no cover - jitted
     """:func:`_sensitivity_point` over 1-D inputs."""
     for i in range(a1.shape[0]):
-        out[i] = _sensitivity_point(a1[i], a2[i], c[i], s[i], c2d[i], s2d[i], wz[i], s2[i],
-                                    j4, c2, al2, s1, kk)
+        c, s, c2d, s2d = _trig(dpsi[i])
+        out[i] = _sensitivity_point(a1[i], a2[i], c, s, c2d, s2d, wz[i], s2[i], j4, c2, al2,
+                                    s1, kk)
+
+
+#: Rows of :func:`_identify_kernel`'s output.
+_ROW_WZ, _ROW_S2, _ROW_DWZ, _ROW_D88, _ROW_88, _ROW_87 = range(6)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _identify_kernel(a1: Real, a2: Real, c: Real, s: Real, c2d: Real, s2d: Real, j4: float,
-                     c2: float, alpha2: float, sigma1: float, kk: float, passes: int,
-                     linear: bool, out: Real) -> None:  # pragma: no cover - jitted
-    """Rows of ``out``: ωz, σ2, ∂ωz/∂σ2 of the corrected formula, dω88/dσ2 (1-D inputs)."""
+def _identify_kernel(a1: Real, a2: Real, dpsi: Real, j4: float, c2: float, alpha2: float,
+                     sigma1: float, sigma2: float, kk: float, passes: int, linear: bool,
+                     out: Real) -> None:  # pragma: no cover - jitted
+    """Rows of ``out`` (1-D inputs): ωz, σ2, ∂ωz/∂σ2 of the corrected formula, dω88/dσ2,
+    (88) and (87) with the nominal ``sigma2``."""
     for i in range(a1.shape[0]):
-        big_p, wz, s2 = _sense_point(a1[i], a2[i], c[i], s[i], c2d[i], s2d[i], j4, c2,
-                                     alpha2, sigma1, kk, passes)
+        c, s, c2d, s2d = _trig(dpsi[i])
+        big_p, wz, s2 = _sense_point(a1[i], a2[i], c, s, c2d, s2d, j4, c2, alpha2, sigma1,
+                                     kk, passes)
         if linear:
             wz = -0.5 * big_p  # exact linear forced response: no (σ2 − 2) factor
-            out[2, i] = 0.0
+            out[_ROW_DWZ, i] = 0.0
         else:
-            out[2, i] = -wz / (s2 - 2.0)
-        out[0, i] = wz
-        out[1, i] = s2
+            out[_ROW_DWZ, i] = -wz / (s2 - 2.0)
+        out[_ROW_WZ, i] = wz
+        out[_ROW_S2, i] = s2
         # the sensitivity of the device at the operating point (ωz as published)
-        out[3, i] = _sensitivity_point(a1[i], a2[i], c[i], s[i], c2d[i], s2d[i], wz, s2, j4,
-                                       c2, alpha2, sigma1, kk)
+        out[_ROW_D88, i] = _sensitivity_point(a1[i], a2[i], c, s, c2d, s2d, wz, s2, j4, c2,
+                                              alpha2, sigma1, kk)
+        out[_ROW_88, i] = _rate_88(a1[i], a2[i], c2)  # (88)
+        out[_ROW_87, i] = _rate_87(a1[i], a2[i], c, c2, sigma2)  # (87)
 
 
 def _run_kernel(a1: ArrayLike, a2: ArrayLike, dpsi: ArrayLike, prm: GyroParams, passes: int,
@@ -182,8 +198,8 @@ def _run_kernel(a1: ArrayLike, a2: ArrayLike, dpsi: ArrayLike, prm: GyroParams, 
         b1, b2, bd = np.broadcast_arrays(b1, b2, bd)
     shape = b1.shape
     f1, f2, fd = (np.ascontiguousarray(x).reshape(-1) for x in (b1, b2, bd))
-    out = np.empty((4, f1.size))
-    _identify_kernel(f1, f2, *_trig(fd), prm.j4, prm.c2, prm.alpha2, prm.sigma1, _k(prm),
+    out = np.empty((6, f1.size))
+    _identify_kernel(f1, f2, fd, prm.j4, prm.c2, prm.alpha2, prm.sigma1, prm.sigma2, _k(prm),
                      passes, coriolis == "linear", out)
     return out, shape
 
@@ -210,8 +226,8 @@ def sensitivity_88(
                                    for x in (a1, a2, dpsi, omega_z, sigma2)))
     f1, f2, fd, fw, fs = (np.ascontiguousarray(x).reshape(-1) for x in arrays)
     out = np.empty(f1.size)
-    _sensitivity_kernel(f1, f2, *_trig(fd), fw, fs, prm.j4, prm.c2, prm.alpha2, prm.sigma1,
-                        _k(prm), out)
+    _sensitivity_kernel(f1, f2, fd, fw, fs, prm.j4, prm.c2, prm.alpha2, prm.sigma1, _k(prm),
+                        out)
     return out.reshape(arrays[0].shape)
 
 
@@ -224,12 +240,7 @@ def identify(
     ``prm.sigma2`` is used only by (87) (the nominal detuning); the corrected estimate
     does not use it.
     """
-    a1 = np.asarray(a1, dtype=float)
-    a2 = np.asarray(a2, dtype=float)
-    d = np.asarray(dpsi, dtype=float)
-    w88 = omega_z_88(a1, a2, prm.c2)  # (88)
-    w87 = omega_z_87(a1, a2, d, prm.c2, prm.sigma2)  # (87)
-    out, shape = _run_kernel(a1, a2, d, prm, 3, coriolis)
-    wz, s2, dwz, d88 = (row.reshape(shape) for row in out)
+    out, shape = _run_kernel(a1, a2, dpsi, prm, 3, coriolis)
+    wz, s2, dwz, d88, w88, w87 = (row.reshape(shape) for row in out)
     return Identification(omega_z_88=w88, omega_z_87=w87, omega_z=wz, sigma2=s2,
                           domega_dsigma2=dwz, domega88_dsigma2=d88)

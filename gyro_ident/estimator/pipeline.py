@@ -258,9 +258,8 @@ def _feed(
     if not blocks.size:
         seg = replace(seg, demod=demod, window_seq_first=pending_first)
     else:
-        with np.errstate(all="ignore"):
-            ident = identify(blocks.a1, blocks.a2, blocks.psi1 - blocks.psi2, seg.prm,
-                             coriolis=cfg.coriolis)
+        ident = identify(blocks.a1, blocks.a2, blocks.psi1 - blocks.psi2, seg.prm,
+                         coriolis=cfg.coriolis)
         dyn_state, rows = _run_filter(seg, blocks, ident, cfg, inject)
         if cfg.method == "dynamic":
             estimates, fold = dynamic_estimates(st, seg, blocks, ident, rows, seq, window_first,
