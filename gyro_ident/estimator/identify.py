@@ -66,8 +66,9 @@ sin 2Δ are the C library's (:func:`_trig`), as numpy's float64 cos and sin are.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, cast
 
 import numba
 import numpy as np
@@ -101,8 +102,10 @@ def _k(prm: GyroParams) -> float:
 
 
 #: (88) and (87) of :mod:`gyro_ident.model.identification`, compiled for the kernel.
-_rate_88 = numba.njit(cache=True, nogil=True, error_model="numpy")(rate_88)
-_rate_87 = numba.njit(cache=True, nogil=True, error_model="numpy")(rate_87)
+_rate_88 = cast(Callable[..., float],
+                numba.njit(cache=True, nogil=True, error_model="numpy")(rate_88))
+_rate_87 = cast(Callable[..., float],
+                numba.njit(cache=True, nogil=True, error_model="numpy")(rate_87))
 
 
 @numba.njit(cache=True, nogil=True)
