@@ -56,7 +56,8 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
     p, alpha2, c2 = prm.p, prm.alpha2, prm.c2
     g = (1.0 - prm.j4) * p
     s2_assumed, s2_std, tol_rel = prm.sigma2, cfg.sigma2_assumed_std, cfg.quadrature_tol_rel
-    out = []
+    assumed = {"c2_est": c2, "c2_std": 0.0, "q_factor": q_nom, "q_factor_std": 0.0,
+               "sense_model": "assumed"}  # the same for every estimate of the chunk
     for e in estimates:  # e.a1, e.psi1, ... are its block's envelopes; var(a2) comes from it
         i = min(bisect_left(tau_mid, e.tau), len(tau_mid) - 1)
         # σ2 as the published estimate has it (the dynamic filter's state, which explains
@@ -72,10 +73,12 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
                 f"no pilot tone: a σ2 error of {cfg.sigma2_assumed_std:.2g} moves "
                 f"{qb.bias:.3g} of the quadrature {qb.quadrature:.3g} into ωz (the "
                 "parameters' σ2 and kq are what separate them)", qb.bias)]
-        out.append(_complete(e, warnings=warns, quadrature=qb.quadrature,
-                             quadrature_std=qb.quadrature_std, c2_est=c2, c2_std=0.0,
-                             q_factor=q_nom, q_factor_std=0.0, sense_model="assumed"))
-    return out
+        values = e.__dict__  # completed in place (see _complete)
+        values["warnings"] = warns
+        values["quadrature"] = qb.quadrature
+        values["quadrature_std"] = qb.quadrature_std
+        values.update(assumed)
+    return estimates
 
 
 def _complete(e: Estimate, **values: Any) -> Estimate:

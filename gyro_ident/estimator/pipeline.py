@@ -27,6 +27,7 @@ import math
 from dataclasses import fields, replace
 from typing import Any, TypeVar
 
+import numba
 import numpy as np
 
 from gyro_ident.errors import ParameterError
@@ -54,6 +55,7 @@ from gyro_ident.estimator.state import (
     Method,
     Segment,
     SignalLike,
+    evolve,
     initial_state,
 )
 from gyro_ident.params import GyroParams
@@ -198,9 +200,21 @@ def _sample_arrays(
     if (drive is None or sense is None or drive.size != sense.size or drive.size == 0
             or drive.size > cfg.max_chunk_samples):
         return _reject(st, "bad_length", f"bad sample arrays in seq {seq}", seq)
-    if not (np.isfinite(drive).all() and np.isfinite(sense).all()):
+    if not _all_finite(drive, sense):
         return _reject(st, "nonfinite", f"NaN/Inf samples in seq {seq}", seq)
     return drive, sense
+
+
+@numba.njit(cache=True, nogil=True)
+def _all_finite(x: np.ndarray, y: np.ndarray) -> bool:  # pragma: no cover - jitted
+    """Whether every sample of ``x`` and ``y`` is finite (one pass, no temporaries)."""
+    for v in x:
+        if not math.isfinite(v):
+            return False
+    for v in y:
+        if not math.isfinite(v):
+            return False
+    return True
 
 
 def _continue_segment(
@@ -264,8 +278,8 @@ def _feed(
         if cfg.method == "dynamic":
             estimates, fold = dynamic_estimates(st, seg, blocks, ident, rows, seq, window_first,
                                                 cfg, seg.blocks_seen, fold)
-            seg = replace(seg, demod=demod, window_seq_first=pending_first, dynamic=dyn_state,
-                          blocks_seen=seg.blocks_seen + blocks.size)
+            seg = evolve(seg, demod=demod, window_seq_first=pending_first, dynamic=dyn_state,
+                         blocks_seen=seg.blocks_seen + blocks.size)
         else:
             seg = replace(seg, demod=demod, window_seq_first=pending_first, dynamic=dyn_state)
             extra = [[w] if (w := transient_warning(row, cfg)) else [] for row in rows]
@@ -275,7 +289,7 @@ def _feed(
         estimates = attach_device_fields(estimates, seg, blocks, cfg, known, done, effort)
     counters = counters.bump(received=1, accepted=1, samples=int(drive.size),
                              estimates=len(estimates))
-    st = replace(st, last_seq=seq, next_tau=tau0 + drive.size * dtau, dtau=dtau, segment=seg,
+    st = evolve(st, last_seq=seq, next_tau=tau0 + drive.size * dtau, dtau=dtau, segment=seg,
                  counters=counters, fold_cache=fold, last=estimates[-1] if estimates else st.last)
     return st, estimates
 

@@ -8,7 +8,7 @@ and replayed.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Literal, Protocol
+from typing import Any, Literal, Protocol, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -34,10 +34,12 @@ __all__ = [
     "Method",
     "Segment",
     "SignalLike",
+    "evolve",
     "initial_state",
 ]
 
 Method = Literal["dynamic", "corrected", "87", "88"]  # = METHODS (test)
+_Record = TypeVar("_Record", "Segment", "GyroEstimatorState")
 
 
 class EstimatorConfig(BaseModel):
@@ -209,6 +211,19 @@ class Estimate:
 _NOT_IN_MESSAGE = ("tau", "bias_88_rel", "domega_corr_dsigma2", "segment_seq_first")
 _new = object.__new__
 _set = object.__setattr__
+
+
+def evolve(record: _Record, **changes: Any) -> _Record:
+    """``dataclasses.replace`` for the frozen records of this module that hold their
+    fields in the instance ``__dict__`` and have no ``__post_init__`` (:class:`Segment`,
+    :class:`GyroEstimatorState`): a copy of that dict with ``changes``, without running
+    ``__init__`` again (twice per chunk; ``replace`` cost 2 µs each)."""
+    unknown = changes.keys() - record.__dataclass_fields__.keys()
+    if unknown:
+        raise TypeError(f"{type(record).__name__} has no field {sorted(unknown)[0]!r}")
+    out = _new(type(record))
+    _set(out, "__dict__", {**record.__dict__, **changes})
+    return out
 
 
 @dataclass(frozen=True)

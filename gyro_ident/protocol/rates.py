@@ -21,8 +21,7 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 from pydantic import ValidationError
 
@@ -46,9 +45,8 @@ class EstimateLike(Protocol):
         ...
 
 
-@dataclass(frozen=True)
-class RateConversion:
-    """Outcome of :func:`rate_message`.
+class RateConversion(NamedTuple):
+    """Outcome of :func:`rate_message` (a named tuple: one is made per estimate).
 
     Attributes
     ----------
