@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
+from gyro_ident.estimator.pipeline import Chunk, Estimate, EstimatorConfig, initial_state, step
 from gyro_ident.estimator.signals import steady_signals
 from gyro_ident.estimator.warnings import WarningConfig, estimate_warnings, jump_risk
 from gyro_ident.params import preset
@@ -52,6 +52,21 @@ def test_set5_recovered_and_quiet(set5_signals):
     assert abs(ests[-1].omega_z / prm.omega_z - 1) < 1e-6
     assert all(not e.warnings for e in ests)  # σ2 = 0, single-valued: no warning
     assert state.counters.accepted == 12 and state.counters.gaps == 0
+
+
+@pytest.mark.parametrize("method", ["dynamic", "corrected"])
+def test_records_hold_every_field(set5_signals, method):
+    """The records are made from one mapping (Estimate.from_values) that ``rate_fields``
+    copies: each must hold every declared field, the device errors included, and equal
+    the record the dataclass constructor makes from the same values."""
+    prm, tau, phi, theta = set5_signals[0.0]
+    _, ests = _feed(_cfg(prm, method=method, window_periods=5.0), tau[:20_000],
+                    phi[:20_000], theta[:20_000])
+    assert ests
+    for e in ests:
+        assert list(vars(e)) == list(Estimate.__dataclass_fields__)
+        assert Estimate(**vars(e)) == e
+        assert e.sense_model == "assumed" and e.c1_est is None  # set by device_fields
 
 
 def test_sigma2_warning_fires_and_rate_corrected(set5_signals):

@@ -196,11 +196,13 @@ def _identify_kernel(a1: Real, a2: Real, dpsi: Real, j4: float, c2: float, alpha
 def _run_kernel(a1: ArrayLike, a2: ArrayLike, dpsi: ArrayLike, prm: GyroParams, passes: int,
                 coriolis: Coriolis) -> tuple[Real, tuple[int, ...]]:
     """:func:`_identify_kernel` on the broadcast inputs: (rows, shape)."""
-    b1, b2, bd = (np.asarray(x, dtype=float) for x in (a1, a2, dpsi))
-    if not (b1.ndim == 1 and b1.shape == b2.shape == bd.shape):  # the pipeline's case
-        b1, b2, bd = np.broadcast_arrays(b1, b2, bd)
-    shape = b1.shape
-    f1, f2, fd = (np.ascontiguousarray(x).reshape(-1) for x in (b1, b2, bd))
+    f1, f2, fd = np.asarray(a1, dtype=float), np.asarray(a2, dtype=float), np.asarray(
+        dpsi, dtype=float)
+    shape = f1.shape
+    if not (f1.ndim == 1 and f1.shape == f2.shape == fd.shape):  # not the pipeline's case
+        b1, b2, bd = np.broadcast_arrays(f1, f2, fd)
+        shape = b1.shape
+        f1, f2, fd = (np.ascontiguousarray(x).reshape(-1) for x in (b1, b2, bd))
     out = np.empty((6, f1.size))
     _identify_kernel(f1, f2, fd, prm.j4, prm.c2, prm.alpha2, prm.sigma1, prm.sigma2, _k(prm),
                      passes, coriolis == "linear", out)
@@ -244,6 +246,6 @@ def identify(
     does not use it.
     """
     out, shape = _run_kernel(a1, a2, dpsi, prm, 3, coriolis)
-    wz, s2, dwz, d88, w88, w87 = (row.reshape(shape) for row in out)
+    wz, s2, dwz, d88, w88, w87 = out if len(shape) == 1 else (row.reshape(shape) for row in out)
     return Identification(omega_z_88=w88, omega_z_87=w87, omega_z=wz, sigma2=s2,
                           domega_dsigma2=dwz, domega88_dsigma2=d88)

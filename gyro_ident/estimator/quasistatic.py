@@ -19,8 +19,7 @@ filter of :mod:`gyro_ident.estimator.kalman`) and :func:`make_estimate` (the pub
 from __future__ import annotations
 
 import math
-from dataclasses import MISSING, dataclass, replace
-from typing import Any
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -166,15 +165,10 @@ def make_estimate(
         "tau": tau, "bias_88_rel": _finite(bias / abs(wc)) if wc else 0.0,
         "domega_corr_dsigma2": dwc if isfinite(dwc) else 0.0,
         "segment_seq_first": seg.seq_first,
-        **_DEVICE_DEFAULTS,
+        # the device errors, set by gyro_ident.estimator.device_fields
+        "quadrature": None, "quadrature_std": None, "c2_est": None, "c2_std": None,
+        "q_factor": None, "q_factor_std": None, "sense_model": None, "c1_est": None,
     })
-
-
-#: The fields with a default (the device errors, which
-#: :mod:`gyro_ident.estimator.device_fields` sets afterwards), at that default.
-_DEVICE_DEFAULTS: dict[str, Any] = {
-    name: f.default for name, f in Estimate.__dataclass_fields__.items()
-    if f.default is not MISSING}
 
 
 def block_estimates(
