@@ -34,9 +34,9 @@ summation order per block (BLAS would change its order with the number of rows),
 the output is bit-identical for any chunking. The fit of every block of a chunk (the 2×2
 solve, residual, amplitude and phase, its time stamps) runs in the same compiled pass
 (:func:`_fit_kernel`); only arctan2 is numpy's (its SIMD form, which a compiled loop
-would not reproduce bit for bit). The 2×2 solve (X, Y) = (ΣxC, ΣxS) G⁻¹ is written as
-the fused multiply-add the BLAS product of the former array form used, so the values
-are those of that form to the last bit.
+would not reproduce bit for bit). The 2×2 solve (X, Y) = (ΣxC, ΣxS) G⁻¹ takes one fused
+multiply-add per coefficient, as OpenBLAS's matrix product does on x86-64, so that
+(X, Y) equal numpy's ``sums @ G⁻¹`` there to the last bit.
 
 Reference phase: τ comes from the sample times (τ = ω1 t, or τ directly). If the time
 base has an unknown offset, Ψ1 and Ψ2 shift by the same angle: the identification uses
@@ -61,6 +61,8 @@ from llvmlite import ir
 from numba.core import types
 from numba.extending import intrinsic
 from numpy.typing import NDArray
+
+from gyro_ident.estimator.records import make_record
 
 __all__ = ["DemodBlocks", "DemodState", "block_length", "demod_init", "demod_step"]
 
@@ -238,7 +240,7 @@ def _fit_kernel(x1: Real, x2: Real, c: Real, s: Real, ginv: Real, block0: int,
                 rss = 0.0
             w[_W_X + ch, j] = x
             w[_W_Y + ch, j] = y
-            w[_W_A1 + ch, j] = math.hypot(x, y)
+            w[_W_A1 + ch, j] = math.hypot(x, y)  # (59)
             w[_W_VAR1 + ch, j] = rss / dof * gain
             w[_W_PK1 + ch, j] = sums[b, 6 + ch]
 
@@ -271,11 +273,11 @@ def _blocks(state: DemodState, tab: _Table, rows: list[tuple[Real, Real]], first
                     half, end, state.p, col, w)
         col += x1.shape[0]
     _wrap_phases(np.arctan2(w[_W_Y:_W_Y + 2], w[_W_X:_W_X + 2]), w)
-    return DemodBlocks(
-        block=np.arange(first, first + nb, dtype=np.int64), tau_mid=w[_W_TAU_MID],
-        tau_end=w[_W_TAU_END], a1=w[_W_A1], psi1=w[_W_PSI1], a2=w[_W_A2], psi2=w[_W_PSI2],
-        var_a1=w[_W_VAR1], var_a2=w[_W_VAR2], peak_phi=w[_W_PK1], peak_theta=w[_W_PK2],
-    )
+    return make_record(DemodBlocks, {
+        "block": np.arange(first, first + nb, dtype=np.int64), "tau_mid": w[_W_TAU_MID],
+        "tau_end": w[_W_TAU_END], "a1": w[_W_A1], "psi1": w[_W_PSI1], "a2": w[_W_A2],
+        "psi2": w[_W_PSI2], "var_a1": w[_W_VAR1], "var_a2": w[_W_VAR2],
+        "peak_phi": w[_W_PK1], "peak_theta": w[_W_PK2]})
 
 
 def demod_step(

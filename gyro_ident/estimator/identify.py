@@ -74,6 +74,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gyro_ident.estimator.records import make_record
 from gyro_ident.model.coefficients import slow_flow_coefficients
 from gyro_ident.model.identification import omega_z_87, omega_z_88, rate_87, rate_88
 from gyro_ident.params import GyroParams
@@ -247,5 +248,6 @@ def identify(
     """
     out, shape = _run_kernel(a1, a2, dpsi, prm, 3, coriolis)
     wz, s2, dwz, d88, w88, w87 = out if len(shape) == 1 else (row.reshape(shape) for row in out)
-    return Identification(omega_z_88=w88, omega_z_87=w87, omega_z=wz, sigma2=s2,
-                          domega_dsigma2=dwz, domega88_dsigma2=d88)
+    return make_record(Identification, {
+        "omega_z_88": w88, "omega_z_87": w87, "omega_z": wz, "sigma2": s2,
+        "domega_dsigma2": dwz, "domega88_dsigma2": d88})

@@ -45,6 +45,7 @@ from gyro_ident.estimator.dynamic import OUT, DynamicState
 from gyro_ident.estimator.dynamic_blocks import dynamic_estimates, run_filter, transient_warning
 from gyro_ident.estimator.identify import Identification, identify
 from gyro_ident.estimator.quasistatic import block_estimates
+from gyro_ident.estimator.records import evolve
 from gyro_ident.estimator.state import (
     METHODS,
     Chunk,
@@ -55,7 +56,6 @@ from gyro_ident.estimator.state import (
     Method,
     Segment,
     SignalLike,
-    evolve,
     initial_state,
 )
 from gyro_ident.params import GyroParams

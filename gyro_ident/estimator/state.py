@@ -8,7 +8,7 @@ and replayed.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Literal, Protocol, TypeVar
+from typing import Any, Literal, Protocol
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -21,6 +21,7 @@ from gyro_ident.estimator.methods import (
     DEFAULT_WINDOW_PERIODS,
     METHODS,
 )
+from gyro_ident.estimator.records import make_record
 from gyro_ident.estimator.warnings import EstimateWarning, WarningConfig
 from gyro_ident.params import GyroParams
 
@@ -34,12 +35,10 @@ __all__ = [
     "Method",
     "Segment",
     "SignalLike",
-    "evolve",
     "initial_state",
 ]
 
 Method = Literal["dynamic", "corrected", "87", "88"]  # = METHODS (test)
-_Record = TypeVar("_Record", "Segment", "GyroEstimatorState")
 
 
 class EstimatorConfig(BaseModel):
@@ -195,9 +194,7 @@ class Estimate:
     def from_values(cls, values: dict[str, Any]) -> Estimate:
         """The record holding ``values``: every field, each of its declared type (not
         checked: the estimator's own records; ``values`` becomes the record's storage)."""
-        est = _new(cls)
-        _set(est, "__dict__", values)
-        return est
+        return make_record(cls, values)
 
     def rate_fields(self) -> dict[str, Any]:
         """The ``RateMessage`` fields as a JSON-ready mapping."""
@@ -209,21 +206,6 @@ class Estimate:
 
 
 _NOT_IN_MESSAGE = ("tau", "bias_88_rel", "domega_corr_dsigma2", "segment_seq_first")
-_new = object.__new__
-_set = object.__setattr__
-
-
-def evolve(record: _Record, **changes: Any) -> _Record:
-    """``dataclasses.replace`` for the frozen records of this module that hold their
-    fields in the instance ``__dict__`` and have no ``__post_init__`` (:class:`Segment`,
-    :class:`GyroEstimatorState`): a copy of that dict with ``changes``, without running
-    ``__init__`` again (twice per chunk; ``replace`` cost 2 µs each)."""
-    unknown = changes.keys() - record.__dataclass_fields__.keys()
-    if unknown:
-        raise TypeError(f"{type(record).__name__} has no field {sorted(unknown)[0]!r}")
-    out = _new(type(record))
-    _set(out, "__dict__", {**record.__dict__, **changes})
-    return out
 
 
 @dataclass(frozen=True)
