@@ -314,8 +314,8 @@ def demod_step(
         return replace(state, pending_phi=phi[stop:].copy(),
                        pending_theta=theta[stop:].copy(), table=tab), _empty_blocks()
     blocks = _blocks(state, tab, rows, state.next_block)
-    new_state = DemodState(p=state.p, dtau=state.dtau, tau_start=state.tau_start, block_len=m,
-                           next_block=state.next_block + blocks.size,
-                           pending_phi=phi[stop:].copy(), pending_theta=theta[stop:].copy(),
-                           table=tab)
+    new_state = make_record(DemodState, {
+        "p": state.p, "dtau": state.dtau, "tau_start": state.tau_start, "block_len": m,
+        "next_block": state.next_block + blocks.size, "pending_phi": phi[stop:].copy(),
+        "pending_theta": theta[stop:].copy(), "table": tab})
     return new_state, blocks

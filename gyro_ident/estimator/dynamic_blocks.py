@@ -93,8 +93,28 @@ def run_filter(
         start = 1
     if start < b.size:
         st, out[start:] = dyn.dynamic_run(
-            st, rows[start:], *_kernel_inputs(cfg.dynamic, prm, t_out, cfg.pilot is not None))
+            st, rows[start:], *_inputs_of(cfg.dynamic, prm, t_out, cfg.pilot is not None))
     return st, out
+
+
+#: :func:`_kernel_inputs` by the identity of its configuration and device (which a
+#: segment keeps): hashing the two pydantic models for the lru_cache cost 2 µs per chunk.
+#: Each entry holds the two objects, so that their ids cannot be reused while it exists.
+_BY_ID: dict[tuple[int, int, float, bool],
+             tuple[dyn.DynamicConfig, GyroParams, tuple[Real, Real, Real, Real]]] = {}
+
+
+def _inputs_of(dcfg: dyn.DynamicConfig, prm: GyroParams, t_out: float,
+               pilot: bool) -> tuple[Real, Real, Real, Real]:
+    key = (id(dcfg), id(prm), t_out, pilot)
+    hit = _BY_ID.get(key)
+    if hit is not None and hit[0] is dcfg and hit[1] is prm:
+        return hit[2]
+    inputs = _kernel_inputs(dcfg, prm, t_out, pilot)
+    if len(_BY_ID) >= 256:  # bounded like the lru_cache behind it
+        _BY_ID.clear()
+    _BY_ID[key] = (dcfg, prm, inputs)
+    return inputs
 
 
 @functools.lru_cache(maxsize=256)
