@@ -161,8 +161,8 @@ def _sums(x1: Real, x2: Real, c: Real, s: Real) -> Real:  # pragma: no cover - j
         for i0 in range(0, m4, 4):
             for k in range(4):
                 i = i0 + k
-                u = x1[b, i]
-                v = x2[b, i]
+                u = np.float64(x1[b, i])  # float32 samples too: the sums in float64
+                v = np.float64(x2[b, i])
                 acc[k, 0] += u * c[i]
                 acc[k, 1] += u * s[i]
                 acc[k, 2] += u * u
@@ -172,8 +172,8 @@ def _sums(x1: Real, x2: Real, c: Real, s: Real) -> Real:  # pragma: no cover - j
                 pk1 = max(pk1, abs(u))
                 pk2 = max(pk2, abs(v))
         for i in range(m4, m):
-            u = x1[b, i]
-            v = x2[b, i]
+            u = np.float64(x1[b, i])
+            v = np.float64(x2[b, i])
             acc[0, 0] += u * c[i]
             acc[0, 1] += u * s[i]
             acc[0, 2] += u * u
@@ -280,6 +280,13 @@ def _blocks(state: DemodState, tab: _Table, rows: list[tuple[Real, Real]], first
         "peak_phi": w[_W_PK1], "peak_theta": w[_W_PK2]})
 
 
+def _samples(x: Any) -> Real:
+    """``x`` as a float array: float32 kept (the kernel sums it in float64), else float64."""
+    if isinstance(x, np.ndarray) and x.dtype == np.float32:
+        return x
+    return np.asarray(x, dtype=float)
+
+
 def demod_step(
     state: DemodState, phi: Real, theta: Real, peaks: bool = False
 ) -> tuple[DemodState, DemodBlocks]:
@@ -293,8 +300,7 @@ def demod_step(
     """
     tab = state.table if state.table is not None else _table(state.p, state.dtau, state.block_len)
     m = state.block_len
-    phi = np.asarray(phi, dtype=float)
-    theta = np.asarray(theta, dtype=float)
+    phi, theta = _samples(phi), _samples(theta)
     rows: list[tuple[Real, Real]] = []
     start = 0
     if state.n_pending:

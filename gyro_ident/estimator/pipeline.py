@@ -98,11 +98,18 @@ def _reject(st: GyroEstimatorState, kind: str, msg: str, seq: int | None) -> Gyr
 
 
 def _as_1d(x: Any) -> np.ndarray | None:
-    try:
-        arr = np.asarray(x, dtype=float)
-    except (TypeError, ValueError):
-        return None
-    return arr if arr.ndim == 1 else None
+    """``x`` as a 1-D float array (None if it is not one): native float32 or float64
+    arrays as they are (the demodulator computes in float64 from either, exactly the
+    same), anything else converted to float64."""
+    if not (isinstance(x, np.ndarray) and x.dtype in _NATIVE_FLOATS):
+        try:
+            x = np.asarray(x, dtype=float)
+        except (TypeError, ValueError):
+            return None
+    return x if x.ndim == 1 else None
+
+
+_NATIVE_FLOATS = (np.dtype(np.float32), np.dtype(np.float64))
 
 
 def step(
@@ -259,8 +266,9 @@ def _feed(
     if seg.device is not None and cfg.pilot is not None:
         # the pilot's lock-in; the rate demodulator gets the samples without the pilot
         known = seg.device.last
-        dev, drive, sense, done = device_step(seg.device, cfg.pilot, seg.prm, drive, sense,
-                                              p_chunk)
+        dev, drive, sense, done = device_step(seg.device, cfg.pilot, seg.prm,
+                                              drive.astype(float, copy=False),
+                                              sense.astype(float, copy=False), p_chunk)
         inject = injections(done)
         seg = replace(seg, device=dev)
     window_first = seg.window_seq_first if seg.demod.n_pending else seq
