@@ -89,3 +89,23 @@ def test_noise_variance_matches_white_noise():
     m = block_length(p, dtau, 20.0)
     np.testing.assert_allclose(np.mean(out[5]), 2 * sig**2 / m, rtol=0.05)  # 2σ²/M
     np.testing.assert_allclose(np.std(out[1]), np.sqrt(2 * sig**2 / m), rtol=0.15)
+
+
+def test_float32_samples_as_their_float64_values():
+    """The wire's float32 samples are demodulated without a float64 copy: the result is
+    that of the same samples converted to float64, bit for bit (a sum of squares taken in
+    float32 would differ), for any chunking and across a change of dtype mid-stream."""
+    rng = np.random.default_rng(7)
+    n = 30000
+    x = (1e-3 * rng.standard_normal(n)).astype(np.float32)
+    y = (1e-3 * rng.standard_normal(n)).astype(np.float32)
+    cuts = [0, 1, 997, 5000, 12345, 20000, n]
+    ref = _run(1.0003, 0.0937, 3.0, 7.3, x.astype(float), y.astype(float), cuts)
+    assert np.array_equal(_run(1.0003, 0.0937, 3.0, 7.3, x, y, cuts), ref)
+    st = demod_init(1.0003, 0.0937, 3.0, 7.3)
+    parts = []
+    for k, (a, b) in enumerate(itertools.pairwise(cuts)):
+        xs, ys = (x[a:b], y[a:b]) if k % 2 else (x[a:b].astype(float), y[a:b].astype(float))
+        st, bl = demod_step(st, xs, ys)
+        parts.append(np.stack([bl.tau_mid, bl.a1, bl.psi1, bl.a2, bl.psi2, bl.var_a1]))
+    assert np.array_equal(np.concatenate(parts, axis=1), ref)
