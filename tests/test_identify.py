@@ -117,3 +117,6 @@ def test_compiled_identification_equals_the_array_form_bit_for_bit(coriolis):
         assert np.array_equal(w, g)
     assert np.array_equal(wz, want[0]) and np.array_equal(s2, want[1])
     assert np.array_equal(sens, want[3])
+    # (88) and (87) (with the nominal σ2) as numpy evaluates them
+    assert np.array_equal(r.omega_z_88, a2 * prm.c2 / a1)
+    assert np.array_equal(r.omega_z_87, 2.0 * a2 * prm.c2 / ((prm.sigma2 - 2.0) * a1 * np.cos(d)))
