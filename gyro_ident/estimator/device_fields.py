@@ -54,20 +54,19 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
                 for e in estimates]
     q_nom = (1.0 + prm.sigma2) / prm.c2
     tau_mid = blocks.tau_mid.tolist()
-    a1s, p1s, a2s, p2s = (x.tolist() for x in (blocks.a1, blocks.psi1, blocks.a2,
-                                                blocks.psi2))
     var_a2 = blocks.var_a2.tolist()
     p, alpha2, c2 = prm.p, prm.alpha2, prm.c2
     g = (1.0 - prm.j4) * p
     s2_assumed, s2_std, tol_rel = prm.sigma2, cfg.sigma2_assumed_std, cfg.quadrature_tol_rel
-    out = []
-    for e in estimates:
+    assumed = {"c2_est": c2, "c2_std": 0.0, "q_factor": q_nom, "q_factor_std": 0.0,
+               "sense_model": "assumed"}  # the same for every estimate of the chunk
+    for e in estimates:  # e.a1, e.psi1, ... are its block's envelopes; var(a2) comes from it
         i = min(bisect_left(tau_mid, e.tau), len(tau_mid) - 1)
         # σ2 as the published estimate has it (the dynamic filter's state, which explains
         # the in-phase envelope with the parameters' kq): its quadrature is the assumed one
         s2 = e.sigma2_est if math.isfinite(e.sigma2_est) else s2_assumed
         tol = max(tol_rel * abs(e.omega_z), 3.0 * e.omega_z_std)
-        qb = quadrature_of_block(a1s[i], p1s[i], a2s[i], p2s[i], var_a2[i], p, g, alpha2,
+        qb = quadrature_of_block(e.a1, e.psi1, e.a2, e.psi2, var_a2[i], p, g, alpha2,
                                  s2, c2, s2_std, tol)
         warns = e.warnings
         if qb.ambiguous and not any(w.code in _NOT_STEADY for w in warns):
@@ -76,19 +75,20 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
                 f"no pilot tone: a σ2 error of {cfg.sigma2_assumed_std:.2g} moves "
                 f"{qb.bias:.3g} of the quadrature {qb.quadrature:.3g} into ωz (the "
                 "parameters' σ2 and kq are what separate them)", qb.bias)]
-        out.append(_complete(e, warnings=warns, quadrature=qb.quadrature,
-                             quadrature_std=qb.quadrature_std, c2_est=c2, c2_std=0.0,
-                             q_factor=q_nom, q_factor_std=0.0, sense_model="assumed"))
-    return out
+        values = e.__dict__  # completed in place (see _complete)
+        values["warnings"] = warns
+        values["quadrature"] = qb.quadrature
+        values["quadrature_std"] = qb.quadrature_std
+        values.update(assumed)
+    return estimates
 
 
 def _complete(e: Estimate, **values: Any) -> Estimate:
     """``e`` with ``values`` set. The records of this chunk were made by the pipeline a
     moment ago and nobody holds them yet, so they are completed in place rather than
     copied (``dataclasses.replace`` of the 35-field record cost 8 µs per estimate, half
-    the pipeline's per-estimate budget)."""
-    for name, value in values.items():
-        object.__setattr__(e, name, value)
+    the pipeline's per-estimate budget), in their storage (:meth:`Estimate.from_values`)."""
+    e.__dict__.update(values)
     return e
 
 
@@ -107,7 +107,7 @@ def _with_c1(estimates: list[Estimate], effort: float, prm: GyroParams) -> None:
                                 prm)  # (E11)
         except ParameterError:
             continue
-        object.__setattr__(e, "c1_est", c1)
+        e.__dict__["c1_est"] = c1
 
 
 def _block_before(tau: float, known: DeviceBlock | None, done: Sequence[DeviceBlock]

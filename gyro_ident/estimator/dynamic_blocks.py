@@ -24,18 +24,13 @@ import functools
 import math
 from collections.abc import Sequence
 
+import numba
 import numpy as np
 
 from gyro_ident.estimator import dynamic as dyn
 from gyro_ident.estimator.demod import DemodBlocks
 from gyro_ident.estimator.identify import Identification
-from gyro_ident.estimator.quasistatic import (
-    BlockRate,
-    FoldCache,
-    block_columns,
-    fold_status,
-    make_estimate,
-)
+from gyro_ident.estimator.quasistatic import FoldCache, block_rows, fold_status, make_estimate
 from gyro_ident.estimator.state import (
     Estimate,
     EstimatorConfig,
@@ -56,13 +51,26 @@ Real = np.ndarray
 
 def _block_matrix(b: DemodBlocks) -> Real:
     """Rows τ, Re Φ, Im Φ, Re Θ, Im Θ, var Φ, var Θ per block."""
-    phi = b.a1 * np.exp(-1j * b.psi1)
-    th = b.a2 * np.exp(-1j * b.psi2)
     out = np.empty((b.size, 7))
-    for k, col in enumerate((b.tau_mid, phi.real, phi.imag, th.real, th.imag, b.var_a1,
-                             b.var_a2)):
-        out[:, k] = col
+    _envelope_rows(b.tau_mid, b.a1, b.psi1, b.a2, b.psi2, b.var_a1, b.var_a2, out)
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _envelope_rows(tau: Real, a1: Real, psi1: Real, a2: Real, psi2: Real, var1: Real,
+                   var2: Real, out: Real) -> None:  # pragma: no cover - jitted
+    """:func:`_block_matrix`: Φ = a1 e^{−iΨ1}, Θ = a2 e^{−iΨ2} (59) as the complex product
+    of the real amplitude (imaginary part 0) and e^{−iΨ}, the terms in numpy's order."""
+    for i in range(a1.shape[0]):
+        c1, s1 = math.cos(-psi1[i]), math.sin(-psi1[i])
+        c2, s2 = math.cos(-psi2[i]), math.sin(-psi2[i])
+        out[i, 0] = tau[i]
+        out[i, 1] = a1[i] * c1 - 0.0 * s1  # Φ (59)
+        out[i, 2] = a1[i] * s1 + 0.0 * c1
+        out[i, 3] = a2[i] * c2 - 0.0 * s2  # Θ (59)
+        out[i, 4] = a2[i] * s2 + 0.0 * c2
+        out[i, 5] = var1[i]
+        out[i, 6] = var2[i]
 
 
 def run_filter(
@@ -85,8 +93,28 @@ def run_filter(
         start = 1
     if start < b.size:
         st, out[start:] = dyn.dynamic_run(
-            st, rows[start:], *_kernel_inputs(cfg.dynamic, prm, t_out, cfg.pilot is not None))
+            st, rows[start:], *_inputs_of(cfg.dynamic, prm, t_out, cfg.pilot is not None))
     return st, out
+
+
+#: :func:`_kernel_inputs` by the identity of its configuration and device (which a
+#: segment keeps): hashing the two pydantic models for the lru_cache cost 2 µs per chunk.
+#: Each entry holds the two objects, so that their ids cannot be reused while it exists.
+_BY_ID: dict[tuple[int, int, float, bool],
+             tuple[dyn.DynamicConfig, GyroParams, tuple[Real, Real, Real, Real]]] = {}
+
+
+def _inputs_of(dcfg: dyn.DynamicConfig, prm: GyroParams, t_out: float,
+               pilot: bool) -> tuple[Real, Real, Real, Real]:
+    key = (id(dcfg), id(prm), t_out, pilot)
+    hit = _BY_ID.get(key)
+    if hit is not None and hit[0] is dcfg and hit[1] is prm:
+        return hit[2]
+    inputs = _kernel_inputs(dcfg, prm, t_out, pilot)
+    if len(_BY_ID) >= 256:  # bounded like the lru_cache behind it
+        _BY_ID.clear()
+    _BY_ID[key] = (dcfg, prm, inputs)
+    return inputs
 
 
 @functools.lru_cache(maxsize=256)
@@ -159,31 +187,29 @@ def dynamic_estimates(
     blocks_before: int, fold_cache: FoldCache | None,
 ) -> tuple[list[Estimate], FoldCache | None]:
     """Published records of the blocks (every ``output_decimation``-th) from the filter."""
-    prm = seg.prm
+    prm, wcfg, k = seg.prm, cfg.warnings, cfg.output_decimation
     out: list[Estimate] = []
-    first_out = -blocks_before % cfg.output_decimation  # first block i with n_block % k == 0
+    first_out = -blocks_before % k  # first block i with n_block % k == 0
     if first_out >= b.size:
         return out, fold_cache
-    cols = block_columns(b, ident)
-    peaks = np.maximum(b.peak_phi, b.peak_theta).tolist()
-    table = rows.tolist()
-    a1s, w88s, wcs = cols["a1"], cols["omega_z_88"], cols["omega_z"]
-    for i in range(first_out, b.size, cfg.output_decimation):
-        n_block = blocks_before + i
-        vals = table[i]
+    sel = slice(first_out, None, k)  # the published blocks
+    peaks = np.maximum(b.peak_phi[sel], b.peak_theta[sel]).tolist()
+    n_block = blocks_before + first_out
+    for row, vals, peak in zip(block_rows(b, ident, sel), rows[sel].tolist(), peaks,
+                               strict=True):
         wz, s2 = vals[_I_WZ], vals[_I_S2]
-        a1 = a1s[i]
+        a1 = row[1]
         fold, fold_cache = fold_status(prm, cfg, a1, wz, s2, fold_cache)
-        warns = estimate_warnings(prm, cfg.warnings, a1=a1, sigma2=s2, omega_z=wz,
-                                  omega_z_88=w88s[i], peak=peaks[i], multivalued=fold)
+        warns = estimate_warnings(prm, wcfg, a1=a1, sigma2=s2, omega_z=wz,
+                                  omega_z_88=row[5], peak=peak, multivalued=fold)
         collapsed = bool(warns) and any(w.code == "drive_collapsed" for w in warns)
         for w in (settling_warning(vals, n_block, cfg), transient_warning(vals, cfg)):
             if w is not None:
                 warns.append(w)
         std = math.sqrt(max(vals[_I_VAR], 0.0))
-        rate = BlockRate(method="dynamic", z=wcs[i], r=math.nan, sigma2=s2)
         published = (wz, std, "none" if collapsed or not math.isfinite(wz) else "dynamic")
-        first = window_first if i == 0 else seq
-        out.append(make_estimate(st, seg, cols, i, rate, published, warns, seq, first,
+        first = window_first if n_block == blocks_before else seq
+        out.append(make_estimate(st, seg, row, row[7], s2, published, warns, seq, first,
                                  n_block == 0))
+        n_block += k
     return out, fold_cache

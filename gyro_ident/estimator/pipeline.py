@@ -27,6 +27,7 @@ import math
 from dataclasses import fields, replace
 from typing import Any, TypeVar
 
+import numba
 import numpy as np
 
 from gyro_ident.errors import ParameterError
@@ -44,6 +45,7 @@ from gyro_ident.estimator.dynamic import OUT, DynamicState
 from gyro_ident.estimator.dynamic_blocks import dynamic_estimates, run_filter, transient_warning
 from gyro_ident.estimator.identify import Identification, identify
 from gyro_ident.estimator.quasistatic import block_estimates
+from gyro_ident.estimator.records import evolve
 from gyro_ident.estimator.state import (
     METHODS,
     Chunk,
@@ -96,11 +98,18 @@ def _reject(st: GyroEstimatorState, kind: str, msg: str, seq: int | None) -> Gyr
 
 
 def _as_1d(x: Any) -> np.ndarray | None:
-    try:
-        arr = np.asarray(x, dtype=float)
-    except (TypeError, ValueError):
-        return None
-    return arr if arr.ndim == 1 else None
+    """``x`` as a 1-D float array (None if it is not one): native float32 or float64
+    arrays as they are (the demodulator computes in float64 from either, exactly the
+    same), anything else converted to float64."""
+    if not (isinstance(x, np.ndarray) and x.dtype in _NATIVE_FLOATS):
+        try:
+            x = np.asarray(x, dtype=float)
+        except (TypeError, ValueError):
+            return None
+    return x if x.ndim == 1 else None
+
+
+_NATIVE_FLOATS = (np.dtype(np.float32), np.dtype(np.float64))
 
 
 def step(
@@ -198,9 +207,21 @@ def _sample_arrays(
     if (drive is None or sense is None or drive.size != sense.size or drive.size == 0
             or drive.size > cfg.max_chunk_samples):
         return _reject(st, "bad_length", f"bad sample arrays in seq {seq}", seq)
-    if not (np.isfinite(drive).all() and np.isfinite(sense).all()):
+    if not _all_finite(drive, sense):
         return _reject(st, "nonfinite", f"NaN/Inf samples in seq {seq}", seq)
     return drive, sense
+
+
+@numba.njit(cache=True, nogil=True)
+def _all_finite(x: np.ndarray, y: np.ndarray) -> bool:  # pragma: no cover - jitted
+    """Whether every sample of ``x`` and ``y`` is finite (one pass, no temporaries)."""
+    for v in x:
+        if not math.isfinite(v):
+            return False
+    for v in y:
+        if not math.isfinite(v):
+            return False
+    return True
 
 
 def _continue_segment(
@@ -245,8 +266,9 @@ def _feed(
     if seg.device is not None and cfg.pilot is not None:
         # the pilot's lock-in; the rate demodulator gets the samples without the pilot
         known = seg.device.last
-        dev, drive, sense, done = device_step(seg.device, cfg.pilot, seg.prm, drive, sense,
-                                              p_chunk)
+        dev, drive, sense, done = device_step(seg.device, cfg.pilot, seg.prm,
+                                              drive.astype(float, copy=False),
+                                              sense.astype(float, copy=False), p_chunk)
         inject = injections(done)
         seg = replace(seg, device=dev)
     window_first = seg.window_seq_first if seg.demod.n_pending else seq
@@ -258,15 +280,14 @@ def _feed(
     if not blocks.size:
         seg = replace(seg, demod=demod, window_seq_first=pending_first)
     else:
-        with np.errstate(all="ignore"):
-            ident = identify(blocks.a1, blocks.a2, blocks.psi1 - blocks.psi2, seg.prm,
-                             coriolis=cfg.coriolis)
+        ident = identify(blocks.a1, blocks.a2, blocks.psi1 - blocks.psi2, seg.prm,
+                         coriolis=cfg.coriolis)
         dyn_state, rows = _run_filter(seg, blocks, ident, cfg, inject)
         if cfg.method == "dynamic":
             estimates, fold = dynamic_estimates(st, seg, blocks, ident, rows, seq, window_first,
                                                 cfg, seg.blocks_seen, fold)
-            seg = replace(seg, demod=demod, window_seq_first=pending_first, dynamic=dyn_state,
-                          blocks_seen=seg.blocks_seen + blocks.size)
+            seg = evolve(seg, demod=demod, window_seq_first=pending_first, dynamic=dyn_state,
+                         blocks_seen=seg.blocks_seen + blocks.size)
         else:
             seg = replace(seg, demod=demod, window_seq_first=pending_first, dynamic=dyn_state)
             extra = [[w] if (w := transient_warning(row, cfg)) else [] for row in rows]
@@ -276,7 +297,7 @@ def _feed(
         estimates = attach_device_fields(estimates, seg, blocks, cfg, known, done, effort)
     counters = counters.bump(received=1, accepted=1, samples=int(drive.size),
                              estimates=len(estimates))
-    st = replace(st, last_seq=seq, next_tau=tau0 + drive.size * dtau, dtau=dtau, segment=seg,
+    st = evolve(st, last_seq=seq, next_tau=tau0 + drive.size * dtau, dtau=dtau, segment=seg,
                  counters=counters, fold_cache=fold, last=estimates[-1] if estimates else st.last)
     return st, estimates
 
