@@ -34,6 +34,8 @@ bandwidth c2/2, both in τ):
   0.01 of it (seed 7), over all estimates and in the sine segment (``z3_sine``), and the
   same without the adaptive q of (D7) and the tracking error of (D13) (``_plain``), same
   signals.
+* ``z3_frac_by_segment``: the same fraction per segment of the mixed scenario (seed 7):
+  start-up, constant, step, ramp, constant after the ramp, sine.
 * ``gain_peak_db``: the largest gain of the frequency response, dB (the rate estimate of
   a third-order loop peaks: +1 dB at a quarter of a model's bandwidth).
 * ``us_per_estimate``: process CPU time of ``pipeline.step`` per published estimate
@@ -185,9 +187,21 @@ def mixed_signals(seed: int, noise: float = NOISE) -> Signals:
 
 def z3_of(sig: Signals, dynamic: dict[str, object] | None = None) -> tuple[float, float]:
     """(fraction of all estimates beyond 3 std, the same in the sine segment)."""
+    by_segment = z3_segments(sig, dynamic)
+    return by_segment["all"], by_segment["sine"]
+
+
+def z3_segments(sig: Signals, dynamic: dict[str, object] | None = None) -> dict[str, float]:
+    """Fraction of the estimates beyond 3 std in each segment of the mixed scenario."""
     tau, w, sd, _ = run(sig, "dynamic", dynamic=dynamic)
     beyond = np.abs(w - sig.truth_at(tau)) > 3.0 * sd
-    return float(np.mean(beyond)), float(np.mean(beyond[tau >= MIXED_TC[3] * TC]))
+    edges = [0.0, 8.0, *MIXED_TC]  # start-up until 8 (2/c2), then the segments
+    names = ("startup", "constant", "step", "ramp", "constant_after", "sine")
+    out = {"all": float(np.mean(beyond))}
+    for name, a, b in zip(names, edges[:-1], edges[1:], strict=True):
+        m = (tau >= a * TC) & (tau < b * TC)
+        out[name] = float(np.mean(beyond[m])) if m.any() else math.nan
+    return out
 
 
 def mixed(seed: int) -> tuple[float, float, float, float, float, float]:
@@ -295,6 +309,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mixed at noise {NOISE * scale:g}: z3 {row['z3']:.4f} (sine {row['z3_sine']:.3f});"
               f" plain {row['z3_plain']:.4f} (sine {row['z3_sine_plain']:.3f})")
     result["z3_frac_by_noise"] = by_noise
+    result["z3_frac_by_segment"] = z3_segments(mixed_signals(7))
     print(f"wall {time.time() - t_start:.1f} s; Bode plot: {args.plot}")
     print(json.dumps(result))
     return 0
