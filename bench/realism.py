@@ -45,6 +45,8 @@ Keys
                              |relative error|, the fraction more than 3 published std
                              from the truth and the rms of |error|/std (1 for a std that
                              is neither too small nor too large)
+``published_{quadrature,c2}_z3_frac``  the same fraction for the published quadrature
+                             and c2_est (1 °/s run) against the chunk's truth
 Blocks during the first 3 (settling) are excluded. Targets (issue 12): scale factor within
 300 ppm, bias within 1 % of the lowest rate (36 °/h), Q within 2 %, quadrature within 5 %,
 σ2 within 1e-5; ``targets_met`` lists each.
@@ -133,6 +135,7 @@ def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[floa
         "thermal_variance_rad2": THERMAL_RAD2 if sc.noise else 0.0})
     est = initial_state("bench")
     published: list[tuple[float, float, float]] = []  # τ, ωz, std (dimensionless)
+    fields: list[tuple[float, float, float]] = []  # τ, |error|/std of quadrature and c2
     out: dict[str, list[float]] = {k: [] for k in (
         "wz", "wz_nom", "wq", "wq_nom", "s2", "q", "c1", "s2_true", "q_true", "c1_true",
         "wq_true")}
@@ -151,6 +154,14 @@ def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[floa
                                     t0=c.t0, dt=c.dt, time_unit=c.time_unit, drive=c.drive,
                                     sense=c.sense, p=c.drive_frequency), ecfg)
         published += [(e.tau, e.omega_z, e.omega_z_std) for e in ests]
+        # the published device fields against the chunk's truth (quadrature: (E8) at the
+        # chunk's drive frequency; c2 its mean over the chunk)
+        wq_chunk = prm.kq / ((1.0 - prm.j4) * c.drive_frequency)
+        c2_chunk = float(c.c2_true.mean())
+        fields += [(e.tau, abs(e.quadrature - wq_chunk) / e.quadrature_std,
+                    abs(e.c2_est - c2_chunk) / e.c2_std) for e in ests
+                   if e.sense_model == "pilot" and e.quadrature is not None
+                   and e.quadrature_std and e.c2_est is not None and e.c2_std]
         for b in finished:
             p, effort = b.p, c.drive_effort
             sl = slice(b.k_start - truth_k0, b.k_start - truth_k0 + b.n)
@@ -175,6 +186,8 @@ def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[floa
     out["pub_err"] = [w * OMEGA1 / (rate_deg_s * DEG) - 1.0 for w, _ in late]
     out["pub_z"] = [abs(w * OMEGA1 - rate_deg_s * DEG) / (sd * OMEGA1) if sd > 0 else math.inf
                     for w, sd in late]
+    out["pub_zq"] = [zq for tau, zq, _ in fields if tau >= settle_tau]
+    out["pub_zc2"] = [zc for tau, _, zc in fields if tau >= settle_tau]
     return out
 
 
@@ -219,6 +232,9 @@ def summarise(lo: dict[str, list[float]], hi: dict[str, list[float]]) -> dict[st
                                            if err.size else None)
         res[f"published_rms_z_{tag}"] = (float(np.sqrt(np.mean(np.asarray(d["pub_z"]) ** 2)))
                                          if err.size else None)
+    for key, name in (("pub_zq", "quadrature"), ("pub_zc2", "c2")):
+        z = np.asarray(lo[key])
+        res[f"published_{name}_z3_frac"] = float(np.mean(z > 3.0)) if z.size else None
     qt = arr(lo, "q_true")
     res["q_change"] = float(qt[-1] / qt[0] - 1.0)
     res["sigma2_change"] = float(arr(lo, "s2_true")[-1] - arr(lo, "s2_true")[0])
