@@ -62,6 +62,7 @@ __all__ = [
     "make_config",
     "simulate",
     "stable_gyro_hash",
+    "warm_up",
 ]
 
 Real = NDArray[np.float64]
@@ -450,3 +451,24 @@ def simulate(config: SimConfig, gyro_id: str, n_total: int, chunk: int | None = 
                  gyro_id, 0, cat("omega_z_applied"), mean("drive_frequency"),
                  mean("drive_effort"), cat("c1_true"), cat("c2_true"),
                  cat("drive_detuning_true"), cat("temperature_k"))
+
+
+def warm_up(configs: Sequence[SimConfig], chunk: int = 64) -> float:
+    """Step a throw-away simulation of every distinct configuration for two short chunks
+    (the first-chunk and the streaming path), so that the compiled kernels they call are
+    ready (compiled or loaded from the cache) before a node declares itself: compiling
+    holds the interpreter for seconds, and a node that did it on its first chunk answered
+    its parameters query too late. Returns the seconds it took."""
+    import time
+
+    t0 = time.perf_counter()
+    seen: set[str] = set()
+    for cfg in configs:
+        key = cfg.model_dump_json(exclude={"seed"})
+        if key in seen:
+            continue
+        seen.add(key)
+        sim = GyroSimulation(cfg, "warm-up")
+        sim.next_chunk(chunk)
+        sim.next_chunk(chunk)
+    return time.perf_counter() - t0

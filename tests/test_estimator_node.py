@@ -167,14 +167,15 @@ def bad_params_message(prm: GyroParams, gyro: str) -> bytes:
     return msg.model_dump_json().encode()
 
 
-def good_chunks(prm: GyroParams, n: int) -> list[tuple[bytes, bytes | None]]:
+def good_chunks(prm: GyroParams, n: int, gyro: str = "bad"
+                ) -> list[tuple[bytes, bytes | None]]:
     """n in-process chunks ((10)-(11)) of one window each, float64, encoded for the wire."""
     cfg = SimConfig(params=prm, engine="full", samples_per_period=20.0, dtype="float64")
-    c = simulate(cfg, "bad", n * WINDOW)
+    c = simulate(cfg, gyro, n * WINDOW)
     out = []
     for k in range(n):
         s = slice(k * WINDOW, (k + 1) * WINDOW)
-        out.append(encode_signals(gyro_id="bad", seq=k, t0=k * WINDOW * c.dt, dt=c.dt,
+        out.append(encode_signals(gyro_id=gyro, seq=k, t0=k * WINDOW * c.dt, dt=c.dt,
                                   time_unit="tau", drive=c.drive[s], sense=c.sense[s],
                                   p=prm.p, dtype="float64", publish_time_unix_s=time.time()))
     return out
@@ -229,7 +230,8 @@ def world(tmp_path_factory: pytest.TempPathFactory,
         [str(BIN / "gyro-estimator"), "--listen", ENDPOINT, "--fold-check", "index",
          # node mechanics on the quasi-static 50-period windows (one estimate per window)
          "--method", "corrected", "--window-periods", "50", "--every", "1",
-         "--params-timeout", "2", "--params-retry", "0.5", "--status-period", "0.5",
+         # 10 s: a simulator compiling its kernels on a fresh install answers late
+         "--params-timeout", "10", "--params-retry", "0.5", "--status-period", "0.5",
          "--node-name", "est-test"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     opened: list[zenoh.Session] = []
@@ -400,6 +402,35 @@ def test_params_taken_from_the_simulator_queryable(world: World) -> None:
     assert st is not None and st.faults["params_unavailable"] >= 1
     assert st.state == "waiting_params" and st.chunks_ok == 0
     assert world.est.poll() is None
+
+
+def test_parameters_asked_again_after_a_query_without_reply(world: World) -> None:
+    """A gyro whose parameters are not served yet when its first chunk arrives (its
+    queryable not routed yet: the query ends without a reply) is counted
+    ``params_unavailable``; its later chunks ask again after ``--params-retry``, so once
+    the queryable answers, it is estimated (before, only a new liveliness token asked
+    again, and a fleet node dropped such a gyro's chunks for good)."""
+    chunks = good_chunks(world.sims["const"].config().params, 60, gyro="late")
+    pub = world.session.declare_publisher("gyro/late/signals",
+                                          reliability=zenoh.Reliability.RELIABLE)
+    assert wait_for(lambda: pub.matching_status.matching, 20)
+    sent = iter(chunks)
+
+    def put_next() -> None:
+        payload, att = next(sent)
+        pub.put(payload, attachment=att)
+
+    def unavailable() -> int:
+        st = world.last_status("late")
+        return 0 if st is None else st.faults.get("params_unavailable", 0)
+
+    put_next()
+    assert wait_for(lambda: (put_next(), unavailable())[1] >= 1, 20)
+    reply = bad_params_message(world.sims["const"].config().params, "late")
+    world.subs.append(world.session.declare_queryable(
+        "gyro/late/params", lambda q: q.reply("gyro/late/params", reply)))
+    assert wait_for(lambda: (put_next(), len(world.rate_list("late")))[1] >= 1, 20, 0.1)
+    pub.undeclare()
 
 
 def test_bad_payloads_counted_and_recovered(world: World) -> None:

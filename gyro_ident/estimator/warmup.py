@@ -47,9 +47,14 @@ def warm_up(cfg: EstimatorConfig, samples_per_period: int = 20) -> float:
     tau = np.arange(n) * dtau
     drive = 2.5e-3 * np.cos(prm.p * tau)
     sense = -4e-3 * np.cos(prm.p * tau)  # Δ = π: a rate of the sign of (88)
-    st = initial_state("warm-up")
     half = n // 2  # two chunks: the streaming path as well as the first-chunk path
-    for seq, (a, b) in enumerate(((0, half), (half, n))):
-        st, _ = step(st, Chunk(gyro_id="warm-up", seq=seq, t0=float(tau[a]), dt=dtau,
-                               time_unit="tau", drive=drive[a:b], sense=sense[a:b]), cfg)
+    # both sample types: the wire's float32 reaches the kernels as it is, a specialisation
+    # of its own (a node that compiled it on its first real chunk held the GIL for
+    # seconds, and the device parameters' reply timed out behind it)
+    for dtype in (np.float64, np.float32):
+        st = initial_state("warm-up")
+        d, s = drive.astype(dtype), sense.astype(dtype)
+        for seq, (a, b) in enumerate(((0, half), (half, n))):
+            st, _ = step(st, Chunk(gyro_id="warm-up", seq=seq, t0=float(tau[a]), dt=dtau,
+                                   time_unit="tau", drive=d[a:b], sense=s[a:b]), cfg)
     return time.perf_counter() - t0

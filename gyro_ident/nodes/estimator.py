@@ -507,6 +507,9 @@ class EstimatorNode:
             # a reply may have landed between the last drain and this chunk: apply it first
             self._drain_events()
         if g.config is None:
+            # ask again: a query that got no reply is repeated after params_retry (the
+            # resolver bounds it), not only when the gyro's liveliness token changes
+            self.params.request(gid)
             if self.params.pending(gid) and len(g.backlog) < _BACKLOG:
                 g.backlog.append((chunk, t_chunk))  # replayed when the parameters arrive
                 g.stream = stream
