@@ -185,12 +185,6 @@ def mixed_signals(seed: int, noise: float = NOISE) -> Signals:
                         seed=seed, samples_per_period=SPP)
 
 
-def z3_of(sig: Signals, dynamic: dict[str, object] | None = None) -> tuple[float, float]:
-    """(fraction of all estimates beyond 3 std, the same in the sine segment)."""
-    by_segment = z3_segments(sig, dynamic)
-    return by_segment["all"], by_segment["sine"]
-
-
 def z3_segments(sig: Signals, dynamic: dict[str, object] | None = None) -> dict[str, float]:
     """Fraction of the estimates beyond 3 std in each segment of the mixed scenario."""
     tau, w, sd, _ = run(sig, "dynamic", dynamic=dynamic)
@@ -303,13 +297,14 @@ def main(argv: list[str] | None = None) -> int:
         sig = mixed_signals(7, NOISE * scale)
         row = {}
         for tag, over in (("", None), ("_plain", PLAIN)):
-            z3, z3_sine = z3_of(sig, over)
-            row[f"z3{tag}"], row[f"z3_sine{tag}"] = z3, z3_sine
+            segments = z3_segments(sig, over)
+            row[f"z3{tag}"], row[f"z3_sine{tag}"] = segments["all"], segments["sine"]
+            if scale == 1.0 and not tag:  # seed 7 at the bench's noise, this round's filter
+                result["z3_frac_by_segment"] = segments
         by_noise[f"{NOISE * scale:g}"] = row
         print(f"mixed at noise {NOISE * scale:g}: z3 {row['z3']:.4f} (sine {row['z3_sine']:.3f});"
               f" plain {row['z3_plain']:.4f} (sine {row['z3_sine_plain']:.3f})")
     result["z3_frac_by_noise"] = by_noise
-    result["z3_frac_by_segment"] = z3_segments(mixed_signals(7))
     print(f"wall {time.time() - t_start:.1f} s; Bode plot: {args.plot}")
     print(json.dumps(result))
     return 0
