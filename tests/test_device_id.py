@@ -68,6 +68,30 @@ def test_pilot_tone_gives_quadrature_c2_and_q_of_the_device() -> None:
     assert e.quadrature_std is not None and 0.0 < e.quadrature_std < 0.01 * wq_true
 
 
+def test_pilot_response_softens_the_sense_spring_for_the_drive_motion() -> None:
+    """The cubic −α2 ϑ³ with the pilot's motion Z in it softens the spring the
+    drive-frequency motion sees by (3/2) α2 |Z|² (its cross term), i.e. σ2 by ¾ α2 |Z|²
+    (closed form: 4.0e−8 for |Z| = |F/D2(pp)| = 3.3e−4), which the 100 °/s quadrature
+    turns into 2 ωq δσ2/c2 = 29 °/h of rate, 0.081 % of 10 °/s. Handed the pilot's σ2
+    without it the published rate was off by 0.088 %; with it the error is below a
+    quarter of that (measured 0.02 %), and the published σ2 is the device's."""
+    prm = _device()
+    tone = PilotTone(amplitude=2e-6, frequency=1.0 + 3e-3)
+    pp = tone.frequency
+    z_abs = tone.amplitude / abs(1.0 - pp * pp + 1j * prm.c2 * pp)  # (E10)
+    d_sigma2 = 0.75 * prm.alpha2 * z_abs**2
+    wq = prm.kq / ((1.0 - prm.j4) * prm.p)  # (E8)
+    bias = 2.0 * wq * d_sigma2 / prm.c2 * OMEGA1  # rad/s
+    rate = 0.1745
+    assert bias / rate == pytest.approx(8.1e-4, rel=0.02)
+    ests = [e for e in _run(prm, prm, tone, 36) if e.sense_model == "pilot"]
+    late = ests[len(ests) // 2:]
+    assert len(late) > 10
+    err = float(np.median([e.omega_z * OMEGA1 - rate for e in late]))
+    assert abs(err) < 0.25 * bias, (err, bias)
+    assert abs(late[-1].sigma2_est - prm.sigma2) < 0.25 * d_sigma2
+
+
 def test_without_pilot_the_quadrature_is_assumed_and_flagged() -> None:
     """No pilot: quadrature by (E12) with the parameters' σ2; 100 °/s of it against a rate
     of 10 °/s is ambiguous (a σ2 error of 1e-5 moves ≈ 2 °/s into the rate)."""
@@ -176,7 +200,7 @@ def test_pilot_follows_a_temperature_ramp_of_sigma2_and_c2() -> None:
     consider states. From two lock-in blocks after the ramp starts the filter holds σ2
     to the simulator's truth within 1e-6 (a held σ2 would lag by up to a block's drift,
     4e-5, which the quadrature turns into 8 °/s of rate error), the published c2 follows
-    within 0.5 % and the 10 °/s rate within 5 %; through the start of the ramp, where
+    within 0.5 % and the 10 °/s rate within 2 %; through the start of the ramp, where
     the trends take up the new drift rate, the rate stays within 3× its value (with σ2
     updated by the envelope it was 12×). Noise-free, what is left is the pilot the
     subtraction (E14) missed, which beats at pp − p through the rate: the published std
@@ -206,11 +230,11 @@ def test_pilot_follows_a_temperature_ramp_of_sigma2_and_c2() -> None:
                   float(e.c2_est or math.nan) / c2_t - 1.0, s2_t) for e in ests]
     late = [r for r in rows if 0.7 < r[0] < span_s]  # 2.4 lock-in blocks into the ramp
     assert late and late[-1][5] > 2e-4  # the ramp did move σ2
-    assert max(abs(r[3]) for r in late) < 1e-6  # measured 4.6e-7
-    assert max(abs(r[4]) for r in late) < 5e-3  # measured 3.0e-4
-    assert max(abs(r[1] / (10 * DEG) - 1.0) for r in late) < 0.05  # measured 3.2 %
+    assert max(abs(r[3]) for r in late) < 1e-6  # measured 4.4e-7
+    assert max(abs(r[4]) for r in late) < 5e-3  # measured 2.3e-4
+    assert max(abs(r[1] / (10 * DEG) - 1.0) for r in late) < 0.02  # measured 0.78 %
     beyond = sum(abs(r[1] - 10 * DEG) > 3.0 * r[2] for r in late) / len(late)
-    assert beyond <= 0.03, beyond  # measured 0
+    assert beyond <= 0.03, beyond  # measured 0.4 %
     ramp = [r for r in rows if 0.3 < r[0] < span_s]
     assert max(abs(r[1] / (10 * DEG) - 1.0) for r in ramp) < 3.0  # measured 2.3
 

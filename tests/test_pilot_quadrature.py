@@ -220,3 +220,69 @@ def test_block_centre_from_the_curvature_of_a_drifting_response() -> None:
         assert abs(c0 / exact - 1.0) > 5e-4  # the block mean is biased
         centred = _centre(complex(c0), complex(c1), carrier0, carrier1)
         assert abs(centred / exact - 1.0) < 1e-5
+
+
+def _synthetic_blocks(n_blk: int, blocks: int, sense: np.ndarray, p: float, pp: float,
+                      dt: float) -> list[BlockPhasors]:
+    st = initial_lockin_state(n_blk, pp, dt, p=p)
+    st, done = lockin_step(st, np.zeros_like(sense), sense, p)
+    assert len(done) == blocks
+    return done
+
+
+def test_a_curving_drive_tone_does_not_leak_into_the_pilot() -> None:
+    """Synthetic samples (numpy, not the simulator): a drive-frequency tone of 1.75e−4
+    (the bench's quadrature) whose envelope curves within the block, as when a PLL
+    settles, B(u) = B0 (1 + 0.05 u + 0.02 (u² − 1/12)), beside a steady pilot response of
+    3.3e−4. The fit holds the curvature (closed form: the model contains the signal), so
+    the pilot phasor is exact to rounding; with a straight-line envelope the curvature
+    leaks into the pilot's bins 8 bins away at ~1e−6 of Z, which the quadrature turns
+    into tens of °/h."""
+    p, c2 = 1.0, 1e-3
+    pp = p + 3.0 * c2
+    dt = 2.0 * math.pi / (20.0 * p)
+    n_blk = default_block_samples(p, pp, dt)
+    k = np.arange(n_blk)
+    u = (k - 0.5 * (n_blk - 1)) / n_blk
+    tau = k * dt
+    b0, z0 = 1.75e-4 * np.exp(0.3j), 3.3e-4 * np.exp(-1.1j)
+    envelope = b0 * (1.0 + 0.05 * u + 0.02 * (u * u - 1.0 / 12.0))
+    sense = (envelope * np.exp(1j * p * tau)).real + (z0 * np.exp(1j * pp * tau)).real
+    (blk,) = _synthetic_blocks(n_blk, 1, sense, p, pp, dt)
+    assert abs(blk.z_theta / z0 - 1.0) < 1e-9
+    assert abs(blk.z_theta_rate) * n_blk * dt < 1e-9 * abs(z0)
+    # the straight-line fit alone (numpy's lstsq on the same regressors without the
+    # curvature term) is off by far more
+    cols = [np.ones_like(u)]
+    for f in (p, pp):
+        for w in (1.0, u):
+            cols += [w * np.cos(f * tau), w * np.sin(f * tau)]
+    sol, *_ = np.linalg.lstsq(np.stack(cols, axis=1), sense, rcond=None)
+    z_line = complex(sol[5], -sol[6])
+    assert abs(z_line / z0 - 1.0) > 1e-7
+
+
+def test_rate_variance_matches_the_scatter_of_the_rates() -> None:
+    """White noise of known density on steady tones (numpy's seeded generator): the
+    variance the fit reports for a phasor rate (the probes' noise times the Gram
+    factor) matches the scatter of the rates over 1,000 blocks (±12 %: the sampling
+    error of a variance from 2,000 components is ±3 % at 1σ; with the factor 12 the
+    pilot's was 22 % too small). The Gram factor is about 16, not
+    1/mean(u²) = 12: the probes and the envelope terms share part of their span."""
+    rng = np.random.default_rng(12)
+    p, c2 = 1.0, 1e-3
+    pp = p + 10.0 * c2
+    dt = 2.0 * math.pi / (20.0 * p)
+    n_blk = default_block_samples(p, pp, dt)
+    blocks = 1000
+    tau = np.arange(n_blk * blocks) * dt
+    sigma = 1e-6
+    sense = (1e-4 * np.cos(p * tau + 0.2) + 2e-4 * np.cos(pp * tau - 0.4)
+             + sigma * rng.standard_normal(tau.size))
+    done = _synthetic_blocks(n_blk, blocks, sense, p, pp, dt)
+    for tone, attr in ((0, "b_theta_rate"), (1, "z_theta_rate")):
+        rates = np.array([getattr(b, attr) for b in done])
+        scatter = float(np.mean(np.concatenate([rates.real, rates.imag]) ** 2))
+        reported = float(np.mean([b.rate_variance(tone, 1) for b in done]))
+        assert reported == pytest.approx(scatter, rel=0.12), (tone, reported, scatter)
+        assert 14.0 < done[0].rate_factor[tone] < 19.0

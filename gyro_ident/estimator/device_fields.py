@@ -163,8 +163,10 @@ def _with_pilot(e: Estimate, b: DeviceBlock | None, prm: GyroParams,
         warns = [*warns, make_warning(
             "settling", "warning", f"pilot tone not yet removed from the signal: its "
             f"residual {b.pilot_residual:.3g} may move ωz by {leak:.3g}", leak)]
+    # σ2 is the trend's, the device's own (the filter holds it softened by the pilot's
+    # motion, (D11))
     return _complete(e, omega_z_std=math.hypot(e.omega_z_std, leak_rms, consider),
-                     warnings=warns,
+                     warnings=warns, sigma2_est=s2,
                      quadrature=wq, quadrature_std=wq_std,
                      c2_est=c2, c2_std=c2_std, q_factor=q, q_factor_std=q_std,
                      sense_model="pilot")

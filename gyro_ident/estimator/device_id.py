@@ -61,6 +61,7 @@ from gyro_ident.estimator.pilot import (
 from gyro_ident.estimator.quadrature import (
     RateSeparation,
     identify_block,
+    pilot_softened_sigma2,
     sense_sensitivity,
     sense_stiffness,
 )
@@ -117,6 +118,9 @@ class DeviceBlock:
     #: |Z − Z predicted| at the block centre: the pilot the subtraction left in the sense
     #: signal during this block (what the rate demodulator saw of it)
     pilot_residual: float = 0.0
+    #: |Z|, the pilot's sense response: its cross term of the cubic softens the sense
+    #: spring for the drive-frequency motion (:func:`pilot_softened_sigma2`)
+    pilot_response: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -294,7 +298,8 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
             predicted, _ = _prediction(old, new, blend, span, np.array([b.tau_mid]))
             db = DeviceBlock(tau=st.tau0 + b.tau_mid, sense=sense_id, rate=sep,
                              end_tau=st.tau0 + (b.k_start + b.n) * dtau,
-                             pilot_residual=abs(b.z_theta - complex(predicted[0])))
+                             pilot_residual=abs(b.z_theta - complex(predicted[0])),
+                             pilot_response=abs(b.z_theta))
             trends = _trends(trends, db, cfg.horizon_blocks)
             if trends is not None:
                 db = replace(db, smoothed=trend_values(trends, db.tau), trends=trends)
@@ -319,13 +324,17 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
                           n_blocks=n_blocks), drive_clean, sense_clean, blocks)
 
 
-def injections(blocks: list[DeviceBlock]) -> list[Injection]:
+def injections(blocks: list[DeviceBlock], alpha2: float) -> list[Injection]:
     """For each block just identified: at τ of its end, σ2, c2 and ωq predicted along
     their trends (E13) to that instant, with their rates of change, for the dynamic
     filter (D11), where they are consider states (its updates do not move them). The std
     is the trend's own (not scaled by λ_ν) in the middle of the next block: the filter
     moves the values along the rates until then. What the scatter of the blocks adds is
-    in the published std (:mod:`~gyro_ident.estimator.device_fields`)."""
+    in the published std (:mod:`~gyro_ident.estimator.device_fields`).
+
+    The σ2 handed over is the one the drive-frequency motion sees while the pilot moves
+    the plate by the block's |Z| (:func:`pilot_softened_sigma2`, ``alpha2`` the sense
+    cubic): (D1) holds only the motion's own softening."""
     out = []
     for b in blocks:
         if b.trends is None:
@@ -336,6 +345,7 @@ def injections(blocks: list[DeviceBlock]) -> list[Injection]:
             v, _, rate, _ = trend_at(tr, b.end_tau)
             vals.append((v, math.sqrt(trend_at(tr, t_mid, matched=False)[1]), rate))
         (s2, s2_sd, s2_r), (c2, c2_sd, c2_r), (wq, wq_sd, wq_r) = vals
+        s2 = pilot_softened_sigma2(s2, complex(b.pilot_response), alpha2)
         out.append(Injection(b.end_tau, s2, s2_sd, c2, c2_sd, wq, wq_sd, s2_r, c2_r, wq_r))
     return out
 

@@ -17,8 +17,10 @@ N           samples per block (``block_samples``)
 Block fit. Within a block of N samples (blocks start at global sample indices that are
 multiples of N) both channels are fitted by least squares to
 
-    x ≈ x0 + (C + C' u) cos θ + (S + S' u) sin θ + (Cp + Cp' u) cos(pp τ)
-           + (Sp + Sp' u) sin(pp τ),     u = (k mod N − (N − 1)/2)/N ∈ [−½, ½],
+    x ≈ x0 + (C + C' u + C2 l2) cos θ + (S + S' u + S2 l2) sin θ
+           + (Cp + Cp' u) cos(pp τ) + (Sp + Sp' u) sin(pp τ),
+
+    u = (k mod N − (N − 1)/2)/N ∈ [−½, ½],   l2 = u² − 1/12,
 
 the Gram matrix and right-hand sides being summed sample by sample in a compiled kernel
 (a fixed order, so chunking never changes a bit). Then B = C − iS and Z = Cp − iSp are
@@ -31,14 +33,28 @@ lagging, and the envelope
 equations of :mod:`gyro_ident.estimator.quadrature` use the rates (E12), (E10). The joint
 fit rejects the large drive-frequency tone (quadrature, Coriolis) from Z exactly for pure
 tones. The u-regressors are orthogonal to the constant ones over a block, so the centre
-phasors keep their noise; a rate coefficient has 12× the variance of a centre one.
+phasors keep their noise.
+
+The drive-frequency tone also carries the curvature term l2 (orthogonal to 1 and u over
+the block, so its centre value and rate keep their noise): under a PLL that settles (a
+temperature ramp starting: the drive phase relaxes to its new lag over a few 0.07 s) the
+large quadrature tone's envelope curves within a block, and the curvature the linear
+model could not hold leaked into the pilot's bins, 8 bins away (σ2 off by 2.3e−8 in the
+block after a ramp's start, −39 °/h of rate from the 100 °/s quadrature, and ±10 °/h in
+the later blocks; 1.2e−8, −33 °/h and ±2 °/h with it). A cubic term as well took that
+block to −17 °/h but is nearly spanned by the noise probes (its coefficient's variance
+is 5,000× a centre one's) and tripled the stds of a steady, noise-free device.
 
 Uncertainty: the fit also carries sideband regressors at ±2 and ±3
-frequency bins 2π/(NΔτ) from each tone, which hold noise only; the mean square of a
-tone's eight sideband coefficients estimates the variance of each of its own two
-coefficients. This follows the local noise density at the tone, which matters: the
+frequency bins 2π/(NΔτ) from each tone, which hold noise only. For noise that is white
+near a tone with density σ², coefficient j has the variance σ² (G⁻¹)_jj (G the Gram
+matrix), so the mean of a tone's eight sideband coefficients squared, each over its own
+(G⁻¹)_jj, estimates σ², and σ² (G⁻¹)_jj the variance of its centre and rate
+coefficients. (The factors are not round numbers: the sidebands and the envelope terms
+share part of their span, and a rate coefficient has about 16×, not 1/mean(u²) = 12×, the
+variance of a centre one.) This follows the local noise density at the tone, which matters: the
 Brownian noise is resonant and piles up exactly there (a white-residual estimate would be
-several times too small). cov(C, S) = s² I, s² from the sidebands.
+several times too small). cov(C, S) is diagonal.
 
 Identification (E10): the sense equation at pp, with the phasor's rate of change Ż (the
 envelope equation of a linear oscillator: ϑ = Re[Z e^{i pp τ}] gives
@@ -84,9 +100,16 @@ MIN_BEATS = 7.0
 
 #: Sideband offsets in frequency bins 2π/(N Δτ) around each tone (noise probes).
 _BINS = (-3.0, -2.0, 2.0, 3.0)
-#: Regressors: 1, cos θ, sin θ, cos pp τ, sin pp τ, the same four times u, the sidebands.
-_NREG = 9 + 4 * len(_BINS)
+#: Regressors: 1, cos θ, sin θ, cos pp τ, sin pp τ, the same four times u, the sidebands,
+#: cos θ and sin θ times l2 (the drive tone's curvature).
+_NREG = 9 + 4 * len(_BINS) + 2
 _SB = 9  # index of the first sideband regressor
+_SHAPE = 9 + 4 * len(_BINS)  # index of the curvature regressors
+
+#: Variance of a u-coefficient over that of a centre one for u uniform on [−½, ½],
+#: 1/mean(u²) = 12: the default of a :class:`BlockPhasors` built by hand (a fit reports
+#: its own ratio).
+RATE_VARIANCE_FACTOR = 12.0
 
 
 @dataclass(frozen=True)
@@ -112,7 +135,8 @@ class BlockPhasors:
     ``cov_sense`` is the 4×4 covariance of (C, S, Cp, Sp) of the sense channel (from the
     sideband noise probes), ``cov_drive`` the same for the drive channel. The ``*_rate``
     phasors are d/dτ at ``tau_mid`` (a component's variance is
-    ``RATE_VARIANCE_FACTOR / span_tau**2`` times its centre coefficient's). ``p`` is the
+    ``rate_factor[tone] / span_tau**2`` times its centre coefficient's, the ratio of
+    their (G⁻¹) diagonals). ``p`` is the
     block's mean drive frequency: the one at its centre under a PLL that moves it (the
     frequency of the last chunk would put the block's drift into D's real part, which the
     quadrature turns into a rate error as a σ2 error does).
@@ -133,12 +157,13 @@ class BlockPhasors:
     z_theta_rate: complex = 0j
     span_tau: float = math.inf
     p: float = math.nan
+    rate_factor: tuple[float, float] = (RATE_VARIANCE_FACTOR, RATE_VARIANCE_FACTOR)
 
     def rate_variance(self, tone: int, channel: int) -> float:
         """Variance of each component of a phasor rate: ``tone`` 0 drive, 1 pilot;
         ``channel`` 0 drive (φ), 1 sense (ϑ)."""
         cov = self.cov_drive if channel == 0 else self.cov_sense
-        return float(cov[2 * tone, 2 * tone]) * RATE_VARIANCE_FACTOR / self.span_tau**2
+        return float(cov[2 * tone, 2 * tone]) * self.rate_factor[tone] / self.span_tau**2
 
 
 def initial_lockin_state(block_samples: int, pilot_frequency: float, dt_tau: float,
@@ -176,10 +201,6 @@ def initial_lockin_state(block_samples: int, pilot_frequency: float, dt_tau: flo
 
 _BINS_ARR = np.array(_BINS)
 
-#: Variance of a u-coefficient over that of a centre one: 1/mean(u²) = 12 (u uniform on
-#: [−½, ½]).
-RATE_VARIANCE_FACTOR = 12.0
-
 
 @njit(cache=True, nogil=True)
 def _accumulate(gram: Real, rhs: Real, sumsq: Real, phi: Real, theta_ch: Real, start: int,
@@ -207,6 +228,9 @@ def _accumulate(gram: Real, rhs: Real, sumsq: Real, phi: Real, theta_ch: Real, s
             r[10 + 2 * q] = math.sin(theta + bins[q] * frac)
             r[9 + 2 * nb + 2 * q] = math.cos(arg + bins[q] * frac)
             r[10 + 2 * nb + 2 * q] = math.sin(arg + bins[q] * frac)
+        l2 = u * u - 1.0 / 12.0
+        r[_SHAPE] = l2 * r[1]
+        r[_SHAPE + 1] = l2 * r[2]
         x0 = phi[m]
         x1 = theta_ch[m]
         for i in range(_NREG):
@@ -225,12 +249,18 @@ def _finish(st: LockinState) -> BlockPhasors:
     upper = np.triu(st.gram)
     gram = upper + np.triu(upper, 1).T
     sol = np.linalg.solve(gram, st.rhs)
+    g_inv = np.diag(np.linalg.inv(gram))
     nb = len(_BINS)
+    probes = (slice(_SB, _SB + 2 * nb), slice(_SB + 2 * nb, _SB + 4 * nb))
     covs: list[Real] = []
     for ch in range(2):
-        s_drive = float(np.mean(sol[_SB:_SB + 2 * nb, ch] ** 2))
-        s_pilot = float(np.mean(sol[_SB + 2 * nb:_SB + 4 * nb, ch] ** 2))
-        covs.append(np.diag([s_drive, s_drive, s_pilot, s_pilot]).astype(np.float64))
+        # σ² of each tone from its probes, each over its own (G⁻¹)_jj; × (G⁻¹) of the
+        # tone's centre coefficients (rows 1, 2 and 3, 4)
+        s2 = [float(np.mean(sol[sl, ch] ** 2 / g_inv[sl])) for sl in probes]
+        covs.append(np.diag([s2[0] * g_inv[1], s2[0] * g_inv[2],
+                             s2[1] * g_inv[3], s2[1] * g_inv[4]]).astype(np.float64))
+    rate_factor = (float((g_inv[5] + g_inv[6]) / (g_inv[1] + g_inv[2])),
+                   float((g_inv[7] + g_inv[8]) / (g_inv[3] + g_inv[4])))
     k_start = st.k - n
     span = n * st.dt_tau
 
@@ -246,7 +276,7 @@ def _finish(st: LockinState) -> BlockPhasors:
         cov_drive=covs[0], cov_sense=covs[1], p=st.p_sum / n,
         b_phi_rate=db_phi * (1.0 / span), b_theta_rate=db_theta * (1.0 / span),
         z_phi_rate=phasor(7, 0, 1.0 / span), z_theta_rate=dz_theta * (1.0 / span),
-        span_tau=span)
+        span_tau=span, rate_factor=rate_factor)
 
 
 #: The curvature correction is applied only while a phasor moves by less than this

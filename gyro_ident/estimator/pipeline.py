@@ -269,7 +269,7 @@ def _feed(
         dev, drive, sense, done = device_step(seg.device, cfg.pilot, seg.prm,
                                               drive.astype(float, copy=False),
                                               sense.astype(float, copy=False), p_chunk)
-        inject = injections(done)
+        inject = injections(done, seg.prm.alpha2)
         seg = replace(seg, device=dev)
     window_first = seg.window_seq_first if seg.demod.n_pending else seq
     demod, blocks = demod_step(seg.demod, drive, sense,

@@ -43,6 +43,8 @@ from gyro_ident.params import GyroParams
 __all__ = [
     "RateSeparation",
     "identify_block",
+    "pilot_softened_sigma2",
+    "pilot_softened_w2",
     "quadrature_ambiguous",
     "rate_bias_per_sigma2",
     "sense_sensitivity",
@@ -63,12 +65,28 @@ class RateSeparation:
     quadrature_std: float
 
 
+def pilot_softened_w2(sigma2: float, z_theta: complex, alpha2: float) -> float:
+    """The sense spring's w² as motion at the drive frequency sees it while the pilot
+    moves the plate by Z: (1 + σ2)² − (3/2) α2 |Z|², the cross term of the cubic
+    −α2 ϑ³ between the two tones (E12)."""
+    return (1.0 + sigma2) ** 2 - 1.5 * alpha2 * abs(z_theta) ** 2
+
+
+def pilot_softened_sigma2(sigma2: float, z_theta: complex, alpha2: float) -> float:
+    """σ2 of :func:`pilot_softened_w2`: the detuning the dynamic filter's (D1) must use
+    (its own cubic term holds only ¾ α2 |Θ|² of the drive-frequency motion). For the
+    bench's 100 °/s quadrature and a pilot response of 3.3e−4 rad it is 4e−8 below σ2,
+    2 ωq δσ2/c2 ≈ 30 °/h of rate."""
+    w2 = pilot_softened_w2(sigma2, z_theta, alpha2)
+    return math.sqrt(w2) - 1.0 if w2 > 0.0 else sigma2
+
+
 def sense_stiffness(b_theta: complex, p: float, sigma2: float, c2: float, alpha2: float,
                     z_theta: complex) -> complex:
     """D of (E12): the sense dynamic stiffness at p, the cubic's describing-function
     softening by the drive-frequency phasor Bϑ and the pilot's Z included."""
-    soft = alpha2 * (0.75 * abs(b_theta) ** 2 + 1.5 * abs(z_theta) ** 2)
-    return complex((1.0 + sigma2) ** 2 - soft - p * p, c2 * p)  # D of (E12)
+    w2 = pilot_softened_w2(sigma2, z_theta, alpha2)
+    return complex(w2 - 0.75 * alpha2 * abs(b_theta) ** 2 - p * p, c2 * p)  # D of (E12)
 
 
 def sense_sensitivity(r: complex, p: float, sigma2: float) -> tuple[complex, complex]:
