@@ -142,7 +142,6 @@ def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[floa
     truth = {"s2": np.zeros(0), "c2": np.zeros(0), "c1": np.zeros(0)}
     truth_k0 = 0  # global index of truth[...][0]
     chunk = 1024  # what gyro-sim publishes by default
-    wq_true = prm.kq / ((1.0 - prm.j4) * prm.p)
     while len(out["wz"]) < sc.blocks:
         c = sim.next_chunk(chunk)
         assert c.c2_true is not None and c.c1_true is not None
@@ -165,12 +164,14 @@ def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[floa
         for b in finished:
             p, effort = b.p, c.drive_effort
             sl = slice(b.k_start - truth_k0, b.k_start - truth_k0 + b.n)
-            sense, sep = identify_block(b, tone, p, prm)
+            sense, sep = identify_block(b, tone, p, prm, thermal_variance_rad2=(
+                THERMAL_RAD2 if sc.noise else 0.0))
             nom = separate(b.b_phi, b.b_theta, p, prm.sigma2, prm.c2, prm,
                            z_theta=b.z_theta, b_theta_rate=b.b_theta_rate)
             c1 = c1_from_effort(effort, b.b_phi, b.b_theta, p, sep.omega_z,
                                 sep.quadrature * (1.0 - prm.j4) * p, prm)
             s2_t, c2_t = truth["s2"][sl], truth["c2"][sl]
+            wq_true = prm.kq / ((1.0 - prm.j4) * p)  # (E8) at the block's drive frequency
             for key, value in (
                     ("wz", sep.omega_z * OMEGA1), ("wz_nom", nom.omega_z * OMEGA1),
                     ("wq", sep.quadrature), ("wq_nom", nom.quadrature), ("s2", sense.sigma2),

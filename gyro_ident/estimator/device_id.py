@@ -257,12 +257,14 @@ def _trends(t: tuple[Trend, Trend, Trend] | None, b: DeviceBlock, horizon: int
 
 
 def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Real,
-                sense: Real, p: float | None = None
+                sense: Real, p: float | None = None, thermal_variance_rad2: float = 0.0
                 ) -> tuple[DeviceIdState, Real, Real, list[DeviceBlock]]:
     """One accepted chunk: (new state, drive and sense without the pilot, blocks done).
 
     ``p`` is the chunk's drive frequency (default ``prm.p``): under a PLL it moves from
-    chunk to chunk, and the lock-in's drive phase and each block's mean p follow it. The
+    chunk to chunk, and the lock-in's drive phase and each block's mean p follow it.
+    ``thermal_variance_rad2`` is θ1 of the Brownian noise (the blocks' std count it by
+    (E15)). The
     chunk is worked through in pieces that end at the
     lock-in's block boundaries, so a block's prediction takes over at its end whatever
     the chunking (the output does not depend on it). Non-identifiable blocks (no pilot in
@@ -292,7 +294,8 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
         pos += take
         for b in done:
             try:
-                sense_id, sep = identify_block(b, st.tone, b.p, prm)
+                sense_id, sep = identify_block(b, st.tone, b.p, prm,
+                                               thermal_variance_rad2=thermal_variance_rad2)
             except ParameterError:
                 continue
             predicted, _ = _prediction(old, new, blend, span, np.array([b.tau_mid]))

@@ -82,6 +82,7 @@ from gyro_ident.params import PilotTone
 
 __all__ = [
     "MIN_BEATS",
+    "PROBE_BINS",
     "BlockPhasors",
     "LockinState",
     "PilotTone",
@@ -99,7 +100,8 @@ Real = NDArray[np.float64]
 MIN_BEATS = 7.0
 
 #: Sideband offsets in frequency bins 2π/(N Δτ) around each tone (noise probes).
-_BINS = (-3.0, -2.0, 2.0, 3.0)
+PROBE_BINS = (-3.0, -2.0, 2.0, 3.0)
+_BINS = PROBE_BINS
 #: Regressors: 1, cos θ, sin θ, cos pp τ, sin pp τ, the same four times u, the sidebands,
 #: cos θ and sin θ times l2 (the drive tone's curvature).
 _NREG = 9 + 4 * len(_BINS) + 2

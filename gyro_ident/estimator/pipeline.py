@@ -268,7 +268,8 @@ def _feed(
         known = seg.device.last
         dev, drive, sense, done = device_step(seg.device, cfg.pilot, seg.prm,
                                               drive.astype(float, copy=False),
-                                              sense.astype(float, copy=False), p_chunk)
+                                              sense.astype(float, copy=False), p_chunk,
+                                              cfg.dynamic.thermal_variance_rad2)
         inject = injections(done, seg.prm.alpha2)
         seg = replace(seg, device=dev)
     window_first = seg.window_seq_first if seg.demod.n_pending else seq

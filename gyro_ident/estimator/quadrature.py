@@ -37,7 +37,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gyro_ident.errors import ParameterError
-from gyro_ident.estimator.pilot import BlockPhasors, PilotTone, SenseEstimate, identify_sense
+from gyro_ident.estimator.dynamic import thermal_noise_per_c2
+from gyro_ident.estimator.pilot import (
+    PROBE_BINS,
+    BlockPhasors,
+    PilotTone,
+    SenseEstimate,
+    identify_sense,
+)
+from gyro_ident.estimator.thermal_block import thermal_block_variances
 from gyro_ident.params import GyroParams
 
 __all__ = [
@@ -47,6 +55,7 @@ __all__ = [
     "pilot_softened_w2",
     "quadrature_ambiguous",
     "rate_bias_per_sigma2",
+    "sense_phasor_variances",
     "sense_sensitivity",
     "sense_stiffness",
     "separate",
@@ -173,15 +182,17 @@ def quadrature_ambiguous(b_phi: complex, b_theta: complex, p: float, sigma2: flo
 
 
 def identify_block(block: BlockPhasors, tone: PilotTone, p: float, prm: GyroParams,
-                   passes: int = 3) -> tuple[SenseEstimate, RateSeparation]:
+                   passes: int = 3, thermal_variance_rad2: float = 0.0
+                   ) -> tuple[SenseEstimate, RateSeparation]:
     """σ2, c2 from the pilot and ωz, ωq by (E12), iterated ``passes`` times.
 
     Each pass feeds the rate and quadrature of the previous one into the pilot's coupling
     correction G12 = kq + i pp (1 − j4) ωz (see :func:`identify_sense`); the first pass
-    assumes none. The drive-frequency separation uses the pilot's σ2 and c2 and their std.
+    assumes none. The drive-frequency separation uses the pilot's σ2 and c2 and their std,
+    and the noise of Bϑ and Ḃϑ (:func:`sense_phasor_variances`; ``thermal_variance_rad2``
+    θ1 of the Brownian noise, 0 for none).
     """
     coupling = 0j
-    rate_var = block.rate_variance(0, 1) if math.isfinite(block.span_tau) else 0.0
     g = 1.0 - prm.j4
     sense = identify_sense(block, tone, prm.alpha2)
     sep: RateSeparation | None = None
@@ -190,8 +201,39 @@ def identify_block(block: BlockPhasors, tone: PilotTone, p: float, prm: GyroPara
             kq = sep.quadrature * g * p  # (E8)
             coupling = complex(kq, tone.frequency * g * sep.omega_z)
             sense = identify_sense(block, tone, prm.alpha2, coupling)
+        var_b, rate_var = sense_phasor_variances(block, p, sense.sigma2, sense.c2, prm,
+                                                 thermal_variance_rad2)
+        cov_ratio = np.eye(2) * (var_b / abs(block.b_phi) ** 2) if block.b_phi else None
         sep = separate(block.b_phi, block.b_theta, p, sense.sigma2, sense.c2, prm,
-                       sense.sigma2_std, sense.c2_std, z_theta=block.z_theta,
-                       b_theta_rate=block.b_theta_rate, b_theta_rate_var=rate_var)
+                       sense.sigma2_std, sense.c2_std, cov_ratio=cov_ratio,
+                       z_theta=block.z_theta, b_theta_rate=block.b_theta_rate,
+                       b_theta_rate_var=rate_var)
     assert sep is not None
     return sense, sep
+
+
+def sense_phasor_variances(block: BlockPhasors, p: float, sigma2: float, c2: float,
+                           prm: GyroParams, thermal_variance_rad2: float = 0.0
+                           ) -> tuple[float, float]:
+    """Variance per component of the block's Bϑ and of its rate Ḃϑ.
+
+    The lock-in's probes measure the noise density 2–3 bins from the tone. Pick-off
+    noise is white there; the Brownian noise is a Lorentzian of half-width c2/2 about
+    the sense resonance, mostly inside the tone's own bin, and the probes see only its
+    shoulders. With θ1 given, the Brownian part is taken from its closed form (E15)
+    instead: what the probes hold of it is subtracted (not below zero) and the block's
+    own share added, for the centre phasor and for its rate.
+    """
+    probe = float(block.cov_sense[0, 0])
+    factor = block.rate_factor[0]
+    span = block.span_tau
+    if not math.isfinite(span):
+        return probe, 0.0
+    q = c2 * thermal_noise_per_c2(thermal_variance_rad2, prm) if thermal_variance_rad2 else 0.0
+    if not (q > 0.0 and c2 > 0.0):
+        return probe, probe * factor / span**2
+    d = sense_stiffness(block.b_theta, p, sigma2, c2, prm.alpha2, block.z_theta)
+    centre, rate_u, at_probes = thermal_block_variances(q, 0.5 * c2, d.real / (2.0 * p),
+                                                        span, PROBE_BINS)  # (E15)
+    white = max(probe - at_probes, 0.0)
+    return white + centre, (white * factor + rate_u) / span**2
