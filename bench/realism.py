@@ -37,6 +37,10 @@ Keys
 ``*_nominal``                the same for the nominal-parameter estimate
 ``*_noise_free``             scale factor and bias of the same ramp without noise (the
                              systematic part; ``targets_met_noise_free``)
+``scale_factor_noise_floor_ppm``  the median over blocks of Q's relative std from the
+                             pilot's fit: one block's SF error is c2's (the same noise
+                             realisation at both rates cancels the rest), so the worst of
+                             ~11 blocks is ≈ 2.5× it
 ``bias_noise_floor_deg_h``   the std of one block's rate from the Brownian noise alone,
                              closed form ((D12) through (D1)): the worst of ~11 blocks
                              is ≈ 2× it
@@ -84,7 +88,7 @@ RATES_DEG_S = (1.0, 10.0)
 SPP = 20
 SETTLE_BLOCKS = 3
 RAMP_K = 40.0
-THERMAL_RAD2 = 1e-14  # θ1 of (E5): Brownian ARW ≈ 1.6 °/√h on this device
+THERMAL_RAD2 = 1e-14  # θ1 of (E5): Brownian ARW ≈ 0.69 °/√h on this device (101 °/h per block)
 A1_SETPOINT = 0.01  # the AGC's a1*, rad
 
 
@@ -137,7 +141,7 @@ def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[floa
     published: list[tuple[float, float, float]] = []  # τ, ωz, std (dimensionless)
     fields: list[tuple[float, float, float]] = []  # τ, |error|/std of quadrature and c2
     out: dict[str, list[float]] = {k: [] for k in (
-        "wz", "wz_nom", "wq", "wq_nom", "s2", "q", "c1", "s2_true", "q_true", "c1_true",
+        "wz", "wz_nom", "wq", "wq_nom", "s2", "q", "q_std", "c1", "s2_true", "q_true", "c1_true",
         "wq_true")}
     truth = {"s2": np.zeros(0), "c2": np.zeros(0), "c1": np.zeros(0)}
     truth_k0 = 0  # global index of truth[...][0]
@@ -175,7 +179,8 @@ def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[floa
             for key, value in (
                     ("wz", sep.omega_z * OMEGA1), ("wz_nom", nom.omega_z * OMEGA1),
                     ("wq", sep.quadrature), ("wq_nom", nom.quadrature), ("s2", sense.sigma2),
-                    ("q", sense.q_factor), ("c1", c1), ("s2_true", float(s2_t.mean())),
+                    ("q", sense.q_factor), ("q_std", sense.q_factor_std), ("c1", c1),
+                    ("s2_true", float(s2_t.mean())),
                     ("q_true", float(np.mean((1.0 + s2_t) / c2_t))),
                     ("c1_true", float(truth["c1"][sl].mean())), ("wq_true", wq_true)):
                 out[key].append(value)
@@ -236,6 +241,7 @@ def summarise(lo: dict[str, list[float]], hi: dict[str, list[float]]) -> dict[st
     for key, name in (("pub_zq", "quadrature"), ("pub_zc2", "c2")):
         z = np.asarray(lo[key])
         res[f"published_{name}_z3_frac"] = float(np.mean(z > 3.0)) if z.size else None
+    res["scale_factor_noise_floor_ppm"] = float(np.median(arr(lo, "q_std") / arr(lo, "q")) * 1e6)
     qt = arr(lo, "q_true")
     res["q_change"] = float(qt[-1] / qt[0] - 1.0)
     res["sigma2_change"] = float(arr(lo, "s2_true")[-1] - arr(lo, "s2_true")[0])

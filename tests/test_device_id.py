@@ -236,7 +236,7 @@ def test_pilot_follows_a_temperature_ramp_of_sigma2_and_c2() -> None:
     beyond = sum(abs(r[1] - 10 * DEG) > 3.0 * r[2] for r in late) / len(late)
     assert beyond <= 0.03, beyond  # measured 0.4 %
     ramp = [r for r in rows if 0.3 < r[0] < span_s]
-    assert max(abs(r[1] / (10 * DEG) - 1.0) for r in ramp) < 3.0  # measured 2.3
+    assert max(abs(r[1] / (10 * DEG) - 1.0) for r in ramp) < 3.0  # measured 2.4
 
 
 def _thermal_run(told: float) -> tuple[float, float]:
