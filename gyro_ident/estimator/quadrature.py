@@ -196,14 +196,18 @@ def identify_block(block: BlockPhasors, tone: PilotTone, p: float, prm: GyroPara
     g = 1.0 - prm.j4
     sense = identify_sense(block, tone, prm.alpha2)
     sep: RateSeparation | None = None
-    for _ in range(max(passes, 1)):
+    passes = max(passes, 1)
+    for k in range(passes):
         if sep is not None:
             kq = sep.quadrature * g * p  # (E8)
             coupling = complex(kq, tone.frequency * g * sep.omega_z)
             sense = identify_sense(block, tone, prm.alpha2, coupling)
-        var_b, rate_var = sense_phasor_variances(block, p, sense.sigma2, sense.c2, prm,
-                                                 thermal_variance_rad2)
-        cov_ratio = np.eye(2) * (var_b / abs(block.b_phi) ** 2) if block.b_phi else None
+        cov_ratio, rate_var = None, 0.0
+        if k == passes - 1:  # the values do not depend on the variances: the last pass's
+            var_b, rate_var = sense_phasor_variances(block, p, sense.sigma2, sense.c2, prm,
+                                                     thermal_variance_rad2)
+            if block.b_phi:
+                cov_ratio = np.eye(2) * (var_b / abs(block.b_phi) ** 2)
         sep = separate(block.b_phi, block.b_theta, p, sense.sigma2, sense.c2, prm,
                        sense.sigma2_std, sense.c2_std, cov_ratio=cov_ratio,
                        z_theta=block.z_theta, b_theta_rate=block.b_theta_rate,

@@ -39,7 +39,7 @@ __all__ = ["thermal_block_variances"]
 
 
 def thermal_block_variances(q: float, a: float, nu: float, span_tau: float,
-                            probe_bins: tuple[float, ...], m: int = 128
+                            probe_bins: tuple[float, ...], m: int | None = None
                             ) -> tuple[float, float, float]:
     """(centre, u-coefficient, mean probe) variance per component of (E15) over a block.
 
@@ -54,7 +54,8 @@ def thermal_block_variances(q: float, a: float, nu: float, span_tau: float,
     probe_bins
         The noise probes' offsets in frequency bins 2π/T.
     m
-        Grid points of the Riemann sum (aT/m ≪ 1).
+        Grid points of the Riemann sum (default: 16 per decay time aT and per probe
+        beat, 64 to 512).
 
     Returns
     -------
@@ -63,6 +64,9 @@ def thermal_block_variances(q: float, a: float, nu: float, span_tau: float,
     """
     if not (q > 0.0 and a > 0.0 and span_tau > 0.0 and math.isfinite(q * a * span_tau)):
         return 0.0, 0.0, 0.0
+    if m is None:
+        beats = max((abs(k) for k in probe_bins), default=0.0) + abs(nu) * span_tau / math.pi
+        m = min(512, max(64, math.ceil(16.0 * max(a * span_tau, beats))))
     u = (np.arange(m) + 0.5) / m - 0.5
     tau = (u[:, None] - u[None, :]) * span_tau
     decay = (q / (2.0 * a)) * np.exp(-a * np.abs(tau))
