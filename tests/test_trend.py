@@ -12,7 +12,7 @@ import pytest
 from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import KalmanFilter
 
-from gyro_ident.estimator.trend import trend_at, trend_update
+from gyro_ident.estimator.trend import Trend, trend_at, trend_update
 
 
 def test_a_line_is_followed_without_lag() -> None:
@@ -106,3 +106,63 @@ def test_reported_std_covers_blocks_that_understate_their_noise() -> None:
     variance (what it hands to the dynamic filter) keeps fewer than half."""
     assert np.mean(_level_z(True, 3) <= 3.0) >= 0.97
     assert np.mean(_level_z(False, 3) <= 3.0) < 0.5
+
+
+def test_block_slopes_widen_the_prediction_where_a_ramp_starts() -> None:
+    """A parameter constant for 8 blocks, then ramping at 250× the blocks' std per block;
+    each block also reports its own slope (the truth's over the block plus noise of its
+    stated variance). Predicted half a block ahead, the trend's matched std covers the
+    truth (≤ 3 std) in every block when it is given the slopes; without them the
+    prediction misses by more than 3 std in the blocks after the start."""
+    rng = np.random.default_rng(11)
+    sd, per_block, dt = 1e-7, 2.5e-5, 100.0
+    slope_sd = 4.0 * sd / dt  # a rate coefficient has ~16× a centre one's variance
+
+    def truth(tau: float) -> float:
+        return 1e-3 + per_block * max(tau / dt - 8.0, 0.0)
+
+    def true_slope(k: int) -> float:  # the mean slope over block k (centred on k·dt)
+        return per_block / dt * min(max(k - 8.0 + 0.5, 0.0), 1.0)
+
+    with_s: Trend | None = None
+    without: Trend | None = None
+    z_with, z_without = [], []
+    for k in range(30):
+        tau = dt * k
+        y = truth(tau) + rng.normal(0.0, sd)
+        s = true_slope(k) + rng.normal(0.0, slope_sd)
+        with_s = trend_update(with_s, tau, y, sd * sd, 4, (s, slope_sd**2))
+        without = trend_update(without, tau, y, sd * sd, 4)
+        if k < 3:
+            continue
+        ahead = tau + 0.5 * dt
+        for t, out in ((with_s, z_with), (without, z_without)):
+            v, var, _, _ = trend_at(t, ahead)
+            out.append(abs(v - truth(ahead)) / math.sqrt(var))
+    assert max(z_with) <= 3.0, max(z_with)
+    assert max(z_without) > 3.0
+
+
+def test_block_slopes_leave_a_constant_parameter_mostly_alone() -> None:
+    """On a constant parameter the block slopes are noise only: half a block ahead the
+    std is the trend's own in most blocks (median ratio 1), widened in some (the
+    disagreement's noise: mean ratio below 2.5, measured 1.8) and never too small
+    (≤ 0.5 % of the predictions beyond 3 std)."""
+    rng = np.random.default_rng(1)
+    sd, dt = 1e-7, 100.0
+    slope_sd = 4.0 * sd / dt
+    with_s: Trend | None = None
+    without: Trend | None = None
+    ratio, z = [], []
+    for k in range(1000):
+        y = 1e-3 + rng.normal(0.0, sd)
+        with_s = trend_update(with_s, dt * k, y, sd * sd, 4,
+                              (rng.normal(0.0, slope_sd), slope_sd**2))
+        without = trend_update(without, dt * k, y, sd * sd, 4)
+        if k > 5:
+            v, var, _, _ = trend_at(with_s, dt * k + 50.0)
+            ratio.append(math.sqrt(var / trend_at(without, dt * k + 50.0)[1]))
+            z.append(abs(v - 1e-3) / math.sqrt(var))
+    assert float(np.median(ratio)) == pytest.approx(1.0, abs=0.02)
+    assert 1.0 < float(np.mean(ratio)) < 2.5
+    assert float(np.mean(np.asarray(z) > 3.0)) <= 0.005

@@ -57,6 +57,7 @@ from gyro_ident.estimator.pilot import (
     default_block_samples,
     initial_lockin_state,
     lockin_step,
+    sense_rates,
 )
 from gyro_ident.estimator.quadrature import (
     RateSeparation,
@@ -121,6 +122,9 @@ class DeviceBlock:
     #: |Z|, the pilot's sense response: its cross term of the cubic softens the sense
     #: spring for the drive-frequency motion (:func:`pilot_softened_sigma2`)
     pilot_response: float = 0.0
+    #: the block's own (dσ2/dτ, variance) and (dc2/dτ, variance), from Ż
+    #: (:func:`~gyro_ident.estimator.pilot.sense_rates`): the trends' slope check
+    own_rates: tuple[tuple[float, float], tuple[float, float]] | None = None
 
 
 @dataclass(frozen=True)
@@ -251,7 +255,9 @@ def _trends(t: tuple[Trend, Trend, Trend] | None, b: DeviceBlock, horizon: int
     vals = ((e.sigma2, e.sigma2_std), (e.c2, e.c2_std), (r.quadrature, r.quadrature_std))
     if not all(math.isfinite(v) and math.isfinite(sd) for v, sd in vals):
         return t
-    s2, c2, wq = (trend_update(None if t is None else t[i], b.tau, v, sd * sd, horizon)
+    slopes = (*b.own_rates, None) if b.own_rates is not None else (None, None, None)
+    s2, c2, wq = (trend_update(None if t is None else t[i], b.tau, v, sd * sd, horizon,
+                               slopes[i])
                   for i, (v, sd) in enumerate(vals))
     return s2, c2, wq
 
@@ -302,7 +308,8 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
             db = DeviceBlock(tau=st.tau0 + b.tau_mid, sense=sense_id, rate=sep,
                              end_tau=st.tau0 + (b.k_start + b.n) * dtau,
                              pilot_residual=abs(b.z_theta - complex(predicted[0])),
-                             pilot_response=abs(b.z_theta))
+                             pilot_response=abs(b.z_theta),
+                             own_rates=sense_rates(b, st.tone, sense_id))
             trends = _trends(trends, db, cfg.horizon_blocks)
             if trends is not None:
                 db = replace(db, smoothed=trend_values(trends, db.tau), trends=trends)

@@ -91,6 +91,7 @@ __all__ = [
     "identify_sense",
     "initial_lockin_state",
     "lockin_step",
+    "sense_rates",
 ]
 
 Real = NDArray[np.float64]
@@ -405,6 +406,24 @@ def identify_sense(block: BlockPhasors, tone: PilotTone, alpha2: float = 0.0,
     return SenseEstimate(sigma2=w - 1.0, sigma2_std=math.sqrt(max(var_s2, 0.0)), c2=c2,
                          c2_std=math.sqrt(max(var_c2, 0.0)), q_factor=q,
                          q_factor_std=math.sqrt(max(var_q, 0.0)))
+
+
+def sense_rates(block: BlockPhasors, tone: PilotTone, sense: SenseEstimate
+                ) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The block's own dσ2/dτ and dc2/dτ, each with its variance, from the pilot phasor's
+    rate of change: Y = F/Z moves as Ẏ = −Y Ż/Z (E10), so dc2/dτ = Im Ẏ/pp and
+    dσ2/dτ = Re Ẏ/(2(1 + σ2)) (the softening's own drift neglected). A check on the
+    trends' slopes (:mod:`~gyro_ident.estimator.trend`), not a measurement of them."""
+    z, pp = block.z_theta, tone.frequency
+    nan = (math.nan, math.nan)
+    if z == 0 or not math.isfinite(block.span_tau):
+        return nan, nan
+    y = tone.force / z
+    y_dot = -y * block.z_theta_rate / z
+    gain2 = abs(y / z) ** 2 * block.rate_variance(1, 1)  # each component of Ẏ
+    w = 1.0 + sense.sigma2
+    return ((y_dot.real / (2.0 * w), gain2 / (4.0 * w * w)),
+            (y_dot.imag / pp, gain2 / (pp * pp)))
 
 
 def default_block_samples(p: float, pilot_frequency: float, dt_tau: float,

@@ -36,12 +36,28 @@ max(1, λ_ν) [1, τ − τ_k] P [1, τ − τ_k]ᵀ, is what the dynamic filter
 lock-in blocks (D11): the held parameter
 of the last block would be stale by up to a block's drift, which the large quadrature
 turns into a rate error (2 ωq δσ2/c2).
+
+Where the drift rate changes (a ramp starts) the trend's slope is learned over a few
+blocks, and its prediction into the next block lags by up to half a block's drift, far
+beyond its std. The block itself saw the new slope: its own rate of change s_k (from the
+pilot phasor's, with variance v_k) is kept beside the trend, and the reported variance
+of the prediction gains what their disagreement exceeds their noise (E13):
+
+    var(τ) += (τ − τ_k)² max(0, (s_k − ẋ)² − (v_k + P₁₁))
+
+(an unbiased estimate of the trend's squared slope error). A block's slope is noisy,
+≈ 4 block std per block against the trend's ≈ ½ block std of level, so on a constant
+parameter this widens the prediction's std in some blocks: half a block ahead, the
+median is unchanged, the mean 1.8× and one block in 20 more than 5×. Gated to
+disagreements beyond 3 std it widened nothing there but missed lags of up to 6 level
+std after a ramp's start, which is what it is for. The block's slope is not used as a
+measurement of the trend, only as this check.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 __all__ = ["Trend", "trend_at", "trend_update"]
 
@@ -62,6 +78,8 @@ class Trend:
     r_ref: float
     count: int = 1
     recent: tuple[float, ...] = ()
+    block_slope: float = math.nan
+    block_slope_var: float = math.nan
 
     @property
     def nis(self) -> float:
@@ -69,14 +87,23 @@ class Trend:
         return sum(self.recent) / len(self.recent) if self.recent else 1.0
 
 
-def trend_update(t: Trend | None, tau: float, y: float, var: float, horizon_blocks: float
-                 ) -> Trend:
+def trend_update(t: Trend | None, tau: float, y: float, var: float, horizon_blocks: float,
+                 slope: tuple[float, float] | None = None) -> Trend:
     """Take block estimate ``y`` (variance ``var``) at ``tau`` into the trend (E13).
 
     The first block starts the trend with its value, zero slope and a slope variance
     that lets the second block set the slope on its own. A non-finite ``y`` or ``var``
-    leaves the trend as it was.
+    leaves the trend as it was. ``slope`` is the block's own rate of change and its
+    variance (kept for the disagreement term of :func:`trend_at`, not filtered).
     """
+    new = _update(t, tau, y, var, horizon_blocks)
+    if new is t or slope is None or not all(math.isfinite(v) for v in slope):
+        return new
+    return replace(new, block_slope=float(slope[0]), block_slope_var=max(float(slope[1]), 0.0))
+
+
+def _update(t: Trend | None, tau: float, y: float, var: float, horizon_blocks: float
+            ) -> Trend:
     var = max(var, 1e-300)
     if not (math.isfinite(y) and math.isfinite(var)):
         if t is None:
@@ -116,4 +143,7 @@ def trend_at(t: Trend, tau: float, matched: bool = True
     p11 = t.p11 if math.isfinite(t.p11) else 0.0
     scale = max(1.0, t.nis) if matched else 1.0
     var = (t.p00 + 2.0 * d * t.p01 + d * d * p11) * scale
+    if matched and math.isfinite(t.block_slope):  # (E13): the block's slope disagreeing
+        excess = (t.block_slope - t.x_dot) ** 2 - (t.block_slope_var + p11)
+        var += d * d * max(excess, 0.0)
     return t.x + t.x_dot * d, max(var, 0.0), t.x_dot, p11 * scale
