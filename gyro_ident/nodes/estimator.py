@@ -32,7 +32,11 @@ over the gyros); a payload larger than :data:`~gyro_ident.protocol.wire.MAX_PAYL
 is refused before it is copied (``too_large``). All decoding and numerical work runs in
 the thread that called :meth:`EstimatorNode.run`. When the queue has no room the callback
 waits up to ``overflow_wait_s`` (back-pressure: with reliable BLOCK publishers the sender
-slows down), and only then drops the chunk and counts it as ``overflow``.
+slows down), and only then drops the chunk and counts it as ``overflow``. A simulator's
+liveliness token starts its parameters query at once, in the liveliness callback, and
+a model that arrives before the gyro's first chunk is kept for it (``early``, bounded
+by ``max_gyros``, forgotten after ``gyro_ttl_s``): a worker held up by other gyros does
+not ask only after a fast simulator has published everything and left.
 
 Per chunk, in the worker: key → gate → decode (limits enforced) → per-gyro state (created
 only now, at most ``max_gyros``, beyond: ``gyro_limit``) → stream guard
@@ -266,6 +270,8 @@ class EstimatorNode:
         self.fifo: FairQueue[_Item] = FairQueue(settings.queue_size, settings.queue_bytes)
         self.gyros: dict[str, GyroBook] = {}
         self.parked: dict[str, GyroBook] = {}
+        #: Gyros configured ahead of their first chunk (asked on their liveliness token).
+        self.early: dict[str, GyroBook] = {}
         #: Refusals that belong to no served gyro (``EstimatorNodeStatus.faults``).
         self.node_faults: dict[str, int] = {}
         self._logged_keys: set[str] = set()
@@ -332,10 +338,18 @@ class EstimatorNode:
         return False
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
-        """A simulator's liveliness token appeared or went away (worker applies it)."""
+        """A simulator's liveliness token appeared or went away (worker applies it). A new
+        gyro's parameters are asked here at once, not when the worker gets to the event:
+        a worker busy for a while (another gyro's chunks) must not ask only after a fast
+        simulator has published everything and left (its reply is kept, :meth:`_on_params`)."""
         gid = gyro_id_from_key(str(sample.key_expr))
-        if gid is not None:
-            self._alive.put((gid, sample.kind == zenoh.SampleKind.PUT))
+        if gid is None:
+            return
+        alive = sample.kind == zenoh.SampleKind.PUT
+        if (alive and gid not in self.gyros and gid not in self.parked
+                and len(self.gyros) + len(self.early) < self.settings.max_gyros):
+            self.params.refresh(gid)  # a token (re)declared: a new owner, maybe
+        self._alive.put((gid, alive))
 
     def _declare(self) -> None:
         s = self.session
@@ -367,18 +381,45 @@ class EstimatorNode:
     def _book(self, gyro_id: str) -> GyroBook:
         g = self.gyros.get(gyro_id)
         if g is None:
-            g = GyroBook(gyro_id=gyro_id, state=initial_state(gyro_id),
-                         config=self.params.initial_config(), last_chunk_s=time.monotonic(),
-                         log_budget=self._log_budget)
+            g = self.early.pop(gyro_id, None)
+            if g is None:
+                g = GyroBook(gyro_id=gyro_id, state=initial_state(gyro_id),
+                             config=self.params.initial_config(),
+                             log_budget=self._log_budget)
+            g.last_chunk_s = time.monotonic()
             self.gyros[gyro_id] = g
         return g
+
+    def _on_early_params(self, ev: Any) -> None:
+        """A params event of a gyro without a chunk yet (asked on its liveliness token):
+        a model is kept for the gyro's first chunk, however late the worker gets to it;
+        a query that brought none is forgotten (the first chunk asks again)."""
+        gid = ev.gyro_id
+        g = self.early.get(gid)
+        if g is None:
+            if not (self._may_ask(gid)
+                    and len(self.gyros) + len(self.early) < self.settings.max_gyros):
+                if ev.done:
+                    self.params.forget(gid)
+                return
+            # the failures of a query ahead of any chunk are not the gyro's faults
+            g = GyroBook(gyro_id=gid, state=initial_state(gid), last_chunk_s=time.monotonic(),
+                         logged={"params_unavailable", "params_conflict"})
+            self.early[gid] = g
+        first = g.config is None
+        self.params.apply(ev, g)
+        if ev.done and g.config is None:
+            del self.early[gid]
+            self.params.forget(gid)
+        elif first and g.config is not None:  # from now on the gyro's own faults count
+            g.node_faults, g.logged, g.log_budget = {}, set(), self._log_budget
+            g.last_fault, g.dirty = None, True
 
     def _on_params(self, ev: Any) -> None:
         """Apply a params event in the worker thread (to a served or parked gyro)."""
         g = self.gyros.get(ev.gyro_id) or self.parked.get(ev.gyro_id)
-        if g is None:  # evicted meanwhile, or never served: nothing to configure
-            if ev.done:
-                self.params.forget(ev.gyro_id)
+        if g is None:  # no chunk yet (or evicted meanwhile)
+            self._on_early_params(ev)
             return
         if self.params.apply(ev, g) and ev.gyro_id in self.gyros:
             backlog, g.backlog = g.backlog, []
@@ -401,8 +442,9 @@ class EstimatorNode:
                 break
             g = self.gyros.get(gid)
             if not alive:
-                if g is not None:
-                    g.owner_epoch = None  # the owner is gone; a new one must announce itself
+                for book in (g, self.early.get(gid)):
+                    if book is not None:  # the owner is gone; a new one must announce itself
+                        book.owner_epoch = None
             elif g is not None:
                 self.params.refresh(gid)
             elif len(self.gyros) < self.settings.max_gyros:
@@ -412,6 +454,7 @@ class EstimatorNode:
         """Stop serving ``gid`` (the gate gives it to another node)."""
         if gid in self.parked:
             return
+        self.early.pop(gid, None)
         g = self.gyros.pop(gid, None)
         if g is None:  # never served here: park a fresh entry (counts a takeover later)
             g = GyroBook(gyro_id=gid, state=initial_state(gid),
@@ -529,6 +572,9 @@ class EstimatorNode:
 
     def _evict(self, now: float) -> None:
         ttl = self.settings.gyro_ttl_s
+        for gid in [gid for gid, g in self.early.items() if now - g.last_chunk_s > ttl]:
+            del self.early[gid]  # configured, but no chunk came: forgotten
+            self.params.forget(gid)
         for gid in [gid for gid, g in self.gyros.items() if now - g.last_chunk_s > ttl]:
             g = self.gyros.pop(gid)
             self._put_status(g, "evicted")
