@@ -28,7 +28,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
-#: Kernels of the fresh interpreter: ``module.qualname[types]`` of every specialisation.
+#: Kernels of the fresh interpreter: ``module.qualname@id[types]`` of every specialisation.
 _SNAPSHOT = '''
 import gc, json, sys
 from numba.core.dispatcher import Dispatcher
@@ -37,7 +37,8 @@ def compiled():
     out = set()
     for d in gc.get_objects():
         if isinstance(d, Dispatcher):
-            name = d.py_func.__module__ + "." + d.py_func.__qualname__
+            # the id tells apart the closures built per variant (sim_node.engine_full)
+            name = f"{d.py_func.__module__}.{d.py_func.__qualname__}@{id(d):x}"
             out.update(name + str(list(map(str, sig))) for sig in d.overloads)
     return out
 '''
