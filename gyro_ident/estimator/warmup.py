@@ -125,9 +125,9 @@ def _chunks(cfg: EstimatorConfig, samples_per_period: int
     # as a PLL drive reports it (a change of 1e-9 relative: the segment goes on)
     for seq, (a, b) in enumerate(pieces):
         yield seq, a * dtau, dtau, drive[a:b], sense[a:b], prm.p * (1.0 + 1e-9 * seq)
-    # a gap (one seq missing): a new segment from the next chunk on
+    # a gap (one seq missing): a new segment from the next chunk on, estimating again
     seq = len(pieces) + 1
-    for a, b in pieces[:2]:
+    for a, b in pieces[:3]:
         yield seq, a * dtau, dtau, drive[a:b], sense[a:b], prm.p
         seq += 1
     # the publisher restarted (seq 0 again), then the sample interval halves
