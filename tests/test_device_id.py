@@ -239,15 +239,17 @@ def test_pilot_follows_a_temperature_ramp_of_sigma2_and_c2() -> None:
     assert max(abs(r[1] / (10 * DEG) - 1.0) for r in ramp) < 3.0  # measured 2.4
 
 
-def _thermal_run(told: float) -> tuple[float, float]:
+def _thermal_run(told: float, pickoff: float = 1e-9, rms: bool = False
+                 ) -> tuple[float, float]:
     """A device without quadrature or pilot, 10 °/s, Brownian θ1 = 1e-14 and pick-off
-    noise; the estimator told θ1 = ``told``: (fraction beyond 3 published std, median
-    |relative error|) of the estimates after ``settling``."""
+    noise of density ``pickoff``; the estimator told θ1 = ``told``: (fraction beyond 3
+    published std, median |relative error|, or with ``rms`` the rms of |error|/std) of
+    the estimates after ``settling``."""
     prm = _device().replace(kq=0.0)
     sim = GyroSimulation(make_config(
         params=prm, engine="full", dtype="float64", samples_per_period=20,
         omega_z=f"const:{10 * DEG}", brownian=dict(thermal_variance_rad2=1e-14),
-        noise=dict(drive_noise_density=1e-9, sense_noise_density=1e-9)), "g")
+        noise=dict(drive_noise_density=pickoff, sense_noise_density=pickoff)), "g")
     cfg = EstimatorConfig(params=prm, dynamic={"thermal_variance_rad2": told})
     st = initial_state("g")
     z: list[float] = []
@@ -262,6 +264,8 @@ def _thermal_run(told: float) -> tuple[float, float]:
             z.append(abs(e.omega_z * OMEGA1 - 10 * DEG) / (e.omega_z_std * OMEGA1))
             err.append(abs(e.omega_z * OMEGA1 / (10 * DEG) - 1.0))
     assert len(z) > 1000
+    if rms:
+        return sum(v > 3.0 for v in z) / len(z), math.sqrt(sum(v * v for v in z) / len(z))
     return sum(v > 3.0 for v in z) / len(z), sorted(err)[len(err) // 2]
 
 
@@ -274,6 +278,17 @@ def test_brownian_noise_told_to_the_filter_makes_its_std_honest() -> None:
     z3_not, med_not = _thermal_run(0.0)
     assert z3_told <= 0.03, (z3_told, med_told)  # measured 0 (median error 0.7 %)
     assert z3_not > 0.05, (z3_not, med_not)  # measured 0.18 (median error 1.4 %)
+
+
+def test_std_not_inflated_by_the_thermal_wander_of_the_rate_slope() -> None:
+    """On a device whose sense noise is almost all Brownian (pick-off 1e−12), the
+    filter's ω̇z wanders with the thermal noise, and (D13) read that wander as rate
+    acceleration: rms |error|/std was 0.60 (a std 1.45× too wide; without (D13) 0.87).
+    With the noise part of ω̇z's motion, (K S Kᵀ)_ω̇ω̇ per block, taken off, the rms is
+    between 0.8 and 1.2 (measured 0.87) and no estimate lies beyond 3 std (≤ 1 %)."""
+    z3, rms = _thermal_run(1e-14, pickoff=1e-12, rms=True)
+    assert 0.8 <= rms <= 1.2, rms
+    assert z3 <= 0.01, z3
 
 
 def test_pilot_prediction_is_exact_for_a_linearly_drifting_stiffness() -> None:

@@ -237,9 +237,14 @@ def test_imm_kernel_matches_filterpy() -> None:
             imm._compute_state_estimate()
         assert imm.x[2] == pytest.approx(out[k, dyn.OUT["omega_z"]], rel=1e-9)
         # (D13), outside filterpy's IMM: the tracking error from its ω̇z and covariance
-        wdd += (1.0 / cfg.nis_memory_blocks) * ((imm.x[3] - wdot) / ctx["dt"] - wdd)
+        a = 1.0 / cfg.nis_memory_blocks
+        wdd += a * ((imm.x[3] - wdot) / ctx["dt"] - wdd)
         wdot = imm.x[3]
-        track = 4.0 / 3.0 * abs(wdd) * imm.P[2, 2] / imm.P[3, 3]
+        # its noise: ω̇z's update K ν, (K S Kᵀ)_ω̇ω̇ from filterpy's own gains, mixed
+        jump = sum(mu * (f.K @ f.S @ f.K.T)[3, 3] for mu, f in zip(imm.mu, filters,
+                                                                    strict=True))
+        excess = wdd**2 - jump * a / ((2.0 - a) * ctx["dt"] ** 2)
+        track = 4.0 / 3.0 * math.sqrt(excess) * imm.P[2, 2] / imm.P[3, 3] if excess > 0 else 0.0
         track_max = max(track_max, track / math.sqrt(imm.P[2, 2]))
         assert out[k, dyn.OUT["tracking_std"]] == pytest.approx(track, rel=1e-6, abs=1e-300)
         inflation = max(1.0, out[k, dyn.OUT["nis_lambda"]])  # (D8), outside filterpy's IMM

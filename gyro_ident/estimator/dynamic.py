@@ -41,7 +41,8 @@ than assumed. Even so the loop's rate estimate H = (2ωb² s + ωb³)/(s³ + 2ω
 2ωb² s + ωb³) overshoots a sine, by +12 % at ωb/4 (its error 1 − H = −s²(s + 2ωb)/(…)
 is ≈ −2 ω̈z/ωb² well inside the band), and the innovations reveal only part of that:
 with ``tracking_error`` the published variance adds (2 ω̈z/ωb²)² (D13), ω̈z from the
-mixture's ω̇z block to block, smoothed over ``nis_memory_blocks``, and ωb² =
+mixture's ω̇z block to block, smoothed over ``nis_memory_blocks`` (of its square the
+noise part, from ω̇z's updates (K S Kᵀ)_ω̇ω̇, taken off), and ωb² =
 (3/2) P_ω̇ω̇/P_ωω (the steady-state covariance of the third-order loop:
 P_ωω = 3 ωb³ r, P_ω̇ω̇ = 2 ωb⁵ r in units of its measurement noise).
 
@@ -400,6 +401,7 @@ def _imm_kernel(
     gain = np.empty((n, 2))
     pri = np.empty((m, 5))  # per model: prior Θ (2) and its covariance (3)
     loglik = np.empty(m)
+    jump = np.empty(m)  # per model: variance of ω̇z's update K ν, (K S Kᵀ)_ω̇ω̇ (D13)
     wmix = np.empty(m)
     cbar = np.empty(m)
     f = np.empty(n)
@@ -495,6 +497,9 @@ def _imm_kernel(
                 xs[j, a] = xp[a] + k0 * v0 + k1 * v1
                 gain[a, 0] = k0
                 gain[a, 1] = k1
+            kd0 = gain[env.I_OMEGA_DOT, 0]
+            kd1 = gain[env.I_OMEGA_DOT, 1]
+            jump[j] = kd0 * (s00 * kd0 + s01 * kd1) + kd1 * (s01 * kd0 + s11 * kd1)
             # Joseph form (I − KH)P⁻(I − KH)ᵀ + K R Kᵀ
             #   = P⁻ − K H P⁻ − P⁻Hᵀ Kᵀ + K (H P⁻ Hᵀ + R) Kᵀ
             for a in range(n):
@@ -567,13 +572,22 @@ def _imm_kernel(
         th = math.sqrt(xm[0] ** 2 + xm[1] ** 2)
         # (D13): the tracking error of the rate estimate, 2 ω̈z/ωb² for a third-order
         # loop, with ωb² = (3/2) P_ω̇ω̇/P_ωω of its steady state and ω̈z the mixture's ω̇z
-        # differenced block to block, smoothed over the memory of (D8)
+        # differenced block to block, smoothed over the memory of (D8). Of its square
+        # the part the noise explains is taken off: ω̇z moves by its update K ν each
+        # block, of variance (K S Kᵀ)_ω̇ω̇ (white innovations), so the smoothed difference
+        # carries α/(2 − α) (K S Kᵀ)_ω̇ω̇/T² of noise variance
         wdot = xm[env.I_OMEGA_DOT]
         prev[7] += alpha * ((wdot - prev[6]) / dt - prev[7])
         prev[6] = wdot
+        noise = 0.0
+        for j in range(m):
+            noise += mu[j] * jump[j]
+        excess = prev[7] * prev[7] - noise * alpha / ((2.0 - alpha) * dt * dt)
         p_ww = pm[env.I_OMEGA, env.I_OMEGA]
         p_dd = pm[env.I_OMEGA_DOT, env.I_OMEGA_DOT]
-        track = (4.0 / 3.0) * abs(prev[7]) * p_ww / p_dd if p_dd > 0.0 else 0.0  # (D13)
+        track = 0.0
+        if p_dd > 0.0 and excess > 0.0:
+            track = (4.0 / 3.0) * math.sqrt(excess) * p_ww / p_dd  # (D13)
         if kcfg[_K_TRACK] == 0.0 or not math.isfinite(track):
             track = 0.0
         out[k, 0] = xm[env.I_OMEGA]
