@@ -103,6 +103,33 @@ def test_quick_demo_tracks_truth_and_warns_in_drift_phase_only(
     assert phases["drift"]["sigma2_true_end"] > sc.sigma2_tol
 
 
+def test_device_errors_demo_compares_pilot_and_nominal(tmp_path: Path) -> None:
+    """``--device-errors``: two more simulators (quadrature 10× the rate, PLL/AGC,
+    Brownian noise, a 40 K ramp moving Q by 20 %), one with a pilot tone; every device
+    from its simulator's ParamsMessage. Against the simulators' truth over the ramp: the
+    pilot gyro's median error within 2 % of the rate (measured 0.26 %), ≤ 3 % of its
+    estimates beyond 3 std (measured 0) and its published Q within 1 % (0.01 %); the
+    nominal gyro misses by far more (measured 196 %). The SET5 gyro is still followed."""
+    out = tmp_path / "o"
+    proc = subprocess.run(demo_cmd("--quick", "--device-errors", "--out", str(out)),
+                          capture_output=True, text=True, timeout=100,
+                          env=dict(os.environ, MPLBACKEND="Agg"))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert (out / "device-errors.png").stat().st_size > 20_000
+    summary = json.loads((out / "summary.json").read_text())
+    dev = summary["device_errors"]
+    pilot, nominal = dev["pilot"], dev["nominal"]
+    assert pilot["estimates"] > 100 and nominal["estimates"] > 100
+    assert pilot["median_rel_err"] < 0.02, pilot
+    assert pilot["beyond_3_std"] <= 0.03, pilot
+    assert pilot["median_q_rel_err"] < 0.01, pilot
+    assert nominal["median_rel_err"] > 5 * pilot["median_rel_err"], (nominal, pilot)
+    assert "with pilot tone" in proc.stdout and "nominal parameters" in proc.stdout
+    step = {p["name"]: p for p in summary["phases"]}["step"]
+    assert abs(step["error_pct"]) <= 0.5
+    assert processes_using(endpoint_of(proc.stdout)) == []
+
+
 def test_ctrl_c_stops_demo_and_its_subprocesses(tmp_path: Path) -> None:
     proc = subprocess.Popen(demo_cmd("--quick", "--out", str(tmp_path / "o")),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,

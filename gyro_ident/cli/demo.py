@@ -33,6 +33,10 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
                             "σ2 drift rate are divided by X, so the run is the same in τ")
     p.add_argument("--plain", action="store_true",
                    help="plain progress lines even on a terminal")
+    p.add_argument("--device-errors", action="store_true",
+                   help="also run two gyros with quadrature, a PLL/AGC drive, Brownian noise "
+                        "and a 40 K temperature ramp, one with a sense pilot tone and one "
+                        "without (docs/device-errors.md): device-errors.png and a comparison")
     p.set_defaults(func=run)
 
 
@@ -47,5 +51,8 @@ def run(args: argparse.Namespace) -> int:
     if args.out.exists() and not args.out.is_dir():
         raise UsageError(f"--out: {args.out} exists and is not a directory")
     scenario = DemoScenario.model_validate({"scale": scale})
-    result = run_demo(scenario, args.out, tty=False if args.plain else None)
+    from gyro_ident.offline.device_demo import DeviceErrorDemo
+
+    result = run_demo(scenario, args.out, tty=False if args.plain else None,
+                      device_errors=DeviceErrorDemo() if args.device_errors else None)
     return result.code

@@ -15,6 +15,12 @@ output directory:
   for ``gyro-ident report``;
 * ``gyro-sim.log``, ``gyro-estimator.log``: the subprocesses' output.
 
+With ``device_errors`` two more simulators run the device-error gyros of
+:mod:`gyro_ident.offline.device_demo` (``g2`` with a pilot tone, ``g3`` without; logs
+``gyro-sim-g2.log``, ``gyro-sim-g3.log``), the estimator learns every device from its
+simulator's ParamsMessage instead of ``--params``, and ``device-errors.png`` and the
+summary's ``device_errors`` compare the two through the temperature ramp.
+
 Every path out of :func:`run_demo` (end of scenario, deadline, Ctrl-C, SIGTERM, an
 error) stops both subprocesses (SIGTERM, then SIGKILL after a grace period).
 """
@@ -44,6 +50,14 @@ from pydantic import ValidationError
 from gyro_ident.errors import GyroIdentError
 from gyro_ident.nodes.recorder import sample_from_zenoh, software_metadata
 from gyro_ident.nodes.session import add_zenoh_args, open_session
+from gyro_ident.offline.device_demo import (
+    NOMINAL_GYRO,
+    PILOT_GYRO,
+    DeviceErrorDemo,
+    device_summary,
+    format_device_summary,
+    plot_device_errors,
+)
 from gyro_ident.offline.recording import RawSample, RecordingWriter
 from gyro_ident.offline.scenario import (
     DemoScenario,
@@ -217,8 +231,9 @@ def _receive(fifo: queue.Queue[tuple[RawSample, int]]) -> Callable[[zenoh.Sample
     return on_sample
 
 
-def _drain(fifo: queue.Queue[tuple[RawSample, int]], trace: Trace,
+def _drain(fifo: queue.Queue[tuple[RawSample, int]], traces: dict[str, Trace],
            writer: RecordingWriter) -> int:
+    """Record what arrived and add each rate/truth message to its gyro's trace."""
     n = 0
     while True:
         try:
@@ -227,10 +242,14 @@ def _drain(fifo: queue.Queue[tuple[RawSample, int]], trace: Trace,
             return n
         writer.write(raw, t_ns)
         n += 1
+        parts = raw.key.split("/")
+        trace = traces.get(parts[1]) if len(parts) == 3 else None
+        if trace is None:
+            continue
         try:
-            if raw.key.endswith("/rate"):
+            if parts[2] == "rate":
                 trace.rates.append(RateMessage.model_validate_json(raw.payload))
-            elif raw.key.endswith("/truth"):
+            elif parts[2] == "truth":
                 trace.truths.append(TruthMessage.model_validate_json(raw.payload))
         except (ValidationError, ValueError) as err:
             log.warning("undecodable message on %s: %s", raw.key, err)
@@ -245,23 +264,28 @@ def _tail(path: Path, n: int = 15) -> str:
 
 
 def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
-             tty: bool | None = None) -> DemoResult:
+             tty: bool | None = None, device_errors: DeviceErrorDemo | None = None
+             ) -> DemoResult:
     """Run the scenario live; write the PNG, summary and recording into ``out``.
 
+    With ``device_errors`` the device-error gyros run beside it (module docstring).
     Returns a :class:`DemoResult` whose ``code`` is 0 on success, 1 when the estimator
     produced no estimate (or a node failed, or the deadline passed), 130 on Ctrl-C.
     """
     stream = stream or sys.stdout
     tty = stream.isatty() if tty is None else tty
     out.mkdir(parents=True, exist_ok=True)
-    trace = Trace()
+    gyros = ["g1"] + ([PILOT_GYRO, NOMINAL_GYRO] if device_errors is not None else [])
+    traces = {gid: Trace() for gid in gyros}
+    trace = traces["g1"]
     fifo: queue.Queue[tuple[RawSample, int]] = queue.Queue()
     children = _Children()
     session: zenoh.Session | None = None
     live: _Live | None = None
     rec_fh = (out / "demo.mcap").open("wb")
     writer = RecordingWriter(rec_fh)
-    writer.start(software_metadata("gyro/g1/{rate,truth,status}"))
+    writer.start(software_metadata(f"gyro/{{{','.join(gyros)}}}/{{rate,truth,status}}"
+                                   if len(gyros) > 1 else "gyro/g1/{rate,truth,status}"))
     code = 0
     problem: str | None = None
     t0 = time.monotonic()
@@ -269,21 +293,35 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
     try:
         with _sigterm_as_interrupt():
             session, endpoint = open_private_session()
-            for what in ("rate", "truth", "status"):
-                session.declare_subscriber(f"gyro/g1/{what}", _receive(fifo))
+            for gid in gyros:
+                for what in ("rate", "truth", "status"):
+                    session.declare_subscriber(f"gyro/{gid}/{what}", _receive(fifo))
             zopts = ["--connect", endpoint, "--listen", "tcp/127.0.0.1:0"]
+            extra = ("; device errors: g2 with a pilot tone, g3 without, through a "
+                     "temperature ramp" if device_errors is not None else "")
             stream.write(f"gyro-ident demo: {sc.params} at ω1 = {sc.omega1_rad_s:.1f} rad/s, "
-                         f"{sc.duration_s:.1f} s scenario (constant, step, σ2 drift); "
+                         f"{sc.duration_s:.1f} s scenario (constant, step, σ2 drift){extra}; "
                          f"private Zenoh peer {endpoint}\n")
             stream.flush()
+            est_args = sc.estimator_args()
+            if device_errors is not None:  # every device from its simulator's params
+                est_args = [a for gid in gyros for a in ("--gyro-id", gid)] + [
+                    "--sigma2-tol", repr(sc.sigma2_tol)]
             children.start("gyro-estimator",
                            command("gyro-estimator", "gyro_ident.cli.estimator")
-                           + sc.estimator_args() + zopts, out / "gyro-estimator.log")
-            sim = children.start("gyro-sim", command("gyro-sim", "sim_node.cli")
-                                 + sc.sim_args() + ["--wait-subscriber", "15"] + zopts,
-                                 out / "gyro-sim.log")
+                           + est_args + zopts, out / "gyro-estimator.log")
+            sims = {"gyro-sim": children.start(
+                "gyro-sim", command("gyro-sim", "sim_node.cli") + sc.sim_args()
+                + ["--wait-subscriber", "15"] + zopts, out / "gyro-sim.log")}
+            if device_errors is not None:
+                prm_file = device_errors.write_params(sc, out / "device-errors-params.json")
+                for seed, gid in enumerate((PILOT_GYRO, NOMINAL_GYRO), start=2):
+                    sims[f"gyro-sim-{gid}"] = children.start(
+                        f"gyro-sim-{gid}", command("gyro-sim", "sim_node.cli")
+                        + device_errors.sim_args(sc, gid, prm_file, gid == PILOT_GYRO, seed)
+                        + ["--wait-subscriber", "15"] + zopts, out / f"gyro-sim-{gid}.log")
             live = _Live(sc, stream, tty)
-            while sim.poll() is None:
+            while any(p.poll() is None for p in sims.values()):
                 if time.monotonic() > deadline:
                     problem = (f"the scenario did not finish within "
                                f"{sc.duration_s + START_ALLOWANCE_S:.0f} s")
@@ -293,16 +331,17 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
                     problem = f"gyro-estimator exited early with status {est.returncode}"
                     break
                 time.sleep(0.25)
-                _drain(fifo, trace, writer)
+                _drain(fifo, traces, writer)
                 writer.maybe_flush()
                 live.update(trace)
-            if problem is None and sim.returncode != 0:
-                problem = f"gyro-sim exited with status {sim.returncode}"
+            for name, proc in sims.items():
+                if problem is None and proc.returncode not in (0, None):
+                    problem = f"{name} exited with status {proc.returncode}"
             # the last chunks: wait until the estimates stop coming (bounded)
             quiet_since = time.monotonic()
             while time.monotonic() - quiet_since < 0.6 and time.monotonic() < deadline + 5:
                 time.sleep(0.1)
-                if _drain(fifo, trace, writer):
+                if _drain(fifo, traces, writer):
                     quiet_since = time.monotonic()
             live.update(trace)
     except KeyboardInterrupt:
@@ -313,12 +352,12 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
         children.stop_all()
         if session is not None:
             session.close()
-        _drain(fifo, trace, writer)
+        _drain(fifo, traces, writer)
         writer.finish()
         rec_fh.close()
     if problem is not None:
         stream.write(f"gyro-ident demo: {problem}\n")
-        for name in ("gyro-sim", "gyro-estimator"):
+        for name in list(children.procs):
             tail = _tail(out / f"{name}.log")
             if tail and code != 130:
                 stream.write(f"  last lines of {out / (name + '.log')}:\n{tail}\n")
@@ -337,10 +376,19 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
         "wall_s": time.monotonic() - t0,
         "phases": [s.as_dict() for s in stats],
     }
+    pngs = [png]
+    dev: dict[str, Any] | None = None
+    if device_errors is not None:
+        dev = device_summary(sc, device_errors, traces)
+        summary["device_errors"] = dev
+        pngs.append(plot_device_errors(sc, device_errors, traces, out / "device-errors.png"))
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     stream.write("\n" + format_phase_table(stats) + "\n")
-    stream.write(f"\nwrote {png}, {out / 'summary.json'} and {out / 'demo.mcap'} "
-                 f"({len(trace.rates)} estimates in {summary['wall_s']:.1f} s); "
-                 f"see also: gyro-ident report {out / 'demo.mcap'}\n")
+    if dev is not None:
+        stream.write("\n" + format_device_summary(dev) + "\n")
+    stream.write(f"\nwrote {', '.join(str(p) for p in pngs)}, {out / 'summary.json'} and "
+                 f"{out / 'demo.mcap'} ({len(trace.rates)} estimates in "
+                 f"{summary['wall_s']:.1f} s); see also: gyro-ident report "
+                 f"{out / 'demo.mcap'}\n")
     stream.flush()
     return DemoResult(code, trace, summary)
