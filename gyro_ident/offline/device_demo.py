@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from gyro_ident.offline.scenario import DemoScenario, Trace
+from gyro_ident.offline.scenario import DemoScenario, Trace, save_figure
 from gyro_ident.params import GyroParams
 
 __all__ = ["NOMINAL_GYRO", "PILOT_GYRO", "DeviceErrorDemo", "device_summary",
@@ -221,7 +221,4 @@ def plot_device_errors(sc: DemoScenario, dd: DeviceErrorDemo, traces: dict[str, 
     ax2.set_xlabel("t [s]")
     ax2.legend(loc="upper left", fontsize=8)
     ax2.grid(alpha=0.3)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    return path
+    return save_figure(fig, path)

@@ -56,6 +56,7 @@ __all__ = [
     "format_phase_table",
     "phase_summary",
     "plot_demo",
+    "save_figure",
 ]
 
 #: The warning code the drift phase is meant to raise.
@@ -326,6 +327,11 @@ def plot_demo(sc: DemoScenario, trace: Trace, path: Path) -> Path:
     ax2.set_xlabel("t [s]")
     ax2.legend(loc="upper left", fontsize=8)
     ax2.grid(alpha=0.3)
+    return save_figure(fig, path)
+
+
+def save_figure(fig: Any, path: Path) -> Path:
+    """Lay out ``fig`` and write it to ``path`` (the demo's figures, 110 dpi)."""
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
