@@ -115,7 +115,6 @@ class World:
     subs: list[Any] = field(default_factory=list)
     sent_bad: list[int] = field(default_factory=list)
     node_status: list[EstimatorNodeStatus] = field(default_factory=list)
-    rate_received: dict[str, float] = field(default_factory=dict)
 
     def node_faults(self) -> dict[str, int]:
         with self.lock:
@@ -131,7 +130,6 @@ class World:
                 if key.endswith("/rate"):
                     self.rates.setdefault(gid, []).append(
                         (RateMessage.model_validate_json(data), att))
-                    self.rate_received[gid] = time.monotonic()
                 elif key.startswith("gyro/estimator/") and key.endswith("/status"):
                     self.node_status.append(EstimatorNodeStatus.model_validate_json(data))
                 elif key.endswith("/status") and not key.startswith("gyro/sim/"):
@@ -139,11 +137,6 @@ class World:
                         EstimatorStatus.model_validate_json(data))
             except Exception as err:  # asserted empty
                 self.errors.append(f"{key}: {err}")
-
-    def received_at(self, gid: str) -> float:
-        """Monotonic time the last rate sample of ``gid`` arrived here."""
-        with self.lock:
-            return self.rate_received[gid]
 
     def rate_list(self, gid: str) -> list[RateMessage]:
         with self.lock:
@@ -490,20 +483,25 @@ def test_offline_estimate_matches_node(world: World) -> None:
 
 def test_rate_last_queryable(world: World) -> None:
     got = {}
-    t_ask = time.monotonic()
+    t_ask = time.time()
     for reply in world.session.get("gyro/*/rate/last", timeout=5.0):
         assert reply.ok is not None
         got[str(reply.ok.key_expr)] = RateMessage.model_validate_json(
             reply.ok.payload.to_bytes())
-    t_answered = time.monotonic()
+    t_answered = time.time()
     for gid in world.sims:
         last = got[f"gyro/{gid}/rate/last"]
         assert last.model_copy(update={"age_s": None}) == world.rate_list(gid)[-1]
-        # age_s: the reply is as old as the estimate; the sims finished before this test
-        # and the last estimate was received before we asked
-        received = world.received_at(gid)
-        assert last.age_s is not None
-        assert t_ask - received - 0.5 <= last.age_s <= t_answered - received + 0.5
+        # age_s: the reply is as old as the estimate, whose publish time (wall clock) its
+        # attachment carries; the sims finished before this test. (Not the time this
+        # process's callback saw it: that lags whenever the test process itself is busy,
+        # e.g. compiling for the offline estimate on a fresh install.)
+        with world.lock:
+            att = world.rates[gid][-1][1]
+        times = decode_rate_attachment(att)
+        assert times is not None and last.age_s is not None
+        t_est = times[1]
+        assert t_ask - t_est - 0.5 <= last.age_s <= t_answered - t_est + 0.5
     one = list(world.session.get("gyro/step/rate/last", timeout=5.0))
     assert len(one) == 1 and one[0].ok is not None
     assert str(one[0].ok.key_expr) == "gyro/step/rate/last"
