@@ -64,7 +64,8 @@ from numpy.typing import NDArray
 
 from gyro_ident.estimator.records import make_record
 
-__all__ = ["DemodBlocks", "DemodState", "block_length", "demod_init", "demod_step"]
+__all__ = ["DemodBlocks", "DemodState", "as_samples", "block_length", "demod_init",
+           "demod_step"]
 
 Real = NDArray[np.floating[Any]]
 TWO_PI = 2.0 * math.pi
@@ -280,9 +281,15 @@ def _blocks(state: DemodState, tab: _Table, rows: list[tuple[Real, Real]], first
         "peak_phi": w[_W_PK1], "peak_theta": w[_W_PK2]})
 
 
-def _samples(x: Any) -> Real:
-    """``x`` as a float array: float32 kept (the kernel sums it in float64), else float64."""
-    if isinstance(x, np.ndarray) and x.dtype == np.float32:
+#: Sample arrays the kernels take as they are (float32 is summed in float64).
+_NATIVE_FLOATS = (np.dtype(np.float32), np.dtype(np.float64))
+
+
+def as_samples(x: Any) -> Real:
+    """``x`` as the kernels' samples: a native float32 or float64 array as it is (the
+    sums are float64 from either, exactly the same), anything else converted to float64
+    (``np.asarray``'s errors pass through)."""
+    if isinstance(x, np.ndarray) and x.dtype in _NATIVE_FLOATS:
         return x
     return np.asarray(x, dtype=float)
 
@@ -300,7 +307,7 @@ def demod_step(
     """
     tab = state.table if state.table is not None else _table(state.p, state.dtau, state.block_len)
     m = state.block_len
-    phi, theta = _samples(phi), _samples(theta)
+    phi, theta = as_samples(phi), as_samples(theta)
     rows: list[tuple[Real, Real]] = []
     start = 0
     if state.n_pending:

@@ -31,7 +31,7 @@ import numba
 import numpy as np
 
 from gyro_ident.errors import ParameterError
-from gyro_ident.estimator.demod import DemodBlocks, demod_init, demod_step
+from gyro_ident.estimator.demod import DemodBlocks, as_samples, demod_init, demod_step
 from gyro_ident.estimator.device_fields import attach_device_fields
 from gyro_ident.estimator.device_id import (
     DeviceBlock,
@@ -98,18 +98,13 @@ def _reject(st: GyroEstimatorState, kind: str, msg: str, seq: int | None) -> Gyr
 
 
 def _as_1d(x: Any) -> np.ndarray | None:
-    """``x`` as a 1-D float array (None if it is not one): native float32 or float64
-    arrays as they are (the demodulator computes in float64 from either, exactly the
-    same), anything else converted to float64."""
-    if not (isinstance(x, np.ndarray) and x.dtype in _NATIVE_FLOATS):
-        try:
-            x = np.asarray(x, dtype=float)
-        except (TypeError, ValueError):
-            return None
+    """``x`` as the demodulator's 1-D samples (:func:`~gyro_ident.estimator.demod.
+    as_samples`), None if it is not one."""
+    try:
+        x = as_samples(x)
+    except (TypeError, ValueError):
+        return None
     return x if x.ndim == 1 else None
-
-
-_NATIVE_FLOATS = (np.dtype(np.float32), np.dtype(np.float64))
 
 
 def step(
