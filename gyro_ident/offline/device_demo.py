@@ -114,15 +114,8 @@ def _series(trace: Trace, w1: float) -> dict[str, np.ndarray]:
                     for m in rates])
     std = np.array([m.omega_z_std * w1 for m in rates])
     q = np.array([m.q_factor if m.q_factor is not None else np.nan for m in rates])
-    truth = trace.truth_rad_s(t) if t.size else t
-    tr = sorted(trace.truths, key=lambda m: m.t)
-    if t.size and tr:
-        tt = np.array([m.t for m in tr])
-        qq = np.array([m.q_factor if m.q_factor is not None else np.nan for m in tr])
-        q_true = qq[np.clip(np.searchsorted(tt, t, side="right") - 1, 0, len(tt) - 1)]
-    else:
-        q_true = np.full(t.shape, np.nan)
-    return {"t": t, "est": est, "std": std, "truth": truth, "q": q, "q_true": q_true}
+    return {"t": t, "est": est, "std": std, "truth": trace.truth_rad_s(t), "q": q,
+            "q_true": trace.truth_at(t, "q_factor")}
 
 
 def device_summary(sc: DemoScenario, dd: DeviceErrorDemo, traces: dict[str, Trace]

@@ -168,12 +168,17 @@ class Trace:
 
     def truth_rad_s(self, t: np.ndarray) -> np.ndarray:
         """Truth Ωz (rad/s) at times ``t`` (chunk start values, previous-value hold)."""
+        return self.truth_at(t, "omega_z_rad_s")
+
+    def truth_at(self, t: np.ndarray, name: str) -> np.ndarray:
+        """The truth messages' field ``name`` at times ``t`` (chunk start values,
+        previous-value hold; NaN where a message lacks it, or without messages)."""
         tr = sorted(self.truths, key=lambda m: m.t)
         if not tr:
             return np.full(np.shape(t), np.nan)
         tt = np.array([m.t for m in tr])
-        vv = np.array([m.omega_z_rad_s if m.omega_z_rad_s is not None else np.nan
-                       for m in tr])
+        vals = [getattr(m, name) for m in tr]
+        vv = np.array([v if v is not None else np.nan for v in vals], dtype=float)
         idx = np.clip(np.searchsorted(tt, t, side="right") - 1, 0, len(tt) - 1)
         return vv[idx]
 
