@@ -173,9 +173,10 @@ class _Quiet(logging.Filter):
 def _run(cfg: EstimatorConfig, samples_per_period: int) -> None:
     """Each variant of ``cfg``, each sample type: one warm-up stream through the wire."""
     for variant in _variants(cfg):
+        chunks = list(_chunks(variant, samples_per_period))  # the signals made once
         for dtype in ("float32", "float64"):
             st = initial_state(_GYRO)
-            for seq, t_start, dt, drive, sense, p in _chunks(variant, samples_per_period):
+            for seq, t_start, dt, drive, sense, p in chunks:
                 payload, attachment = encode_signals(
                     gyro_id=_GYRO, seq=seq, t0=t_start, dt=dt, time_unit="tau",
                     drive=drive, sense=sense, p=p, dtype=dtype,
