@@ -157,16 +157,24 @@ def test_rendezvous_fallback_and_mesh_outlives_holder(
 
 # ------------------------------------------------------------------ two processes
 
+# publishes once a subscriber matches (no fixed pacing), then waits for it to leave
 _PUBLISHER = """
-import argparse, sys, time
+import argparse, sys, threading
 import zenoh
 from gyro_ident.nodes.session import add_zenoh_args, open_session
 p = argparse.ArgumentParser(); add_zenoh_args(p)
 s = open_session(p.parse_args(sys.argv[1:]))
 pub = s.declare_publisher("gyrotest/ping")
+matched, gone = threading.Event(), threading.Event()
+listener = pub.declare_matching_listener(
+    lambda status: (matched if status.matching else gone).set())
+if pub.matching_status.matching:
+    matched.set()
 print("ready", flush=True)
-for k in range(1200):
-    pub.put(('{"k": %d}' % k).encode()); time.sleep(0.025)
+if matched.wait(60.0):
+    for k in range(50):
+        pub.put(('{"k": %d}' % k).encode())
+    gone.wait(60.0)
 s.close()
 """
 
