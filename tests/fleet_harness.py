@@ -96,7 +96,7 @@ class Node:
         """SIGKILL and reap."""
         assert self.proc is not None
         self.proc.send_signal(signal.SIGKILL)
-        self.proc.wait(10)
+        self.proc.wait(30)  # once a loaded machine took over 10 s to reap a killed node
 
     def stop(self, timeout_s: float = 10.0) -> int | None:
         """SIGTERM (SIGKILL after ``timeout_s``); the exit code."""
@@ -196,6 +196,28 @@ class Observer:
             if m.get("state") == "running":
                 out.setdefault(str(m["gyro_id"]), set()).add(str(m["node"]))
         return out
+
+    def describe(self, gyros: Sequence[str], since: float, accurate_rel: float) -> str:
+        """What was observed of ``gyros`` since ``since`` (for a failed wait): per gyro
+        the last statuses (node, state, nonzero fault counts) and the last rates (arrival
+        time and relative error), times relative to ``since``."""
+        with self.lock:
+            statuses = [(tr, m) for tr, m in self.statuses if tr >= since]
+            rates = [r for r in self.rates if r.t_recv >= since]
+            chunks = {g: [tr for tr, _ in self.signals.get(g, []) if tr >= since]
+                      for g in gyros}
+        lines = []
+        for g in gyros:
+            st = [f"{tr - since:.2f} {m.get('node')}:{m.get('state')} "
+                  + str({k: v for k, v in dict(m.get('faults') or {}).items() if v})
+                  for tr, m in statuses if m.get("gyro_id") == g][-8:]
+            rs = [r for r in rates if r.gyro == g]
+            err = [f"{r.t_recv - since:.2f}:{r.omega_z / OMEGA_Z - 1:+.1e}" for r in rs[-12:]]
+            bad = sum(not r.accurate for r in rs)
+            lines.append(f"{g}: {len(chunks[g])} chunks, {len(rs)} rates ({bad} beyond "
+                         f"{accurate_rel:g}); last rates {' '.join(err)}")
+            lines += [f"  status {x}" for x in st]
+        return "\n".join(lines)
 
     def close(self) -> None:
         for s in self._subs:

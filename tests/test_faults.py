@@ -67,7 +67,7 @@ class Fleet:
         self.wait_router()
         self.est = {m: Node(m, estimator_command(
             "--fleet", "--params", "SET5", "--node-name", m, "--status-period", "0.25",
-            *CLIENT), tmp) for m in MEMBERS}
+            "-v", *CLIENT), tmp) for m in MEMBERS}  # -v: a failure shows the handovers
         self.sim = Node("sim", sim_command(
             "--params", str(prm), "--omega1", repr(OMEGA1_RAD_S), "--realtime", "--count",
             str(len(GYROS)), "--chunk", "256", "--node-name", "sim-a", *CLIENT), tmp)
@@ -92,8 +92,18 @@ class Fleet:
                 if serving.get(g) != {OWNERS[g]}:
                     return False
             return True
-        wait_until(ok, timeout_s, "steady fleet (accurate, one owner per gyro)", self.nodes)
+        wait_until(ok, timeout_s, "steady fleet (accurate, one owner per gyro)", self.nodes,
+                   lambda: self.obs.describe(GYROS, time.time() - 3.0, ACCURATE_REL))
         return time.time()
+
+    def revive(self) -> None:
+        """Start again any node a failed test left dead (as systemd's Restart= would), so
+        that one failure is reported once, not again by every later test of the module."""
+        dead = [n for n in self.nodes if not n.alive()]
+        for n in dead:
+            n.start()
+            if n is self.router:
+                self.wait_router()
 
     def check_all_alive(self) -> None:
         for n in self.nodes:
@@ -123,6 +133,7 @@ def _faults_since(obs: Observer, t: float, gyro: str, kind: str) -> int:
 
 
 def test_fleet_status_lists_nodes_owners_and_last_estimates(fleet: Fleet) -> None:
+    fleet.revive()
     fleet.steady()
     cmd = [*gyro_ident_command(), "fleet", "status", "--timeout", "2", *CLIENT]
     out = subprocess.run([*cmd, "--json"], cwd=ROOT, capture_output=True, text=True,
@@ -155,6 +166,7 @@ def _hold_outage(fleet: Fleet, silent_s: float) -> None:
 
 
 def test_simulator_sigkill_and_restart(fleet: Fleet) -> None:
+    fleet.revive()
     fleet.steady()
     t_kill = time.time()
     fleet.sim.kill()
@@ -183,6 +195,7 @@ def test_simulator_sigkill_and_restart(fleet: Fleet) -> None:
 
 
 def test_estimator_sigkill_takeover_and_rejoin(fleet: Fleet) -> None:
+    fleet.revive()
     fleet.steady()
     victim = "fb"
     survivor = "fa"
@@ -194,7 +207,8 @@ def test_estimator_sigkill_takeover_and_rejoin(fleet: Fleet) -> None:
         serving = fleet.obs.serving(t_kill + 0.3)
         return all(serving.get(g) == {survivor} and
                    first_accurate_run(fleet.obs.rates_since(t_kill, g)) for g in moved)
-    wait_until(taken_over, 20.0, "survivor takes over", fleet.nodes)
+    wait_until(taken_over, 20.0, "survivor takes over", fleet.nodes,
+               lambda: fleet.obs.describe(moved, t_kill - 0.5, ACCURATE_REL))
     for g in moved:
         # rates carry no node name: the survivor's first estimate is the one after the
         # longest pause in the arrivals (the victim's in-flight estimates come before it)
@@ -239,6 +253,7 @@ def test_estimator_sigkill_takeover_and_rejoin(fleet: Fleet) -> None:
 
 
 def test_router_sigkill_and_restart(fleet: Fleet) -> None:
+    fleet.revive()
     fleet.steady()
     t_kill = time.time()
     last_before = {g: fleet.obs.signals_of(g)[-1][1] for g in GYROS}
