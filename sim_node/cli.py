@@ -27,7 +27,7 @@ import re
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gyro_ident.errors import GyroIdentError, UsageError
 from gyro_ident.nodes.runtime import configure_logging, stop_on_signals
@@ -36,6 +36,9 @@ from gyro_ident.params import GyroParams, PilotTone, load_params
 from gyro_ident.protocol.keys import validate_gyro_id
 from gyro_ident.protocol.messages import ParamsMessage
 from gyro_ident.protocol.wire import MAX_CHUNK_SAMPLES
+
+if TYPE_CHECKING:
+    from sim_node.simulation import SimConfig
 
 __all__ = ["build_parser", "main"]
 
@@ -306,6 +309,15 @@ def _noise_kwargs(args: argparse.Namespace, physical: bool) -> dict[str, Any]:
     return kw
 
 
+def _c2_tolerance(config: SimConfig) -> float | None:
+    """What the ParamsMessage states of c2's spread: over the temperature profile, or None
+    (constant c2)."""
+    temp = config.temperature
+    if temp is None or temp.c2_per_k == 0.0:
+        return None
+    return min(temp.c2_tolerance_rel(config.physical), 1.0)
+
+
 def build_plan(args: argparse.Namespace) -> Plan:
     """Validate every option and build the simulations (no Zenoh involved).
 
@@ -393,6 +405,7 @@ def build_plan(args: argparse.Namespace) -> Plan:
             drive_mode=config.drive.mode,
             thermal_variance_rad2=None if config.brownian is None else float(
                 config.brownian.theta1(config.brownian.temperature_k)),
+            c2_tolerance_rel=_c2_tolerance(config),
         )
         for gid in ids
     }

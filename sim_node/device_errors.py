@@ -129,6 +129,18 @@ class TemperatureConfig(BaseModel):
         """The ΔT profile (raises UsageError on a bad spec)."""
         return OmegaProfile.from_spec(self.profile, physical)
 
+    def span_k(self, physical: bool) -> tuple[float, float]:
+        """The lowest and highest ΔT of the profile, K (exact for every kind)."""
+        prof = self.parsed(physical)
+        lv = prof.levels
+        return ((lv[0] - abs(lv[1]), lv[0] + abs(lv[1])) if prof.kind == "sine"
+                else (min(lv), max(lv)))
+
+    def c2_tolerance_rel(self, physical: bool) -> float:
+        """Largest |c2/c2_nominal − 1| over the profile (what a datasheet's Q tempco ×
+        temperature range states; ``ParamsMessage.c2_tolerance_rel``)."""
+        return abs(self.c2_per_k) * max(abs(t) for t in self.span_k(physical))
+
     def check_range(self, prm: GyroParams, physical: bool) -> None:
         """Refuse a scenario that drives c1 or c2 below 0 or w = 1 + σ2 to <= 0 anywhere.
 
@@ -137,11 +149,7 @@ class TemperatureConfig(BaseModel):
         ValueError
             Naming the quantity (the profile's extremes are exact for every kind).
         """
-        prof = self.parsed(physical)
-        lv = prof.levels
-        lo, hi = ((lv[0] - abs(lv[1]), lv[0] + abs(lv[1])) if prof.kind == "sine"
-                  else (min(lv), max(lv)))
-        for dt_k in (lo, hi):
+        for dt_k in self.span_k(physical):
             if prm.c1 * (1.0 + self.c1_per_k * dt_k) < 0.0:
                 raise ValueError(f"temperature: c1 < 0 at ΔT = {dt_k:g} K")
             if prm.c2 * (1.0 + self.c2_per_k * dt_k) < 0.0:

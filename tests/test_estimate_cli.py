@@ -94,3 +94,12 @@ def test_bad_thermal_variance_exits_2_with_one_line(tmp_path):
         res = _run(str(good), "--params", "SET5", f"--thermal-variance={value}")
         assert res.returncode == 2 and "thermal" in res.stderr, res.stderr
         assert len(res.stderr.strip().splitlines()) == 1
+
+
+def test_bad_c2_tolerance_exits_2_with_one_line(tmp_path):
+    good = tmp_path / "t.csv"
+    good.write_text("tau,phi,theta\n0,0.1,0.2\n0.1,0.1,0.2\n")
+    for value in ("nan", "-0.1", "inf", "1.5"):
+        res = _run(str(good), "--params", "SET5", f"--c2-tolerance={value}")
+        assert res.returncode == 2 and "--c2-tolerance" in res.stderr, res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1

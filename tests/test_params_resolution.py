@@ -1,9 +1,11 @@
 """How gyro-estimator builds a gyro's configuration from the simulator's ParamsMessage
 (gyro_ident/nodes/params_resolution.py): the device's Brownian θ1 (E5) becomes the
-dynamic filter's process noise (D12) unless the command line gives one."""
+dynamic filter's process noise (D12), and its stated c2 spread the std of the c2 a
+pilot-less estimate holds (E16), unless the command line gives them."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import zenoh
@@ -29,3 +31,36 @@ def test_thermal_variance_of_the_simulator_reaches_the_filter(
     cfg = given.config(prm, thermal_variance_rad2=2e-14)
     assert cfg.dynamic.thermal_variance_rad2 == 5e-15
     assert cfg.dynamic.bandwidths_over_mech == (1.0, 8.0)
+
+
+def test_c2_tolerance_of_the_simulator_becomes_the_assumed_std(
+        zenoh_session: Callable[..., zenoh.Session], loopback_endpoint: str) -> None:
+    s = zenoh_session("--listen", loopback_endpoint)
+    prm = preset("SET5")
+    told = _resolver(s, {}).config(prm, c2_tolerance_rel=0.12)
+    assert told.c2_assumed_rel_std == 0.12 / math.sqrt(3.0)  # uniform within ±0.12
+    assert _resolver(s, {}).config(prm).c2_assumed_rel_std == 0.0
+    given = _resolver(s, {"c2_assumed_rel_std": 0.01}).config(prm, c2_tolerance_rel=0.12)
+    assert given.c2_assumed_rel_std == 0.01  # the command line wins
+
+
+def test_the_command_lines_defaults_leave_the_simulators_statements(
+        zenoh_session: Callable[..., zenoh.Session], loopback_endpoint: str) -> None:
+    """gyro-estimator without device options hands the resolver only what was set, so a
+    simulator's θ1 and c2 spread reach the filter (a full dump of the defaults, θ1 = 0 and
+    c2 exact, had silently overridden them); given options still win."""
+    from gyro_ident.cli.estimator import build_parser, build_settings
+
+    s = zenoh_session("--listen", loopback_endpoint)
+    prm = preset("SET5")
+    plain = build_settings(build_parser().parse_args(["--listen", "tcp/127.0.0.1:0"]))
+    cfg = _resolver(s, plain.config).config(prm, thermal_variance_rad2=2e-14,
+                                            c2_tolerance_rel=0.06)
+    assert cfg.dynamic.thermal_variance_rad2 == 2e-14
+    assert cfg.c2_assumed_rel_std == 0.06 / math.sqrt(3.0)
+    given = build_settings(build_parser().parse_args([
+        "--listen", "tcp/127.0.0.1:0", "--thermal-variance", "5e-15", "--c2-tolerance", "0"]))
+    cfg = _resolver(s, given.config).config(prm, thermal_variance_rad2=2e-14,
+                                            c2_tolerance_rel=0.06)
+    assert cfg.dynamic.thermal_variance_rad2 == 5e-15
+    assert cfg.c2_assumed_rel_std == 0.0

@@ -35,6 +35,12 @@ def test_options_reach_the_simulation_settings() -> None:
     assert cfg.pilot is not None and cfg.pilot.frequency == 1.003
     assert cfg.drive.mode == "pll-agc" and cfg.drive.amplitude_setpoint == 0.01
     assert cfg.temperature is not None and cfg.temperature.c2_per_k == -4e-3
+    # c2's spread over the profile, as a datasheet's tempco × range: 4e-3/K × 10 K
+    assert msg.c2_tolerance_rel == pytest.approx(0.04, rel=1e-12)
+    assert _plan("--params", "SET1").params_messages["g1"].c2_tolerance_rel is None
+    sine = _plan("--params", "SET1", "--temperature-profile", "sine:5,3,1", "--dc2-dT",
+                 "1e-3").params_messages["g1"]
+    assert sine.c2_tolerance_rel == pytest.approx(8e-3, rel=1e-12)  # |ΔT| up to 5 + 3 K
     chunk = sim.next_chunk(500)
     q = (quadrature_rate(prm), quadrature_rate(prm) * prm.omega1_rad_s)
     truth = truth_message("g1", chunk, q)

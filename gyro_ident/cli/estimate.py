@@ -26,7 +26,12 @@ from typing import IO, Any
 
 from pydantic import ValidationError
 
-from gyro_ident.cli.pilot_args import add_pilot_args, pilot_field, thermal_field
+from gyro_ident.cli.pilot_args import (
+    add_pilot_args,
+    c2_assumed_field,
+    pilot_field,
+    thermal_field,
+)
 from gyro_ident.errors import UsageError
 from gyro_ident.estimator.methods import (
     DEFAULT_OUTPUT_DECIMATION,
@@ -82,7 +87,8 @@ def add_parser(subparsers: Any) -> None:
 
 def _config(prm: GyroParams, args: argparse.Namespace,
             recorded_pilot: PilotTone | None = None, drive_locked: bool = False,
-            recorded_thermal: float | None = None) -> Any:
+            recorded_thermal: float | None = None,
+            recorded_c2_tolerance: float | None = None) -> Any:
     from gyro_ident.estimator.dynamic import with_thermal
     from gyro_ident.estimator.pipeline import EstimatorConfig
 
@@ -99,6 +105,9 @@ def _config(prm: GyroParams, args: argparse.Namespace,
         fields["method"] = args.method
     if args.rate_bandwidths is not None:
         fields["dynamic"] = {"bandwidths_over_mech": args.rate_bandwidths}
+    c2_std = c2_assumed_field(args, recorded_c2_tolerance)
+    if c2_std is not None:
+        fields["c2_assumed_rel_std"] = c2_std
     thermal = thermal_field(args)
     dynamic = with_thermal(fields.get("dynamic"),
                            recorded_thermal if thermal is None else thermal)
@@ -211,6 +220,7 @@ def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any
     pilots = {g: m.pilot for g, m in recorded.items()}
     locked = {g for g, m in recorded.items() if m.drive_mode == "pll-agc"}
     thermal = {g: m.thermal_variance_rad2 for g, m in recorded.items()}
+    c2_tol = {g: m.c2_tolerance_rel for g, m in recorded.items()}
     if args.params is not None:
         given = load_params(args.params)
         found = {g: given for g in (args.gyro or [])}
@@ -225,7 +235,7 @@ def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any
     if not found:
         raise UsageError(f"{args.file}: no parameter sets recorded; give --params "
                          "(and --gyro ID)")
-    configs = {g: _config(p, args, pilots.get(g), g in locked, thermal.get(g))
+    configs = {g: _config(p, args, pilots.get(g), g in locked, thermal.get(g), c2_tol.get(g))
                for g, p in found.items()}
     bad: Counter[str] = Counter()
     chunks = iter_signal_chunks(args.file, allow_truncated=args.allow_truncated, bad=bad)

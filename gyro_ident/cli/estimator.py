@@ -35,7 +35,12 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from gyro_ident.cli.pilot_args import add_pilot_args, pilot_field, thermal_field
+from gyro_ident.cli.pilot_args import (
+    add_pilot_args,
+    c2_assumed_field,
+    pilot_field,
+    thermal_field,
+)
 from gyro_ident.errors import GyroIdentError, UsageError
 from gyro_ident.estimator.methods import (
     DEFAULT_OUTPUT_DECIMATION,
@@ -151,6 +156,9 @@ def _estimator_fields(args: argparse.Namespace) -> dict[str, Any]:
     pilot = pilot_field(args)
     if pilot is not None:
         out["pilot"] = pilot
+    c2_std = c2_assumed_field(args)
+    if c2_std is not None:  # else each simulator's statement (ParamsMessage)
+        out["c2_assumed_rel_std"] = c2_std
     from gyro_ident.estimator.dynamic import with_thermal
 
     dynamic = with_thermal(out.get("dynamic"), thermal_field(args))
@@ -211,7 +219,9 @@ def build_settings(args: argparse.Namespace) -> Any:
         validate_gyro_id(node_name)
     except ValueError as err:
         raise UsageError(f"--node-name: {err}".replace("gyro id", "node name")) from None
-    config = cfg.model_dump(exclude={"params"})
+    # only what the options set: a simulator's statements (θ1, the c2 spread, its pilot)
+    # apply where the command line says nothing (ParamsResolver.config)
+    config = cfg.model_dump(exclude={"params"}, exclude_unset=True)
     return NodeSettings(
         node=node_name, config=config, params=params, gyro_ids=ids,
         params_timeout_s=args.params_timeout, params_retry_s=args.params_retry,

@@ -14,7 +14,7 @@ from typing import Any
 
 from gyro_ident.errors import UsageError
 
-__all__ = ["add_pilot_args", "pilot_field", "thermal_field"]
+__all__ = ["add_pilot_args", "c2_assumed_field", "pilot_field", "thermal_field"]
 
 
 def add_pilot_args(parser: argparse.ArgumentParser) -> None:
@@ -32,6 +32,12 @@ def add_pilot_args(parser: argparse.ArgumentParser) -> None:
         help="the device's Brownian θ1 = kB T/k11 (E5), rad²: process noise of the dynamic "
              "filter (D12), so that its std holds the thermal rate noise (default: the "
              "simulator's or the recording's, else 0)")
+    parser.add_argument(
+        "--c2-tolerance", type=float, default=None, metavar="REL",
+        help="without a pilot tone: c2 lies within ±REL of the parameters' value over the "
+             "temperature range (a datasheet's Q tempco × range); the published rate std "
+             "holds its effect through (E16) (default: the simulator's or the recording's "
+             "statement, else c2 exact)")
 
 
 def pilot_field(args: argparse.Namespace) -> dict[str, Any] | None:
@@ -70,3 +76,21 @@ def thermal_field(args: argparse.Namespace) -> float | None:
     if not (math.isfinite(v) and v >= 0.0):
         raise UsageError(f"--thermal-variance must be finite and >= 0, got {v!r}")
     return float(v)
+
+
+def c2_assumed_field(args: argparse.Namespace, recorded: float | None = None) -> float | None:
+    """``EstimatorConfig.c2_assumed_rel_std`` from ``--c2-tolerance`` (else from the
+    ``recorded`` ParamsMessage.c2_tolerance_rel), or None when neither states one.
+
+    Raises
+    ------
+    UsageError
+        If the option is not finite or outside [0, 1].
+    """
+    from gyro_ident.estimator.quadrature import uniform_std
+
+    v = args.c2_tolerance
+    if v is not None and not (math.isfinite(v) and 0.0 <= v <= 1.0):
+        raise UsageError(f"--c2-tolerance must be finite and within [0, 1], got {v!r}")
+    tol = recorded if v is None else float(v)
+    return None if tol is None else uniform_std(tol)

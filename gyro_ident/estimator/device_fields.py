@@ -15,16 +15,16 @@ from gyro_ident.errors import ParameterError
 from gyro_ident.estimator.agc import c1_from_effort
 from gyro_ident.estimator.demod import DemodBlocks
 from gyro_ident.estimator.device_id import DeviceBlock, quadrature_of_block, trend_values
-from gyro_ident.estimator.quadrature import sense_sensitivity, sense_stiffness
+from gyro_ident.estimator.quadrature import (
+    held_parameter_sensitivity,
+    sense_sensitivity,
+    sense_stiffness,
+)
 from gyro_ident.estimator.state import Estimate, EstimatorConfig, Segment
 from gyro_ident.estimator.warnings import make_warning
 from gyro_ident.params import GyroParams
 
 __all__ = ["attach_device_fields"]
-
-#: (E12) is a steady-state relation: while these are set its quadrature is not judged.
-_NOT_STEADY = ("transient", "settling")
-
 
 def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodBlocks,
                          cfg: EstimatorConfig, known: DeviceBlock | None = None,
@@ -35,12 +35,19 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
     With a pilot (``seg.device``): each estimate takes the last lock-in block that ended
     before it (``known``, the last before the chunk, or one of ``done``, those of the
     chunk, so that the chunking does not matter): its smoothed σ2, c2 and its quadrature;
-    before the first block the parameters' values, with a ``settling`` warning. Without:
-    quadrature by (E12) per block with the estimate's σ2 and the parameters' c2 (the
-    dynamic filter explains the in-phase envelope by σ2 given the parameters' kq, so this
-    is the quadrature it assumes), and ``quadrature_ambiguous`` when an error of
-    ``sigma2_assumed_std`` would move more than ``quadrature_tol_rel`` × |ωz| (and 3 std)
-    of it into ωz, judged only where the estimate is not ``transient`` or ``settling``.
+    before the first block the parameters' values, with a ``settling`` warning.
+
+    Without: quadrature by (E12) per block with the estimate's σ2 and the parameters' c2
+    (the dynamic filter explains the in-phase envelope by σ2 given the parameters' kq, so
+    this is the quadrature it assumes). The rate then rests on the held c2 and kq: their
+    assumed uncertainty (``c2_assumed_rel_std``, ``kq_assumed_rel_std``) is added to the
+    published ωz std through (E16), and published as c2_std, q_factor_std. The
+    ``quadrature_ambiguous`` warning is set when that part, or what an error of
+    ``sigma2_assumed_std`` would move into ωz through the quadrature, exceeds
+    ``quadrature_tol_rel`` × |ωz| and 3 times the std without it; judged wherever the
+    estimate is not ``settling`` (a temperature ramp is ``transient`` throughout, and is
+    where the assumption fails).
+
     With ``cfg.drive_locked`` and the chunk's AGC ``effort``, c1 by (E11) as well.
     """
     if not estimates:
@@ -58,29 +65,60 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
     p, alpha2, c2 = prm.p, prm.alpha2, prm.c2
     g = (1.0 - prm.j4) * p
     s2_assumed, s2_std, tol_rel = prm.sigma2, cfg.sigma2_assumed_std, cfg.quadrature_tol_rel
-    assumed = {"c2_est": c2, "c2_std": 0.0, "q_factor": q_nom, "q_factor_std": 0.0,
+    c2_std = c2 * cfg.c2_assumed_rel_std  # the held parameters' assumed uncertainty
+    kq_std = abs(prm.kq) * cfg.kq_assumed_rel_std
+    assumed = {"c2_est": c2, "c2_std": c2_std, "q_factor": q_nom,
+               "q_factor_std": q_nom * cfg.c2_assumed_rel_std,
                "sense_model": "assumed"}  # the same for every estimate of the chunk
     for e in estimates:  # e.a1, e.psi1, ... are its block's envelopes; var(a2) comes from it
         i = min(bisect_left(tau_mid, e.tau), len(tau_mid) - 1)
         # σ2 as the published estimate has it (the dynamic filter's state, which explains
         # the in-phase envelope with the parameters' kq): its quadrature is the assumed one
         s2 = e.sigma2_est if math.isfinite(e.sigma2_est) else s2_assumed
-        tol = max(tol_rel * abs(e.omega_z), 3.0 * e.omega_z_std)
+        noise_std = e.omega_z_std
+        held = _held_std(e, g, p, c2_std, kq_std)
+        tol = max(tol_rel * abs(e.omega_z), 3.0 * noise_std)
         qb = quadrature_of_block(e.a1, e.psi1, e.a2, e.psi2, var_a2[i], p, g, alpha2,
                                  s2, c2, s2_std, tol)
+        bias = max(qb.bias, held)
         warns = e.warnings
-        if qb.ambiguous and not any(w.code in _NOT_STEADY for w in warns):
+        if bias > tol and not any(w.code == "settling" for w in warns):
             warns = [*warns, make_warning(
                 "quadrature_ambiguous", "warning",
-                f"no pilot tone: a σ2 error of {cfg.sigma2_assumed_std:.2g} moves "
-                f"{qb.bias:.3g} of the quadrature {qb.quadrature:.3g} into ωz (the "
-                "parameters' σ2 and kq are what separate them)", qb.bias)]
+                f"no pilot tone: the parameters' σ2, c2 and kq are what separate rate "
+                f"from the quadrature {qb.quadrature:.3g}; their assumed uncertainty "
+                f"(σ2 {cfg.sigma2_assumed_std:.2g}, c2 {cfg.c2_assumed_rel_std:.2g} and kq "
+                f"{cfg.kq_assumed_rel_std:.2g} relative) moves {bias:.3g} into ωz", bias)]
         values = e.__dict__  # completed in place (see _complete)
         values["warnings"] = warns
         values["quadrature"] = qb.quadrature
-        values["quadrature_std"] = qb.quadrature_std
+        values["quadrature_std"] = (math.hypot(qb.quadrature_std, kq_std / abs(g)) if kq_std
+                                    else qb.quadrature_std)
+        if held:
+            values["omega_z_std"] = math.hypot(noise_std, held)
         values.update(assumed)
     return estimates
+
+
+#: Largest consider std added to a published ωz (dimensionless: Ωz = ω1 ωz): where (E16)
+#: is singular nothing separates rate from detuning, and the std says so, finitely.
+_HELD_STD_MAX = 1.0
+
+
+def _held_std(e: Estimate, g: float, p: float, c2_std: float, kq_std: float) -> float:
+    """The std an uncertain held c2 and kq add to the estimate's ωz, by (E16) at its
+    block's R = Bϑ/Bφ = (a2/a1) e^{i(Ψ1 − Ψ2)} (0 when both are taken as exact)."""
+    if not (c2_std or kq_std):
+        return 0.0
+    dpsi = e.psi1 - e.psi2
+    if not (e.a1 > 0.0 and math.isfinite(e.a2 + dpsi)):
+        return _HELD_STD_MAX
+    rho = e.a2 / e.a1
+    d_c2, d_kq = held_parameter_sensitivity(complex(rho * math.cos(dpsi),
+                                                    rho * math.sin(dpsi)), g, p)  # (E16)
+    if not math.isfinite(d_c2 + d_kq):
+        return _HELD_STD_MAX
+    return min(math.hypot(d_c2 * c2_std, d_kq * kq_std), _HELD_STD_MAX)
 
 
 def _complete(e: Estimate, **values: Any) -> Estimate:

@@ -50,6 +50,7 @@ from gyro_ident.params import GyroParams
 
 __all__ = [
     "RateSeparation",
+    "held_parameter_sensitivity",
     "identify_block",
     "pilot_softened_sigma2",
     "pilot_softened_w2",
@@ -59,6 +60,7 @@ __all__ = [
     "sense_sensitivity",
     "sense_stiffness",
     "separate",
+    "uniform_std",
 ]
 
 Real = NDArray[np.float64]
@@ -166,6 +168,33 @@ def rate_bias_per_sigma2(b_phi: complex, b_theta: complex, p: float, sigma2: flo
     """|∂ωz/∂σ2| of (E12): the rate error per unit error of the assumed σ2."""
     d_s2, _ = sense_sensitivity(b_theta / b_phi, p, sigma2)
     return abs(d_s2.imag / ((1.0 - prm.j4) * p))
+
+
+def uniform_std(half_width: float) -> float:
+    """The std of a parameter known to lie within ±``half_width`` (uniformly): /√3. How
+    a stated tolerance (``ParamsMessage.c2_tolerance_rel``) becomes an assumed std."""
+    return abs(half_width) / math.sqrt(3.0)
+
+
+def held_parameter_sensitivity(r: complex, g: float, p: float) -> tuple[float, float]:
+    """(∂ωz/∂c2, ∂ωz/∂kq) of a rate found with c2 and kq held and σ2 solved for (E16).
+
+    Without a pilot the two real equations of (E12) at steady state, with Re D = d
+    free (σ2 is what the estimator solves for), are linear in d and ωz:
+    Re R d − Im R c2 p = −kq and Im R d + Re R c2 p = −g ωz, so
+
+        ωz = (Im R kq − |R|² c2 p)/(g Re R),                                       (E16)
+
+    and an error of the held c2 or kq moves ωz by −|R|² p/(g Re R) per unit c2 and
+    Im R/(g Re R) per unit kq. With kq = 0 at mode matching this is ωz/c2 (the scale
+    factor's ∝ c2); with a quadrature ωq ≫ ωz it is ≈ (ωq² + ωz²)/(ωz c2 + ωq d/p): a
+    relative c2 error ε moves ε (1 + (ωq/ωz)²) ωz into the rate at mode matching. Where
+    Re R = 0 nothing separates rate from detuning: both are infinite.
+    """
+    if r.real == 0.0 or g == 0.0:
+        return math.inf, math.inf
+    den = g * r.real
+    return -abs(r) ** 2 * p / den, r.imag / den  # (E16)
 
 
 def quadrature_ambiguous(b_phi: complex, b_theta: complex, p: float, sigma2: float,

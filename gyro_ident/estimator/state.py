@@ -66,6 +66,16 @@ class EstimatorConfig(BaseModel):
     sigma2_assumed_std: float = Field(
         1e-5, ge=0.0, description="without a pilot: the std of the parameters' σ2 that the "
                                   "quadrature_ambiguous test assumes")
+    c2_assumed_rel_std: float = Field(
+        0.0, ge=0.0, le=1.0, allow_inf_nan=False,
+        description="without a pilot: the std of the parameters' c2 relative to its value "
+                    "(a datasheet's Q tempco over the temperature range; gyro-sim announces "
+                    "its own). The published ωz std adds its effect through (E16), and c2_std "
+                    "and q_factor_std are published with it; 0: c2 taken as exact")
+    kq_assumed_rel_std: float = Field(
+        0.0, ge=0.0, le=1e3, allow_inf_nan=False,
+        description="without a pilot: the std of the parameters' quadrature kq relative to "
+                    "|kq|; the published ωz std adds its effect through (E16); 0: exact")
     quadrature_tol_rel: float = Field(
         0.01, gt=0.0, description="quadrature_ambiguous when that σ2 error moves more than "
                                   "this × |ωz| (and more than 3 std) of quadrature into ωz")

@@ -36,6 +36,7 @@ from pydantic import ValidationError
 
 from gyro_ident.estimator.dynamic import with_thermal
 from gyro_ident.estimator.pipeline import EstimatorConfig
+from gyro_ident.estimator.quadrature import uniform_std
 from gyro_ident.nodes.stepping import GyroBook
 from gyro_ident.params import GyroParams, PilotTone
 from gyro_ident.protocol.keys import params_key
@@ -93,12 +94,15 @@ class ParamsResolver:
 
     def config(self, prm: GyroParams, pilot: PilotTone | None = None,
                drive_locked: bool = False, thermal_variance_rad2: float | None = None,
-               ) -> EstimatorConfig:
+               c2_tolerance_rel: float | None = None) -> EstimatorConfig:
         """The estimator configuration of a device (raises ``ValueError`` if unusable);
         with the simulator's ``pilot`` tone and Brownian θ1 unless the options give them,
-        and its drive electronics."""
+        its drive electronics, and the spread of its c2 (the assumed std of the c2 a
+        pilot-less estimate holds) unless the options state one."""
         check_physical(prm)
         fields = {**self.config_fields, "params": prm}
+        if c2_tolerance_rel is not None and "c2_assumed_rel_std" not in fields:
+            fields["c2_assumed_rel_std"] = uniform_std(c2_tolerance_rel)
         if pilot is not None and fields.get("pilot") is None:
             fields["pilot"] = {"tone": pilot}
         if drive_locked:
@@ -217,7 +221,7 @@ class ParamsResolver:
         assert msg is not None
         try:
             config = self.config(msg.params, msg.pilot, msg.drive_mode == "pll-agc",
-                                 msg.thermal_variance_rad2)
+                                 msg.thermal_variance_rad2, msg.c2_tolerance_rel)
         except (ValidationError, ValueError) as err:
             self._failed(g, "params_unavailable", f"parameters from {key} unusable: {err}")
             return False

@@ -167,6 +167,12 @@ class ParamsMessage(_Message):
         description="θ1 = kB T/k11 of the simulated Brownian force noise (E5), rad², at "
                     "its reference temperature: the dynamic estimator takes it as process "
                     "noise on the sense envelope (D12); None: no Brownian noise")
+    c2_tolerance_rel: float | None = Field(
+        default=None, ge=0.0, le=1.0, allow_inf_nan=False,
+        description="largest |c2/c2_nominal − 1| over the device's temperature range (a "
+                    "datasheet's Q tempco × range; gyro-sim: over its temperature "
+                    "profile): an estimator without a pilot tone takes it as a uniform "
+                    "±range of the c2 it holds, std range/√3 (E16); None: c2 constant")
 
     def device(self) -> GyroParams:
         """The device, with the message's ω1."""
