@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from gyro_ident.estimator.signals import steady_signals
 from gyro_ident.params import preset
@@ -87,19 +88,14 @@ def test_binary_file_is_refused_in_one_line(tmp_path):
     assert "Traceback" not in res.stderr
 
 
-def test_bad_thermal_variance_exits_2_with_one_line(tmp_path):
+@pytest.mark.parametrize(("option", "values", "named"), [
+    ("--thermal-variance", ("nan", "-1e-14", "inf", "1e300"), "thermal"),
+    ("--c2-tolerance", ("nan", "-0.1", "inf", "1.5"), "--c2-tolerance"),
+])
+def test_bad_device_option_exits_2_with_one_line(tmp_path, option, values, named):
     good = tmp_path / "t.csv"
     good.write_text("tau,phi,theta\n0,0.1,0.2\n0.1,0.1,0.2\n")
-    for value in ("nan", "-1e-14", "inf", "1e300"):
-        res = _run(str(good), "--params", "SET5", f"--thermal-variance={value}")
-        assert res.returncode == 2 and "thermal" in res.stderr, res.stderr
-        assert len(res.stderr.strip().splitlines()) == 1
-
-
-def test_bad_c2_tolerance_exits_2_with_one_line(tmp_path):
-    good = tmp_path / "t.csv"
-    good.write_text("tau,phi,theta\n0,0.1,0.2\n0.1,0.1,0.2\n")
-    for value in ("nan", "-0.1", "inf", "1.5"):
-        res = _run(str(good), "--params", "SET5", f"--c2-tolerance={value}")
-        assert res.returncode == 2 and "--c2-tolerance" in res.stderr, res.stderr
+    for value in values:
+        res = _run(str(good), "--params", "SET5", f"{option}={value}")
+        assert res.returncode == 2 and named in res.stderr, res.stderr
         assert len(res.stderr.strip().splitlines()) == 1
