@@ -149,7 +149,14 @@ def test_ctrl_c_stops_demo_and_its_subprocesses(tmp_path: Path) -> None:
         assert endpoint is not None, seen
         assert len(processes_using(endpoint)) >= 2, seen
         proc.send_signal(signal.SIGINT)  # to the demo only, not its process group
-        rest, _ = proc.communicate(timeout=20)
+        t_int = time.monotonic()
+        try:  # ~1 s here; bounded by the shared 5 s grace, SIGKILL, and a lingering exit
+            rest, _ = proc.communicate(timeout=45)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            rest, _ = proc.communicate()
+            raise AssertionError(f"no exit {time.monotonic() - t_int:.0f} s after SIGINT:\n"
+                                 + seen + rest) from None
     finally:
         if proc.poll() is None:
             proc.kill()

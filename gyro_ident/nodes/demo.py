@@ -136,23 +136,23 @@ class _Children:
         self.procs[name] = proc
         return proc
 
-    def stop(self, name: str) -> int | None:
-        proc = self.procs.get(name)
-        if proc is None:
-            return None
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(KILL_GRACE_S)
-            except subprocess.TimeoutExpired:
-                log.warning("%s did not stop on SIGTERM: killing it", name)
-                proc.kill()
-                proc.wait()
-        return proc.returncode
-
     def stop_all(self) -> None:
-        for name in reversed(list(self.procs)):
-            self.stop(name)
+        """SIGTERM to every child at once, then one shared grace period, then SIGKILL:
+        a child's exit can take seconds (Zenoh's TCP links linger up to 10 s on unsent
+        data), and stopping them one after the other added those up."""
+        running = {n: p for n, p in self.procs.items() if p.poll() is None}
+        for proc in running.values():
+            proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + KILL_GRACE_S
+        for name, proc in running.items():
+            try:
+                proc.wait(max(deadline - time.monotonic(), 0.01))
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop on SIGTERM within %g s: killing it", name,
+                            KILL_GRACE_S)
+                proc.kill()
+        for proc in running.values():
+            proc.wait()
         for fh in self.logs:
             fh.close()
 
