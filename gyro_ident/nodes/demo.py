@@ -159,15 +159,20 @@ class _Children:
 
 @contextmanager
 def _sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM raises KeyboardInterrupt in the main thread (same cleanup as Ctrl-C)."""
+    """SIGTERM and SIGINT raise KeyboardInterrupt in the main thread (the cleanup of
+    Ctrl-C). SIGINT explicitly: a process started from a non-interactive shell's
+    background job inherits SIGINT ignored, and Python then leaves it ignored, so
+    ``kill -INT`` (or a test's Ctrl-C) did nothing and the scenario ran to its end."""
     def handler(signum: int, frame: Any) -> None:
         raise KeyboardInterrupt
 
     previous = signal.signal(signal.SIGTERM, handler)
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, previous_int)
 
 
 class _Live:
