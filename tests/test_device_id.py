@@ -107,16 +107,21 @@ def test_without_pilot_the_quadrature_is_assumed_and_flagged() -> None:
     assert sum(flagged) >= 0.9 * len(late)
 
 
-def test_no_quadrature_no_ambiguity_warning() -> None:
-    """The paper's device (kq = 0), started at its steady state: quadrature ≈ 0 and no
-    ambiguity warning."""
-    prm = settled(preset("SET5")).replace(omega1_rad_s=2 * math.pi * 1000.0)
+@pytest.mark.parametrize("start", ["settled", "paper"])
+def test_no_quadrature_no_ambiguity_warning(start: str) -> None:
+    """The paper's device (kq = 0), started at its steady state or at the paper's initial
+    amplitudes: quadrature ≈ 0 at the end and no ambiguity warning, the start-up
+    transient included (where (E12), a steady-state relation, read a quadrature; judged
+    there, 4 false warnings)."""
+    prm = preset("SET5").replace(omega1_rad_s=2 * math.pi * 1000.0)
+    if start == "settled":
+        prm = settled(prm)
     sim = GyroSimulation(make_config(params=prm, dtype="float64", samples_per_period=20),
                          "g")
     cfg = EstimatorConfig(params=prm)
     st = initial_state("g")
     ests: list[Estimate] = []
-    for i in range(40):
+    for i in range(40 if start == "settled" else 200):
         c = sim.next_chunk(1000)
         st, e = step(st, Chunk(gyro_id="g", seq=i, t0=c.t0, dt=c.dt, time_unit=c.time_unit,
                                drive=c.drive, sense=c.sense), cfg)

@@ -43,10 +43,11 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
     assumed uncertainty (``c2_assumed_rel_std``, ``kq_assumed_rel_std``) is added to the
     published ωz std through (E16), and published as c2_std, q_factor_std. The
     ``quadrature_ambiguous`` warning is set when that part, or what an error of
-    ``sigma2_assumed_std`` would move into ωz through the quadrature, exceeds
-    ``quadrature_tol_rel`` × |ωz| and 3 times the std without it; judged wherever the
-    estimate is not ``settling`` (a temperature ramp is ``transient`` throughout, and is
-    where the assumption fails).
+    ``sigma2_assumed_std`` would move into ωz through the quadrature (the parameters'
+    kq, or the block's own where it is not ``transient``), exceeds ``quadrature_tol_rel``
+    × |ωz| and 3 times the std without it; judged wherever the estimate is not
+    ``settling`` (a temperature ramp is ``transient`` throughout, and is where the
+    assumption fails).
 
     With ``cfg.drive_locked`` and the chunk's AGC ``effort``, c1 by (E11) as well.
     """
@@ -78,10 +79,11 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
         noise_std = e.omega_z_std
         held = _held_std(e, g, p, c2_std, kq_std)
         tol = max(tol_rel * abs(e.omega_z), 3.0 * noise_std)
-        qb = quadrature_of_block(e.a1, e.psi1, e.a2, e.psi2, var_a2[i], p, g, alpha2,
-                                 s2, c2, s2_std, tol)
-        bias = max(qb.bias, held)
         warns = e.warnings
+        steady = not any(w.code == "transient" for w in warns)
+        qb = quadrature_of_block(e.a1, e.psi1, e.a2, e.psi2, var_a2[i], p, g, alpha2,
+                                 s2, c2, s2_std, tol, prm.kq, steady)
+        bias = max(qb.bias, held)
         if bias > tol and not any(w.code == "settling" for w in warns):
             warns = [*warns, make_warning(
                 "quadrature_ambiguous", "warning",

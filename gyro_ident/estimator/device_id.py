@@ -405,13 +405,17 @@ class BlockQuadrature:
 
 def quadrature_of_block(a1: float, psi1: float, a2: float, psi2: float, var_a2: float,
                         p: float, g: float, alpha2: float, sigma2: float, c2: float,
-                        sigma2_std: float, tolerance: float) -> BlockQuadrature:
+                        sigma2_std: float, tolerance: float, kq_held: float = 0.0,
+                        steady: bool = True) -> BlockQuadrature:
     """(E12) for one block's envelopes (Φ = a1 e^{−iΨ1}, Θ = a2 e^{−iΨ2}), in plain
     Python (a few estimates per chunk: cheaper than arrays); ``p`` the drive frequency,
     ``g`` = (1 − j4) p, ``alpha2`` the sense cubic.
 
     ``tolerance`` (dimensionless rate) is what a σ2 error of ``sigma2_std`` may move into
-    the rate before the block is ``ambiguous``.
+    the rate before the block is ``ambiguous``, through the larger of the quadrature the
+    estimator holds (``kq_held``, the parameters') and the block's own, which (E12), a
+    steady-state relation, gives only where the block is ``steady`` (while the envelope
+    moves it is not a quadrature: the paper's device, kq = 0, read one at its start).
     """
     if a1 == 0.0 or g == 0.0 or not math.isfinite(a1 + a2 + psi1 + psi2):
         return BlockQuadrature(math.nan, math.nan, False, 0.0)
@@ -425,5 +429,6 @@ def quadrature_of_block(a1: float, psi1: float, a2: float, psi2: float, var_a2: 
     # the part of ∂ωz/∂σ2 that comes from the quadrature: R = −(kq + i g ωz)/D, so
     # δωz = −Im(R 2(1+σ2) δσ2)/g holds −2(1+σ2) δσ2 Im(−kq/D)/g (the rest is the rate's
     # own σ2 sensitivity, which the sigma2 warnings report)
-    bias = abs(2.0 * (1.0 + sigma2) * (-rd.real / d).imag / g) * sigma2_std if d else 0.0
+    kq = max(abs(rd.real) if steady else 0.0, abs(kq_held))
+    bias = abs(2.0 * (1.0 + sigma2) * (kq / d).imag / g) * sigma2_std if d else 0.0
     return BlockQuadrature(-rd.real / g, math.sqrt(var_q) / abs(g), bias > tolerance, bias)
