@@ -14,7 +14,12 @@ from typing import Any
 from gyro_ident.errors import ParameterError
 from gyro_ident.estimator.agc import c1_from_effort
 from gyro_ident.estimator.demod import DemodBlocks
-from gyro_ident.estimator.device_id import DeviceBlock, quadrature_of_block, trend_values
+from gyro_ident.estimator.device_id import (
+    DeviceBlock,
+    envelope_ratio,
+    quadrature_of_block,
+    trend_values,
+)
 from gyro_ident.estimator.quadrature import (
     held_parameter_sensitivity,
     sense_sensitivity,
@@ -112,12 +117,10 @@ def _held_std(e: Estimate, g: float, p: float, c2_std: float, kq_std: float) -> 
     block's R = Bϑ/Bφ = (a2/a1) e^{i(Ψ1 − Ψ2)} (0 when both are taken as exact)."""
     if not (c2_std or kq_std):
         return 0.0
-    dpsi = e.psi1 - e.psi2
-    if not (e.a1 > 0.0 and math.isfinite(e.a2 + dpsi)):
+    if not (e.a1 > 0.0 and math.isfinite(e.a2 + e.psi1 - e.psi2)):
         return _HELD_STD_MAX
-    rho = e.a2 / e.a1
-    d_c2, d_kq = held_parameter_sensitivity(complex(rho * math.cos(dpsi),
-                                                    rho * math.sin(dpsi)), g, p)  # (E16)
+    d_c2, d_kq = held_parameter_sensitivity(envelope_ratio(e.a1, e.psi1, e.a2, e.psi2),
+                                            g, p)  # (E16)
     if not math.isfinite(d_c2 + d_kq):
         return _HELD_STD_MAX
     return min(math.hypot(d_c2 * c2_std, d_kq * kq_std), _HELD_STD_MAX)
@@ -140,8 +143,7 @@ def _with_c1(estimates: list[Estimate], effort: float, prm: GyroParams) -> None:
     for e in estimates:
         if not (e.a1 > 0.0 and math.isfinite(e.psi1 - e.psi2)):
             continue
-        dpsi = e.psi1 - e.psi2  # Θ/Φ = (a2/a1) e^{i(Ψ1 − Ψ2)}
-        b_theta = -e.a2 * complex(math.cos(dpsi), math.sin(dpsi))
+        b_theta = -e.a1 * envelope_ratio(e.a1, e.psi1, e.a2, e.psi2)  # Bφ·Θ/Φ
         try:
             c1 = c1_from_effort(effort, complex(-e.a1, 0.0), b_theta, p, e.omega_z, prm.kq,
                                 prm)  # (E11)
@@ -191,8 +193,7 @@ def _with_pilot(e: Estimate, b: DeviceBlock | None, prm: GyroParams,
     # blocks' scatter (E13), moves ωz through (E12)
     consider = 0.0
     if e.a1 > 0:
-        dpsi = e.psi1 - e.psi2
-        r = (e.a2 / e.a1) * complex(math.cos(dpsi), math.sin(dpsi))  # Bϑ/Bφ
+        r = envelope_ratio(e.a1, e.psi1, e.a2, e.psi2)  # Bϑ/Bφ
         d_s2, d_c2 = sense_sensitivity(r, prm.p, s2)
         consider = math.hypot(d_s2.imag * s2_std, d_c2.imag * c2_std) / g
         if not math.isfinite(consider):

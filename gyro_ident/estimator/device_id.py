@@ -77,6 +77,7 @@ __all__ = [
     "PilotConfig",
     "device_init",
     "device_step",
+    "envelope_ratio",
     "inject_sense",
     "injections",
     "quadrature_of_block",
@@ -403,6 +404,13 @@ class BlockQuadrature:
     bias: float  # rate error from sigma2_std through (E12)
 
 
+def envelope_ratio(a1: float, psi1: float, a2: float, psi2: float) -> complex:
+    """R = Bϑ/Bφ = Θ/Φ = (a2/a1) e^{i(Ψ1 − Ψ2)} of a block's envelopes (Φ = a1 e^{−iΨ1},
+    Θ = a2 e^{−iΨ2}); ``a1`` > 0."""
+    dpsi = psi1 - psi2
+    return (a2 / a1) * complex(math.cos(dpsi), math.sin(dpsi))
+
+
 def quadrature_of_block(a1: float, psi1: float, a2: float, psi2: float, var_a2: float,
                         p: float, g: float, alpha2: float, sigma2: float, c2: float,
                         sigma2_std: float, tolerance: float, kq_held: float = 0.0,
@@ -419,9 +427,7 @@ def quadrature_of_block(a1: float, psi1: float, a2: float, psi2: float, var_a2: 
     """
     if a1 == 0.0 or g == 0.0 or not math.isfinite(a1 + a2 + psi1 + psi2):
         return BlockQuadrature(math.nan, math.nan, False, 0.0)
-    dpsi = psi1 - psi2
-    rho = a2 / a1
-    r = complex(rho * math.cos(dpsi), rho * math.sin(dpsi))  # Bϑ/Bφ
+    r = envelope_ratio(a1, psi1, a2, psi2)
     d = sense_stiffness(complex(a2), p, sigma2, c2, alpha2, 0j)  # |Bϑ| = a2
     rd = r * d  # (E12): R D = −kq − i p (1 − j4) ωz
     d_s2, _ = sense_sensitivity(r, p, sigma2)
