@@ -137,9 +137,9 @@ class _Children:
         return proc
 
     def stop_all(self) -> None:
-        """SIGTERM to every child at once, then one shared grace period, then SIGKILL:
-        a child's exit can take seconds (Zenoh's TCP links linger up to 10 s on unsent
-        data), and stopping them one after the other added those up."""
+        """SIGTERM to every child at once, then one shared grace period, then SIGKILL: a
+        node's graceful exit can take seconds (its Zenoh session closes its links, which
+        set SO_LINGER 10 s), and stopping them one after the other added those up."""
         running = {n: p for n, p in self.procs.items() if p.poll() is None}
         for proc in running.values():
             proc.send_signal(signal.SIGTERM)
@@ -158,7 +158,7 @@ class _Children:
 
 
 @contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
+def _signals_as_interrupt() -> Iterator[None]:
     """SIGTERM and SIGINT raise KeyboardInterrupt in the main thread (the cleanup of
     Ctrl-C). SIGINT explicitly: a process started from a non-interactive shell's
     background job inherits SIGINT ignored, and Python then leaves it ignored, so
@@ -296,7 +296,7 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
     t0 = time.monotonic()
     deadline = t0 + sc.duration_s + START_ALLOWANCE_S
     try:
-        with _sigterm_as_interrupt():
+        with _signals_as_interrupt():
             session, endpoint = open_private_session()
             for gid in gyros:
                 for what in ("rate", "truth", "status"):
