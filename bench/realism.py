@@ -51,6 +51,11 @@ Keys
                              is neither too small nor too large)
 ``published_{quadrature,c2}_z3_frac``  the same fraction for the published quadrature
                              and c2_est (1 °/s run) against the chunk's truth
+``published_nominal_*``      the same as ``published_*`` for the pipeline without a pilot
+                             (its own simulation, no tone), told the device's c2 spread
+                             over the ramp as gyro-sim states it (ParamsMessage
+                             c2_tolerance_rel, (E16)); ``_ambiguous_frac``: the fraction
+                             of its estimates with ``quadrature_ambiguous``
 Blocks during the first 3 (settling) are excluded. Targets (issue 12): scale factor within
 300 ppm, bias within 1 % of the lowest rate (36 °/h), Q within 2 %, quadrature within 5 %,
 σ2 within 1e-5; ``targets_met`` lists each.
@@ -77,10 +82,10 @@ from gyro_ident.estimator.pilot import (
     lockin_step,
 )
 from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
-from gyro_ident.estimator.quadrature import identify_block, separate
+from gyro_ident.estimator.quadrature import identify_block, separate, uniform_std
 from gyro_ident.params import GyroParams
 from sim_node.device_errors import kq_from_quadrature_rate
-from sim_node.simulation import GyroSimulation, make_config
+from sim_node.simulation import GyroSimulation, SimConfig, make_config
 
 OMEGA1 = 1e5  # rad/s
 DEG = math.pi / 180.0
@@ -109,11 +114,15 @@ def device() -> GyroParams:
     return prm.replace(kq=kq_from_quadrature_rate(prm, 100.0 * RATES_DEG_S[0] * DEG / OMEGA1))
 
 
-def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[float]]:
-    """Simulate and estimate; per-block estimates and truths."""
+def _tone(prm: GyroParams) -> PilotTone:
+    return PilotTone(amplitude=2e-6, frequency=prm.p + 3.0 * prm.c2, phase_rad=0.0)
+
+
+def _sim_config(rate_deg_s: float, sc: Scenario, prm: GyroParams, pilot: bool) -> SimConfig:
+    """The simulated device and scenario, with or without the pilot tone."""
     dt_tau = 2.0 * math.pi / (prm.p * SPP)
     fs = OMEGA1 / dt_tau
-    tone = PilotTone(amplitude=2e-6, frequency=prm.p + 3.0 * prm.c2, phase_rad=0.0)
+    tone = _tone(prm)
     nblk = default_block_samples(prm.p, tone.frequency, dt_tau)
     span_s = (sc.blocks + 1) * nblk / fs
     drift = 1.0 if sc.drift else 0.0
@@ -123,15 +132,55 @@ def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[floa
                        c2_per_k=drift * (1.0 / 1.2 - 1.0) / ramp_k,
                        c1_per_k=drift * 0.1 / ramp_k,
                        drive_detuning_per_k=drift * 2e-4 / ramp_k)
-    cfg = make_config(
+    return make_config(
         params=prm, engine="full", dtype="float64", fs_hz=fs,
-        omega_z=f"const:{rate_deg_s * DEG}", pilot=tone.model_dump(),
+        omega_z=f"const:{rate_deg_s * DEG}", pilot=tone.model_dump() if pilot else None,
         brownian=dict(thermal_variance_rad2=THERMAL_RAD2) if sc.noise else None,
         drive=dict(mode=sc.drive, amplitude_setpoint=A1_SETPOINT) if sc.drive == "pll-agc"
         else dict(mode=sc.drive),
         temperature=temperature,
         noise=dict(drive_noise_density=1e-9, sense_noise_density=1e-9) if sc.noise else {})
+
+
+def run_nominal_pipeline(rate_deg_s: float, sc: Scenario, prm: GyroParams
+                         ) -> dict[str, list[float]]:
+    """The estimator pipeline without a pilot (its own simulation, no tone), told the
+    device's c2 spread as gyro-sim's ParamsMessage states it (E16): the published
+    errors, |error|/std and ``quadrature_ambiguous`` after the settling blocks."""
+    cfg = _sim_config(rate_deg_s, sc, prm, pilot=False)
     sim = GyroSimulation(cfg, "bench")
+    dt_tau = 2.0 * math.pi / (prm.p * SPP)
+    nblk = default_block_samples(prm.p, _tone(prm).frequency, dt_tau)
+    assert cfg.temperature is not None
+    tol = cfg.temperature.c2_tolerance_rel(True)
+    ecfg = EstimatorConfig(params=prm, c2_assumed_rel_std=uniform_std(tol), dynamic={
+        "thermal_variance_rad2": THERMAL_RAD2 if sc.noise else 0.0})
+    est = initial_state("bench")
+    settle_tau = (SETTLE_BLOCKS * nblk) * dt_tau
+    rate = rate_deg_s * DEG / OMEGA1
+    out: dict[str, list[float]] = {"pub_err": [], "pub_z": [], "ambiguous": []}
+    chunk, n = 1024, 0
+    while n < (sc.blocks + 1) * nblk:
+        c = sim.next_chunk(chunk)
+        n += chunk
+        est, ests = step(est, Chunk(gyro_id="bench", seq=c.seq, t0=c.t0, dt=c.dt,
+                                    time_unit=c.time_unit, drive=c.drive, sense=c.sense,
+                                    p=c.drive_frequency), ecfg)
+        for e in ests:
+            if e.tau >= settle_tau:
+                out["pub_err"].append(e.omega_z / rate - 1.0)
+                out["pub_z"].append(abs(e.omega_z - rate) / e.omega_z_std)
+                out["ambiguous"].append(float(any(w.code == "quadrature_ambiguous"
+                                                  for w in e.warnings)))
+    return out
+
+
+def run(rate_deg_s: float, sc: Scenario, prm: GyroParams) -> dict[str, list[float]]:
+    """Simulate and estimate; per-block estimates and truths."""
+    dt_tau = 2.0 * math.pi / (prm.p * SPP)
+    tone = _tone(prm)
+    nblk = default_block_samples(prm.p, tone.frequency, dt_tau)
+    sim = GyroSimulation(_sim_config(rate_deg_s, sc, prm, pilot=True), "bench")
     st = initial_lockin_state(nblk, tone.frequency, dt_tau, p=prm.p)
     # the estimator pipeline beside the bare identifiers: what gyro-estimator publishes
     # told the pilot tone and the Brownian θ1, as gyro-sim's ParamsMessage tells gyro-estimator
@@ -211,8 +260,21 @@ def bias_noise_floor_deg_h(prm: GyroParams, blocks: int) -> float:
     return math.sqrt(s_w / t_blk) * OMEGA1 / DEG * 3600.0
 
 
-def summarise(lo: dict[str, list[float]], hi: dict[str, list[float]]) -> dict[str, Any]:
-    """The bench keys from the two runs."""
+def _published(res: dict[str, Any], prefix: str, lo: dict[str, list[float]],
+               hi: dict[str, list[float]]) -> None:
+    """``{prefix}_{median_rel_err,z3_frac,rms_z}_{lo,hi}`` of two runs' published rates."""
+    for tag, d in (("lo", lo), ("hi", hi)):
+        err = np.abs(np.asarray(d["pub_err"]))
+        z = np.asarray(d["pub_z"])
+        res[f"{prefix}_median_rel_err_{tag}"] = float(np.median(err)) if err.size else None
+        res[f"{prefix}_z3_frac_{tag}"] = float(np.mean(z > 3.0)) if err.size else None
+        res[f"{prefix}_rms_z_{tag}"] = float(np.sqrt(np.mean(z**2))) if err.size else None
+
+
+def summarise(lo: dict[str, list[float]], hi: dict[str, list[float]],
+              nominal: tuple[dict[str, list[float]], dict[str, list[float]]] | None = None,
+              ) -> dict[str, Any]:
+    """The bench keys from the two runs (and the two pilot-less pipeline runs)."""
     sl = slice(SETTLE_BLOCKS, None)
     r_lo, r_hi = (r * DEG for r in RATES_DEG_S)
 
@@ -231,13 +293,11 @@ def summarise(lo: dict[str, list[float]], hi: dict[str, list[float]]) -> dict[st
     res["sigma2_abs_err"] = float(np.max(np.abs(arr(lo, "s2") - arr(lo, "s2_true"))))
     res["c1_rel_err"] = float(np.max(np.abs(arr(lo, "c1") - arr(lo, "c1_true"))
                                      / arr(lo, "c1_true")))
-    for tag, d in (("lo", lo), ("hi", hi)):
-        err = np.abs(np.asarray(d["pub_err"]))
-        res[f"published_median_rel_err_{tag}"] = float(np.median(err)) if err.size else None
-        res[f"published_z3_frac_{tag}"] = (float(np.mean(np.asarray(d["pub_z"]) > 3.0))
-                                           if err.size else None)
-        res[f"published_rms_z_{tag}"] = (float(np.sqrt(np.mean(np.asarray(d["pub_z"]) ** 2)))
-                                         if err.size else None)
+    _published(res, "published", lo, hi)
+    if nominal is not None:
+        _published(res, "published_nominal", *nominal)
+        amb = np.concatenate([np.asarray(d["ambiguous"]) for d in nominal])
+        res["published_nominal_ambiguous_frac"] = float(np.mean(amb)) if amb.size else None
     for key, name in (("pub_zq", "quadrature"), ("pub_zc2", "c2")):
         z = np.asarray(lo[key])
         res[f"published_{name}_z3_frac"] = float(np.mean(z > 3.0)) if z.size else None
@@ -274,7 +334,9 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     lo = run(RATES_DEG_S[0], sc, prm)
     hi = run(RATES_DEG_S[1], sc, prm)
-    res = summarise(lo, hi)
+    nominal = (run_nominal_pipeline(RATES_DEG_S[0], sc, prm),
+               run_nominal_pipeline(RATES_DEG_S[1], sc, prm))
+    res = summarise(lo, hi, nominal)
     if sc.noise:
         # the same ramp without noise: what is systematic (the issue's targets are on
         # the drift), beside the noise floor of one block
