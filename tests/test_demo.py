@@ -107,9 +107,13 @@ def test_device_errors_demo_compares_pilot_and_nominal(tmp_path: Path) -> None:
     """``--device-errors``: two more simulators (quadrature 10× the rate, PLL/AGC,
     Brownian noise, a 40 K ramp moving Q by 20 %), one with a pilot tone; every device
     from its simulator's ParamsMessage. Against the simulators' truth over the ramp: the
-    pilot gyro's median error within 2 % of the rate (measured 0.26 %), ≤ 3 % of its
+    pilot gyro's median error within 2 % of the rate (measured 0.19 %), ≤ 3 % of its
     estimates beyond 3 std (measured 0) and its published Q within 1 % (0.01 %); the
-    nominal gyro misses by far more (measured 196 %). The SET5 gyro is still followed."""
+    nominal gyro misses by far more (measured 196 %), but its std, holding the c2 spread
+    gyro-sim states (E16), says so: ≤ 3 % beyond 3 std (measured 0) and
+    ``quadrature_ambiguous`` on ≥ 90 % (100 %). Over the whole run, start and ramp end
+    included, ≤ 1 % of either beyond 3 std (measured 0 and 0.03 %). The SET5 gyro is
+    still followed."""
     out = tmp_path / "o"
     proc = subprocess.run(demo_cmd("--quick", "--device-errors", "--out", str(out)),
                           capture_output=True, text=True, timeout=100,
@@ -124,6 +128,10 @@ def test_device_errors_demo_compares_pilot_and_nominal(tmp_path: Path) -> None:
     assert pilot["beyond_3_std"] <= 0.03, pilot
     assert pilot["median_q_rel_err"] < 0.01, pilot
     assert nominal["median_rel_err"] > 5 * pilot["median_rel_err"], (nominal, pilot)
+    assert nominal["beyond_3_std"] <= 0.03, nominal
+    assert nominal["warnings"].get("quadrature_ambiguous", 0.0) >= 0.9, nominal
+    assert pilot["beyond_3_std_whole_run"] <= 0.01, pilot
+    assert nominal["beyond_3_std_whole_run"] <= 0.01, nominal
     assert "with pilot tone" in proc.stdout and "nominal parameters" in proc.stdout
     step = {p["name"]: p for p in summary["phases"]}["step"]
     assert abs(step["error_pct"]) <= 0.5

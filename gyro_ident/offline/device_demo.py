@@ -121,9 +121,10 @@ def _series(trace: Trace, w1: float) -> dict[str, np.ndarray]:
 def device_summary(sc: DemoScenario, dd: DeviceErrorDemo, traces: dict[str, Trace]
                    ) -> dict[str, Any]:
     """Per device-error gyro, over the ramp after ``settle_blocks`` lock-in blocks:
-    estimates, median |relative error|, the fraction beyond 3 published std, the median
-    |Q error| (the published q_factor against the truth) and the fraction of estimates
-    carrying each warning code."""
+    estimates, median |relative error|, the fraction beyond 3 published std (and over
+    the whole run: the stream's start and the ramp's end included), the median |Q error|
+    (the published q_factor against the truth) and the fraction of estimates carrying
+    each warning code."""
     a, b = dd.ramp_s(sc)
     t_from = a + dd.settle_blocks * dd.block_s(sc)
     out: dict[str, Any] = {"ramp_s": [a, b], "from_s": t_from,
@@ -140,10 +141,13 @@ def device_summary(sc: DemoScenario, dd: DeviceErrorDemo, traces: dict[str, Trac
                             .values())
             row["warnings"] = {k: v / len(in_ramp) for k, v in sorted(codes.items())}
             err = (s["est"][m] - s["truth"][m]) / np.abs(s["truth"][m])
-            z = np.abs(s["est"][m] - s["truth"][m]) / np.maximum(s["std"][m], 1e-300)
+            z_all = np.abs(s["est"] - s["truth"]) / np.maximum(s["std"], 1e-300)
+            z = z_all[m]
+            whole = z_all[np.isfinite(z_all)]
             q_err = np.abs(s["q"][m] / s["q_true"][m] - 1.0)
             row.update(median_rel_err=float(np.median(np.abs(err))),
                        beyond_3_std=float(np.mean(z > 3.0)),
+                       beyond_3_std_whole_run=float(np.mean(whole > 3.0)),
                        median_q_rel_err=(float(np.nanmedian(q_err))
                                          if np.isfinite(q_err).any() else None))
         out[label] = row
@@ -165,7 +169,8 @@ def format_device_summary(summary: dict[str, Any]) -> str:
         warns = ", ".join(f"{k} {100 * v:.0f} %" for k, v in r["warnings"].items()) or "none"
         lines.append(f"  {r['gyro_id']} ({how}): "
                      f"median |error| {100 * r['median_rel_err']:.2f} %, beyond 3 std "
-                     f"{100 * r['beyond_3_std']:.1f} %, median |Q error| "
+                     f"{100 * r['beyond_3_std']:.1f} % (whole run "
+                     f"{100 * r['beyond_3_std_whole_run']:.1f} %), median |Q error| "
                      + (f"{100 * q:.2f} %" if q is not None else "-")
                      + f"; warnings: {warns}")
     return "\n".join(lines)
