@@ -87,7 +87,7 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
         warns = e.warnings
         steady = not any(w.code == "transient" for w in warns)
         qb = quadrature_of_block(e.a1, e.psi1, e.a2, e.psi2, var_a2[i], p, g, alpha2,
-                                 s2, c2, s2_std, tol, prm.kq, steady)
+                                 s2, c2, s2_std, prm.kq, steady)
         bias = max(qb.bias, held)
         if bias > tol and not any(w.code == "settling" for w in warns):
             warns = [*warns, make_warning(

@@ -396,11 +396,11 @@ def trend_values(t: tuple[Trend, Trend, Trend], tau: float
 
 @dataclass(frozen=True)
 class BlockQuadrature:
-    """ωq of one block by (E12) with an assumed σ2, c2, its std, and the ambiguity test."""
+    """ωq of one block by (E12) with an assumed σ2, c2, its std, and the rate error a σ2
+    error would move through the quadrature (the ambiguity test's)."""
 
     quadrature: float
     quadrature_std: float
-    ambiguous: bool
     bias: float  # rate error from sigma2_std through (E12)
 
 
@@ -413,20 +413,20 @@ def envelope_ratio(a1: float, psi1: float, a2: float, psi2: float) -> complex:
 
 def quadrature_of_block(a1: float, psi1: float, a2: float, psi2: float, var_a2: float,
                         p: float, g: float, alpha2: float, sigma2: float, c2: float,
-                        sigma2_std: float, tolerance: float, kq_held: float = 0.0,
-                        steady: bool = True) -> BlockQuadrature:
+                        sigma2_std: float, kq_held: float = 0.0, steady: bool = True
+                        ) -> BlockQuadrature:
     """(E12) for one block's envelopes (Φ = a1 e^{−iΨ1}, Θ = a2 e^{−iΨ2}), in plain
     Python (a few estimates per chunk: cheaper than arrays); ``p`` the drive frequency,
     ``g`` = (1 − j4) p, ``alpha2`` the sense cubic.
 
-    ``tolerance`` (dimensionless rate) is what a σ2 error of ``sigma2_std`` may move into
-    the rate before the block is ``ambiguous``, through the larger of the quadrature the
-    estimator holds (``kq_held``, the parameters') and the block's own, which (E12), a
-    steady-state relation, gives only where the block is ``steady`` (while the envelope
-    moves it is not a quadrature: the paper's device, kq = 0, read one at its start).
+    ``bias`` (dimensionless rate) is what a σ2 error of ``sigma2_std`` moves into the
+    rate, through the larger of the quadrature the estimator holds (``kq_held``, the
+    parameters') and the block's own, which (E12), a steady-state relation, gives only
+    where the block is ``steady`` (while the envelope moves it is not a quadrature: the
+    paper's device, kq = 0, read one at its start). The caller judges the ambiguity.
     """
     if a1 == 0.0 or g == 0.0 or not math.isfinite(a1 + a2 + psi1 + psi2):
-        return BlockQuadrature(math.nan, math.nan, False, 0.0)
+        return BlockQuadrature(math.nan, math.nan, 0.0)
     r = envelope_ratio(a1, psi1, a2, psi2)
     d = sense_stiffness(complex(a2), p, sigma2, c2, alpha2, 0j)  # |Bϑ| = a2
     rd = r * d  # (E12): R D = −kq − i p (1 − j4) ωz
@@ -437,4 +437,4 @@ def quadrature_of_block(a1: float, psi1: float, a2: float, psi2: float, var_a2: 
     # own σ2 sensitivity, which the sigma2 warnings report)
     kq = max(abs(rd.real) if steady else 0.0, abs(kq_held))
     bias = abs(2.0 * (1.0 + sigma2) * (kq / d).imag / g) * sigma2_std if d else 0.0
-    return BlockQuadrature(-rd.real / g, math.sqrt(var_q) / abs(g), bias > tolerance, bias)
+    return BlockQuadrature(-rd.real / g, math.sqrt(var_q) / abs(g), bias)
