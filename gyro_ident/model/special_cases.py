@@ -49,6 +49,8 @@ __all__ = [
 ]
 
 Real = NDArray[np.float64]
+#: An amplitude argument: one value or an array of them.
+Amplitude = float | Real
 
 
 def _require(cond: bool, what: str) -> None:
@@ -57,19 +59,19 @@ def _require(cond: bool, what: str) -> None:
 
 
 # --------------------------------------------------------------------------- Case 2
-def eq74_residual(a1: ArrayLike, a2: ArrayLike, prm: GyroParams) -> Real:
+def eq74_residual(a1: Amplitude, a2: Amplitude, prm: GyroParams) -> Real:
     """(74) minus one: a2²(16c2² + G²)/(4a1²(σ2−2)²ωz²) − 1, G = 8σ2 − 8σ1 + j3ωz²."""
-    a1 = np.asarray(a1, dtype=float)
-    a2 = np.asarray(a2, dtype=float)
+    a1 = np.asarray(a1, dtype=np.float64)
+    a2 = np.asarray(a2, dtype=np.float64)
     s1, s2, wz = prm.sigma1, prm.sigma2, prm.omega_z
     g = 8.0 * s2 - 8.0 * s1 + prm.j3 * wz**2
     return a2**2 * (16.0 * prm.c2**2 + g**2) / (4.0 * a1**2 * (s2 - 2.0) ** 2 * wz**2) - 1.0  # (74)
 
 
-def eq75_residual(a1: ArrayLike, a2: ArrayLike, prm: GyroParams) -> Real:
+def eq75_residual(a1: Amplitude, a2: Amplitude, prm: GyroParams) -> Real:
     """(75) divided by 16f0², minus one (zero on a Case 2 steady state)."""
-    a1 = np.asarray(a1, dtype=float)
-    a2 = np.asarray(a2, dtype=float)
+    a1 = np.asarray(a1, dtype=np.float64)
+    a2 = np.asarray(a2, dtype=np.float64)
     s1, s2, wz, j1, j3 = prm.sigma1, prm.sigma2, prm.omega_z, prm.j1, prm.j3
     g = 8.0 * s2 - 8.0 * s1 + j3 * wz**2
     x = (4.0 * a1 * j1 * wz**2 - 8.0 * a1 * s1 + a1 * j3 * wz**2
@@ -106,7 +108,7 @@ def _case3(prm: GyroParams) -> None:
              "j1 = j2 = j4 = 0 and j3 = 1 (Case 3)")
 
 
-def case3_residuals(a1: ArrayLike, a2: ArrayLike, psi1: ArrayLike, psi2: ArrayLike,
+def case3_residuals(a1: Amplitude, a2: Amplitude, psi1: ArrayLike, psi2: ArrayLike,
                     prm: GyroParams) -> tuple[Real, Real, Real, Real]:
     """Left-hand sides of (76)-(79), with (76)'s coupling sign as (60) implies."""
     _case3(prm)
@@ -122,25 +124,25 @@ def case3_residuals(a1: ArrayLike, a2: ArrayLike, psi1: ArrayLike, psi2: ArrayLi
     return r76, r77, r78, r79
 
 
-def eq80_residual(a1: ArrayLike, a2: ArrayLike, prm: GyroParams) -> Real:
+def eq80_residual(a1: Amplitude, a2: Amplitude, prm: GyroParams) -> Real:
     """(80) minus one: a2²(16c2² + G²)/(4a1²(σ2−2)²ωz²) − 1, G = −3α2a2² + 8σ2 − 8σ1 + ωz²."""
     _case3(prm)
-    a1 = np.asarray(a1, dtype=float)
-    a2 = np.asarray(a2, dtype=float)
+    a1 = np.asarray(a1, dtype=np.float64)
+    a2 = np.asarray(a2, dtype=np.float64)
     s1, s2, wz = prm.sigma1, prm.sigma2, prm.omega_z
     g = -3.0 * prm.alpha2 * a2**2 + 8.0 * s2 - 8.0 * s1 + wz**2
     return a2**2 * (16.0 * prm.c2**2 + g**2) / (4.0 * a1**2 * (s2 - 2.0) ** 2 * wz**2) - 1.0  # (80)
 
 
-def eq81_residual(a1: ArrayLike, a2: ArrayLike, prm: GyroParams,
+def eq81_residual(a1: Amplitude, a2: Amplitude, prm: GyroParams,
                   as_printed: bool = False) -> Real:
     """(81) divided by 16f0², minus one.
 
     ``as_printed=True`` uses the printed plate bracket with −3α2a2³ (a misprint).
     """
     _case3(prm)
-    a1 = np.asarray(a1, dtype=float)
-    a2 = np.asarray(a2, dtype=float)
+    a1 = np.asarray(a1, dtype=np.float64)
+    a2 = np.asarray(a2, dtype=np.float64)
     s1, s2, wz = prm.sigma1, prm.sigma2, prm.omega_z
     cub = a2**3 if as_printed else a2**2
     g = -3.0 * prm.alpha2 * cub + 8.0 * s2 - 8.0 * s1 + wz**2
@@ -201,9 +203,9 @@ def case3_solve(prm: GyroParams) -> list[tuple[float, float]]:
 
 
 # --------------------------------------------------------------------------- Case 5
-def duffing_86_residual(a1: ArrayLike, prm: GyroParams) -> Real:
+def duffing_86_residual(a1: Amplitude, prm: GyroParams) -> Real:
     """(86) divided by 16f0², minus one: a1²(16c1² + (3α1a1² + 8σ1)²)/(16f0²) − 1."""
-    a1 = np.asarray(a1, dtype=float)
+    a1 = np.asarray(a1, dtype=np.float64)
     return a1**2 * (16.0 * prm.c1**2 + (3.0 * prm.alpha1 * a1**2 + 8.0 * prm.sigma1) ** 2) / (
         16.0 * prm.f0**2) - 1.0  # (86)
 
