@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from gyro_ident.errors import GyroIdentError, UsageError
-from gyro_ident.nodes.runtime import configure_logging, stop_on_signals
+from gyro_ident.nodes.runtime import announce_compiling, configure_logging, stop_on_signals
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
 from gyro_ident.params import GyroParams, PilotTone, load_params
 from gyro_ident.protocol.keys import validate_gyro_id
@@ -435,6 +435,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except GyroIdentError as err:
         print(f"gyro-sim: error: {err}", file=sys.stderr)
         return 1
+    from sim_node.simulation import configs_of, warm_up_kernels
+
+    announce_compiling("gyro-sim", warm_up_kernels(configs_of(plan.simulations.values())))
     node = SimNode(session, plan.settings, plan.simulations, plan.params_messages)
     node.run(stop)
     return 0

@@ -50,7 +50,7 @@ from gyro_ident.protocol.keys import (
 from gyro_ident.protocol.messages import ParamsMessage, SimStatus, TruthMessage, to_json_bytes
 from gyro_ident.protocol.wire import encode_signals
 from sim_node.device_errors import quadrature_rate
-from sim_node.simulation import SimConfig, warm_up
+from sim_node.simulation import configs_of, warm_up
 
 __all__ = ["NodeSettings", "SimNode"]
 
@@ -297,9 +297,7 @@ class SimNode:
         pool = (ThreadPoolExecutor(min(st.threads, len(self.simulations)))
                 if st.threads > 1 and len(self.simulations) > 1 else None)
         try:
-            configs = [c for c in (getattr(sim, "config", None)
-                                   for sim in self.simulations.values())
-                       if isinstance(c, SimConfig)]
+            configs = configs_of(self.simulations.values())
             log.info("simulation kernels ready in %.2f s", warm_up(configs))
             self._declare()
             if st.wait_subscriber_s > 0:

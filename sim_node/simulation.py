@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -59,10 +59,12 @@ __all__ = [
     "MultiGyroSimulation",
     "SimConfig",
     "SimState",
+    "configs_of",
     "make_config",
     "simulate",
     "stable_gyro_hash",
     "warm_up",
+    "warm_up_kernels",
 ]
 
 Real = NDArray[np.float64]
@@ -453,6 +455,13 @@ def simulate(config: SimConfig, gyro_id: str, n_total: int, chunk: int | None = 
                  cat("drive_detuning_true"), cat("temperature_k"))
 
 
+def configs_of(simulations: Iterable[object]) -> list[SimConfig]:
+    """The :class:`SimConfig` of each simulation that has one (what :func:`warm_up` steps;
+    replayed or scripted sources have none)."""
+    return [c for c in (getattr(sim, "config", None) for sim in simulations)
+            if isinstance(c, SimConfig)]
+
+
 def warm_up(configs: Sequence[SimConfig], chunk: int = 64) -> float:
     """Step a throw-away simulation of every distinct configuration for two short chunks
     (the first-chunk and the streaming path), so that the compiled kernels they call are
@@ -472,3 +481,18 @@ def warm_up(configs: Sequence[SimConfig], chunk: int = 64) -> float:
         sim.next_chunk(chunk)
         sim.next_chunk(chunk)
     return time.perf_counter() - t0
+
+
+def warm_up_kernels(configs: Sequence[SimConfig]) -> list[object]:
+    """The compiled kernels :func:`warm_up` of ``configs`` always builds: the integration
+    loop of each engine they use (numba dispatchers, for
+    :func:`gyro_ident.kernel_cache.compile_notice`; one cache index holds every variant)."""
+    from sim_node import engine_full, engine_msm
+
+    engines = {cfg.engine for cfg in configs}
+    kernels: list[object] = []
+    if "full" in engines:
+        kernels.append(engine_full._kernel(False, False, False, False))
+    if "msm" in engines:
+        kernels.append(engine_msm._msm_fill)
+    return kernels

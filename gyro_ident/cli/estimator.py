@@ -49,7 +49,7 @@ from gyro_ident.estimator.methods import (
     RATE_BANDWIDTHS_HELP,
     bandwidths_arg,
 )
-from gyro_ident.nodes.runtime import configure_logging, stop_on_signals
+from gyro_ident.nodes.runtime import announce_compiling, configure_logging, stop_on_signals
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
 from gyro_ident.params import GyroParams, load_params, preset
 from gyro_ident.protocol.keys import validate_gyro_id
@@ -250,6 +250,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except GyroIdentError as err:
         print(f"gyro-estimator: error: {err}", file=sys.stderr)
         return 1
+    from gyro_ident.estimator.warmup import warm_up_kernels
+
+    announce_compiling("gyro-estimator", warm_up_kernels())
     if args.fleet:  # fleet membership gate: which gyros this node serves
         from gyro_ident.nodes.fleet import fleet_estimator
         fleet_estimator(session, settings).run(stop)

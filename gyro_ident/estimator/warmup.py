@@ -42,7 +42,7 @@ from gyro_ident.estimator.pipeline import log as pipeline_log
 from gyro_ident.params import PilotTone
 from gyro_ident.protocol.wire import decode_signals, encode_signals
 
-__all__ = ["learnable", "warm_up"]
+__all__ = ["learnable", "warm_up", "warm_up_kernels"]
 
 #: The synthetic stream's gyro id.
 _GYRO = "warm-up"
@@ -135,6 +135,16 @@ def _chunks(cfg: EstimatorConfig, samples_per_period: int
         yield k, a * dtau, dtau, drive[a:b], sense[a:b], prm.p
     a, b = pieces[0]
     yield 2, 0.0, dtau / 2.0, drive[a:b], sense[a:b], prm.p
+
+
+def warm_up_kernels() -> list[object]:
+    """The compiled kernels :func:`warm_up` builds whatever the configuration: the
+    demodulator's, the pilot lock-in's and the IMM filter's (numba dispatchers, for
+    :func:`gyro_ident.kernel_cache.compile_notice`)."""
+    from gyro_ident.estimator import demod, dynamic, pilot, pipeline
+
+    return [demod._sums, demod._fit_kernel, pilot._accumulate, dynamic._imm_kernel,
+            pipeline._all_finite]
 
 
 def warm_up(cfg: EstimatorConfig, samples_per_period: int = 20) -> float:

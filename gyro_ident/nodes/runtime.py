@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import logging
 import signal
+import sys
 import threading
+from collections.abc import Iterable
 from types import FrameType
 
-__all__ = ["LOG_FORMAT", "configure_logging", "stop_on_signals"]
+from gyro_ident.kernel_cache import compile_notice
+
+__all__ = ["LOG_FORMAT", "announce_compiling", "configure_logging", "stop_on_signals"]
 
 LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 
@@ -28,3 +32,13 @@ def stop_on_signals(log: logging.Logger, what: str = "stopping") -> threading.Ev
     signal.signal(signal.SIGINT, _on_signal)
     signal.signal(signal.SIGTERM, _on_signal)
     return stop
+
+
+def announce_compiling(prog: str, kernels: Iterable[object]) -> bool:
+    """Print ``<prog>: compiling numerical kernels (...)`` on stderr when any of ``kernels``
+    is not in numba's cache (:func:`gyro_ident.kernel_cache.compile_notice`); True if it
+    printed. Called by each command just before the work that compiles."""
+    notice = compile_notice(kernels)
+    if notice is not None:
+        print(f"{prog}: {notice}", file=sys.stderr, flush=True)
+    return notice is not None
