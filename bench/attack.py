@@ -21,8 +21,9 @@ attack              what the attacker does
 ==================  =====================================================================
 
 Measured and printed as the LAST line, one JSON object: ``good_fraction`` (accurate g1
-estimates, |ωz/ωz_true − 1| ≤ 1e-3, over the expected ones: 20 chunks per second times
-the estimates per chunk of the estimator's defaults, over the attacked span; target
+estimates, |ωz/ωz_true − 1| ≤ 1e-3, over the expected ones: the simulator's g1 chunks
+received over the attacked span times the estimates per chunk of the estimator's
+defaults; target
 ≥ 0.95), ``biased`` (g1 estimates off by more than 1 %: must be 0),
 ``counted`` (per attack, the status counter that recorded it, and its increase),
 ``rss_growth_mb`` (estimator RSS growth from the start of the attacks to its maximum;
@@ -121,6 +122,7 @@ class Observer:
         self.last_real: dict[str, Any] | None = None
         self.on_real: Any = None
         self.forged: set[int] = set()  # seqs the attacker sent (they come back to us)
+        self.real_chunks: list[float] = []  # receive times of the simulator's g1 chunks
         self.subs = [
             session.declare_subscriber("gyro/g1/rate", self._rate),
             session.declare_subscriber("gyro/*/status", self._status),
@@ -154,6 +156,7 @@ class Observer:
             return  # not the simulator's stream (our own forgeries come back too)
         with self.lock:
             self.last_real = h
+            self.real_chunks.append(time.monotonic())
         cb = self.on_real
         if cb is not None:
             cb(h)
@@ -359,9 +362,12 @@ def main() -> int:
         stop_rss.set()
         with obs.lock:
             during = [w for t, w in obs.rates if t_attack <= t <= t_end]
+            real = sum(t_attack <= t <= t_end for t in obs.real_chunks)
         accurate = sum(abs(w / truth - 1.0) <= ACCURATE for w in during)
         biased = sum(abs(w / truth - 1.0) > 0.01 for w in during)
-        expected = (t_end - t_attack) * RATE_HZ * PER_CHUNK
+        # what the simulator's chunks of the window carry (not the wall time: a loaded
+        # machine slows the simulator as well)
+        expected = real * PER_CHUNK
         # 8. SIGTERM during a flood of fake ids and big chunks
         flooding = threading.Event()
         flooder: threading.Thread

@@ -24,6 +24,7 @@ from gyro_ident.params import GyroParams, preset
 from tests.fleet_harness import settled, settled_params
 from tests.router_process import (
     DEPLOY,
+    MIN_WAIT_S,
     RouterProcess,
     session_for,
     wait_for,
@@ -86,6 +87,6 @@ def poll() -> Callable[[Callable[[], object], float, str], None]:
 
     def wait(predicate: Callable[[], object], timeout_s: float, what: str) -> None:
         assert wait_for(lambda: bool(predicate()), timeout_s), (
-            f"timed out after {timeout_s} s: {what}")
+            f"timed out after {max(timeout_s, MIN_WAIT_S)} s: {what}")
 
     return wait

@@ -31,6 +31,7 @@ from gyro_ident.params import GyroParams, preset
 from gyro_ident.protocol.keys import gyro_id_from_key
 from gyro_ident.protocol.wire import decode_signals
 from tests.router_process import (
+    MIN_WAIT_S,
     ROOT,
     gyro_ident_command,
     gyro_node_command,
@@ -253,4 +254,5 @@ def wait_until(predicate: Callable[[], object], timeout_s: float, what: str,
     if not wait_for(lambda: bool(predicate()), timeout_s, 0.05):
         logs = "\n".join(f"== {n.name} (alive={n.alive()}):\n{n.output()}" for n in nodes)
         seen = "" if view is None else f"\n== observed:\n{view()}"
-        raise AssertionError(f"timed out after {timeout_s} s: {what}{seen}\n{logs}")
+        raise AssertionError(f"timed out after {max(timeout_s, MIN_WAIT_S)} s: "
+                             f"{what}{seen}\n{logs}")

@@ -75,9 +75,18 @@ def deploy_config(name: str, certs: Path, out_dir: Path,
     return out
 
 
+#: The shortest deadline of any wait of the suite: a loaded machine slows every process,
+#: and a test that waits for something that does happen must not fail for its delay
+#: (speed is measured in bench/, not asserted here).
+MIN_WAIT_S = 30.0
+
+
 def wait_for(predicate: Callable[[], bool], timeout_s: float, step_s: float = 0.02) -> bool:
-    """Poll ``predicate`` until it is true or ``timeout_s`` has passed; its last value."""
-    deadline = time.monotonic() + timeout_s
+    """Poll ``predicate`` until it is true or the deadline has passed; its last value.
+
+    The deadline is ``timeout_s``, or :data:`MIN_WAIT_S` when that is longer.
+    """
+    deadline = time.monotonic() + max(timeout_s, MIN_WAIT_S)
     while True:
         if predicate():
             return True

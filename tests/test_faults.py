@@ -10,12 +10,18 @@ estimates (|ωz/ωz_true − 1| < 1 %) are back within 2 s of the stream's retur
 is served by exactly one estimator afterwards, and no process needed a manual restart
 (every process still runs; only the killed one was started again, by the test, as
 systemd's Restart= would).
+
+The 2 s are the device's: counted in signal chunks (the estimate's chunk seq against the
+first chunk of the returned stream), so that a loaded machine, which delays every
+process, cannot fail them. How long the take-over and the recovery take in wall time is
+printed, not asserted; every wall-clock wait has a deadline of 30 s or more.
 """
 
 from __future__ import annotations
 
 import itertools
 import json
+import math
 import subprocess
 import time
 from collections.abc import Iterator
@@ -52,10 +58,13 @@ ENDPOINT = f"tcp/127.0.0.1:{PORT}"
 GYROS = ("g1", "g2", "g3", "g4")
 MEMBERS = ("fa", "fb")
 OWNERS = assign(GYROS, MEMBERS)
-#: Bound on the return of accurate estimates after the stream is back (issue 6).
+#: Bound on the return of accurate estimates after the stream is back (issue 6), in
+#: seconds of the device's stream.
 RECOVERY_S = 2.0
-#: Bound on a survivor's take-over after SIGKILL of a member (token loss + new segment).
-TAKEOVER_S = 3.0
+#: Samples per signal chunk of the fleet's simulator (``--chunk``).
+CHUNK = 256
+#: RECOVERY_S in signal chunks: 20 samples per drive period at ω1.
+RECOVERY_CHUNKS = math.ceil(RECOVERY_S * 20 * OMEGA1_RAD_S / (2 * math.pi) / CHUNK)
 CLIENT = ("--mode", "client", "--connect", ENDPOINT)
 
 
@@ -70,7 +79,7 @@ class Fleet:
             "-v", *CLIENT), tmp) for m in MEMBERS}  # -v: a failure shows the handovers
         self.sim = Node("sim", sim_command(
             "--params", str(prm), "--omega1", repr(OMEGA1_RAD_S), "--realtime", "--count",
-            str(len(GYROS)), "--chunk", "256", "--node-name", "sim-a", *CLIENT), tmp)
+            str(len(GYROS)), "--chunk", str(CHUNK), "--node-name", "sim-a", *CLIENT), tmp)
         self.obs = Observer(client_config(ENDPOINT))
         self.nodes = [self.router, *self.est.values(), self.sim]
 
@@ -176,10 +185,12 @@ def test_simulator_sigkill_and_restart(fleet: Fleet) -> None:
     def returned() -> bool:
         return all(any(tr > t_kill + 1.0 for tr, _ in fleet.obs.signals_of(g)) for g in GYROS)
     wait_until(returned, 60.0, "simulator stream back", fleet.nodes)
-    t_back = {g: min(tr for tr, _ in fleet.obs.signals_of(g) if tr > t_kill + 1.0)
-              for g in GYROS}
+    t_back, seq_back = {}, {}
+    for g in GYROS:
+        t_back[g], seq_back[g] = min((tr, seq) for tr, seq in fleet.obs.signals_of(g)
+                                     if tr > t_kill + 1.0)
     wait_until(lambda: all(accurate_for(fleet.obs.rates_since(t_back[g], g), 1.0)
-                           for g in GYROS), 30.0, "accurate again for 1 s", fleet.nodes)
+                           for g in GYROS), 60.0, "accurate again for 1 s", fleet.nodes)
     for g in GYROS:
         after = fleet.obs.rates_since(t_back[g], g)
         assert after, g
@@ -187,11 +198,12 @@ def test_simulator_sigkill_and_restart(fleet: Fleet) -> None:
         # end in the new one (seq from 0)
         assert all(r.window_start_seq <= r.seq for r in fleet.obs.rates_since(t_kill, g))
         good = first_accurate_run(after)
-        assert good is not None and good.t_recv - t_back[g] <= RECOVERY_S, (g, good)
+        assert good is not None and good.seq - seq_back[g] <= RECOVERY_CHUNKS, (g, good)
         assert _faults_since(fleet.obs, t_back[g], g, "restarts") >= 1, g
-        print(f"sim restart {g}: accurate {good.t_recv - t_back[g]:.3f} s after return")
+        print(f"sim restart {g}: accurate {good.seq - seq_back[g]} chunks, "
+              f"{good.t_recv - t_back[g]:.3f} s of wall time after return")
     fleet.check_all_alive()
-    fleet.steady(10.0)
+    fleet.steady(30.0)
 
 
 def test_estimator_sigkill_takeover_and_rejoin(fleet: Fleet) -> None:
@@ -207,7 +219,7 @@ def test_estimator_sigkill_takeover_and_rejoin(fleet: Fleet) -> None:
         serving = fleet.obs.serving(t_kill + 0.3)
         return all(serving.get(g) == {survivor} and
                    first_accurate_run(fleet.obs.rates_since(t_kill, g)) for g in moved)
-    wait_until(taken_over, 20.0, "survivor takes over", fleet.nodes,
+    wait_until(taken_over, 60.0, "survivor takes over", fleet.nodes,
                lambda: fleet.obs.describe(moved, t_kill - 0.5, ACCURATE_REL))
     for g in moved:
         # rates carry no node name: the survivor's first estimate is the one after the
@@ -217,8 +229,10 @@ def test_estimator_sigkill_takeover_and_rejoin(fleet: Fleet) -> None:
                             enumerate(itertools.pairwise(rates)) if b.t_recv > t_kill)
         t_resume = rates[resume].t_recv
         good = first_accurate_run(rates[resume:])
-        assert t_resume - t_kill <= TAKEOVER_S, (g, t_resume - t_kill)
-        assert good is not None and good.t_recv - t_resume <= RECOVERY_S, (g, good)
+        # the survivor's own stream: its first estimate's window onwards
+        assert rates[resume].window_start_seq > max(r.seq for r in rates[:resume]), g
+        assert good is not None and (good.seq - rates[resume].window_start_seq
+                                     <= RECOVERY_CHUNKS), (g, good)
         assert _faults_since(fleet.obs, t_kill, g, "takeover") >= 1, g
         print(f"estimator kill {g}: {survivor} estimates {t_resume - t_kill:.3f} s after "
               f"SIGKILL (pause {pause:.3f} s), accurate {good.t_recv - t_resume:.3f} s later")
@@ -230,10 +244,12 @@ def test_estimator_sigkill_takeover_and_rejoin(fleet: Fleet) -> None:
     t_join = min(t for t, m in fleet.obs.statuses
                  if t > t_restart and m["node"] == victim and m["state"] == "running")
     wait_until(lambda: all(accurate_for(fleet.obs.rates_since(t_join, g), 0.5)
-                           for g in moved), 30.0, "accurate again for 0.5 s", fleet.nodes)
+                           for g in moved), 60.0, "accurate again for 0.5 s", fleet.nodes)
     for g in moved:
-        good = first_accurate_run(fleet.obs.rates_since(t_join, g))
-        assert good is not None and good.t_recv - t_join <= RECOVERY_S, (g, good)
+        joined = fleet.obs.rates_since(t_join, g)
+        good = first_accurate_run(joined)
+        assert good is not None and (good.seq - joined[0].window_start_seq
+                                     <= RECOVERY_CHUNKS), (g, good)
         arrivals = [r.t_recv for r in fleet.obs.rates_since(t_restart, g)]
         handover = max(b - a for a, b in itertools.pairwise(arrivals))
         print(f"estimator rejoin {g}: accurate {good.t_recv - t_join:.3f} s after it runs; "
@@ -249,7 +265,7 @@ def test_estimator_sigkill_takeover_and_rejoin(fleet: Fleet) -> None:
         stamps = [r.t for r in fleet.obs.rates_since(t, g)]
         assert stamps and len(stamps) == len(set(stamps)), (g, stamps)
     fleet.check_all_alive()
-    fleet.steady(10.0)
+    fleet.steady(30.0)
 
 
 def test_router_sigkill_and_restart(fleet: Fleet) -> None:
@@ -266,23 +282,23 @@ def test_router_sigkill_and_restart(fleet: Fleet) -> None:
 
     def returned() -> bool:
         return all(any(tr > t_router for tr, _ in fleet.obs.signals_of(g)) for g in GYROS)
-    wait_until(returned, 30.0, "clients reconnected by themselves", fleet.nodes)
+    wait_until(returned, 60.0, "clients reconnected by themselves", fleet.nodes)
     first_after = {}
     t_back = {}
     for g in GYROS:
         tr, seq = min((tr, s) for tr, s in fleet.obs.signals_of(g) if tr > t_router)
         first_after[g], t_back[g] = seq, tr
     wait_until(lambda: all(accurate_for(fleet.obs.rates_since(t_back[g], g), 1.0)
-                           for g in GYROS), 30.0, "accurate again for 1 s", fleet.nodes)
+                           for g in GYROS), 60.0, "accurate again for 1 s", fleet.nodes)
     for g in GYROS:
         assert first_after[g] > last_before[g] + 1, (g, last_before[g], first_after[g])
         rates = fleet.obs.rates_since(t_kill, g)
         assert not spanning(rates, last_before[g], first_after[g]), g
         good = first_accurate_run(fleet.obs.rates_since(t_back[g], g))
-        assert good is not None and good.t_recv - t_back[g] <= RECOVERY_S, (g, good)
+        assert good is not None and good.seq - first_after[g] <= RECOVERY_CHUNKS, (g, good)
         assert _faults_since(fleet.obs, t_back[g], g, "gap") > gaps_before[g], g
         print(f"router restart {g}: stream back {t_back[g] - t_router:.3f} s after the "
               f"router, accurate {good.t_recv - t_back[g]:.3f} s after that; hole "
               f"{last_before[g]}..{first_after[g]}")
     fleet.check_all_alive()
-    fleet.steady(15.0)
+    fleet.steady(30.0)

@@ -164,7 +164,7 @@ def test_signal_mid_stream_is_clean(listener: Listener, signum: int) -> None:
         advanced = listener.signals[-1].t0 - t_before
         assert advanced <= time.monotonic() - wall_before + 0.1
         proc.send_signal(signum)
-        _, err = proc.communicate(timeout=15)
+        _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -209,7 +209,7 @@ def test_two_processes_find_each_other_with_no_router(publisher_first: bool) -> 
         for p in procs:
             if p.poll() is None:
                 p.kill()
-            p.communicate(timeout=10)
+            p.communicate(timeout=60)
 
 
 
