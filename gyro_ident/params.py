@@ -38,7 +38,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from gyro_ident.errors import ParameterError
-from gyro_ident.validation import format_validation_error
+from gyro_ident.validation import did_you_mean, format_validation_error
 
 __all__ = [
     "PRESETS",
@@ -120,6 +120,14 @@ class GyroParams(BaseModel):
         """Sense/drive natural frequency ratio w = 1 + σ2 (26)."""
         return 1.0 + self.sigma2
 
+    @property
+    def startup_time_constant_tau(self) -> float | None:
+        """T = 2/min(c1, c2) in τ: the slower of the drive's and the sense mode's envelope
+        time constants, the unit in which start-up is excluded (``report``,
+        ``characterize``); None when a damping is ≤ 0 (no decay)."""
+        c = min(self.c1, self.c2)
+        return 2.0 / c if c > 0 else None
+
     def replace(self, **changes: Any) -> GyroParams:
         """Return a validated copy with ``changes`` applied.
 
@@ -134,7 +142,7 @@ class GyroParams(BaseModel):
         if "w" in changes:
             data.pop("sigma2")
         data.update(changes)
-        result: GyroParams = _validate(GyroParams, data, "parameters")
+        result: GyroParams = _validate(GyroParams, data, "parameters", ("p", "w"))
         return result
 
 
@@ -240,22 +248,29 @@ def preset(name: str) -> GyroParams:
     Raises
     ------
     ParameterError
-        If there is no such preset.
+        If there is no such preset (the message names the closest ones).
     """
     try:
         return PRESETS[name.upper()]
     except KeyError:
+        hint = did_you_mean(name, PRESETS, list_known=False)
         known = ", ".join(PRESETS)
-        raise ParameterError(f"unknown parameter set {name!r}; known sets: {known}") from None
+        raise ParameterError(f"unknown parameter set {name!r}; "
+                             + (f"{hint} (known sets: {known})" if hint
+                                else f"known sets: {known}")) from None
 
 
-def _validate(model: type[BaseModel], data: dict[str, Any], source: str) -> Any:
+#: Keys of a parameter file besides the fields of :class:`GyroParams` (read before it).
+_FILE_KEYS: tuple[str, ...] = ("base", "p", "w")
+
+
+def _validate(model: type[BaseModel], data: dict[str, Any], source: str,
+              also_known: tuple[str, ...] = ()) -> Any:
     try:
         return model.model_validate(data)
     except ValidationError as err:
-        raise ParameterError(
-            f"invalid parameters in {source}: {format_validation_error(err)}"
-        ) from None
+        text = format_validation_error(err, model=model, also_known=also_known)
+        raise ParameterError(f"invalid parameters in {source}: {text}") from None
 
 
 def params_from_mapping(data: dict[str, Any], source: str = "mapping") -> GyroParams:
@@ -267,7 +282,8 @@ def params_from_mapping(data: dict[str, Any], source: str = "mapping") -> GyroPa
     Raises
     ------
     ParameterError
-        If a key is unknown or a value is invalid; the message names the field.
+        If a key is unknown or a value is invalid; the message names the field (an
+        unknown key: and the closest valid ones).
     """
     data = dict(data)
     base = data.pop("base", None)
@@ -286,7 +302,7 @@ def params_from_mapping(data: dict[str, Any], source: str = "mapping") -> GyroPa
             start.pop("sigma2")
         start.update(data)
         data = start
-    result: GyroParams = _validate(GyroParams, data, source)
+    result: GyroParams = _validate(GyroParams, data, source, _FILE_KEYS)
     return result
 
 
@@ -297,7 +313,8 @@ def load_params(spec: str | Path) -> GyroParams:
     ------
     ParameterError
         For an unknown preset, a missing/unreadable file, a syntax error, an unknown key
-        or an invalid value. The message names the file and the field.
+        or an invalid value. The message names the file and the field, and for a
+        misspelt preset name or key the closest valid ones.
     """
     text = str(spec)
     if text.upper() in PRESETS:
@@ -305,8 +322,12 @@ def load_params(spec: str | Path) -> GyroParams:
     path = Path(text)
     if not path.exists():
         known = ", ".join(PRESETS)
+        # a name (no directory, no suffix) close to a preset is a misspelt preset
+        hint = "" if path.suffix or len(path.parts) > 1 else did_you_mean(
+            text, PRESETS, list_known=False)
         raise ParameterError(
             f"{text!r} is neither a parameter set ({known}) nor an existing file"
+            + (f"; {hint}" if hint else "")
         )
     try:
         raw = path.read_bytes()

@@ -437,7 +437,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     from sim_node.simulation import configs_of, warm_up_kernels
 
-    announce_compiling("gyro-sim", warm_up_kernels(configs_of(plan.simulations.values())))
+    announce_compiling("gyro-sim", warm_up_kernels(
+        c.engine for c in configs_of(plan.simulations.values())))
     node = SimNode(session, plan.settings, plan.simulations, plan.params_messages)
     node.run(stop)
     return 0

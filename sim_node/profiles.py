@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gyro_ident.errors import UsageError
+from gyro_ident.validation import unknown_choice
 
 __all__ = ["OmegaProfile"]
 
@@ -128,8 +129,7 @@ class OmegaProfile:
             return cls("sine", (), (mean, amp, freq), physical, spec)
         if kind == "csv":
             return cls._csv(body, physical, spec)
-        raise UsageError(f"omega-z profile {spec!r}: unknown kind {kind!r}; "
-                         f"use one of {', '.join(_KINDS)}")
+        raise UsageError(f"omega-z profile {spec!r}: " + unknown_choice("kind", kind, _KINDS))
 
     @classmethod
     def _steps(cls, body: str, physical: bool, spec: str) -> OmegaProfile:

@@ -483,13 +483,14 @@ def warm_up(configs: Sequence[SimConfig], chunk: int = 64) -> float:
     return time.perf_counter() - t0
 
 
-def warm_up_kernels(configs: Sequence[SimConfig]) -> list[object]:
-    """The compiled kernels :func:`warm_up` of ``configs`` always builds: the integration
-    loop of each engine they use (numba dispatchers, for
-    :func:`gyro_ident.kernel_cache.compile_notice`; one cache index holds every variant)."""
+def warm_up_kernels(engines: Iterable[str]) -> list[object]:
+    """The compiled kernels :func:`warm_up` always builds for configurations of these
+    engines (``"full"``, ``"msm"``): each engine's integration loop (numba dispatchers,
+    for :func:`gyro_ident.kernel_cache.compile_notice`; one cache index holds every
+    variant)."""
     from sim_node import engine_full, engine_msm
 
-    engines = {cfg.engine for cfg in configs}
+    engines = set(engines)
     kernels: list[object] = []
     if "full" in engines:
         kernels.append(engine_full._kernel(False, False, False, False))

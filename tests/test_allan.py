@@ -50,6 +50,7 @@ def test_white_rate_noise_gives_arw_on_minus_half_slope() -> None:
     assert np.median(fit.slopes[good]) == pytest.approx(-0.5, abs=0.05)
     # white noise has no floor and no random walk: both only bounded, never "measured"
     assert fit.bias_instability.bound == "upper"
+    assert "longest" in fit.bias_instability.method
     assert fit.rate_random_walk.bound == "upper"
 
 
@@ -62,6 +63,12 @@ def test_random_walk_gives_rrw_on_plus_half_slope() -> None:
     assert fit.rate_random_walk.value == pytest.approx(k, rel=0.05)
     good = (fit.edf >= 8) & (fit.taus >= 8 * DT)
     assert np.median(fit.slopes[good]) == pytest.approx(0.5, abs=0.05)
+    # σ_A rises from the shortest τ: no floor inside the run, so B is only bounded (from
+    # above: σ_A(τ) ≥ 0.664 B at every τ), read where the curve is lowest
+    assert fit.bias_instability.bound == "upper"
+    assert "shortest" in fit.bias_instability.method
+    assert fit.bias_instability.tau == pytest.approx(fit.taus[0])
+    assert fit.bias_instability.low == 0.0
 
 
 def test_flicker_gives_flat_floor_at_0664_b() -> None:

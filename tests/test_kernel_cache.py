@@ -34,10 +34,10 @@ _SCRIPT = textwrap.dedent('''
     warm_up(cfg)
     out["est_after"] = uncached_kernels(warm_up_kernels())
     sims = [make_config(params=preset("SET5"))]
-    out["sim_before"] = uncached_kernels(sim_kernels(sims))
+    out["sim_before"] = uncached_kernels(sim_kernels(["full"]))
     sim_warm_up(sims)
-    out["sim_after"] = uncached_kernels(sim_kernels(sims))
-    out["sim_notice_after"] = compile_notice(sim_kernels(sims))
+    out["sim_after"] = uncached_kernels(sim_kernels(["full"]))
+    out["sim_notice_after"] = compile_notice(sim_kernels(["full"]))
     print(json.dumps(out))
 ''')
 

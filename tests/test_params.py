@@ -6,9 +6,23 @@ import json
 import math
 
 import pytest
+from pydantic import BaseModel, ConfigDict, ValidationError
 
 from gyro_ident.errors import ParameterError
-from gyro_ident.params import PRESETS, PhysicalParams, load_params, params_from_mapping, preset
+from gyro_ident.params import (
+    PRESETS,
+    GyroParams,
+    PhysicalParams,
+    load_params,
+    params_from_mapping,
+    preset,
+)
+from gyro_ident.validation import (
+    did_you_mean,
+    format_validation_error,
+    model_keys,
+    unknown_choice,
+)
 
 
 def test_presets_hold_the_papers_values() -> None:
@@ -85,3 +99,70 @@ def test_files_and_base(tmp_path) -> None:
 def test_params_are_frozen() -> None:
     with pytest.raises(Exception, match="frozen"):
         PRESETS["SET5"].c1 = 1.0  # type: ignore[misc]
+
+
+def test_did_you_mean_names_the_closest_names() -> None:
+    keys = list(GyroParams.model_fields)
+    # one transposition from sigma2 (difflib ratio 5/6), sigma1 one step further (2/3)
+    assert did_you_mean("sigam2", keys) == "did you mean 'sigma2'?"
+    # equally close to both: both, best first in difflib's order
+    assert did_you_mean("sigma3", keys) in ("did you mean 'sigma2' or 'sigma1'?",
+                                            "did you mean 'sigma1' or 'sigma2'?")
+    assert did_you_mean("F0", keys) == "did you mean 'f0'?"  # case-insensitive
+    assert did_you_mean("SET55", PRESETS) == "did you mean 'SET5'?"
+    # nothing close: the known names, or nothing
+    assert did_you_mean("zzzz", ["a1", "b2"]) == "known: a1, b2"
+    assert did_you_mean("zzzz", ["a1", "b2"], list_known=False) == ""
+    assert did_you_mean("x", []) == ""
+    assert unknown_choice("kind", "rmap", ["const", "ramp", "sine"]) == (
+        "unknown kind 'rmap', did you mean 'ramp'? (one of const, ramp, sine)")
+    assert unknown_choice("kind", "zz", ["const", "ramp"]) == (
+        "unknown kind 'zz' (one of const, ramp)")
+
+
+def test_unknown_keys_and_presets_name_the_closest(tmp_path) -> None:
+    with pytest.raises(ParameterError, match=r"sigam2: unknown key .*did you mean 'sigma2'\?"):
+        params_from_mapping({"base": "SET5", "sigam2": 1e-4}, "f.toml")
+    # p, w and base are keys of a parameter file too
+    with pytest.raises(ParameterError, match=r"bse: unknown key .*did you mean 'base'\?"):
+        params_from_mapping({"bse": "SET5"}, "f.toml")
+    with pytest.raises(ParameterError, match=r"KQ: unknown key .*did you mean 'Kq'\?"):
+        params_from_mapping({"Ix": 1, "Iy": 1, "Iz": 1, "Jx": 1, "Jy": 1, "Jz": 1, "k11": 1,
+                             "k21": 1, "C1": 0, "C2": 0, "M0": 1, "P": 1, "KQ": 0.1}, "f")
+    with pytest.raises(ParameterError, match=r"unknown parameter set 'SET55'; did you mean "
+                                             r"'SET5'\?"):
+        preset("SET55")
+    with pytest.raises(ParameterError, match=r"nor an existing file; did you mean 'SET5'\?"):
+        load_params("SET55")
+    # a path is not a misspelt preset
+    with pytest.raises(ParameterError, match=r"nor an existing file$"):
+        load_params(tmp_path / "SET5.toml")
+    with pytest.raises(ParameterError, match=r"did you mean 'sigma2'\?"):
+        preset("SET5").replace(sigam2=1e-4)
+
+
+class _Inner(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    bandwidth: float = 1.0
+
+
+class _Outer(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    inner: _Inner | None = None
+    items: list[_Inner] = []
+    rate: float = 0.0
+
+
+def test_keys_of_nested_models_are_suggested_where_the_key_is() -> None:
+    assert model_keys(_Outer) == ["inner", "items", "rate"]
+    assert model_keys(_Outer, ("inner",)) == ["bandwidth"]
+    assert model_keys(_Outer, ("items", 0)) == ["bandwidth"]
+    assert model_keys(_Outer, ("rate",)) == []
+    with pytest.raises(ValidationError) as err:
+        _Outer.model_validate({"rat": 1.0, "inner": {"bandwith": 2.0},
+                               "items": [{"bandwidht": 3.0}]})
+    text = format_validation_error(err.value, model=_Outer)
+    assert "rat: unknown key (got 1.0), did you mean 'rate'?" in text
+    assert "inner.bandwith: unknown key (got 2.0), did you mean 'bandwidth'?" in text
+    assert "items.0.bandwidht: unknown key (got 3.0), did you mean 'bandwidth'?" in text
+    assert format_validation_error(err.value).count("did you mean") == 0  # no model: no hint

@@ -79,6 +79,14 @@ def test_sigma2_warning_fires_and_rate_corrected(set5_signals):
     assert abs(last.sigma2_est - 5e-4) < 1e-8
     assert abs(last.omega_z / prm.omega_z - 1) < 1e-6
     assert abs(last.omega_z_88 / prm.omega_z - 1) > 0.3
+    # two quantities, two names: the absolute difference is a field, the warning's value
+    # the relative bias against the block's rate (here the corrected formula's, unfiltered)
+    assert last.omega_z_88_minus_corrected == last.omega_z_88 - last.omega_z_corrected
+    bias = next(w for w in last.warnings if w.code == "sigma2_bias")
+    raw = last.omega_z_raw
+    assert bias.value == pytest.approx((last.omega_z_88 - raw) / abs(raw), rel=1e-12)
+    msg = last.rate_fields()
+    assert "sigma2_bias" not in msg and msg["omega_z_88_minus_corrected"] < 0 < 1 + bias.value
 
 
 def test_gap_resets_window_and_filter(set5_signals):

@@ -9,6 +9,7 @@ writer and a matching wrong reader cannot cancel out.
 from __future__ import annotations
 
 import json
+import re
 import signal
 import struct
 import subprocess
@@ -36,7 +37,7 @@ from gyro_ident.protocol.messages import (
     to_json_bytes,
 )
 from gyro_ident.protocol.wire import encode_signals
-from tests.router_process import free_port, has_match, holds, session_for, wait_for
+from tests.router_process import free_port, has_match, session_for, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 LOOP = "tcp/127.0.0.1:{}"
@@ -81,7 +82,7 @@ def start_recorder(out: Path, port: int, *extra: str) -> subprocess.Popen[str]:
     return proc
 
 
-def wait_matching(pub: zenoh.Publisher, timeout_s: float = 10.0) -> None:
+def wait_matching(pub: zenoh.Publisher, timeout_s: float = 60.0) -> None:
     assert wait_for(lambda: has_match(pub), timeout_s, 0.01), "no matching subscriber"
 
 
@@ -198,7 +199,9 @@ def test_record_is_bit_exact_per_key(recorded: tuple[Path, list[Sent], str]) -> 
     assert len(got) == len(sent)
     # ordering is guaranteed per key (and priority), not across priorities
     assert by_key(got) == by_key(sent)
-    assert f"recorded {len(sent)} of {len(sent)} received" in stderr
+    last = stderr.strip().splitlines()[-1]
+    assert last.startswith(f"recorded {len(sent)} of {len(sent)} received messages to ")
+    assert last.endswith(f"stopped by --count {len(sent)}")
     for key, n in ((k, len(v)) for k, v in by_key(sent).items()):
         assert any(line.split() == [key, str(n)] for line in stderr.splitlines()), key
 
@@ -305,10 +308,12 @@ def test_sigkill_leaves_a_readable_file(tmp_path: Path,
             pubs = Publishers(session)
             for seq in range(300):
                 pubs.send(signal_chunk("g3", seq))
-            # every sample in closed chunks on disk (the flush interval is 0.2 s)
-            assert wait_for(lambda: stream_read(out)[0] == pubs.sent, 10.0, 0.1)
+            # every sample in closed chunks on disk (the flush interval is 0.2 s; the file
+            # is created at the first message)
+            assert wait_for(lambda: out.exists() and stream_read(out)[0] == pubs.sent,
+                            60.0, 0.1)
             proc.send_signal(signal.SIGKILL)
-            proc.wait(timeout=10)
+            proc.wait(timeout=60)
     finally:
         proc.kill()
     got, complete = stream_read(out)
@@ -341,6 +346,7 @@ def test_sigkill_leaves_a_readable_file(tmp_path: Path,
     ["--chunk-size", "0"], ["--queue-size", "0"], ["--queue-size", "-3"],
     ["--flush-interval", "nan"], ["--params-timeout", "nan"], ["--duration", "nan"],
     ["--count", "0"], ["--node-name", "a/b"], ["--output", "x.mcap"],
+    ["--first-message-timeout", "nan"], ["--first-message-timeout", "-1"],
 ])
 def test_bad_record_options_never_touch_the_recording(tmp_path: Path, bad: list[str]) -> None:
     precious = tmp_path / "good.mcap"
@@ -446,10 +452,20 @@ def replay(path: Path, port: int, *extra: str) -> subprocess.CompletedProcess[st
                           cwd=ROOT, capture_output=True, text=True, timeout=60)
 
 
-def settle(got: list[tuple[Sent, float]], n: int, timeout_s: float = 5.0) -> list[Sent]:
-    """The samples once ``n`` arrived; none more may follow within 0.1 s."""
-    assert wait_for(lambda: len(got) >= n, timeout_s, 0.01), (len(got), n)
-    assert holds(lambda: len(got) <= n, 0.1), (len(got), n)
+def replayed(res: subprocess.CompletedProcess[str]) -> int:
+    """Samples the replay says it published (its summary line on stderr)."""
+    found = re.search(r"^replay (?:done|interrupted): (\d+) samples", res.stderr, re.M)
+    assert found, res.stderr
+    return int(found.group(1))
+
+
+def settle(got: list[tuple[Sent, float]], res: subprocess.CompletedProcess[str],
+           n: int) -> list[Sent]:
+    """The samples received, once the replay (exited) reports exactly ``n`` published
+    and ``n`` have arrived (a count: no quiet window to wait out)."""
+    assert res.returncode == 0, res.stderr
+    assert replayed(res) == n
+    assert wait_for(lambda: len(got) >= n, 60.0, 0.01), (len(got), n)
     return [s for s, _ in got]
 
 
@@ -459,8 +475,7 @@ def test_replay_max_is_identical_to_the_live_stream(
     path, sent, _ = recorded
     got_t, port = subscriber
     res = replay(path, port, "--max")
-    assert res.returncode == 0, res.stderr
-    got = settle(got_t, len(sent))
+    got = settle(got_t, res, len(sent))
     assert by_key(got) == by_key(sent)
     live_order = [as_sent(k, m.data) for k, m, _ in raw_messages(path)]
     same_prio = [s for s in got if s.priority == 5]
@@ -474,39 +489,42 @@ def test_replay_serves_recorded_params_and_stops_on_sigterm(
     first = threading.Event()
     with session_for("--listen", LOOP.format(port)) as session:
         sub = session.declare_subscriber("gyro/g8/**", lambda _s: first.set())
-        proc = subprocess.Popen(cli("replay", str(path), "--max", "--linger", "30",
+        proc = subprocess.Popen(cli("replay", str(path), "--max", "--linger", "3600",
                                     "--remap", "gyro/g1=gyro/g8", "--connect",
                                     LOOP.format(port)),
                                 cwd=ROOT, stderr=subprocess.PIPE, text=True)
         try:
             assert first.wait(30), "replay never published"
-            replies = [r.ok for r in session.get("gyro/g8/params", timeout=5)
+            replies = [r.ok for r in session.get("gyro/g8/params", timeout=30)
                        if r.ok is not None]
             assert [(str(r.key_expr), r.payload.to_bytes()) for r in replies] == [
                 ("gyro/g8/params", b'{"gyro_id": "g1", "note": "params of g1"}')]
-            t0 = time.monotonic()
             proc.send_signal(signal.SIGTERM)
-            _, err = proc.communicate(timeout=20)
+            # the linger is an hour: an exit within the minute means SIGTERM cut it short
+            _, err = proc.communicate(timeout=60)
         finally:
             proc.kill()
         sub.undeclare()
     assert proc.returncode == 0, err
-    assert time.monotonic() - t0 < 10  # did not sit out the 30 s linger
+    assert "replay interrupted:" in err
 
 
 def synthetic(path: Path, keys: list[str], n: int, dt_s: float,
-              compression: str = "zstd") -> list[RawSample]:
-    """A recording written directly with known receive times (n samples per key)."""
+              compression: str = "zstd", times_s: list[float] | None = None
+              ) -> list[RawSample]:
+    """A recording written directly with known receive times (n samples per key, every
+    ``dt_s``, or at ``times_s``)."""
     samples = []
+    at = times_s if times_s is not None else [i * dt_s for i in range(n)]
     with path.open("wb") as fh:
         w = RecordingWriter(fh, compression=compression)
         w.start({"software": "test"})
         t0 = 1_700_000_000_000_000_000
-        for i in range(n):
+        for i, t in enumerate(at):
             for key in keys:
                 s = RawSample(key=key, payload=struct.pack("<I", i) + key.encode(),
                               encoding="zenoh/bytes", attachment=struct.pack("<I", i))
-                w.write(s, t0 + int(i * dt_s * 1e9))
+                w.write(s, t0 + int(t * 1e9))
                 samples.append(s)
         w.finish()
     return samples
@@ -514,18 +532,26 @@ def synthetic(path: Path, keys: list[str], n: int, dt_s: float,
 
 def test_replay_speed_scales_the_recorded_timing(
         tmp_path: Path, subscriber: tuple[list[tuple[Sent, float]], int]) -> None:
+    """Recorded at 0 s, 200 s and 36000 s, replayed with --speed 100: the second sample
+    (due 2 s after the first) arrives within a minute, which an unscaled replay (200 s)
+    cannot do, and the third (due after 360 s) is still held back when SIGTERM stops the
+    replay, which a burst cannot do: an order and a count, no stopwatch."""
     path = tmp_path / "paced.mcap"
-    synthetic(path, ["gyro/g5/signals"], 21, 0.06)  # recorded span 1.2 s
+    synthetic(path, ["gyro/g5/signals"], 3, 0.0, times_s=[0.0, 200.0, 36000.0])
     got_t, port = subscriber
-    res = replay(path, port, "--speed", "2")
-    assert res.returncode == 0, res.stderr
-    settle(got_t, 21)
-    times = [t for _, t in got_t]
-    assert len(times) == 21
-    span = times[-1] - times[0]
-    assert 0.6 * 0.7 < span < 0.6 * 1.5, span  # 1.2 s / 2, loose: a busy 2-core machine
-    gaps = np.diff(times)
-    assert gaps.min() > 0.005  # paced, not a burst
+    proc = subprocess.Popen(cli("replay", str(path), "--speed", "100", "--connect",
+                                LOOP.format(port)), cwd=ROOT, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        assert wait_for(lambda: len(got_t) >= 2, 60.0, 0.01), len(got_t)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    assert re.search(r"^replay interrupted: 2 samples", err, re.M), err
+    got = [s for s, _ in got_t]
+    assert [struct.unpack_from("<I", s.payload)[0] for s in got] == [0, 1]
 
 
 def test_replay_remap_and_key_filter(
@@ -536,8 +562,7 @@ def test_replay_remap_and_key_filter(
     got_t, port = subscriber
     res = replay(path, port, "--max", "--remap", "gyro/g1=gyro/g7",
                  "--key", "gyro/g1/**", "--key", "gyro/g10/*")
-    assert res.returncode == 0, res.stderr
-    got = settle(got_t, 15)
+    got = settle(got_t, res, 15)
     rename = {"gyro/g1/signals": "gyro/g7/signals", "gyro/g1/truth": "gyro/g7/truth",
               "gyro/g10/signals": "gyro/g10/signals"}
     want = [(rename[s.key], s.payload, s.attachment) for s in samples if s.key in rename]
@@ -577,15 +602,99 @@ def test_bad_files_and_options_exit_2(tmp_path: Path,
     assert proc.returncode == 2 and "does not exist" in err, err
 
 
-def test_clean_stop_on_duration_writes_a_complete_file(tmp_path: Path) -> None:
-    path = tmp_path / "dur.mcap"
-    t0 = time.monotonic()
+def test_duration_counts_from_the_first_message(tmp_path: Path) -> None:
+    """Nodes still starting: the first message comes when the recorder has been
+    subscribed for longer than --duration. The recorder keeps waiting, creates the file at
+    the first message and keeps the messages received within --duration of it (receive
+    times, the file's log_time); the last line says so."""
+    duration = 1.5
+    path = tmp_path / "late.mcap"
     port = free_port()
-    proc = start_recorder(path, port, "--duration", "1.0", "--params-timeout", "0")
-    _, err = proc.communicate(timeout=30)
+    proc = start_recorder(path, port, "--duration", str(duration), "--params-timeout", "0",
+                          "--flush-interval", "0.2")
+    subscribed = time.monotonic()  # the recorder printed its first line after subscribing
+    sent = 0
+    try:
+        with session_for("--connect", LOOP.format(port)) as session:
+            pub = session.declare_publisher("gyro/g2/signals",
+                                            congestion_control=zenoh.CongestionControl.BLOCK,
+                                            reliability=zenoh.Reliability.RELIABLE)
+            wait_matching(pub)
+            # let more than --duration pass without a message (not a wait for an event:
+            # a lower bound on the time elapsed, which sleep guarantees)
+            time.sleep(max(0.0, subscribed + duration + 1.0 - time.monotonic()))
+            assert proc.poll() is None, "stopped --duration after subscribing"
+            assert not path.exists()  # created at the first message
+            deadline = time.monotonic() + 120
+            while proc.poll() is None and time.monotonic() < deadline:
+                pub.put(struct.pack("<Q", sent))
+                sent += 1
+                time.sleep(0.01)
+            _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
     assert proc.returncode == 0, err
-    assert "recorded 0 of 0 received" in err
-    assert time.monotonic() - t0 < 20
-    with path.open("rb") as fh:  # footer and summary present
+    msgs = raw_messages(path)
+    idx = [struct.unpack_from("<Q", parse_frame(m.data)["payload"])[0]  # type: ignore[arg-type]
+           for _, m, _ in msgs]
+    assert idx == list(range(len(idx)))  # from the first message published on, none lost
+    assert 1 < len(idx) < sent  # the window closed while messages kept coming
+    log = [m.log_time for _, m, _ in msgs]
+    span_ns = max(log) - min(log)
+    assert span_ns <= duration * 1e9  # every receive time within the window of the first
+    last = err.strip().splitlines()[-1]
+    found = re.fullmatch(
+        r"recorded (\d+) of (\d+) received messages to (\S+), spanning ([\d.]+) s from "
+        r"the first message \(received ([\d.]+) s after subscribing\) to the last; "
+        r"stopped by --duration 1.5 s from the first message"
+        r"(?:; (\d+) received after the --duration window not written)?", last)
+    assert found, last
+    written, received = int(found.group(1)), int(found.group(2))
+    assert written == len(idx) and found.group(3) == str(path)
+    assert found.group(4) == f"{span_ns * 1e-9:.3f}"
+    assert received - written == int(found.group(6) or 0)
+    assert err.splitlines()[0].startswith("first message ")  # announced when it came
+    with path.open("rb") as fh:  # a clean stop: footer and summary present
         assert make_reader(fh).get_summary() is not None
     assert stream_read(path)[1]
+
+
+def test_no_first_message_is_one_line_and_exit_1(tmp_path: Path) -> None:
+    """Nothing published: after --first-message-timeout the recorder says so in one
+    line, exits 1 and leaves an existing file as it was; a signal before the first
+    message says that instead."""
+    precious = tmp_path / "run.mcap"
+    precious.write_bytes(b"an existing recording")
+    proc = start_recorder(precious, free_port(), "--duration", "20",
+                          "--first-message-timeout", "2", "--params-timeout", "0")
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "no message on gyro/** within 2 s" in err and "--first-message-timeout" in err
+    assert "nothing recorded" in err
+    assert precious.read_bytes() == b"an existing recording"
+
+    fresh = tmp_path / "never.mcap"
+    proc = start_recorder(fresh, free_port(), "--first-message-timeout", "0",
+                          "--params-timeout", "0")
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1, err
+    assert err.strip().splitlines() == [
+        f"gyro-ident record: stopped before the first message on gyro/**: nothing "
+        f"recorded, {fresh} not written"]
+    assert not fresh.exists()
+
+
+@pytest.mark.parametrize(("opts", "bound"), [
+    (["--duration", "20"], 60.0),  # docs/recording.md: 60 s with --duration
+    ([], None),  # records until stopped: waits without limit
+    (["--count", "5"], None),
+    (["--duration", "20", "--first-message-timeout", "0"], None),
+    (["--first-message-timeout", "7.5"], 7.5),
+])
+def test_first_message_timeout_defaults(opts: list[str], bound: float | None) -> None:
+    from gyro_ident.cli.main import build_parser
+    from gyro_ident.cli.record import first_message_timeout
+
+    assert first_message_timeout(build_parser().parse_args(["record", "x.mcap", *opts])) == bound

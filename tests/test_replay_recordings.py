@@ -341,7 +341,10 @@ def test_detuned_88_is_biased_as_theory_says(runs: dict[str, Run]) -> None:
         assert m.omega_z_88 is not None
         assert abs(m.omega_z_88 / truth - chk["value"]) <= chk["abs_tol"], m.omega_z_88
         bias = next(w for w in m.warnings if w.code == "sigma2_bias")
-        assert bias.value is not None and bias.value < -0.5  # (88) ~55 % low
+        assert bias.value is not None and bias.value < -0.5  # (88) ~55 % low: a ratio
+        assert m.omega_z_corrected is not None and m.omega_z_88_minus_corrected is not None
+        assert m.omega_z_88_minus_corrected == pytest.approx(
+            m.omega_z_88 - m.omega_z_corrected, rel=1e-12)  # the absolute difference
 
 
 def test_step_follows_the_device_transient(runs: dict[str, Run]) -> None:

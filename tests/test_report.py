@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -30,6 +31,11 @@ from gyro_ident.protocol.messages import (
 JSON = "application/json"
 W1 = 2.0 * math.pi * 5000.0  # ω1 rad/s (physical recordings)
 FLICKER = math.sqrt(2 * math.log(2) / math.pi)  # IEEE 952 flicker floor factor, 0.6643
+#: SET5's start-up time constant 2/min(c1, c2) at ω1 = W1 (the paper's c1 = c2 = 5e-4), s;
+#: the report excludes 20 of them from the device's start: 2.546 s.
+TC_S = 2.0 / 5e-4 / W1
+SETTLING = RateWarning(code="settling", severity="warning", value=1.0,
+                       message="rate not identified yet")
 
 
 def _rate(gid: str, i: int, t: float, omega: float, std: float, *, physical: bool,
@@ -54,10 +60,24 @@ def _truth(gid: str, i: int, t: float, dt: float, count: int, omega: float, *,
     return RawSample(key=f"gyro/{gid}/truth", payload=to_json_bytes(msg), encoding=JSON)
 
 
-def write_recording(path: Path, samples: list[RawSample]) -> Path:
+def _params(w: RecordingWriter, dt: float) -> None:
+    """SET5 at ω1 = W1 as the recorder stores a simulator's parameters."""
+    prm = preset("SET5").replace(omega1_rad_s=W1)
+    pm = ParamsMessage(gyro_id="g1", params=prm, p=prm.p, omega1_rad_s=W1,
+                       engine="full", time_unit="s", dt=dt / 10, fs_hz=10 / dt,
+                       samples_per_period=20.0, chunk=10, dtype="float32", seed=0,
+                       omega_z_profile="const", realtime=False, node="t")
+    w.add_metadata("params gyro/g1/params", params_metadata(
+        "gyro/g1/params", JSON, pm.model_dump_json().encode()))
+
+
+def write_recording(path: Path, samples: list[RawSample],
+                    params_dt: float | None = None) -> Path:
     with path.open("wb") as fh:
         w = RecordingWriter(fh)
         w.start({"software": "test_report"})
+        if params_dt is not None:
+            _params(w, params_dt)
         for i, s in enumerate(samples):
             w.write(s, log_time_ns=1_000_000_000 + i * 1000)
         w.finish()
@@ -66,24 +86,27 @@ def write_recording(path: Path, samples: list[RawSample]) -> Path:
 
 def synthetic(path: Path, *, n: int, dt: float, sigma: float, bias: float, truth: float,
               seed: int, physical: bool = True, gid: str = "g1", drop: range = range(0),
-              rrw: float = 0.0) -> tuple[Path, np.ndarray]:
+              rrw: float = 0.0, t0: float = 0.0, params: bool = False
+              ) -> tuple[Path, np.ndarray]:
     """Estimates truth + bias + white noise σ (+ an optional random walk of the rate of
-    step rrw per sample) every dt; truth chunks of 10 estimate intervals."""
+    step rrw per sample) every dt from device time t0; truth chunks of 10 estimate
+    intervals; SET5's parameters recorded when ``params``."""
     rng = np.random.default_rng(seed)
     noise = sigma * rng.standard_normal(n) + rrw * np.cumsum(rng.standard_normal(n))
     est = truth + bias + noise
     chunk_dt = 10 * dt
     samples = []
     for j in range(n // 10 + 1):
-        samples.append(_truth(gid, j, j * chunk_dt, dt / 10, 100, truth, physical=physical))
+        samples.append(_truth(gid, j, t0 + j * chunk_dt, dt / 10, 100, truth,
+                              physical=physical))
     for i in range(n):
         if i in drop:
             continue
         warn = ([RateWarning(code="sigma2_tol", severity="warning", message="|σ2| large",
                              value=2e-4)] if i % 100 == 0 else [])
-        samples.append(_rate(gid, i, (i + 0.5) * dt, float(est[i]), sigma, physical=physical,
-                             warnings=warn))
-    return write_recording(path, samples), est
+        samples.append(_rate(gid, i, t0 + (i + 0.5) * dt, float(est[i]), sigma,
+                             physical=physical, warnings=warn))
+    return write_recording(path, samples, dt if params else None), est
 
 
 def hand_oadev(x: np.ndarray, m: int) -> float:
@@ -243,27 +266,16 @@ def test_skip_drops_the_start_up_transient(tmp_path: Path) -> None:
 
 
 def _estimates_only(path: Path, est: np.ndarray, dt: float, *, params: bool = False,
-                    truth: np.ndarray | None = None) -> Path:
-    samples = [_rate("g1", i, (i + 0.5) * dt, float(v), 1e-3, physical=True)
+                    truth: np.ndarray | None = None, settling: int = 0) -> Path:
+    """Estimates every dt from t = 0.5 dt (the first ``settling`` flagged ``settling``),
+    optionally the truth at the same times and SET5's parameters."""
+    samples = [_rate("g1", i, (i + 0.5) * dt, float(v), 1e-3, physical=True,
+                     warnings=[SETTLING] if i < settling else None)
                for i, v in enumerate(est)]
     if truth is not None:
         samples += [_truth("g1", j, (j + 0.5) * dt, dt / 10, 10, float(truth[j]),
                            physical=True) for j in range(truth.size)]
-    with path.open("wb") as fh:
-        w = RecordingWriter(fh)
-        w.start({"software": "test_report"})
-        if params:
-            prm = preset("SET5").replace(omega1_rad_s=W1)
-            pm = ParamsMessage(gyro_id="g1", params=prm, p=prm.p, omega1_rad_s=W1,
-                               engine="full", time_unit="s", dt=dt / 10, fs_hz=10 / dt,
-                               samples_per_period=20.0, chunk=10, dtype="float32", seed=0,
-                               omega_z_profile="const", realtime=False, node="t")
-            w.add_metadata("params gyro/g1/params", params_metadata(
-                "gyro/g1/params", JSON, pm.model_dump_json().encode()))
-        for i, sm in enumerate(samples):
-            w.write(sm, log_time_ns=1_000_000_000 + i * 1000)
-        w.finish()
-    return path
+    return write_recording(path, samples, dt if params else None)
 
 
 def _summary(rec: Path, out: Path, *extra: str) -> dict:
@@ -301,8 +313,9 @@ def test_ramp_without_truth_is_flagged(tmp_path: Path) -> None:
 
 
 def test_error_against_truth_and_recorded_startup(tmp_path: Path) -> None:
-    """With truth and device parameters recorded: the error is analysed, the first 20
-    time constants 2/min(c1, c2) (SET5: 4e4 τ = 1.27 s at ω1 = 2π·5 kHz) are excluded."""
+    """A recording that starts with the device (its truth from t = 0.005 s): the error is
+    analysed after 20 time constants 2/min(c1, c2) of the device's own time (SET5:
+    8e4 τ = 2.546 s at ω1 = 2π·5 kHz), which leaves its start-up transient out."""
     rng = np.random.default_rng(10)
     dt, n, sigma = 0.01, 6000, 2e-3
     t = (np.arange(n) + 0.5) * dt
@@ -312,11 +325,118 @@ def test_error_against_truth_and_recorded_startup(tmp_path: Path) -> None:
     rec = _estimates_only(tmp_path / "truth.mcap", est, dt, params=True,
                           truth=np.append(truth, truth[-1]))
     g = _summary(rec, tmp_path / "o")
-    a = g["allan"]
+    a, st = g["allan"], g["startup"]
     assert a["source"] == "error" and a["stationary"] is True, g["allan_note"]
-    assert a["startup_excluded_until"] == pytest.approx(0.5 * dt + 20 * 2 / 5e-4 / W1,
-                                                         rel=1e-9)
-    assert "time constants" in a["startup_criterion"]
+    assert st["rule"] == "device_time"
+    assert st["excluded_until"] == pytest.approx(20 * TC_S, rel=1e-9)
+    kept = t[t >= 20 * TC_S]
+    assert st["excluded_estimates"] == n - kept.size == 255
+    assert "time constants" in st["criterion"] and "255 of 6000" in st["criterion"]
+    assert a["segment"] == pytest.approx([kept[0], kept[-1]], rel=1e-12)
+    assert a["samples"] == kept.size
+    # the start-up is out of the settled error, not out of the whole-run one
+    assert a["error_rms"] == pytest.approx(sigma, rel=0.05)
+    assert g["rms_error"] > 10 * sigma
     assert g["arw"] == pytest.approx(sigma * math.sqrt(dt), rel=0.05)
     assert g["bias_instability_deg_h"] == pytest.approx(g["bias_instability"] * 206264.806,
                                                         rel=1e-6)
+
+
+def test_startup_by_device_time_keeps_a_recording_begun_late(tmp_path: Path) -> None:
+    """A recording begun late: the device had run 100 s when the recording began, and the
+    recording (6 s) is barely longer than two start-ups (2.546 s). The start-up lies in
+    the device's past: every estimate is analysed (counting the start-up from the
+    recording's first sample would drop 2.546 s of the 6)."""
+    dt, n, sigma = 0.002, 3000, 2e-3
+    rec, _ = synthetic(tmp_path / "late.mcap", n=n, dt=dt, sigma=sigma, bias=0.0,
+                       truth=0.5, seed=11, t0=100.0, params=True)
+    g = _summary(rec, tmp_path / "o")
+    st, a = g["startup"], g["allan"]
+    assert st["rule"] == "device_time"
+    assert st["excluded_until"] == pytest.approx(20 * TC_S, rel=1e-9)
+    assert st["excluded_estimates"] == 0 and "0 of 3000 excluded" in st["criterion"]
+    t = 100.0 + (np.arange(n) + 0.5) * dt
+    assert a["segment"] == pytest.approx([t[0], t[-1]], rel=1e-12)
+    assert a["segment_from"] == "whole" and a["samples"] == n
+    assert g["arw"] == pytest.approx(sigma * math.sqrt(dt), rel=0.08)
+
+
+def test_startup_by_the_settling_flag_without_truth(tmp_path: Path) -> None:
+    """No truth: the estimator's own settling flag marks the start-up, also when the
+    device's parameters are recorded (without the truth's clock they do not say where
+    the device's start lies). Flagged first 400 estimates (and a transient): excluded;
+    the same device settled before the recording began (no flag): nothing excluded."""
+    rng = np.random.default_rng(12)
+    dt, n, k, sigma = 0.01, 5000, 400, 1e-3
+    t = (np.arange(n) + 0.5) * dt
+    noise = sigma * rng.standard_normal(n)
+    est = 2.0 + 0.5 * np.exp(-t / 0.2) + noise
+    g = _summary(_estimates_only(tmp_path / "flag.mcap", est, dt, params=True, settling=k),
+                 tmp_path / "o")
+    st, a = g["startup"], g["allan"]
+    assert st["rule"] == "settling_flag" and "no simulator truth" in st["criterion"]
+    assert st["excluded_estimates"] == k
+    assert st["excluded_until"] == pytest.approx(t[k], rel=1e-12)
+    assert a["source"] == "estimate" and a["segment"][0] >= t[k]
+    assert a["segment"][0] == pytest.approx(t[k], rel=1e-12), g["allan_note"]
+    assert a["samples"] == n - k
+    assert g["arw"] == pytest.approx(sigma * math.sqrt(dt), rel=0.06)
+    assert g["warnings"] == {"settling": k}
+
+    g = _summary(_estimates_only(tmp_path / "settled.mcap", 2.0 + noise, dt, params=True),
+                 tmp_path / "o2")
+    st, a = g["startup"], g["allan"]
+    assert st["rule"] == "settling_flag" and st["excluded_estimates"] == 0
+    assert st["excluded_until"] is None and "none excluded" in st["criterion"]
+    assert a["segment"] == pytest.approx([t[0], t[-1]], rel=1e-12) and a["samples"] == n
+
+
+def test_truth_without_parameters_falls_back_to_the_settling_flag(
+        white: tuple[Path, dict, np.ndarray]) -> None:
+    _, summary, _ = white
+    st = summary["gyros"]["g1"]["startup"]
+    assert st["rule"] == "settling_flag" and st["excluded_estimates"] == 0
+    assert "no device parameters" in st["criterion"]
+
+
+def _cells(line: str) -> list[str]:
+    return re.split(r"\s{2,}", line.strip())
+
+
+def test_table_columns_name_their_units(tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    """Every column of the printed table names its unit; gyros of different units get a
+    table each; the numbers are those of summary.json, the °-units converted here."""
+    rng = np.random.default_rng(13)
+    n, dt, sigma = 2000, 0.01, 2e-3
+    est = 0.5 + sigma * rng.standard_normal(n)
+    samples = [_truth("g1", j, j * 10 * dt, dt, 10, 0.5, physical=True)
+               for j in range(n // 10 + 1)]
+    samples += [_rate("g1", i, (i + 0.5) * dt, float(est[i]), sigma, physical=True)
+                for i in range(n)]
+    samples += [_rate("a7", i, (i + 0.5) * 300.0, 8e-4 + 1e-6 * float(rng.standard_normal()),
+                      1e-6, physical=False) for i in range(n)]
+    rec = write_recording(tmp_path / "two.mcap", samples)
+    assert main(["report", str(rec), "--out", str(tmp_path / "o")]) == 0
+    out = capsys.readouterr().out
+    gyros = json.loads((tmp_path / "o" / "summary.json").read_text())["gyros"]
+    dimensionless, physical = out.split("\n\n")[:2]
+    names = ["gyro", "count", "rms err", "mean err", "ARW", "ARW", "bias inst", "bias inst",
+             "lost", "warnings"]
+    for block, units in ((physical, ["rad/s", "rad/s", "rad/√s", "°/√h", "rad/s", "°/h"]),
+                         (dimensionless, ["ωz", "ωz", "ωz·√τ", "°/√h", "ωz", "°/h"])):
+        head, unit_row = block.splitlines()[:2]
+        assert _cells(head) == names
+        assert _cells(unit_row) == ["[estimates]", *(f"[{u}]" for u in units), "[estimates]",
+                                    "[estimates per code]"]
+    cells = _cells(physical.splitlines()[2])
+    g = gyros["g1"]
+    assert cells[:2] == ["g1", str(n)]
+    assert cells[2] == format(float(np.sqrt(np.mean((est - 0.5) ** 2))), ".3g")
+    bound = "≤" if g["allan"]["arw"]["bound"] == "upper" else ""
+    assert cells[4] == bound + format(g["arw"], ".3g")
+    assert cells[5] == bound + format(g["arw"] * 180 / math.pi * 60, ".3g")  # rad/√s -> °/√h
+    bound = "≤" if g["allan"]["bias_instability"]["bound"] == "upper" else ""
+    assert cells[7] == bound + format(g["bias_instability"] * 180 / math.pi * 3600, ".3g")
+    assert _cells(dimensionless.splitlines()[2])[5] == "-"  # no ω1: no °/√h
+    assert "g1: start-up (settling_flag): " in out and "a7: start-up (settling_flag): " in out

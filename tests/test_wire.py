@@ -239,12 +239,40 @@ def test_rate_message_fields_of_issue_4() -> None:
     assert required <= set(RateMessage.model_fields)
     msg = _rate()
     back = RateMessage.model_validate_json(msg.model_dump_json())
-    assert back == msg and back.schema_version == 1
+    assert back == msg and back.schema_version == 2
     assert json.loads(msg.model_dump_json())["warnings"][0]["code"] == "sigma2_bias"
 
 
+def test_rate_difference_and_warning_code_have_different_names() -> None:
+    """ω88 − ωcorrected (absolute) is a field of its own; ``sigma2_bias`` is only the code of
+    the warning whose value is the relative bias."""
+    msg = _rate(omega_z_88=4e-4, omega_z_corrected=8e-4, omega_z_88_minus_corrected=-4e-4)
+    data = json.loads(msg.model_dump_json())
+    assert data["omega_z_88_minus_corrected"] == -4e-4 and "sigma2_bias" not in data
+    with pytest.raises(ValidationError, match="sigma2_bias"):
+        _rate(sigma2_bias=-4e-4)  # a version-2 message has no such field
+
+
+def test_version_1_rate_message_is_read_as_version_2() -> None:
+    """A rate message of a version-1 estimator (as recorded, JSON) still loads: its
+    ``sigma2_bias`` field is the difference ω88 − ωcorrected."""
+    v1 = json.dumps(dict(
+        schema_version=1, gyro_id="g1", seq=3, t=0.5, omega_z=8e-4, omega_z_std=1e-7,
+        a1=2.5e-3, a2=4e-3, psi1=1.5, psi2=-1.6, sigma2_est=5e-4, method="dynamic",
+        warnings=[dict(code="sigma2_bias", severity="warning", message="m", value=-0.55)],
+        omega_z_88=3.6e-4, omega_z_corrected=8e-4, sigma2_bias=-4.4e-4))
+    msg = RateMessage.model_validate_json(v1)
+    assert msg.schema_version == 2 and msg.omega_z_88_minus_corrected == -4.4e-4
+    assert msg.warnings[0].code == "sigma2_bias" and msg.warnings[0].value == -0.55
+    assert RateMessage.model_validate_json(msg.model_dump_json()) == msg
+    # version 1 never had the version-2 name
+    with pytest.raises(ValidationError, match="not a version-1 field"):
+        RateMessage.model_validate({**json.loads(v1), "omega_z_88_minus_corrected": 0.0})
+
+
 @pytest.mark.parametrize("bad", [
-    dict(omega_z=math.nan), dict(extra_field=1), dict(schema_version=2), dict(gyro_id="a/b"),
+    dict(omega_z=math.nan), dict(extra_field=1), dict(schema_version=3),
+    dict(schema_version=0), dict(schema_version=True), dict(gyro_id="a/b"),
     dict(omega_z_std=-1.0), dict(warnings=[dict(code="x", severity="fatal", message="m")]),
 ])
 def test_messages_reject_bad_values(bad: dict[str, object]) -> None:

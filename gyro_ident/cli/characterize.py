@@ -21,13 +21,14 @@ from typing import Any
 from pydantic import ValidationError
 
 from gyro_ident.errors import UsageError
-from gyro_ident.estimator.methods import DEFAULT_WINDOW_PERIODS
+from gyro_ident.estimator.methods import DEFAULT_WINDOW_PERIODS, METHODS
 from gyro_ident.params import load_params
-from gyro_ident.validation import format_validation_error
+from gyro_ident.validation import format_validation_error, unknown_choice
 
 __all__ = ["add_parser", "run"]
 
-#: --quick: campaign settings small enough for tests (well under a minute).
+#: --quick: campaign settings small enough for tests. Its ``settle_tc`` (start-up
+#: exclusion) replaces the campaign default ``offline.characterize.SETTLE_TC``.
 QUICK: dict[str, Any] = dict(static_s=60.0, settle_tc=12.0, measure_tc=6.0,
                              rate_fractions=(0.25, 0.5, 1.0), frequencies=5,
                              sigma2_steps=(-1.0, 0.0, 1.0), bisections=2)
@@ -48,7 +49,8 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--params", default="SET5", metavar="NAME|FILE",
                    help="the device: preset or parameter file (default SET5)")
     p.add_argument("--omega1", type=float, default=None, metavar="RAD_S",
-                   help="set ω1 (rad/s) on the parameters (required unless they carry it)")
+                   help="ω1 in rad/s (default: the parameters' omega1_rad_s; required when "
+                        "they have none, e.g. 6283.19 for SET5 at a 1 kHz drive)")
     p.add_argument("--readout-params", default=None, metavar="NAME|FILE",
                    help="what the readout believes about the device (default: --params; "
                         "takes the device's ω1 if it has none)")
@@ -72,14 +74,15 @@ def add_parser(subparsers: Any) -> None:
     noise.add_argument("--adc-full-scale", metavar="X", type=float,
                        help="ADC full scale, rad")
     est = p.add_argument_group("readout")
-    est.add_argument("--method", default=None,
-                     help="estimator method (default: the estimator's default)")
+    est.add_argument("--method", default=None, metavar="|".join(METHODS),
+                     help=f"estimator method (default {METHODS[0]})")
     est.add_argument("--window-periods", type=float, default=DEFAULT_WINDOW_PERIODS,
                      help="demodulation block in drive periods (default "
                           f"{DEFAULT_WINDOW_PERIODS:g}, the estimator's)")
     camp = p.add_argument_group("campaign")
     camp.add_argument("--static-duration", type=float, default=None, metavar="S",
-                      help="static (Allan) run, seconds (default 1800; --quick 60)")
+                      help="static (Allan) run, seconds (default 1800; --quick "
+                           f"{QUICK['static_s']:g})")
     camp.add_argument("--static-rate", type=float, default=None, metavar="RAD_S",
                       help="input rate of the static run (default 0, as IEEE 952)")
     camp.add_argument("--sigma2-span", type=float, default=None, metavar="DS2",
@@ -88,7 +91,9 @@ def add_parser(subparsers: Any) -> None:
     camp.add_argument("--workers", type=int, default=None, metavar="N",
                       help="worker processes (default: min(2, CPUs))")
     camp.add_argument("--quick", action="store_true",
-                      help="short campaign (tests, a first look): 60 s static run, fewer points")
+                      help=f"short campaign (tests, a first look): {QUICK['static_s']:g} s "
+                           f"static run, start-up exclusion {QUICK['settle_tc']:g} time "
+                           "constants, fewer points")
     p.add_argument("--out", type=Path, default=Path("characterize-out"), metavar="DIR",
                    help="output directory (default characterize-out)")
     p.set_defaults(func=run)
@@ -101,7 +106,11 @@ def _finite(name: str, v: float | None) -> None:
 
 def build_config(args: argparse.Namespace) -> Any:
     """The :class:`~gyro_ident.offline.characterize.CampaignConfig` of the options."""
-    from gyro_ident.offline.characterize import CampaignConfig
+    from gyro_ident.offline.characterize import (
+        CampaignConfig,
+        drive_frequency_hz,
+        missing_omega1_message,
+    )
 
     for name in ("omega1", "fs", "samples_per_period", "static_duration", "sigma2_span",
                  "static_rate",
@@ -111,13 +120,14 @@ def build_config(args: argparse.Namespace) -> Any:
     if args.omega1 is not None:
         prm = prm.replace(omega1_rad_s=args.omega1)
     if prm.omega1_rad_s is None:
-        raise UsageError(f"--params {args.params}: no omega1_rad_s; give --omega1 RAD_S "
-                         "(e.g. 6283.19 for a 1 kHz drive): a datasheet needs physical units")
+        raise UsageError(f"--params {args.params}: {missing_omega1_message(prm)}")
     readout = None
     if args.readout_params is not None:
         readout = load_params(args.readout_params)
         if readout.omega1_rad_s is None:
             readout = readout.replace(omega1_rad_s=prm.omega1_rad_s)
+    if args.method is not None and args.method not in METHODS:
+        raise UsageError("--method: " + unknown_choice("method", args.method, METHODS))
     fields: dict[str, Any] = dict(QUICK) if args.quick else {}
     fields.update(params=prm, readout_params=readout, method=args.method,
                   window_periods=args.window_periods, seed=args.seed,
@@ -126,7 +136,7 @@ def build_config(args: argparse.Namespace) -> Any:
     if args.fs is not None:
         if not args.fs > 0:
             raise UsageError(f"--fs: must be positive, got {args.fs}")
-        fields["samples_per_period"] = args.fs / (prm.p * prm.omega1_rad_s / (2 * math.pi))
+        fields["samples_per_period"] = args.fs / drive_frequency_hz(prm)
     elif args.samples_per_period is not None:
         fields["samples_per_period"] = args.samples_per_period
     if args.static_duration is not None:
@@ -151,8 +161,13 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--workers: must be at least 1, got {workers}")
     from tqdm import tqdm
 
+    from gyro_ident.estimator.warmup import warm_up_kernels
+    from gyro_ident.nodes.runtime import announce_compiling
     from gyro_ident.offline.characterize import characterize
     from gyro_ident.offline.datasheet import datasheet_table, write_datasheet
+    from sim_node.simulation import warm_up_kernels as sim_kernels
+
+    announce_compiling("gyro-ident characterize", [*warm_up_kernels(), *sim_kernels(["full"])])
 
     bar = tqdm(total=1, desc="characterize", unit="run", file=sys.stderr,
                disable=not sys.stderr.isatty())

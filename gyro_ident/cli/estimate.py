@@ -4,13 +4,14 @@ CSV: header ``tau,phi,theta`` (dimensionless time) or ``t,phi,theta`` (seconds; 
 ``omega1_rad_s`` in the parameters), one sample per row, as data loggers write it: the
 time column may be rounded, quantised to a clock tick or jittered; it is fitted to a
 regular grid (fitted rate and largest residual are reported on stderr) and split into
-segments at gaps (see :mod:`gyro_ident.offline.csv_input`). MCAP: the ``gyro/<id>/
-signals`` of a recording (``gyro-ident record``), every gyro or those given by
-``--gyro``, with the parameters the recording stored unless ``--params`` is given.
+segments at gaps (see :mod:`gyro_ident.offline.csv_input`). MCAP (a file starting with
+the MCAP magic; a ``.mcap`` file without it is refused): the ``gyro/<id>/signals`` of a
+recording (``gyro-ident record``), every gyro or those given by ``--gyro``, with the
+parameters the recording stored unless ``--params`` is given.
 
-The samples go through the same pipeline as the node (:func:`gyro_ident.estimator.
-pipeline.step`) in chunks; each estimate is written as one JSON line (``RateMessage``)
-or one CSV row (``--format csv``), the final estimate last.
+The samples go through the same pipeline as the node
+(:func:`gyro_ident.estimator.pipeline.step`) in chunks; each estimate is written as one
+JSON line (``RateMessage``) or one CSV row (``--format csv``), the final estimate last.
 """
 
 from __future__ import annotations
@@ -40,8 +41,9 @@ from gyro_ident.estimator.methods import (
     RATE_BANDWIDTHS_HELP,
     bandwidths_arg,
 )
+from gyro_ident.nodes.runtime import announce_compiling
 from gyro_ident.params import GyroParams, PilotTone, load_params
-from gyro_ident.validation import format_validation_error
+from gyro_ident.validation import did_you_mean, format_validation_error, unknown_choice
 
 __all__ = ["CSV_COLUMNS", "add_parser", "run"]
 
@@ -56,8 +58,7 @@ _MCAP_MAGIC = b"\x89MCAP"
 def add_parser(subparsers: Any) -> None:
     """Register ``estimate``."""
     p = subparsers.add_parser("estimate", help="run the rate estimator on a CSV or MCAP file",
-                              description=__doc__,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
+                              description=__doc__)
     p.add_argument("file", type=Path, help="CSV (tau,phi,theta or t,phi,theta) or .mcap")
     p.add_argument("--params", default=None,
                    help="parameter set name or file (required for CSV; MCAP: default the "
@@ -180,15 +181,22 @@ def _csv_chunks(args: argparse.Namespace, prm: GyroParams) -> Iterator[Any]:
     return chunks()
 
 
-def _estimates(chunks: Iterable[Any], configs: dict[str, Any]) -> Iterator[Any]:
-    """Run one pipeline per gyro over ``chunks``; yield the estimates in order."""
+def _estimates(chunks: Iterable[Any], configs: dict[str, Any],
+               seen: set[str]) -> Iterator[Any]:
+    """Run one pipeline per gyro over ``chunks``; yield the estimates in order. The gyro
+    id of every chunk is added to ``seen``. Before the first step the compile notice is
+    printed when the kernels are not cached (the input has been read by then)."""
     from gyro_ident.estimator.pipeline import initial_state, step
+    from gyro_ident.estimator.warmup import warm_up_kernels
 
     states: dict[str, Any] = {}
     for chunk in chunks:
+        seen.add(chunk.gyro_id)
         cfg = configs.get(chunk.gyro_id)
         if cfg is None:
             continue
+        if not states:
+            announce_compiling("gyro-ident estimate", warm_up_kernels())
         st = states.get(chunk.gyro_id) or initial_state(chunk.gyro_id)
         st, estimates = step(st, chunk, cfg)
         states[chunk.gyro_id] = st
@@ -202,11 +210,19 @@ def _estimates(chunks: Iterable[Any], configs: dict[str, Any]) -> Iterator[Any]:
 
 
 def _is_mcap(path: Path) -> bool:
+    """Whether ``path`` is an MCAP recording (its magic bytes); a ``.mcap`` file without
+    them is refused as an empty or invalid recording, not read as a CSV."""
     try:
         with path.open("rb") as fh:
-            return fh.read(5) == _MCAP_MAGIC
+            head = fh.read(len(_MCAP_MAGIC))
     except OSError as err:
         raise UsageError(f"cannot read {path}: {err.strerror}") from None
+    if head == _MCAP_MAGIC:
+        return True
+    if path.suffix.lower() == ".mcap":
+        what = "the file is empty" if not head else "it does not start with the MCAP magic"
+        raise UsageError(f"{path}: not a valid MCAP recording: {what}")
+    return False
 
 
 def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any]]:
@@ -229,8 +245,10 @@ def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any
     if args.gyro:
         missing = [g for g in args.gyro if g not in found]
         if missing:
+            hint = did_you_mean(missing[0], recorded, list_known=False)
             raise UsageError(f"{args.file}: no parameters recorded for gyro(s) "
-                             f"{', '.join(missing)}; give --params")
+                             f"{', '.join(missing)}"
+                             + (f" ({hint})" if hint else "") + "; give --params")
         found = {g: found[g] for g in args.gyro}
     if not found:
         raise UsageError(f"{args.file}: no parameter sets recorded; give --params "
@@ -254,6 +272,8 @@ def run(args: argparse.Namespace) -> int:
     """Run the pipeline over the file and write one record per estimate."""
     if args.chunk < 1 or args.every < 1:
         raise UsageError("--chunk and --every must be positive")
+    if args.method is not None and args.method not in METHODS:
+        raise UsageError("--method: " + unknown_choice("method", args.method, METHODS))
     if _is_mcap(args.file):
         chunks, configs = _mcap_inputs(args)
     else:
@@ -273,10 +293,11 @@ def run(args: argparse.Namespace) -> int:
         except OSError as err:
             raise UsageError(f"cannot write {args.output}: {err.strerror}") from None
     tally = {"nulled": 0, "unpublishable": 0}
+    seen: set[str] = set()
     ok = False
     try:
         writer = _Writer(out, args.format)
-        for est in _estimates(chunks, configs):
+        for est in _estimates(chunks, configs, seen):
             msg = to_message_fields(est, tally)
             if msg is not None:
                 writer.write(msg)
@@ -292,6 +313,17 @@ def run(args: argparse.Namespace) -> int:
         print(f"gyro-ident estimate: {tally['nulled']} estimate(s) with non-finite optional "
               f"values written as null, {tally['unpublishable']} with a non-finite required "
               "value left out", file=sys.stderr)
+    if not seen:
+        raise UsageError(f"{args.file}: no signal chunks (gyro/<id>/signals) in the recording")
+    unseen = [g for g in configs if g not in seen]
+    if unseen:  # MCAP: a --gyro the recording has no signals of
+        hints = [did_you_mean(g, sorted(seen), list_known=False) for g in unseen]
+        note = (f"{args.file}: no signals of gyro(s) {', '.join(unseen)} "
+                f"(signals of: {', '.join(sorted(seen))})"
+                + "".join(f"; {g}: {h}" for g, h in zip(unseen, hints, strict=True) if h))
+        if writer.count == 0:
+            raise UsageError(note)
+        print(f"gyro-ident estimate: {note}", file=sys.stderr)
     if writer.count == 0:
         raise UsageError(f"{args.file}: too short for one {args.window_periods}-period window")
     return 0

@@ -39,7 +39,7 @@ def add_parser(subparsers: Any) -> None:
     """Register ``fleet``."""
     parser = subparsers.add_parser(
         "fleet", help="fleet status: nodes, gyroscopes, owners and last estimates",
-        description=__doc__.split("\n\n")[1] if __doc__ else None,
+        description=__doc__,
     )
     parser.add_argument("action", choices=("status",), help="what to do (status)")
     parser.add_argument("--timeout", type=float, default=2.0, metavar="S",

@@ -1,8 +1,10 @@
 """``gyro-ident``: the project's tools, one sub-command per module of this package.
 
 Each command module defines ``add_parser(subparsers)`` (which registers its parser and
-sets ``func``) and keeps its own logic; this module only dispatches and turns the
-project's errors into a clear message and a non-zero exit.
+sets ``func``) and keeps its own logic; this module dispatches, turns the project's
+errors into a clear message and a non-zero exit, and passes every command's description
+(often its module docstring, reST) through :func:`gyro_ident.cli.helptext.plain_help`,
+so that ``--help`` shows plain text.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import sys
 from collections.abc import Sequence
 
 from gyro_ident import __version__
+from gyro_ident.cli.helptext import plain_help
 from gyro_ident.errors import GyroIdentError
 from gyro_ident.nodes.runtime import configure_logging
 
@@ -36,6 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
     for name in COMMANDS:
         module = importlib.import_module(f"gyro_ident.cli.{name}")
         module.add_parser(sub)
+    for command in sub.choices.values():  # reST docstrings -> plain, pre-filled text
+        command.description = plain_help(command.description)
+        command.epilog = plain_help(command.epilog)
+        command.formatter_class = argparse.RawDescriptionHelpFormatter
     return parser
 
 

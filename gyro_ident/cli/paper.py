@@ -21,7 +21,7 @@ def add_parser(subparsers: Any) -> None:
     """Register the ``paper`` command."""
     p = subparsers.add_parser(
         "paper", help="reproduce the paper's figures and numbers into OUTDIR",
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=__doc__,
     )
     p.add_argument("outdir", type=Path, help="output directory (created if absent)")
     p.add_argument("--quick", action="store_true",

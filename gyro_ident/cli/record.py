@@ -5,6 +5,13 @@ is checked before the output file is touched or a session opened (bad values: on
 exit 2; an existing recording is never truncated by a rejected command).
 ``gyro-ident record --repair DAMAGED.mcap [--output FIXED.mcap]`` rewrites a recording
 whose recorder was killed into a valid file (:mod:`gyro_ident.offline.repair`).
+
+The output file is created when the first message arrives and ``--duration`` counts from
+that message's receive time; when none arrives within ``--first-message-timeout``
+(default with ``--duration``: :data:`FIRST_MESSAGE_TIMEOUT_S`; without it no limit),
+one line says so, the file is not touched and the exit status is 1. The last line
+printed says what was recorded: messages written of those received, the span of receive
+times they cover from the first message, and what stopped the recording.
 """
 
 from __future__ import annotations
@@ -20,9 +27,15 @@ from pathlib import Path
 from types import FrameType
 
 from gyro_ident.errors import UsageError
+from gyro_ident.nodes.recorder import RecordSummary
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
 from gyro_ident.offline.recording import COMPRESSIONS, format_counts
 from gyro_ident.protocol.keys import validate_gyro_id
+
+#: Default bound of the wait for the first message of a ``--duration`` recording, s:
+#: nodes started beside the recorder publish by then (a fresh clone compiling its numba
+#: kernels included). A recording without ``--duration`` waits without limit.
+FIRST_MESSAGE_TIMEOUT_S = 60.0
 
 
 def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -31,13 +44,19 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         "record", help="record Zenoh samples (bit-exact) into an MCAP file",
         description="Record every sample on the key expression into OUT.mcap: raw samples "
         "bit-exact for replay, JSON messages also on JSON-schema channels for Foxglove. "
-        "Stops on SIGINT/SIGTERM, --duration or --count and prints messages per key.")
+        "The file is created at the first message; stops on SIGINT/SIGTERM, --duration "
+        "(counted from the first message) or --count and prints messages per key.")
     p.add_argument("out", type=Path, metavar="OUT.mcap", help="file to write (overwritten)")
     p.add_argument("--key", default="gyro/**", help="key expression (default: gyro/**)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="stop after S seconds")
+                   help="record the messages received within S seconds of the first one, "
+                        "then stop")
     p.add_argument("--count", type=int, default=None, metavar="N",
                    help="stop after N samples")
+    p.add_argument("--first-message-timeout", type=float, default=None, metavar="S",
+                   help="give up (exit 1, the file untouched) when no message arrives "
+                        "within S seconds of subscribing; 0 waits without limit (default: "
+                        f"{FIRST_MESSAGE_TIMEOUT_S:g} with --duration, else no limit)")
     p.add_argument("--compression", choices=sorted(COMPRESSIONS), default="zstd",
                    help="chunk compression (default: zstd)")
     p.add_argument("--chunk-size", type=int, default=64 * 1024, metavar="BYTES",
@@ -92,6 +111,10 @@ def validate(args: argparse.Namespace) -> None:
         ("--params-timeout", args.params_timeout,
          math.isfinite(args.params_timeout) and 0 <= args.params_timeout <= 600),
     ]
+    if args.first_message_timeout is not None:
+        checks.append(("--first-message-timeout", args.first_message_timeout,
+                       math.isfinite(args.first_message_timeout)
+                       and args.first_message_timeout >= 0))
     if args.duration is not None:
         checks.append(("--duration", args.duration,
                        math.isfinite(args.duration) and args.duration > 0))
@@ -122,29 +145,46 @@ def repair(args: argparse.Namespace) -> int:
     return 0
 
 
+def first_message_timeout(args: argparse.Namespace) -> float | None:
+    """The bound of the wait for the first message, seconds; None for no limit
+    (``--first-message-timeout 0``, or no ``--duration`` and no explicit bound)."""
+    if args.first_message_timeout is None:
+        return FIRST_MESSAGE_TIMEOUT_S if args.duration is not None else None
+    return float(args.first_message_timeout) or None
+
+
 def run(args: argparse.Namespace) -> int:
-    """Record until stopped; the summary goes to stderr."""
+    """Record until stopped; the summary goes to stderr (exit 1 when nothing arrived)."""
     validate(args)
     if args.repair:
         return repair(args)
     from gyro_ident.nodes.recorder import check_options, record
 
-    check_options(args.out, args.key, args.duration, args.count)  # before any Zenoh I/O
+    timeout = first_message_timeout(args)
+    check_options(args.out, args.key, args.duration, args.count, timeout)  # before Zenoh I/O
+    wait = "" if timeout is None else f" (up to {timeout:g} s)"
     with stop_on_signals() as stop, open_session(args) as session:
         summary = record(
             session, args.out, key_expr=args.key, duration_s=args.duration,
             count=args.count, stop=stop, queue_size=args.queue_size,
             chunk_size=args.chunk_size, compression=args.compression,
             flush_interval_s=args.flush_interval, params_timeout_s=args.params_timeout,
-            node=args.node_name,
-            on_ready=lambda: print(f"recording {args.key} -> {args.out}", file=sys.stderr,
-                                   flush=True))
-    print(format_counts(summary.written, f"recorded {summary.total_written} of "
-                        f"{summary.received} received samples in {summary.elapsed_s:.1f} s "
-                        f"to {summary.path} (messages per key):"), file=sys.stderr)
-    if summary.discarded:
-        print(f"{summary.discarded} samples received after --count was reached were not "
-              "written", file=sys.stderr)
+            first_message_timeout_s=timeout, node=args.node_name,
+            on_ready=lambda: print(f"recording {args.key} -> {args.out}: waiting for the "
+                                   f"first message{wait}", file=sys.stderr, flush=True),
+            on_first=lambda waited: print(
+                f"first message {waited:.2f} s after subscribing"
+                + (f": recording {args.duration:g} s from it" if args.duration else ""),
+                file=sys.stderr, flush=True))
+    if summary.first_wait_s is None:
+        why = (f"stopped before the first message on {args.key}"
+               if summary.stopped_by == "signal" else
+               f"no message on {args.key} within {timeout:g} s of subscribing "
+               "(--first-message-timeout)")
+        print(f"gyro-ident record: {why}: nothing recorded, {args.out} not written",
+              file=sys.stderr)
+        return 1
+    print(format_counts(summary.written, "messages per key:"), file=sys.stderr)
     if summary.json_invalid:
         print(format_counts(summary.json_invalid,
                             "JSON-encoded but not a JSON object (raw channel only):"),
@@ -152,4 +192,24 @@ def run(args: argparse.Namespace) -> int:
     if summary.params_keys:
         print("parameters stored as metadata: " + ", ".join(summary.params_keys),
               file=sys.stderr)
+    print(final_line(summary, args), file=sys.stderr)
     return 0
+
+
+def final_line(summary: RecordSummary, args: argparse.Namespace) -> str:
+    """What was recorded: messages written of those received, the span of their receive
+    times from the first message, and what stopped the recording."""
+    assert summary.first_wait_s is not None
+    if summary.stopped_by == "duration":
+        stopped = f"--duration {args.duration:g} s from the first message"
+    elif summary.stopped_by == "count":
+        stopped = f"--count {args.count}"
+    else:
+        stopped = "a signal"
+    late = "".join(f"; {n} received {what} not written" for n, what in (
+        (summary.after_window, "after the --duration window"),
+        (summary.beyond_count, "after --count was reached")) if n)
+    return (f"recorded {summary.total_written} of {summary.received} received messages to "
+            f"{summary.path}, spanning {summary.span_s:.3f} s from the first message "
+            f"(received {summary.first_wait_s:.2f} s after subscribing) to the last; "
+            f"stopped by {stopped}{late}")

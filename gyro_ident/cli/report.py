@@ -21,9 +21,13 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         description="From an MCAP recording (gyro-ident record) write, per gyro, "
         "estimate_vs_truth_<id>.png, error_hist_<id>.png, allan_<id>.png and a "
         "summary.json (errors, angle random walk, bias instability and rate random walk "
-        "in rad/s and °/h, °/√h, warnings, lost estimates) into --out. The Allan analysis "
-        "uses estimate − truth when the truth is recorded, else the estimate, after the "
-        "start-up and on the longest stationary stretch (or --segment); see docs/report.md.")
+        "in rad/s and °/h, °/√h, warnings, lost estimates) into --out and prints a table "
+        "whose column headers name their units. The Allan analysis uses estimate − truth "
+        "when the truth is recorded, else the estimate, after the device's start-up (by "
+        "the device's own time: 20 time constants from the simulation start on the "
+        "truth's clock, else the estimates the estimator flags 'settling' at the "
+        "beginning; the rule applied is printed) and on the longest stationary stretch "
+        "(or --segment); see docs/report.md.")
     p.add_argument("recording", type=Path, metavar="IN.mcap", help="recording to read")
     p.add_argument("--out", type=Path, default=Path("report-out"), metavar="DIR",
                    help="output directory (default: report-out)")

@@ -5,7 +5,9 @@ chunks as one line of their header fields (``{"key", "gyro_id", "seq", "t0", "dt
 "time_unit", "count", "dtype", "p", "omega1_rad_s", "drive_rms", "sense_rms"}``), and
 anything undecodable as ``{"key", "error", "kind"}``. ``--with-key`` wraps JSON payloads
 as ``{"key": ..., "value": ...}``. ``--table`` shows rate messages as a live table (one
-row per gyro); ``--liveliness`` watches liveliness tokens instead (``{"key", "alive"}``);
+row per gyro; under each column name its unit: ``omega_z`` and ``omega_z_std`` both in
+rad/s when ω1 is known, both dimensionless otherwise, each kind under its own header);
+``--liveliness`` watches liveliness tokens instead (``{"key", "alive"}``);
 ``--query`` sends one query (``gyro/g1/params``, ``gyro/*/rate/last``) and prints the replies.
 Stops after ``--count N`` samples or ``--timeout S`` seconds (exit 0), or on Ctrl-C.
 """
@@ -26,13 +28,21 @@ from gyro_ident.errors import UsageError
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
 from gyro_ident.protocol.wire import MAGIC, SignalDecodeError, decode_signals
 
-__all__ = ["add_parser", "format_sample", "run"]
+__all__ = ["RateTable", "add_parser", "format_sample", "omega1_of", "run", "table_header",
+           "table_row", "table_units"]
 
-_TABLE_COLUMNS = (
-    ("gyro_id", 8, "s"), ("seq", 8, "d"), ("t", 10, ".4f"), ("omega_z", 13, ".6e"),
-    ("omega_z_rad_s", 13, ".5g"), ("omega_z_std", 11, ".3e"), ("sigma2_est", 11, ".3e"),
-    ("method", 9, "s"), ("warnings", 24, "s"),
+#: The ``--table`` columns: (header name, width, format, unit); a unit of None is the
+#: rate's (``rad/s`` when ω1 is known, else ``dimensionless``) or, for ``t``, the time's.
+_TABLE_COLUMNS: tuple[tuple[str, int, str, str | None], ...] = (
+    ("gyro_id", 8, "s", "id"), ("seq", 8, "d", "chunk"), ("t", 11, ".4f", None),
+    ("omega_z", 15, "", None), ("omega_z_std", 15, ".3e", None),
+    ("sigma2_est", 15, ".3e", "dimensionless"), ("method", 9, "s", "name"),
+    ("warnings", 24, "s", "codes"),
 )
+#: Format of the rate cell: rad/s and dimensionless.
+_RATE_FORMATS = {"rad/s": ".6g", "dimensionless": ".6e"}
+#: Unit of ``t`` by the message's ``time_unit``.
+_TIME_UNITS = {"s": "s", "tau": "τ"}
 
 
 def add_parser(subparsers: Any) -> None:
@@ -88,7 +98,9 @@ def format_sample(key: str, payload: bytes, attachment: bytes | None,
     return {"key": key, "value": value} if with_key or not isinstance(value, dict) else value
 
 
-def _cell(value: Any, width: int, fmt: str) -> str:
+def _cell(value: Any, width: int, fmt: str, last: bool = False) -> str:
+    """``value`` right-aligned in ``width`` characters (cut to them); the ``last`` column
+    left-aligned and whole."""
     if value is None:
         text = "-"
     elif fmt == "s":
@@ -98,26 +110,93 @@ def _cell(value: Any, width: int, fmt: str) -> str:
             text = format(value, fmt)
         except (TypeError, ValueError):
             text = str(value)
-    return text[:width].rjust(width)
+    return text.ljust(width) if last else text[:width].rjust(width)
 
 
-def _table_row(msg: dict[str, Any]) -> str:
+def omega1_of(msg: dict[str, Any]) -> float | None:
+    """ω1 [rad/s] of a rate message, Ωz/ωz (9) from its ``omega_z_rad_s`` and ``omega_z``;
+    None without ``omega_z_rad_s`` or at ωz = 0."""
+    rad_s, wz = msg.get("omega_z_rad_s"), msg.get("omega_z")
+    if not isinstance(rad_s, (int, float)) or not isinstance(wz, (int, float)) or wz == 0:
+        return None
+    w1 = abs(rad_s / wz)
+    return w1 if math.isfinite(w1) and w1 > 0 else None
+
+
+def table_units(msg: dict[str, Any], omega1_rad_s: float | None) -> tuple[str, str]:
+    """(rate unit, time unit) of a message's table row: ``rad/s`` when it carries
+    ``omega_z_rad_s`` and ω1 is known (``omega1_rad_s``, e.g. the last :func:`omega1_of` of
+    the gyro), so that its std converts too; else ``dimensionless``."""
+    rate = "rad/s" if msg.get("omega_z_rad_s") is not None and omega1_rad_s else "dimensionless"
+    unit = msg.get("time_unit", "s")
+    return rate, _TIME_UNITS.get(str(unit), str(unit))
+
+
+def table_header(units: tuple[str, str]) -> str:
+    """Two lines: the column names, and below each its unit in brackets (``units`` as
+    from :func:`table_units`)."""
+    rate, time_unit = units
+    names, brackets = [], []
+    for k, (name, width, _, unit) in enumerate(_TABLE_COLUMNS):
+        u = unit if unit is not None else (time_unit if name == "t" else rate)
+        last = k == len(_TABLE_COLUMNS) - 1
+        names.append(_cell(name, width, "s", last))
+        brackets.append(_cell(f"[{u}]", width, "s", last))
+    return " ".join(names).rstrip() + "\n" + " ".join(brackets).rstrip()
+
+
+def table_row(msg: dict[str, Any], omega1_rad_s: float | None) -> str:
+    """One row of the table in the units of :func:`table_units`: with rad/s, ``omega_z``
+    is the message's ``omega_z_rad_s`` and ``omega_z_std`` its std × ω1."""
+    rate, _ = table_units(msg, omega1_rad_s)
     row = dict(msg)
     row["warnings"] = ",".join(w.get("code", "?") for w in msg.get("warnings") or []) or None
-    return " ".join(_cell(row.get(name), width, fmt) for name, width, fmt in _TABLE_COLUMNS)
+    fmts = {"omega_z": _RATE_FORMATS[rate]}
+    if rate == "rad/s" and omega1_rad_s:
+        row["omega_z"] = msg.get("omega_z_rad_s")
+        std = msg.get("omega_z_std")
+        row["omega_z_std"] = std * omega1_rad_s if isinstance(std, (int, float)) else std
+    return " ".join(_cell(row.get(name), width, fmts.get(name, fmt),
+                          k == len(_TABLE_COLUMNS) - 1)
+                    for k, (name, width, fmt, _) in enumerate(_TABLE_COLUMNS)).rstrip()
 
 
-_TABLE_HEADER = " ".join(name[:w].rjust(w) for name, w, _ in _TABLE_COLUMNS)
+class RateTable:
+    """The ``--table`` view: one row per gyro, under the header of its units (rows in
+    rad/s and dimensionless ones under their own headers).
 
+    Live (a terminal): every message redraws the table, rows grouped by units. Otherwise:
+    one line per message, a header before the first row and whenever the units change.
+    """
 
-def _draw_table(rows: dict[str, str], out: TextIO, live: bool, row: str) -> None:
-    """Live (a terminal): redraw one row per gyro. Otherwise: header once, then rows."""
-    if live:
-        out.write("\x1b[H\x1b[J" + _TABLE_HEADER + "\n")
-        out.write("\n".join(rows[k] for k in sorted(rows)) + "\n")
-    else:
-        out.write(row + "\n")
-    out.flush()
+    def __init__(self, out: TextIO, live: bool) -> None:
+        self.out, self.live = out, live
+        self.omega1: dict[str, float] = {}
+        self.rows: dict[str, tuple[tuple[str, str], str]] = {}
+        self.last_units: tuple[str, str] | None = None
+
+    def add(self, msg: dict[str, Any]) -> None:
+        """Show one rate message (a dict with ``gyro_id`` and ``omega_z``)."""
+        gid = str(msg["gyro_id"])
+        w1 = omega1_of(msg)
+        if w1 is not None:
+            self.omega1[gid] = w1
+        w1 = self.omega1.get(gid)
+        units = table_units(msg, w1)
+        row = table_row(msg, w1)
+        self.rows[gid] = (units, row)
+        if self.live:
+            parts = []
+            for u in sorted({u for u, _ in self.rows.values()}):
+                parts.append(table_header(u))
+                parts += [r for k, (uk, r) in sorted(self.rows.items()) if uk == u]
+            self.out.write("\x1b[H\x1b[J" + "\n".join(parts) + "\n")
+        else:
+            if units != self.last_units:
+                self.out.write(table_header(units) + "\n")
+                self.last_units = units
+            self.out.write(row + "\n")
+        self.out.flush()
 
 
 def _query(session: Any, args: argparse.Namespace) -> int:
@@ -166,8 +245,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         subscriber = session.declare_subscriber(args.keyexpr, on_sample)
     out = sys.stdout
-    live = args.table and out.isatty()
-    rows: dict[str, str] = {}
+    table = RateTable(out, live=out.isatty()) if args.table else None
     deadline = None if args.timeout is None else time.monotonic() + args.timeout
     seen = 0
     try:
@@ -184,11 +262,8 @@ def run(args: argparse.Namespace) -> int:
                 obj: dict[str, Any] = {"key": key, "alive": kind.endswith("PUT")}
             else:
                 obj = format_sample(key, payload, attachment, args.with_key)
-            if args.table and "omega_z" in obj and "gyro_id" in obj:
-                if not rows and not live:
-                    out.write(_TABLE_HEADER + "\n")
-                rows[str(obj["gyro_id"])] = row = _table_row(obj)
-                _draw_table(rows, out, live, row)
+            if table is not None and "omega_z" in obj and "gyro_id" in obj:
+                table.add(obj)
             else:
                 out.write(json.dumps(obj, separators=(",", ":")) + "\n")
                 out.flush()

@@ -21,7 +21,7 @@ def add_parser(subparsers: Any) -> None:
     """Register the ``validity`` command."""
     p = subparsers.add_parser(
         "validity", help="measure the validity of the multiple-scales solution",
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=__doc__,
     )
     p.add_argument("--quick", action="store_true", help="τ = 2000 and fewer rows")
     p.add_argument("--json", action="store_true", help="print JSON instead of Markdown")

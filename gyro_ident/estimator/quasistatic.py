@@ -159,7 +159,7 @@ def make_estimate(
         "omega_z_87": w87 if isfinite(w87) else 0.0,
         "omega_z_corrected": wc if isfinite(wc) else 0.0,
         "omega_z_raw": raw if isfinite(raw) else 0.0,
-        "sigma2_bias": bias if isfinite(bias) else 0.0,
+        "omega_z_88_minus_corrected": bias if isfinite(bias) else 0.0,
         "domega_dsigma2": d88 if isfinite(d88) else 0.0,
         "window_start_seq": first, "n_samples": seg.demod.block_len, "kalman_reset": jumped,
         "tau": tau, "bias_88_rel": _finite(bias / abs(wc)) if wc else 0.0,

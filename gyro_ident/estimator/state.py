@@ -180,7 +180,7 @@ class Estimate:
     omega_z_87: float
     omega_z_corrected: float
     omega_z_raw: float
-    sigma2_bias: float  # ω88 − ωcorrected
+    omega_z_88_minus_corrected: float  # ω88 − ωcorrected
     domega_dsigma2: float  # d(ω88)/dσ2 of the device at the operating point
     window_start_seq: int
     n_samples: int

@@ -4,7 +4,7 @@ Symbols
 -------
 ==========  ================================================================
 σ2          estimated sense detuning (:mod:`gyro_ident.estimator.identify`)
-ω88, ωc     the (88) value and the corrected value; bias = (ω88 − ωc)/|ωc|
+ω88, ωz     the (88) value and the block's rate; sigma2_bias value (ω88 − ωz)/|ωz|, a ratio
 k1, m       Coriolis couplings (j2−j3)(2+σ2)ωz/4 and −(j4−1)(σ2−2)ωz/4 (50)-(53)
 μ1          effective gimbal damping c1/2 + Re(k1 m/(c2/2 − iν)), ν = σ2 − σ1 + Kωz²/8
 ==========  ================================================================
@@ -140,7 +140,16 @@ def estimate_warnings(
     peak: float,
     multivalued: tuple[bool, float] | None = None,
 ) -> list[EstimateWarning]:
-    """All warnings for one block estimate (empty list when all is well)."""
+    """All warnings for one block estimate (empty list when all is well).
+
+    ``omega_z`` is the block's own rate (the dynamic filter's, or the quasi-static
+    formula's before the Kalman filter). Each warning's ``value`` (``RateWarning.value``
+    on the wire): ``drive_collapsed`` a1; ``saturated`` the peak |φ|, |ϑ|;
+    ``sigma2_large`` σ2; ``sigma2_bias`` the relative (88) bias
+    (ω88 − ωz)/|ωz|, a ratio (the absolute ω88 − ωcorrected is the estimate's
+    ``omega_z_88_minus_corrected``); ``multivalued`` the fold index or fold margin of
+    :func:`jump_risk`.
+    """
     out: list[EstimateWarning] = []
     if not a1 > cfg.min_drive_amplitude:
         out.append(make_warning(

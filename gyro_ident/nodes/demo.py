@@ -9,7 +9,8 @@ interpreter) connecting to it. It subscribes to ``gyro/g1/rate``, ``gyro/g1/trut
 scenario (:mod:`gyro_ident.offline.scenario`) stops the estimator and writes into the
 output directory:
 
-* ``demo.png``: estimate vs truth with the std band, warnings and σ2;
+* ``demo.png``: estimate vs truth, its error with the ±3 std band, a lane of warnings
+  per code, and σ2;
 * ``summary.json``: the phase table and counts;
 * ``demo.mcap``: the rate/truth/status messages (:mod:`gyro_ident.offline.recording` layout),
   for ``gyro-ident report``;
@@ -48,6 +49,8 @@ import zenoh
 from pydantic import ValidationError
 
 from gyro_ident.errors import GyroIdentError
+from gyro_ident.estimator.warmup import warm_up_kernels
+from gyro_ident.kernel_cache import compile_notice
 from gyro_ident.nodes.recorder import sample_from_zenoh, software_metadata
 from gyro_ident.nodes.session import add_zenoh_args, open_session
 from gyro_ident.offline.device_demo import (
@@ -72,7 +75,10 @@ __all__ = ["DemoResult", "run_demo"]
 
 log = logging.getLogger(__name__)
 
-#: Extra wall time allowed beyond the scenario (start-up, JIT, draining).
+#: Wall time allowed for the nodes to start (compiling their kernels on a first run) until
+#: the simulator's first truth message; the scenario's clock starts there.
+START_TIMEOUT_S = 300.0
+#: Extra wall time allowed beyond the scenario once it runs (a loaded machine, draining).
 START_ALLOWANCE_S = 20.0
 #: Grace period between SIGTERM and SIGKILL of a subprocess.
 KILL_GRACE_S = 5.0
@@ -294,7 +300,9 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
     code = 0
     problem: str | None = None
     t0 = time.monotonic()
-    deadline = t0 + sc.duration_s + START_ALLOWANCE_S
+    deadline = t0 + START_TIMEOUT_S
+    started = False
+    ready_s: float | None = None
     try:
         with _signals_as_interrupt():
             session, endpoint = open_private_session()
@@ -308,6 +316,11 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
                          f"{sc.duration_s:.1f} s scenario (constant, step, σ2 drift){extra}; "
                          f"private Zenoh peer {endpoint}\n")
             stream.flush()
+            notice = compile_notice(warm_up_kernels())
+            if notice is not None:
+                stream.write(f"gyro-ident demo: the nodes are {notice}; the scenario starts "
+                             "when they are ready\n")
+                stream.flush()
             est_args = sc.estimator_args()
             if device_errors is not None:  # every device from its simulator's params
                 est_args = [a for gid in gyros for a in ("--gyro-id", gid)] + [
@@ -317,19 +330,27 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
                            + est_args + zopts, out / "gyro-estimator.log")
             sims = {"gyro-sim": children.start(
                 "gyro-sim", command("gyro-sim", "sim_node.cli") + sc.sim_args()
-                + ["--wait-subscriber", "15"] + zopts, out / "gyro-sim.log")}
+                + ["--wait-subscriber", f"{START_TIMEOUT_S:g}"] + zopts, out / "gyro-sim.log")}
             if device_errors is not None:
                 prm_file = device_errors.write_params(sc, out / "device-errors-params.json")
                 for seed, gid in enumerate((PILOT_GYRO, NOMINAL_GYRO), start=2):
                     sims[f"gyro-sim-{gid}"] = children.start(
                         f"gyro-sim-{gid}", command("gyro-sim", "sim_node.cli")
                         + device_errors.sim_args(sc, gid, prm_file, gid == PILOT_GYRO, seed)
-                        + ["--wait-subscriber", "15"] + zopts, out / f"gyro-sim-{gid}.log")
+                        + ["--wait-subscriber", f"{START_TIMEOUT_S:g}"] + zopts,
+                        out / f"gyro-sim-{gid}.log")
             live = _Live(sc, stream, tty)
             while any(p.poll() is None for p in sims.values()):
+                if not started and trace.truths:  # the scenario's clock starts
+                    started = True
+                    ready_s = time.monotonic() - t0
+                    deadline = time.monotonic() + sc.duration_s + START_ALLOWANCE_S
+                    log.info("nodes ready after %.1f s", ready_s)
                 if time.monotonic() > deadline:
                     problem = (f"the scenario did not finish within "
-                               f"{sc.duration_s + START_ALLOWANCE_S:.0f} s")
+                               f"{sc.duration_s + START_ALLOWANCE_S:.0f} s of its start"
+                               if started else f"the nodes did not start within "
+                               f"{START_TIMEOUT_S:.0f} s")
                     break
                 est = children.procs["gyro-estimator"]
                 if est.poll() is not None:
@@ -379,6 +400,7 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
         "truth_messages": len(trace.truths),
         "completed": problem is None,
         "wall_s": time.monotonic() - t0,
+        "startup_s": ready_s,
         "phases": [s.as_dict() for s in stats],
     }
     pngs = [png]
@@ -393,7 +415,8 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
         stream.write("\n" + format_device_summary(dev) + "\n")
     stream.write(f"\nwrote {', '.join(str(p) for p in pngs)}, {out / 'summary.json'} and "
                  f"{out / 'demo.mcap'} ({len(trace.rates)} estimates in "
-                 f"{summary['wall_s']:.1f} s); see also: gyro-ident report "
+                 f"{summary['wall_s']:.1f} s, {ready_s or 0.0:.1f} s of it starting the "
+                 "nodes); see also: gyro-ident report "
                  f"{out / 'demo.mcap'}\n")
     stream.flush()
     return DemoResult(code, trace, summary)

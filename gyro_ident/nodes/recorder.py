@@ -2,18 +2,22 @@
 :mod:`gyro_ident.offline.recording`).
 
 The subscriber callback converts each sample to a :class:`~gyro_ident.offline.recording.RawSample`
-and puts it in a bounded FIFO; when the FIFO is full the callback blocks, which pushes
-back on the (reliable, congestion-control BLOCK) publishers instead of dropping. One
-writer thread (the caller's) drains the FIFO into the file, closing a small chunk at least
-every ``flush_interval_s``. While recording it holds the liveliness token
-``gyro/recorder/<node>/alive`` (``gyro-ident fleet status`` lists it). On stop the
-subscriber is undeclared first and the FIFO is drained, so every received sample is
-written (``received == written`` unless ``count`` capped the recording).
+and puts it, with its receive time, in a bounded FIFO; when the FIFO is full the callback
+blocks, which pushes back on the (reliable, congestion-control BLOCK) publishers instead
+of dropping. One writer thread (the caller's) waits for the first sample (at most
+``first_message_timeout_s``), creates the file then, and drains the FIFO into it,
+closing a small chunk at least every ``flush_interval_s``. A ``duration_s`` limit is a
+window of receive times starting at the first sample's. While recording it holds the
+liveliness token ``gyro/recorder/<node>/alive`` (``gyro-ident fleet status`` lists it).
+On stop the subscriber is undeclared first and the FIFO is drained, so every received
+sample is written (``received == written`` unless ``count`` or ``duration_s`` capped the
+recording: the others are counted, in ``beyond_count`` and ``after_window``).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import os
 import platform
 import queue
@@ -98,7 +102,31 @@ def software_metadata(key_expr: str) -> dict[str, str]:
 
 @dataclass
 class RecordSummary:
-    """Outcome of :func:`record`."""
+    """Outcome of :func:`record`.
+
+    Attributes
+    ----------
+    path : Path
+        The recording (not written when no sample arrived: ``first_wait_s`` is None).
+    received : int
+        Samples the subscriber received.
+    written, json_written, json_invalid : Counter
+        Per key: raw samples written, their JSON copies, JSON-encoded payloads that are
+        not a JSON object (raw channel only).
+    params_keys : list of str
+        Parameter sets stored as metadata.
+    first_wait_s : float or None
+        Seconds from subscribing to the first sample; None when none arrived.
+    span_s : float
+        Receive time of the last sample written minus that of the first (0 for one).
+    beyond_count, after_window : int
+        Samples received but not written: after ``count`` was reached, after the
+        ``duration_s`` window (those received after a vain wait for a first sample are
+        only in ``received``).
+    stopped_by : str
+        ``"duration"``, ``"count"``, ``"signal"`` (the ``stop`` event) or
+        ``"first-message-timeout"``.
+    """
 
     path: Path
     received: int
@@ -106,8 +134,11 @@ class RecordSummary:
     json_written: Counter[str]
     json_invalid: Counter[str]
     params_keys: list[str] = field(default_factory=list)
-    elapsed_s: float = 0.0
-    discarded: int = 0  # received after --count was reached
+    first_wait_s: float | None = None
+    span_s: float = 0.0
+    beyond_count: int = 0
+    after_window: int = 0
+    stopped_by: str = "signal"
 
     @property
     def total_written(self) -> int:
@@ -149,15 +180,16 @@ class _ParamsFetcher:
 
 
 def check_options(out_path: Path, key_expr: str, duration_s: float | None,
-                  count: int | None) -> str:
+                  count: int | None, first_message_timeout_s: float | None = None) -> str:
     """Validate the recorder's options before anything is opened; returns the canonical
     key expression.
 
     Raises
     ------
     RecordingError
-        On an invalid key expression, a non-positive count or duration, or an output
-        path whose directory does not exist.
+        On an invalid key expression, a non-positive count, duration or first-message
+        timeout, or an output path that cannot be created (no such directory, a
+        directory, not writable).
     """
     try:
         canonical = str(zenoh.KeyExpr(key_expr))
@@ -165,14 +197,68 @@ def check_options(out_path: Path, key_expr: str, duration_s: float | None,
         raise RecordingError(f"--key {key_expr!r}: not a key expression: {err}") from None
     if count is not None and count <= 0:
         raise RecordingError(f"--count must be positive, got {count}")
-    if duration_s is not None and not duration_s > 0:
-        raise RecordingError(f"--duration must be positive, got {duration_s}")
-    if not out_path.parent.is_dir():
+    if duration_s is not None and not (duration_s > 0 and math.isfinite(duration_s)):
+        raise RecordingError(f"--duration must be positive and finite, got {duration_s}")
+    if first_message_timeout_s is not None and not (
+            first_message_timeout_s > 0 and math.isfinite(first_message_timeout_s)):
+        raise RecordingError("--first-message-timeout must be positive and finite, got "
+                             f"{first_message_timeout_s}")
+    parent = out_path.parent
+    if not parent.is_dir():
         raise RecordingError(f"cannot create {str(out_path)!r}: no such directory "
-                             f"{str(out_path.parent)!r}")
+                             f"{str(parent)!r}")
     if out_path.is_dir():
         raise RecordingError(f"cannot create {str(out_path)!r}: it is a directory")
+    if not os.access(parent, os.W_OK | os.X_OK) or (
+            out_path.exists() and not os.access(out_path, os.W_OK)):
+        raise RecordingError(f"cannot create {str(out_path)!r}: permission denied")
     return canonical
+
+
+@dataclass(frozen=True)
+class _Received:
+    """A sample as the subscriber callback queued it, with its receive times."""
+
+    sample: RawSample
+    log_ns: int  # wall clock, ns since the Unix epoch: the MCAP log_time
+    mono_s: float  # time.monotonic(): what the waits are measured on
+
+
+def _wait_first(fifo: queue.Queue[_Received], stop: threading.Event,
+                deadline: float | None) -> _Received | None:
+    """The first queued sample, or None when ``stop`` is set or ``deadline`` passes."""
+    while not stop.is_set():
+        left = 0.05 if deadline is None else min(0.05, deadline - time.monotonic())
+        try:
+            return fifo.get(timeout=max(left, 0.0))
+        except queue.Empty:
+            if deadline is not None and time.monotonic() >= deadline:
+                return None
+    return None
+
+
+def _undeclare_draining(subscriber: zenoh.Subscriber[None], token: zenoh.LivelinessToken,
+                        fifo: queue.Queue[_Received],
+                        take: Callable[[_Received], None]) -> None:
+    """Undeclare in a helper thread while this one keeps handing queued samples to
+    ``take``: a callback blocked on a full FIFO can then finish, and nothing it received
+    is lost."""
+    undeclared = threading.Event()
+
+    def undeclare() -> None:
+        subscriber.undeclare()
+        token.undeclare()
+        undeclared.set()
+
+    threading.Thread(target=undeclare, name="record-undeclare", daemon=True).start()
+    while True:
+        try:
+            item = fifo.get(timeout=0.05)
+        except queue.Empty:
+            if undeclared.is_set() and fifo.empty():
+                return
+            continue
+        take(item)
 
 
 def record(session: zenoh.Session, out_path: Path, *, key_expr: str = "gyro/**",
@@ -180,20 +266,30 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = "gyro/**",
            stop: threading.Event | None = None, queue_size: int = 100_000,
            chunk_size: int = 64 * 1024, compression: str = "zstd",
            flush_interval_s: float = 0.5, params_timeout_s: float = 1.0,
+           first_message_timeout_s: float | None = None,
            on_ready: Callable[[], None] | None = None,
+           on_first: Callable[[float], None] | None = None,
            node: str | None = None) -> RecordSummary:
     """Record every sample on ``key_expr`` into ``out_path`` until a stop condition.
+
+    The file is created when the first sample arrives; ``duration_s`` counts from that
+    sample's receive time.
 
     Parameters
     ----------
     session : zenoh.Session
         Open session (from :func:`gyro_ident.nodes.session.open_session`).
     out_path : Path
-        MCAP file to create (overwritten).
+        MCAP file to create (overwritten once the first sample arrives; left untouched
+        when none does).
     key_expr : str
         Key expression to subscribe to.
-    duration_s, count : float or int, optional
-        Stop after this many seconds / after this many samples written.
+    duration_s : float, optional
+        Record the samples received within this many seconds of the first one (receive
+        times, the MCAP ``log_time``); stop when that window has closed. Samples
+        received later are counted in ``after_window``, not written.
+    count : int, optional
+        Stop after this many samples written (later ones: ``beyond_count``).
     stop : threading.Event, optional
         Set it (e.g. from a signal handler) to stop cleanly.
     queue_size : int
@@ -202,49 +298,84 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = "gyro/**",
         See :class:`~gyro_ident.offline.recording.RecordingWriter`.
     params_timeout_s : float
         Timeout of each ``gyro/<id>/params`` query (0 disables the queries).
+    first_message_timeout_s : float or None
+        Give up when no sample arrived within this many seconds of subscribing (the
+        summary then has ``first_wait_s`` None and no file is written); None waits
+        without limit.
     on_ready : callable, optional
         Called once the subscriber is declared.
+    on_first : callable, optional
+        Called with the seconds from subscribing to the first sample, once the file is
+        created.
     node : str, optional
         Recorder name of the liveliness token ``gyro/recorder/<node>/alive`` held while
         recording (default ``rec-<pid>``).
+
+    Raises
+    ------
+    RecordingError
+        Bad options (:func:`check_options`) or an output file that cannot be created.
     """
-    canonical = check_options(out_path, key_expr, duration_s, count)
+    canonical = check_options(out_path, key_expr, duration_s, count, first_message_timeout_s)
     stop = stop or threading.Event()
-    fifo: queue.Queue[tuple[RawSample, int]] = queue.Queue(maxsize=queue_size)
+    fifo: queue.Queue[_Received] = queue.Queue(maxsize=queue_size)
     received = [0]
     lock = threading.Lock()
 
     def on_sample(sample: zenoh.Sample) -> None:
-        item = (sample_from_zenoh(sample), time.time_ns())
+        item = _Received(sample_from_zenoh(sample), time.time_ns(), time.monotonic())
         with lock:
             received[0] += 1
         fifo.put(item)  # blocks when full: back-pressure, never a drop
 
+    params = _ParamsFetcher(session, params_timeout_s)
+    subscriber = session.declare_subscriber(canonical, on_sample)
+    token = session.liveliness().declare_token(
+        node_alive_key("recorder", node or f"rec-{os.getpid()}"))
+    t_ready = time.monotonic()
+    if canonical.startswith("gyro/"):
+        params.ask("gyro/*/params")
+    if on_ready is not None:
+        on_ready()
+    first = _wait_first(fifo, stop, None if first_message_timeout_s is None
+                        else t_ready + first_message_timeout_s)
+    if first is None:
+        _undeclare_draining(subscriber, token, fifo, lambda _: None)
+        return RecordSummary(out_path, received[0], Counter(), Counter(), Counter(),
+                             stopped_by="signal" if stop.is_set()
+                             else "first-message-timeout")
     try:
         fh = out_path.open("wb")
     except OSError as err:
+        _undeclare_draining(subscriber, token, fifo, lambda _: None)
         raise RecordingError(f"cannot create {str(out_path)!r}: {err}") from err
-    t_start = time.monotonic()
-    params = _ParamsFetcher(session, params_timeout_s)
+    first_wait_s = first.mono_s - t_ready
     params_keys: list[str] = []
-    discarded = 0
+    late: Counter[str] = Counter()  # received, not written: "count", "window"
+    span = [first.log_ns, first.log_ns]  # earliest and latest receive time written
+    window_end_ns = (None if duration_s is None
+                     else first.log_ns + round(duration_s * 1e9))
+    deadline = None if duration_s is None else first.mono_s + duration_s
     with fh:
         writer = RecordingWriter(fh, chunk_size=chunk_size, compression=compression,
                                  flush_interval_s=flush_interval_s)
         writer.start(software_metadata(canonical))
-        subscriber = session.declare_subscriber(canonical, on_sample)
-        token = session.liveliness().declare_token(
-            node_alive_key("recorder", node or f"rec-{os.getpid()}"))
-        if canonical.startswith("gyro/"):
-            params.ask("gyro/*/params")
-        if on_ready is not None:
-            on_ready()
-        deadline = t_start + duration_s if duration_s is not None else None
+        if on_first is not None:
+            on_first(first_wait_s)
 
-        def write_one(item: tuple[RawSample, int]) -> None:
-            sample, log_ns = item
-            writer.write(sample, log_ns)
-            gyro_id = gyro_id_from_key(sample.key)
+        def done() -> bool:
+            return count is not None and writer.stats.total >= count
+
+        def take(item: _Received) -> None:
+            if window_end_ns is not None and item.log_ns > window_end_ns:
+                late["window"] += 1
+                return
+            if done():
+                late["count"] += 1
+                return
+            writer.write(item.sample, item.log_ns)
+            span[0], span[1] = min(span[0], item.log_ns), max(span[1], item.log_ns)
+            gyro_id = gyro_id_from_key(item.sample.key)
             if gyro_id is not None:
                 params.ask(params_key(gyro_id))
 
@@ -255,46 +386,35 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = "gyro/**",
                     params_keys.append(key)
                     writer.add_metadata(f"params {key}", params_metadata(key, enc, payload))
 
-        def done() -> bool:
-            return count is not None and writer.stats.total >= count
-
-        while not stop.is_set() and not done():
+        take(first)
+        stopped_by = "signal"
+        while True:
+            if stop.is_set():
+                break
+            if done():
+                stopped_by = "count"
+                break
             if deadline is not None and time.monotonic() >= deadline:
+                stopped_by = "duration"
                 break
             try:
-                write_one(fifo.get(timeout=0.05))
+                take(fifo.get(timeout=0.05))
             except queue.Empty:
                 pass
             drain_params()
             writer.maybe_flush()
-        # Undeclare in a helper thread while this one keeps draining: a callback blocked
-        # on a full FIFO can then finish, and nothing it received is lost.
-        undeclared = threading.Event()
-
-        def undeclare() -> None:
-            subscriber.undeclare()
-            token.undeclare()
-            undeclared.set()
-
-        threading.Thread(target=undeclare, name="record-undeclare", daemon=True).start()
-        while True:
-            try:
-                item = fifo.get(timeout=0.05)
-            except queue.Empty:
-                if undeclared.is_set() and fifo.empty():
-                    break
-                continue
-            if done():
-                discarded += 1  # beyond --count
-            else:
-                write_one(item)
+        _undeclare_draining(subscriber, token, fifo, take)
         params.join(min(params_timeout_s, 2.0))
         drain_params()
         stats = writer.stats
+        span_s = (span[1] - span[0]) * 1e-9
         writer.add_metadata("recording-stats", {
             "received": str(received[0]), "written": str(stats.total),
-            "discarded_after_count": str(discarded),
+            "beyond_count": str(late["count"]), "after_window": str(late["window"]),
+            "stopped_by": stopped_by,
+            "first_message_wait_s": f"{first_wait_s:.6f}", "span_s": f"{span_s:.9f}",
             **{f"count.{k}": str(v) for k, v in stats.raw.items()}})
         writer.finish()
     return RecordSummary(out_path, received[0], stats.raw, stats.json, stats.json_invalid,
-                         params_keys, time.monotonic() - t_start, discarded)
+                         params_keys, first_wait_s, span_s, late["count"], late["window"],
+                         stopped_by)

@@ -30,9 +30,13 @@ divided by 0.664.
 Bounds. When a region is missing the coefficient is not resolved by the data and the
 value given is an upper bound read at one end of the curve (``bound = "upper"``): N from
 the shortest τ (σ_A(τ_min)·√τ_min, e.g. a filtered output whose white region lies below
-the shortest τ computed), K from the longest τ, and B when the minimum sits at the
-longest τ (no floor reached: white noise only). An upper bound is never presented as a
-measurement: its interval is [0, value].
+the shortest τ computed), K from the longest τ, and B whenever the minimum is not inside
+the reliable τ range: at the longest τ (the curve still falls: white noise only, the
+floor lies beyond the run) or at the shortest τ (the curve rises from the start: a walk
+or drift, the floor lies below the shortest τ computed). Both ends bound B from above:
+independent noises add in variance, σ_A²(τ) = N²/τ + (0.664 B)² + K²τ/3 + …, so every
+point of the curve is at least 0.664 B and no Allan curve gives B a lower bound. An
+upper bound is never presented as a measurement: its interval is [0, value].
 
 Confidence intervals (68.3 %, i.e. ±1σ). σ_A(τ) has a chi-square distribution with edf
 degrees of freedom (Greenhall's edf for the noise type of the region: white FM α = 0
@@ -62,10 +66,12 @@ __all__ = [
     "DEG_H_SQRT_H",
     "DEG_SQRT_H",
     "FLICKER_FACTOR",
+    "NO_NOISE",
     "AllanError",
     "AllanFit",
     "Coefficient",
     "allan_fit",
+    "no_noise_json",
     "noise_json",
 ]
 
@@ -224,11 +230,15 @@ def allan_fit(rate: FloatArray, dt: float) -> AllanFit:
         value = float(adev[0] * math.sqrt(taus[0]))
         arw = Coefficient(value, 0.0, value, float(taus[0]), "upper",
                           "no -1/2 slope region: sigma_A(tau_min)*sqrt(tau_min)")
-    # B: the floor
+    # B: the floor, a measurement only when the minimum lies inside the reliable τ range
     b = float(adev[i_min]) / FLICKER_FACTOR
+    first = int(idx[reliable][0])
     if i_min == last:
         bias = Coefficient(b, 0.0, b, float(taus[i_min]), "upper",
-                           "no floor reached: minimum at the longest tau")
+                           "no floor reached: sigma_A still falls at the longest tau")
+    elif i_min == first:
+        bias = Coefficient(b, 0.0, b, float(taus[i_min]), "upper",
+                           "no floor reached: sigma_A rises from the shortest tau")
     else:
         lo, hi = interval(b, -1, i_min)
         bias = Coefficient(b, lo, hi, float(taus[i_min]), "measured",
@@ -258,19 +268,51 @@ def _coef_json(c: Coefficient, unit: str, scale: float | None, ds_unit: str) -> 
     return out
 
 
+#: (key, unit, datasheet scale, datasheet unit) of the three coefficients, rad/s and s.
+_PHYSICAL = (("arw", "rad/sqrt(s)", DEG_SQRT_H, "deg/sqrt(h)"),
+             ("bias_instability", "rad/s", DEG_H, "deg/h"),
+             ("rate_random_walk", "rad/s/sqrt(s)", DEG_H_SQRT_H, "deg/h/sqrt(h)"))
+#: The same, dimensionless (ωz, time in τ).
+_DIMENSIONLESS = (("arw", "omega_z*sqrt(tau)"), ("bias_instability", "omega_z"),
+                  ("rate_random_walk", "omega_z/sqrt(tau)"))
+
+
 def noise_json(fit: AllanFit, physical: bool) -> dict[str, Any]:
     """JSON-ready coefficients; in rad/s and °/h, °/√h, °/h/√h when ``physical``."""
+    coefs = {"arw": fit.arw, "bias_instability": fit.bias_instability,
+             "rate_random_walk": fit.rate_random_walk}
+    out: dict[str, Any]
     if physical:
-        return {
-            "arw": _coef_json(fit.arw, "rad/sqrt(s)", DEG_SQRT_H, "deg/sqrt(h)"),
-            "bias_instability": _coef_json(fit.bias_instability, "rad/s", DEG_H, "deg/h"),
-            "rate_random_walk": _coef_json(fit.rate_random_walk, "rad/s/sqrt(s)",
-                                           DEG_H_SQRT_H, "deg/h/sqrt(h)"),
-            "samples": fit.n_samples, "dt": fit.dt, "time_unit": "s",
-        }
-    return {
-        "arw": _coef_json(fit.arw, "omega_z*sqrt(tau)", None, ""),
-        "bias_instability": _coef_json(fit.bias_instability, "omega_z", None, ""),
-        "rate_random_walk": _coef_json(fit.rate_random_walk, "omega_z/sqrt(tau)", None, ""),
-        "samples": fit.n_samples, "dt": fit.dt, "time_unit": "tau",
-    }
+        out = {k: _coef_json(coefs[k], u, s, du) for k, u, s, du in _PHYSICAL}
+    else:
+        out = {k: _coef_json(coefs[k], u, None, "") for k, u in _DIMENSIONLESS}
+    out.update(samples=fit.n_samples, dt=fit.dt, time_unit="s" if physical else "tau")
+    return out
+
+
+#: ``bound`` of every coefficient of :func:`no_noise_json`.
+NO_NOISE = "no_noise"
+
+
+def no_noise_json(physical: bool, samples: int, dt: float, adev_max: float) -> dict[str, Any]:
+    """:func:`noise_json` of a sequence that carries no noise (a noise-free simulation).
+
+    Its Allan deviation is deterministic residue and float64 round-off, not noise: no
+    coefficient is given (value None, ``bound`` :data:`NO_NOISE`); ``adev_max`` (the
+    rate unit) states the largest σ_A of the residue (0 for a constant sequence).
+    """
+    def coef(unit: str, ds_unit: str | None) -> dict[str, Any]:
+        out: dict[str, Any] = {"value": None, "ci68": None, "unit": unit, "tau": None,
+                               "bound": NO_NOISE, "method": "no noise in this run"}
+        if ds_unit is not None:
+            out["datasheet"] = {"value": None, "ci68": None, "unit": ds_unit}
+        return out
+
+    out: dict[str, Any]
+    if physical:
+        out = {k: coef(u, du) for k, u, _, du in _PHYSICAL}
+    else:
+        out = {k: coef(u, None) for k, u in _DIMENSIONLESS}
+    out.update(samples=samples, dt=dt, time_unit="s" if physical else "tau",
+               adev_max=adev_max)
+    return out

@@ -49,9 +49,21 @@ Coriolis coupling is slow against the sense decay and the sense envelope follows
 rate as a driven first-order system; at rates of order (c2/2)·ω1 and above, the matched
 modes exchange energy at Ωz itself and a sinusoidal rate gives no linear response.
 
-Start-up. A run's estimates are analysed from ``settle_tc`` (default 20) time constants
+Start-up. A run's estimates are analysed from ``settle_tc`` time constants
 T = 2/min(c1, c2) (in τ; T/ω1 in s) on: the start-up transient of drive and sense decays
-as e^(−t/T), to e^(−20) ≈ 2e−9 of its initial value by then.
+as e^(−t/T), to e^(−settle_tc) of its initial value by then. The default is
+:data:`SETTLE_TC`; ``gyro-ident characterize --quick`` sets its own (the CLI's ``QUICK``).
+The datasheet states the number of its own run (``static.start_up_criterion``,
+``settings.settle_tc``).
+
+Bounds. A figure the tests do not resolve is given as a bound, never as a value:
+``bound`` is ``"measured"``, ``"upper"`` (the datasheet prints ≤) or ``"lower"`` (≥) for
+the full-scale range (no limit up to the search cap: lower), the −3 dB bandwidth (no
+crossing inside the probed frequencies: lower above, upper below) and the turn-on time
+(within 1 % from the first estimate: upper; still outside at the last: lower); the
+Allan coefficients carry theirs (:mod:`gyro_ident.offline.allan`). A run without noise
+(:func:`noise_sources` empty) gives no Allan coefficients: the static run's error is then
+deterministic residue and float64 round-off (:func:`gyro_ident.offline.allan.no_noise_json`).
 
 Units: rates rad/s and °/s or °/h; ARW °/√h; RRW °/h/√h; frequencies Hz; the
 dimensionless values (ωz = Ωz/ω1, σ2, time in τ) beside them in ``datasheet.json``.
@@ -73,13 +85,30 @@ from gyro_ident.errors import UsageError
 from gyro_ident.estimator.methods import DEFAULT_WINDOW_PERIODS
 from gyro_ident.estimator.pipeline import EstimatorConfig
 from gyro_ident.estimator.warnings import WarningConfig
-from gyro_ident.offline.allan import DEG_H, AllanFit, allan_fit, noise_json
+from gyro_ident.offline.allan import (
+    DEG_H,
+    AllanError,
+    AllanFit,
+    allan_fit,
+    no_noise_json,
+    noise_json,
+)
 from gyro_ident.offline.campaign import Run, RunResult, make_pool, run_all, submit
 from gyro_ident.params import GyroParams
 from sim_node.noise import NoiseConfig
 from sim_node.simulation import SimConfig, make_config
 
-__all__ = ["LIMIT_CODES", "CampaignConfig", "characterize"]
+__all__ = [
+    "LIMIT_CODES",
+    "NOISE_SOURCES",
+    "SETTLE_TC",
+    "CampaignConfig",
+    "characterize",
+    "drive_frequency_hz",
+    "missing_omega1_message",
+    "noise_sources",
+    "omega1_for_drive_hz",
+]
 
 log = logging.getLogger(__name__)
 
@@ -96,6 +125,40 @@ SMALL_SIGNAL = 0.2
 AMPLITUDE = 0.5
 DEG = 180.0 / math.pi
 Progress = Callable[[str], None]
+#: Start-up excluded from every run by default, in time constants T = 2/min(c1, c2)
+#: (e^(−20) ≈ 2e−9 of the start-up transient left).
+SETTLE_TC = 20.0
+#: NoiseConfig fields that put noise or drift on the signals (the others only shape them).
+NOISE_SOURCES = ("drive_noise_density", "sense_noise_density", "bias_instability",
+                 "rate_random_walk", "angle_random_walk", "adc_bits",
+                 "sigma2_drift_per_s", "sigma2_drift_per_tau")
+#: Drive frequency of the ω1 suggested when parameters have none, Hz.
+EXAMPLE_DRIVE_HZ = 1000.0
+
+
+def noise_sources(noise: NoiseConfig) -> list[str]:
+    """The :data:`NOISE_SOURCES` that are on in ``noise`` (empty: a noise-free run)."""
+    return [k for k in NOISE_SOURCES if getattr(noise, k) not in (None, 0, 0.0)]
+
+
+def drive_frequency_hz(params: GyroParams) -> float:
+    """Drive frequency p·ω1/(2π) in Hz (p = 1 + σ1); needs ``params.omega1_rad_s``."""
+    if params.omega1_rad_s is None:
+        raise UsageError(missing_omega1_message(params))
+    return params.p * params.omega1_rad_s / (2.0 * math.pi)
+
+
+def omega1_for_drive_hz(params: GyroParams, drive_hz: float) -> float:
+    """The ω1 (rad/s) at which ``params`` drive at ``drive_hz``: 2π·f/p."""
+    return 2.0 * math.pi * drive_hz / params.p
+
+
+def missing_omega1_message(params: GyroParams) -> str:
+    """What to pass when ``params`` carry no ``omega1_rad_s`` (a datasheet needs seconds)."""
+    w1 = omega1_for_drive_hz(params, EXAMPLE_DRIVE_HZ)
+    return (f"no omega1_rad_s in the parameters: pass --omega1 RAD_S, e.g. --omega1 {w1:.6g} "
+            f"for a {EXAMPLE_DRIVE_HZ / 1000:g} kHz drive (or set omega1_rad_s in a "
+            "parameter file): a datasheet needs physical units")
 
 
 class CampaignConfig(BaseModel):
@@ -113,7 +176,8 @@ class CampaignConfig(BaseModel):
                                   description="demodulation block, drive periods")
     static_s: float = Field(1800.0, gt=0.0, description="static (Allan) run length, s")
     static_rate: float = Field(0.0, description="input rate of the static run, rad/s")
-    settle_tc: float = Field(20.0, gt=0.0, description="start-up excluded, time constants")
+    settle_tc: float = Field(SETTLE_TC, gt=0.0,
+                             description="start-up excluded, time constants")
     measure_tc: float = Field(10.0, gt=0.0, description="averaging per rate point, T")
     rate_fractions: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 1.0)
     frequencies: int = Field(9, ge=2)
@@ -126,14 +190,17 @@ class CampaignConfig(BaseModel):
     @property
     def omega1(self) -> float:
         """ω1, rad/s."""
-        assert self.params.omega1_rad_s is not None
+        if self.params.omega1_rad_s is None:
+            raise UsageError(missing_omega1_message(self.params))
         return self.params.omega1_rad_s
 
     @property
     def tc_s(self) -> float:
         """Start-up time constant T = 2/min(c1, c2) in seconds."""
-        c = min(self.params.c1, self.params.c2)
-        return 2.0 / c / self.omega1
+        tc = self.params.startup_time_constant_tau
+        if tc is None:
+            raise UsageError("characterize needs c1 > 0 and c2 > 0 (a damped device)")
+        return tc / self.omega1
 
     @property
     def sense_tc_s(self) -> float:
@@ -287,10 +354,29 @@ def static_run(cfg: CampaignConfig) -> Run:
                cfg.settle_s + cfg.static_s, cfg.settle_s)
 
 
-def static_result(r: RunResult, cfg: CampaignConfig) -> tuple[dict[str, Any], AllanFit]:
-    """Bias and the Allan coefficients of the static run's error."""
+def static_result(r: RunResult, cfg: CampaignConfig
+                  ) -> tuple[dict[str, Any], AllanFit | None]:
+    """Bias and the Allan coefficients of the static run's error.
+
+    Without noise (:func:`noise_sources` empty) no coefficient is given: the Allan
+    deviation of the error is deterministic residue and float64 round-off, stated as
+    ``noise.adev_max`` (:func:`~gyro_ident.offline.allan.no_noise_json`); the fit is
+    None when the error is constant.
+    """
     err = r.y - r.truth
-    fit = allan_fit(err, cfg.output_interval_s())
+    dt = cfg.output_interval_s()
+    sources = noise_sources(cfg.noise)
+    fit: AllanFit | None
+    if sources:
+        fit = allan_fit(err, dt)
+        noise = noise_json(fit, physical=True)
+    else:
+        try:
+            fit = allan_fit(err, dt)
+        except AllanError:  # a constant error: nothing to plot
+            fit = None
+        noise = no_noise_json(True, int(err.size), dt,
+                              float(np.max(fit.adev)) if fit is not None else 0.0)
     warn = Counter(c for cs in r.codes for c in cs)
     return {
         "duration_s": cfg.static_s, "excluded_s": cfg.settle_s,
@@ -299,7 +385,8 @@ def static_result(r: RunResult, cfg: CampaignConfig) -> tuple[dict[str, Any], Al
                               f"({cfg.settle_s:.4g} s) excluded",
         "estimates": int(err.size),
         "bias_rad_s": float(err.mean()), "bias_deg_h": float(err.mean()) * DEG_H,
-        "noise": noise_json(fit, physical=True),
+        "noise_sources": sources,
+        "noise": noise,
         "warnings": dict(sorted(warn.items())),
     }, fit
 
@@ -429,12 +516,21 @@ def turn_on_run(cfg: CampaignConfig, fs_rad_s: float) -> Run:
 
 
 def turn_on_result(r: RunResult, cfg: CampaignConfig) -> dict[str, Any]:
-    """Time after which the estimate stays within 1 % of its settled value."""
+    """Time after which the estimate stays within 1 % of its settled value.
+
+    ``bound``: ``"measured"`` (the first estimate of the final stretch within 1 %),
+    ``"upper"`` (within 1 % from the first estimate on: at most its time) or ``"lower"``
+    (still outside at the last estimate: at least its time).
+    """
     final = float(np.mean(r.y[r.t >= cfg.settle_s]))
     out = np.flatnonzero(np.abs(r.y - final) > 0.01 * abs(final))
-    t_on = float(r.t[out[-1] + 1]) if out.size and out[-1] + 1 < r.t.size else (
-        float(r.t[0]) if not out.size else math.nan)
-    return {"time_s": t_on, "over_sense_tc": t_on / cfg.sense_tc_s,
+    if not out.size:
+        t_on, bound = float(r.t[0]), "upper"
+    elif out[-1] + 1 == r.t.size:
+        t_on, bound = float(r.t[-1]), "lower"
+    else:
+        t_on, bound = float(r.t[out[-1] + 1]), "measured"
+    return {"time_s": t_on, "bound": bound, "over_sense_tc": t_on / cfg.sense_tc_s,
             "settled_rad_s": final, "resolution_s": cfg.output_interval_s(),
             "criterion": "stays within 1 % of the mean after the start-up exclusion"}
 
@@ -446,12 +542,14 @@ def characterize(cfg: CampaignConfig, workers: int = 2, progress: Progress | Non
                  ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Run the whole campaign; return (datasheet dict, arrays for the figures).
 
+    The arrays: ``"allan"``, the static run's :class:`~gyro_ident.offline.allan.AllanFit`
+    (None when a noise-free run's error is constant), ``"turn_on"``, that run's result.
+
     ``progress(name)`` is called after each run, ``on_stage(stage, runs)`` when a stage
     with a known number of runs starts (for a progress bar).
     """
     if cfg.params.omega1_rad_s is None:
-        raise UsageError("characterize needs physical units: give the parameters an "
-                         "omega1_rad_s (e.g. --omega1 6283.19 for a 1 kHz drive)")
+        raise UsageError(missing_omega1_message(cfg.params))
     cfg.estimator()  # validate the readout settings before any run
     pool = make_pool(workers)
     try:
@@ -483,8 +581,8 @@ def characterize(cfg: CampaignConfig, workers: int = 2, progress: Progress | Non
                     "output_interval_s": cfg.output_interval_s()},
         "noise": cfg.noise.model_dump(),
         "settings": {"samples_per_period": cfg.samples_per_period,
-                     "sample_rate_hz": cfg.samples_per_period * cfg.params.p * cfg.omega1
-                     / (2 * math.pi),
+                     "sample_rate_hz": cfg.samples_per_period
+                     * drive_frequency_hz(cfg.params),
                      "settle_tc": cfg.settle_tc, "time_constant_s": cfg.tc_s,
                      "seed": cfg.seed},
         "full_scale": fs,

@@ -26,6 +26,7 @@ import io
 import itertools
 import logging
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -185,8 +186,8 @@ def read_signal_csv(path: Path) -> SignalTable:
     Raises
     ------
     UsageError
-        Unreadable file, wrong header, a bad cell (naming line and column), fewer than
-        two rows, or irregular sampling (see :func:`fit_grid`).
+        Unreadable or empty file, wrong header, a bad cell (naming line and column),
+        fewer than two rows, or irregular sampling (see :func:`fit_grid`).
     """
     try:
         data = path.read_bytes()
@@ -194,6 +195,9 @@ def read_signal_csv(path: Path) -> SignalTable:
         raise UsageError(f"cannot read {path}: {err.strerror}") from None
     if data.startswith(b"\xef\xbb\xbf"):
         data = data[3:]
+    if not data.strip():
+        raise UsageError(f"{path}: empty file, not a CSV (expected a header 'tau,phi,theta' "
+                         "or 't,phi,theta' and sample rows)")
     if b"\x00" in data[:65536]:
         raise UsageError(f"{path}: binary data, not a CSV (expected a header 'tau,phi,theta' "
                          "or 't,phi,theta'; an MCAP recording starts with its magic bytes)")
@@ -217,20 +221,31 @@ def read_signal_csv(path: Path) -> SignalTable:
         if not complete:
             body = body[:cut]
             dropped = True
-            log.warning("%s: incomplete last line dropped (file not terminated)", path)
+    if not body.strip():  # numpy's loadtxt would warn "input contained no data"
+        raise UsageError(f"{path}: no sample rows after the header"
+                         + (" (only an incomplete last line)" if dropped else "")
+                         + "; need at least two")
     try:
-        arr = np.loadtxt(io.BytesIO(body), delimiter=",", dtype=np.float64, ndmin=2,
-                         encoding="utf-8")
+        with warnings.catch_warnings():  # rows that are all comments: counted below
+            warnings.filterwarnings("ignore", "loadtxt: input contained no data",
+                                    UserWarning)
+            arr = np.loadtxt(io.BytesIO(body), delimiter=",", dtype=np.float64, ndmin=2,
+                             encoding="utf-8")
     except ValueError:
         raise _slow_scan(path, data.decode("utf-8", "replace"), header) from None
     if arr.shape[0] and arr.shape[1] != 3:
         raise _slow_scan(path, data.decode("utf-8", "replace"), header)
     if arr.shape[0] < 2:
-        raise UsageError(f"{path}: need at least two sample rows")
+        rows = arr.shape[0]
+        raise UsageError(f"{path}: {rows} sample row{'' if rows == 1 else 's'}"
+                         + (" (and an incomplete last line)" if dropped else "")
+                         + "; need at least two")
     if not np.isfinite(arr).all():
         raise _slow_scan(path, data.decode("utf-8", "replace"), header)
     t = arr[:, 0]
     dt, segments, resid = fit_grid(t, where=str(path))
+    if dropped:
+        log.warning("%s: incomplete last line dropped (file not terminated)", path)
     return SignalTable(time_unit=unit, dt=dt, segments=segments, max_residual_samples=resid,
                         phi=np.ascontiguousarray(arr[:, 1]),
                         theta=np.ascontiguousarray(arr[:, 2]), dropped_partial_line=dropped)

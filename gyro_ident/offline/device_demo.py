@@ -8,8 +8,8 @@ mode by 2e−4. ``g2`` carries a sense pilot tone at p + 3 c2, ``g3`` does not; 
 estimator learns both devices from their simulators' ParamsMessage (the tone and θ1
 included), so ``g2`` is estimated with the pilot stage and ``g3`` with the nominal
 parameters. :func:`device_summary` compares them over the ramp against the truth;
-:func:`plot_device_errors` draws the rate error of both with their published 3 std, and
-the pilot's Q against the truth.
+:func:`plot_device_errors` draws the rate error of each, with its published ±3 std, on
+a scale of its own, their warnings, and the published Q of both against the truth.
 
 Symbols
 -------
@@ -27,19 +27,33 @@ import json
 import math
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from gyro_ident.offline.scenario import DemoScenario, Trace, save_figure
+from gyro_ident.offline.scenario import (
+    DemoScenario,
+    Trace,
+    error_panel,
+    save_figure,
+    shade_spans,
+    warning_lane,
+    warning_rows,
+)
 from gyro_ident.params import GyroParams
 
-__all__ = ["NOMINAL_GYRO", "PILOT_GYRO", "DeviceErrorDemo", "device_summary",
-           "format_device_summary", "plot_device_errors"]
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+__all__ = ["DEVICE_PANELS", "NOMINAL_GYRO", "PILOT_GYRO", "DeviceErrorDemo", "device_errors_figure",
+           "device_summary", "format_device_summary", "plot_device_errors"]
 
 #: The gyro with the pilot tone and the one without.
 PILOT_GYRO, NOMINAL_GYRO = "g2", "g3"
+
+#: Labels (``Axes.get_label()``) of the panels of :func:`device_errors_figure`, top to bottom.
+DEVICE_PANELS = (f"error {PILOT_GYRO}", f"error {NOMINAL_GYRO}", "warnings", "q")
 
 
 class DeviceErrorDemo(BaseModel):
@@ -176,47 +190,70 @@ def format_device_summary(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def plot_device_errors(sc: DemoScenario, dd: DeviceErrorDemo, traces: dict[str, Trace],
-                       path: Path) -> Path:
-    """The relative rate error of both gyros with their published ±3 std; below, the
-    published Q against the truth."""
+def device_errors_figure(sc: DemoScenario, dd: DeviceErrorDemo, traces: dict[str, Trace]
+                         ) -> Figure:
+    """The device-error gyros' figure, the temperature ramp shaded; the panels carry the
+    labels of :data:`DEVICE_PANELS` (``Axes.get_label()``), top to bottom:
+
+    * ``error g2``, ``error g3``: the rate error of each gyro, estimate − truth in % of the
+      true rate, with its ±3 published std band around zero in the same unit, each on its
+      own scale (:func:`~gyro_ident.offline.scenario.error_panel`, chosen over the window
+      :func:`device_summary` compares);
+    * ``warnings``: one row per gyro and warning code
+      (:func:`~gyro_ident.offline.scenario.warning_lane`);
+    * ``q``: the published Q of both gyros against the truth.
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(10, 6.5))
+    gyros = ((PILOT_GYRO, "with pilot tone", "C1"), (NOMINAL_GYRO, "nominal parameters", "C0"))
+    rates = {gid: sorted(traces.get(gid, Trace()).rates, key=lambda m: m.t)
+             for gid, _, _ in gyros}
+    rows = warning_rows([(f"{gid}: ", rates[gid]) for gid, _, _ in gyros])
+    lane = max(0.7, 0.25 * len(rows))
+    fig = Figure(figsize=(10, 8.0 + lane))
     FigureCanvasAgg(fig)
-    ax, ax2 = fig.subplots(2, 1, sharex=True, height_ratios=(3, 1.5))
+    axes = fig.subplots(4, 1, sharex=True, height_ratios=(2.0, 2.0, lane, 1.5))
+    for axis, name in zip(axes, DEVICE_PANELS, strict=True):
+        axis.set_label(name)
     a, b = dd.ramp_s(sc)
-    for axis in (ax, ax2):
-        axis.axvspan(a, b, color="C3", alpha=0.06, lw=0)
-    ax.text((a + b) / 2, 1.01, "temperature ramp (40 K)", ha="center", va="bottom",
-            transform=ax.get_xaxis_transform())
-    top = 0.0
-    for j, (gid, label) in enumerate(((NOMINAL_GYRO, "nominal parameters"),
-                                      (PILOT_GYRO, "with pilot tone"))):
+    t_from = a + dd.settle_blocks * dd.block_s(sc)
+    shade_spans(axes, [(a, b)], ["temperature ramp (40 K)"], ["C3"])
+    ax_q = axes[3]
+    q_true_drawn = False
+    for axis, (gid, label, colour) in zip(axes[:2], gyros, strict=True):
         s = _series(traces.get(gid, Trace()), sc.omega1_rad_s)
+        axis.text(0.005, 0.96, f"{gid}: {label}", transform=axis.transAxes, ha="left",
+                  va="top", fontsize=9, bbox=dict(facecolor="white", alpha=0.8, lw=0))
         if not s["t"].size:
+            axis.set_ylabel("Ωz error [% of the rate]")
+            axis.text(0.5, 0.5, "no estimates", transform=axis.transAxes, ha="center",
+                      va="center", color="0.4")
             continue
         rel = 100.0 * (s["est"] - s["truth"]) / np.abs(s["truth"])
         band = 300.0 * s["std"] / np.abs(s["truth"])
-        ax.fill_between(s["t"], rel - band, rel + band, color=f"C{j}", alpha=0.2, lw=0)
-        ax.plot(s["t"], rel, f"C{j}", lw=1.0, label=f"{gid}: {label} (±3 std shaded)")
-        late = s["t"] > a + dd.settle_blocks * dd.block_s(sc)
-        if late.any():
-            top = max(top, float(np.nanpercentile(np.abs(rel[late]), 99)))
-        if gid == PILOT_GYRO:
-            ax2.plot(s["t"], s["q_true"], "k--", lw=1, label="Q true")
-            ax2.plot(s["t"], s["q"], f"C{j}", lw=1, label=f"{gid}: Q from the pilot")
-    if top > 0:
-        ax.set_ylim(-1.5 * top, 1.5 * top)
-    ax.axhline(0.0, color="k", lw=0.6)
-    ax.set_ylabel("ωz error [% of the rate]")
-    ax.set_title("gyro-ident demo: quadrature, PLL/AGC, Brownian noise and a temperature "
-                 "ramp", pad=18)
-    ax.legend(loc="lower left", fontsize=8)
-    ax.grid(alpha=0.3)
-    ax2.set_ylabel("Q")
-    ax2.set_xlabel("t [s]")
-    ax2.legend(loc="upper left", fontsize=8)
-    ax2.grid(alpha=0.3)
-    return save_figure(fig, path)
+        error_panel(axis, s["t"], rel, band, "% of the rate", colour=colour,
+                    scale_from=(s["t"] >= t_from) & (s["t"] <= b))
+        axis.axvline(t_from, color="0.3", ls=":", lw=1, label="compared from")
+        axis.legend(loc="lower left", fontsize=8, ncol=3)
+        axis.grid(alpha=0.3)
+        if not q_true_drawn:
+            ax_q.plot(s["t"], s["q_true"], "k--", lw=1, label="Q true")
+            q_true_drawn = True
+        how = "from the pilot" if gid == PILOT_GYRO else "assumed from the parameters"
+        ax_q.plot(s["t"], s["q"], colour, lw=1, label=f"{gid}: Q {how}")
+    axes[0].set_title("gyro-ident demo: quadrature, PLL/AGC, Brownian noise and a "
+                      "temperature ramp", pad=18)
+    warning_lane(axes[2], rows)
+    ax_q.set_ylabel("Q [dimensionless]")
+    ax_q.set_xlabel("t [s]")
+    if ax_q.get_lines():
+        ax_q.legend(loc="upper left", fontsize=8)
+    ax_q.grid(alpha=0.3)
+    return fig
+
+
+def plot_device_errors(sc: DemoScenario, dd: DeviceErrorDemo, traces: dict[str, Trace],
+                       path: Path) -> Path:
+    """Write :func:`device_errors_figure` to ``path`` (PNG)."""
+    return save_figure(device_errors_figure(sc, dd, traces), path)

@@ -24,14 +24,18 @@ Allan analysis (:mod:`gyro_ident.offline.allan`, one module for ``report`` and
 recorded (the sensor's noise, whatever the input did), else the estimate itself. From it
 are removed, in this order:
 
-1. the start-up: when the recording holds the device's parameters (``params`` metadata of
-   a simulator), the estimates before ``STARTUP_TC`` = 20 time constants 2/min(c1, c2)
-   after the first truth sample (or the first estimate): the transient of drive and sense
-   has decayed to e^(−20) of its initial size by then; ``--skip`` removes more;
+1. the start-up, by the device's own time, never by where the recording happens to
+   begin (:func:`startup_end`): with the simulator's truth recorded, whose ``t`` is the
+   time since the simulation started, the estimates at t < ``STARTUP_TC`` = 20 time
+   constants 2/min(c1, c2) of the recorded device parameters (``params`` metadata): the
+   transient of drive and sense has decayed to e^(−20) of its initial size by then, and
+   a recording begun later than that loses nothing; without truth (or without the
+   parameters) the estimates the estimator itself flags ``settling`` at the beginning of
+   the series, up to the first one without the flag. ``--skip`` removes more;
 2. everything outside the user's ``--segment t0:t1``, or else outside the longest
    stationary stretch found by :func:`gyro_ident.offline.segments.stationary_segment`
-   (steps, transients settling after them; without recorded parameters this is also what
-   removes a visible start-up transient).
+   (steps, transients settling after them; also a visible start-up transient that no
+   rule above removed).
 
 A note says when the input was not stationary (changes found, a trend left). Units: rates
 in rad/s and °/h, N in rad/√s and °/√h, K in rad/s/√s and °/h/√h when ω1 is known;
@@ -63,6 +67,7 @@ from gyro_ident.offline.allan import (
     DEG_H,
     DEG_SQRT_H,
     FLICKER_FACTOR,
+    MIN_EDF,
     AllanError,
     AllanFit,
     allan_fit,
@@ -72,15 +77,19 @@ from gyro_ident.offline.recording import KIND_PUT, iter_recorded_samples
 from gyro_ident.offline.segments import stationary_segment
 from gyro_ident.params import GyroParams
 from gyro_ident.protocol.messages import RateMessage, TruthMessage
+from gyro_ident.validation import did_you_mean
 
 __all__ = [
     "AllanSelection",
     "GyroReport",
     "GyroSeries",
     "ReportError",
+    "StartUp",
     "analyse",
+    "format_summary",
     "load_series",
     "skip_start",
+    "startup_end",
     "write_figures",
     "write_report",
 ]
@@ -231,6 +240,41 @@ def _series(gid: str, col: _Collect) -> GyroSeries:
         truth_omega=np.array(tv, dtype=float), truth_end=truth_end, bad_messages=col.bad)
 
 
+#: :attr:`StartUp.rule` values.
+STARTUP_DEVICE_TIME = "device_time"
+STARTUP_SETTLING_FLAG = "settling_flag"
+
+
+@dataclass(frozen=True)
+class StartUp:
+    """The start-up transient the Allan analysis of one gyro leaves out, and why.
+
+    Attributes
+    ----------
+    rule : str
+        :data:`STARTUP_DEVICE_TIME` (the simulator's truth: time since the simulation
+        started) or :data:`STARTUP_SETTLING_FLAG` (the estimator's ``settling`` warning).
+    until : float or None
+        Estimates at t < ``until`` are excluded (time unit of the series); None: none.
+    excluded : int
+        Estimates of the recording that this excludes.
+    criterion : str
+        The rule and its numbers, in words.
+    """
+
+    rule: str
+    until: float | None
+    excluded: int
+    criterion: str
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready (``excluded_until`` null when nothing, or everything, is excluded:
+        ``excluded_estimates`` tells which)."""
+        until = self.until if self.until is None or math.isfinite(self.until) else None
+        return {"rule": self.rule, "excluded_until": until,
+                "excluded_estimates": self.excluded, "criterion": self.criterion}
+
+
 @dataclass(frozen=True)
 class AllanSelection:
     """What the Allan analysis of one gyro used, and why."""
@@ -238,8 +282,6 @@ class AllanSelection:
     source: str  # "error" (estimate − truth) or "estimate"
     t_start: float
     t_stop: float
-    startup_until: float | None
-    startup_criterion: str
     segment_from: str  # "whole", "auto" or "user"
     stationary: bool
     note: str | None
@@ -247,8 +289,7 @@ class AllanSelection:
     def summary(self) -> dict[str, Any]:
         """JSON-ready."""
         return {"source": self.source, "segment": [self.t_start, self.t_stop],
-                "segment_from": self.segment_from, "startup_excluded_until": self.startup_until,
-                "startup_criterion": self.startup_criterion, "stationary": self.stationary,
+                "segment_from": self.segment_from, "stationary": self.stationary,
                 "note": self.note}
 
 
@@ -261,6 +302,7 @@ class GyroReport:
     dt: float
     lost_estimates: int
     allan: AllanFit | None
+    startup: StartUp
     allan_note: str | None = None
     selection: AllanSelection | None = None
 
@@ -294,8 +336,11 @@ class GyroReport:
             "bias_instability_deg_h": (_num(a.bias_instability.value * DEG_H)
                                        if a and s.physical else None),
             "bias_instability_tau": _num(a.bias_instability.tau) if a else None,
-            "bias_instability_at_largest_tau": (a.bias_instability.bound == "upper"
-                                                if a else None),
+            "bias_instability_at_largest_tau": (
+                a.bias_instability.bound == "upper"
+                and a.bias_instability.tau >= float(a.taus[a.edf >= MIN_EDF][-1])
+                if a else None),
+            "startup": self.startup.summary(),
             "allan": self._allan_summary(),
             "allan_note": self.allan_note,
             "warnings": dict(sorted(s.warnings.items())),
@@ -325,35 +370,65 @@ def _num(x: Any) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def startup_end(series: GyroSeries, params: GyroParams | None) -> tuple[float | None, str]:
-    """End of the start-up transient (time unit of the series) and the criterion used."""
-    if params is None or min(params.c1, params.c2) <= 0:
-        return None, ("no device parameters recorded: no fixed start-up exclusion (a "
-                      "visible transient is left out as a non-stationary stretch)")
-    tc_tau = 2.0 / min(params.c1, params.c2)
+def startup_time_constant(params: GyroParams, time_unit: str) -> float | None:
+    """2/min(c1, c2) in the time unit ``"s"`` or ``"tau"``; None when it is not defined
+    (a damping ≤ 0, or seconds without ω1)."""
+    tc = params.startup_time_constant_tau
+    if tc is None or time_unit == "tau":
+        return tc
     w1 = params.omega1_rad_s
-    if series.time_unit == "s":
-        if w1 is None:
-            return None, "device parameters without omega1_rad_s: no fixed exclusion"
-        tc = tc_tau / w1
-    else:
-        tc = tc_tau
-    t0 = float(series.truth_t[0]) if series.truth_t.size else float(series.t[0])
-    return t0 + STARTUP_TC * tc, (f"{STARTUP_TC:g} time constants 2/min(c1, c2) = "
-                                  f"{STARTUP_TC * tc:.4g} {series.time_unit} after the "
-                                  f"first sample")
+    return None if w1 is None else tc / w1
 
 
-def _select(series: GyroSeries, err: FloatArray, params: GyroParams | None,
+def startup_end(series: GyroSeries, params: GyroParams | None) -> StartUp:
+    """The start-up of ``series`` by the device's own time, not by the recording's.
+
+    With the simulator's truth recorded, its ``t`` is the time since the simulation
+    started (t = 0 at the start): the start-up is t < ``STARTUP_TC`` time constants
+    2/min(c1, c2) of the recorded device parameters, however late the recording began.
+    Otherwise (no truth, or no usable parameters) the estimator says it: the start-up
+    is the run of estimates carrying the ``settling`` warning at the beginning of the
+    series, up to the first estimate without it.
+    """
+    unit = series.time_unit
+    t = series.t
+    tc = None if params is None else startup_time_constant(params, unit)
+    why_not = ("" if series.truth_t.size and tc is not None else
+               "no simulator truth recorded" if not series.truth_t.size else
+               "simulator truth recorded but no device parameters to give its time "
+               "constant" if params is None else
+               "simulator truth recorded but the device parameters give no time constant")
+    if not why_not:
+        assert tc is not None
+        until = STARTUP_TC * tc
+        excluded = int(np.count_nonzero(t < until))
+        return StartUp(STARTUP_DEVICE_TIME, until, excluded, (
+            f"device time of the simulator truth (t = 0 at the simulation start): "
+            f"t < {STARTUP_TC:g} time constants 2/min(c1, c2) = {until:.4g} {unit}; the "
+            f"recorded estimates begin at t = {t[0]:.6g} {unit}: {excluded} of {t.size} "
+            "excluded"))
+    settling = np.isin(t, series.warning_t.get("settling", []))
+    first_settled = int(np.argmin(settling)) if not settling.all() else t.size
+    if first_settled == 0:
+        return StartUp(STARTUP_SETTLING_FLAG, None, 0, (
+            f"{why_not}: the estimator's settling flag; the first estimate does not "
+            "carry it: none excluded"))
+    until = float(t[first_settled]) if first_settled < t.size else math.inf
+    return StartUp(STARTUP_SETTLING_FLAG, until, first_settled, (
+        f"{why_not}: the estimator's settling flag; the first {first_settled} of {t.size} "
+        "estimates carry it: excluded" + (f" (t < {until:.6g} {unit})"
+                                          if first_settled < t.size else "")))
+
+
+def _select(series: GyroSeries, err: FloatArray, start: StartUp,
             segment: tuple[float, float] | None) -> tuple[FloatArray, AllanSelection]:
     """The sequence the Allan analysis uses (see the module docstring)."""
     has_truth = bool(np.isfinite(err).any())
     y = err if has_truth else series.omega
     t = series.t
     ok = np.isfinite(y)
-    until, criterion = startup_end(series, params)
-    if until is not None:
-        ok &= t >= until
+    if start.until is not None:
+        ok &= t >= start.until
     if segment is not None:
         ok &= (t >= segment[0]) & (t <= segment[1])
         idx = np.flatnonzero(ok)
@@ -365,12 +440,11 @@ def _select(series: GyroSeries, err: FloatArray, params: GyroParams | None,
         note = None if seg.stationary else (
             "the --segment given is not stationary (" + _why(seg, t[idx], series) + ")")
         return sel, AllanSelection("error" if has_truth else "estimate", float(t[idx[0]]),
-                                   float(t[idx[-1]]), until, criterion, "user",
-                                   seg.stationary, note)
+                                   float(t[idx[-1]]), "user", seg.stationary, note)
     idx = np.flatnonzero(ok)
     if idx.size == 0:
         raise ReportError(f"gyro {series.gyro_id}: no estimate after the start-up "
-                          f"({criterion})")
+                          f"({start.criterion})")
     seg = stationary_segment(y[idx])
     part = idx[seg.start:seg.stop]
     note = None
@@ -379,7 +453,7 @@ def _select(series: GyroSeries, err: FloatArray, params: GyroParams | None,
                 f"on the longest stationary stretch t = {t[part[0]]:.6g} … {t[part[-1]]:.6g} "
                 f"{series.time_unit}")
     return y[part], AllanSelection("error" if has_truth else "estimate",
-                                   float(t[part[0]]), float(t[part[-1]]), until, criterion,
+                                   float(t[part[0]]), float(t[part[-1]]),
                                    "whole" if part.size == idx.size else "auto",
                                    seg.stationary, note)
 
@@ -408,8 +482,9 @@ def analyse(series: GyroSeries, params: GyroParams | None = None,
     result: AllanFit | None = None
     note: str | None = None
     sel: AllanSelection | None = None
+    start = startup_end(series, params)
     try:
-        y, sel = _select(series, err, params, segment)
+        y, sel = _select(series, err, start, segment)
         note = sel.note
         result = allan_fit(y, dt)
         if lost:
@@ -420,7 +495,7 @@ def analyse(series: GyroSeries, params: GyroParams | None = None,
             raise
         note = str(e)
     return GyroReport(series=series, error=err, dt=dt, lost_estimates=lost, allan=result,
-                      allan_note=note, selection=sel)
+                      startup=start, allan_note=note, selection=sel)
 
 
 def write_figures(rep: GyroReport, out: Path) -> list[Path]:
@@ -542,8 +617,9 @@ def write_report(path: str | Path, out: str | Path, *, gyros: Iterable[str] | No
     wanted = list(gyros) if gyros else list(series)
     missing = [g for g in wanted if g not in series]
     if missing:
+        hint = did_you_mean(missing[0], series, list_known=False)
         raise ReportError(f"{path}: no rate messages for gyro(s) {', '.join(missing)} "
-                          f"(recorded: {', '.join(series)})")
+                          f"(recorded: {', '.join(series)})" + (f"; {hint}" if hint else ""))
     target = Path(out)
     target.mkdir(parents=True, exist_ok=True)
     per_gyro: dict[str, Any] = {}
@@ -564,27 +640,65 @@ def write_report(path: str | Path, out: str | Path, *, gyros: Iterable[str] | No
     return summary
 
 
+def table_units(physical: bool, time_unit: str) -> dict[str, str]:
+    """Unit labels of :func:`format_summary`'s columns for one rate and time unit."""
+    rate = "rad/s" if physical else "ωz"
+    tu = "τ" if time_unit == "tau" else time_unit
+    return {"rate": rate, "arw": "rad/√s" if physical and tu == "s" else f"{rate}·√{tu}",
+            "arw_ds": "°/√h", "bias_ds": "°/h"}
+
+
 def format_summary(summary: Mapping[str, Any]) -> str:
-    """A short human-readable table of :func:`write_report`'s summary (rates in the
-    recording's unit; ARW in °/√h and bias instability in °/h when ω1 is known; "≤" marks
-    an upper bound) followed by each gyro's Allan note."""
-    lines = [f"{'gyro':<8} {'count':>6} {'rms err':>10} {'mean err':>10} {'ARW':>10} "
-             f"{'°/√h':>9} {'bias inst':>10} {'°/h':>9} {'lost':>5}  warnings"]
+    """A short human-readable table of :func:`write_report`'s summary, each column header
+    naming its unit (rates in the recording's unit; ARW also in °/√h and bias instability
+    in °/h when ω1 is known; "≤" marks an upper bound; one table per rate and time unit),
+    followed by each gyro's start-up rule and Allan note."""
+    groups: dict[tuple[bool, str], list[tuple[str, Mapping[str, Any]]]] = {}
+    for gid, s in summary["gyros"].items():
+        key = (s["rate_unit"] == "rad/s", str(s["time_unit"]))
+        groups.setdefault(key, []).append((gid, s))
+    blocks = [_table(table_units(*key), rows) for key, rows in groups.items()]
     notes = []
     for gid, s in summary["gyros"].items():
-        def f(v: Any, width: int = 10, bound: bool = False) -> str:
-            if not isinstance(v, float):
-                return f"{'-':>{width}}"
-            return f"{('≤' if bound else '') + format(v, '.3g'):>{width}}"
+        start = s.get("startup")
+        if start:
+            notes.append(f"{gid}: start-up ({start['rule']}): {start['criterion']}")
+        if s.get("allan_note"):
+            notes.append(f"{gid}: {s['allan_note']}")
+    return "\n\n".join(blocks) + ("\n" + "\n".join(notes) if notes else "")
+
+
+def _table(units: Mapping[str, str], rows: list[tuple[str, Mapping[str, Any]]]) -> str:
+    """One block of :func:`format_summary`: two header lines (name, [unit]) and a row per
+    gyro."""
+    def num(v: Any, bound: bool = False) -> str:
+        if not isinstance(v, float):
+            return "-"
+        return ("≤" if bound else "") + format(v, ".3g")
+
+    names = ["gyro", "count", "rms err", "mean err", "ARW", "ARW", "bias inst", "bias inst",
+             "lost", "warnings"]
+    unit_row = ["", "[estimates]", f"[{units['rate']}]", f"[{units['rate']}]",
+                f"[{units['arw']}]", f"[{units['arw_ds']}]", f"[{units['rate']}]",
+                f"[{units['bias_ds']}]", "[estimates]", "[estimates per code]"]
+    body = []
+    for gid, s in rows:
         a = s.get("allan") or {}
         arw_b = (a.get("arw") or {}).get("bound") == "upper"
         bi_b = (a.get("bias_instability") or {}).get("bound") == "upper"
         warn = ", ".join(f"{k}×{v}" for k, v in s["warnings"].items()) or "-"
-        lines.append(f"{gid:<8} {s['count']:>6d} {f(s['rms_error'])} {f(s['mean_error'])} "
-                     f"{f(s['arw'], bound=arw_b)} {f(s.get('arw_deg_sqrt_h'), 9, arw_b)} "
-                     f"{f(s['bias_instability'], bound=bi_b)} "
-                     f"{f(s.get('bias_instability_deg_h'), 9, bi_b)} "
-                     f"{s['lost_estimates']:>5d}  {warn}")
-        if s.get("allan_note"):
-            notes.append(f"{gid}: {s['allan_note']}")
-    return "\n".join(lines + notes)
+        body.append([gid, str(s["count"]), num(s["rms_error"]), num(s["mean_error"]),
+                     num(s["arw"], arw_b), num(s.get("arw_deg_sqrt_h"), arw_b),
+                     num(s["bias_instability"], bi_b),
+                     num(s.get("bias_instability_deg_h"), bi_b),
+                     str(s["lost_estimates"]), warn])
+    table = [names, unit_row, *body]
+    widths = [max(len(r[i]) for r in table) for i in range(len(names))]
+
+    def line(cells: list[str]) -> str:
+        first, *mid, last = cells
+        return "  ".join([first.ljust(widths[0]),
+                          *(c.rjust(w) for c, w in zip(mid, widths[1:-1], strict=True)),
+                          last]).rstrip()
+
+    return "\n".join(line(r) for r in table)

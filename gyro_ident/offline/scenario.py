@@ -41,26 +41,40 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from gyro_ident.protocol.messages import RateMessage, TruthMessage
 
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
 __all__ = [
+    "DEMO_PANELS",
+    "SEVERITY_COLOURS",
     "DemoScenario",
     "Phase",
     "PhaseStats",
     "Trace",
+    "demo_figure",
+    "error_panel",
     "format_phase_table",
     "phase_summary",
     "plot_demo",
     "save_figure",
+    "shade_spans",
+    "warning_lane",
+    "warning_rows",
 ]
 
 #: The warning code the drift phase is meant to raise.
 SIGMA2_WARNING = "sigma2_large"
+
+#: Labels (``Axes.get_label()``) of the panels of :func:`demo_figure`, top to bottom.
+DEMO_PANELS = ("rate", "error", "warnings", "sigma2")
 
 
 class Phase(BaseModel):
@@ -277,62 +291,216 @@ def format_phase_table(stats: Sequence[PhaseStats]) -> str:
     return "\n".join(lines)
 
 
-def plot_demo(sc: DemoScenario, trace: Trace, path: Path) -> Path:
-    """Estimate vs truth with the std band, phases shaded, warning times marked;
-    below, σ2 true and estimated against the tolerance."""
+def _rate_arrays(rates: Sequence[RateMessage], omega1_rad_s: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Times, Ωz = ωz ω1 (9) and its std ω1 σ(ωz), rad/s, of ``rates`` (in their order)."""
+    t = np.array([m.t for m in rates], dtype=float)
+    est = np.array([m.omega_z_rad_s if m.omega_z_rad_s is not None
+                    else m.omega_z * omega1_rad_s for m in rates], dtype=float)
+    std = np.array([m.omega_z_std * omega1_rad_s for m in rates], dtype=float)
+    return t, est, std
+
+
+def shade_spans(axes: Sequence[Axes], spans: Sequence[tuple[float, float]],
+                names: Sequence[str], colours: Sequence[str]) -> None:
+    """Shade the time spans on every axis of ``axes``; name them above the first one."""
+    for (a, b), name, colour in zip(spans, names, colours, strict=True):
+        for axis in axes:
+            axis.axvspan(a, b, color=colour, alpha=0.07, lw=0)
+        axes[0].text((a + b) / 2, 1.01, name, ha="center", va="bottom",
+                     transform=axes[0].get_xaxis_transform())
+
+
+def error_panel(ax: Axes, t: np.ndarray, error: np.ndarray, band: np.ndarray, unit: str,
+                *, what: str = "Ωz error", colour: str = "C0",
+                scale_from: np.ndarray | None = None) -> None:
+    """Draw ``error`` (estimate − truth) with the band ±``band`` (3 published std) around
+    zero, both in ``unit``, on a scale where the band shows.
+
+    The scale is linear over ±L, L = 1.6 max(p95 |error|, 2 median(band)), when the
+    median band is at least L/10; otherwise symmetric-logarithmic over ±L, linear within
+    ±median(band) (drawn as high as 1.5 decades), so that a band much narrower than the
+    error still shows, and the panel says so. Estimates beyond ±L (start-up, steps) are
+    clipped, and their count is written in the panel.
+
+    Parameters
+    ----------
+    ax : Axes
+        The panel.
+    t, error, band : ndarray
+        Times, estimate − truth and 3 std (≥ 0) in ``unit``, one per estimate.
+    unit : str
+        Unit of ``error`` and ``band`` (the y label's).
+    what : str
+        The y label before the unit.
+    colour : str
+        Colour of the line and the band.
+    scale_from : ndarray of bool, optional
+        The estimates the scale is chosen from (default: all).
+    """
+    ax.fill_between(t, -band, band, color=colour, alpha=0.25, lw=0,
+                    label="±3 std (published)")
+    ax.plot(t, error, color=colour, lw=0.9, label="estimate − truth")
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_ylabel(f"{what} [{unit}]")
+    sel = np.isfinite(error) & np.isfinite(band)
+    if scale_from is not None and (sel & scale_from).any():
+        sel &= scale_from
+    if not sel.any():
+        return
+    band_typ = float(np.median(band[sel]))
+    lim = 1.6 * max(float(np.percentile(np.abs(error[sel]), 95)), 2.0 * band_typ)
+    lim = lim if lim > 0 else 1.0
+    if band_typ < 0.1 * lim:
+        from matplotlib.ticker import FixedLocator, NullLocator
+
+        lin = band_typ if band_typ > 0 else lim * 1e-3
+        ax.set_yscale("symlog", linthresh=lin, linscale=1.5)
+        decades = range(math.ceil(math.log10(2.0 * lin)), math.floor(math.log10(lim)) + 1)
+        ax.yaxis.set_major_locator(FixedLocator(
+            [0.0, *(s * 10.0 ** k for k in decades for s in (-1.0, 1.0))]))
+        ax.yaxis.set_minor_locator(NullLocator())
+        ax.text(0.995, 0.04, f"linear within ±{lin:.2g} {unit}, logarithmic beyond",
+                transform=ax.transAxes, ha="right", va="bottom", fontsize=7.5, color="0.3")
+    ax.set_ylim(-lim, lim)
+    beyond = int(np.count_nonzero(np.abs(error[np.isfinite(error)]) > lim))
+    if beyond:
+        ax.text(0.995, 0.96, f"{beyond} of {error.size} estimates beyond ±{lim:.2g} {unit} "
+                "(clipped)", transform=ax.transAxes, ha="right", va="top", fontsize=7.5,
+                color="0.3")
+
+
+def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) index of every run of True in ``flags``."""
+    edges = np.diff(np.concatenate(([0], flags.astype(np.int8), [0])))
+    return list(zip(np.nonzero(edges == 1)[0].tolist(),
+                    (np.nonzero(edges == -1)[0] - 1).tolist(), strict=True))
+
+
+#: Colour of a warning's bars by its (highest) severity.
+SEVERITY_COLOURS = {"info": "0.55", "warning": "C1", "error": "C3"}
+_SEVERITY_RANK = {"info": 0, "warning": 1, "error": 2}
+
+
+def warning_rows(groups: Sequence[tuple[str, Sequence[RateMessage]]]
+                 ) -> list[tuple[str, str, list[tuple[float, float]]]]:
+    """The rows of a warning lane: per group (a label prefix and its rate messages sorted by
+    time) and warning code, the row label ``"<prefix><code> ×<count>"``, the code's highest
+    severity and the time spans (start, width) of the runs of consecutive estimates
+    carrying it; each estimate covers half the median estimate interval either side."""
+    rows = []
+    for prefix, rates in groups:
+        if not rates:
+            continue
+        t = np.array([m.t for m in rates], dtype=float)
+        half = 0.5 * float(np.median(np.diff(t))) if t.size > 1 else 0.0
+        half = half if half > 0 else 1e-3 * max(abs(float(t[-1])), 1.0)
+        severity: dict[str, str] = {}
+        for m in rates:
+            for w in m.warnings:
+                if _SEVERITY_RANK[w.severity] >= _SEVERITY_RANK[severity.get(w.code, "info")]:
+                    severity[w.code] = w.severity
+        for code in sorted(severity):
+            has = np.array([any(w.code == code for w in m.warnings) for m in rates])
+            spans = [(float(t[i]) - half, float(t[j] - t[i]) + 2 * half)
+                     for i, j in _runs(has)]
+            rows.append((f"{prefix}{code} ×{int(has.sum())}", severity[code], spans))
+    return rows
+
+
+def warning_lane(ax: Axes, rows: Sequence[tuple[str, str, list[tuple[float, float]]]]) -> None:
+    """Draw :func:`warning_rows` as one labelled row per code (first at the top), bars
+    coloured by severity; an empty lane says "no warnings"."""
+    for k, (_, severity, spans) in enumerate(rows):
+        ax.broken_barh(spans, (k - 0.35, 0.7), color=SEVERITY_COLOURS[severity], lw=0)
+    ax.set_yticks(range(len(rows)), [label for label, _, _ in rows], fontsize=8)
+    ax.set_ylim(max(len(rows), 1) - 0.5, -0.5)
+    ax.tick_params(axis="y", length=0)
+    ax.grid(axis="x", alpha=0.3)
+    if not rows:
+        ax.text(0.5, 0.5, "no warnings", transform=ax.transAxes, ha="center", va="center",
+                color="0.4")
+    seen = sorted({severity for _, severity, _ in rows}, key=_SEVERITY_RANK.__getitem__)
+    if seen:
+        from matplotlib.patches import Patch
+
+        ax.legend(handles=[Patch(color=SEVERITY_COLOURS[s], label=s) for s in seen],
+                  loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7.5,
+                  title="severity", title_fontsize=7.5, frameon=False)
+
+
+def demo_figure(sc: DemoScenario, trace: Trace) -> Figure:
+    """The demo's figure, phases shaded, on a common time axis; the panels carry the
+    labels of :data:`DEMO_PANELS` (``Axes.get_label()``), top to bottom:
+
+    * ``rate``: the estimate Ωz against the truth, rad/s;
+    * ``error``: estimate − truth with the ±3 published std band around zero, rad/s
+      (:func:`error_panel`);
+    * ``warnings``: one row per warning code of the estimates (:func:`warning_lane`);
+    * ``sigma2``: σ2 true and estimated against the estimator's tolerance.
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     rates = sorted(trace.rates, key=lambda m: m.t)
-    w1 = sc.omega1_rad_s
-    t = np.array([m.t for m in rates])
-    est = np.array([m.omega_z_rad_s if m.omega_z_rad_s is not None else m.omega_z * w1
-                    for m in rates])
-    std = np.array([m.omega_z_std * w1 for m in rates])
-    fig = Figure(figsize=(10, 7))
-    FigureCanvasAgg(fig)
-    ax, ax2 = fig.subplots(2, 1, sharex=True, height_ratios=(3, 1.3))
-    for i, ph in enumerate(sc.phases):
-        a, b = sc.t(ph.t_start_s), sc.t(ph.t_end_s)
-        for axis in (ax, ax2):
-            axis.axvspan(a, b, color=f"C{i}", alpha=0.06, lw=0)
-        ax.text((a + b) / 2, 1.01, ph.name, ha="center", va="bottom",
-                transform=ax.get_xaxis_transform())
     tr = sorted(trace.truths, key=lambda m: m.t)
+    w1 = sc.omega1_rad_s
+    t, est, std = _rate_arrays(rates, w1)
+    rows = warning_rows([("", rates)])
+    lane = max(0.7, 0.25 * len(rows))
+    fig = Figure(figsize=(10, 8.2 + lane))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(4, 1, sharex=True, height_ratios=(2.6, 2.2, lane, 1.4))
+    for axis, name in zip(axes, DEMO_PANELS, strict=True):
+        axis.set_label(name)
+    ax, ax_err, ax_warn, ax_s2 = axes
+    shade_spans(axes, [(sc.t(ph.t_start_s), sc.t(ph.t_end_s)) for ph in sc.phases],
+                [ph.name for ph in sc.phases], [f"C{i}" for i in range(len(sc.phases))])
+
+    truth_t = [m.t for m in tr]
+    truth_v = [m.omega_z_rad_s if m.omega_z_rad_s is not None else m.omega_z * w1 for m in tr]
     if tr:
-        ax.step([m.t for m in tr], [m.omega_z_rad_s for m in tr], "k--", where="post",
-                lw=1.2, label="truth")
+        ax.step(truth_t, truth_v, "k--", where="post", lw=1.2, label="truth")
     if t.size:
-        ax.fill_between(t, est - std, est + std, color="C0", alpha=0.35, lw=0,
-                        label="±std")
         ax.plot(t, est, "C0", lw=1.2, label="estimate")
-        # scale to the truth: start-up transients beyond it are clipped
-        tmax = max((abs(m.omega_z_rad_s or 0.0) for m in tr), default=0.0)
-        hi = 1.25 * tmax if tmax > 0 else float(np.nanmax(np.abs(est)) or 1.0)
-        codes = sorted({w.code for m in rates for w in m.warnings})
-        for j, code in enumerate(codes):
-            tw = [m.t for m in rates if any(w.code == code for w in m.warnings)]
-            ax.plot(tw, np.full(len(tw), hi * (1.12 + 0.06 * j)), "|", ms=8,
-                    color=f"C{3 + j}", label=f"warning {code}")
-        ax.set_ylim(0.0 if tmax >= 0 else -hi, hi * (1.2 + 0.06 * len(codes)))
+    # scaled to the truth: start-up transients beyond it are clipped
+    top = max((abs(v) for v in truth_v), default=0.0)
+    top = top if top > 0 else float(np.nanmax(np.abs(est), initial=0.0)) or 1.0
+    ax.set_ylim(0.0 if min(truth_v, default=0.0) >= 0 else -1.2 * top, 1.2 * top)
     ax.set_ylabel("Ωz [rad/s]")
     ax.set_title(f"gyro-ident demo: {sc.params}, ω1 = {w1:.0f} rad/s, live estimate vs truth",
                  pad=18)
-    ax.legend(loc="lower left", fontsize=8, ncol=2)
+    ax.legend(loc="lower left", fontsize=8)
     ax.grid(alpha=0.3)
+
+    if t.size:
+        error_panel(ax_err, t, est - trace.truth_rad_s(t), 3.0 * std, "rad/s")
+        ax_err.legend(loc="lower left", fontsize=8, ncol=2)
+    else:
+        ax_err.set_ylabel("Ωz error [rad/s]")
+    ax_err.grid(alpha=0.3)
+
+    warning_lane(ax_warn, rows)
+
     if tr:
-        ax2.plot([m.t for m in tr], [m.sigma2 for m in tr], "k--", lw=1, label="σ2 true")
+        ax_s2.plot(truth_t, [m.sigma2 for m in tr], "k--", lw=1, label="σ2 true")
     s2 = [(m.t, m.sigma2_est) for m in rates if m.sigma2_est is not None]
     if s2:
-        ax2.plot(*zip(*s2, strict=True), "C1", lw=1, label="σ2 estimated")
-    ax2.axhline(sc.sigma2_tol, color="C3", ls=":", label="tolerance")
+        ax_s2.plot(*zip(*s2, strict=True), "C1", lw=1, label="σ2 estimated")
+    ax_s2.axhline(sc.sigma2_tol, color="C3", ls=":", label="tolerance (sigma2_large)")
     s2_top = max([sc.sigma2_tol, *(abs(m.sigma2) for m in tr)])
-    ax2.set_ylim(-0.3 * s2_top, 1.3 * s2_top)
-    ax2.set_ylabel("σ2")
-    ax2.set_xlabel("t [s]")
-    ax2.legend(loc="upper left", fontsize=8)
-    ax2.grid(alpha=0.3)
-    return save_figure(fig, path)
+    ax_s2.set_ylim(-0.3 * s2_top, 1.3 * s2_top)
+    ax_s2.ticklabel_format(axis="y", style="sci", scilimits=(0, 0))
+    ax_s2.set_ylabel("σ2 [dimensionless]")
+    ax_s2.set_xlabel("t [s]")
+    ax_s2.legend(loc="upper left", fontsize=8)
+    ax_s2.grid(alpha=0.3)
+    return fig
+
+
+def plot_demo(sc: DemoScenario, trace: Trace, path: Path) -> Path:
+    """Write :func:`demo_figure` to ``path`` (PNG)."""
+    return save_figure(demo_figure(sc, trace), path)
 
 
 def save_figure(fig: Any, path: Path) -> Path:

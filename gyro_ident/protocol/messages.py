@@ -1,7 +1,8 @@
 """JSON messages exchanged by gyro-ident nodes (pydantic v2; pure: no Zenoh).
 
 Every message is frozen, forbids unknown fields, rejects NaN/Inf, and carries
-``schema_version`` (:data:`MESSAGE_SCHEMA_VERSION`). Serialise with
+``schema_version`` (:data:`MESSAGE_SCHEMA_VERSION`; :class:`RateMessage`:
+:data:`RATE_SCHEMA_VERSION`). Serialise with
 ``msg.model_dump_json()`` (bytes: :func:`to_json_bytes`), parse with
 ``Model.model_validate_json(data)``. Topics (see :mod:`gyro_ident.protocol.wire` for the keys):
 
@@ -29,7 +30,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 from gyro_ident.params import GyroParams, PilotTone
 from gyro_ident.protocol.keys import validate_gyro_id
@@ -41,6 +42,7 @@ __all__ = [
     "MESSAGE_SCHEMA_VERSION",
     "NODE_FAULT_KINDS",
     "NODE_LEVEL_FAULT_KINDS",
+    "RATE_SCHEMA_VERSION",
     "STREAM_FAULT_KINDS",
     "EstimatorNodeStatus",
     "EstimatorStatus",
@@ -54,8 +56,14 @@ __all__ = [
     "write_schemas",
 ]
 
-#: Version of every JSON message below; bump on an incompatible change.
+#: Version of every JSON message below but :class:`RateMessage`; bump on an incompatible
+#: change.
 MESSAGE_SCHEMA_VERSION = 1
+#: Version of :class:`RateMessage`. Version 2 carries ω88 − ωcorrected as
+#: ``omega_z_88_minus_corrected``; a version-1 message (the same value under the name
+#: ``sigma2_bias``, the code of a warning whose value is a ratio) is still read, as
+#: version 2.
+RATE_SCHEMA_VERSION = 2
 
 #: Stream-level faults and events the estimator's per-gyro state machine counts
 #: (:class:`gyro_ident.estimator.pipeline.FaultCounters` without ``received``,
@@ -88,9 +96,11 @@ GyroId = Annotated[str, AfterValidator(validate_gyro_id),
 TimeUnit = Literal["s", "tau"]
 
 
-class _Message(BaseModel):
+class _Frozen(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
+
+class _Message(_Frozen):
     schema_version: Literal[1] = Field(
         default=1, description="message schema version (MESSAGE_SCHEMA_VERSION)"
     )
@@ -211,12 +221,24 @@ class RateWarning(BaseModel):
     code: str = Field(..., description="machine-readable code, e.g. 'sigma2_bias'")
     severity: Literal["info", "warning", "error"]
     message: str
-    value: float | None = Field(default=None, description="the value that triggered the warning")
+    value: float | None = Field(
+        default=None,
+        description="the value that triggered the warning, as its code defines it "
+                    "(docs/estimator.md); sigma2_bias: the relative (88) bias "
+                    "(omega_z_88 − ωz)/|ωz|, a ratio (−0.55: (88) reads 55 % low), not the "
+                    "absolute difference omega_z_88_minus_corrected")
 
 
-class RateMessage(_Message):
+#: The version-1 name of ``RateMessage.omega_z_88_minus_corrected``.
+_V1_DIFFERENCE = "sigma2_bias"
+
+
+class RateMessage(_Frozen):
     """Angular-rate estimate, on ``gyro/<id>/rate``."""
 
+    schema_version: Literal[2] = Field(
+        default=2, description="rate message schema version (RATE_SCHEMA_VERSION); a "
+                               "version-1 message is read as version 2")
     gyro_id: GyroId
     seq: int = Field(..., ge=0, description="seq of the last signal chunk in the estimate")
     t: float = Field(..., description="time of the estimate (s, or τ when ω1 is unknown)")
@@ -240,7 +262,10 @@ class RateMessage(_Message):
     omega_z_raw: float | None = Field(
         default=None, description="unfiltered ωz before the Kalman filter"
     )
-    sigma2_bias: float | None = Field(default=None, description="omega_z_88 − omega_z_corrected")
+    omega_z_88_minus_corrected: float | None = Field(
+        default=None, description="omega_z_88 − omega_z_corrected, dimensionless as both (× ω1 "
+                                  "for rad/s): how far σ2 biases (88); the warning "
+                                  "sigma2_bias carries the relative bias")
     domega_dsigma2: float | None = Field(default=None, description="∂ωz/∂σ2 at the operating point")
     window_start_seq: int | None = Field(
         default=None, ge=0, description="first chunk in the window"
@@ -267,6 +292,25 @@ class RateMessage(_Message):
     age_s: float | None = Field(
         default=None, ge=0.0,
         description="only in gyro/<id>/rate/last replies: seconds since it was published")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _read_version_1(cls, data: Any) -> Any:
+        """A version-1 message as version 2: its ``sigma2_bias`` is
+        ``omega_z_88_minus_corrected``."""
+        if not isinstance(data, dict):
+            return data
+        version = data.get("schema_version")
+        if type(version) is not int or version != 1:
+            return data
+        data = dict(data)
+        if "omega_z_88_minus_corrected" in data:
+            raise ValueError("omega_z_88_minus_corrected: not a version-1 field (version 1 "
+                             f"names it {_V1_DIFFERENCE})")
+        if _V1_DIFFERENCE in data:
+            data["omega_z_88_minus_corrected"] = data.pop(_V1_DIFFERENCE)
+        data["schema_version"] = RATE_SCHEMA_VERSION
+        return data
 
 
 class EstimatorStatus(_Message):
