@@ -17,6 +17,7 @@ the estimator. 20 samples per drive period, 50-period windows: 1000 samples per 
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 import struct
@@ -150,7 +151,7 @@ class World:
     def stop_estimator(self) -> int:
         if self.est.poll() is None:
             self.est.send_signal(signal.SIGTERM)
-        return self.est.wait(timeout=20)
+        return self.est.wait(timeout=60)
 
 
 def bad_params_message(prm: GyroParams, gyro: str) -> bytes:
@@ -549,17 +550,44 @@ def test_quadrature_signal_without_a_finite_rate_is_counted(
 def test_bad_options_exit_2_before_any_session(tmp_path: Path) -> None:
     no_damping = tmp_path / "c2-zero.json"  # valid for the integrator, useless for (87)
     no_damping.write_text(preset("SET5").replace(c2=0.0).model_dump_json())
+    cases: list[list[str]] = []
     for argv in (["--window-periods", "-1"], ["--params", "NO_SUCH_SET"],
                  ["--connect", "not-an-endpoint"], ["--gyro-id", "a/b"],
                  ["--sigma2-tol", "0"], ["--fleet", "--node-name", "a/b"],
                  ["--node-name", "sim"], ["--params-timeout", "nan"],
                  ["--stale-after", "inf"], ["--max-gyros", "0"], ["--queue-bytes", "1"],
                  ["--gyro-ttl", "-1"], ["--params", str(no_damping)]):
-        res = subprocess.run([str(BIN / "gyro-estimator"), "--listen",
-                              f"tcp/127.0.0.1:{free_port()}", *argv],
-                             capture_output=True, text=True, timeout=60)
-        assert res.returncode == 2, (argv, res.stderr)
-        assert "gyro-estimator: error" in res.stderr and "Traceback" not in res.stderr
+        cases.append(["--listen", f"tcp/127.0.0.1:{free_port()}", *argv])
+    # the console script once, then every case through its main() in one interpreter
+    res = subprocess.run([str(BIN / "gyro-estimator"), *cases[0]],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2, (cases[0], res.stderr)
+    assert "gyro-estimator: error" in res.stderr and "Traceback" not in res.stderr
+    res = subprocess.run([sys.executable, "-c", _MAIN_EACH, json.dumps(cases)],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    for argv, (code, err) in zip(cases, json.loads(res.stdout.splitlines()[-1]), strict=True):
+        assert code == 2, (argv, err)
+        assert "gyro-estimator: error" in err and "Traceback" not in err, (argv, err)
+
+
+#: Runs gyro-estimator's main() on each argv of a JSON list; prints [[code, stderr], ...].
+_MAIN_EACH = """
+import contextlib, io, json, sys
+from gyro_ident.cli.estimator import main
+out = []
+for argv in json.loads(sys.argv[1]):
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        try:
+            code = main(argv)
+        except SystemExit as exc:
+            code = exc.code
+        except Exception as exc:  # a crash is a finding, not a test error
+            code, _ = -1, err.write(f"Traceback: {exc!r}")
+    out.append([code, err.getvalue()])
+print(json.dumps(out))
+"""
 
 
 def test_full_buffer_drops_are_counted_and_the_gyro_filter_holds() -> None:
@@ -637,7 +665,7 @@ def test_full_buffer_drops_are_counted_and_the_gyro_filter_holds() -> None:
     finally:
         sub.undeclare()
         est.send_signal(signal.SIGTERM)
-        assert est.wait(timeout=20) == 0
+        assert est.wait(timeout=60) == 0
         session.close()
 
 

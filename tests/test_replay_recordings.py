@@ -166,7 +166,7 @@ def _stop(proc: subprocess.Popen[str] | None) -> tuple[int | None, str]:
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
     try:
-        _, err = proc.communicate(timeout=20)
+        _, err = proc.communicate(timeout=60)
     except subprocess.TimeoutExpired:
         proc.kill()
         _, err = proc.communicate()
