@@ -10,10 +10,17 @@ tests/router_process.py and tests/fleet_harness.py (import them as ``tests.<modu
   ``tcp/127.0.0.1:0`` by default) and waits for its ready line; stopped after the test.
 * ``poll``: ``poll(predicate, timeout_s, what)`` waits with a deadline and fails naming
   ``what``; never ``time.sleep`` then assert.
+
+Before the first test (once, in the controlling process: the xdist workers start after
+it) ``gyro-ident warmup`` compiles the nodes' kernels into numba's cache, so that the
+node subprocesses the tests start side by side load them instead of each compiling the
+same kernels on a fresh machine.
 """
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -30,6 +37,20 @@ from tests.router_process import (
     wait_for,
 )
 from tests.router_process import loopback_endpoint as _loopback_endpoint
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Run ``gyro-ident warmup`` once, in the controller (not in an xdist worker)."""
+    if hasattr(session.config, "workerinput"):
+        return
+    proc = subprocess.run([sys.executable, "-m", "gyro_ident.cli.main", "warmup"],
+                          capture_output=True, text=True, timeout=600, check=False)
+    if proc.returncode != 0:
+        raise pytest.UsageError(f"gyro-ident warmup failed: {proc.stderr.strip()}")
+    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    if reporter is not None:
+        for line in proc.stderr.strip().splitlines():
+            reporter.write_line(line)
 
 
 @pytest.fixture(scope="session")

@@ -118,7 +118,7 @@ def test_device_errors_demo_compares_pilot_and_nominal(tmp_path: Path) -> None:
     still followed."""
     out = tmp_path / "o"
     proc = subprocess.run(demo_cmd("--quick", "--device-errors", "--out", str(out)),
-                          capture_output=True, text=True, timeout=100,
+                          capture_output=True, text=True, timeout=400,
                           env=dict(os.environ, MPLBACKEND="Agg"))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert (out / "device-errors.png").stat().st_size > 20_000

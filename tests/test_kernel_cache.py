@@ -66,3 +66,14 @@ def test_the_warm_ups_cache_every_kernel_they_list() -> None:
     out = _run("warm", env)
     assert out["est_after"] == [] and out["sim_after"] == [], out
     assert out["notice_after"] is None
+
+
+def test_warm_up_command_leaves_nothing_to_compile() -> None:
+    """``gyro-ident warmup`` ran before the first test (conftest): run again in the
+    suite's cache, it finds every kernel it lists cached and says so in one line."""
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    done = subprocess.run([sys.executable, "-m", "gyro_ident.cli.main", "warmup"], cwd=ROOT,
+                          env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "every kernel was cached; ready in" in lines[0], done.stderr

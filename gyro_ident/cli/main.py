@@ -22,7 +22,7 @@ from gyro_ident.nodes.runtime import configure_logging
 
 #: Command modules under ``gyro_ident.cli``, in the order ``--help`` lists them.
 COMMANDS: tuple[str, ...] = ("paper", "validity", "sub", "record", "replay", "estimate", "router",
-                              "report", "demo", "fleet", "characterize")
+                              "report", "demo", "fleet", "characterize", "warmup")
 
 log = logging.getLogger("gyro_ident")
 

@@ -1,0 +1,72 @@
+"""``gyro-ident warmup``: compile the nodes' numerical kernels into numba's cache.
+
+``gyro-estimator`` and ``gyro-sim`` compile their kernels on their first run on a machine
+(about half a minute on two cores, numba's on-disk cache afterwards). This command does
+that work once, ahead of time: run it after installing, in an image build, or before
+starting several nodes at once on a fresh machine (each would otherwise compile the same
+kernels side by side). It steps the warm-ups the nodes themselves run
+(:func:`gyro_ident.estimator.warmup.warm_up`, :func:`sim_node.simulation.warm_up`) for
+the demo's devices: SET5 with the default readout and, for ``gyro-sim``, the demo's
+scenario and its two device-error gyros (quadrature, pilot tone, PLL/AGC drive,
+Brownian θ1). It prints one line saying whether anything compiled and how long it took.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(subparsers: Any) -> None:
+    """Register the ``warmup`` command."""
+    p = subparsers.add_parser(
+        "warmup", help="compile the nodes' numerical kernels into numba's cache",
+        description=__doc__,
+    )
+    p.set_defaults(func=run)
+
+
+def _sim_argvs(tmp: Path) -> list[list[str]]:
+    """``gyro-sim`` options of the demo's simulators (scenario and device-error gyros)."""
+    from gyro_ident.offline.device_demo import DeviceErrorDemo
+    from gyro_ident.offline.scenario import DemoScenario
+
+    sc = DemoScenario.model_validate({})
+    dev = DeviceErrorDemo.model_validate({})
+    prm_file = dev.write_params(sc, tmp / "device-errors-params.json")
+    return [sc.sim_args(), dev.sim_args(sc, "g2", prm_file, True, 2),
+            dev.sim_args(sc, "g3", prm_file, False, 3)]
+
+
+def run(args: argparse.Namespace) -> int:
+    """Warm the estimator's and the simulator's kernels; one line on stderr."""
+    from gyro_ident.estimator.pipeline import EstimatorConfig
+    from gyro_ident.estimator.warmup import warm_up, warm_up_kernels
+    from gyro_ident.kernel_cache import uncached_kernels
+    from gyro_ident.nodes.runtime import announce_compiling
+    from gyro_ident.params import preset
+    from sim_node.cli import build_parser as sim_parser
+    from sim_node.cli import build_plan
+    from sim_node.simulation import configs_of
+    from sim_node.simulation import warm_up as sim_warm_up
+    from sim_node.simulation import warm_up_kernels as sim_kernels
+
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="gyro-warm-up-") as tmp:
+        plans = [build_plan(sim_parser().parse_args(argv)) for argv in _sim_argvs(Path(tmp))]
+    configs = [c for plan in plans for c in configs_of(plan.simulations.values())]
+    kernels = [*warm_up_kernels(), *sim_kernels(c.engine for c in configs)]
+    missing = len(uncached_kernels(kernels))
+    announce_compiling("gyro-ident warmup", kernels)
+    warm_up(EstimatorConfig.model_validate({"params": preset("SET5")}))
+    sim_warm_up(configs)
+    took = time.perf_counter() - t0
+    what = f"compiled {missing} kernels" if missing else "every kernel was cached"
+    print(f"gyro-ident warmup: {what}; ready in {took:.1f} s", file=sys.stderr, flush=True)
+    return 0
