@@ -11,6 +11,8 @@ attack              what the attacker does
 ==================  =====================================================================
 ``forged_seq``      one valid chunk on ``gyro/g1/signals`` with seq 2⁶³ and g1's own epoch
 ``shifted``         re-publishes every real g1 chunk with seq + 1000 and the sense doubled
+``lock``            a chunk with seq + 1000 and a plausible t0 (believed as a gap), then its
+                    successor 0.3 s later: the real stream must own g1 again once it stops
 ``second_source``   a second, interleaved g1 stream with another epoch
 ``replay_v1``       version-1 chunks of g1 from seq 0 (a replay of an old recording)
 ``rogue_params``    a queryable on ``gyro/g1/params`` answering c2 doubled, and a liveliness
@@ -25,7 +27,9 @@ estimates, |ωz/ωz_true − 1| ≤ 1e-3, over the expected ones: the simulator'
 received over the attacked span times the estimates per chunk of the estimator's
 defaults; target
 ≥ 0.95), ``biased`` (g1 estimates off by more than 1 %: must be 0),
-``counted`` (per attack, the status counter that recorded it, and its increase),
+``counted`` (per attack, the status counter that recorded it, and its increase; for
+``lock`` also ``recovery_s``, from the last forged chunk to g1's first estimate after its
+longest silence, target ≤ 2, None when g1 was still silent at the end of the phase),
 ``rss_growth_mb`` (estimator RSS growth from the start of the attacks to its maximum;
 bound: ``--queue-bytes`` 64 MiB + 1000 gyros of state, stated as ``rss_bound_mb``),
 ``shutdown_s`` (SIGTERM to exit under flood; target ≤ 2), ``wall_s``.
@@ -38,6 +42,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import os
@@ -275,6 +280,35 @@ def main() -> int:
         # a run of shifted chunks continues itself: refused as a second source after 3
         counted["shifted"]["increase"] += fault("conflicting_sources") - b_conf
         counted["shifted"]["kind"] = "implausible_seq+conflicting_sources"
+        # 2b. the lock: a forged chunk seq + 1000 with a plausible t0 (believed as a gap)
+        #     and its successor 0.3 s later; the real stream must own g1 again once the
+        #     forgery stops (its recovery: the first estimate after g1's longest silence)
+        b = fault("conflicting_sources") + fault("out_of_order") + fault("restarts")
+        h = obs.last_real or real
+        t_lock = time.monotonic()
+        for i in range(2):
+            seq = h["seq"] + 1000 + i
+            obs.forged.add(seq)
+            session.put("gyro/g1/signals", pack(
+                "g1", seq, h["t0"] + (1000 + i) * CHUNK * h["dt"], h["dt"], h["drive"],
+                h["sense"], epoch=epoch, p=h["p"], omega1=h["omega1"]))
+            if i == 0:
+                time.sleep(0.3)
+        t_lock_end = time.monotonic()
+        time.sleep(phase)
+        t_seen = time.monotonic()
+        with obs.lock:
+            arrivals = [t_lock, *(t for t, _ in obs.rates if t >= t_lock), t_seen]
+        silences = [(b2 - a2, b2) for a2, b2 in itertools.pairwise(arrivals)]
+        longest = max(silences)
+        # None: still silent when the phase ended (locked)
+        lock_recovery = (None if longest[1] == t_seen else
+                         max(0.0, longest[1] - t_lock_end) if longest[0] > 0.2 else 0.0)
+        got = fault("conflicting_sources") + fault("out_of_order") + fault("restarts")
+        counted["lock"] = {"status": "g1", "kind": "conflicting_sources+out_of_order+restarts",
+                           "increase": got - b, "recovery_s": (
+                               None if lock_recovery is None else round(lock_recovery, 3)),
+                           "longest_silence_s": round(longest[0], 3)}
         # 3. a second, interleaved source with another epoch
         b = fault("conflicting_sources")
         other = secrets.randbits(63) + 1

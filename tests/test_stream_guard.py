@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from gyro_ident.protocol.stream import GuardConfig, StreamState, Verdict, guard
 
 N, DT = 1000, 0.01  # samples per chunk, sample interval (s): a chunk lasts 10 s of t0
@@ -114,3 +117,74 @@ def test_a_copied_owner_epoch_gets_no_shortcut() -> None:
     assert not v.accept and v.kind == "implausible_seq"
     _, (ok,) = feed([(real(3), 0.4)], owner=7, state=st)
     assert ok.accept and not ok.new_stream
+
+
+
+PERIOD_S = 0.0128  # a real chunk's arrival interval (256 samples at 20 kS/s)
+RECOVERY_S = 2.0  # the real stream owns the gyro again this long after the last forgery
+
+
+def refused_after_recovery(forged: list[tuple[H, float]], n_real: int,
+                           owner: int | None = None, epoch: int | None = 7) -> list[int]:
+    """Seqs of real chunks refused more than RECOVERY_S after the last forged chunk, the
+    real stream (seq k at k·PERIOD_S) and ``forged`` (chunk, arrival) interleaved."""
+    events = [(real(k, epoch), PERIOD_S * k, True) for k in range(n_real)]
+    events += [(h, now, False) for h, now in forged]
+    events.sort(key=lambda e: e[1])
+    state = StreamState()
+    last_forged = max((now for _, now in forged), default=0.0)
+    refused = []
+    for h, now, is_real in events:
+        state, v = guard(state, h, now, owner, GuardConfig())
+        if is_real and now > last_forged + RECOVERY_S and not v.accept:
+            refused.append(h.seq)
+    return refused
+
+
+def test_two_forged_chunks_do_not_silence_the_gyro() -> None:
+    """The attack that locked main: seq + 1000 with a plausible t0 (accepted as a gap),
+    its successor 0.3 s later, the real stream throughout. Once the forgery stops, the
+    real chunks take over after ``silence_s`` and are accepted from then on."""
+    t = PERIOD_S * 10 + 0.001
+    forged = [(H(1010, real(1010).t0), t), (H(1011, real(1011).t0), t + 0.3)]
+    n_real = 400  # 5.1 s of the real stream
+    assert refused_after_recovery(forged, n_real) == []
+    assert refused_after_recovery(forged, n_real, owner=7) == []
+
+
+_EPOCHS = st.sampled_from([7, 8, None, 2**64 - 1])
+
+
+@st.composite
+def forgeries(draw: st.DrawFn) -> list[tuple[H, float]]:
+    """Runs of forged chunks over the first 2 s, each run a chain of its own (consecutive
+    seqs, continuing t0): a first seq near or far from the real one, a t0 on the real
+    time base (plausible) or anywhere, any epoch, chunk length and sample interval, the
+    chunks of a run 0 to 0.5 s apart."""
+    out = []
+    for _ in range(draw(st.integers(1, 8))):
+        now = draw(st.floats(0.0, 2.0))
+        k = int(now / PERIOD_S)
+        seq = draw(st.one_of(st.integers(max(k - 3, 0), k + 3), st.integers(0, 2**62),
+                             st.integers(k, k + 5000)))
+        t0 = draw(st.one_of(st.just(seq * N * DT), st.floats(-1e9, 1e9)))
+        epoch, dt = draw(_EPOCHS), draw(st.sampled_from([DT, DT / 2, 1.0]))
+        count = draw(st.integers(1, 2 * N))
+        for i in range(draw(st.integers(1, 5))):
+            out.append((H(seq + i, t0 + i * count * dt, epoch, dt, "s", count), now))
+            now = min(now + draw(st.floats(0.0, 0.5)), 2.0)
+    return out
+
+
+@given(forged=forgeries(), owner=st.sampled_from([None, 7]),
+       epoch=st.sampled_from([7, None]))
+@settings(max_examples=300, deadline=None)
+def test_no_forgery_holds_the_gyro_once_it_stops(forged: list[tuple[H, float]],
+                                                  owner: int | None,
+                                                  epoch: int | None) -> None:
+    """Random interleavings of a real stream (v2 epoch 7, or v1) and forged chunks, then
+    the real stream alone: every real chunk from RECOVERY_S after the last forgery on is
+    accepted (the owner's epoch known or not)."""
+    if epoch is None and owner is not None:
+        owner = None  # a v1 stream has no owner epoch
+    assert refused_after_recovery(forged, 400, owner, epoch) == []

@@ -17,8 +17,8 @@ A chunk that does not continue the current chain (an implausible jump, a lower o
 seq, another epoch) is not believed on its own. It starts or continues a *candidate*
 chain, which replaces the current one only when
 
-* the current chain has been silent for at least ``silence_s`` (no chunk of it since
-  the candidate began and none for ``silence_s``), and
+* the current chain has been silent for at least ``silence_s`` (no chunk of it for
+  ``silence_s`` of the caller's clock), and
 * the candidate is corroborated: ``corroborate`` consecutive chunks, or a single one when
   it carries a new ``stream_epoch`` (a restarted publisher or a replay of a v2 recording);
 
@@ -28,6 +28,10 @@ chunks carrying the owner's epoch that do not continue its chain get no shortcut
 While the current chain is alive a second source on the same gyro id is refused as
 ``conflicting_sources`` (never mixed in); a chunk of an epoch other than the known
 owner's is always ``conflicting_sources``.
+
+Nothing a forger sends can hold the gyro once it stops: its chain, current or candidate,
+is silent ``silence_s`` after its last chunk, and by then the real stream's chunks form a
+candidate that takes over at its next corroborated chunk (whenever that candidate began).
 
 Refusal kinds (counted by the node): ``duplicate`` (seq equal to the last one),
 ``out_of_order`` (lower seq), ``implausible_seq`` (a jump the time base does not allow),
@@ -107,7 +111,6 @@ class Chain:
     next_t0: float
     dt: float
     unit: str
-    first_s: float
     last_s: float
     count: int = 1
 
@@ -115,14 +118,14 @@ class Chain:
         """This chain continued by ``chunk`` (every field named: once per chunk)."""
         return Chain(epoch=self.epoch, next_seq=chunk.seq + 1,
                      next_t0=chunk.t0 + chunk.count * chunk.dt, dt=chunk.dt,
-                     unit=chunk.time_unit, first_s=self.first_s, last_s=now_s,
+                     unit=chunk.time_unit, last_s=now_s,
                      count=self.count + 1)
 
 
 def _chain(chunk: ChunkHeader, now_s: float) -> Chain:
     return Chain(epoch=chunk.stream_epoch, next_seq=chunk.seq + 1,
                  next_t0=chunk.t0 + chunk.count * chunk.dt, dt=chunk.dt,
-                 unit=chunk.time_unit, first_s=now_s, last_s=now_s)
+                 unit=chunk.time_unit, last_s=now_s)
 
 
 @dataclass(frozen=True)
@@ -223,7 +226,7 @@ def guard(state: StreamState, chunk: ChunkHeader, now_s: float,
         cand = _chain(chunk, now_s)
     new_epoch = epoch is not None and epoch != cur.epoch
     needed = 1 if new_epoch else config.corroborate
-    alive = cur.last_s >= cand.first_s or now_s - cur.last_s < config.silence_s
+    alive = now_s - cur.last_s < config.silence_s
     if cand.count >= needed and not alive:
         return StreamState(replace(cand, count=1)), Verdict(
             True, "stream_switch", True,
