@@ -176,10 +176,13 @@ def test_sigma2_sensitivity_of_88_matches_linear_oscillator() -> None:
 
 def test_characterize_cli_quick(tmp_path: Path) -> None:
     out = tmp_path / "ds"
+    fast = tmp_path / "fast.json"  # 10x shorter time constants than SET5: shorter runs
+    fast.write_text(json.dumps(FAST.model_dump(mode="json")))
     res = subprocess.run(
-        [sys.executable, "-m", "gyro_ident.cli.main", "characterize", "--params", "SET5",
+        [sys.executable, "-m", "gyro_ident.cli.main", "characterize", "--params", str(fast),
          "--omega1", str(OMEGA1), "--sense-noise", "1e-7", "--drive-noise", "1e-7",
-         "--quick", "--out", str(out)], capture_output=True, text=True, timeout=600)
+         "--quick", "--static-duration", "10", "--out", str(out)],
+        capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     for name in ("datasheet.md", "datasheet.json", "adev.png", "scale_factor_residuals.png",
                  "bode.png"):
@@ -236,11 +239,14 @@ def test_progress_bar_on_a_terminal(tmp_path: Path) -> None:
     import struct
     import termios
 
+    fast = tmp_path / "fast.json"  # 10x shorter time constants: the same runs, shorter
+    fast.write_text(json.dumps(FAST.model_dump(mode="json")))
     leader, follower = pty.openpty()
     fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "gyro_ident.cli.main", "characterize", "--omega1",
-         str(OMEGA1), "--quick", "--static-duration", "20", "--out", str(tmp_path / "o")],
+        [sys.executable, "-m", "gyro_ident.cli.main", "characterize", "--params", str(fast),
+         "--omega1", str(OMEGA1), "--quick", "--static-duration", "5",
+         "--out", str(tmp_path / "o")],
         stdout=subprocess.PIPE, stderr=follower, text=True)
     os.close(follower)
     chunks: list[bytes] = []
