@@ -13,6 +13,8 @@ attack              what the attacker does
 ``shifted``         re-publishes every real g1 chunk with seq + 1000 and the sense doubled
 ``lock``            a chunk with seq + 1000 and a plausible t0 (believed as a gap), then its
                     successor 0.3 s later: the real stream must own g1 again once it stops
+``poison``          one chunk of float32's maximum continuing g1's stream (its state would
+                    turn NaN): g1 must estimate again from its next chunks
 ``second_source``   a second, interleaved g1 stream with another epoch
 ``replay_v1``       version-1 chunks of g1 from seq 0 (a replay of an old recording)
 ``rogue_params``    a queryable on ``gyro/g1/params`` answering c2 doubled, and a liveliness
@@ -28,8 +30,9 @@ received over the attacked span times the estimates per chunk of the estimator's
 defaults; target
 ≥ 0.95), ``biased`` (g1 estimates off by more than 1 %: must be 0),
 ``counted`` (per attack, the status counter that recorded it, and its increase; for
-``lock`` also ``recovery_s``, from the last forged chunk to g1's first estimate after its
-longest silence, target ≤ 2, None when g1 was still silent at the end of the phase),
+``lock`` and ``poison`` also ``recovery_s``, from the last forged chunk to g1's first
+estimate after its longest silence, target ≤ 2, None when g1 was still silent at the end
+of the phase),
 ``rss_growth_mb`` (estimator RSS growth from the start of the attacks to its maximum;
 bound: ``--queue-bytes`` 64 MiB + 1000 gyros of state, stated as ``rss_bound_mb``),
 ``shutdown_s`` (SIGTERM to exit under flood; target ≤ 2), ``wall_s``.
@@ -175,6 +178,20 @@ class Observer:
             return dict(self.node.get("faults", {}))
 
 
+def recovery(obs: Observer, t_attack: float, t_last: float) -> dict[str, float | None]:
+    """g1's longest silence between its estimates since ``t_attack`` and its recovery
+    time: from the attack's last chunk ``t_last`` to the first estimate after that
+    silence (0 when no silence exceeded 0.2 s; None when g1 was still silent now)."""
+    t_seen = time.monotonic()
+    with obs.lock:
+        arrivals = [t_attack, *(t for t, _ in obs.rates if t >= t_attack), t_seen]
+    longest, end = max((b - a, b) for a, b in itertools.pairwise(arrivals))
+    if end == t_seen:
+        return {"recovery_s": None, "longest_silence_s": round(longest, 3)}
+    rec = max(0.0, end - t_last) if longest > 0.2 else 0.0
+    return {"recovery_s": round(rec, 3), "longest_silence_s": round(longest, 3)}
+
+
 def wait(pred: Any, timeout_s: float, what: str) -> None:
     deadline = time.monotonic() + timeout_s
     while not pred():
@@ -296,19 +313,22 @@ def main() -> int:
                 time.sleep(0.3)
         t_lock_end = time.monotonic()
         time.sleep(phase)
-        t_seen = time.monotonic()
-        with obs.lock:
-            arrivals = [t_lock, *(t for t, _ in obs.rates if t >= t_lock), t_seen]
-        silences = [(b2 - a2, b2) for a2, b2 in itertools.pairwise(arrivals)]
-        longest = max(silences)
-        # None: still silent when the phase ended (locked)
-        lock_recovery = (None if longest[1] == t_seen else
-                         max(0.0, longest[1] - t_lock_end) if longest[0] > 0.2 else 0.0)
         got = fault("conflicting_sources") + fault("out_of_order") + fault("restarts")
         counted["lock"] = {"status": "g1", "kind": "conflicting_sources+out_of_order+restarts",
-                           "increase": got - b, "recovery_s": (
-                               None if lock_recovery is None else round(lock_recovery, 3)),
-                           "longest_silence_s": round(longest[0], 3)}
+                           "increase": got - b, **recovery(obs, t_lock, t_lock_end)}
+        # 2c. content poisoning: one chunk of float32's maximum continuing g1's stream (the
+        #     segment's state would turn NaN and stay so: it must restart at the next chunk)
+        b = fault("resets")
+        h = obs.last_real or real
+        t_poison = time.monotonic()
+        obs.forged.add(h["seq"] + 1)
+        huge = np.full(CHUNK, 3.4e38)
+        session.put("gyro/g1/signals", pack(
+            "g1", h["seq"] + 1, h["t0"] + CHUNK * h["dt"], h["dt"], huge, huge, epoch=epoch,
+            p=h["p"], omega1=h["omega1"]))
+        time.sleep(phase)
+        counted["poison"] = {"status": "g1", "kind": "resets", "increase": fault("resets") - b,
+                             **recovery(obs, t_poison, t_poison)}
         # 3. a second, interleaved source with another epoch
         b = fault("conflicting_sources")
         other = secrets.randbits(63) + 1

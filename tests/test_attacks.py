@@ -34,10 +34,12 @@ def test_attack_suite() -> None:
     assert out["biased"] == 0, out
     for attack, c in out["counted"].items():
         assert c["increase"] > 0, (attack, c)
-    assert set(out["counted"]) == {"forged_seq", "shifted", "lock", "second_source",
+    assert set(out["counted"]) == {"forged_seq", "shifted", "lock", "poison", "second_source",
                                    "replay_v1", "rogue_params", "id_flood", "huge"}
-    # two forged chunks do not silence g1 for good: its estimates resumed within the phase
-    assert out["counted"]["lock"]["recovery_s"] is not None, out["counted"]["lock"]
+    # neither two forged chunks nor a poisoned one silence g1 for good: its estimates
+    # resumed within the phase
+    for attack in ("lock", "poison"):
+        assert out["counted"][attack]["recovery_s"] is not None, out["counted"][attack]
     assert out["counted"]["rogue_params"]["estimates_published"] == 0  # refused, not used
     assert out["rss_growth_mb"] <= out["rss_bound_mb"], out
     assert out["estimator_exit"] == 0 and out["shutdown_s"] <= 30.0, out

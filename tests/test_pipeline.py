@@ -222,3 +222,33 @@ def test_corrected_rate_on_equations_of_motion(set6_full):
     assert abs(est["msm"].omega_z / prm.omega_z - 1) == pytest.approx(prm.sigma2 / 2, rel=0.1)
     assert abs(est["linear"].sigma2_est - prm.sigma2) < 2e-6
     assert abs(est["linear"].omega_z_88 / prm.omega_z - 1) > 0.5
+
+
+@pytest.mark.parametrize("value", [3.4e38, 1e10, 0.0])
+def test_a_poisoned_chunk_costs_its_segment_not_the_stream(value: float) -> None:
+    """One in-stream chunk of finite but absurd samples (float32's maximum, 1e10, zeros)
+    in a settled SET5 stream (steady_signals: the closed-form rate). No non-finite
+    estimate outlives the next chunk: from the second chunk after it every estimate is
+    finite and within 10 % of the truth (a new segment settling), the last 100 within
+    1e-3, as the estimates before it."""
+    prm = preset("SET5")
+    cfg = EstimatorConfig.model_validate({"params": prm})
+    dtau, n, bad = 2 * np.pi / 20, 256, 300
+    tau = dtau * np.arange(n * 700)
+    phi, theta = steady_signals(prm, tau)
+    state = initial_state("g")
+    after: list[Estimate] = []
+    for seq, a in enumerate(range(0, tau.size, n)):
+        d, s = phi[a:a + n], theta[a:a + n]
+        if seq == bad:
+            d = s = np.full(n, value)
+        state, ests = step(state, Chunk(gyro_id="g", seq=seq, t0=tau[a], dt=dtau,
+                                        time_unit="tau", drive=d, sense=s), cfg)
+        if seq == bad - 1:
+            assert ests and abs(ests[-1].omega_z / prm.omega_z - 1) < 1e-3
+        if seq >= bad + 2:
+            after += ests
+    assert len(after) > 500
+    assert all(math.isfinite(e.omega_z) and math.isfinite(e.omega_z_std) for e in after)
+    assert all(abs(e.omega_z / prm.omega_z - 1) < 1e-3 for e in after[-100:])
+    assert max(abs(e.omega_z / prm.omega_z - 1) for e in after) < 0.1

@@ -16,7 +16,9 @@ Events are counted beside: gaps (seq jumped; ``missing`` chunks), time jumps (t0
 where the previous chunk ended), rate changes (dt changed), restarts (seq back to 0)
 and resets. Any event that breaks contiguity starts a new *segment*: the demodulator
 window and the Kalman filter restart, so no estimate ever uses samples from both sides
-of a hole. A rejected chunk is a hole too. Each estimate names the first chunk of its
+of a hole. A rejected chunk is a hole too, and a segment whose estimate is not finite
+(finite but absurd samples can overflow its state) is dropped after that chunk, counted in
+``resets``. Each estimate names the first chunk of its
 demodulation window (``window_seq_first``) and of its segment (``segment_seq_first``).
 """
 
@@ -143,8 +145,24 @@ def step(
             except ParameterError as err:
                 st = _log_once(st, "pilot", f"pilot tone not used: {err}")
     effort = getattr(chunk, "drive_effort", None)
-    return _feed(st, seg, counters, drive, sense, seq, tau0, dtau, cfg,
-                 _stream_p(seg.prm, chunk), effort)
+    st, estimates = _feed(st, seg, counters, drive, sense, seq, tau0, dtau, cfg,
+                          _stream_p(seg.prm, chunk), effort)
+    return _drop_poisoned(st, estimates, seq), estimates
+
+
+def _drop_poisoned(st: GyroEstimatorState, estimates: list[Estimate],
+                   seq: int) -> GyroEstimatorState:
+    """``st`` without its segment when an estimate of it is not finite.
+
+    Finite samples can still drive the segment's state to NaN (values of 1e10 or float32's
+    maximum in one chunk: the filter's covariance overflows), and a NaN state stays NaN.
+    The segment is dropped (counted in ``resets``): the next chunk starts a new one, so
+    the stream recovers at the first good chunk after the poisoned estimates.
+    """
+    if all(math.isfinite(e.omega_z) and math.isfinite(e.omega_z_std) for e in estimates):
+        return st
+    st = _log_once(st, "poisoned", f"seq {seq}: a non-finite estimate: the segment restarts")
+    return replace(st, segment=None, next_tau=None, counters=st.counters.bump(resets=1))
 
 
 def _read_header(chunk: SignalLike) -> Header | None:
