@@ -299,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
         for tag, over in (("", None), ("_plain", PLAIN)):
             segments = z3_segments(sig, over)
             row[f"z3{tag}"], row[f"z3_sine{tag}"] = segments["all"], segments["sine"]
-            if scale == 1.0 and not tag:  # seed 7 at the bench's noise, this round's filter
+            if scale == 1.0 and not tag:  # seed 7 at the bench's noise, the default filter
                 result["z3_frac_by_segment"] = segments
         by_noise[f"{NOISE * scale:g}"] = row
         print(f"mixed at noise {NOISE * scale:g}: z3 {row['z3']:.4f} (sine {row['z3_sine']:.3f});"

@@ -19,8 +19,8 @@ The 12-stage, 8th-order Dormand-Prince tableau (the one scipy's DOP853 uses, tak
 ``h = Δτ/S``. The forcing sin(pτ) at the stage times is obtained from sin/cos(pτ_k),
 computed afresh from the integer sample index k for every sample (no phase drift), rotated
 by tabulated angles p(s + c_i)h. ωz and σ2 are **piecewise constant**: the values given for
-sample k hold on [τ_k, τ_{k+1}) (a zero-order hold); the sample at τ_k is the state before
-that interval.
+sample k hold on [τ_k, τ_{k+1}) (a zero-order hold); the sample at τ_k is the state at
+the start of that interval.
 
 The kernel is compiled with ``fastmath={"contract"}``: only fused multiply-adds are
 allowed. Full fastmath (reassociation, no-NaN assumptions) gains little here, would make

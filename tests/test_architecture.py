@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import ast
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -131,3 +132,22 @@ def test_transport_modules_do_load_zenoh() -> None:
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60, cwd=ROOT)
     assert res.stdout.strip() == "True", res.stderr
+
+
+#: Phrases that narrate history instead of describing the code (history is git log's).
+HISTORY = re.compile(r"this round|last round|the round before|the state before|"
+                     r"until this round|in an earlier round", re.IGNORECASE)
+
+
+def test_docs_and_code_describe_the_code_not_its_history() -> None:
+    files = [ROOT / "README.md", *(ROOT / "docs").rglob("*.md"), *(ROOT / "deploy").rglob("*"),
+             *(ROOT / "gyro_ident").rglob("*.py"), *(ROOT / "sim_node").rglob("*.py"),
+             *(ROOT / "bench").rglob("*.py")]
+    found = []
+    for path in files:
+        if not path.is_file() or path.suffix not in (".md", ".py", ".json5", ".service", ".sh"):
+            continue
+        for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+            if HISTORY.search(line):
+                found.append(f"{path.relative_to(ROOT)}:{n}: {line.strip()[:80]}")
+    assert not found, "\n".join(found)

@@ -250,5 +250,5 @@ class GyroEstimatorState:
 
 
 def initial_state(gyro_id: str) -> GyroEstimatorState:
-    """The state before any chunk."""
+    """The state of a gyro that no chunk has reached yet."""
     return GyroEstimatorState(gyro_id=gyro_id)
