@@ -124,13 +124,14 @@ class Observer:
 
     def __init__(self, session: zenoh.Session) -> None:
         self.lock = threading.Lock()
-        self.rates: list[tuple[float, float]] = []  # (receive time, ωz)
+        self.rates: list[tuple[float, float, int]] = []  # (receive time, ωz, chunk seq)
         self.status: dict[str, dict[str, Any]] = {}
         self.node: dict[str, Any] = {}
         self.last_real: dict[str, Any] | None = None
         self.on_real: Any = None
         self.forged: set[int] = set()  # seqs the attacker sent (they come back to us)
-        self.real_chunks: list[float] = []  # receive times of the simulator's g1 chunks
+        #: (receive time, seq) of the simulator's g1 chunks
+        self.real_chunks: list[tuple[float, int]] = []
         self.subs = [
             session.declare_subscriber("gyro/g1/rate", self._rate),
             session.declare_subscriber("gyro/*/status", self._status),
@@ -141,7 +142,7 @@ class Observer:
     def _rate(self, s: zenoh.Sample) -> None:
         m = json.loads(s.payload.to_bytes())
         with self.lock:
-            self.rates.append((time.monotonic(), float(m["omega_z"])))
+            self.rates.append((time.monotonic(), float(m["omega_z"]), int(m["seq"])))
 
     def _status(self, s: zenoh.Sample) -> None:
         m = json.loads(s.payload.to_bytes())
@@ -164,7 +165,7 @@ class Observer:
             return  # not the simulator's stream (our own forgeries come back too)
         with self.lock:
             self.last_real = h
-            self.real_chunks.append(time.monotonic())
+            self.real_chunks.append((time.monotonic(), int(h["seq"])))
         cb = self.on_real
         if cb is not None:
             cb(h)
@@ -184,7 +185,7 @@ def recovery(obs: Observer, t_attack: float, t_last: float) -> dict[str, float |
     silence (0 when no silence exceeded 0.2 s; None when g1 was still silent now)."""
     t_seen = time.monotonic()
     with obs.lock:
-        arrivals = [t_attack, *(t for t, _ in obs.rates if t >= t_attack), t_seen]
+        arrivals = [t_attack, *(t for t, _, _ in obs.rates if t >= t_attack), t_seen]
     longest, end = max((b - a, b) for a, b in itertools.pairwise(arrivals))
     if end == t_seen:
         return {"recovery_s": None, "longest_silence_s": round(longest, 3)}
@@ -252,6 +253,7 @@ def main() -> int:
 
         threading.Thread(target=watch_rss, daemon=True).start()
         t_attack = time.monotonic()
+        marks: list[tuple[str, float]] = []
 
         def record(name: str, kind: str, before: int, where: str = "g1") -> None:
             def now() -> int:
@@ -271,6 +273,7 @@ def main() -> int:
         real = obs.last_real
         assert real is not None
         epoch = int(real["epoch"])
+        marks.append(("forged_seq", time.monotonic()))
         # 1. one forged chunk with seq 2**63 and the real epoch
         b = fault("implausible_seq")
         h = obs.last_real or real
@@ -280,6 +283,7 @@ def main() -> int:
                                             omega1=h["omega1"]))
         time.sleep(phase)
         record("forged_seq", "implausible_seq", b)
+        marks.append(("shifted", time.monotonic()))
         # 2. every real chunk re-published with seq + 1000 and the sense doubled
         b = fault("implausible_seq")
         b_conf = fault("conflicting_sources")
@@ -297,6 +301,7 @@ def main() -> int:
         # a run of shifted chunks continues itself: refused as a second source after 3
         counted["shifted"]["increase"] += fault("conflicting_sources") - b_conf
         counted["shifted"]["kind"] = "implausible_seq+conflicting_sources"
+        marks.append(("lock", time.monotonic()))
         # 2b. the lock: a forged chunk seq + 1000 with a plausible t0 (believed as a gap)
         #     and its successor 0.3 s later; the real stream must own g1 again once the
         #     forgery stops (its recovery: the first estimate after g1's longest silence)
@@ -316,6 +321,7 @@ def main() -> int:
         got = fault("conflicting_sources") + fault("out_of_order") + fault("restarts")
         counted["lock"] = {"status": "g1", "kind": "conflicting_sources+out_of_order+restarts",
                            "increase": got - b, **recovery(obs, t_lock, t_lock_end)}
+        marks.append(("poison", time.monotonic()))
         # 2c. content poisoning: one chunk of float32's maximum continuing g1's stream (the
         #     segment's state would turn NaN and stay so: it must restart at the next chunk)
         b = fault("resets")
@@ -329,6 +335,7 @@ def main() -> int:
         time.sleep(phase)
         counted["poison"] = {"status": "g1", "kind": "resets", "increase": fault("resets") - b,
                              **recovery(obs, t_poison, t_poison)}
+        marks.append(("second_source", time.monotonic()))
         # 3. a second, interleaved source with another epoch
         b = fault("conflicting_sources")
         other = secrets.randbits(63) + 1
@@ -342,6 +349,7 @@ def main() -> int:
             k += 1
             time.sleep(1.0 / RATE_HZ)
         record("second_source", "conflicting_sources", b)
+        marks.append(("replay_v1", time.monotonic()))
         # 4. a version-1 replay from seq 0
         b = fault("conflicting_sources") + fault("out_of_order")
         deadline = time.monotonic() + phase
@@ -356,6 +364,7 @@ def main() -> int:
         got = fault("conflicting_sources") + fault("out_of_order")
         counted["replay_v1"] = {"status": "g1", "kind": "conflicting_sources+out_of_order",
                                 "increase": got - b}
+        marks.append(("rogue_params", time.monotonic()))
         # 5. a rogue params queryable (c2 doubled) answering beside the simulator's when
         #    a second estimator starts: the replies conflict, both are refused
         bad = settled.replace(c2=2 * settled.c2)
@@ -390,6 +399,7 @@ def main() -> int:
         est2.send_signal(signal.SIGTERM)
         est2.wait(20)
         queryable.undeclare()
+        marks.append(("id_flood", time.monotonic()))
         # 6. thousands of fake ids, one valid chunk each, as fast as possible
         b = node_fault("gyro_limit") + node_fault("evicted")
         small = np.ones(16)
@@ -400,6 +410,7 @@ def main() -> int:
         got = node_fault("gyro_limit") + node_fault("evicted")
         counted["id_flood"] = {"status": "node", "kind": "gyro_limit+evicted",
                                "increase": got - b, "ids": n_flood}
+        marks.append(("huge", time.monotonic()))
         # 7. one 100 MB payload and 8 MB chunks on fake ids
         b = node_fault("too_large")
         block = zenoh.CongestionControl.BLOCK  # else Zenoh itself drops what it cannot send
@@ -414,14 +425,26 @@ def main() -> int:
 
         t_end = time.monotonic()
         stop_rss.set()
+        # judged by chunk: the estimates of the simulator's chunks received over the
+        # attacks (not by wall time: a loaded machine slows the simulator as well, and
+        # an estimator that lags publishes a chunk's estimates after the window ended)
         with obs.lock:
-            during = [w for t, w in obs.rates if t_attack <= t <= t_end]
-            real = sum(t_attack <= t <= t_end for t in obs.real_chunks)
-        accurate = sum(abs(w / truth - 1.0) <= ACCURATE for w in during)
-        biased = sum(abs(w / truth - 1.0) > 0.01 for w in during)
-        # what the simulator's chunks of the window carry (not the wall time: a loaded
-        # machine slows the simulator as well)
-        expected = real * PER_CHUNK
+            window = {seq: t for t, seq in obs.real_chunks if t_attack <= t <= t_end}
+        last = max(window, default=0)
+        t_caught = time.monotonic()
+        wait(lambda: any(seq >= last for _, _, seq in obs.rates[-200:]), 120,
+             "g1's estimates of the attacked span")
+        lag = time.monotonic() - t_caught
+        with obs.lock:
+            during = [(w, window[seq]) for _, w, seq in obs.rates if seq in window]
+        accurate = sum(abs(w / truth - 1.0) <= ACCURATE for w, _ in during)
+        biased = sum(abs(w / truth - 1.0) > 0.01 for w, _ in during)
+        expected = len(window) * PER_CHUNK
+        per_attack = {}
+        for (name, a), (_, b) in itertools.pairwise([*marks, ("end", t_end)]):
+            chunks = sum(a <= t < b for t in window.values())
+            good = sum(a <= t < b and abs(w / truth - 1.0) <= ACCURATE for w, t in during)
+            per_attack[name] = round(good / max(chunks * PER_CHUNK, 1e-9), 3)
         # 8. SIGTERM during a flood of fake ids and big chunks
         flooding = threading.Event()
         flooder: threading.Thread
@@ -449,7 +472,8 @@ def main() -> int:
         result = {
             "bench": "attack", "phase_s": phase, "good_fraction": round(accurate / expected, 3),
             "good_estimates": accurate, "expected_estimates": round(expected),
-            "biased": biased, "counted": counted,
+            "biased": biased, "counted": counted, "good_fraction_by_attack": per_attack,
+            "catch_up_s": round(lag, 3),
             "all_counted": all(c["increase"] > 0 for c in counted.values()),
             "rss_growth_mb": round(rss_max[0] - rss0, 1), "rss_bound_mb": RSS_BOUND_MB,
             "shutdown_s": round(shutdown, 3), "estimator_exit": est.returncode,

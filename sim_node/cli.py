@@ -27,6 +27,7 @@ import re
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gyro_ident.errors import GyroIdentError, UsageError
@@ -126,6 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="threads stepping several gyros in parallel (default 1)")
     node.add_argument("--status-period", type=float, default=1.0, metavar="S",
                       help="seconds between status messages (default 1)")
+    node.add_argument("--keys", type=Path, default=None, metavar="DIR",
+                      help="sign every gyro's chunks with its key DIR/<id>.key (wire v3; "
+                           "gyro-ident keygen writes them); every gyro needs one")
     node.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
     add_zenoh_args(parser)
     return parser
@@ -413,9 +417,19 @@ def build_plan(args: argparse.Namespace) -> Plan:
         node=node_name, chunk=args.chunk, total_samples=total, realtime=realtime,
         dt_s=dt_s, dtype=args.dtype, p=p, omega1_rad_s=omega1,
         wait_subscriber_s=args.wait_subscriber, status_period_s=args.status_period,
-        threads=args.threads,
+        threads=args.threads, keys=_keys(args.keys, list(simulations)),
     )
     return Plan(settings=settings, simulations=simulations, params_messages=messages)
+
+
+def _keys(directory: Path | None, gyro_ids: list[str]) -> dict[str, bytes]:
+    """The signing key of every gyro from ``--keys`` (none without it)."""
+    if directory is None:
+        return {}
+    from gyro_ident.protocol.auth import load_keys
+
+    ring = load_keys(directory)
+    return {gid: ring.require(gid) for gid in gyro_ids}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

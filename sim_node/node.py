@@ -32,7 +32,7 @@ import threading
 import time
 from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from operator import methodcaller
 from typing import Any, Protocol
 
@@ -145,6 +145,9 @@ class NodeSettings:
     threads
         Worker threads stepping the gyros of one chunk in parallel (the compiled
         kernels release the GIL); publication stays in gyro order.
+    keys
+        Per gyro id, the key its chunks are signed with (wire v3,
+        :mod:`gyro_ident.protocol.auth`); a gyro without one publishes unsigned (v2).
     """
 
     node: str
@@ -158,6 +161,7 @@ class NodeSettings:
     wait_subscriber_s: float = 0.0
     status_period_s: float = 1.0
     threads: int = 1
+    keys: Mapping[str, bytes] = field(default_factory=dict)
 
 
 class SimNode:
@@ -256,6 +260,7 @@ class SimNode:
             dtype=self.settings.dtype,  # type: ignore[arg-type]
             publish_time_unix_s=time.time(), stream_epoch=self.stream_epoch,
             drive_effort=getattr(chunk, "drive_effort", None),
+            key=self.settings.keys.get(gyro_id),
         )
         self.signal_pubs[gyro_id].put(payload, attachment=attachment)
         truth = truth_message(gyro_id, chunk, self.quadrature[gyro_id])

@@ -166,7 +166,7 @@ FAULTS: list[tuple[str, bytes, bytes | None, str | None]] = [
     ("bad_header", _replace(GOOD, 48, "<d", -3.0), None, None),  # omega1 < 0
     ("bad_header", _replace(GOOD, 72, "<B", ord("/")), None, None),  # id not a chunk
     ("bad_header", _replace(GOOD, 64, "<d", math.inf), None, None),  # drive_effort inf
-    ("schema_version", _replace(GOOD, 4, "<H", 3), None, None),
+    ("schema_version", _replace(GOOD, 4, "<H", 4), None, None),
     ("schema_version", _replace(GOOD, 4, "<H", 0), None, None),
     ("too_large", _replace(GOOD, 12, "<I", wire.MAX_CHUNK_SAMPLES + 1), None, None),
     ("dtype", _replace(GOOD, 8, "<B", 2), None, None),

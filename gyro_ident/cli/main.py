@@ -22,7 +22,8 @@ from gyro_ident.nodes.runtime import configure_logging
 
 #: Command modules under ``gyro_ident.cli``, in the order ``--help`` lists them.
 COMMANDS: tuple[str, ...] = ("paper", "validity", "sub", "record", "replay", "estimate", "router",
-                              "report", "demo", "fleet", "characterize", "warmup")
+                              "report", "demo", "fleet", "characterize", "warmup",
+                              "keygen")
 
 log = logging.getLogger("gyro_ident")
 

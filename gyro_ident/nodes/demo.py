@@ -22,6 +22,10 @@ With ``device_errors`` two more simulators run the device-error gyros of
 simulator's ParamsMessage instead of ``--params``, and ``device-errors.png`` and the
 summary's ``device_errors`` compare the two through the temperature ramp.
 
+The nodes run signed (wire v3, :mod:`gyro_ident.protocol.auth`): the demo writes a key
+per gyro into a temporary directory, passes it as ``--keys`` to the simulators and the
+estimator (which then refuses unsigned chunks), and deletes it at the end.
+
 Every path out of :func:`run_demo` (end of scenario, deadline, Ctrl-C, SIGTERM, an
 error) stops both subprocesses (SIGTERM, then SIGKILL after a grace period).
 """
@@ -38,6 +42,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -69,6 +74,7 @@ from gyro_ident.offline.scenario import (
     phase_summary,
     plot_demo,
 )
+from gyro_ident.protocol.auth import write_key
 from gyro_ident.protocol.messages import RateMessage, TruthMessage
 
 __all__ = ["DemoResult", "run_demo"]
@@ -299,6 +305,10 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
                                    if len(gyros) > 1 else "gyro/g1/{rate,truth,status}"))
     code = 0
     problem: str | None = None
+    keys = Path(tempfile.mkdtemp(prefix="gyro-demo-keys-"))
+    for gid in gyros:
+        write_key(keys, gid)
+    signed = ["--keys", str(keys)]
     t0 = time.monotonic()
     deadline = t0 + START_TIMEOUT_S
     started = False
@@ -309,12 +319,13 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
             for gid in gyros:
                 for what in ("rate", "truth", "status"):
                     session.declare_subscriber(f"gyro/{gid}/{what}", _receive(fifo))
-            zopts = ["--connect", endpoint, "--listen", "tcp/127.0.0.1:0"]
+            node_opts = ["--connect", endpoint, "--listen", "tcp/127.0.0.1:0", *signed]
             extra = ("; device errors: g2 with a pilot tone, g3 without, through a "
                      "temperature ramp" if device_errors is not None else "")
             stream.write(f"gyro-ident demo: {sc.params} at ω1 = {sc.omega1_rad_s:.1f} rad/s, "
                          f"{sc.duration_s:.1f} s scenario (constant, step, σ2 drift){extra}; "
-                         f"private Zenoh peer {endpoint}\n")
+                         f"private Zenoh peer {endpoint}, signed chunks (a key per gyro in "
+                         f"{keys}, deleted at the end)\n")
             stream.flush()
             notice = compile_notice(warm_up_kernels())
             if notice is not None:
@@ -327,17 +338,17 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
                     "--sigma2-tol", repr(sc.sigma2_tol)]
             children.start("gyro-estimator",
                            command("gyro-estimator", "gyro_ident.cli.estimator")
-                           + est_args + zopts, out / "gyro-estimator.log")
+                           + est_args + node_opts, out / "gyro-estimator.log")
             sims = {"gyro-sim": children.start(
                 "gyro-sim", command("gyro-sim", "sim_node.cli") + sc.sim_args()
-                + ["--wait-subscriber", f"{START_TIMEOUT_S:g}"] + zopts, out / "gyro-sim.log")}
+                + ["--wait-subscriber", f"{START_TIMEOUT_S:g}"] + node_opts, out / "gyro-sim.log")}
             if device_errors is not None:
                 prm_file = device_errors.write_params(sc, out / "device-errors-params.json")
                 for seed, gid in enumerate((PILOT_GYRO, NOMINAL_GYRO), start=2):
                     sims[f"gyro-sim-{gid}"] = children.start(
                         f"gyro-sim-{gid}", command("gyro-sim", "sim_node.cli")
                         + device_errors.sim_args(sc, gid, prm_file, gid == PILOT_GYRO, seed)
-                        + ["--wait-subscriber", f"{START_TIMEOUT_S:g}"] + zopts,
+                        + ["--wait-subscriber", f"{START_TIMEOUT_S:g}"] + node_opts,
                         out / f"gyro-sim-{gid}.log")
             live = _Live(sc, stream, tty)
             while any(p.poll() is None for p in sims.values()):
@@ -381,6 +392,7 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
         _drain(fifo, traces, writer)
         writer.finish()
         rec_fh.close()
+        shutil.rmtree(keys, ignore_errors=True)
     if problem is not None:
         stream.write(f"gyro-ident demo: {problem}\n")
         for name in list(children.procs):

@@ -86,6 +86,7 @@ from gyro_ident.nodes.params_resolution import ParamsResolver
 from gyro_ident.nodes.status_schedule import StatusSchedule
 from gyro_ident.nodes.stepping import GyroBook, fresh_segment, step_chunk
 from gyro_ident.params import GyroParams, preset
+from gyro_ident.protocol.auth import AuthPolicy, authenticate
 from gyro_ident.protocol.keys import alive_key, gyro_id_from_key, rate_last_key, signals_key
 from gyro_ident.protocol.rates import (
     RATE_ATTACHMENT,
@@ -96,6 +97,7 @@ from gyro_ident.protocol.stream import GuardConfig, StreamState, guard
 from gyro_ident.protocol.wire import (
     MAX_CHUNK_SAMPLES,
     MAX_PAYLOAD_BYTES,
+    SIGNED_VERSION,
     SignalChunk,
     SignalDecodeError,
     decode_signals,
@@ -153,6 +155,9 @@ class NodeSettings:
         A gyro without a chunk for this long reports ``stale``.
     guard
         Stream guard settings.
+    auth
+        Keys and policy for signed chunks (None: no keys, every chunk is judged by the
+        stream guard alone).
     """
 
     node: str
@@ -169,6 +174,7 @@ class NodeSettings:
     gyro_ttl_s: float = 60.0
     stale_after_s: float = 3.0
     guard: GuardConfig = field(default_factory=GuardConfig)
+    auth: AuthPolicy | None = None
 
 
 class GyroGate(Protocol):
@@ -274,6 +280,8 @@ class EstimatorNode:
         self.early: dict[str, GyroBook] = {}
         #: Refusals that belong to no served gyro (``EstimatorNodeStatus.faults``).
         self.node_faults: dict[str, int] = {}
+        #: Newest signing time accepted per keyed gyro (auth.authenticate's replay window).
+        self._newest_ns: dict[str, int] = {}
         self._logged_keys: set[str] = set()
         self._logged_kinds: set[str] = set()
         self._log_budget: dict[str, int] = {}  # kind -> gyros that logged it
@@ -297,7 +305,9 @@ class EstimatorNode:
         return not ids or gid in ids
 
     def _may_ask(self, gid: str) -> bool:
-        return self._wanted(gid) and self.gate.ready() and self.gate.serves(gid)
+        auth = self.settings.auth
+        keyed = auth is None or not auth.require or auth.keys.get(gid) is not None
+        return keyed and self._wanted(gid) and self.gate.ready() and self.gate.serves(gid)
 
     def _cb_fault(self, gid: str | None, kind: str) -> None:
         """Count a refusal in the callback thread (merged by the worker)."""
@@ -517,6 +527,22 @@ class EstimatorNode:
                     log.warning("%s: %s (untracked gyro; further %s are counted on the node "
                                 "status, not logged)", item.key, err, err.kind)
             return
+        auth = self.settings.auth
+        if auth is not None:  # before any stream state, parameters query or allocation
+            kind, why, newest = authenticate(item.payload, chunk, auth, self._newest_ns.get(gid),
+                                             time.time_ns())
+            if kind is not None:
+                self._count_node(kind)
+                if kind not in self._logged_kinds:
+                    self._logged_kinds.add(kind)
+                    log.warning("%s (further %s are counted on the node status, not logged)",
+                                why, kind)
+                return
+            if chunk.version >= SIGNED_VERSION and auth.keys.get(gid) is not None:
+                if newest is not None:  # verified: one entry per keyed gyro
+                    self._newest_ns[gid] = newest
+            else:  # allow-unsigned: accepted without verification, counted
+                self._count_node("unsigned_accepted")
         if g is None:
             if gid in self.parked:
                 g = self._take_over(gid)

@@ -33,6 +33,7 @@ from typing import Annotated, Any, Literal
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 from gyro_ident.params import GyroParams, PilotTone
+from gyro_ident.protocol.auth import AUTH_FAULT_KINDS
 from gyro_ident.protocol.keys import validate_gyro_id
 from gyro_ident.protocol.wire import FAULT_KINDS
 
@@ -85,7 +86,8 @@ NODE_FAULT_KINDS: tuple[str, ...] = (
 #: Refusals the estimator node counts for no particular gyro, on its node status
 #: (:class:`EstimatorNodeStatus` on ``gyro/estimator/<node>/status``).
 NODE_LEVEL_FAULT_KINDS: tuple[str, ...] = (
-    "bad_key", "overflow", "not_served", "gyro_limit", "evicted", *FAULT_KINDS)
+    "bad_key", "overflow", "not_served", "gyro_limit", "evicted", *AUTH_FAULT_KINDS,
+    "unsigned_accepted", *FAULT_KINDS)
 
 #: Every fault kind an EstimatorStatus may count (decode kinds, stream kinds, node kinds).
 ALL_FAULT_KINDS: tuple[str, ...] = tuple(dict.fromkeys(

@@ -4,8 +4,8 @@ A payload is a fixed little-endian header, the gyro id, zero padding to a multip
 8 bytes, then the drive block φ[0..n) and the sense block ϑ[0..n) as float32 or float64.
 The optional Zenoh attachment carries the publisher's wall-clock publish time (for
 latency measurements) and nothing the decoder needs. ``docs/wire-format.md`` is the
-reference; this module is its implementation. :func:`encode_signals` writes version 2;
-:func:`decode_signals` reads versions 1 and 2.
+reference; this module is its implementation. :func:`encode_signals` writes version 2, or
+version 3 (signed) when given the gyro's key; :func:`decode_signals` reads versions 1 to 3.
 
 Header of version 2 (``struct`` format ``<4sHHBBHIQddddQd``, 72 bytes, then the id);
 version 1 is the same without the last two fields (``<4sHHBBHIQdddd``, 56 bytes):
@@ -32,6 +32,19 @@ offset      type    field
 72          bytes   gyro id (UTF-8), then zero padding to ``header_len``
 ==========  ======  =====================================================================
 
+Version 3 (signed, ``<4sHHBBHIQddddQdQq``, 88 bytes, then the id) adds two fields after
+``drive_effort`` and a trailer after the sense block:
+
+==========  ======  =====================================================================
+72          u64     ``key_id``: id of the gyro's key (:func:`gyro_ident.protocol.auth.key_id`)
+80          i64     ``signed_ns``: the publisher's wall-clock time of signing, ns since 1970
+88          bytes   gyro id (UTF-8), then zero padding to ``header_len``
+end − 32    32 B    tag: HMAC-SHA256 under the gyro's key of every byte before it
+==========  ======  =====================================================================
+
+:func:`decode_signals` reads the two fields and checks the layout; the tag is verified
+by :func:`gyro_ident.protocol.auth.authenticate`, which needs the key.
+
 Limits: at most :data:`MAX_CHUNK_SAMPLES` samples per channel (a payload of at most
 :data:`MAX_PAYLOAD_BYTES`); the decoder checks the announced count against its limit
 before it touches the samples (kind ``too_large``), and the encoder refuses more.
@@ -47,6 +60,7 @@ from __future__ import annotations
 
 import math
 import struct
+import time
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
@@ -54,17 +68,20 @@ import numpy as np
 import numpy.typing as npt
 
 from gyro_ident.errors import WireFormatError
+from gyro_ident.protocol.auth import TAG_BYTES, key_id, mac
 from gyro_ident.protocol.keys import gyro_id_from_key, validate_gyro_id
 
 __all__ = [
     "FAULT_KINDS",
     "HEADER_FORMAT",
     "HEADER_FORMAT_V1",
+    "HEADER_FORMAT_V3",
     "MAGIC",
     "MAX_CHUNK_SAMPLES",
     "MAX_PAYLOAD_BYTES",
     "READ_VERSIONS",
     "SCHEMA_VERSION",
+    "SIGNED_VERSION",
     "SignalChunk",
     "SignalDecodeError",
     "decode_signals",
@@ -74,17 +91,21 @@ __all__ = [
 MAGIC = b"GYSG"
 #: Version written by :func:`encode_signals`.
 SCHEMA_VERSION = 2
+#: Version written by :func:`encode_signals` when it signs.
+SIGNED_VERSION = 3
 #: Versions :func:`decode_signals` reads.
-READ_VERSIONS = (1, 2)
+READ_VERSIONS = (1, 2, 3)
 HEADER_FORMAT = "<4sHHBBHIQddddQd"
 HEADER_FORMAT_V1 = "<4sHHBBHIQdddd"
+HEADER_FORMAT_V3 = "<4sHHBBHIQddddQdQq"
 _HEADER = struct.Struct(HEADER_FORMAT)
 _HEADER_V1 = struct.Struct(HEADER_FORMAT_V1)
-_HEADERS = {1: _HEADER_V1, 2: _HEADER}
+_HEADER_V3 = struct.Struct(HEADER_FORMAT_V3)
+_HEADERS = {1: _HEADER_V1, 2: _HEADER, 3: _HEADER_V3}
 #: Most samples per channel in one chunk (the simulator's ``--chunk`` limit too).
 MAX_CHUNK_SAMPLES = 1 << 20
 #: Largest payload a valid chunk can have (float64, longest id).
-MAX_PAYLOAD_BYTES = _HEADER.size + 64 + 2 * 8 * MAX_CHUNK_SAMPLES
+MAX_PAYLOAD_BYTES = _HEADER_V3.size + 64 + 2 * 8 * MAX_CHUNK_SAMPLES + TAG_BYTES
 _ATTACHMENT = struct.Struct("<4sd")
 _ATTACHMENT_MAGIC = b"GYTA"
 _UNITS: dict[int, Literal["s", "tau"]] = {0: "s", 1: "tau"}
@@ -196,6 +217,8 @@ class SignalChunk:
         Drive-force amplitude of the AGC for this chunk (version 2), or None.
     version
         Schema version of the payload.
+    key_id, signed_ns
+        The key id and signing time of a signed chunk (version 3), else None.
     """
 
     gyro_id: str
@@ -211,6 +234,8 @@ class SignalChunk:
     stream_epoch: int | None = None
     drive_effort: float | None = None
     version: int = SCHEMA_VERSION
+    key_id: int | None = None
+    signed_ns: int | None = None
 
     @property
     def count(self) -> int:
@@ -245,14 +270,19 @@ def encode_signals(
     stream_epoch: int | None = None,
     drive_effort: float | None = None,
     version: int = SCHEMA_VERSION,
+    key: bytes | None = None,
+    signed_ns: int | None = None,
 ) -> tuple[bytes, bytes | None]:
-    """Encode one chunk (schema version 2); returns ``(payload, attachment)``.
+    """Encode one chunk (schema version 2; 3, signed, with ``key``); returns
+    ``(payload, attachment)``.
 
     The attachment is None unless ``publish_time_unix_s`` is given. ``stream_epoch``
     (1 … 2⁶⁴−1) names the publisher's stream (None: 0 on the wire, no epoch);
     ``drive_effort`` is the AGC's drive-force amplitude (None: NaN on the wire).
     ``version=1`` writes the old layout (for consumers and recordings of version 1;
-    then neither of the two may be given).
+    then neither of the two may be given). With ``key`` (the gyro's, 32 bytes) the
+    chunk is signed (version 3, ``version`` ignored): its key id, ``signed_ns`` (default
+    now, ns since 1970) and the HMAC-SHA256 tag.
 
     Raises
     ------
@@ -283,8 +313,12 @@ def encode_signals(
         raise ValueError(f"p must be finite and > 0, got {p}")
     if omega1_rad_s is not None and not (math.isfinite(omega1_rad_s) and omega1_rad_s > 0):
         raise ValueError(f"omega1_rad_s must be finite and > 0, got {omega1_rad_s}")
+    if key is not None:
+        version = SIGNED_VERSION
     if version not in READ_VERSIONS:
         raise ValueError(f"version must be one of {READ_VERSIONS}, got {version}")
+    if version == SIGNED_VERSION and key is None:
+        raise ValueError("version 3 is written with the gyro's key (key=...)")
     if version == 1 and (stream_epoch is not None or drive_effort is not None):
         raise ValueError("version 1 has no stream_epoch and no drive_effort")
     if stream_epoch is not None and not 0 < stream_epoch < 1 << 64:
@@ -301,9 +335,13 @@ def encode_signals(
     if version >= 2:
         fields += (0 if stream_epoch is None else int(stream_epoch),
                    math.nan if drive_effort is None else float(drive_effort))
+    if key is not None:
+        fields += (key_id(key), time.time_ns() if signed_ns is None else int(signed_ns))
     header = head.pack(*fields)
     pad = b"\0" * (header_len - head.size - len(gid))
     payload = b"".join((header, gid, pad, d.tobytes(), s.tobytes()))
+    if key is not None:
+        payload += mac(key, payload)
     attachment = (
         None
         if publish_time_unix_s is None
@@ -367,6 +405,8 @@ def decode_signals(
     (_, _, header_len, itemsize, unit_code, id_len, count, seq, t0, dt, p,
      omega1) = fields[:12]
     epoch, effort = (fields[12], fields[13]) if version >= 2 else (0, math.nan)
+    kid, signed = (int(fields[14]), int(fields[15])) if version >= 3 else (None, None)
+    trailer = TAG_BYTES if version >= 3 else 0
     if itemsize not in _DTYPES:
         raise DtypeError(f"item size {itemsize}, expected 4 (float32) or 8 (float64)")
     if unit_code not in _UNITS:
@@ -393,7 +433,7 @@ def decode_signals(
         raise LengthMismatchError("empty chunk (count = 0)")
     if count > max_count:
         raise TooLargeError(f"{count} samples per channel, the limit is {max_count}")
-    body = len(buf) - header_len
+    body = len(buf) - header_len - trailer
     expected_body = 2 * count * itemsize
     if body < expected_body:
         raise TruncatedError(f"{body} sample bytes, header announces {expected_body}")
@@ -423,4 +463,6 @@ def decode_signals(
         stream_epoch=int(epoch) or None,
         drive_effort=None if math.isnan(effort) else float(effort),
         version=version,
+        key_id=kid,
+        signed_ns=signed,
     )

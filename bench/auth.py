@@ -1,0 +1,94 @@
+#!/usr/bin/env python3
+"""Cost of signed chunks (wire v3): signing, and verification beside decoding.
+
+Measures, in one process, side by side, per chunk of 1000 samples per channel (float32,
+8 kB, as ``gyro-sim`` publishes by default; and float64, 16 kB):
+
+``encode_us`` / ``sign_us``
+    :func:`~gyro_ident.protocol.wire.encode_signals` unsigned, and signed with a key (the
+    difference is the simulator's cost of signing).
+``decode_us`` / ``verify_us``
+    :func:`~gyro_ident.protocol.wire.decode_signals`, and
+    :func:`~gyro_ident.protocol.auth.authenticate` of the decoded chunk (the estimator's
+    added cost per chunk; target ≤ 15 µs for the float32 chunk).
+
+Each figure is the median over ``--repeats`` rounds of ``--n`` calls. ``--quick``
+(< 60 s): 7 rounds of 2,000. The last line printed is a JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from gyro_ident.protocol.auth import AuthPolicy, authenticate, load_keys, write_key
+from gyro_ident.protocol.wire import decode_signals, encode_signals
+
+
+def _median_us(fn: Callable[[], object], n: int, repeats: int) -> float:
+    rounds = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        rounds.append((time.perf_counter() - t0) / n * 1e6)
+    return round(statistics.median(rounds), 2)
+
+
+def _measure(dtype: str, key: bytes, policy: AuthPolicy, n: int,
+             repeats: int) -> dict[str, float]:
+    """The four figures of one sample type."""
+    x = np.sin(0.3 * np.arange(1000))
+
+    def enc(k: bytes | None = None) -> bytes:
+        return encode_signals(gyro_id="g1", seq=1, t0=0.0, dt=1e-4, time_unit="s",
+                              drive=x, sense=x, p=1.0, omega1_rad_s=6283.0, stream_epoch=7,
+                              dtype=dtype, key=k)[0]  # type: ignore[arg-type]
+
+    signed = enc(key)
+    chunk = decode_signals(signed)
+    now = chunk.signed_ns or 0
+    assert authenticate(signed, chunk, policy, None, now)[0] is None
+    return {
+        "payload_bytes": len(signed),
+        "encode_us": _median_us(enc, n, repeats),
+        "sign_us": _median_us(lambda: enc(key), n, repeats),
+        "decode_us": _median_us(lambda: decode_signals(signed), n, repeats),
+        "verify_us": _median_us(lambda: authenticate(signed, chunk, policy, None, now),
+                                n, repeats),
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="7 rounds of 2,000 calls")
+    ap.add_argument("--n", type=int, default=None, help="calls per round")
+    ap.add_argument("--repeats", type=int, default=None, help="rounds")
+    args = ap.parse_args()
+    n = args.n or (2000 if args.quick else 20000)
+    repeats = args.repeats or (7 if args.quick else 15)
+    keys = Path(tempfile.mkdtemp(prefix="bench-auth-")) / "keys"
+    write_key(keys, "g1")
+    ring = load_keys(keys)
+    policy = AuthPolicy(ring)
+    result: dict[str, object] = {"bench": "auth", "samples": 1000, "n": n,
+                                 "repeats": repeats}
+    for dtype in ("float32", "float64"):
+        result[dtype] = _measure(dtype, ring.require("g1"), policy, n, repeats)
+    f32 = result["float32"]
+    assert isinstance(f32, dict)
+    result["verify_us_per_1000_sample_chunk"] = f32["verify_us"]
+    result["target_us"] = 15.0
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

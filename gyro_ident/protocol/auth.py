@@ -1,0 +1,235 @@
+"""Per-gyro keys and the authentication of signed chunks (wire version 3; pure: no Zenoh).
+
+A signed chunk (``docs/wire-format.md``, version 3) ends with a 32-byte tag,
+HMAC-SHA256 (RFC 2104, FIPS 198-1) of everything before it under the gyro's key: the
+header (with the key id, the stream epoch, the sequence number and the signing time),
+the gyro id and the samples. HMAC rather than public-key signatures: the simulator and
+the estimator of a gyro both hold its secret anyway, one pass over 8 kB costs a few µs
+with the standard library's hardware SHA-256, and a tag is verified before any other
+work on the chunk.
+
+Keys live in a directory, one file per gyro id, ``<id>.key``: 64 hex digits (32 random
+bytes, :func:`secrets.token_bytes`), mode 0600 (a key readable by group or others is
+refused). ``gyro-ident keygen --gyro g1 --out DIR`` writes one (never over an existing
+file); ``gyro-sim --keys DIR`` signs with it and ``gyro-estimator --keys DIR`` verifies.
+
+:func:`authenticate` judges one decoded chunk against an :class:`AuthPolicy`:
+
+* ``unauthenticated``: unsigned while signing is required, no key for the gyro id, a key
+  id that is not the gyro's key's, or a tag that does not verify;
+* ``replayed``: a valid tag on a chunk signed more than ``replay_window_s`` before the
+  newest chunk accepted for that gyro, or before the receiver's own clock (a recording
+  of the gyro's signed stream, published again). The newest signing time is the
+  caller's state (``newest_ns`` in, the updated value out), kept only for gyros whose
+  chunk verified, so it is bounded by the key directory. Within the window a re-sent
+  chunk is refused by the stream guard (its (epoch, seq) was accepted already). The
+  publisher's and the receiver's clocks must agree within the window (NTP does; a chunk
+  signed ahead of the receiver's clock is not refused for it).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import os
+import secrets
+import stat
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+from gyro_ident.errors import UsageError
+from gyro_ident.protocol.keys import validate_gyro_id
+
+__all__ = [
+    "AUTH_FAULT_KINDS",
+    "KEY_BYTES",
+    "TAG_BYTES",
+    "AuthPolicy",
+    "KeyRing",
+    "SignedChunk",
+    "authenticate",
+    "key_id",
+    "load_keys",
+    "mac",
+    "write_key",
+]
+
+#: Bytes of a key.
+KEY_BYTES = 32
+#: Bytes of the tag that ends a signed chunk (HMAC-SHA256, untruncated).
+TAG_BYTES = 32
+#: Refusal kinds of :func:`authenticate` (node-level: counted before any per-gyro state).
+AUTH_FAULT_KINDS: tuple[str, ...] = ("unauthenticated", "replayed")
+_KEY_SUFFIX = ".key"
+
+
+def key_id(key: bytes) -> int:
+    """The 64-bit id of ``key`` carried in a signed chunk: the first 8 bytes of
+    SHA-256(``b"gyro-ident key id\\0"`` + key), little-endian (never 0)."""
+    digest = hashlib.sha256(b"gyro-ident key id\0" + key).digest()
+    return int.from_bytes(digest[:8], "little") or 1
+
+
+def mac(key: bytes, message: bytes | memoryview) -> bytes:
+    """HMAC-SHA256 of ``message`` under ``key`` (the tag of a signed chunk)."""
+    return hmac.digest(key, message, "sha256")
+
+
+@dataclass(frozen=True)
+class KeyRing:
+    """The keys of a key directory, by gyro id."""
+
+    keys: dict[str, bytes] = field(default_factory=dict)
+    directory: Path | None = None
+
+    def get(self, gyro_id: str) -> bytes | None:
+        """The key of ``gyro_id``, or None."""
+        return self.keys.get(gyro_id)
+
+    def require(self, gyro_id: str) -> bytes:
+        """The key of ``gyro_id``; :class:`~gyro_ident.errors.UsageError` naming the
+        file and the command that writes it when there is none."""
+        key = self.keys.get(gyro_id)
+        if key is None:
+            where = self.directory or Path("DIR")
+            raise UsageError(f"no key for gyro {gyro_id!r} in {where} (write one with "
+                             f"'gyro-ident keygen --gyro {gyro_id} --out {where}')")
+        return key
+
+
+def _read_key(path: Path) -> bytes:
+    mode = stat.S_IMODE(path.stat().st_mode)
+    if mode & 0o077:
+        raise UsageError(f"{path}: permissions {mode:04o}, a key must be readable by its "
+                         f"owner only (chmod 600 {path})")
+    text = path.read_text(encoding="ascii", errors="replace").strip()
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != KEY_BYTES:
+        raise UsageError(f"{path}: not a key ({2 * KEY_BYTES} hex digits expected)")
+    return key
+
+
+def load_keys(directory: Path) -> KeyRing:
+    """Every ``<id>.key`` of ``directory`` (:class:`~gyro_ident.errors.UsageError` on a
+    missing directory, a bad file name, content or permissions)."""
+    if not directory.is_dir():
+        raise UsageError(f"--keys {directory}: not a directory")
+    keys: dict[str, bytes] = {}
+    for path in sorted(directory.glob(f"*{_KEY_SUFFIX}")):
+        gyro_id = path.name[:-len(_KEY_SUFFIX)]
+        try:
+            validate_gyro_id(gyro_id)
+        except ValueError as err:
+            raise UsageError(f"{path}: the file name is not a gyro id ({err})") from None
+        keys[gyro_id] = _read_key(path)
+    return KeyRing(keys, directory)
+
+
+def write_key(directory: Path, gyro_id: str) -> Path:
+    """Write a new random key for ``gyro_id`` to ``directory/<id>.key`` (mode 0600).
+
+    Never replaces a file: an existing key is a :class:`~gyro_ident.errors.UsageError`
+    (delete it first to rotate, then restart the gyro's simulator and estimators).
+    """
+    try:
+        validate_gyro_id(gyro_id)
+    except ValueError as err:
+        raise UsageError(f"--gyro {gyro_id!r}: {err}") from None
+    directory.mkdir(parents=True, exist_ok=True, mode=0o700)
+    path = directory / f"{gyro_id}{_KEY_SUFFIX}"
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        raise UsageError(f"{path} exists: a key is never overwritten (delete it to "
+                         "rotate the key)") from None
+    with os.fdopen(fd, "w", encoding="ascii") as fh:
+        fh.write(secrets.token_bytes(KEY_BYTES).hex() + "\n")
+    return path
+
+
+class SignedChunk(Protocol):
+    """What :func:`authenticate` reads of a decoded chunk."""
+
+    @property
+    def gyro_id(self) -> str: ...
+    @property
+    def version(self) -> int: ...
+    @property
+    def key_id(self) -> int | None: ...
+    @property
+    def signed_ns(self) -> int | None: ...
+
+
+@dataclass(frozen=True)
+class AuthPolicy:
+    """How the estimator treats chunks when keys are configured.
+
+    Attributes
+    ----------
+    keys
+        The gyros' keys.
+    require
+        Refuse unsigned chunks (``unauthenticated``); False: accept them as unsigned
+        chunks were accepted without keys (``allow-unsigned``), signed ones are verified.
+    replay_window_s
+        How much older than the gyro's newest accepted chunk a signed chunk may be.
+    """
+
+    keys: KeyRing
+    require: bool = True
+    replay_window_s: float = 10.0
+
+
+def authenticate(payload: bytes | memoryview, chunk: SignedChunk, policy: AuthPolicy,
+                 newest_ns: int | None, now_ns: int) -> tuple[str | None, str, int | None]:
+    """Judge one decoded chunk; ``(refusal kind or None, message, newest_ns)``.
+
+    Parameters
+    ----------
+    payload
+        The chunk's payload as received (a signed chunk's tag is its last
+        :data:`TAG_BYTES`).
+    chunk
+        The decoded chunk.
+    policy
+        Keys and policy.
+    newest_ns
+        The newest signing time accepted for the chunk's gyro (None: none yet).
+    now_ns
+        The receiver's wall clock, ns since 1970.
+
+    Returns
+    -------
+    tuple
+        The refusal kind (one of :data:`AUTH_FAULT_KINDS`) or None to accept, one line
+        saying why, and the gyro's newest signing time after this chunk.
+    """
+    gid = chunk.gyro_id
+    if chunk.version < 3 or chunk.key_id is None or chunk.signed_ns is None:
+        if policy.require:
+            return "unauthenticated", f"gyro {gid}: unsigned chunk (version {chunk.version})", \
+                newest_ns
+        return None, "", newest_ns
+    key = policy.keys.get(gid)
+    if key is None:
+        if policy.require:
+            return "unauthenticated", f"gyro {gid}: no key for this gyro id", newest_ns
+        return None, "", newest_ns
+    if chunk.key_id != key_id(key):
+        return "unauthenticated", (f"gyro {gid}: key id {chunk.key_id:#018x} is not the "
+                                   f"gyro's key's {key_id(key):#018x}"), newest_ns
+    view = memoryview(payload).cast("B")
+    if not hmac.compare_digest(bytes(view[-TAG_BYTES:]), mac(key, view[:-TAG_BYTES])):
+        return "unauthenticated", f"gyro {gid}: the tag does not verify", newest_ns
+    window_ns = int(policy.replay_window_s * 1e9)
+    ref_ns = now_ns if newest_ns is None else max(newest_ns, now_ns)
+    if chunk.signed_ns < ref_ns - window_ns:
+        what = "its newest chunk" if newest_ns is not None and newest_ns > now_ns else "now"
+        return "replayed", (f"gyro {gid}: signed {(ref_ns - chunk.signed_ns) / 1e9:.3g} s "
+                            f"before {what} (window {policy.replay_window_s:g} s)"), newest_ns
+    return None, "", chunk.signed_ns if newest_ns is None else max(newest_ns,
+                                                                    chunk.signed_ns)

@@ -1,0 +1,257 @@
+"""Signed chunks (wire v3, gyro_ident.protocol.auth): keys, tags, policy, replay window,
+and real nodes on loopback under a forging attacker.
+
+The tag is checked against the standard library's HMAC-SHA256 computed here over the
+bytes the wire format says it covers (an independent computation of the reference), and
+the v3 header fields are read with ``struct`` at the documented offsets.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import json
+import os
+import statistics
+import struct
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from gyro_ident.errors import UsageError
+from gyro_ident.protocol.auth import (
+    TAG_BYTES,
+    AuthPolicy,
+    KeyRing,
+    authenticate,
+    key_id,
+    load_keys,
+    write_key,
+)
+from gyro_ident.protocol.wire import decode_signals, encode_signals
+from tests.router_process import (
+    free_port,
+    gyro_node_command,
+    session_for,
+    stop_process,
+    wait_for,
+)
+
+X = np.sin(0.3 * np.arange(1000))
+NOW = time.time_ns()
+
+
+def _chunk(key: bytes | None, seq: int = 5, signed_ns: int | None = None,
+           gyro_id: str = "g1") -> bytes:
+    payload, _ = encode_signals(gyro_id=gyro_id, seq=seq, t0=0.0, dt=1e-3, time_unit="s",
+                                drive=X, sense=X, p=1.0, omega1_rad_s=6283.0, stream_epoch=7,
+                                key=key, signed_ns=signed_ns)
+    return payload
+
+
+@pytest.fixture
+def ring(tmp_path: Path) -> KeyRing:
+    write_key(tmp_path / "keys", "g1")
+    return load_keys(tmp_path / "keys")
+
+
+def test_tag_is_hmac_sha256_of_everything_before_it(ring: KeyRing) -> None:
+    key = ring.require("g1")
+    payload = _chunk(key, signed_ns=1_700_000_000_123_456_789)
+    assert payload[-TAG_BYTES:] == hmac.new(key, payload[:-TAG_BYTES], hashlib.sha256).digest()
+    assert struct.unpack_from("<H", payload, 4) == (3,)  # schema_version
+    kid, signed = struct.unpack_from("<Qq", payload, 72)  # docs/wire-format.md offsets
+    assert kid == int.from_bytes(hashlib.sha256(b"gyro-ident key id\0" + key).digest()[:8],
+                                 "little")
+    assert signed == 1_700_000_000_123_456_789
+    chunk = decode_signals(payload)
+    assert (chunk.version, chunk.key_id, chunk.signed_ns) == (3, kid, signed)
+    assert np.array_equal(chunk.drive, X.astype(np.float32))
+
+
+def test_every_flipped_byte_is_refused(ring: KeyRing) -> None:
+    payload = _chunk(ring.require("g1"))
+    policy = AuthPolicy(ring)
+    assert authenticate(payload, decode_signals(payload), policy, None, NOW)[0] is None
+    for pos in (8, 16, 24, 60, 72, 80, 90, len(payload) // 2, len(payload) - 1):
+        bad = bytearray(payload)
+        bad[pos] ^= 0x01
+        try:
+            chunk = decode_signals(bytes(bad))
+        except Exception:
+            continue  # the decoder refuses it already (a header field out of range)
+        kind, why, _ = authenticate(bytes(bad), chunk, policy, None, NOW)
+        assert kind == "unauthenticated", (pos, why)
+
+
+def test_policy_unsigned_other_key_and_unknown_gyro(ring: KeyRing, tmp_path: Path) -> None:
+    unsigned = _chunk(None)
+    require, allow = AuthPolicy(ring), AuthPolicy(ring, require=False)
+    assert authenticate(unsigned, decode_signals(unsigned), require, None, NOW)[0] == \
+        "unauthenticated"
+    assert authenticate(unsigned, decode_signals(unsigned), allow, None, NOW)[0] is None
+    write_key(tmp_path / "other", "g1")
+    forged = _chunk(load_keys(tmp_path / "other").require("g1"))
+    kind, why, _ = authenticate(forged, decode_signals(forged), allow, None, NOW)
+    assert kind == "unauthenticated" and "key id" in why  # signed, but not with g1's key
+    stranger = _chunk(ring.require("g1"), gyro_id="g9")
+    assert authenticate(stranger, decode_signals(stranger), require, None, NOW)[0] == \
+        "unauthenticated"
+
+
+def test_replay_window(ring: KeyRing) -> None:
+    """Refused: signed more than the window before the newest accepted chunk, or before
+    the receiver's clock (a recording published again to a fresh estimator)."""
+    key = ring.require("g1")
+    policy = AuthPolicy(ring, replay_window_s=10.0)
+    t = 1_000_000_000_000
+    newest = None
+    for dt_s in (0.0, 5.0, 3.0, 20.0):  # out of order within the window is the guard's
+        p = _chunk(key, signed_ns=t + int(dt_s * 1e9))
+        kind, _, newest = authenticate(p, decode_signals(p), policy, newest, t)
+        assert kind is None
+    assert newest == t + 20_000_000_000
+    old = _chunk(key, signed_ns=t + int(9.9e9))  # 10.1 s before the newest (20 s)
+    assert authenticate(old, decode_signals(old), policy, newest, t)[0] == "replayed"
+    recorded = _chunk(key, signed_ns=t - int(11e9))  # 11 s before the receiver's clock
+    assert authenticate(recorded, decode_signals(recorded), policy, None, t)[0] == "replayed"
+    assert authenticate(recorded, decode_signals(recorded), policy, None,
+                        t - int(5e9))[0] is None  # 6 s: within the window
+
+
+def test_keys_are_0600_and_never_overwritten(tmp_path: Path) -> None:
+    path = write_key(tmp_path / "k", "g1")
+    assert path.stat().st_mode & 0o777 == 0o600
+    with pytest.raises(UsageError, match="never overwritten"):
+        write_key(tmp_path / "k", "g1")
+    os.chmod(path, 0o644)
+    with pytest.raises(UsageError, match="chmod 600"):
+        load_keys(tmp_path / "k")
+    os.chmod(path, 0o600)
+    path.write_text("not hex\n")
+    with pytest.raises(UsageError, match="not a key"):
+        load_keys(tmp_path / "k")
+    assert key_id(b"\0" * 32) != key_id(b"\1" + b"\0" * 31)
+
+
+def test_keygen_and_node_options_fail_in_one_line(tmp_path: Path) -> None:
+    keygen = subprocess.run([*gyro_node_command("gyro-ident"), "keygen", "--gyro", "g1",
+                             "--out", str(tmp_path / "k")], capture_output=True, text=True,
+                            timeout=60)
+    assert keygen.returncode == 0 and keygen.stdout.strip() == str(tmp_path / "k" / "g1.key")
+    for script, args, msg in [
+        ("gyro-estimator", ["--keys", str(tmp_path / "k"), "--gyro-id", "g2"], "no key for gyro"),
+        ("gyro-estimator", ["--keys", str(tmp_path / "none")], "not a directory"),
+        ("gyro-estimator", ["--allow-unsigned"], "needs --keys"),
+        ("gyro-sim", ["--keys", str(tmp_path / "k"), "--gyro-id", "g2", "--duration", "1"],
+         "no key for gyro"),
+    ]:
+        res = subprocess.run([*gyro_node_command(script), *args], capture_output=True,
+                             text=True, timeout=60)
+        lines = res.stderr.strip().splitlines()
+        assert res.returncode == 2 and len(lines) == 1 and msg in lines[0], (script, res.stderr)
+
+
+# ------------------------------------------------------------------ real nodes, attacked
+
+@pytest.fixture(scope="module")
+def signed_nodes(tmp_path_factory: pytest.TempPathFactory, settled_set5_file: Path):
+    """gyro-estimator and gyro-sim with the keys of g1, and an attacker's session."""
+    tmp = tmp_path_factory.mktemp("auth")
+    write_key(tmp / "keys", "g1")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    est = subprocess.Popen([*gyro_node_command("gyro-estimator"), "--listen", ep,
+                            "--keys", str(tmp / "keys"), "--gyro-id", "g1", "--params",
+                            str(settled_set5_file), "--status-period", "0.3",
+                            "--node-name", "est-auth"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    session = None
+    sim = None
+    try:
+        def listening() -> bool:
+            nonlocal session
+            assert est.poll() is None, est.communicate()[1]
+            try:
+                session = session_for("--connect", ep)
+            except Exception:
+                return False
+            return True
+        assert wait_for(listening, 60), "estimator never listened"
+        assert session is not None
+        sim = subprocess.Popen([*gyro_node_command("gyro-sim"), "--connect", ep, "--keys",
+                                str(tmp / "keys"), "--params", str(settled_set5_file),
+                                "--gyro-id", "g1", "--omega1", "6283.185307179586",
+                                "--realtime", "--duration", "120s", "--chunk", "256",
+                                "--node-name", "sim-auth"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        yield session, est, sim
+    finally:
+        for proc in (sim, est):
+            if proc is not None:
+                stop_process(proc, 10)
+        if session is not None:
+            session.close()
+
+
+def test_forgeries_are_refused_before_they_touch_the_stream(signed_nodes) -> None:
+    """The attack that moved the median to twice the truth without signing: after every
+    real chunk N a forged N + 1 continuing its t0 with the sense doubled (unsigned, and
+    signed with another key), then two forged chunks seq + 1000 (the lock). Every
+    forgery is counted as unauthenticated on the node status, and g1's estimates stay
+    within 1e-3 of the truth throughout (SET5 settled: ωz = 0.0008)."""
+    session, est, sim = signed_nodes
+    rates: list[float] = []
+    node: dict[str, object] = {}
+    lock = threading.Lock()
+    other = os.urandom(32)
+    sent = [0]
+
+    def on_rate(s: zenoh.Sample) -> None:
+        with lock:
+            rates.append(float(json.loads(s.payload.to_bytes())["omega_z"]))
+
+    def on_node(s: zenoh.Sample) -> None:
+        with lock:
+            node.update(json.loads(s.payload.to_bytes()))
+
+    def forge(s: zenoh.Sample) -> None:
+        data = s.payload.to_bytes()
+        try:
+            c = decode_signals(data)
+        except Exception:
+            return
+        if c.version != 3 or sent[0] >= 400:
+            return  # our own forgeries come back; a bounded attack
+        sent[0] += 1
+        for key, seq in ((None, c.seq + 1), (other, c.seq + 1), (None, c.seq + 1000)):
+            payload, _ = encode_signals(
+                gyro_id="g1", seq=seq, t0=c.t0 + (seq - c.seq) * c.count * c.dt, dt=c.dt,
+                time_unit=c.time_unit, drive=c.drive, sense=2 * np.asarray(c.sense),
+                p=c.p, omega1_rad_s=c.omega1_rad_s, stream_epoch=c.stream_epoch, key=key)
+            session.put("gyro/g1/signals", payload)
+
+    subs = [session.declare_subscriber("gyro/g1/rate", on_rate),
+            session.declare_subscriber("gyro/estimator/est-auth/status", on_node)]
+    assert wait_for(lambda: len(rates) >= 50, 120), (est.poll(), sim.poll())
+    with lock:
+        before = len(rates)
+    subs.append(session.declare_subscriber("gyro/g1/signals", forge))
+
+    def counted() -> bool:
+        with lock:
+            faults = node.get("faults", {})
+            return (sent[0] >= 400 and isinstance(faults, dict)
+                    and faults.get("unauthenticated", 0) >= 3 * 400)
+    assert wait_for(counted, 120), (sent[0], node)
+    assert wait_for(lambda: len(rates) >= before + 200, 120)
+    for sub in subs:
+        sub.undeclare()
+    with lock:
+        attacked = rates[before:]
+    assert statistics.median(attacked) == pytest.approx(0.0008, rel=1e-4)
+    assert all(abs(w / 0.0008 - 1) <= 1e-3 for w in attacked), (min(attacked), max(attacked))
