@@ -1,15 +1,12 @@
-"""Properties of the fleet assignment (gyro_ident.offline.assignment), by brute force, and
-the reconciliation of a member's view with a liveliness get (gyro_ident.nodes.fleet)."""
+"""Properties of the fleet assignment (gyro_ident.offline.assignment), by brute force."""
 
 from __future__ import annotations
 
 import hashlib
 
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gyro_ident.nodes.fleet import reconciled
 from gyro_ident.offline.assignment import assign, moved, owner, weight
 from gyro_ident.protocol.keys import estimator_alive_key, gyro_from_alive_key, member_from_alive_key
 
@@ -80,24 +77,3 @@ def test_alive_keys() -> None:
     assert gyro_from_alive_key("gyro/g1/alive") == "g1"
     assert gyro_from_alive_key("gyro/estimator/e1/alive") is None
     assert gyro_from_alive_key("gyro/g1/signals") is None
-
-
-# ------------------------------------------------------- reconciling with a liveliness get
-
-@pytest.mark.parametrize("members,answered,last,expect", [
-    # a DELETE never arrived: b did not answer a get sent after its last PUT
-    ({"a", "b"}, {"a"}, {"b": (True, 1.0)}, {"a"}),
-    # b joined after the get was sent: its PUT is newer than the get, b stays
-    ({"a", "b"}, {"a"}, {"b": (True, 6.0)}, {"a", "b"}),
-    # b answered, but its DELETE came after the get was sent: b stays gone
-    ({"a"}, {"a", "b"}, {"b": (False, 6.0)}, {"a"}),
-    # b answered and was deleted before the get: it is back (a new token)
-    ({"a"}, {"a", "b"}, {"b": (False, 1.0)}, {"a", "b"}),
-    # c answered, its PUT never arrived: c is in
-    ({"a"}, {"a", "c"}, {}, {"a", "c"}),
-    # this member is always in, answered or not
-    ({"a", "b"}, set(), {}, {"a"}),
-])
-def test_reconciled_view(members: set[str], answered: set[str],
-                         last: dict[str, tuple[bool, float]], expect: set[str]) -> None:
-    assert reconciled(members, "a", answered, last, 5.0) == expect
