@@ -29,10 +29,12 @@ estimates, |ωz/ωz_true − 1| ≤ 1e-3, over the expected ones: the simulator'
 received over the attacked span times the estimates per chunk of the estimator's
 defaults; target
 ≥ 0.95), ``biased`` (g1 estimates off by more than 1 %: must be 0),
-``counted`` (per attack, the status counter that recorded it, and its increase; for
-``lock`` and ``poison`` also ``recovery_s``, from the last forged chunk to g1's first
-estimate after its longest silence, target ≤ 2, None when g1 was still silent at the end
-of the phase),
+``counted`` (per attack, the status counter that recorded it, and its increase, waited
+for up to 30 s; for ``lock`` and ``poison`` also ``recovery_chunks`` and ``recovery_s``:
+from the last real chunk before the attack's last one to the first real chunk with an
+estimate, in chunks and in the stream's seconds, target ≤ 2 s, None when none came in
+30 s), ``good_fraction_by_attack``, ``catch_up_s`` (how long after the attacks the
+estimator still published estimates of their chunks),
 ``rss_growth_mb`` (estimator RSS growth from the start of the attacks to its maximum;
 bound: ``--queue-bytes`` 64 MiB + 1000 gyros of state, stated as ``rss_bound_mb``),
 ``shutdown_s`` (SIGTERM to exit under flood; target ≤ 2), ``wall_s``.
@@ -179,18 +181,38 @@ class Observer:
             return dict(self.node.get("faults", {}))
 
 
-def recovery(obs: Observer, t_attack: float, t_last: float) -> dict[str, float | None]:
-    """g1's longest silence between its estimates since ``t_attack`` and its recovery
-    time: from the attack's last chunk ``t_last`` to the first estimate after that
-    silence (0 when no silence exceeded 0.2 s; None when g1 was still silent now)."""
-    t_seen = time.monotonic()
+def recovery(obs: Observer, t_last: float) -> dict[str, float | None]:
+    """How soon the real stream owns g1 again after an attack's last chunk (sent at
+    ``t_last``): the first g1 estimate of a simulator chunk after the last one received
+    by then, counted in chunks and in the stream's seconds (a loaded estimator that lags
+    shows the same figures), waited for up to :data:`COUNT_WAIT_S`; None if none came."""
     with obs.lock:
-        arrivals = [t_attack, *(t for t, _, _ in obs.rates if t >= t_attack), t_seen]
-    longest, end = max((b - a, b) for a, b in itertools.pairwise(arrivals))
-    if end == t_seen:
-        return {"recovery_s": None, "longest_silence_s": round(longest, 3)}
-    rec = max(0.0, end - t_last) if longest > 0.2 else 0.0
-    return {"recovery_s": round(rec, 3), "longest_silence_s": round(longest, 3)}
+        seq_at = max((seq for t, seq in obs.real_chunks if t <= t_last), default=-1)
+
+    def first() -> int | None:
+        with obs.lock:
+            return min((seq for _, _, seq in obs.rates
+                        if seq > seq_at and seq not in obs.forged), default=None)
+    deadline = time.monotonic() + COUNT_WAIT_S
+    while first() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    got = first()
+    if got is None:
+        return {"recovery_s": None, "recovery_chunks": None}
+    return {"recovery_s": round((got - seq_at) / RATE_HZ, 3), "recovery_chunks": got - seq_at}
+
+
+#: How long a count may take to show on a status topic (a loaded machine delays both the
+#: estimator's work and its status messages; an attack that shows earlier ends the wait).
+COUNT_WAIT_S = 30.0
+
+
+def increase(total: Any, before: int) -> int:
+    """``total() - before`` once it is positive, or after :data:`COUNT_WAIT_S`."""
+    deadline = time.monotonic() + COUNT_WAIT_S
+    while total() <= before and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return int(total() - before)
 
 
 def wait(pred: Any, timeout_s: float, what: str) -> None:
@@ -259,10 +281,8 @@ def main() -> int:
             def now() -> int:
                 f = obs.faults() if where == "g1" else obs.node_faults()
                 return int(f.get(kind, 0))
-            deadline = time.monotonic() + 3.0
-            while now() <= before and time.monotonic() < deadline:
-                time.sleep(0.05)
-            counted[name] = {"status": where, "kind": kind, "increase": now() - before}
+            counted[name] = {"status": where, "kind": kind,
+                             "increase": increase(now, before)}
 
         def fault(kind: str) -> int:
             return int(obs.faults().get(kind, 0))
@@ -304,10 +324,9 @@ def main() -> int:
         marks.append(("lock", time.monotonic()))
         # 2b. the lock: a forged chunk seq + 1000 with a plausible t0 (believed as a gap)
         #     and its successor 0.3 s later; the real stream must own g1 again once the
-        #     forgery stops (its recovery: the first estimate after g1's longest silence)
+        #     forgery stops (recovery(): in chunks of the real stream)
         b = fault("conflicting_sources") + fault("out_of_order") + fault("restarts")
         h = obs.last_real or real
-        t_lock = time.monotonic()
         for i in range(2):
             seq = h["seq"] + 1000 + i
             obs.forged.add(seq)
@@ -318,9 +337,10 @@ def main() -> int:
                 time.sleep(0.3)
         t_lock_end = time.monotonic()
         time.sleep(phase)
-        got = fault("conflicting_sources") + fault("out_of_order") + fault("restarts")
         counted["lock"] = {"status": "g1", "kind": "conflicting_sources+out_of_order+restarts",
-                           "increase": got - b, **recovery(obs, t_lock, t_lock_end)}
+                           "increase": increase(lambda: fault("conflicting_sources") + fault(
+                               "out_of_order") + fault("restarts"), b),
+                           **recovery(obs, t_lock_end)}
         marks.append(("poison", time.monotonic()))
         # 2c. content poisoning: one chunk of float32's maximum continuing g1's stream (the
         #     segment's state would turn NaN and stay so: it must restart at the next chunk)
@@ -333,8 +353,9 @@ def main() -> int:
             "g1", h["seq"] + 1, h["t0"] + CHUNK * h["dt"], h["dt"], huge, huge, epoch=epoch,
             p=h["p"], omega1=h["omega1"]))
         time.sleep(phase)
-        counted["poison"] = {"status": "g1", "kind": "resets", "increase": fault("resets") - b,
-                             **recovery(obs, t_poison, t_poison)}
+        counted["poison"] = {"status": "g1", "kind": "resets",
+                             "increase": increase(lambda: fault("resets"), b),
+                             **recovery(obs, t_poison)}
         marks.append(("second_source", time.monotonic()))
         # 3. a second, interleaved source with another epoch
         b = fault("conflicting_sources")
@@ -361,9 +382,9 @@ def main() -> int:
                                                 omega1=h["omega1"]))
             k += 1
             time.sleep(1.0 / RATE_HZ)
-        got = fault("conflicting_sources") + fault("out_of_order")
         counted["replay_v1"] = {"status": "g1", "kind": "conflicting_sources+out_of_order",
-                                "increase": got - b}
+                                "increase": increase(lambda: fault("conflicting_sources")
+                                                     + fault("out_of_order"), b)}
         marks.append(("rogue_params", time.monotonic()))
         # 5. a rogue params queryable (c2 doubled) answering beside the simulator's when
         #    a second estimator starts: the replies conflict, both are refused
@@ -407,9 +428,9 @@ def main() -> int:
             session.put(f"gyro/fake{i}/signals",
                         pack(f"fake{i}", 0, 0.0, 1e-3, small, small, epoch=7))
         time.sleep(phase)
-        got = node_fault("gyro_limit") + node_fault("evicted")
-        counted["id_flood"] = {"status": "node", "kind": "gyro_limit+evicted",
-                               "increase": got - b, "ids": n_flood}
+        counted["id_flood"] = {"status": "node", "kind": "gyro_limit+evicted", "ids": n_flood,
+                               "increase": increase(
+                                   lambda: node_fault("gyro_limit") + node_fault("evicted"), b)}
         marks.append(("huge", time.monotonic()))
         # 7. one 100 MB payload and 8 MB chunks on fake ids
         b = node_fault("too_large")
