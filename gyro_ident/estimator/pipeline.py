@@ -17,7 +17,7 @@ where the previous chunk ended), rate changes (dt changed), restarts (seq back t
 and resets. Any event that breaks contiguity starts a new *segment*: the demodulator
 window and the Kalman filter restart, so no estimate ever uses samples from both sides
 of a hole. A rejected chunk is a hole too, and a segment whose estimate is not finite
-(finite but absurd samples can overflow its state) is dropped after that chunk, counted in
+(finite but absurd samples can turn its state to NaN) is dropped after that chunk, counted in
 ``resets``. Each estimate names the first chunk of its
 demodulation window (``window_seq_first``) and of its segment (``segment_seq_first``).
 """
@@ -154,8 +154,8 @@ def _drop_poisoned(st: GyroEstimatorState, estimates: list[Estimate],
                    seq: int) -> GyroEstimatorState:
     """``st`` without its segment when an estimate of it is not finite.
 
-    Finite samples can still drive the segment's state to NaN (values of 1e10 or float32's
-    maximum in one chunk: the filter's covariance overflows), and a NaN state stays NaN.
+    Finite samples can still drive the segment's state to NaN (one chunk of 1e10 or of
+    float32's maximum does), and a NaN state stays NaN.
     The segment is dropped (counted in ``resets``): the next chunk starts a new one, so
     the stream recovers at the first good chunk after the poisoned estimates.
     """

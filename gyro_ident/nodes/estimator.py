@@ -527,22 +527,8 @@ class EstimatorNode:
                     log.warning("%s: %s (untracked gyro; further %s are counted on the node "
                                 "status, not logged)", item.key, err, err.kind)
             return
-        auth = self.settings.auth
-        if auth is not None:  # before any stream state, parameters query or allocation
-            kind, why, newest = authenticate(item.payload, chunk, auth, self._newest_ns.get(gid),
-                                             time.time_ns())
-            if kind is not None:
-                self._count_node(kind)
-                if kind not in self._logged_kinds:
-                    self._logged_kinds.add(kind)
-                    log.warning("%s (further %s are counted on the node status, not logged)",
-                                why, kind)
-                return
-            if chunk.version >= SIGNED_VERSION and auth.keys.get(gid) is not None:
-                if newest is not None:  # verified: one entry per keyed gyro
-                    self._newest_ns[gid] = newest
-            else:  # allow-unsigned: accepted without verification, counted
-                self._count_node("unsigned_accepted")
+        if not self._authenticated(item, chunk):  # before any stream state, query, allocation
+            return
         if g is None:
             if gid in self.parked:
                 g = self._take_over(gid)
@@ -586,6 +572,29 @@ class EstimatorNode:
                 g.fault("no_params", f"chunk {chunk.seq} dropped: no device parameters")
             return
         self._step(g, chunk, t_chunk, stream)
+
+    def _authenticated(self, item: _Item, chunk: SignalChunk) -> bool:
+        """Whether ``chunk`` passes ``--keys`` (always without); refusals and unverified
+        accepts are counted on the node status."""
+        auth = self.settings.auth
+        if auth is None:
+            return True
+        gid = chunk.gyro_id
+        kind, why, newest = authenticate(item.payload, chunk, auth, self._newest_ns.get(gid),
+                                         time.time_ns())
+        if kind is not None:
+            self._count_node(kind)
+            if kind not in self._logged_kinds:
+                self._logged_kinds.add(kind)
+                log.warning("%s (further %s are counted on the node status, not logged)",
+                            why, kind)
+            return False
+        if chunk.version >= SIGNED_VERSION and auth.keys.get(gid) is not None:
+            if newest is not None:  # verified: one entry per keyed gyro
+                self._newest_ns[gid] = newest
+        else:  # allow-unsigned: accepted without verification, counted
+            self._count_node("unsigned_accepted")
+        return True
 
     def _step(self, g: GyroBook, chunk: SignalChunk, t_chunk: float,
               stream: StreamState | None) -> None:
