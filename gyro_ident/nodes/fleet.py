@@ -12,7 +12,11 @@ estimator does not claim gyros another member still serves); afterwards
 A member that dies (SIGKILL, crash, lost link) loses its token when its session's link
 to the router or peers closes (at once for a killed process on the same host; after the
 Zenoh lease, 10 s by default, for a silent network partition); every survivor then
-computes the new owners of its gyros and takes them over. The estimator loop
+computes the new owners of its gyros and takes them over. A member whose node status
+(``gyro/estimator/<node>/status``, every ``--status-period``) has been silent for
+``heartbeat_s`` (10 s) counts as gone too, until its next status: in some suite runs a
+survivor never received a killed member's liveliness DELETE and kept it, leaving its
+gyros unserved. The estimator loop
 (:mod:`gyro_ident.nodes.estimator`) consults the member through :class:`FleetGate` and
 starts a fresh segment for a gyro it takes over.
 """
@@ -30,8 +34,10 @@ from gyro_ident.nodes.estimator import EstimatorNode, NodeSettings
 from gyro_ident.offline.assignment import owner as hrw_owner
 from gyro_ident.protocol.keys import (
     ESTIMATOR_ALIVE_PATTERN,
+    ESTIMATOR_STATUS_PATTERN,
     estimator_alive_key,
     member_from_alive_key,
+    node_from_status_key,
 )
 
 __all__ = ["FleetGate", "FleetMember", "fleet_estimator"]
@@ -58,13 +64,21 @@ class FleetMember:
         Wait after the get before serving, so that the members that served this
         member's gyros until now have seen its token and released them (the handover
         is a short pause in the estimates rather than a double).
+    heartbeat_s
+        A member with a token whose node status has been silent this long (after one
+        was heard) is left out of the assignment until its next status.
     """
 
     def __init__(self, session: zenoh.Session, node: str, settle_s: float = 1.0,
-                 grace_s: float = 0.3) -> None:
+                 grace_s: float = 0.3, heartbeat_s: float = 10.0) -> None:
         self.node = node
+        self.heartbeat_s = heartbeat_s
         self._lock = threading.Lock()
         self._members: set[str] = {node}
+        #: When each member's node status was last heard (monotonic s).
+        self._heard: dict[str, float] = {}
+        #: Members with a token whose status has been silent for heartbeat_s.
+        self._silent: set[str] = set()
         self._ready = False
         #: (live members, gyro id -> owner, "" for none): replaced whole on a change.
         self._view: tuple[frozenset[str], dict[str, str]] = (frozenset(self._members), {})
@@ -73,7 +87,13 @@ class FleetMember:
         self._entities: list[Any] = []
         lv = session.liveliness()
         self._entities.append(lv.declare_token(estimator_alive_key(node)))
-        self._entities.append(lv.declare_subscriber(ESTIMATOR_ALIVE_PATTERN, self._on_token))
+        # history: the tokens that exist already are declared to this subscriber too, so
+        # their DELETE reaches it (without, a token declared just before the subscriber
+        # was seen only by the get below and its DELETE never arrived)
+        self._entities.append(lv.declare_subscriber(ESTIMATOR_ALIVE_PATTERN, self._on_token,
+                                                    history=True))
+        self._entities.append(session.declare_subscriber(ESTIMATOR_STATUS_PATTERN,
+                                                         self._on_status))
         done = threading.Event()
 
         def on_reply(reply: zenoh.Reply) -> None:
@@ -92,6 +112,48 @@ class FleetMember:
             self._view = (frozenset(self._members), {})
             self._ready = True
         log.info("fleet: %s joined; members %s", node, sorted(self._members))
+        self._closed = threading.Event()
+        threading.Thread(target=self._watch_heartbeats, name="fleet-heartbeats",
+                         daemon=True).start()
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        found = node_from_status_key(str(sample.key_expr))
+        if found is None or found[1] == self.node:
+            return
+        member = found[1]
+        with self._lock:
+            if member not in self._members and len(self._heard) > _CACHE_MAX:
+                return  # bounded under a flood of status keys
+            self._heard[member] = time.monotonic()
+            if member in self._silent:
+                self._silent.discard(member)
+                self._publish_view()
+                log.info("fleet: member %s heard again; members %s", member,
+                         sorted(self._view[0]))
+
+    def _watch_heartbeats(self) -> None:
+        """Every 0.5 s: leave out the members whose status has been silent too long."""
+        while not self._closed.wait(0.5):
+            now = time.monotonic()
+            with self._lock:
+                silent = {m for m in self._members
+                          if m != self.node and now - self._heard.get(m, now) > self.heartbeat_s}
+                self._heard = {m: t for m, t in self._heard.items()
+                               if m in self._members or now - t <= self.heartbeat_s}
+                if silent == self._silent:
+                    continue
+                went = silent - self._silent
+                self._silent = silent
+                self._publish_view()
+                members = sorted(self._view[0])
+            if went:
+                log.info("fleet: member %s silent for %.0f s: left; members %s",
+                         ", ".join(sorted(went)), self.heartbeat_s, members)
+
+    def _publish_view(self) -> None:
+        """Replace the view (lock held): the members with a token, less the silent."""
+        self.generation += 1
+        self._view = (frozenset(self._members - self._silent), {})
 
     def _on_token(self, sample: zenoh.Sample) -> None:
         self._change(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
@@ -107,9 +169,8 @@ class FleetMember:
             else:
                 self._members.discard(member)
             if self._members != before:
-                self.generation += 1
-                self._view = (frozenset(self._members), {})
-                members = sorted(self._members)
+                self._publish_view()
+                members = sorted(self._view[0])
             else:
                 return
         log.info("fleet: member %s %s; members %s", member, "joined" if alive else "left",
@@ -122,8 +183,7 @@ class FleetMember:
 
     def members(self) -> list[str]:
         """The live members as this process sees them (sorted, itself included)."""
-        with self._lock:
-            return sorted(self._members)
+        return sorted(self._view[0])
 
     def owner(self, gyro_id: str) -> str | None:
         """The member that serves ``gyro_id`` in this process's view.
@@ -145,7 +205,8 @@ class FleetMember:
         return self._ready and self.owner(gyro_id) == self.node
 
     def close(self) -> None:
-        """Undeclare the token and the subscriber (the session's close does it as well)."""
+        """Undeclare the token and the subscribers (the session's close does it as well)."""
+        self._closed.set()
         for entity in self._entities:
             try:
                 entity.undeclare()

@@ -26,6 +26,7 @@ import re
 
 __all__ = [
     "ESTIMATOR_ALIVE_PATTERN",
+    "ESTIMATOR_STATUS_PATTERN",
     "GYRO_ALIVE_PATTERN",
     "GYRO_ID_RE",
     "NODE_ALIVE_PATTERN",
@@ -38,6 +39,7 @@ __all__ = [
     "member_from_alive_key",
     "node_alive_key",
     "node_from_alive_key",
+    "node_from_status_key",
     "node_status_key",
     "params_key",
     "rate_key",
@@ -122,16 +124,26 @@ def node_alive_key(role: str, node: str) -> str:
     return f"gyro/{_role(role)}/{validate_gyro_id(node)}/alive"
 
 
-def node_from_alive_key(key: str) -> tuple[str, str] | None:
-    """``(role, node)`` of ``gyro/<role>/<node>/alive``, or None for any other key."""
+def _node_of(key: str, leaf: str) -> tuple[str, str] | None:
+    """``(role, node)`` of ``gyro/<role>/<node>/<leaf>``, or None for any other key."""
     parts = str(key).split("/")
     if len(parts) != 4 or parts[0] != "gyro" or parts[1] not in NODE_ROLES or (
-            parts[3] != "alive"):
+            parts[3] != leaf):
         return None
     try:
         return parts[1], validate_gyro_id(parts[2])
     except ValueError:
         return None
+
+
+def node_from_alive_key(key: str) -> tuple[str, str] | None:
+    """``(role, node)`` of ``gyro/<role>/<node>/alive``, or None for any other key."""
+    return _node_of(key, "alive")
+
+
+def node_from_status_key(key: str) -> tuple[str, str] | None:
+    """``(role, node)`` of ``gyro/<role>/<node>/status``, or None for any other key."""
+    return _node_of(key, "status")
 
 
 def sim_status_key(node: str) -> str:
@@ -149,6 +161,8 @@ def gyro_id_from_key(key: str) -> str | None:
 
 #: Liveliness key expression of every fleet estimator.
 ESTIMATOR_ALIVE_PATTERN = "gyro/estimator/*/alive"
+#: Node status key expression of every estimator.
+ESTIMATOR_STATUS_PATTERN = "gyro/estimator/*/status"
 #: Liveliness key expression of every node token (``gyro/<role>/<node>/alive``).
 NODE_ALIVE_PATTERN = "gyro/*/*/alive"
 #: Liveliness key expression of every simulated gyro (``gyro/<id>/alive``).
