@@ -1,58 +1,59 @@
 """gyro_ident.nodes.fleet.FleetMember over a real router: the membership follows the
-liveliness tokens of the other members, those declared before it joined included."""
+other members' liveliness tokens (those declared before it joined included) and their
+node status (a member silent for ``heartbeat_s`` is left out until heard again)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+
+import pytest
+import zenoh
 
 from gyro_ident.nodes.fleet import FleetMember
 from gyro_ident.protocol.keys import estimator_alive_key, node_status_key
 from tests.router_process import RouterProcess, client_session, wait_for
 
 
-def test_a_member_that_existed_before_is_dropped_when_it_goes(
-        start_router: Callable[..., RouterProcess]) -> None:
-    """Member ``a``'s token is declared before ``b`` joins, so ``b`` first sees it in its
-    initial get. When ``a``'s session closes, ``b`` must drop it: the DELETE reaches a
-    liveliness subscriber only for tokens declared to it (``history=True``); without, the
-    survivor kept the dead member and never took its gyros over."""
-    router = start_router()
-    ep = router.endpoints[0]
-    a = client_session(ep)
-    b = client_session(ep)
-    member = None
+@pytest.fixture
+def member_a_then_b(start_router: Callable[..., RouterProcess]
+                    ) -> Iterator[tuple[zenoh.Session, zenoh.Session, zenoh.LivelinessToken]]:
+    """Sessions ``a`` and ``b`` of one router; ``a``'s member token declared and known to
+    the router before ``b`` does anything (the token object is kept: dropping it
+    undeclares it)."""
+    ep = start_router().endpoints[0]
+    a, b = client_session(ep), client_session(ep)
+    token = a.liveliness().declare_token(estimator_alive_key("a"))
     try:
-        token = a.liveliness().declare_token(estimator_alive_key("a"))
         assert wait_for(lambda: any(r.ok is not None for r in b.liveliness().get(
             estimator_alive_key("a"), timeout=1.0)), 30), "the token never reached the router"
-        member = FleetMember(b, "b")
+        yield a, b, token
+    finally:
+        b.close()
+        a.close()
+
+
+def test_a_member_that_existed_before_is_dropped_when_it_goes(member_a_then_b) -> None:
+    """``b`` joins after ``a``; when ``a``'s session closes, ``b`` drops it and serves
+    every gyro alone."""
+    a, b, token = member_a_then_b
+    member = FleetMember(b, "b")
+    try:
         assert member.members() == ["a", "b"]
         token.undeclare()
         a.close()
         assert wait_for(lambda: member.members() == ["b"], 30), member.members()
-        assert member.owns("g1") and member.owns("g2")  # alone, it serves every gyro
+        assert member.owns("g1") and member.owns("g2")
     finally:
-        if member is not None:
-            member.close()
-        b.close()
+        member.close()
 
 
-def test_a_member_whose_status_stops_is_left_out_until_heard_again(
-        start_router: Callable[..., RouterProcess]) -> None:
+def test_a_member_whose_status_stops_is_left_out_until_heard_again(member_a_then_b) -> None:
     """A member whose token stays (its DELETE lost) but whose node status stops is left
     out after ``heartbeat_s``, so its gyros are served; its next status brings it back."""
-    router = start_router()
-    ep = router.endpoints[0]
-    a = client_session(ep)
-    b = client_session(ep)
-    member = None
+    a, b, token = member_a_then_b
+    status = a.declare_publisher(node_status_key("estimator", "a"))
+    member = FleetMember(b, "b", heartbeat_s=1.0)
     try:
-        token = a.liveliness().declare_token(estimator_alive_key("a"))  # kept: a dropped
-        # token is undeclared
-        status = a.declare_publisher(node_status_key("estimator", "a"))
-        assert wait_for(lambda: any(r.ok is not None for r in b.liveliness().get(
-            estimator_alive_key("a"), timeout=1.0)), 30), "the token never reached the router"
-        member = FleetMember(b, "b", heartbeat_s=1.0)
         assert wait_for(lambda: member.members() == ["a", "b"], 30), member.members()
         owned_by_a = [g for g in (f"g{i}" for i in range(20)) if member.owner(g) == "a"]
         assert owned_by_a  # the rendezvous assignment gives a some of 20 gyros
@@ -70,7 +71,4 @@ def test_a_member_whose_status_stops_is_left_out_until_heard_again(
         assert not any(member.owns(g) for g in owned_by_a)
         token.undeclare()
     finally:
-        if member is not None:
-            member.close()
-        b.close()
-        a.close()
+        member.close()
