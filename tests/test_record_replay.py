@@ -37,7 +37,7 @@ from gyro_ident.protocol.messages import (
     to_json_bytes,
 )
 from gyro_ident.protocol.wire import encode_signals
-from tests.router_process import free_port, has_match, session_for, wait_for
+from tests.router_process import free_port, has_match, holds, session_for, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 LOOP = "tcp/127.0.0.1:{}"
@@ -620,11 +620,11 @@ def test_duration_counts_from_the_first_message(tmp_path: Path) -> None:
                                             congestion_control=zenoh.CongestionControl.BLOCK,
                                             reliability=zenoh.Reliability.RELIABLE)
             wait_matching(pub)
-            # let more than --duration pass without a message (not a wait for an event:
-            # a lower bound on the time elapsed, which sleep guarantees)
-            time.sleep(max(0.0, subscribed + duration + 1.0 - time.monotonic()))
-            assert proc.poll() is None, "stopped --duration after subscribing"
-            assert not path.exists()  # created at the first message
+            # more than --duration without a message: the recorder keeps running and has
+            # no file yet (created at the first message), at every poll
+            assert holds(lambda: proc.poll() is None and not path.exists(),
+                         max(0.0, subscribed + duration + 1.0 - time.monotonic())), (
+                "stopped --duration after subscribing, or wrote a file before a message")
             deadline = time.monotonic() + 120
             while proc.poll() is None and time.monotonic() < deadline:
                 pub.put(struct.pack("<Q", sent))
