@@ -94,7 +94,8 @@ def test_policy_unsigned_other_key_and_unknown_gyro(ring: KeyRing, tmp_path: Pat
     require, allow = AuthPolicy(ring), AuthPolicy(ring, require=False)
     assert authenticate(unsigned, decode_signals(unsigned), require, None, NOW)[0] == \
         "unauthenticated"
-    assert authenticate(unsigned, decode_signals(unsigned), allow, None, NOW)[0] is None
+    assert authenticate(unsigned, decode_signals(unsigned), allow, None, NOW)[::2] == \
+        (None, None)  # accepted, not verified: no signing time kept
     write_key(tmp_path / "other", "g1")
     forged = _chunk(load_keys(tmp_path / "other").require("g1"))
     kind, why, _ = authenticate(forged, decode_signals(forged), allow, None, NOW)

@@ -97,7 +97,6 @@ from gyro_ident.protocol.stream import GuardConfig, StreamState, guard
 from gyro_ident.protocol.wire import (
     MAX_CHUNK_SAMPLES,
     MAX_PAYLOAD_BYTES,
-    SIGNED_VERSION,
     SignalChunk,
     SignalDecodeError,
     decode_signals,
@@ -589,11 +588,10 @@ class EstimatorNode:
                 log.warning("%s (further %s are counted on the node status, not logged)",
                             why, kind)
             return False
-        if chunk.version >= SIGNED_VERSION and auth.keys.get(gid) is not None:
-            if newest is not None:  # verified: one entry per keyed gyro
-                self._newest_ns[gid] = newest
-        else:  # allow-unsigned: accepted without verification, counted
+        if newest is None:  # allow-unsigned: accepted without verification, counted
             self._count_node("unsigned_accepted")
+        else:  # verified: one entry per keyed gyro
+            self._newest_ns[gid] = newest
         return True
 
     def _step(self, g: GyroBook, chunk: SignalChunk, t_chunk: float,

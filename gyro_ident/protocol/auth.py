@@ -206,19 +206,21 @@ def authenticate(payload: bytes | memoryview, chunk: SignedChunk, policy: AuthPo
     -------
     tuple
         The refusal kind (one of :data:`AUTH_FAULT_KINDS`) or None to accept, one line
-        saying why, and the gyro's newest signing time after this chunk.
+        saying why, and the gyro's newest signing time after this chunk: None for a chunk
+        accepted without verification (unsigned, or no key, under ``allow-unsigned``);
+        ``newest_ns`` unchanged with a refusal.
     """
     gid = chunk.gyro_id
     if chunk.version < 3 or chunk.key_id is None or chunk.signed_ns is None:
         if policy.require:
             return "unauthenticated", f"gyro {gid}: unsigned chunk (version {chunk.version})", \
                 newest_ns
-        return None, "", newest_ns
+        return None, "", None
     key = policy.keys.get(gid)
     if key is None:
         if policy.require:
             return "unauthenticated", f"gyro {gid}: no key for this gyro id", newest_ns
-        return None, "", newest_ns
+        return None, "", None
     if chunk.key_id != key_id(key):
         return "unauthenticated", (f"gyro {gid}: key id {chunk.key_id:#018x} is not the "
                                    f"gyro's key's {key_id(key):#018x}"), newest_ns
