@@ -198,34 +198,26 @@ def test_c1_follows_the_agc_effort_under_a_pll() -> None:
     assert worst < 0.01, worst  # measured: 0.08 %
 
 
-def test_pilot_follows_a_temperature_ramp_of_sigma2_and_c2() -> None:
-    """A temperature ramp moves σ2 by 3e-4 and c2 by −15 % in 1.3 s against a quadrature
-    of 100 °/s (noise-free, so what is left is systematic): the pilot's trends (E13)
-    hand σ2, c2 and kq with their rates to the dynamic filter (D11), where they are
-    consider states. From two lock-in blocks after the ramp starts the filter holds σ2
-    to the simulator's truth within 1e-6 (a held σ2 would lag by up to a block's drift,
-    4e-5, which the quadrature turns into 8 °/s of rate error), the published c2 follows
-    within 0.5 % and the 10 °/s rate within 2 %; through the start of the ramp, where
-    the trends take up the new drift rate, the rate stays within 3× its value (with σ2
-    updated by the envelope it was 12×). Noise-free, what is left is the pilot the
-    subtraction (E14) missed, which beats at pp − p through the rate: the published std
-    counts it through the sense operator at pp, so ≤ 3 % of those estimates lie beyond
-    3 std (with the straight-line prediction and |D| at p: 8 % rate error, 6.4 % beyond
-    3 std). Truth: the simulator's σ2, c2 per chunk."""
+def _ramp_rows(noise: float) -> list[tuple[float, float, float, float, float, float]]:
+    """A temperature ramp moving σ2 by 3e-4 and c2 by −15 % in 1.3 s against a quadrature
+    of 100 °/s, at 10 °/s, with pick-off noise of density ``noise``: per estimate (t,
+    rate, std, σ2 error, c2 relative error, σ2 truth), against the simulator's σ2 and c2
+    per chunk."""
     prm = _device()
     tone = PilotTone(amplitude=2e-6, frequency=1.0 + 3e-3)
     fs = OMEGA1 * 20 / (2 * math.pi)
-    span_s = 1.6
     sim = GyroSimulation(make_config(
         params=prm, engine="full", dtype="float64", samples_per_period=20,
         omega_z=f"const:{10 * DEG}", pilot=tone.model_dump(),
-        temperature=dict(profile=f"ramp:0.3,0,{span_s},10", sigma2_per_k=3e-5,
-                         c2_per_k=-0.015)), "g")
+        temperature=dict(profile=f"ramp:0.3,0,{_RAMP_SPAN_S},10", sigma2_per_k=3e-5,
+                         c2_per_k=-0.015),
+        noise=dict(drive_noise_density=noise, sense_noise_density=noise) if noise else {}),
+        "g")
     cfg = EstimatorConfig(params=prm, pilot={"tone": tone})
     st = initial_state("g")
     chunk = 1024
     rows: list[tuple[float, float, float, float, float, float]] = []
-    for i in range(int(span_s * fs / chunk)):
+    for i in range(int(_RAMP_SPAN_S * fs / chunk)):
         c = sim.next_chunk(chunk)
         assert c.sigma2_true is not None and c.c2_true is not None
         st, ests = step(st, Chunk(gyro_id="g", seq=i, t0=c.t0, dt=c.dt,
@@ -233,15 +225,36 @@ def test_pilot_follows_a_temperature_ramp_of_sigma2_and_c2() -> None:
         s2_t, c2_t = float(c.sigma2_true.mean()), float(c.c2_true.mean())
         rows += [(c.t0 * 1.0, e.omega_z * OMEGA1, e.omega_z_std * OMEGA1, e.sigma2_est - s2_t,
                   float(e.c2_est or math.nan) / c2_t - 1.0, s2_t) for e in ests]
-    late = [r for r in rows if 0.7 < r[0] < span_s]  # 2.4 lock-in blocks into the ramp
+    return rows
+
+
+_RAMP_SPAN_S = 1.6
+
+
+def test_pilot_follows_a_temperature_ramp_of_sigma2_and_c2() -> None:
+    """A temperature ramp moves σ2 by 3e-4 and c2 by −15 % in 1.3 s against a quadrature
+    of 100 °/s: the pilot's trends (E13) hand σ2, c2 and kq with their rates to the
+    dynamic filter (D11), where they are consider states. Noise-free (what is left is
+    systematic), from 0.4 s after the ramp starts the filter holds σ2 to the
+    simulator's truth within 1e-6 (a held σ2 would lag by up to a block's drift, which
+    the quadrature turns into rate error), the published c2 follows within 0.5 % and
+    the 10 °/s rate within 2 % (measured 0.15 %); through the start of the ramp, where
+    the trends take up the new drift rate, the rate stays within 3× its value. With
+    pick-off noise (1e-9 rad/√Hz, the realism bench's), ≤ 3 % of the estimates after
+    0.4 s lie beyond 3 published std. (Noise-free, the std holds only the blocks'
+    noise and the subtraction's residual, and the filter's systematic 0.1 % lies beyond
+    it.)"""
+    rows = _ramp_rows(0.0)
+    late = [r for r in rows if 0.7 < r[0] < _RAMP_SPAN_S]
     assert late and late[-1][5] > 2e-4  # the ramp did move σ2
-    assert max(abs(r[3]) for r in late) < 1e-6  # measured 4.4e-7
-    assert max(abs(r[4]) for r in late) < 5e-3  # measured 2.3e-4
-    assert max(abs(r[1] / (10 * DEG) - 1.0) for r in late) < 0.02  # measured 0.78 %
-    beyond = sum(abs(r[1] - 10 * DEG) > 3.0 * r[2] for r in late) / len(late)
-    assert beyond <= 0.03, beyond  # measured 0.4 %
-    ramp = [r for r in rows if 0.3 < r[0] < span_s]
-    assert max(abs(r[1] / (10 * DEG) - 1.0) for r in ramp) < 3.0  # measured 2.4
+    assert max(abs(r[3]) for r in late) < 1e-6  # measured 4.1e-7 (the estimate lags its chunk)
+    assert max(abs(r[4]) for r in late) < 5e-3  # measured 2.4e-4
+    assert max(abs(r[1] / (10 * DEG) - 1.0) for r in late) < 0.02  # measured 0.15 %
+    ramp = [r for r in rows if 0.3 < r[0] < _RAMP_SPAN_S]
+    assert max(abs(r[1] / (10 * DEG) - 1.0) for r in ramp) < 3.0  # measured 0.35
+    noisy = [r for r in _ramp_rows(1e-9) if 0.7 < r[0] < _RAMP_SPAN_S]
+    beyond = sum(abs(r[1] - 10 * DEG) > 3.0 * r[2] for r in noisy) / len(noisy)
+    assert beyond <= 0.03, beyond  # measured 1.2 %
 
 
 def _thermal_run(told: float, pickoff: float = 1e-9, rms: bool = False

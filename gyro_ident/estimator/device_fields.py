@@ -40,7 +40,8 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
     With a pilot (``seg.device``): each estimate takes the last lock-in block that ended
     before it (``known``, the last before the chunk, or one of ``done``, those of the
     chunk, so that the chunking does not matter): its smoothed σ2, c2 and its quadrature;
-    before the first block the parameters' values, with a ``settling`` warning.
+    before the first block the parameters' values, with ``settling`` and ``unidentified``
+    warnings and a ωz std that holds the whole sense signal (:func:`_whole_signal_std`).
 
     Without: quadrature by (E12) per block with the estimate's σ2 and the parameters' c2
     (the dynamic filter explains the in-phase envelope by σ2 given the parameters' kq, so
@@ -50,8 +51,8 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
     ``quadrature_ambiguous`` warning is set when that part, or what an error of
     ``sigma2_assumed_std`` would move into ωz through the quadrature (the parameters'
     kq, or the block's own where it is not ``transient``), exceeds ``quadrature_tol_rel``
-    × |ωz| and 3 times the std without it; judged wherever the estimate is not
-    ``settling`` (a temperature ramp is ``transient`` throughout, and is where the
+    × |ωz| and 3 times the std without it; judged on every estimate, the settling ones
+    included (a temperature ramp is ``transient`` throughout, and is where the
     assumption fails).
 
     With ``cfg.drive_locked`` and the chunk's AGC ``effort``, c1 by (E11) as well.
@@ -89,7 +90,7 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
         qb = quadrature_of_block(e.a1, e.psi1, e.a2, e.psi2, var_a2[i], p, g, alpha2,
                                  s2, c2, s2_std, prm.kq, steady)
         bias = max(qb.bias, held)
-        if bias > tol and not any(w.code == "settling" for w in warns):
+        if bias > tol:
             warns = [*warns, make_warning(
                 "quadrature_ambiguous", "warning",
                 f"no pilot tone: the parameters' σ2, c2 and kq are what separate rate "
@@ -152,6 +153,24 @@ def _with_c1(estimates: list[Estimate], effort: float, prm: GyroParams) -> None:
         e.__dict__["c1_est"] = c1
 
 
+def _whole_signal_std(e: Estimate, prm: GyroParams) -> float:
+    """What ωz can be while σ2 and kq are unknown: (E12) reads the sense envelope as
+    R D = −kq − i (1 − j4) p ωz, and without σ2 the phase of D, which splits R D into
+    quadrature and rate, is unknown, so the rate may be any part of |R D|/((1 − j4) p),
+    of either sign. Twice that magnitude, with D of the estimate's σ2 and the
+    parameters' c2, or twice the estimate itself where that is larger (while the
+    envelope still moves R D holds its dynamics as well); :data:`_HELD_STD_MAX` where
+    the envelope is not finite."""
+    if not (e.a1 > 0.0 and math.isfinite(e.a2 + e.psi1 - e.psi2)):
+        return _HELD_STD_MAX
+    s2 = e.sigma2_est if math.isfinite(e.sigma2_est) else prm.sigma2
+    r = envelope_ratio(e.a1, e.psi1, e.a2, e.psi2)
+    d = sense_stiffness(0j, prm.p, s2, prm.c2, 0.0, 0j)
+    g = abs((1.0 - prm.j4) * prm.p)
+    whole = 2.0 * max(abs(r) * abs(d) / g, abs(e.omega_z)) if g > 0.0 else math.inf
+    return min(whole, _HELD_STD_MAX) if math.isfinite(whole) else _HELD_STD_MAX
+
+
 def _block_before(tau: float, known: DeviceBlock | None, done: Sequence[DeviceBlock]
                   ) -> DeviceBlock | None:
     best = known
@@ -166,12 +185,18 @@ def _with_pilot(e: Estimate, b: DeviceBlock | None, prm: GyroParams,
     """``e`` with the pilot stage's values of block ``b`` (None: none identified yet;
     ``pp`` the pilot frequency)."""
     if b is None or b.smoothed is None:
-        warns = e.warnings
+        whole = _whole_signal_std(e, prm)
+        warns = [*e.warnings, make_warning(
+            "unidentified", "warning", f"pilot tone: σ2, c2 and the quadrature not "
+            f"identified yet (first lock-in block pending): what separates rate from "
+            f"quadrature is unknown, and the ωz std holds the whole sense signal, "
+            f"{whole:.3g}", whole)]
         if not any(w.code == "settling" for w in warns):
-            warns = [*warns, make_warning(
+            warns.append(make_warning(
                 "settling", "warning", "pilot tone: σ2, c2 not identified yet (first "
-                "lock-in block pending): no quadrature yet, c2 and Q are the parameters' values")]
-        return _complete(e, warnings=warns, c2_est=prm.c2, c2_std=0.0,
+                "lock-in block pending): no quadrature yet, c2 and Q are the parameters' values"))
+        return _complete(e, warnings=warns, omega_z_std=math.hypot(e.omega_z_std, whole),
+                         c2_est=prm.c2, c2_std=0.0,
                          q_factor=(1.0 + prm.sigma2) / prm.c2, q_factor_std=0.0,
                          sense_model="assumed")
     s2, s2_std, c2, c2_std, wq, wq_std = (b.smoothed if b.trends is None

@@ -50,7 +50,8 @@ from gyro_ident.errors import ParameterError
 from gyro_ident.estimator import envelope as env
 from gyro_ident.estimator.dynamic import DynamicState
 from gyro_ident.estimator.pilot import (
-    MIN_BEATS,
+    MIN_BEATS_ONE_SIDED,
+    BlockPhasors,
     LockinState,
     PilotTone,
     SenseEstimate,
@@ -94,11 +95,17 @@ class PilotConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     tone: PilotTone
-    beats: float = Field(8.0, ge=MIN_BEATS, description="drive–pilot beats per lock-in block")
+    beats: float = Field(2.0, ge=MIN_BEATS_ONE_SIDED,
+                         description="drive–pilot beats per lock-in block")
     adopt_rel: float = Field(
         1e-3, gt=0.0, description="a block's pilot phasor is used for the subtraction only "
                                   "when its std is below this × |Z| (else the prediction "
                                   "before it stays: a start-up block)")
+    startup_time_constants: float = Field(
+        8.0, ge=0.0, description="a lock-in block that starts within this many sense time "
+                                 "constants 2/c2 of a segment's start holds the start-up's "
+                                 "free oscillation: its own rate of change is not taken as "
+                                 "a drift")
     horizon_blocks: int = Field(
         4, ge=1, le=1000, description="memory of the σ2, c2, ωq trends (E13) in lock-in "
                                       "blocks: a constant value is averaged over about "
@@ -165,6 +172,11 @@ class DeviceIdState:
     trends: tuple[Trend, Trend, Trend] | None = None  # σ2, c2, ωq
     last: DeviceBlock | None = None
     n_blocks: int = 0
+    #: the trends (E13) of the sense pilot phasor's Re Z and Im Z over the adopted blocks
+    pilot_trends: tuple[Trend, Trend] | None = None
+    #: the sense cubic's mixing products (:func:`mixing_products`): (3/4) α2 Bϑ of the last
+    #: adopted block and 1/D2 at 2p − pp and 2pp − p; 0: none subtracted
+    mix: tuple[complex, complex, complex] = (0j, 0j, 0j)
 
 
 def _stiffness_pp(prm: GyroParams, pp: float, sigma2: float, c2: float) -> complex:
@@ -263,6 +275,30 @@ def _trends(t: tuple[Trend, Trend, Trend] | None, b: DeviceBlock, horizon: int
     return s2, c2, wq
 
 
+def _in_startup(b: BlockPhasors, sense: SenseEstimate, cfg: PilotConfig) -> bool:
+    """Whether block ``b`` starts within ``cfg.startup_time_constants`` sense time
+    constants 2/c2 of the segment's first sample: the start-up's free oscillation at w,
+    decaying as e^{−c2 τ/2}, then still moves the block's phasors, and their rates of
+    change read as a drift that is not there."""
+    return b.k_start * b.span_tau / b.n < cfg.startup_time_constants * 2.0 / sense.c2
+
+
+#: Relative accuracy of a block's own rate of change as a model: (E10) neglects Z̈ and
+#: the softening's own drift, and noise-free ramps read their slope ≈ 3 % off.
+SLOPE_REL_ACCURACY = 0.05
+
+
+def _own_rates(b: BlockPhasors, tone: PilotTone, sense: SenseEstimate, cfg: PilotConfig
+               ) -> tuple[tuple[float, float], tuple[float, float]] | None:
+    """The block's own dσ2/dτ and dc2/dτ (:func:`sense_rates`), each variance at least
+    (:data:`SLOPE_REL_ACCURACY` × the rate)²; None in the start-up (:func:`_in_startup`)."""
+    if _in_startup(b, sense, cfg):
+        return None
+    (s2, v2), (c2, vc) = sense_rates(b, tone, sense)
+    floor = SLOPE_REL_ACCURACY**2
+    return (s2, max(v2, floor * s2 * s2)), (c2, max(vc, floor * c2 * c2))
+
+
 def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Real,
                 sense: Real, p: float | None = None, thermal_variance_rad2: float = 0.0
                 ) -> tuple[DeviceIdState, Real, Real, list[DeviceBlock]]:
@@ -286,7 +322,8 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
     sense_clean = np.empty_like(sense, dtype=np.float64)
     drive_clean = np.empty_like(drive, dtype=np.float64)
     blocks: list[DeviceBlock] = []
-    trends, old, new, blend = st.trends, st.old, st.new, st.blend_start
+    trends, old, new, blend, mix = st.trends, st.old, st.new, st.blend_start, st.mix
+    z_trends = st.pilot_trends
     last, n_blocks = st.last, st.n_blocks
     pos = 0
     while pos < drive.size:
@@ -295,9 +332,11 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
         tau = np.arange(lock.k, lock.k + take, dtype=np.float64) * dtau  # segment τ
         carrier = np.exp(1j * pp * tau)
         zs, zp = _prediction(old, new, blend, span, tau)
-        sense_clean[piece] = sense[piece] - (zs * carrier).real
+        theta = np.empty(take)
+        lock, done = lockin_step(lock, drive[piece], sense[piece], p_chunk, theta)
+        sense_clean[piece] = (sense[piece] - (zs * carrier).real
+                              - mixing_products(mix, zs, theta, pp * tau))
         drive_clean[piece] = drive[piece] - (zp * carrier).real
-        lock, done = lockin_step(lock, drive[piece], sense[piece], p_chunk)
         pos += take
         for b in done:
             try:
@@ -310,7 +349,7 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
                              end_tau=st.tau0 + (b.k_start + b.n) * dtau,
                              pilot_residual=abs(b.z_theta - complex(predicted[0])),
                              pilot_response=abs(b.z_theta),
-                             own_rates=sense_rates(b, st.tone, sense_id))
+                             own_rates=_own_rates(b, st.tone, sense_id, cfg))
             trends = _trends(trends, db, cfg.horizon_blocks)
             if trends is not None:
                 db = replace(db, smoothed=trend_values(trends, db.tau), trends=trends)
@@ -327,12 +366,78 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
             (rs_old, rp_old), (rs_new, rp_new) = _line_rates(old, end), _line_rates(new, end)
             old = (complex(zs_end[0]), rs_old + w_end * (rs_new - rs_old),
                    complex(zp_end[0]), rp_old + w_end * (rp_new - rp_old), end)
-            new = (b.z_theta, _shrink(b.z_theta_rate, b.rate_variance(1, 1)), b.z_phi,
-                   _shrink(b.z_phi_rate, b.rate_variance(1, 0)), b.tau_mid)
+            first = not math.isfinite(blend)
+            z_trends = _pilot_trends(z_trends, b, sense_id, cfg)
+            z_s = complex(z_trends[0].x, z_trends[1].x)
+            if _in_startup(b, sense_id, cfg):  # its rates hold the start-up's decay
+                new = (z_s, 0j, b.z_phi, 0j, b.tau_mid)
+            else:
+                new = (z_s, _shrink(b.z_theta_rate, b.rate_variance(1, 1)), b.z_phi,
+                       _shrink(b.z_phi_rate, b.rate_variance(1, 0)), b.tau_mid)
+            if first:  # the nominal guess is replaced at once, not blended from
+                old = new
             blend = end
+            mix = mixing_coefficients(b.b_theta, b.z_theta, b.p, pp, sense_id, prm.alpha2)
     return (DeviceIdState(lockin=lock, tone=st.tone, tau0=st.tau0, old=old, new=new,
                           blend_start=blend, trends=trends, last=last,
-                          n_blocks=n_blocks), drive_clean, sense_clean, blocks)
+                          n_blocks=n_blocks, mix=mix, pilot_trends=z_trends),
+            drive_clean, sense_clean, blocks)
+
+
+def _pilot_trends(t: tuple[Trend, Trend] | None, b: BlockPhasors, sense: SenseEstimate,
+                  cfg: PilotConfig) -> tuple[Trend, Trend]:
+    """The trends (E13) of Re Z and Im Z with block ``b``'s sense pilot phasor taken in,
+    and its rate of change unless the block is in the start-up (:func:`_in_startup`):
+    the subtraction takes their level, not one block's noisy phasor (a 2-beat block's Z
+    has twice the noise of an 8-beat one's, and the subtracted tone's noise beats
+    through the rate), with the block's own rate, shrunk (:func:`_shrink`)."""
+    var = float(b.cov_sense[2, 2])
+    rate = None if _in_startup(b, sense, cfg) else (b.z_theta_rate, b.rate_variance(1, 1))
+    parts = []
+    for i, (y, r) in enumerate(((b.z_theta.real, b.z_theta_rate.real),
+                                (b.z_theta.imag, b.z_theta_rate.imag))):
+        slope = None if rate is None else (r, rate[1])
+        parts.append(trend_update(None if t is None else t[i], b.tau_mid, y, var,
+                                  cfg.horizon_blocks, slope))
+    return parts[0], parts[1]
+
+
+def mixing_coefficients(b_theta: complex, z_theta: complex, p: float, pp: float,
+                        sense: SenseEstimate, alpha2: float
+                        ) -> tuple[complex, complex, complex]:
+    """The coefficients of :func:`mixing_products` from one block: Bϑ and (3/4) α2/D2(ν)
+    at ν = 2p − pp and 2pp − p, D2(ν) = w² − ν² + i c2 ν with
+    w² = (1 + σ2)² − (3/2) α2 (|Bϑ|² + |Z|²) (both tones soften the spring for a third
+    line, the cubic's cross terms) (E17)."""
+    if alpha2 == 0.0 or b_theta == 0:
+        return 0j, 0j, 0j
+    w2 = (1.0 + sense.sigma2) ** 2 - 1.5 * alpha2 * (abs(b_theta) ** 2 + abs(z_theta) ** 2)
+    nu_a, nu_b = 2.0 * p - pp, 2.0 * pp - p
+    d_a = complex(w2 - nu_a * nu_a, sense.c2 * nu_a)
+    d_b = complex(w2 - nu_b * nu_b, sense.c2 * nu_b)
+    return b_theta, 0.75 * alpha2 / d_a, 0.75 * alpha2 / d_b
+
+
+def mixing_products(mix: tuple[complex, complex, complex], z: Complex, theta: Real,
+                    pilot_phase: Real) -> Real:
+    """The sense motion at the cubic's third-order mixing products of the drive-frequency
+    motion Bϑ e^{iθ} and the pilot's Z e^{i pp τ}:
+
+        ϑ ⊃ Re[(3/4) α2 Bϑ² Z̄ e^{i(2θ − pp τ)} / D2(2p − pp)
+             + (3/4) α2 Z² B̄ϑ e^{i(2 pp τ − θ)} / D2(2pp − p)]                    (E17)
+
+    (the terms of α2 ϑ³ at those frequencies, as forces on (E2), through the sense
+    compliance). Both lie |pp − p| from the drive frequency, inside the rate band: a
+    beat the dynamic filter would read as a rate oscillation (±2 % of the rate on a
+    device with quadrature 10× the rate and α2 = 1). ``mix`` is
+    :func:`mixing_coefficients`' (Bϑ = 0: nothing), ``z`` the pilot phasor at each
+    sample, ``theta`` the drive phase and ``pilot_phase`` pp τ there."""
+    b, k_a, k_b = mix
+    if b == 0:
+        return np.zeros(np.shape(theta))
+    x_a = (k_a * b * b) * np.conj(z) * np.exp(1j * (2.0 * theta - pilot_phase))  # (E17)
+    x_b = (k_b * np.conj(b)) * z * z * np.exp(1j * (2.0 * pilot_phase - theta))  # (E17)
+    return np.asarray((x_a + x_b).real, dtype=np.float64)
 
 
 def injections(blocks: list[DeviceBlock], alpha2: float) -> list[Injection]:
@@ -361,7 +466,8 @@ def injections(blocks: list[DeviceBlock], alpha2: float) -> list[Injection]:
     return out
 
 
-def inject_sense(dyn: DynamicState, inj: Injection, g: float) -> DynamicState:
+def inject_sense(dyn: DynamicState, inj: Injection, g: float, p: float = 1.0
+                 ) -> DynamicState:
     """The pilot stage's σ2, c2 and kq = ωq g (E8) (``g`` = (1 − j4) p) replace those of
     every model of the dynamic filter, and their rates of change become its drift (D11).
 
@@ -370,8 +476,25 @@ def inject_sense(dyn: DynamicState, inj: Injection, g: float) -> DynamicState:
     in-phase part, then decides σ2 and kq (what separates rate from quadrature) and c2
     (the scale factor); the filter keeps following ωz at its bandwidth and moves the
     three along their rates until the next injection.
+
+    The envelope the filter holds was explained with the σ2 and c2 it had: with the
+    new ones the same envelope means another rate. Each model's ωz moves by what (E12)
+    gives for the change of D at the envelope ratio R = Θ/Φ,
+    Δωz = −Im(R (2(1 + σ2) Δσ2 + i p Δc2))/g, and its variance gains Δωz² (the
+    linearisation's own error): on the first identification, where the told σ2 may be
+    far off, the rate is then right at once instead of after the filter's settling.
     """
     xs, ps = dyn.xs.copy(), dyn.ps.copy()
+    phi = complex(dyn.prev[1], dyn.prev[2])
+    if phi != 0 and g != 0:
+        for m in range(xs.shape[0]):
+            r = complex(xs[m, 0], xs[m, 1]) / phi
+            d_d = (2.0 * (1.0 + inj.sigma2) * (inj.sigma2 - xs[m, env.I_SIGMA2])
+                   + 1j * p * (inj.c2 - xs[m, env.I_C2]))
+            d_wz = -(r * d_d).imag / g  # (E12)
+            if math.isfinite(d_wz):
+                xs[m, env.I_OMEGA] += d_wz
+                ps[m, env.I_OMEGA, env.I_OMEGA] += d_wz * d_wz
     for i, value, std in ((env.I_SIGMA2, inj.sigma2, inj.sigma2_std),
                           (env.I_C2, inj.c2, inj.c2_std),
                           (env.I_KQ, inj.quadrature * g, inj.quadrature_std * abs(g))):

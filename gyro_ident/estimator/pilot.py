@@ -18,7 +18,8 @@ Block fit. Within a block of N samples (blocks start at global sample indices th
 multiples of N) both channels are fitted by least squares to
 
     x ≈ x0 + (C + C' u + C2 l2) cos θ + (S + S' u + S2 l2) sin θ
-           + (Cp + Cp' u) cos(pp τ) + (Sp + Sp' u) sin(pp τ),
+           + (Cp + Cp' u) cos(pp τ) + (Sp + Sp' u) sin(pp τ)
+           + M1 cos(2θ − pp τ) + N1 sin(2θ − pp τ) + M2 cos(2 pp τ − θ) + N2 sin(2 pp τ − θ),
 
     u = (k mod N − (N − 1)/2)/N ∈ [−½, ½],   l2 = u² − 1/12,
 
@@ -34,6 +35,11 @@ equations of :mod:`gyro_ident.estimator.quadrature` use the rates (E12), (E10). 
 fit rejects the large drive-frequency tone (quadrature, Coriolis) from Z exactly for pure
 tones. The u-regressors are orthogonal to the constant ones over a block, so the centre
 phasors keep their noise.
+
+The last four hold the sense cubic's third-order mixing products of the two tones
+(:func:`gyro_ident.estimator.device_id.mixing_products`, (E17)): they lie whole
+multiples of |pp − p| from the tones, where a block of a few beats has its envelope
+regressors' sidelobes, and their fitted amplitude is the model's, not noise.
 
 The drive-frequency tone also carries the curvature term l2 (orthogonal to 1 and u over
 the block, so its centre value and rate keep their noise): under a PLL that settles (a
@@ -71,7 +77,7 @@ actuator (fp per unit forcing) is taken as known: a single tone then fixes both 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numba import njit
@@ -82,6 +88,7 @@ from gyro_ident.params import PilotTone
 
 __all__ = [
     "MIN_BEATS",
+    "MIN_BEATS_ONE_SIDED",
     "PROBE_BINS",
     "BlockPhasors",
     "LockinState",
@@ -91,23 +98,28 @@ __all__ = [
     "identify_sense",
     "initial_lockin_state",
     "lockin_step",
+    "probe_bins",
     "sense_rates",
 ]
 
 Real = NDArray[np.float64]
 
-#: Fewest drive–pilot beats per block: the probes at ±2, ±3 bins of the two tones then
-#: never coincide.
+#: Fewest drive–pilot beats per block with the symmetric probes (:data:`PROBE_BINS`) at
+#: ±2, ±3 bins of both tones: they then never coincide.
 MIN_BEATS = 7.0
+#: Fewest beats per block at all: shorter blocks put each tone's probes on its far side
+#: (:func:`probe_bins`).
+MIN_BEATS_ONE_SIDED = 2.0
 
 #: Sideband offsets in frequency bins 2π/(N Δτ) around each tone (noise probes).
 PROBE_BINS = (-3.0, -2.0, 2.0, 3.0)
 _BINS = PROBE_BINS
 #: Regressors: 1, cos θ, sin θ, cos pp τ, sin pp τ, the same four times u, the sidebands,
 #: cos θ and sin θ times l2 (the drive tone's curvature).
-_NREG = 9 + 4 * len(_BINS) + 2
+_NREG = 9 + 4 * len(_BINS) + 2 + 4
 _SB = 9  # index of the first sideband regressor
 _SHAPE = 9 + 4 * len(_BINS)  # index of the curvature regressors
+_MIX = _SHAPE + 2  # the cubic's mixing products at 2θ − pp τ and 2 pp τ − θ (E17)
 
 #: Variance of a u-coefficient over that of a centre one for u uniform on [−½, ½],
 #: 1/mean(u²) = 12: the default of a :class:`BlockPhasors` built by hand (a fit reports
@@ -129,6 +141,8 @@ class LockinState:
     rhs: Real = field(repr=False)
     sumsq: Real = field(repr=False)
     p_sum: float = 0.0
+    drive_bins: tuple[float, ...] = PROBE_BINS
+    pilot_bins: tuple[float, ...] = PROBE_BINS
 
 
 @dataclass(frozen=True)
@@ -161,6 +175,7 @@ class BlockPhasors:
     span_tau: float = math.inf
     p: float = math.nan
     rate_factor: tuple[float, float] = (RATE_VARIANCE_FACTOR, RATE_VARIANCE_FACTOR)
+    drive_bins: tuple[float, ...] = PROBE_BINS
 
     def rate_variance(self, tone: int, channel: int) -> float:
         """Variance of each component of a phasor rate: ``tone`` 0 drive, 1 pilot;
@@ -175,8 +190,9 @@ def initial_lockin_state(block_samples: int, pilot_frequency: float, dt_tau: flo
     """Empty state at global sample ``k0`` (a block boundary), drive phase ``theta0``.
 
     With the drive frequency ``p`` given, the block is checked to hold at least
-    :data:`MIN_BEATS` drive–pilot beats (the two tones and their noise probes then sit on
-    distinct frequencies).
+    :data:`MIN_BEATS_ONE_SIDED` drive–pilot beats and the noise probes are placed for
+    its length (:func:`probe_bins`: the two tones and their probes then sit on distinct
+    frequencies); without it the symmetric :data:`PROBE_BINS`.
 
     Raises
     ------
@@ -191,27 +207,51 @@ def initial_lockin_state(block_samples: int, pilot_frequency: float, dt_tau: flo
     for name, v in (("pilot_frequency", pilot_frequency), ("dt_tau", dt_tau)):
         if not (math.isfinite(v) and v > 0.0):
             raise ParameterError(f"{name} must be finite and > 0, got {v!r}")
+    bins: tuple[tuple[float, ...], tuple[float, ...]] = (PROBE_BINS, PROBE_BINS)
     if p is not None:
         beats = abs(pilot_frequency - p) * block_samples * dt_tau / (2.0 * math.pi)
-        if beats < MIN_BEATS - 1e-9:
+        if beats < MIN_BEATS_ONE_SIDED - 1e-9:
             raise ParameterError(
                 f"a block of {block_samples} samples holds {beats:.3g} drive-pilot beats; "
-                f"at least {MIN_BEATS} are needed (longer blocks or a pilot further from p)")
+                f"at least {MIN_BEATS_ONE_SIDED:g} are needed (longer blocks or a pilot "
+                "further from p)")
+        bins = probe_bins(beats, pilot_frequency - p)
     return LockinState(k0, float(theta0), int(block_samples), float(pilot_frequency),
                        float(dt_tau), np.zeros((_NREG, _NREG)), np.zeros((_NREG, 2)),
-                       np.zeros(2))
+                       np.zeros(2), drive_bins=bins[0], pilot_bins=bins[1])
 
 
-_BINS_ARR = np.array(_BINS)
+def probe_bins(beats: float, sign: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The noise probes' offsets (drive tone's, pilot's) in frequency bins of a block
+    holding ``beats`` drive–pilot beats, the pilot on the ``sign`` side of the drive.
+
+    From :data:`MIN_BEATS` beats on both tones take :data:`PROBE_BINS`, symmetric about
+    each (the local density at the tone, a resonant Brownian floor included). In shorter
+    blocks the two tones' ±2, ±3 bins would coincide, so each tone takes four probes on
+    the side away from the other tone, at the first whole bins from 2 on that are not
+    multiples of the beat count: the sense cubic's mixing products (E17) lie at whole
+    multiples of |pp − p| from both tones, and a probe on one would read it as noise
+    (2 beats: bins 3, 5, 7, 9).
+    """
+    if beats >= MIN_BEATS - 1e-9:
+        return PROBE_BINS, PROBE_BINS
+    s = 1.0 if sign >= 0.0 else -1.0
+    step = max(round(beats), 2)
+    offsets = [o for o in range(2, 4 * step + 2) if o % step][:len(PROBE_BINS)]
+    return (tuple(-s * o for o in offsets), tuple(s * o for o in offsets))
 
 
 @njit(cache=True, nogil=True)
 def _accumulate(gram: Real, rhs: Real, sumsq: Real, phi: Real, theta_ch: Real, start: int,
                 count: int, theta: float, dth: float, k: int, dt: float, pp: float,
-                nblk: int, bins: Real) -> float:  # pragma: no cover - compiled
+                nblk: int, bins_d: Real, bins_p: Real, theta_out: Real
+                ) -> float:  # pragma: no cover - compiled
     r = np.empty(_NREG)
-    nb = bins.shape[0]
+    nb = bins_d.shape[0]
+    keep = theta_out.shape[0] > 0
     for m in range(start, start + count):
+        if keep:
+            theta_out[m] = theta
         kk = k + m - start
         arg = pp * (kk * dt)
         r[0] = 1.0
@@ -227,13 +267,17 @@ def _accumulate(gram: Real, rhs: Real, sumsq: Real, phi: Real, theta_ch: Real, s
         r[8] = u * r[4]
         frac = 2.0 * math.pi * pos / nblk
         for q in range(nb):
-            r[9 + 2 * q] = math.cos(theta + bins[q] * frac)
-            r[10 + 2 * q] = math.sin(theta + bins[q] * frac)
-            r[9 + 2 * nb + 2 * q] = math.cos(arg + bins[q] * frac)
-            r[10 + 2 * nb + 2 * q] = math.sin(arg + bins[q] * frac)
+            r[9 + 2 * q] = math.cos(theta + bins_d[q] * frac)
+            r[10 + 2 * q] = math.sin(theta + bins_d[q] * frac)
+            r[9 + 2 * nb + 2 * q] = math.cos(arg + bins_p[q] * frac)
+            r[10 + 2 * nb + 2 * q] = math.sin(arg + bins_p[q] * frac)
         l2 = u * u - 1.0 / 12.0
         r[_SHAPE] = l2 * r[1]
         r[_SHAPE + 1] = l2 * r[2]
+        r[_MIX] = math.cos(2.0 * theta - arg)
+        r[_MIX + 1] = math.sin(2.0 * theta - arg)
+        r[_MIX + 2] = math.cos(2.0 * arg - theta)
+        r[_MIX + 3] = math.sin(2.0 * arg - theta)
         x0 = phi[m]
         x1 = theta_ch[m]
         for i in range(_NREG):
@@ -279,7 +323,7 @@ def _finish(st: LockinState) -> BlockPhasors:
         cov_drive=covs[0], cov_sense=covs[1], p=st.p_sum / n,
         b_phi_rate=db_phi * (1.0 / span), b_theta_rate=db_theta * (1.0 / span),
         z_phi_rate=phasor(7, 0, 1.0 / span), z_theta_rate=dz_theta * (1.0 / span),
-        span_tau=span, rate_factor=rate_factor)
+        span_tau=span, rate_factor=rate_factor, drive_bins=st.drive_bins)
 
 
 #: The curvature correction is applied only while a phasor moves by less than this
@@ -308,11 +352,12 @@ def _centre(c0: complex, c1: complex, carrier: complex = 1.0 + 0j,
     return c0 - f2 / 24.0
 
 
-def lockin_step(state: LockinState, drive: Real, sense: Real, p: float
-                ) -> tuple[LockinState, list[BlockPhasors]]:
+def lockin_step(state: LockinState, drive: Real, sense: Real, p: float,
+                theta_out: Real | None = None) -> tuple[LockinState, list[BlockPhasors]]:
     """Feed one chunk (drive and sense samples, drive frequency ``p``); return the new
     state and the blocks completed in it (state in, state out: chunking never changes the
-    output)."""
+    output). ``theta_out``, if given (as long as the chunk), receives the drive phase θ
+    the lock-in used at each sample."""
     phi = np.ascontiguousarray(drive, dtype=np.float64)
     sense_arr = np.ascontiguousarray(sense, dtype=np.float64)
     if phi.shape != sense_arr.shape or phi.ndim != 1:
@@ -325,23 +370,26 @@ def lockin_step(state: LockinState, drive: Real, sense: Real, p: float
     done: list[BlockPhasors] = []
     pos = 0
     total = phi.shape[0]
+    keep = np.empty(0) if theta_out is None else theta_out
+    if keep.shape[0] not in (0, total):
+        raise ParameterError("theta_out must be as long as the chunk")
     while pos < total:
         take = min(n_blk - k % n_blk, total - pos)
         theta = _accumulate(gram, rhs, sumsq, phi, sense_arr, pos, take, theta,
                             p * state.dt_tau, k, state.dt_tau, state.pilot_frequency, n_blk,
-                            _BINS_ARR)
+                            np.array(state.drive_bins), np.array(state.pilot_bins), keep)
         k += take
         pos += take
         p_sum += p * take
         if k % n_blk == 0:
-            full = LockinState(k, theta, n_blk, state.pilot_frequency, state.dt_tau,
-                               gram, rhs, sumsq, p_sum)
+            full = replace(state, k=k, theta=theta, gram=gram, rhs=rhs, sumsq=sumsq,
+                           p_sum=p_sum)
             done.append(_finish(full))
             gram, rhs, sumsq = np.zeros_like(gram), np.zeros_like(rhs), np.zeros_like(sumsq)
             theta = math.fmod(theta, 2.0 * math.pi)
             p_sum = 0.0
-    return (LockinState(k, theta, n_blk, state.pilot_frequency, state.dt_tau, gram, rhs,
-                        sumsq, p_sum), done)
+    return (replace(state, k=k, theta=theta, gram=gram, rhs=rhs, sumsq=sumsq, p_sum=p_sum),
+            done)
 
 
 @dataclass(frozen=True)

@@ -292,7 +292,10 @@ def _feed(
     estimates: list[Estimate] = []
     fold = st.fold_cache
     if not blocks.size:
-        seg = replace(seg, demod=demod, window_seq_first=pending_first)
+        # no demodulator block ends in this chunk: the hand-overs still happen, before
+        # the next block (their instants do not depend on the chunking)
+        seg = replace(seg, demod=demod, window_seq_first=pending_first,
+                      dynamic=_inject_all(seg, inject))
     else:
         ident = identify(blocks.a1, blocks.a2, blocks.psi1 - blocks.psi2, seg.prm,
                          coriolis=cfg.coriolis)
@@ -319,6 +322,17 @@ def _feed(
 _Rows = TypeVar("_Rows", DemodBlocks, Identification)
 
 
+def _inject_all(seg: Segment, inject: list[Injection]) -> DynamicState | None:
+    """The segment's dynamic filter with every hand-over of ``inject`` applied (D11)."""
+    dyn = seg.dynamic
+    if dyn is None:
+        return None
+    g = (1.0 - seg.prm.j4) * seg.prm.p
+    for inj in inject:
+        dyn = inject_sense(dyn, inj, g, seg.prm.p)  # (D11), (E8)
+    return dyn
+
+
 def _take(rows: _Rows, start: int, stop: int) -> _Rows:
     """Rows ``start:stop`` of a record of equal-length arrays."""
     return replace(rows, **{f.name: getattr(rows, f.name)[start:stop] for f in fields(rows)})
@@ -333,7 +347,6 @@ def _run_filter(seg: Segment, blocks: DemodBlocks, ident: Identification,
     that end before it and those after, so the instants do not depend on the chunking."""
     if not inject:
         return run_filter(seg, blocks, ident, cfg)
-    g = (1.0 - seg.prm.j4) * seg.prm.p
     rows: list[np.ndarray] = []
     start = 0
     for inj in inject:
@@ -344,8 +357,7 @@ def _run_filter(seg: Segment, blocks: DemodBlocks, ident: Identification,
             seg = replace(seg, dynamic=dyn)
             rows.append(out)
             start = stop
-        if seg.dynamic is not None:
-            seg = replace(seg, dynamic=inject_sense(seg.dynamic, inj, g))  # (D11), (E8)
+        seg = replace(seg, dynamic=_inject_all(seg, [inj]))
     if start < blocks.size:
         dyn, out = run_filter(seg, _take(blocks, start, blocks.size),
                               _take(ident, start, blocks.size), cfg)

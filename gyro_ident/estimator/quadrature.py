@@ -39,7 +39,6 @@ from numpy.typing import NDArray
 from gyro_ident.errors import ParameterError
 from gyro_ident.estimator.dynamic import thermal_noise_per_c2
 from gyro_ident.estimator.pilot import (
-    PROBE_BINS,
     BlockPhasors,
     PilotTone,
     SenseEstimate,
@@ -267,6 +266,6 @@ def sense_phasor_variances(block: BlockPhasors, p: float, sigma2: float, c2: flo
         return probe, probe * factor / span**2
     d = sense_stiffness(block.b_theta, p, sigma2, c2, prm.alpha2, block.z_theta)
     centre, rate_u, at_probes = thermal_block_variances(q, 0.5 * c2, d.real / (2.0 * p),
-                                                        span, PROBE_BINS)  # (E15)
+                                                        span, block.drive_bins)  # (E15)
     white = max(probe - at_probes, 0.0)
     return white + centre, (white * factor + rate_u) / span**2

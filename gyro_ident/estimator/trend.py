@@ -80,6 +80,10 @@ class Trend:
     recent: tuple[float, ...] = ()
     block_slope: float = math.nan
     block_slope_var: float = math.nan
+    #: random walk (no slope measured yet): the last H innovations' ν² beyond their
+    #: prior variance, and the process noise per unit τ they give
+    recent_excess: tuple[float, ...] = ()
+    q_rate: float = 0.0
 
     @property
     def nis(self) -> float:
@@ -87,52 +91,100 @@ class Trend:
         return sum(self.recent) / len(self.recent) if self.recent else 1.0
 
 
+#: The innovations λ_ν and the random walk's process noise adapt to: the last this many
+#: blocks (or H, if fewer), so that a surprise is forgotten a few blocks later.
+ADAPT_BLOCKS = 4
+
+#: A component's innovation beyond this many std is a change the model did not expect
+#: (a start-up block's error, a level step): its prior variance is widened to what the
+#: innovation shows before the update (E13).
+JUMP_SIGMAS = 4.0
+
+
 def trend_update(t: Trend | None, tau: float, y: float, var: float, horizon_blocks: float,
                  slope: tuple[float, float] | None = None) -> Trend:
     """Take block estimate ``y`` (variance ``var``) at ``tau`` into the trend (E13).
 
-    The first block starts the trend with its value, zero slope and a slope variance
-    that lets the second block set the slope on its own. A non-finite ``y`` or ``var``
-    leaves the trend as it was. ``slope`` is the block's own rate of change and its
-    variance (kept for the disagreement term of :func:`trend_at`, not filtered).
+    ``slope`` is the block's own rate of change and its variance: a second measurement,
+    of the trend's slope. Until the first one the trend is a random walk with adaptive
+    noise (no slope: a parameter measured by levels alone does not extrapolate, so a
+    wrong first block, a segment's start-up, or a ramp that stops is not carried on);
+    from the first slope measured on, a local linear trend. The first block's own
+    slope is not taken (a segment's first block holds its start-up). A non-finite ``y``
+    or ``var`` leaves the trend as it was; a non-finite slope is not taken.
     """
-    new = _update(t, tau, y, var, horizon_blocks)
-    if new is t or slope is None or not all(math.isfinite(v) for v in slope):
+    s_meas: tuple[float, float] | None = None
+    if slope is not None and all(math.isfinite(v) for v in slope) and slope[1] > 0.0:
+        s_meas = (float(slope[0]), float(slope[1]))
+    new = _update(t, tau, y, var, horizon_blocks, s_meas)
+    if new is t or s_meas is None:
         return new
-    return replace(new, block_slope=float(slope[0]), block_slope_var=max(float(slope[1]), 0.0))
+    return replace(new, block_slope=s_meas[0], block_slope_var=s_meas[1])
 
 
-def _update(t: Trend | None, tau: float, y: float, var: float, horizon_blocks: float
-            ) -> Trend:
+def _widen(p: float, nu: float, s: float) -> float:
+    """The prior variance ``p`` of a component whose innovation ``nu`` (variance ``s``)
+    lies beyond :data:`JUMP_SIGMAS`: widened by ν² − S, what the innovation shows."""
+    return p + (nu * nu - s) if nu * nu > JUMP_SIGMAS**2 * s else p
+
+
+def _update(t: Trend | None, tau: float, y: float, var: float, horizon_blocks: float,
+            slope: tuple[float, float] | None) -> Trend:
     var = max(var, 1e-300)
     if not (math.isfinite(y) and math.isfinite(var)):
         if t is None:
             raise ValueError("the first block of a trend must be finite")
         return t
-    if t is None:
+    if t is None:  # a segment's first block holds its start-up: its slope is not taken
         return Trend(tau, y, 0.0, var, 0.0, math.inf, var)
     dt = tau - t.tau
     if not dt > 0.0:
         return t
     lam = 1.0 / (horizon_blocks * horizon_blocks)
     r_ref = min(t.r_ref, var)
+    keep = max(min(int(horizon_blocks), ADAPT_BLOCKS), 1)
+    if not math.isfinite(t.p11):  # no slope measured yet: a random walk (E13)
+        nu = y - t.x
+        excess = (*t.recent_excess, max(nu * nu - (t.p00 + var), 0.0))[-keep:]
+        q = max(lam * r_ref, sum(excess) / len(excess))  # (E13): covariance matching
+        p00 = t.p00 + q
+        surprise = nu * nu / (p00 + var)
+        p00 = _widen(p00, nu, p00 + var)  # (E13): a surprise widens the prior
+        k0 = p00 / (p00 + var)
+        recent = (*t.recent, surprise)[-keep:]
+        x_dot, p11 = (0.0, math.inf) if slope is None else slope  # the first slope measured
+        return Trend(tau, t.x + k0 * nu, x_dot, (1.0 - k0) * p00, 0.0, p11, r_ref,
+                     t.count + 1, recent, recent_excess=excess, q_rate=q / dt)
     qa = lam * lam * r_ref / dt**3 * max(1.0, t.nis)  # (E13): λ² = qa Δ³/r, × λ_ν
-    if math.isinf(t.p11):  # the second block: the slope from two points
-        slope = (y - t.x) / dt
-        p11 = (var + t.p00) / dt**2
-        return Trend(tau, y, slope, var, var / dt, p11, r_ref, t.count + 1)
     # predict
     x = t.x + t.x_dot * dt
     p00 = t.p00 + 2.0 * dt * t.p01 + dt * dt * t.p11 + qa * dt**3 / 3.0
     p01 = t.p01 + dt * t.p11 + qa * dt * dt / 2.0
     p11 = t.p11 + qa * dt
-    # update
-    s = p00 + var
-    k0, k1 = p00 / s, p01 / s
     nu = y - x
-    recent = (*t.recent, nu * nu / s)[-max(int(horizon_blocks), 1):]
-    return Trend(tau, x + k0 * nu, t.x_dot + k1 * nu, (1.0 - k0) * p00, (1.0 - k0) * p01,
-                 p11 - k1 * p01, r_ref, t.count + 1, recent)
+    surprise = nu * nu / (p00 + var)  # before the widening: what λ_ν and qa adapt to
+    p00 = _widen(p00, nu, p00 + var)  # (E13): a surprise widens the prior
+    if slope is None:
+        s = p00 + var
+        k0, k1 = p00 / s, p01 / s
+        recent = (*t.recent, surprise)[-keep:]
+        return Trend(tau, x + k0 * nu, t.x_dot + k1 * nu, (1.0 - k0) * p00, (1.0 - k0) * p01,
+                     p11 - k1 * p01, r_ref, t.count + 1, recent)
+    ns = slope[0] - t.x_dot
+    surprise = 0.5 * (surprise + ns * ns / (p11 + slope[1]))
+    p11 = _widen(p11, ns, p11 + slope[1])
+    # the update with z = (y, s), H = I, R = diag(var, slope var)
+    s00, s01, s11 = p00 + var, p01, p11 + slope[1]
+    det = s00 * s11 - s01 * s01
+    i00, i01, i11 = s11 / det, -s01 / det, s00 / det  # S⁻¹
+    k00, k01 = p00 * i00 + p01 * i01, p00 * i01 + p01 * i11  # K = P S⁻¹
+    k10, k11 = p01 * i00 + p11 * i01, p01 * i01 + p11 * i11
+    n00 = (1.0 - k00) * p00 - k01 * p01  # (I − K) P
+    n01 = (1.0 - k00) * p01 - k01 * p11
+    n11 = -k10 * p01 + (1.0 - k11) * p11
+    recent = (*t.recent, surprise)[-keep:]
+    return Trend(tau, x + k00 * nu + k01 * ns, t.x_dot + k10 * nu + k11 * ns, n00, n01,
+                 n11, r_ref, t.count + 1, recent)
 
 
 def trend_at(t: Trend, tau: float, matched: bool = True
@@ -142,7 +194,7 @@ def trend_at(t: Trend, tau: float, matched: bool = True
     d = tau - t.tau
     p11 = t.p11 if math.isfinite(t.p11) else 0.0
     scale = max(1.0, t.nis) if matched else 1.0
-    var = (t.p00 + 2.0 * d * t.p01 + d * d * p11) * scale
+    var = (t.p00 + 2.0 * d * t.p01 + d * d * p11 + t.q_rate * abs(d)) * scale
     if matched and math.isfinite(t.block_slope):  # (E13): the block's slope disagreeing
         excess = (t.block_slope - t.x_dot) ** 2 - (t.block_slope_var + p11)
         var += d * d * max(excess, 0.0)
