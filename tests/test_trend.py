@@ -66,7 +66,11 @@ def test_matches_filterpy_kalman_filter_with_the_same_model() -> None:
     t = None
     for k in range(2):  # a random walk until block 1 brings the first slope
         t = trend_update(t, dt * k, float(ys[k]), r, h, (float(ss[k]), v))
-    assert t is not None and t.x_dot == ss[1] and t.p11 == v
+    assert t is not None
+    # the first slope measured updates the prior slope 0 of variance λ r/Δ² (closed form)
+    p11_0 = r / h**2 / dt**2
+    assert t.x_dot == pytest.approx(p11_0 / (p11_0 + v) * ss[1], rel=1e-12)
+    assert t.p11 == pytest.approx(p11_0 * v / (p11_0 + v), rel=1e-12)
     kf = KalmanFilter(dim_x=2, dim_z=2)
     kf.x = np.array([t.x, t.x_dot])
     kf.P = np.array([[t.p00, t.p01], [t.p01, t.p11]])

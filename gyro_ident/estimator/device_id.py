@@ -15,21 +15,25 @@ This is the streaming shell of the pure identifiers of :mod:`~gyro_ident.estimat
 and :mod:`~gyro_ident.estimator.quadrature`, state in, state out:
 
 * **with a pilot tone** (``EstimatorConfig.pilot``) :func:`device_step` runs the lock-in
-  over every accepted chunk; each completed lock-in block (8 drive–pilot beats) gives
-  σ2, c2, Q by (E10) and ωz, ωq by (E12) with their std. Before the rate demodulator
-  sees the samples the pilot's response is subtracted from both channels, predicted from
-  the last block's phasors and their rates (Z/(1 − (Ż/Z)(τ − τ_mid)) (E14), exact for a
-  sense stiffness drifting linearly), or before the first block
-  from the nominal transfer function Z = F/D2(pp) (E10) — the pilot sits a few c2 from
-  p, inside the dynamic estimator's rate band, where it would read as a rate oscillation.
-  σ2, c2 and ωq each follow a local linear trend over the blocks (E13)
-  (:mod:`~gyro_ident.estimator.trend`, memory ``horizon_blocks``); the estimates carry
-  the trends' quadrature, c2 and Q, and at the end of every lock-in block the pipeline
-  hands σ2, c2 and kq, predicted along their trends, and their rates of change
-  (:func:`injections`) to the dynamic filter (:func:`inject_sense`, (D11)), which
-  drifts them on until the next block. The
-  chunk is worked through in pieces ending at block boundaries, so nothing depends on
-  the chunking;
+  over every accepted chunk; each completed lock-in block (2 drive–pilot beats by
+  default) gives σ2, c2, Q by (E10) and ωz, ωq by (E12) with their std. Before the rate
+  demodulator sees the samples the pilot's response is subtracted from both channels,
+  predicted from the trend of the sense pilot phasor and the last block's rates
+  (Z/(1 − (Ż/Z)(τ − τ_mid)) (E14), exact for a sense stiffness drifting linearly), or
+  before the first block from the nominal transfer function Z = F/D2(pp) (E10), which
+  the first block replaces at once; the sense cubic's mixing products of the two tones
+  (E17), which lie |pp − p| from the drive, are subtracted with it. The pilot sits a
+  few c2 from p, inside the dynamic estimator's rate band, where either would read as a
+  rate oscillation. σ2, c2 and ωq each follow a trend over the blocks (E13), a random
+  walk until a block's own rate of change is measured (never in the start-up, the
+  first ``startup_time_constants`` sense time constants of a segment), a local linear
+  trend from then on (:mod:`~gyro_ident.estimator.trend`, memory ``horizon_blocks``);
+  the estimates carry the trends' quadrature, c2 and Q, and at the end of every
+  lock-in block the pipeline hands σ2, c2 and kq, predicted along their trends, and
+  their rates of change (:func:`injections`) to the dynamic filter
+  (:func:`inject_sense`, (D11)), which drifts them on until the next block. The chunk
+  is worked through in pieces ending at block boundaries, so nothing depends on the
+  chunking;
 * **without a pilot** :func:`quadrature_of_block` separates ωq from the block envelopes
   by (E12) with the estimate's σ2 and the parameters' c2, and reports whether that
   assumption, at ``sigma2_assumed_std``, is what separates rate from quadrature
@@ -107,7 +111,7 @@ class PilotConfig(BaseModel):
                                  "free oscillation: its own rate of change is not taken as "
                                  "a drift")
     horizon_blocks: int = Field(
-        4, ge=1, le=1000, description="memory of the σ2, c2, ωq trends (E13) in lock-in "
+        8, ge=1, le=1000, description="memory of the σ2, c2, ωq trends (E13) in lock-in "
                                       "blocks: a constant value is averaged over about "
                                       "this many, a drift followed without lag")
 

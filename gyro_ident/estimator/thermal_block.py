@@ -17,8 +17,8 @@ Driven by the thermal torque, Θ is a complex Ornstein–Uhlenbeck process,
     C(τ) = (q/(2a)) e^{−a|τ|} cos(ν τ)                                              (E15)
 
 (⟨ϑ²⟩ = q/(2a) = θ1/(j3 p²), equipartition). Its spectrum is a Lorentzian of half-width
-a about the tone: with c2 = 1e−3 and 8 drive–pilot beats per block, aT ≈ 8, so the peak
-is about 1.3 frequency bins wide and the lock-in's noise probes 2–3 bins away see a
+a about the tone: with c2 = 1e−3 and blocks of 8 drive–pilot beats 3 c2 away, aT ≈ 8,
+so the peak is about 1.3 frequency bins wide and the lock-in's noise probes 2–3 bins away see a
 quarter of the density at the tone. Their estimate alone made the blocks' quadrature
 std about 2× too small on a device whose sense noise is mostly Brownian.
 

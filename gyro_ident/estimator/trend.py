@@ -59,7 +59,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-__all__ = ["Trend", "trend_at", "trend_update"]
+__all__ = ["Trend", "evident_slope", "trend_at", "trend_update"]
 
 
 @dataclass(frozen=True)
@@ -80,8 +80,9 @@ class Trend:
     recent: tuple[float, ...] = ()
     block_slope: float = math.nan
     block_slope_var: float = math.nan
-    #: random walk (no slope measured yet): the last H innovations' ν² beyond their
-    #: prior variance, and the process noise per unit τ they give
+    #: random walk (no slope measured yet): the last H innovations' ν² less their prior
+    #: variance (signed: their mean is the process noise, matched to the innovations),
+    #: and the process noise per unit τ it gives
     recent_excess: tuple[float, ...] = ()
     q_rate: float = 0.0
 
@@ -94,6 +95,11 @@ class Trend:
 #: The innovations λ_ν and the random walk's process noise adapt to: the last this many
 #: blocks (or H, if fewer), so that a surprise is forgotten a few blocks later.
 ADAPT_BLOCKS = 4
+
+#: A random walk's innovations whose mean square exceeds this many times their prior
+#: variance are evidence of a drift: its process noise is then their excess (covariance
+#: matching, (E13)); below, λ r_ref max(1, λ_ν).
+DRIFT_NIS = 3.0
 
 #: A component's innovation beyond this many std is a change the model did not expect
 #: (a start-up block's error, a level step): its prior variance is widened to what the
@@ -145,16 +151,28 @@ def _update(t: Trend | None, tau: float, y: float, var: float, horizon_blocks: f
     keep = max(min(int(horizon_blocks), ADAPT_BLOCKS), 1)
     if not math.isfinite(t.p11):  # no slope measured yet: a random walk (E13)
         nu = y - t.x
-        excess = (*t.recent_excess, max(nu * nu - (t.p00 + var), 0.0))[-keep:]
-        q = max(lam * r_ref, sum(excess) / len(excess))  # (E13): covariance matching
+        excess = (*t.recent_excess, nu * nu - (t.p00 + var))[-keep:]
+        q = lam * r_ref * max(1.0, t.nis)
+        mean_excess = sum(excess) / len(excess)
+        if mean_excess > (DRIFT_NIS - 1.0) * (t.p00 + var):  # (E13): evidence of a drift,
+            q = max(q, mean_excess)  # the innovations' excess over their prior variance
         p00 = t.p00 + q
         surprise = nu * nu / (p00 + var)
         p00 = _widen(p00, nu, p00 + var)  # (E13): a surprise widens the prior
         k0 = p00 / (p00 + var)
         recent = (*t.recent, surprise)[-keep:]
-        x_dot, p11 = (0.0, math.inf) if slope is None else slope  # the first slope measured
-        return Trend(tau, t.x + k0 * nu, x_dot, (1.0 - k0) * p00, 0.0, p11, r_ref,
-                     t.count + 1, recent, recent_excess=excess, q_rate=q / dt)
+        x = t.x + k0 * nu
+        p00 = (1.0 - k0) * p00
+        if slope is None:
+            return Trend(tau, x, 0.0, p00, 0.0, math.inf, r_ref, t.count + 1, recent,
+                         recent_excess=excess, q_rate=q / dt)
+        # the first slope measured: a local linear trend from here, its slope 0 with the
+        # prior variance λ r/Δ² (a slope needs evidence), then the measurement taken in
+        p11 = lam * r_ref / dt**2
+        p11 = _widen(p11, slope[0], p11 + slope[1])
+        k1 = p11 / (p11 + slope[1])
+        return Trend(tau, x, k1 * slope[0], p00, 0.0, (1.0 - k1) * p11, r_ref, t.count + 1,
+                     recent)
     qa = lam * lam * r_ref / dt**3 * max(1.0, t.nis)  # (E13): λ² = qa Δ³/r, × λ_ν
     # predict
     x = t.x + t.x_dot * dt
@@ -187,15 +205,42 @@ def _update(t: Trend | None, tau: float, y: float, var: float, horizon_blocks: f
                  n11, r_ref, t.count + 1, recent)
 
 
+#: A slope is carried into a prediction in full only when it stands out of its own
+#: noise: ẋ ẋ²/(ẋ² + SLOPE_SHRINK · P₁₁) (a Wiener factor; 2 std: halved).
+SLOPE_SHRINK = 4.0
+
+
+#: A drift in progress may end at any instant before the next block: ended for certain
+#: at a time uniform in [0, d], the prediction d ahead is off by ẋ (d − t_end), of mean
+#: square (ẋ d)²/3; ending within one prediction span in four, (ẋ d)²/12. The reported
+#: (matched) variance of a prediction takes it (E13); the dynamic filter's does not (a
+#: wider σ2 there would let it explain the envelope by σ2 again).
+DRIFT_END_VAR = 1.0 / 12.0
+
+
+def evident_slope(t: Trend) -> float:
+    """The trend's slope shrunk by the evidence for it (:data:`SLOPE_SHRINK`): a
+    constant parameter's slope is its estimate's noise, and a prediction that carried it
+    would drift by it between blocks (E13)."""
+    if not (math.isfinite(t.p11) and t.x_dot):
+        return t.x_dot if math.isfinite(t.p11) else 0.0
+    m2 = t.x_dot * t.x_dot
+    return t.x_dot * m2 / (m2 + SLOPE_SHRINK * t.p11)
+
+
 def trend_at(t: Trend, tau: float, matched: bool = True
              ) -> tuple[float, float, float, float]:
-    """(value, variance, slope, slope variance) of the trend predicted to ``tau``; the
-    variances scaled by max(1, λ_ν) unless ``matched`` is False (the filter's own)."""
+    """(value, variance, slope, slope variance) of the trend predicted to ``tau`` along
+    its evident slope (:func:`evident_slope`); the variances scaled by max(1, λ_ν)
+    unless ``matched`` is False (the filter's own)."""
     d = tau - t.tau
     p11 = t.p11 if math.isfinite(t.p11) else 0.0
     scale = max(1.0, t.nis) if matched else 1.0
-    var = (t.p00 + 2.0 * d * t.p01 + d * d * p11 + t.q_rate * abs(d)) * scale
+    slope = evident_slope(t)
+    end = DRIFT_END_VAR * slope * slope if matched else 0.0
+    var = (t.p00 + 2.0 * d * t.p01 + d * d * (p11 + (t.x_dot - slope) ** 2 + end)
+           + t.q_rate * abs(d)) * scale
     if matched and math.isfinite(t.block_slope):  # (E13): the block's slope disagreeing
         excess = (t.block_slope - t.x_dot) ** 2 - (t.block_slope_var + p11)
         var += d * d * max(excess, 0.0)
-    return t.x + t.x_dot * d, max(var, 0.0), t.x_dot, p11 * scale
+    return t.x + slope * d, max(var, 0.0), slope, p11 * scale

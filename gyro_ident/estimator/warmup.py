@@ -18,8 +18,8 @@ form the wire delivers them, over every path a stream can take:
 * besides the configuration itself, the one a simulator's parameters reply can turn it
   into (:meth:`gyro_ident.nodes.params_resolution.ParamsResolver.config`): a sense pilot
   tone (:func:`learnable`), a locked drive and a Brownian θ1. The tone of the warm-up
-  sits ``0.1 p`` above the drive, so that its lock-in blocks (8 beats) complete within
-  a few thousand samples; the kernels depend on the argument types, not on the tone.
+  sits ``0.1 p`` above the drive, so that its lock-in blocks (a few beats) complete
+  within a few thousand samples; the kernels depend on the argument types, not on the tone.
 
 The synthetic device is the configuration's own ``params`` in a steady state (Δ = π),
 with the nominal response of the sense mode to the pilot tone added when there is one,
@@ -51,8 +51,9 @@ _GYRO = "warm-up"
 _PERIODS = 4.0
 #: Pilot frequency of the warm-up above the drive, relative to p.
 _PILOT_OFFSET = 0.1
-#: Drive-pilot beats needed per segment: two lock-in blocks of the default 8 beats,
-#: and a third begun.
+#: Drive-pilot beats needed per segment: two lock-in blocks of 8 beats and a third
+#: begun (of the default 2 beats, ten blocks: blocks adopted, their rates taken and
+#: handed to the filter).
 _PILOT_BEATS = 20.0
 #: Chunk lengths of the warm-up stream, in demodulator windows (repeated).
 _CHUNK_WINDOWS = (0.37, 0.29, 1.61, 2.0, 0.5)

@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from gyro_ident.estimator.device_id import PilotConfig
 from gyro_ident.offline.scenario import (
     DemoScenario,
     Trace,
@@ -94,8 +95,9 @@ class DeviceErrorDemo(BaseModel):
         return self.ramp_start * sc.duration_s, self.ramp_end * sc.duration_s
 
     def block_s(self, sc: DemoScenario) -> float:
-        """One lock-in block: 8 drive–pilot beats of 2π/(3 c2 ω1)."""
-        return 8.0 * 2.0 * math.pi / (3.0 * self.params(sc).c2 * sc.omega1_rad_s)
+        """One lock-in block: the pilot stage's default beats of 2π/(3 c2 ω1)."""
+        beats = float(PilotConfig.model_fields["beats"].default)
+        return beats * 2.0 * math.pi / (3.0 * self.params(sc).c2 * sc.omega1_rad_s)
 
     def sim_args(self, sc: DemoScenario, gyro_id: str, params_file: Path, pilot: bool,
                  seed: int) -> list[str]:

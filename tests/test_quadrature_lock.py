@@ -1,0 +1,122 @@
+"""The pilot stage on a quadrature-dominated device from a cold start (issue 20): the
+device class of docs/device-errors.md with quadrature 10× the rate, the estimator told a
+nominal c2 (10 % off), σ2 = 0 and kq = 0. Truth: the simulator's parameters and its
+per-chunk σ2, c2 (the engine itself is checked against solve_ivp in
+tests/test_device_errors.py). And the sense cubic's mixing products (E17) against a
+least-squares fit of the simulated sense signal at their frequencies.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gyro_ident.estimator.device_id import mixing_coefficients, mixing_products
+from gyro_ident.estimator.pilot import SenseEstimate
+from gyro_ident.estimator.pipeline import step
+from gyro_ident.estimator.state import Chunk, Estimate, EstimatorConfig, initial_state
+from gyro_ident.params import GyroParams, PilotTone
+from sim_node.simulation import GyroSimulation, make_config
+
+SPP = 16
+DT = 2.0 * math.pi / SPP
+C2 = 5e-4
+TC = 2.0 / C2  # sense time constant
+
+
+def _device() -> GyroParams:
+    """c1 = c2 = 5e-4, α = 1, kq = 1e-4 (kq² = 0.04 c1 c2), ωz = 1e-5: quadrature 10×."""
+    return GyroParams(sigma1=0.0, sigma2=1e-4, f0=4.5e-6, alpha1=1.0, alpha2=1.0, c1=5e-4,
+                      c2=C2, omega_z=1e-5, j3=1.0, kq=1e-4)
+
+
+TONE = PilotTone(amplitude=2e-6, frequency=1.0 + 3.0 * C2, phase_rad=0.0)
+
+
+def _run(span_tau: float, noise: float) -> tuple[list[Estimate], np.ndarray]:
+    """The cold-start run: estimates and the simulator's (τ, c2, σ2) per chunk."""
+    prm = _device()
+    density = noise * math.sqrt(DT)  # σ per sample
+    sim = GyroSimulation(make_config(
+        params=prm, engine="full", dtype="float64", samples_per_period=SPP,
+        pilot=TONE.model_dump(),
+        noise=dict(drive_noise_density=density, sense_noise_density=density)), "g")
+    cfg = EstimatorConfig(params=prm.replace(c2=1.1 * C2, sigma2=0.0, kq=0.0, omega_z=0.0),
+                          pilot={"tone": TONE})
+    st = initial_state("g")
+    out: list[Estimate] = []
+    truth = []
+    n = 0
+    while n * DT < span_tau:
+        c = sim.next_chunk(1024)
+        st, ests = step(st, Chunk(gyro_id="g", seq=c.seq, t0=c.t0, dt=c.dt,
+                                  time_unit=c.time_unit, drive=c.drive, sense=c.sense), cfg)
+        out += ests
+        truth.append(((n + 512) * DT, C2, float(c.sigma2_true.mean())))
+        n += 1024
+    return out, np.asarray(truth)
+
+
+@pytest.fixture(scope="module")
+def cold_start() -> tuple[list[Estimate], np.ndarray]:
+    return _run(15.0 * TC, 2e-6)
+
+
+def test_locks_within_8_sense_time_constants(
+        cold_start: tuple[list[Estimate], np.ndarray]) -> None:
+    """From 8 sense time constants on (the hold-out took 25) the published c2 stays within
+    0.1 % and σ2 within 1e-6 of the device's, and the rate within 3 % (measured: from
+    4.2 tc, c2 2.7e-4, σ2 4e-8, rate 0.4 % median)."""
+    ests, _ = cold_start
+    late = [e for e in ests if e.tau >= 8.0 * TC]
+    assert len(late) > 100
+    assert max(abs(e.c2_est / C2 - 1.0) for e in late if e.c2_est) <= 1e-3
+    assert max(abs(e.sigma2_est - 1e-4) for e in late) <= 1e-6
+    assert float(np.median([abs(e.omega_z / 1e-5 - 1.0) for e in late])) <= 0.03
+    assert all(e.sense_model == "pilot" for e in late)
+
+
+def test_honest_from_the_first_estimate(
+        cold_start: tuple[list[Estimate], np.ndarray]) -> None:
+    """Over the whole run, start-up included, ≤ 3 % of the estimates lie beyond 3 std of
+    the true rate (the told kq = 0 and σ2 = 0 put the first rates at 20–30× the truth);
+    every estimate before the first lock-in block carries ``unidentified``, and none
+    after it."""
+    ests, _ = cold_start
+    z = np.array([abs(e.omega_z - 1e-5) / e.omega_z_std for e in ests])
+    assert float(np.mean(z > 3.0)) <= 0.03
+    unknown = [any(w.code == "unidentified" for w in e.warnings) for e in ests]
+    first = unknown.index(False)
+    assert first > 0 and not any(unknown[first:])
+    assert all(e.sense_model == "assumed" for e in ests[:first])
+    early = ests[:first]
+    assert max(abs(e.omega_z / 1e-5 - 1.0) for e in early) > 5.0  # they were far off
+
+
+def test_mixing_products_match_the_simulated_sense_signal() -> None:
+    """Noise-free, the sense signal's lines at 2p − pp and 2pp − p (fitted by least
+    squares with the drive and pilot tones over the steady state) are the cubic's mixing
+    products of (E17) computed from the fitted Bϑ and Z and the device's σ2, c2, within
+    5 % (the third-order terms of the describing function left out)."""
+    prm = _device()
+    sim = GyroSimulation(make_config(params=prm, engine="full", dtype="float64",
+                                     samples_per_period=SPP, pilot=TONE.model_dump()), "g")
+    sim.next_chunk(int(20.0 * TC / DT))  # the start-up decayed (e^-20)
+    n = int(4.0 * 2.0 * math.pi / (3.0 * C2) / DT)  # four drive-pilot beats
+    c = sim.next_chunk(n)
+    tau = (c.k0 + np.arange(n)) * DT
+    pp = TONE.frequency
+    freqs = [1.0, pp, 2.0 - pp, 2.0 * pp - 1.0]
+    a = np.column_stack([f(w * tau) for w in freqs for f in (np.cos, np.sin)])
+    coef, *_ = np.linalg.lstsq(a, np.asarray(c.sense, dtype=float), rcond=None)
+    ph = [complex(coef[2 * i], -coef[2 * i + 1]) for i in range(4)]  # Re[X e^{iωτ}]
+    b_theta, z = ph[0], ph[1]
+    sense = SenseEstimate(sigma2=prm.sigma2, sigma2_std=0.0, c2=C2, c2_std=0.0,
+                          q_factor=(1 + prm.sigma2) / C2, q_factor_std=0.0)
+    mix = mixing_coefficients(b_theta, z, 1.0, pp, sense, prm.alpha2)
+    pred = mixing_products(mix, np.full(n, z), tau, pp * tau)
+    fit = (a[:, 4:] @ coef[4:])
+    assert float(np.std(fit)) > 1e-8  # the lines are there
+    assert float(np.std(pred - fit)) <= 0.05 * float(np.std(fit))
