@@ -46,8 +46,8 @@ Keys (per variant, under ``variants``; the worst case over them at the top level
                               |R| √((2 std σ2)² + (p std c2)²)/(p |ωz|), R = Bϑ/Bφ of
                               the steady state; ``lock_time_over_sense_tc``, the
                               noise-limited lock: the span over which those std fall
-                              to a third of the lock bounds (the start-up's free
-                              oscillation, decaying as e^{−c2 τ/2}, is not in it)
+                              to the lock bounds (the start-up's free oscillation,
+                              decaying as e^{−c2 τ/2}, is not in it)
 ``us_per_estimate``           the pipeline's wall time per published estimate, with the
                               pilot stage (``_pilot``) and without a pilot on the same
                               device (``_no_pilot``), measured side by side
@@ -183,10 +183,10 @@ def floors(v: Variant) -> dict[str, float]:
     d = complex(w * w - 1.0, C2)  # D of (E12) at p = 1 (the cubic's softening left out)
     r = -(prm.kq + 1j * prm.omega_z) / d  # R = Bϑ/Bφ, steady state
     rate_rel = abs(r) * math.hypot(2.0 * s2_std, c2_std) / abs(prm.omega_z)
-    # noise-limited lock: the span over which the c2 and σ2 std (∝ 1/√N) fall to a third
-    # of the lock bounds
-    n_c2 = n8 * (c2_std / (LOCK_C2_REL * C2 / 3.0)) ** 2
-    n_s2 = n8 * (s2_std / (LOCK_SIGMA2 / 3.0)) ** 2
+    # noise-limited lock: the span over which the c2 and σ2 std (∝ 1/√N) fall to the
+    # lock bounds
+    n_c2 = n8 * (c2_std / (LOCK_C2_REL * C2)) ** 2
+    n_s2 = n8 * (s2_std / LOCK_SIGMA2) ** 2
     lock_tc = max(n_c2, n_s2) * DT / TC
     return {"c2_rel": c2_std / C2, "sigma2": s2_std, "rate_rel": rate_rel,
             "lock_time_over_sense_tc": lock_tc}
