@@ -37,8 +37,9 @@ Keys (per variant, under ``variants``; the worst case over them at the top level
 ``beyond_3std_whole_run``     the same fraction over every estimate, start-up included
 ``floor``                     closed forms from the noise σ: ``c2_rel`` and ``sigma2``,
                               the std of c2 and σ2 from the pilot phasor over 8
-                              drive–pilot beats (the span the trends average a constant
-                              device over, 4 blocks of 2 beats): with Y = F/Z the
+                              drive–pilot beats (the block of the issue's hold-out; the
+                              trends average a constant device over a few 2-beat
+                              blocks): with Y = F/Z the
                               sense operator at pp, a phasor measured from N samples has
                               the std σ√(2/N) per component, so std(Im Y) = std(Re Y) =
                               |Y|² σ √(2/N)/fp, c2 = Im Y/pp, σ2 = (√(Re Y + pp²) − 1);

@@ -178,8 +178,8 @@ class DeviceIdState:
     n_blocks: int = 0
     #: the trends (E13) of the sense pilot phasor's Re Z and Im Z over the adopted blocks
     pilot_trends: tuple[Trend, Trend] | None = None
-    #: the sense cubic's mixing products (:func:`mixing_products`): (3/4) α2 Bϑ of the last
-    #: adopted block and 1/D2 at 2p − pp and 2pp − p; 0: none subtracted
+    #: the sense cubic's mixing products (:func:`mixing_coefficients`): Bϑ of the last
+    #: adopted block and (3/4) α2/D2 at 2p − pp and 2pp − p; Bϑ = 0: none subtracted
     mix: tuple[complex, complex, complex] = (0j, 0j, 0j)
 
 

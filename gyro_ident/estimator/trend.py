@@ -1,57 +1,45 @@
-"""A local linear trend of one slowly drifting device parameter (σ2, c2 or ωq) from its
-per-block pilot estimates: level, slope and their covariance, state in, state out.
+"""The trend of one slowly drifting device parameter (σ2, c2, ωq, or a component of the
+pilot phasor) over its per-block pilot estimates: a random walk until the blocks
+measure its slope, then a local linear trend; state in, state out (E13).
 
 Symbols (dimensionless, τ = ω1 t; docs/device-errors.md)
 --------------------------------------------------------
 ==========  ================================================================
 x, ẋ        the parameter's level and rate of change d/dτ at ``tau``
 y_k, r_k    block k's estimate and its variance (the lock-in's std squared)
+s_k, v_k    block k's own rate of change and its variance (when measured)
 Δ           τ between two block centres
+q           the random walk's process noise per block
 qa          spectral density of the white acceleration ẍ (E13)
-λ           maneuvering index √(qa Δ³/r) = 1/H², H = ``horizon_blocks``
+λ           1/H², H = ``horizon_blocks``
+λ_ν         the mean normalised innovation of the last :data:`ADAPT_BLOCKS` blocks
 ==========  ================================================================
 
-Model (E13): x(τ + Δ) = x + ẋ Δ, ẋ(τ + Δ) = ẋ + w, with the white-acceleration process
-noise Q = qa [[Δ³/3, Δ²/2], [Δ²/2, Δ]] and the measurement y_k = x(τ_k) + v_k,
-var v_k = r_k. qa = λ² r_ref max(1, λ_ν)/Δ³ with r_ref the smallest block variance seen
-(a start-up block, whose fit holds a transient and has a large std, neither moves the
-trend nor widens its bandwidth) and λ_ν below. A constant drift (a temperature ramp) is
-then followed without lag, a constant parameter is averaged over about H blocks (the
-steady-state gain of the level is ≈ 0.3 for H = 4), and a change of the drift rate (the
-start or end of a ramp) is taken up within a few blocks.
+Random walk (no slope measured yet): x_k = x_{k−1} + w, var w = q = λ r_ref max(1, λ_ν)
+(r_ref the smallest block variance seen), or, where the last blocks' innovations exceed
+their prior variance by more than :data:`DRIFT_NIS` − 1 times it (evidence of a drift),
+their mean excess (covariance matching). Levels alone never extrapolate: a wrong first
+block (a segment's start-up) or a ramp that stops is not carried on.
 
-The blocks' own std is that of their noise; a block estimate also carries model errors
-(a drift within the block, the lock-in's leakage) that it does not know of, and the
-drift rate itself changes. The mean normalised innovation ν²/S over the last H blocks
-(ν = y_k − x⁻, S = P⁻₀₀ + r_k; a sliding window, so that one block's surprise is
-forgotten H blocks later), λ_ν, measures how far the trend's scatter exceeds what the
-model claims. Every variance the trend reports is scaled by max(1, λ_ν) (covariance
-matching, as (D8)), and so is qa (adaptive process noise): where the drift rate changes
-by far more than the blocks' noise the trend widens its bandwidth until its innovations
-are back to their std. With qa fixed, the σ2 trend of ``bench/realism.py``'s 40 K ramp
-(open loop) lagged the blocks by 4e-6 for ten blocks, 100× the blocks' own error.
+Local linear trend (from the first slope measured): x(τ + Δ) = x + ẋ Δ,
+ẋ(τ + Δ) = ẋ + w, Q = qa [[Δ³/3, Δ²/2], [Δ²/2, Δ]], qa = λ² r_ref max(1, λ_ν)/Δ³,
+measuring (y_k, s_k) with noise diag(r_k, v_k). It starts from the random walk's level
+with slope 0 at the prior variance λ r_ref/Δ² and takes the first slope in from there:
+a block's own slope has ≈ 4 block std of noise per block, and a slope needs evidence.
 
-The prediction to τ, x(τ) = x + ẋ (τ − τ_k) with variance
-max(1, λ_ν) [1, τ − τ_k] P [1, τ − τ_k]ᵀ, is what the dynamic filter takes between two
-lock-in blocks (D11): the held parameter
-of the last block would be stale by up to a block's drift, which the large quadrature
-turns into a rate error (2 ωq δσ2/c2).
+Before an update a component whose innovation lies beyond :data:`JUMP_SIGMAS` std has
+its prior variance widened by ν² − S (a change the model did not expect: a start or
+stop of a ramp, a start-up block's error), and λ_ν scales every variance the trend
+reports (covariance matching, as (D8)).
 
-Where the drift rate changes (a ramp starts) the trend's slope is learned over a few
-blocks, and its prediction into the next block lags by up to half a block's drift, far
-beyond its std. The block itself saw the new slope: its own rate of change s_k (from the
-pilot phasor's, with variance v_k) is kept beside the trend, and the reported variance
-of the prediction gains what their disagreement exceeds their noise (E13):
+The prediction to τ (what the dynamic filter and the published estimates take between
+two lock-in blocks, (D11)) follows the slope shrunk by its evidence
+(:func:`evident_slope`); its reported variance holds P propagated, the random walk's
+noise, the shrunk-away slope, the chance that a drift ends before the next block
+(:data:`DRIFT_END_VAR`) and what the block's own slope disagrees with the trend's
+beyond their noise:
 
-    var(τ) += (τ − τ_k)² max(0, (s_k − ẋ)² − (v_k + P₁₁))
-
-(an unbiased estimate of the trend's squared slope error). A block's slope is noisy,
-≈ 4 block std per block against the trend's ≈ ½ block std of level, so on a constant
-parameter this widens the prediction's std in some blocks: half a block ahead, the
-median is unchanged, the mean 1.8× and one block in 20 more than 5×. Gated to
-disagreements beyond 3 std it widened nothing there but missed lags of up to 6 level
-std after a ramp's start, which is what it is for. The block's slope is not used as a
-measurement of the trend, only as this check.
+    var(τ) += (τ − τ_k)² max(0, (s_k − ẋ)² − (v_k + P₁₁))                      (E13)
 """
 
 from __future__ import annotations
@@ -65,9 +53,10 @@ __all__ = ["Trend", "evident_slope", "trend_at", "trend_update"]
 @dataclass(frozen=True)
 class Trend:
     """Level ``x`` and slope ``x_dot`` (per unit τ) at ``tau``; covariance (p00, p01,
-    p11); ``r_ref`` the smallest measurement variance seen; ``count`` blocks taken;
-    ``recent`` the normalised innovations ν²/S of the last H blocks, ``nis`` their mean
-    λ_ν (1 before the first)."""
+    p11), p11 = inf while no slope has been measured (a random walk, slope 0);
+    ``r_ref`` the smallest measurement variance seen; ``count`` blocks taken; ``recent``
+    the normalised innovations ν²/S of the last :data:`ADAPT_BLOCKS` blocks (before any
+    widening), ``nis`` their mean λ_ν (1 before the first)."""
 
     tau: float
     x: float
@@ -80,7 +69,7 @@ class Trend:
     recent: tuple[float, ...] = ()
     block_slope: float = math.nan
     block_slope_var: float = math.nan
-    #: random walk (no slope measured yet): the last H innovations' ν² less their prior
+    #: random walk (no slope measured yet): the last innovations' ν² less their prior
     #: variance (signed: their mean is the process noise, matched to the innovations),
     #: and the process noise per unit τ it gives
     recent_excess: tuple[float, ...] = ()
@@ -88,7 +77,7 @@ class Trend:
 
     @property
     def nis(self) -> float:
-        """λ_ν: the mean ν²/S of the last H blocks (1 before the first)."""
+        """λ_ν: the mean ν²/S of the last blocks (1 before the first)."""
         return sum(self.recent) / len(self.recent) if self.recent else 1.0
 
 
