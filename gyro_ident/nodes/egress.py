@@ -1,7 +1,8 @@
 """What the estimator node sends: rate samples, statuses and the ``rate/last`` replies.
 
 :class:`Egress` owns the per-gyro publishers of ``gyro/<id>/rate`` and
-``gyro/<id>/status`` (reliable, congestion control BLOCK), converts each estimate with
+``gyro/<id>/status`` (reliable, congestion control BLOCK; undeclared when the gyro is
+released or evicted), converts each estimate with
 the one conversion :func:`gyro_ident.protocol.rates.rate_message` (non-finite optional
 values go out as null and are counted as ``nonfinite_output``; an estimate that cannot
 be encoded is counted as ``encode_error``, a failed put as ``publish_error``) and keeps
@@ -114,9 +115,23 @@ class Egress:
             log.warning("node status publish failed: %s", err)
 
     def withdraw(self, gyro_id: str) -> None:
-        """Stop answering ``rate/last`` for ``gyro_id``."""
+        """Forget ``gyro_id`` (released or evicted, its last status sent): stop answering
+        ``rate/last`` for it and undeclare its publishers, so that ids that come and go
+        leave nothing behind (a later chunk declares them again)."""
         with self._lock:
             self._last.pop(gyro_id, None)
+        for pubs in (self._rate, self._status):
+            pub = pubs.pop(gyro_id, None)
+            if pub is None:
+                continue
+            try:
+                pub.undeclare()
+            except Exception as err:
+                log.warning("undeclare for %s failed: %s", gyro_id, err)
+
+    def publisher_ids(self) -> set[str]:
+        """The gyro ids that hold publishers."""
+        return set(self._rate) | set(self._status)
 
     def last_messages(self) -> list[tuple[str, RateMessage, float]]:
         """(gyro id, latest rate message, monotonic publish time) of every gyro served."""
