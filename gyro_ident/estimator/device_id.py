@@ -15,8 +15,11 @@ This is the streaming shell of the pure identifiers of :mod:`~gyro_ident.estimat
 and :mod:`~gyro_ident.estimator.quadrature`, state in, state out:
 
 * **with a pilot tone** (``EstimatorConfig.pilot``) :func:`device_step` runs the lock-in
-  over every accepted chunk; each completed lock-in block (2 drive–pilot beats by
-  default) gives σ2, c2, Q by (E10) and ωz, ωq by (E12) with their std. Before the rate
+  over every accepted chunk, two of them by default (``overlapping``: the second's
+  blocks start half a block later, so that a block ends every half block); each
+  completed lock-in block (2 drive–pilot beats by default) gives σ2, c2, Q by (E10) and
+  ωz, ωq by (E12) with their std, taken into the trends at twice its variance when the
+  blocks overlap (two of them hold one block's samples). Before the rate
   demodulator sees the samples the pilot's response is subtracted from both channels,
   predicted from the trend of the sense pilot phasor and the last block's rates
   (Z/(1 − (Ż/Z)(τ − τ_mid)) (E14), exact for a sense stiffness drifting linearly), or
@@ -110,6 +113,10 @@ class PilotConfig(BaseModel):
                                  "constants 2/c2 of a segment's start holds the start-up's "
                                  "free oscillation: its own rate of change is not taken as "
                                  "a drift")
+    overlapping: bool = Field(
+        True, description="a second lock-in, its blocks half a block later: a block ends "
+                          "every half block, and a drift that starts or stops is seen "
+                          "half a block sooner")
     horizon_blocks: int = Field(
         8, ge=1, le=1000, description="memory of the σ2, c2, ωq trends (E13) in lock-in "
                                       "blocks: a constant value is averaged over about "
@@ -178,6 +185,9 @@ class DeviceIdState:
     n_blocks: int = 0
     #: the trends (E13) of the sense pilot phasor's Re Z and Im Z over the adopted blocks
     pilot_trends: tuple[Trend, Trend] | None = None
+    #: the lock-in whose blocks start half a block later (``PilotConfig.overlapping``),
+    #: from the segment's sample n/2 on
+    lockin_b: LockinState | None = None
     #: the sense cubic's mixing products (:func:`mixing_coefficients`): Bϑ of the last
     #: adopted block and (3/4) α2/D2 at 2p − pp and 2pp − p; Bϑ = 0: none subtracted
     mix: tuple[complex, complex, complex] = (0j, 0j, 0j)
@@ -264,17 +274,20 @@ def _prediction(old: Line, new: Line, blend_start: float, span: float, tau: Real
     return zs_old + w * (zs_new - zs_old), zp_old + w * (zp_new - zp_old)
 
 
-def _trends(t: tuple[Trend, Trend, Trend] | None, b: DeviceBlock, horizon: int
-            ) -> tuple[Trend, Trend, Trend] | None:
+def _trends(t: tuple[Trend, Trend, Trend] | None, b: DeviceBlock, horizon: int,
+            share: float = 1.0) -> tuple[Trend, Trend, Trend] | None:
     """The σ2, c2, ωq trends (E13) with block ``b`` taken in (a block with a non-finite
-    value or std leaves them as they were)."""
+    value or std leaves them as they were); ``share``: the factor on its variances
+    (2 for blocks that overlap by half, which hold half their samples in common)."""
     e, r = b.sense, b.rate
     vals = ((e.sigma2, e.sigma2_std), (e.c2, e.c2_std), (r.quadrature, r.quadrature_std))
     if not all(math.isfinite(v) and math.isfinite(sd) for v, sd in vals):
         return t
-    slopes = (*b.own_rates, None) if b.own_rates is not None else (None, None, None)
-    s2, c2, wq = (trend_update(None if t is None else t[i], b.tau, v, sd * sd, horizon,
-                               slopes[i])
+    slopes: tuple[tuple[float, float] | None, ...] = (None, None, None)
+    if b.own_rates is not None:
+        slopes = (*((s, share * v) for s, v in b.own_rates), None)
+    s2, c2, wq = (trend_update(None if t is None else t[i], b.tau, v, share * sd * sd,
+                               horizon, slopes[i])
                   for i, (v, sd) in enumerate(vals))
     return s2, c2, wq
 
@@ -317,12 +330,16 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
     the chunking (the output does not depend on it). Non-identifiable blocks (no pilot in
     the signal) are skipped; the subtraction then keeps its last prediction.
     """
-    lock = st.lockin
+    lock, lock_b = st.lockin, st.lockin_b
     dtau = lock.dt_tau
     pp = st.tone.frequency
     n_blk = lock.block_samples
+    half = n_blk // 2
     p_chunk = prm.p if p is None else p
     span = n_blk * dtau
+    if cfg.overlapping:  # a block ends every half block: lines follow each other as fast
+        span = half * dtau
+    share = 2.0 if cfg.overlapping else 1.0  # two overlapping blocks hold one's samples
     sense_clean = np.empty_like(sense, dtype=np.float64)
     drive_clean = np.empty_like(drive, dtype=np.float64)
     blocks: list[DeviceBlock] = []
@@ -331,13 +348,23 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
     last, n_blocks = st.last, st.n_blocks
     pos = 0
     while pos < drive.size:
-        take = min(n_blk - lock.k % n_blk, drive.size - pos)
+        take = min(n_blk - (lock.k - lock.offset) % n_blk, drive.size - pos)
+        if lock_b is not None:
+            take = min(take, n_blk - (lock.k - lock_b.offset) % n_blk)
+        elif cfg.overlapping and lock.k < half:
+            take = min(take, half - lock.k)  # the half-shifted lock-in starts there
         piece = slice(pos, pos + take)
         tau = np.arange(lock.k, lock.k + take, dtype=np.float64) * dtau  # segment τ
         carrier = np.exp(1j * pp * tau)
         zs, zp = _prediction(old, new, blend, span, tau)
         theta = np.empty(take)
         lock, done = lockin_step(lock, drive[piece], sense[piece], p_chunk, theta)
+        if lock_b is not None:
+            lock_b, done_b = lockin_step(lock_b, drive[piece], sense[piece], p_chunk)
+            done += done_b  # at most one of the two ends a block here
+        elif cfg.overlapping and lock.k == half:
+            lock_b = initial_lockin_state(n_blk, pp, dtau, k0=half, theta0=lock.theta,
+                                          p=prm.p, offset=half)
         sense_clean[piece] = (sense[piece] - (zs * carrier).real
                               - mixing_products(mix, zs, theta, pp * tau))
         drive_clean[piece] = drive[piece] - (zp * carrier).real
@@ -354,7 +381,7 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
                              pilot_residual=abs(b.z_theta - complex(predicted[0])),
                              pilot_response=abs(b.z_theta),
                              own_rates=_own_rates(b, st.tone, sense_id, cfg))
-            trends = _trends(trends, db, cfg.horizon_blocks)
+            trends = _trends(trends, db, cfg.horizon_blocks, share)
             if trends is not None:
                 db = replace(db, smoothed=trend_values(trends, db.tau), trends=trends)
             blocks.append(db)
@@ -371,7 +398,7 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
             old = (complex(zs_end[0]), rs_old + w_end * (rs_new - rs_old),
                    complex(zp_end[0]), rp_old + w_end * (rp_new - rp_old), end)
             first = not math.isfinite(blend)
-            z_trends = _pilot_trends(z_trends, b, sense_id, cfg)
+            z_trends = _pilot_trends(z_trends, b, sense_id, cfg, share)
             z_s = complex(z_trends[0].x, z_trends[1].x)
             if _in_startup(b, sense_id, cfg):  # its rates hold the start-up's decay
                 new = (z_s, 0j, b.z_phi, 0j, b.tau_mid)
@@ -384,19 +411,21 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
             mix = mixing_coefficients(b.b_theta, b.z_theta, b.p, pp, sense_id, prm.alpha2)
     return (DeviceIdState(lockin=lock, tone=st.tone, tau0=st.tau0, old=old, new=new,
                           blend_start=blend, trends=trends, last=last,
-                          n_blocks=n_blocks, mix=mix, pilot_trends=z_trends),
+                          n_blocks=n_blocks, mix=mix, pilot_trends=z_trends,
+                          lockin_b=lock_b),
             drive_clean, sense_clean, blocks)
 
 
 def _pilot_trends(t: tuple[Trend, Trend] | None, b: BlockPhasors, sense: SenseEstimate,
-                  cfg: PilotConfig) -> tuple[Trend, Trend]:
+                  cfg: PilotConfig, share: float = 1.0) -> tuple[Trend, Trend]:
     """The trends (E13) of Re Z and Im Z with block ``b``'s sense pilot phasor taken in,
     and its rate of change unless the block is in the start-up (:func:`_in_startup`):
     the subtraction takes their level, not one block's noisy phasor (a 2-beat block's Z
     has twice the noise of an 8-beat one's, and the subtracted tone's noise beats
     through the rate), with the block's own rate, shrunk (:func:`_shrink`)."""
-    var = float(b.cov_sense[2, 2])
-    rate = None if _in_startup(b, sense, cfg) else (b.z_theta_rate, b.rate_variance(1, 1))
+    var = share * float(b.cov_sense[2, 2])
+    rate = (None if _in_startup(b, sense, cfg)
+            else (b.z_theta_rate, share * b.rate_variance(1, 1)))
     parts = []
     for i, (y, r) in enumerate(((b.z_theta.real, b.z_theta_rate.real),
                                 (b.z_theta.imag, b.z_theta_rate.imag))):

@@ -143,6 +143,8 @@ class LockinState:
     p_sum: float = 0.0
     drive_bins: tuple[float, ...] = PROBE_BINS
     pilot_bins: tuple[float, ...] = PROBE_BINS
+    #: blocks start at the samples k ≡ offset (mod block_samples)
+    offset: int = 0
 
 
 @dataclass(frozen=True)
@@ -185,9 +187,10 @@ class BlockPhasors:
 
 
 def initial_lockin_state(block_samples: int, pilot_frequency: float, dt_tau: float,
-                         k0: int = 0, theta0: float = 0.0, p: float | None = None
-                         ) -> LockinState:
-    """Empty state at global sample ``k0`` (a block boundary), drive phase ``theta0``.
+                         k0: int = 0, theta0: float = 0.0, p: float | None = None,
+                         offset: int = 0) -> LockinState:
+    """Empty state at global sample ``k0`` (a block boundary: k0 ≡ ``offset`` modulo the
+    block length), drive phase ``theta0``.
 
     With the drive frequency ``p`` given, the block is checked to hold at least
     :data:`MIN_BEATS_ONE_SIDED` drive–pilot beats and the noise probes are placed for
@@ -202,8 +205,9 @@ def initial_lockin_state(block_samples: int, pilot_frequency: float, dt_tau: flo
     """
     if block_samples < 64:
         raise ParameterError(f"block_samples must be >= 64, got {block_samples}")
-    if k0 % block_samples:
-        raise ParameterError("k0 must be a multiple of block_samples")
+    if (k0 - offset) % block_samples:
+        raise ParameterError("k0 must be a block boundary (offset + a multiple of "
+                             "block_samples)")
     for name, v in (("pilot_frequency", pilot_frequency), ("dt_tau", dt_tau)):
         if not (math.isfinite(v) and v > 0.0):
             raise ParameterError(f"{name} must be finite and > 0, got {v!r}")
@@ -218,7 +222,7 @@ def initial_lockin_state(block_samples: int, pilot_frequency: float, dt_tau: flo
         bins = probe_bins(beats, pilot_frequency - p)
     return LockinState(k0, float(theta0), int(block_samples), float(pilot_frequency),
                        float(dt_tau), np.zeros((_NREG, _NREG)), np.zeros((_NREG, 2)),
-                       np.zeros(2), drive_bins=bins[0], pilot_bins=bins[1])
+                       np.zeros(2), drive_bins=bins[0], pilot_bins=bins[1], offset=offset)
 
 
 def probe_bins(beats: float, sign: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -244,7 +248,7 @@ def probe_bins(beats: float, sign: float) -> tuple[tuple[float, ...], tuple[floa
 @njit(cache=True, nogil=True)
 def _accumulate(gram: Real, rhs: Real, sumsq: Real, phi: Real, theta_ch: Real, start: int,
                 count: int, theta: float, dth: float, k: int, dt: float, pp: float,
-                nblk: int, bins_d: Real, bins_p: Real, theta_out: Real
+                nblk: int, bins_d: Real, bins_p: Real, theta_out: Real, offset: int
                 ) -> float:  # pragma: no cover - compiled
     r = np.empty(_NREG)
     nb = bins_d.shape[0]
@@ -259,7 +263,7 @@ def _accumulate(gram: Real, rhs: Real, sumsq: Real, phi: Real, theta_ch: Real, s
         r[2] = math.sin(theta)
         r[3] = math.cos(arg)
         r[4] = math.sin(arg)
-        pos = kk % nblk
+        pos = (kk - offset) % nblk
         u = (pos - 0.5 * (nblk - 1)) / nblk
         r[5] = u * r[1]
         r[6] = u * r[2]
@@ -374,14 +378,15 @@ def lockin_step(state: LockinState, drive: Real, sense: Real, p: float,
     if keep.shape[0] not in (0, total):
         raise ParameterError("theta_out must be as long as the chunk")
     while pos < total:
-        take = min(n_blk - k % n_blk, total - pos)
+        take = min(n_blk - (k - state.offset) % n_blk, total - pos)
         theta = _accumulate(gram, rhs, sumsq, phi, sense_arr, pos, take, theta,
                             p * state.dt_tau, k, state.dt_tau, state.pilot_frequency, n_blk,
-                            np.array(state.drive_bins), np.array(state.pilot_bins), keep)
+                            np.array(state.drive_bins), np.array(state.pilot_bins), keep,
+                            state.offset)
         k += take
         pos += take
         p_sum += p * take
-        if k % n_blk == 0:
+        if (k - state.offset) % n_blk == 0:
             full = replace(state, k=k, theta=theta, gram=gram, rhs=rhs, sumsq=sumsq,
                            p_sum=p_sum)
             done.append(_finish(full))

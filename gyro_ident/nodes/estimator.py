@@ -54,7 +54,8 @@ sees the gap and restarts its window, so no estimate spans it. A new stream taki
 Staleness and bounds. A gyro without a chunk for ``stale_after_s`` reports ``stale`` once
 and then publishes no periodic status until it revives; after ``gyro_ttl_s`` without a
 chunk its state is dropped (a last status ``evicted``, ``rate/last`` withdrawn, its
-publishers undeclared, counted ``evicted`` on the node status). ``rate/last`` replies carry ``age_s``.
+publishers undeclared, counted ``evicted`` on the node status). ``rate/last`` replies
+carry ``age_s``.
 
 Latency. The chunk's publish time is the signal attachment's when present, else the
 Zenoh sample timestamp, else the time the callback received it. After the warm-up the
