@@ -53,7 +53,6 @@ import math
 import os
 import secrets
 import signal
-import socket
 import struct
 import subprocess
 import sys
@@ -68,6 +67,7 @@ import zenoh
 
 from gyro_ident.estimator.methods import DEFAULT_OUTPUT_DECIMATION, DEFAULT_WINDOW_PERIODS
 from gyro_ident.model.slow_flow import integrate_slow_flow
+from gyro_ident.nodes.demo import free_port
 from gyro_ident.params import preset
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -80,12 +80,6 @@ PER_CHUNK = CHUNK / (20 * DEFAULT_WINDOW_PERIODS * DEFAULT_OUTPUT_DECIMATION)
 ACCURATE = 1e-3
 QUEUE_BYTES = 64 << 20
 RSS_BOUND_MB = 64 + 150  # queue bytes + per-gyro state of 1000 gyros + slack
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def pack(gid: str, seq: int, t0: float, dt: float, drive: np.ndarray, sense: np.ndarray,
