@@ -104,3 +104,36 @@ def test_quadrature_std_honest_on_a_brownian_dominated_device() -> None:
     rms_probes = float(np.sqrt(np.mean(np.square(z_probes))))
     assert 0.6 < rms_told < 1.5, rms_told
     assert rms_probes > 1.25 * rms_told, (rms_probes, rms_told)
+
+
+def test_pilot_c2_std_holds_the_brownian_noise_in_2_beat_blocks() -> None:
+    """The same device with the stage's default 2-beat blocks, whose noise probes sit on
+    each tone's far side (they see less of the resonant Brownian noise than the pilot
+    does): over 30 blocks c2's errors, each over its own std, have an rms between 0.6
+    and 1.5 when the blocks are told θ1 (E15 for the pilot phasor; measured 0.78); from
+    the probes alone the std is too small by more than half (measured rms 4.1)."""
+    prm = GyroParams(sigma1=0.0, sigma2=0.0, f0=1e-5, alpha1=0.5, alpha2=0.5, c1=1e-3,
+                     c2=1e-3, omega_z=0.0, j3=1.0, omega1_rad_s=1e5)
+    prm = prm.replace(kq=kq_from_quadrature_rate(prm, 100.0 * math.pi / 180.0 / 1e5))
+    tone = PilotTone(amplitude=2e-6, frequency=prm.p + 3.0 * prm.c2)
+    dt = 2.0 * math.pi / (20.0 * prm.p)
+    sim = GyroSimulation(make_config(
+        params=prm, engine="full", dtype="float64", samples_per_period=20,
+        pilot=tone.model_dump(), brownian=dict(thermal_variance_rad2=1e-14),
+        noise=dict(drive_noise_density=1e-10, sense_noise_density=1e-10)), "g")
+    n_blk = default_block_samples(prm.p, tone.frequency, dt, beats=2.0)
+    st = initial_lockin_state(n_blk, tone.frequency, dt, p=prm.p)
+    blocks = []
+    while len(blocks) < 34:
+        c = sim.next_chunk(8192)
+        st, done = lockin_step(st, c.drive, c.sense, prm.p)
+        blocks += done
+    z_told, z_probes = [], []
+    for b in blocks[4:]:
+        for told, out in ((1e-14, z_told), (0.0, z_probes)):
+            sense, _ = identify_block(b, tone, prm.p, prm, thermal_variance_rad2=told)
+            out.append((sense.c2 - prm.c2) / sense.c2_std)
+    rms_told = float(np.sqrt(np.mean(np.square(z_told))))
+    rms_probes = float(np.sqrt(np.mean(np.square(z_probes))))
+    assert 0.6 < rms_told < 1.5, rms_told
+    assert rms_probes > 2.0 * rms_told, (rms_probes, rms_told)

@@ -73,6 +73,7 @@ from gyro_ident.estimator.quadrature import (
     pilot_softened_sigma2,
     sense_sensitivity,
     sense_stiffness,
+    with_pilot_thermal,
 )
 from gyro_ident.estimator.trend import Trend, trend_at, trend_update
 from gyro_ident.params import GyroParams
@@ -387,6 +388,9 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
             blocks.append(db)
             last = db
             n_blocks += 1
+            if thermal_variance_rad2:  # Z's noise with its Brownian part (E15)
+                b = with_pilot_thermal(b, pp, sense_id.sigma2, sense_id.c2, prm,
+                                       thermal_variance_rad2)
             if math.sqrt(float(b.cov_sense[2, 2])) > cfg.adopt_rel * abs(b.z_theta):
                 continue  # a block with a transient in it (start-up): its line would mislead
             end = (b.k_start + b.n) * dtau  # the block's end: the new line takes over here

@@ -178,6 +178,7 @@ class BlockPhasors:
     p: float = math.nan
     rate_factor: tuple[float, float] = (RATE_VARIANCE_FACTOR, RATE_VARIANCE_FACTOR)
     drive_bins: tuple[float, ...] = PROBE_BINS
+    pilot_bins: tuple[float, ...] = PROBE_BINS
 
     def rate_variance(self, tone: int, channel: int) -> float:
         """Variance of each component of a phasor rate: ``tone`` 0 drive, 1 pilot;
@@ -327,7 +328,8 @@ def _finish(st: LockinState) -> BlockPhasors:
         cov_drive=covs[0], cov_sense=covs[1], p=st.p_sum / n,
         b_phi_rate=db_phi * (1.0 / span), b_theta_rate=db_theta * (1.0 / span),
         z_phi_rate=phasor(7, 0, 1.0 / span), z_theta_rate=dz_theta * (1.0 / span),
-        span_tau=span, rate_factor=rate_factor, drive_bins=st.drive_bins)
+        span_tau=span, rate_factor=rate_factor, drive_bins=st.drive_bins,
+        pilot_bins=st.pilot_bins)
 
 
 #: The curvature correction is applied only while a phasor moves by less than this

@@ -31,7 +31,7 @@ rate. :func:`quadrature_ambiguous` reports when that bias exceeds a tolerance. W
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -60,6 +60,7 @@ __all__ = [
     "sense_stiffness",
     "separate",
     "uniform_std",
+    "with_pilot_thermal",
 ]
 
 Real = NDArray[np.float64]
@@ -223,6 +224,10 @@ def identify_block(block: BlockPhasors, tone: PilotTone, p: float, prm: GyroPara
     coupling = 0j
     g = 1.0 - prm.j4
     sense = identify_sense(block, tone, prm.alpha2)
+    if thermal_variance_rad2:  # the pilot phasor's noise with its Brownian part (E15)
+        block = with_pilot_thermal(block, tone.frequency, sense.sigma2, sense.c2, prm,
+                                   thermal_variance_rad2)
+        sense = identify_sense(block, tone, prm.alpha2)
     sep: RateSeparation | None = None
     passes = max(passes, 1)
     for k in range(passes):
@@ -242,6 +247,35 @@ def identify_block(block: BlockPhasors, tone: PilotTone, p: float, prm: GyroPara
                        b_theta_rate_var=rate_var)
     assert sep is not None
     return sense, sep
+
+
+def with_pilot_thermal(block: BlockPhasors, pp: float, sigma2: float, c2: float,
+                       prm: GyroParams, thermal_variance_rad2: float) -> BlockPhasors:
+    """``block`` with the variance of its sense pilot phasor Z and of its rate Ż holding
+    the Brownian noise by its closed form (E15), as :func:`sense_phasor_variances` does
+    for Bϑ: the sense noise is a Lorentzian about w, of half-width c2/2, and the pilot
+    sits a few c2 from it, where the probes of a short block (on the side away from the
+    drive) see less of it than the tone does. What the probes hold of it is subtracted
+    (not below zero) and the block's own share added; the pole's detuning in the pilot's
+    frame is Re D2(pp)/(2 pp), D2 softened by both tones."""
+    probe = float(block.cov_sense[2, 2])
+    span = block.span_tau
+    q = c2 * thermal_noise_per_c2(thermal_variance_rad2, prm) if thermal_variance_rad2 else 0.0
+    if not (math.isfinite(span) and q > 0.0 and c2 > 0.0 and probe >= 0.0):
+        return block
+    a2 = prm.alpha2
+    w2 = (1.0 + sigma2) ** 2 - a2 * (1.5 * abs(block.b_theta) ** 2 + 0.75 * abs(block.z_theta) ** 2)
+    nu = (w2 - pp * pp) / (2.0 * pp)
+    centre, rate_u, at_probes = thermal_block_variances(q, 0.5 * c2, nu, span,
+                                                        block.pilot_bins)  # (E15)
+    white = max(probe - at_probes, 0.0)
+    var = white + centre
+    if not var > 0.0:
+        return block
+    factor = (white * block.rate_factor[1] + rate_u) / var
+    cov = block.cov_sense.copy()
+    cov[2, 2] = cov[3, 3] = var
+    return replace(block, cov_sense=cov, rate_factor=(block.rate_factor[0], factor))
 
 
 def sense_phasor_variances(block: BlockPhasors, p: float, sigma2: float, c2: float,
