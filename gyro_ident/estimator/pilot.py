@@ -14,14 +14,15 @@ w_eff²      (1 + σ2)² − (3/2) α2 |Bϑ|² − ¾ α2 |Z|²: harmonic balanc
 N           samples per block (``block_samples``)
 ==========  ================================================================
 
-Block fit. Within a block of N samples (blocks start at global sample indices that are
-multiples of N) both channels are fitted by least squares to
+Block fit. Within a block of N samples (blocks start at the global sample indices
+k ≡ ``offset`` modulo N: a second lock-in can run half a block behind the first) both
+channels are fitted by least squares to
 
     x ≈ x0 + (C + C' u + C2 l2) cos θ + (S + S' u + S2 l2) sin θ
            + (Cp + Cp' u) cos(pp τ) + (Sp + Sp' u) sin(pp τ)
            + M1 cos(2θ − pp τ) + N1 sin(2θ − pp τ) + M2 cos(2 pp τ − θ) + N2 sin(2 pp τ − θ),
 
-    u = (k mod N − (N − 1)/2)/N ∈ [−½, ½],   l2 = u² − 1/12,
+    u = ((k − offset) mod N − (N − 1)/2)/N ∈ [−½, ½],   l2 = u² − 1/12,
 
 the Gram matrix and right-hand sides being summed sample by sample in a compiled kernel
 (a fixed order, so chunking never changes a bit). Then B = C − iS and Z = Cp − iSp are
@@ -115,7 +116,7 @@ MIN_BEATS_ONE_SIDED = 2.0
 PROBE_BINS = (-3.0, -2.0, 2.0, 3.0)
 _BINS = PROBE_BINS
 #: Regressors: 1, cos θ, sin θ, cos pp τ, sin pp τ, the same four times u, the sidebands,
-#: cos θ and sin θ times l2 (the drive tone's curvature).
+#: cos θ and sin θ times l2 (the drive tone's curvature), the two mixing lines (E17).
 _NREG = 9 + 4 * len(_BINS) + 2 + 4
 _SB = 9  # index of the first sideband regressor
 _SHAPE = 9 + 4 * len(_BINS)  # index of the curvature regressors
