@@ -20,9 +20,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from gyro_ident.arrays import Real
 from gyro_ident.errors import ParameterError
 from gyro_ident.params import GyroParams, PilotTone
 from sim_node.profiles import OmegaProfile
@@ -37,7 +37,6 @@ __all__ = [
     "quadrature_rate",
 ]
 
-Real = NDArray[np.float64]
 
 #: Boltzmann constant kB in J/K (exact, SI 2019).
 BOLTZMANN_J_K = 1.380649e-23

@@ -42,16 +42,15 @@ from typing import Literal
 
 import numpy as np
 from numba import njit
-from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
+from gyro_ident.arrays import Real
 from gyro_ident.model.coefficients import loaded_gimbal_rate
 from gyro_ident.params import GyroParams
 from sim_node.inputs import DriveSegment
 
 __all__ = ["DriveConfig", "DriveController", "DriveState", "gimbal_rate", "resonant_amplitude"]
 
-Real = NDArray[np.float64]
 
 
 class DriveConfig(BaseModel):

@@ -37,9 +37,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
-from numpy.typing import NDArray
 from scipy.integrate._ivp import dop853_coefficients as _dop
 
+from gyro_ident.arrays import Real
 from gyro_ident.errors import ParameterError
 from gyro_ident.model.slow_flow import msm_initial_state
 from gyro_ident.params import GyroParams
@@ -47,7 +47,6 @@ from sim_node.inputs import NO_INPUTS, EngineInputs
 
 __all__ = ["DEFAULT_STEPS_PER_PERIOD", "FullEngine", "FullState"]
 
-Real = NDArray[np.float64]
 
 _NS = _dop.N_STAGES  # 12
 _A = np.ascontiguousarray(_dop.A[:_NS, :_NS], dtype=np.float64)

@@ -42,8 +42,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
-from numpy.typing import NDArray
 
+from gyro_ident.arrays import Complex, Real
 from gyro_ident.errors import ParameterError
 from gyro_ident.model.coefficients import coefficients_kernel
 from gyro_ident.model.validity import LIMITS, msm_validity
@@ -54,8 +54,6 @@ __all__ = ["MsmEngine", "MsmState", "msm_validity_reasons", "slow_rhs_rotating"]
 
 logger = logging.getLogger(__name__)
 
-Real = NDArray[np.float64]
-Complex = NDArray[np.complex128]
 
 #: k1, m, K1, K2 of (50)-(53), compiled from the one Python definition.
 _coefficients = njit(inline="always", cache=True, nogil=True,

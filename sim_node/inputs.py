@@ -18,13 +18,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 
+from gyro_ident.arrays import Real
 from gyro_ident.errors import ParameterError
 
 __all__ = ["DriveSegment", "EngineInputs"]
 
-Real = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

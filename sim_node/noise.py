@@ -44,8 +44,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
-from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from gyro_ident.arrays import Real
 
 __all__ = [
     "NoiseConfig",
@@ -55,7 +56,6 @@ __all__ = [
     "white_noise",
 ]
 
-Real = NDArray[np.float64]
 
 
 class NoiseConfig(BaseModel):

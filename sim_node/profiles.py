@@ -28,14 +28,14 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from gyro_ident.arrays import Real
 from gyro_ident.errors import UsageError
 from gyro_ident.validation import unknown_choice
 
 __all__ = ["OmegaProfile"]
 
-Real = NDArray[np.float64]
 Kind = Literal["const", "steps", "ramp", "sine", "csv"]
 
 _KINDS = ("const", "steps", "ramp", "sine", "csv")

@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from gyro_ident.arrays import Real
 from gyro_ident.errors import UsageError
 from gyro_ident.params import GyroParams
 from gyro_ident.validation import format_validation_error
@@ -67,7 +68,6 @@ __all__ = [
     "warm_up_kernels",
 ]
 
-Real = NDArray[np.float64]
 
 #: Samples per drive period used when neither ``fs_hz`` nor ``samples_per_period`` is set.
 DEFAULT_SAMPLES_PER_PERIOD = 20.0

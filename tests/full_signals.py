@@ -12,14 +12,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
+from gyro_ident.arrays import Real
 from gyro_ident.estimator.signals import steady_amplitudes
 from gyro_ident.model.slow_flow import reconstruct
 from gyro_ident.params import GyroParams, preset
 from sim_node.engine_full import FullEngine
-
-Real = NDArray[np.float64]
 
 #: SET5 with inertia ratios outside Case 3 (gimbal inertia, anisotropic plate).
 NON_CASE3 = {"j1": 0.05, "j2": 0.1, "j3": 0.9, "j4": 0.3}

@@ -62,12 +62,12 @@ from numba.core import types
 from numba.extending import intrinsic
 from numpy.typing import NDArray
 
+from gyro_ident.arrays import Real
 from gyro_ident.estimator.records import make_record
 
 __all__ = ["DemodBlocks", "DemodState", "as_samples", "block_length", "demod_init",
            "demod_step"]
 
-Real = NDArray[np.floating[Any]]
 TWO_PI = 2.0 * math.pi
 
 
@@ -91,7 +91,8 @@ def _table(p: float, dtau: float, m: int) -> _Table:
     ref[:, 0] = np.cos(theta)
     ref[:, 1] = np.sin(theta)
     gram = ref.T @ ref
-    return _Table(ref=ref, ref_t=np.ascontiguousarray(ref.T), ginv=np.linalg.inv(gram))
+    return _Table(ref=ref, ref_t=np.ascontiguousarray(ref.T),
+                  ginv=np.asarray(np.linalg.inv(gram), dtype=np.float64))
 
 
 @dataclass(frozen=True)

@@ -47,12 +47,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
+from gyro_ident.arrays import Complex, Real
 from gyro_ident.errors import ParameterError
 from gyro_ident.estimator import envelope as env
 from gyro_ident.estimator.dynamic import DynamicState
@@ -93,8 +92,6 @@ __all__ = [
     "trend_values",
 ]
 
-Real = NDArray[np.float64]
-Complex = NDArray[np.complexfloating[Any, Any]]
 
 
 class PilotConfig(BaseModel):

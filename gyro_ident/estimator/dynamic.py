@@ -66,9 +66,9 @@ from typing import Any
 
 import numba
 import numpy as np
-from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from gyro_ident.arrays import Real
 from gyro_ident.estimator import envelope as env
 from gyro_ident.estimator.methods import DEFAULT_RATE_BANDWIDTHS
 from gyro_ident.params import GyroParams
@@ -76,7 +76,6 @@ from gyro_ident.params import GyroParams
 __all__ = ["OUT", "DynamicConfig", "DynamicState", "bandwidth_cap", "dynamic_init",
            "dynamic_run", "restart_quiet", "thermal_noise_per_c2", "with_thermal"]
 
-Real = NDArray[np.float64]
 
 
 class DynamicConfig(BaseModel):

@@ -27,6 +27,7 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
+from gyro_ident.arrays import Real
 from gyro_ident.estimator import dynamic as dyn
 from gyro_ident.estimator.demod import DemodBlocks
 from gyro_ident.estimator.identify import Identification
@@ -46,7 +47,6 @@ __all__ = ["TRANSIENT_CHI2", "dynamic_estimates", "run_filter", "settling_warnin
 #: χ² (2 dof) above which Θ' is significant: 99.7 % (3σ) of a Gaussian stays below.
 TRANSIENT_CHI2 = 11.6
 
-Real = np.ndarray
 
 
 def _block_matrix(b: DemodBlocks) -> Real:

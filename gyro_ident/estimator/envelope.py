@@ -48,16 +48,14 @@ linear relation above, independent of the step. Process noise: Simpson's rule on
 
 from __future__ import annotations
 
-from typing import Any
-
 import numba
 import numpy as np
-from numpy.typing import NDArray
+
+from gyro_ident.arrays import Real
 
 __all__ = ["I_C2", "I_KQ", "I_OMEGA", "I_OMEGA_DOT", "I_SIGMA2", "N_STATE", "linearise",
            "predict_mean", "process_noise", "rhs", "rhs_jacobian", "transition"]
 
-Real = NDArray[np.floating[Any]]
 
 N_STATE = 7
 I_OMEGA = 2

@@ -72,8 +72,9 @@ from typing import Literal, cast
 
 import numba
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from gyro_ident.arrays import Real
 from gyro_ident.estimator.records import make_record
 from gyro_ident.model.coefficients import slow_flow_coefficients
 from gyro_ident.model.identification import omega_z_87, omega_z_88, rate_87, rate_88
@@ -81,7 +82,6 @@ from gyro_ident.params import GyroParams
 
 __all__ = ["Identification", "identify", "omega_z_87", "omega_z_88", "sensitivity_88"]
 
-Real = NDArray[np.float64]
 Coriolis = Literal["linear", "msm"]
 
 

@@ -27,12 +27,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from filterpy.kalman import predict as kf_predict
 from filterpy.kalman import update as kf_update
-from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
+
+from gyro_ident.arrays import Real
 
 __all__ = ["KalmanConfig", "KalmanState", "kalman_init", "kalman_step"]
 
-Real = NDArray[np.float64]
 
 
 class KalmanConfig(BaseModel):

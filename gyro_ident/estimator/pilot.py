@@ -82,8 +82,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numba import njit
-from numpy.typing import NDArray
 
+from gyro_ident.arrays import Real
 from gyro_ident.errors import ParameterError
 from gyro_ident.params import PilotTone
 
@@ -103,7 +103,6 @@ __all__ = [
     "sense_rates",
 ]
 
-Real = NDArray[np.float64]
 
 #: Fewest drive–pilot beats per block with the symmetric probes (:data:`PROBE_BINS`) at
 #: ±2, ±3 bins of both tones: they then never coincide.

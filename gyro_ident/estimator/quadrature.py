@@ -34,8 +34,8 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numpy.typing import NDArray
 
+from gyro_ident.arrays import Real
 from gyro_ident.errors import ParameterError
 from gyro_ident.estimator.dynamic import thermal_noise_per_c2
 from gyro_ident.estimator.pilot import (
@@ -63,7 +63,6 @@ __all__ = [
     "with_pilot_thermal",
 ]
 
-Real = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -41,10 +41,11 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicHermiteSpline
 
+from gyro_ident.arrays import Real
 from gyro_ident.errors import ConvergenceError
 from gyro_ident.model.equations import residuals
 from gyro_ident.model.nonresonant import nonresonant_solution
@@ -63,7 +64,6 @@ __all__ = [
     "quadrature_grid",
 ]
 
-Real = NDArray[np.float64]
 Method = Literal["dense", "hermite"]
 
 

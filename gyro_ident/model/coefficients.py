@@ -25,8 +25,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
 
+from gyro_ident.arrays import Real
 from gyro_ident.params import GyroParams
 
 __all__ = [
@@ -36,7 +36,6 @@ __all__ = [
     "slow_flow_coefficients",
 ]
 
-Real = NDArray[np.float64]
 Value = float | Real
 
 

@@ -17,12 +17,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy.signal import hilbert
+
+from gyro_ident.arrays import Real
 
 __all__ = ["HarmonicFit", "demodulated_amplitude", "envelope", "fit_harmonic"]
 
-Real = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -21,9 +21,10 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy.optimize import minimize_scalar
 
+from gyro_ident.arrays import Real
 from gyro_ident.errors import ConvergenceError, ParameterError
 from gyro_ident.model import resonance
 from gyro_ident.model.steady_solve import (
@@ -40,7 +41,6 @@ __all__ = ["FoldInfo", "critical_damping", "fold_margin", "is_multivalued", "res
 
 log = logging.getLogger(__name__)
 
-Real = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -34,13 +34,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from gyro_ident.arrays import Real
 from gyro_ident.params import GyroParams
 
 __all__ = ["NonresonantMotion", "nonresonant_initial_state", "nonresonant_solution"]
 
-Real = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

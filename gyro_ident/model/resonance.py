@@ -21,13 +21,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gyro_ident.arrays import Real
 from gyro_ident.errors import ParameterError
 from gyro_ident.model.steady_solve import classify, reducible, solve_point, solve_reduced
 from gyro_ident.params import GyroParams
 
 __all__ = ["ResonanceCurve", "resonance_curve", "resonance_curve_sigma2", "sweep"]
 
-Real = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -30,9 +30,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy.integrate import solve_ivp
 
+from gyro_ident.arrays import Complex, Real
 from gyro_ident.errors import ConvergenceError
 from gyro_ident.model.coefficients import slow_flow_coefficients
 from gyro_ident.params import GyroParams
@@ -48,8 +49,6 @@ __all__ = [
     "slow_flow_complex",
 ]
 
-Complex = NDArray[np.complex128]
-Real = NDArray[np.float64]
 
 
 def modulation_polar(

@@ -30,8 +30,9 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.polynomial import Polynomial
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from gyro_ident.arrays import Real
 from gyro_ident.errors import ParameterError
 from gyro_ident.model.coefficients import slow_flow_coefficients
 from gyro_ident.params import GyroParams
@@ -48,7 +49,6 @@ __all__ = [
     "eq81_residual",
 ]
 
-Real = NDArray[np.float64]
 #: An amplitude argument: one value or an array of them.
 Amplitude = float | Real
 

@@ -47,6 +47,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq, minimize_scalar
 
+from gyro_ident.arrays import Real
 from gyro_ident.errors import ConvergenceError
 from gyro_ident.model.coefficients import slow_flow_coefficients
 from gyro_ident.model.slow_flow import autonomous_jacobian, autonomous_rhs
@@ -69,7 +70,6 @@ __all__ = [
     "steady_states",
 ]
 
-Real = NDArray[np.float64]
 
 _DECADES = 10.0  # scan range below the energy bound, in decades of a2
 _PER_DECADE = 300  # scan resolution (0.77 % steps in a2)

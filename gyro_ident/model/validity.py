@@ -24,9 +24,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict
 
+from gyro_ident.arrays import Real
 from gyro_ident.model.accuracy import integrate_interpolant
 from gyro_ident.model.demodulation import demodulated_amplitude
 from gyro_ident.model.nonresonant import nonresonant_initial_state, nonresonant_solution
@@ -42,7 +42,6 @@ __all__ = [
     "msm_validity",
 ]
 
-Real = NDArray[np.float64]
 
 
 class MsmLimits(BaseModel):

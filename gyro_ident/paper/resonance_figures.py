@@ -22,8 +22,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from gyro_ident.arrays import Real
 from gyro_ident.model.steady_state import (
     ResonanceCurve,
     critical_damping,
@@ -37,7 +37,6 @@ __all__ = ["CurveSpec", "figure_specs", "make_resonance_figures"]
 
 log = logging.getLogger(__name__)
 
-Real = NDArray[np.float64]
 
 C_UNIQUE_PAPER = 3.4e-5  # §6 Case 3: "c1 = c2 = 0.000034 fulfil this criterion"
 

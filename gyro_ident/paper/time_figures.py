@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import NDArray
 
+from gyro_ident.arrays import Real
 from gyro_ident.model.accuracy import (
     delta_msm_nonresonant,
     delta_msm_resonant,
@@ -36,7 +36,6 @@ from gyro_ident.params import GyroParams, preset
 
 __all__ = ["CaseResult", "TimeCase", "compute_case", "plot_case", "time_cases"]
 
-Real = NDArray[np.float64]
 
 #: Tolerances of the numerical solutions whose interpolants δ_numeric measures.
 RTOL = 1e-10
