@@ -16,6 +16,7 @@ import pytest
 
 from gyro_ident.estimator.pilot import (
     PROBE_BINS,
+    BlockPhasors,
     PilotTone,
     default_block_samples,
     initial_lockin_state,
@@ -71,13 +72,11 @@ def test_block_variances_match_a_monte_carlo_of_the_process() -> None:
     assert probes_0 < 0.3 * centre_0
 
 
-def test_quadrature_std_honest_on_a_brownian_dominated_device() -> None:
-    """A mode-matched device, 100 °/s quadrature, a pilot tone, Brownian θ1 = 1e-14 and
-    a quiet pick-off: over 30 blocks the quadrature's errors, each over its own std,
-    have an rms between 0.6 and 1.5 when the blocks are told θ1 (measured 0.90);
-    counted from the probes alone (θ1 not told) the std is too small by a third or more
-    (measured rms 1.32; without the centre phasor's noise at all, as before (E15), the
-    bench's blocks scattered 2× their std)."""
+def _brownian_blocks(beats: float, count: int
+                     ) -> tuple[GyroParams, PilotTone, list[BlockPhasors]]:
+    """A mode-matched device, 100 °/s quadrature, a pilot tone 3 c2 above the drive,
+    Brownian θ1 = 1e-14 and a quiet pick-off (1e-10): the device, the tone and its first
+    ``count`` lock-in blocks of ``beats`` drive–pilot beats."""
     prm = GyroParams(sigma1=0.0, sigma2=0.0, f0=1e-5, alpha1=0.5, alpha2=0.5, c1=1e-3,
                      c2=1e-3, omega_z=0.0, j3=1.0, omega1_rad_s=1e5)
     prm = prm.replace(kq=kq_from_quadrature_rate(prm, 100.0 * math.pi / 180.0 / 1e5))
@@ -87,13 +86,24 @@ def test_quadrature_std_honest_on_a_brownian_dominated_device() -> None:
         params=prm, engine="full", dtype="float64", samples_per_period=20,
         pilot=tone.model_dump(), brownian=dict(thermal_variance_rad2=1e-14),
         noise=dict(drive_noise_density=1e-10, sense_noise_density=1e-10)), "g")
-    n_blk = default_block_samples(prm.p, tone.frequency, dt)
+    n_blk = default_block_samples(prm.p, tone.frequency, dt, beats=beats)
     st = initial_lockin_state(n_blk, tone.frequency, dt, p=prm.p)
-    blocks = []
-    while len(blocks) < 33:
+    blocks: list[BlockPhasors] = []
+    while len(blocks) < count:
         c = sim.next_chunk(8192)
         st, done = lockin_step(st, c.drive, c.sense, prm.p)
         blocks += done
+    return prm, tone, blocks
+
+
+def test_quadrature_std_honest_on_a_brownian_dominated_device() -> None:
+    """A mode-matched device, 100 °/s quadrature, a pilot tone, Brownian θ1 = 1e-14 and
+    a quiet pick-off: over 30 blocks the quadrature's errors, each over its own std,
+    have an rms between 0.6 and 1.5 when the blocks are told θ1 (measured 0.90);
+    counted from the probes alone (θ1 not told) the std is too small by a third or more
+    (measured rms 1.32; without the centre phasor's noise at all, as before (E15), the
+    bench's blocks scattered 2× their std)."""
+    prm, tone, blocks = _brownian_blocks(8.0, 33)
     wq = prm.kq / ((1.0 - prm.j4) * prm.p)  # (E8)
     z_told, z_probes = [], []
     for b in blocks[3:]:
@@ -112,22 +122,7 @@ def test_pilot_c2_std_holds_the_brownian_noise_in_2_beat_blocks() -> None:
     does): over 30 blocks c2's errors, each over its own std, have an rms between 0.6
     and 1.5 when the blocks are told θ1 (E15 for the pilot phasor; measured 0.78); from
     the probes alone the std is too small by more than half (measured rms 4.1)."""
-    prm = GyroParams(sigma1=0.0, sigma2=0.0, f0=1e-5, alpha1=0.5, alpha2=0.5, c1=1e-3,
-                     c2=1e-3, omega_z=0.0, j3=1.0, omega1_rad_s=1e5)
-    prm = prm.replace(kq=kq_from_quadrature_rate(prm, 100.0 * math.pi / 180.0 / 1e5))
-    tone = PilotTone(amplitude=2e-6, frequency=prm.p + 3.0 * prm.c2)
-    dt = 2.0 * math.pi / (20.0 * prm.p)
-    sim = GyroSimulation(make_config(
-        params=prm, engine="full", dtype="float64", samples_per_period=20,
-        pilot=tone.model_dump(), brownian=dict(thermal_variance_rad2=1e-14),
-        noise=dict(drive_noise_density=1e-10, sense_noise_density=1e-10)), "g")
-    n_blk = default_block_samples(prm.p, tone.frequency, dt, beats=2.0)
-    st = initial_lockin_state(n_blk, tone.frequency, dt, p=prm.p)
-    blocks = []
-    while len(blocks) < 34:
-        c = sim.next_chunk(8192)
-        st, done = lockin_step(st, c.drive, c.sense, prm.p)
-        blocks += done
+    prm, tone, blocks = _brownian_blocks(2.0, 34)
     z_told, z_probes = [], []
     for b in blocks[4:]:
         for told, out in ((1e-14, z_told), (0.0, z_probes)):
