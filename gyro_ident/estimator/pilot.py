@@ -99,6 +99,7 @@ __all__ = [
     "identify_sense",
     "initial_lockin_state",
     "lockin_step",
+    "pilot_softening",
     "probe_bins",
     "sense_rates",
 ]
@@ -411,6 +412,13 @@ class SenseEstimate:
     q_factor_std: float
 
 
+def pilot_softening(b_theta: complex, z_theta: complex, alpha2: float) -> float:
+    """The cubic's softening of the sense spring as the pilot tone sees it:
+    w² − w_eff² = (3/2) α2 |Bϑ|² + ¾ α2 |Z|² (harmonic balance of −α2 ϑ³ at pp: the
+    drive-frequency motion's cross term and the pilot's own)."""
+    return alpha2 * (1.5 * abs(b_theta) ** 2 + 0.75 * abs(z_theta) ** 2)
+
+
 def identify_sense(block: BlockPhasors, tone: PilotTone, alpha2: float = 0.0,
                    coupling: complex = 0j) -> SenseEstimate:
     """σ2, c2, Q from the pilot phasor Z of ``block`` (E10); see the module docstring.
@@ -440,7 +448,7 @@ def identify_sense(block: BlockPhasors, tone: PilotTone, alpha2: float = 0.0,
     c2_0 = ((f0 - 2j * pp * block.z_theta_rate) / z).imag / pp
     f = f0 - (2j * pp + c2_0) * block.z_theta_rate
     y = f / z  # (E10): Y = w_eff² − pp² + i c2 pp
-    wsq = y.real + pp * pp + alpha2 * (1.5 * abs(block.b_theta) ** 2 + 0.75 * abs(z) ** 2)
+    wsq = y.real + pp * pp + pilot_softening(block.b_theta, z, alpha2)
     c2 = y.imag / pp
     if wsq <= 0.0 or c2 <= 0.0:
         raise ParameterError(f"pilot response implies w² = {wsq:.3g}, c2 = {c2:.3g}: "

@@ -43,6 +43,7 @@ from gyro_ident.estimator.pilot import (
     PilotTone,
     SenseEstimate,
     identify_sense,
+    pilot_softening,
 )
 from gyro_ident.estimator.thermal_block import thermal_block_variances
 from gyro_ident.params import GyroParams
@@ -262,8 +263,7 @@ def with_pilot_thermal(block: BlockPhasors, pp: float, sigma2: float, c2: float,
     q = c2 * thermal_noise_per_c2(thermal_variance_rad2, prm) if thermal_variance_rad2 else 0.0
     if not (math.isfinite(span) and q > 0.0 and c2 > 0.0 and probe >= 0.0):
         return block
-    a2 = prm.alpha2
-    w2 = (1.0 + sigma2) ** 2 - a2 * (1.5 * abs(block.b_theta) ** 2 + 0.75 * abs(block.z_theta) ** 2)
+    w2 = (1.0 + sigma2) ** 2 - pilot_softening(block.b_theta, block.z_theta, prm.alpha2)
     nu = (w2 - pp * pp) / (2.0 * pp)
     centre, rate_u, at_probes = thermal_block_variances(q, 0.5 * c2, nu, span,
                                                         block.pilot_bins)  # (E15)
