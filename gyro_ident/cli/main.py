@@ -23,7 +23,7 @@ from gyro_ident.nodes.runtime import configure_logging
 #: Command modules under ``gyro_ident.cli``, in the order ``--help`` lists them.
 COMMANDS: tuple[str, ...] = ("paper", "validity", "sub", "record", "replay", "estimate", "router",
                               "report", "demo", "fleet", "characterize", "warmup",
-                              "keygen")
+                              "keygen", "ros2", "export_ros2")
 
 log = logging.getLogger("gyro_ident")
 

@@ -26,9 +26,10 @@ import numpy as np
 
 from gyro_ident.errors import UsageError
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
+from gyro_ident.protocol.rates import omega1_of
 from gyro_ident.protocol.wire import MAGIC, SignalDecodeError, decode_signals
 
-__all__ = ["RateTable", "add_parser", "format_sample", "omega1_of", "run", "table_header",
+__all__ = ["RateTable", "add_parser", "format_sample", "run", "table_header",
            "table_row", "table_units"]
 
 #: The ``--table`` columns: (header name, width, format, unit); a unit of None is the
@@ -111,16 +112,6 @@ def _cell(value: Any, width: int, fmt: str, last: bool = False) -> str:
         except (TypeError, ValueError):
             text = str(value)
     return text.ljust(width) if last else text[:width].rjust(width)
-
-
-def omega1_of(msg: dict[str, Any]) -> float | None:
-    """ω1 [rad/s] of a rate message, Ωz/ωz (9) from its ``omega_z_rad_s`` and ``omega_z``;
-    None without ``omega_z_rad_s`` or at ωz = 0."""
-    rad_s, wz = msg.get("omega_z_rad_s"), msg.get("omega_z")
-    if not isinstance(rad_s, (int, float)) or not isinstance(wz, (int, float)) or wz == 0:
-        return None
-    w1 = abs(rad_s / wz)
-    return w1 if math.isfinite(w1) and w1 > 0 else None
 
 
 def table_units(msg: dict[str, Any], omega1_rad_s: float | None) -> tuple[str, str]:

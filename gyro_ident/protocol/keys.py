@@ -31,7 +31,9 @@ __all__ = [
     "GYRO_ID_RE",
     "NODE_ALIVE_PATTERN",
     "NODE_ROLES",
+    "RATE_PATTERN",
     "RESERVED_IDS",
+    "STATUS_PATTERN",
     "alive_key",
     "estimator_alive_key",
     "gyro_from_alive_key",
@@ -167,6 +169,10 @@ ESTIMATOR_STATUS_PATTERN = "gyro/estimator/*/status"
 NODE_ALIVE_PATTERN = "gyro/*/*/alive"
 #: Liveliness key expression of every simulated gyro (``gyro/<id>/alive``).
 GYRO_ALIVE_PATTERN = "gyro/*/alive"
+#: Every gyro's rate messages (``gyro/<id>/rate``).
+RATE_PATTERN = "gyro/*/rate"
+#: Every gyro's estimator status (``gyro/<id>/status``).
+STATUS_PATTERN = "gyro/*/status"
 
 
 def estimator_alive_key(member: str) -> str:

@@ -33,6 +33,7 @@ __all__ = [
     "RateConversion",
     "decode_rate_attachment",
     "encode_rate_attachment",
+    "omega1_of",
     "rate_message",
 ]
 
@@ -138,3 +139,13 @@ def decode_rate_attachment(data: bytes | None) -> tuple[float, float] | None:
         return None
     magic, t_chunk, t_est = RATE_ATTACHMENT.unpack(data)
     return (t_chunk, t_est) if magic == _RATE_MAGIC else None
+
+
+def omega1_of(msg: Mapping[str, Any]) -> float | None:
+    """ω1 [rad/s] of a rate message, Ωz/ωz (9) from its ``omega_z_rad_s`` and ``omega_z``;
+    None without ``omega_z_rad_s`` or at ωz = 0."""
+    rad_s, wz = msg.get("omega_z_rad_s"), msg.get("omega_z")
+    if not isinstance(rad_s, (int, float)) or not isinstance(wz, (int, float)) or wz == 0:
+        return None
+    w1 = abs(rad_s / wz)
+    return w1 if math.isfinite(w1) and w1 > 0 else None

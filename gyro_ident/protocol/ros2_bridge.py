@@ -1,0 +1,265 @@
+"""The ROS 2 bridge's decisions, without Zenoh: what each received sample becomes.
+
+:class:`BridgeCore` takes the samples of ``gyro/<id>/rate`` and ``gyro/<id>/status``
+and returns what to publish on rmw_zenoh (:mod:`gyro_ident.protocol.rmw_zenoh`): per gyro
+a :class:`GyroLink` (its ``/…/<name>/imu`` topic key, publisher token, GID, sequence
+numbers, stamp offset and ω1), and one ``/diagnostics`` array on request.
+``gyro-ident ros2`` (:mod:`gyro_ident.nodes.ros2_bridge`) declares and publishes what it
+is told.
+
+Every sample that does not become a message is counted in :attr:`BridgeCore.counts`
+(published in the bridge's own ``DiagnosticStatus``):
+
+=================  ==================================================================
+count              refused
+=================  ==================================================================
+``bad_key``        the key is not ``gyro/<id>/rate`` or ``gyro/<id>/status``
+``invalid``        the payload is not a valid ``RateMessage`` / ``EstimatorStatus``,
+                   or its ``gyro_id`` is not the key's
+``no_rad_s``       a rate without ``omega_z_rad_s`` (ω1 unknown to the estimator)
+``no_omega1``      ωz = 0 exactly and no earlier ω1 of the gyro
+``name_collision`` another gyro id already holds this id's ROS name
+``gyro_limit``     ``max_gyros`` gyros are linked already
+=================  ==================================================================
+
+State is bounded: at most ``max_gyros`` links, each dropped (:meth:`BridgeCore.expire`)
+when the gyro sent nothing for ``ttl_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from pydantic import ValidationError
+
+from gyro_ident.protocol.keys import gyro_id_from_key, rate_key, status_key
+from gyro_ident.protocol.messages import EstimatorStatus, RateMessage
+from gyro_ident.protocol.rates import decode_rate_attachment
+from gyro_ident.protocol.rmw_zenoh import (
+    DIAGNOSTICS_QOS,
+    SENSOR_DATA_QOS,
+    encode_attachment,
+    node_token,
+    publisher_gid,
+    publisher_token,
+    topic_key,
+)
+from gyro_ident.protocol.ros2_messages import (
+    DIAGNOSTIC_ARRAY,
+    IMU,
+    bridge_status,
+    diagnostics_cdr,
+    gyro_status,
+    imu_message,
+    stamp_ns,
+    type_hash,
+)
+from gyro_ident.protocol.ros2_names import DIAGNOSTICS_TOPIC, frame_id, imu_topic, ros_name
+
+__all__ = ["BridgeConfig", "BridgeCore", "GyroLink", "Publication", "Topic"]
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    """What the bridge is: its ROS identity and bounds.
+
+    Attributes
+    ----------
+    domain_id
+        ROS domain (``ROS_DOMAIN_ID``).
+    zid
+        The Zenoh session id, as rmw_zenoh writes it in tokens.
+    node
+        The ROS node name.
+    namespace
+        The ROS namespace of the node and of the gyros' topics.
+    frame_id
+        ``header.frame_id`` template; ``{id}`` is the gyro id.
+    max_gyros
+        Bound on the gyros linked at once.
+    ttl_s
+        A gyro silent this long is unlinked.
+    stale_s
+        A gyro without an estimate this long is STALE in the diagnostics.
+    """
+
+    domain_id: int
+    zid: str
+    node: str = "gyro_ident_ros2"
+    namespace: str = "/gyro"
+    frame_id: str = "{id}"
+    max_gyros: int = 1024
+    ttl_s: float = 60.0
+    stale_s: float = 2.0
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One rmw_zenoh publisher: data key, liveliness token and GID."""
+
+    name: str
+    key: str
+    token: str
+    gid: bytes
+    best_effort: bool
+
+
+@dataclass
+class GyroLink:
+    """One gyro's ROS side: its Imu topic and what its stamps and std need."""
+
+    gyro_id: str
+    topic: Topic
+    seq: int = 0
+    offset_ns: int | None = None
+    omega1_rad_s: float | None = None
+    last_rate: RateMessage | None = None
+    last_rate_s: float | None = None
+    last_status: EstimatorStatus | None = None
+    last_seen_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Publication:
+    """One message to put: on ``topic`` (declared first when ``new``)."""
+
+    topic: Topic
+    payload: bytes
+    attachment: bytes
+    new: bool = False
+
+
+@dataclass
+class BridgeCore:
+    """The bridge's state and decisions (the module's contract)."""
+
+    config: BridgeConfig
+    links: dict[str, GyroLink] = field(default_factory=dict)
+    counts: Counter[str] = field(default_factory=Counter)
+    _names: dict[str, str] = field(default_factory=dict)
+    _entity_ids: int = 0
+    _diag_seq: int = 0
+    diagnostics_topic: Topic | None = None
+
+    def __post_init__(self) -> None:
+        self.diagnostics_topic = self._topic(DIAGNOSTICS_TOPIC, DIAGNOSTIC_ARRAY,
+                                             DIAGNOSTICS_QOS.reliability == 2)
+
+    @property
+    def node_token(self) -> str:
+        """The node's liveliness token (``ros2 node list``)."""
+        c = self.config
+        return node_token(c.domain_id, c.zid, 0, c.namespace, c.node)
+
+    def _topic(self, name: str, ros_type: str, best_effort: bool) -> Topic:
+        c = self.config
+        self._entity_ids += 1
+        qos = SENSOR_DATA_QOS if best_effort else DIAGNOSTICS_QOS
+        thash = type_hash(ros_type)
+        token = publisher_token(c.domain_id, c.zid, 0, self._entity_ids, c.namespace, c.node,
+                                name, ros_type, thash, qos)
+        return Topic(name, topic_key(c.domain_id, name, ros_type, thash), token,
+                     publisher_gid(token), best_effort)
+
+    def _link(self, gyro_id: str) -> tuple[GyroLink | None, bool]:
+        link = self.links.get(gyro_id)
+        if link is not None:
+            return link, False
+        name = ros_name(gyro_id)
+        holder = self._names.get(name)
+        if holder is not None:
+            self.counts["name_collision"] += 1
+            return None, False
+        if len(self.links) >= self.config.max_gyros:
+            self.counts["gyro_limit"] += 1
+            return None, False
+        link = GyroLink(gyro_id, self._topic(imu_topic(self.config.namespace, gyro_id), IMU,
+                                             True))
+        self.links[gyro_id] = link
+        self._names[name] = gyro_id
+        return link, True
+
+    def _parse(self, key: str, key_of: Callable[[str], str], payload: bytes,
+               model: Any) -> Any:
+        gyro_id = gyro_id_from_key(key)
+        if gyro_id is None or key != key_of(gyro_id):
+            self.counts["bad_key"] += 1
+            return None
+        try:
+            msg = model.model_validate_json(payload)
+        except (ValidationError, ValueError):
+            self.counts["invalid"] += 1
+            return None
+        if msg.gyro_id != gyro_id:
+            self.counts["invalid"] += 1
+            return None
+        return msg
+
+    def on_rate(self, key: str, payload: bytes, attachment: bytes | None,
+                now_s: float) -> Publication | None:
+        """A ``gyro/<id>/rate`` sample received at Unix time ``now_s``: the Imu to publish,
+        or None (counted)."""
+        self.counts["received"] += 1
+        rate: RateMessage | None = self._parse(key, rate_key, payload, RateMessage)
+        if rate is None:
+            return None
+        if rate.omega_z_rad_s is None:
+            self.counts["no_rad_s"] += 1
+            return None
+        link, new = self._link(rate.gyro_id)
+        if link is None:
+            return None
+        times = decode_rate_attachment(attachment)
+        t = rate.t if rate.time_unit == "s" and math.isfinite(rate.t) else None
+        if t is None:  # no device clock in seconds: stamped by the receive time
+            stamp, offset = round(now_s * 1e9), link.offset_ns
+        else:
+            stamp, offset = stamp_ns(link.offset_ns, t, times[0] if times else None, now_s)
+        c = self.config
+        out = imu_message(rate, frame_id(c.frame_id, rate.gyro_id), stamp, link.omega1_rad_s)
+        link.last_rate, link.last_rate_s, link.last_seen_s = rate, now_s, now_s
+        if out.cdr is None:
+            self.counts[out.reason or "invalid"] += 1
+            return None
+        link.offset_ns, link.omega1_rad_s = offset, out.omega1_rad_s
+        link.seq += 1
+        self.counts["published"] += 1
+        return Publication(link.topic, out.cdr,
+                           encode_attachment(link.seq, round(now_s * 1e9), link.topic.gid), new)
+
+    def on_status(self, key: str, payload: bytes, now_s: float) -> None:
+        """A ``gyro/<id>/status`` sample: kept for the gyro's diagnostics."""
+        status: EstimatorStatus | None = self._parse(key, status_key, payload, EstimatorStatus)
+        link = self.links.get(status.gyro_id) if status is not None else None
+        if link is not None:
+            link.last_status, link.last_seen_s = status, now_s
+
+    def diagnostics(self, now_s: float) -> Publication:
+        """The ``/diagnostics`` array: every linked gyro, then the bridge itself."""
+        assert self.diagnostics_topic is not None
+        statuses = [gyro_status(g, link.last_rate, link.last_status,
+                                link.last_rate_s is None
+                                or now_s - link.last_rate_s > self.config.stale_s,
+                                link.omega1_rad_s)
+                    for g, link in sorted(self.links.items())]
+        self.counts["diagnostics"] += 1
+        statuses.append(bridge_status(self.config.node, dict(self.counts)))
+        stamp = round(now_s * 1e9)
+        self._diag_seq += 1
+        new = self._diag_seq == 1
+        return Publication(self.diagnostics_topic, diagnostics_cdr(statuses, stamp),
+                           encode_attachment(self._diag_seq, stamp, self.diagnostics_topic.gid),
+                           new)
+
+    def expire(self, now_s: float) -> list[GyroLink]:
+        """Unlink every gyro silent for ``ttl_s``; returns them (to undeclare)."""
+        gone = [link for link in self.links.values()
+                if now_s - link.last_seen_s > self.config.ttl_s]
+        for link in gone:
+            del self.links[link.gyro_id]
+            self._names.pop(ros_name(link.gyro_id), None)
+        return gone

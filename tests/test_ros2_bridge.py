@@ -1,0 +1,225 @@
+"""``gyro-ident ros2`` live: a 20 s run of real ``gyro-sim``, ``gyro-estimator``, the
+bridge and ``gyro-ident record`` as Zenoh clients of a real ``gyro-ident router`` on
+loopback, watched by an independent subscriber (plain zenoh, rosbags' CDR deserialiser,
+``struct`` for the attachment), then ``gyro-ident export-ros2`` of the recording read by
+rosbags.
+
+Reference values: the rate messages on ``gyro/g1/rate`` (the Imu must carry the same
+rate, and (std ω1)² with the ω1 the simulator was given), the Jazzy type hash, and the
+rmw_zenoh key and token layouts (docs/ros2.md).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import signal
+import struct
+import subprocess
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from tests.router_process import (
+    DEPLOY,
+    ROOT,
+    RouterProcess,
+    client_session,
+    gyro_ident_command,
+    gyro_node_command,
+    stop_process,
+    wait_for,
+)
+
+pytestmark = pytest.mark.timeout(240)
+
+JAZZY = get_typestore(Stores.ROS2_JAZZY)
+JAZZY_IMU = "RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b"
+IMU_KEY = f"0/gyro/g1/imu/sensor_msgs::msg::dds_::Imu_/{JAZZY_IMU}"
+OMEGA1 = 6283.19
+#: Device seconds simulated (paced at real time).
+RUN_S = 20
+#: Bound on anything that should happen (start-up, delivery, shutdown).
+TIMEOUT_S = 90.0
+
+
+@dataclass
+class Seen:
+    """What the independent subscriber received."""
+
+    rates: list[dict[str, Any]] = field(default_factory=list)
+    imus: list[tuple[str, bytes, bytes | None]] = field(default_factory=list)
+    diagnostics: list[bytes] = field(default_factory=list)
+    tokens: list[str] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+@dataclass
+class Run:
+    seen: Seen
+    bridge_err: str
+    bridge_code: int
+    recording: Path
+    tokens_after_exit: list[str]
+
+
+def _popen(argv: list[str]) -> subprocess.Popen[str]:
+    return subprocess.Popen(argv, cwd=ROOT, text=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+
+
+def _tokens(session: zenoh.Session) -> list[str]:
+    return [str(r.ok.key_expr) for r in session.liveliness().get("@ros2_lv/0/**", timeout=5)
+            if r.ok is not None]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Run]:
+    out = tmp_path_factory.mktemp("ros2")
+    router = RouterProcess("--config", str(DEPLOY / "router.json5"),
+                           "--listen", "tcp/127.0.0.1:0").wait_ready()
+    ep = router.endpoints[0]
+    client = ["--mode", "client", "--connect", ep]
+    seen = Seen()
+    observer = client_session(ep)
+    procs: list[subprocess.Popen[str]] = []
+    try:
+        def on_rate(sample: zenoh.Sample) -> None:
+            with seen.lock:
+                seen.rates.append(json.loads(sample.payload.to_bytes()))
+
+        def on_ros(sample: zenoh.Sample) -> None:
+            key, data = str(sample.key_expr), sample.payload.to_bytes()
+            att = sample.attachment.to_bytes() if sample.attachment is not None else None
+            with seen.lock:
+                if "Imu_" in key:
+                    seen.imus.append((key, data, att))
+                elif "DiagnosticArray_" in key:
+                    seen.diagnostics.append(data)
+
+        subs = [observer.declare_subscriber("gyro/g1/rate", on_rate),
+                observer.declare_subscriber("0/**", on_ros)]
+        bridge = _popen([*gyro_ident_command(), "ros2", *client])
+        procs.append(bridge)
+        lines: list[str] = []
+        threading.Thread(target=lambda: lines.extend(bridge.stderr or []), daemon=True).start()
+        assert wait_for(lambda: any("bridging" in ln for ln in lines), TIMEOUT_S), lines
+        est = _popen([*gyro_node_command("gyro-estimator"), *client])
+        rec = _popen([*gyro_ident_command(), "record", str(out / "rec.mcap"), *client])
+        procs += [est, rec]
+        sim = _popen([*gyro_node_command("gyro-sim"), *client, "--params", "SET5",
+                      "--omega1", str(OMEGA1), "--fs", "20x", "--omega-z",
+                      "steps:0=5.0,10=2.5", "--duration", f"{RUN_S}s",
+                      "--wait-subscriber", "60"])
+        procs.append(sim)
+        assert wait_for(lambda: sim.poll() is not None, RUN_S + TIMEOUT_S), "simulator ran on"
+        assert sim.returncode == 0, sim.communicate()[1]
+
+        def drained() -> bool:
+            with seen.lock:
+                return bool(seen.rates) and len(seen.imus) >= len(seen.rates)
+
+        wait_for(drained, TIMEOUT_S)  # a shortfall is the test's to report
+        seen.tokens = _tokens(observer)
+        bridge.send_signal(signal.SIGINT)
+        assert wait_for(lambda: bridge.poll() is not None, TIMEOUT_S), "bridge kept running"
+        after: list[str] = []
+
+        def withdrawn() -> bool:
+            after[:] = _tokens(observer)
+            return not after
+
+        wait_for(withdrawn, TIMEOUT_S)
+        rec.send_signal(signal.SIGINT)
+        assert wait_for(lambda: rec.poll() is not None, TIMEOUT_S), "recorder kept running"
+        for sub in subs:
+            sub.undeclare()
+        yield Run(seen, "".join(lines), int(bridge.returncode), out / "rec.mcap", after)
+    finally:
+        for proc in procs:
+            stop_process(proc, 10)
+        observer.close()
+        router.stop()
+
+
+def test_every_rate_becomes_an_equal_imu(run: Run) -> None:
+    rates, imus = run.seen.rates, run.seen.imus
+    assert len(rates) > 50 * RUN_S  # the estimator's rate (100/s by default), roughly
+    assert len(imus) == len(rates)
+    seqs = []
+    for rate, (key, data, att) in zip(rates, imus, strict=True):
+        assert key == IMU_KEY
+        imu = JAZZY.deserialize_cdr(data, "sensor_msgs/msg/Imu")
+        assert imu.angular_velocity.z == rate["omega_z_rad_s"]
+        assert imu.angular_velocity_covariance[8] == pytest.approx(
+            (rate["omega_z_std"] * OMEGA1) ** 2, rel=1e-9)
+        assert imu.header.frame_id == "g1"
+        assert imu.orientation_covariance[0] == -1.0
+        assert att is not None and len(att) == 33
+        seq, stamp_ns, gid_len = struct.unpack_from("<qqB", att)
+        assert gid_len == 16 and abs(stamp_ns / 1e9 - time.time()) < 3600
+        seqs.append(seq)
+    assert seqs == list(range(1, len(imus) + 1))
+
+
+def test_stamps_advance_with_the_device_clock(run: Run) -> None:
+    stamps = []
+    for _, data, _ in run.seen.imus:
+        h = JAZZY.deserialize_cdr(data, "sensor_msgs/msg/Imu").header.stamp
+        stamps.append(h.sec * 10**9 + h.nanosec)
+    t = [round(r["t"] * 1e9) for r in run.seen.rates]
+    stamp_steps = [b - a for a, b in itertools.pairwise(stamps)]
+    device_steps = [b - a for a, b in itertools.pairwise(t)]
+    steps = {s - d for s, d in zip(stamp_steps, device_steps, strict=True)}
+    assert steps <= {-1, 0, 1}  # same spacing to rounding: no re-anchoring on a steady run
+    assert abs(stamps[-1] / 1e9 - time.time()) < 60
+
+
+def test_liveliness_names_node_and_topic(run: Run) -> None:
+    node = [k for k in run.seen.tokens if "/NN/" in k]
+    imu = [k for k in run.seen.tokens if "/MP/" in k and "%gyro%g1%imu" in k]
+    assert len(node) == 1 and node[0].endswith("/NN/%/%gyro/gyro_ident_ros2")
+    assert len(imu) == 1
+    assert imu[0].endswith(f"/MP/%/%gyro/gyro_ident_ros2/%gyro%g1%imu/"
+                           f"sensor_msgs::msg::dds_::Imu_/{JAZZY_IMU}/2:2:,5:,:,:,,")
+    assert node[0].split("/")[2] == imu[0].split("/")[2]  # one session id
+    assert run.tokens_after_exit == []
+
+
+def test_diagnostics_and_clean_exit(run: Run) -> None:
+    assert len(run.seen.diagnostics) >= RUN_S // 2
+    array = JAZZY.deserialize_cdr(run.seen.diagnostics[-1],
+                                  "diagnostic_msgs/msg/DiagnosticArray")
+    names = [s.name for s in array.status]
+    assert "gyro_ident: g1" in names and names[-1].startswith("gyro_ident: ros2 bridge")
+    assert run.bridge_code == 0
+    assert f"published {len(run.seen.imus)}" in run.bridge_err
+
+
+def test_export_of_the_run_opens_in_rosbags(run: Run, tmp_path: Path) -> None:
+    res = subprocess.run([*gyro_ident_command(), "export-ros2", str(run.recording),
+                          str(tmp_path / "bag")], cwd=ROOT, capture_output=True, text=True,
+                         timeout=TIMEOUT_S)
+    assert res.returncode == 0, res.stderr
+    live = [r["omega_z_rad_s"] for r in run.seen.rates]
+    z: list[float] = []
+    with AnyReader([tmp_path / "bag"], default_typestore=JAZZY) as reader:
+        assert {c.topic for c in reader.connections} == {"/gyro/g1/imu", "/diagnostics"}
+        for conn, _, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == "/gyro/g1/imu":
+                z.append(msg.angular_velocity.z)
+    assert z == live
+    again = subprocess.run([*gyro_ident_command(), "export-ros2", str(run.recording),
+                            str(tmp_path / "bag")], cwd=ROOT, capture_output=True, text=True,
+                           timeout=TIMEOUT_S)
+    assert again.returncode == 2 and "exists" in again.stderr
+    assert len(again.stderr.strip().splitlines()) == 1
