@@ -207,7 +207,7 @@ def test_markup_pattern_finds_rest():
         assert not MARKUP.search(text), text
 
 
-@pytest.mark.parametrize("command", [(), *((c,) for c in COMMANDS)])
+@pytest.mark.parametrize("command", [(), *((c.replace("_", "-"),) for c in COMMANDS)])
 def test_gyro_ident_help_is_plain_text(command):
     text = _help([*gyro_ident_command(), *command])
     assert not MARKUP.search(text), MARKUP.search(text)

@@ -9,7 +9,14 @@ import pytest
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-from gyro_ident.estimator.pipeline import Chunk, Estimate, EstimatorConfig, initial_state, step
+from gyro_ident.estimator.pipeline import (
+    MAX_SAMPLE_ABS,
+    Chunk,
+    Estimate,
+    EstimatorConfig,
+    initial_state,
+    step,
+)
 from gyro_ident.estimator.signals import steady_signals
 from gyro_ident.estimator.warnings import WarningConfig, estimate_warnings, jump_risk
 from gyro_ident.params import preset
@@ -249,6 +256,8 @@ def test_a_poisoned_chunk_costs_its_segment_not_the_stream(value: float) -> None
         if seq >= bad + 2:
             after += ests
     assert len(after) > 500
+    # beyond the physical bound the chunk is refused before it touches any state
+    assert state.counters.nonfinite == (1 if value > MAX_SAMPLE_ABS else 0)
     assert all(math.isfinite(e.omega_z) and math.isfinite(e.omega_z_std) for e in after)
     assert all(abs(e.omega_z / prm.omega_z - 1) < 1e-3 for e in after[-100:])
     assert max(abs(e.omega_z / prm.omega_z - 1) for e in after) < 0.1

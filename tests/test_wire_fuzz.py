@@ -11,6 +11,9 @@ raises; every payload is accounted for exactly once (decoder fault or pipeline c
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
@@ -66,6 +69,19 @@ def payloads(draw: st.DrawFn) -> bytes:
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(st.lists(payloads(), min_size=MIN_PAYLOADS, max_size=24))
 def test_decoder_and_state_machine_survive_generated_payloads(stream: list[bytes]) -> None:
+    survives(stream)
+
+
+def test_a_stream_that_once_overflowed_the_filter_start() -> None:
+    """A generated stream whose forged sense values (≈ 1e246) made the dynamic filter's
+    start raise OverflowError (a float power); it must be survived like any other."""
+    stream = json.loads((Path(__file__).parent / "data" / "fuzz_overflow_stream.json")
+                        .read_text())
+    survives([bytes.fromhex(h) for h in stream])
+
+
+def survives(stream: list[bytes]) -> None:
+    """Decode and step every payload: faults are counted kinds, estimates finite."""
     state = initial_state("g1")
     decode_faults = 0
     for payload in stream:

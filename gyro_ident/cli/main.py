@@ -20,7 +20,8 @@ from gyro_ident.cli.helptext import plain_help
 from gyro_ident.errors import GyroIdentError
 from gyro_ident.nodes.runtime import configure_logging
 
-#: Command modules under ``gyro_ident.cli``, in the order ``--help`` lists them.
+#: Command modules under ``gyro_ident.cli``, in the order ``--help`` lists them (a
+#: module's command is its name with ``-`` for ``_``: ``export_ros2`` is ``export-ros2``).
 COMMANDS: tuple[str, ...] = ("paper", "validity", "sub", "record", "replay", "estimate", "router",
                               "report", "demo", "fleet", "characterize", "warmup",
                               "keygen", "ros2", "export_ros2")

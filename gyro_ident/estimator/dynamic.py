@@ -291,10 +291,13 @@ def dynamic_init(
     s_wz = cfg.omega_std0_rel * max(abs(wz0), 1e-12)
     wb = float(bandwidths(cfg, prm)[-1])
     p0 = np.zeros((n, n))
-    r = max(var_theta, (cfg.r_floor_rel * abs(theta)) ** 2, 1e-24 * abs(phi) ** 2, 1e-150)
+    # products, not ** 2: a float power raises on overflow, a product gives inf (a
+    # forged chunk of huge values then poisons the segment instead of raising)
+    floor = cfg.r_floor_rel * abs(theta)
+    r = max(var_theta, floor * floor, 1e-24 * abs(phi) * abs(phi), 1e-150)
     p0[0, 0] = p0[1, 1] = r
-    p0[env.I_OMEGA, env.I_OMEGA] = s_wz**2
-    p0[env.I_OMEGA_DOT, env.I_OMEGA_DOT] = (s_wz * wb) ** 2
+    p0[env.I_OMEGA, env.I_OMEGA] = s_wz * s_wz
+    p0[env.I_OMEGA_DOT, env.I_OMEGA_DOT] = (s_wz * wb) * (s_wz * wb)
     p0[env.I_SIGMA2, env.I_SIGMA2] = cfg.sigma2_std0**2
     p0[env.I_KQ, env.I_KQ] = cfg.quadrature_std0**2
     p0[env.I_C2, env.I_C2] = (cfg.damping_std0_rel * prm.c2) ** 2

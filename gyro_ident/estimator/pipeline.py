@@ -10,7 +10,9 @@ Symbols
 
 ``step(state, chunk)`` classifies every chunk exactly once (``FaultCounters``):
 accepted, duplicate (seq equal to the last one), out_of_order (seq lower), nonfinite
-(NaN/Inf sample), bad_length (drive/sense lengths differ, empty, not 1-D, too long),
+(a NaN/Inf sample, or one beyond ±``MAX_SAMPLE_ABS``: the signals are angles of order 1
+in the paper's units, and the filter's squares of a forged 1e300 would overflow),
+bad_length (drive/sense lengths differ, empty, not 1-D, too long),
 bad_time (dt not finite/positive, t0 not finite, unknown unit or seconds without ω1).
 Events are counted beside: gaps (seq jumped; ``missing`` chunks), time jumps (t0 not
 where the previous chunk ended), rate changes (dt changed), restarts (seq back to 0)
@@ -63,6 +65,7 @@ from gyro_ident.estimator.state import (
 from gyro_ident.params import GyroParams
 
 __all__ = [
+    "MAX_SAMPLE_ABS",
     "METHODS",
     "Chunk",
     "Estimate",
@@ -76,6 +79,10 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+#: Largest |sample| accepted (larger is refused as ``nonfinite``): the pick-off angles are
+#: of order 1 in the paper's units, and the filter's fourth powers stay finite below it.
+MAX_SAMPLE_ABS = 1e6
 
 Header = tuple[int, float, float, str]
 
@@ -220,19 +227,21 @@ def _sample_arrays(
     if (drive is None or sense is None or drive.size != sense.size or drive.size == 0
             or drive.size > cfg.max_chunk_samples):
         return _reject(st, "bad_length", f"bad sample arrays in seq {seq}", seq)
-    if not _all_finite(drive, sense):
-        return _reject(st, "nonfinite", f"NaN/Inf samples in seq {seq}", seq)
+    if not _all_in_range(drive, sense, MAX_SAMPLE_ABS):
+        return _reject(st, "nonfinite",
+                       f"NaN/Inf or |sample| > {MAX_SAMPLE_ABS:g} in seq {seq}", seq)
     return drive, sense
 
 
 @numba.njit(cache=True, nogil=True)
-def _all_finite(x: np.ndarray, y: np.ndarray) -> bool:  # pragma: no cover - jitted
-    """Whether every sample of ``x`` and ``y`` is finite (one pass, no temporaries)."""
+def _all_in_range(x: np.ndarray, y: np.ndarray, bound: float) -> bool:  # pragma: no cover
+    """Whether every sample of ``x`` and ``y`` is finite and within ±``bound`` (one pass,
+    no temporaries; NaN fails the comparison)."""
     for v in x:
-        if not math.isfinite(v):
+        if not abs(v) <= bound:
             return False
     for v in y:
-        if not math.isfinite(v):
+        if not abs(v) <= bound:
             return False
     return True
 

@@ -145,7 +145,7 @@ def warm_up_kernels() -> list[object]:
     from gyro_ident.estimator import demod, dynamic, pilot, pipeline
 
     return [demod._sums, demod._fit_kernel, pilot._accumulate, dynamic._imm_kernel,
-            pipeline._all_finite]
+            pipeline._all_in_range]
 
 
 def warm_up(cfg: EstimatorConfig, samples_per_period: int = 20) -> float:

@@ -76,6 +76,9 @@ REANCHOR_S = 1.0
 #: DiagnosticStatus levels by our warning severities.
 _LEVELS = {"info": 0, "warning": 1, "error": 2}
 STALE = 3
+#: A covariance that says "no estimate of this element" (element 0 = -1), read-only.
+_NOT_PROVIDED = np.array([-1.0] + [0.0] * 8)
+_NOT_PROVIDED.flags.writeable = False
 
 
 @functools.cache
@@ -165,19 +168,16 @@ def imu_message(rate: RateMessage, frame_id: str, stamp: int,
         return ImuOut(None, None, "no_omega1")
     types = typestore().types
     vector = types["geometry_msgs/msg/Vector3"]
-    rate_cov = np.zeros(9)
-    rate_cov[0] = rate_cov[4] = UNMEASURED_VARIANCE
-    rate_cov[8] = (rate.omega_z_std * w1) ** 2
-    not_provided = np.zeros(9)
-    not_provided[0] = -1.0
+    u = UNMEASURED_VARIANCE
+    rate_cov = np.array([u, 0.0, 0.0, 0.0, u, 0.0, 0.0, 0.0, (rate.omega_z_std * w1) ** 2])
     msg = types[IMU](
         header=_header(stamp, frame_id),
         orientation=types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
-        orientation_covariance=not_provided,
+        orientation_covariance=_NOT_PROVIDED,
         angular_velocity=vector(x=0.0, y=0.0, z=float(rate.omega_z_rad_s)),
         angular_velocity_covariance=rate_cov,
         linear_acceleration=vector(x=0.0, y=0.0, z=0.0),
-        linear_acceleration_covariance=not_provided.copy(),
+        linear_acceleration_covariance=_NOT_PROVIDED,
     )
     return ImuOut(bytes(typestore().serialize_cdr(msg, IMU)), w1)
 
