@@ -22,6 +22,14 @@ attack              what the attacker does
 ``id_flood``        one valid chunk on each of thousands of fake gyro ids, as fast as possible
 ``huge``            a 100 MB payload and 8 MB chunks on fake ids
 ``sigterm``         SIGTERM to the estimator during an id flood with big chunks
+``slow_consumer``   another process subscribing to ``gyro/g1/**`` with a 4 KiB receive
+                    buffer and a callback that sleeps 1 s per sample, from the first
+                    attack to the last (every figure above is measured beside it); without
+                    ``--quick`` also alone for ``--slow-phase`` seconds at the end. Under
+                    congestion control BLOCK it held the simulator and the estimator
+                    within ≈ 40 s; nothing counts the samples it loses (Zenoh does not
+                    report a DROP to the publisher): its cost is judged by the good
+                    gyro's estimates (``good_fraction_by_attack``)
 ==================  =====================================================================
 
 Measured and printed as the LAST line, one JSON object: ``good_fraction`` (accurate g1
@@ -80,6 +88,17 @@ PER_CHUNK = CHUNK / (20 * DEFAULT_WINDOW_PERIODS * DEFAULT_OUTPUT_DECIMATION)
 ACCURATE = 1e-3
 QUEUE_BYTES = 64 << 20
 RSS_BOUND_MB = 64 + 150  # queue bytes + per-gyro state of 1000 gyros + slack
+#: The slow consumer (its own process: a sleeping callback stalls only its own session).
+SLOW_CONSUMER = """
+import json, sys, time, zenoh
+c = zenoh.Config()
+c.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
+c.insert_json5("scouting/multicast/enabled", "false")
+c.insert_json5("transport/link/tcp/so_rcvbuf", "4096")
+s = zenoh.open(c)
+s.declare_subscriber("gyro/g1/**", lambda sample: time.sleep(1.0))
+time.sleep(3600)
+"""
 
 
 def pack(gid: str, seq: int, t0: float, dt: float, drive: np.ndarray, sense: np.ndarray,
@@ -222,6 +241,8 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="short phases (< 60 s in all)")
     ap.add_argument("--phase", type=float, default=None, metavar="S",
                     help="seconds per attack (default 3 with --quick, else 10)")
+    ap.add_argument("--slow-phase", type=float, default=60.0, metavar="S",
+                    help="without --quick: seconds of the slow consumer alone (default 60)")
     ap.add_argument("--flood", type=int, default=None, metavar="N",
                     help="fake ids in the id flood (default 3000 with --quick, else 10000)")
     args = ap.parse_args()
@@ -268,6 +289,8 @@ def main() -> int:
                 rss_max[0] = max(rss_max[0], rss_mb(est.pid))
 
         threading.Thread(target=watch_rss, daemon=True).start()
+        slow = subprocess.Popen([sys.executable, "-c", SLOW_CONSUMER, ep],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         t_attack = time.monotonic()
         marks: list[tuple[str, float]] = []
 
@@ -437,6 +460,12 @@ def main() -> int:
                         congestion_control=block)
         time.sleep(phase)
         record("huge", "too_large", b, "node")
+        if not args.quick:
+            marks.append(("slow_consumer", time.monotonic()))
+            time.sleep(args.slow_phase)
+        slow_s = time.monotonic() - t_attack
+        slow.kill()
+        slow.wait(10)
 
         t_end = time.monotonic()
         stop_rss.set()
@@ -490,6 +519,7 @@ def main() -> int:
             "biased": biased, "counted": counted, "good_fraction_by_attack": per_attack,
             "catch_up_s": round(lag, 3),
             "all_counted": all(c["increase"] > 0 for c in counted.values()),
+            "slow_consumer_s": round(slow_s, 1),
             "rss_growth_mb": round(rss_max[0] - rss0, 1), "rss_bound_mb": RSS_BOUND_MB,
             "shutdown_s": round(shutdown, 3), "estimator_exit": est.returncode,
             "wall_s": round(time.monotonic() - t_wall, 1), "logs": str(logs),

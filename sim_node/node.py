@@ -5,8 +5,12 @@ One process serves one or more gyros. For each gyro ``<id>``:
 ==========================  ======================================================
 key                         what
 ==========================  ======================================================
-``gyro/<id>/signals``       binary signal chunks (:mod:`gyro_ident.protocol.wire`), reliable,
-                            congestion control BLOCK: never dropped
+``gyro/<id>/signals``       binary signal chunks (:mod:`gyro_ident.protocol.wire`), reliable;
+                            congestion control DROP in real time (a sensor's samples do
+                            not wait for a consumer: a subscriber that stops reading
+                            loses chunks on its own link, and nobody else is slowed),
+                            BLOCK as fast as possible (never dropped, the consumers set
+                            the pace)
 ``gyro/<id>/truth``         JSON :class:`~gyro_ident.protocol.messages.TruthMessage`, one per chunk
 ``gyro/<id>/params``        queryable: JSON :class:`~gyro_ident.protocol.messages.ParamsMessage`
 ``gyro/<id>/alive``         liveliness token, held while the node runs
@@ -194,7 +198,8 @@ class SimNode:
     # ------------------------------------------------------------------ declarations
     def _declare(self) -> None:
         s = self.session
-        block = zenoh.CongestionControl.BLOCK
+        block = (zenoh.CongestionControl.DROP if self.settings.realtime
+                 else zenoh.CongestionControl.BLOCK)
         reliable = zenoh.Reliability.RELIABLE
         self.signal_pubs = {
             g: s.declare_publisher(signals_key(g), encoding=_SIGNALS_ENCODING,

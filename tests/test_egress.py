@@ -29,8 +29,11 @@ def test_withdrawn_gyros_leave_no_publishers() -> None:
     got: list[str] = []
     lock = threading.Lock()
 
+    congestion: list[zenoh.CongestionControl] = []  # (not hashable)
+
     def on_status(sample: zenoh.Sample) -> None:
         with lock:
+            congestion.append(sample.congestion_control)
             got.append(EstimatorStatus.model_validate_json(sample.payload.to_bytes()).gyro_id)
 
     sub = session.declare_subscriber(status_key("*"), on_status)
@@ -48,6 +51,9 @@ def test_withdrawn_gyros_leave_no_publishers() -> None:
         egress.publish_status("g7", EstimatorStatus(gyro_id="g7", node="n", state="ok",
                                                     chunks_ok=1))
         assert egress.publisher_ids() == {"g7"}
+        assert wait_for(lambda: "g7" in got, MIN_WAIT_S)
+        # a subscriber that stops reading must cost only itself: outputs never BLOCK
+        assert all(c == zenoh.CongestionControl.DROP for c in congestion)
     finally:
         egress.close()
         sub.undeclare()

@@ -42,13 +42,17 @@ class Listener:
     other: list[str] = field(default_factory=list)
     alive: list[tuple[str, bool]] = field(default_factory=list)
     errors: list[str] = field(default_factory=list)
+    #: congestion control of every sample received, by key leaf (signals, truth, status)
+    congestion: dict[str, set[str]] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def on_sample(self, sample: Any) -> None:
         key = str(sample.key_expr)
+        cc = "BLOCK" if sample.congestion_control == zenoh.CongestionControl.BLOCK else "DROP"
         payload = sample.payload.to_bytes()
         att = None if sample.attachment is None else sample.attachment.to_bytes()
         with self.lock:
+            self.congestion.setdefault(key.rsplit("/", 1)[-1], set()).add(cc)
             try:
                 if key.endswith("/signals"):
                     self.signals.append(decode_signals(payload, att, key=key))
@@ -115,6 +119,9 @@ def test_two_process_stream_equals_in_process_simulation(listener: Listener) -> 
     assert wait_for(lambda: len(listener.signals) == 2 * n_chunks and
                       len(listener.truth) == 2 * n_chunks, 5)
     assert not listener.errors and not listener.other
+    # as fast as possible the consumers set the pace: nothing may be dropped
+    assert listener.congestion == {"signals": {"BLOCK"}, "truth": {"BLOCK"},
+                                   "status": {"BLOCK"}}
     for gid in ("g1", "g2"):
         got = [c for c in listener.signals if c.gyro_id == gid]
         assert [c.seq for c in got] == list(range(n_chunks))  # in order, no gaps
@@ -163,6 +170,10 @@ def test_signal_mid_stream_is_clean(listener: Listener, signum: int) -> None:
         assert wait_for(lambda: listener.signals[-1].t0 - t_before >= 0.5, 20)
         advanced = listener.signals[-1].t0 - t_before
         assert advanced <= time.monotonic() - wall_before + 0.1
+        # in real time a sensor does not wait for a consumer: a slow link drops
+        with listener.lock:
+            assert listener.congestion["signals"] == {"DROP"}
+            assert listener.congestion["truth"] == {"DROP"}
         proc.send_signal(signum)
         _, err = proc.communicate(timeout=60)
     finally:

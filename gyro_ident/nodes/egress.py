@@ -1,8 +1,8 @@
 """What the estimator node sends: rate samples, statuses and the ``rate/last`` replies.
 
 :class:`Egress` owns the per-gyro publishers of ``gyro/<id>/rate`` and
-``gyro/<id>/status`` (reliable, congestion control BLOCK; undeclared when the gyro is
-released or evicted), converts each estimate with
+``gyro/<id>/status`` (reliable, congestion control DROP: :data:`OUTPUT_CONGESTION`;
+undeclared when the gyro is released or evicted), converts each estimate with
 the one conversion :func:`gyro_ident.protocol.rates.rate_message` (non-finite optional
 values go out as null and are counted as ``nonfinite_output``; an estimate that cannot
 be encoded is counted as ``encode_error``, a failed put as ``publish_error``) and keeps
@@ -36,6 +36,10 @@ __all__ = ["Egress"]
 log = logging.getLogger("gyro_ident.nodes.estimator")
 
 _JSON = zenoh.Encoding.APPLICATION_JSON
+#: Congestion control of everything the estimator publishes: DROP, so that a subscriber
+#: that stops reading loses samples on its own link and never holds the worker (BLOCK
+#: would stall every gyro behind it). Reliable: nothing is lost on a healthy link.
+OUTPUT_CONGESTION = zenoh.CongestionControl.DROP
 
 
 class Egress:
@@ -53,13 +57,12 @@ class Egress:
     def _publishers(self, gyro_id: str) -> tuple[Any, Any]:
         pubs = self._rate.get(gyro_id)
         if pubs is None:
-            block = zenoh.CongestionControl.BLOCK
-            rel = zenoh.Reliability.RELIABLE
             self._rate[gyro_id] = self.session.declare_publisher(
-                rate_key(gyro_id), encoding=_JSON, congestion_control=block, reliability=rel)
+                rate_key(gyro_id), encoding=_JSON, congestion_control=OUTPUT_CONGESTION,
+                reliability=zenoh.Reliability.RELIABLE)
             self._status[gyro_id] = self.session.declare_publisher(
-                status_key(gyro_id), encoding=_JSON, congestion_control=block,
-                reliability=rel)
+                status_key(gyro_id), encoding=_JSON, congestion_control=OUTPUT_CONGESTION,
+                reliability=zenoh.Reliability.RELIABLE)
         return self._rate[gyro_id], self._status[gyro_id]
 
     def publish_rates(self, g: GyroBook, estimates: Sequence[Estimate], t_chunk: float) -> None:
@@ -108,7 +111,7 @@ class Egress:
             if self._node_pub is None:
                 self._node_pub = self.session.declare_publisher(
                     node_status_key("estimator", status.node), encoding=_JSON,
-                    congestion_control=zenoh.CongestionControl.BLOCK,
+                    congestion_control=OUTPUT_CONGESTION,
                     reliability=zenoh.Reliability.RELIABLE)
             self._node_pub.put(to_json_bytes(status))
         except Exception as err:
