@@ -31,15 +31,19 @@ Threads. The Zenoh callback only copies the payload and attachment into a
 over the gyros); a payload larger than :data:`~gyro_ident.protocol.wire.MAX_PAYLOAD_BYTES`
 is refused before it is copied (``too_large``). All decoding and numerical work runs in
 the thread that called :meth:`EstimatorNode.run`. When the queue has no room the callback
-waits up to ``overflow_wait_s`` (back-pressure: with reliable BLOCK publishers the sender
-slows down), and only then drops the chunk and counts it as ``overflow``. A simulator's
-liveliness token starts its parameters query at once, in the liveliness callback, and
-a model that arrives before the gyro's first chunk is kept for it (``early``, bounded
-by ``max_gyros``, forgotten after ``gyro_ttl_s``): a worker held up by other gyros does
-not ask only after a fast simulator has published everything and left.
+waits up to ``overflow_wait_s`` (back-pressure: a BLOCK publisher, a simulator running as
+fast as possible, slows down), and only then drops the chunk and counts it as
+``overflow``. A simulator's liveliness token starts its parameters query at once, in
+the liveliness callback, and a model that arrives before the gyro's first chunk is kept
+for it (``early``, bounded by ``max_gyros``, forgotten after ``gyro_ttl_s``): a worker
+held up by other gyros does not ask only after a fast simulator has published
+everything and left.
 
 Per chunk, in the worker: key → gate → decode (limits enforced) → per-gyro state (created
-only now, at most ``max_gyros``, beyond: ``gyro_limit``) → stream guard
+only now, at most ``max_gyros``; beyond, a corroborated gyro (a simulator's liveliness
+token, or chunks verified under ``--keys``) displaces the uncorroborated one that sent
+least recently (:mod:`gyro_ident.nodes.admission`, counted as ``evicted``), any other is
+refused: ``gyro_limit``) → stream guard
 (:mod:`gyro_ident.protocol.stream`: forged, replayed, restarted and second sources) →
 pipeline step → publish. Every refusal is counted: on the gyro's status when the gyro is
 served, else on the node status (``bad_key`` is also logged once per key, a bounded set).
@@ -69,6 +73,7 @@ gyro's chunks wait in the queue; after the freeze a full collection takes < 0.1 
 from __future__ import annotations
 
 import gc
+import itertools
 import logging
 import queue
 import threading
@@ -81,6 +86,7 @@ import zenoh
 
 from gyro_ident.estimator.pipeline import initial_state
 from gyro_ident.estimator.warmup import warm_up
+from gyro_ident.nodes.admission import Vouchers, displaced
 from gyro_ident.nodes.egress import Egress
 from gyro_ident.nodes.ingress import FairQueue
 from gyro_ident.nodes.params_resolution import ParamsResolver
@@ -119,6 +125,8 @@ log = logging.getLogger(__name__)
 _LOGGED_KEYS = 256
 #: Most chunks waiting for a gyro's parameters.
 _BACKLOG = 256
+#: Liveliness tokens remembered per gyro slot (the vouchers' bound).
+VOUCHERS_PER_SLOT = 4
 
 
 @dataclass(frozen=True)
@@ -288,6 +296,8 @@ class EstimatorNode:
         self._cb_faults: dict[tuple[str | None, str], int] = {}  # callback thread
         self._lock = threading.Lock()
         self._alive: queue.SimpleQueue[tuple[str, bool]] = queue.SimpleQueue()
+        #: Ids with a simulator's liveliness token (they may displace uncorroborated ids).
+        self.vouchers = Vouchers(VOUCHERS_PER_SLOT * settings.max_gyros)
         self.params = ParamsResolver(session, settings.config, settings.params,
                                      settings.params_timeout_s, settings.params_retry_s,
                                      self._may_ask)
@@ -450,6 +460,7 @@ class EstimatorNode:
                 gid, alive = self._alive.get_nowait()
             except queue.Empty:
                 break
+            self.vouchers.update(gid, alive)
             g = self.gyros.get(gid)
             if not alive:
                 for book in (g, self.early.get(gid)):
@@ -532,7 +543,7 @@ class EstimatorNode:
         if g is None:
             if gid in self.parked:
                 g = self._take_over(gid)
-            elif len(self.gyros) >= self.settings.max_gyros:
+            elif len(self.gyros) >= self.settings.max_gyros and not self._make_room(gid):
                 self._count_node("gyro_limit")
                 return
             else:
@@ -610,12 +621,29 @@ class EstimatorNode:
             del self.early[gid]  # configured, but no chunk came: forgotten
             self.params.forget(gid)
         for gid in [gid for gid, g in self.gyros.items() if now - g.last_chunk_s > ttl]:
-            g = self.gyros.pop(gid)
-            self._put_status(g, "evicted")
-            self.egress.withdraw(gid)
-            self.params.forget(gid)
-            self._count_node("evicted")
-            log.info("gyro %s evicted: no chunk for %.3g s", gid, now - g.last_chunk_s)
+            self._forget(gid, f"no chunk for {now - self.gyros[gid].last_chunk_s:.3g} s")
+
+    def _forget(self, gid: str, why: str) -> None:
+        """Evict a served gyro: its last status out, its publishers and queries gone."""
+        g = self.gyros.pop(gid)
+        self._put_status(g, "evicted")
+        self.egress.withdraw(gid)
+        self.params.forget(gid)
+        self._count_node("evicted")
+        log.info("gyro %s evicted: %s", gid, why)
+
+    def _make_room(self, gid: str) -> bool:
+        """Every slot is taken: evict an uncorroborated gyro for ``gid`` if ``gid`` is
+        corroborated (:mod:`gyro_ident.nodes.admission`); whether a slot is free now."""
+        self._drain_events()  # a token that just arrived counts
+        corroborated = itertools.chain(self.vouchers, self._newest_ns)
+        if gid not in self.vouchers and gid not in self._newest_ns:
+            return False
+        victim = displaced({g: b.last_chunk_s for g, b in self.gyros.items()}, corroborated)
+        if victim is None:
+            return False
+        self._forget(victim, f"its slot went to corroborated gyro {gid}")
+        return True
 
     # ------------------------------------------------------------------ status
     def _state(self, g: GyroBook, now: float) -> str:

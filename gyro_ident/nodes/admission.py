@@ -1,0 +1,68 @@
+"""Which gyro gives up its slot when ``max_gyros`` are served and a corroborated one
+arrives (pure: no Zenoh).
+
+A gyro is *corroborated* when something besides its chunks vouches for it: a
+simulator's liveliness token ``gyro/<id>/alive`` is present (in the secured deployment
+only simulator identities may declare one), or its chunks verified under ``--keys``.
+Anyone can publish chunks for any id, so uncorroborated ids must never hold a slot that
+a corroborated gyro needs. When every slot is taken, a corroborated newcomer displaces
+the uncorroborated gyro that sent a chunk least recently. An uncorroborated newcomer is
+refused (``gyro_limit``), and so is anyone when every served gyro is corroborated.
+
+:class:`Vouchers` keeps the set of ids with a token, bounded: tokens beyond its bound are
+not remembered, so a flood of forged tokens cannot grow the node's memory.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator, Mapping
+
+__all__ = ["Vouchers", "displaced"]
+
+
+def displaced(last_chunk_s: Mapping[str, float], corroborated: Iterable[str]) -> str | None:
+    """The served gyro to evict for a corroborated newcomer, or None.
+
+    Parameters
+    ----------
+    last_chunk_s
+        Served gyro id -> monotonic time of its last chunk.
+    corroborated
+        Ids that are corroborated (the module's definition).
+
+    Returns
+    -------
+    str or None
+        The uncorroborated gyro with the oldest last chunk; None when every served gyro
+        is corroborated.
+    """
+    vouched = set(corroborated)
+    candidates = [(t, g) for g, t in last_chunk_s.items() if g not in vouched]
+    return min(candidates)[1] if candidates else None
+
+
+class Vouchers:
+    """Gyro ids whose liveliness token is present, at most ``limit`` of them."""
+
+    def __init__(self, limit: int) -> None:
+        self.limit = limit
+        self._ids: set[str] = set()
+        self.ignored = 0
+
+    def update(self, gyro_id: str, alive: bool) -> None:
+        """A token of ``gyro_id`` appeared (``alive``) or went away."""
+        if not alive:
+            self._ids.discard(gyro_id)
+        elif gyro_id in self._ids or len(self._ids) < self.limit:
+            self._ids.add(gyro_id)
+        else:
+            self.ignored += 1
+
+    def __contains__(self, gyro_id: object) -> bool:
+        return gyro_id in self._ids
+
+    def __len__(self) -> int:
+        return len(self._ids)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._ids)
