@@ -463,9 +463,10 @@ class EstimatorNode:
             self.vouchers.update(gid, alive)
             g = self.gyros.get(gid)
             if not alive:
-                for book in (g, self.early.get(gid)):
-                    if book is not None:  # the owner is gone; a new one must announce itself
-                        book.owner_epoch = None
+                if g is not None:  # the owner is gone; a new one must announce itself
+                    g.owner_epoch = None
+                if self.early.pop(gid, None) is not None:  # answered, then left, no chunk:
+                    self.params.forget(gid)  # whoever comes next must answer again
             elif g is not None:
                 self.params.refresh(gid)
             elif len(self.gyros) < self.settings.max_gyros:
@@ -548,7 +549,9 @@ class EstimatorNode:
                 return
             else:
                 g = self._book(gid)
-                self.params.request(gid)
+                # its first chunk: a model asked ahead of it is asked again, so that a
+                # second answer (a rogue that answered first) shows up as a conflict
+                self.params.recheck(gid)
         now = time.monotonic()
         g.last_chunk_s = now
         if g.stale_reported:
@@ -558,8 +561,11 @@ class EstimatorNode:
         if not verdict.accept:
             g.stream = stream  # only the candidate chain moved
             g.fault(verdict.kind or "out_of_order", verdict.message)
+            if verdict.kind == "conflicting_sources":
+                self.params.recheck(gid)  # is the owner epoch's answer still the only one?
             return
         if verdict.new_stream:
+            self.params.recheck(gid)
             log.info("gyro %s: %s", gid, verdict.message)
             g.state = fresh_segment(g.state)
             g.state = replace(g.state, counters=g.state.counters.bump(restarts=1))

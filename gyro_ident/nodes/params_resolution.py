@@ -16,14 +16,27 @@ judged when the query ends:
   (``conflicting_sources``).
 
 When the gyro's liveliness token ``gyro/<id>/alive`` goes away the owner epoch is
-forgotten; when it comes back (a restarted simulator) the parameters are asked again
-(:meth:`ParamsResolver.refresh`). Chunks that arrive before a model is known wait in a
-bounded backlog, dropped and counted as ``no_params`` when the query fails.
+forgotten. The model of a served gyro stays (a simulator that published faster than the
+worker steps is gone before its last chunks are); a model that came before any chunk is
+dropped with the token (a rogue that answered and left leaves nothing behind). When a
+token comes (a new or restarted simulator) the parameters are asked again
+(:meth:`ParamsResolver.refresh`). A liveliness subscriber hears a key's first token
+only, and a query may reach a new simulator before its queryable is known, so its chunks
+ask again too: a gyro's first chunk, a new stream, and a stream refused against the
+owner epoch (:meth:`ParamsResolver.recheck`, at most once per ``retry_s``). A model
+answered by a rogue that answered first, before the simulator started, is then replaced
+by the simulator's answer if the rogue left, or refused with it as ``params_conflict``
+if both still answer (:meth:`ParamsResolver.distrust`: the gyro waits for parameters
+rather than being estimated with a contested model). The estimates between the rogue's
+answer and that query are made with its model: only signed parameters would close that
+window. Chunks that arrive before a model is known wait in a bounded backlog, dropped
+and counted as ``no_params`` when the query fails.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import threading
 import time
@@ -37,7 +50,7 @@ from pydantic import ValidationError
 from gyro_ident.estimator.dynamic import with_thermal
 from gyro_ident.estimator.pipeline import EstimatorConfig
 from gyro_ident.estimator.quadrature import uniform_std
-from gyro_ident.nodes.stepping import GyroBook
+from gyro_ident.nodes.stepping import GyroBook, fresh_segment
 from gyro_ident.params import GyroParams, PilotTone
 from gyro_ident.protocol.keys import params_key
 from gyro_ident.protocol.messages import ParamsMessage
@@ -91,6 +104,7 @@ class ParamsResolver:
         self._in_flight: set[str] = set()
         self._retry_at: dict[str, float] = {}
         self._replies: dict[str, list[ParamsEvent]] = {}  # worker thread only
+        self._rechecked_at: dict[str, float] = {}  # worker thread only
 
     def config(self, prm: GyroParams, pilot: PilotTone | None = None,
                drive_locked: bool = False, thermal_variance_rad2: float | None = None,
@@ -127,6 +141,18 @@ class ParamsResolver:
             self._configured.discard(gyro_id)
             self._retry_at.pop(gyro_id, None)
         self._replies.pop(gyro_id, None)
+        self._rechecked_at.pop(gyro_id, None)
+
+    def recheck(self, gyro_id: str) -> None:
+        """Ask again, at most once per ``retry_s`` (worker thread): a new stream began, or
+        a stream was refused against the owner epoch. A second queryable answering
+        differently then shows up as ``params_conflict`` (liveliness tells a key's first
+        token only, so a real simulator arriving beside a rogue one is seen here)."""
+        now = time.monotonic()
+        if now < self._rechecked_at.get(gyro_id, -math.inf) + self.retry_s:
+            return
+        self._rechecked_at[gyro_id] = now
+        self.refresh(gyro_id)
 
     def refresh(self, gyro_id: str) -> None:
         """Ask again now (the gyro's liveliness token came back: maybe a new owner)."""
@@ -179,6 +205,18 @@ class ParamsResolver:
             self.events.put(ParamsEvent(gid, error=f"params query failed: {err}"))
             on_done()
 
+    def distrust(self, g: GyroBook) -> None:
+        """Drop the model ``g`` learnt from a queryable and its owner epoch (its source is
+        gone or contradicted): the gyro's chunks wait for the next answer, a segment in
+        progress ends. A ``--params`` model is kept (no queryable gave it)."""
+        g.owner_epoch = None
+        if self.fixed is not None or g.config is None:
+            return
+        g.config = None
+        g.state = fresh_segment(g.state)
+        with self._lock:
+            self._configured.discard(g.gyro_id)
+
     def _failed(self, g: GyroBook, kind: str, reason: str) -> None:
         with self._lock:
             self._retry_at[g.gyro_id] = time.monotonic() + self.retry_s
@@ -215,7 +253,7 @@ class ParamsResolver:
             repliers = sorted({str(m.replier) for m in messages})
             self._failed(g, "params_conflict", f"{len(messages)} different replies on {key} "
                          f"(from {', '.join(repliers)}): all refused")
-            g.owner_epoch = None
+            self.distrust(g)  # the model held may be one of them: refused as well
             return False
         msg = messages[0].message
         assert msg is not None

@@ -1,0 +1,106 @@
+"""A rogue ``gyro/g1/params`` queryable with a liveliness token, answering c2 doubled
+before the real simulator starts (real ``gyro-estimator`` and ``gyro-sim`` processes on
+loopback): if the rogue leaves, the gyro is estimated with the simulator's parameters;
+if it stays, its answer and the simulator's conflict and the gyro waits
+(``params_conflict``). In neither case is an estimate published with the rogue's model
+once the simulator runs.
+
+Reference: SET5's ωz, which the simulator's constant profile holds (|error| ≤ 1e-3 once
+settled); the rogue's c2 × 2 biases the rate by ≈ ×2.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import time
+from typing import Any
+
+import pytest
+import zenoh
+
+from gyro_ident.params import preset
+from tests.router_process import (
+    ROOT,
+    free_port,
+    gyro_node_command,
+    holds,
+    stop_process,
+    wait_for,
+)
+
+OMEGA1 = 6283.19
+pytestmark = pytest.mark.timeout(180)
+
+
+def _rogue_reply(epoch: int | None) -> bytes:
+    bad = preset("SET5").replace(c2=2 * preset("SET5").c2)
+    return json.dumps({
+        "schema_version": 1, "gyro_id": "g1", "params": bad.model_dump(), "p": bad.p,
+        "omega1_rad_s": OMEGA1, "engine": "full", "time_unit": "s",
+        "dt": 2 * math.pi / (20 * OMEGA1), "samples_per_period": 20.0, "chunk": 256,
+        "dtype": "float32", "omega_z_profile": "const", "realtime": True, "node": "rogue",
+        "stream_epoch": epoch}).encode()
+
+
+@pytest.mark.parametrize(("epoch", "leaves"), [(424242, True), (None, True), (None, False)],
+                         ids=["epoch-leaves", "no-epoch-leaves", "no-epoch-stays"])
+def test_a_rogue_answer_before_the_simulator_is_not_used(epoch: int | None,
+                                                          leaves: bool) -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    conf = zenoh.Config()
+    conf.insert_json5("listen/endpoints", json.dumps([ep]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    session = zenoh.open(conf)
+    reply = _rogue_reply(epoch)
+    token = session.liveliness().declare_token("gyro/g1/alive")
+    asked: list[float] = []
+
+    def answer(q: zenoh.Query) -> None:
+        asked.append(time.monotonic())
+        q.reply("gyro/g1/params", reply)
+
+    queryable = session.declare_queryable("gyro/g1/params", answer)
+    rates: list[tuple[float, float]] = []
+    status: dict[str, Any] = {}
+    subs = [session.declare_subscriber("gyro/g1/rate", lambda s: rates.append(
+                (time.monotonic(), json.loads(s.payload.to_bytes())["omega_z"]))),
+            session.declare_subscriber("gyro/g1/status", lambda s: status.update(
+                json.loads(s.payload.to_bytes())))]
+    est = subprocess.Popen([*gyro_node_command("gyro-estimator"), "--connect", ep,
+                            "--status-period", "0.5"], cwd=ROOT,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sim = None
+    try:
+        # the estimator asked on the rogue's token, before any simulator
+        assert wait_for(lambda: bool(asked), 60), "no params query"
+        if leaves:
+            token.undeclare()
+            queryable.undeclare()
+        sim = subprocess.Popen([*gyro_node_command("gyro-sim"), "--connect", ep,
+                                "--params", "SET5", "--omega1", str(OMEGA1), "--fs", "20x",
+                                "--duration", "60s", "--gyro-id", "g1"], cwd=ROOT,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        t_sim = time.monotonic()
+        truth = preset("SET5").omega_z
+        if leaves:
+            assert wait_for(lambda: len(rates) >= 500, 60), (len(rates), status)
+            settled = [w for t, w in rates[-200:]]
+            assert all(abs(w / truth - 1) < 1e-3 for w in settled), settled[:5]
+        else:
+            assert wait_for(lambda: status.get("faults", {}).get("params_conflict", 0) > 0,
+                            60), status
+            # and it stays refused: no estimate for a while (none would be unbiased)
+            assert holds(lambda: not [t for t, _ in rates if t > t_sim + 3.0], 3.0)
+        # nothing with the rogue's model (≈ ×2) once the simulator runs, beyond the
+        # window of the first answers
+        late = [w for t, w in rates if t > t_sim + 3.0]
+        assert not any(abs(w / truth - 1) > 0.1 for w in late), late[:5]
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        session.close()
+        for proc in (sim, est):
+            if proc is not None:
+                stop_process(proc, 10)
