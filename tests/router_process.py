@@ -155,6 +155,17 @@ def stop_process(proc: subprocess.Popen[Any], timeout_s: float) -> int:
     return int(proc.returncode)
 
 
+def close_all(session: zenoh.Session, entities: list[Any],
+              procs: list[subprocess.Popen[Any] | None], timeout_s: float = 10.0) -> None:
+    """A test's teardown: undeclare ``entities``, close ``session``, stop ``procs``."""
+    for entity in entities:
+        entity.undeclare()
+    session.close()
+    for proc in procs:
+        if proc is not None:
+            stop_process(proc, timeout_s)
+
+
 def has_match(entity: object) -> bool:
     """A publisher's matching status (the 1.10 stub says ``bool``, the runtime returns a
     ``MatchingStatus`` with ``.matching``)."""

@@ -16,7 +16,7 @@ import numpy as np
 import zenoh
 
 from gyro_ident.nodes.admission import Vouchers, displaced
-from tests.router_process import ROOT, free_port, gyro_node_command, stop_process, wait_for
+from tests.router_process import ROOT, close_all, free_port, gyro_node_command, wait_for
 
 
 def test_displaced_is_the_stalest_uncorroborated_gyro() -> None:
@@ -92,9 +92,4 @@ def test_a_real_gyro_displaces_forged_ids_holding_every_slot() -> None:
     finally:
         stop.set()
         forger.join(5)
-        for sub in subs:
-            sub.undeclare()
-        session.close()
-        for proc in (sim, est):
-            if proc is not None:
-                stop_process(proc, 10)
+        close_all(session, subs, [sim, est])

@@ -23,10 +23,10 @@ import zenoh
 from gyro_ident.params import preset
 from tests.router_process import (
     ROOT,
+    close_all,
     free_port,
     gyro_node_command,
     holds,
-    stop_process,
     wait_for,
 )
 
@@ -98,9 +98,4 @@ def test_a_rogue_answer_before_the_simulator_is_not_used(epoch: int | None,
         late = [w for t, w in rates if t > t_sim + 3.0]
         assert not any(abs(w / truth - 1) > 0.1 for w in late), late[:5]
     finally:
-        for sub in subs:
-            sub.undeclare()
-        session.close()
-        for proc in (sim, est):
-            if proc is not None:
-                stop_process(proc, 10)
+        close_all(session, subs, [sim, est])
