@@ -13,7 +13,8 @@ attack              what the attacker does
 ``shifted``         re-publishes every real g1 chunk with seq + 1000 and the sense doubled
 ``lock``            a chunk with seq + 1000 and a plausible t0 (believed as a gap), then its
                     successor 0.3 s later: the real stream must own g1 again once it stops
-``poison``          one chunk of float32's maximum continuing g1's stream (its state would
+``poison``          one chunk of float32's maximum continuing g1's stream (refused beyond
+                    the samples' bound as ``nonfinite``; were it stepped, its state would
                     turn NaN): g1 must estimate again from its next chunks
 ``second_source``   a second, interleaved g1 stream with another epoch
 ``replay_v1``       version-1 chunks of g1 from seq 0 (a replay of an old recording)
@@ -361,7 +362,7 @@ def main() -> int:
         marks.append(("poison", time.monotonic()))
         # 2c. content poisoning: one chunk of float32's maximum continuing g1's stream (the
         #     segment's state would turn NaN and stay so: it must restart at the next chunk)
-        b = fault("resets")
+        b = fault("resets") + fault("nonfinite")
         h = obs.last_real or real
         t_poison = time.monotonic()
         obs.forged.add(h["seq"] + 1)
@@ -370,8 +371,9 @@ def main() -> int:
             "g1", h["seq"] + 1, h["t0"] + CHUNK * h["dt"], h["dt"], huge, huge, epoch=epoch,
             p=h["p"], omega1=h["omega1"]))
         time.sleep(phase)
-        counted["poison"] = {"status": "g1", "kind": "resets",
-                             "increase": increase(lambda: fault("resets"), b),
+        counted["poison"] = {"status": "g1", "kind": "nonfinite+resets",
+                             "increase": increase(lambda: fault("resets")
+                                                  + fault("nonfinite"), b),
                              **recovery(obs, t_poison)}
         marks.append(("second_source", time.monotonic()))
         # 3. a second, interleaved source with another epoch

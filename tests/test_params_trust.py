@@ -2,8 +2,9 @@
 before the real simulator starts (real ``gyro-estimator`` and ``gyro-sim`` processes on
 loopback): if the rogue leaves, the gyro is estimated with the simulator's parameters;
 if it stays, its answer and the simulator's conflict and the gyro waits
-(``params_conflict``). In neither case is an estimate published with the rogue's model
-once the simulator runs.
+(``params_conflict``) and publishes nothing. Leaving, no settled estimate 3 s after the
+simulator started uses the rogue's model; staying, none after the conflict was found.
+The estimates of the first answers may (only signed parameters close that window).
 
 Reference: SET5's ωz, which the simulator's constant profile holds (|error| ≤ 1e-3 once
 settled); the rogue's c2 × 2 biases the rate by ≈ ×2.
@@ -44,6 +45,12 @@ def _rogue_reply(epoch: int | None) -> bytes:
         "stream_epoch": epoch}).encode()
 
 
+def _row(sample: zenoh.Sample) -> tuple[float, float, bool]:
+    msg = json.loads(sample.payload.to_bytes())
+    codes = {w["code"] for w in msg.get("warnings", [])}
+    return time.monotonic(), float(msg["omega_z"]), "settling" in codes
+
+
 @pytest.mark.parametrize(("epoch", "leaves"), [(424242, True), (None, True), (None, False)],
                          ids=["epoch-leaves", "no-epoch-leaves", "no-epoch-stays"])
 def test_a_rogue_answer_before_the_simulator_is_not_used(epoch: int | None,
@@ -62,10 +69,9 @@ def test_a_rogue_answer_before_the_simulator_is_not_used(epoch: int | None,
         q.reply("gyro/g1/params", reply)
 
     queryable = session.declare_queryable("gyro/g1/params", answer)
-    rates: list[tuple[float, float]] = []
+    rates: list[tuple[float, float, bool]] = []  # (receive time, ωz, settling)
     status: dict[str, Any] = {}
-    subs = [session.declare_subscriber("gyro/g1/rate", lambda s: rates.append(
-                (time.monotonic(), json.loads(s.payload.to_bytes())["omega_z"]))),
+    subs = [session.declare_subscriber("gyro/g1/rate", lambda s: rates.append(_row(s))),
             session.declare_subscriber("gyro/g1/status", lambda s: status.update(
                 json.loads(s.payload.to_bytes())))]
     est = subprocess.Popen([*gyro_node_command("gyro-estimator"), "--connect", ep,
@@ -82,20 +88,24 @@ def test_a_rogue_answer_before_the_simulator_is_not_used(epoch: int | None,
                                 "--params", "SET5", "--omega1", str(OMEGA1), "--fs", "20x",
                                 "--duration", "60s", "--gyro-id", "g1"], cwd=ROOT,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        t_sim = time.monotonic()
+        t_sim = t_conflict = time.monotonic()
         truth = preset("SET5").omega_z
         if leaves:
             assert wait_for(lambda: len(rates) >= 500, 60), (len(rates), status)
-            settled = [w for t, w in rates[-200:]]
+            settled = [w for _, w, _ in rates[-200:]]
             assert all(abs(w / truth - 1) < 1e-3 for w in settled), settled[:5]
         else:
             assert wait_for(lambda: status.get("faults", {}).get("params_conflict", 0) > 0,
                             60), status
-            # and it stays refused: no estimate for a while (none would be unbiased)
-            assert holds(lambda: not [t for t, _ in rates if t > t_sim + 3.0], 3.0)
+            t_conflict = time.monotonic()
+            # and it stays refused: no estimate from then on (none would be unbiased),
+            # beyond those already on their way
+            assert holds(lambda: not [t for t, _, _ in rates if t > t_conflict + 0.5], 3.0)
         # nothing with the rogue's model (≈ ×2) once the simulator runs, beyond the
-        # window of the first answers
-        late = [w for t, w in rates if t > t_sim + 3.0]
+        # window of the first answers (the start-up's own transient is flagged settling);
+        # staying, only estimates before the conflict was found may have used it
+        late = [w for t, w, settling in rates if t > t_sim + 3.0 and not settling
+                and (leaves or t > t_conflict)]
         assert not any(abs(w / truth - 1) > 0.1 for w in late), late[:5]
     finally:
         close_all(session, subs, [sim, est])

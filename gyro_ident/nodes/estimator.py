@@ -295,7 +295,10 @@ class EstimatorNode:
         self._log_budget: dict[str, int] = {}  # kind -> gyros that logged it
         self._cb_faults: dict[tuple[str | None, str], int] = {}  # callback thread
         self._lock = threading.Lock()
-        self._alive: queue.SimpleQueue[tuple[str, bool]] = queue.SimpleQueue()
+        #: (gyro id, token present, Unix time of the event) from the liveliness callback
+        self._alive: queue.SimpleQueue[tuple[str, bool, float]] = queue.SimpleQueue()
+        #: Unix time the token went away of gyros whose model came before any chunk.
+        self._left_at: dict[str, float] = {}
         #: Ids with a simulator's liveliness token (they may displace uncorroborated ids).
         self.vouchers = Vouchers(VOUCHERS_PER_SLOT * settings.max_gyros)
         self.params = ParamsResolver(session, settings.config, settings.params,
@@ -369,7 +372,7 @@ class EstimatorNode:
         if (alive and gid not in self.gyros and gid not in self.parked
                 and len(self.gyros) + len(self.early) < self.settings.max_gyros):
             self.params.refresh(gid)  # a token (re)declared: a new owner, maybe
-        self._alive.put((gid, alive))
+        self._alive.put((gid, alive, time.time()))
 
     def _declare(self) -> None:
         s = self.session
@@ -408,6 +411,19 @@ class EstimatorNode:
                              log_budget=self._log_budget)
             g.last_chunk_s = time.monotonic()
             self.gyros[gyro_id] = g
+        return g
+
+    def _first_chunk(self, gid: str, received_s: float) -> GyroBook:
+        """The book of a gyro's first chunk. A model asked ahead of it is asked again,
+        so that a second answer (a rogue that answered first) shows up as a conflict;
+        and it is dropped when its token went away before this chunk was received (the
+        answer came from whoever left, the chunk from someone new)."""
+        left = self._left_at.pop(gid, None)
+        g = self._book(gid)
+        if left is not None and received_s > left and g.config is not None:
+            g.config = None
+            self.params.forget(gid)
+        self.params.recheck(gid)
         return g
 
     def _on_early_params(self, ev: Any) -> None:
@@ -457,7 +473,7 @@ class EstimatorNode:
             self._on_params(ev)
         for _ in range(1024):
             try:
-                gid, alive = self._alive.get_nowait()
+                gid, alive, t_event = self._alive.get_nowait()
             except queue.Empty:
                 break
             self.vouchers.update(gid, alive)
@@ -465,8 +481,8 @@ class EstimatorNode:
             if not alive:
                 if g is not None:  # the owner is gone; a new one must announce itself
                     g.owner_epoch = None
-                if self.early.pop(gid, None) is not None:  # answered, then left, no chunk:
-                    self.params.forget(gid)  # whoever comes next must answer again
+                if gid in self.early:  # answered, then left before its first chunk was
+                    self._left_at[gid] = t_event  # stepped: see _first_chunk
             elif g is not None:
                 self.params.refresh(gid)
             elif len(self.gyros) < self.settings.max_gyros:
@@ -477,6 +493,7 @@ class EstimatorNode:
         if gid in self.parked:
             return
         self.early.pop(gid, None)
+        self._left_at.pop(gid, None)
         g = self.gyros.pop(gid, None)
         if g is None:  # never served here: park a fresh entry (counts a takeover later)
             g = GyroBook(gyro_id=gid, state=initial_state(gid),
@@ -548,10 +565,7 @@ class EstimatorNode:
                 self._count_node("gyro_limit")
                 return
             else:
-                g = self._book(gid)
-                # its first chunk: a model asked ahead of it is asked again, so that a
-                # second answer (a rogue that answered first) shows up as a conflict
-                self.params.recheck(gid)
+                g = self._first_chunk(gid, item.received_s)
         now = time.monotonic()
         g.last_chunk_s = now
         if g.stale_reported:
@@ -625,6 +639,7 @@ class EstimatorNode:
         ttl = self.settings.gyro_ttl_s
         for gid in [gid for gid, g in self.early.items() if now - g.last_chunk_s > ttl]:
             del self.early[gid]  # configured, but no chunk came: forgotten
+            self._left_at.pop(gid, None)
             self.params.forget(gid)
         for gid in [gid for gid, g in self.gyros.items() if now - g.last_chunk_s > ttl]:
             self._forget(gid, f"no chunk for {now - self.gyros[gid].last_chunk_s:.3g} s")
