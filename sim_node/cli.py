@@ -441,20 +441,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     except GyroIdentError as err:
         print(f"gyro-sim: error: {err}", file=sys.stderr)
         return 2
-    stop = stop_on_signals(log, "stopping after the current chunk")
     from sim_node.node import SimNode
 
-    try:
-        session = open_session(args)
-    except GyroIdentError as err:
-        print(f"gyro-sim: error: {err}", file=sys.stderr)
-        return 1
-    from sim_node.simulation import configs_of, warm_up_kernels
+    with stop_on_signals(log, "stopping after the current chunk") as stop:
+        try:
+            session = open_session(args)
+        except GyroIdentError as err:
+            print(f"gyro-sim: error: {err}", file=sys.stderr)
+            return 1
+        from sim_node.simulation import configs_of, warm_up_kernels
 
-    announce_compiling("gyro-sim", warm_up_kernels(
-        c.engine for c in configs_of(plan.simulations.values())))
-    node = SimNode(session, plan.settings, plan.simulations, plan.params_messages)
-    node.run(stop)
+        announce_compiling("gyro-sim", warm_up_kernels(
+            c.engine for c in configs_of(plan.simulations.values())))
+        node = SimNode(session, plan.settings, plan.simulations, plan.params_messages)
+        node.run(stop)
     return 0
 
 

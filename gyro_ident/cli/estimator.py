@@ -30,6 +30,7 @@ import logging
 import math
 import os
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -270,7 +271,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``gyro-estimator``; returns the exit status."""
     args = build_parser().parse_args(argv)
     configure_logging(args.verbose)
-    stop = stop_on_signals(log)
+    with stop_on_signals(log) as stop:
+        return _run(args, stop)
+
+
+def _run(args: argparse.Namespace, stop: threading.Event) -> int:
+    """Check the options, open the session and run the node until ``stop``."""
     try:
         settings = build_settings(args)
     except GyroIdentError as err:

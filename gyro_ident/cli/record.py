@@ -17,17 +17,13 @@ times they cover from the first message, and what stopped the recording.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import math
-import signal
 import sys
-import threading
-from collections.abc import Iterator
 from pathlib import Path
-from types import FrameType
 
 from gyro_ident.errors import UsageError
 from gyro_ident.nodes.recorder import RecordSummary
+from gyro_ident.nodes.runtime import stop_on_signals
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
 from gyro_ident.offline.recording import COMPRESSIONS, format_counts
 from gyro_ident.protocol.keys import validate_gyro_id
@@ -77,22 +73,6 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
                         "(default rec-<pid>)")
     add_zenoh_args(p)
     p.set_defaults(func=run)
-
-
-@contextlib.contextmanager
-def stop_on_signals() -> Iterator[threading.Event]:
-    """An event set by SIGINT/SIGTERM while the block runs (previous handlers restored)."""
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield stop
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
 
 
 def validate(args: argparse.Namespace) -> None:

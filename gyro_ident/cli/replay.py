@@ -6,8 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from gyro_ident.cli.record import stop_on_signals
 from gyro_ident.errors import UsageError
+from gyro_ident.nodes.runtime import stop_on_signals
 from gyro_ident.nodes.session import add_zenoh_args, open_session
 from gyro_ident.offline.recording import format_counts
 

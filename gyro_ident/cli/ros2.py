@@ -106,13 +106,19 @@ def validate(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Bridge until SIGINT/SIGTERM (or ``--duration``); counts on stderr at the end."""
-    from gyro_ident.nodes.ros2_bridge import run_bridge
     from gyro_ident.nodes.runtime import stop_on_signals
+
+    domain = validate(args)
+    with stop_on_signals(logging.getLogger("gyro_ident.ros2")) as stop:
+        return _bridge(args, domain, stop)
+
+
+def _bridge(args: argparse.Namespace, domain: int, stop: threading.Event) -> int:
+    """Open the session and bridge until ``stop`` (or ``--duration``)."""
+    from gyro_ident.nodes.ros2_bridge import run_bridge
     from gyro_ident.protocol.rmw_zenoh import DISTRO
     from gyro_ident.protocol.ros2_bridge import BridgeConfig
 
-    domain = validate(args)
-    stop = stop_on_signals(logging.getLogger("gyro_ident.ros2"))
     timer = None
     if args.duration is not None:
         timer = threading.Timer(args.duration, stop.set)

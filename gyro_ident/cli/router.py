@@ -19,15 +19,13 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import sys
-import threading
 from pathlib import Path
-from types import FrameType
 
 import zenoh
 
 from gyro_ident.errors import UsageError
+from gyro_ident.nodes.runtime import stop_on_signals
 from gyro_ident.nodes.session import add_zenoh_args, config_from_args, open_session
 
 log = logging.getLogger(__name__)
@@ -104,13 +102,7 @@ def run(args: argparse.Namespace) -> int:
     if args.print_config:
         print(json.dumps(json.loads(str(config_from_args(args))), indent=2))
         return 0
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with stop_on_signals() as stop:
         configured = json.loads(config_from_args(args).get_json("listen/endpoints"))
         if isinstance(configured, dict):  # per-mode form {router: [...], peer: [...]}
             configured = configured.get("router", [])
@@ -125,8 +117,5 @@ def run(args: argparse.Namespace) -> int:
             log.info("router %s stopping", zid)
         finally:
             session.close()
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     print("gyro-ident router: stopped", file=sys.stderr, flush=True)
     return 0

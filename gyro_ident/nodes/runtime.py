@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import signal
 import sys
 import threading
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from types import FrameType
 
 from gyro_ident.kernel_cache import compile_notice
@@ -21,17 +22,26 @@ def configure_logging(verbose: int) -> None:
     logging.basicConfig(level=logging.WARNING - 10 * min(verbose, 2), format=LOG_FORMAT)
 
 
-def stop_on_signals(log: logging.Logger, what: str = "stopping") -> threading.Event:
-    """An event that SIGINT and SIGTERM set (the node loops poll it and stop cleanly)."""
+@contextlib.contextmanager
+def stop_on_signals(log: logging.Logger | None = None,
+                    what: str = "stopping") -> Iterator[threading.Event]:
+    """An event that SIGINT and SIGTERM set while the block runs; the previous handlers
+    are restored after it. The node loops poll the event and stop cleanly. Every command
+    that runs until a signal uses this one helper (``gyro-ident demo`` alone turns the
+    signals into ``KeyboardInterrupt``, to leave a blocking wait)."""
     stop = threading.Event()
 
     def _on_signal(signum: int, _frame: FrameType | None) -> None:
-        log.info("signal %d: %s", signum, what)
+        if log is not None:
+            log.info("signal %d: %s", signum, what)
         stop.set()
 
-    signal.signal(signal.SIGINT, _on_signal)
-    signal.signal(signal.SIGTERM, _on_signal)
-    return stop
+    previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def announce_compiling(prog: str, kernels: Iterable[object]) -> bool:
