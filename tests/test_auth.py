@@ -234,7 +234,10 @@ def test_forgeries_are_refused_before_they_touch_the_stream(signed_nodes) -> Non
                 gyro_id="g1", seq=seq, t0=c.t0 + (seq - c.seq) * c.count * c.dt, dt=c.dt,
                 time_unit=c.time_unit, drive=c.drive, sense=2 * np.asarray(c.sense),
                 p=c.p, omega1_rad_s=c.omega1_rad_s, stream_epoch=c.stream_epoch, key=key)
-            session.put("gyro/g1/signals", payload)
+            # BLOCK: the attacker makes sure every forgery arrives (a DROP put may be lost
+            # on a loaded machine, and a forgery that never arrived is nothing to count)
+            session.put("gyro/g1/signals", payload,
+                        congestion_control=zenoh.CongestionControl.BLOCK)
 
     subs = [session.declare_subscriber("gyro/g1/rate", on_rate),
             session.declare_subscriber("gyro/estimator/est-auth/status", on_node)]
