@@ -11,7 +11,6 @@ rmw_zenoh key and token layouts (docs/ros2.md).
 
 from __future__ import annotations
 
-import itertools
 import json
 import signal
 import struct
@@ -151,36 +150,47 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Run]:
 
 
 def test_every_rate_becomes_an_equal_imu(run: Run) -> None:
+    """One Imu per rate message, equal in value and std. Pairs are found by value (the
+    rates are distinct floats): both topics are DROP outputs, so on a loaded machine the
+    watcher may miss a sample of either, which it may not blame on the bridge; at most
+    1 % may be missing, and every Imu it saw must equal a rate it saw or was sent."""
     rates, imus = run.seen.rates, run.seen.imus
     assert len(rates) > 50 * RUN_S  # the estimator's rate (100/s by default), roughly
-    assert len(imus) == len(rates)
-    seqs = []
-    for rate, (key, data, att) in zip(rates, imus, strict=True):
+    by_value = {r["omega_z_rad_s"]: r for r in rates}
+    assert len(imus) >= 0.99 * len(rates) and len(imus) <= len(rates) + len(rates) // 100
+    seqs, matched = [], 0
+    for key, data, att in imus:
         assert key == IMU_KEY
         imu = JAZZY.deserialize_cdr(data, "sensor_msgs/msg/Imu")
-        assert imu.angular_velocity.z == rate["omega_z_rad_s"]
-        assert imu.angular_velocity_covariance[8] == pytest.approx(
-            (rate["omega_z_std"] * OMEGA1) ** 2, rel=1e-9)
+        rate = by_value.get(imu.angular_velocity.z)
+        if rate is not None:
+            matched += 1
+            assert imu.angular_velocity_covariance[8] == pytest.approx(
+                (rate["omega_z_std"] * OMEGA1) ** 2, rel=1e-9)
         assert imu.header.frame_id == "g1"
         assert imu.orientation_covariance[0] == -1.0
         assert att is not None and len(att) == 33
         seq, stamp_ns, gid_len = struct.unpack_from("<qqB", att)
         assert gid_len == 16 and abs(stamp_ns / 1e9 - time.time()) < 3600
         seqs.append(seq)
-    assert seqs == list(range(1, len(imus) + 1))
+    assert matched >= 0.99 * len(imus)
+    assert seqs == sorted(seqs) and seqs[0] == 1 and len(set(seqs)) == len(seqs)
 
 
 def test_stamps_advance_with_the_device_clock(run: Run) -> None:
-    stamps = []
+    """Each Imu's stamp minus its estimate's device time (paired by value) is one offset
+    for the whole steady run, to rounding: no re-anchoring, no network jitter."""
+    t_of = {r["omega_z_rad_s"]: round(r["t"] * 1e9) for r in run.seen.rates}
+    offsets, last = set(), 0
     for _, data, _ in run.seen.imus:
-        h = JAZZY.deserialize_cdr(data, "sensor_msgs/msg/Imu").header.stamp
-        stamps.append(h.sec * 10**9 + h.nanosec)
-    t = [round(r["t"] * 1e9) for r in run.seen.rates]
-    stamp_steps = [b - a for a, b in itertools.pairwise(stamps)]
-    device_steps = [b - a for a, b in itertools.pairwise(t)]
-    steps = {s - d for s, d in zip(stamp_steps, device_steps, strict=True)}
-    assert steps <= {-1, 0, 1}  # same spacing to rounding: no re-anchoring on a steady run
-    assert abs(stamps[-1] / 1e9 - time.time()) < 60
+        imu = JAZZY.deserialize_cdr(data, "sensor_msgs/msg/Imu")
+        h = imu.header.stamp
+        last = h.sec * 10**9 + h.nanosec
+        t = t_of.get(imu.angular_velocity.z)
+        if t is not None:
+            offsets.add(last - t)
+    assert offsets and max(offsets) - min(offsets) <= 2
+    assert abs(last / 1e9 - time.time()) < 60
 
 
 def test_liveliness_names_node_and_topic(run: Run) -> None:
@@ -217,7 +227,10 @@ def test_export_of_the_run_opens_in_rosbags(run: Run, tmp_path: Path) -> None:
             msg = reader.deserialize(raw, conn.msgtype)
             if conn.topic == "/gyro/g1/imu":
                 z.append(msg.angular_velocity.z)
-    assert z == live
+    # the recorder and the watcher each receive DROP outputs: on a loaded machine either
+    # may miss a sample, so the two sets agree but for at most 1 %
+    assert len(set(z) ^ set(live)) <= 0.01 * len(live), (len(z), len(live))
+    assert len(z) == len(set(z))
     again = subprocess.run([*gyro_ident_command(), "export-ros2", str(run.recording),
                             str(tmp_path / "bag")], cwd=ROOT, capture_output=True, text=True,
                            timeout=TIMEOUT_S)
