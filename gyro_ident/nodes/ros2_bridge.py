@@ -48,7 +48,7 @@ class _Outputs:
     def declare(self, topic: Topic) -> None:
         if topic.key in self.publishers:
             return
-        reliability = (zenoh.Reliability.BEST_EFFORT if topic.best_effort
+        reliability = (zenoh.Reliability.BEST_EFFORT if topic.qos.best_effort
                        else zenoh.Reliability.RELIABLE)
         self.publishers[topic.key] = self.session.declare_publisher(
             topic.key, congestion_control=zenoh.CongestionControl.DROP,

@@ -30,9 +30,9 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from gyro_ident.errors import UsageError
 from gyro_ident.offline.recording import iter_recorded_samples, scan_recording
 from gyro_ident.protocol.keys import gyro_id_from_key, rate_key, status_key
-from gyro_ident.protocol.rmw_zenoh import DIAGNOSTICS_QOS, SENSOR_DATA_QOS, Qos
+from gyro_ident.protocol.rmw_zenoh import Qos
 from gyro_ident.protocol.ros2_bridge import BridgeConfig, BridgeCore, Publication
-from gyro_ident.protocol.ros2_messages import DIAGNOSTIC_ARRAY, IMU, typestore
+from gyro_ident.protocol.ros2_messages import typestore
 
 __all__ = ["ExportSummary", "bag_qos", "export_ros2"]
 
@@ -86,11 +86,9 @@ def export_ros2(recording: Path, out: Path, *, namespace: str = "/gyro",
         def write(pub: Publication, ns: int) -> None:
             conn = connections.get(pub.topic.name)
             if conn is None:
-                ros_type, qos = ((IMU, SENSOR_DATA_QOS) if pub.topic.best_effort
-                                 else (DIAGNOSTIC_ARRAY, DIAGNOSTICS_QOS))
                 conn = connections[pub.topic.name] = writer.add_connection(
-                    pub.topic.name, ros_type, typestore=typestore(),
-                    offered_qos_profiles=[bag_qos(qos)])
+                    pub.topic.name, pub.topic.ros_type, typestore=typestore(),
+                    offered_qos_profiles=[bag_qos(pub.topic.qos)])
             writer.write(conn, ns, pub.payload)
             written[pub.topic.name] += 1
 

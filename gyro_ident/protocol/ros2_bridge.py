@@ -42,6 +42,7 @@ from gyro_ident.protocol.rates import decode_rate_attachment
 from gyro_ident.protocol.rmw_zenoh import (
     DIAGNOSTICS_QOS,
     SENSOR_DATA_QOS,
+    Qos,
     encode_attachment,
     node_token,
     publisher_gid,
@@ -99,13 +100,14 @@ class BridgeConfig:
 
 @dataclass(frozen=True)
 class Topic:
-    """One rmw_zenoh publisher: data key, liveliness token and GID."""
+    """One rmw_zenoh publisher: its ROS type and QoS, data key, liveliness token, GID."""
 
     name: str
+    ros_type: str
+    qos: Qos
     key: str
     token: str
     gid: bytes
-    best_effort: bool
 
 
 @dataclass
@@ -147,7 +149,7 @@ class BridgeCore:
 
     def __post_init__(self) -> None:
         self.diagnostics_topic = self._topic(DIAGNOSTICS_TOPIC, DIAGNOSTIC_ARRAY,
-                                             DIAGNOSTICS_QOS.reliability == 2)
+                                             DIAGNOSTICS_QOS)
 
     @property
     def node_token(self) -> str:
@@ -155,15 +157,14 @@ class BridgeCore:
         c = self.config
         return node_token(c.domain_id, c.zid, 0, c.namespace, c.node)
 
-    def _topic(self, name: str, ros_type: str, best_effort: bool) -> Topic:
+    def _topic(self, name: str, ros_type: str, qos: Qos) -> Topic:
         c = self.config
         self._entity_ids += 1
-        qos = SENSOR_DATA_QOS if best_effort else DIAGNOSTICS_QOS
         thash = type_hash(ros_type)
         token = publisher_token(c.domain_id, c.zid, 0, self._entity_ids, c.namespace, c.node,
                                 name, ros_type, thash, qos)
-        return Topic(name, topic_key(c.domain_id, name, ros_type, thash), token,
-                     publisher_gid(token), best_effort)
+        return Topic(name, ros_type, qos, topic_key(c.domain_id, name, ros_type, thash), token,
+                     publisher_gid(token))
 
     def _link(self, gyro_id: str) -> tuple[GyroLink | None, bool]:
         link = self.links.get(gyro_id)
@@ -178,7 +179,7 @@ class BridgeCore:
             self.counts["gyro_limit"] += 1
             return None, False
         link = GyroLink(gyro_id, self._topic(imu_topic(self.config.namespace, gyro_id), IMU,
-                                             True))
+                                             SENSOR_DATA_QOS))
         self.links[gyro_id] = link
         self._names[name] = gyro_id
         return link, True
