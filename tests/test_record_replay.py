@@ -482,6 +482,23 @@ def test_replay_max_is_identical_to_the_live_stream(
     assert same_prio == [s for s in live_order if s.priority == 5]  # file order kept
 
 
+def start_replay(path: Path, port: int, *extra: str) -> subprocess.Popen[str]:
+    """A replay subprocess into the loopback ``port`` (stderr piped)."""
+    return subprocess.Popen(cli("replay", str(path), *extra, "--connect", LOOP.format(port)),
+                            cwd=ROOT, stderr=subprocess.PIPE, text=True)
+
+
+def sigterm(proc: subprocess.Popen[str]) -> str:
+    """SIGTERM ``proc``; its stderr once it exited (within the minute), exit code 0."""
+    proc.send_signal(signal.SIGTERM)
+    try:
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    return err
+
+
 def test_replay_serves_recorded_params_and_stops_on_sigterm(
         recorded: tuple[Path, list[Sent], str]) -> None:
     path, _, _ = recorded
@@ -489,24 +506,87 @@ def test_replay_serves_recorded_params_and_stops_on_sigterm(
     first = threading.Event()
     with session_for("--listen", LOOP.format(port)) as session:
         sub = session.declare_subscriber("gyro/g8/**", lambda _s: first.set())
-        proc = subprocess.Popen(cli("replay", str(path), "--max", "--linger", "3600",
-                                    "--remap", "gyro/g1=gyro/g8", "--connect",
-                                    LOOP.format(port)),
-                                cwd=ROOT, stderr=subprocess.PIPE, text=True)
+        proc = start_replay(path, port, "--max", "--linger", "3600",
+                            "--remap", "gyro/g1=gyro/g8")
         try:
             assert first.wait(30), "replay never published"
             replies = [r.ok for r in session.get("gyro/g8/params", timeout=30)
                        if r.ok is not None]
             assert [(str(r.key_expr), r.payload.to_bytes()) for r in replies] == [
                 ("gyro/g8/params", b'{"gyro_id": "g1", "note": "params of g1"}')]
-            proc.send_signal(signal.SIGTERM)
+        finally:
             # the linger is an hour: an exit within the minute means SIGTERM cut it short
-            _, err = proc.communicate(timeout=60)
+            err = sigterm(proc)
+        sub.undeclare()
+    # "done" when SIGTERM came during the linger, "interrupted" if the file was still going
+    assert re.search(r"^replay (?:done|interrupted): ", err, re.M), err
+
+
+def _stalled_subscriber_receives(tmp_path: Path, linger: str) -> tuple[int, int, str]:
+    """(samples sent, received, replay's stderr): a --max replay into a subscriber whose
+    callback holds Zenoh's receive path for 8 s on the first sample (a stalled node)."""
+    path = tmp_path / "burst.mcap"
+    n = len(synthetic(path, ["gyro/g6/signals"], 3000, 0.001))
+    port = free_port()
+    count = [0]
+    lock = threading.Lock()
+    held = threading.Event()
+
+    def on_sample(_s: zenoh.Sample) -> None:
+        if not held.is_set():
+            held.set()
+            threading.Event().wait(8.0)  # the stall: the receive thread is held
+        with lock:
+            count[0] += 1
+
+    with session_for("--listen", LOOP.format(port)) as session:
+        sub = session.declare_subscriber("gyro/g6/signals", on_sample)
+        proc = start_replay(path, port, "--max", "--linger", linger)
+        try:
+            wait_for(lambda: count[0] >= n, 60.0, 0.01)
+        finally:
+            err = sigterm(proc)
+        sub.undeclare()
+    return n, count[0], err
+
+
+def test_replay_lingers_until_a_stalled_subscriber_has_every_sample(tmp_path: Path) -> None:
+    """While it lingers the replay's session stays open, so samples queued for a slow
+    subscriber still arrive (a replay that closes at once leaves them in its queues)."""
+    n, got, err = _stalled_subscriber_receives(tmp_path, "600")
+    assert got == n
+    assert "replay done:" in err
+
+
+def test_replay_warns_when_its_subscribers_go_away(tmp_path: Path) -> None:
+    """A subscriber gone while the replay runs (exited, or its link closed under a stall)
+    may have missed samples: the replay says so for that key, and only for it."""
+    path = tmp_path / "two.mcap"
+    synthetic(path, ["gyro/g6/signals", "gyro/g6/truth"], 50, 0.001)
+    port = free_port()
+    first = threading.Event()
+    with session_for("--listen", LOOP.format(port)) as session:
+        stays = session.declare_subscriber("gyro/g6/truth", lambda _s: None)
+        with session_for("--connect", LOOP.format(port)) as other:
+            goes = other.declare_subscriber("gyro/g6/signals", lambda _s: first.set())
+            # lingering 10 s, well past the news of the subscriber leaving
+            proc = start_replay(path, port, "--max", "--linger", "10")
+            try:
+                assert first.wait(60), "replay never published"
+                goes.undeclare()
+            except BaseException:
+                proc.kill()
+                raise
+        try:
+            _, err = proc.communicate(timeout=120)
         finally:
             proc.kill()
-        sub.undeclare()
+        stays.undeclare()
     assert proc.returncode == 0, err
-    assert "replay interrupted:" in err
+    warnings = [line for line in err.splitlines() if "warning" in line]
+    assert warnings == ["gyro-ident replay: warning: every subscriber of gyro/g6/signals "
+                        "went away during the replay (exited, or its link closed): it may "
+                        "have missed samples"], err
 
 
 def synthetic(path: Path, keys: list[str], n: int, dt_s: float,

@@ -52,6 +52,13 @@ DEFAULT = "set5_step_noisy_default"  # the noisy step through the estimator's de
 QUASI = ("--method", "corrected", "--window-periods", "50", "--every", "1")
 GYRO = "g1"
 TIMEOUT_S = 60.0  # bound on every wait (a loaded 2-core machine is slow to start processes)
+#: Each replay keeps its session open until the fixture has seen every estimate (it is then
+#: stopped): a --max replay into an estimator that the loaded machine stalls leaves samples
+#: queued in the replay's session, and closing it at once would lose them.
+LINGER_S = 10 * TIMEOUT_S
+#: Far beyond the fixture's waits, so that one slow pipeline cannot evict the others' gyro
+#: before their final status.
+GYRO_TTL_S = 10 * TIMEOUT_S
 
 
 def expected(name: str) -> dict[str, Any]:
@@ -188,7 +195,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Run]]:
                       ["--params", str(tmp / f"{r.recording}.params.json")])
             r.est = subprocess.Popen(
                 [str(BIN / "gyro-estimator"), "--listen", r.endpoint, "--fold-check", "index",
-                 *params, *r.options, "--status-period", "0.5",
+                 *params, *r.options, "--status-period", "0.5", "--gyro-ttl", str(GYRO_TTL_S),
                  "--node-name", f"est-{r.name.replace('_', '-')}"],
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for r in runs.values():
@@ -211,9 +218,9 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Run]]:
                 [sys.executable, "-m", "gyro_ident.cli.main", "replay",
                  str(DATA / f"{r.recording}.mcap"), "--max", "--connect", r.endpoint,
                  "--wait", str(TIMEOUT_S),
-                 # the fetching estimator asks for the params when the first chunk comes:
-                 # the replay keeps answering for a while after its (fast) last sample
-                 "--linger", "5" if r.fetch else "0"],
+                 # delivering what is still queued, and answering the fetching estimator's
+                 # params query (asked when the first chunk comes), until stopped below
+                 "--linger", str(LINGER_S)],
                 cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for r in runs.values():
             n_est = r.n_est or expected(r.recording)["checks"]["estimates_published"]["value"]
@@ -230,12 +237,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Run]]:
                     f"status faults {st and st.faults}, last fault {st and st.last_fault}, "
                     f"chunks_ok {st and st.chunks_ok}, last_seq {st and st.last_seq}")
         for r in runs.values():
-            assert r.replay is not None
-            try:  # the replay ends by itself once every sample is out
-                _, r.replay_err = r.replay.communicate(timeout=TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                r.errors.append("replay did not finish")
-            r.replay_rc = r.replay.poll()
+            r.replay_rc, r.replay_err = _stop(r.replay)  # lingering: every sample is out
             r.est_rc, r.est_err = _stop(r.est)
         for r in runs.values():  # the final ("stopped") status
 

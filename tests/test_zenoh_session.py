@@ -90,6 +90,25 @@ def test_config_file_is_applied_then_overridden(tmp_path: Path) -> None:
     assert get(conf, "scouting/multicast/enabled") is False
 
 
+WAIT = "transport/link/tx/queue/congestion_control/block/wait_before_close"
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_block_senders_wait_30_s_before_closing_a_link_as_in_every_deploy_config(
+        tmp_path: Path) -> None:
+    """A stalled receiver must not make a BLOCK sender close its link within Zenoh's 5 s
+    (a replay would lose what it had queued); a config file's own value is kept."""
+    assert get(zenoh.Config(), WAIT) == 5_000_000  # Zenoh's default, which is raised
+    assert get(config_from_args(parse()), WAIT) == 30_000_000
+    deployed = {get(zenoh.Config.from_file(str(f)), WAIT)
+                for f in sorted((ROOT / "deploy").glob("*.json5"))}
+    assert deployed == {30_000_000}
+    f = tmp_path / "z.json5"
+    f.write_text("{ transport: { link: { tx: { queue: { congestion_control: "
+                 "{ block: { wait_before_close: 7000000 } } } } } } }")
+    assert get(config_from_args(parse("--zenoh-config", str(f))), WAIT) == 7_000_000
+
+
 def test_peer_or_router_with_a_config_without_listen_stays_on_loopback(
         tmp_path: Path) -> None:
     f = tmp_path / "client.json5"  # a client config used with --mode peer (issue 13)

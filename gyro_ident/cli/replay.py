@@ -37,8 +37,9 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     p.add_argument("--no-params", action="store_true",
                    help="do not serve the recorded gyro/<id>/params on their queryables")
     p.add_argument("--linger", type=float, default=1.0, metavar="S",
-                   help="keep serving the recorded params S seconds after the last sample "
-                   "(default: 1)")
+                   help="keep the session open S seconds after the last sample, so that "
+                   "samples still queued for a slow subscriber arrive and the recorded "
+                   "params are still served; Ctrl-C ends it early (default: 1)")
     add_zenoh_args(p)
     p.set_defaults(func=run)
 
@@ -66,4 +67,8 @@ def run(args: argparse.Namespace) -> int:
                         f" samples in {summary.elapsed_s:.2f} s (recorded span "
                         f"{summary.recorded_span_s:.2f} s), {summary.skipped} filtered out "
                         "(messages per key):"), file=sys.stderr)
+    for key in sorted(summary.lost_subscribers):
+        print(f"gyro-ident replay: warning: every subscriber of {key} went away during the "
+              "replay (exited, or its link closed): it may have missed samples",
+              file=sys.stderr)
     return 0

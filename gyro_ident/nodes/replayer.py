@@ -6,17 +6,21 @@ with congestion control BLOCK, in file (= receive) order, at the recorded pace
 (``log_time`` differences divided by ``speed``) or as fast as possible. The JSON
 duplicate channels are not republished. Parameter sets stored as ``params <key>``
 metadata are served again on their (remapped) queryable keys while the replay runs, so
-a node that asks ``gyro/<id>/params`` gets the recorded answer.
+a node that asks ``gyro/<id>/params`` gets the recorded answer. After the last sample the
+session stays open for ``linger_s`` (queued samples still flow), and a key whose
+subscribers all went away meanwhile is reported (they may have missed samples).
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -79,14 +83,29 @@ class ReplaySummary:
     elapsed_s: float
     recorded_span_s: float
     interrupted: bool
+    #: Keys whose subscribers all went away after matching, before the replay ended (a
+    #: receiver that exited, or a link closed under it: it may have missed samples).
+    lost_subscribers: frozenset[str] = frozenset()
 
 
 class _Publishers:
-    """One reliable, BLOCK publisher per (key, priority, express)."""
+    """One reliable, BLOCK publisher per (key, priority, express), each watched for its
+    subscribers going away (:attr:`lost`)."""
 
     def __init__(self, session: zenoh.Session) -> None:
         self._session = session
         self._pubs: dict[tuple[str, int, bool], zenoh.Publisher] = {}
+        self._listeners: list[Any] = []
+        self._lock = threading.Lock()
+        self._matched: set[str] = set()
+        self.lost: set[str] = set()
+
+    def _on_matching(self, key: str, status: Any) -> None:
+        with self._lock:
+            if bool(getattr(status, "matching", status)):
+                self._matched.add(key)
+            elif key in self._matched:
+                self.lost.add(key)
 
     def get(self, key: str, priority: int, express: bool) -> zenoh.Publisher:
         pub = self._pubs.get((key, priority, express))
@@ -96,14 +115,21 @@ class _Publishers:
                 priority=PRIORITIES.get(priority, zenoh.Priority.DATA), express=express,
                 reliability=zenoh.Reliability.RELIABLE)
             self._pubs[(key, priority, express)] = pub
+            self._listeners.append(pub.declare_matching_listener(
+                functools.partial(self._on_matching, key)))
         return pub
 
     def all_matched(self) -> bool:
-        # the stub says bool, zenoh 1.10 returns MatchingStatus(matching=...)
-        return all(bool(getattr(pub.matching_status, "matching", pub.matching_status))
-                   for pub in self._pubs.values())
+        matched = {key for (key, _, _), pub in self._pubs.items()
+                   # the stub says bool, zenoh 1.10 returns MatchingStatus(matching=...)
+                   if bool(getattr(pub.matching_status, "matching", pub.matching_status))}
+        with self._lock:
+            self._matched |= matched
+        return len(matched) == len({key for key, _, _ in self._pubs})
 
     def undeclare(self) -> None:
+        for listener in self._listeners:
+            listener.undeclare()
         for pub in self._pubs.values():
             pub.undeclare()
 
@@ -156,8 +182,11 @@ def replay(session: zenoh.Session, path: Path, *, speed: float | None = 1.0,
     scan : RecordingScan, optional
         The result of :func:`scan_recording` if the caller already has it.
     linger_s : float
-        Keep serving the recorded parameters this long after the last sample (a node
-        that asks for them on its first chunk still gets an answer after a fast replay).
+        Keep the session open this long after the last sample (``stop`` ends it early).
+        Samples still queued for a slow subscriber keep flowing: Zenoh's close drains its
+        queues only briefly, so a fast replay into a stalled node would otherwise lose its
+        tail. The recorded parameters keep being served (a node that asks for them on its
+        first chunk still gets an answer after a fast replay).
 
     Raises
     ------
@@ -209,13 +238,15 @@ def replay(session: zenoh.Session, path: Path, *, speed: float | None = 1.0,
         _publish(pubs, key, rec.sample)
         published[key] += 1
     elapsed = time.perf_counter() - t_wall0
-    pubs.undeclare()
-    if queryables and linger_s > 0:
+    interrupted = stop.is_set()  # a stop while lingering does not cut the replay short
+    if linger_s > 0:
         stop.wait(linger_s)
+    pubs.undeclare()
     for q in queryables:
         q.undeclare()
     span = (last_log - t_log0) * 1e-9 if t_log0 is not None else 0.0
-    return ReplaySummary(scan, published, skipped, elapsed, span, stop.is_set())
+    return ReplaySummary(scan, published, skipped, elapsed, span, interrupted,
+                         frozenset(pubs.lost))
 
 
 def _serve(session: zenoh.Session, key: str, data: dict[str, str]) -> zenoh.Queryable[None]:

@@ -29,6 +29,13 @@ keep retrying the rendezvous endpoint, so whichever node starts next and takes t
 free port joins them again. A ``router`` listens on the rendezvous endpoint, a
 ``client`` connects to it.
 
+A sender whose reliable BLOCK messages cannot be queued closes the link after
+``transport/link/tx/queue/congestion_control/block/wait_before_close``; Zenoh's 5 s is
+raised to :data:`BLOCK_WAIT_BEFORE_CLOSE_US` (30 s, the value of every deploy config)
+unless the ``--zenoh-config`` file sets another value. A replay or an as-fast-as-possible
+simulator then waits for an estimator stalled a few seconds (a loaded machine, a paused
+process) instead of closing its link and losing what it had queued.
+
 Multicast scouting is disabled unless ``--multicast-scouting`` is given (or a
 ``--zenoh-config`` file sets ``scouting/multicast/enabled`` itself), and every default
 endpoint is on 127.0.0.1: nothing leaves the machine unless asked to. In particular a
@@ -51,6 +58,7 @@ import zenoh
 from gyro_ident.errors import GyroIdentError, UsageError
 
 __all__ = [
+    "BLOCK_WAIT_BEFORE_CLOSE_US",
     "DEFAULT_RENDEZVOUS",
     "EPHEMERAL_LOOPBACK",
     "ZenohSessionError",
@@ -68,6 +76,11 @@ DEFAULT_RENDEZVOUS = "tcp/127.0.0.1:7447"
 RENDEZVOUS_ENV = "GYRO_IDENT_RENDEZVOUS"
 #: Listener used by a peer that could not take the rendezvous port.
 EPHEMERAL_LOOPBACK = "tcp/127.0.0.1:0"
+
+#: How long a reliable BLOCK message may wait for room before Zenoh closes the link.
+BLOCK_WAIT_BEFORE_CLOSE_US = 30_000_000
+_WAIT_BEFORE_CLOSE = "transport/link/tx/queue/congestion_control/block/wait_before_close"
+_ZENOH_WAIT_BEFORE_CLOSE_US = 5_000_000  # Zenoh's own default
 
 _ENDPOINT_RE = re.compile(r"^[a-z][a-z0-9+-]*/\S+$")
 _MODES = ("peer", "client", "router")
@@ -212,6 +225,8 @@ def config_from_args(
         conf.get_json("scouting/multicast/enabled")
     ) is None:
         conf.insert_json5("scouting/multicast/enabled", "false")
+    if json.loads(conf.get_json(_WAIT_BEFORE_CLOSE)) == _ZENOH_WAIT_BEFORE_CLOSE_US:
+        conf.insert_json5(_WAIT_BEFORE_CLOSE, str(BLOCK_WAIT_BEFORE_CLOSE_US))
     return conf
 
 
