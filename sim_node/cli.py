@@ -127,6 +127,10 @@ def build_parser() -> argparse.ArgumentParser:
                       help="threads stepping several gyros in parallel (default 1)")
     node.add_argument("--status-period", type=float, default=1.0, metavar="S",
                       help="seconds between status messages (default 1)")
+    node.add_argument("--linger", type=float, default=1.0, metavar="S",
+                      help="after the last chunk of a finished run, keep the session open "
+                           "S seconds so that chunks still queued for a slow consumer "
+                           "arrive; Ctrl-C ends it early (default 1)")
     node.add_argument("--keys", type=Path, default=None, metavar="DIR",
                       help="sign every gyro's chunks with its key DIR/<id>.key (wire v3; "
                            "gyro-ident keygen writes them); every gyro needs one")
@@ -351,6 +355,8 @@ def build_plan(args: argparse.Namespace) -> Plan:
         raise UsageError(f"--chunk: must be 1..{MAX_CHUNK_SAMPLES}, got {args.chunk}")
     if not args.status_period > 0 or not args.wait_subscriber >= 0:
         raise UsageError("--status-period must be > 0 and --wait-subscriber >= 0")
+    if not 0 <= args.linger < math.inf:
+        raise UsageError(f"--linger must be a finite number >= 0, got {args.linger}")
     if not 1 <= args.threads <= 256:
         raise UsageError(f"--threads: must be 1..256, got {args.threads}")
     fs_hz, spp = (None, args.samples_per_period) if args.fs is None else parse_fs(args.fs)
@@ -417,6 +423,7 @@ def build_plan(args: argparse.Namespace) -> Plan:
         node=node_name, chunk=args.chunk, total_samples=total, realtime=realtime,
         dt_s=dt_s, dtype=args.dtype, p=p, omega1_rad_s=omega1,
         wait_subscriber_s=args.wait_subscriber, status_period_s=args.status_period,
+        linger_s=args.linger,
         threads=args.threads, keys=_keys(args.keys, list(simulations)),
     )
     return Plan(settings=settings, simulations=simulations, params_messages=messages)

@@ -25,7 +25,9 @@ is deliberately thin: everything numerical lives in
 :class:`sim_node.simulation.GyroSimulation`; everything here is transport and pacing.
 A stop request (SIGINT/SIGTERM sets ``stop``) is honoured between chunks, so the chunk in
 progress is always published completely before the token is undeclared and the session
-closed.
+closed. A run that finishes keeps its session (and tokens) open ``linger_s`` more, so
+that chunks still queued for a slow consumer arrive: Zenoh's close drains its queues only
+briefly. A stop request ends the linger.
 """
 
 from __future__ import annotations
@@ -146,6 +148,8 @@ class NodeSettings:
         Wait up to this long for a subscriber of every signals key before publishing.
     status_period_s
         Wall-clock period of status messages.
+    linger_s
+        After the last chunk of a finished run, keep the session open this long.
     threads
         Worker threads stepping the gyros of one chunk in parallel (the compiled
         kernels release the GIL); publication stays in gyro order.
@@ -164,6 +168,7 @@ class NodeSettings:
     omega1_rad_s: float | None
     wait_subscriber_s: float = 0.0
     status_period_s: float = 1.0
+    linger_s: float = 1.0
     threads: int = 1
     keys: Mapping[str, bytes] = field(default_factory=dict)
 
@@ -344,13 +349,12 @@ class SimNode:
             state = "stopped" if stop.is_set() else "finished"
             self._put_status(state)
             log.info("%s after %d chunks", state, self.chunks_published)
+            if state == "finished":
+                stop.wait(st.linger_s)  # what is still queued for a slow consumer
             return state
         finally:
             if pool is not None:
                 pool.shutdown()
             self._undeclare()
-            # give the transmission queues a moment, then close (close drops nothing
-            # already handed to a link, but a queued batch may still be in flight)
-            time.sleep(0.05)
             self.session.close()
 

@@ -23,7 +23,7 @@ from sim_node import cli as sim_cli
 from sim_node.cli import parse_duration, parse_fs
 from sim_node.noise import NoiseConfig
 from sim_node.simulation import GyroSimulation, SimConfig
-from tests.router_process import holds, wait_for
+from tests.router_process import holds, session_for, wait_for
 
 GYRO_SIM = str(Path(sys.executable).parent / "gyro-sim")
 
@@ -148,6 +148,45 @@ def test_two_process_stream_equals_in_process_simulation(listener: Listener) -> 
     assert ("gyro/g1/alive", True) in listener.alive
 
 
+def _chunks_through_a_stall(endpoint: str, linger: str) -> tuple[int, int]:
+    """(chunks the as-fast-as-possible simulator published, chunks received) by a
+    subscriber whose callback holds Zenoh's receive path for 8 s on the first chunk."""
+    count, held = [0], threading.Event()
+
+    def on_chunk(_s: zenoh.Sample) -> None:
+        if not held.is_set():
+            held.set()
+            threading.Event().wait(8.0)  # the stall: the receive thread is held
+        count[0] += 1
+
+    with session_for("--listen", endpoint) as session:
+        sub = session.declare_subscriber("gyro/g1/signals", on_chunk)
+        proc = subprocess.Popen([GYRO_SIM, "--connect", endpoint, "--params", "SET5",
+                                 "--duration", "10000tau", "--chunk", "16", "--fs", "20x",
+                                 "--as-fast-as-possible", "--wait-subscriber", "30",
+                                 "--linger", linger],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        total = int(np.ceil(10000.0 / (2 * np.pi / 20) - 1e-9))
+        n_chunks = -(-total // 16)
+        try:
+            wait_for(lambda: count[0] >= n_chunks or proc.poll() is not None, 60.0)
+            wait_for(lambda: count[0] >= n_chunks, 30.0)  # after an exit: what still comes
+        finally:
+            proc.send_signal(signal.SIGTERM)  # ends the linger
+            _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err
+        sub.undeclare()
+    return n_chunks, count[0]
+
+
+def test_a_finished_run_lingers_until_a_stalled_consumer_has_every_chunk(
+        loopback_endpoint: str) -> None:
+    """The session stays open after the last chunk, so chunks queued for a slow consumer
+    still arrive (closing at once leaves them in the simulator's queues)."""
+    published, received = _chunks_through_a_stall(loopback_endpoint, "60")
+    assert received == published
+
+
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["TERM", "INT"])
 def test_signal_mid_stream_is_clean(listener: Listener, signum: int) -> None:
     proc = subprocess.Popen(
@@ -209,6 +248,8 @@ BAD = [
     ("--omega1", "nan"),                     # NaN options never pass
     ("--status-period", "nan"),
     ("--wait-subscriber", "nan"),
+    ("--linger", "nan"),
+    ("--linger", "-1"),
     ("--sense-noise", "nan"),
     ("--node-name", "estimator"),            # a reserved key chunk
 ]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -51,8 +52,9 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.max and not (0 < args.speed < float("inf")):
         raise UsageError(f"--speed must be a positive finite number, got {args.speed}")
-    if args.wait < 0 or args.linger < 0:
-        raise UsageError(f"--wait and --linger must be >= 0, got {args.wait}, {args.linger}")
+    for name, value in (("--wait", args.wait), ("--linger", args.linger)):
+        if not 0 <= value < math.inf:
+            raise UsageError(f"{name} must be a finite number >= 0, got {value}")
     remaps = [parse_remap(spec) for spec in args.remap]
     parse_key_filters(args.key)
     scan = scan_recording(args.input, allow_truncated=args.allow_truncated)  # bad: exit 2
