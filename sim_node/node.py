@@ -12,7 +12,9 @@ key                         what
                             BLOCK as fast as possible (never dropped, the consumers set
                             the pace)
 ``gyro/<id>/truth``         JSON :class:`~gyro_ident.protocol.messages.TruthMessage`, one per chunk
-``gyro/<id>/params``        queryable: JSON :class:`~gyro_ident.protocol.messages.ParamsMessage`
+``gyro/<id>/params``        queryable: JSON :class:`~gyro_ident.protocol.messages.ParamsMessage`,
+                            signed for a query carrying a nonce when the gyro has a key
+                            (:func:`gyro_ident.protocol.auth.sign_params_reply`)
 ``gyro/<id>/alive``         liveliness token, held while the node runs
 ``gyro/sim/<node>/alive``   liveliness token of the node itself
 ``gyro/sim/<node>/status``  JSON :class:`~gyro_ident.protocol.messages.SimStatus`, about every
@@ -45,6 +47,7 @@ from typing import Any, Protocol
 import numpy as np
 import zenoh
 
+from gyro_ident.protocol.auth import NONCE_BYTES, sign_params_reply
 from gyro_ident.protocol.keys import (
     alive_key,
     node_alive_key,
@@ -233,10 +236,15 @@ class SimNode:
     def _params_handler(self, gyro_id: str) -> Any:
         payload = self.params_json[gyro_id]
         key = params_key(gyro_id)
+        secret = self.settings.keys.get(gyro_id)
 
         def reply(query: zenoh.Query) -> None:
+            nonce = b"" if query.payload is None else query.payload.to_bytes()
+            attachment = (sign_params_reply(secret, gyro_id, nonce, payload)
+                          if secret is not None and len(nonce) == NONCE_BYTES else None)
             try:
-                query.reply(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+                query.reply(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON,
+                            attachment=attachment)
             except Exception as err:  # a reply to a vanished querier must not kill us
                 log.warning("params reply for %s failed: %s", gyro_id, err)
 

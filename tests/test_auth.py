@@ -29,8 +29,11 @@ from gyro_ident.protocol.auth import (
     AuthPolicy,
     KeyRing,
     authenticate,
+    judge_params_reply,
     key_id,
     load_keys,
+    params_nonce,
+    sign_params_reply,
     write_key,
 )
 from gyro_ident.protocol.wire import decode_signals, encode_signals
@@ -123,6 +126,44 @@ def test_replay_window(ring: KeyRing) -> None:
     assert authenticate(recorded, decode_signals(recorded), policy, None, t)[0] == "replayed"
     assert authenticate(recorded, decode_signals(recorded), policy, None,
                         t - int(5e9))[0] is None  # 6 s: within the window
+
+
+def test_params_reply_tag_is_hmac_of_label_id_nonce_and_payload(ring: KeyRing) -> None:
+    """The attachment is the documented layout (docs/wire-format.md), computed here with
+    hashlib/hmac directly: key id u64 LE, HMAC-SHA256(label ‖ id ‖ NUL ‖ nonce ‖ payload)."""
+    key, nonce, payload = ring.require("g1"), bytes(range(16)), b'{"gyro_id": "g1"}'
+    want_id = int.from_bytes(hashlib.sha256(b"gyro-ident key id\0" + key).digest()[:8],
+                             "little")
+    want_tag = hmac.new(key, b"gyro-ident params reply\0g1\0" + nonce + payload,
+                        "sha256").digest()
+    att = sign_params_reply(key, "g1", nonce, payload)
+    assert att == struct.pack("<Q", want_id) + want_tag
+    strict = AuthPolicy(ring)
+    assert judge_params_reply(strict, "g1", nonce, payload, att) is None
+
+
+def test_params_replies_that_do_not_verify_are_refused(ring: KeyRing, tmp_path: Path) -> None:
+    key, nonce, payload = ring.require("g1"), params_nonce(), b'{"gyro_id": "g1"}'
+    att = sign_params_reply(key, "g1", nonce, payload)
+    strict, lax = AuthPolicy(ring), AuthPolicy(ring, require=False)
+    write_key(tmp_path / "other", "g1")
+    other = load_keys(tmp_path / "other").require("g1")
+    refused = {
+        "unsigned": (nonce, payload, None),
+        "another nonce (a relayed reply)": (params_nonce(), payload, att),
+        "another payload": (nonce, payload + b" ", att),
+        "another key": (nonce, payload, sign_params_reply(other, "g1", nonce, payload)),
+        "truncated": (nonce, payload, att[:-1]),
+        "a flipped tag bit": (nonce, payload, att[:-1] + bytes([att[-1] ^ 1])),
+    }
+    for what, (n, body, a) in refused.items():
+        assert judge_params_reply(strict, "g1", n, body, a) is not None, what
+    # another gyro's reply signed with g1's key does not verify for g2, which has no key
+    assert judge_params_reply(strict, "g2", nonce, payload, att) is not None
+    # --allow-unsigned: unsigned replies pass, a signed one must still verify
+    assert judge_params_reply(lax, "g1", nonce, payload, None) is None
+    assert judge_params_reply(lax, "g2", nonce, payload, None) is None
+    assert judge_params_reply(lax, "g1", params_nonce(), payload, att) is not None
 
 
 def test_keys_are_0600_and_never_overwritten(tmp_path: Path) -> None:

@@ -4,7 +4,8 @@ loopback): if the rogue leaves, the gyro is estimated with the simulator's param
 if it stays, its answer and the simulator's conflict and the gyro waits
 (``params_conflict``) and publishes nothing. Leaving, no settled estimate 3 s after the
 simulator started uses the rogue's model; staying, none after the conflict was found.
-The estimates of the first answers may (only signed parameters close that window).
+Without keys the estimates of the first answers may. With ``--keys`` (the last test) the
+rogue's answers do not verify: they are ignored, and no estimate uses them.
 
 Reference: SET5's ωz, which the simulator's constant profile holds (|error| ≤ 1e-3 once
 settled); the rogue's c2 × 2 biases the rate by ≈ ×2.
@@ -109,3 +110,62 @@ def test_a_rogue_answer_before_the_simulator_is_not_used(epoch: int | None,
         assert not any(abs(w / truth - 1) > 0.1 for w in late), late[:5]
     finally:
         close_all(session, subs, [sim, est])
+
+
+def test_with_keys_only_the_simulators_signed_answer_counts(tmp_path: Any) -> None:
+    """With ``--keys`` a rogue queryable that answers g1's params query twice, c2 × 2
+    unsigned and a signed reply of the simulator relayed (captured with the rogue's own
+    nonce), neither biases g1 nor blocks it: both answers are counted
+    ``params_unauthenticated``, none makes a ``params_conflict``, and no estimate past the
+    start-up transient is off the truth by the rogue's ≈ × 2."""
+    from gyro_ident.protocol.auth import params_nonce
+    from gyro_ident.protocol.auth import write_key as keygen
+
+    keys = tmp_path / "keys"
+    keygen(keys, "g1")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    conf = zenoh.Config()
+    conf.insert_json5("listen/endpoints", json.dumps([ep]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    session = zenoh.open(conf)
+    sim = subprocess.Popen([*gyro_node_command("gyro-sim"), "--connect", ep,
+                            "--params", "SET5", "--omega1", str(OMEGA1), "--fs", "20x",
+                            "--duration", "60s", "--gyro-id", "g1", "--keys", str(keys)],
+                           cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    captured: list[tuple[bytes, bytes]] = []  # a signed reply of the simulator
+    entities: list[Any] = []
+    est = None
+    try:
+        def capture() -> bool:
+            for r in session.get("gyro/g1/params", payload=params_nonce(), timeout=5):
+                ok = r.ok
+                if ok is not None and ok.attachment is not None:
+                    captured[:] = [(ok.payload.to_bytes(), ok.attachment.to_bytes())]
+            return bool(captured)
+        assert wait_for(capture, 60), "the simulator never answered signed"
+        reply = _rogue_reply(None)
+
+        def answer(q: zenoh.Query) -> None:
+            q.reply("gyro/g1/params", reply)
+            q.reply("gyro/g1/params", captured[0][0], attachment=captured[0][1])
+
+        rates: list[tuple[float, float, bool]] = []
+        status: dict[str, Any] = {}
+        entities += [
+            session.declare_queryable("gyro/g1/params", answer),
+            session.declare_subscriber("gyro/g1/rate", lambda s: rates.append(_row(s))),
+            session.declare_subscriber("gyro/g1/status", lambda s: status.update(
+                json.loads(s.payload.to_bytes())))]
+        est = subprocess.Popen([*gyro_node_command("gyro-estimator"), "--connect", ep,
+                                "--keys", str(keys), "--status-period", "0.5"], cwd=ROOT,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        truth = preset("SET5").omega_z
+        assert wait_for(lambda: len(rates) >= 500, 60), (len(rates), status)
+        assert wait_for(lambda: status.get("faults", {}).get(
+            "params_unauthenticated", 0) >= 2, 60), status
+        assert status["faults"].get("params_conflict", 0) == 0, status
+        assert all(abs(w / truth - 1) < 1e-3 for _, w, _ in rates[-200:])
+        assert not any(abs(w / truth - 1) > 0.1 for _, w, settling in rates
+                       if not settling), rates[:5]
+    finally:
+        close_all(session, entities, [sim, est])

@@ -303,7 +303,7 @@ class EstimatorNode:
         self.vouchers = Vouchers(VOUCHERS_PER_SLOT * settings.max_gyros)
         self.params = ParamsResolver(session, settings.config, settings.params,
                                      settings.params_timeout_s, settings.params_retry_s,
-                                     self._may_ask)
+                                     self._may_ask, settings.auth)
         self.egress = Egress(session)
         self.schedule = StatusSchedule(settings.node, settings.status_period_s)
         cfg_max = int(settings.config.get("max_chunk_samples", MAX_CHUNK_SAMPLES))

@@ -27,10 +27,15 @@ owner epoch (:meth:`ParamsResolver.recheck`, at most once per ``retry_s``). A mo
 answered by a rogue that answered first, before the simulator started, is then replaced
 by the simulator's answer if the rogue left, or refused with it as ``params_conflict``
 if both still answer (:meth:`ParamsResolver.distrust`: the gyro waits for parameters
-rather than being estimated with a contested model). The estimates between the rogue's
-answer and that query are made with its model: only signed parameters would close that
-window. Chunks that arrive before a model is known wait in a bounded backlog, dropped
-and counted as ``no_params`` when the query fails.
+rather than being estimated with a contested model). Without keys, the estimates between
+the rogue's answer and that query are made with its model. With ``--keys``
+(:class:`~gyro_ident.protocol.auth.AuthPolicy`) each query carries a fresh nonce and a
+reply counts only if it verifies under the gyro's key
+(:func:`~gyro_ident.protocol.auth.judge_params_reply`); any other is counted
+``params_unauthenticated`` and takes part neither in the model nor in a conflict, so a
+rogue replier can neither bias a gyro nor block it. Chunks that arrive before a model is
+known wait in a bounded backlog, dropped and counted as ``no_params`` when the query
+fails.
 """
 
 from __future__ import annotations
@@ -52,6 +57,7 @@ from gyro_ident.estimator.pipeline import EstimatorConfig
 from gyro_ident.estimator.quadrature import uniform_std
 from gyro_ident.nodes.stepping import GyroBook, fresh_segment
 from gyro_ident.params import GyroParams, PilotTone
+from gyro_ident.protocol.auth import AuthPolicy, judge_params_reply, params_nonce
 from gyro_ident.protocol.keys import params_key
 from gyro_ident.protocol.messages import ParamsMessage
 from gyro_ident.protocol.params_check import check_physical
@@ -70,6 +76,8 @@ class ParamsEvent:
     error: str | None = None
     done: bool = False
     replier: str | None = None
+    #: Why the reply was refused unread (its signature, under ``--keys``).
+    refused: str | None = None
 
 
 class ParamsResolver:
@@ -91,8 +99,9 @@ class ParamsResolver:
 
     def __init__(self, session: zenoh.Session, config: Mapping[str, Any],
                  fixed: GyroParams | None, timeout_s: float, retry_s: float,
-                 may_ask: Callable[[str], bool]) -> None:
+                 may_ask: Callable[[str], bool], auth: AuthPolicy | None = None) -> None:
         self.session = session
+        self.auth = auth
         self.config_fields = dict(config)
         self.fixed = fixed
         self.timeout_s = timeout_s
@@ -104,6 +113,7 @@ class ParamsResolver:
         self._in_flight: set[str] = set()
         self._retry_at: dict[str, float] = {}
         self._replies: dict[str, list[ParamsEvent]] = {}  # worker thread only
+        self._refused: dict[str, str] = {}  # worker thread only: a refusal per open query
         self._rechecked_at: dict[str, float] = {}  # worker thread only
 
     def config(self, prm: GyroParams, pilot: PilotTone | None = None,
@@ -141,6 +151,7 @@ class ParamsResolver:
             self._configured.discard(gyro_id)
             self._retry_at.pop(gyro_id, None)
         self._replies.pop(gyro_id, None)
+        self._refused.pop(gyro_id, None)
         self._rechecked_at.pop(gyro_id, None)
 
     def recheck(self, gyro_id: str) -> None:
@@ -172,6 +183,8 @@ class ParamsResolver:
             if now < self._retry_at.get(gid, 0.0):
                 return
             self._in_flight.add(gid)
+        auth = self.auth
+        nonce = b"" if auth is None else params_nonce()
 
         def on_reply(reply: zenoh.Reply) -> None:
             replier = None if reply.replier_id is None else str(reply.replier_id)
@@ -182,8 +195,15 @@ class ParamsResolver:
                 self.events.put(ParamsEvent(gid, error=f"error reply: {text}",
                                             replier=replier))
                 return
+            payload = ok.payload.to_bytes()
+            if auth is not None:  # verified before it is parsed
+                att = None if ok.attachment is None else ok.attachment.to_bytes()
+                why = judge_params_reply(auth, gid, nonce, payload, att)
+                if why is not None:
+                    self.events.put(ParamsEvent(gid, refused=why, replier=replier))
+                    return
             try:
-                msg = ParamsMessage.model_validate_json(ok.payload.to_bytes())
+                msg = ParamsMessage.model_validate_json(payload)
             except (ValidationError, ValueError) as e:
                 self.events.put(ParamsEvent(gid, error=f"bad reply: {e}", replier=replier))
                 return
@@ -198,7 +218,7 @@ class ParamsResolver:
             # every queryable must answer (the default target asks only the best match,
             # and consolidation would merge same-key replies): a second source shows up
             self.session.get(params_key(gid), zenoh.handlers.Callback(on_reply, on_done),
-                             target=zenoh.QueryTarget.ALL,
+                             payload=nonce or None, target=zenoh.QueryTarget.ALL,
                              consolidation=zenoh.ConsolidationMode.NONE,
                              timeout=self.timeout_s)
         except Exception as err:  # a failed query must not kill the node
@@ -232,14 +252,21 @@ class ParamsResolver:
         Replies are collected until the query's end; then they are judged (see the
         module docstring). The caller replays ``g.backlog`` on True.
         """
+        if ev.refused is not None:  # counted, and it takes no reply slot
+            g.fault("params_unauthenticated", f"{ev.refused} (from {ev.replier})")
+            self._refused[g.gyro_id] = ev.refused
+            return False
         if not ev.done:
             replies = self._replies.setdefault(g.gyro_id, [])
             if len(replies) < 16:  # bounded: more repliers than this is a conflict anyway
                 replies.append(ev)
             return False
         replies = self._replies.pop(g.gyro_id, [])
+        refused = self._refused.pop(g.gyro_id, None)
         messages = [r for r in replies if r.message is not None]
         errors = [r.error for r in replies if r.error is not None]
+        if refused is not None:
+            errors.append(refused)
         key = params_key(g.gyro_id)
         if not messages:
             if g.config is None:

@@ -25,6 +25,14 @@ file); ``gyro-sim --keys DIR`` signs with it and ``gyro-estimator --keys DIR`` v
   chunk is refused by the stream guard (its (epoch, seq) was accepted already). The
   publisher's and the receiver's clocks must agree within the window (NTP does; a chunk
   signed ahead of the receiver's clock is not refused for it).
+
+Parameter replies are signed too. An estimator's ``gyro/<id>/params`` query carries a
+fresh random nonce of :data:`NONCE_BYTES` as its payload; a simulator holding the gyro's
+key answers with the attachment :func:`sign_params_reply`: the key id (u64,
+little-endian) and HMAC-SHA256 under the gyro's key of a domain label, the gyro id, the
+nonce and the reply's payload. The nonce binds the tag to one query, so a recorded
+reply (of an earlier stream epoch, say) served again does not verify.
+:func:`judge_params_reply` applies the policy of :func:`authenticate` to a reply.
 """
 
 from __future__ import annotations
@@ -44,14 +52,18 @@ from gyro_ident.protocol.keys import validate_gyro_id
 __all__ = [
     "AUTH_FAULT_KINDS",
     "KEY_BYTES",
+    "NONCE_BYTES",
     "TAG_BYTES",
     "AuthPolicy",
     "KeyRing",
     "SignedChunk",
     "authenticate",
+    "judge_params_reply",
     "key_id",
     "load_keys",
     "mac",
+    "params_nonce",
+    "sign_params_reply",
     "write_key",
 ]
 
@@ -61,7 +73,10 @@ KEY_BYTES = 32
 TAG_BYTES = 32
 #: Refusal kinds of :func:`authenticate` (node-level: counted before any per-gyro state).
 AUTH_FAULT_KINDS: tuple[str, ...] = ("unauthenticated", "replayed")
+#: Bytes of the nonce a params query carries.
+NONCE_BYTES = 16
 _KEY_SUFFIX = ".key"
+_PARAMS_LABEL = b"gyro-ident params reply\0"
 
 
 def key_id(key: bytes) -> int:
@@ -235,3 +250,43 @@ def authenticate(payload: bytes | memoryview, chunk: SignedChunk, policy: AuthPo
                             f"before {what} (window {policy.replay_window_s:g} s)"), newest_ns
     return None, "", chunk.signed_ns if newest_ns is None else max(newest_ns,
                                                                     chunk.signed_ns)
+
+
+def params_nonce() -> bytes:
+    """A fresh nonce for one params query (:func:`secrets.token_bytes`)."""
+    return secrets.token_bytes(NONCE_BYTES)
+
+
+def _params_tag(key: bytes, gyro_id: str, nonce: bytes, payload: bytes) -> bytes:
+    return mac(key, _PARAMS_LABEL + gyro_id.encode("ascii") + b"\0" + nonce + payload)
+
+
+def sign_params_reply(key: bytes, gyro_id: str, nonce: bytes, payload: bytes) -> bytes:
+    """The attachment of a signed params reply to the query with ``nonce``: key id
+    (u64, little-endian) and tag."""
+    return key_id(key).to_bytes(8, "little") + _params_tag(key, gyro_id, nonce, payload)
+
+
+def judge_params_reply(policy: AuthPolicy, gyro_id: str, nonce: bytes, payload: bytes,
+                       attachment: bytes | None) -> str | None:
+    """Why a params reply to the query with ``nonce`` is refused, or None to accept it.
+
+    Under ``policy.require`` a reply must verify under the gyro's key. Otherwise an
+    unsigned reply (or any reply for a gyro without a key) is accepted, and a signed one
+    must verify.
+    """
+    key = policy.keys.get(gyro_id)
+    if attachment is None or len(attachment) == 0:
+        if policy.require:
+            return (f"gyro {gyro_id}: unsigned params reply" if key is not None else
+                    f"gyro {gyro_id}: no key for this gyro id")
+        return None
+    if key is None:
+        return (f"gyro {gyro_id}: no key for this gyro id" if policy.require else None)
+    if len(attachment) != 8 + TAG_BYTES:
+        return f"gyro {gyro_id}: params attachment of {len(attachment)} bytes, not {8 + TAG_BYTES}"
+    if int.from_bytes(attachment[:8], "little") != key_id(key):
+        return f"gyro {gyro_id}: params reply signed with another key"
+    if not hmac.compare_digest(attachment[8:], _params_tag(key, gyro_id, nonce, payload)):
+        return f"gyro {gyro_id}: the params reply's tag does not verify"
+    return None

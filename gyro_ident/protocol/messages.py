@@ -78,7 +78,8 @@ STREAM_FAULT_KINDS: tuple[str, ...] = (
 #: Faults the estimator node counts per gyro (present once they happened): see
 #: ``docs/wire-format.md`` for the meaning of each.
 NODE_FAULT_KINDS: tuple[str, ...] = (
-    "overflow", "params_unavailable", "params_conflict", "no_params", "internal_error",
+    "overflow", "params_unavailable", "params_conflict", "params_unauthenticated",
+    "no_params", "internal_error",
     "encode_error", "nonfinite_output", "publish_error", "takeover", "implausible_seq",
     "conflicting_sources",
 )
