@@ -29,6 +29,7 @@ from tests.router_process import (
     free_port,
     gyro_node_command,
     holds,
+    stop_process,
     wait_for,
 )
 
@@ -80,8 +81,16 @@ def test_a_rogue_answer_before_the_simulator_is_not_used(epoch: int | None,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     sim = None
     try:
-        # the estimator asked on the rogue's token, before any simulator
-        assert wait_for(lambda: bool(asked), 60), "no params query"
+        # the estimator asks on the rogue's token, before any simulator. A query that went
+        # out before the rogue's queryable was known to it found nobody: the token is
+        # declared again (a new token asks again) until the rogue was asked
+        def asked_on_token() -> bool:
+            nonlocal token
+            if not asked:
+                token.undeclare()
+                token = session.liveliness().declare_token("gyro/g1/alive")
+            return bool(asked)
+        assert wait_for(asked_on_token, 60, 2.0), "no params query"
         if leaves:
             token.undeclare()
             queryable.undeclare()
@@ -113,12 +122,12 @@ def test_a_rogue_answer_before_the_simulator_is_not_used(epoch: int | None,
 
 
 def test_with_keys_only_the_simulators_signed_answer_counts(tmp_path: Any) -> None:
-    """With ``--keys`` a rogue queryable that answers g1's params query twice, c2 × 2
-    unsigned and a signed reply of the simulator relayed (captured with the rogue's own
-    nonce), neither biases g1 nor blocks it: both answers are counted
-    ``params_unauthenticated``, none makes a ``params_conflict``, and no estimate past the
-    start-up transient is off the truth by the rogue's ≈ × 2."""
-    from gyro_ident.protocol.auth import params_nonce
+    """With ``--keys`` a rogue queryable answers every query for g1's params twice: c2 × 2
+    unsigned, and a signed reply of an earlier run of g1's simulator (captured with the
+    rogue's own nonce). Neither biases g1 nor blocks it: each answer the estimator got is
+    counted ``params_unauthenticated``, none makes a ``params_conflict``, and no estimate
+    past the start-up transient is off the truth by the rogue's ≈ × 2."""
+    from gyro_ident.protocol.auth import NONCE_BYTES, params_nonce
     from gyro_ident.protocol.auth import write_key as keygen
 
     keys = tmp_path / "keys"
@@ -128,44 +137,62 @@ def test_with_keys_only_the_simulators_signed_answer_counts(tmp_path: Any) -> No
     conf.insert_json5("listen/endpoints", json.dumps([ep]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     session = zenoh.open(conf)
-    sim = subprocess.Popen([*gyro_node_command("gyro-sim"), "--connect", ep,
-                            "--params", "SET5", "--omega1", str(OMEGA1), "--fs", "20x",
-                            "--duration", "60s", "--gyro-id", "g1", "--keys", str(keys)],
-                           cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    captured: list[tuple[bytes, bytes]] = []  # a signed reply of the simulator
+    sim_argv = [*gyro_node_command("gyro-sim"), "--connect", ep, "--params", "SET5",
+                "--omega1", str(OMEGA1), "--fs", "20x", "--duration", "60s", "--gyro-id",
+                "g1", "--keys", str(keys)]
+    earlier = subprocess.Popen(sim_argv, cwd=ROOT, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+    ours: set[bytes] = set()  # the nonces of the test's own queries
+    captured: list[tuple[bytes, bytes]] = []
     entities: list[Any] = []
-    est = None
+    sim = est = None
     try:
         def capture() -> bool:
-            for r in session.get("gyro/g1/params", payload=params_nonce(), timeout=5):
+            nonce = params_nonce()
+            ours.add(nonce)
+            for r in session.get("gyro/g1/params", payload=nonce, timeout=5):
                 ok = r.ok
                 if ok is not None and ok.attachment is not None:
                     captured[:] = [(ok.payload.to_bytes(), ok.attachment.to_bytes())]
             return bool(captured)
         assert wait_for(capture, 60), "the simulator never answered signed"
+        stop_process(earlier, 30)
         reply = _rogue_reply(None)
+        answered = [0]  # the estimator's queries the rogue answered
 
         def answer(q: zenoh.Query) -> None:
+            nonce = b"" if q.payload is None else q.payload.to_bytes()
+            if len(nonce) == NONCE_BYTES and nonce not in ours:
+                answered[0] += 1
             q.reply("gyro/g1/params", reply)
             q.reply("gyro/g1/params", captured[0][0], attachment=captured[0][1])
 
         rates: list[tuple[float, float, bool]] = []
         status: dict[str, Any] = {}
+        up: list[bool] = []
         entities += [
             session.declare_queryable("gyro/g1/params", answer),
             session.declare_subscriber("gyro/g1/rate", lambda s: rates.append(_row(s))),
             session.declare_subscriber("gyro/g1/status", lambda s: status.update(
-                json.loads(s.payload.to_bytes())))]
+                json.loads(s.payload.to_bytes()))),
+            session.declare_subscriber("gyro/estimator/est-keys/status",
+                                       lambda s: up.append(True))]
         est = subprocess.Popen([*gyro_node_command("gyro-estimator"), "--connect", ep,
-                                "--keys", str(keys), "--status-period", "0.5"], cwd=ROOT,
+                                "--keys", str(keys), "--status-period", "0.5",
+                                "--node-name", "est-keys"], cwd=ROOT,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        assert wait_for(lambda: bool(up), 60), "the estimator never came up"
+        # a new run of the simulator: a new stream epoch, asked for its params
+        sim = subprocess.Popen(sim_argv, cwd=ROOT, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
         truth = preset("SET5").omega_z
         assert wait_for(lambda: len(rates) >= 500, 60), (len(rates), status)
+        assert answered[0] >= 1, "the rogue was never asked"
         assert wait_for(lambda: status.get("faults", {}).get(
-            "params_unauthenticated", 0) >= 2, 60), status
+            "params_unauthenticated", 0) == 2 * answered[0], 60), (answered, status)
         assert status["faults"].get("params_conflict", 0) == 0, status
         assert all(abs(w / truth - 1) < 1e-3 for _, w, _ in rates[-200:])
         assert not any(abs(w / truth - 1) > 0.1 for _, w, settling in rates
                        if not settling), rates[:5]
     finally:
-        close_all(session, entities, [sim, est])
+        close_all(session, entities, [earlier, sim, est])
