@@ -151,3 +151,49 @@ def test_docs_and_code_describe_the_code_not_its_history() -> None:
             if HISTORY.search(line):
                 found.append(f"{path.relative_to(ROOT)}:{n}: {line.strip()[:80]}")
     assert not found, "\n".join(found)
+
+
+KEY_OWNER = ROOT / "gyro_ident" / "protocol" / "keys.py"
+KEY_LITERAL = re.compile(r"^gyro/[^\s<]*$")
+
+
+def key_literals(source: str) -> list[tuple[int, str]]:
+    """(line, text) of the string constants of ``source`` that are Zenoh keys of ours:
+    a whole string ``gyro/…`` without spaces or ``<placeholders>``, or the literal start
+    of an f-string building one. Docstrings and prose (help texts, messages naming
+    ``gyro/<id>/rate``) are not keys."""
+    tree = ast.parse(source)
+    docs = {id(body[0].value) for node in ast.walk(tree)
+            if isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef
+                          | ast.AsyncFunctionDef)
+            and (body := node.body) and isinstance(body[0], ast.Expr)
+            and isinstance(body[0].value, ast.Constant)}
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.JoinedStr):
+            first = node.values[0] if node.values else None
+            if (isinstance(first, ast.Constant) and isinstance(first.value, str)
+                    and KEY_LITERAL.match(first.value)):
+                found.append((node.lineno, first.value))
+                docs.add(id(first))
+        elif (isinstance(node, ast.Constant) and isinstance(node.value, str)
+              and id(node) not in docs and KEY_LITERAL.match(node.value)):
+            found.append((node.lineno, node.value))
+    return found
+
+
+def test_every_key_is_built_by_protocol_keys() -> None:
+    """One owner of the key layout: outside ``gyro_ident/protocol/keys.py`` no module
+    spells a key or key expression of ours (``"gyro/*/rate"``, ``f"gyro/{gid}/…"``)."""
+    offenders = [f"{path.relative_to(ROOT)}:{line}: {text!r}"
+                 for path in sorted(all_modules().values()) if path != KEY_OWNER
+                 for line, text in key_literals(path.read_text())]
+    assert offenders == []
+    assert key_literals(KEY_OWNER.read_text())  # the owner does spell them
+
+
+def test_key_literal_check_detects_keys_not_prose() -> None:
+    src = ('"""Doc naming gyro/*/rate."""\n'
+           'A = "gyro/*/rate"\nB = f"gyro/{g}/signals"\nC = "no gyro/<id>/rate here"\n'
+           'D = "see gyro/<id>/status"\nE = f"{x}: gyro/<id>/params"\n')
+    assert key_literals(src) == [(2, "gyro/*/rate"), (3, "gyro/")]

@@ -30,7 +30,14 @@ import zenoh
 from gyro_ident.errors import UsageError
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
 from gyro_ident.offline.assignment import assign
-from gyro_ident.protocol.keys import gyro_from_alive_key, gyro_id_from_key, node_from_alive_key
+from gyro_ident.protocol.keys import (
+    EVERYTHING,
+    RATE_LAST_PATTERN,
+    STATUS_PATTERN,
+    gyro_from_alive_key,
+    gyro_id_from_key,
+    node_from_alive_key,
+)
 
 __all__ = ["add_parser", "collect", "format_table", "run"]
 
@@ -74,12 +81,12 @@ def collect(session: zenoh.Session, timeout_s: float) -> dict[str, Any]:
         with lock:
             serving.setdefault(gid, {})[node] = state
 
-    sub = session.declare_subscriber("gyro/*/status", on_status)
+    sub = session.declare_subscriber(STATUS_PATTERN, on_status)
     gyros: set[str] = set()
     nodes: set[tuple[str, str]] = set()
     routers = {str(z) for z in session.info.routers_zid()}
     budget = max(0.1, timeout_s / 3)
-    for reply in session.liveliness().get("gyro/**", timeout=budget):
+    for reply in session.liveliness().get(EVERYTHING, timeout=budget):
         if reply.ok is not None:
             _classify(str(reply.ok.key_expr), gyros, nodes)
     try:
@@ -89,7 +96,7 @@ def collect(session: zenoh.Session, timeout_s: float) -> dict[str, Any]:
     except zenoh.ZError:
         pass
     last: dict[str, dict[str, Any]] = {}
-    for reply in session.get("gyro/*/rate/last", timeout=budget):
+    for reply in session.get(RATE_LAST_PATTERN, timeout=budget):
         if reply.ok is None:
             continue
         gid = gyro_id_from_key(str(reply.ok.key_expr))

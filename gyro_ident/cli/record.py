@@ -26,7 +26,7 @@ from gyro_ident.nodes.recorder import RecordSummary
 from gyro_ident.nodes.runtime import stop_on_signals
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
 from gyro_ident.offline.recording import COMPRESSIONS, format_counts
-from gyro_ident.protocol.keys import validate_gyro_id
+from gyro_ident.protocol.keys import EVERYTHING, validate_gyro_id
 
 #: Default bound of the wait for the first message of a ``--duration`` recording, s:
 #: nodes started beside the recorder publish by then (a fresh clone compiling its numba
@@ -43,7 +43,7 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         "The file is created at the first message; stops on SIGINT/SIGTERM, --duration "
         "(counted from the first message) or --count and prints messages per key.")
     p.add_argument("out", type=Path, metavar="OUT.mcap", help="file to write (overwritten)")
-    p.add_argument("--key", default="gyro/**", help="key expression (default: gyro/**)")
+    p.add_argument("--key", default=EVERYTHING, help=f"key expression (default: {EVERYTHING})")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="record the messages received within S seconds of the first one, "
                         "then stop")

@@ -27,6 +27,7 @@ from typing import Any
 
 from gyro_ident.errors import UsageError
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
+from gyro_ident.protocol.keys import RATE_PATTERN
 
 __all__ = ["add_parser", "run", "validate"]
 
@@ -132,7 +133,7 @@ def _bridge(args: argparse.Namespace, domain: int, stop: threading.Event) -> int
         def ready(_core: object) -> None:
             print(f"gyro-ident ros2: node {args.namespace.rstrip('/')}/{args.node_name} on "
                   f"ROS domain {domain} (rmw_zenoh, {DISTRO}), zid {config.zid}: bridging "
-                  "gyro/*/rate", file=sys.stderr, flush=True)
+                  f"{RATE_PATTERN}", file=sys.stderr, flush=True)
             if timer is not None:
                 timer.start()
 

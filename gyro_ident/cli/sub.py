@@ -26,6 +26,7 @@ import numpy as np
 
 from gyro_ident.errors import UsageError
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
+from gyro_ident.protocol.keys import EVERYTHING, RATE_PATTERN
 from gyro_ident.protocol.rates import omega1_of
 from gyro_ident.protocol.wire import MAGIC, SignalDecodeError, decode_signals
 
@@ -52,8 +53,8 @@ def add_parser(subparsers: Any) -> None:
         "sub", help="print samples of a key expression as JSON lines",
         description=__doc__.split("\n\n")[1] if __doc__ else None,
     )
-    parser.add_argument("keyexpr", nargs="?", default="gyro/*/rate", metavar="KEYEXPR",
-                        help="key expression (default gyro/*/rate), e.g. 'gyro/**'")
+    parser.add_argument("keyexpr", nargs="?", default=RATE_PATTERN, metavar="KEYEXPR",
+                        help=f"key expression (default {RATE_PATTERN}), e.g. '{EVERYTHING}'")
     parser.add_argument("--count", type=int, default=None, metavar="N",
                         help="exit after N samples")
     parser.add_argument("--timeout", type=float, default=None, metavar="S",

@@ -75,6 +75,7 @@ from gyro_ident.offline.scenario import (
     plot_demo,
 )
 from gyro_ident.protocol.auth import write_key
+from gyro_ident.protocol.keys import rate_key, status_key, truth_key
 from gyro_ident.protocol.messages import RateMessage, TruthMessage
 
 __all__ = ["DemoResult", "run_demo"]
@@ -301,8 +302,8 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
     live: _Live | None = None
     rec_fh = (out / "demo.mcap").open("wb")
     writer = RecordingWriter(rec_fh)
-    writer.start(software_metadata(f"gyro/{{{','.join(gyros)}}}/{{rate,truth,status}}"
-                                   if len(gyros) > 1 else "gyro/g1/{rate,truth,status}"))
+    demo_keys = [key(gid) for gid in gyros for key in (rate_key, truth_key, status_key)]
+    writer.start(software_metadata(" ".join(demo_keys)))
     code = 0
     problem: str | None = None
     keys = Path(tempfile.mkdtemp(prefix="gyro-demo-keys-"))
@@ -316,9 +317,8 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
     try:
         with _signals_as_interrupt():
             session, endpoint = open_private_session()
-            for gid in gyros:
-                for what in ("rate", "truth", "status"):
-                    session.declare_subscriber(f"gyro/{gid}/{what}", _receive(fifo))
+            for key_expr in demo_keys:
+                session.declare_subscriber(key_expr, _receive(fifo))
             node_opts = ["--connect", endpoint, "--listen", "tcp/127.0.0.1:0", *signed]
             extra = ("; device errors: g2 with a pilot tone, g3 without, through a "
                      "temperature ramp" if device_errors is not None else "")

@@ -94,7 +94,15 @@ from gyro_ident.nodes.status_schedule import StatusSchedule
 from gyro_ident.nodes.stepping import GyroBook, fresh_segment, step_chunk
 from gyro_ident.params import GyroParams, preset
 from gyro_ident.protocol.auth import AuthPolicy, authenticate
-from gyro_ident.protocol.keys import alive_key, gyro_id_from_key, rate_last_key, signals_key
+from gyro_ident.protocol.keys import (
+    GYRO_ALIVE_PATTERN,
+    RATE_LAST_PATTERN,
+    SIGNALS_PATTERN,
+    alive_key,
+    gyro_id_from_key,
+    rate_last_key,
+    signals_key,
+)
 from gyro_ident.protocol.rates import (
     RATE_ATTACHMENT,
     decode_rate_attachment,
@@ -377,12 +385,12 @@ class EstimatorNode:
     def _declare(self) -> None:
         s = self.session
         ids = self.settings.gyro_ids
-        keys = [signals_key(g) for g in ids] if ids else ["gyro/*/signals"]
-        last = [rate_last_key(g) for g in ids] if ids else ["gyro/*/rate/last"]
+        keys = [signals_key(g) for g in ids] if ids else [SIGNALS_PATTERN]
+        last = [rate_last_key(g) for g in ids] if ids else [RATE_LAST_PATTERN]
         self._declared = [s.declare_subscriber(k, self._on_sample) for k in keys]
         self._declared += [s.declare_queryable(k, self.egress.on_query) for k in last]
         if self.settings.params is None:
-            alive = [alive_key(g) for g in ids] if ids else ["gyro/*/alive"]
+            alive = [alive_key(g) for g in ids] if ids else [GYRO_ALIVE_PATTERN]
             self._declared += [s.liveliness().declare_subscriber(k, self._on_alive,
                                                                  history=True)
                                for k in alive]

@@ -42,7 +42,14 @@ from gyro_ident.offline.recording import (
     RecordingWriter,
     params_metadata,
 )
-from gyro_ident.protocol.keys import gyro_id_from_key, node_alive_key, params_key
+from gyro_ident.protocol.keys import (
+    EVERYTHING,
+    KEY_ROOT,
+    PARAMS_PATTERN,
+    gyro_id_from_key,
+    node_alive_key,
+    params_key,
+)
 
 log = logging.getLogger(__name__)
 
@@ -261,7 +268,7 @@ def _undeclare_draining(subscriber: zenoh.Subscriber[None], token: zenoh.Livelin
         take(item)
 
 
-def record(session: zenoh.Session, out_path: Path, *, key_expr: str = "gyro/**",
+def record(session: zenoh.Session, out_path: Path, *, key_expr: str = EVERYTHING,
            duration_s: float | None = None, count: int | None = None,
            stop: threading.Event | None = None, queue_size: int = 100_000,
            chunk_size: int = 64 * 1024, compression: str = "zstd",
@@ -333,8 +340,8 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = "gyro/**",
     token = session.liveliness().declare_token(
         node_alive_key("recorder", node or f"rec-{os.getpid()}"))
     t_ready = time.monotonic()
-    if canonical.startswith("gyro/"):
-        params.ask("gyro/*/params")
+    if canonical.startswith(KEY_ROOT):
+        params.ask(PARAMS_PATTERN)
     if on_ready is not None:
         on_ready()
     first = _wait_first(fifo, stop, None if first_message_timeout_s is None

@@ -27,12 +27,17 @@ import re
 __all__ = [
     "ESTIMATOR_ALIVE_PATTERN",
     "ESTIMATOR_STATUS_PATTERN",
+    "EVERYTHING",
     "GYRO_ALIVE_PATTERN",
     "GYRO_ID_RE",
+    "KEY_ROOT",
     "NODE_ALIVE_PATTERN",
     "NODE_ROLES",
+    "PARAMS_PATTERN",
+    "RATE_LAST_PATTERN",
     "RATE_PATTERN",
     "RESERVED_IDS",
+    "SIGNALS_PATTERN",
     "STATUS_PATTERN",
     "alive_key",
     "estimator_alive_key",
@@ -173,6 +178,16 @@ GYRO_ALIVE_PATTERN = "gyro/*/alive"
 RATE_PATTERN = "gyro/*/rate"
 #: Every gyro's estimator status (``gyro/<id>/status``).
 STATUS_PATTERN = "gyro/*/status"
+#: Every gyro's signal chunks (``gyro/<id>/signals``).
+SIGNALS_PATTERN = "gyro/*/signals"
+#: Every gyro's parameters queryable (``gyro/<id>/params``).
+PARAMS_PATTERN = "gyro/*/params"
+#: Every gyro's latest-rate queryable (``gyro/<id>/rate/last``).
+RATE_LAST_PATTERN = "gyro/*/rate/last"
+#: Everything gyro-ident publishes, declares or answers.
+EVERYTHING = "gyro/**"
+#: The first chunk of every gyro-ident key.
+KEY_ROOT = "gyro/"
 
 
 def estimator_alive_key(member: str) -> str:
