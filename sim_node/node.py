@@ -47,7 +47,7 @@ from typing import Any, Protocol
 import numpy as np
 import zenoh
 
-from gyro_ident.protocol.auth import NONCE_BYTES, sign_params_reply
+from gyro_ident.protocol.auth import params_reply_attachment
 from gyro_ident.protocol.keys import (
     alive_key,
     node_alive_key,
@@ -239,12 +239,11 @@ class SimNode:
         secret = self.settings.keys.get(gyro_id)
 
         def reply(query: zenoh.Query) -> None:
-            nonce = b"" if query.payload is None else query.payload.to_bytes()
-            attachment = (sign_params_reply(secret, gyro_id, nonce, payload)
-                          if secret is not None and len(nonce) == NONCE_BYTES else None)
+            asked = None if query.payload is None else query.payload.to_bytes()
             try:
                 query.reply(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON,
-                            attachment=attachment)
+                            attachment=params_reply_attachment(secret, gyro_id, asked,
+                                                               payload))
             except Exception as err:  # a reply to a vanished querier must not kill us
                 log.warning("params reply for %s failed: %s", gyro_id, err)
 

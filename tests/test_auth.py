@@ -36,7 +36,7 @@ from gyro_ident.protocol.auth import (
     sign_params_reply,
     write_key,
 )
-from gyro_ident.protocol.wire import decode_signals, encode_signals
+from gyro_ident.protocol.wire import decode_signals, encode_signals, resign_signals
 from tests.router_process import (
     free_port,
     gyro_node_command,
@@ -164,6 +164,24 @@ def test_params_replies_that_do_not_verify_are_refused(ring: KeyRing, tmp_path: 
     assert judge_params_reply(lax, "g1", nonce, payload, None) is None
     assert judge_params_reply(lax, "g2", nonce, payload, None) is None
     assert judge_params_reply(lax, "g1", params_nonce(), payload, att) is not None
+
+
+def test_a_resigned_chunk_verifies_now_and_keeps_every_field(ring: KeyRing) -> None:
+    """``replay --keys``: an unsigned chunk, or one signed an hour ago (``replayed``),
+    signed anew verifies, and decodes to the same header fields and samples."""
+    key = ring.require("g1")
+    policy = AuthPolicy(ring)
+    for old in (_chunk(None), _chunk(key, signed_ns=NOW - 3_600_000_000_000)):
+        assert authenticate(old, decode_signals(old), policy, None, NOW)[0] is not None
+        new = resign_signals(old, key, NOW)
+        a, b = decode_signals(old), decode_signals(new)
+        assert authenticate(new, b, policy, None, NOW)[0] is None
+        assert (b.version, b.signed_ns, b.key_id) == (3, NOW, key_id(key))
+        for name in ("gyro_id", "seq", "t0", "dt", "time_unit", "p", "omega1_rad_s",
+                     "stream_epoch", "dtype"):
+            assert getattr(a, name) == getattr(b, name), name
+        np.testing.assert_array_equal(a.drive, b.drive)
+        np.testing.assert_array_equal(a.sense, b.sense)
 
 
 def test_keys_are_0600_and_never_overwritten(tmp_path: Path) -> None:

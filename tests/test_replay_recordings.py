@@ -466,3 +466,79 @@ def test_recordings_regenerate_bit_for_bit() -> None:
 def test_recordings_are_small() -> None:
     total = sum(p.stat().st_size for p in DATA.glob("*.mcap"))
     assert 0 < total < 3_000_000
+
+
+def _keyed_run(tmp: Path, resign: bool) -> tuple[list[RateMessage], dict[str, Any]]:
+    """set5_const replayed (--max) into a ``gyro-estimator --keys`` that asks the replay
+    for g1's params; with ``resign`` the replay signs with g1's key. The rate messages
+    and the estimator's last node status."""
+    from gyro_ident.protocol.auth import write_key
+
+    keys = tmp / "keys"
+    if not keys.exists():
+        write_key(keys, GYRO)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    rates: list[RateMessage] = []
+    node: dict[str, Any] = {}
+    est = subprocess.Popen(
+        [str(BIN / "gyro-estimator"), "--listen", ep, "--keys", str(keys), *QUASI,
+         "--fold-check", "index", "--status-period", "0.3", "--node-name", "est-keyed"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    replay = None
+    session = None
+    try:
+        def listening() -> bool:
+            nonlocal session
+            try:
+                session = session_for("--connect", ep)
+            except Exception:
+                return False
+            return True
+        assert wait_for(listening, TIMEOUT_S)
+        assert session is not None
+        subs = [session.declare_subscriber(f"gyro/{GYRO}/rate", lambda s: rates.append(
+                    RateMessage.model_validate_json(s.payload.to_bytes()))),
+                session.declare_subscriber("gyro/estimator/est-keyed/status", lambda s:
+                                           node.update(json.loads(s.payload.to_bytes()))),
+                session.declare_subscriber(f"gyro/{GYRO}/truth", lambda s: None)]
+        replay = subprocess.Popen(
+            [sys.executable, "-m", "gyro_ident.cli.main", "replay",
+             str(DATA / "set5_const.mcap"), "--max", "--connect", ep, "--wait",
+             str(TIMEOUT_S), "--linger", str(LINGER_S),
+             *(["--keys", str(keys)] if resign else [])],
+            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        n = expected("set5_const")["checks"]["estimates_published"]["value"]
+        chunks = expected("set5_const")["generator"]["chunks"]
+        if resign:
+            wait_for(lambda: len(rates) >= n and bool(node), TIMEOUT_S)
+        else:
+            wait_for(lambda: node.get("faults", {}).get("unauthenticated", 0) >= chunks,
+                     TIMEOUT_S)
+        for sub in subs:
+            sub.undeclare()
+    finally:
+        rc, err = _stop(replay)
+        _stop(est)
+        if session is not None:
+            session.close()
+    assert rc == 0, err
+    return rates, node
+
+
+def test_replay_keys_signs_a_recording_for_an_estimator_that_verifies(
+        runs: dict[str, Run], tmp_path: Path) -> None:
+    """An estimator with --keys refuses the recording's unsigned chunks (every one counted
+    ``unauthenticated``); ``replay --keys`` signs them (and the params reply) anew, and the
+    same estimator publishes the recording's expected estimates, equal to the unsigned
+    pipeline's (the samples are unchanged)."""
+    chunks = expected("set5_const")["generator"]["chunks"]
+    refused_rates, refused = _keyed_run(tmp_path, resign=False)
+    assert refused_rates == []
+    assert refused["faults"]["unauthenticated"] == chunks, refused
+    rates, node = _keyed_run(tmp_path, resign=True)
+    n = expected("set5_const")["checks"]["estimates_published"]["value"]
+    assert len(rates) == n
+    assert node and node.get("faults", {}).get("unauthenticated", 0) == 0, node
+    unsigned = runs["set5_const"].rates  # the same samples and model through --params
+    assert [(m.seq, m.omega_z, m.omega_z_std) for m in rates] == [
+        (m.seq, m.omega_z, m.omega_z_std) for m in unsigned]

@@ -41,6 +41,10 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
                    help="keep the session open S seconds after the last sample, so that "
                    "samples still queued for a slow subscriber arrive and the recorded "
                    "params are still served; Ctrl-C ends it early (default: 1)")
+    p.add_argument("--keys", type=Path, default=None, metavar="DIR",
+                   help="sign every signal chunk anew, and the params replies, with its "
+                   "gyro's key DIR/<id>.key, for estimators started with --keys (a signed "
+                   "recording as recorded is refused by them as replayed)")
     add_zenoh_args(p)
     p.set_defaults(func=run)
 
@@ -55,6 +59,9 @@ def run(args: argparse.Namespace) -> int:
     for name, value in (("--wait", args.wait), ("--linger", args.linger)):
         if not 0 <= value < math.inf:
             raise UsageError(f"{name} must be a finite number >= 0, got {value}")
+    from gyro_ident.protocol.auth import load_keys
+
+    keys = None if args.keys is None else load_keys(args.keys)  # bad: exit 2
     remaps = [parse_remap(spec) for spec in args.remap]
     parse_key_filters(args.key)
     scan = scan_recording(args.input, allow_truncated=args.allow_truncated)  # bad: exit 2
@@ -63,12 +70,16 @@ def run(args: argparse.Namespace) -> int:
                          key_filters=args.key, remaps=remaps,
                          allow_truncated=args.allow_truncated, wait_s=args.wait,
                          serve_params=not args.no_params, stop=stop, scan=scan,
-                         linger_s=args.linger)
+                         linger_s=args.linger, keys=keys)
     state = "interrupted" if summary.interrupted else "done"
     print(format_counts(summary.published, f"replay {state}: {sum(summary.published.values())}"
                         f" samples in {summary.elapsed_s:.2f} s (recorded span "
                         f"{summary.recorded_span_s:.2f} s), {summary.skipped} filtered out "
                         "(messages per key):"), file=sys.stderr)
+    if keys is not None:
+        print(f"gyro-ident replay: {summary.resigned} signal chunks signed anew"
+              + (f", {summary.not_resigned} that do not decode replayed as recorded"
+                 if summary.not_resigned else ""), file=sys.stderr)
     for key in sorted(summary.lost_subscribers):
         print(f"gyro-ident replay: warning: every subscriber of {key} went away during the "
               "replay (exited, or its link closed): it may have missed samples",

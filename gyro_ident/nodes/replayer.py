@@ -13,6 +13,7 @@ subscribers all went away meanwhile is reported (they may have missed samples).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import logging
 import threading
@@ -33,6 +34,9 @@ from gyro_ident.offline.recording import (
     iter_recorded_samples,
     scan_recording,
 )
+from gyro_ident.protocol.auth import KeyRing, params_reply_attachment
+from gyro_ident.protocol.keys import gyro_id_from_key, signals_key
+from gyro_ident.protocol.wire import SignalDecodeError, decode_signals, resign_signals
 
 log = logging.getLogger(__name__)
 
@@ -86,6 +90,10 @@ class ReplaySummary:
     #: Keys whose subscribers all went away after matching, before the replay ended (a
     #: receiver that exited, or a link closed under it: it may have missed samples).
     lost_subscribers: frozenset[str] = frozenset()
+    #: With ``keys``: signal chunks signed anew, and those that did not decode (replayed
+    #: as recorded).
+    resigned: int = 0
+    not_resigned: int = 0
 
 
 class _Publishers:
@@ -156,7 +164,8 @@ def replay(session: zenoh.Session, path: Path, *, speed: float | None = 1.0,
            key_filters: list[str] | None = None, remaps: list[tuple[str, str]] | None = None,
            allow_truncated: bool = False, wait_s: float = 2.0, serve_params: bool = True,
            stop: threading.Event | None = None,
-           scan: RecordingScan | None = None, linger_s: float = 1.0) -> ReplaySummary:
+           scan: RecordingScan | None = None, linger_s: float = 1.0,
+           keys: KeyRing | None = None) -> ReplaySummary:
     """Republish the raw samples of ``path``.
 
     Parameters
@@ -187,11 +196,19 @@ def replay(session: zenoh.Session, path: Path, *, speed: float | None = 1.0,
         queues only briefly, so a fast replay into a stalled node would otherwise lose its
         tail. The recorded parameters keep being served (a node that asks for them on its
         first chunk still gets an answer after a fast replay).
+    keys : KeyRing, optional
+        Sign every signal chunk anew (:func:`~gyro_ident.protocol.wire.resign_signals`,
+        signing time = its publication) and every served params reply to a query with a
+        nonce, with its gyro's key, for estimators that verify (``--keys``): a signed
+        recording as recorded is refused by them as ``replayed``. Every gyro with signal
+        chunks in the recording needs a key.
 
     Raises
     ------
     RecordingError
         Missing, non-MCAP, corrupt or (unless allowed) truncated recording.
+    UsageError
+        A bad speed, or ``keys`` without the key of a recorded gyro.
     """
     if speed is not None and not (speed > 0 and speed < float("inf")):
         raise UsageError(f"--speed must be a positive finite number, got {speed}")
@@ -204,12 +221,15 @@ def replay(session: zenoh.Session, path: Path, *, speed: float | None = 1.0,
     def selected(key: str) -> bool:
         return not filters or any(f.intersects(key) for f in filters)
 
+    signer = None if keys is None else _Resigner(keys, [k for k in scan.raw_counts
+                                                         if selected(k)])
     pubs = _Publishers(session)
     queryables = []
     if serve_params:
         for name, data in scan.metadata.items():
             if name.startswith("params ") and "payload" in data and selected(data["key"]):
-                queryables.append(_serve(session, remap_key(data["key"], remaps), data))
+                queryables.append(_serve(session, remap_key(data["key"], remaps), data,
+                                         keys))
     for key in scan.raw_counts:  # declare up front so subscribers can match before we start
         if selected(key):
             pubs.get(remap_key(key, remaps), 5, False)
@@ -235,7 +255,7 @@ def replay(session: zenoh.Session, path: Path, *, speed: float | None = 1.0,
             if stop.is_set():
                 break
         key = remap_key(rec.sample.key, remaps)
-        _publish(pubs, key, rec.sample)
+        _publish(pubs, key, rec.sample if signer is None else signer.sample(rec.sample))
         published[key] += 1
     elapsed = time.perf_counter() - t_wall0
     interrupted = stop.is_set()  # a stop while lingering does not cut the replay short
@@ -246,14 +266,51 @@ def replay(session: zenoh.Session, path: Path, *, speed: float | None = 1.0,
         q.undeclare()
     span = (last_log - t_log0) * 1e-9 if t_log0 is not None else 0.0
     return ReplaySummary(scan, published, skipped, elapsed, span, interrupted,
-                         frozenset(pubs.lost))
+                         frozenset(pubs.lost), *(signer.counts() if signer else (0, 0)))
 
 
-def _serve(session: zenoh.Session, key: str, data: dict[str, str]) -> zenoh.Queryable[None]:
+class _Resigner:
+    """Signs recorded signal chunks anew with their gyros' keys (``replay --keys``)."""
+
+    def __init__(self, keys: KeyRing, recorded_keys: list[str]) -> None:
+        self.keys = keys
+        for key in recorded_keys:  # every gyro with chunks needs its key, before anything
+            gid = gyro_id_from_key(key)
+            if gid is not None and key == signals_key(gid):
+                keys.require(gid)
+        self.resigned = 0
+        self.not_resigned = 0
+
+    def sample(self, sample: RawSample) -> RawSample:
+        """``sample`` with its chunk signed now; other samples, and chunks that do not
+        decode (they are refused as recorded), unchanged."""
+        gid = gyro_id_from_key(sample.key)
+        if gid is None or sample.key != signals_key(gid) or sample.kind == KIND_DELETE:
+            return sample
+        try:
+            chunk = decode_signals(sample.payload)
+            payload = resign_signals(sample.payload, self.keys.require(chunk.gyro_id),
+                                     time.time_ns())
+        except (SignalDecodeError, UsageError):
+            self.not_resigned += 1
+            return sample
+        self.resigned += 1
+        return dataclasses.replace(sample, payload=payload)
+
+    def counts(self) -> tuple[int, int]:
+        return self.resigned, self.not_resigned
+
+
+def _serve(session: zenoh.Session, key: str, data: dict[str, str],
+           keys: KeyRing | None) -> zenoh.Queryable[None]:
     payload = data["payload"].encode("utf-8")
     encoding = zenoh.Encoding(data.get("encoding") or "application/json")
+    gid = gyro_id_from_key(key)
+    secret = None if keys is None or gid is None else keys.get(gid)
 
     def on_query(query: zenoh.Query) -> None:
-        query.reply(key, payload, encoding=encoding)
+        asked = None if query.payload is None else query.payload.to_bytes()
+        query.reply(key, payload, encoding=encoding,
+                    attachment=params_reply_attachment(secret, gid or "", asked, payload))
 
     return session.declare_queryable(key, on_query)

@@ -63,6 +63,7 @@ __all__ = [
     "load_keys",
     "mac",
     "params_nonce",
+    "params_reply_attachment",
     "sign_params_reply",
     "write_key",
 ]
@@ -265,6 +266,16 @@ def sign_params_reply(key: bytes, gyro_id: str, nonce: bytes, payload: bytes) ->
     """The attachment of a signed params reply to the query with ``nonce``: key id
     (u64, little-endian) and tag."""
     return key_id(key).to_bytes(8, "little") + _params_tag(key, gyro_id, nonce, payload)
+
+
+def params_reply_attachment(key: bytes | None, gyro_id: str, query_payload: bytes | None,
+                            payload: bytes) -> bytes | None:
+    """What a queryable holding ``key`` (None: none) attaches to its reply ``payload`` to
+    a query whose payload is ``query_payload``: the signature when the query carries a
+    nonce, else None (an unsigned reply)."""
+    if key is None or query_payload is None or len(query_payload) != NONCE_BYTES:
+        return None
+    return sign_params_reply(key, gyro_id, query_payload, payload)
 
 
 def judge_params_reply(policy: AuthPolicy, gyro_id: str, nonce: bytes, payload: bytes,

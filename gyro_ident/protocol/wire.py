@@ -86,6 +86,7 @@ __all__ = [
     "SignalDecodeError",
     "decode_signals",
     "encode_signals",
+    "resign_signals",
 ]
 
 MAGIC = b"GYSG"
@@ -466,3 +467,23 @@ def decode_signals(
         key_id=kid,
         signed_ns=signed,
     )
+
+
+def resign_signals(payload: bytes | bytearray | memoryview, key: bytes,
+                   signed_ns: int) -> bytes:
+    """``payload`` signed again (version 3) with ``key`` at ``signed_ns``: every header
+    field and sample kept, the key id, signing time and tag new (``gyro-ident replay
+    --keys``: a recording made fresh for estimators that verify).
+
+    Raises
+    ------
+    SignalDecodeError
+        If ``payload`` is not a decodable chunk.
+    """
+    c = decode_signals(payload)
+    out, _ = encode_signals(
+        gyro_id=c.gyro_id, seq=c.seq, t0=c.t0, dt=c.dt, time_unit=c.time_unit,
+        drive=c.drive, sense=c.sense, p=c.p, omega1_rad_s=c.omega1_rad_s, dtype=c.dtype,
+        stream_epoch=c.stream_epoch, drive_effort=c.drive_effort, key=key,
+        signed_ns=signed_ns)
+    return out
