@@ -19,7 +19,11 @@ attack              what the attacker does
 ``second_source``   a second, interleaved g1 stream with another epoch
 ``replay_v1``       version-1 chunks of g1 from seq 0 (a replay of an old recording)
 ``rogue_params``    a queryable on ``gyro/g1/params`` answering c2 doubled, and a liveliness
-                    token ``gyro/g1/alive`` so that the estimator asks again
+                    token ``gyro/g1/alive`` so that the estimator asks again; then the
+                    same against a keyed gyro g9 (its own simulator and estimator with
+                    ``--keys``), the rogue answering before the simulator starts
+                    (``rogue_params_keyed``: the rogue's answers are counted
+                    ``params_unauthenticated`` and no estimate is biased)
 ``id_flood``        one valid chunk on each of thousands of fake gyro ids, as fast as possible
 ``huge``            a 100 MB payload and 8 MB chunks on fake ids
 ``sigterm``         SIGTERM to the estimator during an id flood with big chunks
@@ -237,6 +241,81 @@ def wait(pred: Any, timeout_s: float, what: str) -> None:
         time.sleep(0.05)
 
 
+def keyed_rogue_params(ep: str, logs: Path, settled: Any, rogue_reply: bytes,
+                       phase: float) -> dict[str, Any]:
+    """The rogue params attack against a keyed gyro ``g9`` (simulator and estimator with
+    ``--keys``): the rogue (a queryable answering c2 doubled, unsigned, and ``g9``'s
+    liveliness token) answers before the simulator starts, and stays. Returns the
+    estimator's ``params_unauthenticated`` and ``params_conflict`` counts and g9's
+    estimates: published, accurate (≤ 1e-3 off) and biased (> 1 % off, past the start-up
+    transient flagged ``settling``). Without keys the same rogue's model is used until
+    the simulator's answer conflicts with it (``rogue_params`` above)."""
+    from gyro_ident.protocol.auth import write_key
+
+    keys = logs / "keys"
+    write_key(keys, "g9")
+    conf = zenoh.Config()
+    conf.insert_json5("connect/endpoints", json.dumps([ep]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    session = zenoh.open(conf)
+    reply = rogue_reply.replace(b'"gyro_id": "g1"', b'"gyro_id": "g9"')
+    asked = threading.Event()
+
+    def answer(q: zenoh.Query) -> None:
+        asked.set()
+        q.reply("gyro/g9/params", reply)
+
+    rates: list[tuple[float, bool]] = []
+    status: dict[str, Any] = {}
+
+    def on_rate(s: zenoh.Sample) -> None:
+        m = json.loads(s.payload.to_bytes())
+        rates.append((float(m["omega_z"]), any(w["code"] == "settling"
+                                               for w in m.get("warnings", []))))
+
+    entities: list[Any] = [
+        session.declare_queryable("gyro/g9/params", answer),
+        session.liveliness().declare_token("gyro/g9/alive"),
+        session.declare_subscriber("gyro/g9/rate", on_rate),
+        session.declare_subscriber("gyro/g9/status", lambda s: status.update(
+            json.loads(s.payload.to_bytes())))]
+    est = subprocess.Popen(
+        [str(BIN / "gyro-estimator"), "--connect", ep, "--node-name", "est-atk3",
+         "--gyro-id", "g9", "--keys", str(keys), "--status-period", "0.5",
+         "--fold-check", "index", "--params-timeout", "1", "--params-retry", "1"],
+        stdout=(logs / "estimator3.log").open("wb"), stderr=subprocess.STDOUT)
+    sim = None
+    try:
+        asked.wait(COUNT_WAIT_S)  # the rogue answered first
+        sim = subprocess.Popen(
+            [str(BIN / "gyro-sim"), "--connect", ep, "--params", str(logs / "set5-settled.json"),
+             "--gyro-id", "g9", "--keys", str(keys), "--omega1", repr(OMEGA1), "--fs",
+             "20x", "--realtime", "--duration", "600s", "--chunk", str(CHUNK),
+             "--node-name", "sim-g9"],
+            stdout=(logs / "sim9.log").open("wb"), stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + COUNT_WAIT_S
+        while len(rates) < 20 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(phase)
+    finally:
+        for proc in (sim, est):
+            if proc is not None:
+                proc.send_signal(signal.SIGTERM)
+                proc.wait(20)
+        for e in entities:
+            e.undeclare()
+        session.close()
+    truth = settled.omega_z
+    faults = status.get("faults", {})
+    return {"rogue_asked": asked.is_set(),
+            "params_unauthenticated": int(faults.get("params_unauthenticated", 0)),
+            "params_conflict": int(faults.get("params_conflict", 0)),
+            "estimates": len(rates),
+            "accurate": sum(abs(w / truth - 1) <= ACCURATE for w, _ in rates),
+            "biased": sum(abs(w / truth - 1) > 0.01 for w, settling in rates
+                          if not settling)}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="short phases (< 60 s in all)")
@@ -439,6 +518,7 @@ def main() -> int:
         est2.send_signal(signal.SIGTERM)
         est2.wait(20)
         queryable.undeclare()
+        keyed = keyed_rogue_params(ep, logs, settled, rogue_reply, phase)
         marks.append(("id_flood", time.monotonic()))
         # 6. thousands of fake ids, one valid chunk each, as fast as possible
         b = node_fault("gyro_limit") + node_fault("evicted")
@@ -519,6 +599,7 @@ def main() -> int:
             "bench": "attack", "phase_s": phase, "good_fraction": round(accurate / expected, 3),
             "good_estimates": accurate, "expected_estimates": round(expected),
             "biased": biased, "counted": counted, "good_fraction_by_attack": per_attack,
+            "rogue_params_keyed": keyed,
             "catch_up_s": round(lag, 3),
             "all_counted": all(c["increase"] > 0 for c in counted.values()),
             "slow_consumer_s": round(slow_s, 1),

@@ -41,6 +41,11 @@ def test_attack_suite() -> None:
     for attack in ("lock", "poison"):
         assert out["counted"][attack]["recovery_s"] is not None, out["counted"][attack]
     assert out["counted"]["rogue_params"]["estimates_published"] == 0  # refused, not used
+    # with keys the rogue's answers are refused one by one, and g9 is estimated unbiased
+    keyed = out["rogue_params_keyed"]
+    assert keyed["rogue_asked"] and keyed["params_unauthenticated"] >= 1, keyed
+    assert keyed["params_conflict"] == 0 and keyed["biased"] == 0, keyed
+    assert keyed["accurate"] >= 10, keyed
     assert out["rss_growth_mb"] <= out["rss_bound_mb"], out
     assert out["estimator_exit"] == 0 and out["shutdown_s"] <= 30.0, out
 
