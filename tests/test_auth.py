@@ -29,10 +29,12 @@ from gyro_ident.protocol.auth import (
     AuthPolicy,
     KeyRing,
     authenticate,
+    judge_output,
     judge_params_reply,
     key_id,
     load_keys,
     params_nonce,
+    sign_output,
     sign_params_reply,
     write_key,
 )
@@ -182,6 +184,49 @@ def test_a_resigned_chunk_verifies_now_and_keeps_every_field(ring: KeyRing) -> N
             assert getattr(a, name) == getattr(b, name), name
         np.testing.assert_array_equal(a.drive, b.drive)
         np.testing.assert_array_equal(a.sense, b.sense)
+
+
+def test_output_signature_layout_against_hmac(ring: KeyRing) -> None:
+    """prefix ‖ key id u64 ‖ signed_ns i64 ‖ HMAC-SHA256(label ‖ key ‖ NUL ‖ prefix ‖
+    signed_ns ‖ payload), computed here with hmac directly (docs/wire-format.md)."""
+    key, prefix, body = ring.require("g1"), b"GYRL" + bytes(16), b'{"omega_z": 1}'
+    att = sign_output(key, "gyro/g1/rate", prefix, body, NOW)
+    want = hmac.new(key, b"gyro-ident output\0gyro/g1/rate\0" + prefix
+                    + struct.pack("<q", NOW) + body, "sha256").digest()
+    assert att == prefix + struct.pack("<Qq", key_id(key), NOW) + want
+    assert judge_output(AuthPolicy(ring), "g1", "gyro/g1/rate", body, att, len(prefix),
+                        None, NOW) == (None, "", NOW)
+
+
+def test_outputs_that_do_not_verify_or_are_old_are_refused(ring: KeyRing,
+                                                           tmp_path: Path) -> None:
+    key, body = ring.require("g1"), b'{"omega_z": 1}'
+    strict, lax = AuthPolicy(ring), AuthPolicy(ring, require=False)
+    write_key(tmp_path / "other", "g1")
+    other = load_keys(tmp_path / "other").require("g1")
+    good = sign_output(key, "gyro/g1/status", b"", body, NOW)
+    bad = {
+        "unsigned": (body, None, None),
+        "another key": (body, sign_output(other, "gyro/g1/status", b"", body, NOW), None),
+        "another payload": (body + b" ", good, None),
+        "another key expression": (body, sign_output(key, "gyro/g1/rate", b"", body, NOW),
+                                   None),
+        "a flipped tag bit": (body, good[:-1] + bytes([good[-1] ^ 1]), None),
+    }
+    for what, (b, a, newest) in bad.items():
+        assert judge_output(strict, "g1", "gyro/g1/status", b, a, 0, newest, NOW)[0] == \
+            "unauthenticated", what
+    old = sign_output(key, "gyro/g1/status", b"", body, NOW - 11_000_000_000)
+    assert judge_output(strict, "g1", "gyro/g1/status", body, old, 0, None, NOW)[0] == \
+        "replayed"
+    # the same sample again (a replay within the window) is not after the newest
+    assert judge_output(strict, "g1", "gyro/g1/status", body, good, 0, NOW, NOW)[0] == \
+        "replayed"
+    assert judge_output(strict, "g2", "gyro/g2/status", body, None, 0, None, NOW)[0] == \
+        "unauthenticated"  # no key
+    assert judge_output(lax, "g1", "gyro/g1/status", body, None, 0, None, NOW)[0] is None
+    assert judge_output(lax, "g1", "gyro/g1/status", body + b" ", good, 0, None,
+                        NOW)[0] == "unauthenticated"
 
 
 def test_keys_are_0600_and_never_overwritten(tmp_path: Path) -> None:

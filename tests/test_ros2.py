@@ -224,6 +224,41 @@ def test_bridge_publishes_and_counts_every_refusal() -> None:
                               "no_rad_s": 1, "no_omega1": 1, "gyro_limit": 1}
 
 
+def test_bridge_with_keys_publishes_only_what_the_estimator_signed(tmp_path: Path) -> None:
+    """A forged rate on gyro/g1/rate (unsigned, or signed with another key), a signed one
+    replayed, and a status without a signature never reach ROS; the signed ones do."""
+    from gyro_ident.protocol.auth import AuthPolicy, load_keys, sign_output, write_key
+
+    write_key(tmp_path / "k", "g1")
+    write_key(tmp_path / "other", "g1")
+    ring = load_keys(tmp_path / "k")
+    key, other = ring.require("g1"), load_keys(tmp_path / "other").require("g1")
+    c = core(auth=AuthPolicy(ring))
+    now = 1_800_000_000.0
+    lat = encode_rate_attachment(now, now + 0.001)
+    body = payload(rate())
+
+    def signed(k: bytes, b: bytes, at: float) -> bytes:
+        return sign_output(k, "gyro/g1/rate", lat, b, round(at * 1e9))
+
+    good = signed(key, body, now)
+    assert c.on_rate("gyro/g1/rate", body, good, now + 0.002) is not None
+    forged = payload(rate(seq=2, t=0.02, wz=2e-3))
+    assert c.on_rate("gyro/g1/rate", forged, lat, now + 0.01) is None
+    assert c.on_rate("gyro/g1/rate", forged, signed(other, forged, now + 0.01),
+                     now + 0.01) is None
+    assert c.on_rate("gyro/g1/rate", body, good, now + 0.02) is None  # replayed
+    c.on_status("gyro/g1/status", EstimatorStatus(
+        gyro_id="g1", node="rogue", state="running", chunks_ok=1, last_seq=0,
+        estimates_published=1).model_dump_json().encode(), now + 0.03)
+    assert c.links["g1"].last_status is None
+    nxt = payload(rate(seq=2, t=0.02))
+    assert c.on_rate("gyro/g1/rate", nxt, signed(key, nxt, now + 0.04), now + 0.04) \
+        is not None
+    assert (c.counts["published"], c.counts["unauthenticated"], c.counts["replayed"]) == \
+        (2, 3, 1)
+
+
 def test_bridge_name_collision_and_expiry() -> None:
     c = core(ttl_s=10.0)
     taken = ros_name("1")  # a valid gyro id that is its own ROS name

@@ -236,3 +236,63 @@ def test_export_of_the_run_opens_in_rosbags(run: Run, tmp_path: Path) -> None:
                            timeout=TIMEOUT_S)
     assert again.returncode == 2 and "exists" in again.stderr
     assert len(again.stderr.strip().splitlines()) == 1
+
+
+def test_with_keys_a_forged_rate_never_reaches_ros(tmp_path: Path) -> None:
+    """``gyro-sim``, ``gyro-estimator`` and the bridge with g1's key, and a forger putting
+    rate messages of its own on ``gyro/g1/rate`` (unsigned, ωz = 1.0 rad/τ: nothing the
+    simulator's constant rate gives) all along: every Imu comes from the estimator's
+    signed rates, none carries the forged value, and the bridge counts the forgeries as
+    ``unauthenticated``."""
+    from gyro_ident.protocol.auth import write_key
+
+    keys = tmp_path / "keys"
+    write_key(keys, "g1")
+    router = RouterProcess("--config", str(DEPLOY / "router.json5"),
+                           "--listen", "tcp/127.0.0.1:0").wait_ready()
+    client = ["--mode", "client", "--connect", router.endpoints[0]]
+    observer = client_session(router.endpoints[0])
+    imus: list[float] = []
+    procs: list[subprocess.Popen[str]] = []
+    lines: list[str] = []
+    forged = json.dumps({"schema_version": 2, "gyro_id": "g1", "seq": 1, "t": 0.01,
+                         "time_unit": "s", "omega_z": 1.0, "omega_z_rad_s": OMEGA1,
+                         "omega_z_std": 1e-6, "a1": 1.0, "a2": 0.1, "psi1": 0.0,
+                         "psi2": 0.0, "method": "dynamic"}).encode()
+    sent = [0]
+    try:
+        sub = observer.declare_subscriber(IMU_KEY, lambda s: imus.append(
+            float(JAZZY.deserialize_cdr(s.payload.to_bytes(),
+                                         "sensor_msgs/msg/Imu").angular_velocity.z)))
+        bridge = _popen([*gyro_ident_command(), "ros2", *client, "--keys", str(keys)])
+        procs.append(bridge)
+        threading.Thread(target=lambda: lines.extend(bridge.stderr or []), daemon=True).start()
+        assert wait_for(lambda: any("bridging" in ln for ln in lines), TIMEOUT_S), lines
+        procs.append(_popen([*gyro_node_command("gyro-estimator"), *client, "--keys",
+                             str(keys)]))
+        sim = _popen([*gyro_node_command("gyro-sim"), *client, "--params", "SET5",
+                      "--omega1", str(OMEGA1), "--fs", "20x", "--duration", "10s",
+                      "--keys", str(keys), "--wait-subscriber", "60"])
+        procs.append(sim)
+        pub = observer.declare_publisher("gyro/g1/rate")
+        while sim.poll() is None:
+            pub.put(forged)
+            sent[0] += 1
+            time.sleep(0.02)
+        assert sim.returncode == 0
+        assert wait_for(lambda: len(imus) >= 200, TIMEOUT_S), len(imus)
+        pub.undeclare()
+        sub.undeclare()
+        bridge.send_signal(signal.SIGINT)
+        assert wait_for(lambda: bridge.poll() is not None, TIMEOUT_S), "bridge kept running"
+    finally:
+        for proc in procs:
+            stop_process(proc, 10)
+        observer.close()
+        router.stop()
+    assert sent[0] >= 100
+    assert not [z for z in imus if abs(z - OMEGA1) < 1.0], "a forged rate reached ROS"
+    counts = lines[-1]
+    assert "unauthenticated" in counts, lines[-3:]
+    n = int(counts.split("unauthenticated ")[1].split(",")[0])
+    assert n >= sent[0] // 2, (n, sent[0], counts)  # DROP outputs: a few may be lost

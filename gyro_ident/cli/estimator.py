@@ -32,11 +32,11 @@ import os
 import sys
 import threading
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
 
+from gyro_ident.cli.auth_options import add_auth_args, auth_policy
 from gyro_ident.cli.pilot_args import (
     add_pilot_args,
     c2_assumed_field,
@@ -108,17 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="a1 below A: drive collapsed (default 1e-7)")
     est.add_argument("--saturation-level", type=float, default=None, metavar="X",
                      help="warn when |φ| or |ϑ| reaches X (default: off)")
-    auth = parser.add_argument_group("authentication (docs/wire-format.md, signed chunks)")
-    auth.add_argument("--keys", type=Path, default=None, metavar="DIR",
-                      help="the gyros' keys (DIR/<id>.key, mode 0600, from gyro-ident "
-                           "keygen): chunks are verified before anything else, unsigned "
-                           "or badly signed ones refused (unauthenticated)")
-    auth.add_argument("--allow-unsigned", action="store_true",
-                      help="with --keys: accept unsigned chunks too (counted as "
-                           "unsigned_accepted), verify the signed ones")
-    auth.add_argument("--replay-window", type=float, default=10.0, metavar="S",
-                      help="refuse a signed chunk signed more than S seconds before the "
-                           "gyro's newest (replayed; default 10)")
+    add_auth_args(parser, "chunks", " (counted as unsigned_accepted)")
     node = parser.add_argument_group("node")
     node.add_argument("--node-name", default=None, metavar="NAME",
                       help="node name in the status messages (default est-<pid>)")
@@ -227,7 +217,7 @@ def build_settings(args: argparse.Namespace) -> Any:
                          f"one largest chunk), got {args.queue_bytes}")
     if not 1 <= args.max_gyros <= 100_000:
         raise UsageError(f"--max-gyros: must be 1..100000, got {args.max_gyros}")
-    auth = _auth_policy(args, ids)
+    auth = auth_policy(args, ids)
     node_name = args.node_name or f"est-{os.getpid()}"
     try:  # the name is a key chunk: gyro/estimator/<node>/status and .../alive
         validate_gyro_id(node_name)
@@ -244,27 +234,6 @@ def build_settings(args: argparse.Namespace) -> Any:
         max_gyros=args.max_gyros, gyro_ttl_s=args.gyro_ttl, stale_after_s=args.stale_after,
         auth=auth,
     )
-
-
-def _auth_policy(args: argparse.Namespace, ids: tuple[str, ...] | None) -> Any:
-    """The :class:`~gyro_ident.protocol.auth.AuthPolicy` of ``--keys`` (None without)."""
-    from gyro_ident.protocol.auth import AuthPolicy, load_keys
-
-    if args.keys is None:
-        if args.allow_unsigned:
-            raise UsageError("--allow-unsigned needs --keys DIR")
-        return None
-    if not 0 < args.replay_window <= 3600:
-        raise UsageError(f"--replay-window: must be in (0, 3600] s, got {args.replay_window}")
-    ring = load_keys(args.keys)
-    if not ring.keys and not args.allow_unsigned:
-        raise UsageError(f"--keys {args.keys}: no <id>.key file: every chunk would be "
-                         "refused (gyro-ident keygen --gyro ID --out DIR)")
-    for gid in ids or ():
-        if not args.allow_unsigned:
-            ring.require(gid)
-    return AuthPolicy(ring, require=not args.allow_unsigned,
-                      replay_window_s=args.replay_window)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -25,6 +25,7 @@ import sys
 import threading
 from typing import Any
 
+from gyro_ident.cli.auth_options import add_auth_args, auth_policy
 from gyro_ident.errors import UsageError
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
 from gyro_ident.protocol.keys import RATE_PATTERN
@@ -56,6 +57,7 @@ def add_parser(subparsers: Any) -> None:
                         "(default: 2)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds (default: run until SIGINT/SIGTERM)")
+    add_auth_args(p, "rate and status samples")
     add_zenoh_args(p)
     p.set_defaults(func=run)
 
@@ -102,6 +104,7 @@ def validate(args: argparse.Namespace) -> int:
         if not ok:
             raise UsageError(f"{option}: out of range or not finite: {value}")
     validate_zenoh_args(args)
+    auth_policy(args)
     return domain_id(args)
 
 
@@ -128,7 +131,8 @@ def _bridge(args: argparse.Namespace, domain: int, stop: threading.Event) -> int
         config = BridgeConfig(domain_id=domain, zid=str(session.info.zid()),
                               node=args.node_name, namespace=args.namespace,
                               frame_id=args.frame_id, max_gyros=args.max_gyros,
-                              ttl_s=args.gyro_ttl, stale_s=args.stale)
+                              ttl_s=args.gyro_ttl, stale_s=args.stale,
+                              auth=auth_policy(args))
 
         def ready(_core: object) -> None:
             print(f"gyro-ident ros2: node {args.namespace.rstrip('/')}/{args.node_name} on "

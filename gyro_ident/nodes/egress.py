@@ -7,7 +7,10 @@ the one conversion :func:`gyro_ident.protocol.rates.rate_message` (non-finite op
 values go out as null and are counted as ``nonfinite_output``; an estimate that cannot
 be encoded is counted as ``encode_error``, a failed put as ``publish_error``) and keeps
 the latest rate payload of each gyro for the ``gyro/<id>/rate/last`` queryable, and
-publishes the per-gyro and the node-level statuses.
+publishes the per-gyro and the node-level statuses. With the gyros' keys
+(``gyro-estimator --keys``) every rate and status sample of a keyed gyro is signed
+(:func:`gyro_ident.protocol.auth.sign_output`), so that a consumer holding the key
+(``gyro-ident ros2 --keys``) refuses what another publisher puts on those keys.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import zenoh
 
 from gyro_ident.estimator.pipeline import Estimate
 from gyro_ident.nodes.stepping import GyroBook
+from gyro_ident.protocol.auth import KeyRing, sign_output
 from gyro_ident.protocol.keys import node_status_key, rate_key, rate_last_key, status_key
 from gyro_ident.protocol.messages import (
     EstimatorNodeStatus,
@@ -45,8 +49,9 @@ OUTPUT_CONGESTION = zenoh.CongestionControl.DROP
 class Egress:
     """Publishers, the rate conversion and the ``rate/last`` store of one node."""
 
-    def __init__(self, session: zenoh.Session) -> None:
+    def __init__(self, session: zenoh.Session, keys: KeyRing | None = None) -> None:
         self.session = session
+        self.keys = keys
         self._rate: dict[str, Any] = {}
         self._status: dict[str, Any] = {}
         self._lock = threading.Lock()
@@ -73,6 +78,7 @@ class Egress:
         consecutive puts let it find several messages per wake-up.
         """
         rate_pub, _ = self._publishers(g.gyro_id)
+        key = None if self.keys is None else self.keys.get(g.gyro_id)
         ready: list[tuple[bytes, RateMessage]] = []
         for est in estimates:
             conv = rate_message(est)
@@ -87,7 +93,10 @@ class Egress:
         last: RateMessage | None = None
         for payload, message in ready:
             try:
-                rate_pub.put(payload, attachment=encode_rate_attachment(t_chunk, time.time()))
+                att = encode_rate_attachment(t_chunk, time.time())
+                if key is not None:
+                    att = sign_output(key, rate_key(g.gyro_id), att, payload, time.time_ns())
+                rate_pub.put(payload, attachment=att)
             except Exception as err:
                 g.fault("publish_error", f"publish failed: {err}")
                 continue
@@ -100,8 +109,11 @@ class Egress:
     def publish_status(self, gyro_id: str, status: EstimatorStatus) -> None:
         """Publish one status message (a failure is logged, not raised)."""
         _, status_pub = self._publishers(gyro_id)
+        key = None if self.keys is None else self.keys.get(gyro_id)
+        payload = to_json_bytes(status)
         try:
-            status_pub.put(to_json_bytes(status))
+            status_pub.put(payload, attachment=None if key is None else sign_output(
+                key, status_key(gyro_id), b"", payload, time.time_ns()))
         except Exception as err:
             log.warning("status publish for %s failed: %s", gyro_id, err)
 

@@ -312,7 +312,7 @@ class EstimatorNode:
         self.params = ParamsResolver(session, settings.config, settings.params,
                                      settings.params_timeout_s, settings.params_retry_s,
                                      self._may_ask, settings.auth)
-        self.egress = Egress(session)
+        self.egress = Egress(session, None if settings.auth is None else settings.auth.keys)
         self.schedule = StatusSchedule(settings.node, settings.status_period_s)
         cfg_max = int(settings.config.get("max_chunk_samples", MAX_CHUNK_SAMPLES))
         self.max_count = min(MAX_CHUNK_SAMPLES, cfg_max)

@@ -120,7 +120,7 @@ def run_bridge(session: zenoh.Session, config: BridgeConfig, stop: threading.Eve
                     if pub is not None:
                         outputs.put(pub, core.counts)
                 else:
-                    core.on_status(key, payload, received)
+                    core.on_status(key, payload, received, att)
             if time.monotonic() >= next_diag:
                 next_diag += diagnostics_period_s
                 now = time.time()

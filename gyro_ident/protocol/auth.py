@@ -33,6 +33,15 @@ little-endian) and HMAC-SHA256 under the gyro's key of a domain label, the gyro 
 nonce and the reply's payload. The nonce binds the tag to one query, so a recorded
 reply (of an earlier stream epoch, say) served again does not verify.
 :func:`judge_params_reply` applies the policy of :func:`authenticate` to a reply.
+
+An estimator holding a gyro's key signs what it publishes for it (``gyro/<id>/rate``,
+``gyro/<id>/status``): :func:`sign_output` appends to the sample's attachment (the rate's
+latency attachment, or nothing) the key id (u64), the signing time (i64 ns since 1970)
+and HMAC-SHA256 under the key of a domain label, the key expression, the attachment
+before the suffix, the signing time and the payload. :func:`judge_output` verifies it
+for a consumer (``gyro-ident ros2 --keys``) with the freshness rule of chunks: refused as
+``replayed`` when signed more than the window before the receiver's clock, or not after
+the newest sample accepted on that key.
 """
 
 from __future__ import annotations
@@ -53,17 +62,20 @@ __all__ = [
     "AUTH_FAULT_KINDS",
     "KEY_BYTES",
     "NONCE_BYTES",
+    "OUTPUT_SIGNATURE_BYTES",
     "TAG_BYTES",
     "AuthPolicy",
     "KeyRing",
     "SignedChunk",
     "authenticate",
+    "judge_output",
     "judge_params_reply",
     "key_id",
     "load_keys",
     "mac",
     "params_nonce",
     "params_reply_attachment",
+    "sign_output",
     "sign_params_reply",
     "write_key",
 ]
@@ -78,6 +90,9 @@ AUTH_FAULT_KINDS: tuple[str, ...] = ("unauthenticated", "replayed")
 NONCE_BYTES = 16
 _KEY_SUFFIX = ".key"
 _PARAMS_LABEL = b"gyro-ident params reply\0"
+_OUTPUT_LABEL = b"gyro-ident output\0"
+#: Bytes :func:`sign_output` appends to an attachment: key id, signing time, tag.
+OUTPUT_SIGNATURE_BYTES = 16 + TAG_BYTES
 
 
 def key_id(key: bytes) -> int:
@@ -301,3 +316,58 @@ def judge_params_reply(policy: AuthPolicy, gyro_id: str, nonce: bytes, payload: 
     if not hmac.compare_digest(attachment[8:], _params_tag(key, gyro_id, nonce, payload)):
         return f"gyro {gyro_id}: the params reply's tag does not verify"
     return None
+
+
+def _output_tag(key: bytes, key_expr: str, prefix: bytes, signed_ns: int,
+                payload: bytes) -> bytes:
+    return mac(key, _OUTPUT_LABEL + key_expr.encode("utf-8") + b"\0" + prefix
+               + signed_ns.to_bytes(8, "little", signed=True) + payload)
+
+
+def sign_output(key: bytes, key_expr: str, prefix: bytes, payload: bytes,
+                signed_ns: int) -> bytes:
+    """The attachment of a signed output sample on ``key_expr``: ``prefix`` (the
+    attachment it would carry unsigned), key id (u64 LE), ``signed_ns`` (i64 LE) and the
+    tag (:data:`OUTPUT_SIGNATURE_BYTES` in all after the prefix)."""
+    return (prefix + key_id(key).to_bytes(8, "little")
+            + signed_ns.to_bytes(8, "little", signed=True)
+            + _output_tag(key, key_expr, prefix, signed_ns, payload))
+
+
+def judge_output(policy: AuthPolicy, gyro_id: str, key_expr: str, payload: bytes,
+                 attachment: bytes | None, prefix_len: int, newest_ns: int | None,
+                 now_ns: int) -> tuple[str | None, str, int | None]:
+    """Judge one output sample of ``gyro_id`` received on ``key_expr``; ``(refusal kind
+    or None, message, newest_ns)`` as :func:`authenticate`.
+
+    ``prefix_len`` is the length of the attachment the sample carries unsigned (the
+    rate's latency attachment, 0 for a status). An unsigned sample (or one of a gyro
+    without a key) is refused as ``unauthenticated`` under ``policy.require``, else
+    accepted unverified; a signed one must verify and be fresh.
+    """
+    att = attachment or b""
+    key = policy.keys.get(gyro_id)
+    if len(att) != prefix_len + OUTPUT_SIGNATURE_BYTES:
+        if policy.require:
+            why = "unsigned" if key is not None else "no key for this gyro id"
+            return "unauthenticated", f"gyro {gyro_id}: {key_expr}: {why}", newest_ns
+        return None, "", newest_ns
+    if key is None:
+        if policy.require:
+            return ("unauthenticated", f"gyro {gyro_id}: {key_expr}: no key for this gyro id",
+                    newest_ns)
+        return None, "", newest_ns
+    prefix, sig = att[:prefix_len], att[prefix_len:]
+    if int.from_bytes(sig[:8], "little") != key_id(key):
+        return "unauthenticated", f"gyro {gyro_id}: {key_expr}: another key's id", newest_ns
+    signed_ns = int.from_bytes(sig[8:16], "little", signed=True)
+    if not hmac.compare_digest(sig[16:], _output_tag(key, key_expr, prefix, signed_ns,
+                                                     payload)):
+        return ("unauthenticated", f"gyro {gyro_id}: {key_expr}: the tag does not verify",
+                newest_ns)
+    window_ns = int(policy.replay_window_s * 1e9)
+    if signed_ns < now_ns - window_ns or (newest_ns is not None and signed_ns <= newest_ns):
+        return ("replayed", f"gyro {gyro_id}: {key_expr}: signed "
+                f"{(now_ns - signed_ns) / 1e9:.3g} s ago, not after the newest accepted",
+                newest_ns)
+    return None, "", signed_ns

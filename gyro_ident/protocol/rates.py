@@ -10,7 +10,8 @@ carries an ``error`` and no message (the node counts ``encode_error``).
 
 A rate sample on Zenoh carries the latency attachment :data:`RATE_ATTACHMENT`,
 ``<4sdd`` = (``b"GYRL"``, publish time of the chunk that completed the estimate, publish
-time of the estimate), wall-clock Unix seconds.
+time of the estimate), wall-clock Unix seconds, followed by its signature when the
+estimator holds the gyro's key.
 
 Every producer of rate messages (``gyro-estimator``, ``gyro-ident estimate``) calls
 :func:`rate_message`; nothing else builds a ``RateMessage`` from an estimate.
@@ -134,10 +135,12 @@ def encode_rate_attachment(chunk_publish_s: float, estimate_publish_s: float) ->
 
 
 def decode_rate_attachment(data: bytes | None) -> tuple[float, float] | None:
-    """(chunk publish time, estimate publish time), or None if ``data`` is not one."""
-    if data is None or len(data) != RATE_ATTACHMENT.size:
+    """(chunk publish time, estimate publish time), or None if ``data`` does not begin
+    with one (a signed rate's attachment continues with its signature,
+    :func:`gyro_ident.protocol.auth.sign_output`)."""
+    if data is None or len(data) < RATE_ATTACHMENT.size:
         return None
-    magic, t_chunk, t_est = RATE_ATTACHMENT.unpack(data)
+    magic, t_chunk, t_est = RATE_ATTACHMENT.unpack(data[:RATE_ATTACHMENT.size])
     return (t_chunk, t_est) if magic == _RATE_MAGIC else None
 
 

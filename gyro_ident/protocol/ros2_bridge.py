@@ -20,6 +20,9 @@ count              refused
 ``no_omega1``      ωz = 0 exactly and no earlier ω1 of the gyro
 ``name_collision`` another gyro id already holds this id's ROS name
 ``gyro_limit``     ``max_gyros`` gyros are linked already
+``unauthenticated`` with ``auth``: not signed with the gyro's key, or a tag that does
+                   not verify (:func:`gyro_ident.protocol.auth.judge_output`)
+``replayed``       with ``auth``: signed too long ago, or not after the key's newest
 =================  ==================================================================
 
 State is bounded: at most ``max_gyros`` links, each dropped (:meth:`BridgeCore.expire`)
@@ -36,9 +39,10 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from gyro_ident.protocol.auth import AuthPolicy, judge_output
 from gyro_ident.protocol.keys import gyro_id_from_key, rate_key, status_key
 from gyro_ident.protocol.messages import EstimatorStatus, RateMessage
-from gyro_ident.protocol.rates import decode_rate_attachment
+from gyro_ident.protocol.rates import RATE_ATTACHMENT, decode_rate_attachment
 from gyro_ident.protocol.rmw_zenoh import (
     DIAGNOSTICS_QOS,
     SENSOR_DATA_QOS,
@@ -86,6 +90,9 @@ class BridgeConfig:
         A gyro silent this long is unlinked.
     stale_s
         A gyro without an estimate this long is STALE in the diagnostics.
+    auth
+        The gyros' keys: only rate and status samples signed by their estimator count
+        (None: every well-formed sample does).
     """
 
     domain_id: int
@@ -96,6 +103,7 @@ class BridgeConfig:
     max_gyros: int = 1024
     ttl_s: float = 60.0
     stale_s: float = 2.0
+    auth: AuthPolicy | None = None
 
 
 @dataclass(frozen=True)
@@ -145,6 +153,7 @@ class BridgeCore:
     _names: dict[str, str] = field(default_factory=dict)
     _entity_ids: int = 0
     _diag_seq: int = 0
+    _newest_ns: dict[str, int] = field(default_factory=dict)  # keyed gyros' keys only
     diagnostics_topic: Topic | None = None
 
     def __post_init__(self) -> None:
@@ -185,11 +194,21 @@ class BridgeCore:
         return link, True
 
     def _parse(self, key: str, key_of: Callable[[str], str], payload: bytes,
-               model: Any) -> Any:
+               model: Any, attachment: bytes | None, prefix_len: int, now_s: float) -> Any:
         gyro_id = gyro_id_from_key(key)
         if gyro_id is None or key != key_of(gyro_id):
             self.counts["bad_key"] += 1
             return None
+        auth = self.config.auth
+        if auth is not None:  # before the payload is parsed
+            kind, _, newest = judge_output(auth, gyro_id, key, payload, attachment,
+                                           prefix_len, self._newest_ns.get(key),
+                                           round(now_s * 1e9))
+            if kind is not None:
+                self.counts[kind] += 1
+                return None
+            if newest is not None:
+                self._newest_ns[key] = newest
         try:
             msg = model.model_validate_json(payload)
         except (ValidationError, ValueError):
@@ -205,7 +224,8 @@ class BridgeCore:
         """A ``gyro/<id>/rate`` sample received at Unix time ``now_s``: the Imu to publish,
         or None (counted)."""
         self.counts["received"] += 1
-        rate: RateMessage | None = self._parse(key, rate_key, payload, RateMessage)
+        rate: RateMessage | None = self._parse(key, rate_key, payload, RateMessage,
+                                               attachment, RATE_ATTACHMENT.size, now_s)
         if rate is None:
             return None
         if rate.omega_z_rad_s is None:
@@ -232,9 +252,11 @@ class BridgeCore:
         return Publication(link.topic, out.cdr,
                            encode_attachment(link.seq, round(now_s * 1e9), link.topic.gid), new)
 
-    def on_status(self, key: str, payload: bytes, now_s: float) -> None:
+    def on_status(self, key: str, payload: bytes, now_s: float,
+                  attachment: bytes | None = None) -> None:
         """A ``gyro/<id>/status`` sample: kept for the gyro's diagnostics."""
-        status: EstimatorStatus | None = self._parse(key, status_key, payload, EstimatorStatus)
+        status: EstimatorStatus | None = self._parse(key, status_key, payload, EstimatorStatus,
+                                                     attachment, 0, now_s)
         link = self.links.get(status.gyro_id) if status is not None else None
         if link is not None:
             link.last_status, link.last_seen_s = status, now_s
