@@ -11,6 +11,10 @@ Measures, in one process, side by side, per chunk of 1000 samples per channel (f
     :func:`~gyro_ident.protocol.wire.decode_signals`, and
     :func:`~gyro_ident.protocol.auth.authenticate` of the decoded chunk (the estimator's
     added cost per chunk; target ≤ 15 µs for the float32 chunk).
+``rate_sign_us`` / ``rate_verify_us``
+    :func:`~gyro_ident.protocol.auth.sign_output` of one rate message (the estimator's
+    added cost per estimate) and :func:`~gyro_ident.protocol.auth.judge_output` of it
+    (the ROS 2 bridge's), on a rate payload as the estimator publishes it.
 
 Each figure is the median over ``--repeats`` rounds of ``--n`` calls. ``--quick``
 (< 60 s): 7 rounds of 2,000. The last line printed is a JSON object.
@@ -28,7 +32,15 @@ from pathlib import Path
 
 import numpy as np
 
-from gyro_ident.protocol.auth import AuthPolicy, authenticate, load_keys, write_key
+from gyro_ident.protocol.auth import (
+    AuthPolicy,
+    authenticate,
+    judge_output,
+    load_keys,
+    sign_output,
+    write_key,
+)
+from gyro_ident.protocol.rates import encode_rate_attachment
 from gyro_ident.protocol.wire import decode_signals, encode_signals
 
 
@@ -66,6 +78,26 @@ def _measure(dtype: str, key: bytes, policy: AuthPolicy, n: int,
     }
 
 
+def _rate_figures(key: bytes, policy: AuthPolicy, n: int,
+                  repeats: int) -> dict[str, float]:
+    """Signing and verifying one rate sample."""
+    payload = json.dumps({"schema_version": 2, "gyro_id": "g1", "seq": 12345, "t": 1.25,
+                          "time_unit": "s", "omega_z": 0.000800012, "omega_z_rad_s": 5.0267,
+                          "omega_z_std": 1.1e-7, "a1": 0.0049, "a2": 0.0039, "psi1": 0.1,
+                          "psi2": 1.6, "method": "dynamic", "warnings": []}).encode()
+    lat = encode_rate_attachment(1.8e9, 1.8e9 + 1e-3)
+    now = time.time_ns()
+    att = sign_output(key, "gyro/g1/rate", lat, payload, now)
+    assert judge_output(policy, "g1", "gyro/g1/rate", payload, att, len(lat), None,
+                        now)[0] is None
+    return {"rate_payload_bytes": len(payload),
+            "rate_sign_us": _median_us(lambda: sign_output(key, "gyro/g1/rate", lat, payload,
+                                                           now), n, repeats),
+            "rate_verify_us": _median_us(lambda: judge_output(
+                policy, "g1", "gyro/g1/rate", payload, att, len(lat), None, now), n,
+                repeats)}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="7 rounds of 2,000 calls")
@@ -82,6 +114,7 @@ def main() -> int:
                                  "repeats": repeats}
     for dtype in ("float32", "float64"):
         result[dtype] = _measure(dtype, ring.require("g1"), policy, n, repeats)
+    result.update(_rate_figures(ring.require("g1"), policy, n, repeats))
     f32 = result["float32"]
     assert isinstance(f32, dict)
     result["verify_us_per_1000_sample_chunk"] = f32["verify_us"]
