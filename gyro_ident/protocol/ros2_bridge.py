@@ -10,20 +10,20 @@ is told.
 Every sample that does not become a message is counted in :attr:`BridgeCore.counts`
 (published in the bridge's own ``DiagnosticStatus``):
 
-=================  ==================================================================
-count              refused
-=================  ==================================================================
-``bad_key``        the key is not ``gyro/<id>/rate`` or ``gyro/<id>/status``
-``invalid``        the payload is not a valid ``RateMessage`` / ``EstimatorStatus``,
-                   or its ``gyro_id`` is not the key's
-``no_rad_s``       a rate without ``omega_z_rad_s`` (ω1 unknown to the estimator)
-``no_omega1``      ωz = 0 exactly and no earlier ω1 of the gyro
-``name_collision`` another gyro id already holds this id's ROS name
-``gyro_limit``     ``max_gyros`` gyros are linked already
-``unauthenticated`` with ``auth``: not signed with the gyro's key, or a tag that does
-                   not verify (:func:`gyro_ident.protocol.auth.judge_output`)
-``replayed``       with ``auth``: signed too long ago, or not after the key's newest
-=================  ==================================================================
+===================  ==================================================================
+count                refused
+===================  ==================================================================
+``bad_key``          the key is not ``gyro/<id>/rate`` or ``gyro/<id>/status``
+``invalid``          the payload is not a valid ``RateMessage`` / ``EstimatorStatus``,
+                     or its ``gyro_id`` is not the key's
+``no_rad_s``         a rate without ``omega_z_rad_s`` (ω1 unknown to the estimator)
+``no_omega1``        ωz = 0 exactly and no earlier ω1 of the gyro
+``name_collision``   another gyro id already holds this id's ROS name
+``gyro_limit``       ``max_gyros`` gyros are linked already
+``unauthenticated``  with ``auth``: not signed with the gyro's key, or a tag that does
+                     not verify (:func:`gyro_ident.protocol.auth.judge_output`)
+``replayed``         with ``auth``: signed too long ago, or not after the key's newest
+===================  ==================================================================
 
 State is bounded: at most ``max_gyros`` links, each dropped (:meth:`BridgeCore.expire`)
 when the gyro sent nothing for ``ttl_s``.
