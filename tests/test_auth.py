@@ -343,8 +343,15 @@ def test_forgeries_are_refused_before_they_touch_the_stream(signed_nodes) -> Non
             session.put("gyro/g1/signals", payload,
                         congestion_control=zenoh.CongestionControl.BLOCK)
 
+    gyro: dict[str, object] = {}  # g1's last status: its faults explain a failure
+
+    def on_gyro(s: zenoh.Sample) -> None:
+        with lock:
+            gyro.update(json.loads(s.payload.to_bytes()))
+
     subs = [session.declare_subscriber("gyro/g1/rate", on_rate),
-            session.declare_subscriber("gyro/estimator/est-auth/status", on_node)]
+            session.declare_subscriber("gyro/estimator/est-auth/status", on_node),
+            session.declare_subscriber("gyro/g1/status", on_gyro)]
     assert wait_for(lambda: len(rates) >= 50, 120), (est.poll(), sim.poll())
     with lock:
         before = len(rates)
@@ -356,10 +363,11 @@ def test_forgeries_are_refused_before_they_touch_the_stream(signed_nodes) -> Non
             return (sent[0] >= 400 and isinstance(faults, dict)
                     and faults.get("unauthenticated", 0) >= 3 * 400)
     assert wait_for(counted, 120), (sent[0], node)
-    assert wait_for(lambda: len(rates) >= before + 200, 120)
+    assert wait_for(lambda: len(rates) >= before + 200, 120), (len(rates), gyro)
     for sub in subs:
         sub.undeclare()
     with lock:
         attacked = rates[before:]
-    assert statistics.median(attacked) == pytest.approx(0.0008, rel=1e-4)
-    assert all(abs(w / 0.0008 - 1) <= 1e-3 for w in attacked), (min(attacked), max(attacked))
+    assert statistics.median(attacked) == pytest.approx(0.0008, rel=1e-4), gyro.get("faults")
+    assert all(abs(w / 0.0008 - 1) <= 1e-3 for w in attacked), (
+        min(attacked), max(attacked), gyro.get("faults"))
