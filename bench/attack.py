@@ -241,11 +241,13 @@ def wait(pred: Any, timeout_s: float, what: str) -> None:
         time.sleep(0.05)
 
 
-def keyed_rogue_params(ep: str, logs: Path, settled: Any, rogue_reply: bytes,
+def keyed_rogue_params(logs: Path, settled: Any, rogue_reply: bytes,
                        phase: float) -> dict[str, Any]:
     """The rogue params attack against a keyed gyro ``g9`` (simulator and estimator with
     ``--keys``): the rogue (a queryable answering c2 doubled, unsigned, and ``g9``'s
-    liveliness token) answers before the simulator starts, and stays. Returns the
+    liveliness token) answers before the simulator starts, and stays. The three meet on
+    an endpoint of their own, so that the unkeyed estimator of the other attacks (which
+    serves every id) neither sees g9 nor publishes for it. Returns the
     estimator's ``params_unauthenticated`` and ``params_conflict`` counts and g9's
     estimates: published, accurate (≤ 1e-3 off) and biased (> 1 % off, past the start-up
     transient flagged ``settling``). Without keys the same rogue's model is used until
@@ -254,10 +256,11 @@ def keyed_rogue_params(ep: str, logs: Path, settled: Any, rogue_reply: bytes,
 
     keys = logs / "keys"
     write_key(keys, "g9")
+    ep = f"tcp/127.0.0.1:{free_port()}"
     conf = zenoh.Config()
-    conf.insert_json5("connect/endpoints", json.dumps([ep]))
+    conf.insert_json5("listen/endpoints", json.dumps([ep]))
     conf.insert_json5("scouting/multicast/enabled", "false")
-    session = zenoh.open(conf)
+    session = zenoh.open(conf)  # the rogue's, where the keyed nodes meet
     reply = rogue_reply.replace(b'"gyro_id": "g1"', b'"gyro_id": "g9"')
     asked = threading.Event()
 
@@ -518,7 +521,7 @@ def main() -> int:
         est2.send_signal(signal.SIGTERM)
         est2.wait(20)
         queryable.undeclare()
-        keyed = keyed_rogue_params(ep, logs, settled, rogue_reply, phase)
+        keyed = keyed_rogue_params(logs, settled, rogue_reply, phase)
         marks.append(("id_flood", time.monotonic()))
         # 6. thousands of fake ids, one valid chunk each, as fast as possible
         b = node_fault("gyro_limit") + node_fault("evicted")
