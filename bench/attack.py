@@ -241,8 +241,27 @@ def wait(pred: Any, timeout_s: float, what: str) -> None:
         time.sleep(0.05)
 
 
-def keyed_rogue_params(logs: Path, settled: Any, rogue_reply: bytes,
-                       phase: float) -> dict[str, Any]:
+def loopback_session(listen: list[str], connect: list[str]) -> zenoh.Session:
+    """A plain zenoh peer on the given loopback endpoints, without scouting."""
+    conf = zenoh.Config()
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
+    conf.insert_json5("connect/endpoints", json.dumps(connect))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(conf)
+
+
+def rogue_params_reply(settled: Any, gyro_id: str, epoch: int | None) -> bytes:
+    """A params reply for ``gyro_id`` with the device's c2 doubled (biasing ωz ≈ × 2)."""
+    bad = settled.replace(c2=2 * settled.c2)
+    return json.dumps({
+        "schema_version": 1, "gyro_id": gyro_id, "params": bad.model_dump(), "p": bad.p,
+        "omega1_rad_s": OMEGA1, "engine": "full", "time_unit": "s",
+        "dt": 2 * math.pi / (20 * OMEGA1), "samples_per_period": 20.0, "chunk": CHUNK,
+        "dtype": "float32", "omega_z_profile": "const", "realtime": True,
+        "node": "rogue", "stream_epoch": epoch}).encode()
+
+
+def keyed_rogue_params(logs: Path, settled: Any, phase: float) -> dict[str, Any]:
     """The rogue params attack against a keyed gyro ``g9`` (simulator and estimator with
     ``--keys``): the rogue (a queryable answering c2 doubled, unsigned, and ``g9``'s
     liveliness token) answers before the simulator starts, and stays. The three meet on
@@ -257,11 +276,8 @@ def keyed_rogue_params(logs: Path, settled: Any, rogue_reply: bytes,
     keys = logs / "keys"
     write_key(keys, "g9")
     ep = f"tcp/127.0.0.1:{free_port()}"
-    conf = zenoh.Config()
-    conf.insert_json5("listen/endpoints", json.dumps([ep]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    session = zenoh.open(conf)  # the rogue's, where the keyed nodes meet
-    reply = rogue_reply.replace(b'"gyro_id": "g1"', b'"gyro_id": "g9"')
+    session = loopback_session([ep], [])  # the rogue's, where the keyed nodes meet
+    reply = rogue_params_reply(settled, "g9", None)
     asked = threading.Event()
 
     def answer(q: zenoh.Query) -> None:
@@ -352,11 +368,7 @@ def main() -> int:
          "--omega1", repr(OMEGA1), "--fs", "20x", "--realtime", "--duration", "600s",
          "--chunk", str(CHUNK), "--node-name", "sim-g1"],
         stdout=(logs / "sim.log").open("wb"), stderr=subprocess.STDOUT)
-    conf = zenoh.Config()
-    conf.insert_json5("connect/endpoints", json.dumps([ep]))
-    conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    session = zenoh.open(conf)
+    session = loopback_session(["tcp/127.0.0.1:0"], [ep])
     obs = Observer(session)
     counted: dict[str, dict[str, Any]] = {}
     result: dict[str, Any] = {}
@@ -489,13 +501,7 @@ def main() -> int:
         marks.append(("rogue_params", time.monotonic()))
         # 5. a rogue params queryable (c2 doubled) answering beside the simulator's when
         #    a second estimator starts: the replies conflict, both are refused
-        bad = settled.replace(c2=2 * settled.c2)
-        rogue_reply = json.dumps({
-            "schema_version": 1, "gyro_id": "g1", "params": bad.model_dump(), "p": bad.p,
-            "omega1_rad_s": OMEGA1, "engine": "full", "time_unit": "s",
-            "dt": 2 * math.pi / (20 * OMEGA1), "samples_per_period": 20.0, "chunk": CHUNK,
-            "dtype": "float32", "omega_z_profile": "const", "realtime": True,
-            "node": "rogue", "stream_epoch": epoch}).encode()
+        rogue_reply = rogue_params_reply(settled, "g1", epoch)
         queryable = session.declare_queryable(
             "gyro/g1/params", lambda q: q.reply("gyro/g1/params", rogue_reply))
         est2 = subprocess.Popen(
@@ -521,7 +527,7 @@ def main() -> int:
         est2.send_signal(signal.SIGTERM)
         est2.wait(20)
         queryable.undeclare()
-        keyed = keyed_rogue_params(logs, settled, rogue_reply, phase)
+        keyed = keyed_rogue_params(logs, settled, phase)
         marks.append(("id_flood", time.monotonic()))
         # 6. thousands of fake ids, one valid chunk each, as fast as possible
         b = node_fault("gyro_limit") + node_fault("evicted")

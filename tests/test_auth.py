@@ -42,7 +42,7 @@ from gyro_ident.protocol.wire import decode_signals, encode_signals, resign_sign
 from tests.router_process import (
     free_port,
     gyro_node_command,
-    session_for,
+    session_when_listening,
     stop_process,
     wait_for,
 )
@@ -175,7 +175,7 @@ def test_a_resigned_chunk_verifies_now_and_keeps_every_field(ring: KeyRing) -> N
     policy = AuthPolicy(ring)
     for old in (_chunk(None), _chunk(key, signed_ns=NOW - 3_600_000_000_000)):
         assert authenticate(old, decode_signals(old), policy, None, NOW)[0] is not None
-        new = resign_signals(old, key, NOW)
+        new = resign_signals(decode_signals(old), key, NOW)
         a, b = decode_signals(old), decode_signals(new)
         assert authenticate(new, b, policy, None, NOW)[0] is None
         assert (b.version, b.signed_ns, b.key_id) == (3, NOW, key_id(key))
@@ -278,16 +278,7 @@ def signed_nodes(tmp_path_factory: pytest.TempPathFactory, settled_set5_file: Pa
     session = None
     sim = None
     try:
-        def listening() -> bool:
-            nonlocal session
-            assert est.poll() is None, est.communicate()[1]
-            try:
-                session = session_for("--connect", ep)
-            except Exception:
-                return False
-            return True
-        assert wait_for(listening, 60), "estimator never listened"
-        assert session is not None
+        session = session_when_listening(ep, est)
         sim = subprocess.Popen([*gyro_node_command("gyro-sim"), "--connect", ep, "--keys",
                                 str(tmp / "keys"), "--params", str(settled_set5_file),
                                 "--gyro-id", "g1", "--omega1", "6283.185307179586",

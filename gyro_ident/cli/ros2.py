@@ -78,8 +78,9 @@ def domain_id(args: argparse.Namespace) -> int:
     return int(value)
 
 
-def validate(args: argparse.Namespace) -> int:
-    """Check every option before a session opens; returns the domain id."""
+def validate(args: argparse.Namespace) -> tuple[int, Any]:
+    """Check every option before a session opens; returns the domain id and the
+    :class:`~gyro_ident.protocol.auth.AuthPolicy` of ``--keys`` (None without)."""
     from gyro_ident.protocol.ros2_names import (
         validate_frame_template,
         validate_namespace,
@@ -104,20 +105,20 @@ def validate(args: argparse.Namespace) -> int:
         if not ok:
             raise UsageError(f"{option}: out of range or not finite: {value}")
     validate_zenoh_args(args)
-    auth_policy(args)
-    return domain_id(args)
+    auth = auth_policy(args)
+    return domain_id(args), auth
 
 
 def run(args: argparse.Namespace) -> int:
     """Bridge until SIGINT/SIGTERM (or ``--duration``); counts on stderr at the end."""
     from gyro_ident.nodes.runtime import stop_on_signals
 
-    domain = validate(args)
+    domain, auth = validate(args)
     with stop_on_signals(logging.getLogger("gyro_ident.ros2")) as stop:
-        return _bridge(args, domain, stop)
+        return _bridge(args, domain, auth, stop)
 
 
-def _bridge(args: argparse.Namespace, domain: int, stop: threading.Event) -> int:
+def _bridge(args: argparse.Namespace, domain: int, auth: Any, stop: threading.Event) -> int:
     """Open the session and bridge until ``stop`` (or ``--duration``)."""
     from gyro_ident.nodes.ros2_bridge import run_bridge
     from gyro_ident.protocol.rmw_zenoh import DISTRO
@@ -131,8 +132,7 @@ def _bridge(args: argparse.Namespace, domain: int, stop: threading.Event) -> int
         config = BridgeConfig(domain_id=domain, zid=str(session.info.zid()),
                               node=args.node_name, namespace=args.namespace,
                               frame_id=args.frame_id, max_gyros=args.max_gyros,
-                              ttl_s=args.gyro_ttl, stale_s=args.stale,
-                              auth=auth_policy(args))
+                              ttl_s=args.gyro_ttl, stale_s=args.stale, auth=auth)
 
         def ready(_core: object) -> None:
             print(f"gyro-ident ros2: node {args.namespace.rstrip('/')}/{args.node_name} on "

@@ -59,6 +59,10 @@ class Egress:
         self._last: dict[str, tuple[RateMessage, float]] = {}
         self._node_pub: Any = None
 
+    def _key(self, gyro_id: str) -> bytes | None:
+        """The key ``gyro_id``'s outputs are signed with, or None (unsigned)."""
+        return None if self.keys is None else self.keys.get(gyro_id)
+
     def _publishers(self, gyro_id: str) -> tuple[Any, Any]:
         pubs = self._rate.get(gyro_id)
         if pubs is None:
@@ -78,7 +82,7 @@ class Egress:
         consecutive puts let it find several messages per wake-up.
         """
         rate_pub, _ = self._publishers(g.gyro_id)
-        key = None if self.keys is None else self.keys.get(g.gyro_id)
+        key = self._key(g.gyro_id)
         ready: list[tuple[bytes, RateMessage]] = []
         for est in estimates:
             conv = rate_message(est)
@@ -109,7 +113,7 @@ class Egress:
     def publish_status(self, gyro_id: str, status: EstimatorStatus) -> None:
         """Publish one status message (a failure is logged, not raised)."""
         _, status_pub = self._publishers(gyro_id)
-        key = None if self.keys is None else self.keys.get(gyro_id)
+        key = self._key(gyro_id)
         payload = to_json_bytes(status)
         try:
             status_pub.put(payload, attachment=None if key is None else sign_output(

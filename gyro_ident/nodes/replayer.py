@@ -289,8 +289,7 @@ class _Resigner:
             return sample
         try:
             chunk = decode_signals(sample.payload)
-            payload = resign_signals(sample.payload, self.keys.require(chunk.gyro_id),
-                                     time.time_ns())
+            payload = resign_signals(chunk, self.keys.require(chunk.gyro_id), time.time_ns())
         except (SignalDecodeError, UsageError):
             self.not_resigned += 1
             return sample

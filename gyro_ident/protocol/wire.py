@@ -469,18 +469,11 @@ def decode_signals(
     )
 
 
-def resign_signals(payload: bytes | bytearray | memoryview, key: bytes,
-                   signed_ns: int) -> bytes:
-    """``payload`` signed again (version 3) with ``key`` at ``signed_ns``: every header
-    field and sample kept, the key id, signing time and tag new (``gyro-ident replay
-    --keys``: a recording made fresh for estimators that verify).
-
-    Raises
-    ------
-    SignalDecodeError
-        If ``payload`` is not a decodable chunk.
-    """
-    c = decode_signals(payload)
+def resign_signals(c: SignalChunk, key: bytes, signed_ns: int) -> bytes:
+    """The payload of the decoded chunk ``c`` signed again (version 3) with ``key`` at
+    ``signed_ns``: every header field and sample kept, the key id, signing time and tag
+    new (``gyro-ident replay --keys``: a recording made fresh for estimators that
+    verify)."""
     out, _ = encode_signals(
         gyro_id=c.gyro_id, seq=c.seq, t0=c.t0, dt=c.dt, time_unit=c.time_unit,
         drive=c.drive, sense=c.sense, p=c.p, omega1_rad_s=c.omega1_rad_s, dtype=c.dtype,
