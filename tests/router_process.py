@@ -129,6 +129,23 @@ def session_for(*opts: str) -> zenoh.Session:
     return open_session(parser.parse_args(list(opts)))
 
 
+def session_when_listening(endpoint: str, proc: subprocess.Popen[Any],
+                           timeout_s: float = 60.0) -> zenoh.Session:
+    """A session connected to ``endpoint`` once ``proc`` (still running) listens there;
+    fails the test with ``proc``'s stderr if it exited, or after ``timeout_s``."""
+    opened: list[zenoh.Session] = []
+
+    def attempt() -> bool:
+        assert proc.poll() is None, f"{proc.args!r} exited: {proc.communicate()[1]}"
+        try:
+            opened.append(session_for("--connect", endpoint))
+        except Exception:
+            return False
+        return True
+    assert wait_for(attempt, timeout_s), f"nothing listened on {endpoint}"
+    return opened[0]
+
+
 def client_config(endpoint: str, config_file: Path | None = None) -> zenoh.Config:
     """A client session config: ``config_file`` (or empty) connecting to ``endpoint``."""
     conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()

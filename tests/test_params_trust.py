@@ -29,6 +29,7 @@ from tests.router_process import (
     free_port,
     gyro_node_command,
     holds,
+    session_for,
     stop_process,
     wait_for,
 )
@@ -58,10 +59,7 @@ def _row(sample: zenoh.Sample) -> tuple[float, float, bool]:
 def test_a_rogue_answer_before_the_simulator_is_not_used(epoch: int | None,
                                                           leaves: bool) -> None:
     ep = f"tcp/127.0.0.1:{free_port()}"
-    conf = zenoh.Config()
-    conf.insert_json5("listen/endpoints", json.dumps([ep]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    session = zenoh.open(conf)
+    session = session_for("--listen", ep)
     reply = _rogue_reply(epoch)
     token = session.liveliness().declare_token("gyro/g1/alive")
     asked: list[float] = []
@@ -133,10 +131,7 @@ def test_with_keys_only_the_simulators_signed_answer_counts(tmp_path: Any) -> No
     keys = tmp_path / "keys"
     keygen(keys, "g1")
     ep = f"tcp/127.0.0.1:{free_port()}"
-    conf = zenoh.Config()
-    conf.insert_json5("listen/endpoints", json.dumps([ep]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    session = zenoh.open(conf)
+    session = session_for("--listen", ep)
     sim_argv = [*gyro_node_command("gyro-sim"), "--connect", ep, "--params", "SET5",
                 "--omega1", str(OMEGA1), "--fs", "20x", "--duration", "60s", "--gyro-id",
                 "g1", "--keys", str(keys)]

@@ -695,7 +695,7 @@ def test_duration_counts_from_the_first_message(tmp_path: Path) -> None:
     proc = start_recorder(path, port, "--duration", str(duration), "--params-timeout", "0",
                           "--flush-interval", "0.2")
     subscribed = time.monotonic()  # the recorder printed its first line after subscribing
-    sent = 0
+    sent = [0]
     try:
         with session_for("--connect", LOOP.format(port)) as session:
             pub = session.declare_publisher("gyro/g2/signals",
@@ -707,11 +707,12 @@ def test_duration_counts_from_the_first_message(tmp_path: Path) -> None:
             assert holds(lambda: proc.poll() is None and not path.exists(),
                          max(0.0, subscribed + duration + 1.0 - time.monotonic())), (
                 "stopped --duration after subscribing, or wrote a file before a message")
-            deadline = time.monotonic() + 120
-            while proc.poll() is None and time.monotonic() < deadline:
-                pub.put(struct.pack("<Q", sent))
-                sent += 1
-                time.sleep(0.01)
+            def put_until_the_recorder_stops() -> bool:
+                pub.put(struct.pack("<Q", sent[0]))
+                sent[0] += 1
+                return proc.poll() is not None
+            # one message per poll, every 10 ms, until --duration stops the recorder
+            assert wait_for(put_until_the_recorder_stops, 120, 0.01), "recorder ran on"
             _, err = proc.communicate(timeout=60)
     finally:
         proc.kill()
@@ -720,7 +721,7 @@ def test_duration_counts_from_the_first_message(tmp_path: Path) -> None:
     idx = [struct.unpack_from("<Q", parse_frame(m.data)["payload"])[0]  # type: ignore[arg-type]
            for _, m, _ in msgs]
     assert idx == list(range(len(idx)))  # from the first message published on, none lost
-    assert 1 < len(idx) < sent  # the window closed while messages kept coming
+    assert 1 < len(idx) < sent[0]  # the window closed while messages kept coming
     log = [m.log_time for _, m, _ in msgs]
     span_ns = max(log) - min(log)
     assert span_ns <= duration * 1e9  # every receive time within the window of the first

@@ -37,7 +37,7 @@ import zenoh
 from gyro_ident.offline.recording import iter_recorded_samples, scan_recording
 from gyro_ident.protocol.messages import EstimatorStatus, ParamsMessage, RateMessage, TruthMessage
 from gyro_ident.protocol.wire import SignalDecodeError, decode_signals
-from tests.router_process import free_port, session_for, wait_for
+from tests.router_process import free_port, session_for, session_when_listening, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data" / "recordings"
@@ -487,15 +487,7 @@ def _keyed_run(tmp: Path, resign: bool) -> tuple[list[RateMessage], dict[str, An
     replay = None
     session = None
     try:
-        def listening() -> bool:
-            nonlocal session
-            try:
-                session = session_for("--connect", ep)
-            except Exception:
-                return False
-            return True
-        assert wait_for(listening, TIMEOUT_S)
-        assert session is not None
+        session = session_when_listening(ep, est, TIMEOUT_S)
         subs = [session.declare_subscriber(f"gyro/{GYRO}/rate", lambda s: rates.append(
                     RateMessage.model_validate_json(s.payload.to_bytes()))),
                 session.declare_subscriber("gyro/estimator/est-keyed/status", lambda s:

@@ -275,10 +275,13 @@ def test_with_keys_a_forged_rate_never_reaches_ros(tmp_path: Path) -> None:
                       "--keys", str(keys), "--wait-subscriber", "60"])
         procs.append(sim)
         pub = observer.declare_publisher("gyro/g1/rate")
-        while sim.poll() is None:
+
+        def forge_until_the_simulator_ends() -> bool:
             pub.put(forged)
             sent[0] += 1
-            time.sleep(0.02)
+            return sim.poll() is not None
+        # one forgery per poll, every 20 ms, for as long as the simulator runs
+        assert wait_for(forge_until_the_simulator_ends, 10 + TIMEOUT_S, 0.02), "sim ran on"
         assert sim.returncode == 0
         assert wait_for(lambda: len(imus) >= 200, TIMEOUT_S), len(imus)
         pub.undeclare()
