@@ -34,11 +34,17 @@ from gyro_ident.protocol.auth import (
     key_id,
     load_keys,
     params_nonce,
+    screen,
     sign_output,
     sign_params_reply,
     write_key,
 )
-from gyro_ident.protocol.wire import decode_signals, encode_signals, resign_signals
+from gyro_ident.protocol.wire import (
+    decode_signals,
+    encode_signals,
+    resign_signals,
+    signing_fields,
+)
 from tests.router_process import (
     free_port,
     gyro_node_command,
@@ -108,6 +114,39 @@ def test_policy_unsigned_other_key_and_unknown_gyro(ring: KeyRing, tmp_path: Pat
     stranger = _chunk(ring.require("g1"), gyro_id="g9")
     assert authenticate(stranger, decode_signals(stranger), require, None, NOW)[0] == \
         "unauthenticated"
+
+
+def test_screen_judges_the_raw_chunk_as_authenticate_does(ring: KeyRing,
+                                                          tmp_path: Path) -> None:
+    """What the estimator's callback judges before it queues a chunk: the header's
+    version and key id read by offset (docs/wire-format.md, checked with struct), the
+    id alone before the payload is copied, and the same refusals as authenticate's on
+    every flipped byte, another key, an unsigned chunk and a truncated one."""
+    key = ring.require("g1")
+    require, allow = AuthPolicy(ring), AuthPolicy(ring, require=False)
+    payload = _chunk(key)
+    fields = signing_fields(payload)
+    assert fields == (3, struct.unpack_from("<Q", payload, 72)[0])
+    assert screen("g1", require, payload, fields) == (None, "", True)
+    assert screen("g1", require) == (None, "", False)  # the id alone: may go on
+    assert screen("g9", require)[0] == "unauthenticated"  # no key: before any copy
+    assert screen("g9", allow)[0] is None
+    unsigned = _chunk(None)
+    assert signing_fields(unsigned) == (2, None)
+    assert screen("g1", require, unsigned, signing_fields(unsigned))[0] == "unauthenticated"
+    assert screen("g1", allow, unsigned, signing_fields(unsigned)) == (None, "", False)
+    write_key(tmp_path / "other", "g1")
+    forged = _chunk(load_keys(tmp_path / "other").require("g1"))
+    assert screen("g1", allow, forged, signing_fields(forged))[0] == "unauthenticated"
+    copied_id = forged[:72] + payload[72:80] + forged[80:]  # the real key id, another key
+    assert "tag" in screen("g1", require, copied_id, signing_fields(copied_id))[1]
+    for pos in (8, 16, 24, 60, 72, 80, 90, len(payload) // 2, len(payload) - 1):
+        bad = bytearray(payload)
+        bad[pos] ^= 0x01
+        assert screen("g1", require, bytes(bad), signing_fields(bytes(bad)))[0] == \
+            "unauthenticated", pos
+    for short in (payload[:3], b"XXXX" + payload[4:], payload[:80]):
+        assert screen("g1", require, short, signing_fields(short))[0] == "unauthenticated"
 
 
 def test_replay_window(ring: KeyRing) -> None:
@@ -321,8 +360,8 @@ def test_forgeries_are_refused_before_they_touch_the_stream(signed_nodes) -> Non
             c = decode_signals(data)
         except Exception:
             return
-        if c.version != 3 or sent[0] >= 400:
-            return  # our own forgeries come back; a bounded attack
+        if c.version != 3 or c.key_id == key_id(other) or sent[0] >= 400:
+            return  # our own forgeries come back (not forged again); a bounded attack
         sent[0] += 1
         for key, seq in ((None, c.seq + 1), (other, c.seq + 1), (None, c.seq + 1000)):
             payload, _ = encode_signals(
@@ -353,7 +392,7 @@ def test_forgeries_are_refused_before_they_touch_the_stream(signed_nodes) -> Non
             faults = node.get("faults", {})
             return (sent[0] >= 400 and isinstance(faults, dict)
                     and faults.get("unauthenticated", 0) >= 3 * 400)
-    assert wait_for(counted, 120), (sent[0], node)
+    assert wait_for(counted, 120), (sent[0], node.get("faults"))
     assert wait_for(lambda: len(rates) >= before + 200, 120), (len(rates), gyro)
     for sub in subs:
         sub.undeclare()

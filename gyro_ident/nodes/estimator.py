@@ -93,7 +93,7 @@ from gyro_ident.nodes.params_resolution import ParamsResolver
 from gyro_ident.nodes.status_schedule import StatusSchedule
 from gyro_ident.nodes.stepping import GyroBook, fresh_segment, step_chunk
 from gyro_ident.params import GyroParams, preset
-from gyro_ident.protocol.auth import AuthPolicy, authenticate
+from gyro_ident.protocol.auth import AuthPolicy, fresh, screen
 from gyro_ident.protocol.keys import (
     GYRO_ALIVE_PATTERN,
     RATE_LAST_PATTERN,
@@ -115,6 +115,7 @@ from gyro_ident.protocol.wire import (
     SignalChunk,
     SignalDecodeError,
     decode_signals,
+    signing_fields,
 )
 
 __all__ = [
@@ -247,11 +248,11 @@ class _Item:
     sample in the Zenoh callback, where a frozen dataclass's ``__init__`` costs 4×)."""
 
     __slots__ = ("attachment", "gyro_id", "key", "payload", "received_s", "release_only",
-                 "zenoh_timestamp")
+                 "verified", "zenoh_timestamp")
 
     def __init__(self, key: str, gyro_id: str | None, payload: bytes,
                  attachment: bytes | None, received_s: float, zenoh_timestamp: Any = None,
-                 release_only: bool = False) -> None:
+                 release_only: bool = False, verified: bool = False) -> None:
         self.key = key
         self.gyro_id = gyro_id  # gyro_id_from_key(key), computed once in the callback
         self.payload = payload
@@ -260,6 +261,7 @@ class _Item:
         # zenoh.Timestamp, kept only when there is no attachment
         self.zenoh_timestamp = zenoh_timestamp
         self.release_only = release_only  # no chunk: the gate gave the gyro away
+        self.verified = verified  # its tag verified under the gyro's key (auth.screen)
 
     def zenoh_time_s(self) -> float | None:
         """The Zenoh timestamp in Unix seconds, if any and readable."""
@@ -300,6 +302,7 @@ class EstimatorNode:
         self._newest_ns: dict[str, int] = {}
         self._logged_keys: set[str] = set()
         self._logged_kinds: set[str] = set()
+        self._cb_logged: set[str] = set()  # the callback thread's, under _lock
         self._log_budget: dict[str, int] = {}  # kind -> gyros that logged it
         self._cb_faults: dict[tuple[str | None, str], int] = {}  # callback thread
         self._lock = threading.Lock()
@@ -346,13 +349,39 @@ class EstimatorNode:
         if size > MAX_PAYLOAD_BYTES:  # refused before it is copied
             self._cb_fault(gid, "too_large")
             return
+        auth = self.settings.auth
+        if auth is not None and gid is not None and not self._screened(gid, auth):
+            return  # no key for the id: refused before it is copied
+        payload = sample.payload.to_bytes()
+        verified = False
+        if auth is not None and gid is not None:
+            verified = self._screened(gid, auth, payload)
+            if not verified and auth.require:
+                return  # a forgery takes neither queue room nor worker time
         att = sample.attachment
         # the Zenoh timestamp is read (in the worker) only when no attachment has the time
-        item = _Item(key, gid, sample.payload.to_bytes(),
-                     None if att is None else att.to_bytes(), time.time(),
-                     sample.timestamp if att is None else None)
+        item = _Item(key, gid, payload, None if att is None else att.to_bytes(), time.time(),
+                     sample.timestamp if att is None else None, verified=verified)
         if not self.fifo.put(key, item, size, self.settings.overflow_wait_s):
             self._cb_fault(gid, "overflow")
+
+    def _screened(self, gid: str, auth: AuthPolicy, payload: bytes | None = None) -> bool:
+        """Callback thread: :func:`~gyro_ident.protocol.auth.screen` of a chunk of
+        ``gid`` (``payload`` None: of the id alone). A refusal is counted on the node
+        status (logged once per kind); True when the chunk may go on (with a payload:
+        only when its tag verified, or unsigned under ``allow-unsigned``)."""
+        kind, why, verified = screen(gid, auth, payload,
+                                     None if payload is None else signing_fields(payload))
+        if kind is None:
+            return verified or payload is None or not auth.require
+        self._cb_fault(None, kind)
+        with self._lock:
+            first = kind not in self._cb_logged
+            self._cb_logged.add(kind)
+        if first:
+            log.warning("%s (further %s are counted on the node status, not logged)",
+                        why, kind)
+        return False
 
     def _served_here(self, gid: str) -> bool:
         """Callback thread: whether a chunk of ``gid`` is worth copying. A gyro the gate
@@ -613,14 +642,19 @@ class EstimatorNode:
         self._step(g, chunk, t_chunk, stream)
 
     def _authenticated(self, item: _Item, chunk: SignalChunk) -> bool:
-        """Whether ``chunk`` passes ``--keys`` (always without); refusals and unverified
-        accepts are counted on the node status."""
+        """Whether ``chunk`` passes ``--keys`` (always without): its tag was verified in
+        the callback (:meth:`_screened`), and here the replay window
+        (:func:`~gyro_ident.protocol.auth.fresh`); refusals and unverified accepts are
+        counted on the node status."""
         auth = self.settings.auth
         if auth is None:
             return True
-        gid = chunk.gyro_id
-        kind, why, newest = authenticate(item.payload, chunk, auth, self._newest_ns.get(gid),
-                                         time.time_ns())
+        if not item.verified:  # allow-unsigned: accepted without verification, counted
+            self._count_node("unsigned_accepted")
+            return True
+        gid, signed_ns = chunk.gyro_id, chunk.signed_ns or 0  # verified: version 3
+        kind, why, newest = fresh(gid, signed_ns, auth, self._newest_ns.get(gid),
+                                  time.time_ns())
         if kind is not None:
             self._count_node(kind)
             if kind not in self._logged_kinds:
@@ -628,10 +662,7 @@ class EstimatorNode:
                 log.warning("%s (further %s are counted on the node status, not logged)",
                             why, kind)
             return False
-        if newest is None:  # allow-unsigned: accepted without verification, counted
-            self._count_node("unsigned_accepted")
-        else:  # verified: one entry per keyed gyro
-            self._newest_ns[gid] = newest
+        self._newest_ns[gid] = newest if newest is not None else signed_ns
         return True
 
     def _step(self, g: GyroBook, chunk: SignalChunk, t_chunk: float,

@@ -68,6 +68,7 @@ __all__ = [
     "KeyRing",
     "SignedChunk",
     "authenticate",
+    "fresh",
     "judge_output",
     "judge_params_reply",
     "key_id",
@@ -75,6 +76,7 @@ __all__ = [
     "mac",
     "params_nonce",
     "params_reply_attachment",
+    "screen",
     "sign_output",
     "sign_params_reply",
     "write_key",
@@ -215,9 +217,79 @@ class AuthPolicy:
     replay_window_s: float = 10.0
 
 
+def screen(gyro_id: str, policy: AuthPolicy, payload: bytes | memoryview | None = None,
+           signing: tuple[int, int | None] | None = None) -> tuple[str | None, str, bool]:
+    """The stateless part of :func:`authenticate`, judged from the raw chunk.
+
+    The estimator's receive callback screens each chunk with it before the chunk is
+    copied (``payload`` None: only whether ``gyro_id`` may be accepted at all) and
+    before it is queued, so that a forgery takes neither queue room nor worker time.
+
+    Parameters
+    ----------
+    gyro_id
+        The gyro the chunk arrived for (its key expression's ``<id>``).
+    policy
+        Keys and policy.
+    payload
+        The chunk's payload as received; None judges the gyro id alone.
+    signing
+        ``(version, key id or None)`` read from the payload's header
+        (:func:`gyro_ident.protocol.wire.signing_fields`); required with ``payload``.
+
+    Returns
+    -------
+    tuple
+        The refusal kind (``unauthenticated``) or None, one line saying why, and whether
+        the tag verified (False for a chunk accepted unsigned under ``allow-unsigned``,
+        and when ``payload`` is None).
+    """
+    key = policy.keys.get(gyro_id)
+    if key is None and policy.require:
+        return "unauthenticated", f"gyro {gyro_id}: no key for this gyro id", False
+    if payload is None or signing is None:
+        return None, "", False
+    version, kid = signing
+    if version < 3 or kid is None:
+        if policy.require:
+            return "unauthenticated", f"gyro {gyro_id}: unsigned chunk (version {version})", \
+                False
+        return None, "", False
+    if key is None:  # allow-unsigned: a signed chunk of a gyro without a key
+        return None, "", False
+    if kid != key_id(key):
+        return "unauthenticated", (f"gyro {gyro_id}: key id {kid:#018x} is not the "
+                                   f"gyro's key's {key_id(key):#018x}"), False
+    view = memoryview(payload).cast("B")
+    if len(view) < TAG_BYTES or not hmac.compare_digest(
+            bytes(view[-TAG_BYTES:]), mac(key, view[:-TAG_BYTES])):
+        return "unauthenticated", f"gyro {gyro_id}: the tag does not verify", False
+    return None, "", True
+
+
+def fresh(gyro_id: str, signed_ns: int, policy: AuthPolicy, newest_ns: int | None,
+          now_ns: int) -> tuple[str | None, str, int | None]:
+    """The replay window of :func:`authenticate`, for a chunk whose tag verified.
+
+    Returns
+    -------
+    tuple
+        ``replayed`` or None, one line saying why, and the gyro's newest signing time
+        after this chunk (``newest_ns`` unchanged with a refusal).
+    """
+    window_ns = int(policy.replay_window_s * 1e9)
+    ref_ns = now_ns if newest_ns is None else max(newest_ns, now_ns)
+    if signed_ns < ref_ns - window_ns:
+        what = "its newest chunk" if newest_ns is not None and newest_ns > now_ns else "now"
+        return "replayed", (f"gyro {gyro_id}: signed {(ref_ns - signed_ns) / 1e9:.3g} s "
+                            f"before {what} (window {policy.replay_window_s:g} s)"), newest_ns
+    return None, "", signed_ns if newest_ns is None else max(newest_ns, signed_ns)
+
+
 def authenticate(payload: bytes | memoryview, chunk: SignedChunk, policy: AuthPolicy,
                  newest_ns: int | None, now_ns: int) -> tuple[str | None, str, int | None]:
-    """Judge one decoded chunk; ``(refusal kind or None, message, newest_ns)``.
+    """Judge one decoded chunk; ``(refusal kind or None, message, newest_ns)``:
+    :func:`screen`, then :func:`fresh` for a chunk whose tag verified.
 
     Parameters
     ----------
@@ -241,31 +313,14 @@ def authenticate(payload: bytes | memoryview, chunk: SignedChunk, policy: AuthPo
         accepted without verification (unsigned, or no key, under ``allow-unsigned``);
         ``newest_ns`` unchanged with a refusal.
     """
-    gid = chunk.gyro_id
-    if chunk.version < 3 or chunk.key_id is None or chunk.signed_ns is None:
-        if policy.require:
-            return "unauthenticated", f"gyro {gid}: unsigned chunk (version {chunk.version})", \
-                newest_ns
+    signed = chunk.version >= 3 and chunk.key_id is not None and chunk.signed_ns is not None
+    kind, why, verified = screen(chunk.gyro_id, policy, payload,
+                                 (chunk.version, chunk.key_id if signed else None))
+    if kind is not None:
+        return kind, why, newest_ns
+    if not verified or chunk.signed_ns is None:
         return None, "", None
-    key = policy.keys.get(gid)
-    if key is None:
-        if policy.require:
-            return "unauthenticated", f"gyro {gid}: no key for this gyro id", newest_ns
-        return None, "", None
-    if chunk.key_id != key_id(key):
-        return "unauthenticated", (f"gyro {gid}: key id {chunk.key_id:#018x} is not the "
-                                   f"gyro's key's {key_id(key):#018x}"), newest_ns
-    view = memoryview(payload).cast("B")
-    if not hmac.compare_digest(bytes(view[-TAG_BYTES:]), mac(key, view[:-TAG_BYTES])):
-        return "unauthenticated", f"gyro {gid}: the tag does not verify", newest_ns
-    window_ns = int(policy.replay_window_s * 1e9)
-    ref_ns = now_ns if newest_ns is None else max(newest_ns, now_ns)
-    if chunk.signed_ns < ref_ns - window_ns:
-        what = "its newest chunk" if newest_ns is not None and newest_ns > now_ns else "now"
-        return "replayed", (f"gyro {gid}: signed {(ref_ns - chunk.signed_ns) / 1e9:.3g} s "
-                            f"before {what} (window {policy.replay_window_s:g} s)"), newest_ns
-    return None, "", chunk.signed_ns if newest_ns is None else max(newest_ns,
-                                                                    chunk.signed_ns)
+    return fresh(chunk.gyro_id, chunk.signed_ns, policy, newest_ns, now_ns)
 
 
 def params_nonce() -> bytes:

@@ -87,6 +87,7 @@ __all__ = [
     "decode_signals",
     "encode_signals",
     "resign_signals",
+    "signing_fields",
 ]
 
 MAGIC = b"GYSG"
@@ -363,6 +364,20 @@ def _decode_attachment(attachment: bytes | None) -> float | None:
     if magic != _ATTACHMENT_MAGIC or not math.isfinite(t_pub):
         raise BadAttachmentError("attachment is not a publish-time attachment")
     return float(t_pub)
+
+
+def signing_fields(payload: bytes | bytearray | memoryview) -> tuple[int, int | None]:
+    """``(version, key_id)`` read from a payload's header alone, without decoding it:
+    the key id of a version-3 header long enough to hold it, else None; version 0 for
+    a payload too short or without the magic. What
+    :func:`gyro_ident.protocol.auth.screen` judges before a chunk is queued."""
+    buf = memoryview(payload).cast("B")
+    if len(buf) < 6 or bytes(buf[:4]) != MAGIC:
+        return 0, None
+    version = int.from_bytes(buf[4:6], "little")
+    if version < SIGNED_VERSION or len(buf) < _HEADER_V3.size:
+        return version, None
+    return version, int(_HEADER_V3.unpack_from(buf, 0)[14])
 
 
 def decode_signals(
