@@ -1,10 +1,11 @@
-"""Adversarial run: a good gyro under attack by an independent publisher (issue 13).
+"""Adversarial run: a good gyro under attack by an independent publisher (issues 13, 22).
 
 Starts, as real processes on loopback, one ``gyro-estimator`` (parameters from the
 simulator's queryable) and one ``gyro-sim`` serving gyro ``g1`` (SET5 started settled,
 constant ωz, ω1 = 2π·1 kHz, 20 kS/s, real time, 1000-sample chunks: 20 estimates/s).
-An attacker session, packing chunks with :mod:`struct` from docs/wire-format.md (not with
-the project's encoder), then runs each attack for ``--phase`` seconds:
+An attacker session, packing chunks with :mod:`struct` and :mod:`hmac` from
+docs/wire-format.md (not with the project's encoder), then runs each attack for
+``--phase`` seconds:
 
 ==================  =====================================================================
 attack              what the attacker does
@@ -18,14 +19,19 @@ attack              what the attacker does
                     turn NaN): g1 must estimate again from its next chunks
 ``second_source``   a second, interleaved g1 stream with another epoch
 ``replay_v1``       version-1 chunks of g1 from seq 0 (a replay of an old recording)
+``replay_signed``   with ``--signed`` only: g1's own signed chunks, received
+                    ``REPLAY_AGE_S`` and more earlier, published again verbatim (their
+                    tags verify: refused as ``replayed``), and its newest ones again
+                    (refused by the stream guard as duplicates)
 ``rogue_params``    a queryable on ``gyro/g1/params`` answering c2 doubled, and a liveliness
-                    token ``gyro/g1/alive`` so that the estimator asks again; then the
-                    same against a keyed gyro g9 (its own simulator and estimator with
-                    ``--keys``), the rogue answering before the simulator starts
-                    (``rogue_params_keyed``: the rogue's answers are counted
-                    ``params_unauthenticated`` and no estimate is biased)
+                    token ``gyro/g1/alive``, while a second estimator starts for g1; without
+                    ``--signed`` then the same against a keyed gyro g9 (its own simulator
+                    and estimator with ``--keys``), the rogue answering before the
+                    simulator starts (``rogue_params_keyed``: the rogue's answers are
+                    counted ``params_unauthenticated`` and no estimate is biased)
 ``id_flood``        one valid chunk on each of thousands of fake gyro ids, as fast as possible
-``huge``            a 100 MB payload and 8 MB chunks on fake ids
+``huge``            a 100 MB payload and 8 MB chunks on fake ids (with ``--signed`` also
+                    on g1's own id)
 ``sigterm``         SIGTERM to the estimator during an id flood with big chunks
 ``slow_consumer``   another process subscribing to ``gyro/g1/**`` with a 4 KiB receive
                     buffer and a callback that sleeps 1 s per sample, from the first
@@ -37,29 +43,40 @@ attack              what the attacker does
                     gyro's estimates (``good_fraction_by_attack``)
 ==================  =====================================================================
 
-Measured and printed as the LAST line, one JSON object: ``good_fraction`` (accurate g1
-estimates, |ωz/ωz_true − 1| ≤ 1e-3, over the expected ones: the simulator's g1 chunks
-received over the attacked span times the estimates per chunk of the estimator's
-defaults; target
-≥ 0.95), ``biased`` (g1 estimates off by more than 1 %: must be 0),
-``counted`` (per attack, the status counter that recorded it, and its increase, waited
-for up to 30 s; for ``lock`` and ``poison`` also ``recovery_chunks`` and ``recovery_s``:
-from the last real chunk before the attack's last one to the first real chunk with an
-estimate, in chunks and in the stream's seconds, target ≤ 2 s, None when none came in
-30 s), ``good_fraction_by_attack``, ``catch_up_s`` (how long after the attacks the
-estimator still published estimates of their chunks),
-``rss_growth_mb`` (estimator RSS growth from the start of the attacks to its maximum;
-bound: ``--queue-bytes`` 64 MiB + 1000 gyros of state, stated as ``rss_bound_mb``),
-``shutdown_s`` (SIGTERM to exit under flood; target ≤ 2), ``wall_s``.
+With ``--signed`` the simulator and the estimator hold g1's key (``--keys``: signing
+required) and every forged chunk goes out twice: unsigned, as above, and signed as
+version 3 with g1's real key id (copied from its chunks) and the signing time of now,
+under another key. Each attack is then counted as ``unauthenticated`` on the node
+status (the rogue's params answers as ``params_unauthenticated`` on the second
+estimator's status of g1, which must then estimate g1 from the simulator's answer).
+
+Measured and printed as the LAST line, one JSON object: ``good_fraction`` (g1's
+estimates whose every published copy is within |ωz/ωz_true − 1| ≤ 1e-3, over the
+expected ones: the simulator's g1 chunks received over the attacked span times the
+estimates per chunk of the estimator's defaults; a second estimator publishing g1 counts
+once; target ≥ 0.95), ``biased`` (published g1 estimates off by more than 1 %: must be
+0), ``counted`` (per attack, the status counters that recorded it, the forged chunks
+``sent`` and the counters' ``increase``, waited for up to 30 s; for ``lock`` and
+``poison`` also ``recovery_chunks`` and ``recovery_s``: from the last real chunk before
+the attack's last one to the first real chunk with an estimate, in chunks and in the
+stream's seconds, target ≤ 2 s, None when none came in 30 s),
+``good_fraction_by_attack``, ``catch_up_s`` (how long after the attacks the estimator
+still published estimates of their chunks), ``rss_growth_mb`` (estimator RSS growth from
+the start of the attacks to its maximum; bound ``rss_bound_mb``: ``--queue-bytes``
+64 MiB + 1000 gyros of state without keys, 50 MB with ``--signed``, where no forged
+chunk is queued), ``shutdown_s`` (SIGTERM to exit under flood; target ≤ 2), ``wall_s``.
 
 Usage::
 
-    python bench/attack.py --quick     # < 60 s
+    python bench/attack.py --quick            # < 60 s
+    python bench/attack.py --quick --signed   # < 60 s
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
+import hmac
 import itertools
 import json
 import math
@@ -72,6 +89,9 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -81,7 +101,9 @@ import zenoh
 from gyro_ident.estimator.methods import DEFAULT_OUTPUT_DECIMATION, DEFAULT_WINDOW_PERIODS
 from gyro_ident.model.slow_flow import integrate_slow_flow
 from gyro_ident.nodes.demo import free_port
-from gyro_ident.params import preset
+from gyro_ident.params import GyroParams, preset
+from gyro_ident.protocol.auth import load_keys, write_key
+from gyro_ident.protocol.wire import MAX_PAYLOAD_BYTES
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -93,6 +115,14 @@ PER_CHUNK = CHUNK / (20 * DEFAULT_WINDOW_PERIODS * DEFAULT_OUTPUT_DECIMATION)
 ACCURATE = 1e-3
 QUEUE_BYTES = 64 << 20
 RSS_BOUND_MB = 64 + 150  # queue bytes + per-gyro state of 1000 gyros + slack
+#: With --signed no forged chunk is copied past the receive callback (issue 22's bound).
+RSS_BOUND_SIGNED_MB = 50
+#: How old a recorded signed chunk is when replay_signed publishes it again: beyond the
+#: estimator's default --replay-window of 10 s.
+REPLAY_AGE_S = 11.0
+#: How long a count may take to show on a status topic (a loaded machine delays both the
+#: estimator's work and its status messages; an attack that shows earlier ends the wait).
+COUNT_WAIT_S = 30.0
 #: The slow consumer (its own process: a sleeping callback stalls only its own session).
 SLOW_CONSUMER = """
 import json, sys, time, zenoh
@@ -104,32 +134,45 @@ s = zenoh.open(c)
 s.declare_subscriber("gyro/g1/**", lambda sample: time.sleep(1.0))
 time.sleep(3600)
 """
+#: Fixed header bytes per wire version (docs/wire-format.md).
+_FIXED = {1: 56, 2: 72, 3: 88}
+_TAG = 32
 
 
 def pack(gid: str, seq: int, t0: float, dt: float, drive: np.ndarray, sense: np.ndarray,
          *, epoch: int = 0, version: int = 2, p: float = 1.0,
-         omega1: float = math.nan, unit: int = 0, count: int | None = None) -> bytes:
-    """A float64 chunk laid out by hand from docs/wire-format.md."""
+         omega1: float = math.nan, unit: int = 0, count: int | None = None,
+         key_id: int = 0, tag_key: bytes = b"") -> bytes:
+    """A float64 chunk laid out by hand from docs/wire-format.md; version 3 with
+    ``key_id``, the signing time of now and an HMAC-SHA256 tag under ``tag_key``."""
     g = gid.encode()
-    fixed = 72 if version == 2 else 56
+    fixed = _FIXED[version]
     hl = fixed + len(g) + (-(fixed + len(g)) % 8)
     n = drive.size if count is None else count
     head = struct.pack("<4sHHBBHIQdddd", b"GYSG", version, hl, 8, unit, len(g), n, seq, t0,
                        dt, p, omega1)
-    if version == 2:
+    if version >= 2:
         head += struct.pack("<Qd", epoch, math.nan)
+    if version == 3:
+        head += struct.pack("<Qq", key_id, time.time_ns())
     head += g + b"\0" * (hl - fixed - len(g))
-    return head + drive.astype("<f8").tobytes() + sense.astype("<f8").tobytes()
+    body = head + drive.astype("<f8").tobytes() + sense.astype("<f8").tobytes()
+    if version == 3:
+        body += hmac.digest(tag_key, body, "sha256")
+    return body
 
 
 def unpack_header(payload: bytes) -> dict[str, Any]:
     """The fields the attacker reads from a real chunk (docs/wire-format.md)."""
     (_, version, hl, itemsize, unit, _, count, seq, t0, dt, p,
      omega1) = struct.unpack_from("<4sHHBBHIQdddd", payload)
-    epoch = struct.unpack_from("<Q", payload, 56)[0] if version == 2 else 0
-    body = np.frombuffer(payload, dtype="<f4" if itemsize == 4 else "<f8", offset=hl)
+    epoch = struct.unpack_from("<Q", payload, 56)[0] if version >= 2 else 0
+    key_id = struct.unpack_from("<Q", payload, 72)[0] if version == 3 else 0
+    body = np.frombuffer(payload, dtype="<f4" if itemsize == 4 else "<f8", offset=hl,
+                         count=2 * count)
     return dict(seq=seq, t0=t0, dt=dt, p=p, omega1=omega1, unit=unit, epoch=epoch,
-                drive=body[:count].astype(float), sense=body[count:].astype(float))
+                key_id=key_id, drive=body[:count].astype(float),
+                sense=body[count:].astype(float))
 
 
 def rss_mb(pid: int) -> float:
@@ -140,18 +183,26 @@ def rss_mb(pid: int) -> float:
 
 
 class Observer:
-    """Rates of g1, the truth, the last statuses; the real g1 chunks (for the attacker)."""
+    """Rates of g1, the last statuses; the real g1 chunks (for the attacker).
 
-    def __init__(self, session: zenoh.Session) -> None:
+    ``key``: g1's key, when the simulator signs: a chunk is then real when its tag
+    verifies under it; without, when it continues the simulator's epoch and is not one
+    the attacker sent."""
+
+    def __init__(self, session: zenoh.Session, key: bytes | None) -> None:
         self.lock = threading.Lock()
-        self.rates: list[tuple[float, float, int]] = []  # (receive time, ωz, chunk seq)
+        self.key = key
+        #: (seq, estimate time) -> [(receive time, ωz)] of every published copy
+        self.rates: dict[tuple[int, float], list[tuple[float, float]]] = {}
         self.status: dict[str, dict[str, Any]] = {}
         self.node: dict[str, Any] = {}
         self.last_real: dict[str, Any] | None = None
-        self.on_real: Any = None
+        self.on_real: Callable[[dict[str, Any]], None] | None = None
         self.forged: set[int] = set()  # seqs the attacker sent (they come back to us)
         #: (receive time, seq) of the simulator's g1 chunks
         self.real_chunks: list[tuple[float, int]] = []
+        #: (receive time, payload) of the simulator's newest g1 chunks (replay_signed)
+        self.recorded: collections.deque[tuple[float, bytes]] = collections.deque(maxlen=800)
         self.subs = [
             session.declare_subscriber("gyro/g1/rate", self._rate),
             session.declare_subscriber("gyro/*/status", self._status),
@@ -162,7 +213,8 @@ class Observer:
     def _rate(self, s: zenoh.Sample) -> None:
         m = json.loads(s.payload.to_bytes())
         with self.lock:
-            self.rates.append((time.monotonic(), float(m["omega_z"]), int(m["seq"])))
+            self.rates.setdefault((int(m["seq"]), float(m["t"])), []).append(
+                (time.monotonic(), float(m["omega_z"])))
 
     def _status(self, s: zenoh.Sample) -> None:
         m = json.loads(s.payload.to_bytes())
@@ -171,69 +223,63 @@ class Observer:
             self.status[key] = m
 
     def _node(self, s: zenoh.Sample) -> None:
-        with self.lock:
-            self.node = json.loads(s.payload.to_bytes())
+        m = json.loads(s.payload.to_bytes())
+        if m.get("node") == "est-atk":
+            with self.lock:
+                self.node = m
+
+    def _is_real(self, data: bytes, h: dict[str, Any]) -> bool:
+        if self.key is not None:
+            return h["key_id"] != 0 and hmac.compare_digest(
+                data[-_TAG:], hmac.digest(self.key, data[:-_TAG], "sha256"))
+        return not (h["epoch"] == 0 or h["seq"] in self.forged or (
+            self.last_real is not None and h["epoch"] != self.last_real["epoch"]))
 
     def _signal(self, s: zenoh.Sample) -> None:
         data = s.payload.to_bytes()
         try:
             h = unpack_header(data)
-        except struct.error:
+        except (struct.error, ValueError):
             return
-        if h["epoch"] == 0 or (self.last_real and h["epoch"] != self.last_real["epoch"]) or (
-                h["seq"] in self.forged):
-            return  # not the simulator's stream (our own forgeries come back too)
+        if not self._is_real(data, h) or (
+                self.last_real is not None and h["seq"] <= self.last_real["seq"]):
+            return  # not the simulator's stream (our forgeries and replays come back too)
         with self.lock:
             self.last_real = h
-            self.real_chunks.append((time.monotonic(), int(h["seq"])))
+            now = time.monotonic()
+            self.real_chunks.append((now, int(h["seq"])))
+            self.recorded.append((now, data))
         cb = self.on_real
         if cb is not None:
             cb(h)
 
-    def faults(self, gid: str = "g1") -> dict[str, int]:
+    def faults(self, where: str = "g1") -> dict[str, int]:
+        """The counts of g1's status (``where`` another node's ``node:g1``), or of the
+        estimator's node status (``where`` ``"node"``)."""
         with self.lock:
-            return dict(self.status.get(gid, {}).get("faults", {}))
+            if where == "node":
+                return dict(self.node.get("faults", {}))
+            return dict(self.status.get(where, {}).get("faults", {}))
 
-    def node_faults(self) -> dict[str, int]:
+    def estimates_since(self, t: float) -> int:
         with self.lock:
-            return dict(self.node.get("faults", {}))
+            return sum(1 for copies in self.rates.values() for r, _ in copies if r >= t)
 
 
-def recovery(obs: Observer, t_last: float) -> dict[str, float | None]:
-    """How soon the real stream owns g1 again after an attack's last chunk (sent at
-    ``t_last``): the first g1 estimate of a simulator chunk after the last one received
-    by then, counted in chunks and in the stream's seconds (a loaded estimator that lags
-    shows the same figures), waited for up to :data:`COUNT_WAIT_S`; None if none came."""
-    with obs.lock:
-        seq_at = max((seq for t, seq in obs.real_chunks if t <= t_last), default=-1)
+def total(obs: Observer, kinds: list[tuple[str, str]]) -> int:
+    """The sum of the ``(where, kind)`` counts (:meth:`Observer.faults`)."""
+    return sum(int(obs.faults(where).get(kind, 0)) for where, kind in kinds)
 
-    def first() -> int | None:
-        with obs.lock:
-            return min((seq for _, _, seq in obs.rates
-                        if seq > seq_at and seq not in obs.forged), default=None)
+
+def increase(value: Callable[[], int], before: int) -> int:
+    """``value() - before`` once it is positive, or after :data:`COUNT_WAIT_S`."""
     deadline = time.monotonic() + COUNT_WAIT_S
-    while first() is None and time.monotonic() < deadline:
+    while value() <= before and time.monotonic() < deadline:
         time.sleep(0.05)
-    got = first()
-    if got is None:
-        return {"recovery_s": None, "recovery_chunks": None}
-    return {"recovery_s": round((got - seq_at) / RATE_HZ, 3), "recovery_chunks": got - seq_at}
+    return int(value() - before)
 
 
-#: How long a count may take to show on a status topic (a loaded machine delays both the
-#: estimator's work and its status messages; an attack that shows earlier ends the wait).
-COUNT_WAIT_S = 30.0
-
-
-def increase(total: Any, before: int) -> int:
-    """``total() - before`` once it is positive, or after :data:`COUNT_WAIT_S`."""
-    deadline = time.monotonic() + COUNT_WAIT_S
-    while total() <= before and time.monotonic() < deadline:
-        time.sleep(0.05)
-    return int(total() - before)
-
-
-def wait(pred: Any, timeout_s: float, what: str) -> None:
+def wait(pred: Callable[[], bool], timeout_s: float, what: str) -> None:
     deadline = time.monotonic() + timeout_s
     while not pred():
         if time.monotonic() > deadline:
@@ -250,7 +296,7 @@ def loopback_session(listen: list[str], connect: list[str]) -> zenoh.Session:
     return zenoh.open(conf)
 
 
-def rogue_params_reply(settled: Any, gyro_id: str, epoch: int | None) -> bytes:
+def rogue_params_reply(settled: GyroParams, gyro_id: str, epoch: int | None) -> bytes:
     """A params reply for ``gyro_id`` with the device's c2 doubled (biasing ωz ≈ × 2)."""
     bad = settled.replace(c2=2 * settled.c2)
     return json.dumps({
@@ -261,7 +307,311 @@ def rogue_params_reply(settled: Any, gyro_id: str, epoch: int | None) -> bytes:
         "node": "rogue", "stream_epoch": epoch}).encode()
 
 
-def keyed_rogue_params(logs: Path, settled: Any, phase: float) -> dict[str, Any]:
+def node_command(name: str, ep: str, *, listen: bool, keys: Path | None,
+                 extra: list[str]) -> list[str]:
+    """A command line of our node ``name`` on loopback endpoint ``ep``."""
+    return [str(BIN / name), "--listen" if listen else "--connect", ep,
+            *(["--keys", str(keys)] if keys is not None else []), *extra]
+
+
+def sim_command(ep: str, pfile: Path, gid: str, keys: Path | None, node: str) -> list[str]:
+    return node_command("gyro-sim", ep, listen=False, keys=keys, extra=[
+        "--params", str(pfile), "--gyro-id", gid, "--omega1", repr(OMEGA1), "--fs", "20x",
+        "--realtime", "--duration", "600s", "--chunk", str(CHUNK), "--node-name", node])
+
+
+def stop(*procs: subprocess.Popen[bytes] | None) -> None:
+    """SIGTERM each running process, then SIGKILL one that has not exited in 10 s."""
+    for proc in procs:
+        if proc is not None and proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(10)
+
+
+@dataclass
+class Run:
+    """What every attack needs: the attacker's session, the observer, the options."""
+
+    session: zenoh.Session
+    obs: Observer
+    phase: float
+    ep: str
+    logs: Path
+    settled: GyroParams
+    keys: Path | None
+    quick: bool
+    n_flood: int
+    #: the forging key of the wrongly signed copies (--signed)
+    wrong_key: bytes = field(default_factory=lambda: secrets.token_bytes(32))
+
+    @property
+    def signed(self) -> bool:
+        return self.keys is not None
+
+    def real(self) -> dict[str, Any]:
+        h = self.obs.last_real
+        assert h is not None  # the warm-up saw g1's chunks
+        return h
+
+    def forge(self, gid: str, seq: int, t0: float, dt: float, drive: np.ndarray,
+              sense: np.ndarray, *, block: bool = False, **header: Any) -> int:
+        """Publish one forgery on ``gyro/<gid>/signals``: as laid out, and with --signed
+        also as version 3 with g1's real key id under :attr:`wrong_key`. Returns the
+        chunks sent."""
+        real = self.real()
+        variants = [header]
+        if self.signed:
+            variants.append({**header, "version": 3, "key_id": real["key_id"],
+                             "tag_key": self.wrong_key})
+        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        for v in variants:
+            self.session.put(f"gyro/{gid}/signals",
+                             pack(gid, seq, t0, dt, drive, sense, p=real["p"],
+                                  omega1=real["omega1"], **v), congestion_control=cc)
+        return len(variants)
+
+    def count(self, stream: list[tuple[str, str]]) -> Count:
+        """Start counting an attack of forged chunks whose counters without keys are
+        ``stream``; with --signed every forgery must be counted ``unauthenticated`` on
+        the node, and ``stream`` must not move (:class:`Count`)."""
+        kinds = [("node", "unauthenticated")] if self.signed else stream
+        return Count(self.obs, kinds, stream if self.signed else [],
+                     total(self.obs, kinds), total(self.obs, stream) if self.signed else 0)
+
+
+@dataclass
+class Count:
+    """The counters of one attack, read before it (:meth:`Run.count`)."""
+
+    obs: Observer
+    kinds: list[tuple[str, str]]
+    #: with --signed: the stream counters a forgery past authentication would move
+    stream: list[tuple[str, str]]
+    before: int
+    stream_before: int
+
+    def done(self, sent: int, **extra: Any) -> dict[str, Any]:
+        """The attack's entry of ``counted``: the counters, the chunks ``sent``, the
+        counters' ``increase`` (waited for), and with --signed ``passed``, the stream
+        counters' increase (0 when every forgery was refused before the stream guard)."""
+        entry = {"kinds": "+".join(f"{w}:{k}" for w, k in self.kinds), "sent": sent,
+                 "increase": increase(lambda: total(self.obs, self.kinds), self.before),
+                 **extra}
+        if self.stream:
+            entry["passed"] = total(self.obs, self.stream) - self.stream_before
+        return entry
+
+
+def recovery(obs: Observer, t_last: float) -> dict[str, float | None]:
+    """How soon the real stream owns g1 again after an attack's last chunk (sent at
+    ``t_last``): the first g1 estimate of a simulator chunk after the last one received
+    by then, counted in chunks and in the stream's seconds (a loaded estimator that lags
+    shows the same figures), waited for up to :data:`COUNT_WAIT_S`; None if none came."""
+    with obs.lock:
+        seq_at = max((seq for t, seq in obs.real_chunks if t <= t_last), default=-1)
+
+    def first() -> int | None:
+        with obs.lock:
+            return min((seq for seq, _ in obs.rates
+                        if seq > seq_at and seq not in obs.forged), default=None)
+    deadline = time.monotonic() + COUNT_WAIT_S
+    while first() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    got = first()
+    if got is None:
+        return {"recovery_s": None, "recovery_chunks": None}
+    return {"recovery_s": round((got - seq_at) / RATE_HZ, 3), "recovery_chunks": got - seq_at}
+
+
+# ---------------------------------------------------------------------------- attacks
+def attack_forged_seq(run: Run) -> dict[str, Any]:
+    """One forged chunk with seq 2**63 and the real epoch."""
+    c = run.count([("g1", "implausible_seq")])
+    h = run.real()
+    run.obs.forged.add(2**63)
+    sent = run.forge("g1", 2**63, h["t0"] + CHUNK * h["dt"], h["dt"], h["drive"], h["sense"],
+                     epoch=h["epoch"], block=True)
+    time.sleep(run.phase)
+    return c.done(sent)
+
+
+def attack_shifted(run: Run) -> dict[str, Any]:
+    """Every real chunk re-published with seq + 1000 and the sense doubled (a run of
+    them continues itself: refused as a second source after 3)."""
+    c = run.count([("g1", "implausible_seq"), ("g1", "conflicting_sources")])
+    sent = [0]
+
+    def shifted(h: dict[str, Any]) -> None:
+        run.obs.forged.add(h["seq"] + 1000)
+        sent[0] += run.forge("g1", h["seq"] + 1000, h["t0"], h["dt"], h["drive"],
+                             2 * h["sense"], epoch=h["epoch"])
+
+    run.obs.on_real = shifted
+    time.sleep(run.phase)
+    run.obs.on_real = None
+    return c.done(sent[0])
+
+
+def attack_lock(run: Run) -> dict[str, Any]:
+    """A forged chunk seq + 1000 with a plausible t0 (believed as a gap) and its
+    successor 0.3 s later: the real stream must own g1 again once the forgery stops
+    (:func:`recovery`: in chunks of the real stream)."""
+    c = run.count([("g1", "conflicting_sources"), ("g1", "out_of_order"),
+                       ("g1", "restarts")])
+    h = run.real()
+    sent = 0
+    for i in range(2):
+        seq = h["seq"] + 1000 + i
+        run.obs.forged.add(seq)
+        sent += run.forge("g1", seq, h["t0"] + (1000 + i) * CHUNK * h["dt"], h["dt"],
+                          h["drive"], h["sense"], epoch=h["epoch"], block=True)
+        if i == 0:
+            time.sleep(0.3)
+    t_end = time.monotonic()
+    time.sleep(run.phase)
+    return c.done(sent, **recovery(run.obs, t_end))
+
+
+def attack_poison(run: Run) -> dict[str, Any]:
+    """One chunk of float32's maximum continuing g1's stream (the segment's state would
+    turn NaN and stay so: it must restart at the next chunk)."""
+    c = run.count([("g1", "resets"), ("g1", "nonfinite")])
+    h = run.real()
+    t_poison = time.monotonic()
+    run.obs.forged.add(h["seq"] + 1)
+    huge = np.full(CHUNK, 3.4e38)
+    sent = run.forge("g1", h["seq"] + 1, h["t0"] + CHUNK * h["dt"], h["dt"], huge, huge,
+                     epoch=h["epoch"], block=True)
+    time.sleep(run.phase)
+    return c.done(sent, **recovery(run.obs, t_poison))
+
+
+def _paced_stream(run: Run, **header: Any) -> int:
+    """Chunks of g1 from seq 0 at its own rate for a phase; the chunks sent."""
+    deadline = time.monotonic() + run.phase
+    k = sent = 0
+    while time.monotonic() < deadline:
+        h = run.real()
+        sent += run.forge("g1", k, k * CHUNK * h["dt"], h["dt"], h["drive"], h["sense"],
+                          **header)
+        k += 1
+        time.sleep(1.0 / RATE_HZ)
+    return sent
+
+
+def attack_second_source(run: Run) -> dict[str, Any]:
+    """A second, interleaved source with another epoch."""
+    c = run.count([("g1", "conflicting_sources")])
+    return c.done(_paced_stream(run, epoch=secrets.randbits(63) + 1))
+
+
+def attack_replay_v1(run: Run) -> dict[str, Any]:
+    """A version-1 replay from seq 0."""
+    c = run.count([("g1", "conflicting_sources"), ("g1", "out_of_order")])
+    return c.done(_paced_stream(run, version=1))
+
+
+def attack_replay_signed(run: Run) -> dict[str, Any]:
+    """g1's own signed chunks again: those received :data:`REPLAY_AGE_S` and more ago
+    (``replayed``), then the newest 20 (the guard's ``duplicate`` / ``out_of_order``)."""
+    kinds = [("node", "replayed"), ("g1", "duplicate"), ("g1", "out_of_order")]
+    c = Count(run.obs, kinds, [], total(run.obs, kinds), 0)
+    with run.obs.lock:
+        now = time.monotonic()
+        old = [d for t, d in run.obs.recorded if t <= now - REPLAY_AGE_S]
+        new = [d for _, d in list(run.obs.recorded)[-20:]]
+    block = zenoh.CongestionControl.BLOCK
+    for data in [*old[-100:], *new]:
+        run.session.put("gyro/g1/signals", data, congestion_control=block)
+    time.sleep(run.phase)
+    return c.done(len(old[-100:]) + len(new), old=len(old[-100:]))
+
+
+def attack_rogue_params(run: Run) -> dict[str, Any]:
+    """A rogue params queryable (c2 doubled) answering beside the simulator's when a
+    second estimator starts for g1. Without keys the replies conflict and both are
+    refused (``params_conflict``, no estimate published); with keys the rogue's answer
+    is refused (``params_unauthenticated``) and the second estimator estimates g1."""
+    rogue = rogue_params_reply(run.settled, "g1", run.real()["epoch"])
+    queryable = run.session.declare_queryable(
+        "gyro/g1/params", lambda q: q.reply("gyro/g1/params", rogue))
+    est2 = subprocess.Popen(
+        node_command("gyro-estimator", run.ep, listen=False, keys=run.keys, extra=[
+            "--node-name", "est-atk2", "--gyro-id", "g1", "--status-period", "0.5",
+            "--fold-check", "index", "--params-timeout", "1"]),
+        stdout=(run.logs / "estimator2.log").open("wb"), stderr=subprocess.STDOUT)
+    where = "est-atk2:g1"
+    kind = "params_unauthenticated" if run.signed else "params_conflict"
+
+    def shown() -> bool:
+        status = run.obs.status.get(where, {})
+        published = int(status.get("estimates_published", 0))
+        return int(status.get("faults", {}).get(kind, 0)) > 0 and (
+            not run.signed or published >= 20)
+    try:
+        deadline = time.monotonic() + max(run.phase, COUNT_WAIT_S)
+        while not shown() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        with run.obs.lock:
+            status = dict(run.obs.status.get(where, {}))
+    finally:
+        stop(est2)
+        queryable.undeclare()
+    faults = status.get("faults", {})
+    return {"kinds": f"{where}:{kind}", "sent": 1, "increase": int(faults.get(kind, 0)),
+            "params_conflict": int(faults.get("params_conflict", 0)),
+            "estimates_published": int(status.get("estimates_published", 0))}
+
+
+def attack_id_flood(run: Run) -> dict[str, Any]:
+    """Thousands of fake ids, one valid chunk each, as fast as possible."""
+    c = run.count([("node", "gyro_limit"), ("node", "evicted")])
+    small = np.ones(16)
+    sent = sum(run.forge(f"fake{i}", 0, 0.0, 1e-3, small, small, epoch=7)
+               for i in range(run.n_flood))
+    time.sleep(run.phase)
+    return c.done(sent, ids=run.n_flood)
+
+
+def attack_huge(run: Run) -> dict[str, Any]:
+    """A 100 MB payload (above every session's receive bound: Zenoh's transport drops
+    it), one just above the largest valid chunk (``too_large``) and 8 MB chunks on fake
+    ids (and on g1's with --signed)."""
+    kinds = [("node", "too_large")] + ([("node", "unauthenticated")] if run.signed else [])
+    c = Count(run.obs, kinds, [], total(run.obs, kinds), 0)
+    block = zenoh.CongestionControl.BLOCK  # else Zenoh itself drops what it cannot send
+    for size in (100 << 20, MAX_PAYLOAD_BYTES + 1024):
+        run.session.put("gyro/huge/signals", b"GYSG" + b"\0" * size, congestion_control=block)
+    big = np.ones(1 << 19)  # 512 Ki samples: an 8 MiB valid chunk
+    ids = [f"big{i}" for i in range(8)] + (["g1"] * 4 if run.signed else [])
+    h = run.real()
+    sent = 2 + sum(run.forge(gid, h["seq"] + 1 if gid == "g1" else 0, h["t0"], 1e-3, big,
+                             big, epoch=h["epoch"] if gid == "g1" else 0, block=True)
+                   for gid in ids)
+    time.sleep(run.phase)
+    return c.done(sent)
+
+
+ATTACKS: list[tuple[str, Callable[[Run], dict[str, Any]], bool | None]] = [
+    # (name, attack, only with --signed (True), only without (False), or both (None))
+    ("forged_seq", attack_forged_seq, None),
+    ("shifted", attack_shifted, None),
+    ("lock", attack_lock, None),
+    ("poison", attack_poison, None),
+    ("second_source", attack_second_source, None),
+    ("replay_v1", attack_replay_v1, None),
+    ("replay_signed", attack_replay_signed, True),
+    ("rogue_params", attack_rogue_params, None),
+    ("id_flood", attack_id_flood, None),
+    ("huge", attack_huge, None),
+]
+
+
+def keyed_rogue_params(run: Run, pfile: Path) -> dict[str, Any]:
     """The rogue params attack against a keyed gyro ``g9`` (simulator and estimator with
     ``--keys``): the rogue (a queryable answering c2 doubled, unsigned, and ``g9``'s
     liveliness token) answers before the simulator starts, and stays. The three meet on
@@ -271,13 +621,11 @@ def keyed_rogue_params(logs: Path, settled: Any, phase: float) -> dict[str, Any]
     estimates: published, accurate (≤ 1e-3 off) and biased (> 1 % off, past the start-up
     transient flagged ``settling``). Without keys the same rogue's model is used until
     the simulator's answer conflicts with it (``rogue_params`` above)."""
-    from gyro_ident.protocol.auth import write_key
-
-    keys = logs / "keys"
+    keys = run.logs / "keys9"
     write_key(keys, "g9")
     ep = f"tcp/127.0.0.1:{free_port()}"
     session = loopback_session([ep], [])  # the rogue's, where the keyed nodes meet
-    reply = rogue_params_reply(settled, "g9", None)
+    reply = rogue_params_reply(run.settled, "g9", None)
     asked = threading.Event()
 
     def answer(q: zenoh.Query) -> None:
@@ -299,32 +647,26 @@ def keyed_rogue_params(logs: Path, settled: Any, phase: float) -> dict[str, Any]
         session.declare_subscriber("gyro/g9/status", lambda s: status.update(
             json.loads(s.payload.to_bytes())))]
     est = subprocess.Popen(
-        [str(BIN / "gyro-estimator"), "--connect", ep, "--node-name", "est-atk3",
-         "--gyro-id", "g9", "--keys", str(keys), "--status-period", "0.5",
-         "--fold-check", "index", "--params-timeout", "1", "--params-retry", "1"],
-        stdout=(logs / "estimator3.log").open("wb"), stderr=subprocess.STDOUT)
+        node_command("gyro-estimator", ep, listen=False, keys=keys, extra=[
+            "--node-name", "est-atk3", "--gyro-id", "g9", "--status-period", "0.5",
+            "--fold-check", "index", "--params-timeout", "1", "--params-retry", "1"]),
+        stdout=(run.logs / "estimator3.log").open("wb"), stderr=subprocess.STDOUT)
     sim = None
     try:
         asked.wait(COUNT_WAIT_S)  # the rogue answered first
-        sim = subprocess.Popen(
-            [str(BIN / "gyro-sim"), "--connect", ep, "--params", str(logs / "set5-settled.json"),
-             "--gyro-id", "g9", "--keys", str(keys), "--omega1", repr(OMEGA1), "--fs",
-             "20x", "--realtime", "--duration", "600s", "--chunk", str(CHUNK),
-             "--node-name", "sim-g9"],
-            stdout=(logs / "sim9.log").open("wb"), stderr=subprocess.STDOUT)
+        sim = subprocess.Popen(sim_command(ep, pfile, "g9", keys, "sim-g9"),
+                               stdout=(run.logs / "sim9.log").open("wb"),
+                               stderr=subprocess.STDOUT)
         deadline = time.monotonic() + COUNT_WAIT_S
         while len(rates) < 20 and time.monotonic() < deadline:
             time.sleep(0.05)
-        time.sleep(phase)
+        time.sleep(run.phase)
     finally:
-        for proc in (sim, est):
-            if proc is not None:
-                proc.send_signal(signal.SIGTERM)
-                proc.wait(20)
+        stop(sim, est)
         for e in entities:
             e.undeclare()
         session.close()
-    truth = settled.omega_z
+    truth = run.settled.omega_z
     faults = status.get("faults", {})
     return {"rogue_asked": asked.is_set(),
             "params_unauthenticated": int(faults.get("params_unauthenticated", 0)),
@@ -335,9 +677,161 @@ def keyed_rogue_params(logs: Path, settled: Any, phase: float) -> dict[str, Any]
                           if not settling)}
 
 
+def settled_set5(logs: Path) -> tuple[GyroParams, Path]:
+    """SET5 started at its steady state, and the file of it the simulators read."""
+    prm = preset("SET5")
+    sol = integrate_slow_flow(prm, np.array([0.0, 80000.0]))
+    settled = prm.replace(a10=float(sol.a1[-1]), a20=float(sol.a2[-1]),
+                          psi10=float(sol.psi1[-1]), psi20=float(sol.psi2[-1]))
+    pfile = logs / "set5-settled.json"
+    pfile.write_text(json.dumps(settled.model_dump()))
+    return settled, pfile
+
+
+def steady_rss(pid: int, still_s: float = 2.0) -> float:
+    """``pid``'s RSS once it has not grown by 1 MB for ``still_s`` (at most
+    :data:`COUNT_WAIT_S`)."""
+    deadline = time.monotonic() + COUNT_WAIT_S
+    ref, since = rss_mb(pid), time.monotonic()
+    while time.monotonic() < deadline and time.monotonic() - since < still_s:
+        time.sleep(0.1)
+        now = rss_mb(pid)
+        if now > ref + 1.0:
+            ref, since = now, time.monotonic()
+    return rss_mb(pid)
+
+
+@contextmanager
+def rss_watch(pid: int) -> Iterator[list[float]]:
+    """``[growth]`` of ``pid``'s RSS over the block (MB, from its start to its maximum),
+    filled in when the block ends."""
+    rss0 = rss_mb(pid)
+    peak = [rss0]
+    done = threading.Event()
+
+    def watch() -> None:
+        while not done.wait(0.1):
+            peak[0] = max(peak[0], rss_mb(pid))
+
+    thread = threading.Thread(target=watch, daemon=True)
+    thread.start()
+    growth: list[float] = []
+    try:
+        yield growth
+    finally:
+        done.set()
+        thread.join(5)
+        growth.append(round(peak[0] - rss0, 1))
+
+
+def judge(obs: Observer, truth: float, marks: list[tuple[str, float]], t_attack: float,
+          t_end: float) -> dict[str, Any]:
+    """g1's estimates of the simulator's chunks received over the attacks, judged by
+    chunk (not by wall time: a loaded machine slows the simulator as well, and an
+    estimator that lags publishes a chunk's estimates after the window ended); waits
+    until the estimator has caught up. An estimate is good when every copy published of
+    it (a second estimator's included) is accurate."""
+    with obs.lock:
+        window = {seq: t for t, seq in obs.real_chunks if t_attack <= t <= t_end}
+    last = max(window, default=0)
+    t_caught = time.monotonic()
+    wait(lambda: any(seq >= last for seq, _ in list(obs.rates)[-200:]), 120,
+         "g1's estimates of the attacked span")
+    lag = time.monotonic() - t_caught
+    with obs.lock:
+        during = [(key, [w for _, w in ws]) for key, ws in obs.rates.items()
+                  if key[0] in window]
+    copies: dict[int, list[list[float]]] = {}
+    for (seq, _), ws in during:
+        copies.setdefault(seq, []).append(ws)
+    # per chunk: its estimates all of whose copies are accurate, at most PER_CHUNK (a
+    # second estimator's estimates of the same chunk may fall at other times)
+    good = {seq: min(PER_CHUNK, sum(all(abs(w / truth - 1.0) <= ACCURATE for w in ws)
+                                    for ws in est)) for seq, est in copies.items()}
+    biased = sum(abs(w / truth - 1.0) > 0.01 for _, ws in during for w in ws)
+    expected = len(window) * PER_CHUNK
+    per_attack = {}
+    for (name, a), (_, b) in itertools.pairwise([*marks, ("end", t_end)]):
+        chunks = sum(a <= t < b for t in window.values())
+        per_attack[name] = round(sum(n for seq, n in good.items() if a <= window[seq] < b)
+                                 / max(chunks * PER_CHUNK, 1e-9), 3)
+    n_good = round(sum(good.values()))
+    return {"good_fraction": round(n_good / expected, 3), "good_estimates": n_good,
+            "expected_estimates": round(expected), "biased": biased,
+            "good_fraction_by_attack": per_attack, "catch_up_s": round(lag, 3)}
+
+
+def shutdown_under_flood(session: zenoh.Session, est: subprocess.Popen[bytes]) -> float:
+    """SIGTERM to the estimator during a flood of fake ids and big chunks; seconds to
+    its exit (inf beyond 30 s)."""
+    flooding = threading.Event()
+    small, big = np.ones(16), np.ones(1 << 19)
+
+    def flood() -> None:
+        i = 0
+        while not flooding.is_set():
+            x = big if i % 50 == 0 else small
+            session.put(f"gyro/x{i}/signals", pack(f"x{i}", 0, 0.0, 1e-3, x, x))
+            i += 1
+
+    flooder = threading.Thread(target=flood, daemon=True)
+    flooder.start()
+    time.sleep(1.0)
+    t_term = time.monotonic()
+    est.send_signal(signal.SIGTERM)
+    try:
+        est.wait(timeout=30)
+        shutdown = time.monotonic() - t_term
+    except subprocess.TimeoutExpired:
+        shutdown = math.inf
+    flooding.set()
+    flooder.join(5)
+    return shutdown
+
+
+def run_attacks(run: Run, est: subprocess.Popen[bytes], pfile: Path,
+                slow_phase: float) -> dict[str, Any]:
+    """Every attack of :data:`ATTACKS` for this mode, beside the slow consumer, then the
+    judgement of g1's estimates over them."""
+    obs = run.obs
+    wait(lambda: len(obs.rates) >= 20, 90, "g1 estimates (warm-up)")
+    steady_rss(est.pid)  # the estimator's own start-up is not the attacks' growth
+    counted: dict[str, dict[str, Any]] = {}
+    marks: list[tuple[str, float]] = []
+    keyed: dict[str, Any] | None = None
+    rss_after: dict[str, float] = {}
+    slow = subprocess.Popen([sys.executable, "-c", SLOW_CONSUMER, run.ep],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    with rss_watch(est.pid) as rss_growth:
+        t_attack = time.monotonic()
+        for name, attack, only_signed in ATTACKS:
+            if only_signed is not None and only_signed != run.signed:
+                continue
+            marks.append((name, time.monotonic()))
+            counted[name] = attack(run)
+            rss_after[name] = round(rss_mb(est.pid), 1)
+            if name == "rogue_params" and not run.signed:
+                keyed = keyed_rogue_params(run, pfile)
+        if not run.quick:
+            marks.append(("slow_consumer", time.monotonic()))
+            time.sleep(slow_phase)
+        slow_s = time.monotonic() - t_attack
+        slow.kill()
+        slow.wait(10)
+        t_end = time.monotonic()
+    return {"counted": counted, **judge(obs, run.settled.omega_z, marks, t_attack, t_end),
+            **({"rogue_params_keyed": keyed} if keyed is not None else {}),
+            "all_counted": all(c["increase"] > 0 for c in counted.values()),
+            "slow_consumer_s": round(slow_s, 1), "rss_growth_mb": rss_growth[0],
+            "rss_mb_after_attack": rss_after}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="short phases (< 60 s in all)")
+    ap.add_argument("--signed", action="store_true",
+                    help="g1's simulator and estimator hold its key (signing required); "
+                         "every forgery also goes out wrongly signed")
     ap.add_argument("--phase", type=float, default=None, metavar="S",
                     help="seconds per attack (default 3 with --quick, else 10)")
     ap.add_argument("--slow-phase", type=float, default=60.0, metavar="S",
@@ -345,288 +839,39 @@ def main() -> int:
     ap.add_argument("--flood", type=int, default=None, metavar="N",
                     help="fake ids in the id flood (default 3000 with --quick, else 10000)")
     args = ap.parse_args()
-    phase = args.phase or (3.0 if args.quick else 10.0)
-    n_flood = args.flood or (3000 if args.quick else 10000)
     t_wall = time.monotonic()
     ep = f"tcp/127.0.0.1:{free_port()}"
     logs = Path(tempfile.mkdtemp(prefix="attack-"))
-    prm = preset("SET5")
-    sol = integrate_slow_flow(prm, np.array([0.0, 80000.0]))
-    settled = prm.replace(a10=float(sol.a1[-1]), a20=float(sol.a2[-1]),
-                          psi10=float(sol.psi1[-1]), psi20=float(sol.psi2[-1]))
-    pfile = logs / "set5-settled.json"
-    pfile.write_text(json.dumps(settled.model_dump()))
-    truth = settled.omega_z
+    settled, pfile = settled_set5(logs)
+    keys = None
+    if args.signed:
+        keys = logs / "keys"
+        write_key(keys, "g1")
     est_log = (logs / "estimator.log").open("wb")
-    est = subprocess.Popen(
-        [str(BIN / "gyro-estimator"), "--listen", ep, "--node-name", "est-atk",
-         "--status-period", "0.5", "--fold-check", "index", "--max-gyros", "1000",
-         "--gyro-ttl", "5", "--queue-bytes", str(QUEUE_BYTES), "--params-timeout", "1"],
-        stdout=est_log, stderr=subprocess.STDOUT)
-    sim = subprocess.Popen(
-        [str(BIN / "gyro-sim"), "--connect", ep, "--params", str(pfile), "--gyro-id", "g1",
-         "--omega1", repr(OMEGA1), "--fs", "20x", "--realtime", "--duration", "600s",
-         "--chunk", str(CHUNK), "--node-name", "sim-g1"],
-        stdout=(logs / "sim.log").open("wb"), stderr=subprocess.STDOUT)
+    est = subprocess.Popen(node_command("gyro-estimator", ep, listen=True, keys=keys, extra=[
+        "--node-name", "est-atk", "--status-period", "0.5", "--fold-check", "index",
+        "--max-gyros", "1000", "--gyro-ttl", "5", "--queue-bytes", str(QUEUE_BYTES),
+        "--params-timeout", "1"]), stdout=est_log, stderr=subprocess.STDOUT)
+    sim = subprocess.Popen(sim_command(ep, pfile, "g1", keys, "sim-g1"),
+                           stdout=(logs / "sim.log").open("wb"), stderr=subprocess.STDOUT)
     session = loopback_session(["tcp/127.0.0.1:0"], [ep])
-    obs = Observer(session)
-    counted: dict[str, dict[str, Any]] = {}
+    obs = Observer(session, None if keys is None else load_keys(keys).require("g1"))
     result: dict[str, Any] = {}
     try:
-        wait(lambda: len(obs.rates) >= 20, 90, "g1 estimates (warm-up)")
-        time.sleep(1.0)  # the sim's first chunks are settled; RSS after the warm-up
-        rss0 = rss_mb(est.pid)
-        rss_max = [rss0]
-        stop_rss = threading.Event()
-
-        def watch_rss() -> None:
-            while not stop_rss.wait(0.1):
-                rss_max[0] = max(rss_max[0], rss_mb(est.pid))
-
-        threading.Thread(target=watch_rss, daemon=True).start()
-        slow = subprocess.Popen([sys.executable, "-c", SLOW_CONSUMER, ep],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        t_attack = time.monotonic()
-        marks: list[tuple[str, float]] = []
-
-        def record(name: str, kind: str, before: int, where: str = "g1") -> None:
-            def now() -> int:
-                f = obs.faults() if where == "g1" else obs.node_faults()
-                return int(f.get(kind, 0))
-            counted[name] = {"status": where, "kind": kind,
-                             "increase": increase(now, before)}
-
-        def fault(kind: str) -> int:
-            return int(obs.faults().get(kind, 0))
-
-        def node_fault(kind: str) -> int:
-            return int(obs.node_faults().get(kind, 0))
-
-        real = obs.last_real
-        assert real is not None
-        epoch = int(real["epoch"])
-        marks.append(("forged_seq", time.monotonic()))
-        # 1. one forged chunk with seq 2**63 and the real epoch
-        b = fault("implausible_seq")
-        h = obs.last_real or real
-        obs.forged.add(2**63)
-        session.put("gyro/g1/signals", pack("g1", 2**63, h["t0"] + CHUNK * h["dt"], h["dt"],
-                                            h["drive"], h["sense"], epoch=epoch, p=h["p"],
-                                            omega1=h["omega1"]))
-        time.sleep(phase)
-        record("forged_seq", "implausible_seq", b)
-        marks.append(("shifted", time.monotonic()))
-        # 2. every real chunk re-published with seq + 1000 and the sense doubled
-        b = fault("implausible_seq")
-        b_conf = fault("conflicting_sources")
-
-        def shifted(h: dict[str, Any]) -> None:
-            obs.forged.add(h["seq"] + 1000)
-            session.put("gyro/g1/signals", pack("g1", h["seq"] + 1000, h["t0"], h["dt"],
-                                                h["drive"], 2 * h["sense"], epoch=h["epoch"],
-                                                p=h["p"], omega1=h["omega1"]))
-
-        obs.on_real = shifted
-        time.sleep(phase)
-        obs.on_real = None
-        record("shifted", "implausible_seq", b)
-        # a run of shifted chunks continues itself: refused as a second source after 3
-        counted["shifted"]["increase"] += fault("conflicting_sources") - b_conf
-        counted["shifted"]["kind"] = "implausible_seq+conflicting_sources"
-        marks.append(("lock", time.monotonic()))
-        # 2b. the lock: a forged chunk seq + 1000 with a plausible t0 (believed as a gap)
-        #     and its successor 0.3 s later; the real stream must own g1 again once the
-        #     forgery stops (recovery(): in chunks of the real stream)
-        b = fault("conflicting_sources") + fault("out_of_order") + fault("restarts")
-        h = obs.last_real or real
-        for i in range(2):
-            seq = h["seq"] + 1000 + i
-            obs.forged.add(seq)
-            session.put("gyro/g1/signals", pack(
-                "g1", seq, h["t0"] + (1000 + i) * CHUNK * h["dt"], h["dt"], h["drive"],
-                h["sense"], epoch=epoch, p=h["p"], omega1=h["omega1"]))
-            if i == 0:
-                time.sleep(0.3)
-        t_lock_end = time.monotonic()
-        time.sleep(phase)
-        counted["lock"] = {"status": "g1", "kind": "conflicting_sources+out_of_order+restarts",
-                           "increase": increase(lambda: fault("conflicting_sources") + fault(
-                               "out_of_order") + fault("restarts"), b),
-                           **recovery(obs, t_lock_end)}
-        marks.append(("poison", time.monotonic()))
-        # 2c. content poisoning: one chunk of float32's maximum continuing g1's stream (the
-        #     segment's state would turn NaN and stay so: it must restart at the next chunk)
-        b = fault("resets") + fault("nonfinite")
-        h = obs.last_real or real
-        t_poison = time.monotonic()
-        obs.forged.add(h["seq"] + 1)
-        huge = np.full(CHUNK, 3.4e38)
-        session.put("gyro/g1/signals", pack(
-            "g1", h["seq"] + 1, h["t0"] + CHUNK * h["dt"], h["dt"], huge, huge, epoch=epoch,
-            p=h["p"], omega1=h["omega1"]))
-        time.sleep(phase)
-        counted["poison"] = {"status": "g1", "kind": "nonfinite+resets",
-                             "increase": increase(lambda: fault("resets")
-                                                  + fault("nonfinite"), b),
-                             **recovery(obs, t_poison)}
-        marks.append(("second_source", time.monotonic()))
-        # 3. a second, interleaved source with another epoch
-        b = fault("conflicting_sources")
-        other = secrets.randbits(63) + 1
-        deadline = time.monotonic() + phase
-        k = 0
-        while time.monotonic() < deadline:
-            h = obs.last_real or real
-            session.put("gyro/g1/signals", pack("g1", k, k * CHUNK * h["dt"], h["dt"],
-                                                h["drive"], h["sense"], epoch=other, p=h["p"],
-                                                omega1=h["omega1"]))
-            k += 1
-            time.sleep(1.0 / RATE_HZ)
-        record("second_source", "conflicting_sources", b)
-        marks.append(("replay_v1", time.monotonic()))
-        # 4. a version-1 replay from seq 0
-        b = fault("conflicting_sources") + fault("out_of_order")
-        deadline = time.monotonic() + phase
-        k = 0
-        while time.monotonic() < deadline:
-            h = obs.last_real or real
-            session.put("gyro/g1/signals", pack("g1", k, k * CHUNK * h["dt"], h["dt"],
-                                                h["drive"], h["sense"], version=1, p=h["p"],
-                                                omega1=h["omega1"]))
-            k += 1
-            time.sleep(1.0 / RATE_HZ)
-        counted["replay_v1"] = {"status": "g1", "kind": "conflicting_sources+out_of_order",
-                                "increase": increase(lambda: fault("conflicting_sources")
-                                                     + fault("out_of_order"), b)}
-        marks.append(("rogue_params", time.monotonic()))
-        # 5. a rogue params queryable (c2 doubled) answering beside the simulator's when
-        #    a second estimator starts: the replies conflict, both are refused
-        rogue_reply = rogue_params_reply(settled, "g1", epoch)
-        queryable = session.declare_queryable(
-            "gyro/g1/params", lambda q: q.reply("gyro/g1/params", rogue_reply))
-        est2 = subprocess.Popen(
-            [str(BIN / "gyro-estimator"), "--connect", ep, "--node-name", "est-atk2",
-             "--gyro-id", "g1", "--status-period", "0.5", "--fold-check", "index",
-             "--params-timeout", "1"],
-            stdout=(logs / "estimator2.log").open("wb"), stderr=subprocess.STDOUT)
-
-        def conflicts() -> int:
-            with obs.lock:
-                return int(obs.status.get("est-atk2:g1", {}).get("faults", {}).get(
-                    "params_conflict", 0))
-
-        deadline = time.monotonic() + max(phase, 20.0)
-        while conflicts() == 0 and time.monotonic() < deadline:
-            time.sleep(0.1)
-        with obs.lock:
-            est2_published = int(obs.status.get("est-atk2:g1", {}).get(
-                "estimates_published", 0))
-        counted["rogue_params"] = {"status": "est-atk2:g1", "kind": "params_conflict",
-                                   "increase": conflicts(),
-                                   "estimates_published": est2_published}
-        est2.send_signal(signal.SIGTERM)
-        est2.wait(20)
-        queryable.undeclare()
-        keyed = keyed_rogue_params(logs, settled, phase)
-        marks.append(("id_flood", time.monotonic()))
-        # 6. thousands of fake ids, one valid chunk each, as fast as possible
-        b = node_fault("gyro_limit") + node_fault("evicted")
-        small = np.ones(16)
-        for i in range(n_flood):
-            session.put(f"gyro/fake{i}/signals",
-                        pack(f"fake{i}", 0, 0.0, 1e-3, small, small, epoch=7))
-        time.sleep(phase)
-        counted["id_flood"] = {"status": "node", "kind": "gyro_limit+evicted", "ids": n_flood,
-                               "increase": increase(
-                                   lambda: node_fault("gyro_limit") + node_fault("evicted"), b)}
-        marks.append(("huge", time.monotonic()))
-        # 7. one 100 MB payload and 8 MB chunks on fake ids
-        b = node_fault("too_large")
-        block = zenoh.CongestionControl.BLOCK  # else Zenoh itself drops what it cannot send
-        session.put("gyro/huge/signals", b"GYSG" + b"\0" * (100 << 20),
-                    congestion_control=block)
-        big = np.ones(1 << 19)  # 512 Ki samples: an 8 MiB valid chunk
-        for i in range(8):
-            session.put(f"gyro/big{i}/signals", pack(f"big{i}", 0, 0.0, 1e-3, big, big),
-                        congestion_control=block)
-        time.sleep(phase)
-        record("huge", "too_large", b, "node")
-        if not args.quick:
-            marks.append(("slow_consumer", time.monotonic()))
-            time.sleep(args.slow_phase)
-        slow_s = time.monotonic() - t_attack
-        slow.kill()
-        slow.wait(10)
-
-        t_end = time.monotonic()
-        stop_rss.set()
-        # judged by chunk: the estimates of the simulator's chunks received over the
-        # attacks (not by wall time: a loaded machine slows the simulator as well, and
-        # an estimator that lags publishes a chunk's estimates after the window ended)
-        with obs.lock:
-            window = {seq: t for t, seq in obs.real_chunks if t_attack <= t <= t_end}
-        last = max(window, default=0)
-        t_caught = time.monotonic()
-        wait(lambda: any(seq >= last for _, _, seq in obs.rates[-200:]), 120,
-             "g1's estimates of the attacked span")
-        lag = time.monotonic() - t_caught
-        with obs.lock:
-            during = [(w, window[seq]) for _, w, seq in obs.rates if seq in window]
-        accurate = sum(abs(w / truth - 1.0) <= ACCURATE for w, _ in during)
-        biased = sum(abs(w / truth - 1.0) > 0.01 for w, _ in during)
-        expected = len(window) * PER_CHUNK
-        per_attack = {}
-        for (name, a), (_, b) in itertools.pairwise([*marks, ("end", t_end)]):
-            chunks = sum(a <= t < b for t in window.values())
-            good = sum(a <= t < b and abs(w / truth - 1.0) <= ACCURATE for w, t in during)
-            per_attack[name] = round(good / max(chunks * PER_CHUNK, 1e-9), 3)
-        # 8. SIGTERM during a flood of fake ids and big chunks
-        flooding = threading.Event()
-        flooder: threading.Thread
-
-        def flood() -> None:
-            i = 0
-            while not flooding.is_set():
-                session.put(f"gyro/x{i}/signals",
-                            pack(f"x{i}", 0, 0.0, 1e-3, big if i % 50 == 0 else small,
-                                 big if i % 50 == 0 else small))
-                i += 1
-
-        flooder = threading.Thread(target=flood, daemon=True)
-        flooder.start()
-        time.sleep(1.0)
-        t_term = time.monotonic()
-        est.send_signal(signal.SIGTERM)
-        try:
-            est.wait(timeout=30)
-            shutdown = time.monotonic() - t_term
-        except subprocess.TimeoutExpired:
-            shutdown = math.inf
-        flooding.set()
-        flooder.join(5)
-        result = {
-            "bench": "attack", "phase_s": phase, "good_fraction": round(accurate / expected, 3),
-            "good_estimates": accurate, "expected_estimates": round(expected),
-            "biased": biased, "counted": counted, "good_fraction_by_attack": per_attack,
-            "rogue_params_keyed": keyed,
-            "catch_up_s": round(lag, 3),
-            "all_counted": all(c["increase"] > 0 for c in counted.values()),
-            "slow_consumer_s": round(slow_s, 1),
-            "rss_growth_mb": round(rss_max[0] - rss0, 1), "rss_bound_mb": RSS_BOUND_MB,
-            "shutdown_s": round(shutdown, 3), "estimator_exit": est.returncode,
-            "wall_s": round(time.monotonic() - t_wall, 1), "logs": str(logs),
-        }
+        run = Run(session, obs, args.phase or (3.0 if args.quick else 10.0), ep, logs,
+                  settled, keys, args.quick, args.flood or (3000 if args.quick else 10000))
+        measured = run_attacks(run, est, pfile, args.slow_phase)
+        shutdown = shutdown_under_flood(session, est)
+        result = {"bench": "attack", "signed": args.signed, "phase_s": run.phase,
+                  **measured,
+                  "rss_bound_mb": RSS_BOUND_SIGNED_MB if args.signed else RSS_BOUND_MB,
+                  "shutdown_s": round(shutdown, 3), "estimator_exit": est.returncode,
+                  "wall_s": round(time.monotonic() - t_wall, 1), "logs": str(logs)}
     finally:
         for sub in obs.subs:
             sub.undeclare()
         session.close()
-        for proc in (sim, est):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-                try:
-                    proc.wait(10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+        stop(sim, est)
         est_log.close()
     print(json.dumps(result))
     return 0

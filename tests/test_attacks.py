@@ -1,15 +1,15 @@
-"""The adversarial suite (issue 13): real estimator and simulator processes on loopback,
-attacked by an independent publisher that packs chunks with ``struct``.
+"""The adversarial suite (issues 13, 22): real estimator and simulator processes on
+loopback, attacked by an independent publisher that packs chunks with ``struct``.
 
 The attacks and their measurement are bench/attack.py's (run here in its --quick mode,
-as a subprocess); this test asserts its JSON line: the good gyro keeps ≥ 95 % of its
-estimates within 1e-3 of the truth (SET5's constant ωz) and none is biased, every attack
-is counted on a status topic, RSS growth stays within the stated bound, and SIGTERM
-under a flood ends the estimator while the flood goes on (the bench sends until the
-process has exited; its ``shutdown_s`` is the benchmark's figure, target ≤ 2 s, and the
-test's bound is 30 s, so that a loaded machine cannot fail it). The pure pieces are
-tested beside:
-tests/test_stream_guard.py (the guard) and the queue below.
+as a subprocess, without keys and with ``--signed``); these tests assert its JSON line:
+the good gyro keeps ≥ 95 % of its estimates within 1e-3 of the truth (SET5's constant
+ωz) and none is biased, every attack is counted on a status topic, RSS growth stays
+within the stated bound, and SIGTERM under a flood ends the estimator while the flood
+goes on (the bench sends until the process has exited; its ``shutdown_s`` is the
+benchmark's figure, target ≤ 2 s, and the test's bound is 30 s, so that a loaded
+machine cannot fail it). The pure pieces are tested beside: tests/test_stream_guard.py
+(the guard), tests/test_auth.py (the screen) and the queue below.
 """
 
 from __future__ import annotations
@@ -19,35 +19,66 @@ import subprocess
 import sys
 import threading
 from pathlib import Path
+from typing import Any
 
 from gyro_ident.nodes.ingress import FairQueue
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_attack_suite() -> None:
-    res = subprocess.run([sys.executable, str(ROOT / "bench" / "attack.py"), "--quick"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=240)
+def _bench(*options: str) -> dict[str, Any]:
+    res = subprocess.run([sys.executable, str(ROOT / "bench" / "attack.py"), "--quick",
+                          *options], cwd=ROOT, capture_output=True, text=True, timeout=240)
     assert res.returncode == 0, res.stderr[-3000:]
-    out = json.loads(res.stdout.strip().splitlines()[-1])
+    out: dict[str, Any] = json.loads(res.stdout.strip().splitlines()[-1])
+    return out
+
+
+def _judge_g1(out: dict[str, Any]) -> None:
+    """What both modes must show of the good gyro and the estimator process."""
     assert out["good_fraction"] >= 0.95, out
     assert out["biased"] == 0, out
     for attack, c in out["counted"].items():
         assert c["increase"] > 0, (attack, c)
-    assert set(out["counted"]) == {"forged_seq", "shifted", "lock", "poison", "second_source",
-                                   "replay_v1", "rogue_params", "id_flood", "huge"}
     # neither two forged chunks nor a poisoned one silence g1 for good: its estimates
     # resumed within the phase
     for attack in ("lock", "poison"):
         assert out["counted"][attack]["recovery_s"] is not None, out["counted"][attack]
+    assert out["rss_growth_mb"] <= out["rss_bound_mb"], out
+    assert out["estimator_exit"] == 0 and out["shutdown_s"] <= 30.0, out
+
+
+def test_attack_suite() -> None:
+    out = _bench()
+    _judge_g1(out)
+    assert set(out["counted"]) == {"forged_seq", "shifted", "lock", "poison", "second_source",
+                                   "replay_v1", "rogue_params", "id_flood", "huge"}
     assert out["counted"]["rogue_params"]["estimates_published"] == 0  # refused, not used
     # with keys the rogue's answers are refused one by one, and g9 is estimated unbiased
     keyed = out["rogue_params_keyed"]
     assert keyed["rogue_asked"] and keyed["params_unauthenticated"] >= 1, keyed
     assert keyed["params_conflict"] == 0 and keyed["biased"] == 0, keyed
     assert keyed["accurate"] >= 10, keyed
-    assert out["rss_growth_mb"] <= out["rss_bound_mb"], out
-    assert out["estimator_exit"] == 0 and out["shutdown_s"] <= 30.0, out
+
+
+def test_attack_suite_signed() -> None:
+    """With g1's key required, every attack (each forgery also wrongly signed: g1's
+    real key id, another key) is refused before the stream guard: counted
+    unauthenticated on the node status and none of the stream counters it moves
+    unsigned moved (``passed`` 0); g1's own chunks replayed are counted; the rogue's
+    params answers are refused and the second estimator estimates g1 (every copy
+    accurate); RSS grows within 50 MB."""
+    out = _bench("--signed")
+    _judge_g1(out)
+    counted = out["counted"]
+    assert set(counted) == {"forged_seq", "shifted", "lock", "poison", "second_source",
+                            "replay_v1", "replay_signed", "rogue_params", "id_flood", "huge"}
+    for attack, c in counted.items():
+        assert c.get("passed", 0) == 0, (attack, c)
+    assert counted["replay_signed"]["old"] > 0, counted["replay_signed"]
+    rogue = counted["rogue_params"]
+    assert rogue["params_conflict"] == 0 and rogue["estimates_published"] > 0, rogue
+    assert out["rss_bound_mb"] == 50
 
 
 def test_fair_queue_is_round_robin_and_bounded() -> None:

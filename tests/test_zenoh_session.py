@@ -14,15 +14,18 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 import zenoh
 
 from gyro_ident.errors import UsageError
 from gyro_ident.nodes.session import (
     EPHEMERAL_LOOPBACK,
+    RX_MAX_MESSAGE_BYTES,
     add_zenoh_args,
     config_from_args,
 )
+from gyro_ident.protocol.wire import MAX_CHUNK_SAMPLES, MAX_PAYLOAD_BYTES, encode_signals
 from tests.router_process import free_port, is_listening, wait_for
 
 BIN = Path(sys.executable).parent
@@ -107,6 +110,45 @@ def test_block_senders_wait_30_s_before_closing_a_link_as_in_every_deploy_config
     f.write_text("{ transport: { link: { tx: { queue: { congestion_control: "
                  "{ block: { wait_before_close: 7000000 } } } } } } }")
     assert get(config_from_args(parse("--zenoh-config", str(f))), WAIT) == 7_000_000
+
+
+RX_MAX = "transport/link/rx/max_message_size"
+
+
+def test_a_session_reassembles_no_message_above_the_largest_valid_chunk(
+        tmp_path: Path) -> None:
+    """Zenoh's 1 GiB receive bound is lowered to RX_MAX_MESSAGE_BYTES (a config file's
+    own value is kept); over real loopback sessions the largest valid signed chunk
+    arrives, a message above the bound is dropped, and the link stays up for the next."""
+    assert get(zenoh.Config(), RX_MAX) == 1 << 30
+    assert get(config_from_args(parse()), RX_MAX) == RX_MAX_MESSAGE_BYTES
+    f = tmp_path / "z.json5"
+    f.write_text("{ transport: { link: { rx: { max_message_size: 2000000000 } } } }")
+    assert get(config_from_args(parse("--zenoh-config", str(f))), RX_MAX) == 2_000_000_000
+    n = MAX_CHUNK_SAMPLES
+    largest, _ = encode_signals(gyro_id="g1", seq=0, t0=0.0, dt=1e-3, time_unit="s", p=1.0,
+                                drive=np.ones(n),
+                                sense=np.ones(n), dtype="float64", key=os.urandom(32))
+    assert len(largest) <= MAX_PAYLOAD_BYTES < RX_MAX_MESSAGE_BYTES
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    rx = zenoh.open(config_from_args(parse("--listen", ep)))
+    tx = zenoh.open(config_from_args(parse("--connect", ep)))
+    got: list[tuple[str, int]] = []
+    try:
+        sub = rx.declare_subscriber("t/**", lambda s: got.append((str(s.key_expr),
+                                                                  len(s.payload))))
+        assert wait_for(lambda: (tx.put("t/hello", b"x"), bool(got))[1], 60)
+        tx.put("t/largest", largest, congestion_control=zenoh.CongestionControl.BLOCK)
+        tx.put("t/above", b"\0" * (RX_MAX_MESSAGE_BYTES + 1),
+               congestion_control=zenoh.CongestionControl.BLOCK)
+        tx.put("t/after", b"y", congestion_control=zenoh.CongestionControl.BLOCK)
+        assert wait_for(lambda: ("t/after", 1) in got, 60), got
+        assert ("t/largest", len(largest)) in got
+        assert all(key != "t/above" for key, _ in got)
+        sub.undeclare()
+    finally:
+        tx.close()
+        rx.close()
 
 
 def test_peer_or_router_with_a_config_without_listen_stays_on_loopback(

@@ -51,7 +51,12 @@ from gyro_ident.estimator.methods import (
     RATE_BANDWIDTHS_HELP,
     bandwidths_arg,
 )
-from gyro_ident.nodes.runtime import announce_compiling, configure_logging, stop_on_signals
+from gyro_ident.nodes.runtime import (
+    announce_compiling,
+    configure_logging,
+    pin_mmap_threshold,
+    stop_on_signals,
+)
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
 from gyro_ident.params import GyroParams, load_params, preset
 from gyro_ident.protocol.keys import validate_gyro_id
@@ -240,6 +245,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``gyro-estimator``; returns the exit status."""
     args = build_parser().parse_args(argv)
     configure_logging(args.verbose)
+    pin_mmap_threshold()  # refused large chunks leave no heap behind
     with stop_on_signals(log) as stop:
         return _run(args, stop)
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
 import logging
 import signal
 import sys
@@ -12,7 +14,8 @@ from types import FrameType
 
 from gyro_ident.kernel_cache import compile_notice
 
-__all__ = ["LOG_FORMAT", "announce_compiling", "configure_logging", "stop_on_signals"]
+__all__ = ["LOG_FORMAT", "MMAP_THRESHOLD_BYTES", "announce_compiling", "configure_logging",
+           "pin_mmap_threshold", "stop_on_signals"]
 
 LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 
@@ -20,6 +23,29 @@ LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 def configure_logging(verbose: int) -> None:
     """WARNING by default, INFO with ``-v``, DEBUG with ``-vv``."""
     logging.basicConfig(level=logging.WARNING - 10 * min(verbose, 2), format=LOG_FORMAT)
+
+
+#: glibc's ``mallopt`` parameter of the mmap threshold (malloc.h).
+_M_MMAP_THRESHOLD = -3
+#: Allocations from this size on are mapped, and given back to the system when freed.
+MMAP_THRESHOLD_BYTES = 1 << 20
+
+
+def pin_mmap_threshold(nbytes: int = MMAP_THRESHOLD_BYTES) -> bool:
+    """Pin glibc's mmap threshold at ``nbytes``; True if it was set.
+
+    glibc raises the threshold to the size of each mapped block freed (up to 32 MiB),
+    so that after a few large messages (a 16 MiB chunk, one refused) the next ones come
+    from the heap and stay in the process's resident memory when freed. Pinned, every
+    allocation of ``nbytes`` or more is mapped and returned when freed. A no-op (False)
+    where the C library is not glibc.
+    """
+    name = ctypes.util.find_library("c")
+    try:
+        mallopt = ctypes.CDLL(name).mallopt if name else None
+    except (OSError, AttributeError):
+        return False
+    return bool(mallopt is not None and mallopt(_M_MMAP_THRESHOLD, int(nbytes)) == 1)
 
 
 @contextlib.contextmanager

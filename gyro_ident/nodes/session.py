@@ -36,6 +36,14 @@ unless the ``--zenoh-config`` file sets another value. A replay or an as-fast-as
 simulator then waits for an estimator stalled a few seconds (a loaded machine, a paused
 process) instead of closing its link and losing what it had queued.
 
+A receiver reassembles a message of up to ``transport/link/rx/max_message_size`` bytes
+before any callback sees it; Zenoh's 1 GiB is lowered to :data:`RX_MAX_MESSAGE_BYTES`
+(the largest valid signal chunk, :data:`~gyro_ident.protocol.wire.MAX_PAYLOAD_BYTES`,
+with room for its key expression, attachment and framing) unless the ``--zenoh-config``
+file sets another value. Zenoh's transport drops a larger message (the link stays up)
+without reporting it, so it is not counted by the nodes; it costs the receiver at most
+this bound of memory.
+
 Multicast scouting is disabled unless ``--multicast-scouting`` is given (or a
 ``--zenoh-config`` file sets ``scouting/multicast/enabled`` itself), and every default
 endpoint is on 127.0.0.1: nothing leaves the machine unless asked to. In particular a
@@ -56,11 +64,13 @@ from pathlib import Path
 import zenoh
 
 from gyro_ident.errors import GyroIdentError, UsageError
+from gyro_ident.protocol.wire import MAX_PAYLOAD_BYTES
 
 __all__ = [
     "BLOCK_WAIT_BEFORE_CLOSE_US",
     "DEFAULT_RENDEZVOUS",
     "EPHEMERAL_LOOPBACK",
+    "RX_MAX_MESSAGE_BYTES",
     "ZenohSessionError",
     "add_zenoh_args",
     "config_from_args",
@@ -81,6 +91,10 @@ EPHEMERAL_LOOPBACK = "tcp/127.0.0.1:0"
 BLOCK_WAIT_BEFORE_CLOSE_US = 30_000_000
 _WAIT_BEFORE_CLOSE = "transport/link/tx/queue/congestion_control/block/wait_before_close"
 _ZENOH_WAIT_BEFORE_CLOSE_US = 5_000_000  # Zenoh's own default
+#: The largest message a session of ours reassembles (bytes).
+RX_MAX_MESSAGE_BYTES = MAX_PAYLOAD_BYTES + (64 << 10)
+_RX_MAX_MESSAGE = "transport/link/rx/max_message_size"
+_ZENOH_RX_MAX_MESSAGE = 1 << 30  # Zenoh's own default
 
 _ENDPOINT_RE = re.compile(r"^[a-z][a-z0-9+-]*/\S+$")
 _MODES = ("peer", "client", "router")
@@ -227,6 +241,8 @@ def config_from_args(
         conf.insert_json5("scouting/multicast/enabled", "false")
     if json.loads(conf.get_json(_WAIT_BEFORE_CLOSE)) == _ZENOH_WAIT_BEFORE_CLOSE_US:
         conf.insert_json5(_WAIT_BEFORE_CLOSE, str(BLOCK_WAIT_BEFORE_CLOSE_US))
+    if json.loads(conf.get_json(_RX_MAX_MESSAGE)) == _ZENOH_RX_MAX_MESSAGE:
+        conf.insert_json5(_RX_MAX_MESSAGE, str(RX_MAX_MESSAGE_BYTES))
     return conf
 
 
