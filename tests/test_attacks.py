@@ -82,7 +82,7 @@ def test_attack_suite_signed() -> None:
 
 
 def test_fair_queue_is_round_robin_and_bounded() -> None:
-    q: FairQueue[str] = FairQueue(max_items=8, max_bytes=1000, share=0.5)
+    q: FairQueue[str] = FairQueue(max_items=8, max_bytes=1000, share=0.5, quantum_bytes=10)
     for i in range(4):
         assert q.put("flood", f"f{i}", 10, 0.0)
     assert not q.put("flood", "f4", 10, 0.0)  # its share (4 of 8 items) is full
@@ -93,6 +93,34 @@ def test_fair_queue_is_round_robin_and_bounded() -> None:
     assert q.get(0.0) is None and q.items == 0 and q.bytes == 0
     assert q.put("big", "b", 2000, 0.0)  # one item above the byte budget: an empty queue
     assert not q.put("small", "s", 10, 0.0)  # ... fills it
+
+
+def test_fair_queue_serves_keys_by_bytes_not_by_turn() -> None:
+    """Deficit round robin: a key of 1 MiB items and two keys of 16 KiB items, all
+    backlogged; over any prefix of the service each key's bytes stay within one large
+    item plus a quantum of the fair share, and a small key's item never waits behind
+    more than one large item. Reference: the fluid fair share, computed here."""
+    big, small, quantum = 1 << 20, 16 << 10, 16 << 10
+    q: FairQueue[tuple[str, int]] = FairQueue(max_items=10_000, max_bytes=1 << 30,
+                                              share=1.0, quantum_bytes=quantum)
+    for _ in range(40):
+        assert q.put("flood", ("flood", big), big, 0.0)
+    for key in ("g1", "g2"):
+        for _ in range(64 * 40):
+            assert q.put(key, (key, small), small, 0.0)
+    served = {"flood": 0, "g1": 0, "g2": 0}
+    since_small = 0
+    for _ in range(2000):
+        item = q.get(0.0)
+        assert item is not None
+        key, nbytes = item
+        served[key] += nbytes
+        since_small = since_small + 1 if key == "flood" else 0
+        assert since_small <= 1  # never two large items in a row while small ones wait
+        fair = sum(served.values()) / 3
+        for k, b in served.items():
+            assert abs(b - fair) <= big + quantum, (k, served)
+    assert min(served.values()) > 0
 
 
 def test_fair_queue_close_wakes_a_waiting_put() -> None:

@@ -27,9 +27,11 @@ callbacks and the loop that ties them together, and the :class:`GyroGate` hook t
 which a fleet member (:mod:`gyro_ident.nodes.fleet`) says which gyros it serves.
 
 Threads. The Zenoh callback only copies the payload and attachment into a
-:class:`~gyro_ident.nodes.ingress.FairQueue` (bounded in chunks and bytes, round-robin
-over the gyros); a payload larger than :data:`~gyro_ident.protocol.wire.MAX_PAYLOAD_BYTES`
-is refused before it is copied (``too_large``). All decoding and numerical work runs in
+:class:`~gyro_ident.nodes.ingress.FairQueue` (bounded in chunks and bytes, deficit round
+robin in bytes over the gyros); a payload larger than
+:data:`~gyro_ident.protocol.wire.MAX_PAYLOAD_BYTES` is refused before it is copied
+(``too_large``), and with keys a chunk that :func:`~gyro_ident.protocol.auth.screen`
+refuses before it is queued. All decoding and numerical work runs in
 the thread that called :meth:`EstimatorNode.run`. When the queue has no room the callback
 waits up to ``overflow_wait_s`` (back-pressure: a BLOCK publisher, a simulator running as
 fast as possible, slows down), and only then drops the chunk and counts it as
