@@ -39,6 +39,7 @@ from gyro_ident.protocol.auth import (
     sign_params_reply,
     write_key,
 )
+from gyro_ident.protocol.verifier import SampleVerifier, signed_prefix_len
 from gyro_ident.protocol.wire import (
     decode_signals,
     encode_signals,
@@ -47,6 +48,7 @@ from gyro_ident.protocol.wire import (
 )
 from tests.router_process import (
     free_port,
+    gyro_ident_command,
     gyro_node_command,
     session_when_listening,
     stop_process,
@@ -301,6 +303,37 @@ def test_keygen_and_node_options_fail_in_one_line(tmp_path: Path) -> None:
         assert res.returncode == 2 and len(lines) == 1 and msg in lines[0], (script, res.stderr)
 
 
+def test_sample_verifier_judges_each_key_by_its_signature(ring: KeyRing) -> None:
+    """A consumer's verifier: a rate's signature after its 20-byte latency attachment
+    (struct "<4sdd"), a status's with nothing before it, a signal chunk's tag; the same
+    sample twice is a replay; keys gyro-ident never signs are not judged."""
+    key = ring.require("g1")
+    v = SampleVerifier(AuthPolicy(ring))
+    latency = struct.pack("<4sdd", b"GYRL", 1.0, 2.0)
+    assert signed_prefix_len("gyro/g1/rate") == len(latency) == 20
+    body = b'{"omega_z": 0.0008}'
+    rate_att = sign_output(key, "gyro/g1/rate", latency, body, NOW)
+    assert v.judge("gyro/g1/rate", body, rate_att, NOW) == (None, "")
+    assert v.judge("gyro/g1/rate", body, rate_att, NOW)[0] == "replayed"  # not newer
+    status_att = sign_output(key, "gyro/g1/status", b"", body, NOW)
+    assert v.judge("gyro/g1/status", body, status_att, NOW)[0] is None
+    assert v.judge("gyro/g1/rate", body, latency, NOW)[0] == "unauthenticated"  # unsigned
+    assert v.judge("gyro/g1/rate", b'{"omega_z": 1}',
+                   sign_output(key, "gyro/g1/rate", latency, body, NOW + 1),
+                   NOW)[0] == "unauthenticated"  # the payload changed
+    assert v.judge("gyro/g1/status", body, sign_output(key, "gyro/g1/rate", b"", body,
+                                                       NOW + 2), NOW)[0] == "unauthenticated"
+    chunk = _chunk(key)
+    assert v.judge("gyro/g1/signals", chunk, None, NOW)[0] is None
+    assert v.judge("gyro/g1/signals", _chunk(None), None, NOW)[0] == "unauthenticated"
+    assert v.judge("gyro/g1/signals", b"GYSG", None, NOW)[0] == "unauthenticated"
+    for never_signed in ("gyro/g1/truth", "gyro/estimator/e1/status", "other/key"):
+        assert v.judge(never_signed, body, None, NOW) == (None, "")
+    allow = SampleVerifier(AuthPolicy(ring, require=False))
+    assert allow.judge("gyro/g1/rate", body, latency, NOW)[0] is None
+    assert allow.judge("gyro/g1/signals", b"GYSG", None, NOW)[0] is None
+
+
 # ------------------------------------------------------------------ real nodes, attacked
 
 @pytest.fixture(scope="module")
@@ -324,7 +357,7 @@ def signed_nodes(tmp_path_factory: pytest.TempPathFactory, settled_set5_file: Pa
                                 "--realtime", "--duration", "120s", "--chunk", "256",
                                 "--node-name", "sim-auth"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        yield session, est, sim
+        yield session, est, sim, tmp / "keys", ep
     finally:
         for proc in (sim, est):
             if proc is not None:
@@ -339,7 +372,7 @@ def test_forgeries_are_refused_before_they_touch_the_stream(signed_nodes) -> Non
     signed with another key), then two forged chunks seq + 1000 (the lock). Every
     forgery is counted as unauthenticated on the node status, and g1's estimates stay
     within 1e-3 of the truth throughout (SET5 settled: ωz = 0.0008)."""
-    session, est, sim = signed_nodes
+    session, est, sim, _, _ = signed_nodes
     rates: list[float] = []
     node: dict[str, object] = {}
     lock = threading.Lock()
@@ -401,3 +434,34 @@ def test_forgeries_are_refused_before_they_touch_the_stream(signed_nodes) -> Non
     assert statistics.median(attacked) == pytest.approx(0.0008, rel=1e-4), gyro.get("faults")
     assert all(abs(w / 0.0008 - 1) <= 1e-3 for w in attacked), (
         min(attacked), max(attacked), gyro.get("faults"))
+
+
+def test_sub_with_keys_prints_only_verified_rates(signed_nodes) -> None:
+    """``gyro-ident sub --keys`` beside a forger putting unsigned rates at twice the
+    truth on gyro/g1/rate: every forged sample is printed as refused (kind
+    unauthenticated) and summed up on stderr; every rate printed as a value is g1's
+    estimator's (within 1e-3 of SET5's ωz = 0.0008). Without --keys the forged values
+    would be printed as rates."""
+    session, _, _, keys, ep = signed_nodes
+    forged = json.dumps({"schema_version": 2, "gyro_id": "g1", "seq": 1, "t": 0.01,
+                         "time_unit": "s", "omega_z": 0.0016, "omega_z_std": 1e-6,
+                         "a1": 1.0, "a2": 0.1, "psi1": 0.0, "psi2": 0.0,
+                         "method": "dynamic"}).encode()
+    out_file = keys.parent / "sub.jsonl"
+    with out_file.open("w") as out_f:
+        sub = subprocess.Popen([*gyro_ident_command(), "sub", "gyro/g1/rate", "--keys",
+                                str(keys), "--count", "300", "--timeout", "120", "--connect",
+                                ep], stdout=out_f, stderr=subprocess.PIPE, text=True)
+        try:
+            assert wait_for(lambda: (session.put("gyro/g1/rate", forged),
+                                     sub.poll() is not None)[1], 180, 0.05), "sub did not end"
+            _, err = sub.communicate(timeout=30)
+        finally:
+            stop_process(sub, 10)
+    out = out_file.read_text()
+    lines = [json.loads(line) for line in out.splitlines()]
+    refused = [m for m in lines if m.get("kind") == "unauthenticated"]
+    values = [m["omega_z"] for m in lines if "omega_z" in m]
+    assert refused and values, (len(refused), len(values), err)
+    assert all(abs(w / 0.0008 - 1) <= 1e-3 for w in values), (min(values), max(values))
+    assert f"refused {len(refused)} sample(s)" in err, err

@@ -9,7 +9,12 @@ row per gyro; under each column name its unit: ``omega_z`` and ``omega_z_std`` b
 rad/s when ω1 is known, both dimensionless otherwise, each kind under its own header);
 ``--liveliness`` watches liveliness tokens instead (``{"key", "alive"}``);
 ``--query`` sends one query (``gyro/g1/params``, ``gyro/*/rate/last``) and prints the replies.
-Stops after ``--count N`` samples or ``--timeout S`` seconds (exit 0), or on Ctrl-C.
+``--keys DIR`` verifies what gyro-ident signs (rate, status and signal samples of the
+gyros in DIR, :mod:`gyro_ident.protocol.verifier`): a sample that does not verify is
+printed as ``{"key", "error", "kind"}`` with ``kind`` ``unauthenticated`` or
+``replayed`` (and left out of ``--table``), and the refusals are summed up on stderr at
+the end; samples of other keys are never signed and are printed as they are. Stops
+after ``--count N`` samples or ``--timeout S`` seconds (exit 0), or on Ctrl-C.
 """
 
 from __future__ import annotations
@@ -20,14 +25,17 @@ import math
 import queue
 import sys
 import time
+from collections import Counter
 from typing import Any, TextIO
 
 import numpy as np
 
+from gyro_ident.cli.auth_options import add_auth_args, auth_policy
 from gyro_ident.errors import UsageError
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
 from gyro_ident.protocol.keys import EVERYTHING, RATE_PATTERN
 from gyro_ident.protocol.rates import omega1_of
+from gyro_ident.protocol.verifier import SampleVerifier
 from gyro_ident.protocol.wire import MAGIC, SignalDecodeError, decode_signals
 
 __all__ = ["RateTable", "add_parser", "format_sample", "run", "table_header",
@@ -68,6 +76,7 @@ def add_parser(subparsers: Any) -> None:
     parser.add_argument("--query", action="store_true",
                         help="query KEYEXPR once (e.g. gyro/g1/params, gyro/*/rate/last), "
                              "print the replies and exit")
+    add_auth_args(parser, "rate, status and signal samples")
     add_zenoh_args(parser)
     parser.set_defaults(func=run)
 
@@ -191,15 +200,37 @@ class RateTable:
         self.out.flush()
 
 
-def _query(session: Any, args: argparse.Namespace) -> int:
+def _judged(verifier: SampleVerifier | None, refused: Counter[str], key: str,
+            payload: bytes, attachment: bytes | None,
+            with_key: bool) -> tuple[dict[str, Any], bool]:
+    """The JSON object printed for one sample, and whether it verified (always True
+    without ``--keys``); a refusal is counted in ``refused``."""
+    if verifier is not None:
+        kind, why = verifier.judge(key, payload, attachment, time.time_ns())
+        if kind is not None:
+            refused[kind] += 1
+            return {"key": key, "error": why, "kind": kind}, False
+    return format_sample(key, payload, attachment, with_key), True
+
+
+def _report_refused(refused: Counter[str]) -> None:
+    if refused:
+        parts = ", ".join(f"{kind} {n}" for kind, n in sorted(refused.items()))
+        sys.stderr.write(f"gyro-ident sub: refused {sum(refused.values())} sample(s) "
+                         f"that did not verify ({parts})\n")
+
+
+def _query(session: Any, args: argparse.Namespace, verifier: SampleVerifier | None) -> int:
     """One ``get`` on ``args.keyexpr``; prints each reply; exit 1 when none arrived."""
     n = 0
+    refused: Counter[str] = Counter()
     try:
         for reply in session.get(args.keyexpr, timeout=args.timeout or 5.0):
             if reply.ok is not None:
                 s = reply.ok
                 att = None if s.attachment is None else s.attachment.to_bytes()
-                obj = format_sample(str(s.key_expr), s.payload.to_bytes(), att, args.with_key)
+                obj, _ = _judged(verifier, refused, str(s.key_expr), s.payload.to_bytes(),
+                                 att, args.with_key)
             else:
                 obj = {"error": reply.err.payload.to_string(), "kind": "reply_error"}
             sys.stdout.write(json.dumps(obj, separators=(",", ":")) + "\n")
@@ -208,6 +239,7 @@ def _query(session: Any, args: argparse.Namespace) -> int:
                 break
     finally:
         session.close()
+    _report_refused(refused)
     if n == 0:
         sys.stderr.write(f"gyro-ident sub: no reply to {args.keyexpr}\n")
         return 1
@@ -221,9 +253,12 @@ def run(args: argparse.Namespace) -> int:
     if args.timeout is not None and not args.timeout > 0:
         raise UsageError(f"--timeout: must be > 0, got {args.timeout}")
     validate_zenoh_args(args)
+    auth = auth_policy(args)
+    verifier = None if auth is None else SampleVerifier(auth)
     session = open_session(args)
     if args.query:
-        return _query(session, args)
+        return _query(session, args, verifier)
+    refused: Counter[str] = Counter()
     inbox: queue.Queue[tuple[str, bytes, bytes | None, str]] = queue.Queue()
 
     def on_sample(sample: Any) -> None:
@@ -250,11 +285,13 @@ def run(args: argparse.Namespace) -> int:
             except queue.Empty:
                 continue
             seen += 1
+            verified = True
             if args.liveliness:
                 obj: dict[str, Any] = {"key": key, "alive": kind.endswith("PUT")}
             else:
-                obj = format_sample(key, payload, attachment, args.with_key)
-            if table is not None and "omega_z" in obj and "gyro_id" in obj:
+                obj, verified = _judged(verifier, refused, key, payload, attachment,
+                                        args.with_key)
+            if table is not None and verified and "omega_z" in obj and "gyro_id" in obj:
                 table.add(obj)
             else:
                 out.write(json.dumps(obj, separators=(",", ":")) + "\n")
@@ -264,4 +301,5 @@ def run(args: argparse.Namespace) -> int:
     finally:
         subscriber.undeclare()
         session.close()
+    _report_refused(refused)
     return 0

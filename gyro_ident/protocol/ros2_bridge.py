@@ -21,7 +21,7 @@ count                refused
 ``name_collision``   another gyro id already holds this id's ROS name
 ``gyro_limit``       ``max_gyros`` gyros are linked already
 ``unauthenticated``  with ``auth``: not signed with the gyro's key, or a tag that does
-                     not verify (:func:`gyro_ident.protocol.auth.judge_output`)
+                     not verify (:class:`gyro_ident.protocol.verifier.SampleVerifier`)
 ``replayed``         with ``auth``: signed too long ago, or not after the key's newest
 ===================  ==================================================================
 
@@ -39,10 +39,10 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from gyro_ident.protocol.auth import AuthPolicy, judge_output
+from gyro_ident.protocol.auth import AuthPolicy
 from gyro_ident.protocol.keys import gyro_id_from_key, rate_key, status_key
 from gyro_ident.protocol.messages import EstimatorStatus, RateMessage
-from gyro_ident.protocol.rates import RATE_ATTACHMENT, decode_rate_attachment
+from gyro_ident.protocol.rates import decode_rate_attachment
 from gyro_ident.protocol.rmw_zenoh import (
     DIAGNOSTICS_QOS,
     SENSOR_DATA_QOS,
@@ -64,6 +64,7 @@ from gyro_ident.protocol.ros2_messages import (
     type_hash,
 )
 from gyro_ident.protocol.ros2_names import DIAGNOSTICS_TOPIC, frame_id, imu_topic, ros_name
+from gyro_ident.protocol.verifier import SampleVerifier
 
 __all__ = ["BridgeConfig", "BridgeCore", "GyroLink", "Publication", "Topic"]
 
@@ -153,10 +154,12 @@ class BridgeCore:
     _names: dict[str, str] = field(default_factory=dict)
     _entity_ids: int = 0
     _diag_seq: int = 0
-    _newest_ns: dict[str, int] = field(default_factory=dict)  # keyed gyros' keys only
+    _verifier: SampleVerifier | None = None
     diagnostics_topic: Topic | None = None
 
     def __post_init__(self) -> None:
+        if self.config.auth is not None:
+            self._verifier = SampleVerifier(self.config.auth)
         self.diagnostics_topic = self._topic(DIAGNOSTICS_TOPIC, DIAGNOSTIC_ARRAY,
                                              DIAGNOSTICS_QOS)
 
@@ -194,21 +197,16 @@ class BridgeCore:
         return link, True
 
     def _parse(self, key: str, key_of: Callable[[str], str], payload: bytes,
-               model: Any, attachment: bytes | None, prefix_len: int, now_s: float) -> Any:
+               model: Any, attachment: bytes | None, now_s: float) -> Any:
         gyro_id = gyro_id_from_key(key)
         if gyro_id is None or key != key_of(gyro_id):
             self.counts["bad_key"] += 1
             return None
-        auth = self.config.auth
-        if auth is not None:  # before the payload is parsed
-            kind, _, newest = judge_output(auth, gyro_id, key, payload, attachment,
-                                           prefix_len, self._newest_ns.get(key),
-                                           round(now_s * 1e9))
+        if self._verifier is not None:  # before the payload is parsed
+            kind, _ = self._verifier.judge(key, payload, attachment, round(now_s * 1e9))
             if kind is not None:
                 self.counts[kind] += 1
                 return None
-            if newest is not None:
-                self._newest_ns[key] = newest
         try:
             msg = model.model_validate_json(payload)
         except (ValidationError, ValueError):
@@ -225,7 +223,7 @@ class BridgeCore:
         or None (counted)."""
         self.counts["received"] += 1
         rate: RateMessage | None = self._parse(key, rate_key, payload, RateMessage,
-                                               attachment, RATE_ATTACHMENT.size, now_s)
+                                               attachment, now_s)
         if rate is None:
             return None
         if rate.omega_z_rad_s is None:
@@ -256,7 +254,7 @@ class BridgeCore:
                   attachment: bytes | None = None) -> None:
         """A ``gyro/<id>/status`` sample: kept for the gyro's diagnostics."""
         status: EstimatorStatus | None = self._parse(key, status_key, payload, EstimatorStatus,
-                                                     attachment, 0, now_s)
+                                                     attachment, now_s)
         link = self.links.get(status.gyro_id) if status is not None else None
         if link is not None:
             link.last_status, link.last_seen_s = status, now_s

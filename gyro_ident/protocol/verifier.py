@@ -1,0 +1,84 @@
+"""What a consumer verifies of the samples gyro-ident signs (pure: no Zenoh).
+
+With a gyro's key, ``gyro-sim`` signs the gyro's signal chunks and ``gyro-estimator``
+signs its rate and status samples (:mod:`gyro_ident.protocol.auth`). A consumer that
+holds the keys (``gyro-ident ros2 --keys``, ``gyro-ident sub --keys``) judges each sample
+by its key expression with :class:`SampleVerifier`:
+
+=====================  ==============================================================
+key                    judged by
+=====================  ==============================================================
+``gyro/<id>/rate``     :func:`~gyro_ident.protocol.auth.judge_output`, after the rate's
+                       latency attachment (:data:`~gyro_ident.protocol.rates.RATE_ATTACHMENT`)
+``gyro/<id>/status``   :func:`~gyro_ident.protocol.auth.judge_output`, nothing before it
+``gyro/<id>/signals``  :func:`~gyro_ident.protocol.auth.authenticate` of the decoded chunk
+anything else          not signed by any gyro-ident node: not judged (None)
+=====================  ==============================================================
+
+The newest signing time accepted is kept per key expression, only for samples that
+verified, so the state is bounded by three entries per key in the key directory.
+"""
+
+from __future__ import annotations
+
+from gyro_ident.protocol.auth import AuthPolicy, authenticate, judge_output
+from gyro_ident.protocol.keys import gyro_id_from_key, rate_key, signals_key, status_key
+from gyro_ident.protocol.rates import RATE_ATTACHMENT
+from gyro_ident.protocol.wire import SignalDecodeError, decode_signals
+
+__all__ = ["SampleVerifier", "signed_prefix_len"]
+
+
+def signed_prefix_len(key: str) -> int | None:
+    """The bytes of attachment an output sample on ``key`` carries before its signature
+    (the rate's latency attachment, nothing for a status); None for a key whose samples
+    gyro-estimator does not sign."""
+    gid = gyro_id_from_key(key)
+    if gid is None:
+        return None
+    if key == rate_key(gid):
+        return RATE_ATTACHMENT.size
+    if key == status_key(gid):
+        return 0
+    return None
+
+
+class SampleVerifier:
+    """Judges samples against a policy, keeping each key's newest signing time.
+
+    Parameters
+    ----------
+    policy
+        The keys and the policy (``require``, ``replay_window_s``).
+    """
+
+    def __init__(self, policy: AuthPolicy) -> None:
+        self.policy = policy
+        self._newest_ns: dict[str, int] = {}
+
+    def judge(self, key: str, payload: bytes, attachment: bytes | None,
+              now_ns: int) -> tuple[str | None, str]:
+        """``(refusal kind or None, one line saying why)`` for one sample received on
+        ``key`` at ``now_ns`` (Unix ns). None for a sample that verified, one accepted
+        unsigned under ``allow-unsigned``, and one of a key that is never signed (see
+        the module's table)."""
+        gid = gyro_id_from_key(key)
+        if gid is None:
+            return None, ""
+        prefix = signed_prefix_len(key)
+        if prefix is not None:
+            kind, why, newest = judge_output(self.policy, gid, key, payload, attachment,
+                                             prefix, self._newest_ns.get(key), now_ns)
+        elif key == signals_key(gid):
+            try:
+                chunk = decode_signals(payload, attachment, key=key)
+            except SignalDecodeError as err:  # cannot verify: refused only if required
+                return ("unauthenticated", f"{key}: {err}") if self.policy.require else \
+                    (None, "")
+            kind, why, newest = authenticate(payload, chunk, self.policy,
+                                             self._newest_ns.get(key), now_ns)
+        else:
+            return None, ""
+        if kind is None and newest is not None and self.policy.keys.get(gid) is not None:
+            self._newest_ns[key] = newest
+        return kind, why
