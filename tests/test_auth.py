@@ -294,6 +294,9 @@ def test_keygen_and_node_options_fail_in_one_line(tmp_path: Path) -> None:
         ("gyro-estimator", ["--keys", str(tmp_path / "k"), "--gyro-id", "g2"], "no key for gyro"),
         ("gyro-estimator", ["--keys", str(tmp_path / "none")], "not a directory"),
         ("gyro-estimator", ["--allow-unsigned"], "needs --keys"),
+        ("gyro-estimator", ["--fleet-key", str(tmp_path / "k" / "g1.key")], "needs --fleet"),
+        ("gyro-estimator", ["--fleet", "--fleet-key", str(tmp_path / "k" / "nope.key")],
+         "no such key file"),
         ("gyro-sim", ["--keys", str(tmp_path / "k"), "--gyro-id", "g2", "--duration", "1"],
          "no key for gyro"),
     ]:

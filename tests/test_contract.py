@@ -35,6 +35,7 @@ from gyro_ident.protocol import keys
 from gyro_ident.protocol.auth import AUTH_FAULT_KINDS
 from gyro_ident.protocol.messages import (
     ALL_FAULT_KINDS,
+    FLEET_FAULT_KINDS,
     NODE_FAULT_KINDS,
     NODE_LEVEL_FAULT_KINDS,
     STREAM_FAULT_KINDS,
@@ -64,6 +65,7 @@ def test_node_kinds_are_the_faults_the_node_modules_count() -> None:
     level |= set(re.findall(r"_cb_fault\(\s*gid,\s*\"(\w+)\"", source))  # node or gyro
     level |= set(FAULT_KINDS)  # decode kinds of untracked gyros: _count_node(err.kind)
     level |= set(AUTH_FAULT_KINDS)  # authenticate's refusals: _count_node(kind)
+    level |= set(FLEET_FAULT_KINDS)  # the fleet gate's refusals: GyroGate.refusals()
     assert level == set(NODE_LEVEL_FAULT_KINDS), level ^ set(NODE_LEVEL_FAULT_KINDS)
     assert set(GUARD_FAULT_KINDS) <= set(ALL_FAULT_KINDS)
     assert set(FAULT_KINDS) <= set(ALL_FAULT_KINDS)

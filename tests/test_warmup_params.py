@@ -54,6 +54,9 @@ class HeldWorker:
     def describe(self, gyro_id: str) -> str:
         return "this node"
 
+    def refusals(self) -> dict[str, int]:
+        return {}
+
     def close(self) -> None:
         """Nothing declared."""
 

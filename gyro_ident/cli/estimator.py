@@ -32,6 +32,7 @@ import os
 import sys
 import threading
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
@@ -139,6 +140,11 @@ def build_parser() -> argparse.ArgumentParser:
                            "those the rendezvous assignment over the live members gives "
                            "this node, take over a dead member's (gyro_ident.nodes.fleet; "
                            "--node-name must be unique in the fleet)")
+    node.add_argument("--fleet-key", type=Path, default=None, metavar="FILE",
+                      help="with --fleet: a key file shared by every member (e.g. "
+                           "gyro-ident keygen --gyro fleet --out DIR, mode 0600): the node "
+                           "status is signed with it and only members whose statuses "
+                           "verify count (a forged token or status takes no gyro)")
     node.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
     add_pilot_args(parser)
     add_zenoh_args(parser)
@@ -223,6 +229,13 @@ def build_settings(args: argparse.Namespace) -> Any:
     if not 1 <= args.max_gyros <= 100_000:
         raise UsageError(f"--max-gyros: must be 1..100000, got {args.max_gyros}")
     auth = auth_policy(args, ids)
+    fleet_key = None
+    if args.fleet_key is not None:
+        if not args.fleet:
+            raise UsageError("--fleet-key needs --fleet")
+        from gyro_ident.protocol.auth import read_key
+
+        fleet_key = read_key(args.fleet_key)
     node_name = args.node_name or f"est-{os.getpid()}"
     try:  # the name is a key chunk: gyro/estimator/<node>/status and .../alive
         validate_gyro_id(node_name)
@@ -237,7 +250,7 @@ def build_settings(args: argparse.Namespace) -> Any:
         status_period_s=args.status_period, queue_size=args.queue_size,
         queue_bytes=args.queue_bytes, overflow_wait_s=args.overflow_wait,
         max_gyros=args.max_gyros, gyro_ttl_s=args.gyro_ttl, stale_after_s=args.stale_after,
-        auth=auth,
+        auth=auth, fleet_key=fleet_key,
     )
 
 

@@ -10,7 +10,10 @@ the latest rate payload of each gyro for the ``gyro/<id>/rate/last`` queryable, 
 publishes the per-gyro and the node-level statuses. With the gyros' keys
 (``gyro-estimator --keys``) every rate and status sample of a keyed gyro is signed
 (:func:`gyro_ident.protocol.auth.sign_output`), so that a consumer holding the key
-(``gyro-ident ros2 --keys``) refuses what another publisher puts on those keys.
+(``gyro-ident ros2 --keys``) refuses what another publisher puts on those keys. With a
+fleet key (``gyro-estimator --fleet --fleet-key FILE``) the node-level status is signed
+under it: the other members count a member only while its signed statuses arrive
+(:mod:`gyro_ident.nodes.fleet`).
 """
 
 from __future__ import annotations
@@ -49,9 +52,11 @@ OUTPUT_CONGESTION = zenoh.CongestionControl.DROP
 class Egress:
     """Publishers, the rate conversion and the ``rate/last`` store of one node."""
 
-    def __init__(self, session: zenoh.Session, keys: KeyRing | None = None) -> None:
+    def __init__(self, session: zenoh.Session, keys: KeyRing | None = None,
+                 node_key: bytes | None = None) -> None:
         self.session = session
         self.keys = keys
+        self.node_key = node_key
         self._rate: dict[str, Any] = {}
         self._status: dict[str, Any] = {}
         self._lock = threading.Lock()
@@ -129,7 +134,11 @@ class Egress:
                     node_status_key("estimator", status.node), encoding=_JSON,
                     congestion_control=OUTPUT_CONGESTION,
                     reliability=zenoh.Reliability.RELIABLE)
-            self._node_pub.put(to_json_bytes(status))
+            payload = to_json_bytes(status)
+            key = self.node_key
+            self._node_pub.put(payload, attachment=None if key is None else sign_output(
+                key, node_status_key("estimator", status.node), b"", payload,
+                time.time_ns()))
         except Exception as err:
             log.warning("node status publish failed: %s", err)
 

@@ -177,6 +177,9 @@ class NodeSettings:
     auth
         Keys and policy for signed chunks (None: no keys, every chunk is judged by the
         stream guard alone).
+    fleet_key
+        With a fleet gate: the key the node status is signed with, under which the
+        members verify each other (:mod:`gyro_ident.nodes.fleet`).
     """
 
     node: str
@@ -194,6 +197,7 @@ class NodeSettings:
     stale_after_s: float = 3.0
     guard: GuardConfig = field(default_factory=GuardConfig)
     auth: AuthPolicy | None = None
+    fleet_key: bytes | None = None
 
 
 class GyroGate(Protocol):
@@ -218,6 +222,10 @@ class GyroGate(Protocol):
         """Who serves ``gyro_id`` (for the log and ``last_fault``)."""
         ...
 
+    def refusals(self) -> Mapping[str, int]:
+        """What the gate refused, by kind (counted on the node status)."""
+        ...
+
     def close(self) -> None:
         """Release what the gate declared."""
         ...
@@ -240,6 +248,10 @@ class AllGyros:
     def describe(self, gyro_id: str) -> str:
         """This node."""
         return "this node"
+
+    def refusals(self) -> Mapping[str, int]:
+        """Nothing is refused."""
+        return {}
 
     def close(self) -> None:
         """Nothing to release."""
@@ -317,7 +329,8 @@ class EstimatorNode:
         self.params = ParamsResolver(session, settings.config, settings.params,
                                      settings.params_timeout_s, settings.params_retry_s,
                                      self._may_ask, settings.auth)
-        self.egress = Egress(session, None if settings.auth is None else settings.auth.keys)
+        self.egress = Egress(session, None if settings.auth is None else settings.auth.keys,
+                             settings.fleet_key)
         self.schedule = StatusSchedule(settings.node, settings.status_period_s)
         cfg_max = int(settings.config.get("max_chunk_samples", MAX_CHUNK_SAMPLES))
         self.max_count = min(MAX_CHUNK_SAMPLES, cfg_max)
@@ -751,8 +764,11 @@ class EstimatorNode:
             self._put_node_status("running")
 
     def _put_node_status(self, state: str) -> None:
+        faults = dict(self.node_faults)
+        for kind, n in self.gate.refusals().items():
+            faults[kind] = faults.get(kind, 0) + n
         self.egress.publish_node_status(self.schedule.node_message(
-            state, len(self.gyros), len(self.parked), self.node_faults))
+            state, len(self.gyros), len(self.parked), faults))
         self._next_node_status = time.monotonic() + self.settings.status_period_s
 
     # ------------------------------------------------------------------ main loop

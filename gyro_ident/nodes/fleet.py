@@ -16,7 +16,17 @@ computes the new owners of its gyros and takes them over. A member whose node st
 (``gyro/estimator/<node>/status``, every ``--status-period``) has been silent for
 ``heartbeat_s`` (10 s) counts as gone too, until its next status: in some suite runs a
 survivor never received a killed member's liveliness DELETE and kept it, leaving its
-gyros unserved. The estimator loop
+gyros unserved. A token whose member has never been heard counts from the token's
+arrival: a token alone (anyone may declare one) holds gyros for at most ``heartbeat_s``.
+
+With a fleet key (``gyro-estimator --fleet --fleet-key FILE``, the same key file on every
+member) each member signs its node status (:func:`gyro_ident.protocol.auth.sign_output`)
+and counts another member only while that member's statuses verify under the key
+(:func:`gyro_ident.protocol.auth.verify_output`, fresh within ``replay_window_s``): a
+token never heard with a valid signature is not a member, and a status that does not
+verify is refused (counted ``fleet_unauthenticated`` or ``fleet_replayed`` on the node
+status). A keyed member starts serving ``status_wait_s`` after joining, once the other
+members' signed statuses have had time to arrive. The estimator loop
 (:mod:`gyro_ident.nodes.estimator`) consults the member through :class:`FleetGate` and
 starts a fresh segment for a gyro it takes over.
 """
@@ -24,14 +34,18 @@ starts a fresh segment for a gyro it takes over.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
+from collections import Counter
+from collections.abc import Mapping
 from typing import Any
 
 import zenoh
 
 from gyro_ident.nodes.estimator import EstimatorNode, NodeSettings
 from gyro_ident.offline.assignment import owner as hrw_owner
+from gyro_ident.protocol.auth import verify_output
 from gyro_ident.protocol.keys import (
     ESTIMATOR_ALIVE_PATTERN,
     ESTIMATOR_STATUS_PATTERN,
@@ -39,6 +53,7 @@ from gyro_ident.protocol.keys import (
     member_from_alive_key,
     node_from_status_key,
 )
+from gyro_ident.protocol.messages import FLEET_FAULT_KINDS
 
 __all__ = ["FleetGate", "FleetMember", "fleet_estimator"]
 
@@ -65,18 +80,35 @@ class FleetMember:
         member's gyros until now have seen its token and released them (the handover
         is a short pause in the estimates rather than a double).
     heartbeat_s
-        A member with a token whose node status has been silent this long (after one
-        was heard) is left out of the assignment until its next status.
+        A member with a token whose node status has been silent this long (since its
+        token arrived, if none was heard) is left out of the assignment until its next
+        status.
+    key
+        The fleet key: only members whose node statuses verify under it count.
+    status_wait_s
+        With ``key``: how long after joining the member waits for the others' signed
+        statuses before it serves.
+    replay_window_s
+        With ``key``: how old a signed status may be.
     """
 
     def __init__(self, session: zenoh.Session, node: str, settle_s: float = 1.0,
-                 grace_s: float = 0.3, heartbeat_s: float = 10.0) -> None:
+                 grace_s: float = 0.3, heartbeat_s: float = 10.0, key: bytes | None = None,
+                 status_wait_s: float = 2.5, replay_window_s: float = 10.0) -> None:
         self.node = node
         self.heartbeat_s = heartbeat_s
+        self.key = key
+        self.replay_window_s = replay_window_s
+        #: Node statuses refused under the fleet key, by kind (``fleet_unauthenticated``).
+        self.refused: Counter[str] = Counter()
         self._lock = threading.Lock()
         self._members: set[str] = {node}
         #: When each member's node status was last heard (monotonic s).
         self._heard: dict[str, float] = {}
+        #: When each member's token arrived (monotonic s).
+        self._joined: dict[str, float] = {}
+        #: Newest signing time accepted per member (with ``key``).
+        self._newest_ns: dict[str, int] = {}
         #: Members with a token whose status has been silent for heartbeat_s.
         self._silent: set[str] = set()
         self._ready = False
@@ -108,8 +140,10 @@ class FleetMember:
             done.set()
         done.wait(settle_s + 1.0)
         time.sleep(grace_s)
+        self._serve_after = time.monotonic() + (status_wait_s if key is not None else 0.0)
         with self._lock:
-            self._view = (frozenset(self._members), {})
+            self._silent = self._silent_now(time.monotonic())
+            self._publish_view()
             self._ready = True
         log.info("fleet: %s joined; members %s", node, sorted(self._members))
         self._closed = threading.Event()
@@ -117,10 +151,13 @@ class FleetMember:
                          daemon=True).start()
 
     def _on_status(self, sample: zenoh.Sample) -> None:
-        found = node_from_status_key(str(sample.key_expr))
+        key_expr = str(sample.key_expr)
+        found = node_from_status_key(key_expr)
         if found is None or found[1] == self.node:
             return
         member = found[1]
+        if self.key is not None and not self._verified(member, key_expr, sample):
+            return
         with self._lock:
             if member not in self._members and len(self._heard) > _CACHE_MAX:
                 return  # bounded under a flood of status keys
@@ -131,15 +168,50 @@ class FleetMember:
                 log.info("fleet: member %s heard again; members %s", member,
                          sorted(self._view[0]))
 
+    def _verified(self, member: str, key_expr: str, sample: zenoh.Sample) -> bool:
+        """Whether ``member``'s status verifies under the fleet key (refusals counted)."""
+        fleet_key = self.key
+        if fleet_key is None:
+            return True
+        att = sample.attachment
+        with self._lock:
+            newest = self._newest_ns.get(member)
+        kind, why, newest = verify_output(
+            fleet_key, key_expr, sample.payload.to_bytes(),
+            None if att is None else att.to_bytes(), 0, newest, time.time_ns(),
+            self.replay_window_s, "fleet: ")
+        counted = FLEET_FAULT_KINDS[kind == "replayed"] if kind is not None else ""
+        with self._lock:
+            if kind is not None:
+                first = self.refused[counted] == 0
+                self.refused[counted] += 1
+            elif newest is not None and (member in self._newest_ns
+                                         or len(self._newest_ns) < _CACHE_MAX):
+                self._newest_ns[member] = newest
+        if kind is not None and first:
+            log.warning("%s (further %s are counted on the node status)", why, counted)
+        return kind is None
+
+    def _silent_now(self, now: float) -> set[str]:
+        """The members with a token not heard for ``heartbeat_s`` (lock held): since their
+        last status, or their token's arrival if none was heard; with a fleet key every
+        member not heard with a valid signature."""
+        hb = self.heartbeat_s
+        if self.key is not None:
+            return {m for m in self._members
+                    if m != self.node and now - self._heard.get(m, -math.inf) > hb}
+        return {m for m in self._members if m != self.node
+                and now - self._heard.get(m, self._joined.get(m, now)) > hb}
+
     def _watch_heartbeats(self) -> None:
         """Every 0.5 s: leave out the members whose status has been silent too long."""
         while not self._closed.wait(0.5):
             now = time.monotonic()
             with self._lock:
-                silent = {m for m in self._members
-                          if m != self.node and now - self._heard.get(m, now) > self.heartbeat_s}
+                silent = self._silent_now(now)
                 self._heard = {m: t for m, t in self._heard.items()
                                if m in self._members or now - t <= self.heartbeat_s}
+                self._joined = {m: t for m, t in self._joined.items() if m in self._members}
                 if silent == self._silent:
                     continue
                 went = silent - self._silent
@@ -165,9 +237,15 @@ class FleetMember:
         with self._lock:
             before = set(self._members)
             if alive:
+                if member not in self._members and len(self._members) > _CACHE_MAX:
+                    return  # bounded under a flood of tokens
                 self._members.add(member)
+                self._joined.setdefault(member, time.monotonic())
+                if self.key is not None and member not in self._heard:
+                    self._silent.add(member)  # a member once its signed status is heard
             else:
                 self._members.discard(member)
+                self._joined.pop(member, None)
             if self._members != before:
                 self._publish_view()
                 members = sorted(self._view[0])
@@ -178,8 +256,9 @@ class FleetMember:
 
     @property
     def ready(self) -> bool:
-        """True once the initial liveliness get has ended."""
-        return self._ready
+        """True once the initial liveliness get has ended (with a fleet key, and the
+        others' signed statuses have had ``status_wait_s`` to arrive)."""
+        return self._ready and time.monotonic() >= self._serve_after
 
     def members(self) -> list[str]:
         """The live members as this process sees them (sorted, itself included)."""
@@ -244,6 +323,10 @@ class FleetGate:
         """The owner of ``gyro_id`` and the live members."""
         return f"owner {self.member.owner(gyro_id)}, members {self.member.members()}"
 
+    def refusals(self) -> Mapping[str, int]:
+        """The member's refused node statuses, by kind (fleet key)."""
+        return dict(self.member.refused)
+
     def close(self) -> None:
         """Withdraw the member's token."""
         self.member.close()
@@ -251,6 +334,8 @@ class FleetGate:
 
 def fleet_estimator(session: zenoh.Session, settings: NodeSettings,
                     settle_s: float = 1.0) -> EstimatorNode:
-    """An :class:`EstimatorNode` that serves only the gyros the fleet assigns to it."""
-    return EstimatorNode(session, settings, FleetGate(FleetMember(session, settings.node,
-                                                                  settle_s)))
+    """An :class:`EstimatorNode` that serves only the gyros the fleet assigns to it
+    (with ``settings.fleet_key``, among the members whose signed statuses verify)."""
+    member = FleetMember(session, settings.node, settle_s, key=settings.fleet_key,
+                         status_wait_s=2.0 * settings.status_period_s + 0.5)
+    return EstimatorNode(session, settings, FleetGate(member))

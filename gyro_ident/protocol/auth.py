@@ -76,9 +76,11 @@ __all__ = [
     "mac",
     "params_nonce",
     "params_reply_attachment",
+    "read_key",
     "screen",
     "sign_output",
     "sign_params_reply",
+    "verify_output",
     "write_key",
 ]
 
@@ -131,7 +133,11 @@ class KeyRing:
         return key
 
 
-def _read_key(path: Path) -> bytes:
+def read_key(path: Path) -> bytes:
+    """The key in ``path`` (64 hex digits, mode 0600:
+    :class:`~gyro_ident.errors.UsageError` naming the file otherwise)."""
+    if not path.is_file():
+        raise UsageError(f"{path}: no such key file (gyro-ident keygen writes one)")
     mode = stat.S_IMODE(path.stat().st_mode)
     if mode & 0o077:
         raise UsageError(f"{path}: permissions {mode:04o}, a key must be readable by its "
@@ -158,7 +164,7 @@ def load_keys(directory: Path) -> KeyRing:
             validate_gyro_id(gyro_id)
         except ValueError as err:
             raise UsageError(f"{path}: the file name is not a gyro id ({err})") from None
-        keys[gyro_id] = _read_key(path)
+        keys[gyro_id] = read_key(path)
     return KeyRing(keys, directory)
 
 
@@ -412,17 +418,31 @@ def judge_output(policy: AuthPolicy, gyro_id: str, key_expr: str, payload: bytes
             return ("unauthenticated", f"gyro {gyro_id}: {key_expr}: no key for this gyro id",
                     newest_ns)
         return None, "", newest_ns
+    return verify_output(key, key_expr, payload, att, prefix_len, newest_ns, now_ns,
+                         policy.replay_window_s, f"gyro {gyro_id}: ")
+
+
+def verify_output(key: bytes, key_expr: str, payload: bytes, attachment: bytes | None,
+                  prefix_len: int, newest_ns: int | None, now_ns: int,
+                  replay_window_s: float, what: str = "") -> tuple[str | None, str, int | None]:
+    """Verify one output sample signed by :func:`sign_output` under ``key`` (it must be
+    signed); ``(refusal kind or None, message, newest_ns)``: ``unauthenticated`` for a
+    sample unsigned, of another key or whose tag does not verify, ``replayed`` for one
+    signed more than ``replay_window_s`` before ``now_ns`` or not after ``newest_ns``.
+    ``what`` prefixes the message."""
+    att = attachment or b""
+    if len(att) != prefix_len + OUTPUT_SIGNATURE_BYTES:
+        return "unauthenticated", f"{what}{key_expr}: unsigned", newest_ns
     prefix, sig = att[:prefix_len], att[prefix_len:]
     if int.from_bytes(sig[:8], "little") != key_id(key):
-        return "unauthenticated", f"gyro {gyro_id}: {key_expr}: another key's id", newest_ns
+        return "unauthenticated", f"{what}{key_expr}: another key's id", newest_ns
     signed_ns = int.from_bytes(sig[8:16], "little", signed=True)
     if not hmac.compare_digest(sig[16:], _output_tag(key, key_expr, prefix, signed_ns,
                                                      payload)):
-        return ("unauthenticated", f"gyro {gyro_id}: {key_expr}: the tag does not verify",
-                newest_ns)
-    window_ns = int(policy.replay_window_s * 1e9)
+        return "unauthenticated", f"{what}{key_expr}: the tag does not verify", newest_ns
+    window_ns = int(replay_window_s * 1e9)
     if signed_ns < now_ns - window_ns or (newest_ns is not None and signed_ns <= newest_ns):
-        return ("replayed", f"gyro {gyro_id}: {key_expr}: signed "
+        return ("replayed", f"{what}{key_expr}: signed "
                 f"{(now_ns - signed_ns) / 1e9:.3g} s ago, not after the newest accepted",
                 newest_ns)
     return None, "", signed_ns

@@ -39,6 +39,7 @@ from gyro_ident.protocol.wire import FAULT_KINDS
 
 __all__ = [
     "ALL_FAULT_KINDS",
+    "FLEET_FAULT_KINDS",
     "MESSAGES",
     "MESSAGE_SCHEMA_VERSION",
     "NODE_FAULT_KINDS",
@@ -84,11 +85,15 @@ NODE_FAULT_KINDS: tuple[str, ...] = (
     "conflicting_sources",
 )
 
+#: The node statuses of other fleet members a keyed fleet member refuses
+#: (:mod:`gyro_ident.nodes.fleet`): not verifying under the fleet key, or replayed.
+FLEET_FAULT_KINDS: tuple[str, ...] = ("fleet_unauthenticated", "fleet_replayed")
+
 #: Refusals the estimator node counts for no particular gyro, on its node status
 #: (:class:`EstimatorNodeStatus` on ``gyro/estimator/<node>/status``).
 NODE_LEVEL_FAULT_KINDS: tuple[str, ...] = (
     "bad_key", "overflow", "not_served", "gyro_limit", "evicted", *AUTH_FAULT_KINDS,
-    "unsigned_accepted", *FAULT_KINDS)
+    "unsigned_accepted", *FLEET_FAULT_KINDS, *FAULT_KINDS)
 
 #: Every fault kind an EstimatorStatus may count (decode kinds, stream kinds, node kinds).
 ALL_FAULT_KINDS: tuple[str, ...] = tuple(dict.fromkeys(
