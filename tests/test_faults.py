@@ -2,7 +2,8 @@
 and the router, with real subprocesses of our commands on loopback (a free port).
 
 Topology (one for the module, restored by each test): ``gyro-ident router`` (deploy/
-router.json5, plain TCP), two ``gyro-estimator --fleet`` clients ``fa`` and ``fb``, one
+router.json5, plain TCP), two ``gyro-estimator --fleet --fleet-key`` clients ``fa`` and
+``fb`` (membership by signed node statuses), one
 ``gyro-sim`` client with 4 gyros (SET5 starting settled, ω1 = 2π·1 kHz, 20 kS/s each,
 real time, 256-sample chunks), and an observer client. Each test checks: the fault is
 flagged on the status topic, no estimate comes from a window spanning the hole, accurate
@@ -30,6 +31,7 @@ from pathlib import Path
 import pytest
 
 from gyro_ident.offline.assignment import assign
+from gyro_ident.protocol.auth import write_key
 from tests.fleet_harness import (
     ACCURATE_REL,
     OMEGA1_RAD_S,
@@ -74,9 +76,11 @@ class Fleet:
         self.router = Node("router", router_command(
             "--config", str(DEPLOY / "router.json5"), "--listen", ENDPOINT), tmp)
         self.wait_router()
+        fleet_key = write_key(tmp / "keys", "fleet")
         self.est = {m: Node(m, estimator_command(
-            "--fleet", "--params", "SET5", "--node-name", m, "--status-period", "0.25",
-            "-v", *CLIENT), tmp) for m in MEMBERS}  # -v: a failure shows the handovers
+            "--fleet", "--fleet-key", str(fleet_key), "--params", "SET5", "--node-name", m,
+            "--status-period", "0.25", "-v", *CLIENT), tmp)
+            for m in MEMBERS}  # -v: a failure shows the handovers
         self.sim = Node("sim", sim_command(
             "--params", str(prm), "--omega1", repr(OMEGA1_RAD_S), "--realtime", "--count",
             str(len(GYROS)), "--chunk", str(CHUNK), "--node-name", "sim-a", *CLIENT), tmp)
