@@ -40,6 +40,7 @@ about, not exactly, half the gyros each: run both ``--compare-as`` values.
 Usage::
 
     python bench/fleet_load.py --quick            # < 60 s
+    python bench/fleet_load.py --quick --background-load 1   # beside one busy process
     python bench/fleet_load.py --minutes 10       # the long mode
     python bench/fleet_load.py --quick --compare-tree /tmp/old --compare-as e2
 """
@@ -202,6 +203,10 @@ def parse_args() -> argparse.Namespace:
                     "gives one)")
     ap.add_argument("--method", default=None, help="estimator method (default its own)")
     ap.add_argument("--warmup-timeout", type=float, default=40.0)
+    ap.add_argument("--background-load", type=int, default=0, metavar="N",
+                    help="N busy processes (a Python loop each) beside the fleet over the "
+                         "measurement: a fleet that meets its latency only on an idle "
+                         "machine does not meet it (default 0)")
     ap.add_argument("--compare-tree", type=Path, default=None, metavar="DIR",
                     help="paired comparison: run the estimator load-e1 from the source tree "
                     "DIR (e.g. a `git worktree` of an older commit; PYTHONPATH=DIR) and "
@@ -275,12 +280,19 @@ def main() -> int:
         cpu0 = {p.p.pid: cpu_seconds(p.p.pid) for p in procs}
         worker0 = {p.name: worker_seconds(p.p.pid) for p in procs if p.role == "estimator"}
         tap_cpu0 = cpu_seconds(os.getpid())
+        busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+                for _ in range(args.background_load)]
         load0 = os.getloadavg()[0]
         t0 = time.monotonic()
         with tap.lock:
             tap.measuring = True
             overflow0_snapshot = sum(tap.overflow.values())
-        time.sleep(measure_s)
+        try:
+            time.sleep(measure_s)
+        finally:
+            for b in busy:
+                b.kill()
+                b.wait(10)
         with tap.lock:
             tap.measuring = False
         window = time.monotonic() - t0
@@ -353,6 +365,7 @@ def main() -> int:
         "per_estimator": per_estimator,
         "tap_cpu_s": round(tap_cpu, 2),
         "load_avg_1m": [round(load0, 2), round(load1, 2)],
+        "background_load": args.background_load,
         "all_processes_alive": alive,
         "wall_s": round(time.monotonic() - t_start, 1),
     }
