@@ -669,6 +669,45 @@ def test_full_buffer_drops_are_counted_and_the_gyro_filter_holds() -> None:
         session.close()
 
 
+def test_chunks_above_max_chunk_samples_are_refused() -> None:
+    """``--max-chunk-samples 2048``: a valid 4096-sample chunk is counted ``too_large``
+    on the node status, before any state of the gyro; a 1024-sample chunk is estimated."""
+    port = free_port()
+    est = subprocess.Popen(
+        [str(BIN / "gyro-estimator"), "--listen", f"tcp/127.0.0.1:{port}", "--params", "SET5",
+         "--gyro-id", "g1", "--max-chunk-samples", "2048", "--status-period", "0.2"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    session = session_for("--connect", f"tcp/127.0.0.1:{port}")
+    node: list[EstimatorNodeStatus] = []
+    gyro: list[EstimatorStatus] = []
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        if key.startswith("gyro/estimator/"):
+            node.append(EstimatorNodeStatus.model_validate_json(sample.payload.to_bytes()))
+        elif key == "gyro/g1/status":
+            gyro.append(EstimatorStatus.model_validate_json(sample.payload.to_bytes()))
+
+    sub = session.declare_subscriber("gyro/**/status", on_sample)
+    try:
+        def chunk(n: int, seq: int) -> bytes:
+            k = np.arange(n) + seq * n
+            return encode_signals(gyro_id="g1", seq=seq, t0=seq * n * DT, dt=DT,
+                                  time_unit="tau", drive=2.5e-3 * np.cos(DT * k),
+                                  sense=-4e-3 * np.cos(DT * k), p=1.0)[0]
+        big = chunk(4096, 0)
+        assert wait_for(lambda: (session.put("gyro/g1/signals", big), bool(node) and
+                                 node[-1].faults.get("too_large", 0) > 0)[1], 60), node[-1:]
+        assert not gyro  # refused before any state of g1
+        small = chunk(1024, 0)
+        assert wait_for(lambda: (session.put("gyro/g1/signals", small), bool(gyro))[1], 60)
+    finally:
+        sub.undeclare()
+        est.send_signal(signal.SIGTERM)
+        assert est.wait(timeout=60) == 0
+        session.close()
+
+
 def test_sigterm_exits_0_with_a_final_status(world: World) -> None:
     assert world.stop_estimator() == 0
     assert wait_for(lambda: (world.last_status("const") or EstimatorStatus(

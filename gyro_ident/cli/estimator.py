@@ -62,7 +62,7 @@ from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zeno
 from gyro_ident.params import GyroParams, load_params, preset
 from gyro_ident.protocol.keys import validate_gyro_id
 from gyro_ident.protocol.params_check import check_physical
-from gyro_ident.protocol.wire import MAX_PAYLOAD_BYTES
+from gyro_ident.protocol.wire import MAX_CHUNK_SAMPLES, MAX_PAYLOAD_BYTES
 from gyro_ident.validation import format_validation_error
 
 __all__ = ["build_parser", "build_settings", "main"]
@@ -128,6 +128,10 @@ def build_parser() -> argparse.ArgumentParser:
     node.add_argument("--queue-bytes", type=int, default=256 << 20, metavar="BYTES",
                       help="payload bytes buffered between Zenoh and the worker (default "
                            "256 MiB); the buffer is shared fairly between the gyros")
+    node.add_argument("--max-chunk-samples", type=int, default=None, metavar="N",
+                      help="refuse a chunk of more than N samples per channel before it is "
+                           f"copied (too_large; default {MAX_CHUNK_SAMPLES}, the wire "
+                           "format's limit): bounds what a flood of large chunks costs")
     node.add_argument("--max-gyros", type=int, default=1000, metavar="N",
                       help="most gyros served at once; chunks of further ids are refused and "
                            "counted as gyro_limit (default 1000)")
@@ -161,6 +165,11 @@ def _estimator_fields(args: argparse.Namespace) -> dict[str, Any]:
                               ("saturation_level", args.saturation_level)) if v is not None}
     out: dict[str, Any] = {"window_periods": args.window_periods,
                            "output_decimation": args.every, "method": args.method}
+    if args.max_chunk_samples is not None:
+        if not 1 <= args.max_chunk_samples <= MAX_CHUNK_SAMPLES:
+            raise UsageError(f"--max-chunk-samples: must be 1..{MAX_CHUNK_SAMPLES}, got "
+                             f"{args.max_chunk_samples}")
+        out["max_chunk_samples"] = args.max_chunk_samples
     if kalman:
         out["kalman"] = kalman
     if args.rate_bandwidths is not None:

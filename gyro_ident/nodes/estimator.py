@@ -29,9 +29,11 @@ which a fleet member (:mod:`gyro_ident.nodes.fleet`) says which gyros it serves.
 Threads. The Zenoh callback only copies the payload and attachment into a
 :class:`~gyro_ident.nodes.ingress.FairQueue` (bounded in chunks and bytes, deficit round
 robin in bytes over the gyros); a payload larger than
-:data:`~gyro_ident.protocol.wire.MAX_PAYLOAD_BYTES` is refused before it is copied
-(``too_large``), and with keys a chunk that :func:`~gyro_ident.protocol.auth.screen`
-refuses before it is queued. All decoding and numerical work runs in
+the largest valid chunk (:func:`~gyro_ident.protocol.wire.max_payload_bytes` of the
+``max_chunk_samples`` option) is refused before it is copied
+(``too_large``), payloads above :data:`LARGE_COPY_BYTES` are copied one at a time, and
+with keys a chunk that :func:`~gyro_ident.protocol.auth.screen` refuses is dropped
+before it is queued. All decoding and numerical work runs in
 the thread that called :meth:`EstimatorNode.run`. When the queue has no room the callback
 waits up to ``overflow_wait_s`` (back-pressure: a BLOCK publisher, a simulator running as
 fast as possible, slows down), and only then drops the chunk and counts it as
@@ -74,6 +76,7 @@ gyro's chunks wait in the queue; after the freeze a full collection takes < 0.1 
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import itertools
 import logging
@@ -113,10 +116,10 @@ from gyro_ident.protocol.rates import (
 from gyro_ident.protocol.stream import GuardConfig, StreamState, guard
 from gyro_ident.protocol.wire import (
     MAX_CHUNK_SAMPLES,
-    MAX_PAYLOAD_BYTES,
     SignalChunk,
     SignalDecodeError,
     decode_signals,
+    max_payload_bytes,
     signing_fields,
 )
 
@@ -136,6 +139,8 @@ log = logging.getLogger(__name__)
 _LOGGED_KEYS = 256
 #: Most chunks waiting for a gyro's parameters.
 _BACKLOG = 256
+#: Payloads above this size are copied (and screened) by one callback at a time.
+LARGE_COPY_BYTES = 1 << 20
 #: Liveliness tokens remembered per gyro slot (the vouchers' bound).
 VOUCHERS_PER_SLOT = 4
 
@@ -334,6 +339,9 @@ class EstimatorNode:
         self.schedule = StatusSchedule(settings.node, settings.status_period_s)
         cfg_max = int(settings.config.get("max_chunk_samples", MAX_CHUNK_SAMPLES))
         self.max_count = min(MAX_CHUNK_SAMPLES, cfg_max)
+        #: the largest payload copied: a valid chunk of max_count samples
+        self.max_payload = max_payload_bytes(self.max_count)
+        self._large_copy = threading.Lock()
         self._declared: list[Any] = []
         self._next_check = 0.0
         self._next_node_status = 0.0
@@ -361,18 +369,21 @@ class EstimatorNode:
         if gid is not None and not self._served_here(gid):
             return  # another node's gyro: counted, not copied (the worker releases it)
         size = len(sample.payload)
-        if size > MAX_PAYLOAD_BYTES:  # refused before it is copied
+        if size > self.max_payload:  # refused before it is copied
             self._cb_fault(gid, "too_large")
             return
         auth = self.settings.auth
         if auth is not None and gid is not None and not self._screened(gid, auth):
             return  # no key for the id: refused before it is copied
-        payload = sample.payload.to_bytes()
-        verified = False
-        if auth is not None and gid is not None:
-            verified = self._screened(gid, auth, payload)
-            if not verified and auth.require:
-                return  # a forgery takes neither queue room nor worker time
+        # large payloads are copied (and screened) one at a time: the callbacks of
+        # several links then hold one large copy, not one each
+        with self._large_copy if size > LARGE_COPY_BYTES else contextlib.nullcontext():
+            payload = sample.payload.to_bytes()
+            verified = False
+            if auth is not None and gid is not None:
+                verified = self._screened(gid, auth, payload)
+                if not verified and auth.require:
+                    return  # a forgery takes neither queue room nor worker time
         att = sample.attachment
         # the Zenoh timestamp is read (in the worker) only when no attachment has the time
         item = _Item(key, gid, payload, None if att is None else att.to_bytes(), time.time(),
@@ -744,7 +755,7 @@ class EstimatorNode:
             if g is not None:
                 g.fault(kind, f"{n} chunk(s) dropped: " + (
                     f"queue full for {self.settings.overflow_wait_s:g} s" if kind == "overflow"
-                    else f"payload above {MAX_PAYLOAD_BYTES} bytes"), n)
+                    else f"payload above {self.max_payload} bytes"), n)
             else:
                 self._count_node(kind, n)
 

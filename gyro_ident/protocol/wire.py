@@ -86,6 +86,7 @@ __all__ = [
     "SignalDecodeError",
     "decode_signals",
     "encode_signals",
+    "max_payload_bytes",
     "resign_signals",
     "signing_fields",
 ]
@@ -107,7 +108,15 @@ _HEADERS = {1: _HEADER_V1, 2: _HEADER, 3: _HEADER_V3}
 #: Most samples per channel in one chunk (the simulator's ``--chunk`` limit too).
 MAX_CHUNK_SAMPLES = 1 << 20
 #: Largest payload a valid chunk can have (float64, longest id).
-MAX_PAYLOAD_BYTES = _HEADER_V3.size + 64 + 2 * 8 * MAX_CHUNK_SAMPLES + TAG_BYTES
+
+
+def max_payload_bytes(max_count: int = MAX_CHUNK_SAMPLES) -> int:
+    """The largest valid payload of a chunk of at most ``max_count`` samples per channel
+    (float64, version 3, the longest gyro id)."""
+    return _HEADER_V3.size + 64 + 2 * 8 * int(max_count) + TAG_BYTES
+
+
+MAX_PAYLOAD_BYTES = max_payload_bytes()
 _ATTACHMENT = struct.Struct("<4sd")
 _ATTACHMENT_MAGIC = b"GYTA"
 _UNITS: dict[int, Literal["s", "tau"]] = {0: "s", 1: "tau"}
