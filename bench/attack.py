@@ -32,6 +32,8 @@ attack              what the attacker does
 ``id_flood``        one valid chunk on each of thousands of fake gyro ids, as fast as possible
 ``huge``            a 100 MB payload and 8 MB chunks on fake ids (with ``--signed`` also
                     on g1's own id)
+``slot_exhaustion`` 2,000 fake ids sent again and again (``--max-gyros`` is 1000) while a
+                    new real gyro g2 starts: g2 must be estimated (``first_estimate_s``)
 ``sigterm``         SIGTERM to the estimator during an id flood with big chunks
 ``slow_consumer``   another process subscribing to ``gyro/g1/**`` with a 4 KiB receive
                     buffer and a callback that sleeps 1 s per sample, from the first
@@ -62,7 +64,8 @@ the attack's last one to the first real chunk with an estimate, in chunks and in
 stream's seconds, target ≤ 2 s, None when none came in 30 s),
 ``good_fraction_by_attack``, ``catch_up_s`` (how long after the attacks the estimator
 still published estimates of their chunks), ``rss_growth_mb`` (estimator RSS growth from
-the start of the attacks to its maximum; bound ``rss_bound_mb``: ``--queue-bytes``
+the start of the attacks to its maximum before ``slot_exhaustion``, which starts a real
+gyro; bound ``rss_bound_mb``: ``--queue-bytes``
 64 MiB + 1000 gyros of state without keys, 50 MB with ``--signed``, where no forged
 chunk is queued), ``shutdown_s`` (SIGTERM to exit under flood; target ≤ 2), ``wall_s``.
 
@@ -89,8 +92,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -345,6 +347,7 @@ class Run:
     keys: Path | None
     quick: bool
     n_flood: int
+    pfile: Path
     #: the forging key of the wrongly signed copies (--signed)
     wrong_key: bytes = field(default_factory=lambda: secrets.token_bytes(32))
 
@@ -596,6 +599,45 @@ def attack_huge(run: Run) -> dict[str, Any]:
     return c.done(sent)
 
 
+def attack_slot_exhaustion(run: Run) -> dict[str, Any]:
+    """Fake ids hold every slot (2,000 ids against ``--max-gyros`` 1000, each sent again
+    and again for the phase) when a new real gyro ``g2`` starts (its own simulator, with
+    its key under --signed): g2 must be estimated. ``increase`` counts g2's estimates,
+    ``first_estimate_s`` the wall time from its simulator's start to the first."""
+    got: list[float] = []
+    sub = run.session.declare_subscriber("gyro/g2/rate", lambda s: got.append(time.monotonic()))
+    stop_flood = threading.Event()
+    sent = [0]
+
+    def flood() -> None:
+        small, i = np.ones(16), 0
+        while not stop_flood.is_set():
+            sent[0] += run.forge(f"slot{i % 2000}", i // 2000, i // 2000 * 16e-3, 1e-3,
+                                 small, small, epoch=9)
+            i += 1
+
+    flooder = threading.Thread(target=flood, daemon=True)
+    flooder.start()
+    sim2 = None
+    try:
+        time.sleep(0.5)  # the flood holds the slots
+        t0 = time.monotonic()
+        sim2 = subprocess.Popen(sim_command(run.ep, run.pfile, "g2", run.keys, "sim-g2"),
+                                stdout=(run.logs / "sim2.log").open("wb"),
+                                stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + COUNT_WAIT_S
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)  # g2 goes on while the flood does
+    finally:
+        stop_flood.set()
+        flooder.join(10)
+        stop(sim2)
+        sub.undeclare()
+    return {"kinds": "g2:estimates", "sent": sent[0], "increase": len(got),
+            "first_estimate_s": round(got[0] - t0, 2) if got else None}
+
+
 ATTACKS: list[tuple[str, Callable[[Run], dict[str, Any]], bool | None]] = [
     # (name, attack, only with --signed (True), only without (False), or both (None))
     ("forged_seq", attack_forged_seq, None),
@@ -608,7 +650,11 @@ ATTACKS: list[tuple[str, Callable[[Run], dict[str, Any]], bool | None]] = [
     ("rogue_params", attack_rogue_params, None),
     ("id_flood", attack_id_flood, None),
     ("huge", attack_huge, None),
+    ("slot_exhaustion", attack_slot_exhaustion, None),  # last: NEW_REAL_GYRO
 ]
+#: The attack that starts a real gyro beside g1: the RSS growth is measured before it
+#: (``rss_mb_after_attack`` shows what serving g2 costs).
+NEW_REAL_GYRO = "slot_exhaustion"
 
 
 def keyed_rogue_params(run: Run, pfile: Path) -> dict[str, Any]:
@@ -701,27 +747,28 @@ def steady_rss(pid: int, still_s: float = 2.0) -> float:
     return rss_mb(pid)
 
 
-@contextmanager
-def rss_watch(pid: int) -> Iterator[list[float]]:
-    """``[growth]`` of ``pid``'s RSS over the block (MB, from its start to its maximum),
-    filled in when the block ends."""
-    rss0 = rss_mb(pid)
-    peak = [rss0]
-    done = threading.Event()
+class RssWatch:
+    """The growth of ``pid``'s RSS from :meth:`__init__` to its maximum until
+    :meth:`stop` (MB; sampled every 0.1 s)."""
 
-    def watch() -> None:
-        while not done.wait(0.1):
-            peak[0] = max(peak[0], rss_mb(pid))
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+        self.rss0 = rss_mb(pid)
+        self.peak = self.rss0
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._watch, daemon=True)
+        self._thread.start()
 
-    thread = threading.Thread(target=watch, daemon=True)
-    thread.start()
-    growth: list[float] = []
-    try:
-        yield growth
-    finally:
-        done.set()
-        thread.join(5)
-        growth.append(round(peak[0] - rss0, 1))
+    def _watch(self) -> None:
+        while not self._done.wait(0.1):
+            self.peak = max(self.peak, rss_mb(self.pid))
+
+    def stop(self) -> float:
+        """Stop watching; the growth."""
+        if not self._done.is_set():
+            self._done.set()
+            self._thread.join(5)
+        return round(self.peak - self.rss0, 1)
 
 
 def judge(obs: Observer, truth: float, marks: list[tuple[str, float]], t_attack: float,
@@ -802,27 +849,30 @@ def run_attacks(run: Run, est: subprocess.Popen[bytes], pfile: Path,
     rss_after: dict[str, float] = {}
     slow = subprocess.Popen([sys.executable, "-c", SLOW_CONSUMER, run.ep],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    with rss_watch(est.pid) as rss_growth:
-        t_attack = time.monotonic()
-        for name, attack, only_signed in ATTACKS:
-            if only_signed is not None and only_signed != run.signed:
-                continue
-            marks.append((name, time.monotonic()))
-            counted[name] = attack(run)
-            rss_after[name] = round(rss_mb(est.pid), 1)
-            if name == "rogue_params" and not run.signed:
-                keyed = keyed_rogue_params(run, pfile)
-        if not run.quick:
-            marks.append(("slow_consumer", time.monotonic()))
-            time.sleep(slow_phase)
-        slow_s = time.monotonic() - t_attack
-        slow.kill()
-        slow.wait(10)
-        t_end = time.monotonic()
+    watch = RssWatch(est.pid)
+    t_attack = time.monotonic()
+    for name, attack, only_signed in ATTACKS:
+        if only_signed is not None and only_signed != run.signed:
+            continue
+        if name == NEW_REAL_GYRO:  # a real gyro's state is no attack's cost
+            watch.stop()
+        marks.append((name, time.monotonic()))
+        counted[name] = attack(run)
+        rss_after[name] = round(rss_mb(est.pid), 1)
+        if name == "rogue_params" and not run.signed:
+            keyed = keyed_rogue_params(run, pfile)
+    if not run.quick:
+        marks.append(("slow_consumer", time.monotonic()))
+        time.sleep(slow_phase)
+    slow_s = time.monotonic() - t_attack
+    slow.kill()
+    slow.wait(10)
+    t_end = time.monotonic()
+    rss_growth = watch.stop()
     return {"counted": counted, **judge(obs, run.settled.omega_z, marks, t_attack, t_end),
             **({"rogue_params_keyed": keyed} if keyed is not None else {}),
             "all_counted": all(c["increase"] > 0 for c in counted.values()),
-            "slow_consumer_s": round(slow_s, 1), "rss_growth_mb": rss_growth[0],
+            "slow_consumer_s": round(slow_s, 1), "rss_growth_mb": rss_growth,
             "rss_mb_after_attack": rss_after}
 
 
@@ -833,7 +883,7 @@ def main() -> int:
                     help="g1's simulator and estimator hold its key (signing required); "
                          "every forgery also goes out wrongly signed")
     ap.add_argument("--phase", type=float, default=None, metavar="S",
-                    help="seconds per attack (default 3 with --quick, else 10)")
+                    help="seconds per attack (default 2.5 with --quick, else 10)")
     ap.add_argument("--slow-phase", type=float, default=60.0, metavar="S",
                     help="without --quick: seconds of the slow consumer alone (default 60)")
     ap.add_argument("--flood", type=int, default=None, metavar="N",
@@ -846,7 +896,8 @@ def main() -> int:
     keys = None
     if args.signed:
         keys = logs / "keys"
-        write_key(keys, "g1")
+        for gid in ("g1", "g2"):  # g2: the new real gyro of slot_exhaustion
+            write_key(keys, gid)
     est_log = (logs / "estimator.log").open("wb")
     est = subprocess.Popen(node_command("gyro-estimator", ep, listen=True, keys=keys, extra=[
         "--node-name", "est-atk", "--status-period", "0.5", "--fold-check", "index",
@@ -858,8 +909,9 @@ def main() -> int:
     obs = Observer(session, None if keys is None else load_keys(keys).require("g1"))
     result: dict[str, Any] = {}
     try:
-        run = Run(session, obs, args.phase or (3.0 if args.quick else 10.0), ep, logs,
-                  settled, keys, args.quick, args.flood or (3000 if args.quick else 10000))
+        run = Run(session, obs, args.phase or (2.5 if args.quick else 10.0), ep, logs,
+                  settled, keys, args.quick, args.flood or (3000 if args.quick else 10000),
+                  pfile)
         measured = run_attacks(run, est, pfile, args.slow_phase)
         shutdown = shutdown_under_flood(session, est)
         result = {"bench": "attack", "signed": args.signed, "phase_s": run.phase,

@@ -52,7 +52,8 @@ def test_attack_suite() -> None:
     out = _bench()
     _judge_g1(out)
     assert set(out["counted"]) == {"forged_seq", "shifted", "lock", "poison", "second_source",
-                                   "replay_v1", "rogue_params", "id_flood", "huge"}
+                                   "replay_v1", "rogue_params", "id_flood", "huge",
+                                   "slot_exhaustion"}
     assert out["counted"]["rogue_params"]["estimates_published"] == 0  # refused, not used
     # with keys the rogue's answers are refused one by one, and g9 is estimated unbiased
     keyed = out["rogue_params_keyed"]
@@ -72,7 +73,8 @@ def test_attack_suite_signed() -> None:
     _judge_g1(out)
     counted = out["counted"]
     assert set(counted) == {"forged_seq", "shifted", "lock", "poison", "second_source",
-                            "replay_v1", "replay_signed", "rogue_params", "id_flood", "huge"}
+                            "replay_v1", "replay_signed", "rogue_params", "id_flood", "huge",
+                            "slot_exhaustion"}
     for attack, c in counted.items():
         assert c.get("passed", 0) == 0, (attack, c)
     assert counted["replay_signed"]["old"] > 0, counted["replay_signed"]
