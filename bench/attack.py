@@ -65,9 +65,10 @@ stream's seconds, target ≤ 2 s, None when none came in 30 s),
 ``good_fraction_by_attack``, ``catch_up_s`` (how long after the attacks the estimator
 still published estimates of their chunks), ``rss_growth_mb`` (estimator RSS growth from
 the start of the attacks to its maximum before ``slot_exhaustion``, which starts a real
-gyro; bound ``rss_bound_mb``: ``--queue-bytes``
-64 MiB + 1000 gyros of state without keys, 50 MB with ``--signed``, where no forged
-chunk is queued), ``shutdown_s`` (SIGTERM to exit under flood; target ≤ 2), ``wall_s``.
+gyro; ``rss_retained_mb`` to the start of ``slot_exhaustion``; bound ``rss_bound_mb``:
+``--queue-bytes`` 64 MiB + 1000 gyros of state without keys, 50 MB with ``--signed``,
+where no forged chunk is queued), ``shutdown_s`` (SIGTERM to exit under flood; target
+≤ 2), ``wall_s``.
 
 Usage::
 
@@ -175,6 +176,12 @@ def unpack_header(payload: bytes) -> dict[str, Any]:
     return dict(seq=seq, t0=t0, dt=dt, p=p, omega1=omega1, unit=unit, epoch=epoch,
                 key_id=key_id, drive=body[:count].astype(float),
                 sense=body[count:].astype(float))
+
+
+def cpu_s(pid: int) -> float:
+    """``pid``'s CPU time (user + system, s) from /proc."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def rss_mb(pid: int) -> float:
@@ -348,6 +355,7 @@ class Run:
     quick: bool
     n_flood: int
     pfile: Path
+    est_pid: int
     #: the forging key of the wrongly signed copies (--signed)
     wrong_key: bytes = field(default_factory=lambda: secrets.token_bytes(32))
 
@@ -571,13 +579,21 @@ def attack_rogue_params(run: Run) -> dict[str, Any]:
 
 
 def attack_id_flood(run: Run) -> dict[str, Any]:
-    """Thousands of fake ids, one valid chunk each, as fast as possible."""
+    """Thousands of fake ids, one valid chunk each, as fast as possible;
+    ``us_per_unknown_id_chunk``: the estimator's CPU over the flood and the phase after
+    it, less its rate of the second before (g1's own work), per chunk sent."""
     c = run.count([("node", "gyro_limit"), ("node", "evicted")])
     small = np.ones(16)
+    cpu_a, t_a = cpu_s(run.est_pid), time.monotonic()
+    time.sleep(1.0)
+    cpu_b, t_b = cpu_s(run.est_pid), time.monotonic()
     sent = sum(run.forge(f"fake{i}", 0, 0.0, 1e-3, small, small, epoch=7)
                for i in range(run.n_flood))
     time.sleep(run.phase)
-    return c.done(sent, ids=run.n_flood)
+    cpu_c, t_c = cpu_s(run.est_pid), time.monotonic()
+    extra = (cpu_c - cpu_b) - (cpu_b - cpu_a) / (t_b - t_a) * (t_c - t_b)
+    return c.done(sent, ids=run.n_flood,
+                  us_per_unknown_id_chunk=round(1e6 * max(extra, 0.0) / max(sent, 1), 1))
 
 
 def attack_huge(run: Run) -> dict[str, Any]:
@@ -755,6 +771,7 @@ class RssWatch:
         self.pid = pid
         self.rss0 = rss_mb(pid)
         self.peak = self.rss0
+        self.retained = 0.0
         self._done = threading.Event()
         self._thread = threading.Thread(target=self._watch, daemon=True)
         self._thread.start()
@@ -764,10 +781,11 @@ class RssWatch:
             self.peak = max(self.peak, rss_mb(self.pid))
 
     def stop(self) -> float:
-        """Stop watching; the growth."""
+        """Stop watching; the growth (to the maximum; :attr:`retained`, to now)."""
         if not self._done.is_set():
             self._done.set()
             self._thread.join(5)
+            self.retained = round(rss_mb(self.pid) - self.rss0, 1)
         return round(self.peak - self.rss0, 1)
 
 
@@ -873,6 +891,7 @@ def run_attacks(run: Run, est: subprocess.Popen[bytes], pfile: Path,
             **({"rogue_params_keyed": keyed} if keyed is not None else {}),
             "all_counted": all(c["increase"] > 0 for c in counted.values()),
             "slow_consumer_s": round(slow_s, 1), "rss_growth_mb": rss_growth,
+            "rss_retained_mb": watch.retained,
             "rss_mb_after_attack": rss_after}
 
 
@@ -911,7 +930,7 @@ def main() -> int:
     try:
         run = Run(session, obs, args.phase or (2.5 if args.quick else 10.0), ep, logs,
                   settled, keys, args.quick, args.flood or (3000 if args.quick else 10000),
-                  pfile)
+                  pfile, est.pid)
         measured = run_attacks(run, est, pfile, args.slow_phase)
         shutdown = shutdown_under_flood(session, est)
         result = {"bench": "attack", "signed": args.signed, "phase_s": run.phase,
