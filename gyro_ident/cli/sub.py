@@ -201,16 +201,15 @@ class RateTable:
 
 
 def _judged(verifier: SampleVerifier | None, refused: Counter[str], key: str,
-            payload: bytes, attachment: bytes | None,
-            with_key: bool) -> tuple[dict[str, Any], bool]:
-    """The JSON object printed for one sample, and whether it verified (always True
-    without ``--keys``); a refusal is counted in ``refused``."""
+            payload: bytes, attachment: bytes | None, with_key: bool) -> dict[str, Any]:
+    """The JSON object printed for one sample: ``{key, error, kind}`` for one that does
+    not verify (counted in ``refused``; never a rate, so never in ``--table``)."""
     if verifier is not None:
         kind, why = verifier.judge(key, payload, attachment, time.time_ns())
         if kind is not None:
             refused[kind] += 1
-            return {"key": key, "error": why, "kind": kind}, False
-    return format_sample(key, payload, attachment, with_key), True
+            return {"key": key, "error": why, "kind": kind}
+    return format_sample(key, payload, attachment, with_key)
 
 
 def _report_refused(refused: Counter[str]) -> None:
@@ -229,8 +228,8 @@ def _query(session: Any, args: argparse.Namespace, verifier: SampleVerifier | No
             if reply.ok is not None:
                 s = reply.ok
                 att = None if s.attachment is None else s.attachment.to_bytes()
-                obj, _ = _judged(verifier, refused, str(s.key_expr), s.payload.to_bytes(),
-                                 att, args.with_key)
+                obj = _judged(verifier, refused, str(s.key_expr), s.payload.to_bytes(),
+                              att, args.with_key)
             else:
                 obj = {"error": reply.err.payload.to_string(), "kind": "reply_error"}
             sys.stdout.write(json.dumps(obj, separators=(",", ":")) + "\n")
@@ -285,13 +284,11 @@ def run(args: argparse.Namespace) -> int:
             except queue.Empty:
                 continue
             seen += 1
-            verified = True
             if args.liveliness:
                 obj: dict[str, Any] = {"key": key, "alive": kind.endswith("PUT")}
             else:
-                obj, verified = _judged(verifier, refused, key, payload, attachment,
-                                        args.with_key)
-            if table is not None and verified and "omega_z" in obj and "gyro_id" in obj:
+                obj = _judged(verifier, refused, key, payload, attachment, args.with_key)
+            if table is not None and "omega_z" in obj and "gyro_id" in obj:
                 table.add(obj)
             else:
                 out.write(json.dumps(obj, separators=(",", ":")) + "\n")

@@ -406,19 +406,16 @@ def judge_output(policy: AuthPolicy, gyro_id: str, key_expr: str, payload: bytes
     without a key) is refused as ``unauthenticated`` under ``policy.require``, else
     accepted unverified; a signed one must verify and be fresh.
     """
-    att = attachment or b""
     key = policy.keys.get(gyro_id)
-    if len(att) != prefix_len + OUTPUT_SIGNATURE_BYTES:
-        if policy.require:
-            why = "unsigned" if key is not None else "no key for this gyro id"
-            return "unauthenticated", f"gyro {gyro_id}: {key_expr}: {why}", newest_ns
-        return None, "", newest_ns
     if key is None:
         if policy.require:
             return ("unauthenticated", f"gyro {gyro_id}: {key_expr}: no key for this gyro id",
                     newest_ns)
         return None, "", newest_ns
-    return verify_output(key, key_expr, payload, att, prefix_len, newest_ns, now_ns,
+    signed = len(attachment or b"") == prefix_len + OUTPUT_SIGNATURE_BYTES
+    if not signed and not policy.require:
+        return None, "", newest_ns
+    return verify_output(key, key_expr, payload, attachment, prefix_len, newest_ns, now_ns,
                          policy.replay_window_s, f"gyro {gyro_id}: ")
 
 

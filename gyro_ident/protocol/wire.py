@@ -107,7 +107,6 @@ _HEADER_V3 = struct.Struct(HEADER_FORMAT_V3)
 _HEADERS = {1: _HEADER_V1, 2: _HEADER, 3: _HEADER_V3}
 #: Most samples per channel in one chunk (the simulator's ``--chunk`` limit too).
 MAX_CHUNK_SAMPLES = 1 << 20
-#: Largest payload a valid chunk can have (float64, longest id).
 
 
 def max_payload_bytes(max_count: int = MAX_CHUNK_SAMPLES) -> int:
@@ -116,6 +115,7 @@ def max_payload_bytes(max_count: int = MAX_CHUNK_SAMPLES) -> int:
     return _HEADER_V3.size + 64 + 2 * 8 * int(max_count) + TAG_BYTES
 
 
+#: Largest payload a valid chunk can have (float64, longest id).
 MAX_PAYLOAD_BYTES = max_payload_bytes()
 _ATTACHMENT = struct.Struct("<4sd")
 _ATTACHMENT_MAGIC = b"GYTA"
