@@ -477,10 +477,13 @@ class EstimatorNode:
         return g
 
     def _first_chunk(self, gid: str, received_s: float) -> GyroBook:
-        """The book of a gyro's first chunk. A model asked ahead of it is asked again,
-        so that a second answer (a rogue that answered first) shows up as a conflict;
-        and it is dropped when its token went away before this chunk was received (the
-        answer came from whoever left, the chunk from someone new)."""
+        """The book of a gyro's first chunk, sent or received at Unix time
+        ``received_s`` (the earlier of its publish time and its arrival: the liveliness
+        DELETE of a simulator that published and left may overtake its last chunks). A
+        model asked ahead of it is asked again, so that a second answer (a rogue that
+        answered first) shows up as a conflict; and it is dropped when its token went
+        away before this chunk was sent (the answer came from whoever left, the chunk
+        from someone new)."""
         left = self._left_at.pop(gid, None)
         g = self._book(gid)
         if left is not None and received_s > left and g.config is not None:
@@ -628,7 +631,9 @@ class EstimatorNode:
                 self._count_node("gyro_limit")
                 return
             else:
-                g = self._first_chunk(gid, item.received_s)
+                sent = chunk.publish_time_unix_s
+                g = self._first_chunk(gid, item.received_s if sent is None
+                                      else min(item.received_s, sent))
         now = time.monotonic()
         g.last_chunk_s = now
         if g.stale_reported:
