@@ -59,12 +59,12 @@ def test_node_kinds_are_the_faults_the_node_modules_count() -> None:
     source = "\n".join(p.read_text() for p in NODES.glob("*.py"))
     counted = set(re.findall(r"(?:\.fault|_failed)\(\s*(?:g,\s*)?\"(\w+)\"", source))
     counted |= {"implausible_seq", "conflicting_sources"}  # g.fault(verdict.kind): the guard's
-    counted |= set(re.findall(r"_cb_fault\(\s*gid,\s*\"(\w+)\"", source)) - set(FAULT_KINDS)
+    counted |= set(re.findall(r"\.count\(\s*gid,\s*\"(\w+)\"", source)) - set(FAULT_KINDS)
     assert counted == set(NODE_FAULT_KINDS), counted ^ set(NODE_FAULT_KINDS)
-    level = set(re.findall(r"_count_node\(\s*\"(\w+)\"", source))
-    level |= set(re.findall(r"_cb_fault\(\s*gid,\s*\"(\w+)\"", source))  # node or gyro
-    level |= set(FAULT_KINDS)  # decode kinds of untracked gyros: _count_node(err.kind)
-    level |= set(AUTH_FAULT_KINDS)  # authenticate's refusals: _count_node(kind)
+    level = set(re.findall(r"(?:refusals|self)\.count\(\s*\"(\w+)\"", source))
+    level |= set(re.findall(r"\.count\(\s*gid,\s*\"(\w+)\"", source))  # node or gyro
+    level |= set(FAULT_KINDS)  # decode kinds of untracked gyros: refusals.refuse(err.kind)
+    level |= set(AUTH_FAULT_KINDS)  # the auth refusals: refusals.refuse(kind) and count
     level |= set(FLEET_FAULT_KINDS)  # the fleet gate's refusals: GyroGate.refusals()
     assert level == set(NODE_LEVEL_FAULT_KINDS), level ^ set(NODE_LEVEL_FAULT_KINDS)
     assert set(GUARD_FAULT_KINDS) <= set(ALL_FAULT_KINDS)
