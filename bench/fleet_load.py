@@ -63,8 +63,8 @@ import numpy as np
 import zenoh
 
 from gyro_ident.estimator.methods import DEFAULT_OUTPUT_DECIMATION, DEFAULT_WINDOW_PERIODS
+from gyro_ident.nodes.assignment import owner as hrw_owner
 from gyro_ident.nodes.estimator import decode_rate_attachment
-from gyro_ident.offline.assignment import owner as hrw_owner
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent

@@ -21,6 +21,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("gyro_ident", "sim_node")
 #: The Zenoh shells: packages (and the simulator's two shell modules) allowed to import zenoh.
 SHELLS = ("gyro_ident.nodes", "gyro_ident.cli", "sim_node.node", "sim_node.cli")
+#: The shells that may import zenoh itself; the commands go through gyro_ident.nodes.
+ZENOH_IMPORTERS = ("gyro_ident.nodes", "sim_node.node")
 #: Packages that must exist and be pure, whatever their module names.
 PURE_PACKAGES = ("gyro_ident.model", "gyro_ident.estimator", "gyro_ident.protocol",
                  "gyro_ident.offline", "gyro_ident.paper")
@@ -70,7 +72,7 @@ def test_shell_rule_is_by_package_path() -> None:
     assert is_shell("sim_node.node") and is_shell("gyro_ident.cli.sub")
     assert is_shell("gyro_ident.nodes.session") and is_shell("gyro_ident.nodes")
     # names that merely contain a shell word are pure
-    assert not is_shell("gyro_ident.offline.assignment") and not is_shell("sim_node.noise")
+    assert not is_shell("gyro_ident.offline.allan") and not is_shell("sim_node.noise")
     assert not is_shell("gyro_ident.nodesx") and not is_shell("gyro_ident.estimator.demod")
 
 
@@ -101,6 +103,16 @@ def test_static_no_zenoh_import_in_pure_modules() -> None:
         if zen:
             offenders[name] = sorted(zen)
     assert offenders == {}, f"pure modules importing zenoh: {offenders}"
+
+
+def test_only_the_nodes_import_zenoh_itself() -> None:
+    """The commands (gyro_ident.cli, sim_node.cli) reach Zenoh only through the nodes."""
+    mods = all_modules()
+    offenders = {name: sorted(zen) for name in mods
+                 if not any(in_package(name, z) for z in ZENOH_IMPORTERS)
+                 and (zen := {m for m in imports_of(mods[name])
+                              if m == "zenoh" or m.startswith("zenoh.")})}
+    assert offenders == {}, f"modules outside {ZENOH_IMPORTERS} importing zenoh: {offenders}"
 
 
 def test_static_check_detects_a_zenoh_import(tmp_path: Path) -> None:

@@ -17,7 +17,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from gyro_ident.offline.assignment import assign
+from gyro_ident.nodes.assignment import assign
 from tests.fleet_harness import (
     OMEGA1_RAD_S,
     Node,

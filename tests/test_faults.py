@@ -30,7 +30,7 @@ from pathlib import Path
 
 import pytest
 
-from gyro_ident.offline.assignment import assign
+from gyro_ident.nodes.assignment import assign
 from gyro_ident.protocol.auth import write_key
 from tests.fleet_harness import (
     ACCURATE_REL,

@@ -1,4 +1,4 @@
-"""Properties of the fleet assignment (gyro_ident.offline.assignment), by brute force."""
+"""Properties of the fleet assignment (gyro_ident.nodes.assignment), by brute force."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import hashlib
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gyro_ident.offline.assignment import assign, moved, owner, weight
+from gyro_ident.nodes.assignment import assign, moved, owner, weight
 from gyro_ident.protocol.keys import estimator_alive_key, gyro_from_alive_key, member_from_alive_key
 
 names = st.text(alphabet="abcdefghijklmnopqrstuvwxyz0123456789_-", min_size=1, max_size=12)

@@ -11,9 +11,10 @@ Asks, all within ``--timeout`` seconds (default 2):
 * ``gyro/*/status`` (listened to for the whole timeout): which estimator node publishes
   ``running`` statuses for each gyro (``served_by``).
 
-The ``owner`` column is the fleet assignment (:func:`gyro_ident.offline.assignment.assign`) over the
-live estimator tokens: with a healthy fleet ``served_by`` equals ``owner``. Output: a table,
-or one JSON object with ``--json`` (keys ``routers``, ``nodes``, ``gyros``).
+The ``owner`` column is the fleet assignment (:func:`gyro_ident.nodes.assignment.assign`)
+over the live estimator tokens (:func:`gyro_ident.nodes.fleet_status.collect`): with a
+healthy fleet ``served_by`` equals ``owner``. Output: a table, or one JSON object with
+``--json`` (keys ``routers``, ``nodes``, ``gyros``).
 """
 
 from __future__ import annotations
@@ -21,25 +22,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import threading
-import time
 from typing import Any
 
-import zenoh
-
 from gyro_ident.errors import UsageError
+from gyro_ident.nodes.fleet_status import collect
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
-from gyro_ident.offline.assignment import assign
-from gyro_ident.protocol.keys import (
-    EVERYTHING,
-    RATE_LAST_PATTERN,
-    STATUS_PATTERN,
-    gyro_from_alive_key,
-    gyro_id_from_key,
-    node_from_alive_key,
-)
 
-__all__ = ["add_parser", "collect", "format_table", "run"]
+__all__ = ["add_parser", "format_table", "run"]
 
 
 def add_parser(subparsers: Any) -> None:
@@ -54,72 +43,6 @@ def add_parser(subparsers: Any) -> None:
     parser.add_argument("--json", action="store_true", help="one JSON object instead of a table")
     add_zenoh_args(parser)
     parser.set_defaults(func=run)
-
-
-def _classify(key: str, gyros: set[str], nodes: set[tuple[str, str]]) -> None:
-    gyro = gyro_from_alive_key(key)
-    if gyro is not None:
-        gyros.add(gyro)
-        return
-    node = node_from_alive_key(key)
-    if node is not None:
-        nodes.add(node)
-
-
-def collect(session: zenoh.Session, timeout_s: float) -> dict[str, Any]:
-    """Everything ``fleet status`` shows, as a JSON-ready mapping (bounded by ``timeout_s``)."""
-    deadline = time.monotonic() + timeout_s
-    lock = threading.Lock()
-    serving: dict[str, dict[str, str]] = {}
-
-    def on_status(sample: zenoh.Sample) -> None:
-        try:
-            m = json.loads(sample.payload.to_bytes())
-            gid, node, state = str(m["gyro_id"]), str(m["node"]), str(m["state"])
-        except (ValueError, KeyError, TypeError):
-            return
-        with lock:
-            serving.setdefault(gid, {})[node] = state
-
-    sub = session.declare_subscriber(STATUS_PATTERN, on_status)
-    gyros: set[str] = set()
-    nodes: set[tuple[str, str]] = set()
-    routers = {str(z) for z in session.info.routers_zid()}
-    budget = max(0.1, timeout_s / 3)
-    for reply in session.liveliness().get(EVERYTHING, timeout=budget):
-        if reply.ok is not None:
-            _classify(str(reply.ok.key_expr), gyros, nodes)
-    try:
-        for reply in session.get("@/*/router", timeout=min(budget, 0.5)):
-            if reply.ok is not None:
-                routers.add(str(reply.ok.key_expr).split("/")[1])
-    except zenoh.ZError:
-        pass
-    last: dict[str, dict[str, Any]] = {}
-    for reply in session.get(RATE_LAST_PATTERN, timeout=budget):
-        if reply.ok is None:
-            continue
-        gid = gyro_id_from_key(str(reply.ok.key_expr))
-        try:
-            msg = json.loads(reply.ok.payload.to_bytes())
-        except ValueError:
-            continue
-        if gid is not None and (gid not in last or msg.get("t", 0) > last[gid].get("t", 0)):
-            last[gid] = msg
-    time.sleep(max(0.0, deadline - time.monotonic()))
-    sub.undeclare()
-    with lock:
-        served = {g: sorted(n for n, s in nodes_.items() if s == "running")
-                  for g, nodes_ in serving.items()}
-    estimators = sorted(n for role, n in nodes if role == "estimator")
-    all_gyros = sorted(gyros | last.keys() | served.keys())
-    owners = assign(all_gyros, estimators)
-    return {
-        "routers": sorted(routers),
-        "nodes": [{"role": r, "node": n} for r, n in sorted(nodes)],
-        "gyros": [{"gyro_id": g, "alive": g in gyros, "owner": owners[g],
-                   "served_by": served.get(g, []), "last": last.get(g)} for g in all_gyros],
-    }
 
 
 def _num(x: Any, fmt: str) -> str:

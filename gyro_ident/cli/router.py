@@ -1,9 +1,8 @@
 """``gyro-ident router --config deploy/router.json5``: a Zenoh router in a Python process.
 
-No ``zenohd`` package is available from our registries, but a zenoh-python session in
-``router`` mode routes, authenticates (TLS, mutual TLS, user/password) and enforces
-access control exactly like ``zenohd`` (same Rust core, same json5 configuration); see
-deploy/README.md. The router runs until SIGINT or SIGTERM and then exits 0.
+No ``zenohd`` package is available from our registries; a zenoh-python session in
+``router`` mode does the same job (:mod:`gyro_ident.nodes.router`). The router runs
+until SIGINT or SIGTERM and then exits 0.
 
 On start it prints one line to stdout, for people and for scripts::
 
@@ -18,20 +17,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import sys
-from pathlib import Path
-
-import zenoh
 
 from gyro_ident.errors import UsageError
+from gyro_ident.nodes.router import config_mode, serve
 from gyro_ident.nodes.runtime import stop_on_signals
-from gyro_ident.nodes.session import add_zenoh_args, config_from_args, open_session
-
-log = logging.getLogger(__name__)
-
-#: How long to wait for the router's own admin-space answer (its actual locators).
-LOCATORS_TIMEOUT_S = 2.0
+from gyro_ident.nodes.session import add_zenoh_args, config_from_args
 
 
 def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -54,16 +45,6 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     p.set_defaults(func=run, mode="router")
 
 
-def _load(path: str) -> zenoh.Config:
-    """Load a json5 configuration file, or raise UsageError naming the file and the fault."""
-    if not Path(path).is_file():
-        raise UsageError(f"--config: no such file: {path}")
-    try:
-        return zenoh.Config.from_file(path)
-    except zenoh.ZError as err:
-        raise UsageError(f"--config: {path}: invalid Zenoh configuration: {err}") from None
-
-
 def check_args(args: argparse.Namespace) -> None:
     """Reject a non-router ``--mode`` or configuration file before anything is opened.
 
@@ -75,25 +56,11 @@ def check_args(args: argparse.Namespace) -> None:
     if args.mode != "router":
         raise UsageError(f"--mode: the router command runs in router mode, not {args.mode!r}")
     if args.zenoh_config is not None:
-        mode = json.loads(_load(args.zenoh_config).get_json("mode"))
+        mode = config_mode(args.zenoh_config)
         if mode not in (None, "router"):
             raise UsageError(
                 f"--config: {args.zenoh_config} sets mode {mode!r}; a router configuration "
                 "must set mode \"router\" (or leave it out)")
-
-
-def locators(session: zenoh.Session, fallback: list[str]) -> list[str]:
-    """The router's actual locators from its admin space, else ``fallback``."""
-    zid = session.info.zid()
-    try:
-        for reply in session.get(f"@/{zid}/router", timeout=LOCATORS_TIMEOUT_S):
-            if reply.ok is not None:
-                found = json.loads(reply.ok.payload.to_bytes()).get("locators")
-                if found:
-                    return [str(x) for x in found]
-    except Exception as err:  # the admin space is optional; never fail the router on it
-        log.debug("admin space query failed: %s", err)
-    return fallback
 
 
 def run(args: argparse.Namespace) -> int:
@@ -103,19 +70,6 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(json.loads(str(config_from_args(args))), indent=2))
         return 0
     with stop_on_signals() as stop:
-        configured = json.loads(config_from_args(args).get_json("listen/endpoints"))
-        if isinstance(configured, dict):  # per-mode form {router: [...], peer: [...]}
-            configured = configured.get("router", [])
-        session = open_session(args)
-        try:
-            zid = str(session.info.zid())
-            where = locators(session, [str(e) for e in configured or []])
-            print(f"gyro-ident router: zid {zid} listening on {' '.join(where)}", flush=True)
-            log.info("router %s up (config %s)", zid, args.zenoh_config)
-            while not stop.wait(0.5):
-                continue
-            log.info("router %s stopping", zid)
-        finally:
-            session.close()
+        serve(args, stop)
     print("gyro-ident router: stopped", file=sys.stderr, flush=True)
     return 0

@@ -7,7 +7,7 @@ joined. Until that get has ended, and a grace period after it (0.3 s: time for t
 others to see the new token and release its gyros), the member owns nothing (so a starting
 estimator does not claim gyros another member still serves); afterwards
 :meth:`FleetMember.owns` answers with the rendezvous assignment of
-:mod:`gyro_ident.offline.assignment` over the live set (itself included).
+:mod:`gyro_ident.nodes.assignment` over the live set (itself included).
 
 A member that dies (SIGKILL, crash, lost link) loses its token when its session's link
 to the router or peers closes (at once for a killed process on the same host; after the
@@ -43,8 +43,8 @@ from typing import Any
 
 import zenoh
 
+from gyro_ident.nodes.assignment import owner as hrw_owner
 from gyro_ident.nodes.estimator import EstimatorNode, NodeSettings
-from gyro_ident.offline.assignment import owner as hrw_owner
 from gyro_ident.protocol.auth import verify_output
 from gyro_ident.protocol.keys import (
     ESTIMATOR_ALIVE_PATTERN,

@@ -8,6 +8,4 @@ report
     Estimate-vs-truth statistics, figures and Allan deviation of a recording.
 scenario
     The demo's scripted scenario, its phase statistics and its plot.
-assignment
-    Rendezvous (HRW) assignment of gyroscopes to fleet members.
 """
