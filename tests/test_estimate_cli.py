@@ -188,6 +188,18 @@ def test_unknown_gyro_of_a_recording_gets_the_closest(params):
                     "did you mean 'g1'?")
 
 
+def test_given_parameters_apply_to_every_gyro_of_a_recording_without_gyro():
+    """``--params`` without ``--gyro``: every gyro of the recording, with the given model
+    (the recording holds g1 only, so the result is the ``--gyro g1`` one)."""
+    every = _run(str(RECORDING), "--params", "SET5")
+    assert every.returncode == 0, every.stderr
+    one = _run(str(RECORDING), "--params", "SET5", "--gyro", "g1")
+    assert one.returncode == 0, one.stderr
+    rows = [json.loads(line) for line in every.stdout.splitlines()]
+    assert rows and {r["gyro_id"] for r in rows} == {"g1"}
+    assert every.stdout == one.stdout
+
+
 #: reST that must not reach a terminal: ``literal``, :role:`x`, `interpreted`, *emphasis*,
 #: **strong**, a literal-block marker ``::``.
 MARKUP = re.compile(r"``|:[a-z]+:`|`[^`\n]+`|(?<![\w/*])\*{1,2}[A-Za-z][^*\n]*\*{1,2}(?![\w/*])"

@@ -42,7 +42,7 @@ from gyro_ident.estimator.methods import (
     bandwidths_arg,
 )
 from gyro_ident.nodes.runtime import announce_compiling
-from gyro_ident.params import GyroParams, PilotTone, load_params
+from gyro_ident.params import GyroParams, load_params
 from gyro_ident.validation import did_you_mean, format_validation_error, unknown_choice
 
 __all__ = ["CSV_COLUMNS", "add_parser", "run"]
@@ -86,36 +86,29 @@ def add_parser(subparsers: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _config(prm: GyroParams, args: argparse.Namespace,
-            recorded_pilot: PilotTone | None = None, drive_locked: bool = False,
-            recorded_thermal: float | None = None,
-            recorded_c2_tolerance: float | None = None) -> Any:
+def _config(prm: GyroParams, args: argparse.Namespace, stated: Any = None) -> Any:
+    """The configuration of a gyro of model ``prm`` from the options and what its
+    recording states (:func:`~gyro_ident.estimator.configuration.estimator_config`)."""
+    from gyro_ident.estimator.configuration import estimator_config
     from gyro_ident.estimator.dynamic import with_thermal
-    from gyro_ident.estimator.pipeline import EstimatorConfig
 
-    fields: dict[str, Any] = dict(params=prm, window_periods=args.window_periods,
-                                  output_decimation=args.every)
+    options: dict[str, Any] = dict(window_periods=args.window_periods,
+                                   output_decimation=args.every)
     pilot = pilot_field(args)
-    if pilot is None and recorded_pilot is not None:
-        pilot = {"tone": recorded_pilot}
     if pilot is not None:
-        fields["pilot"] = pilot
-    if drive_locked:
-        fields["drive_locked"] = True
+        options["pilot"] = pilot
     if args.method is not None:
-        fields["method"] = args.method
-    if args.rate_bandwidths is not None:
-        fields["dynamic"] = {"bandwidths_over_mech": args.rate_bandwidths}
-    c2_std = c2_assumed_field(args, recorded_c2_tolerance)
+        options["method"] = args.method
+    bandwidths = (None if args.rate_bandwidths is None
+                  else {"bandwidths_over_mech": args.rate_bandwidths})
+    c2_std = c2_assumed_field(args)
     if c2_std is not None:
-        fields["c2_assumed_rel_std"] = c2_std
-    thermal = thermal_field(args)
-    dynamic = with_thermal(fields.get("dynamic"),
-                           recorded_thermal if thermal is None else thermal)
+        options["c2_assumed_rel_std"] = c2_std
+    dynamic = with_thermal(bandwidths, thermal_field(args))
     if dynamic is not None:
-        fields["dynamic"] = dynamic
+        options["dynamic"] = dynamic
     try:
-        return EstimatorConfig.model_validate(fields)
+        return estimator_config(options, prm, stated)
     except ValidationError as err:
         raise UsageError("invalid estimator settings: "
                          + format_validation_error(err, "option")) from None
@@ -181,27 +174,9 @@ def _csv_chunks(args: argparse.Namespace, prm: GyroParams) -> Iterator[Any]:
     return chunks()
 
 
-def _estimates(chunks: Iterable[Any], configs: dict[str, Any],
-               seen: set[str]) -> Iterator[Any]:
-    """Run one pipeline per gyro over ``chunks``; yield the estimates in order. The gyro
-    id of every chunk is added to ``seen``. Before the first step the compile notice is
-    printed when the kernels are not cached (the input has been read by then)."""
-    from gyro_ident.estimator.pipeline import initial_state, step
-    from gyro_ident.estimator.warmup import warm_up_kernels
-
-    states: dict[str, Any] = {}
-    for chunk in chunks:
-        seen.add(chunk.gyro_id)
-        cfg = configs.get(chunk.gyro_id)
-        if cfg is None:
-            continue
-        if not states:
-            announce_compiling("gyro-ident estimate", warm_up_kernels())
-        st = states.get(chunk.gyro_id) or initial_state(chunk.gyro_id)
-        st, estimates = step(st, chunk, cfg)
-        states[chunk.gyro_id] = st
-        yield from estimates
-    for gid, st in states.items():
+def _summaries(runs: Any) -> None:
+    """One stderr line per gyro whose stream had rejected chunks or gaps."""
+    for gid, st in runs.states.items():
         c = st.counters
         if c.rejected or c.gaps:
             print(f"gyro-ident estimate: gyro {gid}: {c.accepted} chunks accepted, "
@@ -225,7 +200,10 @@ def _is_mcap(path: Path) -> bool:
     return False
 
 
-def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any]]:
+def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any], Any]:
+    """The recording's chunks, the configuration of each gyro estimated, and the one of
+    any other gyro (``--params`` without ``--gyro``; else None)."""
+    from gyro_ident.estimator.configuration import DeviceStatement
     from gyro_ident.offline.mcap_signals import (
         iter_signal_chunks,
         recorded_params_messages,
@@ -233,13 +211,16 @@ def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any
 
     # one scan of the recording's metadata: devices, pilot tones, drive modes
     recorded = recorded_params_messages(args.file, allow_truncated=args.allow_truncated)
-    pilots = {g: m.pilot for g, m in recorded.items()}
-    locked = {g for g, m in recorded.items() if m.drive_mode == "pll-agc"}
-    thermal = {g: m.thermal_variance_rad2 for g, m in recorded.items()}
-    c2_tol = {g: m.c2_tolerance_rel for g, m in recorded.items()}
+    stated = {g: DeviceStatement(m.pilot, m.drive_mode == "pll-agc", m.thermal_variance_rad2,
+                                 m.c2_tolerance_rel) for g, m in recorded.items()}
+    default = None
     if args.params is not None:
         given = load_params(args.params)
-        found = {g: given for g in (args.gyro or [])}
+        if args.gyro:
+            found = {g: given for g in args.gyro}
+        else:  # every gyro of the recording, with or without recorded parameters
+            found = {g: given for g in recorded}
+            default = _config(given, args)
     else:
         found = {g: m.device() for g, m in recorded.items()}
     if args.gyro:
@@ -250,11 +231,9 @@ def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any
                              f"{', '.join(missing)}"
                              + (f" ({hint})" if hint else "") + "; give --params")
         found = {g: found[g] for g in args.gyro}
-    if not found:
-        raise UsageError(f"{args.file}: no parameter sets recorded; give --params "
-                         "(and --gyro ID)")
-    configs = {g: _config(p, args, pilots.get(g), g in locked, thermal.get(g), c2_tol.get(g))
-               for g, p in found.items()}
+    if not found and default is None:
+        raise UsageError(f"{args.file}: no parameter sets recorded; give --params")
+    configs = {g: _config(p, args, stated.get(g)) for g, p in found.items()}
     bad: Counter[str] = Counter()
     chunks = iter_signal_chunks(args.file, allow_truncated=args.allow_truncated, bad=bad)
 
@@ -265,7 +244,7 @@ def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any
                   f"({', '.join(f'{k} {v}' for k, v in sorted(bad.items()))})",
                   file=sys.stderr)
 
-    return counted(), configs
+    return counted(), configs, default
 
 
 def run(args: argparse.Namespace) -> int:
@@ -274,8 +253,12 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--chunk and --every must be positive")
     if args.method is not None and args.method not in METHODS:
         raise UsageError("--method: " + unknown_choice("method", args.method, METHODS))
+    from gyro_ident.estimator.warmup import warm_up_kernels
+    from gyro_ident.offline.gyro_runs import GyroRuns
+
+    default = None
     if _is_mcap(args.file):
-        chunks, configs = _mcap_inputs(args)
+        chunks, configs, default = _mcap_inputs(args)
     else:
         if args.params is None:
             raise UsageError(f"{args.file}: a CSV needs --params NAME|FILE")
@@ -293,14 +276,17 @@ def run(args: argparse.Namespace) -> int:
         except OSError as err:
             raise UsageError(f"cannot write {args.output}: {err.strerror}") from None
     tally = {"nulled": 0, "unpublishable": 0}
-    seen: set[str] = set()
+    runs = GyroRuns(configs, default)
+    seen = runs.seen
     ok = False
     try:
         writer = _Writer(out, args.format)
-        for est in _estimates(chunks, configs, seen):
+        for est in runs.estimates(chunks, lambda: announce_compiling(
+                "gyro-ident estimate", warm_up_kernels())):
             msg = to_message_fields(est, tally)
             if msg is not None:
                 writer.write(msg)
+        _summaries(runs)
         ok = writer.count > 0
     finally:
         if part is not None:

@@ -52,9 +52,8 @@ from typing import Any
 import zenoh
 from pydantic import ValidationError
 
-from gyro_ident.estimator.dynamic import with_thermal
+from gyro_ident.estimator.configuration import DeviceStatement, estimator_config
 from gyro_ident.estimator.pipeline import EstimatorConfig
-from gyro_ident.estimator.quadrature import uniform_std
 from gyro_ident.nodes.stepping import GyroBook, fresh_segment
 from gyro_ident.params import GyroParams, PilotTone
 from gyro_ident.protocol.auth import AuthPolicy, judge_params_reply, params_nonce
@@ -124,17 +123,8 @@ class ParamsResolver:
         its drive electronics, and the spread of its c2 (the assumed std of the c2 a
         pilot-less estimate holds) unless the options state one."""
         check_physical(prm)
-        fields = {**self.config_fields, "params": prm}
-        if c2_tolerance_rel is not None and "c2_assumed_rel_std" not in fields:
-            fields["c2_assumed_rel_std"] = uniform_std(c2_tolerance_rel)
-        if pilot is not None and fields.get("pilot") is None:
-            fields["pilot"] = {"tone": pilot}
-        if drive_locked:
-            fields["drive_locked"] = True
-        dynamic = with_thermal(fields.get("dynamic"), thermal_variance_rad2)
-        if dynamic is not None:
-            fields["dynamic"] = dynamic
-        return EstimatorConfig.model_validate(fields)
+        return estimator_config(self.config_fields, prm, DeviceStatement(
+            pilot, drive_locked, thermal_variance_rad2, c2_tolerance_rel))
 
     def initial_config(self) -> EstimatorConfig | None:
         """The configuration of a new gyro: from ``--params``, else None (ask)."""
