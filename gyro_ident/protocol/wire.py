@@ -310,12 +310,49 @@ def encode_signals(
     with np.errstate(over="ignore", invalid="ignore"):  # overflow is reported below
         d = np.ascontiguousarray(drive, dtype=np_dtype).reshape(-1)
         s = np.ascontiguousarray(sense, dtype=np_dtype).reshape(-1)
+    _check_encode_samples(d, s)
+    _check_encode_header(seq, t0, dt, p, omega1_rad_s)
+    version = _encode_version(version, key, stream_epoch, drive_effort)
+    payload = _encode_payload(
+        gyro_id=gyro_id, version=version, unit_code=_UNIT_CODES[time_unit], seq=seq, t0=t0,
+        dt=dt, p=p, omega1_rad_s=omega1_rad_s, stream_epoch=stream_epoch,
+        drive_effort=drive_effort, key=key, signed_ns=signed_ns, d=d, s=s)
+    attachment = (
+        None
+        if publish_time_unix_s is None
+        else _ATTACHMENT.pack(_ATTACHMENT_MAGIC, float(publish_time_unix_s))
+    )
+    return payload, attachment
+
+
+def _check_encode_samples(d: npt.NDArray[np.floating], s: npt.NDArray[np.floating]) -> None:
+    """Check the wire-dtype sample blocks ``d`` and ``s`` of :func:`encode_signals`.
+
+    Raises
+    ------
+    ValueError
+        If their lengths differ, the length is not 1..:data:`MAX_CHUNK_SAMPLES`, or a
+        sample is not finite (checked in that order).
+    """
     if d.shape != s.shape:
         raise ValueError(f"drive and sense lengths differ: {d.shape[0]} != {s.shape[0]}")
     if d.shape[0] == 0 or d.shape[0] > MAX_CHUNK_SAMPLES:
         raise ValueError(f"chunk length must be 1..{MAX_CHUNK_SAMPLES}, got {d.shape[0]}")
     if not (np.isfinite(d).all() and np.isfinite(s).all()):
         raise ValueError("samples must be finite (after conversion to the wire dtype)")
+
+
+def _check_encode_header(
+    seq: int, t0: float, dt: float, p: float, omega1_rad_s: float | None
+) -> None:
+    """Check the numeric header fields given to :func:`encode_signals`.
+
+    Raises
+    ------
+    ValueError
+        If ``seq`` is not a u64, ``t0``/``dt`` are not finite with ``dt`` > 0, ``p`` is
+        not finite > 0, or ``omega1_rad_s`` is neither None nor finite > 0 (in that order).
+    """
     if seq < 0 or seq >= 1 << 64:
         raise ValueError(f"seq must be a 64-bit unsigned integer, got {seq}")
     if not (math.isfinite(t0) and math.isfinite(dt) and dt > 0.0):
@@ -324,6 +361,20 @@ def encode_signals(
         raise ValueError(f"p must be finite and > 0, got {p}")
     if omega1_rad_s is not None and not (math.isfinite(omega1_rad_s) and omega1_rad_s > 0):
         raise ValueError(f"omega1_rad_s must be finite and > 0, got {omega1_rad_s}")
+
+
+def _encode_version(
+    version: int, key: bytes | None, stream_epoch: int | None, drive_effort: float | None
+) -> int:
+    """The schema version :func:`encode_signals` writes: :data:`SIGNED_VERSION` when
+    ``key`` is given, else ``version``, checked with the fields it must (not) carry.
+
+    Raises
+    ------
+    ValueError
+        If the version is not readable, is 3 without ``key``, is 1 with ``stream_epoch``
+        or ``drive_effort``, or either of those two is out of range (in that order).
+    """
     if key is not None:
         version = SIGNED_VERSION
     if version not in READ_VERSIONS:
@@ -336,11 +387,33 @@ def encode_signals(
         raise ValueError(f"stream_epoch must be 1..2**64-1, got {stream_epoch}")
     if drive_effort is not None and not math.isfinite(drive_effort):
         raise ValueError(f"drive_effort must be finite, got {drive_effort}")
+    return version
+
+
+def _encode_payload(
+    *,
+    gyro_id: str,
+    version: int,
+    unit_code: int,
+    seq: int,
+    t0: float,
+    dt: float,
+    p: float,
+    omega1_rad_s: float | None,
+    stream_epoch: int | None,
+    drive_effort: float | None,
+    key: bytes | None,
+    signed_ns: int | None,
+    d: npt.NDArray[np.floating],
+    s: npt.NDArray[np.floating],
+) -> bytes:
+    """The payload of validated fields: header of ``version``, id, padding, the sample
+    blocks ``d`` and ``s`` (wire dtype), and the tag when ``key`` is given."""
     gid = gyro_id.encode("utf-8")
     head = _HEADERS[version]
     header_len = -(-(head.size + len(gid)) // 8) * 8
     fields: tuple[object, ...] = (
-        MAGIC, version, header_len, np_dtype.itemsize, _UNIT_CODES[time_unit],
+        MAGIC, version, header_len, d.dtype.itemsize, unit_code,
         len(gid), d.shape[0], seq, float(t0), float(dt), float(p),
         math.nan if omega1_rad_s is None else float(omega1_rad_s))
     if version >= 2:
@@ -353,12 +426,7 @@ def encode_signals(
     payload = b"".join((header, gid, pad, d.tobytes(), s.tobytes()))
     if key is not None:
         payload += mac(key, payload)
-    attachment = (
-        None
-        if publish_time_unix_s is None
-        else _ATTACHMENT.pack(_ATTACHMENT_MAGIC, float(publish_time_unix_s))
-    )
-    return payload, attachment
+    return payload
 
 
 # --------------------------------------------------------------------------- decode
@@ -389,6 +457,133 @@ def signing_fields(payload: bytes | bytearray | memoryview) -> tuple[int, int | 
     return version, int(_HEADER_V3.unpack_from(buf, 0)[14])
 
 
+def _decode_preamble(buf: memoryview) -> struct.Struct:
+    """The header struct of the payload ``buf`` (bytes), judged by its magic and version
+    and checked to fit in ``buf``.
+
+    Raises
+    ------
+    BadHeaderError, TruncatedError, SchemaVersionError
+        Bad magic, ``buf`` shorter than the version field or the header, or a version
+        not in :data:`READ_VERSIONS`.
+    """
+    if len(buf) < 6:
+        if len(buf) >= 4 and bytes(buf[:4]) != MAGIC:
+            raise BadHeaderError(f"bad magic {bytes(buf[:4])!r}")
+        raise TruncatedError(f"{len(buf)} bytes, shorter than the header")
+    if bytes(buf[:4]) != MAGIC:
+        raise BadHeaderError(f"bad magic {bytes(buf[:4])!r}, expected {MAGIC!r}")
+    version = int.from_bytes(buf[4:6], "little")
+    head = _HEADERS.get(version)
+    if head is None:
+        raise SchemaVersionError(f"schema version {version}, this decoder reads "
+                                 f"{', '.join(map(str, READ_VERSIONS))}")
+    if len(buf) < head.size:
+        raise TruncatedError(f"{len(buf)} bytes, shorter than the {head.size}-byte header")
+    return head
+
+
+def _check_layout(
+    size: int, head_size: int, header_len: int, itemsize: int, unit_code: int, id_len: int
+) -> None:
+    """Check the layout fields of a header of ``head_size`` bytes in a payload of
+    ``size`` bytes.
+
+    Raises
+    ------
+    DtypeError, BadHeaderError, TruncatedError
+        Unknown item size, unknown time unit code, ``header_len`` other than
+        ``head_size + id_len`` rounded up to 8, or a payload shorter than ``header_len``
+        (checked in that order).
+    """
+    if itemsize not in _DTYPES:
+        raise DtypeError(f"item size {itemsize}, expected 4 (float32) or 8 (float64)")
+    if unit_code not in _UNITS:
+        raise BadHeaderError(f"unknown time unit code {unit_code}")
+    expected_header = -(-(head_size + id_len) // 8) * 8
+    if header_len != expected_header:
+        raise BadHeaderError(f"header_len {header_len} inconsistent with id length "
+                             f"{id_len} (expected {expected_header})")
+    if size < header_len:
+        raise TruncatedError(f"{size} bytes, shorter than the {header_len}-byte header")
+
+
+def _decode_gyro_id(buf: memoryview, start: int, id_len: int) -> str:
+    """The valid gyro id in ``buf[start:start + id_len]`` (UTF-8).
+
+    Raises
+    ------
+    BadHeaderError
+        If the bytes are not UTF-8 or not a valid gyro id.
+    """
+    try:
+        return validate_gyro_id(bytes(buf[start:start + id_len]).decode())
+    except (UnicodeDecodeError, ValueError) as err:
+        raise BadHeaderError(f"bad gyro id: {err}") from None
+
+
+def _check_header_values(t0: float, dt: float, p: float, omega1: float, effort: float) -> None:
+    """Check the float header fields (``effort`` NaN when the version has none).
+
+    Raises
+    ------
+    BadHeaderError
+        If ``t0``/``dt`` are not finite with ``dt`` > 0, ``p`` is not finite > 0,
+        ``omega1`` is neither NaN nor finite > 0, or ``effort`` is infinite (in that
+        order).
+    """
+    if not (math.isfinite(t0) and math.isfinite(dt) and dt > 0.0):
+        raise BadHeaderError(f"t0 must be finite and dt finite and > 0 (t0={t0}, dt={dt})")
+    if not (math.isfinite(p) and p > 0.0):
+        raise BadHeaderError(f"p must be finite and > 0 (p={p})")
+    if not (math.isnan(omega1) or (math.isfinite(omega1) and omega1 > 0.0)):
+        raise BadHeaderError(f"omega1_rad_s must be NaN or finite > 0 ({omega1})")
+    if not (math.isnan(effort) or math.isfinite(effort)):
+        raise BadHeaderError(f"drive_effort must be NaN or finite ({effort})")
+
+
+def _check_count(count: int, max_count: int, body: int, itemsize: int) -> None:
+    """Check the announced ``count`` against ``max_count`` and the ``body`` bytes
+    between header and trailer; touches no sample.
+
+    Raises
+    ------
+    LengthMismatchError, TooLargeError, TruncatedError
+        An empty chunk, more than ``max_count`` samples, a body shorter or longer than
+        ``2 * count * itemsize`` (checked in that order).
+    """
+    if count == 0:
+        raise LengthMismatchError("empty chunk (count = 0)")
+    if count > max_count:
+        raise TooLargeError(f"{count} samples per channel, the limit is {max_count}")
+    expected_body = 2 * count * itemsize
+    if body < expected_body:
+        raise TruncatedError(f"{body} sample bytes, header announces {expected_body}")
+    if body > expected_body:
+        raise LengthMismatchError(f"{body} sample bytes, header announces {expected_body}")
+
+
+def _decode_samples(
+    buf: memoryview, itemsize: int, count: int, header_len: int
+) -> npt.NDArray[np.floating]:
+    """The ``2 * count`` samples at ``header_len`` in ``buf``, drive then sense, as one
+    aligned, native, read-only array.
+
+    Raises
+    ------
+    NonFiniteError
+        If a sample is NaN or infinite.
+    """
+    wire_dtype, native_dtype = _SAMPLE_DTYPES[itemsize]
+    samples = np.frombuffer(buf, dtype=wire_dtype, count=2 * count, offset=header_len)
+    samples = samples.astype(native_dtype, copy=True)  # aligned, native
+    if not np.isfinite(samples).all():
+        bad = int(np.count_nonzero(~np.isfinite(samples)))
+        raise NonFiniteError(f"{bad} of {2 * count} samples are NaN or infinite")
+    samples.setflags(write=False)
+    return samples
+
+
 def decode_signals(
     payload: bytes | bytearray | memoryview,
     attachment: bytes | None = None,
@@ -413,67 +608,21 @@ def decode_signals(
         A subclass whose ``kind`` names the fault (see :data:`FAULT_KINDS`).
     """
     buf = memoryview(payload).cast("B")
-    if len(buf) < 6:
-        if len(buf) >= 4 and bytes(buf[:4]) != MAGIC:
-            raise BadHeaderError(f"bad magic {bytes(buf[:4])!r}")
-        raise TruncatedError(f"{len(buf)} bytes, shorter than the header")
-    if bytes(buf[:4]) != MAGIC:
-        raise BadHeaderError(f"bad magic {bytes(buf[:4])!r}, expected {MAGIC!r}")
-    version = int.from_bytes(buf[4:6], "little")
-    head = _HEADERS.get(version)
-    if head is None:
-        raise SchemaVersionError(f"schema version {version}, this decoder reads "
-                                 f"{', '.join(map(str, READ_VERSIONS))}")
-    if len(buf) < head.size:
-        raise TruncatedError(f"{len(buf)} bytes, shorter than the {head.size}-byte header")
+    head = _decode_preamble(buf)
     fields = head.unpack_from(buf, 0)
-    (_, _, header_len, itemsize, unit_code, id_len, count, seq, t0, dt, p,
+    (_, version, header_len, itemsize, unit_code, id_len, count, seq, t0, dt, p,
      omega1) = fields[:12]
     epoch, effort = (fields[12], fields[13]) if version >= 2 else (0, math.nan)
     kid, signed = (int(fields[14]), int(fields[15])) if version >= 3 else (None, None)
     trailer = TAG_BYTES if version >= 3 else 0
-    if itemsize not in _DTYPES:
-        raise DtypeError(f"item size {itemsize}, expected 4 (float32) or 8 (float64)")
-    if unit_code not in _UNITS:
-        raise BadHeaderError(f"unknown time unit code {unit_code}")
-    expected_header = -(-(head.size + id_len) // 8) * 8
-    if header_len != expected_header:
-        raise BadHeaderError(f"header_len {header_len} inconsistent with id length "
-                             f"{id_len} (expected {expected_header})")
-    if len(buf) < header_len:
-        raise TruncatedError(f"{len(buf)} bytes, shorter than the {header_len}-byte header")
-    try:
-        gyro_id = validate_gyro_id(bytes(buf[head.size:head.size + id_len]).decode())
-    except (UnicodeDecodeError, ValueError) as err:
-        raise BadHeaderError(f"bad gyro id: {err}") from None
-    if not (math.isfinite(t0) and math.isfinite(dt) and dt > 0.0):
-        raise BadHeaderError(f"t0 must be finite and dt finite and > 0 (t0={t0}, dt={dt})")
-    if not (math.isfinite(p) and p > 0.0):
-        raise BadHeaderError(f"p must be finite and > 0 (p={p})")
-    if not (math.isnan(omega1) or (math.isfinite(omega1) and omega1 > 0.0)):
-        raise BadHeaderError(f"omega1_rad_s must be NaN or finite > 0 ({omega1})")
-    if not (math.isnan(effort) or math.isfinite(effort)):
-        raise BadHeaderError(f"drive_effort must be NaN or finite ({effort})")
-    if count == 0:
-        raise LengthMismatchError("empty chunk (count = 0)")
-    if count > max_count:
-        raise TooLargeError(f"{count} samples per channel, the limit is {max_count}")
-    body = len(buf) - header_len - trailer
-    expected_body = 2 * count * itemsize
-    if body < expected_body:
-        raise TruncatedError(f"{body} sample bytes, header announces {expected_body}")
-    if body > expected_body:
-        raise LengthMismatchError(f"{body} sample bytes, header announces {expected_body}")
+    _check_layout(len(buf), head.size, header_len, itemsize, unit_code, id_len)
+    gyro_id = _decode_gyro_id(buf, head.size, id_len)
+    _check_header_values(t0, dt, p, omega1, effort)
+    _check_count(count, max_count, len(buf) - header_len - trailer, itemsize)
     if key is not None and gyro_id_from_key(key) != gyro_id:
         raise KeyMismatchError(f"header gyro id {gyro_id!r} arrived on key {key!r}")
     publish_time = _decode_attachment(attachment)
-    wire_dtype, native_dtype = _SAMPLE_DTYPES[itemsize]
-    samples = np.frombuffer(buf, dtype=wire_dtype, count=2 * count, offset=header_len)
-    samples = samples.astype(native_dtype, copy=True)  # aligned, native
-    if not np.isfinite(samples).all():
-        bad = int(np.count_nonzero(~np.isfinite(samples)))
-        raise NonFiniteError(f"{bad} of {2 * count} samples are NaN or infinite")
-    samples.setflags(write=False)
+    samples = _decode_samples(buf, itemsize, count, header_len)
     return SignalChunk(
         gyro_id=gyro_id,
         seq=int(seq),
