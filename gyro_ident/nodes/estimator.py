@@ -63,11 +63,9 @@ carry ``age_s``.
 
 Latency. The chunk's publish time is the signal attachment's when present, else the
 Zenoh sample timestamp, else the time the callback received it. After the warm-up the
-objects that exist (modules, numba's compiled kernels and type caches, the Zenoh
-bindings: 1.5·10⁵) are moved out of the garbage collector's view (``gc.freeze``):
-they live as long as the process, and every full collection walked all of them, a pause
-of 35-50 ms on a 2-core machine (0.1 s beside a simulator's objects) during which every
-gyro's chunks wait in the queue; after the freeze a full collection takes < 0.1 ms.
+objects that exist are moved out of the garbage collector's view (``gc.freeze``): they
+live as long as the process, and full collections no longer walk them
+(docs/README-estimator.md, "Latency").
 """
 
 from __future__ import annotations
