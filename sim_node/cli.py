@@ -326,31 +326,34 @@ def _c2_tolerance(config: SimConfig) -> float | None:
     return min(temp.c2_tolerance_rel(config.physical), 1.0)
 
 
-def build_plan(args: argparse.Namespace) -> Plan:
-    """Validate every option and build the simulations (no Zenoh involved).
+@dataclass(frozen=True)
+class _Options:
+    """The options of one run that pass the cheap checks (no numerical module loaded)."""
 
-    Raises
-    ------
-    GyroIdentError
-        On any invalid option, parameter file or setting.
-    """
-    validate_zenoh_args(args)
-    for name, value in sorted(vars(args).items()):  # every numeric option, NaN/inf first
-        if isinstance(value, float) and not math.isfinite(value):
-            raise UsageError(f"--{name.replace('_', '-')}: must be finite, got {value}")
-    ids = _gyro_ids(args)
+    ids: list[str]
+    node_name: str
+    params: GyroParams
+    omega1: float | None
+    device_kwargs: dict[str, Any]
+    fs_hz: float | None
+    spp: float | None
+    realtime: bool
+    duration: tuple[float, str] | None
+
+
+def _node_name(args: argparse.Namespace) -> str:
+    """``--node-name``, or ``sim-<pid>``; raises UsageError when not a valid id."""
     node_name = args.node_name or f"sim-{os.getpid()}"
     try:
         validate_gyro_id(node_name)
     except ValueError:
         raise UsageError(f"--node-name: {node_name!r}: use letters, digits, '_' or '-'") from None
-    params: GyroParams = load_params(args.params)
-    if args.omega1 is not None:
-        if not (math.isfinite(args.omega1) and args.omega1 > 0):
-            raise UsageError(f"--omega1: must be > 0, got {args.omega1}")
-        params = params.replace(omega1_rad_s=args.omega1)
-    omega1 = params.omega1_rad_s
-    params, device_kwargs = device_error_settings(args, params)
+    return node_name
+
+
+def _check_node_limits(args: argparse.Namespace) -> None:
+    """Raise UsageError unless ``--chunk``, ``--status-period``, ``--wait-subscriber``,
+    ``--linger`` and ``--threads`` are in range."""
     if not 1 <= args.chunk <= MAX_CHUNK_SAMPLES:  # the estimator's decoder limit too
         raise UsageError(f"--chunk: must be 1..{MAX_CHUNK_SAMPLES}, got {args.chunk}")
     if not args.status_period > 0 or not args.wait_subscriber >= 0:
@@ -359,6 +362,12 @@ def build_plan(args: argparse.Namespace) -> Plan:
         raise UsageError(f"--linger must be a finite number >= 0, got {args.linger}")
     if not 1 <= args.threads <= 256:
         raise UsageError(f"--threads: must be 1..256, got {args.threads}")
+
+
+def _sample_rate(args: argparse.Namespace, omega1: float | None
+                 ) -> tuple[float | None, float | None]:
+    """(fs_hz, samples per period) of ``--fs``/``--samples-per-period``, exactly one of
+    them set (default 20 samples per period); raises UsageError when invalid."""
     fs_hz, spp = (None, args.samples_per_period) if args.fs is None else parse_fs(args.fs)
     if fs_hz is None and spp is None:
         spp = 20.0
@@ -367,40 +376,54 @@ def build_plan(args: argparse.Namespace) -> Plan:
     if fs_hz is not None and omega1 is None:
         raise UsageError("--fs in Hz needs omega1_rad_s (give --omega1 or a parameter set "
                          "with it); use samples per period, e.g. --fs 20x")
+    return fs_hz, spp
+
+
+def _checked_options(args: argparse.Namespace) -> _Options:
+    """Run every check that needs no numerical module, in order; raises GyroIdentError
+    on the first invalid option, parameter file or setting."""
+    validate_zenoh_args(args)
+    for name, value in sorted(vars(args).items()):  # every numeric option, NaN/inf first
+        if isinstance(value, float) and not math.isfinite(value):
+            raise UsageError(f"--{name.replace('_', '-')}: must be finite, got {value}")
+    ids = _gyro_ids(args)
+    node_name = _node_name(args)
+    params: GyroParams = load_params(args.params)
+    if args.omega1 is not None:
+        if not (math.isfinite(args.omega1) and args.omega1 > 0):
+            raise UsageError(f"--omega1: must be > 0, got {args.omega1}")
+        params = params.replace(omega1_rad_s=args.omega1)
+    omega1 = params.omega1_rad_s
+    params, device_kwargs = device_error_settings(args, params)
+    _check_node_limits(args)
+    fs_hz, spp = _sample_rate(args, omega1)
     realtime = args.realtime if args.realtime is not None else omega1 is not None
     if realtime and omega1 is None:
         raise UsageError("--realtime needs omega1_rad_s (give --omega1 or a parameter set "
                          "with it), or use --as-fast-as-possible")
     duration = None if args.duration is None else parse_duration(args.duration, omega1)
-    # the numerical modules (numba) load only once the cheap checks have passed
-    from sim_node.node import NodeSettings
-    from sim_node.simulation import GyroSimulation, make_config
+    return _Options(ids=ids, node_name=node_name, params=params, omega1=omega1,
+                    device_kwargs=device_kwargs, fs_hz=fs_hz, spp=spp, realtime=realtime,
+                    duration=duration)
 
-    config_kwargs: dict[str, Any] = dict(
-        params=params, engine=args.engine, seed=args.seed, dtype=args.dtype,
-        omega_z=args.omega_z,
-    )
-    if fs_hz is not None:
-        config_kwargs["fs_hz"] = fs_hz
-    else:
-        config_kwargs["samples_per_period"] = spp
-    config = make_config(**config_kwargs, **device_kwargs,
-                         noise=_noise_kwargs(args, omega1 is not None))
-    try:
-        simulations = {gid: GyroSimulation(config, gid) for gid in ids}
-    except (ValueError, TypeError) as err:
-        if isinstance(err, GyroIdentError):
-            raise
-        raise UsageError(str(err)) from None
+
+def _total_samples(duration: tuple[float, str] | None, config: SimConfig) -> int | None:
+    """Samples of ``--duration`` at the config's step (at least 1), None without it."""
+    if duration is None:
+        return None
+    value, unit = duration
+    return max(1, math.ceil(value / (config.dt if unit == config.time_unit else config.dt_tau)
+                            - 1e-9))
+
+
+def _params_messages(args: argparse.Namespace, opts: _Options, config: SimConfig
+                     ) -> dict[str, ParamsMessage]:
+    """The ParamsMessage of every gyro of ``opts.ids``."""
+    params, omega1 = opts.params, opts.omega1
     p, dt_tau = params.p, config.dt_tau
     dt_s = config.dt if config.physical else None
-    total = None
-    if duration is not None:
-        value, unit = duration
-        total = max(1, math.ceil(value / (config.dt if unit == config.time_unit else dt_tau)
-                                 - 1e-9))
     noise_dump = config.noise.model_dump(mode="json")
-    messages = {
+    return {
         gid: ParamsMessage(
             gyro_id=gid, params=params, p=p, omega1_rad_s=omega1, engine=args.engine,
             time_unit=config.time_unit, dt=config.dt,
@@ -409,7 +432,7 @@ def build_plan(args: argparse.Namespace) -> Plan:
             dtype=args.dtype, seed=args.seed,
             omega_z_profile=config.profile().spec,
             noise={k: v for k, v in noise_dump.items() if isinstance(v, int | float) or v is None},
-            realtime=realtime, node=node_name,
+            realtime=opts.realtime, node=opts.node_name,
             pilot=None if config.pilot is None else PilotTone.model_validate(
                 config.pilot.model_dump()),
             drive_mode=config.drive.mode,
@@ -417,13 +440,47 @@ def build_plan(args: argparse.Namespace) -> Plan:
                 config.brownian.theta1(config.brownian.temperature_k)),
             c2_tolerance_rel=_c2_tolerance(config),
         )
-        for gid in ids
+        for gid in opts.ids
     }
+
+
+def build_plan(args: argparse.Namespace) -> Plan:
+    """Validate every option and build the simulations (no Zenoh involved).
+
+    Raises
+    ------
+    GyroIdentError
+        On any invalid option, parameter file or setting.
+    """
+    opts = _checked_options(args)
+    # the numerical modules (numba) load only once the cheap checks have passed
+    from sim_node.node import NodeSettings
+    from sim_node.simulation import GyroSimulation, make_config
+
+    params, omega1 = opts.params, opts.omega1
+    config_kwargs: dict[str, Any] = dict(
+        params=params, engine=args.engine, seed=args.seed, dtype=args.dtype,
+        omega_z=args.omega_z,
+    )
+    if opts.fs_hz is not None:
+        config_kwargs["fs_hz"] = opts.fs_hz
+    else:
+        config_kwargs["samples_per_period"] = opts.spp
+    config = make_config(**config_kwargs, **opts.device_kwargs,
+                         noise=_noise_kwargs(args, omega1 is not None))
+    try:
+        simulations = {gid: GyroSimulation(config, gid) for gid in opts.ids}
+    except (ValueError, TypeError) as err:
+        if isinstance(err, GyroIdentError):
+            raise
+        raise UsageError(str(err)) from None
+    total = _total_samples(opts.duration, config)
+    messages = _params_messages(args, opts, config)
     settings = NodeSettings(
-        node=node_name, chunk=args.chunk, total_samples=total, realtime=realtime,
-        dt_s=dt_s, dtype=args.dtype, p=p, omega1_rad_s=omega1,
-        wait_subscriber_s=args.wait_subscriber, status_period_s=args.status_period,
-        linger_s=args.linger,
+        node=opts.node_name, chunk=args.chunk, total_samples=total, realtime=opts.realtime,
+        dt_s=config.dt if config.physical else None, dtype=args.dtype, p=params.p,
+        omega1_rad_s=omega1, wait_subscriber_s=args.wait_subscriber,
+        status_period_s=args.status_period, linger_s=args.linger,
         threads=args.threads, keys=_keys(args.keys, list(simulations)),
     )
     return Plan(settings=settings, simulations=simulations, params_messages=messages)

@@ -281,128 +281,199 @@ def _tail(path: Path, n: int = 15) -> str:
     return "\n".join("    " + ln for ln in lines[-n:])
 
 
-def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
-             tty: bool | None = None, device_errors: DeviceErrorDemo | None = None
-             ) -> DemoResult:
-    """Run the scenario live; write the PNG, summary and recording into ``out``.
+@dataclass(frozen=True)
+class _Run:
+    """What every section of one :func:`run_demo` shares: inputs, traces and resources.
 
-    With ``device_errors`` the device-error gyros run beside it (module docstring).
-    Returns a :class:`DemoResult` whose ``code`` is 0 on success, 1 when the estimator
-    produced no estimate (or a node failed, or the deadline passed), 130 on Ctrl-C.
+    ``rec_fh`` and ``keys`` (the temporary key directory) are released by
+    :func:`_teardown`.
     """
-    stream = stream or sys.stdout
+
+    sc: DemoScenario
+    out: Path
+    stream: TextIO
+    tty: bool
+    device_errors: DeviceErrorDemo | None
+    gyros: list[str]
+    traces: dict[str, Trace]
+    fifo: queue.Queue[tuple[RawSample, int]]
+    children: _Children
+    rec_fh: IO[bytes]
+    writer: RecordingWriter
+    demo_keys: list[str]
+    keys: Path
+
+    @property
+    def trace(self) -> Trace:
+        """The trace of the scenario's gyro ``g1``."""
+        return self.traces["g1"]
+
+
+@dataclass
+class _Clock:
+    """Wall-clock state of one demo run.
+
+    ``ready_s`` stays None until the simulator's first truth message; that message starts
+    the scenario's clock and moves ``deadline`` (a :func:`time.monotonic` value) from the
+    start timeout to the scenario's end plus :data:`START_ALLOWANCE_S`.
+    """
+
+    t0: float
+    deadline: float
+    ready_s: float | None = None
+
+    @property
+    def started(self) -> bool:
+        """Whether the scenario's clock has started."""
+        return self.ready_s is not None
+
+
+def _prepare(sc: DemoScenario, out: Path, stream: TextIO, tty: bool | None,
+             device_errors: DeviceErrorDemo | None) -> _Run:
+    """Create ``out``, open the recording and write a signing key per gyro.
+
+    Returns the shared :class:`_Run`; its recording file and key directory are left open
+    for :func:`_teardown`.
+    """
     tty = stream.isatty() if tty is None else tty
     out.mkdir(parents=True, exist_ok=True)
     gyros = ["g1"] + ([PILOT_GYRO, NOMINAL_GYRO] if device_errors is not None else [])
     traces = {gid: Trace() for gid in gyros}
-    trace = traces["g1"]
     fifo: queue.Queue[tuple[RawSample, int]] = queue.Queue()
     children = _Children()
-    session: zenoh.Session | None = None
-    live: _Live | None = None
     rec_fh = (out / "demo.mcap").open("wb")
     writer = RecordingWriter(rec_fh)
     demo_keys = [key(gid) for gid in gyros for key in (rate_key, truth_key, status_key)]
     writer.start(software_metadata(" ".join(demo_keys)))
-    code = 0
-    problem: str | None = None
     keys = Path(tempfile.mkdtemp(prefix="gyro-demo-keys-"))
     for gid in gyros:
         write_key(keys, gid)
-    signed = ["--keys", str(keys)]
-    t0 = time.monotonic()
-    deadline = t0 + START_TIMEOUT_S
-    started = False
-    ready_s: float | None = None
-    try:
-        with _signals_as_interrupt():
-            session, endpoint = open_private_session()
-            for key_expr in demo_keys:
-                session.declare_subscriber(key_expr, _receive(fifo))
-            node_opts = ["--connect", endpoint, "--listen", "tcp/127.0.0.1:0", *signed]
-            extra = ("; device errors: g2 with a pilot tone, g3 without, through a "
-                     "temperature ramp" if device_errors is not None else "")
-            stream.write(f"gyro-ident demo: {sc.params} at ω1 = {sc.omega1_rad_s:.1f} rad/s, "
-                         f"{sc.duration_s:.1f} s scenario (constant, step, σ2 drift){extra}; "
-                         f"private Zenoh peer {endpoint}, signed chunks (a key per gyro in "
-                         f"{keys}, deleted at the end)\n")
-            stream.flush()
-            notice = compile_notice(warm_up_kernels())
-            if notice is not None:
-                stream.write(f"gyro-ident demo: the nodes are {notice}; the scenario starts "
-                             "when they are ready\n")
-                stream.flush()
-            est_args = sc.estimator_args()
-            if device_errors is not None:  # every device from its simulator's params
-                est_args = [a for gid in gyros for a in ("--gyro-id", gid)] + [
-                    "--sigma2-tol", repr(sc.sigma2_tol)]
-            children.start("gyro-estimator",
-                           command("gyro-estimator", "gyro_ident.cli.estimator")
-                           + est_args + node_opts, out / "gyro-estimator.log")
-            sims = {"gyro-sim": children.start(
-                "gyro-sim", command("gyro-sim", "sim_node.cli") + sc.sim_args()
-                + ["--wait-subscriber", f"{START_TIMEOUT_S:g}"] + node_opts, out / "gyro-sim.log")}
-            if device_errors is not None:
-                prm_file = device_errors.write_params(sc, out / "device-errors-params.json")
-                for seed, gid in enumerate((PILOT_GYRO, NOMINAL_GYRO), start=2):
-                    sims[f"gyro-sim-{gid}"] = children.start(
-                        f"gyro-sim-{gid}", command("gyro-sim", "sim_node.cli")
-                        + device_errors.sim_args(sc, gid, prm_file, gid == PILOT_GYRO, seed)
-                        + ["--wait-subscriber", f"{START_TIMEOUT_S:g}"] + node_opts,
-                        out / f"gyro-sim-{gid}.log")
-            live = _Live(sc, stream, tty)
-            while any(p.poll() is None for p in sims.values()):
-                if not started and trace.truths:  # the scenario's clock starts
-                    started = True
-                    ready_s = time.monotonic() - t0
-                    deadline = time.monotonic() + sc.duration_s + START_ALLOWANCE_S
-                    log.info("nodes ready after %.1f s", ready_s)
-                if time.monotonic() > deadline:
-                    problem = (f"the scenario did not finish within "
-                               f"{sc.duration_s + START_ALLOWANCE_S:.0f} s of its start"
-                               if started else f"the nodes did not start within "
-                               f"{START_TIMEOUT_S:.0f} s")
-                    break
-                est = children.procs["gyro-estimator"]
-                if est.poll() is not None:
-                    problem = f"gyro-estimator exited early with status {est.returncode}"
-                    break
-                time.sleep(0.25)
-                _drain(fifo, traces, writer)
-                writer.maybe_flush()
-                live.update(trace)
-            for name, proc in sims.items():
-                if problem is None and proc.returncode not in (0, None):
-                    problem = f"{name} exited with status {proc.returncode}"
-            # the last chunks: wait until the estimates stop coming (bounded)
+    return _Run(sc=sc, out=out, stream=stream, tty=tty, device_errors=device_errors,
+                gyros=gyros, traces=traces, fifo=fifo, children=children, rec_fh=rec_fh,
+                writer=writer, demo_keys=demo_keys, keys=keys)
+
+
+def _announce(run: _Run, endpoint: str) -> None:
+    """Print the demo's banner, then warm up the kernels and say if the nodes compile."""
+    sc, stream = run.sc, run.stream
+    extra = ("; device errors: g2 with a pilot tone, g3 without, through a "
+             "temperature ramp" if run.device_errors is not None else "")
+    stream.write(f"gyro-ident demo: {sc.params} at ω1 = {sc.omega1_rad_s:.1f} rad/s, "
+                 f"{sc.duration_s:.1f} s scenario (constant, step, σ2 drift){extra}; "
+                 f"private Zenoh peer {endpoint}, signed chunks (a key per gyro in "
+                 f"{run.keys}, deleted at the end)\n")
+    stream.flush()
+    notice = compile_notice(warm_up_kernels())
+    if notice is not None:
+        stream.write(f"gyro-ident demo: the nodes are {notice}; the scenario starts "
+                     "when they are ready\n")
+        stream.flush()
+
+
+def _start_nodes(run: _Run, node_opts: list[str]) -> dict[str, subprocess.Popen[bytes]]:
+    """Start the estimator, then every simulator, each with ``node_opts``.
+
+    Returns the simulators by name (the estimator is ``run.children.procs
+    ["gyro-estimator"]``).
+    """
+    sc, out, device_errors, children = run.sc, run.out, run.device_errors, run.children
+    est_args = sc.estimator_args()
+    if device_errors is not None:  # every device from its simulator's params
+        est_args = [a for gid in run.gyros for a in ("--gyro-id", gid)] + [
+            "--sigma2-tol", repr(sc.sigma2_tol)]
+    children.start("gyro-estimator",
+                   command("gyro-estimator", "gyro_ident.cli.estimator")
+                   + est_args + node_opts, out / "gyro-estimator.log")
+    sims = {"gyro-sim": children.start(
+        "gyro-sim", command("gyro-sim", "sim_node.cli") + sc.sim_args()
+        + ["--wait-subscriber", f"{START_TIMEOUT_S:g}"] + node_opts, out / "gyro-sim.log")}
+    if device_errors is not None:
+        prm_file = device_errors.write_params(sc, out / "device-errors-params.json")
+        for seed, gid in enumerate((PILOT_GYRO, NOMINAL_GYRO), start=2):
+            sims[f"gyro-sim-{gid}"] = children.start(
+                f"gyro-sim-{gid}", command("gyro-sim", "sim_node.cli")
+                + device_errors.sim_args(sc, gid, prm_file, gid == PILOT_GYRO, seed)
+                + ["--wait-subscriber", f"{START_TIMEOUT_S:g}"] + node_opts,
+                out / f"gyro-sim-{gid}.log")
+    return sims
+
+
+def _watch(run: _Run, clock: _Clock, sims: dict[str, subprocess.Popen[bytes]],
+           live: _Live) -> str | None:
+    """Record and show the messages until every simulator has exited.
+
+    Starts ``clock`` at the first truth message. Returns the problem that ended the run
+    early (deadline passed, estimator exited) or made it fail (a simulator's non-zero
+    exit status), else None.
+    """
+    sc, trace = run.sc, run.trace
+    problem: str | None = None
+    while any(p.poll() is None for p in sims.values()):
+        if not clock.started and trace.truths:  # the scenario's clock starts
+            clock.ready_s = time.monotonic() - clock.t0
+            clock.deadline = time.monotonic() + sc.duration_s + START_ALLOWANCE_S
+            log.info("nodes ready after %.1f s", clock.ready_s)
+        if time.monotonic() > clock.deadline:
+            problem = (f"the scenario did not finish within "
+                       f"{sc.duration_s + START_ALLOWANCE_S:.0f} s of its start"
+                       if clock.started else f"the nodes did not start within "
+                       f"{START_TIMEOUT_S:.0f} s")
+            break
+        est = run.children.procs["gyro-estimator"]
+        if est.poll() is not None:
+            problem = f"gyro-estimator exited early with status {est.returncode}"
+            break
+        time.sleep(0.25)
+        _drain(run.fifo, run.traces, run.writer)
+        run.writer.maybe_flush()
+        live.update(trace)
+    for name, proc in sims.items():
+        if problem is None and proc.returncode not in (0, None):
+            problem = f"{name} exited with status {proc.returncode}"
+    return problem
+
+
+def _drain_last(run: _Run, deadline: float) -> None:
+    """Record the last chunks: drain until 0.6 s pass without a message, at most until
+    5 s after ``deadline``."""
+    quiet_since = time.monotonic()
+    while time.monotonic() - quiet_since < 0.6 and time.monotonic() < deadline + 5:
+        time.sleep(0.1)
+        if _drain(run.fifo, run.traces, run.writer):
             quiet_since = time.monotonic()
-            while time.monotonic() - quiet_since < 0.6 and time.monotonic() < deadline + 5:
-                time.sleep(0.1)
-                if _drain(fifo, traces, writer):
-                    quiet_since = time.monotonic()
-            live.update(trace)
-    except KeyboardInterrupt:
-        problem, code = "interrupted", 130
-    finally:
-        if live is not None:
-            live.close()
-        children.stop_all()
-        if session is not None:
-            session.close()
-        _drain(fifo, traces, writer)
-        writer.finish()
-        rec_fh.close()
-        shutil.rmtree(keys, ignore_errors=True)
-    if problem is not None:
-        stream.write(f"gyro-ident demo: {problem}\n")
-        for name in list(children.procs):
-            tail = _tail(out / f"{name}.log")
-            if tail and code != 130:
-                stream.write(f"  last lines of {out / (name + '.log')}:\n{tail}\n")
-        code = code or 1
-    if not trace.rates:
-        stream.write("gyro-ident demo: the estimator produced no estimate\n")
-        return DemoResult(code or 1, trace)
+
+
+def _teardown(run: _Run, live: _Live | None, session: zenoh.Session | None) -> None:
+    """End the live line, stop the nodes, close the session and the recording (after a
+    last drain), and delete the key directory."""
+    if live is not None:
+        live.close()
+    run.children.stop_all()
+    if session is not None:
+        session.close()
+    _drain(run.fifo, run.traces, run.writer)
+    run.writer.finish()
+    run.rec_fh.close()
+    shutil.rmtree(run.keys, ignore_errors=True)
+
+
+def _report_problem(run: _Run, problem: str, code: int) -> int:
+    """Print ``problem`` and, unless interrupted (``code`` 130), each node's last log
+    lines; returns ``code``, or 1 when it is 0."""
+    run.stream.write(f"gyro-ident demo: {problem}\n")
+    for name in list(run.children.procs):
+        tail = _tail(run.out / f"{name}.log")
+        if tail and code != 130:
+            run.stream.write(f"  last lines of {run.out / (name + '.log')}:\n{tail}\n")
+    return code or 1
+
+
+def _write_results(run: _Run, clock: _Clock, problem: str | None, code: int) -> DemoResult:
+    """Write the plots and ``summary.json``, print the tables; returns the result with
+    ``code`` and the summary."""
+    sc, out, stream, trace, device_errors = (run.sc, run.out, run.stream, run.trace,
+                                             run.device_errors)
+    ready_s = clock.ready_s
     stats = phase_summary(sc, trace)
     png = plot_demo(sc, trace, out / "demo.png")
     summary = {
@@ -411,16 +482,17 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
         "estimates": len(trace.rates),
         "truth_messages": len(trace.truths),
         "completed": problem is None,
-        "wall_s": time.monotonic() - t0,
+        "wall_s": time.monotonic() - clock.t0,
         "startup_s": ready_s,
         "phases": [s.as_dict() for s in stats],
     }
     pngs = [png]
     dev: dict[str, Any] | None = None
     if device_errors is not None:
-        dev = device_summary(sc, device_errors, traces)
+        dev = device_summary(sc, device_errors, run.traces)
         summary["device_errors"] = dev
-        pngs.append(plot_device_errors(sc, device_errors, traces, out / "device-errors.png"))
+        pngs.append(plot_device_errors(sc, device_errors, run.traces,
+                                       out / "device-errors.png"))
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     stream.write("\n" + format_phase_table(stats) + "\n")
     if dev is not None:
@@ -432,3 +504,44 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
                  f"{out / 'demo.mcap'}\n")
     stream.flush()
     return DemoResult(code, trace, summary)
+
+
+def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
+             tty: bool | None = None, device_errors: DeviceErrorDemo | None = None
+             ) -> DemoResult:
+    """Run the scenario live; write the PNG, summary and recording into ``out``.
+
+    With ``device_errors`` the device-error gyros run beside it (module docstring).
+    Returns a :class:`DemoResult` whose ``code`` is 0 on success, 1 when the estimator
+    produced no estimate (or a node failed, or the deadline passed), 130 on Ctrl-C.
+    """
+    run = _prepare(sc, out, stream or sys.stdout, tty, device_errors)
+    t0 = time.monotonic()
+    clock = _Clock(t0=t0, deadline=t0 + START_TIMEOUT_S)
+    session: zenoh.Session | None = None
+    live: _Live | None = None
+    code = 0
+    problem: str | None = None
+    try:
+        with _signals_as_interrupt():
+            session, endpoint = open_private_session()
+            for key_expr in run.demo_keys:
+                session.declare_subscriber(key_expr, _receive(run.fifo))
+            node_opts = ["--connect", endpoint, "--listen", "tcp/127.0.0.1:0",
+                         "--keys", str(run.keys)]
+            _announce(run, endpoint)
+            sims = _start_nodes(run, node_opts)
+            live = _Live(sc, run.stream, run.tty)
+            problem = _watch(run, clock, sims, live)
+            _drain_last(run, clock.deadline)
+            live.update(run.trace)
+    except KeyboardInterrupt:
+        problem, code = "interrupted", 130
+    finally:
+        _teardown(run, live, session)
+    if problem is not None:
+        code = _report_problem(run, problem, code)
+    if not run.trace.rates:
+        run.stream.write("gyro-ident demo: the estimator produced no estimate\n")
+        return DemoResult(code or 1, run.trace)
+    return _write_results(run, clock, problem, code)
