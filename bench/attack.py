@@ -103,7 +103,7 @@ import zenoh
 
 from gyro_ident.estimator.methods import DEFAULT_OUTPUT_DECIMATION, DEFAULT_WINDOW_PERIODS
 from gyro_ident.model.slow_flow import integrate_slow_flow
-from gyro_ident.nodes.demo import free_port
+from gyro_ident.nodes.session import free_port
 from gyro_ident.params import GyroParams, preset
 from gyro_ident.protocol.auth import load_keys, write_key
 from gyro_ident.protocol.wire import MAX_PAYLOAD_BYTES

@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -40,18 +39,12 @@ from pathlib import Path
 
 import zenoh
 
-from gyro_ident.nodes.session import add_zenoh_args, open_session
+from gyro_ident.nodes.session import add_zenoh_args, free_port, open_session
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 #: Deadline of one start (a cold start on a loaded two-core machine included).
 START_TIMEOUT_S = 300.0
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _session(endpoint: str) -> zenoh.Session:
@@ -96,7 +89,7 @@ def _first_message(session: zenoh.Session, key: str, cmd: list[str], env: dict[s
 
 
 def _node_starts(cache: Path, tmp: Path, label: str) -> dict[str, float | bool]:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
     zopts = ["--connect", endpoint]
     session = _session(endpoint)

@@ -31,8 +31,8 @@ from typing import Any
 import zenoh
 
 # the project's one free-port function (bound to port 0 and released), for the tests too
-from gyro_ident.nodes.demo import free_port as free_port
 from gyro_ident.nodes.session import add_zenoh_args, open_session
+from gyro_ident.nodes.session import free_port as free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"

@@ -39,13 +39,11 @@ import os
 import queue
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, TextIO
@@ -57,7 +55,8 @@ from gyro_ident.errors import GyroIdentError
 from gyro_ident.estimator.warmup import warm_up_kernels
 from gyro_ident.kernel_cache import compile_notice
 from gyro_ident.nodes.recorder import sample_from_zenoh, software_metadata
-from gyro_ident.nodes.session import add_zenoh_args, open_session
+from gyro_ident.nodes.runtime import signals_as_interrupt
+from gyro_ident.nodes.session import add_zenoh_args, free_port, open_session
 from gyro_ident.offline.device_demo import (
     NOMINAL_GYRO,
     PILOT_GYRO,
@@ -98,13 +97,6 @@ class DemoResult:
     code: int
     trace: Trace
     summary: dict[str, Any] | None = None
-
-
-def free_port() -> int:
-    """A free TCP port on 127.0.0.1 (bound and released: taken again at once)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def command(script: str, module: str) -> list[str]:
@@ -168,24 +160,6 @@ class _Children:
             proc.wait()
         for fh in self.logs:
             fh.close()
-
-
-@contextmanager
-def _signals_as_interrupt() -> Iterator[None]:
-    """SIGTERM and SIGINT raise KeyboardInterrupt in the main thread (the cleanup of
-    Ctrl-C). SIGINT explicitly: a process started from a non-interactive shell's
-    background job inherits SIGINT ignored, and Python then leaves it ignored, so
-    ``kill -INT`` (or a test's Ctrl-C) did nothing and the scenario ran to its end."""
-    def handler(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-        signal.signal(signal.SIGINT, previous_int)
 
 
 class _Live:
@@ -523,7 +497,7 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
     code = 0
     problem: str | None = None
     try:
-        with _signals_as_interrupt():
+        with signals_as_interrupt():
             session, endpoint = open_private_session()
             for key_expr in run.demo_keys:
                 session.declare_subscriber(key_expr, _receive(run.fifo))

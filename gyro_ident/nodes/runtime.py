@@ -9,7 +9,7 @@ import logging
 import signal
 import sys
 import threading
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from types import FrameType
 
 from gyro_ident.kernel_cache import compile_notice
@@ -48,13 +48,30 @@ def pin_mmap_threshold(nbytes: int = MMAP_THRESHOLD_BYTES) -> bool:
     return bool(mallopt is not None and mallopt(_M_MMAP_THRESHOLD, int(nbytes)) == 1)
 
 
+#: The signals a command stops on.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def signals_handled(handler: Callable[[int, FrameType | None], object]) -> Iterator[None]:
+    """SIGINT and SIGTERM go to ``handler`` while the block runs; the previous handlers
+    are restored after it, however the block ends. SIGINT is set explicitly: a process
+    started as a non-interactive shell's background job inherits SIGINT ignored, and
+    Python leaves it ignored. The one owner of signal handling: :func:`stop_on_signals`
+    and :func:`signals_as_interrupt` are its two uses."""
+    previous = {sig: signal.signal(sig, handler) for sig in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
 @contextlib.contextmanager
 def stop_on_signals(log: logging.Logger | None = None,
                     what: str = "stopping") -> Iterator[threading.Event]:
-    """An event that SIGINT and SIGTERM set while the block runs; the previous handlers
-    are restored after it. The node loops poll the event and stop cleanly. Every command
-    that runs until a signal uses this one helper (``gyro-ident demo`` alone turns the
-    signals into ``KeyboardInterrupt``, to leave a blocking wait)."""
+    """An event that SIGINT and SIGTERM set while the block runs (:func:`signals_handled`).
+    The node loops poll the event and stop cleanly."""
     stop = threading.Event()
 
     def _on_signal(signum: int, _frame: FrameType | None) -> None:
@@ -62,12 +79,19 @@ def stop_on_signals(log: logging.Logger | None = None,
             log.info("signal %d: %s", signum, what)
         stop.set()
 
-    previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with signals_handled(_on_signal):
         yield stop
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+
+
+def _interrupt(signum: int, _frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
+
+
+def signals_as_interrupt() -> contextlib.AbstractContextManager[None]:
+    """SIGINT and SIGTERM raise KeyboardInterrupt in the main thread while the block runs
+    (:func:`signals_handled`): for a command that waits in blocking calls and cleans up
+    as on Ctrl-C (``gyro-ident demo``)."""
+    return signals_handled(_interrupt)
 
 
 def announce_compiling(prog: str, kernels: Iterable[object]) -> bool:

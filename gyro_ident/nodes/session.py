@@ -59,6 +59,7 @@ import json
 import logging
 import os
 import re
+import socket
 from pathlib import Path
 
 import zenoh
@@ -74,6 +75,7 @@ __all__ = [
     "ZenohSessionError",
     "add_zenoh_args",
     "config_from_args",
+    "free_port",
     "open_session",
     "validate_zenoh_args",
 ]
@@ -277,3 +279,10 @@ def open_session(args: argparse.Namespace) -> zenoh.Session:
         return zenoh.open(config_from_args(args))
     except zenoh.ZError as err:
         raise ZenohSessionError(f"cannot open the Zenoh session: {err}") from err
+
+
+def free_port() -> int:
+    """A free TCP port on 127.0.0.1 (bound and released: taken again at once)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
