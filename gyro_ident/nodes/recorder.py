@@ -29,6 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+from typing import IO
 
 import zenoh
 
@@ -268,6 +269,141 @@ def _undeclare_draining(subscriber: zenoh.Subscriber[None], token: zenoh.Livelin
         take(item)
 
 
+class _Subscription:
+    """The receiving side of a recording: the subscriber on the key expression, whose
+    callback counts each sample in ``received`` and queues it with its receive times in
+    ``fifo`` (blocking while the FIFO is full), and the liveliness token held alongside
+    it; ``t_ready`` is the monotonic time once both are declared."""
+
+    def __init__(self, session: zenoh.Session, key_expr: str, queue_size: int,
+                 node: str) -> None:
+        self.fifo: queue.Queue[_Received] = queue.Queue(maxsize=queue_size)
+        self.received = 0
+        self._lock = threading.Lock()
+        self._subscriber = session.declare_subscriber(key_expr, self._on_sample)
+        self._token = session.liveliness().declare_token(node_alive_key("recorder", node))
+        self.t_ready = time.monotonic()
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        item = _Received(sample_from_zenoh(sample), time.time_ns(), time.monotonic())
+        with self._lock:
+            self.received += 1
+        self.fifo.put(item)  # blocks when full: back-pressure, never a drop
+
+    def wait_first(self, stop: threading.Event, timeout_s: float | None) -> _Received | None:
+        """The first queued sample, or None when ``stop`` is set or ``timeout_s`` seconds
+        (None: no limit) pass from ``t_ready``."""
+        return _wait_first(self.fifo, stop,
+                           None if timeout_s is None else self.t_ready + timeout_s)
+
+    def close(self, take: Callable[[_Received], None]) -> None:
+        """Undeclare the subscriber and the token, handing every sample still queued or
+        still arriving meanwhile to ``take`` (:func:`_undeclare_draining`)."""
+        _undeclare_draining(self._subscriber, self._token, self.fifo, take)
+
+
+def _create(out_path: Path, sub: _Subscription) -> IO[bytes]:
+    """``out_path`` opened for writing (truncated); when it cannot be, ``sub`` is closed,
+    its queued samples dropped, and :class:`RecordingError` raised."""
+    try:
+        return out_path.open("wb")
+    except OSError as err:
+        sub.close(lambda _: None)
+        raise RecordingError(f"cannot create {str(out_path)!r}: {err}") from err
+
+
+class _Recording:
+    """The writing side of a recording from its first sample on: writes each sample it
+    takes to ``writer`` unless the ``count`` is reached or the sample falls after the
+    ``duration_s`` window (those are counted as beyond the count or after the window),
+    asks the params fetcher for each gyro seen, stores the parameter sets it returns as
+    metadata (``params_keys``), and tracks the span of the receive times written."""
+
+    def __init__(self, writer: RecordingWriter, params: _ParamsFetcher, first: _Received,
+                 first_wait_s: float, count: int | None, duration_s: float | None) -> None:
+        self._writer = writer
+        self._params = params
+        self._count = count
+        self.first_wait_s = first_wait_s
+        self.params_keys: list[str] = []
+        self._late: Counter[str] = Counter()  # received, not written: "count", "window"
+        self._span = [first.log_ns, first.log_ns]  # earliest and latest receive time written
+        self._window_end_ns = (None if duration_s is None
+                               else first.log_ns + round(duration_s * 1e9))
+        self._deadline = None if duration_s is None else first.mono_s + duration_s
+
+    def start(self, metadata: dict[str, str], on_first: Callable[[float], None] | None) -> None:
+        """Write the file header with ``metadata``, then call ``on_first`` (if any) with
+        the seconds from subscribing to the first sample."""
+        self._writer.start(metadata)
+        if on_first is not None:
+            on_first(self.first_wait_s)
+
+    def _done(self) -> bool:
+        return self._count is not None and self._writer.stats.total >= self._count
+
+    def take(self, item: _Received) -> None:
+        """Write ``item``, or count it as after the window or beyond the count."""
+        if self._window_end_ns is not None and item.log_ns > self._window_end_ns:
+            self._late["window"] += 1
+            return
+        if self._done():
+            self._late["count"] += 1
+            return
+        self._writer.write(item.sample, item.log_ns)
+        self._span[0] = min(self._span[0], item.log_ns)
+        self._span[1] = max(self._span[1], item.log_ns)
+        gyro_id = gyro_id_from_key(item.sample.key)
+        if gyro_id is not None:
+            self._params.ask(params_key(gyro_id))
+
+    def _drain_params(self) -> None:
+        while not self._params.results.empty():
+            key, enc, payload = self._params.results.get()
+            if key not in self.params_keys:
+                self.params_keys.append(key)
+                self._writer.add_metadata(f"params {key}", params_metadata(key, enc, payload))
+
+    def run(self, first: _Received, fifo: queue.Queue[_Received],
+            stop: threading.Event) -> str:
+        """Take ``first``, then the samples of ``fifo`` (storing fetched parameter sets
+        and flushing as due) until ``stop`` is set, ``count`` samples are written or the
+        ``duration_s`` deadline passes; returns the stop reason (``"signal"``,
+        ``"count"`` or ``"duration"``)."""
+        self.take(first)
+        while True:
+            if stop.is_set():
+                return "signal"
+            if self._done():
+                return "count"
+            if self._deadline is not None and time.monotonic() >= self._deadline:
+                return "duration"
+            try:
+                self.take(fifo.get(timeout=0.05))
+            except queue.Empty:
+                pass
+            self._drain_params()
+            self._writer.maybe_flush()
+
+    def finish(self, out_path: Path, received: int, stopped_by: str) -> RecordSummary:
+        """Store the parameter sets fetched so far and the ``recording-stats`` metadata,
+        close the MCAP stream, and return the summary of the recording."""
+        self._drain_params()
+        stats = self._writer.stats
+        span_s = (self._span[1] - self._span[0]) * 1e-9
+        late = self._late
+        self._writer.add_metadata("recording-stats", {
+            "received": str(received), "written": str(stats.total),
+            "beyond_count": str(late["count"]), "after_window": str(late["window"]),
+            "stopped_by": stopped_by,
+            "first_message_wait_s": f"{self.first_wait_s:.6f}", "span_s": f"{span_s:.9f}",
+            **{f"count.{k}": str(v) for k, v in stats.raw.items()}})
+        self._writer.finish()
+        return RecordSummary(out_path, received, stats.raw, stats.json, stats.json_invalid,
+                             self.params_keys, self.first_wait_s, span_s, late["count"],
+                             late["window"], stopped_by)
+
+
 def record(session: zenoh.Session, out_path: Path, *, key_expr: str = EVERYTHING,
            duration_s: float | None = None, count: int | None = None,
            stop: threading.Event | None = None, queue_size: int = 100_000,
@@ -325,103 +461,25 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = EVERYTHING
     """
     canonical = check_options(out_path, key_expr, duration_s, count, first_message_timeout_s)
     stop = stop or threading.Event()
-    fifo: queue.Queue[_Received] = queue.Queue(maxsize=queue_size)
-    received = [0]
-    lock = threading.Lock()
-
-    def on_sample(sample: zenoh.Sample) -> None:
-        item = _Received(sample_from_zenoh(sample), time.time_ns(), time.monotonic())
-        with lock:
-            received[0] += 1
-        fifo.put(item)  # blocks when full: back-pressure, never a drop
-
     params = _ParamsFetcher(session, params_timeout_s)
-    subscriber = session.declare_subscriber(canonical, on_sample)
-    token = session.liveliness().declare_token(
-        node_alive_key("recorder", node or f"rec-{os.getpid()}"))
-    t_ready = time.monotonic()
+    sub = _Subscription(session, canonical, queue_size, node or f"rec-{os.getpid()}")
     if canonical.startswith(KEY_ROOT):
         params.ask(PARAMS_PATTERN)
     if on_ready is not None:
         on_ready()
-    first = _wait_first(fifo, stop, None if first_message_timeout_s is None
-                        else t_ready + first_message_timeout_s)
+    first = sub.wait_first(stop, first_message_timeout_s)
     if first is None:
-        _undeclare_draining(subscriber, token, fifo, lambda _: None)
-        return RecordSummary(out_path, received[0], Counter(), Counter(), Counter(),
+        sub.close(lambda _: None)
+        return RecordSummary(out_path, sub.received, Counter(), Counter(), Counter(),
                              stopped_by="signal" if stop.is_set()
                              else "first-message-timeout")
-    try:
-        fh = out_path.open("wb")
-    except OSError as err:
-        _undeclare_draining(subscriber, token, fifo, lambda _: None)
-        raise RecordingError(f"cannot create {str(out_path)!r}: {err}") from err
-    first_wait_s = first.mono_s - t_ready
-    params_keys: list[str] = []
-    late: Counter[str] = Counter()  # received, not written: "count", "window"
-    span = [first.log_ns, first.log_ns]  # earliest and latest receive time written
-    window_end_ns = (None if duration_s is None
-                     else first.log_ns + round(duration_s * 1e9))
-    deadline = None if duration_s is None else first.mono_s + duration_s
-    with fh:
-        writer = RecordingWriter(fh, chunk_size=chunk_size, compression=compression,
-                                 flush_interval_s=flush_interval_s)
-        writer.start(software_metadata(canonical))
-        if on_first is not None:
-            on_first(first_wait_s)
-
-        def done() -> bool:
-            return count is not None and writer.stats.total >= count
-
-        def take(item: _Received) -> None:
-            if window_end_ns is not None and item.log_ns > window_end_ns:
-                late["window"] += 1
-                return
-            if done():
-                late["count"] += 1
-                return
-            writer.write(item.sample, item.log_ns)
-            span[0], span[1] = min(span[0], item.log_ns), max(span[1], item.log_ns)
-            gyro_id = gyro_id_from_key(item.sample.key)
-            if gyro_id is not None:
-                params.ask(params_key(gyro_id))
-
-        def drain_params() -> None:
-            while not params.results.empty():
-                key, enc, payload = params.results.get()
-                if key not in params_keys:
-                    params_keys.append(key)
-                    writer.add_metadata(f"params {key}", params_metadata(key, enc, payload))
-
-        take(first)
-        stopped_by = "signal"
-        while True:
-            if stop.is_set():
-                break
-            if done():
-                stopped_by = "count"
-                break
-            if deadline is not None and time.monotonic() >= deadline:
-                stopped_by = "duration"
-                break
-            try:
-                take(fifo.get(timeout=0.05))
-            except queue.Empty:
-                pass
-            drain_params()
-            writer.maybe_flush()
-        _undeclare_draining(subscriber, token, fifo, take)
+    with _create(out_path, sub) as fh:
+        rec = _Recording(RecordingWriter(fh, chunk_size=chunk_size, compression=compression,
+                                         flush_interval_s=flush_interval_s),
+                         params, first, first.mono_s - sub.t_ready, count, duration_s)
+        rec.start(software_metadata(canonical), on_first)
+        stopped_by = rec.run(first, sub.fifo, stop)
+        sub.close(rec.take)
         params.join(min(params_timeout_s, 2.0))
-        drain_params()
-        stats = writer.stats
-        span_s = (span[1] - span[0]) * 1e-9
-        writer.add_metadata("recording-stats", {
-            "received": str(received[0]), "written": str(stats.total),
-            "beyond_count": str(late["count"]), "after_window": str(late["window"]),
-            "stopped_by": stopped_by,
-            "first_message_wait_s": f"{first_wait_s:.6f}", "span_s": f"{span_s:.9f}",
-            **{f"count.{k}": str(v) for k, v in stats.raw.items()}})
-        writer.finish()
-    return RecordSummary(out_path, received[0], stats.raw, stats.json, stats.json_invalid,
-                         params_keys, first_wait_s, span_s, late["count"], late["window"],
-                         stopped_by)
+        summary = rec.finish(out_path, sub.received, stopped_by)
+    return summary

@@ -19,7 +19,8 @@ import logging
 import threading
 import time
 from collections import Counter
-from dataclasses import dataclass
+from collections.abc import Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +31,7 @@ from gyro_ident.nodes.recorder import PRIORITIES
 from gyro_ident.offline.recording import (
     KIND_DELETE,
     RawSample,
+    RecordedSample,
     RecordingScan,
     iter_recorded_samples,
     scan_recording,
@@ -160,6 +162,116 @@ def _publish(pubs: _Publishers, key: str, sample: RawSample) -> None:
                 attachment=sample.attachment)
 
 
+@dataclass(frozen=True)
+class _Selection:
+    """Which recorded keys a replay republishes (those intersecting one of ``filters``;
+    every key when there is none) and the key each is republished on (``remaps``)."""
+
+    filters: list[zenoh.KeyExpr]
+    remaps: list[tuple[str, str]]
+
+    def selected(self, key: str) -> bool:
+        """Whether the recorded ``key`` is replayed."""
+        return not self.filters or any(f.intersects(key) for f in self.filters)
+
+    def output_key(self, key: str) -> str:
+        """The key the recorded ``key`` is republished on (:func:`remap_key`)."""
+        return remap_key(key, self.remaps)
+
+
+class _Outputs:
+    """Everything a replay declares on the session: the publishers of the selected keys
+    (``pubs``), the queryables serving the recorded parameter sets, and the ``signer``
+    (if any) each republished sample passes through."""
+
+    def __init__(self, session: zenoh.Session, selection: _Selection,
+                 signer: _Resigner | None) -> None:
+        self._session = session
+        self._selection = selection
+        self._signer = signer
+        self.pubs = _Publishers(session)
+        self._queryables: list[zenoh.Queryable[None]] = []
+
+    def serve(self, metadata: dict[str, dict[str, str]], keys: KeyRing | None) -> None:
+        """Declare a queryable for each ``params <key>`` record of ``metadata`` with a
+        payload and a selected key, on its output key (replies signed with ``keys``)."""
+        for name, data in metadata.items():
+            if (name.startswith("params ") and "payload" in data
+                    and self._selection.selected(data["key"])):
+                self._queryables.append(_serve(
+                    self._session, self._selection.output_key(data["key"]), data, keys))
+
+    def declare(self, recorded_keys: Iterable[str], wait_s: float,
+                stop: threading.Event) -> None:
+        """Declare the publisher of each selected key of ``recorded_keys``, then wait up
+        to ``wait_s`` (less when ``stop`` is set) for every one to have a subscriber."""
+        for key in recorded_keys:  # declare up front so subscribers can match before we start
+            if self._selection.selected(key):
+                self.pubs.get(self._selection.output_key(key), 5, False)
+        deadline = time.perf_counter() + wait_s
+        while (not self.pubs.all_matched() and time.perf_counter() < deadline
+               and not stop.is_set()):
+            time.sleep(0.01)
+
+    def publish(self, sample: RawSample) -> str:
+        """Republish ``sample`` (signed anew by the signer, if any) on its output key, and
+        return that key."""
+        key = self._selection.output_key(sample.key)
+        _publish(self.pubs, key, sample if self._signer is None else self._signer.sample(sample))
+        return key
+
+    def undeclare(self) -> None:
+        """Undeclare the publishers, then the queryables."""
+        self.pubs.undeclare()
+        for q in self._queryables:
+            q.undeclare()
+
+
+@dataclass
+class _Streamed:
+    """What the streaming section of a replay did: samples published per output key,
+    samples skipped by the selection, wall-clock seconds it took, and the ``log_time``
+    of the first and of the last sample replayed (None and 0 without any)."""
+
+    published: Counter[str] = field(default_factory=Counter)
+    skipped: int = 0
+    elapsed_s: float = 0.0
+    first_log_ns: int | None = None
+    last_log_ns: int = 0
+
+    @property
+    def span_s(self) -> float:
+        """Recorded seconds from the first to the last sample replayed (0 for none)."""
+        if self.first_log_ns is None:
+            return 0.0
+        return (self.last_log_ns - self.first_log_ns) * 1e-9
+
+
+def _stream(samples: Iterable[RecordedSample], selection: _Selection, outputs: _Outputs,
+            speed: float | None, stop: threading.Event) -> _Streamed:
+    """Republish the selected ``samples`` through ``outputs`` in order, paced on their
+    ``log_time`` differences divided by ``speed`` (None: no pacing), until they run out
+    or ``stop`` is set."""
+    done = _Streamed()
+    t_wall0 = time.perf_counter()
+    for rec in samples:
+        if stop.is_set():
+            break
+        if not selection.selected(rec.sample.key):
+            done.skipped += 1
+            continue
+        if done.first_log_ns is None:
+            done.first_log_ns = rec.log_time_ns
+        done.last_log_ns = rec.log_time_ns
+        if speed is not None:
+            _wait(t_wall0 + (rec.log_time_ns - done.first_log_ns) * 1e-9 / speed, stop)
+            if stop.is_set():
+                break
+        done.published[outputs.publish(rec.sample)] += 1
+    done.elapsed_s = time.perf_counter() - t_wall0
+    return done
+
+
 def replay(session: zenoh.Session, path: Path, *, speed: float | None = 1.0,
            key_filters: list[str] | None = None, remaps: list[tuple[str, str]] | None = None,
            allow_truncated: bool = False, wait_s: float = 2.0, serve_params: bool = True,
@@ -213,60 +325,24 @@ def replay(session: zenoh.Session, path: Path, *, speed: float | None = 1.0,
     if speed is not None and not (speed > 0 and speed < float("inf")):
         raise UsageError(f"--speed must be a positive finite number, got {speed}")
     stop = stop or threading.Event()
-    remaps = remaps or []
-    filters = parse_key_filters(key_filters)
+    selection = _Selection(parse_key_filters(key_filters), remaps or [])
     if scan is None:
         scan = scan_recording(path, allow_truncated=allow_truncated)
-
-    def selected(key: str) -> bool:
-        return not filters or any(f.intersects(key) for f in filters)
-
     signer = None if keys is None else _Resigner(keys, [k for k in scan.raw_counts
-                                                         if selected(k)])
-    pubs = _Publishers(session)
-    queryables = []
+                                                         if selection.selected(k)])
+    outputs = _Outputs(session, selection, signer)
     if serve_params:
-        for name, data in scan.metadata.items():
-            if name.startswith("params ") and "payload" in data and selected(data["key"]):
-                queryables.append(_serve(session, remap_key(data["key"], remaps), data,
-                                         keys))
-    for key in scan.raw_counts:  # declare up front so subscribers can match before we start
-        if selected(key):
-            pubs.get(remap_key(key, remaps), 5, False)
-    deadline = time.perf_counter() + wait_s
-    while not pubs.all_matched() and time.perf_counter() < deadline and not stop.is_set():
-        time.sleep(0.01)
-    published: Counter[str] = Counter()
-    skipped = 0
-    t_wall0 = time.perf_counter()
-    t_log0: int | None = None
-    last_log = 0
-    for rec in iter_recorded_samples(path, allow_truncated=allow_truncated):
-        if stop.is_set():
-            break
-        if not selected(rec.sample.key):
-            skipped += 1
-            continue
-        if t_log0 is None:
-            t_log0 = rec.log_time_ns
-        last_log = rec.log_time_ns
-        if speed is not None:
-            _wait(t_wall0 + (rec.log_time_ns - t_log0) * 1e-9 / speed, stop)
-            if stop.is_set():
-                break
-        key = remap_key(rec.sample.key, remaps)
-        _publish(pubs, key, rec.sample if signer is None else signer.sample(rec.sample))
-        published[key] += 1
-    elapsed = time.perf_counter() - t_wall0
+        outputs.serve(scan.metadata, keys)
+    outputs.declare(scan.raw_counts, wait_s, stop)
+    done = _stream(iter_recorded_samples(path, allow_truncated=allow_truncated), selection,
+                   outputs, speed, stop)
     interrupted = stop.is_set()  # a stop while lingering does not cut the replay short
     if linger_s > 0:
         stop.wait(linger_s)
-    pubs.undeclare()
-    for q in queryables:
-        q.undeclare()
-    span = (last_log - t_log0) * 1e-9 if t_log0 is not None else 0.0
-    return ReplaySummary(scan, published, skipped, elapsed, span, interrupted,
-                         frozenset(pubs.lost), *(signer.counts() if signer else (0, 0)))
+    outputs.undeclare()
+    return ReplaySummary(scan, done.published, done.skipped, done.elapsed_s, done.span_s,
+                         interrupted, frozenset(outputs.pubs.lost),
+                         *(signer.counts() if signer else (0, 0)))
 
 
 class _Resigner:
