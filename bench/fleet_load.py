@@ -57,7 +57,9 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -228,89 +230,124 @@ def estimator_env(args: argparse.Namespace, name: str) -> tuple[dict[str, str] |
     return {**os.environ, "PYTHONPATH": str(tree)}, str(tree)
 
 
-def main() -> int:
-    args = parse_args()
-    measure_s = args.measure or (60.0 * args.minutes if args.minutes else 20.0)
-    ep = f"tcp/127.0.0.1:{args.port}"
-    client = ["--mode", "client", "--connect", ep]
-    logs = Path(tempfile.mkdtemp(prefix="fleet_load-"))
-    t_start = time.monotonic()
-    procs = [Proc("router", [str(BIN / "gyro-ident"), "router", "--config",
-                             str(ROOT / "deploy" / "router.json5"), "--listen", ep],
-                  logs / "router.log")]
-    session = None
-    tap: RateTap | None = None
+def start_router(ep: str, logs: Path) -> Proc:
+    """Start ``gyro-ident router`` listening on ``ep``, logging to ``logs/router.log``."""
+    return Proc("router", [str(BIN / "gyro-ident"), "router", "--config",
+                           str(ROOT / "deploy" / "router.json5"), "--listen", ep],
+                logs / "router.log")
+
+
+def wait_for_router(router: Proc) -> None:
+    """Return once ``router`` logs "listening on"; SystemExit if it exits or 60 s pass."""
+    deadline = time.monotonic() + 60
+    while "listening on" not in router.log.read_text():
+        if time.monotonic() > deadline or router.p.poll() is not None:
+            raise SystemExit(f"router did not start: {router.log.read_text()}")
+        time.sleep(0.1)
+
+
+def launch_estimators(args: argparse.Namespace, client: list[str], logs: Path,
+                      procs: list[Proc]) -> dict[str, str]:
+    """Start one ``gyro-estimator --fleet`` per member, appending each to ``procs``.
+
+    Returns the source tree each member runs from.
+    """
     trees: dict[str, str] = {}
+    for name in MEMBERS:
+        env, trees[name] = estimator_env(args, name)
+        procs.append(Proc("estimator", [
+            str(BIN / "gyro-estimator"), "--fleet", "--params", "SET5", "--node-name",
+            name, "--fold-check", "index", "--window-periods", repr(args.window_periods),
+            "--every", str(args.every),
+            *(["--method", args.method] if args.method else []),
+            *client], logs / f"{name}.log", env, name))
+    return trees
+
+
+def launch_sims(args: argparse.Namespace, client: list[str], logs: Path,
+                procs: list[Proc]) -> None:
+    """Start ``--sims`` ``gyro-sim`` clients sharing ``--gyros`` gyros, appending to ``procs``."""
+    ids = [f"L{i:03d}" for i in range(args.gyros)]
+    for k in range(args.sims):
+        mine = ids[k::args.sims]
+        procs.append(Proc("sim", [
+            str(BIN / "gyro-sim"), "--params", "SET5", "--omega1", repr(OMEGA1_RAD_S),
+            "--realtime", "--chunk", str(CHUNK), "--engine", args.engine,
+            "--node-name", f"load-sim{k}", *[a for g in mine for a in ("--gyro-id", g)],
+            *client], logs / f"sim{k}.log"))
+
+
+def open_session(ep: str) -> zenoh.Session:
+    """A Zenoh client session connected to ``ep`` only (no multicast scouting)."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([ep]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(conf)
+
+
+def warm_up(tap: RateTap, procs: list[Proc], args: argparse.Namespace, logs: Path) -> None:
+    """Wait until every gyro has an estimate; SystemExit on a dead process or timeout."""
+    deadline = time.monotonic() + args.warmup_timeout
+    while len(tap.seen) < args.gyros:
+        dead = [p.role for p in procs if p.p.poll() is not None]
+        if time.monotonic() > deadline or dead:
+            raise SystemExit(f"warm-up failed: {len(tap.seen)}/{args.gyros} gyros, "
+                             f"exited: {dead}; logs in {logs}")
+        time.sleep(0.2)
+
+
+@dataclass
+class Measurement:
+    """What one measurement window gives: its length, CPU deltas, load and liveness."""
+
+    window: float  #: measured seconds
+    cpu: dict[int, float]  #: CPU seconds per pid
+    worker: dict[str, float]  #: main-thread CPU seconds per estimator name
+    tap_cpu: float  #: CPU seconds of this process
+    load: tuple[float, float]  #: 1-minute load average at the start and the end
+    alive: bool  #: every process still running at the end
+    overflow0: int  #: summed overflow counters at the start
+
+
+def measure(tap: RateTap, procs: list[Proc], measure_s: float,
+            background_load: int) -> Measurement:
+    """Record rate samples for ``measure_s`` beside ``background_load`` busy processes."""
+    cpu0 = {p.p.pid: cpu_seconds(p.p.pid) for p in procs}
+    worker0 = {p.name: worker_seconds(p.p.pid) for p in procs if p.role == "estimator"}
+    tap_cpu0 = cpu_seconds(os.getpid())
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+            for _ in range(background_load)]
+    load0 = os.getloadavg()[0]
+    t0 = time.monotonic()
+    with tap.lock:
+        tap.measuring = True
+        overflow0_snapshot = sum(tap.overflow.values())
     try:
-        deadline = time.monotonic() + 60
-        while "listening on" not in (logs / "router.log").read_text():
-            if time.monotonic() > deadline or procs[0].p.poll() is not None:
-                raise SystemExit(f"router did not start: {(logs / 'router.log').read_text()}")
-            time.sleep(0.1)
-        for name in MEMBERS:
-            env, trees[name] = estimator_env(args, name)
-            procs.append(Proc("estimator", [
-                str(BIN / "gyro-estimator"), "--fleet", "--params", "SET5", "--node-name",
-                name, "--fold-check", "index", "--window-periods", repr(args.window_periods),
-                "--every", str(args.every),
-                *(["--method", args.method] if args.method else []),
-                *client], logs / f"{name}.log", env, name))
-        ids = [f"L{i:03d}" for i in range(args.gyros)]
-        for k in range(args.sims):
-            mine = ids[k::args.sims]
-            procs.append(Proc("sim", [
-                str(BIN / "gyro-sim"), "--params", "SET5", "--omega1", repr(OMEGA1_RAD_S),
-                "--realtime", "--chunk", str(CHUNK), "--engine", args.engine,
-                "--node-name", f"load-sim{k}", *[a for g in mine for a in ("--gyro-id", g)],
-                *client], logs / f"sim{k}.log"))
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"client"')
-        conf.insert_json5("connect/endpoints", json.dumps([ep]))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        session = zenoh.open(conf)
-        tap = RateTap(session, args.every)
-        deadline = time.monotonic() + args.warmup_timeout
-        while len(tap.seen) < args.gyros:
-            dead = [p.role for p in procs if p.p.poll() is not None]
-            if time.monotonic() > deadline or dead:
-                raise SystemExit(f"warm-up failed: {len(tap.seen)}/{args.gyros} gyros, "
-                                 f"exited: {dead}; logs in {logs}")
-            time.sleep(0.2)
-        time.sleep(2.0)  # let the fleet settle (both members joined, segments started)
-        cpu0 = {p.p.pid: cpu_seconds(p.p.pid) for p in procs}
-        worker0 = {p.name: worker_seconds(p.p.pid) for p in procs if p.role == "estimator"}
-        tap_cpu0 = cpu_seconds(os.getpid())
-        busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
-                for _ in range(args.background_load)]
-        load0 = os.getloadavg()[0]
-        t0 = time.monotonic()
-        with tap.lock:
-            tap.measuring = True
-            overflow0_snapshot = sum(tap.overflow.values())
-        try:
-            time.sleep(measure_s)
-        finally:
-            for b in busy:
-                b.kill()
-                b.wait(10)
-        with tap.lock:
-            tap.measuring = False
-        window = time.monotonic() - t0
-        cpu = {p.p.pid: cpu_seconds(p.p.pid) - cpu0[p.p.pid] for p in procs}
-        worker = {p.name: worker_seconds(p.p.pid) - worker0[p.name]
-                  for p in procs if p.role == "estimator"}
-        tap_cpu = cpu_seconds(os.getpid()) - tap_cpu0
-        load1 = os.getloadavg()[0]
-        alive = all(p.p.poll() is None for p in procs)
+        time.sleep(measure_s)
     finally:
-        if tap is not None:
-            tap.close()
-        if session is not None:
-            session.close()
-        for p in reversed(procs):
-            p.stop()
-    per_chunk = max(1, round(CHUNK / (20 * args.window_periods * args.every)))
-    seqs, samples, latency_by_gyro = tap.summary()
+        for b in busy:
+            b.kill()
+            b.wait(10)
+    with tap.lock:
+        tap.measuring = False
+    window = time.monotonic() - t0
+    cpu = {p.p.pid: cpu_seconds(p.p.pid) - cpu0[p.p.pid] for p in procs}
+    worker = {p.name: worker_seconds(p.p.pid) - worker0[p.name]
+              for p in procs if p.role == "estimator"}
+    tap_cpu = cpu_seconds(os.getpid()) - tap_cpu0
+    load1 = os.getloadavg()[0]
+    alive = all(p.p.poll() is None for p in procs)
+    return Measurement(window, cpu, worker, tap_cpu, (load0, load1), alive,
+                       overflow0_snapshot)
+
+
+def count_lost(seqs: dict[str, list[tuple[int, float]]], per_chunk: int,
+               gyros: int) -> tuple[int, int]:
+    """(lost, duplicate) estimates: gaps inside each gyro's seq range, end chunks excluded.
+
+    A gyro of the ``gyros`` without any estimate counts as one lost.
+    """
     lost = dup = 0
     for pairs in seqs.values():
         uniq = set(pairs)
@@ -319,14 +356,15 @@ def main() -> int:
         # the chunks at the two ends may have estimates outside the measured span
         inner = [q for q, _ in uniq if first < q < last]
         lost += max(0, (last - first - 1) * per_chunk - len(inner))
-    lost += args.gyros - len(seqs)  # a gyro without any estimate in the window
-    by_role: dict[str, float] = {}
-    for p in procs:
-        by_role[p.role] = by_role.get(p.role, 0.0) + cpu[p.p.pid]
-    total_cpu = sum(by_role.values())
-    msamples = samples / 1e6
-    p50, p99 = percentiles_ms([x for v in latency_by_gyro.values() for x in v])
-    cpu_by_name = {p.name: cpu[p.p.pid] for p in procs}
+    lost += gyros - len(seqs)  # a gyro without any estimate in the window
+    return lost, dup
+
+
+def per_estimator_entries(seqs: dict[str, list[tuple[int, float]]],
+                          latency_by_gyro: dict[str, list[float]], per_chunk: int,
+                          cpu_by_name: dict[str, float], worker: dict[str, float],
+                          trees: dict[str, str]) -> list[dict[str, Any]]:
+    """One ``per_estimator`` entry per member, over its gyros by the fleet's assignment."""
     per_estimator = []
     for name in MEMBERS:  # each member's gyros by the fleet's assignment
         mine = [g for g in seqs if hrw_owner(g, MEMBERS) == name]
@@ -339,7 +377,27 @@ def main() -> int:
             "worker_us_per_chunk": (round(1e6 * worker[name] / chunks, 1)
                                     if chunks else None),
             "latency_p50_ms": m50, "latency_p99_ms": m99})
-    result = {
+    return per_estimator
+
+
+def fleet_result(args: argparse.Namespace, procs: list[Proc], tap: RateTap,
+                 trees: dict[str, str], run: Measurement, t_start: float) -> dict[str, Any]:
+    """The summary JSON object (keys as in the module docstring) of one run."""
+    per_chunk = max(1, round(CHUNK / (20 * args.window_periods * args.every)))
+    seqs, samples, latency_by_gyro = tap.summary()
+    lost, dup = count_lost(seqs, per_chunk, args.gyros)
+    by_role: dict[str, float] = {}
+    for p in procs:
+        by_role[p.role] = by_role.get(p.role, 0.0) + run.cpu[p.p.pid]
+    total_cpu = sum(by_role.values())
+    msamples = samples / 1e6
+    p50, p99 = percentiles_ms([x for v in latency_by_gyro.values() for x in v])
+    cpu_by_name = {p.name: run.cpu[p.p.pid] for p in procs}
+    per_estimator = per_estimator_entries(seqs, latency_by_gyro, per_chunk, cpu_by_name,
+                                          run.worker, trees)
+    window = run.window
+    load0, load1 = run.load
+    return {
         "gyros": args.gyros,
         "sims": args.sims,
         "engine": args.engine,
@@ -351,7 +409,7 @@ def main() -> int:
         "estimates_per_s": round(sum(len(s) for s in seqs.values()) / window, 1),
         "lost_estimates": lost,
         "duplicate_estimates": dup,
-        "overflow": sum(tap.overflow.values()) - overflow0_snapshot,
+        "overflow": sum(tap.overflow.values()) - run.overflow0,
         "estimator_us_per_chunk": (round(1e6 * by_role["estimator"] / (samples / CHUNK),
                                          1) if samples else None),
         "latency_p50_ms": p50,
@@ -363,14 +421,42 @@ def main() -> int:
         "estimator_gyros_per_core": (round(args.gyros * window / by_role["estimator"], 1)
                                      if by_role.get("estimator") else None),
         "per_estimator": per_estimator,
-        "tap_cpu_s": round(tap_cpu, 2),
+        "tap_cpu_s": round(run.tap_cpu, 2),
         "load_avg_1m": [round(load0, 2), round(load1, 2)],
         "background_load": args.background_load,
-        "all_processes_alive": alive,
+        "all_processes_alive": run.alive,
         "wall_s": round(time.monotonic() - t_start, 1),
     }
-    print(json.dumps(result))
-    return 0 if alive else 1
+
+
+def main() -> int:
+    args = parse_args()
+    measure_s = args.measure or (60.0 * args.minutes if args.minutes else 20.0)
+    ep = f"tcp/127.0.0.1:{args.port}"
+    client = ["--mode", "client", "--connect", ep]
+    logs = Path(tempfile.mkdtemp(prefix="fleet_load-"))
+    t_start = time.monotonic()
+    procs = [start_router(ep, logs)]
+    session = None
+    tap: RateTap | None = None
+    try:
+        wait_for_router(procs[0])
+        trees = launch_estimators(args, client, logs, procs)
+        launch_sims(args, client, logs, procs)
+        session = open_session(ep)
+        tap = RateTap(session, args.every)
+        warm_up(tap, procs, args, logs)
+        time.sleep(2.0)  # let the fleet settle (both members joined, segments started)
+        run = measure(tap, procs, measure_s, args.background_load)
+    finally:
+        if tap is not None:
+            tap.close()
+        if session is not None:
+            session.close()
+        for p in reversed(procs):
+            p.stop()
+    print(json.dumps(fleet_result(args, procs, tap, trees, run, t_start)))
+    return 0 if run.alive else 1
 
 
 if __name__ == "__main__":

@@ -52,6 +52,7 @@ import os
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -268,45 +269,82 @@ def multi_gyro(counts: tuple[int, ...],
     return out, per_cpu
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="finish in under a minute")
-    args = ap.parse_args(argv)
-    t_start = time.perf_counter()
-
-    # warm-up: load or compile every kernel before any timing
+def _warm_up() -> None:
+    """Load or compile every kernel (both engines, noise, device-error terms), untimed."""
     run_full(preset("SET5"), 50)
     realtime("msm", 0.01, 0.005)
     realtime_simulation(0.2, NoiseConfig(bias_instability=1.0, rate_random_walk=1.0), "warm")
     for engine in ("full", "msm"):
         realtime_simulation(0.2, label="warm", config=_all_terms_config(engine))
 
-    result: dict[str, object] = {"quick": args.quick, "samples_per_period": SPP}
-    spans, devs, speedups, scipy_info = {}, {}, {}, {}
+
+def _scipy_comparison(name: str, prm: GyroParams, ref: Arrays,
+                      quick: bool) -> tuple[dict[str, object], float]:
+    """scipy at the full engine's accuracy on ``ref``: (the ``scipy`` entry, speed-up).
+
+    ``quick`` limits the comparison to the first :data:`QUICK_SCIPY_SPAN` of ``ref``.
+    """
+    tau, rphi, rtheta = ref
+    s_n = tau.size if not quick else int(QUICK_SCIPY_SPAN / (tau[1] - tau[0])) + 1
+    t_ours = best_time(functools.partial(run_full, prm, s_n), label="ours")
+    o_phi, o_theta = run_full(prm, s_n)
+    dev_s = rel_dev(o_phi, o_theta, rphi[:s_n], rtheta[:s_n])
+    info = scipy_matched_time(prm, tau[:s_n], rphi[:s_n], rtheta[:s_n], dev_s)
+    info.update(span_tau=float(tau[s_n - 1]), full_engine_time_s=t_ours, full_engine_dev=dev_s)
+    speedup = float(info["matched_time_s"]) / t_ours  # type: ignore[arg-type]
+    print(f"{name}: scipy matched {info['matched_time_s']:.3f} s vs full engine "
+          f"{t_ours * 1e3:.2f} ms -> {speedup:.0f}x", file=sys.stderr)
+    return info, speedup
+
+
+@dataclass
+class _Accuracy:
+    """Per parameter set: reference span, full-engine deviation, scipy speed-up and info."""
+
+    spans: dict[str, float] = field(default_factory=dict)
+    devs: dict[str, float] = field(default_factory=dict)
+    speedups: dict[str, float] = field(default_factory=dict)
+    scipy_info: dict[str, dict[str, object]] = field(default_factory=dict)
+
+
+def _accuracy(quick: bool) -> _Accuracy:
+    """Deviation of the full engine on SET1 and SET5, and scipy speed-ups (SET1 if quick)."""
+    acc = _Accuracy()
     for name in ("SET1", "SET5"):
         prm = preset(name)
         span = FULL_SPAN
-        if args.quick and not _cache_file(name, prm, FULL_SPAN).exists():
+        if quick and not _cache_file(name, prm, FULL_SPAN).exists():
             span = QUICK_REF_SPAN
         tau, rphi, rtheta = reference(name, span)
-        spans[name] = span
+        acc.spans[name] = span
         phi, theta = run_full(prm, tau.size)
-        devs[name] = rel_dev(phi, theta, rphi, rtheta)
-        print(f"{name}: full engine max rel dev {devs[name]:.3e} over tau={span:g}",
+        acc.devs[name] = rel_dev(phi, theta, rphi, rtheta)
+        print(f"{name}: full engine max rel dev {acc.devs[name]:.3e} over tau={span:g}",
               file=sys.stderr)
-        if args.quick and name != "SET1":
+        if quick and name != "SET1":
             continue
-        s_n = tau.size if not args.quick else int(QUICK_SCIPY_SPAN / (tau[1] - tau[0])) + 1
-        t_ours = best_time(functools.partial(run_full, prm, s_n), label="ours")
-        o_phi, o_theta = run_full(prm, s_n)
-        dev_s = rel_dev(o_phi, o_theta, rphi[:s_n], rtheta[:s_n])
-        info = scipy_matched_time(prm, tau[:s_n], rphi[:s_n], rtheta[:s_n], dev_s)
-        info.update(span_tau=float(tau[s_n - 1]), full_engine_time_s=t_ours, full_engine_dev=dev_s)
-        scipy_info[name] = info
-        speedups[name] = float(info["matched_time_s"]) / t_ours  # type: ignore[arg-type]
-        print(f"{name}: scipy matched {info['matched_time_s']:.3f} s vs full engine "
-              f"{t_ours * 1e3:.2f} ms -> {speedups[name]:.0f}x", file=sys.stderr)
+        acc.scipy_info[name], acc.speedups[name] = _scipy_comparison(
+            name, prm, (tau, rphi, rtheta), quick)
+    return acc
 
+
+@dataclass
+class _Realtime:
+    """Simulated seconds per CPU second per configuration, and multi-gyro throughput."""
+
+    full: float
+    msm: float
+    simulation: float
+    noise: float
+    all_terms: float
+    msm_default: float
+    msm_all_terms: float
+    gyros: dict[str, float]
+    gyros_cpu: dict[str, float]
+
+
+def _realtime_factors(quick: bool) -> _Realtime:
+    """Time each engine and simulation configuration (fewer multi-gyro chunks if quick)."""
     rt = realtime("full", 2.0)
     rt_msm = realtime("msm", 20.0)
     rt_sim = realtime_simulation(2.0, label="sim")
@@ -318,38 +356,57 @@ def main(argv: list[str] | None = None) -> int:
     rt_msm_default = realtime_simulation(20.0, label="msm_default", config=_sim_config("msm"))
     rt_msm_all = realtime_simulation(20.0, label="msm_all_terms",
                                      config=_all_terms_config("msm"))
-    gyros, gyros_cpu = multi_gyro((1, 2, 4, 8), chunks=3 if args.quick else 10)
+    gyros, gyros_cpu = multi_gyro((1, 2, 4, 8), chunks=3 if quick else 10)
     print(f"realtime: full {rt:.0f}x, simulation {rt_sim:.0f}x, with noise {rt_noise:.0f}x, "
           f"msm {rt_msm:.0f}x", file=sys.stderr)
     print(f"simulation, default vs all device-error terms: full {rt_sim:.0f}x vs "
           f"{rt_all:.0f}x, msm {rt_msm_default:.0f}x vs {rt_msm_all:.0f}x", file=sys.stderr)
+    return _Realtime(rt, rt_msm, rt_sim, rt_noise, rt_all, rt_msm_default, rt_msm_all,
+                     gyros, gyros_cpu)
+
+
+def _wall_figures() -> dict[str, float]:
+    """The ``wall`` entry: wall-clock companions of the realtime factors, from :data:`WALL`."""
+    return {"realtime_factor": WALL["realtime_full"], "msm_realtime_factor":
+            WALL["realtime_msm"], "realtime_factor_simulation": WALL["sim"],
+            "realtime_factor_with_noise": WALL["noise"],
+            "realtime_factor_default": WALL["sim"],
+            "realtime_factor_all_terms": WALL["all_terms"],
+            "msm_realtime_factor_default": WALL["msm_default"],
+            "msm_realtime_factor_all_terms": WALL["msm_all_terms"]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="finish in under a minute")
+    args = ap.parse_args(argv)
+    t_start = time.perf_counter()
+
+    _warm_up()  # load or compile every kernel before any timing
+    result: dict[str, object] = {"quick": args.quick, "samples_per_period": SPP}
+    acc = _accuracy(args.quick)
+    rt = _realtime_factors(args.quick)
 
     result.update(
-        speedup_vs_scipy=min(speedups.values()),
-        realtime_factor=rt,
-        msm_realtime_factor=rt_msm,
-        max_rel_dev=max(devs.values()),
-        gyros_x_samples_per_s=gyros,
-        gyros_x_samples_per_cpu_s=gyros_cpu,
+        speedup_vs_scipy=min(acc.speedups.values()),
+        realtime_factor=rt.full,
+        msm_realtime_factor=rt.msm,
+        max_rel_dev=max(acc.devs.values()),
+        gyros_x_samples_per_s=rt.gyros,
+        gyros_x_samples_per_cpu_s=rt.gyros_cpu,
         clock="CPU time of the simulating thread(s); wall-clock figures under 'wall'",
-        wall={"realtime_factor": WALL["realtime_full"], "msm_realtime_factor":
-              WALL["realtime_msm"], "realtime_factor_simulation": WALL["sim"],
-              "realtime_factor_with_noise": WALL["noise"],
-              "realtime_factor_default": WALL["sim"],
-              "realtime_factor_all_terms": WALL["all_terms"],
-              "msm_realtime_factor_default": WALL["msm_default"],
-              "msm_realtime_factor_all_terms": WALL["msm_all_terms"]},
-        realtime_factor_simulation=rt_sim,
-        realtime_factor_with_noise=rt_noise,
-        realtime_factor_default=rt_sim,
-        realtime_factor_all_terms=rt_all,
-        msm_realtime_factor_default=rt_msm_default,
-        msm_realtime_factor_all_terms=rt_msm_all,
+        wall=_wall_figures(),
+        realtime_factor_simulation=rt.simulation,
+        realtime_factor_with_noise=rt.noise,
+        realtime_factor_default=rt.simulation,
+        realtime_factor_all_terms=rt.all_terms,
+        msm_realtime_factor_default=rt.msm_default,
+        msm_realtime_factor_all_terms=rt.msm_all_terms,
         all_terms=ALL_TERMS,
-        rel_dev_by_set=devs,
-        reference_span_tau=spans,
-        speedup_by_set=speedups,
-        scipy=scipy_info,
+        rel_dev_by_set=acc.devs,
+        reference_span_tau=acc.spans,
+        speedup_by_set=acc.speedups,
+        scipy=acc.scipy_info,
         fs_hz=SPP * preset("SET1").p * (preset("SET1").omega1_rad_s or 0.0) / (2 * math.pi),
         cpus=os.cpu_count(),
         wall_s=time.perf_counter() - t_start,

@@ -100,60 +100,103 @@ def _bad_payloads(gid: str) -> list[tuple[str, bytes]]:
             (gid, wrong_key), ("a.b", good)]
 
 
-def test_nodes_emit_only_documented_kinds_and_fleet_status_lists_every_node(
-        tmp_path: Path) -> None:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    est = subprocess.Popen(
+def _start_estimator(endpoint: str) -> subprocess.Popen[str]:
+    """A ``gyro-estimator`` listening on ``endpoint`` (node est-c, 0.3 s statuses, no
+    params source answering), its output piped as text."""
+    return subprocess.Popen(
         [*gyro_node_command("gyro-estimator"), "--listen", endpoint, "--node-name", "est-c",
          "--status-period", "0.3", "--params-timeout", "0.5", "--params-retry", "60"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _open_session(endpoint: str) -> zenoh.Session:
+    """A Zenoh peer session connected to ``endpoint`` (no multicast scouting)."""
     conf = zenoh.Config()
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
     conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
     conf.insert_json5("scouting/multicast/enabled", "false")
-    session = zenoh.open(conf)
-    statuses: list[EstimatorStatus] = []
-    node_statuses: list[EstimatorNodeStatus] = []
-    lock = threading.Lock()
+    return zenoh.open(conf)
 
-    def on_status(sample: zenoh.Sample) -> None:
-        with lock:
-            statuses.append(EstimatorStatus.model_validate_json(sample.payload.to_bytes()))
 
-    def on_node_status(sample: zenoh.Sample) -> None:
-        with lock:
-            node_statuses.append(
+class _StatusCollector:
+    """The gyro and estimator-node statuses received, under one lock."""
+
+    def __init__(self) -> None:
+        self.statuses: list[EstimatorStatus] = []
+        self.node_statuses: list[EstimatorNodeStatus] = []
+        self.lock = threading.Lock()
+
+    def on_status(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            self.statuses.append(EstimatorStatus.model_validate_json(sample.payload.to_bytes()))
+
+    def on_node_status(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            self.node_statuses.append(
                 EstimatorNodeStatus.model_validate_json(sample.payload.to_bytes()))
 
-    subs: list[Any] = [session.declare_subscriber("gyro/*/status", on_status),
-                       session.declare_subscriber("gyro/estimator/*/status", on_node_status)]
+    def subscribe(self, session: zenoh.Session) -> list[Any]:
+        """Subscribe to gyro/*/status and gyro/estimator/*/status; the subscribers."""
+        return [session.declare_subscriber("gyro/*/status", self.on_status),
+                session.declare_subscriber("gyro/estimator/*/status", self.on_node_status)]
+
+    def seen(self) -> bool:
+        """c1 has estimates, c3 counts no_params, the node counts bad_key and key_mismatch."""
+        with self.lock:
+            c1 = any(s.gyro_id == "c1" and s.estimates_published > 0 for s in self.statuses)
+            c3 = any(s.gyro_id == "c3" and s.faults.get("no_params") for s in self.statuses)
+            bad = any(s.faults.get("bad_key") and s.faults.get("key_mismatch")
+                      for s in self.node_statuses)
+        return c1 and c3 and bad
+
+    def fault_kinds(self) -> tuple[set[str], set[str], EstimatorNodeStatus]:
+        """(gyro fault kinds, node fault kinds) seen in any status, and the last node status."""
+        with self.lock:
+            kinds = {k for s in self.statuses for k in s.faults}
+            level = {k for s in self.node_statuses for k in s.faults}
+            return kinds, level, self.node_statuses[-1]
+
+
+def _start_sim(endpoint: str) -> subprocess.Popen[bytes]:
+    """A real-time ``gyro-sim`` of gyro c1 (node sim-c) for 60 s, connected to ``endpoint``."""
+    return subprocess.Popen(
+        [*gyro_node_command("gyro-sim"), "--connect", endpoint, "--gyro-id", "c1",
+         "--node-name", "sim-c", "--omega1", "6283.185307", "--fs", "20x", "--realtime",
+         "--duration", "60s", "--chunk", "1000"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def _start_recorder(endpoint: str, path: Path) -> subprocess.Popen[bytes]:
+    """``gyro-ident record`` of gyro/c1/rate into ``path`` (node rec-c)."""
+    return subprocess.Popen(
+        [*gyro_ident_command(), "record", str(path), "--connect", endpoint,
+         "--key", "gyro/c1/rate", "--node-name", "rec-c"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def _put_test_chunks(session: zenoh.Session) -> None:
+    """Put :func:`_bad_payloads` of c2 and one valid chunk of c3 (which has no params)."""
+    for gid, payload in _bad_payloads("c2"):
+        session.put(f"gyro/{gid}/signals", payload)
+    ok, _ = encode_signals(gyro_id="c3", seq=0, t0=0.0, dt=0.1, time_unit="tau",
+                           drive=np.ones(8), sense=np.ones(8), p=1.0)
+    session.put("gyro/c3/signals", ok)  # no params source: params_unavailable, no_params
+
+
+def test_nodes_emit_only_documented_kinds_and_fleet_status_lists_every_node(
+        tmp_path: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    est = _start_estimator(endpoint)
+    session = _open_session(endpoint)
+    status = _StatusCollector()
+    subs = status.subscribe(session)
     sim = rec = None
     try:
-        assert wait_for(lambda: bool(node_statuses), 60), est.stdout
-        sim = subprocess.Popen(
-            [*gyro_node_command("gyro-sim"), "--connect", endpoint, "--gyro-id", "c1",
-             "--node-name", "sim-c", "--omega1", "6283.185307", "--fs", "20x", "--realtime",
-             "--duration", "60s", "--chunk", "1000"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        rec = subprocess.Popen(
-            [*gyro_ident_command(), "record", str(tmp_path / "c.mcap"), "--connect", endpoint,
-             "--key", "gyro/c1/rate", "--node-name", "rec-c"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        for gid, payload in _bad_payloads("c2"):
-            session.put(f"gyro/{gid}/signals", payload)
-        ok, _ = encode_signals(gyro_id="c3", seq=0, t0=0.0, dt=0.1, time_unit="tau",
-                               drive=np.ones(8), sense=np.ones(8), p=1.0)
-        session.put("gyro/c3/signals", ok)  # no params source: params_unavailable, no_params
-
-        def seen() -> bool:
-            with lock:
-                c1 = any(s.gyro_id == "c1" and s.estimates_published > 0 for s in statuses)
-                c3 = any(s.gyro_id == "c3" and s.faults.get("no_params") for s in statuses)
-                bad = any(s.faults.get("bad_key") and s.faults.get("key_mismatch")
-                          for s in node_statuses)
-            return c1 and c3 and bad
-
-        assert wait_for(seen, 90), statuses[-3:]
+        assert wait_for(lambda: bool(status.node_statuses), 60), est.stdout
+        sim = _start_sim(endpoint)
+        rec = _start_recorder(endpoint, tmp_path / "c.mcap")
+        _put_test_chunks(session)
+        assert wait_for(status.seen, 90), status.statuses[-3:]
         nodes: set[tuple[str, str]] = set()
 
         def listed() -> bool:
@@ -165,17 +208,14 @@ def test_nodes_emit_only_documented_kinds_and_fleet_status_lists_every_node(
             return {("sim", "sim-c"), ("recorder", "rec-c")} <= nodes
 
         assert wait_for(listed, 60, step_s=0.5), nodes
-        with lock:
-            kinds = {k for s in statuses for k in s.faults}
-            level = {k for s in node_statuses for k in s.faults}
-            last_node = node_statuses[-1]
+        kinds, level, last_node = status.fault_kinds()
         assert kinds <= set(ALL_FAULT_KINDS), kinds - set(ALL_FAULT_KINDS)
         assert level <= set(NODE_LEVEL_FAULT_KINDS), level - set(NODE_LEVEL_FAULT_KINDS)
         assert set(STREAM_FAULT_KINDS) <= kinds  # always present
         # c2 never sent a valid chunk: its refusals are on the node status, no state for it
         assert {"truncated", "bad_header", "length_mismatch", "key_mismatch"} <= {
             k for k, v in last_node.faults.items() if v > 0}
-        assert not any(s.gyro_id == "c2" for s in statuses)
+        assert not any(s.gyro_id == "c2" for s in status.statuses)
     finally:
         for sub in subs:
             sub.undeclare()

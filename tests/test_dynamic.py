@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import typing
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -22,6 +23,7 @@ from gyro_ident.estimator.methods import METHODS
 from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
 from gyro_ident.estimator.state import Method
 from gyro_ident.model.slow_flow import msm_initial_state
+from gyro_ident.params import GyroParams
 from tests.full_signals import NON_CASE3, Signals, device, full_signals
 
 TC = 2.0 / 5e-4  # sense time constant 2/c2 of SET5 (τ)
@@ -160,10 +162,23 @@ class _EnvelopeKF(KalmanFilter):  # type: ignore[misc]
         self.P = c["fmat"] @ self.P @ c["fmat"].T + q
 
 
-def test_imm_kernel_matches_filterpy() -> None:
-    """The numba IMM kernel equals filterpy's IMMEstimator (mixing, Joseph-form update,
-    mode probabilities, the adaptive q of (D7), the tracking error of (D13)) step by step,
-    to 1e−9 relative."""
+@dataclass(frozen=True)
+class _ImmCase:
+    """The numba IMM kernel's run over demodulated blocks, and what it ran with."""
+
+    cfg: dyn.DynamicConfig
+    told: GyroParams  #: the device the filter is told (σ2 = 0)
+    st0: dyn.DynamicState  #: the state after the first block
+    rows: np.ndarray  #: the blocks (τ, Re Φ, Im Φ, Re Θ, Im Θ, var Φ, var Θ)
+    consts: np.ndarray
+    kcfg: np.ndarray
+    wb: np.ndarray
+    prior: np.ndarray
+    out: np.ndarray  #: the kernel's output row per block after the first
+
+
+def _imm_kernel_case() -> _ImmCase:
+    """Demodulate a noisy ωz step on the full signals and run the numba IMM kernel on it."""
     prm = device()
     sig = full_signals(prm, 3000.0, lambda t: W0 + 2e-4 * (t > 1500), noise=2e-5, seed=3)
     from gyro_ident.estimator.demod import demod_init, demod_step
@@ -181,70 +196,121 @@ def test_imm_kernel_matches_filterpy() -> None:
                         dyn.bandwidths(cfg, told))
     prior = dyn.model_prior(cfg)
     _, out = dyn.dynamic_run(st0, rows[1:], consts, kcfg, wb, prior)
+    return _ImmCase(cfg, told, st0, rows, consts, kcfg, wb, prior, out)
 
-    m = wb.size
-    ctx: dict = {"consts": consts, "kcfg": kcfg, "wb": wb}
+
+def _filterpy_imm(case: _ImmCase, ctx: dict) -> tuple[IMMEstimator, list[_EnvelopeKF]]:
+    """filterpy's IMMEstimator over one :class:`_EnvelopeKF` per model, from ``case.st0``.
+
+    The transition matrix is (D9) at the spacing of the first two blocks after the first.
+    """
+    rows, kcfg, prior = case.rows, case.kcfg, case.prior
+    m = case.wb.size
     filters = []
     for j in range(m):
         f = _EnvelopeKF(ctx, j)
-        f.x, f.P = st0.xs[j].copy(), st0.ps[j].copy()
+        f.x, f.P = case.st0.xs[j].copy(), case.st0.ps[j].copy()
         filters.append(f)
     dt = rows[2, 0] - rows[1, 0]
     s = 1.0 - math.exp(-dt / kcfg[0])
     trans = np.tile(s * prior, (m, 1))  # (D9): Π_ij = s π_j, Π_ii = 1 − s (1 − π_i)
     np.fill_diagonal(trans, 1.0 - s * (1.0 - prior))
-    imm = IMMEstimator(filters, st0.mu.copy(), trans)
-    prev = rows[0]
+    return IMMEstimator(filters, case.st0.mu.copy(), trans), filters
+
+
+def _set_block_context(ctx: dict, case: _ImmCase, imm: IMMEstimator,
+                       filters: list[_EnvelopeKF], row: np.ndarray, prev: np.ndarray,
+                       lam: float) -> None:
+    """Fill ``ctx`` for the block ``row`` after ``prev`` (NIS inflation ``lam`` before it):
+    step, drive envelope, noise terms, the linearisation at the mixture's mean; set each
+    filter's R."""
+    consts, kcfg, told = case.consts, case.kcfg, case.told
     n = env.N_STATE
-    restarts = 0
-    left = 0
-    wdot, wdd = 0.0, 0.0  # the mixture's ω̇z before the first block, ω̈z smoothed (D13)
-    track_max = 0.0  # the largest tracking std over the filter's own
-    for k, row in enumerate(rows[1:]):
-        ctx["dt"] = row[0] - prev[0]
-        ctx["lam"] = st0.prev[4] if k == 0 else out[k - 1, dyn.OUT["nis_lambda"]]
-        ctx["phim"] = 0.5 * (complex(row[1], row[2]) + complex(prev[1], prev[2]))
-        ctx["var_phim"] = 0.25 * (row[5] + prev[5])
-        ctx["th_mag2"] = row[3] ** 2 + row[4] ** 2
-        ctx["r"] = max(row[6], kcfg[3] ** 2 * ctx["th_mag2"], 1e-300)
-        ctx["kmag2"] = told.c2**2 + 4.0 * consts[0] ** 2
-        ctx["b2"] = (1 - consts[1]) ** 2 * consts[0] ** 2 * abs(ctx["phim"]) ** 2 / ctx["kmag2"]
-        fmat, fh, phi1 = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
-        env.linearise(imm.x.copy(), ctx["phim"], consts, ctx["dt"], fmat, fh, phi1,
-                      np.empty((5, n, n)))
-        ctx.update(fmat=fmat, fh=fh, phi1=phi1)
-        for f in filters:
-            f.R = np.eye(2) * ctx["r"]
-        imm.predict()
-        imm.update(row[3:5].copy())
-        # (D10), outside filterpy's IMM: computed here with numpy
-        left = cfg.change_restarts if imm.mu[0] > cfg.change_arm_mu else left
-        if (left >= 1 and imm.mu[0] < cfg.change_mu
-                and out[k, dyn.OUT["nis_lambda"]] < cfg.change_lambda_max):
-            left -= 1
-            restarts += 1
-            w = 1 + int(np.argmax(imm.mu[1:]))
-            p_new = filters[w].P.copy()
-            p_new[3, :] = p_new[:, 3] = 0.0
-            p_new[3, 3] = filters[0].P[3, 3]
-            x_new = filters[w].x.copy()
-            x_new[3] = 0.0
-            filters[0].x, filters[0].P = x_new, p_new
-            moved = cfg.change_share * imm.mu[w]
-            imm.mu[0] += moved
-            imm.mu[w] -= moved
-            imm._compute_mixing_probabilities()
-            imm._compute_state_estimate()
-        assert imm.x[2] == pytest.approx(out[k, dyn.OUT["omega_z"]], rel=1e-9)
-        # (D13), outside filterpy's IMM: the tracking error from its ω̇z and covariance
-        a = 1.0 / cfg.nis_memory_blocks
-        wdd += a * ((imm.x[3] - wdot) / ctx["dt"] - wdd)
-        wdot = imm.x[3]
+    ctx["dt"] = row[0] - prev[0]
+    ctx["lam"] = lam
+    ctx["phim"] = 0.5 * (complex(row[1], row[2]) + complex(prev[1], prev[2]))
+    ctx["var_phim"] = 0.25 * (row[5] + prev[5])
+    ctx["th_mag2"] = row[3] ** 2 + row[4] ** 2
+    ctx["r"] = max(row[6], kcfg[3] ** 2 * ctx["th_mag2"], 1e-300)
+    ctx["kmag2"] = told.c2**2 + 4.0 * consts[0] ** 2
+    ctx["b2"] = (1 - consts[1]) ** 2 * consts[0] ** 2 * abs(ctx["phim"]) ** 2 / ctx["kmag2"]
+    fmat, fh, phi1 = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+    env.linearise(imm.x.copy(), ctx["phim"], consts, ctx["dt"], fmat, fh, phi1,
+                  np.empty((5, n, n)))
+    ctx.update(fmat=fmat, fh=fh, phi1=phi1)
+    for f in filters:
+        f.R = np.eye(2) * ctx["r"]
+
+
+def _change_restart(imm: IMMEstimator, filters: list[_EnvelopeKF], cfg: dyn.DynamicConfig,
+                    left: int, nis_lambda: float) -> tuple[int, bool]:
+    """(D10) with numpy, outside filterpy's IMM: re-arm, and restart the quiet model from
+    the most probable other one when its probability drops.
+
+    Returns the restarts left and whether one happened.
+    """
+    left = cfg.change_restarts if imm.mu[0] > cfg.change_arm_mu else left
+    if not (left >= 1 and imm.mu[0] < cfg.change_mu and nis_lambda < cfg.change_lambda_max):
+        return left, False
+    w = 1 + int(np.argmax(imm.mu[1:]))
+    p_new = filters[w].P.copy()
+    p_new[3, :] = p_new[:, 3] = 0.0
+    p_new[3, 3] = filters[0].P[3, 3]
+    x_new = filters[w].x.copy()
+    x_new[3] = 0.0
+    filters[0].x, filters[0].P = x_new, p_new
+    moved = cfg.change_share * imm.mu[w]
+    imm.mu[0] += moved
+    imm.mu[w] -= moved
+    imm._compute_mixing_probabilities()
+    imm._compute_state_estimate()
+    return left - 1, True
+
+
+class _TrackingError:
+    """(D13) with numpy, outside filterpy's IMM: the tracking error from the mixture's ω̇z
+    and covariance, ω̈z smoothed with weight ``a``."""
+
+    def __init__(self, a: float) -> None:
+        self.a = a
+        self.wdot, self.wdd = 0.0, 0.0  # the mixture's ω̇z before the first block, ω̈z
+
+    def step(self, imm: IMMEstimator, filters: list[_EnvelopeKF], dt: float) -> float:
+        """The tracking std after the block of length ``dt`` just updated in ``imm``."""
+        a = self.a
+        self.wdd += a * ((imm.x[3] - self.wdot) / dt - self.wdd)
+        self.wdot = imm.x[3]
         # its noise: ω̇z's update K ν, (K S Kᵀ)_ω̇ω̇ from filterpy's own gains, mixed
         jump = sum(mu * (f.K @ f.S @ f.K.T)[3, 3] for mu, f in zip(imm.mu, filters,
                                                                     strict=True))
-        excess = wdd**2 - jump * a / ((2.0 - a) * ctx["dt"] ** 2)
-        track = 4.0 / 3.0 * math.sqrt(excess) * imm.P[2, 2] / imm.P[3, 3] if excess > 0 else 0.0
+        excess = self.wdd**2 - jump * a / ((2.0 - a) * dt ** 2)
+        return (4.0 / 3.0 * math.sqrt(excess) * imm.P[2, 2] / imm.P[3, 3] if excess > 0
+                else 0.0)
+
+
+def test_imm_kernel_matches_filterpy() -> None:
+    """The numba IMM kernel equals filterpy's IMMEstimator (mixing, Joseph-form update,
+    mode probabilities, the adaptive q of (D7), the tracking error of (D13)) step by step,
+    to 1e−9 relative."""
+    case = _imm_kernel_case()
+    cfg, rows, out = case.cfg, case.rows, case.out
+    ctx: dict = {"consts": case.consts, "kcfg": case.kcfg, "wb": case.wb}
+    imm, filters = _filterpy_imm(case, ctx)
+    prev = rows[0]
+    restarts = 0
+    left = 0
+    tracking = _TrackingError(1.0 / cfg.nis_memory_blocks)
+    track_max = 0.0  # the largest tracking std over the filter's own
+    for k, row in enumerate(rows[1:]):
+        lam = case.st0.prev[4] if k == 0 else out[k - 1, dyn.OUT["nis_lambda"]]
+        _set_block_context(ctx, case, imm, filters, row, prev, lam)
+        imm.predict()
+        imm.update(row[3:5].copy())
+        left, restarted = _change_restart(imm, filters, cfg, left,
+                                          out[k, dyn.OUT["nis_lambda"]])
+        restarts += restarted
+        assert imm.x[2] == pytest.approx(out[k, dyn.OUT["omega_z"]], rel=1e-9)
+        track = tracking.step(imm, filters, ctx["dt"])
         track_max = max(track_max, track / math.sqrt(imm.P[2, 2]))
         assert out[k, dyn.OUT["tracking_std"]] == pytest.approx(track, rel=1e-6, abs=1e-300)
         inflation = max(1.0, out[k, dyn.OUT["nis_lambda"]])  # (D8), outside filterpy's IMM

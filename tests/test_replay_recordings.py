@@ -180,88 +180,133 @@ def _stop(proc: subprocess.Popen[str] | None) -> tuple[int | None, str]:
     return proc.returncode, err
 
 
-@pytest.fixture(scope="module")
-def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Run]]:
-    tmp = tmp_path_factory.mktemp("replay_recordings")
+def _planned_runs() -> dict[str, Run]:
+    """One :class:`Run` per recording of :data:`NAMES`, plus :data:`FETCH` and
+    :data:`DEFAULT`, each on its own free port."""
     runs = {name: Run(name, free_port(), name) for name in NAMES}
     runs[FETCH] = Run(FETCH, free_port(), "set5_const", fetch=True)
     n_blocks = expected("set5_step_noisy")["generator"]["chunks"] * 500 // 100  # 5 periods
     runs[DEFAULT] = Run(DEFAULT, free_port(), "set5_step_noisy", options=(),
                         n_est=(n_blocks + 1) // 2)  # every 2nd block, from the first
+    return runs
+
+
+def _start_estimator(r: Run, tmp: Path) -> subprocess.Popen[str]:
+    """``gyro-estimator`` of ``r`` listening on its port: ``--params`` from the file
+    :func:`start_offline` wrote under ``tmp``, or asking the replay when ``r.fetch``."""
+    params = (["--params-timeout", "5", "--params-retry", "0.5"] if r.fetch else
+              ["--params", str(tmp / f"{r.recording}.params.json")])
+    return subprocess.Popen(
+        [str(BIN / "gyro-estimator"), "--listen", r.endpoint, "--fold-check", "index",
+         *params, *r.options, "--status-period", "0.5", "--gyro-ttl", str(GYRO_TTL_S),
+         "--node-name", f"est-{r.name.replace('_', '-')}"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _connect(r: Run) -> None:
+    """Open ``r.session`` once the estimator listens and subscribe to its rate, status and
+    truth; fail if the estimator exits or never listens."""
+    def _open() -> bool:
+        assert r.est is not None
+        if r.est.poll() is not None:
+            pytest.fail(f"gyro-estimator exited: {r.est.communicate()[1]}")
+        try:
+            r.session = session_for("--connect", r.endpoint)
+        except Exception:
+            return False
+        return True
+    assert wait_for(_open, TIMEOUT_S), f"{r.name}: estimator never listened"
+    assert r.session is not None
+    # not gyro/g1/** : the replay's --wait must see the ESTIMATOR match the signals
+    r.subs += [r.session.declare_subscriber(f"gyro/{GYRO}/{leaf}", r.on_sample)
+               for leaf in ("rate", "status", "truth")]
+
+
+def _start_replay(r: Run) -> subprocess.Popen[str]:
+    """``gyro-ident replay --max`` of ``r``'s recording into its estimator, waiting for the
+    estimator's subscriber and lingering :data:`LINGER_S`."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "gyro_ident.cli.main", "replay",
+         str(DATA / f"{r.recording}.mcap"), "--max", "--connect", r.endpoint,
+         "--wait", str(TIMEOUT_S),
+         # delivering what is still queued, and answering the fetching estimator's
+         # params query (asked when the first chunk comes), until stopped below
+         "--linger", str(LINGER_S)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for_estimates(r: Run) -> None:
+    """Wait until ``r``'s status reports the last chunk and every expected estimate is
+    heard; on timeout, record what was heard in ``r.errors``."""
+    n_est = r.n_est or expected(r.recording)["checks"]["estimates_published"]["value"]
+    last = expected(r.recording)["generator"]["chunks"] - 1
+
+    def done() -> bool:
+        st = r.last_status()
+        return (st is not None and st.last_seq == last
+                and st.estimates_published >= n_est and len(r.rates) >= n_est)
+    if not wait_for(done, TIMEOUT_S):
+        st = r.last_status()
+        r.errors.append(
+            f"timeout: {len(r.rates)} rates, seqs {[m.seq for m in r.rates][:5]}..., "
+            f"status faults {st and st.faults}, last fault {st and st.last_fault}, "
+            f"chunks_ok {st and st.chunks_ok}, last_seq {st and st.last_seq}")
+
+
+def _wait_for_stopped(r: Run) -> None:
+    """Wait up to 5 s for ``r``'s final ("stopped") status."""
+    def stopped() -> bool:
+        st = r.last_status()
+        return st is not None and st.state == "stopped"
+    wait_for(stopped, 5.0)
+
+
+def _collect_offline(runs: dict[str, Run], offline: dict[str, subprocess.Popen[str]]) -> None:
+    """Store each offline ``gyro-ident estimate``'s JSON lines in its run; fail on an error."""
+    for name, proc in offline.items():
+        out, err = proc.communicate(timeout=TIMEOUT_S)
+        assert proc.returncode == 0, f"{name}: gyro-ident estimate failed: {err}"
+        runs[name].offline = [json.loads(line) for line in out.splitlines() if line]
+
+
+def _clean_up(runs: dict[str, Run], offline: dict[str, subprocess.Popen[str]]) -> None:
+    """Close every session and stop every process still running."""
+    for r in runs.values():
+        for sub in r.subs:
+            sub.undeclare()
+        if r.session is not None:
+            r.session.close()
+        _stop(r.replay)
+        _stop(r.est)
+    for proc in offline.values():
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Run]]:
+    tmp = tmp_path_factory.mktemp("replay_recordings")
+    runs = _planned_runs()
     offline = {name: start_offline(name, tmp) for name in NAMES}
     try:
         for r in runs.values():
-            params = (["--params-timeout", "5", "--params-retry", "0.5"] if r.fetch else
-                      ["--params", str(tmp / f"{r.recording}.params.json")])
-            r.est = subprocess.Popen(
-                [str(BIN / "gyro-estimator"), "--listen", r.endpoint, "--fold-check", "index",
-                 *params, *r.options, "--status-period", "0.5", "--gyro-ttl", str(GYRO_TTL_S),
-                 "--node-name", f"est-{r.name.replace('_', '-')}"],
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            r.est = _start_estimator(r, tmp)
         for r in runs.values():
-            def _open(r: Run = r) -> bool:
-                assert r.est is not None
-                if r.est.poll() is not None:
-                    pytest.fail(f"gyro-estimator exited: {r.est.communicate()[1]}")
-                try:
-                    r.session = session_for("--connect", r.endpoint)
-                except Exception:
-                    return False
-                return True
-            assert wait_for(_open, TIMEOUT_S), f"{r.name}: estimator never listened"
-            assert r.session is not None
-            # not gyro/g1/** : the replay's --wait must see the ESTIMATOR match the signals
-            r.subs += [r.session.declare_subscriber(f"gyro/{GYRO}/{leaf}", r.on_sample)
-                       for leaf in ("rate", "status", "truth")]
+            _connect(r)
         for r in runs.values():  # --wait: the signals publisher waits for the estimator
-            r.replay = subprocess.Popen(
-                [sys.executable, "-m", "gyro_ident.cli.main", "replay",
-                 str(DATA / f"{r.recording}.mcap"), "--max", "--connect", r.endpoint,
-                 "--wait", str(TIMEOUT_S),
-                 # delivering what is still queued, and answering the fetching estimator's
-                 # params query (asked when the first chunk comes), until stopped below
-                 "--linger", str(LINGER_S)],
-                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            r.replay = _start_replay(r)
         for r in runs.values():
-            n_est = r.n_est or expected(r.recording)["checks"]["estimates_published"]["value"]
-            last = expected(r.recording)["generator"]["chunks"] - 1
-
-            def done(r: Run = r, n_est: int = n_est, last: int = last) -> bool:
-                st = r.last_status()
-                return (st is not None and st.last_seq == last
-                        and st.estimates_published >= n_est and len(r.rates) >= n_est)
-            if not wait_for(done, TIMEOUT_S):
-                st = r.last_status()
-                r.errors.append(
-                    f"timeout: {len(r.rates)} rates, seqs {[m.seq for m in r.rates][:5]}..., "
-                    f"status faults {st and st.faults}, last fault {st and st.last_fault}, "
-                    f"chunks_ok {st and st.chunks_ok}, last_seq {st and st.last_seq}")
+            _wait_for_estimates(r)
         for r in runs.values():
             r.replay_rc, r.replay_err = _stop(r.replay)  # lingering: every sample is out
             r.est_rc, r.est_err = _stop(r.est)
-        for r in runs.values():  # the final ("stopped") status
-
-            def stopped(r: Run = r) -> bool:
-                st = r.last_status()
-                return st is not None and st.state == "stopped"
-            wait_for(stopped, 5.0)
-        for name, proc in offline.items():
-            out, err = proc.communicate(timeout=TIMEOUT_S)
-            assert proc.returncode == 0, f"{name}: gyro-ident estimate failed: {err}"
-            runs[name].offline = [json.loads(line) for line in out.splitlines() if line]
+        for r in runs.values():
+            _wait_for_stopped(r)
+        _collect_offline(runs, offline)
         yield runs
     finally:
-        for r in runs.values():
-            for sub in r.subs:
-                sub.undeclare()
-            if r.session is not None:
-                r.session.close()
-            _stop(r.replay)
-            _stop(r.est)
-        for proc in offline.values():
-            if proc.poll() is None:
-                proc.kill()
-                proc.communicate()
+        _clean_up(runs, offline)
 
 
 # --------------------------------------------------------------------------- tests

@@ -78,6 +78,17 @@ def build_parser() -> argparse.ArgumentParser:
                     "sense signals on Zenoh (lock-in demodulation, (87)/(88)/σ2-corrected "
                     "identification, Kalman filter, σ2-sensitivity warnings).",
     )
+    _add_device_args(parser)
+    _add_estimator_args(parser)
+    add_auth_args(parser, "chunks", " (counted as unsigned_accepted)")
+    _add_node_args(parser)
+    add_pilot_args(parser)
+    add_zenoh_args(parser)
+    return parser
+
+
+def _add_device_args(parser: argparse.ArgumentParser) -> None:
+    """Add the "device and gyros" option group (model source, gyro selection)."""
     dev = parser.add_argument_group("device and gyros")
     dev.add_argument("--params", default=None, metavar="NAME|FILE",
                      help="device model: preset (SET5, ...) or TOML/JSON file; default: "
@@ -88,6 +99,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="wait before asking again after a failed query (default 5 s)")
     dev.add_argument("--gyro-id", action="append", default=None, metavar="ID",
                      help="serve only this gyro (repeatable; default: every gyro)")
+
+
+def _add_estimator_args(parser: argparse.ArgumentParser) -> None:
+    """Add the "estimator" option group (window, method, Kalman and warning tuning)."""
     est = parser.add_argument_group("estimator")
     est.add_argument("--window-periods", type=float, default=DEFAULT_WINDOW_PERIODS,
                      metavar="N", help="demodulation window, drive periods "
@@ -114,7 +129,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="a1 below A: drive collapsed (default 1e-7)")
     est.add_argument("--saturation-level", type=float, default=None, metavar="X",
                      help="warn when |φ| or |ϑ| reaches X (default: off)")
-    add_auth_args(parser, "chunks", " (counted as unsigned_accepted)")
+
+
+def _add_node_args(parser: argparse.ArgumentParser) -> None:
+    """Add the "node" option group (status, buffering, limits, fleet, verbosity)."""
     node = parser.add_argument_group("node")
     node.add_argument("--node-name", default=None, metavar="NAME",
                       help="node name in the status messages (default est-<pid>)")
@@ -150,9 +168,6 @@ def build_parser() -> argparse.ArgumentParser:
                            "status is signed with it and only members whose statuses "
                            "verify count (a forged token or status takes no gyro)")
     node.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
-    add_pilot_args(parser)
-    add_zenoh_args(parser)
-    return parser
 
 
 def _estimator_fields(args: argparse.Namespace) -> dict[str, Any]:
