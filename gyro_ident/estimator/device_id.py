@@ -314,6 +314,102 @@ def _own_rates(b: BlockPhasors, tone: PilotTone, sense: SenseEstimate, cfg: Pilo
     return (s2, max(v2, floor * s2 * s2)), (c2, max(vc, floor * c2 * c2))
 
 
+def _piece_samples(lock: LockinState, lock_b: LockinState | None, overlapping: bool,
+                   remaining: int) -> int:
+    """Samples of the next piece of a chunk.
+
+    Returns
+    -------
+    int
+        Up to the next block boundary of ``lock`` or ``lock_b``, or, before the
+        half-shifted lock-in starts (``overlapping``, ``lock_b`` None), up to its start;
+        at most ``remaining``.
+    """
+    n_blk = lock.block_samples
+    half = n_blk // 2
+    take = min(n_blk - (lock.k - lock.offset) % n_blk, remaining)
+    if lock_b is not None:
+        take = min(take, n_blk - (lock.k - lock_b.offset) % n_blk)
+    elif overlapping and lock.k < half:
+        take = min(take, half - lock.k)  # the half-shifted lock-in starts there
+    return take
+
+
+def _adopted(st: DeviceIdState, b: BlockPhasors, sense_id: SenseEstimate,
+             cfg: PilotConfig, prm: GyroParams, span: float, share: float
+             ) -> DeviceIdState:
+    """``st`` with block ``b``'s pilot phasors adopted for the subtraction.
+
+    The prediction blends, over ``span`` from the block's end, from what was subtracted
+    there (moving on at the slope then in effect) into the line through the Re Z, Im Z
+    trends (E13) with ``b``'s rates (:func:`_shrink`; none in the start-up); the first
+    adopted block replaces the nominal guess at once. The mixing coefficients become
+    ``b``'s (E17). Of ``st`` only the prediction, the Z trends, the mixing coefficients,
+    the tone and Δτ are read.
+    """
+    old, new, blend = st.old, st.new, st.blend_start
+    end = (b.k_start + b.n) * st.lockin.dt_tau  # the block's end: the new line takes over here
+    # blend from what was subtracted at this instant, moving on at the slope in
+    # effect then (a drifting pilot response, a temperature ramp, is not held)
+    zs_end, zp_end = _prediction(old, new, blend, span, np.array([end]))
+    w_end = min(max((end - blend) / span, 0.0), 1.0)
+    (rs_old, rp_old), (rs_new, rp_new) = _line_rates(old, end), _line_rates(new, end)
+    old = (complex(zs_end[0]), rs_old + w_end * (rs_new - rs_old),
+           complex(zp_end[0]), rp_old + w_end * (rp_new - rp_old), end)
+    first = not math.isfinite(blend)
+    z_trends = _pilot_trends(st.pilot_trends, b, sense_id, cfg, share)
+    z_s = complex(z_trends[0].x, z_trends[1].x)
+    if _in_startup(b, sense_id, cfg):  # its rates hold the start-up's decay
+        new = (z_s, 0j, b.z_phi, 0j, b.tau_mid)
+    else:
+        new = (z_s, _shrink(b.z_theta_rate, b.rate_variance(1, 1)), b.z_phi,
+               _shrink(b.z_phi_rate, b.rate_variance(1, 0)), b.tau_mid)
+    if first:  # the nominal guess is replaced at once, not blended from
+        old = new
+    mix = mixing_coefficients(b.b_theta, b.z_theta, b.p, st.tone.frequency, sense_id,
+                              prm.alpha2)
+    return replace(st, old=old, new=new, blend_start=end, mix=mix, pilot_trends=z_trends)
+
+
+def _take_block(st: DeviceIdState, b: BlockPhasors, cfg: PilotConfig, prm: GyroParams,
+                span: float, share: float, thermal_variance_rad2: float
+                ) -> tuple[DeviceIdState, DeviceBlock | None]:
+    """Block ``b`` identified and taken into ``st``.
+
+    Returns
+    -------
+    DeviceIdState
+        ``st`` with the block in the σ2, c2, ωq trends (E13), as the last block and in
+        the count, and its pilot phasors adopted (:func:`_adopted`) unless their std
+        exceeds ``cfg.adopt_rel`` × |Z| (a transient in the block); ``st`` itself for
+        a block that cannot be identified. ``st``'s lock-ins give only Δτ.
+    DeviceBlock or None
+        What the block identified; None if it cannot be identified.
+    """
+    try:
+        sense_id, sep = identify_block(b, st.tone, b.p, prm,
+                                       thermal_variance_rad2=thermal_variance_rad2)
+    except ParameterError:
+        return st, None
+    dtau = st.lockin.dt_tau
+    predicted, _ = _prediction(st.old, st.new, st.blend_start, span, np.array([b.tau_mid]))
+    db = DeviceBlock(tau=st.tau0 + b.tau_mid, sense=sense_id, rate=sep,
+                     end_tau=st.tau0 + (b.k_start + b.n) * dtau,
+                     pilot_residual=abs(b.z_theta - complex(predicted[0])),
+                     pilot_response=abs(b.z_theta),
+                     own_rates=_own_rates(b, st.tone, sense_id, cfg))
+    trends = _trends(st.trends, db, cfg.horizon_blocks, share)
+    if trends is not None:
+        db = replace(db, smoothed=trend_values(trends, db.tau), trends=trends)
+    st = replace(st, trends=trends, last=db, n_blocks=st.n_blocks + 1)
+    if thermal_variance_rad2:  # Z's noise with its Brownian part (E15)
+        b = with_pilot_thermal(b, st.tone.frequency, sense_id.sigma2, sense_id.c2, prm,
+                               thermal_variance_rad2)
+    if math.sqrt(float(b.cov_sense[2, 2])) > cfg.adopt_rel * abs(b.z_theta):
+        return st, db  # a block with a transient in it (start-up): its line would mislead
+    return _adopted(st, b, sense_id, cfg, prm, span, share), db
+
+
 def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Real,
                 sense: Real, p: float | None = None, thermal_variance_rad2: float = 0.0
                 ) -> tuple[DeviceIdState, Real, Real, list[DeviceBlock]]:
@@ -322,11 +418,10 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
     ``p`` is the chunk's drive frequency (default ``prm.p``): under a PLL it moves from
     chunk to chunk, and the lock-in's drive phase and each block's mean p follow it.
     ``thermal_variance_rad2`` is θ1 of the Brownian noise (the blocks' std count it by
-    (E15)). The
-    chunk is worked through in pieces that end at the
-    lock-in's block boundaries, so a block's prediction takes over at its end whatever
-    the chunking (the output does not depend on it). Non-identifiable blocks (no pilot in
-    the signal) are skipped; the subtraction then keeps its last prediction.
+    (E15)). The chunk is worked through in pieces that end at the lock-in's block
+    boundaries, so a block's prediction takes over at its end whatever the chunking (the
+    output does not depend on it). Non-identifiable blocks (no pilot in the signal) are
+    skipped; the subtraction then keeps its last prediction.
     """
     lock, lock_b = st.lockin, st.lockin_b
     dtau = lock.dt_tau
@@ -341,20 +436,13 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
     sense_clean = np.empty_like(sense, dtype=np.float64)
     drive_clean = np.empty_like(drive, dtype=np.float64)
     blocks: list[DeviceBlock] = []
-    trends, old, new, blend, mix = st.trends, st.old, st.new, st.blend_start, st.mix
-    z_trends = st.pilot_trends
-    last, n_blocks = st.last, st.n_blocks
     pos = 0
     while pos < drive.size:
-        take = min(n_blk - (lock.k - lock.offset) % n_blk, drive.size - pos)
-        if lock_b is not None:
-            take = min(take, n_blk - (lock.k - lock_b.offset) % n_blk)
-        elif cfg.overlapping and lock.k < half:
-            take = min(take, half - lock.k)  # the half-shifted lock-in starts there
+        take = _piece_samples(lock, lock_b, cfg.overlapping, drive.size - pos)
         piece = slice(pos, pos + take)
         tau = np.arange(lock.k, lock.k + take, dtype=np.float64) * dtau  # segment τ
         carrier = np.exp(1j * pp * tau)
-        zs, zp = _prediction(old, new, blend, span, tau)
+        zs, zp = _prediction(st.old, st.new, st.blend_start, span, tau)
         theta = np.empty(take)
         lock, done = lockin_step(lock, drive[piece], sense[piece], p_chunk, theta)
         if lock_b is not None:
@@ -364,55 +452,16 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
             lock_b = initial_lockin_state(n_blk, pp, dtau, k0=half, theta0=lock.theta,
                                           p=prm.p, offset=half)
         sense_clean[piece] = (sense[piece] - (zs * carrier).real
-                              - mixing_products(mix, zs, theta, pp * tau))
+                              - mixing_products(st.mix, zs, theta, pp * tau))
         drive_clean[piece] = drive[piece] - (zp * carrier).real
         pos += take
-        for b in done:
-            try:
-                sense_id, sep = identify_block(b, st.tone, b.p, prm,
-                                               thermal_variance_rad2=thermal_variance_rad2)
-            except ParameterError:
-                continue
-            predicted, _ = _prediction(old, new, blend, span, np.array([b.tau_mid]))
-            db = DeviceBlock(tau=st.tau0 + b.tau_mid, sense=sense_id, rate=sep,
-                             end_tau=st.tau0 + (b.k_start + b.n) * dtau,
-                             pilot_residual=abs(b.z_theta - complex(predicted[0])),
-                             pilot_response=abs(b.z_theta),
-                             own_rates=_own_rates(b, st.tone, sense_id, cfg))
-            trends = _trends(trends, db, cfg.horizon_blocks, share)
-            if trends is not None:
-                db = replace(db, smoothed=trend_values(trends, db.tau), trends=trends)
-            blocks.append(db)
-            last = db
-            n_blocks += 1
-            if thermal_variance_rad2:  # Z's noise with its Brownian part (E15)
-                b = with_pilot_thermal(b, pp, sense_id.sigma2, sense_id.c2, prm,
-                                       thermal_variance_rad2)
-            if math.sqrt(float(b.cov_sense[2, 2])) > cfg.adopt_rel * abs(b.z_theta):
-                continue  # a block with a transient in it (start-up): its line would mislead
-            end = (b.k_start + b.n) * dtau  # the block's end: the new line takes over here
-            # blend from what was subtracted at this instant, moving on at the slope in
-            # effect then (a drifting pilot response, a temperature ramp, is not held)
-            zs_end, zp_end = _prediction(old, new, blend, span, np.array([end]))
-            w_end = min(max((end - blend) / span, 0.0), 1.0)
-            (rs_old, rp_old), (rs_new, rp_new) = _line_rates(old, end), _line_rates(new, end)
-            old = (complex(zs_end[0]), rs_old + w_end * (rs_new - rs_old),
-                   complex(zp_end[0]), rp_old + w_end * (rp_new - rp_old), end)
-            first = not math.isfinite(blend)
-            z_trends = _pilot_trends(z_trends, b, sense_id, cfg, share)
-            z_s = complex(z_trends[0].x, z_trends[1].x)
-            if _in_startup(b, sense_id, cfg):  # its rates hold the start-up's decay
-                new = (z_s, 0j, b.z_phi, 0j, b.tau_mid)
-            else:
-                new = (z_s, _shrink(b.z_theta_rate, b.rate_variance(1, 1)), b.z_phi,
-                       _shrink(b.z_phi_rate, b.rate_variance(1, 0)), b.tau_mid)
-            if first:  # the nominal guess is replaced at once, not blended from
-                old = new
-            blend = end
-            mix = mixing_coefficients(b.b_theta, b.z_theta, b.p, pp, sense_id, prm.alpha2)
-    return (DeviceIdState(lockin=lock, tone=st.tone, tau0=st.tau0, old=old, new=new,
-                          blend_start=blend, trends=trends, last=last,
-                          n_blocks=n_blocks, mix=mix, pilot_trends=z_trends,
+        for b in done:  # st's lock-ins stay the chunk's first: only Δτ is read there
+            st, db = _take_block(st, b, cfg, prm, span, share, thermal_variance_rad2)
+            if db is not None:
+                blocks.append(db)
+    return (DeviceIdState(lockin=lock, tone=st.tone, tau0=st.tau0, old=st.old, new=st.new,
+                          blend_start=st.blend_start, trends=st.trends, last=st.last,
+                          n_blocks=st.n_blocks, mix=st.mix, pilot_trends=st.pilot_trends,
                           lockin_b=lock_b),
             drive_clean, sense_clean, blocks)
 

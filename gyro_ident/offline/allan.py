@@ -163,6 +163,97 @@ def _tau_grid(n: int, points: int = 60) -> FloatArray:
     return np.unique(np.round(np.logspace(0, math.log10(top), points)).astype(float))
 
 
+def _oadev(x: FloatArray, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """τ, σ_A and the number of terms of the overlapping ADEV of ``x`` on the cluster
+    grid of :func:`_tau_grid`, at the points whose σ_A is finite and positive only.
+
+    Raises
+    ------
+    AllanError
+        Fewer than 3 such points (a (nearly) constant sequence).
+    """
+    import allantools
+
+    m = _tau_grid(int(x.size))
+    taus, adev, _err, ns = allantools.oadev(x, rate=1.0 / dt, data_type="freq", taus=m * dt)
+    taus = np.asarray(taus, dtype=float)
+    adev = np.asarray(adev, dtype=float)
+    ns = np.asarray(ns, dtype=float)
+    keep = np.isfinite(adev) & (adev > 0)
+    taus, adev, ns = taus[keep], adev[keep], ns[keep]
+    if taus.size < 3:
+        raise AllanError("Allan deviation: the rate sequence is (nearly) constant")
+    return taus, adev, ns
+
+
+@dataclass(frozen=True)
+class _Curve:
+    """The Allan curve the coefficients are read from: τ, σ_A, their logarithms, the edf
+    of every point, the sample interval and the number of samples."""
+
+    taus: FloatArray
+    adev: FloatArray
+    lt: FloatArray
+    la: FloatArray
+    edfs: FloatArray
+    dt: float
+    n: int
+
+    def interval(self, value: float, alpha: int, i: int) -> tuple[float, float]:
+        """68.3 % interval of ``value`` carried by point ``i``, Greenhall's edf for the
+        noise type ``alpha`` there."""
+        import allantools
+
+        e = _edf(alpha, round(float(self.taus[i]) / self.dt), self.n)
+        lo, hi = allantools.confidence_interval(1.0, e, ci=CONFIDENCE)
+        return value * float(lo), value * float(hi)
+
+
+def _arw(c: _Curve, white: NDArray[np.bool_]) -> Coefficient:
+    """N: fit of the ``white`` region (τ ≤ τ at the minimum), else an upper bound from
+    the shortest τ."""
+    if white.any():
+        value = float(np.exp(np.average(c.la[white] + 0.5 * c.lt[white],
+                                        weights=c.edfs[white])))
+        best = int(np.flatnonzero(white)[0])  # shortest τ: most terms, most edf
+        lo, hi = c.interval(value, 0, best)
+        return Coefficient(value, lo, hi, float(c.taus[best]), "measured",
+                           "fit of the -1/2 slope region")
+    value = float(c.adev[0] * math.sqrt(c.taus[0]))
+    return Coefficient(value, 0.0, value, float(c.taus[0]), "upper",
+                       "no -1/2 slope region: sigma_A(tau_min)*sqrt(tau_min)")
+
+
+def _bias_instability(c: _Curve, i_min: int, first: int, last: int) -> Coefficient:
+    """B: the floor σ_A at ``i_min`` / 0.664, a measurement only when ``i_min`` lies inside
+    the reliable points ``first`` … ``last``, else an upper bound."""
+    b = float(c.adev[i_min]) / FLICKER_FACTOR
+    if i_min == last:
+        return Coefficient(b, 0.0, b, float(c.taus[i_min]), "upper",
+                           "no floor reached: sigma_A still falls at the longest tau")
+    if i_min == first:
+        return Coefficient(b, 0.0, b, float(c.taus[i_min]), "upper",
+                           "no floor reached: sigma_A rises from the shortest tau")
+    lo, hi = c.interval(b, -1, i_min)
+    return Coefficient(b, lo, hi, float(c.taus[i_min]), "measured",
+                       "minimum of sigma_A / 0.664")
+
+
+def _rate_random_walk(c: _Curve, walk: NDArray[np.bool_], last: int) -> Coefficient:
+    """K: fit of the ``walk`` region (above the minimum), else an upper bound from the
+    longest reliable τ (point ``last``)."""
+    if walk.any():
+        value = float(np.exp(np.average(c.la[walk] - 0.5 * c.lt[walk] + 0.5 * math.log(3.0),
+                                        weights=c.edfs[walk])))
+        best = int(np.flatnonzero(walk)[0])
+        lo, hi = c.interval(value, -2, best)
+        return Coefficient(value, lo, hi, float(c.taus[best]), "measured",
+                           "fit of the +1/2 slope region")
+    value = float(c.adev[last] * math.sqrt(3.0 / c.taus[last]))
+    return Coefficient(value, 0.0, value, float(c.taus[last]), "upper",
+                       "no +1/2 slope region: sigma_A(tau_max)*sqrt(3/tau_max)")
+
+
 def allan_fit(rate: FloatArray, dt: float) -> AllanFit:
     """Overlapping ADEV of ``rate`` (sampled every ``dt``) and N, B, K with intervals.
 
@@ -179,8 +270,6 @@ def allan_fit(rate: FloatArray, dt: float) -> AllanFit:
         Fewer than 16 samples, a non-finite sample, ``dt`` not positive, or a constant
         sequence.
     """
-    import allantools
-
     x = np.asarray(rate, dtype=float)
     n = int(x.size)
     if n < 16 or not (math.isfinite(dt) and dt > 0):
@@ -188,15 +277,7 @@ def allan_fit(rate: FloatArray, dt: float) -> AllanFit:
                          f"(got {n} samples at dt = {dt:g})")
     if not np.isfinite(x).all():
         raise AllanError("Allan deviation: the rate sequence contains NaN or Inf")
-    m = _tau_grid(n)
-    taus, adev, _err, ns = allantools.oadev(x, rate=1.0 / dt, data_type="freq", taus=m * dt)
-    taus = np.asarray(taus, dtype=float)
-    adev = np.asarray(adev, dtype=float)
-    ns = np.asarray(ns, dtype=float)
-    keep = np.isfinite(adev) & (adev > 0)
-    taus, adev, ns = taus[keep], adev[keep], ns[keep]
-    if taus.size < 3:
-        raise AllanError("Allan deviation: the rate sequence is (nearly) constant")
+    taus, adev, ns = _oadev(x, dt)
     lt, la = np.log(taus), np.log(adev)
     slopes = _slopes(lt, la)
     # Greenhall edf of every point, for the noise type its local slope indicates
@@ -212,51 +293,12 @@ def allan_fit(rate: FloatArray, dt: float) -> AllanFit:
     # the random-walk formula holds for τ ≫ Δt (at m = 1 the discrete σ_A is 22 % above it)
     walk = ((np.abs(slopes - 0.5) <= SLOPE_TOL) & (idx > i_min) & reliable
             & (taus >= MIN_WALK_M * dt * (1 - 1e-9)))
-    last = int(idx[reliable][-1])
-
-    def interval(value: float, alpha: int, i: int) -> tuple[float, float]:
-        e = _edf(alpha, round(float(taus[i]) / dt), n)
-        lo, hi = allantools.confidence_interval(1.0, e, ci=CONFIDENCE)
-        return value * float(lo), value * float(hi)
-
-    # N: white region (τ ≤ τ at the minimum), else an upper bound from the shortest τ
-    if white.any():
-        value = float(np.exp(np.average(la[white] + 0.5 * lt[white], weights=edfs[white])))
-        best = int(idx[white][0])  # shortest τ: most terms, most edf
-        lo, hi = interval(value, 0, best)
-        arw = Coefficient(value, lo, hi, float(taus[best]), "measured",
-                          "fit of the -1/2 slope region")
-    else:
-        value = float(adev[0] * math.sqrt(taus[0]))
-        arw = Coefficient(value, 0.0, value, float(taus[0]), "upper",
-                          "no -1/2 slope region: sigma_A(tau_min)*sqrt(tau_min)")
-    # B: the floor, a measurement only when the minimum lies inside the reliable τ range
-    b = float(adev[i_min]) / FLICKER_FACTOR
-    first = int(idx[reliable][0])
-    if i_min == last:
-        bias = Coefficient(b, 0.0, b, float(taus[i_min]), "upper",
-                           "no floor reached: sigma_A still falls at the longest tau")
-    elif i_min == first:
-        bias = Coefficient(b, 0.0, b, float(taus[i_min]), "upper",
-                           "no floor reached: sigma_A rises from the shortest tau")
-    else:
-        lo, hi = interval(b, -1, i_min)
-        bias = Coefficient(b, lo, hi, float(taus[i_min]), "measured",
-                           "minimum of sigma_A / 0.664")
-    # K: random-walk region above the minimum, else an upper bound from the longest τ
-    if walk.any():
-        value = float(np.exp(np.average(la[walk] - 0.5 * lt[walk] + 0.5 * math.log(3.0),
-                                        weights=edfs[walk])))
-        best = int(idx[walk][0])
-        lo, hi = interval(value, -2, best)
-        rrw = Coefficient(value, lo, hi, float(taus[best]), "measured",
-                          "fit of the +1/2 slope region")
-    else:
-        value = float(adev[last] * math.sqrt(3.0 / taus[last]))
-        rrw = Coefficient(value, 0.0, value, float(taus[last]), "upper",
-                          "no +1/2 slope region: sigma_A(tau_max)*sqrt(3/tau_max)")
-    return AllanFit(taus=taus, adev=adev, n_terms=ns, slopes=slopes, edf=edfs, arw=arw,
-                    bias_instability=bias, rate_random_walk=rrw, dt=float(dt), n_samples=n)
+    first, last = int(idx[reliable][0]), int(idx[reliable][-1])
+    c = _Curve(taus, adev, lt, la, edfs, dt, n)
+    return AllanFit(taus=taus, adev=adev, n_terms=ns, slopes=slopes, edf=edfs,
+                    arw=_arw(c, white), bias_instability=_bias_instability(c, i_min, first, last),
+                    rate_random_walk=_rate_random_walk(c, walk, last), dt=float(dt),
+                    n_samples=n)
 
 
 def _coef_json(c: Coefficient, unit: str, scale: float | None, ds_unit: str) -> dict[str, Any]:

@@ -195,17 +195,12 @@ def _markdown(sheet: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def datasheet_figures(sheet: dict[str, Any], fit: AllanFit | None) -> dict[str, Figure]:
-    """The figures by file name: ``adev.png``, ``scale_factor_residuals.png``, ``bode.png``.
-
-    Every drawn line has a legend entry. Without noise in the run the Allan figure shows
-    the residue of estimate − truth and no fitted lines (``fit`` None: a constant error,
-    nothing drawn but the note).
-    """
+def _adev_figure(sheet: dict[str, Any], fit: AllanFit | None) -> Figure:
+    """``adev.png``: the Allan deviation of estimate − truth with, in a run with noise, the
+    fitted N/√τ, 0.664 B and K√(τ/3) lines; ``fit`` None: the note only."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    figs: dict[str, Figure] = {}
     fig = Figure(figsize=(7, 5))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
@@ -235,7 +230,14 @@ def datasheet_figures(sheet: dict[str, Any], fit: AllanFit | None) -> dict[str, 
     ax.set_ylabel("σ_A [°/h]")
     ax.set_title("Allan deviation, static run")
     ax.grid(alpha=0.3, which="both")
-    figs["adev.png"] = fig
+    return fig
+
+
+def _residuals_figure(sheet: dict[str, Any]) -> Figure:
+    """``scale_factor_residuals.png``: the residual of the least-squares line at each
+    rate-table point, in ppm of full scale."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     fig = Figure(figsize=(7, 4.5))
     FigureCanvasAgg(fig)
@@ -252,7 +254,14 @@ def datasheet_figures(sheet: dict[str, Any], fit: AllanFit | None) -> dict[str, 
     ax.set_title("Scale factor residuals (rate transfer test)")
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    figs["scale_factor_residuals.png"] = fig
+    return fig
+
+
+def _bode_figure(sheet: dict[str, Any]) -> Figure:
+    """``bode.png``: gain and phase of the rate frequency response, with −3 dB, the
+    −3 dB bandwidth (or its bound) and the mechanical bandwidth."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     fig = Figure(figsize=(7, 6))
     FigureCanvasAgg(fig)
@@ -277,8 +286,19 @@ def datasheet_figures(sheet: dict[str, Any], fit: AllanFit | None) -> dict[str, 
     ax2.legend(loc="best", fontsize=8)
     ax2.grid(alpha=0.3, which="both")
     ax1.set_title(f"Rate frequency response ({fr['estimator_method']})")
-    figs["bode.png"] = fig
-    return figs
+    return fig
+
+
+def datasheet_figures(sheet: dict[str, Any], fit: AllanFit | None) -> dict[str, Figure]:
+    """The figures by file name: ``adev.png``, ``scale_factor_residuals.png``, ``bode.png``.
+
+    Every drawn line has a legend entry. Without noise in the run the Allan figure shows
+    the residue of estimate − truth and no fitted lines (``fit`` None: a constant error,
+    nothing drawn but the note).
+    """
+    return {"adev.png": _adev_figure(sheet, fit),
+            "scale_factor_residuals.png": _residuals_figure(sheet),
+            "bode.png": _bode_figure(sheet)}
 
 
 def _save(fig: Any, path: Path) -> Path:
