@@ -209,3 +209,53 @@ def test_key_literal_check_detects_keys_not_prose() -> None:
            'A = "gyro/*/rate"\nB = f"gyro/{g}/signals"\nC = "no gyro/<id>/rate here"\n'
            'D = "see gyro/<id>/status"\nE = f"{x}: gyro/<id>/params"\n')
     assert key_literals(src) == [(2, "gyro/*/rate"), (3, "gyro/")]
+
+
+#: Longest function (``def`` to its last line) outside numba kernels and their factories.
+MAX_FUNCTION_LINES = 80
+#: Most methods of a class of the Zenoh shells (gyro_ident.nodes).
+MAX_NODE_METHODS = 15
+#: Where the function-length rule applies: the packages, the benches, the tests.
+SOURCE_DIRS = ("gyro_ident", "sim_node", "bench", "tests")
+
+
+def _is_kernel(fn: ast.FunctionDef | ast.AsyncFunctionDef) -> bool:
+    """A numba kernel (decorated ``njit``/``jit``/``vectorize``), or a factory whose body
+    defines one (``functools.cache`` around an ``@njit`` inner function)."""
+    def jitted(f: ast.AST) -> bool:
+        return isinstance(f, ast.FunctionDef) and any(
+            re.search(r"\b(njit|jit|vectorize|guvectorize)\b", ast.unparse(d))
+            for d in f.decorator_list)
+    return jitted(fn) or any(jitted(inner) for inner in fn.body)
+
+
+def long_functions(source: str) -> list[tuple[str, int]]:
+    """(name, lines) of the functions of ``source`` over :data:`MAX_FUNCTION_LINES`."""
+    return [(n.name, n.end_lineno - n.lineno + 1) for n in ast.walk(ast.parse(source))
+            if isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef) and n.end_lineno
+            and n.end_lineno - n.lineno + 1 > MAX_FUNCTION_LINES and not _is_kernel(n)]
+
+
+def test_no_function_is_over_80_lines_outside_numba_kernels() -> None:
+    offenders = [f"{path.relative_to(ROOT)}: {name} ({lines} lines)"
+                 for d in SOURCE_DIRS for path in sorted((ROOT / d).rglob("*.py"))
+                 for name, lines in long_functions(path.read_text(encoding="utf-8"))]
+    assert offenders == []
+
+
+def test_function_length_check_detects_long_functions_not_kernels() -> None:
+    body = "".join(f"    x{i} = {i}\n" for i in range(MAX_FUNCTION_LINES))
+    src = (f"def long():\n{body}\n@numba.njit(cache=True)\ndef kernel():\n{body}\n"
+           f"def factory():\n    @njit\n    def inner():\n{body.replace('    ', '        ')}"
+           "    return inner\n")
+    assert long_functions(src) == [("long", MAX_FUNCTION_LINES + 1)]
+
+
+def test_no_node_class_has_over_15_methods() -> None:
+    offenders = [f"{path.relative_to(ROOT)}: {n.name} ({count} methods)"
+                 for path in sorted((ROOT / "gyro_ident" / "nodes").glob("*.py"))
+                 for n in ast.walk(ast.parse(path.read_text(encoding="utf-8")))
+                 if isinstance(n, ast.ClassDef)
+                 and (count := sum(isinstance(b, ast.FunctionDef | ast.AsyncFunctionDef)
+                                   for b in n.body)) > MAX_NODE_METHODS]
+    assert offenders == []
