@@ -43,8 +43,8 @@ from gyro_ident.estimator.signals import steady_amplitudes
 from gyro_ident.model.slow_flow import reconstruct
 from gyro_ident.model.steady_state import steady_states
 from gyro_ident.params import GyroParams, preset
-from sim_node.engine_full import FullState
-from sim_node.simulation import GyroSimulation, SimConfig, SimState
+from gyro_ident.sim.engine_full import FullState
+from gyro_ident.sim.simulation import GyroSimulation, SimConfig, SimState
 
 SPP = 20.0  # samples per drive period
 

@@ -61,7 +61,7 @@ DTAU = 2.0 * math.pi / SPP
 def pregenerate(n: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """n samples of settled SET5 from (10)-(11) (periodic: n multiple of SPP)."""
     from gyro_ident.params import preset
-    from sim_node.simulation import SimConfig, simulate
+    from gyro_ident.sim.simulation import SimConfig, simulate
 
     cfg = SimConfig(params=preset("SET5"), engine="full", samples_per_period=float(SPP),
                     seed=seed, dtype="float32")

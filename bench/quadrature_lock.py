@@ -74,7 +74,7 @@ import numpy as np
 from gyro_ident.estimator.pilot import PilotTone
 from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
 from gyro_ident.params import GyroParams
-from sim_node.simulation import GyroSimulation, make_config
+from gyro_ident.sim.simulation import GyroSimulation, make_config
 
 SPP = 16
 DT = 2.0 * math.pi / SPP

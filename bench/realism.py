@@ -84,8 +84,8 @@ from gyro_ident.estimator.pilot import (
 from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
 from gyro_ident.estimator.quadrature import identify_block, separate, uniform_std
 from gyro_ident.params import GyroParams
-from sim_node.device_errors import kq_from_quadrature_rate
-from sim_node.simulation import GyroSimulation, SimConfig, make_config
+from gyro_ident.sim.device_errors import kq_from_quadrature_rate
+from gyro_ident.sim.simulation import GyroSimulation, SimConfig, make_config
 
 OMEGA1 = 1e5  # rad/s
 DEG = math.pi / 180.0

@@ -18,19 +18,19 @@ Measures
     ``full`` engine at SET1's physical scale (ω1 = 20000/1.32 rad/s), 20 samples per drive
     period (fs ≈ 48 kHz), one gyroscope, one thread, chunks of 0.1 s: simulated seconds per
     wall second (best of 5). ``realtime_factor_simulation`` is the same through
-    :class:`sim_node.simulation.GyroSimulation` (profile, casting), and
+    :class:`gyro_ident.sim.simulation.GyroSimulation` (profile, casting), and
     ``realtime_factor_with_noise`` with every noise term on.
 ``msm_realtime_factor``
     The same for the ``msm`` engine.
 ``realtime_factor_default``, ``msm_realtime_factor_default``
-    Each engine through :class:`sim_node.simulation.GyroSimulation` in the default
+    Each engine through :class:`gyro_ident.sim.simulation.GyroSimulation` in the default
     configuration (the paper's device: none of the device-error terms on).
 ``realtime_factor_all_terms``, ``msm_realtime_factor_all_terms``
     The same with every device-error term on (``all_terms`` in the JSON lists them):
     quadrature 100 °/s, Brownian force noise, a sense pilot tone, the PLL + AGC drive and
     a temperature ramp of σ2, c1, c2 and the drive resonance.
 ``gyros_x_samples_per_s``
-    :class:`sim_node.simulation.MultiGyroSimulation` with 1, 2, 4, 8 gyroscopes (threads =
+    :class:`gyro_ident.sim.simulation.MultiGyroSimulation` with 1, 2, 4, 8 gyroscopes (threads =
     min(gyros, CPUs)): gyros × samples per wall second.
 
 ``--quick`` (< 60 s): uses references cached under bench/.cache/ (written by a full run)
@@ -60,16 +60,16 @@ import scipy
 
 from gyro_ident.model.reference import integrate_full
 from gyro_ident.params import GyroParams, preset
-from sim_node.device_errors import (
+from gyro_ident.sim.device_errors import (
     BrownianConfig,
     PilotConfig,
     TemperatureConfig,
     kq_from_quadrature_rate,
 )
-from sim_node.drive import DriveConfig
-from sim_node.engines import FullEngine, MsmEngine
-from sim_node.noise import NoiseConfig
-from sim_node.simulation import GyroSimulation, MultiGyroSimulation, SimConfig
+from gyro_ident.sim.drive import DriveConfig
+from gyro_ident.sim.engines import FullEngine, MsmEngine
+from gyro_ident.sim.noise import NoiseConfig
+from gyro_ident.sim.simulation import GyroSimulation, MultiGyroSimulation, SimConfig
 
 SPP = 20
 FULL_SPAN = 20000.0

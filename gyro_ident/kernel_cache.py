@@ -8,7 +8,7 @@ about a second. A command that is about to compile says so first
 
 The check reads the cache index file of each dispatcher it is given: the kernels that the
 command's warm-up always compiles (:func:`gyro_ident.estimator.warmup.warm_up_kernels`,
-:func:`sim_node.simulation.warm_up_kernels`). An index holds every compiled signature of
+:func:`gyro_ident.sim.simulation.warm_up_kernels`). An index holds every compiled signature of
 its function, so a kernel met first with new argument types can still compile later.
 """
 

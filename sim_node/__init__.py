@@ -1,1 +1,1 @@
-"""gyro-sim: the simulator node and its (pure) simulation engines."""
+"""gyro-sim: the simulator node (Zenoh shell) around the engines of :mod:`gyro_ident.sim`."""

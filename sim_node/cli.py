@@ -39,9 +39,9 @@ from gyro_ident.protocol.messages import ParamsMessage
 from gyro_ident.protocol.wire import MAX_CHUNK_SAMPLES
 
 if TYPE_CHECKING:
-    from sim_node.simulation import SimConfig
+    from gyro_ident.sim.simulation import SimConfig
 
-__all__ = ["build_parser", "main"]
+__all__ = ["build_parser", "build_plan", "main", "warm_up_plans"]
 
 log = logging.getLogger("sim_node")
 
@@ -117,6 +117,13 @@ def build_parser() -> argparse.ArgumentParser:
     noise.add_argument("--sigma2-drift", type=float, default=None, metavar="RATE",
                        help="drift of σ2 per second (or per τ): a temperature ramp")
     add_device_error_args(parser)
+    _add_node_args(parser)
+    add_zenoh_args(parser)
+    return parser
+
+
+def _add_node_args(parser: argparse.ArgumentParser) -> None:
+    """The ``node`` option group of ``gyro-sim``."""
     node = parser.add_argument_group("node")
     node.add_argument("--node-name", default=None, metavar="NAME",
                       help="node name in gyro/sim/<NAME>/status (default sim-<pid>)")
@@ -134,9 +141,11 @@ def build_parser() -> argparse.ArgumentParser:
     node.add_argument("--keys", type=Path, default=None, metavar="DIR",
                       help="sign every gyro's chunks with its key DIR/<id>.key (wire v3; "
                            "gyro-ident keygen writes them); every gyro needs one")
+    node.add_argument("--warm-up", action="store_true",
+                      help="compile the numerical kernels this configuration uses into "
+                           "numba's cache, print one JSON line {\"compiled\": N, "
+                           "\"seconds\": S} and exit 0 (no session, nothing published)")
     node.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
-    add_zenoh_args(parser)
-    return parser
 
 
 def add_device_error_args(parser: argparse.ArgumentParser) -> None:
@@ -199,7 +208,7 @@ def device_error_settings(args: argparse.Namespace, params: GyroParams
                           ) -> tuple[GyroParams, dict[str, Any]]:
     """Parameters with the quadrature applied, and the SimConfig keyword arguments of the
     device-error options (validated later by the SimConfig model)."""
-    from sim_node.device_errors import kq_from_quadrature_rate
+    from gyro_ident.sim.device_errors import kq_from_quadrature_rate
 
     def finite(name: str, value: float | None) -> float | None:
         if value is not None and not math.isfinite(value):
@@ -454,8 +463,8 @@ def build_plan(args: argparse.Namespace) -> Plan:
     """
     opts = _checked_options(args)
     # the numerical modules (numba) load only once the cheap checks have passed
+    from gyro_ident.sim.simulation import GyroSimulation, make_config
     from sim_node.node import NodeSettings
-    from sim_node.simulation import GyroSimulation, make_config
 
     params, omega1 = opts.params, opts.omega1
     config_kwargs: dict[str, Any] = dict(
@@ -496,6 +505,23 @@ def _keys(directory: Path | None, gyro_ids: list[str]) -> dict[str, bytes]:
     return {gid: ring.require(gid) for gid in gyro_ids}
 
 
+def warm_up_plans(plans: Sequence[Plan]) -> dict[str, float]:
+    """Step the node's own warm-up for every simulation of ``plans`` (compiling what is
+    not cached); returns ``{"compiled": N, "seconds": S}``."""
+    import time
+
+    from gyro_ident.kernel_cache import uncached_kernels
+    from gyro_ident.sim.simulation import configs_of, warm_up, warm_up_kernels
+
+    t0 = time.perf_counter()
+    configs = [c for plan in plans for c in configs_of(plan.simulations.values())]
+    kernels = warm_up_kernels(c.engine for c in configs)
+    missing = len(uncached_kernels(kernels))
+    announce_compiling("gyro-sim", kernels)
+    warm_up(configs)
+    return {"compiled": missing, "seconds": time.perf_counter() - t0}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``gyro-sim``; returns the exit status."""
     args = build_parser().parse_args(argv)
@@ -505,6 +531,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except GyroIdentError as err:
         print(f"gyro-sim: error: {err}", file=sys.stderr)
         return 2
+    if args.warm_up:  # ``--warm-up``: what it compiled, one JSON line on stdout
+        import json
+
+        print(json.dumps(warm_up_plans([plan])), flush=True)
+        return 0
     from sim_node.node import SimNode
 
     with stop_on_signals(log, "stopping after the current chunk") as stop:
@@ -513,7 +544,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         except GyroIdentError as err:
             print(f"gyro-sim: error: {err}", file=sys.stderr)
             return 1
-        from sim_node.simulation import configs_of, warm_up_kernels
+        from gyro_ident.sim.simulation import configs_of, warm_up_kernels
 
         announce_compiling("gyro-sim", warm_up_kernels(
             c.engine for c in configs_of(plan.simulations.values())))

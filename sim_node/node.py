@@ -24,7 +24,7 @@ key                         what
 Every chunk carries the node's random ``stream_epoch`` (wire v2), also announced in the
 params reply, so that a restarted simulator is a new stream to the estimators. The loop
 is deliberately thin: everything numerical lives in
-:class:`sim_node.simulation.GyroSimulation`; everything here is transport and pacing.
+:class:`gyro_ident.sim.simulation.GyroSimulation`; everything here is transport and pacing.
 A stop request (SIGINT/SIGTERM sets ``stop``) is honoured between chunks, so the chunk in
 progress is always published completely before the token is undeclared and the session
 closed. A run that finishes keeps its session (and tokens) open ``linger_s`` more, so
@@ -58,8 +58,8 @@ from gyro_ident.protocol.keys import (
 )
 from gyro_ident.protocol.messages import ParamsMessage, SimStatus, TruthMessage, to_json_bytes
 from gyro_ident.protocol.wire import encode_signals
-from sim_node.device_errors import quadrature_rate
-from sim_node.simulation import configs_of, warm_up
+from gyro_ident.sim.device_errors import quadrature_rate
+from gyro_ident.sim.simulation import configs_of, warm_up
 
 __all__ = ["NodeSettings", "SimNode"]
 

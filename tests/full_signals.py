@@ -1,6 +1,6 @@
 """Signals of the full equations (10)-(11) for the dynamic-estimator tests and bench.
 
-The compiled ``full`` engine of the simulator (fixed-step RK8, sim_node/engine_full.py)
+The compiled ``full`` engine of the simulator (fixed-step RK8, gyro_ident/sim/engine_full.py)
 integrates (10)-(11) with ωz(τ) and σ2(τ) given per sample (zero-order hold); white
 Gaussian pick-off noise of std ``noise`` per sample is added to φ and ϑ from a seeded
 generator. The devices used are outside the paper's Case 3 (j1, j2, j4 ≠ 0, j3 ≠ 1).
@@ -17,7 +17,7 @@ from gyro_ident.arrays import Real
 from gyro_ident.estimator.signals import steady_amplitudes
 from gyro_ident.model.slow_flow import reconstruct
 from gyro_ident.params import GyroParams, preset
-from sim_node.engine_full import FullEngine
+from gyro_ident.sim.engine_full import FullEngine
 
 #: SET5 with inertia ratios outside Case 3 (gimbal inertia, anisotropic plate).
 NON_CASE3 = {"j1": 0.05, "j2": 0.1, "j3": 0.9, "j4": 0.3}

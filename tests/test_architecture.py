@@ -25,7 +25,7 @@ SHELLS = ("gyro_ident.nodes", "gyro_ident.cli", "sim_node.node", "sim_node.cli")
 ZENOH_IMPORTERS = ("gyro_ident.nodes", "sim_node.node")
 #: Packages that must exist and be pure, whatever their module names.
 PURE_PACKAGES = ("gyro_ident.model", "gyro_ident.estimator", "gyro_ident.protocol",
-                 "gyro_ident.offline", "gyro_ident.paper")
+                 "gyro_ident.offline", "gyro_ident.paper", "gyro_ident.sim")
 
 
 def module_name(path: Path) -> str:
@@ -72,7 +72,7 @@ def test_shell_rule_is_by_package_path() -> None:
     assert is_shell("sim_node.node") and is_shell("gyro_ident.cli.sub")
     assert is_shell("gyro_ident.nodes.session") and is_shell("gyro_ident.nodes")
     # names that merely contain a shell word are pure
-    assert not is_shell("gyro_ident.offline.allan") and not is_shell("sim_node.noise")
+    assert not is_shell("gyro_ident.offline.allan") and not is_shell("gyro_ident.sim.noise")
     assert not is_shell("gyro_ident.nodesx") and not is_shell("gyro_ident.estimator.demod")
 
 
@@ -103,6 +103,15 @@ def test_static_no_zenoh_import_in_pure_modules() -> None:
         if zen:
             offenders[name] = sorted(zen)
     assert offenders == {}, f"pure modules importing zenoh: {offenders}"
+
+
+def test_gyro_ident_never_imports_the_simulator_node() -> None:
+    """One direction between the packages: sim_node (the gyro-sim shell) imports
+    gyro_ident, gyro_ident (its offline tools included) never imports sim_node."""
+    mods = all_modules()
+    offenders = {name: sorted(bad) for name in mods if in_package(name, "gyro_ident")
+                 and (bad := {m for m in imports_of(mods[name]) if in_package(m, "sim_node")})}
+    assert offenders == {}, f"gyro_ident modules importing sim_node: {offenders}"
 
 
 def test_only_the_nodes_import_zenoh_itself() -> None:

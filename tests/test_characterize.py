@@ -49,7 +49,7 @@ from gyro_ident.offline.characterize import (
 )
 from gyro_ident.offline.datasheet import datasheet_figures, datasheet_table, write_datasheet
 from gyro_ident.params import preset
-from sim_node.noise import NoiseConfig, RateNoise
+from gyro_ident.sim.noise import NoiseConfig, RateNoise
 
 OMEGA1 = 2 * math.pi * 1000.0
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "characterize.md"

@@ -14,7 +14,7 @@ from gyro_ident.model import special_cases, steady_solve
 from gyro_ident.model.coefficients import coefficients_kernel, slow_flow_coefficients
 from gyro_ident.model.slow_flow import slow_flow_complex
 from gyro_ident.params import GyroParams, preset
-from sim_node.engine_msm import _coefficients, slow_params_vector, slow_rhs_rotating
+from gyro_ident.sim.engine_msm import _coefficients, slow_params_vector, slow_rhs_rotating
 
 DEVICE = GyroParams(sigma1=1e-4, sigma2=-3e-3, f0=1e-6, alpha1=0.7, alpha2=1.3, c1=2e-5,
                     c2=3e-5, omega_z=4e-4, j1=0.08, j2=0.03, j3=0.91, j4=0.05)

@@ -18,8 +18,8 @@ from scipy.signal import welch
 from gyro_ident.model.equations import accelerations
 from gyro_ident.model.slow_flow import msm_initial_state
 from gyro_ident.params import GyroParams, preset
-from sim_node.device_errors import kq_from_quadrature_rate, quadrature_rate
-from sim_node.simulation import Chunk, GyroSimulation, make_config, simulate
+from gyro_ident.sim.device_errors import kq_from_quadrature_rate, quadrature_rate
+from gyro_ident.sim.simulation import Chunk, GyroSimulation, make_config, simulate
 
 SPP = 20
 

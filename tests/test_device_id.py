@@ -16,8 +16,8 @@ import pytest
 from gyro_ident.estimator.pipeline import step
 from gyro_ident.estimator.state import Chunk, Estimate, EstimatorConfig, initial_state
 from gyro_ident.params import GyroParams, PilotTone, preset
-from sim_node.device_errors import kq_from_quadrature_rate
-from sim_node.simulation import GyroSimulation, make_config
+from gyro_ident.sim.device_errors import kq_from_quadrature_rate
+from gyro_ident.sim.simulation import GyroSimulation, make_config
 from tests.fleet_harness import settled
 
 OMEGA1 = 1e5

@@ -43,8 +43,8 @@ from gyro_ident.protocol.messages import (
     RateMessage,
 )
 from gyro_ident.protocol.wire import encode_signals
-from sim_node.noise import NoiseConfig
-from sim_node.simulation import SimConfig, simulate
+from gyro_ident.sim.noise import NoiseConfig
+from gyro_ident.sim.simulation import SimConfig, simulate
 from tests.fleet_harness import settled
 from tests.router_process import free_port, holds, session_for, wait_for
 
@@ -294,7 +294,7 @@ def world(tmp_path_factory: pytest.TempPathFactory,
 
 
 def truth_at(sim: Sim, t: np.ndarray) -> np.ndarray:
-    from sim_node.profiles import OmegaProfile
+    from gyro_ident.sim.profiles import OmegaProfile
 
     if sim.profile is None:
         return np.full_like(t, W0)

@@ -16,8 +16,8 @@ from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state,
 from gyro_ident.estimator.quadrature import held_parameter_sensitivity, uniform_std
 from gyro_ident.estimator.state import Estimate
 from gyro_ident.params import GyroParams
-from sim_node.device_errors import TemperatureConfig, kq_from_quadrature_rate
-from sim_node.simulation import GyroSimulation, make_config
+from gyro_ident.sim.device_errors import TemperatureConfig, kq_from_quadrature_rate
+from gyro_ident.sim.simulation import GyroSimulation, make_config
 
 OMEGA1 = 1e5
 DEG = math.pi / 180.0

@@ -24,8 +24,8 @@ _SCRIPT = textwrap.dedent('''
     from gyro_ident.estimator.warmup import warm_up, warm_up_kernels
     from gyro_ident.kernel_cache import compile_notice, uncached_kernels
     from gyro_ident.params import preset
-    from sim_node.simulation import make_config, warm_up as sim_warm_up
-    from sim_node.simulation import warm_up_kernels as sim_kernels
+    from gyro_ident.sim.simulation import make_config, warm_up as sim_warm_up
+    from gyro_ident.sim.simulation import warm_up_kernels as sim_kernels
 
     out = {"est_before": uncached_kernels(warm_up_kernels()),
            "est_notice": compile_notice(warm_up_kernels()),

@@ -29,7 +29,7 @@ from gyro_ident.estimator.quadrature import (
     separate,
 )
 from gyro_ident.params import GyroParams, preset
-from sim_node.simulation import GyroSimulation, make_config
+from gyro_ident.sim.simulation import GyroSimulation, make_config
 
 DEVICE = GyroParams(sigma1=0.0, sigma2=3e-4, f0=1e-5, alpha1=0.5, alpha2=0.5, c1=2e-3,
                     c2=2e-3, omega_z=2e-6, j3=1.0, kq=2e-4)

@@ -196,8 +196,8 @@ def test_state_machine_never_raises(chunks):
 def _full_equation_estimates(prm, coriolis, settle=6e4, measure=2e3):
     from gyro_ident.estimator.signals import steady_amplitudes
     from gyro_ident.model.slow_flow import reconstruct
-    from sim_node.engine_full import FullState
-    from sim_node.simulation import GyroSimulation, SimConfig, SimState
+    from gyro_ident.sim.engine_full import FullState
+    from gyro_ident.sim.simulation import GyroSimulation, SimConfig, SimState
 
     sim = GyroSimulation(SimConfig(params=prm, engine="full", samples_per_period=20,
                                    dtype="float64"), "t")

@@ -18,7 +18,7 @@ from gyro_ident.estimator.pilot import SenseEstimate
 from gyro_ident.estimator.pipeline import step
 from gyro_ident.estimator.state import Chunk, Estimate, EstimatorConfig, initial_state
 from gyro_ident.params import GyroParams, PilotTone
-from sim_node.simulation import GyroSimulation, make_config
+from gyro_ident.sim.simulation import GyroSimulation, make_config
 
 SPP = 16
 DT = 2.0 * math.pi / SPP

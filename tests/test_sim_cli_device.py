@@ -7,8 +7,8 @@ import math
 import pytest
 
 from gyro_ident.params import preset
+from gyro_ident.sim.device_errors import quadrature_rate
 from sim_node import cli
-from sim_node.device_errors import quadrature_rate
 from sim_node.node import truth_message
 
 

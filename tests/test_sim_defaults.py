@@ -38,7 +38,7 @@ def test_defaults_reproduce_the_reference_signals_bit_for_bit() -> None:
 def test_explicit_defaults_equal_omitted_options() -> None:
     """The new settings spelled out at their defaults change nothing, in both engines."""
     from gyro_ident.params import preset
-    from sim_node.simulation import GyroSimulation, make_config
+    from gyro_ident.sim.simulation import GyroSimulation, make_config
 
     for engine in ("full", "msm"):
         base = dict(engine=engine, dtype="float64")

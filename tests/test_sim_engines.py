@@ -12,9 +12,9 @@ from gyro_ident.errors import UsageError
 from gyro_ident.model.reference import integrate_full
 from gyro_ident.model.slow_flow import integrate_slow_flow, reconstruct, slow_flow_complex
 from gyro_ident.params import GyroParams, preset
-from sim_node.engine_msm import slow_params_vector, slow_rhs_rotating
-from sim_node.engines import FullEngine, MsmEngine, make_engine
-from sim_node.simulation import (
+from gyro_ident.sim.engine_msm import slow_params_vector, slow_rhs_rotating
+from gyro_ident.sim.engines import FullEngine, MsmEngine, make_engine
+from gyro_ident.sim.simulation import (
     GyroSimulation,
     MultiGyroSimulation,
     SimConfig,

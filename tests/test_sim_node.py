@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -19,10 +20,10 @@ import zenoh
 from gyro_ident.params import preset
 from gyro_ident.protocol.messages import ParamsMessage, SimStatus, TruthMessage
 from gyro_ident.protocol.wire import SignalChunk, decode_signals
+from gyro_ident.sim.noise import NoiseConfig
+from gyro_ident.sim.simulation import GyroSimulation, SimConfig
 from sim_node import cli as sim_cli
 from sim_node.cli import parse_duration, parse_fs
-from sim_node.noise import NoiseConfig
-from sim_node.simulation import GyroSimulation, SimConfig
 from tests.router_process import holds, session_for, wait_for
 
 GYRO_SIM = str(Path(sys.executable).parent / "gyro-sim")
@@ -280,6 +281,29 @@ def test_bad_options_console_script_exit_2(listener: Listener) -> None:
     for p in procs:
         out, err = p.communicate(timeout=60)
         assert p.returncode == 2 and "gyro-sim: error: " in err and out == ""
+    assert holds(lambda: listener.count() == 0 and listener.alive == [], 0.3)
+
+
+def test_warm_up_compiles_and_exits_without_publishing(listener: Listener) -> None:
+    """``gyro-sim --warm-up`` and ``python -m sim_node.warmup`` (several configurations
+    in one process): one JSON line, exit 0, nothing on the network; bad input exits 2."""
+    one = subprocess.run([GYRO_SIM, "--connect", listener.endpoint, "--params", "SET5",
+                          "--duration", "100tau", "--warm-up"],
+                         capture_output=True, text=True, timeout=600)
+    assert one.returncode == 0, one.stderr
+    got = json.loads(one.stdout.strip().splitlines()[-1])
+    assert isinstance(got["compiled"], int) and got["seconds"] >= 0.0
+    many = subprocess.run([sys.executable, "-m", "sim_node.warmup"], text=True,
+                          input=json.dumps([["--params", "SET5"], ["--params", "SET1",
+                                                                   "--engine", "msm"]]),
+                          capture_output=True, timeout=600)
+    assert many.returncode == 0, many.stderr
+    assert isinstance(json.loads(many.stdout.strip().splitlines()[-1])["compiled"], int)
+    for bad in ("[1, 2]", json.dumps([["--engine", "rk4"]])):
+        res = subprocess.run([sys.executable, "-m", "sim_node.warmup"], input=bad,
+                             capture_output=True, text=True, timeout=600)
+        assert res.returncode == 2 and res.stdout == ""
+        assert "error: " in res.stderr.strip().splitlines()[-1]
     assert holds(lambda: listener.count() == 0 and listener.alive == [], 0.3)
 
 

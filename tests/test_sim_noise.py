@@ -14,8 +14,8 @@ from pydantic import ValidationError
 from scipy.signal import welch
 
 from gyro_ident.params import preset
-from sim_node.noise import NoiseConfig, RateNoise, quantise
-from sim_node.simulation import GyroSimulation, SimConfig, simulate
+from gyro_ident.sim.noise import NoiseConfig, RateNoise, quantise
+from gyro_ident.sim.simulation import GyroSimulation, SimConfig, simulate
 
 FS = 48000.0
 

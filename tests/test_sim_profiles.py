@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gyro_ident.errors import UsageError
-from sim_node.profiles import OmegaProfile
+from gyro_ident.sim.profiles import OmegaProfile
 
 
 def test_const() -> None:

@@ -25,8 +25,8 @@ from gyro_ident.estimator.pilot import (
 from gyro_ident.estimator.quadrature import identify_block
 from gyro_ident.estimator.thermal_block import thermal_block_variances
 from gyro_ident.params import GyroParams
-from sim_node.device_errors import kq_from_quadrature_rate
-from sim_node.simulation import GyroSimulation, make_config
+from gyro_ident.sim.device_errors import kq_from_quadrature_rate
+from gyro_ident.sim.simulation import GyroSimulation, make_config
 
 
 def test_block_mean_variance_is_the_ornstein_uhlenbeck_closed_form() -> None:

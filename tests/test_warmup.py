@@ -37,7 +37,7 @@ def compiled():
     out = set()
     for d in gc.get_objects():
         if isinstance(d, Dispatcher):
-            # the id tells apart the closures built per variant (sim_node.engine_full)
+            # the id tells apart the closures built per variant (gyro_ident.sim.engine_full)
             name = f"{d.py_func.__module__}.{d.py_func.__qualname__}@{id(d):x}"
             out.update(name + str(list(map(str, sig))) for sig in d.overloads)
     return out
@@ -94,7 +94,7 @@ print(json.dumps(sorted(compiled() - before)))
 
 _SIMULATOR = _SNAPSHOT + '''
 from sim_node.cli import build_parser as sim_parser, build_plan
-from sim_node.simulation import warm_up
+from gyro_ident.sim.simulation import warm_up
 
 argvs = json.loads(sys.argv[1])
 plans = [build_plan(sim_parser().parse_args(a)) for a in argvs]

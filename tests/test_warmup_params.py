@@ -26,7 +26,7 @@ from gyro_ident.nodes.estimator import EstimatorNode, NodeSettings
 from gyro_ident.params import preset
 from gyro_ident.protocol.messages import EstimatorStatus, ParamsMessage, RateMessage
 from gyro_ident.protocol.wire import encode_signals
-from sim_node.simulation import SimConfig, simulate
+from gyro_ident.sim.simulation import SimConfig, simulate
 from tests.fleet_harness import settled
 from tests.router_process import wait_for
 

@@ -165,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
     from gyro_ident.nodes.runtime import announce_compiling
     from gyro_ident.offline.characterize import characterize
     from gyro_ident.offline.datasheet import datasheet_table, write_datasheet
-    from sim_node.simulation import warm_up_kernels as sim_kernels
+    from gyro_ident.sim.simulation import warm_up_kernels as sim_kernels
 
     announce_compiling("gyro-ident characterize", [*warm_up_kernels(), *sim_kernels(["full"])])
 

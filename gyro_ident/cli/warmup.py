@@ -4,11 +4,12 @@
 (about half a minute on two cores, numba's on-disk cache afterwards). This command does
 that work once, ahead of time: run it after installing, in an image build, or before
 starting several nodes at once on a fresh machine (each would otherwise compile the same
-kernels side by side). It steps the warm-ups the nodes themselves run
-(:func:`gyro_ident.estimator.warmup.warm_up`, :func:`sim_node.simulation.warm_up`) for
-the demo's devices: SET5 with the default readout and, for ``gyro-sim``, the demo's
-scenario and its two device-error gyros (quadrature, pilot tone, PLL/AGC drive,
-Brownian θ1). It prints one line saying whether anything compiled and how long it took.
+kernels side by side). It steps the warm-ups the nodes themselves run for the demo's
+devices: :func:`gyro_ident.estimator.warmup.warm_up` of SET5 with the default readout,
+in this process, and ``gyro-sim --warm-up`` of the demo's scenario and its two
+device-error gyros (quadrature, pilot tone, PLL/AGC drive, Brownian θ1), in one child
+process (:mod:`sim_node.warmup`: gyro_ident does not import the simulator node). It
+prints one line saying whether anything compiled and how long it took.
 """
 
 from __future__ import annotations
@@ -44,6 +45,28 @@ def _sim_argvs(tmp: Path) -> list[list[str]]:
             dev.sim_args(sc, "g3", prm_file, False, 3)]
 
 
+def _sim_warm_up(argvs: list[list[str]]) -> int:
+    """``gyro-sim --warm-up`` of every argument list, in one child process
+    (``python -m sim_node.warmup``); the number of kernels it compiled.
+
+    Raises
+    ------
+    GyroIdentError
+        If the child fails.
+    """
+    import json
+    import subprocess
+
+    from gyro_ident.errors import GyroIdentError
+
+    res = subprocess.run([sys.executable, "-m", "sim_node.warmup"], input=json.dumps(argvs),
+                         stdout=subprocess.PIPE, text=True, timeout=1800)
+    lines = res.stdout.strip().splitlines()
+    if res.returncode != 0 or not lines:
+        raise GyroIdentError(f"gyro-sim warm-up failed (exit {res.returncode})")
+    return int(json.loads(lines[-1])["compiled"])
+
+
 def run(args: argparse.Namespace) -> int:
     """Warm the estimator's and the simulator's kernels; one line on stderr."""
     from gyro_ident.estimator.pipeline import EstimatorConfig
@@ -51,21 +74,14 @@ def run(args: argparse.Namespace) -> int:
     from gyro_ident.kernel_cache import uncached_kernels
     from gyro_ident.nodes.runtime import announce_compiling
     from gyro_ident.params import preset
-    from sim_node.cli import build_parser as sim_parser
-    from sim_node.cli import build_plan
-    from sim_node.simulation import configs_of
-    from sim_node.simulation import warm_up as sim_warm_up
-    from sim_node.simulation import warm_up_kernels as sim_kernels
 
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="gyro-warm-up-") as tmp:
-        plans = [build_plan(sim_parser().parse_args(argv)) for argv in _sim_argvs(Path(tmp))]
-    configs = [c for plan in plans for c in configs_of(plan.simulations.values())]
-    kernels = [*warm_up_kernels(), *sim_kernels(c.engine for c in configs)]
+    kernels = warm_up_kernels()
     missing = len(uncached_kernels(kernels))
     announce_compiling("gyro-ident warmup", kernels)
     warm_up(EstimatorConfig.model_validate({"params": preset("SET5")}))
-    sim_warm_up(configs)
+    with tempfile.TemporaryDirectory(prefix="gyro-warm-up-") as tmp:
+        missing += _sim_warm_up(_sim_argvs(Path(tmp)))
     took = time.perf_counter() - t0
     what = f"compiled {missing} kernels" if missing else "every kernel was cached"
     print(f"gyro-ident warmup: {what}; ready in {took:.1f} s", file=sys.stderr, flush=True)

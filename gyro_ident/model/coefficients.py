@@ -16,7 +16,7 @@ In complex form (see :mod:`gyro_ident.model.slow_flow`) the linear part of the s
 
 :func:`coefficients_kernel` is plain arithmetic on its arguments, so it takes floats or
 numpy arrays (broadcast) and compiles unchanged under numba (the ``msm`` engine of
-``sim_node`` calls it from its compiled kernel). :func:`slow_flow_coefficients` is the
+:mod:`gyro_ident.sim` calls it from its compiled kernel). :func:`slow_flow_coefficients` is the
 convenience form taking a :class:`~gyro_ident.params.GyroParams`.
 """
 

@@ -1,6 +1,6 @@
 """Runs of the simulated device through the estimator: the unit of a virtual test campaign.
 
-A :class:`Run` is one simulation (``sim_node.simulation``, pure) of a device under a
+A :class:`Run` is one simulation (``gyro_ident.sim.simulation``, pure) of a device under a
 rate profile, streamed chunk by chunk through the estimator pipeline
 (:func:`gyro_ident.estimator.pipeline.step`) exactly as the node streams it; the
 estimates are kept as arrays (:class:`RunResult`). Runs are independent, so
@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
-from sim_node.simulation import GyroSimulation, SimConfig
+from gyro_ident.sim.simulation import GyroSimulation, SimConfig
 
 __all__ = ["Run", "RunResult", "make_pool", "run_all", "run_one", "submit"]
 

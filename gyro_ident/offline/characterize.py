@@ -3,7 +3,7 @@
 The tests follow the structure of IEEE Std 952 (single-axis interferometric optical
 gyros; its Allan-variance noise model is the one used for MEMS gyros) and IEEE Std 1431
 (Coriolis vibratory gyros): the test *names* below are theirs; the procedures are ours,
-applied to the simulated device (``sim_node.simulation``, equations (10)-(11)) read out by
+applied to the simulated device (``gyro_ident.sim.simulation``, equations (10)-(11)) read out by
 the project's estimator (:mod:`gyro_ident.estimator.pipeline`), exactly as the node
 streams it (:mod:`gyro_ident.offline.campaign`). Every run starts the device from the
 initial state of its parameters (a10, a20, ψ10, ψ20).
@@ -95,8 +95,8 @@ from gyro_ident.offline.allan import (
 )
 from gyro_ident.offline.campaign import Run, RunResult, make_pool, run_all, submit
 from gyro_ident.params import GyroParams
-from sim_node.noise import NoiseConfig
-from sim_node.simulation import SimConfig, make_config
+from gyro_ident.sim.noise import NoiseConfig
+from gyro_ident.sim.simulation import SimConfig, make_config
 
 __all__ = [
     "LIMIT_CODES",

@@ -36,7 +36,7 @@ from gyro_ident.offline.allan import (
 )
 from gyro_ident.offline.characterize import drive_frequency_hz
 from gyro_ident.params import GyroParams
-from sim_node.noise import NoiseConfig
+from gyro_ident.sim.noise import NoiseConfig
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure

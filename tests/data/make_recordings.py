@@ -10,7 +10,7 @@ How the files are made
 Not by recording a live ``gyro-sim`` through Zenoh: a live recording carries wall-clock
 receive times, Zenoh source timestamps and publish-time attachments, so it is never the
 same twice. Instead the script runs the simulator's own in-process
-:class:`sim_node.simulation.GyroSimulation` (``full`` engine: the equations of motion
+:class:`gyro_ident.sim.simulation.GyroSimulation` (``full`` engine: the equations of motion
 (10)-(11)), encodes every chunk with :func:`gyro_ident.protocol.wire.encode_signals` exactly as the
 ``gyro-sim`` node does, builds the ``gyro/<id>/truth`` :class:`~gyro_ident.protocol.messages.
 TruthMessage` of each chunk the same way, and writes them with the project's recording
@@ -68,9 +68,9 @@ from gyro_ident.params import GyroParams, preset  # noqa: E402
 from gyro_ident.protocol.keys import params_key, signals_key, truth_key  # noqa: E402
 from gyro_ident.protocol.messages import ParamsMessage, TruthMessage, to_json_bytes  # noqa: E402
 from gyro_ident.protocol.wire import encode_signals  # noqa: E402
-from sim_node.engine_full import FullState  # noqa: E402
-from sim_node.noise import NoiseConfig  # noqa: E402
-from sim_node.simulation import GyroSimulation, SimConfig, SimState  # noqa: E402
+from gyro_ident.sim.engine_full import FullState  # noqa: E402
+from gyro_ident.sim.noise import NoiseConfig  # noqa: E402
+from gyro_ident.sim.simulation import GyroSimulation, SimConfig, SimState  # noqa: E402
 
 OUT_DIR = Path(__file__).resolve().parent / "recordings"
 GYRO = "g1"

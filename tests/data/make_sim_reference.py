@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from gyro_ident.params import preset
-from sim_node.simulation import GyroSimulation, make_config
+from gyro_ident.sim.simulation import GyroSimulation, make_config
 
 #: name -> SimConfig keyword arguments; each simulated for N samples in chunks of 700.
 CASES: dict[str, dict[str, Any]] = {

@@ -48,7 +48,7 @@ from gyro_ident.errors import ParameterError
 from gyro_ident.model.coefficients import coefficients_kernel
 from gyro_ident.model.validity import LIMITS, msm_validity
 from gyro_ident.params import GyroParams
-from sim_node.inputs import NO_INPUTS, EngineInputs
+from gyro_ident.sim.inputs import NO_INPUTS, EngineInputs
 
 __all__ = ["MsmEngine", "MsmState", "msm_validity_reasons", "slow_rhs_rotating"]
 

@@ -43,7 +43,7 @@ from gyro_ident.arrays import Real
 from gyro_ident.errors import ParameterError
 from gyro_ident.model.slow_flow import msm_initial_state
 from gyro_ident.params import GyroParams
-from sim_node.inputs import NO_INPUTS, EngineInputs
+from gyro_ident.sim.inputs import NO_INPUTS, EngineInputs
 
 __all__ = ["DEFAULT_STEPS_PER_PERIOD", "FullEngine", "FullState"]
 

@@ -25,7 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from gyro_ident.arrays import Real
 from gyro_ident.errors import ParameterError
 from gyro_ident.params import GyroParams, PilotTone
-from sim_node.profiles import OmegaProfile
+from gyro_ident.sim.profiles import OmegaProfile
 
 __all__ = [
     "BOLTZMANN_J_K",

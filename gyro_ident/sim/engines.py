@@ -1,7 +1,7 @@
 """The simulator's two engines behind one small interface.
 
-``full`` (:class:`~sim_node.engine_full.FullEngine`) integrates the equations of motion
-(10)-(11); ``msm`` (:class:`~sim_node.engine_msm.MsmEngine`) integrates the slow flow
+``full`` (:class:`~gyro_ident.sim.engine_full.FullEngine`) integrates the equations of motion
+(10)-(11); ``msm`` (:class:`~gyro_ident.sim.engine_msm.MsmEngine`) integrates the slow flow
 (50)-(53) and reconstructs (55)-(56). Both::
 
     state = engine.initial_state()
@@ -9,7 +9,7 @@
 
 with ``omega_z`` and ``sigma2`` one value per sample, samples at τ_k = k·Δτ for the global
 sample index k kept in the state, and results independent of how a run is chunked.
-``inputs`` (:class:`~sim_node.inputs.EngineInputs`) carries the device-error inputs of
+``inputs`` (:class:`~gyro_ident.sim.inputs.EngineInputs`) carries the device-error inputs of
 docs/device-errors.md: c1, c2, ε1 per sample, a closed-loop drive segment, Brownian forces.
 """
 
@@ -21,9 +21,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gyro_ident.params import GyroParams
-from sim_node.engine_full import FullEngine, FullState
-from sim_node.engine_msm import MsmEngine, MsmState, msm_validity_reasons
-from sim_node.inputs import EngineInputs
+from gyro_ident.sim.engine_full import FullEngine, FullState
+from gyro_ident.sim.engine_msm import MsmEngine, MsmState, msm_validity_reasons
+from gyro_ident.sim.inputs import EngineInputs
 
 __all__ = [
     "Engine",

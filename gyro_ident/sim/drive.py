@@ -47,7 +47,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from gyro_ident.arrays import Real
 from gyro_ident.model.coefficients import loaded_gimbal_rate
 from gyro_ident.params import GyroParams
-from sim_node.inputs import DriveSegment
+from gyro_ident.sim.inputs import DriveSegment
 
 __all__ = ["DriveConfig", "DriveController", "DriveState", "gimbal_rate", "resonant_amplitude"]
 

@@ -41,18 +41,18 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from gyro_ident.arrays import Real
 from gyro_ident.errors import UsageError
 from gyro_ident.params import GyroParams
-from gyro_ident.validation import format_validation_error
-from sim_node.device_errors import (
+from gyro_ident.sim.device_errors import (
     BrownianConfig,
     PilotConfig,
     TemperatureConfig,
     TemperatureSamples,
 )
-from sim_node.drive import DriveConfig, DriveController, DriveState
-from sim_node.engines import EngineProtocol, FullState, MsmState, make_engine
-from sim_node.inputs import EngineInputs
-from sim_node.noise import NoiseConfig, NoiseState, RateNoise, quantise, white_noise
-from sim_node.profiles import OmegaProfile
+from gyro_ident.sim.drive import DriveConfig, DriveController, DriveState
+from gyro_ident.sim.engines import EngineProtocol, FullState, MsmState, make_engine
+from gyro_ident.sim.inputs import EngineInputs
+from gyro_ident.sim.noise import NoiseConfig, NoiseState, RateNoise, quantise, white_noise
+from gyro_ident.sim.profiles import OmegaProfile
+from gyro_ident.validation import format_validation_error
 
 __all__ = [
     "Chunk",
@@ -78,7 +78,7 @@ class SimConfig(BaseModel):
 
     Give ``fs_hz`` (needs ``params.omega1_rad_s``) or ``samples_per_period``, not both;
     with neither, :data:`DEFAULT_SAMPLES_PER_PERIOD` samples per period. ``omega_z`` is a
-    profile spec (:class:`~sim_node.profiles.OmegaProfile`) in rad/s and seconds when ω1 is
+    profile spec (:class:`~gyro_ident.sim.profiles.OmegaProfile`) in rad/s and seconds when ω1 is
     known, else dimensionless; ``None`` holds ``params.omega_z`` constant.
     """
 
@@ -488,7 +488,7 @@ def warm_up_kernels(engines: Iterable[str]) -> list[object]:
     engines (``"full"``, ``"msm"``): each engine's integration loop (numba dispatchers,
     for :func:`gyro_ident.kernel_cache.compile_notice`; one cache index holds every
     variant)."""
-    from sim_node import engine_full, engine_msm
+    from gyro_ident.sim import engine_full, engine_msm
 
     engines = set(engines)
     kernels: list[object] = []
