@@ -1,9 +1,11 @@
-"""Only the Zenoh shells import Zenoh; the pure packages never import a shell.
+"""Only the Zenoh shells import Zenoh; the pure packages never import a shell; the
+packages import in one direction; the code stays in small functions and classes.
 
 The rule is on package paths: :data:`SHELLS` (``gyro_ident.nodes``, ``gyro_ident.cli`` and
-the simulator's node and command) may import zenoh; every other module of
-:data:`PACKAGES` may not, nor may it import a shell module (which would pull Zenoh in
-indirectly). Checked twice: statically (every import statement of every module, by the
+``sim_node``, the simulator's node and command) may import the nodes, and of them only
+:data:`ZENOH_IMPORTERS` import zenoh itself; every other module of :data:`PACKAGES` may
+import neither zenoh nor a shell module (which would pull Zenoh in indirectly), and
+gyro_ident never imports sim_node. Checked twice: statically (every import statement of every module, by the
 ``ast``), and dynamically (the pure modules imported in a fresh interpreter leave
 ``zenoh`` out of ``sys.modules``).
 """
@@ -19,8 +21,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("gyro_ident", "sim_node")
-#: The Zenoh shells: packages (and the simulator's two shell modules) allowed to import zenoh.
-SHELLS = ("gyro_ident.nodes", "gyro_ident.cli", "sim_node.node", "sim_node.cli")
+#: The Zenoh shells: packages that may import the nodes (and, through them, Zenoh).
+SHELLS = ("gyro_ident.nodes", "gyro_ident.cli", "sim_node")
 #: The shells that may import zenoh itself; the commands go through gyro_ident.nodes.
 ZENOH_IMPORTERS = ("gyro_ident.nodes", "sim_node.node")
 #: Packages that must exist and be pure, whatever their module names.
