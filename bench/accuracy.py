@@ -39,12 +39,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gyro_ident.estimator.pipeline import Estimate, EstimatorConfig, initial_state, step
-from gyro_ident.estimator.signals import steady_amplitudes
 from gyro_ident.model.slow_flow import reconstruct
 from gyro_ident.model.steady_state import steady_states
 from gyro_ident.params import GyroParams, preset
 from gyro_ident.sim.engine_full import FullState
 from gyro_ident.sim.simulation import GyroSimulation, SimConfig, SimState
+from gyro_ident.testing.signals import steady_amplitudes
 
 SPP = 20.0  # samples per drive period
 

@@ -3,7 +3,7 @@
     python bench/dynamics.py --quick      # < 60 s; last line: JSON
 
 Signals are the full equations (10)-(11) from the simulator's compiled ``full`` engine
-(tests/full_signals.py): SET5 with inertia ratios outside Case 3 (j1 = 0.05, j2 = 0.1,
+(gyro_ident/testing/full_signals.py): SET5 with inertia ratios outside Case 3 (j1 = 0.05, j2 = 0.1,
 j3 = 0.9, j4 = 0.3), a sense detuning σ2 = 3e−4 that the estimator is not told (it is
 given σ2 = 0), white pick-off noise 2e−5 per sample on φ and ϑ, 16 samples per drive
 period. Both methods run the same pipeline defaults (5-period blocks, one estimate per
@@ -57,7 +57,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
-from tests.full_signals import Signals, device, full_signals
+from gyro_ident.testing.full_signals import Signals, device, full_signals
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -213,7 +213,7 @@ def mixed(seed: int) -> tuple[float, float, float, float, float, float]:
     cq = (tq > 8 * TC) & (tq < t1)
     noise_qs = float(np.std(wq[cq]))
     # CRLB of one output interval (2 blocks of M samples) on the settled amplitudes
-    from gyro_ident.estimator.demod import block_length, demod_init, demod_step
+    from gyro_ident.estimator.demodulation.demod import block_length, demod_init, demod_step
 
     m_blk = block_length(PRM.p, sig.dtau, 5.0)
     sel = (sig.tau > 8 * TC) & (sig.tau < t1)

@@ -74,8 +74,8 @@ def pregenerate(n: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
 
 def kernel(drive: np.ndarray, sense: np.ndarray, chunk: int, window: float,
            repeats: int) -> float:
-    from gyro_ident.estimator.demod import demod_init, demod_step
-    from gyro_ident.estimator.identify import identify
+    from gyro_ident.estimator.demodulation.demod import demod_init, demod_step
+    from gyro_ident.estimator.demodulation.identify import identify
     from gyro_ident.params import preset
 
     prm = preset("SET5")

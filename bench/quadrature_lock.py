@@ -71,7 +71,7 @@ from typing import Any
 
 import numpy as np
 
-from gyro_ident.estimator.pilot import PilotTone
+from gyro_ident.estimator.device.pilot import PilotTone
 from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
 from gyro_ident.params import GyroParams
 from gyro_ident.sim.simulation import GyroSimulation, make_config

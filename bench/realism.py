@@ -18,9 +18,9 @@ the sense mode.
 Two runs with the same seed differ only in the rate, 1 °/s and 10 °/s, in chunks of
 1,024 samples (what ``gyro-sim`` publishes by default; the lock-in advances the drive
 phase by each chunk's mean p, so longer chunks under the PLL cost accuracy). The sense response
-is demodulated block by block (:mod:`gyro_ident.estimator.pilot`, 8 drive–pilot beats per
+is demodulated block by block (:mod:`gyro_ident.estimator.device.pilot`, 8 drive–pilot beats per
 block) and the rate separated from the quadrature by (E12)
-(:mod:`gyro_ident.estimator.quadrature`) twice:
+(:mod:`gyro_ident.estimator.device.quadrature`) twice:
 
 * **pilot**: with σ2, c2 identified from the pilot tone in the same block;
 * **nominal**: with the σ2, c2 of the device at the start of the ramp (what an estimator
@@ -73,16 +73,16 @@ from typing import Any
 
 import numpy as np
 
-from gyro_ident.estimator.agc import c1_from_effort
-from gyro_ident.estimator.dynamic import thermal_noise_per_c2
-from gyro_ident.estimator.pilot import (
+from gyro_ident.estimator.device.agc import c1_from_effort
+from gyro_ident.estimator.device.pilot import (
     PilotTone,
     default_block_samples,
     initial_lockin_state,
     lockin_step,
 )
+from gyro_ident.estimator.device.quadrature import identify_block, separate, uniform_std
+from gyro_ident.estimator.filtering.dynamic import thermal_noise_per_c2
 from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
-from gyro_ident.estimator.quadrature import identify_block, separate, uniform_std
 from gyro_ident.params import GyroParams
 from gyro_ident.sim.device_errors import kq_from_quadrature_rate
 from gyro_ident.sim.simulation import GyroSimulation, SimConfig, make_config

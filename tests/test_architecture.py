@@ -5,9 +5,9 @@ The rule is on package paths: :data:`SHELLS` (``gyro_ident.nodes``, ``gyro_ident
 ``sim_node``, the simulator's node and command) may import the nodes, and of them only
 :data:`ZENOH_IMPORTERS` import zenoh itself; every other module of :data:`PACKAGES` may
 import neither zenoh nor a shell module (which would pull Zenoh in indirectly), and
-gyro_ident never imports sim_node. Checked twice: statically (every import statement of every module, by the
-``ast``), and dynamically (the pure modules imported in a fresh interpreter leave
-``zenoh`` out of ``sys.modules``).
+gyro_ident never imports sim_node. Checked twice: statically (every import statement of
+every module, by the ``ast``), and dynamically (the pure modules imported in a fresh
+interpreter leave ``zenoh`` out of ``sys.modules``).
 """
 
 from __future__ import annotations
@@ -27,7 +27,8 @@ SHELLS = ("gyro_ident.nodes", "gyro_ident.cli", "sim_node")
 ZENOH_IMPORTERS = ("gyro_ident.nodes", "sim_node.node")
 #: Packages that must exist and be pure, whatever their module names.
 PURE_PACKAGES = ("gyro_ident.model", "gyro_ident.estimator", "gyro_ident.protocol",
-                 "gyro_ident.offline", "gyro_ident.paper", "gyro_ident.sim")
+                 "gyro_ident.offline", "gyro_ident.paper", "gyro_ident.sim",
+                 "gyro_ident.testing")
 
 
 def module_name(path: Path) -> str:
@@ -75,7 +76,8 @@ def test_shell_rule_is_by_package_path() -> None:
     assert is_shell("gyro_ident.nodes.session") and is_shell("gyro_ident.nodes")
     # names that merely contain a shell word are pure
     assert not is_shell("gyro_ident.offline.allan") and not is_shell("gyro_ident.sim.noise")
-    assert not is_shell("gyro_ident.nodesx") and not is_shell("gyro_ident.estimator.demod")
+    assert not is_shell("gyro_ident.nodesx")
+    assert not is_shell("gyro_ident.estimator.demodulation.demod")
 
 
 def test_pure_packages_exist_and_are_pure() -> None:

@@ -105,7 +105,8 @@ def test_estimator_users_agree() -> None:
     """identify's K of (53) and the fold index's ν and μ1 come from the same coefficients."""
     import math
 
-    from gyro_ident.estimator import identify, warnings
+    from gyro_ident.estimator import warnings
+    from gyro_ident.estimator.demodulation import identify
 
     prm = DEVICE
     k1, m, _, kk2 = _printed(prm.j1, prm.j2, prm.j3, prm.j4, prm.sigma2, prm.omega_z)

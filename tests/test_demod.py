@@ -7,10 +7,10 @@ import itertools
 import numpy as np
 import pytest
 
-from gyro_ident.estimator.demod import block_length, demod_init, demod_step
-from gyro_ident.estimator.signals import steady_signals
+from gyro_ident.estimator.demodulation.demod import block_length, demod_init, demod_step
 from gyro_ident.model.demodulation import fit_harmonic
 from gyro_ident.params import preset
+from gyro_ident.testing.signals import steady_signals
 
 
 def _run(p, dtau, tau0, n_per, x, y, cuts):

@@ -1,4 +1,4 @@
-"""The pipeline's device-error fields (gyro_ident/estimator/device_id.py, device_fields.py)
+"""The pipeline's device-error fields (gyro_ident/estimator/device/device_id.py, device_fields.py)
 on full-equation signals of the simulator: with a pilot tone the published quadrature,
 c2 and Q are the simulated device's (truth from the simulator's parameters, the engine
 itself checked against solve_ivp in tests/test_device_errors.py); without one the
@@ -314,7 +314,7 @@ def test_pilot_prediction_is_exact_for_a_linearly_drifting_stiffness() -> None:
     (a temperature ramp) is predicted from Z and Ż at τ_ref exactly, closed form, up to
     the reach where the straight line is used; the straight line Z + Ż d would be off by
     |Z| (Ż d/Z)² (1.6e-4 of |Z| here, a block ahead)."""
-    from gyro_ident.estimator.device_id import _line
+    from gyro_ident.estimator.device.device_id import _line
 
     force, d0, d_rate = 2e-6 + 0j, complex(-6e-3, 1e-3), complex(-4.6e-9, -5e-11)
     z0, z_rate = force / d0, -force * d_rate / d0**2

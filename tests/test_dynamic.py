@@ -16,15 +16,15 @@ import pytest
 from filterpy.kalman import IMMEstimator, KalmanFilter
 from scipy.integrate import solve_ivp
 
-from gyro_ident.estimator import dynamic as dyn
-from gyro_ident.estimator import envelope as env
-from gyro_ident.estimator.identify import solve_sense
+from gyro_ident.estimator.demodulation.identify import solve_sense
+from gyro_ident.estimator.filtering import dynamic as dyn
+from gyro_ident.estimator.filtering import envelope as env
 from gyro_ident.estimator.methods import METHODS
 from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
 from gyro_ident.estimator.state import Method
 from gyro_ident.model.slow_flow import msm_initial_state
 from gyro_ident.params import GyroParams
-from tests.full_signals import NON_CASE3, Signals, device, full_signals
+from gyro_ident.testing.full_signals import NON_CASE3, Signals, device, full_signals
 
 TC = 2.0 / 5e-4  # sense time constant 2/c2 of SET5 (τ)
 W0 = 8e-4
@@ -181,7 +181,7 @@ def _imm_kernel_case() -> _ImmCase:
     """Demodulate a noisy ωz step on the full signals and run the numba IMM kernel on it."""
     prm = device()
     sig = full_signals(prm, 3000.0, lambda t: W0 + 2e-4 * (t > 1500), noise=2e-5, seed=3)
-    from gyro_ident.estimator.demod import demod_init, demod_step
+    from gyro_ident.estimator.demodulation.demod import demod_init, demod_step
 
     _, b = demod_step(demod_init(prm.p, sig.dtau, 0.0, 5.0), sig.phi, sig.theta)
     phi = b.a1 * np.exp(-1j * b.psi1)

@@ -14,8 +14,8 @@ from router_process import gyro_ident_command, gyro_node_command
 
 from gyro_ident.cli.helptext import plain_help
 from gyro_ident.cli.main import COMMANDS
-from gyro_ident.estimator.signals import steady_signals
 from gyro_ident.params import preset
+from gyro_ident.testing.signals import steady_signals
 
 RECORDING = Path(__file__).resolve().parent / "data" / "recordings" / "set5_const.mcap"
 

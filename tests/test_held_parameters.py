@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from scipy.optimize import root
 
+from gyro_ident.estimator.device.quadrature import held_parameter_sensitivity, uniform_std
 from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
-from gyro_ident.estimator.quadrature import held_parameter_sensitivity, uniform_std
 from gyro_ident.estimator.state import Estimate
 from gyro_ident.params import GyroParams
 from gyro_ident.sim.device_errors import TemperatureConfig, kq_from_quadrature_rate

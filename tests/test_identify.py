@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from scipy.optimize import fsolve
 
-from gyro_ident.estimator.identify import identify, sensitivity_88, solve_sense
-from gyro_ident.estimator.signals import steady_amplitudes
+from gyro_ident.estimator.demodulation.identify import identify, sensitivity_88, solve_sense
 from gyro_ident.model.slow_flow import autonomous_rhs
 from gyro_ident.params import preset
+from gyro_ident.testing.signals import steady_amplitudes
 
 
 def _measure(prm):
@@ -67,7 +67,8 @@ def test_sensitivity_by_implicit_differentiation():
 
 def _array_form(a1, a2, d, prm, coriolis):
     """(61), (63) and the sensitivity as numpy array expressions (the compiled kernel's
-    documented equivalent), written out independently of gyro_ident.estimator.identify."""
+    documented equivalent), written out independently of
+    gyro_ident.estimator.demodulation.identify."""
     from gyro_ident.model.coefficients import slow_flow_coefficients
 
     j4, c2, al2, s1 = prm.j4, prm.c2, prm.alpha2, prm.sigma1

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gyro_ident.estimator.kalman import KalmanConfig, kalman_init, kalman_step
+from gyro_ident.estimator.demodulation.kalman import KalmanConfig, kalman_init, kalman_step
 
 # the filter's own behaviour, without the systematic floor on R (tested separately)
 CFG = KalmanConfig(r_floor_rel=0.0)

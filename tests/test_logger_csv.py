@@ -19,12 +19,12 @@ import numpy as np
 import pytest
 
 from gyro_ident.cli.main import main
-from gyro_ident.estimator.signals import steady_signals
 from gyro_ident.offline.csv_input import fit_grid
 from gyro_ident.offline.recording import RawSample, RecordingWriter, params_metadata
 from gyro_ident.params import preset
 from gyro_ident.protocol.messages import ParamsMessage
 from gyro_ident.protocol.wire import encode_signals
+from gyro_ident.testing.signals import steady_signals
 
 OMEGA1 = 2 * math.pi * 1000.0
 FS = 48_000.0

@@ -1,5 +1,5 @@
 """Pilot-tone sense identification, quadrature/Coriolis separation and c1 from the AGC
-effort (gyro_ident/estimator/pilot.py, quadrature.py, agc.py) on full-equation signals.
+effort (gyro_ident/estimator/device/pilot.py, quadrature.py, agc.py) on full-equation signals.
 
 The truth is the simulated device's parameters (the simulator integrates (E1)-(E2) and
 is itself checked against solve_ivp in tests/test_device_errors.py).
@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from gyro_ident.errors import ParameterError
-from gyro_ident.estimator.agc import C1Tracker, C1TrackerState, c1_from_effort
-from gyro_ident.estimator.pilot import (
+from gyro_ident.estimator.device.agc import C1Tracker, C1TrackerState, c1_from_effort
+from gyro_ident.estimator.device.pilot import (
     BlockPhasors,
     PilotTone,
     default_block_samples,
@@ -22,7 +22,7 @@ from gyro_ident.estimator.pilot import (
     initial_lockin_state,
     lockin_step,
 )
-from gyro_ident.estimator.quadrature import (
+from gyro_ident.estimator.device.quadrature import (
     identify_block,
     quadrature_ambiguous,
     rate_bias_per_sigma2,
@@ -207,7 +207,7 @@ def test_block_centre_from_the_curvature_of_a_drifting_response() -> None:
     block (u ∈ [−½, ½]), fitted by least squares to a line (numpy's lstsq, independent
     of the lock-in): the fit's constant is off the centre value f(0) by ≈ (ΔD/D)²/12
     (8e-4 for a 10 % change), the curvature correction recovers f(0) to 1e-5."""
-    from gyro_ident.estimator.pilot import _centre
+    from gyro_ident.estimator.device.pilot import _centre
 
     u = (np.arange(4000) - 1999.5) / 4000
     k, d0, d1 = 3e-6 + 1e-6j, 6e-3 + 1e-3j, 6e-4 - 1e-4j

@@ -17,9 +17,9 @@ from gyro_ident.estimator.pipeline import (
     initial_state,
     step,
 )
-from gyro_ident.estimator.signals import steady_signals
 from gyro_ident.estimator.warnings import WarningConfig, estimate_warnings, jump_risk
 from gyro_ident.params import preset
+from gyro_ident.testing.signals import steady_signals
 
 DTAU = 2 * np.pi / 40
 
@@ -194,10 +194,10 @@ def test_state_machine_never_raises(chunks):
 
 # ------------------------------------------------- against the equations of motion
 def _full_equation_estimates(prm, coriolis, settle=6e4, measure=2e3):
-    from gyro_ident.estimator.signals import steady_amplitudes
     from gyro_ident.model.slow_flow import reconstruct
     from gyro_ident.sim.engine_full import FullState
     from gyro_ident.sim.simulation import GyroSimulation, SimConfig, SimState
+    from gyro_ident.testing.signals import steady_amplitudes
 
     sim = GyroSimulation(SimConfig(params=prm, engine="full", samples_per_period=20,
                                    dtype="float64"), "t")

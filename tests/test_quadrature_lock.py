@@ -13,8 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from gyro_ident.estimator.device_id import mixing_coefficients, mixing_products
-from gyro_ident.estimator.pilot import SenseEstimate
+from gyro_ident.estimator.device.device_id import mixing_coefficients, mixing_products
+from gyro_ident.estimator.device.pilot import SenseEstimate
 from gyro_ident.estimator.pipeline import step
 from gyro_ident.estimator.state import Chunk, Estimate, EstimatorConfig, initial_state
 from gyro_ident.params import GyroParams, PilotTone

@@ -1,4 +1,4 @@
-"""Brownian noise in a lock-in block (gyro_ident/estimator/thermal_block.py, (E15)) and
+"""Brownian noise in a lock-in block (gyro_ident/estimator/device/thermal_block.py, (E15)) and
 the blocks' quadrature std on a device whose sense noise is mostly Brownian.
 
 References: the closed-form variance of the mean of an Ornstein–Uhlenbeck process, a
@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from gyro_ident.estimator.pilot import (
+from gyro_ident.estimator.device.pilot import (
     PROBE_BINS,
     BlockPhasors,
     PilotTone,
@@ -22,8 +22,8 @@ from gyro_ident.estimator.pilot import (
     initial_lockin_state,
     lockin_step,
 )
-from gyro_ident.estimator.quadrature import identify_block
-from gyro_ident.estimator.thermal_block import thermal_block_variances
+from gyro_ident.estimator.device.quadrature import identify_block
+from gyro_ident.estimator.device.thermal_block import thermal_block_variances
 from gyro_ident.params import GyroParams
 from gyro_ident.sim.device_errors import kq_from_quadrature_rate
 from gyro_ident.sim.simulation import GyroSimulation, make_config

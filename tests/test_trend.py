@@ -1,4 +1,4 @@
-"""The local linear trend of the pilot stage (gyro_ident/estimator/trend.py, (E13)):
+"""The local linear trend of the pilot stage (gyro_ident/estimator/device/trend.py, (E13)):
 exact on a line, the same numbers as filterpy's KalmanFilter with the same model (an
 independent implementation), and a reported std that covers the scatter when the blocks
 understate their own."""
@@ -12,7 +12,7 @@ import pytest
 from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import KalmanFilter
 
-from gyro_ident.estimator.trend import Trend, trend_at, trend_update
+from gyro_ident.estimator.device.trend import Trend, trend_at, trend_update
 
 
 def test_a_line_is_followed_without_lag() -> None:

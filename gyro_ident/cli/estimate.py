@@ -90,7 +90,7 @@ def _config(prm: GyroParams, args: argparse.Namespace, stated: Any = None) -> An
     """The configuration of a gyro of model ``prm`` from the options and what its
     recording states (:func:`~gyro_ident.estimator.configuration.estimator_config`)."""
     from gyro_ident.estimator.configuration import estimator_config
-    from gyro_ident.estimator.dynamic import with_thermal
+    from gyro_ident.estimator.filtering.dynamic import with_thermal
 
     options: dict[str, Any] = dict(window_periods=args.window_periods,
                                    output_decimation=args.every)

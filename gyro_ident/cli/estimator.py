@@ -197,7 +197,7 @@ def _estimator_fields(args: argparse.Namespace) -> dict[str, Any]:
     c2_std = c2_assumed_field(args)
     if c2_std is not None:  # else each simulator's statement (ParamsMessage)
         out["c2_assumed_rel_std"] = c2_std
-    from gyro_ident.estimator.dynamic import with_thermal
+    from gyro_ident.estimator.filtering.dynamic import with_thermal
 
     dynamic = with_thermal(out.get("dynamic"), thermal_field(args))
     if dynamic is not None:

@@ -87,7 +87,7 @@ def c2_assumed_field(args: argparse.Namespace, recorded: float | None = None) ->
     UsageError
         If the option is not finite or outside [0, 1].
     """
-    from gyro_ident.estimator.quadrature import uniform_std
+    from gyro_ident.estimator.device.quadrature import uniform_std
 
     v = args.c2_tolerance
     if v is not None and not (math.isfinite(v) and 0.0 <= v <= 1.0):

@@ -15,9 +15,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from gyro_ident.estimator.dynamic import with_thermal
+from gyro_ident.estimator.device.quadrature import uniform_std
+from gyro_ident.estimator.filtering.dynamic import with_thermal
 from gyro_ident.estimator.pipeline import EstimatorConfig
-from gyro_ident.estimator.quadrature import uniform_std
 from gyro_ident.params import GyroParams, PilotTone
 
 __all__ = ["DeviceStatement", "estimator_config"]

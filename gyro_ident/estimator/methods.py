@@ -12,9 +12,9 @@ __all__ = ["DEFAULT_OUTPUT_DECIMATION", "DEFAULT_RATE_BANDWIDTHS", "DEFAULT_WIND
            "METHODS", "RATE_BANDWIDTHS_HELP", "bandwidths_arg", "parse_bandwidths"]
 
 #: What can be published as ``omega_z``, the default first: ``dynamic`` is the IMM filter
-#: on the envelope dynamics (:mod:`gyro_ident.estimator.dynamic`); the others are the
+#: on the envelope dynamics (:mod:`gyro_ident.estimator.filtering.dynamic`); the others are the
 #: quasi-static block formulas (61)+(63), (87), (88) through the Kalman filter of
-#: :mod:`gyro_ident.estimator.kalman`.
+#: :mod:`gyro_ident.estimator.demodulation.kalman`.
 METHODS: tuple[str, ...] = ("dynamic", "corrected", "87", "88")
 
 #: Demodulation block, drive periods (short: the dynamic filter inverts the sense

@@ -35,9 +35,11 @@ import numba
 import numpy as np
 
 from gyro_ident.errors import ParameterError
-from gyro_ident.estimator.demod import DemodBlocks, as_samples, demod_init, demod_step
-from gyro_ident.estimator.device_fields import attach_device_fields
-from gyro_ident.estimator.device_id import (
+from gyro_ident.estimator.demodulation.demod import DemodBlocks, as_samples, demod_init, demod_step
+from gyro_ident.estimator.demodulation.identify import Identification, identify
+from gyro_ident.estimator.demodulation.quasistatic import block_estimates
+from gyro_ident.estimator.device.device_fields import attach_device_fields
+from gyro_ident.estimator.device.device_id import (
     DeviceBlock,
     Injection,
     device_init,
@@ -45,10 +47,12 @@ from gyro_ident.estimator.device_id import (
     inject_sense,
     injections,
 )
-from gyro_ident.estimator.dynamic import OUT, DynamicState
-from gyro_ident.estimator.dynamic_blocks import dynamic_estimates, run_filter, transient_warning
-from gyro_ident.estimator.identify import Identification, identify
-from gyro_ident.estimator.quasistatic import block_estimates
+from gyro_ident.estimator.filtering.dynamic import OUT, DynamicState
+from gyro_ident.estimator.filtering.dynamic_blocks import (
+    dynamic_estimates,
+    run_filter,
+    transient_warning,
+)
 from gyro_ident.estimator.records import evolve
 from gyro_ident.estimator.state import (
     METHODS,
@@ -107,7 +111,7 @@ def _reject(st: GyroEstimatorState, kind: str, msg: str, seq: int | None) -> Gyr
 
 
 def _as_1d(x: Any) -> np.ndarray | None:
-    """``x`` as the demodulator's 1-D samples (:func:`~gyro_ident.estimator.demod.
+    """``x`` as the demodulator's 1-D samples (:func:`~gyro_ident.estimator.demodulation.demod.
     as_samples`), None if it is not one."""
     try:
         x = as_samples(x)

@@ -12,10 +12,10 @@ from typing import Any, Literal, Protocol
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from gyro_ident.estimator.demod import DemodState
-from gyro_ident.estimator.device_id import DeviceIdState, PilotConfig
-from gyro_ident.estimator.dynamic import DynamicConfig, DynamicState
-from gyro_ident.estimator.kalman import KalmanConfig, KalmanState
+from gyro_ident.estimator.demodulation.demod import DemodState
+from gyro_ident.estimator.demodulation.kalman import KalmanConfig, KalmanState
+from gyro_ident.estimator.device.device_id import DeviceIdState, PilotConfig
+from gyro_ident.estimator.filtering.dynamic import DynamicConfig, DynamicState
 from gyro_ident.estimator.methods import (
     DEFAULT_OUTPUT_DECIMATION,
     DEFAULT_WINDOW_PERIODS,
@@ -190,7 +190,7 @@ class Estimate:
     bias_88_rel: float  # (ω88 − ωcorrected)/|ωcorrected|
     domega_corr_dsigma2: float  # ∂ωcorrected/∂σ2 at fixed measurements
     segment_seq_first: int
-    # device errors (RateMessage; estimator/device_id.py), set after the estimate is made
+    # device errors (RateMessage; estimator/device/device_id.py), set after the estimate is made
     quadrature: float | None = None
     quadrature_std: float | None = None
     c2_est: float | None = None

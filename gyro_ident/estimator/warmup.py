@@ -36,7 +36,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from gyro_ident.estimator.device_id import PilotConfig, device_init
+from gyro_ident.estimator.device.device_id import PilotConfig, device_init
 from gyro_ident.estimator.pipeline import EstimatorConfig, initial_state, step
 from gyro_ident.estimator.pipeline import log as pipeline_log
 from gyro_ident.params import PilotTone
@@ -142,7 +142,10 @@ def warm_up_kernels() -> list[object]:
     """The compiled kernels :func:`warm_up` builds whatever the configuration: the
     demodulator's, the pilot lock-in's and the IMM filter's (numba dispatchers, for
     :func:`gyro_ident.kernel_cache.compile_notice`)."""
-    from gyro_ident.estimator import demod, dynamic, pilot, pipeline
+    from gyro_ident.estimator import pipeline
+    from gyro_ident.estimator.demodulation import demod
+    from gyro_ident.estimator.device import pilot
+    from gyro_ident.estimator.filtering import dynamic
 
     return [demod._sums, demod._fit_kernel, pilot._accumulate, dynamic._imm_kernel,
             pipeline._all_in_range]

@@ -3,7 +3,7 @@
 Symbols
 -------
 ==========  ================================================================
-σ2          estimated sense detuning (:mod:`gyro_ident.estimator.identify`)
+σ2          estimated sense detuning (:mod:`gyro_ident.estimator.demodulation.identify`)
 ω88, ωz     the (88) value and the block's rate; sigma2_bias value (ω88 − ωz)/|ωz|, a ratio
 k1, m       Coriolis couplings (j2−j3)(2+σ2)ωz/4 and −(j4−1)(σ2−2)ωz/4 (50)-(53)
 μ1          effective gimbal damping c1/2 + Re(k1 m/(c2/2 − iν)), ν = σ2 − σ1 + Kωz²/8

@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from gyro_ident.estimator.device_id import PilotConfig
+from gyro_ident.estimator.device.device_id import PilotConfig
 from gyro_ident.offline.scenario import (
     DemoScenario,
     Trace,

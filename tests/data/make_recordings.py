@@ -60,7 +60,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from gyro_ident.estimator.signals import steady_amplitudes  # noqa: E402
 from gyro_ident.model.identification import omega_z_87  # noqa: E402
 from gyro_ident.model.slow_flow import integrate_slow_flow, reconstruct  # noqa: E402
 from gyro_ident.offline.recording import RawSample, RecordingWriter, params_metadata  # noqa: E402
@@ -71,6 +70,7 @@ from gyro_ident.protocol.wire import encode_signals  # noqa: E402
 from gyro_ident.sim.engine_full import FullState  # noqa: E402
 from gyro_ident.sim.noise import NoiseConfig  # noqa: E402
 from gyro_ident.sim.simulation import GyroSimulation, SimConfig, SimState  # noqa: E402
+from gyro_ident.testing.signals import steady_amplitudes  # noqa: E402
 
 OUT_DIR = Path(__file__).resolve().parent / "recordings"
 GYRO = "g1"
@@ -306,7 +306,7 @@ def expected_step(spec: Spec, truths: list[Any]) -> dict[str, Any]:
     crlb_doc = ("Cramer-Rao bound of a sinusoid's amplitude in white noise sigma per sample "
                 f"over M = {WINDOW} samples: var(a) >= 2 sigma^2/M; through wz = c2 a2/a1: "
                 "std(wz)/wz >= sqrt(2 sigma^2/M (1/a1^2 + 1/a2^2)), a1, a2 at the steady "
-                "state (59) of the device (gyro_ident.estimator.signals.steady_amplitudes)")
+                "state (59) of the device (gyro_ident.testing.signals.steady_amplitudes)")
     out["noise"] = {"sigma_per_sample": spec.noise_std,
                     "crlb_rel_before": crlb0, "crlb_rel_after": crlb1,
                     "a_before": [a1_0, a2_0], "a_after": [a1_1, a2_1], "derivation": crlb_doc}
@@ -341,7 +341,8 @@ def expected_step(spec: Spec, truths: list[Any]) -> dict[str, Any]:
                       "step must match the slow-flow reading's minimum within (5 x CRLB std + "
                       "0.1 % method error) of W1. The Kalman output is not held to it: its "
                       "constant-velocity extrapolation and the 3-block jump hold-out "
-                      "(gyro_ident/estimator/kalman.py) lag and overshoot a transient this "
+                      "(gyro_ident/estimator/demodulation/kalman.py) lag and overshoot a "
+                      "transient this "
                       "fast by design; only the settled spans above apply to it"}
     out["status_faults_zero"] = True
     return out

@@ -32,13 +32,13 @@ curvature (:func:`_centre`: a response K/D(τ) to a drifting dynamic stiffness c
 its block mean exceeds its centre value by (ΔD/D)²/12): a phasor that drifts within the
 block (a temperature ramp moving σ2 and c2, an AGC settling) is then neither smeared nor
 lagging, and the envelope
-equations of :mod:`gyro_ident.estimator.quadrature` use the rates (E12), (E10). The joint
+equations of :mod:`gyro_ident.estimator.device.quadrature` use the rates (E12), (E10). The joint
 fit rejects the large drive-frequency tone (quadrature, Coriolis) from Z exactly for pure
 tones. The u-regressors are orthogonal to the constant ones over a block, so the centre
 phasors keep their noise.
 
 The last four hold the sense cubic's third-order mixing products of the two tones
-(:func:`gyro_ident.estimator.device_id.mixing_products`, (E17)): they lie whole
+(:func:`gyro_ident.estimator.device.device_id.mixing_products`, (E17)): they lie whole
 multiples of |pp − p| from the tones, where a block of a few beats has its envelope
 regressors' sidelobes, and their fitted amplitude is the model's, not noise.
 
@@ -476,7 +476,7 @@ def sense_rates(block: BlockPhasors, tone: PilotTone, sense: SenseEstimate
     """The block's own dσ2/dτ and dc2/dτ, each with its variance, from the pilot phasor's
     rate of change: Y = F/Z moves as Ẏ = −Y Ż/Z (E10), so dc2/dτ = Im Ẏ/pp and
     dσ2/dτ = Re Ẏ/(2(1 + σ2)) (the softening's own drift neglected). A check on the
-    trends' slopes (:mod:`~gyro_ident.estimator.trend`), not a measurement of them."""
+    trends' slopes (:mod:`~gyro_ident.estimator.device.trend`), not a measurement of them."""
     z, pp = block.z_theta, tone.frequency
     nan = (math.nan, math.nan)
     if z == 0 or not math.isfinite(block.span_tau):

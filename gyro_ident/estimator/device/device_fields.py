@@ -1,6 +1,6 @@
 """The device-error fields of the published estimates: quadrature, c2, Q and how they are
 known (a pilot tone, or assumed from the parameters), and the ``quadrature_ambiguous``
-warning. The numbers come from :mod:`gyro_ident.estimator.device_id`; this module only
+warning. The numbers come from :mod:`gyro_ident.estimator.device.device_id`; this module only
 attaches them to the :class:`~gyro_ident.estimator.state.Estimate` records of one chunk.
 """
 
@@ -12,15 +12,15 @@ from collections.abc import Sequence
 from typing import Any
 
 from gyro_ident.errors import ParameterError
-from gyro_ident.estimator.agc import c1_from_effort
-from gyro_ident.estimator.demod import DemodBlocks
-from gyro_ident.estimator.device_id import (
+from gyro_ident.estimator.demodulation.demod import DemodBlocks
+from gyro_ident.estimator.device.agc import c1_from_effort
+from gyro_ident.estimator.device.device_id import (
     DeviceBlock,
     envelope_ratio,
     quadrature_of_block,
     trend_values,
 )
-from gyro_ident.estimator.quadrature import (
+from gyro_ident.estimator.device.quadrature import (
     held_parameter_sensitivity,
     sense_sensitivity,
     sense_stiffness,

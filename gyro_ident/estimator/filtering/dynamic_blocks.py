@@ -4,7 +4,7 @@ Symbols
 -------
 ==========  ================================================================
 Φ, Θ        block envelopes a1 e^{−iΨ1}, a2 e^{−iΨ2} (demodulator convention (59))
-ωz, σ2      the filter's mixture estimates (:mod:`gyro_ident.estimator.dynamic`)
+ωz, σ2      the filter's mixture estimates (:mod:`gyro_ident.estimator.filtering.dynamic`)
 ρ           |Θ'|/((c2/2)|Θ|) of (D1) at the estimate: how far the sense envelope is
             from a fixed point, in units of its own relaxation rate
 ==========  ================================================================
@@ -28,10 +28,15 @@ import numba
 import numpy as np
 
 from gyro_ident.arrays import Real
-from gyro_ident.estimator import dynamic as dyn
-from gyro_ident.estimator.demod import DemodBlocks
-from gyro_ident.estimator.identify import Identification
-from gyro_ident.estimator.quasistatic import FoldCache, block_rows, fold_status, make_estimate
+from gyro_ident.estimator.demodulation.demod import DemodBlocks
+from gyro_ident.estimator.demodulation.identify import Identification
+from gyro_ident.estimator.demodulation.quasistatic import (
+    FoldCache,
+    block_rows,
+    fold_status,
+    make_estimate,
+)
+from gyro_ident.estimator.filtering import dynamic as dyn
 from gyro_ident.estimator.state import (
     Estimate,
     EstimatorConfig,
@@ -136,7 +141,7 @@ def _kernel_inputs(dcfg: dyn.DynamicConfig, prm: GyroParams, t_out: float,
 
 def _initial_row(st: dyn.DynamicState) -> Real:
     """Output row of a freshly started filter (its prior)."""
-    from gyro_ident.estimator import envelope as env
+    from gyro_ident.estimator.filtering import envelope as env
 
     row = np.zeros(len(dyn.OUT))
     x, p = st.xs[0], st.ps[0]

@@ -26,7 +26,7 @@ term of first order in d/dτ,
 (only Θ'' is dropped: its relative size is |Θ'/Θ|/(2p), below 1e−2 even at 100× the
 mechanical bandwidth). At a fixed point (Θ' = 0) with α2 = j4 = kq = 0, (D1) is exactly
 the linear forced response Θ(w² − p² + i c2 p) = −i g p ωz Φ of
-:mod:`gyro_ident.estimator.identify`, whose imaginary part gives
+:mod:`gyro_ident.estimator.demodulation.identify`, whose imaginary part gives
 (1 − j4) ωz = −c2 a2/(a1 cos Δ): no (σ2 − 2) factor, whatever σ2 is. For small
 detunings, κ ≈ 2i and (D1) becomes Θ' ≈ −(c2/2 − i(σ2 − σ1))Θ − (g/2)ωz Φ, i.e. the
 slow flow (51), (53) with the exact Coriolis factor.

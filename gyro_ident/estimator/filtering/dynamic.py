@@ -4,7 +4,7 @@ Symbols
 -------
 ==========  ================================================================
 x, P        state [Re Θ, Im Θ, ωz, ω̇z, σ2, kq, c2] and covariance
-            (:mod:`gyro_ident.estimator.envelope`)
+            (:mod:`gyro_ident.estimator.filtering.envelope`)
 y, R        measured block sense envelope Θ (2 real) and its variance per
             component (the demodulator's residual variance, floored)
 Φ           measured block drive envelope, the input of (D1)
@@ -69,7 +69,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from gyro_ident.arrays import Real
-from gyro_ident.estimator import envelope as env
+from gyro_ident.estimator.filtering import envelope as env
 from gyro_ident.estimator.methods import DEFAULT_RATE_BANDWIDTHS
 from gyro_ident.params import GyroParams
 

@@ -37,15 +37,15 @@ import numpy as np
 
 from gyro_ident.arrays import Real
 from gyro_ident.errors import ParameterError
-from gyro_ident.estimator.dynamic import thermal_noise_per_c2
-from gyro_ident.estimator.pilot import (
+from gyro_ident.estimator.device.pilot import (
     BlockPhasors,
     PilotTone,
     SenseEstimate,
     identify_sense,
     pilot_softening,
 )
-from gyro_ident.estimator.thermal_block import thermal_block_variances
+from gyro_ident.estimator.device.thermal_block import thermal_block_variances
+from gyro_ident.estimator.filtering.dynamic import thermal_noise_per_c2
 from gyro_ident.params import GyroParams
 
 __all__ = [

@@ -11,8 +11,8 @@ D           sense dynamic stiffness at p of (E12), D2 the same at pp (E10)
 ωq          equivalent quadrature rate kq/((1 − j4) p) (E8)
 ==========  ================================================================
 
-This is the streaming shell of the pure identifiers of :mod:`~gyro_ident.estimator.pilot`
-and :mod:`~gyro_ident.estimator.quadrature`, state in, state out:
+This is the streaming shell of the pure identifiers of :mod:`~gyro_ident.estimator.device.pilot`
+and :mod:`~gyro_ident.estimator.device.quadrature`, state in, state out:
 
 * **with a pilot tone** (``EstimatorConfig.pilot``) :func:`device_step` runs the lock-in
   over every accepted chunk, two of them by default (``overlapping``: the second's
@@ -30,7 +30,7 @@ and :mod:`~gyro_ident.estimator.quadrature`, state in, state out:
   rate oscillation. σ2, c2 and ωq each follow a trend over the blocks (E13), a random
   walk until a block's own rate of change is measured (never in the start-up, the
   first ``startup_time_constants`` sense time constants of a segment), a local linear
-  trend from then on (:mod:`~gyro_ident.estimator.trend`, memory ``horizon_blocks``);
+  trend from then on (:mod:`~gyro_ident.estimator.device.trend`, memory ``horizon_blocks``);
   the estimates carry the trends' quadrature, c2 and Q, and at the end of every
   lock-in block the pipeline hands σ2, c2 and kq, predicted along their trends, and
   their rates of change (:func:`injections`) to the dynamic filter
@@ -53,9 +53,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from gyro_ident.arrays import Complex, Real
 from gyro_ident.errors import ParameterError
-from gyro_ident.estimator import envelope as env
-from gyro_ident.estimator.dynamic import DynamicState
-from gyro_ident.estimator.pilot import (
+from gyro_ident.estimator.device.pilot import (
     MIN_BEATS_ONE_SIDED,
     BlockPhasors,
     LockinState,
@@ -66,7 +64,7 @@ from gyro_ident.estimator.pilot import (
     lockin_step,
     sense_rates,
 )
-from gyro_ident.estimator.quadrature import (
+from gyro_ident.estimator.device.quadrature import (
     RateSeparation,
     identify_block,
     pilot_softened_sigma2,
@@ -74,7 +72,9 @@ from gyro_ident.estimator.quadrature import (
     sense_stiffness,
     with_pilot_thermal,
 )
-from gyro_ident.estimator.trend import Trend, trend_at, trend_update
+from gyro_ident.estimator.device.trend import Trend, trend_at, trend_update
+from gyro_ident.estimator.filtering import envelope as env
+from gyro_ident.estimator.filtering.dynamic import DynamicState
 from gyro_ident.params import GyroParams
 
 __all__ = [
@@ -140,7 +140,7 @@ class DeviceBlock:
     #: spring for the drive-frequency motion (:func:`pilot_softened_sigma2`)
     pilot_response: float = 0.0
     #: the block's own (dσ2/dτ, variance) and (dc2/dτ, variance), from Ż
-    #: (:func:`~gyro_ident.estimator.pilot.sense_rates`): the trends' slope check
+    #: (:func:`~gyro_ident.estimator.device.pilot.sense_rates`): the trends' slope check
     own_rates: tuple[tuple[float, float], tuple[float, float]] | None = None
 
 
@@ -529,7 +529,7 @@ def injections(blocks: list[DeviceBlock], alpha2: float) -> list[Injection]:
     filter (D11), where they are consider states (its updates do not move them). The std
     is the trend's own (not scaled by λ_ν) in the middle of the next block: the filter
     moves the values along the rates until then. What the scatter of the blocks adds is
-    in the published std (:mod:`~gyro_ident.estimator.device_fields`).
+    in the published std (:mod:`~gyro_ident.estimator.device.device_fields`).
 
     The σ2 handed over is the one the drive-frequency motion sees while the pilot moves
     the plate by the block's |Z| (:func:`pilot_softened_sigma2`, ``alpha2`` the sense

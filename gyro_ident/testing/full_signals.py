@@ -14,10 +14,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from gyro_ident.arrays import Real
-from gyro_ident.estimator.signals import steady_amplitudes
 from gyro_ident.model.slow_flow import reconstruct
 from gyro_ident.params import GyroParams, preset
 from gyro_ident.sim.engine_full import FullEngine
+from gyro_ident.testing.signals import steady_amplitudes
 
 #: SET5 with inertia ratios outside Case 3 (gimbal inertia, anisotropic plate).
 NON_CASE3 = {"j1": 0.05, "j2": 0.1, "j3": 0.9, "j4": 0.3}
@@ -57,9 +57,10 @@ def full_signals(
     between the asymptotic and the true steady state is left to decay."""
     dtau = 2.0 * np.pi / prm.p / samples_per_period
     n = int(tau_end / dtau)
-    tau = dtau * np.arange(n)
-    wz = np.asarray(omega_z(tau), dtype=float) * np.ones(n)
-    s2 = np.full(n, prm.sigma2) if sigma2 is None else np.asarray(sigma2(tau), dtype=float)
+    tau: Real = dtau * np.arange(n, dtype=np.float64)
+    wz: Real = np.asarray(omega_z(tau), dtype=np.float64) * np.ones(n)
+    s2: Real = (np.full(n, prm.sigma2, dtype=np.float64) if sigma2 is None
+                else np.asarray(sigma2(tau), dtype=np.float64))
     y0 = None
     if settled:
         start = prm.replace(omega_z=float(wz[0]), sigma2=float(s2[0]))

@@ -9,11 +9,12 @@ z, r        the block's rate by the configured formula and its variance
             r = z² (var(a1)/a1² + var(a2)/a2²)
 ==========  ================================================================
 
-The identification of all blocks (:func:`gyro_ident.estimator.identify.identify`) is
+The identification of all blocks (:func:`gyro_ident.estimator.demodulation.identify.identify`) is
 done once by the caller. Each block goes through four small steps:
 :func:`block_rate` (the block's own ωz by (88), (87) or (61)+(63) and its variance),
 :func:`fold_status` (the jump-risk test, cached), :func:`filter_block` (the Kalman
-filter of :mod:`gyro_ident.estimator.kalman`) and :func:`make_estimate` (the published record).
+filter of :mod:`gyro_ident.estimator.demodulation.kalman`) and :func:`make_estimate`
+(the published record).
 """
 
 from __future__ import annotations
@@ -23,9 +24,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from gyro_ident.estimator.demod import DemodBlocks
-from gyro_ident.estimator.identify import Identification
-from gyro_ident.estimator.kalman import (
+from gyro_ident.estimator.demodulation.demod import DemodBlocks
+from gyro_ident.estimator.demodulation.identify import Identification
+from gyro_ident.estimator.demodulation.kalman import (
     KalmanState,
     kalman_init,
     kalman_step,
@@ -165,7 +166,7 @@ def make_estimate(
         "tau": tau, "bias_88_rel": _finite(bias / abs(wc)) if wc else 0.0,
         "domega_corr_dsigma2": dwc if isfinite(dwc) else 0.0,
         "segment_seq_first": seg.seq_first,
-        # the device errors, set by gyro_ident.estimator.device_fields
+        # the device errors, set by gyro_ident.estimator.device.device_fields
         "quadrature": None, "quadrature_std": None, "c2_est": None, "c2_std": None,
         "q_factor": None, "q_factor_std": None, "sense_model": None, "c1_est": None,
     })
