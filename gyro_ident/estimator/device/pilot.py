@@ -43,14 +43,10 @@ multiples of |pp − p| from the tones, where a block of a few beats has its env
 regressors' sidelobes, and their fitted amplitude is the model's, not noise.
 
 The drive-frequency tone also carries the curvature term l2 (orthogonal to 1 and u over
-the block, so its centre value and rate keep their noise): under a PLL that settles (a
-temperature ramp starting: the drive phase relaxes to its new lag over a few 0.07 s) the
-large quadrature tone's envelope curves within a block, and the curvature the linear
-model could not hold leaked into the pilot's bins, 8 bins away (σ2 off by 2.3e−8 in the
-block after a ramp's start, −39 °/h of rate from the 100 °/s quadrature, and ±10 °/h in
-the later blocks; 1.2e−8, −33 °/h and ±2 °/h with it). A cubic term as well took that
-block to −17 °/h but is nearly spanned by the noise probes (its coefficient's variance
-is 5,000× a centre one's) and tripled the stds of a steady, noise-free device.
+the block, so its centre value and rate keep their noise): under a PLL that settles the
+large quadrature tone's envelope curves within a block, and the curvature a linear model
+cannot hold would leak into the pilot's bins (docs/device-errors.md, "Demodulation and
+uncertainty").
 
 Uncertainty: the fit also carries sideband regressors at ±2 and ±3
 frequency bins 2π/(NΔτ) from each tone, which hold noise only. For noise that is white
