@@ -4,10 +4,14 @@ for a first chunk or dropped with their token, take-over of a parked gyro, expir
 
 from __future__ import annotations
 
+import ast
+import dataclasses
 from dataclasses import replace
+from pathlib import Path
 
 from gyro_ident.estimator.pipeline import EstimatorConfig
 from gyro_ident.nodes.registry import GyroRegistry
+from gyro_ident.nodes.stepping import GyroBook
 from gyro_ident.params import preset
 
 CONFIG = EstimatorConfig(params=preset("SET5"))
@@ -120,3 +124,35 @@ def test_quiet_gyros_expire() -> None:
     assert gone.early == ("early",)
     assert [(g.gyro_id, quiet) for g, quiet in gone.served] == [("old", 61.0)]
     assert set(reg.gyros) == {"new"} and not reg.early
+
+
+def _book_writes(source: str, fields: set[str]) -> list[str]:
+    """``x.<field> = …`` (or ``+=``, or an append) of a GyroBook field on anything but
+    ``self``: a write of a book from outside its class."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        targets: list[ast.expr] = []
+        if isinstance(node, ast.Assign):
+            targets = [t for tgt in node.targets
+                       for t in (tgt.elts if isinstance(tgt, ast.Tuple) else [tgt])]
+        elif isinstance(node, ast.AugAssign):
+            targets = [node.target]
+        elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+              and node.func.attr in ("append", "clear", "pop", "update")):
+            targets = [node.func.value]
+        for t in targets:
+            if (isinstance(t, ast.Attribute) and t.attr in fields
+                    and not (isinstance(t.value, ast.Name) and t.value.id == "self")):
+                found.append(f"{node.lineno}: {ast.unparse(t)}")
+    return found
+
+
+def test_a_book_is_written_by_its_own_methods_only() -> None:
+    """Each GyroBook field has one owner: nodes/stepping.py, where GyroBook lives."""
+    fields = {f.name for f in dataclasses.fields(GyroBook)}
+    nodes = Path(__file__).resolve().parents[1] / "gyro_ident" / "nodes"
+    offenders = {p.name: w for p in sorted(nodes.glob("*.py")) if p.name != "stepping.py"
+                 and (w := _book_writes(p.read_text(encoding="utf-8"), fields))}
+    assert offenders == {}
+    assert _book_writes("g.dirty = True\nself.config = 1\nb.backlog.append(x)\n",
+                        fields) == ["1: g.dirty", "3: b.backlog"]

@@ -110,7 +110,7 @@ class Egress:
                 g.fault("publish_error", f"publish failed: {err}")
                 continue
             last = message
-            g.published += 1
+            g.published_one()
         if last is not None:  # one store per chunk, not per estimate
             with self._lock:
                 self._last[g.gyro_id] = (last, time.monotonic())

@@ -76,7 +76,7 @@ import queue
 import threading
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import zenoh
@@ -88,7 +88,7 @@ from gyro_ident.nodes.intake import Intake, Item, NodeRefusals
 from gyro_ident.nodes.params_resolution import ParamsEvent, ParamsResolver
 from gyro_ident.nodes.registry import GyroRegistry
 from gyro_ident.nodes.status_schedule import StatusPublisher, StatusSchedule
-from gyro_ident.nodes.stepping import GyroBook, fresh_segment, step_chunk
+from gyro_ident.nodes.stepping import GyroBook, step_chunk
 from gyro_ident.params import GyroParams, preset
 from gyro_ident.protocol.auth import AuthPolicy, fresh
 from gyro_ident.protocol.keys import (
@@ -347,8 +347,7 @@ class EstimatorNode:
         g = reg.held(gid)
         if g is not None:
             if self.params.apply(ev, g) and gid in reg.gyros:
-                backlog, g.backlog = g.backlog, []
-                for chunk, t_chunk in backlog:
+                for chunk, t_chunk in g.take_backlog():
                     self._step(g, chunk, t_chunk, None)
             return
         g = reg.early.get(gid)
@@ -485,13 +484,10 @@ class EstimatorNode:
             if g is None:
                 return
         now = time.monotonic()
-        g.last_chunk_s = now
-        if g.stale_reported:
-            g.stale_reported = False
-            g.dirty = True
+        g.heard(now)
         stream, verdict = guard(g.stream, chunk, now, g.owner_epoch, self.settings.guard)
         if not verdict.accept:
-            g.stream = stream  # only the candidate chain moved
+            g.moved(stream)  # only the candidate chain moved
             g.fault(verdict.kind or "out_of_order", verdict.message)
             if verdict.kind == "conflicting_sources":
                 self.params.recheck(gid)  # is the owner epoch's answer still the only one?
@@ -499,10 +495,7 @@ class EstimatorNode:
         if verdict.new_stream:
             self.params.recheck(gid)
             log.info("gyro %s: %s", gid, verdict.message)
-            g.state = fresh_segment(g.state)
-            g.state = replace(g.state, counters=g.state.counters.bump(restarts=1))
-            g.backlog = []
-            g.dirty = True
+            g.new_segment(restarts=1, drop_backlog=True)
         t_chunk = chunk.publish_time_unix_s
         if t_chunk is None:
             zt = item.zenoh_time_s()
@@ -515,8 +508,7 @@ class EstimatorNode:
             # resolver bounds it), not only when the gyro's liveliness token changes
             self.params.request(gid)
             if self.params.pending(gid) and len(g.backlog) < _BACKLOG:
-                g.backlog.append((chunk, t_chunk))  # replayed when the parameters arrive
-                g.stream = stream
+                g.hold(chunk, t_chunk, stream)  # replayed when the parameters arrive
             else:
                 g.fault("no_params", f"chunk {chunk.seq} dropped: no device parameters")
             return
@@ -527,7 +519,7 @@ class EstimatorNode:
         accepted = g.state.counters.accepted
         estimates = step_chunk(g, chunk)
         if stream is not None and g.state.counters.accepted > accepted:
-            g.stream = stream  # a chunk the pipeline rejected moves nothing
+            g.moved(stream)  # a chunk the pipeline rejected moves nothing
         if estimates:
             self.egress.publish_rates(g, estimates, t_chunk)
 

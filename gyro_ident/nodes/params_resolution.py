@@ -54,7 +54,7 @@ from pydantic import ValidationError
 
 from gyro_ident.estimator.configuration import DeviceStatement, estimator_config
 from gyro_ident.estimator.pipeline import EstimatorConfig
-from gyro_ident.nodes.stepping import GyroBook, fresh_segment
+from gyro_ident.nodes.stepping import GyroBook
 from gyro_ident.params import GyroParams, PilotTone
 from gyro_ident.protocol.auth import AuthPolicy, judge_params_reply, params_nonce
 from gyro_ident.protocol.keys import params_key
@@ -219,11 +219,11 @@ class ParamsResolver:
         """Drop the model ``g`` learnt from a queryable and its owner epoch (its source is
         gone or contradicted): the gyro's chunks wait for the next answer, a segment in
         progress ends. A ``--params`` model is kept (no queryable gave it)."""
-        g.owner_epoch = None
+        g.lose_owner()
         if self.fixed is not None or g.config is None:
             return
-        g.config = None
-        g.state = fresh_segment(g.state)
+        g.configure(None, None)
+        g.new_segment()
         with self._lock:
             self._configured.discard(g.gyro_id)
 
@@ -231,10 +231,10 @@ class ParamsResolver:
         with self._lock:
             self._retry_at[g.gyro_id] = time.monotonic() + self.retry_s
         g.fault(kind, reason)
-        if g.backlog:
-            g.fault("no_params", f"{len(g.backlog)} chunk(s) dropped: no device "
-                    "parameters", len(g.backlog))
-            g.backlog = []
+        backlog = g.take_backlog()
+        if backlog:
+            g.fault("no_params", f"{len(backlog)} chunk(s) dropped: no device "
+                    "parameters", len(backlog))
 
     def apply(self, ev: ParamsEvent, g: GyroBook) -> bool:
         """Apply one event to ``g`` (worker thread); True when ``g`` just got its model.
@@ -281,8 +281,7 @@ class ParamsResolver:
             self._failed(g, "params_unavailable", f"parameters from {key} unusable: {err}")
             return False
         first = g.config is None
-        g.config = config
-        g.owner_epoch = msg.stream_epoch
+        g.configure(config, msg.stream_epoch)
         with self._lock:
             self._configured.add(g.gyro_id)
         log.info("gyro %s: device parameters from %s (replier %s, stream epoch %s)",

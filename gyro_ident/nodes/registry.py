@@ -31,8 +31,7 @@ from typing import Literal
 
 from gyro_ident.estimator.pipeline import EstimatorConfig, initial_state
 from gyro_ident.nodes.admission import Vouchers, displaced
-from gyro_ident.nodes.stepping import GyroBook, fresh_segment
-from gyro_ident.protocol.stream import StreamState
+from gyro_ident.nodes.stepping import GyroBook
 
 __all__ = ["Admission", "Expired", "GyroRegistry"]
 
@@ -133,8 +132,7 @@ class GyroRegistry:
         its publish time and its arrival), at monotonic time ``now``."""
         g = self.parked.pop(gid, None)
         if g is not None:
-            g.state = fresh_segment(g.state)
-            g.stream = StreamState()
+            g.new_segment(reset_stream=True)
             self.gyros[gid] = g
             return Admission(g, taken_over=True)
         evicted = None
@@ -148,11 +146,11 @@ class GyroRegistry:
             evicted = self.gyros.pop(victim)
         left = self._left_at.pop(gid, None)
         g = self.early.pop(gid, None) or self._new_book(gid)
-        g.last_chunk_s = now
+        g.heard(now)
         self.gyros[gid] = g
         dropped = left is not None and sent_s > left and g.config is not None
         if dropped:
-            g.config = None
+            g.configure(None, g.owner_epoch)
         return Admission(g, evicted=evicted, early_model_dropped=dropped)
 
     def early_book(self, gid: str, now: float) -> GyroBook | None:
@@ -167,8 +165,7 @@ class GyroRegistry:
 
     def configured_early(self, g: GyroBook) -> None:
         """An early book got its model: from now on the gyro's own faults count."""
-        g.node_faults, g.logged, g.log_budget = {}, set(), self.log_budget
-        g.last_fault, g.dirty = None, True
+        g.own_faults(self.log_budget)
 
     def drop_early(self, gid: str) -> None:
         """Forget an early book (its query brought no model)."""
@@ -184,7 +181,7 @@ class GyroRegistry:
         g = self.gyros.get(gid)
         if not present:
             if g is not None:  # the owner is gone; a new one must announce itself
-                g.owner_epoch = None
+                g.lose_owner()
             if gid in self.early:  # answered, then left before its first chunk came
                 self._left_at[gid] = t_event
             return None
@@ -197,13 +194,9 @@ class GyroRegistry:
         if gid in self.parked:
             return
         self.drop_early(gid)
-        g = self.gyros.pop(gid, None)
-        if g is None:  # never served here: a fresh entry (counts a takeover later)
-            g = self._new_book(gid)
-        else:
-            g.state = fresh_segment(g.state)
-        g.backlog = []
-        g.stream = StreamState()
+        # never served here: a fresh entry (counts a takeover later)
+        g = self.gyros.pop(gid, None) or self._new_book(gid)
+        g.new_segment(drop_backlog=True, reset_stream=True)
         self.parked[gid] = g
         while len(self.parked) > self.max_gyros:  # bounded: forget the oldest
             self.parked.pop(next(iter(self.parked)))

@@ -88,8 +88,7 @@ class StatusSchedule:
 
     def sent(self, g: GyroBook, now: float) -> None:
         """Record that ``g``'s status went out at ``now``."""
-        g.dirty = False
-        g.next_status = now + self.period_s
+        g.status_sent(now + self.period_s)
 
 
 class StatusSink(Protocol):
@@ -157,9 +156,9 @@ class StatusPublisher:
             state = gyro_state(g, now, self.stale_after_s)
             if state == "stale":
                 if g.stale_reported and not g.dirty:
-                    g.next_status = now + self.schedule.period_s
+                    g.status_held(now + self.schedule.period_s)
                     continue  # reported once; quiet until it revives or is evicted
-                g.stale_reported = True
+                g.stale_noted()
             self.put(g, state)
         if now >= self._next_node_status:
             self.put_node("running")

@@ -3,7 +3,9 @@
 :class:`GyroBook` holds what the node keeps about one gyro beside the pure pipeline
 state (:class:`~gyro_ident.estimator.pipeline.GyroEstimatorState`): its estimator
 configuration, the faults the node itself counts (decode kinds, ``overflow``,
-``no_params`` …), the chunks waiting for parameters, the status schedule marks.
+``no_params`` …), the chunks waiting for parameters, the status schedule marks. Its
+fields are written by its own methods only (the registry, the parameters resolution,
+the status schedule and the egress call them), so each change of a book has one owner.
 :func:`step_chunk` runs one chunk through the pipeline and records what changed; it
 never raises.
 
@@ -76,6 +78,75 @@ class GyroBook:
         for k, v in self.node_faults.items():
             out[k] = out.get(k, 0) + v
         return out
+
+    def heard(self, now: float) -> None:
+        """A chunk of this gyro decoded at monotonic time ``now`` (a stale one revives)."""
+        self.last_chunk_s = now
+        if self.stale_reported:
+            self.stale_reported = False
+            self.dirty = True
+
+    def moved(self, stream: StreamState) -> None:
+        """The stream guard's state after this gyro's latest chunk."""
+        self.stream = stream
+
+    def new_segment(self, restarts: int = 0, drop_backlog: bool = False,
+                    reset_stream: bool = False) -> None:
+        """End the pipeline's segment (the next chunk starts a new one), counting
+        ``restarts``; optionally drop the chunks waiting for parameters and the stream
+        guard's state."""
+        self.state = fresh_segment(self.state)
+        if restarts:
+            self.state = replace(self.state, counters=self.state.counters.bump(
+                restarts=restarts))
+            self.dirty = True
+        if drop_backlog:
+            self.backlog = []
+        if reset_stream:
+            self.stream = StreamState()
+
+    def hold(self, chunk: SignalChunk, t_chunk: float, stream: StreamState) -> None:
+        """Keep ``chunk`` (published at ``t_chunk``) until the parameters arrive."""
+        self.backlog.append((chunk, t_chunk))
+        self.stream = stream
+
+    def take_backlog(self) -> list[tuple[SignalChunk, float]]:
+        """The chunks held for parameters, removed from the book."""
+        backlog, self.backlog = self.backlog, []
+        return backlog
+
+    def configure(self, config: EstimatorConfig | None, owner_epoch: int | None) -> None:
+        """The gyro's configuration (None: none yet) and its liveliness owner's epoch."""
+        self.config = config
+        self.owner_epoch = owner_epoch
+
+    def lose_owner(self) -> None:
+        """The liveliness owner went away (or its answer is contradicted)."""
+        self.owner_epoch = None
+
+    def own_faults(self, log_budget: dict[str, int]) -> None:
+        """From now on this gyro's faults count and log as its own (a book made ahead of
+        any chunk kept the failures of its queries quiet)."""
+        self.node_faults, self.logged, self.log_budget = {}, set(), log_budget
+        self.last_fault, self.dirty = None, True
+
+    def published_one(self) -> None:
+        """One rate sample of this gyro went out."""
+        self.published += 1
+
+    def status_sent(self, next_status: float) -> None:
+        """A status went out; the next is due at ``next_status`` (monotonic)."""
+        self.dirty = False
+        self.next_status = next_status
+
+    def status_held(self, next_status: float) -> None:
+        """A due status was held back (stale, reported once); look again at
+        ``next_status``."""
+        self.next_status = next_status
+
+    def stale_noted(self) -> None:
+        """A ``stale`` status is going out."""
+        self.stale_reported = True
 
     def fault(self, kind: str, message: str, n: int = 1) -> None:
         """Count ``n`` faults of ``kind``; log the first of each kind."""
