@@ -272,3 +272,55 @@ def test_no_node_class_has_over_15_methods() -> None:
                  and (count := sum(isinstance(b, ast.FunctionDef | ast.AsyncFunctionDef)
                                    for b in n.body)) > MAX_NODE_METHODS]
     assert offenders == []
+
+
+#: The layers, top first: a package imports only packages of lower layers (and the base
+#: modules ``errors``, ``validation``, ``arrays``, ``kernel_cache``, the package root).
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("sim_node",),
+    ("cli",),
+    ("nodes",),
+    ("offline", "paper", "testing"),
+    ("estimator", "sim"),
+    ("model", "protocol"),
+    ("params",),
+    ("errors", "validation", "arrays", "kernel_cache", "gyro_ident"),
+)
+
+
+def package_of(module: str) -> str | None:
+    """The layer name of ``module`` (``sim_node``, or gyro_ident's first-level package or
+    module); None outside our packages."""
+    parts = module.split(".")
+    if parts[0] == "sim_node":
+        return "sim_node"
+    if parts[0] != "gyro_ident":
+        return None
+    return parts[1] if len(parts) > 1 else "gyro_ident"
+
+
+def layer_violations(imports: dict[str, set[str]]) -> list[str]:
+    """``"a -> b"`` for each package import that does not go to a lower layer."""
+    rank = {pkg: i for i, layer in enumerate(LAYERS) for pkg in layer}
+    out = []
+    for src, dsts in sorted(imports.items()):
+        for dst in sorted(dsts):
+            if dst != src and not rank[src] < rank[dst]:
+                out.append(f"{src} -> {dst}")
+    return out
+
+
+def test_packages_import_only_lower_layers() -> None:
+    """No cycle, and no package importing one above its own layer."""
+    imports: dict[str, set[str]] = {}
+    for name, path in all_modules().items():
+        src = package_of(name)
+        assert src is not None and any(src in layer for layer in LAYERS), name
+        for m in imports_of(path):
+            dst = package_of(m)
+            if dst is not None:
+                assert any(dst in layer for layer in LAYERS), (name, m)
+                imports.setdefault(src, set()).add(dst)
+    assert layer_violations(imports) == []
+    assert layer_violations({"model": {"estimator"}, "nodes": {"nodes", "offline"}}) == [
+        "model -> estimator"]
