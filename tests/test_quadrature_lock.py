@@ -120,3 +120,38 @@ def test_mixing_products_match_the_simulated_sense_signal() -> None:
     fit = (a[:, 4:] @ coef[4:])
     assert float(np.std(fit)) > 1e-8  # the lines are there
     assert float(np.std(pred - fit)) <= 0.05 * float(np.std(fit))
+
+
+def test_the_std_holds_a_ramp_that_starts_between_two_lock_in_blocks() -> None:
+    """(E18): the worst device of the lock-in bench (quadrature 10×, kq² = 0.001 c1 c2,
+    the pilot 2 c2 from p, where a lock-in block lasts 3.1 sense time constants), locked,
+    then a temperature ramp moving c2 by 1 % per sense time constant. Against the
+    simulator's rate, at most 3 % of the estimates of the 3 time constants after the
+    ramp's start lie beyond 3 published std (without (E18): 34 % in the second)."""
+    c1 = c2 = C2
+    kq = math.sqrt(0.001 * c1 * c2)
+    prm = GyroParams(sigma1=0.0, sigma2=1e-4, f0=4.5e-6, alpha1=1.0, alpha2=1.0, c1=c1,
+                     c2=c2, omega_z=kq / 10.0, j3=1.0, kq=kq)
+    tone = PilotTone(amplitude=2e-6, frequency=1.0 + 2.0 * C2, phase_rad=0.0)
+    start, span, kelvin = 60_000.0, 80_000.0, 20.0
+    density = 2e-6 * math.sqrt(DT)
+    sim = GyroSimulation(make_config(
+        params=prm, engine="full", dtype="float64", samples_per_period=SPP,
+        pilot=tone.model_dump(),
+        temperature=dict(profile=f"ramp:{start!r},0,{start + span!r},{kelvin!r}",
+                         sigma2_per_k=2e-4 / kelvin, c2_per_k=0.2 / kelvin),
+        noise=dict(drive_noise_density=density, sense_noise_density=density)), "g")
+    cfg = EstimatorConfig(params=prm.replace(c2=1.1 * C2, sigma2=0.0, kq=0.0, omega_z=0.0),
+                          pilot={"tone": tone})
+    st = initial_state("g")
+    z: list[float] = []
+    n = 0
+    while n * DT < start + 3.0 * TC:
+        c = sim.next_chunk(1024)
+        st, ests = step(st, Chunk(gyro_id="g", seq=c.seq, t0=c.t0, dt=c.dt,
+                                  time_unit=c.time_unit, drive=c.drive, sense=c.sense), cfg)
+        z += [abs(e.omega_z - prm.omega_z) / e.omega_z_std for e in ests
+              if e.tau >= start]
+        n += 1024
+    assert len(z) > 150
+    assert float(np.mean(np.asarray(z) > 3.0)) <= 0.03

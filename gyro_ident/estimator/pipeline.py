@@ -324,7 +324,10 @@ def _feed(
             seg, counters, estimates, fold = block_estimates(st, seg, counters, blocks, ident,
                                                              seq, window_first, cfg, extra)
     if estimates:
-        estimates = attach_device_fields(estimates, seg, blocks, cfg, known, done, effort)
+        estimates, anchor = attach_device_fields(estimates, seg, blocks, cfg, known, done,
+                                                 effort)
+        if seg.device is not None:
+            seg = replace(seg, device=replace(seg.device, anchor=anchor))
     counters = counters.bump(received=1, accepted=1, samples=int(drive.size),
                              estimates=len(estimates))
     st = evolve(st, last_seq=seq, next_tau=tau0 + drive.size * dtau, dtau=dtau, segment=seg,

@@ -31,10 +31,15 @@ from gyro_ident.params import GyroParams
 
 __all__ = ["attach_device_fields"]
 
+#: (end τ of the anchor's block, its ωz and std; τ of the last estimate, ωz and std of
+#: the estimate of least std since that block ended): E18.
+Anchor = tuple[float, float, float, float, float, float]
+
+
 def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodBlocks,
                          cfg: EstimatorConfig, known: DeviceBlock | None = None,
                          done: Sequence[DeviceBlock] = (), effort: float | None = None,
-                         ) -> list[Estimate]:
+                         ) -> tuple[list[Estimate], Anchor | None]:
     """``estimates`` (of ``blocks``) with quadrature, c2, Q and their provenance.
 
     With a pilot (``seg.device``): each estimate takes the last lock-in block that ended
@@ -55,17 +60,23 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
     included (a temperature ramp is ``transient`` throughout, and is where the
     assumption fails).
 
+    With a pilot, the std of an estimate the filter marks ``transient`` (the envelope
+    moves beyond its model) also holds how far ωz has moved since the last lock-in block
+    ended, with the std it had then (E18): until the next block measures the device,
+    that motion may be the sense mode's (σ2 and c2 moving), not the rate's. Returns the
+    estimates and the segment's new rate anchor (for ``seg.device.anchor``; None without
+    a pilot).
+
     With ``cfg.drive_locked`` and the chunk's AGC ``effort``, c1 by (E11) as well.
     """
     if not estimates:
-        return estimates
+        return estimates, None if seg.device is None else seg.device.anchor
     prm = seg.prm
     if cfg.drive_locked and effort is not None and math.isfinite(effort):
         _with_c1(estimates, effort, prm)
     if seg.device is not None:
-        pp = seg.device.tone.frequency
-        return [_with_pilot(e, _block_before(e.tau, known, done), prm, cfg, pp)
-                for e in estimates]
+        return _with_pilot_all(estimates, seg.device.anchor, known, done, prm, cfg,
+                               seg.device.tone.frequency)
     q_nom = (1.0 + prm.sigma2) / prm.c2
     tau_mid = blocks.tau_mid.tolist()
     var_a2 = blocks.var_a2.tolist()
@@ -105,7 +116,48 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
         if held:
             values["omega_z_std"] = math.hypot(noise_std, held)
         values.update(assumed)
-    return estimates
+    return estimates, None
+
+
+def _with_pilot_all(estimates: list[Estimate], anchor: Anchor | None,
+                    known: DeviceBlock | None, done: Sequence[DeviceBlock],
+                    prm: GyroParams, cfg: EstimatorConfig, pp: float
+                    ) -> tuple[list[Estimate], Anchor | None]:
+    """Each estimate with its last lock-in block's values (:func:`_with_pilot`) and the
+    rate anchor's motion term (E18); the anchor after the last."""
+    out = []
+    for e in estimates:
+        b = _block_before(e.tau, known, done)
+        anchor = _anchored(anchor, b)
+        pub = _with_pilot(e, b, prm, cfg, pp)
+        own = pub.omega_z_std  # the anchor keeps it: motion is not carried on
+        if (b is not None and anchor is not None
+                and any(w.code == "transient" for w in e.warnings)):
+            # (E18): the std holds either explanation of the envelope's motion since the
+            # last block, the rate's (the filter's std) or the sense mode's (the motion
+            # itself, from the anchor's ωz and its std)
+            moved = math.hypot(e.omega_z - anchor[1], anchor[2])
+            if math.isfinite(moved) and moved > own:
+                _complete(pub, omega_z_std=moved)
+        out.append(pub)
+        if anchor is None:
+            anchor = (-math.inf, math.nan, math.nan, pub.tau, pub.omega_z, own)
+        elif anchor[5] <= own:  # the interval's best so far stays
+            anchor = (*anchor[:3], pub.tau, anchor[4], anchor[5])
+        else:
+            anchor = (*anchor[:3], pub.tau, pub.omega_z, own)
+    return out, anchor
+
+
+def _anchored(anchor: Anchor | None, b: DeviceBlock | None) -> Anchor | None:
+    """The rate anchor for an estimate whose last lock-in block is ``b``: when a new block
+    has ended since the anchor's, the anchor moves to the estimate of least std published
+    between the two blocks' ends (none: an anchor without a value, NaN)."""
+    if b is None or anchor is None or b.end_tau == anchor[0]:
+        return anchor
+    if anchor[3] <= b.end_tau:
+        return (b.end_tau, anchor[4], anchor[5], -math.inf, math.nan, math.inf)
+    return (b.end_tau, math.nan, math.nan, -math.inf, math.nan, math.inf)
 
 
 #: Largest consider std added to a published ωz (dimensionless: Ωz = ω1 ωz): where (E16)

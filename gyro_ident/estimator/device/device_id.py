@@ -189,6 +189,10 @@ class DeviceIdState:
     #: the sense cubic's mixing products (:func:`mixing_coefficients`): Bϑ of the last
     #: adopted block and (3/4) α2/D2 at 2p − pp and 2pp − p; Bϑ = 0: none subtracted
     mix: tuple[complex, complex, complex] = (0j, 0j, 0j)
+    #: the rate anchor of the published estimates (E18): (end τ of the lock-in block it
+    #: belongs to, ωz and its std published last before that block ended, τ, ωz and std
+    #: of the last estimate published); None before any estimate
+    anchor: tuple[float, float, float, float, float, float] | None = None
 
 
 def _stiffness_pp(prm: GyroParams, pp: float, sigma2: float, c2: float) -> complex:
@@ -462,7 +466,7 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
     return (DeviceIdState(lockin=lock, tone=st.tone, tau0=st.tau0, old=st.old, new=st.new,
                           blend_start=st.blend_start, trends=st.trends, last=st.last,
                           n_blocks=st.n_blocks, mix=st.mix, pilot_trends=st.pilot_trends,
-                          lockin_b=lock_b),
+                          lockin_b=lock_b, anchor=st.anchor),
             drive_clean, sense_clean, blocks)
 
 
