@@ -64,7 +64,7 @@ carry ``age_s``.
 Latency. The chunk's publish time is the signal attachment's when present, else the
 Zenoh sample timestamp, else the time the callback received it. After the warm-up the
 objects that exist are moved out of the garbage collector's view (``gc.freeze``): they
-live as long as the process, and full collections no longer walk them
+live as long as the process, and full collections do not walk them
 (docs/README-estimator.md, "Latency").
 """
 
