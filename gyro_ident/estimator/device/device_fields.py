@@ -77,6 +77,14 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
     if seg.device is not None:
         return _with_pilot_all(estimates, seg.device.anchor, known, done, prm, cfg,
                                seg.device.tone.frequency)
+    return _with_assumed(estimates, blocks, prm, cfg), None
+
+
+def _with_assumed(estimates: list[Estimate], blocks: DemodBlocks, prm: GyroParams,
+                  cfg: EstimatorConfig) -> list[Estimate]:
+    """Without a pilot: each estimate with the quadrature it assumes, the held c2 and kq
+    in its std (E16) and ``quadrature_ambiguous`` where they decide (see
+    :func:`attach_device_fields`)."""
     q_nom = (1.0 + prm.sigma2) / prm.c2
     tau_mid = blocks.tau_mid.tolist()
     var_a2 = blocks.var_a2.tolist()
@@ -116,7 +124,7 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
         if held:
             values["omega_z_std"] = math.hypot(noise_std, held)
         values.update(assumed)
-    return estimates, None
+    return estimates
 
 
 def _with_pilot_all(estimates: list[Estimate], anchor: Anchor | None,
