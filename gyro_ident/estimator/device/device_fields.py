@@ -61,9 +61,10 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
     assumption fails).
 
     With a pilot, the std of an estimate the filter marks ``transient`` (the envelope
-    moves beyond its model) also holds how far ωz has moved since the last lock-in block
-    ended, with the std it had then (E18): until the next block measures the device,
-    that motion may be the sense mode's (σ2 and c2 moving), not the rate's. Returns the
+    moves beyond its model) also holds how far ωz has moved from the rate anchor, the
+    estimate of least std published between the last two blocks' ends, with that
+    estimate's std (E18): until the next block measures the device, the motion may be
+    the sense mode's (σ2 and c2 moving), not the rate's. Returns the
     estimates and the segment's new rate anchor (for ``seg.device.anchor``; None without
     a pilot).
 
