@@ -27,12 +27,7 @@ from typing import IO, Any
 
 from pydantic import ValidationError
 
-from gyro_ident.cli.pilot_args import (
-    add_pilot_args,
-    c2_assumed_field,
-    pilot_field,
-    thermal_field,
-)
+from gyro_ident.cli.pilot_args import add_pilot_args, readout_fields
 from gyro_ident.errors import UsageError
 from gyro_ident.estimator.methods import (
     DEFAULT_OUTPUT_DECIMATION,
@@ -90,23 +85,11 @@ def _config(prm: GyroParams, args: argparse.Namespace, stated: Any = None) -> An
     """The configuration of a gyro of model ``prm`` from the options and what its
     recording states (:func:`~gyro_ident.estimator.configuration.estimator_config`)."""
     from gyro_ident.estimator.configuration import estimator_config
-    from gyro_ident.estimator.filtering.dynamic import with_thermal
 
     options: dict[str, Any] = dict(window_periods=args.window_periods,
-                                   output_decimation=args.every)
-    pilot = pilot_field(args)
-    if pilot is not None:
-        options["pilot"] = pilot
+                                   output_decimation=args.every, **readout_fields(args))
     if args.method is not None:
         options["method"] = args.method
-    bandwidths = (None if args.rate_bandwidths is None
-                  else {"bandwidths_over_mech": args.rate_bandwidths})
-    c2_std = c2_assumed_field(args)
-    if c2_std is not None:
-        options["c2_assumed_rel_std"] = c2_std
-    dynamic = with_thermal(bandwidths, thermal_field(args))
-    if dynamic is not None:
-        options["dynamic"] = dynamic
     try:
         return estimator_config(options, prm, stated)
     except ValidationError as err:

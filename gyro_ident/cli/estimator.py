@@ -38,12 +38,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from gyro_ident.cli.auth_options import add_auth_args, auth_policy
-from gyro_ident.cli.pilot_args import (
-    add_pilot_args,
-    c2_assumed_field,
-    pilot_field,
-    thermal_field,
-)
+from gyro_ident.cli.pilot_args import add_pilot_args, readout_fields
 from gyro_ident.errors import GyroIdentError, UsageError
 from gyro_ident.estimator.methods import (
     DEFAULT_OUTPUT_DECIMATION,
@@ -187,21 +182,9 @@ def _estimator_fields(args: argparse.Namespace) -> dict[str, Any]:
         out["max_chunk_samples"] = args.max_chunk_samples
     if kalman:
         out["kalman"] = kalman
-    if args.rate_bandwidths is not None:
-        out["dynamic"] = {"bandwidths_over_mech": args.rate_bandwidths}
     if warn:
         out["warnings"] = warn
-    pilot = pilot_field(args)
-    if pilot is not None:
-        out["pilot"] = pilot
-    c2_std = c2_assumed_field(args)
-    if c2_std is not None:  # else each simulator's statement (ParamsMessage)
-        out["c2_assumed_rel_std"] = c2_std
-    from gyro_ident.estimator.filtering.dynamic import with_thermal
-
-    dynamic = with_thermal(out.get("dynamic"), thermal_field(args))
-    if dynamic is not None:
-        out["dynamic"] = dynamic
+    out.update(readout_fields(args))  # else each simulator's statement (ParamsMessage)
     return out
 
 

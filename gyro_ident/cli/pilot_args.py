@@ -14,7 +14,8 @@ from typing import Any
 
 from gyro_ident.errors import UsageError
 
-__all__ = ["add_pilot_args", "c2_assumed_field", "pilot_field", "thermal_field"]
+__all__ = ["add_pilot_args", "c2_assumed_field", "pilot_field", "readout_fields",
+           "thermal_field"]
 
 
 def add_pilot_args(parser: argparse.ArgumentParser) -> None:
@@ -94,3 +95,31 @@ def c2_assumed_field(args: argparse.Namespace, recorded: float | None = None) ->
         raise UsageError(f"--c2-tolerance must be finite and within [0, 1], got {v!r}")
     tol = recorded if v is None else float(v)
     return None if tol is None else uniform_std(tol)
+
+
+def readout_fields(args: argparse.Namespace) -> dict[str, Any]:
+    """The EstimatorConfig fields both commands take from these options and
+    ``--rate-bandwidths``: ``pilot``, ``c2_assumed_rel_std`` and ``dynamic``
+    (bandwidths, θ1), each only where an option sets it (a simulator's statement applies
+    to the rest, :func:`gyro_ident.estimator.configuration.estimator_config`).
+
+    Raises
+    ------
+    UsageError
+        If an option is out of range (checked in the order pilot, c2, θ1).
+    """
+    from gyro_ident.estimator.filtering.dynamic import with_thermal
+
+    out: dict[str, Any] = {}
+    pilot = pilot_field(args)
+    if pilot is not None:
+        out["pilot"] = pilot
+    c2_std = c2_assumed_field(args)
+    if c2_std is not None:
+        out["c2_assumed_rel_std"] = c2_std
+    bandwidths = (None if args.rate_bandwidths is None
+                  else {"bandwidths_over_mech": args.rate_bandwidths})
+    dynamic = with_thermal(bandwidths, thermal_field(args))
+    if dynamic is not None:
+        out["dynamic"] = dynamic
+    return out
