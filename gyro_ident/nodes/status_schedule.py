@@ -56,12 +56,9 @@ class StatusSchedule:
         """Start the uptime clock now."""
         self.start = time.monotonic()
 
-    def message(self, g: GyroBook, state: str | None = None) -> EstimatorStatus:
-        """The status of ``g`` now (state derived from the book unless given)."""
+    def message(self, g: GyroBook, state: str) -> EstimatorStatus:
+        """The status of ``g`` now, in ``state`` (:func:`gyro_state`, or an event's)."""
         c = g.state.counters
-        if state is None:
-            state = ("waiting_params" if g.config is None else
-                     "running" if g.state.segment is not None else "idle")
         return EstimatorStatus(
             gyro_id=g.gyro_id, node=self.node, state=state, chunks_ok=c.accepted,
             samples_ok=c.samples, estimates_published=g.published, last_seq=g.state.last_seq,

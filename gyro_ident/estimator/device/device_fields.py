@@ -16,6 +16,7 @@ from gyro_ident.estimator.demodulation.demod import DemodBlocks
 from gyro_ident.estimator.device.agc import c1_from_effort
 from gyro_ident.estimator.device.device_id import (
     DeviceBlock,
+    RateAnchor,
     envelope_ratio,
     quadrature_of_block,
     trend_values,
@@ -31,15 +32,10 @@ from gyro_ident.params import GyroParams
 
 __all__ = ["attach_device_fields"]
 
-#: (end τ of the anchor's block, its ωz and std; τ of the last estimate, ωz and std of
-#: the estimate of least std since that block ended): E18.
-Anchor = tuple[float, float, float, float, float, float]
-
-
 def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodBlocks,
                          cfg: EstimatorConfig, known: DeviceBlock | None = None,
                          done: Sequence[DeviceBlock] = (), effort: float | None = None,
-                         ) -> tuple[list[Estimate], Anchor | None]:
+                         ) -> tuple[list[Estimate], RateAnchor | None]:
     """``estimates`` (of ``blocks``) with quadrature, c2, Q and their provenance.
 
     With a pilot (``seg.device``): each estimate takes the last lock-in block that ended
@@ -128,10 +124,10 @@ def _with_assumed(estimates: list[Estimate], blocks: DemodBlocks, prm: GyroParam
     return estimates
 
 
-def _with_pilot_all(estimates: list[Estimate], anchor: Anchor | None,
+def _with_pilot_all(estimates: list[Estimate], anchor: RateAnchor | None,
                     known: DeviceBlock | None, done: Sequence[DeviceBlock],
                     prm: GyroParams, cfg: EstimatorConfig, pp: float
-                    ) -> tuple[list[Estimate], Anchor | None]:
+                    ) -> tuple[list[Estimate], RateAnchor | None]:
     """Each estimate with its last lock-in block's values (:func:`_with_pilot`) and the
     rate anchor's motion term (E18); the anchor after the last."""
     out = []
@@ -145,28 +141,29 @@ def _with_pilot_all(estimates: list[Estimate], anchor: Anchor | None,
             # (E18): the std holds either explanation of the envelope's motion since the
             # last block, the rate's (the filter's std) or the sense mode's (the motion
             # itself, from the anchor's ωz and its std)
-            moved = math.hypot(e.omega_z - anchor[1], anchor[2])
+            moved = math.hypot(e.omega_z - anchor.omega_z, anchor.std)
             if math.isfinite(moved) and moved > own:
                 _complete(pub, omega_z_std=moved)
         out.append(pub)
         if anchor is None:
-            anchor = (-math.inf, math.nan, math.nan, pub.tau, pub.omega_z, own)
-        elif anchor[5] <= own:  # the interval's best so far stays
-            anchor = (*anchor[:3], pub.tau, anchor[4], anchor[5])
+            anchor = RateAnchor(-math.inf, math.nan, math.nan, pub.tau, pub.omega_z, own)
+        elif anchor.best_std <= own:  # the interval's best so far stays
+            anchor = anchor._replace(last_tau=pub.tau)
         else:
-            anchor = (*anchor[:3], pub.tau, pub.omega_z, own)
+            anchor = anchor._replace(last_tau=pub.tau, best_omega_z=pub.omega_z,
+                                     best_std=own)
     return out, anchor
 
 
-def _anchored(anchor: Anchor | None, b: DeviceBlock | None) -> Anchor | None:
+def _anchored(anchor: RateAnchor | None, b: DeviceBlock | None) -> RateAnchor | None:
     """The rate anchor for an estimate whose last lock-in block is ``b``: when a new block
     has ended since the anchor's, the anchor moves to the estimate of least std published
     between the two blocks' ends (none: an anchor without a value, NaN)."""
-    if b is None or anchor is None or b.end_tau == anchor[0]:
+    if b is None or anchor is None or b.end_tau == anchor.block_end_tau:
         return anchor
-    if anchor[3] <= b.end_tau:
-        return (b.end_tau, anchor[4], anchor[5], -math.inf, math.nan, math.inf)
-    return (b.end_tau, math.nan, math.nan, -math.inf, math.nan, math.inf)
+    held = anchor.last_tau <= b.end_tau
+    return RateAnchor(b.end_tau, anchor.best_omega_z if held else math.nan,
+                      anchor.best_std if held else math.nan, -math.inf, math.nan, math.inf)
 
 
 #: Largest consider std added to a published ωz (dimensionless: Ωz = ω1 ωz): where (E16)

@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -83,6 +84,7 @@ __all__ = [
     "DeviceIdState",
     "Injection",
     "PilotConfig",
+    "RateAnchor",
     "device_init",
     "device_step",
     "envelope_ratio",
@@ -165,6 +167,21 @@ class Injection:
 Line = tuple[complex, complex, complex, complex, float]
 
 
+class RateAnchor(NamedTuple):
+    """Where the published rate stood when the pilot last measured the device (E18)."""
+
+    #: end τ of the lock-in block the anchor belongs to (−inf: none yet)
+    block_end_tau: float
+    #: ωz and its std of the estimate of least std published before that block ended
+    omega_z: float
+    std: float
+    #: τ of the last estimate published
+    last_tau: float
+    #: ωz and std of the estimate of least std published since that block ended
+    best_omega_z: float
+    best_std: float
+
+
 @dataclass(frozen=True)
 class DeviceIdState:
     """Lock-in state, the pilot prediction used for the subtraction (the value subtracted
@@ -189,10 +206,8 @@ class DeviceIdState:
     #: the sense cubic's mixing products (:func:`mixing_coefficients`): Bϑ of the last
     #: adopted block and (3/4) α2/D2 at 2p − pp and 2pp − p; Bϑ = 0: none subtracted
     mix: tuple[complex, complex, complex] = (0j, 0j, 0j)
-    #: the rate anchor of the published estimates (E18): (end τ of the lock-in block it
-    #: belongs to, ωz and its std published last before that block ended, τ, ωz and std
-    #: of the last estimate published); None before any estimate
-    anchor: tuple[float, float, float, float, float, float] | None = None
+    #: the rate anchor of the published estimates (E18); None before any estimate
+    anchor: RateAnchor | None = None
 
 
 def _stiffness_pp(prm: GyroParams, pp: float, sigma2: float, c2: float) -> complex:
