@@ -325,19 +325,68 @@ def dynamic_run(
 
 
 @numba.njit(cache=True, nogil=True)
-def _combine(xs: Real, ps: Real, w: Real, x: Real, p: Real) -> None:  # pragma: no cover
-    """Mixture mean and covariance Σ w_i (P_i + (x_i − x)(x_i − x)ᵀ)."""
-    m, n = xs.shape
+def _mean(xs: Real, w: Real, x: Real) -> None:  # pragma: no cover - jitted
+    """Mixture mean Σ w_i x_i."""
+    m = xs.shape[0]
+    n = env.N_STATE
     x[:] = 0.0
     for i in range(m):
         for a in range(n):
             x[a] += w[i] * xs[i, a]
-    p[:, :] = 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _combine(xs: Real, ps: Real, w: Real, x: Real, p: Real, dev: Real) -> None:  # pragma: no cover
+    """Mixture mean and covariance Σ w_i (P_i + (x_i − x)(x_i − x)ᵀ).
+
+    The P_i are symmetric: the upper triangle is summed and mirrored. ``dev`` is scratch
+    of the shape of ``xs`` (it receives x_i − x).
+    """
+    m = xs.shape[0]
+    n = env.N_STATE
+    _mean(xs, w, x)
     for i in range(m):
         for a in range(n):
-            da = xs[i, a] - x[a]
-            for b in range(n):
-                p[a, b] += w[i] * (ps[i, a, b] + da * (xs[i, b] - x[b]))
+            dev[i, a] = xs[i, a] - x[a]
+    p[:, :] = 0.0
+    for i in range(m):
+        wi = w[i]
+        for a in range(n):
+            da = dev[i, a]
+            for b in range(a, n):
+                p[a, b] += wi * (ps[i, a, b] + da * dev[i, b])
+    for a in range(n):
+        for b in range(a + 1, n):
+            p[b, a] = p[a, b]
+
+
+@numba.njit(cache=True, nogil=True)
+def _predict_cov(fmat: Real, p: Real, qmat: Real, tmp: Real, out: Real) -> None:  # pragma: no cover
+    """P⁻ = F P Fᵀ + Q into ``out``, F of :func:`env.linearise`.
+
+    F is the identity's beyond its first ``env.N_MOVED`` rows: only those rows of F P are
+    formed (into ``tmp``), and P⁻ differs from P + Q only in their rows and columns.
+    """
+    n = env.N_STATE
+    nm = env.N_MOVED
+    for a in range(nm):
+        for b in range(n):
+            v = 0.0
+            for c in range(n):
+                v += fmat[a, c] * p[c, b]
+            tmp[a, b] = v
+    for a in range(n):
+        for b in range(a, n):
+            if b < nm:
+                v = qmat[a, b]
+                for c in range(n):
+                    v += tmp[a, c] * fmat[b, c]
+            elif a < nm:
+                v = qmat[a, b] + tmp[a, b]
+            else:
+                v = qmat[a, b] + p[a, b]
+            out[a, b] = v
+            out[b, a] = v
 
 
 @numba.njit(cache=True, nogil=True)
@@ -382,12 +431,14 @@ def _imm_kernel(
     xs: Real, ps: Real, mu: Real, prev: Real, blocks: Real, consts: Real, kcfg: Real,
     wb: Real, prior: Real, drift: Real, out: Real,
 ) -> None:  # pragma: no cover - jitted
-    m, n = xs.shape
+    m = xs.shape[0]
+    n = env.N_STATE
     consider = kcfg[K_CONSIDER] != 0.0
     p_drive = consts[0]
     j4 = consts[1]
     g = 1.0 - j4
     x0 = np.empty((m, n))
+    dev = np.empty((m, n))
     p0 = np.empty((m, n, n))
     xm = np.empty(n)
     pm = np.empty((n, n))
@@ -438,9 +489,9 @@ def _imm_kernel(
             for i in range(m):
                 pij = (1.0 - s * (1.0 - prior[i])) if i == j else s * prior[j]
                 wmix[i] = pij * mu[i] / cbar[j] if cbar[j] > 0.0 else 1.0 / m
-            _combine(xs, ps, wmix, x0[j], p0[j])
+            _combine(xs, ps, wmix, x0[j], p0[j], dev)
         # --- one linearisation per block, at the combined estimate of the last block
-        _combine(xs, ps, mu, xm, pm)
+        _mean(xs, mu, xm)
         env.linearise(xm, phim, consts, dt, fmat, fh, phi1, work)
         c2 = xm[env.I_C2] if xm[env.I_C2] > 0.0 else kcfg[_K_C2REF]
         kmag2 = c2 * c2 + 4.0 * p_drive * p_drive
@@ -464,14 +515,7 @@ def _imm_kernel(
             qc[env.I_OMEGA_DOT] = min(q, 1.0 / dt**3)
             qc[env.I_SIGMA2] = kcfg[K_S2DRIFT]
             env.process_noise(fh, fmat, qc, dt, qmat)
-            env._matmul(fmat, p0[j], tmp)
-            for a in range(n):  # P⁻ = F P Fᵀ + Q
-                for b in range(a, n):
-                    v = qmat[a, b]
-                    for c in range(n):
-                        v += tmp[a, c] * fmat[b, c]
-                    pp[a, b] = v
-                    pp[b, a] = v
+            _predict_cov(fmat, p0[j], qmat, tmp, pp)  # P⁻ = F P Fᵀ + Q
             # update with H = [I2 0]: S = P⁻₂₂ + R, K = P⁻Hᵀ S⁻¹
             pri[j, 0] = xp[0]
             pri[j, 1] = xp[1]
@@ -551,7 +595,7 @@ def _imm_kernel(
             mu[j] = max(mu[j], 1e-12)
         restart_quiet(xs, ps, mu, kcfg[_K_CHMU], kcfg[_K_CHSHARE], kcfg[_K_CHARM],
                       kcfg[_K_CHN], prev[5:6], prev[4] < kcfg[_K_CHLAM])  # (D10)
-        _combine(xs, ps, mu, xm, pm)
+        _combine(xs, ps, mu, xm, pm, dev)
         # --- outputs; transient test on Θ' of (D1) at the combined estimate
         env.rhs_jacobian(xm, phi, consts, f, jac)
         d0, d1 = f[0], f[1]

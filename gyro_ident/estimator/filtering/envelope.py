@@ -40,8 +40,10 @@ drive envelope held at the mean of the two blocks' values over the step T,
 
     x⁺ = x + T φ1(JT) f(x),   F = exp(JT),   φ1(z) = (e^z − 1)/z                (D5)
 
-(Taylor series to the fifth power; JT is small or nilpotent). A fixed point of (D1)
-(f = 0) is a fixed point of (D5) exactly, so the steady state of the filter is the exact
+(Taylor series to the fifth power; JT is small or nilpotent; J is nonzero only in the
+rows of Θ' and at ∂ωz'/∂ω̇z, so F, exp(JT/2) and φ1(JT) differ from the identity only in
+the rows of Θ and ωz, :data:`N_MOVED`, and only those rows are formed). A fixed point of
+(D1) (f = 0) is a fixed point of (D5) exactly, so the steady state of the filter is the exact
 linear relation above, independent of the step. Process noise: Simpson's rule on
 ∫ F(s) Qc F(s)ᵀ ds over the step (D6).
 """
@@ -53,8 +55,8 @@ import numpy as np
 
 from gyro_ident.arrays import Real
 
-__all__ = ["I_C2", "I_KQ", "I_OMEGA", "I_OMEGA_DOT", "I_SIGMA2", "N_STATE", "linearise",
-           "predict_mean", "process_noise", "rhs", "rhs_jacobian", "transition"]
+__all__ = ["I_C2", "I_KQ", "I_OMEGA", "I_OMEGA_DOT", "I_SIGMA2", "N_MOVED", "N_STATE",
+           "linearise", "predict_mean", "process_noise", "rhs", "rhs_jacobian", "transition"]
 
 
 N_STATE = 7
@@ -63,6 +65,11 @@ I_OMEGA_DOT = 3
 I_SIGMA2 = 4
 I_KQ = 5
 I_C2 = 6
+#: Rows of F = exp(JT), exp(JT/2) and φ1(JT) that may differ from the identity's (0 to
+#: N_MOVED − 1): J = ∂f/∂x is nonzero only in rows 0 and 1 (Θ' of (D1)) and at
+#: (I_OMEGA, I_OMEGA_DOT) (ωz' = ω̇z, (D2)), so every power J^k is zero below row
+#: I_OMEGA, and from k = 2 on below row 1 (row I_OMEGA of J² is row I_OMEGA_DOT of J).
+N_MOVED = 3
 
 #: Constants vector layout: p, j4, α2 (see :func:`constants`).
 C_P, C_J4, C_ALPHA2 = 0, 1, 2
@@ -128,33 +135,35 @@ def rhs_jacobian(x: Real, phi: complex, c: Real, f: Real, jac: Real) -> None:  #
 
 
 @numba.njit(cache=True, nogil=True)
-def _matmul(a: Real, b: Real, out: Real) -> None:  # pragma: no cover - jitted
-    n = a.shape[0]
-    m = b.shape[1]
-    kk = a.shape[1]
-    for i in range(n):
-        for j in range(m):
-            s = 0.0
-            for k in range(kk):
-                s += a[i, k] * b[k, j]
-            out[i, j] = s
-
-
-@numba.njit(cache=True, nogil=True)
 def _expm_phi(jt: Real, fmat: Real, phi1: Real, term: Real, tmp: Real) -> None:  # pragma: no cover
-    """F = exp(JT) and φ1(JT) by their Taylor series to the fifth power."""
-    n = jt.shape[0]
+    """F = exp(JT) and φ1(JT) by their Taylor series to the fifth power, J of
+    :func:`rhs_jacobian` (only its first :data:`N_MOVED` rows are read).
+
+    The rows of F and φ1 from :data:`N_MOVED` on are the identity's, and the powers
+    (JT)^k, k ≥ 2, are zero outside rows 0 and 1 (Θ): each is formed there only, from
+    rows 0 to N_MOVED − 1 of JT (the full series' sums without their zero products).
+    ``term`` and ``tmp`` are scratch of at least 2 rows.
+    """
+    n = N_STATE
     for i in range(n):
         for j in range(n):
             e = 1.0 if i == j else 0.0
-            term[i, j] = e
-            fmat[i, j] = e
-            phi1[i, j] = e
+            v = jt[i, j] if i < N_MOVED else 0.0  # (JT)^1
+            fmat[i, j] = e + v
+            phi1[i, j] = e + v / 2.0
+    for i in range(2):
+        for j in range(n):
+            term[i, j] = jt[i, j]
     fact = 1.0
-    for k in range(1, 6):
-        _matmul(term, jt, tmp)
+    for k in range(2, 6):
+        for i in range(2):
+            for j in range(n):
+                s = 0.0
+                for m in range(N_MOVED):
+                    s += term[i, m] * jt[m, j]
+                tmp[i, j] = s
         fact *= k
-        for i in range(n):
+        for i in range(2):
             for j in range(n):
                 v = tmp[i, j]
                 term[i, j] = v
@@ -168,38 +177,56 @@ def linearise(
 ) -> None:  # pragma: no cover - jitted
     """F = exp(JT), exp(JT/2) and φ1(JT) at the state ``x`` (J = ∂f/∂x of (D1)-(D4)).
 
-    ``work`` is scratch space of shape (5, n, n).
+    All three differ from the identity only in rows 0 to ``N_MOVED`` − 1 (see
+    :data:`N_MOVED`); they are written in full. ``work`` is scratch space of shape
+    (5, n, n).
     """
-    n = x.shape[0]
+    n = N_STATE
     jac = work[0]
     ph = work[1]
     term = work[2]
     tmp = work[3]
     f = work[4, 0]
     rhs_jacobian(x, phi, c, f, jac)
-    for i in range(n):
+    for i in range(N_MOVED):  # the rows below are zero
         for j in range(n):
             jac[i, j] *= 0.5 * dt
     _expm_phi(jac, fh, ph, term, tmp)  # exp(JT/2), φ1(JT/2)
-    _matmul(fh, fh, fmat)  # F = exp(JT/2)²
-    for i in range(n):  # φ1(JT) = φ1(JT/2)(I + exp(JT/2))/2
+    # F = exp(JT/2)²; φ1(JT) = φ1(JT/2)(I + exp(JT/2))/2: row m ≥ N_MOVED of exp(JT/2)
+    # is e_m, so it adds one term, at m = k
+    for i in range(N_MOVED):
         for k in range(n):
-            acc = 0.5 * ph[i, k]
-            for m in range(n):
-                acc += 0.5 * ph[i, m] * fh[m, k]
-            phi1[i, k] = acc
+            acc = 0.0
+            ph_acc = 0.5 * ph[i, k]
+            for m in range(N_MOVED):
+                acc += fh[i, m] * fh[m, k]
+                ph_acc += 0.5 * ph[i, m] * fh[m, k]
+            if k >= N_MOVED:
+                acc += fh[i, k]
+                ph_acc += 0.5 * ph[i, k]
+            fmat[i, k] = acc
+            phi1[i, k] = ph_acc
+    for i in range(N_MOVED, n):
+        for k in range(n):
+            e = 1.0 if i == k else 0.0
+            fmat[i, k] = e
+            phi1[i, k] = e
 
 
 @numba.njit(cache=True, nogil=True)
 def predict_mean(
     x: Real, phi: complex, c: Real, dt: float, phi1: Real, x_out: Real, f: Real,
 ) -> None:  # pragma: no cover - jitted
-    """(D5): x⁺ = x + T φ1(JT) f(x); ``f`` is scratch of length n."""
-    n = x.shape[0]
+    """(D5): x⁺ = x + T φ1(JT) f(x); ``f`` is scratch of length n.
+
+    f of (D1)-(D4) is zero beyond its first :data:`N_MOVED` components: only those
+    columns of φ1 enter.
+    """
+    n = N_STATE
     rhs(x, phi, c, f)
     for i in range(n):
         s = 0.0
-        for k in range(n):
+        for k in range(N_MOVED):
             s += phi1[i, k] * f[k]
         x_out[i] = x[i] + dt * s
 
@@ -208,15 +235,28 @@ def predict_mean(
 def process_noise(
     fh: Real, fmat: Real, qc_diag: Real, dt: float, qmat: Real,
 ) -> None:  # pragma: no cover - jitted
-    """(D6) Simpson: Q = T/6 (Qc + 4 Fh Qc Fhᵀ + F Qc Fᵀ), Qc diagonal, Fh = exp(JT/2)."""
-    n = fh.shape[0]
+    """(D6) Simpson: Q = T/6 (Qc + 4 Fh Qc Fhᵀ + F Qc Fᵀ), Qc diagonal, Fh = exp(JT/2).
+
+    ``fh`` and ``fmat`` as :func:`linearise` gives them: their rows from :data:`N_MOVED`
+    on are the identity's, so there the sums over Qc reduce to one term (Q_ij =
+    T/6 (4 Fh_ij + F_ij) q_j for i < N_MOVED ≤ j, T q_i δ_ij for i, j ≥ N_MOVED).
+    """
+    n = N_STATE
     for i in range(n):
         for j in range(i, n):
-            v = qc_diag[i] if i == j else 0.0
-            for k in range(n):
-                q = qc_diag[k]
-                if q != 0.0:
-                    v += q * (4.0 * fh[i, k] * fh[j, k] + fmat[i, k] * fmat[j, k])
+            q = qc_diag[j]
+            if j < N_MOVED:  # (D6) in full
+                v = qc_diag[i] if i == j else 0.0
+                for k in range(n):
+                    q = qc_diag[k]
+                    if q != 0.0:
+                        v += q * (4.0 * fh[i, k] * fh[j, k] + fmat[i, k] * fmat[j, k])
+            elif q == 0.0:
+                v = 0.0
+            elif i < N_MOVED:
+                v = q * (4.0 * fh[i, j] + fmat[i, j])  # (D6)
+            else:
+                v = q + q * 5.0 if i == j else 0.0  # (D6)
             v *= dt / 6.0
             qmat[i, j] = v
             qmat[j, i] = v
