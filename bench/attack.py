@@ -106,6 +106,7 @@ from gyro_ident.model.slow_flow import integrate_slow_flow
 from gyro_ident.nodes.session import free_port
 from gyro_ident.params import GyroParams, preset
 from gyro_ident.protocol.auth import load_keys, write_key
+from gyro_ident.protocol.rates import rates_of
 from gyro_ident.protocol.wire import MAX_PAYLOAD_BYTES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -213,17 +214,18 @@ class Observer:
         #: (receive time, payload) of the simulator's newest g1 chunks (replay_signed)
         self.recorded: collections.deque[tuple[float, bytes]] = collections.deque(maxlen=800)
         self.subs = [
-            session.declare_subscriber("gyro/g1/rate", self._rate),
+            session.declare_subscriber("gyro/g1/rates", self._rates),
             session.declare_subscriber("gyro/*/status", self._status),
             session.declare_subscriber("gyro/estimator/*/status", self._node),
             session.declare_subscriber("gyro/g1/signals", self._signal),
         ]
 
-    def _rate(self, s: zenoh.Sample) -> None:
-        m = json.loads(s.payload.to_bytes())
+    def _rates(self, s: zenoh.Sample) -> None:
+        rows = rates_of(str(s.key_expr), s.payload.to_bytes())  # one chunk's estimates
+        now = time.monotonic()
         with self.lock:
-            self.rates.setdefault((int(m["seq"]), float(m["t"])), []).append(
-                (time.monotonic(), float(m["omega_z"])))
+            for m in rows:
+                self.rates.setdefault((m.seq, m.t), []).append((now, m.omega_z))
 
     def _status(self, s: zenoh.Sample) -> None:
         m = json.loads(s.payload.to_bytes())
@@ -621,7 +623,8 @@ def attack_slot_exhaustion(run: Run) -> dict[str, Any]:
     its key under --signed): g2 must be estimated. ``increase`` counts g2's estimates,
     ``first_estimate_s`` the wall time from its simulator's start to the first."""
     got: list[float] = []
-    sub = run.session.declare_subscriber("gyro/g2/rate", lambda s: got.append(time.monotonic()))
+    sub = run.session.declare_subscriber("gyro/g2/rates", lambda s: got.extend(
+        [time.monotonic()] * len(rates_of(str(s.key_expr), s.payload.to_bytes()))))
     stop_flood = threading.Event()
     sent = [0]
 
@@ -697,15 +700,14 @@ def keyed_rogue_params(run: Run, pfile: Path) -> dict[str, Any]:
     rates: list[tuple[float, bool]] = []
     status: dict[str, Any] = {}
 
-    def on_rate(s: zenoh.Sample) -> None:
-        m = json.loads(s.payload.to_bytes())
-        rates.append((float(m["omega_z"]), any(w["code"] == "settling"
-                                               for w in m.get("warnings", []))))
+    def on_rates(s: zenoh.Sample) -> None:
+        rates.extend((m.omega_z, any(w.code == "settling" for w in m.warnings))
+                     for m in rates_of(str(s.key_expr), s.payload.to_bytes()))
 
     entities: list[Any] = [
         session.declare_queryable("gyro/g9/params", answer),
         session.liveliness().declare_token("gyro/g9/alive"),
-        session.declare_subscriber("gyro/g9/rate", on_rate),
+        session.declare_subscriber("gyro/g9/rates", on_rates),
         session.declare_subscriber("gyro/g9/status", lambda s: status.update(
             json.loads(s.payload.to_bytes())))]
     est = subprocess.Popen(

@@ -12,9 +12,13 @@ Measures, in one process, side by side, per chunk of 1000 samples per channel (f
     :func:`~gyro_ident.protocol.auth.authenticate` of the decoded chunk (the estimator's
     added cost per chunk; target ≤ 15 µs for the float32 chunk).
 ``rate_sign_us`` / ``rate_verify_us``
-    :func:`~gyro_ident.protocol.auth.sign_output` of one rate message (the estimator's
-    added cost per estimate) and :func:`~gyro_ident.protocol.auth.judge_output` of it
-    (the ROS 2 bridge's), on a rate payload as the estimator publishes it.
+    :func:`~gyro_ident.protocol.auth.sign_output` of one ``gyro/<id>/rates`` sample (the
+    estimator's added cost per chunk with estimates) and
+    :func:`~gyro_ident.protocol.auth.judge_output` of it (the ROS 2 bridge's), on a rate
+    batch of ``rate_batch_rows`` estimates (the estimator's defaults: five per
+    1000-sample chunk) as the estimator publishes it
+    (:func:`~gyro_ident.protocol.rates.rate_batch`); ``rate_sign_us_per_estimate`` and
+    ``rate_verify_us_per_estimate`` divide them by the rows.
 
 Each figure is the median over ``--repeats`` rounds of ``--n`` calls. ``--quick``
 (< 60 s): 7 rounds of 2,000. The last line printed is a JSON object.
@@ -40,7 +44,7 @@ from gyro_ident.protocol.auth import (
     sign_output,
     write_key,
 )
-from gyro_ident.protocol.rates import encode_rate_attachment
+from gyro_ident.protocol.rates import encode_rate_attachment, rate_batch
 from gyro_ident.protocol.wire import decode_signals, encode_signals
 
 
@@ -78,24 +82,33 @@ def _measure(dtype: str, key: bytes, policy: AuthPolicy, n: int,
     }
 
 
+#: Estimates per rate batch measured: the estimator's defaults give five per chunk.
+BATCH_ROWS = 5
+
+
 def _rate_figures(key: bytes, policy: AuthPolicy, n: int,
                   repeats: int) -> dict[str, float]:
-    """Signing and verifying one rate sample."""
-    payload = json.dumps({"schema_version": 2, "gyro_id": "g1", "seq": 12345, "t": 1.25,
-                          "time_unit": "s", "omega_z": 0.000800012, "omega_z_rad_s": 5.0267,
-                          "omega_z_std": 1.1e-7, "a1": 0.0049, "a2": 0.0039, "psi1": 0.1,
-                          "psi2": 1.6, "method": "dynamic", "warnings": []}).encode()
+    """Signing and verifying one rate batch sample."""
+    rows = [{"gyro_id": "g1", "seq": 12345 + 200 * k, "t": 1.25 + 0.01 * k, "time_unit": "s",
+             "omega_z": 0.000800012, "omega_z_rad_s": 5.0267, "omega_z_std": 1.1e-7,
+             "a1": 0.0049, "a2": 0.0039, "psi1": 0.1, "psi2": 1.6, "method": "dynamic",
+             "warnings": []} for k in range(BATCH_ROWS)]
+    conv = rate_batch("g1", rows)
+    assert len(conv.payloads) == 1 and len(conv.rows) == BATCH_ROWS, conv.errors
+    payload = conv.payloads[0]
     lat = encode_rate_attachment(1.8e9, 1.8e9 + 1e-3)
     now = time.time_ns()
-    att = sign_output(key, "gyro/g1/rate", lat, payload, now)
-    assert judge_output(policy, "g1", "gyro/g1/rate", payload, att, len(lat), None,
+    att = sign_output(key, "gyro/g1/rates", lat, payload, now)
+    assert judge_output(policy, "g1", "gyro/g1/rates", payload, att, len(lat), None,
                         now)[0] is None
-    return {"rate_payload_bytes": len(payload),
-            "rate_sign_us": _median_us(lambda: sign_output(key, "gyro/g1/rate", lat, payload,
-                                                           now), n, repeats),
-            "rate_verify_us": _median_us(lambda: judge_output(
-                policy, "g1", "gyro/g1/rate", payload, att, len(lat), None, now), n,
-                repeats)}
+    sign = _median_us(lambda: sign_output(key, "gyro/g1/rates", lat, payload, now), n,
+                      repeats)
+    verify = _median_us(lambda: judge_output(policy, "g1", "gyro/g1/rates", payload, att,
+                                             len(lat), None, now), n, repeats)
+    return {"rate_payload_bytes": len(payload), "rate_batch_rows": BATCH_ROWS,
+            "rate_sign_us": sign, "rate_verify_us": verify,
+            "rate_sign_us_per_estimate": round(sign / BATCH_ROWS, 2),
+            "rate_verify_us_per_estimate": round(verify / BATCH_ROWS, 2)}
 
 
 def main() -> int:

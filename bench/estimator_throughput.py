@@ -1,6 +1,7 @@
 """Estimator throughput and latency: kernel in-process, end to end through Zenoh.
 
-``python bench/estimator_throughput.py --quick`` (under 60 s) prints a JSON object as
+``python bench/estimator_throughput.py --quick`` (under 2 min on 2 cores, most of it the
+estimator's kernel warm-up at the 2000-period window) prints a JSON object as
 its last line:
 
 ``kernel_msps``
@@ -15,7 +16,8 @@ its last line:
     2nd published: five estimates per chunk, ``fold_check="index"``); µs per chunk of
     :func:`step` alone (best of three passes over 400 chunks), and ``node_path_us_per_chunk``
     of what the node does per chunk without Zenoh: wire decode, stream guard, the step
-    and the JSON rate message of every estimate (``rate_message``), publishing excluded.
+    and the chunk's JSON rate batch (``rate_batch``: one ``gyro/<id>/rates`` payload of
+    its estimates), publishing excluded.
 ``e2e_msps``
     A source process publishes pre-generated float32 chunks (reliable, congestion
     control BLOCK, as fast as possible) to a ``gyro-estimator`` process over loopback
@@ -27,7 +29,8 @@ its last line:
     A paced source (real time, ω1 given: one 50-period window = ``window_ms`` per
     chunk, each chunk completing exactly one window) against the same estimator: the
     99th percentile of (estimate publish time − publish time of the chunk that
-    completed it), wall clock, both from the rate sample's attachment. Nothing is
+    completed it), wall clock, both from the attachment of the ``gyro/<id>/rates``
+    sample that carries it (one per chunk, here with one estimate each). Nothing is
     subtracted; the averaging window itself is reported as ``window_ms``.
 
 ``python bench/estimator_throughput.py --source ...`` is the source process (used
@@ -114,7 +117,7 @@ def per_chunk(drive: np.ndarray, sense: np.ndarray, chunk: int = 1000,
     """µs per chunk of the pure step and of the node's path without Zenoh (defaults)."""
     from gyro_ident.estimator.pipeline import EstimatorConfig, initial_state, step
     from gyro_ident.params import preset
-    from gyro_ident.protocol.rates import rate_message
+    from gyro_ident.protocol.rates import rate_batch
     from gyro_ident.protocol.stream import StreamState, guard
     from gyro_ident.protocol.wire import decode_signals, encode_signals
 
@@ -138,8 +141,8 @@ def per_chunk(drive: np.ndarray, sense: np.ndarray, chunk: int = 1000,
             c = decode_signals(pl, att, key="gyro/bench/signals")
             stream, _ = guard(stream, c, time.monotonic())
             st, estimates = step(st, c, cfg)
-            for est in estimates:
-                rate_message(est)
+            if estimates:
+                rate_batch("bench", estimates)
 
     out = {}
     for name, fn in (("pipeline_us_per_chunk", pure), ("node_path_us_per_chunk", node_path)):
@@ -207,7 +210,7 @@ def source(argv: list[str]) -> int:
 # --------------------------------------------------------------------------- e2e
 
 class Watch:
-    """Collects the estimator's status and rate samples for one gyro."""
+    """Collects the estimator's status and rate batch samples for one gyro."""
 
     def __init__(self, session: Any, gyro_id: str) -> None:
         from gyro_ident.nodes.estimator import decode_rate_attachment
@@ -217,14 +220,14 @@ class Watch:
         self.latency_s: list[float] = []
         self.lock = threading.Lock()
         self.subs = [session.declare_subscriber(f"gyro/{gyro_id}/status", self.on_status),
-                     session.declare_subscriber(f"gyro/{gyro_id}/rate", self.on_rate)]
+                     session.declare_subscriber(f"gyro/{gyro_id}/rates", self.on_rates)]
 
     def on_status(self, sample: Any) -> None:
         d = json.loads(sample.payload.to_bytes())
         with self.lock:
             self.status.append((float(d["uptime_s"]), int(d["samples_ok"])))
 
-    def on_rate(self, sample: Any) -> None:
+    def on_rates(self, sample: Any) -> None:
         att = sample.attachment
         times = self._decode(None if att is None else att.to_bytes())
         if times is not None:
@@ -290,12 +293,28 @@ def connect() -> Any:
     return open_session(ap.parse_args(["--connect", f"tcp/127.0.0.1:{PORT}"]))
 
 
+def wait_ready(session: Any, est: subprocess.Popen[str], timeout: float = 300.0) -> None:
+    """Wait for the estimator's first node status: it declares its subscribers after its
+    kernel warm-up, which at a 2000-period window takes about a minute on 2 cores (longer
+    than the source's wait for a subscriber)."""
+    up = threading.Event()
+    sub = session.declare_subscriber("gyro/estimator/est-bench/status", lambda _s: up.set())
+    try:
+        deadline = time.monotonic() + timeout
+        while not up.wait(0.2):
+            if est.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"gyro-estimator not ready (exit {est.poll()})")
+    finally:
+        sub.undeclare()
+
+
 def e2e(window: float, chunk: int, seconds: float, paced_omega1: float | None = None,
         paced_chunk: int = 0) -> dict[str, Any]:
     est = start_estimator(window)
     session = connect()
     out: dict[str, Any] = {}
     try:
+        wait_ready(session, est)
         w = Watch(session, "flood")
         sent = run_source("flood", chunk, seconds)
         settle_watch(w)
@@ -328,7 +347,7 @@ def main() -> int:
     if len(sys.argv) > 1 and sys.argv[1] == "--source":
         return source(sys.argv[2:])
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="under 60 s")
+    ap.add_argument("--quick", action="store_true", help="under 2 min on 2 cores")
     args = ap.parse_args()
     seconds = 3.0 if args.quick else 10.0
     e2e_chunk = 1 << 20 if args.quick else 1 << 21

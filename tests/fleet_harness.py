@@ -28,7 +28,8 @@ import zenoh
 
 from gyro_ident.model.slow_flow import integrate_slow_flow
 from gyro_ident.params import GyroParams, preset
-from gyro_ident.protocol.keys import gyro_id_from_key
+from gyro_ident.protocol.keys import RATES_PATTERN, gyro_id_from_key
+from gyro_ident.protocol.rates import rates_of
 from gyro_ident.protocol.wire import decode_signals
 from tests.router_process import (
     MIN_WAIT_S,
@@ -152,19 +153,19 @@ class Observer:
         self.signals: dict[str, list[tuple[float, int]]] = {}
         self.session = zenoh.open(config)
         self._subs = [
-            self.session.declare_subscriber("gyro/*/rate", self._on_rate),
+            self.session.declare_subscriber(RATES_PATTERN, self._on_rates),
             self.session.declare_subscriber("gyro/*/status", self._on_status),
         ]
         if signals:
             self._subs.append(self.session.declare_subscriber("gyro/*/signals",
                                                               self._on_signals))
 
-    def _on_rate(self, s: zenoh.Sample) -> None:
-        m = json.loads(s.payload.to_bytes())
-        r = Rate(time.time(), m["gyro_id"], m["seq"], m["window_start_seq"], m["omega_z"],
-                 m["t"])
+    def _on_rates(self, s: zenoh.Sample) -> None:
+        now = time.time()
+        rows = [Rate(now, m.gyro_id, m.seq, m.window_start_seq, m.omega_z, m.t)
+                for m in rates_of(str(s.key_expr), s.payload.to_bytes())]
         with self.lock:
-            self.rates.append(r)
+            self.rates.extend(rows)
 
     def _on_status(self, s: zenoh.Sample) -> None:
         m = json.loads(s.payload.to_bytes())

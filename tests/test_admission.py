@@ -16,6 +16,7 @@ import numpy as np
 import zenoh
 
 from gyro_ident.nodes.admission import Vouchers, displaced
+from gyro_ident.protocol.rates import rates_of
 from tests.router_process import ROOT, close_all, free_port, gyro_node_command, wait_for
 
 
@@ -63,7 +64,8 @@ def test_a_real_gyro_displaces_forged_ids_holding_every_slot() -> None:
     session = zenoh.open(conf)
     rates: list[float] = []
     node: dict[str, Any] = {}
-    subs = [session.declare_subscriber("gyro/g1/rate", lambda s: rates.append(time.time())),
+    subs = [session.declare_subscriber("gyro/g1/rates", lambda s: rates.extend(
+                [time.time()] * len(rates_of(str(s.key_expr), s.payload.to_bytes())))),
             session.declare_subscriber("gyro/estimator/*/status",
                                        lambda s: node.update(json.loads(s.payload.to_bytes())))]
     stop = threading.Event()

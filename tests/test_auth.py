@@ -34,11 +34,13 @@ from gyro_ident.protocol.auth import (
     key_id,
     load_keys,
     params_nonce,
+    read_key,
     screen,
     sign_output,
     sign_params_reply,
     write_key,
 )
+from gyro_ident.protocol.rates import rates_of
 from gyro_ident.protocol.verifier import SampleVerifier, signed_prefix_len
 from gyro_ident.protocol.wire import (
     decode_signals,
@@ -231,12 +233,15 @@ def test_output_signature_layout_against_hmac(ring: KeyRing) -> None:
     """prefix ‖ key id u64 ‖ signed_ns i64 ‖ HMAC-SHA256(label ‖ key ‖ NUL ‖ prefix ‖
     signed_ns ‖ payload), computed here with hmac directly (docs/wire-format.md)."""
     key, prefix, body = ring.require("g1"), b"GYRL" + bytes(16), b'{"omega_z": 1}'
-    att = sign_output(key, "gyro/g1/rate", prefix, body, NOW)
-    want = hmac.new(key, b"gyro-ident output\0gyro/g1/rate\0" + prefix
+    att = sign_output(key, "gyro/g1/rates", prefix, body, NOW)
+    want = hmac.new(key, b"gyro-ident output\0gyro/g1/rates\0" + prefix
                     + struct.pack("<q", NOW) + body, "sha256").digest()
     assert att == prefix + struct.pack("<Qq", key_id(key), NOW) + want
-    assert judge_output(AuthPolicy(ring), "g1", "gyro/g1/rate", body, att, len(prefix),
+    assert judge_output(AuthPolicy(ring), "g1", "gyro/g1/rates", body, att, len(prefix),
                         None, NOW) == (None, "", NOW)
+    # the key expression is signed: the batch's signature is no per-estimate rate's
+    assert judge_output(AuthPolicy(ring), "g1", "gyro/g1/rate", body, att, len(prefix),
+                        None, NOW)[0] == "unauthenticated"
 
 
 def test_outputs_that_do_not_verify_or_are_old_are_refused(ring: KeyRing,
@@ -313,8 +318,13 @@ def test_sample_verifier_judges_each_key_by_its_signature(ring: KeyRing) -> None
     key = ring.require("g1")
     v = SampleVerifier(AuthPolicy(ring))
     latency = struct.pack("<4sdd", b"GYRL", 1.0, 2.0)
-    assert signed_prefix_len("gyro/g1/rate") == len(latency) == 20
+    assert signed_prefix_len("gyro/g1/rates") == signed_prefix_len("gyro/g1/rate") \
+        == len(latency) == 20
     body = b'{"omega_z": 0.0008}'
+    batch_att = sign_output(key, "gyro/g1/rates", latency, body, NOW)
+    assert v.judge("gyro/g1/rates", body, batch_att, NOW) == (None, "")
+    assert v.judge("gyro/g1/rates", body, batch_att, NOW)[0] == "replayed"  # not newer
+    assert v.judge("gyro/g1/rate", body, batch_att, NOW)[0] == "unauthenticated"
     rate_att = sign_output(key, "gyro/g1/rate", latency, body, NOW)
     assert v.judge("gyro/g1/rate", body, rate_att, NOW) == (None, "")
     assert v.judge("gyro/g1/rate", body, rate_att, NOW)[0] == "replayed"  # not newer
@@ -334,6 +344,7 @@ def test_sample_verifier_judges_each_key_by_its_signature(ring: KeyRing) -> None
         assert v.judge(never_signed, body, None, NOW) == (None, "")
     allow = SampleVerifier(AuthPolicy(ring, require=False))
     assert allow.judge("gyro/g1/rate", body, latency, NOW)[0] is None
+    assert allow.judge("gyro/g1/rates", body, latency, NOW)[0] is None
     assert allow.judge("gyro/g1/signals", b"GYSG", None, NOW)[0] is None
 
 
@@ -382,9 +393,10 @@ def test_forgeries_are_refused_before_they_touch_the_stream(signed_nodes) -> Non
     other = os.urandom(32)
     sent = [0]
 
-    def on_rate(s: zenoh.Sample) -> None:
+    def on_rates(s: zenoh.Sample) -> None:
+        rows = rates_of(str(s.key_expr), s.payload.to_bytes())
         with lock:
-            rates.append(float(json.loads(s.payload.to_bytes())["omega_z"]))
+            rates.extend(r.omega_z for r in rows)
 
     def on_node(s: zenoh.Sample) -> None:
         with lock:
@@ -415,7 +427,7 @@ def test_forgeries_are_refused_before_they_touch_the_stream(signed_nodes) -> Non
         with lock:
             gyro.update(json.loads(s.payload.to_bytes()))
 
-    subs = [session.declare_subscriber("gyro/g1/rate", on_rate),
+    subs = [session.declare_subscriber("gyro/g1/rates", on_rates),
             session.declare_subscriber("gyro/estimator/est-auth/status", on_node),
             session.declare_subscriber("gyro/g1/status", on_gyro)]
     assert wait_for(lambda: len(rates) >= 50, 120), (est.poll(), sim.poll())
@@ -440,23 +452,24 @@ def test_forgeries_are_refused_before_they_touch_the_stream(signed_nodes) -> Non
 
 
 def test_sub_with_keys_prints_only_verified_rates(signed_nodes) -> None:
-    """``gyro-ident sub --keys`` beside a forger putting unsigned rates at twice the
-    truth on gyro/g1/rate: every forged sample is printed as refused (kind
-    unauthenticated) and summed up on stderr; every rate printed as a value is g1's
-    estimator's (within 1e-3 of SET5's ωz = 0.0008). Without --keys the forged values
-    would be printed as rates."""
+    """``gyro-ident sub --keys`` (its default key expression, gyro/*/rates) beside a
+    forger putting unsigned rate batches at twice the truth on gyro/g1/rates: every forged
+    sample is printed as refused (kind unauthenticated) and summed up on stderr; every
+    rate printed as a value is g1's estimator's (within 1e-3 of SET5's ωz = 0.0008).
+    Without --keys the forged values would be printed as rates."""
     session, _, _, keys, ep = signed_nodes
-    forged = json.dumps({"schema_version": 2, "gyro_id": "g1", "seq": 1, "t": 0.01,
-                         "time_unit": "s", "omega_z": 0.0016, "omega_z_std": 1e-6,
-                         "a1": 1.0, "a2": 0.1, "psi1": 0.0, "psi2": 0.0,
-                         "method": "dynamic"}).encode()
+    row = {"schema_version": 2, "gyro_id": "g1", "seq": 1, "t": 0.01, "time_unit": "s",
+           "omega_z": 0.0016, "omega_z_std": 1e-6, "a1": 1.0, "a2": 0.1, "psi1": 0.0,
+           "psi2": 0.0, "method": "dynamic"}
+    forged = json.dumps({"schema_version": 1, "gyro_id": "g1",
+                         "rates": [row, {**row, "seq": 2, "t": 0.02}]}).encode()
     out_file = keys.parent / "sub.jsonl"
     with out_file.open("w") as out_f:
-        sub = subprocess.Popen([*gyro_ident_command(), "sub", "gyro/g1/rate", "--keys",
+        sub = subprocess.Popen([*gyro_ident_command(), "sub", "--keys",
                                 str(keys), "--count", "300", "--timeout", "120", "--connect",
                                 ep], stdout=out_f, stderr=subprocess.PIPE, text=True)
         try:
-            assert wait_for(lambda: (session.put("gyro/g1/rate", forged),
+            assert wait_for(lambda: (session.put("gyro/g1/rates", forged),
                                      sub.poll() is not None)[1], 180, 0.05), "sub did not end"
             _, err = sub.communicate(timeout=30)
         finally:
@@ -468,3 +481,51 @@ def test_sub_with_keys_prints_only_verified_rates(signed_nodes) -> None:
     assert refused and values, (len(refused), len(values), err)
     assert all(abs(w / 0.0008 - 1) <= 1e-3 for w in values), (min(values), max(values))
     assert f"refused {len(refused)} sample(s)" in err, err
+
+
+def test_rate_last_replies_are_signed_and_sub_refuses_a_forged_one(signed_nodes) -> None:
+    """A keyed estimator signs its ``gyro/g1/rate/last`` replies: the attachment is
+    key id ‖ signed_ns ‖ HMAC-SHA256 of the label, the reply's key expression and the
+    payload (checked here with hmac directly, docs/wire-format.md). A forger's queryable
+    answering the same key unsigned is refused by ``gyro-ident sub --query --keys``,
+    which still prints the estimator's reply."""
+    session, _, _, keys, ep = signed_nodes
+    key = read_key(keys / "g1.key")
+
+    def reply() -> zenoh.Sample | None:
+        for r in session.get("gyro/g1/rate/last", timeout=5.0):
+            if r.ok is not None:
+                return r.ok
+        return None
+
+    assert wait_for(lambda: reply() is not None, 120), "no rate/last reply"
+    got = reply()
+    assert got is not None and got.attachment is not None
+    payload, att = got.payload.to_bytes(), got.attachment.to_bytes()
+    kid, signed_ns = struct.unpack("<Qq", att[:16])
+    want = hmac.new(key, b"gyro-ident output\0gyro/g1/rate/last\0" + struct.pack("<q", signed_ns)
+                    + payload, "sha256").digest()
+    assert kid == key_id(key) and att[16:] == want
+    assert abs(json.loads(payload)["omega_z"] / 0.0008 - 1) <= 1e-3
+    forged = json.dumps({"schema_version": 2, "gyro_id": "g1", "seq": 1, "t": 0.01,
+                         "omega_z": 0.0016, "omega_z_std": 1e-6, "a1": 1.0, "a2": 0.1,
+                         "psi1": 0.0, "psi2": 0.0, "method": "dynamic"}).encode()
+    rogue = session.declare_queryable("gyro/g1/rate/last",
+                                      lambda q: q.reply("gyro/g1/rate/last", forged))
+    seen: list[dict[str, object]] = []
+
+    def query() -> bool:
+        """One ``sub --query``; True once a forged reply was among those it judged (the
+        query consolidates the replies of one key: either may be the one shown)."""
+        out = subprocess.run([*gyro_ident_command(), "sub", "gyro/g1/rate/last", "--query",
+                              "--keys", str(keys), "--timeout", "5", "--connect", ep],
+                             capture_output=True, text=True, timeout=120)
+        seen.extend(json.loads(line) for line in out.stdout.splitlines())
+        return any(m.get("kind") == "unauthenticated" for m in seen)
+    try:
+        assert wait_for(query, 120, 0.1), seen
+    finally:
+        rogue.undeclare()
+    values = [m["omega_z"] for m in seen if "omega_z" in m]
+    assert all(abs(float(w) / 0.0008 - 1) <= 1e-3 for w in values), seen  # type: ignore
+    assert {m.get("kind") for m in seen if "omega_z" not in m} == {"unauthenticated"}, seen

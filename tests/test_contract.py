@@ -82,7 +82,7 @@ def test_every_kind_and_node_key_is_documented() -> None:
 
 def test_deploy_readme_names_only_keys_the_code_builds() -> None:
     built = {"gyro/<id>/signals", "gyro/<id>/truth", "gyro/<id>/params", "gyro/<id>/alive",
-             "gyro/<id>/rate", "gyro/<id>/rate/last", "gyro/<id>/status"}
+             "gyro/<id>/rates", "gyro/<id>/rate", "gyro/<id>/rate/last", "gyro/<id>/status"}
     built |= {keys.node_alive_key(r, "N").replace("/N/", "/<node>/") for r in keys.NODE_ROLES}
     built |= {"gyro/sim/<node>/status", "gyro/estimator/<node>/status"}
     named = set(re.findall(r"`(gyro/<[a-z]+>/[a-z/]+|gyro/(?:sim|estimator|recorder)/<node>/"
@@ -167,10 +167,10 @@ def _start_sim(endpoint: str) -> subprocess.Popen[bytes]:
 
 
 def _start_recorder(endpoint: str, path: Path) -> subprocess.Popen[bytes]:
-    """``gyro-ident record`` of gyro/c1/rate into ``path`` (node rec-c)."""
+    """``gyro-ident record`` of gyro/c1/rates into ``path`` (node rec-c)."""
     return subprocess.Popen(
         [*gyro_ident_command(), "record", str(path), "--connect", endpoint,
-         "--key", "gyro/c1/rate", "--node-name", "rec-c"],
+         "--key", "gyro/c1/rates", "--node-name", "rec-c"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 

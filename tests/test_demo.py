@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 from matplotlib.image import imread
 
+from gyro_ident.offline.recording import scan_recording
 from gyro_ident.offline.scenario import DemoScenario
 
 
@@ -73,6 +74,9 @@ def test_quick_demo_exits_0_with_png_and_table(
     # not a terminal: plain progress lines, one per simulated second or so
     assert len(re.findall(r"^t=\s*\d+\.\d\d s ", proc.stdout, re.M)) >= 10
     assert (out / "demo.mcap").stat().st_size > 1000
+    # the estimator's output as it sends it: a batch per chunk, no per-estimate messages
+    counts = scan_recording(out / "demo.mcap").raw_counts
+    assert counts["gyro/g1/rates"] > 10 and counts["gyro/g1/rate"] == 0, counts
     # every subprocess is gone
     assert processes_using(endpoint_of(proc.stdout)) == []
 

@@ -36,12 +36,14 @@ import zenoh
 
 from gyro_ident.nodes.estimator import decode_rate_attachment
 from gyro_ident.params import GyroParams, preset
+from gyro_ident.protocol.keys import rate_key, rates_key
 from gyro_ident.protocol.messages import (
     EstimatorNodeStatus,
     EstimatorStatus,
     ParamsMessage,
     RateMessage,
 )
+from gyro_ident.protocol.rates import rates_of
 from gyro_ident.protocol.wire import encode_signals
 from gyro_ident.sim.noise import NoiseConfig
 from gyro_ident.sim.simulation import SimConfig, simulate
@@ -128,9 +130,11 @@ class World:
         with self.lock:
             try:
                 gid = key.split("/")[1]
-                if key.endswith("/rate"):
-                    self.rates.setdefault(gid, []).append(
-                        (RateMessage.model_validate_json(data), att))
+                if key == rates_key(gid):  # one batch per chunk: its rows, in order
+                    self.rates.setdefault(gid, []).extend(
+                        (r, att) for r in rates_of(key, data))
+                elif key == rate_key(gid):  # only with --per-estimate-rate, not given here
+                    self.errors.append(f"{key}: a per-estimate rate without the option")
                 elif key.startswith("gyro/estimator/") and key.endswith("/status"):
                     self.node_status.append(EstimatorNodeStatus.model_validate_json(data))
                 elif key.endswith("/status") and not key.startswith("gyro/sim/"):

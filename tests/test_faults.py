@@ -29,6 +29,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from gyro_ident.nodes.assignment import assign
 from gyro_ident.protocol.auth import write_key
@@ -167,6 +168,40 @@ def test_fleet_status_lists_nodes_owners_and_last_estimates(fleet: Fleet) -> Non
     rows = [r for r in (line.split() for line in table.stdout.splitlines()) if r and r[0] in GYROS]
     assert sorted((r[0], r[2], r[3]) for r in rows) == sorted(
         (g, OWNERS[g], OWNERS[g]) for g in GYROS)
+
+
+def test_each_member_receives_only_the_chunks_of_its_own_gyros(fleet: Fleet) -> None:
+    """``--fleet-subscribe owned`` (the default): a member subscribes to its own gyros'
+    signals only, so it is never handed another member's chunk. Reference: the node
+    status counts every chunk the gate refuses as ``not_served`` (a member subscribed to
+    ``gyro/*/signals`` counts the other member's two gyros there, ~160 chunks/s)."""
+    fleet.revive()
+    fleet.steady()
+    seen: dict[str, tuple[float, dict[str, int]]] = {}
+
+    def on_status(s: zenoh.Sample) -> None:
+        m = json.loads(s.payload.to_bytes())
+        seen[str(m["node"])] = (float(m["uptime_s"]),
+                                {k: int(v) for k, v in m.get("faults", {}).items()})
+
+    sub = fleet.obs.session.declare_subscriber("gyro/estimator/*/status", on_status)
+    try:
+        # the counts once the fleet is steady (a member that joined later took gyros the
+        # first one was subscribed to until it saw the change: those chunks counted)
+        wait_until(lambda: set(seen) >= set(MEMBERS), 30.0, "node statuses", fleet.nodes)
+        before = {m: seen[m] for m in MEMBERS}
+        t0 = time.time()
+        wait_until(lambda: all(seen[m][0] >= before[m][0] + 1.5 for m in MEMBERS), 30.0,
+                   "statuses 1.5 s of uptime later", fleet.nodes)
+        chunks = sum(1 for g in GYROS for tr, _ in fleet.obs.signals_of(g) if tr >= t0)
+        after = {m: seen[m] for m in MEMBERS}
+    finally:
+        sub.undeclare()
+    assert chunks > 100  # the stream flowed meanwhile
+    for member in MEMBERS:
+        grew = after[member][1].get("not_served", 0) - before[member][1].get("not_served", 0)
+        assert grew == 0, (member, before[member], after[member])
+    assert fleet.obs.serving(t0) == {g: {OWNERS[g]} for g in GYROS}
 
 
 def _hold_outage(fleet: Fleet, silent_s: float) -> None:

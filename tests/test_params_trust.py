@@ -23,6 +23,7 @@ import pytest
 import zenoh
 
 from gyro_ident.params import preset
+from gyro_ident.protocol.rates import rates_of
 from tests.router_process import (
     ROOT,
     close_all,
@@ -48,10 +49,11 @@ def _rogue_reply(epoch: int | None) -> bytes:
         "stream_epoch": epoch}).encode()
 
 
-def _row(sample: zenoh.Sample) -> tuple[float, float, bool]:
-    msg = json.loads(sample.payload.to_bytes())
-    codes = {w["code"] for w in msg.get("warnings", [])}
-    return time.monotonic(), float(msg["omega_z"]), "settling" in codes
+def _rows(sample: zenoh.Sample) -> list[tuple[float, float, bool]]:
+    """(receive time, ωz, settling) of each estimate of one ``gyro/g1/rates`` batch."""
+    now = time.monotonic()
+    return [(now, m.omega_z, any(w.code == "settling" for w in m.warnings))
+            for m in rates_of(str(sample.key_expr), sample.payload.to_bytes())]
 
 
 @pytest.mark.parametrize(("epoch", "leaves"), [(424242, True), (None, True), (None, False)],
@@ -71,7 +73,7 @@ def test_a_rogue_answer_before_the_simulator_is_not_used(epoch: int | None,
     queryable = session.declare_queryable("gyro/g1/params", answer)
     rates: list[tuple[float, float, bool]] = []  # (receive time, ωz, settling)
     status: dict[str, Any] = {}
-    subs = [session.declare_subscriber("gyro/g1/rate", lambda s: rates.append(_row(s))),
+    subs = [session.declare_subscriber("gyro/g1/rates", lambda s: rates.extend(_rows(s))),
             session.declare_subscriber("gyro/g1/status", lambda s: status.update(
                 json.loads(s.payload.to_bytes())))]
     est = subprocess.Popen([*gyro_node_command("gyro-estimator"), "--connect", ep,
@@ -167,7 +169,7 @@ def test_with_keys_only_the_simulators_signed_answer_counts(tmp_path: Any) -> No
         up: list[bool] = []
         entities += [
             session.declare_queryable("gyro/g1/params", answer),
-            session.declare_subscriber("gyro/g1/rate", lambda s: rates.append(_row(s))),
+            session.declare_subscriber("gyro/g1/rates", lambda s: rates.extend(_rows(s))),
             session.declare_subscriber("gyro/g1/status", lambda s: status.update(
                 json.loads(s.payload.to_bytes()))),
             session.declare_subscriber("gyro/estimator/est-keys/status",

@@ -31,6 +31,7 @@ from mcap.stream_reader import StreamReader
 from gyro_ident.offline.recording import RawSample, RecordingWriter
 from gyro_ident.protocol.messages import (
     EstimatorStatus,
+    RateBatch,
     RateMessage,
     SimStatus,
     TruthMessage,
@@ -129,11 +130,17 @@ def mixed_stream() -> list[Sent]:
         out.append(Sent("gyro/g1/truth", to_json_bytes(TruthMessage(
             gyro_id="g1", seq=seq, t=seq * 0.64, time_unit="tau", dt=0.01, count=64,
             omega_z=8e-4, omega_z_mean=8e-4, sigma2=0.0, sigma2_mean=0.0)), JSON, None))
-        if seq % 4 == 3:
-            out.append(Sent("gyro/g1/rate", to_json_bytes(RateMessage(
-                gyro_id="g1", seq=seq, t=seq * 0.64, time_unit="tau", omega_z=8e-4 + seq * 1e-9,
-                omega_z_std=1e-6, a1=0.0025, a2=0.004, psi1=0.1, psi2=0.2, method="88")),
-                JSON + ";gyro-ident/rate", b"att-rate"))
+        if seq % 4 == 3:  # the estimator's batch of the chunk's estimates
+            rows = [RateMessage(gyro_id="g1", seq=seq - k, t=(seq - k) * 0.64,
+                                time_unit="tau", omega_z=8e-4 + (seq - k) * 1e-9,
+                                omega_z_std=1e-6, a1=0.0025, a2=0.004, psi1=0.1, psi2=0.2,
+                                method="88") for k in (1, 0)]
+            out.append(Sent("gyro/g1/rates", to_json_bytes(RateBatch(gyro_id="g1",
+                                                                     rates=rows)),
+                            JSON + ";gyro-ident/rates", b"att-rates"))
+            if seq % 8 == 7:  # and, as with --per-estimate-rate, the last row alone
+                out.append(Sent("gyro/g1/rate", to_json_bytes(rows[-1]),
+                                JSON + ";gyro-ident/rate", b"att-rate"))
         if seq % 40 == 0:
             out.append(Sent("gyro/g1/status", to_json_bytes(EstimatorStatus(
                 gyro_id="g1", node="est", state="tracking", chunks_ok=seq)), JSON, None))
@@ -249,6 +256,7 @@ def test_json_channels_validate_against_their_schemas(
             validators[schema.id] = cls(doc)
         validators[schema.id].validate(json.loads(msg.data))
         names[channel.topic] = schema.name
+    assert names["gyro/g1/rates"].endswith("RateBatch")
     assert names["gyro/g1/rate"].endswith("RateMessage")
     assert names["gyro/g1/truth"].endswith("TruthMessage")
     assert names["gyro/g1/status"].endswith("EstimatorStatus")
@@ -262,6 +270,15 @@ def test_json_channels_validate_against_their_schemas(
     del bad["omega_z"]
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(bad, rate_schema)
+    batch_schema = next(json.loads(s.data) for s, c, _ in json_items
+                        if s is not None and c.topic == "gyro/g1/rates")
+    assert batch_schema == json.loads((ROOT / "docs/schemas/rate_batch.json").read_text())
+    batch = json.loads(sent[[m.key for m in sent].index("gyro/g1/rates")].payload)
+    del batch["rates"][1]["omega_z"]  # a row without its required rate
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(batch, batch_schema)
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({**batch, "rates": []}, batch_schema)  # an empty batch
 
 
 def stream_read(path: Path) -> tuple[list[Sent], bool]:

@@ -2,7 +2,7 @@
 
 For each recording in ``tests/data/recordings/`` (made by ``tests/data/make_recordings.py``)
 a REAL ``gyro-estimator`` subprocess and a REAL ``gyro-ident replay --max`` subprocess run
-on a private loopback port; an in-test Zenoh session collects ``gyro/g1/rate``,
+on a private loopback port; an in-test Zenoh session collects ``gyro/g1/rates``,
 ``gyro/g1/status`` and the replayed ``gyro/g1/truth``, and the messages are checked
 against ``<name>.expected.json`` (values and tolerances derived from the simulator's truth
 and from theory, see tests/data/README.md). The offline ``gyro-ident estimate`` is run on
@@ -35,7 +35,9 @@ import pytest
 import zenoh
 
 from gyro_ident.offline.recording import iter_recorded_samples, scan_recording
+from gyro_ident.protocol.keys import rates_key
 from gyro_ident.protocol.messages import EstimatorStatus, ParamsMessage, RateMessage, TruthMessage
+from gyro_ident.protocol.rates import rates_of
 from gyro_ident.protocol.wire import SignalDecodeError, decode_signals
 from tests.router_process import free_port, session_for, session_when_listening, wait_for
 
@@ -100,8 +102,8 @@ class Run:
         data = sample.payload.to_bytes()
         with self.lock:
             try:
-                if key == f"gyro/{GYRO}/rate":
-                    self.rates.append(RateMessage.model_validate_json(data))
+                if key == rates_key(GYRO):
+                    self.rates.extend(rates_of(key, data))
                 elif key == f"gyro/{GYRO}/status":
                     self.status.append(EstimatorStatus.model_validate_json(data))
                 elif key == f"gyro/{GYRO}/truth":
@@ -219,7 +221,7 @@ def _connect(r: Run) -> None:
     assert r.session is not None
     # not gyro/g1/** : the replay's --wait must see the ESTIMATOR match the signals
     r.subs += [r.session.declare_subscriber(f"gyro/{GYRO}/{leaf}", r.on_sample)
-               for leaf in ("rate", "status", "truth")]
+               for leaf in ("rates", "status", "truth")]
 
 
 def _start_replay(r: Run) -> subprocess.Popen[str]:
@@ -533,8 +535,8 @@ def _keyed_run(tmp: Path, resign: bool) -> tuple[list[RateMessage], dict[str, An
     session = None
     try:
         session = session_when_listening(ep, est, TIMEOUT_S)
-        subs = [session.declare_subscriber(f"gyro/{GYRO}/rate", lambda s: rates.append(
-                    RateMessage.model_validate_json(s.payload.to_bytes()))),
+        subs = [session.declare_subscriber(rates_key(GYRO), lambda s: rates.extend(
+                    rates_of(str(s.key_expr), s.payload.to_bytes()))),
                 session.declare_subscriber("gyro/estimator/est-keyed/status", lambda s:
                                            node.update(json.loads(s.payload.to_bytes()))),
                 session.declare_subscriber(f"gyro/{GYRO}/truth", lambda s: None)]

@@ -12,6 +12,7 @@ import re
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -22,6 +23,7 @@ from gyro_ident.offline.recording import RawSample, RecordingWriter, params_meta
 from gyro_ident.params import preset
 from gyro_ident.protocol.messages import (
     ParamsMessage,
+    RateBatch,
     RateMessage,
     RateWarning,
     TruthMessage,
@@ -29,6 +31,8 @@ from gyro_ident.protocol.messages import (
 )
 
 JSON = "application/json"
+#: Estimates per ``gyro/<id>/rates`` batch in the recordings built here (a chunk's worth).
+BATCH_ROWS = 10
 W1 = 2.0 * math.pi * 5000.0  # ω1 rad/s (physical recordings)
 FLICKER = math.sqrt(2 * math.log(2) / math.pi)  # IEEE 952 flicker floor factor, 0.6643
 #: SET5's start-up time constant 2/min(c1, c2) at ω1 = W1 (the paper's c1 = c2 = 5e-4), s;
@@ -71,14 +75,43 @@ def _params(w: RecordingWriter, dt: float) -> None:
         "gyro/g1/params", JSON, pm.model_dump_json().encode()))
 
 
+def as_batches(samples: list[RawSample], rows: int = BATCH_ROWS) -> list[RawSample]:
+    """``samples`` as the estimator sends them: each run of consecutive rate messages of
+    one gyro as ``gyro/<id>/rates`` batches of at most ``rows`` estimates (the other
+    samples as they are, in place)."""
+    out: list[RawSample] = []
+    run: list[RateMessage] = []
+
+    def flush() -> None:
+        if run:
+            gid = run[0].gyro_id
+            out.append(RawSample(key=f"gyro/{gid}/rates", payload=to_json_bytes(
+                RateBatch(gyro_id=gid, rates=list(run))), encoding=JSON))
+            run.clear()
+
+    for s in samples:
+        if not s.key.endswith("/rate"):
+            flush()
+            out.append(s)
+            continue
+        msg = RateMessage.model_validate_json(s.payload)
+        if len(run) == rows or (run and run[0].gyro_id != msg.gyro_id):
+            flush()
+        run.append(msg)
+    flush()
+    return out
+
+
 def write_recording(path: Path, samples: list[RawSample],
-                    params_dt: float | None = None) -> Path:
+                    params_dt: float | None = None, *, batched: bool = True) -> Path:
+    """A recording of ``samples`` (the rate messages batched as on ``gyro/<id>/rates``,
+    or, not ``batched``, each on ``gyro/<id>/rate`` as an older estimator sent them)."""
     with path.open("wb") as fh:
         w = RecordingWriter(fh)
         w.start({"software": "test_report"})
         if params_dt is not None:
             _params(w, params_dt)
-        for i, s in enumerate(samples):
+        for i, s in enumerate(as_batches(samples) if batched else samples):
             w.write(s, log_time_ns=1_000_000_000 + i * 1000)
         w.finish()
     return path
@@ -86,7 +119,7 @@ def write_recording(path: Path, samples: list[RawSample],
 
 def synthetic(path: Path, *, n: int, dt: float, sigma: float, bias: float, truth: float,
               seed: int, physical: bool = True, gid: str = "g1", drop: range = range(0),
-              rrw: float = 0.0, t0: float = 0.0, params: bool = False
+              rrw: float = 0.0, t0: float = 0.0, params: bool = False, batched: bool = True
               ) -> tuple[Path, np.ndarray]:
     """Estimates truth + bias + white noise σ (+ an optional random walk of the rate of
     step rrw per sample) every dt from device time t0; truth chunks of 10 estimate
@@ -106,7 +139,7 @@ def synthetic(path: Path, *, n: int, dt: float, sigma: float, bias: float, truth
                              value=2e-4)] if i % 100 == 0 else [])
         samples.append(_rate(gid, i, t0 + (i + 0.5) * dt, float(est[i]), sigma,
                              physical=physical, warnings=warn))
-    return write_recording(path, samples, dt if params else None), est
+    return write_recording(path, samples, dt if params else None, batched=batched), est
 
 
 def hand_oadev(x: np.ndarray, m: int) -> float:
@@ -187,6 +220,37 @@ def test_bias_is_mean_error_and_other_summary_fields(
     assert g["mean_std"] == pytest.approx(2e-3, rel=1e-9)
     assert set(g) >= {"count", "rms_error", "mean_error", "max_abs_error", "arw",
                       "bias_instability", "warnings", "lost_estimates"}
+
+
+def test_per_estimate_recordings_read_as_the_batched_one(tmp_path: Path) -> None:
+    """A recording of an older estimator (each estimate alone on ``gyro/<id>/rate``, no
+    batches) is read as the same estimates in batches; one of a ``--per-estimate-rate``
+    node (every estimate in a batch and alone) counts each estimate once. Reference: the
+    estimates written (count, lost seqs, mean error computed here)."""
+    n, dt, lost = 1000, 0.01, range(400, 403)
+    kw: dict[str, Any] = {"n": n, "dt": dt, "sigma": 2e-3, "bias": 5e-4, "truth": 0.5,
+                          "seed": 21, "drop": lost}
+    batched, est = synthetic(tmp_path / "b.mcap", **kw)
+    single, _ = synthetic(tmp_path / "s.mcap", batched=False, **kw)
+    warn = RateWarning(code="sigma2_tol", severity="warning", message="|σ2| large",
+                       value=2e-4)  # as synthetic() flags every 100th
+    rates = [_rate("g1", i, (i + 0.5) * dt, float(est[i]), 2e-3, physical=True,
+                   warnings=[warn] if i % 100 == 0 else None)
+             for i in range(n) if i not in lost]
+    both = [_truth("g1", j, j * 10 * dt, dt / 10, 100, 0.5, physical=True)
+            for j in range(n // 10 + 1)]
+    for k, batch in enumerate(as_batches(rates)):  # the batch, then its rows alone
+        both += [batch, *rates[k * BATCH_ROWS:(k + 1) * BATCH_ROWS]]
+    assert sum(s.key == "gyro/g1/rates" for s in both) == math.ceil((n - 3) / BATCH_ROWS)
+    both_rec = write_recording(tmp_path / "both.mcap", both, batched=False)
+    kept = np.delete(est, list(lost))
+    got = {}
+    for name, rec in (("batched", batched), ("single", single), ("both", both_rec)):
+        got[name] = g = _summary(rec, tmp_path / name)
+        assert g["count"] == n - 3 and g["lost_estimates"] == 3, name
+        assert g["mean_error"] == pytest.approx(float(np.mean(kept - 0.5)), rel=1e-9), name
+        assert g["warnings"] == {"sigma2_tol": 9}, name  # i = 0, 100, …, 900 but 400 (lost)
+    assert got["single"] == got["batched"] == got["both"]
 
 
 def test_pngs_exist_and_are_not_blank(white: tuple[Path, dict, np.ndarray]) -> None:

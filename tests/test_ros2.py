@@ -10,6 +10,7 @@ AnyReader and its MCAP file by the ``mcap`` library.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import struct
 from pathlib import Path
@@ -25,7 +26,7 @@ from gyro_ident.errors import UsageError
 from gyro_ident.offline.recording import RawSample, RecordingWriter
 from gyro_ident.offline.ros2_export import export_ros2
 from gyro_ident.protocol.keys import GYRO_ID_RE
-from gyro_ident.protocol.messages import EstimatorStatus, RateMessage
+from gyro_ident.protocol.messages import EstimatorStatus, RateBatch, RateMessage
 from gyro_ident.protocol.rates import encode_rate_attachment
 from gyro_ident.protocol.rmw_zenoh import (
     DIAGNOSTICS_QOS,
@@ -37,7 +38,7 @@ from gyro_ident.protocol.rmw_zenoh import (
     publisher_token,
     topic_key,
 )
-from gyro_ident.protocol.ros2_bridge import BridgeConfig, BridgeCore
+from gyro_ident.protocol.ros2_bridge import BridgeConfig, BridgeCore, Publication
 from gyro_ident.protocol.ros2_messages import (
     DIAGNOSTIC_ARRAY,
     IMU,
@@ -198,35 +199,52 @@ def core(**kw: object) -> BridgeCore:
 
 
 def payload(msg: RateMessage) -> bytes:
+    """One rate message alone, as on ``gyro/<id>/rate``."""
     return msg.model_dump_json().encode()
+
+
+def batch(*msgs: RateMessage, gyro_id: str | None = None) -> bytes:
+    """A ``gyro/<id>/rates`` batch of ``msgs`` (of the first row's gyro by default)."""
+    return RateBatch(gyro_id=gyro_id or msgs[0].gyro_id, rates=list(msgs)).model_dump_json(
+        ).encode()
+
+
+def _stamp_ns(pub: Publication) -> int:
+    stamp = JAZZY.deserialize_cdr(pub.payload, IMU).header.stamp
+    return int(stamp.sec) * 10**9 + int(stamp.nanosec)
 
 
 def test_bridge_publishes_and_counts_every_refusal() -> None:
     c = core(max_gyros=2)
-    att = encode_rate_attachment(1_800_000_000.0, 1_800_000_000.001)
-    pub = c.on_rate("gyro/g1/rate", payload(rate()), att, 1_800_000_000.002)
-    assert pub is not None and pub.new and pub.topic.name == "/gyro/g1/imu"
-    assert decode_attachment(pub.attachment)[0] == 1
-    again = c.on_rate("gyro/g1/rate", payload(rate(seq=2, t=0.02)), att, 1_800_000_000.01)
-    assert again is not None and not again.new and decode_attachment(again.attachment)[0] == 2
-    imu = JAZZY.deserialize_cdr(again.payload, IMU)
-    assert imu.header.frame_id == "g1"
-    first = JAZZY.deserialize_cdr(pub.payload, IMU).header.stamp
-    assert (imu.header.stamp.sec - first.sec) * 10**9 + imu.header.stamp.nanosec \
-        - first.nanosec == 10_000_000
-    assert c.on_rate("gyro/g1/status", payload(rate()), None, 0) is None
-    assert c.on_rate("gyro/g1/rate", b"{not json", None, 0) is None
-    assert c.on_rate("gyro/g2/rate", payload(rate()), None, 0) is None  # id not the key's
-    assert c.on_rate("gyro/g1/rate", payload(rate(omega_z_rad_s=None)), None, 0) is None
-    assert c.on_rate("gyro/z0/rate", payload(rate("z0", wz=0.0)), None, 0) is None
-    assert c.on_rate("gyro/g3/rate", payload(rate("g3")), None, 0) is None  # limit of 2
-    assert dict(c.counts) == {"received": 8, "published": 2, "bad_key": 1, "invalid": 2,
+    now = 1_800_000_000.0
+    att = encode_rate_attachment(now, now + 0.001)
+    first, second = c.on_rates("gyro/g1/rates", batch(rate(), rate(seq=2, t=0.02)), att,
+                               now + 0.002)  # a batch: one Imu per row, in order
+    assert first.new and first.topic.name == "/gyro/g1/imu" and not second.new
+    assert [decode_attachment(p.attachment)[0] for p in (first, second)] == [1, 2]
+    assert JAZZY.deserialize_cdr(second.payload, IMU).header.frame_id == "g1"
+    assert _stamp_ns(second) - _stamp_ns(first) == 10_000_000  # device times 0.01, 0.02
+    [alone] = c.on_rates("gyro/g1/rate", payload(rate(seq=3, t=0.03)), att, now + 0.01)
+    assert decode_attachment(alone.attachment)[0] == 3  # a per-estimate message
+    assert _stamp_ns(alone) - _stamp_ns(first) == 20_000_000
+    assert c.on_rates("gyro/g1/status", batch(rate()), None, 0) == []
+    assert c.on_rates("gyro/g1/rates", b"{not json", None, 0) == []
+    assert c.on_rates("gyro/g2/rates", batch(rate()), None, 0) == []  # id not the key's
+    assert c.on_rates("gyro/g1/rates", payload(rate()), None, 0) == []  # not a batch
+    assert c.on_rates("gyro/g1/rate", batch(rate()), None, 0) == []  # not one message
+    [kept] = c.on_rates("gyro/g1/rates", batch(rate(seq=4, t=0.04, omega_z_rad_s=None),
+                                               rate(seq=5, t=0.05)), att, now + 0.02)
+    assert decode_attachment(kept.attachment)[0] == 4  # the row without rad/s left out
+    assert c.on_rates("gyro/z0/rates", batch(rate("z0", wz=0.0)), None, 0) == []
+    assert c.on_rates("gyro/g3/rates", batch(rate("g3")), None, 0) == []  # limit of 2
+    assert dict(c.counts) == {"received": 10, "published": 4, "bad_key": 1, "invalid": 4,
                               "no_rad_s": 1, "no_omega1": 1, "gyro_limit": 1}
 
 
 def test_bridge_with_keys_publishes_only_what_the_estimator_signed(tmp_path: Path) -> None:
-    """A forged rate on gyro/g1/rate (unsigned, or signed with another key), a signed one
-    replayed, and a status without a signature never reach ROS; the signed ones do."""
+    """A forged batch on gyro/g1/rates (unsigned, signed with another key, or signed for
+    another key expression), a signed one replayed, and a status without a signature never
+    reach ROS; the signed ones do, every row."""
     from gyro_ident.protocol.auth import AuthPolicy, load_keys, sign_output, write_key
 
     write_key(tmp_path / "k", "g1")
@@ -236,43 +254,48 @@ def test_bridge_with_keys_publishes_only_what_the_estimator_signed(tmp_path: Pat
     c = core(auth=AuthPolicy(ring))
     now = 1_800_000_000.0
     lat = encode_rate_attachment(now, now + 0.001)
-    body = payload(rate())
+    body = batch(rate(), rate(seq=2, t=0.02))
 
-    def signed(k: bytes, b: bytes, at: float) -> bytes:
-        return sign_output(k, "gyro/g1/rate", lat, b, round(at * 1e9))
+    def signed(k: bytes, b: bytes, at: float, key_expr: str = "gyro/g1/rates") -> bytes:
+        return sign_output(k, key_expr, lat, b, round(at * 1e9))
 
     good = signed(key, body, now)
-    assert c.on_rate("gyro/g1/rate", body, good, now + 0.002) is not None
-    forged = payload(rate(seq=2, t=0.02, wz=2e-3))
-    assert c.on_rate("gyro/g1/rate", forged, lat, now + 0.01) is None
-    assert c.on_rate("gyro/g1/rate", forged, signed(other, forged, now + 0.01),
-                     now + 0.01) is None
-    assert c.on_rate("gyro/g1/rate", body, good, now + 0.02) is None  # replayed
+    assert len(c.on_rates("gyro/g1/rates", body, good, now + 0.002)) == 2
+    forged = batch(rate(seq=3, t=0.03, wz=2e-3))
+    assert c.on_rates("gyro/g1/rates", forged, lat, now + 0.01) == []
+    assert c.on_rates("gyro/g1/rates", forged, signed(other, forged, now + 0.01),
+                      now + 0.01) == []
+    assert c.on_rates("gyro/g1/rates", forged, signed(key, forged, now + 0.01,
+                                                      "gyro/g1/rate"), now + 0.01) == []
+    assert c.on_rates("gyro/g1/rates", body, good, now + 0.02) == []  # replayed
     c.on_status("gyro/g1/status", EstimatorStatus(
         gyro_id="g1", node="rogue", state="running", chunks_ok=1, last_seq=0,
         estimates_published=1).model_dump_json().encode(), now + 0.03)
     assert c.links["g1"].last_status is None
-    nxt = payload(rate(seq=2, t=0.02))
-    assert c.on_rate("gyro/g1/rate", nxt, signed(key, nxt, now + 0.04), now + 0.04) \
-        is not None
+    nxt = batch(rate(seq=3, t=0.03))
+    assert len(c.on_rates("gyro/g1/rates", nxt, signed(key, nxt, now + 0.04),
+                          now + 0.04)) == 1
+    alone = payload(rate(seq=4, t=0.04))
+    assert len(c.on_rates("gyro/g1/rate", alone, signed(key, alone, now + 0.05,
+                                                        "gyro/g1/rate"), now + 0.05)) == 1
     assert (c.counts["published"], c.counts["unauthenticated"], c.counts["replayed"]) == \
-        (2, 3, 1)
+        (4, 4, 1)
 
 
 def test_bridge_name_collision_and_expiry() -> None:
     c = core(ttl_s=10.0)
     taken = ros_name("1")  # a valid gyro id that is its own ROS name
-    assert c.on_rate(f"gyro/{taken}/rate", payload(rate(taken)), None, 100.0) is not None
-    assert c.on_rate("gyro/1/rate", payload(rate("1")), None, 100.0) is None
+    assert len(c.on_rates(f"gyro/{taken}/rates", batch(rate(taken)), None, 100.0)) == 1
+    assert c.on_rates("gyro/1/rates", batch(rate("1")), None, 100.0) == []
     assert c.counts["name_collision"] == 1
     gone = c.expire(111.0)
     assert [g.gyro_id for g in gone] == [taken] and not c.links
-    assert c.on_rate("gyro/1/rate", payload(rate("1")), None, 112.0) is not None
+    assert len(c.on_rates("gyro/1/rates", batch(rate("1")), None, 112.0)) == 1
 
 
 def test_bridge_diagnostics_list_gyros_then_itself() -> None:
     c = core()
-    c.on_rate("gyro/g1/rate", payload(rate()), None, 50.0)
+    c.on_rates("gyro/g1/rates", batch(rate(), rate(seq=2, t=0.02)), None, 50.0)
     c.on_status("gyro/g1/status", EstimatorStatus(
         gyro_id="g1", node="e1", state="running", chunks_ok=1).model_dump_json().encode(), 50.0)
     array = JAZZY.deserialize_cdr(c.diagnostics(60.0).payload, DIAGNOSTIC_ARRAY)
@@ -280,26 +303,54 @@ def test_bridge_diagnostics_list_gyros_then_itself() -> None:
                                               "gyro_ident: ros2 bridge gyro_ident_ros2"]
     assert array.status[0].level == 3  # 10 s without an estimate: stale
     counts = {kv.key: kv.value for kv in array.status[1].values}
-    assert counts["published"] == "1"
+    assert counts["published"] == "2"
 
 
-def write_recording(path: Path, rates: list[RateMessage], extra: list[RawSample]) -> list[int]:
-    """A recording of ``rates`` (one every 10 ms from a fixed time) plus ``extra``."""
-    times = []
+#: Estimates per ``gyro/<id>/rates`` batch in the recordings built here.
+BATCH_ROWS = 8
+
+
+def _rate_samples(rates: list[RateMessage], batched: bool, single: bool
+                  ) -> list[tuple[int, RawSample]]:
+    """The samples an estimator sends for ``rates``, each with the index of its first
+    estimate: runs of at most :data:`BATCH_ROWS` consecutive estimates of one gyro as
+    ``gyro/<id>/rates`` batches when ``batched``, each estimate alone on
+    ``gyro/<id>/rate`` (after its batch) when ``single``."""
+    runs: list[list[tuple[int, RateMessage]]] = []
+    for i, m in enumerate(rates):
+        if runs and len(runs[-1]) < BATCH_ROWS and runs[-1][0][1].gyro_id == m.gyro_id:
+            runs[-1].append((i, m))
+        else:
+            runs.append([(i, m)])
+    out = []
+    for run in runs:
+        gid = run[0][1].gyro_id
+        if batched:
+            out.append((run[0][0], RawSample(key=f"gyro/{gid}/rates",
+                                             payload=batch(*(m for _, m in run)),
+                                             encoding="application/json")))
+        if single:
+            out += [(i, RawSample(key=f"gyro/{gid}/rate", payload=payload(m),
+                                  encoding="application/json")) for i, m in run]
+    return out
+
+
+def write_recording(path: Path, rates: list[RateMessage], extra: list[RawSample], *,
+                    batched: bool = True, single: bool = False) -> None:
+    """A recording of the samples of ``rates`` (:func:`_rate_samples`; one estimate every
+    10 ms from a fixed time, a sample received at its first estimate's time with its
+    latency attachment) plus ``extra``, 10 ms apart after the last estimate."""
     with path.open("wb") as fh:
         w = RecordingWriter(fh)
         w.start({"test": "ros2"})
         t0 = 1_800_000_000_000_000_000
-        for i, m in enumerate(rates):
+        for i, sample in _rate_samples(rates, batched, single):
             ns = t0 + i * 10_000_000
             att = encode_rate_attachment(ns / 1e9 - 0.001, ns / 1e9)
-            w.write(RawSample(key=f"gyro/{m.gyro_id}/rate", payload=payload(m),
-                              encoding="application/json", attachment=att), ns)
-            times.append(ns)
+            w.write(dataclasses.replace(sample, attachment=att), ns)
         for j, sample in enumerate(extra):
             w.write(sample, t0 + (len(rates) + j) * 10_000_000)
         w.finish()
-    return times
 
 
 def test_export_ros2_bag(tmp_path: Path) -> None:
@@ -350,6 +401,27 @@ def test_export_refuses_what_it_cannot_do(tmp_path: Path) -> None:
     assert not any((tmp_path / "bag").iterdir())
     write_recording(tmp_path / "signals.mcap", [], [RawSample(
         key="gyro/g1/truth", payload=b"{}", encoding="application/json")])
-    with pytest.raises(UsageError, match="no gyro/<id>/rate"):
+    with pytest.raises(UsageError, match="no gyro/<id>/rates or gyro/<id>/rate samples"):
         export_ros2(tmp_path / "signals.mcap", tmp_path / "bag2")
     assert not (tmp_path / "bag2").exists()
+
+
+def _imu_z(bag: Path, topic: str) -> list[float]:
+    with AnyReader([bag], default_typestore=JAZZY) as reader:
+        return [reader.deserialize(raw, conn.msgtype).angular_velocity.z
+                for conn, _, raw in reader.messages() if conn.topic == topic]
+
+
+def test_export_reads_per_estimate_recordings(tmp_path: Path) -> None:
+    """A recording of an older estimator (each estimate alone on gyro/<id>/rate, no
+    batches) exports every estimate; one of a ``--per-estimate-rate`` node (each estimate
+    in a batch and alone) exports each once, from the batches. Reference: the ωz·ω1 of
+    the rate messages written."""
+    rates = [rate("g1", seq=i, t=0.01 * (i + 1), wz=1e-3 * (1 + i / 100)) for i in range(100)]
+    want = [m.omega_z_rad_s for m in rates]
+    for name, batched, single in (("old", False, True), ("both", True, True)):
+        write_recording(tmp_path / f"{name}.mcap", rates, [], batched=batched, single=single)
+        summary = export_ros2(tmp_path / f"{name}.mcap", tmp_path / f"{name}-bag")
+        assert summary.messages["/gyro/g1/imu"] == 100, name
+        assert _imu_z(tmp_path / f"{name}-bag", "/gyro/g1/imu") == pytest.approx(
+            want, rel=1e-15), name

@@ -4,7 +4,7 @@ loopback, watched by an independent subscriber (plain zenoh, rosbags' CDR deseri
 ``struct`` for the attachment), then ``gyro-ident export-ros2`` of the recording read by
 rosbags.
 
-Reference values: the rate messages on ``gyro/g1/rate`` (the Imu must carry the same
+Reference values: the estimates on ``gyro/g1/rates`` (the Imu must carry the same
 rate, and (std ω1)² with the ω1 the simulator was given), the Jazzy type hash, and the
 rmw_zenoh key and token layouts (docs/ros2.md).
 """
@@ -27,6 +27,7 @@ import zenoh
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
+from gyro_ident.protocol.rates import rates_of
 from tests.router_process import (
     DEPLOY,
     ROOT,
@@ -91,9 +92,10 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Run]:
     observer = client_session(ep)
     procs: list[subprocess.Popen[str]] = []
     try:
-        def on_rate(sample: zenoh.Sample) -> None:
+        def on_rates(sample: zenoh.Sample) -> None:
+            rows = rates_of(str(sample.key_expr), sample.payload.to_bytes())
             with seen.lock:
-                seen.rates.append(json.loads(sample.payload.to_bytes()))
+                seen.rates.extend(r.model_dump() for r in rows)
 
         def on_ros(sample: zenoh.Sample) -> None:
             key, data = str(sample.key_expr), sample.payload.to_bytes()
@@ -104,7 +106,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Run]:
                 elif "DiagnosticArray_" in key:
                     seen.diagnostics.append(data)
 
-        subs = [observer.declare_subscriber("gyro/g1/rate", on_rate),
+        subs = [observer.declare_subscriber("gyro/g1/rates", on_rates),
                 observer.declare_subscriber("0/**", on_ros)]
         bridge = _popen([*gyro_ident_command(), "ros2", *client])
         procs.append(bridge)
@@ -240,7 +242,7 @@ def test_export_of_the_run_opens_in_rosbags(run: Run, tmp_path: Path) -> None:
 
 def test_with_keys_a_forged_rate_never_reaches_ros(tmp_path: Path) -> None:
     """``gyro-sim``, ``gyro-estimator`` and the bridge with g1's key, and a forger putting
-    rate messages of its own on ``gyro/g1/rate`` (unsigned, ωz = 1.0 rad/τ: nothing the
+    rate batches of its own on ``gyro/g1/rates`` (unsigned, ωz = 1.0 rad/τ: nothing the
     simulator's constant rate gives) all along: every Imu comes from the estimator's
     signed rates, none carries the forged value, and the bridge counts the forgeries as
     ``unauthenticated``."""
@@ -255,10 +257,10 @@ def test_with_keys_a_forged_rate_never_reaches_ros(tmp_path: Path) -> None:
     imus: list[float] = []
     procs: list[subprocess.Popen[str]] = []
     lines: list[str] = []
-    forged = json.dumps({"schema_version": 2, "gyro_id": "g1", "seq": 1, "t": 0.01,
-                         "time_unit": "s", "omega_z": 1.0, "omega_z_rad_s": OMEGA1,
-                         "omega_z_std": 1e-6, "a1": 1.0, "a2": 0.1, "psi1": 0.0,
-                         "psi2": 0.0, "method": "dynamic"}).encode()
+    row = {"schema_version": 2, "gyro_id": "g1", "seq": 1, "t": 0.01, "time_unit": "s",
+           "omega_z": 1.0, "omega_z_rad_s": OMEGA1, "omega_z_std": 1e-6, "a1": 1.0,
+           "a2": 0.1, "psi1": 0.0, "psi2": 0.0, "method": "dynamic"}
+    forged = json.dumps({"schema_version": 1, "gyro_id": "g1", "rates": [row]}).encode()
     sent = [0]
     try:
         sub = observer.declare_subscriber(IMU_KEY, lambda s: imus.append(
@@ -274,7 +276,7 @@ def test_with_keys_a_forged_rate_never_reaches_ros(tmp_path: Path) -> None:
                       "--omega1", str(OMEGA1), "--fs", "20x", "--duration", "10s",
                       "--keys", str(keys), "--wait-subscriber", "60"])
         procs.append(sim)
-        pub = observer.declare_publisher("gyro/g1/rate")
+        pub = observer.declare_publisher("gyro/g1/rates")
 
         def forge_until_the_simulator_ends() -> bool:
             pub.put(forged)

@@ -25,6 +25,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from gyro_ident.protocol.rates import rates_of
 from tests.router_process import (
     DEPLOY,
     RouterProcess,
@@ -207,18 +208,21 @@ def only_genuine_arrives(inbox: Inbox, forged: list[tuple[zenoh.Session, bytes]]
     assert holds(lambda: inbox.got == [b"genuine"], DENIED_GRACE_S), inbox.got
 
 
+@pytest.mark.parametrize("key", ["gyro/g1/rates", "gyro/g1/rate"])
 def test_unauthorised_rate_puts_never_reach_a_subscriber(
-        clients: dict[str, zenoh.Session]) -> None:
-    inbox = Inbox(clients["recorder"], "gyro/g1/rate")
+        clients: dict[str, zenoh.Session], key: str) -> None:
+    """Both rate outputs (the batches and, with --per-estimate-rate, the single
+    estimates) are the estimator identity's alone."""
+    inbox = Inbox(clients["recorder"], key)
     try:
         # the simulator's declared publisher DOES see the subscriber (declarations may
         # reach it), so its put is really sent: the router has to drop it
-        matched_publisher(clients["sim"], "gyro/g1/rate").put(b"forged-by-sim-publisher")
+        matched_publisher(clients["sim"], key).put(b"forged-by-sim-publisher")
         only_genuine_arrives(
             inbox,
             [(clients["sim"], b"forged-by-sim"), (clients["intruder"], b"forged-by-intruder"),
              (clients["mixed"], b"forged-by-mixed-identity")],
-            matched_publisher(clients["estimator"], "gyro/g1/rate"))
+            matched_publisher(clients["estimator"], key))
     finally:
         inbox.close()
 
@@ -326,10 +330,10 @@ def test_acl_subjects_by_each_kind(kind: str, certs: Path) -> None:
     sessions = {r: zenoh.open(client_config(r, certs, endpoint, **no_password))
                 for r in ("sim", "estimator", "recorder")}
     signals = Inbox(sessions["estimator"], "gyro/g1/signals")
-    rate = Inbox(sessions["recorder"], "gyro/g1/rate")
+    rate = Inbox(sessions["recorder"], "gyro/g1/rates")
     try:
         only_genuine_arrives(rate, [(sessions["sim"], b"forged-by-sim")],
-                             matched_publisher(sessions["estimator"], "gyro/g1/rate"))
+                             matched_publisher(sessions["estimator"], "gyro/g1/rates"))
         if kind == "interfaces":  # the simulators' subject requires another interface
             def refused() -> bool:  # declarations have propagated (above); put for 1 s
                 sessions["sim"].put("gyro/g1/signals", b"sim-signals")
@@ -353,11 +357,11 @@ def test_real_nodes_through_the_secured_router(router: RouterProcess, certs: Pat
                                                tmp_path: Path) -> None:
     """gyro-estimator and gyro-sim as subprocesses with deploy/client-*.json5: the
     estimator gets the signals and the parameters (queried from the simulator) through
-    the router, and its rate messages reach the recorder identity. Real-time pacing: a
+    the router, and its rate batches reach the recorder identity. Real-time pacing: a
     simulator publishing as fast as possible can starve its own params queryable for
     longer than the estimator's 2 s query timeout on a loaded machine."""
     ep = router.endpoint("tls")
-    rates = Inbox(clients["recorder"], "gyro/g7/rate")
+    rates = Inbox(clients["recorder"], "gyro/g7/rates")
     est_cfg = deploy_config("client-estimator.json5", certs, tmp_path)
     sim_cfg = deploy_config("client-sim.json5", certs, tmp_path)
     common = ["--mode", "client", "--connect", ep]
@@ -377,7 +381,8 @@ def test_real_nodes_through_the_secured_router(router: RouterProcess, certs: Pat
         estimator.terminate()
         _, err = estimator.communicate(timeout=30)
     assert got_rate, f"no rate message; estimator: {err}; sim: {sim.stderr}"
-    assert json.loads(rates.got[0])["gyro_id"] == "g7"
+    rows = rates_of("gyro/g7/rates", rates.got[0])
+    assert rows and all(r.gyro_id == "g7" for r in rows)
     assert estimator.returncode == 0, err
 
 
@@ -449,9 +454,10 @@ def test_per_gyro_acl_estimators_publish_only_rate_and_status(
                              matched_publisher(per_gyro["sim-g1"], "gyro/g1/truth"))
     finally:
         inbox.close()
-    rate = Inbox(per_gyro["recorder"], "gyro/g1/rate")
-    try:
-        only_genuine_arrives(rate, [(per_gyro["sim-g1"], b"forged-rate")],
-                             matched_publisher(per_gyro["estimator"], "gyro/g1/rate"))
-    finally:
-        rate.close()
+    for key in ("gyro/g1/rates", "gyro/g1/rate"):
+        rate = Inbox(per_gyro["recorder"], key)
+        try:
+            only_genuine_arrives(rate, [(per_gyro["sim-g1"], b"forged-rate")],
+                                 matched_publisher(per_gyro["estimator"], key))
+        finally:
+            rate.close()

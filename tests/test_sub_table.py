@@ -8,6 +8,7 @@ subprocess against a Zenoh publisher of this process on a loopback port.
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 from typing import Any
@@ -15,8 +16,15 @@ from typing import Any
 import pytest
 import zenoh
 
-from gyro_ident.cli.sub import RateTable, table_header, table_row, table_units
-from gyro_ident.protocol.messages import RateMessage, RateWarning
+from gyro_ident.cli.sub import (
+    RateTable,
+    format_sample,
+    format_samples,
+    table_header,
+    table_row,
+    table_units,
+)
+from gyro_ident.protocol.messages import RateBatch, RateMessage, RateWarning
 from tests.router_process import gyro_ident_command, has_match, stop_process, wait_for
 
 W1 = 2 * math.pi * 1000.0  # ω1 of the test's gyro, rad/s
@@ -115,33 +123,91 @@ def test_live_table_groups_rows_under_their_units() -> None:
     assert blocks["[dimensionless]"].split()[0] == "t1"
 
 
+def test_format_samples_prints_a_batch_row_by_row() -> None:
+    """A ``gyro/<id>/rates`` batch is one object per estimate (its rows, as a rate message
+    alone is printed), wrapped with ``--with-key``; a batch that does not validate is one
+    error object; any other key is :func:`format_sample`'s one object."""
+    rows = [rate("g1", omega_z=4e-4), rate("g1", omega_z=5e-4)]
+    body = json.dumps({"schema_version": 1, "gyro_id": "g1", "rates": rows}).encode()
+    assert format_samples("gyro/g1/rates", body, None) == rows
+    assert format_samples("gyro/g1/rates", body, None, with_key=True) == [
+        {"key": "gyro/g1/rates", "value": r} for r in rows]
+    alone = json.dumps(rows[0]).encode()
+    assert format_samples("gyro/g1/rate", alone, None) == [rows[0]] == [
+        format_sample("gyro/g1/rate", alone, None)]
+    for bad in (json.dumps({"schema_version": 1, "gyro_id": "g1", "rates": []}).encode(),
+                json.dumps({"schema_version": 1, "gyro_id": "g2", "rates": rows}).encode(),
+                alone):  # empty; rows of another gyro; a single message on the batch key
+        [err] = format_samples("gyro/g1/rates", bad, None)
+        assert err["kind"] == "invalid" and err["key"] == "gyro/g1/rates", err
+    other = format_samples("gyro/g1/status", b'{"a": 1}', None)
+    assert other == [{"a": 1}]
+
+
+def _blocks(lines: list[str]) -> dict[str, tuple[str, list[str]]]:
+    """gyro id -> (its two-line header, its rows) of ``sub --table`` output (not a
+    terminal: a header whenever the units change, then the rows)."""
+    out: dict[str, tuple[str, list[str]]] = {}
+    head = ""
+    for i, line in enumerate(lines):
+        if line.split()[0] == "gyro_id":
+            head = "\n".join(lines[i:i + 2])
+        elif not line.lstrip().startswith("["):
+            out.setdefault(line.split()[0], (head, []))[1].append(line)
+    return out
+
+
 def test_sub_table_command_over_zenoh(zenoh_session: Any, loopback_endpoint: str) -> None:
-    """The real ``gyro-ident sub 'gyro/*/rate' --table`` (not a terminal: a header, then
-    one line per message) on messages published here."""
+    """The real ``gyro-ident sub --table`` (its default key expression, gyro/*/rates; not a
+    terminal: a header, then one line per estimate) on rate batches published here."""
     pub_session: zenoh.Session = zenoh_session("--listen", loopback_endpoint)
-    pubs = {g: pub_session.declare_publisher(f"gyro/{g}/rate") for g in ("g1", "t1")}
-    proc = subprocess.Popen([*gyro_ident_command(), "sub", "gyro/*/rate", "--table",
-                             "--count", "2", "--timeout", "60", "--connect",
+    pubs = {g: pub_session.declare_publisher(f"gyro/{g}/rates") for g in ("g1", "t1")}
+    proc = subprocess.Popen([*gyro_ident_command(), "sub", "--table",
+                             "--count", "3", "--timeout", "60", "--connect",
                              loopback_endpoint], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
         assert wait_for(lambda: all(has_match(p) for p in pubs.values())
                         or proc.poll() is not None, 60.0), "the subscriber never matched"
         assert proc.poll() is None, proc.communicate()
-        pubs["g1"].put(RateMessage.model_validate(rate("g1")).model_dump_json())
-        pubs["t1"].put(RateMessage.model_validate(rate("t1", omega1=None)).model_dump_json())
+        g1 = [rate("g1"), rate("g1", omega_z=6e-4, std=3e-7)]
+        pubs["g1"].put(RateBatch(gyro_id="g1", rates=g1).model_dump_json())
+        pubs["t1"].put(RateBatch(gyro_id="t1", rates=[rate("t1", omega1=None)])
+                       .model_dump_json())
         out, err = proc.communicate(timeout=60)
     finally:
         stop_process(proc, 5.0)
     assert proc.returncode == 0, err
     lines = out.splitlines()
-    assert len(lines) == 6, out  # the two gyros' units differ: a header above each row
-    rows = {lines[i].split()[0]: ("\n".join(lines[i - 2:i]), lines[i]) for i in (2, 5)}
-    assert sorted(rows) == ["g1", "t1"], out
-    head, row = rows["g1"]
-    assert dict(split_header(head))["omega_z"] == "[rad/s]"
-    assert float(cells(head, row)["omega_z"]) == pytest.approx(4e-4 * W1, rel=1e-5)
-    assert float(cells(head, row)["omega_z_std"]) == pytest.approx(2.5e-7 * W1, rel=1e-3)
-    head, row = rows["t1"]
-    assert dict(split_header(head))["omega_z_std"] == "[dimensionless]"
-    assert float(cells(head, row)["omega_z_std"]) == pytest.approx(2.5e-7, rel=1e-3)
+    assert len(lines) == 7, out  # the two gyros' units differ: a header above each block
+    blocks = _blocks(lines)
+    assert sorted(blocks) == ["g1", "t1"], out
+    head, rows = blocks["g1"]
+    assert dict(split_header(head))["omega_z"] == "[rad/s]" and len(rows) == 2, out
+    for row, (wz, std) in zip(rows, ((4e-4, 2.5e-7), (6e-4, 3e-7)), strict=True):
+        assert float(cells(head, row)["omega_z"]) == pytest.approx(wz * W1, rel=1e-5)
+        assert float(cells(head, row)["omega_z_std"]) == pytest.approx(std * W1, rel=1e-3)
+    head, rows = blocks["t1"]
+    assert dict(split_header(head))["omega_z_std"] == "[dimensionless]" and len(rows) == 1
+    assert float(cells(head, rows[0])["omega_z_std"]) == pytest.approx(2.5e-7, rel=1e-3)
+
+
+def test_sub_count_counts_printed_lines(zenoh_session: Any, loopback_endpoint: str) -> None:
+    """``gyro-ident sub --count 2`` on one batch of three estimates prints its first two
+    rows, one JSON line each, and exits 0 (the count is of lines, not of samples)."""
+    pub_session: zenoh.Session = zenoh_session("--listen", loopback_endpoint)
+    pub = pub_session.declare_publisher("gyro/g1/rates")
+    proc = subprocess.Popen([*gyro_ident_command(), "sub", "--count", "2", "--timeout", "60",
+                             "--connect", loopback_endpoint], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for(lambda: has_match(pub) or proc.poll() is not None, 60.0), \
+            "the subscriber never matched"
+        assert proc.poll() is None, proc.communicate()
+        rows = [rate("g1", omega_z=w) for w in (1e-4, 2e-4, 3e-4)]
+        pub.put(RateBatch(gyro_id="g1", rates=rows).model_dump_json())
+        out, err = proc.communicate(timeout=60)
+    finally:
+        stop_process(proc, 5.0)
+    assert proc.returncode == 0, err
+    assert [json.loads(line) for line in out.splitlines()] == rows[:2], out

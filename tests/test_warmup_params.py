@@ -25,6 +25,7 @@ import zenoh
 from gyro_ident.nodes.estimator import EstimatorNode, NodeSettings
 from gyro_ident.params import preset
 from gyro_ident.protocol.messages import EstimatorStatus, ParamsMessage, RateMessage
+from gyro_ident.protocol.rates import rates_of
 from gyro_ident.protocol.wire import encode_signals
 from gyro_ident.sim.simulation import SimConfig, simulate
 from tests.fleet_harness import settled
@@ -78,8 +79,8 @@ def test_parameters_of_a_simulator_gone_while_the_worker_was_busy(
 
     rates: list[RateMessage] = []
     status: list[EstimatorStatus] = []
-    sub = sim.declare_subscriber("gyro/late/rate", lambda s: rates.append(
-        RateMessage.model_validate_json(s.payload.to_bytes())))
+    sub = sim.declare_subscriber("gyro/late/rates", lambda s: rates.extend(
+        rates_of(str(s.key_expr), s.payload.to_bytes())))
     sub_status = sim.declare_subscriber("gyro/late/status", lambda s: status.append(
         EstimatorStatus.model_validate_json(s.payload.to_bytes())))
     worker = threading.Thread(target=run, daemon=True)

@@ -133,6 +133,10 @@ def _add_node_args(parser: argparse.ArgumentParser) -> None:
                       help="node name in the status messages (default est-<pid>)")
     node.add_argument("--status-period", type=float, default=1.0, metavar="S",
                       help="seconds between status messages (default 1)")
+    node.add_argument("--per-estimate-rate", action="store_true",
+                      help="also publish every estimate on gyro/<id>/rate, one RateMessage "
+                           "per sample, beside the chunk's batch on gyro/<id>/rates (for "
+                           "subscribers that read gyro/<id>/rate)")
     node.add_argument("--queue-size", type=int, default=4096, metavar="N",
                       help="chunks buffered between Zenoh and the worker (default 4096)")
     node.add_argument("--overflow-wait", type=float, default=1.0, metavar="S",
@@ -157,6 +161,11 @@ def _add_node_args(parser: argparse.ArgumentParser) -> None:
                            "those the rendezvous assignment over the live members gives "
                            "this node, take over a dead member's (gyro_ident.nodes.fleet; "
                            "--node-name must be unique in the fleet)")
+    node.add_argument("--fleet-subscribe", choices=("owned", "all"), default="owned",
+                      help="with --fleet: 'owned' (default) subscribes to the signals of each "
+                           "gyro this member serves, found by its simulator's liveliness "
+                           "token gyro/<id>/alive (a gyro without one is not served); 'all' "
+                           "subscribes to gyro/*/signals and drops the other members' chunks")
     node.add_argument("--fleet-key", type=Path, default=None, metavar="FILE",
                       help="with --fleet: a key file shared by every member (e.g. "
                            "gyro-ident keygen --gyro fleet --out DIR, mode 0600): the node "
@@ -257,7 +266,8 @@ def build_settings(args: argparse.Namespace) -> Any:
         status_period_s=args.status_period, queue_size=args.queue_size,
         queue_bytes=args.queue_bytes, overflow_wait_s=args.overflow_wait,
         max_gyros=args.max_gyros, gyro_ttl_s=args.gyro_ttl, stale_after_s=args.stale_after,
-        auth=auth, fleet_key=fleet_key,
+        auth=auth, fleet_key=fleet_key, per_estimate_rate=args.per_estimate_rate,
+        subscribe_owned=bool(args.fleet) and args.fleet_subscribe == "owned",
     )
 
 

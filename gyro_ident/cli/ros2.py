@@ -1,6 +1,6 @@
 """``gyro-ident ros2``: every gyro's rate as ``sensor_msgs/msg/Imu`` for ROS 2 (rmw_zenoh).
 
-A bridge node: it subscribes to every ``gyro/<id>/rate`` and ``gyro/<id>/status`` and
+A bridge node: it subscribes to every ``gyro/<id>/rates`` and ``gyro/<id>/status`` and
 publishes, as the ROS 2 node ``<namespace>/<node name>`` on domain ``ROS_DOMAIN_ID``
 (default 0), ``<namespace>/<ros name>/imu`` per gyro (best effort, volatile, keep last 5:
 ROS's sensor-data profile) and ``/diagnostics`` every second (reliable, volatile, keep
@@ -28,7 +28,7 @@ from typing import Any
 from gyro_ident.cli.auth_options import add_auth_args, auth_policy
 from gyro_ident.errors import UsageError
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
-from gyro_ident.protocol.keys import RATE_PATTERN
+from gyro_ident.protocol.keys import RATES_PATTERN
 
 __all__ = ["add_parser", "run", "validate"]
 
@@ -137,7 +137,7 @@ def _bridge(args: argparse.Namespace, domain: int, auth: Any, stop: threading.Ev
         def ready(_core: object) -> None:
             print(f"gyro-ident ros2: node {args.namespace.rstrip('/')}/{args.node_name} on "
                   f"ROS domain {domain} (rmw_zenoh, {DISTRO}), zid {config.zid}: bridging "
-                  f"{RATE_PATTERN}", file=sys.stderr, flush=True)
+                  f"{RATES_PATTERN}", file=sys.stderr, flush=True)
             if timer is not None:
                 timer.start()
 

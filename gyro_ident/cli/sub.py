@@ -1,6 +1,7 @@
 """``gyro-ident sub KEYEXPR``: watch gyro-ident topics.
 
-Prints one JSON line per sample: JSON payloads as they are (compact), binary signal
+Prints one JSON line per sample: JSON payloads as they are (compact), a rate batch
+(``gyro/<id>/rates``, validated) as one line per estimate, its rows, binary signal
 chunks as one line of their header fields (``{"key", "gyro_id", "seq", "t0", "dt",
 "time_unit", "count", "dtype", "p", "omega1_rad_s", "drive_rms", "sense_rms"}``), and
 anything undecodable as ``{"key", "error", "kind"}``. ``--with-key`` wraps JSON payloads
@@ -14,7 +15,7 @@ gyros in DIR, :mod:`gyro_ident.protocol.verifier`): a sample that does not verif
 printed as ``{"key", "error", "kind"}`` with ``kind`` ``unauthenticated`` or
 ``replayed`` (and left out of ``--table``), and the refusals are summed up on stderr at
 the end; samples of other keys are never signed and are printed as they are. Stops
-after ``--count N`` samples or ``--timeout S`` seconds (exit 0), or on Ctrl-C.
+after ``--count N`` lines or ``--timeout S`` seconds (exit 0), or on Ctrl-C.
 """
 
 from __future__ import annotations
@@ -33,13 +34,13 @@ import numpy as np
 from gyro_ident.cli.auth_options import add_auth_args, auth_policy
 from gyro_ident.errors import UsageError
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
-from gyro_ident.protocol.keys import EVERYTHING, RATE_PATTERN
-from gyro_ident.protocol.rates import omega1_of
+from gyro_ident.protocol.keys import EVERYTHING, RATES_PATTERN, rate_output_gyro, rates_key
+from gyro_ident.protocol.rates import omega1_of, rates_of
 from gyro_ident.protocol.verifier import SampleVerifier
 from gyro_ident.protocol.wire import MAGIC, SignalDecodeError, decode_signals
 
-__all__ = ["RateTable", "add_parser", "format_sample", "run", "table_header",
-           "table_row", "table_units"]
+__all__ = ["RateTable", "add_parser", "format_sample", "format_samples", "run",
+           "table_header", "table_row", "table_units"]
 
 #: The ``--table`` columns: (header name, width, format, unit); a unit of None is the
 #: rate's (``rad/s`` when ω1 is known, else ``dimensionless``) or, for ``t``, the time's.
@@ -61,10 +62,10 @@ def add_parser(subparsers: Any) -> None:
         "sub", help="print samples of a key expression as JSON lines",
         description=__doc__.split("\n\n")[1] if __doc__ else None,
     )
-    parser.add_argument("keyexpr", nargs="?", default=RATE_PATTERN, metavar="KEYEXPR",
-                        help=f"key expression (default {RATE_PATTERN}), e.g. '{EVERYTHING}'")
+    parser.add_argument("keyexpr", nargs="?", default=RATES_PATTERN, metavar="KEYEXPR",
+                        help=f"key expression (default {RATES_PATTERN}), e.g. '{EVERYTHING}'")
     parser.add_argument("--count", type=int, default=None, metavar="N",
-                        help="exit after N samples")
+                        help="exit after N lines (a rate batch prints one per estimate)")
     parser.add_argument("--timeout", type=float, default=None, metavar="S",
                         help="exit after S seconds")
     parser.add_argument("--table", action="store_true",
@@ -107,6 +108,22 @@ def format_sample(key: str, payload: bytes, attachment: bytes | None,
         return {"key": key, "error": f"not JSON and not a signal chunk ({len(payload)} bytes)",
                 "kind": "unknown_payload"}
     return {"key": key, "value": value} if with_key or not isinstance(value, dict) else value
+
+
+def format_samples(key: str, payload: bytes, attachment: bytes | None,
+                   with_key: bool = False) -> list[dict[str, Any]]:
+    """The JSON objects printed for one sample: a rate batch's rows (each as
+    :func:`format_sample` prints a rate message), or the one of :func:`format_sample`."""
+    gid = rate_output_gyro(key)
+    if gid is None or key != rates_key(gid):
+        return [format_sample(key, payload, attachment, with_key)]
+    try:
+        rates_of(key, payload)  # validated before it is shown
+    except ValueError as err:
+        why = str(err).splitlines()[0]
+        return [{"key": key, "error": f"not a valid rate batch: {why}", "kind": "invalid"}]
+    rows: list[dict[str, Any]] = json.loads(payload)["rates"]
+    return [{"key": key, "value": r} if with_key else r for r in rows]
 
 
 def _cell(value: Any, width: int, fmt: str, last: bool = False) -> str:
@@ -201,15 +218,16 @@ class RateTable:
 
 
 def _judged(verifier: SampleVerifier | None, refused: Counter[str], key: str,
-            payload: bytes, attachment: bytes | None, with_key: bool) -> dict[str, Any]:
-    """The JSON object printed for one sample: ``{key, error, kind}`` for one that does
+            payload: bytes, attachment: bytes | None, with_key: bool
+            ) -> list[dict[str, Any]]:
+    """The JSON objects printed for one sample: ``{key, error, kind}`` for one that does
     not verify (counted in ``refused``; never a rate, so never in ``--table``)."""
     if verifier is not None:
         kind, why = verifier.judge(key, payload, attachment, time.time_ns())
         if kind is not None:
             refused[kind] += 1
-            return {"key": key, "error": why, "kind": kind}
-    return format_sample(key, payload, attachment, with_key)
+            return [{"key": key, "error": why, "kind": kind}]
+    return format_samples(key, payload, attachment, with_key)
 
 
 def _report_refused(refused: Counter[str]) -> None:
@@ -228,12 +246,13 @@ def _query(session: Any, args: argparse.Namespace, verifier: SampleVerifier | No
             if reply.ok is not None:
                 s = reply.ok
                 att = None if s.attachment is None else s.attachment.to_bytes()
-                obj = _judged(verifier, refused, str(s.key_expr), s.payload.to_bytes(),
-                              att, args.with_key)
+                objs = _judged(verifier, refused, str(s.key_expr), s.payload.to_bytes(),
+                               att, args.with_key)
             else:
-                obj = {"error": reply.err.payload.to_string(), "kind": "reply_error"}
-            sys.stdout.write(json.dumps(obj, separators=(",", ":")) + "\n")
-            n += 1
+                objs = [{"error": reply.err.payload.to_string(), "kind": "reply_error"}]
+            for obj in objs[:None if args.count is None else args.count - n]:
+                sys.stdout.write(json.dumps(obj, separators=(",", ":")) + "\n")
+                n += 1
             if args.count is not None and n >= args.count:
                 break
     finally:
@@ -243,6 +262,19 @@ def _query(session: Any, args: argparse.Namespace, verifier: SampleVerifier | No
         sys.stderr.write(f"gyro-ident sub: no reply to {args.keyexpr}\n")
         return 1
     return 0
+
+
+def _show(objs: list[dict[str, Any]], table: RateTable | None, out: TextIO,
+          seen: int) -> int:
+    """Print ``objs`` (rate messages into ``table`` when there is one); the lines shown so
+    far."""
+    for obj in objs:
+        if table is not None and "omega_z" in obj and "gyro_id" in obj:
+            table.add(obj)
+        else:
+            out.write(json.dumps(obj, separators=(",", ":")) + "\n")
+            out.flush()
+    return seen + len(objs)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -283,16 +315,12 @@ def run(args: argparse.Namespace) -> int:
                 key, payload, attachment, kind = inbox.get(timeout=min(wait, 0.2))
             except queue.Empty:
                 continue
-            seen += 1
             if args.liveliness:
-                obj: dict[str, Any] = {"key": key, "alive": kind.endswith("PUT")}
+                objs: list[dict[str, Any]] = [{"key": key, "alive": kind.endswith("PUT")}]
             else:
-                obj = _judged(verifier, refused, key, payload, attachment, args.with_key)
-            if table is not None and "omega_z" in obj and "gyro_id" in obj:
-                table.add(obj)
-            else:
-                out.write(json.dumps(obj, separators=(",", ":")) + "\n")
-                out.flush()
+                objs = _judged(verifier, refused, key, payload, attachment, args.with_key)
+            seen = _show(objs[:None if args.count is None else args.count - seen], table,
+                         out, seen)
     except KeyboardInterrupt:
         pass
     finally:

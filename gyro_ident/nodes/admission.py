@@ -48,13 +48,20 @@ class Vouchers:
         self.limit = limit
         self._ids: set[str] = set()
         self.ignored = 0
+        #: Incremented whenever the set changes.
+        self.version = 0
 
     def update(self, gyro_id: str, alive: bool) -> None:
         """A token of ``gyro_id`` appeared (``alive``) or went away."""
         if not alive:
-            self._ids.discard(gyro_id)
-        elif gyro_id in self._ids or len(self._ids) < self.limit:
+            if gyro_id in self._ids:
+                self._ids.discard(gyro_id)
+                self.version += 1
+        elif gyro_id in self._ids:
+            return
+        elif len(self._ids) < self.limit:
             self._ids.add(gyro_id)
+            self.version += 1
         else:
             self.ignored += 1
 

@@ -4,7 +4,7 @@ The demo process opens its own Zenoh peer listening on a free loopback port
 (``tcp/127.0.0.1:<free>``, so it never meets a user's running nodes on the default
 rendezvous 7447), then starts ``gyro-estimator`` and ``gyro-sim`` (our own console
 scripts, or ``python -m`` of their modules when the scripts are not beside the
-interpreter) connecting to it. It subscribes to ``gyro/g1/rate``, ``gyro/g1/truth`` and
+interpreter) connecting to it. It subscribes to ``gyro/g1/rates``, ``gyro/g1/truth`` and
 ``gyro/g1/status``, shows the live estimate, and when the simulator has finished the
 scenario (:mod:`gyro_ident.offline.scenario`) stops the estimator and writes into the
 output directory:
@@ -74,8 +74,9 @@ from gyro_ident.offline.scenario import (
     plot_demo,
 )
 from gyro_ident.protocol.auth import write_key
-from gyro_ident.protocol.keys import rate_key, status_key, truth_key
-from gyro_ident.protocol.messages import RateMessage, TruthMessage
+from gyro_ident.protocol.keys import rate_output_gyro, rates_key, status_key, truth_key
+from gyro_ident.protocol.messages import TruthMessage
+from gyro_ident.protocol.rates import rates_of
 
 __all__ = ["DemoResult", "run_demo"]
 
@@ -239,8 +240,8 @@ def _drain(fifo: queue.Queue[tuple[RawSample, int]], traces: dict[str, Trace],
         if trace is None:
             continue
         try:
-            if parts[2] == "rate":
-                trace.rates.append(RateMessage.model_validate_json(raw.payload))
+            if rate_output_gyro(raw.key) is not None:
+                trace.rates.extend(rates_of(raw.key, raw.payload))
             elif parts[2] == "truth":
                 trace.truths.append(TruthMessage.model_validate_json(raw.payload))
         except (ValidationError, ValueError) as err:
@@ -317,7 +318,7 @@ def _prepare(sc: DemoScenario, out: Path, stream: TextIO, tty: bool | None,
     children = _Children()
     rec_fh = (out / "demo.mcap").open("wb")
     writer = RecordingWriter(rec_fh)
-    demo_keys = [key(gid) for gid in gyros for key in (rate_key, truth_key, status_key)]
+    demo_keys = [key(gid) for gid in gyros for key in (rates_key, truth_key, status_key)]
     writer.start(software_metadata(" ".join(demo_keys)))
     keys = Path(tempfile.mkdtemp(prefix="gyro-demo-keys-"))
     for gid in gyros:

@@ -1,14 +1,18 @@
 """What the estimator node sends: rate samples, statuses and the ``rate/last`` replies.
 
-:class:`Egress` owns the per-gyro publishers of ``gyro/<id>/rate`` and
-``gyro/<id>/status`` (reliable, congestion control DROP: :data:`OUTPUT_CONGESTION`;
-undeclared when the gyro is released or evicted), converts each estimate with
-the one conversion :func:`gyro_ident.protocol.rates.rate_message` (non-finite optional
-values go out as null and are counted as ``nonfinite_output``; an estimate that cannot
-be encoded is counted as ``encode_error``, a failed put as ``publish_error``) and keeps
-the latest rate payload of each gyro for the ``gyro/<id>/rate/last`` queryable, and
+:class:`Egress` owns the per-gyro publishers of ``gyro/<id>/rates``, ``gyro/<id>/status``
+and, with ``--per-estimate-rate``, ``gyro/<id>/rate`` (reliable, congestion control DROP:
+:data:`OUTPUT_CONGESTION`; undeclared when the gyro is released or evicted). The
+estimates a chunk completes go out as one :class:`~gyro_ident.protocol.messages.RateBatch`
+on ``rates`` (one put per chunk), built by the one conversion
+:func:`gyro_ident.protocol.rates.rate_batch` (non-finite optional values go out as null
+and are counted as ``nonfinite_output``; an estimate that cannot be encoded is counted as
+``encode_error``, a failed put as ``publish_error``); with ``per_estimate`` each of its
+rows is also put on ``rate``, for subscribers that read one ``RateMessage`` per sample.
+It keeps the latest row of each gyro for the ``gyro/<id>/rate/last`` queryable, and
 publishes the per-gyro and the node-level statuses. With the gyros' keys
-(``gyro-estimator --keys``) every rate and status sample of a keyed gyro is signed
+(``gyro-estimator --keys``) every rate and status sample and ``rate/last`` reply of a keyed
+gyro is signed
 (:func:`gyro_ident.protocol.auth.sign_output`), so that a consumer holding the key
 (``gyro-ident ros2 --keys``) refuses what another publisher puts on those keys. With a
 fleet key (``gyro-estimator --fleet --fleet-key FILE``) the node-level status is signed
@@ -22,21 +26,28 @@ import logging
 import threading
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import zenoh
 
 from gyro_ident.estimator.pipeline import Estimate
 from gyro_ident.nodes.stepping import GyroBook
 from gyro_ident.protocol.auth import KeyRing, sign_output
-from gyro_ident.protocol.keys import node_status_key, rate_key, rate_last_key, status_key
+from gyro_ident.protocol.keys import (
+    node_status_key,
+    rate_key,
+    rate_last_key,
+    rates_key,
+    status_key,
+)
 from gyro_ident.protocol.messages import (
+    MAX_BATCH_RATES,
     EstimatorNodeStatus,
     EstimatorStatus,
     RateMessage,
     to_json_bytes,
 )
-from gyro_ident.protocol.rates import encode_rate_attachment, rate_message
+from gyro_ident.protocol.rates import encode_rate_attachment, rate_batch
 
 __all__ = ["Egress"]
 
@@ -49,75 +60,92 @@ _JSON = zenoh.Encoding.APPLICATION_JSON
 OUTPUT_CONGESTION = zenoh.CongestionControl.DROP
 
 
+class _GyroPublishers(NamedTuple):
+    """One gyro's publishers (``rate`` only with ``per_estimate``)."""
+
+    rates: Any
+    rate: Any | None
+    status: Any
+
+
 class Egress:
     """Publishers, the rate conversion and the ``rate/last`` store of one node."""
 
     def __init__(self, session: zenoh.Session, keys: KeyRing | None = None,
-                 node_key: bytes | None = None) -> None:
+                 node_key: bytes | None = None, per_estimate: bool = False) -> None:
         self.session = session
         self.keys = keys
         self.node_key = node_key
-        self._rate: dict[str, Any] = {}
-        self._status: dict[str, Any] = {}
+        #: also publish every estimate on ``gyro/<id>/rate`` (``--per-estimate-rate``)
+        self.per_estimate = per_estimate
+        self._pubs: dict[str, _GyroPublishers] = {}
         self._lock = threading.Lock()
-        #: gyro id -> (its latest rate message, monotonic time it went out)
-        self._last: dict[str, tuple[RateMessage, float]] = {}
+        #: gyro id -> (its latest rate row, RateMessage JSON; monotonic time it went out)
+        self._last: dict[str, tuple[bytes, float]] = {}
         self._node_pub: Any = None
 
     def _key(self, gyro_id: str) -> bytes | None:
         """The key ``gyro_id``'s outputs are signed with, or None (unsigned)."""
         return None if self.keys is None else self.keys.get(gyro_id)
 
-    def _publishers(self, gyro_id: str) -> tuple[Any, Any]:
-        pubs = self._rate.get(gyro_id)
+    def _declare(self, key_expr: str) -> Any:
+        return self.session.declare_publisher(
+            key_expr, encoding=_JSON, congestion_control=OUTPUT_CONGESTION,
+            reliability=zenoh.Reliability.RELIABLE)
+
+    def _publishers(self, gyro_id: str) -> _GyroPublishers:
+        pubs = self._pubs.get(gyro_id)
         if pubs is None:
-            self._rate[gyro_id] = self.session.declare_publisher(
-                rate_key(gyro_id), encoding=_JSON, congestion_control=OUTPUT_CONGESTION,
-                reliability=zenoh.Reliability.RELIABLE)
-            self._status[gyro_id] = self.session.declare_publisher(
-                status_key(gyro_id), encoding=_JSON, congestion_control=OUTPUT_CONGESTION,
-                reliability=zenoh.Reliability.RELIABLE)
-        return self._rate[gyro_id], self._status[gyro_id]
+            pubs = self._pubs[gyro_id] = _GyroPublishers(
+                self._declare(rates_key(gyro_id)),
+                self._declare(rate_key(gyro_id)) if self.per_estimate else None,
+                self._declare(status_key(gyro_id)))
+        return pubs
 
     def publish_rates(self, g: GyroBook, estimates: Sequence[Estimate], t_chunk: float) -> None:
-        """Publish ``estimates`` of gyro ``g``; every refusal is counted on ``g``.
-
-        All of a chunk's estimates are converted first and then put back to back: each put
-        wakes the session's transmit thread, which on a busy machine preempts this one;
-        consecutive puts let it find several messages per wake-up.
-        """
-        rate_pub, _ = self._publishers(g.gyro_id)
+        """Publish the estimates one chunk of gyro ``g`` completed: one ``rates`` batch
+        (:func:`~gyro_ident.protocol.rates.rate_batch`), and with ``per_estimate`` each
+        row on ``rate`` as well; every refusal is counted on ``g``."""
+        conv = rate_batch(g.gyro_id, estimates)
+        for seq, why in conv.errors:
+            g.fault("encode_error", f"estimate at seq {seq} not encodable: {why}")
+        for seq, names in conv.nulled:
+            g.fault("nonfinite_output", f"estimate at seq {seq}: non-finite "
+                    f"{', '.join(names)} published as null")
+        if not conv.rows:
+            return
+        pubs = self._publishers(g.gyro_id)
         key = self._key(g.gyro_id)
-        ready: list[tuple[bytes, RateMessage]] = []
-        for est in estimates:
-            conv = rate_message(est)
-            if conv.payload is None or conv.message is None:
-                g.fault("encode_error", f"estimate at seq {est.seq} not encodable: "
-                        f"{conv.error}")
-                continue
-            if conv.nulled:
-                g.fault("nonfinite_output", f"estimate at seq {est.seq}: non-finite "
-                        f"{', '.join(conv.nulled)} published as null")
-            ready.append((conv.payload, conv.message))
-        last: RateMessage | None = None
-        for payload, message in ready:
-            try:
-                att = encode_rate_attachment(t_chunk, time.time())
-                if key is not None:
-                    att = sign_output(key, rate_key(g.gyro_id), att, payload, time.time_ns())
-                rate_pub.put(payload, attachment=att)
-            except Exception as err:
-                g.fault("publish_error", f"publish failed: {err}")
-                continue
-            last = message
-            g.published_one()
-        if last is not None:  # one store per chunk, not per estimate
+        sent = 0
+        for i, payload in enumerate(conv.payloads):
+            if self._put(g, pubs.rates, rates_key(g.gyro_id), key, payload, t_chunk):
+                sent += min(MAX_BATCH_RATES, len(conv.rows) - i * MAX_BATCH_RATES)
+        if self.per_estimate:
+            for row in conv.rows:
+                self._put(g, pubs.rate, rate_key(g.gyro_id), key, row, t_chunk)
+        g.sent_estimates(sent)
+        if sent:  # one store per chunk, not per estimate
             with self._lock:
-                self._last[g.gyro_id] = (last, time.monotonic())
+                self._last[g.gyro_id] = (conv.rows[-1], time.monotonic())
+
+    @staticmethod
+    def _put(g: GyroBook, pub: Any, key_expr: str, key: bytes | None, payload: bytes,
+             t_chunk: float) -> bool:
+        """One rate sample with its latency attachment (signed under ``key``); False,
+        counted as ``publish_error``, when the put fails."""
+        try:
+            att = encode_rate_attachment(t_chunk, time.time())
+            if key is not None:
+                att = sign_output(key, key_expr, att, payload, time.time_ns())
+            pub.put(payload, attachment=att)
+        except Exception as err:
+            g.fault("publish_error", f"publish failed: {err}")
+            return False
+        return True
 
     def publish_status(self, gyro_id: str, status: EstimatorStatus) -> None:
         """Publish one status message (a failure is logged, not raised)."""
-        _, status_pub = self._publishers(gyro_id)
+        status_pub = self._publishers(gyro_id).status
         key = self._key(gyro_id)
         payload = to_json_bytes(status)
         try:
@@ -148,8 +176,8 @@ class Egress:
         leave nothing behind (a later chunk declares them again)."""
         with self._lock:
             self._last.pop(gyro_id, None)
-        for pubs in (self._rate, self._status):
-            pub = pubs.pop(gyro_id, None)
+        pubs = self._pubs.pop(gyro_id, None)
+        for pub in () if pubs is None else pubs:
             if pub is None:
                 continue
             try:
@@ -159,32 +187,39 @@ class Egress:
 
     def publisher_ids(self) -> set[str]:
         """The gyro ids that hold publishers."""
-        return set(self._rate) | set(self._status)
+        return set(self._pubs)
 
     def last_messages(self) -> list[tuple[str, RateMessage, float]]:
-        """(gyro id, latest rate message, monotonic publish time) of every gyro served."""
+        """(gyro id, latest rate message, monotonic publish time) of every gyro served
+        (validated here, where a query asks for them: the rows are the node's own)."""
         with self._lock:
-            return [(g, m, t) for g, (m, t) in self._last.items()]
+            last = list(self._last.items())
+        return [(g, RateMessage.model_validate_json(row), t) for g, (row, t) in last]
 
     def on_query(self, query: zenoh.Query) -> None:
         """Answer ``gyro/<id>/rate/last`` for every gyro the query's key matches; each
-        reply carries ``age_s``, the seconds since the estimate was published."""
+        reply carries ``age_s``, the seconds since the estimate was published, and is
+        signed like the gyro's other outputs when the node holds its key."""
         try:
             wanted = query.key_expr
             for gid, msg, t_pub in self.last_messages():
                 key = rate_last_key(gid)
                 if wanted.intersects(zenoh.KeyExpr(key)):
                     aged = msg.model_copy(update={"age_s": time.monotonic() - t_pub})
-                    query.reply(key, to_json_bytes(aged), encoding=_JSON)
+                    payload, secret = to_json_bytes(aged), self._key(gid)
+                    att = None if secret is None else sign_output(secret, key, b"", payload,
+                                                                  time.time_ns())
+                    query.reply(key, payload, encoding=_JSON, attachment=att)
         except Exception as err:  # a vanished querier must not kill the node
             log.warning("rate/last reply failed: %s", err)
 
     def close(self) -> None:
         """Undeclare every publisher."""
         node = [] if self._node_pub is None else [self._node_pub]
-        for entity in [*self._rate.values(), *self._status.values(), *node]:
+        entities = [p for pubs in self._pubs.values() for p in pubs if p is not None]
+        for entity in [*entities, *node]:
             try:
                 entity.undeclare()
             except Exception as err:
                 log.warning("undeclare failed: %s", err)
-        self._rate, self._status, self._node_pub = {}, {}, None
+        self._pubs, self._node_pub = {}, None

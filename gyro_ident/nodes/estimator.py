@@ -1,15 +1,19 @@
 """The ``gyro-estimator`` node loop: receive → decode → step → encode → publish.
 
 One process serves every gyro whose chunks arrive on ``gyro/*/signals`` (or the ids of
-``--gyro-id``), each with its own :class:`~gyro_ident.estimator.pipeline.GyroEstimatorState`.
+``--gyro-id``; a fleet member subscribes to each gyro it serves instead,
+:mod:`~gyro_ident.nodes.subscriptions`), each with its own
+:class:`~gyro_ident.estimator.pipeline.GyroEstimatorState`.
 
 ==========================  ==========================================================
 key                         what
 ==========================  ==========================================================
 ``gyro/<id>/signals``       subscribed: binary signal chunks (:mod:`gyro_ident.protocol.wire`)
-``gyro/<id>/rate``          JSON :class:`~gyro_ident.protocol.messages.RateMessage`, one per
-                            estimate; attachment
+``gyro/<id>/rates``         JSON :class:`~gyro_ident.protocol.messages.RateBatch`: the
+                            estimates of one chunk; attachment
                             :data:`~gyro_ident.protocol.rates.RATE_ATTACHMENT` (latency)
+``gyro/<id>/rate``          with ``--per-estimate-rate``: each estimate alone, a
+                            :class:`~gyro_ident.protocol.messages.RateMessage`
 ``gyro/<id>/status``        JSON :class:`~gyro_ident.protocol.messages.EstimatorStatus`
                             (:mod:`gyro_ident.nodes.status_schedule`)
 ``gyro/<id>/rate/last``     queryable (one on ``gyro/*/rate/last``): latest RateMessage
@@ -89,6 +93,7 @@ from gyro_ident.nodes.params_resolution import ParamsEvent, ParamsResolver
 from gyro_ident.nodes.registry import GyroRegistry
 from gyro_ident.nodes.status_schedule import StatusPublisher, StatusSchedule
 from gyro_ident.nodes.stepping import GyroBook, step_chunk
+from gyro_ident.nodes.subscriptions import SignalSubscriptions, wanted_gyros
 from gyro_ident.params import GyroParams, preset
 from gyro_ident.protocol.auth import AuthPolicy, fresh
 from gyro_ident.protocol.keys import (
@@ -170,6 +175,12 @@ class NodeSettings:
     fleet_key
         With a fleet gate: the key the node status is signed with, under which the
         members verify each other (:mod:`gyro_ident.nodes.fleet`).
+    per_estimate_rate
+        Also publish every estimate on ``gyro/<id>/rate`` (:mod:`gyro_ident.nodes.egress`).
+    subscribe_owned
+        Subscribe to ``gyro/<id>/signals`` of each gyro the gate serves instead of
+        ``gyro/*/signals`` (:mod:`gyro_ident.nodes.subscriptions`; a fleet member's
+        default).
     """
 
     node: str
@@ -188,6 +199,8 @@ class NodeSettings:
     guard: GuardConfig = field(default_factory=GuardConfig)
     auth: AuthPolicy | None = None
     fleet_key: bytes | None = None
+    per_estimate_rate: bool = False
+    subscribe_owned: bool = False
 
     def wants(self, gyro_id: str) -> bool:
         """Whether ``gyro_id`` is one of ``gyro_ids`` (every id when None)."""
@@ -216,6 +229,10 @@ class GyroGate(Protocol):
         """Who serves ``gyro_id`` (for the log and ``last_fault``)."""
         ...
 
+    def generation(self) -> int:
+        """Changes whenever :meth:`serves` may answer differently for some gyro."""
+        ...
+
     def refusals(self) -> Mapping[str, int]:
         """What the gate refused, by kind (counted on the node status)."""
         ...
@@ -242,6 +259,10 @@ class AllGyros:
     def describe(self, gyro_id: str) -> str:
         """This node."""
         return "this node"
+
+    def generation(self) -> int:
+        """Never changes."""
+        return 0
 
     def refusals(self) -> Mapping[str, int]:
         """Nothing is refused."""
@@ -288,12 +309,15 @@ class EstimatorNode:
         #: (gyro id, token present, Unix time of the event) from the liveliness callback
         self._alive: queue.SimpleQueue[tuple[str, bool, float]] = queue.SimpleQueue()
         self.egress = Egress(session, None if settings.auth is None else settings.auth.keys,
-                             settings.fleet_key)
+                             settings.fleet_key, settings.per_estimate_rate)
         self.statuses = StatusPublisher(
             StatusSchedule(settings.node, settings.status_period_s), self.egress,
             self.registry, settings.stale_after_s,
             lambda: (self.refusals.counts, self.gate.refusals()))
         self._declared: list[Any] = []
+        self.subscriptions = (SignalSubscriptions(session, self.intake.on_sample,
+                                                  settings.max_gyros)
+                              if settings.subscribe_owned else None)
 
     # ------------------------------------------------------------------ Zenoh side
     def _may_ask(self, gid: str) -> bool:
@@ -319,10 +343,12 @@ class EstimatorNode:
         s = self.session
         ids = self.settings.gyro_ids
         keys = [signals_key(g) for g in ids] if ids else [SIGNALS_PATTERN]
+        if self.subscriptions is not None:
+            keys = []  # per gyro served (_housekeeping)
         last = [rate_last_key(g) for g in ids] if ids else [RATE_LAST_PATTERN]
         self._declared = [s.declare_subscriber(k, self.intake.on_sample) for k in keys]
         self._declared += [s.declare_queryable(k, self.egress.on_query) for k in last]
-        if self.settings.params is None:
+        if self.settings.params is None or self.subscriptions is not None:
             alive = [alive_key(g) for g in ids] if ids else [GYRO_ALIVE_PATTERN]
             self._declared += [s.liveliness().declare_subscriber(k, self._on_alive,
                                                                  history=True)
@@ -335,6 +361,8 @@ class EstimatorNode:
             except Exception as err:
                 log.warning("undeclare failed: %s", err)
         self._declared = []
+        if self.subscriptions is not None:
+            self.subscriptions.close()
         self.egress.close()
 
     # ------------------------------------------------------------------ events
@@ -532,6 +560,20 @@ class EstimatorNode:
             self.params.forget(gid)
         for g, quiet_s in gone.served:
             self._retire(g, f"no chunk for {quiet_s:.3g} s")
+        subs, reg, gate = self.subscriptions, self.registry, self.gate
+        ready = gate.ready()
+        if subs is not None and subs.due((ready, gate.generation(), reg.vouchers.version,
+                                          frozenset(reg.gyros))):
+            wants, refused = self.settings.wants, subs.refused
+            for gid in subs.sync(wanted_gyros(
+                    reg.vouchers, reg.gyros, lambda g: ready and gate.serves(g) and wants(g))):
+                if ready and gid in reg.gyros:
+                    self._release(gid)  # the gate gave it to another node
+            for gid in reg.vouchers if ready else ():  # another node's: a later one here
+                if not (gate.serves(gid) or gid in reg.parked):  # is a take-over
+                    reg.park(gid)
+            if subs.refused > refused:  # gyros beyond max_gyros subscriptions
+                self.refusals.count("gyro_limit", subs.refused - refused)
 
     # ------------------------------------------------------------------ main loop
     def run(self, stop: threading.Event) -> None:

@@ -300,9 +300,12 @@ class FleetGate:
 
     Ready once the member's initial liveliness get has ended; serves the gyros the
     rendezvous assignment over the live members gives this member. The node does the
-    rest through the gate (see :class:`~gyro_ident.nodes.estimator.GyroGate`): a chunk of
-    a gyro this member does not serve is dropped before decoding (counted in
-    ``not_served``) and no parameters are asked for it; a gyro that moves to another
+    rest through the gate (see :class:`~gyro_ident.nodes.estimator.GyroGate`): it
+    subscribes to the signals of the gyros the gate serves (``--fleet-subscribe owned``,
+    :mod:`gyro_ident.nodes.subscriptions`), re-subscribing when :meth:`generation`
+    changes; a chunk of a gyro this member does not serve (all of the others' with
+    ``--fleet-subscribe all``) is dropped before decoding (counted in ``not_served``) and
+    no parameters are asked for it; a gyro that moves to another
     member is released (a last status ``released``, ``rate/last`` withdrawn); a gyro
     taken over starts a fresh segment, so no estimate spans the handover, and counts
     ``takeover`` on its status.
@@ -322,6 +325,10 @@ class FleetGate:
     def describe(self, gyro_id: str) -> str:
         """The owner of ``gyro_id`` and the live members."""
         return f"owner {self.member.owner(gyro_id)}, members {self.member.members()}"
+
+    def generation(self) -> int:
+        """The member's membership generation (changes with the assignment)."""
+        return self.member.generation
 
     def refusals(self) -> Mapping[str, int]:
         """The member's refused node statuses, by kind (fleet key)."""

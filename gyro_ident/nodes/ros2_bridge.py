@@ -1,4 +1,4 @@
-"""Zenoh side of ``gyro-ident ros2``: every ``gyro/*/rate`` republished as a ROS 2 node on
+"""Zenoh side of ``gyro-ident ros2``: every ``gyro/*/rates`` estimate republished as a ROS 2 node on
 rmw_zenoh (decisions in :mod:`gyro_ident.protocol.ros2_bridge`).
 
 Shape of zenoh-python's examples: the caller opens the session; :func:`run_bridge`
@@ -25,7 +25,7 @@ from typing import Any
 
 import zenoh
 
-from gyro_ident.protocol.keys import RATE_PATTERN, STATUS_PATTERN
+from gyro_ident.protocol.keys import RATES_PATTERN, STATUS_PATTERN
 from gyro_ident.protocol.ros2_bridge import BridgeConfig, BridgeCore, Publication, Topic
 
 __all__ = ["run_bridge"]
@@ -101,7 +101,7 @@ def run_bridge(session: zenoh.Session, config: BridgeConfig, stop: threading.Eve
 
     outputs = _Outputs(session)
     node_token = session.liveliness().declare_token(core.node_token)
-    subs = [session.declare_subscriber(RATE_PATTERN, enqueue(_RATE)),
+    subs = [session.declare_subscriber(RATES_PATTERN, enqueue(_RATE)),
             session.declare_subscriber(STATUS_PATTERN, enqueue(_STATUS))]
     assert core.diagnostics_topic is not None
     outputs.declare(core.diagnostics_topic)
@@ -116,8 +116,7 @@ def run_bridge(session: zenoh.Session, config: BridgeConfig, stop: threading.Eve
                 pass
             else:
                 if kind == _RATE:
-                    pub = core.on_rate(key, payload, att, received)
-                    if pub is not None:
+                    for pub in core.on_rates(key, payload, att, received):
                         outputs.put(pub, core.counts)
                 else:
                     core.on_status(key, payload, received, att)

@@ -130,9 +130,9 @@ class GyroBook:
         self.node_faults, self.logged, self.log_budget = {}, set(), log_budget
         self.last_fault, self.dirty = None, True
 
-    def published_one(self) -> None:
-        """One rate sample of this gyro went out."""
-        self.published += 1
+    def sent_estimates(self, estimates: int) -> None:
+        """``estimates`` rate estimates of this gyro went out."""
+        self.published += estimates
 
     def status_sent(self, next_status: float) -> None:
         """A status went out; the next is due at ``next_status`` (monotonic)."""

@@ -88,6 +88,7 @@ PRIORITY_DATA = 5
 
 #: Key segment -> names of the :mod:`gyro_ident.protocol.messages` models it may carry.
 KEY_MESSAGE_HINTS: Mapping[str, tuple[str, ...]] = {
+    "rates": ("RateBatch",),
     "rate": ("RateMessage",),
     "truth": ("TruthMessage",),
     "status": ("EstimatorStatus", "SimStatus"),

@@ -1,7 +1,8 @@
 """Offline report of a recording: estimate vs truth, error histogram, Allan deviation.
 
 Pure (no Zenoh): reads an MCAP recording through :mod:`gyro_ident.offline.recording`,
-collects per gyro the rate messages (``gyro/<id>/rate``,
+collects per gyro the rate messages (the rows of ``gyro/<id>/rates``, or of
+``gyro/<id>/rate`` in a recording without batches,
 :class:`~gyro_ident.protocol.messages.RateMessage`) and the simulator's truth
 (``gyro/<id>/truth``, :class:`~gyro_ident.protocol.messages.TruthMessage`), and
 computes the figures a gyro engineer expects (``gyro-ident report``).
@@ -77,6 +78,7 @@ from gyro_ident.offline.recording import KIND_PUT, iter_recorded_samples
 from gyro_ident.offline.segments import stationary_segment
 from gyro_ident.params import GyroParams
 from gyro_ident.protocol.messages import RateMessage, TruthMessage
+from gyro_ident.protocol.rates import rates_of
 from gyro_ident.validation import did_you_mean
 
 __all__ = [
@@ -161,14 +163,21 @@ class GyroSeries:
 
 @dataclass
 class _Collect:
-    rates: list[RateMessage] = field(default_factory=list)
+    batched: list[RateMessage] = field(default_factory=list)  # from gyro/<id>/rates
+    single: list[RateMessage] = field(default_factory=list)  # from gyro/<id>/rate
     truths: list[TruthMessage] = field(default_factory=list)
     bad: int = 0
+
+    @property
+    def rates(self) -> list[RateMessage]:
+        """The gyro's estimates: its batches' rows, or, in a recording without batches,
+        its per-estimate messages (a node with ``--per-estimate-rate`` sends both)."""
+        return self.batched or self.single
 
 
 def _split_key(key: str) -> tuple[str, str] | None:
     parts = key.split("/")
-    if len(parts) == 3 and parts[0] == "gyro" and parts[2] in ("rate", "truth"):
+    if len(parts) == 3 and parts[0] == "gyro" and parts[2] in ("rates", "rate", "truth"):
         return parts[1], parts[2]
     return None
 
@@ -192,15 +201,18 @@ def load_series(path: str | Path, *, allow_truncated: bool = False) -> dict[str,
         gid, what = where
         col = found.setdefault(gid, _Collect())
         try:
-            if what == "rate":
-                col.rates.append(RateMessage.model_validate_json(s.payload))
+            if what == "rates":
+                col.batched.extend(rates_of(s.key, s.payload))
+            elif what == "rate":
+                col.single.extend(rates_of(s.key, s.payload))
             else:
                 col.truths.append(TruthMessage.model_validate_json(s.payload))
         except (ValidationError, ValueError):
             col.bad += 1
     out = {gid: _series(gid, col) for gid, col in sorted(found.items()) if col.rates}
     if not out:
-        raise ReportError(f"{path}: no rate messages (gyro/<id>/rate) in the recording")
+        raise ReportError(f"{path}: no rate messages (gyro/<id>/rates or gyro/<id>/rate) in "
+                          "the recording")
     return out
 
 

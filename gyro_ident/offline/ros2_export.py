@@ -1,6 +1,7 @@
 """A gyro-ident recording as a rosbag2 bag (MCAP storage) that ROS 2 tools read.
 
-Every ``gyro/<id>/rate`` and ``gyro/<id>/status`` sample of the recording goes, in
+Every ``gyro/<id>/rates`` (in a recording without batches: ``gyro/<id>/rate``) and
+``gyro/<id>/status`` sample of the recording goes, in
 receive order, through the same decisions as the live bridge
 (:class:`~gyro_ident.protocol.ros2_bridge.BridgeCore`): the same Imu per rate message,
 the same stamps, names and refusals, and a ``/diagnostics`` array per second of the
@@ -13,6 +14,7 @@ time is the receive time of the sample it came from.
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,7 +31,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 
 from gyro_ident.errors import UsageError
 from gyro_ident.offline.recording import iter_recorded_samples, scan_recording
-from gyro_ident.protocol.keys import gyro_id_from_key, rate_key, status_key
+from gyro_ident.protocol.keys import gyro_id_from_key, rate_key, rates_key, status_key
 from gyro_ident.protocol.rmw_zenoh import Qos
 from gyro_ident.protocol.ros2_bridge import BridgeConfig, BridgeCore, Publication
 from gyro_ident.protocol.ros2_messages import typestore
@@ -58,6 +60,12 @@ def bag_qos(qos: Qos) -> BagQos:
                   liveliness_lease_duration=_INFINITE, avoid_ros_namespace_conventions=False)
 
 
+def _counted(raw_counts: Mapping[str, int], key_of: Callable[[str], str]) -> int:
+    """Samples of ``raw_counts`` on keys ``key_of(<id>)``."""
+    return sum(n for key, n in raw_counts.items()
+               if (g := gyro_id_from_key(key)) is not None and key == key_of(g))
+
+
 def export_ros2(recording: Path, out: Path, *, namespace: str = "/gyro",
                 frame_id: str = "{id}", diagnostics_period_s: float = 1.0) -> ExportSummary:
     """Write the bag directory ``out`` from ``recording`` (the module's contract).
@@ -72,11 +80,13 @@ def export_ros2(recording: Path, out: Path, *, namespace: str = "/gyro",
     if out.exists():
         raise UsageError(f"{out}: exists; give a new directory (a bag is never overwritten)")
     scan = scan_recording(recording)  # RecordingError before anything is written
-    rates = sum(n for key, n in scan.raw_counts.items()
-                if (g := gyro_id_from_key(key)) is not None and key == rate_key(g))
-    if not rates:
-        raise UsageError(f"{recording}: holds no gyro/<id>/rate samples (record the "
-                         "estimator's output, e.g. gyro-ident record --key 'gyro/**')")
+    batched = _counted(scan.raw_counts, rates_key)
+    if not batched and not _counted(scan.raw_counts, rate_key):
+        raise UsageError(f"{recording}: holds no gyro/<id>/rates or gyro/<id>/rate samples "
+                         "(record the estimator's output, e.g. gyro-ident record --key "
+                         "'gyro/**')")
+    # the batches when the recording has them (a --per-estimate-rate node sends both)
+    rate_of = rates_key if batched else rate_key
     core = BridgeCore(BridgeConfig(domain_id=0, zid="0", namespace=namespace,
                                    frame_id=frame_id, ttl_s=float("inf")))
     written: Counter[str] = Counter()
@@ -99,9 +109,9 @@ def export_ros2(recording: Path, out: Path, *, namespace: str = "/gyro",
             gyro_id = gyro_id_from_key(sample.key)
             if gyro_id is None:
                 continue
-            if sample.key == rate_key(gyro_id):
-                pub = core.on_rate(sample.key, sample.payload, sample.attachment, ns / 1e9)
-                if pub is not None:
+            if sample.key == rate_of(gyro_id):
+                for pub in core.on_rates(sample.key, sample.payload, sample.attachment,
+                                         ns / 1e9):
                     write(pub, ns)
             elif sample.key == status_key(gyro_id):
                 core.on_status(sample.key, sample.payload, ns / 1e9)

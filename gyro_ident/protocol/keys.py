@@ -9,7 +9,9 @@ key                                 what
 ``gyro/<id>/truth``                 simulator ground truth (``TruthMessage``)
 ``gyro/<id>/params``                queryable: the device parameters (``ParamsMessage``)
 ``gyro/<id>/alive``                 liveliness token of the simulator serving the gyro
-``gyro/<id>/rate``                  estimator output (``RateMessage``)
+``gyro/<id>/rates``                 estimator output: a chunk's estimates (``RateBatch``)
+``gyro/<id>/rate``                  estimator output per estimate (``RateMessage``), only
+                                    with ``gyro-estimator --per-estimate-rate``
 ``gyro/<id>/rate/last``             queryable: the latest ``RateMessage``
 ``gyro/<id>/status``                estimator health per gyro (``EstimatorStatus``)
 ``gyro/sim/<node>/status``          simulator node health (``SimStatus``)
@@ -34,7 +36,9 @@ __all__ = [
     "NODE_ALIVE_PATTERN",
     "NODE_ROLES",
     "PARAMS_PATTERN",
+    "RATES_PATTERN",
     "RATE_LAST_PATTERN",
+    "RATE_OUTPUT_PATTERNS",
     "RATE_PATTERN",
     "RESERVED_IDS",
     "SIGNALS_PATTERN",
@@ -51,6 +55,8 @@ __all__ = [
     "params_key",
     "rate_key",
     "rate_last_key",
+    "rate_output_gyro",
+    "rates_key",
     "signals_key",
     "sim_status_key",
     "status_key",
@@ -101,8 +107,24 @@ def alive_key(gyro_id: str) -> str:
 
 
 def rate_key(gyro_id: str) -> str:
-    """``gyro/<id>/rate``: estimator output (JSON :class:`RateMessage`)."""
+    """``gyro/<id>/rate``: estimator output per estimate (JSON :class:`RateMessage`,
+    published with ``gyro-estimator --per-estimate-rate``)."""
     return f"gyro/{gyro_id}/rate"
+
+
+def rates_key(gyro_id: str) -> str:
+    """``gyro/<id>/rates``: estimator output, the estimates of one chunk (JSON
+    :class:`RateBatch`)."""
+    return f"gyro/{gyro_id}/rates"
+
+
+def rate_output_gyro(key: str) -> str | None:
+    """The gyro of a rate output key, ``gyro/<id>/rates`` or ``gyro/<id>/rate``; None for
+    any other key."""
+    gid = gyro_id_from_key(key)
+    if gid is None or key not in (rates_key(gid), rate_key(gid)):
+        return None
+    return gid
 
 
 def rate_last_key(gyro_id: str) -> str:
@@ -174,8 +196,12 @@ ESTIMATOR_STATUS_PATTERN = "gyro/estimator/*/status"
 NODE_ALIVE_PATTERN = "gyro/*/*/alive"
 #: Liveliness key expression of every simulated gyro (``gyro/<id>/alive``).
 GYRO_ALIVE_PATTERN = "gyro/*/alive"
-#: Every gyro's rate messages (``gyro/<id>/rate``).
+#: Every gyro's rate batches (``gyro/<id>/rates``), the estimator's output.
+RATES_PATTERN = "gyro/*/rates"
+#: Every gyro's per-estimate rate messages (``gyro/<id>/rate``, ``--per-estimate-rate``).
 RATE_PATTERN = "gyro/*/rate"
+#: What a rate consumer subscribes to: the batches and the per-estimate messages.
+RATE_OUTPUT_PATTERNS: tuple[str, ...] = (RATES_PATTERN, RATE_PATTERN)
 #: Every gyro's estimator status (``gyro/<id>/status``).
 STATUS_PATTERN = "gyro/*/status"
 #: Every gyro's signal chunks (``gyro/<id>/signals``).

@@ -2,7 +2,7 @@
 
 Every message is frozen, forbids unknown fields, rejects NaN/Inf, and carries
 ``schema_version`` (:data:`MESSAGE_SCHEMA_VERSION`; :class:`RateMessage`:
-:data:`RATE_SCHEMA_VERSION`). Serialise with
+:data:`RATE_SCHEMA_VERSION`; :class:`RateBatch`: :data:`RATE_BATCH_SCHEMA_VERSION`). Serialise with
 ``msg.model_dump_json()`` (bytes: :func:`to_json_bytes`), parse with
 ``Model.model_validate_json(data)``. Topics (see :mod:`gyro_ident.protocol.wire` for the keys):
 
@@ -12,7 +12,9 @@ message                key                          publisher
 :class:`TruthMessage`  ``gyro/<id>/truth``          gyro-sim, one per signal chunk
 :class:`ParamsMessage` ``gyro/<id>/params`` (query) gyro-sim queryable reply
 :class:`SimStatus`     ``gyro/sim/<node>/status``   gyro-sim, about once a second and at end
-:class:`RateMessage`   ``gyro/<id>/rate``           gyro-estimator (and ``rate/last`` query)
+:class:`RateBatch`     ``gyro/<id>/rates``          gyro-estimator, one per chunk with estimates
+:class:`RateMessage`   ``gyro/<id>/rate``           gyro-estimator ``--per-estimate-rate`` (and
+                                                    the ``rate/last`` query); a batch's rows
 :class:`EstimatorStatus` ``gyro/<id>/status``       gyro-estimator
 :class:`EstimatorNodeStatus` ``gyro/estimator/<node>/status`` gyro-estimator
 =====================  ===========================  =======================================
@@ -40,15 +42,18 @@ from gyro_ident.protocol.wire import FAULT_KINDS
 __all__ = [
     "ALL_FAULT_KINDS",
     "FLEET_FAULT_KINDS",
+    "MAX_BATCH_RATES",
     "MESSAGES",
     "MESSAGE_SCHEMA_VERSION",
     "NODE_FAULT_KINDS",
     "NODE_LEVEL_FAULT_KINDS",
+    "RATE_BATCH_SCHEMA_VERSION",
     "RATE_SCHEMA_VERSION",
     "STREAM_FAULT_KINDS",
     "EstimatorNodeStatus",
     "EstimatorStatus",
     "ParamsMessage",
+    "RateBatch",
     "RateMessage",
     "RateWarning",
     "SimStatus",
@@ -58,14 +63,19 @@ __all__ = [
     "write_schemas",
 ]
 
-#: Version of every JSON message below but :class:`RateMessage`; bump on an incompatible
-#: change.
+#: Version of every JSON message below but :class:`RateMessage` and :class:`RateBatch`;
+#: bump on an incompatible change.
 MESSAGE_SCHEMA_VERSION = 1
 #: Version of :class:`RateMessage`. Version 2 carries ω88 − ωcorrected as
 #: ``omega_z_88_minus_corrected``; a version-1 message (the same value under the name
 #: ``sigma2_bias``, the code of a warning whose value is a ratio) is still read, as
 #: version 2.
 RATE_SCHEMA_VERSION = 2
+#: Version of :class:`RateBatch` (its rows are :class:`RateMessage` of
+#: :data:`RATE_SCHEMA_VERSION`).
+RATE_BATCH_SCHEMA_VERSION = 1
+#: Most estimates one :class:`RateBatch` carries (a producer splits a longer run).
+MAX_BATCH_RATES = 1024
 
 #: Stream-level faults and events the estimator's per-gyro state machine counts
 #: (:class:`gyro_ident.estimator.pipeline.FaultCounters` without ``received``,
@@ -321,6 +331,30 @@ class RateMessage(_Frozen):
         return data
 
 
+class RateBatch(_Frozen):
+    """The estimates of one gyro that one signal chunk completed, oldest first, on
+    ``gyro/<id>/rates``.
+
+    Each row is a :class:`RateMessage` (a row without ``schema_version`` is of
+    :data:`RATE_SCHEMA_VERSION`), of the batch's gyro.
+    """
+
+    schema_version: Literal[1] = Field(
+        default=1, description="rate batch schema version (RATE_BATCH_SCHEMA_VERSION)")
+    gyro_id: GyroId
+    rates: list[RateMessage] = Field(
+        ..., min_length=1, max_length=MAX_BATCH_RATES,
+        description="the estimates, oldest first (RateMessage rows of the batch's gyro)")
+
+    @model_validator(mode="after")
+    def _one_gyro(self) -> RateBatch:
+        for row in self.rates:
+            if row.gyro_id != self.gyro_id:
+                raise ValueError(f"rates: a row of gyro {row.gyro_id!r} in the batch of "
+                                 f"{self.gyro_id!r}")
+        return self
+
+
 class EstimatorStatus(_Message):
     """Estimator health for one gyro, on ``gyro/<id>/status``."""
 
@@ -363,6 +397,7 @@ MESSAGES: dict[str, type[BaseModel]] = {
     "params": ParamsMessage,
     "sim_status": SimStatus,
     "rate": RateMessage,
+    "rate_batch": RateBatch,
     "estimator_status": EstimatorStatus,
     "estimator_node_status": EstimatorNodeStatus,
 }

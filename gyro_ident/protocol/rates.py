@@ -1,4 +1,10 @@
-"""The one conversion from an estimator estimate to a :class:`RateMessage` (pure: no Zenoh).
+"""The conversions between estimator estimates and the rate messages (pure: no Zenoh).
+
+:func:`rate_batch` turns one chunk's estimates into the :class:`RateBatch` payloads of
+``gyro/<id>/rates`` (and each row's :class:`RateMessage` JSON), :func:`rate_message`
+turns one estimate into a :class:`RateMessage`, and :func:`rates_of` reads the rate
+messages of a sample of either key: every consumer (``sub``, ``record``'s report, the
+ROS 2 bridge and export, the demo) calls it.
 
 JSON has no NaN or infinity and :class:`~gyro_ident.protocol.messages.RateMessage` refuses
 them. :func:`rate_message` therefore replaces every non-finite float of the estimate's
@@ -14,28 +20,44 @@ time of the estimate), wall-clock Unix seconds, followed by its signature when t
 estimator holds the gyro's key.
 
 Every producer of rate messages (``gyro-estimator``, ``gyro-ident estimate``) calls
-:func:`rate_message`; nothing else builds a ``RateMessage`` from an estimate.
+:func:`rate_batch` or :func:`rate_message`; nothing else builds a rate message from an
+estimate.
+
+Validation at the edges. A batch row of an estimator record (``rate_fields()``) is
+serialised from its fields without building a pydantic model: the estimator made every
+value as its declared type, and a consumer validates what it receives (:func:`rates_of`);
+a row given as a mapping is validated (:func:`rate_message`). The row is still held to what
+the model requires: a non-finite value, a missing required field or a negative value of
+a field the model bounds below by zero sends the row through :func:`rate_message` (the
+model's own validation): it then goes out with the non-finite optional values as null,
+or is left out with an error.
 """
 
 from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from operator import itemgetter
 from typing import Any, NamedTuple, Protocol
 
 from pydantic import ValidationError
+from pydantic_core import PydanticSerializationError, to_json
 
-from gyro_ident.protocol.messages import RateMessage
+from gyro_ident.protocol.keys import rate_key, rate_output_gyro, rates_key
+from gyro_ident.protocol.messages import MAX_BATCH_RATES, RateBatch, RateMessage
 
 __all__ = [
     "RATE_ATTACHMENT",
+    "BatchConversion",
     "EstimateLike",
     "RateConversion",
     "decode_rate_attachment",
     "encode_rate_attachment",
     "omega1_of",
+    "rate_batch",
     "rate_message",
+    "rates_of",
 ]
 
 
@@ -122,6 +144,137 @@ def rate_message(estimate: EstimateLike | Mapping[str, Any]) -> RateConversion:
                 else f"{where}: {first['msg']}")
         return RateConversion(None, None, tuple(nulled), what)
     return RateConversion(msg, msg.model_dump_json().encode("utf-8"), tuple(nulled))
+
+
+class BatchConversion(NamedTuple):
+    """Outcome of :func:`rate_batch`.
+
+    Attributes
+    ----------
+    payloads
+        The :class:`RateBatch` JSON payloads, at most :data:`MAX_BATCH_RATES` rows each
+        (none when no estimate could be published).
+    rows
+        Each published row's :class:`RateMessage` JSON, oldest first (the per-estimate
+        messages of ``gyro/<id>/rate`` and of ``rate/last``).
+    nulled
+        (seq, dotted field names) of the rows whose non-finite values went out as null.
+    errors
+        (seq, why) of the estimates left out.
+    """
+
+    payloads: tuple[bytes, ...]
+    rows: tuple[bytes, ...]
+    nulled: tuple[tuple[int, tuple[str, ...]], ...] = ()
+    errors: tuple[tuple[int, str], ...] = ()
+
+
+def _bounded_below(name: str) -> bool:
+    field = RateMessage.model_fields[name]
+    return any(getattr(m, "ge", None) == 0 for m in field.metadata)
+
+
+#: The model's required fields and those it bounds below by zero (read off the model;
+#: ``age_s`` is only in ``rate/last`` replies: a row without another of them takes the
+#: model's validation).
+_required = itemgetter(*(n for n, f in RateMessage.model_fields.items() if f.is_required()))
+_nonnegative = itemgetter(*(n for n in RateMessage.model_fields
+                            if _bounded_below(n) and n != "age_s"))
+
+
+def _fast_row(fields: Mapping[str, Any]) -> bytes | None:
+    """The row's JSON straight from ``fields``, or None when the row needs the model's
+    validation (a non-finite value, a missing required or a negative bounded field, a
+    value the serialiser does not know)."""
+    try:
+        if None in _required(fields):
+            return None
+        for v in _nonnegative(fields):
+            if v is not None and v < 0:
+                return None
+        row = to_json(fields, inf_nan_mode="constants")
+    except (KeyError, TypeError, PydanticSerializationError):
+        return None
+    # JSON has no NaN/Infinity: the serialiser's tokens mark a non-finite value (or, rarely,
+    # a text holding them, which the slow path passes unchanged); one-byte searches first
+    if (b"N" in row or b"I" in row) and (b"NaN" in row or b"Infinity" in row):
+        return None
+    return row
+
+
+def _batch_payload(gyro_id: str, rows: list[bytes]) -> bytes:
+    """:class:`RateBatch` JSON around already serialised rows."""
+    head = to_json(gyro_id)
+    return b'{"schema_version":1,"gyro_id":' + head + b',"rates":[' + b",".join(rows) + b"]}"
+
+
+def rate_batch(gyro_id: str, estimates: Sequence[EstimateLike | Mapping[str, Any]]
+               ) -> BatchConversion:
+    """The ``gyro/<id>/rates`` payloads of one chunk's estimates of gyro ``gyro_id``.
+
+    Parameters
+    ----------
+    gyro_id
+        The gyro (every estimate's ``gyro_id``; a row of another gyro is left out).
+    estimates
+        Objects with ``rate_fields()`` (the estimator's ``Estimate``) or their field
+        mappings, oldest first.
+
+    Returns
+    -------
+    BatchConversion
+        The payloads, the rows, the nulled fields and the errors.
+    """
+    rows: list[bytes] = []
+    nulled: list[tuple[int, tuple[str, ...]]] = []
+    errors: list[tuple[int, str]] = []
+    for est in estimates:
+        own = not isinstance(est, Mapping)  # the estimator's record, not any mapping
+        fields = dict(est) if isinstance(est, Mapping) else est.rate_fields()
+        seq = fields.get("seq", -1)
+        if fields.get("gyro_id") != gyro_id:
+            errors.append((seq, f"gyro_id {fields.get('gyro_id')!r} in the batch of "
+                                f"{gyro_id!r}"))
+            continue
+        row = _fast_row(fields) if own else None
+        if row is None:
+            conv = rate_message(fields)
+            if conv.payload is None:
+                errors.append((seq, conv.error or "not encodable"))
+                continue
+            if conv.nulled:
+                nulled.append((seq, conv.nulled))
+            row = conv.payload
+        rows.append(row)
+    payloads = tuple(_batch_payload(gyro_id, rows[i:i + MAX_BATCH_RATES])
+                     for i in range(0, len(rows), MAX_BATCH_RATES))
+    return BatchConversion(payloads, tuple(rows), tuple(nulled), tuple(errors))
+
+
+def rates_of(key: str, payload: bytes | bytearray | memoryview) -> list[RateMessage]:
+    """The rate messages of one sample of ``gyro/<id>/rates`` (a :class:`RateBatch`) or
+    ``gyro/<id>/rate`` (one :class:`RateMessage`), validated, oldest first.
+
+    Raises
+    ------
+    ValueError
+        ``key`` is no rate output key, the payload is not a valid message of it (a
+        :class:`pydantic.ValidationError`), or it is another gyro's.
+    """
+    gid = rate_output_gyro(key)
+    if gid is None:
+        raise ValueError(f"{key}: not a rate output key (gyro/<id>/rates or gyro/<id>/rate)")
+    data = bytes(payload)
+    if key == rates_key(gid):
+        batch = RateBatch.model_validate_json(data)
+        if batch.gyro_id != gid:
+            raise ValueError(f"{key}: a batch of gyro {batch.gyro_id!r}")
+        return list(batch.rates)
+    assert key == rate_key(gid)
+    msg = RateMessage.model_validate_json(data)
+    if msg.gyro_id != gid:
+        raise ValueError(f"{key}: a rate message of gyro {msg.gyro_id!r}")
+    return [msg]
 
 
 #: Rate-sample attachment: magic, chunk publish time, estimate publish time (Unix s).

@@ -1,9 +1,10 @@
 """The ROS 2 bridge's decisions, without Zenoh: what each received sample becomes.
 
-:class:`BridgeCore` takes the samples of ``gyro/<id>/rate`` and ``gyro/<id>/status``
-and returns what to publish on rmw_zenoh (:mod:`gyro_ident.protocol.rmw_zenoh`): per gyro
-a :class:`GyroLink` (its ``/…/<name>/imu`` topic key, publisher token, GID, sequence
-numbers, stamp offset and ω1), and one ``/diagnostics`` array on request.
+:class:`BridgeCore` takes the samples of ``gyro/<id>/rates`` (or ``gyro/<id>/rate``) and
+``gyro/<id>/status`` and returns what to publish on rmw_zenoh
+(:mod:`gyro_ident.protocol.rmw_zenoh`): per gyro a :class:`GyroLink` (its
+``/…/<name>/imu`` topic key, publisher token, GID, sequence numbers, stamp offset and
+ω1), and one ``/diagnostics`` array on request.
 ``gyro-ident ros2`` (:mod:`gyro_ident.nodes.ros2_bridge`) declares and publishes what it
 is told.
 
@@ -13,10 +14,11 @@ Every sample that does not become a message is counted in :attr:`BridgeCore.coun
 ===================  ==================================================================
 count                refused
 ===================  ==================================================================
-``bad_key``          the key is not ``gyro/<id>/rate`` or ``gyro/<id>/status``
-``invalid``          the payload is not a valid ``RateMessage`` / ``EstimatorStatus``,
-                     or its ``gyro_id`` is not the key's
-``no_rad_s``         a rate without ``omega_z_rad_s`` (ω1 unknown to the estimator)
+``bad_key``          the key is not ``gyro/<id>/rates``, ``gyro/<id>/rate`` or
+                     ``gyro/<id>/status``
+``invalid``          the payload is not a valid ``RateBatch`` / ``RateMessage`` /
+                     ``EstimatorStatus``, or its ``gyro_id`` is not the key's
+``no_rad_s``         an estimate without ``omega_z_rad_s`` (ω1 unknown to the estimator)
 ``no_omega1``        ωz = 0 exactly and no earlier ω1 of the gyro
 ``name_collision``   another gyro id already holds this id's ROS name
 ``gyro_limit``       ``max_gyros`` gyros are linked already
@@ -33,16 +35,14 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 from pydantic import ValidationError
 
 from gyro_ident.protocol.auth import AuthPolicy
-from gyro_ident.protocol.keys import gyro_id_from_key, rate_key, status_key
+from gyro_ident.protocol.keys import gyro_id_from_key, rate_output_gyro, status_key
 from gyro_ident.protocol.messages import EstimatorStatus, RateMessage
-from gyro_ident.protocol.rates import decode_rate_attachment
+from gyro_ident.protocol.rates import decode_rate_attachment, rates_of
 from gyro_ident.protocol.rmw_zenoh import (
     DIAGNOSTICS_QOS,
     SENSOR_DATA_QOS,
@@ -196,19 +196,27 @@ class BridgeCore:
         self._names[name] = gyro_id
         return link, True
 
-    def _parse(self, key: str, key_of: Callable[[str], str], payload: bytes,
-               model: Any, attachment: bytes | None, now_s: float) -> Any:
+    def _verified(self, key: str, payload: bytes, attachment: bytes | None,
+                  now_s: float) -> bool:
+        """Whether the sample passes ``auth`` (always without it); a refusal is counted."""
+        if self._verifier is None:
+            return True
+        kind, _ = self._verifier.judge(key, payload, attachment, round(now_s * 1e9))
+        if kind is not None:
+            self.counts[kind] += 1
+            return False
+        return True
+
+    def _status(self, key: str, payload: bytes, attachment: bytes | None,
+                now_s: float) -> EstimatorStatus | None:
         gyro_id = gyro_id_from_key(key)
-        if gyro_id is None or key != key_of(gyro_id):
+        if gyro_id is None or key != status_key(gyro_id):
             self.counts["bad_key"] += 1
             return None
-        if self._verifier is not None:  # before the payload is parsed
-            kind, _ = self._verifier.judge(key, payload, attachment, round(now_s * 1e9))
-            if kind is not None:
-                self.counts[kind] += 1
-                return None
+        if not self._verified(key, payload, attachment, now_s):  # before it is parsed
+            return None
         try:
-            msg = model.model_validate_json(payload)
+            msg = EstimatorStatus.model_validate_json(payload)
         except (ValidationError, ValueError):
             self.counts["invalid"] += 1
             return None
@@ -217,27 +225,40 @@ class BridgeCore:
             return None
         return msg
 
-    def on_rate(self, key: str, payload: bytes, attachment: bytes | None,
-                now_s: float) -> Publication | None:
-        """A ``gyro/<id>/rate`` sample received at Unix time ``now_s``: the Imu to publish,
-        or None (counted)."""
+    def on_rates(self, key: str, payload: bytes, attachment: bytes | None,
+                 now_s: float) -> list[Publication]:
+        """A ``gyro/<id>/rates`` (or ``gyro/<id>/rate``) sample received at Unix time
+        ``now_s``: the Imu message of each of its estimates that can be published (the
+        others counted)."""
         self.counts["received"] += 1
-        rate: RateMessage | None = self._parse(key, rate_key, payload, RateMessage,
-                                               attachment, now_s)
-        if rate is None:
-            return None
+        if rate_output_gyro(key) is None:
+            self.counts["bad_key"] += 1
+            return []
+        if not self._verified(key, payload, attachment, now_s):  # before it is parsed
+            return []
+        try:
+            rates = rates_of(key, payload)
+        except ValueError:
+            self.counts["invalid"] += 1
+            return []
+        times = decode_rate_attachment(attachment)
+        out = [self._imu(rate, None if times is None else times[0], now_s) for rate in rates]
+        return [p for p in out if p is not None]
+
+    def _imu(self, rate: RateMessage, chunk_sent_s: float | None,
+             now_s: float) -> Publication | None:
+        """The Imu of one estimate, or None (counted)."""
         if rate.omega_z_rad_s is None:
             self.counts["no_rad_s"] += 1
             return None
         link, new = self._link(rate.gyro_id)
         if link is None:
             return None
-        times = decode_rate_attachment(attachment)
         t = rate.t if rate.time_unit == "s" and math.isfinite(rate.t) else None
         if t is None:  # no device clock in seconds: stamped by the receive time
             stamp, offset = round(now_s * 1e9), link.offset_ns
         else:
-            stamp, offset = stamp_ns(link.offset_ns, t, times[0] if times else None, now_s)
+            stamp, offset = stamp_ns(link.offset_ns, t, chunk_sent_s, now_s)
         c = self.config
         out = imu_message(rate, frame_id(c.frame_id, rate.gyro_id), stamp, link.omega1_rad_s)
         link.last_rate, link.last_rate_s, link.last_seen_s = rate, now_s, now_s
@@ -253,8 +274,7 @@ class BridgeCore:
     def on_status(self, key: str, payload: bytes, now_s: float,
                   attachment: bytes | None = None) -> None:
         """A ``gyro/<id>/status`` sample: kept for the gyro's diagnostics."""
-        status: EstimatorStatus | None = self._parse(key, status_key, payload, EstimatorStatus,
-                                                     attachment, now_s)
+        status = self._status(key, payload, attachment, now_s)
         link = self.links.get(status.gyro_id) if status is not None else None
         if link is not None:
             link.last_status, link.last_seen_s = status, now_s

@@ -1,28 +1,38 @@
 """What a consumer verifies of the samples gyro-ident signs (pure: no Zenoh).
 
 With a gyro's key, ``gyro-sim`` signs the gyro's signal chunks and ``gyro-estimator``
-signs its rate and status samples (:mod:`gyro_ident.protocol.auth`). A consumer that
+signs its rate and status samples and ``rate/last`` replies
+(:mod:`gyro_ident.protocol.auth`). A consumer that
 holds the keys (``gyro-ident ros2 --keys``, ``gyro-ident sub --keys``) judges each sample
 by its key expression with :class:`SampleVerifier`:
 
-=====================  ==============================================================
-key                    judged by
-=====================  ==============================================================
-``gyro/<id>/rate``     :func:`~gyro_ident.protocol.auth.judge_output`, after the rate's
-                       latency attachment (:data:`~gyro_ident.protocol.rates.RATE_ATTACHMENT`)
-``gyro/<id>/status``   :func:`~gyro_ident.protocol.auth.judge_output`, nothing before it
-``gyro/<id>/signals``  :func:`~gyro_ident.protocol.auth.authenticate` of the decoded chunk
-anything else          not signed by any gyro-ident node: not judged (None)
-=====================  ==============================================================
+=========================  ==========================================================
+key                        judged by
+=========================  ==========================================================
+``gyro/<id>/rates``,       :func:`~gyro_ident.protocol.auth.judge_output`, after the
+``gyro/<id>/rate``         rate's latency attachment
+                           (:data:`~gyro_ident.protocol.rates.RATE_ATTACHMENT`)
+``gyro/<id>/status``,      :func:`~gyro_ident.protocol.auth.judge_output`, nothing
+``gyro/<id>/rate/last``    before it (``rate/last``: a query reply)
+``gyro/<id>/signals``      :func:`~gyro_ident.protocol.auth.authenticate` of the
+                           decoded chunk
+anything else              not signed by any gyro-ident node: not judged (None)
+=========================  ==========================================================
 
 The newest signing time accepted is kept per key expression, only for samples that
-verified, so the state is bounded by three entries per key in the key directory.
+verified, so the state is bounded by five entries per key in the key directory.
 """
 
 from __future__ import annotations
 
 from gyro_ident.protocol.auth import AuthPolicy, authenticate, judge_output
-from gyro_ident.protocol.keys import gyro_id_from_key, rate_key, signals_key, status_key
+from gyro_ident.protocol.keys import (
+    gyro_id_from_key,
+    rate_last_key,
+    rate_output_gyro,
+    signals_key,
+    status_key,
+)
 from gyro_ident.protocol.rates import RATE_ATTACHMENT
 from gyro_ident.protocol.wire import SignalDecodeError, decode_signals
 
@@ -36,9 +46,9 @@ def signed_prefix_len(key: str) -> int | None:
     gid = gyro_id_from_key(key)
     if gid is None:
         return None
-    if key == rate_key(gid):
+    if rate_output_gyro(key) is not None:
         return RATE_ATTACHMENT.size
-    if key == status_key(gid):
+    if key in (status_key(gid), rate_last_key(gid)):
         return 0
     return None
 
