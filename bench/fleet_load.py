@@ -8,7 +8,20 @@ clients and ``--sims`` ``gyro-sim`` clients sharing ``--gyros`` gyros (SET5 at
 every 2nd published) every chunk completes five estimates carrying the chunk's ``seq``;
 ``--window-periods 50 --every 1`` gives one). After a warm-up (every gyro
 estimated), it measures for ``--measure`` seconds (``--quick``: 20 s; ``--minutes M``:
-M minutes) and prints, as its LAST line, one JSON object:
+M minutes) and prints, as its LAST line, one JSON object (below).
+
+``--source replay`` starts, instead of the simulators, ``--sims`` cheap load generators
+``bench/chunk_source.py`` (role ``source``) sharing the gyros the same way: each
+simulates one settled SET5 block of 200 chunks once at start-up and replays it, looped
+(a whole number of drive periods: the phase stays continuous), as real-time paced chunks
+of every gyro it owns, in gyro-sim's wire format, keys and liveliness tokens, with the
+publish time of each put, the gyros' chunk times staggered over the chunk period
+(``--replay-slots 1``: each source's gyros at once, gyro-sim's burst). They integrate
+nothing while the bench measures: about 2 ms of CPU per gyro-second (0.5 with
+``--replay-slots 1``) against gyro-sim's 7 to 9, so the figures are the estimators' and
+not the simulators'. Chunks arriving one gyro at a time cost the router and the
+estimators more per chunk than gyro-sim's bursts (more wake-ups, nothing batched):
+compare with ``--source sim`` at ``--replay-slots 1``.
 
 ``gyros``, ``samples_per_s`` (samples behind the received estimates per second),
 ``window_periods`` and ``every`` (passed to the estimators), ``estimates_per_s``,
@@ -18,8 +31,9 @@ chunks excluded: every chunk must give ``1000 / (20·window_periods·every)`` of
 the estimators dropped and counted, from their statuses), ``latency_p99_ms`` /
 ``latency_p50_ms`` (publish time of the chunk → publish time of its estimate, from the
 rate attachment), ``estimator_us_per_chunk`` (estimator CPU per chunk, all of its
-estimates included), ``cpu_per_msps`` (CPU seconds of router + simulators + estimators
-per million samples, from /proc/<pid>/stat), the CPU per role, ``gyros_per_core`` (gyros
+estimates included), ``cpu_per_msps`` (CPU seconds of router + simulators or sources +
+estimators per million samples, from /proc/<pid>/stat), the CPU per role
+(``cpu_s_by_role``: ``router``, ``estimator``, and ``sim`` or ``source``), ``gyros_per_core`` (gyros
 one fully used core sustains, whole chain, at 20 kS/s each: gyros·window / CPU seconds)
 and ``estimator_gyros_per_core`` (the estimators alone), ``tap_cpu_s`` (CPU of this
 process, the measuring tap, over the window: it shares the cores with what it measures),
@@ -28,7 +42,8 @@ window: other work on the machine shows there), ``per_estimator`` (per member: i
 by the fleet's assignment, its ``estimator_us_per_chunk``, ``worker_us_per_chunk`` (its
 main thread alone: decode, the estimator step, the rate messages and puts; the rest of
 the process's CPU is Zenoh's threads and the subscriber callback thread), latency
-percentiles, the source tree it ran from), ``engine``, ``wall_s``.
+percentiles, the source tree it ran from), ``source`` (``sim`` or ``replay``), ``engine``
+(the simulators', or the one the replayed block was simulated with), ``wall_s``.
 
 Paired comparison. The machine is shared and noisy: two runs a minute apart differ more
 than most changes do. ``--compare-tree DIR`` runs one member (``--compare-as e1``, the
@@ -40,6 +55,8 @@ about, not exactly, half the gyros each: run both ``--compare-as`` values.
 Usage::
 
     python bench/fleet_load.py --quick            # < 60 s
+    python bench/fleet_load.py --quick --source replay   # cheap sources, not gyro-sim
+    python bench/fleet_load.py --quick --source replay --gyros 100
     python bench/fleet_load.py --quick --background-load 1   # beside one busy process
     python bench/fleet_load.py --minutes 10       # the long mode
     python bench/fleet_load.py --quick --compare-tree /tmp/old --compare-as e2
@@ -109,7 +126,8 @@ class Proc:
 
 
 class RateTap:
-    """Subscriber of gyro/*/rate keeping what the summary needs, per measurement phase.
+    """Subscriber of gyro/*/rates (and gyro/*/rate) keeping what the summary needs, per
+    measurement phase.
 
     The tap is the instrument, and it shares the two cores with what it measures: at
     ~5,000 rate samples per second a JSON parse per sample in a callback thread cost
@@ -131,7 +149,9 @@ class RateTap:
         self.seen: set[str] = set()
         self.raw: list[tuple[bytes, bytes | None]] = []
         self.overflow: dict[tuple[str, str], int] = {}
-        self.sub = session.declare_subscriber("gyro/*/rate",
+        # gyro/<id>/rates (batches) and gyro/<id>/rate (one estimate per sample: a
+        # --compare-tree member from before the batches)
+        self.sub = session.declare_subscriber("gyro/*/rate$*",
                                               zenoh.handlers.FifoChannel(self.CAPACITY))
         self.status_sub = session.declare_subscriber("gyro/*/status", self.on_status)
         self._stop = threading.Event()
@@ -167,13 +187,14 @@ class RateTap:
         samples = 0
         latency_s: dict[str, list[float]] = {}
         for payload, attachment in self.raw:
-            m = json.loads(payload)
-            gid = m["gyro_id"]
-            seqs.setdefault(gid, []).append((int(m["seq"]), float(m["t"])))
-            samples += int(m.get("n_samples") or 0) * self.every
+            batch = json.loads(payload)  # a RateBatch (one sample per chunk) or a RateMessage
+            gid = batch["gyro_id"]
             att = decode_rate_attachment(attachment)
-            if att is not None:
-                latency_s.setdefault(gid, []).append(att[1] - att[0])
+            for m in batch.get("rates", [batch]):
+                seqs.setdefault(gid, []).append((int(m["seq"]), float(m["t"])))
+                samples += int(m.get("n_samples") or 0) * self.every
+                if att is not None:  # every estimate of the batch went out with it
+                    latency_s.setdefault(gid, []).append(att[1] - att[0])
         return seqs, samples, latency_s
 
 
@@ -192,7 +213,16 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--measure", type=float, default=None, metavar="S",
                     help="measurement seconds (overrides --quick/--minutes)")
     ap.add_argument("--gyros", type=int, default=50)
-    ap.add_argument("--sims", type=int, default=2, help="simulator processes")
+    ap.add_argument("--sims", type=int, default=2,
+                    help="simulator (with --source replay: source) processes")
+    ap.add_argument("--source", choices=("sim", "replay"), default="sim",
+                    help="sim: gyro-sim integrating the equations of motion (default); "
+                    "replay: bench/chunk_source.py replaying a settled, precomputed block "
+                    "(a cheap load: the bench measures the estimators)")
+    ap.add_argument("--replay-slots", type=int, default=0, metavar="N",
+                    help="--source replay: put times per chunk period each source spreads "
+                    "its gyros over (default 0: one per gyro, the sources interleaved; 1: "
+                    "all of a source's gyros at once, as gyro-sim publishes)")
     ap.add_argument("--engine", choices=("full", "msm"), default="full")
     ap.add_argument("--port", type=int, default=17530)
     ap.add_argument("--window-periods", type=float, default=DEFAULT_WINDOW_PERIODS,
@@ -275,6 +305,22 @@ def launch_sims(args: argparse.Namespace, client: list[str], logs: Path,
             "--realtime", "--chunk", str(CHUNK), "--engine", args.engine,
             "--node-name", f"load-sim{k}", *[a for g in mine for a in ("--gyro-id", g)],
             *client], logs / f"sim{k}.log"))
+
+
+def launch_replay_sources(args: argparse.Namespace, client: list[str], logs: Path,
+                          procs: list[Proc]) -> None:
+    """Start ``--sims`` ``bench/chunk_source.py`` clients sharing ``--gyros`` gyros as
+    :func:`launch_sims` shares them, appending each (role ``source``) to ``procs``."""
+    ids = [f"L{i:03d}" for i in range(args.gyros)]
+    for k in range(args.sims):
+        mine = ids[k::args.sims]
+        procs.append(Proc("source", [
+            sys.executable, str(ROOT / "bench" / "chunk_source.py"),
+            "--omega1", repr(OMEGA1_RAD_S), "--chunk", str(CHUNK), "--engine", args.engine,
+            "--node-name", f"load-source{k}", "--source-index", str(k),
+            "--sources", str(args.sims), "--slots", str(args.replay_slots),
+            *[a for g in mine for a in ("--gyro-id", g)],
+            *client], logs / f"source{k}.log"))
 
 
 def open_session(ep: str) -> zenoh.Session:
@@ -400,6 +446,7 @@ def fleet_result(args: argparse.Namespace, procs: list[Proc], tap: RateTap,
     return {
         "gyros": args.gyros,
         "sims": args.sims,
+        "source": args.source,
         "engine": args.engine,
         "measure_s": round(window, 2),
         "samples_per_s": round(samples / window),
@@ -442,7 +489,8 @@ def main() -> int:
     try:
         wait_for_router(procs[0])
         trees = launch_estimators(args, client, logs, procs)
-        launch_sims(args, client, logs, procs)
+        (launch_replay_sources if args.source == "replay" else launch_sims)(
+            args, client, logs, procs)
         session = open_session(ep)
         tap = RateTap(session, args.every)
         warm_up(tap, procs, args, logs)
