@@ -562,18 +562,18 @@ class EstimatorNode:
             self._retire(g, f"no chunk for {quiet_s:.3g} s")
         subs, reg, gate = self.subscriptions, self.registry, self.gate
         ready = gate.ready()
+        flooded = reg.vouchers.ignored > 0  # tokens beyond the bound: subscribe to all
         if subs is not None and subs.due((ready, gate.generation(), reg.vouchers.version,
-                                          frozenset(reg.gyros))):
-            wants, refused = self.settings.wants, subs.refused
+                                          flooded, frozenset(reg.gyros))):
+            wants = self.settings.wants
             for gid in subs.sync(wanted_gyros(
-                    reg.vouchers, reg.gyros, lambda g: ready and gate.serves(g) and wants(g))):
+                    reg.vouchers, reg.gyros, lambda g: ready and gate.serves(g) and wants(g)),
+                    flooded):
                 if ready and gid in reg.gyros:
                     self._release(gid)  # the gate gave it to another node
             for gid in reg.vouchers if ready else ():  # another node's: a later one here
                 if not (gate.serves(gid) or gid in reg.parked):  # is a take-over
                     reg.park(gid)
-            if subs.refused > refused:  # gyros beyond max_gyros subscriptions
-                self.refusals.count("gyro_limit", subs.refused - refused)
 
     # ------------------------------------------------------------------ main loop
     def run(self, stop: threading.Event) -> None:

@@ -12,7 +12,12 @@ while its last chunks are in flight does not cut them off).
 
 :class:`SignalSubscriptions` declares and undeclares them; the node reconciles it when
 the gate's view, the tokens or the served set change (:meth:`SignalSubscriptions.due`),
-not per chunk. Bounded: at most ``limit`` subscribers (the node's ``max_gyros``).
+not per chunk. Bounded: at most ``limit`` subscribers. Anyone may declare liveliness
+tokens: when more gyros are wanted than ``limit``, or tokens were ignored beyond the
+registry's bound (``flooded``), a flood of fake ids could otherwise crowd a real gyro out.
+The subscriptions then fall back, for good, to one ``gyro/*/signals`` subscriber (the
+``--fleet-subscribe all`` behaviour: every chunk arrives, the gate drops the others'),
+logged once.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from typing import Any
 
 import zenoh
 
-from gyro_ident.protocol.keys import signals_key
+from gyro_ident.protocol.keys import SIGNALS_PATTERN, signals_key
 
 __all__ = ["SignalSubscriptions", "wanted_gyros"]
 
@@ -47,8 +52,7 @@ class SignalSubscriptions:
     callback
         The sample callback (the node's intake).
     limit
-        Most subscribers at a time (further gyros are left out, counted in
-        :attr:`refused`).
+        Most per-gyro subscribers (beyond, :meth:`sync` falls back to ``gyro/*/signals``).
     """
 
     def __init__(self, session: zenoh.Session, callback: Callable[[zenoh.Sample], None],
@@ -58,8 +62,8 @@ class SignalSubscriptions:
         self.limit = limit
         self._subs: dict[str, Any] = {}
         self._seen: Hashable = None
-        #: Gyros left unsubscribed because ``limit`` subscribers existed.
-        self.refused = 0
+        #: The ``gyro/*/signals`` subscriber once the subscriptions fell back to it.
+        self.everything: Any = None
 
     def due(self, view: Hashable) -> bool:
         """Whether ``view`` (what :func:`wanted_gyros` depends on) changed since the last
@@ -69,16 +73,19 @@ class SignalSubscriptions:
         self._seen = view
         return True
 
-    def sync(self, wanted: set[str]) -> set[str]:
-        """Subscribe to every gyro of ``wanted`` (up to ``limit``), undeclare the others;
-        returns the gyros no longer subscribed."""
+    def sync(self, wanted: set[str], flooded: bool = False) -> set[str]:
+        """Subscribe to every gyro of ``wanted``, undeclare the others; returns the gyros
+        no longer subscribed. More than ``limit`` of them, or ``flooded``: one
+        ``gyro/*/signals`` subscriber instead, from then on (returns nothing: no gyro is
+        given up)."""
+        if self.everything is not None:
+            return set()
+        if flooded or len(wanted) > self.limit:
+            return self._fall_back(len(wanted), flooded)
         gone = set(self._subs) - wanted
         for gid in gone:
             self._undeclare(gid, self._subs.pop(gid))
         for gid in sorted(wanted - set(self._subs)):
-            if len(self._subs) >= self.limit:
-                self.refused += 1
-                continue
             try:
                 self._subs[gid] = self.session.declare_subscriber(signals_key(gid),
                                                                   self.callback)
@@ -86,6 +93,21 @@ class SignalSubscriptions:
                 log.warning("subscribe to %s failed: %s", signals_key(gid), err)
                 self._seen = None
         return gone
+
+    def _fall_back(self, wanted: int, flooded: bool) -> set[str]:
+        try:
+            self.everything = self.session.declare_subscriber(SIGNALS_PATTERN, self.callback)
+        except Exception as err:
+            log.warning("subscribe to %s failed: %s", SIGNALS_PATTERN, err)
+            self._seen = None
+            return set()
+        why = "liveliness tokens beyond the bound" if flooded else f"{wanted} gyros wanted"
+        log.warning("%s: subscribed to %s from now on (a flood of fake gyro ids must not "
+                    "crowd out a real one)", why, SIGNALS_PATTERN)
+        for gid, sub in self._subs.items():  # after: no chunk falls between the two
+            self._undeclare(gid, sub)
+        self._subs = {}
+        return set()
 
     def gyros(self) -> set[str]:
         """The gyros subscribed to."""
@@ -103,3 +125,6 @@ class SignalSubscriptions:
         for gid, sub in self._subs.items():
             self._undeclare(gid, sub)
         self._subs = {}
+        if self.everything is not None:
+            self._undeclare("*", self.everything)
+            self.everything = None
