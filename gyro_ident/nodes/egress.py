@@ -189,23 +189,24 @@ class Egress:
         """The gyro ids that hold publishers."""
         return set(self._pubs)
 
-    def last_messages(self) -> list[tuple[str, RateMessage, float]]:
-        """(gyro id, latest rate message, monotonic publish time) of every gyro served
-        (validated here, where a query asks for them: the rows are the node's own)."""
+    def last_rows(self) -> list[tuple[str, bytes, float]]:
+        """(gyro id, latest rate row: RateMessage JSON, monotonic publish time) of every
+        gyro served."""
         with self._lock:
-            last = list(self._last.items())
-        return [(g, RateMessage.model_validate_json(row), t) for g, (row, t) in last]
+            return [(g, row, t) for g, (row, t) in self._last.items()]
 
     def on_query(self, query: zenoh.Query) -> None:
         """Answer ``gyro/<id>/rate/last`` for every gyro the query's key matches; each
         reply carries ``age_s``, the seconds since the estimate was published, and is
-        signed like the gyro's other outputs when the node holds its key."""
+        signed like the gyro's other outputs when the node holds its key. Only the rows
+        of the matched gyros are parsed (a query of ``gyro/*/rate/last`` parses all)."""
         try:
             wanted = query.key_expr
-            for gid, msg, t_pub in self.last_messages():
+            for gid, row, t_pub in self.last_rows():
                 key = rate_last_key(gid)
                 if wanted.intersects(zenoh.KeyExpr(key)):
-                    aged = msg.model_copy(update={"age_s": time.monotonic() - t_pub})
+                    aged = RateMessage.model_validate_json(row).model_copy(
+                        update={"age_s": time.monotonic() - t_pub})
                     payload, secret = to_json_bytes(aged), self._key(gid)
                     att = None if secret is None else sign_output(secret, key, b"", payload,
                                                                   time.time_ns())
