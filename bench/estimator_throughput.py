@@ -1,7 +1,6 @@
 """Estimator throughput and latency: kernel in-process, end to end through Zenoh.
 
-``python bench/estimator_throughput.py --quick`` (under 2 min on 2 cores, most of it the
-estimator's kernel warm-up at the 2000-period window) prints a JSON object as
+``python bench/estimator_throughput.py --quick`` (under 60 s) prints a JSON object as
 its last line:
 
 ``kernel_msps``
@@ -295,8 +294,8 @@ def connect() -> Any:
 
 def wait_ready(session: Any, est: subprocess.Popen[str], timeout: float = 300.0) -> None:
     """Wait for the estimator's first node status: it declares its subscribers after its
-    kernel warm-up, which at a 2000-period window takes about a minute on 2 cores (longer
-    than the source's wait for a subscriber)."""
+    kernel warm-up (seconds on a fresh numba cache: possibly longer than the source's
+    wait for a subscriber)."""
     up = threading.Event()
     sub = session.declare_subscriber("gyro/estimator/est-bench/status", lambda _s: up.set())
     try:
@@ -347,7 +346,7 @@ def main() -> int:
     if len(sys.argv) > 1 and sys.argv[1] == "--source":
         return source(sys.argv[2:])
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="under 2 min on 2 cores")
+    ap.add_argument("--quick", action="store_true", help="under 60 s")
     args = ap.parse_args()
     seconds = 3.0 if args.quick else 10.0
     e2e_chunk = 1 << 20 if args.quick else 1 << 21

@@ -127,19 +127,22 @@ def _run(code: str, arg: object, tmp: Path) -> list[str]:
     return list(json.loads(out.stdout.strip().splitlines()[-1]))
 
 
-@pytest.mark.parametrize("method", ["corrected", "dynamic"])
-def test_estimator_warm_up_covers_every_stream_the_node_meets(method: str,
+@pytest.mark.parametrize(("method", "window"), [("corrected", 50), ("dynamic", 50),
+                                                ("dynamic", 120)])
+def test_estimator_warm_up_covers_every_stream_the_node_meets(method: str, window: int,
                                                               tmp_path: Path) -> None:
     """After the node's warm-up (SET5, no pilot: what it knows before any gyro answers),
     float32 and float64 streams from the wire, one with a pilot tone, PLL drive (per-chunk
     ``p`` and effort), quadrature, Brownian noise and a temperature ramp, one with a gap
-    and a restart, compile nothing."""
-    est_args = ["--method", method, "--window-periods", "50", "--every", "1",
+    and a restart, compile nothing; also with a window longer than the warm-up's own
+    (capped at 50 periods: the kernels depend on types, not on the window's length)."""
+    est_args = ["--method", method, "--window-periods", str(window), "--every", "1",
                 "--fold-check", "index"]
+    blocks = window // 50  # the SET5 streams complete blocks of the window
     sims = {
         # name: (device, gyro-sim options, chunks, chunk size, dtype, gap + restart)
-        "plain": (_SET5, ["--engine", "full"], 8, 1024, "float32", False),
-        "bad": (_SET5, ["--engine", "full"], 10, 1000, "float64", True),
+        "plain": (_SET5, ["--engine", "full"], 8 * blocks, 1024, "float32", False),
+        "bad": (_SET5, ["--engine", "full"], 10 * blocks, 1000, "float64", True),
         "errors": (_PILOT_DEVICE, ["--engine", "full", *_DEVICE_ERRORS], 14, 1024,
                    "float32", False),
         "errors64": (_PILOT_DEVICE, ["--engine", "msm", *_DEVICE_ERRORS], 18, 1024,

@@ -15,6 +15,8 @@ form the wire delivers them, over every path a stream can take:
 * the first chunk of a segment, the streaming chunks after it, a gap, a publisher
   restart (seq back to 0) and a change of the sample interval: each starts a new
   segment (new demodulator, pilot lock-in and filter);
+* the configuration's window capped at 50 drive periods (a longer one only makes the
+  synthetic segments longer);
 * besides the configuration itself, the one a simulator's parameters reply can turn it
   into (:meth:`gyro_ident.nodes.params_resolution.ParamsResolver.config`): a sense pilot
   tone (:func:`learnable`), a locked drive and a Brownian θ1. The tone of the warm-up
@@ -59,6 +61,11 @@ _PILOT_BEATS = 20.0
 _CHUNK_WINDOWS = (0.37, 0.29, 1.61, 2.0, 0.5)
 #: Representative Brownian θ1 (rad²) of the warm-up (a value, not a type: any > 0).
 _THERMAL = 1e-12
+#: Longest demodulator window of the warm-up, drive periods. The kernels depend on the
+#: argument types, not on the window's length, and a segment of several long windows
+#: holds thousands of the warm-up pilot's short lock-in blocks, each with its thermal
+#: integral (E15).
+_WINDOW_PERIODS_MAX = 50.0
 
 
 def learnable(cfg: EstimatorConfig) -> EstimatorConfig:
@@ -76,7 +83,10 @@ def learnable(cfg: EstimatorConfig) -> EstimatorConfig:
 
 
 def _variants(cfg: EstimatorConfig) -> list[EstimatorConfig]:
-    """The configurations the node may run with (``cfg`` first)."""
+    """The configurations the node may run with (``cfg`` first), each with its window
+    capped at :data:`_WINDOW_PERIODS_MAX`."""
+    if cfg.window_periods > _WINDOW_PERIODS_MAX:
+        cfg = cfg.model_validate({**dict(cfg), "window_periods": _WINDOW_PERIODS_MAX})
     other = learnable(cfg)
     return [cfg] if other == cfg else [cfg, other]
 
