@@ -41,7 +41,6 @@ from gyro_ident.protocol.keys import (
     status_key,
 )
 from gyro_ident.protocol.messages import (
-    MAX_BATCH_RATES,
     EstimatorNodeStatus,
     EstimatorStatus,
     RateMessage,
@@ -117,9 +116,9 @@ class Egress:
         pubs = self._publishers(g.gyro_id)
         key = self._key(g.gyro_id)
         sent = 0
-        for i, payload in enumerate(conv.payloads):
+        for payload, rows in zip(conv.payloads, conv.sizes, strict=True):
             if self._put(g, pubs.rates, rates_key(g.gyro_id), key, payload, t_chunk):
-                sent += min(MAX_BATCH_RATES, len(conv.rows) - i * MAX_BATCH_RATES)
+                sent += rows
         if self.per_estimate:
             for row in conv.rows:
                 self._put(g, pubs.rate, rate_key(g.gyro_id), key, row, t_chunk)

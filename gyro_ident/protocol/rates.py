@@ -161,12 +161,15 @@ class BatchConversion(NamedTuple):
         (seq, dotted field names) of the rows whose non-finite values went out as null.
     errors
         (seq, why) of the estimates left out.
+    sizes
+        The rows of each payload.
     """
 
     payloads: tuple[bytes, ...]
     rows: tuple[bytes, ...]
     nulled: tuple[tuple[int, tuple[str, ...]], ...] = ()
     errors: tuple[tuple[int, str], ...] = ()
+    sizes: tuple[int, ...] = ()
 
 
 def _bounded_below(name: str) -> bool:
@@ -246,9 +249,10 @@ def rate_batch(gyro_id: str, estimates: Sequence[EstimateLike | Mapping[str, Any
                 nulled.append((seq, conv.nulled))
             row = conv.payload
         rows.append(row)
-    payloads = tuple(_batch_payload(gyro_id, rows[i:i + MAX_BATCH_RATES])
-                     for i in range(0, len(rows), MAX_BATCH_RATES))
-    return BatchConversion(payloads, tuple(rows), tuple(nulled), tuple(errors))
+    parts = [rows[i:i + MAX_BATCH_RATES] for i in range(0, len(rows), MAX_BATCH_RATES)]
+    return BatchConversion(tuple(_batch_payload(gyro_id, part) for part in parts),
+                           tuple(rows), tuple(nulled), tuple(errors),
+                           tuple(len(part) for part in parts))
 
 
 def rates_of(key: str, payload: bytes | bytearray | memoryview) -> list[RateMessage]:
