@@ -17,7 +17,8 @@ from gyro_ident.estimator.pipeline import (
     initial_state,
     step,
 )
-from gyro_ident.estimator.warnings import WarningConfig, estimate_warnings, jump_risk
+from gyro_ident.estimator.warning_codes import estimate_warnings
+from gyro_ident.estimator.warnings import jump_risk
 from gyro_ident.params import preset
 from gyro_ident.testing.signals import steady_signals
 
@@ -111,7 +112,7 @@ def test_gap_resets_window_and_filter(set5_signals):
 
 def test_multivalued_warning_small_damping():
     # paper, SET3 (Fig. 9): single-valued above c1 = c2 = 3.4e-5
-    cfg = WarningConfig.model_validate({})
+    cfg = EstimatorConfig(params=preset("SET3"))
     folded, _ = jump_risk(preset("SET3").replace(c1=1e-5, c2=1e-5), 6e-5, 0.0, 0.43)
     single, _ = jump_risk(preset("SET3").replace(c1=4e-5, c2=4e-5), 6e-5, 0.0, 0.43)
     assert folded and not single

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import fields, replace
 from typing import Any, TypeVar
 
@@ -35,10 +36,11 @@ import numba
 import numpy as np
 
 from gyro_ident.errors import ParameterError
+from gyro_ident.estimator.batch import EstimateBatch
 from gyro_ident.estimator.demodulation.demod import DemodBlocks, as_samples, demod_init, demod_step
 from gyro_ident.estimator.demodulation.identify import Identification, identify
 from gyro_ident.estimator.demodulation.quasistatic import block_estimates
-from gyro_ident.estimator.device.device_fields import attach_device_fields
+from gyro_ident.estimator.device.device_fields import attach_device_fields, c1_applies
 from gyro_ident.estimator.device.device_id import (
     DeviceBlock,
     Injection,
@@ -48,11 +50,8 @@ from gyro_ident.estimator.device.device_id import (
     injections,
 )
 from gyro_ident.estimator.filtering.dynamic import OUT, DynamicState
-from gyro_ident.estimator.filtering.dynamic_blocks import (
-    dynamic_estimates,
-    run_filter,
-    transient_warning,
-)
+from gyro_ident.estimator.filtering.dynamic_blocks import run_filter, transient_warning
+from gyro_ident.estimator.filtering.dynamic_rows import dynamic_batch
 from gyro_ident.estimator.records import evolve
 from gyro_ident.estimator.state import (
     METHODS,
@@ -122,8 +121,10 @@ def _as_1d(x: Any) -> np.ndarray | None:
 
 def step(
     state: GyroEstimatorState, chunk: SignalLike, cfg: EstimatorConfig
-) -> tuple[GyroEstimatorState, list[Estimate]]:
-    """Consume one chunk; return the new state and the estimates it completed.
+) -> tuple[GyroEstimatorState, Sequence[Estimate]]:
+    """Consume one chunk; return the new state and the estimates it completed (oldest
+    first: an :class:`~gyro_ident.estimator.batch.EstimateBatch` from the dynamic readout
+    without a pilot, whose records are made when read; a list otherwise).
 
     The chunk is counted as ``received`` once: by :func:`_reject` when it is refused, else
     with ``accepted``, ``samples`` and ``estimates`` in one update at the end of
@@ -161,7 +162,7 @@ def step(
     return _drop_poisoned(st, estimates, seq), estimates
 
 
-def _drop_poisoned(st: GyroEstimatorState, estimates: list[Estimate],
+def _drop_poisoned(st: GyroEstimatorState, estimates: Sequence[Estimate],
                    seq: int) -> GyroEstimatorState:
     """``st`` without its segment when an estimate of it is not finite.
 
@@ -170,7 +171,8 @@ def _drop_poisoned(st: GyroEstimatorState, estimates: list[Estimate],
     The segment is dropped (counted in ``resets``): the next chunk starts a new one, so
     the stream recovers at the first good chunk after the poisoned estimates.
     """
-    if all(math.isfinite(e.omega_z) and math.isfinite(e.omega_z_std) for e in estimates):
+    if (estimates.finite if isinstance(estimates, EstimateBatch) else
+            all(math.isfinite(e.omega_z) and math.isfinite(e.omega_z_std) for e in estimates)):
         return st
     st = _log_once(st, "poisoned", f"seq {seq}: a non-finite estimate: the segment restarts")
     return replace(st, segment=None, next_tau=None, counters=st.counters.bump(resets=1))
@@ -282,7 +284,7 @@ def _feed(
     st: GyroEstimatorState, seg: Segment, counters: FaultCounters, drive: np.ndarray,
     sense: np.ndarray, seq: int, tau0: float, dtau: float, cfg: EstimatorConfig,
     p_chunk: float | None = None, effort: float | None = None,
-) -> tuple[GyroEstimatorState, list[Estimate]]:
+) -> tuple[GyroEstimatorState, Sequence[Estimate]]:
     """Demodulate the accepted samples and estimate every completed block (``p_chunk``:
     the chunk's drive frequency, which the pilot's lock-in follows; ``effort``: its AGC
     drive force, for c1)."""
@@ -302,7 +304,8 @@ def _feed(
     demod, blocks = demod_step(seg.demod, drive, sense,
                                peaks=cfg.warnings.saturation_level is not None)
     pending_first = seq if (blocks.size or not seg.demod.n_pending) else seg.window_seq_first
-    estimates: list[Estimate] = []
+    estimates: Sequence[Estimate] = []
+    complete = seg.device is None and not c1_applies(cfg, effort)
     fold = st.fold_cache
     if not blocks.size:
         # no demodulator block ends in this chunk: the hand-overs still happen, before
@@ -314,8 +317,12 @@ def _feed(
                          coriolis=cfg.coriolis)
         dyn_state, rows = _run_filter(seg, blocks, ident, cfg, inject)
         if cfg.method == "dynamic":
-            estimates, fold = dynamic_estimates(st, seg, blocks, ident, rows, seq, window_first,
-                                                cfg, seg.blocks_seen, fold)
+            # without a pilot or c1 the rows are complete as columns; else their records
+            # take the device fields below
+            batch, fold = dynamic_batch(st, seg, blocks, ident, rows, seq, window_first, cfg,
+                                        seg.blocks_seen, fold, complete)
+            if batch is not None:
+                estimates = batch if complete else list(batch)
             seg = evolve(seg, demod=demod, window_seq_first=pending_first, dynamic=dyn_state,
                          blocks_seen=seg.blocks_seen + blocks.size)
         else:
@@ -323,7 +330,7 @@ def _feed(
             extra = [[w] if (w := transient_warning(row, cfg)) else [] for row in rows]
             seg, counters, estimates, fold = block_estimates(st, seg, counters, blocks, ident,
                                                              seq, window_first, cfg, extra)
-    if estimates:
+    if estimates and isinstance(estimates, list):
         estimates, anchor = attach_device_fields(estimates, seg, blocks, cfg, known, done,
                                                  effort)
         if seg.device is not None:
@@ -331,7 +338,7 @@ def _feed(
     counters = counters.bump(received=1, accepted=1, samples=int(drive.size),
                              estimates=len(estimates))
     st = evolve(st, last_seq=seq, next_tau=tau0 + drive.size * dtau, dtau=dtau, segment=seg,
-                 counters=counters, fold_cache=fold, last=estimates[-1] if estimates else st.last)
+                 counters=counters, fold_cache=fold, recent=estimates or st.recent)
     return st, estimates
 
 

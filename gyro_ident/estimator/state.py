@@ -7,6 +7,7 @@ and replayed.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
@@ -27,6 +28,7 @@ from gyro_ident.params import GyroParams
 
 __all__ = [
     "METHODS",
+    "NOT_IN_MESSAGE",
     "Chunk",
     "Estimate",
     "EstimatorConfig",
@@ -209,13 +211,14 @@ class Estimate:
     def rate_fields(self) -> dict[str, Any]:
         """The ``RateMessage`` fields as a JSON-ready mapping."""
         data = self.__dict__.copy()
-        for name in _NOT_IN_MESSAGE:
+        for name in NOT_IN_MESSAGE:
             del data[name]
         data["warnings"] = [w.as_dict() for w in self.warnings]
         return data
 
 
-_NOT_IN_MESSAGE = ("tau", "bias_88_rel", "domega_corr_dsigma2", "segment_seq_first")
+#: The record fields that are not ``RateMessage`` fields.
+NOT_IN_MESSAGE = ("tau", "bias_88_rel", "domega_corr_dsigma2", "segment_seq_first")
 
 
 @dataclass(frozen=True)
@@ -243,10 +246,16 @@ class GyroEstimatorState:
     dtau: float | None = None
     segment: Segment | None = None
     counters: FaultCounters = field(default_factory=FaultCounters)
-    last: Estimate | None = None
+    recent: Sequence[Estimate] = ()  # the estimates of the last chunk that completed any
     logged: frozenset[str] = frozenset()
     # (ωz, σ2) of the last jump-risk computation, its result, blocks since
     fold_cache: tuple[tuple[float, float], tuple[bool, float], int] | None = None
+
+
+    @property
+    def last(self) -> Estimate | None:
+        """The last estimate published (None before the first)."""
+        return self.recent[-1] if self.recent else None
 
 
 def initial_state(gyro_id: str) -> GyroEstimatorState:

@@ -1,4 +1,6 @@
-"""σ2-sensitivity, jump-risk, drive-collapse and saturation warnings for one estimate.
+"""An estimate's warning record, the warnings' tolerances and the jump-risk test.
+
+When each warning is raised, and its message: :mod:`gyro_ident.estimator.warning_codes`.
 
 Symbols
 -------
@@ -41,8 +43,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from gyro_ident.model.coefficients import loaded_gimbal_rate, slow_flow_coefficients
 from gyro_ident.params import GyroParams
 
-__all__ = ["EstimateWarning", "WarningConfig", "estimate_warnings", "fold_index", "jump_risk",
-           "make_warning"]
+__all__ = ["EstimateWarning", "WarningConfig", "fold_index", "jump_risk", "make_warning"]
 
 log = logging.getLogger(__name__)
 
@@ -127,57 +128,3 @@ def jump_risk(
             log.debug("fold margin failed (%s); using the fold index", err)
     idx = fold_index(prm, omega_z, sigma2)
     return idx > tol, idx
-
-
-def estimate_warnings(
-    prm: GyroParams,
-    cfg: WarningConfig,
-    *,
-    a1: float,
-    sigma2: float,
-    omega_z: float,
-    omega_z_88: float,
-    peak: float,
-    multivalued: tuple[bool, float] | None = None,
-) -> list[EstimateWarning]:
-    """All warnings for one block estimate (empty list when all is well).
-
-    ``omega_z`` is the block's own rate (the dynamic filter's, or the quasi-static
-    formula's before the Kalman filter). Each warning's ``value`` (``RateWarning.value``
-    on the wire): ``drive_collapsed`` a1; ``saturated`` the peak |φ|, |ϑ|;
-    ``sigma2_large`` σ2; ``sigma2_bias`` the relative (88) bias
-    (ω88 − ωz)/|ωz|, a ratio (the absolute ω88 − ωcorrected is the estimate's
-    ``omega_z_88_minus_corrected``); ``multivalued`` the fold index or fold margin of
-    :func:`jump_risk`.
-    """
-    out: list[EstimateWarning] = []
-    if not a1 > cfg.min_drive_amplitude:
-        out.append(make_warning(
-            code="drive_collapsed", severity="error", value=a1,
-            message=f"drive amplitude a1={a1:.3g} below {cfg.min_drive_amplitude:.3g}: "
-                    "no rate can be identified"))
-        return out
-    if cfg.saturation_level is not None and peak >= cfg.saturation_level:
-        out.append(make_warning(
-            code="saturated", severity="error", value=peak,
-            message=f"pick-off signal reached {peak:.3g} >= saturation level "
-                    f"{cfg.saturation_level:.3g}: amplitudes are clipped"))
-    if abs(sigma2) > cfg.sigma2_tol:
-        out.append(make_warning(
-            code="sigma2_large", severity="warning", value=sigma2,
-            message=f"estimated sense detuning sigma2={sigma2:.3g} exceeds "
-                    f"{cfg.sigma2_tol:.3g}: (88) is biased, the corrected value is used"))
-    bias = (omega_z_88 - omega_z) / abs(omega_z) if omega_z != 0 else math.inf
-    if abs(bias) > cfg.bias_tol:
-        out.append(make_warning(
-            code="sigma2_bias", severity="warning", value=bias,
-            message=f"(88) differs from the corrected rate by {100 * bias:.3g} % "
-                    f"(tolerance {100 * cfg.bias_tol:.3g} %)"))
-    flag, idx = multivalued if multivalued is not None else jump_risk(
-        prm, omega_z, sigma2, cfg.fold_index_tol)
-    if flag:
-        out.append(make_warning(
-            code="multivalued", severity="warning", value=idx,
-            message=f"resonance curve is multi-valued at this damping (fold index {idx:.3g}):"
-                    " jump risk, the amplitudes may switch branch"))
-    return out

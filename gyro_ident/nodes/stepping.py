@@ -17,6 +17,7 @@ with the node's own counts; ``gaps`` is reported as ``gap`` and ``rate_changes``
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, cast
 
@@ -181,7 +182,7 @@ def fresh_segment(state: GyroEstimatorState, resets: int = 0) -> GyroEstimatorSt
     return replace(initial_state(state.gyro_id), counters=counters, logged=state.logged)
 
 
-def step_chunk(g: GyroBook, chunk: SignalChunk) -> list[Estimate]:
+def step_chunk(g: GyroBook, chunk: SignalChunk) -> Sequence[Estimate]:
     """Run ``chunk`` through ``g``'s pipeline (``g.config`` must be set); never raises."""
     assert g.config is not None
     before = g.state.counters
@@ -189,7 +190,7 @@ def step_chunk(g: GyroBook, chunk: SignalChunk) -> list[Estimate]:
         g.state, estimates = step(g.state, cast(Any, chunk), g.config)
     except Exception as err:  # the core promises not to raise; keep serving anyway
         g.state = replace(fresh_segment(g.state, resets=1), last_seq=g.state.last_seq,
-                          last=g.state.last)
+                          recent=g.state.recent)
         g.fault("internal_error", f"estimator failed on seq {chunk.seq}: {err!r}")
         return []
     after = g.state.counters

@@ -37,9 +37,9 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from operator import itemgetter
-from typing import Any, NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol, cast
 
 from pydantic import ValidationError
 from pydantic_core import PydanticSerializationError, to_json
@@ -52,6 +52,7 @@ __all__ = [
     "BatchConversion",
     "EstimateLike",
     "RateConversion",
+    "RowsLike",
     "decode_rate_attachment",
     "encode_rate_attachment",
     "omega1_of",
@@ -66,6 +67,15 @@ class EstimateLike(Protocol):
 
     def rate_fields(self) -> dict[str, Any]:
         """The message fields as a JSON-ready mapping (floats may be non-finite)."""
+        ...
+
+
+class RowsLike(Protocol):
+    """Estimates kept as rows that list their ``RateMessage`` fields (the estimator's
+    ``EstimateBatch``)."""
+
+    def rate_fields_rows(self) -> list[dict[str, Any]]:
+        """Each estimate's message fields as a JSON-ready mapping, oldest first."""
         ...
 
 
@@ -211,7 +221,23 @@ def _batch_payload(gyro_id: str, rows: list[bytes]) -> bytes:
     return b'{"schema_version":1,"gyro_id":' + head + b',"rates":[' + b",".join(rows) + b"]}"
 
 
-def rate_batch(gyro_id: str, estimates: Sequence[EstimateLike | Mapping[str, Any]]
+def _fields_of(estimates: Sequence[EstimateLike | Mapping[str, Any]] | RowsLike
+               ) -> Iterator[tuple[dict[str, Any], bool]]:
+    """Each estimate's message fields, and whether they are the estimator's own (a record,
+    or a row of its batch) rather than any mapping."""
+    rows = getattr(estimates, "rate_fields_rows", None)
+    if rows is not None:  # the estimator's batch: its rows, without making its records
+        yield from ((fields, True) for fields in rows())
+        return
+    for est in cast(Sequence[EstimateLike | Mapping[str, Any]], estimates):
+        if isinstance(est, Mapping):
+            yield dict(est), False
+        else:
+            yield est.rate_fields(), True
+
+
+def rate_batch(gyro_id: str,
+               estimates: Sequence[EstimateLike | Mapping[str, Any]] | RowsLike,
                ) -> BatchConversion:
     """The ``gyro/<id>/rates`` payloads of one chunk's estimates of gyro ``gyro_id``.
 
@@ -221,7 +247,8 @@ def rate_batch(gyro_id: str, estimates: Sequence[EstimateLike | Mapping[str, Any
         The gyro (every estimate's ``gyro_id``; a row of another gyro is left out).
     estimates
         Objects with ``rate_fields()`` (the estimator's ``Estimate``) or their field
-        mappings, oldest first.
+        mappings, oldest first; or an object whose ``rate_fields_rows()`` lists them (the
+        estimator's ``EstimateBatch``).
 
     Returns
     -------
@@ -231,9 +258,7 @@ def rate_batch(gyro_id: str, estimates: Sequence[EstimateLike | Mapping[str, Any
     rows: list[bytes] = []
     nulled: list[tuple[int, tuple[str, ...]]] = []
     errors: list[tuple[int, str]] = []
-    for est in estimates:
-        own = not isinstance(est, Mapping)  # the estimator's record, not any mapping
-        fields = dict(est) if isinstance(est, Mapping) else est.rate_fields()
+    for fields, own in _fields_of(estimates):
         seq = fields.get("seq", -1)
         if fields.get("gyro_id") != gyro_id:
             errors.append((seq, f"gyro_id {fields.get('gyro_id')!r} in the batch of "

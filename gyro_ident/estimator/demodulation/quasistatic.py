@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+import numba
 import numpy as np
 
 from gyro_ident.estimator.demodulation.demod import DemodBlocks
@@ -39,11 +40,12 @@ from gyro_ident.estimator.state import (
     GyroEstimatorState,
     Segment,
 )
-from gyro_ident.estimator.warnings import EstimateWarning, estimate_warnings, jump_risk
+from gyro_ident.estimator.warning_codes import estimate_warnings
+from gyro_ident.estimator.warnings import EstimateWarning, jump_risk
 from gyro_ident.params import GyroParams
 
 __all__ = ["BlockRate", "BlockRow", "block_estimates", "block_rate", "block_rows",
-           "filter_block", "fold_status", "make_estimate"]
+           "filter_block", "fold_kind", "fold_status", "make_estimate"]
 
 #: The exact jump-risk test (~0.2 s) runs at most once per this many blocks per gyro.
 FOLD_MIN_BLOCKS = 200
@@ -76,16 +78,34 @@ def block_rate(ident: Identification, b: DemodBlocks, i: int, method: str) -> Bl
     return BlockRate(method=method, z=z, r=r, sigma2=s2)
 
 
+@numba.njit(cache=True, nogil=True)
+def fold_kind(enabled: bool, a1: float, z: float, s2: float, min_a1: float, cached: bool,
+              wz0: float, s20: float, n: int) -> int:  # pragma: no cover - jitted
+    """What the jump-risk test does at (ωz, σ2): 0 not judged (off, ωz not finite or 0,
+    drive collapsed), 1 the cached verdict of (``wz0``, ``s20``), computed ``n`` blocks
+    ago, still applies (within 5 % in ωz and 2e−5 in σ2: no recomputation on estimation
+    jitter, and at most once per :data:`FOLD_MIN_BLOCKS`), 2 recompute it here."""
+    if not enabled or not (math.isfinite(z) and z != 0.0) or not a1 > min_a1:
+        return 0
+    if cached and ((abs(z - wz0) <= 0.05 * abs(wz0) and abs(s2 - s20) <= 2e-5)
+                   or n < FOLD_MIN_BLOCKS):
+        return 1
+    return 2
+
+
 def fold_status(
     prm: GyroParams, cfg: EstimatorConfig, a1: float, z: float, s2: float,
     cache: FoldCache | None,
 ) -> tuple[tuple[bool, float], FoldCache | None]:
-    """The jump-risk verdict at (ωz, σ2), recomputed only when they moved (see :func:`_near`)."""
+    """The jump-risk verdict at (ωz, σ2), recomputed only when they moved
+    (:func:`fold_kind`)."""
     wcfg = cfg.warnings
-    if wcfg.fold_check == "off" or not (math.isfinite(z) and z != 0.0) or not (
-            a1 > wcfg.min_drive_amplitude):
+    kind = fold_kind(wcfg.fold_check != "off", a1, z, s2, wcfg.min_drive_amplitude,
+                     cache is not None, *(cache[0] if cache else (0.0, 0.0)),
+                     cache[2] if cache else 0)
+    if kind == 0:
         return (False, 0.0), cache
-    if cache is not None and (_near(cache[0], z, s2) or cache[2] < FOLD_MIN_BLOCKS):
+    if kind == 1 and cache is not None:
         return cache[1], (cache[0], cache[1], cache[2] + 1)
     fold = jump_risk(prm, z, s2, wcfg.fold_index_tol, wcfg.fold_check == "exact")
     return fold, ((z, s2), fold, 0)
@@ -190,7 +210,7 @@ def block_estimates(
         rate = block_rate(ident, b, i, cfg.method)
         fold, fold_cache = fold_status(prm, cfg, a1, rate.z, rate.sigma2, fold_cache)
         warns = estimate_warnings(
-            prm, cfg.warnings, a1=a1, sigma2=rate.sigma2, omega_z=rate.z,
+            prm, cfg, a1=a1, sigma2=rate.sigma2, omega_z=rate.z,
             omega_z_88=float(ident.omega_z_88[i]),
             peak=max(float(b.peak_phi[i]), float(b.peak_theta[i])), multivalued=fold)
         if extra is not None:
@@ -212,13 +232,6 @@ def block_estimates(
         out.append(make_estimate(st, seg, rows[i], rate.z, rate.sigma2, published, warns, seq,
                                  first, jumped))
     return replace(seg, kalman=kal), counters, out, fold_cache
-
-
-def _near(cached: tuple[float, float], omega_z: float, sigma2: float) -> bool:
-    """Whether the jump-risk result computed at ``cached`` (ωz, σ2) still applies:
-    within 5 % in ωz and 2e−5 in σ2 (no recomputation on estimation jitter)."""
-    wz0, s20 = cached
-    return abs(omega_z - wz0) <= 0.05 * abs(wz0) and abs(sigma2 - s20) <= 2e-5
 
 
 def _finite(x: float) -> float:

@@ -14,23 +14,23 @@ from typing import Any
 from gyro_ident.errors import ParameterError
 from gyro_ident.estimator.demodulation.demod import DemodBlocks
 from gyro_ident.estimator.device.agc import c1_from_effort
+from gyro_ident.estimator.device.assumed import HELD_STD_MAX, assumed_row
 from gyro_ident.estimator.device.device_id import (
     DeviceBlock,
     RateAnchor,
     envelope_ratio,
-    quadrature_of_block,
     trend_values,
 )
 from gyro_ident.estimator.device.quadrature import (
-    held_parameter_sensitivity,
     sense_sensitivity,
     sense_stiffness,
 )
 from gyro_ident.estimator.state import Estimate, EstimatorConfig, Segment
+from gyro_ident.estimator.warning_codes import BIT, warnings_of
 from gyro_ident.estimator.warnings import make_warning
 from gyro_ident.params import GyroParams
 
-__all__ = ["attach_device_fields"]
+__all__ = ["assumed_constants", "assumed_stds", "attach_device_fields", "c1_applies"]
 
 def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodBlocks,
                          cfg: EstimatorConfig, known: DeviceBlock | None = None,
@@ -69,7 +69,7 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
     if not estimates:
         return estimates, None if seg.device is None else seg.device.anchor
     prm = seg.prm
-    if cfg.drive_locked and effort is not None and math.isfinite(effort):
+    if effort is not None and c1_applies(cfg, effort):
         _with_c1(estimates, effort, prm)
     if seg.device is not None:
         return _with_pilot_all(estimates, seg.device.anchor, known, done, prm, cfg,
@@ -77,51 +77,54 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
     return _with_assumed(estimates, blocks, prm, cfg), None
 
 
+def c1_applies(cfg: EstimatorConfig, effort: float | None) -> bool:
+    """Whether the estimates of a chunk with AGC ``effort`` carry c1 by (E11): a
+    PLL-locked drive (``cfg.drive_locked``) and a finite effort."""
+    return cfg.drive_locked and effort is not None and math.isfinite(effort)
+
+
 def _with_assumed(estimates: list[Estimate], blocks: DemodBlocks, prm: GyroParams,
                   cfg: EstimatorConfig) -> list[Estimate]:
     """Without a pilot: each estimate with the quadrature it assumes, the held c2 and kq
     in its std (E16) and ``quadrature_ambiguous`` where they decide (see
-    :func:`attach_device_fields`)."""
-    q_nom = (1.0 + prm.sigma2) / prm.c2
+    :func:`attach_device_fields`; the values: :func:`assumed_row`)."""
     tau_mid = blocks.tau_mid.tolist()
     var_a2 = blocks.var_a2.tolist()
     p, alpha2, c2 = prm.p, prm.alpha2, prm.c2
     g = (1.0 - prm.j4) * p
-    s2_assumed, s2_std, tol_rel = prm.sigma2, cfg.sigma2_assumed_std, cfg.quadrature_tol_rel
-    c2_std = c2 * cfg.c2_assumed_rel_std  # the held parameters' assumed uncertainty
-    kq_std = abs(prm.kq) * cfg.kq_assumed_rel_std
-    assumed = {"c2_est": c2, "c2_std": c2_std, "q_factor": q_nom,
-               "q_factor_std": q_nom * cfg.c2_assumed_rel_std,
-               "sense_model": "assumed"}  # the same for every estimate of the chunk
+    s2_std, c2_std, kq_std = assumed_stds(prm, cfg)
+    assumed = assumed_constants(prm, cfg)  # the same for every estimate of the chunk
     for e in estimates:  # e.a1, e.psi1, ... are its block's envelopes; var(a2) comes from it
         i = min(bisect_left(tau_mid, e.tau), len(tau_mid) - 1)
-        # σ2 as the published estimate has it (the dynamic filter's state, which explains
-        # the in-phase envelope with the parameters' kq): its quadrature is the assumed one
-        s2 = e.sigma2_est if math.isfinite(e.sigma2_est) else s2_assumed
-        noise_std = e.omega_z_std
-        held = _held_std(e, g, p, c2_std, kq_std)
-        tol = max(tol_rel * abs(e.omega_z), 3.0 * noise_std)
-        warns = e.warnings
-        steady = not any(w.code == "transient" for w in warns)
-        qb = quadrature_of_block(e.a1, e.psi1, e.a2, e.psi2, var_a2[i], p, g, alpha2,
-                                 s2, c2, s2_std, prm.kq, steady)
-        bias = max(qb.bias, held)
-        if bias > tol:
-            warns = [*warns, make_warning(
-                "quadrature_ambiguous", "warning",
-                f"no pilot tone: the parameters' σ2, c2 and kq are what separate rate "
-                f"from the quadrature {qb.quadrature:.3g}; their assumed uncertainty "
-                f"(σ2 {cfg.sigma2_assumed_std:.2g}, c2 {cfg.c2_assumed_rel_std:.2g} and kq "
-                f"{cfg.kq_assumed_rel_std:.2g} relative) moves {bias:.3g} into ωz", bias)]
+        s2 = e.sigma2_est if math.isfinite(e.sigma2_est) else prm.sigma2
+        steady = not any(w.code == "transient" for w in e.warnings)
+        quad, quad_std, std, bias = assumed_row(e.a1, e.psi1, e.a2, e.psi2, var_a2[i], s2,
+                                                e.omega_z_std, steady, p, g, alpha2, c2,
+                                                s2_std, prm.kq, c2_std, kq_std)
         values = e.__dict__  # completed in place (see _complete)
-        values["warnings"] = warns
-        values["quadrature"] = qb.quadrature
-        values["quadrature_std"] = (math.hypot(qb.quadrature_std, kq_std / abs(g)) if kq_std
-                                    else qb.quadrature_std)
-        if held:
-            values["omega_z_std"] = math.hypot(noise_std, held)
+        if bias > max(cfg.quadrature_tol_rel * abs(e.omega_z), 3.0 * e.omega_z_std):
+            values["warnings"] = [*e.warnings, warnings_of(
+                BIT["quadrature_ambiguous"], [bias] * 8, [quad] * 8, cfg)[0]]
+        values["quadrature"] = quad
+        values["quadrature_std"] = quad_std
+        values["omega_z_std"] = std
         values.update(assumed)
     return estimates
+
+
+def assumed_stds(prm: GyroParams, cfg: EstimatorConfig) -> tuple[float, float, float]:
+    """The stds of σ2 (the ambiguity test's), c2 and kq that an estimate without a pilot
+    assumes for the parameters' values."""
+    return (cfg.sigma2_assumed_std, prm.c2 * cfg.c2_assumed_rel_std,
+            abs(prm.kq) * cfg.kq_assumed_rel_std)
+
+
+def assumed_constants(prm: GyroParams, cfg: EstimatorConfig) -> dict[str, Any]:
+    """The device fields every estimate without a pilot shares: the parameters' c2 and Q
+    with their assumed stds, ``sense_model`` ``assumed``."""
+    q_nom = (1.0 + prm.sigma2) / prm.c2
+    return {"c2_est": prm.c2, "c2_std": prm.c2 * cfg.c2_assumed_rel_std, "q_factor": q_nom,
+            "q_factor_std": q_nom * cfg.c2_assumed_rel_std, "sense_model": "assumed"}
 
 
 def _with_pilot_all(estimates: list[Estimate], anchor: RateAnchor | None,
@@ -166,25 +169,6 @@ def _anchored(anchor: RateAnchor | None, b: DeviceBlock | None) -> RateAnchor | 
                       anchor.best_std if held else math.nan, -math.inf, math.nan, math.inf)
 
 
-#: Largest consider std added to a published ωz (dimensionless: Ωz = ω1 ωz): where (E16)
-#: is singular nothing separates rate from detuning, and the std says so, finitely.
-_HELD_STD_MAX = 1.0
-
-
-def _held_std(e: Estimate, g: float, p: float, c2_std: float, kq_std: float) -> float:
-    """The std an uncertain held c2 and kq add to the estimate's ωz, by (E16) at its
-    block's R = Bϑ/Bφ = (a2/a1) e^{i(Ψ1 − Ψ2)} (0 when both are taken as exact)."""
-    if not (c2_std or kq_std):
-        return 0.0
-    if not (e.a1 > 0.0 and math.isfinite(e.a2 + e.psi1 - e.psi2)):
-        return _HELD_STD_MAX
-    d_c2, d_kq = held_parameter_sensitivity(envelope_ratio(e.a1, e.psi1, e.a2, e.psi2),
-                                            g, p)  # (E16)
-    if not math.isfinite(d_c2 + d_kq):
-        return _HELD_STD_MAX
-    return min(math.hypot(d_c2 * c2_std, d_kq * kq_std), _HELD_STD_MAX)
-
-
 def _complete(e: Estimate, **values: Any) -> Estimate:
     """``e`` with ``values`` set. The records of this chunk were made by the pipeline a
     moment ago and nobody holds them yet, so they are completed in place rather than
@@ -217,16 +201,16 @@ def _whole_signal_std(e: Estimate, prm: GyroParams) -> float:
     quadrature and rate, is unknown, so the rate may be any part of |R D|/((1 − j4) p),
     of either sign. Twice that magnitude, with D of the estimate's σ2 and the
     parameters' c2, or twice the estimate itself where that is larger (while the
-    envelope still moves R D holds its dynamics as well); :data:`_HELD_STD_MAX` where
+    envelope still moves R D holds its dynamics as well); :data:`HELD_STD_MAX` where
     the envelope is not finite."""
     if not (e.a1 > 0.0 and math.isfinite(e.a2 + e.psi1 - e.psi2)):
-        return _HELD_STD_MAX
+        return HELD_STD_MAX
     s2 = e.sigma2_est if math.isfinite(e.sigma2_est) else prm.sigma2
     r = envelope_ratio(e.a1, e.psi1, e.a2, e.psi2)
     d = sense_stiffness(0j, prm.p, s2, prm.c2, 0.0, 0j)
     g = abs((1.0 - prm.j4) * prm.p)
     whole = 2.0 * max(abs(r) * abs(d) / g, abs(e.omega_z)) if g > 0.0 else math.inf
-    return min(whole, _HELD_STD_MAX) if math.isfinite(whole) else _HELD_STD_MAX
+    return min(whole, HELD_STD_MAX) if math.isfinite(whole) else HELD_STD_MAX
 
 
 def _block_before(tau: float, known: DeviceBlock | None, done: Sequence[DeviceBlock]

@@ -37,10 +37,10 @@ and :mod:`~gyro_ident.estimator.device.quadrature`, state in, state out:
   (:func:`inject_sense`, (D11)), which drifts them on until the next block. The chunk
   is worked through in pieces ending at block boundaries, so nothing depends on the
   chunking;
-* **without a pilot** :func:`quadrature_of_block` separates ωq from the block envelopes
-  by (E12) with the estimate's σ2 and the parameters' c2, and reports whether that
-  assumption, at ``sigma2_assumed_std``, is what separates rate from quadrature
-  (``quadrature_ambiguous``).
+* **without a pilot** :func:`~gyro_ident.estimator.device.assumed.assumed_row`
+  separates ωq from the block envelopes by (E12) with the estimate's σ2 and the
+  parameters' c2, and reports whether that assumption, at ``sigma2_assumed_std``, is
+  what separates rate from quadrature (``quadrature_ambiguous``).
 """
 
 from __future__ import annotations
@@ -69,8 +69,6 @@ from gyro_ident.estimator.device.quadrature import (
     RateSeparation,
     identify_block,
     pilot_softened_sigma2,
-    sense_sensitivity,
-    sense_stiffness,
     with_pilot_thermal,
 )
 from gyro_ident.estimator.device.trend import Trend, trend_at, trend_update
@@ -79,7 +77,6 @@ from gyro_ident.estimator.filtering.dynamic import DynamicState
 from gyro_ident.params import GyroParams
 
 __all__ = [
-    "BlockQuadrature",
     "DeviceBlock",
     "DeviceIdState",
     "Injection",
@@ -90,7 +87,6 @@ __all__ = [
     "envelope_ratio",
     "inject_sense",
     "injections",
-    "quadrature_of_block",
     "trend_values",
 ]
 
@@ -619,47 +615,8 @@ def trend_values(t: tuple[Trend, Trend, Trend], tau: float
     return out[0], out[1], out[2], out[3], out[4], out[5]
 
 
-@dataclass(frozen=True)
-class BlockQuadrature:
-    """ωq of one block by (E12) with an assumed σ2, c2, its std, and the rate error a σ2
-    error would move through the quadrature (the ambiguity test's)."""
-
-    quadrature: float
-    quadrature_std: float
-    bias: float  # rate error from sigma2_std through (E12)
-
-
 def envelope_ratio(a1: float, psi1: float, a2: float, psi2: float) -> complex:
     """R = Bϑ/Bφ = Θ/Φ = (a2/a1) e^{i(Ψ1 − Ψ2)} of a block's envelopes (Φ = a1 e^{−iΨ1},
     Θ = a2 e^{−iΨ2}); ``a1`` > 0."""
     dpsi = psi1 - psi2
     return (a2 / a1) * complex(math.cos(dpsi), math.sin(dpsi))
-
-
-def quadrature_of_block(a1: float, psi1: float, a2: float, psi2: float, var_a2: float,
-                        p: float, g: float, alpha2: float, sigma2: float, c2: float,
-                        sigma2_std: float, kq_held: float = 0.0, steady: bool = True
-                        ) -> BlockQuadrature:
-    """(E12) for one block's envelopes (Φ = a1 e^{−iΨ1}, Θ = a2 e^{−iΨ2}), in plain
-    Python (a few estimates per chunk: cheaper than arrays); ``p`` the drive frequency,
-    ``g`` = (1 − j4) p, ``alpha2`` the sense cubic.
-
-    ``bias`` (dimensionless rate) is what a σ2 error of ``sigma2_std`` moves into the
-    rate, through the larger of the quadrature the estimator holds (``kq_held``, the
-    parameters') and the block's own, which (E12), a steady-state relation, gives only
-    where the block is ``steady`` (while the envelope moves it is not a quadrature: the
-    paper's device, kq = 0, read one at its start). The caller judges the ambiguity.
-    """
-    if a1 == 0.0 or g == 0.0 or not math.isfinite(a1 + a2 + psi1 + psi2):
-        return BlockQuadrature(math.nan, math.nan, 0.0)
-    r = envelope_ratio(a1, psi1, a2, psi2)
-    d = sense_stiffness(complex(a2), p, sigma2, c2, alpha2, 0j)  # |Bϑ| = a2
-    rd = r * d  # (E12): R D = −kq − i p (1 − j4) ωz
-    d_s2, _ = sense_sensitivity(r, p, sigma2)
-    var_q = (d_s2.real * sigma2_std) ** 2 + (abs(d) / a1) ** 2 * max(var_a2, 0.0)
-    # the part of ∂ωz/∂σ2 that comes from the quadrature: R = −(kq + i g ωz)/D, so
-    # δωz = −Im(R 2(1+σ2) δσ2)/g holds −2(1+σ2) δσ2 Im(−kq/D)/g (the rest is the rate's
-    # own σ2 sensitivity, which the sigma2 warnings report)
-    kq = max(abs(rd.real) if steady else 0.0, abs(kq_held))
-    bias = abs(2.0 * (1.0 + sigma2) * (kq / d).imag / g) * sigma2_std if d else 0.0
-    return BlockQuadrature(-rd.real / g, math.sqrt(var_q) / abs(g), bias)

@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+import numba
 import numpy as np
 
 from gyro_ident.arrays import Real
@@ -176,7 +177,9 @@ def uniform_std(half_width: float) -> float:
     return abs(half_width) / math.sqrt(3.0)
 
 
-def held_parameter_sensitivity(r: complex, g: float, p: float) -> tuple[float, float]:
+@numba.njit(cache=True, nogil=True)
+def held_parameter_sensitivity(r: complex, g: float, p: float,
+                               ) -> tuple[float, float]:  # pragma: no cover - jitted
     """(∂ωz/∂c2, ∂ωz/∂kq) of a rate found with c2 and kq held and σ2 solved for (E16).
 
     Without a pilot the two real equations of (E12) at steady state, with Re D = d
@@ -193,7 +196,7 @@ def held_parameter_sensitivity(r: complex, g: float, p: float) -> tuple[float, f
     """
     if r.real == 0.0 or g == 0.0:
         return math.inf, math.inf
-    den = g * r.real
+    den = g * r.real  # compiled: the row kernels call it per estimate
     return -abs(r) ** 2 * p / den, r.imag / den  # (E16)
 
 

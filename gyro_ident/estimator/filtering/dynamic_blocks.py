@@ -10,12 +10,9 @@ Symbols
 ==========  ================================================================
 
 :func:`run_filter` steps the filter over the blocks (it runs whatever ``method`` is
-published, because it also decides the ``transient`` warning of the quasi-static values);
-:func:`settling_warning` and :func:`transient_warning` add
-``settling`` (ωz not identified yet: fewer than two blocks in the segment, or a std
-above ``settle_std_rel``·|ωz|) and ``transient`` (ρ above
-``transient_ratio`` and Θ' significant: its χ² against its own covariance above
-:data:`TRANSIENT_CHI2`); :func:`dynamic_estimates` makes the published records.
+published, because it also decides the ``transient`` warning of the quasi-static values:
+:func:`transient_warning`, ρ above ``transient_ratio`` and Θ' significant). The dynamic
+readout's published rows: :mod:`gyro_ident.estimator.filtering.dynamic_rows`.
 """
 
 from __future__ import annotations
@@ -30,27 +27,13 @@ import numpy as np
 from gyro_ident.arrays import Real
 from gyro_ident.estimator.demodulation.demod import DemodBlocks
 from gyro_ident.estimator.demodulation.identify import Identification
-from gyro_ident.estimator.demodulation.quasistatic import (
-    FoldCache,
-    block_rows,
-    fold_status,
-    make_estimate,
-)
 from gyro_ident.estimator.filtering import dynamic as dyn
-from gyro_ident.estimator.state import (
-    Estimate,
-    EstimatorConfig,
-    GyroEstimatorState,
-    Segment,
-)
-from gyro_ident.estimator.warnings import EstimateWarning, estimate_warnings, make_warning
+from gyro_ident.estimator.state import EstimatorConfig, Segment
+from gyro_ident.estimator.warning_codes import BIT, is_transient, warnings_of
+from gyro_ident.estimator.warnings import EstimateWarning
 from gyro_ident.params import GyroParams
 
-__all__ = ["TRANSIENT_CHI2", "dynamic_estimates", "run_filter", "settling_warning",
-           "transient_warning"]
-
-#: χ² (2 dof) above which Θ' is significant: 99.7 % (3σ) of a Gaussian stays below.
-TRANSIENT_CHI2 = 11.6
+__all__ = ["run_filter", "transient_warning"]
 
 
 
@@ -156,65 +139,13 @@ def _initial_row(st: dyn.DynamicState) -> Real:
     return row
 
 
-#: Columns of a filter output row (:data:`dyn.OUT`) read per estimate.
-_I_WZ, _I_VAR, _I_S2 = dyn.OUT["omega_z"], dyn.OUT["var_omega_z"], dyn.OUT["sigma2"]
 _I_RATIO, _I_NIS = dyn.OUT["transient_ratio"], dyn.OUT["transient_nis"]
 
 
-def settling_warning(row: Sequence[float], block_in_segment: int, cfg: EstimatorConfig,
-                     ) -> EstimateWarning | None:
-    """``settling`` while ωz is not identified yet (see the module docstring)."""
-    wz = float(row[_I_WZ])
-    std = math.sqrt(max(float(row[_I_VAR]), 0.0))
-    rel = std / abs(wz) if wz != 0.0 else math.inf
-    if block_in_segment >= 2 and rel <= cfg.dynamic.settle_std_rel:
-        return None
-    return make_warning(
-        code="settling", severity="warning", value=rel,
-        message=f"rate not identified yet (std {std:.3g}, {100 * rel:.3g} % of the "
-                "estimate): start-up, collapsed drive or a restart after a gap")
-
-
 def transient_warning(row: Sequence[float], cfg: EstimatorConfig) -> EstimateWarning | None:
-    """``transient`` when the sense envelope is measurably away from a fixed point."""
+    """``transient`` of a filter output row (:func:`~gyro_ident.estimator.warning_codes.
+    is_transient`), for the quasi-static readouts' estimates."""
     ratio = float(row[_I_RATIO])
-    if not (ratio > cfg.dynamic.transient_ratio and row[_I_NIS] > TRANSIENT_CHI2):
+    if not is_transient(ratio, float(row[_I_NIS]), cfg.dynamic.transient_ratio):
         return None
-    return make_warning(
-        code="transient", severity="info", value=ratio,
-        message=f"sense envelope not at a fixed point (|dΘ/dτ| = {ratio:.3g} × "
-                "(c2/2)|Θ|): the quasi-static values omega_z_88/87/corrected lag")
-
-
-def dynamic_estimates(
-    st: GyroEstimatorState, seg: Segment, b: DemodBlocks, ident: Identification,
-    rows: Real, seq: int, window_first: int, cfg: EstimatorConfig,
-    blocks_before: int, fold_cache: FoldCache | None,
-) -> tuple[list[Estimate], FoldCache | None]:
-    """Published records of the blocks (every ``output_decimation``-th) from the filter."""
-    prm, wcfg, k = seg.prm, cfg.warnings, cfg.output_decimation
-    out: list[Estimate] = []
-    first_out = -blocks_before % k  # first block i with n_block % k == 0
-    if first_out >= b.size:
-        return out, fold_cache
-    sel = slice(first_out, None, k)  # the published blocks
-    peaks = np.maximum(b.peak_phi[sel], b.peak_theta[sel]).tolist()
-    n_block = blocks_before + first_out
-    for row, vals, peak in zip(block_rows(b, ident, sel), rows[sel].tolist(), peaks,
-                               strict=True):
-        wz, s2 = vals[_I_WZ], vals[_I_S2]
-        a1 = row[1]
-        fold, fold_cache = fold_status(prm, cfg, a1, wz, s2, fold_cache)
-        warns = estimate_warnings(prm, wcfg, a1=a1, sigma2=s2, omega_z=wz,
-                                  omega_z_88=row[5], peak=peak, multivalued=fold)
-        collapsed = bool(warns) and any(w.code == "drive_collapsed" for w in warns)
-        for w in (settling_warning(vals, n_block, cfg), transient_warning(vals, cfg)):
-            if w is not None:
-                warns.append(w)
-        std = math.sqrt(max(vals[_I_VAR], 0.0))
-        published = (wz, std, "none" if collapsed or not math.isfinite(wz) else "dynamic")
-        first = window_first if n_block == blocks_before else seq
-        out.append(make_estimate(st, seg, row, row[7], s2, published, warns, seq, first,
-                                 n_block == 0))
-        n_block += k
-    return out, fold_cache
+    return warnings_of(BIT["transient"], [ratio] * len(BIT), [0.0] * len(BIT), cfg)[0]

@@ -1,0 +1,88 @@
+"""The device fields of an estimate without a pilot tone: the quadrature (E12) it assumes,
+what the held c2 and kq add to its std (E16), and the ambiguity test's rate bias.
+
+Symbols
+-------
+==========  ================================================================
+Φ, Θ        block envelopes a1 e^{−iΨ1}, a2 e^{−iΨ2}; R = Θ/Φ (:func:`envelope_ratio`)
+D           sense dynamic stiffness at p (E12), the cubic's softening by |Θ| included
+g           (1 − j4) p
+ωq          quadrature rate −Re(R D)/g of (E12)
+==========  ================================================================
+
+:func:`assumed_row` is compiled and scalar: the dynamic readout's row kernel
+(:mod:`gyro_ident.estimator.filtering.dynamic_rows`) calls it for every estimate of a
+chunk, :func:`gyro_ident.estimator.device.device_fields.attach_device_fields` for each
+record of the quasi-static readouts.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+
+from gyro_ident.estimator.device.quadrature import held_parameter_sensitivity
+from gyro_ident.estimator.pyfloat import py_max, py_min
+
+__all__ = ["HELD_STD_MAX", "assumed_row"]
+
+#: Largest consider std added to a published ωz (dimensionless: Ωz = ω1 ωz): where (E16)
+#: is singular nothing separates rate from detuning, and the std says so, finitely.
+HELD_STD_MAX = 1.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _held_std(a1: float, psi1: float, a2: float, psi2: float, r: complex, g: float,
+              p: float, c2_std: float, kq_std: float) -> float:  # pragma: no cover
+    """The std an uncertain held c2 and kq add to ωz by (E16) at the block's R (0 when
+    both are taken as exact; :data:`HELD_STD_MAX` where (E16) is singular)."""
+    if c2_std == 0.0 and kq_std == 0.0:
+        return 0.0
+    if not (a1 > 0.0 and math.isfinite(a2 + psi1 - psi2)):
+        return HELD_STD_MAX
+    d_c2, d_kq = held_parameter_sensitivity(r, g, p)  # (E16)
+    if not math.isfinite(d_c2 + d_kq):
+        return HELD_STD_MAX
+    return py_min(math.hypot(d_c2 * c2_std, d_kq * kq_std), HELD_STD_MAX)
+
+
+@numba.njit(cache=True, nogil=True)
+def assumed_row(a1: float, psi1: float, a2: float, psi2: float, var_a2: float,
+                sigma2: float, omega_z_std: float, steady: bool, p: float, g: float,
+                alpha2: float, c2: float, sigma2_std: float, kq: float, c2_std: float,
+                kq_std: float) -> tuple[float, float, float, float]:  # pragma: no cover
+    """(ωq, its std, the published ωz std, the ambiguity bias) of one estimate.
+
+    ``sigma2`` is the estimate's (the dynamic filter's state, which explains the
+    in-phase envelope with the parameters' ``kq``: the quadrature it assumes),
+    ``sigma2_std`` the std the ambiguity test assumes for it, ``c2_std`` and ``kq_std``
+    the held parameters' assumed uncertainty (their effect (E16) is added to
+    ``omega_z_std`` in quadrature), ``steady``: the envelope is at a fixed point.
+
+    The bias is what a σ2 error of ``sigma2_std`` moves into the rate through the larger
+    of the held quadrature ``kq`` and the block's own, which (E12), a steady-state
+    relation, gives only where the block is ``steady`` (while the envelope moves it is no
+    quadrature: the paper's device, kq = 0, read one at its start); or the held
+    parameters' std where that is larger. The caller judges it against its tolerance.
+    """
+    dpsi = psi1 - psi2
+    x = a2 / a1 if a1 != 0.0 else math.inf
+    cs, sn = math.cos(dpsi), math.sin(dpsi)
+    r = complex(x * cs - 0.0 * sn, x * sn + 0.0 * cs)  # R = (a2/a1) e^{i(Ψ1 − Ψ2)}
+    held = _held_std(a1, psi1, a2, psi2, r, g, p, c2_std, kq_std)
+    std = math.hypot(omega_z_std, held) if held != 0.0 else omega_z_std
+    if a1 == 0.0 or g == 0.0 or not math.isfinite(a1 + a2 + psi1 + psi2):
+        return math.nan, math.nan, std, held
+    w2 = (1.0 + sigma2) ** 2 - 1.5 * alpha2 * 0.0  # no pilot: Z = 0
+    d = complex(w2 - 0.75 * alpha2 * abs(a2) ** 2 - p * p, c2 * p)  # D of (E12), |Θ| = a2
+    rd = r * d  # (E12): R D = −kq − i p (1 − j4) ωz
+    d_s2 = r * 2.0 * (1.0 + sigma2)  # ∂(RD)/∂σ2
+    var_q = (d_s2.real * sigma2_std) ** 2 + (abs(d) / a1) ** 2 * py_max(var_a2, 0.0)
+    # the part of ∂ωz/∂σ2 that comes from the quadrature: R = −(kq + i g ωz)/D, so
+    # δωz = −Im(R 2(1+σ2) δσ2)/g holds −2(1+σ2) δσ2 Im(−kq/D)/g
+    k = py_max(abs(rd.real) if steady else 0.0, abs(kq))
+    bias = abs(2.0 * (1.0 + sigma2) * (k / d).imag / g) * sigma2_std if d != 0 else 0.0
+    q_std = math.sqrt(var_q) / abs(g)
+    q_std = math.hypot(q_std, kq_std / abs(g)) if kq_std else q_std
+    return -rd.real / g, q_std, std, py_max(bias, held)
