@@ -242,3 +242,32 @@ def test_block_slopes_leave_a_constant_parameter_mostly_alone() -> None:
     assert 0.75 < float(np.median(ratio)) < 1.33
     assert 1.0 < float(np.mean(ratio)) < 2.5
     assert float(np.mean(np.asarray(z) > 3.0)) <= 0.005
+
+
+def test_the_std_covers_a_long_ramp_that_stops_when_block_slopes_are_noise() -> None:
+    """A ramp of 1.5 block std per block for 32 blocks that stops, the blocks' own slopes
+    as noisy as the ramp itself (the lock-in bench's pilot 5 c2 away at σ = 2e-5): after
+    the stop the trend keeps part of the ramp's slope for several blocks, and the
+    predictions between blocks (0.5-1.5 blocks ahead) stay within 3 matched std of the
+    truth in ≥ 97 % of the cases (the levels' disagreement with the slope, (E13))."""
+    sd, dt = 2e-6, 2500.0
+    per_block = 1.5 * sd
+    slope_sd = 1.4 * per_block / dt
+    z = []
+    for seed in range(8):
+        rng = np.random.default_rng(100 + seed)
+
+        def truth(tau: float) -> float:
+            return 5e-4 + per_block * min(max(tau / dt - 6.0, 0.0), 32.0)
+
+        t: Trend | None = None
+        for k in range(60):
+            tau = dt * k
+            s = (per_block / dt if 6 <= k < 38 else 0.0) + rng.normal(0.0, slope_sd)
+            t = trend_update(t, tau, truth(tau) + rng.normal(0.0, sd), sd * sd, 8,
+                             (s, slope_sd**2))
+            if k >= 38:
+                for ahead in (0.5, 1.0, 1.5):
+                    v, var, _, _ = trend_at(t, tau + ahead * dt)
+                    z.append(abs(v - truth(tau + ahead * dt)) / math.sqrt(var))
+    assert float(np.mean(np.asarray(z) > 3.0)) <= 0.03, float(np.mean(np.asarray(z) > 3.0))

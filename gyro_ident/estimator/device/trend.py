@@ -69,11 +69,15 @@ class Trend:
     recent: tuple[float, ...] = ()
     block_slope: float = math.nan
     block_slope_var: float = math.nan
-    #: random walk (no slope measured yet): the last innovations' ν² less their prior
-    #: variance (signed: their mean is the process noise, matched to the innovations),
-    #: and the process noise per unit τ it gives
+    #: the last innovations' ν² less their prior variance (signed); for a random walk
+    #: (no slope measured yet) their mean is the process noise, matched to the
+    #: innovations, and ``q_rate`` the process noise per unit τ it gives; for a local
+    #: linear trend their positive mean is the levels' disagreement with the slope
     recent_excess: tuple[float, ...] = ()
     q_rate: float = 0.0
+    #: τ between the last two blocks taken (the span the local linear trend's last level
+    #: innovation was predicted over)
+    last_dt: float = math.nan
 
     @property
     def nis(self) -> float:
@@ -170,13 +174,15 @@ def _update(t: Trend | None, tau: float, y: float, var: float, horizon_blocks: f
     p11 = t.p11 + qa * dt
     nu = y - x
     surprise = nu * nu / (p00 + var)  # before the widening: what λ_ν and qa adapt to
+    excess = (*t.recent_excess, nu * nu - (p00 + var))[-keep:]
     p00 = _widen(p00, nu, p00 + var)  # (E13): a surprise widens the prior
     if slope is None:
         s = p00 + var
         k0, k1 = p00 / s, p01 / s
         recent = (*t.recent, surprise)[-keep:]
         return Trend(tau, x + k0 * nu, t.x_dot + k1 * nu, (1.0 - k0) * p00, (1.0 - k0) * p01,
-                     p11 - k1 * p01, r_ref, t.count + 1, recent)
+                     p11 - k1 * p01, r_ref, t.count + 1, recent, recent_excess=excess,
+                     last_dt=dt)
     ns = slope[0] - t.x_dot
     surprise = 0.5 * (surprise + ns * ns / (p11 + slope[1]))
     p11 = _widen(p11, ns, p11 + slope[1])
@@ -191,7 +197,7 @@ def _update(t: Trend | None, tau: float, y: float, var: float, horizon_blocks: f
     n11 = -k10 * p01 + (1.0 - k11) * p11
     recent = (*t.recent, surprise)[-keep:]
     return Trend(tau, x + k00 * nu + k01 * ns, t.x_dot + k10 * nu + k11 * ns, n00, n01,
-                 n11, r_ref, t.count + 1, recent)
+                 n11, r_ref, t.count + 1, recent, recent_excess=excess, last_dt=dt)
 
 
 #: A slope is carried into a prediction in full only when it stands out of its own
@@ -232,4 +238,10 @@ def trend_at(t: Trend, tau: float, matched: bool = True
     if matched and math.isfinite(t.block_slope):  # (E13): the block's slope disagreeing
         excess = (t.block_slope - t.x_dot) ** 2 - (t.block_slope_var + p11)
         var += d * d * max(excess, 0.0)
+    if matched and math.isfinite(t.p11) and t.recent_excess and t.last_dt > 0.0:
+        # (E13): the levels disagreeing with the slope beyond their noise (a drift that
+        # starts, stops or bends: their excess over one block span is a slope error),
+        # the last block's or the recent blocks' mean, whichever is larger
+        level = max(sum(t.recent_excess) / len(t.recent_excess), t.recent_excess[-1])
+        var += (d / t.last_dt) ** 2 * max(level, 0.0)
     return t.x + slope * d, max(var, 0.0), slope, p11 * scale
