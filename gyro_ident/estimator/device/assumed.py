@@ -25,7 +25,7 @@ import numba
 from gyro_ident.estimator.device.quadrature import held_parameter_sensitivity
 from gyro_ident.estimator.pyfloat import py_max, py_min
 
-__all__ = ["HELD_STD_MAX", "assumed_row"]
+__all__ = ["HELD_STD_MAX", "assumed_row", "sigma2_allowance"]
 
 #: Largest consider std added to a published ωz (dimensionless: Ωz = ω1 ωz): where (E16)
 #: is singular nothing separates rate from detuning, and the std says so, finitely.
@@ -48,10 +48,21 @@ def _held_std(a1: float, psi1: float, a2: float, psi2: float, r: complex, g: flo
 
 
 @numba.njit(cache=True, nogil=True)
+def sigma2_allowance(std0: float, drift: float, c2: float, elapsed: float
+                     ) -> float:  # pragma: no cover - jitted
+    """3 std of the dynamic filter's σ2 prior ``elapsed`` τ into its segment: its
+    initial std and random walk (``DynamicConfig.sigma2_std0``, ``sigma2_drift`` per
+    2/c2); the filter's σ2 further from the parameters' value than this has left its
+    own model (E19)."""
+    return 3.0 * math.sqrt(std0 * std0 + drift * drift * max(elapsed, 0.0) * 0.5 * c2)
+
+
+@numba.njit(cache=True, nogil=True)
 def assumed_row(a1: float, psi1: float, a2: float, psi2: float, var_a2: float,
                 sigma2: float, omega_z_std: float, steady: bool, p: float, g: float,
                 alpha2: float, c2: float, sigma2_std: float, kq: float, c2_std: float,
-                kq_std: float) -> tuple[float, float, float, float]:  # pragma: no cover
+                kq_std: float, sigma2_told: float = 0.0, sigma2_allowed: float = -1.0,
+                ) -> tuple[float, float, float, float]:  # pragma: no cover
     """(ωq, its std, the published ωz std, the ambiguity bias) of one estimate.
 
     ``sigma2`` is the estimate's (the dynamic filter's state, which explains the
@@ -65,6 +76,13 @@ def assumed_row(a1: float, psi1: float, a2: float, psi2: float, var_a2: float,
     relation, gives only where the block is ``steady`` (while the envelope moves it is no
     quadrature: the paper's device, kq = 0, read one at its start); or the held
     parameters' std where that is larger. The caller judges it against its tolerance.
+
+    Where ``sigma2`` lies further than ``sigma2_allowed`` (≥ 0; :func:`sigma2_allowance`)
+    from ``sigma2_told``, the parameters' value, the published std also holds what that
+    displacement moves ωz by through (E12) at the block's R, |Im(∂(RD)/∂σ2)| |Δσ2|/|g|
+    (E19): far from mode matching the envelope fixes ωz/σ2 only, and a filter whose σ2
+    has wandered along that ridge (a start-up transient pulls it) holds a wrong ωz at a
+    std that knows nothing of it.
     """
     dpsi = psi1 - psi2
     x = a2 / a1 if a1 != 0.0 else math.inf
@@ -85,4 +103,7 @@ def assumed_row(a1: float, psi1: float, a2: float, psi2: float, var_a2: float,
     bias = abs(2.0 * (1.0 + sigma2) * (k / d).imag / g) * sigma2_std if d != 0 else 0.0
     q_std = math.sqrt(var_q) / abs(g)
     q_std = math.hypot(q_std, kq_std / abs(g)) if kq_std else q_std
+    moved = abs(sigma2 - sigma2_told)
+    if sigma2_allowed >= 0.0 and moved > sigma2_allowed:
+        std = math.hypot(std, py_min(abs(d_s2.imag) * moved / abs(g), HELD_STD_MAX))  # (E19)
     return -rd.real / g, q_std, std, py_max(bias, held)

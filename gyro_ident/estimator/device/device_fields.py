@@ -14,7 +14,7 @@ from typing import Any
 from gyro_ident.errors import ParameterError
 from gyro_ident.estimator.demodulation.demod import DemodBlocks
 from gyro_ident.estimator.device.agc import c1_from_effort
-from gyro_ident.estimator.device.assumed import HELD_STD_MAX, assumed_row
+from gyro_ident.estimator.device.assumed import HELD_STD_MAX, assumed_row, sigma2_allowance
 from gyro_ident.estimator.device.device_id import (
     DeviceBlock,
     RateAnchor,
@@ -74,7 +74,7 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
     if seg.device is not None:
         return _with_pilot_all(estimates, seg.device.anchor, known, done, prm, cfg,
                                seg.device.tone.frequency)
-    return _with_assumed(estimates, blocks, prm, cfg), None
+    return _with_assumed(estimates, blocks, prm, cfg, seg.demod.tau_start), None
 
 
 def c1_applies(cfg: EstimatorConfig, effort: float | None) -> bool:
@@ -84,7 +84,7 @@ def c1_applies(cfg: EstimatorConfig, effort: float | None) -> bool:
 
 
 def _with_assumed(estimates: list[Estimate], blocks: DemodBlocks, prm: GyroParams,
-                  cfg: EstimatorConfig) -> list[Estimate]:
+                  cfg: EstimatorConfig, tau0: float) -> list[Estimate]:
     """Without a pilot: each estimate with the quadrature it assumes, the held c2 and kq
     in its std (E16) and ``quadrature_ambiguous`` where they decide (see
     :func:`attach_device_fields`; the values: :func:`assumed_row`)."""
@@ -93,14 +93,20 @@ def _with_assumed(estimates: list[Estimate], blocks: DemodBlocks, prm: GyroParam
     p, alpha2, c2 = prm.p, prm.alpha2, prm.c2
     g = (1.0 - prm.j4) * p
     s2_std, c2_std, kq_std = assumed_stds(prm, cfg)
+    dcfg = cfg.dynamic
     assumed = assumed_constants(prm, cfg)  # the same for every estimate of the chunk
     for e in estimates:  # e.a1, e.psi1, ... are its block's envelopes; var(a2) comes from it
         i = min(bisect_left(tau_mid, e.tau), len(tau_mid) - 1)
         s2 = e.sigma2_est if math.isfinite(e.sigma2_est) else prm.sigma2
         steady = not any(w.code == "transient" for w in e.warnings)
+        # the dynamic filter's σ2 against its own prior (E19); the quasi-static readouts
+        # solve σ2 per block and hold no prior
+        allowed = (sigma2_allowance(dcfg.sigma2_std0, dcfg.sigma2_drift, c2, e.tau - tau0)
+                   if cfg.method == "dynamic" else -1.0)
         quad, quad_std, std, bias = assumed_row(e.a1, e.psi1, e.a2, e.psi2, var_a2[i], s2,
                                                 e.omega_z_std, steady, p, g, alpha2, c2,
-                                                s2_std, prm.kq, c2_std, kq_std)
+                                                s2_std, prm.kq, c2_std, kq_std, prm.sigma2,
+                                                allowed)
         values = e.__dict__  # completed in place (see _complete)
         if bias > max(cfg.quadrature_tol_rel * abs(e.omega_z), 3.0 * e.omega_z_std):
             values["warnings"] = [*e.warnings, warnings_of(

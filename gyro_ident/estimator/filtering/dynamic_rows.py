@@ -58,7 +58,7 @@ from gyro_ident.estimator.batch import (
 from gyro_ident.estimator.demodulation.demod import DemodBlocks
 from gyro_ident.estimator.demodulation.identify import Identification
 from gyro_ident.estimator.demodulation.quasistatic import FoldCache, fold_kind
-from gyro_ident.estimator.device.assumed import assumed_row
+from gyro_ident.estimator.device.assumed import assumed_row, sigma2_allowance
 from gyro_ident.estimator.device.device_fields import assumed_stds
 from gyro_ident.estimator.filtering import dynamic as dyn
 from gyro_ident.estimator.state import EstimatorConfig, GyroEstimatorState, Segment
@@ -87,8 +87,8 @@ _W_MULTI, _W_SETTLING, _W_TRANSIENT, _W_QA = (CODES.index(c) for c in (
 (K_OMEGA1, K_MIN_A1, K_SATURATION, K_S2_TOL, K_BIAS_TOL, K_SETTLE_REL, K_TRANSIENT, K_FOLD,
  K_CACHED, K_WZ0, K_S20, K_N0, K_FOLD_FLAG, K_FOLD_VALUE, K_P, K_G, K_ALPHA2, K_C2,
  K_S2_ASSUMED, K_S2_STD, K_KQ, K_C2_STD, K_KQ_STD, K_TOL_REL, K_Q_NOM, K_C2_REL,
- K_ASSUMED) = range(27)
-_K = 27
+ K_ASSUMED, K_TAU0, K_S2_STD0, K_S2_DRIFT) = range(30)
+_K = 30
 
 
 @numba.njit(cache=True, nogil=True)
@@ -170,10 +170,12 @@ def _assumed(o: Real, var_a2: float, transient: bool, kc: Real, wv: Real, wd: Re
     s2 = o[C_S2]
     s2 = s2 if math.isfinite(s2) else kc[K_S2_ASSUMED]
     noise = o[C_STD]
+    allowed = sigma2_allowance(kc[K_S2_STD0], kc[K_S2_DRIFT], kc[K_C2],
+                               o[C_TAU] - kc[K_TAU0])
     quad, quad_std, std, bias = assumed_row(
         o[C_A1], o[C_PSI1], o[C_A2], o[C_PSI2], var_a2, s2, noise,
         not transient, kc[K_P], kc[K_G], kc[K_ALPHA2], kc[K_C2], kc[K_S2_STD], kc[K_KQ],
-        kc[K_C2_STD], kc[K_KQ_STD])
+        kc[K_C2_STD], kc[K_KQ_STD], kc[K_S2_ASSUMED], allowed)
     o[C_Q], o[C_QSTD], o[C_STD] = quad, quad_std, std
     o[C_C2], o[C_C2STD] = kc[K_C2], kc[K_C2_STD]
     o[C_QF], o[C_QFSTD] = kc[K_Q_NOM], kc[K_Q_NOM] * kc[K_C2_REL]
@@ -204,6 +206,7 @@ def dynamic_batch(
     fold = np.empty(m + 3, np.int64)
     kc = _static_vector(cfg, seg.prm).copy()
     kc[K_ASSUMED] = device_fields
+    kc[K_TAU0] = seg.demod.tau_start
     if fold_cache is not None:
         kc[K_CACHED], (kc[K_WZ0], kc[K_S20]), kc[K_N0] = 1.0, fold_cache[0], fold_cache[2]
         kc[K_FOLD_FLAG], kc[K_FOLD_VALUE] = fold_cache[1]
@@ -284,4 +287,5 @@ def _static_part(cfg: EstimatorConfig, prm: GyroParams) -> Real:
     kc[K_S2_STD], kc[K_C2_STD], kc[K_KQ_STD] = assumed_stds(prm, cfg)
     kc[K_TOL_REL], kc[K_C2_REL] = cfg.quadrature_tol_rel, cfg.c2_assumed_rel_std
     kc[K_Q_NOM] = (1.0 + prm.sigma2) / prm.c2
+    kc[K_S2_STD0], kc[K_S2_DRIFT] = cfg.dynamic.sigma2_std0, cfg.dynamic.sigma2_drift
     return kc
