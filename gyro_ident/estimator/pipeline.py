@@ -40,7 +40,11 @@ from gyro_ident.estimator.batch import EstimateBatch
 from gyro_ident.estimator.demodulation.demod import DemodBlocks, as_samples, demod_init, demod_step
 from gyro_ident.estimator.demodulation.identify import Identification, identify
 from gyro_ident.estimator.demodulation.quasistatic import block_estimates
-from gyro_ident.estimator.device.device_fields import attach_device_fields, c1_applies
+from gyro_ident.estimator.device.device_fields import (
+    attach_device_fields,
+    c1_applies,
+    with_c1,
+)
 from gyro_ident.estimator.device.device_id import (
     DeviceBlock,
     Injection,
@@ -305,7 +309,8 @@ def _feed(
                                peaks=cfg.warnings.saturation_level is not None)
     pending_first = seq if (blocks.size or not seg.demod.n_pending) else seg.window_seq_first
     estimates: Sequence[Estimate] = []
-    complete = seg.device is None and not c1_applies(cfg, effort)
+    complete = seg.device is None  # the dynamic rows take the device fields themselves
+    c1 = c1_applies(cfg, effort)
     fold = st.fold_cache
     if not blocks.size:
         # no demodulator block ends in this chunk: the hand-overs still happen, before
@@ -317,12 +322,12 @@ def _feed(
                          coriolis=cfg.coriolis)
         dyn_state, rows = _run_filter(seg, blocks, ident, cfg, inject)
         if cfg.method == "dynamic":
-            # without a pilot or c1 the rows are complete as columns; else their records
-            # take the device fields below
+            # without a pilot the rows are complete as columns (records only to take c1);
+            # with one their records take the pilot's device fields below
             batch, fold = dynamic_batch(st, seg, blocks, ident, rows, seq, window_first, cfg,
                                         seg.blocks_seen, fold, complete)
             if batch is not None:
-                estimates = batch if complete else list(batch)
+                estimates = batch if complete and not c1 else list(batch)
             seg = evolve(seg, demod=demod, window_seq_first=pending_first, dynamic=dyn_state,
                          blocks_seen=seg.blocks_seen + blocks.size)
         else:
@@ -331,10 +336,13 @@ def _feed(
             seg, counters, estimates, fold = block_estimates(st, seg, counters, blocks, ident,
                                                              seq, window_first, cfg, extra)
     if estimates and isinstance(estimates, list):
-        estimates, anchor = attach_device_fields(estimates, seg, blocks, cfg, known, done,
-                                                 effort)
-        if seg.device is not None:
-            seg = replace(seg, device=replace(seg.device, anchor=anchor))
+        if cfg.method == "dynamic" and complete:
+            with_c1(estimates, effort, seg.prm, cfg)
+        else:
+            estimates, anchor = attach_device_fields(estimates, seg, blocks, cfg, known, done,
+                                                     effort)
+            if seg.device is not None:
+                seg = replace(seg, device=replace(seg.device, anchor=anchor))
     counters = counters.bump(received=1, accepted=1, samples=int(drive.size),
                              estimates=len(estimates))
     st = evolve(st, last_seq=seq, next_tau=tau0 + drive.size * dtau, dtau=dtau, segment=seg,

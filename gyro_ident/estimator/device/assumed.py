@@ -62,6 +62,7 @@ def assumed_row(a1: float, psi1: float, a2: float, psi2: float, var_a2: float,
                 sigma2: float, omega_z_std: float, steady: bool, p: float, g: float,
                 alpha2: float, c2: float, sigma2_std: float, kq: float, c2_std: float,
                 kq_std: float, sigma2_told: float = 0.0, sigma2_allowed: float = -1.0,
+                sigma2_own_std: float = 0.0,
                 ) -> tuple[float, float, float, float]:  # pragma: no cover
     """(ωq, its std, the published ωz std, the ambiguity bias) of one estimate.
 
@@ -83,6 +84,11 @@ def assumed_row(a1: float, psi1: float, a2: float, psi2: float, var_a2: float,
     (E19): far from mode matching the envelope fixes ωz/σ2 only, and a filter whose σ2
     has wandered along that ridge (a start-up transient pulls it) holds a wrong ωz at a
     std that knows nothing of it.
+
+    ``sigma2_own_std`` is the std of the estimate's σ2 (the dynamic filter's posterior;
+    0: none): what it moves into ωz through the quadrature is added to the published std
+    (E20). With a quadrature 10× the rate the filter's own ωz std held a third of the
+    rate error that its σ2 error made (its σ2 std was right, the correlation was not).
     """
     dpsi = psi1 - psi2
     x = a2 / a1 if a1 != 0.0 else math.inf
@@ -100,7 +106,10 @@ def assumed_row(a1: float, psi1: float, a2: float, psi2: float, var_a2: float,
     # the part of ∂ωz/∂σ2 that comes from the quadrature: R = −(kq + i g ωz)/D, so
     # δωz = −Im(R 2(1+σ2) δσ2)/g holds −2(1+σ2) δσ2 Im(−kq/D)/g
     k = py_max(abs(rd.real) if steady else 0.0, abs(kq))
-    bias = abs(2.0 * (1.0 + sigma2) * (k / d).imag / g) * sigma2_std if d != 0 else 0.0
+    leak = abs(2.0 * (1.0 + sigma2) * (k / d).imag / g) if d != 0 else 0.0  # per unit σ2
+    bias = leak * sigma2_std
+    if sigma2_own_std > 0.0:  # (E20): the filter's own σ2 uncertainty through the quadrature
+        std = math.hypot(std, py_min(leak * sigma2_own_std, HELD_STD_MAX))
     q_std = math.sqrt(var_q) / abs(g)
     q_std = math.hypot(q_std, kq_std / abs(g)) if kq_std else q_std
     moved = abs(sigma2 - sigma2_told)

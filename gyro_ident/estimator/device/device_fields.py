@@ -14,7 +14,7 @@ from typing import Any
 from gyro_ident.errors import ParameterError
 from gyro_ident.estimator.demodulation.demod import DemodBlocks
 from gyro_ident.estimator.device.agc import c1_from_effort
-from gyro_ident.estimator.device.assumed import HELD_STD_MAX, assumed_row, sigma2_allowance
+from gyro_ident.estimator.device.assumed import HELD_STD_MAX, assumed_row
 from gyro_ident.estimator.device.device_id import (
     DeviceBlock,
     RateAnchor,
@@ -30,7 +30,7 @@ from gyro_ident.estimator.warning_codes import BIT, warnings_of
 from gyro_ident.estimator.warnings import make_warning
 from gyro_ident.params import GyroParams
 
-__all__ = ["assumed_constants", "assumed_stds", "attach_device_fields", "c1_applies"]
+__all__ = ["assumed_constants", "assumed_stds", "attach_device_fields", "c1_applies", "with_c1"]
 
 def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodBlocks,
                          cfg: EstimatorConfig, known: DeviceBlock | None = None,
@@ -69,12 +69,11 @@ def attach_device_fields(estimates: list[Estimate], seg: Segment, blocks: DemodB
     if not estimates:
         return estimates, None if seg.device is None else seg.device.anchor
     prm = seg.prm
-    if effort is not None and c1_applies(cfg, effort):
-        _with_c1(estimates, effort, prm)
+    with_c1(estimates, effort, prm, cfg)
     if seg.device is not None:
         return _with_pilot_all(estimates, seg.device.anchor, known, done, prm, cfg,
                                seg.device.tone.frequency)
-    return _with_assumed(estimates, blocks, prm, cfg, seg.demod.tau_start), None
+    return _with_assumed(estimates, blocks, prm, cfg), None
 
 
 def c1_applies(cfg: EstimatorConfig, effort: float | None) -> bool:
@@ -84,7 +83,7 @@ def c1_applies(cfg: EstimatorConfig, effort: float | None) -> bool:
 
 
 def _with_assumed(estimates: list[Estimate], blocks: DemodBlocks, prm: GyroParams,
-                  cfg: EstimatorConfig, tau0: float) -> list[Estimate]:
+                  cfg: EstimatorConfig) -> list[Estimate]:
     """Without a pilot: each estimate with the quadrature it assumes, the held c2 and kq
     in its std (E16) and ``quadrature_ambiguous`` where they decide (see
     :func:`attach_device_fields`; the values: :func:`assumed_row`)."""
@@ -93,20 +92,14 @@ def _with_assumed(estimates: list[Estimate], blocks: DemodBlocks, prm: GyroParam
     p, alpha2, c2 = prm.p, prm.alpha2, prm.c2
     g = (1.0 - prm.j4) * p
     s2_std, c2_std, kq_std = assumed_stds(prm, cfg)
-    dcfg = cfg.dynamic
     assumed = assumed_constants(prm, cfg)  # the same for every estimate of the chunk
     for e in estimates:  # e.a1, e.psi1, ... are its block's envelopes; var(a2) comes from it
         i = min(bisect_left(tau_mid, e.tau), len(tau_mid) - 1)
         s2 = e.sigma2_est if math.isfinite(e.sigma2_est) else prm.sigma2
         steady = not any(w.code == "transient" for w in e.warnings)
-        # the dynamic filter's σ2 against its own prior (E19); the quasi-static readouts
-        # solve σ2 per block and hold no prior
-        allowed = (sigma2_allowance(dcfg.sigma2_std0, dcfg.sigma2_drift, c2, e.tau - tau0)
-                   if cfg.method == "dynamic" else -1.0)
         quad, quad_std, std, bias = assumed_row(e.a1, e.psi1, e.a2, e.psi2, var_a2[i], s2,
                                                 e.omega_z_std, steady, p, g, alpha2, c2,
-                                                s2_std, prm.kq, c2_std, kq_std, prm.sigma2,
-                                                allowed)
+                                                s2_std, prm.kq, c2_std, kq_std)
         values = e.__dict__  # completed in place (see _complete)
         if bias > max(cfg.quadrature_tol_rel * abs(e.omega_z), 3.0 * e.omega_z_std):
             values["warnings"] = [*e.warnings, warnings_of(
@@ -184,10 +177,15 @@ def _complete(e: Estimate, **values: Any) -> Estimate:
     return e
 
 
-def _with_c1(estimates: list[Estimate], effort: float, prm: GyroParams) -> None:
-    """c1 of each estimate by (E11) from the AGC effort f. At PLL lock the displacement
-    lags the force by π/2, so relative to the force Bφ = −a1 and Bϑ = Bφ·Θ/Φ; the plate's
-    loading uses the estimate's ωz and the parameters' kq."""
+def with_c1(estimates: Sequence[Estimate], effort: float | None, prm: GyroParams,
+            cfg: EstimatorConfig) -> None:
+    """c1 of each estimate by (E11) from the chunk's AGC effort f, where it applies
+    (:func:`c1_applies`), set in the records (made a moment ago; nobody holds them yet).
+    At PLL lock the displacement lags the force by π/2, so relative to the force
+    Bφ = −a1 and Bϑ = Bφ·Θ/Φ; the plate's loading uses the estimate's ωz and the
+    parameters' kq."""
+    if effort is None or not c1_applies(cfg, effort):
+        return
     p = prm.p
     for e in estimates:
         if not (e.a1 > 0.0 and math.isfinite(e.psi1 - e.psi2)):
