@@ -11,11 +11,13 @@ of the declared types; nothing is validated, as ``__init__`` would not either).
 
 from __future__ import annotations
 
-from typing import Any, TypeVar
+from collections.abc import Callable
+from typing import Any, Generic, TypeVar
 
-__all__ = ["evolve", "make_record"]
+__all__ = ["ByIdentity", "evolve", "make_record"]
 
 _T = TypeVar("_T")
+_V = TypeVar("_V")
 
 _new = object.__new__
 _set = object.__setattr__
@@ -36,3 +38,29 @@ def evolve(record: _T, **changes: Any) -> _T:
     if unknown:
         raise TypeError(f"{type(record).__name__} has no field {sorted(unknown)[0]!r}")
     return make_record(type(record), {**record.__dict__, **changes})
+
+
+class ByIdentity(Generic[_V]):
+    """A bounded cache of values computed from frozen objects, keyed by the objects'
+    identities and a few scalars: the per-chunk path looks up what a segment's
+    configuration and device give (hashing pydantic models cost 2 µs a lookup). Each
+    entry holds its objects, so that their ids cannot be reused while it exists; past
+    ``size`` entries the cache starts afresh."""
+
+    def __init__(self, size: int = 256) -> None:
+        self._size = size
+        self._entries: dict[tuple[Any, ...], tuple[tuple[object, ...], _V]] = {}
+
+    def get(self, objs: tuple[object, ...], extra: tuple[Any, ...],
+            make: Callable[[], _V]) -> _V:
+        """The value for ``objs`` (by identity) and ``extra`` (by value); ``make()`` when
+        there is none yet."""
+        key = (*map(id, objs), *extra)
+        hit = self._entries.get(key)
+        if hit is not None and hit[0] == objs:  # the same objects (or, ids reused, equal)
+            return hit[1]
+        value = make()
+        if len(self._entries) >= self._size:
+            self._entries.clear()
+        self._entries[key] = (objs, value)
+        return value

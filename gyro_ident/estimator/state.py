@@ -144,8 +144,18 @@ class FaultCounters(BaseModel):
     samples: int = 0
 
     def bump(self, **inc: int) -> FaultCounters:
-        """A copy with the named counters increased."""
-        return self.model_copy(update={k: getattr(self, k) + v for k, v in inc.items()})
+        """A copy with the named counters increased (``model_copy(update=...)`` without
+        its generic path: once or more per chunk)."""
+        values = self.__dict__.copy()
+        for k, v in inc.items():
+            values[k] += v  # a KeyError for a name that is no counter
+        new = FaultCounters.__new__(FaultCounters)
+        _set = object.__setattr__
+        _set(new, "__dict__", values)
+        _set(new, "__pydantic_fields_set__", self.__pydantic_fields_set__ | inc.keys())
+        _set(new, "__pydantic_extra__", None)
+        _set(new, "__pydantic_private__", None)
+        return new
 
     @property
     def rejected(self) -> int:

@@ -75,7 +75,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from gyro_ident.arrays import Real
-from gyro_ident.estimator.records import make_record
+from gyro_ident.estimator.records import ByIdentity, make_record
 from gyro_ident.model.coefficients import slow_flow_coefficients
 from gyro_ident.model.identification import omega_z_87, omega_z_88, rate_87, rate_88
 from gyro_ident.params import GyroParams
@@ -97,9 +97,14 @@ class Identification:
     domega88_dsigma2: Real  # d(a2 c2/a1)/dσ2 of the device at the operating point
 
 
+_K_OF: ByIdentity[float] = ByIdentity()
+
+
 def _k(prm: GyroParams) -> float:
-    """K of (53), K2 = K ωz²/8, from the one owner of the slow-flow coefficients."""
-    return 8.0 * float(slow_flow_coefficients(prm, omega_z=1.0, sigma2=0.0).K2)
+    """K of (53), K2 = K ωz²/8, from the one owner of the slow-flow coefficients (once per
+    device: a segment keeps its device)."""
+    return _K_OF.get((prm,), (), lambda: 8.0 * float(
+        slow_flow_coefficients(prm, omega_z=1.0, sigma2=0.0).K2))
 
 
 #: (88) and (87) of :mod:`gyro_ident.model.identification`, compiled for the kernel.

@@ -28,6 +28,7 @@ from gyro_ident.arrays import Real
 from gyro_ident.estimator.demodulation.demod import DemodBlocks
 from gyro_ident.estimator.demodulation.identify import Identification
 from gyro_ident.estimator.filtering import dynamic as dyn
+from gyro_ident.estimator.records import ByIdentity
 from gyro_ident.estimator.state import EstimatorConfig, Segment
 from gyro_ident.estimator.warning_codes import BIT, is_transient, warnings_of
 from gyro_ident.estimator.warnings import EstimateWarning
@@ -86,23 +87,14 @@ def run_filter(
 
 
 #: :func:`_kernel_inputs` by the identity of its configuration and device (which a
-#: segment keeps): hashing the two pydantic models for the lru_cache cost 2 µs per chunk.
-#: Each entry holds the two objects, so that their ids cannot be reused while it exists.
-_BY_ID: dict[tuple[int, int, float, bool],
-             tuple[dyn.DynamicConfig, GyroParams, tuple[Real, Real, Real, Real]]] = {}
+#: segment keeps).
+_INPUTS: ByIdentity[tuple[Real, Real, Real, Real]] = ByIdentity()
 
 
 def _inputs_of(dcfg: dyn.DynamicConfig, prm: GyroParams, t_out: float,
                pilot: bool) -> tuple[Real, Real, Real, Real]:
-    key = (id(dcfg), id(prm), t_out, pilot)
-    hit = _BY_ID.get(key)
-    if hit is not None and hit[0] is dcfg and hit[1] is prm:
-        return hit[2]
-    inputs = _kernel_inputs(dcfg, prm, t_out, pilot)
-    if len(_BY_ID) >= 256:  # bounded like the lru_cache behind it
-        _BY_ID.clear()
-    _BY_ID[key] = (dcfg, prm, inputs)
-    return inputs
+    return _INPUTS.get((dcfg, prm), (t_out, pilot),
+                       lambda: _kernel_inputs(dcfg, prm, t_out, pilot))
 
 
 @functools.lru_cache(maxsize=256)

@@ -61,6 +61,7 @@ from gyro_ident.estimator.demodulation.quasistatic import FoldCache, fold_kind
 from gyro_ident.estimator.device.assumed import assumed_row, sigma2_allowance
 from gyro_ident.estimator.device.device_fields import assumed_stds
 from gyro_ident.estimator.filtering import dynamic as dyn
+from gyro_ident.estimator.records import ByIdentity, make_record
 from gyro_ident.estimator.state import EstimatorConfig, GyroEstimatorState, Segment
 from gyro_ident.estimator.warning_codes import (
     BIT,
@@ -221,13 +222,13 @@ def dynamic_batch(
     fold_cache = _fold_verdicts(seg, cfg, fold, out, mask, wval, fold_cache)
     omega1 = seg.prm.omega1_rad_s
     n_first = blocks_before + first_out
-    batch = EstimateBatch(
-        gyro_id=st.gyro_id, seq=seq, time_unit="s" if omega1 else "tau",
-        n_samples=seg.demod.block_len, segment_seq_first=seg.seq_first,
-        first_window_start_seq=window_first if first_out == 0 else seq,
-        first_kalman_reset=n_first == 0, has_rad_s=bool(omega1), device_fields=device_fields,
-        finite=bool(fold[m + 2]), values=out, mask=mask, warn_values=wval, warn_details=wdet,
-        cfg=cfg)
+    batch = make_record(EstimateBatch, {  # every field, in the declared order
+        "gyro_id": st.gyro_id, "seq": seq, "time_unit": "s" if omega1 else "tau",
+        "n_samples": seg.demod.block_len, "segment_seq_first": seg.seq_first,
+        "first_window_start_seq": window_first if first_out == 0 else seq,
+        "first_kalman_reset": n_first == 0, "has_rad_s": bool(omega1),
+        "device_fields": device_fields, "finite": bool(fold[m + 2]), "values": out,
+        "mask": mask, "warn_values": wval, "warn_details": wdet, "cfg": cfg, "_records": []})
     return batch, fold_cache
 
 
@@ -259,21 +260,13 @@ def _fold_verdicts(seg: Segment, cfg: EstimatorConfig, fold: np.ndarray, out: Re
 
 
 #: :func:`_static_part` by the identity of the configuration and device (which a
-#: segment keeps); each entry holds both objects, so their ids cannot be reused meanwhile.
-_STATIC: dict[tuple[int, int], tuple[EstimatorConfig, GyroParams, Real]] = {}
+#: segment keeps).
+_STATIC: ByIdentity[Real] = ByIdentity()
 
 
 def _static_vector(cfg: EstimatorConfig, prm: GyroParams) -> Real:
     """The row kernel's scalars that depend only on the configuration and the device."""
-    key = (id(cfg), id(prm))
-    hit = _STATIC.get(key)
-    if hit is not None and hit[0] is cfg and hit[1] is prm:
-        return hit[2]
-    if len(_STATIC) >= 256:
-        _STATIC.clear()
-    kc = _static_part(cfg, prm)
-    _STATIC[key] = (cfg, prm, kc)
-    return kc
+    return _STATIC.get((cfg, prm), (), lambda: _static_part(cfg, prm))
 
 
 def _static_part(cfg: EstimatorConfig, prm: GyroParams) -> Real:
