@@ -50,14 +50,15 @@ class EstimateBatch(Sequence[Estimate]):
     first_window_start_seq, first_kalman_reset
         ``window_start_seq`` and ``kalman_reset`` of the first row (every later row's
         window starts in this chunk, and only a segment's first block resets).
+    has_rad_s
+        Whether ``omega_z_rad_s`` is published (ω1 known); else it is None in every row.
     finite
         Whether every row's ωz and its std are finite.
     device_fields
         Whether the rows hold the device fields without a pilot (``sense_model``
         ``assumed``); else those fields are None, for the caller to complete.
     values
-        ``(n, len(FLOAT_COLUMNS))`` float columns; ``omega_z_rad_s`` is None for every
-        row when ``has_rad_s`` is false (no ω1).
+        ``(n, len(FLOAT_COLUMNS))`` float columns.
     mask, warn_values, warn_details
         The warning bits of each row and, per code, its value and detail.
     cfg
