@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -262,3 +264,56 @@ def test_a_poisoned_chunk_costs_its_segment_not_the_stream(value: float) -> None
     assert all(math.isfinite(e.omega_z) and math.isfinite(e.omega_z_std) for e in after)
     assert all(abs(e.omega_z / prm.omega_z - 1) < 1e-3 for e in after[-100:])
     assert max(abs(e.omega_z / prm.omega_z - 1) for e in after) < 0.1
+
+
+@pytest.mark.parametrize("forged", [{"p": 1.05}, {"omega1_rad_s": 0.5 * 2e5}])
+def test_one_forged_chunk_that_opens_a_segment_does_not_bias_the_stream_after_it(
+        forged: dict[str, float]) -> None:
+    """Without authentication a forged chunk one seq ahead, its t0 exact, opens a new
+    segment (a gap) with another drive frequency p or ω1 in its header (t0 and dt rescaled
+    with ω1: the same τ). The real chunks that follow refuse as out of order and duplicate,
+    then continue: their p (or ω1) is not the segment's, so they start a segment of their
+    own (counted in rate_changes) instead of carrying the forged device on. Truth: the
+    simulator's rate; 60 chunks after the forgery the estimates are within 0.5 % of it."""
+    from gyro_ident.sim.simulation import GyroSimulation, make_config
+
+    prm = preset("SET5").replace(omega1_rad_s=2e5)
+    sim = GyroSimulation(make_config(params=prm, engine="full", dtype="float64",
+                                     samples_per_period=20, seed=3), "g")
+    cfg = EstimatorConfig(params=prm)
+    st = initial_state("g")
+    chunks = [sim.next_chunk(1000) for _ in range(400)]
+    late = []
+    for k, c in enumerate(chunks):
+        head: dict[str, Any] = dict(gyro_id="g", seq=c.seq, t0=c.t0, dt=c.dt,
+                                    time_unit=c.time_unit, drive=c.drive, sense=c.sense,
+                                    p=prm.p, drive_effort=None)
+        if k == 200:  # the forgery: seq + 2 at its exact t0
+            nxt = chunks[202]
+            scale = prm.omega1_rad_s / forged.get("omega1_rad_s", prm.omega1_rad_s)
+            st, _ = step(st, SimpleNamespace(**{  # the wire's chunk carries ω1 as well
+                **head, "seq": nxt.seq, "t0": nxt.t0 * scale, "dt": nxt.dt * scale,
+                "drive": nxt.drive, "sense": nxt.sense, **forged}), cfg)
+        st, ests = step(st, SimpleNamespace(**head, omega1_rad_s=prm.omega1_rad_s), cfg)
+        if k >= 260:
+            late += ests
+    assert st.counters.rate_changes == 1 and st.counters.duplicate == 1
+    assert late and all(abs(e.omega_z / prm.omega_z - 1.0) < 5e-3 for e in late)
+    assert all(abs(e.omega_z_rad_s / (prm.omega_z * prm.omega1_rad_s) - 1.0) < 5e-3
+               for e in late)
+
+
+def test_a_seq_jump_to_the_end_of_its_range_counts_a_bounded_number_missing() -> None:
+    """One chunk at seq 2^64 − 1 (a forgery: 2^64 chunks cannot have been missed) is one
+    gap of at most MAX_MISSING_PER_GAP missing chunks, not a counter left at 1.8e19."""
+    from gyro_ident.estimator.pipeline import MAX_MISSING_PER_GAP
+
+    prm = preset("SET5")
+    cfg = _cfg(prm)
+    tau = DTAU * np.arange(2000)
+    phi, theta = steady_signals(prm, tau)
+    st = initial_state("g")
+    for seq, t0 in ((0, 0.0), (2**64 - 1, 1000 * DTAU)):
+        st, _ = step(st, Chunk(gyro_id="g", seq=seq, t0=t0, dt=DTAU, time_unit="tau",
+                               drive=phi[:1000], sense=theta[:1000]), cfg)
+    assert st.counters.gaps == 1 and st.counters.missing == MAX_MISSING_PER_GAP

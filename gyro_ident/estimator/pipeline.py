@@ -14,7 +14,8 @@ accepted, duplicate (seq equal to the last one), out_of_order (seq lower), nonfi
 in the paper's units, and the filter's squares of a forged 1e300 would overflow),
 bad_length (drive/sense lengths differ, empty, not 1-D, too long),
 bad_time (dt not finite/positive, t0 not finite, unknown unit or seconds without ω1).
-Events are counted beside: gaps (seq jumped; ``missing`` chunks), time jumps (t0 not
+Events are counted beside: gaps (seq jumped; ``missing`` chunks, at most
+``MAX_MISSING_PER_GAP`` per gap), time jumps (t0 not
 where the previous chunk ended), rate changes (dt changed), restarts (seq back to 0)
 and resets. Any event that breaks contiguity starts a new *segment*: the demodulator
 window and the Kalman filter restart, so no estimate ever uses samples from both sides
@@ -150,7 +151,10 @@ def step(
     if isinstance(arrays, GyroEstimatorState):
         return arrays, []
     drive, sense = arrays
-    st, seg, counters = _continue_segment(st, cfg, seq, tau0, dtau)
+    p_now = _stream_p(cfg.params, chunk)
+    st, seg, counters = _continue_segment(
+        st, cfg, seq, tau0, dtau, p_now,
+        _stream_omega1(cfg.params, chunk) or cfg.params.omega1_rad_s)
     if seg is None:
         seg_prm = _stream_params(cfg.params, chunk)
         seg = Segment(seq_first=seq, dtau=dtau, window_seq_first=seq, prm=seg_prm,
@@ -163,6 +167,7 @@ def step(
     effort = getattr(chunk, "drive_effort", None)
     st, estimates = _feed(st, seg, counters, drive, sense, seq, tau0, dtau, cfg,
                           _stream_p(seg.prm, chunk), effort)
+    st = evolve(st, last_p=p_now)
     return _drop_poisoned(st, estimates, seq), estimates
 
 
@@ -256,19 +261,54 @@ def _all_in_range(x: np.ndarray, y: np.ndarray, bound: float) -> bool:  # pragma
     return True
 
 
+#: The largest relative step of the drive frequency p between two chunks of a segment
+#: (the simulated PLL moves p by at most 5e−7 per 1,024-sample chunk on bench/realism.py's
+#: drifting device; a chunk's p off by less than this biases the rate by about as much).
+MAX_P_STEP_REL = 1e-4
+
+
+def _device_moved(st: GyroEstimatorState, seg: Segment, p_now: float,
+                  omega1: float | None) -> bool:
+    """Whether the chunk's p jumped from the last chunk's, or its ω1 (the chunk's or
+    the parameters', None: unknown) is not the segment's (see :func:`_continue_segment`)."""
+    if st.last_p is not None and abs(p_now - st.last_p) > MAX_P_STEP_REL * abs(st.last_p):
+        return True
+    own = seg.prm.omega1_rad_s
+    if omega1 is None or own is None:
+        return omega1 != own
+    return abs(omega1 - own) > 1e-12 * own
+
+
+#: The most chunks one gap counts as ``missing``: 2^20, 14 h of 20 chunks per second
+#: (a seq that jumps further, a forged 2^64 − 1 say, would otherwise leave the counter
+#: at an absurd value for good).
+MAX_MISSING_PER_GAP = 1 << 20
+
+
+def _missing(seq: int, last_seq: int) -> int:
+    """The chunks a gap from ``last_seq`` to ``seq`` missed, at most
+    :data:`MAX_MISSING_PER_GAP`."""
+    return min(seq - last_seq - 1, MAX_MISSING_PER_GAP)
+
+
 def _continue_segment(
     st: GyroEstimatorState, cfg: EstimatorConfig, seq: int, tau0: float, dtau: float,
+    p_now: float, omega1: float | None,
 ) -> tuple[GyroEstimatorState, Segment | None, FaultCounters]:
     """The running segment if this chunk continues it (else None), with gap, rate-change
-    and time-jump events counted."""
+    and time-jump events counted. A rate change is also a drive frequency ``p_now`` more
+    than :data:`MAX_P_STEP_REL` from the last chunk's, or an ω1 other than the
+    segment's: a segment's device comes from its first chunk, and a PLL moves p by far
+    less per chunk (one forged chunk opening a segment would otherwise bias every
+    estimate after it)."""
     seg = st.segment
     counters = st.counters
     if seg is not None:
         broken = None
         if st.last_seq is not None and seq != st.last_seq + 1:
-            counters = counters.bump(gaps=1, missing=seq - st.last_seq - 1)
+            counters = counters.bump(gaps=1, missing=_missing(seq, st.last_seq))
             broken = "gaps"
-        elif abs(dtau - seg.dtau) > 1e-9 * seg.dtau:
+        elif abs(dtau - seg.dtau) > 1e-9 * seg.dtau or _device_moved(st, seg, p_now, omega1):
             counters = counters.bump(rate_changes=1)
             broken = "rate_changes"
         elif st.next_tau is not None and abs(tau0 - st.next_tau) > cfg.time_tolerance * dtau + (
@@ -280,7 +320,7 @@ def _continue_segment(
             counters = counters.bump(resets=1)
             seg = None
     elif st.last_seq is not None and seq > st.last_seq + 1:
-        counters = counters.bump(gaps=1, missing=seq - st.last_seq - 1)
+        counters = counters.bump(gaps=1, missing=_missing(seq, st.last_seq))
     return st, seg, counters
 
 
@@ -412,13 +452,21 @@ def _stream_p(prm: GyroParams, chunk: SignalLike) -> float:
     return prm.p if sigma1 is None else 1.0 + sigma1  # p = 1 + σ1 (26), as GyroParams.p
 
 
+def _stream_omega1(prm: GyroParams, chunk: SignalLike) -> float | None:
+    """ω1 of the chunk when it gives another usable one than the parameters'."""
+    om = getattr(chunk, "omega1_rad_s", None)
+    if om is not None and om != prm.omega1_rad_s and math.isfinite(float(om)) and om > 0:
+        return float(om)
+    return None
+
+
 def _stream_params(prm: GyroParams, chunk: SignalLike) -> GyroParams:
     """The device with the stream's drive frequency p and ω1 when the chunk gives them."""
     change: dict[str, float] = {}
     sigma1 = _stream_sigma1(prm, chunk)
     if sigma1 is not None:
         change["sigma1"] = sigma1
-    om = getattr(chunk, "omega1_rad_s", None)
-    if om is not None and om != prm.omega1_rad_s and math.isfinite(float(om)) and om > 0:
-        change["omega1_rad_s"] = float(om)
+    om = _stream_omega1(prm, chunk)
+    if om is not None:
+        change["omega1_rad_s"] = om
     return prm.replace(**change) if change else prm

@@ -257,6 +257,7 @@ class GyroEstimatorState:
     segment: Segment | None = None
     counters: FaultCounters = field(default_factory=FaultCounters)
     recent: Sequence[Estimate] = ()  # the estimates of the last chunk that completed any
+    last_p: float | None = None  # drive frequency of the last accepted chunk
     logged: frozenset[str] = frozenset()
     # (ωz, σ2) of the last jump-risk computation, its result, blocks since
     fold_cache: tuple[tuple[float, float], tuple[bool, float], int] | None = None
