@@ -134,21 +134,24 @@ class Intake:
         """Zenoh callback: size check, copy and enqueue, nothing else."""
         key = str(sample.key_expr)
         gid = gyro_id_from_key(key)
-        if gid is not None and not self._served_here(gid):
+        if gid is None:  # no gyro's key (an invalid or reserved id): refused, not copied
+            self._refuse_key(key)
+            return
+        if not self._served_here(gid):
             return  # another node's gyro: counted, not copied (the worker releases it)
         size = len(sample.payload)
         if size > self.max_payload:  # refused before it is copied
             self.count(gid, "too_large")
             return
         auth = self.auth
-        if auth is not None and gid is not None and not self._screened(gid, auth):
+        if auth is not None and not self._screened(gid, auth):
             return  # no key for the id: refused before it is copied
         # large payloads are copied (and screened) one at a time: the callbacks of
         # several links then hold one large copy, not one each
         with self._large_copy if size > LARGE_COPY_BYTES else contextlib.nullcontext():
             payload = sample.payload.to_bytes()
             verified = False
-            if auth is not None and gid is not None:
+            if auth is not None:
                 verified = self._screened(gid, auth, payload)
                 if not verified and auth.require:
                     return  # a forgery takes neither queue room nor worker time
@@ -158,6 +161,16 @@ class Intake:
                     sample.timestamp if att is None else None, verified=verified)
         if not self.fifo.put(key, item, size, self.overflow_wait_s):
             self.count(gid, "overflow")
+
+    def _refuse_key(self, key: str) -> None:
+        """Count a sample on a key of no gyro (``bad_key``); the first one is logged."""
+        self.count(None, "bad_key")
+        with self._lock:
+            first = "bad_key" not in self._logged
+            self._logged.add("bad_key")
+        if first:
+            log.warning("%r is no gyro's signals key: bad_key (further ones are counted on "
+                        "the node status, not logged)", key[:200])
 
     def _screened(self, gid: str, auth: AuthPolicy, payload: bytes | None = None) -> bool:
         """:func:`~gyro_ident.protocol.auth.screen` of a chunk of ``gid`` (``payload``
