@@ -41,6 +41,23 @@ def test_vouchers_are_bounded() -> None:
     assert len(v) == 2 and v.ignored == 1
 
 
+def test_a_token_that_came_while_forged_ones_held_the_set_is_taken_when_they_go() -> None:
+    """Zenoh announces a token once: 16 forged tokens filled the bound (4), a real gyro's
+    came after them; when the forged ones go away the real one is held (it waited), and
+    a waiting token that goes away is forgotten."""
+    v = Vouchers(limit=4)
+    for k in range(16):
+        v.update(f"forged{k}", True)
+    v.update("real", True)
+    assert "real" not in v and v.ignored == 13
+    for k in range(16):
+        v.update(f"forged{k}", False)
+    assert set(v) == {"real"}
+    v.update("late", True)
+    v.update("late", False)
+    assert set(v) == {"real"}
+
+
 def _chunk(gid: str, seq: int) -> bytes:
     """A valid v2 float64 chunk of 256 samples, packed by hand from docs/wire-format.md."""
     n, dt, w1 = 256, 2 * math.pi / 20 / 6283.19, 6283.19

@@ -42,11 +42,18 @@ def displaced(last_chunk_s: Mapping[str, float], corroborated: Iterable[str]) ->
 
 
 class Vouchers:
-    """Gyro ids whose liveliness token is present, at most ``limit`` of them."""
+    """Gyro ids whose liveliness token is present, at most ``limit`` of them.
+
+    A token that arrives while ``limit`` are held is counted in ``ignored`` and waits
+    (at most ``limit`` of them, the oldest dropped first): Zenoh announces a token once,
+    so when a held one goes away the oldest waiting one takes its place (forged tokens
+    that filled the set would otherwise keep a real gyro's token out after they left).
+    """
 
     def __init__(self, limit: int) -> None:
         self.limit = limit
         self._ids: set[str] = set()
+        self._waiting: dict[str, None] = {}  # insertion order: the oldest first
         self.ignored = 0
         #: Incremented whenever the set changes.
         self.version = 0
@@ -54,9 +61,11 @@ class Vouchers:
     def update(self, gyro_id: str, alive: bool) -> None:
         """A token of ``gyro_id`` appeared (``alive``) or went away."""
         if not alive:
+            self._waiting.pop(gyro_id, None)
             if gyro_id in self._ids:
                 self._ids.discard(gyro_id)
                 self.version += 1
+                self._promote()
         elif gyro_id in self._ids:
             return
         elif len(self._ids) < self.limit:
@@ -64,6 +73,18 @@ class Vouchers:
             self.version += 1
         else:
             self.ignored += 1
+            if gyro_id not in self._waiting:
+                if len(self._waiting) >= self.limit:
+                    del self._waiting[next(iter(self._waiting))]
+                self._waiting[gyro_id] = None
+
+    def _promote(self) -> None:
+        """The oldest waiting tokens into the room freed."""
+        while self._waiting and len(self._ids) < self.limit:
+            gyro_id = next(iter(self._waiting))
+            del self._waiting[gyro_id]
+            self._ids.add(gyro_id)
+            self.version += 1
 
     def __contains__(self, gyro_id: object) -> bool:
         return gyro_id in self._ids
