@@ -8,6 +8,7 @@ subprocess against a Zenoh publisher of this process on a loopback port.
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import subprocess
@@ -18,6 +19,7 @@ import zenoh
 
 from gyro_ident.cli.sub import (
     RateTable,
+    _show,
     format_sample,
     format_samples,
     table_header,
@@ -142,6 +144,21 @@ def test_format_samples_prints_a_batch_row_by_row() -> None:
         assert err["kind"] == "invalid" and err["key"] == "gyro/g1/rates", err
     other = format_samples("gyro/g1/status", b'{"a": 1}', None)
     assert other == [{"a": 1}]
+
+
+def test_only_rate_keys_fill_the_table() -> None:
+    """With ``--table`` an object on another key (``gyro/g1/truth``, never verified as a
+    rate) is printed as a line, never shown as the gyro's row, whatever fields it has; a
+    single rate message on ``gyro/<id>/rate`` is validated like a batch."""
+    out = io.StringIO()
+    table = RateTable(out, live=False)
+    forged = {"gyro_id": "g1", "omega_z": 0.5}
+    _show([forged], table, out, 0, rates=False)
+    assert table.rows == {} and json.loads(out.getvalue()) == forged
+    [err] = format_samples("gyro/g1/rate", json.dumps(forged).encode(), None)
+    assert err["kind"] == "invalid"
+    _show([rate("g1")], table, out, 1, rates=True)
+    assert list(table.rows) == ["g1"]
 
 
 def _blocks(lines: list[str]) -> dict[str, tuple[str, list[str]]]:

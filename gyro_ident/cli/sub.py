@@ -115,13 +115,15 @@ def format_samples(key: str, payload: bytes, attachment: bytes | None,
     """The JSON objects printed for one sample: a rate batch's rows (each as
     :func:`format_sample` prints a rate message), or the one of :func:`format_sample`."""
     gid = rate_output_gyro(key)
-    if gid is None or key != rates_key(gid):
+    if gid is None:
         return [format_sample(key, payload, attachment, with_key)]
     try:
         rates_of(key, payload)  # validated before it is shown
     except ValueError as err:
         why = str(err).splitlines()[0]
-        return [{"key": key, "error": f"not a valid rate batch: {why}", "kind": "invalid"}]
+        return [{"key": key, "error": f"not a valid rate message: {why}", "kind": "invalid"}]
+    if key != rates_key(gid):
+        return [format_sample(key, payload, attachment, with_key)]
     rows: list[dict[str, Any]] = json.loads(payload)["rates"]
     return [{"key": key, "value": r} if with_key else r for r in rows]
 
@@ -265,11 +267,12 @@ def _query(session: Any, args: argparse.Namespace, verifier: SampleVerifier | No
 
 
 def _show(objs: list[dict[str, Any]], table: RateTable | None, out: TextIO,
-          seen: int) -> int:
-    """Print ``objs`` (rate messages into ``table`` when there is one); the lines shown so
-    far."""
+          seen: int, rates: bool) -> int:
+    """Print ``objs`` (with a ``table``, the rate messages of a rate output key, ``rates``,
+    into it: an object of another key is never a rate, whatever it holds); the lines
+    shown so far."""
     for obj in objs:
-        if table is not None and "omega_z" in obj and "gyro_id" in obj:
+        if table is not None and rates and "omega_z" in obj and "gyro_id" in obj:
             table.add(obj)
         else:
             out.write(json.dumps(obj, separators=(",", ":")) + "\n")
@@ -320,7 +323,7 @@ def run(args: argparse.Namespace) -> int:
             else:
                 objs = _judged(verifier, refused, key, payload, attachment, args.with_key)
             seen = _show(objs[:None if args.count is None else args.count - seen], table,
-                         out, seen)
+                         out, seen, rate_output_gyro(key) is not None)
     except KeyboardInterrupt:
         pass
     finally:
