@@ -64,3 +64,26 @@ def test_the_command_lines_defaults_leave_the_simulators_statements(
                                             c2_tolerance_rel=0.06)
     assert cfg.dynamic.thermal_variance_rad2 == 5e-15
     assert cfg.c2_assumed_rel_std == 0.0
+
+
+def test_error_replies_do_not_crowd_out_the_simulators_model(
+        zenoh_session: Callable[..., zenoh.Session], loopback_endpoint: str) -> None:
+    """An error reply is not signed: 20 of them from a rogue queryable before the
+    simulator's model must not take the reply slots (16), so the model is applied."""
+    from gyro_ident.estimator.state import initial_state
+    from gyro_ident.nodes.params_resolution import ParamsEvent
+    from gyro_ident.nodes.stepping import GyroBook
+    from gyro_ident.protocol.messages import ParamsMessage
+
+    s = zenoh_session("--listen", loopback_endpoint)
+    res = _resolver(s, {})
+    g = GyroBook(gyro_id="g1", state=initial_state("g1"))
+    prm = preset("SET5")
+    msg = ParamsMessage(gyro_id="g1", params=prm, p=prm.p, engine="full", time_unit="tau",
+                        dt=0.314, samples_per_period=20.0, chunk=1000, dtype="float64",
+                        omega_z_profile=f"const:{prm.omega_z}", realtime=False, node="sim")
+    for k in range(20):
+        assert not res.apply(ParamsEvent("g1", error="rogue", replier=f"r{k}"), g)
+    assert not res.apply(ParamsEvent("g1", message=msg, replier="sim"), g)
+    assert res.apply(ParamsEvent("g1", done=True), g)
+    assert g.config is not None

@@ -247,8 +247,10 @@ class ParamsResolver:
             self._refused[g.gyro_id] = ev.refused
             return False
         if not ev.done:
+            # bounded: more repliers than this is a conflict anyway; models and errors
+            # separately (an error reply is not signed: errors must not crowd out a model)
             replies = self._replies.setdefault(g.gyro_id, [])
-            if len(replies) < 16:  # bounded: more repliers than this is a conflict anyway
+            if sum((r.message is None) == (ev.message is None) for r in replies) < 16:
                 replies.append(ev)
             return False
         replies = self._replies.pop(g.gyro_id, [])
