@@ -33,6 +33,7 @@ from gyro_ident.estimator.pyfloat import py_max
 from gyro_ident.estimator.state import EstimatorConfig
 from gyro_ident.estimator.warnings import (
     EstimateWarning,
+    Severity,
     WarningConfig,
     jump_risk,
     make_warning,
@@ -40,10 +41,41 @@ from gyro_ident.estimator.warnings import (
 from gyro_ident.params import GyroParams
 
 __all__ = ["BIT", "CODES", "base_mask", "estimate_warnings", "is_transient",
-           "settling_rel", "warnings_of"]
+           "settling_rel", "warning_of", "warnings_of"]
 
-CODES = ("drive_collapsed", "saturated", "sigma2_large", "sigma2_bias", "multivalued",
-         "settling", "transient", "quadrature_ambiguous")
+_Text = Callable[[float, float, WarningConfig, EstimatorConfig], str]
+
+#: Per code, in the order an estimate publishes them: its severity and its message from
+#: (value, detail, the warnings' tolerances, the configuration).
+_MESSAGES: dict[str, tuple[Severity, _Text]] = {
+    "drive_collapsed": ("error", lambda v, d, w, c: (
+        f"drive amplitude a1={v:.3g} below {w.min_drive_amplitude:.3g}: "
+        "no rate can be identified")),
+    "saturated": ("error", lambda v, d, w, c: (
+        f"pick-off signal reached {v:.3g} >= saturation level "
+        f"{w.saturation_level:.3g}: amplitudes are clipped")),
+    "sigma2_large": ("warning", lambda v, d, w, c: (
+        f"estimated sense detuning sigma2={v:.3g} exceeds "
+        f"{w.sigma2_tol:.3g}: (88) is biased, the corrected value is used")),
+    "sigma2_bias": ("warning", lambda v, d, w, c: (
+        f"(88) differs from the corrected rate by {100 * v:.3g} % "
+        f"(tolerance {100 * w.bias_tol:.3g} %)")),
+    "multivalued": ("warning", lambda v, d, w, c: (
+        f"resonance curve is multi-valued at this damping (fold index "
+        f"{v:.3g}): jump risk, the amplitudes may switch branch")),
+    "settling": ("warning", lambda v, d, w, c: (
+        f"rate not identified yet (std {d:.3g}, {100 * v:.3g} % of the "
+        "estimate): start-up, collapsed drive or a restart after a gap")),
+    "transient": ("info", lambda v, d, w, c: (
+        f"sense envelope not at a fixed point (|dΘ/dτ| = {v:.3g} × "
+        "(c2/2)|Θ|): the quasi-static values omega_z_88/87/corrected lag")),
+    "quadrature_ambiguous": ("warning", lambda v, d, w, c: (
+        f"no pilot tone: the parameters' σ2, c2 and kq are what separate rate "
+        f"from the quadrature {d:.3g}; their assumed uncertainty "
+        f"(σ2 {c.sigma2_assumed_std:.2g}, c2 {c.c2_assumed_rel_std:.2g} and kq "
+        f"{c.kq_assumed_rel_std:.2g} relative) moves {v:.3g} into ωz")),
+}
+CODES = tuple(_MESSAGES)
 BIT = {code: 1 << i for i, code in enumerate(CODES)}
 _COLLAPSED, _SATURATED, _S2_LARGE, _S2_BIAS, _MULTI = (BIT[c] for c in CODES[:5])
 
@@ -89,78 +121,24 @@ def is_transient(ratio: float, nis: float, transient_ratio: float) -> bool:  # p
     return ratio > transient_ratio and nis > TRANSIENT_CHI2
 
 
-def _drive_collapsed(v: float, d: float, w: WarningConfig, c: EstimatorConfig
-                     ) -> EstimateWarning:
-    return make_warning("drive_collapsed", "error",
-                        f"drive amplitude a1={v:.3g} below {w.min_drive_amplitude:.3g}: "
-                        "no rate can be identified", v)
 
 
-def _saturated(v: float, d: float, w: WarningConfig, c: EstimatorConfig) -> EstimateWarning:
-    return make_warning("saturated", "error",
-                        f"pick-off signal reached {v:.3g} >= saturation level "
-                        f"{w.saturation_level:.3g}: amplitudes are clipped", v)
-
-
-def _sigma2_large(v: float, d: float, w: WarningConfig, c: EstimatorConfig
-                  ) -> EstimateWarning:
-    return make_warning("sigma2_large", "warning",
-                        f"estimated sense detuning sigma2={v:.3g} exceeds "
-                        f"{w.sigma2_tol:.3g}: (88) is biased, the corrected value is used", v)
-
-
-def _sigma2_bias(v: float, d: float, w: WarningConfig, c: EstimatorConfig
-                 ) -> EstimateWarning:
-    return make_warning("sigma2_bias", "warning",
-                        f"(88) differs from the corrected rate by {100 * v:.3g} % "
-                        f"(tolerance {100 * w.bias_tol:.3g} %)", v)
-
-
-def _multivalued(v: float, d: float, w: WarningConfig, c: EstimatorConfig
-                 ) -> EstimateWarning:
-    return make_warning("multivalued", "warning",
-                        f"resonance curve is multi-valued at this damping (fold index "
-                        f"{v:.3g}): jump risk, the amplitudes may switch branch", v)
-
-
-def _settling(v: float, d: float, w: WarningConfig, c: EstimatorConfig) -> EstimateWarning:
-    return make_warning("settling", "warning",
-                        f"rate not identified yet (std {d:.3g}, {100 * v:.3g} % of the "
-                        "estimate): start-up, collapsed drive or a restart after a gap", v)
-
-
-def _transient(v: float, d: float, w: WarningConfig, c: EstimatorConfig) -> EstimateWarning:
-    return make_warning("transient", "info",
-                        f"sense envelope not at a fixed point (|dΘ/dτ| = {v:.3g} × "
-                        "(c2/2)|Θ|): the quasi-static values omega_z_88/87/corrected lag", v)
-
-
-def _quadrature_ambiguous(v: float, d: float, w: WarningConfig, c: EstimatorConfig
-                          ) -> EstimateWarning:
-    return make_warning(
-        "quadrature_ambiguous", "warning",
-        f"no pilot tone: the parameters' σ2, c2 and kq are what separate rate "
-        f"from the quadrature {d:.3g}; their assumed uncertainty "
-        f"(σ2 {c.sigma2_assumed_std:.2g}, c2 {c.c2_assumed_rel_std:.2g} and kq "
-        f"{c.kq_assumed_rel_std:.2g} relative) moves {v:.3g} into ωz", v)
-
-
-_Builder = Callable[[float, float, WarningConfig, EstimatorConfig], EstimateWarning]
-_BUILDERS: tuple[_Builder, ...] = (_drive_collapsed, _saturated, _sigma2_large, _sigma2_bias,
-                                   _multivalued, _settling, _transient, _quadrature_ambiguous)
+def warning_of(code: str, value: float, detail: float, cfg: EstimatorConfig
+               ) -> EstimateWarning:
+    """The warning ``code`` (one of :data:`CODES`) with its ``value`` and, where its
+    message needs one, ``detail``."""
+    severity, text = _MESSAGES[code]
+    return make_warning(code, severity, text(value, detail, cfg.warnings, cfg), value)
 
 
 def warnings_of(mask: int, values: np.ndarray | list[float], details: np.ndarray | list[float],
                 cfg: EstimatorConfig) -> list[EstimateWarning]:
     """The warnings of one estimate from its bits, values and details (one per code of
     :data:`CODES`), in that order."""
-    out: list[EstimateWarning] = []
     if not mask:
-        return out
-    for i, build in enumerate(_BUILDERS):
-        if mask >> i & 1:
-            out.append(build(float(values[i]), float(details[i]), cfg.warnings, cfg))
-    return out
+        return []
+    return [warning_of(code, float(values[i]), float(details[i]), cfg)
+            for i, code in enumerate(CODES) if mask >> i & 1]
 
 
 def estimate_warnings(

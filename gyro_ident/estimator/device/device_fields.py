@@ -26,7 +26,7 @@ from gyro_ident.estimator.device.quadrature import (
     sense_stiffness,
 )
 from gyro_ident.estimator.state import Estimate, EstimatorConfig, Segment
-from gyro_ident.estimator.warning_codes import BIT, warnings_of
+from gyro_ident.estimator.warning_codes import warning_of
 from gyro_ident.estimator.warnings import make_warning
 from gyro_ident.params import GyroParams
 
@@ -102,8 +102,8 @@ def _with_assumed(estimates: list[Estimate], blocks: DemodBlocks, prm: GyroParam
                                                 s2_std, prm.kq, c2_std, kq_std)
         values = e.__dict__  # completed in place (see _complete)
         if bias > max(cfg.quadrature_tol_rel * abs(e.omega_z), 3.0 * e.omega_z_std):
-            values["warnings"] = [*e.warnings, warnings_of(
-                BIT["quadrature_ambiguous"], [bias] * 8, [quad] * 8, cfg)[0]]
+            values["warnings"] = [*e.warnings,
+                                  warning_of("quadrature_ambiguous", bias, quad, cfg)]
         values["quadrature"] = quad
         values["quadrature_std"] = quad_std
         values["omega_z_std"] = std

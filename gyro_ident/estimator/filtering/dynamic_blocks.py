@@ -30,7 +30,7 @@ from gyro_ident.estimator.demodulation.identify import Identification
 from gyro_ident.estimator.filtering import dynamic as dyn
 from gyro_ident.estimator.records import ByIdentity
 from gyro_ident.estimator.state import EstimatorConfig, Segment
-from gyro_ident.estimator.warning_codes import BIT, is_transient, warnings_of
+from gyro_ident.estimator.warning_codes import is_transient, warning_of
 from gyro_ident.estimator.warnings import EstimateWarning
 from gyro_ident.params import GyroParams
 
@@ -140,4 +140,4 @@ def transient_warning(row: Sequence[float], cfg: EstimatorConfig) -> EstimateWar
     ratio = float(row[_I_RATIO])
     if not is_transient(ratio, float(row[_I_NIS]), cfg.dynamic.transient_ratio):
         return None
-    return warnings_of(BIT["transient"], [ratio] * len(BIT), [0.0] * len(BIT), cfg)[0]
+    return warning_of("transient", ratio, 0.0, cfg)
