@@ -122,7 +122,7 @@ def assumed_constants(prm: GyroParams, cfg: EstimatorConfig) -> dict[str, Any]:
     """The device fields every estimate without a pilot shares: the parameters' c2 and Q
     with their assumed stds, ``sense_model`` ``assumed``."""
     q_nom = (1.0 + prm.sigma2) / prm.c2
-    return {"c2_est": prm.c2, "c2_std": prm.c2 * cfg.c2_assumed_rel_std, "q_factor": q_nom,
+    return {"c2_est": prm.c2, "c2_std": assumed_stds(prm, cfg)[1], "q_factor": q_nom,
             "q_factor_std": q_nom * cfg.c2_assumed_rel_std, "sense_model": "assumed"}
 
 

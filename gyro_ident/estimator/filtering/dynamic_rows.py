@@ -59,7 +59,7 @@ from gyro_ident.estimator.demodulation.demod import DemodBlocks
 from gyro_ident.estimator.demodulation.identify import Identification
 from gyro_ident.estimator.demodulation.quasistatic import FoldCache, fold_kind
 from gyro_ident.estimator.device.assumed import assumed_row, sigma2_allowance
-from gyro_ident.estimator.device.device_fields import assumed_stds
+from gyro_ident.estimator.device.device_fields import assumed_constants, assumed_stds
 from gyro_ident.estimator.filtering import dynamic as dyn
 from gyro_ident.estimator.records import ByIdentity, make_record
 from gyro_ident.estimator.state import EstimatorConfig, GyroEstimatorState, Segment
@@ -88,7 +88,7 @@ _W_MULTI, _W_SETTLING, _W_TRANSIENT, _W_QA = (CODES.index(c) for c in (
 # the configuration vector of the row kernel
 (K_OMEGA1, K_MIN_A1, K_SATURATION, K_S2_TOL, K_BIAS_TOL, K_SETTLE_REL, K_TRANSIENT, K_FOLD,
  K_CACHED, K_WZ0, K_S20, K_N0, K_FOLD_FLAG, K_FOLD_VALUE, K_P, K_G, K_ALPHA2, K_C2,
- K_S2_ASSUMED, K_S2_STD, K_KQ, K_C2_STD, K_KQ_STD, K_TOL_REL, K_Q_NOM, K_C2_REL,
+ K_S2_ASSUMED, K_S2_STD, K_KQ, K_C2_STD, K_KQ_STD, K_TOL_REL, K_Q_NOM, K_Q_STD,
  K_ASSUMED, K_TAU0, K_S2_STD0, K_S2_DRIFT) = range(30)
 _K = 30
 
@@ -183,7 +183,7 @@ def _assumed(o: Real, var_a2: float, var_s2: float, transient: bool, kc: Real, w
         math.sqrt(var_s2) if var_s2 > 0.0 else 0.0)
     o[C_Q], o[C_QSTD], o[C_STD] = quad, quad_std, std
     o[C_C2], o[C_C2STD] = kc[K_C2], kc[K_C2_STD]
-    o[C_QF], o[C_QFSTD] = kc[K_Q_NOM], kc[K_Q_NOM] * kc[K_C2_REL]
+    o[C_QF], o[C_QFSTD] = kc[K_Q_NOM], kc[K_Q_STD]
     tol = kc[K_TOL_REL] * abs(o[C_WZ])
     tol = 3.0 * noise if 3.0 * noise > tol else tol
     wv[_W_QA], wd[_W_QA] = bias, quad
@@ -282,7 +282,8 @@ def _static_part(cfg: EstimatorConfig, prm: GyroParams) -> Real:
     kc[K_P], kc[K_G], kc[K_ALPHA2], kc[K_C2] = prm.p, (1.0 - prm.j4) * prm.p, prm.alpha2, prm.c2
     kc[K_S2_ASSUMED], kc[K_KQ] = prm.sigma2, prm.kq
     kc[K_S2_STD], kc[K_C2_STD], kc[K_KQ_STD] = assumed_stds(prm, cfg)
-    kc[K_TOL_REL], kc[K_C2_REL] = cfg.quadrature_tol_rel, cfg.c2_assumed_rel_std
-    kc[K_Q_NOM] = (1.0 + prm.sigma2) / prm.c2
+    kc[K_TOL_REL] = cfg.quadrature_tol_rel
+    shared = assumed_constants(prm, cfg)  # what every row without a pilot publishes
+    kc[K_Q_NOM], kc[K_Q_STD] = shared["q_factor"], shared["q_factor_std"]
     kc[K_S2_STD0], kc[K_S2_DRIFT] = cfg.dynamic.sigma2_std0, cfg.dynamic.sigma2_drift
     return kc
