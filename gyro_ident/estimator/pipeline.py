@@ -143,7 +143,8 @@ def step(
     st, refused = _check_order(st, seq)
     if refused:
         return st, []
-    base = _time_base(st, chunk, cfg, seq, t0, dt, unit)
+    p_now = _stream_p(cfg.params, chunk)  # the chunk's drive frequency
+    base = _time_base(st, chunk, cfg, seq, t0, dt, unit, p_now)
     if isinstance(base, GyroEstimatorState):
         return base, []
     tau0, dtau = base
@@ -151,7 +152,6 @@ def step(
     if isinstance(arrays, GyroEstimatorState):
         return arrays, []
     drive, sense = arrays
-    p_now = _stream_p(cfg.params, chunk)
     st, seg, counters = _continue_segment(
         st, cfg, seq, tau0, dtau, p_now,
         _stream_omega1(cfg.params, chunk) or cfg.params.omega1_rad_s)
@@ -211,9 +211,10 @@ def _check_order(st: GyroEstimatorState, seq: int) -> tuple[GyroEstimatorState, 
 
 def _time_base(
     st: GyroEstimatorState, chunk: SignalLike, cfg: EstimatorConfig, seq: int, t0: float,
-    dt: float, unit: str,
+    dt: float, unit: str, p_drive: float,
 ) -> tuple[float, float] | GyroEstimatorState:
-    """(τ0, Δτ) of the chunk, or the state after a bad_time refusal."""
+    """(τ0, Δτ) of the chunk (its drive frequency ``p_drive``), or the state after a
+    bad_time refusal."""
     prm = cfg.params
     omega1 = getattr(chunk, "omega1_rad_s", None) or prm.omega1_rad_s
     if unit == "s":
@@ -225,7 +226,6 @@ def _time_base(
     if scale is None or not (math.isfinite(dt) and dt > 0 and math.isfinite(t0)):
         return _reject(st, "bad_time", f"unusable time base (unit={unit!r}, dt={dt!r})", seq)
     tau0, dtau = t0 * scale, dt * scale
-    p_drive = _stream_p(prm, chunk)
     window = 2.0 * math.pi * cfg.window_periods / (p_drive * dtau)  # samples per block
     if not (p_drive * dtau < math.pi and window <= cfg.max_chunk_samples):
         why = ("below the Nyquist rate of the drive" if p_drive * dtau >= math.pi
