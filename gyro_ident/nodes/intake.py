@@ -135,7 +135,7 @@ class Intake:
         key = str(sample.key_expr)
         gid = gyro_id_from_key(key)
         if gid is None:  # no gyro's key (an invalid or reserved id): refused, not copied
-            self._refuse_key(key)
+            self._refuse(None, "bad_key", f"{key[:200]!r} is no gyro's signals key")
             return
         if not self._served_here(gid):
             return  # another node's gyro: counted, not copied (the worker releases it)
@@ -162,16 +162,6 @@ class Intake:
         if not self.fifo.put(key, item, size, self.overflow_wait_s):
             self.count(gid, "overflow")
 
-    def _refuse_key(self, key: str) -> None:
-        """Count a sample on a key of no gyro (``bad_key``); the first one is logged."""
-        self.count(None, "bad_key")
-        with self._lock:
-            first = "bad_key" not in self._logged
-            self._logged.add("bad_key")
-        if first:
-            log.warning("%r is no gyro's signals key: bad_key (further ones are counted on "
-                        "the node status, not logged)", key[:200])
-
     def _screened(self, gid: str, auth: AuthPolicy, payload: bytes | None = None) -> bool:
         """:func:`~gyro_ident.protocol.auth.screen` of a chunk of ``gid`` (``payload``
         None: of the id alone). A refusal is counted on the node status (logged once per
@@ -181,14 +171,18 @@ class Intake:
                                      None if payload is None else signing_fields(payload))
         if kind is None:
             return verified or payload is None or not auth.require
-        self.count(None, kind)
+        self._refuse(None, kind, why)
+        return False
+
+    def _refuse(self, gid: str | None, kind: str, why: str) -> None:
+        """Count one refusal of ``kind``; log ``why`` if it is the kind's first."""
+        self.count(gid, kind)
         with self._lock:
             first = kind not in self._logged
             self._logged.add(kind)
         if first:
             log.warning("%s (further %s are counted on the node status, not logged)",
                         why, kind)
-        return False
 
     def _served_here(self, gid: str) -> bool:
         """Whether a chunk of ``gid`` is worth copying. A gyro the gate gives to another
