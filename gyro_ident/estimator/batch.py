@@ -21,7 +21,7 @@ import numpy as np
 from gyro_ident.estimator.state import NOT_IN_MESSAGE, Estimate, EstimatorConfig
 from gyro_ident.estimator.warning_codes import warnings_of
 
-__all__ = ["COL", "FLOAT_COLUMNS", "EstimateBatch"]  # and the column indices C_*
+__all__ = ["FLOAT_COLUMNS", "EstimateBatch"]  # and the column indices C_*
 
 #: The float fields of an :class:`Estimate` a batch holds as columns (then ``method_none``:
 #: 1.0 where the estimate's method is ``none``), in the record's order.
@@ -30,7 +30,6 @@ FLOAT_COLUMNS = ("t", "omega_z", "omega_z_rad_s", "omega_z_std", "a1", "a2", "ps
                  "omega_z_88_minus_corrected", "domega_dsigma2", "tau", "bias_88_rel",
                  "domega_corr_dsigma2", "quadrature", "quadrature_std", "c2_est", "c2_std",
                  "q_factor", "q_factor_std", "method_none")
-COL = {name: i for i, name in enumerate(FLOAT_COLUMNS)}
 (C_T, C_WZ, C_RAD, C_STD, C_A1, C_A2, C_PSI1, C_PSI2, C_S2, C_W88, C_W87, C_WC, C_RAW, C_DIFF,
  C_D88, C_TAU, C_BREL, C_DWC, C_Q, C_QSTD, C_C2, C_C2STD, C_QF, C_QFSTD,
  C_NONE) = range(len(FLOAT_COLUMNS))  # the columns' indices, for compiled writers
