@@ -82,6 +82,46 @@ def test_fixed_point_is_the_exact_linear_relation(sigma2: float, c2: float, p: f
     assert np.allclose(np.diag(fmat)[2:], 1.0)
 
 
+@pytest.mark.parametrize("nu", [4e-3, -1e-3, 2e-2])
+def test_drive_beside_p_forces_with_its_own_velocity(nu: float) -> None:
+    """A drive Φ = Φ0 e^{iντ} (its oscillation at p + ν) and the exact steady response
+    Θ = Θf e^{iντ} of (11), Θf (w² − (p+ν)² + i c2 (p+ν)) = −i (p+ν) ωz Φ0 (closed form):
+    (D1) with Φ' = iνΦ of (D14) gives Θ' = iνΘ (κ + iν)/κ, κ = 2ip + c2: the exact
+    second-order relation (−ν² + iνκ + A)Θ = −F with its Θ'' = −ν²Θ dropped."""
+    p, c2, sigma2, wz = 0.996, 1e-5, -3.33e-3, 1.3e-4
+    phi0 = 1e-2 * np.exp(0.3j)
+    w = 1.0 + sigma2
+    pv = p + nu
+    theta = -1j * pv * wz * phi0 / (w * w - pv * pv + 1j * c2 * pv)
+    x = np.array([theta.real, theta.imag, wz, 0.0, sigma2, 0.0, c2])
+    got = complex(*env.envelope_rate(x, phi0, env.constants(p, 0.0, 0.0), 1j * nu * phi0))
+    kappa = complex(c2, 2.0 * p)
+    assert abs(got - 1j * nu * theta * (kappa + 1j * nu) / kappa) <= 1e-9 * abs(nu * theta)
+
+
+def test_envelope_jacobian_matches_central_differences() -> None:
+    """J = ∂f/∂x of :func:`env.rhs_jacobian` against central differences of f, on a
+    detuned nonlinear device with j4, a quadrature and a moving drive envelope (D14)."""
+    consts = env.constants(0.998, 0.3, 1.5)
+    phi, dphi = 2e-3 * np.exp(0.2j), 1e-5 * np.exp(1.1j)
+    x = np.array([1.2e-4, -3e-4, 2e-4, 1e-9, -2.5e-3, 3e-6, 4e-5])
+    n = env.N_STATE
+    f, jac = np.empty(n), np.empty((n, n))
+    env.rhs_jacobian(x, phi, dphi, consts, f, jac)
+    fd = np.zeros((n, n))
+    for k in range(n):
+        h = 1e-6 * max(abs(x[k]), 1e-6)
+        xp, xm = x.copy(), x.copy()
+        xp[k] += h
+        xm[k] -= h
+        fp, fm = np.empty(n), np.empty(n)
+        env.rhs(xp, phi, dphi, consts, fp)
+        env.rhs(xm, phi, dphi, consts, fm)
+        fd[:, k] = (fp - fm) / (2 * h)
+    scale = np.abs(fd).max(axis=1, keepdims=True) + 1e-300
+    np.testing.assert_allclose(jac / scale, fd / scale, atol=1e-7)
+
+
 def test_envelope_model_against_solve_ivp() -> None:
     """(D1) against solve_ivp of the sense equation (11) (with j4, α2 and a quadrature kq φ)
     forced by a prescribed drive φ = Re(Φ e^{ipτ}), through a step of ωz: the envelope of
@@ -146,7 +186,8 @@ class _EnvelopeKF(KalmanFilter):  # type: ignore[misc]
         c = self.ctx
         n = env.N_STATE
         xp = np.empty(n)
-        env.predict_mean(self.x, c["phim"], c["consts"], c["dt"], c["phi1"], xp, np.empty(n))
+        env.predict_mean(self.x, c["phim"], c["dphi"], c["consts"], c["dt"], c["phi1"], xp,
+                         np.empty(n))
         g2p2 = (1 - c["consts"][1]) ** 2 * c["consts"][0] ** 2
         qc = np.zeros(n)
         qc[0] = qc[1] = (g2p2 * self.x[2] ** 2 / c["kmag2"]) * c["var_phim"] * c["dt"] + (
@@ -229,13 +270,14 @@ def _set_block_context(ctx: dict, case: _ImmCase, imm: IMMEstimator,
     ctx["dt"] = row[0] - prev[0]
     ctx["lam"] = lam
     ctx["phim"] = 0.5 * (complex(row[1], row[2]) + complex(prev[1], prev[2]))
+    ctx["dphi"] = (complex(row[1], row[2]) - complex(prev[1], prev[2])) / ctx["dt"]
     ctx["var_phim"] = 0.25 * (row[5] + prev[5])
     ctx["th_mag2"] = row[3] ** 2 + row[4] ** 2
     ctx["r"] = max(row[6], kcfg[3] ** 2 * ctx["th_mag2"], 1e-300)
     ctx["kmag2"] = told.c2**2 + 4.0 * consts[0] ** 2
     ctx["b2"] = (1 - consts[1]) ** 2 * consts[0] ** 2 * abs(ctx["phim"]) ** 2 / ctx["kmag2"]
     fmat, fh, phi1 = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
-    env.linearise(imm.x.copy(), ctx["phim"], consts, ctx["dt"], fmat, fh, phi1,
+    env.linearise(imm.x.copy(), ctx["phim"], ctx["dphi"], consts, ctx["dt"], fmat, fh, phi1,
                   np.empty((5, n, n)))
     ctx.update(fmat=fmat, fh=fh, phi1=phi1)
     for f in filters:

@@ -469,6 +469,7 @@ def _imm_kernel(
         if dt <= 0.0:
             dt = 1e-9
         phim = 0.5 * (phi + complex(prev[1], prev[2]))
+        dphi = (phi - complex(prev[1], prev[2])) / dt  # Φ' over the step (D14)
         var_phim = 0.25 * (var_phi + prev[3])
         th_mag2 = y0 * y0 + y1 * y1
         # floors: relative to |Θ|; relative to the drive |Φ| (the sense envelope is never
@@ -492,14 +493,14 @@ def _imm_kernel(
             _combine(xs, ps, wmix, x0[j], p0[j], dev)
         # --- one linearisation per block, at the combined estimate of the last block
         _mean(xs, mu, xm)
-        env.linearise(xm, phim, consts, dt, fmat, fh, phi1, work)
+        env.linearise(xm, phim, dphi, consts, dt, fmat, fh, phi1, work)
         c2 = xm[env.I_C2] if xm[env.I_C2] > 0.0 else kcfg[_K_C2REF]
         kmag2 = c2 * c2 + 4.0 * p_drive * p_drive
         b2 = g * g * p_drive * p_drive * (phim.real**2 + phim.imag**2) / kmag2
         # --- per model: predict (D5)-(D6), update with the block's Θ
         for j in range(m):
             xj = x0[j]
-            env.predict_mean(xj, phim, consts, dt, phi1, xp, f)
+            env.predict_mean(xj, phim, dphi, consts, dt, phi1, xp, f)
             xp[env.I_SIGMA2] += drift[0] * dt  # (D11): the pilot's drift rates
             xp[env.I_KQ] += drift[1] * dt
             xp[env.I_C2] += drift[2] * dt
@@ -597,7 +598,7 @@ def _imm_kernel(
                       kcfg[_K_CHN], prev[5:6], prev[4] < kcfg[_K_CHLAM])  # (D10)
         _combine(xs, ps, mu, xm, pm, dev)
         # --- outputs; transient test on Θ' of (D1) at the combined estimate
-        env.rhs_jacobian(xm, phi, consts, f, jac)
+        env.rhs_jacobian(xm, phi, dphi, consts, f, jac)
         d0, d1 = f[0], f[1]
         c00 = 0.0
         c01 = 0.0

@@ -6,6 +6,7 @@ Symbols
 Φ, Θ        complex envelopes: φ ≈ Re(Φ e^{ipτ}), ϑ ≈ Re(Θ e^{ipτ}); Φ = a1 e^{−iΨ1},
             Θ = a2 e^{−iΨ2} in the demodulator's convention (59)
 p           drive frequency 1 + σ1 (26); w = 1 + σ2 (26)
+V           ipΦ + Φ', the envelope of the drive velocity: φ̇ = Re(V e^{ipτ}) (D14)
 κ           2ip + c2, the envelope's inertia (D1)
 kq          quadrature stiffness: a sense force kq·φ in phase with the drive
             displacement (0 unless a device model gives it)
@@ -16,15 +17,21 @@ x           filter state [Re Θ, Im Θ, ωz, ω̇z, σ2, kq, c2] (indices below)
 Equations
 ---------
 Writing (11) with a quadrature term, ϑ̈ + c2ϑ̇ + (w² + j4ωz² − j4φ̇²)ϑ − α2ϑ³ + kqφ
-= −g ωz φ̇, for ϑ = Re(Θ e^{ipτ}) and keeping the fundamental of every product
-(ϑ³ → ¾|Θ|²ϑ, φ̇²ϑ → p²(2|Φ|²Θ − Φ²Θ̄)/4), the envelope obeys, without dropping any
-term of first order in d/dτ,
+= −g ωz φ̇, for ϑ = Re(Θ e^{ipτ}), φ = Re(Φ e^{ipτ}) and keeping the fundamental of every
+product (ϑ³ → ¾|Θ|²ϑ, φ̇²ϑ → (2|V|²Θ + V²Θ̄)/4), the envelope obeys, without dropping
+any term of first order in d/dτ,
 
     κ Θ' = −[(w² + j4ωz² − ¾α2|Θ|² − p² + i c2 p) Θ
-             − j4 p² (2|Φ|²Θ − Φ²Θ̄)/4 + (kq + i g p ωz) Φ]                    (D1)
+             − j4 (2|V|²Θ + V²Θ̄)/4 + kq Φ + g ωz V]                             (D1)
+    V = ipΦ + Φ'                                                               (D14)
 
 (only Θ'' is dropped: its relative size is |Θ'/Θ|/(2p), below 1e−2 even at 100× the
-mechanical bandwidth). At a fixed point (Θ' = 0) with α2 = j4 = kq = 0, (D1) is exactly
+mechanical bandwidth). (D14) keeps the drive envelope's own motion in φ̇: a drive that
+still oscillates at its natural frequency beside p has φ̇ ≠ ipΦ by that fractional
+offset, and so would the Coriolis force be (SET1 starts with a free drive oscillation 70
+times its forced one, 0.4 % away from p: a 0.3 % rate bias for the whole run without Φ').
+With V = ipΦ the products are those of a drive at p alone, p²(2|Φ|²Θ − Φ²Θ̄)/4 and
+i g p ωz Φ. At a fixed point (Θ' = 0, Φ' = 0) with α2 = j4 = kq = 0, (D1) is exactly
 the linear forced response Θ(w² − p² + i c2 p) = −i g p ωz Φ of
 :mod:`gyro_ident.estimator.demodulation.identify`, whose imaginary part gives
 (1 − j4) ωz = −c2 a2/(a1 cos Δ): no (σ2 − 2) factor, whatever σ2 is. For small
@@ -36,7 +43,8 @@ The rate model is an integrated random walk, ωz' = ω̇z, ω̇z' = white noise 
 unless the configuration makes them states with a prior variance.
 
 Discretisation (local linearisation): with J = ∂f/∂x at the current estimate and the
-drive envelope held at the mean of the two blocks' values over the step T,
+drive envelope held at the mean of the two blocks' values over the step T (Φ' at their
+difference over T),
 
     x⁺ = x + T φ1(JT) f(x),   F = exp(JT),   φ1(z) = (e^z − 1)/z                (D5)
 
@@ -81,8 +89,8 @@ def constants(p: float, j4: float, alpha2: float) -> Real:
 
 
 @numba.njit(cache=True, nogil=True)
-def _n_terms(x: Real, phi: complex, c: Real) -> tuple[complex, complex, complex, complex,
-                                                      complex, complex, complex, complex]:
+def _n_terms(x: Real, phi: complex, dphi: complex, c: Real
+             ) -> tuple[complex, complex, complex, complex, complex, complex, complex, complex]:
     """N of (D1) (κΘ' = −N), κ and the partial derivatives of N."""
     p, j4, al2 = c[0], c[1], c[2]
     th = complex(x[0], x[1])
@@ -90,23 +98,25 @@ def _n_terms(x: Real, phi: complex, c: Real) -> tuple[complex, complex, complex,
     g = 1.0 - j4
     w = 1.0 + s2
     aa = complex(w * w + j4 * wz * wz - 0.75 * al2 * (th.real**2 + th.imag**2) - p * p, c2 * p)
-    ph2 = phi * phi
-    mag2 = phi.real**2 + phi.imag**2
-    drive = complex(kq, g * p * wz) * phi
-    big_n = aa * th - j4 * p * p * (2.0 * mag2 * th - ph2 * th.conjugate()) / 4.0 + drive  # (D1)
+    vel = 1j * p * phi + dphi  # (D14)
+    v2 = vel * vel
+    vmag2 = vel.real**2 + vel.imag**2
+    drive = kq * phi + g * wz * vel
+    big_n = aa * th - j4 * (2.0 * vmag2 * th + v2 * th.conjugate()) / 4.0 + drive  # (D1)
     kappa = complex(c2, 2.0 * p)
-    dn_re = aa - 1.5 * al2 * th.real * th - j4 * p * p * (2.0 * mag2 - ph2) / 4.0
-    dn_im = aa * 1j - 1.5 * al2 * th.imag * th - j4 * p * p * 1j * (2.0 * mag2 + ph2) / 4.0
-    dn_wz = 2.0 * j4 * wz * th + 1j * g * p * phi
+    dn_re = aa - 1.5 * al2 * th.real * th - j4 * (2.0 * vmag2 + v2) / 4.0
+    dn_im = aa * 1j - 1.5 * al2 * th.imag * th - j4 * 1j * (2.0 * vmag2 - v2) / 4.0
+    dn_wz = 2.0 * j4 * wz * th + g * vel
     dn_s2 = 2.0 * w * th
     dn_c2 = 1j * p * th
     return big_n, kappa, dn_re, dn_im, dn_wz, dn_s2, phi, dn_c2
 
 
 @numba.njit(cache=True, nogil=True)
-def rhs(x: Real, phi: complex, c: Real, out: Real) -> None:  # pragma: no cover - jitted
-    """f(x): (D1)-(D4) into ``out``."""
-    big_n, kappa = _n_terms(x, phi, c)[:2]
+def rhs(x: Real, phi: complex, dphi: complex, c: Real, out: Real
+        ) -> None:  # pragma: no cover - jitted
+    """f(x): (D1)-(D4) into ``out``; ``phi``, ``dphi``: the drive envelope Φ and Φ'."""
+    big_n, kappa = _n_terms(x, phi, dphi, c)[:2]
     d = -big_n / kappa  # (D1)
     out[:] = 0.0
     out[0] = d.real
@@ -115,9 +125,10 @@ def rhs(x: Real, phi: complex, c: Real, out: Real) -> None:  # pragma: no cover 
 
 
 @numba.njit(cache=True, nogil=True)
-def rhs_jacobian(x: Real, phi: complex, c: Real, f: Real, jac: Real) -> None:  # pragma: no cover
+def rhs_jacobian(x: Real, phi: complex, dphi: complex, c: Real, f: Real, jac: Real
+                 ) -> None:  # pragma: no cover - jitted
     """f(x) into ``f`` and J = ∂f/∂x into ``jac``."""
-    big_n, kappa, dn_re, dn_im, dn_wz, dn_s2, dn_kq, dn_c2 = _n_terms(x, phi, c)
+    big_n, kappa, dn_re, dn_im, dn_wz, dn_s2, dn_kq, dn_c2 = _n_terms(x, phi, dphi, c)
     d = -big_n / kappa
     f[:] = 0.0
     f[0] = d.real
@@ -173,7 +184,8 @@ def _expm_phi(jt: Real, fmat: Real, phi1: Real, term: Real, tmp: Real) -> None: 
 
 @numba.njit(cache=True, nogil=True)
 def linearise(
-    x: Real, phi: complex, c: Real, dt: float, fmat: Real, fh: Real, phi1: Real, work: Real,
+    x: Real, phi: complex, dphi: complex, c: Real, dt: float, fmat: Real, fh: Real, phi1: Real,
+    work: Real,
 ) -> None:  # pragma: no cover - jitted
     """F = exp(JT), exp(JT/2) and φ1(JT) at the state ``x`` (J = ∂f/∂x of (D1)-(D4)).
 
@@ -187,7 +199,7 @@ def linearise(
     term = work[2]
     tmp = work[3]
     f = work[4, 0]
-    rhs_jacobian(x, phi, c, f, jac)
+    rhs_jacobian(x, phi, dphi, c, f, jac)
     for i in range(N_MOVED):  # the rows below are zero
         for j in range(n):
             jac[i, j] *= 0.5 * dt
@@ -215,7 +227,7 @@ def linearise(
 
 @numba.njit(cache=True, nogil=True)
 def predict_mean(
-    x: Real, phi: complex, c: Real, dt: float, phi1: Real, x_out: Real, f: Real,
+    x: Real, phi: complex, dphi: complex, c: Real, dt: float, phi1: Real, x_out: Real, f: Real,
 ) -> None:  # pragma: no cover - jitted
     """(D5): x⁺ = x + T φ1(JT) f(x); ``f`` is scratch of length n.
 
@@ -223,7 +235,7 @@ def predict_mean(
     columns of φ1 enter.
     """
     n = N_STATE
-    rhs(x, phi, c, f)
+    rhs(x, phi, dphi, c, f)
     for i in range(n):
         s = 0.0
         for k in range(N_MOVED):
@@ -263,24 +275,25 @@ def process_noise(
 
 
 def transition(
-    x: Real, phi: complex, c: Real, dt: float, qc_diag: Real,
+    x: Real, phi: complex, c: Real, dt: float, qc_diag: Real, dphi: complex = 0j,
 ) -> tuple[Real, Real, Real]:
     """(D5), (D6) at ``x``: predicted mean, F and Q (one call; the filter kernel uses the
     parts)."""
     n = N_STATE
     x = np.asarray(x, dtype=np.float64)
     fmat, fh, phi1 = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
-    linearise(x, complex(phi), c, float(dt), fmat, fh, phi1, np.empty((5, n, n)))
+    linearise(x, complex(phi), complex(dphi), c, float(dt), fmat, fh, phi1, np.empty((5, n, n)))
     x_out = np.empty(n)
-    predict_mean(x, complex(phi), c, float(dt), phi1, x_out, np.empty(n))
+    predict_mean(x, complex(phi), complex(dphi), c, float(dt), phi1, x_out, np.empty(n))
     qmat = np.empty((n, n))
     process_noise(fh, fmat, np.asarray(qc_diag, dtype=np.float64), float(dt), qmat)
     return x_out, fmat, qmat
 
 
-def envelope_rate(x: Real, phi: complex, c: Real) -> tuple[float, float]:
-    """Θ' of (D1) at state ``x`` (for tests and documentation)."""
+def envelope_rate(x: Real, phi: complex, c: Real, dphi: complex = 0j) -> tuple[float, float]:
+    """Θ' of (D1) at state ``x``, drive envelope Φ = ``phi``, Φ' = ``dphi`` (for tests and
+    documentation)."""
     out = np.empty(N_STATE)
-    rhs(np.asarray(x, dtype=np.float64), complex(phi), c, out)
+    rhs(np.asarray(x, dtype=np.float64), complex(phi), complex(dphi), c, out)
     return float(out[0]), float(out[1])
 
