@@ -469,7 +469,8 @@ def _imm_kernel(
         if dt <= 0.0:
             dt = 1e-9
         phim = 0.5 * (phi + complex(prev[1], prev[2]))
-        dphi = (phi - complex(prev[1], prev[2])) / dt  # Φ' over the step (D14)
+        # Φ' over the step (D14); none across a step of no length (the first block)
+        dphi = (phi - complex(prev[1], prev[2])) / dt if dt > 1e-9 else 0j
         var_phim = 0.25 * (var_phi + prev[3])
         th_mag2 = y0 * y0 + y1 * y1
         # floors: relative to |Θ|; relative to the drive |Φ| (the sense envelope is never
