@@ -22,7 +22,12 @@ import math
 
 import numba
 
-from gyro_ident.estimator.device.quadrature import held_parameter_sensitivity
+from gyro_ident.estimator.device.quadrature import (
+    envelope_ratio,
+    held_parameter_sensitivity,
+    sense_sensitivity,
+    sense_stiffness,
+)
 from gyro_ident.estimator.pyfloat import py_max, py_min
 
 __all__ = ["HELD_STD_MAX", "assumed_row", "sigma2_allowance"]
@@ -90,18 +95,14 @@ def assumed_row(a1: float, psi1: float, a2: float, psi2: float, var_a2: float,
     (E20). With a quadrature 10× the rate the filter's own ωz std held a third of the
     rate error that its σ2 error made (its σ2 std was right, the correlation was not).
     """
-    dpsi = psi1 - psi2
-    x = a2 / a1 if a1 != 0.0 else math.inf
-    cs, sn = math.cos(dpsi), math.sin(dpsi)
-    r = complex(x * cs - 0.0 * sn, x * sn + 0.0 * cs)  # R = (a2/a1) e^{i(Ψ1 − Ψ2)}
+    r = envelope_ratio(a1, psi1, a2, psi2) if a1 != 0.0 else 0j  # (unused at a1 = 0)
     held = _held_std(a1, psi1, a2, psi2, r, g, p, c2_std, kq_std)
     std = math.hypot(omega_z_std, held) if held != 0.0 else omega_z_std
     if a1 == 0.0 or g == 0.0 or not math.isfinite(a1 + a2 + psi1 + psi2):
         return math.nan, math.nan, std, held
-    w2 = (1.0 + sigma2) ** 2 - 1.5 * alpha2 * 0.0  # no pilot: Z = 0
-    d = complex(w2 - 0.75 * alpha2 * abs(a2) ** 2 - p * p, c2 * p)  # D of (E12), |Θ| = a2
+    d = sense_stiffness(complex(a2, 0.0), p, sigma2, c2, alpha2, 0j)  # (E12): |Θ| = a2, Z = 0
     rd = r * d  # (E12): R D = −kq − i p (1 − j4) ωz
-    d_s2 = r * 2.0 * (1.0 + sigma2)  # ∂(RD)/∂σ2
+    d_s2 = sense_sensitivity(r, p, sigma2)[0]  # ∂(RD)/∂σ2
     var_q = (d_s2.real * sigma2_std) ** 2 + (abs(d) / a1) ** 2 * py_max(var_a2, 0.0)
     # the part of ∂ωz/∂σ2 that comes from the quadrature: R = −(kq + i g ωz)/D, so
     # δωz = −Im(R 2(1+σ2) δσ2)/g holds −2(1+σ2) δσ2 Im(−kq/D)/g

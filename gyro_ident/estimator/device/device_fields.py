@@ -18,10 +18,10 @@ from gyro_ident.estimator.device.assumed import HELD_STD_MAX, assumed_row
 from gyro_ident.estimator.device.device_id import (
     DeviceBlock,
     RateAnchor,
-    envelope_ratio,
     trend_values,
 )
 from gyro_ident.estimator.device.quadrature import (
+    envelope_ratio,
     sense_sensitivity,
     sense_stiffness,
 )

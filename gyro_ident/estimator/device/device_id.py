@@ -84,7 +84,6 @@ __all__ = [
     "RateAnchor",
     "device_init",
     "device_step",
-    "envelope_ratio",
     "inject_sense",
     "injections",
     "trend_values",
@@ -614,9 +613,3 @@ def trend_values(t: tuple[Trend, Trend, Trend], tau: float
         out += [v, math.sqrt(var)]
     return out[0], out[1], out[2], out[3], out[4], out[5]
 
-
-def envelope_ratio(a1: float, psi1: float, a2: float, psi2: float) -> complex:
-    """R = Bϑ/Bφ = Θ/Φ = (a2/a1) e^{i(Ψ1 − Ψ2)} of a block's envelopes (Φ = a1 e^{−iΨ1},
-    Θ = a2 e^{−iΨ2}); ``a1`` > 0."""
-    dpsi = psi1 - psi2
-    return (a2 / a1) * complex(math.cos(dpsi), math.sin(dpsi))

@@ -51,6 +51,7 @@ from gyro_ident.params import GyroParams
 
 __all__ = [
     "RateSeparation",
+    "envelope_ratio",
     "held_parameter_sensitivity",
     "identify_block",
     "pilot_softened_sigma2",
@@ -77,7 +78,19 @@ class RateSeparation:
     quadrature_std: float
 
 
-def pilot_softened_w2(sigma2: float, z_theta: complex, alpha2: float) -> float:
+@numba.njit(cache=True, nogil=True)
+def envelope_ratio(a1: float, psi1: float, a2: float, psi2: float
+                   ) -> complex:  # pragma: no cover - jitted
+    """R = Bϑ/Bφ = Θ/Φ = (a2/a1) e^{i(Ψ1 − Ψ2)} of a block's envelopes (Φ = a1 e^{−iΨ1},
+    Θ = a2 e^{−iΨ2}); ``a1`` > 0. Compiled, as the helpers below: the row kernels call
+    them per estimate, the Python readouts per record."""
+    dpsi = psi1 - psi2
+    return (a2 / a1) * complex(math.cos(dpsi), math.sin(dpsi))
+
+
+@numba.njit(cache=True, nogil=True)
+def pilot_softened_w2(sigma2: float, z_theta: complex, alpha2: float
+                      ) -> float:  # pragma: no cover - jitted
     """The sense spring's w² as motion at the drive frequency sees it while the pilot
     moves the plate by Z: (1 + σ2)² − (3/2) α2 |Z|², the cross term of the cubic
     −α2 ϑ³ between the two tones (E12)."""
@@ -93,15 +106,18 @@ def pilot_softened_sigma2(sigma2: float, z_theta: complex, alpha2: float) -> flo
     return math.sqrt(w2) - 1.0 if w2 > 0.0 else sigma2
 
 
+@numba.njit(cache=True, nogil=True)
 def sense_stiffness(b_theta: complex, p: float, sigma2: float, c2: float, alpha2: float,
-                    z_theta: complex) -> complex:
+                    z_theta: complex) -> complex:  # pragma: no cover - jitted
     """D of (E12): the sense dynamic stiffness at p, the cubic's describing-function
     softening by the drive-frequency phasor Bϑ and the pilot's Z included."""
     w2 = pilot_softened_w2(sigma2, z_theta, alpha2)
     return complex(w2 - 0.75 * alpha2 * abs(b_theta) ** 2 - p * p, c2 * p)  # D of (E12)
 
 
-def sense_sensitivity(r: complex, p: float, sigma2: float) -> tuple[complex, complex]:
+@numba.njit(cache=True, nogil=True)
+def sense_sensitivity(r: complex, p: float, sigma2: float
+                      ) -> tuple[complex, complex]:  # pragma: no cover - jitted
     """∂(RD)/∂σ2 and ∂(RD)/∂c2 of (E12) at R = Bϑ/Bφ: d(RD) = R (2(1+σ2) dσ2 + i p dc2)
     (ωz = −Im(RD)/((1 − j4) p), ωq = −Re(RD)/((1 − j4) p))."""
     return r * 2.0 * (1.0 + sigma2), r * 1j * p

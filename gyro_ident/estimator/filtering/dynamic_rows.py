@@ -147,7 +147,7 @@ def _rows(tau: Real, a1: Real, a2: Real, psi1: Real, psi2: Real, var_a2: Real, p
         o[C_A1], o[C_A2], o[C_PSI1], o[C_PSI2] = a, a2[i], psi1[i], psi2[i]
         o[C_S2] = s2
         o[C_W88], o[C_W87] = _fin(w88[i]), _fin(w87[i])
-        o[C_WC], o[C_RAW] = _fin(wc[i]), _fin(wc[i])
+        o[C_WC] = o[C_RAW] = _fin(wc[i])  # the block's own (raw) rate: its corrected one
         diff = w88[i] - wc[i]
         o[C_DIFF] = _fin(diff)
         o[C_D88] = _fin(d88[i])
