@@ -10,14 +10,128 @@ The check reads the cache index file of each dispatcher it is given: the kernels
 command's warm-up always compiles (:func:`gyro_ident.estimator.warmup.warm_up_kernels`,
 :func:`gyro_ident.sim.simulation.warm_up_kernels`). An index holds every compiled signature of
 its function, so a kernel met first with new argument types can still compile later.
+
+numba checks a cached kernel against its own source file only: a kernel that calls an
+``njit`` function of another module, or reads another module's constant, keeps running
+the old code after an edit of that module alone (numba's documentation, "Cache
+invalidation"). So the package keeps its kernels in a directory named for a digest of the
+numerical core's sources (:func:`core_sources_digest`): ``gyro-ident-<digest>`` inside
+``NUMBA_CACHE_DIR`` when it is set, else inside the package's ``__pycache__`` (or the
+user's cache directory when that is not writable). :func:`use_source_keyed_cache` sets it,
+once, when the package is imported, before any kernel is declared; an edit anywhere in the
+core then compiles every kernel afresh, in a new directory, and an edit of a shell (the
+commands, the nodes, the offline tools) compiles nothing.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
-from collections.abc import Iterable
+import sys
+from collections.abc import Iterable, MutableMapping
+from pathlib import Path
 
-__all__ = ["compile_notice", "uncached_kernels"]
+__all__ = ["CORE_PACKAGES", "compile_notice", "core_sources_digest", "kernel_cache_dir",
+           "uncached_kernels", "use_source_keyed_cache"]
+
+#: The subpackages whose sources a kernel can reach (the layers below the shells and the
+#: offline tools; the package's own top-level modules are included as well).
+CORE_PACKAGES = ("estimator", "sim", "model", "protocol")
+#: The prefix of a source-keyed kernel directory's name.
+_TAG = "gyro-ident-"
+
+
+def core_sources_digest(package_dir: str | os.PathLike[str]) -> str:
+    """A digest of the numerical core's sources: 16 hex digits.
+
+    Parameters
+    ----------
+    package_dir
+        The ``gyro_ident`` package directory.
+
+    Returns
+    -------
+    str
+        SHA-256 over the relative path and the bytes of every ``*.py`` file at the
+        package's top level and under :data:`CORE_PACKAGES`, in sorted order.
+    """
+    root = Path(package_dir)
+    files = sorted([*root.glob("*.py"),
+                    *(p for sub in CORE_PACKAGES for p in (root / sub).rglob("*.py"))])
+    digest = hashlib.sha256()
+    for path in files:
+        digest.update(path.relative_to(root).as_posix().encode() + b"\0")
+        digest.update(path.read_bytes() + b"\0")
+    return digest.hexdigest()[:16]
+
+
+def _writable(path: Path) -> bool:
+    """Whether ``path`` or its nearest existing parent is a writable directory."""
+    for parent in (path, *path.parents):
+        if parent.exists():
+            return parent.is_dir() and os.access(parent, os.W_OK | os.X_OK)
+    return False
+
+
+def kernel_cache_dir(package_dir: str | os.PathLike[str], environ: dict[str, str]) -> str:
+    """The directory numba caches this package's kernels in.
+
+    Parameters
+    ----------
+    package_dir
+        The ``gyro_ident`` package directory.
+    environ
+        The environment: ``NUMBA_CACHE_DIR``, ``XDG_CACHE_HOME``, ``HOME`` are read.
+
+    Returns
+    -------
+    str
+        The absolute path ``<base>/gyro-ident-<digest>`` (:func:`core_sources_digest`).
+        ``<base>`` is ``NUMBA_CACHE_DIR`` if set (its parent, if it already names a
+        source-keyed directory, so that a child process keeps its parent's choice), else
+        the package's ``__pycache__`` if writable, else ``$XDG_CACHE_HOME/gyro-ident``
+        (``~/.cache/gyro-ident``).
+    """
+    tag = _TAG + core_sources_digest(package_dir)
+    given = environ.get("NUMBA_CACHE_DIR", "")
+    if given:
+        base = Path(given).absolute()
+        if base.name.startswith(_TAG):
+            base = base.parent
+    else:
+        base = Path(package_dir).absolute() / "__pycache__"
+        if not _writable(base):
+            home = environ.get("XDG_CACHE_HOME") or os.path.join(
+                environ.get("HOME") or os.path.expanduser("~"), ".cache")
+            base = Path(home).absolute() / "gyro-ident"
+    return str(base / tag)
+
+
+def use_source_keyed_cache(package_dir: str | os.PathLike[str],
+                           environ: MutableMapping[str, str] | None = None) -> str:
+    """Point numba's cache at :func:`kernel_cache_dir` (``NUMBA_CACHE_DIR`` of this
+    process and its children, and ``numba.config.CACHE_DIR`` if numba is imported).
+
+    Parameters
+    ----------
+    package_dir
+        The ``gyro_ident`` package directory.
+    environ
+        The environment to read and set (default ``os.environ``).
+
+    Returns
+    -------
+    str
+        The directory. Where numba cannot create it, numba falls back to its own
+        locations (``__pycache__`` beside each source, then its user-wide cache).
+    """
+    env = os.environ if environ is None else environ
+    path = kernel_cache_dir(package_dir, dict(env))
+    env["NUMBA_CACHE_DIR"] = path
+    numba = sys.modules.get("numba")
+    if numba is not None and env is os.environ:
+        numba.config.CACHE_DIR = path
+    return path
 
 
 def _index_path(kernel: object) -> str | None:

@@ -275,7 +275,9 @@ def test_no_node_class_has_over_15_methods() -> None:
 
 
 #: The layers, top first: a package imports only packages of lower layers (and the base
-#: modules ``errors``, ``validation``, ``arrays``, ``kernel_cache``, the package root).
+#: modules ``errors``, ``validation``, ``arrays``, ``kernel_cache``). The package root
+#: sits above the base modules: it imports ``kernel_cache`` (numba's cache directory is
+#: set when the package is imported).
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("sim_node",),
     ("cli",),
@@ -284,7 +286,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("estimator", "sim"),
     ("model", "protocol"),
     ("params",),
-    ("errors", "validation", "arrays", "kernel_cache", "gyro_ident"),
+    ("gyro_ident",),
+    ("errors", "validation", "arrays", "kernel_cache"),
 )
 
 

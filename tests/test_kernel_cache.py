@@ -4,13 +4,16 @@ Each check runs in a fresh interpreter. With an empty ``NUMBA_CACHE_DIR`` every 
 the estimator's and the simulator's warm-ups list is reported uncached (the one line a
 command prints before it compiles). In the suite's own cache, after both warm-ups, none
 is missing (a warm-up that stopped building a listed kernel, or a list naming one it does
-not build, fails). The index files are found by numba's own cache locator.
+not build, fails). The index files are found by numba's own cache locator. The cache
+directory is keyed by the numerical core's sources: an edit of a callee's module alone
+recompiles its caller.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -77,3 +80,84 @@ def test_warm_up_command_leaves_nothing_to_compile() -> None:
     assert done.returncode == 0, done.stderr
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "every kernel was cached; ready in" in lines[0], done.stderr
+
+
+_CALLEE = "import numba\n\n\n@numba.njit(cache=True)\ndef f():\n    return {}\n"
+_CALLER = ("import numba\n\nfrom gyro_ident._probe_callee import f\n\n\n"
+           "@numba.njit(cache=True)\ndef g():\n    return f() + 1.0\n")
+
+
+def _copy_package(dest: Path) -> Path:
+    """The gyro_ident package's sources (no caches) under ``dest``; its directory."""
+    pkg = dest / "gyro_ident"
+    shutil.copytree(ROOT / "gyro_ident", pkg,
+                    ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    return pkg
+
+
+def test_an_edit_of_a_callee_alone_recompiles_its_caller(tmp_path: Path) -> None:
+    """A cached kernel calling an njit function of another module: after an edit of that
+    module only, the caller runs the new code (numba alone, which checks the caller's own
+    file, would load the stale caller: 2.0 again), from a second cache directory."""
+    pkg = _copy_package(tmp_path / "src")
+    (pkg / "_probe_caller.py").write_text(_CALLER, encoding="utf-8")
+    env = dict(os.environ, PYTHONPATH=str(tmp_path / "src"),
+               NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+    script = "from gyro_ident._probe_caller import g; print(g())"
+    values = []
+    for ret in ("1.0", "5.0"):
+        (pkg / "_probe_callee.py").write_text(_CALLEE.format(ret), encoding="utf-8")
+        done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, env=env,
+                              capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr[-3000:]
+        values.append(float(done.stdout.strip().splitlines()[-1]))
+    assert values == [2.0, 6.0]
+    dirs = sorted(p.name for p in (tmp_path / "numba").iterdir())
+    assert len(dirs) == 2 and all(d.startswith("gyro-ident-") for d in dirs), dirs
+
+
+def test_the_cache_directory_follows_the_core_sources_only(tmp_path: Path) -> None:
+    """The digest changes with a byte of a core module, not with a shell's; the directory
+    lies in NUMBA_CACHE_DIR, replaces a source-keyed name given there (a child keeps its
+    parent's), and defaults to the package's __pycache__."""
+    from gyro_ident.kernel_cache import core_sources_digest, kernel_cache_dir
+
+    pkg = _copy_package(tmp_path)
+    before = core_sources_digest(pkg)
+    (pkg / "cli" / "sub.py").write_text("# a shell edit\n", encoding="utf-8")
+    assert core_sources_digest(pkg) == before
+    envelope = pkg / "estimator" / "filtering" / "envelope.py"
+    envelope.write_bytes(envelope.read_bytes() + b"\n")
+    after = core_sources_digest(pkg)
+    assert after != before and len(after) == 16
+
+    tag = f"gyro-ident-{after}"
+    base = tmp_path / "cache"
+    assert kernel_cache_dir(pkg, {"NUMBA_CACHE_DIR": str(base)}) == str(base / tag)
+    stale = base / f"gyro-ident-{before}"
+    assert kernel_cache_dir(pkg, {"NUMBA_CACHE_DIR": str(stale)}) == str(base / tag)
+    assert kernel_cache_dir(pkg, {}) == str(pkg / "__pycache__" / tag)
+
+
+def test_importing_the_package_points_numba_at_the_keyed_directory(tmp_path: Path) -> None:
+    """In a fresh interpreter: NUMBA_CACHE_DIR and numba's own setting name the keyed
+    directory, and a kernel's cache index lies in it."""
+    script = textwrap.dedent('''
+        import json, os
+        import numba
+        import gyro_ident
+        from gyro_ident.estimator.warmup import warm_up_kernels
+        from gyro_ident.kernel_cache import _index_path, core_sources_digest
+        print(json.dumps({"env": os.environ["NUMBA_CACHE_DIR"],
+                          "numba": numba.config.CACHE_DIR,
+                          "digest": core_sources_digest(os.path.dirname(gyro_ident.__file__)),
+                          "index": _index_path(warm_up_kernels()[0])}))
+    ''')
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+    done = subprocess.run([sys.executable, "-c", script], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    want = str(tmp_path / "numba" / f"gyro-ident-{out['digest']}")
+    assert out["env"] == out["numba"] == want
+    assert out["index"].startswith(want + os.sep)

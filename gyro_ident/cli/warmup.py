@@ -9,12 +9,14 @@ devices: :func:`gyro_ident.estimator.warmup.warm_up` of SET5 with the default re
 in this process, and ``gyro-sim --warm-up`` of the demo's scenario and its two
 device-error gyros (quadrature, pilot tone, PLL/AGC drive, Brownian θ1), in one child
 process (:mod:`sim_node.warmup`: gyro_ident does not import the simulator node). It
-prints one line saying whether anything compiled and how long it took.
+prints one line saying whether anything compiled, how long it took and where the
+kernels are cached (:mod:`gyro_ident.kernel_cache`).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -84,5 +86,7 @@ def run(args: argparse.Namespace) -> int:
         missing += _sim_warm_up(_sim_argvs(Path(tmp)))
     took = time.perf_counter() - t0
     what = f"compiled {missing} kernels" if missing else "every kernel was cached"
-    print(f"gyro-ident warmup: {what}; ready in {took:.1f} s", file=sys.stderr, flush=True)
+    where = os.environ.get("NUMBA_CACHE_DIR", "numba's default")
+    print(f"gyro-ident warmup: {what}; ready in {took:.1f} s (cache: {where})",
+          file=sys.stderr, flush=True)
     return 0
