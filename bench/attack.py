@@ -29,6 +29,13 @@ attack              what the attacker does
                     and estimator with ``--keys``), the rogue answering before the
                     simulator starts (``rogue_params_keyed``: the rogue's answers are
                     counted ``params_unauthenticated`` and no estimate is biased)
+``backlog``         without ``--signed`` only: a queryable on ``gyro/*/params`` holding
+                    every query unanswered, and 1 MiB chunks on 16 fake ids (320 MiB): the
+                    chunks waiting for parameters stay within a share of ``--queue-bytes``
+                    (``no_params``)
+``wildcard_keys``   a liveliness token on ``gyro/g1/**`` declared and undeclared, g1's next
+                    chunk on ``gyro/g1/**`` (both ``bad_key``), then 1,050 fake ids each
+                    with its own token and one chunk: g1 must not be evicted for them
 ``id_flood``        one valid chunk on each of thousands of fake gyro ids, as fast as possible
 ``huge``            a 100 MB payload and 8 MB chunks on fake ids (with ``--signed`` also
                     on g1's own id)
@@ -118,6 +125,12 @@ RATE_HZ = 20.0  # chunks per second of g1
 PER_CHUNK = CHUNK / (20 * DEFAULT_WINDOW_PERIODS * DEFAULT_OUTPUT_DECIMATION)
 ACCURATE = 1e-3
 QUEUE_BYTES = 64 << 20
+#: Fake ids with their own liveliness token in ``wildcard_keys`` (``--max-gyros`` 1000).
+VOUCHED_FAKES = 1050
+#: Fake ids, and 1 MiB chunks each, of ``backlog``.
+BACKLOG_IDS, BACKLOG_CHUNKS = 16, 20
+#: ``backlog``'s RSS bound: the queue, the backlogs' quarter of it, 50 MB of copies.
+BACKLOG_RSS_BOUND_MB = round(1.25 * QUEUE_BYTES / 2**20) + 50
 RSS_BOUND_MB = 64 + 150  # queue bytes + per-gyro state of 1000 gyros + slack
 #: With --signed no forged chunk is copied past the receive callback (issue 22's bound).
 RSS_BOUND_SIGNED_MB = 50
@@ -206,6 +219,8 @@ class Observer:
         self.rates: dict[tuple[int, float], list[tuple[float, float]]] = {}
         self.status: dict[str, dict[str, Any]] = {}
         self.node: dict[str, Any] = {}
+        #: the gyros whose status said ``evicted`` (g1 of the main estimator: ``g1``)
+        self.evicted: set[str] = set()
         self.last_real: dict[str, Any] | None = None
         self.on_real: Callable[[dict[str, Any]], None] | None = None
         self.forged: set[int] = set()  # seqs the attacker sent (they come back to us)
@@ -221,7 +236,10 @@ class Observer:
         ]
 
     def _rates(self, s: zenoh.Sample) -> None:
-        rows = rates_of(str(s.key_expr), s.payload.to_bytes())  # one chunk's estimates
+        try:
+            rows = rates_of(str(s.key_expr), s.payload.to_bytes())  # one chunk's estimates
+        except ValueError:  # our own put on gyro/g1/** (wildcard_keys) reaches us too
+            return
         now = time.monotonic()
         with self.lock:
             for m in rows:
@@ -232,6 +250,8 @@ class Observer:
         with self.lock:
             key = m["gyro_id"] if m["node"] == "est-atk" else f"{m['node']}:{m['gyro_id']}"
             self.status[key] = m
+            if m.get("state") == "evicted":
+                self.evicted.add(key)
 
     def _node(self, s: zenoh.Sample) -> None:
         m = json.loads(s.payload.to_bytes())
@@ -617,6 +637,75 @@ def attack_huge(run: Run) -> dict[str, Any]:
     return c.done(sent)
 
 
+def attack_wildcard_keys(run: Run) -> dict[str, Any]:
+    """Key expressions naming g1 with a wildcard, which Zenoh delivers to every
+    subscriber they intersect: a liveliness token on ``gyro/g1/**`` declared and
+    undeclared (its DELETE reaches the ``gyro/*/alive`` subscriber: taken for g1's, it
+    would withdraw g1's own token) and g1's next chunk forged on ``gyro/g1/**``; then
+    :data:`VOUCHED_FAKES` fake ids, each with its own token and one chunk, more than
+    ``--max-gyros``: g1, still vouched for by its token, must not be evicted for them.
+    Counted ``bad_key`` on the node; ``evicted``: the node's evictions meanwhile (of
+    gyros without a token: ``backlog``'s fake ids), ``g1_evicted``: whether g1's status
+    said it was evicted."""
+    kinds = [("node", "bad_key")]
+    c = Count(run.obs, kinds, [], total(run.obs, kinds), 0)
+    evicted_before = total(run.obs, [("node", "evicted")])
+    lv = run.session.liveliness()
+    lv.declare_token("gyro/g1/**").undeclare()
+    h = run.real()
+    run.session.put("gyro/g1/**", pack("g1", h["seq"] + 1, h["t0"], 1e-3, np.ones(16),
+                                       np.ones(16), p=h["p"], omega1=h["omega1"],
+                                       epoch=h["epoch"]))
+    time.sleep(0.5)  # the DELETE is applied before the fakes come
+    small = np.ones(16)
+    tokens = [lv.declare_token(f"gyro/w{i}/alive") for i in range(VOUCHED_FAKES)]
+    try:
+        time.sleep(0.5)  # the tokens are known before the chunks come
+        sent = 3
+        for seq in range(2):  # the second round: each fake asks for its slot again
+            sent += sum(run.forge(f"w{i}", seq, seq * 16e-3, 1e-3, small, small, epoch=11)
+                        for i in range(VOUCHED_FAKES))
+            time.sleep(0.5)
+        time.sleep(run.phase)
+    finally:
+        for token in tokens:
+            token.undeclare()
+    return c.done(sent, evicted=total(run.obs, [("node", "evicted")]) - evicted_before,
+                  g1_evicted="g1" in run.obs.evicted)
+
+
+def attack_backlog(run: Run) -> dict[str, Any]:
+    """Chunks of fake ids whose parameters never come: a queryable on ``gyro/*/params``
+    that holds every query open unanswered, and :data:`BACKLOG_CHUNKS` chunks of 1 MiB
+    on each of :data:`BACKLOG_IDS` fake ids, sent as fast as Zenoh takes them. They wait
+    for the parameters within a share of ``--queue-bytes`` (without that bound they
+    all would: 320 MiB), counted ``no_params`` on each id's status. ``rss_growth_mb``:
+    the estimator's RSS growth over the attack, within ``rss_bound_mb`` (the queue's
+    ``--queue-bytes``, the backlogs' quarter of it, and 50 MB for the copies in
+    flight)."""
+    kinds = [(f"bk{i}", "no_params") for i in range(BACKLOG_IDS)]
+    c = Count(run.obs, kinds, [], total(run.obs, kinds), 0)
+    held: list[zenoh.Query] = []
+    rogue = run.session.declare_queryable("gyro/*/params", held.append)
+    x = np.ones(1 << 16)  # 64 Ki samples of float64 per channel: 1 MiB
+    block = zenoh.CongestionControl.BLOCK
+    sent = 0
+    watch = RssWatch(run.est_pid)
+    try:
+        for k in range(BACKLOG_CHUNKS):
+            for i in range(BACKLOG_IDS):
+                run.session.put(f"gyro/bk{i}/signals", pack(f"bk{i}", k, k * 65.536, 1e-3,
+                                                            x, x, epoch=13),
+                                congestion_control=block)
+                sent += 1
+        time.sleep(run.phase)
+    finally:
+        growth = watch.stop()
+        rogue.undeclare()
+        held.clear()
+    return c.done(sent, rss_growth_mb=growth, rss_bound_mb=BACKLOG_RSS_BOUND_MB)
+
+
 def attack_slot_exhaustion(run: Run) -> dict[str, Any]:
     """Fake ids hold every slot (2,000 ids against ``--max-gyros`` 1000, each sent again
     and again for the phase) when a new real gyro ``g2`` starts (its own simulator, with
@@ -667,6 +756,8 @@ ATTACKS: list[tuple[str, Callable[[Run], dict[str, Any]], bool | None]] = [
     ("replay_v1", attack_replay_v1, None),
     ("replay_signed", attack_replay_signed, True),
     ("rogue_params", attack_rogue_params, None),
+    ("backlog", attack_backlog, False),
+    ("wildcard_keys", attack_wildcard_keys, None),  # its 1,050 fakes fill the slots
     ("id_flood", attack_id_flood, None),
     ("huge", attack_huge, None),
     ("slot_exhaustion", attack_slot_exhaustion, None),  # last: NEW_REAL_GYRO

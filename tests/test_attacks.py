@@ -44,6 +44,8 @@ def _judge_g1(out: dict[str, Any]) -> None:
     # resumed within the phase
     for attack in ("lock", "poison"):
         assert out["counted"][attack]["recovery_s"] is not None, out["counted"][attack]
+    # a token on gyro/g1/** withdrew nothing of g1's: no fake with its own token displaced it
+    assert out["counted"]["wildcard_keys"]["g1_evicted"] is False, out["counted"]
     # what the attacks leave behind within the bound; the peak (large messages in
     # flight, more of them on a loaded machine) within twice it
     assert out["rss_retained_mb"] <= out["rss_bound_mb"], out
@@ -55,9 +57,12 @@ def test_attack_suite() -> None:
     out = _bench()
     _judge_g1(out)
     assert set(out["counted"]) == {"forged_seq", "shifted", "lock", "poison", "second_source",
-                                   "replay_v1", "rogue_params", "id_flood", "huge",
-                                   "slot_exhaustion"}
+                                   "replay_v1", "rogue_params", "wildcard_keys", "backlog",
+                                   "id_flood", "huge", "slot_exhaustion"}
     assert out["counted"]["rogue_params"]["estimates_published"] == 0  # refused, not used
+    # chunks of ids whose parameters never come wait within their share of the queue
+    backlog = out["counted"]["backlog"]
+    assert backlog["rss_growth_mb"] <= backlog["rss_bound_mb"], backlog
     # with keys the rogue's answers are refused one by one, and g9 is estimated unbiased
     keyed = out["rogue_params_keyed"]
     assert keyed["rogue_asked"] and keyed["params_unauthenticated"] >= 1, keyed
@@ -76,8 +81,8 @@ def test_attack_suite_signed() -> None:
     _judge_g1(out)
     counted = out["counted"]
     assert set(counted) == {"forged_seq", "shifted", "lock", "poison", "second_source",
-                            "replay_v1", "replay_signed", "rogue_params", "id_flood", "huge",
-                            "slot_exhaustion"}
+                            "replay_v1", "replay_signed", "rogue_params", "wildcard_keys",
+                            "id_flood", "huge", "slot_exhaustion"}
     for attack, c in counted.items():
         assert c.get("passed", 0) == 0, (attack, c)
     assert counted["replay_signed"]["old"] > 0, counted["replay_signed"]

@@ -8,7 +8,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gyro_ident.nodes.assignment import assign, moved, owner, weight
-from gyro_ident.protocol.keys import estimator_alive_key, gyro_from_alive_key, member_from_alive_key
+from gyro_ident.protocol.keys import (
+    estimator_alive_key,
+    gyro_from_alive_key,
+    gyro_from_signals_key,
+    member_from_alive_key,
+)
 
 names = st.text(alphabet="abcdefghijklmnopqrstuvwxyz0123456789_-", min_size=1, max_size=12)
 gyro_sets = st.sets(names, min_size=1, max_size=60)
@@ -77,3 +82,16 @@ def test_alive_keys() -> None:
     assert gyro_from_alive_key("gyro/g1/alive") == "g1"
     assert gyro_from_alive_key("gyro/estimator/e1/alive") is None
     assert gyro_from_alive_key("gyro/g1/signals") is None
+
+
+def test_wildcard_keys_name_no_gyro() -> None:
+    """Zenoh delivers a put or token on a key expression to every subscriber it
+    intersects: ``gyro/g1/**`` reaches ``gyro/*/alive`` and ``gyro/*/signals``. Only the
+    exact key names the gyro."""
+    for wild in ("gyro/g1/**", "gyro/g1/*", "gyro/g1/s*", "gyro/g1/$*nals",
+                 "gyro/g1/signals/**", "gyro/*/signals", "gyro/**"):
+        assert gyro_from_signals_key(wild) is None, wild
+        assert gyro_from_alive_key(wild.replace("signals", "alive")) is None, wild
+    assert gyro_from_signals_key("gyro/g1/signals") == "g1"
+    assert gyro_from_signals_key("gyro/sim/signals") is None  # a reserved id
+    assert gyro_from_signals_key("gyro/g1/alive") is None

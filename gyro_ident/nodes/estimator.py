@@ -92,7 +92,7 @@ from gyro_ident.nodes.intake import Intake, Item, NodeRefusals
 from gyro_ident.nodes.params_resolution import ParamsEvent, ParamsResolver
 from gyro_ident.nodes.registry import GyroRegistry
 from gyro_ident.nodes.status_schedule import StatusPublisher, StatusSchedule
-from gyro_ident.nodes.stepping import GyroBook, step_chunk
+from gyro_ident.nodes.stepping import GyroBook, chunk_bytes, step_chunk
 from gyro_ident.nodes.subscriptions import SignalSubscriptions, wanted_gyros
 from gyro_ident.params import GyroParams, preset
 from gyro_ident.protocol.auth import AuthPolicy, fresh
@@ -101,7 +101,7 @@ from gyro_ident.protocol.keys import (
     RATE_LAST_PATTERN,
     SIGNALS_PATTERN,
     alive_key,
-    gyro_id_from_key,
+    gyro_from_alive_key,
     rate_last_key,
     signals_key,
 )
@@ -133,6 +133,9 @@ log = logging.getLogger(__name__)
 
 #: Most chunks waiting for a gyro's parameters.
 _BACKLOG = 256
+#: The chunks waiting for parameters hold at most this fraction of ``queue_bytes``,
+#: all gyros together, and each gyro a quarter of that.
+_BACKLOG_SHARE = 0.25
 
 
 @dataclass(frozen=True)
@@ -306,6 +309,8 @@ class EstimatorNode:
             self.fifo, max_payload_bytes(self.max_count), settings.overflow_wait_s,
             settings.auth, lambda gid: gate_.ready() and gate_.serves(gid),
             lambda gid: gate_.ready() and settings.wants(gid), self.registry.parked)
+        #: ids whose book may hold chunks waiting for parameters (:meth:`_room_to_hold`)
+        self._holding: set[str] = set()
         #: (gyro id, token present, Unix time of the event) from the liveliness callback
         self._alive: queue.SimpleQueue[tuple[str, bool, float]] = queue.SimpleQueue()
         self.egress = Egress(session, None if settings.auth is None else settings.auth.keys,
@@ -331,8 +336,10 @@ class EstimatorNode:
         gyro's parameters are asked here at once, not when the worker gets to the event:
         a worker busy for a while (another gyro's chunks) must not ask only after a fast
         simulator has published everything and left (its reply is kept, :meth:`_on_params`)."""
-        gid = gyro_id_from_key(str(sample.key_expr))
-        if gid is None:
+        key = str(sample.key_expr)
+        gid = gyro_from_alive_key(key)
+        if gid is None:  # a token on gyro/g1/** would otherwise withdraw g1's own
+            self.intake.refuse_key(key, "liveliness token")
             return
         alive = sample.kind == zenoh.SampleKind.PUT
         if alive and self.registry.room_ahead(gid):
@@ -535,12 +542,35 @@ class EstimatorNode:
             # ask again: a query that got no reply is repeated after params_retry (the
             # resolver bounds it), not only when the gyro's liveliness token changes
             self.params.request(gid)
-            if self.params.pending(gid) and len(g.backlog) < _BACKLOG:
-                g.hold(chunk, t_chunk, stream)  # replayed when the parameters arrive
-            else:
+            if not self.params.pending(gid):
                 g.fault("no_params", f"chunk {chunk.seq} dropped: no device parameters")
+            elif not self._room_to_hold(g, chunk_bytes(chunk)):
+                g.fault("no_params", f"chunk {chunk.seq} dropped: no device parameters "
+                        "yet and the chunks waiting for them fill their share of memory")
+            else:
+                g.hold(chunk, t_chunk, stream)  # replayed when the parameters arrive
             return
         self._step(g, chunk, t_chunk, stream)
+
+    def _room_to_hold(self, g: GyroBook, size: int) -> bool:
+        """Whether ``g`` may hold one more chunk of ``size`` bytes for its parameters:
+        at most ``_BACKLOG`` chunks; per gyro a quarter, all gyros together
+        ``_BACKLOG_SHARE`` of ``queue_bytes`` (hostile chunks of ids whose parameters
+        never come must not hold memory beyond the queue's bound)."""
+        budget = int(_BACKLOG_SHARE * self.settings.queue_bytes)
+        if len(g.backlog) >= _BACKLOG or g.backlog_bytes + size > budget // 4:
+            return False
+        held = 0
+        for gid in list(self._holding):
+            book = self.registry.held(gid)
+            if book is None or not book.backlog:
+                self._holding.discard(gid)
+            elif book is not g:
+                held += book.backlog_bytes
+        if held + g.backlog_bytes + size > budget:
+            return False
+        self._holding.add(g.gyro_id)
+        return True
 
     def _step(self, g: GyroBook, chunk: SignalChunk, t_chunk: float,
               stream: StreamState | None) -> None:

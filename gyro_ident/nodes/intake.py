@@ -26,7 +26,7 @@ from typing import Any
 from gyro_ident.nodes.ingress import FairQueue
 from gyro_ident.nodes.stepping import GyroBook
 from gyro_ident.protocol.auth import AuthPolicy, screen
-from gyro_ident.protocol.keys import gyro_id_from_key, signals_key
+from gyro_ident.protocol.keys import gyro_from_signals_key, signals_key
 from gyro_ident.protocol.wire import signing_fields
 
 __all__ = ["LARGE_COPY_BYTES", "Intake", "Item", "NodeRefusals"]
@@ -52,7 +52,7 @@ class Item:
                  attachment: bytes | None, received_s: float, zenoh_timestamp: Any = None,
                  release_only: bool = False, verified: bool = False) -> None:
         self.key = key
-        self.gyro_id = gyro_id  # gyro_id_from_key(key), computed once in the callback
+        self.gyro_id = gyro_id  # gyro_from_signals_key(key), computed once in the callback
         self.payload = payload
         self.attachment = attachment
         self.received_s = received_s
@@ -133,9 +133,9 @@ class Intake:
     def on_sample(self, sample: Any) -> None:
         """Zenoh callback: size check, copy and enqueue, nothing else."""
         key = str(sample.key_expr)
-        gid = gyro_id_from_key(key)
-        if gid is None:  # no gyro's key (an invalid or reserved id): refused, not copied
-            self._refuse(None, "bad_key", f"{key[:200]!r} is no gyro's signals key")
+        gid = gyro_from_signals_key(key)
+        if gid is None:  # an invalid or reserved id, a wildcard (gyro/g1/**): not copied
+            self.refuse_key(key, "chunk")
             return
         if not self._served_here(gid):
             return  # another node's gyro: counted, not copied (the worker releases it)
@@ -161,6 +161,11 @@ class Intake:
                     sample.timestamp if att is None else None, verified=verified)
         if not self.fifo.put(key, item, size, self.overflow_wait_s):
             self.count(gid, "overflow")
+
+    def refuse_key(self, key: str, what: str) -> None:
+        """Count a ``what`` (a chunk, a liveliness token) on ``key``, which names no gyro
+        exactly, as ``bad_key`` of the node (any thread)."""
+        self._refuse(None, "bad_key", f"{what} on {key[:200]!r}: no gyro's own key")
 
     def _screened(self, gid: str, auth: AuthPolicy, payload: bytes | None = None) -> bool:
         """:func:`~gyro_ident.protocol.auth.screen` of a chunk of ``gid`` (``payload``

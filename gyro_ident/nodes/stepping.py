@@ -32,7 +32,7 @@ from gyro_ident.estimator.pipeline import (
 from gyro_ident.protocol.stream import StreamState
 from gyro_ident.protocol.wire import SignalChunk
 
-__all__ = ["ALIASES", "NOT_FAULTS", "GyroBook", "fresh_segment", "step_chunk"]
+__all__ = ["ALIASES", "NOT_FAULTS", "GyroBook", "chunk_bytes", "fresh_segment", "step_chunk"]
 
 log = logging.getLogger("gyro_ident.nodes.estimator")
 
@@ -42,6 +42,11 @@ ALIASES = {"gaps": "gap", "rate_changes": "rate_change"}
 NOT_FAULTS = ("received", "accepted", "estimates", "samples")
 #: Gyros whose first fault of a kind is logged; beyond, the kind is counted only.
 _LOG_GYROS_PER_KIND = 20
+
+
+def chunk_bytes(chunk: SignalChunk) -> int:
+    """The bytes a decoded chunk's samples hold (drive and sense)."""
+    return int(chunk.drive.nbytes + chunk.sense.nbytes)
 
 
 @dataclass
@@ -56,6 +61,8 @@ class GyroBook:
     last_fault: str | None = None
     params_error: str | None = None
     backlog: list[tuple[SignalChunk, float]] = field(default_factory=list)
+    #: Sample bytes of the chunks in ``backlog``.
+    backlog_bytes: int = 0
     published: int = 0
     dirty: bool = True  # a fault count changed since the last status
     next_status: float = 0.0
@@ -102,18 +109,19 @@ class GyroBook:
                 restarts=restarts))
             self.dirty = True
         if drop_backlog:
-            self.backlog = []
+            self.backlog, self.backlog_bytes = [], 0
         if reset_stream:
             self.stream = StreamState()
 
     def hold(self, chunk: SignalChunk, t_chunk: float, stream: StreamState) -> None:
         """Keep ``chunk`` (published at ``t_chunk``) until the parameters arrive."""
         self.backlog.append((chunk, t_chunk))
+        self.backlog_bytes += chunk_bytes(chunk)
         self.stream = stream
 
     def take_backlog(self) -> list[tuple[SignalChunk, float]]:
         """The chunks held for parameters, removed from the book."""
-        backlog, self.backlog = self.backlog, []
+        backlog, self.backlog, self.backlog_bytes = self.backlog, [], 0
         return backlog
 
     def configure(self, config: EstimatorConfig | None, owner_epoch: int | None) -> None:

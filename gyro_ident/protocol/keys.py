@@ -46,6 +46,7 @@ __all__ = [
     "alive_key",
     "estimator_alive_key",
     "gyro_from_alive_key",
+    "gyro_from_signals_key",
     "gyro_id_from_key",
     "member_from_alive_key",
     "node_alive_key",
@@ -227,12 +228,24 @@ def member_from_alive_key(key: str) -> str | None:
     return found[1] if found is not None and found[0] == "estimator" else None
 
 
-def gyro_from_alive_key(key: str) -> str | None:
-    """The gyro of a simulator's ``gyro/<id>/alive``, or None for any other key."""
-    parts = key.split("/")
-    if len(parts) != 3 or parts[0] != "gyro" or parts[2] != "alive":
+def _gyro_of(key: str, leaf: str) -> str | None:
+    """The ``<id>`` of exactly ``gyro/<id>/<leaf>`` (a valid, unreserved id), else None:
+    a key expression with wildcards or more chunks (``gyro/g1/**``, ``gyro/g1/s*``),
+    which Zenoh delivers to a subscriber it intersects, names no gyro."""
+    parts = str(key).split("/")
+    if len(parts) != 3 or parts[0] != "gyro" or parts[2] != leaf:
         return None
     try:
         return validate_gyro_id(parts[1])
     except ValueError:
         return None
+
+
+def gyro_from_alive_key(key: str) -> str | None:
+    """The gyro of a simulator's ``gyro/<id>/alive``, or None for any other key."""
+    return _gyro_of(key, "alive")
+
+
+def gyro_from_signals_key(key: str) -> str | None:
+    """The gyro of ``gyro/<id>/signals`` exactly, or None for any other key."""
+    return _gyro_of(key, "signals")
