@@ -204,6 +204,18 @@ def _pilot_frequency(text: str, params: GyroParams) -> float:
     return 2.0 * math.pi * hz / params.omega1_rad_s
 
 
+def _check_temperature_profile(spec: str, params: GyroParams) -> None:
+    """Parse ``--temperature-profile`` (the ``--omega-z`` syntax) so that a bad one is
+    reported under its own option, not as an ωz profile."""
+    from gyro_ident.sim.profiles import OmegaProfile
+
+    try:
+        OmegaProfile.from_spec(spec, params.omega1_rad_s is not None)
+    except UsageError as err:
+        reason = str(err).removeprefix(f"omega-z profile {spec!r}: ")
+        raise UsageError(f"--temperature-profile {spec!r}: {reason}") from None
+
+
 def device_error_settings(args: argparse.Namespace, params: GyroParams
                           ) -> tuple[GyroParams, dict[str, Any]]:
     """Parameters with the quadrature applied, and the SimConfig keyword arguments of the
@@ -255,6 +267,7 @@ def device_error_settings(args: argparse.Namespace, params: GyroParams
     coeffs = {"sigma2_per_k": args.dsigma2_dT, "c1_per_k": args.dc1_dT,
               "c2_per_k": args.dc2_dT, "drive_detuning_per_k": args.ddrive_dT}
     if args.temperature_profile is not None:
+        _check_temperature_profile(args.temperature_profile, params)
         kw["temperature"] = dict(profile=args.temperature_profile,
                                  **{k: v for k, v in coeffs.items() if v is not None})
     elif any(v is not None for v in coeffs.values()):
@@ -395,6 +408,8 @@ def _checked_options(args: argparse.Namespace) -> _Options:
     for name, value in sorted(vars(args).items()):  # every numeric option, NaN/inf first
         if isinstance(value, float) and not math.isfinite(value):
             raise UsageError(f"--{name.replace('_', '-')}: must be finite, got {value}")
+    if args.seed < 0:
+        raise UsageError(f"--seed: must be a non-negative integer, got {args.seed}")
     ids = _gyro_ids(args)
     node_name = _node_name(args)
     params: GyroParams = load_params(args.params)

@@ -552,6 +552,22 @@ def test_noise_free_zero_rate_input_never_raises() -> None:
     assert abs(got[-1].omega_z) < 1e-9
 
 
+@pytest.mark.parametrize("bandwidths", [(0.5, 4.0, 1e300), (1e300,)])
+def test_a_bandwidth_beyond_the_anti_alias_cap_starts_finite(
+        bandwidths: tuple[float, ...]) -> None:
+    """A fastest model asked for at 1e300 × c2/2 runs at the anti-aliasing cap: its
+    prior for ω̇z is taken at the capped bandwidth as well (uncapped, its square
+    overflowed and every estimate was NaN), so every estimate is finite, and the last
+    ones cover the constant rate within 5 of their std."""
+    sig = full_signals(device(), 6000.0, lambda t: W0 + 0 * t, noise=2e-5, seed=7)
+    cfg = EstimatorConfig.model_validate({"params": device(sigma2=0.0),
+                                          "dynamic": {"bandwidths_over_mech": bandwidths}})
+    ests = _feed(sig, cfg)
+    _, w, sd, tr = _arrays(ests, sig)
+    assert len(ests) > 10 and np.isfinite(w).all() and np.isfinite(sd).all()
+    assert np.all(np.abs(w[-5:] - tr[-5:]) <= 5 * sd[-5:]), (w[-5:], sd[-5:])
+
+
 def test_change_detector_restart_against_numpy() -> None:
     """(D10) on given model states: armed while μ_0 > arm; nothing above the threshold or
     unarmed; armed and below it the quiet model takes the most probable model's mean and

@@ -16,6 +16,7 @@ from gyro_ident.cli.helptext import plain_help
 from gyro_ident.cli.main import COMMANDS
 from gyro_ident.params import preset
 from gyro_ident.testing.signals import steady_signals
+from tests.cli_checks import one_error_line
 
 RECORDING = Path(__file__).resolve().parent / "data" / "recordings" / "set5_const.mcap"
 
@@ -76,12 +77,12 @@ def test_bad_method_and_missing_params_exit_2(tmp_path):
     assert res.returncode == 2 and "--params" in res.stderr
     out = tmp_path / "keep.jsonl"
     out.write_text("precious\n")
-    res = _run(str(tmp_path / "missing.csv"), "--params", "SET5", "-o", str(out))
+    res = _run(str(tmp_path / "missing.csv"), "--params", "SET5", "-o", str(out), "--overwrite")
     assert res.returncode == 2 and "cannot read" in res.stderr
     assert out.read_text() == "precious\n"  # a failed run never truncates the output
     short = tmp_path / "short.csv"
     short.write_text("tau,phi,theta\n0,0.1,0.2\n0.1,0.1,0.2\n")
-    res = _run(str(short), "--params", "SET5", "-o", str(out))
+    res = _run(str(short), "--params", "SET5", "-o", str(out), "--overwrite")
     assert res.returncode == 2 and "too short" in res.stderr
     assert out.read_text() == "precious\n" and not (tmp_path / "keep.jsonl.part").exists()
 
@@ -109,14 +110,7 @@ def test_bad_device_option_exits_2_with_one_line(tmp_path, option, values, named
 
 
 def _one_error_line(res, *named):
-    """Exit 2, nothing on stdout, and stderr exactly one line: the error, naming ``named``."""
-    assert res.returncode == 2, res.stderr
-    lines = res.stderr.splitlines()
-    assert len(lines) == 1, res.stderr
-    assert lines[0].startswith("gyro-ident estimate: error: "), lines[0]
-    for text in named:
-        assert text in lines[0], lines[0]
-    assert res.stdout == ""
+    return one_error_line(res, "gyro-ident estimate", *named)
 
 
 @pytest.mark.parametrize("body", [

@@ -766,7 +766,8 @@ def test_no_first_message_is_one_line_and_exit_1(tmp_path: Path) -> None:
     precious = tmp_path / "run.mcap"
     precious.write_bytes(b"an existing recording")
     proc = start_recorder(precious, free_port(), "--duration", "20",
-                          "--first-message-timeout", "2", "--params-timeout", "0")
+                          "--first-message-timeout", "2", "--params-timeout", "0",
+                          "--overwrite")  # allowed to replace it, but nothing arrives
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 1, err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err

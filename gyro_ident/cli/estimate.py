@@ -12,6 +12,13 @@ parameters the recording stored unless ``--params`` is given.
 The samples go through the same pipeline as the node
 (:func:`gyro_ident.estimator.pipeline.step`) in chunks; each estimate is written as one
 JSON line (``RateMessage``) or one CSV row (``--format csv``), the final estimate last.
+
+``--output PATH`` is checked before any work: never the input file, never a directory, and
+an existing file only with ``--overwrite``. The estimates are written to a uniquely named
+temporary file beside PATH, renamed into place when the run succeeds and removed otherwise.
+The parameters (``--params`` or those a recording stored) must be usable for estimation
+(:func:`gyro_ident.protocol.params_check.physical_problems`: damping > 0, f0 ≠ 0, ...),
+as the live estimator requires.
 """
 
 from __future__ import annotations
@@ -19,7 +26,9 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import sys
+import tempfile
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -38,6 +47,8 @@ from gyro_ident.estimator.methods import (
 )
 from gyro_ident.nodes.runtime import announce_compiling
 from gyro_ident.params import GyroParams, load_params
+from gyro_ident.protocol.keys import validate_gyro_id
+from gyro_ident.protocol.params_check import physical_problems
 from gyro_ident.validation import did_you_mean, format_validation_error, unknown_choice
 
 __all__ = ["CSV_COLUMNS", "add_parser", "run"]
@@ -71,14 +82,82 @@ def add_parser(subparsers: Any) -> None:
                    help=f"what is printed as omega_z (default {METHODS[0]})")
     p.add_argument("--format", choices=("jsonl", "csv"), default="jsonl",
                    help="output: JSON lines (default) or CSV")
-    p.add_argument("--output", "-o", type=Path, default=None, metavar="PATH",
-                   help="write the estimates to PATH instead of stdout")
+    p.add_argument("--output", "-o", default=None, metavar="PATH",
+                   help="write the estimates to PATH instead of stdout (never the input "
+                        "file; an existing PATH only with --overwrite)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing --output file (never the input)")
     p.add_argument("--allow-truncated", action="store_true",
                    help="MCAP: read the complete chunks of a file left by a killed recorder")
     p.add_argument("--rate-bandwidths", type=bandwidths_arg, default=None, metavar="B,B,..",
                    help=RATE_BANDWIDTHS_HELP)
     add_pilot_args(p)
     p.set_defaults(func=run)
+
+
+def _usable(prm: GyroParams, source: str) -> GyroParams:
+    """``prm`` if the estimator can identify ωz with it (the live node's check,
+    :func:`~gyro_ident.protocol.params_check.physical_problems`), else a UsageError naming
+    ``source`` and every problem."""
+    problems = physical_problems(prm)
+    if problems:
+        raise UsageError(f"{source}: not usable for estimation: {'; '.join(problems)}")
+    return prm
+
+
+def _output_path(args: argparse.Namespace) -> Path | None:
+    """The checked ``--output`` path (None: stdout), before any work: not empty, not a
+    directory, in an existing writable directory, not the input file (even with
+    ``--overwrite``), and not an existing file unless ``--overwrite``."""
+    raw: str | None = args.output
+    if raw is None:
+        return None
+    if not raw:
+        raise UsageError("--output: the path is empty")
+    path = Path(raw)
+    try:
+        if raw.endswith(("/", os.sep)) or path.is_dir():
+            raise UsageError(f"--output {raw}: is a directory; give a file name")
+        parent = path.parent
+        if not parent.is_dir():
+            raise UsageError(f"--output {raw}: directory {parent} does not exist")
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise UsageError(f"--output {raw}: directory {parent} is not writable")
+        exists = path.exists()
+        same = path.resolve() == args.file.resolve() or (
+            exists and args.file.exists() and os.path.samefile(path, args.file))
+        if same:
+            raise UsageError(f"--output {raw}: is the input file {args.file}; the input is "
+                             "never overwritten, write the estimates elsewhere")
+        if exists and not path.is_file():
+            raise UsageError(f"--output {raw}: exists and is not a regular file")
+        if (exists or path.is_symlink()) and not args.overwrite:
+            raise UsageError(f"--output {raw}: the file exists; give --overwrite to replace it")
+    except OSError as err:
+        raise UsageError(f"--output {raw}: {err.strerror or err}") from None
+    except RuntimeError as err:  # a symbolic link loop (Path.resolve)
+        raise UsageError(f"--output {raw}: {err}") from None
+    return path
+
+
+def _open_temporary(path: Path) -> tuple[IO[str], Path]:
+    """A new, uniquely named file beside ``path`` (``<name>.<random>.part``, never an
+    existing file), with the permissions a new file gets, and its path."""
+    try:
+        fd, name = tempfile.mkstemp(dir=path.parent, prefix=f"{path.name[:100]}.",
+                                    suffix=".part")
+    except OSError as err:
+        raise UsageError(f"cannot write {path}: {err.strerror or err}") from None
+    part = Path(name)
+    try:
+        mask = os.umask(0)
+        os.umask(mask)
+        os.fchmod(fd, 0o666 & ~mask)  # mkstemp's 0600 is for the scratch file only
+        return os.fdopen(fd, "w", encoding="utf-8", newline=""), part
+    except BaseException:
+        os.close(fd)
+        part.unlink(missing_ok=True)
+        raise
 
 
 def _config(prm: GyroParams, args: argparse.Namespace, stated: Any = None) -> Any:
@@ -198,7 +277,7 @@ def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any
                                  m.c2_tolerance_rel) for g, m in recorded.items()}
     default = None
     if args.params is not None:
-        given = load_params(args.params)
+        given = _usable(load_params(args.params), f"--params {args.params}")
         if args.gyro:
             found = {g: given for g in args.gyro}
         else:  # every gyro of the recording, with or without recorded parameters
@@ -216,6 +295,9 @@ def _mcap_inputs(args: argparse.Namespace) -> tuple[Iterable[Any], dict[str, Any
         found = {g: found[g] for g in args.gyro}
     if not found and default is None:
         raise UsageError(f"{args.file}: no parameter sets recorded; give --params")
+    if args.params is None:  # the recorded devices of the gyros estimated
+        found = {g: _usable(p, f"{args.file}: the recorded parameters of gyro {g}")
+                 for g, p in found.items()}
     configs = {g: _config(p, args, stated.get(g)) for g, p in found.items()}
     bad: Counter[str] = Counter()
     chunks = iter_signal_chunks(args.file, allow_truncated=args.allow_truncated, bad=bad)
@@ -236,6 +318,11 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--chunk and --every must be positive")
     if args.method is not None and args.method not in METHODS:
         raise UsageError("--method: " + unknown_choice("method", args.method, METHODS))
+    try:
+        validate_gyro_id(args.gyro_id)
+    except ValueError as err:
+        raise UsageError(f"--gyro-id: {err}") from None
+    output = _output_path(args)
     from gyro_ident.estimator.warmup import warm_up_kernels
     from gyro_ident.offline.gyro_runs import GyroRuns
 
@@ -245,19 +332,15 @@ def run(args: argparse.Namespace) -> int:
     else:
         if args.params is None:
             raise UsageError(f"{args.file}: a CSV needs --params NAME|FILE")
-        prm = load_params(args.params)
+        prm = _usable(load_params(args.params), f"--params {args.params}")
         configs = {args.gyro_id: _config(prm, args)}
         chunks = _csv_chunks(args, prm)
     out: IO[str]
     part: Path | None = None
-    if args.output is None:
+    if output is None:
         out = sys.stdout
     else:  # written beside and renamed on success: a failed run never clobbers PATH
-        part = args.output.with_name(args.output.name + ".part")
-        try:
-            out = part.open("w", encoding="utf-8", newline="")
-        except OSError as err:
-            raise UsageError(f"cannot write {args.output}: {err.strerror}") from None
+        out, part = _open_temporary(output)
     tally = {"nulled": 0, "unpublishable": 0}
     runs = GyroRuns(configs, default)
     seen = runs.seen
@@ -273,11 +356,16 @@ def run(args: argparse.Namespace) -> int:
         ok = writer.count > 0
     finally:
         if part is not None:
-            out.close()
-            if ok:
-                part.replace(args.output)
-            else:
-                part.unlink(missing_ok=True)
+            try:
+                out.close()
+                if ok and output is not None:
+                    os.replace(part, output)
+                    part = None
+            except OSError as err:
+                raise UsageError(f"cannot write {output}: {err.strerror or err}") from None
+            finally:
+                if part is not None:
+                    part.unlink(missing_ok=True)
     if tally["nulled"] or tally["unpublishable"]:
         print(f"gyro-ident estimate: {tally['nulled']} estimate(s) with non-finite optional "
               f"values written as null, {tally['unpublishable']} with a non-finite required "

@@ -2,7 +2,8 @@
 
 Layout of the file: :mod:`gyro_ident.offline.recording`; docs/recording.md. Every option
 is checked before the output file is touched or a session opened (bad values: one line,
-exit 2; an existing recording is never truncated by a rejected command).
+exit 2; an existing recording is never truncated by a rejected command, and an existing
+OUT.mcap is refused unless ``--overwrite`` is given).
 ``gyro-ident record --repair DAMAGED.mcap [--output FIXED.mcap]`` rewrites a recording
 whose recorder was killed into a valid file (:mod:`gyro_ident.offline.repair`).
 
@@ -42,7 +43,11 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         "bit-exact for replay, JSON messages also on JSON-schema channels for Foxglove. "
         "The file is created at the first message; stops on SIGINT/SIGTERM, --duration "
         "(counted from the first message) or --count and prints messages per key.")
-    p.add_argument("out", type=Path, metavar="OUT.mcap", help="file to write (overwritten)")
+    p.add_argument("out", type=Path, metavar="OUT.mcap",
+                   help="file to write (must not exist, unless --overwrite)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing OUT.mcap (at the first message; without this "
+                        "flag an existing file is refused, exit 2)")
     p.add_argument("--key", default=EVERYTHING, help=f"key expression (default: {EVERYTHING})")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="record the messages received within S seconds of the first one, "
@@ -72,7 +77,22 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
                    help="recorder name of the liveliness token gyro/recorder/<NAME>/alive "
                         "(default rec-<pid>)")
     add_zenoh_args(p)
-    p.set_defaults(func=run)
+    # what --repair reads: OUT.mcap, --output; any other option given with it is refused
+    unused = {a.dest: (max(a.option_strings, key=len), a.default) for a in p._actions
+              if a.option_strings and a.dest not in _REPAIR_USES}
+    p.set_defaults(func=run, repair_unused=unused)
+
+
+#: The ``dest`` of the options ``record --repair`` uses (``help`` is argparse's own).
+_REPAIR_USES = frozenset({"repair", "output", "help"})
+
+
+def repair_unused_options(args: argparse.Namespace) -> list[str]:
+    """The recording options given (not at their default) with ``--repair``, which it
+    does not use."""
+    unused: dict[str, tuple[str, object]] = getattr(args, "repair_unused", {})
+    return [option for dest, (option, default) in unused.items()
+            if getattr(args, dest, default) != default]
 
 
 def validate(args: argparse.Namespace) -> None:
@@ -81,8 +101,13 @@ def validate(args: argparse.Namespace) -> None:
     Raises
     ------
     UsageError
-        Naming the first bad option.
+        Naming the first bad option (or, with ``--repair``, the options it does not use).
     """
+    if args.repair:
+        ignored = repair_unused_options(args)
+        if ignored:
+            raise UsageError(f"--repair does not use {', '.join(ignored)}: leave "
+                             f"{'it' if len(ignored) == 1 else 'them'} out")
     checks: list[tuple[str, float | int | None, bool]] = [
         ("--chunk-size", args.chunk_size, 1 <= args.chunk_size <= 1 << 30),
         ("--queue-size", args.queue_size, 1 <= args.queue_size <= 10_000_000),
@@ -141,7 +166,8 @@ def run(args: argparse.Namespace) -> int:
     from gyro_ident.nodes.recorder import check_options, record
 
     timeout = first_message_timeout(args)
-    check_options(args.out, args.key, args.duration, args.count, timeout)  # before Zenoh I/O
+    check_options(args.out, args.key, args.duration, args.count, timeout,  # before Zenoh I/O
+                  overwrite=args.overwrite)
     wait = "" if timeout is None else f" (up to {timeout:g} s)"
     with stop_on_signals() as stop, open_session(args) as session:
         summary = record(
@@ -149,7 +175,7 @@ def run(args: argparse.Namespace) -> int:
             count=args.count, stop=stop, queue_size=args.queue_size,
             chunk_size=args.chunk_size, compression=args.compression,
             flush_interval_s=args.flush_interval, params_timeout_s=args.params_timeout,
-            first_message_timeout_s=timeout, node=args.node_name,
+            first_message_timeout_s=timeout, node=args.node_name, overwrite=args.overwrite,
             on_ready=lambda: print(f"recording {args.key} -> {args.out}: waiting for the "
                                    f"first message{wait}", file=sys.stderr, flush=True),
             on_first=lambda waited: print(

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from gyro_ident.errors import UsageError
+from gyro_ident.nodes.replayer import MAX_LINGER_S
 from gyro_ident.nodes.runtime import stop_on_signals
 from gyro_ident.nodes.session import add_zenoh_args, open_session
 from gyro_ident.offline.recording import format_counts
@@ -40,7 +41,8 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     p.add_argument("--linger", type=float, default=1.0, metavar="S",
                    help="keep the session open S seconds after the last sample, so that "
                    "samples still queued for a slow subscriber arrive and the recorded "
-                   "params are still served; Ctrl-C ends it early (default: 1)")
+                   "params are still served; Ctrl-C ends it early (default: 1; 0 to "
+                   f"{MAX_LINGER_S:g}, i.e. one day)")
     p.add_argument("--keys", type=Path, default=None, metavar="DIR",
                    help="sign every signal chunk anew, and the params replies, with its "
                    "gyro's key DIR/<id>.key, for estimators started with --keys (a signed "
@@ -59,6 +61,9 @@ def run(args: argparse.Namespace) -> int:
     for name, value in (("--wait", args.wait), ("--linger", args.linger)):
         if not 0 <= value < math.inf:
             raise UsageError(f"{name} must be a finite number >= 0, got {value}")
+    if args.linger > MAX_LINGER_S:
+        raise UsageError(f"--linger must be at most {MAX_LINGER_S:g} s (one day), got "
+                         f"{args.linger:g}")
     from gyro_ident.protocol.auth import load_keys
 
     keys = None if args.keys is None else load_keys(args.keys)  # bad: exit 2

@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
+from pathlib import Path
 
 from gyro_ident.errors import UsageError
 from gyro_ident.nodes.router import config_mode, serve
@@ -45,18 +47,69 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     p.set_defaults(func=run, mode="router")
 
 
+#: Zenoh's json5 syntax error: `` --> LINE:COL`` ... ``= REASON at <rust source>``.
+_SYNTAX_AT = re.compile(r"-->\s*(\d+):(\d+)")
+_SYNTAX_REASON = re.compile(r"^\s*=\s*(.+)$", re.MULTILINE)
+#: Zenoh's schema error: ``Message { msg: "REASON", location: Some(Location { line: L,
+#: column: C }) }``.
+_SCHEMA = re.compile(r'msg:\s*"((?:[^"\\]|\\.)*)".*?line:\s*(\d+),\s*column:\s*(\d+)',
+                     re.DOTALL)
+
+
+#: What :func:`config_mode` says before Zenoh's own message.
+_INVALID = "invalid Zenoh configuration: "
+
+
+def config_error_line(text: str) -> str:
+    """Zenoh's (multi-line, caret-diagram) configuration error as one line: ``line L,
+    column C: REASON`` when it says where, else its text joined, without the location
+    in zenoh's Rust source."""
+    schema = _SCHEMA.search(text)
+    if schema:
+        return f"line {schema.group(2)}, column {schema.group(3)}: {schema.group(1)}"
+    where = _SYNTAX_AT.search(text)
+    reason = _SYNTAX_REASON.search(text)
+    if where and reason:
+        why = re.sub(r"\s+at /\S+\.rs:\d+\.?$", "", reason.group(1).strip())
+        return f"line {where.group(1)}, column {where.group(2)}: {why}"
+    flat = " ".join(part.strip() for part in text.splitlines() if part.strip())
+    return re.sub(r"\s+at /\S+\.rs:\d+\.?$", "", flat)
+
+
+def check_config_file(path: str) -> object:
+    """The ``mode`` the ``--config`` file sets (:func:`config_mode`), refusing a file that
+    is not a valid Zenoh json5 configuration in one line.
+
+    Raises
+    ------
+    UsageError
+        Naming the file and the fault (a directory, missing, or the line, column and
+        reason of a syntax or schema error).
+    """
+    if Path(path).is_dir():
+        raise UsageError(f"--config: {path} is a directory, not a configuration file")
+    try:
+        return config_mode(path)
+    except UsageError as err:
+        head, sep, detail = str(err).partition(_INVALID)
+        if not sep:
+            raise
+        raise UsageError(f"{head}{sep}{config_error_line(detail)}") from None
+
+
 def check_args(args: argparse.Namespace) -> None:
     """Reject a non-router ``--mode`` or configuration file before anything is opened.
 
     Raises
     ------
     UsageError
-        If ``--mode`` is not ``router`` or the file's ``mode`` is not ``router``.
+        If ``--mode`` is not ``router``, the configuration file is not a valid one
+        (:func:`check_config_file`) or its ``mode`` is not ``router``.
     """
     if args.mode != "router":
         raise UsageError(f"--mode: the router command runs in router mode, not {args.mode!r}")
     if args.zenoh_config is not None:
-        mode = config_mode(args.zenoh_config)
+        mode = check_config_file(args.zenoh_config)
         if mode not in (None, "router"):
             raise UsageError(
                 f"--config: {args.zenoh_config} sets mode {mode!r}; a router configuration "

@@ -280,12 +280,28 @@ def _show(objs: list[dict[str, Any]], table: RateTable | None, out: TextIO,
     return seen + len(objs)
 
 
+def check_keyexpr(keyexpr: str, *, selector: bool = False) -> None:
+    """Refuse a KEYEXPR that is not a key expression (the check of ``replay --key``),
+    before any session is opened; with ``selector`` (``--query``) the part before a
+    ``?`` is checked.
+
+    Raises
+    ------
+    UsageError
+        One line naming KEYEXPR and Zenoh's reason.
+    """
+    from gyro_ident.nodes.replayer import check_key_expr
+
+    check_key_expr("KEYEXPR", keyexpr.partition("?")[0] if selector else keyexpr)
+
+
 def run(args: argparse.Namespace) -> int:
     """Subscribe and print until ``--count``/``--timeout``/Ctrl-C."""
     if args.count is not None and args.count < 1:
         raise UsageError(f"--count: must be >= 1, got {args.count}")
     if args.timeout is not None and not args.timeout > 0:
         raise UsageError(f"--timeout: must be > 0, got {args.timeout}")
+    check_keyexpr(args.keyexpr, selector=args.query)
     validate_zenoh_args(args)
     auth = auth_policy(args)
     verifier = None if auth is None else SampleVerifier(auth)

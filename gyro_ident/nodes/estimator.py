@@ -86,6 +86,7 @@ from typing import Any, Protocol
 import zenoh
 
 from gyro_ident.estimator.warmup import warm_up
+from gyro_ident.nodes.backlog import BacklogBudget
 from gyro_ident.nodes.egress import Egress
 from gyro_ident.nodes.ingress import FairQueue
 from gyro_ident.nodes.intake import Intake, Item, NodeRefusals
@@ -131,11 +132,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: Most chunks waiting for a gyro's parameters.
-_BACKLOG = 256
-#: The chunks waiting for parameters hold at most this fraction of ``queue_bytes``,
-#: all gyros together, and each gyro a quarter of that.
-_BACKLOG_SHARE = 0.25
 
 
 @dataclass(frozen=True)
@@ -309,8 +305,8 @@ class EstimatorNode:
             self.fifo, max_payload_bytes(self.max_count), settings.overflow_wait_s,
             settings.auth, lambda gid: gate_.ready() and gate_.serves(gid),
             lambda gid: gate_.ready() and settings.wants(gid), self.registry.parked)
-        #: ids whose book may hold chunks waiting for parameters (:meth:`_room_to_hold`)
-        self._holding: set[str] = set()
+        #: the bytes the chunks waiting for parameters may hold
+        self.backlog = BacklogBudget(settings.queue_bytes, self.registry.held)
         #: (gyro id, token present, Unix time of the event) from the liveliness callback
         self._alive: queue.SimpleQueue[tuple[str, bool, float]] = queue.SimpleQueue()
         self.egress = Egress(session, None if settings.auth is None else settings.auth.keys,
@@ -544,33 +540,13 @@ class EstimatorNode:
             self.params.request(gid)
             if not self.params.pending(gid):
                 g.fault("no_params", f"chunk {chunk.seq} dropped: no device parameters")
-            elif not self._room_to_hold(g, chunk_bytes(chunk)):
+            elif not self.backlog.room(g, chunk_bytes(chunk)):
                 g.fault("no_params", f"chunk {chunk.seq} dropped: no device parameters "
                         "yet and the chunks waiting for them fill their share of memory")
             else:
                 g.hold(chunk, t_chunk, stream)  # replayed when the parameters arrive
             return
         self._step(g, chunk, t_chunk, stream)
-
-    def _room_to_hold(self, g: GyroBook, size: int) -> bool:
-        """Whether ``g`` may hold one more chunk of ``size`` bytes for its parameters:
-        at most ``_BACKLOG`` chunks; per gyro a quarter, all gyros together
-        ``_BACKLOG_SHARE`` of ``queue_bytes`` (hostile chunks of ids whose parameters
-        never come must not hold memory beyond the queue's bound)."""
-        budget = int(_BACKLOG_SHARE * self.settings.queue_bytes)
-        if len(g.backlog) >= _BACKLOG or g.backlog_bytes + size > budget // 4:
-            return False
-        held = 0
-        for gid in list(self._holding):
-            book = self.registry.held(gid)
-            if book is None or not book.backlog:
-                self._holding.discard(gid)
-            elif book is not g:
-                held += book.backlog_bytes
-        if held + g.backlog_bytes + size > budget:
-            return False
-        self._holding.add(g.gyro_id)
-        return True
 
     def _step(self, g: GyroBook, chunk: SignalChunk, t_chunk: float,
               stream: StreamState | None) -> None:

@@ -34,7 +34,7 @@ reply counts only if it verifies under the gyro's key
 (:func:`~gyro_ident.protocol.auth.judge_params_reply`); any other is counted
 ``params_unauthenticated`` and takes part neither in the model nor in a conflict, so a
 rogue replier can neither bias a gyro nor block it. Chunks that arrive before a model is
-known wait in a bounded backlog (chunks and bytes: the node's ``_room_to_hold``), dropped
+known wait in a bounded backlog (chunks and bytes: :mod:`gyro_ident.nodes.backlog`), dropped
 and counted as ``no_params`` when the query fails.
 """
 

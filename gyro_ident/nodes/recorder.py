@@ -188,7 +188,8 @@ class _ParamsFetcher:
 
 
 def check_options(out_path: Path, key_expr: str, duration_s: float | None,
-                  count: int | None, first_message_timeout_s: float | None = None) -> str:
+                  count: int | None, first_message_timeout_s: float | None = None, *,
+                  overwrite: bool = False) -> str:
     """Validate the recorder's options before anything is opened; returns the canonical
     key expression.
 
@@ -197,7 +198,7 @@ def check_options(out_path: Path, key_expr: str, duration_s: float | None,
     RecordingError
         On an invalid key expression, a non-positive count, duration or first-message
         timeout, or an output path that cannot be created (no such directory, a
-        directory, not writable).
+        directory, not writable) or that exists without ``overwrite``.
     """
     try:
         canonical = str(zenoh.KeyExpr(key_expr))
@@ -213,10 +214,12 @@ def check_options(out_path: Path, key_expr: str, duration_s: float | None,
                              f"{first_message_timeout_s}")
     parent = out_path.parent
     if not parent.is_dir():
-        raise RecordingError(f"cannot create {str(out_path)!r}: no such directory "
-                             f"{str(parent)!r}")
+        why = "not a directory" if parent.exists() else "no such directory"
+        raise RecordingError(f"cannot create {str(out_path)!r}: {why} {str(parent)!r}")
     if out_path.is_dir():
         raise RecordingError(f"cannot create {str(out_path)!r}: it is a directory")
+    if out_path.exists() and not overwrite:
+        raise RecordingError(f"{str(out_path)!r} exists: give --overwrite to replace it")
     if not os.access(parent, os.W_OK | os.X_OK) or (
             out_path.exists() and not os.access(out_path, os.W_OK)):
         raise RecordingError(f"cannot create {str(out_path)!r}: permission denied")
@@ -302,11 +305,16 @@ class _Subscription:
         _undeclare_draining(self._subscriber, self._token, self.fifo, take)
 
 
-def _create(out_path: Path, sub: _Subscription) -> IO[bytes]:
-    """``out_path`` opened for writing (truncated); when it cannot be, ``sub`` is closed,
-    its queued samples dropped, and :class:`RecordingError` raised."""
+def _create(out_path: Path, sub: _Subscription, overwrite: bool) -> IO[bytes]:
+    """``out_path`` opened for writing (truncated with ``overwrite``, else created only
+    if it does not exist); when it cannot be, ``sub`` is closed, its queued samples
+    dropped, and :class:`RecordingError` raised."""
     try:
-        return out_path.open("wb")
+        return out_path.open("wb" if overwrite else "xb")
+    except FileExistsError:
+        sub.close(lambda _: None)
+        raise RecordingError(f"{str(out_path)!r} exists: give --overwrite to replace "
+                             "it") from None
     except OSError as err:
         sub.close(lambda _: None)
         raise RecordingError(f"cannot create {str(out_path)!r}: {err}") from err
@@ -412,19 +420,18 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = EVERYTHING
            first_message_timeout_s: float | None = None,
            on_ready: Callable[[], None] | None = None,
            on_first: Callable[[float], None] | None = None,
-           node: str | None = None) -> RecordSummary:
+           node: str | None = None, overwrite: bool = False) -> RecordSummary:
     """Record every sample on ``key_expr`` into ``out_path`` until a stop condition.
 
-    The file is created when the first sample arrives; ``duration_s`` counts from that
-    sample's receive time.
+    The file is created at the first sample; ``duration_s`` counts from its receive time.
 
     Parameters
     ----------
     session : zenoh.Session
         Open session (from :func:`gyro_ident.nodes.session.open_session`).
     out_path : Path
-        MCAP file to create (overwritten once the first sample arrives; left untouched
-        when none does).
+        MCAP file to create once the first sample arrives (left untouched when none
+        does); an existing file is refused unless ``overwrite``.
     key_expr : str
         Key expression to subscribe to.
     duration_s : float, optional
@@ -453,13 +460,16 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = EVERYTHING
     node : str, optional
         Recorder name of the liveliness token ``gyro/recorder/<node>/alive`` held while
         recording (default ``rec-<pid>``).
+    overwrite : bool
+        Replace an existing ``out_path``; without it one is refused, never truncated.
 
     Raises
     ------
     RecordingError
         Bad options (:func:`check_options`) or an output file that cannot be created.
     """
-    canonical = check_options(out_path, key_expr, duration_s, count, first_message_timeout_s)
+    canonical = check_options(out_path, key_expr, duration_s, count, first_message_timeout_s,
+                              overwrite=overwrite)
     stop = stop or threading.Event()
     params = _ParamsFetcher(session, params_timeout_s)
     sub = _Subscription(session, canonical, queue_size, node or f"rec-{os.getpid()}")
@@ -471,9 +481,8 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = EVERYTHING
     if first is None:
         sub.close(lambda _: None)
         return RecordSummary(out_path, sub.received, Counter(), Counter(), Counter(),
-                             stopped_by="signal" if stop.is_set()
-                             else "first-message-timeout")
-    with _create(out_path, sub) as fh:
+                             stopped_by="signal" if stop.is_set() else "first-message-timeout")
+    with _create(out_path, sub, overwrite) as fh:
         rec = _Recording(RecordingWriter(fh, chunk_size=chunk_size, compression=compression,
                                          flush_interval_s=flush_interval_s),
                          params, first, first.mono_s - sub.t_ready, count, duration_s)

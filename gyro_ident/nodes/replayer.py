@@ -42,9 +42,14 @@ from gyro_ident.protocol.wire import SignalDecodeError, decode_signals, resign_s
 
 log = logging.getLogger(__name__)
 
+#: Upper bound of ``linger_s`` (``--linger``), seconds: one day (a longer wait overflows
+#: the event wait).
+MAX_LINGER_S = 86_400.0
+
 
 def parse_remap(spec: str) -> tuple[str, str]:
-    """``OLD=NEW`` -> (OLD, NEW), both validated as key expressions."""
+    """``OLD=NEW`` -> (OLD, NEW), both validated as plain keys (canonical, no wildcard:
+    OLD is matched literally, chunk by chunk, and NEW is published on)."""
     old, sep, new = spec.partition("=")
     old, new = old.strip().rstrip("/"), new.strip().rstrip("/")
     if not sep or not old or not new:
@@ -54,8 +59,17 @@ def parse_remap(spec: str) -> tuple[str, str]:
             if str(zenoh.KeyExpr(part)) != part:
                 raise UsageError(f"--remap {spec!r}: {part!r} is not a canonical key")
         except zenoh.ZError as err:
-            raise UsageError(f"--remap {spec!r}: {part!r} is not a key: {err}") from None
+            raise UsageError(f"--remap {spec!r}: {part!r} is not a key: "
+                             f"{_zenoh_reason(err)}") from None
+        if "*" in part:  # canonical: `*` only in the wildcards `*`, `**`, `$*`
+            raise UsageError(f"--remap {spec!r}: {part!r} is a wildcard key expression; "
+                             "OLD and NEW must be plain keys (no *, ** or $*)")
     return old, new
+
+
+def _zenoh_reason(err: Exception) -> str:
+    """A zenoh error's message without the ``at <rust source>:<line>.`` suffix."""
+    return str(err).split(" at /", 1)[0].strip()
 
 
 def remap_key(key: str, remaps: list[tuple[str, str]]) -> str:
@@ -68,15 +82,19 @@ def remap_key(key: str, remaps: list[tuple[str, str]]) -> str:
     return key
 
 
+def check_key_expr(option: str, spec: str) -> zenoh.KeyExpr:
+    """``spec`` as a key expression, or a one-line :class:`UsageError` naming ``option``
+    (``--key``, ``KEYEXPR``) and Zenoh's reason, before any session is opened."""
+    try:
+        return zenoh.KeyExpr(spec)
+    except zenoh.ZError as err:
+        raise UsageError(f"{option} {spec!r}: not a key expression: "
+                         f"{_zenoh_reason(err)}") from None
+
+
 def parse_key_filters(specs: list[str] | None) -> list[zenoh.KeyExpr]:
     """Validated ``--key`` filters (empty: everything)."""
-    out = []
-    for spec in specs or ():
-        try:
-            out.append(zenoh.KeyExpr(spec))
-        except zenoh.ZError as err:
-            raise UsageError(f"--key {spec!r}: not a key expression: {err}") from None
-    return out
+    return [check_key_expr("--key", spec) for spec in specs or ()]
 
 
 @dataclass
@@ -320,10 +338,12 @@ def replay(session: zenoh.Session, path: Path, *, speed: float | None = 1.0,
     RecordingError
         Missing, non-MCAP, corrupt or (unless allowed) truncated recording.
     UsageError
-        A bad speed, or ``keys`` without the key of a recorded gyro.
+        A bad speed or linger, or ``keys`` without the key of a recorded gyro.
     """
     if speed is not None and not (speed > 0 and speed < float("inf")):
         raise UsageError(f"--speed must be a positive finite number, got {speed}")
+    if not 0 <= linger_s <= MAX_LINGER_S:
+        raise UsageError(f"--linger must be between 0 and {MAX_LINGER_S:g} s, got {linger_s}")
     stop = stop or threading.Event()
     selection = _Selection(parse_key_filters(key_filters), remaps or [])
     if scan is None:

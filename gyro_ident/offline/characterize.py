@@ -71,17 +71,22 @@ dimensionless values (ωz = Ωz/ω1, σ2, time in τ) beside them in ``datasheet
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import math
+import multiprocessing as mp
+import os
+import signal
+import sys
 from collections import Counter
 from collections.abc import Callable
-from concurrent.futures import Executor, Future
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from gyro_ident.errors import UsageError
+from gyro_ident.errors import ConvergenceError, UsageError
 from gyro_ident.estimator.methods import DEFAULT_WINDOW_PERIODS
 from gyro_ident.estimator.pipeline import EstimatorConfig
 from gyro_ident.estimator.warnings import WarningConfig
@@ -93,21 +98,29 @@ from gyro_ident.offline.allan import (
     no_noise_json,
     noise_json,
 )
-from gyro_ident.offline.campaign import Run, RunResult, make_pool, run_all, submit
+from gyro_ident.offline.campaign import Run, RunResult, run_all, submit
 from gyro_ident.params import GyroParams
 from gyro_ident.sim.noise import NoiseConfig
 from gyro_ident.sim.simulation import SimConfig, make_config
 
 __all__ = [
     "LIMIT_CODES",
+    "MAX_CAMPAIGN_SAMPLES",
+    "MAX_RUN_ESTIMATES",
+    "MIN_SPAN_ESTIMATES",
+    "MIN_STATIC_ESTIMATES",
     "NOISE_SOURCES",
+    "OMEGA1_RANGE",
     "SETTLE_TC",
     "CampaignConfig",
     "characterize",
+    "check_size",
     "drive_frequency_hz",
     "missing_omega1_message",
     "noise_sources",
     "omega1_for_drive_hz",
+    "planned_samples",
+    "shortest_analysed_s",
 ]
 
 log = logging.getLogger(__name__)
@@ -134,6 +147,24 @@ NOISE_SOURCES = ("drive_noise_density", "sense_noise_density", "bias_instability
                  "sigma2_drift_per_s", "sigma2_drift_per_tau")
 #: Drive frequency of the ω1 suggested when parameters have none, Hz.
 EXAMPLE_DRIVE_HZ = 1000.0
+#: Smallest probe of the full-scale search, ωz.
+FS_FIRST_PROBE = 1e-4
+#: ω1 of a physical vibratory gyroscope, rad/s: ω1/2π from 1 Hz to 10 MHz.
+OMEGA1_RANGE = (2.0 * math.pi, 2.0 * math.pi * 1e7)
+#: Samples a campaign may simulate, all runs together (an upper bound computed before any
+#: run, :func:`planned_samples`): a worker streams about 1e6 samples/s through the
+#: estimator, so this is about 17 min of CPU; the default campaign (SET5 at 1 kHz,
+#: 20 samples per period) plans 6.3e7, --quick 1.5e7.
+MAX_CAMPAIGN_SAMPLES = 1_000_000_000
+#: Estimates one run may keep (held in memory as Python lists, then arrays, and pickled
+#: back from the worker: a few hundred bytes each): the static run at the default 10 ms
+#: output interval may last 20,000 s (5.6 h).
+MAX_RUN_ESTIMATES = 2_000_000
+#: Estimates the static run must give at least (the Allan fit needs many more than 16).
+MIN_STATIC_ESTIMATES = 100
+#: Estimates the shortest analysed stretch of a run (a full-scale probe, a rate point)
+#: must hold at least.
+MIN_SPAN_ESTIMATES = 10
 
 
 def noise_sources(noise: NoiseConfig) -> list[str]:
@@ -239,6 +270,75 @@ class CampaignConfig(BaseModel):
         return blocks * self.window_periods * 2.0 * math.pi / p / self.omega1
 
 
+def fs_probe_levels(cfg: CampaignConfig) -> int:
+    """The most rate levels the full-scale search can probe (doublings from
+    :data:`FS_FIRST_PROBE` up to ``fs_search_max``, then the bisections)."""
+    doublings = 0
+    wz = FS_FIRST_PROBE
+    while wz <= cfg.fs_search_max:
+        doublings += 1
+        wz *= 2.0
+    return doublings + cfg.bisections
+
+
+def planned_durations(cfg: CampaignConfig) -> list[float]:
+    """Simulated seconds of every run the campaign may start (an upper bound: the
+    full-scale search at its longest), known before any run."""
+    settle, tc = cfg.settle_s, cfg.tc_s
+    probe = settle + max(4.0, cfg.measure_tc / 2) * tc
+    point = settle + cfg.measure_tc * tc
+    return [settle + cfg.static_s,
+            *[probe] * (2 * fs_probe_levels(cfg)),
+            *[point] * (2 * len(cfg.rate_fractions) + 1),
+            *[settle + max(3.0 / float(f), cfg.measure_tc * tc) for f in frequency_grid(cfg)],
+            *[point] * (2 * len(cfg.sigma2_steps)),
+            point]
+
+
+def planned_samples(cfg: CampaignConfig) -> float:
+    """Samples the campaign may simulate, all runs together (float: it may be huge)."""
+    fs = cfg.samples_per_period * drive_frequency_hz(cfg.params)
+    return float(sum(d * fs for d in planned_durations(cfg)))
+
+
+def shortest_analysed_s(cfg: CampaignConfig) -> float:
+    """The shortest stretch of a run that is analysed (a full-scale probe or a rate
+    point after the start-up exclusion), seconds."""
+    return min(max(4.0, cfg.measure_tc / 2), cfg.measure_tc) * cfg.tc_s
+
+
+def check_size(cfg: CampaignConfig, minimums: bool = True) -> None:
+    """Refuse a campaign that would not finish or not fit (before any run): ω1 outside
+    :data:`OMEGA1_RANGE`, more than :data:`MAX_CAMPAIGN_SAMPLES` samples, a static run of
+    more than :data:`MAX_RUN_ESTIMATES` estimates; with ``minimums`` also one whose static
+    run gives fewer than :data:`MIN_STATIC_ESTIMATES` estimates or whose shortest analysed
+    stretch fewer than :data:`MIN_SPAN_ESTIMATES`."""
+    w1 = cfg.omega1
+    lo, hi = OMEGA1_RANGE
+    if not lo <= w1 <= hi:
+        raise UsageError(f"omega1_rad_s must be within [{lo:.6g}, {hi:.6g}] rad/s "
+                         f"(ω1/2π from 1 Hz to 10 MHz), got {w1:g}")
+    n = planned_samples(cfg)
+    if not n <= MAX_CAMPAIGN_SAMPLES:
+        raise UsageError(f"the campaign would simulate {n:.3g} samples, more than the cap "
+                         f"{MAX_CAMPAIGN_SAMPLES:.0e}: fewer samples per period or a "
+                         "shorter static run")
+    dt = cfg.output_interval_s()
+    static = cfg.static_s / dt
+    if not static <= MAX_RUN_ESTIMATES:
+        raise UsageError(f"the static run would keep {static:.3g} estimates, more than the "
+                         f"cap {MAX_RUN_ESTIMATES:.0e}: a shorter static run or longer windows")
+    if not minimums:
+        return
+    if not static >= MIN_STATIC_ESTIMATES:
+        raise UsageError(f"the static run would give {static:.3g} estimates, fewer than "
+                         f"{MIN_STATIC_ESTIMATES}: a longer static run or shorter windows")
+    span = shortest_analysed_s(cfg) / dt
+    if not span >= MIN_SPAN_ESTIMATES:
+        raise UsageError(f"a rate point would give {span:.3g} estimates, fewer than "
+                         f"{MIN_SPAN_ESTIMATES}: shorter windows")
+
+
 def operating_rate(cfg: CampaignConfig, fs_rad_s: float) -> float:
     """Rate of the small-signal tests, rad/s: min(0.1 FS, 0.2·(c2/2)·ω1)."""
     return min(OPERATING * fs_rad_s, SMALL_SIGNAL * cfg.params.c2 / 2.0 * cfg.omega1)
@@ -276,7 +376,7 @@ def full_scale_test(cfg: CampaignConfig, pool: Executor | None,
         return not codes, codes
 
     lo, hi, why = 0.0, math.nan, []
-    wz = 1e-4
+    wz = FS_FIRST_PROBE
     while wz <= cfg.fs_search_max:
         good, codes = ok(wz)
         if not good:
@@ -285,8 +385,9 @@ def full_scale_test(cfg: CampaignConfig, pool: Executor | None,
         lo = wz
         wz *= 2.0
     if lo == 0.0:
-        raise UsageError(f"full-scale search: already the smallest probe ωz = 1e-4 "
-                         f"({1e-4 * w1:g} rad/s) gives {', '.join(why)}")
+        raise UsageError(f"full-scale search: already the smallest probe ωz = "
+                         f"{FS_FIRST_PROBE:g} ({FS_FIRST_PROBE * w1:g} rad/s) gives "
+                         f"{', '.join(why)}")
     bound = "measured"
     if math.isnan(hi):
         bound = "lower"  # no limit up to the search cap
@@ -363,6 +464,12 @@ def static_result(r: RunResult, cfg: CampaignConfig
     ``noise.adev_max`` (:func:`~gyro_ident.offline.allan.no_noise_json`); the fit is
     None when the error is constant.
     """
+    if r.t.size == 0 or not (np.isfinite(r.y).all() and np.isfinite(r.truth).all()):
+        raise ConvergenceError(
+            f"the simulation diverged at the static rate {cfg.static_rate:g} rad/s "
+            f"(ωz = {cfg.static_rate / cfg.omega1:.3g}): "
+            + ("no estimate in the static run" if r.t.size == 0
+               else "non-finite estimates in the static run"))
     err = r.y - r.truth
     dt = cfg.output_interval_s()
     sources = noise_sources(cfg.noise)
@@ -537,6 +644,49 @@ def turn_on_result(r: RunResult, cfg: CampaignConfig) -> dict[str, Any]:
 
 # ----------------------------------------------------------------------------- all
 
+#: prctl(2) option: the signal a process gets when its parent (thread) exits.
+_PR_SET_PDEATHSIG = 1
+
+
+def _worker_init(parent: int) -> None:
+    """In each worker: leave SIGINT to the main process (it stops the pool), and on Linux
+    get SIGTERM when the main process dies, even by SIGKILL (no orphan keeps computing)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        except (OSError, AttributeError):  # pragma: no cover - no prctl in this libc
+            pass
+    if os.getppid() != parent:  # the main process died before prctl
+        os._exit(1)
+
+
+def campaign_pool(workers: int) -> ProcessPoolExecutor | None:
+    """The campaign's process pool (None for one worker: run in this process), started
+    with ``spawn`` (forking a process that runs threads can deadlock the child), its
+    workers set up by :func:`_worker_init`."""
+    if workers <= 1:
+        return None
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                               initializer=_worker_init, initargs=(os.getpid(),))
+
+
+def stop_pool(pool: ProcessPoolExecutor, grace_s: float = 5.0) -> None:
+    """Stop ``pool`` now: cancel what waits, terminate the workers (SIGTERM, then SIGKILL
+    after ``grace_s``) and join them. For every exit path but the normal one, where
+    ``shutdown()`` waits for the runs."""
+    # ProcessPoolExecutor has no public terminate before Python 3.14 (terminate_workers)
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in processes:
+        if p.is_alive():
+            p.terminate()
+    for p in processes:
+        p.join(grace_s)
+        if p.is_alive():
+            p.kill()
+            p.join(grace_s)
+
 def characterize(cfg: CampaignConfig, workers: int = 2, progress: Progress | None = None,
                  on_stage: Callable[[str, int], None] | None = None
                  ) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -551,7 +701,8 @@ def characterize(cfg: CampaignConfig, workers: int = 2, progress: Progress | Non
     if cfg.params.omega1_rad_s is None:
         raise UsageError(missing_omega1_message(cfg.params))
     cfg.estimator()  # validate the readout settings before any run
-    pool = make_pool(workers)
+    check_size(cfg, minimums=False)
+    pool = campaign_pool(workers)
     try:
         static_fut: Future[RunResult] = submit(pool, static_run(cfg))
         if on_stage:
@@ -569,9 +720,12 @@ def characterize(cfg: CampaignConfig, workers: int = 2, progress: Progress | Non
         static_res = static_fut.result()
         if progress:
             progress("static")
-    finally:
+    except BaseException:  # an error, KeyboardInterrupt, SystemExit (SIGTERM): stop now
         if pool is not None:
-            pool.shutdown()
+            stop_pool(pool)
+        raise
+    if pool is not None:
+        pool.shutdown()
     static, fit = static_result(static_res, cfg)
     sheet = {
         "device": cfg.params.model_dump(),

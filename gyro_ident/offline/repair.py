@@ -17,6 +17,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import BinaryIO, cast
 
 from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Footer, Header, Message, Metadata, Schema
@@ -42,19 +43,35 @@ class RepairResult:
     damage: str | None  # what stopped the reading, None when the source was intact
 
 
+def _open(path: Path, mode: str, what: str) -> BinaryIO:
+    """``path`` opened in ``mode``, or a one-line :class:`RecordingError` naming it."""
+    try:
+        return cast(BinaryIO, path.open(mode))
+    except OSError as err:
+        raise RecordingError(f"--repair: cannot {what} {path}: {err.strerror or err}") from None
+
+
 def repair_recording(source: str | Path, output: str | Path) -> RepairResult:
     """Copy every complete record of ``source`` into the new valid MCAP file ``output``.
 
     Raises
     ------
     RecordingError
-        If ``source`` is missing or not MCAP, or ``output`` exists (never overwritten).
+        If ``source`` is missing, a directory, unreadable or not MCAP, or ``output``
+        exists (never overwritten) or cannot be created (its directory missing); one
+        line each.
     """
     src, out = Path(source), Path(output)
+    if src.is_dir():
+        raise RecordingError(f"--repair: {src} is a directory, not a recording")
     if not src.is_file():
         raise RecordingError(f"--repair: no such file: {src}")
     if out.exists():
         raise RecordingError(f"--repair: {out} exists; it is not overwritten")
+    if not out.parent.is_dir():
+        why = "is not a directory" if out.parent.exists() else "does not exist"
+        raise RecordingError(f"--repair: cannot create {out}: the directory {out.parent} "
+                             f"{why}")
     if src.resolve() == out.resolve():
         raise RecordingError("--repair: the output must differ from the damaged file")
     schemas: dict[int, int] = {}
@@ -62,7 +79,7 @@ def repair_recording(source: str | Path, output: str | Path) -> RepairResult:
     n = 0
     complete = False
     damage: str | None = None
-    with src.open("rb") as fh, out.open("xb") as dst:
+    with _open(src, "rb", "read") as fh, _open(out, "xb", "create") as dst:
         writer: Writer | None = None
         try:
             for record in StreamReader(fh, validate_crcs=True).records:

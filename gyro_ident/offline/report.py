@@ -53,6 +53,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 from collections import Counter
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -620,11 +621,76 @@ def write_report(path: str | Path, out: str | Path, *, gyros: Iterable[str] | No
     first estimate) before any statistic: a start-up transient. ``segment`` (t0, t1)
     restricts the Allan analysis to that stretch.
 
+    ``out`` and its missing parents are created first, before the recording is read (and
+    removed again, while empty, when the report fails).
+
     Raises
     ------
     RecordingError, ReportError
-        Bad file, no rate messages, or a requested gyro without rate messages.
+        Bad file, no rate messages, a requested gyro without rate messages, or an ``out``
+        that is not (or cannot be made) a writable directory.
     """
+    created = make_out_dir(Path(out))  # before the work: a bad --out is one line
+    try:
+        return _write_report(path, Path(out), gyros=gyros, allow_truncated=allow_truncated,
+                             skip=skip, segment=segment)
+    except BaseException:
+        remove_dirs(created)  # a failed report leaves no empty output directory behind
+        raise
+
+
+def make_out_dir(out: Path) -> list[Path]:
+    """Create the output directory ``out`` and its missing parents; return those created
+    (outermost first).
+
+    Raises
+    ------
+    ReportError
+        One line naming ``--out`` and the fault: a file where a directory is needed,
+        a directory that cannot be created (read-only, no permission, ...).
+    """
+    missing: list[Path] = []
+    for level in (out, *out.parents):
+        if level.is_dir():
+            break
+        if level.exists() or level.is_symlink():
+            what = "" if level == out else f" ({level} is not a directory)"
+            raise ReportError(f"--out {out}: not a directory{what}")
+        missing.append(level)
+    created: list[Path] = []
+    for level in reversed(missing):
+        try:
+            level.mkdir(mode=0o777)
+        except FileExistsError:
+            if not level.is_dir():
+                remove_dirs(created)
+                raise ReportError(f"--out {out}: {level} is not a directory") from None
+        except OSError as err:
+            remove_dirs(created)
+            raise ReportError(f"--out {out}: cannot create the directory {level}: "
+                              f"{err.strerror or err}") from None
+        else:
+            created.append(level)
+    if not os.access(out, os.W_OK | os.X_OK):
+        remove_dirs(created)
+        raise ReportError(f"--out {out}: the directory is not writable")
+    return created
+
+
+def remove_dirs(dirs: list[Path]) -> None:
+    """Remove the directories :func:`make_out_dir` created, innermost first, each only
+    while it is empty."""
+    for level in reversed(dirs):
+        try:
+            level.rmdir()
+        except OSError:
+            return
+
+
+def _write_report(path: str | Path, target: Path, *, gyros: Iterable[str] | None,
+                  allow_truncated: bool, skip: float,
+                  segment: tuple[float, float] | None) -> dict[str, Any]:
+    """:func:`write_report` into the existing directory ``target``."""
     series = load_series(path, allow_truncated=allow_truncated)
     wanted = list(gyros) if gyros else list(series)
     missing = [g for g in wanted if g not in series]
@@ -632,8 +698,6 @@ def write_report(path: str | Path, out: str | Path, *, gyros: Iterable[str] | No
         hint = did_you_mean(missing[0], series, list_known=False)
         raise ReportError(f"{path}: no rate messages for gyro(s) {', '.join(missing)} "
                           f"(recorded: {', '.join(series)})" + (f"; {hint}" if hint else ""))
-    target = Path(out)
-    target.mkdir(parents=True, exist_ok=True)
     per_gyro: dict[str, Any] = {}
     files: list[str] = []
     from gyro_ident.offline.mcap_signals import recorded_params

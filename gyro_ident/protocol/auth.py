@@ -178,13 +178,27 @@ def write_key(directory: Path, gyro_id: str) -> Path:
         validate_gyro_id(gyro_id)
     except ValueError as err:
         raise UsageError(f"--gyro {gyro_id!r}: {err}") from None
-    directory.mkdir(parents=True, exist_ok=True, mode=0o700)
+    for level in (directory, *directory.parents):  # a file in the way: say which
+        if level.is_dir():
+            break
+        if level.exists():
+            what = "" if level == directory else f" ({level} is not a directory)"
+            raise UsageError(f"--out {directory}: not a directory{what}; --out is the "
+                             "key directory")
+    try:
+        directory.mkdir(parents=True, exist_ok=True, mode=0o700)
+    except OSError as err:
+        raise UsageError(f"--out {directory}: cannot create the key directory: "
+                         f"{err.strerror or err}") from None
     path = directory / f"{gyro_id}{_KEY_SUFFIX}"
     try:
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     except FileExistsError:
         raise UsageError(f"{path} exists: a key is never overwritten (delete it to "
                          "rotate the key)") from None
+    except OSError as err:
+        raise UsageError(f"--out {directory}: cannot write {path}: "
+                         f"{err.strerror or err}") from None
     with os.fdopen(fd, "w", encoding="ascii") as fh:
         fh.write(secrets.token_bytes(KEY_BYTES).hex() + "\n")
     return path

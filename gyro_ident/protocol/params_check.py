@@ -26,11 +26,12 @@ def physical_problems(prm: GyroParams) -> list[str]:
         value = getattr(prm, name)
         if not math.isfinite(value):
             out.append(f"{name} = {value} is not finite")
-    if not prm.c1 > 0:
-        out.append(f"gimbal damping c1 = {prm.c1} must be > 0")
-    if not prm.c2 > 0:
-        out.append(f"plate damping c2 = {prm.c2} must be > 0 (the rate is read through it, "
-                   "(87)-(88))")
+    if not 0 < prm.c1 < 1:
+        out.append(f"gimbal damping c1 = {prm.c1} must be in (0, 1): a resonator, Q = 1/c1 "
+                   "> 1 (the slow flow averages over many periods)")
+    if not 0 < prm.c2 < 1:
+        out.append(f"plate damping c2 = {prm.c2} must be in (0, 1) (the rate is read "
+                   "through it, (87)-(88); Q = 1/c2 > 1)")
     if prm.f0 == 0:
         out.append("drive torque f0 = 0: no drive amplitude to identify from")
     if not prm.p > 0:

@@ -277,8 +277,11 @@ def bandwidth_cap(output_interval_tau: float | None) -> float:
 def dynamic_init(
     cfg: DynamicConfig, prm: GyroParams, tau: float, phi: complex, var_phi: float,
     theta: complex, var_theta: float, omega_z0: float,
+    output_interval_tau: float | None = None,
 ) -> DynamicState:
-    """A filter started at the first block of a segment."""
+    """A filter started at the first block of a segment (the prior of ω̇z from the
+    fastest model's bandwidth, capped as the run caps it: :func:`bandwidths` with
+    ``output_interval_tau``)."""
     n = env.N_STATE
     m = len(cfg.bandwidths_over_mech)
     x = np.zeros(n)
@@ -289,7 +292,7 @@ def dynamic_init(
     x[env.I_KQ] = prm.kq  # the device's quadrature stiffness, if the parameters give it
     x[env.I_C2] = prm.c2
     s_wz = cfg.omega_std0_rel * max(abs(wz0), 1e-12)
-    wb = float(bandwidths(cfg, prm)[-1])
+    wb = float(bandwidths(cfg, prm, output_interval_tau)[-1])
     p0 = np.zeros((n, n))
     # products, not ** 2: a float power raises on overflow, a product gives inf (a
     # forged chunk of huge values then poisons the segment instead of raising)

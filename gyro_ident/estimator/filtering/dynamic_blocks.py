@@ -77,7 +77,7 @@ def run_filter(
         r0 = rows[0]
         st = dyn.dynamic_init(cfg.dynamic, prm, float(r0[0]), complex(r0[1], r0[2]),
                               float(r0[5]), complex(r0[3], r0[4]), float(r0[6]),
-                              float(ident.omega_z[0]))
+                              float(ident.omega_z[0]), t_out)
         out[0] = _initial_row(st)
         start = 1
     if start < b.size:
