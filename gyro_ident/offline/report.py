@@ -54,6 +54,7 @@ import json
 import logging
 import math
 import os
+import warnings
 from collections import Counter
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -589,7 +590,11 @@ def write_figures(rep: GyroReport, out: Path) -> list[Path]:
 
 
 def _save(fig: Any, path: Path) -> Path:
-    fig.tight_layout()
+    with warnings.catch_warnings():
+        # a figure whose labels leave no room (many warning lanes) keeps matplotlib's
+        # default layout: not a problem for the user, so not printed on every run
+        warnings.filterwarnings("ignore", "Tight layout not applied", UserWarning)
+        fig.tight_layout()
     fig.savefig(path, dpi=110)
     return path
 
