@@ -218,6 +218,21 @@ def test_router_config_directory_says_so(tmp_path: Path) -> None:
     assert "directory" in err and "no such file" not in err, err
 
 
+@pytest.mark.parametrize("name", ["sub", "record"])
+def test_zenoh_config_errors_are_one_line(tmp_path: Path, name: str) -> None:
+    """Every command's --zenoh-config: a syntax error in one line naming the file and the
+    line (not Zenoh's caret diagram), a directory said to be one; nothing opened."""
+    command = {"sub": ("sub", "gyro/**", "--count", "1"),
+               "record": ("record", str(tmp_path / "never.mcap"), "--count", "1")}[name]
+    bad = tmp_path / "bad.json5"
+    bad.write_text('{\n  mode: "peer",\n'
+                   '  connect: { endpoints: [ "tcp/127.0.0.1:17741" ,, ] }\n}\n')
+    err = one_line(gyro_ident(*command, "--zenoh-config", str(bad)))
+    assert str(bad) in err and "line 3" in err and ".rs:" not in err, err
+    err = one_line(gyro_ident(*command, "--zenoh-config", str(tmp_path)))
+    assert "is a directory" in err and "no such file" not in err, err
+
+
 # ------------------------------------------------------------------ 8. gyro-sim messages
 
 def gyro_sim(*args: str) -> subprocess.CompletedProcess[str]:

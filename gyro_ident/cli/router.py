@@ -17,14 +17,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 from pathlib import Path
 
 from gyro_ident.errors import UsageError
 from gyro_ident.nodes.router import config_mode, serve
 from gyro_ident.nodes.runtime import stop_on_signals
-from gyro_ident.nodes.session import add_zenoh_args, config_from_args
+from gyro_ident.nodes.session import add_zenoh_args, config_error_line, config_from_args
 
 
 def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -47,33 +46,8 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     p.set_defaults(func=run, mode="router")
 
 
-#: Zenoh's json5 syntax error: `` --> LINE:COL`` ... ``= REASON at <rust source>``.
-_SYNTAX_AT = re.compile(r"-->\s*(\d+):(\d+)")
-_SYNTAX_REASON = re.compile(r"^\s*=\s*(.+)$", re.MULTILINE)
-#: Zenoh's schema error: ``Message { msg: "REASON", location: Some(Location { line: L,
-#: column: C }) }``.
-_SCHEMA = re.compile(r'msg:\s*"((?:[^"\\]|\\.)*)".*?line:\s*(\d+),\s*column:\s*(\d+)',
-                     re.DOTALL)
-
-
 #: What :func:`config_mode` says before Zenoh's own message.
 _INVALID = "invalid Zenoh configuration: "
-
-
-def config_error_line(text: str) -> str:
-    """Zenoh's (multi-line, caret-diagram) configuration error as one line: ``line L,
-    column C: REASON`` when it says where, else its text joined, without the location
-    in zenoh's Rust source."""
-    schema = _SCHEMA.search(text)
-    if schema:
-        return f"line {schema.group(2)}, column {schema.group(3)}: {schema.group(1)}"
-    where = _SYNTAX_AT.search(text)
-    reason = _SYNTAX_REASON.search(text)
-    if where and reason:
-        why = re.sub(r"\s+at /\S+\.rs:\d+\.?$", "", reason.group(1).strip())
-        return f"line {where.group(1)}, column {where.group(2)}: {why}"
-    flat = " ".join(part.strip() for part in text.splitlines() if part.strip())
-    return re.sub(r"\s+at /\S+\.rs:\d+\.?$", "", flat)
 
 
 def check_config_file(path: str) -> object:

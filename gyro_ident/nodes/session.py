@@ -74,6 +74,7 @@ __all__ = [
     "RX_MAX_MESSAGE_BYTES",
     "ZenohSessionError",
     "add_zenoh_args",
+    "config_error_line",
     "config_from_args",
     "free_port",
     "open_session",
@@ -135,6 +136,31 @@ def _check_endpoint(option: str, endpoint: str) -> None:
         )
 
 
+#: Zenoh's json5 syntax error: `` --> LINE:COL`` ... ``= REASON at <rust source>``.
+_SYNTAX_AT = re.compile(r"-->\s*(\d+):(\d+)")
+_SYNTAX_REASON = re.compile(r"^\s*=\s*(.+)$", re.MULTILINE)
+#: Zenoh's schema error: ``Message { msg: "REASON", location: Some(Location { line: L,
+#: column: C }) }``.
+_SCHEMA = re.compile(r'msg:\s*"((?:[^"\\]|\\.)*)".*?line:\s*(\d+),\s*column:\s*(\d+)',
+                     re.DOTALL)
+
+
+def config_error_line(text: str) -> str:
+    """Zenoh's (multi-line, caret-diagram) configuration error as one line: ``line L,
+    column C: REASON`` when it says where, else its text joined, without the location
+    in zenoh's Rust source."""
+    schema = _SCHEMA.search(text)
+    if schema:
+        return f"line {schema.group(2)}, column {schema.group(3)}: {schema.group(1)}"
+    where = _SYNTAX_AT.search(text)
+    reason = _SYNTAX_REASON.search(text)
+    if where and reason:
+        why = re.sub(r"\s+at /\S+\.rs:\d+\.?$", "", reason.group(1).strip())
+        return f"line {where.group(1)}, column {where.group(2)}: {why}"
+    flat = " ".join(part.strip() for part in text.splitlines() if part.strip())
+    return re.sub(r"\s+at /\S+\.rs:\d+\.?$", "", flat)
+
+
 def validate_zenoh_args(args: argparse.Namespace) -> None:
     """Check the Zenoh options without opening anything.
 
@@ -151,14 +177,16 @@ def validate_zenoh_args(args: argparse.Namespace) -> None:
     _check_endpoint("--rendezvous", args.rendezvous)
     if args.zenoh_config is not None:
         path = Path(args.zenoh_config)
+        if path.is_dir():
+            raise UsageError(f"--zenoh-config: {path} is a directory, not a configuration "
+                             "file")
         if not path.is_file():
             raise UsageError(f"--zenoh-config: no such file: {path}")
         try:
             zenoh.Config.from_file(str(path))
         except zenoh.ZError as err:
-            raise UsageError(
-                f"--zenoh-config: {path}: invalid Zenoh configuration: {err}"
-            ) from None
+            raise UsageError(f"--zenoh-config: {path}: invalid Zenoh configuration: "
+                             f"{config_error_line(str(err))}") from None
 
 
 def effective_mode(args: argparse.Namespace) -> str:
