@@ -37,7 +37,9 @@ def _fill(budget: BacklogBudget, g: GyroBook, samples: int, tries: int) -> int:
 
 def test_backlogs_stay_within_their_share_of_the_queue() -> None:
     books: dict[str, GyroBook] = {}
-    budget = BacklogBudget(queue_bytes=4096 * KIB, book_of=books.get)  # budget 1 MiB
+    now = [0.0]
+    budget = BacklogBudget(queue_bytes=4096 * KIB, book_of=books.get,  # budget 1 MiB
+                           clock=lambda: now[0], recount_s=0.5)
     assert budget.budget == 1024 * KIB
     # 64 KiB chunks (4096 float64 samples per channel): a quarter of the budget, 256 KiB,
     # is 4 of them per gyro; the budget, 16 of them over every gyro
@@ -47,11 +49,18 @@ def test_backlogs_stay_within_their_share_of_the_queue() -> None:
         held.append(_fill(budget, g, 4096, 10))
     assert held == [4, 4, 4, 4, 0, 0]
     assert sum(b.backlog_bytes for b in books.values()) == 1024 * KIB
-    # a backlog taken (its parameters came) frees its share for another gyro
+    # a backlog taken (its parameters came) frees its share for another gyro: at the
+    # next recount, at most every 0.5 s (until then its bytes still count)
     assert len(books["g0"].take_backlog()) == 4 and books["g0"].backlog_bytes == 0
+    assert _fill(budget, books["g4"], 4096, 10) == 0
+    now[0] += 0.5
     assert _fill(budget, books["g4"], 4096, 10) == 4
     # a forgotten book frees its share as well
     del books["g1"]
+    now[0] += 0.5
+    assert _fill(budget, books["g5"], 4096, 10) == 4
+    # and a gyro's own backlog is always counted as it is
+    books["g5"].take_backlog()
     assert _fill(budget, books["g5"], 4096, 10) == 4
 
 

@@ -182,7 +182,8 @@ def proc_children() -> None:
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_stopped_by_a_signal_leaves_no_process(tmp_path: Path, sig: signal.Signals) -> None:
     """A campaign long enough to be running (3000 s static run) is stopped once both
-    pool workers exist: the command exits non-zero within 30 s and every process it
+    pool workers exist: the command exits non-zero within 150 s (a signal waits while
+    the main process compiles a kernel, on a cold numba cache) and every process it
     started (workers, the multiprocessing resource tracker) is gone."""
     proc = subprocess.Popen(
         [*CMD, "--omega1", "6283.19", "--quick", "--static-duration", "3000", "--workers",
@@ -198,11 +199,11 @@ def test_stopped_by_a_signal_leaves_no_process(tmp_path: Path, sig: signal.Signa
         time.sleep(2.0)  # the workers are importing / running by now
         tree.poll()
         proc.send_signal(sig)
-        _, err = proc.communicate(timeout=30)
+        _, err = proc.communicate(timeout=150)
         assert proc.returncode == 128 + sig, (proc.returncode, err)
         assert "Traceback" not in err, err
-        if sig == signal.SIGTERM:
-            assert err.strip() == "gyro-ident characterize: stopped by SIGTERM", err
+        assert err.strip().splitlines()[-1] == \
+            f"gyro-ident characterize: stopped by {sig.name}", err
         assert _wait_gone(tree, time.monotonic() + 30) == [], tree.seen
     finally:
         if proc.poll() is None:

@@ -16,6 +16,7 @@ import math
 import os
 import signal
 import sys
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -313,27 +314,41 @@ def check_output_dir(out: Path) -> None:
         raise UsageError(f"--out {out}: cannot be created ({parent} is not writable)")
 
 
+#: The signals that stop a campaign (its pool first), and how long the way out may take.
+_STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+_EXIT_GRACE_S = 20.0
+
+
 @contextmanager
 def _sigterm_exits() -> Iterator[None]:
-    """While the campaign runs, SIGTERM raises SystemExit(143) in the main thread, so
-    that the worker pool is stopped on the way out (its default would end this process
-    at once and leave the workers running)."""
+    """While the campaign runs, SIGTERM and SIGINT raise SystemExit(128 + signal) in the
+    main thread, so that the worker pool is stopped on the way out (SIGTERM's default
+    would end this process at once and leave the workers running). Should the way out
+    not end the process within :data:`_EXIT_GRACE_S` (the exception lands in code that
+    holds it up), a watchdog ends it; the workers get SIGTERM with it (their parent-death
+    signal)."""
 
     def handler(signum: int, frame: FrameType | None) -> None:
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # one stop is enough
+        for sig in _STOP_SIGNALS:
+            signal.signal(sig, signal.SIG_IGN)  # one stop is enough
+        name = signal.Signals(signum).name
         # os.write: a print could re-enter a write to stderr that the signal interrupted
-        os.write(2, b"gyro-ident characterize: stopped by SIGTERM\n")
+        os.write(2, f"gyro-ident characterize: stopped by {name}\n".encode())
+        watchdog = threading.Timer(_EXIT_GRACE_S, os._exit, (128 + signum,))
+        watchdog.daemon = True
+        watchdog.start()
         raise SystemExit(128 + signum)
 
     try:
-        previous = signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread: leave SIGTERM alone
+        previous = {sig: signal.signal(sig, handler) for sig in _STOP_SIGNALS}
+    except ValueError:  # not the main thread: leave the signals alone
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, old in previous.items():
+            signal.signal(sig, old)
 
 
 def run(args: argparse.Namespace) -> int:
