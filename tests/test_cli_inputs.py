@@ -58,7 +58,7 @@ def rates_recording(tmp_path: Path) -> Path:
     return path
 
 
-# ------------------------------------------------------------------ 1. record --overwrite
+# ------------------------------------------------------------------ record --overwrite
 
 def test_record_refuses_an_existing_file_without_overwrite(recording: Path) -> None:
     before = recording.read_bytes()
@@ -87,13 +87,14 @@ def test_record_overwrite_replaces_the_file(tmp_path: Path) -> None:
     assert out.read_bytes().startswith(MCAP_MAGIC)
 
 
-def test_record_help_no_longer_says_overwritten() -> None:
+def test_record_help_offers_overwrite_and_promises_no_overwriting() -> None:
+    """The help states the rule the command keeps: an existing file needs --overwrite."""
     res = gyro_ident("record", "--help")
     assert res.returncode == 0
     assert "(overwritten)" not in res.stdout and "--overwrite" in res.stdout
 
 
-# ------------------------------------------------------------------ 2. report --out
+# ------------------------------------------------------------------ report --out
 
 @pytest.mark.parametrize("where", ["afile", "afile/sub", "/proc/gyro-ident-x"])
 def test_report_bad_out_is_one_line(tmp_path: Path, rates_recording: Path,
@@ -122,7 +123,7 @@ def test_report_failure_leaves_no_new_out_directory(tmp_path: Path) -> None:
     assert not (tmp_path / "new").exists()
 
 
-# ------------------------------------------------------------------ 3. keygen --out
+# ------------------------------------------------------------------ keygen --out
 
 @pytest.mark.parametrize("where", ["afile", "keys/g1.key", "afile/sub"])
 def test_keygen_bad_out_is_one_line(tmp_path: Path, where: str) -> None:
@@ -135,7 +136,7 @@ def test_keygen_bad_out_is_one_line(tmp_path: Path, where: str) -> None:
     assert (tmp_path / "keys" / "g1.key").read_text() == "0" * 64 + "\n"
 
 
-# ------------------------------------------------------------------ 4. record --repair
+# ------------------------------------------------------------------ record --repair
 
 def test_repair_output_in_a_missing_directory(tmp_path: Path, recording: Path) -> None:
     out = tmp_path / "nodir" / "x" / "y.mcap"
@@ -160,7 +161,7 @@ def test_repair_of_a_directory_says_so(tmp_path: Path) -> None:
     assert "directory" in err and "no such file" not in err, err
 
 
-# ------------------------------------------------------------------ 5. replay options
+# ------------------------------------------------------------------ replay options
 
 @pytest.mark.parametrize("linger", ["1e12", "86401"])
 def test_replay_linger_is_bounded(recording: Path, linger: str) -> None:
@@ -182,7 +183,7 @@ def test_replay_remap_to_a_wildcard_is_refused(recording: Path, remap: str) -> N
     assert "--remap" in err and remap in err, err
 
 
-# ------------------------------------------------------------------ 6. sub KEYEXPR
+# ------------------------------------------------------------------ sub KEYEXPR
 
 @pytest.mark.parametrize("key", ["a//b", "", "gyro/g1/"])
 def test_sub_bad_keyexpr_is_one_line(key: str) -> None:
@@ -196,7 +197,7 @@ def test_sub_query_bad_keyexpr_is_one_line() -> None:
     assert "KEYEXPR" in err, err
 
 
-# ------------------------------------------------------------------ 7./8. router --config
+# ------------------------------------------------------------------ router --config
 
 def test_router_config_syntax_error_is_one_line(tmp_path: Path) -> None:
     bad = tmp_path / "bad.json5"
@@ -233,7 +234,7 @@ def test_zenoh_config_errors_are_one_line(tmp_path: Path, name: str) -> None:
     assert "is a directory" in err and "no such file" not in err, err
 
 
-# ------------------------------------------------------------------ 8. gyro-sim messages
+# ------------------------------------------------------------------ gyro-sim messages
 
 def gyro_sim(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([*gyro_node_command("gyro-sim"), *args, "--duration", "100tau",

@@ -557,7 +557,7 @@ def test_a_bandwidth_beyond_the_anti_alias_cap_starts_finite(
         bandwidths: tuple[float, ...]) -> None:
     """A fastest model asked for at 1e300 × c2/2 runs at the anti-aliasing cap: its
     prior for ω̇z is taken at the capped bandwidth as well (uncapped, its square
-    overflowed and every estimate was NaN), so every estimate is finite, and the last
+    overflows and every estimate is NaN), so every estimate is finite, and the last
     ones cover the constant rate within 5 of their std."""
     sig = full_signals(device(), 6000.0, lambda t: W0 + 0 * t, noise=2e-5, seed=7)
     cfg = EstimatorConfig.model_validate({"params": device(sigma2=0.0),
