@@ -166,6 +166,16 @@ class _Tree:
         return [p for p, st in self.seen.items() if _start_time(p) == st]
 
 
+def _cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) process ``pid`` has used; 0 once it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _wait_gone(tree: _Tree, deadline: float) -> list[int]:
     while tree.alive() and time.monotonic() < deadline:
         time.sleep(0.2)
@@ -196,7 +206,10 @@ def test_stopped_by_a_signal_leaves_no_process(tmp_path: Path, sig: signal.Signa
             assert time.monotonic() < deadline, "the workers never started"
             time.sleep(0.2)
         assert proc.poll() is None, proc.communicate()[1]
-        time.sleep(2.0)  # the workers are importing / running by now
+        # the workers are past their start: each has used some CPU (importing, running)
+        while not all(_cpu_s(w) >= 0.3 for w in tree.workers()) and proc.poll() is None:
+            assert time.monotonic() < deadline, "the workers never ran"
+            time.sleep(0.1)
         tree.poll()
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=150)
