@@ -21,8 +21,12 @@ x              truth: the rate profile (the measurand) at the estimate time
 
 from __future__ import annotations
 
+import ctypes
 import math
 import multiprocessing as mp
+import os
+import signal
+import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -33,7 +37,7 @@ from numpy.typing import NDArray
 from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
 from gyro_ident.sim.simulation import GyroSimulation, SimConfig
 
-__all__ = ["Run", "RunResult", "make_pool", "run_all", "run_one", "submit"]
+__all__ = ["Run", "RunResult", "make_pool", "run_all", "run_one", "stop_pool", "submit"]
 
 FloatArray = NDArray[np.float64]
 
@@ -125,15 +129,51 @@ def run_one(run: Run) -> RunResult:
                      codes=tuple(codes), method=method)
 
 
-def make_pool(workers: int) -> Executor | None:
+#: prctl(2) option: the signal a process gets when its parent (thread) exits.
+_PR_SET_PDEATHSIG = 1
+
+
+def _worker_init(parent: int) -> None:
+    """In each worker: leave SIGINT to the main process (it stops the pool), and on Linux
+    get SIGTERM when the main process dies, even by SIGKILL (no orphan keeps computing)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        except (OSError, AttributeError):  # pragma: no cover - no prctl in this libc
+            pass
+    if os.getppid() != parent:  # the main process died before prctl
+        os._exit(1)
+
+
+def stop_pool(pool: ProcessPoolExecutor, grace_s: float = 5.0) -> None:
+    """Stop ``pool`` now: cancel what waits, terminate the workers (SIGTERM, then SIGKILL
+    after ``grace_s``) and join them. For every exit path but the normal one, where
+    ``shutdown()`` waits for the runs."""
+    # ProcessPoolExecutor has no public terminate before Python 3.14 (terminate_workers)
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in processes:
+        if p.is_alive():
+            p.terminate()
+    for p in processes:
+        p.join(grace_s)
+        if p.is_alive():
+            p.kill()
+            p.join(grace_s)
+
+
+def make_pool(workers: int) -> ProcessPoolExecutor | None:
     """A process pool of ``workers`` (None for one worker: run in this process).
 
     Workers are started with ``spawn``: forking a process that runs threads (a progress
-    bar's monitor, numba's) can deadlock the child.
+    bar's monitor, numba's) can deadlock the child. Each is set up by
+    :func:`_worker_init`; :func:`stop_pool` ends them on any exit but the normal one.
     """
     if workers <= 1:
         return None
-    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                               initializer=_worker_init, initargs=(os.getpid(),))
 
 
 def submit(pool: Executor | None, run: Run) -> Future[RunResult]:

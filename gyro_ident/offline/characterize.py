@@ -71,16 +71,11 @@ dimensionless values (ωz = Ωz/ω1, σ2, time in τ) beside them in ``datasheet
 
 from __future__ import annotations
 
-import ctypes
 import logging
 import math
-import multiprocessing as mp
-import os
-import signal
-import sys
 from collections import Counter
 from collections.abc import Callable
-from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from concurrent.futures import Executor, Future
 from typing import Any
 
 import numpy as np
@@ -98,7 +93,7 @@ from gyro_ident.offline.allan import (
     no_noise_json,
     noise_json,
 )
-from gyro_ident.offline.campaign import Run, RunResult, run_all, submit
+from gyro_ident.offline.campaign import Run, RunResult, make_pool, run_all, stop_pool, submit
 from gyro_ident.params import GyroParams
 from gyro_ident.sim.noise import NoiseConfig
 from gyro_ident.sim.simulation import SimConfig, make_config
@@ -644,49 +639,6 @@ def turn_on_result(r: RunResult, cfg: CampaignConfig) -> dict[str, Any]:
 
 # ----------------------------------------------------------------------------- all
 
-#: prctl(2) option: the signal a process gets when its parent (thread) exits.
-_PR_SET_PDEATHSIG = 1
-
-
-def _worker_init(parent: int) -> None:
-    """In each worker: leave SIGINT to the main process (it stops the pool), and on Linux
-    get SIGTERM when the main process dies, even by SIGKILL (no orphan keeps computing)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if sys.platform.startswith("linux"):
-        try:
-            ctypes.CDLL(None).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
-        except (OSError, AttributeError):  # pragma: no cover - no prctl in this libc
-            pass
-    if os.getppid() != parent:  # the main process died before prctl
-        os._exit(1)
-
-
-def campaign_pool(workers: int) -> ProcessPoolExecutor | None:
-    """The campaign's process pool (None for one worker: run in this process), started
-    with ``spawn`` (forking a process that runs threads can deadlock the child), its
-    workers set up by :func:`_worker_init`."""
-    if workers <= 1:
-        return None
-    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                               initializer=_worker_init, initargs=(os.getpid(),))
-
-
-def stop_pool(pool: ProcessPoolExecutor, grace_s: float = 5.0) -> None:
-    """Stop ``pool`` now: cancel what waits, terminate the workers (SIGTERM, then SIGKILL
-    after ``grace_s``) and join them. For every exit path but the normal one, where
-    ``shutdown()`` waits for the runs."""
-    # ProcessPoolExecutor has no public terminate before Python 3.14 (terminate_workers)
-    processes = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for p in processes:
-        if p.is_alive():
-            p.terminate()
-    for p in processes:
-        p.join(grace_s)
-        if p.is_alive():
-            p.kill()
-            p.join(grace_s)
-
 def characterize(cfg: CampaignConfig, workers: int = 2, progress: Progress | None = None,
                  on_stage: Callable[[str, int], None] | None = None
                  ) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -702,7 +654,7 @@ def characterize(cfg: CampaignConfig, workers: int = 2, progress: Progress | Non
         raise UsageError(missing_omega1_message(cfg.params))
     cfg.estimator()  # validate the readout settings before any run
     check_size(cfg, minimums=False)
-    pool = campaign_pool(workers)
+    pool = make_pool(workers)
     try:
         static_fut: Future[RunResult] = submit(pool, static_run(cfg))
         if on_stage:
