@@ -28,6 +28,7 @@ import zenoh
 
 from gyro_ident.errors import UsageError
 from gyro_ident.nodes.recorder import PRIORITIES
+from gyro_ident.nodes.session import zenoh_reason
 from gyro_ident.offline.recording import (
     KIND_DELETE,
     RawSample,
@@ -60,16 +61,11 @@ def parse_remap(spec: str) -> tuple[str, str]:
                 raise UsageError(f"--remap {spec!r}: {part!r} is not a canonical key")
         except zenoh.ZError as err:
             raise UsageError(f"--remap {spec!r}: {part!r} is not a key: "
-                             f"{_zenoh_reason(err)}") from None
+                             f"{zenoh_reason(str(err))}") from None
         if "*" in part:  # canonical: `*` only in the wildcards `*`, `**`, `$*`
             raise UsageError(f"--remap {spec!r}: {part!r} is a wildcard key expression; "
                              "OLD and NEW must be plain keys (no *, ** or $*)")
     return old, new
-
-
-def _zenoh_reason(err: Exception) -> str:
-    """A zenoh error's message without the ``at <rust source>:<line>.`` suffix."""
-    return str(err).split(" at /", 1)[0].strip()
 
 
 def remap_key(key: str, remaps: list[tuple[str, str]]) -> str:
@@ -89,7 +85,7 @@ def check_key_expr(option: str, spec: str) -> zenoh.KeyExpr:
         return zenoh.KeyExpr(spec)
     except zenoh.ZError as err:
         raise UsageError(f"{option} {spec!r}: not a key expression: "
-                         f"{_zenoh_reason(err)}") from None
+                         f"{zenoh_reason(str(err))}") from None
 
 
 def parse_key_filters(specs: list[str] | None) -> list[zenoh.KeyExpr]:

@@ -79,6 +79,7 @@ __all__ = [
     "free_port",
     "open_session",
     "validate_zenoh_args",
+    "zenoh_reason",
 ]
 
 log = logging.getLogger(__name__)
@@ -145,6 +146,15 @@ _SCHEMA = re.compile(r'msg:\s*"((?:[^"\\]|\\.)*)".*?line:\s*(\d+),\s*column:\s*(
                      re.DOTALL)
 
 
+#: The ``at <rust source>:<line>.`` that ends a Zenoh error's message.
+_RUST_SOURCE = re.compile(r"\s+at /\S+\.rs:\d+\.?$")
+
+
+def zenoh_reason(text: str) -> str:
+    """A Zenoh error's message without the location in Zenoh's Rust source."""
+    return _RUST_SOURCE.sub("", text.strip())
+
+
 def config_error_line(text: str) -> str:
     """Zenoh's (multi-line, caret-diagram) configuration error as one line: ``line L,
     column C: REASON`` when it says where, else its text joined, without the location
@@ -155,10 +165,10 @@ def config_error_line(text: str) -> str:
     where = _SYNTAX_AT.search(text)
     reason = _SYNTAX_REASON.search(text)
     if where and reason:
-        why = re.sub(r"\s+at /\S+\.rs:\d+\.?$", "", reason.group(1).strip())
+        why = zenoh_reason(reason.group(1).strip())
         return f"line {where.group(1)}, column {where.group(2)}: {why}"
     flat = " ".join(part.strip() for part in text.splitlines() if part.strip())
-    return re.sub(r"\s+at /\S+\.rs:\d+\.?$", "", flat)
+    return zenoh_reason(flat)
 
 
 def validate_zenoh_args(args: argparse.Namespace) -> None:
