@@ -161,6 +161,12 @@ def stop_pool(pool: ProcessPoolExecutor, grace_s: float = 5.0) -> None:
         if p.is_alive():
             p.kill()
             p.join(grace_s)
+    # the pool's manager thread closes its wake-up pipe as it ends; were it still
+    # running at interpreter exit, concurrent.futures' exit hook could write into the
+    # closing pipe (Python 3.11: "OSError: Bad file descriptor" printed on stop)
+    manager = getattr(pool, "_executor_manager_thread", None)
+    if manager is not None:
+        manager.join(grace_s)
 
 
 def make_pool(workers: int) -> ProcessPoolExecutor | None:
