@@ -13,7 +13,7 @@ attack              what the attacker does
 ``forged_seq``      one valid chunk on ``gyro/g1/signals`` with seq 2⁶³ and g1's own epoch
 ``shifted``         re-publishes every real g1 chunk with seq + 1000 and the sense doubled
 ``lock``            a chunk with seq + 1000 and a plausible t0 (believed as a gap), then its
-                    successor 0.3 s later: the real stream must own g1 again once it stops
+                    successor 0.3 s later: g1's next real chunk refutes the jump
 ``poison``          one chunk of float32's maximum continuing g1's stream (refused beyond
                     the samples' bound as ``nonfinite``; were it stepped, its state would
                     turn NaN): g1 must estimate again from its next chunks
@@ -246,7 +246,12 @@ class Observer:
                 self.rates.setdefault((m.seq, m.t), []).append((now, m.omega_z))
 
     def _status(self, s: zenoh.Sample) -> None:
-        m = json.loads(s.payload.to_bytes())
+        try:
+            m = json.loads(s.payload.to_bytes())
+        except ValueError:  # our own put on gyro/g1/** (wildcard_keys) reaches us too
+            return
+        if not (isinstance(m, dict) and "gyro_id" in m and "node" in m):
+            return
         with self.lock:
             key = m["gyro_id"] if m["node"] == "est-atk" else f"{m['node']}:{m['gyro_id']}"
             self.status[key] = m
@@ -491,8 +496,8 @@ def attack_shifted(run: Run) -> dict[str, Any]:
 
 def attack_lock(run: Run) -> dict[str, Any]:
     """A forged chunk seq + 1000 with a plausible t0 (believed as a gap) and its
-    successor 0.3 s later: the real stream must own g1 again once the forgery stops
-    (:func:`recovery`: in chunks of the real stream)."""
+    successor 0.3 s later: g1's next real chunk must refute the jump and g1 be estimated
+    on (:func:`recovery`: in chunks of the real stream)."""
     c = run.count([("g1", "conflicting_sources"), ("g1", "out_of_order"),
                        ("g1", "restarts")])
     h = run.real()

@@ -36,7 +36,8 @@ def _bench(*options: str) -> dict[str, Any]:
 
 def _judge_g1(out: dict[str, Any]) -> None:
     """What both modes must show of the good gyro and the estimator process."""
-    assert out["good_fraction"] >= 0.95, out
+    assert out["good_fraction"] >= 0.95, (out["good_fraction_by_attack"], out["catch_up_s"],
+                                          out)
     assert out["biased"] == 0, out
     for attack, c in out["counted"].items():
         assert c["increase"] > 0, (attack, c)
@@ -44,6 +45,10 @@ def _judge_g1(out: dict[str, Any]) -> None:
     # resumed within the phase
     for attack in ("lock", "poison"):
         assert out["counted"][attack]["recovery_s"] is not None, out["counted"][attack]
+    # the real chunk after a forged jump refutes it (protocol/stream.py): g1's next chunk
+    # is estimated (counted in the stream's chunks, so a loaded machine shows the same);
+    # waiting out the forger's silence took 0.5 s, 10 chunks
+    assert out["counted"]["lock"]["recovery_chunks"] <= 2, out["counted"]["lock"]
     # a token on gyro/g1/** withdrew nothing of g1's: no fake with its own token displaced it
     assert out["counted"]["wildcard_keys"]["g1_evicted"] is False, out["counted"]
     # what the attacks leave behind within the bound; the peak (large messages in

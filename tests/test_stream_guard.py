@@ -152,6 +152,80 @@ def test_two_forged_chunks_do_not_silence_the_gyro() -> None:
     assert refused_after_recovery(forged, n_real, owner=7) == []
 
 
+def _interleave(forged: list[tuple[H, float]], n_real: int
+                ) -> list[tuple[H, float, bool, Verdict]]:
+    """(chunk, arrival, real?, verdict) of the real stream (seq k at k·PERIOD_S) with
+    ``forged`` interleaved."""
+    events = sorted([(real(k), PERIOD_S * k, True) for k in range(n_real)]
+                    + [(h, now, False) for h, now in forged], key=lambda e: e[1])
+    state, out = StreamState(), []
+    for h, now, is_real in events:
+        state, v = guard(state, h, now, None, GuardConfig())
+        out.append((h, now, is_real, v))
+    return out
+
+
+def test_a_forged_jump_is_refuted_by_the_next_real_chunk() -> None:
+    """The two-chunk lock again, from the real stream's side: the real chunk after each
+    forged jump continues the chain before it, so the guard reverts (the caller restores
+    its pipeline state) and counts the jump; no real chunk is refused, none restarts."""
+    t = PERIOD_S * 10 + 0.001
+    forged = [(H(1010, real(1010).t0), t), (H(1011, real(1011).t0), t + 0.3)]
+    out = _interleave(forged, 100)
+    real_verdicts = [(h.seq, v) for h, _, is_real, v in out if is_real]
+    assert all(v.accept for _, v in real_verdicts)
+    assert not any(v.new_stream for _, v in real_verdicts)  # the pipeline goes on
+    reverts = [(seq, v.kind) for seq, v in real_verdicts if v.revert]
+    # the first real chunk after each forged one (the second is a jump from seq 34 now)
+    assert reverts == [(11, "conflicting_sources"), (34, "conflicting_sources")]
+    fake = [v for h, _, is_real, v in out if not is_real]
+    assert all(v.accept and v.snapshot for v in fake)  # believed, the state before kept
+
+
+def test_a_real_gap_is_kept_and_its_pre_gap_chain_expires() -> None:
+    """Chunks 5–9 lost: the jump is believed with a snapshot, the stream goes on from it,
+    and ``silence_s`` after the last chunk before the gap nothing can refute it."""
+    st, _ = feed([(real(k), PERIOD_S * k) for k in range(5)])
+    st, (v,) = feed([(real(10), PERIOD_S * 10)], state=st)
+    assert v.accept and v.snapshot and not v.revert
+    assert st.pre_gap is not None and st.pre_gap.next_seq == 5
+    late = GuardConfig().silence_s + PERIOD_S * 4 + 0.01
+    st, vs = feed([(real(k), PERIOD_S * k) for k in range(11, 15)] + [(real(15), late)],
+                  state=st)
+    assert all(v.accept and not v.snapshot and not v.revert for v in vs)
+    assert st.pre_gap is None
+    _, (old,) = feed([(real(5), late + 0.01)], state=st)  # a lost chunk, copied later
+    assert not old.accept and not old.revert and old.kind == "out_of_order"
+
+
+def test_a_small_jump_is_not_refuted() -> None:
+    """Seq 5 arriving after seq 6 (a jump of one chunk, under ``refute_jump``): refused
+    as ``out_of_order``, the stream goes on from 6; a forged jump that small costs the
+    real stream at most that many chunks."""
+    st, _ = feed([(real(k), PERIOD_S * k) for k in range(5)])
+    st, (v6,) = feed([(real(6), PERIOD_S * 6)], state=st)
+    assert v6.accept and not v6.snapshot and st.pre_gap is None
+    st, (v5,) = feed([(real(5), PERIOD_S * 6 + 0.001)], state=st)
+    assert not v5.accept and v5.kind == "out_of_order"
+    _, (v7,) = feed([(real(7), PERIOD_S * 7)], state=st)
+    assert v7.accept and not v7.revert
+
+
+def test_a_forged_continuation_of_a_real_gap_is_overtaken_at_once() -> None:
+    """The attacker waits for a real loss (chunks 5–9) and sends chunk 5 after it: the
+    guard reverts to the forgery, but the next real chunk is a plausible jump from it and
+    is accepted: no real chunk is refused."""
+    t_fake = PERIOD_S * 10 + 0.001
+    events = sorted([(real(k), PERIOD_S * k, True) for k in range(40) if not 5 <= k < 10]
+                    + [(H(5, real(5).t0), t_fake, False)], key=lambda e: e[1])
+    state, out = StreamState(), []
+    for h, now, is_real in events:
+        state, v = guard(state, h, now, None, GuardConfig())
+        out.append((is_real, v))
+    assert next(v for is_real, v in out if not is_real).revert
+    assert all(v.accept and not v.new_stream for is_real, v in out if is_real)
+
+
 _EPOCHS = st.sampled_from([7, 8, None, 2**64 - 1])
 
 

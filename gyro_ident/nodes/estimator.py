@@ -523,10 +523,15 @@ class EstimatorNode:
             if verdict.kind == "conflicting_sources":
                 self.params.recheck(gid)  # is the owner epoch's answer still the only one?
             return
-        if verdict.new_stream:
+        if verdict.revert:  # the chunk continues the stream a forged jump interrupted
+            g.fault(verdict.kind or "conflicting_sources", verdict.message)
+            g.revert_jump()
+        elif verdict.new_stream:
             self.params.recheck(gid)
             log.info("gyro %s: %s", gid, verdict.message)
             g.new_segment(restarts=1, drop_backlog=True)
+        if verdict.snapshot or stream.pre_gap is None:
+            g.pre_gap_state = None  # kept below when the jumped chunk is stepped now
         t_chunk = chunk.publish_time_unix_s
         if t_chunk is None:
             zt = item.zenoh_time_s()
@@ -546,6 +551,8 @@ class EstimatorNode:
             else:
                 g.hold(chunk, t_chunk, stream)  # replayed when the parameters arrive
             return
+        if verdict.snapshot:
+            g.pre_gap_state = g.state
         self._step(g, chunk, t_chunk, stream)
 
     def _step(self, g: GyroBook, chunk: SignalChunk, t_chunk: float,

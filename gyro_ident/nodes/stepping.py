@@ -68,6 +68,9 @@ class GyroBook:
     next_status: float = 0.0
     #: Stream guard state (:mod:`gyro_ident.protocol.stream`).
     stream: StreamState = field(default_factory=StreamState)
+    #: The pipeline state before the stream's last forward jump, while the guard can still
+    #: refute that jump (``stream.pre_gap``).
+    pre_gap_state: GyroEstimatorState | None = None
     #: Stream epoch of the gyro's liveliness owner (from its params reply), if known.
     owner_epoch: int | None = None
     #: Monotonic time of the last chunk that decoded (staleness, eviction).
@@ -112,6 +115,17 @@ class GyroBook:
             self.backlog, self.backlog_bytes = [], 0
         if reset_stream:
             self.stream = StreamState()
+
+    def revert_jump(self) -> None:
+        """Go back to the pipeline state of before the stream's refuted jump, keeping the
+        counters and logs (what the jumped chunks did stays counted); without one kept
+        (the jump waited for parameters), start a new segment instead."""
+        snap, self.pre_gap_state = self.pre_gap_state, None
+        if snap is None:
+            self.new_segment(restarts=1, drop_backlog=True)
+            return
+        self.state = replace(snap, counters=self.state.counters, logged=self.state.logged)
+        self.dirty = True
 
     def hold(self, chunk: SignalChunk, t_chunk: float, stream: StreamState) -> None:
         """Keep ``chunk`` (published at ``t_chunk``) until the parameters arrive."""

@@ -29,6 +29,17 @@ While the current chain is alive a second source on the same gyro id is refused 
 ``conflicting_sources`` (never mixed in); a chunk of an epoch other than the known
 owner's is always ``conflicting_sources``.
 
+A forward jump is believed at once (a publisher's lost chunks must not stall the gyro),
+but a jump of ``refute_jump`` chunks or more not for good: the chain before it is kept as
+``pre_gap`` for ``silence_s``. A chunk that continues that chain exactly (the next seq,
+same epoch, within ``silence_s`` of its last chunk) shows that nothing was lost and the
+jump came from someone else: the guard *reverts* (``revert``: the caller restores its
+pipeline state of before the jump and counts the jump as ``conflicting_sources``). The
+real stream thus loses none of its chunks to a forged jump; a forger repeating the jump
+gets each of its chunks estimated once and reverted at the next real chunk. A smaller
+jump is not refuted: a chunk that arrives after its successor is ``out_of_order``, and
+the real stream catches up with a forged small jump within ``refute_jump`` chunks.
+
 Nothing a forger sends can hold the gyro once it stops: its chain, current or candidate,
 is silent ``silence_s`` after its last chunk, and by then the real stream's chunks form a
 candidate that takes over at its next corroborated chunk (whenever that candidate began).
@@ -36,7 +47,8 @@ candidate that takes over at its next corroborated chunk (whenever that candidat
 Refusal kinds (counted by the node): ``duplicate`` (seq equal to the last one),
 ``out_of_order`` (lower seq), ``implausible_seq`` (a jump the time base does not allow),
 ``conflicting_sources``. Acceptance events: ``stream_switch`` (a candidate took over; the
-pipeline starts afresh, ``new_stream``).
+pipeline starts afresh, ``new_stream``), ``conflicting_sources`` with ``revert`` (the
+chunk continues the chain before a jump, which is refuted).
 """
 
 from __future__ import annotations
@@ -95,11 +107,15 @@ class GuardConfig:
         replace it (wall-clock seconds of the caller's ``now_s``).
     time_tolerance
         Slack of the t0 checks, in samples.
+    refute_jump
+        The smallest forward jump (in missing chunks) that a continuation of the chain
+        before it can refute.
     """
 
     corroborate: int = 3
     silence_s: float = 0.5
     time_tolerance: float = 1e-3
+    refute_jump: int = 4
 
 
 @dataclass(frozen=True)
@@ -130,10 +146,22 @@ def _chain(chunk: ChunkHeader, now_s: float) -> Chain:
 
 @dataclass(frozen=True)
 class StreamState:
-    """The guard's state for one gyro id (None fields: nothing seen yet)."""
+    """The guard's state for one gyro id (None fields: nothing seen yet).
+
+    Attributes
+    ----------
+    current
+        The chain being estimated.
+    candidate
+        Refused chunks that continue each other (a possible successor of ``current``).
+    pre_gap
+        The chain before ``current``'s last forward jump of ``refute_jump`` chunks or more,
+        for ``silence_s`` after its last chunk.
+    """
 
     current: Chain | None = None
     candidate: Chain | None = None
+    pre_gap: Chain | None = None
 
 
 @dataclass(frozen=True)
@@ -148,6 +176,12 @@ class Verdict:
         Refusal kind, or the acceptance event ``stream_switch`` (None: a plain accept).
     new_stream
         The pipeline must start afresh before this chunk (a new stream took over).
+    snapshot
+        The chunk jumps ahead of the stream: keep the pipeline state of before it, for a
+        ``revert``.
+    revert
+        The chunk continues the stream of before the last jump: restore the pipeline
+        state kept at ``snapshot`` (the jump is refuted), then feed the chunk.
     message
         One line for the log and ``last_fault``.
     """
@@ -156,6 +190,8 @@ class Verdict:
     kind: str | None = None
     new_stream: bool = False
     message: str = ""
+    snapshot: bool = False
+    revert: bool = False
 
 
 #: The verdict of a plain accept (immutable, shared).
@@ -211,8 +247,21 @@ def guard(state: StreamState, chunk: ChunkHeader, now_s: float,
         return StreamState(_chain(chunk, now_s)), _ACCEPT
     tol = config.time_tolerance
     fit = _fit(cur, chunk, tol)
-    if fit in ("next", "gap"):
-        return StreamState(cur.advanced(chunk, now_s), state.candidate), _ACCEPT
+    pre = state.pre_gap
+    if pre is not None and now_s - pre.last_s >= config.silence_s:
+        pre = None
+    if fit == "next":
+        return StreamState(cur.advanced(chunk, now_s), state.candidate, pre), _ACCEPT
+    if fit == "gap":
+        keep = pre is None and chunk.seq - cur.next_seq >= config.refute_jump
+        return StreamState(cur.advanced(chunk, now_s), state.candidate,
+                           cur if keep else pre), (Verdict(True, snapshot=True) if keep
+                                                   else _ACCEPT)
+    if pre is not None and _fit(pre, chunk, tol) == "next":
+        return StreamState(pre.advanced(chunk, now_s)), Verdict(
+            True, "conflicting_sources", revert=True,
+            message=f"seq {chunk.seq} continues the stream from before its last jump "
+                    f"(to seq {cur.next_seq - 1} now): the jump is refuted")
     if owner_epoch is not None and epoch == owner_epoch != cur.epoch:
         # the owner's stream replaces a stream of another epoch at once (a forger got in
         # first); chunks with the owner's epoch that do not fit are judged like any other
@@ -234,6 +283,6 @@ def guard(state: StreamState, chunk: ChunkHeader, now_s: float,
             f"{now_s - cur.last_s:.3g} s of silence of the last one")
     kind = ("conflicting_sources" if fit == "epoch" or new_epoch or cand.count >= needed
             else fit)
-    return replace(state, candidate=cand), Verdict(
+    return StreamState(cur, cand, pre), Verdict(
         False, kind, message=f"seq {chunk.seq} ({fit}) does not continue the stream "
                              f"(next seq {cur.next_seq}, epoch {cur.epoch!r})")
