@@ -60,9 +60,9 @@ def _handle(g: GyroBook, chunk: SignalChunk, now: float) -> list[float]:
     elif verdict.new_stream:
         g.new_segment(restarts=1)
     if verdict.snapshot or stream.pre_gap is None:
-        g.pre_gap_state = None
+        g.keep_state_before_jump(False)
     if verdict.snapshot:
-        g.pre_gap_state = g.state
+        g.keep_state_before_jump(True)
     accepted = g.state.counters.accepted
     estimates = step_chunk(g, chunk)
     if g.state.counters.accepted > accepted:

@@ -531,7 +531,7 @@ class EstimatorNode:
             log.info("gyro %s: %s", gid, verdict.message)
             g.new_segment(restarts=1, drop_backlog=True)
         if verdict.snapshot or stream.pre_gap is None:
-            g.pre_gap_state = None  # kept below when the jumped chunk is stepped now
+            g.keep_state_before_jump(False)  # kept below when the jumped chunk is stepped now
         t_chunk = chunk.publish_time_unix_s
         if t_chunk is None:
             zt = item.zenoh_time_s()
@@ -552,7 +552,7 @@ class EstimatorNode:
                 g.hold(chunk, t_chunk, stream)  # replayed when the parameters arrive
             return
         if verdict.snapshot:
-            g.pre_gap_state = g.state
+            g.keep_state_before_jump(True)
         self._step(g, chunk, t_chunk, stream)
 
     def _step(self, g: GyroBook, chunk: SignalChunk, t_chunk: float,

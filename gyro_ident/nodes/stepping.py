@@ -116,6 +116,11 @@ class GyroBook:
         if reset_stream:
             self.stream = StreamState()
 
+    def keep_state_before_jump(self, keep: bool) -> None:
+        """Keep the pipeline state of now for :meth:`revert_jump` (``keep``: the chunk
+        about to be stepped jumps ahead of the stream), or forget the one kept."""
+        self.pre_gap_state = self.state if keep else None
+
     def revert_jump(self) -> None:
         """Go back to the pipeline state of before the stream's refuted jump, keeping the
         counters and logs (what the jumped chunks did stays counted); without one kept
