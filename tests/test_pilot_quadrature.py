@@ -88,6 +88,29 @@ def test_pilot_identifies_sigma2_c2_and_separates_rate_from_quadrature() -> None
     assert sep.omega_z == pytest.approx(DEVICE.omega_z, rel=1e-4)  # quadrature is 100×
 
 
+@pytest.mark.parametrize("rate_over_c2", [0.5, 1.6, 3.2])
+def test_a_rate_as_large_as_the_sense_bandwidth_is_identified(rate_over_c2: float) -> None:
+    """SET5 (c2 = 5e-4) at ωz up to 3.2 c2, no noise, a pilot 3 c2 above p: the Coriolis
+    coupling of the pilot (G12 = i pp ωz) is solved for, not iterated a fixed number of
+    times (3 passes left c2 3 % off at 1.6 c2; at 3.2 c2 the iteration diverges)."""
+    set5 = preset("SET5")
+    prm = set5.replace(omega_z=rate_over_c2 * set5.c2)
+    tone = PilotTone(amplitude=2e-6, frequency=prm.p + 3.0 * prm.c2, phase_rad=0.0)
+    sim = GyroSimulation(make_config(params=prm, dtype="float64", samples_per_period=20,
+                                     pilot=tone.model_dump()), "g1")
+    st = initial_lockin_state(default_block_samples(prm.p, tone.frequency, DT),
+                              tone.frequency, DT, p=prm.p)
+    blocks: list[BlockPhasors] = []
+    while len(blocks) < 12:  # 5 sense time constants: the start-up has decayed
+        c = sim.next_chunk(20000)
+        st, done = lockin_step(st, c.drive, c.sense, prm.p)
+        blocks += done
+    sense, sep = identify_block(blocks[-1], tone, prm.p, prm)
+    assert sense.c2 == pytest.approx(prm.c2, rel=2e-4)
+    assert abs(sense.sigma2) < 1e-7
+    assert sep.omega_z == pytest.approx(prm.omega_z, rel=2e-4)
+
+
 def test_stds_cover_the_errors_with_noise() -> None:
     blocks, _, _ = _blocks(DEVICE, 60, noise=dict(sense_noise_density=2e-6,
                                                   drive_noise_density=2e-6),

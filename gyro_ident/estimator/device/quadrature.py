@@ -229,42 +229,79 @@ def quadrature_ambiguous(b_phi: complex, b_theta: complex, p: float, sigma2: flo
     return (not pilot) and bias > tolerance, bias
 
 
-def identify_block(block: BlockPhasors, tone: PilotTone, p: float, prm: GyroParams,
-                   passes: int = 3, thermal_variance_rad2: float = 0.0
-                   ) -> tuple[SenseEstimate, RateSeparation]:
-    """σ2, c2 from the pilot and ωz, ωq by (E12), iterated ``passes`` times.
+#: Newton steps of :func:`consistent_coupling` at most, and its relative tolerance.
+COUPLING_STEPS = 8
+COUPLING_RTOL = 1e-10
 
-    Each pass feeds the rate and quadrature of the previous one into the pilot's coupling
-    correction G12 = kq + i pp (1 − j4) ωz (see :func:`identify_sense`); the first pass
-    assumes none. The drive-frequency separation uses the pilot's σ2 and c2 and their std,
-    and the noise of Bϑ and Ḃϑ (:func:`sense_phasor_variances`; ``thermal_variance_rad2``
-    θ1 of the Brownian noise, 0 for none).
+
+def consistent_coupling(block: BlockPhasors, tone: PilotTone, p: float, prm: GyroParams
+                        ) -> complex:
+    """The coupling G12 = kq + i pp (1 − j4) ωz that the block's rate and quadrature give
+    back: the fixed point u = F(u), F(u) the G12 of the ωz and ωq that (E12) finds with
+    the σ2 and c2 the pilot gives under the coupling u (:func:`identify_sense`, (E10)).
+
+    F is affine in u but for the square root of σ2 and the cubic's softening, so Newton
+    steps with a finite-difference Jacobian reach the fixed point to rounding in two or
+    three. The plain iteration u ← F(u) contracts only by the spectral radius of ∂F/∂u,
+    which grows as (ωz/c2)²: about 0.42 at ωz = 1.6 c2 (3 passes left c2 3 % off there)
+    and 1.7 at 3.2 c2, where it diverges.
+
+    Raises
+    ------
+    ParameterError
+        If the pilot response cannot be identified, or the steps do not converge.
     """
-    coupling = 0j
     g = 1.0 - prm.j4
-    sense = identify_sense(block, tone, prm.alpha2)
+    pp = tone.frequency
+
+    def implied(u: complex) -> complex:
+        sense = identify_sense(block, tone, prm.alpha2, u)
+        sep = separate(block.b_phi, block.b_theta, p, sense.sigma2, sense.c2, prm,
+                       z_theta=block.z_theta, b_theta_rate=block.b_theta_rate)
+        return complex(sep.quadrature * g * p, pp * g * sep.omega_z)  # (E8)
+
+    u = 0j
+    for _ in range(COUPLING_STEPS):
+        fu = implied(u)
+        r = fu - u
+        scale = max(abs(fu), abs(u), 1e-300)
+        if abs(r) <= COUPLING_RTOL * scale:
+            return u
+        h = 1e-7 * max(scale, 1e-8)  # above the rounding of the force at a tiny rate
+        d_re, d_im = (implied(u + h) - fu) / h, (implied(u + 1j * h) - fu) / h
+        a = np.array([[1.0 - d_re.real, -d_im.real], [-d_re.imag, 1.0 - d_im.imag]])
+        try:
+            step = np.linalg.solve(a, np.array([r.real, r.imag]))
+        except np.linalg.LinAlgError as err:
+            raise ParameterError("the pilot's coupling has no fixed point") from err
+        u += complex(float(step[0]), float(step[1]))
+    raise ParameterError(f"the pilot's coupling did not converge in {COUPLING_STEPS} steps")
+
+
+def identify_block(block: BlockPhasors, tone: PilotTone, p: float, prm: GyroParams,
+                   thermal_variance_rad2: float = 0.0
+                   ) -> tuple[SenseEstimate, RateSeparation]:
+    """σ2, c2 from the pilot and ωz, ωq by (E12), under the coupling they imply.
+
+    The pilot's coupling correction G12 = kq + i pp (1 − j4) ωz (see
+    :func:`identify_sense`) is the fixed point :func:`consistent_coupling`. The
+    drive-frequency separation then uses the pilot's σ2 and c2 and their std, and the
+    noise of Bϑ and Ḃϑ (:func:`sense_phasor_variances`; ``thermal_variance_rad2`` θ1 of
+    the Brownian noise, 0 for none).
+    """
     if thermal_variance_rad2:  # the pilot phasor's noise with its Brownian part (E15)
+        sense = identify_sense(block, tone, prm.alpha2)
         block = with_pilot_thermal(block, tone.frequency, sense.sigma2, sense.c2, prm,
                                    thermal_variance_rad2)
-        sense = identify_sense(block, tone, prm.alpha2)
-    sep: RateSeparation | None = None
-    passes = max(passes, 1)
-    for k in range(passes):
-        if sep is not None:
-            kq = sep.quadrature * g * p  # (E8)
-            coupling = complex(kq, tone.frequency * g * sep.omega_z)
-            sense = identify_sense(block, tone, prm.alpha2, coupling)
-        cov_ratio, rate_var = None, 0.0
-        if k == passes - 1:  # the values do not depend on the variances: the last pass's
-            var_b, rate_var = sense_phasor_variances(block, p, sense.sigma2, sense.c2, prm,
-                                                     thermal_variance_rad2)
-            if block.b_phi:
-                cov_ratio = np.eye(2) * (var_b / abs(block.b_phi) ** 2)
-        sep = separate(block.b_phi, block.b_theta, p, sense.sigma2, sense.c2, prm,
-                       sense.sigma2_std, sense.c2_std, cov_ratio=cov_ratio,
-                       z_theta=block.z_theta, b_theta_rate=block.b_theta_rate,
-                       b_theta_rate_var=rate_var)
-    assert sep is not None
+    coupling = consistent_coupling(block, tone, p, prm)
+    sense = identify_sense(block, tone, prm.alpha2, coupling)
+    var_b, rate_var = sense_phasor_variances(block, p, sense.sigma2, sense.c2, prm,
+                                             thermal_variance_rad2)
+    cov_ratio = np.eye(2) * (var_b / abs(block.b_phi) ** 2) if block.b_phi else None
+    sep = separate(block.b_phi, block.b_theta, p, sense.sigma2, sense.c2, prm,
+                   sense.sigma2_std, sense.c2_std, cov_ratio=cov_ratio,
+                   z_theta=block.z_theta, b_theta_rate=block.b_theta_rate,
+                   b_theta_rate_var=rate_var)
     return sense, sep
 
 
