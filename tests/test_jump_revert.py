@@ -1,5 +1,5 @@
 """A refuted forward jump (gyro_ident.protocol.stream's ``revert``) undone on the node's
-book (gyro_ident.nodes.stepping.GyroBook.revert_jump), pure: no Zenoh.
+book (gyro_ident.nodes.stepping.GyroBook.state_before_jump), pure: no Zenoh.
 
 Reference: the same chunks of the real stream stepped without the forgery. After the
 revert the pipeline must give exactly those estimates, so the forged chunk leaves no
@@ -56,13 +56,13 @@ def _handle(g: GyroBook, chunk: SignalChunk, now: float) -> list[float]:
         return []
     if verdict.revert:
         g.fault(verdict.kind or "conflicting_sources", verdict.message)
-        g.revert_jump()
+        g.state_before_jump("revert")
     elif verdict.new_stream:
         g.new_segment(restarts=1)
     if verdict.snapshot or stream.pre_gap is None:
-        g.keep_state_before_jump(False)
+        g.state_before_jump("forget")
     if verdict.snapshot:
-        g.keep_state_before_jump(True)
+        g.state_before_jump("keep")
     accepted = g.state.counters.accepted
     estimates = step_chunk(g, chunk)
     if g.state.counters.accepted > accepted:

@@ -525,13 +525,13 @@ class EstimatorNode:
             return
         if verdict.revert:  # the chunk continues the stream a forged jump interrupted
             g.fault(verdict.kind or "conflicting_sources", verdict.message)
-            g.revert_jump()
+            g.state_before_jump("revert")
         elif verdict.new_stream:
             self.params.recheck(gid)
             log.info("gyro %s: %s", gid, verdict.message)
             g.new_segment(restarts=1, drop_backlog=True)
         if verdict.snapshot or stream.pre_gap is None:
-            g.keep_state_before_jump(False)  # kept below when the jumped chunk is stepped now
+            g.state_before_jump("forget")  # kept below when the jumped chunk is stepped now
         t_chunk = chunk.publish_time_unix_s
         if t_chunk is None:
             zt = item.zenoh_time_s()
@@ -552,7 +552,7 @@ class EstimatorNode:
                 g.hold(chunk, t_chunk, stream)  # replayed when the parameters arrive
             return
         if verdict.snapshot:
-            g.keep_state_before_jump(True)
+            g.state_before_jump("keep")
         self._step(g, chunk, t_chunk, stream)
 
     def _step(self, g: GyroBook, chunk: SignalChunk, t_chunk: float,

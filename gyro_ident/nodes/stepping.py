@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, cast
+from typing import Any, Literal, cast
 
 from gyro_ident.estimator.pipeline import (
     Estimate,
@@ -116,16 +116,16 @@ class GyroBook:
         if reset_stream:
             self.stream = StreamState()
 
-    def keep_state_before_jump(self, keep: bool) -> None:
-        """Keep the pipeline state of now for :meth:`revert_jump` (``keep``: the chunk
-        about to be stepped jumps ahead of the stream), or forget the one kept."""
-        self.pre_gap_state = self.state if keep else None
-
-    def revert_jump(self) -> None:
-        """Go back to the pipeline state of before the stream's refuted jump, keeping the
-        counters and logs (what the jumped chunks did stays counted); without one kept
-        (the jump waited for parameters), start a new segment instead."""
-        snap, self.pre_gap_state = self.pre_gap_state, None
+    def state_before_jump(self, action: Literal["keep", "forget", "revert"]) -> None:
+        """The pipeline state kept for a refuted jump (``stream.pre_gap``): ``keep`` the
+        state of now (the chunk about to be stepped jumps ahead of the stream),
+        ``forget`` the one kept, or ``revert`` to it, keeping the counters and logs (what
+        the jumped chunks did stays counted); a revert without one kept (the jump waited
+        for parameters) starts a new segment instead."""
+        snap, self.pre_gap_state = self.pre_gap_state, (self.state if action == "keep"
+                                                        else None)
+        if action != "revert":
+            return
         if snap is None:
             self.new_segment(restarts=1, drop_backlog=True)
             return
