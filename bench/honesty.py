@@ -93,6 +93,7 @@ import math
 import sys
 import time
 from collections import Counter
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -144,11 +145,24 @@ def device(case: Case) -> tuple[GyroParams, GyroParams, float]:
 
 def profile_spec(case: Case, prm: GyroParams, w: float) -> str:
     """The simulator's ``omega_z`` profile string of the case (rad/s and s with ω1)."""
-    kind, a = case.profile
     length = case.n_chunks * CHUNK * 2.0 * math.pi / (prm.p * SPP)  # τ
+    return profile_text(case.profile, prm, w, length)
+
+
+def time_and_rate_units(prm: GyroParams) -> tuple[float, float]:
+    """(τ → the simulator's time unit, dimensionless → its rate unit): s and rad/s where
+    the device has ω1, else 1."""
     w1 = prm.omega1_rad_s
-    ts = 1.0 / w1 if w1 else 1.0  # τ → the simulator's time unit
-    vs = w1 if w1 else 1.0  # dimensionless → the simulator's rate unit
+    return (1.0 / w1, w1) if w1 else (1.0, 1.0)
+
+
+def profile_text(profile: tuple[str, tuple[float, ...]], prm: GyroParams, w: float,
+                 length: float) -> str:
+    """The simulator's profile string of (kind, args) in units of W and of the run's
+    ``length`` τ: ``const`` (k), ``step`` (f, k0, k1), ``ramp`` (f0, k0, f1, k1),
+    ``sine`` (km, ka, b: km W + ka W sin(b c2/2 τ))."""
+    kind, a = profile
+    ts, vs = time_and_rate_units(prm)
     if kind == "const":
         return f"const:{a[0] * w * vs!r}"
     if kind == "step":
@@ -193,13 +207,20 @@ def simulate(case: Case, density: float) -> Run:
         params=prm, engine="full", dtype="float64", samples_per_period=SPP, seed=case.seed,
         omega_z=profile_spec(case, prm, w),
         noise=dict(drive_noise_density=density, sense_noise_density=density)), GYRO)
-    cfg = EstimatorConfig.model_validate({"params": told})
+    return estimate_run(sim, EstimatorConfig.model_validate({"params": told}),
+                        case.n_chunks, CHUNK)
+
+
+def estimate_run(sim: GyroSimulation, cfg: EstimatorConfig, n_chunks: int, chunk: int
+                 ) -> Run:
+    """``n_chunks`` chunks of ``chunk`` samples of ``sim`` through the estimator
+    (``cfg``), each estimate with the truth of its block."""
     st = initial_state(GYRO)
     truth: list[np.ndarray] = []
     rows: list[tuple[float, float, float, int]] = []
     codes: list[frozenset[str]] = []
-    for _ in range(case.n_chunks):
-        c = sim.next_chunk(CHUNK)
+    for _ in range(n_chunks):
+        c = sim.next_chunk(chunk)
         truth.append(np.asarray(c.omega_z_true, dtype=np.float64))
         st, ests = step(st, Chunk(gyro_id=GYRO, seq=c.seq, t0=c.t0, dt=c.dt,
                                   time_unit=c.time_unit, drive=c.drive, sense=c.sense), cfg)
@@ -342,19 +363,35 @@ def summary(reports: dict[str, dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def _progress(name: str, rep: dict[str, Any], seconds: float) -> None:
-    if "error" in rep:
-        sys.stderr.write(f"{name}: ERROR {rep['error']}\n")
-        return
-    def fmt(key: str, spec: str) -> str:
-        v = rep[key]
-        return "-" if v is None else format(v, spec)
+#: The progress line's figures: (label, key, format).
+PROGRESS = (("beyond 3 std", "beyond_3std", ".4f"), ("all", "beyond_3std_all", ".4f"),
+            ("rms z", "rms_z", ".2f"), ("floor/std", "floor_over_median_std", ".2g"))
 
-    sys.stderr.write(
-        f"{name}: beyond 3 std {fmt('beyond_3std', '.4f')} "
-        f"(all {fmt('beyond_3std_all', '.4f')}), rms z {fmt('rms_z', '.2f')}, "
-        f"floor/std {fmt('floor_over_median_std', '.2g')}, "
-        f"{rep['estimates']} estimates, {seconds:.1f} s\n")
+
+def run_cases(cases: Sequence[Any], evaluate: Callable[[Any], dict[str, Any]],
+              progress: Sequence[tuple[str, str, str]] = PROGRESS,
+              on_error: Callable[[Any], dict[str, Any]] = lambda case: {},
+              ) -> dict[str, dict[str, Any]]:
+    """Each case's ``evaluate`` report by its ``name``, with one line per case on stderr
+    (the ``progress`` figures); a case that raises reports its exception (with
+    ``on_error``'s keys) and the run goes on."""
+    reports: dict[str, dict[str, Any]] = {}
+    for case in cases:
+        t1 = time.perf_counter()
+        try:
+            rep = evaluate(case)
+        except Exception as err:  # a bench reports a failing case and goes on
+            rep = {**on_error(case), "error": f"{type(err).__name__}: {err}"}
+        reports[case.name] = rep
+        seconds = time.perf_counter() - t1
+        if "error" in rep:
+            sys.stderr.write(f"{case.name}: ERROR {rep['error']}\n")
+            continue
+        figures = ", ".join(f"{label} {'-' if rep[key] is None else format(rep[key], spec)}"
+                            for label, key, spec in progress)
+        sys.stderr.write(f"{case.name}: {figures}, {rep['estimates']} estimates, "
+                         f"{seconds:.1f} s\n")
+    return reports
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -363,15 +400,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help=f"{len(_quick_cases())} cases (< 60 s)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    reports: dict[str, dict[str, Any]] = {}
-    for case in cases(args.quick):
-        t1 = time.perf_counter()
-        try:
-            rep = evaluate(case)
-        except Exception as err:  # a bench reports a failing case and goes on
-            rep = {"error": f"{type(err).__name__}: {err}"}
-        reports[case.name] = rep
-        _progress(case.name, rep, time.perf_counter() - t1)
+    reports = run_cases(cases(args.quick), evaluate)
     res = summary(reports)
     res.update(wall_s=time.perf_counter() - t0, quick=args.quick, cases=reports)
     sys.stdout.write(json.dumps(res) + "\n")
