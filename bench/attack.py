@@ -70,7 +70,8 @@ once; target ≥ 0.95), ``biased`` (published g1 estimates off by more than 1 %:
 the attack's last one to the first real chunk with an estimate, in chunks and in the
 stream's seconds, target ≤ 2 s, None when none came in 30 s),
 ``good_fraction_by_attack``, ``catch_up_s`` (how long after the attacks the estimator
-still published estimates of their chunks), ``rss_growth_mb`` (estimator RSS growth from
+still published estimates of their chunks; waited for while g1's estimates advance,
+:data:`CATCH_UP_S`), ``rss_growth_mb`` (estimator RSS growth from
 the start of the attacks to its maximum before ``slot_exhaustion``, which starts a real
 gyro; ``rss_retained_mb`` to the start of ``slot_exhaustion``; bound ``rss_bound_mb``:
 ``--queue-bytes`` 64 MiB + 1000 gyros of state without keys, 50 MB with ``--signed``,
@@ -321,6 +322,33 @@ def wait(pred: Callable[[], bool], timeout_s: float, what: str) -> None:
         if time.monotonic() > deadline:
             raise SystemExit(f"attack bench: timed out waiting for {what}")
         time.sleep(0.05)
+
+
+#: How long judge waits for the estimator to publish g1's estimate of the last chunk of
+#: the attacked span: at most CATCH_UP_S, and at most CATCH_UP_STALL_S without a newer
+#: g1 estimate (an estimator that works through its backlog on a loaded machine catches
+#: up; one that stopped fails the bench).
+CATCH_UP_S = 300.0
+CATCH_UP_STALL_S = 30.0
+
+
+def wait_catch_up(obs: Observer, last: int) -> None:
+    """Until g1's estimates reach chunk ``last`` (see :data:`CATCH_UP_S`)."""
+    def newest() -> int:
+        with obs.lock:
+            return max((seq for seq, _ in list(obs.rates)[-200:] if seq not in obs.forged),
+                       default=-1)
+    start = progress_t = time.monotonic()
+    seen = newest()
+    while seen < last:
+        now = time.monotonic()
+        if now - start > CATCH_UP_S or now - progress_t > CATCH_UP_STALL_S:
+            raise SystemExit(f"attack bench: timed out waiting for g1's estimates of the "
+                             f"attacked span (at seq {seen}, the span ends at {last})")
+        time.sleep(0.05)
+        got = newest()
+        if got > seen:
+            seen, progress_t = got, now
 
 
 def loopback_session(listen: list[str], connect: list[str]) -> zenoh.Session:
@@ -898,8 +926,7 @@ def judge(obs: Observer, truth: float, marks: list[tuple[str, float]], t_attack:
         window = {seq: t for t, seq in obs.real_chunks if t_attack <= t <= t_end}
     last = max(window, default=0)
     t_caught = time.monotonic()
-    wait(lambda: any(seq >= last for seq, _ in list(obs.rates)[-200:]), 120,
-         "g1's estimates of the attacked span")
+    wait_catch_up(obs, last)
     lag = time.monotonic() - t_caught
     with obs.lock:
         during = [(key, [w for _, w in ws]) for key, ws in obs.rates.items()
