@@ -243,7 +243,7 @@ def consistent_coupling(block: BlockPhasors, tone: PilotTone, p: float, prm: Gyr
     F is affine in u but for the square root of σ2 and the cubic's softening, so Newton
     steps with a finite-difference Jacobian reach the fixed point to rounding in two or
     three. The plain iteration u ← F(u) contracts only by the spectral radius of ∂F/∂u,
-    which grows as (ωz/c2)²: about 0.42 at ωz = 1.6 c2 (3 passes left c2 3 % off there)
+    which grows as (ωz/c2)²: about 0.42 at ωz = 1.6 c2 (3 passes leave c2 3 % off there)
     and 1.7 at 3.2 c2, where it diverges.
 
     Raises
