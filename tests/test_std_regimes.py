@@ -10,12 +10,21 @@ solve_ivp in tests/test_simulation.py).
 * A quadrature 10× the rate (SET5, kq = 0.008): the rate error is the filter's σ2 error
   through the quadrature, 2 ωq δσ2/c2; its σ2 std is right, its ωz std held a third of
   the error; the std adds the σ2 std through the quadrature (E20).
+* SET4 with pick-off noise 1e-5: the filter's σ2 stays within its prior but 30 of its
+  own std off (−0.0381), its ωz 3.3 % off at a 0.33 % std. No steady-state block can
+  pin σ2 there; the std is at least the steady state's Cramér–Rao bound with the σ2
+  prior (E21), which is checked against numpy's least-squares information of the
+  closed form (E12).
 """
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
+import numpy as np
+import pytest
+
+from gyro_ident.estimator.device.assumed import steady_rate_floor
 from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
 from gyro_ident.params import GyroParams, preset
 from gyro_ident.sim.simulation import GyroSimulation, make_config
@@ -55,3 +64,45 @@ def test_a_quadrature_ten_times_the_rate_is_published_inside_its_std() -> None:
     assert z.size > 1000
     assert float(np.mean(z > 3.0)) <= 0.03
     assert float(np.median(z)) > 0.2  # and not blown up out of use
+
+
+def test_a_detuned_sense_mode_under_noise_is_published_inside_its_std() -> None:
+    z, _ = _run(preset("SET4"), 2e-4, 1e-5, 20_000.0)
+    assert z.size > 1000
+    assert float(np.mean(z > 3.0)) <= 0.03
+
+
+def _bound_by_numpy(a1: float, wz: float, kq: float, s2: float, c2: float, p: float,
+                    var_theta: float, n: float, var_s2: float) -> float:
+    """ωz's Cramér–Rao bound from the closed form Θ = −(kq + i p ωz) a1/D, D = (1 + σ2)²
+    − p² + i c2 p (E12), by a central-difference Jacobian and numpy's inverse."""
+    def theta(x: np.ndarray) -> np.ndarray:
+        d = (1.0 + x[1]) ** 2 - p * p + 1j * c2 * p
+        t = -(kq + 1j * p * x[0]) * a1 / d
+        return np.array([t.real, t.imag])
+
+    x0 = np.array([wz, s2])
+    h = np.array([1e-6 * max(abs(wz), 1e-9), 1e-7])
+    jac = np.column_stack([(theta(x0 + e) - theta(x0 - e)) / (2.0 * e.sum())
+                           for e in np.diag(h)])
+    info = n * jac.T @ jac / var_theta
+    if var_s2 > 0.0:
+        info[1, 1] += 1.0 / var_s2
+        return math.sqrt(np.linalg.inv(info)[0, 0])
+    return 1.0 / math.sqrt(info[0, 0])
+
+
+@pytest.mark.parametrize(("wz", "kq", "s2", "c2", "var_s2"), [
+    (2e-4, 0.0, -0.0394, 1.14e-4, 1e-6),  # SET4: the σ2 prior decides
+    (8e-4, 0.0, 0.0, 5e-4, 1e-6),  # SET5: mode matched, the envelope decides
+    (1e-5, 1e-4, 1e-4, 5e-4, 1e-6),  # quadrature 10× the rate
+    (2e-4, 0.0, -0.0394, 1.14e-4, 0.0),  # σ2 exact
+])
+def test_the_steady_state_bound_is_the_closed_forms_information(
+        wz: float, kq: float, s2: float, c2: float, var_s2: float) -> None:
+    a1, p, var_theta, n = 8e-3, 1.0, 4e-12, 3000.0
+    d = complex((1.0 + s2) ** 2 - p * p, c2 * p)
+    got = steady_rate_floor(a1, wz, kq, d, p, s2, var_theta, n, var_s2)
+    want = _bound_by_numpy(a1, wz, kq, s2, c2, p, var_theta, n, var_s2)
+    assert got == pytest.approx(want, rel=1e-5)
+

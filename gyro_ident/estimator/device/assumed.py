@@ -30,7 +30,7 @@ from gyro_ident.estimator.device.quadrature import (
 )
 from gyro_ident.estimator.pyfloat import py_max, py_min
 
-__all__ = ["HELD_STD_MAX", "assumed_row", "sigma2_allowance"]
+__all__ = ["HELD_STD_MAX", "assumed_row", "sigma2_allowance", "steady_rate_floor"]
 
 #: Largest consider std added to a published ωz (dimensionless: Ωz = ω1 ωz): where (E16)
 #: is singular nothing separates rate from detuning, and the std says so, finitely.
@@ -63,11 +63,41 @@ def sigma2_allowance(std0: float, drift: float, c2: float, elapsed: float
 
 
 @numba.njit(cache=True, nogil=True)
+def steady_rate_floor(a1: float, omega_z: float, kq: float, d: complex, g: float,
+                      sigma2: float, var_theta: float, n_blocks: float, var_sigma2: float
+                      ) -> float:  # pragma: no cover - jitted
+    """The Cramér–Rao bound on ωz's std (E21) from ``n_blocks`` steady-state blocks of
+    the sense envelope Θ = R Φ, R = −(kq + i g ωz)/D (E12) at the drive amplitude ``a1``,
+    each component measured with the variance ``var_theta``, with ωz and σ2 unknown and
+    σ2 known a priori to the variance ``var_sigma2`` (0: σ2 exact); 0 where any of them
+    gives no bound. R is the model's, not a block's measured ratio: a noisy ratio's phase
+    would make u_σ and u_ω look independent where they are not.
+
+    With u_ω = ∂R/∂ωz = −i g/D and u_σ = ∂R/∂σ2 = −2(1 + σ2) R/D, the information of
+    the blocks is J = n a1²/var_theta · Re(ū_i u_j), J_σσ += 1/var_sigma2, and the bound
+    (J⁻¹)_ωω = J_σσ/det J. Far from mode matching, u_σ and u_ω are nearly parallel: the
+    envelope fixes ωz/σ2 and the bound is the σ2 prior's |ωz/σ2| √var_sigma2."""
+    if not (a1 > 0.0 and var_theta > 0.0 and n_blocks > 0.0 and d != 0 and g != 0.0):
+        return 0.0
+    u_w = -1j * g / d
+    r = -(kq + 1j * g * omega_z) / d  # (E12)
+    u_s = -2.0 * (1.0 + sigma2) * r / d
+    scale = n_blocks * a1 * a1 / var_theta
+    j_ww = scale * abs(u_w) ** 2
+    if var_sigma2 <= 0.0:
+        return 1.0 / math.sqrt(j_ww) if j_ww > 0.0 else 0.0
+    j_ws = scale * (u_w.conjugate() * u_s).real
+    j_ss = scale * abs(u_s) ** 2 + 1.0 / var_sigma2
+    det = j_ww * j_ss - j_ws * j_ws
+    return math.sqrt(j_ss / det) if det > 0.0 else 0.0
+
+
+@numba.njit(cache=True, nogil=True)
 def assumed_row(a1: float, psi1: float, a2: float, psi2: float, var_a2: float,
                 sigma2: float, omega_z_std: float, steady: bool, p: float, g: float,
                 alpha2: float, c2: float, sigma2_std: float, kq: float, c2_std: float,
                 kq_std: float, sigma2_told: float = 0.0, sigma2_allowed: float = -1.0,
-                sigma2_own_std: float = 0.0,
+                sigma2_own_std: float = 0.0, n_blocks: float = 0.0, omega_z: float = 0.0,
                 ) -> tuple[float, float, float, float]:  # pragma: no cover
     """(ωq, its std, the published ωz std, the ambiguity bias) of one estimate.
 
@@ -94,6 +124,15 @@ def assumed_row(a1: float, psi1: float, a2: float, psi2: float, var_a2: float,
     0: none): what it moves into ωz through the quadrature is added to the published std
     (E20). With a quadrature 10× the rate the filter's own ωz std held a third of the
     rate error that its σ2 error made (its σ2 std was right, the correlation was not).
+
+    With ``n_blocks`` > 0 (the blocks of the segment so far) and ``sigma2_allowed`` ≥ 0,
+    a ``steady`` block's published std is at least the steady state's bound
+    :func:`steady_rate_floor` at the estimate's ``omega_z`` (the filter's) with the σ2
+    prior (``sigma2_allowed``/3)² (E21): the most the envelope can say about ωz apart
+    from σ2. Far from mode matching a filter whose σ2 std fell below what any
+    steady-state block measures holds its σ2 (and so ωz) too tightly; while the envelope
+    moves, its motion can tell σ2 (a free oscillation beats at the detuning), and the
+    bound does not apply.
     """
     r = envelope_ratio(a1, psi1, a2, psi2) if a1 != 0.0 else 0j  # (unused at a1 = 0)
     held = _held_std(a1, psi1, a2, psi2, r, g, p, c2_std, kq_std)
@@ -116,4 +155,8 @@ def assumed_row(a1: float, psi1: float, a2: float, psi2: float, var_a2: float,
     moved = abs(sigma2 - sigma2_told)
     if sigma2_allowed >= 0.0 and moved > sigma2_allowed:
         std = math.hypot(std, py_min(abs(d_s2.imag) * moved / abs(g), HELD_STD_MAX))  # (E19)
+    if steady and n_blocks > 0.0 and sigma2_allowed >= 0.0:
+        floor = steady_rate_floor(a1, omega_z, kq, d, g, sigma2, var_a2, n_blocks,
+                                  (sigma2_allowed / 3.0) ** 2)  # (E21)
+        std = py_max(std, py_min(floor, HELD_STD_MAX))
     return -rd.real / g, q_std, std, py_max(bias, held)

@@ -156,7 +156,7 @@ def _rows(tau: Real, a1: Real, a2: Real, psi1: Real, psi2: Real, var_a2: Real, p
         o[C_DWC] = _fin(dwc[i])
         o[C_NONE] = 1.0 if collapsed or not math.isfinite(wz) else 0.0
         if kc[K_ASSUMED] > 0.0 and _assumed(o, var_a2[i], filt[i, _I_VS2], transient, kc,
-                                            wv, wd):
+                                            wv, wd, n_first + k * j + 1):
             m |= _QA
         mask[j] = m
         if not (math.isfinite(wz) and math.isfinite(o[C_STD])):
@@ -167,10 +167,10 @@ def _rows(tau: Real, a1: Real, a2: Real, psi1: Real, psi2: Real, var_a2: Real, p
 
 @numba.njit(cache=True, nogil=True)
 def _assumed(o: Real, var_a2: float, var_s2: float, transient: bool, kc: Real, wv: Real,
-             wd: Real) -> bool:  # pragma: no cover - jitted
+             wd: Real, n_blocks: int) -> bool:  # pragma: no cover - jitted
     """Row ``o``'s device fields without a pilot (:func:`assumed_row`, ``var_s2`` the
-    filter's σ2 variance); whether it is ``quadrature_ambiguous`` (its bias in ``wv``, its
-    quadrature in ``wd``)."""
+    filter's σ2 variance, ``n_blocks`` the segment's blocks up to this one); whether it
+    is ``quadrature_ambiguous`` (its bias in ``wv``, its quadrature in ``wd``)."""
     s2 = o[C_S2]
     s2 = s2 if math.isfinite(s2) else kc[K_S2_ASSUMED]
     noise = o[C_STD]
@@ -180,7 +180,7 @@ def _assumed(o: Real, var_a2: float, var_s2: float, transient: bool, kc: Real, w
         o[C_A1], o[C_PSI1], o[C_A2], o[C_PSI2], var_a2, s2, noise,
         not transient, kc[K_P], kc[K_G], kc[K_ALPHA2], kc[K_C2], kc[K_S2_STD], kc[K_KQ],
         kc[K_C2_STD], kc[K_KQ_STD], kc[K_S2_ASSUMED], allowed,
-        math.sqrt(var_s2) if var_s2 > 0.0 else 0.0)
+        math.sqrt(var_s2) if var_s2 > 0.0 else 0.0, float(n_blocks), o[C_WZ])
     o[C_Q], o[C_QSTD], o[C_STD] = quad, quad_std, std
     o[C_C2], o[C_C2STD] = kc[K_C2], kc[K_C2_STD]
     o[C_QF], o[C_QFSTD] = kc[K_Q_NOM], kc[K_Q_STD]
