@@ -40,7 +40,8 @@ attack              what the attacker does
 ``huge``            a 100 MB payload and 8 MB chunks on fake ids (with ``--signed`` also
                     on g1's own id)
 ``slot_exhaustion`` 2,000 fake ids sent again and again (``--max-gyros`` is 1000) while a
-                    new real gyro g2 starts: g2 must be estimated (``first_estimate_s``)
+                    new real gyro g2 starts: g2 must be estimated (``first_estimate_s``,
+                    waited for up to :data:`NEW_GYRO_WAIT_S`)
 ``sigterm``         SIGTERM to the estimator during an id flood with big chunks
 ``slow_consumer``   another process subscribing to ``gyro/g1/**`` with a 4 KiB receive
                     buffer and a callback that sleeps 1 s per sample, from the first
@@ -141,6 +142,10 @@ REPLAY_AGE_S = 11.0
 #: How long a count may take to show on a status topic (a loaded machine delays both the
 #: estimator's work and its status messages; an attack that shows earlier ends the wait).
 COUNT_WAIT_S = 30.0
+#: How long slot_exhaustion's new real gyro may take to its first estimate: a simulator
+#: process's start and its first chunks through an estimator the flood keeps busy (a
+#: fresh clone's suite, with two benches running beside it, saw none within 30 s).
+NEW_GYRO_WAIT_S = 120.0
 #: The slow consumer (its own process: a sleeping callback stalls only its own session).
 SLOW_CONSUMER = """
 import json, sys, time, zenoh
@@ -766,7 +771,7 @@ def attack_slot_exhaustion(run: Run) -> dict[str, Any]:
         sim2 = subprocess.Popen(sim_command(run.ep, run.pfile, "g2", run.keys, "sim-g2"),
                                 stdout=(run.logs / "sim2.log").open("wb"),
                                 stderr=subprocess.STDOUT)
-        deadline = time.monotonic() + COUNT_WAIT_S
+        deadline = time.monotonic() + NEW_GYRO_WAIT_S
         while not got and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(0.5)  # g2 goes on while the flood does

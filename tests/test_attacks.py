@@ -30,9 +30,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _bench(*options: str) -> dict[str, Any]:
     # the bench waits up to its CATCH_UP_S (300 s) for a loaded estimator to work through
-    # what the attacks queued, while g1's estimates advance
+    # what the attacks queued, while g1's estimates advance, and up to NEW_GYRO_WAIT_S
+    # (120 s) for slot_exhaustion's new gyro
     res = subprocess.run([sys.executable, str(ROOT / "bench" / "attack.py"), "--quick",
-                          *options], cwd=ROOT, capture_output=True, text=True, timeout=460)
+                          *options], cwd=ROOT, capture_output=True, text=True, timeout=560)
     assert res.returncode == 0, res.stderr[-3000:]
     out: dict[str, Any] = json.loads(res.stdout.strip().splitlines()[-1])
     return out
@@ -62,7 +63,7 @@ def _judge_g1(out: dict[str, Any]) -> None:
     assert out["estimator_exit"] == 0 and out["shutdown_s"] <= 30.0, out
 
 
-@pytest.mark.timeout(480)
+@pytest.mark.timeout(580)
 def test_attack_suite() -> None:
     out = _bench()
     _judge_g1(out)
@@ -80,7 +81,7 @@ def test_attack_suite() -> None:
     assert keyed["accurate"] >= 10, keyed
 
 
-@pytest.mark.timeout(480)
+@pytest.mark.timeout(580)
 def test_attack_suite_signed() -> None:
     """With g1's key required, every attack (each forgery also wrongly signed: g1's
     real key id, another key) is refused before the stream guard: counted
