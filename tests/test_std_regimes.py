@@ -10,6 +10,9 @@ solve_ivp in tests/test_simulation.py).
 * A quadrature 10× the rate (SET5, kq = 0.008): the rate error is the filter's σ2 error
   through the quadrature, 2 ωq δσ2/c2; its σ2 std is right, its ωz std held a third of
   the error; the std adds the σ2 std through the quadrature (E20).
+* A cold start (SET6 from rest): the first block's sense is still at rest and reads a
+  fraction of the rate; a prior std of 100 % of that held the filter there, 13–81 std
+  from the truth. The prior is at least ``omega_std0``.
 * SET4 with pick-off noise 1e-5: the filter's σ2 stays within its prior but 30 of its
   own std off (−0.0381), its ωz 3.3 % off at a 0.33 % std. No steady-state block can
   pin σ2 there; the std is at least the steady state's Cramér–Rao bound with the σ2
@@ -30,14 +33,18 @@ from gyro_ident.params import GyroParams, preset
 from gyro_ident.sim.simulation import GyroSimulation, make_config
 
 
-def _run(prm: GyroParams, wz: float, noise: float, after_tau: float
-         ) -> tuple[np.ndarray, np.ndarray]:
-    """|error|/std and |σ2 − told| of the estimates after ``after_tau`` (400 chunks)."""
+def _run(prm: GyroParams, wz: float, noise: float, after_tau: float,
+         omega_std0: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """|error|/std and |σ2 − told| of the estimates after ``after_tau`` (400 chunks);
+    ``omega_std0``: the filter's ωz prior floor (None: the default)."""
     sim = GyroSimulation(make_config(params=prm, engine="full", dtype="float64",
                                      samples_per_period=20, seed=0, omega_z=f"const:{wz}",
                                      noise=dict(drive_noise_density=noise,
                                                 sense_noise_density=noise)), "g")
     cfg = EstimatorConfig(params=prm)
+    if omega_std0 is not None:
+        cfg = cfg.model_copy(update={"dynamic": cfg.dynamic.model_copy(
+            update={"omega_std0": omega_std0})})
     st = initial_state("g")
     z, moved = [], []
     for _ in range(400):
@@ -52,7 +59,9 @@ def _run(prm: GyroParams, wz: float, noise: float, after_tau: float
 
 
 def test_a_detuned_sense_mode_is_published_inside_its_std() -> None:
-    z, moved = _run(preset("SET4"), 2e-4, 1e-7, 20_000.0)  # past one 2/c1
+    # the ωz prior of a first block (100 % of a cold start's nearly zero reading) lets
+    # the filter's σ2 wander along the ridge: (E19) holds it
+    z, moved = _run(preset("SET4"), 2e-4, 1e-7, 20_000.0, omega_std0=0.0)  # past one 2/c1
     assert z.size > 1000
     assert float(np.median(moved)) > 0.01  # the filter's σ2 has left its prior (std 1e-3)
     assert float(np.mean(z > 3.0)) <= 0.03
@@ -106,3 +115,34 @@ def test_the_steady_state_bound_is_the_closed_forms_information(
     want = _bound_by_numpy(a1, wz, kq, s2, c2, p, var_theta, n, var_s2)
     assert got == pytest.approx(want, rel=1e-5)
 
+
+
+def _first_estimates(prm: GyroParams, wz: float, n: int, omega_std0: float | None
+                     ) -> np.ndarray:
+    """|error|/std of the first ``n`` estimates from a cold start, noise 1e-6."""
+    sim = GyroSimulation(make_config(params=prm, engine="full", dtype="float64",
+                                     samples_per_period=20, seed=0, omega_z=f"const:{wz}",
+                                     noise=dict(drive_noise_density=1e-6,
+                                                sense_noise_density=1e-6)), "g")
+    cfg = EstimatorConfig(params=prm)
+    if omega_std0 is not None:
+        cfg = cfg.model_copy(update={"dynamic": cfg.dynamic.model_copy(
+            update={"omega_std0": omega_std0})})
+    st = initial_state("g")
+    z: list[float] = []
+    while len(z) < n:
+        c = sim.next_chunk(1000)
+        st, ests = step(st, Chunk(gyro_id="g", seq=c.seq, t0=c.t0, dt=c.dt,
+                                  time_unit=c.time_unit, drive=c.drive, sense=c.sense), cfg)
+        z.extend(abs(e.omega_z - wz) / e.omega_z_std for e in ests)
+    return np.asarray(z[:n])
+
+
+def test_a_cold_start_is_published_inside_its_std_from_the_first_estimate() -> None:
+    prm = preset("SET6")
+    assert prm.a10 == 0.0 and prm.a20 == 0.0  # from rest
+    z = _first_estimates(prm, prm.omega_z, 60, None)
+    assert float(np.max(z)) <= 3.0, z
+    # a prior of 100 % of the first block's reading alone (omega_std0 = 0) is not
+    z_anchored = _first_estimates(prm, prm.omega_z, 60, 0.0)
+    assert float(np.max(z_anchored)) > 10.0

@@ -128,8 +128,9 @@ def assumed_row(a1: float, psi1: float, a2: float, psi2: float, var_a2: float,
     With ``n_blocks`` > 0 (the blocks of the segment so far) and ``sigma2_allowed`` ≥ 0,
     a ``steady`` block's published std is at least the steady state's bound
     :func:`steady_rate_floor` at the estimate's ``omega_z`` (the filter's) with the σ2
-    prior (``sigma2_allowed``/3)² (E21): the most the envelope can say about ωz apart
-    from σ2. Far from mode matching a filter whose σ2 std fell below what any
+    prior (``sigma2_allowed``/3)² widened by the filter's displacement from
+    ``sigma2_told`` (its square added) (E21): the most the envelope can say about ωz
+    apart from σ2. Far from mode matching a filter whose σ2 std fell below what any
     steady-state block measures holds its σ2 (and so ωz) too tightly; while the envelope
     moves, its motion can tell σ2 (a free oscillation beats at the detuning), and the
     bound does not apply.
@@ -156,7 +157,8 @@ def assumed_row(a1: float, psi1: float, a2: float, psi2: float, var_a2: float,
     if sigma2_allowed >= 0.0 and moved > sigma2_allowed:
         std = math.hypot(std, py_min(abs(d_s2.imag) * moved / abs(g), HELD_STD_MAX))  # (E19)
     if steady and n_blocks > 0.0 and sigma2_allowed >= 0.0:
+        prior = (sigma2_allowed / 3.0) ** 2 + moved * moved  # widened by the filter's move
         floor = steady_rate_floor(a1, omega_z, kq, d, g, sigma2, var_a2, n_blocks,
-                                  (sigma2_allowed / 3.0) ** 2)  # (E21)
+                                  prior)  # (E21)
         std = py_max(std, py_min(floor, HELD_STD_MAX))
     return -rd.real / g, q_std, std, py_max(bias, held)

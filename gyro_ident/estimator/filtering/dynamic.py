@@ -109,6 +109,10 @@ class DynamicConfig(BaseModel):
                     "(D12); 0: none. gyro-sim reports its own (ParamsMessage)")
     r_floor_rel: float = Field(1e-6, ge=0.0, description="R ≥ (r_floor_rel·|Θ|)²")
     omega_std0_rel: float = Field(1.0, gt=0.0, description="prior std of ωz / |first value|")
+    omega_std0: float = Field(
+        3e-3, ge=0.0, description="prior std of ωz at least this (dimensionless, × ω1 in "
+        "rad/s): the rate the paper's averaging holds to 1 % (docs/validity.md); a cold "
+        "start's first block, its sense still at rest, reads no rate")
     nis_memory_blocks: float = Field(
         5.0, ge=1.0, description="memory of the innovation consistency λ (D8), blocks")
     settle_std_rel: float = Field(
@@ -291,7 +295,7 @@ def dynamic_init(
     x[env.I_SIGMA2] = prm.sigma2
     x[env.I_KQ] = prm.kq  # the device's quadrature stiffness, if the parameters give it
     x[env.I_C2] = prm.c2
-    s_wz = cfg.omega_std0_rel * max(abs(wz0), 1e-12)
+    s_wz = max(cfg.omega_std0_rel * abs(wz0), cfg.omega_std0, 1e-12)
     wb = float(bandwidths(cfg, prm, output_interval_tau)[-1])
     p0 = np.zeros((n, n))
     # products, not ** 2: a float power raises on overflow, a product gives inf (a
