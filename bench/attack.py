@@ -549,13 +549,16 @@ def attack_lock(run: Run) -> dict[str, Any]:
 
 def attack_poison(run: Run) -> dict[str, Any]:
     """One chunk of float32's maximum continuing g1's stream (the segment's state would
-    turn NaN and stay so: it must restart at the next chunk)."""
+    turn NaN and stay so: it must restart at the next chunk). It takes the seq two after
+    the last real one the observer saw: the next one may already be on its way (a
+    forgery the real chunk beat is a duplicate, not a poisoning)."""
     c = run.count([("g1", "resets"), ("g1", "nonfinite")])
     h = run.real()
     t_poison = time.monotonic()
-    run.obs.forged.add(h["seq"] + 1)
+    seq = h["seq"] + 2
+    run.obs.forged.add(seq)
     huge = np.full(CHUNK, 3.4e38)
-    sent = run.forge("g1", h["seq"] + 1, h["t0"] + CHUNK * h["dt"], h["dt"], huge, huge,
+    sent = run.forge("g1", seq, h["t0"] + 2 * CHUNK * h["dt"], h["dt"], huge, huge,
                      epoch=h["epoch"], block=True)
     time.sleep(run.phase)
     return c.done(sent, **recovery(run.obs, t_poison))
