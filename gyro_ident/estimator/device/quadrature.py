@@ -235,10 +235,11 @@ COUPLING_RTOL = 1e-10
 
 
 def consistent_coupling(block: BlockPhasors, tone: PilotTone, p: float, prm: GyroParams
-                        ) -> complex:
+                        ) -> tuple[complex, SenseEstimate]:
     """The coupling G12 = kq + i pp (1 − j4) ωz that the block's rate and quadrature give
-    back: the fixed point u = F(u), F(u) the G12 of the ωz and ωq that (E12) finds with
-    the σ2 and c2 the pilot gives under the coupling u (:func:`identify_sense`, (E10)).
+    back, and the pilot's σ2 and c2 under it: the fixed point u = F(u), F(u) the G12 of
+    the ωz and ωq that (E12) finds with the σ2 and c2 the pilot gives under the coupling
+    u (:func:`identify_sense`, (E10)).
 
     F is affine in u but for the square root of σ2 and the cubic's softening, so Newton
     steps with a finite-difference Jacobian reach the fixed point to rounding in two or
@@ -254,21 +255,22 @@ def consistent_coupling(block: BlockPhasors, tone: PilotTone, p: float, prm: Gyr
     g = 1.0 - prm.j4
     pp = tone.frequency
 
-    def implied(u: complex) -> complex:
+    def implied(u: complex) -> tuple[complex, SenseEstimate]:
         sense = identify_sense(block, tone, prm.alpha2, u)
         sep = separate(block.b_phi, block.b_theta, p, sense.sigma2, sense.c2, prm,
                        z_theta=block.z_theta, b_theta_rate=block.b_theta_rate)
-        return complex(sep.quadrature * g * p, pp * g * sep.omega_z)  # (E8)
+        return complex(sep.quadrature * g * p, pp * g * sep.omega_z), sense  # (E8)
 
     u = 0j
     for _ in range(COUPLING_STEPS):
-        fu = implied(u)
+        fu, sense = implied(u)
         r = fu - u
         scale = max(abs(fu), abs(u), 1e-300)
         if abs(r) <= COUPLING_RTOL * scale:
-            return u
+            return u, sense
         h = 1e-7 * max(scale, 1e-8)  # above the rounding of the force at a tiny rate
-        d_re, d_im = (implied(u + h) - fu) / h, (implied(u + 1j * h) - fu) / h
+        d_re = (implied(u + h)[0] - fu) / h
+        d_im = (implied(u + 1j * h)[0] - fu) / h
         a = np.array([[1.0 - d_re.real, -d_im.real], [-d_re.imag, 1.0 - d_im.imag]])
         try:
             step = np.linalg.solve(a, np.array([r.real, r.imag]))
@@ -293,8 +295,7 @@ def identify_block(block: BlockPhasors, tone: PilotTone, p: float, prm: GyroPara
         sense = identify_sense(block, tone, prm.alpha2)
         block = with_pilot_thermal(block, tone.frequency, sense.sigma2, sense.c2, prm,
                                    thermal_variance_rad2)
-    coupling = consistent_coupling(block, tone, p, prm)
-    sense = identify_sense(block, tone, prm.alpha2, coupling)
+    _, sense = consistent_coupling(block, tone, p, prm)
     var_b, rate_var = sense_phasor_variances(block, p, sense.sigma2, sense.c2, prm,
                                              thermal_variance_rad2)
     cov_ratio = np.eye(2) * (var_b / abs(block.b_phi) ** 2) if block.b_phi else None
