@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from router_process import wait_for
 
 from gyro_ident.errors import ConvergenceError
 from gyro_ident.offline.campaign import RunResult
@@ -176,9 +177,9 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _wait_gone(tree: _Tree, deadline: float) -> list[int]:
-    while tree.alive() and time.monotonic() < deadline:
-        time.sleep(0.2)
+def _wait_gone(tree: _Tree, timeout_s: float) -> list[int]:
+    """The processes of ``tree`` still alive once they are gone or ``timeout_s`` passed."""
+    wait_for(lambda: not tree.alive(), timeout_s, 0.2)
     return tree.alive()
 
 
@@ -202,14 +203,13 @@ def test_stopped_by_a_signal_leaves_no_process(tmp_path: Path, sig: signal.Signa
     tree = _Tree(proc.pid)
     try:
         deadline = time.monotonic() + 240
-        while len(tree.workers()) < 2 and proc.poll() is None:
-            assert time.monotonic() < deadline, "the workers never started"
-            time.sleep(0.2)
+        assert wait_for(lambda: len(tree.workers()) >= 2 or proc.poll() is not None,
+                        deadline - time.monotonic(), 0.2), "the workers never started"
         assert proc.poll() is None, proc.communicate()[1]
         # the workers are past their start: each has used some CPU (importing, running)
-        while not all(_cpu_s(w) >= 0.3 for w in tree.workers()) and proc.poll() is None:
-            assert time.monotonic() < deadline, "the workers never ran"
-            time.sleep(0.1)
+        assert wait_for(lambda: all(_cpu_s(w) >= 0.3 for w in tree.workers())
+                        or proc.poll() is not None,
+                        deadline - time.monotonic(), 0.1), "the workers never ran"
         tree.poll()
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=150)
@@ -217,7 +217,7 @@ def test_stopped_by_a_signal_leaves_no_process(tmp_path: Path, sig: signal.Signa
         assert "Traceback" not in err, err
         assert err.strip().splitlines()[-1] == \
             f"gyro-ident characterize: stopped by {sig.name}", err
-        assert _wait_gone(tree, time.monotonic() + 30) == [], tree.seen
+        assert _wait_gone(tree, 30.0) == [], tree.seen
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -239,19 +239,21 @@ def test_workers_capped_at_the_cpus_and_gone_after_a_normal_run(tmp_path: Path) 
          "--workers", "1000", "--out", str(out)],
         cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     tree = _Tree(proc.pid)
-    most = 0
+    seen_workers: list[int] = [0]
+
+    def finished() -> bool:
+        seen_workers.append(len(tree.workers()))  # the most at once, while it runs
+        return proc.poll() is not None
+
     try:
-        deadline = time.monotonic() + 600
-        while proc.poll() is None:
-            assert time.monotonic() < deadline, "the campaign did not finish"
-            most = max(most, len(tree.workers()))
-            time.sleep(0.1)
+        assert wait_for(finished, 600, 0.1), "the campaign did not finish"
+        most = max(seen_workers)
         err = proc.stderr.read() if proc.stderr else ""
         assert proc.returncode == 0, err
         assert f"--workers 1000: capped at {cpus}, the CPUs available" in err, err
         assert (out / "datasheet.json").stat().st_size > 0
         assert 1 <= most <= cpus, (most, tree.seen)
-        assert _wait_gone(tree, time.monotonic() + 30) == [], tree.seen
+        assert _wait_gone(tree, 30.0) == [], tree.seen
     finally:
         if proc.poll() is None:
             proc.kill()
