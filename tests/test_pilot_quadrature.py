@@ -309,3 +309,59 @@ def test_rate_variance_matches_the_scatter_of_the_rates() -> None:
         reported = float(np.mean([b.rate_variance(tone, 1) for b in done]))
         assert reported == pytest.approx(scatter, rel=0.12), (tone, reported, scatter)
         assert 14.0 < done[0].rate_factor[tone] < 19.0
+
+
+def _free_oscillation_block(free: tuple[float, float] | None, noise: float, seed: int = 0
+                            ) -> tuple[BlockPhasors, complex]:
+    """One 2-beat block of synthetic samples (numpy): a steady pilot response Z0 and a
+    drive-frequency tone beside the sense mode's free oscillation A e^{(i w − a) τ} the
+    block starts with (a start-up's, at w = 1 + 1e−4 decaying at c2/2 = 2.5e−4, 3 × Z0
+    at the block's start: the bench's device 2 sense time constants after rest)."""
+    p, c2 = 1.0, 5e-4
+    pp, w, a = p + 3.0 * c2, 1.0 + 1e-4, 0.5 * c2
+    dt = 2.0 * math.pi / 16.0
+    n_blk = default_block_samples(p, pp, dt, beats=2.0)
+    tau = np.arange(n_blk) * dt
+    z0, b0 = 6.6e-4 * np.exp(-0.7j), 1.7e-3 * np.exp(0.4j)
+    sense = ((z0 * np.exp(1j * pp * tau)).real + (b0 * np.exp(1j * p * tau)).real
+             + (3.0 * abs(z0) * np.exp(0.9j) * np.exp((1j * w - a) * tau)).real)
+    sense += np.random.default_rng(seed).normal(0.0, noise, n_blk)
+    st = initial_lockin_state(n_blk, pp, dt, p=p, free=free)
+    st, done = lockin_step(st, np.zeros_like(sense), sense, p)
+    assert len(done) == 1
+    return done[0], z0
+
+
+def test_the_free_oscillation_a_block_starts_with_is_fitted_beside_the_pilot() -> None:
+    """Synthetic samples: with the free oscillation in the fit (its w and decay known)
+    the pilot phasor is exact to rounding (the model contains the signal); without it the
+    transient leaks into the pilot's bins by more than 1e−3 of Z (0.6 % of c2 through
+    (E10) on this device)."""
+    blk, z0 = _free_oscillation_block((1.0 + 1e-4, 2.5e-4), 0.0)
+    assert abs(blk.z_theta / z0 - 1.0) < 1e-9
+    blk_without, _ = _free_oscillation_block(None, 0.0)
+    assert abs(blk_without.z_theta / z0 - 1.0) > 1e-3
+
+
+def test_a_free_oscillation_lost_in_the_noise_leaves_the_plain_fit() -> None:
+    """With the free oscillation's amplitude below the noise's evidence (the transient
+    decayed: here the samples have no transient term beyond noise) the block keeps the
+    fit without it and its noise: Z and its std equal those of the fit that never had the
+    free regressors; with a strong transient the two differ."""
+    p, c2 = 1.0, 5e-4
+    pp = p + 3.0 * c2
+    dt = 2.0 * math.pi / 16.0
+    n_blk = default_block_samples(p, pp, dt, beats=2.0)
+    tau = np.arange(n_blk) * dt
+    z0 = 6.6e-4 * np.exp(-0.7j)
+    sense = ((z0 * np.exp(1j * pp * tau)).real
+             + np.random.default_rng(3).normal(0.0, 2e-6, n_blk))
+    blocks = []
+    for free in ((1.0 + 1e-4, 2.5e-4), None):
+        st = initial_lockin_state(n_blk, pp, dt, p=p, free=free)
+        blocks.append(lockin_step(st, np.zeros_like(sense), sense, p)[1][0])
+    assert blocks[0].z_theta == blocks[1].z_theta
+    assert np.array_equal(blocks[0].cov_sense, blocks[1].cov_sense)
+    strong, _ = _free_oscillation_block((1.0 + 1e-4, 2.5e-4), 2e-6)
+    plain, _ = _free_oscillation_block(None, 2e-6)
+    assert strong.z_theta != plain.z_theta

@@ -221,15 +221,15 @@ def test_block_slopes_widen_the_prediction_where_a_ramp_starts() -> None:
 def test_block_slopes_leave_a_constant_parameter_mostly_alone() -> None:
     """On a constant parameter the block slopes are noise only: half a block ahead the
     std with them (a local linear trend measuring its slope) is about that of the random
-    walk without them (median ratio within 0.75–1.33), widened in some blocks (the
+    walk without them (median ratio within 0.75–1.4), widened in some blocks (the
     disagreement's noise: mean ratio below 2.5) and never too small (≤ 0.5 % of the
-    predictions beyond 3 std)."""
+    predictions beyond 3 std, with them or without)."""
     rng = np.random.default_rng(1)
     sd, dt = 1e-7, 100.0
     slope_sd = 4.0 * sd / dt
     with_s: Trend | None = None
     without: Trend | None = None
-    ratio, z = [], []
+    ratio, z, z_rw = [], [], []
     for k in range(1000):
         y = 1e-3 + rng.normal(0.0, sd)
         with_s = trend_update(with_s, dt * k, y, sd * sd, 4,
@@ -237,11 +237,14 @@ def test_block_slopes_leave_a_constant_parameter_mostly_alone() -> None:
         without = trend_update(without, dt * k, y, sd * sd, 4)
         if k > 5:
             v, var, _, _ = trend_at(with_s, dt * k + 50.0)
-            ratio.append(math.sqrt(var / trend_at(without, dt * k + 50.0)[1]))
+            v_rw, var_rw, _, _ = trend_at(without, dt * k + 50.0)
+            ratio.append(math.sqrt(var / var_rw))
             z.append(abs(v - 1e-3) / math.sqrt(var))
-    assert 0.75 < float(np.median(ratio)) < 1.33
+            z_rw.append(abs(v_rw - 1e-3) / math.sqrt(var_rw))
+    assert 0.75 < float(np.median(ratio)) < 1.4
     assert 1.0 < float(np.mean(ratio)) < 2.5
     assert float(np.mean(np.asarray(z) > 3.0)) <= 0.005
+    assert float(np.mean(np.asarray(z_rw) > 3.0)) <= 0.005
 
 
 def test_the_std_covers_a_long_ramp_that_stops_when_block_slopes_are_noise() -> None:
@@ -271,3 +274,17 @@ def test_the_std_covers_a_long_ramp_that_stops_when_block_slopes_are_noise() -> 
                     v, var, _, _ = trend_at(t, tau + ahead * dt)
                     z.append(abs(v - truth(tau + ahead * dt)) / math.sqrt(var))
     assert float(np.mean(np.asarray(z) > 3.0)) <= 0.03, float(np.mean(np.asarray(z) > 3.0))
+
+
+def test_one_start_up_block_is_not_read_as_a_drift() -> None:
+    """A constant parameter whose first block is 20 std off (a segment's start-up): the
+    widening takes the level step, and the drift evidence is the typical (median)
+    innovation of the last blocks, not their mean, so the blocks after it are averaged
+    (the trend's std 3 blocks on is below one block's) instead of followed one by one."""
+    rng = np.random.default_rng(4)
+    sd, dt = 1e-7, 100.0
+    t = trend_update(None, 0.0, 1e-3 + 20.0 * sd, sd * sd, 8)
+    for k in range(1, 5):
+        t = trend_update(t, dt * k, 1e-3 + rng.normal(0.0, sd), sd * sd, 8)
+    assert math.sqrt(t.p00) < 0.8 * sd
+    assert abs(t.x - 1e-3) < 3.0 * math.sqrt(t.p00)

@@ -63,7 +63,9 @@ from gyro_ident.estimator.device.pilot import (
     default_block_samples,
     initial_lockin_state,
     lockin_step,
+    pilot_softening,
     sense_rates,
+    with_free_oscillation,
 )
 from gyro_ident.estimator.device.quadrature import (
     RateSeparation,
@@ -116,6 +118,11 @@ class PilotConfig(BaseModel):
         8, ge=1, le=1000, description="memory of the σ2, c2, ωq trends (E13) in lock-in "
                                       "blocks: a constant value is averaged over about "
                                       "this many, a drift followed without lag")
+    free_oscillation: bool = Field(
+        True, description="fit the sense mode's free oscillation (at w_eff, decaying "
+                          "at c2/2, from the latest σ2 and c2) beside the pilot phasor: "
+                          "a start-up's or a stiffness change's transient then does not "
+                          "read as a change of the pilot response")
 
 
 @dataclass(frozen=True)
@@ -219,7 +226,8 @@ def device_init(cfg: PilotConfig, prm: GyroParams, dtau: float, tau0: float) -> 
     """
     pp = cfg.tone.frequency
     n = default_block_samples(prm.p, pp, dtau, cfg.beats)
-    lock = initial_lockin_state(n, pp, dtau, p=prm.p)
+    free = (1.0 + prm.sigma2, 0.5 * prm.c2) if cfg.free_oscillation else None
+    lock = initial_lockin_state(n, pp, dtau, p=prm.p, free=free)
     # the lock-in's pilot phase is pp·(k Δτ) from the segment start: fp sin(pp τ + ψp)
     # = fp sin(pp k Δτ + ψp + pp τ0)
     tone = cfg.tone.model_copy(update={"phase_rad": math.fmod(
@@ -464,7 +472,7 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
             done += done_b  # at most one of the two ends a block here
         elif cfg.overlapping and lock.k == half:
             lock_b = initial_lockin_state(n_blk, pp, dtau, k0=half, theta0=lock.theta,
-                                          p=prm.p, offset=half)
+                                          p=prm.p, offset=half, free=lock.free_next)
         sense_clean[piece] = (sense[piece] - (zs * carrier).real
                               - mixing_products(st.mix, zs, theta, pp * tau))
         drive_clean[piece] = drive[piece] - (zp * carrier).real
@@ -473,11 +481,29 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
             st, db = _take_block(st, b, cfg, prm, span, share, thermal_variance_rad2)
             if db is not None:
                 blocks.append(db)
+                if cfg.free_oscillation:  # the next blocks' free oscillation
+                    w, a = free_oscillation(db, b, prm.alpha2)
+                    lock = with_free_oscillation(lock, w, a)
+                    if lock_b is not None:
+                        lock_b = with_free_oscillation(lock_b, w, a)
     return (DeviceIdState(lockin=lock, tone=st.tone, tau0=st.tau0, old=st.old, new=st.new,
                           blend_start=st.blend_start, trends=st.trends, last=st.last,
                           n_blocks=st.n_blocks, mix=st.mix, pilot_trends=st.pilot_trends,
                           lockin_b=lock_b, anchor=st.anchor),
             drive_clean, sense_clean, blocks)
+
+
+def free_oscillation(db: DeviceBlock, b: BlockPhasors, alpha2: float) -> tuple[float, float]:
+    """(w_eff, c2/2) of the sense mode after block ``db`` (phasors ``b``): the frequency
+    and decay rate of its free oscillation, from the σ2 and c2 trends (E13) at the
+    block (its own estimate before there are trends), softened as the pilot tone sees
+    it (:func:`~gyro_ident.estimator.device.pilot.pilot_softening`, ``alpha2`` the
+    sense cubic)."""
+    s2, c2 = db.sense.sigma2, db.sense.c2
+    if db.smoothed is not None:
+        s2, c2 = db.smoothed[0], db.smoothed[2]
+    w2 = (1.0 + s2) ** 2 - pilot_softening(b.b_theta, b.z_theta, alpha2)
+    return (math.sqrt(w2) if w2 > 0.0 else math.nan), 0.5 * c2
 
 
 def _pilot_trends(t: tuple[Trend, Trend] | None, b: BlockPhasors, sense: SenseEstimate,

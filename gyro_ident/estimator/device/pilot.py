@@ -42,6 +42,13 @@ The last four hold the sense cubic's third-order mixing products of the two tone
 multiples of |pp − p| from the tones, where a block of a few beats has its envelope
 regressors' sidelobes, and their fitted amplitude is the model's, not noise.
 
+The sense channel's pilot phasor is fitted with two more regressors, the sense mode's
+free oscillation e^{−a s} cos(w τ), e^{−a s} sin(w τ) (s the τ since the block's start,
+(w, a) = (w_eff, c2/2) set by :func:`with_free_oscillation`): a transient the block
+starts with decays inside it and would leak into the pilot's bins. That fit is taken
+where the free oscillation stands out of the noise (:data:`FREE_EVIDENCE_CHI2`); the
+other coefficients, and the pilot phasor elsewhere, come from the fit without it.
+
 The drive-frequency tone also carries the curvature term l2 (orthogonal to 1 and u over
 the block, so its centre value and rate keep their noise): under a PLL that settles the
 large quadrature tone's envelope curves within a block, and the curvature a linear model
@@ -84,6 +91,7 @@ from gyro_ident.errors import ParameterError
 from gyro_ident.params import PilotTone
 
 __all__ = [
+    "FREE_EVIDENCE_CHI2",
     "MIN_BEATS",
     "MIN_BEATS_ONE_SIDED",
     "PROBE_BINS",
@@ -98,6 +106,7 @@ __all__ = [
     "pilot_softening",
     "probe_bins",
     "sense_rates",
+    "with_free_oscillation",
 ]
 
 
@@ -117,6 +126,10 @@ _NREG = 9 + 4 * len(_BINS) + 2 + 4
 _SB = 9  # index of the first sideband regressor
 _SHAPE = 9 + 4 * len(_BINS)  # index of the curvature regressors
 _MIX = _SHAPE + 2  # the cubic's mixing products at 2θ − pp τ and 2 pp τ − θ (E17)
+#: The sense mode's free oscillation: e^{−a s} cos(w τ), e^{−a s} sin(w τ) (s the τ since
+#: the block's start), taken only into the fit of the sense channel's pilot phasor.
+_FREE = _MIX + 4
+_NFIT = _FREE + 2  # regressors accumulated: the _NREG of the fit, then the free ones
 
 #: Variance of a u-coefficient over that of a centre one for u uniform on [−½, ½],
 #: 1/mean(u²) = 12: the default of a :class:`BlockPhasors` built by hand (a fit reports
@@ -142,6 +155,10 @@ class LockinState:
     pilot_bins: tuple[float, ...] = PROBE_BINS
     #: blocks start at the samples k ≡ offset (mod block_samples)
     offset: int = 0
+    #: the sense mode's free oscillation (w, a) the block in progress fits (None: not
+    #: fitted), and the one the next block takes (:func:`with_free_oscillation`)
+    free: tuple[float, float] | None = None
+    free_next: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -186,14 +203,17 @@ class BlockPhasors:
 
 def initial_lockin_state(block_samples: int, pilot_frequency: float, dt_tau: float,
                          k0: int = 0, theta0: float = 0.0, p: float | None = None,
-                         offset: int = 0) -> LockinState:
+                         offset: int = 0, free: tuple[float, float] | None = None
+                         ) -> LockinState:
     """Empty state at global sample ``k0`` (a block boundary: k0 ≡ ``offset`` modulo the
     block length), drive phase ``theta0``.
 
     With the drive frequency ``p`` given, the block is checked to hold at least
     :data:`MIN_BEATS_ONE_SIDED` drive–pilot beats and the noise probes are placed for
     its length (:func:`probe_bins`: the two tones and their probes then sit on distinct
-    frequencies); without it the symmetric :data:`PROBE_BINS`.
+    frequencies); without it the symmetric :data:`PROBE_BINS`. ``free`` = (w, a): the
+    sense mode's free oscillation, of frequency w decaying at the rate a, that the sense
+    pilot phasor's fit holds (:func:`with_free_oscillation`); None: none.
 
     Raises
     ------
@@ -219,8 +239,31 @@ def initial_lockin_state(block_samples: int, pilot_frequency: float, dt_tau: flo
                 "further from p)")
         bins = probe_bins(beats, pilot_frequency - p)
     return LockinState(k0, float(theta0), int(block_samples), float(pilot_frequency),
-                       float(dt_tau), np.zeros((_NREG, _NREG)), np.zeros((_NREG, 2)),
-                       np.zeros(2), drive_bins=bins[0], pilot_bins=bins[1], offset=offset)
+                       float(dt_tau), np.zeros((_NFIT, _NFIT)), np.zeros((_NFIT, 2)),
+                       np.zeros(2), drive_bins=bins[0], pilot_bins=bins[1], offset=offset,
+                       free=_checked_free(free), free_next=_checked_free(free))
+
+
+def _checked_free(free: tuple[float, float] | None) -> tuple[float, float] | None:
+    """``free`` as floats, or None where it is absent or not finite with w > 0, a ≥ 0."""
+    if free is None:
+        return None
+    w, a = float(free[0]), float(free[1])
+    return (w, a) if math.isfinite(w) and math.isfinite(a) and w > 0.0 and a >= 0.0 else None
+
+
+def with_free_oscillation(state: LockinState, w: float, a: float) -> LockinState:
+    """``state`` with the sense mode's free oscillation, frequency ``w`` (the effective
+    w_eff of the module docstring) decaying at ``a`` = c2/2, for the blocks that start
+    from now on (the block in progress keeps the one it started with).
+
+    The sense channel's pilot phasor is then fitted with e^{−a s} cos(w τ) and
+    e^{−a s} sin(w τ) beside the regressors of the module docstring (s the τ since the
+    block's start): a free oscillation the block starts with (a segment's start-up,
+    what a change of the sense stiffness excited before the block) decays within it
+    and lies |pp − w| from the pilot, where its decay spreads it into the pilot's bins.
+    Non-finite values, w ≤ 0 or a < 0 leave none fitted."""
+    return replace(state, free_next=_checked_free((w, a)))
 
 
 def probe_bins(beats: float, sign: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -246,9 +289,10 @@ def probe_bins(beats: float, sign: float) -> tuple[tuple[float, ...], tuple[floa
 @njit(cache=True, nogil=True)
 def _accumulate(gram: Real, rhs: Real, sumsq: Real, phi: Real, theta_ch: Real, start: int,
                 count: int, theta: float, dth: float, k: int, dt: float, pp: float,
-                nblk: int, bins_d: Real, bins_p: Real, theta_out: Real, offset: int
+                nblk: int, bins_d: Real, bins_p: Real, theta_out: Real, offset: int,
+                free_w: float, free_a: float, n_acc: int
                 ) -> float:  # pragma: no cover - compiled
-    r = np.empty(_NREG)
+    r = np.zeros(_NFIT)
     nb = bins_d.shape[0]
     keep = theta_out.shape[0] > 0
     for m in range(start, start + count):
@@ -280,10 +324,14 @@ def _accumulate(gram: Real, rhs: Real, sumsq: Real, phi: Real, theta_ch: Real, s
         r[_MIX + 1] = math.sin(2.0 * theta - arg)
         r[_MIX + 2] = math.cos(2.0 * arg - theta)
         r[_MIX + 3] = math.sin(2.0 * arg - theta)
+        if n_acc > _NREG:  # the sense mode's free oscillation
+            decay = math.exp(-free_a * (pos * dt))
+            r[_FREE] = decay * math.cos(free_w * (kk * dt))
+            r[_FREE + 1] = decay * math.sin(free_w * (kk * dt))
         x0 = phi[m]
         x1 = theta_ch[m]
-        for i in range(_NREG):
-            for j in range(i, _NREG):  # the upper triangle (mirrored in _finish)
+        for i in range(n_acc):
+            for j in range(i, n_acc):  # the upper triangle (mirrored in _finish)
                 gram[i, j] += r[i] * r[j]
             rhs[i, 0] += r[i] * x0
             rhs[i, 1] += r[i] * x1
@@ -293,23 +341,64 @@ def _accumulate(gram: Real, rhs: Real, sumsq: Real, phi: Real, theta_ch: Real, s
     return theta
 
 
+def _solve(st: LockinState, n_reg: int) -> tuple[Real, Real]:
+    """The least-squares solution over the first ``n_reg`` regressors and the diagonal
+    of their G⁻¹."""
+    upper = np.triu(st.gram[:n_reg, :n_reg])
+    gram = upper + np.triu(upper, 1).T
+    sol = np.linalg.solve(gram, st.rhs[:n_reg])
+    g_inv = np.diag(np.linalg.inv(gram))
+    return np.asarray(sol, dtype=np.float64), np.asarray(g_inv, dtype=np.float64)
+
+
+#: The sense channel's pilot rows (Cp, Sp, Cp', Sp') and its pilot's noise probes.
+_PILOT_ROWS = np.r_[3, 4, 7, 8, _SB + 2 * len(_BINS):_SB + 4 * len(_BINS)]
+
+
+#: A fitted free oscillation whose amplitude squared exceeds this many times its
+#: variance (χ² of 2 degrees of freedom: 1 in 10⁴ from noise alone) is taken as there:
+#: its fit then gives the pilot phasor; below, the fit without it, which has less noise.
+FREE_EVIDENCE_CHI2 = 18.4
+
+
+def _free_evident(sol: Real, g_inv: Real) -> bool:
+    """Whether the free oscillation's coefficients of the sense channel's fit ``sol``
+    (diagonal of G⁻¹ ``g_inv``) stand out of the noise its pilot probes measure."""
+    rows = np.r_[_PILOT_ROWS, _FREE, _FREE + 1]
+    if not (np.all(np.isfinite(sol[rows])) and np.all(g_inv[rows] > 0.0)):
+        return False  # a free oscillation the block cannot tell from its tones
+    probes = slice(_SB + 2 * len(_BINS), _SB + 4 * len(_BINS))
+    noise = float(np.mean(sol[probes] ** 2 / g_inv[probes]))
+    signal = sum(float(sol[i] ** 2 / g_inv[i]) for i in (_FREE, _FREE + 1))
+    return signal > FREE_EVIDENCE_CHI2 * noise
+
+
 def _finish(st: LockinState) -> BlockPhasors:
     n = st.block_samples
-    upper = np.triu(st.gram)
-    gram = upper + np.triu(upper, 1).T
-    sol = np.linalg.solve(gram, st.rhs)
-    g_inv = np.diag(np.linalg.inv(gram))
+    sol, g_inv = _solve(st, _NREG)
+    # the sense pilot phasor from the fit that also holds the free oscillation; the
+    # other coefficients from the one without it (they keep their noise)
+    sol_s, g_inv_s = sol[:, 1].copy(), g_inv.copy()
+    if st.free is not None:
+        try:
+            full, full_inv = _solve(st, _NFIT)
+        except np.linalg.LinAlgError:  # singular: the free oscillation on a tone
+            full, full_inv = np.zeros((_NFIT, 2)), np.full(_NFIT, -1.0)
+        if _free_evident(full[:, 1], full_inv):
+            sol_s[_PILOT_ROWS] = full[_PILOT_ROWS, 1]
+            g_inv_s[_PILOT_ROWS] = full_inv[_PILOT_ROWS]
+    sol = np.column_stack((sol[:, 0], sol_s))
     nb = len(_BINS)
     probes = (slice(_SB, _SB + 2 * nb), slice(_SB + 2 * nb, _SB + 4 * nb))
     covs: list[Real] = []
-    for ch in range(2):
+    for ch, gi in enumerate((g_inv, g_inv_s)):
         # σ² of each tone from its probes, each over its own (G⁻¹)_jj; × (G⁻¹) of the
         # tone's centre coefficients (rows 1, 2 and 3, 4)
-        s2 = [float(np.mean(sol[sl, ch] ** 2 / g_inv[sl])) for sl in probes]
-        covs.append(np.diag([s2[0] * g_inv[1], s2[0] * g_inv[2],
-                             s2[1] * g_inv[3], s2[1] * g_inv[4]]).astype(np.float64))
+        s2 = [float(np.mean(sol[sl, ch] ** 2 / gi[sl])) for sl in probes]
+        covs.append(np.diag([s2[0] * gi[1], s2[0] * gi[2],
+                             s2[1] * gi[3], s2[1] * gi[4]]).astype(np.float64))
     rate_factor = (float((g_inv[5] + g_inv[6]) / (g_inv[1] + g_inv[2])),
-                   float((g_inv[7] + g_inv[8]) / (g_inv[3] + g_inv[4])))
+                   float((g_inv_s[7] + g_inv_s[8]) / (g_inv_s[3] + g_inv_s[4])))
     k_start = st.k - n
     span = n * st.dt_tau
 
@@ -369,6 +458,7 @@ def lockin_step(state: LockinState, drive: Real, sense: Real, p: float,
         raise ParameterError(f"p must be finite and > 0, got {p!r}")
     gram, rhs, sumsq = state.gram.copy(), state.rhs.copy(), state.sumsq.copy()
     k, theta, p_sum = state.k, state.theta, state.p_sum
+    free = state.free
     n_blk = state.block_samples
     done: list[BlockPhasors] = []
     pos = 0
@@ -378,22 +468,24 @@ def lockin_step(state: LockinState, drive: Real, sense: Real, p: float,
         raise ParameterError("theta_out must be as long as the chunk")
     while pos < total:
         take = min(n_blk - (k - state.offset) % n_blk, total - pos)
+        w, a = free if free is not None else (0.0, 0.0)
         theta = _accumulate(gram, rhs, sumsq, phi, sense_arr, pos, take, theta,
                             p * state.dt_tau, k, state.dt_tau, state.pilot_frequency, n_blk,
                             np.array(state.drive_bins), np.array(state.pilot_bins), keep,
-                            state.offset)
+                            state.offset, w, a, _NREG if free is None else _NFIT)
         k += take
         pos += take
         p_sum += p * take
         if (k - state.offset) % n_blk == 0:
             full = replace(state, k=k, theta=theta, gram=gram, rhs=rhs, sumsq=sumsq,
-                           p_sum=p_sum)
+                           p_sum=p_sum, free=free)
             done.append(_finish(full))
             gram, rhs, sumsq = np.zeros_like(gram), np.zeros_like(rhs), np.zeros_like(sumsq)
             theta = math.fmod(theta, 2.0 * math.pi)
             p_sum = 0.0
-    return (replace(state, k=k, theta=theta, gram=gram, rhs=rhs, sumsq=sumsq, p_sum=p_sum),
-            done)
+            free = state.free_next  # the next block's free oscillation
+    return (replace(state, k=k, theta=theta, gram=gram, rhs=rhs, sumsq=sumsq, p_sum=p_sum,
+                    free=free), done)
 
 
 @dataclass(frozen=True)

@@ -121,6 +121,14 @@ def trend_update(t: Trend | None, tau: float, y: float, var: float, horizon_bloc
     return replace(new, block_slope=s_meas[0], block_slope_var=s_meas[1])
 
 
+def _typical(values: tuple[float, ...]) -> float:
+    """The median of ``values``: a drift shows in most of the recent innovations, a
+    single step (a segment's start-up, a level jump the widening takes) in one."""
+    v = sorted(values)
+    m = len(v) // 2
+    return v[m] if len(v) % 2 else 0.5 * (v[m - 1] + v[m])
+
+
 def _widen(p: float, nu: float, s: float) -> float:
     """The prior variance ``p`` of a component whose innovation ``nu`` (variance ``s``)
     lies beyond :data:`JUMP_SIGMAS`: widened by ν² − S, what the innovation shows."""
@@ -146,7 +154,7 @@ def _update(t: Trend | None, tau: float, y: float, var: float, horizon_blocks: f
         nu = y - t.x
         excess = (*t.recent_excess, nu * nu - (t.p00 + var))[-keep:]
         q = lam * r_ref * max(1.0, t.nis)
-        mean_excess = sum(excess) / len(excess)
+        mean_excess = _typical(excess)
         if mean_excess > (DRIFT_NIS - 1.0) * (t.p00 + var):  # (E13): evidence of a drift,
             q = max(q, mean_excess)  # the innovations' excess over their prior variance
         p00 = t.p00 + q
