@@ -119,10 +119,10 @@ class PilotConfig(BaseModel):
                                       "blocks: a constant value is averaged over about "
                                       "this many, a drift followed without lag")
     free_oscillation: bool = Field(
-        True, description="fit the sense mode's free oscillation (at w_eff, decaying "
-                          "at c2/2, from the latest σ2 and c2) beside the pilot phasor: "
-                          "a start-up's or a stiffness change's transient then does not "
-                          "read as a change of the pilot response")
+        True, description="in the start-up (startup_time_constants), fit the sense "
+                          "mode's free oscillation (at w_eff, decaying at c2/2, from the "
+                          "latest σ2 and c2) beside the pilot phasor: the start-up's "
+                          "transient then does not read as a pilot response")
 
 
 @dataclass(frozen=True)
@@ -482,7 +482,8 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
             if db is not None:
                 blocks.append(db)
                 if cfg.free_oscillation:  # the next blocks' free oscillation
-                    w, a = free_oscillation(db, b, prm.alpha2)
+                    w, a = (free_oscillation(db, b, prm.alpha2)
+                            if _in_startup(b, db.sense, cfg) else (math.nan, math.nan))
                     lock = with_free_oscillation(lock, w, a)
                     if lock_b is not None:
                         lock_b = with_free_oscillation(lock_b, w, a)

@@ -42,10 +42,11 @@ The last four hold the sense cubic's third-order mixing products of the two tone
 multiples of |pp − p| from the tones, where a block of a few beats has its envelope
 regressors' sidelobes, and their fitted amplitude is the model's, not noise.
 
-The sense channel's pilot phasor is fitted with two more regressors, the sense mode's
-free oscillation e^{−a s} cos(w τ), e^{−a s} sin(w τ) (s the τ since the block's start,
-(w, a) = (w_eff, c2/2) set by :func:`with_free_oscillation`): a transient the block
-starts with decays inside it and would leak into the pilot's bins. That fit is taken
+Where :func:`with_free_oscillation` sets one (the start-up), the sense channel's pilot
+phasor is fitted with two more regressors, the sense mode's free oscillation
+e^{−a s} cos(w τ), e^{−a s} sin(w τ) (s the τ since the block's start, (w, a) =
+(w_eff, c2/2)): a transient the block starts with decays inside it and would leak into
+the pilot's bins. That fit is taken
 where the free oscillation stands out of the noise (:data:`FREE_EVIDENCE_CHI2`); the
 other coefficients, and the pilot phasor elsewhere, come from the fit without it.
 
