@@ -31,7 +31,8 @@ import sys
 from collections.abc import Iterable, MutableMapping
 from pathlib import Path
 
-__all__ = ["CORE_PACKAGES", "compile_notice", "core_sources_digest", "kernel_cache_dir",
+__all__ = ["CORE_PACKAGES", "KEEP_OTHER_DIRS", "compile_notice", "core_sources_digest",
+           "kernel_cache_dir", "remove_stale_kernel_dirs", "stale_kernel_dirs",
            "uncached_kernels", "use_source_keyed_cache"]
 
 #: The subpackages whose sources a kernel can reach (the layers below the shells and the
@@ -39,6 +40,9 @@ __all__ = ["CORE_PACKAGES", "compile_notice", "core_sources_digest", "kernel_cac
 CORE_PACKAGES = ("estimator", "sim", "model", "protocol")
 #: The prefix of a source-keyed kernel directory's name.
 _TAG = "gyro-ident-"
+#: Source-keyed kernel directories of other sources kept beside the current one: the
+#: most recently modified this many (another checkout or version sharing the base).
+KEEP_OTHER_DIRS = 2
 
 
 def core_sources_digest(package_dir: str | os.PathLike[str]) -> str:
@@ -132,6 +136,57 @@ def use_source_keyed_cache(package_dir: str | os.PathLike[str],
     if numba is not None and env is os.environ:
         numba.config.CACHE_DIR = path
     return path
+
+
+def _is_kernel_dir(path: Path) -> bool:
+    """Whether ``path`` is a directory named as :func:`kernel_cache_dir` names one."""
+    digest = path.name[len(_TAG):]
+    return (path.name.startswith(_TAG) and len(digest) == 16
+            and all(ch in "0123456789abcdef" for ch in digest) and path.is_dir()
+            and not path.is_symlink())
+
+
+def stale_kernel_dirs(current: str | os.PathLike[str]) -> list[Path]:
+    """The source-keyed kernel directories beside ``current`` that no source here uses.
+
+    Parameters
+    ----------
+    current
+        The directory of this package's sources (:func:`kernel_cache_dir`).
+
+    Returns
+    -------
+    list of Path
+        The siblings of ``current`` named ``gyro-ident-<16 hex digits>``, except the
+        :data:`KEEP_OTHER_DIRS` most recently modified: each edit of the numerical core
+        leaves the kernels of the sources before it there (tens of MB each), and nothing
+        else writes such names.
+    """
+    here = Path(current).absolute()
+    try:
+        others = [p for p in here.parent.iterdir() if p != here and _is_kernel_dir(p)]
+    except OSError:
+        return []
+    others.sort(key=lambda p: p.stat().st_mtime, reverse=True)
+    return others[KEEP_OTHER_DIRS:]
+
+
+def remove_stale_kernel_dirs(current: str | os.PathLike[str]) -> tuple[int, int]:
+    """Remove :func:`stale_kernel_dirs` of ``current``; (directories removed, bytes).
+
+    Only compiled kernels are removed (numba compiles them again where sources that use
+    them come back); a directory that cannot be removed is left as it is."""
+    import shutil
+
+    removed, size = 0, 0
+    for path in stale_kernel_dirs(current):
+        try:
+            nbytes = sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
+            shutil.rmtree(path)
+        except OSError:
+            continue
+        removed, size = removed + 1, size + nbytes
+    return removed, size
 
 
 def _index_path(kernel: object) -> str | None:

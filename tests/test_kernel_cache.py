@@ -161,3 +161,36 @@ def test_importing_the_package_points_numba_at_the_keyed_directory(tmp_path: Pat
     want = str(tmp_path / "numba" / f"gyro-ident-{out['digest']}")
     assert out["env"] == out["numba"] == want
     assert out["index"].startswith(want + os.sep)
+
+
+def test_only_the_kernels_of_earlier_sources_are_removed(tmp_path: Path) -> None:
+    """Beside the current directory: the two most recently modified source-keyed ones
+    stay, older ones go with their files (sizes summed), and anything not named as a
+    kernel directory is never touched (another name, a symlink, a file)."""
+    from gyro_ident.kernel_cache import remove_stale_kernel_dirs, stale_kernel_dirs
+
+    base = tmp_path / "cache"
+    current = base / ("gyro-ident-" + "a" * 16)
+    current.mkdir(parents=True)
+    (current / "k.nbi").write_bytes(b"x" * 10)
+    old = []
+    for i in range(5):
+        d = base / f"gyro-ident-{i:016x}"
+        d.mkdir()
+        (d / "sub").mkdir()
+        (d / "sub" / "k.nbc").write_bytes(b"y" * 100)
+        os.utime(d, (1_000_000 + i, 1_000_000 + i))  # 4 is the newest
+        old.append(d)
+    keep = [base / "gyro-ident-notakernel", base / "other", base / ("gyro-ident-" + "b" * 15)]
+    for d in keep:
+        d.mkdir()
+    link = base / ("gyro-ident-" + "c" * 16)
+    link.symlink_to(old[0], target_is_directory=True)
+    (base / ("gyro-ident-" + "d" * 16)).mkdir()
+    os.utime(base / ("gyro-ident-" + "d" * 16), (999_000, 999_000))  # the oldest
+    assert sorted(stale_kernel_dirs(current)) == sorted(
+        [old[0], old[1], old[2], base / ("gyro-ident-" + "d" * 16)])
+    assert remove_stale_kernel_dirs(current) == (4, 300)
+    assert current.exists() and old[3].exists() and old[4].exists()
+    assert all(d.exists() for d in keep) and link.is_symlink()
+    assert not old[0].exists() and stale_kernel_dirs(current) == []

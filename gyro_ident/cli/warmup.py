@@ -10,7 +10,9 @@ in this process, and ``gyro-sim --warm-up`` of the demo's scenario and its two
 device-error gyros (quadrature, pilot tone, PLL/AGC drive, Brownian θ1), in one child
 process (:mod:`sim_node.warmup`: gyro_ident does not import the simulator node). It
 prints one line saying whether anything compiled, how long it took and where the
-kernels are cached (:mod:`gyro_ident.kernel_cache`).
+kernels are cached (:mod:`gyro_ident.kernel_cache`), and removes the kernel caches that
+earlier versions of the numerical core's sources left beside it (all but the two most
+recent: :func:`gyro_ident.kernel_cache.remove_stale_kernel_dirs`).
 """
 
 from __future__ import annotations
@@ -73,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     """Warm the estimator's and the simulator's kernels; one line on stderr."""
     from gyro_ident.estimator.pipeline import EstimatorConfig
     from gyro_ident.estimator.warmup import warm_up, warm_up_kernels
-    from gyro_ident.kernel_cache import uncached_kernels
+    from gyro_ident.kernel_cache import remove_stale_kernel_dirs, uncached_kernels
     from gyro_ident.nodes.runtime import announce_compiling
     from gyro_ident.params import preset
 
@@ -87,6 +89,12 @@ def run(args: argparse.Namespace) -> int:
     took = time.perf_counter() - t0
     what = f"compiled {missing} kernels" if missing else "every kernel was cached"
     where = os.environ.get("NUMBA_CACHE_DIR", "numba's default")
-    print(f"gyro-ident warmup: {what}; ready in {took:.1f} s (cache: {where})",
+    stale = ""
+    if where != "numba's default":
+        n_dirs, n_bytes = remove_stale_kernel_dirs(where)
+        if n_dirs:
+            stale = (f"; removed {n_dirs} kernel cache(s) of earlier sources, "
+                     f"{n_bytes / 1e6:.0f} MB")
+    print(f"gyro-ident warmup: {what}; ready in {took:.1f} s (cache: {where}){stale}",
           file=sys.stderr, flush=True)
     return 0
