@@ -14,7 +14,7 @@ import numpy as np
 
 from gyro_ident.estimator.configuration import EstimatorConfig
 from gyro_ident.estimator.pipeline import initial_state
-from gyro_ident.nodes.stepping import GyroBook, step_chunk
+from gyro_ident.nodes.stepping import GyroBook, step_chunk, take_verdict
 from gyro_ident.params import preset
 from gyro_ident.protocol.stream import StreamState, guard
 from gyro_ident.protocol.wire import SignalChunk, decode_signals, encode_signals
@@ -49,18 +49,13 @@ def _forged(real: SignalChunk, jump: int) -> SignalChunk:
 
 
 def _handle(g: GyroBook, chunk: SignalChunk, now: float) -> list[float]:
-    """What EstimatorNode._handle does with the guard's verdict for a configured gyro."""
+    """The node's handling of a configured gyro's chunk (EstimatorNode._handle and _step,
+    without Zenoh): the guard's verdict taken by the book, then the chunk stepped."""
     stream, verdict = guard(g.stream, chunk, now)
     if not verdict.accept:
         g.moved(stream)
         return []
-    if verdict.revert:
-        g.fault(verdict.kind or "conflicting_sources", verdict.message)
-        g.state_before_jump("revert")
-    elif verdict.new_stream:
-        g.new_segment(restarts=1)
-    if verdict.snapshot or stream.pre_gap is None:
-        g.state_before_jump("forget")
+    take_verdict(g, verdict, stream)
     if verdict.snapshot:
         g.state_before_jump("keep")
     accepted = g.state.counters.accepted

@@ -93,7 +93,7 @@ from gyro_ident.nodes.intake import Intake, Item, NodeRefusals
 from gyro_ident.nodes.params_resolution import ParamsEvent, ParamsResolver
 from gyro_ident.nodes.registry import GyroRegistry
 from gyro_ident.nodes.status_schedule import StatusPublisher, StatusSchedule
-from gyro_ident.nodes.stepping import GyroBook, chunk_bytes, step_chunk
+from gyro_ident.nodes.stepping import GyroBook, chunk_bytes, step_chunk, take_verdict
 from gyro_ident.nodes.subscriptions import SignalSubscriptions, wanted_gyros
 from gyro_ident.params import GyroParams, preset
 from gyro_ident.protocol.auth import AuthPolicy, fresh
@@ -523,15 +523,9 @@ class EstimatorNode:
             if verdict.kind == "conflicting_sources":
                 self.params.recheck(gid)  # is the owner epoch's answer still the only one?
             return
-        if verdict.revert:  # the chunk continues the stream a forged jump interrupted
-            g.fault(verdict.kind or "conflicting_sources", verdict.message)
-            g.state_before_jump("revert")
-        elif verdict.new_stream:
+        if take_verdict(g, verdict, stream):  # a new stream took over
             self.params.recheck(gid)
             log.info("gyro %s: %s", gid, verdict.message)
-            g.new_segment(restarts=1, drop_backlog=True)
-        if verdict.snapshot or stream.pre_gap is None:
-            g.state_before_jump("forget")  # kept below when the jumped chunk is stepped now
         t_chunk = chunk.publish_time_unix_s
         if t_chunk is None:
             zt = item.zenoh_time_s()
@@ -552,7 +546,7 @@ class EstimatorNode:
                 g.hold(chunk, t_chunk, stream)  # replayed when the parameters arrive
             return
         if verdict.snapshot:
-            g.state_before_jump("keep")
+            g.state_before_jump("keep")  # the jumped chunk is stepped now
         self._step(g, chunk, t_chunk, stream)
 
     def _step(self, g: GyroBook, chunk: SignalChunk, t_chunk: float,

@@ -29,10 +29,11 @@ from gyro_ident.estimator.pipeline import (
     initial_state,
     step,
 )
-from gyro_ident.protocol.stream import StreamState
+from gyro_ident.protocol.stream import StreamState, Verdict
 from gyro_ident.protocol.wire import SignalChunk
 
-__all__ = ["ALIASES", "NOT_FAULTS", "GyroBook", "chunk_bytes", "fresh_segment", "step_chunk"]
+__all__ = ["ALIASES", "NOT_FAULTS", "GyroBook", "chunk_bytes", "fresh_segment", "step_chunk",
+           "take_verdict"]
 
 log = logging.getLogger("gyro_ident.nodes.estimator")
 
@@ -207,6 +208,30 @@ def fresh_segment(state: GyroEstimatorState, resets: int = 0) -> GyroEstimatorSt
     """
     counters = state.counters.bump(resets=resets) if resets else state.counters
     return replace(initial_state(state.gyro_id), counters=counters, logged=state.logged)
+
+
+def take_verdict(g: GyroBook, verdict: Verdict, stream: StreamState) -> bool:
+    """What the stream guard's accepting ``verdict`` on a chunk (``stream`` the guard's
+    state after it) does to the book ``g`` before the chunk is stepped or waits for
+    parameters: a ``revert`` counts its fault and restores the state kept before the
+    refuted jump; a ``new_stream`` starts a new segment (a restart, the chunks waiting for
+    parameters dropped); the kept state is forgotten where the chunk jumps again or no
+    jump is pending (:meth:`GyroBook.state_before_jump`; a jumping chunk that is stepped
+    then keeps the state of just before it, ``state_before_jump("keep")``).
+
+    Returns
+    -------
+    bool
+        Whether a new stream took over (the node asks for the parameters again).
+    """
+    if verdict.revert:  # the chunk continues the stream a forged jump interrupted
+        g.fault(verdict.kind or "conflicting_sources", verdict.message)
+        g.state_before_jump("revert")
+    elif verdict.new_stream:
+        g.new_segment(restarts=1, drop_backlog=True)
+    if verdict.snapshot or stream.pre_gap is None:
+        g.state_before_jump("forget")
+    return verdict.new_stream and not verdict.revert
 
 
 def step_chunk(g: GyroBook, chunk: SignalChunk) -> Sequence[Estimate]:
