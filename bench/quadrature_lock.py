@@ -48,10 +48,20 @@ Keys (per variant, under ``variants``; the worst case over them at the top level
                               the steady state; ``lock_time_over_sense_tc``, the
                               noise-limited lock: the span over which those std fall
                               to the lock bounds (the start-up's free oscillation,
-                              decaying as e^{−c2 τ/2}, is not in it)
+                              decaying as e^{−c2 τ/2}, is not in it);
+                              ``ramp_kink_c2_rel`` and ``ramp_kink_sigma2``, the error
+                              when a ramp's start or stop (slope s) is first seen: an
+                              estimator with the phasor's information (std k/√t over t,
+                              k = the 8-beat std × √(8 beats in τ)) tells a bend once the
+                              line it leaves is 3 end-point std (2 k/√t each) off,
+                              s t = 6 k/√t, so the error then is s t = s (6 k/s)^{2/3}
 ``us_per_estimate``           the pipeline's wall time per published estimate, with the
                               pilot stage (``_pilot``) and without a pilot on the same
                               device (``_no_pilot``), measured side by side
+``ramp_over_kink_floor``      the largest c2 and σ2 errors of the ramp and after it,
+                              over their ``ramp_kink_*`` floors (top level: the worst,
+                              ``ramp_over_kink_floor_max``)
+``targets_out_of_reach``      per variant, the targets its floors exceed
 ``targets_met``               lock ≤ 8, c2 locked ≤ 3× its floor, c2 during and after
                               the ramp ≤ 0.3 %, σ2 ≤ 3e-6, rate median after lock ≤ 3 %
                               at 10× quadrature, beyond 3 std ≤ 3 % whole run and in
@@ -189,8 +199,15 @@ def floors(v: Variant) -> dict[str, float]:
     n_c2 = n8 * (c2_std / (LOCK_C2_REL * C2)) ** 2
     n_s2 = n8 * (s2_std / LOCK_SIGMA2) ** 2
     lock_tc = max(n_c2, n_s2) * DT / TC
+    # a ramp's start or stop: seen once the line it bends away from is 3 of its end
+    # value's std (2× a window's mean's) off, s t = 6 k/√t, k = std √(window τ)
+    t8 = n8 * DT
+    kink = {name: ramp * (6.0 * std * math.sqrt(t8) / ramp) ** (2.0 / 3.0)
+            for name, std, ramp in (("c2", c2_std, 0.2 * C2 / RAMP_SPAN),
+                                    ("sigma2", s2_std, 2e-4 / RAMP_SPAN))}
     return {"c2_rel": c2_std / C2, "sigma2": s2_std, "rate_rel": rate_rel,
-            "lock_time_over_sense_tc": lock_tc}
+            "lock_time_over_sense_tc": lock_tc, "ramp_kink_c2_rel": kink["c2"] / C2,
+            "ramp_kink_sigma2": kink["sigma2"]}
 
 
 def _segment(d: dict[str, np.ndarray], m: np.ndarray, v: Variant) -> dict[str, Any]:
@@ -239,10 +256,15 @@ def evaluate(v: Variant) -> dict[str, Any]:
             "ramp": (tau >= LOCK_SPAN) & (tau < ramp_end),
             "after_ramp": tau >= ramp_end}
     z = np.abs(d["wz"] - v.device().omega_z) / d["std"]
+    segments = {k: _segment(d, m, v) for k, m in segs.items()}
+    fl = floors(v)
+    over = {name: max(segments[k].get(key, math.nan) for k in ("ramp", "after_ramp")) / fl[f]
+            for name, key, f in (("c2", "c2_max_rel_err", "ramp_kink_c2_rel"),
+                                 ("sigma2", "sigma2_max_abs_err", "ramp_kink_sigma2"))}
     return {"lock_time_over_sense_tc": None if lock is None else lock / TC,
-            "segments": {k: _segment(d, m, v) for k, m in segs.items()},
+            "segments": segments,
             "beyond_3std_whole_run": float(np.mean(z > 3.0)),
-            "floor": floors(v), "estimates": int(tau.size),
+            "floor": fl, "ramp_over_kink_floor": over, "estimates": int(tau.size),
             "us_per_estimate_pilot": float(d["wall_s"]) / max(tau.size, 1) * 1e6}
 
 
@@ -273,6 +295,16 @@ def _targets(rep: dict[str, Any], v: Variant) -> dict[str, bool]:
     if v.quadrature_over_rate <= 10.0:
         out["rate_after_lock_3pct"] = s["locked"].get("rate_median_rel_err", math.inf) <= 0.03
     return out
+
+
+def _out_of_reach(rep: dict[str, Any]) -> list[str]:
+    """The targets of :func:`_targets` that the variant's closed-form floors exceed."""
+    fl = rep["floor"]
+    return [k for k, floor, target in (
+        ("lock_8_tc", fl["lock_time_over_sense_tc"], 8.0),
+        ("c2_locked_3x_floor", 0.0, 1.0),
+        ("c2_ramp_0.3pct", fl["ramp_kink_c2_rel"], 3e-3),
+        ("sigma2_ramp_3e-6", fl["ramp_kink_sigma2"], 3e-6)) if floor > target]
 
 
 def variants(quick: bool) -> list[Variant]:
@@ -321,6 +353,11 @@ def main(argv: list[str] | None = None) -> int:
                           for k in next(iter(targets.values()))}
     res["targets_missed_by"] = {n: [k for k, ok in t.items() if not ok]
                                 for n, t in targets.items() if not all(t.values())}
+    res["targets_out_of_reach"] = {n: out for n, r in reports.items()
+                                   if (out := _out_of_reach(r))}
+    res["ramp_over_kink_floor_max"] = {
+        k: max(r["ramp_over_kink_floor"][k] for r in reports.values())
+        for k in ("c2", "sigma2")}
     res["variants"] = reports
     res.update(quick=args.quick, wall_s=time.perf_counter() - t0)
     sys.stdout.write(json.dumps(res) + "\n")

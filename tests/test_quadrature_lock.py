@@ -68,7 +68,7 @@ def test_locks_within_8_sense_time_constants(
         cold_start: tuple[list[Estimate], np.ndarray]) -> None:
     """From 8 sense time constants on (the hold-out took 25) the published c2 stays within
     0.1 % and σ2 within 1e-6 of the device's, and the rate within 3 % (measured: from
-    4.2 tc; after 8 tc c2 within 2e-4, σ2 within 4e-8, rate 0.1 % median)."""
+    3.1 tc; after 8 tc c2 within 2e-4, σ2 within 4e-8, rate 0.1 % median)."""
     ests, _ = cold_start
     late = [e for e in ests if e.tau >= 8.0 * TC]
     assert len(late) > 100
