@@ -155,3 +155,46 @@ def test_the_std_holds_a_ramp_that_starts_between_two_lock_in_blocks() -> None:
         n += 1024
     assert len(z) > 150
     assert float(np.mean(np.asarray(z) > 3.0)) <= 0.03
+
+
+def _ramp_start_c2_error() -> float:
+    """The largest |c2/truth − 1| published over a temperature ramp's first 5 sense time
+    constants (c2 +5 % and σ2 +5e-5 over them, from τ = 15 tc on: the lock-in bench's
+    ramp rate), the device locked before it."""
+    prm = _device()
+    start, end = 15.0 * TC, 20.0 * TC
+    sim = GyroSimulation(make_config(
+        params=prm, engine="full", dtype="float64", samples_per_period=SPP,
+        pilot=TONE.model_dump(), temperature=dict(
+            profile=f"ramp:{start!r},0,{end!r},1.0", sigma2_per_k=5e-5, c2_per_k=0.05),
+        noise=dict(drive_noise_density=2e-6 * math.sqrt(DT),
+                   sense_noise_density=2e-6 * math.sqrt(DT))), "g")
+    cfg = EstimatorConfig(params=prm.replace(c2=1.1 * C2, sigma2=0.0, kq=0.0, omega_z=0.0),
+                          pilot={"tone": TONE})
+    st = initial_state("g")
+    worst, n = 0.0, 0
+    while n * DT < end:
+        c = sim.next_chunk(1024)
+        st, ests = step(st, Chunk(gyro_id="g", seq=c.seq, t0=c.t0, dt=c.dt,
+                                  time_unit=c.time_unit, drive=c.drive, sense=c.sense), cfg)
+        c2_true = float(c.c2_true.mean()) if c.c2_true is not None else C2
+        worst = max([worst] + [abs(e.c2_est / c2_true - 1.0) for e in ests
+                               if e.tau >= start and e.c2_est])
+        n += 1024
+    return worst
+
+
+def test_the_block_holding_a_ramps_start_does_not_set_the_slope(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The block that holds a ramp's start misfits at the drive tone (the near-resonant
+    drive-frequency response's lag steps there, and leaks into the pilot's bins, where a
+    line through the block reads it as a c2 slope of the wrong sign): its c2 slope is not
+    taken, only doubted. Over the ramp's first 5 sense time constants the published c2
+    stays within 2.5 % of the truth (measured 2.0 %); with the misfit test off
+    (threshold infinite) it runs beyond 3 % (measured 3.9 %: the wrong-way slope carried
+    a block ahead). Where the start falls in the blocks decides how wrong that slope is
+    (started 5 sense time constants sooner, both read 2.3 %)."""
+    assert _ramp_start_c2_error() <= 0.025
+    from gyro_ident.estimator.device import device_id
+    monkeypatch.setattr(device_id, "MISFIT_VARIANCE_RATIO", math.inf)
+    assert _ramp_start_c2_error() > 0.03

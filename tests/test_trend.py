@@ -288,3 +288,37 @@ def test_one_start_up_block_is_not_read_as_a_drift() -> None:
         t = trend_update(t, dt * k, 1e-3 + rng.normal(0.0, sd), sd * sd, 8)
     assert math.sqrt(t.p00) < 0.8 * sd
     assert abs(t.x - 1e-3) < 3.0 * math.sqrt(t.p00)
+
+
+def test_a_doubted_slope_is_moved_by_the_level() -> None:
+    """A block that holds a change of slope it cannot measure (``slope_doubt``): the
+    update is filterpy's KalmanFilter measuring the level alone (H = [1, 0]) from the
+    slope's prior variance widened by ẋ², and the level's innovation moves the slope
+    (a ramp that stopped: the level below the line) further than without the doubt."""
+    dt, r, h = 100.0, 1e-14, 4
+    v = 1e-20  # slopes measured to 1 % of the ramp's
+    t = None
+    for k in range(30):  # a ramp of 1e-8 per τ, its slope measured
+        t = trend_update(t, dt * k, 1e-4 + 1e-8 * dt * k, r, h, (1e-8, v))
+    assert t is not None and t.x_dot == pytest.approx(1e-8, rel=0.05)
+    y = t.x + 0.3e-8 * dt  # the next level: the ramp slowed in the block
+    doubted = trend_update(t, dt * 30, y, r, h, None, slope_doubt=True)
+    plain = trend_update(t, dt * 30, y, r, h, None)
+    kf = KalmanFilter(dim_x=2, dim_z=1)
+    kf.x = np.array([t.x, t.x_dot])
+    kf.P = np.array([[t.p00, t.p01], [t.p01, t.p11 + t.x_dot**2]])
+    kf.F = np.array([[1.0, dt], [0.0, 1.0]])
+    kf.H = np.array([[1.0, 0.0]])
+    kf.R = np.array([[r]])
+    kf.Q = Q_continuous_white_noise(dim=2, dt=dt, spectral_density=(1.0 / h**2) ** 2 * r
+                                    * max(1.0, t.nis) / dt**3)
+    kf.predict()
+    s = kf.P[0, 0] + r
+    nu = y - kf.x[0]
+    if nu * nu > 16.0 * s:  # the 4-std widening of the level's prior
+        kf.P[0, 0] += nu * nu - s
+    kf.update(np.array([y]))
+    assert doubted.x == pytest.approx(kf.x[0], rel=1e-9)
+    assert doubted.x_dot == pytest.approx(kf.x[1], rel=1e-7)
+    assert doubted.p11 == pytest.approx(kf.P[1, 1], rel=1e-7)
+    assert doubted.x_dot < plain.x_dot < t.x_dot

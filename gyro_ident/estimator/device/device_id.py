@@ -29,8 +29,9 @@ and :mod:`~gyro_ident.estimator.device.quadrature`, state in, state out:
   few c2 from p, inside the dynamic estimator's rate band, where either would read as a
   rate oscillation. σ2, c2 and ωq each follow a trend over the blocks (E13), a random
   walk until a block's own rate of change is measured (never in the start-up, the
-  first ``startup_time_constants`` sense time constants of a segment), a local linear
-  trend from then on (:mod:`~gyro_ident.estimator.device.trend`, memory ``horizon_blocks``);
+  first ``startup_time_constants`` sense time constants of a segment; c2's not where
+  the block misfits at the drive tone, a drift starting or stopping in it), a local
+  linear trend from then on (:mod:`~gyro_ident.estimator.device.trend`, memory ``horizon_blocks``);
   the estimates carry the trends' quadrature, c2 and Q, and at the end of every
   lock-in block the pipeline hands σ2, c2 and kq, predicted along their trends, and
   their rates of change (:func:`injections`) to the dynamic filter
@@ -144,7 +145,8 @@ class DeviceBlock:
     #: spring for the drive-frequency motion (:func:`pilot_softened_sigma2`)
     pilot_response: float = 0.0
     #: the block's own (dσ2/dτ, variance) and (dc2/dτ, variance), from Ż
-    #: (:func:`~gyro_ident.estimator.device.pilot.sense_rates`): the trends' slope check
+    #: (:func:`~gyro_ident.estimator.device.pilot.sense_rates`): the trends' slope check;
+    #: dc2/dτ's variance infinite where the block misfits at the drive tone
     own_rates: tuple[tuple[float, float], tuple[float, float]] | None = None
 
 
@@ -210,6 +212,9 @@ class DeviceIdState:
     mix: tuple[complex, complex, complex] = (0j, 0j, 0j)
     #: the rate anchor of the published estimates (E18); None before any estimate
     anchor: RateAnchor | None = None
+    #: the sense channel's noise density at the drive tone of the last blocks (their
+    #: probes' σ²): what a block's own is judged against (:func:`_misfit`)
+    recent_noise: tuple[float, ...] = ()
 
 
 def _stiffness_pp(prm: GyroParams, pp: float, sigma2: float, c2: float) -> complex:
@@ -298,16 +303,20 @@ def _trends(t: tuple[Trend, Trend, Trend] | None, b: DeviceBlock, horizon: int,
             share: float = 1.0) -> tuple[Trend, Trend, Trend] | None:
     """The σ2, c2, ωq trends (E13) with block ``b`` taken in (a block with a non-finite
     value or std leaves them as they were); ``share``: the factor on its variances
-    (2 for blocks that overlap by half, which hold half their samples in common)."""
+    (2 for blocks that overlap by half, which hold half their samples in common). A c2
+    slope of infinite variance (a misfit block) is not taken and doubts the c2 trend's
+    slope (``slope_doubt``)."""
     e, r = b.sense, b.rate
     vals = ((e.sigma2, e.sigma2_std), (e.c2, e.c2_std), (r.quadrature, r.quadrature_std))
     if not all(math.isfinite(v) and math.isfinite(sd) for v, sd in vals):
         return t
     slopes: tuple[tuple[float, float] | None, ...] = (None, None, None)
+    doubt = (False, False, False)
     if b.own_rates is not None:
         slopes = (*((s, share * v) for s, v in b.own_rates), None)
+        doubt = (False, not math.isfinite(b.own_rates[1][1]), False)  # a misfit block
     s2, c2, wq = (trend_update(None if t is None else t[i], b.tau, v, share * sd * sd,
-                               horizon, slopes[i])
+                               horizon, slopes[i], doubt[i])
                   for i, (v, sd) in enumerate(vals))
     return s2, c2, wq
 
@@ -325,15 +334,46 @@ def _in_startup(b: BlockPhasors, sense: SenseEstimate, cfg: PilotConfig) -> bool
 SLOPE_REL_ACCURACY = 0.05
 
 
-def _own_rates(b: BlockPhasors, tone: PilotTone, sense: SenseEstimate, cfg: PilotConfig
+def _own_rates(b: BlockPhasors, tone: PilotTone, sense: SenseEstimate, cfg: PilotConfig,
+               misfit: bool = False
                ) -> tuple[tuple[float, float], tuple[float, float]] | None:
     """The block's own dσ2/dτ and dc2/dτ (:func:`sense_rates`), each variance at least
-    (:data:`SLOPE_REL_ACCURACY` × the rate)²; None in the start-up (:func:`_in_startup`)."""
+    (:data:`SLOPE_REL_ACCURACY` × the rate)², dc2/dτ's infinite in a ``misfit`` block
+    (:func:`_misfit`: not taken, and the c2 trend's slope doubted, :func:`_trends`);
+    None in the start-up (:func:`_in_startup`)."""
     if _in_startup(b, sense, cfg):
         return None
     (s2, v2), (c2, vc) = sense_rates(b, tone, sense)
     floor = SLOPE_REL_ACCURACY**2
+    if misfit:  # the c2 slope is what the drive tone's step leaks into (not taken)
+        vc = math.inf
     return (s2, max(v2, floor * s2 * s2)), (c2, max(vc, floor * c2 * c2))
+
+
+#: The blocks whose drive-tone noise a block's own is judged against.
+MISFIT_BLOCKS = 4
+#: A block whose sense channel reads more than this many times the noise variance at the
+#: drive tone than the last blocks' median holds what its model cannot: a step of the
+#: drive-frequency response (a drift that starts or stops inside it: the lag of that
+#: near-resonant response steps), which leaks into the pilot's bins.
+MISFIT_VARIANCE_RATIO = 9.0
+
+
+def _drive_tone_noise(b: BlockPhasors) -> float:
+    """The noise variance the sense channel's probes read at the drive tone."""
+    return float(b.cov_sense[0, 0] + b.cov_sense[1, 1])
+
+
+def _misfit(b: BlockPhasors, recent: tuple[float, ...]) -> bool:
+    """Whether block ``b``'s sense channel misfits at the drive tone
+    (:data:`MISFIT_VARIANCE_RATIO` against the median of ``recent``): its own rates of
+    change are then not taken (the step's leak reads as a slope)."""
+    if not recent:
+        return False
+    v = sorted(recent)
+    m = len(v) // 2
+    med = v[m] if len(v) % 2 else 0.5 * (v[m - 1] + v[m])
+    return _drive_tone_noise(b) > MISFIT_VARIANCE_RATIO * med
 
 
 def _piece_samples(lock: LockinState, lock_b: LockinState | None, overlapping: bool,
@@ -419,11 +459,13 @@ def _take_block(st: DeviceIdState, b: BlockPhasors, cfg: PilotConfig, prm: GyroP
                      end_tau=st.tau0 + (b.k_start + b.n) * dtau,
                      pilot_residual=abs(b.z_theta - complex(predicted[0])),
                      pilot_response=abs(b.z_theta),
-                     own_rates=_own_rates(b, st.tone, sense_id, cfg))
+                     own_rates=_own_rates(b, st.tone, sense_id, cfg,
+                                          _misfit(b, st.recent_noise)))
     trends = _trends(st.trends, db, cfg.horizon_blocks, share)
     if trends is not None:
         db = replace(db, smoothed=trend_values(trends, db.tau), trends=trends)
-    st = replace(st, trends=trends, last=db, n_blocks=st.n_blocks + 1)
+    st = replace(st, trends=trends, last=db, n_blocks=st.n_blocks + 1,
+                 recent_noise=(*st.recent_noise, _drive_tone_noise(b))[-MISFIT_BLOCKS:])
     if thermal_variance_rad2:  # Z's noise with its Brownian part (E15)
         b = with_pilot_thermal(b, st.tone.frequency, sense_id.sigma2, sense_id.c2, prm,
                                thermal_variance_rad2)
@@ -490,7 +532,7 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
     return (DeviceIdState(lockin=lock, tone=st.tone, tau0=st.tau0, old=st.old, new=st.new,
                           blend_start=st.blend_start, trends=st.trends, last=st.last,
                           n_blocks=st.n_blocks, mix=st.mix, pilot_trends=st.pilot_trends,
-                          lockin_b=lock_b, anchor=st.anchor),
+                          lockin_b=lock_b, anchor=st.anchor, recent_noise=st.recent_noise),
             drive_clean, sense_clean, blocks)
 
 

@@ -101,7 +101,8 @@ JUMP_SIGMAS = 4.0
 
 
 def trend_update(t: Trend | None, tau: float, y: float, var: float, horizon_blocks: float,
-                 slope: tuple[float, float] | None = None) -> Trend:
+                 slope: tuple[float, float] | None = None, slope_doubt: bool = False
+                 ) -> Trend:
     """Take block estimate ``y`` (variance ``var``) at ``tau`` into the trend (E13).
 
     ``slope`` is the block's own rate of change and its variance: a second measurement,
@@ -111,10 +112,17 @@ def trend_update(t: Trend | None, tau: float, y: float, var: float, horizon_bloc
     from the first slope measured on, a local linear trend. The first block's own
     slope is not taken (a segment's first block holds its start-up). A non-finite ``y``
     or ``var`` leaves the trend as it was; a non-finite slope is not taken.
+    ``slope_doubt``: the block holds a change of slope it cannot measure (a drift that
+    starts or stops inside it): the slope's prior variance gains ẋ², so the level's
+    innovation moves the slope.
     """
     s_meas: tuple[float, float] | None = None
     if slope is not None and all(math.isfinite(v) for v in slope) and slope[1] > 0.0:
         s_meas = (float(slope[0]), float(slope[1]))
+    if slope_doubt and t is not None and math.isfinite(t.p11):
+        # (E13): the block says the slope may have changed (by as much as it is) but
+        # cannot say how: its prior widened by ẋ², the level's innovation decides
+        t = replace(t, p11=t.p11 + t.x_dot * t.x_dot)
     new = _update(t, tau, y, var, horizon_blocks, s_meas)
     if new is t or s_meas is None:
         return new
