@@ -31,7 +31,8 @@ and :mod:`~gyro_ident.estimator.device.quadrature`, state in, state out:
   walk until a block's own rate of change is measured (never in the start-up, the
   first ``startup_time_constants`` sense time constants of a segment; c2's not where
   the block misfits at the drive tone, a drift starting or stopping in it), a local
-  linear trend from then on (:mod:`~gyro_ident.estimator.device.trend`, memory ``horizon_blocks``);
+  linear trend from then on (:mod:`~gyro_ident.estimator.device.trend`, memory
+  ``horizon_blocks``);
   the estimates carry the trends' quadrature, c2 and Q, and at the end of every
   lock-in block the pipeline hands σ2, c2 and kq, predicted along their trends, and
   their rates of change (:func:`injections`) to the dynamic filter
@@ -47,6 +48,7 @@ and :mod:`~gyro_ident.estimator.device.quadrature`, state in, state out:
 from __future__ import annotations
 
 import math
+import statistics
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
@@ -212,8 +214,9 @@ class DeviceIdState:
     mix: tuple[complex, complex, complex] = (0j, 0j, 0j)
     #: the rate anchor of the published estimates (E18); None before any estimate
     anchor: RateAnchor | None = None
-    #: the sense channel's noise density at the drive tone of the last blocks (their
-    #: probes' σ²): what a block's own is judged against (:func:`_misfit`)
+    #: the variance the sense channel's drive-tone coefficients of the last blocks have
+    #: from their probes (:func:`_drive_tone_noise`): what a block's own is judged
+    #: against (:func:`_misfit`)
     recent_noise: tuple[float, ...] = ()
 
 
@@ -352,15 +355,16 @@ def _own_rates(b: BlockPhasors, tone: PilotTone, sense: SenseEstimate, cfg: Pilo
 
 #: The blocks whose drive-tone noise a block's own is judged against.
 MISFIT_BLOCKS = 4
-#: A block whose sense channel reads more than this many times the noise variance at the
-#: drive tone than the last blocks' median holds what its model cannot: a step of the
-#: drive-frequency response (a drift that starts or stops inside it: the lag of that
-#: near-resonant response steps), which leaks into the pilot's bins.
+#: A block whose sense channel's drive-tone noise (:func:`_drive_tone_noise`) exceeds
+#: this many times the median of the last blocks' holds what its model cannot: a step
+#: of the drive-frequency response (a drift that starts or stops inside it: the lag of
+#: that near-resonant response steps), which leaks into the pilot's bins.
 MISFIT_VARIANCE_RATIO = 9.0
 
 
 def _drive_tone_noise(b: BlockPhasors) -> float:
-    """The noise variance the sense channel's probes read at the drive tone."""
+    """The variance the sense channel's probes give its drive-tone phasor (both
+    components)."""
     return float(b.cov_sense[0, 0] + b.cov_sense[1, 1])
 
 
@@ -368,12 +372,8 @@ def _misfit(b: BlockPhasors, recent: tuple[float, ...]) -> bool:
     """Whether block ``b``'s sense channel misfits at the drive tone
     (:data:`MISFIT_VARIANCE_RATIO` against the median of ``recent``): its own rates of
     change are then not taken (the step's leak reads as a slope)."""
-    if not recent:
-        return False
-    v = sorted(recent)
-    m = len(v) // 2
-    med = v[m] if len(v) % 2 else 0.5 * (v[m - 1] + v[m])
-    return _drive_tone_noise(b) > MISFIT_VARIANCE_RATIO * med
+    return bool(recent) and (_drive_tone_noise(b)
+                             > MISFIT_VARIANCE_RATIO * statistics.median(recent))
 
 
 def _piece_samples(lock: LockinState, lock_b: LockinState | None, overlapping: bool,
@@ -524,7 +524,7 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
             if db is not None:
                 blocks.append(db)
                 if cfg.free_oscillation:  # the next blocks' free oscillation
-                    w, a = (free_oscillation(db, b, prm.alpha2)
+                    w, a = (_free_oscillation(db, b, prm.alpha2)
                             if _in_startup(b, db.sense, cfg) else (math.nan, math.nan))
                     lock = with_free_oscillation(lock, w, a)
                     if lock_b is not None:
@@ -536,7 +536,8 @@ def device_step(st: DeviceIdState, cfg: PilotConfig, prm: GyroParams, drive: Rea
             drive_clean, sense_clean, blocks)
 
 
-def free_oscillation(db: DeviceBlock, b: BlockPhasors, alpha2: float) -> tuple[float, float]:
+def _free_oscillation(db: DeviceBlock, b: BlockPhasors, alpha2: float
+                      ) -> tuple[float, float]:
     """(w_eff, c2/2) of the sense mode after block ``db`` (phasors ``b``): the frequency
     and decay rate of its free oscillation, from the σ2 and c2 trends (E13) at the
     block (its own estimate before there are trends), softened as the pilot tone sees

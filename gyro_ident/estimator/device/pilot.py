@@ -46,9 +46,9 @@ Where :func:`with_free_oscillation` sets one (the start-up), the sense channel's
 phasor is fitted with two more regressors, the sense mode's free oscillation
 e^{−a s} cos(w τ), e^{−a s} sin(w τ) (s the τ since the block's start, (w, a) =
 (w_eff, c2/2)): a transient the block starts with decays inside it and would leak into
-the pilot's bins. That fit is taken
-where the free oscillation stands out of the noise (:data:`FREE_EVIDENCE_CHI2`); the
-other coefficients, and the pilot phasor elsewhere, come from the fit without it.
+the pilot's bins. That fit is taken where the free oscillation stands out of the noise
+(:data:`FREE_EVIDENCE_CHI2`); the other coefficients, and the pilot phasor elsewhere,
+come from the fit without it.
 
 The drive-frequency tone also carries the curvature term l2 (orthogonal to 1 and u over
 the block, so its centre value and rate keep their noise): under a PLL that settles the

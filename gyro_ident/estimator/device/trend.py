@@ -18,7 +18,7 @@ qa          spectral density of the white acceleration ẍ (E13)
 Random walk (no slope measured yet): x_k = x_{k−1} + w, var w = q = λ r_ref max(1, λ_ν)
 (r_ref the smallest block variance seen), or, where the last blocks' innovations exceed
 their prior variance by more than :data:`DRIFT_NIS` − 1 times it (evidence of a drift),
-their mean excess (covariance matching). Levels alone never extrapolate: a wrong first
+their typical (median) excess (covariance matching). Levels alone never extrapolate: a wrong first
 block (a segment's start-up) or a ramp that stops is not carried on.
 
 Local linear trend (from the first slope measured): x(τ + Δ) = x + ẋ Δ,
@@ -45,6 +45,7 @@ beyond their noise:
 from __future__ import annotations
 
 import math
+import statistics
 from dataclasses import dataclass, replace
 
 __all__ = ["Trend", "evident_slope", "trend_at", "trend_update"]
@@ -70,7 +71,7 @@ class Trend:
     block_slope: float = math.nan
     block_slope_var: float = math.nan
     #: the last innovations' ν² less their prior variance (signed); for a random walk
-    #: (no slope measured yet) their mean is the process noise, matched to the
+    #: (no slope measured yet) their median is the process noise, matched to the
     #: innovations, and ``q_rate`` the process noise per unit τ it gives; for a local
     #: linear trend their positive mean is the levels' disagreement with the slope
     recent_excess: tuple[float, ...] = ()
@@ -89,9 +90,9 @@ class Trend:
 #: blocks (or H, if fewer), so that a surprise is forgotten a few blocks later.
 ADAPT_BLOCKS = 4
 
-#: A random walk's innovations whose mean square exceeds this many times their prior
-#: variance are evidence of a drift: its process noise is then their excess (covariance
-#: matching, (E13)); below, λ r_ref max(1, λ_ν).
+#: A random walk's innovations whose typical (median) square exceeds this many times
+#: their prior variance are evidence of a drift: its process noise is then their excess
+#: (covariance matching, (E13)); below, λ r_ref max(1, λ_ν).
 DRIFT_NIS = 3.0
 
 #: A component's innovation beyond this many std is a change the model did not expect
@@ -129,14 +130,6 @@ def trend_update(t: Trend | None, tau: float, y: float, var: float, horizon_bloc
     return replace(new, block_slope=s_meas[0], block_slope_var=s_meas[1])
 
 
-def _typical(values: tuple[float, ...]) -> float:
-    """The median of ``values``: a drift shows in most of the recent innovations, a
-    single step (a segment's start-up, a level jump the widening takes) in one."""
-    v = sorted(values)
-    m = len(v) // 2
-    return v[m] if len(v) % 2 else 0.5 * (v[m - 1] + v[m])
-
-
 def _widen(p: float, nu: float, s: float) -> float:
     """The prior variance ``p`` of a component whose innovation ``nu`` (variance ``s``)
     lies beyond :data:`JUMP_SIGMAS`: widened by ν² − S, what the innovation shows."""
@@ -162,9 +155,11 @@ def _update(t: Trend | None, tau: float, y: float, var: float, horizon_blocks: f
         nu = y - t.x
         excess = (*t.recent_excess, nu * nu - (t.p00 + var))[-keep:]
         q = lam * r_ref * max(1.0, t.nis)
-        mean_excess = _typical(excess)
-        if mean_excess > (DRIFT_NIS - 1.0) * (t.p00 + var):  # (E13): evidence of a drift,
-            q = max(q, mean_excess)  # the innovations' excess over their prior variance
+        # the median: a drift shows in most of the recent innovations, a single step (a
+        # segment's start-up, a level jump the widening takes) in one
+        typical_excess = statistics.median(excess)
+        if typical_excess > (DRIFT_NIS - 1.0) * (t.p00 + var):  # (E13): evidence of a
+            q = max(q, typical_excess)  # drift: the innovations' excess over their prior
         p00 = t.p00 + q
         surprise = nu * nu / (p00 + var)
         p00 = _widen(p00, nu, p00 + var)  # (E13): a surprise widens the prior
