@@ -134,13 +134,28 @@ class Case:
 
 def device(case: Case) -> tuple[GyroParams, GyroParams, float]:
     """(the simulated device, what the estimator is told, the rate scale W)."""
-    base = preset(case.base)
-    w = SET4_RATE if case.base.upper() == "SET4" else base.omega_z
-    dev = dict(case.dev)
-    if case.kq_over_rate:
-        dev["kq"] = case.kq_over_rate * w * base.p
-    prm = base.replace(**dev)
-    return prm, prm.replace(**case.told), w
+    return device_of(case.base, dev=case.dev, kq_over_rate=case.kq_over_rate,
+                     told=case.told)
+
+
+def device_of(base_name: str, scale: dict[str, float] | None = None,
+              dev: dict[str, float] | None = None, kq_over_rate: float = 0.0,
+              told_scale: dict[str, float] | None = None,
+              told: dict[str, float] | None = None) -> tuple[GyroParams, GyroParams, float]:
+    """(the simulated device, what the estimator is told, the rate scale W) of the preset
+    ``base_name`` with its fields × ``scale``, then set to ``dev``, kq = k W p
+    (``kq_over_rate`` k); told the device with its fields × ``told_scale``, then set to
+    ``told``."""
+    base = preset(base_name)
+    w = SET4_RATE if base_name.upper() == "SET4" else base.omega_z
+    fields = {k: getattr(base, k) * v for k, v in (scale or {}).items()}
+    fields.update(dev or {})
+    if kq_over_rate:
+        fields["kq"] = kq_over_rate * w * base.p
+    prm = base.replace(**fields)
+    told_fields = {k: getattr(prm, k) * v for k, v in (told_scale or {}).items()}
+    told_fields.update(told or {})
+    return prm, prm.replace(**told_fields), w
 
 
 def profile_spec(case: Case, prm: GyroParams, w: float) -> str:

@@ -127,8 +127,8 @@ from typing import Any
 
 import numpy as np
 from honesty import (
-    SET4_RATE,
     Run,
+    device_of,
     estimate_run,
     profile_text,
     run_cases,
@@ -138,7 +138,7 @@ from honesty import (
 
 from gyro_ident.estimator.device.quadrature import uniform_std
 from gyro_ident.estimator.pipeline import EstimatorConfig
-from gyro_ident.params import GyroParams, preset
+from gyro_ident.params import GyroParams
 from gyro_ident.sim.simulation import GyroSimulation, make_config
 
 SPP = 20.0  # samples per drive period (default)
@@ -193,16 +193,8 @@ class Case:
 
 def device(case: Case) -> tuple[GyroParams, GyroParams, float]:
     """(the simulated device, what the estimator is told, the rate scale W)."""
-    base = preset(case.base)
-    w = SET4_RATE if case.base.upper() == "SET4" else base.omega_z
-    dev = {k: getattr(base, k) * v for k, v in case.scale.items()}
-    dev.update(case.dev)
-    if case.kq_over_rate:
-        dev["kq"] = case.kq_over_rate * w * base.p
-    prm = base.replace(**dev)
-    told = {k: getattr(prm, k) * v for k, v in case.told_scale.items()}
-    told.update(case.told)
-    return prm, prm.replace(**told), w
+    return device_of(case.base, case.scale, case.dev, case.kq_over_rate, case.told_scale,
+                     case.told)
 
 
 def _random_walk_csv(case: Case, prm: GyroParams, w: float, length: float, ts: float,
