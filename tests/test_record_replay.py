@@ -426,8 +426,10 @@ def test_sigterm_under_back_pressure_loses_nothing_received(tmp_path: Path) -> N
 
         thread = threading.Thread(target=flood, daemon=True)
         thread.start()
-        # far more than the 8-sample FIFO holds: the callback is blocked on it by now
-        assert wait_for(lambda: published[0] >= 500, 30.0), published
+        # far more than the 8-sample FIFO holds: the callback is blocked on it by now,
+        # once the first sample has reached the recorder (it creates the file then: 500
+        # puts alone can sit in the transport's buffers before the first arrives)
+        assert wait_for(lambda: published[0] >= 500 and out.exists(), 60.0), published
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=60)
         stopped.set()
