@@ -147,9 +147,11 @@ class DeviceBlock:
     #: spring for the drive-frequency motion (:func:`pilot_softened_sigma2`)
     pilot_response: float = 0.0
     #: the block's own (dσ2/dτ, variance) and (dc2/dτ, variance), from Ż
-    #: (:func:`~gyro_ident.estimator.device.pilot.sense_rates`): the trends' slope check;
-    #: dc2/dτ's variance infinite where the block misfits at the drive tone
+    #: (:func:`~gyro_ident.estimator.device.pilot.sense_rates`): the trends' slope check
     own_rates: tuple[tuple[float, float], tuple[float, float]] | None = None
+    #: the block misfits at the drive tone (:func:`_misfit`): its own dc2/dτ is not taken
+    #: and the c2 trend's slope is doubted (:func:`_trends`)
+    misfit: bool = False
 
 
 @dataclass(frozen=True)
@@ -306,9 +308,9 @@ def _trends(t: tuple[Trend, Trend, Trend] | None, b: DeviceBlock, horizon: int,
             share: float = 1.0) -> tuple[Trend, Trend, Trend] | None:
     """The σ2, c2, ωq trends (E13) with block ``b`` taken in (a block with a non-finite
     value or std leaves them as they were); ``share``: the factor on its variances
-    (2 for blocks that overlap by half, which hold half their samples in common). A c2
-    slope of infinite variance (a misfit block) is not taken and doubts the c2 trend's
-    slope (``slope_doubt``)."""
+    (2 for blocks that overlap by half, which hold half their samples in common). A
+    misfit block's own c2 slope is not taken; it doubts the c2 trend's slope instead
+    (``slope_doubt``)."""
     e, r = b.sense, b.rate
     vals = ((e.sigma2, e.sigma2_std), (e.c2, e.c2_std), (r.quadrature, r.quadrature_std))
     if not all(math.isfinite(v) and math.isfinite(sd) for v, sd in vals):
@@ -316,8 +318,10 @@ def _trends(t: tuple[Trend, Trend, Trend] | None, b: DeviceBlock, horizon: int,
     slopes: tuple[tuple[float, float] | None, ...] = (None, None, None)
     doubt = (False, False, False)
     if b.own_rates is not None:
-        slopes = (*((s, share * v) for s, v in b.own_rates), None)
-        doubt = (False, not math.isfinite(b.own_rates[1][1]), False)  # a misfit block
+        (s2_rate, s2_var), (c2_rate, c2_var) = b.own_rates
+        slopes = ((s2_rate, share * s2_var),
+                  None if b.misfit else (c2_rate, share * c2_var), None)
+        doubt = (False, b.misfit, False)
     s2, c2, wq = (trend_update(None if t is None else t[i], b.tau, v, share * sd * sd,
                                horizon, slopes[i], doubt[i])
                   for i, (v, sd) in enumerate(vals))
@@ -337,19 +341,14 @@ def _in_startup(b: BlockPhasors, sense: SenseEstimate, cfg: PilotConfig) -> bool
 SLOPE_REL_ACCURACY = 0.05
 
 
-def _own_rates(b: BlockPhasors, tone: PilotTone, sense: SenseEstimate, cfg: PilotConfig,
-               misfit: bool = False
+def _own_rates(b: BlockPhasors, tone: PilotTone, sense: SenseEstimate, cfg: PilotConfig
                ) -> tuple[tuple[float, float], tuple[float, float]] | None:
     """The block's own dσ2/dτ and dc2/dτ (:func:`sense_rates`), each variance at least
-    (:data:`SLOPE_REL_ACCURACY` × the rate)², dc2/dτ's infinite in a ``misfit`` block
-    (:func:`_misfit`: not taken, and the c2 trend's slope doubted, :func:`_trends`);
-    None in the start-up (:func:`_in_startup`)."""
+    (:data:`SLOPE_REL_ACCURACY` × the rate)²; None in the start-up (:func:`_in_startup`)."""
     if _in_startup(b, sense, cfg):
         return None
     (s2, v2), (c2, vc) = sense_rates(b, tone, sense)
     floor = SLOPE_REL_ACCURACY**2
-    if misfit:  # the c2 slope is what the drive tone's step leaks into (not taken)
-        vc = math.inf
     return (s2, max(v2, floor * s2 * s2)), (c2, max(vc, floor * c2 * c2))
 
 
@@ -368,12 +367,11 @@ def _drive_tone_noise(b: BlockPhasors) -> float:
     return float(b.cov_sense[0, 0] + b.cov_sense[1, 1])
 
 
-def _misfit(b: BlockPhasors, recent: tuple[float, ...]) -> bool:
-    """Whether block ``b``'s sense channel misfits at the drive tone
-    (:data:`MISFIT_VARIANCE_RATIO` against the median of ``recent``): its own rates of
-    change are then not taken (the step's leak reads as a slope)."""
-    return bool(recent) and (_drive_tone_noise(b)
-                             > MISFIT_VARIANCE_RATIO * statistics.median(recent))
+def _misfit(noise: float, recent: tuple[float, ...]) -> bool:
+    """Whether a block whose sense channel reads ``noise`` at the drive tone
+    (:func:`_drive_tone_noise`) misfits there (:data:`MISFIT_VARIANCE_RATIO` against the
+    median of ``recent``, the last blocks'): its own c2 slope is then the step's leak."""
+    return bool(recent) and noise > MISFIT_VARIANCE_RATIO * statistics.median(recent)
 
 
 def _piece_samples(lock: LockinState, lock_b: LockinState | None, overlapping: bool,
@@ -455,17 +453,18 @@ def _take_block(st: DeviceIdState, b: BlockPhasors, cfg: PilotConfig, prm: GyroP
         return st, None
     dtau = st.lockin.dt_tau
     predicted, _ = _prediction(st.old, st.new, st.blend_start, span, np.array([b.tau_mid]))
+    noise = _drive_tone_noise(b)
     db = DeviceBlock(tau=st.tau0 + b.tau_mid, sense=sense_id, rate=sep,
                      end_tau=st.tau0 + (b.k_start + b.n) * dtau,
                      pilot_residual=abs(b.z_theta - complex(predicted[0])),
                      pilot_response=abs(b.z_theta),
-                     own_rates=_own_rates(b, st.tone, sense_id, cfg,
-                                          _misfit(b, st.recent_noise)))
+                     own_rates=_own_rates(b, st.tone, sense_id, cfg),
+                     misfit=_misfit(noise, st.recent_noise))
     trends = _trends(st.trends, db, cfg.horizon_blocks, share)
     if trends is not None:
         db = replace(db, smoothed=trend_values(trends, db.tau), trends=trends)
     st = replace(st, trends=trends, last=db, n_blocks=st.n_blocks + 1,
-                 recent_noise=(*st.recent_noise, _drive_tone_noise(b))[-MISFIT_BLOCKS:])
+                 recent_noise=(*st.recent_noise, noise)[-MISFIT_BLOCKS:])
     if thermal_variance_rad2:  # Z's noise with its Brownian part (E15)
         b = with_pilot_thermal(b, st.tone.frequency, sense_id.sigma2, sense_id.c2, prm,
                                thermal_variance_rad2)
