@@ -163,11 +163,11 @@ def stale_kernel_dirs(current: str | os.PathLike[str]) -> list[Path]:
         else writes such names.
     """
     here = Path(current).absolute()
-    try:
+    try:  # one removed meanwhile (another warm-up beside this one): none judged now
         others = [p for p in here.parent.iterdir() if p != here and _is_kernel_dir(p)]
+        others.sort(key=lambda p: p.stat().st_mtime, reverse=True)
     except OSError:
         return []
-    others.sort(key=lambda p: p.stat().st_mtime, reverse=True)
     return others[KEEP_OTHER_DIRS:]
 
 

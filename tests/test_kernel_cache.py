@@ -186,11 +186,13 @@ def test_only_the_kernels_of_earlier_sources_are_removed(tmp_path: Path) -> None
         d.mkdir()
     link = base / ("gyro-ident-" + "c" * 16)
     link.symlink_to(old[0], target_is_directory=True)
+    a_file = base / ("gyro-ident-" + "e" * 16)
+    a_file.write_bytes(b"z")
     (base / ("gyro-ident-" + "d" * 16)).mkdir()
     os.utime(base / ("gyro-ident-" + "d" * 16), (999_000, 999_000))  # the oldest
     assert sorted(stale_kernel_dirs(current)) == sorted(
         [old[0], old[1], old[2], base / ("gyro-ident-" + "d" * 16)])
     assert remove_stale_kernel_dirs(current) == (4, 300)
     assert current.exists() and old[3].exists() and old[4].exists()
-    assert all(d.exists() for d in keep) and link.is_symlink()
+    assert all(d.exists() for d in keep) and link.is_symlink() and a_file.is_file()
     assert not old[0].exists() and stale_kernel_dirs(current) == []

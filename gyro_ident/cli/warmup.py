@@ -88,10 +88,11 @@ def run(args: argparse.Namespace) -> int:
         missing += _sim_warm_up(_sim_argvs(Path(tmp)))
     took = time.perf_counter() - t0
     what = f"compiled {missing} kernels" if missing else "every kernel was cached"
-    where = os.environ.get("NUMBA_CACHE_DIR", "numba's default")
+    cache = os.environ.get("NUMBA_CACHE_DIR")
+    where = cache or "numba's default"
     stale = ""
-    if where != "numba's default":
-        n_dirs, n_bytes = remove_stale_kernel_dirs(where)
+    if cache:
+        n_dirs, n_bytes = remove_stale_kernel_dirs(cache)
         if n_dirs:
             stale = (f"; removed {n_dirs} kernel cache(s) of earlier sources, "
                      f"{n_bytes / 1e6:.0f} MB")
