@@ -302,7 +302,6 @@ def _out_of_reach(rep: dict[str, Any]) -> list[str]:
     fl = rep["floor"]
     return [k for k, floor, target in (
         ("lock_8_tc", fl["lock_time_over_sense_tc"], 8.0),
-        ("c2_locked_3x_floor", 0.0, 1.0),
         ("c2_ramp_0.3pct", fl["ramp_kink_c2_rel"], 3e-3),
         ("sigma2_ramp_3e-6", fl["ramp_kink_sigma2"], 3e-6)) if floor > target]
 
