@@ -22,21 +22,24 @@ solve_ivp in tests/test_simulation.py).
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 import pytest
 
 from gyro_ident.estimator.device.assumed import steady_rate_floor
-from gyro_ident.estimator.pipeline import Chunk, EstimatorConfig, initial_state, step
+from gyro_ident.estimator.pipeline import Chunk, Estimate, EstimatorConfig, initial_state, step
 from gyro_ident.params import GyroParams, preset
 from gyro_ident.sim.simulation import GyroSimulation, make_config
 
 
-def _run(prm: GyroParams, wz: float, noise: float, after_tau: float,
-         omega_std0: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """|error|/std and |σ2 − told| of the estimates after ``after_tau`` (400 chunks);
-    ``omega_std0``: the filter's ωz prior floor (None: the default)."""
+def _estimate_chunks(prm: GyroParams, wz: float, noise: float, omega_std0: float | None
+                     ) -> Iterator[Sequence[Estimate]]:
+    """The estimates of each 1000-sample chunk of the device at the constant rate ``wz``
+    with pick-off noise ``noise``, the estimator told the device; ``omega_std0``: the
+    filter's ωz prior floor (None: the default)."""
     sim = GyroSimulation(make_config(params=prm, engine="full", dtype="float64",
                                      samples_per_period=20, seed=0, omega_z=f"const:{wz}",
                                      noise=dict(drive_noise_density=noise,
@@ -46,11 +49,19 @@ def _run(prm: GyroParams, wz: float, noise: float, after_tau: float,
         cfg = cfg.model_copy(update={"dynamic": cfg.dynamic.model_copy(
             update={"omega_std0": omega_std0})})
     st = initial_state("g")
-    z, moved = [], []
-    for _ in range(400):
+    while True:
         c = sim.next_chunk(1000)
         st, ests = step(st, Chunk(gyro_id="g", seq=c.seq, t0=c.t0, dt=c.dt,
                                   time_unit=c.time_unit, drive=c.drive, sense=c.sense), cfg)
+        yield ests
+
+
+def _run(prm: GyroParams, wz: float, noise: float, after_tau: float,
+         omega_std0: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """|error|/std and |σ2 − told| of the estimates after ``after_tau`` (400 chunks);
+    ``omega_std0``: the filter's ωz prior floor (None: the default)."""
+    z, moved = [], []
+    for ests in itertools.islice(_estimate_chunks(prm, wz, noise, omega_std0), 400):
         for e in ests:
             if e.tau > after_tau:
                 z.append(abs(e.omega_z - wz) / e.omega_z_std)
@@ -116,26 +127,15 @@ def test_the_steady_state_bound_is_the_closed_forms_information(
     assert got == pytest.approx(want, rel=1e-5)
 
 
-
 def _first_estimates(prm: GyroParams, wz: float, n: int, omega_std0: float | None
                      ) -> np.ndarray:
     """|error|/std of the first ``n`` estimates from a cold start, noise 1e-6."""
-    sim = GyroSimulation(make_config(params=prm, engine="full", dtype="float64",
-                                     samples_per_period=20, seed=0, omega_z=f"const:{wz}",
-                                     noise=dict(drive_noise_density=1e-6,
-                                                sense_noise_density=1e-6)), "g")
-    cfg = EstimatorConfig(params=prm)
-    if omega_std0 is not None:
-        cfg = cfg.model_copy(update={"dynamic": cfg.dynamic.model_copy(
-            update={"omega_std0": omega_std0})})
-    st = initial_state("g")
     z: list[float] = []
-    while len(z) < n:
-        c = sim.next_chunk(1000)
-        st, ests = step(st, Chunk(gyro_id="g", seq=c.seq, t0=c.t0, dt=c.dt,
-                                  time_unit=c.time_unit, drive=c.drive, sense=c.sense), cfg)
+    for ests in _estimate_chunks(prm, wz, 1e-6, omega_std0):
         z.extend(abs(e.omega_z - wz) / e.omega_z_std for e in ests)
-    return np.asarray(z[:n])
+        if len(z) >= n:
+            return np.asarray(z[:n])
+    raise AssertionError("the simulation ended")  # pragma: no cover - it never does
 
 
 def test_a_cold_start_is_published_inside_its_std_from_the_first_estimate() -> None:
