@@ -309,6 +309,27 @@ def _change_restart(imm: IMMEstimator, filters: list[_EnvelopeKF], cfg: dyn.Dyna
     return left - 1, True
 
 
+class _SpreadMemory:
+    """(D15) with numpy, outside filterpy's IMM: the running mean of the models' spread in
+    ωz over 1/(2 ωb_0), from filterpy's per-model estimates and probabilities, started
+    again at each restart of (D10)."""
+
+    def __init__(self, wb0: float) -> None:
+        self.wb0 = wb0
+        self.mean = 0.0
+
+    def step(self, imm: IMMEstimator, filters: list[_EnvelopeKF], dt: float,
+             restarted: bool) -> float:
+        """What (D15) adds to the variance after the block of length ``dt`` (its mean
+        starts again at a restart of (D10))."""
+        spread = sum(mu * (f.x[2] - imm.x[2]) ** 2 for mu, f in zip(imm.mu, filters,
+                                                                     strict=True))
+        if restarted:
+            self.mean = spread
+        self.mean += (1.0 - math.exp(-2.0 * self.wb0 * dt)) * (spread - self.mean)
+        return max(0.0, self.mean - spread)
+
+
 class _TrackingError:
     """(D13) with numpy, outside filterpy's IMM: the tracking error from the mixture's ω̇z
     and covariance, ω̈z smoothed with weight ``a``."""
@@ -332,8 +353,8 @@ class _TrackingError:
 
 def test_imm_kernel_matches_filterpy() -> None:
     """The numba IMM kernel equals filterpy's IMMEstimator (mixing, Joseph-form update,
-    mode probabilities, the adaptive q of (D7), the tracking error of (D13)) step by step,
-    to 1e−9 relative."""
+    mode probabilities, the adaptive q of (D7), the tracking error of (D13), the spread's
+    running mean of (D15)) step by step, to 1e−9 relative."""
     case = _imm_kernel_case()
     cfg, rows, out = case.cfg, case.rows, case.out
     ctx: dict = {"consts": case.consts, "kcfg": case.kcfg, "wb": case.wb}
@@ -342,7 +363,9 @@ def test_imm_kernel_matches_filterpy() -> None:
     restarts = 0
     left = 0
     tracking = _TrackingError(1.0 / cfg.nis_memory_blocks)
+    memory = _SpreadMemory(float(case.wb[0]))
     track_max = 0.0  # the largest tracking std over the filter's own
+    held_max = 0.0  # the largest (D15) term over the mixture's variance
     for k, row in enumerate(rows[1:]):
         lam = case.st0.prev[4] if k == 0 else out[k - 1, dyn.OUT["nis_lambda"]]
         _set_block_context(ctx, case, imm, filters, row, prev, lam)
@@ -355,14 +378,17 @@ def test_imm_kernel_matches_filterpy() -> None:
         track = tracking.step(imm, filters, ctx["dt"])
         track_max = max(track_max, track / math.sqrt(imm.P[2, 2]))
         assert out[k, dyn.OUT["tracking_std"]] == pytest.approx(track, rel=1e-6, abs=1e-300)
+        held = memory.step(imm, filters, ctx["dt"], restarted)
+        held_max = max(held_max, held / imm.P[2, 2])
         inflation = max(1.0, out[k, dyn.OUT["nis_lambda"]])  # (D8), outside filterpy's IMM
-        assert imm.P[2, 2] == pytest.approx(
+        assert imm.P[2, 2] + held == pytest.approx(
             (out[k, dyn.OUT["var_omega_z"]] - track**2) / inflation, rel=1e-7)
         assert imm.mu[0] == pytest.approx(out[k, dyn.OUT["mu_quiet"]], rel=1e-7, abs=1e-12)
         prev = row
     assert 1 <= restarts < len(rows) // 2, restarts  # (D10) was exercised
     assert out[:, dyn.OUT["nis_lambda"]].max() > 1.5  # the adaptive q was exercised (λ > 1)
     assert track_max > 0.3  # and (D13) mattered
+    assert held_max > 0.01  # and (D15) (3 % of the variance at most here)
 
 
 def test_solve_ivp_step_tracked() -> None:

@@ -16,6 +16,7 @@ q           spectral density of the white ω̈z of a model, q = ωb⁶ R T/b² (
 λ           innovation consistency of the mixture (D8)
 μ_c, s_c    change detector (D10): restart threshold of μ_0 and probability share
 ω̈z          the mixture's ω̇z differenced block to block, smoothed (D13)
+s, s̄        the models' spread in ωz, Σ μ_j (ωz_j − ωz)², and its running mean (D15)
 ==========  ================================================================
 
 Why an IMM of extended Kalman filters
@@ -46,6 +47,12 @@ noise part, from ω̇z's updates (K S Kᵀ)_ω̇ω̇, taken off), and ωb² =
 (3/2) P_ω̇ω̇/P_ωω (the steady-state covariance of the third-order loop:
 P_ωω = 3 ωb³ r, P_ω̇ω̇ = 2 ωb⁵ r in units of its measurement noise).
 
+The mixture's covariance holds the models' spread Σ μ_j (x_j − x)² at the block's
+probabilities; when the quiet model regains them after the rate moved, the spread
+collapses while the error the quiet model took is corrected only at its bandwidth ωb_0.
+With ``spread_memory`` the published variance keeps the spread's running mean over
+1/(2 ωb_0) where that is the larger (D15).
+
 After a step the mixing alone returns to the quiet model slowly (while μ_0 is small its
 prior is re-mixed from the agile models every block): the change detector (D10)
 (:func:`restart_quiet`) restarts the quiet model from the winning model's mean and
@@ -53,8 +60,9 @@ covariance, with ω̇z = 0, when it loses decisively while the winner explains t
 innovations (λ small), and hands it half the winner's probability.
 
 The algebra is filterpy's ``IMMEstimator`` with its ``KalmanFilter`` update (Joseph
-form), plus (D8) and (D10); it runs here as one numba kernel per chunk (a test checks it
-against filterpy step by step), because the Python objects cost ~1 ms per block.
+form), plus (D8), (D10), (D13) and (D15); it runs here as one numba kernel per chunk
+(a test checks it against filterpy step by step), because the Python objects cost
+~1 ms per block.
 """
 
 from __future__ import annotations
@@ -143,6 +151,12 @@ class DynamicConfig(BaseModel):
                           "than the models' noise-derived q says (a sine near a model's "
                           "bandwidth, a noise-free device) the filter widens and its std "
                           "with it")
+    spread_memory: bool = Field(
+        True, description="(D15): the published variance keeps the running mean of the "
+                          "models' spread in ωz over 1/(2 ωb) of the quiet model, where it "
+                          "exceeds the spread at the block's probabilities (a model that "
+                          "regains its probability after a motion corrects the error it "
+                          "took at its own bandwidth)")
     tracking_error: bool = Field(
         True, description="(D13): add the rate estimate's own tracking error, 2 ω̈z/ωb² "
                           "of a third-order loop, to its published variance (a sine near "
@@ -193,7 +207,7 @@ _N_OUT = len(OUT)
 
 #: Configuration vector layout passed to the kernel.
 (_K_DWELL, K_S2DRIFT, _K_MODEL, _K_RFLOOR, _K_C2REF, _K_NISMEM, _K_CHMU, _K_CHSHARE, _K_CHARM,
- _K_CHN, _K_CHLAM, _K_THERMAL, K_CONSIDER, _K_ADAPT, K_WBMAX, _K_TRACK) = range(16)
+ _K_CHN, _K_CHLAM, _K_THERMAL, K_CONSIDER, _K_ADAPT, K_WBMAX, _K_TRACK, _K_SPREAD) = range(17)
 
 
 @dataclass(frozen=True)
@@ -206,7 +220,8 @@ class DynamicState:
     mu: Real  # (M,)
     prev: Real  # [τ, Re Φ, Im Φ, var Φ per component] of the last block, λ of (D8),
     #             the change detector's arming (D10), the mixture's ω̇z after the last
-    #             block and its smoothed rate of change ω̈z (D13)
+    #             block and its smoothed rate of change ω̈z (D13), the running mean of
+    #             the models' spread in ωz (D15)
     n_blocks: int = 1
     #: d/dτ of σ2, kq, c2 between pilot injections (D11): the kernel moves them on
     drift: Real = field(default_factory=lambda: np.zeros(3))
@@ -234,7 +249,7 @@ def config_vector(cfg: DynamicConfig, prm: GyroParams) -> Real:
                      1.0 / cfg.nis_memory_blocks, cfg.change_mu, cfg.change_share,
                      cfg.change_arm_mu, float(cfg.change_restarts),
                      cfg.change_lambda_max, thermal, 0.0, float(cfg.adaptive_q), math.inf,
-                     float(cfg.tracking_error)],
+                     float(cfg.tracking_error), float(cfg.spread_memory)],
                     dtype=np.float64)
 
 
@@ -311,7 +326,7 @@ def dynamic_init(
     return DynamicState(
         xs=np.repeat(x[None, :], m, axis=0), ps=np.repeat(p0[None, :, :], m, axis=0),
         mu=np.full(m, 1.0 / m),
-        prev=np.array([tau, phi.real, phi.imag, var_phi, 1.0, 0.0, 0.0, 0.0]))
+        prev=np.array([tau, phi.real, phi.imag, var_phi, 1.0, 0.0, 0.0, 0.0, 0.0]))
 
 
 def dynamic_run(
@@ -602,8 +617,9 @@ def _imm_kernel(
         for j in range(m):
             mu[j] = mu[j] / tot if tot > 0.0 else 1.0 / m
             mu[j] = max(mu[j], 1e-12)
-        restart_quiet(xs, ps, mu, kcfg[_K_CHMU], kcfg[_K_CHSHARE], kcfg[_K_CHARM],
-                      kcfg[_K_CHN], prev[5:6], prev[4] < kcfg[_K_CHLAM])  # (D10)
+        restarted = restart_quiet(xs, ps, mu, kcfg[_K_CHMU], kcfg[_K_CHSHARE],
+                                  kcfg[_K_CHARM], kcfg[_K_CHN], prev[5:6],
+                                  prev[4] < kcfg[_K_CHLAM])  # (D10)
         _combine(xs, ps, mu, xm, pm, dev)
         # --- outputs; transient test on Θ' of (D1) at the combined estimate
         env.rhs_jacobian(xm, phi, dphi, consts, f, jac)
@@ -646,7 +662,20 @@ def _imm_kernel(
         if kcfg[_K_TRACK] == 0.0 or not math.isfinite(track):
             track = 0.0
         out[k, 0] = xm[env.I_OMEGA]
-        out[k, 1] = p_ww * max(1.0, prev[4]) + track * track
+        # (D15): the models' spread in ωz, Σ μ_j (x_j − x)², is in P_ωω at this block's
+        # probabilities; a model that regains them carries its error from the blocks it
+        # lost and corrects it at its own bandwidth, so the published variance keeps the
+        # spread's running mean over 1/(2 ωb_0) where that is the larger. A restart of
+        # (D10) gives the quiet model the winner's mean and covariance: nothing inherited
+        spread = 0.0
+        for j in range(m):
+            dj = xs[j, env.I_OMEGA] - xm[env.I_OMEGA]
+            spread += mu[j] * dj * dj
+        if restarted:
+            prev[8] = spread
+        prev[8] += (1.0 - math.exp(-2.0 * wb[0] * dt)) * (spread - prev[8])
+        held = prev[8] - spread if kcfg[_K_SPREAD] != 0.0 and prev[8] > spread else 0.0
+        out[k, 1] = (p_ww + held) * max(1.0, prev[4]) + track * track
         out[k, 2] = xm[env.I_SIGMA2]
         out[k, 3] = pm[env.I_SIGMA2, env.I_SIGMA2]
         out[k, 4] = xm[env.I_OMEGA_DOT]
