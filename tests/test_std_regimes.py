@@ -18,6 +18,9 @@ solve_ivp in tests/test_simulation.py).
   pin σ2 there; the std is at least the steady state's Cramér–Rao bound with the σ2
   prior (E21), which is checked against numpy's least-squares information of the
   closed form (E12).
+* A rate moving at 0.1 of the sense bandwidth (SET5, a sine of half the rate): at the
+  sine's peaks the quiet model regains its probability and the models' spread, which
+  held its error, collapses; the std keeps the spread's running mean (D15).
 """
 
 from __future__ import annotations
@@ -146,3 +149,46 @@ def test_a_cold_start_is_published_inside_its_std_from_the_first_estimate() -> N
     # a prior of 100 % of the first block's reading alone (omega_std0 = 0) is not
     z_anchored = _first_estimates(prm, prm.omega_z, 60, 0.0)
     assert float(np.max(z_anchored)) > 10.0
+
+
+def _sine_beyond_3std(spread_memory: bool) -> float:
+    """Fraction of the estimates beyond 3 std on SET5 with the rate W + W/2 sin(0.1 c2/2 τ)
+    (pick-off noise 1e-6, told the device), the truth the simulator's rate averaged over
+    each estimate's block."""
+    prm = preset("SET5")
+    w = prm.omega_z
+    freq = 0.1 * (prm.c2 / 2.0) / (2.0 * math.pi)
+    sim = GyroSimulation(make_config(params=prm, engine="full", dtype="float64",
+                                     samples_per_period=20, seed=1,
+                                     omega_z=f"sine:{w!r},{0.5 * w!r},{freq!r}",
+                                     noise=dict(drive_noise_density=1e-6,
+                                                sense_noise_density=1e-6)), "g")
+    cfg = EstimatorConfig(params=prm)
+    cfg = cfg.model_copy(update={"dynamic": cfg.dynamic.model_copy(
+        update={"spread_memory": spread_memory})})
+    st = initial_state("g")
+    truth: list[np.ndarray] = []
+    rows: list[tuple[float, float, float, int]] = []
+    for _ in range(600):
+        c = sim.next_chunk(1000)
+        truth.append(np.asarray(c.omega_z_true, dtype=np.float64))
+        st, ests = step(st, Chunk(gyro_id="g", seq=c.seq, t0=c.t0, dt=c.dt,
+                                  time_unit=c.time_unit, drive=c.drive, sense=c.sense), cfg)
+        rows += [(e.tau, e.omega_z, e.omega_z_std, e.n_samples) for e in ests]
+    samples = np.concatenate(truth)
+    cs = np.concatenate([[0.0], np.cumsum(samples)])
+    z = []
+    for tau, wz, std, n in rows:
+        lo = round(tau / sim.config.dt_tau - (n - 1) / 2.0)
+        if 0 <= lo and lo + n <= samples.size:
+            z.append(abs(wz - (cs[lo + n] - cs[lo]) / n) / std)
+    return float(np.mean(np.asarray(z) > 3.0))
+
+
+def test_a_slow_sine_is_published_inside_its_std() -> None:
+    """A rate moving at 0.1 of the sense bandwidth: where the quiet model regains its
+    probability (the sine's peaks) the models' spread collapses while the quiet model's
+    error is still there; the spread's running mean (D15) keeps the std over it
+    (7 % of the estimates beyond 3 std without it)."""
+    assert _sine_beyond_3std(True) <= 0.03
+    assert _sine_beyond_3std(False) > 0.05
