@@ -9,6 +9,8 @@ least-squares fit of the simulated sense signal at their frequencies.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator, Sequence
+from typing import Any
 
 import numpy as np
 import pytest
@@ -18,6 +20,7 @@ from gyro_ident.estimator.device.pilot import SenseEstimate
 from gyro_ident.estimator.pipeline import step
 from gyro_ident.estimator.state import Chunk, Estimate, EstimatorConfig, initial_state
 from gyro_ident.params import GyroParams, PilotTone
+from gyro_ident.sim.simulation import Chunk as SimChunk
 from gyro_ident.sim.simulation import GyroSimulation, make_config
 
 SPP = 16
@@ -35,27 +38,37 @@ def _device() -> GyroParams:
 TONE = PilotTone(amplitude=2e-6, frequency=1.0 + 3.0 * C2, phase_rad=0.0)
 
 
-def _run(span_tau: float, noise: float) -> tuple[list[Estimate], np.ndarray]:
-    """The cold-start run: estimates and the simulator's (τ, c2, σ2) per chunk."""
-    prm = _device()
+def _chunks(prm: GyroParams, tone: PilotTone, span_tau: float, noise: float,
+            temperature: dict[str, Any] | None = None,
+            ) -> Iterator[tuple[int, SimChunk, Sequence[Estimate]]]:
+    """The device with the pilot ``tone`` from a cold start over ``span_tau``, pick-off
+    noise ``noise`` per sample (and the simulator's ``temperature`` profile): each
+    1024-sample chunk's first sample, the chunk, and the estimates it completed, the
+    estimator told a nominal device (c2 10 % high, σ2 = kq = 0) and the tone."""
     density = noise * math.sqrt(DT)  # σ per sample
     sim = GyroSimulation(make_config(
         params=prm, engine="full", dtype="float64", samples_per_period=SPP,
-        pilot=TONE.model_dump(),
+        pilot=tone.model_dump(), temperature=temperature,
         noise=dict(drive_noise_density=density, sense_noise_density=density)), "g")
     cfg = EstimatorConfig(params=prm.replace(c2=1.1 * C2, sigma2=0.0, kq=0.0, omega_z=0.0),
-                          pilot={"tone": TONE})
+                          pilot={"tone": tone})
     st = initial_state("g")
-    out: list[Estimate] = []
-    truth = []
     n = 0
     while n * DT < span_tau:
         c = sim.next_chunk(1024)
         st, ests = step(st, Chunk(gyro_id="g", seq=c.seq, t0=c.t0, dt=c.dt,
                                   time_unit=c.time_unit, drive=c.drive, sense=c.sense), cfg)
+        yield n, c, ests
+        n += 1024
+
+
+def _run(span_tau: float, noise: float) -> tuple[list[Estimate], np.ndarray]:
+    """The cold-start run: estimates and the simulator's (τ, c2, σ2) per chunk."""
+    out: list[Estimate] = []
+    truth = []
+    for n, c, ests in _chunks(_device(), TONE, span_tau, noise):
         out += ests
         truth.append(((n + 512) * DT, C2, float(c.sigma2_true.mean())))
-        n += 1024
     return out, np.asarray(truth)
 
 
@@ -134,25 +147,12 @@ def test_the_std_holds_a_ramp_that_starts_between_two_lock_in_blocks() -> None:
                      c2=c2, omega_z=kq / 10.0, j3=1.0, kq=kq)
     tone = PilotTone(amplitude=2e-6, frequency=1.0 + 2.0 * C2, phase_rad=0.0)
     start, span, kelvin = 60_000.0, 80_000.0, 20.0
-    density = 2e-6 * math.sqrt(DT)
-    sim = GyroSimulation(make_config(
-        params=prm, engine="full", dtype="float64", samples_per_period=SPP,
-        pilot=tone.model_dump(),
-        temperature=dict(profile=f"ramp:{start!r},0,{start + span!r},{kelvin!r}",
-                         sigma2_per_k=2e-4 / kelvin, c2_per_k=0.2 / kelvin),
-        noise=dict(drive_noise_density=density, sense_noise_density=density)), "g")
-    cfg = EstimatorConfig(params=prm.replace(c2=1.1 * C2, sigma2=0.0, kq=0.0, omega_z=0.0),
-                          pilot={"tone": tone})
-    st = initial_state("g")
+    temperature = dict(profile=f"ramp:{start!r},0,{start + span!r},{kelvin!r}",
+                       sigma2_per_k=2e-4 / kelvin, c2_per_k=0.2 / kelvin)
     z: list[float] = []
-    n = 0
-    while n * DT < start + 3.0 * TC:
-        c = sim.next_chunk(1024)
-        st, ests = step(st, Chunk(gyro_id="g", seq=c.seq, t0=c.t0, dt=c.dt,
-                                  time_unit=c.time_unit, drive=c.drive, sense=c.sense), cfg)
+    for _, _, ests in _chunks(prm, tone, start + 3.0 * TC, 2e-6, temperature):
         z += [abs(e.omega_z - prm.omega_z) / e.omega_z_std for e in ests
               if e.tau >= start]
-        n += 1024
     assert len(z) > 150
     assert float(np.mean(np.asarray(z) > 3.0)) <= 0.03
 
@@ -161,26 +161,14 @@ def _ramp_start_c2_error() -> float:
     """The largest |c2/truth − 1| published over a temperature ramp's first 5 sense time
     constants (c2 +5 % and σ2 +5e-5 over them, from τ = 15 tc on: the lock-in bench's
     ramp rate), the device locked before it."""
-    prm = _device()
     start, end = 15.0 * TC, 20.0 * TC
-    sim = GyroSimulation(make_config(
-        params=prm, engine="full", dtype="float64", samples_per_period=SPP,
-        pilot=TONE.model_dump(), temperature=dict(
-            profile=f"ramp:{start!r},0,{end!r},1.0", sigma2_per_k=5e-5, c2_per_k=0.05),
-        noise=dict(drive_noise_density=2e-6 * math.sqrt(DT),
-                   sense_noise_density=2e-6 * math.sqrt(DT))), "g")
-    cfg = EstimatorConfig(params=prm.replace(c2=1.1 * C2, sigma2=0.0, kq=0.0, omega_z=0.0),
-                          pilot={"tone": TONE})
-    st = initial_state("g")
-    worst, n = 0.0, 0
-    while n * DT < end:
-        c = sim.next_chunk(1024)
-        st, ests = step(st, Chunk(gyro_id="g", seq=c.seq, t0=c.t0, dt=c.dt,
-                                  time_unit=c.time_unit, drive=c.drive, sense=c.sense), cfg)
+    temperature = dict(profile=f"ramp:{start!r},0,{end!r},1.0", sigma2_per_k=5e-5,
+                       c2_per_k=0.05)
+    worst = 0.0
+    for _, c, ests in _chunks(_device(), TONE, end, 2e-6, temperature):
         c2_true = float(c.c2_true.mean()) if c.c2_true is not None else C2
         worst = max([worst] + [abs(e.c2_est / c2_true - 1.0) for e in ests
                                if e.tau >= start and e.c2_est])
-        n += 1024
     return worst
 
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Iterator, Sequence
+from typing import Any
 
 import numpy as np
 import pytest
@@ -35,28 +36,35 @@ import pytest
 from gyro_ident.estimator.device.assumed import steady_rate_floor
 from gyro_ident.estimator.pipeline import Chunk, Estimate, EstimatorConfig, initial_state, step
 from gyro_ident.params import GyroParams, preset
+from gyro_ident.sim.simulation import Chunk as SimChunk
 from gyro_ident.sim.simulation import GyroSimulation, make_config
 
 
-def _estimate_chunks(prm: GyroParams, wz: float, noise: float, omega_std0: float | None
-                     ) -> Iterator[Sequence[Estimate]]:
-    """The estimates of each 1000-sample chunk of the device at the constant rate ``wz``
-    with pick-off noise ``noise``, the estimator told the device; ``omega_std0``: the
-    filter's ωz prior floor (None: the default)."""
+def _estimate_chunks(prm: GyroParams, omega_z: str, noise: float,
+                     dynamic: dict[str, Any] | None = None, seed: int = 0,
+                     ) -> Iterator[tuple[SimChunk, Sequence[Estimate]]]:
+    """Each 1000-sample chunk of the device at the rate profile ``omega_z`` with pick-off
+    noise ``noise`` (seed ``seed``), and the estimates it completed, the estimator told
+    the device; ``dynamic``: its dynamic filter's settings that differ from the
+    defaults."""
     sim = GyroSimulation(make_config(params=prm, engine="full", dtype="float64",
-                                     samples_per_period=20, seed=0, omega_z=f"const:{wz}",
+                                     samples_per_period=20, seed=seed, omega_z=omega_z,
                                      noise=dict(drive_noise_density=noise,
                                                 sense_noise_density=noise)), "g")
     cfg = EstimatorConfig(params=prm)
-    if omega_std0 is not None:
-        cfg = cfg.model_copy(update={"dynamic": cfg.dynamic.model_copy(
-            update={"omega_std0": omega_std0})})
+    if dynamic:
+        cfg = cfg.model_copy(update={"dynamic": cfg.dynamic.model_copy(update=dynamic)})
     st = initial_state("g")
     while True:
         c = sim.next_chunk(1000)
         st, ests = step(st, Chunk(gyro_id="g", seq=c.seq, t0=c.t0, dt=c.dt,
                                   time_unit=c.time_unit, drive=c.drive, sense=c.sense), cfg)
-        yield ests
+        yield c, ests
+
+
+def _prior_floor(omega_std0: float | None) -> dict[str, Any] | None:
+    """The dynamic settings of a ωz prior floor ``omega_std0`` (None: the default)."""
+    return None if omega_std0 is None else {"omega_std0": omega_std0}
 
 
 def _run(prm: GyroParams, wz: float, noise: float, after_tau: float,
@@ -64,7 +72,8 @@ def _run(prm: GyroParams, wz: float, noise: float, after_tau: float,
     """|error|/std and |σ2 − told| of the estimates after ``after_tau`` (400 chunks);
     ``omega_std0``: the filter's ωz prior floor (None: the default)."""
     z, moved = [], []
-    for ests in itertools.islice(_estimate_chunks(prm, wz, noise, omega_std0), 400):
+    for _, ests in itertools.islice(_estimate_chunks(prm, f"const:{wz}", noise,
+                                                     _prior_floor(omega_std0)), 400):
         for e in ests:
             if e.tau > after_tau:
                 z.append(abs(e.omega_z - wz) / e.omega_z_std)
@@ -134,7 +143,7 @@ def _first_estimates(prm: GyroParams, wz: float, n: int, omega_std0: float | Non
                      ) -> np.ndarray:
     """|error|/std of the first ``n`` estimates from a cold start, noise 1e-6."""
     z: list[float] = []
-    for ests in _estimate_chunks(prm, wz, 1e-6, omega_std0):
+    for _, ests in _estimate_chunks(prm, f"const:{wz}", 1e-6, _prior_floor(omega_std0)):
         z.extend(abs(e.omega_z - wz) / e.omega_z_std for e in ests)
         if len(z) >= n:
             return np.asarray(z[:n])
@@ -158,28 +167,20 @@ def _sine_beyond_3std(spread_memory: bool) -> float:
     prm = preset("SET5")
     w = prm.omega_z
     freq = 0.1 * (prm.c2 / 2.0) / (2.0 * math.pi)
-    sim = GyroSimulation(make_config(params=prm, engine="full", dtype="float64",
-                                     samples_per_period=20, seed=1,
-                                     omega_z=f"sine:{w!r},{0.5 * w!r},{freq!r}",
-                                     noise=dict(drive_noise_density=1e-6,
-                                                sense_noise_density=1e-6)), "g")
-    cfg = EstimatorConfig(params=prm)
-    cfg = cfg.model_copy(update={"dynamic": cfg.dynamic.model_copy(
-        update={"spread_memory": spread_memory})})
-    st = initial_state("g")
     truth: list[np.ndarray] = []
     rows: list[tuple[float, float, float, int]] = []
-    for _ in range(600):
-        c = sim.next_chunk(1000)
+    for c, ests in itertools.islice(_estimate_chunks(
+            prm, f"sine:{w!r},{0.5 * w!r},{freq!r}", 1e-6,
+            {"spread_memory": spread_memory}, seed=1), 600):
+        assert c.time_unit == "tau"  # SET5 has no ω1: c.dt is the step in τ
         truth.append(np.asarray(c.omega_z_true, dtype=np.float64))
-        st, ests = step(st, Chunk(gyro_id="g", seq=c.seq, t0=c.t0, dt=c.dt,
-                                  time_unit=c.time_unit, drive=c.drive, sense=c.sense), cfg)
         rows += [(e.tau, e.omega_z, e.omega_z_std, e.n_samples) for e in ests]
+    dtau = c.dt
     samples = np.concatenate(truth)
     cs = np.concatenate([[0.0], np.cumsum(samples)])
     z = []
     for tau, wz, std, n in rows:
-        lo = round(tau / sim.config.dt_tau - (n - 1) / 2.0)
+        lo = round(tau / dtau - (n - 1) / 2.0)
         if 0 <= lo and lo + n <= samples.size:
             z.append(abs(wz - (cs[lo + n] - cs[lo]) / n) / std)
     return float(np.mean(np.asarray(z) > 3.0))
