@@ -18,8 +18,8 @@ qa          spectral density of the white acceleration ẍ (E13)
 Random walk (no slope measured yet): x_k = x_{k−1} + w, var w = q = λ r_ref max(1, λ_ν)
 (r_ref the smallest block variance seen), or, where the last blocks' innovations exceed
 their prior variance by more than :data:`DRIFT_NIS` − 1 times it (evidence of a drift),
-their typical (median) excess (covariance matching). Levels alone never extrapolate: a wrong first
-block (a segment's start-up) or a ramp that stops is not carried on.
+their typical (median) excess (covariance matching). Levels alone never extrapolate: a
+wrong first block (a segment's start-up) or a ramp that stops is not carried on.
 
 Local linear trend (from the first slope measured): x(τ + Δ) = x + ẋ Δ,
 ẋ(τ + Δ) = ẋ + w, Q = qa [[Δ³/3, Δ²/2], [Δ²/2, Δ]], qa = λ² r_ref max(1, λ_ν)/Δ³,
