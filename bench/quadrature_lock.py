@@ -98,6 +98,9 @@ AFTER_SPAN = 40_000.0
 RAMP_K = 20.0  # ΔT over the ramp, K
 CHUNK = 1024
 LOCK_C2_REL, LOCK_SIGMA2 = 1e-3, 1e-6
+#: issue 20's targets: lock within this many sense time constants; c2 (relative) and σ2
+#: errors during and after the ramp
+TARGET_LOCK_TC, TARGET_RAMP_C2_REL, TARGET_RAMP_SIGMA2 = 8.0, 3e-3, 3e-6
 
 
 @dataclass(frozen=True)
@@ -258,7 +261,7 @@ def evaluate(v: Variant) -> dict[str, Any]:
     z = np.abs(d["wz"] - v.device().omega_z) / d["std"]
     segments = {k: _segment(d, m, v) for k, m in segs.items()}
     fl = floors(v)
-    over = {name: max(segments[k].get(key, math.nan) for k in ("ramp", "after_ramp")) / fl[f]
+    over = {name: _ramp_worst(segments, key, math.nan) / fl[f]
             for name, key, f in (("c2", "c2_max_rel_err", "ramp_kink_c2_rel"),
                                  ("sigma2", "sigma2_max_abs_err", "ramp_kink_sigma2"))}
     return {"lock_time_over_sense_tc": None if lock is None else lock / TC,
@@ -277,19 +280,24 @@ def cost(v: Variant, span: float) -> dict[str, float]:
             "us_per_estimate_no_pilot": float(b["wall_s"]) / b["tau"].size * 1e6}
 
 
+def _ramp_worst(segments: dict[str, dict[str, Any]], key: str, missing: float) -> float:
+    """The larger of ``key`` during the ramp and after it (``missing`` where a segment
+    has none)."""
+    return max(segments[k].get(key, missing) for k in ("ramp", "after_ramp"))
+
+
 def _targets(rep: dict[str, Any], v: Variant) -> dict[str, bool]:
     s = rep["segments"]
     lock = rep["lock_time_over_sense_tc"]
     fl = rep["floor"]
     seg_ok = all(seg.get("rate_beyond_3std", 0.0) <= 0.03 for seg in s.values())
     out = {
-        "lock_8_tc": lock is not None and lock <= 8.0,
+        "lock_8_tc": lock is not None and lock <= TARGET_LOCK_TC,
         "c2_locked_3x_floor": s["locked"].get("c2_median_rel_err", math.inf)
         <= 3.0 * fl["c2_rel"],
-        "c2_ramp_0.3pct": max(s["ramp"].get("c2_max_rel_err", math.inf),
-                              s["after_ramp"].get("c2_max_rel_err", math.inf)) <= 3e-3,
-        "sigma2_ramp_3e-6": max(s["ramp"].get("sigma2_max_abs_err", math.inf),
-                                s["after_ramp"].get("sigma2_max_abs_err", math.inf)) <= 3e-6,
+        "c2_ramp_0.3pct": _ramp_worst(s, "c2_max_rel_err", math.inf) <= TARGET_RAMP_C2_REL,
+        "sigma2_ramp_3e-6": _ramp_worst(s, "sigma2_max_abs_err", math.inf)
+        <= TARGET_RAMP_SIGMA2,
         "beyond_3std_3pct": rep["beyond_3std_whole_run"] <= 0.03 and seg_ok,
     }
     if v.quadrature_over_rate <= 10.0:
@@ -301,9 +309,9 @@ def _out_of_reach(rep: dict[str, Any]) -> list[str]:
     """The targets of :func:`_targets` that the variant's closed-form floors exceed."""
     fl = rep["floor"]
     return [k for k, floor, target in (
-        ("lock_8_tc", fl["lock_time_over_sense_tc"], 8.0),
-        ("c2_ramp_0.3pct", fl["ramp_kink_c2_rel"], 3e-3),
-        ("sigma2_ramp_3e-6", fl["ramp_kink_sigma2"], 3e-6)) if floor > target]
+        ("lock_8_tc", fl["lock_time_over_sense_tc"], TARGET_LOCK_TC),
+        ("c2_ramp_0.3pct", fl["ramp_kink_c2_rel"], TARGET_RAMP_C2_REL),
+        ("sigma2_ramp_3e-6", fl["ramp_kink_sigma2"], TARGET_RAMP_SIGMA2)) if floor > target]
 
 
 def variants(quick: bool) -> list[Variant]:
