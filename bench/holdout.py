@@ -23,7 +23,8 @@ Keys (per device, under ``devices``; the worst at the top level)
 -----------------------------------------------------------------
 ``lock_time_over_sense_tc``   from the start until the published c2 is within 0.1 % and
                               σ2 within 1e-6 of the truth and they stay there, in sense
-                              time constants 2/c2; None if never
+                              time constants 2/c2; None if never (the rule of
+                              ``bench/quadrature_lock.py``, ``locked_from``)
 ``beyond_3std``               the fraction of every published ωz more than 3 published
                               std from the truth, start-up included
 ``rate_median_rel_err_after_8tc``   median |ωz/truth − 1| from 8 time constants on
@@ -48,6 +49,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from quadrature_lock import locked_from
 from scipy.integrate import solve_ivp
 
 SPP = 16
@@ -143,11 +145,8 @@ def report(d: Device, ests: list[dict[str, Any]]) -> dict[str, Any]:
                    for e in ests])
     s2 = np.array([e.get("sigma2_est") if e.get("sigma2_est") is not None else math.nan
                    for e in ests])
-    ok = (np.abs(c2 / C2 - 1.0) <= 1e-3) & (np.abs(s2 - SIGMA2) <= 1e-6)
-    lock = None
-    if ok.size and ok[-1]:
-        bad = np.nonzero(~ok)[0]
-        lock = float(tau[0 if bad.size == 0 else bad[-1] + 1]) / TC
+    locked = locked_from(tau, c2 / C2 - 1.0, s2 - SIGMA2)
+    lock = None if locked is None else locked / TC
     z = np.abs(wz - d.omega_z) / std
     late = tau >= 8.0 * TC
     return {

@@ -235,16 +235,23 @@ def _segment(d: dict[str, np.ndarray], m: np.ndarray, v: Variant) -> dict[str, A
                                   else None)}
 
 
-def lock_time(d: dict[str, np.ndarray]) -> float | None:
-    """τ from which c2 and σ2 stay within the lock bounds up to the ramp's start, or None."""
-    m = d["tau"] < LOCK_SPAN
-    ok = ((np.abs(d["c2"][m] / d["c2_true"][m] - 1.0) <= LOCK_C2_REL)
-          & (np.abs(d["s2"][m] - d["s2_true"][m]) <= LOCK_SIGMA2))
+def locked_from(tau: np.ndarray, c2_rel_err: np.ndarray, sigma2_err: np.ndarray
+                ) -> float | None:
+    """The first τ from which c2 (relative error) and σ2 stay within the lock bounds
+    (:data:`LOCK_C2_REL`, :data:`LOCK_SIGMA2`) to the last estimate, or None."""
+    ok = (np.abs(c2_rel_err) <= LOCK_C2_REL) & (np.abs(sigma2_err) <= LOCK_SIGMA2)
     if not ok.size or not ok[-1]:
         return None
     bad = np.nonzero(~ok)[0]
     first = 0 if bad.size == 0 else int(bad[-1]) + 1
-    return float(d["tau"][m][first])
+    return float(tau[first])
+
+
+def lock_time(d: dict[str, np.ndarray]) -> float | None:
+    """τ from which c2 and σ2 stay within the lock bounds up to the ramp's start, or None."""
+    m = d["tau"] < LOCK_SPAN
+    return locked_from(d["tau"][m], d["c2"][m] / d["c2_true"][m] - 1.0,
+                       d["s2"][m] - d["s2_true"][m])
 
 
 def evaluate(v: Variant) -> dict[str, Any]:
