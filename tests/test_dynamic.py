@@ -82,12 +82,12 @@ def test_fixed_point_is_the_exact_linear_relation(sigma2: float, c2: float, p: f
     assert np.allclose(np.diag(fmat)[2:], 1.0)
 
 
-@pytest.mark.parametrize("nu", [4e-3, -1e-3, 2e-2])
+@pytest.mark.parametrize("nu", [4e-3, -1e-3, 2e-2, 4e-2])
 def test_drive_beside_p_forces_with_its_own_velocity(nu: float) -> None:
     """A drive Φ = Φ0 e^{iντ} (its oscillation at p + ν) and the exact steady response
     Θ = Θf e^{iντ} of (11), Θf (w² − (p+ν)² + i c2 (p+ν)) = −i (p+ν) ωz Φ0 (closed form):
-    (D1) with Φ' = iνΦ of (D14) gives Θ' = iνΘ (κ + iν)/κ, κ = 2ip + c2: the exact
-    second-order relation (−ν² + iνκ + A)Θ = −F with its Θ'' = −ν²Θ dropped."""
+    (D1) with Φ' = iνΦ of (D14) and the Θ'' of (D17) gives Θ' = iνΘ to (ν/p)²; without
+    Θ'' the first-order (D1) is off by ν/(2p) (its Θ' is iνΘ (κ + iν)/κ, κ = 2ip + c2)."""
     p, c2, sigma2, wz = 0.996, 1e-5, -3.33e-3, 1.3e-4
     phi0 = 1e-2 * np.exp(0.3j)
     w = 1.0 + sigma2
@@ -95,8 +95,11 @@ def test_drive_beside_p_forces_with_its_own_velocity(nu: float) -> None:
     theta = -1j * pv * wz * phi0 / (w * w - pv * pv + 1j * c2 * pv)
     x = np.array([theta.real, theta.imag, wz, 0.0, sigma2, 0.0, c2])
     got = complex(*env.envelope_rate(x, phi0, env.constants(p, 0.0, 0.0), 1j * nu * phi0))
+    exact = 1j * nu * theta
+    assert abs(got - exact) <= (nu / p) ** 2 * abs(exact)
     kappa = complex(c2, 2.0 * p)
-    assert abs(got - 1j * nu * theta * (kappa + 1j * nu) / kappa) <= 1e-9 * abs(nu * theta)
+    first_order = exact * (kappa + 1j * nu) / kappa
+    assert abs(first_order - exact) > 0.9 * abs(nu / (2.0 * p)) * abs(exact)
 
 
 def test_envelope_jacobian_matches_central_differences() -> None:
@@ -675,7 +678,7 @@ def test_std_honest_on_a_quiet_device() -> None:
     (2ωb² s + ωb³)/(s³ + 2ωb s² + 2ωb² s + ωb³) at s = iωb/4). With the adaptive q of
     (D7) and the tracking error of (D13) in the std, ≥ 97 % of all estimates (start-up,
     step, ramp, sine) are within 3 std of the truth, and ≥ 95 % of the sine's (measured
-    98.7 % and 97.5 %); with both off, 55 % of the sine's are beyond 3 std."""
+    98.7 % and 97.5 %); with both off, 26 % of the sine's are beyond 3 std."""
     def wz(t: np.ndarray) -> np.ndarray:
         w = np.where(t < 20000, W0, 1.5 * W0)
         w = np.where((t >= 30000) & (t < 40000), 1.5 * W0 + 0.5 * W0 * (t - 30000) / 1e4, w)
@@ -690,4 +693,4 @@ def test_std_honest_on_a_quiet_device() -> None:
         beyond[tag] = (float(np.mean(z > 3)), float(np.mean(z[t >= 40000] > 3)))
     assert beyond["default"][0] <= 0.03, beyond  # measured 0.013
     assert beyond["default"][1] <= 0.05, beyond  # measured 0.025
-    assert beyond["off"][1] > 0.3, beyond  # measured 0.55
+    assert beyond["off"][1] > 0.15, beyond  # measured 0.26

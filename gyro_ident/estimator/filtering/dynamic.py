@@ -17,6 +17,7 @@ q           spectral density of the white ω̈z of a model, q = ωb⁶ R T/b² (
 μ_c, s_c    change detector (D10): restart threshold of μ_0 and probability share
 ω̈z          the mixture's ω̇z differenced block to block, smoothed (D13)
 s, s̄        the models' spread in ωz, Σ μ_j (ωz_j − ωz)², and its running mean (D15)
+ε           the drive input's noise over its power, E|n|²/E|Φ|² (D16)
 ==========  ================================================================
 
 Why an IMM of extended Kalman filters
@@ -53,6 +54,12 @@ collapses while the error the quiet model took is corrected only at its bandwidt
 With ``spread_memory`` the published variance keeps the spread's running mean over
 1/(2 ωb_0) where that is the larger (D15).
 
+The drive envelope is an input measured with noise; a rate fitted to a noisy input is
+attenuated by 1 − ε, ε = E|n|²/E|Φ|² over (D8)'s memory (errors in variables), which the
+innovations do not show. With ``drive_noise_bias`` the published variance adds
+(ε/(1 − ε) (|ωz| + 2 std))² (D16): nothing seen at a usable drive SNR, the whole rate
+once the drive sinks into the noise.
+
 After a step the mixing alone returns to the quiet model slowly (while μ_0 is small its
 prior is re-mixed from the agile models every block): the change detector (D10)
 (:func:`restart_quiet`) restarts the quiet model from the winning model's mean and
@@ -60,8 +67,8 @@ covariance, with ω̇z = 0, when it loses decisively while the winner explains t
 innovations (λ small), and hands it half the winner's probability.
 
 The algebra is filterpy's ``IMMEstimator`` with its ``KalmanFilter`` update (Joseph
-form), plus (D8), (D10), (D13) and (D15); it runs here as one numba kernel per chunk
-(a test checks it against filterpy step by step), because the Python objects cost
+form), plus (D8), (D10), (D13), (D15) and (D16); it runs here as one numba kernel per
+chunk (a test checks it against filterpy step by step), because the Python objects cost
 ~1 ms per block.
 """
 
@@ -157,6 +164,11 @@ class DynamicConfig(BaseModel):
                           "exceeds the spread at the block's probabilities (a model that "
                           "regains its probability after a motion corrects the error it "
                           "took at its own bandwidth)")
+    drive_noise_bias: bool = Field(
+        True, description="(D16): add to the published variance the attenuation a rate "
+                          "fitted to the noisy drive envelope takes (errors in variables): "
+                          "ε/(1 − ε) (|ωz| + 2 std), ε = E|n|²/E|Φ|² of the drive input over "
+                          "(D8)'s memory (a drive near the noise floor reads a rate too small)")
     tracking_error: bool = Field(
         True, description="(D13): add the rate estimate's own tracking error, 2 ω̈z/ωb² "
                           "of a third-order loop, to its published variance (a sine near "
@@ -207,7 +219,12 @@ _N_OUT = len(OUT)
 
 #: Configuration vector layout passed to the kernel.
 (_K_DWELL, K_S2DRIFT, _K_MODEL, _K_RFLOOR, _K_C2REF, _K_NISMEM, _K_CHMU, _K_CHSHARE, _K_CHARM,
- _K_CHN, _K_CHLAM, _K_THERMAL, K_CONSIDER, _K_ADAPT, K_WBMAX, _K_TRACK, _K_SPREAD) = range(17)
+ _K_CHN, _K_CHLAM, _K_THERMAL, K_CONSIDER, _K_ADAPT, K_WBMAX, _K_TRACK, _K_SPREAD,
+ _K_EIV) = range(18)
+
+#: (D16) holds the attenuation 1 − ε of a noisy drive input up to ε = this (a drive in
+#: the noise: the published std is then 99 × the rate estimate and its own std).
+EIV_EPS_MAX = 0.99
 
 
 @dataclass(frozen=True)
@@ -221,7 +238,8 @@ class DynamicState:
     prev: Real  # [τ, Re Φ, Im Φ, var Φ per component] of the last block, λ of (D8),
     #             the change detector's arming (D10), the mixture's ω̇z after the last
     #             block and its smoothed rate of change ω̈z (D13), the running mean of
-    #             the models' spread in ωz (D15)
+    #             the models' spread in ωz (D15), the running means of the drive
+    #             input's noise E|n|² and of its |Φ|² (D16)
     n_blocks: int = 1
     #: d/dτ of σ2, kq, c2 between pilot injections (D11): the kernel moves them on
     drift: Real = field(default_factory=lambda: np.zeros(3))
@@ -249,7 +267,8 @@ def config_vector(cfg: DynamicConfig, prm: GyroParams) -> Real:
                      1.0 / cfg.nis_memory_blocks, cfg.change_mu, cfg.change_share,
                      cfg.change_arm_mu, float(cfg.change_restarts),
                      cfg.change_lambda_max, thermal, 0.0, float(cfg.adaptive_q), math.inf,
-                     float(cfg.tracking_error), float(cfg.spread_memory)],
+                     float(cfg.tracking_error), float(cfg.spread_memory),
+                     float(cfg.drive_noise_bias)],
                     dtype=np.float64)
 
 
@@ -316,7 +335,7 @@ def dynamic_init(
     # products, not ** 2: a float power raises on overflow, a product gives inf (a
     # forged chunk of huge values then poisons the segment instead of raising)
     floor = cfg.r_floor_rel * abs(theta)
-    r = max(var_theta, floor * floor, 1e-24 * abs(phi) * abs(phi), 1e-150)
+    r = max(var_theta, floor * floor, 1e-18 * abs(phi) * abs(phi), 1e-150)
     p0[0, 0] = p0[1, 1] = r
     p0[env.I_OMEGA, env.I_OMEGA] = s_wz * s_wz
     p0[env.I_OMEGA_DOT, env.I_OMEGA_DOT] = (s_wz * wb) * (s_wz * wb)
@@ -326,7 +345,8 @@ def dynamic_init(
     return DynamicState(
         xs=np.repeat(x[None, :], m, axis=0), ps=np.repeat(p0[None, :, :], m, axis=0),
         mu=np.full(m, 1.0 / m),
-        prev=np.array([tau, phi.real, phi.imag, var_phi, 1.0, 0.0, 0.0, 0.0, 0.0]))
+        prev=np.array([tau, phi.real, phi.imag, var_phi, 1.0, 0.0, 0.0, 0.0, 0.0, var_phi,
+                       phi.real * phi.real + phi.imag * phi.imag]))
 
 
 def dynamic_run(
@@ -496,11 +516,12 @@ def _imm_kernel(
         var_phim = 0.25 * (var_phi + prev[3])
         th_mag2 = y0 * y0 + y1 * y1
         # floors: relative to |Θ|; relative to the drive |Φ| (the sense envelope is never
-        # known better than 1e-12 of the drive's: rounding of the demodulation), so that
+        # known better than 1e-9 of the drive's: below it the update works at the rounding
+        # of its covariance, and a noise-free Θ = 0 turned P negative), so that
         # a noise-free, zero-rate input (Θ = 0) keeps S regular and the NIS of (D8) finite;
         # absolute 1e-150 (its square stays a normal double)
         r = max(blocks[k, 6], kcfg[_K_RFLOOR] ** 2 * th_mag2,
-                1e-24 * (phi.real * phi.real + phi.imag * phi.imag), 1e-150)
+                1e-18 * (phi.real * phi.real + phi.imag * phi.imag), 1e-150)
         # --- IMM mixing (D9): Π_ij = s π_j (i ≠ j), Π_ii = 1 − s (1 − π_i)
         s = 1.0 - math.exp(-dt / kcfg[_K_DWELL]) if m > 1 else 0.0
         for j in range(m):
@@ -675,7 +696,19 @@ def _imm_kernel(
             prev[8] = spread
         prev[8] += (1.0 - math.exp(-2.0 * wb[0] * dt)) * (spread - prev[8])
         held = prev[8] - spread if kcfg[_K_SPREAD] != 0.0 and prev[8] > spread else 0.0
-        out[k, 1] = (p_ww + held) * max(1.0, prev[4]) + track * track
+        var_pub = (p_ww + held) * max(1.0, prev[4]) + track * track
+        # (D16): the drive envelope Φm is an input, measured with the noise
+        # E|n|² = 2 var Φm; a rate fitted to a noisy input is attenuated by
+        # 1 − ε, ε = E|n|²/E|Φm|² (errors in variables), over (D8)'s memory. The
+        # truth is then up to (|ωz| + 2 std)/(1 − ε): the variance holds the difference
+        prev[9] += alpha * (2.0 * var_phim - prev[9])
+        prev[10] += alpha * (phim.real * phim.real + phim.imag * phim.imag - prev[10])
+        if kcfg[_K_EIV] != 0.0:
+            eps = prev[9] / prev[10] if prev[10] > 0.0 else EIV_EPS_MAX
+            eps = min(eps, EIV_EPS_MAX) if math.isfinite(eps) else EIV_EPS_MAX
+            bias = eps / (1.0 - eps) * (abs(xm[env.I_OMEGA]) + 2.0 * math.sqrt(max(var_pub, 0.0)))
+            var_pub += bias * bias
+        out[k, 1] = var_pub
         out[k, 2] = xm[env.I_SIGMA2]
         out[k, 3] = pm[env.I_SIGMA2, env.I_SIGMA2]
         out[k, 4] = xm[env.I_OMEGA_DOT]

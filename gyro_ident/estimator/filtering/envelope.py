@@ -25,8 +25,17 @@ any term of first order in d/dτ,
              − j4 (2|V|²Θ + V²Θ̄)/4 + kq Φ + g ωz V]                             (D1)
     V = ipΦ + Φ'                                                               (D14)
 
-(only Θ'' is dropped: its relative size is |Θ'/Θ|/(2p), below 1e−2 even at 100× the
-mechanical bandwidth). (D14) keeps the drive envelope's own motion in φ̇: a drive that
+Θ'' is kept at its first order, along the first-order motion Θ' = −N/κ (N the bracket
+above) and V' = ipΦ':
+
+    κ Θ' = −(N − N'/κ),  N' = ∂N/∂ReΘ Re(−N/κ) + ∂N/∂ImΘ Im(−N/κ) + ∂N/∂V ipΦ'    (D17)
+
+Relative to κΘ' it is |Θ'/Θ|/(2p); but where the drive envelope moves faster than the
+sense bandwidth the rate's term is that much smaller than κΘ', and without (D17) a drive
+still swinging after its start-up biased the rate by ν/(2p) of its offset ν. At a fixed
+point N' = 0. The part through ωz' = ω̇z (a rate error ω̇z/(2p) in quadrature with the
+rate) is left out: on a noise-free input it made ω̇z observable from the phase of Θ alone.
+(D14) keeps the drive envelope's own motion in φ̇: a drive that
 still oscillates at its natural frequency beside p has φ̇ ≠ ipΦ by that fractional
 offset, and so would the Coriolis force be (SET1 starts with a free drive oscillation 70
 times its forced one, 0.4 % away from p: a 0.3 % rate bias for the whole run without Φ').
@@ -91,7 +100,7 @@ def constants(p: float, j4: float, alpha2: float) -> Real:
 @numba.njit(cache=True, nogil=True)
 def _n_terms(x: Real, phi: complex, dphi: complex, c: Real
              ) -> tuple[complex, complex, complex, complex, complex, complex, complex, complex]:
-    """N of (D1) (κΘ' = −N), κ and the partial derivatives of N."""
+    """N of (D1) with the Θ'' of (D17) (κΘ' = −N), κ and the partial derivatives of N."""
     p, j4, al2 = c[0], c[1], c[2]
     th = complex(x[0], x[1])
     wz, s2, kq, c2 = x[I_OMEGA], x[I_SIGMA2], x[I_KQ], x[I_C2]
@@ -109,13 +118,42 @@ def _n_terms(x: Real, phi: complex, dphi: complex, c: Real
     dn_wz = 2.0 * j4 * wz * th + g * vel
     dn_s2 = 2.0 * w * th
     dn_c2 = 1j * p * th
-    return big_n, kappa, dn_re, dn_im, dn_wz, dn_s2, phi, dn_c2
+    # (D17): Θ'' = −N'/κ along the first-order motion Θ' = −N/κ and V' = ipΦ' (that of
+    # ωz' = ω̇z, a rate error ω̇z/(2p) in quadrature with it, is left out)
+    d1 = -big_n / kappa
+    vdot = 1j * p * dphi
+    vv = (vel.conjugate() * vdot).real
+    dn_v = (kq * dphi + g * wz * vdot
+            - j4 * (4.0 * vv * th + 2.0 * vel * vdot * th.conjugate()) / 4.0)
+    dv_re = -j4 * (4.0 * vv + 2.0 * vel * vdot) / 4.0  # ∂(N along V')/∂ReΘ, ∂/∂ImΘ
+    dv_im = -j4 * 1j * (4.0 * vv - 2.0 * vel * vdot) / 4.0
+    big_dn = _along(dn_re, dn_im, d1) + dn_v
+    n2 = big_n - big_dn / kappa  # (D17)
+    # the partial derivatives of N − N'/κ: through Θ' = −N/κ (∂Θ'/∂x_k = −∂N/∂x_k/κ),
+    # the coefficient (w² + j4ωz² − p² + i c2 p) of Θ and V' (the second derivatives
+    # of the α2 and j4 terms, relative size α2|Θ|², j4|V|², are left out)
+    inv = 1.0 / kappa
+    return (n2, kappa,
+            dn_re - (_along(dn_re, dn_im, -dn_re * inv) + dv_re) * inv,
+            dn_im - (_along(dn_re, dn_im, -dn_im * inv) + dv_im) * inv,
+            dn_wz - (_along(dn_re, dn_im, -dn_wz * inv) + 2.0 * j4 * wz * d1
+                     + g * vdot) * inv,
+            dn_s2 - (_along(dn_re, dn_im, -dn_s2 * inv) + 2.0 * w * d1) * inv,
+            phi - (_along(dn_re, dn_im, -phi * inv) + dphi) * inv,
+            dn_c2 - (_along(dn_re, dn_im, -dn_c2 * inv + big_n * inv * inv)
+                     + 1j * p * d1) * inv + big_dn * inv * inv)
+
+
+@numba.njit(cache=True, nogil=True)
+def _along(dn_re: complex, dn_im: complex, d: complex) -> complex:
+    """The change of N along a change ``d`` of Θ: ∂N/∂ReΘ Re d + ∂N/∂ImΘ Im d."""
+    return dn_re * d.real + dn_im * d.imag
 
 
 @numba.njit(cache=True, nogil=True)
 def rhs(x: Real, phi: complex, dphi: complex, c: Real, out: Real
         ) -> None:  # pragma: no cover - jitted
-    """f(x): (D1)-(D4) into ``out``; ``phi``, ``dphi``: the drive envelope Φ and Φ'."""
+    """f(x): (D1)-(D4), (D17) into ``out``; ``phi``, ``dphi``: the drive envelope Φ and Φ'."""
     big_n, kappa = _n_terms(x, phi, dphi, c)[:2]
     d = -big_n / kappa  # (D1)
     out[:] = 0.0
