@@ -21,6 +21,10 @@ solve_ivp in tests/test_simulation.py).
 * A rate moving at 0.1 of the sense bandwidth (SET5, a sine of half the rate): at the
   sine's peaks the quiet model regains its probability and the models' spread, which
   held its error, collapses; the std keeps the spread's running mean (D15).
+* A rate 160 sense bandwidths large (SET5 at 100 W): its start-up beats in the two
+  coupled modes faster than the blocks sample the envelope (D18); then the Coriolis
+  back-action holds the drive near the noise, and a rate fitted to a noisy drive is
+  attenuated (D16).
 """
 
 from __future__ import annotations
@@ -193,3 +197,34 @@ def test_a_slow_sine_is_published_inside_its_std() -> None:
     (7 % of the estimates beyond 3 std without it)."""
     assert _sine_beyond_3std(True) <= 0.03
     assert _sine_beyond_3std(False) > 0.05
+
+
+def _large_rate_z(dynamic: dict[str, Any] | None) -> tuple[np.ndarray, np.ndarray]:
+    """(τ, |error|/std) of SET5 at 100 × its rate (pick-off noise 1e-6, told the device;
+    the truth the constant rate): the run starts from a free oscillation that beats in the
+    two modes the rate couples (to τ ≈ 35,000), after which the Coriolis back-action holds
+    the drive at a1 ≈ 3.5e-7, a block SNR of about 5."""
+    prm = preset("SET5")
+    wz = 100.0 * prm.omega_z
+    rows = [(e.tau, abs(e.omega_z - wz) / e.omega_z_std)
+            for _, ests in itertools.islice(
+                _estimate_chunks(prm, f"const:{wz!r}", 1e-6, dynamic), 250)
+            for e in ests]
+    out = np.asarray(rows)
+    return out[:, 0], out[:, 1]
+
+
+def test_a_large_rate_is_published_inside_its_std() -> None:
+    """Two regimes of one run, each with its own term of the published variance. In the
+    beating start-up the drive envelope turns by ~1.3 rad per block spacing, off the
+    line (D5) draws between two blocks: the rate reads 15 % high, held by the
+    interpolation error (D18). Once the drive sits at a block SNR of ~5, the rate fitted
+    to it reads ~12 % low (errors in variables), held by the attenuation term (D16)."""
+    tau, z = _large_rate_z(None)
+    beat, held = tau < 30_000.0, tau > 45_000.0
+    assert float(np.mean(z[beat] > 3.0)) <= 0.01  # measured 0.2 %
+    assert float(np.mean(z[held] > 3.0)) <= 0.01  # measured 0
+    tau, z = _large_rate_z({"interpolation_error": False})
+    assert float(np.mean(z[tau < 30_000.0] > 3.0)) > 0.5  # measured 98 %
+    tau, z = _large_rate_z({"drive_noise_bias": False})
+    assert float(np.mean(z[tau > 45_000.0] > 3.0)) > 0.1  # measured 38 %

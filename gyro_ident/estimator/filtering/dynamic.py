@@ -18,6 +18,7 @@ q           spectral density of the white ω̈z of a model, q = ωb⁶ R T/b² (
 ω̈z          the mixture's ω̇z differenced block to block, smoothed (D13)
 s, s̄        the models' spread in ωz, Σ μ_j (ωz_j − ωz)², and its running mean (D15)
 ε           the drive input's noise over its power, E|n|²/E|Φ|² (D16)
+Δ²Φ         second difference of three blocks' drive envelopes (D18)
 ==========  ================================================================
 
 Why an IMM of extended Kalman filters
@@ -58,7 +59,10 @@ The drive envelope is an input measured with noise; a rate fitted to a noisy inp
 attenuated by 1 − ε, ε = E|n|²/E|Φ|² over (D8)'s memory (errors in variables), which the
 innovations do not show. With ``drive_noise_bias`` the published variance adds
 (ε/(1 − ε) (|ωz| + 2 std))² (D16): nothing seen at a usable drive SNR, the whole rate
-once the drive sinks into the noise.
+once the drive sinks into the noise. With ``interpolation_error`` it adds
+(|ωz| |Δ²Φ|/(8|Φ|))² (D18), the drive envelope's departure from the line between two
+blocks that (D5) holds it on (Δ²Φ its second difference, less its noise): a large rate
+couples the two modes into a pair whose beat turns the envelope within a block spacing.
 
 After a step the mixing alone returns to the quiet model slowly (while μ_0 is small its
 prior is re-mixed from the agile models every block): the change detector (D10)
@@ -67,9 +71,9 @@ covariance, with ω̇z = 0, when it loses decisively while the winner explains t
 innovations (λ small), and hands it half the winner's probability.
 
 The algebra is filterpy's ``IMMEstimator`` with its ``KalmanFilter`` update (Joseph
-form), plus (D8), (D10), (D13), (D15) and (D16); it runs here as one numba kernel per
-chunk (a test checks it against filterpy step by step), because the Python objects cost
-~1 ms per block.
+form), plus (D8), (D10), (D13), (D15), (D16) and (D18); it runs here as one numba kernel
+per chunk (a test checks it against filterpy step by step), because the Python objects
+cost ~1 ms per block.
 """
 
 from __future__ import annotations
@@ -169,6 +173,12 @@ class DynamicConfig(BaseModel):
                           "fitted to the noisy drive envelope takes (errors in variables): "
                           "ε/(1 − ε) (|ωz| + 2 std), ε = E|n|²/E|Φ|² of the drive input over "
                           "(D8)'s memory (a drive near the noise floor reads a rate too small)")
+    interpolation_error: bool = Field(
+        True, description="(D18): add to the published variance |ωz| |Δ²Φ|/(8|Φ|), the "
+                          "drive envelope's departure from the line (D5) holds it to between "
+                          "two blocks (Δ²Φ its second difference over (D8)'s memory, less "
+                          "its noise): an envelope that turns within a block spacing, as "
+                          "the two modes of a large rate beat")
     tracking_error: bool = Field(
         True, description="(D13): add the rate estimate's own tracking error, 2 ω̈z/ωb² "
                           "of a third-order loop, to its published variance (a sine near "
@@ -220,7 +230,7 @@ _N_OUT = len(OUT)
 #: Configuration vector layout passed to the kernel.
 (_K_DWELL, K_S2DRIFT, _K_MODEL, _K_RFLOOR, _K_C2REF, _K_NISMEM, _K_CHMU, _K_CHSHARE, _K_CHARM,
  _K_CHN, _K_CHLAM, _K_THERMAL, K_CONSIDER, _K_ADAPT, K_WBMAX, _K_TRACK, _K_SPREAD,
- _K_EIV) = range(18)
+ _K_EIV, _K_INTERP) = range(19)
 
 #: (D16) holds the attenuation 1 − ε of a noisy drive input up to ε = this (a drive in
 #: the noise: the published std is then 99 × the rate estimate and its own std).
@@ -239,7 +249,9 @@ class DynamicState:
     #             the change detector's arming (D10), the mixture's ω̇z after the last
     #             block and its smoothed rate of change ω̈z (D13), the running mean of
     #             the models' spread in ωz (D15), the running means of the drive
-    #             input's noise E|n|² and of its |Φ|² (D16)
+    #             input's noise E|n|² and of its |Φ|² (D16), Φ two blocks back, the
+    #             count of steps before its first second difference (−2 → 0) and the
+    #             running means of |Δ²Φ|² and of its noise 12 var Φ (D18)
     n_blocks: int = 1
     #: d/dτ of σ2, kq, c2 between pilot injections (D11): the kernel moves them on
     drift: Real = field(default_factory=lambda: np.zeros(3))
@@ -268,7 +280,7 @@ def config_vector(cfg: DynamicConfig, prm: GyroParams) -> Real:
                      cfg.change_arm_mu, float(cfg.change_restarts),
                      cfg.change_lambda_max, thermal, 0.0, float(cfg.adaptive_q), math.inf,
                      float(cfg.tracking_error), float(cfg.spread_memory),
-                     float(cfg.drive_noise_bias)],
+                     float(cfg.drive_noise_bias), float(cfg.interpolation_error)],
                     dtype=np.float64)
 
 
@@ -346,7 +358,8 @@ def dynamic_init(
         xs=np.repeat(x[None, :], m, axis=0), ps=np.repeat(p0[None, :, :], m, axis=0),
         mu=np.full(m, 1.0 / m),
         prev=np.array([tau, phi.real, phi.imag, var_phi, 1.0, 0.0, 0.0, 0.0, 0.0, var_phi,
-                       phi.real * phi.real + phi.imag * phi.imag]))
+                       phi.real * phi.real + phi.imag * phi.imag, phi.real, phi.imag, -2.0,
+                       0.0, 0.0]))
 
 
 def dynamic_run(
@@ -708,6 +721,22 @@ def _imm_kernel(
             eps = min(eps, EIV_EPS_MAX) if math.isfinite(eps) else EIV_EPS_MAX
             bias = eps / (1.0 - eps) * (abs(xm[env.I_OMEGA]) + 2.0 * math.sqrt(max(var_pub, 0.0)))
             var_pub += bias * bias
+        # (D18): the blocks hold Φ, Θ as block means and (D5) the drive as a line between
+        # two; an envelope that turns within a block spacing (the two modes a large rate
+        # couples, beating) is off that line by |Δ²Φ|/8 at the midpoint. Of |Δ²Φ|²,
+        # smoothed over (D8)'s memory, the noise's 12 var Φ and 3 std of its estimate are
+        # taken off
+        d2 = phi - 2.0 * complex(prev[1], prev[2]) + complex(prev[11], prev[12])
+        if prev[13] >= 0.0:
+            prev[14] += alpha * (d2.real * d2.real + d2.imag * d2.imag - prev[14])
+            prev[15] += alpha * (12.0 * var_phi - prev[15])
+        else:  # the segment's first two steps: no second difference yet
+            prev[13] += 1.0
+        if kcfg[_K_INTERP] != 0.0 and prev[10] > 0.0:
+            curv = prev[14] - prev[15] * (1.0 + 3.0 * math.sqrt(2.0 * alpha / (2.0 - alpha)))
+            if curv > 0.0:
+                sag = abs(xm[env.I_OMEGA]) * math.sqrt(curv / prev[10]) / 8.0
+                var_pub += sag * sag
         out[k, 1] = var_pub
         out[k, 2] = xm[env.I_SIGMA2]
         out[k, 3] = pm[env.I_SIGMA2, env.I_SIGMA2]
@@ -723,6 +752,8 @@ def _imm_kernel(
         out[k, 13] = prev[7]
         out[k, 14] = track
         prev[0] = tau
+        prev[11] = prev[1]
+        prev[12] = prev[2]
         prev[1] = phi.real
         prev[2] = phi.imag
         prev[3] = var_phi
