@@ -21,10 +21,10 @@ solve_ivp in tests/test_simulation.py).
 * A rate moving at 0.1 of the sense bandwidth (SET5, a sine of half the rate): at the
   sine's peaks the quiet model regains its probability and the models' spread, which
   held its error, collapses; the std keeps the spread's running mean (D15).
-* A rate 160 sense bandwidths large (SET5 at 100 W): its start-up beats in the two
-  coupled modes faster than the blocks sample the envelope (D18); then the Coriolis
-  back-action holds the drive near the noise, and a rate fitted to a noisy drive is
-  attenuated (D16).
+* Rates 130–160 sense bandwidths large (SET6 at 10 W, SET5 at 100 W): the start-up
+  beats in the two coupled modes, turning the drive envelope between two blocks (D18);
+  at 100 W the Coriolis back-action then holds the drive near the noise, and a rate
+  fitted to a noisy drive is attenuated (D16).
 """
 
 from __future__ import annotations
@@ -228,3 +228,23 @@ def test_a_large_rate_is_published_inside_its_std() -> None:
     assert float(np.mean(z[tau < 30_000.0] > 3.0)) > 0.5  # measured 98 %
     tau, z = _large_rate_z({"drive_noise_bias": False})
     assert float(np.mean(z[tau > 45_000.0] > 3.0)) > 0.1  # measured 38 %
+
+
+def test_a_slow_beat_is_published_inside_its_std() -> None:
+    """SET6 at 10 × its rate, noise-free, from its free start: the two coupled modes beat
+    slowly (the drive envelope turns ~0.13 rad per block spacing) and the rate reads
+    0.12 % high at a 0.03 % std until the beat rings down. The block's residual variance
+    holds the envelope's in-block variation, larger than |Δ²Φ|² itself, so only the
+    coherent product of second differences three steps apart lets (D18) hold it."""
+    prm = preset("SET6")
+    wz = 10.0 * prm.omega_z
+
+    def beyond(dynamic: dict[str, Any] | None) -> float:
+        z = [abs(e.omega_z - wz) / e.omega_z_std
+             for _, ests in itertools.islice(
+                 _estimate_chunks(prm, f"const:{wz!r}", 0.0, dynamic), 130)
+             for e in ests]
+        return float(np.mean(np.asarray(z) > 3.0))
+
+    assert beyond(None) <= 0.01  # measured 0
+    assert beyond({"interpolation_error": False}) > 0.3  # measured 85 %

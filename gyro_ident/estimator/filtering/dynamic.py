@@ -177,8 +177,9 @@ class DynamicConfig(BaseModel):
         True, description="(D18): add to the published variance |ωz| |Δ²Φ|/(8|Φ|), the "
                           "drive envelope's departure from the line (D5) holds it to between "
                           "two blocks (Δ²Φ its second difference over (D8)'s memory, less "
-                          "its noise): an envelope that turns within a block spacing, as "
-                          "the two modes of a large rate beat")
+                          "its noise, or its coherent product with its value three steps "
+                          "back): an envelope that turns within a block spacing, as the two "
+                          "modes of a large rate beat")
     tracking_error: bool = Field(
         True, description="(D13): add the rate estimate's own tracking error, 2 ω̈z/ωb² "
                           "of a third-order loop, to its published variance (a sine near "
@@ -249,9 +250,10 @@ class DynamicState:
     #             the change detector's arming (D10), the mixture's ω̇z after the last
     #             block and its smoothed rate of change ω̈z (D13), the running mean of
     #             the models' spread in ωz (D15), the running means of the drive
-    #             input's noise E|n|² and of its |Φ|² (D16), Φ two blocks back, the
-    #             count of steps before its first second difference (−2 → 0) and the
-    #             running means of |Δ²Φ|² and of its noise 12 var Φ (D18)
+    #             input's noise E|n|² and of its |Φ|² (D16); for (D18) Φ two blocks
+    #             back, the count of second differences (−2 → 3), the running means of
+    #             |Δ²Φ|² and of its noise 12 var Φ, the last three Δ²Φ and the running
+    #             means of Re Δ²Φ_k Δ²Φ̄_{k−3} and |Δ²Φ_k||Δ²Φ_{k−3}|
     n_blocks: int = 1
     #: d/dτ of σ2, kq, c2 between pilot injections (D11): the kernel moves them on
     drift: Real = field(default_factory=lambda: np.zeros(3))
@@ -359,7 +361,7 @@ def dynamic_init(
         mu=np.full(m, 1.0 / m),
         prev=np.array([tau, phi.real, phi.imag, var_phi, 1.0, 0.0, 0.0, 0.0, 0.0, var_phi,
                        phi.real * phi.real + phi.imag * phi.imag, phi.real, phi.imag, -2.0,
-                       0.0, 0.0]))
+                       0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
 
 
 def dynamic_run(
@@ -725,15 +727,30 @@ def _imm_kernel(
         # two; an envelope that turns within a block spacing (the two modes a large rate
         # couples, beating) is off that line by |Δ²Φ|/8 at the midpoint. Of |Δ²Φ|²,
         # smoothed over (D8)'s memory, the noise's 12 var Φ and 3 std of its estimate are
-        # taken off
+        # taken off; var Φ also holds the envelope's variation within a block, so the
+        # product of Δ²Φ with its value three steps back counts too where it is coherent
         d2 = phi - 2.0 * complex(prev[1], prev[2]) + complex(prev[11], prev[12])
         if prev[13] >= 0.0:
             prev[14] += alpha * (d2.real * d2.real + d2.imag * d2.imag - prev[14])
             prev[15] += alpha * (12.0 * var_phi - prev[15])
+            if prev[13] >= 3.0:
+                # Δ²Φ against its value three steps back (no block in common: white noise
+                # has no part in their product) and the product of their magnitudes; a
+                # curve that turns slowly has the one close to the other
+                back = complex(prev[20], prev[21])
+                ac = 0.25 * alpha
+                prev[22] += ac * ((d2 * back.conjugate()).real - prev[22])
+                prev[23] += ac * (abs(d2) * abs(back) - prev[23])
+            prev[13] = min(prev[13] + 1.0, 3.0)
         else:  # the segment's first two steps: no second difference yet
             prev[13] += 1.0
+        prev[20], prev[21] = prev[18], prev[19]
+        prev[18], prev[19] = prev[16], prev[17]
+        prev[16], prev[17] = d2.real, d2.imag
         if kcfg[_K_INTERP] != 0.0 and prev[10] > 0.0:
             curv = prev[14] - prev[15] * (1.0 + 3.0 * math.sqrt(2.0 * alpha / (2.0 - alpha)))
+            if prev[23] > 0.0 and prev[22] >= 0.5 * prev[23]:
+                curv = max(curv, prev[22])
             if curv > 0.0:
                 sag = abs(xm[env.I_OMEGA]) * math.sqrt(curv / prev[10]) / 8.0
                 var_pub += sag * sag
