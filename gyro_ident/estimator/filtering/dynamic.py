@@ -484,6 +484,65 @@ def restart_quiet(xs: Real, ps: Real, mu: Real, threshold: float, share: float, 
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
+def _drive_noise_bias(prev: Real, phim: complex, var_phim: float, alpha: float, wz: float,
+                      var_pub: float, on: bool) -> float:  # pragma: no cover - jitted
+    """(D16): the variance to add for the attenuation of a rate fitted to the noisy drive
+    input Φm (E|n|² = 2 var Φm): 1 − ε, ε = E|n|²/E|Φm|² over (D8)'s memory ``alpha``
+    (errors in variables). The truth is then up to (|ωz| + 2 std)/(1 − ε). Moves the
+    running means prev[9], prev[10] on; 0 unless ``on``."""
+    prev[9] += alpha * (2.0 * var_phim - prev[9])
+    prev[10] += alpha * (phim.real * phim.real + phim.imag * phim.imag - prev[10])
+    if not on:
+        return 0.0
+    eps = prev[9] / prev[10] if prev[10] > 0.0 else EIV_EPS_MAX
+    eps = min(eps, EIV_EPS_MAX) if math.isfinite(eps) else EIV_EPS_MAX
+    bias = eps / (1.0 - eps) * (abs(wz) + 2.0 * math.sqrt(max(var_pub, 0.0)))
+    return bias * bias
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _interpolation_error(prev: Real, phi: complex, var_phi: float, alpha: float, wz: float,
+                         on: bool) -> float:  # pragma: no cover - jitted
+    """(D18): the variance to add for the drive envelope's departure from the line (D5)
+    holds it on between two blocks, |ωz| |Δ²Φ|/(8|Φ|) (a curve's midpoint is off its
+    chord by |Δ²Φ|/8): an envelope that turns within a block spacing, as the two modes a
+    large rate couples beat.
+
+    Of |Δ²Φ|², smoothed over (D8)'s memory ``alpha``, the noise's 12 var Φ and 3 std of
+    its estimate are taken off; var Φ also holds the envelope's variation within a block,
+    so the product of Δ²Φ with its value three steps back (no block in common: white noise
+    has no part in it) counts too where it is coherent, at least half the product of their
+    magnitudes. Moves prev[11] to prev[23] on (``DynamicState.prev``), before prev[1], prev[2]
+    take this block's Φ; 0 unless ``on``."""
+    d2 = phi - 2.0 * complex(prev[1], prev[2]) + complex(prev[11], prev[12])
+    prev[11] = prev[1]
+    prev[12] = prev[2]
+    if prev[13] >= 0.0:
+        prev[14] += alpha * (d2.real * d2.real + d2.imag * d2.imag - prev[14])
+        prev[15] += alpha * (12.0 * var_phi - prev[15])
+        if prev[13] >= 3.0:
+            back = complex(prev[20], prev[21])
+            ac = 0.25 * alpha
+            prev[22] += ac * ((d2 * back.conjugate()).real - prev[22])
+            prev[23] += ac * (abs(d2) * abs(back) - prev[23])
+        prev[13] = min(prev[13] + 1.0, 3.0)
+    else:  # the segment's first two steps: no second difference yet
+        prev[13] += 1.0
+    prev[20], prev[21] = prev[18], prev[19]
+    prev[18], prev[19] = prev[16], prev[17]
+    prev[16], prev[17] = d2.real, d2.imag
+    if not on or prev[10] <= 0.0:
+        return 0.0
+    curv = prev[14] - prev[15] * (1.0 + 3.0 * math.sqrt(2.0 * alpha / (2.0 - alpha)))
+    if prev[23] > 0.0 and prev[22] >= 0.5 * prev[23]:
+        curv = max(curv, prev[22])
+    if curv <= 0.0:
+        return 0.0
+    sag = abs(wz) * math.sqrt(curv / prev[10]) / 8.0
+    return sag * sag
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _imm_kernel(
     xs: Real, ps: Real, mu: Real, prev: Real, blocks: Real, consts: Real, kcfg: Real,
     wb: Real, prior: Real, drift: Real, out: Real,
@@ -712,48 +771,10 @@ def _imm_kernel(
         prev[8] += (1.0 - math.exp(-2.0 * wb[0] * dt)) * (spread - prev[8])
         held = prev[8] - spread if kcfg[_K_SPREAD] != 0.0 and prev[8] > spread else 0.0
         var_pub = (p_ww + held) * max(1.0, prev[4]) + track * track
-        # (D16): the drive envelope Φm is an input, measured with the noise
-        # E|n|² = 2 var Φm; a rate fitted to a noisy input is attenuated by
-        # 1 − ε, ε = E|n|²/E|Φm|² (errors in variables), over (D8)'s memory. The
-        # truth is then up to (|ωz| + 2 std)/(1 − ε): the variance holds the difference
-        prev[9] += alpha * (2.0 * var_phim - prev[9])
-        prev[10] += alpha * (phim.real * phim.real + phim.imag * phim.imag - prev[10])
-        if kcfg[_K_EIV] != 0.0:
-            eps = prev[9] / prev[10] if prev[10] > 0.0 else EIV_EPS_MAX
-            eps = min(eps, EIV_EPS_MAX) if math.isfinite(eps) else EIV_EPS_MAX
-            bias = eps / (1.0 - eps) * (abs(xm[env.I_OMEGA]) + 2.0 * math.sqrt(max(var_pub, 0.0)))
-            var_pub += bias * bias
-        # (D18): the blocks hold Φ, Θ as block means and (D5) the drive as a line between
-        # two; an envelope that turns within a block spacing (the two modes a large rate
-        # couples, beating) is off that line by |Δ²Φ|/8 at the midpoint. Of |Δ²Φ|²,
-        # smoothed over (D8)'s memory, the noise's 12 var Φ and 3 std of its estimate are
-        # taken off; var Φ also holds the envelope's variation within a block, so the
-        # product of Δ²Φ with its value three steps back counts too where it is coherent
-        d2 = phi - 2.0 * complex(prev[1], prev[2]) + complex(prev[11], prev[12])
-        if prev[13] >= 0.0:
-            prev[14] += alpha * (d2.real * d2.real + d2.imag * d2.imag - prev[14])
-            prev[15] += alpha * (12.0 * var_phi - prev[15])
-            if prev[13] >= 3.0:
-                # Δ²Φ against its value three steps back (no block in common: white noise
-                # has no part in their product) and the product of their magnitudes; a
-                # curve that turns slowly has the one close to the other
-                back = complex(prev[20], prev[21])
-                ac = 0.25 * alpha
-                prev[22] += ac * ((d2 * back.conjugate()).real - prev[22])
-                prev[23] += ac * (abs(d2) * abs(back) - prev[23])
-            prev[13] = min(prev[13] + 1.0, 3.0)
-        else:  # the segment's first two steps: no second difference yet
-            prev[13] += 1.0
-        prev[20], prev[21] = prev[18], prev[19]
-        prev[18], prev[19] = prev[16], prev[17]
-        prev[16], prev[17] = d2.real, d2.imag
-        if kcfg[_K_INTERP] != 0.0 and prev[10] > 0.0:
-            curv = prev[14] - prev[15] * (1.0 + 3.0 * math.sqrt(2.0 * alpha / (2.0 - alpha)))
-            if prev[23] > 0.0 and prev[22] >= 0.5 * prev[23]:
-                curv = max(curv, prev[22])
-            if curv > 0.0:
-                sag = abs(xm[env.I_OMEGA]) * math.sqrt(curv / prev[10]) / 8.0
-                var_pub += sag * sag
+        var_pub += _drive_noise_bias(prev, phim, var_phim, alpha, xm[env.I_OMEGA], var_pub,
+                                     kcfg[_K_EIV] != 0.0)  # (D16)
+        var_pub += _interpolation_error(prev, phi, var_phi, alpha, xm[env.I_OMEGA],
+                                        kcfg[_K_INTERP] != 0.0)  # (D18)
         out[k, 1] = var_pub
         out[k, 2] = xm[env.I_SIGMA2]
         out[k, 3] = pm[env.I_SIGMA2, env.I_SIGMA2]
@@ -769,8 +790,6 @@ def _imm_kernel(
         out[k, 13] = prev[7]
         out[k, 14] = track
         prev[0] = tau
-        prev[11] = prev[1]
-        prev[12] = prev[2]
         prev[1] = phi.real
         prev[2] = phi.imag
         prev[3] = var_phi
