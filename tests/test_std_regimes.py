@@ -199,19 +199,26 @@ def test_a_slow_sine_is_published_inside_its_std() -> None:
     assert _sine_beyond_3std(False) > 0.05
 
 
-def _large_rate_z(dynamic: dict[str, Any] | None) -> tuple[np.ndarray, np.ndarray]:
-    """(τ, |error|/std) of SET5 at 100 × its rate (pick-off noise 1e-6, told the device;
-    the truth the constant rate): the run starts from a free oscillation that beats in the
-    two modes the rate couples (to τ ≈ 35,000), after which the Coriolis back-action holds
-    the drive at a1 ≈ 3.5e-7, a block SNR of about 5."""
-    prm = preset("SET5")
-    wz = 100.0 * prm.omega_z
+def _constant_rate_z(prm: GyroParams, wz: float, noise: float,
+                     dynamic: dict[str, Any] | None, chunks: int
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """(τ, |error|/std) of every estimate over the first ``chunks`` chunks of the device at
+    the constant rate ``wz`` (the truth), pick-off noise ``noise``, told the device."""
     rows = [(e.tau, abs(e.omega_z - wz) / e.omega_z_std)
             for _, ests in itertools.islice(
-                _estimate_chunks(prm, f"const:{wz!r}", 1e-6, dynamic), 250)
+                _estimate_chunks(prm, f"const:{wz!r}", noise, dynamic), chunks)
             for e in ests]
     out = np.asarray(rows)
     return out[:, 0], out[:, 1]
+
+
+def _large_rate_z(dynamic: dict[str, Any] | None) -> tuple[np.ndarray, np.ndarray]:
+    """(τ, |error|/std) of SET5 at 100 × its rate (pick-off noise 1e-6): the run starts
+    from a free oscillation that beats in the two modes the rate couples (to τ ≈ 35,000),
+    after which the Coriolis back-action holds the drive at a1 ≈ 3.5e-7, a block SNR of
+    about 5."""
+    prm = preset("SET5")
+    return _constant_rate_z(prm, 100.0 * prm.omega_z, 1e-6, dynamic, 250)
 
 
 def test_a_large_rate_is_published_inside_its_std() -> None:
@@ -237,14 +244,10 @@ def test_a_slow_beat_is_published_inside_its_std() -> None:
     holds the envelope's in-block variation, larger than |Δ²Φ|² itself, so only the
     coherent product of second differences three steps apart lets (D18) hold it."""
     prm = preset("SET6")
-    wz = 10.0 * prm.omega_z
 
     def beyond(dynamic: dict[str, Any] | None) -> float:
-        z = [abs(e.omega_z - wz) / e.omega_z_std
-             for _, ests in itertools.islice(
-                 _estimate_chunks(prm, f"const:{wz!r}", 0.0, dynamic), 130)
-             for e in ests]
-        return float(np.mean(np.asarray(z) > 3.0))
+        _, z = _constant_rate_z(prm, 10.0 * prm.omega_z, 0.0, dynamic, 130)
+        return float(np.mean(z > 3.0))
 
     assert beyond(None) <= 0.01  # measured 0
     assert beyond({"interpolation_error": False}) > 0.3  # measured 85 %
