@@ -180,9 +180,20 @@ def test_ros_names() -> None:
     assert ros_name("1") == f"g_1_{digest}"
     digest = hashlib.sha256(b"imu-left").hexdigest()[:8]
     assert ros_name("imu-left") == f"g_imu_left_{digest}"
-    for odd in ("a__b", "a_", "_a", "-", "A-B", "9lives"):
+    for odd in ("a__b", "a_", "_a", "-", "A-B", "9lives", "g1\n"):
         assert ros_name(odd) != odd and ROS_NAME_RE.match(ros_name(odd))
     assert imu_topic("/gyro", "g1") == "/gyro/g1/imu" and imu_topic("/", "g1") == "/g1/imu"
+
+
+def test_a_trailing_newline_makes_no_gyro_id() -> None:
+    """``$`` matches before a final newline; ids, keys and ROS names must not."""
+    from gyro_ident.protocol.keys import gyro_id_from_key, validate_gyro_id
+
+    with pytest.raises(ValueError, match="gyro id"):
+        validate_gyro_id("g1\n")
+    assert gyro_id_from_key("gyro/g1\n/signals") is None
+    assert gyro_id_from_key("gyro/g1/signals") == "g1"
+    assert ROS_NAME_RE.match("g1\n") is None
 
 
 @settings(max_examples=300, deadline=None)

@@ -100,7 +100,7 @@ RX_MAX_MESSAGE_BYTES = MAX_PAYLOAD_BYTES + (64 << 10)
 _RX_MAX_MESSAGE = "transport/link/rx/max_message_size"
 _ZENOH_RX_MAX_MESSAGE = 1 << 30  # Zenoh's own default
 
-_ENDPOINT_RE = re.compile(r"^[a-z][a-z0-9+-]*/\S+$")
+_ENDPOINT_RE = re.compile(r"^[a-z][a-z0-9+-]*/\S+\Z")
 _MODES = ("peer", "client", "router")
 
 

@@ -66,7 +66,7 @@ __all__ = [
 ]
 
 #: Gyro ids are single key-expression chunks: letters, digits, ``_`` and ``-``.
-GYRO_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+GYRO_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}\Z")
 #: Roles of the node-level keys ``gyro/<role>/<node>/...``.
 NODE_ROLES: tuple[str, ...] = ("sim", "estimator", "recorder")
 #: Ids that would collide with the project's own key expressions (the node roles).

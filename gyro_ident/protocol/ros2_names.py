@@ -33,7 +33,7 @@ __all__ = [
 
 #: A ROS 2 name token that also keeps the ROS naming guide's rules (no ``__``, no
 #: trailing ``_``): what a gyro id must be to keep its own name.
-ROS_NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9]*(_[A-Za-z0-9]+)*$")
+ROS_NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9]*(_[A-Za-z0-9]+)*\Z")
 #: The longest ROS name token we make (rmw's topic limit leaves room for the rest).
 MAX_TOKEN = 96
 #: Topic of the diagnostics (the ROS convention: one aggregated topic).
