@@ -70,3 +70,20 @@ def test_small_chunks_stop_at_the_chunk_count() -> None:
     g = books.setdefault("g", GyroBook(gyro_id="g", state=initial_state("g")))
     assert _fill(budget, g, 16, MAX_CHUNKS + 10) == MAX_CHUNKS
     assert g.backlog_bytes == MAX_CHUNKS * 2 * 16 * 8
+
+
+def test_chunks_dropped_with_their_stream_are_counted() -> None:
+    """A new stream taking over (or the gyro parked) drops the chunks still waiting for
+    parameters: each is counted as ``no_params``, none vanishes."""
+    from gyro_ident.nodes.stepping import take_verdict
+    from gyro_ident.protocol.stream import Verdict
+
+    g = GyroBook(gyro_id="g", state=initial_state("g"))
+    for seq in range(20):
+        g.hold(_chunk("g", seq, 100), 0.0, StreamState())
+    assert take_verdict(g, Verdict(True, "stream_switch", new_stream=True), StreamState())
+    assert (g.backlog, g.backlog_bytes) == ([], 0)
+    assert g.faults()["no_params"] == 20
+    g.hold(_chunk("g", 0, 100), 0.0, StreamState())
+    g.new_segment(drop_backlog=True, reset_stream=True)  # as GyroRegistry.park does
+    assert g.faults()["no_params"] == 21

@@ -105,14 +105,16 @@ class GyroBook:
     def new_segment(self, restarts: int = 0, drop_backlog: bool = False,
                     reset_stream: bool = False) -> None:
         """End the pipeline's segment (the next chunk starts a new one), counting
-        ``restarts``; optionally drop the chunks waiting for parameters and the stream
-        guard's state."""
+        ``restarts``; optionally drop the chunks waiting for parameters (each counted as
+        ``no_params``) and the stream guard's state."""
         self.state = fresh_segment(self.state)
         if restarts:
             self.state = replace(self.state, counters=self.state.counters.bump(
                 restarts=restarts))
             self.dirty = True
-        if drop_backlog:
+        if drop_backlog and self.backlog:
+            self.fault("no_params", f"{len(self.backlog)} chunks waiting for parameters "
+                       "dropped: the stream they belong to ended", n=len(self.backlog))
             self.backlog, self.backlog_bytes = [], 0
         if reset_stream:
             self.stream = StreamState()
