@@ -22,7 +22,8 @@ attack              what the attacker does
 ``replay_signed``   with ``--signed`` only: g1's own signed chunks, received
                     ``REPLAY_AGE_S`` and more earlier, published again verbatim (their
                     tags verify: refused as ``replayed``), and its newest ones again
-                    (refused by the stream guard as duplicates)
+                    (``replayed`` too, signed before the newest accepted; the newest
+                    itself is the stream guard's duplicate)
 ``rogue_params``    a queryable on ``gyro/g1/params`` answering c2 doubled, and a liveliness
                     token ``gyro/g1/alive``, while a second estimator starts for g1; without
                     ``--signed`` then the same against a keyed gyro g9 (its own simulator
@@ -591,7 +592,8 @@ def attack_replay_v1(run: Run) -> dict[str, Any]:
 
 def attack_replay_signed(run: Run) -> dict[str, Any]:
     """g1's own signed chunks again: those received :data:`REPLAY_AGE_S` and more ago
-    (``replayed``), then the newest 20 (the guard's ``duplicate`` / ``out_of_order``)."""
+    (``replayed``), then the newest 20 (``replayed``: signed before the newest accepted;
+    the newest itself the guard's ``duplicate``)."""
     kinds = [("node", "replayed"), ("g1", "duplicate"), ("g1", "out_of_order")]
     c = Count(run.obs, kinds, [], total(run.obs, kinds), 0)
     with run.obs.lock:

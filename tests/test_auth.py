@@ -29,6 +29,7 @@ from gyro_ident.protocol.auth import (
     AuthPolicy,
     KeyRing,
     authenticate,
+    judge_decoded,
     judge_output,
     judge_params_reply,
     key_id,
@@ -154,23 +155,98 @@ def test_screen_judges_the_raw_chunk_as_authenticate_does(ring: KeyRing,
 
 
 def test_replay_window(ring: KeyRing) -> None:
-    """Refused: signed more than the window before the newest accepted chunk, or before
-    the receiver's clock (a recording published again to a fresh estimator)."""
+    """Refused: signed before the newest accepted chunk (any delay), more than the window
+    before the receiver's clock (a recording published again to a fresh estimator) or
+    more than the window after it (a clock running ahead)."""
     key = ring.require("g1")
     policy = AuthPolicy(ring, replay_window_s=10.0)
     t = 1_000_000_000_000
     newest = None
-    for dt_s in (0.0, 5.0, 3.0, 20.0):  # out of order within the window is the guard's
+    for dt_s in (0.0, 3.0, 5.0, 5.0):  # the same signing time again: the guard's duplicate
         p = _chunk(key, signed_ns=t + int(dt_s * 1e9))
         kind, _, newest = authenticate(p, decode_signals(p), policy, newest, t)
-        assert kind is None
-    assert newest == t + 20_000_000_000
-    old = _chunk(key, signed_ns=t + int(9.9e9))  # 10.1 s before the newest (20 s)
-    assert authenticate(old, decode_signals(old), policy, newest, t)[0] == "replayed"
+        assert kind is None, dt_s
+    assert newest == t + 5_000_000_000
+    for dt_s in (4.999, 0.0, -9.0):  # before the newest, however little
+        late = _chunk(key, signed_ns=t + int(dt_s * 1e9))
+        kind, why, kept = authenticate(late, decode_signals(late), policy, newest, t)
+        assert (kind, kept) == ("replayed", newest), dt_s
+        assert "before the newest" in why
+    ahead = _chunk(key, signed_ns=t + int(10.1e9))  # 10.1 s after the receiver's clock
+    kind, why, _ = authenticate(ahead, decode_signals(ahead), policy, None, t)
+    assert kind == "replayed" and "clock is ahead" in why
+    within = _chunk(key, signed_ns=t + int(9.9e9))
+    assert authenticate(within, decode_signals(within), policy, None, t)[0] is None
     recorded = _chunk(key, signed_ns=t - int(11e9))  # 11 s before the receiver's clock
     assert authenticate(recorded, decode_signals(recorded), policy, None, t)[0] == "replayed"
     assert authenticate(recorded, decode_signals(recorded), policy, None,
                         t - int(5e9))[0] is None  # 6 s: within the window
+
+
+def test_a_relay_of_the_own_stream_never_takes_over(ring: KeyRing) -> None:
+    """An attacker re-sends the gyro's real signed chunks 2 s late, through a 1 s stall
+    of the real stream and after an estimator restart (the relay's chunk first): the
+    stream guard alone lets the relay take over (3 chunks of the same epoch during the
+    stall); the signing time refuses every relayed chunk once a real one is accepted."""
+    from gyro_ident.protocol.stream import StreamState, guard
+
+    key = ring.require("g1")
+    policy = AuthPolicy(ring, replay_window_s=10.0)
+    t0_ns, period_s, lag = 10**18, 0.05, 40  # 20 chunks/s, relayed 40 chunks late
+
+    def real(k: int) -> bytes:
+        payload, _ = encode_signals(gyro_id="g1", seq=k, t0=k * 1.0, dt=1e-3,
+                                    time_unit="s", drive=X, sense=X, p=1.0,
+                                    omega1_rad_s=6283.0, stream_epoch=7, key=key,
+                                    signed_ns=t0_ns + int(k * period_s * 1e9))
+        return payload
+
+    def run(check_signing_time: bool, restart_at: int | None) -> tuple[int, int]:
+        stream, newest, relayed_in, real_in = StreamState(), None, 0, 0
+        for k in range(200):
+            now_s = k * period_s
+            now_ns = t0_ns + int(now_s * 1e9)
+            if restart_at is not None and k == restart_at:
+                stream, newest = StreamState(), None
+            arrivals = [("relay", k - lag)] if k >= lag else []
+            if not 100 <= k < 120:  # the real stream stalls for 1 s
+                arrivals.append(("real", k))
+            if restart_at is not None and k == restart_at:
+                arrivals.reverse()  # the relay's chunk arrives first
+            for who, seq in arrivals:
+                payload = real(seq)
+                chunk = decode_signals(payload)
+                if check_signing_time:
+                    kind, _, fresh_ns = authenticate(payload, chunk, policy, newest, now_ns)
+                    if kind is not None:
+                        continue
+                stream_next, verdict = guard(stream, chunk, now_s)
+                if verdict.accept:
+                    stream = stream_next
+                    if check_signing_time:
+                        newest = fresh_ns
+                    relayed_in += who == "relay"
+                    real_in += who == "real"
+                else:
+                    stream = stream_next  # only the candidate moved
+        return relayed_in, real_in
+
+    assert run(False, None)[0] > 0  # the guard alone: the relay gets in
+    for restart in (None, 150):
+        relayed_in, real_in = run(True, restart)
+        assert relayed_in <= (1 if restart else 0), restart  # only the restart's first
+        assert real_in >= 180 - (1 if restart else 0), restart
+
+
+def test_allow_unsigned_refuses_unsigned_chunks_of_a_gyro_that_signs(ring: KeyRing) -> None:
+    """Under ``allow-unsigned`` an unsigned chunk passes for a gyro that has not signed
+    here, and is refused once one of its chunks verified."""
+    lax = AuthPolicy(ring, require=False)
+    assert judge_decoded("g1", None, False, lax, None, NOW) == (None, "", None)
+    kind, why, newest = judge_decoded("g1", NOW, True, lax, None, NOW)
+    assert (kind, newest) == (None, NOW)
+    kind, why, kept = judge_decoded("g1", None, False, lax, newest, NOW)
+    assert (kind, kept) == ("unauthenticated", NOW) and "verified" in why
 
 
 def test_params_reply_tag_is_hmac_of_label_id_nonce_and_payload(ring: KeyRing) -> None:
@@ -336,7 +412,7 @@ def test_sample_verifier_judges_each_key_by_its_signature(ring: KeyRing) -> None
                    NOW)[0] == "unauthenticated"  # the payload changed
     assert v.judge("gyro/g1/status", body, sign_output(key, "gyro/g1/rate", b"", body,
                                                        NOW + 2), NOW)[0] == "unauthenticated"
-    chunk = _chunk(key)
+    chunk = _chunk(key, signed_ns=NOW)  # judged at NOW
     assert v.judge("gyro/g1/signals", chunk, None, NOW)[0] is None
     assert v.judge("gyro/g1/signals", _chunk(None), None, NOW)[0] == "unauthenticated"
     assert v.judge("gyro/g1/signals", b"GYSG", None, NOW)[0] == "unauthenticated"

@@ -80,7 +80,7 @@ import queue
 import threading
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import zenoh
@@ -96,7 +96,7 @@ from gyro_ident.nodes.status_schedule import StatusPublisher, StatusSchedule
 from gyro_ident.nodes.stepping import GyroBook, chunk_bytes, step_chunk, take_verdict
 from gyro_ident.nodes.subscriptions import SignalSubscriptions, wanted_gyros
 from gyro_ident.params import GyroParams, preset
-from gyro_ident.protocol.auth import AuthPolicy, fresh
+from gyro_ident.protocol.auth import AuthPolicy, judge_decoded
 from gyro_ident.protocol.keys import (
     GYRO_ALIVE_PATTERN,
     RATE_LAST_PATTERN,
@@ -466,8 +466,10 @@ class EstimatorNode:
 
     def _decode(self, item: Item, g: GyroBook | None) -> SignalChunk | None:
         """The item's chunk, or None (a decode fault, counted; or refused by ``--keys``:
-        its tag was verified in the callback, here the replay window
-        (:func:`~gyro_ident.protocol.auth.fresh`))."""
+        its tag was verified in the callback, here the replay window and the unsigned
+        chunks of a gyro that signs (:func:`~gyro_ident.protocol.auth.judge_decoded`)).
+        A verified chunk's publish time is
+        its signing time, which its tag covers (the attachment's is not)."""
         try:
             chunk = decode_signals(item.payload, item.attachment, key=item.key,
                                    max_count=self.max_count)
@@ -480,17 +482,19 @@ class EstimatorNode:
         auth = self.settings.auth
         if auth is None:
             return chunk
-        if not item.verified:  # allow-unsigned: accepted without verification, counted
-            self.refusals.count("unsigned_accepted")
-            return chunk
-        gid, signed_ns = chunk.gyro_id, chunk.signed_ns or 0  # verified: version 3
-        kind, why, newest = fresh(gid, signed_ns, auth, self._newest_ns.get(gid),
-                                  time.time_ns())
+        gid = chunk.gyro_id
+        kind, why, newest = judge_decoded(gid, chunk.signed_ns, item.verified, auth,
+                                          self._newest_ns.get(gid), time.time_ns())
         if kind is not None:
             self.refusals.refuse(kind, why)
             return None
+        if not item.verified:  # allow-unsigned: accepted without verification, counted
+            self.refusals.count("unsigned_accepted")
+            return chunk
+        signed_ns = chunk.signed_ns or 0
         self._newest_ns[gid] = newest if newest is not None else signed_ns
-        return chunk
+        # the attachment's publish time is not under the tag: the signing time is
+        return replace(chunk, publish_time_unix_s=signed_ns / 1e9)
 
     def _handle(self, item: Item) -> None:
         gid = item.gyro_id

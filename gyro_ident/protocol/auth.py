@@ -17,14 +17,16 @@ file); ``gyro-sim --keys DIR`` signs with it and ``gyro-estimator --keys DIR`` v
 
 * ``unauthenticated``: unsigned while signing is required, no key for the gyro id, a key
   id that is not the gyro's key's, or a tag that does not verify;
-* ``replayed``: a valid tag on a chunk signed more than ``replay_window_s`` before the
-  newest chunk accepted for that gyro, or before the receiver's own clock (a recording
-  of the gyro's signed stream, published again). The newest signing time is the
-  caller's state (``newest_ns`` in, the updated value out), kept only for gyros whose
-  chunk verified, so it is bounded by the key directory. Within the window a re-sent
-  chunk is refused by the stream guard (its (epoch, seq) was accepted already). The
-  publisher's and the receiver's clocks must agree within the window (NTP does; a chunk
-  signed ahead of the receiver's clock is not refused for it).
+* ``replayed``: a valid tag on a chunk signed before the newest chunk accepted for that
+  gyro (a relay of its own signed stream, however short the delay), more than
+  ``replay_window_s`` before the receiver's own clock (a recording of the stream,
+  published again), or more than ``replay_window_s`` after it (a publisher's clock
+  running ahead: accepted, such a chunk would refuse every correctly timed one signed
+  before it). The newest signing time is the caller's state (``newest_ns`` in, the
+  updated value out), kept only for gyros whose chunk verified, so it is bounded by the
+  key directory. A chunk signed at the newest time again (the same chunk delivered twice)
+  is left to the stream guard (its (epoch, seq) was accepted already). The publisher's
+  and the receiver's clocks must agree within the window (NTP does).
 
 Parameter replies are signed too. An estimator's ``gyro/<id>/params`` query carries a
 fresh random nonce of :data:`NONCE_BYTES` as its payload; a simulator holding the gyro's
@@ -69,6 +71,7 @@ __all__ = [
     "SignedChunk",
     "authenticate",
     "fresh",
+    "judge_decoded",
     "judge_output",
     "judge_params_reply",
     "key_id",
@@ -80,6 +83,7 @@ __all__ = [
     "screen",
     "sign_output",
     "sign_params_reply",
+    "stale",
     "verify_output",
     "write_key",
 ]
@@ -297,13 +301,56 @@ def fresh(gyro_id: str, signed_ns: int, policy: AuthPolicy, newest_ns: int | Non
         ``replayed`` or None, one line saying why, and the gyro's newest signing time
         after this chunk (``newest_ns`` unchanged with a refusal).
     """
-    window_ns = int(policy.replay_window_s * 1e9)
-    ref_ns = now_ns if newest_ns is None else max(newest_ns, now_ns)
-    if signed_ns < ref_ns - window_ns:
-        what = "its newest chunk" if newest_ns is not None and newest_ns > now_ns else "now"
-        return "replayed", (f"gyro {gyro_id}: signed {(ref_ns - signed_ns) / 1e9:.3g} s "
-                            f"before {what} (window {policy.replay_window_s:g} s)"), newest_ns
-    return None, "", signed_ns if newest_ns is None else max(newest_ns, signed_ns)
+    why = stale(signed_ns, newest_ns, now_ns, policy.replay_window_s, newest_too=False)
+    if why:
+        return "replayed", f"gyro {gyro_id}: {why}", newest_ns
+    return None, "", signed_ns
+
+
+def judge_decoded(gyro_id: str, signed_ns: int | None, verified: bool, policy: AuthPolicy,
+                  newest_ns: int | None, now_ns: int) -> tuple[str | None, str, int | None]:
+    """The stateful part of :func:`authenticate`, for a decoded chunk that :func:`screen`
+    let through (``verified``: its tag verified).
+
+    A verified chunk is judged by :func:`fresh`. An unverified one (accepted unsigned
+    under ``allow-unsigned``) is refused as ``unauthenticated`` once the gyro has a
+    verified chunk here (``newest_ns`` set): a gyro that signs cannot be fed unsigned
+    forgeries beside its stream.
+
+    Returns
+    -------
+    tuple
+        The refusal kind or None, one line saying why, and the gyro's newest signing time
+        after this chunk.
+    """
+    if not verified:
+        if newest_ns is not None:
+            return ("unauthenticated", f"gyro {gyro_id}: unsigned chunk of a gyro whose "
+                    "chunks verified", newest_ns)
+        return None, "", newest_ns
+    return fresh(gyro_id, signed_ns or 0, policy, newest_ns, now_ns)
+
+
+def stale(signed_ns: int, newest_ns: int | None, now_ns: int, window_s: float,
+          newest_too: bool) -> str:
+    """Why a sample signed at ``signed_ns`` is refused as ``replayed``, or "".
+
+    Refused: signed before ``newest_ns`` (the newest signing time accepted on its stream;
+    with ``newest_too`` also at it), more than ``window_s`` before ``now_ns`` or more
+    than ``window_s`` after it. The one freshness rule of chunks and outputs.
+    """
+    window_ns = int(window_s * 1e9)
+    if newest_ns is not None and (signed_ns < newest_ns
+                                  or (newest_too and signed_ns == newest_ns)):
+        return (f"signed {(newest_ns - signed_ns) / 1e9:.3g} s before the newest "
+                "accepted, not after it")
+    if signed_ns < now_ns - window_ns:
+        return (f"signed {(now_ns - signed_ns) / 1e9:.3g} s before now "
+                f"(window {window_s:g} s)")
+    if signed_ns > now_ns + window_ns:
+        return (f"signed {(signed_ns - now_ns) / 1e9:.3g} s after now: the publisher's "
+                f"clock is ahead (window {window_s:g} s)")
+    return ""
 
 
 def authenticate(payload: bytes | memoryview, chunk: SignedChunk, policy: AuthPolicy,
@@ -439,7 +486,8 @@ def verify_output(key: bytes, key_expr: str, payload: bytes, attachment: bytes |
     """Verify one output sample signed by :func:`sign_output` under ``key`` (it must be
     signed); ``(refusal kind or None, message, newest_ns)``: ``unauthenticated`` for a
     sample unsigned, of another key or whose tag does not verify, ``replayed`` for one
-    signed more than ``replay_window_s`` before ``now_ns`` or not after ``newest_ns``.
+    not after ``newest_ns`` or more than ``replay_window_s`` from ``now_ns``
+    (:func:`stale`).
     ``what`` prefixes the message."""
     att = attachment or b""
     if len(att) != prefix_len + OUTPUT_SIGNATURE_BYTES:
@@ -451,9 +499,7 @@ def verify_output(key: bytes, key_expr: str, payload: bytes, attachment: bytes |
     if not hmac.compare_digest(sig[16:], _output_tag(key, key_expr, prefix, signed_ns,
                                                      payload)):
         return "unauthenticated", f"{what}{key_expr}: the tag does not verify", newest_ns
-    window_ns = int(replay_window_s * 1e9)
-    if signed_ns < now_ns - window_ns or (newest_ns is not None and signed_ns <= newest_ns):
-        return ("replayed", f"{what}{key_expr}: signed "
-                f"{(now_ns - signed_ns) / 1e9:.3g} s ago, not after the newest accepted",
-                newest_ns)
+    why = stale(signed_ns, newest_ns, now_ns, replay_window_s, newest_too=True)
+    if why:
+        return "replayed", f"{what}{key_expr}: {why}", newest_ns
     return None, "", signed_ns
