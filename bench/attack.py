@@ -24,6 +24,9 @@ attack              what the attacker does
                     tags verify: refused as ``replayed``), and its newest ones again
                     (``replayed`` too, signed before the newest accepted; the newest
                     itself is the stream guard's duplicate)
+``relay_signed``    with ``--signed`` only: g1's own signed chunks relayed 2 s late for a
+                    phase (inside the replay window), each refused as ``replayed``
+                    (signed before the newest accepted); none may reach the stream guard
 ``rogue_params``    a queryable on ``gyro/g1/params`` answering c2 doubled, and a liveliness
                     token ``gyro/g1/alive``, while a second estimator starts for g1; without
                     ``--signed`` then the same against a keyed gyro g9 (its own simulator
@@ -140,6 +143,9 @@ RSS_BOUND_SIGNED_MB = 50
 #: How old a recorded signed chunk is when replay_signed publishes it again: beyond the
 #: estimator's default --replay-window of 10 s.
 REPLAY_AGE_S = 11.0
+#: How late relay_signed re-sends each of g1's signed chunks: well inside the replay
+#: window (the signing time, not the window, refuses it).
+RELAY_LAG_S = 2.0
 #: How long a count may take to show on a status topic (a loaded machine delays both the
 #: estimator's work and its status messages; an attack that shows earlier ends the wait).
 COUNT_WAIT_S = 30.0
@@ -607,6 +613,29 @@ def attack_replay_signed(run: Run) -> dict[str, Any]:
     return c.done(len(old[-100:]) + len(new), old=len(old[-100:]))
 
 
+def attack_relay_signed(run: Run) -> dict[str, Any]:
+    """g1's own signed chunks relayed :data:`RELAY_LAG_S` late for a phase, inside the
+    replay window: each is refused as ``replayed`` (signed before the newest accepted).
+    The stream guard alone would let such a relay take over the gyro whenever the real
+    stream stalls for ``silence_s`` (three chunks of the same epoch in a row)."""
+    kinds = [("node", "replayed")]
+    stream = [("g1", k) for k in ("duplicate", "out_of_order", "conflicting_sources",
+                                  "implausible_seq", "restarts")]
+    c = Count(run.obs, kinds, stream, total(run.obs, kinds), total(run.obs, stream))
+    block = zenoh.CongestionControl.BLOCK
+    start = time.monotonic()
+    last, sent = start - RELAY_LAG_S, 0
+    while time.monotonic() < start + run.phase:
+        now = time.monotonic()
+        with run.obs.lock:
+            due = [(t, d) for t, d in run.obs.recorded if last < t <= now - RELAY_LAG_S]
+        for t, data in due:
+            run.session.put("gyro/g1/signals", data, congestion_control=block)
+            last, sent = t, sent + 1
+        time.sleep(0.01)
+    return c.done(sent, lag_s=RELAY_LAG_S)
+
+
 def attack_rogue_params(run: Run) -> dict[str, Any]:
     """A rogue params queryable (c2 doubled) answering beside the simulator's when a
     second estimator starts for g1. Without keys the replies conflict and both are
@@ -798,6 +827,7 @@ ATTACKS: list[tuple[str, Callable[[Run], dict[str, Any]], bool | None]] = [
     ("second_source", attack_second_source, None),
     ("replay_v1", attack_replay_v1, None),
     ("replay_signed", attack_replay_signed, True),
+    ("relay_signed", attack_relay_signed, True),
     ("rogue_params", attack_rogue_params, None),
     ("backlog", attack_backlog, False),
     ("wildcard_keys", attack_wildcard_keys, None),  # its 1,050 fakes fill the slots
