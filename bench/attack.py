@@ -619,8 +619,10 @@ def attack_relay_signed(run: Run) -> dict[str, Any]:
     The stream guard alone would let such a relay take over the gyro whenever the real
     stream stalls for ``silence_s`` (three chunks of the same epoch in a row)."""
     kinds = [("node", "replayed")]
-    stream = [("g1", k) for k in ("duplicate", "out_of_order", "conflicting_sources",
-                                  "implausible_seq", "restarts")]
+    # what a relayed chunk past authentication would move (not ``duplicate``: the newest
+    # chunk replay_signed sent again may still be counted when this attack starts)
+    stream = [("g1", k) for k in ("out_of_order", "conflicting_sources", "implausible_seq",
+                                  "restarts")]
     c = Count(run.obs, kinds, stream, total(run.obs, kinds), total(run.obs, stream))
     block = zenoh.CongestionControl.BLOCK
     start = time.monotonic()

@@ -86,18 +86,20 @@ def test_attack_suite_signed() -> None:
     """With g1's key required, every attack (each forgery also wrongly signed: g1's
     real key id, another key) is refused before the stream guard: counted
     unauthenticated on the node status and none of the stream counters it moves
-    unsigned moved (``passed`` 0); g1's own chunks replayed are counted; the rogue's
+    unsigned moved (``passed`` 0); g1's own chunks replayed, and relayed 2 s late, are
+    counted ``replayed`` (the relay's never reaching the stream guard); the rogue's
     params answers are refused and the second estimator estimates g1 (every copy
     accurate); the RSS the attacks leave is within 50 MB."""
     out = _bench("--signed")
     _judge_g1(out)
     counted = out["counted"]
     assert set(counted) == {"forged_seq", "shifted", "lock", "poison", "second_source",
-                            "replay_v1", "replay_signed", "rogue_params", "wildcard_keys",
-                            "id_flood", "huge", "slot_exhaustion"}
+                            "replay_v1", "replay_signed", "relay_signed", "rogue_params",
+                            "wildcard_keys", "id_flood", "huge", "slot_exhaustion"}
     for attack, c in counted.items():
         assert c.get("passed", 0) == 0, (attack, c)
     assert counted["replay_signed"]["old"] > 0, counted["replay_signed"]
+    assert counted["relay_signed"]["increase"] > 0, counted["relay_signed"]
     rogue = counted["rogue_params"]
     assert rogue["params_conflict"] == 0 and rogue["estimates_published"] > 0, rogue
     assert out["rss_bound_mb"] == 50

@@ -91,7 +91,7 @@ def test_tag_is_hmac_sha256_of_everything_before_it(ring: KeyRing) -> None:
 
 
 def test_every_flipped_byte_is_refused(ring: KeyRing) -> None:
-    payload = _chunk(ring.require("g1"))
+    payload = _chunk(ring.require("g1"), signed_ns=NOW)  # judged at NOW
     policy = AuthPolicy(ring)
     assert authenticate(payload, decode_signals(payload), policy, None, NOW)[0] is None
     for pos in (8, 16, 24, 60, 72, 80, 90, len(payload) // 2, len(payload) - 1):
