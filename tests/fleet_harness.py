@@ -4,6 +4,8 @@
   ``gyro-ident router``) as a real subprocess, output to a log file, SIGKILL-able.
 * :class:`Observer`: a Zenoh client session that records what the nodes publish:
   rate messages, estimator statuses and the seq of every signal chunk.
+* :class:`WorkerGate`: a node gate (``GyroGate``) that serves every gyro, for tests
+  that inject into the estimator's worker thread by overriding ``serves``.
 * :func:`settled` / :func:`settled_params`: parameters (SET5 by default) starting at
   the steady state of the slow flow, computed with the slow-flow integrator of
   gyro_ident.model (independent of the simulator and the estimator).
@@ -53,6 +55,34 @@ ACCURATE_REL = 0.01
 #: (c = 5e-4): what is left of the start-up transient is e^-20 ≈ 2e-9 relative (measured:
 #: the fixed point of (59) found by root finding agrees to 5e-9).
 SETTLE_TAU = 80000.0
+
+
+class WorkerGate:
+    """A ``GyroGate`` that serves every gyro; ``worker`` is the estimator's worker thread
+    id (set by the test's thread before ``node.run``), for ``serves`` overrides that act
+    in it only."""
+
+    def __init__(self) -> None:
+        self.worker: int | None = None
+
+    def in_worker(self) -> bool:
+        """Whether the caller is the worker thread."""
+        return threading.get_ident() == self.worker
+
+    def ready(self) -> bool:
+        return True
+
+    def serves(self, gyro_id: str) -> bool:
+        return True
+
+    def describe(self, gyro_id: str) -> str:
+        return "this node"
+
+    def refusals(self) -> dict[str, int]:
+        return {}
+
+    def close(self) -> None:
+        """Nothing declared."""
 
 
 def settled(prm: GyroParams) -> GyroParams:

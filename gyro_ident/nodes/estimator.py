@@ -292,6 +292,7 @@ class EstimatorNode:
         self.fifo: FairQueue[Item] = FairQueue(settings.queue_size, settings.queue_bytes)
         #: Newest signing time accepted per keyed gyro (auth.fresh's replay window).
         self._newest_ns: dict[str, int] = {}
+        self._internal_logged = False
         self.refusals = NodeRefusals()
         self.params = ParamsResolver(session, settings.config, settings.params,
                                      settings.params_timeout_s, settings.params_retry_s,
@@ -496,6 +497,23 @@ class EstimatorNode:
         # the attachment's publish time is not under the tag: the signing time is
         return replace(chunk, publish_time_unix_s=signed_ns / 1e9)
 
+    def _handle_counted(self, item: Item) -> None:
+        """:meth:`_handle`, with an exception (a bug) counted as ``internal_error`` on the
+        gyro's status (the node's when it has no book) and logged with its traceback
+        once: one chunk never stops the node."""
+        try:
+            self._handle(item)
+        except Exception as err:
+            g = None if item.gyro_id is None else self.registry.gyros.get(item.gyro_id)
+            why = f"{item.key}: handling a chunk failed: {err!r}"
+            if not self._internal_logged:
+                self._internal_logged = True
+                log.exception("%s (further internal errors are counted, not logged)", why)
+            if g is not None:
+                g.fault("internal_error", why)
+            else:
+                self.refusals.count("internal_error")
+
     def _handle(self, item: Item) -> None:
         gid = item.gyro_id
         if gid is None or not self.settings.wants(gid):
@@ -601,7 +619,7 @@ class EstimatorNode:
                 self._drain_events()
                 item = self.fifo.get(0.05)
                 if item is not None:
-                    self._handle(item)
+                    self._handle_counted(item)
                 now = time.monotonic()
                 if now >= next_check:  # bounded cost per chunk
                     next_check = now + 0.02

@@ -103,7 +103,7 @@ FLEET_FAULT_KINDS: tuple[str, ...] = ("fleet_unauthenticated", "fleet_replayed")
 #: (:class:`EstimatorNodeStatus` on ``gyro/estimator/<node>/status``).
 NODE_LEVEL_FAULT_KINDS: tuple[str, ...] = (
     "bad_key", "overflow", "not_served", "gyro_limit", "evicted", *AUTH_FAULT_KINDS,
-    "unsigned_accepted", *FLEET_FAULT_KINDS, *FAULT_KINDS)
+    "unsigned_accepted", *FLEET_FAULT_KINDS, "internal_error", *FAULT_KINDS)
 
 #: Every fault kind an EstimatorStatus may count (decode kinds, stream kinds, node kinds).
 ALL_FAULT_KINDS: tuple[str, ...] = tuple(dict.fromkeys(
