@@ -431,13 +431,27 @@ def _checked_options(args: argparse.Namespace) -> _Options:
                     duration=duration)
 
 
+#: The most samples ``--duration`` may ask for (2**53: exact in a float's seq and time).
+MAX_SAMPLES = 2**53
+
+
 def _total_samples(duration: tuple[float, str] | None, config: SimConfig) -> int | None:
-    """Samples of ``--duration`` at the config's step (at least 1), None without it."""
+    """Samples of ``--duration`` at the config's step (at least 1), None without it.
+
+    Raises
+    ------
+    UsageError
+        If that is more than :data:`MAX_SAMPLES` (omit ``--duration`` to run until
+        stopped).
+    """
     if duration is None:
         return None
     value, unit = duration
-    return max(1, math.ceil(value / (config.dt if unit == config.time_unit else config.dt_tau)
-                            - 1e-9))
+    n = value / (config.dt if unit == config.time_unit else config.dt_tau)
+    if not n <= MAX_SAMPLES:
+        raise UsageError(f"--duration: {value:g} {unit} is {n:.3g} samples, more than "
+                         f"{MAX_SAMPLES:.3g}; omit --duration to run until stopped")
+    return max(1, math.ceil(n - 1e-9))
 
 
 def _params_messages(args: argparse.Namespace, opts: _Options, config: SimConfig
@@ -564,7 +578,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         announce_compiling("gyro-sim", warm_up_kernels(
             c.engine for c in configs_of(plan.simulations.values())))
         node = SimNode(session, plan.settings, plan.simulations, plan.params_messages)
-        node.run(stop)
+        try:
+            node.run(stop)
+        except GyroIdentError as err:  # e.g. a diverged integration: nothing published
+            print(f"gyro-sim: error: {err}", file=sys.stderr)
+            return 1
     return 0
 
 

@@ -47,6 +47,7 @@ from typing import Any, Protocol
 import numpy as np
 import zenoh
 
+from gyro_ident.errors import ConvergenceError
 from gyro_ident.protocol.auth import params_reply_attachment
 from gyro_ident.protocol.keys import (
     alive_key,
@@ -174,6 +175,21 @@ class NodeSettings:
     linger_s: float = 1.0
     threads: int = 1
     keys: Mapping[str, bytes] = field(default_factory=dict)
+
+
+def _check_finite(gyro_id: str, chunk: Any) -> None:
+    """Refuse to publish a chunk with a non-finite sample: the integration diverged.
+
+    Raises
+    ------
+    ConvergenceError
+        Naming the gyro and the chunk's start time.
+    """
+    if not (np.isfinite(chunk.drive).all() and np.isfinite(chunk.sense).all()):
+        raise ConvergenceError(
+            f"gyro {gyro_id}: the simulation diverged (non-finite samples in the chunk "
+            f"from t = {float(chunk.t0):g} {chunk.time_unit}): the device, its drive or the "
+            "rate is outside what the equations of motion integrate stably")
 
 
 class SimNode:
@@ -338,6 +354,7 @@ class SimNode:
                     chunks = list(pool.map(methodcaller("next_chunk", n),
                                            self.simulations.values()))
                 for gyro_id, chunk in zip(self.simulations, chunks, strict=True):
+                    _check_finite(gyro_id, chunk)
                     self._publish_chunk(gyro_id, chunk)
                     self.chunks_published += 1
                 self.samples_per_gyro += n

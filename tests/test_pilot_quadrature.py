@@ -365,3 +365,20 @@ def test_a_free_oscillation_lost_in_the_noise_leaves_the_plain_fit() -> None:
     strong, _ = _free_oscillation_block((1.0 + 1e-4, 2.5e-4), 2e-6)
     plain, _ = _free_oscillation_block(None, 2e-6)
     assert strong.z_theta != plain.z_theta
+
+
+@pytest.mark.parametrize("pp_over_p", [0.5, 0.89, 1.0, 1.11, 2.0, 3.0])
+def test_a_pilot_far_from_the_drive_or_on_it_is_refused(pp_over_p: float) -> None:
+    """The pilot probes the sense resonance a few c2 from p: beyond 10 % of p (where
+    its lock-in solve turned singular at 0.5 p and 2 p) or on p the configuration is
+    invalid, with a message naming both frequencies."""
+    from pydantic import ValidationError
+
+    from gyro_ident.estimator.state import EstimatorConfig
+
+    prm = preset("SET5")
+    tone = {"amplitude": 1e-6, "frequency": pp_over_p * prm.p}
+    with pytest.raises(ValidationError, match="pilot frequency pp"):
+        EstimatorConfig.model_validate({"params": prm, "pilot": {"tone": tone}})
+    near = {"amplitude": 1e-6, "frequency": prm.p * (1.0 + 3 * prm.c2)}
+    assert EstimatorConfig.model_validate({"params": prm, "pilot": {"tone": near}}).pilot

@@ -317,3 +317,17 @@ def test_a_seq_jump_to_the_end_of_its_range_counts_a_bounded_number_missing() ->
         st, _ = step(st, Chunk(gyro_id="g", seq=seq, t0=t0, dt=DTAU, time_unit="tau",
                                drive=phi[:1000], sense=theta[:1000]), cfg)
     assert st.counters.gaps == 1 and st.counters.missing == MAX_MISSING_PER_GAP
+
+
+@pytest.mark.parametrize(("field", "value"), [
+    ("window_periods", 0.5), ("window_periods", 1e-300), ("window_periods", 1e10),
+    ("output_decimation", 0), ("output_decimation", 10**23),
+])
+def test_windows_and_decimations_outside_their_range_are_refused(field: str,
+                                                                 value: float) -> None:
+    """A window under one drive period holds no demodulation period; a decimation of
+    10²³ blocks overflowed the compiled kernels' int64: both refused by the model."""
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match=field):
+        _cfg(_PRM, **{field: value})

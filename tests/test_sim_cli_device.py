@@ -75,6 +75,10 @@ def test_pilot_frequency_in_hz_and_default() -> None:
      "within 0.05"),
     (["--thermal-variance", "1e-12", "--params", "SET4"], "j3"),
     (["--temperature-profile", "sine:0,50,1", "--dc2-dT", "0.03"], "c2 < 0"),
+    (["--omega-z", "const:100"], "|ωz| reaches 100, not below 1"),
+    (["--omega-z", "sine:0,1,0.01"], "|ωz| reaches 1, not below 1"),
+    (["--omega1", "6283.19", "--omega-z", "const:1e6"], "not below the drive's ω1"),
+    (["--duration", "1e308tau"], "more than"),
 ])
 def test_bad_device_options_exit_2_with_one_line(argv: list[str], message: str,
                                                  capsys: pytest.CaptureFixture[str]) -> None:
@@ -83,3 +87,22 @@ def test_bad_device_options_exit_2_with_one_line(argv: list[str], message: str,
     assert rc == 2
     assert message in err
     assert err.count("\n") == 1
+
+
+def test_a_diverged_chunk_is_not_published() -> None:
+    """A chunk with a non-finite sample stops the node with a ConvergenceError naming the
+    gyro and the chunk's time (gyro-sim exits 1 with that line), instead of the wire
+    encoder's ValueError traceback."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from gyro_ident.errors import ConvergenceError
+    from sim_node.node import _check_finite
+
+    ok = SimpleNamespace(drive=np.zeros(4), sense=np.ones(4), t0=2.0, time_unit="tau")
+    _check_finite("g1", ok)
+    for bad in (np.array([0.0, np.nan, 0.0, 0.0]), np.array([0.0, 0.0, np.inf, 0.0])):
+        chunk = SimpleNamespace(drive=np.zeros(4), sense=bad, t0=2.0, time_unit="tau")
+        with pytest.raises(ConvergenceError, match=r"gyro g1: the simulation diverged.*t = 2 tau"):
+            _check_finite("g1", chunk)

@@ -25,7 +25,8 @@ def add_pilot_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--pilot-amplitude", type=float, default=None, metavar="FP",
                    help="pilot amplitude fp of fp sin(pp τ + ψp) on (11), as f0")
     g.add_argument("--pilot-frequency", type=float, default=None, metavar="PP",
-                   help="pilot frequency ratio pp = Pp/ω1 (a few c2 from p)")
+                   help="pilot frequency ratio pp = Pp/ω1 (a few c2 from p; within 10 %% "
+                        "of p and not on it)")
     g.add_argument("--pilot-phase", type=float, default=0.0, metavar="RAD",
                    help="pilot phase ψp, rad, at the stream's t = 0 (default 0)")
     parser.add_argument(

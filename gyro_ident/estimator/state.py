@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from gyro_ident.estimator.demodulation.demod import DemodState
 from gyro_ident.estimator.demodulation.kalman import KalmanConfig, KalmanState
@@ -27,6 +27,7 @@ from gyro_ident.estimator.warnings import EstimateWarning, WarningConfig
 from gyro_ident.params import GyroParams
 
 __all__ = [
+    "MAX_PILOT_OFFSET_REL",
     "METHODS",
     "NOT_IN_MESSAGE",
     "Chunk",
@@ -42,6 +43,11 @@ __all__ = [
 
 Method = Literal["dynamic", "corrected", "87", "88"]  # = METHODS (test)
 
+#: The farthest a sense pilot tone may sit from the drive frequency, relative to p: it
+#: probes the sense resonance a few c2 from p (beyond, its lock-in blocks shrink to a few
+#: samples and its phasors are no measurement of the sense mode).
+MAX_PILOT_OFFSET_REL = 0.1
+
 
 class EstimatorConfig(BaseModel):
     """Everything the estimator needs for one device."""
@@ -49,9 +55,9 @@ class EstimatorConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     params: GyroParams
-    window_periods: float = Field(DEFAULT_WINDOW_PERIODS, gt=0.0,
+    window_periods: float = Field(DEFAULT_WINDOW_PERIODS, ge=1.0, le=1e9,
                                   description="boxcar length N, drive periods")
-    output_decimation: int = Field(DEFAULT_OUTPUT_DECIMATION, ge=1,
+    output_decimation: int = Field(DEFAULT_OUTPUT_DECIMATION, ge=1, le=10**9,
                                    description="publish every k-th block")
     method: Method = Field("dynamic", description="what is published as omega_z")
     coriolis: Literal["linear", "msm"] = Field(
@@ -83,6 +89,17 @@ class EstimatorConfig(BaseModel):
                                   "this × |ωz| (and more than 3 std) of quadrature into ωz")
     max_chunk_samples: int = Field(50_000_000, ge=1)
     time_tolerance: float = Field(1e-3, gt=0.0, description="t0 continuity, in samples")
+
+    @model_validator(mode="after")
+    def _pilot_near_the_drive(self) -> EstimatorConfig:
+        if self.pilot is not None:
+            pp, p = self.pilot.tone.frequency, self.params.p
+            if not 0.0 < abs(pp / p - 1.0) <= MAX_PILOT_OFFSET_REL * (1.0 + 1e-12):
+                raise ValueError(
+                    f"pilot frequency pp = {pp:g} with the drive at p = {p:g}: the pilot "
+                    f"belongs a few c2 from p, within {MAX_PILOT_OFFSET_REL:.0%} of it "
+                    "and not on it")
+        return self
 
 
 class Chunk(BaseModel):

@@ -80,6 +80,12 @@ class OmegaProfile:
         """``"rad/s"`` or ``"1"`` (dimensionless ωz)."""
         return "rad/s" if self.physical else "1"
 
+    def peak_abs(self) -> float:
+        """The largest |value| the profile takes (its unit: :attr:`value_unit`)."""
+        if self.kind == "sine":
+            return abs(self.levels[0]) + abs(self.levels[1])
+        return max(abs(v) for v in self.levels)
+
     @classmethod
     def constant(cls, value: float, physical: bool) -> OmegaProfile:
         """A constant profile."""

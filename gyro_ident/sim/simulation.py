@@ -114,7 +114,14 @@ class SimConfig(BaseModel):
             raise ValueError("time is in seconds (params.omega1_rad_s is set): "
                              "use noise.sigma2_drift_per_s")
         if self.omega_z is not None:
-            OmegaProfile.from_spec(self.omega_z, self.physical)
+            prof = OmegaProfile.from_spec(self.omega_z, self.physical)
+            w1 = self.params.omega1_rad_s
+            peak = prof.peak_abs()
+            if not peak < (w1 or 1.0):
+                reach = (f"|Ωz| reaches {peak:g} rad/s, not below the drive's ω1 = "
+                         f"{w1:g} rad/s" if w1 else f"|ωz| reaches {peak:g}, not below 1")
+                raise ValueError(f"omega_z {self.omega_z!r}: {reach}: the model (9)–(11) "
+                                 "holds for |ωz| = |Ωz|/ω1 < 1")
         if self.temperature is not None:
             self.temperature.check_range(self.params, self.physical)
         if self.brownian is not None and not self.params.j3 > 0.0:
