@@ -145,6 +145,15 @@ def test_device_errors_demo_compares_pilot_and_nominal(tmp_path: Path) -> None:
 
 
 def test_ctrl_c_stops_demo_and_its_subprocesses(tmp_path: Path) -> None:
+    """SIGINT while estimates flow: exit 130, both subprocesses gone, and a completed
+    run's files in the output directory untouched (the interrupted run's are
+    ``*.partial.*``)."""
+    out = tmp_path / "o"
+    out.mkdir()
+    earlier = {name: f"an earlier run's {name}".encode() for name in
+               ("demo.mcap", "demo.png", "summary.json")}
+    for name, data in earlier.items():
+        (out / name).write_bytes(data)
     proc = subprocess.Popen(demo_cmd("--quick", "--out", str(tmp_path / "o")),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env=dict(os.environ, MPLBACKEND="Agg"))
@@ -178,6 +187,10 @@ def test_ctrl_c_stops_demo_and_its_subprocesses(tmp_path: Path) -> None:
     assert proc.returncode == 130, seen + rest
     assert "interrupted" in rest
     assert processes_using(endpoint) == []
+    assert {name: (out / name).read_bytes() for name in earlier} == earlier
+    assert (out / "demo.partial.mcap").stat().st_size > 0
+    if "summary.partial.json" in rest:  # written when estimates had arrived
+        assert json.loads((out / "summary.partial.json").read_text())["completed"] is False
 
 
 def test_no_estimates_is_a_failure(tmp_path: Path) -> None:

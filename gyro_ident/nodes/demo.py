@@ -16,6 +16,12 @@ output directory:
   for ``gyro-ident report``;
 * ``gyro-sim.log``, ``gyro-estimator.log``: the subprocesses' output.
 
+A run that does not complete (Ctrl-C, SIGTERM, a node failure, the deadline) replaces
+none of a completed run's files: it writes ``demo.partial.png``,
+``summary.partial.json`` (and ``device-errors.partial.png``) and leaves its recording as
+``demo.partial.mcap`` (:func:`output_name`), which a completed run renames to
+``demo.mcap``.
+
 With ``device_errors`` two more simulators run the device-error gyros of
 :mod:`gyro_ident.offline.device_demo` (``g2`` with a pilot tone, ``g3`` without; logs
 ``gyro-sim-g2.log``, ``gyro-sim-g3.log``), the estimator learns every device from its
@@ -78,7 +84,7 @@ from gyro_ident.protocol.keys import rate_output_gyro, rates_key, status_key, tr
 from gyro_ident.protocol.messages import TruthMessage
 from gyro_ident.protocol.rates import rates_of
 
-__all__ = ["DemoResult", "run_demo"]
+__all__ = ["DemoResult", "output_name", "run_demo"]
 
 log = logging.getLogger(__name__)
 
@@ -303,6 +309,15 @@ class _Clock:
         return self.ready_s is not None
 
 
+def output_name(name: str, complete: bool) -> str:
+    """The file name a run writes ``name`` (``demo.mcap``, ``summary.json``…) under:
+    itself for a completed run, else with ``.partial`` before its suffix."""
+    if complete:
+        return name
+    stem, dot, suffix = name.rpartition(".")
+    return f"{stem}.partial{dot}{suffix}"
+
+
 def _prepare(sc: DemoScenario, out: Path, stream: TextIO, tty: bool | None,
              device_errors: DeviceErrorDemo | None) -> _Run:
     """Create ``out``, open the recording and write a signing key per gyro.
@@ -316,7 +331,7 @@ def _prepare(sc: DemoScenario, out: Path, stream: TextIO, tty: bool | None,
     traces = {gid: Trace() for gid in gyros}
     fifo: queue.Queue[tuple[RawSample, int]] = queue.Queue()
     children = _Children()
-    rec_fh = (out / "demo.mcap").open("wb")
+    rec_fh = (out / output_name("demo.mcap", complete=False)).open("wb")
     writer = RecordingWriter(rec_fh)
     demo_keys = [key(gid) for gid in gyros for key in (rates_key, truth_key, status_key)]
     writer.start(software_metadata(" ".join(demo_keys)))
@@ -450,7 +465,11 @@ def _write_results(run: _Run, clock: _Clock, problem: str | None, code: int) -> 
                                              run.device_errors)
     ready_s = clock.ready_s
     stats = phase_summary(sc, trace)
-    png = plot_demo(sc, trace, out / "demo.png")
+
+    def name(base: str) -> Path:
+        return out / output_name(base, complete=problem is None)
+
+    png = plot_demo(sc, trace, name("demo.png"))
     summary = {
         "scenario": sc.model_dump(mode="json"),
         "omega1_rad_s": sc.omega1_rad_s,
@@ -467,16 +486,16 @@ def _write_results(run: _Run, clock: _Clock, problem: str | None, code: int) -> 
         dev = device_summary(sc, device_errors, run.traces)
         summary["device_errors"] = dev
         pngs.append(plot_device_errors(sc, device_errors, run.traces,
-                                       out / "device-errors.png"))
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+                                       name("device-errors.png")))
+    name("summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     stream.write("\n" + format_phase_table(stats) + "\n")
     if dev is not None:
         stream.write("\n" + format_device_summary(dev) + "\n")
-    stream.write(f"\nwrote {', '.join(str(p) for p in pngs)}, {out / 'summary.json'} and "
-                 f"{out / 'demo.mcap'} ({len(trace.rates)} estimates in "
+    rec = name("demo.mcap")
+    stream.write(f"\nwrote {', '.join(str(p) for p in pngs)}, {name('summary.json')} and "
+                 f"{rec} ({len(trace.rates)} estimates in "
                  f"{summary['wall_s']:.1f} s, {ready_s or 0.0:.1f} s of it starting the "
-                 "nodes); see also: gyro-ident report "
-                 f"{out / 'demo.mcap'}\n")
+                 f"nodes); see also: gyro-ident report {rec}\n")
     stream.flush()
     return DemoResult(code, trace, summary)
 
@@ -514,6 +533,8 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
         problem, code = "interrupted", 130
     finally:
         _teardown(run, live, session)
+    if problem is None:
+        os.replace(run.out / output_name("demo.mcap", complete=False), run.out / "demo.mcap")
     if problem is not None:
         code = _report_problem(run, problem, code)
     if not run.trace.rates:
