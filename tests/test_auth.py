@@ -371,6 +371,11 @@ def test_keygen_and_node_options_fail_in_one_line(tmp_path: Path) -> None:
                              "--out", str(tmp_path / "k")], capture_output=True, text=True,
                             timeout=60)
     assert keygen.returncode == 0 and keygen.stdout.strip() == str(tmp_path / "k" / "g1.key")
+    again = subprocess.run([*gyro_node_command("gyro-ident"), "keygen", "--gyro", "g2",
+                            "--gyro", "g1", "--out", str(tmp_path / "k")],
+                           capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and "g1.key exists" in again.stderr, again.stderr
+    assert not (tmp_path / "k" / "g2.key").exists()  # all or nothing
     for script, args, msg in [
         ("gyro-estimator", ["--keys", str(tmp_path / "k"), "--gyro-id", "g2"], "no key for gyro"),
         ("gyro-estimator", ["--keys", str(tmp_path / "none")], "not a directory"),

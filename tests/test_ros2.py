@@ -436,3 +436,21 @@ def test_export_reads_per_estimate_recordings(tmp_path: Path) -> None:
         assert summary.messages["/gyro/g1/imu"] == 100, name
         assert _imu_z(tmp_path / f"{name}-bag", "/gyro/g1/imu") == pytest.approx(
             want, rel=1e-15), name
+
+
+def test_export_of_a_cut_recording_needs_allow_truncated(tmp_path: Path) -> None:
+    """A recording cut short (a killed recorder) is refused with the option that reads
+    it named; with ``allow_truncated`` its complete chunks are exported."""
+    from gyro_ident.offline.recording import RecordingError
+
+    rates = [rate("g1", seq=i, t=0.01 * (i + 1)) for i in range(20_000)]
+    write_recording(tmp_path / "rec.mcap", rates, [])
+    data = (tmp_path / "rec.mcap").read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(data[:len(data) * 2 // 3])
+    with pytest.raises(RecordingError, match="--allow-truncated"):
+        export_ros2(tmp_path / "cut.mcap", tmp_path / "bag")
+    assert not (tmp_path / "bag").exists()
+    summary = export_ros2(tmp_path / "cut.mcap", tmp_path / "bag", allow_truncated=True)
+    assert 0 < summary.messages["/gyro/g1/imu"] < len(rates)
+    assert _imu_z(tmp_path / "bag", "/gyro/g1/imu") == pytest.approx(
+        [m.omega_z_rad_s for m in rates[:summary.messages["/gyro/g1/imu"]]], rel=1e-15)

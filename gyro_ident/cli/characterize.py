@@ -395,7 +395,10 @@ def _campaign(args: argparse.Namespace, cfg: Any, workers: int) -> int:
         sheet, arrays = characterize(cfg, workers=workers, progress=progress, on_stage=stage)
     finally:
         bar.close()
-    paths = write_datasheet(sheet, arrays["allan"], args.out)
+    try:
+        paths = write_datasheet(sheet, arrays["allan"], args.out)
+    except OSError as err:  # beyond what check_output_dir can see (e.g. under /proc)
+        raise UsageError(f"--out {args.out}: {err.strerror or err}") from None
     for row in datasheet_table(sheet):
         print(f"{row[0]:<48} {row[1]:>14} {row[2]}")
     print(f"wrote {', '.join(p.name for p in paths)} to {args.out}")

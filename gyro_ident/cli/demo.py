@@ -45,7 +45,8 @@ def run(args: argparse.Namespace) -> int:
     from gyro_ident.nodes.demo import run_demo
     from gyro_ident.offline.scenario import DemoScenario
 
-    scale = 0.6 if args.quick else (args.duration_scale or 1.0)
+    scale = 0.6 if args.quick else (1.0 if args.duration_scale is None
+                                    else args.duration_scale)
     if not 0.3 <= scale <= 3.0:
         raise UsageError(f"--duration-scale: must be within 0.3..3, got {scale}")
     if args.out.exists() and not args.out.is_dir():

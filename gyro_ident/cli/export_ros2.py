@@ -30,6 +30,8 @@ def add_parser(subparsers: Any) -> None:
                    help="ROS namespace of the gyros' topics (default: /gyro)")
     p.add_argument("--frame-id", default="{id}", metavar="TEMPLATE",
                    help="header.frame_id, {id} replaced by the gyro id (default: {id})")
+    p.add_argument("--allow-truncated", action="store_true",
+                   help="export what a recording cut short holds (its complete chunks)")
     p.set_defaults(func=run)
 
 
@@ -46,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.recording.is_file():
         raise UsageError(f"{args.recording}: no such recording")
     summary = export_ros2(args.recording, args.out, namespace=args.namespace,
-                          frame_id=args.frame_id)
+                          frame_id=args.frame_id, allow_truncated=args.allow_truncated)
     for topic, n in sorted(summary.messages.items()):
         print(f"{topic}: {n} messages", file=sys.stderr)
     refused = {k: n for k, n in summary.counts.items()

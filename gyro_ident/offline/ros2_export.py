@@ -67,8 +67,11 @@ def _counted(raw_counts: Mapping[str, int], key_of: Callable[[str], str]) -> int
 
 
 def export_ros2(recording: Path, out: Path, *, namespace: str = "/gyro",
-                frame_id: str = "{id}", diagnostics_period_s: float = 1.0) -> ExportSummary:
-    """Write the bag directory ``out`` from ``recording`` (the module's contract).
+                frame_id: str = "{id}", diagnostics_period_s: float = 1.0,
+                allow_truncated: bool = False) -> ExportSummary:
+    """Write the bag directory ``out`` from ``recording`` (the module's contract); with
+    ``allow_truncated`` from the complete chunks of a recording cut short (a killed
+    recorder), a warning logged.
 
     Raises
     ------
@@ -79,7 +82,8 @@ def export_ros2(recording: Path, out: Path, *, namespace: str = "/gyro",
     """
     if out.exists():
         raise UsageError(f"{out}: exists; give a new directory (a bag is never overwritten)")
-    scan = scan_recording(recording)  # RecordingError before anything is written
+    # RecordingError before anything is written
+    scan = scan_recording(recording, allow_truncated=allow_truncated)
     batched = _counted(scan.raw_counts, rates_key)
     if not batched and not _counted(scan.raw_counts, rate_key):
         raise UsageError(f"{recording}: holds no gyro/<id>/rates or gyro/<id>/rate samples "
@@ -104,7 +108,7 @@ def export_ros2(recording: Path, out: Path, *, namespace: str = "/gyro",
 
         next_diag: int | None = None
         period_ns = round(diagnostics_period_s * 1e9)
-        for rec in iter_recorded_samples(recording):
+        for rec in iter_recorded_samples(recording, allow_truncated=allow_truncated):
             ns, sample = rec.log_time_ns, rec.sample
             gyro_id = gyro_id_from_key(sample.key)
             if gyro_id is None:
