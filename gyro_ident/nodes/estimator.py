@@ -271,6 +271,19 @@ class AllGyros:
         """Nothing to release."""
 
 
+def count_internal_error(g: GyroBook | None, refusals: NodeRefusals, key: str,
+                         err: Exception) -> None:
+    """An exception (a bug) while the node handled one chunk on ``key``: counted as
+    ``internal_error`` on the gyro's status (``g``; the node's when it has no book),
+    logged with its traceback the first time; the chunk is dropped, the node serves on."""
+    why = f"{key}: handling a chunk failed: {err!r}"
+    refusals.log_exception_once(why)
+    if g is not None:
+        g.fault("internal_error", why)
+    else:
+        refusals.count("internal_error")
+
+
 class EstimatorNode:
     """Serves the rate estimators of many gyros on one Zenoh session.
 
@@ -292,7 +305,6 @@ class EstimatorNode:
         self.fifo: FairQueue[Item] = FairQueue(settings.queue_size, settings.queue_bytes)
         #: Newest signing time accepted per keyed gyro (auth.fresh's replay window).
         self._newest_ns: dict[str, int] = {}
-        self._internal_logged = False
         self.refusals = NodeRefusals()
         self.params = ParamsResolver(session, settings.config, settings.params,
                                      settings.params_timeout_s, settings.params_retry_s,
@@ -497,23 +509,6 @@ class EstimatorNode:
         # the attachment's publish time is not under the tag: the signing time is
         return replace(chunk, publish_time_unix_s=signed_ns / 1e9)
 
-    def _handle_counted(self, item: Item) -> None:
-        """:meth:`_handle`, with an exception (a bug) counted as ``internal_error`` on the
-        gyro's status (the node's when it has no book) and logged with its traceback
-        once: one chunk never stops the node."""
-        try:
-            self._handle(item)
-        except Exception as err:
-            g = None if item.gyro_id is None else self.registry.gyros.get(item.gyro_id)
-            why = f"{item.key}: handling a chunk failed: {err!r}"
-            if not self._internal_logged:
-                self._internal_logged = True
-                log.exception("%s (further internal errors are counted, not logged)", why)
-            if g is not None:
-                g.fault("internal_error", why)
-            else:
-                self.refusals.count("internal_error")
-
     def _handle(self, item: Item) -> None:
         gid = item.gyro_id
         if gid is None or not self.settings.wants(gid):
@@ -619,7 +614,11 @@ class EstimatorNode:
                 self._drain_events()
                 item = self.fifo.get(0.05)
                 if item is not None:
-                    self._handle_counted(item)
+                    try:
+                        self._handle(item)
+                    except Exception as err:  # a bug: counted, logged once, never fatal
+                        count_internal_error(self.registry.gyros.get(item.gyro_id or ""),
+                                             self.refusals, item.key, err)
                 now = time.monotonic()
                 if now >= next_check:  # bounded cost per chunk
                     next_check = now + 0.02

@@ -224,6 +224,14 @@ class NodeRefusals:
             log.warning("%s (further %s are counted on the node status, not logged)",
                         message, kind)
 
+    def log_exception_once(self, message: str) -> None:
+        """Log ``message`` with the exception being handled, the first time only (an
+        internal error: its traceback is what a bug report needs)."""
+        if "internal_error" in self._logged_kinds:
+            return
+        self._logged_kinds.add("internal_error")
+        log.exception("%s (further internal errors are counted, not logged)", message)
+
     def bad_key(self, key: str) -> None:
         """Count a chunk on a key that is no served gyro's signals key."""
         self.count("bad_key")
