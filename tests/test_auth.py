@@ -12,6 +12,7 @@ import hashlib
 import hmac
 import json
 import os
+import stat
 import statistics
 import struct
 import subprocess
@@ -363,6 +364,14 @@ def test_keys_are_0600_and_never_overwritten(tmp_path: Path) -> None:
     path.write_text("not hex\n")
     with pytest.raises(UsageError, match="not a key"):
         load_keys(tmp_path / "k")
+    write_key(tmp_path / "k2", "g1")
+    assert stat.S_IMODE((tmp_path / "k2").stat().st_mode) == 0o700
+    for mode in (0o777, 0o720, 0o702):  # others could swap a key for theirs
+        os.chmod(tmp_path / "k2", mode)
+        with pytest.raises(UsageError, match="writable by group or others"):
+            load_keys(tmp_path / "k2")
+    os.chmod(tmp_path / "k2", 0o755)
+    assert load_keys(tmp_path / "k2").keys
     assert key_id(b"\0" * 32) != key_id(b"\1" + b"\0" * 31)
 
 

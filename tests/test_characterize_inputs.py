@@ -80,6 +80,18 @@ def test_omega1_of_a_parameter_file_is_range_checked(tmp_path: Path) -> None:
     assert f"--params {prm}: omega1_rad_s: must be within" in line, line
 
 
+def test_readout_parameters_are_checked_as_estimate_checks_them(tmp_path: Path) -> None:
+    """What the readout estimates with must be usable for estimation (f0 = 0: no drive,
+    no a1 to divide by in (88)): refused before the campaign, as ``estimate`` does."""
+    prm = tmp_path / "nodrive.toml"
+    prm.write_text('base = "SET5"\nf0 = 0\n', encoding="utf-8")
+    out = tmp_path / "o"
+    line = _refused(["--omega1", "6283.19", "--quick", "--readout-params", str(prm),
+                     "--out", str(out)])
+    assert f"--readout-params {prm}: not usable for estimation" in line, line
+    assert not out.exists()
+
+
 def test_out_that_is_a_file_is_refused_before_the_campaign(tmp_path: Path) -> None:
     afile = tmp_path / "afile"
     afile.write_text("keep me\n", encoding="utf-8")

@@ -161,6 +161,17 @@ def test_repair_of_a_directory_says_so(tmp_path: Path) -> None:
     assert "directory" in err and "no such file" not in err, err
 
 
+def test_repair_of_a_file_damaged_before_its_first_message_fails(recording: Path) -> None:
+    """Damage before any complete message: exit 1, one line, no empty output left."""
+    data = bytearray(recording.read_bytes())
+    for i in range(300, 2300):  # inside the first chunk, after the header
+        data[i] ^= 0x5A
+    recording.write_bytes(bytes(data))
+    err = one_line(gyro_ident("record", str(recording), "--repair"), code=1)
+    assert "nothing recovered" in err, err
+    assert not recording.with_name("run.repaired.mcap").exists()
+
+
 # ------------------------------------------------------------------ replay options
 
 @pytest.mark.parametrize("linger", ["1e12", "86401"])
@@ -195,6 +206,14 @@ def test_sub_query_bad_keyexpr_is_one_line() -> None:
     err = one_line(gyro_ident("sub", "a//b?x=1", "--query", "--timeout", "5",
                               "--connect", loop(17731)))
     assert "KEYEXPR" in err, err
+
+
+@pytest.mark.parametrize("modes", [["--table", "--query"], ["--liveliness", "--query"],
+                                   ["--table", "--liveliness"]])
+def test_sub_modes_one_at_a_time(modes: list[str]) -> None:
+    err = one_line(gyro_ident("sub", "gyro/**", *modes, "--timeout", "5",
+                              "--connect", loop(17732)))
+    assert all(m in err for m in modes) and "one of them" in err, err
 
 
 # ------------------------------------------------------------------ router --config

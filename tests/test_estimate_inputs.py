@@ -155,8 +155,8 @@ def test_scratch_file_is_new_and_never_left_behind(tmp_path: Path):
     ("adir/", ("adir/", "is a directory")),
     (".", ("is a directory",)),
     ("", ("--output", "empty")),
-    ("missing/rates.jsonl", ("missing/rates.jsonl", "directory missing does not exist")),
-    ("in.csv/rates.jsonl", ("directory in.csv does not exist",)),
+    ("missing/rates.jsonl", ("missing/rates.jsonl", "missing does not exist")),
+    ("in.csv/rates.jsonl", ("in.csv is not a directory",)),
 ])
 def test_bad_output_path_is_refused_before_any_work(tmp_path: Path, output: str,
                                                     named: tuple[str, ...]):

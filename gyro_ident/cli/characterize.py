@@ -28,6 +28,7 @@ from pydantic import ValidationError
 from gyro_ident.errors import UsageError
 from gyro_ident.estimator.methods import DEFAULT_WINDOW_PERIODS, METHODS
 from gyro_ident.params import load_params
+from gyro_ident.protocol.params_check import check_physical
 from gyro_ident.validation import format_validation_error, unknown_choice
 
 __all__ = ["add_parser", "run"]
@@ -257,6 +258,11 @@ def build_config(args: argparse.Namespace) -> Any:
         if readout.omega1_rad_s is not None:
             _omega1_in_range(f"--readout-params {args.readout_params}: omega1_rad_s",
                              readout.omega1_rad_s)
+        try:
+            check_physical(readout)  # what the readout estimates with, as estimate's
+        except ValueError as err:
+            raise UsageError(f"--readout-params {args.readout_params}: not usable for "
+                             f"estimation: {err}") from None
     if args.method is not None and args.method not in METHODS:
         raise UsageError("--method: " + unknown_choice("method", args.method, METHODS))
     fields: dict[str, Any] = dict(QUICK) if args.quick else {}

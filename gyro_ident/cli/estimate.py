@@ -120,7 +120,8 @@ def _output_path(args: argparse.Namespace) -> Path | None:
             raise UsageError(f"--output {raw}: is a directory; give a file name")
         parent = path.parent
         if not parent.is_dir():
-            raise UsageError(f"--output {raw}: directory {parent} does not exist")
+            why = "is not a directory" if parent.exists() else "does not exist"
+            raise UsageError(f"--output {raw}: {parent} {why}")
         if not os.access(parent, os.W_OK | os.X_OK):
             raise UsageError(f"--output {raw}: directory {parent} is not writable")
         exists = path.exists()

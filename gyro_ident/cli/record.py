@@ -145,6 +145,12 @@ def repair(args: argparse.Namespace) -> int:
     out = args.output or args.out.with_name(args.out.stem + ".repaired.mcap")
     result = repair_recording(args.out, out)
     state = "complete" if result.complete else f"damaged ({result.damage})"
+    if result.messages == 0 and not result.complete:
+        Path(result.output).unlink(missing_ok=True)  # our own empty file, nothing of theirs
+        print(f"gyro-ident record: error: --repair: {result.source} ({state}): no complete "
+              "message before the damage; nothing recovered, no output written",
+              file=sys.stderr)
+        return 1
     print(f"repaired {result.source} ({state}): {result.messages} messages on "
           f"{result.channels} channels -> {result.output}", file=sys.stderr)
     return 0

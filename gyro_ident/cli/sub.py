@@ -301,6 +301,10 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--count: must be >= 1, got {args.count}")
     if args.timeout is not None and not args.timeout > 0:
         raise UsageError(f"--timeout: must be > 0, got {args.timeout}")
+    modes = [f"--{m}" for m in ("table", "liveliness", "query") if getattr(args, m)]
+    if len(modes) > 1:
+        raise UsageError(f"{' and '.join(modes)}: one of them at a time (each is its own "
+                         "way of reading the key expression)")
     check_keyexpr(args.keyexpr, selector=args.query)
     validate_zenoh_args(args)
     auth = auth_policy(args)

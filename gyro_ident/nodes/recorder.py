@@ -34,6 +34,7 @@ from typing import IO
 import zenoh
 
 from gyro_ident import __version__
+from gyro_ident.nodes.session import zenoh_reason
 from gyro_ident.offline.recording import (
     KIND_DELETE,
     KIND_PUT,
@@ -203,7 +204,8 @@ def check_options(out_path: Path, key_expr: str, duration_s: float | None,
     try:
         canonical = str(zenoh.KeyExpr(key_expr))
     except zenoh.ZError as err:
-        raise RecordingError(f"--key {key_expr!r}: not a key expression: {err}") from None
+        raise RecordingError(f"--key {key_expr!r}: not a key expression: "
+                             f"{zenoh_reason(str(err))}") from None
     if count is not None and count <= 0:
         raise RecordingError(f"--count must be positive, got {count}")
     if duration_s is not None and not (duration_s > 0 and math.isfinite(duration_s)):

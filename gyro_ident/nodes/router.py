@@ -17,7 +17,7 @@ from pathlib import Path
 import zenoh
 
 from gyro_ident.errors import UsageError
-from gyro_ident.nodes.session import config_from_args, open_session
+from gyro_ident.nodes.session import config_from_args, open_session, zenoh_reason
 
 __all__ = ["LOCATORS_TIMEOUT_S", "config_mode", "locators", "serve"]
 
@@ -34,7 +34,8 @@ def _load(path: str) -> zenoh.Config:
     try:
         return zenoh.Config.from_file(path)
     except zenoh.ZError as err:
-        raise UsageError(f"--config: {path}: invalid Zenoh configuration: {err}") from None
+        raise UsageError(f"--config: {path}: invalid Zenoh configuration: "
+                         f"{zenoh_reason(str(err))}") from None
 
 
 def config_mode(path: str) -> object:

@@ -311,12 +311,14 @@ def open_session(args: argparse.Namespace) -> zenoh.Session:
             return zenoh.open(config_from_args(args, take_rendezvous=False))
         except zenoh.ZError as err:
             raise ZenohSessionError(
-                f"cannot open a Zenoh peer session via {args.rendezvous}: {err}"
+                f"cannot open a Zenoh peer session via {args.rendezvous}: "
+                f"{zenoh_reason(str(err))}"
             ) from err
     try:
         return zenoh.open(config_from_args(args))
     except zenoh.ZError as err:
-        raise ZenohSessionError(f"cannot open the Zenoh session: {err}") from err
+        raise ZenohSessionError(
+            f"cannot open the Zenoh session: {zenoh_reason(str(err))}") from err
 
 
 def free_port() -> int:

@@ -126,5 +126,5 @@ def repair_recording(source: str | Path, output: str | Path) -> RepairResult:
             raise RecordingError(f"{src}: not an MCAP file ({damage or 'empty'})")
         writer.finish()
     if damage:
-        log.warning("%s: read up to the damage (%s)", src, damage)
+        log.info("%s: read up to the damage (%s)", src, damage)  # the result says it
     return RepairResult(src, out, n, len(channels), complete, damage)

@@ -158,9 +158,14 @@ def read_key(path: Path) -> bytes:
 
 def load_keys(directory: Path) -> KeyRing:
     """Every ``<id>.key`` of ``directory`` (:class:`~gyro_ident.errors.UsageError` on a
-    missing directory, a bad file name, content or permissions)."""
+    missing directory or one writable by group or others, a bad file name, content or
+    permissions)."""
     if not directory.is_dir():
         raise UsageError(f"--keys {directory}: not a directory")
+    mode = stat.S_IMODE(directory.stat().st_mode)
+    if mode & 0o022:
+        raise UsageError(f"--keys {directory}: permissions {mode:04o}, writable by group or "
+                         "others, who could replace its keys (chmod go-w)")
     keys: dict[str, bytes] = {}
     for path in sorted(directory.glob(f"*{_KEY_SUFFIX}")):
         gyro_id = path.name[:-len(_KEY_SUFFIX)]
