@@ -79,6 +79,8 @@ def test_pilot_frequency_in_hz_and_default() -> None:
     (["--omega-z", "sine:0,1,0.01"], "|ωz| reaches 1, not below 1"),
     (["--omega1", "6283.19", "--omega-z", "const:1e6"], "not below the drive's ω1"),
     (["--duration", "1e308tau"], "more than"),
+    (["--samples-per-period", "2"], "2 samples per drive period: must be above 2"),
+    (["--fs", "1x"], "1 samples per drive period: must be above 2"),
 ])
 def test_bad_device_options_exit_2_with_one_line(argv: list[str], message: str,
                                                  capsys: pytest.CaptureFixture[str]) -> None:

@@ -10,8 +10,9 @@ work on the chunk.
 
 Keys live in a directory, one file per gyro id, ``<id>.key``: 64 hex digits (32 random
 bytes, :func:`secrets.token_bytes`), mode 0600 (a key readable by group or others is
-refused, and so is a directory writable by them). ``gyro-ident keygen --gyro g1 --out DIR`` writes one (never over an existing
-file); ``gyro-sim --keys DIR`` signs with it and ``gyro-estimator --keys DIR`` verifies.
+refused, and so is a directory writable by them). ``gyro-ident keygen --gyro g1 --out
+DIR`` writes one (never over an existing file); ``gyro-sim --keys DIR`` signs with it and
+``gyro-estimator --keys DIR`` verifies.
 
 :func:`authenticate` judges one decoded chunk against an :class:`AuthPolicy`:
 

@@ -113,6 +113,10 @@ class SimConfig(BaseModel):
         if self.noise.sigma2_drift_per_tau and self.physical:
             raise ValueError("time is in seconds (params.omega1_rad_s is set): "
                              "use noise.sigma2_drift_per_s")
+        spp = 2.0 * math.pi / (self.params.p * self.dt_tau)  # samples per drive period
+        if not spp > 2.0:
+            raise ValueError(f"{spp:.3g} samples per drive period: must be above 2 (the "
+                             "drive tone must lie below the Nyquist frequency)")
         if self.omega_z is not None:
             prof = OmegaProfile.from_spec(self.omega_z, self.physical)
             w1 = self.params.omega1_rad_s
