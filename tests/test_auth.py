@@ -286,6 +286,10 @@ def test_params_replies_that_do_not_verify_are_refused(ring: KeyRing, tmp_path: 
     assert judge_params_reply(lax, "g1", nonce, payload, None) is None
     assert judge_params_reply(lax, "g2", nonce, payload, None) is None
     assert judge_params_reply(lax, "g1", params_nonce(), payload, att) is not None
+    # ... except for a gyro whose chunks verified: a rogue's unsigned model is refused
+    assert "chunks verified" in (judge_params_reply(lax, "g1", nonce, payload, None,
+                                                    signs=True) or "")
+    assert judge_params_reply(lax, "g1", nonce, payload, att, signs=True) is None
 
 
 def test_a_resigned_chunk_verifies_now_and_keeps_every_field(ring: KeyRing) -> None:
@@ -348,6 +352,9 @@ def test_outputs_that_do_not_verify_or_are_old_are_refused(ring: KeyRing,
     assert judge_output(strict, "g2", "gyro/g2/status", body, None, 0, None, NOW)[0] == \
         "unauthenticated"  # no key
     assert judge_output(lax, "g1", "gyro/g1/status", body, None, 0, None, NOW)[0] is None
+    # ... until a signed sample verified on the key: then an unsigned one is a forgery
+    assert judge_output(lax, "g1", "gyro/g1/status", body, None, 0, NOW, NOW)[0] == \
+        "unauthenticated"
     assert judge_output(lax, "g1", "gyro/g1/status", body + b" ", good, 0, None,
                         NOW)[0] == "unauthenticated"
 

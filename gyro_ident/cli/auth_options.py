@@ -21,11 +21,12 @@ def add_auth_args(parser: argparse.ArgumentParser, what: str, counted: str = "")
                            f"keygen): {what} are verified before anything else, unsigned "
                            "or badly signed ones refused (unauthenticated)")
     auth.add_argument("--allow-unsigned", action="store_true",
-                      help=f"with --keys: accept unsigned {what} too{counted}, verify the "
-                           "signed ones")
+                      help=f"with --keys: accept unsigned {what} too{counted} (not "
+                           "once a gyro's signed ones verified), verify the signed ones")
     auth.add_argument("--replay-window", type=float, default=10.0, metavar="S",
-                      help=f"refuse signed {what} signed more than S seconds before the "
-                           "newest of their gyro or before now (replayed; default 10)")
+                      help=f"refuse signed {what} signed before the newest of their gyro "
+                           "or more than S seconds before or after now (replayed; "
+                           "default 10)")
 
 
 def auth_policy(args: argparse.Namespace, ids: tuple[str, ...] | None = None) -> Any:

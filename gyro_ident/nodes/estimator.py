@@ -308,7 +308,8 @@ class EstimatorNode:
         self.refusals = NodeRefusals()
         self.params = ParamsResolver(session, settings.config, settings.params,
                                      settings.params_timeout_s, settings.params_retry_s,
-                                     self._may_ask, settings.auth)
+                                     self._may_ask, settings.auth,
+                                     signs=self._newest_ns.__contains__)
         self.registry = GyroRegistry(settings.max_gyros, settings.gyro_ttl_s,
                                      self.params.initial_config, self._newest_ns)
         cfg_max = int(settings.config.get("max_chunk_samples", MAX_CHUNK_SAMPLES))
@@ -442,7 +443,14 @@ class EstimatorNode:
         self.egress.withdraw(gid)
 
     def _retire(self, g: GyroBook, why: str) -> None:
-        """A served gyro evicted: its last status out, its publishers and queries gone."""
+        """A served gyro evicted: its last status out, its publishers and queries gone,
+        and its newest signing time once the replay window has passed it (its simulator
+        may come back unsigned under ``--allow-unsigned``, or with its clock set back)."""
+        auth = self.settings.auth
+        newest = self._newest_ns.get(g.gyro_id)
+        if auth is not None and newest is not None and (
+                newest < time.time_ns() - int(auth.replay_window_s * 1e9)):
+            del self._newest_ns[g.gyro_id]
         self.statuses.put(g, "evicted")
         self.egress.withdraw(g.gyro_id)
         self.params.forget(g.gyro_id)
@@ -496,8 +504,11 @@ class EstimatorNode:
         if auth is None:
             return chunk
         gid = chunk.gyro_id
+        # judged at its arrival, not after its wait in the queue (a fast publisher's
+        # backlog is no replay)
         kind, why, newest = judge_decoded(gid, chunk.signed_ns, item.verified, auth,
-                                          self._newest_ns.get(gid), time.time_ns())
+                                          self._newest_ns.get(gid),
+                                          int(item.received_s * 1e9))
         if kind is not None:
             self.refusals.refuse(kind, why)
             return None

@@ -98,9 +98,12 @@ class ParamsResolver:
 
     def __init__(self, session: zenoh.Session, config: Mapping[str, Any],
                  fixed: GyroParams | None, timeout_s: float, retry_s: float,
-                 may_ask: Callable[[str], bool], auth: AuthPolicy | None = None) -> None:
+                 may_ask: Callable[[str], bool], auth: AuthPolicy | None = None,
+                 signs: Callable[[str], bool] = lambda gyro_id: False) -> None:
         self.session = session
         self.auth = auth
+        #: whether a gyro's chunks verified here (its unsigned replies are then refused)
+        self.signs = signs
         self.config_fields = dict(config)
         self.fixed = fixed
         self.timeout_s = timeout_s
@@ -188,7 +191,7 @@ class ParamsResolver:
             payload = ok.payload.to_bytes()
             if auth is not None:  # verified before it is parsed
                 att = None if ok.attachment is None else ok.attachment.to_bytes()
-                why = judge_params_reply(auth, gid, nonce, payload, att)
+                why = judge_params_reply(auth, gid, nonce, payload, att, self.signs(gid))
                 if why is not None:
                     self.events.put(ParamsEvent(gid, refused=why, replier=replier))
                     return

@@ -237,9 +237,12 @@ class AuthPolicy:
         The gyros' keys.
     require
         Refuse unsigned chunks (``unauthenticated``); False: accept them as unsigned
-        chunks were accepted without keys (``allow-unsigned``), signed ones are verified.
+        chunks were accepted without keys (``allow-unsigned``) until a gyro's signed
+        ones verified (:func:`judge_decoded`), signed ones are verified.
     replay_window_s
-        How much older than the gyro's newest accepted chunk a signed chunk may be.
+        How far from the receiver's clock, before or after, a signed chunk's signing time
+        may be (:func:`stale`; one signed before its gyro's newest is refused at any
+        age).
     """
 
     keys: KeyRing
@@ -422,18 +425,21 @@ def params_reply_attachment(key: bytes | None, gyro_id: str, query_payload: byte
 
 
 def judge_params_reply(policy: AuthPolicy, gyro_id: str, nonce: bytes, payload: bytes,
-                       attachment: bytes | None) -> str | None:
+                       attachment: bytes | None, signs: bool = False) -> str | None:
     """Why a params reply to the query with ``nonce`` is refused, or None to accept it.
 
     Under ``policy.require`` a reply must verify under the gyro's key. Otherwise an
-    unsigned reply (or any reply for a gyro without a key) is accepted, and a signed one
-    must verify.
+    unsigned reply (or any reply for a gyro without a key) is accepted, unless the gyro
+    ``signs`` (its chunks verified here: as :func:`judge_decoded`), and a signed one must
+    verify.
     """
     key = policy.keys.get(gyro_id)
     if attachment is None or len(attachment) == 0:
         if policy.require:
             return (f"gyro {gyro_id}: unsigned params reply" if key is not None else
                     f"gyro {gyro_id}: no key for this gyro id")
+        if signs and key is not None:
+            return f"gyro {gyro_id}: unsigned params reply for a gyro whose chunks verified"
         return None
     if key is None:
         return (f"gyro {gyro_id}: no key for this gyro id" if policy.require else None)
@@ -471,7 +477,8 @@ def judge_output(policy: AuthPolicy, gyro_id: str, key_expr: str, payload: bytes
     ``prefix_len`` is the length of the attachment the sample carries unsigned (the
     rate's latency attachment, 0 for a status). An unsigned sample (or one of a gyro
     without a key) is refused as ``unauthenticated`` under ``policy.require``, else
-    accepted unverified; a signed one must verify and be fresh.
+    accepted unverified unless a signed sample was accepted on ``key_expr`` (``newest_ns``
+    set); a signed one must verify and be fresh.
     """
     key = policy.keys.get(gyro_id)
     if key is None:
@@ -481,6 +488,9 @@ def judge_output(policy: AuthPolicy, gyro_id: str, key_expr: str, payload: bytes
         return None, "", newest_ns
     signed = len(attachment or b"") == prefix_len + OUTPUT_SIGNATURE_BYTES
     if not signed and not policy.require:
+        if newest_ns is not None:
+            return ("unauthenticated", f"gyro {gyro_id}: {key_expr}: unsigned, after signed "
+                    "samples verified on it", newest_ns)
         return None, "", newest_ns
     return verify_output(key, key_expr, payload, attachment, prefix_len, newest_ns, now_ns,
                          policy.replay_window_s, f"gyro {gyro_id}: ")
