@@ -5,7 +5,8 @@
 * :class:`Observer`: a Zenoh client session that records what the nodes publish:
   rate messages, estimator statuses and the seq of every signal chunk.
 * :class:`WorkerGate`: a node gate (``GyroGate``) that serves every gyro, for tests
-  that inject into the estimator's worker thread by overriding ``serves``.
+  that inject into the estimator's worker thread by overriding ``serves``;
+  :class:`HeldWorkerGate` holds the worker on a chunk of gyro ``busy``.
 * :func:`settled` / :func:`settled_params`: parameters (SET5 by default) starting at
   the steady state of the slow flow, computed with the slow-flow integrator of
   gyro_ident.model (independent of the simulator and the estimator).
@@ -83,6 +84,22 @@ class WorkerGate:
 
     def close(self) -> None:
         """Nothing declared."""
+
+
+class HeldWorkerGate(WorkerGate):
+    """Serves every gyro; the worker thread's ``serves("busy")`` waits for ``release``
+    (at most 60 s), setting ``held`` first: a test holds the worker deterministically."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.held = threading.Event()
+        self.release = threading.Event()
+
+    def serves(self, gyro_id: str) -> bool:
+        if gyro_id == "busy" and self.in_worker():
+            self.held.set()
+            self.release.wait(60.0)
+        return True
 
 
 def settled(prm: GyroParams) -> GyroParams:

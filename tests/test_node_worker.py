@@ -25,7 +25,7 @@ from gyro_ident.params import preset
 from gyro_ident.protocol.auth import AuthPolicy, load_keys, write_key
 from gyro_ident.protocol.messages import EstimatorNodeStatus, EstimatorStatus
 from gyro_ident.protocol.wire import encode_signals
-from tests.fleet_harness import WorkerGate
+from tests.fleet_harness import HeldWorkerGate, WorkerGate
 from tests.router_process import wait_for
 
 
@@ -81,21 +81,6 @@ def test_a_failing_chunk_is_counted_and_the_node_serves_on(
     assert not worker.is_alive()
 
 
-class HeldGate(WorkerGate):
-    """Serves every gyro; ``serves("busy")`` waits in the worker thread for ``release``."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.held = threading.Event()
-        self.release = threading.Event()
-
-    def serves(self, gyro_id: str) -> bool:
-        if gyro_id == "busy" and self.in_worker():
-            self.held.set()
-            self.release.wait(60.0)
-        return True
-
-
 def test_a_queued_signed_chunk_is_judged_at_its_arrival(
         zenoh_session: Callable[..., zenoh.Session], loopback_endpoint: str,
         tmp_path: Path) -> None:
@@ -104,7 +89,7 @@ def test_a_queued_signed_chunk_is_judged_at_its_arrival(
     key = ring.require("g1")
     est = zenoh_session("--listen", loopback_endpoint)
     pub_session = zenoh_session("--connect", loopback_endpoint)
-    gate = HeldGate()
+    gate = HeldWorkerGate()
     window_s = 1.0
     node = EstimatorNode(est, NodeSettings(
         node="est-held", config={"method": "corrected"}, params=preset("SET5"),

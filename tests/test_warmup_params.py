@@ -28,33 +28,18 @@ from gyro_ident.protocol.messages import EstimatorStatus, ParamsMessage, RateMes
 from gyro_ident.protocol.rates import rates_of
 from gyro_ident.protocol.wire import encode_signals
 from gyro_ident.sim.simulation import SimConfig, simulate
-from tests.fleet_harness import WorkerGate, settled
+from tests.fleet_harness import HeldWorkerGate, settled
 from tests.router_process import wait_for
 
 WINDOW = 1000  # samples per 50-period window at 20 samples per period
 CHUNKS = 5
 
 
-class HeldWorker(WorkerGate):
-    """Serves every gyro; the worker thread's ``serves("busy")`` waits for ``release``."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.held = threading.Event()
-        self.release = threading.Event()
-
-    def serves(self, gyro_id: str) -> bool:
-        if gyro_id == "busy" and self.in_worker():
-            self.held.set()
-            self.release.wait(60.0)
-        return True
-
-
 def test_parameters_of_a_simulator_gone_while_the_worker_was_busy(
         zenoh_session: Callable[..., zenoh.Session], loopback_endpoint: str) -> None:
     est = zenoh_session("--listen", loopback_endpoint)
     sim = zenoh_session("--connect", loopback_endpoint)
-    gate = HeldWorker()
+    gate = HeldWorkerGate()
     node = EstimatorNode(est, NodeSettings(
         node="est-held", config={"method": "corrected", "window_periods": 50.0,
                                  "output_decimation": 1},
