@@ -533,7 +533,7 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
         problem, code = "interrupted", 130
     finally:
         _teardown(run, live, session)
-    if problem is None:
+    if problem is None and run.trace.rates:  # complete: the recording takes its name
         os.replace(run.out / output_name("demo.mcap", complete=False), run.out / "demo.mcap")
     if problem is not None:
         code = _report_problem(run, problem, code)

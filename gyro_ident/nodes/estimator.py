@@ -489,8 +489,8 @@ class EstimatorNode:
         """The item's chunk, or None (a decode fault, counted; or refused by ``--keys``:
         its tag was verified in the callback, here the replay window and the unsigned
         chunks of a gyro that signs (:func:`~gyro_ident.protocol.auth.judge_decoded`)).
-        A verified chunk's publish time is
-        its signing time, which its tag covers (the attachment's is not)."""
+        A verified chunk's publish time is its signing time, which its tag covers (the
+        attachment's is not)."""
         try:
             chunk = decode_signals(item.payload, item.attachment, key=item.key,
                                    max_count=self.max_count)
