@@ -342,7 +342,10 @@ class FleetGate:
 def fleet_estimator(session: zenoh.Session, settings: NodeSettings,
                     settle_s: float = 1.0) -> EstimatorNode:
     """An :class:`EstimatorNode` that serves only the gyros the fleet assigns to it
-    (with ``settings.fleet_key``, among the members whose signed statuses verify)."""
+    (with ``settings.fleet_key``, among the members whose signed statuses verify, fresh
+    within ``--replay-window`` when ``--keys`` gives one)."""
+    auth = settings.auth
     member = FleetMember(session, settings.node, settle_s, key=settings.fleet_key,
-                         status_wait_s=2.0 * settings.status_period_s + 0.5)
+                         status_wait_s=2.0 * settings.status_period_s + 0.5,
+                         **({} if auth is None else {"replay_window_s": auth.replay_window_s}))
     return EstimatorNode(session, settings, FleetGate(member))
