@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import logging
 import struct
 from pathlib import Path
 
@@ -438,9 +439,11 @@ def test_export_reads_per_estimate_recordings(tmp_path: Path) -> None:
             want, rel=1e-15), name
 
 
-def test_export_of_a_cut_recording_needs_allow_truncated(tmp_path: Path) -> None:
+def test_export_of_a_cut_recording_needs_allow_truncated(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     """A recording cut short (a killed recorder) is refused with the option that reads
-    it named; with ``allow_truncated`` its complete chunks are exported."""
+    it named; with ``allow_truncated`` its complete chunks are exported, the damage
+    warned of once though the file is read twice (its scan, then its samples)."""
     from gyro_ident.offline.recording import RecordingError
 
     rates = [rate("g1", seq=i, t=0.01 * (i + 1)) for i in range(20_000)]
@@ -450,7 +453,9 @@ def test_export_of_a_cut_recording_needs_allow_truncated(tmp_path: Path) -> None
     with pytest.raises(RecordingError, match="--allow-truncated"):
         export_ros2(tmp_path / "cut.mcap", tmp_path / "bag")
     assert not (tmp_path / "bag").exists()
-    summary = export_ros2(tmp_path / "cut.mcap", tmp_path / "bag", allow_truncated=True)
+    with caplog.at_level(logging.WARNING, logger="gyro_ident.offline.recording"):
+        summary = export_ros2(tmp_path / "cut.mcap", tmp_path / "bag", allow_truncated=True)
+    assert sum("incomplete or corrupt" in r.getMessage() for r in caplog.records) == 1
     assert 0 < summary.messages["/gyro/g1/imu"] < len(rates)
     assert _imu_z(tmp_path / "bag", "/gyro/g1/imu") == pytest.approx(
         [m.omega_z_rad_s for m in rates[:summary.messages["/gyro/g1/imu"]]], rel=1e-15)

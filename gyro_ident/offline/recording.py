@@ -48,6 +48,7 @@ leaves a file whose complete chunks read back (:func:`iter_recorded_samples` wit
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import logging
 import struct
@@ -447,7 +448,14 @@ def _records(path: Path, state: _ReadState, allow_truncated: bool) -> Iterator[A
             if not allow_truncated:
                 raise RecordingError(state.error + " (use --allow-truncated to read the "
                                      "complete chunks before that point)") from err
-            log.warning("%s", state.error)
+            _warn_once(state.error)
+
+
+@functools.lru_cache(maxsize=64)
+def _warn_once(message: str) -> None:
+    """Log a damaged recording's warning once per process (a command reads a file more
+    than once: its parameters, then its chunks)."""
+    log.warning("%s", message)
 
 
 def _messages(path: Path, state: _ReadState,
