@@ -188,3 +188,25 @@ def test_a_keyed_fleet_estimator_signs_its_status_and_counts_forged_members(
         if session is not None:
             session.close()
         stop_process(est, 20)
+
+
+def test_a_fleet_estimator_judges_statuses_within_its_replay_window(
+        zenoh_session: Callable[..., zenoh.Session], loopback_endpoint: str,
+        tmp_path: Path) -> None:
+    """``gyro-estimator --fleet --keys DIR --replay-window S``: the member judges the other
+    members' signed statuses within S, the estimator's own window (not a fixed 10 s)."""
+    from gyro_ident.nodes.estimator import NodeSettings
+    from gyro_ident.nodes.fleet import FleetGate, fleet_estimator
+    from gyro_ident.protocol.auth import AuthPolicy, load_keys
+
+    write_key(tmp_path / "keys", "g1")
+    session = zenoh_session("--listen", loopback_endpoint)
+    for window in (3.0, 25.0):
+        auth = AuthPolicy(load_keys(tmp_path / "keys"), replay_window_s=window)
+        node = fleet_estimator(session, NodeSettings(node="est-w", config={}, auth=auth))
+        gate = node.gate
+        assert isinstance(gate, FleetGate)
+        try:
+            assert gate.member.replay_window_s == window
+        finally:
+            gate.close()
