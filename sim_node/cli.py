@@ -458,7 +458,7 @@ def _params_messages(args: argparse.Namespace, opts: _Options, config: SimConfig
                      ) -> dict[str, ParamsMessage]:
     """The ParamsMessage of every gyro of ``opts.ids``."""
     params, omega1 = opts.params, opts.omega1
-    p, dt_tau = params.p, config.dt_tau
+    p = params.p
     dt_s = config.dt if config.physical else None
     noise_dump = config.noise.model_dump(mode="json")
     return {
@@ -466,7 +466,7 @@ def _params_messages(args: argparse.Namespace, opts: _Options, config: SimConfig
             gyro_id=gid, params=params, p=p, omega1_rad_s=omega1, engine=args.engine,
             time_unit=config.time_unit, dt=config.dt,
             fs_hz=None if dt_s is None else 1.0 / dt_s,
-            samples_per_period=2.0 * math.pi / (p * dt_tau), chunk=args.chunk,
+            samples_per_period=config.drive_period_samples, chunk=args.chunk,
             dtype=args.dtype, seed=args.seed,
             omega_z_profile=config.profile().spec,
             noise={k: v for k, v in noise_dump.items() if isinstance(v, int | float) or v is None},

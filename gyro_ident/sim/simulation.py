@@ -113,7 +113,7 @@ class SimConfig(BaseModel):
         if self.noise.sigma2_drift_per_tau and self.physical:
             raise ValueError("time is in seconds (params.omega1_rad_s is set): "
                              "use noise.sigma2_drift_per_s")
-        spp = 2.0 * math.pi / (self.params.p * self.dt_tau)  # samples per drive period
+        spp = self.drive_period_samples
         if not spp > 2.0:
             raise ValueError(f"{spp:.3g} samples per drive period: must be above 2 (the "
                              "drive tone must lie below the Nyquist frequency)")
@@ -145,6 +145,12 @@ class SimConfig(BaseModel):
             return self.params.omega1_rad_s / self.fs_hz
         spp = self.samples_per_period or DEFAULT_SAMPLES_PER_PERIOD
         return 2.0 * math.pi / (self.params.p * spp)
+
+    @property
+    def drive_period_samples(self) -> float:
+        """Samples per drive period 2π/p, 2π/(p Δτ) (``samples_per_period`` or from
+        ``fs_hz``)."""
+        return 2.0 * math.pi / (self.params.p * self.dt_tau)
 
     @property
     def dt(self) -> float:
