@@ -58,7 +58,7 @@ from gyro_ident.protocol.keys import (
     truth_key,
 )
 from gyro_ident.protocol.messages import ParamsMessage, SimStatus, TruthMessage, to_json_bytes
-from gyro_ident.protocol.wire import encode_signals
+from gyro_ident.protocol.wire import NonFiniteSamplesError, encode_signals
 from gyro_ident.sim.device_errors import quadrature_rate
 from gyro_ident.sim.simulation import configs_of, warm_up
 
@@ -177,19 +177,31 @@ class NodeSettings:
     keys: Mapping[str, bytes] = field(default_factory=dict)
 
 
-def _check_finite(gyro_id: str, chunk: Any) -> None:
-    """Refuse to publish a chunk with a non-finite sample: the integration diverged.
+def encode_chunk(gyro_id: str, chunk: Any, settings: NodeSettings, stream_epoch: int
+                 ) -> tuple[bytes, bytes | None]:
+    """The wire payload and attachment of one simulated chunk (signed with the gyro's key
+    when ``settings.keys`` holds one), stamped with the time of now.
 
     Raises
     ------
     ConvergenceError
-        Naming the gyro and the chunk's start time.
+        When a sample is not finite in the wire dtype (the integration diverged), naming
+        the gyro and the chunk's start time.
     """
-    if not (np.isfinite(chunk.drive).all() and np.isfinite(chunk.sense).all()):
+    try:
+        return encode_signals(
+            gyro_id=gyro_id, seq=int(chunk.seq), t0=float(chunk.t0), dt=float(chunk.dt),
+            time_unit=chunk.time_unit, drive=chunk.drive, sense=chunk.sense,
+            p=_drive_frequency(chunk, settings.p), omega1_rad_s=settings.omega1_rad_s,
+            dtype=settings.dtype,  # type: ignore[arg-type]
+            publish_time_unix_s=time.time(), stream_epoch=stream_epoch,
+            drive_effort=getattr(chunk, "drive_effort", None),
+            key=settings.keys.get(gyro_id))
+    except NonFiniteSamplesError:
         raise ConvergenceError(
             f"gyro {gyro_id}: the simulation diverged (non-finite samples in the chunk "
             f"from t = {float(chunk.t0):g} {chunk.time_unit}): the device, its drive or the "
-            "rate is outside what the equations of motion integrate stably")
+            "rate is outside what the equations of motion integrate stably") from None
 
 
 class SimNode:
@@ -285,16 +297,7 @@ class SimNode:
                         self.settings.wait_subscriber_s)
 
     def _publish_chunk(self, gyro_id: str, chunk: Any) -> None:
-        payload, attachment = encode_signals(
-            gyro_id=gyro_id, seq=int(chunk.seq), t0=float(chunk.t0), dt=float(chunk.dt),
-            time_unit=chunk.time_unit, drive=chunk.drive, sense=chunk.sense,
-            p=_drive_frequency(chunk, self.settings.p),
-            omega1_rad_s=self.settings.omega1_rad_s,
-            dtype=self.settings.dtype,  # type: ignore[arg-type]
-            publish_time_unix_s=time.time(), stream_epoch=self.stream_epoch,
-            drive_effort=getattr(chunk, "drive_effort", None),
-            key=self.settings.keys.get(gyro_id),
-        )
+        payload, attachment = encode_chunk(gyro_id, chunk, self.settings, self.stream_epoch)
         self.signal_pubs[gyro_id].put(payload, attachment=attachment)
         truth = truth_message(gyro_id, chunk, self.quadrature[gyro_id])
         count = truth.count
@@ -354,7 +357,6 @@ class SimNode:
                     chunks = list(pool.map(methodcaller("next_chunk", n),
                                            self.simulations.values()))
                 for gyro_id, chunk in zip(self.simulations, chunks, strict=True):
-                    _check_finite(gyro_id, chunk)
                     self._publish_chunk(gyro_id, chunk)
                     self.chunks_published += 1
                 self.samples_per_gyro += n

@@ -92,19 +92,28 @@ def test_bad_device_options_exit_2_with_one_line(argv: list[str], message: str,
 
 
 def test_a_diverged_chunk_is_not_published() -> None:
-    """A chunk with a non-finite sample stops the node with a ConvergenceError naming the
-    gyro and the chunk's time (gyro-sim exits 1 with that line), instead of the wire
-    encoder's ValueError traceback."""
+    """A chunk with a non-finite sample in the wire dtype (NaN, inf, or a float64 beyond
+    float32's range) stops the node with a ConvergenceError naming the gyro and the
+    chunk's time (gyro-sim exits 1 with that line), instead of the wire encoder's
+    ValueError traceback."""
     from types import SimpleNamespace
 
     import numpy as np
 
     from gyro_ident.errors import ConvergenceError
-    from sim_node.node import _check_finite
+    from gyro_ident.protocol.wire import decode_signals
+    from sim_node.node import NodeSettings, encode_chunk
 
-    ok = SimpleNamespace(drive=np.zeros(4), sense=np.ones(4), t0=2.0, time_unit="tau")
-    _check_finite("g1", ok)
-    for bad in (np.array([0.0, np.nan, 0.0, 0.0]), np.array([0.0, 0.0, np.inf, 0.0])):
-        chunk = SimpleNamespace(drive=np.zeros(4), sense=bad, t0=2.0, time_unit="tau")
+    settings = NodeSettings(node="s", chunk=4, total_samples=None, realtime=False,
+                            dt_s=None, dtype="float32", p=1.0, omega1_rad_s=None)
+
+    def chunk(sense: np.ndarray) -> SimpleNamespace:
+        return SimpleNamespace(seq=0, t0=2.0, dt=0.5, time_unit="tau", drive=np.zeros(4),
+                               sense=sense)
+
+    payload, _ = encode_chunk("g1", chunk(np.ones(4)), settings, 7)
+    assert decode_signals(payload).sense.tolist() == [1.0] * 4
+    for bad in (np.array([0.0, np.nan, 0.0, 0.0]), np.array([0.0, 0.0, np.inf, 0.0]),
+                np.array([0.0, 1e300, 0.0, 0.0])):
         with pytest.raises(ConvergenceError, match=r"gyro g1: the simulation diverged.*t = 2 tau"):
-            _check_finite("g1", chunk)
+            encode_chunk("g1", chunk(bad), settings, 7)

@@ -82,6 +82,7 @@ __all__ = [
     "READ_VERSIONS",
     "SCHEMA_VERSION",
     "SIGNED_VERSION",
+    "NonFiniteSamplesError",
     "SignalChunk",
     "SignalDecodeError",
     "decode_signals",
@@ -138,6 +139,11 @@ class SignalDecodeError(WireFormatError):
 
     def __init__(self, message: str) -> None:
         super().__init__(f"{self.kind}: {message}")
+
+
+class NonFiniteSamplesError(ValueError):
+    """:func:`encode_signals`: a sample is NaN or infinite in the wire dtype (a float64
+    beyond float32's range included)."""
 
 
 class TruncatedError(SignalDecodeError):
@@ -332,14 +338,15 @@ def _check_encode_samples(d: npt.NDArray[np.floating], s: npt.NDArray[np.floatin
     ------
     ValueError
         If their lengths differ, the length is not 1..:data:`MAX_CHUNK_SAMPLES`, or a
-        sample is not finite (checked in that order).
+        sample is not finite (:class:`NonFiniteSamplesError`; checked in that order).
     """
     if d.shape != s.shape:
         raise ValueError(f"drive and sense lengths differ: {d.shape[0]} != {s.shape[0]}")
     if d.shape[0] == 0 or d.shape[0] > MAX_CHUNK_SAMPLES:
         raise ValueError(f"chunk length must be 1..{MAX_CHUNK_SAMPLES}, got {d.shape[0]}")
     if not (np.isfinite(d).all() and np.isfinite(s).all()):
-        raise ValueError("samples must be finite (after conversion to the wire dtype)")
+        raise NonFiniteSamplesError("samples must be finite (after conversion to the wire "
+                                    "dtype)")
 
 
 def _check_encode_header(
