@@ -13,8 +13,6 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from gyro_ident.errors import UsageError
-
 __all__ = ["add_parser", "run"]
 
 
@@ -31,20 +29,8 @@ def add_parser(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Write one key per ``--gyro``; print each file's path."""
-    from gyro_ident.protocol.auth import write_key
-    from gyro_ident.protocol.keys import validate_gyro_id
+    from gyro_ident.protocol.auth import write_keys
 
-    ids = list(dict.fromkeys(args.gyro))
-    for gyro_id in ids:
-        try:
-            validate_gyro_id(gyro_id)
-        except ValueError as err:
-            raise UsageError(f"--gyro: {err}") from None
-    taken = [g for g in ids if (Path(args.out) / f"{g}.key").exists()
-             or (Path(args.out) / f"{g}.key").is_symlink()]
-    if taken:  # all or nothing: no half-written set of keys
-        raise UsageError(f"--out {args.out}: {', '.join(f'{g}.key' for g in taken)} "
-                         "exists already (a key is never overwritten); no key written")
-    for gyro_id in ids:
-        print(write_key(args.out, gyro_id))
+    for path in write_keys(args.out, list(dict.fromkeys(args.gyro))):
+        print(path)
     return 0

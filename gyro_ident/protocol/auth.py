@@ -54,6 +54,7 @@ import hmac
 import os
 import secrets
 import stat
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -76,6 +77,7 @@ __all__ = [
     "judge_output",
     "judge_params_reply",
     "key_id",
+    "key_path",
     "load_keys",
     "mac",
     "params_nonce",
@@ -87,6 +89,7 @@ __all__ = [
     "stale",
     "verify_output",
     "write_key",
+    "write_keys",
 ]
 
 #: Bytes of a key.
@@ -178,16 +181,45 @@ def load_keys(directory: Path) -> KeyRing:
     return KeyRing(keys, directory)
 
 
+def write_keys(directory: Path, gyro_ids: Sequence[str]) -> list[Path]:
+    """:func:`write_key` for each of ``gyro_ids``, all or nothing: every id is checked and
+    none of their files may exist (a key is never overwritten) before the first is
+    written.
+
+    Raises
+    ------
+    UsageError
+        Naming the first bad id, or every key file that exists already.
+    """
+    for gyro_id in gyro_ids:
+        _checked_id(gyro_id)
+    paths = [key_path(directory, g) for g in gyro_ids]
+    taken = [path for path in paths if path.exists() or path.is_symlink()]
+    if taken:
+        raise UsageError(f"--out {directory}: {', '.join(path.name for path in taken)} "
+                         "exists already (a key is never overwritten); no key written")
+    return [write_key(directory, gyro_id) for gyro_id in gyro_ids]
+
+
+def key_path(directory: Path, gyro_id: str) -> Path:
+    """The key file of ``gyro_id`` in the key directory ``directory``: ``<id>.key``."""
+    return directory / f"{gyro_id}{_KEY_SUFFIX}"
+
+
+def _checked_id(gyro_id: str) -> None:
+    try:
+        validate_gyro_id(gyro_id)
+    except ValueError as err:
+        raise UsageError(f"--gyro {gyro_id!r}: {err}") from None
+
+
 def write_key(directory: Path, gyro_id: str) -> Path:
     """Write a new random key for ``gyro_id`` to ``directory/<id>.key`` (mode 0600).
 
     Never replaces a file: an existing key is a :class:`~gyro_ident.errors.UsageError`
     (delete it first to rotate, then restart the gyro's simulator and estimators).
     """
-    try:
-        validate_gyro_id(gyro_id)
-    except ValueError as err:
-        raise UsageError(f"--gyro {gyro_id!r}: {err}") from None
+    _checked_id(gyro_id)
     for level in (directory, *directory.parents):  # a file in the way: say which
         if level.is_dir():
             break
@@ -200,7 +232,7 @@ def write_key(directory: Path, gyro_id: str) -> Path:
     except OSError as err:
         raise UsageError(f"--out {directory}: cannot create the key directory: "
                          f"{err.strerror or err}") from None
-    path = directory / f"{gyro_id}{_KEY_SUFFIX}"
+    path = key_path(directory, gyro_id)
     try:
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     except FileExistsError:
