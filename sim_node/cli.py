@@ -31,7 +31,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gyro_ident.errors import GyroIdentError, UsageError
-from gyro_ident.nodes.runtime import announce_compiling, configure_logging, stop_on_signals
+from gyro_ident.nodes.runtime import (
+    announce_compiling,
+    configure_logging,
+    exit_now,
+    stop_on_signals,
+)
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
 from gyro_ident.params import GyroParams, PilotTone, load_params
 from gyro_ident.protocol.keys import validate_gyro_id
@@ -586,5 +591,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def console_main() -> None:
+    """The ``gyro-sim`` console script: :func:`main`, then an immediate exit
+    (:func:`gyro_ident.nodes.runtime.exit_now`)."""
+    exit_now(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

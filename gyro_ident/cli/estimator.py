@@ -50,6 +50,7 @@ from gyro_ident.estimator.methods import (
 from gyro_ident.nodes.runtime import (
     announce_compiling,
     configure_logging,
+    exit_now,
     pin_mmap_threshold,
     stop_on_signals,
 )
@@ -307,21 +308,10 @@ def _run(args: argparse.Namespace, stop: threading.Event) -> int:
     return 0
 
 
-def _exit_now(code: int) -> None:
-    """Leave at once: the node has published its last statuses and closed its session.
-
-    Tearing down the interpreter (the Zenoh runtime's threads, thousands of per-gyro
-    objects after a flood) can take seconds; SIGTERM must be honoured within 2 s.
-    """
-    logging.shutdown()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
-
-
 def console_main() -> None:
-    """The ``gyro-estimator`` console script: :func:`main`, then an immediate exit."""
-    _exit_now(main())
+    """The ``gyro-estimator`` console script: :func:`main`, then an immediate exit
+    (:func:`gyro_ident.nodes.runtime.exit_now`)."""
+    exit_now(main())
 
 
 if __name__ == "__main__":

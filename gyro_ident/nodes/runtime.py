@@ -5,7 +5,9 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import faulthandler
 import logging
+import os
 import signal
 import sys
 import threading
@@ -14,8 +16,8 @@ from types import FrameType
 
 from gyro_ident.kernel_cache import compile_notice
 
-__all__ = ["LOG_FORMAT", "MMAP_THRESHOLD_BYTES", "announce_compiling", "configure_logging",
-           "pin_mmap_threshold", "stop_on_signals"]
+__all__ = ["EXIT_GRACE_S", "LOG_FORMAT", "MMAP_THRESHOLD_BYTES", "announce_compiling",
+           "configure_logging", "exit_now", "pin_mmap_threshold", "stop_on_signals"]
 
 LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 
@@ -67,20 +69,47 @@ def signals_handled(handler: Callable[[int, FrameType | None], object]) -> Itera
             signal.signal(sig, old)
 
 
+#: How long a node's way out may take after its first stop signal (the watchdog's grace).
+EXIT_GRACE_S = 15.0
+
+
 @contextlib.contextmanager
-def stop_on_signals(log: logging.Logger | None = None,
-                    what: str = "stopping") -> Iterator[threading.Event]:
+def stop_on_signals(log: logging.Logger | None = None, what: str = "stopping",
+                    exit_grace_s: float = EXIT_GRACE_S) -> Iterator[threading.Event]:
     """An event that SIGINT and SIGTERM set while the block runs (:func:`signals_handled`).
-    The node loops poll the event and stop cleanly."""
+
+    The node loops poll the event and stop cleanly. The first signal also arms an exit
+    watchdog (:func:`faulthandler.dump_traceback_later`, a C thread that needs neither
+    the GIL nor the main thread): should the process still run ``exit_grace_s`` later,
+    its way out held up in a call that never returns (a Zenoh close, the interpreter's
+    teardown), every thread's traceback goes to stderr and the process exits with
+    status 1. The watchdog stays armed after the block: the way out is what it guards.
+    """
     stop = threading.Event()
 
     def _on_signal(signum: int, _frame: FrameType | None) -> None:
+        if not stop.is_set():
+            faulthandler.dump_traceback_later(exit_grace_s, exit=True)
         if log is not None:
             log.info("signal %d: %s", signum, what)
         stop.set()
 
     with signals_handled(_on_signal):
         yield stop
+
+
+def exit_now(code: int) -> None:
+    """End the process with ``code`` at once, once a node has closed its session.
+
+    Logging is shut down and the standard streams flushed; the interpreter's teardown
+    (the Zenoh runtime's threads, the Rust side of every declared entity, thousands of
+    per-gyro objects after a flood) is skipped: it can take seconds, or wait forever on
+    a runtime thread that needs the GIL. The node console scripts end through it.
+    """
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def _interrupt(signum: int, _frame: FrameType | None) -> None:
