@@ -27,9 +27,10 @@ is deliberately thin: everything numerical lives in
 :class:`gyro_ident.sim.simulation.GyroSimulation`; everything here is transport and pacing.
 A stop request (SIGINT/SIGTERM sets ``stop``) is honoured between chunks, so the chunk in
 progress is always published completely before the token is undeclared and the session
-closed. A run that finishes keeps its session (and tokens) open ``linger_s`` more, so
-that chunks still queued for a slow consumer arrive: Zenoh's close drains its queues only
-briefly. A stop request ends the linger.
+closed (a close is waited for :data:`~gyro_ident.nodes.session.CLOSE_TIMEOUT_S` at most).
+A run that finishes keeps its session (and tokens) open ``linger_s`` more, so that chunks
+still queued for a slow consumer arrive: Zenoh's close drains its queues only briefly. A
+stop request ends the linger.
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ import numpy as np
 import zenoh
 
 from gyro_ident.errors import ConvergenceError
+from gyro_ident.nodes.session import close_session
 from gyro_ident.protocol.auth import params_reply_attachment
 from gyro_ident.protocol.keys import (
     alive_key,
@@ -382,5 +384,5 @@ class SimNode:
             if pool is not None:
                 pool.shutdown()
             self._undeclare()
-            self.session.close()
+            close_session(self.session)
 

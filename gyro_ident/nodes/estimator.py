@@ -92,6 +92,7 @@ from gyro_ident.nodes.ingress import FairQueue
 from gyro_ident.nodes.intake import Intake, Item, NodeRefusals
 from gyro_ident.nodes.params_resolution import ParamsEvent, ParamsResolver
 from gyro_ident.nodes.registry import GyroRegistry
+from gyro_ident.nodes.session import close_session
 from gyro_ident.nodes.status_schedule import StatusPublisher, StatusSchedule
 from gyro_ident.nodes.stepping import GyroBook, chunk_bytes, step_chunk, take_verdict
 from gyro_ident.nodes.subscriptions import SignalSubscriptions, wanted_gyros
@@ -645,5 +646,5 @@ class EstimatorNode:
             self.gate.close()
             time.sleep(0.05)
             log.info("closing the session")
-            self.session.close()
-            log.info("session closed")
+            if close_session(self.session):
+                log.info("session closed")

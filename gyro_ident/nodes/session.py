@@ -60,7 +60,9 @@ import logging
 import os
 import re
 import socket
+import threading
 from pathlib import Path
+from typing import Protocol
 
 import zenoh
 
@@ -326,3 +328,39 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+class _Closeable(Protocol):
+    def close(self) -> object: ...
+
+
+#: How long a node waits for its Zenoh session to close before it leaves without it.
+CLOSE_TIMEOUT_S = 10.0
+
+
+def close_session(session: _Closeable, timeout_s: float = CLOSE_TIMEOUT_S) -> bool:
+    """Close ``session``, waiting at most ``timeout_s``; True if it closed in time.
+
+    Zenoh's close drains the session's queues and ends its links, which takes
+    milliseconds; on rare occasions it does not return (eclipse-zenoh/zenoh#969). It
+    runs in a daemon thread, so that a node's way out stays bounded: a close still
+    running after ``timeout_s`` is logged and left to end with the process
+    (:func:`gyro_ident.nodes.runtime.exit_now`). What the node published before (its
+    final statuses, the liveliness tokens' withdrawal) is already on its links then.
+    """
+    done = threading.Event()
+
+    def _close() -> None:
+        try:
+            session.close()
+        except Exception as err:  # a close that fails ends nothing more than the session
+            log.warning("closing the Zenoh session failed: %s", zenoh_reason(str(err)))
+        finally:
+            done.set()
+
+    threading.Thread(target=_close, name="zenoh-close", daemon=True).start()
+    if done.wait(timeout_s):
+        return True
+    log.warning("the Zenoh session did not close within %.3g s; leaving without it",
+                timeout_s)
+    return False
