@@ -383,6 +383,5 @@ class SimNode:
         finally:
             if pool is not None:
                 pool.shutdown()
-            self._undeclare()
-            close_session(self.session)
+            close_session(self.session, before=self._undeclare)
 

@@ -44,3 +44,21 @@ class _FailingClose:
 def test_a_close_that_fails_is_logged_not_raised(caplog) -> None:  # type: ignore[no-untyped-def]
     assert close_session(_FailingClose(), timeout_s=30.0)
     assert "closing the Zenoh session failed: link gone" in caplog.text
+
+
+def test_the_undeclarations_run_first_in_the_bounded_time(
+        zenoh_session: Callable[..., zenoh.Session], loopback_endpoint: str) -> None:
+    session = zenoh_session("--listen", loopback_endpoint)
+    token = session.liveliness().declare_token("gyro/close-test/alive")
+    order: list[str] = []
+
+    def undeclare() -> None:
+        order.append(f"undeclare, closed: {session.is_closed()}")
+        token.undeclare()
+
+    assert close_session(session, timeout_s=30.0, before=undeclare)
+    assert order == ["undeclare, closed: False"] and session.is_closed()
+    hanging = _HangingClose()
+    t0 = time.monotonic()
+    assert not close_session(_FailingClose(), timeout_s=0.5, before=hanging.close)
+    assert hanging.entered.is_set() and time.monotonic() - t0 >= 0.5

@@ -382,6 +382,8 @@ class EstimatorNode:
         if self.subscriptions is not None:
             self.subscriptions.close()
         self.egress.close()
+        self.gate.close()
+        time.sleep(0.05)  # the undeclarations reach the links before the close
 
     # ------------------------------------------------------------------ events
     def _on_params(self, ev: ParamsEvent) -> None:
@@ -641,10 +643,6 @@ class EstimatorNode:
             self.statuses.final()
         finally:
             self.fifo.close()
-            log.info("undeclaring")
-            self._undeclare()
-            self.gate.close()
-            time.sleep(0.05)
-            log.info("closing the session")
-            if close_session(self.session):
+            log.info("undeclaring, closing the session")
+            if close_session(self.session, before=self._undeclare):
                 log.info("session closed")

@@ -61,6 +61,7 @@ import os
 import re
 import socket
 import threading
+from collections.abc import Callable
 from pathlib import Path
 from typing import Protocol
 
@@ -71,11 +72,13 @@ from gyro_ident.protocol.wire import MAX_PAYLOAD_BYTES
 
 __all__ = [
     "BLOCK_WAIT_BEFORE_CLOSE_US",
+    "CLOSE_TIMEOUT_S",
     "DEFAULT_RENDEZVOUS",
     "EPHEMERAL_LOOPBACK",
     "RX_MAX_MESSAGE_BYTES",
     "ZenohSessionError",
     "add_zenoh_args",
+    "close_session",
     "config_error_line",
     "config_from_args",
     "free_port",
@@ -338,20 +341,25 @@ class _Closeable(Protocol):
 CLOSE_TIMEOUT_S = 10.0
 
 
-def close_session(session: _Closeable, timeout_s: float = CLOSE_TIMEOUT_S) -> bool:
-    """Close ``session``, waiting at most ``timeout_s``; True if it closed in time.
+def close_session(session: _Closeable, timeout_s: float = CLOSE_TIMEOUT_S,
+                  before: Callable[[], object] | None = None) -> bool:
+    """Close ``session`` (after ``before``, the node's undeclarations), waiting at most
+    ``timeout_s``; True if it closed in time.
 
-    Zenoh's close drains the session's queues and ends its links, which takes
-    milliseconds; on rare occasions it does not return (eclipse-zenoh/zenoh#969). It
-    runs in a daemon thread, so that a node's way out stays bounded: a close still
-    running after ``timeout_s`` is logged and left to end with the process
-    (:func:`gyro_ident.nodes.runtime.exit_now`). What the node published before (its
-    final statuses, the liveliness tokens' withdrawal) is already on its links then.
+    Undeclaring and closing take milliseconds; on rare occasions a Zenoh close
+    (eclipse-zenoh/zenoh#969) or an undeclaration whose callback waits for the GIL
+    (eclipse-zenoh/zenoh-python#434) does not return. Both run in a daemon thread, so
+    that a node's way out stays bounded: what still runs after ``timeout_s`` is logged
+    and left to end with the process (:func:`gyro_ident.nodes.runtime.exit_now`), whose
+    links then close, which withdraws its liveliness tokens. What the node published
+    before (its final statuses) is already on its links.
     """
     done = threading.Event()
 
     def _close() -> None:
         try:
+            if before is not None:
+                before()
             session.close()
         except Exception as err:  # a close that fails ends nothing more than the session
             log.warning("closing the Zenoh session failed: %s", zenoh_reason(str(err)))
