@@ -801,3 +801,20 @@ def test_first_message_timeout_defaults(opts: list[str], bound: float | None) ->
     from gyro_ident.cli.record import first_message_timeout
 
     assert first_message_timeout(build_parser().parse_args(["record", "x.mcap", *opts])) == bound
+
+
+def test_a_recording_cut_inside_its_header_is_named_so(tmp_path: Path) -> None:
+    from mcap.writer import MCAP0_MAGIC
+
+    from gyro_ident.offline.recording import RecordingError, scan_recording
+
+    for n_after, words in ((0, "ends before its header"), (12, "ends before its header")):
+        cut = tmp_path / f"cut{n_after}.mcap"
+        cut.write_bytes(MCAP0_MAGIC + b"\x01" * n_after)
+        with pytest.raises(RecordingError, match=words):
+            scan_recording(cut)
+    for junk in (b"", b"\x89MC", b"hello, not a recording at all"):
+        bad = tmp_path / "junk.mcap"
+        bad.write_bytes(junk)
+        with pytest.raises(RecordingError, match="not an MCAP file"):
+            scan_recording(bad)

@@ -62,7 +62,7 @@ from typing import IO, Any
 from mcap.exceptions import InvalidMagic
 from mcap.records import Channel, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
+from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from gyro_ident.errors import GyroIdentError
 
@@ -441,6 +441,10 @@ def _records(path: Path, state: _ReadState, allow_truncated: bool) -> Iterator[A
                 yield record
         except Exception as err:  # mcap, struct, zstd/lz4 errors on a damaged file
             what = str(err) or type(err).__name__
+            if not got_header and not isinstance(err, InvalidMagic) and _starts_mcap(path):
+                raise RecordingError(f"{path}: an MCAP file that ends before its header "
+                                     "record; was the recorder killed as it started?"
+                                     ) from err
             if isinstance(err, InvalidMagic) or not got_header:
                 raise RecordingError(f"{path}: not an MCAP file ({what})") from err
             state.error = (f"{path}: incomplete or corrupt after byte {fh.tell()} "
@@ -449,6 +453,12 @@ def _records(path: Path, state: _ReadState, allow_truncated: bool) -> Iterator[A
                 raise RecordingError(state.error + " (use --allow-truncated to read the "
                                      "complete chunks before that point)") from err
             _warn_once(state.error)
+
+
+def _starts_mcap(path: Path) -> bool:
+    """Whether the file begins with the MCAP magic."""
+    with path.open("rb") as fh:
+        return fh.read(len(MCAP0_MAGIC)) == MCAP0_MAGIC
 
 
 @functools.lru_cache(maxsize=64)
