@@ -437,9 +437,18 @@ def test_sample_verifier_judges_each_key_by_its_signature(ring: KeyRing) -> None
     assert v.judge("gyro/g1/signals", chunk, None, NOW)[0] is None
     assert v.judge("gyro/g1/signals", _chunk(None), None, NOW)[0] == "unauthenticated"
     assert v.judge("gyro/g1/signals", b"GYSG", None, NOW)[0] == "unauthenticated"
-    for never_signed in ("gyro/g1/truth", "gyro/estimator/e1/status", "other/key"):
+    for never_signed in ("gyro/g1/truth", "gyro/g1/params", "gyro/g1/alive",
+                         "gyro/estimator/e1/status", "other/key"):
         assert v.judge(never_signed, body, None, NOW) == (None, "")
+    # keys no node publishes on, which gyro/*/rates/** or gyro/** subscriptions receive:
+    # a forger's copy there is never taken for the gyro's output (signed or not)
+    for odd in ("gyro/g1/rates/x", "gyro/g1/rates/**", "gyro/g1/**", "gyro/g1/rate/x/y",
+                "gyro/g2/rates/x"):
+        assert v.judge(odd, body, None, NOW)[0] == "unauthenticated", odd
+        assert v.judge(odd, body, batch_att, NOW)[0] == "unauthenticated", odd
     allow = SampleVerifier(AuthPolicy(ring, require=False))
+    assert allow.judge("gyro/g1/rates/x", body, latency, NOW)[0] == "unauthenticated"
+    assert allow.judge("gyro/g2/rates/x", body, latency, NOW) == (None, "")  # no key
     assert allow.judge("gyro/g1/rate", body, latency, NOW)[0] is None
     assert allow.judge("gyro/g1/rates", body, latency, NOW)[0] is None
     assert allow.judge("gyro/g1/signals", b"GYSG", None, NOW)[0] is None

@@ -16,6 +16,14 @@ key                        judged by
 ``gyro/<id>/rate/last``    before it (``rate/last``: a query reply)
 ``gyro/<id>/signals``      :func:`~gyro_ident.protocol.auth.authenticate` of the
                            decoded chunk
+``gyro/<id>/truth``,       published unsigned (the simulator's truth, the params
+``gyro/<id>/params``,      reply, whose tag binds the querier's nonce, a liveliness
+``gyro/<id>/alive``        token): not judged (None)
+any other ``gyro/<id>/…``  no gyro-ident node publishes there (e.g. a forger's
+                           ``gyro/<id>/rates/x`` or wildcard ``gyro/<id>/**``, which a
+                           subscription on ``gyro/*/rates/**`` or ``gyro/**`` receives):
+                           ``unauthenticated`` for a gyro of the key directory or under
+                           ``require``, else not judged
 anything else              not signed by any gyro-ident node: not judged (None)
 =========================  ==========================================================
 
@@ -27,11 +35,14 @@ from __future__ import annotations
 
 from gyro_ident.protocol.auth import AuthPolicy, authenticate, judge_output
 from gyro_ident.protocol.keys import (
+    alive_key,
     gyro_id_from_key,
+    params_key,
     rate_last_key,
     rate_output_gyro,
     signals_key,
     status_key,
+    truth_key,
 )
 from gyro_ident.protocol.rates import RATE_ATTACHMENT
 from gyro_ident.protocol.wire import SignalDecodeError, decode_signals
@@ -88,7 +99,17 @@ class SampleVerifier:
             kind, why, newest = authenticate(payload, chunk, self.policy,
                                              self._newest_ns.get(key), now_ns)
         else:
-            return None, ""
+            return self._unsigned_key(gid, key)
         if kind is None and newest is not None and self.policy.keys.get(gid) is not None:
             self._newest_ns[key] = newest
         return kind, why
+
+    def _unsigned_key(self, gid: str, key: str) -> tuple[str | None, str]:
+        """The verdict on a sample of gyro ``gid`` on a key that carries no output
+        signature (see the module's table)."""
+        if key in (truth_key(gid), params_key(gid), alive_key(gid)):
+            return None, ""
+        if self.policy.require or self.policy.keys.get(gid) is not None:
+            return "unauthenticated", (f"gyro {gid}: {key}: not a key expression "
+                                       "gyro-ident publishes on")
+        return None, ""
