@@ -177,9 +177,9 @@ def test_diagnostic_levels() -> None:
 
 def test_ros_names() -> None:
     assert ros_name("g1") == "g1" and ros_name("imu_left2") == "imu_left2"
-    digest = hashlib.sha256(b"1").hexdigest()[:8]
+    digest = hashlib.sha256(b"1").hexdigest()[:16]
     assert ros_name("1") == f"g_1_{digest}"
-    digest = hashlib.sha256(b"imu-left").hexdigest()[:8]
+    digest = hashlib.sha256(b"imu-left").hexdigest()[:16]
     assert ros_name("imu-left") == f"g_imu_left_{digest}"
     for odd in ("a__b", "a_", "_a", "-", "A-B", "9lives", "g1\n"):
         assert ros_name(odd) != odd and ROS_NAME_RE.match(ros_name(odd))
@@ -294,15 +294,32 @@ def test_bridge_with_keys_publishes_only_what_the_estimator_signed(tmp_path: Pat
         (4, 4, 1)
 
 
+def test_an_id_named_like_a_mapped_name_is_mapped_itself() -> None:
+    """A gyro id of the mapped form cannot take the mapped id's topic (it was a valid
+    ROS name, so it kept it, and squatted it: the keyed gyro's rates were refused as
+    ``name_collision`` while the squatter published)."""
+    squat = ros_name("g-1")
+    assert ROS_NAME_RE.match(squat)
+    digest = hashlib.sha256(squat.encode()).hexdigest()[:16]
+    assert ros_name(squat) == f"g_g_g_1_{squat.rsplit('_', 1)[1]}_{digest}" != squat
+    c = core()
+    assert len(c.on_rates(f"gyro/{squat}/rates", batch(rate(squat)), None, 100.0)) == 1
+    assert len(c.on_rates("gyro/g-1/rates", batch(rate("g-1")), None, 100.0)) == 1
+    assert c.counts["name_collision"] == 0
+    assert ros_name("g_1_6b86b273") == "g_1_6b86b273"  # not of the mapped form: kept
+
+
 def test_bridge_name_collision_and_expiry() -> None:
     c = core(ttl_s=10.0)
-    taken = ros_name("1")  # a valid gyro id that is its own ROS name
-    assert len(c.on_rates(f"gyro/{taken}/rates", batch(rate(taken)), None, 100.0)) == 1
-    assert c.on_rates("gyro/1/rates", batch(rate("1")), None, 100.0) == []
-    assert c.counts["name_collision"] == 1
+    assert len(c.on_rates("gyro/g1/rates", batch(rate("g1")), None, 100.0)) == 1
+    # two ids of one name (equal 64-bit hash prefixes: none is known) meet this rule
+    c._names[ros_name("g-2")] = "g1"
+    assert c.on_rates("gyro/g-2/rates", batch(rate("g-2")), None, 100.0) == []
+    assert c.counts["name_collision"] == 1 and list(c.links) == ["g1"]
     gone = c.expire(111.0)
-    assert [g.gyro_id for g in gone] == [taken] and not c.links
-    assert len(c.on_rates("gyro/1/rates", batch(rate("1")), None, 112.0)) == 1
+    assert [g.gyro_id for g in gone] == ["g1"] and not c.links
+    assert c._names.get("g1") is None
+    assert len(c.on_rates("gyro/g1/rates", batch(rate("g1")), None, 112.0)) == 1
 
 
 def test_bridge_diagnostics_list_gyros_then_itself() -> None:

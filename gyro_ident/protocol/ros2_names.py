@@ -2,14 +2,16 @@
 
 A gyro id (1-64 of ``[A-Za-z0-9_-]``) is a valid ROS 2 name token when it starts with a
 letter, holds only letters, digits and single underscores and does not end with one;
-such an id is its own ROS name. Any other id maps to
+such an id is its own ROS name, unless it has the form of a mapped name below. Any other
+id maps to
 
-    ``g_`` + its runs of letters and digits joined by ``_`` + ``_`` + 8 hex digits
+    ``g_`` + its runs of letters and digits joined by ``_`` + ``_`` + 16 hex digits
 
-where the hex digits are the start of the id's SHA-256 (``1`` -> ``g_1_6b86b273``,
-``imu-left`` -> ``g_imu_left_…``): a valid token, different for different ids (two ids
-collide only if their hashes' first 32 bits do, and the bridge refuses the second of
-such a pair), and always the same for one id.
+where the hex digits are the start of the id's SHA-256 (``1`` -> ``g_1_6b86b273ff34fce1``,
+``imu-left`` -> ``g_imu_left_…``): a valid token, always the same for one id. An id of
+the mapped form is mapped too, so that no id can take another's mapped name by being
+named like it; two ids then collide only if their hashes' first 64 bits do (a second
+preimage: out of an attacker's reach), and the bridge refuses the second of such a pair.
 
 Topics: ``<namespace>/<ros name>/imu`` (``sensor_msgs/msg/Imu``) per gyro, and
 ``/diagnostics`` (``diagnostic_msgs/msg/DiagnosticArray``) for all of them.
@@ -36,16 +38,20 @@ __all__ = [
 ROS_NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9]*(_[A-Za-z0-9]+)*\Z")
 #: The longest ROS name token we make (rmw's topic limit leaves room for the rest).
 MAX_TOKEN = 96
+#: Hex digits of the SHA-256 in a mapped name.
+DIGEST_HEX = 16
+#: The form of a mapped name (:func:`ros_name`): an id of this form is mapped as well.
+_MAPPED_RE = re.compile(rf"^g(_[A-Za-z0-9]+)*_[0-9a-f]{{{DIGEST_HEX}}}\Z")
 #: Topic of the diagnostics (the ROS convention: one aggregated topic).
 DIAGNOSTICS_TOPIC = "/diagnostics"
 
 
 def ros_name(gyro_id: str) -> str:
     """The ROS 2 name token of ``gyro_id`` (the module's rule)."""
-    if ROS_NAME_RE.match(gyro_id):
+    if ROS_NAME_RE.match(gyro_id) and not _MAPPED_RE.match(gyro_id):
         return gyro_id
     parts = [p for p in re.split(r"[^A-Za-z0-9]+", gyro_id) if p]
-    digest = hashlib.sha256(gyro_id.encode("utf-8")).hexdigest()[:8]
+    digest = hashlib.sha256(gyro_id.encode("utf-8")).hexdigest()[:DIGEST_HEX]
     return "_".join(["g", *parts, digest])
 
 
