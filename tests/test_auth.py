@@ -448,6 +448,17 @@ def test_sample_verifier_judges_each_key_by_its_signature(ring: KeyRing) -> None
         assert v.judge(odd, body, batch_att, NOW)[0] == "unauthenticated", odd
     allow = SampleVerifier(AuthPolicy(ring, require=False))
     assert allow.judge("gyro/g1/rates/x", body, latency, NOW)[0] == "unauthenticated"
+    # node statuses: judged under the fleet key when the verifier holds one
+    fleet = ring.require("g1")[::-1]
+    node_key = "gyro/estimator/e1/status"
+    fleet_v = SampleVerifier(AuthPolicy(ring), node_key=fleet)
+    assert fleet_v.judge(node_key, body, None, NOW)[0] == "unauthenticated"
+    assert fleet_v.judge(node_key, body, sign_output(key, node_key, b"", body, NOW),
+                         NOW)[0] == "unauthenticated"  # a gyro's key is not the fleet's
+    good = sign_output(fleet, node_key, b"", body, NOW)
+    assert fleet_v.judge(node_key, body, good, NOW) == (None, "")
+    assert fleet_v.judge(node_key, body, good, NOW)[0] == "replayed"
+    assert fleet_v.judge("gyro/sim/s1/status", body, None, NOW) == (None, "")
     assert allow.judge("gyro/g2/rates/x", body, latency, NOW) == (None, "")  # no key
     assert allow.judge("gyro/g1/rate", body, latency, NOW)[0] is None
     assert allow.judge("gyro/g1/rates", body, latency, NOW)[0] is None
@@ -635,3 +646,39 @@ def test_rate_last_replies_are_signed_and_sub_refuses_a_forged_one(signed_nodes)
     values = [m["omega_z"] for m in seen if "omega_z" in m]
     assert all(abs(float(w) / 0.0008 - 1) <= 1e-3 for w in values), seen  # type: ignore
     assert {m.get("kind") for m in seen if "omega_z" not in m} == {"unauthenticated"}, seen
+
+
+def test_sub_with_the_fleet_key_refuses_forged_node_statuses(signed_nodes) -> None:
+    """``gyro-ident sub 'gyro/estimator/*/status' --fleet-key F`` beside a forger putting
+    unsigned node statuses that show no refusal: each forged one (and the stand-alone
+    estimator's, which no fleet key signs) is printed as refused; a status signed under
+    F is printed as it is. Without --fleet-key every one of them is printed as a status."""
+    session, _, _, keys, ep = signed_nodes
+    fleet_file = write_key(keys.parent / "fleet_keys", "fleet")
+    fleet = read_key(fleet_file)
+    key = "gyro/estimator/e9/status"
+    forged = json.dumps({"node": "e9", "faults": {}, "forged": True}).encode()
+    signed = json.dumps({"node": "e9", "faults": {"unauthenticated": 100}}).encode()
+    out_file = keys.parent / "sub_node.jsonl"
+    with out_file.open("w") as out_f:
+        sub = subprocess.Popen([*gyro_ident_command(), "sub", "gyro/estimator/*/status",
+                                "--fleet-key", str(fleet_file), "--count", "40",
+                                "--timeout", "120", "--connect", ep],
+                               stdout=out_f, stderr=subprocess.PIPE, text=True)
+        try:
+            def put_both() -> bool:
+                session.put(key, forged)
+                session.put(key, signed, attachment=sign_output(fleet, key, b"", signed,
+                                                                time.time_ns()))
+                return sub.poll() is not None
+            assert wait_for(put_both, 180, 0.05), "sub did not end"
+            _, err = sub.communicate(timeout=30)
+        finally:
+            stop_process(sub, 10)
+    lines = [json.loads(line) for line in out_file.read_text().splitlines()]
+    refused = [m for m in lines if m.get("kind") == "unauthenticated"]
+    shown = [m for m in lines if "kind" not in m]
+    assert refused and shown, (lines[:5], err)
+    assert all(m == json.loads(signed) for m in shown), shown[:3]
+    assert f"refused {len(refused) + sum(m.get('kind') == 'replayed' for m in lines)}" \
+        in err, err

@@ -38,8 +38,7 @@ def auth_policy(args: argparse.Namespace, ids: tuple[str, ...] | None = None) ->
         if args.allow_unsigned:
             raise UsageError("--allow-unsigned needs --keys DIR")
         return None
-    if not 0 < args.replay_window <= 3600:
-        raise UsageError(f"--replay-window: must be in (0, 3600] s, got {args.replay_window}")
+    window = replay_window_s(args)
     ring = load_keys(args.keys)
     if not ring.keys and not args.allow_unsigned:
         raise UsageError(f"--keys {args.keys}: no <id>.key file: everything would be "
@@ -47,5 +46,11 @@ def auth_policy(args: argparse.Namespace, ids: tuple[str, ...] | None = None) ->
     for gid in ids or ():
         if not args.allow_unsigned:
             ring.require(gid)
-    return AuthPolicy(ring, require=not args.allow_unsigned,
-                      replay_window_s=args.replay_window)
+    return AuthPolicy(ring, require=not args.allow_unsigned, replay_window_s=window)
+
+
+def replay_window_s(args: argparse.Namespace) -> float:
+    """``--replay-window``, checked: in (0, 3600] s."""
+    if not 0 < args.replay_window <= 3600:
+        raise UsageError(f"--replay-window: must be in (0, 3600] s, got {args.replay_window}")
+    return float(args.replay_window)

@@ -14,7 +14,9 @@ rad/s when ω1 is known, both dimensionless otherwise, each kind under its own h
 gyros in DIR, :mod:`gyro_ident.protocol.verifier`): a sample that does not verify is
 printed as ``{"key", "error", "kind"}`` with ``kind`` ``unauthenticated`` or
 ``replayed`` (and left out of ``--table``), and the refusals are summed up on stderr at
-the end; samples of other keys are never signed and are printed as they are. Stops
+the end; samples of other keys are never signed and are printed as they are.
+``--fleet-key FILE`` verifies the estimators' node statuses under the fleet's key the
+same way. Stops
 after ``--count N`` lines or ``--timeout S`` seconds (exit 0), or on Ctrl-C.
 """
 
@@ -27,13 +29,15 @@ import queue
 import sys
 import time
 from collections import Counter
+from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
 
-from gyro_ident.cli.auth_options import add_auth_args, auth_policy
+from gyro_ident.cli.auth_options import add_auth_args, auth_policy, replay_window_s
 from gyro_ident.errors import UsageError
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
+from gyro_ident.protocol.auth import AuthPolicy, KeyRing, read_key
 from gyro_ident.protocol.keys import EVERYTHING, RATES_PATTERN, rate_output_gyro, rates_key
 from gyro_ident.protocol.rates import omega1_of, rates_of
 from gyro_ident.protocol.verifier import SampleVerifier
@@ -78,6 +82,10 @@ def add_parser(subparsers: Any) -> None:
                         help="query KEYEXPR once (e.g. gyro/g1/params, gyro/*/rate/last), "
                              "print the replies and exit")
     add_auth_args(parser, "rate, status and signal samples")
+    parser.add_argument("--fleet-key", type=Path, default=None, metavar="FILE",
+                        help="the fleet's key (gyro-estimator --fleet-key): estimator node "
+                             "statuses (gyro/estimator/<node>/status) are verified with it, "
+                             "what does not verify is refused")
     add_zenoh_args(parser)
     parser.set_defaults(func=run)
 
@@ -295,6 +303,18 @@ def check_keyexpr(keyexpr: str, *, selector: bool = False) -> None:
     check_key_expr("KEYEXPR", keyexpr.partition("?")[0] if selector else keyexpr)
 
 
+def _verifier(args: argparse.Namespace) -> SampleVerifier | None:
+    """The verifier of ``--keys`` and ``--fleet-key`` (None with neither); with only
+    ``--fleet-key`` it judges the node statuses alone."""
+    auth = auth_policy(args)
+    node_key = None if args.fleet_key is None else read_key(args.fleet_key)
+    if node_key is None:
+        return None if auth is None else SampleVerifier(auth)
+    if auth is None:
+        auth = AuthPolicy(KeyRing(), require=False, replay_window_s=replay_window_s(args))
+    return SampleVerifier(auth, node_key)
+
+
 def run(args: argparse.Namespace) -> int:
     """Subscribe and print until ``--count``/``--timeout``/Ctrl-C."""
     if args.count is not None and args.count < 1:
@@ -307,8 +327,7 @@ def run(args: argparse.Namespace) -> int:
                          "way of reading the key expression)")
     check_keyexpr(args.keyexpr, selector=args.query)
     validate_zenoh_args(args)
-    auth = auth_policy(args)
-    verifier = None if auth is None else SampleVerifier(auth)
+    verifier = _verifier(args)
     session = open_session(args)
     if args.query:
         return _query(session, args, verifier)

@@ -24,19 +24,25 @@ any other ``gyro/<id>/…``  no gyro-ident node publishes there (e.g. a forger's
                            subscription on ``gyro/*/rates/**`` or ``gyro/**`` receives):
                            ``unauthenticated`` for a gyro of the key directory or under
                            ``require``, else not judged
+``gyro/estimator/<node>/`` with a fleet key (``node_key``):
+``status``                 :func:`~gyro_ident.protocol.auth.verify_output` under it (the
+                           fleet members sign their node status with it); without one
+                           not judged
 anything else              not signed by any gyro-ident node: not judged (None)
 =========================  ==========================================================
 
 The newest signing time accepted is kept per key expression, only for samples that
-verified, so the state is bounded by five entries per key in the key directory.
+verified, so the state is bounded by five entries per key in the key directory (and one
+per fleet member).
 """
 
 from __future__ import annotations
 
-from gyro_ident.protocol.auth import AuthPolicy, authenticate, judge_output
+from gyro_ident.protocol.auth import AuthPolicy, authenticate, judge_output, verify_output
 from gyro_ident.protocol.keys import (
     alive_key,
     gyro_id_from_key,
+    node_from_status_key,
     params_key,
     rate_last_key,
     rate_output_gyro,
@@ -71,10 +77,13 @@ class SampleVerifier:
     ----------
     policy
         The keys and the policy (``require``, ``replay_window_s``).
+    node_key
+        The fleet key, to verify the estimators' node statuses with (None: not judged).
     """
 
-    def __init__(self, policy: AuthPolicy) -> None:
+    def __init__(self, policy: AuthPolicy, node_key: bytes | None = None) -> None:
         self.policy = policy
+        self.node_key = node_key
         self._newest_ns: dict[str, int] = {}
 
     def judge(self, key: str, payload: bytes, attachment: bytes | None,
@@ -85,7 +94,7 @@ class SampleVerifier:
         the module's table)."""
         gid = gyro_id_from_key(key)
         if gid is None:
-            return None, ""
+            return self._node_status(key, payload, attachment, now_ns)
         prefix = signed_prefix_len(key)
         if prefix is not None:
             kind, why, newest = judge_output(self.policy, gid, key, payload, attachment,
@@ -113,3 +122,17 @@ class SampleVerifier:
             return "unauthenticated", (f"gyro {gid}: {key}: not a key expression "
                                        "gyro-ident publishes on")
         return None, ""
+
+    def _node_status(self, key: str, payload: bytes, attachment: bytes | None,
+                     now_ns: int) -> tuple[str | None, str]:
+        """The verdict on a sample that is no gyro's: an estimator's node status is
+        verified under ``node_key`` when there is one (see the module's table)."""
+        node = node_from_status_key(key)
+        if self.node_key is None or node is None or node[0] != "estimator":
+            return None, ""
+        kind, why, newest = verify_output(self.node_key, key, payload, attachment, 0,
+                                          self._newest_ns.get(key), now_ns,
+                                          self.policy.replay_window_s, f"node {node[1]}: ")
+        if kind is None and newest is not None:
+            self._newest_ns[key] = newest
+        return kind, why
