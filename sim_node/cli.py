@@ -35,6 +35,7 @@ from gyro_ident.nodes.runtime import (
     announce_compiling,
     configure_logging,
     exit_now,
+    lenient_streams,
     stop_on_signals,
 )
 from gyro_ident.nodes.session import add_zenoh_args, open_session, validate_zenoh_args
@@ -558,6 +559,7 @@ def warm_up_plans(plans: Sequence[Plan]) -> dict[str, float]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``gyro-sim``; returns the exit status."""
+    lenient_streams()
     args = build_parser().parse_args(argv)
     configure_logging(args.verbose)
     try:

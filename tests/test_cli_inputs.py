@@ -9,6 +9,7 @@ the one exception, records on loopback).
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
@@ -269,3 +270,33 @@ def test_sim_negative_seed_names_seed() -> None:
 def test_sim_bad_temperature_profile_names_its_option() -> None:
     err = one_line(gyro_sim("--temperature-profile", "garbage"))
     assert "--temperature-profile" in err and "omega-z" not in err, err
+
+
+
+def test_a_reader_that_goes_away_ends_the_command_quietly() -> None:
+    """``gyro-ident estimate FILE | head -n1``: the closed pipe ends it as SIGPIPE would
+    (status 141), without a BrokenPipeError traceback."""
+    proc = subprocess.Popen([sys.executable, "-m", "gyro_ident.cli.main", "estimate",
+                             str(RECORDING), "--every", "1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stderr is not None
+    first = proc.stdout.readline()
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141, err
+    assert first.startswith(b"{") and "Traceback" not in err and "Broken" not in err, err
+
+
+def test_an_ascii_terminal_gets_every_line() -> None:
+    """Help and messages with σ, √, ≠ on an ASCII stream: escaped, not a
+    UnicodeEncodeError traceback."""
+    env = {**os.environ, "PYTHONIOENCODING": "ascii"}
+    for argv in (["gyro_ident.cli.main", "estimate", "--help"],
+                 ["sim_node.cli", "--help"], ["gyro_ident.cli.estimator", "--help"]):
+        res = subprocess.run([sys.executable, "-m", *argv], capture_output=True, env=env,
+                             timeout=120)
+        assert res.returncode == 0, (argv, res.stderr.decode()[-300:])
+        assert b"Traceback" not in res.stderr and res.stdout.isascii(), argv
+    res = subprocess.run([sys.executable, "-m", "gyro_ident.cli.main", "estimate", "--help"],
+                         capture_output=True, env=env, timeout=120)
+    assert b"\\u2260" in res.stdout  # f0 != 0, escaped

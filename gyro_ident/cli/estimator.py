@@ -51,6 +51,7 @@ from gyro_ident.nodes.runtime import (
     announce_compiling,
     configure_logging,
     exit_now,
+    lenient_streams,
     pin_mmap_threshold,
     stop_on_signals,
 )
@@ -274,6 +275,7 @@ def build_settings(args: argparse.Namespace) -> Any:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``gyro-estimator``; returns the exit status."""
+    lenient_streams()
     args = build_parser().parse_args(argv)
     configure_logging(args.verbose)
     pin_mmap_threshold()  # refused large chunks leave no heap behind

@@ -12,13 +12,14 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
 from gyro_ident import __version__
 from gyro_ident.cli.helptext import plain_help
 from gyro_ident.errors import GyroIdentError
-from gyro_ident.nodes.runtime import configure_logging
+from gyro_ident.nodes.runtime import configure_logging, lenient_streams
 
 #: Command modules under ``gyro_ident.cli``, in the order ``--help`` lists them (a
 #: module's command is its name with ``-`` for ``_``: ``export_ros2`` is ``export-ros2``).
@@ -50,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``gyro-ident``; returns the process exit code."""
+    lenient_streams()
     parser = build_parser()
     args = parser.parse_args(argv)
     configure_logging(args.verbose)
@@ -60,7 +62,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # the reader went away (``| head``): end as SIGPIPE would
+        _quiet_stdout()
+        return 128 + 13
     return int(code or 0)
+
+
+def _quiet_stdout() -> None:
+    """Standard output to the null device, so that the interpreter's last flush of what
+    a closed pipe did not take raises nothing more (Python's ``signal`` docs, SIGPIPE)."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
 
 
 if __name__ == "__main__":

@@ -17,9 +17,21 @@ from types import FrameType
 from gyro_ident.kernel_cache import compile_notice
 
 __all__ = ["EXIT_GRACE_S", "LOG_FORMAT", "MMAP_THRESHOLD_BYTES", "announce_compiling",
-           "configure_logging", "exit_now", "pin_mmap_threshold", "stop_on_signals"]
+           "configure_logging", "exit_now", "lenient_streams", "pin_mmap_threshold",
+           "stop_on_signals"]
 
 LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+
+
+def lenient_streams() -> None:
+    """Standard output and error write what their encoding cannot hold as escapes
+    (``\\u221a``) instead of raising: a terminal or pipe in ASCII or Latin-1
+    (``PYTHONIOENCODING``, ``LC_ALL=C`` without UTF-8 mode) gets every line, σ and √
+    included. Called first by each command."""
+    for stream in (sys.stdout, sys.stderr):
+        reconfigure = getattr(stream, "reconfigure", None)
+        if reconfigure is not None:
+            reconfigure(errors="backslashreplace")
 
 
 def configure_logging(verbose: int) -> None:
