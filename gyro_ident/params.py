@@ -38,7 +38,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from gyro_ident.errors import ParameterError
-from gyro_ident.validation import did_you_mean, format_validation_error
+from gyro_ident.validation import MAX_QUOTED, did_you_mean, format_validation_error, short_repr
 
 __all__ = [
     "PRESETS",
@@ -335,14 +335,42 @@ def load_params(spec: str | Path) -> GyroParams:
         raise ParameterError(f"cannot read parameter file {path}: {err.strerror}") from None
     try:
         if path.suffix.lower() == ".json":
-            data = json.loads(raw)
+            data = json.loads(raw, object_pairs_hook=_unique_keys)
         else:
             data = tomllib.loads(raw.decode("utf-8"))
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise ParameterError(f"cannot parse parameter file {path}: {err}") from None
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError, UnicodeDecodeError,
+            ValueError) as err:
+        raise ParameterError(f"cannot parse parameter file {path}: "
+                             f"{str(err)[:MAX_QUOTED]}") from None
+    except RecursionError:
+        raise ParameterError(f"cannot parse parameter file {path}: nested too deeply"
+                             ) from None
     if not isinstance(data, dict):
         raise ParameterError(f"parameter file {path} must hold a table of keys")
+    _numbers_only(data, path)
     return params_from_mapping(data, str(path))
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object's mapping; a key given twice is a ``ValueError`` (json would keep
+    the last one silently; TOML refuses it itself)."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"key {short_repr(key)} given twice")
+        out[key] = value
+    return out
+
+
+def _numbers_only(data: dict[str, Any], path: Path) -> None:
+    """Refuse a parameter that is no number (a file's ``true`` or ``"1e-3"``, which
+    validation would take as 1.0 and 0.001)."""
+    numeric = {*GyroParams.model_fields, *PhysicalParams.model_fields, "p", "w"}
+    for key, value in data.items():
+        if key in numeric and value is not None and (
+                isinstance(value, bool) or not isinstance(value, (int, float))):
+            raise ParameterError(f"invalid parameters in {path}: {key}: a number is "
+                                 f"expected (got {short_repr(value)})")
 
 
 class PilotTone(BaseModel):

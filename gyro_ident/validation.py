@@ -11,12 +11,24 @@ from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
-__all__ = ["did_you_mean", "format_validation_error", "model_keys", "unknown_choice"]
+__all__ = ["did_you_mean", "format_validation_error", "model_keys", "short_repr",
+           "unknown_choice"]
 
 #: Most names a hint suggests.
 MAX_SUGGESTIONS = 3
 #: A name is suggested when its difflib ratio is within this of the closest name's.
 TIE_MARGIN = 0.1
+
+
+#: The most characters of a value a message quotes.
+MAX_QUOTED = 80
+
+
+def short_repr(value: Any, limit: int = MAX_QUOTED) -> str:
+    """``repr(value)``, cut to ``limit`` characters (``…`` marks the cut): a message
+    quotes what was wrong, not a 100 MB value of it."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 1] + "…"
 
 
 def did_you_mean(word: str, known: Iterable[str], *, list_known: bool = True) -> str:
@@ -129,11 +141,11 @@ def format_validation_error(err: ValidationError, default_loc: str = "(set)",
     extra = list(also_known)
     parts = []
     for e in err.errors():
-        loc = ".".join(str(x) for x in e["loc"]) or default_loc
+        loc = ".".join(str(x) for x in e["loc"])[:MAX_QUOTED] or default_loc
         msg = e["msg"].removeprefix("Value error, ")
         got = e.get("input")
         shown = (
-            f" (got {got!r})"
+            f" (got {short_repr(got)})"
             if e["loc"] and got is not None and e["type"] != "missing"
             else ""
         )

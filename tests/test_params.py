@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import pytest
 from pydantic import BaseModel, ConfigDict, ValidationError
@@ -166,3 +167,33 @@ def test_keys_of_nested_models_are_suggested_where_the_key_is() -> None:
     assert "inner.bandwith: unknown key (got 2.0), did you mean 'bandwidth'?" in text
     assert "items.0.bandwidht: unknown key (got 3.0), did you mean 'bandwidth'?" in text
     assert format_validation_error(err.value).count("did you mean") == 0  # no model: no hint
+
+
+@pytest.mark.parametrize("name, text, words", [
+    ("nested.json", "[" * 100_000 + "]" * 100_000, "nested too deeply"),
+    ("nested.toml", "a = " + "[" * 100_000 + "]" * 100_000, "nested too deeply"),
+    ("bool.json", '{"base": "SET5", "sigma2": true}', "sigma2: a number is expected (got True)"),
+    ("str.json", '{"base": "SET5", "j1": "1e-3"}', "j1: a number is expected (got '1e-3')"),
+    ("str.toml", 'base = "SET5"\nc2 = "5e-4"', "c2: a number is expected"),
+    ("dup.json", '{"base": "SET5", "base": "SET1"}', "key 'base' given twice"),
+    ("big.json", '{"base": "SET5", "x": "' + "a" * 1_000_000 + '"}', "x: unknown key"),
+])
+def test_a_bad_parameter_file_is_one_short_line(tmp_path: Path, name: str, text: str,
+                                                words: str) -> None:
+    """Nesting that would exhaust the parser's recursion, a bool or a string where a
+    number belongs (pydantic would take ``true`` as 1.0), a key given twice (json keeps
+    the last), a megabyte value: each one ParameterError of at most a few hundred
+    characters naming what is wrong."""
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(ParameterError) as info:
+        load_params(path)
+    message = str(info.value)
+    assert words in message and len(message) < 400 and "\n" not in message, message[:500]
+
+
+def test_numbers_and_nulls_in_a_file_still_load(tmp_path: Path) -> None:
+    path = tmp_path / "ok.json"
+    path.write_text('{"base": "SET5", "alpha1": 2, "c2": 5e-4, "omega1_rad_s": null}')
+    prm = load_params(path)
+    assert (prm.alpha1, prm.c2, prm.omega1_rad_s) == (2.0, 5e-4, None)
