@@ -88,6 +88,37 @@ def test_record_overwrite_replaces_the_file(tmp_path: Path) -> None:
     assert out.read_bytes().startswith(MCAP_MAGIC)
 
 
+def test_record_overwrite_keeps_the_old_file_until_the_new_one_is_complete(
+        tmp_path: Path) -> None:
+    """A recorder killed while it replaces a file (SIGKILL: no clean-up at all) leaves
+    the old file byte for byte, and what it recorded in a part file beside it."""
+    out = tmp_path / "old.mcap"
+    out.write_bytes(b"an earlier recording")
+    proc = start_recorder(out, 17712, "--params-timeout", "0", "--overwrite")
+    try:
+        with session_for("--connect", loop(17712)) as session:
+            pub = session.declare_publisher("gyro/o2/status")
+            wait_matching(pub)
+            assert wait_for(lambda: (pub.put(b'{"x": 1}'),
+                                     list(tmp_path.glob(".old.mcap.*.part")))[1],
+                            TIMEOUT_S, 0.05), "no part file"
+            proc.kill()
+            proc.communicate(timeout=TIMEOUT_S)
+    finally:
+        proc.kill()
+    assert out.read_bytes() == b"an earlier recording"
+    (part,) = tmp_path.glob(".old.mcap.*.part")
+    assert part.read_bytes().startswith(MCAP_MAGIC)
+
+
+def test_record_overwrite_refuses_a_fifo(tmp_path: Path) -> None:
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    res = gyro_ident("record", str(fifo), "--overwrite", "--count", "1", "--connect",
+                     loop(17713), "--first-message-timeout", "5", "--params-timeout", "0")
+    assert "not a regular file" in one_line(res)
+
+
 def test_record_help_offers_overwrite_and_promises_no_overwriting() -> None:
     """The help states the rule the command keeps: an existing file needs --overwrite."""
     res = gyro_ident("record", "--help")

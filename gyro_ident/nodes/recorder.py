@@ -220,6 +220,9 @@ def check_options(out_path: Path, key_expr: str, duration_s: float | None,
         raise RecordingError(f"cannot create {str(out_path)!r}: {why} {str(parent)!r}")
     if out_path.is_dir():
         raise RecordingError(f"cannot create {str(out_path)!r}: it is a directory")
+    if out_path.exists() and not out_path.is_file():
+        raise RecordingError(f"cannot create {str(out_path)!r}: it is not a regular file "
+                             "(a FIFO or a device: a recording is a file)")
     if out_path.exists() and not overwrite:
         raise RecordingError(f"{str(out_path)!r} exists: give --overwrite to replace it")
     if not os.access(parent, os.W_OK | os.X_OK) or (
@@ -307,12 +310,21 @@ class _Subscription:
         _undeclare_draining(self._subscriber, self._token, self.fifo, take)
 
 
-def _create(out_path: Path, sub: _Subscription, overwrite: bool) -> IO[bytes]:
-    """``out_path`` opened for writing (truncated with ``overwrite``, else created only
-    if it does not exist); when it cannot be, ``sub`` is closed, its queued samples
-    dropped, and :class:`RecordingError` raised."""
+def _written_path(out_path: Path, overwrite: bool) -> Path:
+    """The file the recording is written to: ``out_path``, or when it replaces an
+    existing one, ``.<name>.<pid>.part`` beside it, renamed over it once the recording
+    is complete (a recorder killed meanwhile leaves the old file as it was, and the part
+    file for ``--repair``)."""
+    if overwrite and out_path.exists():
+        return out_path.with_name(f".{out_path.name}.{os.getpid()}.part")
+    return out_path
+
+
+def _create(out_path: Path, sub: _Subscription) -> IO[bytes]:
+    """``out_path`` created for writing (it must not exist); when it cannot be, ``sub``
+    is closed, its queued samples dropped, and :class:`RecordingError` raised."""
     try:
-        return out_path.open("wb" if overwrite else "xb")
+        return out_path.open("xb")
     except FileExistsError:
         sub.close(lambda _: None)
         raise RecordingError(f"{str(out_path)!r} exists: give --overwrite to replace "
@@ -463,7 +475,9 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = EVERYTHING
         Recorder name of the liveliness token ``gyro/recorder/<node>/alive`` held while
         recording (default ``rec-<pid>``).
     overwrite : bool
-        Replace an existing ``out_path``; without it one is refused, never truncated.
+        Replace an existing ``out_path`` once the recording is complete (it is written
+        beside it meanwhile, :func:`_written_path`); without it one is refused, never
+        truncated.
 
     Raises
     ------
@@ -484,7 +498,8 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = EVERYTHING
         sub.close(lambda _: None)
         return RecordSummary(out_path, sub.received, Counter(), Counter(), Counter(),
                              stopped_by="signal" if stop.is_set() else "first-message-timeout")
-    with _create(out_path, sub, overwrite) as fh:
+    written = _written_path(out_path, overwrite)
+    with _create(written, sub) as fh:
         rec = _Recording(RecordingWriter(fh, chunk_size=chunk_size, compression=compression,
                                          flush_interval_s=flush_interval_s),
                          params, first, first.mono_s - sub.t_ready, count, duration_s)
@@ -493,4 +508,6 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = EVERYTHING
         sub.close(rec.take)
         params.join(min(params_timeout_s, 2.0))
         summary = rec.finish(out_path, sub.received, stopped_by)
+    if written != out_path:
+        os.replace(written, out_path)
     return summary
