@@ -208,3 +208,27 @@ def test_no_estimates_is_a_failure(tmp_path: Path) -> None:
     assert "produced no estimate" in text and "NOPE" in text
     assert not (tmp_path / "o" / "demo.png").exists()
     assert processes_using(endpoint_of(text)) == []
+
+
+def test_a_second_demo_in_the_same_directory_is_refused(tmp_path: Path) -> None:
+    """While a demo holds its output directory's lock (flock on ``.demo.lock``, taken
+    here as a running demo takes it), another demo there exits 2 in one line and writes
+    nothing: two demos in one directory renamed each other's files (a traceback, and the
+    first one's recording corrupt)."""
+    import fcntl
+
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "demo.mcap").write_bytes(b"the running demo's")
+    fd = os.open(out / ".demo.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        proc = subprocess.run(demo_cmd("--quick", "--plain", "--out", str(out)),
+                              capture_output=True, text=True, timeout=120)
+    finally:
+        os.close(fd)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "another gyro-ident demo is writing there" in lines[0], lines
+    assert sorted(p.name for p in out.iterdir()) == [".demo.lock", "demo.mcap"]
+    assert (out / "demo.mcap").read_bytes() == b"the running demo's"

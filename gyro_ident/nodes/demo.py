@@ -39,6 +39,8 @@ error) stops both subprocesses (SIGTERM, then SIGKILL after a grace period).
 from __future__ import annotations
 
 import argparse
+import contextlib
+import fcntl
 import json
 import logging
 import os
@@ -49,7 +51,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, TextIO
@@ -57,7 +59,7 @@ from typing import IO, Any, TextIO
 import zenoh
 from pydantic import ValidationError
 
-from gyro_ident.errors import GyroIdentError
+from gyro_ident.errors import GyroIdentError, UsageError
 from gyro_ident.estimator.warmup import warm_up_kernels
 from gyro_ident.kernel_cache import compile_notice
 from gyro_ident.nodes.recorder import sample_from_zenoh, software_metadata
@@ -320,13 +322,13 @@ def output_name(name: str, complete: bool) -> str:
 
 def _prepare(sc: DemoScenario, out: Path, stream: TextIO, tty: bool | None,
              device_errors: DeviceErrorDemo | None) -> _Run:
-    """Create ``out``, open the recording and write a signing key per gyro.
+    """Open the recording in ``out`` (created by :func:`_exclusive`) and write a signing
+    key per gyro.
 
     Returns the shared :class:`_Run`; its recording file and key directory are left open
     for :func:`_teardown`.
     """
     tty = stream.isatty() if tty is None else tty
-    out.mkdir(parents=True, exist_ok=True)
     gyros = ["g1"] + ([PILOT_GYRO, NOMINAL_GYRO] if device_errors is not None else [])
     traces = {gid: Trace() for gid in gyros}
     fifo: queue.Queue[tuple[RawSample, int]] = queue.Queue()
@@ -500,6 +502,28 @@ def _write_results(run: _Run, clock: _Clock, problem: str | None, code: int) -> 
     return DemoResult(code, trace, summary)
 
 
+#: The lock file a running demo holds in its output directory (:func:`_exclusive`).
+LOCK_NAME = ".demo.lock"
+
+
+@contextlib.contextmanager
+def _exclusive(out: Path) -> Iterator[None]:
+    """Hold ``out``/:data:`LOCK_NAME` (``flock``, released with the process however it
+    ends) while the demo writes in ``out``: a second demo there is refused
+    (:class:`~gyro_ident.errors.UsageError`) instead of renaming files under the first."""
+    out.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise UsageError(f"--out {out}: another gyro-ident demo is writing there; let "
+                             "it finish or give another --out") from None
+        yield
+    finally:
+        os.close(fd)
+
+
 def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
              tty: bool | None = None, device_errors: DeviceErrorDemo | None = None
              ) -> DemoResult:
@@ -508,8 +532,19 @@ def run_demo(sc: DemoScenario, out: Path, *, stream: TextIO | None = None,
     With ``device_errors`` the device-error gyros run beside it (module docstring).
     Returns a :class:`DemoResult` whose ``code`` is 0 on success, 1 when the estimator
     produced no estimate (or a node failed, or the deadline passed), 130 on Ctrl-C.
+
+    Raises
+    ------
+    UsageError
+        Another demo is writing in ``out``.
     """
-    run = _prepare(sc, out, stream or sys.stdout, tty, device_errors)
+    with _exclusive(out):
+        return _run_demo(_prepare(sc, out, stream or sys.stdout, tty, device_errors))
+
+
+def _run_demo(run: _Run) -> DemoResult:
+    """The demo of :func:`run_demo` once ``run`` is prepared."""
+    sc = run.sc
     t0 = time.monotonic()
     clock = _Clock(t0=t0, deadline=t0 + START_TIMEOUT_S)
     session: zenoh.Session | None = None
