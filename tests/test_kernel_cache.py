@@ -196,3 +196,14 @@ def test_only_the_kernels_of_earlier_sources_are_removed(tmp_path: Path) -> None
     assert current.exists() and old[3].exists() and old[4].exists()
     assert all(d.exists() for d in keep) and link.is_symlink() and a_file.is_file()
     assert not old[0].exists() and stale_kernel_dirs(current) == []
+
+
+def test_a_run_without_a_pilot_is_not_told_of_the_lock_in() -> None:
+    """``estimate`` without a pilot tone never compiles the pilot's lock-in, so its
+    compile notice must not count it (it came back on every run)."""
+    from gyro_ident.estimator.device import pilot
+    from gyro_ident.estimator.warmup import warm_up_kernels
+
+    assert pilot._accumulate in warm_up_kernels()
+    without = warm_up_kernels(with_pilot=False)
+    assert pilot._accumulate not in without and len(without) == len(warm_up_kernels()) - 1

@@ -348,8 +348,9 @@ def run(args: argparse.Namespace) -> int:
     ok = False
     try:
         writer = _Writer(out, args.format)
+        pilots = any(c.pilot is not None for c in [*configs.values(), default] if c)
         for est in runs.estimates(chunks, lambda: announce_compiling(
-                "gyro-ident estimate", warm_up_kernels())):
+                "gyro-ident estimate", warm_up_kernels(with_pilot=pilots))):
             msg = to_message_fields(est, tally)
             if msg is not None:
                 writer.write(msg)

@@ -148,17 +148,18 @@ def _chunks(cfg: EstimatorConfig, samples_per_period: int
     yield 2, 0.0, dtau / 2.0, drive[a:b], sense[a:b], prm.p
 
 
-def warm_up_kernels() -> list[object]:
+def warm_up_kernels(with_pilot: bool = True) -> list[object]:
     """The compiled kernels :func:`warm_up` builds whatever the configuration: the
-    demodulator's, the pilot lock-in's and the IMM filter's (numba dispatchers, for
-    :func:`gyro_ident.kernel_cache.compile_notice`)."""
+    demodulator's, the IMM filter's and (``with_pilot``) the pilot lock-in's (numba
+    dispatchers, for :func:`gyro_ident.kernel_cache.compile_notice`). A run without a
+    pilot tone never compiles the lock-in: a notice naming it would never go away."""
     from gyro_ident.estimator import pipeline
     from gyro_ident.estimator.demodulation import demod
     from gyro_ident.estimator.device import pilot
     from gyro_ident.estimator.filtering import dynamic
 
-    return [demod._sums, demod._fit_kernel, pilot._accumulate, dynamic._imm_kernel,
-            pipeline._all_in_range]
+    return [demod._sums, demod._fit_kernel, *([pilot._accumulate] if with_pilot else []),
+            dynamic._imm_kernel, pipeline._all_in_range]
 
 
 def warm_up(cfg: EstimatorConfig, samples_per_period: int = 20) -> float:
