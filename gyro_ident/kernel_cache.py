@@ -17,7 +17,8 @@ the old code after an edit of that module alone (numba's documentation, "Cache
 invalidation"). So the package keeps its kernels in a directory named for a digest of the
 numerical core's sources (:func:`core_sources_digest`): ``gyro-ident-<digest>`` inside
 ``NUMBA_CACHE_DIR`` when it is set, else inside the package's ``__pycache__`` (or the
-user's cache directory when that is not writable). :func:`use_source_keyed_cache` sets it,
+user's cache directory when that is not writable, or a private temporary one when
+neither is). :func:`use_source_keyed_cache` sets it,
 once, when the package is imported, before any kernel is declared; an edit anywhere in the
 core then compiles every kernel afresh, in a new directory, and an edit of a shell (the
 commands, the nodes, the offline tools) compiles nothing.
@@ -27,7 +28,9 @@ from __future__ import annotations
 
 import hashlib
 import os
+import stat
 import sys
+import tempfile
 from collections.abc import Iterable, MutableMapping
 from pathlib import Path
 
@@ -94,7 +97,9 @@ def kernel_cache_dir(package_dir: str | os.PathLike[str], environ: dict[str, str
         ``<base>`` is ``NUMBA_CACHE_DIR`` if set (its parent, if it already names a
         source-keyed directory, so that a child process keeps its parent's choice), else
         the package's ``__pycache__`` if writable, else ``$XDG_CACHE_HOME/gyro-ident``
-        (``~/.cache/gyro-ident``).
+        (``~/.cache/gyro-ident``) if writable, else :func:`_private_temp_base` (a
+        read-only install run without a home: numba refuses a cached kernel with nowhere
+        to write it).
     """
     tag = _TAG + core_sources_digest(package_dir)
     given = environ.get("NUMBA_CACHE_DIR", "")
@@ -108,7 +113,24 @@ def kernel_cache_dir(package_dir: str | os.PathLike[str], environ: dict[str, str
             home = environ.get("XDG_CACHE_HOME") or os.path.join(
                 environ.get("HOME") or os.path.expanduser("~"), ".cache")
             base = Path(home).absolute() / "gyro-ident"
+            if not _writable(base):
+                base = _private_temp_base()
     return str(base / tag)
+
+
+def _private_temp_base() -> Path:
+    """``$TMPDIR/gyro-ident-<uid>``, created mode 0700, when it is this user's alone;
+    else a new private temporary directory (numba's cache holds code it loads: never a
+    directory another user could have written)."""
+    base = Path(tempfile.gettempdir()) / f"gyro-ident-{os.getuid()}"
+    try:
+        base.mkdir(mode=0o700, exist_ok=True)
+        st = base.lstat()
+        if stat.S_ISDIR(st.st_mode) and st.st_uid == os.getuid() and not st.st_mode & 0o077:
+            return base
+    except OSError:
+        pass
+    return Path(tempfile.mkdtemp(prefix="gyro-ident-"))
 
 
 def use_source_keyed_cache(package_dir: str | os.PathLike[str],

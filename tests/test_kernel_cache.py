@@ -207,3 +207,25 @@ def test_a_run_without_a_pilot_is_not_told_of_the_lock_in() -> None:
     assert pilot._accumulate in warm_up_kernels()
     without = warm_up_kernels(with_pilot=False)
     assert pilot._accumulate not in without and len(without) == len(warm_up_kernels()) - 1
+
+
+def test_with_nowhere_writable_the_cache_is_a_private_temporary_one(tmp_path: Path) -> None:
+    """A read-only install run without a home (numba refused every cached kernel: "no
+    locator available"): the kernels go to $TMPDIR/gyro-ident-<uid>, this user's alone,
+    mode 0700. (The suite runs as root, for whom os.access grants every existing
+    directory: the package's __pycache__ and the home here are regular files.)"""
+    import stat
+    import tempfile
+
+    from gyro_ident.kernel_cache import core_sources_digest, kernel_cache_dir
+
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__pycache__").write_text("not a directory")
+    home = tmp_path / "home"
+    home.write_text("not a directory")
+    got = Path(kernel_cache_dir(pkg, {"HOME": str(home)}))
+    base = Path(tempfile.gettempdir()) / f"gyro-ident-{os.getuid()}"
+    assert got == base / f"gyro-ident-{core_sources_digest(pkg)}"
+    st = base.stat()
+    assert st.st_uid == os.getuid() and stat.S_IMODE(st.st_mode) & 0o077 == 0
