@@ -225,3 +225,13 @@ def test_valid_gyro_id_names_the_estimates(tmp_path: Path):
     res = _run(str(table), "--params", "SET5", "--gyro-id", "Bench_7-a")
     assert res.returncode == 0, res.stderr
     assert {json.loads(x)["gyro_id"] for x in res.stdout.splitlines()} == {"Bench_7-a"}
+
+
+def test_output_dash_is_standard_output(tmp_path: Path) -> None:
+    """``-o -`` writes to stdout, as Unix tools read it (it wrote a file named '-')."""
+    rec = _mcap(tmp_path / "in.mcap")
+    res = _run(str(rec), "-o", "-", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    rows = [json.loads(x) for x in res.stdout.splitlines()]
+    assert rows and abs(rows[-1]["omega_z"] / SET5.omega_z - 1) < 1e-3
+    assert not (tmp_path / "-").exists()

@@ -83,8 +83,8 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--format", choices=("jsonl", "csv"), default="jsonl",
                    help="output: JSON lines (default) or CSV")
     p.add_argument("--output", "-o", default=None, metavar="PATH",
-                   help="write the estimates to PATH instead of stdout (never the input "
-                        "file; an existing PATH only with --overwrite)")
+                   help="write the estimates to PATH instead of stdout ('-': stdout; never "
+                        "the input file; an existing PATH only with --overwrite)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing --output file (never the input)")
     p.add_argument("--allow-truncated", action="store_true",
@@ -106,11 +106,11 @@ def _usable(prm: GyroParams, source: str) -> GyroParams:
 
 
 def _output_path(args: argparse.Namespace) -> Path | None:
-    """The checked ``--output`` path (None: stdout), before any work: not empty, not a
-    directory, in an existing writable directory, not the input file (even with
-    ``--overwrite``), and not an existing file unless ``--overwrite``."""
+    """The checked ``--output`` path (None: stdout, also for ``-``), before any work: not
+    empty, not a directory, in an existing writable directory, not the input file (even
+    with ``--overwrite``), and not an existing file unless ``--overwrite``."""
     raw: str | None = args.output
-    if raw is None:
+    if raw is None or raw == "-":  # "-": standard output, as for any Unix tool
         return None
     if not raw:
         raise UsageError("--output: the path is empty")

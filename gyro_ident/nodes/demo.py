@@ -45,6 +45,7 @@ import json
 import logging
 import os
 import queue
+import shlex
 import shutil
 import signal
 import subprocess
@@ -497,7 +498,7 @@ def _write_results(run: _Run, clock: _Clock, problem: str | None, code: int) -> 
     stream.write(f"\nwrote {', '.join(str(p) for p in pngs)}, {name('summary.json')} and "
                  f"{rec} ({len(trace.rates)} estimates in "
                  f"{summary['wall_s']:.1f} s, {ready_s or 0.0:.1f} s of it starting the "
-                 f"nodes); see also: gyro-ident report {rec}\n")
+                 f"nodes); see also: gyro-ident report {shlex.quote(str(rec))}\n")
     stream.flush()
     return DemoResult(code, trace, summary)
 
