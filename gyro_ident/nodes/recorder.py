@@ -16,6 +16,7 @@ recording: the others are counted, in ``beyond_count`` and ``after_window``).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
@@ -25,7 +26,7 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -320,6 +321,18 @@ def _written_path(out_path: Path, overwrite: bool) -> Path:
     return out_path
 
 
+@contextlib.contextmanager
+def _output(out_path: Path, sub: _Subscription, overwrite: bool) -> Iterator[IO[bytes]]:
+    """The recording's file (:func:`_create`), closed after the block; a replacement's
+    part file (:func:`_written_path`) then takes ``out_path``'s name, unless the block
+    raised."""
+    written = _written_path(out_path, overwrite)
+    with _create(written, sub) as fh:
+        yield fh
+    if written != out_path:
+        os.replace(written, out_path)
+
+
 def _create(out_path: Path, sub: _Subscription) -> IO[bytes]:
     """``out_path`` created for writing (it must not exist); when it cannot be, ``sub``
     is closed, its queued samples dropped, and :class:`RecordingError` raised."""
@@ -466,18 +479,15 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = EVERYTHING
         Give up when no sample arrived within this many seconds of subscribing (the
         summary then has ``first_wait_s`` None and no file is written); None waits
         without limit.
-    on_ready : callable, optional
-        Called once the subscriber is declared.
-    on_first : callable, optional
-        Called with the seconds from subscribing to the first sample, once the file is
-        created.
+    on_ready, on_first : callable, optional
+        Called once the subscriber is declared; with the seconds from subscribing to the
+        first sample, once the file is created.
     node : str, optional
         Recorder name of the liveliness token ``gyro/recorder/<node>/alive`` held while
         recording (default ``rec-<pid>``).
     overwrite : bool
-        Replace an existing ``out_path`` once the recording is complete (it is written
-        beside it meanwhile, :func:`_written_path`); without it one is refused, never
-        truncated.
+        Replace an existing ``out_path`` once complete (:func:`_written_path`); without
+        it one is refused, never truncated.
 
     Raises
     ------
@@ -498,8 +508,7 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = EVERYTHING
         sub.close(lambda _: None)
         return RecordSummary(out_path, sub.received, Counter(), Counter(), Counter(),
                              stopped_by="signal" if stop.is_set() else "first-message-timeout")
-    written = _written_path(out_path, overwrite)
-    with _create(written, sub) as fh:
+    with _output(out_path, sub, overwrite) as fh:
         rec = _Recording(RecordingWriter(fh, chunk_size=chunk_size, compression=compression,
                                          flush_interval_s=flush_interval_s),
                          params, first, first.mono_s - sub.t_ready, count, duration_s)
@@ -508,6 +517,4 @@ def record(session: zenoh.Session, out_path: Path, *, key_expr: str = EVERYTHING
         sub.close(rec.take)
         params.join(min(params_timeout_s, 2.0))
         summary = rec.finish(out_path, sub.received, stopped_by)
-    if written != out_path:
-        os.replace(written, out_path)
     return summary
