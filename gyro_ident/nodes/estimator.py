@@ -97,7 +97,7 @@ from gyro_ident.nodes.status_schedule import StatusPublisher, StatusSchedule
 from gyro_ident.nodes.stepping import GyroBook, chunk_bytes, step_chunk, take_verdict
 from gyro_ident.nodes.subscriptions import SignalSubscriptions, wanted_gyros
 from gyro_ident.params import GyroParams, preset
-from gyro_ident.protocol.auth import AuthPolicy, judge_decoded
+from gyro_ident.protocol.auth import AuthPolicy, expired, judge_decoded
 from gyro_ident.protocol.keys import (
     GYRO_ALIVE_PATTERN,
     RATE_LAST_PATTERN,
@@ -451,8 +451,8 @@ class EstimatorNode:
         may come back unsigned under ``--allow-unsigned``, or with its clock set back)."""
         auth = self.settings.auth
         newest = self._newest_ns.get(g.gyro_id)
-        if auth is not None and newest is not None and (
-                newest < time.time_ns() - int(auth.replay_window_s * 1e9)):
+        if auth is not None and newest is not None and expired(
+                newest, time.time_ns(), auth.replay_window_s):
             del self._newest_ns[g.gyro_id]
         self.statuses.put(g, "evicted")
         self.egress.withdraw(g.gyro_id)

@@ -72,6 +72,7 @@ __all__ = [
     "KeyRing",
     "SignedChunk",
     "authenticate",
+    "expired",
     "fresh",
     "judge_decoded",
     "judge_output",
@@ -372,6 +373,12 @@ def judge_decoded(gyro_id: str, signed_ns: int | None, verified: bool, policy: A
     return fresh(gyro_id, signed_ns or 0, policy, newest_ns, now_ns)
 
 
+def expired(signed_ns: int, now_ns: int, window_s: float) -> bool:
+    """Whether ``signed_ns`` is more than ``window_s`` before ``now_ns``: too old for any
+    stream to accept (:func:`stale`), whatever its newest signing time."""
+    return signed_ns < now_ns - int(window_s * 1e9)
+
+
 def stale(signed_ns: int, newest_ns: int | None, now_ns: int, window_s: float,
           newest_too: bool) -> str:
     """Why a sample signed at ``signed_ns`` is refused as ``replayed``, or "".
@@ -380,15 +387,14 @@ def stale(signed_ns: int, newest_ns: int | None, now_ns: int, window_s: float,
     with ``newest_too`` also at it), more than ``window_s`` before ``now_ns`` or more
     than ``window_s`` after it. The one freshness rule of chunks and outputs.
     """
-    window_ns = int(window_s * 1e9)
     if newest_ns is not None and (signed_ns < newest_ns
                                   or (newest_too and signed_ns == newest_ns)):
         return (f"signed {(newest_ns - signed_ns) / 1e9:.3g} s before the newest "
                 "accepted, not after it")
-    if signed_ns < now_ns - window_ns:
+    if expired(signed_ns, now_ns, window_s):
         return (f"signed {(now_ns - signed_ns) / 1e9:.3g} s before now "
                 f"(window {window_s:g} s)")
-    if signed_ns > now_ns + window_ns:
+    if signed_ns > now_ns + int(window_s * 1e9):
         return (f"signed {(signed_ns - now_ns) / 1e9:.3g} s after now: the publisher's "
                 f"clock is ahead (window {window_s:g} s)")
     return ""
