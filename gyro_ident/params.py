@@ -338,8 +338,7 @@ def load_params(spec: str | Path) -> GyroParams:
             data = json.loads(raw, object_pairs_hook=_unique_keys)
         else:
             data = tomllib.loads(raw.decode("utf-8"))
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError, UnicodeDecodeError,
-            ValueError) as err:
+    except ValueError as err:  # JSON, TOML, UTF-8 errors and a key given twice
         raise ParameterError(f"cannot parse parameter file {path}: "
                              f"{str(err)[:MAX_QUOTED]}") from None
     except RecursionError:
