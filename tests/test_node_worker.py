@@ -118,13 +118,17 @@ def test_a_queued_signed_chunk_is_judged_at_its_arrival(
         assert wait_for(lambda: (busy.put(b"junk"), gate.held.is_set())[1], 60.0, 0.1)
         g1 = pub_session.declare_publisher("gyro/g1/signals")
         x = np.sin(0.3 * np.arange(1000))
-        chunks = 8
+        chunks, sent, queued = 8, 0, node.fifo.bytes
         for k in range(chunks):  # signed now, judged after the hold
             payload, _ = encode_signals(gyro_id="g1", seq=k, t0=k * 1000 * 0.3, dt=0.3,
                                         time_unit="tau", drive=x, sense=0.01 * x, p=1.0,
                                         stream_epoch=5, key=key)
             g1.put(payload)
-        time.sleep(2.5 * window_s)  # the hold itself: longer than the window
+            sent += len(payload)
+        signed_ns = time.time_ns()
+        # every chunk queued behind the held worker, then the hold outlasts the window
+        assert wait_for(lambda: node.fifo.bytes - queued >= sent, 30.0), node.fifo.bytes
+        assert wait_for(lambda: time.time_ns() - signed_ns > 2.5 * window_s * 1e9, 30.0)
         gate.release.set()
         assert wait_for(lambda: bool(g1_status) and g1_status[-1].chunks_ok >= chunks,
                         30.0), (g1_status[-1:], node_status[-1:])
